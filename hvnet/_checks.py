@@ -1,0 +1,124 @@
+"""Boundary checks shared by every public function (DESIGN.md §4.1, §4.4).
+
+Each helper converts its input to a numpy array, checks it once and raises
+``ValueError`` naming the argument and what it got.  Nothing here imports torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "as_float_array",
+    "check_shape",
+    "check_finite",
+    "check_camera_matrix",
+    "check_rotation",
+    "check_translation",
+]
+
+
+def _describe(arr: np.ndarray) -> str:
+    return f"shape {tuple(arr.shape)} dtype {arr.dtype}"
+
+
+def as_float_array(x, name: str, dtype=np.float64) -> np.ndarray:
+    """``np.asarray(x, dtype)`` with a clear error for non-numeric input."""
+    if x is None:
+        raise ValueError(f"{name}: expected an array, got None")
+    try:
+        arr = np.asarray(x, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a numeric array, got {type(x).__name__} ({exc})") from None
+    return arr
+
+
+def check_shape(arr: np.ndarray, shape: Sequence[int | None], name: str) -> np.ndarray:
+    """Check ``arr.shape`` against ``shape``; ``None`` matches any size, a leading
+    ``...`` (Ellipsis) matches any number of leading (batch) dimensions."""
+    shape = tuple(shape)
+    if shape and shape[0] is Ellipsis:
+        tail = shape[1:]
+        ok = arr.ndim >= len(tail) and all(
+            s is None or d == s for d, s in zip(arr.shape[arr.ndim - len(tail):], tail)
+        )
+        want = "(..., " + ", ".join("N" if s is None else str(s) for s in tail) + ")"
+    else:
+        ok = arr.ndim == len(shape) and all(s is None or d == s for d, s in zip(arr.shape, shape))
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+    if not ok:
+        raise ValueError(f"{name}: expected shape {want}, got {_describe(arr)}")
+    return arr
+
+
+def check_finite(arr: np.ndarray, name: str) -> np.ndarray:
+    """Raise if ``arr`` holds NaN or inf, saying where the first one is."""
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(
+            f"{name}: must be finite, found {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
+        )
+    return arr
+
+
+def check_camera_matrix(K, name: str = "K") -> np.ndarray:
+    """A pinhole intrinsic matrix (3, 3): finite, fx, fy > 0, last row [0, 0, 1]."""
+    K = check_finite(check_shape(as_float_array(K, name), (3, 3), name), name)
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+    if K[2, 0] != 0 or K[2, 1] != 0 or abs(K[2, 2] - 1.0) > 1e-9 or K[1, 0] != 0:
+        raise ValueError(f"{name}: expected an upper-triangular intrinsic matrix with last row [0, 0, 1], got {K.tolist()}")
+    return K
+
+
+ROTATION_ATOL = 2e-2
+
+
+def check_rotation(R, name: str = "R", atol: float = ROTATION_ATOL, batch: bool = False) -> np.ndarray:
+    """A rotation matrix (3, 3) (or (..., 3, 3) with ``batch``): orthonormal with det +1.
+
+    ``atol`` bounds ``max |RᵀR − I|`` and ``|det R − 1|``.  The default 2e-2 is
+    set by real data: 816 of the 1162 ground-truth rotations of LM-O scene 2
+    (``../shared/data/lmo``) deviate by more than 1e-4, the worst by 9.4e-3
+    (det 1.0137), and they must be accepted as given.  It still rejects real
+    mistakes: a reflection (det −1), a scaled matrix (R·1.1 is off by 0.21),
+    a 3×4 pose passed as R.  Snap such matrices with
+    ``hvnet.geometry.orthonormalize`` where exactness matters.
+    """
+    R = as_float_array(R, name)
+    check_shape(R, (..., 3, 3) if batch else (3, 3), name)
+    check_finite(R, name)
+    RtR = np.swapaxes(R, -1, -2) @ R
+    orth_err = np.max(np.abs(RtR - np.eye(3)), axis=(-1, -2))
+    det = np.linalg.det(R)
+    bad = (orth_err > atol) | (np.abs(det - 1.0) > atol)
+    if np.any(bad):
+        idx = np.argwhere(np.atleast_1d(bad))[0]
+        e = float(np.atleast_1d(orth_err)[tuple(idx)])
+        d = float(np.atleast_1d(det)[tuple(idx)])
+        where = f" at batch index {tuple(int(i) for i in idx)}" if R.ndim > 2 else ""
+        raise ValueError(
+            f"{name}: not a rotation matrix{where} (max |RᵀR − I| = {e:.3g}, det = {d:.6g}; tolerance {atol:g})"
+        )
+    return R
+
+
+def check_translation(t, name: str = "t", batch: bool = False) -> np.ndarray:
+    """A translation (3,) in mm (or (..., 3) with ``batch``); a (3, 1) column is accepted."""
+    t = as_float_array(t, name)
+    if not batch and t.shape == (3, 1):
+        t = t.reshape(3)
+    check_shape(t, (..., 3) if batch else (3,), name)
+    return check_finite(t, name)
+
+
+def check_points(points, dim: int, name: str, min_count: int = 0) -> np.ndarray:
+    """Finite points (N, dim) with N >= ``min_count``."""
+    arr = as_float_array(points, name)
+    check_shape(arr, (None, dim), name)
+    check_finite(arr, name)
+    if arr.shape[0] < min_count:
+        raise ValueError(f"{name}: need at least {min_count} points, got {arr.shape[0]}")
+    return arr
