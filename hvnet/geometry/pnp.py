@@ -1,0 +1,356 @@
+"""Perspective-n-Point on OpenCV, plus PVNet's uncertainty-weighted refinement.
+
+``solve_pnp`` wraps ``cv2.solvePnP`` / ``cv2.solvePnPRansac`` /
+``cv2.solvePnPRefineLM`` with boundary checks and a result that never carries
+NaN.  ``weights`` adds the uncertainty-driven PnP of PVNet (Peng et al., CVPR
+2019, §3.2): per-keypoint 2×2 covariances Σ_k (or scalar confidences w_k) and
+a Levenberg–Marquardt minimisation of the Mahalanobis reprojection error
+``Σ_k r_kᵀ Σ_k⁻¹ r_k`` over the 6 pose parameters, started from the chosen
+solver's (EPnP by default) unweighted solution.
+
+Degenerate cases (documented, not silent):
+* fewer than 4 correspondences, non-finite input, a bad ``K`` → ``ValueError``;
+* collinear (or coincident) ``points_3d`` → ``ValueError`` (the pose is not observable);
+* ``method="ippe"`` with non-coplanar ``points_3d`` → ``ValueError``;
+* 4–5 non-coplanar points: OpenCV's EPnP is off by degrees at N = 4 even on
+  exact data, SQPnP misses the global minimum in ~2 % of exact 4-point problems
+  and the iterative solver's DLT start needs 6 points; so the chosen solver's
+  pose is compared with SQPnP's and (N = 4) AP3P's solutions and the one with
+  the lowest reprojection error is kept (``iterative`` then iterates from it);
+* a solver that fails, RANSAC that finds no consensus, or a pose putting points
+  behind the camera → ``success=False`` with a ``status`` saying which, identity
+  ``R``, zero ``t`` and ``reprojection_error = inf``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from hvnet._checks import (
+    as_float_array,
+    check_camera_matrix,
+    check_finite,
+    check_points,
+    check_rotation,
+    check_translation,
+)
+from hvnet.geometry.camera import project
+from hvnet.geometry.rotations import axis_angle_to_matrix
+
+__all__ = ["PnPResult", "solve_pnp", "refine_pnp_weighted", "reprojection_errors", "PNP_METHODS"]
+
+PNP_METHODS = {
+    "epnp": cv2.SOLVEPNP_EPNP,
+    "sqpnp": cv2.SOLVEPNP_SQPNP,
+    "iterative": cv2.SOLVEPNP_ITERATIVE,
+    "ippe": cv2.SOLVEPNP_IPPE,
+}
+
+
+@dataclass(frozen=True)
+class PnPResult:
+    """Outcome of :func:`solve_pnp`.
+
+    R: (3, 3) ``R_m2c``.  t: (3,) ``t_m2c`` mm.
+    success: the pose is usable.  status: ``"ok"`` or why not.
+    reprojection_error: mean pixel distance over the inliers (all points without RANSAC).
+    inliers: (N,) bool.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    success: bool
+    reprojection_error: float
+    inliers: np.ndarray
+    method: str
+    status: str = "ok"
+    iterations: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def _failure(n: int, method: str, status: str) -> PnPResult:
+    return PnPResult(
+        R=np.eye(3), t=np.zeros(3), success=False, reprojection_error=float("inf"),
+        inliers=np.zeros(n, dtype=bool), method=method, status=status,
+    )
+
+
+def reprojection_errors(points_3d, points_2d, K, R, t) -> np.ndarray:
+    """Per-point pixel distance ``‖π(K(R X + t)) − x‖`` (N,)."""
+    return np.linalg.norm(project(points_3d, K, R, t) - np.asarray(points_2d, np.float64), axis=-1)
+
+
+def _information_matrices(weights, n: int) -> np.ndarray:
+    """(N,) confidences or (N, 2, 2) covariances → (N, 2, 2) information matrices."""
+    w = check_finite(as_float_array(weights, "weights"), "weights")
+    if w.shape == (n,):
+        if np.any(w < 0):
+            raise ValueError(f"weights: confidences must be >= 0, got min {w.min()}")
+        return w[:, None, None] * np.eye(2)
+    if w.shape == (n, 2, 2):
+        if not np.allclose(w, np.swapaxes(w, 1, 2), atol=1e-9 * max(1.0, np.abs(w).max())):
+            raise ValueError("weights: covariance matrices must be symmetric")
+        eig = np.linalg.eigvalsh(w)
+        if np.any(eig[:, 0] <= 0):
+            k = int(np.argmax(eig[:, 0] <= 0))
+            raise ValueError(f"weights: covariance {k} is not positive definite (eigenvalues {eig[k].tolist()})")
+        return np.linalg.inv(w)
+    raise ValueError(f"weights: expected shape ({n},) confidences or ({n}, 2, 2) covariances, got {w.shape}")
+
+
+def _sym3_eigvals_desc(A) -> list[float]:
+    """Eigenvalues of a symmetric 3×3 matrix (nested lists), descending (Smith 1961)."""
+    a00, a01, a02 = A[0]
+    a11, a12, a22 = A[1][1], A[1][2], A[2][2]
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    if p1 <= 1e-300 * max(1.0, q * q):
+        return sorted([a00, a11, a22], reverse=True)
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    r = max(-1.0, min(1.0, det / (2.0 * p**3)))
+    phi = math.acos(r) / 3.0
+    e0 = q + 2.0 * p * math.cos(phi)
+    e2 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return [e0, 3.0 * q - e0 - e2, e2]
+
+
+def _check_geometry(X: np.ndarray, method: str) -> bool:
+    """Raise on collinear points (or non-coplanar ones for IPPE); return whether coplanar."""
+    centred = X - X.mean(axis=0)
+    # Singular values of the centred points = sqrt of the 3×3 scatter's eigenvalues
+    # (closed form: this runs on every solve and LAPACK's call overhead dominates).
+    s = np.sqrt(np.maximum(_sym3_eigvals_desc((centred.T @ centred).tolist()), 0.0))
+    if min(s[1], s[2]) < 1e-2 * s[0]:  # near-degenerate: the closed form loses digits, use the SVD
+        s = np.linalg.svd(centred, compute_uv=False)
+    scale = max(s[0], 1e-12)
+    if s[0] < 1e-9 or s[1] / scale < 1e-6:
+        raise ValueError("points_3d: points are coincident or collinear; the pose is not observable")
+    if method == "ippe" and s[2] / scale > 1e-6:
+        raise ValueError(
+            f"points_3d: method='ippe' needs coplanar points (out-of-plane spread {s[2] / scale:.2e} of the in-plane one)"
+        )
+    return bool(s[2] / scale < 1e-6)
+
+
+def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
+    """LM on 6 DoF (left-perturbation of R, additive t) of Σ r_kᵀ W_k r_k. Returns R, t, cost, iters."""
+    # Whitening: W = L Lᵀ (Cholesky; zero-weight points → zero rows), e_k = Lᵀ r_k.
+    n = X.shape[0]
+    Lt = np.zeros((n, 2, 2))
+    pos = np.linalg.eigvalsh(W)[:, 0] > 0
+    Lt[pos] = np.swapaxes(np.linalg.cholesky(W[pos]), 1, 2)
+    # Zero or semi-definite weights: fall back on the symmetric square root.
+    semi = ~pos & (np.abs(W).sum(axis=(1, 2)) > 0)
+    if np.any(semi):
+        ev, V = np.linalg.eigh(W[semi])
+        Lt[semi] = (V * np.sqrt(np.maximum(ev, 0))[:, None, :]) @ np.swapaxes(V, 1, 2)
+
+    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
+
+    def residuals(R, t):
+        Xc = X @ R.T + t
+        z = Xc[:, 2]
+        u = fx * Xc[:, 0] / z + s * Xc[:, 1] / z + cx
+        v = fy * Xc[:, 1] / z + cy
+        r = np.stack([u, v], -1) - x
+        return Xc, z, np.einsum("nij,nj->ni", Lt, r)
+
+    R, t = R0.copy(), t0.copy()
+    Xc, z, e = residuals(R, t)
+    cost = float(np.sum(e * e))
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iters + 1):
+        # Jacobian of the projection wrt the camera point, (N, 2, 3).
+        Jp = np.zeros((n, 2, 3))
+        Jp[:, 0, 0] = fx / z
+        Jp[:, 0, 1] = s / z
+        Jp[:, 0, 2] = -(fx * Xc[:, 0] + s * Xc[:, 1]) / z**2
+        Jp[:, 1, 1] = fy / z
+        Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
+        RX = Xc - t
+        # d(exp(δω) R X)/dδω = −[R X]×.
+        S = np.zeros((n, 3, 3))
+        S[:, 0, 1], S[:, 0, 2] = RX[:, 2], -RX[:, 1]
+        S[:, 1, 0], S[:, 1, 2] = -RX[:, 2], RX[:, 0]
+        S[:, 2, 0], S[:, 2, 1] = RX[:, 1], -RX[:, 0]
+        J = np.concatenate([Jp @ S, Jp], axis=2)  # (N, 2, 6)
+        J = Lt @ J
+        J2 = J.reshape(-1, 6)
+        e2 = e.reshape(-1)
+        H = J2.T @ J2
+        g = J2.T @ e2
+        improved = False
+        while lam < 1e10:
+            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-12))
+            try:
+                delta = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            R_new = axis_angle_to_matrix(delta[:3]) @ R
+            t_new = t + delta[3:]
+            Xc_new, z_new, e_new = residuals(R_new, t_new)
+            cost_new = float(np.sum(e_new * e_new)) if np.all(z_new > 0) else np.inf
+            if cost_new < cost:
+                step_small = np.linalg.norm(delta) < 1e-12 * (1 + np.linalg.norm(t))
+                rel = (cost - cost_new) / max(cost, 1e-300)
+                R, t, Xc, z, e, cost = R_new, t_new, Xc_new, z_new, e_new, cost_new
+                lam = max(lam / 10, 1e-12)
+                improved = True
+                if step_small or rel < tol:
+                    return R, t, cost, it
+                break
+            lam *= 10
+        if not improved:
+            break
+    # Re-orthonormalise the accumulated product (drift is ~1e-15, but keep it exact).
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt, t, cost, it
+
+
+def refine_pnp_weighted(points_3d, points_2d, K, R_init, t_init, weights, max_iters: int = 50):
+    """Minimise ``Σ_k r_kᵀ W_k r_k`` (W_k = Σ_k⁻¹, or w_k·I) from an initial pose.
+
+    Returns ``(R_m2c, t_m2c, cost, iterations)``.
+    """
+    X = check_points(points_3d, 3, "points_3d", min_count=4)
+    x = check_points(points_2d, 2, "points_2d")
+    if x.shape[0] != X.shape[0]:
+        raise ValueError(f"points_2d: expected {X.shape[0]} points to match points_3d, got {x.shape[0]}")
+    K = check_camera_matrix(K)
+    W = _information_matrices(weights, X.shape[0])
+    R0 = check_rotation(R_init, "R_init")
+    t0 = check_translation(t_init, "t_init")
+    return _lm_weighted(X, x, K, W, R0, t0, max_iters=max_iters)
+
+
+def _solve_small_n(X, x, K, flag):
+    """4–5 non-coplanar points: OpenCV's solvers are fragile here (EPnP is off by
+    degrees at N = 4, SQPnP misses the global minimum in ~2 % of exact 4-point
+    problems, the iterative DLT start needs 6).  Collect the chosen solver's pose
+    plus SQPnP's and (N = 4) every AP3P solution, keep the lowest reprojection
+    error, and for ``iterative`` run OpenCV's LM from it."""
+    iterative = flag == cv2.SOLVEPNP_ITERATIVE
+    candidates = []
+    for f in {cv2.SOLVEPNP_SQPNP, flag} - {cv2.SOLVEPNP_ITERATIVE}:
+        ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=f)
+        if ok:
+            candidates.append((rvec, tvec))
+    if X.shape[0] == 4:
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=cv2.SOLVEPNP_AP3P)
+        candidates += list(zip(rvecs, tvecs))
+    best, best_err = None, np.inf
+    for rvec, tvec in candidates:
+        rvec, tvec = np.asarray(rvec, np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
+        if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+            continue
+        R = axis_angle_to_matrix(rvec)
+        if np.any((X @ R.T + tvec)[:, 2] <= 0):
+            continue
+        err = float(np.mean(reprojection_errors(X, x, K, R, tvec) ** 2))
+        if err < best_err:
+            best, best_err = (rvec, tvec), err
+    if best is None:
+        return False, None, None
+    rvec, tvec = best
+    if iterative:
+        return cv2.solvePnP(X, x, K, None, rvec.copy(), tvec.copy(), useExtrinsicGuess=True, flags=flag)
+    return True, rvec, tvec
+
+
+def solve_pnp(
+    points_3d,
+    points_2d,
+    K,
+    method: str = "epnp",
+    ransac: bool = False,
+    refine: bool = False,
+    weights=None,
+    *,
+    ransac_threshold_px: float = 8.0,
+    ransac_iterations: int = 100,
+    ransac_confidence: float = 0.99,
+) -> PnPResult:
+    """Pose from 2D–3D correspondences.
+
+    points_3d: (N, 3) mm, model frame.  points_2d: (N, 2) pixels [x, y].  K: (3, 3).
+    method: "epnp" | "sqpnp" | "iterative" | "ippe" (coplanar points).
+    ransac: ``cv2.solvePnPRansac`` (threshold ``ransac_threshold_px``) then the
+        chosen solver on the inliers.
+    refine: ``cv2.solvePnPRefineLM`` on the inliers (unweighted).
+    weights: optional (N,) confidences or (N, 2, 2) covariances (pixels²): the
+        pose is then refined by minimising the Mahalanobis reprojection error on
+        the inliers (this replaces ``refine``; zero-confidence points are ignored).
+    Returns a :class:`PnPResult`; degenerate cases in the module docstring.
+    """
+    if method not in PNP_METHODS:
+        raise ValueError(f"method: expected one of {sorted(PNP_METHODS)}, got {method!r}")
+    X = check_points(points_3d, 3, "points_3d")
+    x = check_points(points_2d, 2, "points_2d")
+    if x.shape[0] != X.shape[0]:
+        raise ValueError(f"points_2d: expected {X.shape[0]} points to match points_3d, got {x.shape[0]}")
+    n = X.shape[0]
+    if n < 4:
+        raise ValueError(f"points_3d: PnP needs at least 4 correspondences, got {n}")
+    K = check_camera_matrix(K)
+    planar = _check_geometry(X, method)
+    W = _information_matrices(weights, n) if weights is not None else None
+    if W is not None and int(np.sum(np.abs(W).sum(axis=(1, 2)) > 0)) < 4:
+        raise ValueError("weights: fewer than 4 correspondences have non-zero weight")
+    if ransac_threshold_px <= 0 or not 0 < ransac_confidence < 1 or ransac_iterations < 1:
+        raise ValueError(
+            "ransac_*: need threshold > 0, 0 < confidence < 1, iterations >= 1, got "
+            f"{ransac_threshold_px}, {ransac_confidence}, {ransac_iterations}"
+        )
+
+    flag = PNP_METHODS[method]
+    inliers = np.ones(n, dtype=bool)
+    try:
+        if ransac:
+            ok, rvec, tvec, idx = cv2.solvePnPRansac(
+                X, x, K, None, iterationsCount=int(ransac_iterations),
+                reprojectionError=float(ransac_threshold_px), confidence=float(ransac_confidence), flags=flag,
+            )
+            if not ok or idx is None or len(idx) < 4:
+                return _failure(n, method, "ransac_no_consensus")
+            inliers = np.zeros(n, dtype=bool)
+            inliers[idx.ravel()] = True
+        elif n <= 5 and not planar:
+            ok, rvec, tvec = _solve_small_n(X, x, K, flag)
+        else:
+            ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=flag)
+        if not ok:
+            return _failure(n, method, "solver_failed")
+        if refine and W is None:
+            rvec, tvec = cv2.solvePnPRefineLM(X[inliers], x[inliers], K, None, rvec, tvec)
+    except cv2.error as exc:  # OpenCV rejects a configuration we did not foresee
+        return PnPResult(**{**_failure(n, method, "solver_error").__dict__, "extra": {"opencv": str(exc)}})
+
+    rvec = np.asarray(rvec, np.float64).reshape(3)
+    t = np.asarray(tvec, np.float64).reshape(3)
+    if not math.isfinite(float(rvec.sum() + t.sum())):
+        return _failure(n, method, "solver_failed")
+    R = cv2.Rodrigues(rvec)[0]
+    iters = 0
+    if W is not None:
+        W_in = np.where(inliers[:, None, None], W, 0.0)
+        R, t, _, iters = _lm_weighted(X, x, K, W_in, R, t)
+
+    X_in, x_in = (X, x) if ransac is False else (X[inliers], x[inliers])
+    if float((X_in @ R[2] + t[2]).min()) <= 0:
+        return _failure(n, method, "behind_camera")
+    # The pose is ours (orthonormal by construction): project without re-checking it.
+    proj = cv2.projectPoints(X_in, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
+    err = np.linalg.norm(proj - x_in, axis=1)
+    return PnPResult(
+        R=R, t=t, success=True, reprojection_error=float(err.mean()), inliers=inliers,
+        method=method, status="ok", iterations=iters,
+    )
+
