@@ -1,0 +1,1 @@
+"""Evaluation: numpy pose metrics (bop_toolkit style), seed-paper table statistics."""
