@@ -1,0 +1,1 @@
+"""Data: meshes and models_info I/O (later: BOP/LINEMOD readers, renderer, synthesis)."""
