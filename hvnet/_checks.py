@@ -6,6 +6,7 @@ Each helper converts its input to a numpy array, checks it once and raises
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,22 +40,29 @@ def check_shape(arr: np.ndarray, shape: Sequence[int | None], name: str) -> np.n
     """Check ``arr.shape`` against ``shape``; ``None`` matches any size, a leading
     ``...`` (Ellipsis) matches any number of leading (batch) dimensions."""
     shape = tuple(shape)
+    if arr.shape == shape:  # fast path: fully specified and matching
+        return arr
     if shape and shape[0] is Ellipsis:
         tail = shape[1:]
         ok = arr.ndim >= len(tail) and all(
             s is None or d == s for d, s in zip(arr.shape[arr.ndim - len(tail):], tail)
         )
-        want = "(..., " + ", ".join("N" if s is None else str(s) for s in tail) + ")"
     else:
+        tail = shape
         ok = arr.ndim == len(shape) and all(s is None or d == s for d, s in zip(arr.shape, shape))
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
     if not ok:
+        dims = ", ".join("N" if s is None else str(s) for s in tail)
+        want = f"(..., {dims})" if shape and shape[0] is Ellipsis else f"({dims})"
         raise ValueError(f"{name}: expected shape {want}, got {_describe(arr)}")
     return arr
 
 
 def check_finite(arr: np.ndarray, name: str) -> np.ndarray:
     """Raise if ``arr`` holds NaN or inf, saying where the first one is."""
+    # Fast path: a finite sum means every element is finite (an overflowing sum of
+    # finite values falls through to the exact element-wise test).
+    if math.isfinite(float(np.add.reduce(arr, axis=None))) if arr.size else True:
+        return arr
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(
@@ -90,6 +98,19 @@ def check_rotation(R, name: str = "R", atol: float = ROTATION_ATOL, batch: bool 
     R = as_float_array(R, name)
     check_shape(R, (..., 3, 3) if batch else (3, 3), name)
     check_finite(R, name)
+    if R.ndim == 2:  # one matrix: plain floats beat numpy's per-call overhead on 3×3
+        (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+        cols = ((a, d, g), (b, e, h), (c, f, i))
+        orth = max(
+            abs(sum(x * y for x, y in zip(cols[j], cols[k])) - (1.0 if j == k else 0.0))
+            for j in range(3) for k in range(j, 3)
+        )
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if orth > atol or abs(det - 1.0) > atol:
+            raise ValueError(
+                f"{name}: not a rotation matrix (max |RᵀR − I| = {orth:.3g}, det = {det:.6g}; tolerance {atol:g})"
+            )
+        return R
     RtR = np.swapaxes(R, -1, -2) @ R
     orth_err = np.max(np.abs(RtR - np.eye(3)), axis=(-1, -2))
     det = np.linalg.det(R)

@@ -8,6 +8,11 @@ a Levenberg–Marquardt minimisation of the Mahalanobis reprojection error
 ``Σ_k r_kᵀ Σ_k⁻¹ r_k`` over the 6 pose parameters, started from the chosen
 solver's (EPnP by default) unweighted solution.
 
+Which solver: ``"epnp"`` with ``refine=True`` or ``"sqpnp"`` (equally accurate
+under noise, docs/BENCHMARKS.md).  OpenCV's ``"iterative"`` starts from a DLT
+that fails on a fraction of small, distant objects (its mean error is several
+times EPnP's there); ``"ippe"`` is for coplanar points.
+
 Degenerate cases (documented, not silent):
 * fewer than 4 correspondences, non-finite input, a bad ``K`` → ``ValueError``;
 * collinear (or coincident) ``points_3d`` → ``ValueError`` (the pose is not observable);
@@ -122,7 +127,7 @@ def _sym3_eigvals_desc(A) -> list[float]:
 
 def _check_geometry(X: np.ndarray, method: str) -> bool:
     """Raise on collinear points (or non-coplanar ones for IPPE); return whether coplanar."""
-    centred = X - X.mean(axis=0)
+    centred = X - np.add.reduce(X, axis=0) / X.shape[0]
     # Singular values of the centred points = sqrt of the 3×3 scatter's eigenvalues
     # (closed form: this runs on every solve and LAPACK's call overhead dominates).
     s = np.sqrt(np.maximum(_sym3_eigvals_desc((centred.T @ centred).tolist()), 0.0))
@@ -343,14 +348,15 @@ def solve_pnp(
         W_in = np.where(inliers[:, None, None], W, 0.0)
         R, t, _, iters = _lm_weighted(X, x, K, W_in, R, t)
 
-    X_in, x_in = (X, x) if ransac is False else (X[inliers], x[inliers])
-    if float((X_in @ R[2] + t[2]).min()) <= 0:
-        return _failure(n, method, "behind_camera")
+    X_in, x_in = (X, x) if not ransac else (X[inliers], x[inliers])
     # The pose is ours (orthonormal by construction): project without re-checking it.
-    proj = cv2.projectPoints(X_in, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
-    err = np.linalg.norm(proj - x_in, axis=1)
+    h = (X_in @ R.T + t) @ K.T
+    if float(h[:, 2].min()) <= 0:
+        return _failure(n, method, "behind_camera")
+    d = h[:, :2] / h[:, 2:3] - x_in
+    err = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / X_in.shape[0]
     return PnPResult(
-        R=R, t=t, success=True, reprojection_error=float(err.mean()), inliers=inliers,
+        R=R, t=t, success=True, reprojection_error=err, inliers=inliers,
         method=method, status="ok", iterations=iters,
     )
 
