@@ -1,0 +1,31 @@
+# hvnet bench: speed and accuracy benchmarks; every number printed is measured in
+# this run, on this machine (results: ${out_dir}/bench.json, bench.md, pnp_noise.png).
+# Override any key, e.g. `hvnet bench geometry.adds.num_poses=100`.
+suites: [geometry]
+seed: 0
+out_dir: ${hydra:runtime.output_dir}
+
+geometry:
+  adds:
+    num_points: 10000      # model points (ADD-S nearest-neighbour search)
+    num_poses: 1000        # pose pairs evaluated with the k-d tree
+    brute_poses: 20        # subset timed with chunked brute force (the exact cross-check)
+    memory_points: 100000  # model size for the brute-force peak-memory measurement
+  epnp:
+    num_problems: 10000
+    num_points: 9          # PVNet's K = 9
+  noise_study:
+    sigmas_px: [0.0, 0.5, 1.0, 2.0, 4.0]
+    trials: 200
+    num_points: 9
+    noisy_factor: 10.0     # one keypoint this many times noisier (uncertainty-weighted PnP)
+
+hydra:
+  run:
+    dir: outputs/bench/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/bench/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    name: bench
+    chdir: false

@@ -1,0 +1,1 @@
+"""Benchmarks: library functions that scripts/ and `hvnet bench` call."""

@@ -1,0 +1,99 @@
+"""`hvnet bench`: run the configured benchmark suites, print tables, write results.
+
+Outputs in ``cfg.out_dir`` (Hydra's run directory): ``bench.json`` (all rows +
+machine), ``bench.md`` (the printed tables) and ``pnp_noise.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+
+__all__ = ["machine_info", "format_table", "run_geometry_suite", "run_bench"]
+
+
+def machine_info() -> dict:
+    """CPU model, cores, Python and library versions: recorded beside every number."""
+    import cv2
+    import numpy as np
+    import scipy
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "opencv": cv2.__version__,
+        "os": f"{platform.system()} {platform.release()}",
+    }
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.0f}"
+    return str(v)
+
+
+def format_table(rows: list[dict], columns: list[str] | None = None) -> str:
+    """Rows of dicts → a Markdown table (columns default to the first row's keys)."""
+    if not rows:
+        return "(no rows)"
+    columns = columns or list(rows[0])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_fmt(r.get(c)) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run_geometry_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
+    from hvnet.benchmarks.geometry import bench_adds, bench_epnp, noise_study, plot_noise_study
+
+    g = cfg.geometry
+    seed = int(cfg.seed)
+    adds_rows = bench_adds(seed=seed, progress=progress, **dict(g.adds))
+    epnp_rows = bench_epnp(seed=seed, progress=progress, **dict(g.epnp))
+    ns = dict(g.noise_study)
+    ns["sigmas_px"] = [float(s) for s in ns["sigmas_px"]]
+    noise_rows = noise_study(seed=seed, progress=progress, **ns)
+    plot_noise_study(noise_rows, out_dir / "pnp_noise.png")
+    return {"adds": adds_rows, "epnp": epnp_rows, "pnp_noise": noise_rows}
+
+
+SUITES = {"geometry": run_geometry_suite}
+
+
+def run_bench(cfg) -> dict:
+    """Run ``cfg.suites`` and write ``bench.json`` / ``bench.md`` to ``cfg.out_dir``."""
+    out_dir = Path(str(cfg.out_dir))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    unknown = [s for s in cfg.suites if s not in SUITES]
+    if unknown:
+        raise ValueError(f"suites: unknown suite(s) {unknown}; available: {sorted(SUITES)}")
+    machine = machine_info()
+    results = {"machine": machine}
+    md = [f"# hvnet bench\n\nMachine: {machine['cpu']}, {machine['cores']} cores; "
+          f"Python {machine['python']}, numpy {machine['numpy']}, OpenCV {machine['opencv']}\n"]
+    for suite in cfg.suites:
+        tables = SUITES[suite](cfg, out_dir)
+        results[suite] = tables
+        for name, rows in tables.items():
+            md.append(f"## {suite}: {name}\n\n{format_table(rows)}\n")
+    text = "\n".join(md)
+    print(text)
+    (out_dir / "bench.md").write_text(text)
+    (out_dir / "bench.json").write_text(json.dumps(results, indent=2))
+    print(f"results: {out_dir / 'bench.json'}, {out_dir / 'bench.md'}" +
+          (f", {out_dir / 'pnp_noise.png'}" if "geometry" in cfg.suites else ""))
+    return results

@@ -1,0 +1,97 @@
+"""`hvnet <command> [hydra overrides]`: one console script, lazy imports.
+
+``hvnet --help`` must not import torch (or hydra): each command's module is
+imported only when that command runs.  Hydra commands take ``key=value``
+overrides (and Hydra's own flags such as ``--cfg job`` or ``-m``); their
+configs ship inside the package as ``hvnet.configs`` and are found through
+``pkg://hvnet.configs``, so they work from a regular (non-editable) install.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+
+CONFIG_PATH = "pkg://hvnet.configs"
+
+
+@dataclass(frozen=True)
+class Command:
+    kind: str  # "hydra": target(cfg) under hydra.main; "plain": target(argv) -> int
+    target: str  # "module:function"
+    config: str | None
+    help: str
+
+
+COMMANDS: dict[str, Command] = {
+    "bench": Command(
+        "hydra", "hvnet.benchmarks.run:run_bench", "bench",
+        "benchmarks: ADD-S and EPnP speed, PnP accuracy vs keypoint noise (tables, JSON, plot)",
+    ),
+}
+
+
+def _resolve(target: str):
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _usage() -> str:
+    from hvnet import __version__
+
+    width = max(len(n) for n in COMMANDS)
+    lines = [
+        f"hvnet {__version__}: keypoint pose networks (HVNet, PVNet) for 6D pose estimation",
+        "",
+        "usage: hvnet <command> [key=value ...]      (Hydra overrides; `hvnet <command> --help` for its config)",
+        "       hvnet --version",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name.ljust(width)}  {cmd.help}" for name, cmd in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def run_hydra(command: str, argv: list[str]) -> int:
+    """Run a Hydra command exactly as the console script does (used by tests too)."""
+    import hydra
+
+    cmd = COMMANDS[command]
+    fn = _resolve(cmd.target)
+
+    @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=cmd.config)
+    def _main(cfg):
+        return fn(cfg)
+
+    saved = sys.argv
+    sys.argv = [f"hvnet {command}", *argv]
+    try:
+        _main()
+    finally:
+        sys.argv = saved
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    if argv[0] in ("-V", "--version"):
+        from hvnet import __version__
+
+        print(__version__)
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"hvnet: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    cmd = COMMANDS[name]
+    if cmd.kind == "hydra":
+        return run_hydra(name, rest)
+    return int(_resolve(cmd.target)(rest) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,84 @@
+"""Entry points: `hvnet --help` stays torch-free, `hvnet bench` runs end to end."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hvnet.cli import COMMANDS, _resolve, main
+
+
+def run_py(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
+def test_import_and_help_do_not_import_torch_or_hydra():
+    code = (
+        "import sys, io, contextlib\n"
+        "import hvnet\n"
+        "from hvnet.cli import main\n"
+        "buf = io.StringIO()\n"
+        "with contextlib.redirect_stdout(buf):\n"
+        "    rc = main(['--help'])\n"
+        "assert rc == 0, rc\n"
+        "heavy = [m for m in ('torch', 'torchvision', 'hydra', 'omegaconf', 'tensorboard', 'cv2') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "print(buf.getvalue())\n"
+    )
+    res = run_py(code)
+    assert res.returncode == 0, res.stderr
+    for name in COMMANDS:
+        assert name in res.stdout
+
+
+def test_version_and_unknown_command(capsys):
+    from hvnet import __version__
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == __version__
+    assert main(["no-such-command"]) == 2
+    assert "unknown command" in capsys.readouterr().err
+
+
+def test_console_script_bench_smoke(tmp_path):
+    """The installed `hvnet` script runs the benchmark with small sizes and writes its results."""
+    out = tmp_path / "run"
+    cmd = [
+        "hvnet", "bench",
+        "geometry.adds.num_points=500", "geometry.adds.num_poses=10", "geometry.adds.brute_poses=2",
+        "geometry.adds.memory_points=2000", "geometry.epnp.num_problems=20",
+        "geometry.noise_study.trials=4", "geometry.noise_study.sigmas_px=[0.0,1.0]",
+        f"hydra.run.dir={out}",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "| case |" in res.stdout
+    data = json.loads((out / "bench.json").read_text())
+    assert data["machine"]["cores"] >= 1
+    assert len(data["geometry"]["adds"]) == 5 and len(data["geometry"]["epnp"]) == 3
+    noise = data["geometry"]["pnp_noise"]
+    assert {r["sigma_px"] for r in noise} == {0.0, 1.0}
+    # With exact keypoints every method recovers the pose (an independent check of the study).
+    assert all(r["rot_err_deg_mean"] < 1e-6 for r in noise if r["sigma_px"] == 0.0 and "noisy" not in r["method"])
+    png = (out / "pnp_noise.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert (out / ".hydra" / "config.yaml").is_file()  # Hydra's run directory holds the resolved config
+
+
+def test_bench_rejects_unknown_suite(tmp_path):
+    res = subprocess.run(
+        ["hvnet", "bench", "suites=[nope]", f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, timeout=120
+    )
+    assert res.returncode != 0
+    assert "suites: unknown suite" in res.stderr + res.stdout
+
+
+@pytest.mark.parametrize("name", sorted(n for n, c in COMMANDS.items() if c.kind == "hydra"))
+def test_every_hydra_config_composes(name):
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        cfg = compose(config_name=COMMANDS[name].config, return_hydra_config=True)
+    assert cfg.hydra.job.name == name
+    assert callable(_resolve(COMMANDS[name].target))
