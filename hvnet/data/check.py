@@ -567,11 +567,11 @@ def _run_checks(path: Path, load_models: bool) -> CheckReport:
     report = CheckReport(path=path)
     col = _Collector(path)
     report.problems = col.problems
-    if not path.exists():
-        col.add(path, "path", "not found")
+    if not path.exists():  # the path itself: named in full, not relative to itself (".")
+        col.problems.append(Problem(str(path), "path", "not found"))
         return report
     if not path.is_dir():
-        col.add(path, "path", "not a folder (give a dataset, split, scene or LINEMOD object folder)")
+        col.problems.append(Problem(str(path), "path", "not a folder (give a dataset, split, scene or LINEMOD object folder)"))
         return report
     if (path / "JPEGImages").is_dir():
         report.layout = "linemod"

@@ -176,7 +176,8 @@ def test_invisible_object_out_of_view_is_accepted(bop_copy):
 
 
 def test_not_a_dataset(tmp_path):
-    assert [p.field for p in check_dataset(tmp_path / "nope")] == ["path"]
+    (missing,) = check_dataset(tmp_path / "nope")
+    assert (missing.file, missing.field) == (str(tmp_path / "nope"), "path")  # the path in full, not "."
     (tmp_path / "empty").mkdir()
     assert [p.field for p in check_dataset(tmp_path / "empty")] == ["layout"]
     assert main([str(tmp_path / "empty")]) == 1
