@@ -25,6 +25,14 @@ class Command:
 
 
 COMMANDS: dict[str, Command] = {
+    "synth": Command(
+        "hydra", "hvnet.data.synth:run_synth", "synth",
+        "render a synthetic BOP dataset of the docking ring, the shore plug or any PLY (sequence=true: seed 001's approach)",
+    ),
+    "check-dataset": Command(
+        "plain", "hvnet.data.check:main", None,
+        "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
+    ),
     "bench": Command(
         "hydra", "hvnet.benchmarks.run:run_bench", "bench",
         "benchmarks: ADD-S and EPnP speed, PnP accuracy vs keypoint noise (tables, JSON, plot)",

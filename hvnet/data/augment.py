@@ -420,12 +420,9 @@ def _load_rgb(path: str) -> np.ndarray:
 def _background(height, width, rng, images) -> np.ndarray:
     if not images:
         return procedural_texture(height, width, rng)
-    img = _load_rgb(images[int(rng.integers(len(images)))])
-    s = max(height / img.shape[0], width / img.shape[1]) * rng.uniform(1.0, 1.5)
-    img = cv2.resize(img, (max(width, int(math.ceil(img.shape[1] * s))), max(height, int(math.ceil(img.shape[0] * s)))))
-    y0 = int(rng.integers(img.shape[0] - height + 1))
-    x0 = int(rng.integers(img.shape[1] - width + 1))
-    return np.ascontiguousarray(img[y0:y0 + height, x0:x0 + width])
+    from hvnet.data.backgrounds import random_crop_fill
+
+    return random_crop_fill(_load_rgb(images[int(rng.integers(len(images)))]), height, width, rng)
 
 
 def replace_background(rgb, keep, background) -> np.ndarray:

@@ -1,0 +1,65 @@
+# hvnet synth: render N images of one or more objects into a BOP dataset folder.
+#   hvnet synth object=docking_ring num_images=200 out_dir=data/ring seed=0
+#   hvnet synth object=[shore_plug,/path/obj.ply] lighting=random workers=2
+#   hvnet synth object=docking_ring sequence=true        # seed 001's 40-position approach
+object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH.ply | a list (obj ids 1, 2, …)
+num_images: 100
+out_dir: ${hydra:runtime.output_dir}/dataset
+split: train
+scene_id: 0
+seed: 0
+workers: 2                    # processes (0: one per core); the output does not depend on it
+progress: true
+render_backend: auto          # auto | egl | numpy
+width: 640
+height: 480
+camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K
+depth_scale: 0.1              # mm per depth-PNG unit (BOP); 0.1 → up to 6.5 m
+
+poses:
+  view_axis: [0.0, 0.0, 1.0]  # view-sphere pole in the model frame (built-in objects: their face, -z)
+  azimuth_deg: [0.0, 360.0]
+  elevation_deg: [15.0, 89.0]
+  inplane_deg: [-180.0, 180.0]
+  distance_mm: null           # [near, far]; null: from image_fraction and the object's diameter
+  image_fraction: [0.25, 0.7] # object diameter / image width
+  center_jitter: 0.3          # image-position jitter, fraction of half the image size
+  file: null                  # JSON list of {"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}: one image each
+
+sequence: false               # seed 001 §4.2: camera moves along its own Z toward the object
+sequence_cfg:
+  steps: 40
+  step_mm: 10.0
+  start_t_mm: [20.0, -15.0, 1200.0]
+  euler_deg: [15.0, -10.0, 30.0]   # (pitch, yaw, roll), seed-001 order R = Rz·Ry·Rx
+
+background:
+  mode: procedural            # procedural | folder | none
+  folder: null                # with mode=folder: images to crop backgrounds from
+  kinds: null                 # subset of [noise, clutter, foil, gradient, dark]; null: all
+
+lighting: normal              # weak | normal | strong (seed 000) | halogen (seed 001) | random
+
+distractors:
+  count: [0, 3]               # random primitives per image (unannotated)
+  size: [0.2, 0.6]            # × the object's diameter
+  occluder_prob: 0.3          # probability of one primitive between camera and object
+
+noise:
+  scale: 1.0                  # × the lighting preset's read noise σ
+  shot: 0.0
+  blur_prob: 0.3
+  blur_sigma_max: 1.2
+  motion_px_max: 4.0
+  depth_sigma_at_1m: 1.0      # mm, grows with z²
+  depth_dropout: 0.002
+
+hydra:
+  run:
+    dir: outputs/synth/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/synth/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    name: synth
+    chdir: false

@@ -1,0 +1,197 @@
+"""`hvnet synth`: a complete, readable, deterministic BOP dataset; seed 001's sequence."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_module
+
+from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_depth_noise, procedural_background
+from hvnet.data.bop import BopReader
+from hvnet.data.check import check_dataset
+from hvnet.data.render import available_backends
+from hvnet.data.synth import LIGHTING_PRESETS, look_at_pose, sample_view_pose, sequence_poses, synthesize
+from hvnet.geometry import LINEMOD_K, project
+
+
+def small_cfg(out_dir, **overrides):
+    """configs/synth.yaml at 160×120 (LINEMOD K scaled by 1/4)."""
+    ov = [f"out_dir={out_dir}", "width=160", "height=120", "camera.fx=143.1", "camera.fy=143.4",
+          "camera.cx=81.3", "camera.cy=60.5", "progress=false", "workers=1"]
+    ov += [f"{k}={v}" for k, v in overrides.items()]
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        return compose(config_name="synth", overrides=ov)
+
+
+@pytest.fixture(scope="module")
+def ring_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ring")
+    summary = synthesize(small_cfg(out, num_images=6, seed=3, **{"distractors.occluder_prob": 1.0}))
+    return out, summary
+
+
+def test_synth_writes_a_bop_dataset_the_reader_reads_back(ring_dataset):
+    out, summary = ring_dataset
+    assert summary["num_images"] == 6
+    for rel in ("models/models_info.json", "models/obj_000001.ply", "keypoints_3d.json", "camera.json", "preview.png",
+                "train/000000/scene_gt.json", "train/000000/scene_camera.json", "train/000000/scene_gt_info.json"):
+        assert (out / rel).is_file(), rel
+    reader = BopReader(out, split="train", mask_source="files")
+    assert len(reader) == 6
+    gt = json.loads((out / "train/000000/scene_gt.json").read_text())
+    kp = json.loads((out / "keypoints_3d.json").read_text())
+    assert np.asarray(kp["1"]).shape == (9, 3)
+    for i in range(6):
+        s = reader.get_sample(i)
+        assert s.rgb.shape == (120, 160, 3) and s.depth is not None
+        np.testing.assert_allclose(s.R_m2c, np.reshape(gt[str(i)][0]["cam_R_m2c"], (3, 3)))
+        assert s.mask.sum() > 0 and not np.any(s.mask & ~s.mask_full)
+        # Depth on the visible mask is the object's (noise: σ ≈ 1 mm at 1 m, grows with z²).
+        z = project(np.zeros((1, 3)), s.K, s.R_m2c, s.t_m2c)  # noqa: F841 (just checks the pose projects)
+        d = s.depth[s.mask & (s.depth > 0)]
+        assert np.all(np.abs(d - np.median(d)) < reader.models_info[1]["diameter"])
+    assert check_dataset(out) == []
+
+
+def test_gt_info_is_consistent_with_the_masks(ring_dataset):
+    out, _ = ring_dataset
+    info = json.loads((out / "train/000000/scene_gt_info.json").read_text())
+    for im, entries in info.items():
+        e = entries[0]
+        visib = cv2.imread(str(out / f"train/000000/mask_visib/{int(im):06d}_000000.png"), cv2.IMREAD_GRAYSCALE) > 0
+        assert e["px_count_visib"] == int(visib.sum())
+        assert 0 < e["visib_fract"] <= 1
+        assert e["px_count_all"] >= e["px_count_visib"]
+        ys, xs = np.nonzero(visib)
+        assert e["bbox_visib"] == [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+    # An occluder in front of the object in every image: some images lose part of the object.
+    assert min(e[0]["visib_fract"] for e in info.values()) < 0.98
+
+
+def test_synth_is_deterministic_and_independent_of_workers(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    synthesize(small_cfg(a, num_images=3, seed=11, object="shore_plug", lighting="halogen"))
+    synthesize(small_cfg(b, num_images=3, seed=11, object="shore_plug", lighting="halogen", workers=2))
+    for i in range(3):
+        for sub, ext in (("rgb", "png"), ("depth", "png"), ("mask_visib", "png")):
+            name = f"{i:06d}.{ext}" if sub != "mask_visib" else f"{i:06d}_000000.png"
+            ia = cv2.imread(str(a / "train/000000" / sub / name), cv2.IMREAD_UNCHANGED)
+            ib = cv2.imread(str(b / "train/000000" / sub / name), cv2.IMREAD_UNCHANGED)
+            np.testing.assert_array_equal(ia, ib)
+    assert (a / "train/000000/scene_gt.json").read_text() == (b / "train/000000/scene_gt.json").read_text()
+
+
+def test_sequence_mode_is_seed001_translation_sequence(tmp_path):
+    synthesize(small_cfg(tmp_path, sequence=True, object="docking_ring", **{"distractors.count": "[0,0]",
+                                                                            "distractors.occluder_prob": 0.0}))
+    gt = json.loads((tmp_path / "train/000000/scene_gt.json").read_text())
+    seq = json.loads((tmp_path / "train/000000/sequence.json").read_text())
+    assert len(gt) == 40 and seq["step_mm"] == 10.0
+    t = np.array([gt[str(i)][0]["cam_t_m2c"] for i in range(40)])
+    R = np.array([gt[str(i)][0]["cam_R_m2c"] for i in range(40)])
+    np.testing.assert_allclose(np.diff(t, axis=0), [[0, 0, -10.0]] * 39, atol=1e-9)  # camera moves +10 mm along Z
+    np.testing.assert_allclose(R, np.broadcast_to(R[0], R.shape))
+    np.testing.assert_allclose(np.array(seq["offsets_real_mm"]), t - t[0], atol=1e-9)
+
+
+def test_sequence_poses_refuses_to_pass_the_object():
+    with pytest.raises(ValueError, match="too close"):
+        sequence_poses(np.eye(3), [0, 0, 300.0], steps=40, step_mm=10.0)
+
+
+def test_view_pose_looks_at_the_object_from_the_requested_elevation():
+    rng = np.random.default_rng(0)
+    center = np.array([1.0, 2.0, 3.0])
+    for _ in range(20):
+        R, t = sample_view_pose(rng, LINEMOD_K, 640, 480, center, [0, 0, 1], (500, 900), elevation_deg=(60, 60),
+                                center_jitter=0.0)
+        cam = -R.T @ t  # camera centre in the model frame
+        d = cam - center
+        assert 500 - 1e-6 <= np.linalg.norm(d) <= 900 + 1e-6
+        assert np.degrees(np.arcsin(d[2] / np.linalg.norm(d))) == pytest.approx(60.0, abs=1e-6)
+        np.testing.assert_allclose(project(center[None], LINEMOD_K, R, t)[0], LINEMOD_K[:2, 2], atol=1e-6)
+    R, t = look_at_pose([0, 0, -1000.0], [0, 0, 0], [0, 1, 0])
+    np.testing.assert_allclose(R @ [0, 0, 0] + t, [0, 0, 1000.0])
+    np.testing.assert_allclose(np.linalg.det(R), 1.0)
+
+
+@pytest.mark.parametrize("preset", sorted(LIGHTING_PRESETS))
+def test_every_lighting_preset_renders(tmp_path, preset):
+    synthesize(small_cfg(tmp_path, num_images=1, lighting=preset, object="shore_plug"))
+    rgb = cv2.imread(str(tmp_path / "train/000000/rgb/000000.png"))
+    assert rgb is not None and rgb.std() > 1.0
+
+
+def test_backgrounds(tmp_path):
+    for kind in PROCEDURAL_KINDS:
+        a = procedural_background(60, 80, np.random.default_rng(1), [kind])
+        b = procedural_background(60, 80, np.random.default_rng(1), [kind])
+        assert a.shape == (60, 80, 3) and a.dtype == np.uint8
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="unknown background kind"):
+        procedural_background(10, 10, np.random.default_rng(0), ["marble"])
+    with pytest.raises(FileNotFoundError):
+        FolderBackgrounds(tmp_path / "nope")
+    (tmp_path / "bg").mkdir()
+    with pytest.raises(ValueError, match="no images"):
+        FolderBackgrounds(tmp_path / "bg")
+    cv2.imwrite(str(tmp_path / "bg" / "x.png"), np.full((50, 70, 3), 77, np.uint8))
+    img = FolderBackgrounds(tmp_path / "bg").sample(120, 160, np.random.default_rng(0))
+    assert img.shape == (120, 160, 3) and np.all(img == 77)
+    d = np.full((10, 10), 2000.0, np.float32)
+    d[0, 0] = 0
+    n = add_depth_noise(d, np.random.default_rng(0), sigma_at_1m=1.0)
+    assert n[0, 0] == 0 and 1.0 < np.std(n[n > 0]) < 8.0  # σ = 1 mm × (2 m)² = 4 mm
+
+
+def test_synth_from_folder_backgrounds_and_a_ply(tmp_path, lmo_root):
+    (tmp_path / "bg").mkdir()
+    cv2.imwrite(str(tmp_path / "bg" / "a.jpg"), np.random.default_rng(0).integers(0, 255, (100, 100, 3), np.uint8))
+    synthesize(small_cfg(tmp_path / "out", num_images=2, object=str(lmo_root / "models" / "obj_000005.ply"),
+                         **{"background.mode": "folder", "background.folder": str(tmp_path / "bg")}))
+    info = json.loads((tmp_path / "out/models/models_info.json").read_text())
+    assert info["1"]["diameter"] == pytest.approx(201.404, rel=5e-3)  # LM-O's can, as in its models_info
+
+
+def test_hvnet_synth_command(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "hvnet", "synth", "num_images=2", "width=160", "height=120", "camera.fx=143.1",
+         "camera.fy=143.4", "camera.cx=81.3", "camera.cy=60.5", "workers=1", f"hydra.run.dir={tmp_path}"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (tmp_path / "dataset" / "train" / "000000" / "scene_gt.json").is_file()
+    assert "hvnet synth: 2 images" in res.stdout
+
+
+@pytest.mark.parametrize("backend", available_backends())
+def test_full_silhouette_crop_equals_bop_canvas(backend):
+    """px_count_all / bbox_obj beyond the image border: the bbox crop gives what BOP's
+    3W × 3H canvas gives — exactly with the numpy rasteriser; llvmpipe snaps vertices
+    to 1/256 px relative to the viewport, so an edge pixel may flip there."""
+    from hvnet.data.objects import builtin_object
+    from hvnet.data.render import Light, render
+    from hvnet.data.synth import _full_silhouette
+    from hvnet.geometry import euler_to_matrix
+
+    obj = builtin_object("docking_ring")
+    for t in ([250.0, 0.0, 900.0], [-200.0, 180.0, 800.0], [0.0, 0.0, 1500.0]):
+        R = euler_to_matrix([20.0, 10.0, 5.0])
+        n, bbox = _full_silhouette(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend)
+        K = LINEMOD_K.copy()
+        K[0, 2] += 640
+        K[1, 2] += 480
+        big = render(obj.mesh, K, R, np.array(t), 1920, 1440, light=Light.none(), backend=backend)["mask"]
+        ys, xs = np.nonzero(big)
+        ref_box = [int(xs.min() - 640), int(ys.min() - 480), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+        inside = xs.min() >= 640 and ys.min() >= 480 and xs.max() < 1280 and ys.max() < 960
+        if n is None:  # wholly inside the image: the image-size mask is the silhouette
+            assert inside
+        elif backend == "numpy":
+            assert (n, bbox) == (int(big.sum()), ref_box)
+        else:
+            assert abs(n - int(big.sum())) <= 1e-3 * big.sum()
+            assert np.abs(np.subtract(bbox, ref_box)).max() <= 1
