@@ -1,7 +1,8 @@
 # hvnet bench: speed and accuracy benchmarks; every number printed is measured in
 # this run, on this machine (results: ${out_dir}/bench.json, bench.md, pnp_noise.png).
+# Suites: geometry (ADD-S, EPnP, PnP noise study), data (renderer, synth, DataLoader).
 # Override any key, e.g. `hvnet bench geometry.adds.num_poses=100`.
-suites: [geometry]
+suites: [geometry, data]
 seed: 0
 out_dir: ${hydra:runtime.output_dir}
 
@@ -19,6 +20,17 @@ geometry:
     trials: 200
     num_points: 9
     noisy_factor: 10.0     # one keypoint this many times noisier (uncertainty-weighted PnP)
+
+data:
+  render_frames: 50
+  extra_meshes:            # rendered too when the file exists
+    lmo_driller: ../shared/data/lmo/models/obj_000008.ply
+  synth_images: 24
+  synth_workers: 2
+  crop_size: [256, 256]
+  batch_size: 8
+  loader_workers: 2
+  loader_batches: 10
 
 hydra:
   run:

@@ -45,7 +45,7 @@ def test_console_script_bench_smoke(tmp_path):
     """The installed `hvnet` script runs the benchmark with small sizes and writes its results."""
     out = tmp_path / "run"
     cmd = [
-        "hvnet", "bench",
+        "hvnet", "bench", "suites=[geometry]",
         "geometry.adds.num_points=500", "geometry.adds.num_poses=10", "geometry.adds.brute_poses=2",
         "geometry.adds.memory_points=2000", "geometry.epnp.num_problems=20",
         "geometry.noise_study.trials=4", "geometry.noise_study.sigmas_px=[0.0,1.0]",
@@ -82,3 +82,33 @@ def test_every_hydra_config_composes(name):
         cfg = compose(config_name=COMMANDS[name].config, return_hydra_config=True)
     assert cfg.hydra.job.name == name
     assert callable(_resolve(COMMANDS[name].target))
+
+
+def test_bench_data_suite_smoke(tmp_path):
+    out = tmp_path / "run"
+    res = subprocess.run(
+        ["hvnet", "bench", "suites=[data]", "data.render_frames=2", "data.synth_images=8", "data.synth_workers=1",
+         "data.loader_batches=1", "data.loader_workers=0", "data.batch_size=2", "data.crop_size=[64,64]",
+         f"hydra.run.dir={out}"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    data = json.loads((out / "bench.json").read_text())["data"]
+    assert {r["mesh"] for r in data["render"]} >= {"docking_ring", "shore_plug"}
+    assert {r["backend"] for r in data["render"]} >= {"numpy"}
+    assert all(r["fps"] > 0 for r in data["render"])
+    assert len(data["synth"]) == 1 and data["synth"][0]["images"] == 8
+    assert [r["input"] for r in data["dataloader"]] == ["480x640 (full)", "64x64 crop", "64x64 crop"]
+
+
+def test_packaged_config_reads_yaml_overrides():
+    from hvnet.config import packaged_config
+
+    cfg = packaged_config("synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false",
+                                    "poses.distance_mm=[500,900]"])
+    assert cfg.num_images == 8 and list(cfg.object) == ["docking_ring", "shore_plug"] and cfg.progress is False
+    assert list(cfg.poses.distance_mm) == [500, 900] and "hydra" not in cfg
+    with pytest.raises(ValueError, match="key=value"):
+        packaged_config("synth", ["num_images"])
+    with pytest.raises(FileNotFoundError):
+        packaged_config("nope")

@@ -71,7 +71,49 @@ def run_geometry_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     return {"adds": adds_rows, "epnp": epnp_rows, "pnp_noise": noise_rows}
 
 
-SUITES = {"geometry": run_geometry_suite}
+def run_data_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
+    """Renderer frames/s (both backends), `hvnet synth` images/s written, DataLoader samples/s."""
+    import time
+
+    from hvnet.benchmarks.dataloader import bench_dataloader
+    from hvnet.benchmarks.render import bench_render
+    from hvnet.config import packaged_config
+    from hvnet.data.bop import BopReader
+    from hvnet.data.mesh import load_mesh
+    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth import synthesize
+
+    d = cfg.data
+    meshes = {"docking_ring": builtin_object("docking_ring").mesh, "shore_plug": builtin_object("shore_plug").mesh}
+    for name, path in (d.extra_meshes or {}).items():
+        if Path(str(path)).is_file():  # e.g. LM-O's driller where ../shared is present
+            meshes[str(name)] = load_mesh(str(path), require_faces=True)
+    render_rows = bench_render(meshes, frames=int(d.render_frames))
+
+    synth_rows = []
+    dataset_dir = out_dir / "synth_bench"
+    for workers in sorted({1, int(d.synth_workers)}):
+        scfg = packaged_config("synth", [
+            f"out_dir={dataset_dir}_{workers}", f"num_images={int(d.synth_images)}", f"workers={workers}",
+            f"progress={str(progress).lower()}", "object=docking_ring"])
+        t0 = time.perf_counter()
+        synthesize(scfg)
+        dt = time.perf_counter() - t0
+        synth_rows.append({"case": f"hvnet synth docking_ring 640x480, {workers} worker(s)",
+                           "images": int(d.synth_images), "images_per_s": int(d.synth_images) / dt, "total_s": dt})
+
+    reader = BopReader(f"{dataset_dir}_1", split="train", mask_source="files")
+    loader_rows = []
+    for size, augment in ((None, True), (tuple(d.crop_size), True), (tuple(d.crop_size), False)):
+        r = bench_dataloader(reader, size, batch_size=int(d.batch_size), num_workers=int(d.loader_workers),
+                             batches=int(d.loader_batches), augment=augment)
+        loader_rows.append({"input": "480x640 (full)" if size is None else f"{size[0]}x{size[1]} crop",
+                            "augment": augment, "workers": r["num_workers"], "batch": r["batch_size"],
+                            "samples_per_s": r["samples_per_s"], "mb_per_batch": r["mb_per_batch"]})
+    return {"render": render_rows, "synth": synth_rows, "dataloader": loader_rows}
+
+
+SUITES = {"geometry": run_geometry_suite, "data": run_data_suite}
 
 
 def run_bench(cfg) -> dict:
@@ -83,6 +125,12 @@ def run_bench(cfg) -> dict:
         raise ValueError(f"suites: unknown suite(s) {unknown}; available: {sorted(SUITES)}")
     machine = machine_info()
     results = {"machine": machine}
+    try:
+        from hvnet.data.render import available_backends
+
+        machine["render_backends"] = available_backends()
+    except Exception as exc:  # the renderer is optional for the geometry suite
+        machine["render_backends"] = f"unavailable: {exc}"
     md = [f"# hvnet bench\n\nMachine: {machine['cpu']}, {machine['cores']} cores; "
           f"Python {machine['python']}, numpy {machine['numpy']}, OpenCV {machine['opencv']}\n"]
     for suite in cfg.suites:
