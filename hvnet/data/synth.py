@@ -219,17 +219,27 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
 
     # Poses of the annotated objects.
     posed = []
+    spheres = []  # (centre in the camera frame, radius) of the objects placed so far
     for k, (obj_id, obj) in enumerate(job.objects):
+        center = 0.5 * (obj.mesh.vertices.min(0) + obj.mesh.vertices.max(0))
+        radius = 0.5 * obj.info["diameter"]
         if job.poses is not None:
             R, t = job.poses[im_id][k]
         else:
             p = cfg["poses"]
-            center = 0.5 * (obj.mesh.vertices.min(0) + obj.mesh.vertices.max(0))
-            R, t = sample_view_pose(
-                rng, K, W, H, center, obj.info.get("view_axis", p["view_axis"]), obj.info["distance_range"],
-                p["azimuth_deg"], p["elevation_deg"], p["inplane_deg"], p["center_jitter"],
-            )
-        posed.append((obj_id, obj, np.asarray(R, np.float64), np.asarray(t, np.float64)))
+            # Several objects: redraw (up to 20 times) until its bounding sphere is clear of the others'.
+            for _ in range(20):
+                R, t = sample_view_pose(
+                    rng, K, W, H, center, obj.info.get("view_axis", p["view_axis"]), obj.info["distance_range"],
+                    p["azimuth_deg"], p["elevation_deg"], p["inplane_deg"],
+                    p["center_jitter"] if not spheres else max(p["center_jitter"], 0.8),
+                )
+                c_cam = R @ center + t
+                if all(np.linalg.norm(c_cam - c) > radius + r for c, r in spheres):
+                    break
+        R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+        spheres.append((R @ center + t, radius))
+        posed.append((obj_id, obj, R, t))
 
     # Distractors and occluders (not annotated).
     extras = []

@@ -195,3 +195,17 @@ def test_full_silhouette_crop_equals_bop_canvas(backend):
         else:
             assert abs(n - int(big.sum())) <= 1e-3 * big.sum()
             assert np.abs(np.subtract(bbox, ref_box)).max() <= 1
+
+
+def test_synth_from_a_list_of_poses(tmp_path):
+    poses = [
+        {"R_m2c": np.eye(3).ravel().tolist(), "t_m2c": [0.0, 0.0, 1500.0]},
+        {"R_m2c": np.diag([1.0, -1.0, -1.0]).ravel().tolist(), "t_m2c": [30.0, -20.0, 1200.0]},
+    ]
+    (tmp_path / "poses.json").write_text(json.dumps(poses))
+    synthesize(small_cfg(tmp_path / "out", **{"poses.file": str(tmp_path / "poses.json")}))
+    gt = json.loads((tmp_path / "out/train/000000/scene_gt.json").read_text())
+    assert len(gt) == 2
+    for i, p in enumerate(poses):
+        np.testing.assert_allclose(gt[str(i)][0]["cam_R_m2c"], p["R_m2c"])
+        np.testing.assert_allclose(gt[str(i)][0]["cam_t_m2c"], p["t_m2c"])
