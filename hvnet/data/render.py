@@ -770,6 +770,21 @@ _FORK_REASON = (
 )
 
 
+def _load_llvm_users_first() -> None:
+    """Import triton (when installed, as with CUDA builds of torch) before Mesa loads
+    its LLVM: the other order — an EGL/llvmpipe context first, then ``import triton``
+    (which ``torch._dynamo``, ``torch.compile`` and the ONNX exporter do) — crashes
+    the process with a segmentation fault (reproduced with Mesa 22.3 + triton 3.8).
+    Costs one import, once per process, only where triton exists."""
+    import importlib.util
+
+    try:
+        if importlib.util.find_spec("triton") is not None:
+            import triton  # noqa: F401
+    except Exception:  # a broken triton must not take the renderer down with it
+        pass
+
+
 def _gl_state(raise_error: bool) -> _GLState | None:
     global _FORKED_AFTER_GL
     pid = os.getpid()
@@ -783,6 +798,7 @@ def _gl_state(raise_error: bool) -> _GLState | None:
             if _FORKED_AFTER_GL:
                 state = _FORK_REASON
             else:
+                _load_llvm_users_first()
                 try:
                     state = _GLState()
                 except Exception as exc:  # ImportError, moderngl.Error, OSError from dlopen, ...

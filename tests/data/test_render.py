@@ -617,3 +617,24 @@ def test_lmo_window_equals_big_canvas(lmo_root, lmo_meshes, backend):
     win = render(lmo_meshes[g["obj_id"]], Kw, R, t, 384, 384, light=False, backend=backend)["mask"]
     assert big.sum() > 1000 and win.sum() == big.sum()
     np.testing.assert_array_equal(win, big[oy : oy + 384, ox : ox + 384])
+
+
+def test_gl_context_then_torch_dynamo_does_not_crash():
+    """Regression: Mesa's llvmpipe loaded before triton made `import torch._dynamo`
+    (torch.compile, the ONNX exporter, torchvision.models) segfault."""
+    import subprocess
+    import sys
+
+    code = (
+        "from hvnet.data.render import available_backends, render\n"
+        "from hvnet.data.objects import box_mesh\n"
+        "import numpy as np\n"
+        "from hvnet.geometry import LINEMOD_K\n"
+        "print(available_backends())\n"
+        "render(box_mesh((0, 0, 0), (50, 50, 50)), LINEMOD_K, np.eye(3), [0, 0, 500.0], 64, 48)\n"
+        "import torch._dynamo\n"
+        "print('ok')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, f"exit {res.returncode}: {res.stderr[-2000:]}"
+    assert res.stdout.strip().endswith("ok")
