@@ -1,6 +1,7 @@
 # hvnet bench: speed and accuracy benchmarks; every number printed is measured in
 # this run, on this machine (results: ${out_dir}/bench.json, bench.md, pnp_noise.png).
-# Suites: geometry (ADD-S, EPnP, PnP noise study), data (renderer, synth, DataLoader).
+# Suites: geometry (ADD-S, EPnP, PnP noise study), data (renderer, synth, DataLoader),
+# models (networks and voting layers; not in the default list: minutes on a CPU).
 # Override any key, e.g. `hvnet bench geometry.adds.num_poses=100`.
 suites: [geometry, data]
 seed: 0
@@ -31,6 +32,15 @@ data:
   batch_size: 8
   loader_workers: 2
   loader_batches: 10
+
+models:                    # `hvnet bench suites=[models]` (minutes on a CPU)
+  sizes: [[480, 640], [240, 320]]
+  repeats: 10
+  warmup: 2
+  threads: 2
+  trials: 5
+  memory: true
+  bf16: true
 
 hydra:
   run:

@@ -113,7 +113,15 @@ def run_data_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     return {"render": render_rows, "synth": synth_rows, "dataloader": loader_rows}
 
 
-SUITES = {"geometry": run_geometry_suite, "data": run_data_suite}
+def run_models_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
+    """Networks and voting layers: parameters, FLOPs, latency, memory, keypoint error."""
+    from hvnet.benchmarks.models import run_models_suite as run
+
+    return run(cfg, out_dir, progress=progress)
+
+
+#: `models` is not in the default suites: it runs minutes (ResNet18 at 480×640 on a CPU).
+SUITES = {"geometry": run_geometry_suite, "data": run_data_suite, "models": run_models_suite}
 
 
 def run_bench(cfg) -> dict:

@@ -1,0 +1,28 @@
+"""Networks (torch): the ResNet18 vector-field stage, the confidence net and the
+HVNet / PVNet assemblies (DESIGN.md §2).  ``forward`` returns dicts of tensors,
+never losses (those live in :mod:`hvnet.losses`)."""
+
+from hvnet.models.assemblies import HVNet, PVNet
+from hvnet.models.confidence import CONFIDENCE_CHANNELS, CONFIDENCE_CHANNELS_LIGHT, ConfidenceNet
+from hvnet.models.resnet_stage import (
+    ResidualBlock,
+    VectorFieldStage,
+    load_backbone_weights,
+    mask_probability,
+    pad_to_multiple,
+    unit_vectors,
+)
+
+__all__ = [
+    "HVNet",
+    "PVNet",
+    "VectorFieldStage",
+    "ConfidenceNet",
+    "CONFIDENCE_CHANNELS",
+    "CONFIDENCE_CHANNELS_LIGHT",
+    "ResidualBlock",
+    "load_backbone_weights",
+    "mask_probability",
+    "pad_to_multiple",
+    "unit_vectors",
+]

@@ -1,0 +1,308 @@
+"""The two networks compared in seed 001: HVNet and its PVNet baseline.
+
+* :class:`HVNet` = :class:`~hvnet.models.resnet_stage.VectorFieldStage` (stage 1)
+  + :class:`~hvnet.models.confidence.ConfidenceNet` (stage 2, heatmaps) +
+  :func:`hvnet.voting.hough_voting` (seed 001 §3).
+* :class:`PVNet` = the same stage 1 + :func:`hvnet.voting.ransac_voting` (Peng et al. 2019).
+
+Both ``forward(image (B, 3, H, W) float, ImageNet-normalised, vote=True)`` return
+a dict of tensors, never losses (DESIGN.md §2).  Keys (H, W = the input's):
+
+==================  ==================  =====================================================
+key                 shape               meaning
+==================  ==================  =====================================================
+``seg_logits``      (B, S, H, W)        S = 1 (sigmoid) or 2 (softmax), ``stage1.seg_channels``
+``mask``            (B, 1, H, W)        object probability
+``vectors``         (B, 2K, H, W)       stage-1 head output (raw unless ``normalize_vectors``)
+``heatmaps``        (B, K, H, W)        HVNet only: sigmoid heatmaps in [0, 1]
+``heatmap_logits``  (B, K, H, W)        HVNet only: their logits
+``keypoints``       (B, K, 2)           px [x, y] (voting)
+``scores``          (B, K)              HVNet: winning Hough score; PVNet: inlier ratio
+``confidence``      (B, K)              in [0, 1]: HVNet's voting confidence; PVNet: inlier ratio
+``covariance``      (B, K, 2, 2)        px², for uncertainty-weighted PnP
+``valid``           (B, K) bool         False: empty mask / no consensus (values finite)
+==================  ==================  =====================================================
+
+``vote=False`` (or :meth:`forward_train`) skips voting for training speed.  HVNet's
+confidence net sees the stage-1 output as ``[unit(vectors), mask]`` (2K + 1
+channels; unit vectors because the voting uses only their directions, and
+bounded inputs), plus the stage-1 decoder features when ``confidence_features``.
+RANSAC voting runs without gradient; Hough voting keeps the graph (``mode="soft"``
+is differentiable end to end, for a keypoint loss).
+
+Sharing stage 1 — the fair comparison: ``PVNet.from_stage1(hvnet)`` and
+``HVNet.from_stage1(pvnet)`` build the other assembly around the *same*
+stage-1 module (same parameters, not a copy; ``copy=True`` deep-copies), so a
+stage-1 checkpoint serves both.  Stage-wise training: ``freeze_stage1()`` stops
+stage-1 gradients and keeps its BatchNorm in eval mode (the module is shared,
+so freezing affects every assembly holding it).
+
+Config: ``configs/model/hvnet.yaml`` / ``pvnet.yaml`` (``_target_`` = these
+classes); ``model.backbone.weights=PATH`` loads a local torchvision resnet18
+``state_dict``.  ``hparams`` holds the constructor arguments as plain Python
+(for self-describing checkpoints: ``HVNet(**hparams)`` rebuilds the architecture).
+"""
+
+from __future__ import annotations
+
+import copy as _copy
+from collections.abc import Mapping
+
+import torch
+from torch import nn
+
+from hvnet._checks import as_float_array, check_finite, check_shape
+from hvnet.models.confidence import ConfidenceNet
+from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
+
+__all__ = ["HVNet", "PVNet"]
+
+
+def _plain(obj):
+    """DictConfig / ListConfig / tuples → plain dicts and lists (for hparams)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)) or type(obj).__name__ == "ListConfig":
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _build_stage1(num_keypoints: int, backbone, stage1) -> VectorFieldStage:
+    if isinstance(stage1, VectorFieldStage):
+        if stage1.num_keypoints != num_keypoints:
+            raise ValueError(f"stage1: has {stage1.num_keypoints} keypoints, the model {num_keypoints}")
+        bb = _plain(backbone or {})
+        if bb.get("weights") not in (None, "") or bb.get("output_stride", stage1.output_stride) != stage1.output_stride:
+            raise ValueError(f"backbone: {bb} conflicts with the given (already built) stage1 module")
+        return stage1
+    if stage1 is not None and not isinstance(stage1, Mapping):
+        raise ValueError(f"stage1: expected a VectorFieldStage or a mapping of its arguments, got {type(stage1).__name__}")
+    kwargs = _plain(stage1 or {})
+    kwargs.pop("num_keypoints", None)
+    bb = _plain(backbone or {})
+    unknown = set(bb) - {"weights", "output_stride"}
+    if unknown:
+        raise ValueError(f"backbone: unknown keys {sorted(unknown)} (expected weights, output_stride)")
+    if "weights" in bb:
+        kwargs["backbone_weights"] = bb["weights"]
+    if "output_stride" in bb:
+        kwargs["output_stride"] = bb["output_stride"]
+    return VectorFieldStage(num_keypoints=num_keypoints, **kwargs)
+
+
+def _keypoints_buffer(keypoints_3d, num_keypoints: int):
+    if keypoints_3d is None:
+        return None
+    if isinstance(keypoints_3d, torch.Tensor):
+        keypoints_3d = keypoints_3d.detach().cpu().numpy()
+    arr = check_shape(as_float_array(_plain(keypoints_3d), "keypoints_3d"), (num_keypoints, 3), "keypoints_3d")
+    check_finite(arr, "keypoints_3d")
+    return torch.as_tensor(arr, dtype=torch.float32)
+
+
+def _check_image(image) -> None:
+    if not isinstance(image, torch.Tensor) or image.ndim != 4 or image.shape[1] != 3:
+        shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
+        raise ValueError(f"image: expected a tensor of shape (B, 3, H, W), got {shape}")
+
+
+class _Assembly(nn.Module):
+    """Stage-1 plumbing shared by HVNet and PVNet."""
+
+    def _init_common(self, num_keypoints, backbone, stage1, keypoints_3d) -> None:
+        if int(num_keypoints) < 1:
+            raise ValueError(f"num_keypoints: must be ≥ 1, got {num_keypoints}")
+        self.num_keypoints = int(num_keypoints)
+        self.stage1 = _build_stage1(self.num_keypoints, backbone, stage1)
+        kp = _keypoints_buffer(keypoints_3d, self.num_keypoints)
+        if kp is not None:
+            self.register_buffer("keypoints_3d", kp)  # (K, 3) mm, model frame; saved in the state_dict
+        else:
+            self.keypoints_3d = None
+        self._stage1_frozen = False
+
+    # -- stage-wise training
+    def freeze_stage1(self, frozen: bool = True):
+        """Stop (``frozen=False``: restart) stage-1 training: no gradients, BatchNorm in eval mode."""
+        self._stage1_frozen = bool(frozen)
+        for p in self.stage1.parameters():
+            p.requires_grad_(not frozen)
+        self.stage1.train(self.training and not frozen)
+        return self
+
+    def unfreeze_stage1(self):
+        return self.freeze_stage1(False)
+
+    @property
+    def stage1_frozen(self) -> bool:
+        return self._stage1_frozen
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self._stage1_frozen:
+            self.stage1.eval()
+        return self
+
+    def forward_stage1(self, image: torch.Tensor) -> dict:
+        """Stage 1 only → {seg_logits, mask_prob, vectors, features} (no gradient when frozen)."""
+        _check_image(image)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self._stage1_frozen):
+            return self.stage1(image)
+
+    def forward_train(self, image: torch.Tensor) -> dict:
+        """``forward(image, vote=False)``: the network outputs the losses need, no voting."""
+        return self.forward(image, vote=False)
+
+    def _stage1_hparams(self) -> dict:
+        return dict(self.stage1.config)
+
+
+class HVNet(_Assembly):
+    """HVNet (seed 001 §3): vector-field stage + confidence net + Hough voting.
+
+    Args:
+        num_keypoints: K (PVNet / docking ring: 9, centre last).
+        backbone: ``{"weights": PATH | None, "output_stride": 8 | 16}`` (merged into stage 1).
+        stage1: a :class:`VectorFieldStage`, or a mapping of its arguments.
+        confidence: a :class:`ConfidenceNet`, or a mapping of its arguments
+            (``in_channels`` is derived here).
+        voting: keyword arguments of :func:`hvnet.voting.hough_voting`
+            (``num_seeds``, ``mode``, ``candidates``, ``temperature``, …).
+        keypoints_3d: (K, 3) mm model-frame keypoints, stored as a buffer (or None).
+        confidence_features: also feed the stage-1 decoder features to the confidence net.
+
+    ``forward(image, vote=True)`` → dict (module docstring).
+    """
+
+    def __init__(
+        self,
+        num_keypoints: int = 9,
+        backbone: Mapping | None = None,
+        stage1: VectorFieldStage | Mapping | None = None,
+        confidence: ConfidenceNet | Mapping | None = None,
+        voting: Mapping | None = None,
+        keypoints_3d=None,
+        confidence_features: bool = False,
+    ):
+        super().__init__()
+        self._init_common(num_keypoints, backbone, stage1, keypoints_3d)
+        self.confidence_features = bool(confidence_features)
+        in_ch = 2 * self.num_keypoints + 1 + (self.stage1.feature_channels if self.confidence_features else 0)
+        if isinstance(confidence, ConfidenceNet):
+            if confidence.in_channels != in_ch or confidence.num_keypoints != self.num_keypoints:
+                raise ValueError(
+                    f"confidence: expects {confidence.in_channels} input channels / {confidence.num_keypoints} "
+                    f"keypoints, the model gives {in_ch} / {self.num_keypoints}")
+            self.confidence = confidence
+        elif confidence is None or isinstance(confidence, Mapping):
+            kwargs = _plain(confidence or {})
+            kwargs.pop("num_keypoints", None)
+            kwargs.pop("in_channels", None)
+            self.confidence = ConfidenceNet(num_keypoints=self.num_keypoints, in_channels=in_ch, **kwargs)
+        else:
+            raise ValueError(f"confidence: expected a ConfidenceNet or a mapping, got {type(confidence).__name__}")
+        self.voting = _plain(voting or {})
+        if not isinstance(self.voting, dict):
+            raise ValueError(f"voting: expected a mapping of hough_voting arguments, got {type(voting).__name__}")
+
+    @property
+    def hparams(self) -> dict:
+        return {
+            "num_keypoints": self.num_keypoints,
+            "stage1": self._stage1_hparams(),
+            "confidence": {k: v for k, v in self.confidence.config.items() if k not in ("num_keypoints", "in_channels")},
+            "voting": dict(self.voting),
+            "confidence_features": self.confidence_features,
+        }
+
+    @classmethod
+    def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs) -> HVNet:
+        """An HVNet around ``other``'s stage 1 (a PVNet, HVNet or VectorFieldStage):
+        shared (same parameters) unless ``copy``; its ``keypoints_3d`` carried over."""
+        stage1, num_kp, kp3d = _stage1_of(other, copy)
+        kwargs.setdefault("keypoints_3d", kp3d)
+        return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
+
+    def confidence_input(self, s1: dict) -> torch.Tensor:
+        """Stage-1 output → the confidence net's (B, 2K + 1 [+ F], H, W) input."""
+        parts = [unit_vectors(s1["vectors"]), s1["mask_prob"]]
+        if self.confidence_features:
+            parts.append(s1["features"])
+        return torch.cat(parts, dim=1)
+
+    def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
+        s1 = self.forward_stage1(image)
+        conf = self.confidence(self.confidence_input(s1))
+        out = {
+            "seg_logits": s1["seg_logits"],
+            "mask": s1["mask_prob"],
+            "vectors": s1["vectors"],
+            "heatmaps": conf["heatmaps"],
+            "heatmap_logits": conf["heatmap_logits"],
+        }
+        if vote:
+            from hvnet.voting import hough_voting
+
+            v = hough_voting(s1["mask_prob"], s1["vectors"], conf["heatmaps"], **self.voting)
+            out.update(keypoints=v["keypoints"], scores=v["scores"], confidence=v["confidence"],
+                       covariance=v["covariance"], valid=v["valid"])
+        return out
+
+
+class PVNet(_Assembly):
+    """PVNet (Peng et al., CVPR 2019): vector-field stage + RANSAC voting.
+
+    Args: ``num_keypoints``, ``backbone``, ``stage1``, ``keypoints_3d`` as :class:`HVNet`;
+    ``voting``: keyword arguments of :func:`hvnet.voting.ransac_voting`
+    (``num_hypotheses``, ``inlier_threshold``, ``seed``, ``max_rounds``, …).
+    """
+
+    def __init__(
+        self,
+        num_keypoints: int = 9,
+        backbone: Mapping | None = None,
+        stage1: VectorFieldStage | Mapping | None = None,
+        voting: Mapping | None = None,
+        keypoints_3d=None,
+    ):
+        super().__init__()
+        self._init_common(num_keypoints, backbone, stage1, keypoints_3d)
+        self.voting = _plain(voting or {})
+        if not isinstance(self.voting, dict):
+            raise ValueError(f"voting: expected a mapping of ransac_voting arguments, got {type(voting).__name__}")
+
+    @property
+    def hparams(self) -> dict:
+        return {"num_keypoints": self.num_keypoints, "stage1": self._stage1_hparams(), "voting": dict(self.voting)}
+
+    @classmethod
+    def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs) -> PVNet:
+        """A PVNet around ``other``'s stage 1 (an HVNet, PVNet or VectorFieldStage):
+        shared (same parameters) unless ``copy``; its ``keypoints_3d`` carried over."""
+        stage1, num_kp, kp3d = _stage1_of(other, copy)
+        kwargs.setdefault("keypoints_3d", kp3d)
+        return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
+
+    def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
+        s1 = self.forward_stage1(image)
+        out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
+        if vote:
+            from hvnet.voting import ransac_voting
+
+            with torch.no_grad():
+                v = ransac_voting(s1["mask_prob"].detach(), s1["vectors"].detach(), **self.voting)
+            out.update(keypoints=v["keypoints"], scores=v["inlier_ratio"], confidence=v["inlier_ratio"],
+                       covariance=v["covariance"], valid=v["valid"])
+        return out
+
+
+def _stage1_of(other: nn.Module, copy: bool):
+    if isinstance(other, VectorFieldStage):
+        stage1, kp3d = other, None
+    elif isinstance(other, _Assembly):
+        stage1, kp3d = other.stage1, other.keypoints_3d
+    else:
+        raise ValueError(f"other: expected an HVNet, PVNet or VectorFieldStage, got {type(other).__name__}")
+    if copy:
+        stage1 = _copy.deepcopy(stage1)
+    return stage1, stage1.num_keypoints, (None if kp3d is None else kp3d.detach().clone())
