@@ -44,7 +44,8 @@ import cv2
 import numpy as np
 
 from hvnet._checks import check_camera_matrix, check_rotation
-from hvnet.data.mesh import Mesh, load_mesh, load_models_info, mesh_diameter, save_mesh
+from hvnet._io import atomic_write
+from hvnet.data.mesh import Mesh, load_mesh, load_models_info, model_info_entry, save_mesh
 from hvnet.data.records import Sample
 
 __all__ = [
@@ -1054,18 +1055,7 @@ def write_json_atomic(path, obj) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = _json_text(obj)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: f.write(text), binary=False)
 
 
 def write_scene_json(scene_dir, camera: Mapping, gt: Mapping, gt_info: Mapping) -> None:
@@ -1165,13 +1155,7 @@ def write_models(root, meshes: Mapping[int, Mesh], keypoints: Mapping[int, np.nd
     for obj_id, mesh in meshes.items():
         obj_id = int(obj_id)
         save_mesh(models / f"obj_{obj_id:06d}.ply", mesh)
-        V = mesh.vertices
-        lo, hi = V.min(axis=0), V.max(axis=0)
-        entry = {"diameter": float(mesh_diameter(V))}
-        for ax, c in enumerate("xyz"):
-            entry[f"min_{c}"] = float(lo[ax])
-        for ax, c in enumerate("xyz"):
-            entry[f"size_{c}"] = float(hi[ax] - lo[ax])
+        entry = model_info_entry(mesh.vertices)
         for key, val in (symmetries or {}).get(obj_id, {}).items():
             if key == "symmetries_discrete":
                 entry[key] = [_floats(np.asarray(s).reshape(16)) for s in val]

@@ -9,8 +9,6 @@ numpy + plyfile + scipy (no torch).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +17,7 @@ import plyfile
 from scipy.spatial import ConvexHull, QhullError
 
 from hvnet._checks import as_float_array, check_finite, check_points, check_shape
+from hvnet._io import atomic_write
 
 __all__ = [
     "Mesh",
@@ -28,6 +27,7 @@ __all__ = [
     "load_models_info",
     "model_bbox_corners",
     "bbox_center",
+    "model_info_entry",
 ]
 
 _TRIANGLE_LISTS = {"face": {"vertex_indices": 3, "vertex_index": 3}}
@@ -233,20 +233,7 @@ def save_mesh(path, mesh: Mesh, binary: bool = True) -> None:
         )
     ply = plyfile.PlyData(elements, text=not binary)
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            ply.write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write(path, ply.write)
 
 
 # --------------------------------------------------------------------------- measures
@@ -301,6 +288,25 @@ def bbox_center(vertices) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- models_info.json
+
+
+def model_info_entry(vertices, symmetries_continuous=None, symmetries_discrete=None) -> dict:
+    """A BOP ``models_info.json`` entry: exact diameter and the axis-aligned bbox (mm)."""
+    V = check_points(vertices, 3, "vertices", min_count=2)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    info = {"diameter": mesh_diameter(V)}
+    for i, a in enumerate("xyz"):
+        info[f"min_{a}"] = float(lo[i])
+        info[f"size_{a}"] = float(hi[i] - lo[i])
+    if symmetries_continuous:
+        info["symmetries_continuous"] = [
+            {"axis": [float(v) for v in s["axis"]], "offset": [float(v) for v in s["offset"]]}
+            for s in symmetries_continuous
+        ]
+    if symmetries_discrete:
+        info["symmetries_discrete"] = [[float(v) for v in np.asarray(s).ravel()] for s in symmetries_discrete]
+    return info
+
 
 _INFO_FLOAT_FIELDS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
 

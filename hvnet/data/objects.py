@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.data.mesh import Mesh, bbox_center, load_mesh, mesh_diameter
+from hvnet.data.mesh import Mesh, bbox_center, load_mesh, model_info_entry
 from hvnet.geometry.rotations import rot_x
 from hvnet.keypoints import DOCKING_RING_ANGLES, DOCKING_RING_DIAMETER_MM, circle_keypoints, farthest_point_sampling
 
@@ -75,24 +75,6 @@ class PoseObject:
     mesh: Mesh
     keypoints_3d: np.ndarray
     info: dict = field(default_factory=dict)
-
-
-def model_info_entry(vertices, symmetries_continuous=None, symmetries_discrete=None) -> dict:
-    """A BOP ``models_info.json`` entry: exact diameter and the axis-aligned bbox (mm)."""
-    V = np.asarray(vertices, dtype=np.float64)
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    info = {"diameter": mesh_diameter(V)}
-    for i, a in enumerate("xyz"):
-        info[f"min_{a}"] = float(lo[i])
-        info[f"size_{a}"] = float(hi[i] - lo[i])
-    if symmetries_continuous:
-        info["symmetries_continuous"] = [
-            {"axis": [float(v) for v in s["axis"]], "offset": [float(v) for v in s["offset"]]}
-            for s in symmetries_continuous
-        ]
-    if symmetries_discrete:
-        info["symmetries_discrete"] = [[float(v) for v in np.asarray(s).ravel()] for s in symmetries_discrete]
-    return info
 
 
 def revolve_profile(profile_rz, segments: int = 128, color=(180, 180, 180)) -> Mesh:
