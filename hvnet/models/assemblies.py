@@ -153,6 +153,15 @@ class _Assembly(nn.Module):
         """``forward(image, vote=False)``: the network outputs the losses need, no voting."""
         return self.forward(image, vote=False)
 
+    @classmethod
+    def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs):
+        """This assembly around ``other``'s stage 1 (an HVNet, PVNet or VectorFieldStage):
+        shared (same parameters) unless ``copy``; its ``keypoints_3d`` carried over.
+        ``PVNet.from_stage1(hvnet)`` is the fair PVNet baseline on HVNet's backbone."""
+        stage1, num_kp, kp3d = _stage1_of(other, copy)
+        kwargs.setdefault("keypoints_3d", kp3d)
+        return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
+
     def _stage1_hparams(self) -> dict:
         return dict(self.stage1.config)
 
@@ -215,14 +224,6 @@ class HVNet(_Assembly):
             "confidence_features": self.confidence_features,
         }
 
-    @classmethod
-    def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs) -> HVNet:
-        """An HVNet around ``other``'s stage 1 (a PVNet, HVNet or VectorFieldStage):
-        shared (same parameters) unless ``copy``; its ``keypoints_3d`` carried over."""
-        stage1, num_kp, kp3d = _stage1_of(other, copy)
-        kwargs.setdefault("keypoints_3d", kp3d)
-        return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
-
     def confidence_input(self, s1: dict) -> torch.Tensor:
         """Stage-1 output → the confidence net's (B, 2K + 1 [+ F], H, W) input."""
         parts = [unit_vectors(s1["vectors"]), s1["mask_prob"]]
@@ -274,14 +275,6 @@ class PVNet(_Assembly):
     @property
     def hparams(self) -> dict:
         return {"num_keypoints": self.num_keypoints, "stage1": self._stage1_hparams(), "voting": dict(self.voting)}
-
-    @classmethod
-    def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs) -> PVNet:
-        """A PVNet around ``other``'s stage 1 (an HVNet, PVNet or VectorFieldStage):
-        shared (same parameters) unless ``copy``; its ``keypoints_3d`` carried over."""
-        stage1, num_kp, kp3d = _stage1_of(other, copy)
-        kwargs.setdefault("keypoints_3d", kp3d)
-        return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
 
     def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
         s1 = self.forward_stage1(image)

@@ -11,15 +11,6 @@ from hvnet.voting import hough_voting, ransac_voting
 
 K = 9
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """These tensors are tiny: one intra-op thread is as fast, and on a shared 2-core
-    machine two OpenMP threads that spin-wait on a busy core made this file ~3× slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 SMALL_STAGE = {"decoder_channels": [32, 16, 16, 8], "fc_dim": 64}
 SMALL_CONF = {"channels": [8, 16, 16, 32]}
 

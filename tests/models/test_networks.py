@@ -22,15 +22,6 @@ from hvnet.models import (
 K = 9
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """These tensors are tiny: one intra-op thread is as fast, and on a shared 2-core
-    machine two OpenMP threads that spin-wait on a busy core made this file ~3× slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.fixture(scope="module")
 def stage() -> VectorFieldStage:
