@@ -74,8 +74,8 @@ __all__ = [
 ]
 
 _MASK_SOURCES = ("auto", "files", "render")
-_RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif")
-_DEPTH_EXTS = (".png", ".tif")
+RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif")
+DEPTH_EXTS = (".png", ".tif")
 
 
 class BopFormatError(ValueError):
@@ -416,7 +416,8 @@ def image_size(path) -> tuple[int, int]:
     return int(im.shape[1]), int(im.shape[0])
 
 
-def _read_image(path, flags: int) -> np.ndarray:
+def read_image(path, flags: int) -> np.ndarray:
+    """``cv2.imread`` with FileNotFoundError for a missing file and ValueError naming an unreadable one."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(2, "image not found", str(path))
@@ -426,8 +427,9 @@ def _read_image(path, flags: int) -> np.ndarray:
     return im
 
 
-def _read_mask(path, shape: tuple[int, int]) -> np.ndarray:
-    m = _read_image(path, cv2.IMREAD_UNCHANGED)
+def read_mask(path, shape: tuple[int, int]) -> np.ndarray:
+    """A mask PNG (non-zero = object; multi-channel reduced by max) as (H, W) bool, checked against ``shape``."""
+    m = read_image(path, cv2.IMREAD_UNCHANGED)
     if m.ndim == 3:
         m = m.max(axis=2)
     if m.shape != shape:
@@ -440,7 +442,8 @@ def mask_filename(im_id: int, gt_index: int) -> str:
     return f"{int(im_id):06d}_{int(gt_index):06d}.png"
 
 
-def _find_image(folder: Path, im_id: int, exts: Sequence[str]) -> Path | None:
+def find_image(folder: Path, im_id: int, exts: Sequence[str]) -> Path | None:
+    """``folder/{im_id:06d}{ext}`` for the first ext that exists, else None."""
     for ext in exts:
         p = folder / f"{im_id:06d}{ext}"
         if p.is_file():
@@ -596,7 +599,7 @@ class BopReader:
             return
         rgb_dir, depth_dir = sdir / "rgb", sdir / "depth"
         # One look at the folder for the file extension and the image size (not per image).
-        first = _find_image(rgb_dir, im_ids[0], _RGB_EXTS)
+        first = find_image(rgb_dir, im_ids[0], RGB_EXTS)
         rgb_ext = first.suffix if first is not None else ".png"
         if first is not None:
             width, height = image_size(first)
@@ -606,7 +609,7 @@ class BopReader:
             raise FileNotFoundError(2, "no rgb image and no camera.json width/height for the image size", str(rgb_dir / f"{im_ids[0]:06d}{rgb_ext}"))
         depth_ext = None
         if depth_dir.is_dir():
-            d0 = _find_image(depth_dir, im_ids[0], _DEPTH_EXTS)
+            d0 = find_image(depth_dir, im_ids[0], DEPTH_EXTS)
             depth_ext = d0.suffix if d0 is not None else ".png"
         default_scale = self.camera["depth_scale"] if self.camera is not None else None
 
@@ -680,7 +683,7 @@ class BopReader:
 
     def load_rgb(self, image: BopImage) -> np.ndarray:
         """(H, W, 3) uint8 RGB (a grey image is expanded to 3 channels)."""
-        bgr = _read_image(image.rgb_path, cv2.IMREAD_COLOR)
+        bgr = read_image(image.rgb_path, cv2.IMREAD_COLOR)
         if bgr.shape[:2] != (image.height, image.width):
             raise ValueError(
                 f"{image.rgb_path}: image size {bgr.shape[1]}x{bgr.shape[0]} != scene size {image.width}x{image.height}"
@@ -693,7 +696,7 @@ class BopReader:
             raise FileNotFoundError(2, "scene has no depth folder", str(image.split_dir / "depth"))
         if image.depth_scale is None:
             raise BopFormatError(image.split_dir / "scene_camera.json", f"image {image.im_id}, depth_scale", "missing (needed to read depth)")
-        d = _read_image(image.depth_path, cv2.IMREAD_UNCHANGED)
+        d = read_image(image.depth_path, cv2.IMREAD_UNCHANGED)
         if d.ndim != 2:
             raise ValueError(f"{image.depth_path}: depth must be a single-channel image, got shape {d.shape}")
         if d.shape != (image.height, image.width):
@@ -714,7 +717,7 @@ class BopReader:
         )
         shape = (image.height, image.width)
         if use_files:
-            return _read_mask(full_p, shape), _read_mask(visib_p, shape)
+            return read_mask(full_p, shape), read_mask(visib_p, shape)
         return self.render_full_mask(image, ann), self.render_visible_mask(image, ann)
 
     # ------------------------------------------------------------------ rendering

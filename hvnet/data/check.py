@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,7 +41,10 @@ import cv2
 import numpy as np
 
 from hvnet.data.bop import (
+    DEPTH_EXTS,
+    RGB_EXTS,
     BopFormatError,
+    find_image,
     mask_filename,
     parse_camera_entry,
     parse_gt_entry,
@@ -52,8 +54,6 @@ from hvnet.data.bop import (
 
 __all__ = ["Problem", "CheckReport", "check_dataset", "run_checks", "main"]
 
-_RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif")
-_DEPTH_EXTS = (".png", ".tif")
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,7 @@ def _load_json(path: Path, col: _Collector):
         return None
 
 
-def _read_image(path: Path, col: _Collector, what: str) -> np.ndarray | None:
+def read_image(path: Path, col: _Collector, what: str) -> np.ndarray | None:
     im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if im is None:
         col.add(path, "image", f"not a readable {what} image (corrupt or unknown format)")
@@ -191,12 +191,6 @@ def _principal_point_problem(K, width, height) -> str | None:
     return None
 
 
-def _find(folder: Path, stem: str, exts: Iterable[str]) -> Path | None:
-    for ext in exts:
-        p = folder / f"{stem}{ext}"
-        if p.is_file():
-            return p
-    return None
 
 
 # --------------------------------------------------------------------------- BOP
@@ -341,11 +335,11 @@ class _BopChecker:
             # rgb
             size = None
             if rgb_dir.is_dir():
-                rgb = _find(rgb_dir, f"{im:06d}", _RGB_EXTS)
+                rgb = find_image(rgb_dir, im, RGB_EXTS)
                 if rgb is None:
                     col.add(rgb_dir / f"{im:06d}.png", "file", f"missing (image {im} of scene_gt.json)")
                 else:
-                    img = _read_image(rgb, col, "rgb")
+                    img = read_image(rgb, col, "rgb")
                     if img is not None:
                         size = (img.shape[1], img.shape[0])
                         self._check_rgb_size(rgb, size, scene_size)
@@ -431,11 +425,11 @@ class _BopChecker:
 
     def _check_depth(self, depth_dir: Path, im: int, size, cam, cam_path: Path) -> None:
         col = self.col
-        p = _find(depth_dir, f"{im:06d}", _DEPTH_EXTS)
+        p = find_image(depth_dir, im, DEPTH_EXTS)
         if p is None:
             col.add(depth_dir / f"{im:06d}.png", "file", f"missing (image {im}; the scene has a depth folder)")
             return
-        d = _read_image(p, col, "depth")
+        d = read_image(p, col, "depth")
         if d is None:
             return
         if d.ndim != 2:
@@ -449,7 +443,7 @@ class _BopChecker:
         if not p.is_file():
             self.col.add(p, "file", f"missing (image {im}, gt {g} of scene_gt.json; the scene has a {p.parent.name} folder)")
             return
-        m = _read_image(p, self.col, "mask")
+        m = read_image(p, self.col, "mask")
         if m is not None and size is not None and (m.shape[1], m.shape[0]) != size:
             self.col.add(p, "size", f"{m.shape[1]}x{m.shape[0]} != rgb {size[0]}x{size[1]}")
 
@@ -516,7 +510,7 @@ def _check_linemod_object(obj_dir: Path, col: _Collector, report: CheckReport, l
     report.num_instances += len(ids)
     for i in sorted(ids):
         img_path = jpeg / f"{i:06d}.jpg"
-        img = _read_image(img_path, col, "rgb")
+        img = read_image(img_path, col, "rgb")
         size = None if img is None else (img.shape[1], img.shape[0])
         if size is not None and K is not None:
             msg = _principal_point_problem(K, *size)
@@ -529,7 +523,7 @@ def _check_linemod_object(obj_dir: Path, col: _Collector, report: CheckReport, l
         if not mp.is_file():
             col.add(mp, "file", f"missing (mask of image {i})")
         else:
-            m = _read_image(mp, col, "mask")
+            m = read_image(mp, col, "mask")
             if m is not None and size is not None and (m.shape[1], m.shape[0]) != size:
                 col.add(mp, "size", f"{m.shape[1]}x{m.shape[0]} != image {size[0]}x{size[1]}")
         pp = obj_dir / "pose" / f"pose{i}.npy"

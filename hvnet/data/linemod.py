@@ -49,6 +49,7 @@ import cv2
 import numpy as np
 
 from hvnet._checks import check_camera_matrix, check_rotation
+from hvnet.data.bop import read_image, read_mask
 from hvnet.data.mesh import Mesh, load_mesh
 from hvnet.data.records import Sample
 from hvnet.geometry import LINEMOD_K
@@ -242,24 +243,11 @@ class LinemodReader:
             raise IndexError(f"index {index} out of range for {n} images")
         im_id = self.image_ids[index]
         path = self.rgb_path(im_id)
-        if not path.is_file():
-            raise FileNotFoundError(2, "image not found", str(path))
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"{path}: not a readable image")
-        mpath = self.mask_path(im_id)
-        if not mpath.is_file():
-            raise FileNotFoundError(2, "mask not found", str(mpath))
-        m = cv2.imread(str(mpath), cv2.IMREAD_UNCHANGED)
-        if m is None:
-            raise ValueError(f"{mpath}: not a readable image")
-        if m.ndim == 3:
-            m = m.max(axis=2)
-        if m.shape != bgr.shape[:2]:
-            raise ValueError(f"{mpath}: mask size {m.shape[1]}x{m.shape[0]} != image size {bgr.shape[1]}x{bgr.shape[0]}")
+        bgr = read_image(path, cv2.IMREAD_COLOR)
+        m = read_mask(self.mask_path(im_id), bgr.shape[:2])
         R, t = self.pose(im_id)
         return Sample(
-            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), mask=m > 0, K=self.K, R_m2c=R, t_m2c=t,
+            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), mask=m, K=self.K, R_m2c=R, t_m2c=t,
             obj_id=self.obj_id, source=str(path), meta={"im_id": im_id, "obj_name": self.obj_name},
         )
 
