@@ -762,24 +762,17 @@ class BopReader:
         (rendered on a canvas enlarged to the model's projected bounding box, at most
         3× the image each way, as bop_toolkit's ``calc_gt_info``); px_count_visib /
         bbox_visib use the in-image visible mask; px_count_valid is absent."""
-        from hvnet.data.render import render
+        from hvnet.data.render import silhouette_stats
 
         im = self.images[image_index]
         inst = self._instance_map(image_index)
         out = []
         for ann in im.annotations:
-            mesh = self.mesh(ann.obj_id)
-            ox, oy, cw, ch = _uncropped_canvas(mesh.vertices, im.K, ann.R_m2c, ann.t_m2c, im.width, im.height)
-            K_big = im.K.copy()
-            K_big[0, 2] += ox
-            K_big[1, 2] += oy
-            full_big = np.asarray(render(mesh, K_big, ann.R_m2c, ann.t_m2c, cw, ch, light=False, backend=self.render_backend)["mask"], bool)
+            n_all, box_all = silhouette_stats(self.mesh(ann.obj_id), im.K, ann.R_m2c, ann.t_m2c, im.width, im.height,
+                                              backend=self.render_backend)
             visib = inst == ann.gt_index
-            n_all, n_vis = int(full_big.sum()), int(visib.sum())
-            box = [-1, -1, -1, -1]
-            if n_vis > 0:
-                ys, xs = np.nonzero(full_big)
-                box = [int(xs.min() - ox), int(ys.min() - oy), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+            n_vis = int(visib.sum())
+            box = box_all if n_vis > 0 and box_all is not None else [-1, -1, -1, -1]
             out.append({
                 "bbox_obj": box, "bbox_visib": bbox_from_mask(visib), "px_count_all": n_all,
                 "px_count_visib": n_vis, "visib_fract": n_vis / n_all if n_all > 0 else 0.0,
@@ -856,25 +849,6 @@ def cached_mesh(path) -> Mesh:
     else:
         _MESH_CACHE.move_to_end(key)
     return mesh
-
-
-def _uncropped_canvas(vertices, K, R, t, width, height) -> tuple[int, int, int, int]:
-    """(offset_x, offset_y, canvas_w, canvas_h) covering the projected model, within 3× the image."""
-    X = vertices @ R.T + t
-    front = X[:, 2] > 1e-6
-    if not np.any(front):
-        return 0, 0, width, height
-    if not np.all(front):  # crosses the camera plane: use BOP's full 3x canvas
-        return width, height, 3 * width, 3 * height
-    uv = X[:, :2] / X[:, 2:3] * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
-    uv[:, 0] += X[:, 1] / X[:, 2] * K[0, 1]
-    lo = np.floor(uv.min(axis=0)).astype(int) - 1
-    hi = np.ceil(uv.max(axis=0)).astype(int) + 2
-    ox = int(np.clip(-lo[0], 0, width))
-    oy = int(np.clip(-lo[1], 0, height))
-    cw = ox + int(np.clip(hi[0], width, 2 * width))
-    ch = oy + int(np.clip(hi[1], height, 2 * height))
-    return ox, oy, cw, ch
 
 
 # --------------------------------------------------------------------------- writer: pure parts

@@ -86,6 +86,7 @@ import numpy as np
 
 from hvnet._checks import as_float_array, check_camera_matrix, check_finite, check_rotation, check_translation
 from hvnet.data.mesh import Mesh
+from hvnet.geometry.camera import project_cam
 
 __all__ = [
     "Light",
@@ -93,6 +94,7 @@ __all__ = [
     "render",
     "render_scene",
     "available_backends",
+    "silhouette_stats",
     "gl_projection_matrix",
     "vertex_normals",
     "clear_cache",
@@ -997,3 +999,55 @@ def render_scene(
     if background is not None:
         rgb[~mask] = background[~mask]
     return {"rgb": rgb, "depth": depth, "instance": instance.astype(np.int16), "mask": mask}
+
+
+def silhouette_stats(mesh, K, R_m2c, t_m2c, width: int, height: int, *, backend: str = "auto",
+                     return_mask: bool = False):
+    """``(px_count_all, bbox_obj)`` of the whole silhouette, also beyond the image border,
+    as bop_toolkit's ``calc_gt_info`` counts it (on a canvas of at most 3W × 3H centred
+    on the image).  Renders only the part of that canvas the projected vertices cover
+    (the full 3× canvas when the model crosses the camera plane).  bbox_obj is
+    ``[x, y, w, h]`` in image pixels (may be negative / beyond the image), None when
+    nothing projects.  ``return_mask``: also the in-image silhouette (H, W) bool cut
+    from the same render, so it is consistent with the counts to the pixel."""
+    mesh = _check_mesh(mesh)
+    K = check_camera_matrix(K)
+    R, t = _pose(R_m2c, t_m2c)
+    W, H = _check_size(width, "width"), _check_size(height, "height")
+    empty = np.zeros((H, W), dtype=bool)
+
+    def result(count, bbox, crop=None, x0=0, y0=0):
+        if not return_mask:
+            return count, bbox
+        mask = empty
+        if crop is not None:  # the image's window inside the crop
+            mask = empty.copy()
+            ix0, iy0 = max(0, x0), max(0, y0)
+            ix1, iy1 = min(W, x0 + crop.shape[1]), min(H, y0 + crop.shape[0])
+            if ix1 > ix0 and iy1 > iy0:
+                mask[iy0:iy1, ix0:ix1] = crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        return count, bbox, mask
+
+    X = mesh.vertices @ R.T + t
+    front = X[:, 2] > 1e-6
+    if not np.any(front):
+        return result(0, None)
+    if np.all(front):
+        uv = project_cam(X, K)
+        lo = np.floor(uv.min(axis=0)).astype(int) - 1
+        hi = np.ceil(uv.max(axis=0)).astype(int) + 2
+        x0, y0 = max(int(lo[0]), -W), max(int(lo[1]), -H)
+        x1, y1 = min(int(hi[0]), 2 * W), min(int(hi[1]), 2 * H)
+        if x1 <= x0 or y1 <= y0:
+            return result(0, None)
+    else:  # crosses the camera plane: BOP's whole 3× canvas
+        x0, y0, x1, y1 = -W, -H, 2 * W, 2 * H
+    K_crop = K.copy()
+    K_crop[0, 2] -= x0
+    K_crop[1, 2] -= y0
+    crop = render(mesh, K_crop, R, t, x1 - x0, y1 - y0, light=False, backend=backend)["mask"]
+    ys, xs = np.nonzero(crop)
+    if len(xs) == 0:
+        return result(0, None)
+    bbox = [int(xs.min() + x0), int(ys.min() + y0), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+    return result(int(crop.sum()), bbox, crop, x0, y0)

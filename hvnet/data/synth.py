@@ -48,7 +48,7 @@ from hvnet.data.backgrounds import (
 from hvnet.data.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_models, write_scene_json
 from hvnet.data.mesh import Mesh, model_bbox_corners
 from hvnet.data.objects import PoseObject, box_mesh, load_object, revolve_profile
-from hvnet.data.render import Light, render, render_scene
+from hvnet.data.render import Light, render_scene, silhouette_stats
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
 __all__ = [
@@ -179,32 +179,6 @@ def _random_light(rng, preset: dict) -> Light:
                  specular=preset["specular"], shininess=preset["shininess"], color=tuple(tint))
 
 
-def _full_silhouette(mesh, K, R, t, width, height, backend):
-    """px_count_all and bbox_obj over the silhouette beyond the image border too (as BOP,
-    whose canvas is 3W × 3H centred on the image); (None, None) when the image holds it all.
-
-    Renders only the crop of that canvas covered by the projected 3D bounding box
-    (a superset of the silhouette when the box is in front of the camera)."""
-    uv = project(model_bbox_corners(mesh.vertices), K, R, t)
-    x0, y0 = np.floor(uv.min(axis=0)).astype(int)
-    x1, y1 = np.ceil(uv.max(axis=0)).astype(int)
-    if x0 >= 0 and y0 >= 0 and x1 <= width - 1 and y1 <= height - 1:
-        return None, None  # the box is inside the image: the image-size mask is the whole silhouette
-    x0, y0 = max(x0, -width), max(y0, -height)
-    x1, y1 = min(x1, 2 * width - 1), min(y1, 2 * height - 1)
-    if x1 < x0 or y1 < y0:
-        return 0, None
-    K_crop = K.copy()
-    K_crop[0, 2] -= x0
-    K_crop[1, 2] -= y0
-    crop = render(mesh, K_crop, R, t, x1 - x0 + 1, y1 - y0 + 1, light=Light.none(), backend=backend)["mask"]
-    ys, xs = np.nonzero(crop)
-    if len(xs) == 0:
-        return 0, None
-    bbox = [int(xs.min() + x0), int(ys.min() + y0), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
-    return int(crop.sum()), bbox
-
-
 def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]:
     """Render, post-process and write image ``im_id``; returns its three BOP JSON entries."""
     cfg = job.cfg
@@ -294,8 +268,9 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
 
     objects = []
     for k, (obj_id, obj, R, t) in enumerate(posed):
-        full = render(obj.mesh, K, R, t, W, H, light=Light.none(), backend=backend)["mask"]
-        n_all, bbox = _full_silhouette(obj.mesh, K, R, t, W, H, backend)
+        # Count and bbox of the whole silhouette, beyond the border too (BOP); the in-image mask
+        # comes from the same render, so px_count_all >= its pixel count holds exactly.
+        n_all, bbox, full = silhouette_stats(obj.mesh, K, R, t, W, H, backend=backend, return_mask=True)
         objects.append({"obj_id": obj_id, "R_m2c": R, "t_m2c": t, "mask_full": full,
                         "mask_visib": (instance == k) & full, "px_count_all": n_all, "bbox_obj": bbox})
     depth_scale = float(cfg["depth_scale"])

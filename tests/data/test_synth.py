@@ -174,23 +174,20 @@ def test_full_silhouette_crop_equals_bop_canvas(backend):
     to 1/256 px relative to the viewport, so an edge pixel may flip there."""
     from hvnet.data.objects import builtin_object
     from hvnet.data.render import Light, render
-    from hvnet.data.synth import _full_silhouette
+    from hvnet.data.render import silhouette_stats
     from hvnet.geometry import euler_to_matrix
 
     obj = builtin_object("docking_ring")
     for t in ([250.0, 0.0, 900.0], [-200.0, 180.0, 800.0], [0.0, 0.0, 1500.0]):
         R = euler_to_matrix([20.0, 10.0, 5.0])
-        n, bbox = _full_silhouette(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend)
+        n, bbox = silhouette_stats(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend=backend)
         K = LINEMOD_K.copy()
         K[0, 2] += 640
         K[1, 2] += 480
         big = render(obj.mesh, K, R, np.array(t), 1920, 1440, light=Light.none(), backend=backend)["mask"]
         ys, xs = np.nonzero(big)
         ref_box = [int(xs.min() - 640), int(ys.min() - 480), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
-        inside = xs.min() >= 640 and ys.min() >= 480 and xs.max() < 1280 and ys.max() < 960
-        if n is None:  # wholly inside the image: the image-size mask is the silhouette
-            assert inside
-        elif backend == "numpy":
+        if backend == "numpy":
             assert (n, bbox) == (int(big.sum()), ref_box)
         else:
             assert abs(n - int(big.sum())) <= 1e-3 * big.sum()
@@ -209,3 +206,18 @@ def test_synth_from_a_list_of_poses(tmp_path):
     for i, p in enumerate(poses):
         np.testing.assert_allclose(gt[str(i)][0]["cam_R_m2c"], p["R_m2c"])
         np.testing.assert_allclose(gt[str(i)][0]["cam_t_m2c"], p["t_m2c"])
+
+
+@pytest.mark.parametrize("backend", available_backends())
+def test_silhouette_stats_mask_is_the_image_window_of_the_silhouette(backend):
+    from hvnet.data.objects import builtin_object
+    from hvnet.data.render import render, silhouette_stats
+    from hvnet.geometry import euler_to_matrix
+
+    obj = builtin_object("shore_plug")
+    R = euler_to_matrix([30.0, -20.0, 10.0])
+    for t in ([0.0, 0.0, 600.0], [250.0, 150.0, 700.0], [0.0, 0.0, 5.0]):  # inside, crossing the border, around the camera
+        n, bbox, mask = silhouette_stats(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend=backend, return_mask=True)
+        direct = render(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, light=False, backend=backend)["mask"]
+        assert mask.shape == (480, 640) and n >= mask.sum()
+        assert np.count_nonzero(mask ^ direct) <= (0 if backend == "numpy" else 2e-3 * max(direct.sum(), 1))
