@@ -33,6 +33,30 @@ COMMANDS: dict[str, Command] = {
         "plain", "hvnet.data.check:main", None,
         "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
     ),
+    "train": Command(
+        "hydra", "hvnet.engine.train:run_train", "train",
+        "train HVNet or PVNet on a BOP / LINEMOD dataset (checkpoints, TensorBoard; debug=smoke: a tiny self-made run)",
+    ),
+    "eval": Command(
+        "hydra", "hvnet.eval.evaluator:run_eval", "eval",
+        "evaluate HVNet (Hough voting) against the PVNet baseline (RANSAC voting): ADD(-S), 2D proj, seed-001 tables",
+    ),
+    "export": Command(
+        "hydra", "hvnet.export.onnx:run_export", "export",
+        "checkpoint -> one self-contained ONNX file with metadata and a parity check (int8 / fp16 options)",
+    ),
+    "infer": Command(
+        "plain", "hvnet.runtime.cli:main", None,
+        "onboard inference with an exported .onnx (no torch): pose JSON on stdout, optional overlay image",
+    ),
+    "beacon": Command(
+        "hydra", "hvnet.baselines.lv.experiments:run_beacon", "beacon",
+        "seed 000's L-V beacon solver vs C-H / C-IPPE / C-EPnP on rendered shore-plug sequences (Tables 1-5)",
+    ),
+    "demo": Command(
+        "hydra", "hvnet.demo:run_demo", "demo",
+        "synthesise a docking-ring set, train HVNet + PVNet briefly, evaluate, export ONNX, run the onboard runtime",
+    ),
     "bench": Command(
         "hydra", "hvnet.benchmarks.run:run_bench", "bench",
         "benchmarks: ADD-S and EPnP speed, PnP accuracy vs keypoint noise (tables, JSON, plot)",

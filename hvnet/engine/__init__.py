@@ -1,0 +1,1 @@
+"""Training engine: the plain loop, self-describing checkpoints, distributed setup, logging."""

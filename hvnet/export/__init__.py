@@ -1,0 +1,1 @@
+"""ONNX export of HVNet / PVNet for the onboard computer (tensor-only wrapper, metadata, parity, quantisation)."""
