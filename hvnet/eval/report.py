@@ -1,0 +1,319 @@
+"""`hvnet eval`'s run directory: metrics.json, metrics.md, per-image CSV, BOP19 CSVs, plots, overlays.
+
+:func:`write_reports` writes (paths relative to ``out_dir``):
+
+======================================  ====================================================================
+file                                    content
+======================================  ====================================================================
+``metrics.json``                        ``{method: {...}}`` (DESIGN.md §3): the default PnP variant's overall
+                                        numbers at the top level (``add_s_recall``, ``proj2d_recall``,
+                                        ``rot_err_deg_mean``, ``trans_err_mm_mean``, ``kp_err_px_mean``,
+                                        ``num_images``, …), ``"pnp"`` (the default's name), ``"variants"``
+                                        (every variant's overall numbers), ``"per_object"`` (obj id →
+                                        ``{"name", **default numbers, "variants"}``) and, for a synthetic
+                                        sequence, ``"sequence"`` (seed 001 Tables 1–2 of every variant)
+``metrics.md``                          the tables, PnP variants as columns; seed 001's tables beside the
+                                        paper's values; the instances that could not be evaluated
+``per_image.csv``                       one row per (instance, method, variant): ids, status, errors,
+                                        timings, ``R`` (9 numbers row-major) and ``t`` (mm)
+``bop19/{method}_{dataset}-{split}.csv``  BOP19 results (``scene_id,im_id,obj_id,score,R,t,time``; ``R`` 9
+                                        numbers row-major space-separated, ``t`` mm, ``time`` seconds per
+                                        image, the same for every estimate of an image), default variant
+``eval_info.json``                      dataset, methods, variants, objects, skipped instances, run facts
+``plots/error_cdfs.png``                error CDFs (ADD(-S)/d, 2D proj, rotation, translation, keypoints)
+``plots/fig16_position_error.png``      seed 001 Fig. 16-style curves (sequence datasets only)
+``plots/fig17_angle_error.png``         seed 001 Fig. 17-style curves (sequence datasets only)
+``overlays/*.png``                      a few images: ground truth and each method's keypoints + 3D box
+======================================  ====================================================================
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hvnet._io import atomic_write
+
+__all__ = [
+    "metrics_json",
+    "metrics_markdown",
+    "sequence_markdown",
+    "bop_rows",
+    "write_reports",
+    "PER_IMAGE_COLUMNS",
+]
+
+#: Columns of per_image.csv.
+PER_IMAGE_COLUMNS = (
+    "index", "scene_id", "im_id", "gt_index", "obj_id", "method", "pnp", "status", "add_s_err_mm", "proj2d_err_px",
+    "rot_err_deg", "trans_err_mm", "kp_err_px", "kp_valid", "reproj_err_px", "score", "time_network_s",
+    "time_voting_s", "time_pnp_s", "R", "t",
+)
+
+#: metrics.md rows: (key, label, format) shown with the PnP variants as columns.
+_TABLE_ROWS = (
+    ("add_s_recall", "ADD(-S) < 0.1 d recall", "{:.3f}"),
+    ("proj2d_recall", "2D projection < 5 px recall", "{:.3f}"),
+    ("deg5_cm5_recall", "5°, 5 cm recall", "{:.3f}"),
+    ("rot_err_deg_mean", "rotation error mean (°)", "{:.2f}"),
+    ("rot_err_deg_median", "rotation error median (°)", "{:.2f}"),
+    ("trans_err_mm_mean", "translation error mean (mm)", "{:.1f}"),
+    ("trans_err_mm_median", "translation error median (mm)", "{:.1f}"),
+    ("add_s_err_mm_mean", "ADD(-S) mean (mm)", "{:.1f}"),
+    ("proj2d_err_px_mean", "2D projection error mean (px)", "{:.2f}"),
+    ("num_failed", "PnP failures", "{:d}"),
+)
+
+
+def _json_value(v):
+    if isinstance(v, dict):
+        return {str(k): _json_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _json_value(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def metrics_json(result) -> dict:
+    """The metrics.json dict (module docstring); JSON-ready (non-finite → null)."""
+    out = {}
+    default = result.default_pnp
+    for m in result.methods:
+        by_v = result.summary[m]
+        top = dict(by_v[default]["overall"] or {"num_images": 0, "num_instances": 0})
+        top["pnp"] = default
+        top["variants"] = {v: by_v[v]["overall"] for v in result.pnp}
+        per_obj = {}
+        for oid in sorted({o for v in result.pnp for o in by_v[v]["per_object"]}):
+            entry = {"name": result.objects[oid]["name"], **(by_v[default]["per_object"].get(oid) or {})}
+            entry["variants"] = {v: by_v[v]["per_object"].get(oid) for v in result.pnp}
+            per_obj[oid] = entry
+        top["per_object"] = per_obj
+        if result.sequence is not None:
+            top["sequence"] = {v: _sequence_entry(result.sequence["methods"][m][v]) for v in result.pnp}
+        out[m] = top
+    return _json_value(out)
+
+
+def _sequence_entry(entry: dict) -> dict:
+    if "error" in entry:
+        return {"error": entry["error"], "positions": entry["positions"], "missing": entry["missing"]}
+    t1 = {axis: {k: v for k, v in d.items() if k != "delta"} | {"curve_mm": d["delta"]}
+          for axis, d in entry["table1"].items()}
+    t2 = {ang: {k: v for k, v in d.items() if k != "delta"} | {"curve_deg": d["delta"]}
+          for ang, d in entry["table2"].items()}
+    return {"table1": t1, "table2": t2, "positions": entry["positions"], "missing": entry["missing"]}
+
+
+# ----------------------------------------------------------------------------- markdown
+
+
+def _fmt(v, f: str) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if f == "{:d}":
+        return f.format(int(v))
+    return f"{v:.3g}" if abs(v) >= 1e6 else f.format(v)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if i == 0 else "--:" for i in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _variant_tables(result, get) -> list[str]:
+    """One block: rows = (metric, method), columns = PnP variants; ``get(method, variant)`` → metrics or None."""
+    rows = []
+    for key, label, f in _TABLE_ROWS:
+        for m in result.methods:
+            rows.append([label if m == result.methods[0] else "", m]
+                        + [_fmt((get(m, v) or {}).get(key), f) for v in result.pnp])
+    return _table(["metric", "method", *result.pnp], rows)
+
+
+def _runtime_table(result) -> list[str]:
+    rows = []
+    d = result.default_pnp
+    for m in result.methods:
+        o = result.summary[m][d]["overall"] or {}
+        pnp_ms = [_fmt((result.summary[m][v]["overall"] or {}).get("time_pnp_ms"), "{:.2f}") for v in result.pnp]
+        rows.append([m, _fmt(o.get("kp_err_px_mean"), "{:.2f}"), _fmt(o.get("kp_err_px_median"), "{:.2f}"),
+                     _fmt(o.get("time_network_ms"), "{:.1f}"), _fmt(o.get("time_voting_ms"), "{:.1f}"), *pnp_ms,
+                     _fmt(o.get("time_total_ms"), "{:.1f}"), _fmt(o.get("fps"), "{:.1f}")])
+    return _table(["method", "kp err mean (px)", "kp err median (px)", "network (ms)", "voting (ms)",
+                   *[f"PnP {v} (ms)" for v in result.pnp], f"total, {d} (ms)", "images/s"], rows)
+
+
+def metrics_markdown(result) -> str:
+    """metrics.md: overall and per-object tables (PnP variants as columns), runtime, seed 001 tables, skips."""
+    ds = result.info.get("dataset", {})
+    lines = ["# hvnet eval", ""]
+    lines.append(f"Dataset: `{ds.get('root')}` split `{ds.get('split')}` ({ds.get('type')}); "
+                 f"{result.info.get('num_samples')} instances, {result.info.get('num_skipped', 0)} of them not evaluated; "
+                 f"device {result.info.get('device')}; input "
+                 f"{'whole images' if result.info.get('input_size') is None else 'crops ' + str(result.info['input_size'])}.")
+    lines.append(f"Methods: {', '.join(result.methods)}. PnP variants (columns): {', '.join(result.pnp)}; "
+                 f"`{result.default_pnp}` is the one at the top level of metrics.json.")
+    lines.append("Recalls count PnP failures as misses; means and medians are over the successful estimates.")
+    lines += ["", "## All objects", ""]
+    lines += _variant_tables(result, lambda m, v: result.summary[m][v]["overall"])
+    lines += ["", "## Keypoints and runtime per image", ""]
+    lines += _runtime_table(result)
+    obj_ids = sorted({o for m in result.methods for v in result.pnp for o in result.summary[m][v]["per_object"]})
+    if len(obj_ids) > 1:
+        for oid in obj_ids:
+            o = result.objects[oid]
+            lines += ["", f"## Object {oid} ({o['name']}, {o['diameter_mm']:.1f} mm{', symmetric: ADD-S' if o['symmetric'] else ''})", ""]
+            lines += _variant_tables(result, lambda m, v, oid=oid: result.summary[m][v]["per_object"].get(oid))
+    if result.sequence is not None:
+        lines += ["", sequence_markdown(result)]
+    if result.skipped:
+        lines += ["", f"## Not evaluated ({len(result.skipped)})", ""]
+        lines += [f"- sample {s['index']} ({s['source']}){' ' + s['method'] if s.get('method') else ''}: {s['reason']}"
+                  for s in result.skipped[:100]]
+        if len(result.skipped) > 100:
+            lines.append(f"- … and {len(result.skipped) - 100} more (eval_info.json lists all)")
+    return "\n".join(lines) + "\n"
+
+
+def sequence_markdown(result, variant: str | None = None) -> str:
+    """Seed 001 Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside the paper's."""
+    from hvnet.eval.evaluator import PAPER_TABLE1, PAPER_TABLE2
+
+    seq = result.sequence
+    v = variant or result.default_pnp
+    lines = [f"## Seed 001 translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm steps; PnP `{v}`)",
+             "", "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|); "
+             "\"paper\" rows: Zhang, Xiao, Li, Information 2022, Table 1 (real docking ring, real images).", ""]
+    rows1, rows2 = [], []
+    for m in result.methods:
+        e = seq["methods"][m][v]
+        paper_key = "pvnet" if m.startswith("pvnet") else m
+        for axis in ("x", "y", "z"):
+            if "error" in e:
+                rows1.append([f"{m} ({axis})", "ours", *["–"] * 6])
+            else:
+                d = e["table1"][axis]
+                rows1.append([f"{m} ({axis})", "ours"] + [_fmt(d[k], "{:.1f}") for k in
+                             ("delta_max", "delta_mean", "delta_std", "rel_max", "rel_mean", "rel_std")])
+            if paper_key in PAPER_TABLE1:
+                rows1.append([f"{m} ({axis})", "paper"] + [_fmt(x, "{:.1f}") for x in PAPER_TABLE1[paper_key][axis]])
+        for ang in ("pitch", "yaw", "roll"):
+            if "error" in e:
+                rows2.append([f"{m} ({ang})", "ours", *["–"] * 3])
+            else:
+                d = e["table2"][ang]
+                rows2.append([f"{m} ({ang})", "ours"] + [_fmt(d[k], "{:.2f}") for k in ("max", "mean", "std")])
+            if paper_key in PAPER_TABLE2:
+                rows2.append([f"{m} ({ang})", "paper"] + [_fmt(x, "{:.1f}") for x in PAPER_TABLE2[paper_key][ang]])
+        if e.get("missing"):
+            lines.append(f"- {m}: positions {e['missing']} failed and are left out")
+    lines += ["", *_table(["method (axis)", "source", "Δmax (mm)", "Δmean (mm)", "Δstd (mm)", "δmax (%)", "δmean (%)",
+                     "δstd (%)"], rows1)]
+    lines += ["", "Table 2 (angle change error |(θ_i − θ_0)| per Euler angle, seed-001 order R = Rz·Ry·Rx); "
+              "\"paper\" rows: Table 2.", ""]
+    lines += _table(["method (angle)", "source", "Δmax (°)", "Δmean (°)", "Δstd (°)"], rows2)
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- CSV
+
+
+def _nums(a) -> str:
+    return "" if a is None else " ".join(f"{float(x):.6f}" for x in np.asarray(a).ravel())
+
+
+def _csv_text(header, rows) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _per_image_rows(result) -> list[list]:
+    rows = []
+    for r in result.records:
+        row = []
+        for col in PER_IMAGE_COLUMNS:
+            v = getattr(r, col)
+            if col in ("R", "t"):
+                v = _nums(v)
+            elif isinstance(v, float):
+                v = "inf" if math.isinf(v) else f"{v:.6g}"
+            row.append(v)
+        rows.append(row)
+    return rows
+
+
+def bop_rows(result, method: str) -> list[list]:
+    """BOP19 rows of ``method`` (default PnP variant, successful estimates only).
+
+    ``time``: the method's seconds for the whole image (the sum over its
+    instances, the same value on each of its rows, as BOP requires)."""
+    recs = [r for r in result.records if r.method == method and r.pnp == result.default_pnp]
+    per_image: dict[tuple[int, int], float] = {}
+    for r in recs:
+        per_image[(r.scene_id, r.im_id)] = per_image.get((r.scene_id, r.im_id), 0.0) + r.time_total_s
+    rows = []
+    for r in recs:
+        if not r.success:
+            continue
+        rows.append([r.scene_id, r.im_id, r.obj_id, f"{r.score:.6f}", _nums(r.R), _nums(r.t),
+                     f"{per_image[(r.scene_id, r.im_id)]:.6f}"])
+    return rows
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+    return path
+
+
+def _bop_name(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in str(s)).strip("-") or "dataset"
+
+
+def write_reports(result, out_dir) -> dict[str, Path]:
+    """Write every report file of the module docstring into ``out_dir``; returns ``{name: path}``.
+
+    Names: ``metrics_json``, ``metrics_md``, ``per_image_csv``, ``eval_info``,
+    ``bop_csv_{method}``, ``error_cdfs``, ``fig16``, ``fig17`` (sequence only),
+    ``overlay_{k}``."""
+    from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    paths["metrics_json"] = _write_text(out / "metrics.json", json.dumps(metrics_json(result), indent=2) + "\n")
+    paths["metrics_md"] = _write_text(out / "metrics.md", metrics_markdown(result))
+    paths["per_image_csv"] = _write_text(out / "per_image.csv", _csv_text(PER_IMAGE_COLUMNS, _per_image_rows(result)))
+    ds = result.info.get("dataset", {})
+    dataset, split = _bop_name(ds.get("name") or "dataset"), _bop_name(ds.get("split") or "test")
+    for m in result.methods:
+        name = f"{_bop_name(m)}_{dataset}-{split}.csv"
+        paths[f"bop_csv_{m}"] = _write_text(out / "bop19" / name,
+                                            _csv_text(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"),
+                                                      bop_rows(result, m)))
+    info = {"methods": result.methods, "pnp": result.pnp, "default_pnp": result.default_pnp,
+            "objects": result.objects, "skipped": result.skipped, **result.info}
+    paths["eval_info"] = _write_text(out / "eval_info.json", json.dumps(_json_value(info), indent=2, default=str) + "\n")
+    paths["error_cdfs"] = plot_error_cdfs(result, out / "plots" / "error_cdfs.png")
+    if result.sequence is not None:
+        p16, p17 = plot_sequence_curves(result, out / "plots" / "fig16_position_error.png",
+                                        out / "plots" / "fig17_angle_error.png")
+        paths["fig16"], paths["fig17"] = p16, p17
+    for k, p in enumerate(write_overlays(result, out / "overlays")):
+        paths[f"overlay_{k}"] = p
+    return paths

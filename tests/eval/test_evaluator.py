@@ -1,0 +1,334 @@
+"""`hvnet eval`: the evaluator against analytic truth (ground-truth and scripted keypoints), the report files,
+the Hydra entry (checkpoints, debug=smoke) and the real LM-O files."""
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+
+from hvnet.data.bop import BopReader
+from hvnet.engine.checkpoint import save_checkpoint
+from hvnet.eval.metrics import is_symmetric
+from hvnet.eval.evaluator import (
+    ORACLE,
+    PAPER_TABLE1,
+    PAPER_TABLE2,
+    evaluate_models,
+    make_smoke_dataset,
+    run_eval,
+)
+from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
+from hvnet.geometry import project
+from hvnet.models import HVNet, PVNet
+
+N_POS = 5  # positions of the synthetic translation sequence
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def sequence_root(tmp_path_factory):
+    """A 128×96 docking-ring translation sequence (`hvnet synth sequence=true`) of N_POS positions."""
+    return make_smoke_dataset(tmp_path_factory.mktemp("ring_seq"), num_images=N_POS)
+
+
+def _objects(reader, obj_id=1):
+    mesh = reader.mesh(obj_id)
+    info = reader.models_info[obj_id]
+    return {obj_id: {"name": "ring", "diameter_mm": info["diameter"], "symmetric": False, "model_points": mesh.vertices}}
+
+
+def _tiny_hvnet(kp3d, seed=0):
+    torch.manual_seed(seed)
+    return HVNet(num_keypoints=len(kp3d), keypoints_3d=kp3d, stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+                 confidence={"channels": [8, 8, 8, 8]})
+
+
+class ScriptedNet(torch.nn.Module):
+    """Returns given keypoints, one (K, 2) array per image in call order (valid: (K,) bool for all)."""
+
+    def __init__(self, keypoints, valid=None):
+        super().__init__()
+        self.body = torch.nn.Conv2d(3, 1, 1)  # a child module, as the network stage of a real model
+        self.queue = [np.asarray(k, np.float32) for k in keypoints]
+        self.valid = valid
+
+    def forward(self, image, vote=True):
+        self.body(image)
+        kp = torch.from_numpy(np.stack([self.queue.pop(0) for _ in range(image.shape[0])]))
+        B, K = kp.shape[:2]
+        valid = torch.ones(B, K, dtype=torch.bool) if self.valid is None else torch.as_tensor(self.valid).expand(B, K)
+        return {"keypoints": kp, "covariance": torch.zeros(B, K, 2, 2), "confidence": torch.full((B, K), 0.5),
+                "valid": valid}
+
+
+def _gt_keypoints(reader, shift_t=(0.0, 0.0, 0.0), shift_px=(0.0, 0.0)):
+    """Per sample: the keypoints projected with the GT pose (t + i·shift_t for position i) + shift_px."""
+    kp3d = reader.keypoints_3d(1)
+    out = []
+    for i in range(len(reader)):
+        s = reader.get_sample(i)
+        t = s.t_m2c + s.meta["im_id"] * np.asarray(shift_t)
+        out.append(project(kp3d, s.K, s.R_m2c, t) + np.asarray(shift_px))
+    return out
+
+
+# ----------------------------------------------------------------------------- analytic truth
+
+
+def test_oracle_keypoints_give_add_zero_and_recall_one(sequence_root):
+    reader = BopReader(sequence_root, split="test")
+    res = evaluate_models({"oracle": ORACLE}, reader, objects=_objects(reader),
+                          pnp=("epnp", "epnp_refine", "weighted", "sqpnp"), progress=False)
+    assert len(res.records) == N_POS * 4 and not res.skipped
+    for r in res.records:
+        assert r.success and r.add_s_err_mm < 1e-2 and r.proj2d_err_px < 1e-3 and r.rot_err_deg < 1e-3
+        assert r.kp_err_px == 0.0
+    for v in res.pnp:
+        m = res.metrics("oracle", v)
+        assert m["add_s_recall"] == 1.0 and m["proj2d_recall"] == 1.0 and m["deg5_cm5_recall"] == 1.0
+        assert m["num_images"] == N_POS and m["num_failed"] == 0
+    # The sequence: no error beyond PnP round-off.
+    t1 = res.sequence["methods"]["oracle"]["epnp"]["table1"]
+    assert max(t1[a]["delta_max"] for a in "xyz") < 1e-2
+
+
+def test_crops_keep_the_pose(sequence_root):
+    """input_size crops move the principal point; the oracle's pose is still the ground truth."""
+    reader = BopReader(sequence_root, split="test")
+    res = evaluate_models({"oracle": ORACLE}, reader, objects=_objects(reader), pnp="epnp", progress=False,
+                          input_size=(64, 64), num_examples=1)
+    assert res.examples[0]["rgb"].shape == (64, 64, 3)
+    gt = json.loads((sequence_root / "test/000000/scene_gt.json").read_text())
+    for r in res.records:
+        np.testing.assert_allclose(r.t, gt[str(r.im_id)][0]["cam_t_m2c"], atol=1e-2)
+        assert r.add_s_err_mm < 1e-2
+
+
+def test_scripted_errors_are_measured_exactly(sequence_root):
+    """A translation drift of i mm at position i → ADD = i mm and Table 1's x row = |0 − i|;
+    keypoints off by (3, 4) px → keypoint error 5 px; 3 valid keypoints → a counted failure."""
+    reader = BopReader(sequence_root, split="test")
+    models = {
+        "drift": ScriptedNet(_gt_keypoints(reader, shift_t=(1.0, 0.0, 0.0))),
+        "shift": ScriptedNet(_gt_keypoints(reader, shift_px=(3.0, 4.0))),
+        "few": ScriptedNet(_gt_keypoints(reader), valid=np.arange(9) < 3),
+    }
+    res = evaluate_models(models, reader, objects=_objects(reader), pnp=("epnp", "weighted"), progress=False)
+    for r in (r for r in res.records if r.method == "drift"):
+        assert r.success
+        assert r.add_s_err_mm == pytest.approx(r.im_id, abs=2e-2)
+        assert r.trans_err_mm == pytest.approx(r.im_id, abs=2e-2)
+        assert r.rot_err_deg < 1e-3
+    t1 = res.sequence["methods"]["drift"]["epnp"]["table1"]
+    steps = np.arange(1, N_POS, dtype=float)
+    assert t1["x"]["delta_max"] == pytest.approx(steps.max(), abs=2e-2)
+    assert t1["x"]["delta_mean"] == pytest.approx(steps.mean(), abs=2e-2)
+    assert t1["x"]["delta_std"] == pytest.approx(steps.std(), abs=2e-2)
+    assert t1["y"]["delta_max"] < 2e-2 and t1["z"]["delta_max"] < 2e-2
+    assert t1["x"]["rel_max"] is None and t1["z"]["rel_max"] < 1.0  # x never moves: the paper's '-'
+    t2 = res.sequence["methods"]["drift"]["epnp"]["table2"]
+    assert max(t2[a]["max"] for a in ("pitch", "yaw", "roll")) < 1e-2
+    assert all(r.kp_err_px == pytest.approx(5.0, abs=1e-4) for r in res.records if r.method == "shift")
+    few = [r for r in res.records if r.method == "few"]
+    assert all(r.status.startswith("too_few_keypoints") and r.add_s_err_mm == np.inf for r in few)
+    m = res.metrics("few")
+    assert m["num_failed"] == N_POS and m["add_s_recall"] == 0.0 and m["rot_err_deg_mean"] is None
+    assert res.sequence["methods"]["few"]["epnp"]["error"].startswith("only 0")
+
+
+def test_unreadable_samples_and_unknown_objects_are_listed_not_fatal(sequence_root):
+    reader = BopReader(sequence_root, split="test")
+
+    class Broken:
+        """Sample 1 cannot be read; sample 3 is an object the caller has no facts for."""
+
+        def __len__(self):
+            return len(reader)
+
+        def get_sample(self, i):
+            if i == 1:
+                raise FileNotFoundError(2, "no such file", "rgb/000001.png")
+            s = reader.get_sample(i)
+            if i == 3:
+                s.obj_id = 7
+            return s
+
+        def keypoints_3d(self, obj_id):
+            return reader.keypoints_3d(obj_id)
+
+    res = evaluate_models({"oracle": ORACLE}, Broken(), objects=_objects(reader), pnp="epnp", progress=False)
+    assert [s["index"] for s in res.skipped] == [1, 3]
+    assert "rgb/000001.png" in res.skipped[0]["reason"] and "object 7" in res.skipped[1]["reason"]
+    assert res.metrics("oracle")["num_instances"] == N_POS - 2
+    assert res.info["num_skipped"] == 2
+
+
+def test_bad_arguments_name_themselves(sequence_root):
+    reader = BopReader(sequence_root, split="test")
+    objs = _objects(reader)
+    with pytest.raises(ValueError, match="pnp"):
+        evaluate_models({"oracle": ORACLE}, reader, objects=objs, pnp=("dlt",))
+    with pytest.raises(ValueError, match="diameter_mm"):
+        evaluate_models({"oracle": ORACLE}, reader, objects={1: {"model_points": np.zeros((3, 3))}})
+    with pytest.raises(ValueError, match="models"):
+        evaluate_models({"x": "not a model"}, reader, objects=objs)
+    with pytest.raises(ValueError, match="indices"):
+        evaluate_models({"oracle": ORACLE}, reader, objects=objs, indices=[99])
+
+
+def test_batches_give_the_per_image_results(sequence_root):
+    reader = BopReader(sequence_root, split="test")
+    kp3d = reader.keypoints_3d(1)
+    net = _tiny_hvnet(kp3d)
+    one = evaluate_models({"hvnet": net}, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0, 1])
+    two = evaluate_models({"hvnet": net}, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0, 1],
+                          batch_size=2)
+    assert [r.kp_err_px for r in one.records] == pytest.approx([r.kp_err_px for r in two.records], abs=1e-3)
+    assert net.training is True  # the caller's mode is restored
+
+
+# ----------------------------------------------------------------------------- report files
+
+
+@pytest.mark.slow
+def test_reports_of_tiny_random_models(sequence_root, tmp_path):
+    reader = BopReader(sequence_root, split="test")
+    kp3d = reader.keypoints_3d(1)
+    hv = _tiny_hvnet(kp3d)
+    models = {"hvnet": hv, "pvnet": PVNet.from_stage1(hv), ORACLE: ORACLE}
+    res = evaluate_models(models, reader, objects=_objects(reader), progress=False, num_examples=2)
+    paths = write_reports(res, tmp_path)
+
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert list(metrics) == ["hvnet", "pvnet", "oracle"]
+    for m in metrics.values():
+        for key in ("add_s_recall", "proj2d_recall", "rot_err_deg_mean", "trans_err_mm_mean", "kp_err_px_mean",
+                    "num_images"):
+            assert key in m
+        assert m["num_images"] == N_POS and m["pnp"] == "epnp"
+        assert set(m["variants"]) == {"epnp", "epnp_refine", "weighted"}
+        assert set(m["per_object"]["1"]["variants"]) == set(m["variants"])
+        assert set(m["sequence"]["epnp"]) >= {"positions", "missing"}
+    assert metrics["oracle"]["add_s_recall"] == 1.0
+    assert metrics == json.loads(json.dumps(metrics_json(res)))
+
+    md = (tmp_path / "metrics.md").read_text()
+    assert "| metric | method | epnp | epnp_refine | weighted |" in md
+    # The paper's Table 1 / 2 numbers sit beside ours.
+    assert f"| {PAPER_TABLE1['pvnet']['z'][3]:.1f} |" in md and f"| {PAPER_TABLE2['hvnet']['pitch'][0]:.1f} |" in md
+
+    with open(tmp_path / "per_image.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == PER_IMAGE_COLUMNS and len(rows) == N_POS * 3 * 3
+    for name in ("hvnet", "pvnet", "oracle"):
+        bop = paths[f"bop_csv_{name}"]
+        assert bop.parent.name == "bop19" and bop.name.startswith(f"{name}_")
+        with open(bop) as f:
+            lines = f.read().splitlines()
+        assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time"
+        for line in lines[1:]:
+            scene, im, obj, score, R, t, sec = next(csv.reader([line]))
+            assert len(R.split()) == 9 and len(t.split()) == 3 and float(sec) >= 0 and 0 <= float(score) <= 1
+    with open(paths["bop_csv_oracle"]) as f:
+        oracle_rows = list(csv.DictReader(f))
+    gt = json.loads((sequence_root / "test/000000/scene_gt.json").read_text())
+    assert len(oracle_rows) == N_POS
+    for row in oracle_rows:
+        np.testing.assert_allclose([float(v) for v in row["t"].split()], gt[row["im_id"]][0]["cam_t_m2c"], atol=1e-2)
+        np.testing.assert_allclose([float(v) for v in row["R"].split()], gt[row["im_id"]][0]["cam_R_m2c"], atol=1e-5)
+
+    for key in ("error_cdfs", "fig16", "fig17", "overlay_0", "overlay_1"):
+        img = cv2.imread(str(paths[key]))
+        assert img is not None and img.shape[0] >= 200 and img.std() > 0, key
+    assert "overlay_2" not in paths
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert info["default_pnp"] == "epnp" and info["skipped"] == []
+
+
+# ----------------------------------------------------------------------------- Hydra entry
+
+
+def _eval_cfg(overrides):
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        return compose(config_name="eval", overrides=overrides)
+
+
+@pytest.mark.slow
+def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, capsys):
+    reader = BopReader(sequence_root, split="test")
+    kp3d = reader.keypoints_3d(1)
+    obj = {"obj_id": 1, "name": "ring", "diameter_mm": reader.models_info[1]["diameter"], "symmetric": False}
+    hv = save_checkpoint(tmp_path / "hv.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64))
+    pv = save_checkpoint(tmp_path / "pv.pt", PVNet.from_stage1(_tiny_hvnet(kp3d, seed=1)), obj=obj, input_size=(64, 64))
+    out = tmp_path / "run"
+    cfg = _eval_cfg([f"ckpt={hv}", f"pvnet_ckpt={pv}", f"data.root={sequence_root}", "data.max_images=2",
+                     f"out_dir={out}", "progress=false", "num_overlays=1", "pnp=[epnp]"])
+    res = run_eval(cfg)
+    assert list(res["metrics"]) == ["hvnet", "pvnet", "pvnet_own"]
+    assert res["metrics"]["hvnet"]["num_images"] == 2  # data.obj_id came from the checkpoint
+    assert (out / "metrics.json").is_file() and (out / "bop19").is_dir()
+    assert "| metric | method | epnp |" in capsys.readouterr().out
+
+
+def test_run_eval_without_a_checkpoint_says_what_is_missing(tmp_path):
+    with pytest.raises(ValueError, match="ckpt"):
+        run_eval(_eval_cfg([f"out_dir={tmp_path}", "data.root=/nonexistent"]))
+
+
+@pytest.mark.slow
+def test_debug_smoke_writes_everything(tmp_path):
+    out = tmp_path / "smoke"
+    res = run_eval(_eval_cfg(["debug=smoke", "smoke.num_images=4", f"out_dir={out}", "progress=false"]))
+    for rel in ("metrics.json", "metrics.md", "per_image.csv", "eval_info.json", "plots/error_cdfs.png",
+                "plots/fig16_position_error.png", "plots/fig17_angle_error.png", "smoke_ckpt.pt"):
+        assert (out / rel).is_file(), rel
+    assert sorted(p.name.split("_")[0] for p in (out / "bop19").iterdir()) == ["hvnet", "oracle", "pvnet"]
+    assert list((out / "overlays").glob("*.png"))
+    m = res["metrics"]
+    assert set(m) == {"hvnet", "pvnet", "oracle"} and m["oracle"]["add_s_recall"] == 1.0
+
+
+# ----------------------------------------------------------------------------- real LM-O
+
+
+class _PosesOnlyReader(BopReader):
+    """LM-O without its masks: the oracle reads only the poses, K and ids (rendering the
+    masks of all 8 objects would load every mesh, ~10 s, for nothing)."""
+
+    def masks(self, image, ann):
+        z = np.zeros((image.height, image.width), dtype=bool)
+        return z, z
+
+
+@pytest.mark.parametrize("obj_id", [8, 10])  # driller (ADD), eggbox (symmetric: ADD-S)
+def test_lmo_oracle_every_instance_of_the_first_images(lmo_root, obj_id):
+    """Ground-truth keypoints → PnP recovers LM-O's poses: recall 1.0 on every instance.
+
+    Not exactly 0: LM-O's ground-truth rotations are not orthonormal (det ≈ 1.003, RᵀR off
+    I by ~2e-3), so no rigid pose reprojects the keypoints exactly; the gap is ≲ 1 % of d."""
+    ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:12]
+    reader = _PosesOnlyReader(lmo_root, split="test", obj_ids=[obj_id], image_ids=ids)
+    info = reader.models_info[obj_id]
+    objects = {obj_id: {"name": str(obj_id), "diameter_mm": info["diameter"], "symmetric": is_symmetric(info),
+                        "model_points": reader.mesh(obj_id).vertices}}
+    assert objects[obj_id]["symmetric"] == (obj_id == 10)
+    res = evaluate_models({"oracle": ORACLE}, reader, objects=objects, pnp=("epnp", "weighted"), progress=False,
+                          num_examples=0)
+    for v in res.pnp:
+        m = res.metrics("oracle", v, obj_id=obj_id)
+        assert m["num_instances"] == len(reader) >= 10 and m["num_failed"] == 0
+        assert m["add_s_recall"] == 1.0 and m["proj2d_recall"] == 1.0 and m["deg5_cm5_recall"] == 1.0
+        assert m["add_s_err_mm_mean"] < 5e-3 * info["diameter"]
+        assert max(r.add_s_err_mm for r in res.records if r.pnp == v) < 0.02 * info["diameter"]
+    assert res.sequence is None and res.info["dataset"]["name"] == "lmo"
