@@ -231,16 +231,14 @@ class HVNet(_Assembly):
             parts.append(s1["features"])
         return torch.cat(parts, dim=1)
 
-    def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
+    def forward(self, image: torch.Tensor, vote: bool = True, heatmaps: bool = True) -> dict:
+        """``heatmaps=False`` (implies no voting): stage 1 only, for stage-1 training."""
         s1 = self.forward_stage1(image)
+        out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
+        if not heatmaps:
+            return out
         conf = self.confidence(self.confidence_input(s1))
-        out = {
-            "seg_logits": s1["seg_logits"],
-            "mask": s1["mask_prob"],
-            "vectors": s1["vectors"],
-            "heatmaps": conf["heatmaps"],
-            "heatmap_logits": conf["heatmap_logits"],
-        }
+        out.update(heatmaps=conf["heatmaps"], heatmap_logits=conf["heatmap_logits"])
         if vote:
             from hvnet.voting import hough_voting
 

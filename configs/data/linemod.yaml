@@ -1,0 +1,10 @@
+# The original LINEMOD / PVNet layout (hvnet.data.linemod.LinemodReader; metres → mm).
+defaults:
+  - bop
+  - _self_
+type: linemod
+obj_name: cat           # LINEMOD folder name (root/<obj_name>/JPEGImages, mask/, pose/, ...)
+obj_id: null            # null: LINEMOD's id of obj_name
+split: train            # train.txt / test.txt of the PVNet layout (null: all images)
+val:
+  split: test

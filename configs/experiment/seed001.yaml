@@ -1,0 +1,15 @@
+# @package _global_
+# Seed 001 (§4.1): Adam, lr 1e-3 halved every 20 epochs, 300 epochs, L = L_vf + L_sg + L_hm.
+defaults:
+  - override /model: hvnet
+  - override /optim: adam
+  - override /sched: step
+optim:
+  lr: 1.0e-3
+sched:
+  step_size: 20
+  gamma: 0.5
+trainer:
+  epochs: 300
+loss:
+  weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0}

@@ -1,0 +1,102 @@
+"""Checkpoints: self-describing, atomic, weights_only (a pickled object is refused)."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from hvnet.engine.checkpoint import (
+    CheckpointError,
+    build_model,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from hvnet.models import HVNet, PVNet
+
+TINY = dict(stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32}, confidence={"channels": [8, 8, 8, 8]})
+
+
+def tiny_hvnet(seed=0):
+    torch.manual_seed(seed)
+    kp = np.random.default_rng(seed).normal(size=(9, 3)) * 50
+    return HVNet(num_keypoints=9, keypoints_3d=kp, **TINY).eval()
+
+
+def test_round_trip_rebuilds_the_same_network(tmp_path):
+    m = tiny_hvnet()
+    opt = torch.optim.Adam(m.parameters())
+    path = save_checkpoint(tmp_path / "c" / "a.pt", m, obj={"obj_id": 8, "diameter_mm": 261.5, "symmetric": False},
+                           input_size=(64, 96), optimizer=opt, epoch=3, global_step=12, metrics={"x": np.float32(1.5)})
+    c = load_checkpoint(path)
+    assert c["object"] == {"obj_id": 8, "name": "obj_000008", "diameter_mm": 261.5, "symmetric": False}
+    assert c["input"]["height"] == 64 and c["input"]["width"] == 96 and len(c["input"]["normalize"]["mean"]) == 3
+    assert c["epoch"] == 3 and c["global_step"] == 12 and c["metrics"] == {"x": 1.5}
+    np.testing.assert_allclose(np.array(c["keypoints_3d"]), m.keypoints_3d.double().numpy())
+    m2 = build_model(c)
+    x = torch.randn(2, 3, 64, 96)
+    with torch.no_grad():
+        a, b = m(x), m2(x)
+    for k in ("heatmaps", "vectors", "mask", "keypoints"):
+        assert torch.equal(a[k], b[k]), k
+    pv = build_model(c, "PVNet")  # the fair baseline: same stage-1 weights
+    assert isinstance(pv, PVNet)
+    for (ka, va), (kb, vb) in zip(m.stage1.state_dict().items(), pv.stage1.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb)
+    assert not list(tmp_path.glob("c/.a.pt.*"))  # no temp file left behind
+
+
+class _Payload:
+    def __reduce__(self):  # what a malicious file would do on unpickling
+        return (print, ("pwned",))
+
+
+def test_a_checkpoint_carrying_a_pickled_object_is_refused(tmp_path, capsys):
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "hvnet-checkpoint", "payload": _Payload()}, path)
+    with pytest.raises(CheckpointError, match="refused"):
+        load_checkpoint(path)
+    assert "pwned" not in capsys.readouterr().out  # nothing was executed
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": {}}, other)
+    with pytest.raises(CheckpointError, match="not an hvnet checkpoint"):
+        load_checkpoint(other)
+    bad = tmp_path / "trunc.pt"
+    bad.write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_checkpoint(bad)
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "missing.pt")
+    assert pickle  # (module used by torch's refusal path)
+
+
+def test_pvnet_checkpoint_cannot_make_an_hvnet(tmp_path):
+    pv = PVNet.from_stage1(tiny_hvnet())
+    c = load_checkpoint(save_checkpoint(tmp_path / "p.pt", pv, obj={"obj_id": 1, "diameter_mm": 10}, input_size=(8, 8)))
+    assert isinstance(build_model(c), PVNet)
+    with pytest.raises(ValueError, match="no confidence net"):
+        build_model(c, "HVNet")
+
+
+def test_model_without_keypoints_and_non_data_values_are_rejected(tmp_path):
+    m = HVNet(num_keypoints=9, **TINY)
+    with pytest.raises(ValueError, match="keypoints_3d"):
+        save_checkpoint(tmp_path / "a.pt", m, obj={"obj_id": 1, "diameter_mm": 1.0}, input_size=(8, 8))
+    with pytest.raises(TypeError, match="not checkpoint data"):
+        save_checkpoint(tmp_path / "a.pt", tiny_hvnet(), obj={"obj_id": 1, "diameter_mm": 1.0}, input_size=(8, 8),
+                        metrics={"f": object()})
+    assert not (tmp_path / "a.pt").exists()
+
+
+def test_rng_state_round_trip():
+    import random
+
+    s = rng_state()
+    a = (torch.rand(3), np.random.rand(3), random.random())
+    set_rng_state(s)
+    b = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
