@@ -9,11 +9,11 @@ data:
   val: {val_every: 5, max_images: 1}
   augment: {enabled: false}
 optim:
-  lr: 5.0e-3
+  lr: 1.0e-2
 sched:
   step_size: 1000
 trainer:
-  epochs: 80
+  epochs: 100
   limit_train_batches: 1
   shuffle: false
   val_every: 1000

@@ -530,6 +530,7 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
     progress = bool(t.progress) and main
     epoch_bar = _progress(range(state.epoch, epochs), progress, total=epochs, initial=state.epoch, desc="train")
     val_metrics: dict = {}
+    stopped_early = False
     t_run = time.perf_counter()
     try:
         for epoch in epoch_bar:
@@ -546,7 +547,16 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
                 scheduler.step()
             record = {"epoch": state.epoch, "step": state.global_step, "lr": optimizer.param_groups[0]["lr"],
                       "train": tr, "skipped_samples": skipped(train_ds)}
-            do_val = main and (state.epoch % max(int(t.val_every), 1) == 0 or state.epoch == epochs)
+            budget = t.get("time_budget_min")
+            out_of_time = budget is not None and (time.perf_counter() - t_run) / 60.0 >= float(budget)
+            if dist_info.enabled:  # every rank must stop after the same epoch: rank 0 decides
+                import torch.distributed as dist
+
+                flag = torch.tensor([int(out_of_time)], device=device if device.type == "cuda" else "cpu")
+                dist.broadcast(flag, src=0)
+                out_of_time = bool(flag.item())
+            final = state.epoch == epochs or out_of_time
+            do_val = main and (state.epoch % max(int(t.val_every), 1) == 0 or final)
             if do_val:
                 val_metrics = evaluate(model, val_loader, loss_cfg=cfg.loss, obj=obj, stage=stage, device=device,
                                        sigma_px=float(d.sigma_px), limit=t.get("limit_val_batches"), amp=amp,
@@ -575,9 +585,9 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
                                epoch=state.epoch, global_step=state.global_step, optimizer=optimizer,
                                scheduler=scheduler, scaler=scaler, best=state.best, config=config_plain,
                                metrics={"val": val_metrics, "history": state.history})
-                if state.epoch % max(int(t.get("ckpt_every", 1)), 1) == 0 or state.epoch == epochs:
+                if state.epoch % max(int(t.get("ckpt_every", 1)), 1) == 0 or final:
                     ckpt_io.save_checkpoint(last, model, **payload)
-                if improved or (state.epoch == epochs and not (ckpt_dir / "best.pt").is_file()):
+                if improved or (final and not (ckpt_dir / "best.pt").is_file()):
                     ckpt_io.save_checkpoint(ckpt_dir / "best.pt", model, **payload)
                 if progress and hasattr(epoch_bar, "set_postfix"):
                     epoch_bar.set_postfix(loss=f"{tr.get('total', float('nan')):.4f}",
@@ -586,6 +596,10 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
                          tr.get("total", float("nan")), tr["images_per_s"],
                          "" if not do_val else f"; val ADD(-S) {val_metrics['add_s_recall']:.3f}, 2D "
                          f"{val_metrics['proj2d_recall']:.3f}, kp {val_metrics['kp_err_px']:.2f} px")
+            if out_of_time and state.epoch < epochs:
+                log.info("trainer.time_budget_min=%s reached after epoch %d: stopping", budget, state.epoch)
+                stopped_early = True
+                break
     finally:
         if writer is not None:
             writer.close()
@@ -595,7 +609,7 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
         "object": obj.as_dict(), "device": str(device), "world_size": dist_info.world_size,
         "checkpoints": {"last": str(last), "best": str(ckpt_dir / "best.pt")},
         "amp": {"enabled": amp, "dtype": str(amp_dtype).removeprefix("torch.")} ,
-        "channels_last": bool(t.get("channels_last")),
+        "channels_last": bool(t.get("channels_last")), "stopped_by_time_budget": stopped_early,
     }
     if main:
         from hvnet._io import atomic_write
