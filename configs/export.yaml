@@ -1,0 +1,42 @@
+# hvnet export: checkpoint -> one self-contained ONNX file (weights, metadata, parity-checked).
+#   hvnet export ckpt=outputs/train/.../checkpoints/best.pt output=model.onnx
+#   hvnet export ckpt=best.pt output=model_int8.onnx precision=int8 parity.dataset=data/ring
+#   hvnet export ckpt=best.pt output=pvnet.onnx variant=pvnet      # stage 1; RANSAC in the runtime
+# Run the file with `hvnet infer --model model.onnx --image frame.png` (no torch needed).
+ckpt: null                  # an hvnet checkpoint (hvnet.engine.checkpoint format)
+output: ${hydra:runtime.output_dir}/model.onnx
+variant: null               # null: the checkpoint's class; hvnet: whole graph with Hough voting; pvnet: stage 1 only
+precision: fp32             # fp32 | int8 (onnxruntime QDQ U8S8, the fp32 graph kept as <stem>.fp32.onnx) | fp16 (GPUs)
+input_format: uint8         # uint8: RGB 0-255, normalisation in the graph | float32: RGB in [0, 1]
+opset: 18                   # >= 18
+include_voting: true        # hvnet variant: false exports only mask / vectors / heatmaps
+dynamic: true               # symbolic batch, height, width; false: fixed to the parity images (batch 1)
+example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)
+mesh: null                  # mesh for the overlay's 3D box (default: the dataset's or the built-in object's)
+seed: 0
+threads: null               # onnxruntime threads for the parity check (null: all cores)
+progress: true
+
+parity:                     # onnxruntime vs PyTorch on real images; a failure is an error
+  enabled: true             # false: report only (never for files you ship)
+  dataset: null             # a BOP dataset folder with images of the object; null: render synthetic ones
+  split: null               # null: the first of test, val, train, train_pbr
+  num_images: 4
+  image_size: null          # [H, W] of synthetic images; null: the checkpoint's input size
+  atol_fields: null         # max |Δ| of mask / vectors / heatmaps; null: 1e-4 (fp16: 2e-2)
+  atol_px: 0.05             # keypoints
+  max_near_tie_fraction: 0.05   # keypoints moved by an arg-max near tie (see hvnet/export/parity.py)
+
+int8:                       # precision=int8
+  num_calibration: 16       # calibration images (from parity.dataset or synthetic, disjoint from the parity ones)
+  exclude: null             # Conv weight-name patterns kept fp32; null: the two output heads
+
+hydra:
+  run:
+    dir: outputs/export/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/export/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    name: export
+    chdir: false

@@ -1,0 +1,121 @@
+"""`hvnet infer`: onboard inference with an exported model — plain argparse, no torch, no Hydra.
+
+    hvnet infer --model model.onnx --image frame.png [--camera camera.json] [--out overlay.png]
+
+Prints the pose as JSON on stdout (``status``, ``R_m2c``, ``t_m2c`` mm, keypoints,
+confidences, timings).  Exit code 0: a pose; 1: no pose (the status says why:
+``no_object``, ``too_few_keypoints``, ``pnp_failed``); 2: bad input (message on stderr).
+``--camera``: a JSON file with ``fx, fy, cx, cy`` (BOP ``camera.json``), ``K`` (3×3 or
+9 numbers) or ``cam_K`` (BOP ``scene_camera.json`` entry); without it the camera stored
+in the model is used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "read_camera", "read_image"]
+
+
+def read_camera(path) -> np.ndarray:
+    """K (3, 3) from a camera JSON file (module docstring); ValueError / FileNotFoundError naming the file."""
+    from hvnet._checks import check_camera_matrix
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "camera file not found", str(path))
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"camera: {path} is not valid JSON ({exc})") from None
+    raw = raw if isinstance(raw, dict) else {"(not an object)": raw}
+    if all(k in raw for k in ("fx", "fy", "cx", "cy")):
+        K = [[raw["fx"], 0.0, raw["cx"]], [0.0, raw["fy"], raw["cy"]], [0.0, 0.0, 1.0]]
+    elif "K" in raw or "cam_K" in raw:
+        K = np.asarray(raw.get("K", raw.get("cam_K")), dtype=np.float64)
+        if K.size != 9:
+            raise ValueError(f"camera: {path}: K must have 9 numbers, got {K.size}")
+        K = K.reshape(3, 3)
+    else:
+        raise ValueError(f"camera: {path} needs a JSON object with fx, fy, cx, cy or K (3x3) or cam_K, "
+                         f"got {sorted(raw)}")
+    return check_camera_matrix(K, f"camera {path}")
+
+
+def read_image(path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from an image file (a grayscale file is expanded to 3 channels)."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "image not found", str(path))
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"image: {path} cannot be decoded by OpenCV (not an image file?)")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hvnet infer", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True, type=Path, help="an `hvnet export` .onnx file")
+    ap.add_argument("--image", required=True, type=Path, help="RGB image file (PNG, JPEG, …)")
+    ap.add_argument("--camera", type=Path, default=None, help="camera JSON (default: the model's training camera)")
+    ap.add_argument("--out", type=Path, default=None, help="write an overlay image (keypoints + 3D box) here")
+    ap.add_argument("--json", type=Path, default=None, help="also write the JSON result to this file")
+    ap.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads (default: all cores)")
+    ap.add_argument("--providers", nargs="+", default=None, help="onnxruntime execution providers")
+    ap.add_argument("--min-confidence", type=float, default=0.0, help="keypoints below this are not used for PnP")
+    ap.add_argument("--pnp", choices=("epnp", "sqpnp", "iterative"), default="epnp")
+    ap.add_argument("--no-weights", action="store_true", help="plain PnP, not weighted by the voting covariances")
+    ap.add_argument("--refine", action="store_true", help="LM refinement (with --no-weights)")
+    ap.add_argument("--ransac", action="store_true", help="RANSAC PnP over the keypoints")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from hvnet.runtime.estimator import PoseEstimator
+
+    try:
+        est = PoseEstimator(args.model, providers=args.providers, threads=args.threads,
+                            min_confidence=args.min_confidence, pnp=args.pnp, weighted=not args.no_weights,
+                            refine=args.refine, ransac=args.ransac)
+        K = est.camera(read_camera(args.camera) if args.camera is not None else None)
+        image = read_image(args.image)
+        result = est.estimate(image, K)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"hvnet infer: error: {exc}", file=sys.stderr)
+        return 2
+    info = est.info
+    payload = {"model": str(args.model), "image": str(args.image), "K": K.tolist(),
+               "object": {"obj_id": info.obj_id, "name": info.object_name, "diameter_mm": info.diameter_mm,
+                          "symmetric": info.symmetric}, "variant": info.variant, "precision": info.precision,
+               **result.to_dict()}
+    if args.out is not None:
+        import cv2
+
+        from hvnet.runtime.overlay import draw_pose_overlay
+
+        over = draw_pose_overlay(image, result, K, info.bbox_3d, info.keypoints_3d)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(args.out), cv2.cvtColor(over, cv2.COLOR_RGB2BGR)):
+            print(f"hvnet infer: error: cannot write the overlay {args.out} (unknown image extension?)", file=sys.stderr)
+            return 2
+        payload["overlay"] = str(args.out)
+    text = json.dumps(payload, indent=2)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    return 0 if result.success else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,171 @@
+"""What an hvnet ``.onnx`` file says about itself (ONNX ``metadata_props``), numpy only.
+
+``hvnet export`` writes, and :func:`read_metadata` reads, these string entries
+(JSON where the value is structured), so the onboard side needs nothing but the
+file (DESIGN.md §4.10):
+
+=====================  ======================================================================
+key                    value
+=====================  ======================================================================
+``hvnet_format``       ``"hvnet-onnx"``; ``hvnet_format_version``: :data:`FORMAT_VERSION`
+``hvnet_version``      the package version that exported it
+``model_name``         ``"HVNet"`` | ``"PVNet"`` (the checkpoint's class)
+``variant``            ``"hvnet"``: the graph votes (Hough, seed 001) and outputs keypoints;
+                       ``"pvnet"``: stage 1 only, the runtime runs RANSAC voting in numpy
+``precision``          ``"fp32"`` | ``"int8"`` (QDQ) | ``"fp16"`` (network; voting fp32)
+``num_keypoints``      K the model was trained with
+``keypoints_3d``       JSON (K, 3) mm, model frame, centre last
+``obj_id``             BOP object id; ``object_name``, ``diameter_mm``, ``symmetric``
+                       (``"true"``/``"false"``: ADD-S vs ADD)
+``bbox_3d``            JSON ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` mm (model frame), for
+                       overlays; ``bbox_3d_source``: ``"mesh"`` or ``"keypoints"``
+``input_size``         JSON ``[H, W]`` the training input size (the graph takes any H, W)
+``input_format``       ``"uint8"``: RGB 0–255, normalisation inside the graph; ``"float32"``:
+                       RGB in [0, 1], normalisation inside the graph
+``normalize``          JSON ``{"mean": [3], "std": [3]}`` applied after /255
+``output_stride``      the backbone's; ``min_size``: the smallest H, W the runtime accepts
+``camera_K``           JSON (3, 3) training camera, or ``null``
+``voting``             JSON keyword arguments of the voting (PVNet: ``ransac_voting``'s)
+``outputs``            JSON list of the graph's output names
+``config``             JSON training config; ``metrics``: JSON validation metrics at save time
+``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
+``parity``             JSON summary of the parity check run at export time
+=====================  ======================================================================
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "REQUIRED_KEYS", "ModelInfo", "encode_metadata", "parse_metadata",
+           "read_metadata"]
+
+FORMAT = "hvnet-onnx"
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("hvnet_format", "hvnet_format_version", "model_name", "variant", "precision", "num_keypoints",
+                 "keypoints_3d", "obj_id", "diameter_mm", "symmetric", "input_size", "input_format", "normalize",
+                 "outputs")
+_JSON_KEYS = ("keypoints_3d", "bbox_3d", "input_size", "normalize", "camera_K", "voting", "outputs", "config",
+              "metrics", "export", "parity")
+VARIANTS = ("hvnet", "pvnet")
+INPUT_FORMATS = ("uint8", "float32")
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """The parsed metadata of an exported model (module docstring)."""
+
+    model_name: str
+    variant: str
+    precision: str
+    keypoints_3d: np.ndarray  # (K, 3) mm
+    obj_id: int
+    object_name: str
+    diameter_mm: float
+    symmetric: bool
+    input_size: tuple[int, int]
+    input_format: str
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    outputs: tuple[str, ...]
+    output_stride: int = 8
+    min_size: int = 16
+    camera_K: np.ndarray | None = None
+    bbox_3d: np.ndarray | None = None  # (2, 3) mm
+    bbox_3d_source: str = ""
+    voting: dict = field(default_factory=dict)
+    hvnet_version: str = ""
+    raw: dict = field(default_factory=dict)  # every entry, decoded
+
+    @property
+    def num_keypoints(self) -> int:
+        return int(self.keypoints_3d.shape[0])
+
+
+def encode_metadata(entries: dict) -> dict[str, str]:
+    """Values → metadata strings: JSON for the structured keys, ``"true"``/``"false"`` for bools."""
+    out = {}
+    for key, value in entries.items():
+        if key in _JSON_KEYS:
+            out[key] = json.dumps(_plain(value))
+        elif isinstance(value, bool):
+            out[key] = "true" if value else "false"
+        else:
+            out[key] = str(value)
+    return out
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
+    """``{key: string}`` (an ONNX file's metadata_props) → :class:`ModelInfo`.
+
+    Raises ``ValueError`` naming ``where`` and the missing / malformed entry."""
+    missing = [k for k in REQUIRED_KEYS if k not in props]
+    if missing:
+        raise ValueError(f"{where}: lacks the metadata {missing} (not an `hvnet export` file, or an older one)")
+    if props["hvnet_format"] != FORMAT:
+        raise ValueError(f"{where}: metadata hvnet_format is {props['hvnet_format']!r}, expected {FORMAT!r}")
+    try:
+        version = int(props["hvnet_format_version"])
+    except ValueError:
+        raise ValueError(f"{where}: hvnet_format_version {props['hvnet_format_version']!r} is not an integer") from None
+    if version > FORMAT_VERSION:
+        raise ValueError(f"{where}: hvnet_format_version {version}; this runtime reads ≤ {FORMAT_VERSION}")
+    raw = {}
+    for key, text in props.items():
+        if key in _JSON_KEYS:
+            try:
+                raw[key] = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{where}: metadata {key!r} is not valid JSON ({exc})") from None
+        else:
+            raw[key] = text
+    kp = np.asarray(raw["keypoints_3d"], dtype=np.float64)
+    k = int(raw["num_keypoints"])
+    if kp.ndim != 2 or kp.shape != (k, 3) or not np.all(np.isfinite(kp)):
+        raise ValueError(f"{where}: keypoints_3d must be finite ({k}, 3) mm, got shape {kp.shape}")
+    if raw["variant"] not in VARIANTS:
+        raise ValueError(f"{where}: variant {raw['variant']!r} is not one of {VARIANTS}")
+    if raw["input_format"] not in INPUT_FORMATS:
+        raise ValueError(f"{where}: input_format {raw['input_format']!r} is not one of {INPUT_FORMATS}")
+    norm = raw["normalize"]
+    mean, std = tuple(float(v) for v in norm["mean"]), tuple(float(v) for v in norm["std"])
+    if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
+        raise ValueError(f"{where}: normalize needs 3 means and 3 positive stds, got {norm}")
+    cam = raw.get("camera_K")
+    bbox = raw.get("bbox_3d")
+    return ModelInfo(
+        model_name=raw["model_name"], variant=raw["variant"], precision=raw["precision"], keypoints_3d=kp,
+        obj_id=int(raw["obj_id"]), object_name=raw.get("object_name", ""), diameter_mm=float(raw["diameter_mm"]),
+        symmetric=raw["symmetric"].lower() == "true", input_size=tuple(int(v) for v in raw["input_size"]),
+        input_format=raw["input_format"], mean=mean, std=std, outputs=tuple(raw["outputs"]),
+        output_stride=int(raw.get("output_stride", 8)), min_size=int(raw.get("min_size", 16)),
+        camera_K=None if cam is None else np.asarray(cam, dtype=np.float64).reshape(3, 3),
+        bbox_3d=None if bbox is None else np.asarray(bbox, dtype=np.float64).reshape(2, 3),
+        bbox_3d_source=raw.get("bbox_3d_source", ""), voting=dict(raw.get("voting") or {}),
+        hvnet_version=raw.get("hvnet_version", ""), raw=raw,
+    )
+
+
+def read_metadata(path) -> ModelInfo:
+    """The :class:`ModelInfo` of an exported ``.onnx`` file (read through onnxruntime, no onnx package).
+
+    Raises ``FileNotFoundError`` (no file) or ``ValueError`` (unreadable / not an hvnet export)."""
+    from hvnet.runtime.estimator import open_session
+
+    return parse_metadata(open_session(Path(path), threads=1)[0].get_modelmeta().custom_metadata_map, str(path))

@@ -1,0 +1,35 @@
+"""Shared by tests/export: the tiny model and the constants of its checkpoint."""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+import torch
+
+SIZE = (96, 128)  # the tiny checkpoint's input size (H, W)
+SIZE2 = (64, 80)  # a second size for the dynamic-shape checks
+K_TINY = np.array([[110.0, 0.0, 63.5], [0.0, 110.0, 47.5], [0.0, 0.0, 1.0]])
+CONFIG = {"note": "tiny test checkpoint", "lr": 0.001, "data": {"obj_id": 1}}
+
+
+def tiny_hvnet(seed: int = 0):
+    from hvnet.data.objects import builtin_object
+    from hvnet.models import HVNet
+
+    torch.manual_seed(seed)
+    return HVNet(num_keypoints=9, keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+                 stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32}, confidence={"channels": [8, 8, 8, 8]},
+                 voting={"num_seeds": 5}).eval()
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """torch intra-op threads set to ``n`` inside the block (tiny tensors: one thread is fastest
+    on a shared machine), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
