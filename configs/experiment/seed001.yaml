@@ -13,3 +13,4 @@ trainer:
   epochs: 300
 loss:
   weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0}
+  heatmap_reduction: per_keypoint   # the paper's Σ_p per map

@@ -6,4 +6,8 @@ weights:
   heatmap: 1.0
   keypoint: 0.0         # > 0 with model.voting.mode=soft: L1 on the voted keypoints (differentiable Hough)
 vector_field_beta: 1.0  # smooth-L1 transition (PVNet: 1)
-heatmap_reduction: per_keypoint   # mean | per_keypoint (the paper's per-map sum, averaged) | sum
+heatmap_reduction: mean # mean (per pixel) | per_keypoint (the paper's per-map sum, averaged) | sum
+# Why mean by default: with the paper's per-map sum the heatmap term starts at
+# prior² · H · W (≈ 770 at 240×320 with prior 0.1) against ≈ 0.3 + 0.7 for the
+# other two (the values logged in a 240×320 run here): the sum is then ~99.9 %
+# heatmap term; experiment=seed001 keeps the paper's per-map sum.
