@@ -179,3 +179,22 @@ def test_ddp_two_processes_on_cpu(tiny_bop, tmp_path):
     c = load_checkpoint(tmp_path / "checkpoints/last.pt")
     assert c["global_step"] == 2 and not any(k.startswith("module.") for k in c["state_dict"])
     assert len(list((tmp_path / "tb").glob("events.*"))) == 1  # one writer: rank 0
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes(tiny_bop, tmp_path):
+    """`torchrun --nproc_per_node=2 -m hvnet train …`: the launcher's env:// group, one shared output folder."""
+    import shutil
+    import sys
+
+    torchrun = shutil.which("torchrun")
+    cmd = [torchrun] if torchrun else [sys.executable, "-m", "torch.distributed.run"]
+    out = tmp_path / "run"
+    res = subprocess.run([*cmd, "--nproc_per_node=2", "--rdzv_backend=c10d",
+                          "--rdzv_endpoint=127.0.0.1:0", "-m", "hvnet", "train", "debug=smoke", f"data.root={tiny_bop}",
+                          "trainer.epochs=1", "trainer.threads=1", "logger.image_every=0", f"hydra.run.dir={out}"],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    summary = json.loads((out / "metrics.json").read_text())
+    assert summary["world_size"] == 2 and summary["steps"] == 1
+    assert load_checkpoint(out / "checkpoints/last.pt")["global_step"] == 1
