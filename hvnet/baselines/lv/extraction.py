@@ -16,7 +16,7 @@ Steps and their parameters (:class:`ExtractionParams`, ``configs/beacon.yaml``
 2. ours, ``fill_holes``: fill the holes enclosed by beacon pixels (sensor noise
    knocks single pixels out of a dim beacon; thinning preserves topology, so
    every pinhole becomes a loop in the skeleton and the PPHT finds no straight
-   run: under the weak-light preset at 480 mm this lost 13 % of the frames),
+   run; with ``max_offset_frac`` below it is worth 2 points of Table 1 at 480 mm),
    then :func:`~hvnet.baselines.lv.thinning.zhang_suen_thinning`.
 3. ``cv2.HoughLinesP`` (PPHT, Matas et al. 2000) with ``rho_px``, ``theta_deg``,
    minimum votes, minimum segment length and maximum gap; minimum votes and
@@ -36,8 +36,8 @@ segmented pixels within the band's width (+ 2 px) of that line: their
 orthogonal least-squares line is the band's centre line.  Zhang–Suen is not
 symmetric (its first sub-iteration peels the south-east boundary), so the
 skeleton of an even-width band sits half a pixel up-left of the centre; on
-rendered frames at ~700 mm that biases L–V's θ by about +0.4°, which the band
-fit removes.
+rendered frames at 550–850 mm that biases L–V's θ by up to +0.8° (Table 4's
+θ = 0 row), which the band fit removes.
 
 No beacon pixels, no segment, or too few pixels → a status, never an exception.
 """

@@ -314,9 +314,9 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig, path: Path, dpi: int = 120) -> None:
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     _plt().close(fig)
 
 
@@ -438,7 +438,7 @@ def _plot_extension(t: dict, path: Path) -> None:
     _save(fig, path)
 
 
-def draw_example(ex: dict, scale: int = 3) -> np.ndarray:
+def draw_example(ex: dict, scale: int = 2) -> np.ndarray:
     """Fig. 6 / 8 style overlay of one frame (RGB): box blue, segments yellow, line L green,
     corners blue dots, centre red."""
     img = np.ascontiguousarray(ex["crop"])
@@ -474,7 +474,7 @@ def _plot_examples(examples: list[tuple[str, dict]], path: Path) -> None:
         ax.axis("off")
     fig.suptitle("Frames (Figs. 6 and 8): box blue, PPHT segments yellow, line L green, corners blue, centre red",
                  fontsize=8)
-    _save(fig, path)
+    _save(fig, path, dpi=90)
 
 
 def write_plots(summary: dict, raw: list[dict], out_dir: Path) -> list[Path]:
@@ -506,9 +506,13 @@ def write_plots(summary: dict, raw: list[dict], out_dir: Path) -> list[Path]:
             save("beacon_fig9.png", _plot_fig9, fig9[0])
     if "extension" in summary:
         save("beacon_extension.png", _plot_extension, summary["extension"])
-    examples = [(f"z {r['depth_mm']:.0f} mm, {r['light']} light", r["example"]) for r in raw
-                if r["kind"] == "table1" and "example" in r]
-    examples = sorted(examples, key=lambda e: e[0])[:3]
+    # Fig. 6: one frame per light at the middle depth; Fig. 8: the static examples.
+    t1 = [r for r in raw if r["kind"] == "table1" and "example" in r]
+    depths = sorted({r["depth_mm"] for r in t1})
+    lights = ("weak", "normal", "strong")
+    t1 = sorted((r for r in t1 if r["depth_mm"] == depths[len(depths) // 2]),
+                key=lambda r: lights.index(r["light"]) if r["light"] in lights else len(lights))
+    examples = [(f"z {r['depth_mm']:.0f} mm, {r['light']} light", r["example"]) for r in t1]
     examples += [(f"{r['table']}: θ {r['true']['theta']:g}°, φ {r['true']['phi']:g}°", r["example"]) for r in raw
                  if r["kind"] == "static" and "example" in r]
     if examples:
