@@ -11,6 +11,7 @@ from hvnet.cli import main
 from hvnet.config import packaged_config
 
 
+@pytest.mark.slow  # ~6 s: Hydra start-up plus 9 small jobs
 def test_beacon_smoke_run(tmp_path):
     out = tmp_path / "run"
     rc = main(["beacon", "smoke=true", "workers=1", "progress=false", f"hydra.run.dir={out}"])
