@@ -1,7 +1,8 @@
 # hvnet bench: speed and accuracy benchmarks; every number printed is measured in
 # this run, on this machine (results: ${out_dir}/bench.json, bench.md, pnp_noise.png).
 # Suites: geometry (ADD-S, EPnP, PnP noise study), data (renderer, synth, DataLoader),
-# models (networks and voting layers; not in the default list: minutes on a CPU).
+# models (networks and voting layers) and inference (torch eager vs the onboard ONNX runtime,
+# end to end) are not in the default list: minutes on a CPU.
 # Override any key, e.g. `hvnet bench geometry.adds.num_poses=100`.
 suites: [geometry, data]
 seed: 0
@@ -41,6 +42,23 @@ models:                    # `hvnet bench suites=[models]` (minutes on a CPU)
   trials: 5
   memory: true
   bf16: true
+
+inference:                 # `hvnet bench suites=[inference]` (≈20-30 min on 2 CPU cores)
+  configs: [hvnet, pvnet, hvnet_light]   # hvnet_light: output stride 16, confidence net 16-128, 240x320
+  backends: [torch, torch_cl, torch_bf16_cl, ort_fp32, ort_int8]
+  repeats: 30              # timed calls (median, p90) after warm-up
+  warmup: 3
+  threads: 2
+  num_images: 4            # distinct synthetic docking-ring images cycled through (also the export's parity images)
+  num_calibration: 8       # int8 calibration images (disjoint)
+  bf16: auto               # auto: only on CPUs with AVX512-BF16/AMX (emulated bf16 is 5-100x slower)
+  memory: true             # peak RSS per backend in a fresh process
+  ckpt: null               # a trained checkpoint (full architecture): weights for hvnet / pvnet + accuracy table
+  light_ckpt: null         # a trained light-architecture checkpoint for hvnet_light
+  dataset: null            # BOP folder with ground truth for the accuracy table (with ckpt)
+  split: test
+  accuracy_images: 30
+  sizes: null              # {config: [H, W]} overrides, e.g. {hvnet: [120, 160]} for a quick run
 
 hydra:
   run:

@@ -120,8 +120,16 @@ def run_models_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     return run(cfg, out_dir, progress=progress)
 
 
-#: `models` is not in the default suites: it runs minutes (ResNet18 at 480×640 on a CPU).
-SUITES = {"geometry": run_geometry_suite, "data": run_data_suite, "models": run_models_suite}
+def run_inference_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
+    """End to end: torch eager vs the onboard ONNX runtime (fp32, int8), HVNet vs PVNet, light configuration."""
+    from hvnet.benchmarks.inference import run_inference_suite as run
+
+    return run(cfg, out_dir, progress=progress)
+
+
+#: `models` and `inference` are not in the default suites: they run minutes (ResNet18 at 480×640 on a CPU).
+SUITES = {"geometry": run_geometry_suite, "data": run_data_suite, "models": run_models_suite,
+          "inference": run_inference_suite}
 
 
 def run_bench(cfg) -> dict:

@@ -152,8 +152,6 @@ class PoseEstimator:
     def __init__(self, onnx_path, providers=None, threads: int | None = None, *, min_confidence: float = 0.0,
                  min_mask_pixels: int = 10, pnp: str = "epnp", weighted: bool = True, refine: bool = False,
                  ransac: bool = False, ransac_threshold_px: float = 8.0, voting: dict | None = None):
-        from hvnet.geometry.pnp import PNP_METHODS
-
         self.path = Path(onnx_path)
         self.session, self.providers = open_session(self.path, providers, threads)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
@@ -168,6 +166,16 @@ class PoseEstimator:
             raise ValueError(f"model: {self.path} has {len(inp)} inputs, expected one image input")
         self._input_name = inp[0].name
         self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
+        self._configure(min_confidence=min_confidence, min_mask_pixels=min_mask_pixels, pnp=pnp, weighted=weighted,
+                        refine=refine, ransac=ransac, ransac_threshold_px=ransac_threshold_px, voting=voting)
+
+    def _configure(self, *, min_confidence: float = 0.0, min_mask_pixels: int = 10, pnp: str = "epnp",
+                   weighted: bool = True, refine: bool = False, ransac: bool = False,
+                   ransac_threshold_px: float = 8.0, voting: dict | None = None) -> None:
+        """The post-processing settings (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
+        A subclass with another :meth:`predict` (e.g. a torch model, for benchmarks) calls this."""
+        from hvnet.geometry.pnp import PNP_METHODS
+
         if pnp not in PNP_METHODS or pnp == "ippe":
             raise ValueError(f"pnp: expected 'epnp', 'sqpnp' or 'iterative', got {pnp!r}")
         if not 0.0 <= float(min_confidence) <= 1.0:

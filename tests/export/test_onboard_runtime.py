@@ -247,3 +247,28 @@ def test_onboard_path_runs_with_torch_unimportable(hvnet_export, pvnet_export, r
         here = PoseEstimator(path, threads=1).estimate(img)
         assert out[variant]["status"] == here.status
         np.testing.assert_allclose(out[variant]["keypoints"], here.keypoints, atol=1e-9)
+
+
+def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export, pvnet_export, tiny_ckpt,
+                                                                    ring_images):
+    """hvnet.benchmarks.inference.TorchEstimator (torch eager behind the runtime's interface) gives
+    the onnxruntime estimator's keypoints: the benchmark compares like with like."""
+    from hvnet.benchmarks.inference import TorchEstimator, dense_conv_rate
+    from hvnet.models import PVNet
+
+    model = build_model(load_checkpoint(tiny_ckpt))
+    img, K = ring_images["size1"][2], ring_images["K1"]
+    for path, m in ((hvnet_export.path, model), (pvnet_export.path, PVNet.from_stage1(model))):
+        ort_est = PoseEstimator(path, threads=1)
+        for cl in (False, True):
+            t = TorchEstimator(m, ort_est.info, channels_last=cl).predict(img)
+            o = ort_est.predict(img)
+            np.testing.assert_allclose(t["mask"], o["mask"], atol=1e-4)
+            if ort_est.info.variant == "hvnet":  # (PVNet: torch vs numpy RANSAC, tied in tests/runtime)
+                np.testing.assert_array_equal(t["valid"], o["valid"])
+                assert np.mean(np.linalg.norm(t["keypoints"] - o["keypoints"], axis=1) <= 0.05) >= 0.8
+            assert set(t["timings"]) == {"preprocess", "network", "voting"}
+        assert TorchEstimator(m, ort_est.info).estimate(img, K).status in ("ok", "no_object", "too_few_keypoints",
+                                                                           "pnp_failed")
+    rate = dense_conv_rate(threads=1, repeats=1, channels=8, size=(16, 16))
+    assert all(rate[k] > 0 for k in ("ort_fp32_gflops", "ort_int8_gflops", "torch_fp32_gflops"))
