@@ -21,7 +21,7 @@ data:
 
 train:
   epochs: 30
-  time_budget_min: 6.0      # stop after the epoch in which this many minutes have passed
+  time_budget_min: 6.0      # training stops once this many minutes have passed (then validates and saves)
   limit_train_batches: null
   input_size: [128, 160]
   batch_size: 8

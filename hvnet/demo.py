@@ -171,12 +171,12 @@ def _report(out: Path, c: dict, timings: dict, train_summ: dict, eval_res: dict,
     else:
         lines += ["PVNet baseline: RANSAC voting on HVNet's stage 1 (same network, same data: the fair comparison).", ""]
     lines += ["## Evaluation on the held-out test split (`metrics.json`, `metrics.md`)", "",
-              "| method | ADD(-S) recall | 2D proj recall | rot. err. mean (°) | trans. err. mean (mm) | kp err. (px) | images |",
+              "| method | ADD(-S) recall | 2D proj recall | rot. err. median (°) | trans. err. median (mm) | kp err. mean (px) | images |",
               "|---|---|---|---|---|---|---|"]
     for name, v in m.items():
         if isinstance(v, dict) and "add_s_recall" in v:
             lines.append(f"| {name} | {_fmt(v['add_s_recall'])} | {_fmt(v['proj2d_recall'])} | "
-                         f"{_fmt(v.get('rot_err_deg_mean'), '.2f')} | {_fmt(v.get('trans_err_mm_mean'), '.1f')} | "
+                         f"{_fmt(v.get('rot_err_deg_median'), '.2f')} | {_fmt(v.get('trans_err_mm_median'), '.1f')} | "
                          f"{_fmt(v.get('kp_err_px_mean'), '.2f')} | {v.get('num_images')} |")
     lines += ["", "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.", ""]
     par = export_res.parity if export_res is not None else {}

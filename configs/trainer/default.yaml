@@ -1,5 +1,5 @@
 epochs: 20
-time_budget_min: null       # stop after the epoch in which this many minutes have passed (checkpoints kept)
+time_budget_min: null       # stop once this many minutes have passed (mid-epoch on one process; after the epoch under DDP), then validate and save
 limit_train_batches: null   # at most this many steps per epoch (null: the whole epoch)
 limit_val_batches: null
 shuffle: true               # false: the same order every epoch (debug=overfit)

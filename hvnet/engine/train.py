@@ -245,10 +245,11 @@ def train_one_epoch(model, loader, optimizer, *, loss_cfg, stage: str = "joint",
                     amp_dtype: torch.dtype = torch.bfloat16, grad_clip: float | None = None, channels_last: bool = False,
                     limit: int | None = None, writer=None, log_every: int = 10, image_every: int = 0,
                     num_images: int = 2, obj: ObjectInfo | None = None, progress: bool = False,
-                    frozen_stage1: bool = False) -> dict:
+                    frozen_stage1: bool = False, deadline: float | None = None) -> dict:
     """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms.
 
-    ``state.global_step`` advances by one per optimiser step.  Raises
+    ``state.global_step`` advances by one per optimiser step; ``deadline`` (a
+    ``time.perf_counter()`` value) ends the epoch early once passed (after at least one step).  Raises
     :class:`NonFiniteLossError` (step, epoch, batch and every term) on a NaN / inf loss."""
     state = state if state is not None else TrainState()
     model.train()
@@ -260,7 +261,7 @@ def train_one_epoch(model, loader, optimizer, *, loss_cfg, stage: str = "joint",
     bar = _progress(loader, progress, total=total_batches, leave=False, desc=f"epoch {state.epoch + 1}")
     params = [p for p in model.parameters() if p.requires_grad]
     for i, batch in enumerate(bar):
-        if limit is not None and i >= int(limit):
+        if (limit is not None and i >= int(limit)) or (i > 0 and deadline is not None and time.perf_counter() > deadline):
             break
         t_step = time.perf_counter()
         batch = _to(batch, device, channels_last)
@@ -529,6 +530,7 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
     val_loader = _make_loader(val_ds, int(d.batch_size), False, num_workers, seed, 0, DistInfo(), False)
     progress = bool(t.progress) and main
     epoch_bar = _progress(range(state.epoch, epochs), progress, total=epochs, initial=state.epoch, desc="train")
+    budget = t.get("time_budget_min")
     val_metrics: dict = {}
     stopped_early = False
     t_run = time.perf_counter()
@@ -541,13 +543,13 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
                 sigma_px=float(d.sigma_px), scaler=scaler, amp=amp, amp_dtype=amp_dtype, grad_clip=t.get("grad_clip"),
                 channels_last=bool(t.get("channels_last")), limit=t.get("limit_train_batches"), writer=writer,
                 log_every=int(cfg.logger.log_every), image_every=int(cfg.logger.image_every),
-                num_images=int(cfg.logger.num_images), obj=obj, progress=progress, frozen_stage1=frozen)
+                num_images=int(cfg.logger.num_images), obj=obj, progress=progress, frozen_stage1=frozen,
+                deadline=None if budget is None or dist_info.enabled else t_run + 60.0 * float(budget))
             state.epoch = epoch + 1
             if scheduler is not None:
                 scheduler.step()
             record = {"epoch": state.epoch, "step": state.global_step, "lr": optimizer.param_groups[0]["lr"],
                       "train": tr, "skipped_samples": skipped(train_ds)}
-            budget = t.get("time_budget_min")
             out_of_time = budget is not None and (time.perf_counter() - t_run) / 60.0 >= float(budget)
             if dist_info.enabled:  # every rank must stop after the same epoch: rank 0 decides
                 import torch.distributed as dist

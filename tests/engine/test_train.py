@@ -198,3 +198,10 @@ def test_torchrun_two_processes(tiny_bop, tmp_path):
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["world_size"] == 2 and summary["steps"] == 1
     assert load_checkpoint(out / "checkpoints/last.pt")["global_step"] == 1
+
+
+def test_time_budget_stops_mid_epoch_and_still_saves(tiny_bop, tmp_path):
+    s = train(_cfg(tiny_bop, tmp_path, "trainer.time_budget_min=0.0001", "trainer.epochs=5", "logger.enabled=false"))
+    assert s["stopped_by_time_budget"] and s["epochs"] == 1 and s["steps"] == 1
+    assert s["val"]["num_samples"] == 2  # the final validation ran
+    assert load_checkpoint(tmp_path / "checkpoints/last.pt")["global_step"] == 1
