@@ -1,5 +1,5 @@
 """Reproduce seed 000's Tables 1–5 (and our §6 extension) with `hvnet beacon`, plus three
-variants, and refresh docs/RESULTS_beacon.md's generated section and docs/img/beacon_*.png.
+variants, and refresh the generated block of docs/RESULTS.md (section 3) and docs/img/beacon_*.png.
 
     python scripts/reproduce_beacon.py                 # all runs, docs updated
     python scripts/reproduce_beacon.py --no-variants   # the main run only
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "RESULTS_beacon.md"
+DOC = ROOT / "docs" / "RESULTS.md"  # section 3; only the marked block is rewritten
 BEGIN, END = "<!-- BEGIN GENERATED: scripts/reproduce_beacon.py -->", "<!-- END GENERATED -->"
 
 RUNS = {
