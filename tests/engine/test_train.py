@@ -146,7 +146,8 @@ def test_cli_smoke_writes_everything(tmp_path):
     acc = EventAccumulator(str(out / "tb"), size_guidance={"images": 0}).Reload()
     tags = set(acc.Tags()["scalars"])
     assert {"train/vector_field", "train/segmentation", "train/heatmap", "train/total", "train/lr",
-            "train/images_per_s", "val/add_s_recall", "val/kp_err_px"} <= tags
+            "train/images_per_s", "val/add_s_recall", "val/proj2d_recall", "val/loss/total"} <= tags
+    # (val/kp_err_px is logged when finite: a random-weight smoke model may have no valid keypoint)
     assert {"train/panel", "val/panel"} <= set(acc.Tags()["images"])
     split = json.loads((out / "split.json").read_text())
     train_ids = {tuple(k) for k in split["train_images"]}
