@@ -63,10 +63,13 @@ def _providers(providers) -> list[str]:
     return providers
 
 
-def open_session(path, providers=None, threads: int | None = None):
+def open_session(path, providers=None, threads: int | None = None, memory_pattern: bool = False):
     """``(onnxruntime.InferenceSession, providers used)`` for ``path``.
 
-    threads: intra-op threads (None: onnxruntime's default, all cores).  Raises
+    threads: intra-op threads (None: onnxruntime's default, all cores).  memory_pattern:
+    onnxruntime's memory-pattern planner (one pre-planned block per input shape); off by
+    default: on the 480×640 HVNet graph it raised the peak RSS from 600 to 1001 MB at no
+    measurable speed gain (docs/BENCHMARKS.md).  Raises
     ``FileNotFoundError`` for a missing file, ``ValueError`` for a file onnxruntime
     cannot load (corrupt, truncated, not ONNX) — the message names the file."""
     import onnxruntime as ort
@@ -76,6 +79,7 @@ def open_session(path, providers=None, threads: int | None = None):
         raise FileNotFoundError(2, "ONNX model not found", str(path))
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
+    opts.enable_mem_pattern = bool(memory_pattern)
     if threads is not None:
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads: expected a positive integer or None, got {threads!r}")
@@ -140,6 +144,7 @@ class PoseEstimator:
             normalisation, voting parameters) is read from its metadata.
         providers: onnxruntime execution providers (None: CUDA when available, then CPU).
         threads: intra-op threads (None: onnxruntime's default).
+        memory_pattern: onnxruntime's memory-pattern planner (off: lower peak memory, see :func:`open_session`).
         min_confidence: keypoints below this confidence are not used for PnP.
         min_mask_pixels: fewer object pixels (mask > 0.5) → ``"no_object"``.
         pnp: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"`` (:func:`hvnet.geometry.solve_pnp`).
@@ -149,11 +154,12 @@ class PoseEstimator:
         voting: overrides of the RANSAC voting parameters (PVNet variant).
     """
 
-    def __init__(self, onnx_path, providers=None, threads: int | None = None, *, min_confidence: float = 0.0,
+    def __init__(self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False,
+                 min_confidence: float = 0.0,
                  min_mask_pixels: int = 10, pnp: str = "epnp", weighted: bool = True, refine: bool = False,
                  ransac: bool = False, ransac_threshold_px: float = 8.0, voting: dict | None = None):
         self.path = Path(onnx_path)
-        self.session, self.providers = open_session(self.path, providers, threads)
+        self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
         names = [o.name for o in self.session.get_outputs()]
         need = ("keypoints", "confidence", "covariance", "valid", "mask") if self.info.variant == "hvnet" else ("mask", "vectors")
