@@ -24,3 +24,15 @@ def lmo_root() -> Path:
             pytest.fail(msg + " (HVNET_REQUIRE_LMO=1)")
         pytest.skip(msg)
     return LMO_ROOT
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch intra-op thread for a module of tiny-tensor tests (on a shared 2-core
+    machine two OpenMP threads spin-waiting on a busy core made them ~3x slower)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

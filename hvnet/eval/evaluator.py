@@ -73,6 +73,7 @@ from hvnet.eval.metrics import (
     translation_sequence_errors,
 )
 from hvnet.geometry import project, solve_pnp
+from hvnet.runtime.estimator import COVARIANCE_FLOOR_PX2, floor_covariance
 
 __all__ = [
     "ORACLE",
@@ -104,10 +105,6 @@ PNP_VARIANTS: dict[str, dict] = {
     "sqpnp": {"method": "sqpnp"},
     "ransac": {"method": "epnp", "ransac": True, "refine": True},
 }
-
-#: Smallest eigenvalue (px²) of a covariance used for weighted PnP: the variance of a
-#: position uniform within one pixel.
-COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
 
 #: Seed 001 (Zhang, Xiao, Li, Information 2022, 13, 95), Table 1 "Position error data":
 #: per method and axis (Δmax, Δmean, Δstd) in mm and (δmax, δmean, δstd) in % (None: the paper's '-').
@@ -237,14 +234,6 @@ def _timed_forward(model, x, sync_cuda: bool):
     return out, t_net, max(0.0, t1 - t0 - t_net)
 
 
-def _floor_covariance(cov: np.ndarray) -> np.ndarray:
-    """(N, 2, 2) → symmetric with eigenvalues ≥ :data:`COVARIANCE_FLOOR_PX2`."""
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    w, V = np.linalg.eigh(cov)
-    w = np.maximum(w, COVARIANCE_FLOOR_PX2)
-    return (V * w[:, None, :]) @ np.swapaxes(V, 1, 2)
-
-
 def _image_tensor(rgb: np.ndarray, normalize: Mapping | None):
     import torch
 
@@ -300,7 +289,7 @@ def _solve(variant: str, kp3d, kp2d, cov, K):
     """One PnP variant on the valid keypoints → (status, R, t, reprojection error, seconds)."""
     args = dict(PNP_VARIANTS[variant])
     if args.get("weights") == "covariance":
-        args["weights"] = _floor_covariance(cov)
+        args["weights"] = floor_covariance(cov)  # the runtime's floor: eval and onboard weight PnP alike
     t0 = time.perf_counter()
     try:
         res = solve_pnp(kp3d, kp2d, K, **args)
