@@ -17,6 +17,11 @@ camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K
 depth_scale: 0.1              # mm per depth-PNG unit (BOP); 0.1 → up to 6.5 m
 
 poses:
+  mode: sphere                # sphere: view sphere (azimuth / elevation / in-plane) | euler: an approach corridor
+  euler_deg:                  # mode=euler: R = Rz(roll)·Ry(yaw)·Rx(pitch) (seed 001); identity = face-on
+    pitch: [-30.0, 30.0]
+    yaw: [-30.0, 30.0]
+    roll: [-180.0, 180.0]
   view_axis: [0.0, 0.0, 1.0]  # view-sphere pole in the model frame (built-in objects: their face, -z)
   azimuth_deg: [0.0, 360.0]
   elevation_deg: [15.0, 89.0]

@@ -131,6 +131,27 @@ def sample_view_pose(rng, K, width, height, center_m, view_axis, distance_mm, az
     return R, t
 
 
+def sample_euler_pose(rng, K, width, height, center_m, distance_mm, pitch_deg=(-30, 30), yaw_deg=(-30, 30),
+                      roll_deg=(-180, 180), center_jitter=0.25):
+    """A random pose from seed 001's Euler angles: ``R = Rz(roll) · Ry(yaw) · Rx(pitch)``.
+
+    The model frame seen at identity is the built-in objects' face-on view (the docking
+    ring's docking face towards the camera), so bounded angles describe an *approach
+    corridor*: a chaser roughly aligned with the target, as on seed 001's platform, where
+    roll stays within a known band instead of covering the full circle.  The object's
+    bbox centre is placed on the optical axis at a uniform distance, then shifted in the
+    image by up to ``center_jitter`` × half the image size.  Returns ``R_m2c``, ``t_m2c`` (mm).
+    """
+    angles = [rng.uniform(*pitch_deg), rng.uniform(*yaw_deg), rng.uniform(*roll_deg)]
+    R = euler_to_matrix(angles)
+    d = rng.uniform(*distance_mm)
+    t = np.array([0.0, 0.0, d]) - R @ np.asarray(center_m, np.float64)
+    du = rng.uniform(-1, 1) * center_jitter * width / 2
+    dv = rng.uniform(-1, 1) * center_jitter * height / 2
+    t = t + np.array([du * d / K[0, 0], dv * d / K[1, 1], 0.0])
+    return R, t
+
+
 def sequence_poses(R_m2c, t0_m2c, steps: int = 40, step_mm: float = 10.0):
     """Seed 001 §4.2: the camera moves forward along its own Z by ``step_mm`` per
     position, no rotation: ``t_i = t_0 − (0, 0, i·step)``.  Returns lists of R, t
@@ -202,12 +223,17 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
         else:
             p = cfg["poses"]
             # Several objects: redraw (up to 20 times) until its bounding sphere is clear of the others'.
+            jitter = p["center_jitter"] if not spheres else max(p["center_jitter"], 0.8)
             for _ in range(20):
-                R, t = sample_view_pose(
-                    rng, K, W, H, center, obj.info.get("view_axis", p["view_axis"]), obj.info["distance_range"],
-                    p["azimuth_deg"], p["elevation_deg"], p["inplane_deg"],
-                    p["center_jitter"] if not spheres else max(p["center_jitter"], 0.8),
-                )
+                if p.get("mode", "sphere") == "euler":
+                    e = p["euler_deg"]
+                    R, t = sample_euler_pose(rng, K, W, H, center, obj.info["distance_range"], e["pitch"], e["yaw"],
+                                             e["roll"], jitter)
+                else:
+                    R, t = sample_view_pose(
+                        rng, K, W, H, center, obj.info.get("view_axis", p["view_axis"]), obj.info["distance_range"],
+                        p["azimuth_deg"], p["elevation_deg"], p["inplane_deg"], jitter,
+                    )
                 c_cam = R @ center + t
                 if all(np.linalg.norm(c_cam - c) > radius + r for c, r in spheres):
                     break
@@ -373,6 +399,15 @@ def synthesize(cfg) -> dict:
             obj.info["view_axis"] = [0.0, 0.0, -1.0]  # face-on: the ring's docking face / the beacon side
         objects.append((i + 1, obj))
 
+    mode = c["poses"].get("mode", "sphere")
+    if mode not in ("sphere", "euler"):
+        raise ValueError(f"poses.mode: expected 'sphere' or 'euler', got {mode!r}")
+    if mode == "euler":
+        e = c["poses"].get("euler_deg") or {}
+        for key in ("pitch", "yaw", "roll"):
+            rng_ = e.get(key)
+            if rng_ is None or len(rng_) != 2 or not float(rng_[0]) <= float(rng_[1]):
+                raise ValueError(f"poses.euler_deg.{key}: expected [low, high] degrees with low <= high, got {rng_!r}")
     poses = None
     n = int(c["num_images"])
     seq = None

@@ -13,7 +13,8 @@ from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_dept
 from hvnet.data.bop import BopReader
 from hvnet.data.check import check_dataset
 from hvnet.data.render import available_backends
-from hvnet.data.synth import LIGHTING_PRESETS, look_at_pose, sample_view_pose, sequence_poses, synthesize
+from hvnet.data.synth import (LIGHTING_PRESETS, look_at_pose, sample_euler_pose, sample_view_pose, sequence_poses,
+                              synthesize)
 from hvnet.geometry import LINEMOD_K, project
 
 
@@ -116,6 +117,40 @@ def test_view_pose_looks_at_the_object_from_the_requested_elevation():
     R, t = look_at_pose([0, 0, -1000.0], [0, 0, 0], [0, 1, 0])
     np.testing.assert_allclose(R @ [0, 0, 0] + t, [0, 0, 1000.0])
     np.testing.assert_allclose(np.linalg.det(R), 1.0)
+
+
+def test_euler_pose_stays_in_the_corridor_and_centres_the_object():
+    from hvnet.geometry.rotations import matrix_to_euler
+
+    rng = np.random.default_rng(3)
+    center = np.array([0.0, 0.0, 20.0])
+    for _ in range(50):
+        R, t = sample_euler_pose(rng, LINEMOD_K, 640, 480, center, (800, 1200), (-20, 10), (5, 25), (20, 40),
+                                 center_jitter=0.0)
+        pitch, yaw, roll = matrix_to_euler(R)  # the inverse, tested in tests/geometry
+        assert -20 - 1e-9 <= pitch <= 10 + 1e-9 and 5 - 1e-9 <= yaw <= 25 + 1e-9 and 20 - 1e-9 <= roll <= 40 + 1e-9
+        c = R @ center + t
+        assert c[:2] == pytest.approx([0.0, 0.0], abs=1e-9) and 800 <= c[2] <= 1200
+        np.testing.assert_allclose(project(center[None], LINEMOD_K, R, t)[0], LINEMOD_K[:2, 2], atol=1e-6)
+
+
+def test_euler_mode_renders_and_checks_its_ranges(tmp_path):
+    cfg = small_cfg(tmp_path, num_images=2)
+    cfg.poses.mode = "euler"
+    cfg.poses.euler_deg.roll = [28.0, 32.0]
+    synthesize(cfg)
+    gt = json.loads((tmp_path / "train/000000/scene_gt.json").read_text())
+    from hvnet.geometry.rotations import matrix_to_euler
+
+    for entry in gt.values():
+        R = np.asarray(entry[0]["cam_R_m2c"], float).reshape(3, 3)
+        assert 28.0 - 1e-6 <= matrix_to_euler(R)[2] <= 32.0 + 1e-6
+    cfg.poses.euler_deg.roll = [40.0, 30.0]
+    with pytest.raises(ValueError, match="poses.euler_deg.roll"):
+        synthesize(cfg)
+    cfg.poses.mode = "cone"
+    with pytest.raises(ValueError, match="poses.mode"):
+        synthesize(cfg)
 
 
 @pytest.mark.parametrize("preset", sorted(LIGHTING_PRESETS))
