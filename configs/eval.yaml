@@ -3,6 +3,7 @@
 #   hvnet eval ckpt=HV.pt pvnet_ckpt=PV.pt data.root=DIR        # + a separately trained PVNet ("pvnet_own")
 #   hvnet eval ckpt=HV.pt data.root=data/ring_seq data.split=train # a `hvnet synth sequence=true` set: seed 001 Tables 1-2
 #   hvnet eval oracle=true data.root=../shared/data/lmo data.obj_id=8   # ground-truth keypoints → PnP (a pipeline check)
+#   hvnet eval ckpt=HV.pt 'onnx=[model.onnx,model_int8.onnx]' data.root=DIR  # + the exported files (int8 accuracy cost)
 #   hvnet eval debug=smoke                                        # a tiny self-made sequence + random-weight checkpoint
 # Outputs (Hydra's run dir): metrics.json {"hvnet": {...}, "pvnet": {...}}, metrics.md, per_image.csv,
 # bop19/<method>_<dataset>-<split>.csv, eval_info.json, plots/ (error CDFs; Fig. 16/17 curves), overlays/.
@@ -12,6 +13,7 @@ defaults:
 
 ckpt: null                 # an HVNet checkpoint (→ methods hvnet + pvnet) or a PVNet one (→ pvnet)
 pvnet_ckpt: null           # a separately trained PVNet checkpoint (→ method pvnet_own)
+onnx: []                   # `hvnet export` files, each a method "onnx_<stem>" (the onboard runtime: fp32 vs int8)
 oracle: false              # also evaluate the ground-truth keypoints through the same PnP (method "oracle")
 data:                      # the dataset (same keys as configs/data/*.yaml, read by hvnet.engine.data.build_source)
   type: bop                # bop | linemod

@@ -629,13 +629,17 @@ def sequence_tables(result: EvalResult, seq: Mapping) -> dict:
 # ----------------------------------------------------------------------------- Hydra entry
 
 
-def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False) -> tuple[dict, dict | None]:
+def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx=(),
+                     onnx_threads: int | None = None) -> tuple[dict, dict | None]:
     """The methods of `hvnet eval` and the primary checkpoint dict.
 
     ckpt: an HVNet checkpoint → ``"hvnet"`` and ``"pvnet"`` (PVNet's RANSAC voting
     on the same stage 1, :func:`hvnet.engine.checkpoint.build_model`); a PVNet
     checkpoint → ``"pvnet"``.  pvnet_ckpt: a separately trained PVNet →
     ``"pvnet_own"``.  oracle: add ``"oracle"`` (ground-truth keypoints).
+    onnx: ``hvnet export`` files → ``"onnx_<stem>"`` each (:mod:`hvnet.eval.onnx_model`:
+    the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
+    first file's metadata names the object and keypoints (returned as the primary dict).
     """
     from hvnet.engine.checkpoint import build_model, load_checkpoint
 
@@ -653,11 +657,24 @@ def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False) -> tuple[
         models["pvnet_own"] = build_model(own, "PVNet")
         if primary is None:
             primary = own
+    if isinstance(onnx, (str, Path)):
+        onnx = [onnx]
+    for path in onnx or ():
+        from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
+
+        m = OnnxPoseModel(path, threads=onnx_threads)
+        models[onnx_method_name(path, models)] = m
+        if primary is None:
+            i = m.info
+            primary = {"keypoints_3d": np.asarray(i.keypoints_3d, np.float64).tolist(),
+                       "object": {"obj_id": i.obj_id, "name": i.object_name, "diameter_mm": i.diameter_mm,
+                                  "symmetric": i.symmetric},
+                       "input": {"normalize": None}}
     if oracle:
         models[ORACLE] = ORACLE
     if not models:
-        raise ValueError("ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, or oracle=true, "
-                         "or debug=smoke for a self-made tiny run)")
+        raise ValueError("ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
+                         "oracle=true, or debug=smoke for a self-made tiny run)")
     return models, primary
 
 
@@ -754,7 +771,8 @@ def run_eval(cfg) -> dict:
     if c.get("smoke") and not ckpt and not c.get("pvnet_ckpt"):
         ckpt, data = _smoke_setup(c, out_dir)
         oracle = True
-    models, primary = load_eval_models(ckpt, c.get("pvnet_ckpt"), oracle)
+    models, primary = load_eval_models(ckpt, c.get("pvnet_ckpt"), oracle, c.get("onnx") or (),
+                                       int(c["threads"]) if c.get("threads") else None)
     if data.get("obj_id") is None:
         if primary is None:
             raise ValueError("data.obj_id: required when no checkpoint names the object")
@@ -785,12 +803,18 @@ def run_eval(cfg) -> dict:
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     normalize = (primary or {}).get("input", {}).get("normalize")
+    from hvnet.eval.onnx_model import OnnxPoseModel
+
+    for m in models.values():
+        if isinstance(m, OnnxPoseModel):
+            m.input_normalize = normalize  # undo exactly what the evaluator applies
     input_size = c.get("input_size")
     result = evaluate_models(models, source, objects=objects, pnp=tuple(c.get("pnp") or ("epnp",)), device=device,
                              batch_size=int(c.get("batch_size", 1)), progress=bool(c.get("progress", True)),
                              input_size=None if input_size is None else tuple(input_size), indices=indices,
                              num_examples=int(c.get("num_overlays", 6)), normalize=normalize)
-    result.info.update(ckpt=None if ckpt is None else str(ckpt), pvnet_ckpt=c.get("pvnet_ckpt"), obj_id=obj_id,
+    result.info.update(ckpt=None if ckpt is None else str(ckpt), pvnet_ckpt=c.get("pvnet_ckpt"),
+                       onnx=[str(x) for x in c.get("onnx") or ()], obj_id=obj_id,
                        data={k: v for k, v in data.items()})
     paths = write_reports(result, out_dir)
     print(metrics_markdown(result))

@@ -274,3 +274,53 @@ def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export
                                                                            "pnp_failed")
     rate = dense_conv_rate(threads=1, repeats=1, channels=8, size=(16, 16))
     assert all(rate[k] > 0 for k in ("ort_fp32_gflops", "ort_int8_gflops", "torch_fp32_gflops"))
+
+
+def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvnet_export, tiny_ckpt, tmp_path):
+    """`hvnet eval onnx=[...]`: each exported file is a method of the same tables; the fp32 HVNet
+    graph gives the torch model's keypoints (within the export's parity tolerance) and poses."""
+    from hydra import compose, initialize_config_module
+
+    from hvnet.data.dataset import normalize_image
+    from hvnet.eval.evaluator import make_smoke_dataset, run_eval
+    from hvnet.eval.onnx_model import OnnxPoseModel
+
+    root = make_smoke_dataset(tmp_path / "seq", num_images=4)
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=[
+            f"ckpt={tiny_ckpt}", f"onnx=[{hvnet_export.path},{pvnet_export.path}]", f"data.root={root}",
+            "pnp=[epnp]", "progress=false", "num_overlays=1", f"out_dir={tmp_path / 'run'}", "threads=1"])
+    res = run_eval(cfg)
+    assert list(res["metrics"]) == ["hvnet", "pvnet", "onnx_model", "onnx_pvnet"]
+    recs = {m: sorted((r for r in res["result"].records if r.method == m), key=lambda r: r.index)
+            for m in res["metrics"]}
+    assert all(len(v) == 4 for v in recs.values())
+    a, b = recs["hvnet"], recs["onnx_model"]
+    assert sum(np.isfinite(r.kp_err_px) for r in a) >= 2  # something to compare
+    np.testing.assert_allclose([r.kp_err_px for r in b], [r.kp_err_px for r in a], atol=0.05)
+    assert [r.status for r in b] == [r.status for r in a]
+    ok = [(x, y) for x, y in zip(a, b) if x.R is not None and y.R is not None]
+    for x, y in ok:
+        assert abs(x.proj2d_err_px - y.proj2d_err_px) < 0.5
+    # The wrapper undoes the evaluator's normalisation exactly (the file gets the camera's bytes).
+    img = np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8)
+    m = OnnxPoseModel(hvnet_export.path)
+    np.testing.assert_array_equal(m._to_uint8(normalize_image(img)[None])[0], img)
+    with pytest.raises(FileNotFoundError, match="onnx: no such file"):
+        OnnxPoseModel(tmp_path / "missing.onnx")
+
+
+def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadata(hvnet_export, tmp_path):
+    from hydra import compose, initialize_config_module
+
+    from hvnet.eval.evaluator import make_smoke_dataset, run_eval
+
+    root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=[
+            f"onnx=[{hvnet_export.path}]", f"data.root={root}", "pnp=[epnp]", "progress=false",
+            "num_overlays=0", f"out_dir={tmp_path / 'run'}", "oracle=true"])
+    res = run_eval(cfg)
+    assert list(res["metrics"]) == ["onnx_model", "oracle"]
+    assert res["metrics"]["oracle"]["num_images"] == 2 and res["metrics"]["oracle"]["add_s_recall"] == 1.0
+    assert (tmp_path / "run" / "metrics.json").is_file()
