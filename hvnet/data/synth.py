@@ -152,6 +152,34 @@ def sample_euler_pose(rng, K, width, height, center_m, distance_mm, pitch_deg=(-
     return R, t
 
 
+def jitter_poses(poses, variants: int = 6, rot_deg: float = 15.0, dist_frac: float = 0.15, seed: int = 0) -> list:
+    """Render poses around given ones (PVNet renders at poses drawn from its training set's).
+
+    poses: ``[(R_m2c (3, 3), t_m2c (3,) mm), ...]``.  Each gives ``variants`` poses:
+    ``R' = ΔR · R`` with ΔR a rotation by a uniform angle in ``[0, rot_deg]`` about a
+    uniformly random camera-frame axis (the object turns about its own position), and
+    ``t' = s · t`` with ``s`` uniform in ``1 ± dist_frac`` (same viewing ray: the
+    object's origin keeps its image position).  Returns ``[(R', t'), ...]`` in order.
+    """
+    if int(variants) < 1:
+        raise ValueError(f"variants: need at least 1, got {variants}")
+    if not 0.0 <= float(rot_deg) <= 180.0:
+        raise ValueError(f"rot_deg: expected an angle in [0, 180], got {rot_deg}")
+    if not 0.0 <= float(dist_frac) < 1.0:
+        raise ValueError(f"dist_frac: expected a fraction in [0, 1), got {dist_frac}")
+    rng = np.random.default_rng(seed)
+    out = []
+    for R, t in poses:
+        R, t = np.asarray(R, np.float64).reshape(3, 3), np.asarray(t, np.float64).reshape(3)
+        for _ in range(int(variants)):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            angle = np.deg2rad(rng.uniform(0.0, float(rot_deg)))
+            dR = cv2.Rodrigues(axis * angle)[0]
+            out.append((dR @ R, t * (1.0 + rng.uniform(-float(dist_frac), float(dist_frac)))))
+    return out
+
+
 def sequence_poses(R_m2c, t0_m2c, steps: int = 40, step_mm: float = 10.0):
     """Seed 001 §4.2: the camera moves forward along its own Z by ``step_mm`` per
     position, no rotation: ``t_i = t_0 − (0, 0, i·step)``.  Returns lists of R, t

@@ -13,7 +13,7 @@ from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_dept
 from hvnet.data.bop import BopReader
 from hvnet.data.check import check_dataset
 from hvnet.data.render import available_backends
-from hvnet.data.synth import (LIGHTING_PRESETS, look_at_pose, sample_euler_pose, sample_view_pose, sequence_poses,
+from hvnet.data.synth import (LIGHTING_PRESETS, jitter_poses, look_at_pose, sample_euler_pose, sample_view_pose, sequence_poses,
                               synthesize)
 from hvnet.geometry import LINEMOD_K, project
 
@@ -132,6 +132,26 @@ def test_euler_pose_stays_in_the_corridor_and_centres_the_object():
         c = R @ center + t
         assert c[:2] == pytest.approx([0.0, 0.0], abs=1e-9) and 800 <= c[2] <= 1200
         np.testing.assert_allclose(project(center[None], LINEMOD_K, R, t)[0], LINEMOD_K[:2, 2], atol=1e-6)
+
+
+def test_jittered_poses_stay_within_the_angle_and_keep_the_image_position():
+    from hvnet.geometry.rotations import rot_x, rot_y
+
+    base = [(rot_x(20.0) @ rot_y(-30.0), np.array([40.0, -25.0, 900.0])), (np.eye(3), np.array([0.0, 0.0, 600.0]))]
+    out = jitter_poses(base, variants=20, rot_deg=15.0, dist_frac=0.1, seed=1)
+    assert len(out) == 40
+    angles = []
+    for k, (R, t) in enumerate(out):
+        R0, t0 = base[k // 20]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        angles.append(np.degrees(np.arccos(np.clip((np.trace(R @ R0.T) - 1) / 2, -1, 1))))
+        np.testing.assert_allclose(t / np.linalg.norm(t), t0 / np.linalg.norm(t0), atol=1e-12)  # same ray
+        assert 0.9 - 1e-12 <= np.linalg.norm(t) / np.linalg.norm(t0) <= 1.1 + 1e-12
+    assert max(angles) <= 15.0 + 1e-9 and max(angles) > 10.0  # bounded, and the bound is used
+    assert jitter_poses(base, 2, seed=3)[1][0] == pytest.approx(jitter_poses(base, 2, seed=3)[1][0])
+    for bad in ({"variants": 0}, {"rot_deg": 200.0}, {"dist_frac": 1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            jitter_poses(base, **bad)
 
 
 def test_euler_mode_renders_and_checks_its_ranges(tmp_path):
