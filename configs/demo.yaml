@@ -11,20 +11,25 @@ out_dir: ${hydra:runtime.output_dir}
 progress: true
 
 data:
-  train_images: 240
-  test_images: 24
-  width: 320
-  height: 240
-  focal_px: 286.0           # ≈ LINEMOD's 572 px focal length at half resolution
+  train_images: 600
+  test_images: 40
+  width: 160
+  height: 128
+  focal_px: 143.0           # ≈ LINEMOD's 572 px focal length at quarter resolution
   lighting: halogen         # seed 001's harsh light
   workers: 2
+  poses:                    # configs/synth.yaml poses.*: seed 001's approach corridor (roll within ±15° of 30°);
+    mode: euler             # mode: sphere gives every roll, which a few CPU minutes cannot learn to read
+    euler_deg: {pitch: [-35.0, 35.0], yaw: [-35.0, 35.0], roll: [15.0, 45.0]}
 
 train:
   epochs: 30
   time_budget_min: 6.0      # training stops once this many minutes have passed (then validates and saves)
   limit_train_batches: null
-  input_size: [128, 160]
+  input_size: [128, 160]    # the whole 160×128 image
   batch_size: 8
+  sigma_px: 2.0             # heatmap σ (data.sigma_px)
+  augment_rotation_deg: 5.0 # in-plane augmentation (data.augment.rotation_deg): keeps roll in the corridor
   num_workers: 1
   lr: 1.0e-3
   output_stride: 16         # the lighter stage 1 (≈ 0.45× the FLOPs of stride 8)

@@ -54,6 +54,8 @@ def _q(v) -> str:
 
 
 def _synth(c: dict, out: Path, split: str, n: int, seed: int) -> None:
+    from omegaconf import OmegaConf
+
     from hvnet.config import packaged_config
     from hvnet.data.synth import synthesize
 
@@ -63,6 +65,9 @@ def _synth(c: dict, out: Path, split: str, n: int, seed: int) -> None:
     cfg = packaged_config("synth", [f"object={c['object']}", f"num_images={n}", f"out_dir={out}", f"split={split}",
                                     f"seed={seed}", f"width={w}", f"height={h}", f"lighting={d['lighting']}",
                                     f"workers={int(d['workers'])}", f"progress={str(bool(c['progress'])).lower()}"])
+    poses = d.get("poses") or {}
+    for key, value in poses.items():  # e.g. the approach corridor: mode=euler + euler_deg ranges
+        OmegaConf.update(cfg, f"poses.{key}", value, merge=True)
     cfg.camera = {"fx": f, "fy": f, "cx": (w - 1) / 2.0, "cy": (h - 1) / 2.0}
     synthesize(cfg)
 
@@ -80,6 +85,8 @@ def _train(c: dict, data_root: Path, out: Path, model: str) -> dict:
         f"trainer.threads={_q(t['threads'])}", f"trainer.progress={str(bool(c['progress'])).lower()}",
         f"optim.lr={float(t['lr'])}", "sched=cosine", f"seed={int(c['seed'])}", f"out_dir={out}",
         f"model.backbone.output_stride={int(t['output_stride'])}", "logger.image_every=50",
+        f"data.sigma_px={float(t.get('sigma_px', 1.0))}",
+        f"data.augment.rotation_deg={float(t.get('augment_rotation_deg', 30.0))}",
     ]
     if model == "hvnet" and t.get("confidence_channels"):
         overrides.append(f"+model.confidence.channels={_q(t['confidence_channels'])}")
@@ -147,6 +154,13 @@ def _fmt(v, f=".3f") -> str:
     return "–" if v is None else (format(v, f) if isinstance(v, (int, float)) else str(v))
 
 
+def _poses_text(poses: dict) -> str:
+    if poses.get("mode") == "euler":
+        e = poses.get("euler_deg", {})
+        return "an approach corridor (" + ", ".join(f"{k} {v[0]:g}…{v[1]:g}°" for k, v in e.items()) + ")"
+    return "the view sphere (configs/synth.yaml)"
+
+
 def _report(out: Path, c: dict, timings: dict, train_summ: dict, eval_res: dict, export_res, onboard: dict,
             pvnet_summ: dict | None) -> Path:
     m = eval_res["metrics"]
@@ -154,7 +168,8 @@ def _report(out: Path, c: dict, timings: dict, train_summ: dict, eval_res: dict,
         "# hvnet demo report", "",
         f"Seed 001's docking ring ({c['object']}), {c['data']['train_images']} training and "
         f"{c['data']['test_images']} held-out test renders at {c['data']['width']}×{c['data']['height']} "
-        f"({c['data']['lighting']} lighting), dataset in `data/` (BOP layout).", "",
+        f"({c['data']['lighting']} lighting), dataset in `data/` (BOP layout); poses: "
+        f"{_poses_text(c['data'].get('poses') or {})}.", "",
         "Everything below was measured in this run. A few CPU minutes of training from random",
         "initialisation give a weak model: the point is that every stage is real and connected.", "",
         "## Stages", "", "| stage | seconds |", "|---|---|",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 
+import numpy as np
 import pytest
 
 SMALLEST = [
@@ -26,6 +27,12 @@ def test_demo_smallest_setting_end_to_end(tmp_path):
               "onboard/000.png", "train_hvnet/checkpoints/best.pt", "data/train/000000/scene_gt.json",
               "data/test/000000/scene_gt.json", "data/models/models_info.json"):
         assert (out / f).is_file(), f
+    # The default approach corridor reached the renderer (configs/demo.yaml data.poses).
+    from hvnet.geometry.rotations import matrix_to_euler
+
+    gt = json.loads((out / "data/train/000000/scene_gt.json").read_text())
+    rolls = [matrix_to_euler(np.reshape(e[0]["cam_R_m2c"], (3, 3)))[2] for e in gt.values()]
+    assert len(rolls) == 10 and all(15.0 - 1e-6 <= r <= 45.0 + 1e-6 for r in rolls)
     metrics = json.loads((out / "metrics.json").read_text())
     for method in ("hvnet", "pvnet"):
         m = metrics[method]
