@@ -22,6 +22,10 @@ Degenerate cases (documented, not silent):
   and the iterative solver's DLT start needs 6 points; so the chosen solver's
   pose is compared with SQPnP's and (N = 4) AP3P's solutions and the one with
   the lowest reprojection error is kept (``iterative`` then iterates from it);
+* coplanar ``points_3d`` with ``"epnp"`` (the docking ring's keypoints): OpenCV's
+  EPnP gets the rotation but not the translation (metres off on exact data), so
+  its pose is compared with IPPE's two planar solutions and the lowest
+  reprojection error is kept (also after RANSAC, on the inliers);
 * a solver that fails, RANSAC that finds no consensus, or a pose putting points
   behind the camera → ``success=False`` with a ``status`` saying which, identity
   ``R``, zero ``t`` and ``reprojection_error = inf``.
@@ -236,6 +240,23 @@ def refine_pnp_weighted(points_3d, points_2d, K, R_init, t_init, weights, max_it
     return _lm_weighted(X, x, K, W, R0, t0, max_iters=max_iters)
 
 
+def _best_candidate(X, x, K, candidates):
+    """The finite (rvec, tvec) with every point in front of the camera and the lowest
+    mean squared reprojection error, or None."""
+    best, best_err = None, np.inf
+    for rvec, tvec in candidates:
+        rvec, tvec = np.asarray(rvec, np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
+        if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+            continue
+        R = axis_angle_to_matrix(rvec)
+        if np.any((X @ R.T + tvec)[:, 2] <= 0):
+            continue
+        err = float(np.mean(reprojection_errors(X, x, K, R, tvec) ** 2))
+        if err < best_err:
+            best, best_err = (rvec, tvec), err
+    return best
+
+
 def _solve_small_n(X, x, K, flag):
     """4–5 non-coplanar points: OpenCV's solvers are fragile here (EPnP is off by
     degrees at N = 4, SQPnP misses the global minimum in ~2 % of exact 4-point
@@ -251,23 +272,30 @@ def _solve_small_n(X, x, K, flag):
     if X.shape[0] == 4:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=cv2.SOLVEPNP_AP3P)
         candidates += list(zip(rvecs, tvecs))
-    best, best_err = None, np.inf
-    for rvec, tvec in candidates:
-        rvec, tvec = np.asarray(rvec, np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
-        if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-            continue
-        R = axis_angle_to_matrix(rvec)
-        if np.any((X @ R.T + tvec)[:, 2] <= 0):
-            continue
-        err = float(np.mean(reprojection_errors(X, x, K, R, tvec) ** 2))
-        if err < best_err:
-            best, best_err = (rvec, tvec), err
+    best = _best_candidate(X, x, K, candidates)
     if best is None:
         return False, None, None
     rvec, tvec = best
     if iterative:
         return cv2.solvePnP(X, x, K, None, rvec.copy(), tvec.copy(), useExtrinsicGuess=True, flags=flag)
     return True, rvec, tvec
+
+
+def _solve_planar_epnp(X, x, K):
+    """Coplanar points (the docking ring: 8 circle points + its centre): OpenCV's EPnP
+    returns an exact rotation with a translation off by metres on exact data (measured:
+    GT ring keypoints at 1 m gave t at 7.9 m, reprojection error 24 px), so its pose is
+    compared with IPPE's two planar solutions and the lowest reprojection error is kept."""
+    candidates = []
+    ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_EPNP)
+    if ok:
+        candidates.append((rvec, tvec))
+    n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=cv2.SOLVEPNP_IPPE)
+    candidates += list(zip(rvecs[:n_sol], tvecs[:n_sol]))
+    best = _best_candidate(X, x, K, candidates)
+    if best is None:
+        return False, None, None
+    return True, best[0], best[1]
 
 
 def solve_pnp(
@@ -282,6 +310,7 @@ def solve_pnp(
     ransac_threshold_px: float = 8.0,
     ransac_iterations: int = 100,
     ransac_confidence: float = 0.99,
+    planar_guard: bool = True,
 ) -> PnPResult:
     """Pose from 2D–3D correspondences.
 
@@ -293,6 +322,9 @@ def solve_pnp(
     weights: optional (N,) confidences or (N, 2, 2) covariances (pixels²): the
         pose is then refined by minimising the Mahalanobis reprojection error on
         the inliers (this replaces ``refine``; zero-confidence points are ignored).
+    planar_guard: coplanar points with ``"epnp"``: keep the best of EPnP's and IPPE's
+        poses (module docstring); False gives OpenCV's EPnP as it is (a baseline
+        that reproduces a paper's "EPnP", e.g. seed 000's C–EPnP).
     Returns a :class:`PnPResult`; degenerate cases in the module docstring.
     """
     if method not in PNP_METHODS:
@@ -327,6 +359,10 @@ def solve_pnp(
                 return _failure(n, method, "ransac_no_consensus")
             inliers = np.zeros(n, dtype=bool)
             inliers[idx.ravel()] = True
+            if planar and planar_guard and flag == cv2.SOLVEPNP_EPNP:  # OpenCV's final EPnP on the inliers: see _solve_planar_epnp
+                ok, rvec, tvec = _solve_planar_epnp(X[inliers], x[inliers], K)
+        elif planar and planar_guard and flag == cv2.SOLVEPNP_EPNP:
+            ok, rvec, tvec = _solve_planar_epnp(X, x, K)
         elif n <= 5 and not planar:
             ok, rvec, tvec = _solve_small_n(X, x, K, flag)
         else:

@@ -41,6 +41,7 @@ CASES = [
     ("sqpnp", 4, False), ("sqpnp", 9, False),
     ("iterative", 4, False), ("iterative", 5, False), ("iterative", 6, False), ("iterative", 9, False),
     ("ippe", 4, True), ("ippe", 9, True),
+    ("epnp", 4, True), ("epnp", 9, True), ("sqpnp", 9, True),
 ]
 
 
@@ -204,3 +205,28 @@ def test_collinear_model_points_raise():
     X = np.outer(np.arange(6.0), [1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="collinear"):
         solve_pnp(X, np.random.default_rng(0).uniform(0, 400, (6, 2)), K)
+
+
+@pytest.mark.parametrize("ransac", [False, True])
+def test_epnp_on_the_docking_ring_keypoints_is_exact(ransac):
+    """The ring's 9 keypoints are coplanar (8 on the circle + its centre); OpenCV's EPnP alone
+    returned the exact rotation with t several metres off here (hvnet.geometry.pnp docstring)."""
+    import cv2
+
+    from hvnet.data.synth import sample_euler_pose
+    from hvnet.keypoints import docking_ring_keypoints
+
+    X = docking_ring_keypoints()
+    Kq = np.array([[143.0, 0.0, 79.5], [0.0, 143.0, 63.5], [0.0, 0.0, 1.0]])  # 160×128
+    rng = np.random.default_rng(7)
+    opencv_wrong = 0
+    for _ in range(40):
+        R, t = sample_euler_pose(rng, Kq, 160, 128, np.zeros(3), (700, 1600), roll_deg=(15, 45))
+        x = project(X, Kq, R, t)
+        res = solve_pnp(X, x, Kq, method="epnp", ransac=ransac)
+        assert res.success and rot_err_rad(res.R, R) < 1e-6 and np.abs(res.t - t).max() < 1e-3
+        _, _, tv = cv2.solvePnP(X, x, Kq, None, flags=cv2.SOLVEPNP_EPNP)
+        opencv_wrong += np.abs(tv.ravel() - t).max() > 1.0
+        if not ransac:  # planar_guard=False is OpenCV's EPnP as it is (the L-V baseline's C-EPnP)
+            np.testing.assert_allclose(solve_pnp(X, x, Kq, method="epnp", planar_guard=False).t, tv.ravel(), atol=1e-9)
+    assert opencv_wrong > 0  # the failure this guards against is real on these poses

@@ -279,7 +279,8 @@ def pose_from_corners(corners_2d, corners_3d, K, method: str) -> CornerPose:
         R, t = pose
     else:
         try:
-            res = solve_pnp(X, x, K, method=method)
+            # OpenCV's EPnP as it is (the paper's C–EPnP), without solve_pnp's planar guard.
+            res = solve_pnp(X, x, K, method=method, planar_guard=False)
         except ValueError as exc:  # e.g. collinear corners from a degenerate quadrilateral
             return failed(f"pnp_rejected: {exc}")
         if not res.success:
