@@ -18,6 +18,8 @@ ckpt_every: 1               # write checkpoints/last.pt every N epochs (and afte
 resume: false               # continue from checkpoints/last.pt in out_dir (model, optimiser, scheduler, RNG, epoch)
 monitor: val/add_s_recall   # best.pt: the checkpoint with the best value of this validation metric
 monitor_mode: max
+monitor_tiebreak: val/kp_err_px   # decides equal monitor values (e.g. recall 0 early on); null: the first one stays
+monitor_tiebreak_mode: min
 deterministic: false        # torch.use_deterministic_algorithms (slower; exact reruns on GPU)
 progress: true              # tqdm bars (epoch and step)
 sync_batchnorm: auto        # auto: SyncBatchNorm only for DDP on GPUs (plain BatchNorm on CPU)

@@ -416,6 +416,26 @@ def _smoke_dataset(cfg, out_dir: Path) -> str:
     return str(root)
 
 
+def is_better(candidate: dict, best: dict, mode: str = "max", tiebreak_mode: str = "min") -> bool:
+    """Whether ``candidate`` ({"value", "tiebreak"}) beats ``best`` (empty: anything does).
+
+    An equal monitored value is decided by the tie-break metric (``trainer.monitor_tiebreak``,
+    e.g. the validation keypoint error): early in a CPU run every epoch's ADD recall is 0,
+    and keeping the first epoch on that tie would make ``best.pt`` the least-trained model.
+    """
+    if best.get("value") is None:
+        return True
+    value, old = float(candidate["value"]), float(best["value"])
+    if value != old:
+        return value > old if mode == "max" else value < old
+    a, b = candidate.get("tiebreak"), best.get("tiebreak")
+    if a is None or not math.isfinite(a):
+        return False
+    if b is None or not math.isfinite(b):
+        return True
+    return a < b if tiebreak_mode == "min" else a > b
+
+
 def _initialise_from(model, path) -> None:
     """Load weights from ``init_ckpt`` (a full checkpoint; stage 1 only when the classes differ)."""
     c = ckpt_io.load_checkpoint(path)
@@ -578,11 +598,13 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
                 key = monitor.removeprefix("val/")
                 improved = False
                 if do_val and key in val_metrics:
-                    value = float(val_metrics[key])
-                    old = state.best.get("value")
-                    improved = old is None or (value > old if mode == "max" else value < old)
+                    tb_key = str(t.get("monitor_tiebreak") or "").removeprefix("val/")
+                    tb_value = val_metrics.get(tb_key) if tb_key else None
+                    candidate = {"metric": monitor, "value": float(val_metrics[key]), "epoch": state.epoch,
+                                 "tiebreak": None if tb_value is None else float(tb_value)}
+                    improved = is_better(candidate, state.best, mode, str(t.get("monitor_tiebreak_mode", "min")))
                     if improved:
-                        state.best = {"metric": monitor, "value": value, "epoch": state.epoch}
+                        state.best = candidate
                 payload = dict(obj=obj.as_dict(), input_size=tuple(d.input_size), camera_K=obj.camera_K,
                                epoch=state.epoch, global_step=state.global_step, optimizer=optimizer,
                                scheduler=scheduler, scaler=scaler, best=state.best, config=config_plain,

@@ -206,3 +206,18 @@ def test_time_budget_stops_mid_epoch_and_still_saves(tiny_bop, tmp_path):
     assert s["stopped_by_time_budget"] and s["epochs"] == 1 and s["steps"] == 1
     assert s["val"]["num_samples"] == 2  # the final validation ran
     assert load_checkpoint(tmp_path / "checkpoints/last.pt")["global_step"] == 1
+
+
+def test_best_checkpoint_rule_breaks_ties_with_the_tiebreak_metric():
+    from hvnet.engine.train import is_better
+
+    assert is_better({"value": 0.0, "tiebreak": 30.0}, {})  # the first validation always counts
+    assert is_better({"value": 0.1, "tiebreak": 90.0}, {"value": 0.0, "tiebreak": 10.0})  # the monitor decides
+    assert not is_better({"value": 0.0, "tiebreak": 5.0}, {"value": 0.1, "tiebreak": 50.0})
+    # Equal recall (0 early in a CPU run): the lower keypoint error wins, a worse or missing one does not.
+    assert is_better({"value": 0.0, "tiebreak": 20.0}, {"value": 0.0, "tiebreak": 30.0})
+    assert not is_better({"value": 0.0, "tiebreak": 40.0}, {"value": 0.0, "tiebreak": 30.0})
+    assert not is_better({"value": 0.0, "tiebreak": None}, {"value": 0.0, "tiebreak": 30.0})
+    assert is_better({"value": 0.0, "tiebreak": 40.0}, {"value": 0.0, "tiebreak": float("nan")})
+    assert is_better({"value": 0.0, "tiebreak": 40.0}, {"value": 0.0, "tiebreak": 30.0}, tiebreak_mode="max")
+    assert is_better({"value": 2.0, "tiebreak": None}, {"value": 3.0}, mode="min")
