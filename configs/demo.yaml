@@ -1,6 +1,6 @@
 # hvnet demo: synthesise a docking-ring set, train HVNet (+ the PVNet baseline on the same stage 1),
 # evaluate both, export ONNX, run the onboard runtime on held-out images; report in out_dir.
-#   hvnet demo                                   # the built-in default (≈ 10-15 min on 2 CPU cores)
+#   hvnet demo                                   # the built-in default (11 min on 2 Zen-1 cores, BENCHMARKS.md)
 #   hvnet demo out_dir=DIR train.time_budget_min=30 data.train_images=800
 #   hvnet demo pvnet.train=true                  # also train a separate PVNet with the same budget
 # out_dir gets report.md, metrics.json (as `hvnet eval` writes it), metrics.md, model.onnx, data/ (BOP:
@@ -24,7 +24,7 @@ data:
 
 train:
   epochs: 30
-  time_budget_min: 6.0      # training stops once this many minutes have passed (then validates and saves)
+  time_budget_min: 9.0      # training stops once this many minutes have passed (then validates and saves)
   limit_train_batches: null
   input_size: [128, 160]    # the whole 160×128 image
   batch_size: 8
