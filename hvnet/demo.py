@@ -56,7 +56,7 @@ def _q(v) -> str:
 def _synth(c: dict, out: Path, split: str, n: int, seed: int) -> None:
     from omegaconf import OmegaConf
 
-    from hvnet.config import packaged_config
+    from hvnet.common.config import packaged_config
     from hvnet.data.synth import synthesize
 
     d = c["data"]

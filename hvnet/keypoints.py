@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hvnet._checks import as_float_array, check_finite, check_points, check_shape
+from hvnet.common.checks import as_float_array, check_finite, check_points, check_shape
 
 __all__ = [
     "farthest_point_sampling",

@@ -102,7 +102,7 @@ def test_bench_data_suite_smoke(tmp_path):
 
 
 def test_packaged_config_reads_yaml_overrides():
-    from hvnet.config import packaged_config
+    from hvnet.common.config import packaged_config
 
     cfg = packaged_config("synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false",
                                     "poses.distance_mm=[500,900]"])

@@ -77,7 +77,7 @@ def run_data_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
 
     from hvnet.benchmarks.dataloader import bench_dataloader
     from hvnet.benchmarks.render import bench_render
-    from hvnet.config import packaged_config
+    from hvnet.common.config import packaged_config
     from hvnet.data.bop import BopReader
     from hvnet.data.mesh import load_mesh
     from hvnet.data.objects import builtin_object

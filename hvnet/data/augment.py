@@ -66,7 +66,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from hvnet._checks import check_camera_matrix, check_rotation, check_translation
+from hvnet.common.checks import check_camera_matrix, check_rotation, check_translation
 from hvnet.geometry import rot_z
 
 __all__ = [

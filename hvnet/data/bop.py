@@ -43,8 +43,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hvnet._checks import check_camera_matrix, check_rotation
-from hvnet._io import atomic_write
+from hvnet.common.checks import check_camera_matrix, check_rotation
+from hvnet.common.io import atomic_write
 from hvnet.data.mesh import Mesh, load_mesh, load_models_info, model_info_entry, save_mesh
 from hvnet.data.records import Sample
 

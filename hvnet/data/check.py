@@ -15,7 +15,7 @@ message``, FILE relative to PATH).  It reports, without stopping at the first:
 * unreadable or corrupt images (every image is decoded), PLYs without a valid
   header (``load_models=True`` parses them fully);
 * malformed JSON, entries of the wrong type or length, NaN / inf values;
-* rotations that are not orthonormal within ``hvnet._checks.ROTATION_ATOL``
+* rotations that are not orthonormal within ``hvnet.common.checks.ROTATION_ATOL``
   (2e-2: LM-O's real GT rotations deviate by up to 9.4e-3 and pass);
 * objects behind the camera (``t_z <= 0``) or whose model (its 3D bounding box)
   projects entirely outside the image, unless ``scene_gt_info.json`` says nothing

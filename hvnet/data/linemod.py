@@ -48,7 +48,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hvnet._checks import check_camera_matrix, check_rotation
+from hvnet.common.checks import check_camera_matrix, check_rotation
 from hvnet.data.bop import read_image, read_mask
 from hvnet.data.mesh import Mesh, load_mesh
 from hvnet.data.records import Sample

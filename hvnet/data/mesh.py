@@ -16,8 +16,8 @@ import numpy as np
 import plyfile
 from scipy.spatial import ConvexHull, QhullError
 
-from hvnet._checks import as_float_array, check_finite, check_points, check_shape
-from hvnet._io import atomic_write
+from hvnet.common.checks import as_float_array, check_finite, check_points, check_shape
+from hvnet.common.io import atomic_write
 
 __all__ = [
     "Mesh",

@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hvnet._checks import (
+from hvnet.common.checks import (
     as_float_array,
     check_camera_matrix,
     check_rotation,

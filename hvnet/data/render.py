@@ -84,7 +84,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hvnet._checks import as_float_array, check_camera_matrix, check_finite, check_rotation, check_translation
+from hvnet.common.checks import as_float_array, check_camera_matrix, check_finite, check_rotation, check_translation
 from hvnet.data.mesh import Mesh
 from hvnet.geometry.camera import project_cam
 

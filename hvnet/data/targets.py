@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hvnet._checks import as_float_array, check_finite, check_shape
+from hvnet.common.checks import as_float_array, check_finite, check_shape
 from hvnet.geometry import project
 
 __all__ = [

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hvnet._io import atomic_write
+from hvnet.common.io import atomic_write
 
 __all__ = [
     "FORMAT",

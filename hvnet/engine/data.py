@@ -239,6 +239,6 @@ def skipped(ds) -> int:
 
 
 def write_split(path, split_info) -> None:
-    from hvnet._io import atomic_write
+    from hvnet.common.io import atomic_write
 
     atomic_write(path, lambda f: f.write(json.dumps(split_info, indent=1)), binary=False)

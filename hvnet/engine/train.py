@@ -400,7 +400,7 @@ def _plain_cfg(cfg) -> dict:
 
 def _smoke_dataset(cfg, out_dir: Path) -> str:
     """debug=smoke: render a tiny BOP dataset into the run dir (once) and return its root."""
-    from hvnet.config import packaged_config
+    from hvnet.common.config import packaged_config
     from hvnet.data.synth import synthesize
 
     root = out_dir / "smoke_data"
@@ -636,7 +636,7 @@ def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
         "channels_last": bool(t.get("channels_last")), "stopped_by_time_budget": stopped_early,
     }
     if main:
-        from hvnet._io import atomic_write
+        from hvnet.common.io import atomic_write
 
         atomic_write(out_dir / "metrics.json", lambda f: f.write(json.dumps(summary, indent=1, default=str)),
                      binary=False)

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from hvnet._checks import (
+from hvnet.common.checks import (
     as_float_array,
     check_camera_matrix,
     check_finite,

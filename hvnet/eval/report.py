@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet._io import atomic_write
+from hvnet.common.io import atomic_write
 
 __all__ = [
     "metrics_json",

@@ -221,7 +221,7 @@ def _check_dynamic(proto) -> list:
 
 
 def _write(proto, path: Path, entries: Mapping) -> None:
-    from hvnet._io import atomic_write
+    from hvnet.common.io import atomic_write
     from hvnet.runtime.metadata import encode_metadata
 
     del proto.metadata_props[:]

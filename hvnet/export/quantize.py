@@ -55,7 +55,7 @@ def quantize_int8(fp32_path, output, calibration_images, *, input_format: str = 
     from onnxruntime.quantization.shape_inference import quant_pre_process
     from tqdm import tqdm
 
-    from hvnet._io import atomic_write
+    from hvnet.common.io import atomic_write
     from hvnet.runtime.metadata import encode_metadata
 
     images = [np.asarray(im) for im in calibration_images]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hvnet._checks import (
+from hvnet.common.checks import (
     as_float_array,
     check_camera_matrix,
     check_finite,

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from hvnet._checks import (
+from hvnet.common.checks import (
     as_float_array,
     check_camera_matrix,
     check_finite,

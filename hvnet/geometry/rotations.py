@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hvnet._checks import as_float_array, check_finite, check_rotation, check_shape
+from hvnet.common.checks import as_float_array, check_finite, check_rotation, check_shape
 
 __all__ = [
     "rot_x",

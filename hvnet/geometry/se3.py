@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hvnet._checks import as_float_array, check_finite, check_rotation, check_shape, check_translation
+from hvnet.common.checks import as_float_array, check_finite, check_rotation, check_shape, check_translation
 
 __all__ = ["to_matrix", "from_matrix", "compose", "invert", "transform_points", "relative_pose"]
 

@@ -51,7 +51,7 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
-from hvnet._checks import as_float_array, check_finite, check_shape
+from hvnet.common.checks import as_float_array, check_finite, check_shape
 from hvnet.models.confidence import ConfidenceNet
 from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
 

@@ -24,7 +24,7 @@ __all__ = ["main", "read_camera", "read_image"]
 
 def read_camera(path) -> np.ndarray:
     """K (3, 3) from a camera JSON file (module docstring); ValueError / FileNotFoundError naming the file."""
-    from hvnet._checks import check_camera_matrix
+    from hvnet.common.checks import check_camera_matrix
 
     path = Path(path)
     if not path.is_file():

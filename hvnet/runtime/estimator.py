@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet._checks import check_camera_matrix
+from hvnet.common.checks import check_camera_matrix
 from hvnet.runtime.metadata import ModelInfo, parse_metadata
 from hvnet.runtime.ransac import ransac_voting_np
 

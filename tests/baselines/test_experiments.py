@@ -8,7 +8,7 @@ import pytest
 
 from hvnet.baselines.lv.experiments import resolve_config
 from hvnet.cli import main
-from hvnet.config import packaged_config
+from hvnet.common.config import packaged_config
 
 
 @pytest.mark.slow  # ~6 s: Hydra start-up plus 9 small jobs

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hvnet._checks import check_camera_matrix
+from hvnet.common.checks import check_camera_matrix
 from hvnet.geometry.camera import backproject
 
 __all__ = ["CenterPoint", "center_pixel", "center_from_mask", "mask_box"]

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hvnet._checks import check_camera_matrix, check_points
+from hvnet.common.checks import check_camera_matrix, check_points
 from hvnet.geometry.pnp import reprojection_errors, solve_pnp
 from hvnet.geometry.rotations import matrix_to_euler
 

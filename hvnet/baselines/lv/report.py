@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hvnet._io import atomic_write
+from hvnet.common.io import atomic_write
 from hvnet.baselines.lv import paper
 from hvnet.eval.metrics import relative_error_percent
 

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hvnet._checks import as_float_array
+from hvnet.common.checks import as_float_array
 from hvnet.geometry.rotations import rot_y, rot_z
 
 __all__ = ["LVResult", "solve_lv", "LV_METHODS", "line_side_scalar", "point_line_distance"]

@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "as_float_array",
+    "check_int",
     "check_shape",
     "check_finite",
     "check_camera_matrix",
@@ -143,3 +144,12 @@ def check_points(points, dim: int, name: str, min_count: int = 0) -> np.ndarray:
     if arr.shape[0] < min_count:
         raise ValueError(f"{name}: need at least {min_count} points, got {arr.shape[0]}")
     return arr
+
+
+def check_int(value, name: str, minimum: int | None = None) -> int:
+    """An integer (not a bool, not a float such as 2.5) ≥ ``minimum``; ``ValueError`` naming ``name`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: expected an integer, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name}: must be >= {minimum}, got {value}")
+    return int(value)

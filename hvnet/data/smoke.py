@@ -1,0 +1,53 @@
+"""The one tiny self-made dataset: ``debug=smoke`` runs, export's synthetic parity images, and the tests.
+
+:func:`make_smoke_dataset` renders a small BOP dataset with :func:`hvnet.data.synth.synthesize`
+from the packaged ``configs/synth.yaml`` (the one config loader,
+:func:`hvnet.common.config.load_config`) with one camera rule: LINEMOD's camera
+(``configs/synth.yaml`` ``camera``) scaled to the requested image size.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hvnet.common.checks import check_int
+from hvnet.common.config import load_config, override_value
+
+__all__ = ["make_smoke_dataset", "smoke_camera"]
+
+#: The LINEMOD camera's image size, the reference of :func:`smoke_camera`.
+_LINEMOD_SIZE = (640, 480)
+
+
+def smoke_camera(camera: dict, width: int, height: int) -> dict:
+    """``{fx, fy, cx, cy}`` of ``camera`` (given for 640×480) scaled to ``width`` × ``height``
+    (pixel centres stay pixel centres: c' = (c + 0.5)·s − 0.5)."""
+    sx, sy = width / _LINEMOD_SIZE[0], height / _LINEMOD_SIZE[1]
+    return {"fx": float(camera["fx"]) * sx, "fy": float(camera["fy"]) * sy,
+            "cx": (float(camera["cx"]) + 0.5) * sx - 0.5, "cy": (float(camera["cy"]) + 0.5) * sy - 0.5}
+
+
+def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 8, width: int = 128,
+                       height: int = 96, seed: int = 0, sequence: bool = False, split: str = "test",
+                       distractors: bool = False, overrides=()) -> Path:
+    """A tiny ``hvnet synth`` BOP dataset in ``out_dir``; returns ``out_dir``.
+
+    object: ``docking_ring`` | ``shore_plug`` | a PLY path.  sequence: the HVNet paper's
+    translation sequence of ``num_images`` positions instead of random views.
+    distractors: keep the packaged distractor objects and occluders (off: only the object).
+    overrides: more ``configs/synth.yaml`` overrides (``key=value``).
+    """
+    n = check_int(num_images, "num_images", 1)
+    w, h = check_int(width, "width", 16), check_int(height, "height", 16)
+    base = load_config("synth")
+    ov = [f"object={object}", f"out_dir={Path(out_dir)}", f"split={split}", f"width={w}", f"height={h}",
+          "progress=false", "workers=1", f"seed={check_int(seed, 'seed', 0)}", f"num_images={n}",
+          f"sequence={override_value(bool(sequence))}", f"sequence_cfg.steps={n}",
+          f"camera={override_value(smoke_camera(base.camera, w, h))}"]
+    if not distractors:
+        ov += ["distractors.count=[0,0]", "distractors.occluder_prob=0.0"]
+    cfg = load_config("synth", ov + [str(o) for o in overrides])
+    from hvnet.data.synth import synthesize
+
+    synthesize(cfg)
+    return Path(out_dir)

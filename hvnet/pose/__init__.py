@@ -1,0 +1,41 @@
+"""What the torch side and the onboard side share after the network: numpy + OpenCV only.
+
+* :class:`ObjectInfo` (:mod:`hvnet.pose.object`): the one description of an object
+  (id, name, diameter, symmetry, keypoints, model points) that travels from the
+  dataset to the checkpoint, to the ONNX metadata and back;
+* :mod:`hvnet.pose.postprocess`: the RANSAC voting parameters
+  (:class:`RansacParams`), the PnP vocabulary (:class:`PnPSpec`,
+  :data:`PNP_VARIANTS`) and the one keypoints → pose policy
+  (:func:`keypoints_to_pose`) that ``hvnet eval`` and
+  :class:`hvnet.runtime.PoseEstimator` both call.
+
+No torch, no hydra (docs/ARCHITECTURE.md §2: this layer sits on geometry).
+"""
+
+from hvnet.pose.object import ObjectInfo
+from hvnet.pose.postprocess import (
+    COVARIANCE_FLOOR_PX2,
+    INVALID_VARIANCE_PX2,
+    PNP_VARIANTS,
+    STATUSES,
+    PnPSpec,
+    PoseEstimate,
+    RansacParams,
+    floor_covariance,
+    keypoints_to_pose,
+    pnp_spec,
+)
+
+__all__ = [
+    "ObjectInfo",
+    "COVARIANCE_FLOOR_PX2",
+    "INVALID_VARIANCE_PX2",
+    "PNP_VARIANTS",
+    "STATUSES",
+    "PnPSpec",
+    "PoseEstimate",
+    "RansacParams",
+    "floor_covariance",
+    "keypoints_to_pose",
+    "pnp_spec",
+]

@@ -1,0 +1,270 @@
+"""Post-processing shared by ``hvnet eval`` (torch) and the onboard runtime (numpy): voting parameters,
+the PnP vocabulary and the keypoints → pose policy.
+
+* :class:`RansacParams`: PVNet's RANSAC voting parameters (Peng et al., CVPR 2019, §3.1–3.2)
+  and the constants both implementations use (:data:`INVALID_VARIANCE_PX2`,
+  :data:`PARALLEL_EPS`, :data:`ZERO_VECTOR_EPS`, :data:`DET_EPS`):
+  :func:`hvnet.voting.ransac_voting` (torch) and :func:`hvnet.runtime.ransac.ransac_voting_np`
+  take exactly these fields.
+* :class:`PnPSpec` and :data:`PNP_VARIANTS`: one name per way of turning keypoints into a
+  pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"sqpnp"``, ``"ransac"``).
+* :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
+  ``min_mask_pixels`` pixels, ``"too_few_keypoints"`` when fewer than 4 keypoints are
+  ``valid``, finite and at least ``min_confidence`` confident, then
+  :func:`hvnet.geometry.solve_pnp` (covariances floored at
+  :data:`COVARIANCE_FLOOR_PX2` when weighted); a solver error, failure or a pose behind
+  the camera is ``"pnp_failed"`` with the reason in ``message``.
+
+Conventions: docs/ARCHITECTURE.md §1 (pixels (x, y), mm, ``X_cam = R_m2c X_model + t_m2c``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from hvnet.geometry.pnp import solve_pnp
+
+__all__ = [
+    "STATUSES",
+    "COVARIANCE_FLOOR_PX2",
+    "INVALID_VARIANCE_PX2",
+    "PARALLEL_EPS",
+    "ZERO_VECTOR_EPS",
+    "DET_EPS",
+    "RansacParams",
+    "PnPSpec",
+    "PNP_VARIANTS",
+    "pnp_spec",
+    "PoseEstimate",
+    "floor_covariance",
+    "keypoints_to_pose",
+]
+
+#: Every status a pose estimate can have; only ``"ok"`` carries a pose.
+STATUSES = ("ok", "no_object", "too_few_keypoints", "pnp_failed")
+#: Smallest covariance eigenvalue (px²) used as a PnP weight: a position uniform within one pixel.
+COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
+#: Variance (px²) on the diagonal of an invalid keypoint's covariance: large enough that an
+#: uncertainty-weighted solver ignores it, finite so nothing NaNs.
+INVALID_VARIANCE_PX2 = 1e8
+#: |v_i × v_j| below this: a pair's lines are parallel (sine of the angle, < 0.06°).
+PARALLEL_EPS = 1e-3
+#: A predicted vector shorter than this has no direction and does not vote.
+ZERO_VECTOR_EPS = 1e-6
+#: Relative singularity guard of the 2×2 least-squares normal equations: det < DET_EPS · (tr/2)².
+DET_EPS = 1e-6
+
+_MIN_PNP_POINTS = 4
+
+
+def _int_field(obj, name: str, minimum: int) -> None:
+    v = getattr(obj, name)
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+        raise ValueError(f"{name}: expected an integer ≥ {minimum}, got {v!r}")
+    object.__setattr__(obj, name, int(v))
+
+
+def _open_unit(obj, name: str, what: str) -> None:
+    v = getattr(obj, name)
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {what} in (0, 1), got {v!r}") from None
+    if not 0.0 < f < 1.0:
+        raise ValueError(f"{name}: expected {what} in (0, 1), got {v!r}")
+    object.__setattr__(obj, name, f)
+
+
+@dataclass(frozen=True)
+class RansacParams:
+    """PVNet's RANSAC voting parameters (algorithm: :mod:`hvnet.voting.ransac`).
+
+    num_hypotheses: hypotheses per keypoint and round.  inlier_threshold: cosine in (0, 1)
+    a pixel's direction must reach towards a hypothesis.  seed: the random generator's seed.
+    max_rounds / min_rounds: bounds on the rounds per keypoint (1 ≤ min ≤ max).
+    confidence: RANSAC stopping confidence in (0, 1).  max_pixels: object pixels (random
+    subsample) that score hypotheses.  min_pixels: fewest voting pixels of a valid keypoint;
+    min_inliers: fewest inliers of the winning hypothesis.  refine_iters: least-squares
+    passes.  mask_threshold: object where the mask probability exceeds it.
+    weight_margin: hypotheses whose inlier ratio is more than this below the best get no
+    weight in the covariance.
+    """
+
+    num_hypotheses: int = 128
+    inlier_threshold: float = 0.99
+    seed: int = 0
+    max_rounds: int = 20
+    min_rounds: int = 1
+    confidence: float = 0.99
+    max_pixels: int = 2048
+    min_pixels: int = 5
+    min_inliers: int = 3
+    refine_iters: int = 1
+    mask_threshold: float = 0.5
+    weight_margin: float = 0.1
+
+    def __post_init__(self):
+        for name, lo in (("num_hypotheses", 1), ("seed", 0), ("max_rounds", 1), ("min_rounds", 1),
+                         ("max_pixels", 2), ("min_pixels", 0), ("min_inliers", 0), ("refine_iters", 0)):
+            _int_field(self, name, lo)
+        if self.min_rounds > self.max_rounds:
+            raise ValueError(f"min_rounds: must be ≤ max_rounds = {self.max_rounds}, got {self.min_rounds}")
+        _open_unit(self, "inlier_threshold", "a cosine")
+        _open_unit(self, "confidence", "a probability")
+        for name in ("mask_threshold", "weight_margin"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: expected a finite number ≥ 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+    @classmethod
+    def from_mapping(cls, m: Mapping | None = None, **overrides) -> RansacParams:
+        """From a mapping of field values (a config block, ONNX metadata); unknown keys are an error."""
+        given = {**dict(m or {}), **overrides}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(given) - known)
+        if unknown:
+            raise ValueError(f"voting: unknown RANSAC voting parameter(s) {unknown}; known: {sorted(known)}")
+        return cls(**given)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PnPSpec:
+    """How keypoints become a pose (:func:`hvnet.geometry.solve_pnp`).
+
+    method: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"``.  refine: LM refinement (unweighted).
+    weighted: minimise the Mahalanobis reprojection error under the voting covariances
+    (PVNet §3.2; replaces ``refine``).  ransac: RANSAC over the keypoints with
+    ``ransac_threshold_px``.
+    """
+
+    method: str = "epnp"
+    refine: bool = False
+    weighted: bool = False
+    ransac: bool = False
+    ransac_threshold_px: float = 8.0
+
+    def __post_init__(self):
+        if self.method not in ("epnp", "sqpnp", "iterative"):
+            raise ValueError(f"pnp: expected 'epnp', 'sqpnp' or 'iterative', got {self.method!r}")
+        for name in ("refine", "weighted", "ransac"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        thr = float(self.ransac_threshold_px)
+        if not (math.isfinite(thr) and thr > 0):
+            raise ValueError(f"ransac_threshold_px: expected a positive number, got {self.ransac_threshold_px!r}")
+        object.__setattr__(self, "ransac_threshold_px", thr)
+
+    def solver_args(self) -> dict:
+        """Keyword arguments of :func:`hvnet.geometry.solve_pnp` (weights added by the caller)."""
+        return {"method": self.method, "refine": self.refine, "ransac": self.ransac,
+                "ransac_threshold_px": self.ransac_threshold_px}
+
+
+#: The named PnP variants (``hvnet eval pnp=[...]`` columns; the first given is the default).
+PNP_VARIANTS: dict[str, PnPSpec] = {
+    "epnp": PnPSpec(),
+    "epnp_refine": PnPSpec(refine=True),
+    "weighted": PnPSpec(weighted=True),
+    "sqpnp": PnPSpec(method="sqpnp"),
+    "ransac": PnPSpec(ransac=True, refine=True),
+}
+
+
+def pnp_spec(spec: str | PnPSpec) -> PnPSpec:
+    """A :class:`PnPSpec` from a variant name of :data:`PNP_VARIANTS` (or a spec, returned as is)."""
+    if isinstance(spec, PnPSpec):
+        return spec
+    if spec not in PNP_VARIANTS:
+        raise ValueError(f"pnp: unknown variant {spec!r}; choose from {sorted(PNP_VARIANTS)}")
+    return PNP_VARIANTS[spec]
+
+
+def floor_covariance(cov, floor: float = COVARIANCE_FLOOR_PX2) -> np.ndarray:
+    """(N, 2, 2) covariances → symmetric, eigenvalues ≥ ``floor`` (a zero RANSAC spread stays usable)."""
+    c = np.asarray(cov, dtype=np.float64)
+    sym = 0.5 * (c + np.swapaxes(c, -1, -2))
+    vals, vecs = np.linalg.eigh(sym)
+    return np.einsum("nij,nj,nkj->nik", vecs, np.maximum(vals, floor), vecs)
+
+
+@dataclass
+class PoseEstimate:
+    """What :func:`keypoints_to_pose` returns.
+
+    status: one of :data:`STATUSES`; message: why, when not ``"ok"``.  R, t: ``R_m2c`` (3, 3),
+    ``t_m2c`` (3,) mm, None unless ok.  reprojection_error: px (inf unless ok).
+    used: (K,) bool, the keypoints PnP was given.  time_pnp_s: seconds spent in PnP.
+    """
+
+    status: str
+    R: np.ndarray | None
+    t: np.ndarray | None
+    reprojection_error: float
+    used: np.ndarray
+    message: str = ""
+    time_pnp_s: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.status == "ok"
+
+
+def keypoints_to_pose(keypoints_2d, keypoints_3d, K, *, valid=None, confidence=None, covariance=None,
+                      spec: str | PnPSpec = "epnp", min_confidence: float = 0.0, mask_pixels: int | None = None,
+                      min_mask_pixels: int = 0) -> PoseEstimate:
+    """One object's pose from its K voted keypoints (module docstring for the policy).
+
+    keypoints_2d: (K, 2) px [x, y].  keypoints_3d: (K, 3) mm, model frame.  K: (3, 3).
+    valid: (K,) the voting's flag (None: all).  confidence: (K,) in [0, 1] (None: all 1).
+    covariance: (K, 2, 2) px², needed when ``spec`` is weighted.  spec: a :class:`PnPSpec`
+    or a name of :data:`PNP_VARIANTS`.  mask_pixels: the object pixels the network found
+    (None: not checked).
+    """
+    spec = pnp_spec(spec)
+    kp = np.asarray(keypoints_2d, dtype=np.float64)
+    kp3 = np.asarray(keypoints_3d, dtype=np.float64)
+    if kp.ndim != 2 or kp.shape[1] != 2:
+        raise ValueError(f"keypoints_2d: expected (K, 2) px, got shape {kp.shape}")
+    if kp3.shape != (len(kp), 3):
+        raise ValueError(f"keypoints_3d: expected ({len(kp)}, 3) mm to match keypoints_2d, got shape {kp3.shape}")
+    if not 0.0 <= float(min_confidence) <= 1.0:
+        raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
+    n = len(kp)
+    used = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(n).copy()
+    if confidence is not None:
+        used &= np.asarray(confidence, dtype=np.float64).reshape(n) >= float(min_confidence)
+    used &= np.all(np.isfinite(kp), axis=1)
+
+    def failed(status: str, message: str, dt: float = 0.0) -> PoseEstimate:
+        return PoseEstimate(status, None, None, math.inf, used, message, dt)
+
+    if mask_pixels is not None and int(mask_pixels) < int(min_mask_pixels):
+        return failed("no_object", f"{int(mask_pixels)} object pixels (< min_mask_pixels = {int(min_mask_pixels)})")
+    n_used = int(used.sum())
+    if n_used < _MIN_PNP_POINTS:
+        return failed("too_few_keypoints", f"{n_used} of {n} keypoints valid with confidence ≥ {float(min_confidence):g}"
+                                           f" (PnP needs {_MIN_PNP_POINTS})")
+    weights = None
+    if spec.weighted:
+        if covariance is None:
+            raise ValueError("covariance: required (K, 2, 2) px² for a weighted PnP spec")
+        weights = floor_covariance(np.asarray(covariance, dtype=np.float64).reshape(n, 2, 2)[used])
+    t0 = time.perf_counter()
+    try:
+        res = solve_pnp(kp3[used], kp[used], K, weights=weights, **spec.solver_args())
+    except ValueError as exc:  # e.g. the used keypoints' 3D points are collinear
+        return failed("pnp_failed", str(exc), time.perf_counter() - t0)
+    dt = time.perf_counter() - t0
+    if not res.success:
+        return failed("pnp_failed", res.status, dt)
+    return PoseEstimate("ok", res.R, res.t, float(res.reprojection_error), used, "", dt)
