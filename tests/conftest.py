@@ -1,4 +1,4 @@
-"""Shared fixtures.  Real-data tests read ../shared/data/lmo (DESIGN.md §2: tests/)."""
+"""Shared fixtures.  Real-data tests read ../shared/data/lmo (docs/ARCHITECTURE.md §2: tests/)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Boundary checks shared by every public function (DESIGN.md §4.1, §4.4).
+"""Boundary checks shared by every public function (docs/ARCHITECTURE.md §4.1, §4.4).
 
 Each helper converts its input to a numpy array, checks it once and raises
 ``ValueError`` naming the argument and what it got.  Nothing here imports torch.
