@@ -1,7 +1,9 @@
 # hvnet synth: render N images of one or more objects into a BOP dataset folder.
 #   hvnet synth object=docking_ring num_images=200 out_dir=data/ring seed=0
 #   hvnet synth object=[shore_plug,/path/obj.ply] lighting=random workers=2
-#   hvnet synth object=docking_ring sequence=true        # seed 001's 40-position approach
+#   hvnet synth object=docking_ring sequence=true        # the HVNet paper's 40-position approach
+# The one place for these defaults: hvnet.data.synth_config.SynthConfig mirrors this file key
+# for key (no defaults of its own) and rejects unknown or missing keys.
 object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH.ply | a list (obj ids 1, 2, …)
 num_images: 100
 out_dir: ${hydra:runtime.output_dir}/dataset
@@ -18,7 +20,7 @@ depth_scale: 0.1              # mm per depth-PNG unit (BOP); 0.1 → up to 6.5 m
 
 poses:
   mode: sphere                # sphere: view sphere (azimuth / elevation / in-plane) | euler: an approach corridor
-  euler_deg:                  # mode=euler: R = Rz(roll)·Ry(yaw)·Rx(pitch) (seed 001); identity = face-on
+  euler_deg:                  # mode=euler: R = Rz(roll)·Ry(yaw)·Rx(pitch) (HVNet, Information 2022); identity = face-on
     pitch: [-30.0, 30.0]
     yaw: [-30.0, 30.0]
     roll: [-180.0, 180.0]
@@ -31,19 +33,19 @@ poses:
   center_jitter: 0.3          # image-position jitter, fraction of half the image size
   file: null                  # JSON list of {"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}: one image each
 
-sequence: false               # seed 001 §4.2: camera moves along its own Z toward the object
+sequence: false               # HVNet (Information 2022) §4.2: camera moves along its own Z toward the object
 sequence_cfg:
   steps: 40
   step_mm: 10.0
   start_t_mm: [20.0, -15.0, 1200.0]
-  euler_deg: [15.0, -10.0, 30.0]   # (pitch, yaw, roll), seed-001 order R = Rz·Ry·Rx
+  euler_deg: [15.0, -10.0, 30.0]   # (pitch, yaw, roll), the HVNet paper's order R = Rz·Ry·Rx
 
 background:
   mode: procedural            # procedural | folder | none
   folder: null                # with mode=folder: images to crop backgrounds from
   kinds: null                 # subset of [noise, clutter, foil, gradient, dark]; null: all
 
-lighting: normal              # weak | normal | strong (seed 000) | halogen (seed 001) | random
+lighting: normal              # weak | normal | strong (L–V, Sensors 2021) | halogen (HVNet, Information 2022) | random
 
 distractors:
   count: [0, 3]               # random primitives per image (unannotated)

@@ -30,7 +30,8 @@ LAYERS: list[tuple[str, ...]] = [
     ("engine", "export", "baselines"),
     ("benchmarks",),
     ("apps",),
-    ("cli", "__main__"),
+    ("cli",),
+    ("__main__",),
 ]
 LAYER_OF = {p: i for i, layer in enumerate(LAYERS) for p in layer}
 

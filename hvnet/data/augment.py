@@ -1,6 +1,6 @@
 """Geometry-consistent augmentation (numpy + OpenCV): the pose and camera follow the pixels.
 
-Conventions: README "Conventions" (DESIGN.md §1).  Every random choice draws
+Conventions: README "Conventions" (docs/ARCHITECTURE.md §1).  Every random choice draws
 from a ``numpy.random.Generator`` passed in, so a seed fixes the result.
 
 The exact scheme (why K, R and t stay a valid pinhole camera)
@@ -342,7 +342,7 @@ def color_jitter(rgb, rng, brightness=0.2, contrast=0.2, saturation=0.2, hue=0.0
     saturation (blend with the grey image) and hue shift (±hue of the circle,
     in OpenCV's 2° steps), in this order.  rgb (H, W, 3) uint8 → same.
     Brightness and contrast are one look-up table, so the whole op is a few
-    uint8 OpenCV passes (~5 ms at 480×640 on this 2-core machine)."""
+    uint8 OpenCV passes (speed: docs/BENCHMARKS.md)."""
     img = np.ascontiguousarray(rgb, dtype=np.uint8)
     b = rng.uniform(1 - brightness, 1 + brightness)
     c = rng.uniform(1 - contrast, 1 + contrast)

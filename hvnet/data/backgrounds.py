@@ -1,9 +1,9 @@
 """Backgrounds and image-level effects for synthetic scenes (numpy + OpenCV).
 
 Procedural textures (smooth noise, stripes/shapes clutter, gradients, and a
-crumpled multi-layer-insulation foil look for seed 001's spacecraft
+crumpled multi-layer-insulation foil look for the HVNet paper's (Information 2022) spacecraft
 surroundings), images from a user folder, lighting post-effects (exposure,
-glare/bloom of seed 001's halogen lamp) and sensor noise / blur / depth noise.
+glare/bloom of the HVNet paper's halogen lamp) and sensor noise / blur / depth noise.
 Every function takes a ``numpy.random.Generator``: results are deterministic
 under a seed.
 """
@@ -155,7 +155,7 @@ def apply_exposure(rgb: np.ndarray, gain: float = 1.0, gamma: float = 1.0, offse
 
 def add_glare(rgb: np.ndarray, rng: np.random.Generator, threshold: int = 200, strength: float = 1.2,
               radius_frac: float = 0.04, streaks: bool = True) -> np.ndarray:
-    """Bloom around saturated pixels plus optional lens streaks (seed 001's halogen glare)."""
+    """Bloom around saturated pixels plus optional lens streaks (the HVNet paper's halogen glare)."""
     img = rgb.astype(np.float32)
     bright = np.clip(img.max(axis=2) - threshold, 0, None)
     if not np.any(bright > 0):

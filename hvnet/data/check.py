@@ -51,6 +51,9 @@ from hvnet.data.bop import (
     parse_gt_info_entry,
     read_camera_json,
 )
+from hvnet.data.linemod import guess_model_scale, read_camera_txt, read_id_list, read_pose_npy
+from hvnet.data.mesh import load_mesh, load_models_info
+from hvnet.geometry import LINEMOD_K
 
 __all__ = ["Problem", "CheckReport", "check_dataset", "run_checks", "main"]
 
@@ -204,6 +207,35 @@ def _is_split(d: Path) -> bool:
     return d.is_dir() and any(c.is_dir() and _is_scene(c) for c in d.iterdir())
 
 
+@dataclass
+class _Scene:
+    """One BOP scene folder as :meth:`_BopChecker.check_scene` reads it.
+
+    gts / infos: ``{im_id: [parsed entry or None]}`` (infos None without
+    scene_gt_info.json).  cams: ``{im_id: parsed entry or None}``.  cams_given: whether
+    scene_camera.json is an object keyed by image id.  raw_gt: scene_gt.json as loaded.
+    """
+
+    sdir: Path
+    gt_path: Path
+    cam_path: Path
+    info_path: Path
+    raw_gt: object
+    cams_given: bool
+    gts: dict
+    cams: dict
+    infos: dict | None
+    mask_dirs: list
+
+    @property
+    def rgb_dir(self) -> Path:
+        return self.sdir / "rgb"
+
+    @property
+    def depth_dir(self) -> Path:
+        return self.sdir / "depth"
+
+
 class _BopChecker:
     def __init__(self, root: Path, col: _Collector, report: CheckReport, load_models: bool):
         self.root = root
@@ -236,8 +268,6 @@ class _BopChecker:
         if not isinstance(raw, dict):
             col.add(path, "json", f"expected an object keyed by object id, got {type(raw).__name__}")
             return
-        from hvnet.data.mesh import load_models_info
-
         info: dict[int, dict] = {}
         for key, entry in raw.items():
             try:
@@ -272,8 +302,6 @@ class _BopChecker:
                 continue
             problem = _ply_header_problem(ply)
             if problem is None and self.load_models:
-                from hvnet.data.mesh import load_mesh
-
                 try:
                     load_mesh(ply, require_faces=True)
                 except ValueError as exc:
@@ -289,14 +317,34 @@ class _BopChecker:
     # ------------------------------------------------------------------ scenes
 
     def check_scene(self, sdir: Path) -> None:
+        """Every problem of one scene folder: its JSON files, each image's files and instances."""
+        sc = self._read_scene(sdir)
+        self.report.num_images += len(sc.gts)
+        self.report.num_instances += sum(len(v) for v in sc.gts.values())
+        if not sc.rgb_dir.is_dir():
+            self.col.add(sc.rgb_dir, "folder", f"missing ({len(sc.gts)} images in scene_gt.json)")
+        scene_size = None
+        for im in sorted(sc.gts):
+            scene_size = self._check_image(sc, im, scene_size)
+        if isinstance(sc.raw_gt, dict):  # else reported already: cross-checks against it are noise
+            self._check_extra_images(sc)
+
+    def _read_scene(self, sdir: Path) -> _Scene:
+        """The scene's three JSON files parsed entry by entry (a bad entry is reported, kept as None)."""
         col = self.col
         gt_path, cam_path, info_path = sdir / "scene_gt.json", sdir / "scene_camera.json", sdir / "scene_gt_info.json"
         raw_gt = _load_json(gt_path, col)
         raw_cam = _load_json(cam_path, col)
         raw_info = _load_json(info_path, col) if info_path.is_file() else None
-        gts: dict[int, list] = {}
-        if raw_gt is not None:
-            gts = self._instances(raw_gt, gt_path, parse_gt_entry)
+        gts = self._instances(raw_gt, gt_path, parse_gt_entry) if raw_gt is not None else {}
+        infos = self._instances(raw_info, info_path, parse_gt_info_entry) if raw_info is not None else None
+        mask_dirs = [d for d in (sdir / "mask", sdir / "mask_visib") if d.is_dir()]
+        return _Scene(sdir=sdir, gt_path=gt_path, cam_path=cam_path, info_path=info_path, raw_gt=raw_gt,
+                      cams_given=isinstance(raw_cam, dict), gts=gts, cams=self._cameras(raw_cam, cam_path),
+                      infos=infos, mask_dirs=mask_dirs)
+
+    def _cameras(self, raw_cam, cam_path: Path) -> dict[int, dict | None]:
+        """scene_camera.json parsed per image (None: a malformed entry, reported)."""
         cams: dict[int, dict | None] = {}
         if isinstance(raw_cam, dict):
             for key, entry in raw_cam.items():
@@ -306,83 +354,82 @@ class _BopChecker:
                 try:
                     cams[im] = parse_camera_entry(entry, cam_path, im)
                 except BopFormatError as exc:
-                    col.add_error(exc)
+                    self.col.add_error(exc)
                     cams[im] = None
         elif raw_cam is not None:
-            col.add(cam_path, "json", f"expected an object keyed by image id, got {type(raw_cam).__name__}")
-        infos = None
-        if raw_info is not None:
-            infos = self._instances(raw_info, info_path, parse_gt_info_entry)
+            self.col.add(cam_path, "json", f"expected an object keyed by image id, got {type(raw_cam).__name__}")
+        return cams
 
-        self.report.num_images += len(gts)
-        self.report.num_instances += sum(len(v) for v in gts.values())
-        rgb_dir, depth_dir = sdir / "rgb", sdir / "depth"
-        has_depth = depth_dir.is_dir()
-        mask_dirs = [d for d in (sdir / "mask", sdir / "mask_visib") if d.is_dir()]
-        if not rgb_dir.is_dir():
-            col.add(rgb_dir, "folder", f"missing ({len(gts)} images in scene_gt.json)")
-        scene_size = None
-        for im in sorted(gts):
-            entries = gts[im]
-            cam = cams.get(im)
-            if raw_cam is not None and isinstance(raw_cam, dict) and im not in cams:
-                col.add(cam_path, f"image {im}", "missing (the image is in scene_gt.json)")
-            if infos is not None:
-                if im not in infos:
-                    col.add(info_path, f"image {im}", "missing (the image is in scene_gt.json)")
-                elif len(infos[im]) != len(entries):
-                    col.add(info_path, f"image {im}", f"{len(infos[im])} entries, scene_gt.json has {len(entries)}")
-            # rgb
-            size = None
-            if rgb_dir.is_dir():
-                rgb = find_image(rgb_dir, im, RGB_EXTS)
-                if rgb is None:
-                    col.add(rgb_dir / f"{im:06d}.png", "file", f"missing (image {im} of scene_gt.json)")
-                else:
-                    img = read_image(rgb, col, "rgb")
-                    if img is not None:
-                        size = (img.shape[1], img.shape[0])
-                        self._check_rgb_size(rgb, size, scene_size)
-                        scene_size = scene_size or size
-            if size is None and self.camera is not None and self.camera["width"] and self.camera["height"]:
-                size = (self.camera["width"], self.camera["height"])
-            K = cam["K"] if cam else None
-            if K is not None and size is not None:
-                msg = _principal_point_problem(K, *size)
-                if msg:
-                    col.add(cam_path, f"image {im}, cam_K", msg)
-            # depth
-            if has_depth:
-                self._check_depth(depth_dir, im, size, cam, cam_path)
-            # instances
-            for g, gt in enumerate(entries):
-                if gt is None:
-                    continue
-                where = f"image {im}, gt {g}"
-                self.used_objects.setdefault(gt["obj_id"], (gt_path, f"{where}, obj_id"))
-                prob = _pose_problem(gt["R_m2c"], gt["t_m2c"], K, self._corners(gt["obj_id"]),
-                                     *(size if size is not None else (None, None)))
-                if prob is not None and prob[0] == "pose":
-                    # BOP annotates objects out of view too (LM-O image 97, gt 5): fine when
-                    # scene_gt_info.json agrees that nothing of it is visible.
-                    inf = infos.get(im) if infos is not None else None
-                    inf = inf[g] if inf is not None and g < len(inf) else None
-                    if inf is not None and inf.get("px_count_visib", inf.get("visib_fract", 1)) == 0:
-                        prob = None
-                    elif inf is not None and inf.get("px_count_visib"):
-                        prob = (prob[0], prob[1] + f", but scene_gt_info.json has px_count_visib = {inf['px_count_visib']}")
-                if prob is not None:
-                    col.add(gt_path, f"{where}, {prob[0]}", prob[1])
-                for mdir in mask_dirs:
-                    self._check_mask(mdir / mask_filename(im, g), size, im, g)
-        if not isinstance(raw_gt, dict):
-            return  # reported already; cross-checks against a missing scene_gt.json are noise
-        # images only in scene_camera / scene_gt_info
-        for im in sorted(set(cams) - set(gts)):
-            col.add(cam_path, f"image {im}", "not in scene_gt.json")
-        if infos is not None:
-            for im in sorted(set(infos) - set(gts)):
-                col.add(info_path, f"image {im}", "not in scene_gt.json")
+    def _check_image(self, sc: _Scene, im: int, scene_size):
+        """One image of scene_gt.json: its JSON entries elsewhere, rgb, K, depth, instances and
+        masks.  Returns the scene's image size so far (the first readable rgb's)."""
+        col, entries, cam = self.col, sc.gts[im], sc.cams.get(im)
+        if sc.cams_given and im not in sc.cams:
+            col.add(sc.cam_path, f"image {im}", "missing (the image is in scene_gt.json)")
+        if sc.infos is not None:
+            if im not in sc.infos:
+                col.add(sc.info_path, f"image {im}", "missing (the image is in scene_gt.json)")
+            elif len(sc.infos[im]) != len(entries):
+                col.add(sc.info_path, f"image {im}", f"{len(sc.infos[im])} entries, scene_gt.json has {len(entries)}")
+        size = None
+        if sc.rgb_dir.is_dir():
+            size = self._check_rgb(sc.rgb_dir, im, scene_size)
+            scene_size = scene_size or size
+        if size is None and self.camera is not None and self.camera["width"] and self.camera["height"]:
+            size = (self.camera["width"], self.camera["height"])
+        K = cam["K"] if cam else None
+        if K is not None and size is not None:
+            msg = _principal_point_problem(K, *size)
+            if msg:
+                col.add(sc.cam_path, f"image {im}, cam_K", msg)
+        if sc.depth_dir.is_dir():
+            self._check_depth(sc.depth_dir, im, size, cam, sc.cam_path)
+        for g, gt in enumerate(entries):
+            if gt is not None:
+                self._check_instance(sc, im, g, gt, K, size)
+        return scene_size
+
+    def _check_rgb(self, rgb_dir: Path, im: int, scene_size) -> tuple[int, int] | None:
+        """The rgb image of ``im``: present, readable, of the scene's size; returns its (W, H)."""
+        rgb = find_image(rgb_dir, im, RGB_EXTS)
+        if rgb is None:
+            self.col.add(rgb_dir / f"{im:06d}.png", "file", f"missing (image {im} of scene_gt.json)")
+            return None
+        img = read_image(rgb, self.col, "rgb")
+        if img is None:
+            return None
+        size = (img.shape[1], img.shape[0])
+        self._check_rgb_size(rgb, size, scene_size)
+        return size
+
+    def _check_instance(self, sc: _Scene, im: int, g: int, gt: dict, K, size) -> None:
+        """Instance ``g`` of image ``im``: its model is recorded as used, its pose must put the
+        model in view (unless scene_gt_info.json says nothing is visible), its masks exist."""
+        where = f"image {im}, gt {g}"
+        self.used_objects.setdefault(gt["obj_id"], (sc.gt_path, f"{where}, obj_id"))
+        prob = _pose_problem(gt["R_m2c"], gt["t_m2c"], K, self._corners(gt["obj_id"]),
+                             *(size if size is not None else (None, None)))
+        if prob is not None and prob[0] == "pose":
+            # BOP annotates objects out of view too (LM-O image 97, gt 5): fine when
+            # scene_gt_info.json agrees that nothing of it is visible.
+            inf = sc.infos.get(im) if sc.infos is not None else None
+            inf = inf[g] if inf is not None and g < len(inf) else None
+            if inf is not None and inf.get("px_count_visib", inf.get("visib_fract", 1)) == 0:
+                prob = None
+            elif inf is not None and inf.get("px_count_visib"):
+                prob = (prob[0], prob[1] + f", but scene_gt_info.json has px_count_visib = {inf['px_count_visib']}")
+        if prob is not None:
+            self.col.add(sc.gt_path, f"{where}, {prob[0]}", prob[1])
+        for mdir in sc.mask_dirs:
+            self._check_mask(mdir / mask_filename(im, g), size, im, g)
+
+    def _check_extra_images(self, sc: _Scene) -> None:
+        """Images only in scene_camera.json / scene_gt_info.json."""
+        for im in sorted(set(sc.cams) - set(sc.gts)):
+            self.col.add(sc.cam_path, f"image {im}", "not in scene_gt.json")
+        if sc.infos is not None:
+            for im in sorted(set(sc.infos) - set(sc.gts)):
+                self.col.add(sc.info_path, f"image {im}", "not in scene_gt.json")
 
     def _im_key(self, key, file) -> int | None:
         try:
@@ -458,40 +505,43 @@ def _check_bop(root: Path, scene_dirs: list[Path], col: _Collector, report: Chec
 # --------------------------------------------------------------------------- LINEMOD
 
 
-def _check_linemod_object(obj_dir: Path, col: _Collector, report: CheckReport, load_models: bool) -> None:
-    from hvnet.data.linemod import guess_model_scale, read_camera_txt, read_id_list, read_pose_npy
-    from hvnet.data.mesh import load_mesh
-    from hvnet.geometry import LINEMOD_K
-
-    name = obj_dir.name
-    K = LINEMOD_K
+def _linemod_camera(obj_dir: Path, col: _Collector) -> tuple[np.ndarray | None, Path]:
+    """``(K, camera.txt path)``: the object's camera.txt, LINEMOD's K without one, None when malformed."""
     cam_txt = obj_dir / "camera.txt"
-    if cam_txt.is_file():
-        try:
-            K = read_camera_txt(cam_txt)
-        except ValueError as exc:
-            col.add(cam_txt, "K", str(exc).removeprefix(f"{cam_txt}: "))
-            K = None
-    corners = None
-    ply = obj_dir / f"{name}.ply"
+    if not cam_txt.is_file():
+        return LINEMOD_K, cam_txt
+    try:
+        return read_camera_txt(cam_txt), cam_txt
+    except ValueError as exc:
+        col.add(cam_txt, "K", str(exc).removeprefix(f"{cam_txt}: "))
+        return None, cam_txt
+
+
+def _linemod_model_corners(obj_dir: Path, col: _Collector) -> np.ndarray | None:
+    """(8, 3) mm corners of the object model's bounding box, None when it is missing or broken (reported)."""
+    ply = obj_dir / f"{obj_dir.name}.ply"
     if not ply.is_file():
         col.add(ply, "file", "missing (the object model)")
-    else:
-        problem = _ply_header_problem(ply)
-        if problem is None:
-            try:
-                mesh = load_mesh(ply)
-            except ValueError as exc:
-                problem = str(exc).removeprefix(f"{ply}: ")
-            else:
-                V = mesh.vertices * guess_model_scale(mesh.vertices)
-                lo, hi = V.min(axis=0), V.max(axis=0)
-                bits = (np.arange(8)[:, None] >> np.array([2, 1, 0])[None, :]) & 1
-                corners = np.where(bits == 1, hi[None, :], lo[None, :])
-        if problem is not None:
-            col.add(ply, "ply", problem)
-    jpeg = obj_dir / "JPEGImages"
-    ids = {int(p.stem) for p in jpeg.glob("*.jpg") if p.stem.isdigit()}
+        return None
+    corners = None
+    problem = _ply_header_problem(ply)
+    if problem is None:
+        try:
+            mesh = load_mesh(ply)
+        except ValueError as exc:
+            problem = str(exc).removeprefix(f"{ply}: ")
+        else:
+            V = mesh.vertices * guess_model_scale(mesh.vertices)
+            lo, hi = V.min(axis=0), V.max(axis=0)
+            bits = (np.arange(8)[:, None] >> np.array([2, 1, 0])[None, :]) & 1
+            corners = np.where(bits == 1, hi[None, :], lo[None, :])
+    if problem is not None:
+        col.add(ply, "ply", problem)
+    return corners
+
+
+def _check_linemod_lists(obj_dir: Path, ids: set[int], col: _Collector) -> None:
+    """train.txt / test.txt: well-formed, and every listed image exists."""
     for split in ("train", "test"):
         sp = obj_dir / f"{split}.txt"
         if not sp.is_file():
@@ -506,38 +556,55 @@ def _check_linemod_object(obj_dir: Path, col: _Collector, report: CheckReport, l
         for i in listed:
             if i not in ids:
                 col.add(sp, f"image {i}", f"listed but JPEGImages/{i:06d}.jpg is missing")
+
+
+def _check_linemod_image(obj_dir: Path, i: int, K, cam_txt: Path, corners, col: _Collector) -> bool:
+    """Image ``i``: readable, K's principal point inside it, its mask and pose.  Returns
+    False when a principal-point problem was reported (the caller reports it once)."""
+    img_path = obj_dir / "JPEGImages" / f"{i:06d}.jpg"
+    img = read_image(img_path, col, "rgb")
+    size = None if img is None else (img.shape[1], img.shape[0])
+    k_ok = True
+    if size is not None and K is not None:
+        msg = _principal_point_problem(K, *size)
+        if msg:
+            col.add(cam_txt if cam_txt.is_file() else img_path, "K", msg)
+            k_ok = False
+    mp = obj_dir / "mask" / f"{i:04d}.png"
+    if not mp.is_file() and (obj_dir / "mask" / f"{i:06d}.png").is_file():
+        mp = obj_dir / "mask" / f"{i:06d}.png"
+    if not mp.is_file():
+        col.add(mp, "file", f"missing (mask of image {i})")
+    else:
+        m = read_image(mp, col, "mask")
+        if m is not None and size is not None and (m.shape[1], m.shape[0]) != size:
+            col.add(mp, "size", f"{m.shape[1]}x{m.shape[0]} != image {size[0]}x{size[1]}")
+    pp = obj_dir / "pose" / f"pose{i}.npy"
+    if not pp.is_file():
+        col.add(pp, "file", f"missing (pose of image {i})")
+        return k_ok
+    try:
+        R, t = read_pose_npy(pp)
+    except ValueError as exc:
+        col.add(pp, "pose", str(exc).removeprefix(f"{pp}: "))
+        return k_ok
+    prob = _pose_problem(R, t, K if k_ok else None, corners, *(size if size is not None else (None, None)))
+    if prob is not None:
+        col.add(pp, "t" if prob[0] == "cam_t_m2c" else "pose", prob[1])
+    return k_ok
+
+
+def _check_linemod_object(obj_dir: Path, col: _Collector, report: CheckReport, load_models: bool) -> None:
+    """One LINEMOD / PVNet object folder: camera, model, image lists, then every image."""
+    K, cam_txt = _linemod_camera(obj_dir, col)
+    corners = _linemod_model_corners(obj_dir, col)
+    ids = {int(p.stem) for p in (obj_dir / "JPEGImages").glob("*.jpg") if p.stem.isdigit()}
+    _check_linemod_lists(obj_dir, ids, col)
     report.num_images += len(ids)
     report.num_instances += len(ids)
     for i in sorted(ids):
-        img_path = jpeg / f"{i:06d}.jpg"
-        img = read_image(img_path, col, "rgb")
-        size = None if img is None else (img.shape[1], img.shape[0])
-        if size is not None and K is not None:
-            msg = _principal_point_problem(K, *size)
-            if msg:
-                col.add(cam_txt if cam_txt.is_file() else img_path, "K", msg)
-                K = None  # report once
-        mp = obj_dir / "mask" / f"{i:04d}.png"
-        if not mp.is_file() and (obj_dir / "mask" / f"{i:06d}.png").is_file():
-            mp = obj_dir / "mask" / f"{i:06d}.png"
-        if not mp.is_file():
-            col.add(mp, "file", f"missing (mask of image {i})")
-        else:
-            m = read_image(mp, col, "mask")
-            if m is not None and size is not None and (m.shape[1], m.shape[0]) != size:
-                col.add(mp, "size", f"{m.shape[1]}x{m.shape[0]} != image {size[0]}x{size[1]}")
-        pp = obj_dir / "pose" / f"pose{i}.npy"
-        if not pp.is_file():
-            col.add(pp, "file", f"missing (pose of image {i})")
-            continue
-        try:
-            R, t = read_pose_npy(pp)
-        except ValueError as exc:
-            col.add(pp, "pose", str(exc).removeprefix(f"{pp}: "))
-            continue
-        prob = _pose_problem(R, t, K, corners, *(size if size is not None else (None, None)))
-        if prob is not None:
-            col.add(pp, "t" if prob[0] == "cam_t_m2c" else "pose", prob[1])
+        if not _check_linemod_image(obj_dir, i, K, cam_txt, corners, col):
+            K = None  # a principal point outside the image: reported once
 
 
 # --------------------------------------------------------------------------- entry points

@@ -1,6 +1,6 @@
 """The torch Dataset for keypoint training: Sample → augmentation → targets → tensors.
 
-Conventions: README "Conventions" (DESIGN.md §1).  Reads any
+Conventions: README "Conventions" (docs/ARCHITECTURE.md §1).  Reads any
 :class:`hvnet.data.records.SampleSource`; geometry and targets are the numpy
 functions of :mod:`hvnet.data.augment` and :mod:`hvnet.data.targets`.
 

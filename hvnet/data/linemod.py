@@ -33,7 +33,7 @@ and the original pvnet's ``PoseTransformer`` / ``ModelAligner``):
   real images; PVNet's ``blender_K`` (fx = fy = 700, c = (320, 240)) belongs to
   its rendered images, which this reader does not read.
 
-Conversion to DESIGN.md §1 (mm, ``X_cam = R_m2c @ X_model + t_m2c``):
+Conversion to docs/ARCHITECTURE.md §1 (mm, ``X_cam = R_m2c @ X_model + t_m2c``):
 ``R_m2c = R``, ``t_m2c = 1000 · t`` (``pose_scale``), model vertices ×
 ``model_scale`` (None: 1000 when the model's bounding box is under 10 units
 across, as a metre-sized object is, else 1: already mm).

@@ -1,6 +1,6 @@
 """Object meshes and BOP ``models_info.json``: read, write, measure.
 
-Conventions: DESIGN.md §1 (3D units mm, model frame).  BOP / LINEMOD models are
+Conventions: docs/ARCHITECTURE.md §1 (3D units mm, model frame).  BOP / LINEMOD models are
 stored in mm; a model stored in metres is read with ``load_mesh(path, scale=1000.0)``.
 
 numpy + plyfile + scipy (no torch).

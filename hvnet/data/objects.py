@@ -1,6 +1,7 @@
-"""The seed papers' objects as meshes with keypoints, plus any PLY with FPS keypoints.
+"""The objects of the HVNet paper (Information 2022) and the L–V paper (Sensors 2021) as meshes with keypoints, plus any PLY with FPS keypoints.
 
-* **Docking ring** (seed 001, Zhang, Xiao, Li, Information 2022): 469 mm outer
+* **Docking ring** (the HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a
+  Single Spatial Circle", Information 2022): 469 mm outer
   diameter.  Cross-section: an L-shaped ring — a 10 mm thick base flange
   30 mm wide (radii 204.5 … 234.5 mm) and an 8 mm wall rising to 40 mm — the
   usual Marman-ring shape of a launch-adapter interface.  Model frame: ring
@@ -11,7 +12,8 @@
   the image (§4.1: an ideal circle leaves roll unobservable);
   ``"docking_ring_ideal"`` is the bare ring, declared continuously symmetric
   about ``z`` in its models_info.
-* **Shore power plug** (seed 000, Cao, Peng, Liu, Sensors 2021): a near-cylinder
+* **Shore power plug** (the L–V paper: Cao, Peng, Liu, "State Estimation of Axisymmetric Target
+  Based on Beacon Linear Features and View Relation", Sensors 2021): a near-cylinder
   176 mm high, 86 mm diameter (4 mm chamfers at both ends), axis along model
   ``+y`` (the paper's target lies with its axis along the camera's ``Y_C``), a
   yellow rectangular beacon 12 mm wide and 120 mm long along the side at
@@ -153,7 +155,7 @@ def merge_meshes(meshes) -> Mesh:
 
 
 def docking_ring(feature: bool = True, segments: int = 192) -> PoseObject:
-    """Seed 001's docking ring (module docstring); ``feature=False`` is the ideal ring."""
+    """The HVNet paper's (Information 2022) docking ring (module docstring); ``feature=False`` is the ideal ring."""
     r_out = DOCKING_RING_DIAMETER_MM / 2
     profile = [  # (r, z) mm, L-shaped cross-section, counter-clockwise
         (r_out - 30.0, 0.0), (r_out, 0.0), (r_out, 10.0), (r_out - 22.0, 10.0),
@@ -180,7 +182,7 @@ def shore_plug_beacon_corners() -> np.ndarray:
 
 
 def shore_plug(segments: int = 96) -> PoseObject:
-    """Seed 000's shore power plug with its yellow beacon (module docstring)."""
+    """The L–V paper's (Sensors 2021) shore power plug with its yellow beacon (module docstring)."""
     r, h, ch = PLUG_DIAMETER_MM / 2, PLUG_HEIGHT_MM, 4.0
     profile = [(0.0, 0.0), (r - ch, 0.0), (r, ch), (r, h - ch), (r - ch, h), (0.0, h)]
     body = revolve_profile(profile, segments=segments, color=(45, 47, 52))

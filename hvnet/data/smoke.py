@@ -1,8 +1,8 @@
 """The one tiny self-made dataset: ``debug=smoke`` runs, export's synthetic parity images, and the tests.
 
 :func:`make_smoke_dataset` renders a small BOP dataset with :func:`hvnet.data.synth.synthesize`
-from the packaged ``configs/synth.yaml`` (the one config loader,
-:func:`hvnet.common.config.load_config`) with one camera rule: LINEMOD's camera
+from the packaged ``configs/synth.yaml`` (through :func:`hvnet.data.synth_config.synth_config`,
+the path ``hvnet synth`` takes too) with one camera rule: LINEMOD's camera
 (``configs/synth.yaml`` ``camera``) scaled to the requested image size.
 """
 
@@ -12,6 +12,8 @@ from pathlib import Path
 
 from hvnet.common.checks import check_int
 from hvnet.common.config import load_config, override_value
+from hvnet.data.synth import synthesize
+from hvnet.data.synth_config import synth_config
 
 __all__ = ["make_smoke_dataset", "smoke_camera"]
 
@@ -46,8 +48,5 @@ def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 
           f"camera={override_value(smoke_camera(base.camera, w, h))}"]
     if not distractors:
         ov += ["distractors.count=[0,0]", "distractors.occluder_prob=0.0"]
-    cfg = load_config("synth", ov + [str(o) for o in overrides])
-    from hvnet.data.synth import synthesize
-
-    synthesize(cfg)
+    synthesize(synth_config(ov + [str(o) for o in overrides]))
     return Path(out_dir)

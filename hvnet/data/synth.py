@@ -1,6 +1,8 @@
 """Scene synthesis: render posed objects into complete BOP datasets (`hvnet synth`).
 
-One call of :func:`synthesize` (what `hvnet synth` runs) writes a BOP dataset
+One call of :func:`synthesize` (what `hvnet synth` runs, through
+:func:`hvnet.apps.synth.run_synth`; its typed configuration:
+:class:`~hvnet.data.synth_config.SynthConfig`) writes a BOP dataset
 root: ``models/`` + ``models_info.json``, ``keypoints_3d.json``,
 ``camera.json`` and ``{split}/{scene_id:06d}/`` with ``rgb/``, ``depth/``,
 ``mask/``, ``mask_visib/``, ``scene_gt.json``, ``scene_camera.json`` and
@@ -10,10 +12,11 @@ first images with masks, keypoints and projected 3D boxes drawn).
 
 Per image: object poses from a view sphere (azimuth, elevation about the
 object's view axis, distance, in-plane rotation, image-position jitter), a
-list of poses, or seed 001's **sequence** (the camera moving along its own Z
-toward the object, 10 mm a step, 40 positions, no rotation); a background
-(procedural or from a folder); a lighting preset (seed 000's weak / normal /
-strong light, seed 001's halogen lamp with glare on reflective foil);
+list of poses, or the HVNet paper's (Information 2022) **sequence** (the camera
+moving along its own Z toward the object, 10 mm a step, 40 positions, no
+rotation); a background (procedural or from a folder); a lighting preset (the
+L–V paper's (Sensors 2021) weak / normal / strong light, the HVNet paper's
+halogen lamp with glare on reflective foil);
 distractor primitives and occluders; sensor noise, blur and depth noise.
 
 Deterministic: image ``i`` draws everything from ``Generator([seed, i])``, so
@@ -49,12 +52,23 @@ from hvnet.data.bop import gt_entries_for_image, write_image_files, write_json_a
 from hvnet.data.mesh import Mesh, model_bbox_corners
 from hvnet.data.objects import PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.render import Light, render_scene, silhouette_stats
+from hvnet.data.synth_config import (
+    LIGHTING_PRESETS,
+    BackgroundConfig,
+    DistractorConfig,
+    NoiseConfig,
+    PoseConfig,
+    SynthConfig,
+)
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
 __all__ = [
     "LIGHTING_PRESETS",
+    "SynthConfig",
     "look_at_pose",
     "sample_view_pose",
+    "sample_euler_pose",
+    "jitter_poses",
     "sequence_poses",
     "distractor_mesh",
     "SynthJob",
@@ -62,21 +76,6 @@ __all__ = [
     "synthesize",
     "draw_overlay",
 ]
-
-#: name → (light factory(rng), post-processing parameters).  Seed 000 §4.1 tests
-#: beacon extraction under weak, normal and strong light; seed 001 §4 lights the
-#: docking ring with a 2000 W halogen lamp among reflective wrapping material.
-LIGHTING_PRESETS = {
-    "normal": dict(ambient=0.35, diffuse=0.65, specular=0.25, shininess=32.0, gain=(0.9, 1.1), gamma=1.0,
-                   noise=2.0, glare=False, backgrounds=None),
-    "weak": dict(ambient=0.25, diffuse=0.45, specular=0.1, shininess=16.0, gain=(0.3, 0.5), gamma=1.0,
-                 noise=4.0, glare=False, backgrounds=None),
-    "strong": dict(ambient=0.45, diffuse=0.9, specular=0.6, shininess=48.0, gain=(1.3, 1.7), gamma=1.0,
-                   noise=2.0, glare=False, backgrounds=None),
-    "halogen": dict(ambient=0.12, diffuse=1.1, specular=1.6, shininess=80.0, gain=(1.2, 1.6), gamma=1.1,
-                    noise=3.0, glare=True, backgrounds=("foil", "dark")),
-}
-
 
 def look_at_pose(camera_pos_m, target_m, up_m) -> tuple[np.ndarray, np.ndarray]:
     """``R_m2c, t_m2c`` of a camera at ``camera_pos_m`` (model frame, mm) looking at
@@ -133,11 +132,11 @@ def sample_view_pose(rng, K, width, height, center_m, view_axis, distance_mm, az
 
 def sample_euler_pose(rng, K, width, height, center_m, distance_mm, pitch_deg=(-30, 30), yaw_deg=(-30, 30),
                       roll_deg=(-180, 180), center_jitter=0.25):
-    """A random pose from seed 001's Euler angles: ``R = Rz(roll) · Ry(yaw) · Rx(pitch)``.
+    """A random pose from the HVNet paper's (Information 2022) Euler angles: ``R = Rz(roll) · Ry(yaw) · Rx(pitch)``.
 
     The model frame seen at identity is the built-in objects' face-on view (the docking
     ring's docking face towards the camera), so bounded angles describe an *approach
-    corridor*: a chaser roughly aligned with the target, as on seed 001's platform, where
+    corridor*: a chaser roughly aligned with the target, as on the HVNet paper's platform, where
     roll stays within a known band instead of covering the full circle.  The object's
     bbox centre is placed on the optical axis at a uniform distance, then shifted in the
     image by up to ``center_jitter`` × half the image size.  Returns ``R_m2c``, ``t_m2c`` (mm).
@@ -180,8 +179,8 @@ def jitter_poses(poses, variants: int = 6, rot_deg: float = 15.0, dist_frac: flo
     return out
 
 
-def sequence_poses(R_m2c, t0_m2c, steps: int = 40, step_mm: float = 10.0):
-    """Seed 001 §4.2: the camera moves forward along its own Z by ``step_mm`` per
+def sequence_poses(R_m2c, t0_m2c, steps: int, step_mm: float):
+    """The HVNet paper's (Information 2022) §4.2 sequence: the camera moves forward along its own Z by ``step_mm`` per
     position, no rotation: ``t_i = t_0 − (0, 0, i·step)``.  Returns lists of R, t
     and the true object offsets ``(0, 0, −i·step)`` (mm, camera frame)."""
     t0 = np.asarray(t0_m2c, np.float64)
@@ -208,16 +207,21 @@ def distractor_mesh(rng, size_mm: float) -> Mesh:
 
 @dataclass
 class SynthJob:
-    """Everything a worker needs (picklable)."""
+    """Everything a worker needs (picklable).
 
-    objects: list  # [(obj_id, PoseObject)]
+    objects: ``[(obj_id, PoseObject)]`` with ``info["distance_range"]`` (mm) set.  K: (3, 3).
+    width, height: px.  scene_dir: the scene folder the images go to.  config: the run's
+    :class:`SynthConfig`.  poses: ``{im_id: [(R_m2c, t_m2c) per object]}`` for the sequence
+    and pose-file modes, None when poses are drawn per image.
+    """
+
+    objects: list
     K: np.ndarray
     width: int
     height: int
     scene_dir: str
-    seed: int
-    cfg: dict
-    poses: dict | None = None  # im_id -> [(R, t) per object] for list / sequence modes
+    config: SynthConfig
+    poses: dict | None = None
 
 
 def _random_light(rng, preset: dict) -> Light:
@@ -228,60 +232,66 @@ def _random_light(rng, preset: dict) -> Light:
                  specular=preset["specular"], shininess=preset["shininess"], color=tuple(tint))
 
 
-def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]:
-    """Render, post-process and write image ``im_id``; returns its three BOP JSON entries."""
-    cfg = job.cfg
-    rng = np.random.default_rng([int(job.seed), int(im_id)])
-    W, H, K = job.width, job.height, job.K
-    backend = cfg.get("render_backend", "auto")
-    preset_name = cfg["lighting"] if cfg["lighting"] != "random" else str(
-        rng.choice(["weak", "normal", "strong", "halogen"]))
-    if preset_name not in LIGHTING_PRESETS:
-        raise ValueError(f"lighting: unknown preset {preset_name!r}; choose from {sorted(LIGHTING_PRESETS)} or 'random'")
-    preset = LIGHTING_PRESETS[preset_name]
+def _lighting_preset(lighting: str, rng) -> dict:
+    """The image's :data:`LIGHTING_PRESETS` entry (``random``: one drawn from ``rng``)."""
+    name = lighting if lighting != "random" else str(rng.choice(["weak", "normal", "strong", "halogen"]))
+    return LIGHTING_PRESETS[name]
 
-    # Poses of the annotated objects.
-    posed = []
-    spheres = []  # (centre in the camera frame, radius) of the objects placed so far
+
+def _sample_object_pose(rng, obj: PoseObject, center, p: PoseConfig, K, width: int, height: int,
+                        jitter: float) -> tuple[np.ndarray, np.ndarray]:
+    """One random pose of ``obj`` (bbox centre ``center``, model frame) as ``poses`` says."""
+    if p.mode == "euler":
+        e = p.euler_deg
+        return sample_euler_pose(rng, K, width, height, center, obj.info["distance_range"], e.pitch, e.yaw, e.roll,
+                                 jitter)
+    return sample_view_pose(rng, K, width, height, center, obj.info.get("view_axis", p.view_axis),
+                            obj.info["distance_range"], p.azimuth_deg, p.elevation_deg, p.inplane_deg, jitter)
+
+
+def _place_objects(job: SynthJob, im_id: int, rng) -> list[tuple]:
+    """``[(obj_id, PoseObject, R_m2c, t_m2c mm)]`` of the annotated objects of image ``im_id``.
+
+    Given poses (sequence, pose file) are used as they are; drawn ones are redrawn (up to
+    20 times) until the object's bounding sphere is clear of those placed before it.
+    """
+    p = job.config.poses
+    posed, spheres = [], []  # spheres: (centre in the camera frame, radius) of the objects placed so far
     for k, (obj_id, obj) in enumerate(job.objects):
         center = 0.5 * (obj.mesh.vertices.min(0) + obj.mesh.vertices.max(0))
         radius = 0.5 * obj.info["diameter"]
         if job.poses is not None:
             R, t = job.poses[im_id][k]
         else:
-            p = cfg["poses"]
-            # Several objects: redraw (up to 20 times) until its bounding sphere is clear of the others'.
-            jitter = p["center_jitter"] if not spheres else max(p["center_jitter"], 0.8)
+            jitter = p.center_jitter if not spheres else max(p.center_jitter, 0.8)
             for _ in range(20):
-                if p.get("mode", "sphere") == "euler":
-                    e = p["euler_deg"]
-                    R, t = sample_euler_pose(rng, K, W, H, center, obj.info["distance_range"], e["pitch"], e["yaw"],
-                                             e["roll"], jitter)
-                else:
-                    R, t = sample_view_pose(
-                        rng, K, W, H, center, obj.info.get("view_axis", p["view_axis"]), obj.info["distance_range"],
-                        p["azimuth_deg"], p["elevation_deg"], p["inplane_deg"], jitter,
-                    )
+                R, t = _sample_object_pose(rng, obj, center, p, job.K, job.width, job.height, jitter)
                 c_cam = R @ center + t
                 if all(np.linalg.norm(c_cam - c) > radius + r for c, r in spheres):
                     break
         R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
         spheres.append((R @ center + t, radius))
         posed.append((obj_id, obj, R, t))
+    return posed
 
-    # Distractors and occluders (not annotated).
+
+def _ray_point(K, u: float, v: float, z: float) -> np.ndarray:
+    """The camera-frame point (mm) at depth ``z`` on the ray of pixel ``(u, v)``."""
+    return np.array([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+
+
+def _extras(rng, d: DistractorConfig, posed: list[tuple], K, width: int, height: int) -> list[tuple]:
+    """Unannotated ``(mesh, R, t)``: random distractor primitives around the objects' depth,
+    then (with probability ``occluder_prob``) one occluder between the camera and an object."""
     extras = []
-    dcfg = cfg["distractors"]
-    n_distr = int(rng.integers(dcfg["count"][0], dcfg["count"][1] + 1))
-    for _ in range(n_distr):
+    for _ in range(int(rng.integers(d.count[0], d.count[1] + 1))):
         ref = posed[int(rng.integers(len(posed)))]
         diam = ref[1].info["diameter"]
         z = float(ref[3][2]) * rng.uniform(0.8, 1.6)
-        u, v = rng.uniform(0, W), rng.uniform(0, H)
-        t = np.array([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+        t = _ray_point(K, rng.uniform(0, width), rng.uniform(0, height), z)
         R = euler_to_matrix(rng.uniform(-180, 180, 3))
-        extras.append((distractor_mesh(rng, diam * rng.uniform(dcfg["size"][0], dcfg["size"][1])), R, t))
-    if rng.random() < dcfg["occluder_prob"]:
+        extras.append((distractor_mesh(rng, diam * rng.uniform(d.size[0], d.size[1])), R, t))
+    if rng.random() < d.occluder_prob:
         ref = posed[int(rng.integers(len(posed)))]
         c_img = project(ref[1].keypoints_3d[-1:], K, ref[2], ref[3])[0]
         z = float(ref[3][2]) * rng.uniform(0.55, 0.85)
@@ -289,47 +299,68 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
         r_px = diam * K[0, 0] / ref[3][2] / 2
         u = c_img[0] + rng.uniform(-1, 1) * r_px
         v = c_img[1] + rng.uniform(-1, 1) * r_px
-        t = np.array([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+        t = _ray_point(K, u, v, z)
         R = euler_to_matrix(rng.uniform(-180, 180, 3))
         extras.append((distractor_mesh(rng, diam * z / ref[3][2] * rng.uniform(0.25, 0.45)), R, t))
+    return extras
 
-    # Background.
-    bcfg = cfg["background"]
-    if bcfg["mode"] == "folder":
-        background = FolderBackgrounds(bcfg["folder"]).sample(H, W, rng)
-    elif bcfg["mode"] == "procedural":
-        background = procedural_background(H, W, rng, preset["backgrounds"] or bcfg.get("kinds"))
-    elif bcfg["mode"] == "none":
-        background = np.zeros((H, W, 3), np.uint8)
-    else:
-        raise ValueError(f"background.mode: expected procedural | folder | none, got {bcfg['mode']!r}")
 
-    light = _random_light(rng, preset)
-    scene = [(o.mesh, R, t) for _, o, R, t in posed] + extras
-    out = render_scene(scene, K, W, H, light=light, backend=backend, background=background)
-    rgb, depth, instance = out["rgb"], out["depth"], out["instance"]
+def _background(rng, b: BackgroundConfig, preset: dict, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) uint8 background: folder crops, procedural (the preset's kinds first), or black."""
+    if b.mode == "folder":
+        return FolderBackgrounds(b.folder).sample(height, width, rng)
+    if b.mode == "procedural":
+        return procedural_background(height, width, rng, preset["backgrounds"] or b.kinds)
+    return np.zeros((height, width, 3), np.uint8)
 
-    # Lighting post-effects and sensor model.
+
+def _sensor_effects(rng, rgb, depth, preset: dict, n: NoiseConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The preset's exposure and glare, then blur, read / shot noise and depth noise."""
     rgb = apply_exposure(rgb, gain=rng.uniform(*preset["gain"]), gamma=preset["gamma"])
     if preset["glare"]:
         rgb = add_glare(rgb, rng, threshold=225, strength=rng.uniform(0.5, 1.2))
-    ncfg = cfg["noise"]
-    if rng.random() < ncfg["blur_prob"]:
-        rgb = add_blur(rgb, rng, sigma=rng.uniform(0.3, ncfg["blur_sigma_max"]),
-                       motion_px=rng.uniform(0, ncfg["motion_px_max"]))
-    rgb = add_sensor_noise(rgb, rng, sigma=preset["noise"] * ncfg["scale"], shot=ncfg["shot"])
-    depth = add_depth_noise(depth, rng, sigma_at_1m=ncfg["depth_sigma_at_1m"], dropout=ncfg["depth_dropout"])
+    if rng.random() < n.blur_prob:
+        rgb = add_blur(rgb, rng, sigma=rng.uniform(0.3, n.blur_sigma_max), motion_px=rng.uniform(0, n.motion_px_max))
+    rgb = add_sensor_noise(rgb, rng, sigma=preset["noise"] * n.scale, shot=n.shot)
+    depth = add_depth_noise(depth, rng, sigma_at_1m=n.depth_sigma_at_1m, dropout=n.depth_dropout)
+    return rgb, depth
 
+
+def _annotations(posed: list[tuple], instance, K, width: int, height: int, backend: str) -> list[dict]:
+    """Per annotated object: pose, full and visible masks, whole-silhouette count and bbox.
+
+    Count and bbox cover the whole silhouette, beyond the border too (BOP); the in-image
+    mask comes from the same render, so ``px_count_all >=`` its pixel count holds exactly.
+    """
     objects = []
     for k, (obj_id, obj, R, t) in enumerate(posed):
-        # Count and bbox of the whole silhouette, beyond the border too (BOP); the in-image mask
-        # comes from the same render, so px_count_all >= its pixel count holds exactly.
-        n_all, bbox, full = silhouette_stats(obj.mesh, K, R, t, W, H, backend=backend, return_mask=True)
+        n_all, bbox, full = silhouette_stats(obj.mesh, K, R, t, width, height, backend=backend, return_mask=True)
         objects.append({"obj_id": obj_id, "R_m2c": R, "t_m2c": t, "mask_full": full,
                         "mask_visib": (instance == k) & full, "px_count_all": n_all, "bbox_obj": bbox})
-    depth_scale = float(cfg["depth_scale"])
-    entries = gt_entries_for_image(K, objects, depth, depth_scale)
-    write_image_files(job.scene_dir, im_id, rgb, objects, depth, depth_scale)
+    return objects
+
+
+def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]:
+    """Render, post-process and write image ``im_id``; returns its three BOP JSON entries.
+
+    Every random draw comes from ``Generator([seed, im_id])`` in a fixed order (lighting,
+    poses, distractors, background, light, sensor effects), so the image does not depend
+    on which worker renders it.
+    """
+    c = job.config
+    rng = np.random.default_rng([c.seed, int(im_id)])
+    W, H, K = job.width, job.height, job.K
+    preset = _lighting_preset(c.lighting, rng)
+    posed = _place_objects(job, im_id, rng)
+    extras = _extras(rng, c.distractors, posed, K, W, H)
+    background = _background(rng, c.background, preset, W, H)
+    light = _random_light(rng, preset)
+    scene = [(o.mesh, R, t) for _, o, R, t in posed] + extras
+    out = render_scene(scene, K, W, H, light=light, backend=c.render_backend, background=background)
+    rgb, depth = _sensor_effects(rng, out["rgb"], out["depth"], preset, c.noise)
+    objects = _annotations(posed, out["instance"], K, W, H, c.render_backend)
+    entries = gt_entries_for_image(K, objects, depth, c.depth_scale)
+    write_image_files(job.scene_dir, im_id, rgb, objects, depth, c.depth_scale)
     return entries
 
 
@@ -349,12 +380,12 @@ def _worker_run(im_id: int):
     return im_id, render_synthetic_image(_WORKER_JOB, im_id)
 
 
-def _distance_range(obj: PoseObject, K, width, cfg_poses) -> tuple[float, float]:
-    """Distances (mm) at which the object's diameter spans ``image_fraction`` of the width."""
-    if cfg_poses.get("distance_mm"):
-        lo, hi = cfg_poses["distance_mm"]
-        return float(lo), float(hi)
-    f_lo, f_hi = cfg_poses["image_fraction"]
+def _distance_range(obj: PoseObject, K, width: int, p: PoseConfig) -> tuple[float, float]:
+    """``poses.distance_mm``, else the distances (mm) at which the object's diameter spans
+    ``poses.image_fraction`` of the image width."""
+    if p.distance_mm is not None:
+        return p.distance_mm
+    f_lo, f_hi = p.image_fraction
     d = obj.info["diameter"] * K[0, 0] / width
     return d / f_hi, d / f_lo
 
@@ -395,81 +426,54 @@ def _preview(root: Path, scene_dir: Path, objects, K, gt, n: int = 8) -> Path:
     return path
 
 
-def _as_list(value) -> list:
-    if isinstance(value, (list, tuple)):
-        return list(value)
-    if hasattr(value, "__iter__") and not isinstance(value, str):
-        return list(value)
-    return [value]
-
-
-def synthesize(cfg) -> dict:
-    """Write a synthetic BOP dataset as configured (``configs/synth.yaml``); returns a summary.
-
-    cfg keys: ``object`` (a built-in name, a .ply path, or a list of them → obj ids 1, 2, …),
-    ``num_images``, ``out_dir``, ``split``, ``scene_id``, ``seed``, ``workers``,
-    ``width``/``height``/``camera``, ``poses``, ``sequence`` (+ ``sequence_cfg``),
-    ``background``, ``lighting``, ``distractors``, ``noise``, ``depth_scale``, ``render_backend``.
-    """
-    from omegaconf import DictConfig, OmegaConf
-
-    c = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    root = Path(c["out_dir"])
-    W, H = int(c["width"]), int(c["height"])
-    cam = c["camera"]
-    K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
-    names = _as_list(c["object"])
+def _load_objects(config: SynthConfig, K) -> list[tuple[int, PoseObject]]:
+    """``[(obj_id, PoseObject)]`` (ids 1, 2, … in ``config.object`` order) with their
+    distance range and, for the built-in objects, the face-on view axis."""
     objects = []
-    for i, name in enumerate(names):
+    for i, name in enumerate(config.object):
         obj = load_object(name)
-        obj.info["distance_range"] = _distance_range(obj, K, W, c["poses"])
+        obj.info["distance_range"] = _distance_range(obj, K, config.width, config.poses)
         if obj.name.startswith(("docking_ring", "shore_plug")):
             obj.info["view_axis"] = [0.0, 0.0, -1.0]  # face-on: the ring's docking face / the beacon side
         objects.append((i + 1, obj))
+    return objects
 
-    mode = c["poses"].get("mode", "sphere")
-    if mode not in ("sphere", "euler"):
-        raise ValueError(f"poses.mode: expected 'sphere' or 'euler', got {mode!r}")
-    if mode == "euler":
-        e = c["poses"].get("euler_deg") or {}
-        for key in ("pitch", "yaw", "roll"):
-            rng_ = e.get(key)
-            if rng_ is None or len(rng_) != 2 or not float(rng_[0]) <= float(rng_[1]):
-                raise ValueError(f"poses.euler_deg.{key}: expected [low, high] degrees with low <= high, got {rng_!r}")
-    poses = None
-    n = int(c["num_images"])
-    seq = None
-    if c.get("sequence"):
-        s = c["sequence_cfg"]
-        R0 = euler_to_matrix(s["euler_deg"])
-        Rs, ts, offsets = sequence_poses(R0, s["start_t_mm"], int(s["steps"]), float(s["step_mm"]))
-        n = len(Rs)
-        poses = {i: [(Rs[i], ts[i])] * len(objects) for i in range(n)}
-        seq = {"step_mm": float(s["step_mm"]), "offsets_real_mm": offsets.tolist(),
-               "euler_deg": list(map(float, s["euler_deg"]))}
-    elif c["poses"].get("file"):
-        data = json.loads(Path(c["poses"]["file"]).read_text())
-        poses = {i: [(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * len(objects)
+
+def _given_poses(config: SynthConfig, num_objects: int) -> tuple[dict | None, dict | None]:
+    """``(poses, sequence record)``: the sequence's or the pose file's poses per image
+    (``{im_id: [(R, t)] * num_objects}``), or ``(None, None)`` when poses are drawn."""
+    if config.sequence:
+        s = config.sequence_cfg
+        Rs, ts, offsets = sequence_poses(euler_to_matrix(s.euler_deg), s.start_t_mm, s.steps, s.step_mm)
+        poses = {i: [(Rs[i], ts[i])] * num_objects for i in range(len(Rs))}
+        return poses, {"step_mm": s.step_mm, "offsets_real_mm": offsets.tolist(), "euler_deg": list(s.euler_deg)}
+    if config.poses.file:
+        data = json.loads(Path(config.poses.file).read_text())
+        poses = {i: [(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects
                  for i, p in enumerate(data)}
-        n = len(poses)
-    if n < 1:
-        raise ValueError(f"num_images: need at least 1, got {n}")
+        if not poses:
+            raise ValueError(f"poses.file: {config.poses.file} holds no poses")
+        return poses, None
+    return None, None
 
-    scene_dir = root / str(c["split"]) / f"{int(c['scene_id']):06d}"
-    scene_dir.mkdir(parents=True, exist_ok=True)
+
+def _write_dataset_files(root: Path, objects, K, config: SynthConfig) -> None:
+    """``models/`` (+ ``models_info.json``, ``keypoints_3d.json``) and ``camera.json``."""
     write_models(root, {i: o.mesh for i, o in objects}, {i: o.keypoints_3d for i, o in objects},
                  {i: {k: o.info[k] for k in ("symmetries_continuous", "symmetries_discrete") if k in o.info}
                   for i, o in objects})
     write_json_atomic(root / "camera.json", {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                                             "cy": float(K[1, 2]), "width": W, "height": H,
-                                             "depth_scale": float(c["depth_scale"])})
-    job = SynthJob(objects=objects, K=K, width=W, height=H, scene_dir=str(scene_dir), seed=int(c["seed"]),
-                   cfg=c, poses=poses)
+                                             "cy": float(K[1, 2]), "width": config.width, "height": config.height,
+                                             "depth_scale": config.depth_scale})
 
+
+def _render_all(job: SynthJob, n: int) -> tuple[dict, dict, dict]:
+    """Images ``0 .. n-1`` (in ``config.workers`` spawned processes, or here); returns the
+    ``{im_id: entry}`` dicts of scene_camera, scene_gt and scene_gt_info."""
+    c = job.config
     camera, gt, gt_info = {}, {}, {}
-    workers = int(c.get("workers") or 0)
-    workers = min(workers if workers > 0 else (os.cpu_count() or 1), n)
-    bar = tqdm(total=n, desc="hvnet synth", unit="img", disable=not c.get("progress", True))
+    workers = min(c.workers if c.workers > 0 else (os.cpu_count() or 1), n)
+    bar = tqdm(total=n, desc="hvnet synth", unit="img", disable=not c.progress)
     if workers <= 1:
         for im_id in range(n):
             camera[im_id], gt[im_id], gt_info[im_id] = render_synthetic_image(job, im_id)
@@ -481,20 +485,37 @@ def synthesize(cfg) -> dict:
                 camera[im_id], gt[im_id], gt_info[im_id] = cam_e, gt_e, info_e
                 bar.update()
     bar.close()
+    return camera, gt, gt_info
+
+
+def synthesize(config: SynthConfig) -> dict:
+    """Write the synthetic BOP dataset ``config`` describes; returns a summary.
+
+    config: a :class:`~hvnet.data.synth_config.SynthConfig` (``SynthConfig.from_mapping``
+    of ``configs/synth.yaml``'s keys, or :func:`~hvnet.data.synth_config.synth_config`).
+    Summary: ``out_dir``, ``scene_dir``, ``num_images``, ``objects`` ``{obj_id: name}``,
+    ``preview`` (path) and ``visib_fract_mean``.
+    """
+    if not isinstance(config, SynthConfig):
+        raise TypeError(f"config: expected a SynthConfig (SynthConfig.from_mapping builds one from "
+                        f"configs/synth.yaml's keys), got {type(config).__name__}")
+    root = Path(config.out_dir)
+    K = config.camera.matrix()
+    objects = _load_objects(config, K)
+    poses, seq = _given_poses(config, len(objects))
+    n = config.num_images if poses is None else len(poses)
+
+    scene_dir = root / config.split / f"{config.scene_id:06d}"
+    scene_dir.mkdir(parents=True, exist_ok=True)
+    _write_dataset_files(root, objects, K, config)
+    job = SynthJob(objects=objects, K=K, width=config.width, height=config.height, scene_dir=str(scene_dir),
+                   config=config, poses=poses)
+    camera, gt, gt_info = _render_all(job, n)
     write_scene_json(scene_dir, camera, gt, gt_info)
     if seq is not None:
         write_json_atomic(scene_dir / "sequence.json", seq)
     preview = _preview(root, scene_dir, objects, K, gt)
     visib = [e["visib_fract"] for v in gt_info.values() for e in v]
-    summary = {"out_dir": str(root), "scene_dir": str(scene_dir), "num_images": n,
-               "objects": {i: o.name for i, o in objects}, "preview": str(preview),
-               "visib_fract_mean": float(np.mean(visib)) if visib else math.nan}
-    return summary
-
-
-def run_synth(cfg) -> dict:
-    """`hvnet synth` entry point (Hydra)."""
-    summary = synthesize(cfg)
-    print(f"hvnet synth: {summary['num_images']} images of {list(summary['objects'].values())} → {summary['out_dir']}"
-          f" (mean visib_fract {summary['visib_fract_mean']:.2f}); preview {summary['preview']}")
-    return summary
+    return {"out_dir": str(root), "scene_dir": str(scene_dir), "num_images": n,
+            "objects": {i: o.name for i, o in objects}, "preview": str(preview),
+            "visib_fract_mean": float(np.mean(visib)) if visib else math.nan}

@@ -1,13 +1,13 @@
 """Training targets: 2D keypoints, their visibility, PVNet vector fields, Gaussian heatmaps.
 
 numpy only (batched torch versions live in :mod:`hvnet.data.dataset`).
-Conventions: README "Conventions" (DESIGN.md §1): pixels ``(x, y)`` with the
+Conventions: README "Conventions" (docs/ARCHITECTURE.md §1): pixels ``(x, y)`` with the
 centre of the top-left pixel at (0, 0), so pixel ``(col, row)`` *is* the point
 ``p = (col, row)``; vector channels ``[x_0, y_0, x_1, y_1, …]``.
 
 Default heatmap width
 ---------------------
-Seed 001 §3.2 trains its confidence net on ``H_k(p) = exp(−‖p − x_k‖² / (2σ²))``
+The HVNet paper (Information 2022) §3.2 trains its confidence net on ``H_k(p) = exp(−‖p − x_k‖² / (2σ²))``
 with σ = 0.3 px.  At σ = 0.3 the target is essentially one hot pixel (the
 4-neighbours of a keypoint on a pixel centre get exp(−1/0.18) = 0.004), so
 (a) the pixel grid cannot encode where inside the pixel the keypoint is, and
@@ -36,7 +36,8 @@ soft-arg-max recovers sub-pixel positions from σ ≈ 1 px on (σ = 0.3 keeps a
 down (the corner-case peak drowns) while wide kernels slowly lose accuracy
 (more noisy pixels in the window).  σ = 1 px has the lowest noisy error and
 11× the supervised pixels of σ = 0.3, so :data:`DEFAULT_SIGMA_PX` = 1.0;
-the paper's value stays one setting away (``sigma_px=SEED001_SIGMA_PX``).
+the paper's value stays one setting away (``sigma_px=HVNET_PAPER_SIGMA_PX``;
+``SEED001_SIGMA_PX`` is the same value under its older name).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from hvnet.geometry import project
 
 __all__ = [
     "DEFAULT_SIGMA_PX",
+    "HVNET_PAPER_SIGMA_PX",
     "SEED001_SIGMA_PX",
     "keypoints_2d",
     "visibility",
@@ -56,8 +58,10 @@ __all__ = [
     "soft_argmax",
 ]
 
-#: Seed 001 §3.2's heatmap standard deviation (pixels).
-SEED001_SIGMA_PX = 0.3
+#: The HVNet paper's (Information 2022) §3.2 heatmap standard deviation (pixels).
+HVNET_PAPER_SIGMA_PX = 0.3
+#: :data:`HVNET_PAPER_SIGMA_PX` under its older name (kept: it is a public key).
+SEED001_SIGMA_PX = HVNET_PAPER_SIGMA_PX
 #: The default heatmap standard deviation (pixels); see the module docstring.
 DEFAULT_SIGMA_PX = 1.0
 
@@ -103,8 +107,8 @@ def visibility(kp_2d, width: int, height: int, mask=None, margin: float = 0.0) -
     occluded") — note that keypoints that are not on the object's surface (a
     bounding-box or ring centre) are then never visible.
     Visibility does not remove keypoints from the targets: vector fields vote
-    for all of them; only losses that need a visible peak (seed 001's heatmap
-    loss, λ_k) use it.
+    for all of them; only losses that need a visible peak (the HVNet paper's
+    heatmap loss, λ_k) use it.
     """
     kp = _check_kp2d(kp_2d)
     lo = -0.5 + margin

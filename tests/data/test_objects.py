@@ -1,4 +1,4 @@
-"""The seed papers' objects: dimensions from the papers, keypoints on the geometry."""
+"""The two papers' objects (HVNet, Information 2022; L–V, Sensors 2021): dimensions from the papers, keypoints on the geometry."""
 
 import cv2
 import numpy as np
@@ -36,7 +36,7 @@ def test_docking_ring_dimensions_and_keypoints():
     obj = builtin_object("docking_ring")
     V = obj.mesh.vertices
     assert obj.mesh.faces is not None and obj.mesh.colors is not None
-    # 469 mm outer diameter (seed 001 §4), ring plane z = 0, axis +z.
+    # 469 mm outer diameter (the HVNet paper, Information 2022, §4), ring plane z = 0, axis +z.
     assert np.max(np.linalg.norm(V[:, :2], axis=1)) == pytest.approx(234.5, abs=1e-9)
     assert V[:, 2].min() == 0.0
     kp = obj.keypoints_3d
@@ -69,7 +69,7 @@ def test_shore_plug_dimensions_beacon_and_keypoints():
     V = obj.mesh.vertices
     is_beacon = np.all(obj.mesh.colors == BEACON_YELLOW, axis=1)
     body = V[~is_beacon]
-    # Near-cylinder 176 mm high (axis +y), 86 mm diameter (seed 000).
+    # Near-cylinder 176 mm high (axis +y), 86 mm diameter (the L–V paper, Sensors 2021).
     assert body[:, 1].max() - body[:, 1].min() == pytest.approx(176.0)
     r = np.linalg.norm(body[:, [0, 2]], axis=1)
     assert r.max() == pytest.approx(43.0)

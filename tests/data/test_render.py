@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-import hvnet.data.render as render_mod
+import hvnet.data.render.gl_backend as gl_backend
+import hvnet.data.render.numpy_backend as numpy_backend
 from hvnet.benchmarks.render import bench_pose, bench_render, torus_mesh
 from hvnet.data.mesh import Mesh, load_mesh
 from hvnet.data.render import (
@@ -38,7 +39,7 @@ LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 def _require_egl() -> None:
     if "egl" in available_backends():
         return
-    msg = f"EGL backend unavailable: {render_mod._GL.get(os.getpid())}"
+    msg = f"EGL backend unavailable: {gl_backend.egl_unavailable_reason()}"
     if os.environ.get("HVNET_REQUIRE_EGL") == "1":
         pytest.fail(msg + " (HVNET_REQUIRE_EGL=1)")
     pytest.skip(msg)
@@ -421,7 +422,7 @@ def test_bad_input():
 
 
 def test_egl_unavailable_is_explained(monkeypatch):
-    monkeypatch.setattr(render_mod, "_GL", {os.getpid(): "OSError: libEGL.so.1: cannot open shared object file"})
+    monkeypatch.setattr(gl_backend, "_GL", {os.getpid(): "OSError: libEGL.so.1: cannot open shared object file"})
     assert available_backends() == ["numpy"]
     mesh = box_mesh((10.0, 10.0, 10.0))
     with pytest.raises(RuntimeError, match="apt-get install -y libegl1 .*libgl1-mesa-dri"):
@@ -445,7 +446,7 @@ def test_mesh_cache_follows_replaced_arrays_and_dies_with_mesh(which):
     mesh.vertices = mesh.vertices * 1.5  # a replaced array is noticed
     bigger = render(mesh, K, R, t, backend=which)
     assert bigger["mask"].sum() > 1.8 * first["mask"].sum()
-    cache = render_mod._GL[os.getpid()].meshes if which == "egl" else render_mod._NUMPY_MESHES[os.getpid()]
+    cache = gl_backend._GL[os.getpid()].meshes if which == "egl" else numpy_backend._NUMPY_MESHES[os.getpid()]
     assert cache._entries[id(mesh)][0]() is mesh
     alive = weakref.ref(mesh)
     del mesh
@@ -638,3 +639,22 @@ def test_gl_context_then_torch_dynamo_does_not_crash():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, f"exit {res.returncode}: {res.stderr[-2000:]}"
     assert res.stdout.strip().endswith("ok")
+
+
+def test_backend_factory_names_and_instances():
+    from hvnet.data.render import BACKEND_NAMES, NumpyBackend, RenderBackend, create_backend
+
+    assert BACKEND_NAMES == ("auto", "egl", "numpy")
+    assert isinstance(create_backend("numpy"), NumpyBackend)
+    assert create_backend("auto").name == available_backends()[0]
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        create_backend("vulkan")
+    mesh = box_mesh((20.0, 15.0, 10.0))
+    R, t = euler_to_matrix([20, 30, 10]), np.array([5.0, -3.0, 400.0])
+    by_name = render(mesh, LINEMOD_K, R, t, backend="numpy")
+    backend = NumpyBackend()
+    assert isinstance(backend, RenderBackend) and create_backend(backend) is backend
+    by_instance = render(mesh, LINEMOD_K, R, t, backend=backend)
+    for key in ("rgb", "depth", "mask"):
+        np.testing.assert_array_equal(by_name[key], by_instance[key])
+    assert by_name["mask"].sum() > 100

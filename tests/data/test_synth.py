@@ -1,4 +1,4 @@
-"""`hvnet synth`: a complete, readable, deterministic BOP dataset; seed 001's sequence."""
+"""`hvnet synth`: a complete, readable, deterministic BOP dataset; the HVNet paper's sequence."""
 
 import json
 import subprocess
@@ -7,7 +7,6 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
 
 from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_depth_noise, procedural_background
 from hvnet.data.bop import BopReader
@@ -15,6 +14,7 @@ from hvnet.data.check import check_dataset
 from hvnet.data.render import available_backends
 from hvnet.data.synth import (LIGHTING_PRESETS, jitter_poses, look_at_pose, sample_euler_pose, sample_view_pose, sequence_poses,
                               synthesize)
+from hvnet.data.synth_config import SynthConfig, synth_config
 from hvnet.geometry import LINEMOD_K, project
 
 
@@ -23,8 +23,7 @@ def small_cfg(out_dir, **overrides):
     ov = [f"out_dir={out_dir}", "width=160", "height=120", "camera.fx=143.1", "camera.fy=143.4",
           "camera.cx=81.3", "camera.cy=60.5", "progress=false", "workers=1"]
     ov += [f"{k}={v}" for k, v in overrides.items()]
-    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        return compose(config_name="synth", overrides=ov)
+    return synth_config(ov)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +84,7 @@ def test_synth_is_deterministic_and_independent_of_workers(tmp_path):
     assert (a / "train/000000/scene_gt.json").read_text() == (b / "train/000000/scene_gt.json").read_text()
 
 
-def test_sequence_mode_is_seed001_translation_sequence(tmp_path):
+def test_sequence_mode_is_the_hvnet_paper_translation_sequence(tmp_path):
     synthesize(small_cfg(tmp_path, sequence=True, object="docking_ring", **{"distractors.count": "[0,0]",
                                                                             "distractors.occluder_prob": 0.0}))
     gt = json.loads((tmp_path / "train/000000/scene_gt.json").read_text())
@@ -155,22 +154,43 @@ def test_jittered_poses_stay_within_the_angle_and_keep_the_image_position():
 
 
 def test_euler_mode_renders_and_checks_its_ranges(tmp_path):
-    cfg = small_cfg(tmp_path, num_images=2)
-    cfg.poses.mode = "euler"
-    cfg.poses.euler_deg.roll = [28.0, 32.0]
-    synthesize(cfg)
+    synthesize(small_cfg(tmp_path, num_images=2, **{"poses.mode": "euler", "poses.euler_deg.roll": "[28.0,32.0]"}))
     gt = json.loads((tmp_path / "train/000000/scene_gt.json").read_text())
     from hvnet.geometry.rotations import matrix_to_euler
 
     for entry in gt.values():
         R = np.asarray(entry[0]["cam_R_m2c"], float).reshape(3, 3)
         assert 28.0 - 1e-6 <= matrix_to_euler(R)[2] <= 32.0 + 1e-6
-    cfg.poses.euler_deg.roll = [40.0, 30.0]
     with pytest.raises(ValueError, match="poses.euler_deg.roll"):
-        synthesize(cfg)
-    cfg.poses.mode = "cone"
+        synthesize(small_cfg(tmp_path, num_images=2, **{"poses.mode": "euler", "poses.euler_deg.roll": "[40.0,30.0]"}))
     with pytest.raises(ValueError, match="poses.mode"):
-        synthesize(cfg)
+        synthesize(small_cfg(tmp_path, num_images=2, **{"poses.mode": "cone", "poses.euler_deg.roll": "[28.0,32.0]"}))
+
+
+def test_config_from_mapping_names_unknown_and_missing_keys(tmp_path):
+    from dataclasses import MISSING, asdict, fields
+
+    plain = asdict(small_cfg(tmp_path))
+    assert SynthConfig.from_mapping(plain) == small_cfg(tmp_path)
+    with pytest.raises(ValueError, match=r"unknown key\(s\) poses\.azimuth"):
+        SynthConfig.from_mapping({**plain, "poses": {**plain["poses"], "azimuth": [0, 1]}})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) worker\b"):
+        SynthConfig.from_mapping({**plain, "worker": 1})
+    with pytest.raises(ValueError, match=r"missing key\(s\) noise\.shot"):
+        SynthConfig.from_mapping({**plain, "noise": {k: v for k, v in plain["noise"].items() if k != "shot"}})
+    with pytest.raises(ValueError, match="lighting"):
+        small_cfg(tmp_path, lighting="dim")
+    with pytest.raises(ValueError, match="background.mode"):
+        small_cfg(tmp_path, **{"background.mode": "sky"})
+    with pytest.raises(TypeError, match="SynthConfig"):
+        synthesize(plain)
+
+    from hvnet.data import synth_config as sc
+
+    for cls in (sc.SynthConfig, sc.PoseConfig, sc.EulerRanges, sc.SequenceConfig, sc.BackgroundConfig,
+                sc.DistractorConfig, sc.NoiseConfig, sc.CameraConfig):  # the YAML is the one place for defaults
+        for f in fields(cls):
+            assert f.default is MISSING and f.default_factory is MISSING, f"{cls.__name__}.{f.name}"
 
 
 @pytest.mark.parametrize("preset", sorted(LIGHTING_PRESETS))

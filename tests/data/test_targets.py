@@ -11,6 +11,7 @@ import pytest
 from hvnet.benchmarks.dataloader import heatmap_sigma_study
 from hvnet.data.targets import (
     DEFAULT_SIGMA_PX,
+    HVNET_PAPER_SIGMA_PX,
     SEED001_SIGMA_PX,
     heatmaps,
     keypoints_2d,
@@ -84,7 +85,7 @@ def test_vector_field_empty_mask_and_bad_input():
         vector_field(np.ones((5, 6, 2), bool), np.array([[1.0, 2.0]]))
 
 
-@pytest.mark.parametrize("sigma", [SEED001_SIGMA_PX, 1.0, DEFAULT_SIGMA_PX, 2.5])
+@pytest.mark.parametrize("sigma", [HVNET_PAPER_SIGMA_PX, 1.0, DEFAULT_SIGMA_PX, 2.5])
 def test_heatmaps_match_analytic_gaussian(sigma):
     h, w = 30, 41
     kp = np.array([[12.3, 7.8], [30.0, 20.0], [0.4, 29.2], [50.0, 10.0]])  # the last is outside the image
@@ -108,9 +109,10 @@ def test_heatmaps_match_analytic_gaussian(sigma):
         assert g[20, 30 + d] == pytest.approx(math.exp(-d * d / (2 * sigma**2)), rel=1e-4, abs=1e-12)
 
 
-def test_heatmap_support_and_seed001_sigma_is_one_hot():
+def test_heatmap_support_and_the_hvnet_paper_sigma_is_one_hot():
     kp = np.array([[10.0, 10.0]])
-    hm = heatmaps(kp, 20, 20, SEED001_SIGMA_PX)[0]
+    assert SEED001_SIGMA_PX == HVNET_PAPER_SIGMA_PX  # the older public name keeps working
+    hm = heatmaps(kp, 20, 20, HVNET_PAPER_SIGMA_PX)[0]
     assert hm[10, 10] == pytest.approx(1.0)
     assert hm[10, 11] < 0.005 and np.sum(hm > 0.01) == 1
     support = np.zeros((20, 20), bool)
@@ -132,7 +134,7 @@ def test_soft_argmax_recovers_sub_pixel_keypoints_at_default_sigma():
         assert 0.7 < peak <= 1.0
 
 
-def test_heatmap_sigma_study_shows_the_seed001_sigma_cannot_encode_sub_pixel_positions():
+def test_heatmap_sigma_study_shows_the_hvnet_paper_sigma_cannot_encode_sub_pixel_positions():
     rows = {(r["sigma"], r["noise_std"]): r for r in heatmap_sigma_study(sigmas=(0.3, 1.0), noise_stds=(0.0,), num=30, size=48)}
     for r in rows.values():
         assert 0.2 < r["argmax_err_px"] < 0.6  # uniform rounding error, about 0.38 px on average

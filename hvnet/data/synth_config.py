@@ -1,0 +1,388 @@
+"""The typed configuration of :func:`hvnet.data.synth.synthesize` (``hvnet synth``).
+
+:class:`SynthConfig` mirrors ``configs/synth.yaml`` key for key (``poses``,
+``sequence_cfg``, ``background``, ``distractors``, ``noise`` and ``camera`` are nested
+dataclasses).  The YAML is the one place for defaults: no field here has one.
+:meth:`SynthConfig.from_mapping` builds the tree from a mapping with exactly the YAML's
+keys (a Hydra ``DictConfig`` or a plain dict), rejecting unknown and missing keys by
+their dotted names; every dataclass validates its values on construction (ValueError
+naming the key, e.g. ``poses.euler_deg.roll``).  :func:`synth_config` composes the
+packaged YAML with ``key=value`` overrides and converts it.
+
+Also here: :data:`LIGHTING_PRESETS`, the presets the ``lighting`` key names.
+
+numpy only (Hydra / OmegaConf only through :func:`hvnet.common.config.load_config`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields, is_dataclass
+from pathlib import Path
+from typing import get_type_hints
+
+import numpy as np
+
+from hvnet.common.checks import check_int
+from hvnet.common.config import load_config
+from hvnet.common.plain import to_plain
+from hvnet.data.backgrounds import PROCEDURAL_KINDS
+from hvnet.data.render import BACKEND_NAMES
+
+__all__ = [
+    "LIGHTING_PRESETS",
+    "EulerRanges",
+    "PoseConfig",
+    "SequenceConfig",
+    "BackgroundConfig",
+    "DistractorConfig",
+    "NoiseConfig",
+    "CameraConfig",
+    "SynthConfig",
+    "synth_config",
+]
+
+#: name → light and post-processing parameters (the ``lighting`` key; ``random`` draws one
+#: per image).  The L–V paper (Sensors 2021) §4.1 tests beacon extraction under weak,
+#: normal and strong light; the HVNet paper (Information 2022) §4 lights the docking ring
+#: with a 2000 W halogen lamp among reflective wrapping material.
+LIGHTING_PRESETS = {
+    "normal": dict(ambient=0.35, diffuse=0.65, specular=0.25, shininess=32.0, gain=(0.9, 1.1), gamma=1.0,
+                   noise=2.0, glare=False, backgrounds=None),
+    "weak": dict(ambient=0.25, diffuse=0.45, specular=0.1, shininess=16.0, gain=(0.3, 0.5), gamma=1.0,
+                 noise=4.0, glare=False, backgrounds=None),
+    "strong": dict(ambient=0.45, diffuse=0.9, specular=0.6, shininess=48.0, gain=(1.3, 1.7), gamma=1.0,
+                   noise=2.0, glare=False, backgrounds=None),
+    "halogen": dict(ambient=0.12, diffuse=1.1, specular=1.6, shininess=80.0, gain=(1.2, 1.6), gamma=1.1,
+                    noise=3.0, glare=True, backgrounds=("foil", "dark")),
+}
+
+_POSE_MODES = ("sphere", "euler")
+_BACKGROUND_MODES = ("procedural", "folder", "none")
+
+
+# --------------------------------------------------------------------------- value checks
+
+
+def _set(obj, name: str, value) -> None:
+    object.__setattr__(obj, name, value)
+
+
+def _number(value, name: str, minimum: float | None = None, maximum: float | None = None) -> float:
+    """A finite real number (not a bool) within [minimum, maximum]."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name}: must be >= {minimum}, got {value!r}")
+    if maximum is not None and v > maximum:
+        raise ValueError(f"{name}: must be <= {maximum}, got {value!r}")
+    return v
+
+
+def _numbers(value, n: int, name: str) -> tuple[float, ...]:
+    """``n`` finite numbers as a tuple of floats."""
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence) or len(value) != n:
+        raise ValueError(f"{name}: expected a list of {n} numbers, got {value!r}")
+    return tuple(_number(v, f"{name}[{i}]") for i, v in enumerate(value))
+
+
+def _range(value, name: str, minimum: float | None = None) -> tuple[float, float]:
+    """``[low, high]`` with ``low <= high`` (and ``low >= minimum``)."""
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence) or len(value) != 2:
+        raise ValueError(f"{name}: expected [low, high] with low <= high, got {value!r}")
+    lo, hi = (_number(v, name, minimum) for v in value)
+    if not lo <= hi:
+        raise ValueError(f"{name}: expected [low, high] with low <= high, got {value!r}")
+    return lo, hi
+
+
+def _choice(value, name: str, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {' | '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+def _bool(value, name: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}: expected true or false, got {value!r}")
+    return bool(value)
+
+
+def _text(value, name: str, optional: bool = False) -> str | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, Path):
+        value = str(value)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name}: expected a non-empty string{' or null' if optional else ''}, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------- the config tree
+
+
+@dataclass(frozen=True)
+class EulerRanges:
+    """``poses.euler_deg``: ``[low, high]`` degrees of ``R = Rz(roll)·Ry(yaw)·Rx(pitch)``."""
+
+    pitch: tuple[float, float]
+    yaw: tuple[float, float]
+    roll: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        for key in ("pitch", "yaw", "roll"):
+            _set(self, key, _range(getattr(self, key), f"poses.euler_deg.{key}"))
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """``poses``: how each image's object poses are drawn (``configs/synth.yaml`` explains each key).
+
+    mode: ``sphere`` (view sphere about ``view_axis``: ``azimuth_deg``, ``elevation_deg``,
+    ``inplane_deg``) or ``euler`` (an approach corridor, ``euler_deg``).  distance_mm:
+    ``[near, far]`` mm or None (from ``image_fraction`` of the width and the object's
+    diameter).  center_jitter: image-position jitter, fraction of half the image size.
+    file: a JSON list of ``{"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}`` (one image
+    each) or None.
+    """
+
+    mode: str
+    euler_deg: EulerRanges
+    view_axis: tuple[float, float, float]
+    azimuth_deg: tuple[float, float]
+    elevation_deg: tuple[float, float]
+    inplane_deg: tuple[float, float]
+    distance_mm: tuple[float, float] | None
+    image_fraction: tuple[float, float]
+    center_jitter: float
+    file: str | None
+
+    def __post_init__(self) -> None:
+        _set(self, "mode", _choice(self.mode, "poses.mode", _POSE_MODES))
+        if not isinstance(self.euler_deg, EulerRanges):
+            raise ValueError(f"poses.euler_deg: expected an EulerRanges, got {type(self.euler_deg).__name__}")
+        axis = _numbers(self.view_axis, 3, "poses.view_axis")
+        if not any(axis):
+            raise ValueError("poses.view_axis: must be non-zero")
+        _set(self, "view_axis", axis)
+        for key in ("azimuth_deg", "elevation_deg", "inplane_deg"):
+            _set(self, key, _range(getattr(self, key), f"poses.{key}"))
+        # An empty value (null, []) means "from image_fraction", as the YAML says.
+        distance = _range(self.distance_mm, "poses.distance_mm", 0.0) if self.distance_mm else None
+        if distance is not None and distance[0] <= 0:
+            raise ValueError(f"poses.distance_mm: the near distance must be > 0 mm, got {self.distance_mm!r}")
+        _set(self, "distance_mm", distance)
+        lo, hi = _range(self.image_fraction, "poses.image_fraction", 0.0)
+        if lo <= 0:
+            raise ValueError(f"poses.image_fraction: must be > 0, got {self.image_fraction!r}")
+        _set(self, "image_fraction", (lo, hi))
+        _set(self, "center_jitter", _number(self.center_jitter, "poses.center_jitter", 0.0))
+        _set(self, "file", _text(self.file, "poses.file", optional=True))
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """``sequence_cfg``: the HVNet paper's (Information 2022) §4.2 approach: ``steps``
+    positions ``step_mm`` apart along the camera's Z from ``start_t_mm`` (mm), the
+    object at Euler angles ``euler_deg`` (pitch, yaw, roll; ``R = Rz·Ry·Rx``)."""
+
+    steps: int
+    step_mm: float
+    start_t_mm: tuple[float, float, float]
+    euler_deg: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        _set(self, "steps", check_int(self.steps, "sequence_cfg.steps", 1))
+        _set(self, "step_mm", _number(self.step_mm, "sequence_cfg.step_mm"))
+        _set(self, "start_t_mm", _numbers(self.start_t_mm, 3, "sequence_cfg.start_t_mm"))
+        _set(self, "euler_deg", _numbers(self.euler_deg, 3, "sequence_cfg.euler_deg"))
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    """``background``: mode ``procedural`` (``kinds``: a subset of
+    :data:`~hvnet.data.backgrounds.PROCEDURAL_KINDS`, None: all), ``folder`` (crops of the
+    images in ``folder``) or ``none`` (black)."""
+
+    mode: str
+    folder: str | None
+    kinds: tuple[str, ...] | None
+
+    def __post_init__(self) -> None:
+        _set(self, "mode", _choice(self.mode, "background.mode", _BACKGROUND_MODES))
+        _set(self, "folder", _text(self.folder, "background.folder", optional=self.mode != "folder"))
+        if self.kinds is not None:
+            if isinstance(self.kinds, str) or not isinstance(self.kinds, Sequence) or not self.kinds:
+                raise ValueError(f"background.kinds: expected a non-empty list or null, got {self.kinds!r}")
+            unknown = [k for k in self.kinds if k not in PROCEDURAL_KINDS]
+            if unknown:
+                raise ValueError(f"background.kinds: unknown background kind(s) {unknown}; "
+                                 f"choose from {sorted(PROCEDURAL_KINDS)}")
+            _set(self, "kinds", tuple(str(k) for k in self.kinds))
+
+
+@dataclass(frozen=True)
+class DistractorConfig:
+    """``distractors``: ``count`` [low, high] random primitives per image (unannotated),
+    ``size`` [low, high] × the object's diameter, ``occluder_prob`` the probability of one
+    primitive between the camera and an object."""
+
+    count: tuple[int, int]
+    size: tuple[float, float]
+    occluder_prob: float
+
+    def __post_init__(self) -> None:
+        c = self.count
+        if isinstance(c, (str, bytes)) or not isinstance(c, Sequence) or len(c) != 2:
+            raise ValueError(f"distractors.count: expected [low, high] integers, got {c!r}")
+        lo, hi = (check_int(v, "distractors.count", 0) for v in c)
+        if lo > hi:
+            raise ValueError(f"distractors.count: expected [low, high] with low <= high, got {c!r}")
+        _set(self, "count", (lo, hi))
+        _set(self, "size", _range(self.size, "distractors.size", 0.0))
+        _set(self, "occluder_prob", _number(self.occluder_prob, "distractors.occluder_prob", 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """``noise``: read noise ``scale`` × the lighting preset's σ, ``shot`` noise, blur
+    (``blur_prob``, ``blur_sigma_max`` px, ``motion_px_max`` px), depth noise
+    (``depth_sigma_at_1m`` mm, growing with z²) and ``depth_dropout`` (a fraction)."""
+
+    scale: float
+    shot: float
+    blur_prob: float
+    blur_sigma_max: float
+    motion_px_max: float
+    depth_sigma_at_1m: float
+    depth_dropout: float
+
+    def __post_init__(self) -> None:
+        for key in ("scale", "shot", "blur_sigma_max", "motion_px_max", "depth_sigma_at_1m"):
+            _set(self, key, _number(getattr(self, key), f"noise.{key}", 0.0))
+        for key in ("blur_prob", "depth_dropout"):
+            _set(self, key, _number(getattr(self, key), f"noise.{key}", 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """``camera``: pinhole intrinsics (px) for the ``width`` × ``height`` image."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        for key in ("fx", "fy"):
+            v = _number(getattr(self, key), f"camera.{key}")
+            if v <= 0:
+                raise ValueError(f"camera.{key}: must be > 0, got {v}")
+            _set(self, key, v)
+        for key in ("cx", "cy"):
+            _set(self, key, _number(getattr(self, key), f"camera.{key}"))
+
+    def matrix(self) -> np.ndarray:
+        """K (3, 3) float64."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything :func:`~hvnet.data.synth.synthesize` needs (``configs/synth.yaml``, key for key).
+
+    object: built-in names or .ply paths (obj ids 1, 2, … in order; ``from_mapping``
+    accepts one name).  num_images: ignored with ``sequence`` (its ``steps``) or a
+    ``poses.file`` (its length).  out_dir: the dataset root.  split, scene_id: the scene
+    folder ``{split}/{scene_id:06d}``.  seed: image i draws from ``Generator([seed, i])``.
+    workers: processes (0: one per core).  progress: a progress bar.  render_backend:
+    ``auto`` | ``egl`` | ``numpy``.  width, height: px.  depth_scale: mm per depth-PNG unit.
+    sequence: the HVNet paper's approach sequence (``sequence_cfg``) instead of ``poses``.
+    lighting: a :data:`LIGHTING_PRESETS` name or ``random``.
+    """
+
+    object: tuple[str, ...]
+    num_images: int
+    out_dir: str
+    split: str
+    scene_id: int
+    seed: int
+    workers: int
+    progress: bool
+    render_backend: str
+    width: int
+    height: int
+    camera: CameraConfig
+    depth_scale: float
+    poses: PoseConfig
+    sequence: bool
+    sequence_cfg: SequenceConfig
+    background: BackgroundConfig
+    lighting: str
+    distractors: DistractorConfig
+    noise: NoiseConfig
+
+    def __post_init__(self) -> None:
+        names = [self.object] if isinstance(self.object, (str, Path)) else self.object
+        if not isinstance(names, Sequence) or not names:
+            raise ValueError(f"object: expected a name, a .ply path or a non-empty list of them, got {self.object!r}")
+        _set(self, "object", tuple(_text(n, f"object[{i}]") for i, n in enumerate(names)))
+        _set(self, "num_images", check_int(self.num_images, "num_images", 1))
+        _set(self, "out_dir", _text(self.out_dir, "out_dir"))
+        _set(self, "split", _text(self.split, "split"))
+        _set(self, "scene_id", check_int(self.scene_id, "scene_id", 0))
+        _set(self, "seed", check_int(self.seed, "seed", 0))
+        _set(self, "workers", check_int(self.workers, "workers", 0))
+        _set(self, "progress", _bool(self.progress, "progress"))
+        _set(self, "render_backend", _choice(self.render_backend, "render_backend", BACKEND_NAMES))
+        _set(self, "width", check_int(self.width, "width", 1))
+        _set(self, "height", check_int(self.height, "height", 1))
+        depth_scale = _number(self.depth_scale, "depth_scale")
+        if depth_scale <= 0:
+            raise ValueError(f"depth_scale: must be > 0, got {depth_scale}")
+        _set(self, "depth_scale", depth_scale)
+        _set(self, "sequence", _bool(self.sequence, "sequence"))
+        _set(self, "lighting", _choice(self.lighting, "lighting", (*LIGHTING_PRESETS, "random")))
+        for key, cls in _nested_types(SynthConfig).items():
+            if not isinstance(getattr(self, key), cls):
+                raise ValueError(f"{key}: expected a {cls.__name__}, got {type(getattr(self, key)).__name__}")
+
+    @classmethod
+    def from_mapping(cls, mapping) -> SynthConfig:
+        """The config tree of a mapping with exactly ``configs/synth.yaml``'s keys (a
+        ``DictConfig``, resolved, or nested dicts); ValueError naming unknown or missing
+        keys (``poses.mode``) and bad values."""
+        return _build(cls, to_plain(mapping, "synth"), "")
+
+
+def _nested_types(cls) -> dict[str, type]:
+    """field name → dataclass type of ``cls``'s nested-config fields."""
+    hints = get_type_hints(cls)
+    return {f.name: hints[f.name] for f in fields(cls) if is_dataclass(hints[f.name])}
+
+
+def _build(cls, mapping, where: str):
+    """``cls(**mapping)`` with the nested dataclass fields built the same way."""
+    label = where.rstrip(".") or "synth config"
+    if not isinstance(mapping, Mapping):
+        raise ValueError(f"{label}: expected a mapping, got {mapping!r}")
+    names = [f.name for f in fields(cls)]
+    unknown = [f"{where}{k}" for k in mapping if k not in names]
+    if unknown:
+        raise ValueError(f"{label}: unknown key(s) {', '.join(unknown)} (configs/synth.yaml has {', '.join(names)})")
+    missing = [f"{where}{k}" for k in names if k not in mapping]
+    if missing:
+        raise ValueError(f"{label}: missing key(s) {', '.join(missing)}")
+    nested = _nested_types(cls)
+    kwargs = {k: _build(nested[k], v, f"{where}{k}.") if k in nested else v for k, v in mapping.items()}
+    return cls(**kwargs)
+
+
+def synth_config(overrides: Sequence[str] = ()) -> SynthConfig:
+    """The packaged ``configs/synth.yaml`` with ``key=value`` overrides, as a :class:`SynthConfig`
+    (give ``out_dir=...``: the YAML's default names the Hydra run folder)."""
+    return SynthConfig.from_mapping(load_config("synth", overrides))
