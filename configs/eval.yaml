@@ -1,13 +1,15 @@
-# hvnet eval: HVNet (Hough voting) vs the PVNet baseline (RANSAC voting on the same stage 1), hvnet/eval/evaluator.py.
+# hvnet eval: HVNet (Hough voting) vs the PVNet baseline (RANSAC voting on the same stage 1), hvnet/apps/eval.py.
 #   hvnet eval ckpt=RUN/checkpoints/best.pt data.root=DIR data.split=test data.obj_id=8
 #   hvnet eval ckpt=HV.pt pvnet_ckpt=PV.pt data.root=DIR        # + a separately trained PVNet ("pvnet_own")
-#   hvnet eval ckpt=HV.pt data.root=data/ring_seq data.split=train # a `hvnet synth sequence=true` set: seed 001 Tables 1-2
+#   hvnet eval ckpt=HV.pt data.root=data/ring_seq data.split=train # a `hvnet synth sequence=true` set: the HVNet paper's Tables 1-2
 #   hvnet eval oracle=true data.root=../shared/data/lmo data.obj_id=8   # ground-truth keypoints → PnP (a pipeline check)
 #   hvnet eval ckpt=HV.pt 'onnx=[model.onnx,model_int8.onnx]' data.root=DIR  # + the exported files (int8 accuracy cost)
+#   hvnet eval data=linemod data.root=DIR data.obj_name=cat ckpt=HV.pt  # a LINEMOD / PVNet-layout folder
 #   hvnet eval debug=smoke                                        # a tiny self-made sequence + random-weight checkpoint
 # Outputs (Hydra's run dir): metrics.json {"hvnet": {...}, "pvnet": {...}}, metrics.md, per_image.csv,
 # bop19/<method>_<dataset>-<split>.csv, eval_info.json, plots/ (error CDFs; Fig. 16/17 curves), overlays/.
 defaults:
+  - data: bop              # the dataset: configs/data/*.yaml (its source keys; the training keys go unused here)
   - _self_
   - debug: null            # debug=smoke (configs/debug/smoke.yaml, shared with hvnet train: its smoke: block)
 
@@ -15,17 +17,12 @@ ckpt: null                 # an HVNet checkpoint (→ methods hvnet + pvnet) or 
 pvnet_ckpt: null           # a separately trained PVNet checkpoint (→ method pvnet_own)
 onnx: []                   # `hvnet export` files, each a method "onnx_<stem>" (the onboard runtime: fp32 vs int8)
 oracle: false              # also evaluate the ground-truth keypoints through the same PnP (method "oracle")
-data:                      # the dataset (same keys as configs/data/*.yaml, read by hvnet.engine.data.build_source)
-  type: bop                # bop | linemod
-  root: null               # the dataset folder (BOP: holds models/ and the split folders)
+data:                      # what evaluation changes in the data group (root, scenes, image_ids, split_file, mask_source: as there)
+  type: null               # bop | linemod: names the source instead of the group's _target_ (or choose data=linemod)
+  obj_name: null           # linemod: the object folder (e.g. cat)
   split: test
   obj_id: null             # null: the checkpoint's object
-  obj_name: null           # linemod: the object folder (e.g. cat)
-  scenes: null             # scene ids (null: all)
-  image_ids: null          # ints or [scene, im] pairs (null: all)
-  split_file: null         # e.g. a BOP test_targets_bop19.json
   min_visib_fract: 0.0
-  mask_source: auto        # files | render | auto (masks matter only for input_size crops)
   max_images: null         # evaluate at most this many instances (evenly spaced)
 pnp: [epnp, epnp_refine, weighted]   # columns of the tables; the first is the top level of metrics.json
 input_size: null           # null: whole images; [H, W]: crops centred on the object's visible mask (GT localisation)
@@ -37,7 +34,7 @@ model_points_max: null     # ADD(-S) over at most this many model vertices (null
 progress: true
 seed: 0
 out_dir: ${hydra:runtime.output_dir}
-smoke: null                # set by debug=smoke: {object, num_images, width, height}
+smoke: null                # set by debug=smoke: {object, num_images, width, height, confidence_channels}
 
 hydra:
   run:

@@ -1,6 +1,6 @@
 """Pose-error metrics, one short function each (bop_toolkit ``pose_error.py`` style).
 
-numpy + scipy only (no torch).  Conventions: DESIGN.md §1 — millimetres,
+numpy + scipy only (no torch).  Conventions: docs/ARCHITECTURE.md §1 — millimetres,
 ``X_cam = R_m2c @ X_model + t_m2c``, pixels ``(x, y)``.  Every ``R_*`` below is an
 ``R_m2c`` (3, 3) and every ``t_*`` a ``t_m2c`` (3,) in mm.  All inputs are checked
 once at the boundary; a bad one raises ``ValueError`` naming the argument.
@@ -12,9 +12,15 @@ Contents
   :func:`translation_error`;
 * recalls over a test set: :func:`add_recall`, :func:`proj2d_recall`,
   :func:`cm_degree_recall`;
-* seed-paper table statistics: :func:`translation_sequence_errors`,
-  :func:`euler_sequence_errors` (seed 001 §4.2, Tables 1–2),
-  :func:`relative_error_percent`, :func:`mape` (seed 000 §4.2, Tables 2–5).
+* the papers' table statistics: :func:`translation_sequence_errors`,
+  :func:`euler_sequence_errors` (the HVNet paper, Information 2022, §4.2, Tables 1–2),
+  :func:`relative_error_percent`, :func:`mape` (the L–V paper, Sensors 2021, §4.2, Tables 2–5);
+* :func:`nearest_distances`: the exact, memory-bounded nearest-neighbour kernel of
+  ``adds(method="brute")``.
+
+The HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a Single Spatial
+Circle", Information 2022, 13, 95.  The L–V paper: Cao, Peng, Liu, "State Estimation of
+Axisymmetric Target Based on Beacon Linear Features and View Relation", Sensors 2021, 21, 5750.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ __all__ = [
     "euler_sequence_errors",
     "relative_error_percent",
     "mape",
+    "nearest_distances",
 ]
 
 #: Memory for one block of the brute-force distance matrix (float64 entries).
@@ -200,7 +207,7 @@ class ModelPointIndex:
         return out
 
 
-def _nn_dist_brute(queries: np.ndarray, pts: np.ndarray, block_bytes: int = _BRUTE_BLOCK_BYTES) -> np.ndarray:
+def nearest_distances(queries: np.ndarray, pts: np.ndarray, block_bytes: int = _BRUTE_BLOCK_BYTES) -> np.ndarray:
     """Exact nearest-neighbour distance of each query (Q, 3) to pts (M, 3), tiled.
 
     The (Q, M) distance matrix is computed in blocks of at most ``block_bytes``
@@ -245,7 +252,7 @@ def adds(R_est, t_est, R_gt, t_gt, pts, method: str = "kdtree") -> float:
     pts = _model_points(pts)
     pts_est = pts @ R_est.T + t_est  # (N, 3) camera frame
     pts_gt = pts @ R_gt.T + t_gt
-    return float(_nn_dist_brute(pts_gt, pts_est).mean())
+    return float(nearest_distances(pts_gt, pts_est).mean())
 
 
 def is_symmetric(model_info: Mapping) -> bool:
@@ -371,7 +378,7 @@ def cm_degree_recall(rot_err_deg, trans_err_mm, max_deg: float = 5.0, max_mm: fl
     return float(np.mean(ok))
 
 
-# --------------------------------------------------------------------------- seed 001 §4.2
+# --------------------------------------------------------------------------- the HVNet paper, §4.2
 
 
 def _stats(values: np.ndarray) -> tuple[float, float, float]:
@@ -380,7 +387,7 @@ def _stats(values: np.ndarray) -> tuple[float, float, float]:
 
 
 def translation_sequence_errors(t_est, offsets_real) -> dict:
-    """Position error of a translation sequence, seed 001 Table 1 (Zhang, Xiao, Li, Information 2022, §4.2.1).
+    """Position error of a translation sequence, the HVNet paper's Table 1 (Zhang, Xiao, Li, Information 2022, §4.2.1).
 
     t_est: (N, 3) mm, estimated ``t_m2c`` at positions 0 … N−1 (N ≥ 2).
     offsets_real: (N, 3) mm, true displacement of the object in the camera frame
@@ -427,12 +434,12 @@ def _wrap_deg(a: np.ndarray) -> np.ndarray:
 
 
 def euler_sequence_errors(R_est, R_real=None) -> dict:
-    """Rotation-angle error of a sequence, seed 001 Table 2 (Zhang, Xiao, Li, Information 2022, §4.2.2).
+    """Rotation-angle error of a sequence, the HVNet paper's Table 2 (Zhang, Xiao, Li, Information 2022, §4.2.2).
 
     R_est: (N, 3, 3) estimated ``R_m2c`` at positions 0 … N−1 (N ≥ 2).
     R_real: (N, 3, 3) true ``R_m2c``, or None when the true orientation is
     constant (the paper's case: the camera only translates).
-    Euler angles in the seed-001 order ``R = Rz(γ) Ry(β) Rx(α)`` (pitch α,
+    Euler angles in the HVNet paper's order ``R = Rz(γ) Ry(β) Rx(α)`` (pitch α,
     yaw β, roll γ; degrees).  For i ≥ 1:
     ``Δ_i = |wrap((θ_i − θ_0) − (θ_real,i − θ_real,0))|``, wrap to (−180, 180].
     Returns ``{"pitch"|"yaw"|"roll": {"max", "mean", "std", "delta" ((N−1,))}}``
@@ -456,7 +463,7 @@ def euler_sequence_errors(R_est, R_real=None) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- seed 000 §4.2
+# --------------------------------------------------------------------------- the L–V paper (Sensors 2021), §4.2
 
 
 def relative_error_percent(est, true):

@@ -1,7 +1,8 @@
-"""Pictures of an evaluation: error CDFs, seed 001 Fig. 16/17-style curves, overlay images.
+"""Pictures of an evaluation: error CDFs, the HVNet paper's Fig. 16/17-style curves, overlay images.
 
 matplotlib through its Agg canvas (no pyplot, no global backend change);
-overlays with OpenCV.  Inputs are :class:`hvnet.eval.evaluator.EvalResult` s.
+overlays with OpenCV.  Inputs are :class:`hvnet.eval.records.EvalResult` s.
+The HVNet paper: Zhang, Xiao, Li, Information 2022, 13, 95 (:mod:`hvnet.eval.sequence`).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def plot_error_cdfs(result, path) -> Path:
                 if not recs:
                     continue
                 if key == "add_rel":
-                    vals = np.array([r.add_s_err_mm / result.objects[r.obj_id]["diameter_mm"] for r in recs])
+                    vals = np.array([r.add_s_err_mm / result.objects[r.obj_id].diameter_mm for r in recs])
                 else:
                     vals = np.array([getattr(r, key) for r in recs], dtype=np.float64)
                 finite = np.sort(vals[np.isfinite(vals)])
@@ -103,18 +104,18 @@ def plot_error_cdfs(result, path) -> Path:
     return _save(fig, path)
 
 
-# ----------------------------------------------------------------------------- seed 001 figures
+# ----------------------------------------------------------------------------- the HVNet paper's figures
 
 
 def plot_sequence_curves(result, path_fig16, path_fig17, variant: str | None = None) -> tuple[Path, Path]:
-    """Seed 001 Fig. 16 (|position error| per axis, mm) and Fig. 17 (|angle change error|, °)
+    """The HVNet paper's Fig. 16 (|position error| per axis, mm) and Fig. 17 (|angle change error|, °)
     against the position index, one line per method (``variant``: default PnP)."""
     seq = result.sequence
     v = variant or result.default_pnp
     out = []
     for path, table, keys, unit, title in (
-        (path_fig16, "table1", ("x", "y", "z"), "mm", "position error (seed 001 Fig. 16)"),
-        (path_fig17, "table2", ("pitch", "yaw", "roll"), "°", "angle error (seed 001 Fig. 17)"),
+        (path_fig16, "table1", ("x", "y", "z"), "mm", "position error (HVNet paper, Fig. 16)"),
+        (path_fig17, "table2", ("pitch", "yaw", "roll"), "°", "angle error (HVNet paper, Fig. 17)"),
     ):
         fig, axes = _figure(1, 3, (14, 4))
         for a, key in enumerate(keys):

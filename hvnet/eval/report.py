@@ -5,26 +5,30 @@
 ======================================  ====================================================================
 file                                    content
 ======================================  ====================================================================
-``metrics.json``                        ``{method: {...}}`` (DESIGN.md §3): the default PnP variant's overall
+``metrics.json``                        ``{method: {...}}`` (docs/ARCHITECTURE.md §3): the default PnP variant's overall
                                         numbers at the top level (``add_s_recall``, ``proj2d_recall``,
                                         ``rot_err_deg_mean``, ``trans_err_mm_mean``, ``kp_err_px_mean``,
                                         ``num_images``, …), ``"pnp"`` (the default's name), ``"variants"``
                                         (every variant's overall numbers), ``"per_object"`` (obj id →
                                         ``{"name", **default numbers, "variants"}``) and, for a synthetic
-                                        sequence, ``"sequence"`` (seed 001 Tables 1–2 of every variant)
-``metrics.md``                          the tables, PnP variants as columns; seed 001's tables beside the
-                                        paper's values; the instances that could not be evaluated
+                                        sequence, ``"sequence"`` (the HVNet paper's Tables 1–2 of every variant)
+``metrics.md``                          the tables, PnP variants as columns; the HVNet paper's Tables 1–2
+                                        beside its published values; the instances that could not be evaluated
 ``per_image.csv``                       one row per (instance, method, variant): ids, status, errors,
-                                        timings, ``R`` (9 numbers row-major) and ``t`` (mm)
+                                        timings, ``R`` (9 numbers row-major), ``t`` (mm) and the
+                                        status ``message`` (why a variant failed)
 ``bop19/{method}_{dataset}-{split}.csv``  BOP19 results (``scene_id,im_id,obj_id,score,R,t,time``; ``R`` 9
                                         numbers row-major space-separated, ``t`` mm, ``time`` seconds per
                                         image, the same for every estimate of an image), default variant
 ``eval_info.json``                      dataset, methods, variants, objects, skipped instances, run facts
 ``plots/error_cdfs.png``                error CDFs (ADD(-S)/d, 2D proj, rotation, translation, keypoints)
-``plots/fig16_position_error.png``      seed 001 Fig. 16-style curves (sequence datasets only)
-``plots/fig17_angle_error.png``         seed 001 Fig. 17-style curves (sequence datasets only)
+``plots/fig16_position_error.png``      the HVNet paper's Fig. 16-style curves (sequence datasets only)
+``plots/fig17_angle_error.png``         the HVNet paper's Fig. 17-style curves (sequence datasets only)
 ``overlays/*.png``                      a few images: ground truth and each method's keypoints + 3D box
 ======================================  ====================================================================
+
+The HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a Single Spatial
+Circle", Information 2022, 13, 95.
 """
 
 from __future__ import annotations
@@ -38,6 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.io import atomic_write
+from hvnet.common.tables import fmt_number, markdown_table
+from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
+from hvnet.eval.records import EvalResult
+from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
 
 __all__ = [
     "metrics_json",
@@ -52,21 +60,21 @@ __all__ = [
 PER_IMAGE_COLUMNS = (
     "index", "scene_id", "im_id", "gt_index", "obj_id", "method", "pnp", "status", "add_s_err_mm", "proj2d_err_px",
     "rot_err_deg", "trans_err_mm", "kp_err_px", "kp_valid", "reproj_err_px", "score", "time_network_s",
-    "time_voting_s", "time_pnp_s", "R", "t",
+    "time_voting_s", "time_pnp_s", "R", "t", "message",
 )
 
-#: metrics.md rows: (key, label, format) shown with the PnP variants as columns.
+#: metrics.md rows: (key, label, format spec) shown with the PnP variants as columns.
 _TABLE_ROWS = (
-    ("add_s_recall", "ADD(-S) < 0.1 d recall", "{:.3f}"),
-    ("proj2d_recall", "2D projection < 5 px recall", "{:.3f}"),
-    ("deg5_cm5_recall", "5°, 5 cm recall", "{:.3f}"),
-    ("rot_err_deg_mean", "rotation error mean (°)", "{:.2f}"),
-    ("rot_err_deg_median", "rotation error median (°)", "{:.2f}"),
-    ("trans_err_mm_mean", "translation error mean (mm)", "{:.1f}"),
-    ("trans_err_mm_median", "translation error median (mm)", "{:.1f}"),
-    ("add_s_err_mm_mean", "ADD(-S) mean (mm)", "{:.1f}"),
-    ("proj2d_err_px_mean", "2D projection error mean (px)", "{:.2f}"),
-    ("num_failed", "PnP failures", "{:d}"),
+    ("add_s_recall", "ADD(-S) < 0.1 d recall", ".3f"),
+    ("proj2d_recall", "2D projection < 5 px recall", ".3f"),
+    ("deg5_cm5_recall", "5°, 5 cm recall", ".3f"),
+    ("rot_err_deg_mean", "rotation error mean (°)", ".2f"),
+    ("rot_err_deg_median", "rotation error median (°)", ".2f"),
+    ("trans_err_mm_mean", "translation error mean (mm)", ".1f"),
+    ("trans_err_mm_median", "translation error median (mm)", ".1f"),
+    ("add_s_err_mm_mean", "ADD(-S) mean (mm)", ".1f"),
+    ("proj2d_err_px_mean", "2D projection error mean (px)", ".2f"),
+    ("num_failed", "PnP failures", "d"),
 )
 
 
@@ -84,7 +92,7 @@ def _json_value(v):
     return v
 
 
-def metrics_json(result) -> dict:
+def metrics_json(result: EvalResult) -> dict:
     """The metrics.json dict (module docstring); JSON-ready (non-finite → null)."""
     out = {}
     default = result.default_pnp
@@ -95,7 +103,7 @@ def metrics_json(result) -> dict:
         top["variants"] = {v: by_v[v]["overall"] for v in result.pnp}
         per_obj = {}
         for oid in sorted({o for v in result.pnp for o in by_v[v]["per_object"]}):
-            entry = {"name": result.objects[oid]["name"], **(by_v[default]["per_object"].get(oid) or {})}
+            entry = {"name": result.objects[oid].name, **(by_v[default]["per_object"].get(oid) or {})}
             entry["variants"] = {v: by_v[v]["per_object"].get(oid) for v in result.pnp}
             per_obj[oid] = entry
         top["per_object"] = per_obj
@@ -118,18 +126,9 @@ def _sequence_entry(entry: dict) -> dict:
 # ----------------------------------------------------------------------------- markdown
 
 
-def _fmt(v, f: str) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "–"
-    if f == "{:d}":
-        return f.format(int(v))
-    return f"{v:.3g}" if abs(v) >= 1e6 else f.format(v)
-
-
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if i == 0 else "--:" for i in range(len(header))) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return lines
+    """A Markdown table (numbers right-aligned) as lines."""
+    return markdown_table(header, rows, align_numbers=True).split("\n")
 
 
 def _variant_tables(result, get) -> list[str]:
@@ -138,7 +137,7 @@ def _variant_tables(result, get) -> list[str]:
     for key, label, f in _TABLE_ROWS:
         for m in result.methods:
             rows.append([label if m == result.methods[0] else "", m]
-                        + [_fmt((get(m, v) or {}).get(key), f) for v in result.pnp])
+                        + [fmt_number((get(m, v) or {}).get(key), f) for v in result.pnp])
     return _table(["metric", "method", *result.pnp], rows)
 
 
@@ -147,16 +146,17 @@ def _runtime_table(result) -> list[str]:
     d = result.default_pnp
     for m in result.methods:
         o = result.summary[m][d]["overall"] or {}
-        pnp_ms = [_fmt((result.summary[m][v]["overall"] or {}).get("time_pnp_ms"), "{:.2f}") for v in result.pnp]
-        rows.append([m, _fmt(o.get("kp_err_px_mean"), "{:.2f}"), _fmt(o.get("kp_err_px_median"), "{:.2f}"),
-                     _fmt(o.get("time_network_ms"), "{:.1f}"), _fmt(o.get("time_voting_ms"), "{:.1f}"), *pnp_ms,
-                     _fmt(o.get("time_total_ms"), "{:.1f}"), _fmt(o.get("fps"), "{:.1f}")])
+        pnp_ms = [fmt_number((result.summary[m][v]["overall"] or {}).get("time_pnp_ms"), ".2f") for v in result.pnp]
+        rows.append([m, fmt_number(o.get("kp_err_px_mean"), ".2f"), fmt_number(o.get("kp_err_px_median"), ".2f"),
+                     fmt_number(o.get("time_network_ms"), ".1f"), fmt_number(o.get("time_voting_ms"), ".1f"), *pnp_ms,
+                     fmt_number(o.get("time_total_ms"), ".1f"), fmt_number(o.get("fps"), ".1f")])
     return _table(["method", "kp err mean (px)", "kp err median (px)", "network (ms)", "voting (ms)",
                    *[f"PnP {v} (ms)" for v in result.pnp], f"total, {d} (ms)", "images/s"], rows)
 
 
-def metrics_markdown(result) -> str:
-    """metrics.md: overall and per-object tables (PnP variants as columns), runtime, seed 001 tables, skips."""
+def metrics_markdown(result: EvalResult) -> str:
+    """metrics.md: overall and per-object tables (PnP variants as columns), runtime, the HVNet paper's
+    sequence tables, skips."""
     ds = result.info.get("dataset", {})
     lines = ["# hvnet eval", ""]
     lines.append(f"Dataset: `{ds.get('root')}` split `{ds.get('split')}` ({ds.get('type')}); "
@@ -174,7 +174,8 @@ def metrics_markdown(result) -> str:
     if len(obj_ids) > 1:
         for oid in obj_ids:
             o = result.objects[oid]
-            lines += ["", f"## Object {oid} ({o['name']}, {o['diameter_mm']:.1f} mm{', symmetric: ADD-S' if o['symmetric'] else ''})", ""]
+            sym = ", symmetric: ADD-S" if o.symmetric else ""
+            lines += ["", f"## Object {oid} ({o.name}, {o.diameter_mm:.1f} mm{sym})", ""]
             lines += _variant_tables(result, lambda m, v, oid=oid: result.summary[m][v]["per_object"].get(oid))
     if result.sequence is not None:
         lines += ["", sequence_markdown(result)]
@@ -187,13 +188,12 @@ def metrics_markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
-def sequence_markdown(result, variant: str | None = None) -> str:
-    """Seed 001 Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside the paper's."""
-    from hvnet.eval.evaluator import PAPER_TABLE1, PAPER_TABLE2
-
+def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
+    """The HVNet paper's Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside its values."""
     seq = result.sequence
     v = variant or result.default_pnp
-    lines = [f"## Seed 001 translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm steps; PnP `{v}`)",
+    lines = [f"## The HVNet paper's translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm "
+             f"steps; PnP `{v}`)",
              "", "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|); "
              "\"paper\" rows: Zhang, Xiao, Li, Information 2022, Table 1 (real docking ring, real images).", ""]
     rows1, rows2 = [], []
@@ -205,23 +205,23 @@ def sequence_markdown(result, variant: str | None = None) -> str:
                 rows1.append([f"{m} ({axis})", "ours", *["–"] * 6])
             else:
                 d = e["table1"][axis]
-                rows1.append([f"{m} ({axis})", "ours"] + [_fmt(d[k], "{:.1f}") for k in
+                rows1.append([f"{m} ({axis})", "ours"] + [fmt_number(d[k], ".1f") for k in
                              ("delta_max", "delta_mean", "delta_std", "rel_max", "rel_mean", "rel_std")])
             if paper_key in PAPER_TABLE1:
-                rows1.append([f"{m} ({axis})", "paper"] + [_fmt(x, "{:.1f}") for x in PAPER_TABLE1[paper_key][axis]])
+                rows1.append([f"{m} ({axis})", "paper"] + [fmt_number(x, ".1f") for x in PAPER_TABLE1[paper_key][axis]])
         for ang in ("pitch", "yaw", "roll"):
             if "error" in e:
                 rows2.append([f"{m} ({ang})", "ours", *["–"] * 3])
             else:
                 d = e["table2"][ang]
-                rows2.append([f"{m} ({ang})", "ours"] + [_fmt(d[k], "{:.2f}") for k in ("max", "mean", "std")])
+                rows2.append([f"{m} ({ang})", "ours"] + [fmt_number(d[k], ".2f") for k in ("max", "mean", "std")])
             if paper_key in PAPER_TABLE2:
-                rows2.append([f"{m} ({ang})", "paper"] + [_fmt(x, "{:.1f}") for x in PAPER_TABLE2[paper_key][ang]])
+                rows2.append([f"{m} ({ang})", "paper"] + [fmt_number(x, ".1f") for x in PAPER_TABLE2[paper_key][ang]])
         if e.get("missing"):
             lines.append(f"- {m}: positions {e['missing']} failed and are left out")
     lines += ["", *_table(["method (axis)", "source", "Δmax (mm)", "Δmean (mm)", "Δstd (mm)", "δmax (%)", "δmean (%)",
                      "δstd (%)"], rows1)]
-    lines += ["", "Table 2 (angle change error |(θ_i − θ_0)| per Euler angle, seed-001 order R = Rz·Ry·Rx); "
+    lines += ["", "Table 2 (angle change error |(θ_i − θ_0)| per Euler angle, the paper's order R = Rz·Ry·Rx); "
               "\"paper\" rows: Table 2.", ""]
     lines += _table(["method (angle)", "source", "Δmax (°)", "Δmean (°)", "Δstd (°)"], rows2)
     return "\n".join(lines)
@@ -257,7 +257,7 @@ def _per_image_rows(result) -> list[list]:
     return rows
 
 
-def bop_rows(result, method: str) -> list[list]:
+def bop_rows(result: EvalResult, method: str) -> list[list]:
     """BOP19 rows of ``method`` (default PnP variant, successful estimates only).
 
     ``time``: the method's seconds for the whole image (the sum over its
@@ -285,14 +285,12 @@ def _bop_name(s: str) -> str:
     return "".join(ch if ch.isalnum() else "-" for ch in str(s)).strip("-") or "dataset"
 
 
-def write_reports(result, out_dir) -> dict[str, Path]:
+def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
     """Write every report file of the module docstring into ``out_dir``; returns ``{name: path}``.
 
     Names: ``metrics_json``, ``metrics_md``, ``per_image_csv``, ``eval_info``,
     ``bop_csv_{method}``, ``error_cdfs``, ``fig16``, ``fig17`` (sequence only),
     ``overlay_{k}``."""
-    from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -307,7 +305,9 @@ def write_reports(result, out_dir) -> dict[str, Path]:
                                             _csv_text(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"),
                                                       bop_rows(result, m)))
     info = {"methods": result.methods, "pnp": result.pnp, "default_pnp": result.default_pnp,
-            "objects": result.objects, "skipped": result.skipped, **result.info}
+            "objects": {oid: {"name": o.name, "diameter_mm": o.diameter_mm, "symmetric": o.symmetric}
+                        for oid, o in result.objects.items()},
+            "skipped": result.skipped, **result.info}
     paths["eval_info"] = _write_text(out / "eval_info.json", json.dumps(_json_value(info), indent=2, default=str) + "\n")
     paths["error_cdfs"] = plot_error_cdfs(result, out / "plots" / "error_cdfs.png")
     if result.sequence is not None:

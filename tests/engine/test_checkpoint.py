@@ -8,15 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from hvnet.engine.checkpoint import (
+from hvnet.checkpoint import (
     CheckpointError,
     build_model,
     load_checkpoint,
+    object_from_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
 from hvnet.models import HVNet, PVNet
+from hvnet.pose import ObjectInfo
 
 TINY = dict(stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32}, confidence={"channels": [8, 8, 8, 8]})
 
@@ -27,16 +29,26 @@ def tiny_hvnet(seed=0):
     return HVNet(num_keypoints=9, keypoints_3d=kp, **TINY).eval()
 
 
+def obj_of(model, obj_id=8, diameter_mm=261.5, **kw):
+    """The ObjectInfo a checkpoint of ``model`` records (its own keypoints)."""
+    return ObjectInfo(obj_id=obj_id, name=kw.pop("name", ""), diameter_mm=diameter_mm,
+                      symmetric=kw.pop("symmetric", False), keypoints_3d=model.keypoints_3d.double().numpy(), **kw)
+
+
 def test_round_trip_rebuilds_the_same_network(tmp_path):
     m = tiny_hvnet()
     opt = torch.optim.Adam(m.parameters())
-    path = save_checkpoint(tmp_path / "c" / "a.pt", m, obj={"obj_id": 8, "diameter_mm": 261.5, "symmetric": False},
+    path = save_checkpoint(tmp_path / "c" / "a.pt", m, obj=obj_of(m),
                            input_size=(64, 96), optimizer=opt, epoch=3, global_step=12, metrics={"x": np.float32(1.5)})
     c = load_checkpoint(path)
     assert c["object"] == {"obj_id": 8, "name": "obj_000008", "diameter_mm": 261.5, "symmetric": False}
     assert c["input"]["height"] == 64 and c["input"]["width"] == 96 and len(c["input"]["normalize"]["mean"]) == 3
     assert c["epoch"] == 3 and c["global_step"] == 12 and c["metrics"] == {"x": 1.5}
     np.testing.assert_allclose(np.array(c["keypoints_3d"]), m.keypoints_3d.double().numpy())
+    o = object_from_checkpoint(c)  # the one object type, back from the file
+    assert (o.obj_id, o.name, o.diameter_mm, o.symmetric) == (8, "obj_000008", 261.5, False)
+    np.testing.assert_allclose(o.keypoints_3d, m.keypoints_3d.double().numpy())
+    assert o.model_points is None
     m2 = build_model(c)
     x = torch.randn(2, 3, 64, 96)
     with torch.no_grad():
@@ -45,7 +57,7 @@ def test_round_trip_rebuilds_the_same_network(tmp_path):
         assert torch.equal(a[k], b[k]), k
     pv = build_model(c, "PVNet")  # the fair baseline: same stage-1 weights
     assert isinstance(pv, PVNet)
-    for (ka, va), (kb, vb) in zip(m.stage1.state_dict().items(), pv.stage1.state_dict().items()):
+    for (ka, va), (kb, vb) in zip(m.stage1.state_dict().items(), pv.stage1.state_dict().items(), strict=True):
         assert ka == kb and torch.equal(va, vb)
     assert not list(tmp_path.glob("c/.a.pt.*"))  # no temp file left behind
 
@@ -74,9 +86,17 @@ def test_a_checkpoint_carrying_a_pickled_object_is_refused(tmp_path, capsys):
     assert pickle  # (module used by torch's refusal path)
 
 
+def test_the_old_import_path_is_the_same_module():
+    import hvnet.checkpoint
+    import hvnet.engine.checkpoint
+
+    for name in hvnet.checkpoint.__all__:
+        assert getattr(hvnet.engine.checkpoint, name) is getattr(hvnet.checkpoint, name), name
+
+
 def test_pvnet_checkpoint_cannot_make_an_hvnet(tmp_path):
     pv = PVNet.from_stage1(tiny_hvnet())
-    c = load_checkpoint(save_checkpoint(tmp_path / "p.pt", pv, obj={"obj_id": 1, "diameter_mm": 10}, input_size=(8, 8)))
+    c = load_checkpoint(save_checkpoint(tmp_path / "p.pt", pv, obj=obj_of(pv, 1, 10.0), input_size=(8, 8)))
     assert isinstance(build_model(c), PVNet)
     with pytest.raises(ValueError, match="no confidence net"):
         build_model(c, "HVNet")
@@ -84,11 +104,15 @@ def test_pvnet_checkpoint_cannot_make_an_hvnet(tmp_path):
 
 def test_model_without_keypoints_and_non_data_values_are_rejected(tmp_path):
     m = HVNet(num_keypoints=9, **TINY)
+    obj = obj_of(tiny_hvnet(), 1, 1.0)
     with pytest.raises(ValueError, match="keypoints_3d"):
-        save_checkpoint(tmp_path / "a.pt", m, obj={"obj_id": 1, "diameter_mm": 1.0}, input_size=(8, 8))
+        save_checkpoint(tmp_path / "a.pt", m, obj=obj, input_size=(8, 8))
     with pytest.raises(TypeError, match="not checkpoint data"):
-        save_checkpoint(tmp_path / "a.pt", tiny_hvnet(), obj={"obj_id": 1, "diameter_mm": 1.0}, input_size=(8, 8),
-                        metrics={"f": object()})
+        save_checkpoint(tmp_path / "a.pt", tiny_hvnet(), obj=obj, input_size=(8, 8), metrics={"f": object()})
+    with pytest.raises(ValueError, match="obj: expected an hvnet.pose.ObjectInfo"):
+        save_checkpoint(tmp_path / "a.pt", tiny_hvnet(), obj={"obj_id": 1, "diameter_mm": 1.0}, input_size=(8, 8))
+    with pytest.raises(ValueError, match="obj.keypoints_3d"):  # another keypoint set than the network's
+        save_checkpoint(tmp_path / "a.pt", tiny_hvnet(), obj=obj.with_keypoints(np.zeros((9, 3))), input_size=(8, 8))
     assert not (tmp_path / "a.pt").exists()
 
 

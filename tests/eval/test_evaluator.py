@@ -10,20 +10,22 @@ import pytest
 import torch
 from hydra import compose, initialize_config_module
 
+from hvnet.apps.eval import run_eval
+from hvnet.checkpoint import save_checkpoint
 from hvnet.data.bop import BopReader
-from hvnet.engine.checkpoint import save_checkpoint
-from hvnet.eval.metrics import is_symmetric
+from hvnet.data.smoke import make_smoke_dataset
 from hvnet.eval.evaluator import (
     ORACLE,
     PAPER_TABLE1,
     PAPER_TABLE2,
     evaluate_models,
-    make_smoke_dataset,
-    run_eval,
 )
+from hvnet.eval.inputs import INPUT_NORMALIZED, INPUT_RGB_UINT8, method_input
+from hvnet.eval.metrics import is_symmetric
 from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
 from hvnet.geometry import project
 from hvnet.models import HVNet, PVNet
+from hvnet.pose import STATUSES, ObjectInfo
 
 N_POS = 5  # positions of the synthetic translation sequence
 
@@ -34,13 +36,16 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 @pytest.fixture(scope="module")
 def sequence_root(tmp_path_factory):
     """A 128×96 docking-ring translation sequence (`hvnet synth sequence=true`) of N_POS positions."""
-    return make_smoke_dataset(tmp_path_factory.mktemp("ring_seq"), num_images=N_POS)
+    return make_smoke_dataset(tmp_path_factory.mktemp("ring_seq"), num_images=N_POS, sequence=True)
+
+
+def _ring(reader, obj_id=1) -> ObjectInfo:
+    return ObjectInfo(obj_id=obj_id, name="ring", diameter_mm=reader.models_info[obj_id]["diameter"], symmetric=False,
+                      keypoints_3d=reader.keypoints_3d(obj_id), model_points=reader.mesh(obj_id).vertices)
 
 
 def _objects(reader, obj_id=1):
-    mesh = reader.mesh(obj_id)
-    info = reader.models_info[obj_id]
-    return {obj_id: {"name": "ring", "diameter_mm": info["diameter"], "symmetric": False, "model_points": mesh.vertices}}
+    return {obj_id: _ring(reader, obj_id)}
 
 
 def _tiny_hvnet(kp3d, seed=0):
@@ -176,10 +181,55 @@ def test_bad_arguments_name_themselves(sequence_root):
         evaluate_models({"oracle": ORACLE}, reader, objects=objs, pnp=("dlt",))
     with pytest.raises(ValueError, match="diameter_mm"):
         evaluate_models({"oracle": ORACLE}, reader, objects={1: {"model_points": np.zeros((3, 3))}})
+    with pytest.raises(ValueError, match=r"objects\[1\].model_points"):  # the metrics need the mesh
+        evaluate_models({"oracle": ORACLE}, reader, objects={1: _ring(reader).with_model_points(None)})
+    with pytest.raises(ValueError, match=r"objects\[2\].obj_id"):
+        evaluate_models({"oracle": ORACLE}, reader, objects={2: _ring(reader)})
     with pytest.raises(ValueError, match="models"):
         evaluate_models({"x": "not a model"}, reader, objects=objs)
     with pytest.raises(ValueError, match="indices"):
         evaluate_models({"oracle": ORACLE}, reader, objects=objs, indices=[99])
+
+
+class BytesNet(ScriptedNet):
+    """A method that declares the uint8 input (as an exported file does) and records what it gets."""
+
+    input_kind = INPUT_RGB_UINT8
+
+    def __init__(self, keypoints):
+        super().__init__(keypoints)
+        self.seen = []
+
+    def forward(self, image, vote=True):
+        self.seen.append(image.numpy().copy())
+        return super().forward(image.permute(0, 3, 1, 2).float(), vote)
+
+
+def test_each_method_gets_the_input_it_declares(sequence_root):
+    """A uint8 method gets the samples' bytes (crops included); the others the normalised floats."""
+    reader = BopReader(sequence_root, split="test")
+    net = BytesNet(_gt_keypoints(reader)[:2])
+    res = evaluate_models({"bytes": net, ORACLE: ORACLE}, reader, objects=_objects(reader), pnp="epnp",
+                          progress=False, indices=[0, 1], batch_size=2)
+    assert len(net.seen) == 1 and net.seen[0].dtype == np.uint8
+    np.testing.assert_array_equal(net.seen[0], np.stack([reader.get_sample(i).rgb for i in (0, 1)]))
+    assert all(r.success and r.kp_err_px < 1e-3 for r in res.records)
+    x = method_input([reader.get_sample(0).rgb], INPUT_NORMALIZED)
+    assert x.dtype == torch.float32 and x.shape == (1, 3, 96, 128)
+    with pytest.raises(ValueError, match="input_kind"):
+        bad = ScriptedNet([])
+        bad.input_kind = "jpeg"
+        evaluate_models({"bad": bad}, reader, objects=_objects(reader))
+
+
+def test_failures_carry_the_shared_status_and_its_reason(sequence_root):
+    """The statuses are hvnet.pose's (one policy with the onboard runtime); the reason is the message."""
+    reader = BopReader(sequence_root, split="test")
+    res = evaluate_models({"few": ScriptedNet(_gt_keypoints(reader)[:1], valid=np.arange(9) < 3)}, reader,
+                          objects=_objects(reader), pnp="epnp", progress=False, indices=[0])
+    (r,) = res.records
+    assert r.status == "too_few_keypoints" and r.status in STATUSES and "3 of 9" in r.message
+    assert r.R is None and r.reproj_err_px == np.inf
 
 
 def test_batches_give_the_per_image_results(sequence_root):
@@ -263,7 +313,7 @@ def _eval_cfg(overrides):
 def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, capsys):
     reader = BopReader(sequence_root, split="test")
     kp3d = reader.keypoints_3d(1)
-    obj = {"obj_id": 1, "name": "ring", "diameter_mm": reader.models_info[1]["diameter"], "symmetric": False}
+    obj = _ring(reader)
     hv = save_checkpoint(tmp_path / "hv.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64))
     pv = save_checkpoint(tmp_path / "pv.pt", PVNet.from_stage1(_tiny_hvnet(kp3d, seed=1)), obj=obj, input_size=(64, 64))
     out = tmp_path / "run"
@@ -299,7 +349,7 @@ def test_debug_smoke_writes_everything(tmp_path):
 
 class _PosesOnlyReader(BopReader):
     """LM-O without its masks: the oracle reads only the poses, K and ids (rendering the
-    masks of all 8 objects would load every mesh, ~10 s, for nothing)."""
+    masks of all 8 objects would load every mesh, for nothing)."""
 
     def masks(self, image, ann):
         z = np.zeros((image.height, image.width), dtype=bool)
@@ -315,9 +365,10 @@ def test_lmo_oracle_every_instance_of_the_first_images(lmo_root, obj_id):
     ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:12]
     reader = _PosesOnlyReader(lmo_root, split="test", obj_ids=[obj_id], image_ids=ids)
     info = reader.models_info[obj_id]
-    objects = {obj_id: {"name": str(obj_id), "diameter_mm": info["diameter"], "symmetric": is_symmetric(info),
-                        "model_points": reader.mesh(obj_id).vertices}}
-    assert objects[obj_id]["symmetric"] == (obj_id == 10)
+    objects = {obj_id: ObjectInfo(obj_id=obj_id, name=str(obj_id), diameter_mm=info["diameter"],
+                                  symmetric=is_symmetric(info), keypoints_3d=reader.keypoints_3d(obj_id),
+                                  model_points=reader.mesh(obj_id).vertices)}
+    assert objects[obj_id].symmetric == (obj_id == 10)
     res = evaluate_models({"oracle": ORACLE}, reader, objects=objects, pnp=("epnp", "weighted"), progress=False,
                           num_examples=0)
     for v in res.pnp:

@@ -1,4 +1,4 @@
-"""Tests for hvnet.eval.metrics: hand-computed values, twin-implementation parity, seed tables."""
+"""Tests for hvnet.eval.metrics: hand-computed values, twin-implementation parity, the papers' table statistics."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def rot_z(deg):
 
 
 def euler(alpha, beta, gamma):
-    """Seed-001 order R = Rz(γ) Ry(β) Rx(α), degrees."""
+    """The HVNet paper's order R = Rz(γ) Ry(β) Rx(α), degrees."""
     return rot_z(gamma) @ rot_y(beta) @ rot_x(alpha)
 
 
@@ -132,7 +132,7 @@ def test_brute_tiling_matches_single_block(rng):
     ref = np.sqrt(((q[:, None] - p[None]) ** 2).sum(-1).min(1))
     # tiny blocks force both row and column tiling
     for block in (8, 8 * 50, 8 * 1000, 8 * 10**7):  # 1×1, 1×50, 4×203, one block
-        np.testing.assert_allclose(M._nn_dist_brute(q, p, block_bytes=block), ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(M.nearest_distances(q, p, block_bytes=block), ref, rtol=0, atol=1e-12)
 
 
 def test_model_point_index_reuse_and_batch(rng):
@@ -251,7 +251,7 @@ def test_recalls_bad_input():
         cm_degree_recall([], [])
 
 
-# --------------------------------------------------------------------------- seed 000 §4.2
+# --------------------------------------------------------------------------- the L–V paper (Sensors 2021), §4.2
 
 
 THETA_TRUE = [10, -10, 20, -20, 30, -30, 40, -40, 50, -50]
@@ -281,11 +281,11 @@ def test_seed000_zero_true_value():
         mape([], [])
 
 
-# --------------------------------------------------------------------------- seed 001 §4.2
+# --------------------------------------------------------------------------- the HVNet paper (Information 2022), §4.2
 
 
 def test_translation_sequence_known_errors():
-    n = 41  # start + 40 moves of 10 mm, as in seed 001 §4.2
+    n = 41  # start + 40 moves of 10 mm, as in the HVNet paper's §4.2
     i = np.arange(n)
     offsets = np.stack([np.zeros(n), np.zeros(n), -10.0 * i], axis=1)  # camera +Z → object −Z
     t0 = np.array([20.0, -15.0, 800.0])
@@ -450,7 +450,7 @@ def test_brute_kernel_memory_bounded_for_1e5_model_points():
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(100_000, 3)) * 50
     q = rng.normal(size=(1000, 3)) * 50
-    peak = _peak_bytes(lambda: M._nn_dist_brute(q, pts))
+    peak = _peak_bytes(lambda: M.nearest_distances(q, pts))
     assert peak < 1 * 2**30
     assert peak < 2 * M._BRUTE_BLOCK_BYTES + 10 * 2**20
 

@@ -1,0 +1,165 @@
+"""`hvnet eval` (Hydra, ``configs/eval.yaml``): config → the typed library of :mod:`hvnet.eval`.
+
+:func:`run_eval` reads the config (every default lives in ``configs/eval.yaml``), loads the
+methods (:func:`hvnet.eval.methods.load_eval_models`), builds the sample source
+(:func:`hvnet.apps.data.source_from_config`) and the object
+(:func:`hvnet.data.sources.object_info`), runs :func:`hvnet.eval.loop.evaluate_models`
+and writes the run directory (:func:`hvnet.eval.report.write_reports`).
+
+``debug=smoke`` (``configs/debug/smoke.yaml``'s ``smoke:`` block) first makes its own
+tiny run in ``out_dir``: the HVNet paper's translation sequence rendered by
+:func:`hvnet.data.smoke.make_smoke_dataset` and a random-weight HVNet checkpoint
+(:func:`smoke_checkpoint`); the oracle is added.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hvnet.apps.data import source_from_config
+from hvnet.checkpoint import save_checkpoint
+from hvnet.common.plain import to_plain
+from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.sources import bop_source, object_info, source_camera
+from hvnet.eval.loop import evaluate_models
+from hvnet.eval.methods import EvalMethods, load_eval_models
+from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
+from hvnet.models import HVNet
+from hvnet.pose import ObjectInfo
+
+__all__ = ["run_eval", "smoke_checkpoint"]
+
+log = logging.getLogger(__name__)
+
+#: ``model_points_max: null``: every mesh vertex counts in ADD(-S).
+_ALL_VERTICES = 2**31 - 1
+#: The smoke dataset's split and object (one object per generated dataset).
+_SMOKE_SPLIT, _SMOKE_OBJ_ID = "test", 1
+
+
+def smoke_checkpoint(out_dir, *, object: str, num_images: int, width: int, height: int, seed: int,
+                     stage1: Mapping, confidence_channels: Sequence[int]) -> tuple[Path, Path]:
+    """A tiny translation sequence and a random-weight HVNet checkpoint of its object in ``out_dir``.
+
+    object: ``docking_ring`` | ``shore_plug`` | a PLY path; num_images positions of
+    ``width`` × ``height`` px.  seed: the rendering's and the weights' seed.  stage1:
+    :class:`hvnet.models.HVNet`'s ``stage1`` options; confidence_channels: its confidence
+    net's.  Returns ``(checkpoint path, dataset root)`` (``smoke_ckpt.pt``, ``smoke_data/``).
+    """
+    out_dir = Path(out_dir)
+    root = make_smoke_dataset(out_dir / "smoke_data", object, num_images=num_images, width=width, height=height,
+                              seed=seed, sequence=True, split=_SMOKE_SPLIT)
+    reader = bop_source(root, _SMOKE_SPLIT, _SMOKE_OBJ_ID)
+    obj = dataclasses.replace(object_info(reader, _SMOKE_OBJ_ID), name=str(object), symmetric=False)
+    torch.manual_seed(int(seed))
+    model = HVNet(num_keypoints=obj.num_keypoints, keypoints_3d=obj.keypoints_3d, stage1=dict(stage1),
+                  confidence={"channels": list(confidence_channels)})
+    ckpt = save_checkpoint(out_dir / "smoke_ckpt.pt", model, obj=obj, input_size=(height, width),
+                           camera_K=source_camera(reader), config={"smoke": True})
+    return ckpt, root
+
+
+def _out_dir(c: dict) -> Path:
+    out = c["out_dir"]
+    if not out:
+        from hydra.core.hydra_config import HydraConfig
+
+        out = HydraConfig.get().runtime.output_dir
+    return Path(out)
+
+
+def _smoke_run(c: dict, out_dir: Path) -> tuple[str, dict]:
+    """``debug=smoke``: ``(checkpoint, data spec)`` of a self-made tiny run."""
+    sm = c["smoke"]
+    ckpt, root = smoke_checkpoint(out_dir, object=sm["object"], num_images=sm["num_images"], width=sm["width"],
+                                  height=sm["height"], seed=c["seed"], stage1=c["model"]["stage1"],
+                                  confidence_channels=sm["confidence_channels"])
+    return str(ckpt), dict(c["data"]) | {"root": str(root), "split": _SMOKE_SPLIT, "obj_id": _SMOKE_OBJ_ID}
+
+
+def _source_spec(data: dict) -> dict:
+    """The data spec of the sample source: ``data.type`` (bop | linemod), when given, names it instead of
+    the data group's ``_target_``."""
+    spec = {k: v for k, v in data.items() if k != "max_images"}
+    if spec.get("type") is not None:
+        spec.pop("_target_", None)
+    else:
+        spec.pop("type", None)
+    return spec
+
+
+def _eval_object(source, obj_id: int, described: ObjectInfo | None, max_points: int | None) -> ObjectInfo:
+    """The evaluated object: diameter, symmetry and model points from the dataset; name and keypoints
+    from the checkpoint (or exported file) when there is one."""
+    info = object_info(source, obj_id, None if described is None else described.keypoints_3d,
+                       max_points=_ALL_VERTICES if max_points is None else max_points)
+    if described is None:
+        return info
+    if abs(described.diameter_mm - info.diameter_mm) > 0.01 * info.diameter_mm:
+        log.warning("eval: the checkpoint's object diameter %.1f mm differs from the dataset's %.1f mm (obj %d)",
+                    described.diameter_mm, info.diameter_mm, obj_id)
+    return dataclasses.replace(info, name=described.name)
+
+
+def _spread_indices(n: int, max_images: int | None) -> list[int] | None:
+    """At most ``max_images`` evenly spaced sample indices of ``n`` (None: all)."""
+    if max_images is None or n <= int(max_images):
+        return None
+    return np.unique(np.linspace(0, n - 1, int(max_images)).round().astype(int)).tolist()
+
+
+def _device(name: str) -> str:
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
+
+
+def _data_with_object(data: dict, methods: EvalMethods) -> dict:
+    """``data`` with ``obj_id`` filled in from the checkpoint when the config leaves it null."""
+    if data["obj_id"] is not None:
+        return data
+    if methods.obj is None:
+        raise ValueError("data.obj_id: required when no checkpoint names the object")
+    return data | {"obj_id": methods.obj.obj_id}
+
+
+def run_eval(cfg) -> dict:
+    """`hvnet eval` (Hydra, ``configs/eval.yaml``): evaluate, write the reports, print metrics.md.
+
+    Returns ``{"metrics": metrics.json's dict, "paths": {name: Path}, "out_dir": Path, "result": EvalResult}``.
+    """
+    c = to_plain(cfg)
+    out_dir = _out_dir(c)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if c["threads"]:
+        torch.set_num_threads(int(c["threads"]))
+    ckpt, data, oracle = c["ckpt"], dict(c["data"]), bool(c["oracle"])
+    if c["smoke"] and not ckpt and not c["pvnet_ckpt"]:
+        ckpt, data = _smoke_run(c, out_dir)
+        oracle = True
+    methods = load_eval_models(ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (),
+                               int(c["threads"]) if c["threads"] else None)
+    data = _data_with_object(data, methods)
+    source = source_from_config(_source_spec(data))
+    if len(source) == 0:
+        raise ValueError(f"data: no samples of object {data['obj_id']} in {data['root']} split {data['split']}")
+    obj_id = int(data["obj_id"])
+    obj = _eval_object(source, obj_id, methods.obj, c["model_points_max"])
+    input_size = c["input_size"]
+    result = evaluate_models(methods.models, source, objects={obj_id: obj}, pnp=tuple(c["pnp"]),
+                             device=_device(str(c["device"])), batch_size=int(c["batch_size"]),
+                             progress=bool(c["progress"]), input_size=None if input_size is None else tuple(input_size),
+                             indices=_spread_indices(len(source), data["max_images"]),
+                             num_examples=int(c["num_overlays"]), normalize=methods.normalize)
+    result.info.update(ckpt=None if ckpt is None else str(ckpt), pvnet_ckpt=c["pvnet_ckpt"],
+                       onnx=[str(x) for x in c["onnx"] or ()], obj_id=obj_id, data=data)
+    paths = write_reports(result, out_dir)
+    print(metrics_markdown(result))
+    print(f"hvnet eval: reports in {out_dir}")
+    return {"metrics": metrics_json(result), "paths": paths, "out_dir": out_dir, "result": result}

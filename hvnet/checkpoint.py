@@ -1,0 +1,259 @@
+"""Self-describing, atomically written checkpoints, loaded with ``weights_only=True``.
+
+A checkpoint is *data*, never code (docs/ARCHITECTURE.md §4): a dict of plain Python
+values (str, int, float, bool, None, lists, dicts) and tensors, so
+``torch.load(path, weights_only=True)`` reads it and a file carrying a pickled
+object is refused.  Everything eval, export and the runtime need travels in it:
+
+====================  =====================================================================
+key                   meaning
+====================  =====================================================================
+``format``            ``"hvnet-checkpoint"``; ``format_version`` = :data:`FORMAT_VERSION`
+``hvnet_version``     the package version that wrote it
+``model``             ``{"class": "HVNet" | "PVNet", "hparams": {...}}``: ``cls(**hparams, keypoints_3d=…)``
+                      rebuilds the architecture (:func:`build_model`)
+``state_dict``        the model's parameters and buffers (``keypoints_3d`` included)
+``keypoints_3d``      (K, 3) mm, model frame, as nested lists
+``object``            ``{"obj_id", "name", "diameter_mm", "symmetric"}`` (ADD vs ADD-S); with
+                      ``keypoints_3d`` the :class:`hvnet.pose.ObjectInfo` (:func:`object_from_checkpoint`)
+``input``             ``{"height", "width", "normalize": {"mean", "std"}, "layout": "RGB"}``:
+                      training crop size; images are /255 then (x - mean) / std
+``camera_K``          (3, 3) the training camera (or None)
+``epoch``             epochs completed; ``global_step``: optimiser steps taken
+``optimizer``         ``optimizer.state_dict()`` (None in an inference-only file)
+``scheduler``         ``scheduler.state_dict()`` (or None); ``scaler``: the AMP GradScaler's
+``rng``               ``{"torch", "numpy", "python", "cuda"}`` generator states (exact resume)
+``metrics``           the validation metrics at save time; ``best``: the best value so far
+``config``            the resolved training config (plain dict)
+====================  =====================================================================
+
+This module is the checkpoint layer of docs/ARCHITECTURE.md §2: above the models it
+rebuilds, below eval, engine and export, which read and write it.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+import random
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hvnet import __version__
+from hvnet.common.io import atomic_write
+from hvnet.common.plain import to_plain
+from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.models import HVNet, PVNet
+from hvnet.pose import ObjectInfo
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "build_model",
+    "load_model",
+    "model_description",
+    "object_from_checkpoint",
+    "rng_state",
+    "set_rng_state",
+]
+
+FORMAT = "hvnet-checkpoint"
+FORMAT_VERSION = 1
+_REQUIRED = ("format", "format_version", "model", "state_dict", "keypoints_3d", "object", "input")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a usable hvnet checkpoint; the message names the file."""
+
+
+def _plain(obj, where: str):
+    """Checkpoint data: plain Python values and tensors (:func:`hvnet.common.plain.to_plain`, strict);
+    ``TypeError`` naming ``where`` for anything else."""
+    try:
+        return to_plain(obj, where, keep=(torch.Tensor,), strict=True)
+    except TypeError as exc:
+        raise TypeError(f"{exc}: not checkpoint data (a checkpoint holds plain values and tensors only)") from None
+
+
+# ----------------------------------------------------------------------------- RNG
+
+
+def rng_state() -> dict:
+    """Every global generator's state as weights_only-loadable data."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    py_version, py_state, py_gauss = random.getstate()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "python": {"version": py_version, "state": list(py_state), "gauss": py_gauss},
+        "cuda": [s for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
+    }
+    return state
+
+
+def set_rng_state(state: Mapping) -> None:
+    """Restore :func:`rng_state` (missing parts are left alone)."""
+    if "torch" in state:
+        torch.set_rng_state(state["torch"])
+    if "numpy" in state:
+        n = state["numpy"]
+        np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                             n["cached_gaussian"]))
+    if "python" in state:
+        p = state["python"]
+        random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+    cuda = state.get("cuda") or []
+    if cuda and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(cuda)
+
+
+# ----------------------------------------------------------------------------- describe
+
+
+def _unwrap(model):
+    return model.module if hasattr(model, "module") and isinstance(model.module, torch.nn.Module) else model
+
+
+def model_description(model) -> dict:
+    """``{"class", "hparams"}`` of an HVNet / PVNet (DDP-wrapped is fine)."""
+    model = _unwrap(model)
+    if not isinstance(model, (HVNet, PVNet)):
+        raise ValueError(f"model: expected an hvnet.models.HVNet or PVNet, got {type(model).__name__}")
+    return {"class": type(model).__name__, "hparams": _plain(model.hparams, "model.hparams")}
+
+
+def _check_object(obj, keypoints_3d: torch.Tensor) -> ObjectInfo:
+    """``obj`` must be an :class:`~hvnet.pose.ObjectInfo` whose keypoints are the model's."""
+    if not isinstance(obj, ObjectInfo):
+        raise ValueError(f"obj: expected an hvnet.pose.ObjectInfo, got {type(obj).__name__}")
+    kp = keypoints_3d.detach().cpu().double().numpy()
+    if obj.keypoints_3d.shape != kp.shape or not np.allclose(obj.keypoints_3d, kp, rtol=1e-5, atol=1e-3):
+        raise ValueError(f"obj.keypoints_3d: {obj.keypoints_3d.shape} mm differ from the model's keypoints_3d buffer "
+                         f"{kp.shape}; the checkpoint must describe the keypoints the network predicts")
+    return obj
+
+
+def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapping | None = None,
+                    camera_K=None, epoch: int = 0, global_step: int = 0, optimizer=None, scheduler=None,
+                    scaler=None, metrics: Mapping | None = None, best: Mapping | None = None,
+                    config=None, with_rng: bool = True, extra: Mapping | None = None) -> Path:
+    """Write a checkpoint of ``model`` to ``path`` atomically (temp file + ``os.replace``).
+
+    obj: the object (:class:`hvnet.pose.ObjectInfo`); its ``keypoints_3d`` must be the
+    model's ``keypoints_3d`` buffer (K, 3) mm; stored as ``object`` (id, name, diameter,
+    symmetry) and ``keypoints_3d`` (:func:`object_from_checkpoint` reads it back).
+    input_size: (H, W) the model was trained at.  normalize: ``{"mean", "std"}``
+    (None: ImageNet's).  Returns the path.  Parent folders are created.
+    """
+    net = _unwrap(model)
+    kp = getattr(net, "keypoints_3d", None)
+    if kp is None:
+        raise ValueError("model: has no keypoints_3d; build it with keypoints_3d=(K, 3) mm so the checkpoint describes itself")
+    obj = _check_object(obj, kp)
+    h, w = (int(v) for v in input_size)
+    norm = ({"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)} if normalize is None
+            else _plain(normalize, "normalize"))
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "hvnet_version": __version__,
+        "model": model_description(net),
+        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "keypoints_3d": kp.detach().cpu().double().tolist(),
+        "object": {"obj_id": obj.obj_id, "name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric},
+        "input": {"height": h, "width": w, "normalize": norm, "layout": "RGB"},
+        "camera_K": None if camera_K is None else np.asarray(camera_K, dtype=np.float64).reshape(3, 3).tolist(),
+        "epoch": int(epoch),
+        "global_step": int(global_step),
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "scheduler": None if scheduler is None else scheduler.state_dict(),
+        "scaler": None if scaler is None else scaler.state_dict(),
+        "rng": rng_state() if with_rng else None,
+        "metrics": _plain(metrics or {}, "metrics"),
+        "best": _plain(best or {}, "best"),
+        "config": _plain(config or {}, "config"),
+    }
+    if extra:
+        payload.update(_plain(extra, "extra"))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return path
+
+
+def object_from_checkpoint(ckpt: Mapping) -> ObjectInfo:
+    """The :class:`hvnet.pose.ObjectInfo` a checkpoint describes (``object`` + ``keypoints_3d``;
+    no model points: :meth:`~hvnet.pose.ObjectInfo.with_model_points` adds a dataset's)."""
+    try:
+        return ObjectInfo.from_dict(ckpt["object"], keypoints_3d=ckpt["keypoints_3d"])
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"ckpt: no usable object description ({type(exc).__name__}: {exc})") from None
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Read a checkpoint with ``torch.load(..., weights_only=True)`` and check its format.
+
+    Raises ``FileNotFoundError`` (no file), :class:`CheckpointError` (a file that
+    carries pickled objects — refused, never executed —, a truncated file, or not
+    an hvnet checkpoint; the message names the file and the reason)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "checkpoint not found", str(path))
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"ckpt: {path} is refused: it is not plain checkpoint data (weights_only=True load failed: "
+            f"{str(exc).splitlines()[0]})") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as exc:
+        raise CheckpointError(f"ckpt: {path} cannot be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"ckpt: {path} is not an hvnet checkpoint (no format={FORMAT!r} entry)")
+    missing = [k for k in _REQUIRED if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"ckpt: {path} lacks {missing}")
+    if int(ckpt["format_version"]) > FORMAT_VERSION:
+        raise CheckpointError(f"ckpt: {path} has format_version {ckpt['format_version']}, this hvnet reads ≤ {FORMAT_VERSION}")
+    return ckpt
+
+
+def build_model(ckpt: Mapping, cls: str | None = None, load_weights: bool = True):
+    """The model a checkpoint describes (eval mode), its weights loaded.
+
+    cls: None (the checkpoint's own class) or ``"HVNet"`` / ``"PVNet"``: a PVNet
+    from an HVNet checkpoint is the fair baseline on the same stage 1
+    (``PVNet.from_stage1``; the PVNet voting defaults of configs/model/pvnet.yaml
+    apply unless the checkpoint's config has ``pvnet_voting``); an HVNet from a
+    PVNet checkpoint is refused (it has no confidence net)."""
+    desc = ckpt["model"]
+    own = desc["class"]
+    classes = {"HVNet": HVNet, "PVNet": PVNet}
+    if own not in classes:
+        raise CheckpointError(f"ckpt: unknown model class {own!r}")
+    model = classes[own](**desc["hparams"], keypoints_3d=ckpt["keypoints_3d"])
+    if load_weights:
+        model.load_state_dict(ckpt["state_dict"])
+    want = own if cls is None else cls
+    if want not in classes:
+        raise ValueError(f"cls: expected 'HVNet', 'PVNet' or None, got {cls!r}")
+    if want != own:
+        if own == "PVNet":
+            raise ValueError("cls: a PVNet checkpoint has no confidence net, it cannot make an HVNet")
+        voting = (ckpt.get("config") or {}).get("pvnet_voting")
+        model = PVNet.from_stage1(model, voting=voting)
+    return model.eval()
+
+
+def load_model(path, cls: str | None = None, map_location="cpu"):
+    """``(model, ckpt)`` from a checkpoint file (:func:`load_checkpoint` + :func:`build_model`)."""
+    ckpt = load_checkpoint(path, map_location)
+    return build_model(ckpt, cls), ckpt

@@ -1,0 +1,78 @@
+"""The methods ``hvnet eval`` compares, from checkpoints and exported files.
+
+:func:`load_eval_models` turns the command line's ``ckpt``, ``pvnet_ckpt``, ``onnx`` and
+``oracle`` into the ``{name: model}`` mapping of :func:`hvnet.eval.loop.evaluate_models`
+and the object they describe (:class:`EvalMethods`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from torch import nn
+
+from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
+from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
+from hvnet.eval.records import ORACLE
+from hvnet.pose import ObjectInfo
+
+__all__ = ["EvalMethods", "load_eval_models"]
+
+
+@dataclass(frozen=True)
+class EvalMethods:
+    """What :func:`load_eval_models` returns.
+
+    models: ``{name: nn.Module | "oracle"}`` in table order.  obj: the object the primary
+    checkpoint (else the first exported file) describes — id, name, diameter, symmetry,
+    keypoints; no model points — or None (only the oracle).  normalize: the primary
+    checkpoint's input normalisation ``{"mean", "std"}`` (None: ImageNet's).
+    """
+
+    models: dict[str, nn.Module | str]
+    obj: ObjectInfo | None
+    normalize: dict | None
+
+
+def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx: Sequence = (),
+                     onnx_threads: int | None = None) -> EvalMethods:
+    """The methods of `hvnet eval` and the object they describe.
+
+    ckpt: an HVNet checkpoint → ``"hvnet"`` and ``"pvnet"`` (PVNet's RANSAC voting
+    on the same stage 1, :func:`hvnet.checkpoint.build_model`); a PVNet
+    checkpoint → ``"pvnet"``.  pvnet_ckpt: a separately trained PVNet →
+    ``"pvnet_own"``.  oracle: add ``"oracle"`` (ground-truth keypoints).
+    onnx: ``hvnet export`` files → ``"onnx_<stem>"`` each (:mod:`hvnet.eval.onnx_model`:
+    the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
+    first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
+    intra-op threads (None: its default).
+    """
+    models: dict = {}
+    primary = None
+    if ckpt:
+        primary = load_checkpoint(ckpt)
+        if primary["model"]["class"] == "HVNet":
+            models["hvnet"] = build_model(primary)
+            models["pvnet"] = build_model(primary, "PVNet")
+        else:
+            models["pvnet"] = build_model(primary)
+    if pvnet_ckpt:
+        own = load_checkpoint(pvnet_ckpt)
+        models["pvnet_own"] = build_model(own, "PVNet")
+        if primary is None:
+            primary = own
+    obj = None if primary is None else object_from_checkpoint(primary)
+    normalize = None if primary is None else primary["input"].get("normalize")
+    for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
+        m = OnnxPoseModel(path, threads=onnx_threads)
+        models[onnx_method_name(path, models)] = m
+        if obj is None:
+            obj = m.info.object  # the metadata's object
+    if oracle:
+        models[ORACLE] = ORACLE
+    if not models:
+        raise ValueError("ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
+                         "oracle=true, or debug=smoke for a self-made tiny run)")
+    return EvalMethods(models, obj, normalize)

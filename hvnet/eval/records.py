@@ -1,0 +1,101 @@
+"""What ``hvnet eval`` measures: one :class:`PoseRecord` per (instance, method, PnP variant), gathered
+in an :class:`EvalResult` (:func:`hvnet.eval.loop.evaluate_models` fills both).
+
+Units and frames: docs/ARCHITECTURE.md §1 (mm, ``X_cam = R_m2c X_model + t_m2c``, pixels (x, y)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hvnet.pose import ObjectInfo
+
+__all__ = ["ORACLE", "PoseRecord", "EvalResult"]
+
+#: The pseudo-method whose 2D keypoints are the ground truth's projection (PnP and metrics check).
+ORACLE = "oracle"
+
+
+@dataclass
+class PoseRecord:
+    """One (instance, method, PnP variant).
+
+    status: one of :data:`hvnet.pose.STATUSES` (``"ok"``, ``"too_few_keypoints"``,
+    ``"pnp_failed"``, …); message: why, when not ok.
+    R, t: the estimated ``R_m2c`` (3, 3) / ``t_m2c`` (3,) mm, None when PnP failed.
+    add_s_err_mm: ADD-S for symmetric objects, ADD otherwise (inf on failure);
+    proj2d_err_px, rot_err_deg, trans_err_mm likewise.  kp_err_px: mean over the
+    K keypoints of the pixel distance to the projected ground truth (the same for
+    every variant).  kp_valid: keypoints the voting marked valid.  reproj_err_px:
+    PnP's reprojection error (inf on failure).  score: mean confidence of the valid
+    keypoints.  time_*_s: seconds per image.
+    """
+
+    index: int
+    scene_id: int
+    im_id: int
+    gt_index: int
+    obj_id: int
+    method: str
+    pnp: str
+    status: str
+    R: np.ndarray | None
+    t: np.ndarray | None
+    add_s_err_mm: float
+    proj2d_err_px: float
+    rot_err_deg: float
+    trans_err_mm: float
+    kp_err_px: float
+    kp_valid: int
+    reproj_err_px: float
+    score: float
+    time_network_s: float
+    time_voting_s: float
+    time_pnp_s: float
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def time_total_s(self) -> float:
+        return self.time_network_s + self.time_voting_s + self.time_pnp_s
+
+
+@dataclass
+class EvalResult:
+    """What :func:`hvnet.eval.loop.evaluate_models` returns.
+
+    records: one :class:`PoseRecord` per (instance, method, variant).  methods,
+    pnp: their names in order (``pnp[0]`` is the default variant, reported at the
+    top level of metrics.json).  objects: ``{obj_id: ObjectInfo}`` of the evaluated
+    objects.  skipped: ``[{"index", "source", "method", "reason"}]``.  summary:
+    :func:`hvnet.eval.summary.summarize`'s output.  sequence:
+    :func:`hvnet.eval.sequence.sequence_tables`'s or None.  examples: material for
+    overlay images (image, K, ground truth and each method's keypoints and pose).
+    info: dataset and run facts.
+    """
+
+    records: list[PoseRecord]
+    methods: list[str]
+    pnp: list[str]
+    objects: dict[int, ObjectInfo]
+    skipped: list[dict]
+    summary: dict
+    sequence: dict | None = None
+    examples: list[dict] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def default_pnp(self) -> str:
+        return self.pnp[0]
+
+    def metrics(self, method: str, pnp: str | None = None, obj_id: int | None = None) -> dict:
+        """The summary numbers of one method (default variant, all objects unless ``obj_id``)."""
+        if method not in self.summary:
+            raise KeyError(f"method: {method!r} not evaluated (have {self.methods})")
+        by_variant = self.summary[method][pnp or self.default_pnp]
+        return by_variant["overall"] if obj_id is None else by_variant["per_object"][int(obj_id)]

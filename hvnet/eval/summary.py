@@ -1,0 +1,74 @@
+"""The summary numbers of ``hvnet eval``: per method, PnP variant, object and overall.
+
+ADD(-S) < 0.1 d recall, 2D projection < 5 px recall, 5°/5 cm recall (failures count as
+misses), mean / median rotation, translation, ADD(-S) and keypoint errors (over the
+successful estimates; None when there are none), runtime per image (network, voting,
+PnP, total, fps).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from hvnet.eval.metrics import add_recall, cm_degree_recall, proj2d_recall
+from hvnet.eval.records import PoseRecord
+from hvnet.pose import ObjectInfo
+
+__all__ = ["CM_DEG", "summarize"]
+
+#: The 5°, 5 cm recall's thresholds: (degrees, mm).
+CM_DEG = (5.0, 50.0)
+
+
+def _stat(values: np.ndarray, fn) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(fn(v)) if v.size else None
+
+
+def _metrics(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
+    """The summary numbers of one group of records (one variant); diameters: (N,) mm per record."""
+    col = lambda name: np.array([getattr(r, name) for r in recs], dtype=np.float64)  # noqa: E731
+    add_e, p2d, rot, tr, kp = (col(n) for n in ("add_s_err_mm", "proj2d_err_px", "rot_err_deg", "trans_err_mm",
+                                                 "kp_err_px"))
+    t_net, t_vote, t_pnp = (col(n) * 1e3 for n in ("time_network_s", "time_voting_s", "time_pnp_s"))
+    total = float(np.mean(t_net + t_vote + t_pnp))
+    return {
+        "num_images": len({(r.scene_id, r.im_id) for r in recs}),
+        "num_instances": len(recs),
+        "num_failed": int(sum(not r.success for r in recs)),
+        "add_s_recall": add_recall(add_e, diameters, 0.1),
+        "proj2d_recall": proj2d_recall(p2d, 5.0),
+        "deg5_cm5_recall": cm_degree_recall(rot, tr, *CM_DEG),
+        "add_s_err_mm_mean": _stat(add_e, np.mean), "add_s_err_mm_median": _stat(add_e, np.median),
+        "add_s_err_rel_mean": _stat(add_e / diameters, np.mean),
+        "proj2d_err_px_mean": _stat(p2d, np.mean), "proj2d_err_px_median": _stat(p2d, np.median),
+        "rot_err_deg_mean": _stat(rot, np.mean), "rot_err_deg_median": _stat(rot, np.median),
+        "trans_err_mm_mean": _stat(tr, np.mean), "trans_err_mm_median": _stat(tr, np.median),
+        "kp_err_px_mean": _stat(kp, np.mean), "kp_err_px_median": _stat(kp, np.median),
+        "time_network_ms": float(np.mean(t_net)), "time_voting_ms": float(np.mean(t_vote)),
+        "time_pnp_ms": float(np.mean(t_pnp)), "time_total_ms": total,
+        "fps": 1e3 / total if total > 0 else None,
+    }
+
+
+def summarize(records: Sequence[PoseRecord], objects: Mapping[int, ObjectInfo], methods: Sequence[str],
+              pnp: Sequence[str]) -> dict:
+    """``{method: {variant: {"overall": metrics, "per_object": {obj_id: metrics}}}}``.
+
+    objects: ``{obj_id: ObjectInfo}`` of every record's object (its ``diameter_mm``).
+    A (method, variant) without records has ``overall = None`` (everything was skipped).
+    """
+    out: dict = {}
+    for m in methods:
+        out[m] = {}
+        for v in pnp:
+            recs = [r for r in records if r.method == m and r.pnp == v]
+            per_obj = {}
+            for oid in sorted({r.obj_id for r in recs}):
+                sub = [r for r in recs if r.obj_id == oid]
+                per_obj[oid] = _metrics(sub, np.full(len(sub), objects[oid].diameter_mm))
+            diam = np.array([objects[r.obj_id].diameter_mm for r in recs], dtype=np.float64)
+            out[m][v] = {"overall": _metrics(recs, diam) if recs else None, "per_object": per_obj}
+    return out
