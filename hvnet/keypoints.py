@@ -1,6 +1,8 @@
-"""3D keypoints: farthest point sampling (PVNet) and seed 001's sparse asymmetric circle points.
+"""3D keypoints: farthest point sampling (PVNet) and the HVNet paper's sparse asymmetric
+circle points (Zhang, Xiao, Li, "Satellite Pose Estimation via Only a Single Spatial Circle",
+Information 2022).
 
-Conventions: DESIGN.md §1 (keypoints 3D are ``(K, 3)`` mm in the model frame, centre last).
+Conventions: docs/ARCHITECTURE.md §1 (keypoints 3D are ``(K, 3)`` mm in the model frame, centre last).
 
 Docking-ring frame: the ring lies in the model's ``z = 0`` plane, centred on the
 origin; model ``+z`` is the ring axis.  An angle ``a`` (degrees) on the ring is
@@ -17,7 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hvnet.common.checks import as_float_array, check_finite, check_points, check_shape
+from hvnet.common.checks import as_float_array, check_finite, check_int, check_points, check_shape
 
 __all__ = [
     "farthest_point_sampling",
@@ -31,21 +33,14 @@ __all__ = [
     "DOCKING_RING_DIAMETER_MM",
 ]
 
-#: Seed 001 §2.2: the published sparse-point angles (degrees) for k = 8, α = 60°, β = 32°.
+#: The HVNet paper (Information 2022) §2.2: the published sparse-point angles (degrees) for k = 8, α = 60°, β = 32°.
 #: The rule as written gives 341 for the eighth angle (see :func:`sparse_circle_angles`);
 #: these are the paper's numbers, kept because trained models and figures use them.
 DOCKING_RING_ANGLES: tuple[float, ...] = (60.0, 92.0, 125.0, 160.0, 198.0, 240.0, 287.0, 342.0)
 
-#: Seed 001: docking-ring diameter (mm); the sparse points lie on this circle.
+#: The HVNet paper: docking-ring diameter (mm); the sparse points lie on this circle.
 DOCKING_RING_DIAMETER_MM: float = 469.0
 
-
-def _check_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name}: must be >= {minimum}, got {value}")
-    return int(value)
 
 
 def _bbox_center(points: np.ndarray) -> np.ndarray:
@@ -75,7 +70,7 @@ def farthest_point_sampling(points, k: int, seed: int = 0, init: str = "center",
     P = check_points(points, 3, "points", min_count=1)
     if init not in ("center", "random"):
         raise ValueError(f"init: expected 'center' or 'random', got {init!r}")
-    k = _check_int(k, "k", 1)
+    k = check_int(k, "k", 1)
     # First occurrence of each distinct point, in input order (keeps tie-breaking by index).
     _, first = np.unique(P, axis=0, return_index=True)
     uniq_idx = np.sort(first)
@@ -107,15 +102,15 @@ def fps_keypoints(vertices, num_surface: int = 8) -> np.ndarray:
     """PVNet's default keypoints: ``num_surface`` FPS surface points + the 3D bbox centre, centre LAST.
 
     vertices: (N, 3) mm, model frame.  Returns (num_surface + 1, 3) float64 mm
-    (K = 9 by default, DESIGN.md §1).
+    (K = 9 by default, docs/ARCHITECTURE.md §1).
     """
     V = check_points(vertices, 3, "vertices", min_count=1)
-    num_surface = _check_int(num_surface, "num_surface", 1)
+    num_surface = check_int(num_surface, "num_surface", 1)
     surface = farthest_point_sampling(V, num_surface, init="center")
     return np.vstack([surface, _bbox_center(V)[None]])
 
 
-# ------------------------------------------------------------ seed 001 §2.2 sparse circle points
+# ------------------------------------------------- the HVNet paper's §2.2 sparse circle points
 
 
 def _check_angles(angles_deg, name: str = "angles_deg", min_count: int = 2) -> np.ndarray:
@@ -138,7 +133,7 @@ def central_angles(angles_deg) -> np.ndarray:
 
 
 def is_asymmetric(angles_deg, tol: float = 1e-6) -> bool:
-    """Seed 001 §2.2: points on a circle have no mirror symmetry if all C(k, 2)
+    """The HVNet paper §2.2: points on a circle have no mirror symmetry if all C(k, 2)
     central angles (≤ 180°) are pairwise distinct.
 
     angles_deg: (k,) degrees, k >= 2.  tol: two central angles closer than ``tol``
@@ -155,7 +150,7 @@ def is_asymmetric(angles_deg, tol: float = 1e-6) -> bool:
 
 
 def sparse_circle_angles(k: int = 8, alpha: float = 60, beta: float = 32) -> list[float]:
-    """Seed 001 §2.2 sparse point selection, implemented as written.
+    """The HVNet paper's §2.2 sparse point selection, implemented as written.
 
     The first angle is ``alpha``, the second ``alpha + beta``; the step then grows,
     ``step_i = step_{i-1} + inc``, with ``inc`` taken in order from 1, 2, 3, …
@@ -172,7 +167,7 @@ def sparse_circle_angles(k: int = 8, alpha: float = 60, beta: float = 32) -> lis
     240→340 are both 100°) — and 341 (47 + 7) is accepted.  The paper publishes 342
     (:data:`DOCKING_RING_ANGLES`); both sets are asymmetric.
     """
-    k = _check_int(k, "k", 2)
+    k = check_int(k, "k", 2)
     alpha = float(alpha)
     beta = float(beta)
     if not (math.isfinite(alpha) and 0.0 <= alpha < 360.0):
@@ -213,6 +208,6 @@ def circle_keypoints(radius_mm: float, angles_deg: Sequence[float]) -> np.ndarra
 
 
 def docking_ring_keypoints() -> np.ndarray:
-    """Seed 001's docking-ring keypoints: the 8 published sparse points on the
+    """The HVNet paper's docking-ring keypoints: the 8 published sparse points on the
     469 mm ring + the ring centre (last), (9, 3) mm."""
     return circle_keypoints(DOCKING_RING_DIAMETER_MM / 2.0, DOCKING_RING_ANGLES)

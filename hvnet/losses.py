@@ -1,10 +1,10 @@
-"""Training losses of HVNet (seed 001 §3.1–3.2) and PVNet (Peng et al., CVPR 2019).
+"""Training losses of HVNet (Information 2022, §3.1–3.2) and PVNet (Peng et al., CVPR 2019).
 
 Pure functions of tensors (no state, no ``nn.Module``); each returns a scalar
-tensor that keeps the graph.  Shapes follow DESIGN.md §1: vector fields
+tensor that keeps the graph.  Shapes follow docs/ARCHITECTURE.md §1: vector fields
 ``(B, 2K, H, W)`` channels ``[x_0, y_0, …]``, segmentation logits
 ``(B, 1, H, W)`` (or ``(B, 2, H, W)``), heatmaps ``(B, K, H, W)``, keypoints
-``(B, K, 2)`` px.  Seed 001's objective is ``L_total = L_vf + L_sg + L_hm``
+``(B, K, 2)`` px.  The HVNet paper's objective is ``L_total = L_vf + L_sg + L_hm``
 (§3.2); :func:`total_loss` forms any weighted sum of named terms (weights
 from the config) and hands back each term for logging.  Non-finite terms are
 returned as they are: the training loop decides what to do with them.
@@ -59,7 +59,7 @@ def _keypoint_weights(visibility, B: int, K: int, like: torch.Tensor, name: str 
 
 
 def vector_field_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, beta: float = 1.0) -> torch.Tensor:
-    """PVNet's vector-field loss: smooth-L1 over object pixels (seed 001 §3.1 ``L_vf``).
+    """PVNet's vector-field loss: smooth-L1 over object pixels (HVNet §3.1 ``L_vf``).
 
     pred, target: (B, 2K, H, W) unit vectors.  mask: (B, H, W) or
     (B, 1, H, W) object pixels (bool, or float weights).  ``beta``: the
@@ -87,7 +87,7 @@ def vector_field_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tens
 
 
 def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Object segmentation loss (seed 001 §3.1 ``L_sg``), the mean over pixels.
+    """Object segmentation loss (HVNet §3.1 ``L_sg``), the mean over pixels.
 
     logits (B, 1, H, W) → binary cross-entropy with logits; target (B, H, W)
     or (B, 1, H, W), bool or float in [0, 1].  logits (B, 2, H, W) (PVNet:
@@ -112,7 +112,7 @@ def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tenso
 
 def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visibility: torch.Tensor | None = None,
                  reduction: str = "mean") -> torch.Tensor:
-    """Seed 001's heatmap loss ``L_hm = Σ_k Σ_p λ_k (Ĥ_k(p) − H_k(p))²`` (§3.2).
+    """The HVNet paper's heatmap loss ``L_hm = Σ_k Σ_p λ_k (Ĥ_k(p) − H_k(p))²`` (§3.2).
 
     pred, target: (B, K, H, W).  visibility: (B, K) — bool (the paper: λ_k = 1
     for a visible keypoint, 0 for an invisible one, which then takes no part in
@@ -168,7 +168,7 @@ def total_loss(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]) 
     """Weighted sum of named loss terms: ``Σ weights[name] · terms[name]``.
 
     terms: name → scalar tensor (e.g. ``{"vector_field": …, "segmentation": …,
-    "heatmap": …}``, seed 001's total with all weights 1).  weights: name → float
+    "heatmap": …}``, the HVNet paper's total with all weights 1).  weights: name → float
     ≥ 0, from the config (``loss.weights``); every term needs one (a weight for
     a term that is absent is ignored: optional terms can stay in the config).
     Returns ``(total, log)`` with ``log`` = each term and ``"total"`` as detached

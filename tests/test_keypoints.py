@@ -1,4 +1,4 @@
-"""hvnet.keypoints: farthest point sampling and seed 001's sparse asymmetric circle points."""
+"""hvnet.keypoints: farthest point sampling and the HVNet paper's sparse asymmetric circle points."""
 
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def test_fps_keypoints_center_last():
         fps_keypoints(P, num_surface=0)
 
 
-# --------------------------------------------------------------------------- seed 001 §2.2
+# --------------------------------------------------------------- the HVNet paper, §2.2
 
 
 def test_central_angles():
@@ -176,7 +176,7 @@ def _has_mirror_symmetric_subset(a, tol=1e-6) -> bool:
 
 
 def test_is_asymmetric_matches_mirror_symmetry_brute_force():
-    # Seed 001's equivalence: equal central angles <=> >= 3 points with a mirror symmetry.
+    # The HVNet paper's equivalence: equal central angles <=> >= 3 points with a mirror symmetry.
     rng = np.random.default_rng(0)
     n_sym = 0
     for _ in range(300):

@@ -216,8 +216,8 @@ def test_total_loss_weights_and_log():
     assert float(a.grad) == 1.0 and float(b.grad) == 0.5
 
 
-def test_total_loss_seed001_recipe_from_real_terms():
-    # L_total = L_vf + L_sg + L_hm (seed 001 §3.2) on real loss terms, gradients reach every input
+def test_total_loss_hvnet_paper_recipe_from_real_terms():
+    # L_total = L_vf + L_sg + L_hm (HVNet, Information 2022, §3.2) on real loss terms, gradients reach every input
     g = torch.Generator().manual_seed(3)
     vec = torch.randn(1, 4, 6, 6, generator=g, requires_grad=True)
     seg = torch.randn(1, 1, 6, 6, generator=g, requires_grad=True)

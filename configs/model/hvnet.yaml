@@ -1,4 +1,4 @@
-# HVNet (seed 001 §3): ResNet18 vector-field stage + confidence net + Hough voting.
+# HVNet (Information 2022, §3): ResNet18 vector-field stage + confidence net + Hough voting.
 # One object: hvnet.models.HVNet (hvnet/models/assemblies.py); the nested blocks are
 # its keyword arguments.  Stage 1 defaults equal configs/model/pvnet.yaml, so one
 # stage-1 checkpoint serves both assemblies (PVNet.from_stage1 / HVNet.from_stage1).
@@ -13,7 +13,7 @@ stage1:                     # hvnet.models.VectorFieldStage
   seg_channels: 1           # 1: sigmoid + BCE; 2: PVNet's softmax + CE
   fc_dim: 256
   decoder_channels: [128, 64, 32, 32]   # PVNet's widths at strides 8, 4, 2, 1
-  decoder_res_blocks: 1     # seed 001 §3.1 residual blocks after each fusion (0: PVNet's plain decoder)
+  decoder_res_blocks: 1     # HVNet §3.1 residual blocks after each fusion (0: PVNet's plain decoder)
   normalize_vectors: false  # raw head output (as PVNet); voting normalises
   pad_mode: replicate       # H, W padded right/bottom to a multiple of the output stride, outputs cropped
   input_scale: 1.0          # < 1: run on a downscaled image (lighter), outputs upsampled back

@@ -16,7 +16,7 @@ stage1:                     # hvnet.models.VectorFieldStage
   normalize_vectors: false
   pad_mode: replicate
   input_scale: 1.0
-voting:                     # hvnet.voting.ransac_voting keyword arguments
+voting:                     # hvnet.pose.RansacParams fields (hvnet.voting.ransac_voting parameters)
   num_hypotheses: 128
   inlier_threshold: 0.99
   seed: 0

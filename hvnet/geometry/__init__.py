@@ -1,6 +1,6 @@
 """Geometry core: camera projection, SE(3), rotations/Euler angles, PnP.
 
-numpy + OpenCV only (no torch).  Conventions: README "Conventions" (DESIGN.md §1).
+numpy + OpenCV only (no torch).  Conventions: README "Conventions" (docs/ARCHITECTURE.md §1).
 """
 
 from hvnet.geometry.camera import LINEMOD_K, backproject, camera_matrix, project, project_cam

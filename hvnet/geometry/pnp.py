@@ -324,7 +324,7 @@ def solve_pnp(
         the inliers (this replaces ``refine``; zero-confidence points are ignored).
     planar_guard: coplanar points with ``"epnp"``: keep the best of EPnP's and IPPE's
         poses (module docstring); False gives OpenCV's EPnP as it is (a baseline
-        that reproduces a paper's "EPnP", e.g. seed 000's C–EPnP).
+        that reproduces a paper's "EPnP", e.g. the L–V paper's (Sensors 2021) C–EPnP).
     Returns a :class:`PnPResult`; degenerate cases in the module docstring.
     """
     if method not in PNP_METHODS:

@@ -7,10 +7,11 @@ Conventions
 * Axis-angle is a rotation vector ``ω = θ·n`` (radians), as ``cv2.Rodrigues``.
 * Quaternions are scalar-first ``(w, x, y, z)``, unit norm, returned with
   ``w ≥ 0`` (q and −q are the same rotation).
-* Euler angles (seed 001, "Satellite Pose Estimation via Only a Single Spatial
-  Circle", eq. 11): ``R = Rz(γ) · Ry(β) · Rx(α)`` with pitch α about X, yaw β
+* Euler angles (the HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a
+  Single Spatial Circle", Information 2022, eq. 11): ``R = Rz(γ) · Ry(β) · Rx(α)`` with pitch α about X, yaw β
   about Y, roll γ about Z, passed as ``(α, β, γ)`` = ``(pitch, yaw, roll)`` in
-  **degrees**.  Seed 000's ``R = Rz(φ) · Ry(θ)`` is the case α = 0, β = θ, γ = φ.
+  **degrees**.  The L–V paper's (Cao, Peng, Liu, Sensors 2021) ``R = Rz(φ) · Ry(θ)`` is
+  the case α = 0, β = θ, γ = φ.
 
 Gimbal lock
 -----------
@@ -75,7 +76,7 @@ def rot_z(angle_deg) -> np.ndarray:
 
 
 def euler_to_matrix(angles_deg) -> np.ndarray:
-    """Seed 001 Euler angles to a rotation matrix: ``R = Rz(γ) · Ry(β) · Rx(α)``.
+    """The HVNet paper's Euler angles to a rotation matrix: ``R = Rz(γ) · Ry(β) · Rx(α)``.
 
     angles_deg: (..., 3) ``(pitch α, yaw β, roll γ)`` in degrees.
     Returns (..., 3, 3).

@@ -1,5 +1,5 @@
 """Networks (torch): the ResNet18 vector-field stage, the confidence net and the
-HVNet / PVNet assemblies (DESIGN.md §2).  ``forward`` returns dicts of tensors,
+HVNet / PVNet assemblies (docs/ARCHITECTURE.md §2).  ``forward`` returns dicts of tensors,
 never losses (those live in :mod:`hvnet.losses`)."""
 
 from hvnet.models.assemblies import HVNet, PVNet
@@ -11,6 +11,7 @@ from hvnet.models.resnet_stage import (
     mask_probability,
     pad_to_multiple,
     unit_vectors,
+    upsample2,
 )
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "mask_probability",
     "pad_to_multiple",
     "unit_vectors",
+    "upsample2",
 ]

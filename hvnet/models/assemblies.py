@@ -1,12 +1,12 @@
-"""The two networks compared in seed 001: HVNet and its PVNet baseline.
+"""The two networks compared in the HVNet paper (Information 2022): HVNet and its PVNet baseline.
 
 * :class:`HVNet` = :class:`~hvnet.models.resnet_stage.VectorFieldStage` (stage 1)
   + :class:`~hvnet.models.confidence.ConfidenceNet` (stage 2, heatmaps) +
-  :func:`hvnet.voting.hough_voting` (seed 001 §3).
+  :func:`hvnet.voting.hough_voting` (HVNet §3).
 * :class:`PVNet` = the same stage 1 + :func:`hvnet.voting.ransac_voting` (Peng et al. 2019).
 
 Both ``forward(image (B, 3, H, W) float, ImageNet-normalised, vote=True)`` return
-a dict of tensors, never losses (DESIGN.md §2).  Keys (H, W = the input's):
+a dict of tensors, never losses (docs/ARCHITECTURE.md §2).  Keys (H, W = the input's):
 
 ==================  ==================  =====================================================
 key                 shape               meaning
@@ -23,8 +23,17 @@ key                 shape               meaning
 ``valid``           (B, K) bool         False: empty mask / no consensus (values finite)
 ==================  ==================  =====================================================
 
-``vote=False`` (or :meth:`forward_train`) skips voting for training speed.  HVNet's
-confidence net sees the stage-1 output as ``[unit(vectors), mask]`` (2K + 1
+``vote=False`` (or :meth:`forward_train`) skips voting for training speed.  What a
+training loop may rely on, for both assemblies: the class attribute
+``predicts_heatmaps`` (HVNet True, PVNet False); ``forward(image, vote=False)`` → the
+keys above up to ``heatmap_logits`` (the heatmaps only where ``predicts_heatmaps``;
+HVNet's ``heatmaps=False`` runs stage 1 alone); ``forward(image, vote=True)`` adds
+``keypoints``, ``scores``, ``confidence``, ``covariance`` and ``valid``;
+``voting`` (a plain dict of the voting's keyword arguments; PVNet also has them as
+``ransac_params``, a :class:`~hvnet.pose.RansacParams`), ``freeze_stage1``, ``stage1``,
+``num_keypoints``, ``keypoints_3d``, ``hparams``.
+
+HVNet's confidence net sees the stage-1 output as ``[unit(vectors), mask]`` (2K + 1
 channels; unit vectors because the voting uses only their directions, and
 bounded inputs), plus the stage-1 decoder features when ``confidence_features``.
 RANSAC voting runs without gradient; Hough voting keeps the graph (``mode="soft"``
@@ -52,34 +61,36 @@ import torch
 from torch import nn
 
 from hvnet.common.checks import as_float_array, check_finite, check_shape
+from hvnet.common.plain import to_plain
 from hvnet.models.confidence import ConfidenceNet
 from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
+from hvnet.pose.postprocess import RansacParams
+from hvnet.voting import hough_voting, ransac_voting
 
 __all__ = ["HVNet", "PVNet"]
 
 
-def _plain(obj):
-    """DictConfig / ListConfig / tuples → plain dicts and lists (for hparams)."""
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)) or type(obj).__name__ == "ListConfig":
-        return [_plain(v) for v in obj]
-    return obj
+def _voting_args(voting, what: str) -> dict:
+    """The ``voting`` argument as a plain dict (hparams, checkpoints)."""
+    plain = to_plain(voting or {}, where="voting")
+    if not isinstance(plain, dict):
+        raise ValueError(f"voting: expected a mapping of {what} arguments, got {type(voting).__name__}")
+    return plain
 
 
 def _build_stage1(num_keypoints: int, backbone, stage1) -> VectorFieldStage:
     if isinstance(stage1, VectorFieldStage):
         if stage1.num_keypoints != num_keypoints:
             raise ValueError(f"stage1: has {stage1.num_keypoints} keypoints, the model {num_keypoints}")
-        bb = _plain(backbone or {})
+        bb = to_plain(backbone or {})
         if bb.get("weights") not in (None, "") or bb.get("output_stride", stage1.output_stride) != stage1.output_stride:
             raise ValueError(f"backbone: {bb} conflicts with the given (already built) stage1 module")
         return stage1
     if stage1 is not None and not isinstance(stage1, Mapping):
         raise ValueError(f"stage1: expected a VectorFieldStage or a mapping of its arguments, got {type(stage1).__name__}")
-    kwargs = _plain(stage1 or {})
+    kwargs = to_plain(stage1 or {})
     kwargs.pop("num_keypoints", None)
-    bb = _plain(backbone or {})
+    bb = to_plain(backbone or {})
     unknown = set(bb) - {"weights", "output_stride"}
     if unknown:
         raise ValueError(f"backbone: unknown keys {sorted(unknown)} (expected weights, output_stride)")
@@ -95,7 +106,7 @@ def _keypoints_buffer(keypoints_3d, num_keypoints: int):
         return None
     if isinstance(keypoints_3d, torch.Tensor):
         keypoints_3d = keypoints_3d.detach().cpu().numpy()
-    arr = check_shape(as_float_array(_plain(keypoints_3d), "keypoints_3d"), (num_keypoints, 3), "keypoints_3d")
+    arr = check_shape(as_float_array(to_plain(keypoints_3d), "keypoints_3d"), (num_keypoints, 3), "keypoints_3d")
     check_finite(arr, "keypoints_3d")
     return torch.as_tensor(arr, dtype=torch.float32)
 
@@ -167,7 +178,7 @@ class _Assembly(nn.Module):
 
 
 class HVNet(_Assembly):
-    """HVNet (seed 001 §3): vector-field stage + confidence net + Hough voting.
+    """HVNet (Information 2022, §3): vector-field stage + confidence net + Hough voting.
 
     Args:
         num_keypoints: K (PVNet / docking ring: 9, centre last).
@@ -182,6 +193,9 @@ class HVNet(_Assembly):
 
     ``forward(image, vote=True)`` → dict (module docstring).
     """
+
+    #: The model has a confidence net and returns ``heatmaps`` (the training loop's one question).
+    predicts_heatmaps: bool = True
 
     def __init__(
         self,
@@ -204,15 +218,13 @@ class HVNet(_Assembly):
                     f"keypoints, the model gives {in_ch} / {self.num_keypoints}")
             self.confidence = confidence
         elif confidence is None or isinstance(confidence, Mapping):
-            kwargs = _plain(confidence or {})
+            kwargs = to_plain(confidence or {})
             kwargs.pop("num_keypoints", None)
             kwargs.pop("in_channels", None)
             self.confidence = ConfidenceNet(num_keypoints=self.num_keypoints, in_channels=in_ch, **kwargs)
         else:
             raise ValueError(f"confidence: expected a ConfidenceNet or a mapping, got {type(confidence).__name__}")
-        self.voting = _plain(voting or {})
-        if not isinstance(self.voting, dict):
-            raise ValueError(f"voting: expected a mapping of hough_voting arguments, got {type(voting).__name__}")
+        self.voting = _voting_args(voting, "hough_voting")
 
     @property
     def hparams(self) -> dict:
@@ -240,8 +252,6 @@ class HVNet(_Assembly):
         conf = self.confidence(self.confidence_input(s1))
         out.update(heatmaps=conf["heatmaps"], heatmap_logits=conf["heatmap_logits"])
         if vote:
-            from hvnet.voting import hough_voting
-
             v = hough_voting(s1["mask_prob"], s1["vectors"], conf["heatmaps"], **self.voting)
             out.update(keypoints=v["keypoints"], scores=v["scores"], confidence=v["confidence"],
                        covariance=v["covariance"], valid=v["valid"])
@@ -252,9 +262,15 @@ class PVNet(_Assembly):
     """PVNet (Peng et al., CVPR 2019): vector-field stage + RANSAC voting.
 
     Args: ``num_keypoints``, ``backbone``, ``stage1``, ``keypoints_3d`` as :class:`HVNet`;
-    ``voting``: keyword arguments of :func:`hvnet.voting.ransac_voting`
-    (``num_hypotheses``, ``inlier_threshold``, ``seed``, ``max_rounds``, …).
+    ``voting``: fields of :class:`~hvnet.pose.RansacParams`, the parameters of
+    :func:`hvnet.voting.ransac_voting` (``num_hypotheses``, ``inlier_threshold``, ``seed``,
+    ``max_rounds``, …; checked here).  ``voting`` reads back the given fields as a plain
+    dict (``hparams``: checkpoints hold what was given); ``ransac_params`` is the
+    :class:`~hvnet.pose.RansacParams` the voting runs with (defaults filled in).
     """
+
+    #: No confidence net, no ``heatmaps``: stage 1 and RANSAC voting only.
+    predicts_heatmaps: bool = False
 
     def __init__(
         self,
@@ -266,22 +282,29 @@ class PVNet(_Assembly):
     ):
         super().__init__()
         self._init_common(num_keypoints, backbone, stage1, keypoints_3d)
-        self.voting = _plain(voting or {})
-        if not isinstance(self.voting, dict):
-            raise ValueError(f"voting: expected a mapping of ransac_voting arguments, got {type(voting).__name__}")
+        self.voting = voting
+
+    @property
+    def voting(self) -> dict:
+        """The given RANSAC voting fields (a copy; assign to change them)."""
+        return dict(self._voting)
+
+    @voting.setter
+    def voting(self, value) -> None:
+        args = _voting_args(value, "ransac_voting")
+        self.ransac_params = RansacParams.from_mapping(args)
+        self._voting = args
 
     @property
     def hparams(self) -> dict:
-        return {"num_keypoints": self.num_keypoints, "stage1": self._stage1_hparams(), "voting": dict(self.voting)}
+        return {"num_keypoints": self.num_keypoints, "stage1": self._stage1_hparams(), "voting": dict(self._voting)}
 
     def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
         s1 = self.forward_stage1(image)
         out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
         if vote:
-            from hvnet.voting import ransac_voting
-
             with torch.no_grad():
-                v = ransac_voting(s1["mask_prob"].detach(), s1["vectors"].detach(), **self.voting)
+                v = ransac_voting(s1["mask_prob"].detach(), s1["vectors"].detach(), self.ransac_params)
             out.update(keypoints=v["keypoints"], scores=v["inlier_ratio"], confidence=v["inlier_ratio"],
                        covariance=v["covariance"], valid=v["valid"])
         return out

@@ -1,4 +1,5 @@
-"""Stage 2 of HVNet: the heatmap "confidence net" (seed 001 §3.2, Fig. 11).
+"""Stage 2 of HVNet: the heatmap "confidence net" (the HVNet paper, Information 2022,
+§3.2, Fig. 11).
 
 A symmetric encoder–decoder on the stage-1 output: input (B, C_in, H, W) with
 C_in = 2K + 1 (unit vectors + mask probability, in that order) or 2K + 1 + F
@@ -16,7 +17,7 @@ light variant 16, 32, 64, 128), ReLU:
 * ``head``: 1×1 conv → K logits.
 
 At 480×640 with K = 9 this is 85.6 GFLOP (32–256) / 22.3 GFLOP (16–128)
-(``torch.utils.flop_counter``), the sizes the issue quotes; the bottom's
+(``torch.utils.flop_counter``), the two sizes this project targets; the bottom's
 residual blocks are a quarter of it, the three full-/half-/quarter-resolution
 fusion convs most of the rest.
 
@@ -37,10 +38,9 @@ import math
 from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from hvnet.models.resnet_stage import ResidualBlock, conv_bn_act, pad_to_multiple
+from hvnet.models.resnet_stage import ResidualBlock, conv_bn_act, pad_to_multiple, upsample2
 
 __all__ = ["ConfidenceNet", "CONFIDENCE_CHANNELS", "CONFIDENCE_CHANNELS_LIGHT"]
 
@@ -49,7 +49,7 @@ CONFIDENCE_CHANNELS_LIGHT = (16, 32, 64, 128)
 
 
 class ConfidenceNet(nn.Module):
-    """Heatmap regression net (seed 001 §3.2): (B, C_in, H, W) → K heatmaps (B, K, H, W).
+    """Heatmap regression net (HVNet §3.2): (B, C_in, H, W) → K heatmaps (B, K, H, W).
 
     Args:
         num_keypoints: K.
@@ -114,12 +114,8 @@ class ConfidenceNet(nn.Module):
         s1 = self.down1(s0)
         s2 = self.down2(s1)
         y = self.bottom(self.down3(s2))
-        y = self.up3(torch.cat([_up2(y), s2], dim=1))
-        y = self.up2(torch.cat([_up2(y), s1], dim=1))
-        y = self.up1(torch.cat([_up2(y), s0], dim=1))
+        y = self.up3(torch.cat([upsample2(y), s2], dim=1))
+        y = self.up2(torch.cat([upsample2(y), s1], dim=1))
+        y = self.up1(torch.cat([upsample2(y), s0], dim=1))
         logits = self.head(y)[..., :h, :w]
         return {"heatmaps": torch.sigmoid(logits), "heatmap_logits": logits}
-
-
-def _up2(x: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)

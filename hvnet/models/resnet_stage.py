@@ -1,7 +1,8 @@
-"""Stage 1 of HVNet / the whole PVNet network: ResNet18 vector-field stage (seed 001 §3.1).
+"""Stage 1 of HVNet / the whole PVNet network: ResNet18 vector-field stage (HVNet, Information 2022,
+§3.1).
 
-Architecture (PVNet-compatible, Peng et al. CVPR 2019; seed 001 Fig. 11)
-------------------------------------------------------------------------
+Architecture (PVNet-compatible, Peng et al. CVPR 2019; HVNet Fig. 11)
+---------------------------------------------------------------------
 Encoder: torchvision ``resnet18(weights=None)`` made fully convolutional.
 
 * output stride 8 (default): ``layer3`` and ``layer4`` lose their stride (first
@@ -18,7 +19,7 @@ Decoder (channels ``decoder_channels`` = (c8, c4, c2, c1), PVNet 128/64/32/32,
 LeakyReLU 0.1): fuse ``fc`` with the stride-8 ``layer2`` features (3×3 conv +
 BN + LeakyReLU), ×2 bilinear → fuse with the stride-4 ``layer1`` features,
 ×2 → fuse with the stride-2 ``conv1`` features, ×2 → fuse with the raw image.
-Seed 001 §3.1 embeds residual blocks in the decoder "to prevent overfitting":
+The HVNet paper (§3.1) embeds residual blocks in the decoder "to prevent overfitting":
 ``decoder_res_blocks`` (default 1) :class:`ResidualBlock` s follow the fusion
 conv at strides 8, 4 and 2 (none at full resolution, where one costs as much as
 the whole rest of the decoder; 0 gives PVNet's plain decoder).  At output
@@ -61,6 +62,7 @@ __all__ = [
     "ResidualBlock",
     "conv_bn_act",
     "pad_to_multiple",
+    "upsample2",
     "unit_vectors",
     "mask_probability",
     "load_backbone_weights",
@@ -120,6 +122,11 @@ def pad_to_multiple(x: torch.Tensor, multiple: int, mode: str = "replicate") -> 
     pad_h = (multiple - h % multiple) % multiple
     pad_w = (multiple - w % multiple) % multiple
     return F.pad(x, (0, pad_w, 0, pad_h), mode=PAD_MODES[mode])
+
+
+def upsample2(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) → (B, C, 2H, 2W), bilinear (``align_corners=False``): the decoders' ×2 step."""
+    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
 
 
 def unit_vectors(vectors: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -184,10 +191,10 @@ def _dilate_layer(layer: nn.Sequential, dilation: int) -> None:
 
 
 class VectorFieldStage(nn.Module):
-    """ResNet18 encoder–decoder → segmentation logits + vector field (seed 001 §3.1, PVNet).
+    """ResNet18 encoder–decoder → segmentation logits + vector field (HVNet §3.1, PVNet).
 
     Args:
-        num_keypoints: K (the vector field has 2K channels, DESIGN.md §1).
+        num_keypoints: K (the vector field has 2K channels, docs/ARCHITECTURE.md §1).
         seg_channels: 1 (sigmoid BCE, default) or 2 (PVNet's softmax CE).
         output_stride: 8 (layer3/4 dilated 2/4) or 16 (layer4 dilated 2).
         backbone_weights: path of a LOCAL torchvision resnet18 state_dict (.pth);
@@ -293,11 +300,11 @@ class VectorFieldStage(nn.Module):
         e = self.encode(xp)
         fm = e["fc"]
         if self.output_stride == 16:
-            fm = _up2(fm)
+            fm = upsample2(fm)
         fm = self.fuse8(torch.cat([fm, e["s8"]], dim=1))
-        fm = self.fuse4(torch.cat([_up2(fm), e["s4"]], dim=1))
-        fm = self.fuse2(torch.cat([_up2(fm), e["s2"]], dim=1))
-        feats = self.fuse1(torch.cat([_up2(fm), xp], dim=1))
+        fm = self.fuse4(torch.cat([upsample2(fm), e["s4"]], dim=1))
+        fm = self.fuse2(torch.cat([upsample2(fm), e["s2"]], dim=1))
+        feats = self.fuse1(torch.cat([upsample2(fm), xp], dim=1))
         out = self.head(feats)
         return out[..., :h, :w], feats[..., :h, :w]
 
@@ -319,7 +326,3 @@ class VectorFieldStage(nn.Module):
         if self.normalize_vectors:
             vectors = unit_vectors(vectors)
         return {"seg_logits": seg_logits, "mask_prob": mask_probability(seg_logits), "vectors": vectors, "features": feats}
-
-
-def _up2(x: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)

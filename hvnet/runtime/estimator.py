@@ -4,17 +4,18 @@
 
 1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side)
    and laid out as the graph wants (``(1, 3, H, W)``; uint8, or float32 in [0, 1]);
-2. the graph runs (onnxruntime).  ``variant = "hvnet"``: it holds seed 001's Hough
-   voting and returns keypoints, confidences and covariances; ``"pvnet"``: it returns
-   the mask and the vector field and :func:`hvnet.runtime.ransac.ransac_voting_np` votes
-   here (the parameters the checkpoint was trained with, from the metadata);
-3. statuses before PnP: ``"no_object"`` (fewer than ``min_mask_pixels`` object pixels),
+2. the graph runs (onnxruntime).  ``variant = "hvnet"``: it holds the Hough voting of
+   the HVNet paper (Information 2022) and returns keypoints, confidences and
+   covariances; ``"pvnet"``: it returns the mask and the vector field and
+   :func:`hvnet.runtime.ransac.ransac_voting_np` votes here (the parameters the
+   checkpoint was trained with, from the metadata, as a :class:`~hvnet.pose.RansacParams`);
+3. keypoints → pose by :func:`hvnet.pose.keypoints_to_pose`, the policy ``hvnet eval``
+   uses too: ``"no_object"`` (fewer than ``min_mask_pixels`` object pixels),
    ``"too_few_keypoints"`` (fewer than 4 keypoints that are ``valid`` and have
-   confidence ≥ ``min_confidence``);
-4. PnP (:func:`hvnet.geometry.solve_pnp`, torch-free): EPnP by default, weighted by the
-   voting covariances (their eigenvalues floored at 1/12 px², the variance of a
-   position uniform in a pixel, as ``hvnet eval``'s "weighted" variant), optional LM
-   refinement and RANSAC; a solver failure or a pose behind the camera is
+   confidence ≥ ``min_confidence``), then PnP (:class:`~hvnet.pose.PnPSpec`: EPnP by
+   default, weighted by the voting covariances floored at
+   :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2`, as ``hvnet eval``'s "weighted" variant,
+   optional LM refinement and RANSAC); a solver failure or a pose behind the camera is
    ``"pnp_failed"`` (the message says why).
 
 ``PoseResult.R`` / ``.t`` are ``R_m2c`` (3, 3) and ``t_m2c`` (3,) mm (``X_cam = R X_model + t``)
@@ -26,72 +27,28 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from hvnet.common.checks import check_camera_matrix
+from hvnet.common.checks import check_camera_matrix, check_int
+from hvnet.pose.postprocess import (
+    COVARIANCE_FLOOR_PX2,
+    STATUSES,
+    PnPSpec,
+    RansacParams,
+    floor_covariance,
+    keypoints_to_pose,
+)
 from hvnet.runtime.metadata import ModelInfo, parse_metadata
 from hvnet.runtime.ransac import ransac_voting_np
+from hvnet.runtime.session import open_session
 
 __all__ = ["PoseEstimator", "PoseResult", "open_session", "floor_covariance", "STATUSES", "COVARIANCE_FLOOR_PX2"]
 
-STATUSES = ("ok", "no_object", "too_few_keypoints", "pnp_failed")
-#: Smallest covariance eigenvalue (px²) used as a PnP weight: a position uniform within one pixel.
-COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
 _MAX_SIDE = 16384
-
-
-def floor_covariance(cov, floor: float = COVARIANCE_FLOOR_PX2) -> np.ndarray:
-    """(N, 2, 2) covariances → symmetric, eigenvalues ≥ ``floor`` (a zero RANSAC spread stays usable)."""
-    sym = 0.5 * (np.asarray(cov, dtype=np.float64) + np.swapaxes(cov, -1, -2))
-    vals, vecs = np.linalg.eigh(sym)
-    return np.einsum("nij,nj,nkj->nik", vecs, np.maximum(vals, floor), vecs)
-
-
-def _providers(providers) -> list[str]:
-    import onnxruntime as ort
-
-    available = ort.get_available_providers()
-    if providers is None:
-        return [p for p in ("CUDAExecutionProvider",) if p in available] + ["CPUExecutionProvider"]
-    providers = [providers] if isinstance(providers, str) else list(providers)
-    unknown = [p for p in providers if p not in available]
-    if unknown or not providers:
-        raise ValueError(f"providers: {unknown or providers} not available in this onnxruntime; available: {available}")
-    return providers
-
-
-def open_session(path, providers=None, threads: int | None = None, memory_pattern: bool = False):
-    """``(onnxruntime.InferenceSession, providers used)`` for ``path``.
-
-    threads: intra-op threads (None: onnxruntime's default, all cores).  memory_pattern:
-    onnxruntime's memory-pattern planner (one pre-planned block per input shape); off by
-    default: on the 480×640 HVNet graph it raised the peak RSS from 600 to 1001 MB at no
-    measurable speed gain (docs/BENCHMARKS.md).  Raises
-    ``FileNotFoundError`` for a missing file, ``ValueError`` for a file onnxruntime
-    cannot load (corrupt, truncated, not ONNX) — the message names the file."""
-    import onnxruntime as ort
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(2, "ONNX model not found", str(path))
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    opts.enable_mem_pattern = bool(memory_pattern)
-    if threads is not None:
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-            raise ValueError(f"threads: expected a positive integer or None, got {threads!r}")
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-    provs = _providers(providers)
-    try:
-        sess = ort.InferenceSession(str(path), sess_options=opts, providers=provs)
-    except Exception as exc:  # onnxruntime raises its own pybind exception types (InvalidProtobuf, Fail, …)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"model: {path} cannot be loaded by onnxruntime ({first})") from None
-    return sess, provs
 
 
 @dataclass
@@ -145,19 +102,13 @@ class PoseEstimator:
         providers: onnxruntime execution providers (None: CUDA when available, then CPU).
         threads: intra-op threads (None: onnxruntime's default).
         memory_pattern: onnxruntime's memory-pattern planner (off: lower peak memory, see :func:`open_session`).
-        min_confidence: keypoints below this confidence are not used for PnP.
-        min_mask_pixels: fewer object pixels (mask > 0.5) → ``"no_object"``.
-        pnp: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"`` (:func:`hvnet.geometry.solve_pnp`).
-        weighted: weight PnP by the voting covariances (replaces ``refine``).
-        refine: LM refinement after the solver (unweighted).
-        ransac: RANSAC PnP over the keypoints (threshold ``ransac_threshold_px``).
-        voting: overrides of the RANSAC voting parameters (PVNet variant).
+        settings: the post-processing settings, keyword arguments of :meth:`configure`
+            (``min_confidence``, ``min_mask_pixels``, ``pnp``, ``weighted``, ``refine``,
+            ``ransac``, ``ransac_threshold_px``, ``voting``).
     """
 
     def __init__(self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False,
-                 min_confidence: float = 0.0,
-                 min_mask_pixels: int = 10, pnp: str = "epnp", weighted: bool = True, refine: bool = False,
-                 ransac: bool = False, ransac_threshold_px: float = 8.0, voting: dict | None = None):
+                 **settings):
         self.path = Path(onnx_path)
         self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
@@ -172,28 +123,37 @@ class PoseEstimator:
             raise ValueError(f"model: {self.path} has {len(inp)} inputs, expected one image input")
         self._input_name = inp[0].name
         self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
-        self._configure(min_confidence=min_confidence, min_mask_pixels=min_mask_pixels, pnp=pnp, weighted=weighted,
-                        refine=refine, ransac=ransac, ransac_threshold_px=ransac_threshold_px, voting=voting)
+        self.configure(**settings)
 
-    def _configure(self, *, min_confidence: float = 0.0, min_mask_pixels: int = 10, pnp: str = "epnp",
-                   weighted: bool = True, refine: bool = False, ransac: bool = False,
-                   ransac_threshold_px: float = 8.0, voting: dict | None = None) -> None:
-        """The post-processing settings (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
+    def configure(self, *, min_confidence: float = 0.0, min_mask_pixels: int = 10, pnp: str = "epnp",
+                  weighted: bool = True, refine: bool = False, ransac: bool = False,
+                  ransac_threshold_px: float = 8.0, voting: Mapping | None = None) -> None:
+        """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
+
+        min_confidence: keypoints below this confidence are not used for PnP.
+        min_mask_pixels: fewer object pixels (mask > 0.5) → ``"no_object"``.
+        pnp: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"`` (:func:`hvnet.geometry.solve_pnp`).
+        weighted: weight PnP by the voting covariances (replaces ``refine``).
+        refine: LM refinement after the solver (unweighted).
+        ransac: RANSAC PnP over the keypoints (threshold ``ransac_threshold_px``).
+        voting: overrides of the RANSAC voting parameters (PVNet variant; fields of
+            :class:`~hvnet.pose.RansacParams`).
+
+        Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
+        ``min_mask_pixels``, ``voting`` (the metadata's voting arguments with ``voting``
+        applied) and ``ransac_params`` (PVNet variant; None for HVNet, whose graph votes).
         A subclass with another :meth:`predict` (e.g. a torch model, for benchmarks) calls this."""
-        from hvnet.geometry.pnp import PNP_METHODS
-
-        if pnp not in PNP_METHODS or pnp == "ippe":
-            raise ValueError(f"pnp: expected 'epnp', 'sqpnp' or 'iterative', got {pnp!r}")
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
-        if int(min_mask_pixels) < 0:
-            raise ValueError(f"min_mask_pixels: must be ≥ 0, got {min_mask_pixels}")
+        self.pnp_spec = PnPSpec(method=pnp, refine=bool(refine), weighted=bool(weighted), ransac=bool(ransac),
+                                ransac_threshold_px=ransac_threshold_px)
         self.min_confidence = float(min_confidence)
-        self.min_mask_pixels = int(min_mask_pixels)
-        self.pnp = {"method": pnp, "refine": bool(refine), "ransac": bool(ransac),
-                    "ransac_threshold_px": float(ransac_threshold_px)}
-        self.weighted = bool(weighted)
+        self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
         self.voting = {**self.info.voting, **dict(voting or {})}
+        self.ransac_params: RansacParams | None = (
+            RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None)
+
+    _configure = configure  # the former private name
 
     # ------------------------------------------------------------------ checks
 
@@ -249,7 +209,7 @@ class PoseEstimator:
                    "confidence": outs["confidence"][0].astype(np.float64),
                    "covariance": outs["covariance"][0].astype(np.float64), "valid": outs["valid"][0].astype(bool)}
         else:
-            v = ransac_voting_np(mask, outs["vectors"][0], **self.voting)
+            v = ransac_voting_np(mask, outs["vectors"][0], self.ransac_params)
             res = {"keypoints": v["keypoints"], "confidence": v["inlier_ratio"], "covariance": v["covariance"],
                    "valid": v["valid"]}
         t3 = time.perf_counter()
@@ -265,31 +225,11 @@ class PoseEstimator:
         timings = p["timings"]
         kp, conf, cov, valid = p["keypoints"], p["confidence"], p["covariance"], p["valid"]
         mask_px = int(np.count_nonzero(p["mask"] > 0.5))
-        used = valid & (conf >= self.min_confidence) & np.all(np.isfinite(kp), axis=1)
-
-        def result(status, message="", R=None, t=None, err=math.inf):
-            timings["total"] = 1e3 * (time.perf_counter() - t0)
-            timings.setdefault("pnp", 0.0)
-            return PoseResult(R=R, t=t, keypoints=kp, confidences=conf, status=status, timings=timings,
-                              covariances=cov, valid=valid, used=used, reprojection_error=err,
-                              mask_pixels=mask_px, message=message)
-
-        if mask_px < self.min_mask_pixels:
-            return result("no_object", f"{mask_px} object pixels (< min_mask_pixels = {self.min_mask_pixels})")
-        n_used = int(used.sum())
-        if n_used < 4:
-            return result("too_few_keypoints", f"{n_used} of {len(kp)} keypoints valid with confidence ≥ "
-                                               f"{self.min_confidence:g} (PnP needs 4)")
-        from hvnet.geometry import solve_pnp
-
-        t = time.perf_counter()
-        weights = floor_covariance(cov[used]) if self.weighted else None
-        try:
-            res = solve_pnp(self.info.keypoints_3d[used], kp[used], K, weights=weights, **self.pnp)
-            why = res.status
-        except ValueError as exc:  # e.g. the used keypoints' 3D points are collinear
-            res, why = None, str(exc)
-        timings["pnp"] = 1e3 * (time.perf_counter() - t)
-        if res is None or not res.success:
-            return result("pnp_failed", why)
-        return result("ok", R=res.R, t=res.t, err=float(res.reprojection_error))
+        est = keypoints_to_pose(kp, self.info.keypoints_3d, K, valid=valid, confidence=conf, covariance=cov,
+                                spec=self.pnp_spec, min_confidence=self.min_confidence, mask_pixels=mask_px,
+                                min_mask_pixels=self.min_mask_pixels)
+        timings["pnp"] = 1e3 * est.time_pnp_s
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        return PoseResult(R=est.R, t=est.t, keypoints=kp, confidences=conf, status=est.status, timings=timings,
+                          covariances=cov, valid=valid, used=est.used, reprojection_error=est.reprojection_error,
+                          mask_pixels=mask_px, message=est.message)

@@ -2,7 +2,7 @@
 
 ``hvnet export`` writes, and :func:`read_metadata` reads, these string entries
 (JSON where the value is structured), so the onboard side needs nothing but the
-file (DESIGN.md §4.10):
+file (docs/ARCHITECTURE.md §4.10):
 
 =====================  ======================================================================
 key                    value
@@ -10,7 +10,7 @@ key                    value
 ``hvnet_format``       ``"hvnet-onnx"``; ``hvnet_format_version``: :data:`FORMAT_VERSION`
 ``hvnet_version``      the package version that exported it
 ``model_name``         ``"HVNet"`` | ``"PVNet"`` (the checkpoint's class)
-``variant``            ``"hvnet"``: the graph votes (Hough, seed 001) and outputs keypoints;
+``variant``            ``"hvnet"``: the graph votes (Hough, HVNet paper) and outputs keypoints;
                        ``"pvnet"``: stage 1 only, the runtime runs RANSAC voting in numpy
 ``precision``          ``"fp32"`` | ``"int8"`` (QDQ) | ``"fp16"`` (network; voting fp32)
 ``num_keypoints``      K the model was trained with
@@ -25,7 +25,7 @@ key                    value
 ``normalize``          JSON ``{"mean": [3], "std": [3]}`` applied after /255
 ``output_stride``      the backbone's; ``min_size``: the smallest H, W the runtime accepts
 ``camera_K``           JSON (3, 3) training camera, or ``null``
-``voting``             JSON keyword arguments of the voting (PVNet: ``ransac_voting``'s)
+``voting``             JSON keyword arguments of the voting (PVNet: :class:`~hvnet.pose.RansacParams` fields)
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
@@ -40,6 +40,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from hvnet.common.plain import to_plain
+from hvnet.pose.object import ObjectInfo
+from hvnet.runtime.session import open_session
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "REQUIRED_KEYS", "ModelInfo", "encode_metadata", "parse_metadata",
            "read_metadata"]
@@ -85,30 +89,25 @@ class ModelInfo:
     def num_keypoints(self) -> int:
         return int(self.keypoints_3d.shape[0])
 
+    @property
+    def object(self) -> ObjectInfo:
+        """The exported object as the one object type (``obj_id``, ``object_name``,
+        ``diameter_mm``, ``symmetric``, ``keypoints_3d``, ``bbox_3d``; no model points)."""
+        return ObjectInfo(obj_id=self.obj_id, name=self.object_name, diameter_mm=self.diameter_mm,
+                          symmetric=self.symmetric, keypoints_3d=self.keypoints_3d, bbox_3d=self.bbox_3d)
+
 
 def encode_metadata(entries: dict) -> dict[str, str]:
     """Values → metadata strings: JSON for the structured keys, ``"true"``/``"false"`` for bools."""
     out = {}
     for key, value in entries.items():
         if key in _JSON_KEYS:
-            out[key] = json.dumps(_plain(value))
+            out[key] = json.dumps(to_plain(value, where=key))
         elif isinstance(value, bool):
             out[key] = "true" if value else "false"
         else:
             out[key] = str(value)
     return out
-
-
-def _plain(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
 
 
 def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
@@ -166,6 +165,4 @@ def read_metadata(path) -> ModelInfo:
     """The :class:`ModelInfo` of an exported ``.onnx`` file (read through onnxruntime, no onnx package).
 
     Raises ``FileNotFoundError`` (no file) or ``ValueError`` (unreadable / not an hvnet export)."""
-    from hvnet.runtime.estimator import open_session
-
     return parse_metadata(open_session(Path(path), threads=1)[0].get_modelmeta().custom_metadata_map, str(path))

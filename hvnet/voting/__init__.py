@@ -1,8 +1,10 @@
-"""Keypoint voting layers: seed 001's Hough voting and PVNet's RANSAC voting (torch).
+"""Keypoint voting layers: the Hough voting of the HVNet paper (Information 2022) and
+PVNet's RANSAC voting (torch).
 
 ``hough_voting(mask_prob, vectors, heatmaps, num_seeds=10, mode="hard"|"soft") -> dict``
-and ``ransac_voting(mask, vectors, num_hypotheses=128, inlier_threshold=0.99, seed=0) -> dict``
-(DESIGN.md §3).  Imported lazily so ``import hvnet.voting`` stays cheap.
+and ``ransac_voting(mask, vectors, params: RansacParams | None = None, **overrides) -> dict``
+(e.g. ``ransac_voting(m, v, num_hypotheses=64, seed=1)``; docs/ARCHITECTURE.md §3).
+Imported lazily so ``import hvnet.voting`` stays cheap.
 """
 
 from __future__ import annotations

@@ -1,12 +1,14 @@
-"""Seed 001's Hough voting layer (§3.3): seeds by farthest point sampling, cosine
-votes weighted by the confidence net's heatmaps, hard arg-max or a soft arg-max.
+"""The Hough voting layer of the HVNet paper (Zhang, Xiao, Li, "Satellite Pose Estimation
+via Only a Single Spatial Circle", Information 2022, §3.3): seeds by farthest point
+sampling, cosine votes weighted by the confidence net's heatmaps, hard arg-max or a
+soft arg-max.
 
-Conventions: DESIGN.md §1 — pixel ``(x, y)`` = (column, row) with the centre of
+Conventions: docs/ARCHITECTURE.md §1 — pixel ``(x, y)`` = (column, row) with the centre of
 the top-left pixel at (0, 0); vector channels ``[x_0, y_0, x_1, y_1, …]``, the
 vector at pixel ``p`` pointing from ``p`` toward keypoint ``k``.
 
-The score (seed 001, §3.3)
---------------------------
+The score (HVNet, §3.3)
+-----------------------
 For keypoint ``k`` and any image position ``p``::
 
     score_k(p) = H_k(p) · (1 / n_eff) · Σ_i w_i · cos(p − s_i, v_k(s_i))
@@ -49,12 +51,12 @@ the M-th place (e.g. the replicated border proxies below) may be cut
 differently by another runtime's top-k (ONNX Runtime keeps the lower index);
 results agree wherever ``exact`` holds and the winner is unique.
 
-Choosing M (measured, ``B = 1, K = 9, n = 10``, 1 CPU thread of a shared
-2-core machine, ideal fields on a disc mask): at 480×640 the layer takes
-≈ 15 ms for any M in 32…512 (top-k costs ≈ 6 ms and the seeds ≈ 7 ms —
-both set by H·W, not M), ≈ 6 ms at 240×320; the full-map evaluation
-(``candidates=None``) ≈ 580 ms / 110 ms and ≈ 230 MB / 35 MB of
-temporaries, the candidate path a few MB (the (B, H, W) seed distances).
+Choosing M (``B = 1, K = 9, n = 10``, ideal fields on a disc mask): the
+layer's time hardly depends on M in 32…512 — the top-k and the seeds dominate,
+both set by H·W, not M — while the full-map evaluation (``candidates=None``) is
+much slower (timings: docs/BENCHMARKS.md) and needs ≈ 230 MB / 35 MB
+of temporaries at 480×640 / 240×320, the candidate path a few MB (the (B, H, W)
+seed distances).
 With 30–50 % random directions and uniform heatmap noise up to 0.2 on
 160×120 maps, M ≥ 16 already returned the full-map arg-max for 99–100 % of
 the keypoints (``exact`` true for ≥ 97 %).  M = 128 costs nothing extra and
@@ -138,8 +140,13 @@ Export: pure tensor ops (no Python branch on tensor values, no
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
+
+from hvnet.common.checks import check_int
+from hvnet.pose.postprocess import COVARIANCE_FLOOR_PX2
 
 __all__ = ["hough_voting", "DEFAULT_CANDIDATES", "DEFAULT_TEMPERATURE", "DEFAULT_SOFT_RADIUS"]
 
@@ -160,12 +167,6 @@ def _inv2(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor):
     """Inverse of the symmetric 2×2 [[a, b], [b, c]] (positive definite) → (a', b', c')."""
     det = (a * c - b * b).clamp_min(1e-300)
     return c / det, -b / det, a / det
-
-
-def _check_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
-    return value
 
 
 def _check_positive(value, name: str) -> float:
@@ -283,6 +284,180 @@ def _candidate_grid(heatmaps: torch.Tensor, margin: int):
     return heatmaps.reshape(B, K, Hp * Wp), Hp, Wp
 
 
+class _Settings(NamedTuple):
+    """The checked keyword arguments of :func:`hough_voting`."""
+
+    num_seeds: int
+    mode: str
+    mask_threshold: float
+    temperature: float
+    candidates: int | None
+    border_margin: int
+    soft_radius: float
+    inlier_radius: float
+
+
+def _check_settings(num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius,
+                    inlier_radius) -> _Settings:
+    if mode not in ("hard", "soft"):
+        raise ValueError(f"mode: expected 'hard' or 'soft', got {mode!r}")
+    try:
+        mask_threshold = float(mask_threshold)
+    except (TypeError, ValueError):
+        raise ValueError(f"mask_threshold: expected a number, got {mask_threshold!r}") from None
+    return _Settings(
+        num_seeds=check_int(num_seeds, "num_seeds", 1), mode=mode, mask_threshold=mask_threshold,
+        temperature=_check_positive(temperature, "temperature"),
+        candidates=None if candidates is None else check_int(candidates, "candidates", 1),
+        border_margin=check_int(border_margin, "border_margin", 0),
+        soft_radius=_check_positive(soft_radius, "soft_radius"),
+        inlier_radius=_check_positive(inlier_radius, "inlier_radius"),
+    )
+
+
+class _Seeds(NamedTuple):
+    """The seeds and their directions.  pos: (B, n, 2) px [x, y]; weights: (B, n) 1 = distinct;
+    count: (B,) object pixels; vx, vy: (B, K, n) unit directions at the seeds (0: none);
+    n_eff: (B,) distinct seeds (≥ 1); x, y: (B, 1, 1, n) positions; wn: (B, 1, 1, n) weights / n_eff."""
+
+    pos: torch.Tensor
+    weights: torch.Tensor
+    count: torch.Tensor
+    vx: torch.Tensor
+    vy: torch.Tensor
+    n_eff: torch.Tensor
+    x: torch.Tensor
+    y: torch.Tensor
+    wn: torch.Tensor
+
+
+def _seed_directions(mask_prob, vectors, threshold: float, n: int, dtype: torch.dtype) -> _Seeds:
+    """Farthest-point seeds of the object (:func:`_seeds`) and the unit directions there."""
+    B, K2, H, W = vectors.shape
+    K = K2 // 2
+    seed_idx, seed_pos, seed_w, count = _seeds(mask_prob, threshold, n, dtype)
+    vec = vectors.to(dtype).reshape(B, 2 * K, H * W)
+    vs = torch.gather(vec, 2, seed_idx.unsqueeze(1).expand(B, 2 * K, n)).reshape(B, K, 2, n)
+    vx, vy = _safe_unit(vs[:, :, 0], vs[:, :, 1])  # (B, K, n)
+    n_eff = seed_w.sum(dim=1).clamp_min(1.0)  # (B,)
+    seed_wn = (seed_w / n_eff.unsqueeze(1)).view(B, 1, 1, n)  # (B, 1, 1, n)
+    sx = seed_pos[..., 0].view(B, 1, 1, n)
+    sy = seed_pos[..., 1].view(B, 1, 1, n)
+    return _Seeds(seed_pos, seed_w, count, vx, vy, n_eff, sx, sy, seed_wn)
+
+
+def _candidates(heatmaps: torch.Tensor, margin: int, candidates: int | None):
+    """Candidate positions and heatmap values (module docstring: "Candidates").
+
+    Returns (values (B, K, C) ≥ 0, x (B, K, C) px, y (B, K, C) px, the exactness bound
+    (B, K) — the C-th largest value, None when every grid position is a candidate —,
+    grid height H', grid width W')."""
+    B, K = heatmaps.shape[:2]
+    dtype = heatmaps.dtype
+    flat, Hp, Wp = _candidate_grid(heatmaps, margin)
+    Np = Hp * Wp
+    if candidates is None:
+        vals = flat.clamp_min(0.0)
+        cidx = torch.arange(Np, device=heatmaps.device).view(1, 1, Np).expand(B, K, Np)
+        exact_bound = None
+    else:
+        k = min(candidates, Np)
+        vals, cidx = torch.topk(flat, k, dim=2)  # sorted, largest first
+        vals = vals.clamp_min(0.0)  # negative heatmap values count as 0
+        exact_bound = vals[..., -1]
+    cix, ciy = _unravel(cidx, _size_tensor(Wp, heatmaps.device))
+    return vals, cix.to(dtype) - float(margin), ciy.to(dtype) - float(margin), exact_bound, Hp, Wp
+
+
+def _votes(cx: torch.Tensor, cy: torch.Tensor, seeds: _Seeds, chunked: bool) -> torch.Tensor:
+    """(1 / n_eff) Σ_i w_i cos(c − s_i, v_k(s_i)) at the candidates (B, K, C); ``chunked``:
+    one seed at a time (O(B·K·C) memory, for the every-position grid)."""
+    n = seeds.x.shape[-1]
+    if chunked:
+        vote = torch.zeros_like(cx)
+        for i in range(n):  # chunk over seeds: O(B·K·N) memory
+            ux = cx - seeds.x[..., i]
+            uy = cy - seeds.y[..., i]
+            ux, uy = _safe_unit(ux, uy)
+            vote = vote + (ux * seeds.vx[..., i : i + 1] + uy * seeds.vy[..., i : i + 1]) * seeds.wn[..., i]
+        return vote
+    ux, uy = _safe_unit(cx.unsqueeze(-1) - seeds.x, cy.unsqueeze(-1) - seeds.y)  # (B, K, C, n)
+    return ((ux * seeds.vx.unsqueeze(2) + uy * seeds.vy.unsqueeze(2)) * seeds.wn).sum(dim=-1)
+
+
+def _soft_weights(score, cx, cy, hx, hy, soft_radius: float, temperature: float) -> torch.Tensor:
+    """Local soft-argmax weights (B, K, C) ∝ score^(1/τ) within ``soft_radius`` of the hard winner."""
+    dxw = cx - hx.unsqueeze(-1)
+    dyw = cy - hy.unsqueeze(-1)
+    near = dxw * dxw + dyw * dyw <= soft_radius * soft_radius
+    log_score = torch.log(score.clamp_min(_TINY))
+    logits = torch.where(near, log_score / temperature, torch.full_like(score, -1e30))
+    return torch.softmax(logits, dim=2)
+
+
+def _covariance(wsm, cx, cy, kx, ky, seeds: _Seeds, dtype: torch.dtype) -> torch.Tensor:
+    """(B, K, 2, 2) px²: the score spread Σ_S fused with the seed-ray intersection Σ_V
+    (module docstring: "Outputs"), + the one-pixel floor.
+
+    Small (B, K, C) / (B, K, n) tensors, computed in float64: the fused 2×2 information can
+    be ill-conditioned (nearly parallel rays), float32 is not enough."""
+    B, _, _, n = seeds.x.shape
+    f8 = torch.float64
+    w8 = wsm.to(f8)
+    ex = cx.to(f8) - kx.to(f8).unsqueeze(-1)
+    ey = cy.to(f8) - ky.to(f8).unsqueeze(-1)
+    s_xx = (w8 * ex * ex).sum(dim=2) + _DELTA
+    s_yy = (w8 * ey * ey).sum(dim=2) + _DELTA
+    s_xy = (w8 * ex * ey).sum(dim=2)
+    i_xx, i_xy, i_yy = _inv2(s_xx, s_xy, s_yy)  # information of the score spread
+    rx = kx.unsqueeze(-1) - seeds.x.view(B, 1, n)  # (B, K, n): seed → keypoint
+    ry = ky.unsqueeze(-1) - seeds.y.view(B, 1, n)
+    rx8, ry8, vx8, vy8 = rx.to(f8), ry.to(f8), seeds.vx.to(f8), seeds.vy.to(f8)
+    r2 = rx8 * rx8 + ry8 * ry8
+    has_dir = (vx8 * vx8 + vy8 * vy8 > 0.25).to(f8)  # unit vs zero direction
+    om = seeds.weights.to(f8).view(B, 1, n) * has_dir  # (B, K, n) seeds that vote
+    along8 = rx8 * vx8 + ry8 * vy8
+    cos_r = along8 / torch.sqrt(r2).clamp_min(_EPS)
+    var_theta = (om * 2.0 * (1.0 - cos_r)).sum(dim=-1) / om.sum(dim=-1).clamp_min(1.0)  # rad²
+    # normal n_i = (−vy, vx); lateral std at the keypoint = r_i · σ_θ
+    g_w = om / r2.clamp_min(1.0)
+    g_xx = (g_w * vy8 * vy8).sum(dim=-1)
+    g_yy = (g_w * vx8 * vx8).sum(dim=-1)
+    g_xy = -(g_w * vx8 * vy8).sum(dim=-1)
+    inv_var = 1.0 / var_theta.clamp_min(_VAR_THETA_MIN)
+    c_xx, c_xy, c_yy = _inv2(i_xx + g_xx * inv_var, i_xy + g_xy * inv_var, i_yy + g_yy * inv_var)
+    floor = COVARIANCE_FLOOR_PX2
+    return torch.stack(
+        [torch.stack([c_xx + floor, c_xy], -1), torch.stack([c_xy, c_yy + floor], -1)], -2
+    ).to(dtype)
+
+
+@torch.no_grad()
+def _confidence_and_validity(kx, ky, best, h_best, exact_bound, grid_hw, candidates, seeds: _Seeds,
+                             inlier_radius: float, dtype: torch.dtype):
+    """(confidence (B, K), valid (B, K), exact (B, K)): module docstring, "Outputs"."""
+    B, _, _, n = seeds.x.shape
+    rx = kx.unsqueeze(-1) - seeds.x.view(B, 1, n)  # (B, K, n): seed → keypoint
+    ry = ky.unsqueeze(-1) - seeds.y.view(B, 1, n)
+    perp = torch.abs(rx * seeds.vy - ry * seeds.vx)
+    along = rx * seeds.vx + ry * seeds.vy
+    inlier = ((along > 0) & (perp <= inlier_radius)).to(dtype)
+    frac = (inlier * seeds.weights.view(B, 1, n)).sum(dim=-1) / seeds.n_eff.view(B, 1)
+    confidence = h_best.clamp(0.0, 1.0) * frac
+    finite = torch.isfinite(best) & torch.isfinite(kx) & torch.isfinite(ky)
+    valid = (seeds.count >= 2).view(B, 1) & (best > 0) & finite
+    if exact_bound is None:
+        exact = torch.ones_like(valid)
+    else:
+        # every grid position is a candidate when H'·W' <= M (a tensor, so that
+        # an export with dynamic shapes keeps the test)
+        Hp, Wp = grid_hw
+        n_grid = _size_tensor(Hp, kx.device) * _size_tensor(Wp, kx.device)
+        exact = (best > exact_bound) | (n_grid <= candidates)
+    confidence = torch.where(valid, confidence, torch.zeros_like(confidence))
+    return confidence, valid, exact
+
+
 def hough_voting(
     mask_prob: torch.Tensor,
     vectors: torch.Tensor,
@@ -297,7 +472,7 @@ def hough_voting(
     soft_radius: float = DEFAULT_SOFT_RADIUS,
     inlier_radius: float = 2.0,
 ) -> dict[str, torch.Tensor]:
-    """Seed 001's Hough voting layer (§3.3), batched over B and K.
+    """The Hough voting layer of HVNet (Information 2022, §3.3), batched over B and K.
 
     mask_prob: (B, 1, H, W) or (B, H, W) object probability (after sigmoid /
       softmax); object pixels are ``mask_prob > mask_threshold``.
@@ -305,7 +480,7 @@ def hough_voting(
       ``[x_0, y_0, x_1, y_1, …]``; normalised here (any length > 1e-6 → unit,
       shorter → no vote).
     heatmaps: (B, K, H, W) ≥ 0, the confidence net's keypoint heatmaps.
-    num_seeds: n, the farthest-point seeds (seed 001: 10).
+    num_seeds: n, the farthest-point seeds (the paper: 10).
     mode: ``"hard"`` (arg-max, the paper) or ``"soft"`` (local soft-argmax,
       differentiable, sub-pixel).
     temperature: τ > 0, soft weights ∝ score^(1/τ) (a softmax of log-score / τ).
@@ -326,142 +501,36 @@ def hough_voting(
     See the module docstring for the definitions and degenerate cases.
     """
     mask_prob = _check_inputs(mask_prob, vectors, heatmaps)
-    num_seeds = _check_int(num_seeds, "num_seeds", 1)
-    if mode not in ("hard", "soft"):
-        raise ValueError(f"mode: expected 'hard' or 'soft', got {mode!r}")
-    if candidates is not None:
-        candidates = _check_int(candidates, "candidates", 1)
-    border_margin = _check_int(border_margin, "border_margin", 0)
-    temperature = _check_positive(temperature, "temperature")
-    soft_radius = _check_positive(soft_radius, "soft_radius")
-    inlier_radius = _check_positive(inlier_radius, "inlier_radius")
-    try:
-        mask_threshold = float(mask_threshold)
-    except (TypeError, ValueError):
-        raise ValueError(f"mask_threshold: expected a number, got {mask_threshold!r}") from None
-
+    st = _check_settings(num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius,
+                         inlier_radius)
     dtype = heatmaps.dtype
-    B, K, H, W = heatmaps.shape
-    n = num_seeds
-    m = border_margin
+    seeds = _seed_directions(mask_prob, vectors, st.mask_threshold, st.num_seeds, dtype)
+    vals, cx, cy, exact_bound, Hp, Wp = _candidates(heatmaps, st.border_margin, st.candidates)
+    score = vals * _votes(cx, cy, seeds, chunked=st.candidates is None)  # (B, K, C)
 
-    # ---- seeds and their (unit) directions
-    seed_idx, seed_pos, seed_w, count = _seeds(mask_prob, mask_threshold, n, dtype)
-    vec = vectors.to(dtype).reshape(B, 2 * K, H * W)
-    vs = torch.gather(vec, 2, seed_idx.unsqueeze(1).expand(B, 2 * K, n)).reshape(B, K, 2, n)
-    vx, vy = _safe_unit(vs[:, :, 0], vs[:, :, 1])  # (B, K, n)
-    n_eff = seed_w.sum(dim=1).clamp_min(1.0)  # (B,)
-    seed_wn = (seed_w / n_eff.unsqueeze(1)).view(B, 1, 1, n)  # (B, 1, 1, n)
-    sx = seed_pos[..., 0].view(B, 1, 1, n)
-    sy = seed_pos[..., 1].view(B, 1, 1, n)
-
-    # ---- candidates: positions (B, K, C) and heatmap values (B, K, C)
-    flat, Hp, Wp = _candidate_grid(heatmaps, m)
-    Np = Hp * Wp
-    if candidates is None:
-        vals = flat.clamp_min(0.0)
-        cidx = torch.arange(Np, device=heatmaps.device).view(1, 1, Np).expand(B, K, Np)
-        exact_bound = None
-    else:
-        k = min(candidates, Np)
-        vals, cidx = torch.topk(flat, k, dim=2)  # sorted, largest first
-        vals = vals.clamp_min(0.0)  # negative heatmap values count as 0
-        exact_bound = vals[..., -1]
-    cix, ciy = _unravel(cidx, _size_tensor(Wp, heatmaps.device))
-    cx = cix.to(dtype) - float(m)
-    cy = ciy.to(dtype) - float(m)
-
-    # ---- votes at the candidates: (B, K, C)
-    if candidates is None:
-        vote = torch.zeros_like(vals)
-        for i in range(n):  # chunk over seeds: O(B·K·N) memory
-            ux = cx - sx[..., i]
-            uy = cy - sy[..., i]
-            ux, uy = _safe_unit(ux, uy)
-            vote = vote + (ux * vx[..., i : i + 1] + uy * vy[..., i : i + 1]) * seed_wn[..., i]
-    else:
-        ux, uy = _safe_unit(cx.unsqueeze(-1) - sx, cy.unsqueeze(-1) - sy)  # (B, K, C, n)
-        vote = ((ux * vx.unsqueeze(2) + uy * vy.unsqueeze(2)) * seed_wn).sum(dim=-1)
-    score = vals * vote  # (B, K, C)
-
-    # ---- hard winner
-    best, a = score.max(dim=2)  # (B, K), first index on ties
+    # hard winner, first index on ties
+    best, a = score.max(dim=2)  # (B, K)
     a1 = a.unsqueeze(-1)
     hx = torch.gather(cx, 2, a1).squeeze(-1)
     hy = torch.gather(cy, 2, a1).squeeze(-1)
     h_best = torch.gather(vals, 2, a1).squeeze(-1)
-
-    # ---- local soft-argmax window around the winner: weights ∝ score^(1/τ)
-    dxw = cx - hx.unsqueeze(-1)
-    dyw = cy - hy.unsqueeze(-1)
-    near = dxw * dxw + dyw * dyw <= soft_radius * soft_radius
-    log_score = torch.log(score.clamp_min(_TINY))
-    logits = torch.where(near, log_score / temperature, torch.full_like(score, -1e30))
-    wsm = torch.softmax(logits, dim=2)  # (B, K, C)
-    if mode == "soft":
+    wsm = _soft_weights(score, cx, cy, hx, hy, st.soft_radius, st.temperature)  # (B, K, C)
+    if st.mode == "soft":
         kx = (wsm * cx).sum(dim=2)
         ky = (wsm * cy).sum(dim=2)
     else:
         kx, ky = hx, hy
-    keypoints = torch.stack([kx, ky], dim=-1)
 
-    # ---- covariance: score spread (Σ_S) fused with the seed-ray intersection (Σ_V).
-    # Small (B, K, C) / (B, K, n) tensors, computed in float64: the fused 2×2
-    # information can be ill-conditioned (nearly parallel rays), float32 is not enough.
-    f8 = torch.float64
-    w8 = wsm.to(f8)
-    ex = cx.to(f8) - kx.to(f8).unsqueeze(-1)
-    ey = cy.to(f8) - ky.to(f8).unsqueeze(-1)
-    s_xx = (w8 * ex * ex).sum(dim=2) + _DELTA
-    s_yy = (w8 * ey * ey).sum(dim=2) + _DELTA
-    s_xy = (w8 * ex * ey).sum(dim=2)
-    i_xx, i_xy, i_yy = _inv2(s_xx, s_xy, s_yy)  # information of the score spread
-    rx = kx.unsqueeze(-1) - sx.view(B, 1, n)  # (B, K, n): seed → keypoint
-    ry = ky.unsqueeze(-1) - sy.view(B, 1, n)
-    rx8, ry8, vx8, vy8 = rx.to(f8), ry.to(f8), vx.to(f8), vy.to(f8)
-    r2 = rx8 * rx8 + ry8 * ry8
-    has_dir = (vx8 * vx8 + vy8 * vy8 > 0.25).to(f8)  # unit vs zero direction
-    om = seed_w.to(f8).view(B, 1, n) * has_dir  # (B, K, n) seeds that vote
-    along8 = rx8 * vx8 + ry8 * vy8
-    cos_r = along8 / torch.sqrt(r2).clamp_min(_EPS)
-    var_theta = (om * 2.0 * (1.0 - cos_r)).sum(dim=-1) / om.sum(dim=-1).clamp_min(1.0)  # rad²
-    # normal n_i = (−vy, vx); lateral std at the keypoint = r_i · σ_θ
-    g_w = om / r2.clamp_min(1.0)
-    g_xx = (g_w * vy8 * vy8).sum(dim=-1)
-    g_yy = (g_w * vx8 * vx8).sum(dim=-1)
-    g_xy = -(g_w * vx8 * vy8).sum(dim=-1)
-    inv_var = 1.0 / var_theta.clamp_min(_VAR_THETA_MIN)
-    c_xx, c_xy, c_yy = _inv2(i_xx + g_xx * inv_var, i_xy + g_xy * inv_var, i_yy + g_yy * inv_var)
-    floor = 1.0 / 12.0
-    covariance = torch.stack(
-        [torch.stack([c_xx + floor, c_xy], -1), torch.stack([c_xy, c_yy + floor], -1)], -2
-    ).to(dtype)
-
-    # ---- confidence: heatmap at the winner × fraction of seed rays through the keypoint
-    with torch.no_grad():
-        perp = torch.abs(rx * vy - ry * vx)
-        along = rx * vx + ry * vy
-        inlier = ((along > 0) & (perp <= inlier_radius)).to(dtype)
-        frac = (inlier * seed_w.view(B, 1, n)).sum(dim=-1) / n_eff.view(B, 1)
-        confidence = h_best.clamp(0.0, 1.0) * frac
-        finite = torch.isfinite(best) & torch.isfinite(kx) & torch.isfinite(ky)
-        valid = (count >= 2).view(B, 1) & (best > 0) & finite
-        if exact_bound is None:
-            exact = torch.ones_like(valid)
-        else:
-            # every grid position is a candidate when H'·W' <= M (a tensor, so that
-            # an export with dynamic shapes keeps the test)
-            n_grid = _size_tensor(Hp, heatmaps.device) * _size_tensor(Wp, heatmaps.device)
-            exact = (best > exact_bound) | (n_grid <= candidates)
-        confidence = torch.where(valid, confidence, torch.zeros_like(confidence))
-
+    covariance = _covariance(wsm, cx, cy, kx, ky, seeds, dtype)
+    confidence, valid, exact = _confidence_and_validity(kx, ky, best, h_best, exact_bound, (Hp, Wp), st.candidates,
+                                                        seeds, st.inlier_radius, dtype)
     return {
-        "keypoints": keypoints,
+        "keypoints": torch.stack([kx, ky], dim=-1),
         "scores": best,
         "confidence": confidence,
         "covariance": covariance,
         "valid": valid,
         "exact": exact,
-        "seeds": seed_pos,
-        "seed_weights": seed_w,
+        "seeds": seeds.pos,
+        "seed_weights": seeds.weights,
     }

@@ -2,13 +2,17 @@
 for 6DoF Pose Estimation", CVPR 2019, §3.1–3.2), batched torch, any device.
 
 Every object pixel ``q`` predicts a unit direction ``v_k(q)`` towards keypoint
-``k``; each (pixel, direction) pair is a line.  Per image and keypoint:
+``k``; each (pixel, direction) pair is a line.  The parameters are the fields of
+:class:`hvnet.pose.RansacParams` (their defaults live there only) and the numerical
+guards the constants of :mod:`hvnet.pose.postprocess`, shared with the runtime's numpy
+version :func:`hvnet.runtime.ransac.ransac_voting_np`.  Per image and keypoint:
 
 1. **Hypotheses**: ``num_hypotheses`` random pairs of object pixels
    ``(p_i, v_i), (p_j, v_j)``; a hypothesis is the intersection of their lines,
    ``h = p_i + s·v_i`` with ``s = ((p_j − p_i) × v_j) / (v_i × v_j)`` (2D cross
-   product).  Near-parallel pairs (``|v_i × v_j| < 1e-3``, i.e. < 0.06°), a pair
-   with a zero vector and a pixel drawn twice are degenerate and score −1.
+   product).  Near-parallel pairs (``|v_i × v_j| <`` :data:`~hvnet.pose.postprocess.PARALLEL_EPS`
+   = 1e-3, i.e. < 0.06°), a pair with a zero vector and a pixel drawn twice are
+   degenerate and score −1.
 2. **Voting**: pixel ``q`` is an inlier of ``h`` when its direction points at
    ``h``: ``cos∠(h − q, v_q) > inlier_threshold``.  It is evaluated without a
    square root or a division as ``|(h − q) × v_q| < tan θ · (h − q)·v_q`` with
@@ -23,8 +27,9 @@ Every object pixel ``q`` predicts a unit direction ``v_k(q)`` towards keypoint
    least-squares intersection of their lines,
    ``Σ (I − v vᵀ) x = Σ (I − v vᵀ) q``, a 2×2 system solved in closed form
    (``refine_iters`` times, re-testing the inliers at each new point).  When the
-   system is singular (all inlier lines parallel: ``det < 1e-6·(tr/2)²``) the
-   winning hypothesis itself is returned.
+   system is singular (all inlier lines parallel: ``det <``
+   :data:`~hvnet.pose.postprocess.DET_EPS` ``·(tr/2)²``) the winning hypothesis itself
+   is returned.
 5. **Uncertainty** (PVNet's ``estimate_voting_distribution_with_mean``): the
    hypotheses scored in steps 1–3 weighted by their inlier counts, those whose
    inlier ratio is more than ``weight_margin`` (0.1, as PVNet) below the best
@@ -80,18 +85,15 @@ inlier ratio 0 and covariance :data:`INVALID_VARIANCE_PX2` · I (never NaN).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
+from hvnet.pose.postprocess import DET_EPS, INVALID_VARIANCE_PX2, PARALLEL_EPS, ZERO_VECTOR_EPS, RansacParams
+from hvnet.runtime.ransac import ransac_params
+
 __all__ = ["ransac_voting", "INVALID_VARIANCE_PX2"]
 
-#: Variance (px²) on the diagonal of an invalid keypoint's covariance: large
-#: enough that an uncertainty-weighted solver ignores it, finite so nothing NaNs.
-INVALID_VARIANCE_PX2 = 1e8
-
-_PARALLEL_EPS = 1e-3  # |v_i × v_j| below this: the pair's lines are parallel (sin of the angle)
-_ZERO_VECTOR_EPS = 1e-6  # a predicted vector shorter than this has no direction
-_DET_EPS = 1e-6  # relative singularity guard of the 2×2 normal equations
 _CHUNK_ELEMENTS = 1 << 24  # bound on the hypothesis × pixel temporaries (64 MB of float32)
 
 
@@ -188,80 +190,35 @@ def _solve_lines(terms: torch.Tensor, w: torch.Tensor):
     a, b, c, r0, r1 = torch.bmm(terms, w.reshape(B * K, N, 1)).view(B, K, 5).unbind(-1)
     det = a * c - b * b
     half_tr = 0.5 * (a + c)
-    ok = (det > _DET_EPS * half_tr * half_tr) & (half_tr > 0)
+    ok = (det > DET_EPS * half_tr * half_tr) & (half_tr > 0)
     det = torch.where(ok, det, torch.ones_like(det))
     p = torch.stack([(c * r0 - b * r1) / det, (a * r1 - b * r0) / det], dim=-1)
     return p, ok
 
 
-@torch.no_grad()
-def ransac_voting(
-    mask: torch.Tensor,
-    vectors: torch.Tensor,
-    num_hypotheses: int = 128,
-    inlier_threshold: float = 0.99,
-    seed: int = 0,
-    *,
-    max_rounds: int = 20,
-    min_rounds: int = 1,
-    confidence: float = 0.99,
-    max_pixels: int = 2048,
-    min_pixels: int = 5,
-    min_inliers: int = 3,
-    refine_iters: int = 1,
-    mask_threshold: float = 0.5,
-    weight_margin: float = 0.1,
-) -> dict:
-    """PVNet RANSAC voting: keypoints from a vector field (algorithm: module docstring).
+class _Lines(NamedTuple):
+    """The voting lines of every image and keypoint, object pixels padded to N.
 
-    mask: (B, H, W) or (B, 1, H, W) object pixels — bool, or a probability /
-    0-1 float (object where ``> mask_threshold``).  vectors: (B, 2K, H, W)
-    channels ``[x_0, y_0, x_1, y_1, …]`` pointing from each pixel towards the
-    keypoints (any length; normalised here, zero vectors do not vote).  Pixel
-    (col, row) is the point (x, y) = (col, row) (DESIGN.md §1).
+    xs, ys: (B, N) px, centred on each image's object (``cx``, ``cy`` (B,)); vx, vy: (B, K, N)
+    unit directions (0 where the pixel does not vote); votes: (B, K, N) bool, a real object
+    pixel with a finite, non-zero vector; counts: (B,) object pixels; pix: (B, N) flat indices;
+    on: (B, N) real pixels (not padding)."""
 
-    num_hypotheses: hypotheses per keypoint and round.  inlier_threshold: cosine
-    in (0, 1).  seed: seeds a ``torch.Generator`` on the input's device; same
-    seed, same input, same device → identical output.  max_rounds / min_rounds:
-    bounds on the rounds per keypoint; confidence: RANSAC stopping confidence.
-    max_pixels: object pixels (random subsample) that score hypotheses.
-    min_pixels: fewest voting pixels for a valid keypoint; min_inliers: fewest
-    inliers of the winning hypothesis.  refine_iters: least-squares passes.
-    weight_margin: hypotheses whose inlier ratio is more than this below the
-    best get no weight in ``mean`` / ``covariance``.
+    xs: torch.Tensor
+    ys: torch.Tensor
+    vx: torch.Tensor
+    vy: torch.Tensor
+    votes: torch.Tensor
+    cx: torch.Tensor
+    cy: torch.Tensor
+    counts: torch.Tensor
+    pix: torch.Tensor
+    on: torch.Tensor
 
-    Returns a dict of tensors on the input's device (no gradient):
-    ``keypoints`` (B, K, 2) px [x, y]; ``covariance`` (B, K, 2, 2) px² (weighted
-    hypotheses about the keypoint); ``mean`` (B, K, 2) px, the weighted
-    hypothesis mean; ``valid`` (B, K) bool; ``inlier_ratio`` (B, K), fraction of
-    voting object pixels whose direction points at the keypoint;
-    ``num_pixels`` (B, K) int64 voting pixels; ``rounds`` (B, K) int64 rounds run.
-    """
-    mask, vectors = _check_inputs(mask, vectors)
-    if int(num_hypotheses) < 1:
-        raise ValueError(f"num_hypotheses: must be ≥ 1, got {num_hypotheses}")
-    if not 0.0 < float(inlier_threshold) < 1.0:
-        raise ValueError(f"inlier_threshold: must be a cosine in (0, 1), got {inlier_threshold}")
-    if not 0.0 < float(confidence) < 1.0:
-        raise ValueError(f"confidence: must be in (0, 1), got {confidence}")
-    if int(max_rounds) < 1 or not 1 <= int(min_rounds) <= int(max_rounds):
-        raise ValueError(f"max_rounds, min_rounds: need 1 ≤ min_rounds ≤ max_rounds, got {max_rounds}, {min_rounds}")
-    if int(max_pixels) < 2:
-        raise ValueError(f"max_pixels: must be ≥ 2, got {max_pixels}")
-    if int(refine_iters) < 0:
-        raise ValueError(f"refine_iters: must be ≥ 0, got {refine_iters}")
-    Hn = int(num_hypotheses)
-    device = vectors.device
-    dt = torch.float64 if vectors.dtype == torch.float64 else torch.float32
-    B, K2, H, W = vectors.shape
-    K = K2 // 2
 
-    fg = mask if mask.dtype == torch.bool else mask > mask_threshold
-    flat = fg.reshape(B, H * W)
-    counts = flat.sum(1)  # (B,)
-    N = int(counts.max()) if B else 0
-
-    out = {
+def _invalid_result(B: int, K: int, dt: torch.dtype, device) -> dict:
+    """Every keypoint invalid: zeros, covariance ``INVALID_VARIANCE_PX2 · I``."""
+    return {
         "keypoints": torch.zeros(B, K, 2, dtype=dt, device=device),
         "mean": torch.zeros(B, K, 2, dtype=dt, device=device),
         "covariance": INVALID_VARIANCE_PX2 * torch.eye(2, dtype=dt, device=device).expand(B, K, 2, 2).clone(),
@@ -270,10 +227,16 @@ def ransac_voting(
         "num_pixels": torch.zeros(B, K, dtype=torch.int64, device=device),
         "rounds": torch.zeros(B, K, dtype=torch.int64, device=device),
     }
-    if N == 0:
-        return out
 
-    # --- object pixels of every image in raster order, padded to N: pix (B, N) flat indices
+
+def _lines(flat: torch.Tensor, counts: torch.Tensor, vectors: torch.Tensor, dt: torch.dtype) -> _Lines:
+    """Object pixels ``flat`` (B, H·W) bool, ``counts`` (B,) of them (at least one > 0) and the
+    field (B, 2K, H, W) → :class:`_Lines`."""
+    B, K2, H, W = vectors.shape
+    K = K2 // 2
+    device = vectors.device
+    N = int(counts.max())
+    # object pixels of every image in raster order, padded to N: pix (B, N) flat indices
     nz = flat.nonzero()  # (T, 2) [b, flat index], sorted by b then index
     starts = torch.cumsum(counts, 0) - counts
     pix = torch.zeros(B, N, dtype=torch.int64, device=device)
@@ -292,59 +255,84 @@ def ransac_voting(
     vx, vy = vec[:, :, 0], vec[:, :, 1]  # (B, K, N)
     norm = torch.addcmul(vx * vx, vy, vy).sqrt_()
     # a pixel votes when it is a real object pixel with a finite, non-zero vector
-    votes = (norm > _ZERO_VECTOR_EPS).logical_and_(on[:, None]).logical_and_(torch.isfinite(norm))  # (B, K, N)
-    inv = votes.to(dt).div_(norm.clamp_min_(_ZERO_VECTOR_EPS))  # 1/‖v‖, 0 where no vote
+    votes = (norm > ZERO_VECTOR_EPS).logical_and_(on[:, None]).logical_and_(torch.isfinite(norm))  # (B, K, N)
+    inv = votes.to(dt).div_(norm.clamp_min_(ZERO_VECTOR_EPS))  # 1/‖v‖, 0 where no vote
     vx = torch.where(votes, vx * inv, 0.0)
     vy = torch.where(votes, vy * inv, 0.0)
-    n_votes = votes.sum(-1)  # (B, K)
-    out["num_pixels"] = n_votes
-    tan_theta = math.sqrt(1.0 - inlier_threshold**2) / inlier_threshold
-    all_cols = _voting_columns(xs, ys, vx, vy, tan_theta)  # (B·K, 3, 2N)
+    return _Lines(xs, ys, vx, vy, votes, cx, cy, counts, pix, on)
 
-    # two streams from one seed: the subsample's (drawn only when needed) and the hypotheses'
+
+def _generators(seed: int, device) -> tuple[torch.Generator, torch.Generator]:
+    """Two streams from one seed: the hypotheses' and the subsample's (drawn only when needed)."""
     gen = torch.Generator(device=device)
-    gen.manual_seed(int(seed) % (1 << 63))
+    gen.manual_seed(seed % (1 << 63))
     gen_sub = torch.Generator(device=device)
-    gen_sub.manual_seed((int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % (1 << 63))
+    gen_sub.manual_seed((seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % (1 << 63))
+    return gen, gen_sub
 
-    # --- the pixels that count inliers: a random subsample, one random key per image
-    # position (shared by the batch, so an image's subsample does not depend on the others)
+
+def _scoring_columns(lines: _Lines, all_cols: torch.Tensor, max_pixels: int, tan_theta: float, hw: int,
+                     gen_sub: torch.Generator):
+    """The pixels that count inliers: all object pixels, or a random subsample of
+    ``max_pixels`` of them — one random key per image position, shared by the batch, so an
+    image's subsample does not depend on the others.  Returns (columns (B·K, 3, 2M) of
+    :func:`_voting_columns`, voting pixels among them (B, K) ≥ 1)."""
+    B, K, N = lines.vx.shape
     if N > max_pixels:
-        key = torch.rand(H * W, generator=gen_sub, device=device, dtype=torch.float64)[pix]  # (B, N)
-        key = torch.where(on, key, torch.full_like(key, 2.0))
-        sel = torch.topk(key, int(max_pixels), dim=1, largest=False).indices  # (B, M)
+        key = torch.rand(hw, generator=gen_sub, device=lines.xs.device, dtype=torch.float64)[lines.pix]  # (B, N)
+        key = torch.where(lines.on, key, torch.full_like(key, 2.0))
+        sel = torch.topk(key, max_pixels, dim=1, largest=False).indices  # (B, M)
         sel_k = sel[:, None].expand(B, K, -1)
-        s_votes = votes.gather(2, sel_k)
-        sub_cols = _voting_columns(xs.gather(1, sel), ys.gather(1, sel), vx.gather(2, sel_k), vy.gather(2, sel_k), tan_theta)
+        s_votes = lines.votes.gather(2, sel_k)
+        sub_cols = _voting_columns(lines.xs.gather(1, sel), lines.ys.gather(1, sel), lines.vx.gather(2, sel_k),
+                                   lines.vy.gather(2, sel_k), tan_theta)
     else:
-        s_votes, sub_cols = votes, all_cols
-    n_sub = s_votes.sum(-1).clamp_min(1).to(dt)  # (B, K)
+        s_votes, sub_cols = lines.votes, all_cols
+    return sub_cols, s_votes.sum(-1).clamp_min(1).to(lines.vx.dtype)
 
-    active = n_votes >= max(int(min_pixels), 2)  # (B, K) still drawing hypotheses
-    possible = active.clone()
+
+def _hypotheses(lines: _Lines, u: torch.Tensor):
+    """Pixel pairs from uniform numbers ``u`` (K, Hn, 2) in [0, 1) (shared by the batch, scaled
+    by each image's pixel count) → the intersections of their lines (B, K, Hn, 2) px and the
+    degenerate flags (B, K, Hn) (a non-voting pixel, parallel lines); degenerate ones are (0, 0)."""
+    B, K, _ = lines.vx.shape
+    Hn = u.shape[1]
+    n_pix = lines.counts.clamp_min(1).view(B, 1, 1, 1)
+    idx = torch.minimum((u[None] * n_pix).long(), n_pix - 1).view(B, K, Hn * 2)  # (B, K, 2Hn)
+    px = lines.xs.gather(1, idx.view(B, -1)).view(B, K, Hn, 2)
+    py = lines.ys.gather(1, idx.view(B, -1)).view(B, K, Hn, 2)
+    pvx = lines.vx.gather(2, idx).view(B, K, Hn, 2)
+    pvy = lines.vy.gather(2, idx).view(B, K, Hn, 2)
+    pok = lines.votes.gather(2, idx).view(B, K, Hn, 2).all(-1)
+    den = pvx[..., 0] * pvy[..., 1] - pvy[..., 0] * pvx[..., 1]  # v_i × v_j
+    degenerate = ~pok | (den.abs() < PARALLEL_EPS)
+    den = torch.where(degenerate, torch.ones_like(den), den)
+    dxij, dyij = px[..., 1] - px[..., 0], py[..., 1] - py[..., 0]
+    s = (dxij * pvy[..., 1] - dyij * pvx[..., 1]) / den
+    h = torch.stack([px[..., 0] + s * pvx[..., 0], py[..., 0] + s * pvy[..., 0]], dim=-1)  # (B, K, Hn, 2)
+    return torch.where(degenerate[..., None], torch.zeros_like(h), h), degenerate
+
+
+def _rounds(lines: _Lines, sub_cols: torch.Tensor, n_sub: torch.Tensor, active: torch.Tensor, p: RansacParams,
+            gen: torch.Generator):
+    """Rounds of hypotheses until each keypoint's RANSAC confidence (after ``min_rounds``)
+    or ``max_rounds``; ``active`` (B, K): the keypoints that draw at all.
+
+    Returns (best count (B, K) int64, −1: none; best hypothesis (B, K, 2); rounds (B, K);
+    every hypothesis (B, K, R·Hn, 2) and its count (B, K, R·Hn), −1 for degenerate or
+    stopped ones)."""
+    B, K, _ = lines.vx.shape
+    Hn = p.num_hypotheses
+    device = lines.xs.device
     best_count = torch.full((B, K), -1, dtype=torch.int64, device=device)
-    best_h = torch.zeros(B, K, 2, dtype=dt, device=device)
+    best_h = torch.zeros(B, K, 2, dtype=lines.xs.dtype, device=device)
     rounds = torch.zeros(B, K, dtype=torch.int64, device=device)
     pool_h, pool_c = [], []
-    n_pix = counts.clamp_min(1).view(B, 1, 1, 1)
-    for r in range(int(max_rounds)):
+    for r in range(p.max_rounds):
         if not bool(active.any()):
             break
         u = torch.rand(K, Hn, 2, generator=gen, device=device, dtype=torch.float64)
-        idx = torch.minimum((u[None] * n_pix).long(), n_pix - 1).view(B, K, Hn * 2)  # (B, K, 2Hn)
-        px = xs.gather(1, idx.view(B, -1)).view(B, K, Hn, 2)
-        py = ys.gather(1, idx.view(B, -1)).view(B, K, Hn, 2)
-        pvx = vx.gather(2, idx).view(B, K, Hn, 2)
-        pvy = vy.gather(2, idx).view(B, K, Hn, 2)
-        pok = votes.gather(2, idx).view(B, K, Hn, 2).all(-1)
-        den = pvx[..., 0] * pvy[..., 1] - pvy[..., 0] * pvx[..., 1]  # v_i × v_j
-        degenerate = ~pok | (den.abs() < _PARALLEL_EPS)
-        den = torch.where(degenerate, torch.ones_like(den), den)
-        dxij, dyij = px[..., 1] - px[..., 0], py[..., 1] - py[..., 0]
-        s = (dxij * pvy[..., 1] - dyij * pvx[..., 1]) / den
-        h = torch.stack([px[..., 0] + s * pvx[..., 0], py[..., 0] + s * pvy[..., 0]], dim=-1)  # (B, K, Hn, 2)
-        h = torch.where(degenerate[..., None], torch.zeros_like(h), h)
-
+        h, degenerate = _hypotheses(lines, u)
         cnt = _count_inliers(h.reshape(B * K, Hn, 2), sub_cols).view(B, K, Hn)
         cnt = torch.where(degenerate | ~active[..., None], torch.full_like(cnt, -1), cnt)
         pool_h.append(h)
@@ -356,34 +344,94 @@ def ransac_voting(
         rounds = rounds + active.long()
         w = best_count.clamp_min(0).to(torch.float64) / n_sub.to(torch.float64)
         conf = 1.0 - torch.pow(1.0 - w * w, float((r + 1) * Hn))
-        active = active & ~((conf >= confidence) & (rounds >= int(min_rounds)))
-    out["rounds"] = rounds
-
-    valid = possible & (best_count >= int(min_inliers))
-    # --- refinement: least-squares intersection of the winner's inliers among all pixels
-    kp = best_h
-    terms = _normal_terms(xs, ys, vx, vy) if int(refine_iters) else None
-    for _ in range(int(refine_iters)):
-        inl = _inliers(kp.reshape(B * K, 1, 2), all_cols).view(B, K, N)
-        p, ok = _solve_lines(terms, inl.to(dt))
-        kp = torch.where(ok[..., None], p, kp)
-    final = _inliers(kp.reshape(B * K, 1, 2), all_cols).view(B, K, N).sum(-1)
-    ratio = final.to(dt) / n_votes.clamp_min(1).to(dt)
-
-    # --- uncertainty: hypotheses weighted by inlier count (PVNet's voting distribution)
+        active = active & ~((conf >= p.confidence) & (rounds >= p.min_rounds))
+    dt = lines.xs.dtype
     ph = torch.cat(pool_h, 2) if pool_h else torch.zeros(B, K, 0, 2, dtype=dt, device=device)
     pc = torch.cat(pool_c, 2) if pool_c else torch.zeros(B, K, 0, dtype=torch.int64, device=device)
-    pr = pc.to(dt) / n_sub[..., None]
-    top = pr.max(-1, keepdim=True).values if pr.shape[-1] else torch.zeros(B, K, 1, dtype=dt, device=device)
-    wgt = torch.where((pc >= int(min_inliers)) & (pr >= top - weight_margin), pc.to(dt), torch.zeros_like(pr))
+    return best_count, best_h, rounds, ph, pc
+
+
+def _refine(kp: torch.Tensor, lines: _Lines, all_cols: torch.Tensor, iters: int):
+    """``iters`` least-squares passes over the inliers (among all pixels) of the current point
+    (B, K, 2); where the system is singular the point stays.  Returns (keypoints (B, K, 2),
+    their inlier counts among all pixels (B, K))."""
+    B, K, N = lines.vx.shape
+    terms = _normal_terms(lines.xs, lines.ys, lines.vx, lines.vy) if iters else None
+    for _ in range(iters):
+        inl = _inliers(kp.reshape(B * K, 1, 2), all_cols).view(B, K, N)
+        pt, ok = _solve_lines(terms, inl.to(kp.dtype))
+        kp = torch.where(ok[..., None], pt, kp)
+    return kp, _inliers(kp.reshape(B * K, 1, 2), all_cols).view(B, K, N).sum(-1)
+
+
+def _voting_distribution(ph: torch.Tensor, pc: torch.Tensor, n_sub: torch.Tensor, kp: torch.Tensor,
+                         p: RansacParams):
+    """PVNet's voting distribution: the hypotheses ``ph`` (B, K, R, 2) weighted by their inlier
+    counts ``pc`` (0 below ``min_inliers`` or more than ``weight_margin`` under the best ratio).
+    Returns (weighted mean (B, K, 2), second moment about ``kp`` (B, K, 2, 2), weight sum (B, K))."""
+    pr = pc.to(kp.dtype) / n_sub[..., None]
+    top = pr.max(-1, keepdim=True).values if pr.shape[-1] else torch.zeros(*pr.shape[:2], 1, dtype=kp.dtype,
+                                                                             device=kp.device)
+    wgt = torch.where((pc >= p.min_inliers) & (pr >= top - p.weight_margin), pc.to(kp.dtype), torch.zeros_like(pr))
     wsum = wgt.sum(-1)  # (B, K)
-    valid = valid & (wsum > 0)
     wn = wgt / wsum.clamp_min(1e-12)[..., None]
     mean = (wn[..., None] * ph).sum(2)
     d = ph - kp[:, :, None]
-    cov = torch.einsum("bkn,bkni,bknj->bkij", wn, d, d)
+    return mean, torch.einsum("bkn,bkni,bknj->bkij", wn, d, d), wsum
 
-    centre = torch.stack([cx, cy], -1)[:, None]  # (B, 1, 2)
+
+@torch.no_grad()
+def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParams | None = None,
+                  **overrides) -> dict:
+    """PVNet RANSAC voting: keypoints from a vector field (algorithm: module docstring).
+
+    mask: (B, H, W) or (B, 1, H, W) object pixels — bool, or a probability /
+    0-1 float (object where ``> mask_threshold``).  vectors: (B, 2K, H, W)
+    channels ``[x_0, y_0, x_1, y_1, …]`` pointing from each pixel towards the
+    keypoints (any length; normalised here, zero vectors do not vote).  Pixel
+    (col, row) is the point (x, y) = (col, row) (docs/ARCHITECTURE.md §1).
+
+    params: a :class:`~hvnet.pose.RansacParams` (None: its defaults — the one place they
+    live; fields documented there); overrides: field values replacing ``params``'
+    (``ransac_voting(m, v, num_hypotheses=64, seed=1)``).  ``seed`` seeds a
+    ``torch.Generator`` on the input's device; same seed, same input, same device →
+    identical output.  Invalid values raise ``ValueError`` naming the field.
+
+    Returns a dict of tensors on the input's device (no gradient):
+    ``keypoints`` (B, K, 2) px [x, y]; ``covariance`` (B, K, 2, 2) px² (weighted
+    hypotheses about the keypoint); ``mean`` (B, K, 2) px, the weighted
+    hypothesis mean; ``valid`` (B, K) bool; ``inlier_ratio`` (B, K), fraction of
+    voting object pixels whose direction points at the keypoint;
+    ``num_pixels`` (B, K) int64 voting pixels; ``rounds`` (B, K) int64 rounds run.
+    """
+    mask, vectors = _check_inputs(mask, vectors)
+    p = ransac_params(params, **overrides)
+    dt = torch.float64 if vectors.dtype == torch.float64 else torch.float32
+    B, K2, H, W = vectors.shape
+    K = K2 // 2
+    out = _invalid_result(B, K, dt, vectors.device)
+    fg = mask if mask.dtype == torch.bool else mask > p.mask_threshold
+    flat = fg.reshape(B, H * W)
+    counts = flat.sum(1)  # (B,) object pixels
+    if not B or int(counts.max()) == 0:
+        return out
+
+    lines = _lines(flat, counts, vectors, dt)
+    n_votes = lines.votes.sum(-1)  # (B, K)
+    out["num_pixels"] = n_votes
+    tan_theta = math.sqrt(1.0 - p.inlier_threshold**2) / p.inlier_threshold
+    all_cols = _voting_columns(lines.xs, lines.ys, lines.vx, lines.vy, tan_theta)  # (B·K, 3, 2N)
+    gen, gen_sub = _generators(p.seed, vectors.device)
+    sub_cols, n_sub = _scoring_columns(lines, all_cols, p.max_pixels, tan_theta, H * W, gen_sub)
+
+    possible = n_votes >= max(p.min_pixels, 2)  # (B, K) draws hypotheses at all
+    best_count, best_h, out["rounds"], ph, pc = _rounds(lines, sub_cols, n_sub, possible.clone(), p, gen)
+    kp, final = _refine(best_h, lines, all_cols, p.refine_iters)
+    ratio = final.to(dt) / n_votes.clamp_min(1).to(dt)
+    mean, cov, wsum = _voting_distribution(ph, pc, n_sub, kp, p)
+
+    valid = possible & (best_count >= p.min_inliers) & (wsum > 0)
+    centre = torch.stack([lines.cx, lines.cy], -1)[:, None]  # (B, 1, 2)
     v2 = valid[..., None]
     out["keypoints"] = torch.where(v2, kp + centre, out["keypoints"])
     out["mean"] = torch.where(v2, mean + centre, out["mean"])

@@ -1,4 +1,4 @@
-"""Rotations: round trips, OpenCV cross-checks, Euler order of seed 001, gimbal lock."""
+"""Rotations: round trips, OpenCV cross-checks, Euler order of the HVNet paper, gimbal lock."""
 
 import cv2
 import numpy as np
@@ -74,12 +74,12 @@ def test_quaternion_of_known_rotation():
         quaternion_to_matrix([0, 0, 0, 0])
 
 
-def test_euler_order_is_seed001_zyx():
+def test_euler_order_is_the_hvnet_papers_zyx():
     a, b, g = 12.0, -34.0, 56.0
     np.testing.assert_allclose(euler_to_matrix([a, b, g]), rot_z(g) @ rot_y(b) @ rot_x(a), atol=1e-15)
 
 
-def test_seed000_rz_ry_is_the_alpha_zero_case():
+def test_lv_papers_rz_ry_is_the_alpha_zero_case():
     theta, phi = 30.0, -20.0
     R = rot_z(phi) @ rot_y(theta)
     np.testing.assert_allclose(matrix_to_euler(R), [0.0, theta, phi], atol=1e-12)

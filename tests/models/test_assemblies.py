@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from hvnet.models import HVNet, PVNet, VectorFieldStage
+from hvnet.pose import RansacParams
 from hvnet.voting import hough_voting, ransac_voting
 
 K = 9
@@ -173,6 +174,19 @@ def test_freeze_stage1_trains_only_the_confidence_net():
     assert torch.equal(bn.running_mean, before)  # BN statistics untouched while frozen
     hv.unfreeze_stage1()
     assert hv.stage1.training and all(p.requires_grad for p in hv.stage1.parameters())
+
+
+def test_what_a_training_loop_may_rely_on():
+    assert HVNet.predicts_heatmaps is True and PVNet.predicts_heatmaps is False
+    pv = PVNet(K, stage1=SMALL_STAGE, voting={"seed": 5, "max_rounds": 3})
+    assert pv.voting == {"seed": 5, "max_rounds": 3} and pv.hparams["voting"] == {"seed": 5, "max_rounds": 3}
+    assert pv.ransac_params == RansacParams(seed=5, max_rounds=3)  # defaults filled in, checked
+    pv.voting = {"num_hypotheses": 32}
+    assert pv.ransac_params == RansacParams(num_hypotheses=32) and pv.hparams["voting"] == {"num_hypotheses": 32}
+    with pytest.raises(ValueError, match="unknown"):
+        PVNet(K, stage1=SMALL_STAGE, voting={"num_seeds": 10})
+    with pytest.raises(ValueError, match="inlier_threshold"):
+        pv.voting = {"inlier_threshold": 1.5}
 
 
 def test_hparams_rebuild_and_keypoints_buffer():

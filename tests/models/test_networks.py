@@ -243,7 +243,7 @@ def test_confidence_options():
 
 
 def test_confidence_structure_is_three_downsamplings(conf):
-    """Seed 001 §3.2: three downsamplings to 1/8, two residual blocks, three upsamplings."""
+    """HVNet (Information 2022) §3.2: three downsamplings to 1/8, two residual blocks, three upsamplings."""
     feats = {}
     hooks = [getattr(conf, n).register_forward_hook(lambda m, i, o, n=n: feats.__setitem__(n, o.shape))
              for n in ("stem", "down1", "down2", "down3", "bottom", "up3", "up2", "up1")]
@@ -273,8 +273,8 @@ class _StageAndConfidence(torch.nn.Module):
 
 
 def test_onnx_export_matches_torch(tmp_path):
-    """TorchScript-based exporter (dynamo=False: ~4 s here; dynamo=True also reproduces
-    torch to 1e-6 but takes ~40 s), opset 18, dynamic batch/height/width, example batch 2;
+    """TorchScript-based exporter (dynamo=False; dynamo=True also reproduces torch to 1e-6
+    but is about ten times slower), opset 18, dynamic batch/height/width, example batch 2;
     non-multiple-of-8 sizes exercise the traced padding."""
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)

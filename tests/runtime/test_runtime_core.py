@@ -44,6 +44,11 @@ def test_metadata_encode_parse_round_trip():
     assert info.input_size == (48, 64) and info.mean == (0.1, 0.2, 0.3) and info.num_keypoints == 2
     assert info.raw["config"] == {"a": {"b": [1, 2]}} and info.camera_K[0, 2] == 32
     assert info.bbox_3d is None and info.voting == {}
+    obj = info.object  # the one object type
+    assert (obj.obj_id, obj.name, obj.diameter_mm, obj.symmetric, obj.bbox_3d) == (7, "thing", 12.5, True, None)
+    np.testing.assert_array_equal(obj.keypoints_3d, info.keypoints_3d)
+    box = [[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0]]
+    np.testing.assert_array_equal(parse_metadata(_props(bbox_3d=box)).object.bbox_3d, box)
 
 
 @pytest.mark.parametrize("over,match", [
@@ -105,6 +110,17 @@ def test_floor_covariance_keeps_big_eigenvalues_and_lifts_small_ones():
     np.testing.assert_allclose(vals[1], [COVARIANCE_FLOOR_PX2] * 2)
     np.testing.assert_allclose(out[2], cov[2])
     np.testing.assert_allclose(out[0] @ rot[:, 0], 4.0 * rot[:, 0])  # same axes
+
+
+def test_estimator_re_exports_the_shared_post_processing():
+    import hvnet.pose as pose
+    from hvnet.runtime import estimator, session
+
+    assert estimator.floor_covariance is pose.floor_covariance and estimator.STATUSES is pose.STATUSES
+    assert estimator.COVARIANCE_FLOOR_PX2 == pose.COVARIANCE_FLOOR_PX2
+    assert estimator.open_session is session.open_session
+    with pytest.raises(FileNotFoundError, match="none.onnx"):
+        session.open_session("/nonexistent/none.onnx")
 
 
 def test_box_corners_and_edges():

@@ -12,7 +12,9 @@ import pytest
 import torch
 
 from hvnet.benchmarks.models import synthetic_scene
-from hvnet.runtime.ransac import INVALID_VARIANCE_PX2, ransac_voting_np
+from hvnet.pose import INVALID_VARIANCE_PX2 as POSE_INVALID
+from hvnet.pose import RansacParams
+from hvnet.runtime.ransac import INVALID_VARIANCE_PX2, ransac_params, ransac_voting_np
 from hvnet.voting import ransac_voting
 from hvnet.voting.ransac import INVALID_VARIANCE_PX2 as TORCH_INVALID
 
@@ -104,3 +106,22 @@ def test_bad_arguments():
         ransac_voting_np(m, v, inlier_threshold=1.5)
     with pytest.raises(ValueError, match="max_pixels"):
         ransac_voting_np(m, v, max_pixels=1)
+
+
+def test_one_set_of_parameters_and_constants():
+    assert INVALID_VARIANCE_PX2 == TORCH_INVALID == POSE_INVALID
+    s = synthetic_scene(48, 64, 4, outlier_fraction=0.3, noise_deg=2.0, seed=7)
+    args = (s["mask"][0, 0].numpy(), s["vectors"][0].numpy())
+    a = ransac_voting_np(*args, seed=3, max_rounds=4)
+    b = ransac_voting_np(*args, RansacParams(seed=3, max_rounds=4))
+    c = ransac_voting_np(*args, RansacParams(max_rounds=4), seed=3)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+        np.testing.assert_array_equal(a[k], c[k])
+    assert ransac_params() == RansacParams() and ransac_params(seed=2).seed == 2
+    p = RansacParams(seed=4)
+    assert ransac_params(p) is p and ransac_params(p, max_rounds=2) == RansacParams(seed=4, max_rounds=2)
+    with pytest.raises(ValueError, match="params"):
+        ransac_params({"seed": 1})
+    with pytest.raises(ValueError, match="unknown"):
+        ransac_voting_np(*args, rounds=3)

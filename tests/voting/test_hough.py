@@ -1,4 +1,4 @@
-"""Seed 001's Hough voting layer (hvnet.voting.hough_voting).
+"""The HVNet paper's (Information 2022) Hough voting layer (hvnet.voting.hough_voting).
 
 Ideal inputs come from the numpy targets (hvnet.data.targets.vector_field /
 heatmaps); the seeds are checked against hvnet.keypoints.farthest_point_sampling
@@ -186,7 +186,7 @@ def test_soft_voting_is_subpixel_on_ideal_inputs():
     inputs = ideal_inputs(masks, kps)
     soft = kp_error(hough_voting(*inputs, mode="soft"), kps)
     hard = kp_error(hough_voting(*inputs, mode="hard"), kps)
-    assert soft.max() <= 0.05, soft  # issue target 0.2 px
+    assert soft.max() <= 0.05, soft  # target 0.2 px
     assert hard.mean() > 0.2  # the hard arg-max keeps the pixel rounding error
 
 

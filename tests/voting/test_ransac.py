@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from hvnet.data.dataset import batch_vector_field
+from hvnet.pose import RansacParams
 from hvnet.voting import ransac_voting
 from hvnet.voting.ransac import INVALID_VARIANCE_PX2
 
@@ -247,6 +248,23 @@ def test_non_finite_vectors_do_not_vote():
 def test_bad_input_raises_naming_the_argument(mask, vectors, kwargs, name):
     with pytest.raises(ValueError, match=name):
         ransac_voting(mask, vectors, **kwargs)
+
+
+def test_parameters_as_a_ransac_params_or_as_keywords_are_the_same_call():
+    mask = BIG[None]
+    v = field(mask, KP[None], seed=8)
+    kw = ransac_voting(mask, v, num_hypotheses=64, seed=1, max_rounds=3)
+    params = RansacParams(num_hypotheses=64, seed=1, max_rounds=3)
+    for other in (ransac_voting(mask, v, params), ransac_voting(mask, v, RansacParams(seed=1), num_hypotheses=64,
+                                                                 max_rounds=3)):
+        for name in kw:
+            assert torch.equal(kw[name], other[name]), name
+    with pytest.raises(ValueError, match="unknown"):
+        ransac_voting(mask, v, num_hypothesis=64)
+    with pytest.raises(ValueError, match="params"):
+        ransac_voting(mask, v, {"num_hypotheses": 64})
+    with pytest.raises(ValueError, match="num_hypotheses"):
+        ransac_voting(mask, v, params, num_hypotheses=0)
 
 
 # ----------------------------------------------------------------------------- devices
