@@ -1,6 +1,6 @@
-# hvnet train: a plain training loop (hvnet/engine/train.py) for HVNet or PVNet.
+# hvnet train: a plain training loop (hvnet/engine/train.py, adapter hvnet/apps/train.py) for HVNet or PVNet.
 #   hvnet train data=bop data.root=DIR data.split=train data.obj_id=1 model=hvnet
-#   hvnet train experiment=seed001 data.root=DIR          # seed 001's recipe (Adam, lr 1e-3 halved / 20 epochs, 300 epochs)
+#   hvnet train experiment=hvnet_paper data.root=DIR      # the HVNet paper's recipe (alias: experiment=seed001; Adam, lr 1e-3 halved / 20 epochs, 300 epochs)
 #   hvnet train experiment=pvnet model=pvnet data.root=DIR  # PVNet's recipe (240 epochs, milestones 20…220, γ 0.5, clip 40)
 #   hvnet train stage=stage1 ... ; hvnet train stage=confidence init_ckpt=RUN/checkpoints/best.pt ...   # stage-wise
 #   hvnet train debug=smoke                                # a few CPU steps on a tiny dataset it makes itself
@@ -23,6 +23,7 @@ seed: 0
 out_dir: ${hydra:runtime.output_dir}
 stage: joint            # joint: all terms | stage1: vector field + mask only | confidence: heatmaps on stage 1 (trainer.freeze_stage1)
 init_ckpt: null         # weights to start from (e.g. a stage-1 run's best.pt for stage=confidence); not a resume
+smoke: null             # set by debug=smoke: {object, num_images, width, height, confidence_channels}
 
 hydra:
   run:

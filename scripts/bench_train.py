@@ -2,11 +2,12 @@
 
 import argparse
 import json
-import platform
 
 import torch
 
 from hvnet.benchmarks.train import run
+from hvnet.common.machine import cpu_model
+from hvnet.common.tables import markdown_table
 
 
 def main() -> None:
@@ -20,18 +21,18 @@ def main() -> None:
     p.add_argument("--json", default=None)
     a = p.parse_args()
     res = run(a.size[0], a.size[1], a.batch, a.steps, a.threads, not a.no_bf16, not a.no_ddp)
-    print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, {a.threads} threads")
-    print("| model | input | batch | stride | precision | channels_last | s/step | images/s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in res["steps"]:
-        print(f"| {r['model']} | {r['input']} | {r['batch']} | {r['output_stride']} | {r['precision']} | "
-              f"{r['channels_last']} | {r['s_per_step']:.3f} | {r['images_per_s']:.2f} |")
+    print(f"machine: {cpu_model()}, torch {torch.__version__}, {a.threads} threads")
+    print(markdown_table(
+        ["model", "input", "batch", "stride", "precision", "channels_last", "s/step", "images/s"],
+        [[r["model"], r["input"], r["batch"], r["output_stride"], r["precision"], r["channels_last"],
+          f"{r['s_per_step']:.3f}", f"{r['images_per_s']:.2f}"] for r in res["steps"]]))
     if res["ddp"]:
-        print("\n| model | input | global batch | processes × threads | s/step | images/s | speed-up vs 1 process |")
-        print("|---|---|---|---|---|---|---|")
-        for r in res["ddp"]:
-            print(f"| {r['model']} | {r['input']} | {r['batch']} | {r['world_size']} × {r['threads_per_rank']} | "
-                  f"{r['s_per_step']:.3f} | {r['images_per_s']:.2f} | {r['speedup_vs_1_process']:.2f} |")
+        print()
+        print(markdown_table(
+            ["model", "input", "global batch", "processes × threads", "s/step", "images/s", "speed-up vs 1 process"],
+            [[r["model"], r["input"], r["batch"], f"{r['world_size']} × {r['threads_per_rank']}",
+              f"{r['s_per_step']:.3f}", f"{r['images_per_s']:.2f}", f"{r['speedup_vs_1_process']:.2f}"]
+             for r in res["ddp"]]))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)

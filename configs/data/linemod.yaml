@@ -2,7 +2,7 @@
 defaults:
   - bop
   - _self_
-type: linemod
+_target_: hvnet.data.sources.linemod_source
 obj_name: cat           # LINEMOD folder name (root/<obj_name>/JPEGImages, mask/, pose/, ...)
 obj_id: null            # null: LINEMOD's id of obj_name
 split: train            # train.txt / test.txt of the PVNet layout (null: all images)

@@ -1,16 +1,4 @@
 # @package _global_
-# Seed 001 (§4.1): Adam, lr 1e-3 halved every 20 epochs, 300 epochs, L = L_vf + L_sg + L_hm.
+# The HVNet paper's recipe (Information 2022) under its older name: configs/experiment/hvnet_paper.yaml.
 defaults:
-  - override /model: hvnet
-  - override /optim: adam
-  - override /sched: step
-optim:
-  lr: 1.0e-3
-sched:
-  step_size: 20
-  gamma: 0.5
-trainer:
-  epochs: 300
-loss:
-  weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0}
-  heatmap_reduction: per_keypoint   # the paper's Σ_p per map
+  - hvnet_paper

@@ -17,6 +17,9 @@ import time
 import cv2
 import numpy as np
 
+from hvnet.data.augment import AugmentConfig, procedural_texture
+from hvnet.data.records import Sample
+from hvnet.data.targets import heatmaps, soft_argmax
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 
 __all__ = ["SyntheticBoxSource", "bench_dataloader", "heatmap_sigma_study"]
@@ -38,7 +41,8 @@ class SyntheticBoxSource:
         sx, sy, sz = (0.5 * float(v) for v in size_mm)
         self.vertices = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
         s = min(width / 640.0, height / 480.0)
-        self.K = np.array([[LINEMOD_K[0, 0] * s, 0, (width - 1) / 2.0], [0, LINEMOD_K[1, 1] * s, (height - 1) / 2.0], [0, 0, 1.0]])
+        self.K = np.array([[LINEMOD_K[0, 0] * s, 0, (width - 1) / 2.0], [0, LINEMOD_K[1, 1] * s, (height - 1) / 2.0],
+                           [0, 0, 1.0]])
 
     def __len__(self) -> int:
         return self.num_samples
@@ -47,9 +51,6 @@ class SyntheticBoxSource:
         return np.vstack([self.vertices, np.zeros((1, 3))])
 
     def get_sample(self, index: int):
-        from hvnet.data.augment import procedural_texture
-        from hvnet.data.records import Sample
-
         rng = np.random.default_rng([self.seed, int(index)])
         R = axis_angle_to_matrix(rng.normal(size=3))
         z = rng.uniform(500.0, 900.0)
@@ -78,13 +79,12 @@ def bench_dataloader(source, input_size, batch_size: int = 8, num_workers: int =
     the first batch (worker start-up) is timed separately and excluded from
     the rates.
     """
-    from torch.utils.data import DataLoader
+    from torch.utils.data import DataLoader  # torch only when a loader is timed
 
-    from hvnet.data.augment import AugmentConfig
     from hvnet.data.dataset import KeypointDataset
 
-    ds = KeypointDataset(source, input_size=input_size, augment=AugmentConfig(enabled=bool(augment)), train=True, seed=seed,
-                         dense_targets=dense_targets)
+    ds = KeypointDataset(source, input_size=input_size, augment=AugmentConfig(enabled=bool(augment)), train=True,
+                         seed=seed, dense_targets=dense_targets)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True)
     if len(loader) == 0:
         raise ValueError(f"source: {len(ds)} samples give no full batch of {batch_size}")
@@ -136,8 +136,6 @@ def heatmap_sigma_study(sigmas=(0.3, 0.5, 1.0, 1.5, 2.0, 3.0), noise_stds=(0.0, 
     3 px), support_px (pixels > 0.01 per keypoint), grid_peak_min (the lowest
     on-grid peak, keypoint on a pixel corner).
     """
-    from hvnet.data.targets import heatmaps, soft_argmax
-
     rows = []
     for sigma in sigmas:
         rad = int(math.ceil(3 * sigma))

@@ -3,6 +3,8 @@ and the speed-up of 2-process DDP (gloo) over one process on the same cores.
 
 Inputs are fixed random tensors with realistic targets (a disc mask, keypoints inside it), so the
 numbers are the model's, not the data loader's; every number is measured in the run that prints it.
+The loss is the training loop's (:func:`hvnet.engine.train.compute_losses`) with the packaged
+``configs/loss/default.yaml`` settings unless a :class:`~hvnet.engine.settings.LossSettings` is given.
 """
 
 from __future__ import annotations
@@ -13,7 +15,14 @@ import time
 import numpy as np
 import torch
 
-__all__ = ["make_batch", "step_throughput", "ddp_throughput", "run"]
+from hvnet.common.config import load_config
+from hvnet.engine.distributed import free_port
+from hvnet.engine.settings import LossSettings
+from hvnet.engine.train import compute_losses
+from hvnet.losses import total_loss
+from hvnet.models import HVNet, PVNet
+
+__all__ = ["default_loss", "make_batch", "step_throughput", "ddp_throughput", "run"]
 
 
 def make_batch(batch: int, height: int, width: int, num_keypoints: int = 9, seed: int = 0) -> dict:
@@ -27,26 +36,18 @@ def make_batch(batch: int, height: int, width: int, num_keypoints: int = 9, seed
 
 
 def _model(kind: str, output_stride: int = 8):
-    from hvnet.models import HVNet, PVNet
-
     kp = np.random.default_rng(0).normal(size=(9, 3)) * 50
     cls = HVNet if kind == "hvnet" else PVNet
     return cls(num_keypoints=9, keypoints_3d=kp, backbone={"output_stride": output_stride})
 
 
-def _loss_cfg():
-    from omegaconf import OmegaConf
-
-    return OmegaConf.create({"weights": {"vector_field": 1.0, "segmentation": 1.0, "heatmap": 1.0, "keypoint": 0.0},
-                             "vector_field_beta": 1.0, "heatmap_reduction": "per_keypoint"})
+def default_loss() -> LossSettings:
+    """The loss settings ``hvnet train`` uses by default (``configs/loss/default.yaml``)."""
+    return LossSettings.from_mapping(load_config("train").loss)
 
 
-def _step_fn(model, batch, amp_dtype=None, channels_last=False):
-    from hvnet.engine.train import compute_losses
-    from hvnet.losses import total_loss
-
+def _step_fn(model, batch, loss: LossSettings, amp_dtype=None, channels_last=False):
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    loss_cfg = _loss_cfg()
     image = batch["image"].contiguous(memory_format=torch.channels_last) if channels_last else batch["image"]
     if channels_last:
         model.to(memory_format=torch.channels_last)
@@ -56,19 +57,22 @@ def _step_fn(model, batch, amp_dtype=None, channels_last=False):
         with ctx:
             out = model(image, vote=False)
         out = {k: v.float() for k, v in out.items()}
-        loss, _ = total_loss(compute_losses(out, batch, loss_cfg, "joint", 1.0), loss_cfg.weights)
+        total, _ = total_loss(compute_losses(out, batch, loss, "joint", 1.0), loss.weights)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         opt.step()
 
     return step
 
 
 def step_throughput(kind: str, batch: int, height: int, width: int, steps: int = 5, warmup: int = 2,
-                    amp_dtype=None, channels_last: bool = False, output_stride: int = 8) -> dict:
+                    amp_dtype=None, channels_last: bool = False, output_stride: int = 8,
+                    loss: LossSettings | None = None) -> dict:
+    """Median seconds and images/s of one optimiser step of ``kind`` (hvnet | pvnet) on a (batch, 3, H, W)
+    input; loss: None for :func:`default_loss`."""
     torch.manual_seed(0)
     model = _model(kind, output_stride).train()
-    step = _step_fn(model, make_batch(batch, height, width), amp_dtype, channels_last)
+    step = _step_fn(model, make_batch(batch, height, width), loss or default_loss(), amp_dtype, channels_last)
     for _ in range(warmup):
         step()
     times = []
@@ -83,7 +87,7 @@ def step_throughput(kind: str, batch: int, height: int, width: int, steps: int =
             "images_per_s": batch / med}
 
 
-def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, result_path):
+def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, result_path, loss: LossSettings):
     import torch.distributed as dist
     from torch.nn.parallel import DistributedDataParallel as DDP
 
@@ -92,17 +96,13 @@ def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, resu
     torch.manual_seed(0)
     model = DDP(_model(kind).train())
     b = make_batch(batch, height, width, seed=rank)
-    from hvnet.engine.train import compute_losses
-    from hvnet.losses import total_loss
-
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    loss_cfg = _loss_cfg()
 
     def step():
         out = model(b["image"], vote=False)
-        loss, _ = total_loss(compute_losses(out, b, loss_cfg, "joint", 1.0), loss_cfg.weights)
+        total, _ = total_loss(compute_losses(out, b, loss, "joint", 1.0), loss.weights)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         opt.step()
 
     for _ in range(warmup):
@@ -120,16 +120,16 @@ def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, resu
 
 
 def ddp_throughput(kind: str, batch_per_rank: int, height: int, width: int, world: int = 2, steps: int = 5,
-                   warmup: int = 2) -> dict:
+                   warmup: int = 2, loss: LossSettings | None = None) -> dict:
+    """Seconds per step and images/s of ``world`` gloo ranks (``batch_per_rank`` each) spawned here."""
     import tempfile
 
     import torch.multiprocessing as mp
 
-    from hvnet.engine.distributed import free_port
-
+    loss = loss or default_loss()
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "t.txt")
-        mp.spawn(_ddp_rank, args=(world, free_port(), kind, batch_per_rank, height, width, steps, warmup, path),
+        mp.spawn(_ddp_rank, args=(world, free_port(), kind, batch_per_rank, height, width, steps, warmup, path, loss),
                  nprocs=world, join=True)
         s = float(open(path).read())
     return {"model": kind, "input": f"{height}x{width}", "batch": batch_per_rank * world, "world_size": world,
@@ -138,21 +138,23 @@ def ddp_throughput(kind: str, batch_per_rank: int, height: int, width: int, worl
 
 
 def run(height: int = 128, width: int = 128, batch: int = 8, steps: int = 5, threads: int = 2,
-        with_bf16: bool = True, with_ddp: bool = True) -> dict:
+        with_bf16: bool = True, with_ddp: bool = True, loss: LossSettings | None = None) -> dict:
+    """Every row of docs/BENCHMARKS.md's training table: ``{"steps": [...], "ddp": [...]}``."""
     torch.set_num_threads(threads)
+    loss = loss or default_loss()
     rows = []
     for kind in ("hvnet", "pvnet"):
-        rows.append(step_throughput(kind, batch, height, width, steps))
-        rows.append(step_throughput(kind, batch, height, width, steps, channels_last=True))
+        rows.append(step_throughput(kind, batch, height, width, steps, loss=loss))
+        rows.append(step_throughput(kind, batch, height, width, steps, channels_last=True, loss=loss))
         if with_bf16:
             rows.append(step_throughput(kind, batch, height, width, steps, amp_dtype=torch.bfloat16,
-                                        channels_last=True))
-    rows.append(step_throughput("hvnet", batch, height, width, steps, output_stride=16))
+                                        channels_last=True, loss=loss))
+    rows.append(step_throughput("hvnet", batch, height, width, steps, output_stride=16, loss=loss))
     ddp = []
     if with_ddp:
         for kind in ("hvnet", "pvnet"):
             single = next(r for r in rows if r["model"] == kind and r["precision"] == "fp32" and not r["channels_last"])
-            d = ddp_throughput(kind, batch // 2, height, width, 2, steps)
+            d = ddp_throughput(kind, batch // 2, height, width, 2, steps, loss=loss)
             d["speedup_vs_1_process"] = d["images_per_s"] / single["images_per_s"]
             ddp.append(d)
     return {"steps": rows, "ddp": ddp}

@@ -1,25 +1,30 @@
-"""``hvnet train``: a plain training loop for HVNet and PVNet (DESIGN.md §4.7).
+"""The plain training loop for HVNet and PVNet (docs/ARCHITECTURE.md §4.7).
 
-Read top to bottom: :func:`train` builds data, model, optimiser and scheduler
-from the config, then alternates :func:`train_one_epoch` and :func:`evaluate`
-(both plain functions that tests call directly), writing ``checkpoints/last.pt``
-every epoch and ``checkpoints/best.pt`` when the monitored validation metric
-improves.  :func:`run_train` is the thin Hydra entry (and the DDP launcher).
+Read top to bottom: :func:`fit` trains a built model on built datasets — stage setup,
+optimiser and scheduler from factories, resume, DDP wrapping, then alternates
+:func:`train_one_epoch` and :func:`evaluate` (both plain functions that tests call
+directly), writing ``checkpoints/last.pt`` every epoch and ``checkpoints/best.pt`` when
+the monitored validation metric improves, and ``metrics.json`` at the end.  Every
+setting is typed (:mod:`hvnet.engine.settings`); ``hvnet train`` (the config → model,
+data and settings step, the DDP launcher) is :func:`hvnet.apps.train.run_train`.
 
-Stages (``stage=``): ``joint`` — every loss term the model has (seed 001's
-``L_vf + L_sg + L_hm``); ``stage1`` — vector field + segmentation only (the
-HVNet confidence net is not run; PVNet is always this); ``confidence`` — the
-heatmap term on a frozen stage 1 (``trainer.freeze_stage1=true``), or every
-term with stage 1 fine-tuned (``false``); start it from a stage-1 run with
-``init_ckpt=…/best.pt``.
+Stages (``stage=``): ``joint`` — every loss term the model has (the HVNet paper's
+``L_vf + L_sg + L_hm``); ``stage1`` — vector field + segmentation only (a heatmap
+model's confidence net is not run; PVNet is always this); ``confidence`` — the
+heatmap term on a frozen stage 1 (``freeze_stage1=True``), or every term with stage 1
+fine-tuned (``False``); start it from a stage-1 run with :func:`initialise_from`.
 
-Validation (every ``trainer.val_every`` epochs, rank 0): the loss terms on
-centred validation crops, then voting (Hough for an HVNet past stage 1, else
-RANSAC), EPnP, and ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error.
+Models: the loop asks a model only ``predicts_heatmaps`` (HVNet: True, PVNet: False)
+and calls ``model(image, vote=False[, heatmaps=…])``.
 
-Failure: a non-finite loss raises :class:`NonFiniteLossError` naming the step
-and every loss term; checkpoints already written (the last good epoch) are
-kept.  Bad samples are skipped by name (``data.on_error=skip``) and counted.
+Validation (every ``val_every`` epochs, rank 0): the loss terms on centred validation
+crops, then voting (Hough for a heatmap model past stage 1, else RANSAC), EPnP through
+the one keypoints → pose policy (:func:`hvnet.pose.keypoints_to_pose`), and
+ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error.
+
+Failure: a non-finite loss raises :class:`NonFiniteLossError` naming the step and every
+loss term; checkpoints already written (the last good epoch) are kept.  Bad samples are
+skipped by name (``on_error=skip`` of the dataset) and counted.
 """
 
 from __future__ import annotations
@@ -27,8 +32,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
+from collections.abc import Callable, Mapping
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,26 +42,44 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
+from hvnet import checkpoint as ckpt_io
+from hvnet.common.io import atomic_write
 from hvnet.data.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
-from hvnet.engine import checkpoint as ckpt_io
-from hvnet.engine.data import ObjectInfo, build_training_data, set_epoch, skipped, write_split
+from hvnet.engine.data import set_epoch, skipped
 from hvnet.engine.distributed import DistInfo
+from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
+from hvnet.eval.metrics import add, adds, proj2d, rotation_error_deg, translation_error
 from hvnet.losses import heatmap_loss, keypoint_loss, segmentation_loss, total_loss, vector_field_loss
+from hvnet.pose import ObjectInfo, keypoints_to_pose
+from hvnet.voting import hough_voting, ransac_voting
 
 __all__ = [
+    "STAGES",
     "NonFiniteLossError",
     "TrainState",
-    "resolve_device",
-    "build_model",
+    "amp_dtype_for",
+    "autocast",
+    "check_stage",
     "compute_losses",
-    "train_one_epoch",
+    "configure_stage",
     "evaluate",
-    "train",
-    "run_train",
+    "fit",
+    "initialise_from",
+    "is_better",
+    "make_loader",
+    "prepare_process",
+    "resolve_device",
+    "train_one_epoch",
+    "vote",
 ]
 
 log = logging.getLogger(__name__)
 STAGES = ("joint", "stage1", "confidence")
+_ONE_PROCESS = DistInfo()  # the defaults of the typed arguments below (frozen values)
+_CPU = torch.device("cpu")
+_LOSS, _TRAINER, _LOGGER = LossSettings(), TrainerSettings(), LogSettings()
+#: ADD(-S) threshold as a fraction of the object diameter, and the 2D-projection threshold px.
+ADD_FRACTION, PROJ2D_PX = 0.1, 5.0
 
 
 class NonFiniteLossError(RuntimeError):
@@ -75,6 +98,7 @@ class TrainState:
 
 
 def resolve_device(name: str) -> torch.device:
+    """``auto`` (cuda if available, else cpu) | ``cpu`` | ``cuda`` | ``cuda:N``."""
     name = str(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -84,7 +108,8 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def _amp_dtype(device: torch.device, name: str) -> torch.dtype:
+def amp_dtype_for(device: torch.device, name: str) -> torch.dtype:
+    """The autocast dtype of ``trainer.amp_dtype``: ``auto`` → fp16 on CUDA, bf16 on CPU."""
     if name not in ("auto", "bf16", "fp16"):
         raise ValueError(f"trainer.amp_dtype: expected auto, bf16 or fp16, got {name!r}")
     if name == "fp16" or (name == "auto" and device.type == "cuda"):
@@ -96,79 +121,97 @@ def autocast(device: torch.device, enabled: bool, dtype: torch.dtype):
     return torch.autocast(device.type, dtype=dtype) if enabled else nullcontext()
 
 
-def build_model(model_cfg, keypoints_3d) -> torch.nn.Module:
-    """Instantiate ``configs/model/*.yaml`` (Hydra ``_target_``) with the data's keypoints."""
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
+def prepare_process(trainer: TrainerSettings, seed: int, dist_info: DistInfo = _ONE_PROCESS) -> torch.device:
+    """This process's device (its own GPU under DDP), threads, determinism and seeds.
 
-    cfg = OmegaConf.create(OmegaConf.to_container(model_cfg, resolve=True)) if not isinstance(model_cfg, dict) \
-        else OmegaConf.create(model_cfg)
-    kp = np.asarray(keypoints_3d, dtype=np.float64)
-    if cfg.get("num_keypoints") not in (None, kp.shape[0]):
-        log.info("model.num_keypoints=%s replaced by the data's K=%d", cfg.num_keypoints, kp.shape[0])
-    cfg.num_keypoints = int(kp.shape[0])
-    cfg.keypoints_3d = kp.tolist()
-    return instantiate(cfg, _convert_="all")
+    Call it before building the model and the data: it seeds torch and numpy with ``seed``."""
+    device = resolve_device(trainer.device)
+    if device.type == "cuda" and dist_info.enabled:
+        device = torch.device("cuda", dist_info.local_rank)
+        torch.cuda.set_device(device)
+    if trainer.threads:
+        torch.set_num_threads(int(trainer.threads))
+    if trainer.deterministic:
+        torch.use_deterministic_algorithms(True)
+    torch.manual_seed(int(seed))
+    np.random.seed(int(seed) % 2**32)
+    return device
+
+
+def check_stage(stage: str) -> str:
+    """``stage`` if it is one of :data:`STAGES`; ``ValueError`` naming it otherwise."""
+    if stage not in STAGES:
+        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+    return stage
 
 
 def _net(model):
     return model.module if hasattr(model, "module") else model
 
 
-def _is_hvnet(model) -> bool:
-    from hvnet.models import HVNet
+def _runs_heatmaps(model, stage: str) -> bool:
+    return _net(model).predicts_heatmaps and stage != "stage1"
 
-    return isinstance(_net(model), HVNet)
+
+def _forward(model, image: torch.Tensor, stage: str) -> dict:
+    """The network outputs the losses need, no voting (stage 1 only for a heatmap model in stage 1)."""
+    if _net(model).predicts_heatmaps:
+        return model(image, vote=False, heatmaps=stage != "stage1")
+    return model(image, vote=False)
 
 
 def configure_stage(model, stage: str, freeze_stage1: bool = True) -> None:
     """Set which parameters train for ``stage`` (requires_grad; frozen BatchNorm in eval mode)."""
-    if stage not in STAGES:
-        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+    check_stage(stage)
     net = _net(model)
-    hv = _is_hvnet(net)
-    if stage == "confidence" and not hv:
+    if stage == "confidence" and not net.predicts_heatmaps:
         raise ValueError("stage: 'confidence' needs model=hvnet (PVNet has no confidence net)")
     net.freeze_stage1(stage == "confidence" and freeze_stage1)
-    if hv:
+    if net.predicts_heatmaps:
         for p in net.confidence.parameters():
             p.requires_grad_(stage != "stage1")
 
 
-def _runs_heatmaps(model, stage: str) -> bool:
-    return _is_hvnet(model) and stage != "stage1"
+def initialise_from(model, path) -> None:
+    """Load weights from a full checkpoint at ``path`` (only stage 1 when the classes or
+    hyper-parameters differ, e.g. a PVNet stage 1 into an HVNet).  Not a resume."""
+    c = ckpt_io.load_checkpoint(path)
+    src = ckpt_io.build_model(c)
+    net = _net(model)
+    if type(src).__name__ == type(net).__name__ and src.hparams == net.hparams:
+        net.load_state_dict(src.state_dict())
+    else:
+        net.stage1.load_state_dict(src.stage1.state_dict())
+    log.info("initialised from %s (%s)", path, c["model"]["class"])
 
 
-def compute_losses(out: dict, batch: dict, loss_cfg, stage: str, sigma_px: float, frozen_stage1: bool = False,
-                   voting: dict | None = None) -> dict:
+def compute_losses(out: dict, batch: dict, loss: LossSettings, stage: str, sigma_px: float,
+                   frozen_stage1: bool = False, voting: Mapping | None = None) -> dict:
     """The loss terms (name → scalar tensor) for this stage from the model output and the batch.
 
     Dense targets (vector field, heatmaps) are built here on the batch's device from
-    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.dataset.batch_vector_field`)."""
+    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.dataset.batch_vector_field`).
+    voting: the model's Hough arguments (the ``keypoint`` term votes softly)."""
     mask, kp2d, vis = batch["mask"], batch["keypoints_2d"], batch["visibility"]
     B, H, W = mask.shape
-    w = loss_cfg.weights
     terms = {}
     if not frozen_stage1:
         vec_t = batch["vectors"] if "vectors" in batch else batch_vector_field(mask, kp2d)
         terms["vector_field"] = vector_field_loss(out["vectors"], vec_t.to(out["vectors"].dtype), mask,
-                                                  beta=float(loss_cfg.get("vector_field_beta", 1.0)))
+                                                  beta=loss.vector_field_beta)
         terms["segmentation"] = segmentation_loss(out["seg_logits"], mask)
     if "heatmaps" in out and stage != "stage1":
         hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(kp2d, H, W, sigma_px)
-        terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis,
-                                        reduction=str(loss_cfg.get("heatmap_reduction", "per_keypoint")))
-        if float(w.get("keypoint", 0.0)) > 0:
-            from hvnet.voting import hough_voting
-
+        terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis, reduction=loss.heatmap_reduction)
+        if loss.weights.get("keypoint", 0.0) > 0:  # no weight: the term is off
             v = hough_voting(out["mask"].float(), out["vectors"].float(), out["heatmaps"].float(),
-                             **(voting or {}) | {"mode": "soft"})
+                             **dict(voting or {}) | {"mode": "soft"})
             terms["keypoint"] = keypoint_loss(v["keypoints"], kp2d, vis & v["valid"])
     return terms
 
 
-def _make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int, epoch: int, dist_info: DistInfo,
-                 drop_last: bool):
+def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int, epoch: int, dist_info: DistInfo,
+                drop_last: bool) -> DataLoader:
     """A loader whose order depends only on (seed, epoch): exact resume, same order on every rerun."""
     if dist_info.enabled:
         from torch.utils.data.distributed import DistributedSampler
@@ -209,14 +252,13 @@ def _progress(iterable, enabled: bool, **kw):
 # ----------------------------------------------------------------------------- one epoch
 
 
-def _vote(model, out: dict, stage: str) -> dict:
-    """Voting on (detached) network outputs: Hough for HVNet past stage 1, else RANSAC."""
-    from hvnet.voting import hough_voting, ransac_voting
-
+def vote(model, out: dict, stage: str) -> dict:
+    """Voting on (detached) network outputs: Hough for a heatmap model past stage 1, else RANSAC
+    (with a RANSAC model's own voting arguments)."""
     net = _net(model)
     if _runs_heatmaps(net, stage):
         return hough_voting(out["mask"].float(), out["vectors"].float(), out["heatmaps"].float(), **net.voting)
-    rv = dict(getattr(net, "voting", {})) if not _is_hvnet(net) else {}
+    rv = {} if net.predicts_heatmaps else dict(net.voting)
     return ransac_voting(out["mask"].float(), out["vectors"].float(), **rv)
 
 
@@ -228,7 +270,7 @@ def _log_images(writer, tag: str, model, batch: dict, out: dict, stage: str, obj
         return
     with torch.no_grad():
         sub = {k: v[:n].detach().float() for k, v in out.items() if isinstance(v, torch.Tensor) and v.ndim >= 3}
-        sub.update(_vote(model, sub, stage))
+        sub.update(vote(model, sub, stage))
     rows = []
     for i in range(n):
         item = {k: batch[k][i].detach().cpu().double().numpy() for k in ("K", "R_m2c", "t_m2c")}
@@ -240,13 +282,45 @@ def _log_images(writer, tag: str, model, batch: dict, out: dict, stage: str, obj
     writer.add_image(tag, img, step, dataformats="HWC")
 
 
-def train_one_epoch(model, loader, optimizer, *, loss_cfg, stage: str = "joint", device=torch.device("cpu"),
-                    state: TrainState | None = None, sigma_px: float = 1.0, scaler=None, amp: bool = False,
-                    amp_dtype: torch.dtype = torch.bfloat16, grad_clip: float | None = None, channels_last: bool = False,
-                    limit: int | None = None, writer=None, log_every: int = 10, image_every: int = 0,
-                    num_images: int = 2, obj: ObjectInfo | None = None, progress: bool = False,
+def _backward_step(loss, optimizer, params, scaler, grad_clip: float | None) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    if scaler is not None:
+        scaler.scale(loss).backward()
+        if grad_clip:
+            scaler.unscale_(optimizer)
+            torch.nn.utils.clip_grad_norm_(params, float(grad_clip))
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        loss.backward()
+        if grad_clip:
+            torch.nn.utils.clip_grad_norm_(params, float(grad_clip))
+        optimizer.step()
+
+
+def _check_finite(logged: dict, state: TrainState, i: int, batch: dict) -> None:
+    if not math.isfinite(logged["total"]):
+        detail = ", ".join(f"{k}={v:.6g}" for k, v in logged.items())
+        raise NonFiniteLossError(
+            f"non-finite loss at step {state.global_step + 1} (epoch {state.epoch + 1}, batch {i}, samples "
+            f"{batch['index'].tolist()}): {detail}; stopping, the checkpoints written so far are kept")
+
+
+def _log_step(writer, logged: dict, optimizer, state: TrainState, images_per_s: float) -> None:
+    for k, v in logged.items():
+        writer.add_scalar(f"train/{k}", v, state.global_step)
+    writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], state.global_step)
+    writer.add_scalar("train/images_per_s", images_per_s, state.global_step)
+
+
+def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str = "joint",
+                    device: torch.device = _CPU, state: TrainState | None = None, sigma_px: float = 1.0, scaler=None,
+                    amp: bool = False, amp_dtype: torch.dtype = torch.bfloat16, grad_clip: float | None = None,
+                    channels_last: bool = False, limit: int | None = None, writer=None, log_every: int = 10,
+                    image_every: int = 0, num_images: int = 2, obj: ObjectInfo | None = None, progress: bool = False,
                     frozen_stage1: bool = False, deadline: float | None = None) -> dict:
-    """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms.
+    """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms
+    plus ``steps``, ``images``, ``seconds``, ``images_per_s``.
 
     ``state.global_step`` advances by one per optimiser step; ``deadline`` (a
     ``time.perf_counter()`` value) ends the epoch early once passed (after at least one step).  Raises
@@ -254,54 +328,35 @@ def train_one_epoch(model, loader, optimizer, *, loss_cfg, stage: str = "joint",
     state = state if state is not None else TrainState()
     model.train()
     net = _net(model)
-    heat = _runs_heatmaps(net, stage)
     sums: dict[str, float] = {}
     n_steps, n_images, t0 = 0, 0, time.perf_counter()
     total_batches = len(loader) if limit is None else min(len(loader), int(limit))
     bar = _progress(loader, progress, total=total_batches, leave=False, desc=f"epoch {state.epoch + 1}")
     params = [p for p in model.parameters() if p.requires_grad]
     for i, batch in enumerate(bar):
-        if (limit is not None and i >= int(limit)) or (i > 0 and deadline is not None and time.perf_counter() > deadline):
+        past_deadline = i > 0 and deadline is not None and time.perf_counter() > deadline
+        if (limit is not None and i >= int(limit)) or past_deadline:
             break
         t_step = time.perf_counter()
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
-            out = model(batch["image"], vote=False, heatmaps=heat) if _is_hvnet(net) else model(batch["image"], vote=False)
+            out = _forward(model, batch["image"], stage)
         terms = compute_losses({k: v.float() if isinstance(v, torch.Tensor) else v for k, v in out.items()}, batch,
-                               loss_cfg, stage, sigma_px, frozen_stage1, getattr(net, "voting", None))
-        loss, logged = total_loss(terms, loss_cfg.weights)
-        if not math.isfinite(logged["total"]):
-            detail = ", ".join(f"{k}={v:.6g}" for k, v in logged.items())
-            raise NonFiniteLossError(
-                f"non-finite loss at step {state.global_step + 1} (epoch {state.epoch + 1}, batch {i}, samples "
-                f"{batch['index'].tolist()}): {detail}; stopping, the checkpoints written so far are kept")
-        optimizer.zero_grad(set_to_none=True)
-        if scaler is not None:
-            scaler.scale(loss).backward()
-            if grad_clip:
-                scaler.unscale_(optimizer)
-                torch.nn.utils.clip_grad_norm_(params, float(grad_clip))
-            scaler.step(optimizer)
-            scaler.update()
-        else:
-            loss.backward()
-            if grad_clip:
-                torch.nn.utils.clip_grad_norm_(params, float(grad_clip))
-            optimizer.step()
+                               loss, stage, sigma_px, frozen_stage1, net.voting)
+        total, logged = total_loss(terms, loss.weights)
+        _check_finite(logged, state, i, batch)
+        _backward_step(total, optimizer, params, scaler, grad_clip)
         state.global_step += 1
         n_steps += 1
         bsz = int(batch["image"].shape[0])
         n_images += bsz
         for k, v in logged.items():
             sums[k] = sums.get(k, 0.0) + v
-        dt = time.perf_counter() - t_step
+        rate = bsz / max(time.perf_counter() - t_step, 1e-9)
         if progress and hasattr(bar, "set_postfix"):
-            bar.set_postfix(loss=f"{logged['total']:.4f}", img_s=f"{bsz / max(dt, 1e-9):.1f}")
+            bar.set_postfix(loss=f"{logged['total']:.4f}", img_s=f"{rate:.1f}")
         if writer is not None and log_every and state.global_step % int(log_every) == 0:
-            for k, v in logged.items():
-                writer.add_scalar(f"train/{k}", v, state.global_step)
-            writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], state.global_step)
-            writer.add_scalar("train/images_per_s", bsz / max(dt, 1e-9), state.global_step)
+            _log_step(writer, logged, optimizer, state, rate)
         if writer is not None and image_every and obj is not None and state.global_step % int(image_every) == 0:
             _log_images(writer, "train/panel", model, batch, out, stage, obj, state.global_step, num_images)
     elapsed = time.perf_counter() - t0
@@ -313,107 +368,104 @@ def train_one_epoch(model, loader, optimizer, *, loss_cfg, stage: str = "joint",
 # ----------------------------------------------------------------------------- validation
 
 
+@dataclass
+class _PoseErrors:
+    """Per-sample validation errors (a failed PnP counts as infinitely wrong)."""
+
+    kp: list = field(default_factory=list)
+    add: list = field(default_factory=list)
+    proj: list = field(default_factory=list)
+    rot: list = field(default_factory=list)
+    trans: list = field(default_factory=list)
+    failures: int = 0
+    n: int = 0
+
+    def fail(self) -> None:
+        self.failures += 1
+        self.add.append(np.inf)
+        self.proj.append(np.inf)
+        self.rot.append(180.0)
+        self.trans.append(np.inf)
+
+    def summary(self, diameter_mm: float) -> dict:
+        add_err, proj_err = np.asarray(self.add), np.asarray(self.proj)
+        n = self.n
+        return dict(
+            kp_err_px=float(np.mean(self.kp)) if self.kp else float("nan"),
+            add_s_recall=float(np.mean(add_err < ADD_FRACTION * diameter_mm)) if n else 0.0,
+            proj2d_recall=float(np.mean(proj_err < PROJ2D_PX)) if n else 0.0,
+            rot_err_deg_median=float(np.median(self.rot)) if n else float("nan"),
+            trans_err_mm_median=float(np.median(self.trans)) if n else float("nan"),
+            pnp_failures=self.failures, num_samples=n,
+        )
+
+
+def _score_batch(errors: _PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -> None:
+    """Keypoint error, then EPnP (:func:`hvnet.pose.keypoints_to_pose`) → ADD(-S), 2D projection,
+    rotation and translation errors of every sample of a batch."""
+    metric = adds if obj.symmetric else add
+    kp = voted["keypoints"].cpu().double().numpy()
+    valid = voted["valid"].cpu().numpy()
+    gt = batch["keypoints_2d"].cpu().double().numpy()
+    vis = batch["visibility"].cpu().numpy()
+    for b in range(kp.shape[0]):
+        errors.n += 1
+        Kb = batch["K"][b].cpu().double().numpy()
+        R_gt = batch["R_m2c"][b].cpu().double().numpy()
+        t_gt = batch["t_m2c"][b].cpu().double().numpy()
+        ok = valid[b] & vis[b]
+        if ok.any():
+            errors.kp.append(float(np.linalg.norm(kp[b][ok] - gt[b][ok], axis=1).mean()))
+        pose = keypoints_to_pose(kp[b], obj.keypoints_3d, Kb, valid=valid[b], spec="epnp")
+        if not pose.success:
+            errors.fail()
+            continue
+        errors.add.append(metric(pose.R, pose.t, R_gt, t_gt, obj.model_points))
+        errors.proj.append(proj2d(pose.R, pose.t, R_gt, t_gt, obj.model_points, Kb))
+        errors.rot.append(float(rotation_error_deg(pose.R, R_gt)))
+        errors.trans.append(float(translation_error(pose.t, t_gt)))
+
+
 @torch.no_grad()
-def evaluate(model, loader, *, loss_cfg, obj: ObjectInfo, stage: str = "joint", device=torch.device("cpu"),
-             sigma_px: float = 1.0, limit: int | None = None, amp: bool = False,
+def evaluate(model, loader, *, loss: LossSettings, obj: ObjectInfo, stage: str = "joint",
+             device: torch.device = _CPU, sigma_px: float = 1.0, limit: int | None = None, amp: bool = False,
              amp_dtype: torch.dtype = torch.bfloat16, channels_last: bool = False, progress: bool = False,
              writer=None, step: int = 0, num_images: int = 2) -> dict:
     """Validation: mean loss terms + voting → EPnP → ADD(-S)/2D-projection recalls and keypoint error.
 
-    Returns ``{"loss/<term>", "kp_err_px", "add_s_recall", "proj2d_recall", "rot_err_deg_median",
-    "trans_err_mm_median", "pnp_failures", "num_samples", "voting"}`` (no "val/" prefix)."""
-    from hvnet.eval.metrics import add, adds, proj2d, rotation_error_deg, translation_error
-    from hvnet.geometry import solve_pnp
-
+    obj needs ``model_points``.  Returns ``{"loss/<term>", "kp_err_px", "add_s_recall", "proj2d_recall",
+    "rot_err_deg_median", "trans_err_mm_median", "pnp_failures", "num_samples", "voting"}`` (no "val/" prefix)."""
+    if obj.model_points is None:
+        raise ValueError("obj: model_points required for ADD(-S) (ObjectInfo.with_model_points)")
     net = _net(model)
     was_training = net.training
     net.eval()
-    heat = _runs_heatmaps(net, stage)
     sums: dict[str, float] = {}
-    kp_err, add_err, proj_err, rot_err, tr_err = [], [], [], [], []
-    failures, n_batches, n = 0, 0, 0
-    metric = adds if obj.symmetric else add
+    errors, n_batches = _PoseErrors(), 0
     total = len(loader) if limit is None else min(len(loader), int(limit))
     for i, batch in enumerate(_progress(loader, progress, total=total, leave=False, desc="validate")):
         if limit is not None and i >= int(limit):
             break
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
-            out = net(batch["image"], vote=False, heatmaps=heat) if _is_hvnet(net) else net(batch["image"], vote=False)
+            out = _forward(net, batch["image"], stage)
         out = {k: v.float() for k, v in out.items()}
-        terms = compute_losses(out, batch, loss_cfg, stage, sigma_px)
-        _, logged = total_loss(terms, loss_cfg.weights)
+        _, logged = total_loss(compute_losses(out, batch, loss, stage, sigma_px), loss.weights)
         for k, v in logged.items():
             sums[k] = sums.get(k, 0.0) + v
         n_batches += 1
-        v = _vote(net, out, stage)
+        voted = vote(net, out, stage)
         if writer is not None and i == 0 and num_images:
             _log_images(writer, "val/panel", net, batch, out, stage, obj, step, num_images)
-        kp = v["keypoints"].cpu().double().numpy()
-        valid = v["valid"].cpu().numpy()
-        gt = batch["keypoints_2d"].cpu().double().numpy()
-        vis = batch["visibility"].cpu().numpy()
-        for b in range(kp.shape[0]):
-            n += 1
-            Kb = batch["K"][b].cpu().double().numpy()
-            R_gt = batch["R_m2c"][b].cpu().double().numpy()
-            t_gt = batch["t_m2c"][b].cpu().double().numpy()
-            ok = valid[b] & vis[b]
-            if ok.any():
-                kp_err.append(float(np.linalg.norm(kp[b][ok] - gt[b][ok], axis=1).mean()))
-            use = valid[b]
-            res = solve_pnp(obj.keypoints_3d[use], kp[b][use], Kb, method="epnp") if use.sum() >= 4 else None
-            if res is None or not res.success:
-                failures += 1
-                add_err.append(np.inf)
-                proj_err.append(np.inf)
-                rot_err.append(180.0)
-                tr_err.append(np.inf)
-                continue
-            add_err.append(metric(res.R, res.t, R_gt, t_gt, obj.model_points))
-            proj_err.append(proj2d(res.R, res.t, R_gt, t_gt, obj.model_points, Kb))
-            rot_err.append(float(rotation_error_deg(res.R, R_gt)))
-            tr_err.append(float(translation_error(res.t, t_gt)))
+        _score_batch(errors, voted, batch, obj)
     if was_training:
         net.train()
-    add_err, proj_err = np.asarray(add_err), np.asarray(proj_err)
     result = {f"loss/{k}": s / max(n_batches, 1) for k, s in sums.items()}
-    result.update(
-        kp_err_px=float(np.mean(kp_err)) if kp_err else float("nan"),
-        add_s_recall=float(np.mean(add_err < 0.1 * obj.diameter_mm)) if n else 0.0,
-        proj2d_recall=float(np.mean(proj_err < 5.0)) if n else 0.0,
-        rot_err_deg_median=float(np.median(rot_err)) if n else float("nan"),
-        trans_err_mm_median=float(np.median(tr_err)) if n else float("nan"),
-        pnp_failures=failures, num_samples=n, voting="hough" if heat else "ransac",
-    )
+    result.update(errors.summary(obj.diameter_mm), voting="hough" if _runs_heatmaps(net, stage) else "ransac")
     return result
 
 
-# ----------------------------------------------------------------------------- the run
-
-
-def _plain_cfg(cfg) -> dict:
-    from omegaconf import OmegaConf
-
-    return OmegaConf.to_container(cfg, resolve=True) if not isinstance(cfg, dict) else cfg
-
-
-def _smoke_dataset(cfg, out_dir: Path) -> str:
-    """debug=smoke: render a tiny BOP dataset into the run dir (once) and return its root."""
-    from hvnet.common.config import packaged_config
-    from hvnet.data.synth import synthesize
-
-    root = out_dir / "smoke_data"
-    if not (root / "train" / "000000" / "scene_gt.json").is_file():
-        s = cfg.smoke
-        synth = packaged_config("synth", [f"object={s.object}", f"num_images={int(s.num_images)}",
-                                          f"out_dir={root}", f"width={int(s.width)}", f"height={int(s.height)}",
-                                          "workers=1", "progress=false", "distractors.count=[0,0]",
-                                          "distractors.occluder_prob=0.0", f"seed={int(cfg.seed)}"])
-        synth.camera = {"fx": 0.25 * s.width * 2.2, "fy": 0.25 * s.width * 2.2, "cx": s.width / 2 - 0.5,
-                        "cy": s.height / 2 - 0.5}
-        synthesize(synth)
-    return str(root)
+# ----------------------------------------------------------------------------- best checkpoint
 
 
 def is_better(candidate: dict, best: dict, mode: str = "max", tiebreak_mode: str = "min") -> bool:
@@ -436,261 +488,235 @@ def is_better(candidate: dict, best: dict, mode: str = "max", tiebreak_mode: str
     return a < b if tiebreak_mode == "min" else a > b
 
 
-def _initialise_from(model, path) -> None:
-    """Load weights from ``init_ckpt`` (a full checkpoint; stage 1 only when the classes differ)."""
-    c = ckpt_io.load_checkpoint(path)
-    src = ckpt_io.build_model(c)
-    net = _net(model)
-    if type(src).__name__ == type(net).__name__ and src.hparams == net.hparams:
-        net.load_state_dict(src.state_dict())
-    else:
-        net.stage1.load_state_dict(src.stage1.state_dict())
-    log.info("initialised from %s (%s)", path, c["model"]["class"])
+def _candidate(trainer: TrainerSettings, val_metrics: dict, epoch: int) -> dict | None:
+    """The monitored value of this validation ({"metric", "value", "epoch", "tiebreak"}), None if absent."""
+    key = trainer.monitor.removeprefix("val/")
+    if key not in val_metrics:
+        return None
+    tb_key = str(trainer.monitor_tiebreak or "").removeprefix("val/")
+    tb_value = val_metrics.get(tb_key) if tb_key else None
+    return {"metric": trainer.monitor, "value": float(val_metrics[key]), "epoch": epoch,
+            "tiebreak": None if tb_value is None else float(tb_value)}
 
 
-def train(cfg, dist_info: DistInfo = DistInfo()) -> dict:
-    """Train as configured (``configs/train.yaml``); returns the summary written to ``metrics.json``.
+# ----------------------------------------------------------------------------- the run
 
-    ``cfg.out_dir`` must be a concrete folder (``run_train`` fills it from Hydra)."""
-    from omegaconf import OmegaConf
 
-    out_dir = Path(str(cfg.out_dir))
-    main = dist_info.is_main
-    stage = str(cfg.stage)
-    if stage not in STAGES:
-        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
-    t = cfg.trainer
-    device = resolve_device(t.device)
-    if device.type == "cuda" and dist_info.enabled:
-        device = torch.device("cuda", dist_info.local_rank)
-        torch.cuda.set_device(device)
-    if t.get("threads"):
-        torch.set_num_threads(int(t.threads))
-    if t.get("deterministic"):
-        torch.use_deterministic_algorithms(True)
-    seed = int(cfg.seed)
-    torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = out_dir / "checkpoints"
+@dataclass
+class _Run:
+    """The fixed parts of one :func:`fit`: what every epoch's steps need."""
 
-    if cfg.get("smoke") is not None and cfg.data.get("root") in (None, ""):
-        if main:
-            cfg.data.root = _smoke_dataset(cfg, out_dir)
-        if dist_info.enabled:
-            import torch.distributed as dist
+    model: torch.nn.Module  # the plain model (validation, checkpoints)
+    train_model: torch.nn.Module  # the model the optimiser steps (DDP-wrapped under DDP)
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    scaler: object
+    device: torch.device
+    amp: bool
+    amp_dtype: torch.dtype
+    stage: str
+    frozen: bool
+    loss: LossSettings
+    trainer: TrainerSettings
+    logger: LogSettings
+    obj: ObjectInfo
+    dist_info: DistInfo
+    writer: object
+    progress: bool
+    ckpt_dir: Path
+    checkpoint_facts: dict  # what every checkpoint records besides the training state
 
-            box = [cfg.data.get("root")]
-            dist.broadcast_object_list(box, src=0)
-            cfg.data.root = box[0]
-    train_ds, val_ds, obj, split_info = build_training_data(cfg.data, seed=seed, dense_targets=False)
-    if main:
-        write_split(out_dir / "split.json", split_info)
 
-    model = build_model(cfg.model, obj.keypoints_3d)
-    if cfg.get("smoke") is not None and _is_hvnet(model) and cfg.smoke.get("confidence_channels"):
-        model = build_model(OmegaConf.merge(cfg.model, {"confidence": {"channels": list(cfg.smoke.confidence_channels)}}),
-                            obj.keypoints_3d)
-    if cfg.get("init_ckpt"):
-        _initialise_from(model, cfg.init_ckpt)
-    frozen = stage == "confidence" and bool(t.freeze_stage1)
-    configure_stage(model, stage, bool(t.freeze_stage1))
-    model.to(device)
-    if t.get("channels_last"):
-        model.to(memory_format=torch.channels_last)
-    params = [p for p in model.parameters() if p.requires_grad]
-    from hydra.utils import instantiate
+def _resume(run: _Run, last: Path) -> TrainState:
+    """Model, optimiser, scheduler, scaler and RNG state from ``last`` (``trainer.resume``)."""
+    if not last.is_file():
+        raise FileNotFoundError(2, "trainer.resume=true: no checkpoint to resume from", str(last))
+    c = ckpt_io.load_checkpoint(last)
+    run.model.load_state_dict(c["state_dict"])
+    if c.get("optimizer") is not None:
+        run.optimizer.load_state_dict(c["optimizer"])
+    if run.scheduler is not None and c.get("scheduler") is not None:
+        run.scheduler.load_state_dict(c["scheduler"])
+    if run.scaler is not None and c.get("scaler"):
+        run.scaler.load_state_dict(c["scaler"])
+    if c.get("rng"):
+        ckpt_io.set_rng_state(c["rng"])
+    state = TrainState(int(c["epoch"]), int(c["global_step"]), dict(c.get("best") or {}),
+                       list((c.get("metrics") or {}).get("history", [])))
+    log.info("resumed from %s at epoch %d, step %d", last, state.epoch, state.global_step)
+    return state
 
-    optimizer = instantiate(cfg.optim)(params)
-    scheduler = instantiate(cfg.sched)(optimizer) if cfg.get("sched") else None
-    amp = bool(t.amp)
-    amp_dtype = _amp_dtype(device, str(t.amp_dtype))
-    scaler = torch.amp.GradScaler("cuda") if amp and device.type == "cuda" and amp_dtype == torch.float16 else None
 
-    state = TrainState()
-    last = ckpt_dir / "last.pt"
-    if t.resume:
-        if not last.is_file():
-            raise FileNotFoundError(2, "trainer.resume=true: no checkpoint to resume from", str(last))
-        c = ckpt_io.load_checkpoint(last)
-        model.load_state_dict(c["state_dict"])
-        if c.get("optimizer") is not None:
-            optimizer.load_state_dict(c["optimizer"])
-        if scheduler is not None and c.get("scheduler") is not None:
-            scheduler.load_state_dict(c["scheduler"])
-        if scaler is not None and c.get("scaler"):
-            scaler.load_state_dict(c["scaler"])
-        if c.get("rng"):
-            ckpt_io.set_rng_state(c["rng"])
-        state = TrainState(int(c["epoch"]), int(c["global_step"]), dict(c.get("best") or {}),
-                           list((c.get("metrics") or {}).get("history", [])))
-        log.info("resumed from %s at epoch %d, step %d", last, state.epoch, state.global_step)
+def _distributed(model, trainer: TrainerSettings, device: torch.device, dist_info: DistInfo):
+    """``model`` wrapped in DDP (SyncBatchNorm on GPUs unless ``sync_batchnorm=False``); as is on one process."""
+    if not dist_info.enabled:
+        return model
+    from torch.nn.parallel import DistributedDataParallel as DDP
 
-    train_model = model
-    if dist_info.enabled:
-        from torch.nn.parallel import DistributedDataParallel as DDP
+    if device.type == "cuda" and trainer.sync_batchnorm in ("auto", True):
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    return DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
 
-        sync_bn = t.get("sync_batchnorm", "auto")
-        if device.type == "cuda" and sync_bn in ("auto", True):
-            train_model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-        train_model = DDP(train_model, device_ids=[device.index] if device.type == "cuda" else None)
 
-    writer = None
-    if main and cfg.logger.enabled:
-        from torch.utils.tensorboard import SummaryWriter
+def _out_of_time(run: _Run, t_run: float) -> bool:
+    """``time_budget_min`` spent; under DDP rank 0 decides for every rank (all stop after the same epoch)."""
+    budget = run.trainer.time_budget_min
+    out = budget is not None and (time.perf_counter() - t_run) / 60.0 >= float(budget)
+    if run.dist_info.enabled:
+        import torch.distributed as dist
 
-        writer = SummaryWriter(log_dir=str(out_dir / "tb"), purge_step=state.global_step or None)
-    config_plain = _plain_cfg(cfg)
-    monitor, mode = str(t.monitor), str(t.monitor_mode)
-    if mode not in ("max", "min"):
-        raise ValueError(f"trainer.monitor_mode: expected max or min, got {mode!r}")
-    d = cfg.data
-    num_workers = int(d.num_workers)
-    epochs = int(t.epochs)
-    val_loader = _make_loader(val_ds, int(d.batch_size), False, num_workers, seed, 0, DistInfo(), False)
-    progress = bool(t.progress) and main
-    epoch_bar = _progress(range(state.epoch, epochs), progress, total=epochs, initial=state.epoch, desc="train")
-    budget = t.get("time_budget_min")
+        flag = torch.tensor([int(out)], device=run.device if run.device.type == "cuda" else "cpu")
+        dist.broadcast(flag, src=0)
+        out = bool(flag.item())
+    return out
+
+
+def _validate(run: _Run, val_loader, state: TrainState, sigma_px: float) -> dict:
+    metrics = evaluate(run.model, val_loader, loss=run.loss, obj=run.obj, stage=run.stage, device=run.device,
+                       sigma_px=sigma_px, limit=run.trainer.limit_val_batches, amp=run.amp, amp_dtype=run.amp_dtype,
+                       channels_last=run.trainer.channels_last, progress=run.progress, writer=run.writer,
+                       step=state.global_step, num_images=run.logger.num_images)
+    if run.writer is not None:
+        for k, v in metrics.items():
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                run.writer.add_scalar(f"val/{k}", v, state.global_step)
+    return metrics
+
+
+def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved: bool, final: bool) -> None:
+    payload = dict(run.checkpoint_facts, epoch=state.epoch, global_step=state.global_step, optimizer=run.optimizer,
+                   scheduler=run.scheduler, scaler=run.scaler, best=state.best,
+                   metrics={"val": val_metrics, "history": state.history})
+    if state.epoch % max(run.trainer.ckpt_every, 1) == 0 or final:
+        ckpt_io.save_checkpoint(run.ckpt_dir / "last.pt", run.model, **payload)
+    if improved or (final and not (run.ckpt_dir / "best.pt").is_file()):
+        ckpt_io.save_checkpoint(run.ckpt_dir / "best.pt", run.model, **payload)
+
+
+def _report_epoch(run: _Run, state: TrainState, epoch_bar, tr: dict, val_metrics: dict, validated: bool) -> None:
+    if run.progress and hasattr(epoch_bar, "set_postfix"):
+        epoch_bar.set_postfix(loss=f"{tr.get('total', float('nan')):.4f}",
+                              **({"add": f"{val_metrics['add_s_recall']:.2f}"} if val_metrics else {}))
+    log.info("epoch %d/%d step %d: loss %.5f (%.1f img/s)%s", state.epoch, run.trainer.epochs, state.global_step,
+             tr.get("total", float("nan")), tr["images_per_s"],
+             "" if not validated else f"; val ADD(-S) {val_metrics['add_s_recall']:.3f}, 2D "
+             f"{val_metrics['proj2d_recall']:.3f}, kp {val_metrics['kp_err_px']:.2f} px")
+
+
+def _open_writer(out_dir: Path, logger: LogSettings, main: bool, step: int):
+    if not (main and logger.enabled):
+        return None
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(out_dir / "tb"), purge_step=step or None)
+
+
+def _epochs(run: _Run, state: TrainState, train_ds, val_ds, *, batch_size: int, num_workers: int, seed: int,
+            sigma_px: float, t_run: float) -> tuple[dict, bool]:
+    """The epoch loop from ``state.epoch`` to ``trainer.epochs``; returns the last validation and
+    whether the time budget stopped it early."""
+    t, main = run.trainer, run.dist_info.is_main
+    val_loader = make_loader(val_ds, batch_size, False, num_workers, seed, 0, DistInfo(), False)
+    epoch_bar = _progress(range(state.epoch, t.epochs), run.progress, total=t.epochs, initial=state.epoch,
+                          desc="train")
+    deadline = None if t.time_budget_min is None or run.dist_info.enabled else t_run + 60.0 * t.time_budget_min
     val_metrics: dict = {}
-    stopped_early = False
+    for epoch in epoch_bar:
+        set_epoch(train_ds, epoch)
+        loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
+        tr = train_one_epoch(
+            run.train_model, loader, run.optimizer, loss=run.loss, stage=run.stage, device=run.device, state=state,
+            sigma_px=sigma_px, scaler=run.scaler, amp=run.amp, amp_dtype=run.amp_dtype, grad_clip=t.grad_clip,
+            channels_last=t.channels_last, limit=t.limit_train_batches, writer=run.writer,
+            log_every=run.logger.log_every, image_every=run.logger.image_every, num_images=run.logger.num_images,
+            obj=run.obj, progress=run.progress, frozen_stage1=run.frozen, deadline=deadline)
+        state.epoch = epoch + 1
+        if run.scheduler is not None:
+            run.scheduler.step()
+        record = {"epoch": state.epoch, "step": state.global_step, "lr": run.optimizer.param_groups[0]["lr"],
+                  "train": tr, "skipped_samples": skipped(train_ds)}
+        out_of_time = _out_of_time(run, t_run)
+        final = state.epoch == t.epochs or out_of_time
+        validated = main and (state.epoch % max(t.val_every, 1) == 0 or final)
+        if validated:
+            val_metrics = record["val"] = _validate(run, val_loader, state, sigma_px)
+        state.history.append(record)
+        if run.writer is not None:
+            run.writer.add_scalar("train/epoch_images_per_s", tr["images_per_s"], state.global_step)
+            run.writer.flush()
+        if main:
+            candidate = _candidate(t, val_metrics, state.epoch) if validated else None
+            improved = candidate is not None and is_better(candidate, state.best, t.monitor_mode,
+                                                           t.monitor_tiebreak_mode)
+            if improved:
+                state.best = candidate
+            _save_checkpoints(run, state, val_metrics, improved, final)
+            _report_epoch(run, state, epoch_bar, tr, val_metrics, validated)
+        if out_of_time and state.epoch < t.epochs:
+            log.info("trainer.time_budget_min=%s reached after epoch %d: stopping", t.time_budget_min, state.epoch)
+            return val_metrics, True
+    return val_metrics, False
+
+
+def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, optimizer: Callable,
+        scheduler: Callable | None = None, loss: LossSettings = _LOSS,
+        trainer: TrainerSettings = _TRAINER, logger: LogSettings = _LOGGER, stage: str = "joint",
+        batch_size: int, num_workers: int, sigma_px: float, input_size: tuple[int, int], seed: int = 0,
+        camera_K=None, config: Mapping | None = None, device: torch.device | None = None,
+        dist_info: DistInfo = _ONE_PROCESS) -> dict:
+    """Train ``model`` on ``train_ds``, validating on ``val_ds`` (module docstring); returns the summary
+    written to ``out_dir/metrics.json``.
+
+    obj: the trained object (``model_points`` needed for validation).  optimizer: a factory
+    ``params → torch.optim.Optimizer`` (a Hydra ``_partial_`` optimiser), given the parameters
+    that train in ``stage``; scheduler: ``optimizer → scheduler`` (stepped once per epoch) or None.
+    batch_size / num_workers: of the loaders; sigma_px: the heatmap σ of the targets; input_size:
+    (H, W) crops (recorded in the checkpoints with ``camera_K`` and ``config``, the run's plain
+    config).  device: from :func:`prepare_process` (None: ``trainer.device``).  Summary keys:
+    ``stage, model, epochs, steps, seconds, val, best, history, object, device, world_size,
+    checkpoints, amp, channels_last, stopped_by_time_budget``."""
+    check_stage(stage)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(trainer.device) if device is None else device
+    frozen = stage == "confidence" and trainer.freeze_stage1
+    configure_stage(model, stage, trainer.freeze_stage1)
+    model.to(device)
+    if trainer.channels_last:
+        model.to(memory_format=torch.channels_last)
+    opt = optimizer([p for p in model.parameters() if p.requires_grad])
+    sched = scheduler(opt) if scheduler is not None else None
+    amp_dtype = amp_dtype_for(device, trainer.amp_dtype)
+    scaler = torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 \
+        else None
+    facts = dict(obj=obj, input_size=tuple(input_size), camera_K=camera_K,
+                 config=None if config is None else dict(config))
+    run = _Run(model, model, opt, sched, scaler, device, trainer.amp, amp_dtype, stage, frozen, loss, trainer, logger,
+               obj, dist_info, None, trainer.progress and dist_info.is_main, out_dir / "checkpoints", facts)
+    state = _resume(run, run.ckpt_dir / "last.pt") if trainer.resume else TrainState()
+    run.train_model = _distributed(model, trainer, device, dist_info)
+    run.writer = _open_writer(out_dir, logger, dist_info.is_main, state.global_step)
     t_run = time.perf_counter()
     try:
-        for epoch in epoch_bar:
-            set_epoch(train_ds, epoch)
-            loader = _make_loader(train_ds, int(d.batch_size), bool(t.get("shuffle", True)), num_workers, seed, epoch, dist_info, True)
-            tr = train_one_epoch(
-                train_model, loader, optimizer, loss_cfg=cfg.loss, stage=stage, device=device, state=state,
-                sigma_px=float(d.sigma_px), scaler=scaler, amp=amp, amp_dtype=amp_dtype, grad_clip=t.get("grad_clip"),
-                channels_last=bool(t.get("channels_last")), limit=t.get("limit_train_batches"), writer=writer,
-                log_every=int(cfg.logger.log_every), image_every=int(cfg.logger.image_every),
-                num_images=int(cfg.logger.num_images), obj=obj, progress=progress, frozen_stage1=frozen,
-                deadline=None if budget is None or dist_info.enabled else t_run + 60.0 * float(budget))
-            state.epoch = epoch + 1
-            if scheduler is not None:
-                scheduler.step()
-            record = {"epoch": state.epoch, "step": state.global_step, "lr": optimizer.param_groups[0]["lr"],
-                      "train": tr, "skipped_samples": skipped(train_ds)}
-            out_of_time = budget is not None and (time.perf_counter() - t_run) / 60.0 >= float(budget)
-            if dist_info.enabled:  # every rank must stop after the same epoch: rank 0 decides
-                import torch.distributed as dist
-
-                flag = torch.tensor([int(out_of_time)], device=device if device.type == "cuda" else "cpu")
-                dist.broadcast(flag, src=0)
-                out_of_time = bool(flag.item())
-            final = state.epoch == epochs or out_of_time
-            do_val = main and (state.epoch % max(int(t.val_every), 1) == 0 or final)
-            if do_val:
-                val_metrics = evaluate(model, val_loader, loss_cfg=cfg.loss, obj=obj, stage=stage, device=device,
-                                       sigma_px=float(d.sigma_px), limit=t.get("limit_val_batches"), amp=amp,
-                                       amp_dtype=amp_dtype, channels_last=bool(t.get("channels_last")),
-                                       progress=progress, writer=writer, step=state.global_step,
-                                       num_images=int(cfg.logger.num_images))
-                record["val"] = val_metrics
-                if writer is not None:
-                    for k, v in val_metrics.items():
-                        if isinstance(v, (int, float)) and math.isfinite(v):
-                            writer.add_scalar(f"val/{k}", v, state.global_step)
-            state.history.append(record)
-            if writer is not None:
-                writer.add_scalar("train/epoch_images_per_s", tr["images_per_s"], state.global_step)
-                writer.flush()
-            if main:
-                key = monitor.removeprefix("val/")
-                improved = False
-                if do_val and key in val_metrics:
-                    tb_key = str(t.get("monitor_tiebreak") or "").removeprefix("val/")
-                    tb_value = val_metrics.get(tb_key) if tb_key else None
-                    candidate = {"metric": monitor, "value": float(val_metrics[key]), "epoch": state.epoch,
-                                 "tiebreak": None if tb_value is None else float(tb_value)}
-                    improved = is_better(candidate, state.best, mode, str(t.get("monitor_tiebreak_mode", "min")))
-                    if improved:
-                        state.best = candidate
-                payload = dict(obj=obj.as_dict(), input_size=tuple(d.input_size), camera_K=obj.camera_K,
-                               epoch=state.epoch, global_step=state.global_step, optimizer=optimizer,
-                               scheduler=scheduler, scaler=scaler, best=state.best, config=config_plain,
-                               metrics={"val": val_metrics, "history": state.history})
-                if state.epoch % max(int(t.get("ckpt_every", 1)), 1) == 0 or final:
-                    ckpt_io.save_checkpoint(last, model, **payload)
-                if improved or (final and not (ckpt_dir / "best.pt").is_file()):
-                    ckpt_io.save_checkpoint(ckpt_dir / "best.pt", model, **payload)
-                if progress and hasattr(epoch_bar, "set_postfix"):
-                    epoch_bar.set_postfix(loss=f"{tr.get('total', float('nan')):.4f}",
-                                          **({"add": f"{val_metrics['add_s_recall']:.2f}"} if val_metrics else {}))
-                log.info("epoch %d/%d step %d: loss %.5f (%.1f img/s)%s", state.epoch, epochs, state.global_step,
-                         tr.get("total", float("nan")), tr["images_per_s"],
-                         "" if not do_val else f"; val ADD(-S) {val_metrics['add_s_recall']:.3f}, 2D "
-                         f"{val_metrics['proj2d_recall']:.3f}, kp {val_metrics['kp_err_px']:.2f} px")
-            if out_of_time and state.epoch < epochs:
-                log.info("trainer.time_budget_min=%s reached after epoch %d: stopping", budget, state.epoch)
-                stopped_early = True
-                break
+        val_metrics, stopped = _epochs(run, state, train_ds, val_ds, batch_size=batch_size, num_workers=num_workers,
+                                       seed=seed, sigma_px=sigma_px, t_run=t_run)
     finally:
-        if writer is not None:
-            writer.close()
+        if run.writer is not None:
+            run.writer.close()
     summary = {
         "stage": stage, "model": type(_net(model)).__name__, "epochs": state.epoch, "steps": state.global_step,
         "seconds": time.perf_counter() - t_run, "val": val_metrics, "best": state.best, "history": state.history,
-        "object": obj.as_dict(), "device": str(device), "world_size": dist_info.world_size,
-        "checkpoints": {"last": str(last), "best": str(ckpt_dir / "best.pt")},
-        "amp": {"enabled": amp, "dtype": str(amp_dtype).removeprefix("torch.")} ,
-        "channels_last": bool(t.get("channels_last")), "stopped_by_time_budget": stopped_early,
+        "object": _object_summary(obj), "device": str(device), "world_size": dist_info.world_size,
+        "checkpoints": {"last": str(run.ckpt_dir / "last.pt"), "best": str(run.ckpt_dir / "best.pt")},
+        "amp": {"enabled": trainer.amp, "dtype": str(amp_dtype).removeprefix("torch.")},
+        "channels_last": trainer.channels_last, "stopped_by_time_budget": stopped,
     }
-    if main:
-        from hvnet.common.io import atomic_write
-
+    if dist_info.is_main:
         atomic_write(out_dir / "metrics.json", lambda f: f.write(json.dumps(summary, indent=1, default=str)),
                      binary=False)
     return summary
 
 
-def _ddp_worker(rank: int, cfg_plain: dict, world_size: int, port: int) -> None:
-    from omegaconf import OmegaConf
-
-    from hvnet.engine.distributed import backend_for, cleanup, init_process_group
-
-    cfg = OmegaConf.create(cfg_plain)
-    logging.basicConfig(level=logging.INFO if rank == 0 else logging.WARNING)
-    if not cfg.trainer.get("threads"):
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
-    backend = backend_for(resolve_device(cfg.trainer.device), str(cfg.trainer.dist_backend))
-    info = init_process_group(backend, rank, world_size, port)
-    try:
-        train(cfg, info)
-    finally:
-        cleanup()
-
-
-def run_train(cfg) -> dict:
-    """The ``hvnet train`` entry (Hydra): fills ``out_dir``, launches DDP when asked, trains."""
-    from omegaconf import OmegaConf
-
-    from hvnet.engine.distributed import backend_for, cleanup, free_port, init_process_group, launched_by_torchrun, spawn
-
-    try:
-        out_dir = str(cfg.out_dir)  # ${hydra:runtime.output_dir} by default
-    except Exception as exc:  # noqa: BLE001 - an unresolvable interpolation outside a Hydra run
-        raise ValueError(f"out_dir: required outside a Hydra run ({exc})") from None
-    cfg.out_dir = out_dir
-    devices = int(cfg.trainer.devices)
-    if launched_by_torchrun():
-        import torch.distributed as dist
-
-        info = init_process_group(backend_for(resolve_device(cfg.trainer.device), str(cfg.trainer.dist_backend)))
-        box = [str(cfg.out_dir)]
-        dist.broadcast_object_list(box, src=0)  # one output folder for every rank: rank 0's
-        cfg.out_dir = box[0]
-        try:
-            return train(cfg, info)
-        finally:
-            cleanup()
-    if devices > 1:
-        plain = OmegaConf.to_container(cfg, resolve=True)
-        port = int(cfg.trainer.get("dist_port") or free_port())
-        spawn(_ddp_worker, devices, (plain, devices, port))
-        return json.loads((Path(str(cfg.out_dir)) / "metrics.json").read_text())
-    if devices < 1:
-        raise ValueError(f"trainer.devices: must be ≥ 1, got {devices}")
-    summary = train(cfg)
-    print(json.dumps({k: summary[k] for k in ("model", "stage", "epochs", "steps", "val", "best", "checkpoints")},
-                     indent=1, default=str))
-    return summary
+def _object_summary(obj: ObjectInfo) -> dict:
+    """The object in ``metrics.json``: ``obj_id``, ``name``, ``diameter_mm``, ``symmetric``."""
+    return {"obj_id": obj.obj_id, "name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric}

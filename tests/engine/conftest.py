@@ -15,17 +15,15 @@ def _few_threads():
 
 
 def compose_train(overrides=()):
-    from hydra import compose, initialize_config_module
+    from hvnet.common.config import load_config
 
-    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        return compose(config_name="train", overrides=list(overrides))
+    return load_config("train", overrides)
 
 
 @pytest.fixture(scope="session")
 def tiny_bop(tmp_path_factory):
     """8 renders (128×96) of the docking ring, as debug=smoke makes them."""
-    from hvnet.engine.train import _smoke_dataset
+    from hvnet.apps.train import smoke_data_root
 
-    out = tmp_path_factory.mktemp("engine_data")
     cfg = compose_train(["debug=smoke"])
-    return _smoke_dataset(cfg, out)
+    return smoke_data_root(cfg.smoke, tmp_path_factory.mktemp("engine_data"), int(cfg.seed))

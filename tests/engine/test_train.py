@@ -12,14 +12,16 @@ import pytest
 import torch
 from conftest import compose_train
 
-from hvnet.engine.checkpoint import load_checkpoint
-from hvnet.engine.train import NonFiniteLossError, TrainState, build_model, train, train_one_epoch
+from hvnet.apps.train import model_from_config, train_from_config
+from hvnet.checkpoint import load_checkpoint
+from hvnet.engine.settings import LossSettings
+from hvnet.engine.train import NonFiniteLossError, TrainState, train_one_epoch
 
 GROUPS = {
     "model": ["hvnet", "pvnet"],
     "optim": ["adam", "adamw"],
     "sched": ["step", "multistep", "cosine"],
-    "experiment": ["seed001", "pvnet", "cpu_small"],
+    "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small"],
     "debug": ["smoke", "overfit"],
     "data": ["bop", "linemod"],
 }
@@ -43,12 +45,12 @@ def test_every_train_config_composes_and_instantiates():
     combos = [[f"{g}={o}"] for g in ("model", "optim", "sched", "experiment", "debug", "data") for o in GROUPS[g]]
     for overrides in combos:
         cfg = compose_train(overrides + ["data.root=/nonexistent"])
-        model = build_model(cfg.model, kp)
+        model = model_from_config(cfg.model, kp)
         assert type(model).__name__.lower() == cfg.model._target_.rsplit(".", 1)[1].lower()
         opt = instantiate(cfg.optim)(model.parameters())
         sched = instantiate(cfg.sched)(opt)
         assert opt.param_groups[0]["lr"] == pytest.approx(cfg.optim.lr) and sched is not None
-        if overrides == ["experiment=seed001"]:
+        if overrides in (["experiment=seed001"], ["experiment=hvnet_paper"]):
             assert (cfg.trainer.epochs, cfg.sched.step_size, cfg.sched.gamma) == (300, 20, 0.5)
             assert dict(cfg.loss.weights) == {"vector_field": 1.0, "segmentation": 1.0, "heatmap": 1.0, "keypoint": 0.0}
         if overrides == ["experiment=pvnet"]:
@@ -67,10 +69,11 @@ def _state(path):
 @pytest.mark.slow
 def test_resume_continues_exactly(tiny_bop, tmp_path):
     """4 steps in one run == 2 steps + resume + 2 steps: identical weights and optimiser state."""
-    full = train(_cfg(tiny_bop, tmp_path / "a", "logger.enabled=false", "trainer.epochs=2"))
+    full = train_from_config(_cfg(tiny_bop, tmp_path / "a", "logger.enabled=false", "trainer.epochs=2"))
     assert full["steps"] == 4
-    train(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=1"))
-    resumed = train(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=2", "trainer.resume=true"))
+    train_from_config(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=1"))
+    resumed = train_from_config(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=2",
+                                     "trainer.resume=true"))
     assert resumed["steps"] == 4 and resumed["epochs"] == 2
     a, b = _state(tmp_path / "a/checkpoints/last.pt"), _state(tmp_path / "b/checkpoints/last.pt")
     assert a.keys() == b.keys()
@@ -83,14 +86,14 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
     c = load_checkpoint(tmp_path / "a/checkpoints/last.pt")
     assert c["epoch"] == 2 and c["global_step"] == 4 and c["object"]["obj_id"] == 1
     with pytest.raises(FileNotFoundError, match="resume"):
-        train(_cfg(tiny_bop, tmp_path / "c", "trainer.resume=true"))
+        train_from_config(_cfg(tiny_bop, tmp_path / "c", "trainer.resume=true"))
 
 
 @pytest.mark.slow
 def test_overfit_one_batch_loss_drops_tenfold(tiny_bop, tmp_path):
     cfg = compose_train(["debug=overfit", "model=pvnet", f"data.root={tiny_bop}", f"out_dir={tmp_path}",
                          "trainer.progress=false"])
-    s = train(cfg)
+    s = train_from_config(cfg)
     losses = [r["train"]["total"] for r in s["history"]]
     assert len(losses) == cfg.trainer.epochs
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
@@ -99,25 +102,27 @@ def test_overfit_one_batch_loss_drops_tenfold(tiny_bop, tmp_path):
 def test_non_finite_loss_stops_naming_step_and_terms(tiny_bop, tmp_path):
     from torch.utils.data import DataLoader
 
-    from hvnet.engine.data import build_training_data
+    from hvnet.apps.data import build_training_data
 
     cfg = _cfg(tiny_bop, tmp_path)
-    train_ds, _, obj, _ = build_training_data(cfg.data)
-    model = build_model(cfg.model, obj.keypoints_3d)
+    data = build_training_data(cfg.data, seed=int(cfg.seed))
+    train_ds = data.train
+    model = model_from_config(cfg.model, data.obj.keypoints_3d)
     with torch.no_grad():
         model.stage1.head.weight.fill_(float("nan"))  # the output head: every loss term turns NaN
     opt = torch.optim.Adam(model.parameters())
     loader = DataLoader(train_ds, batch_size=2)
     with pytest.raises(NonFiniteLossError, match=r"step 6 \(epoch 2, batch 0.*vector_field=nan.*total=nan"):
-        train_one_epoch(model, loader, opt, loss_cfg=cfg.loss, state=TrainState(epoch=1, global_step=5), limit=1)
+        train_one_epoch(model, loader, opt, loss=LossSettings.from_mapping(cfg.loss),
+                        state=TrainState(epoch=1, global_step=5), limit=1)
 
 
 @pytest.mark.slow
 def test_stage_wise_confidence_on_frozen_stage1(tiny_bop, tmp_path):
-    s1 = train(_cfg(tiny_bop, tmp_path / "s1", "stage=stage1", "trainer.epochs=1", "logger.enabled=false"))
+    s1 = train_from_config(_cfg(tiny_bop, tmp_path / "s1", "stage=stage1", "trainer.epochs=1", "logger.enabled=false"))
     assert s1["val"]["voting"] == "ransac" and "loss/heatmap" not in s1["val"]
     init = tmp_path / "s1/checkpoints/last.pt"
-    train(_cfg(tiny_bop, tmp_path / "s2", "stage=confidence", f"init_ckpt={init}", "trainer.epochs=1",
+    train_from_config(_cfg(tiny_bop, tmp_path / "s2", "stage=confidence", f"init_ckpt={init}", "trainer.epochs=1",
                "logger.enabled=false"))
     a, b = _state(init), _state(tmp_path / "s2/checkpoints/last.pt")
     stage1 = [k for k in a if k.startswith("stage1.")]
@@ -126,7 +131,7 @@ def test_stage_wise_confidence_on_frozen_stage1(tiny_bop, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in stage1)  # frozen: weights and BatchNorm statistics
     assert any(not torch.equal(a[k], b[k]) for k in conf)
     with pytest.raises(ValueError, match="confidence net"):
-        train(_cfg(tiny_bop, tmp_path / "s3", "stage=confidence", "model=pvnet"))
+        train_from_config(_cfg(tiny_bop, tmp_path / "s3", "stage=confidence", "model=pvnet"))
 
 
 @pytest.mark.slow
@@ -161,16 +166,16 @@ def test_cli_smoke_writes_everything(tmp_path):
 def test_missing_dataset_root_is_a_clear_error(tmp_path):
     cfg = compose_train([f"out_dir={tmp_path}"])
     with pytest.raises(ValueError, match="data.root: required"):
-        train(cfg)
+        train_from_config(cfg)
     cfg = compose_train([f"out_dir={tmp_path}", f"data.root={tmp_path / 'nope'}"])
     with pytest.raises(FileNotFoundError, match="dataset folder not found"):
-        train(cfg)
+        train_from_config(cfg)
 
 
 @pytest.mark.slow
 def test_ddp_two_processes_on_cpu(tiny_bop, tmp_path):
     """trainer.devices=2 spawns two gloo ranks from inside the job; rank 0 alone writes the outputs."""
-    from hvnet.engine.train import run_train
+    from hvnet.apps.train import run_train
 
     cfg = _cfg(tiny_bop, tmp_path, "trainer.devices=2", "trainer.threads=1", "logger.image_every=0")
     summary = run_train(cfg)
@@ -202,7 +207,8 @@ def test_torchrun_two_processes(tiny_bop, tmp_path):
 
 
 def test_time_budget_stops_mid_epoch_and_still_saves(tiny_bop, tmp_path):
-    s = train(_cfg(tiny_bop, tmp_path, "trainer.time_budget_min=0.0001", "trainer.epochs=5", "logger.enabled=false"))
+    s = train_from_config(_cfg(tiny_bop, tmp_path, "trainer.time_budget_min=0.0001", "trainer.epochs=5",
+                               "logger.enabled=false"))
     assert s["stopped_by_time_budget"] and s["epochs"] == 1 and s["steps"] == 1
     assert s["val"]["num_samples"] == 2  # the final validation ran
     assert load_checkpoint(tmp_path / "checkpoints/last.pt")["global_step"] == 1

@@ -1,0 +1,196 @@
+"""The ``data`` config (``configs/data/*.yaml``) → sample sources and training datasets.
+
+A data spec names its source function by ``_target_`` (``hvnet.data.sources.bop_source`` |
+``linemod_source``), like every other configured object; a spec without ``_target_`` (a
+``data.extra`` entry, ``configs/eval.yaml``'s ``data`` block) may name it by the short
+``type`` (``bop`` | ``linemod``, :data:`hvnet.data.sources.SOURCE_TYPES`).  The spec's keys
+that are parameters of the source function are passed to it; the others (``input_size``,
+``batch_size``, ``val``, …) belong to the datasets.
+
+:func:`build_training_data` makes the training and validation datasets.  Validation is
+disjoint from training **by image id**: either a separate source (``data.val.root`` /
+``data.val.split`` / ``data.val.image_ids``) or every ``val_every``-th image of the training
+split (sorted by (scene, im_id)), which are then removed from training.  All sources share
+one keypoint set (the primary source's, or ``data.keypoints_file``), so renders of a mesh
+and real images of the same object train the same K outputs even when their BOP object
+ids differ.  A ``data.extra`` entry takes the primary spec's source keys it does not give
+(``_target_``, ``split``, ``obj_id``, ``obj_name``, ``min_visib_fract``, ``mask_source``);
+its ``root`` is its own.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from hvnet.common.plain import to_plain
+from hvnet.data.augment import AugmentConfig
+from hvnet.data.sources import (
+    SOURCE_TYPES,
+    check_dataset_root,
+    image_keys,
+    keypoints_from_file,
+    object_info,
+    source_camera,
+    split_image_ids,
+)
+from hvnet.engine.data import training_datasets
+from hvnet.pose import ObjectInfo
+
+__all__ = ["TrainingData", "augment_config", "build_training_data", "source_from_config", "source_function"]
+
+log = logging.getLogger(__name__)
+
+#: Keys a ``data.extra`` entry takes from the primary data spec when it does not give them.
+INHERITED_SOURCE_KEYS = ("split", "obj_id", "obj_name", "min_visib_fract", "mask_source")
+_VAL_SOURCE_KEYS = ("root", "split", "image_ids")
+_TUPLE_AUGMENT_KEYS = ("scale_range", "blur_sigma", "noise_std", "occlusion_size", "background_images")
+
+
+def source_function(spec: Mapping, where: str = "data"):
+    """The source function a data spec names (``_target_``, else ``type``); ``ValueError`` naming the key."""
+    target, kind = spec.get("_target_"), spec.get("type")
+    if kind is not None and kind not in SOURCE_TYPES:
+        raise ValueError(f"{where}.type: expected one of {sorted(SOURCE_TYPES)}, got {kind!r}")
+    if target is None:
+        if kind is None:
+            raise ValueError(f"{where}._target_: required (hvnet.data.sources.bop_source | linemod_source), "
+                             f"or {where}.type: bop | linemod")
+        return SOURCE_TYPES[kind]
+    from hydra.utils import get_method
+
+    try:
+        fn = get_method(str(target))
+    except Exception as exc:  # noqa: BLE001 - hydra wraps import errors in its own type
+        raise ValueError(f"{where}._target_: cannot import {target!r} ({exc})") from None
+    if kind is not None and fn is not SOURCE_TYPES[kind]:
+        raise ValueError(f"{where}.type: {kind!r} contradicts {where}._target_: {target!r} (give one of them)")
+    return fn
+
+
+def source_from_config(spec, image_ids=None, where: str = "data"):
+    """One sample source from a data spec (``_target_`` or ``type``, ``root``, ``split``, ``obj_id``, …).
+
+    image_ids: replaces the spec's ``image_ids`` (ints or ``[scene, im]`` pairs).  Errors name
+    the config key (``data.root: required``, ``data: obj_id: required for a BOP dataset``)."""
+    spec = to_plain(spec)
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"{where}: expected a mapping (a data spec), got {type(spec).__name__}")
+    fn = source_function(spec, where)
+    check_dataset_root(spec.get("root"), f"{where}.root")
+    params = inspect.signature(fn).parameters
+    kwargs = {k: spec[k] for k in params if k in spec}
+    if image_ids is not None:
+        kwargs["image_ids"] = image_ids
+    missing = [k for k, p in params.items() if p.default is inspect.Parameter.empty and k not in kwargs]
+    if missing:
+        raise ValueError(f"{where}: missing {missing} for {fn.__module__}.{fn.__name__}")
+    try:
+        return fn(**kwargs)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from exc
+
+
+def augment_config(cfg_aug) -> AugmentConfig:
+    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig` (unknown keys: ``ValueError``)."""
+    known = {f.name for f in fields(AugmentConfig)}
+    given = to_plain(cfg_aug) if cfg_aug is not None else {}
+    unknown = set(given) - known
+    if unknown:
+        raise ValueError(f"data.augment: unknown keys {sorted(unknown)} (AugmentConfig has {sorted(known)})")
+    return AugmentConfig(**{k: tuple(v) if k in _TUPLE_AUGMENT_KEYS else v for k, v in given.items()})
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """What :func:`build_training_data` returns.
+
+    train / val: the datasets.  obj: the trained object (keypoints, diameter, symmetry,
+    model points).  camera_K: (3, 3) the training source's camera (None if it has none).
+    split: the image ids used for training and validation (``split.json`` of the run)."""
+
+    train: Dataset
+    val: Dataset
+    obj: ObjectInfo
+    camera_K: np.ndarray | None
+    split: dict
+
+
+def _pairs(keys) -> list[list[int]]:
+    return [list(k) for k in keys]
+
+
+def _separate_validation(d: dict, full):
+    """``data.val`` names its own source: ``(train_src, val_src, train_keys, val_keys)``; images of the
+    same root and split that are also validation images leave training."""
+    val_cfg = d["val"]
+    spec = d | {k: val_cfg[k] for k in _VAL_SOURCE_KEYS if val_cfg.get(k) is not None}
+    val_src = source_from_config(spec, where="data.val")
+    train_src, train_keys, val_keys = full, image_keys(full), image_keys(val_src)
+    if spec["root"] == d["root"] and spec["split"] == d["split"]:
+        overlap = set(train_keys) & set(val_keys)
+        if overlap:
+            train_keys = [k for k in train_keys if k not in overlap]
+            train_src = source_from_config(d, image_ids=_pairs(train_keys))
+    return train_src, val_src, train_keys, val_keys
+
+
+def _held_out_validation(d: dict, full):
+    """Every ``data.val.val_every``-th image of the training split validates: ``(train_src, val_src,
+    train_keys, val_keys)``."""
+    val_every = d["val"]["val_every"]
+    keys = image_keys(full)
+    try:
+        train_keys, val_keys = split_image_ids(keys, val_every)
+    except ValueError as exc:
+        raise ValueError(f"data.val.{exc}") from exc
+    if not train_keys or not val_keys:
+        raise ValueError(f"data: {len(keys)} images are too few to hold out every {val_every}-th for validation")
+    return (source_from_config(d, image_ids=_pairs(train_keys)), source_from_config(d, image_ids=_pairs(val_keys)),
+            train_keys, val_keys)
+
+
+def _extra_sources(d: dict) -> tuple[list, list[dict]]:
+    """The ``data.extra`` sources and their split.json entries."""
+    sources, entries = [], []
+    for i, entry in enumerate(d["extra"] or []):
+        spec = dict(entry)
+        if spec.get("_target_") is None and spec.get("type") is None:
+            spec["_target_"] = d.get("_target_")
+            spec["type"] = d.get("type")
+        for k in INHERITED_SOURCE_KEYS:
+            if k in d:
+                spec.setdefault(k, d[k])
+        src = source_from_config(spec, where=f"data.extra[{i}]")
+        sources.append(src)
+        entries.append({"root": str(spec.get("root")), "split": spec.get("split"), "images": len(image_keys(src))})
+    return sources, entries
+
+
+def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> TrainingData:
+    """The training and validation datasets and the object from the ``data`` config (module docstring).
+
+    The training set concatenates the primary source (minus held-out images) and ``data.extra``.
+    seed: the augmentation seed (the run's ``seed``)."""
+    d = to_plain(cfg_data)
+    full = source_from_config(d)
+    obj_id = int(d["obj_id"]) if d.get("obj_id") is not None else int(full.obj_id)
+    kp = keypoints_from_file(d["keypoints_file"], obj_id) if d["keypoints_file"] else None
+    obj = object_info(full, obj_id, kp)
+    separate = any(d["val"].get(k) is not None for k in _VAL_SOURCE_KEYS)
+    train_src, val_src, train_keys, val_keys = (_separate_validation if separate else _held_out_validation)(d, full)
+    extra, extra_entries = _extra_sources(d)
+    train_ds, val_ds = training_datasets(
+        [train_src, *extra], val_src, obj.keypoints_3d, input_size=tuple(d["input_size"]), sigma_px=d["sigma_px"],
+        seed=seed, on_error=d["on_error"], augment=augment_config(d["augment"]), max_val_images=d["val"]["max_images"],
+        dense_targets=dense_targets)
+    split = {"train_images": _pairs(train_keys), "val_images": _pairs(val_keys), "extra_train_sources": extra_entries,
+             "train_samples": len(train_ds), "val_samples": len(val_ds)}
+    log.info("data: %d training samples (%d images + %d extra sources), %d validation samples (%d images)",
+             len(train_ds), len(train_keys), len(extra_entries), len(val_ds), len(val_keys))
+    return TrainingData(train_ds, val_ds, obj, source_camera(full), split)

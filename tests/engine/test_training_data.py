@@ -1,0 +1,70 @@
+"""The data config → sources → training datasets: `_target_` sources, the YAML's defaults, disjoint validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import compose_train
+
+from hvnet.apps.data import build_training_data, source_from_config
+from hvnet.data.sources import bop_source, object_info, source_camera, split_image_ids
+from hvnet.pose import ObjectInfo
+
+
+def _data(root, *extra):
+    return compose_train(["debug=smoke", f"data.root={root}", *extra]).data
+
+
+def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
+    d = _data(tiny_bop)
+    assert d._target_ == "hvnet.data.sources.bop_source"
+    src = source_from_config(d)
+    assert src.min_visib_fract == pytest.approx(0.1)  # configs/data/bop.yaml's, not a Python fallback
+    by_type = source_from_config({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": 1, "batch_size": 2})
+    assert len(by_type) == len(bop_source(tiny_bop, "train", 1)) == 8
+    assert len(source_from_config(d, image_ids=[[0, 1], [0, 2]])) == 2
+    assert compose_train(["data=linemod"]).data._target_ == "hvnet.data.sources.linemod_source"
+
+
+@pytest.mark.parametrize(("spec", "error", "match"), [
+    ({"type": "bop", "root": None}, ValueError, "data.root: required"),
+    ({"type": "bop", "root": "/nonexistent/x"}, FileNotFoundError, "data.root: dataset folder not found"),
+    ({"type": "coco", "root": "."}, ValueError, "data.type: expected one of"),
+    ({"root": "."}, ValueError, "data._target_: required"),
+    ({"type": "linemod", "_target_": "hvnet.data.sources.bop_source", "root": "."}, ValueError, "contradicts"),
+])
+def test_bad_data_specs_name_the_key(spec, error, match):
+    with pytest.raises(error, match=match):
+        source_from_config(spec)
+
+
+def test_bop_obj_id_is_required(tiny_bop):
+    with pytest.raises(ValueError, match="data: obj_id: required"):
+        source_from_config({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": None})
+
+
+def test_object_info_is_the_one_object_type(tiny_bop):
+    src = bop_source(tiny_bop, "train", 1)
+    obj = object_info(src, 1, max_points=50)
+    assert isinstance(obj, ObjectInfo) and obj.name == "obj_000001" and obj.num_keypoints == 9
+    assert obj.model_points.shape == (50, 3) and obj.diameter_mm > 0
+    K = source_camera(src)
+    assert K.shape == (3, 3) and K[2, 2] == 1.0
+
+
+def test_held_out_validation_is_disjoint_by_image_id(tiny_bop):
+    data = build_training_data(_data(tiny_bop), seed=0)
+    train_ids = {tuple(k) for k in data.split["train_images"]}
+    val_ids = {tuple(k) for k in data.split["val_images"]}
+    assert len(train_ids) == 6 and len(val_ids) == 2 and not train_ids & val_ids
+    assert len(data.train) == 6 and len(data.val) == 2 and data.camera_K.shape == (3, 3)
+    assert split_image_ids([(0, i) for i in range(8)], 4) == ([(0, i) for i in (1, 2, 3, 5, 6, 7)], [(0, 0), (0, 4)])
+    with pytest.raises(ValueError, match="data.val.val_every: must be ≥ 2"):
+        build_training_data(_data(tiny_bop, "data.val.val_every=1"), seed=0)
+
+
+def test_extra_sources_take_the_primary_keys_they_do_not_give(tiny_bop):
+    data = build_training_data(_data(tiny_bop, f"data.extra=[{{type:bop,root:{tiny_bop}}}]"), seed=0)
+    assert data.split["extra_train_sources"] == [{"root": str(tiny_bop), "split": "train", "images": 8}]
+    assert len(data.train) == 6 + 8
+    np.testing.assert_array_equal(data.train.datasets[1].keypoints_3d(1), data.obj.keypoints_3d)
