@@ -7,7 +7,7 @@
 #   hvnet eval data=linemod data.root=DIR data.obj_name=cat ckpt=HV.pt  # a LINEMOD / PVNet-layout folder
 #   hvnet eval debug=smoke                                        # a tiny self-made sequence + random-weight checkpoint
 # Outputs (Hydra's run dir): metrics.json {"hvnet": {...}, "pvnet": {...}}, metrics.md, per_image.csv,
-# bop19/<method>_<dataset>-<split>.csv, eval_info.json, plots/ (error CDFs; Fig. 16/17 curves), overlays/.
+# bop19/<method>_<dataset>-<split>.csv (bop_toolkit's rule; LINEMOD layout: _lm-test), eval_info.json, plots/ (error CDFs; Fig. 16/17 curves), overlays/.
 defaults:
   - data: bop              # the dataset: configs/data/*.yaml (its source keys; the training keys go unused here)
   - _self_
@@ -31,6 +31,10 @@ device: auto               # auto | cpu | cuda
 threads: null              # torch intra-op threads (null: torch's default)
 num_overlays: 6
 model_points_max: null     # ADD(-S) over at most this many model vertices (null: all)
+eval:                      # the metrics' conventions (metrics.json records them: model_points, diameters)
+  diameters: bop           # bop: models_info.json's (models_eval/'s when the BOP dataset has that folder, whose
+                           #   points ADD(-S) then uses, as bop_toolkit) | pvnet: clean-pvnet's LINEMOD diameters
+                           #   (for PVNet's published tables; other objects are refused)
 progress: true
 seed: 0
 out_dir: ${hydra:runtime.output_dir}

@@ -2,8 +2,9 @@
 
 :func:`run_eval` reads the config (every default lives in ``configs/eval.yaml``), loads the
 methods (:func:`hvnet.eval.methods.load_eval_models`), builds the sample source
-(:func:`hvnet.apps.data.source_from_config`) and the object
-(:func:`hvnet.data.sources.object_info`), runs :func:`hvnet.eval.loop.evaluate_models`
+(:func:`hvnet.apps.data.source_from_config`) and the object the metrics measure with
+(:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` points when the BOP dataset
+has them, ``eval.diameters``), runs :func:`hvnet.eval.loop.evaluate_models`
 and writes the run directory (:func:`hvnet.eval.report.write_reports`).
 
 ``debug=smoke`` (``configs/debug/smoke.yaml``'s ``smoke:`` block) first makes its own
@@ -25,10 +26,12 @@ import torch
 from hvnet.apps.data import source_from_config
 from hvnet.checkpoint import save_checkpoint
 from hvnet.common.plain import to_plain
+from hvnet.data.linemod import LINEMOD_OBJ_IDS
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.data.sources import bop_source, object_info, source_camera
 from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
+from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
 from hvnet.models import HVNet
 from hvnet.pose import ObjectInfo
@@ -37,8 +40,6 @@ __all__ = ["run_eval", "smoke_checkpoint"]
 
 log = logging.getLogger(__name__)
 
-#: ``model_points_max: null``: every mesh vertex counts in ADD(-S).
-_ALL_VERTICES = 2**31 - 1
 #: The smoke dataset's split and object (one object per generated dataset).
 _SMOKE_SPLIT, _SMOKE_OBJ_ID = "test", 1
 
@@ -94,17 +95,19 @@ def _source_spec(data: dict) -> dict:
     return spec
 
 
-def _eval_object(source, obj_id: int, described: ObjectInfo | None, max_points: int | None) -> ObjectInfo:
-    """The evaluated object: diameter, symmetry and model points from the dataset; name and keypoints
-    from the checkpoint (or exported file) when there is one."""
-    info = object_info(source, obj_id, None if described is None else described.keypoints_3d,
-                       max_points=_ALL_VERTICES if max_points is None else max_points)
+def _eval_object(source, obj_id: int, described: ObjectInfo | None, max_points: int | None,
+                 diameters: str) -> tuple[ObjectInfo, MetricModel]:
+    """The evaluated object and where its metric points and diameter come from
+    (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` when the BOP dataset has it;
+    ``eval.diameters``); name and keypoints from the checkpoint (or exported file) when there is one."""
+    info, mm = metric_object(source, obj_id, keypoints_3d=None if described is None else described.keypoints_3d,
+                             diameters=diameters, max_points=max_points)
     if described is None:
-        return info
-    if abs(described.diameter_mm - info.diameter_mm) > 0.01 * info.diameter_mm:
+        return info, mm
+    if abs(described.diameter_mm - mm.dataset_diameter_mm) > 0.01 * mm.dataset_diameter_mm:
         log.warning("eval: the checkpoint's object diameter %.1f mm differs from the dataset's %.1f mm (obj %d)",
-                    described.diameter_mm, info.diameter_mm, obj_id)
-    return dataclasses.replace(info, name=described.name)
+                    described.diameter_mm, mm.dataset_diameter_mm, obj_id)
+    return dataclasses.replace(info, name=described.name), mm
 
 
 def _spread_indices(n: int, max_images: int | None) -> list[int] | None:
@@ -121,9 +124,12 @@ def _device(name: str) -> str:
 
 
 def _data_with_object(data: dict, methods: EvalMethods) -> dict:
-    """``data`` with ``obj_id`` filled in from the checkpoint when the config leaves it null."""
+    """``data`` with ``obj_id`` filled in when the config leaves it null: the checkpoint's object, else
+    LINEMOD's id of ``data.obj_name`` (a LINEMOD-layout folder, as ``configs/data/linemod.yaml`` says)."""
     if data["obj_id"] is not None:
         return data
+    if methods.obj is None and data.get("obj_name") in LINEMOD_OBJ_IDS:
+        return data | {"obj_id": LINEMOD_OBJ_IDS[data["obj_name"]]}
     if methods.obj is None:
         raise ValueError("data.obj_id: required when no checkpoint names the object")
     return data | {"obj_id": methods.obj.obj_id}
@@ -150,7 +156,7 @@ def run_eval(cfg) -> dict:
     if len(source) == 0:
         raise ValueError(f"data: no samples of object {data['obj_id']} in {data['root']} split {data['split']}")
     obj_id = int(data["obj_id"])
-    obj = _eval_object(source, obj_id, methods.obj, c["model_points_max"])
+    obj, metric_model = _eval_object(source, obj_id, methods.obj, c["model_points_max"], str(c["eval"]["diameters"]))
     input_size = c["input_size"]
     result = evaluate_models(methods.models, source, objects={obj_id: obj}, pnp=tuple(c["pnp"]),
                              device=_device(str(c["device"])), batch_size=int(c["batch_size"]),
@@ -158,7 +164,8 @@ def run_eval(cfg) -> dict:
                              indices=_spread_indices(len(source), data["max_images"]),
                              num_examples=int(c["num_overlays"]), normalize=methods.normalize)
     result.info.update(ckpt=None if ckpt is None else str(ckpt), pvnet_ckpt=c["pvnet_ckpt"],
-                       onnx=[str(x) for x in c["onnx"] or ()], obj_id=obj_id, data=data)
+                       onnx=[str(x) for x in c["onnx"] or ()], obj_id=obj_id, data=data,
+                       metric_model={obj_id: metric_model.to_dict()})
     paths = write_reports(result, out_dir)
     print(metrics_markdown(result))
     print(f"hvnet eval: reports in {out_dir}")

@@ -10,6 +10,8 @@ keeps working:
 * :mod:`hvnet.eval.sequence`: the HVNet paper's (Information 2022) Tables 1–2:
   :data:`PAPER_TABLE1`, :data:`PAPER_TABLE2`, :func:`find_sequence`, :func:`sequence_tables`;
 * :mod:`hvnet.eval.methods`: :func:`load_eval_models` (checkpoints, exported files, the oracle);
+* :mod:`hvnet.eval.metric_objects`: :func:`metric_object` (the model points and diameters the
+  metrics use: bop_toolkit's ``models_eval/`` when present; clean-pvnet's LINEMOD diameters on request);
 * :mod:`hvnet.eval.report` / :mod:`hvnet.eval.plots`: the run directory's files;
 * the PnP vocabulary is the one of :mod:`hvnet.pose` (:data:`PNP_VARIANTS`,
   :data:`COVARIANCE_FLOOR_PX2`), shared with the onboard runtime.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 from hvnet.eval.loop import DEFAULT_PNP, evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
+from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2, find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
@@ -42,4 +45,6 @@ __all__ = [
     "find_sequence",
     "sequence_tables",
     "load_eval_models",
+    "MetricModel",
+    "metric_object",
 ]

@@ -182,12 +182,14 @@ def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K) -> dict:
 
 
 def _describe_source(source) -> dict:
+    """The dataset facts of eval_info.json: type, root, name (a BOP folder's name; ``lm`` for the
+    LINEMOD layout, its object in ``obj_name``), split, sample count."""
     root = getattr(source, "root", None)
     d = {"type": type(source).__name__, "root": None if root is None else str(root),
          "name": None if root is None else Path(str(root)).resolve().name,
          "split": getattr(source, "split", None), "num_samples": len(source)}
     if getattr(source, "obj_name", None):
-        d["name"] = f"lm-{source.obj_name}"
+        d["name"], d["obj_name"] = "lm", str(source.obj_name)
     return d
 
 

@@ -11,7 +11,9 @@ file                                    content
                                         ``num_images``, …), ``"pnp"`` (the default's name), ``"variants"``
                                         (every variant's overall numbers), ``"per_object"`` (obj id →
                                         ``{"name", **default numbers, "variants"}``) and, for a synthetic
-                                        sequence, ``"sequence"`` (the HVNet paper's Tables 1–2 of every variant)
+                                        sequence, ``"sequence"`` (the HVNet paper's Tables 1–2 of every variant);
+                                        ``"model_points"`` / ``"diameters"``: what the metrics measured with
+                                        (:mod:`hvnet.eval.metric_objects`); ``"nulls"``: why a field is null
 ``metrics.md``                          the tables, PnP variants as columns; the HVNet paper's Tables 1–2
                                         beside its published values; the instances that could not be evaluated
 ``per_image.csv``                       one row per (instance, method, variant): ids, status, errors,
@@ -19,13 +21,20 @@ file                                    content
                                         status ``message`` (why a variant failed)
 ``bop19/{method}_{dataset}-{split}.csv``  BOP19 results (``scene_id,im_id,obj_id,score,R,t,time``; ``R`` 9
                                         numbers row-major space-separated, ``t`` mm, ``time`` seconds per
-                                        image, the same for every estimate of an image), default variant
+                                        image, the same for every estimate of an image), default variant;
+                                        named by bop_toolkit's rule (:func:`bop_result_name`)
 ``eval_info.json``                      dataset, methods, variants, objects, skipped instances, run facts
 ``plots/error_cdfs.png``                error CDFs (ADD(-S)/d, 2D proj, rotation, translation, keypoints)
 ``plots/fig16_position_error.png``      the HVNet paper's Fig. 16-style curves (sequence datasets only)
 ``plots/fig17_angle_error.png``         the HVNet paper's Fig. 17-style curves (sequence datasets only)
 ``overlays/*.png``                      a few images: ground truth and each method's keypoints + 3D box
 ======================================  ====================================================================
+
+Every JSON file is strict JSON (``json.dumps(..., allow_nan=False)``): a number that does not
+exist (no successful estimate, a relative error of a zero offset, NaN, infinity) is ``null``,
+and the ``"nulls"`` map beside it (``{field: why}``; in a method's entry keyed by the path
+below it, e.g. ``"variants.weighted"``) says why; metrics.md lists the reasons of its empty
+cells.
 
 The HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a Single Spatial
 Circle", Information 2022, 13, 95.
@@ -37,12 +46,14 @@ import csv
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
 from hvnet.common.io import atomic_write
 from hvnet.common.tables import fmt_number, markdown_table
+from hvnet.eval.metric_objects import MetricModel, caller_metric_model
 from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
 from hvnet.eval.records import EvalResult
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
@@ -52,6 +63,12 @@ __all__ = [
     "metrics_markdown",
     "sequence_markdown",
     "bop_rows",
+    "bop_result_name",
+    "parse_bop_result_name",
+    "bop_dataset_split",
+    "metric_conventions",
+    "json_ready",
+    "strict_json",
     "write_reports",
     "PER_IMAGE_COLUMNS",
 ]
@@ -78,39 +95,127 @@ _TABLE_ROWS = (
 )
 
 
-def _json_value(v):
-    if isinstance(v, dict):
-        return {str(k): _json_value(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_value(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _json_value(v.tolist())
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
+#: Why a relative sequence error is null (the HVNet paper's '-').
+_REL_NULL = "the true offset along this axis is 0 at every position: no relative error (the paper's '-')"
+
+
+def _null_reason(key: str, value) -> str:
+    if isinstance(value, float):
+        return "not a number (NaN)" if math.isnan(value) else f"infinite ({value})"
+    if str(key).startswith("rel_"):
+        return _REL_NULL
+    return "not available"
+
+
+def json_ready(value, nulls: dict | None = None, where: str = ""):
+    """``value`` as plain, strict-JSON-ready Python: numpy → Python, tuples → lists, keys → str,
+    non-finite floats → None.
+
+    nulls: when a dict, each None of the result that its mapping's own ``"nulls"`` map does not
+    explain is recorded as ``nulls[path] = why`` (path: the keys from ``value`` down, joined by
+    ``.``, list items as ``[i]``; ``where`` prefixes them).
+    """
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, dict):
+        own = value.get("nulls") if isinstance(value.get("nulls"), dict) else {}
+        items = [(str(k), f"{where}.{k}" if where else str(k), x) for k, x in value.items()]
+        out = {}
+        for key, path, x in items:
+            out[key] = _json_child(key, path, x, nulls, explained=key in own or key == "nulls")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_json_child("", f"{where}[{i}]", x, nulls, explained=False) for i, x in enumerate(value)]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
         return None
-    return v
+    return value
+
+
+def _json_child(key: str, path: str, x, nulls: dict | None, explained: bool):
+    """One item of a mapping or list for :func:`json_ready`, its null recorded unless ``explained``."""
+    out = json_ready(x, nulls, path)
+    if out is None and nulls is not None and not explained:
+        nulls[path] = _null_reason(key, x.item() if isinstance(x, np.generic) else x)
+    return out
+
+
+def strict_json(value, **kwargs) -> str:
+    """``json.dumps`` of :func:`json_ready`'s ``value`` with ``allow_nan=False`` (no NaN / Infinity
+    tokens: every reader's JSON).  kwargs: ``json.dumps``'s (``indent``, ``default``, …)."""
+    return json.dumps(json_ready(value), allow_nan=False, **kwargs)
+
+
+def _metric_models(result: EvalResult) -> dict[int, dict]:
+    """``{obj_id: MetricModel dict}``: what run_eval recorded (``info["metric_model"]``), else the caller's objects."""
+    given = result.info.get("metric_model") or {}
+    out = {}
+    for oid, o in result.objects.items():
+        mm = given.get(oid, given.get(str(oid)))
+        out[oid] = (mm.to_dict() if isinstance(mm, MetricModel) else dict(mm)) if mm is not None \
+            else caller_metric_model(o).to_dict()
+    return out
+
+
+def _one_or_each(values: dict):
+    """The common value of ``{obj_id: value}``, or the mapping when they differ."""
+    distinct = set(values.values())
+    return next(iter(distinct)) if len(distinct) == 1 else values
+
+
+def metric_conventions(result: EvalResult) -> dict:
+    """metrics.json's ``"model_points"`` (folder, count per object) and ``"diameters"`` (source,
+    values per object, mm) of ``result`` (:mod:`hvnet.eval.metric_objects`)."""
+    mms = _metric_models(result)
+    points = {"folder": _one_or_each({o: m["points_folder"] for o, m in mms.items()}),
+              "count": {o: m["num_points"] for o, m in mms.items()},
+              "files": {o: m["points_file"] for o, m in mms.items() if m["points_file"] is not None}}
+    notes = {o: m["note"] for o, m in mms.items() if m.get("note")}
+    if notes:
+        points["notes"] = notes
+    diameters = {"source": _one_or_each({o: m["diameter_source"] for o, m in mms.items()}),
+                 "values": {o: m["diameter_mm"] for o, m in mms.items()},
+                 "dataset_values": {o: m["dataset_diameter_mm"] for o, m in mms.items()}}
+    return {"model_points": points, "diameters": diameters}
+
+
+def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
+    """One method's metrics.json entry, with its ``"nulls"`` map (why a field is null)."""
+    default = result.default_pnp
+    by_v = result.summary[m]
+    nulls = {}
+    top = dict(by_v[default]["overall"] or {"num_images": 0, "num_instances": 0})
+    nulls.update(top.pop("nulls", {}))
+    skipped = "no instance of this method was evaluated (all skipped: eval_info.json lists why)"
+    top["pnp"] = default
+    top["variants"] = {v: by_v[v]["overall"] for v in result.pnp}
+    nulls.update({f"variants.{v}": skipped for v in result.pnp if by_v[v]["overall"] is None})
+    per_obj = {}
+    for oid in sorted({o for v in result.pnp for o in by_v[v]["per_object"]}):
+        default_obj = dict(by_v[default]["per_object"].get(oid) or {})
+        entry = {"name": result.objects[oid].name, **default_obj}
+        entry["variants"] = {v: by_v[v]["per_object"].get(oid) for v in result.pnp}
+        nulls.update({f"per_object.{oid}.variants.{v}": skipped for v in result.pnp
+                      if by_v[v]["per_object"].get(oid) is None})
+        per_obj[oid] = entry
+    top["per_object"] = per_obj
+    if result.sequence is not None:
+        top["sequence"] = {v: _sequence_entry(result.sequence["methods"][m][v]) for v in result.pnp}
+    top.update(conventions)
+    top["nulls"] = nulls
+    found: dict = {}
+    out = json_ready(top, found)
+    out["nulls"] = found | out["nulls"]  # the explicit reasons win over the generic ones
+    if not out["nulls"]:
+        del out["nulls"]
+    return out
 
 
 def metrics_json(result: EvalResult) -> dict:
-    """The metrics.json dict (module docstring); JSON-ready (non-finite → null)."""
-    out = {}
-    default = result.default_pnp
-    for m in result.methods:
-        by_v = result.summary[m]
-        top = dict(by_v[default]["overall"] or {"num_images": 0, "num_instances": 0})
-        top["pnp"] = default
-        top["variants"] = {v: by_v[v]["overall"] for v in result.pnp}
-        per_obj = {}
-        for oid in sorted({o for v in result.pnp for o in by_v[v]["per_object"]}):
-            entry = {"name": result.objects[oid].name, **(by_v[default]["per_object"].get(oid) or {})}
-            entry["variants"] = {v: by_v[v]["per_object"].get(oid) for v in result.pnp}
-            per_obj[oid] = entry
-        top["per_object"] = per_obj
-        if result.sequence is not None:
-            top["sequence"] = {v: _sequence_entry(result.sequence["methods"][m][v]) for v in result.pnp}
-        out[m] = top
-    return _json_value(out)
+    """The metrics.json dict (module docstring): strict-JSON-ready, every null explained in a ``"nulls"`` map."""
+    conventions = metric_conventions(result)
+    return {m: _method_entry(result, m, conventions) for m in result.methods}
 
 
 def _sequence_entry(entry: dict) -> dict:
@@ -154,6 +259,34 @@ def _runtime_table(result) -> list[str]:
                    *[f"PnP {v} (ms)" for v in result.pnp], f"total, {d} (ms)", "images/s"], rows)
 
 
+def _conventions_line(result: EvalResult) -> str:
+    """Which model points and diameters the metrics used (metrics.json's ``model_points`` / ``diameters``)."""
+    c = metric_conventions(result)
+    pts, dia = c["model_points"], c["diameters"]
+    objs = ", ".join(f"obj {o}: {pts['count'][o]} points, d = {dia['values'][o]:.3f} mm" for o in sorted(pts["count"]))
+    if pts["folder"] == "caller" and dia["source"] == "caller":
+        return f"Model points and diameters: the objects given to the evaluator ({objs})."
+    return f"Model points: `{pts['folder']}`; diameters: `{dia['source']}` ({objs})."
+
+
+def _empty_cells(result: EvalResult) -> list[str]:
+    """Why a cell of the overall table is empty ("–": null in metrics.json), one line per reason."""
+    keys = {key for key, _, _ in _TABLE_ROWS} | {"kp_err_px_mean", "kp_err_px_median", "fps"}
+    lines = []
+    for m in result.methods:
+        for v in result.pnp:
+            o = result.summary[m][v]["overall"]
+            if o is None:
+                lines.append(f"- {m}, {v}: every cell: no instance of this method was evaluated")
+                continue
+            by_reason: dict[str, list[str]] = {}
+            for key, why in (o.get("nulls") or {}).items():
+                if key in keys:
+                    by_reason.setdefault(why, []).append(key)
+            lines += [f"- {m}, {v}: {', '.join(ks)}: {why}" for why, ks in by_reason.items()]
+    return ["", "Empty cells (–, null in metrics.json):", "", *lines] if lines else []
+
+
 def metrics_markdown(result: EvalResult) -> str:
     """metrics.md: overall and per-object tables (PnP variants as columns), runtime, the HVNet paper's
     sequence tables, skips."""
@@ -166,8 +299,10 @@ def metrics_markdown(result: EvalResult) -> str:
     lines.append(f"Methods: {', '.join(result.methods)}. PnP variants (columns): {', '.join(result.pnp)}; "
                  f"`{result.default_pnp}` is the one at the top level of metrics.json.")
     lines.append("Recalls count PnP failures as misses; means and medians are over the successful estimates.")
+    lines.append(_conventions_line(result))
     lines += ["", "## All objects", ""]
     lines += _variant_tables(result, lambda m, v: result.summary[m][v]["overall"])
+    lines += _empty_cells(result)
     lines += ["", "## Keypoints and runtime per image", ""]
     lines += _runtime_table(result)
     obj_ids = sorted({o for m in result.methods for v in result.pnp for o in result.summary[m][v]["per_object"]})
@@ -194,7 +329,8 @@ def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
     v = variant or result.default_pnp
     lines = [f"## The HVNet paper's translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm "
              f"steps; PnP `{v}`)",
-             "", "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|); "
+             "", "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|, – on an axis whose "
+             "true offset is 0, null in metrics.json); "
              "\"paper\" rows: Zhang, Xiao, Li, Information 2022, Table 1 (real docking ring, real images).", ""]
     rows1, rows2 = [], []
     for m in result.methods:
@@ -281,8 +417,68 @@ def _write_text(path: Path, text: str) -> Path:
     return path
 
 
-def _bop_name(s: str) -> str:
-    return "".join(ch if ch.isalnum() else "-" for ch in str(s)).strip("-") or "dataset"
+# ----------------------------------------------------------------------------- BOP19 file names
+#
+# bop_toolkit reads a result file's name as METHOD_DATASET-SPLIT[-SPLITTYPE][_anything].csv: the stem
+# split at "_" gives the method (part 0) and DATASET-SPLIT (part 1), which split at "-" gives the
+# dataset, the split and the optional split type (the split folder is SPLIT_SPLITTYPE, e.g. train_pbr).
+
+
+def _bop_method(name: str) -> str:
+    """A method name bop_toolkit keeps whole: letters, digits and ``-`` (no ``_``, no ``.``)."""
+    out = "-".join(part for part in re.split(r"[^0-9A-Za-z]+", str(name)) if part)
+    if not out:
+        raise ValueError(f"method: {name!r} has no letter or digit for a BOP19 file name")
+    return out
+
+
+def _bop_word(name: str, what: str) -> str:
+    """A dataset or split word with no separator: letters and digits only."""
+    out = "".join(ch for ch in str(name) if ch.isascii() and ch.isalnum())
+    if not out:
+        raise ValueError(f"{what}: {name!r} has no letter or digit for a BOP19 file name")
+    return out
+
+
+def bop_result_name(method: str, dataset: str, split: str) -> str:
+    """The BOP19 results file name ``METHOD_DATASET-SPLIT.csv`` (bop_toolkit's rule, above).
+
+    method: any name (``_``, ``.`` and other separators become ``-``, which bop_toolkit keeps in
+    the method).  dataset: the BOP dataset name (``lmo``, ``lm``, …; separators are dropped, as
+    they would split it).  split: the split folder (``test``; ``train_pbr`` → ``train-pbr``, split
+    ``train`` of type ``pbr``, as bop_toolkit writes it).  The name parses back
+    (:func:`parse_bop_result_name`) into ``(method', dataset', split', type)``; ValueError naming the
+    argument when a part has no letter or digit.
+    """
+    parts = [_bop_word(p, "split") for p in str(split).split("_")]
+    if any(not p for p in parts):
+        raise ValueError(f"split: {split!r} is not a BOP split folder name")
+    name = f"{_bop_method(method)}_{_bop_word(dataset, 'dataset')}-{'-'.join(parts)}.csv"
+    parse_bop_result_name(name)
+    return name
+
+
+def parse_bop_result_name(name: str) -> tuple[str, str, str, str | None]:
+    """``(method, dataset, split, split_type | None)`` of a BOP19 results file name, read as bop_toolkit reads it."""
+    stem = Path(str(name)).name
+    stem = stem[: -len(Path(stem).suffix)] if Path(stem).suffix else stem
+    fields = stem.split("_")
+    if len(fields) < 2:
+        raise ValueError(f"name: {name!r} is not METHOD_DATASET-SPLIT.csv (no '_')")
+    dataset_split = fields[1].split("-")
+    if len(dataset_split) < 2 or not all(dataset_split[:2]):
+        raise ValueError(f"name: {name!r} is not METHOD_DATASET-SPLIT.csv (no DATASET-SPLIT after the '_')")
+    split_type = "_".join(dataset_split[2:]) or None
+    return fields[0], dataset_split[0], dataset_split[1], split_type
+
+
+def bop_dataset_split(dataset: dict) -> tuple[str, str]:
+    """The BOP ``(dataset, split)`` of eval_info.json's ``dataset`` entry: a BOP folder's name and split;
+    for the LINEMOD layout ``lm`` and ``test`` (its object is not part of the name: the rows hold its obj_id)."""
+    if dataset.get("type") == "LinemodReader":
+        split = dataset.get("split")
+        return "lm", "test" if split in (None, "test") else str(split)
+    return str(dataset.get("name") or "dataset"), str(dataset.get("split") or "test")
 
 
 def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
@@ -294,13 +490,13 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
-    paths["metrics_json"] = _write_text(out / "metrics.json", json.dumps(metrics_json(result), indent=2) + "\n")
+    paths["metrics_json"] = _write_text(out / "metrics.json",
+                                        json.dumps(metrics_json(result), indent=2, allow_nan=False) + "\n")
     paths["metrics_md"] = _write_text(out / "metrics.md", metrics_markdown(result))
     paths["per_image_csv"] = _write_text(out / "per_image.csv", _csv_text(PER_IMAGE_COLUMNS, _per_image_rows(result)))
-    ds = result.info.get("dataset", {})
-    dataset, split = _bop_name(ds.get("name") or "dataset"), _bop_name(ds.get("split") or "test")
+    dataset, split = bop_dataset_split(result.info.get("dataset", {}))
     for m in result.methods:
-        name = f"{_bop_name(m)}_{dataset}-{split}.csv"
+        name = bop_result_name(m, dataset, split)
         paths[f"bop_csv_{m}"] = _write_text(out / "bop19" / name,
                                             _csv_text(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"),
                                                       bop_rows(result, m)))
@@ -308,7 +504,7 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
             "objects": {oid: {"name": o.name, "diameter_mm": o.diameter_mm, "symmetric": o.symmetric}
                         for oid, o in result.objects.items()},
             "skipped": result.skipped, **result.info}
-    paths["eval_info"] = _write_text(out / "eval_info.json", json.dumps(_json_value(info), indent=2, default=str) + "\n")
+    paths["eval_info"] = _write_text(out / "eval_info.json", strict_json(info, indent=2, default=str) + "\n")
     paths["error_cdfs"] = plot_error_cdfs(result, out / "plots" / "error_cdfs.png")
     if result.sequence is not None:
         p16, p17 = plot_sequence_curves(result, out / "plots" / "fig16_position_error.png",

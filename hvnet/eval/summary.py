@@ -3,7 +3,9 @@
 ADD(-S) < 0.1 d recall, 2D projection < 5 px recall, 5°/5 cm recall (failures count as
 misses), mean / median rotation, translation, ADD(-S) and keypoint errors (over the
 successful estimates; None when there are none), runtime per image (network, voting,
-PnP, total, fps).
+PnP, total, fps).  A number that is None has its reason in the group's ``"nulls"`` map
+(``{key: why}``, present only when something is None), so metrics.json says why a field is
+``null``.
 """
 
 from __future__ import annotations
@@ -16,10 +18,17 @@ from hvnet.eval.metrics import add_recall, cm_degree_recall, proj2d_recall
 from hvnet.eval.records import PoseRecord
 from hvnet.pose import ObjectInfo
 
-__all__ = ["CM_DEG", "summarize"]
+__all__ = ["CM_DEG", "NO_ESTIMATE", "summarize"]
 
 #: The 5°, 5 cm recall's thresholds: (degrees, mm).
 CM_DEG = (5.0, 50.0)
+#: Why an error statistic is None.
+NO_ESTIMATE = "no successful estimate"
+
+#: The pose-error statistics (over successful estimates only).
+_POSE_STATS = ("add_s_err_mm_mean", "add_s_err_mm_median", "add_s_err_rel_mean", "proj2d_err_px_mean",
+               "proj2d_err_px_median", "rot_err_deg_mean", "rot_err_deg_median", "trans_err_mm_mean",
+               "trans_err_mm_median")
 
 
 def _stat(values: np.ndarray, fn) -> float | None:
@@ -28,7 +37,15 @@ def _stat(values: np.ndarray, fn) -> float | None:
 
 
 def _metrics(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
-    """The summary numbers of one group of records (one variant); diameters: (N,) mm per record."""
+    """The summary numbers of one group of records (one variant); diameters: (N,) mm per record.
+
+    Adds ``"nulls"`` (:func:`_null_reasons`) when a number is None."""
+    m = _numbers(recs, diameters)
+    nulls = _null_reasons(m)
+    return m | {"nulls": nulls} if nulls else m
+
+
+def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
     col = lambda name: np.array([getattr(r, name) for r in recs], dtype=np.float64)  # noqa: E731
     add_e, p2d, rot, tr, kp = (col(n) for n in ("add_s_err_mm", "proj2d_err_px", "rot_err_deg", "trans_err_mm",
                                                  "kp_err_px"))
@@ -51,6 +68,25 @@ def _metrics(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
         "time_pnp_ms": float(np.mean(t_pnp)), "time_total_ms": total,
         "fps": 1e3 / total if total > 0 else None,
     }
+
+
+def _null_reasons(m: dict) -> dict:
+    """``{key: why}`` for every None of the group's numbers ``m``."""
+    n, failed = m["num_instances"], m["num_failed"]
+    reasons = {}
+    for key, value in m.items():
+        if value is not None:
+            continue
+        if key in _POSE_STATS:
+            reasons[key] = (f"{NO_ESTIMATE} ({failed} of {n} PnP failed)" if failed == n
+                            else "no finite error among the successful estimates")
+        elif key.startswith("kp_err_px"):
+            reasons[key] = f"no finite keypoint error (the method gave non-finite keypoints on all {n} instances)"
+        elif key == "fps":
+            reasons[key] = "no measured time (0 ms per image)"
+        else:
+            reasons[key] = "not defined for this group"
+    return reasons
 
 
 def summarize(records: Sequence[PoseRecord], objects: Mapping[int, ObjectInfo], methods: Sequence[str],
