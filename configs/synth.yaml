@@ -2,11 +2,14 @@
 #   hvnet synth object=docking_ring num_images=200 out_dir=data/ring seed=0
 #   hvnet synth object=[shore_plug,/path/obj.ply] lighting=random workers=2
 #   hvnet synth object=docking_ring sequence=true        # the HVNet paper's 40-position approach
+#   hvnet synth out_dir=data/ring append=true num_images=50   # 50 more images (ids after the last) in data/ring
+#   hvnet synth width=96 height=64                       # LINEMOD's camera scaled to 96×64
 # The one place for these defaults: hvnet.data.synth_config.SynthConfig mirrors this file key
 # for key (no defaults of its own) and rejects unknown or missing keys.
 object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH.ply | a list (obj ids 1, 2, …)
 num_images: 100
-out_dir: ${hydra:runtime.output_dir}/dataset
+out_dir: ${hydra:runtime.output_dir}/dataset   # new or empty; an hvnet synth dataset of the same objects: its scene is replaced
+append: false                 # true: add images (new ids) to out_dir's hvnet synth dataset, new objects merged in
 split: train
 scene_id: 0
 seed: 0
@@ -15,8 +18,8 @@ progress: true
 render_backend: auto          # auto | egl | numpy
 width: 640
 height: 480
-camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K
-depth_scale: 0.1              # mm per depth-PNG unit (BOP); 0.1 → up to 6.5 m
+camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K (640×480); left so, scaled to width×height
+depth_scale: auto             # mm per depth-PNG unit (BOP); auto: per image the smallest of 0.1, 0.2, 0.5, 1, … that fits uint16
 
 poses:
   mode: sphere                # sphere: view sphere (azimuth / elevation / in-plane) | euler: an approach corridor

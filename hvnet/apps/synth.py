@@ -3,7 +3,8 @@
 The composed ``configs/synth.yaml`` (command-line overrides applied, ``out_dir``'s
 ``${hydra:…}`` resolved) becomes a :class:`~hvnet.data.synth_config.SynthConfig`
 (unknown or missing keys are errors naming them); the library writes the dataset and
-this prints a one-line summary.
+this prints a one-line summary (what became of ``out_dir``: a new dataset, its scene
+replaced, or images appended; :mod:`hvnet.data.synth_output`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ __all__ = ["run_synth"]
 def run_synth(cfg) -> dict:
     """`hvnet synth` entry point (Hydra): render the dataset ``cfg`` describes; returns the summary."""
     summary = synthesize(SynthConfig.from_mapping(OmegaConf.to_container(cfg, resolve=True)))
-    print(f"hvnet synth: {summary['num_images']} images of {list(summary['objects'].values())} → {summary['out_dir']}"
-          f" (mean visib_fract {summary['visib_fract_mean']:.2f}); preview {summary['preview']}")
+    first, last = summary["im_ids"]
+    done = {"new": "a new dataset", "replace": "its scene replaced", "append": f"appended as images {first}…{last}"}
+    print(f"hvnet synth: {summary['num_images']} images of {list(summary['objects'].values())} → {summary['scene_dir']}"
+          f" ({done[summary['mode']]}; mean visib_fract {summary['visib_fract_mean']:.2f}, depth_scale "
+          f"{summary['depth_scale']:g} mm); preview {summary['preview']}")
     return summary

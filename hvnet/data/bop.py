@@ -26,17 +26,23 @@ when empty.
 When a scene has no masks, the reader renders them (:mod:`hvnet.data.render`):
 the full silhouette by ``render`` of the object alone, the visible mask by
 ``render_scene`` of *all* annotated objects of the image (each pixel goes to the
-nearest one).  This knows only the annotated objects: an un-annotated object or
-clutter that occludes (LM-O's benchvise is in the scene but not in its
-``scene_gt.json``) does not, so rendered visible masks can be larger than BOP's
-depth-tested ``px_count_visib`` (measured in ``tests/data/test_bop.py``).
+nearest one) and, when the image has a depth file, BOP's depth test against it
+(:func:`depth_visible`: visible where the rendered surface is at most
+:data:`VISIB_DELTA_MM` = 15 mm behind the recorded depth, or nothing was measured).
+Without depth only the annotated objects occlude, and the rendered visible mask
+errs both ways against BOP's depth-tested ``px_count_visib``: on LM-O's 1 162 test
+instances it is 1.047× at the median, from 0.42× to 10.95× — larger where an
+un-annotated object or clutter occludes (LM-O's benchvise is in the scene but not
+in its ``scene_gt.json``), smaller where BOP's test (each object rendered alone)
+counts pixels of an annotated occluder within the tolerance, or without a depth
+measurement, as visible (measured in ``tests/data/test_bop.py``).
 
 numpy + OpenCV + json only (no torch).
 """
 
 from __future__ import annotations
 
-from hvnet.data.bop_gt_info import bbox_from_mask, gt_entries_for_image, gt_info_entry
+from hvnet.data.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible, gt_entries_for_image, gt_info_entry
 from hvnet.data.bop_reader import (
     DEPTH_EXTS,
     RGB_EXTS,
@@ -45,6 +51,7 @@ from hvnet.data.bop_reader import (
     BopImage,
     BopReader,
     cached_mesh,
+    consensus_size,
     find_image,
     image_size,
     mask_filename,
@@ -59,9 +66,11 @@ from hvnet.data.bop_reader import (
     read_scene_gt,
     read_scene_gt_info,
     read_split_file,
+    scene_images,
 )
 from hvnet.data.bop_writer import (
     BopWriter,
+    depth_scale_for,
     write_camera_json,
     write_image_files,
     write_json_atomic,
@@ -87,12 +96,17 @@ __all__ = [
     "read_split_file",
     "read_keypoints_json",
     "image_size",
+    "consensus_size",
+    "scene_images",
     "read_image",
     "read_mask",
     "find_image",
     "bbox_from_mask",
     "gt_info_entry",
     "gt_entries_for_image",
+    "depth_visible",
+    "VISIB_DELTA_MM",
+    "depth_scale_for",
     "write_image_files",
     "write_scene_json",
     "write_models",

@@ -15,7 +15,11 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation
 
-__all__ = ["bbox_from_mask", "gt_info_entry", "gt_entries_for_image", "as_mask", "json_floats", "check_depth_scale"]
+__all__ = ["bbox_from_mask", "gt_info_entry", "gt_entries_for_image", "as_mask", "json_floats", "check_depth_scale",
+           "VISIB_DELTA_MM", "depth_visible"]
+
+#: Tolerance (mm) of the depth visibility test: bop_toolkit's ``calc_gt_info`` uses 15 mm.
+VISIB_DELTA_MM = 15.0
 
 
 def bbox_from_mask(mask) -> list[int]:
@@ -81,6 +85,35 @@ def gt_info_entry(mask_full, mask_visib, depth=None, px_count_all: int | None = 
         "px_count_visib": n_vis,
         "visib_fract": float(n_vis / n_all) if n_all > 0 else 0.0,
     }
+
+
+def _ray_scale(K, shape) -> np.ndarray:
+    """(H, W) length of the pixel-centre ray per unit of camera z: distance = z · this."""
+    h, w = shape
+    x = (np.arange(w, dtype=np.float64) - K[0, 2]) / K[0, 0]
+    y = (np.arange(h, dtype=np.float64) - K[1, 2]) / K[1, 1]
+    return np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1.0)
+
+
+def depth_visible(depth_model, depth_test, K, delta_mm: float = VISIB_DELTA_MM) -> np.ndarray:
+    """Where a rendered surface is visible in a recorded depth image: BOP's visibility test
+    (bop_toolkit ``visibility.py``, mode ``bop19``).
+
+    depth_model: (H, W) mm rendered camera-frame z of the object(s) (0 = nothing);
+    depth_test: (H, W) mm recorded depth (0 = no measurement); K: (3, 3).  Both become
+    distances along the pixel rays; a pixel is visible where the model is rendered and its
+    distance is at most ``delta_mm`` behind the recorded one, or where nothing was
+    measured.  Returns (H, W) bool.
+    """
+    dm, dt = np.asarray(depth_model, np.float64), np.asarray(depth_test, np.float64)
+    if dm.ndim != 2 or dm.shape != dt.shape:
+        raise ValueError(f"depth_model, depth_test: expected the same (H, W), got {dm.shape} and {dt.shape}")
+    delta = float(delta_mm)
+    if not (np.isfinite(delta) and delta >= 0):
+        raise ValueError(f"delta_mm: must be a finite number >= 0, got {delta_mm}")
+    ray = _ray_scale(check_camera_matrix(K, "K"), dm.shape)
+    behind = (dm - dt) * ray  # model distance - recorded distance
+    return (dm > 0) & ((behind <= delta) | (dt == 0))
 
 
 def json_floats(a) -> list[float]:

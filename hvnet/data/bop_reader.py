@@ -7,8 +7,9 @@ Layout and conventions: :mod:`hvnet.data.bop` (the facade that re-exports this m
 
 When a scene has no masks, the reader renders them (:mod:`hvnet.data.render`): the
 full silhouette by ``render`` of the object alone, the visible mask by
-``render_scene`` of *all* annotated objects of the image (see :mod:`hvnet.data.bop`
-for what that cannot know).
+``render_scene`` of *all* annotated objects of the image and, when the image has a
+depth file, BOP's depth test against it (:func:`~hvnet.data.bop_gt_info.depth_visible`;
+see :mod:`hvnet.data.bop` for what it cannot know without depth).
 
 numpy + OpenCV + json only (no torch).
 """
@@ -26,7 +27,7 @@ import cv2
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation
-from hvnet.data.bop_gt_info import bbox_from_mask
+from hvnet.data.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible
 from hvnet.data.mesh import Mesh, load_mesh, load_models_info
 from hvnet.data.records import Sample
 from hvnet.data.render import render, render_scene, silhouette_stats
@@ -49,6 +50,8 @@ __all__ = [
     "read_split_file",
     "read_keypoints_json",
     "image_size",
+    "consensus_size",
+    "scene_images",
     "read_image",
     "read_mask",
     "mask_filename",
@@ -103,8 +106,9 @@ class BopImage:
     """One image of a BOP scene.
 
     K: (3, 3).  depth_scale: depth PNG value × depth_scale = mm (None when the
-    camera file gives none).  width, height: px.  depth_path: None when the scene
-    has no depth.  split_dir: the scene folder (``ROOT/split/000002``).
+    camera file gives none).  width, height: px, the scene's size (camera.json's, else
+    the size most of its images have).  depth_path: None when the scene has no depth.
+    split_dir: the scene folder (``ROOT/split/000002``).
     """
 
     scene_id: int
@@ -385,18 +389,92 @@ def read_keypoints_json(path) -> dict[int, np.ndarray]:
 # --------------------------------------------------------------------------- images
 
 
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_size(f) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's start-of-frame marker (``f`` just past SOI), None if none is found."""
+    while True:
+        b = f.read(1)
+        while b and b != b"\xff":
+            b = f.read(1)
+        while b == b"\xff":
+            b = f.read(1)
+        if not b:
+            return None
+        marker = b[0]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            continue
+        seg = f.read(2)
+        if len(seg) < 2:
+            return None
+        length = struct.unpack(">H", seg)[0]
+        if marker in _JPEG_SOF:
+            body = f.read(5)
+            if len(body) < 5:
+                return None
+            h, w = struct.unpack(">HH", body[1:5])
+            return (int(w), int(h)) if w > 0 and h > 0 else None
+        if length < 2:
+            return None
+        f.seek(length - 2, 1)
+
+
 def image_size(path) -> tuple[int, int]:
-    """(width, height) of an image file: PNG from its header, others by decoding."""
+    """(width, height) of an image file: PNG and JPEG from their headers, others by decoding.
+    ValueError naming the file when it is empty or unreadable."""
     path = Path(path)
     with open(path, "rb") as f:
         head = f.read(24)
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", head[16:24])
-        return int(w), int(h)
-    im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            w, h = struct.unpack(">II", head[16:24])
+            if w > 0 and h > 0:
+                return int(w), int(h)
+        elif head[:2] == b"\xff\xd8":
+            f.seek(2)
+            size = _jpeg_size(f)
+            if size is not None:
+                return size
+    im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if head else None
     if im is None:
-        raise ValueError(f"{path}: not a readable image")
+        raise ValueError(f"{path}: not a readable image{' (empty file)' if not head else ''}")
     return int(im.shape[1]), int(im.shape[0])
+
+
+def consensus_size(paths: Sequence, max_images: int = 64) -> tuple[int, int] | None:
+    """The (width, height) most of ``paths`` have (header sizes, :func:`image_size`; at most
+    ``max_images`` of them, evenly spread), None when none is readable.  Unreadable files do
+    not vote; a tie goes to the size of the earliest file."""
+    paths = list(paths)
+    if len(paths) > max_images:
+        paths = [paths[i] for i in np.linspace(0, len(paths) - 1, max_images).round().astype(int)]
+    votes: dict[tuple[int, int], int] = {}
+    for p in paths:
+        try:
+            size = image_size(p)
+        except (OSError, ValueError):
+            continue
+        votes[size] = votes.get(size, 0) + 1
+    if not votes:
+        return None
+    return max(votes, key=lambda k: votes[k])  # dicts keep insertion order: ties go to the first seen
+
+
+def scene_images(folder: Path, exts: Sequence[str]) -> dict[int, Path]:
+    """``{im_id: path}`` of the ``{im_id:06d}{ext}`` files in ``folder`` (one listing; with
+    several extensions for an id, the first of ``exts``); empty when there is no folder."""
+    out: dict[int, Path] = {}
+    rank: dict[int, int] = {}
+    if not folder.is_dir():
+        return out
+    for p in folder.iterdir():
+        ext = p.suffix.lower()
+        if not p.stem.isdigit() or ext not in exts or not p.is_file():
+            continue
+        i, r = int(p.stem), exts.index(ext)
+        if i not in out or r < rank[i]:
+            out[i], rank[i] = p, r
+    return out
 
 
 def read_image(path, flags: int) -> np.ndarray:
@@ -451,7 +529,9 @@ class BopReader:
     folder of the meshes under root.  keypoints: ``{obj_id: (K, 3) mm}`` overriding
     keypoints_3d.json / FPS.  mask_source: "files" (``mask/`` + ``mask_visib/``
     PNGs), "render" (always render), "auto" (files when the scene has them, else
-    render).  render_backend: passed to :mod:`hvnet.data.render`.
+    render).  render_backend: passed to :mod:`hvnet.data.render`.  visib_delta_mm: the
+    tolerance of the depth test of rendered visible masks (images with a depth file;
+    None: no depth test).
 
     ``.images``: list of :class:`BopImage` (all selected images, also those whose
     instances were all filtered out).  ``.samples``: list of ``(image index,
@@ -471,6 +551,7 @@ class BopReader:
         keypoints: Mapping[int, np.ndarray] | None = None,
         mask_source: str = "auto",
         render_backend: str = "auto",
+        visib_delta_mm: float | None = VISIB_DELTA_MM,
     ):
         self.root = Path(root)
         self.split = str(split)
@@ -484,6 +565,9 @@ class BopReader:
             raise ValueError(f"min_visib_fract: must be in [0, 1], got {min_visib_fract}")
         self.mask_source = mask_source
         self.render_backend = render_backend
+        if visib_delta_mm is not None and not (np.isfinite(float(visib_delta_mm)) and float(visib_delta_mm) >= 0):
+            raise ValueError(f"visib_delta_mm: must be a finite number >= 0 (mm) or None, got {visib_delta_mm}")
+        self.visib_delta_mm = None if visib_delta_mm is None else float(visib_delta_mm)
         self.min_visib_fract = min_visib_fract
         self.models_dir = self.root / models_subdir
         self.obj_ids = None if obj_ids is None else {int(o) for o in obj_ids}
@@ -492,7 +576,7 @@ class BopReader:
         self._keypoints: dict[int, np.ndarray] = {}
         self._keypoints_file: dict[int, np.ndarray] | None = None
         self._models_info: dict[int, dict] | None = None
-        self._scene_render_cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._scene_render_cache: OrderedDict[int, tuple[np.ndarray, np.ndarray | None]] = OrderedDict()
 
         camera_json = self.root / "camera.json"
         self.camera = read_camera_json(camera_json) if camera_json.is_file() else None
@@ -581,19 +665,10 @@ class BopReader:
         if not im_ids:
             return
         rgb_dir, depth_dir = sdir / "rgb", sdir / "depth"
-        # One look at the folder for the file extension and the image size (not per image).
-        first = find_image(rgb_dir, im_ids[0], RGB_EXTS)
-        rgb_ext = first.suffix if first is not None else ".png"
-        if first is not None:
-            width, height = image_size(first)
-        elif self.camera is not None and self.camera["width"] and self.camera["height"]:
-            width, height = self.camera["width"], self.camera["height"]
-        else:
-            raise FileNotFoundError(2, "no rgb image and no camera.json width/height for the image size", str(rgb_dir / f"{im_ids[0]:06d}{rgb_ext}"))
-        depth_ext = None
-        if depth_dir.is_dir():
-            d0 = find_image(depth_dir, im_ids[0], DEPTH_EXTS)
-            depth_ext = d0.suffix if d0 is not None else ".png"
+        # One listing per folder (not a lookup per image); a missing file fails its own sample.
+        rgb_files = scene_images(rgb_dir, RGB_EXTS)
+        depth_files = scene_images(depth_dir, DEPTH_EXTS) if depth_dir.is_dir() else None
+        width, height = self._scene_size(rgb_dir, [rgb_files[i] for i in im_ids if i in rgb_files])
         default_scale = self.camera["depth_scale"] if self.camera is not None else None
 
         n_before = len(self.images)
@@ -620,8 +695,8 @@ class BopReader:
                 )
             self.images.append(
                 BopImage(
-                    scene_id=scene_id, im_id=im_id, rgb_path=rgb_dir / f"{im_id:06d}{rgb_ext}",
-                    depth_path=None if depth_ext is None else depth_dir / f"{im_id:06d}{depth_ext}",
+                    scene_id=scene_id, im_id=im_id, rgb_path=rgb_files.get(im_id, rgb_dir / f"{im_id:06d}.png"),
+                    depth_path=None if depth_files is None else depth_files.get(im_id, depth_dir / f"{im_id:06d}.png"),
                     K=cam["K"], depth_scale=cam["depth_scale"] if cam["depth_scale"] is not None else default_scale,
                     width=width, height=height, annotations=anns, split_dir=sdir,
                     R_w2c=cam["R_w2c"], t_w2c=cam["t_w2c"],
@@ -639,6 +714,19 @@ class BopReader:
                     ann.px_count_visib = inf["px_count_visib"]
                     ann.bbox_obj = np.asarray(inf["bbox_obj"], dtype=np.int64)
                     ann.bbox_visib = np.asarray(inf["bbox_visib"], dtype=np.int64)
+
+    def _scene_size(self, rgb_dir: Path, paths: list[Path]) -> tuple[int, int]:
+        """(width, height) of a scene's images: camera.json's when it has them, else the size
+        most of the scene's images have (:func:`consensus_size`); an image of another size
+        is a bad sample (:meth:`load_rgb` raises naming it), not the scene's size."""
+        if self.camera is not None and self.camera["width"] and self.camera["height"]:
+            return self.camera["width"], self.camera["height"]
+        size = consensus_size(paths)
+        if size is None and paths:
+            raise ValueError(f"{rgb_dir}: no readable rgb image and no camera.json width/height for the scene's size")
+        if size is None:
+            raise FileNotFoundError(2, "no rgb image and no camera.json width/height for the scene's size", str(rgb_dir))
+        return size
 
     # ------------------------------------------------------------------ SampleSource
 
@@ -711,18 +799,31 @@ class BopReader:
                      light=False, backend=self.render_backend)
         return np.asarray(out["mask"], dtype=bool)
 
-    def _instance_map(self, image_index: int) -> np.ndarray:
+    def _depth_for_test(self, image: BopImage) -> np.ndarray | None:
+        """The image's recorded depth (mm) for the visibility test, None without one."""
+        if self.visib_delta_mm is None or image.depth_path is None or image.depth_scale is None:
+            return None
+        return self.load_depth(image) if image.depth_path.is_file() else None
+
+    def _instance_map(self, image_index: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(instance, depth)``: (H, W) index of the visible annotation (-1: none) — the
+        nearest annotated object, where the recorded depth (when there is one) does not show
+        something else in front — and that depth (mm) or None."""
         cache = self._scene_render_cache
         if image_index in cache:
             cache.move_to_end(image_index)
             return cache[image_index]
         im = self.images[image_index]
         objects = [(self.mesh(a.obj_id), a.R_m2c, a.t_m2c) for a in im.annotations]
-        inst = np.asarray(render_scene(objects, im.K, im.width, im.height, light=False, backend=self.render_backend)["instance"])
-        cache[image_index] = inst
+        out = render_scene(objects, im.K, im.width, im.height, light=False, backend=self.render_backend)
+        inst = np.array(out["instance"])
+        depth = self._depth_for_test(im)
+        if depth is not None:
+            inst[~depth_visible(out["depth"], depth, im.K, self.visib_delta_mm)] = -1
+        cache[image_index] = (inst, depth)
         while len(cache) > 2:
             cache.popitem(last=False)
-        return inst
+        return inst, depth
 
     def _image_index(self, image: BopImage) -> int:
         i = self._index_of.get(id(image))
@@ -731,29 +832,43 @@ class BopReader:
         return i
 
     def render_visible_mask(self, image: BopImage, ann: BopAnnotation) -> np.ndarray:
-        """(H, W) bool visible part: pixels where this instance is the nearest of the image's annotated objects."""
-        return self._instance_map(self._image_index(image)) == ann.gt_index
+        """(H, W) bool visible part: pixels where this instance is the nearest of the image's
+        annotated objects and, when the image has a depth file, not behind the recorded depth
+        by more than ``visib_delta_mm`` (BOP's test; a pixel without a measurement counts as
+        visible).
+
+        Without depth, only the annotated objects occlude: compared with BOP's depth-tested
+        ``px_count_visib`` on LM-O's 1 162 test instances the rendered count is 1.047× at the
+        median, from 0.42× to 10.95×.  Larger where an un-annotated object or clutter is in
+        front (LM-O's benchvise is in the scene but not in ``scene_gt.json``); smaller where
+        BOP's test, which renders each object alone, counts pixels of an annotated occluder
+        within the tolerance of the object, or without a depth measurement, as visible.
+        """
+        return self._instance_map(self._image_index(image))[0] == ann.gt_index
 
     def rendered_gt_info(self, image_index: int) -> list[dict]:
-        """scene_gt_info-style entries of one image from rendered masks (no depth test).
+        """scene_gt_info-style entries of one image from rendered masks (the visible mask of
+        :meth:`render_visible_mask`: depth-tested when the image has a depth file).
 
         px_count_all and bbox_obj count the whole silhouette, also outside the image
         (rendered on a canvas enlarged to the model's projected bounding box, at most
         3× the image each way, as bop_toolkit's ``calc_gt_info``); px_count_visib /
-        bbox_visib use the in-image visible mask; px_count_valid is absent."""
+        bbox_visib use the in-image visible mask; px_count_valid (in-image silhouette
+        pixels with a depth measurement) only when there is depth."""
         im = self.images[image_index]
-        inst = self._instance_map(image_index)
+        inst, depth = self._instance_map(image_index)
         out = []
         for ann in im.annotations:
-            n_all, box_all = silhouette_stats(self.mesh(ann.obj_id), im.K, ann.R_m2c, ann.t_m2c, im.width, im.height,
-                                              backend=self.render_backend)
+            n_all, box_all, full = silhouette_stats(self.mesh(ann.obj_id), im.K, ann.R_m2c, ann.t_m2c, im.width,
+                                                    im.height, backend=self.render_backend, return_mask=True)
             visib = inst == ann.gt_index
             n_vis = int(visib.sum())
             box = box_all if n_vis > 0 and box_all is not None else [-1, -1, -1, -1]
-            out.append({
-                "bbox_obj": box, "bbox_visib": bbox_from_mask(visib), "px_count_all": n_all,
-                "px_count_visib": n_vis, "visib_fract": n_vis / n_all if n_all > 0 else 0.0,
-            })
+            entry = {"bbox_obj": box, "bbox_visib": bbox_from_mask(visib), "px_count_all": n_all,
+                     "px_count_visib": n_vis, "visib_fract": n_vis / n_all if n_all > 0 else 0.0}
+            if depth is not None:
+                entry["px_count_valid"] = int(np.count_nonzero(np.asarray(full) & (depth > 0)))
+            out.append(entry)
         return out
 
     # ------------------------------------------------------------------ models

@@ -31,7 +31,29 @@ __all__ = [
     "write_camera_json",
     "write_json_atomic",
     "write_models",
+    "depth_scale_for",
 ]
+
+#: The smallest depth scale :func:`depth_scale_for` offers (mm per depth-PNG unit; BOP's
+#: T-LESS / YCB-V / ITODD use 0.1, LM 1.0).
+MIN_AUTO_DEPTH_SCALE = 0.1
+
+
+def depth_scale_for(depth, minimum: float = MIN_AUTO_DEPTH_SCALE) -> float:
+    """The smallest round depth scale (mm per unit: ``minimum`` × 1, 2, 5, 10, 20, 50, …)
+    at which ``depth`` (mm, any shape; 0 = no measurement) fits a uint16 PNG."""
+    s0 = check_depth_scale(minimum)
+    d = np.asarray(depth, dtype=np.float64)
+    top = float(d.max()) if d.size else 0.0
+    if not np.isfinite(top):
+        raise ValueError("depth: must be finite")
+    decade = 1.0
+    while True:
+        for step in (1.0, 2.0, 5.0):
+            s = float(f"{s0 * decade * step:.12g}")
+            if round(top / s) <= 65535:
+                return s
+        decade *= 10.0
 
 def _imwrite(path: Path, image: np.ndarray) -> None:
     """cv2.imwrite to a temp file in the same folder + os.replace (no half-written images)."""
@@ -74,7 +96,8 @@ def write_image_files(scene_dir, im_id: int, rgb, objects: Sequence[Mapping] = (
             raise ValueError("depth: must be finite and >= 0 mm")
         q = np.round(d / s)
         if q.max() > 65535:
-            raise ValueError(f"depth: {d.max()} mm / depth_scale {s} exceeds uint16 (65535); use a larger depth_scale")
+            raise ValueError(f"depth: {d.max()} mm / depth_scale {s} exceeds uint16 (65535); use a larger depth_scale "
+                             f"(at least {d.max() / 65535:.4g} mm per unit; hvnet synth: depth_scale=auto picks one)")
         _imwrite(scene_dir / "depth" / f"{im_id:06d}.png", q.astype(np.uint16))
     for g, o in enumerate(objects):
         for key, sub in (("mask_full", "mask"), ("mask_visib", "mask_visib")):
@@ -186,9 +209,12 @@ def write_camera_json(root, K, width: int, height: int, depth_scale: float = 0.1
 
 
 def write_models(root, meshes: Mapping[int, Mesh], keypoints: Mapping[int, np.ndarray] | None = None,
-                 symmetries: Mapping[int, Mapping] | None = None) -> None:
+                 symmetries: Mapping[int, Mapping] | None = None, merge: bool = False) -> None:
     """Write ``models/obj_{id:06d}.ply``, ``models/models_info.json`` and (when given)
     ``keypoints_3d.json`` at root.
+
+    merge: keep the ``models_info.json`` entries already there for the ids not in
+    ``meshes`` (``keypoints`` is written as given: merge it before).
 
     meshes: ``{obj_id: Mesh}`` (mm).  keypoints: ``{obj_id: (K, 3) mm}``.
     symmetries: ``{obj_id: {"symmetries_discrete": [(4, 4) ...], "symmetries_continuous":
@@ -198,7 +224,8 @@ def write_models(root, meshes: Mapping[int, Mesh], keypoints: Mapping[int, np.nd
     root = Path(root)
     models = root / "models"
     models.mkdir(parents=True, exist_ok=True)
-    info = {}
+    info_path = models / "models_info.json"
+    info = json.loads(info_path.read_text()) if merge and info_path.is_file() else {}
     for obj_id, mesh in meshes.items():
         obj_id = int(obj_id)
         save_mesh(models / f"obj_{obj_id:06d}.ply", mesh)
@@ -211,7 +238,7 @@ def write_models(root, meshes: Mapping[int, Mesh], keypoints: Mapping[int, np.nd
             else:
                 raise ValueError(f"symmetries[{obj_id}]: unknown key {key!r}")
         info[str(obj_id)] = entry
-    write_json_atomic(models / "models_info.json", info)
+    write_json_atomic(info_path, info)
     if keypoints:
         kp = {}
         for obj_id, pts in keypoints.items():

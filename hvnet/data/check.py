@@ -22,8 +22,11 @@ message``, FILE relative to PATH).  It reports, without stopping at the first:
   of it is visible (``px_count_visib = 0``): BOP annotates objects out of view too
   (LM-O scene 2, image 97, gt 5);
 * image / camera mismatches: an rgb size different from ``camera.json``'s
-  width × height (or from the scene's other images), depth / mask sizes
-  different from the rgb, a principal point outside the image;
+  width × height (or, without one, from the size most of the scene's images have),
+  depth / mask sizes different from the rgb, a principal point outside the image;
+* orphaned files: rgb / depth / mask images of a scene that no ``scene_gt.json``
+  entry names (an image id it does not have, a mask of an instance it does not
+  have, a second rgb file of an image), e.g. what an overwritten dataset leaves;
 * object ids without a model (not in ``models_info.json``, or no PLY).
 
 numpy + OpenCV (no torch).
@@ -44,12 +47,14 @@ from hvnet.data.bop import (
     DEPTH_EXTS,
     RGB_EXTS,
     BopFormatError,
+    consensus_size,
     find_image,
     mask_filename,
     parse_camera_entry,
     parse_gt_entry,
     parse_gt_info_entry,
     read_camera_json,
+    scene_images,
 )
 from hvnet.data.linemod import guess_model_scale, read_camera_txt, read_id_list, read_pose_npy
 from hvnet.data.mesh import load_mesh, load_models_info
@@ -323,11 +328,13 @@ class _BopChecker:
         self.report.num_instances += sum(len(v) for v in sc.gts.values())
         if not sc.rgb_dir.is_dir():
             self.col.add(sc.rgb_dir, "folder", f"missing ({len(sc.gts)} images in scene_gt.json)")
-        scene_size = None
+        rgb_files = scene_images(sc.rgb_dir, RGB_EXTS)
+        scene_size = consensus_size([rgb_files[i] for i in sorted(sc.gts) if i in rgb_files])
         for im in sorted(sc.gts):
-            scene_size = self._check_image(sc, im, scene_size)
+            self._check_image(sc, im, scene_size)
         if isinstance(sc.raw_gt, dict):  # else reported already: cross-checks against it are noise
             self._check_extra_images(sc)
+            self._check_orphans(sc)
 
     def _read_scene(self, sdir: Path) -> _Scene:
         """The scene's three JSON files parsed entry by entry (a bad entry is reported, kept as None)."""
@@ -360,9 +367,9 @@ class _BopChecker:
             self.col.add(cam_path, "json", f"expected an object keyed by image id, got {type(raw_cam).__name__}")
         return cams
 
-    def _check_image(self, sc: _Scene, im: int, scene_size):
+    def _check_image(self, sc: _Scene, im: int, scene_size) -> None:
         """One image of scene_gt.json: its JSON entries elsewhere, rgb, K, depth, instances and
-        masks.  Returns the scene's image size so far (the first readable rgb's)."""
+        masks.  scene_size: the size most of the scene's rgb images have (None: unknown)."""
         col, entries, cam = self.col, sc.gts[im], sc.cams.get(im)
         if sc.cams_given and im not in sc.cams:
             col.add(sc.cam_path, f"image {im}", "missing (the image is in scene_gt.json)")
@@ -374,7 +381,6 @@ class _BopChecker:
         size = None
         if sc.rgb_dir.is_dir():
             size = self._check_rgb(sc.rgb_dir, im, scene_size)
-            scene_size = scene_size or size
         if size is None and self.camera is not None and self.camera["width"] and self.camera["height"]:
             size = (self.camera["width"], self.camera["height"])
         K = cam["K"] if cam else None
@@ -387,7 +393,6 @@ class _BopChecker:
         for g, gt in enumerate(entries):
             if gt is not None:
                 self._check_instance(sc, im, g, gt, K, size)
-        return scene_size
 
     def _check_rgb(self, rgb_dir: Path, im: int, scene_size) -> tuple[int, int] | None:
         """The rgb image of ``im``: present, readable, of the scene's size; returns its (W, H)."""
@@ -468,7 +473,33 @@ class _BopChecker:
             if size != (cam["width"], cam["height"]):
                 self.col.add(path, "size", f"{size[0]}x{size[1]} != camera.json width x height {cam['width']}x{cam['height']}")
         elif scene_size is not None and size != scene_size:
-            self.col.add(path, "size", f"{size[0]}x{size[1]} != {scene_size[0]}x{scene_size[1]} of the scene's first image")
+            self.col.add(path, "size", f"{size[0]}x{size[1]} != {scene_size[0]}x{scene_size[1]}, the size of most of the "
+                                       "scene's images")
+
+    def _check_orphans(self, sc: _Scene) -> None:
+        """Image files of the scene that no scene_gt.json entry names."""
+        gts = sc.gts
+        for sub, exts in (("rgb", RGB_EXTS), ("depth", DEPTH_EXTS)):
+            folder = sc.sdir / sub
+            read = scene_images(folder, exts)
+            for p in sorted(folder.iterdir()) if folder.is_dir() else ():
+                if not (p.is_file() and p.stem.isdigit() and p.suffix.lower() in exts):
+                    continue
+                im = int(p.stem)
+                if im not in gts:
+                    self.col.add(p, "file", f"orphaned: no scene_gt.json entry names image {im}")
+                elif read.get(im) != p:
+                    self.col.add(p, "file", f"orphaned: image {im}'s {sub} is {read[im].name}")
+        for folder in sc.mask_dirs:
+            for p in sorted(folder.glob("*.png")):
+                im_s, _, g_s = p.stem.partition("_")
+                if not (im_s.isdigit() and g_s.isdigit()):
+                    continue
+                im, g = int(im_s), int(g_s)
+                if im not in gts:
+                    self.col.add(p, "file", f"orphaned: no scene_gt.json entry names image {im}")
+                elif g >= len(gts[im]):
+                    self.col.add(p, "file", f"orphaned: image {im} has {len(gts[im])} instance(s) in scene_gt.json")
 
     def _check_depth(self, depth_dir: Path, im: int, size, cam, cam_path: Path) -> None:
         col = self.col

@@ -3,7 +3,8 @@
 :func:`make_smoke_dataset` renders a small BOP dataset with :func:`hvnet.data.synth.synthesize`
 from the packaged ``configs/synth.yaml`` (through :func:`hvnet.data.synth_config.synth_config`,
 the path ``hvnet synth`` takes too) with one camera rule: LINEMOD's camera
-(``configs/synth.yaml`` ``camera``) scaled to the requested image size.
+(``configs/synth.yaml`` ``camera``) scaled to the requested image size, as ``hvnet synth``
+does when only ``width`` / ``height`` are given.
 """
 
 from __future__ import annotations
@@ -11,22 +12,19 @@ from __future__ import annotations
 from pathlib import Path
 
 from hvnet.common.checks import check_int
-from hvnet.common.config import load_config, override_value
+from hvnet.common.config import override_value
 from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import synth_config
+from hvnet.data.synth_config import scale_camera, synth_config
 
 __all__ = ["make_smoke_dataset", "smoke_camera"]
-
-#: The LINEMOD camera's image size, the reference of :func:`smoke_camera`.
-_LINEMOD_SIZE = (640, 480)
 
 
 def smoke_camera(camera: dict, width: int, height: int) -> dict:
     """``{fx, fy, cx, cy}`` of ``camera`` (given for 640×480) scaled to ``width`` × ``height``
-    (pixel centres stay pixel centres: c' = (c + 0.5)·s − 0.5)."""
-    sx, sy = width / _LINEMOD_SIZE[0], height / _LINEMOD_SIZE[1]
-    return {"fx": float(camera["fx"]) * sx, "fy": float(camera["fy"]) * sy,
-            "cx": (float(camera["cx"]) + 0.5) * sx - 0.5, "cy": (float(camera["cy"]) + 0.5) * sy - 0.5}
+    (pixel centres stay pixel centres: c' = (c + 0.5)·s − 0.5): the rule of
+    :func:`hvnet.data.synth_config.scale_camera`, which ``hvnet synth`` applies to its
+    default camera whenever only the image size is given."""
+    return scale_camera(camera, width, height)
 
 
 def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 8, width: int = 128,
@@ -41,11 +39,9 @@ def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 
     """
     n = check_int(num_images, "num_images", 1)
     w, h = check_int(width, "width", 16), check_int(height, "height", 16)
-    base = load_config("synth")
     ov = [f"object={object}", f"out_dir={Path(out_dir)}", f"split={split}", f"width={w}", f"height={h}",
           "progress=false", "workers=1", f"seed={check_int(seed, 'seed', 0)}", f"num_images={n}",
-          f"sequence={override_value(bool(sequence))}", f"sequence_cfg.steps={n}",
-          f"camera={override_value(smoke_camera(base.camera, w, h))}"]
+          f"sequence={override_value(bool(sequence))}", f"sequence_cfg.steps={n}"]
     if not distractors:
         ov += ["distractors.count=[0,0]", "distractors.occluder_prob=0.0"]
     synthesize(synth_config(ov + [str(o) for o in overrides]))

@@ -48,7 +48,8 @@ from hvnet.data.backgrounds import (
     apply_exposure,
     procedural_background,
 )
-from hvnet.data.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_models, write_scene_json
+from hvnet.data.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
+from hvnet.data.bop_writer import depth_scale_for
 from hvnet.data.mesh import Mesh, model_bbox_corners
 from hvnet.data.objects import PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.render import Light, render_scene, silhouette_stats
@@ -60,6 +61,7 @@ from hvnet.data.synth_config import (
     PoseConfig,
     SynthConfig,
 )
+from hvnet.data.synth_output import discard_scene, finish_output, plan_output
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
 __all__ = [
@@ -359,8 +361,9 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
     out = render_scene(scene, K, W, H, light=light, backend=c.render_backend, background=background)
     rgb, depth = _sensor_effects(rng, out["rgb"], out["depth"], preset, c.noise)
     objects = _annotations(posed, out["instance"], K, W, H, c.render_backend)
-    entries = gt_entries_for_image(K, objects, depth, c.depth_scale)
-    write_image_files(job.scene_dir, im_id, rgb, objects, depth, c.depth_scale)
+    scale = depth_scale_for(depth) if c.depth_scale == "auto" else c.depth_scale
+    entries = gt_entries_for_image(K, objects, depth, scale)
+    write_image_files(job.scene_dir, im_id, rgb, objects, depth, scale)
     return entries
 
 
@@ -426,66 +429,65 @@ def _preview(root: Path, scene_dir: Path, objects, K, gt, n: int = 8) -> Path:
     return path
 
 
-def _load_objects(config: SynthConfig, K) -> list[tuple[int, PoseObject]]:
-    """``[(obj_id, PoseObject)]`` (ids 1, 2, … in ``config.object`` order) with their
-    distance range and, for the built-in objects, the face-on view axis."""
+def _load_objects(config: SynthConfig, K) -> list[PoseObject]:
+    """The run's objects (``config.object`` order) with their distance range and, for the
+    built-in objects, the face-on view axis."""
     objects = []
-    for i, name in enumerate(config.object):
+    for name in config.object:
         obj = load_object(name)
         obj.info["distance_range"] = _distance_range(obj, K, config.width, config.poses)
         if obj.name.startswith(("docking_ring", "shore_plug")):
             obj.info["view_axis"] = [0.0, 0.0, -1.0]  # face-on: the ring's docking face / the beacon side
-        objects.append((i + 1, obj))
+        objects.append(obj)
     return objects
 
 
-def _given_poses(config: SynthConfig, num_objects: int) -> tuple[dict | None, dict | None]:
+def _given_poses(config: SynthConfig, num_objects: int) -> tuple[list | None, dict | None]:
     """``(poses, sequence record)``: the sequence's or the pose file's poses per image
-    (``{im_id: [(R, t)] * num_objects}``), or ``(None, None)`` when poses are drawn."""
+    (``[[(R, t)] * num_objects, ...]``), or ``(None, None)`` when poses are drawn."""
     if config.sequence:
         s = config.sequence_cfg
         Rs, ts, offsets = sequence_poses(euler_to_matrix(s.euler_deg), s.start_t_mm, s.steps, s.step_mm)
-        poses = {i: [(Rs[i], ts[i])] * num_objects for i in range(len(Rs))}
+        poses = [[(Rs[i], ts[i])] * num_objects for i in range(len(Rs))]
         return poses, {"step_mm": s.step_mm, "offsets_real_mm": offsets.tolist(), "euler_deg": list(s.euler_deg)}
     if config.poses.file:
         data = json.loads(Path(config.poses.file).read_text())
-        poses = {i: [(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects
-                 for i, p in enumerate(data)}
+        poses = [[(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects
+                 for p in data]
         if not poses:
             raise ValueError(f"poses.file: {config.poses.file} holds no poses")
         return poses, None
     return None, None
 
 
-def _write_dataset_files(root: Path, objects, K, config: SynthConfig) -> None:
-    """``models/`` (+ ``models_info.json``, ``keypoints_3d.json``) and ``camera.json``."""
-    write_models(root, {i: o.mesh for i, o in objects}, {i: o.keypoints_3d for i, o in objects},
-                 {i: {k: o.info[k] for k in ("symmetries_continuous", "symmetries_discrete") if k in o.info}
-                  for i, o in objects})
-    write_json_atomic(root / "camera.json", {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                                             "cy": float(K[1, 2]), "width": config.width, "height": config.height,
-                                             "depth_scale": config.depth_scale})
-
-
-def _render_all(job: SynthJob, n: int) -> tuple[dict, dict, dict]:
-    """Images ``0 .. n-1`` (in ``config.workers`` spawned processes, or here); returns the
+def _render_all(job: SynthJob, im_ids: list[int]) -> tuple[dict, dict, dict]:
+    """Images ``im_ids`` (in ``config.workers`` spawned processes, or here); returns the
     ``{im_id: entry}`` dicts of scene_camera, scene_gt and scene_gt_info."""
     c = job.config
+    n = len(im_ids)
     camera, gt, gt_info = {}, {}, {}
     workers = min(c.workers if c.workers > 0 else (os.cpu_count() or 1), n)
     bar = tqdm(total=n, desc="hvnet synth", unit="img", disable=not c.progress)
     if workers <= 1:
-        for im_id in range(n):
+        for im_id in im_ids:
             camera[im_id], gt[im_id], gt_info[im_id] = render_synthetic_image(job, im_id)
             bar.update()
     else:
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                  initargs=(job,)) as pool:
-            for im_id, (cam_e, gt_e, info_e) in pool.map(_worker_run, range(n), chunksize=max(1, n // (8 * workers))):
+            for im_id, (cam_e, gt_e, info_e) in pool.map(_worker_run, im_ids, chunksize=max(1, n // (8 * workers))):
                 camera[im_id], gt[im_id], gt_info[im_id] = cam_e, gt_e, info_e
                 bar.update()
     bar.close()
     return camera, gt, gt_info
+
+
+def _check_visible(gt_info: dict, out_dir: str) -> None:
+    """ValueError when no object is visible in any image (nothing to train or test on)."""
+    if not any(e["px_count_visib"] > 0 for entries in gt_info.values() for e in entries):
+        raise ValueError(f"hvnet synth: no object is visible in any of the {len(gt_info)} images; nothing was kept "
+                         f"in {out_dir}: check camera (its principal point and focal length for width x height), "
+                         "poses.distance_mm / poses.image_fraction and the occluders")
 
 
 def synthesize(config: SynthConfig) -> dict:
@@ -493,29 +495,41 @@ def synthesize(config: SynthConfig) -> dict:
 
     config: a :class:`~hvnet.data.synth_config.SynthConfig` (``SynthConfig.from_mapping``
     of ``configs/synth.yaml``'s keys, or :func:`~hvnet.data.synth_config.synth_config`).
-    Summary: ``out_dir``, ``scene_dir``, ``num_images``, ``objects`` ``{obj_id: name}``,
-    ``preview`` (path) and ``visib_fract_mean``.
+    What ``out_dir`` may hold and what the run does with it (new dataset, the scene
+    replaced, images appended, or a ValueError before anything is written):
+    :mod:`hvnet.data.synth_output`.  A run in which no object is visible in any image is
+    a ValueError (its images are removed).
+    Summary: ``out_dir``, ``scene_dir``, ``num_images``, ``im_ids`` (first, last),
+    ``mode`` (``new`` | ``replace`` | ``append``), ``objects`` ``{obj_id: name}``,
+    ``preview`` (path), ``visib_fract_mean`` and ``depth_scale`` (the largest used).
     """
     if not isinstance(config, SynthConfig):
         raise TypeError(f"config: expected a SynthConfig (SynthConfig.from_mapping builds one from "
                         f"configs/synth.yaml's keys), got {type(config).__name__}")
-    root = Path(config.out_dir)
+    config.check_camera()
     K = config.camera.matrix()
-    objects = _load_objects(config, K)
-    poses, seq = _given_poses(config, len(objects))
-    n = config.num_images if poses is None else len(poses)
-
-    scene_dir = root / config.split / f"{config.scene_id:06d}"
-    scene_dir.mkdir(parents=True, exist_ok=True)
-    _write_dataset_files(root, objects, K, config)
-    job = SynthJob(objects=objects, K=K, width=config.width, height=config.height, scene_dir=str(scene_dir),
-                   config=config, poses=poses)
-    camera, gt, gt_info = _render_all(job, n)
-    write_scene_json(scene_dir, camera, gt, gt_info)
+    loaded = _load_objects(config, K)
+    given, seq = _given_poses(config, len(loaded))
+    plan = plan_output(config, loaded)
+    objects = list(zip(plan.obj_ids, loaded, strict=True))
+    im_ids = list(range(plan.first_im_id, plan.first_im_id + (config.num_images if given is None else len(given))))
+    plan.render_dir.mkdir(parents=True, exist_ok=True)
+    job = SynthJob(objects=objects, K=K, width=config.width, height=config.height, scene_dir=str(plan.render_dir),
+                   config=config, poses=None if given is None else dict(zip(im_ids, given, strict=True)))
+    try:
+        camera, gt, gt_info = _render_all(job, im_ids)
+        _check_visible(gt_info, config.out_dir)
+    except BaseException:
+        discard_scene(plan, im_ids, len(objects))
+        raise
+    write_scene_json(plan.render_dir, {**plan.camera, **camera}, {**plan.gt, **gt}, {**plan.gt_info, **gt_info})
     if seq is not None:
-        write_json_atomic(scene_dir / "sequence.json", seq)
-    preview = _preview(root, scene_dir, objects, K, gt)
+        write_json_atomic(plan.render_dir / "sequence.json", seq)
+    depth_scale = max(e["depth_scale"] for e in camera.values())
+    finish_output(plan, config, objects, K, depth_scale)
+    preview = _preview(plan.root, plan.scene_dir, objects, K, gt)
     visib = [e["visib_fract"] for v in gt_info.values() for e in v]
-    return {"out_dir": str(root), "scene_dir": str(scene_dir), "num_images": n,
-            "objects": {i: o.name for i, o in objects}, "preview": str(preview),
-            "visib_fract_mean": float(np.mean(visib)) if visib else math.nan}
+    return {"out_dir": str(plan.root), "scene_dir": str(plan.scene_dir), "num_images": len(im_ids),
+            "im_ids": (im_ids[0], im_ids[-1]), "mode": plan.mode, "objects": {i: o.name for i, o in objects},
+            "preview": str(preview), "visib_fract_mean": float(np.mean(visib)) if visib else math.nan,
+            "depth_scale": depth_scale}

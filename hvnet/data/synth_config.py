@@ -29,6 +29,7 @@ from hvnet.common.config import load_config
 from hvnet.common.plain import to_plain
 from hvnet.data.backgrounds import PROCEDURAL_KINDS
 from hvnet.data.render import BACKEND_NAMES
+from hvnet.geometry import LINEMOD_K
 
 __all__ = [
     "LIGHTING_PRESETS",
@@ -41,7 +42,13 @@ __all__ = [
     "CameraConfig",
     "SynthConfig",
     "synth_config",
+    "LINEMOD_SIZE",
+    "scale_camera",
 ]
+
+#: The image size LINEMOD's camera (:data:`hvnet.geometry.LINEMOD_K`, ``configs/synth.yaml``'s
+#: ``camera``) is calibrated for.
+LINEMOD_SIZE = (640, 480)
 
 #: name → light and post-processing parameters (the ``lighting`` key; ``random`` draws one
 #: per image).  The L–V paper (Sensors 2021) §4.1 tests beacon extraction under weak,
@@ -120,6 +127,21 @@ def _text(value, name: str, optional: bool = False) -> str | None:
     if not isinstance(value, str) or not value:
         raise ValueError(f"{name}: expected a non-empty string{' or null' if optional else ''}, got {value!r}")
     return value
+
+
+def scale_camera(camera: Mapping, width: int, height: int, size: tuple[int, int] = LINEMOD_SIZE) -> dict:
+    """``{fx, fy, cx, cy}`` of ``camera`` (given for a ``size`` = (W, H) image) scaled to
+    ``width`` × ``height`` (pixel centres stay pixel centres: c' = (c + 0.5)·s − 0.5);
+    unchanged when the sizes are equal."""
+    fx, fy, cx, cy = (float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
+    if (int(width), int(height)) == tuple(size):
+        return {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    sx, sy = width / size[0], height / size[1]
+    return {"fx": fx * sx, "fy": fy * sy, "cx": (cx + 0.5) * sx - 0.5, "cy": (cy + 0.5) * sy - 0.5}
+
+
+def _is_linemod(camera: CameraConfig) -> bool:
+    return bool(np.array_equal(camera.matrix(), LINEMOD_K))
 
 
 # --------------------------------------------------------------------------- the config tree
@@ -295,12 +317,19 @@ class CameraConfig:
 class SynthConfig:
     """Everything :func:`~hvnet.data.synth.synthesize` needs (``configs/synth.yaml``, key for key).
 
-    object: built-in names or .ply paths (obj ids 1, 2, … in order; ``from_mapping``
-    accepts one name).  num_images: ignored with ``sequence`` (its ``steps``) or a
-    ``poses.file`` (its length).  out_dir: the dataset root.  split, scene_id: the scene
+    object: built-in names or .ply paths (obj ids 1, 2, … in order in a new dataset;
+    ``from_mapping`` accepts one name).  num_images: ignored with ``sequence`` (its
+    ``steps``) or a ``poses.file`` (its length).  out_dir: the dataset root (what may
+    be there: :mod:`hvnet.data.synth_output`).  append: add the images to the scene of
+    an existing hvnet synth dataset instead of refusing it.  split, scene_id: the scene
     folder ``{split}/{scene_id:06d}``.  seed: image i draws from ``Generator([seed, i])``.
     workers: processes (0: one per core).  progress: a progress bar.  render_backend:
-    ``auto`` | ``egl`` | ``numpy``.  width, height: px.  depth_scale: mm per depth-PNG unit.
+    ``auto`` | ``egl`` | ``numpy``.  width, height: px.  camera: the intrinsics for that
+    size; LINEMOD's (:data:`~hvnet.geometry.LINEMOD_K`, the YAML's default) with another
+    size than its 640 × 480 is scaled to the size (:func:`scale_camera`); a principal point
+    outside the image is an error of :meth:`check_camera`.  depth_scale: mm per depth-PNG unit, or ``auto``: per
+    image the smallest of 0.1, 0.2, 0.5, 1, 2, … that holds its depth
+    (:func:`~hvnet.data.bop_writer.depth_scale_for`), recorded in ``scene_camera.json``.
     sequence: the HVNet paper's approach sequence (``sequence_cfg``) instead of ``poses``.
     lighting: a :data:`LIGHTING_PRESETS` name or ``random``.
     """
@@ -308,6 +337,7 @@ class SynthConfig:
     object: tuple[str, ...]
     num_images: int
     out_dir: str
+    append: bool
     split: str
     scene_id: int
     seed: int
@@ -317,7 +347,7 @@ class SynthConfig:
     width: int
     height: int
     camera: CameraConfig
-    depth_scale: float
+    depth_scale: float | str
     poses: PoseConfig
     sequence: bool
     sequence_cfg: SequenceConfig
@@ -333,6 +363,7 @@ class SynthConfig:
         _set(self, "object", tuple(_text(n, f"object[{i}]") for i, n in enumerate(names)))
         _set(self, "num_images", check_int(self.num_images, "num_images", 1))
         _set(self, "out_dir", _text(self.out_dir, "out_dir"))
+        _set(self, "append", _bool(self.append, "append"))
         _set(self, "split", _text(self.split, "split"))
         _set(self, "scene_id", check_int(self.scene_id, "scene_id", 0))
         _set(self, "seed", check_int(self.seed, "seed", 0))
@@ -341,15 +372,32 @@ class SynthConfig:
         _set(self, "render_backend", _choice(self.render_backend, "render_backend", BACKEND_NAMES))
         _set(self, "width", check_int(self.width, "width", 1))
         _set(self, "height", check_int(self.height, "height", 1))
-        depth_scale = _number(self.depth_scale, "depth_scale")
-        if depth_scale <= 0:
-            raise ValueError(f"depth_scale: must be > 0, got {depth_scale}")
-        _set(self, "depth_scale", depth_scale)
+        if self.depth_scale != "auto":
+            depth_scale = _number(self.depth_scale, "depth_scale")
+            if depth_scale <= 0:
+                raise ValueError(f"depth_scale: must be > 0 (mm per unit) or auto, got {depth_scale}")
+            _set(self, "depth_scale", depth_scale)
         _set(self, "sequence", _bool(self.sequence, "sequence"))
         _set(self, "lighting", _choice(self.lighting, "lighting", (*LIGHTING_PRESETS, "random")))
         for key, cls in _nested_types(SynthConfig).items():
             if not isinstance(getattr(self, key), cls):
                 raise ValueError(f"{key}: expected a {cls.__name__}, got {type(getattr(self, key)).__name__}")
+        self._fit_camera()
+
+    def _fit_camera(self) -> None:
+        """LINEMOD's camera (the YAML's default) scaled to another image size."""
+        if _is_linemod(self.camera) and (self.width, self.height) != LINEMOD_SIZE:
+            _set(self, "camera", CameraConfig(**scale_camera(vars(self.camera), self.width, self.height)))
+
+    def check_camera(self) -> None:
+        """ValueError when the camera's principal point lies outside the ``width`` × ``height``
+        image (checked by :func:`~hvnet.data.synth.synthesize`, so that a config can be
+        built and then given a principal point)."""
+        c = self.camera
+        if not (-0.5 <= c.cx <= self.width - 0.5 and -0.5 <= c.cy <= self.height - 0.5):
+            raise ValueError(f"camera: the principal point ({c.cx:g}, {c.cy:g}) lies outside the "
+                             f"{self.width}x{self.height} image; give a camera for this size (or leave camera "
+                             f"at its LINEMOD default: it is scaled to width x height)")
 
     @classmethod
     def from_mapping(cls, mapping) -> SynthConfig:

@@ -113,7 +113,9 @@ def test_lmo_sample_and_keypoints(lmo):
 
 
 def test_lmo_rendered_visible_masks_vs_bop_gt_info(lmo):
-    """Rendered masks (no depth in this data) against BOP's depth-tested gt_info.
+    """Rendered masks (no depth files in this data, so no depth test: see
+    test_rendered_visible_mask_is_depth_tested_against_the_depth_image) against BOP's
+    depth-tested gt_info.
 
     Measured on all 1162 instances (EGL): rendered visible count − px_count_visib
     is +5.5 % (median), |difference| < 25 % for 77 %, rendered >= 0.7 · BOP for
@@ -398,3 +400,151 @@ def test_split_files(tmp_path):
     bad.write_text("3\nthree\n")
     with pytest.raises(BopFormatError, match="line 2"):
         read_split_file(bad)
+
+
+# --------------------------------------------------------------------------- the scene's image size
+
+
+def _three_image_scene(root: Path, camera_json: bool) -> Path:
+    """3 images (ids 0, 1, 2) of one box at 80 × 60 with mask files; returns the scene folder."""
+    K = np.array([[300.0, 0.0, 39.5], [0.0, 300.0, 29.5], [0.0, 0.0, 1.0]])
+    shape = (60, 80)
+    rng = np.random.default_rng(5)
+    with BopWriter(root, split="test", scene_id=1) as w:
+        for im_id in range(3):
+            full = _rect(shape, 20 + im_id, 15, 55, 45)
+            obj = {"obj_id": 1, "R_m2c": np.eye(3), "t_m2c": np.array([0.0, 0.0, 600.0]), "mask_full": full,
+                   "mask_visib": full}
+            w.write_image(im_id, rng.integers(0, 256, (*shape, 3), dtype=np.uint8), K, [obj])
+    write_models(root, {1: _box_mesh(30, 30, 30)})
+    if camera_json:
+        write_camera_json(root, K, shape[1], shape[0])
+    return root / "test" / "000001"
+
+
+@pytest.mark.parametrize("camera_json", [True, False])
+def test_an_odd_size_first_image_is_the_bad_sample_not_the_scene_size(tmp_path, camera_json):
+    """The scene's size came from the first wanted image: a wrong-size first image made every
+    correct image fail and the wrong one load.  Now camera.json's size, or most images' size."""
+    from hvnet.data.dataset import KeypointDataset
+
+    sdir = _three_image_scene(tmp_path, camera_json)
+    cv2.imwrite(str(sdir / "rgb" / "000000.png"), np.zeros((30, 40, 3), np.uint8))
+    r = BopReader(tmp_path, split="test", render_backend="numpy")
+    assert {(im.width, im.height) for im in r.images} == {(80, 60)}
+    with pytest.raises(ValueError, match=r"000000\.png: image size 40x30 != scene size 80x60"):
+        r.get_sample(0)
+    assert r.get_sample(1).rgb.shape == r.get_sample(2).rgb.shape == (60, 80, 3)
+    ds = KeypointDataset(r, on_error="skip", train=False, dense_targets=False)
+    assert int(ds[0]["index"]) == 1 and ds.skipped == 1
+    assert int(ds[2]["index"]) == 2 and ds.skipped == 1
+    problems = [str(p) for p in check_dataset_of(tmp_path)]
+    assert "test/000001/rgb/000000.png: size: 40x30 != " in problems[0]  # the odd one, not the others
+    assert all("/000000" in q for q in problems)
+
+
+@pytest.mark.parametrize("camera_json", [True, False])
+def test_a_zero_byte_first_image_does_not_stop_reading(tmp_path, camera_json):
+    from hvnet.data.dataset import KeypointDataset
+
+    sdir = _three_image_scene(tmp_path, camera_json)
+    (sdir / "rgb" / "000000.png").write_bytes(b"")
+    r = BopReader(tmp_path, split="test", render_backend="numpy")
+    assert len(r) == 3 and {(im.width, im.height) for im in r.images} == {(80, 60)}
+    with pytest.raises(ValueError, match=r"000000\.png: not a readable image"):
+        r.get_sample(0)
+    ds = KeypointDataset(r, on_error="skip", train=False, dense_targets=False)
+    assert int(ds[0]["index"]) == 1 and ds.skipped == 1
+    # every image unreadable and no camera.json: an error naming the folder
+    if not camera_json:
+        for p in (sdir / "rgb").iterdir():
+            p.write_bytes(b"")
+        with pytest.raises(ValueError, match=r"rgb: no readable rgb image"):
+            BopReader(tmp_path, split="test")
+
+
+def check_dataset_of(root):
+    from hvnet.data.check import check_dataset
+
+    return check_dataset(root)
+
+
+def test_image_size_reads_png_and_jpeg_headers(tmp_path):
+    from hvnet.data.bop import consensus_size, image_size
+
+    img = np.random.default_rng(0).integers(0, 255, (37, 53, 3), np.uint8)
+    for ext in (".png", ".jpg", ".tif"):
+        cv2.imwrite(str(tmp_path / f"a{ext}"), img)
+        assert image_size(tmp_path / f"a{ext}") == (53, 37)
+    cv2.imwrite(str(tmp_path / "p.jpg"), img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+    assert image_size(tmp_path / "p.jpg") == (53, 37)
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(ValueError, match="empty file"):
+        image_size(tmp_path / "empty.png")
+    cv2.imwrite(str(tmp_path / "b.png"), img[:10])
+    paths = [tmp_path / n for n in ("b.png", "empty.png", "a.png", "a.jpg")]
+    assert consensus_size(paths) == (53, 37) and consensus_size([tmp_path / "empty.png"]) is None
+
+
+# --------------------------------------------------------------------------- depth test of rendered visible masks
+
+
+def _occluded_scene(root: Path):
+    """One annotated box behind an un-annotated one, the depth image rendering both; no mask
+    files, no scene_gt_info.json: the reader renders the masks.  Returns (K, full silhouette,
+    true visible mask, where depth was measured)."""
+    from hvnet.data.render import render, render_scene
+
+    K = np.array([[400.0, 0.0, 47.5], [0.0, 400.0, 35.5], [0.0, 0.0, 1.0]])
+    W, H = 96, 72
+    obj, occluder = _box_mesh(40, 30, 20), _box_mesh(15, 40, 5)
+    pose = (euler_to_matrix([10, 20, 5]), np.array([0.0, 0.0, 600.0]))
+    occ_pose = (np.eye(3), np.array([-20.0, 0.0, 350.0]))
+    both = render_scene([(obj, *pose), (occluder, *occ_pose)], K, W, H, backend="numpy")
+    truth = both["instance"] == 0
+    full = render(obj, K, *pose, W, H, backend="numpy")["mask"]
+    depth = both["depth"].astype(np.float64)
+    depth[5, :] = 0.0  # a row without measurements: visible where the object is (BOP)
+    with BopWriter(root, split="test", scene_id=0) as w:
+        w.write_image(0, np.zeros((H, W, 3), np.uint8), K, [{"obj_id": 1, "R_m2c": pose[0], "t_m2c": pose[1],
+                                                             "mask_full": full, "mask_visib": truth}],
+                      depth=depth, depth_scale=0.1)
+    write_models(root, {1: obj})
+    sdir = root / "test" / "000000"
+    for p in [*(sdir / "mask").iterdir(), *(sdir / "mask_visib").iterdir(), sdir / "scene_gt_info.json"]:
+        p.unlink()
+    return K, full, truth, (depth > 0)
+
+
+def test_rendered_visible_mask_is_depth_tested_against_the_depth_image(tmp_path):
+    """An un-annotated occluder is in the depth image only: without the depth test the whole
+    silhouette counts as visible, with it (BOP's 15 mm rule) the occluded part does not."""
+    from hvnet.data.bop import VISIB_DELTA_MM, depth_visible
+
+    K, full, truth, measured = _occluded_scene(tmp_path)
+    want = truth | (full & ~measured)  # no measurement: visible
+    assert 0.3 * full.sum() < (full & ~truth).sum()  # the occluder hides much of the object
+    plain = BopReader(tmp_path, render_backend="numpy", visib_delta_mm=None)
+    tested = BopReader(tmp_path, render_backend="numpy")
+    assert tested.visib_delta_mm == VISIB_DELTA_MM == 15.0
+    im = tested.images[0]
+    vis_plain = plain.masks(plain.images[0], plain.images[0].annotations[0])[1]
+    full_t, vis = tested.masks(im, im.annotations[0])
+    np.testing.assert_array_equal(full_t, full)
+    np.testing.assert_array_equal(vis_plain, full)  # no depth test: the occluder is unknown
+    assert np.count_nonzero(vis ^ want) <= 2  # depth quantised to 0.1 mm: a pixel at an edge may flip
+    info = tested.rendered_gt_info(0)[0]
+    assert abs(info["px_count_visib"] - int(want.sum())) <= 2
+    assert info["px_count_valid"] == int((full & measured).sum())
+    assert "px_count_valid" not in plain.rendered_gt_info(0)[0]
+    r = BopReader(tmp_path, render_backend="numpy", min_visib_fract=0.9)  # visib_fract from the depth test too
+    assert len(r) == 0 and len(BopReader(tmp_path, render_backend="numpy", visib_delta_mm=None,
+                                         min_visib_fract=0.9)) == 1
+    # the rule itself: within the tolerance behind, in front, or unmeasured -> visible
+    dm = np.array([[500.0, 500.0, 500.0, 500.0, 0.0]])
+    dt = np.array([[486.0, 484.0, 900.0, 0.0, 300.0]])
+    K1 = np.array([[1e6, 0.0, 0.0], [0.0, 1e6, 0.0], [0.0, 0.0, 1.0]])  # rays ≈ the optical axis
+    np.testing.assert_array_equal(depth_visible(dm, dt, K1), [[True, False, True, True, False]])
+    np.testing.assert_array_equal(depth_visible(dm, dt, K1, delta_mm=20.0), [[True, True, True, True, False]])
+    with pytest.raises(ValueError, match="visib_delta_mm"):
+        BopReader(tmp_path, visib_delta_mm=-1.0)
