@@ -24,3 +24,5 @@ voting:                     # hvnet.pose.RansacParams fields (hvnet.voting.ransa
   confidence: 0.99
   max_pixels: 2048
   mask_threshold: 0.5
+  uncertainty_hypotheses: 4096   # PVNet's separate set for the covariance (0: the rounds' hypotheses)
+  uncertainty_pixels: 512        # object pixels that score that set

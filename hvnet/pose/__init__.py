@@ -15,6 +15,7 @@ No torch, no hydra (docs/ARCHITECTURE.md §2: this layer sits on geometry).
 from hvnet.pose.object import ObjectInfo
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
+    DEGENERATE_VARIANCE_PX2,
     INVALID_VARIANCE_PX2,
     PNP_VARIANTS,
     STATUSES,
@@ -23,12 +24,14 @@ from hvnet.pose.postprocess import (
     RansacParams,
     floor_covariance,
     keypoints_to_pose,
+    pnp_covariances,
     pnp_spec,
 )
 
 __all__ = [
     "ObjectInfo",
     "COVARIANCE_FLOOR_PX2",
+    "DEGENERATE_VARIANCE_PX2",
     "INVALID_VARIANCE_PX2",
     "PNP_VARIANTS",
     "STATUSES",
@@ -37,5 +40,6 @@ __all__ = [
     "RansacParams",
     "floor_covariance",
     "keypoints_to_pose",
+    "pnp_covariances",
     "pnp_spec",
 ]

@@ -11,8 +11,10 @@ the PnP vocabulary and the keypoints → pose policy.
 * :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
   ``min_mask_pixels`` pixels, ``"too_few_keypoints"`` when fewer than 4 keypoints are
   ``valid``, finite and at least ``min_confidence`` confident, then
-  :func:`hvnet.geometry.solve_pnp` (covariances floored at
-  :data:`COVARIANCE_FLOOR_PX2` when weighted); a solver error, failure or a pose behind
+  :func:`hvnet.geometry.solve_pnp` (when weighted: covariances floored at
+  :data:`COVARIANCE_FLOOR_PX2`, a covariance without spread — below
+  :data:`DEGENERATE_VARIANCE_PX2` — giving its keypoint no weight, :func:`pnp_covariances`);
+  a solver error, failure or a pose behind
   the camera is ``"pnp_failed"`` with the reason in ``message``.
 
 Conventions: docs/ARCHITECTURE.md §1 (pixels (x, y), mm, ``X_cam = R_m2c X_model + t_m2c``).
@@ -32,6 +34,7 @@ from hvnet.geometry.pnp import solve_pnp
 __all__ = [
     "STATUSES",
     "COVARIANCE_FLOOR_PX2",
+    "DEGENERATE_VARIANCE_PX2",
     "INVALID_VARIANCE_PX2",
     "PARALLEL_EPS",
     "ZERO_VECTOR_EPS",
@@ -42,6 +45,7 @@ __all__ = [
     "pnp_spec",
     "PoseEstimate",
     "floor_covariance",
+    "pnp_covariances",
     "keypoints_to_pose",
 ]
 
@@ -52,6 +56,11 @@ COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
 #: Variance (px²) on the diagonal of an invalid keypoint's covariance: large enough that an
 #: uncertainty-weighted solver ignores it, finite so nothing NaNs.
 INVALID_VARIANCE_PX2 = 1e8
+#: A covariance whose largest eigenvalue is below this (px²) measured no spread at all (every
+#: weighted hypothesis on one point: a single surviving hypothesis, a tiny or ideal field): it
+#: says nothing about the keypoint, so the weighted PnP gives that keypoint no weight (PVNet's
+#: evaluator: ``var[0, 0] < 1e-6`` → weight 0) instead of the floor's, the largest there is.
+DEGENERATE_VARIANCE_PX2 = 1e-6
 #: |v_i × v_j| below this: a pair's lines are parallel (sine of the angle, < 0.06°).
 PARALLEL_EPS = 1e-3
 #: A predicted vector shorter than this has no direction and does not vote.
@@ -86,13 +95,22 @@ class RansacParams:
 
     num_hypotheses: hypotheses per keypoint and round.  inlier_threshold: cosine in (0, 1)
     a pixel's direction must reach towards a hypothesis.  seed: the random generator's seed.
-    max_rounds / min_rounds: bounds on the rounds per keypoint (1 ≤ min ≤ max).
+    max_rounds / min_rounds: bounds on the rounds per keypoint (≥ 1); a ``min_rounds`` above
+    ``max_rounds`` raises ``max_rounds`` to it (an explicit request for at least that many
+    rounds wins over the cap; the default cap stays 20, so the default keypoints do not change).
     confidence: RANSAC stopping confidence in (0, 1).  max_pixels: object pixels (random
     subsample) that score hypotheses.  min_pixels: fewest voting pixels of a valid keypoint;
     min_inliers: fewest inliers of the winning hypothesis.  refine_iters: least-squares
     passes.  mask_threshold: object where the mask probability exceeds it.
-    weight_margin: hypotheses whose inlier ratio is more than this below the best get no
-    weight in the covariance.
+    uncertainty_hypotheses: hypotheses of the separate set drawn, once the keypoint is known,
+    for its covariance (PVNet's ``estimate_voting_distribution_with_mean`` draws 4096); 0: the
+    covariance comes from the hypotheses of the rounds (too few to be steady when a keypoint
+    stops after one round).  uncertainty_pixels: object pixels (a random subsample of their
+    own) that score that set: its weights need inlier ratios to about ±0.02 (the binomial
+    spread at 512), not the winner's precision, and scoring costs
+    ``uncertainty_hypotheses · uncertainty_pixels`` tests per keypoint.  weight_margin:
+    hypotheses whose inlier ratio is more than this below the best get no weight in the
+    covariance (PVNet: 0.1).
     """
 
     num_hypotheses: int = 128
@@ -107,13 +125,16 @@ class RansacParams:
     refine_iters: int = 1
     mask_threshold: float = 0.5
     weight_margin: float = 0.1
+    uncertainty_hypotheses: int = 4096
+    uncertainty_pixels: int = 512
 
     def __post_init__(self):
         for name, lo in (("num_hypotheses", 1), ("seed", 0), ("max_rounds", 1), ("min_rounds", 1),
-                         ("max_pixels", 2), ("min_pixels", 0), ("min_inliers", 0), ("refine_iters", 0)):
+                         ("max_pixels", 2), ("min_pixels", 0), ("min_inliers", 0), ("refine_iters", 0),
+                         ("uncertainty_hypotheses", 0), ("uncertainty_pixels", 2)):
             _int_field(self, name, lo)
         if self.min_rounds > self.max_rounds:
-            raise ValueError(f"min_rounds: must be ≤ max_rounds = {self.max_rounds}, got {self.min_rounds}")
+            object.__setattr__(self, "max_rounds", self.min_rounds)
         _open_unit(self, "inlier_threshold", "a cosine")
         _open_unit(self, "confidence", "a probability")
         for name in ("mask_threshold", "weight_margin"):
@@ -131,6 +152,21 @@ class RansacParams:
         if unknown:
             raise ValueError(f"voting: unknown RANSAC voting parameter(s) {unknown}; known: {sorted(known)}")
         return cls(**given)
+
+    @classmethod
+    def resolve(cls, params: RansacParams | None = None, **overrides) -> RansacParams:
+        """The parameters of one voting call: ``params`` (None: the defaults) with ``overrides``
+        (field values) applied; unknown or invalid values raise ``ValueError``.
+
+        :func:`hvnet.voting.ransac_voting` and :func:`hvnet.runtime.ransac.ransac_voting_np` both
+        resolve their arguments here, so ``ransac_voting(m, v, num_hypotheses=64, seed=1)`` and
+        ``ransac_voting(m, v, RansacParams(num_hypotheses=64, seed=1))`` are the same call."""
+        if params is None:
+            return cls.from_mapping(overrides)
+        if not isinstance(params, cls):
+            hint = " (a mapping: RansacParams.from_mapping(m) or **m)" if isinstance(params, Mapping) else ""
+            raise ValueError(f"params: expected a RansacParams or None, got {type(params).__name__}{hint}")
+        return cls.from_mapping(params.to_dict(), **overrides) if overrides else params
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -197,6 +233,26 @@ def floor_covariance(cov, floor: float = COVARIANCE_FLOOR_PX2) -> np.ndarray:
     return np.einsum("nij,nj,nkj->nik", vecs, np.maximum(vals, floor), vecs)
 
 
+def pnp_covariances(cov, floor: float = COVARIANCE_FLOOR_PX2,
+                    degenerate: float = DEGENERATE_VARIANCE_PX2) -> np.ndarray:
+    """The covariances an uncertainty-weighted PnP is given: (N, 2, 2) px² → (N, 2, 2) px².
+
+    A covariance that measured no spread (largest eigenvalue below ``degenerate``
+    (:data:`DEGENERATE_VARIANCE_PX2`), or not finite) becomes ``INVALID_VARIANCE_PX2 · I``: its
+    keypoint gets (practically) no weight, as in PVNet's evaluator, instead of the floor's
+    ``1 / floor``, the largest weight any keypoint can have.  The others are floored
+    (:func:`floor_covariance`).  When every keypoint is degenerate they all get the same tiny
+    weight, so the weighted PnP is the unweighted one."""
+    c = np.asarray(cov, dtype=np.float64)
+    if c.ndim != 3 or c.shape[1:] != (2, 2):
+        raise ValueError(f"covariance: expected (N, 2, 2) px², got shape {c.shape}")
+    finite = np.all(np.isfinite(c), axis=(1, 2))
+    c = np.where(finite[:, None, None], c, 0.0)
+    sym = 0.5 * (c + np.swapaxes(c, -1, -2))
+    no_spread = ~finite | (np.linalg.eigvalsh(sym)[:, -1] < float(degenerate))
+    return np.where(no_spread[:, None, None], INVALID_VARIANCE_PX2 * np.eye(2), floor_covariance(sym, floor))
+
+
 @dataclass
 class PoseEstimate:
     """What :func:`keypoints_to_pose` returns.
@@ -258,7 +314,7 @@ def keypoints_to_pose(keypoints_2d, keypoints_3d, K, *, valid=None, confidence=N
     if spec.weighted:
         if covariance is None:
             raise ValueError("covariance: required (K, 2, 2) px² for a weighted PnP spec")
-        weights = floor_covariance(np.asarray(covariance, dtype=np.float64).reshape(n, 2, 2)[used])
+        weights = pnp_covariances(np.asarray(covariance, dtype=np.float64).reshape(n, 2, 2)[used])
     t0 = time.perf_counter()
     try:
         res = solve_pnp(kp3[used], kp[used], K, weights=weights, **spec.solver_args())

@@ -14,9 +14,11 @@ Runtime-only install (no torch): ``pip install -r requirements-runtime.txt`` the
 """
 
 from hvnet.runtime.estimator import COVARIANCE_FLOOR_PX2, STATUSES, PoseEstimator, PoseResult, floor_covariance
-from hvnet.runtime.metadata import ModelInfo, parse_metadata, read_metadata
+from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata, read_metadata
 from hvnet.runtime.overlay import draw_pose_overlay
 from hvnet.runtime.ransac import ransac_voting_np
+from hvnet.runtime.scaling import FrameScale
 
 __all__ = ["PoseEstimator", "PoseResult", "STATUSES", "COVARIANCE_FLOOR_PX2", "floor_covariance", "ModelInfo",
-           "parse_metadata", "read_metadata", "draw_pose_overlay", "ransac_voting_np"]
+           "parse_metadata", "read_metadata", "camera_image_size", "draw_pose_overlay", "ransac_voting_np",
+           "FrameScale"]

@@ -2,8 +2,15 @@
 
 ``PoseEstimator(onnx_path).estimate(image_rgb, K=None) -> PoseResult``:
 
-1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side)
-   and laid out as the graph wants (``(1, 3, H, W)``; uint8, or float32 in [0, 1]);
+1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side), and
+   ``K`` (none given: the stored training camera, which needs an image of that camera's
+   size — any other size is a ``ValueError`` saying to pass ``K``); a frame whose focal
+   length exceeds the training camera's by ``s >`` :data:`SHRINK_ABOVE` is shrunk by ``1/s``
+   to the model's working resolution (:class:`~hvnet.runtime.scaling.FrameScale`, ``K``
+   scaled exactly),
+   so a 4000×3000 frame costs what one at the training resolution does; the network input
+   must then fit ``memory_limit_mb`` (:data:`BYTES_PER_PIXEL` per pixel); it is laid out as
+   the graph wants (``(1, 3, h, w)``; uint8, or float32 in [0, 1]);
 2. the graph runs (onnxruntime).  ``variant = "hvnet"``: it holds the Hough voting of
    the HVNet paper (Information 2022) and returns keypoints, confidences and
    covariances; ``"pvnet"``: it returns the mask and the vector field and
@@ -14,13 +21,16 @@
    ``"too_few_keypoints"`` (fewer than 4 keypoints that are ``valid`` and have
    confidence ≥ ``min_confidence``), then PnP (:class:`~hvnet.pose.PnPSpec`: EPnP by
    default, weighted by the voting covariances floored at
-   :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2`, as ``hvnet eval``'s "weighted" variant,
+   :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2` — one without spread gets no weight,
+   :func:`~hvnet.pose.pnp_covariances` — as ``hvnet eval``'s "weighted" variant,
    optional LM refinement and RANSAC); a solver failure or a pose behind the camera is
    ``"pnp_failed"`` (the message says why).
 
 ``PoseResult.R`` / ``.t`` are ``R_m2c`` (3, 3) and ``t_m2c`` (3,) mm (``X_cam = R X_model + t``)
-when ``status == "ok"``, else None.  ``timings`` (ms): ``preprocess``, ``network`` (the graph,
-Hough voting included for HVNet), ``voting`` (RANSAC, PVNet only), ``pnp``, ``total``.
+when ``status == "ok"``, else None; keypoints and covariances are in the frame's pixels (PnP
+runs on the network's, with the scaled camera: the same pose).  ``timings`` (ms):
+``preprocess`` (shrinking included), ``network`` (the graph, Hough voting included for HVNet),
+``voting`` (RANSAC, PVNet only), ``pnp``, ``total``.
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int
+from hvnet.geometry import project
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
     STATUSES,
@@ -42,13 +53,30 @@ from hvnet.pose.postprocess import (
     floor_covariance,
     keypoints_to_pose,
 )
-from hvnet.runtime.metadata import ModelInfo, parse_metadata
+from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata
 from hvnet.runtime.ransac import ransac_voting_np
+from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
 
-__all__ = ["PoseEstimator", "PoseResult", "open_session", "floor_covariance", "STATUSES", "COVARIANCE_FLOOR_PX2"]
+__all__ = ["PoseEstimator", "PoseResult", "open_session", "floor_covariance", "STATUSES", "COVARIANCE_FLOOR_PX2",
+           "BYTES_PER_PIXEL", "DEFAULT_MEMORY_LIMIT_MB", "MAX_FRAME_SIDE", "SHRINK_ABOVE"]
 
-_MAX_SIDE = 16384
+#: Peak memory (resident set growth) of one CPU inference per network input pixel, bytes: the
+#: default HVNet graph (configs/model/hvnet.yaml, fp32, onnxruntime CPU), the slope between
+#: 480×640 and 960×1280 inputs with a mask over most of the image (Hough voting's worst case;
+#: docs/BENCHMARKS.md).  The frame size limit comes from it:
+#: ``memory_limit_mb · 2²⁰ / BYTES_PER_PIXEL`` network pixels.
+BYTES_PER_PIXEL = 1500
+#: Default ``memory_limit_mb`` of :class:`PoseEstimator`: about 2.9 MP at the network (1920×1080 fits).
+DEFAULT_MEMORY_LIMIT_MB = 4096
+#: Largest frame side accepted at all (OpenCV's coordinate limit); larger frames must be shrunk
+#: by the caller.  What the network sees is bounded by the memory limit instead.
+MAX_FRAME_SIDE = 32767
+#: A frame is shrunk only when its focal length exceeds the training camera's by more than this
+#: factor: within the training's scale augmentation (``augment.scale_range`` [0.8, 1.2]) the
+#: model takes the frame as it is, and resampling would only blur it.
+SHRINK_ABOVE = 1.25
+_INPUT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)"}
 
 
 @dataclass
@@ -58,7 +86,10 @@ class PoseResult:
     R, t: ``R_m2c`` (3, 3), ``t_m2c`` (3,) mm, or None when ``status != "ok"``.
     keypoints: (K, 2) px [x, y] (all K, also those not used); confidences: (K,) in [0, 1];
     covariances: (K, 2, 2) px²; valid: (K,) the voting's flag; used: (K,) used by PnP.
-    status: one of :data:`STATUSES`; message: why, when not ok.  timings: ms.
+    keypoints, covariances and reprojection_error are in the frame's pixels; mask_pixels
+    counts the network's (object pixels at its input's resolution).  status: one of
+    :data:`STATUSES`; message: why, when not ok.  timings: ms.  extra: ``network_size``
+    [h, w] when the frame was shrunk for the network.
     """
 
     R: np.ndarray | None
@@ -122,12 +153,16 @@ class PoseEstimator:
         if len(inp) != 1:
             raise ValueError(f"model: {self.path} has {len(inp)} inputs, expected one image input")
         self._input_name = inp[0].name
+        if inp[0].type != _INPUT_TYPES[self.info.input_format]:
+            raise ValueError(f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
+                             f"the graph's input type {inp[0].type} (a corrupted or hand-edited export)")
         self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
         self.configure(**settings)
 
     def configure(self, *, min_confidence: float = 0.0, min_mask_pixels: int = 10, pnp: str = "epnp",
                   weighted: bool = True, refine: bool = False, ransac: bool = False,
-                  ransac_threshold_px: float = 8.0, voting: Mapping | None = None) -> None:
+                  ransac_threshold_px: float = 8.0, voting: Mapping | None = None, downscale: bool = True,
+                  memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
         min_confidence: keypoints below this confidence are not used for PnP.
@@ -138,10 +173,16 @@ class PoseEstimator:
         ransac: RANSAC PnP over the keypoints (threshold ``ransac_threshold_px``).
         voting: overrides of the RANSAC voting parameters (PVNet variant; fields of
             :class:`~hvnet.pose.RansacParams`).
+        downscale: shrink frames whose focal length exceeds the training camera's to the
+            model's working resolution (module docstring); False: the network sees every pixel.
+        memory_limit_mb: the network input may take at most this much memory
+            (:data:`BYTES_PER_PIXEL` per pixel); a larger one is a ``ValueError``.
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
-        ``min_mask_pixels``, ``voting`` (the metadata's voting arguments with ``voting``
-        applied) and ``ransac_params`` (PVNet variant; None for HVNet, whose graph votes).
+        ``min_mask_pixels``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
+        camera's image size, :func:`~hvnet.runtime.metadata.camera_image_size`), ``voting`` (the
+        metadata's voting arguments with ``voting`` applied) and ``ransac_params`` (PVNet variant;
+        None for HVNet, whose graph votes).
         A subclass with another :meth:`predict` (e.g. a torch model, for benchmarks) calls this."""
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
@@ -149,6 +190,14 @@ class PoseEstimator:
                                 ransac_threshold_px=ransac_threshold_px)
         self.min_confidence = float(min_confidence)
         self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
+        if not isinstance(downscale, (bool, np.bool_)):
+            raise ValueError(f"downscale: expected true or false, got {downscale!r}")
+        self.downscale = bool(downscale)
+        self.camera_size: tuple[int, int] | None = camera_image_size(self.info)
+        limit = memory_limit_mb
+        if isinstance(limit, bool) or not (isinstance(limit, (int, float)) and math.isfinite(limit) and limit > 0):
+            raise ValueError(f"memory_limit_mb: expected a positive number of MB, got {memory_limit_mb!r}")
+        self.memory_limit_mb = float(memory_limit_mb)
         self.voting = {**self.info.voting, **dict(voting or {})}
         self.ransac_params: RansacParams | None = (
             RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None)
@@ -156,6 +205,11 @@ class PoseEstimator:
     _configure = configure  # the former private name
 
     # ------------------------------------------------------------------ checks
+
+    @property
+    def max_network_pixels(self) -> int:
+        """The most pixels the network input may have under ``memory_limit_mb``."""
+        return int(self.memory_limit_mb * 2**20 // BYTES_PER_PIXEL)
 
     def check_image(self, image_rgb) -> np.ndarray:
         """The image as (H, W, 3) uint8, or a ValueError saying what is wrong with it."""
@@ -173,21 +227,66 @@ class PoseEstimator:
                              "[0, 1] needs (img * 255).round().astype(np.uint8)")
         h, w = img.shape[:2]
         lo = self.info.min_size
-        if min(h, w) < lo or max(h, w) > _MAX_SIDE:
+        if min(h, w) < lo or max(h, w) > MAX_FRAME_SIDE:
             raise ValueError(f"image_rgb: size {h}x{w} is outside what the model takes "
-                             f"(each side {lo}…{_MAX_SIDE} px)")
-        sh, sw = self._static_hw
-        if (sh is not None and sh != h) or (sw is not None and sw != w):
-            raise ValueError(f"image_rgb: size {h}x{w}, but {self.path.name} was exported for {sh}x{sw} only")
+                             f"(each side {lo}…{MAX_FRAME_SIDE} px)")
         return img
 
-    def camera(self, K=None) -> np.ndarray:
-        """``K`` checked (finite, positive focal lengths, last row [0, 0, 1]), or the metadata's camera."""
-        if K is None:
-            if self.info.camera_K is None:
-                raise ValueError(f"K: {self.path.name} carries no camera matrix; pass K (3, 3) (or --camera K.json)")
-            return self.info.camera_K
-        return check_camera_matrix(K, "K")
+    def camera(self, K=None, image_size: tuple[int, int] | None = None) -> np.ndarray:
+        """``K`` checked (finite, positive focal lengths, last row [0, 0, 1]), or the metadata's camera.
+
+        image_size: (H, W) of the image the camera is for; without ``K`` it must be the stored
+        camera's image size (:attr:`camera_size`) — a frame of another size comes from another
+        camera (or a resized one), so that is a ``ValueError`` that says to pass ``K``.  When
+        the stored camera's image size is unknown (older files of crop-trained models), its
+        principal point must at least lie inside the image."""
+        if K is not None:
+            return check_camera_matrix(K, "K")
+        if self.info.camera_K is None:
+            raise ValueError(f"K: {self.path.name} carries no camera matrix; pass K (3, 3) (or --camera K.json)")
+        if image_size is not None:
+            h, w = (int(v) for v in image_size)
+            if self.camera_size is not None and (h, w) != self.camera_size:
+                ch, cw = self.camera_size
+                raise ValueError(f"K: the image is {h}x{w} but the camera stored in {self.path.name} is for {ch}x{cw} "
+                                 "images; pass this camera's K (3, 3) (or --camera K.json)")
+            cx, cy = float(self.info.camera_K[0, 2]), float(self.info.camera_K[1, 2])
+            if self.camera_size is None and not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
+                raise ValueError(f"K: the principal point ({cx:g}, {cy:g}) of the camera stored in {self.path.name} is "
+                                 f"outside this {h}x{w} image; pass this camera's K (3, 3) (or --camera K.json)")
+        return self.info.camera_K
+
+    def frame_scale(self, image_size: tuple[int, int], K=None) -> FrameScale:
+        """How a frame of ``image_size`` (H, W) px maps onto the network input (module docstring).
+
+        The working resolution is the training camera's: with ``K`` (the frame's camera) and a
+        stored camera ``K₀``, ``s = √(fx fy / (fx₀ fy₀))``; ``s >`` :data:`SHRINK_ABOVE` shrinks
+        the frame by ``1/s`` (never below ``min_size``; never enlarged).  A static-shape graph takes its size only:
+        a frame of that size, or a larger one of the same aspect ratio (shrunk to it).  The
+        network input must fit :attr:`max_network_pixels`; else ``ValueError``."""
+        h, w = (int(v) for v in image_size)
+        net = (h, w)
+        K0 = self.info.camera_K
+        if self.downscale and K is not None and K0 is not None:
+            s = math.sqrt(float(K[0, 0]) * float(K[1, 1]) / (float(K0[0, 0]) * float(K0[1, 1])))
+            if s > SHRINK_ABOVE:
+                lo = self.info.min_size
+                net = (min(h, max(lo, round(h / s))), min(w, max(lo, round(w / s))))
+        sh, sw = self._static_hw
+        if sh is not None and sw is not None and net != (sh, sw):
+            same_aspect = h >= sh and w >= sw and abs(h * sw / w - sh) <= 1.0
+            if not (self.downscale and same_aspect):
+                raise ValueError(f"image_rgb: size {h}x{w}, but {self.path.name} was exported for {sh}x{sw} only "
+                                 "(or a larger frame of that aspect ratio)")
+            net = (sh, sw)
+        pixels = net[0] * net[1]
+        if pixels > self.max_network_pixels:
+            what = f"shrunk to {net[0]}x{net[1]}" if net != (h, w) else "at full size"
+            raise ValueError(f"image_rgb: a {h}x{w} frame ({what} for the network) needs about "
+                             f"{pixels * BYTES_PER_PIXEL / 2**20:.0f} MB ({BYTES_PER_PIXEL} B per pixel), over "
+                             f"memory_limit_mb = {self.memory_limit_mb:g}; pass a smaller frame, its K (so it is "
+                             "shrunk to the model's working resolution) or raise memory_limit_mb")
+        return FrameScale((h, w), net)
 
     # ------------------------------------------------------------------ inference
 
@@ -195,13 +294,20 @@ class PoseEstimator:
         x = np.ascontiguousarray(img.transpose(2, 0, 1)[None])  # (1, 3, H, W)
         return x if self.info.input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)
 
-    def predict(self, image_rgb) -> dict:
-        """Keypoints of one image without PnP: ``keypoints (K, 2)``, ``confidence (K,)``,
-        ``covariance (K, 2, 2)``, ``valid (K,)``, ``mask (H, W)`` probability, ``timings`` (ms)."""
+    def predict(self, image_rgb, K=None) -> dict:
+        """Keypoints of one image without PnP, in the image's pixels: ``keypoints (K, 2)``,
+        ``confidence (K,)``, ``covariance (K, 2, 2)`` px², ``valid (K,)``, ``mask (h, w)``
+        probability at the network's resolution, ``scale`` (:class:`FrameScale`), ``timings`` (ms).
+        K: the image's camera, for shrinking it to the working resolution (None: the network sees
+        the image as it is, :meth:`frame_scale`).  (A subclass with another network — a torch
+        model, for benchmarks — overrides this; :meth:`estimate` calls it without ``K`` on the
+        network input it prepared.)"""
         t0 = time.perf_counter()
-        x = self._input_tensor(self.check_image(image_rgb))
+        img = self.check_image(image_rgb)
+        scale = self.frame_scale(img.shape[:2], None if K is None else check_camera_matrix(K, "K"))
+        x = self._input_tensor(scale.resize(img))
         t1 = time.perf_counter()
-        outs = dict(zip(self._outputs, self.session.run(self._outputs, {self._input_name: x})))
+        outs = dict(zip(self._outputs, self.session.run(self._outputs, {self._input_name: x}), strict=True))
         t2 = time.perf_counter()
         mask = outs["mask"][0, 0]
         if self.info.variant == "hvnet":
@@ -215,21 +321,45 @@ class PoseEstimator:
         t3 = time.perf_counter()
         res["mask"] = mask
         res["timings"] = {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)}
-        return res
+        return self._to_frame(res, scale)
+
+    @staticmethod
+    def _to_frame(res: dict, scale: FrameScale) -> dict:
+        """A prediction in the network input's pixels → the frame's (keypoints, covariances)."""
+        out = dict(res, scale=scale)
+        if not scale.identity:
+            out["keypoints"] = scale.points_to_frame(res["keypoints"])
+            out["covariance"] = scale.covariances_to_frame(res["covariance"])
+        return out
 
     def estimate(self, image_rgb, K=None) -> PoseResult:
-        """Pose of the model's object in one (H, W, 3) uint8 RGB image; ``K`` (3, 3) or the exported camera."""
+        """Pose of the model's object in one (H, W, 3) uint8 RGB image; ``K`` (3, 3) or the exported
+        camera (for an image of the stored camera's size only, :meth:`camera`)."""
         t0 = time.perf_counter()
-        K = self.camera(K)
-        p = self.predict(image_rgb)
-        timings = p["timings"]
-        kp, conf, cov, valid = p["keypoints"], p["confidence"], p["covariance"], p["valid"]
+        img = self.check_image(image_rgb)
+        K = self.camera(K, img.shape[:2])
+        scale = self.frame_scale(img.shape[:2], K)
+        net_img = scale.resize(img)
+        t_resize = time.perf_counter() - t0
+        p = self.predict(net_img)  # the network input's pixels
+        timings = dict(p["timings"])
+        timings["preprocess"] = timings.get("preprocess", 0.0) + 1e3 * t_resize
         mask_px = int(np.count_nonzero(p["mask"] > 0.5))
-        est = keypoints_to_pose(kp, self.info.keypoints_3d, K, valid=valid, confidence=conf, covariance=cov,
-                                spec=self.pnp_spec, min_confidence=self.min_confidence, mask_pixels=mask_px,
+        # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
+        # the covariance floor stays in the pixels the network resolves)
+        est = keypoints_to_pose(p["keypoints"], self.info.keypoints_3d, scale.camera_to_network(K), valid=p["valid"],
+                                confidence=p["confidence"], covariance=p["covariance"], spec=self.pnp_spec,
+                                min_confidence=self.min_confidence, mask_pixels=mask_px,
                                 min_mask_pixels=self.min_mask_pixels)
+        f = self._to_frame(p, scale)
+        err = est.reprojection_error
+        if est.success and not scale.identity:  # in the frame's pixels
+            used = est.used
+            err = float(np.mean(np.linalg.norm(project(self.info.keypoints_3d[used], K, est.R, est.t)
+                                               - f["keypoints"][used], axis=1)))
         timings["pnp"] = 1e3 * est.time_pnp_s
         timings["total"] = 1e3 * (time.perf_counter() - t0)
-        return PoseResult(R=est.R, t=est.t, keypoints=kp, confidences=conf, status=est.status, timings=timings,
-                          covariances=cov, valid=valid, used=est.used, reprojection_error=est.reprojection_error,
-                          mask_pixels=mask_px, message=est.message)
+        extra = {} if scale.identity else {"network_size": list(scale.network)}
+        return PoseResult(R=est.R, t=est.t, keypoints=f["keypoints"], confidences=f["confidence"], status=est.status,
+                          timings=timings, covariances=f["covariance"], valid=f["valid"], used=est.used,
+                          reprojection_error=err, mask_pixels=mask_px, message=est.message, extra=extra)

@@ -25,6 +25,9 @@ key                    value
 ``normalize``          JSON ``{"mean": [3], "std": [3]}`` applied after /255
 ``output_stride``      the backbone's; ``min_size``: the smallest H, W the runtime accepts
 ``camera_K``           JSON (3, 3) training camera, or ``null``
+``camera_size``        JSON ``[H, W]`` the image size ``camera_K`` belongs to, or ``null`` (older
+                       files: :func:`camera_image_size` infers it from ``input_size`` when the
+                       training input was the whole frame)
 ``voting``             JSON keyword arguments of the voting (PVNet: :class:`~hvnet.pose.RansacParams` fields)
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
@@ -45,16 +48,16 @@ from hvnet.common.plain import to_plain
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "REQUIRED_KEYS", "ModelInfo", "encode_metadata", "parse_metadata",
-           "read_metadata"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "REQUIRED_KEYS", "ModelInfo", "camera_image_size", "encode_metadata",
+           "parse_metadata", "read_metadata"]
 
 FORMAT = "hvnet-onnx"
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("hvnet_format", "hvnet_format_version", "model_name", "variant", "precision", "num_keypoints",
                  "keypoints_3d", "obj_id", "diameter_mm", "symmetric", "input_size", "input_format", "normalize",
                  "outputs")
-_JSON_KEYS = ("keypoints_3d", "bbox_3d", "input_size", "normalize", "camera_K", "voting", "outputs", "config",
-              "metrics", "export", "parity")
+_JSON_KEYS = ("keypoints_3d", "bbox_3d", "input_size", "normalize", "camera_K", "camera_size", "voting", "outputs",
+              "config", "metrics", "export", "parity")
 VARIANTS = ("hvnet", "pvnet")
 INPUT_FORMATS = ("uint8", "float32")
 
@@ -79,6 +82,7 @@ class ModelInfo:
     output_stride: int = 8
     min_size: int = 16
     camera_K: np.ndarray | None = None
+    camera_size: tuple[int, int] | None = None  # (H, W) of camera_K's images, when recorded
     bbox_3d: np.ndarray | None = None  # (2, 3) mm
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
@@ -147,6 +151,9 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
         raise ValueError(f"{where}: normalize needs 3 means and 3 positive stds, got {norm}")
     cam = raw.get("camera_K")
+    cam_size = raw.get("camera_size")
+    if cam_size is not None and (len(cam_size) != 2 or min(int(v) for v in cam_size) < 1):
+        raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
     return ModelInfo(
         model_name=raw["model_name"], variant=raw["variant"], precision=raw["precision"], keypoints_3d=kp,
@@ -155,10 +162,33 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         input_format=raw["input_format"], mean=mean, std=std, outputs=tuple(raw["outputs"]),
         output_stride=int(raw.get("output_stride", 8)), min_size=int(raw.get("min_size", 16)),
         camera_K=None if cam is None else np.asarray(cam, dtype=np.float64).reshape(3, 3),
+        camera_size=None if cam_size is None else (int(cam_size[0]), int(cam_size[1])),
         bbox_3d=None if bbox is None else np.asarray(bbox, dtype=np.float64).reshape(2, 3),
         bbox_3d_source=raw.get("bbox_3d_source", ""), voting=dict(raw.get("voting") or {}),
         hvnet_version=raw.get("hvnet_version", ""), raw=raw,
     )
+
+
+#: An older file's ``input_size`` is taken as its camera's image size when the camera's principal
+#: point lies within this fraction of each side from that image's centre (a whole-frame model;
+#: a crop around the object is smaller than the frame, and the principal point falls outside
+#: or far off its centre).
+_CENTRED_PRINCIPAL_POINT = 0.1
+
+
+def camera_image_size(info: ModelInfo) -> tuple[int, int] | None:
+    """(H, W) px of the images the stored camera ``info.camera_K`` belongs to: the recorded
+    ``camera_size``, else ``input_size`` when the principal point sits near its centre (the model
+    was trained on whole frames), else None (unknown: the camera was a crop's source)."""
+    if info.camera_K is None:
+        return None
+    if info.camera_size is not None:
+        return info.camera_size
+    h, w = info.input_size
+    cx, cy = float(info.camera_K[0, 2]), float(info.camera_K[1, 2])
+    if abs(cx - (w - 1) / 2) <= _CENTRED_PRINCIPAL_POINT * w and abs(cy - (h - 1) / 2) <= _CENTRED_PRINCIPAL_POINT * h:
+        return (int(h), int(w))
+    return None
 
 
 def read_metadata(path) -> ModelInfo:

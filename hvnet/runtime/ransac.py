@@ -14,7 +14,10 @@ time and one keypoint after the other, with the parameters and constants of
 3. rounds until ``1 − (1 − w²)^N ≥ confidence`` (``min_rounds`` ≤ rounds ≤ ``max_rounds``);
 4. the winner's inliers among *all* object pixels give the least-squares
    intersection of their lines (``refine_iters`` passes);
-5. ``covariance``: the hypotheses weighted by their inlier counts (those more than
+5. ``covariance``: a separate set of ``uncertainty_hypotheses`` hypotheses drawn once the
+   keypoint is known (from its own generator, so the keypoints do not depend on it; 0: the
+   hypotheses of step 1), scored on ``uncertainty_pixels`` object pixels, weighted by their
+   inlier counts (those more than
    ``weight_margin`` below the best ratio get 0), second moment about the keypoint.
 
 The random numbers come from ``numpy.random.default_rng(seed)``, not from torch,
@@ -30,7 +33,6 @@ and covariance ``INVALID_VARIANCE_PX2 · I`` (never NaN), as the torch layer.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 
@@ -38,20 +40,12 @@ from hvnet.pose.postprocess import DET_EPS, INVALID_VARIANCE_PX2, PARALLEL_EPS, 
 
 __all__ = ["ransac_voting_np", "ransac_params", "INVALID_VARIANCE_PX2"]
 
+_UNCERTAINTY_STREAM = 1  # second entropy word of the uncertainty set's generator
+
 
 def ransac_params(params: RansacParams | None = None, **overrides) -> RansacParams:
-    """The voting parameters of one call: ``params`` (None: :class:`RansacParams`' defaults)
-    with ``overrides`` (field values) applied; unknown or invalid values raise ``ValueError``.
-
-    Shared by :func:`ransac_voting_np` and the torch :func:`hvnet.voting.ransac_voting`, so
-    ``ransac_voting(m, v, num_hypotheses=64, seed=1)`` and
-    ``ransac_voting(m, v, RansacParams(num_hypotheses=64, seed=1))`` are the same call."""
-    if params is None:
-        return RansacParams.from_mapping(overrides)
-    if not isinstance(params, RansacParams):
-        hint = " (a mapping: RansacParams.from_mapping(m) or **m)" if isinstance(params, Mapping) else ""
-        raise ValueError(f"params: expected a RansacParams or None, got {type(params).__name__}{hint}")
-    return RansacParams.from_mapping(params.to_dict(), **overrides) if overrides else params
+    """:meth:`RansacParams.resolve <hvnet.pose.RansacParams.resolve>` (the former name, kept)."""
+    return RansacParams.resolve(params, **overrides)
 
 
 def _check_fields(mask, vectors) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +103,20 @@ class _Lines:
         dv = hx * self.vx + hy * self.vy - self.qv  # (h − q)·v
         dxv = hx * self.vy - hy * self.vx - self.qxv  # (h − q) × v
         return np.abs(dxv) < self.tan_theta * dv
+
+    def count_inliers(self, h: np.ndarray, chunk: int = 1024) -> np.ndarray:
+        """(n, 2) hypotheses → (n,) inlier counts of :meth:`inliers` in float32, ``chunk`` hypotheses
+        at a time (the uncertainty set's thousands: its weights need the counts, not the last bit)."""
+        f4 = np.float32
+        vx, vy, qv, qxv = (a.astype(f4) for a in (self.vx, self.vy, self.qv, self.qxv))
+        t = f4(self.tan_theta)
+        out = np.empty(len(h), dtype=np.int64)
+        for s in range(0, len(h), chunk):
+            hx, hy = h[s:s + chunk, :1].astype(f4), h[s:s + chunk, 1:].astype(f4)
+            dv = hx * vx + hy * vy - qv  # (h − q)·v
+            dxv = hx * vy - hy * vx - qxv  # (h − q) × v
+            out[s:s + chunk] = np.count_nonzero(np.abs(dxv) < t * dv, axis=1)
+        return out
 
 
 def _least_squares_point(x, y, vx, vy, w):
@@ -174,6 +182,15 @@ def _refine(kp: np.ndarray, lines: _Lines, iters: int) -> np.ndarray:
     return kp
 
 
+def _uncertainty_set(rng: np.random.Generator, lines: _Lines, scorers: _Lines, num: int):
+    """PVNet's separate hypothesis set for the covariance: ``num`` fresh pixel pairs, scored on
+    ``scorers`` → (hypotheses (num, 2), counts (num,), −1 for degenerate ones)."""
+    h, degenerate = _hypotheses(rng, lines, num)
+    cnt = scorers.count_inliers(h)
+    cnt[degenerate] = -1
+    return h, cnt
+
+
 def _hypothesis_weights(pc: np.ndarray, n_sub: int, p: RansacParams) -> np.ndarray:
     """PVNet's voting distribution: weight = inlier count, 0 below ``min_inliers`` or more than
     ``weight_margin`` under the best inlier ratio."""
@@ -194,7 +211,7 @@ def ransac_voting_np(mask, vectors, params: RansacParams | None = None, **overri
     ``num_pixels`` (K,) voting pixels, ``rounds`` (K,).
     """
     mask, vectors = _check_fields(mask, vectors)
-    p = ransac_params(params, **overrides)
+    p = RansacParams.resolve(params, **overrides)
     K = vectors.shape[0] // 2
     W = vectors.shape[2]
     out = _invalid_result(K)
@@ -209,6 +226,9 @@ def ransac_voting_np(mask, vectors, params: RansacParams | None = None, **overri
     ys = (pix // W).astype(np.float64) - cy
     rng = np.random.default_rng(p.seed)
     sub = np.sort(rng.choice(N, p.max_pixels, replace=False)) if N > p.max_pixels else np.arange(N)
+    rng_u = np.random.default_rng([p.seed, _UNCERTAINTY_STREAM])  # its own stream: the keypoints do not change
+    n_u = p.uncertainty_pixels
+    usub = np.sort(rng_u.choice(N, n_u, replace=False)) if N > n_u else np.arange(N)
     tan_theta = math.sqrt(1.0 - p.inlier_threshold ** 2) / p.inlier_threshold
     flat = vectors.reshape(2 * K, -1)
     centre = np.array([cx, cy])
@@ -229,6 +249,12 @@ def ransac_voting_np(mask, vectors, params: RansacParams | None = None, **overri
         wgt = _hypothesis_weights(pc, n_sub, p)
         if wgt.sum() <= 0:
             continue
+        if p.uncertainty_hypotheses:
+            uscorers = lines.subset(usub)
+            uh, uc = _uncertainty_set(rng_u, lines, uscorers, p.uncertainty_hypotheses)
+            uw = _hypothesis_weights(uc, max(int(uscorers.votes.sum()), 1), p)
+            if uw.sum() > 0:  # else (no scored hypothesis in the set) the rounds' hypotheses
+                ph, wgt = uh, uw
         wn = wgt / wgt.sum()
         d = ph - kp
         out["keypoints"][k] = kp + centre

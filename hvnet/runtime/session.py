@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 __all__ = ["open_session", "execution_providers"]
@@ -32,13 +33,16 @@ def open_session(path, providers=None, threads: int | None = None, memory_patter
     threads: intra-op threads (None: onnxruntime's default, all cores).  memory_pattern:
     onnxruntime's memory-pattern planner (one pre-planned block per input shape); off by
     default: on the 480×640 HVNet graph it raised the peak RSS from 600 to 1001 MB at no
-    measurable speed gain (docs/BENCHMARKS.md).  Raises ``FileNotFoundError`` for a missing file, ``ValueError`` for a file onnxruntime
-    cannot load (corrupt, truncated, not ONNX) — the message names the file."""
+    measurable speed gain (docs/BENCHMARKS.md).  Raises ``FileNotFoundError`` for a missing file,
+    ``IsADirectoryError`` for a directory, ``ValueError`` for a file onnxruntime cannot load
+    (corrupt, truncated, not ONNX) — the message names the file."""
     import onnxruntime as ort
 
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "ONNX model is a directory, not a .onnx file", str(path))
     if not path.is_file():
-        raise FileNotFoundError(2, "ONNX model not found", str(path))
+        raise FileNotFoundError(errno.ENOENT, "ONNX model not found", str(path))
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     opts.enable_mem_pattern = bool(memory_pattern)

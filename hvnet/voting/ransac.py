@@ -30,14 +30,21 @@ version :func:`hvnet.runtime.ransac.ransac_voting_np`.  Per image and keypoint:
    system is singular (all inlier lines parallel: ``det <``
    :data:`~hvnet.pose.postprocess.DET_EPS` ``·(tr/2)²``) the winning hypothesis itself
    is returned.
-5. **Uncertainty** (PVNet's ``estimate_voting_distribution_with_mean``): the
-   hypotheses scored in steps 1–3 weighted by their inlier counts, those whose
-   inlier ratio is more than ``weight_margin`` (0.1, as PVNet) below the best
-   getting weight 0.  ``mean`` is their weighted mean; ``covariance`` is their
-   weighted second moment about ``keypoints`` (as PVNet: about the RANSAC
-   keypoint, so it also carries any offset between mean and keypoint).  More
-   hypotheses give a steadier estimate: ``min_rounds`` forces extra rounds
-   (PVNet draws 4096 hypotheses for it, ``min_rounds=32`` at 128 per round).
+5. **Uncertainty** (PVNet's ``estimate_voting_distribution_with_mean``): once the
+   keypoint is known, a separate set of ``uncertainty_hypotheses`` (4096, as PVNet)
+   fresh hypotheses, drawn from their own generator (so the keypoints of steps 1–4 do
+   not depend on it) and scored like those of step 2 but on a subsample of their own of
+   ``uncertainty_pixels`` (512) object pixels (the weights need inlier ratios to ±0.02,
+   not the winner's precision), weighted by their inlier counts,
+   those whose inlier ratio is more than ``weight_margin`` (0.1, as PVNet) below the
+   set's best getting weight 0.  ``mean`` is their weighted mean; ``covariance`` is
+   their weighted second moment about ``keypoints`` (as PVNet: about the RANSAC
+   keypoint, so it also carries any offset between mean and keypoint).  A set of its
+   own because the rounds' hypotheses are too few for a steady spread (with
+   ``configs/model/pvnet.yaml`` a keypoint usually stops after one round of 128);
+   ``uncertainty_hypotheses=0`` uses them anyway (cheaper: the set costs
+   ``B · K · uncertainty_hypotheses · uncertainty_pixels`` inlier tests, 8 rounds' worth).
+   A keypoint whose set has no weighted hypothesis keeps the rounds' spread.
 
 Differences from PVNet's reference ``ransac_voting_layer_v3`` (a custom CUDA
 extension, hence GPU only): pure tensor ops on any device; fresh pixel pairs
@@ -90,7 +97,6 @@ from typing import NamedTuple
 import torch
 
 from hvnet.pose.postprocess import DET_EPS, INVALID_VARIANCE_PX2, PARALLEL_EPS, ZERO_VECTOR_EPS, RansacParams
-from hvnet.runtime.ransac import ransac_params
 
 __all__ = ["ransac_voting", "INVALID_VARIANCE_PX2"]
 
@@ -262,13 +268,16 @@ def _lines(flat: torch.Tensor, counts: torch.Tensor, vectors: torch.Tensor, dt: 
     return _Lines(xs, ys, vx, vy, votes, cx, cy, counts, pix, on)
 
 
-def _generators(seed: int, device) -> tuple[torch.Generator, torch.Generator]:
-    """Two streams from one seed: the hypotheses' and the subsample's (drawn only when needed)."""
+def _generators(seed: int, device) -> tuple[torch.Generator, torch.Generator, torch.Generator]:
+    """Three streams from one seed: the hypotheses', the subsample's (drawn only when needed) and
+    the uncertainty set's (drawn after the keypoints, which therefore do not depend on it)."""
     gen = torch.Generator(device=device)
     gen.manual_seed(seed % (1 << 63))
     gen_sub = torch.Generator(device=device)
     gen_sub.manual_seed((seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % (1 << 63))
-    return gen, gen_sub
+    gen_unc = torch.Generator(device=device)
+    gen_unc.manual_seed((seed * 0xBF58476D1CE4E5B9 + 0x94D049BB133111EB) % (1 << 63))
+    return gen, gen_sub, gen_unc
 
 
 def _scoring_columns(lines: _Lines, all_cols: torch.Tensor, max_pixels: int, tan_theta: float, hw: int,
@@ -351,6 +360,17 @@ def _rounds(lines: _Lines, sub_cols: torch.Tensor, n_sub: torch.Tensor, active: 
     return best_count, best_h, rounds, ph, pc
 
 
+def _uncertainty_set(lines: _Lines, sub_cols: torch.Tensor, active: torch.Tensor, num: int, gen: torch.Generator):
+    """PVNet's separate hypothesis set for the covariance: ``num`` fresh pixel pairs per keypoint
+    (uniform numbers shared by the batch, as in :func:`_rounds`), scored on ``sub_cols``.
+    Returns (hypotheses (B, K, num, 2), counts (B, K, num), −1 for degenerate or inactive ones)."""
+    B, K, _ = lines.vx.shape
+    u = torch.rand(K, num, 2, generator=gen, device=lines.xs.device, dtype=torch.float64)
+    h, degenerate = _hypotheses(lines, u)
+    cnt = _count_inliers(h.reshape(B * K, num, 2), sub_cols).view(B, K, num)
+    return h, torch.where(degenerate | ~active[..., None], torch.full_like(cnt, -1), cnt)
+
+
 def _refine(kp: torch.Tensor, lines: _Lines, all_cols: torch.Tensor, iters: int):
     """``iters`` least-squares passes over the inliers (among all pixels) of the current point
     (B, K, 2); where the system is singular the point stays.  Returns (keypoints (B, K, 2),
@@ -405,7 +425,7 @@ def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParam
     ``num_pixels`` (B, K) int64 voting pixels; ``rounds`` (B, K) int64 rounds run.
     """
     mask, vectors = _check_inputs(mask, vectors)
-    p = ransac_params(params, **overrides)
+    p = RansacParams.resolve(params, **overrides)
     dt = torch.float64 if vectors.dtype == torch.float64 else torch.float32
     B, K2, H, W = vectors.shape
     K = K2 // 2
@@ -421,7 +441,7 @@ def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParam
     out["num_pixels"] = n_votes
     tan_theta = math.sqrt(1.0 - p.inlier_threshold**2) / p.inlier_threshold
     all_cols = _voting_columns(lines.xs, lines.ys, lines.vx, lines.vy, tan_theta)  # (B·K, 3, 2N)
-    gen, gen_sub = _generators(p.seed, vectors.device)
+    gen, gen_sub, gen_unc = _generators(p.seed, vectors.device)
     sub_cols, n_sub = _scoring_columns(lines, all_cols, p.max_pixels, tan_theta, H * W, gen_sub)
 
     possible = n_votes >= max(p.min_pixels, 2)  # (B, K) draws hypotheses at all
@@ -429,8 +449,15 @@ def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParam
     kp, final = _refine(best_h, lines, all_cols, p.refine_iters)
     ratio = final.to(dt) / n_votes.clamp_min(1).to(dt)
     mean, cov, wsum = _voting_distribution(ph, pc, n_sub, kp, p)
-
     valid = possible & (best_count >= p.min_inliers) & (wsum > 0)
+    if p.uncertainty_hypotheses:
+        unc_cols, n_usub = _scoring_columns(lines, all_cols, p.uncertainty_pixels, tan_theta, H * W, gen_unc)
+        uh, uc = _uncertainty_set(lines, unc_cols, valid, p.uncertainty_hypotheses, gen_unc)
+        u_mean, u_cov, u_wsum = _voting_distribution(uh, uc, n_usub, kp, p)
+        use = (u_wsum > 0)[..., None]  # else (no scored hypothesis in the set) the rounds' hypotheses
+        mean = torch.where(use, u_mean, mean)
+        cov = torch.where(use[..., None], u_cov, cov)
+
     centre = torch.stack([lines.cx, lines.cy], -1)[:, None]  # (B, 1, 2)
     v2 = valid[..., None]
     out["keypoints"] = torch.where(v2, kp + centre, out["keypoints"])

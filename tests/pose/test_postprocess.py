@@ -14,14 +14,17 @@ import pytest
 from hvnet.geometry import project, solve_pnp
 from hvnet.pose import (
     COVARIANCE_FLOOR_PX2,
+    INVALID_VARIANCE_PX2,
     PNP_VARIANTS,
     STATUSES,
     PnPSpec,
     RansacParams,
     floor_covariance,
     keypoints_to_pose,
+    pnp_covariances,
     pnp_spec,
 )
+from hvnet.pose.postprocess import DEGENERATE_VARIANCE_PX2
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 
@@ -121,10 +124,17 @@ def test_ransac_params():
     assert RansacParams.from_mapping(p.to_dict()) == p
     assert RansacParams.from_mapping({"num_hypotheses": 64}, seed=3) == dataclasses.replace(p, num_hypotheses=64,
                                                                                             seed=3)
-    # the uncertainty setting PVNet uses (32 rounds of 128 = 4096 hypotheses) is valid with enough rounds
+    # min_rounds above max_rounds raises max_rounds to it (the request for more rounds wins; the
+    # default cap, and so the default keypoints, stay as they were)
     assert RansacParams(min_rounds=32, max_rounds=32).min_rounds == 32
+    assert RansacParams(min_rounds=32) == RansacParams(min_rounds=32, max_rounds=32)
+    assert RansacParams.from_mapping({"max_rounds": 20}, min_rounds=32).max_rounds == 32
+    assert p.max_rounds == 20 and p.uncertainty_hypotheses == 4096  # PVNet's separate 4096-hypothesis set
+    assert RansacParams(uncertainty_hypotheses=0).uncertainty_hypotheses == 0
+    with pytest.raises(ValueError, match="uncertainty_hypotheses"):
+        RansacParams(uncertainty_hypotheses=-1)
     with pytest.raises(ValueError, match="min_rounds"):
-        RansacParams(min_rounds=32)
+        RansacParams(min_rounds=0)
     with pytest.raises(ValueError, match="unknown RANSAC voting parameter.*'hypotheses'"):
         RansacParams.from_mapping({"hypotheses": 64})
     with pytest.raises(ValueError, match="inlier_threshold"):
@@ -135,3 +145,49 @@ def test_ransac_params():
         RansacParams(seed=True)
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.seed = 1
+
+
+def test_resolve_params_and_overrides():
+    assert RansacParams.resolve() == RansacParams() and RansacParams.resolve(seed=2).seed == 2
+    p = RansacParams(seed=4)
+    assert RansacParams.resolve(p) is p
+    assert RansacParams.resolve(p, max_rounds=2) == RansacParams(seed=4, max_rounds=2)
+    with pytest.raises(ValueError, match="params.*from_mapping"):
+        RansacParams.resolve({"seed": 1})
+    with pytest.raises(ValueError, match="unknown"):
+        RansacParams.resolve(rounds=3)
+
+
+def test_a_covariance_without_spread_gets_no_weight():
+    """PVNet's evaluator: a (near-)zero variance → weight 0.  The floor alone would make such a
+    keypoint the most trusted one (weight 12 px⁻², every measured one less)."""
+    rot = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
+    cov = np.stack([np.zeros((2, 2)), np.full((2, 2), 1e-9), rot @ np.diag([4.0, 0.0]) @ rot.T, np.diag([0.01, 0.02]),
+                    np.diag([1.0, 2.0]), np.full((2, 2), np.nan)])
+    out = pnp_covariances(cov)
+    for i in (0, 1, 5):  # no spread at all, or not finite: ignored
+        np.testing.assert_array_equal(out[i], INVALID_VARIANCE_PX2 * np.eye(2))
+    np.testing.assert_allclose(out[2:5], floor_covariance(cov[2:5]))  # measured spreads: floored only
+    assert DEGENERATE_VARIANCE_PX2 < COVARIANCE_FLOOR_PX2
+    with pytest.raises(ValueError, match="covariance"):
+        pnp_covariances(np.eye(2))
+
+
+def test_weighted_pnp_does_not_trust_a_degenerate_keypoint():
+    """A keypoint 25 px off whose covariance collapsed to zero (one surviving hypothesis) must not
+    drag the weighted pose: it gets no weight, the others (2 px noise, 4 px² covariance) decide."""
+    X, R, t, x = _scene(seed=5)
+    noisy = x + np.random.default_rng(2).normal(0, 2.0, x.shape)
+    noisy[3] += [25.0, -18.0]
+    cov = np.tile(4.0 * np.eye(2), (len(X), 1, 1))
+    cov[3] = 0.0
+    est = keypoints_to_pose(noisy, X, K, covariance=cov, spec="weighted")
+    clean = keypoints_to_pose(np.delete(noisy, 3, 0), np.delete(X, 3, 0), K, covariance=np.delete(cov, 3, 0),
+                              spec="weighted")
+    assert est.status == "ok" and est.used.all()
+    np.testing.assert_allclose(est.t, clean.t, atol=0.05)  # as if the keypoint were not there
+    floored = solve_pnp(X, noisy, K, weights=floor_covariance(cov))  # the former weighting
+    assert np.linalg.norm(floored.t - t) > 2 * np.linalg.norm(est.t - t)
+    # every keypoint degenerate (an ideal field): equal weights, the unweighted refinement's pose
+    exact = keypoints_to_pose(x, X, K, covariance=np.zeros((len(X), 2, 2)), spec="weighted")
+    np.testing.assert_allclose(exact.t, t, atol=1e-3)

@@ -118,10 +118,27 @@ def test_one_set_of_parameters_and_constants():
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
         np.testing.assert_array_equal(a[k], c[k])
-    assert ransac_params() == RansacParams() and ransac_params(seed=2).seed == 2
+    assert ransac_params() == RansacParams() and ransac_params(seed=2).seed == 2  # the former name
     p = RansacParams(seed=4)
-    assert ransac_params(p) is p and ransac_params(p, max_rounds=2) == RansacParams(seed=4, max_rounds=2)
+    assert ransac_params(p) is p and ransac_params(p, max_rounds=2) == RansacParams.resolve(p, max_rounds=2)
     with pytest.raises(ValueError, match="params"):
         ransac_params({"seed": 1})
     with pytest.raises(ValueError, match="unknown"):
         ransac_voting_np(*args, rounds=3)
+
+
+def test_the_uncertainty_set_ties_numpy_to_torch_and_leaves_the_keypoints():
+    s = synthetic_scene(72, 96, 9, outlier_fraction=0.3, noise_deg=2.0, seed=1)
+    m, v = s["mask"][0, 0].numpy(), s["vectors"][0].numpy()
+    tr_t, tr_n = [], []
+    for seed in range(5):
+        t, n = both(s, seed)
+        tr_t.append(np.trace(t["covariance"], axis1=1, axis2=2))
+        tr_n.append(np.trace(n["covariance"], axis1=1, axis2=2))
+        old = ransac_voting_np(m, v, seed=seed, uncertainty_hypotheses=0)
+        for key in ("keypoints", "valid", "inlier_ratio", "rounds", "num_pixels"):
+            np.testing.assert_array_equal(n[key], old[key])
+        assert not np.allclose(n["covariance"], old["covariance"])
+    ratio = np.mean(tr_n, 0) / np.mean(tr_t, 0)
+    assert np.all(np.abs(ratio - 1) < 0.1), ratio  # the same spread (the rounds' 128: ±25 %)
+    assert np.max(np.std(tr_n, 0) / np.mean(tr_n, 0)) < 0.1

@@ -242,7 +242,7 @@ def test_non_finite_vectors_do_not_vote():
         (torch.ones(1, H, W, dtype=torch.bool), torch.zeros(1, 2, H, W), {"inlier_threshold": 1.5}, "inlier_threshold"),
         (torch.ones(1, H, W, dtype=torch.bool), torch.zeros(1, 2, H, W), {"num_hypotheses": 0}, "num_hypotheses"),
         (torch.ones(1, H, W, dtype=torch.bool), torch.zeros(1, 2, H, W), {"confidence": 1.0}, "confidence"),
-        (torch.ones(1, H, W, dtype=torch.bool), torch.zeros(1, 2, H, W), {"min_rounds": 3, "max_rounds": 2}, "rounds"),
+        (torch.ones(1, H, W, dtype=torch.bool), torch.zeros(1, 2, H, W), {"min_rounds": 0}, "min_rounds"),
     ],
 )
 def test_bad_input_raises_naming_the_argument(mask, vectors, kwargs, name):
@@ -289,3 +289,18 @@ def test_device_accuracy_and_determinism(device):
     cpu = ransac_voting(masks, v, seed=1)
     assert errors(cpu, kp).max() <= 1.0
     assert_invalid(ransac_voting(torch.zeros(1, H, W, dtype=torch.bool, device=dev), v[:1].to(dev)), 1, len(KP))
+
+
+def test_the_covariance_comes_from_a_separate_larger_set():
+    """PVNet's estimate_voting_distribution_with_mean: 4096 hypotheses drawn once the keypoint is
+    known.  The keypoints do not change; the spread is steadier than from the rounds' 128."""
+    mask = BIG[None]
+    v = field(mask, KP[None], outliers=0.3, noise_deg=2.0, seed=4)
+    outs = {n: [ransac_voting(mask, v, seed=s, uncertainty_hypotheses=n) for s in range(5)] for n in (0, 4096)}
+    assert int(outs[0][0]["rounds"].max()) == 1  # every keypoint stopped after one round of 128
+    for new, old in zip(outs[4096], outs[0], strict=True):
+        for key in ("keypoints", "valid", "inlier_ratio", "rounds", "num_pixels"):
+            assert torch.equal(new[key], old[key]), key
+    traces = {n: torch.stack([trace(o["covariance"][0]) for o in out]) for n, out in outs.items()}  # (seeds, K)
+    cv = {n: (t.std(0) / t.mean(0)) for n, t in traces.items()}
+    assert float(cv[4096].max()) < 0.12 and float(cv[4096].median()) < 0.6 * float(cv[0].median()), cv
