@@ -1,6 +1,6 @@
-# hvnet beacon: seed 000's L–V beacon solver (eqs. 7–15 and our exact variant) against its
+# hvnet beacon: the L–V paper's (Sensors 2021) beacon solver (eqs. 7–15 and our exact variant) against its
 # corner baselines C–H, C–IPPE, C–EPnP on rendered shore-plug frames: Tables 1–5 and the §6 extension.
-#   hvnet beacon                      # the full reproduction (≤ 10 min on 2 cores)
+#   hvnet beacon                      # the full reproduction (its wall time: docs/BENCHMARKS.md)
 #   hvnet beacon smoke=true           # the smallest setting: a few frames of everything (seconds)
 #   hvnet beacon tables=[table2] static.valid_frames=20
 # Writes results.json, tables.md and the plots (beacon_*.png) into out_dir.

@@ -2,7 +2,7 @@
 # this run, on this machine (results: ${out_dir}/bench.json, bench.md, pnp_noise.png).
 # Suites: geometry (ADD-S, EPnP, PnP noise study), data (renderer, synth, DataLoader),
 # models (networks and voting layers) and inference (torch eager vs the onboard ONNX runtime,
-# end to end) are not in the default list: minutes on a CPU.
+# end to end) are not in the default list: they run for long on a CPU (docs/BENCHMARKS.md).
 # Override any key, e.g. `hvnet bench geometry.adds.num_poses=100`.
 suites: [geometry, data]
 seed: 0
@@ -34,7 +34,7 @@ data:
   loader_workers: 2
   loader_batches: 10
 
-models:                    # `hvnet bench suites=[models]` (minutes on a CPU)
+models:                    # `hvnet bench suites=[models]` (long on a CPU: docs/BENCHMARKS.md)
   sizes: [[480, 640], [240, 320]]
   repeats: 10
   warmup: 2
@@ -43,7 +43,7 @@ models:                    # `hvnet bench suites=[models]` (minutes on a CPU)
   memory: true
   bf16: true
 
-inference:                 # `hvnet bench suites=[inference]` (≈20-30 min on 2 CPU cores)
+inference:                 # `hvnet bench suites=[inference]` (long on a CPU: docs/BENCHMARKS.md)
   configs: [hvnet, pvnet, hvnet_light]   # hvnet_light: output stride 16, confidence net 16-128, 240x320
   backends: [torch, torch_cl, torch_bf16_cl, ort_fp32, ort_int8]
   repeats: 30              # timed calls (median, p90) after warm-up

@@ -1,12 +1,20 @@
 # hvnet demo: synthesise a docking-ring set, train HVNet (+ the PVNet baseline on the same stage 1),
 # evaluate both, export ONNX, run the onboard runtime on held-out images; report in out_dir.
-#   hvnet demo                                   # the built-in default (11 min on 2 Zen-1 cores, BENCHMARKS.md)
+#   hvnet demo                                   # the built-in default (its wall time: docs/BENCHMARKS.md)
 #   hvnet demo out_dir=DIR train.time_budget_min=30 data.train_images=800
 #   hvnet demo pvnet.train=true                  # also train a separate PVNet with the same budget
+#   hvnet demo +stages.train.optim.weight_decay=1e-4  # any key of a stage's own config (+: not in the block yet)
 # out_dir gets report.md, metrics.json (as `hvnet eval` writes it), metrics.md, model.onnx, data/ (BOP:
 # train + test), train_hvnet/ (checkpoints, TensorBoard), overlays/, plots/, onboard/, timings.json.
+#
+# Two parts: the demo's knobs (the keys above: sizes, budgets, widths), and `stages:` — for each
+# stage, overrides of that stage's own packaged config (configs/synth.yaml, train.yaml, eval.yaml,
+# export.yaml) in that config's own keys, composed with hvnet.common.config.load_config.  Their
+# values read the knobs.  The demo adds only the wiring: output folders, the dataset and
+# checkpoint paths, the image count and seed of each split, the model (hvnet / pvnet), and the
+# synthetic camera's principal point (the image centre).
 object: docking_ring
-seed: 0
+seed: 0                     # the test split is rendered with seed + 1000
 out_dir: ${hydra:runtime.output_dir}
 progress: true
 
@@ -16,9 +24,9 @@ data:
   width: 160
   height: 128
   focal_px: 143.0           # ≈ LINEMOD's 572 px focal length at quarter resolution
-  lighting: halogen         # seed 001's harsh light
+  lighting: halogen         # the HVNet paper's harsh light
   workers: 2
-  poses:                    # configs/synth.yaml poses.*: seed 001's approach corridor (roll within ±15° of 30°);
+  poses:                    # configs/synth.yaml poses.*: the HVNet paper's approach corridor (roll within ±15° of 30°);
     mode: euler             # mode: sphere gives every roll, which a few CPU minutes cannot learn to read
     euler_deg: {pitch: [-35.0, 35.0], yaw: [-35.0, 35.0], roll: [15.0, 45.0]}
 
@@ -50,10 +58,69 @@ export:
   parity_images: 2
   dynamic: true
 
-onboard:
+onboard:                    # hvnet.runtime.PoseEstimator on the held-out images
   num_images: 24
   num_overlays: 8
   threads: null
+
+stages:
+  synth:                    # configs/synth.yaml (both splits)
+    object: ${object}
+    width: ${data.width}
+    height: ${data.height}
+    camera:
+      fx: ${data.focal_px}
+      fy: ${data.focal_px}
+    lighting: ${data.lighting}
+    workers: ${data.workers}
+    progress: ${progress}
+    poses: ${data.poses}
+  train:                    # configs/train.yaml (the HVNet run and the PVNet one)
+    seed: ${seed}
+    sched: cosine
+    data:
+      split: train
+      obj_id: 1
+      input_size: ${train.input_size}
+      batch_size: ${train.batch_size}
+      num_workers: ${train.num_workers}
+      sigma_px: ${train.sigma_px}
+      augment:
+        rotation_deg: ${train.augment_rotation_deg}
+      val: {val_every: 8, max_images: 16}
+    trainer:
+      epochs: ${train.epochs}
+      time_budget_min: ${train.time_budget_min}
+      limit_train_batches: ${train.limit_train_batches}
+      device: cpu
+      threads: ${train.threads}
+      progress: ${progress}
+    optim:
+      lr: ${train.lr}
+    logger: {image_every: 50}
+    model:
+      backbone:
+        output_stride: ${train.output_stride}
+      stage1:
+        fc_dim: ${train.fc_dim}
+        decoder_channels: ${train.decoder_channels}
+  train_hvnet:              # configs/train.yaml, the HVNet run only
+    model:
+      confidence:
+        channels: ${train.confidence_channels}
+  eval:                     # configs/eval.yaml
+    data: {split: test, obj_id: 1}
+    pnp: ${eval.pnp}
+    device: cpu
+    num_overlays: ${eval.num_overlays}
+    progress: ${progress}
+  export:                   # configs/export.yaml
+    precision: ${export.precision}
+    dynamic: ${export.dynamic}
+    progress: ${progress}
+    parity:
+      split: test
+      num_images: ${export.parity_images}
 
 hydra:
   run:

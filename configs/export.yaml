@@ -3,7 +3,7 @@
 #   hvnet export ckpt=best.pt output=model_int8.onnx precision=int8 parity.dataset=data/ring
 #   hvnet export ckpt=best.pt output=pvnet.onnx variant=pvnet      # stage 1; RANSAC in the runtime
 # Run the file with `hvnet infer --model model.onnx --image frame.png` (no torch needed).
-ckpt: null                  # an hvnet checkpoint (hvnet.engine.checkpoint format)
+ckpt: null                  # an hvnet checkpoint (hvnet.checkpoint format)
 output: ${hydra:runtime.output_dir}/model.onnx
 variant: null               # null: the checkpoint's class; hvnet: whole graph with Hough voting; pvnet: stage 1 only
 precision: fp32             # fp32 | int8 (onnxruntime QDQ U8S8, the fp32 graph kept as <stem>.fp32.onnx) | fp16 (GPUs)

@@ -1,7 +1,9 @@
-"""`hvnet <command> [hydra overrides]`: one console script, lazy imports.
+"""`hvnet <command> [hydra overrides]`: one console script, lazy imports (the top layer).
 
 ``hvnet --help`` must not import torch (or hydra): each command's module is
-imported only when that command runs.  Hydra commands take ``key=value``
+imported only when that command runs.  Every Hydra command is an adapter in
+:mod:`hvnet.apps` (docs/ARCHITECTURE.md §2); the two plain commands parse their own
+``argv``.  Hydra commands take ``key=value``
 overrides (and Hydra's own flags such as ``--cfg job`` or ``-m``); their
 configs ship inside the package as ``hvnet.configs`` and are found through
 ``pkg://hvnet.configs``, so they work from a regular (non-editable) install.
@@ -12,6 +14,8 @@ from __future__ import annotations
 import importlib
 import sys
 from dataclasses import dataclass
+
+__all__ = ["COMMANDS", "CONFIG_PATH", "Command", "main", "resolve_target", "run_hydra"]
 
 CONFIG_PATH = "pkg://hvnet.configs"
 
@@ -26,23 +30,23 @@ class Command:
 
 COMMANDS: dict[str, Command] = {
     "synth": Command(
-        "hydra", "hvnet.data.synth:run_synth", "synth",
-        "render a synthetic BOP dataset of the docking ring, the shore plug or any PLY (sequence=true: seed 001's approach)",
+        "hydra", "hvnet.apps.synth:run_synth", "synth",
+        "render a synthetic BOP dataset of the docking ring, the shore plug or any PLY (sequence=true: the HVNet paper's approach)",
     ),
     "check-dataset": Command(
         "plain", "hvnet.data.check:main", None,
         "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
     ),
     "train": Command(
-        "hydra", "hvnet.engine.train:run_train", "train",
+        "hydra", "hvnet.apps.train:run_train", "train",
         "train HVNet or PVNet on a BOP / LINEMOD dataset (checkpoints, TensorBoard; debug=smoke: a tiny self-made run)",
     ),
     "eval": Command(
-        "hydra", "hvnet.eval.evaluator:run_eval", "eval",
-        "evaluate HVNet (Hough voting) against the PVNet baseline (RANSAC voting): ADD(-S), 2D proj, seed-001 tables",
+        "hydra", "hvnet.apps.eval:run_eval", "eval",
+        "evaluate HVNet (Hough voting) against the PVNet baseline (RANSAC voting): ADD(-S), 2D proj, the HVNet paper's tables",
     ),
     "export": Command(
-        "hydra", "hvnet.export.onnx:run_export", "export",
+        "hydra", "hvnet.apps.export:run_export", "export",
         "checkpoint -> one self-contained ONNX file with metadata and a parity check (int8 / fp16 options)",
     ),
     "infer": Command(
@@ -50,22 +54,25 @@ COMMANDS: dict[str, Command] = {
         "onboard inference with an exported .onnx (no torch): pose JSON on stdout, optional overlay image",
     ),
     "beacon": Command(
-        "hydra", "hvnet.baselines.lv.experiments:run_beacon", "beacon",
-        "seed 000's L-V beacon solver vs C-H / C-IPPE / C-EPnP on rendered shore-plug sequences (Tables 1-5)",
+        "hydra", "hvnet.apps.beacon:run_beacon", "beacon",
+        "the L-V paper's (Sensors 2021) beacon solver vs C-H / C-IPPE / C-EPnP on rendered shore-plug sequences (Tables 1-5)",
     ),
     "demo": Command(
-        "hydra", "hvnet.demo:run_demo", "demo",
+        "hydra", "hvnet.apps.demo:run_demo", "demo",
         "synthesise a docking-ring set, train HVNet + PVNet briefly, evaluate, export ONNX, run the onboard runtime",
     ),
     "bench": Command(
-        "hydra", "hvnet.benchmarks.run:run_bench", "bench",
+        "hydra", "hvnet.apps.bench:run_bench", "bench",
         "benchmarks: ADD-S and EPnP speed, PnP accuracy vs keypoint noise (tables, JSON, plot)",
     ),
 }
 
 
-def _resolve(target: str):
-    module, _, attr = target.partition(":")
+def resolve_target(target: str):
+    """The function a ``"module:function"`` target names (its module imported now)."""
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise ValueError(f"target: expected 'module:function', got {target!r}")
     return getattr(importlib.import_module(module), attr)
 
 
@@ -90,7 +97,7 @@ def run_hydra(command: str, argv: list[str]) -> int:
     import hydra
 
     cmd = COMMANDS[command]
-    fn = _resolve(cmd.target)
+    fn = resolve_target(cmd.target)
 
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=cmd.config)
     def _main(cfg):
@@ -122,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     cmd = COMMANDS[name]
     if cmd.kind == "hydra":
         return run_hydra(name, rest)
-    return int(_resolve(cmd.target)(rest) or 0)
+    return int(resolve_target(cmd.target)(rest) or 0)
 
 
 if __name__ == "__main__":

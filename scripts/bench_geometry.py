@@ -16,7 +16,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from hvnet.benchmarks.run import run_bench
+from hvnet.apps.bench import run_bench
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "bench.yaml"
 

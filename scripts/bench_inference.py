@@ -1,11 +1,11 @@
 #!/usr/bin/env python
-"""Inference benchmark (issue 6 §4): torch eager (NCHW, channels_last) vs the onboard ONNX runtime
+"""Inference benchmark: torch eager (NCHW, channels_last) vs the onboard ONNX runtime
 (fp32, int8) end to end — latency median / p90, throughput, network / voting / PnP breakdown, peak
 RSS, model size, the FLOP floor — for HVNet and the PVNet pipeline at 480×640 and the light
 configuration at 240×320.  Prints Markdown tables with the machine; definitions:
 hvnet/benchmarks/inference.py (the same code as `hvnet bench suites=[inference]`).
 
-    python scripts/bench_inference.py                   # full run (≈20-30 min on 2 CPU cores)
+    python scripts/bench_inference.py                   # full run (its wall time: docs/BENCHMARKS.md)
     python scripts/bench_inference.py --quick           # small inputs, 3 repeats: a smoke run
     python scripts/bench_inference.py --ckpt best.pt --dataset data/ring   # + accuracy cost of int8
 """

@@ -1,11 +1,11 @@
 #!/usr/bin/env python
-"""Model benchmark (issue 4 §8): vector-field stage, confidence net, Hough and RANSAC
+"""Model benchmark: vector-field stage, confidence net, Hough and RANSAC
 voting at 480×640 and 240×320 — parameters, FLOPs, latency (median of ≥ 10 calls after
 warm-up, batch 1, 2 threads, eval mode, inference_mode), peak memory (RSS growth of the
 first call in a fresh process), and both votings' keypoint error on the same synthetic
 fields.  Prints Markdown tables with the machine; definitions: hvnet/benchmarks/models.py.
 
-    python scripts/bench_models.py            # full run (several minutes on 2 CPU cores)
+    python scripts/bench_models.py            # full run (its wall time: docs/BENCHMARKS.md)
     python scripts/bench_models.py --quick    # 120×160, 3 repeats, no bf16: a smoke run
 """
 

@@ -1,5 +1,5 @@
-"""Reproduce seed 000's Tables 1–5 (and our §6 extension) with `hvnet beacon`, plus three
-variants, and refresh the generated block of docs/RESULTS.md (section 3) and docs/img/beacon_*.png.
+"""Reproduce the L–V paper's (Sensors 2021) Tables 1–5 (and our §6 extension) with `hvnet beacon`,
+plus three variants, and refresh the generated block of docs/RESULTS.md (section 3) and docs/img/beacon_*.png.
 
     python scripts/reproduce_beacon.py                 # all runs, docs updated
     python scripts/reproduce_beacon.py --no-variants   # the main run only
@@ -81,7 +81,7 @@ def generated(results: list[dict]) -> str:
 
 
 def update_doc(text: str) -> None:
-    doc = DOC.read_text() if DOC.is_file() else f"# Seed 000 (L–V beacon) reproduction\n\n{BEGIN}\n{END}\n"
+    doc = DOC.read_text() if DOC.is_file() else f"# The L–V paper (Sensors 2021): beacon reproduction\n\n{BEGIN}\n{END}\n"
     if BEGIN not in doc or END not in doc:
         doc = doc.rstrip() + f"\n\n{BEGIN}\n{END}\n"
     head, rest = doc.split(BEGIN, 1)

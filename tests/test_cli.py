@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from hvnet.cli import COMMANDS, _resolve, main
+from hvnet.cli import COMMANDS, main, resolve_target
 
 
 def run_py(code: str) -> subprocess.CompletedProcess:
@@ -81,7 +81,7 @@ def test_every_hydra_config_composes(name):
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
         cfg = compose(config_name=COMMANDS[name].config, return_hydra_config=True)
     assert cfg.hydra.job.name == name
-    assert callable(_resolve(COMMANDS[name].target))
+    assert callable(resolve_target(COMMANDS[name].target))
 
 
 def test_bench_data_suite_smoke(tmp_path):
@@ -101,14 +101,20 @@ def test_bench_data_suite_smoke(tmp_path):
     assert [r["input"] for r in data["dataloader"]] == ["480x640 (full)", "64x64 crop", "64x64 crop"]
 
 
-def test_packaged_config_reads_yaml_overrides():
-    from hvnet.common.config import packaged_config
+def test_load_config_reads_yaml_overrides():
+    from hvnet.common.config import load_config
 
-    cfg = packaged_config("synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false",
+    cfg = load_config("synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false",
                                     "poses.distance_mm=[500,900]"])
     assert cfg.num_images == 8 and list(cfg.object) == ["docking_ring", "shore_plug"] and cfg.progress is False
     assert list(cfg.poses.distance_mm) == [500, 900] and "hydra" not in cfg
     with pytest.raises(ValueError, match="key=value"):
-        packaged_config("synth", ["num_images"])
+        load_config("synth", ["num_images"])
     with pytest.raises(FileNotFoundError):
-        packaged_config("nope")
+        load_config("nope")
+
+
+def test_resolve_target_names_the_argument():
+    assert resolve_target("hvnet.cli:main") is main
+    with pytest.raises(ValueError, match="target"):
+        resolve_target("hvnet.cli")

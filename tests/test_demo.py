@@ -17,6 +17,29 @@ SMALLEST = [
 ]
 
 
+def test_demo_knobs_reach_each_stage_config(tmp_path):
+    """configs/demo.yaml's stages are plain overrides of the stage configs; the README's keys reach them."""
+    from hvnet.apps.demo import demo_config, mapping_overrides, stage_config, synth_config
+    from hvnet.common.config import load_config
+
+    assert mapping_overrides({"trainer": {"epochs": 2, "devices": 1}, "sched": "cosine", "pnp": ["epnp"]}) == [
+        "trainer.epochs=2", "trainer.devices=1", "sched=cosine", "pnp=[epnp]"]
+    c = demo_config(load_config("demo", [f"out_dir={tmp_path}", "train.time_budget_min=30", "data.train_images=800",
+                                         "+stages.train.optim.weight_decay=0.0001"]))
+    hv = stage_config(c, "train", ["out_dir=x"], blocks=("train", "train_hvnet"), choices=["model=hvnet"])
+    assert hv.trainer.time_budget_min == 30 and hv.optim.weight_decay == 0.0001 and hv.data.input_size == [128, 160]
+    assert list(hv.model.confidence.channels) == [16, 32, 64, 128] and hv.model.backbone.output_stride == 16
+    pv = stage_config(c, "train", ["out_dir=x"], choices=["model=pvnet"])
+    assert pv.model._target_.endswith("PVNet") and "confidence" not in pv.model
+    s = synth_config(c, tmp_path / "data", "train", c["data"]["train_images"], 0)
+    assert s.num_images == 800 and (s.width, s.height) == (160, 128) and s.lighting == "halogen"
+    assert (s.camera.fx, s.camera.cx, s.camera.cy) == (143.0, 79.5, 63.5) and s.poses.euler_deg.roll == (15.0, 45.0)
+    ex = stage_config(c, "export", ["ckpt=a.pt", "output=m.onnx"])
+    assert ex.parity.num_images == 2 and ex.parity.split == "test" and ex.precision == "fp32"
+    with pytest.raises(ValueError, match="stages: unknown"):
+        demo_config({**c, "stages": {"nope": {}}})
+
+
 @pytest.mark.slow
 def test_demo_smallest_setting_end_to_end(tmp_path):
     out = tmp_path / "demo"

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from hvnet.eval.metrics import ModelPointIndex, _nn_dist_brute, adds, rotation_error_deg, translation_error
+from hvnet.eval.metrics import ModelPointIndex, adds, nearest_distances, rotation_error_deg, translation_error
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project, solve_pnp
 
 __all__ = ["random_poses", "bench_adds", "bench_epnp", "noise_study"]
@@ -76,7 +76,7 @@ def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=
     big = rng.normal(size=(memory_points, 3)) * 50.0
     tracemalloc.start()
     t0 = time.perf_counter()
-    _nn_dist_brute(big[:2000] + 1.0, big)  # the kernel adds(method="brute") runs
+    nearest_distances(big[:2000] + 1.0, big)  # the kernel adds(method="brute") runs
     mem_s = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()

@@ -1,4 +1,4 @@
-"""End-to-end inference benchmark (issue 6 §4): torch eager vs the onboard ONNX runtime.
+"""End-to-end inference benchmark: torch eager vs the onboard ONNX runtime (numbers: docs/BENCHMARKS.md).
 
 For each **configuration** (:data:`CONFIGS`) and **backend** (:data:`BACKENDS`), one image at a
 time (batch 1), ``threads`` CPU threads:
@@ -43,21 +43,38 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Sequence
 from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
-from hvnet.benchmarks.models import time_call
+from hvnet.benchmarks.models import count_flops, has_bf16_hw, synthetic_scene, time_call
+from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
+from hvnet.common.machine import machine_info
+from hvnet.common.tables import rows_table
+from hvnet.data.bop import BopReader
+from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.objects import builtin_object
+from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
+from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images
+from hvnet.geometry import euler_to_matrix, project, solve_pnp
+from hvnet.models import HVNet, PVNet
+from hvnet.pose import ObjectInfo, floor_covariance
 from hvnet.runtime.estimator import PoseEstimator
+from hvnet.runtime.session import open_session
+from hvnet.runtime.metadata import read_metadata
 from hvnet.runtime.ransac import ransac_voting_np
+from hvnet.voting import hough_voting, ransac_voting
 
-__all__ = ["CONFIGS", "BACKENDS", "TorchEstimator", "dense_conv_rate", "build_config_model", "bench_inference",
-           "format_inference_report", "run_inference_suite"]
+__all__ = ["CONFIGS", "BACKENDS", "ConfigModel", "TorchEstimator", "dense_conv_rate", "build_config_model",
+           "bench_inference", "format_inference_report"]
 
-#: name → architecture and input size.  "hvnet": seed 001's full model; "pvnet": its stage 1 with
+#: name → architecture and input size.  "hvnet": the HVNet paper's full model; "pvnet": its stage 1 with
 #: RANSAC voting (the fair PVNet baseline, PVNet.from_stage1); "hvnet_light": output stride 16,
 #: the narrow confidence net, 240×320 input.
 CONFIGS = {
@@ -93,12 +110,9 @@ class TorchEstimator(PoseEstimator):
             self.model = self.model.to(memory_format=torch.channels_last)
         self._mean = torch.tensor(info.mean, dtype=torch.float32).view(3, 1, 1)
         self._std = torch.tensor(info.std, dtype=torch.float32).view(3, 1, 1)
-        self._configure(**post)
+        self.configure(**post)
 
     def predict(self, image_rgb) -> dict:
-        from hvnet.models import HVNet
-        from hvnet.voting import hough_voting, ransac_voting
-
         t0 = time.perf_counter()
         img = self.check_image(image_rgb)
         x = ((torch.from_numpy(img).permute(2, 0, 1).float() / 255.0 - self._mean) / self._std)[None]
@@ -135,8 +149,6 @@ def dense_conv_rate(threads: int = 2, repeats: int = 10, channels: int = 128, si
     import onnx
     from onnx import TensorProto, helper, numpy_helper
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-
-    from hvnet.runtime.estimator import open_session
 
     C, (H, W) = int(channels), (int(size[0]), int(size[1]))
     gflop = 2.0 * C * C * 9 * H * W / 1e9
@@ -183,41 +195,53 @@ def dense_conv_rate(threads: int = 2, repeats: int = 10, channels: int = 128, si
 # ----------------------------------------------------------------------------- models and images
 
 
-def build_config_model(name: str, ckpt=None, seed: int = 0):
-    """(model, checkpoint-like description) of a configuration: the checkpoint's weights when
-    ``ckpt`` is given (PVNet configs: ``PVNet.from_stage1`` of it), else random weights of the
-    configuration's architecture around the docking ring's keypoints."""
-    from hvnet.data.objects import builtin_object
-    from hvnet.engine.checkpoint import build_model, load_checkpoint
-    from hvnet.models import HVNet, PVNet
+@dataclass(frozen=True)
+class ConfigModel:
+    """A configuration's model and what its export needs: the object, the normalisation, the
+    config recorded in the metadata; ``ckpt`` the checkpoint it came from (None: random weights)."""
 
+    model: torch.nn.Module
+    obj: ObjectInfo
+    normalize: dict
+    config: dict
+    ckpt: Path | None
+
+    @property
+    def trained(self) -> bool:
+        return self.ckpt is not None
+
+    def export_source(self, size: tuple[int, int]) -> tuple[object, ModelDescription | None]:
+        """(``export_onnx``'s source, its ``describe``): the checkpoint file, or the bare model at ``size``."""
+        if self.ckpt is not None:
+            return self.ckpt, None
+        return self.model, ModelDescription(obj=self.obj, input_size=size, normalize=self.normalize, config=self.config)
+
+
+def build_config_model(name: str, ckpt=None, seed: int = 0) -> ConfigModel:
+    """A configuration (:data:`CONFIGS`): the checkpoint's weights when ``ckpt`` is given (PVNet
+    configs: ``PVNet.from_stage1`` of it), else random weights of the configuration's
+    architecture around the docking ring's keypoints."""
+    if name not in CONFIGS:
+        raise ValueError(f"name: unknown configuration {name!r}; available: {sorted(CONFIGS)}")
     spec = CONFIGS[name]
     if ckpt not in (None, ""):
         c = load_checkpoint(ckpt)
-        return build_model(c, spec["model"]), dict(c, source=str(ckpt), trained=True)
+        return ConfigModel(build_model(c, spec["model"]), object_from_checkpoint(c), dict(c["input"]["normalize"]),
+                           dict(c.get("config") or {}), Path(ckpt))
     ring = builtin_object("docking_ring")
     torch.manual_seed(seed)
     model = HVNet(num_keypoints=len(ring.keypoints_3d), keypoints_3d=ring.keypoints_3d,
                   backbone={"output_stride": spec["output_stride"]}, confidence={"channels": spec["confidence"]})
     if spec["model"] == "PVNet":
         model = PVNet.from_stage1(model)
-    h, w = spec["size"]
-    from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
-
-    desc = {"keypoints_3d": ring.keypoints_3d.tolist(),
-            "object": {"obj_id": 1, "name": "docking_ring", "diameter_mm": float(ring.info["diameter"]),
-                       "symmetric": False},
-            "input": {"height": h, "width": w, "normalize": {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}},
-            "camera_K": None, "config": {"benchmark": name}, "metrics": {}, "trained": False}
-    return model.eval(), desc
+    obj = ObjectInfo(obj_id=1, name="docking_ring", diameter_mm=float(ring.info["diameter"]), symmetric=False,
+                     keypoints_3d=ring.keypoints_3d)
+    return ConfigModel(model.eval(), obj, {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)},
+                       {"benchmark": name}, None)
 
 
 def _ground_truth_samples(dataset, split, obj_id, n, size, seed):
     """``n`` samples (rgb, K, R_m2c, t_m2c) of a BOP dataset, resized to ``size`` (K scaled)."""
-    import cv2
-
-    from hvnet.data.bop import BopReader
-
     reader = BopReader(dataset, split=split or "test", obj_ids=[int(obj_id)])
     idx = np.random.default_rng(seed).permutation(len(reader))[:n]
     out = []
@@ -266,10 +290,6 @@ def _time_estimator(est, images, K, warmup: int, repeats: int, replace: dict | N
 def _onnx_voting_ms(model, images, info, warmup: int, repeats: int, threads: int) -> float:
     """Median onnxruntime time of the Hough voting alone (a static voting-only graph) on the
     network's own fields of the benchmark images."""
-    import warnings
-
-    from hvnet.voting import hough_voting
-
     est = TorchEstimator(model, info)
     fields = []
     with torch.inference_mode():
@@ -289,8 +309,6 @@ def _onnx_voting_ms(model, images, info, warmup: int, repeats: int, threads: int
         path = Path(tmp) / "voting.onnx"
         torch.onnx.export(Voting(), fields[0], str(path), dynamo=True, opset_version=18, verbose=False,
                           input_names=["mask", "vectors", "heatmaps"])
-        from hvnet.runtime.estimator import open_session
-
         sess, _ = open_session(path, providers=["CPUExecutionProvider"], threads=threads)
         feeds = [{"mask": m.numpy(), "vectors": v.numpy(), "heatmaps": h.numpy()} for m, v, h in fields]
         for i in range(int(warmup)):
@@ -309,11 +327,6 @@ def _content_costs(model, info, backend: str, size, K, warmup: int, repeats: int
     and — PVNet — RANSAC voting on a synthetic object field (:func:`hvnet.benchmarks.models.synthetic_scene`:
     an object covering 7.5 % of the image, 30 % random directions, 2° noise), in the backend's
     implementation (torch layer or the runtime's numpy one)."""
-    from hvnet.benchmarks.models import synthetic_scene
-    from hvnet.geometry import euler_to_matrix, project, solve_pnp
-    from hvnet.runtime.estimator import floor_covariance
-    from hvnet.voting import ransac_voting
-
     def median_ms(fn):
         return time_call(fn, warmup=max(int(warmup), 1), repeats=repeats)["median_ms"]
 
@@ -352,10 +365,8 @@ print(json.dumps({"peak_rss_mb": hwm / 1024, "status": r.status,
 
 def _torch_rss_child(args: dict) -> None:
     """Subprocess body for a torch backend's peak RSS (see :func:`_peak_rss`)."""
-    from hvnet.runtime.metadata import read_metadata
-
     torch.set_num_threads(int(args["threads"]))
-    model, _ = build_config_model(args["config"], args.get("ckpt"))
+    model = build_config_model(args["config"], args.get("ckpt")).model
     est = TorchEstimator(model, read_metadata(args["onnx"]), channels_last=args["channels_last"], bf16=args["bf16"])
     img, K = np.load(args["image"]), np.asarray(args["K"])
     for _ in range(3):
@@ -380,9 +391,6 @@ def _peak_rss(args: dict, timeout_s: float = 1800.0) -> dict:
 
 def _accuracy(estimators: dict, samples, kp3d, reader, obj_id: int) -> list[dict]:
     """Keypoint error, ADD(-S) and 2D-projection recalls of every backend on the same samples."""
-    from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
-    from hvnet.geometry import project
-
     pts = reader.mesh(obj_id).vertices
     info = reader.models_info.get(obj_id, {})
     diameter = float(info.get("diameter") or 0.0)
@@ -409,6 +417,148 @@ def _accuracy(estimators: dict, samples, kp3d, reader, obj_id: int) -> list[dict
 # ----------------------------------------------------------------------------- the run
 
 
+def _machine(threads: int) -> dict:
+    """:func:`hvnet.common.machine.machine_info` + torch, onnxruntime, threads and bf16 hardware."""
+    import onnxruntime
+
+    machine = machine_info()
+    machine.update(torch=torch.__version__, threads=int(threads), amx_or_avx512_bf16=has_bf16_hw(),
+                   cpu_capability=torch.backends.cpu.get_cpu_capability(), onnxruntime=onnxruntime.__version__)
+    return machine
+
+
+def _export_config(cm: ConfigModel, cname: str, variant: str, images, size, work: Path, want_int8: bool,
+                   num_calibration: int, threads: int, progress: bool) -> tuple[dict, dict | None]:
+    """The configuration's ONNX files (``{"ort_fp32": path[, "ort_int8": path]}``) and the int8
+    graph's deviation from fp32 (None without int8)."""
+    src, describe = cm.export_source(size)
+    parity = ParityOptions(threads=threads)
+    if not want_int8:
+        res = export_onnx(src, work / f"{cname}.onnx", graph=GraphOptions(variant=variant), parity=parity,
+                          images=images, describe=describe, progress=progress)
+        return {"ort_fp32": res.path}, None
+    cal = load_images(int(num_calibration), obj_id=cm.obj.obj_id, object_name=cm.obj.name, size=size, seed=2)[0]
+    res = export_onnx(src, work / f"{cname}_int8.onnx", graph=GraphOptions(variant=variant, precision="int8"),
+                      parity=parity, images=images, calibration_images=cal, describe=describe, progress=progress)
+    return {"ort_int8": res.path, "ort_fp32": res.fp32_path}, res.int8
+
+
+def _estimator(b: str, model, info, onnx_paths: dict, threads: int):
+    """(estimator, model MB) of backend ``b``: the ONNX file in onnxruntime, or the torch model."""
+    if b.startswith("ort"):
+        return PoseEstimator(onnx_paths[b], threads=threads), onnx_paths[b].stat().st_size / 2**20
+    est = TorchEstimator(model, info, channels_last=b != "torch", bf16=b == "torch_bf16_cl")
+    return est, sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
+
+
+def _latency_row(est, b: str, cname: str, cm: ConfigModel, info, size, images, K, gflop: float, hough_ms,
+                 rate: dict, warmup: int, repeats: int) -> dict:
+    """One latency row: timings, the voting share of an ONNX graph, the FLOP floor."""
+    row = {"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}", "GFLOP": gflop}
+    replace = None
+    if not cm.trained:  # random weights: no real object in the fields
+        replace = _content_costs(cm.model, info, b, size, K, warmup, max(10, int(repeats)))
+        row["note"] = ("random weights: PnP" + (" and RANSAC" if info.variant == "pvnet" else "") +
+                       " timed on realistic input (synthetic object field / keypoints)")
+    row.update(_time_estimator(est, images, K, warmup, repeats, replace))
+    if b.startswith("ort") and hough_ms is not None:  # the graph holds the voting
+        row["voting_ms"] = hough_ms
+        row["network_ms"] = max(row["network_ms"] - hough_ms, 0.0)
+    conv = rate["ort_int8_gflops"] if b == "ort_int8" else rate["ort_fp32_gflops"]
+    row["floor_ms"] = 1e3 * gflop / conv
+    row["network_over_floor"] = row["network_ms"] / row["floor_ms"]
+    return row
+
+
+def _accuracy_rows(cname: str, cm: ConfigModel, info, estimators: dict, int8_dev, dataset, split,
+                   accuracy_images: int, size, log) -> list[dict]:
+    """The accuracy table's rows of one configuration (int8 vs fp32; per backend with a trained
+    checkpoint and a dataset; a note for random weights)."""
+    rows = []
+    if int8_dev is not None:
+        rows.append({"config": cname, "backend": "ort_int8 vs ort_fp32 (same images)",
+                     "weights": "trained" if cm.trained else "random",
+                     **{k: v for k, v in int8_dev.items() if not isinstance(v, dict)}})
+    if cm.trained and dataset not in (None, ""):
+        log(f"{cname}: accuracy on {accuracy_images} images of {dataset}")
+        samples, reader = _ground_truth_samples(dataset, split, info.obj_id, int(accuracy_images), size, 3)
+        rows += [{"config": cname, "weights": "trained", **r}
+                 for r in _accuracy(estimators, samples, info.keypoints_3d, reader, info.obj_id)]
+    elif not cm.trained:
+        rows.append({"config": cname, "backend": "all", "weights": "random",
+                     "note": "accuracy not measured: no trained checkpoint for this configuration"})
+    return rows
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The settings every configuration of one :func:`bench_inference` run shares."""
+
+    backends: tuple[str, ...]
+    repeats: int
+    warmup: int
+    threads: int
+    num_images: int
+    num_calibration: int
+    run_bf16: bool
+    memory: bool
+    dataset: object
+    split: str | None
+    accuracy_images: int
+    work: Path
+    rate: dict
+    progress: bool
+
+    def log(self, msg: str) -> None:
+        if self.progress:
+            print(f"[bench_inference] {msg}", file=sys.stderr, flush=True)
+
+
+def _bench_config(cname: str, cm: ConfigModel, size: tuple[int, int], run: _Run) -> tuple[list, list, list]:
+    """Export one configuration and time it on every backend: (latency, memory, accuracy) rows."""
+    spec = CONFIGS[cname]
+    images, K, _ = load_images(run.num_images, obj_id=cm.obj.obj_id, object_name=cm.obj.name, size=size, seed=1)
+    variant = "hvnet" if spec["model"] == "HVNet" else "pvnet"
+    with torch.inference_mode():
+        x = torch.zeros(1, 3, *size)
+        gflop = count_flops(lambda: cm.model.forward(x, vote=False)) / 1e9
+    want_int8 = "ort_int8" in run.backends
+    run.log(f"{cname} {size[0]}x{size[1]}: {gflop:.1f} GFLOP; export fp32" + (" + int8" if want_int8 else ""))
+    onnx_paths, int8_dev = _export_config(cm, cname, variant, images, size, run.work, want_int8, run.num_calibration,
+                                          run.threads, run.progress)
+    info = read_metadata(onnx_paths["ort_fp32"])
+    hough_ms = None
+    if variant == "hvnet" and any(b.startswith("ort") for b in run.backends):
+        run.log(f"{cname}: Hough voting alone in onnxruntime")
+        hough_ms = _onnx_voting_ms(cm.model, images, info, run.warmup, max(10, run.repeats // 3), run.threads)
+    img_path = run.work / f"{cname}_image.npy"
+    np.save(img_path, images[0])
+    latency, memory_rows, estimators = [], [], {}
+    for b in run.backends:
+        if b == "torch_bf16_cl" and not run.run_bf16:
+            latency.append({"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}",
+                            "note": "skipped: no AVX512-BF16/AMX (emulated bf16 is 5-100x slower here)"})
+            continue
+        est, file_mb = _estimator(b, cm.model, info, onnx_paths, run.threads)
+        estimators[b] = est
+        run.log(f"{cname} {b}: {run.warmup} warm-up + {run.repeats} timed calls")
+        row = _latency_row(est, b, cname, cm, info, size, images, K, gflop, hough_ms, run.rate, run.warmup,
+                           run.repeats)
+        row["model_MB"] = file_mb
+        latency.append(row)
+        if run.memory:
+            run.log(f"{cname} {b}: peak RSS (fresh process)")
+            m = _peak_rss({"backend": b, "onnx": str(onnx_paths.get(b, onnx_paths["ort_fp32"])), "config": cname,
+                           "ckpt": None if cm.ckpt is None else str(cm.ckpt), "threads": run.threads,
+                           "channels_last": b != "torch", "bf16": b == "torch_bf16_cl", "image": str(img_path),
+                           "K": np.asarray(K).tolist()})
+            memory_rows.append({"config": cname, "backend": b, "peak_rss_MB": m.get("peak_rss_mb"),
+                                "torch_imported": m.get("torch_imported"), "model_MB": file_mb})
+    accuracy = _accuracy_rows(cname, cm, info, estimators, int8_dev, run.dataset, run.split, run.accuracy_images,
+                              size, run.log)
+    return latency, memory_rows, accuracy
+
+
 def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), backends: Sequence[str] = BACKENDS,
                     *, repeats: int = 30, warmup: int = 3, threads: int = 2, num_images: int = 4,
                     num_calibration: int = 8, bf16: str | bool = "auto", memory: bool = True, ckpt=None,
@@ -423,121 +573,32 @@ def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), 
     dataset: a BOP folder with ground truth for the accuracy table (``split``, default test).
     out_dir: where the exported ``.onnx`` files are kept (default: a temporary folder).
     """
-    from hvnet.benchmarks.models import _has_bf16_hw, count_flops
-    from hvnet.benchmarks.run import machine_info
-    from hvnet.export import export_onnx, load_images
-    from hvnet.runtime.metadata import read_metadata
-
     unknown = [c for c in configs if c not in CONFIGS] + [b for b in backends if b not in BACKENDS]
     if unknown:
         raise ValueError(f"configs/backends: unknown {unknown}; configs {sorted(CONFIGS)}, backends {list(BACKENDS)}")
     if int(repeats) < 1 or int(warmup) < 0:
         raise ValueError(f"repeats ≥ 1 and warmup ≥ 0 required, got {repeats}, {warmup}")
-    has_bf16 = _has_bf16_hw()
-    run_bf16 = has_bf16 if bf16 == "auto" else bool(bf16)
-    machine = machine_info()
-    machine.update(torch=torch.__version__, threads=int(threads), amx_or_avx512_bf16=has_bf16,
-                   cpu_capability=torch.backends.cpu.get_cpu_capability())
-    import onnxruntime
-
-    machine["onnxruntime"] = onnxruntime.__version__
-
-    def log(msg):
-        if progress:
-            print(f"[bench_inference] {msg}", file=sys.stderr, flush=True)
-
-    log("dense-conv rate")
+    machine = _machine(threads)
+    run_bf16 = machine["amx_or_avx512_bf16"] if bf16 == "auto" else bool(bf16)
+    if progress:
+        print("[bench_inference] dense-conv rate", file=sys.stderr, flush=True)
     rate = dense_conv_rate(threads=threads)
     tmp = tempfile.TemporaryDirectory(prefix="hvnet_bench_inference_") if out_dir is None else None
     work = Path(tmp.name if tmp else out_dir)
     work.mkdir(parents=True, exist_ok=True)
+    run = _Run(tuple(backends), int(repeats), int(warmup), int(threads), int(num_images), int(num_calibration),
+               run_bf16, bool(memory), dataset, split, int(accuracy_images), work, rate, progress)
     latency, memory_rows, accuracy = [], [], []
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
         for cname in configs:
-            spec = CONFIGS[cname]
-            size = tuple(int(v) for v in (sizes or {}).get(cname, spec["size"]))
-            c_ckpt = light_ckpt if cname == "hvnet_light" else ckpt
-            model, desc = build_config_model(cname, c_ckpt)
-            trained = bool(desc.get("trained"))
-            desc["input"].update(height=size[0], width=size[1])
-            images, K, where = load_images(desc, int(num_images), size=size, seed=1)
-            variant = "hvnet" if spec["model"] == "HVNet" else "pvnet"
-            with torch.inference_mode():
-                x = torch.zeros(1, 3, *size)
-                gflop = count_flops(lambda: model.forward(x, vote=False)) / 1e9
-            log(f"{cname} {size[0]}x{size[1]}: {gflop:.1f} GFLOP; export fp32" + (" + int8" if "ort_int8" in backends else ""))
-            onnx_paths = {}
-            src = c_ckpt if c_ckpt not in (None, "") else model
-            obj = None if c_ckpt not in (None, "") else desc["object"]
-            kw = dict(variant=variant, images=images, progress=progress, obj=obj, input_size=size,
-                      normalize=desc["input"]["normalize"], config=desc.get("config"), threads=threads)
-            want_int8 = "ort_int8" in backends
-            cal = load_images(desc, int(num_calibration), size=size, seed=2)[0] if want_int8 else None
-            if want_int8:
-                res = export_onnx(src, work / f"{cname}_int8.onnx", precision="int8", calibration_images=cal, **kw)
-                onnx_paths = {"ort_int8": res.path, "ort_fp32": res.fp32_path}
-                int8_dev = res.int8
-            else:
-                onnx_paths = {"ort_fp32": export_onnx(src, work / f"{cname}.onnx", **kw).path}
-                int8_dev = None
-            info = read_metadata(onnx_paths["ort_fp32"])
-            hough_ms = None
-            if variant == "hvnet" and any(b.startswith("ort") for b in backends):
-                log(f"{cname}: Hough voting alone in onnxruntime")
-                hough_ms = _onnx_voting_ms(model, images, info, warmup, max(10, int(repeats) // 3), threads)
-            img_path = work / f"{cname}_image.npy"
-            np.save(img_path, images[0])
-            estimators = {}
-            for b in backends:
-                if b == "torch_bf16_cl" and not run_bf16:
-                    latency.append({"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}",
-                                    "note": "skipped: no AVX512-BF16/AMX (emulated bf16 is 5-100x slower here)"})
-                    continue
-                if b.startswith("ort"):
-                    est = PoseEstimator(onnx_paths[b], threads=threads)
-                    file_mb = onnx_paths[b].stat().st_size / 2**20
-                else:
-                    est = TorchEstimator(model, info, channels_last=b != "torch", bf16=b == "torch_bf16_cl")
-                    file_mb = sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
-                estimators[b] = est
-                log(f"{cname} {b}: {int(warmup)} warm-up + {int(repeats)} timed calls")
-                row = {"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}", "GFLOP": gflop}
-                replace = None
-                if not trained:  # random weights: no real object in the fields
-                    replace = _content_costs(model, info, b, size, K, warmup, max(10, int(repeats)))
-                    row["note"] = ("random weights: PnP" + (" and RANSAC" if variant == "pvnet" else "") +
-                                   " timed on realistic input (synthetic object field / keypoints)")
-                row.update(_time_estimator(est, images, K, warmup, repeats, replace))
-                if b.startswith("ort") and hough_ms is not None:  # the graph holds the voting
-                    row["voting_ms"] = hough_ms
-                    row["network_ms"] = max(row["network_ms"] - hough_ms, 0.0)
-                conv = rate["ort_int8_gflops"] if b == "ort_int8" else rate["ort_fp32_gflops"]
-                row["floor_ms"] = 1e3 * gflop / conv
-                row["network_over_floor"] = row["network_ms"] / row["floor_ms"]
-                row["model_MB"] = file_mb
-                latency.append(row)
-                if memory:
-                    log(f"{cname} {b}: peak RSS (fresh process)")
-                    m = _peak_rss({"backend": b, "onnx": str(onnx_paths.get(b, onnx_paths["ort_fp32"])),
-                                   "config": cname, "ckpt": None if c_ckpt in (None, "") else str(c_ckpt),
-                                   "threads": int(threads), "channels_last": b != "torch", "bf16": b == "torch_bf16_cl",
-                                   "image": str(img_path), "K": np.asarray(K).tolist()})
-                    memory_rows.append({"config": cname, "backend": b, "peak_rss_MB": m.get("peak_rss_mb"),
-                                        "torch_imported": m.get("torch_imported"), "model_MB": file_mb})
-            if int8_dev is not None:
-                accuracy.append({"config": cname, "backend": "ort_int8 vs ort_fp32 (same images)",
-                                 "weights": "trained" if trained else "random", **{k: v for k, v in int8_dev.items()
-                                                                                  if not isinstance(v, dict)}})
-            if trained and dataset not in (None, ""):
-                log(f"{cname}: accuracy on {accuracy_images} images of {dataset}")
-                samples, reader = _ground_truth_samples(dataset, split, info.obj_id, int(accuracy_images), size, 3)
-                for r in _accuracy(estimators, samples, info.keypoints_3d, reader, info.obj_id):
-                    accuracy.append({"config": cname, "weights": "trained", **r})
-            elif not trained:
-                accuracy.append({"config": cname, "backend": "all", "weights": "random",
-                                 "note": "accuracy not measured: no trained checkpoint for this configuration"})
+            size = tuple(int(v) for v in (sizes or {}).get(cname, CONFIGS[cname]["size"]))
+            cm = build_config_model(cname, light_ckpt if cname == "hvnet_light" else ckpt)
+            lat, mem, acc = _bench_config(cname, cm, size, run)
+            latency += lat
+            memory_rows += mem
+            accuracy += acc
     finally:
         torch.set_num_threads(prev_threads)
         if tmp is not None:
@@ -547,7 +608,7 @@ def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), 
 
 
 def _targets(latency: list[dict]) -> list[dict]:
-    """The issue's three targets, from the rows of this run."""
+    """The targets (docs/BENCHMARKS.md), from the rows of this run."""
     def row(config, backend):
         return next((r for r in latency if r["config"] == config and r["backend"] == backend and "median_ms" in r), None)
 
@@ -581,8 +642,6 @@ def _targets(latency: list[dict]) -> list[dict]:
 
 def format_inference_report(result: dict) -> str:
     """Markdown: the machine line and the tables."""
-    from hvnet.benchmarks.run import format_table
-
     m = result["machine"]
     head = (f"Machine: {m['cpu']}, {m['cores']} cores, {m['threads']} threads, torch {m['torch']} (CPU capability "
             f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
@@ -590,11 +649,11 @@ def format_inference_report(result: dict) -> str:
     lat_cols = ["config", "backend", "input", "median_ms", "p90_ms", "n", "images_per_s", "network_ms", "voting_ms",
                 "pnp_ms", "preprocess_ms", "GFLOP", "floor_ms", "network_over_floor", "model_MB", "note"]
     return "\n".join([head, "", "## Dense-convolution rate (the compute floor's denominator)", "",
-                      format_table(result["conv_rate"]), "", "## End-to-end latency and breakdown", "",
-                      format_table(result["latency"], lat_cols), "", "## Peak RSS (fresh process per backend)", "",
-                      format_table(result["memory"]) if result["memory"] else "(not measured)", "",
-                      "## Accuracy cost", "", format_table(_uniform(result["accuracy"])), "",
-                      "## Targets (issue 6 §4)", "", format_table(result["targets"])])
+                      rows_table(result["conv_rate"]), "", "## End-to-end latency and breakdown", "",
+                      rows_table(result["latency"], lat_cols), "", "## Peak RSS (fresh process per backend)", "",
+                      rows_table(result["memory"]) if result["memory"] else "(not measured)", "",
+                      "## Accuracy cost", "", rows_table(_uniform(result["accuracy"])), "",
+                      "## Targets", "", rows_table(result["targets"])])
 
 
 def _uniform(rows: list[dict]) -> list[dict]:
@@ -603,18 +662,3 @@ def _uniform(rows: list[dict]) -> list[dict]:
         cols += [k for k in r if k not in cols]
     return [{c: r.get(c) for c in cols} for r in rows]
 
-
-def run_inference_suite(cfg, out_dir=None, progress: bool = True) -> dict:
-    """``hvnet bench suites=[inference]`` adapter: reads ``cfg.inference`` (configs/bench.yaml)."""
-    from omegaconf import OmegaConf
-
-    c = OmegaConf.to_container(cfg.inference, resolve=True) if hasattr(cfg, "inference") else {}
-    res = bench_inference(
-        configs=c.get("configs", ["hvnet", "pvnet", "hvnet_light"]), backends=c.get("backends", list(BACKENDS)),
-        repeats=int(c.get("repeats", 30)), warmup=int(c.get("warmup", 3)), threads=int(c.get("threads", 2)),
-        num_images=int(c.get("num_images", 4)), num_calibration=int(c.get("num_calibration", 8)),
-        bf16=c.get("bf16", "auto"), memory=bool(c.get("memory", True)), ckpt=c.get("ckpt"),
-        light_ckpt=c.get("light_ckpt"), dataset=c.get("dataset"), split=c.get("split"),
-        accuracy_images=int(c.get("accuracy_images", 30)), sizes=c.get("sizes"),
-        out_dir=None if out_dir is None else Path(out_dir) / "inference_models", progress=progress)
-    return {k: res[k] for k in ("conv_rate", "latency", "memory", "accuracy", "targets")}

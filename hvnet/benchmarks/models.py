@@ -1,8 +1,9 @@
-"""Model benchmarks (issue 4 §8): the vector-field stage, the confidence net, Hough
+"""Model benchmarks: the vector-field stage, the confidence net, Hough
 and RANSAC voting — parameters, FLOPs, latency, peak memory, keypoint error.
 
 Every function returns plain dicts (table rows) so ``scripts/bench_models.py``,
-``hvnet bench`` and tests share one implementation.
+``hvnet bench`` (:mod:`hvnet.apps.bench`) and tests share one implementation; the
+numbers measured so far are in docs/BENCHMARKS.md.
 
 What is measured
 ----------------
@@ -56,6 +57,12 @@ from contextlib import nullcontext
 
 import torch
 
+from hvnet.common.machine import machine_info
+from hvnet.common.tables import rows_table
+from hvnet.data.dataset import batch_heatmaps, batch_vector_field
+from hvnet.models import ConfidenceNet, VectorFieldStage
+from hvnet.voting import hough_voting, ransac_voting
+
 __all__ = [
     "count_parameters",
     "count_flops",
@@ -69,7 +76,7 @@ __all__ = [
     "voting_accuracy",
     "bench_models",
     "format_report",
-    "run_models_suite",
+    "has_bf16_hw",
 ]
 
 # ----------------------------------------------------------------------------- measurement helpers
@@ -170,8 +177,6 @@ def synthetic_scene(height: int, width: int, num_keypoints: int = 9, outlier_fra
     σ = 1 px Gaussians at the keypoints; ``"degraded"``: see the module
     docstring), ``keypoints`` (1, K, 2) px [x, y] (the truth).
     """
-    from hvnet.data.dataset import batch_heatmaps, batch_vector_field
-
     if heatmap not in ("ideal", "degraded"):
         raise ValueError(f"heatmap: expected 'ideal' or 'degraded', got {heatmap!r}")
     g = torch.Generator().manual_seed(int(seed))
@@ -231,8 +236,6 @@ def make_case(name: str, height: int, width: int, num_keypoints: int = 9, seed: 
     """Build one benchmark case: ``{"fn": () -> outputs, "component", "variant", "params",
     "module" (or None), "flops_ok" (False where the FLOP counter would only re-run a slow variant)}``.
     Network weights are random (timings do not depend on them)."""
-    from hvnet.models import ConfidenceNet, VectorFieldStage
-
     H, W, K = int(height), int(width), int(num_keypoints)
     if name in NETWORK_CASES:
         component, variant, kw = NETWORK_CASES[name]
@@ -257,8 +260,6 @@ def make_case(name: str, height: int, width: int, num_keypoints: int = 9, seed: 
         return {"fn": fn, "component": component, "variant": variant, "params": count_parameters(module),
                 "module": module, "flops_ok": not (bf16 or cl)}
     if name in VOTING_CASES:
-        from hvnet.voting import hough_voting, ransac_voting
-
         component, variant, kw = VOTING_CASES[name]
         scene = synthetic_scene(H, W, K, seed=seed)
         if component == "Hough voting":
@@ -302,8 +303,6 @@ def voting_accuracy(height: int, width: int, num_keypoints: int = 9, trials: int
     each angular noise in ``noise_degs``, with the ``ideal`` and ``degraded`` heatmaps;
     plus the heatmap arg-max alone.  Rows: field, heatmaps, method, mean / median /
     max error over all valid keypoints, valid %, median ms per image."""
-    from hvnet.voting import hough_voting, ransac_voting
-
     prev = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     methods = ("heatmap arg-max only", "Hough hard", "Hough soft", "RANSAC")
@@ -365,13 +364,11 @@ def bench_models(sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)), num_
     ``bf16_cases`` run only at ``bf16_sizes`` (default: the smallest size) because
     without AMX / AVX512-BF16 they are 5–100× slower than fp32.
     """
-    from hvnet.benchmarks.run import machine_info
-
     sizes = [tuple(int(v) for v in s) for s in sizes]
     bf16_sizes = [tuple(int(v) for v in s) for s in (bf16_sizes or [min(sizes, key=lambda s: s[0] * s[1])])]
     machine = machine_info()
     machine.update(torch=torch.__version__, cpu_capability=torch.backends.cpu.get_cpu_capability(),
-                   threads=int(threads), amx_or_avx512_bf16=_has_bf16_hw())
+                   threads=int(threads), amx_or_avx512_bf16=has_bf16_hw())
     kw = dict(num_keypoints=num_keypoints, warmup=warmup, repeats=repeats, threads=threads, slow_s=slow_s, memory=memory)
 
     def log(msg):
@@ -395,7 +392,8 @@ def bench_models(sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)), num_
             "targets": _targets(networks, voting, accuracy, sizes)}
 
 
-def _has_bf16_hw() -> bool:
+def has_bf16_hw() -> bool:
+    """Whether this CPU has AMX-BF16 or AVX512-BF16 (``/proc/cpuinfo`` flags): bf16 autocast is fast only there."""
     try:
         with open("/proc/cpuinfo") as f:
             flags = f.read()
@@ -405,7 +403,7 @@ def _has_bf16_hw() -> bool:
 
 
 def _targets(networks, voting, accuracy, sizes) -> list[dict]:
-    """The issue's two targets, per size: Hough ≤ 10 % of the stage, Hough ≤ RANSAC time."""
+    """The two targets, per size: Hough ≤ 10 % of the stage, Hough ≤ RANSAC time."""
     rows = []
     for h, w in sizes:
         inp = f"{h}x{w}"
@@ -436,8 +434,6 @@ def _targets(networks, voting, accuracy, sizes) -> list[dict]:
 
 def format_report(result: dict) -> str:
     """Markdown: machine line + the four tables."""
-    from hvnet.benchmarks.run import format_table
-
     m = result["machine"]
     head = (f"Machine: {m['cpu']}, {m['cores']} cores, torch {m.get('torch')} (CPU capability "
             f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
@@ -445,25 +441,10 @@ def format_report(result: dict) -> str:
             f"after warm-up; peak_MB = RSS growth during the first call in a fresh process; GFLOP from "
             f"torch.utils.flop_counter (convs/matmuls only).")
     cols = ["component", "variant", "input", "params_M", "GFLOP", "latency_ms", "min_ms", "n", "peak_MB"]
-    parts = [head, "", "## Networks", "", format_table(result["networks"], cols), "",
+    parts = [head, "", "## Networks", "", rows_table(result["networks"], cols), "",
              "## Voting (synthetic fields: 30 % random vectors, ideal heatmaps)", "",
-             format_table(result["voting"], ["component", "variant", "input", "latency_ms", "min_ms", "n", "peak_MB"]), "",
-             "## Keypoint error on the same fields", "", format_table(result["accuracy"]), "",
-             "## Targets (issue 4 §8)", "", format_table(result["targets"])]
+             rows_table(result["voting"], ["component", "variant", "input", "latency_ms", "min_ms", "n", "peak_MB"]), "",
+             "## Keypoint error on the same fields", "", rows_table(result["accuracy"]), "",
+             "## Targets", "", rows_table(result["targets"])]
     return "\n".join(parts)
 
-
-def run_models_suite(cfg, out_dir=None, progress: bool = True) -> dict:
-    """``hvnet bench`` adapter: reads an optional ``cfg.models`` block (keys: sizes
-    [[480, 640], [240, 320]], repeats 10, warmup 2, threads 2, trials 5, memory true,
-    bf16 true) and returns the tables of :func:`bench_models` (machine, targets included)."""
-    m = cfg.get("models", None) if hasattr(cfg, "get") else None
-    m = m or {}
-    get = (lambda k, d: m.get(k, d)) if hasattr(m, "get") else (lambda k, d: d)
-    result = bench_models(
-        sizes=[tuple(s) for s in get("sizes", [(480, 640), (240, 320)])],
-        bf16_cases=("stage_os8_bf16_cl",) if bool(get("bf16", True)) else (),
-        repeats=int(get("repeats", 10)), warmup=int(get("warmup", 2)), threads=int(get("threads", 2)),
-        trials=int(get("trials", 5)), memory=bool(get("memory", True)), progress=progress)
-    return {"networks": result["networks"], "voting": result["voting"], "accuracy": result["accuracy"],
-            "targets": result["targets"]}

@@ -5,7 +5,7 @@
 * input ``image`` (B, 3, H, W): ``input_format="uint8"`` RGB 0–255 (the default: the
   camera's bytes go straight in) or ``"float32"`` RGB in [0, 1]; the checkpoint's
   normalisation ``(x/255 − mean) / std`` happens inside the graph, as one multiply-add;
-* ``variant="hvnet"``: stage 1 → confidence net → seed 001's Hough voting (the model's
+* ``variant="hvnet"``: stage 1 → confidence net → the HVNet paper's Hough voting (the model's
   ``voting`` arguments) → outputs :data:`HVNET_OUTPUTS` (``include_voting=False``: only
   the fields, :data:`FIELD_OUTPUTS`);
 * ``variant="pvnet"``: stage 1 only → :data:`PVNET_OUTPUTS`; RANSAC voting is not
@@ -20,6 +20,10 @@ import copy
 
 import torch
 from torch import nn
+
+from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.models import HVNet, PVNet
+from hvnet.voting import hough_voting
 
 __all__ = ["InferenceGraph", "HVNET_OUTPUTS", "FIELD_OUTPUTS", "PVNET_OUTPUTS", "output_names"]
 
@@ -45,9 +49,6 @@ class InferenceGraph(nn.Module):
     def __init__(self, model: nn.Module, variant: str = "hvnet", input_format: str = "uint8",
                  normalize: dict | None = None, precision: str = "fp32", include_voting: bool = True):
         super().__init__()
-        from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
-        from hvnet.models import HVNet, PVNet
-
         if variant not in ("hvnet", "pvnet"):
             raise ValueError(f"variant: expected 'hvnet' or 'pvnet', got {variant!r}")
         if variant == "hvnet" and not isinstance(model, HVNet):
@@ -90,7 +91,5 @@ class InferenceGraph(nn.Module):
         heatmaps = self.confidence(self._confidence_input(s1))["heatmaps"].float()
         if not self.include_voting:
             return mask, vectors, heatmaps
-        from hvnet.voting import hough_voting
-
         v = hough_voting(mask, vectors, heatmaps, **self.voting)
         return v["keypoints"], v["scores"], v["confidence"], v["covariance"], v["valid"], mask, vectors, heatmaps

@@ -1,9 +1,12 @@
-"""`hvnet export`: checkpoint → one self-contained ``.onnx`` file for the onboard computer.
+"""Checkpoint → one self-contained ``.onnx`` file for the onboard computer.
 
-:func:`export_onnx` is the library function (``hvnet demo`` and the benchmarks call it);
-:func:`run_export` is the Hydra entry (``configs/export.yaml``).  One call:
+:func:`export_onnx` is the library function (``hvnet export`` — :mod:`hvnet.apps.export` —,
+``hvnet demo`` and the benchmarks call it); its settings are three typed option sets,
+:class:`GraphOptions` (what is traced), :class:`ParityOptions` (the check against PyTorch)
+and :class:`Int8Options` (quantisation).  One call:
 
-1. reads the checkpoint with :mod:`hvnet.engine.checkpoint` (or takes a model);
+1. reads the checkpoint with :mod:`hvnet.checkpoint` (or takes a model and its
+   :class:`ModelDescription`); the object becomes an :class:`hvnet.pose.ObjectInfo`;
 2. exports :class:`~hvnet.export.graph.InferenceGraph` with ``torch.onnx.export(dynamo=True)``,
    opset ≥ 18, weights embedded (no external data), **dynamic batch, height and width**
    (traced with a batch of ``example_batch ≥ 2``; the file's input shape is checked to be
@@ -11,13 +14,13 @@
 3. writes the metadata of :mod:`hvnet.runtime.metadata` (keypoints, object, input size,
    normalisation, camera, voting, config, version, …) so the runtime needs nothing else;
 4. runs the **parity check** (:func:`hvnet.export.parity.parity_check`) on real images —
-   a BOP dataset's images when ``dataset`` is given, else a few freshly rendered
-   synthetic images of the checkpoint's object (:func:`hvnet.eval.evaluator.make_smoke_dataset`);
+   a BOP dataset's images when ``ParityOptions.dataset`` is given, else a few freshly rendered
+   synthetic images of the checkpoint's object (:func:`hvnet.data.smoke.make_smoke_dataset`);
    a failed check raises :class:`~hvnet.export.parity.ParityError`, nothing is left at ``output``;
 5. ``precision="int8"``: the checked fp32 graph is kept as ``<stem>.fp32.onnx`` and
    quantised (:func:`hvnet.export.quantize.quantize_int8`, calibration on
-   ``num_calibration`` further images, disjoint from the parity images); the int8 graph's
-   deviation from fp32 on the parity images is measured and stored.  ``"fp16"``: the
+   ``Int8Options.num_calibration`` further images, disjoint from the parity images); the int8
+   graph's deviation from fp32 on the parity images is measured and stored.  ``"fp16"``: the
    networks run in half precision (for GPUs), checked against fp32 with ``atol_fields``
    (default 2e-2).
 
@@ -35,16 +38,184 @@ import tempfile
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
-__all__ = ["ExportResult", "export_onnx", "run_export", "load_images", "MIN_OPSET"]
+from hvnet import __version__
+from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
+from hvnet.common.checks import check_int
+from hvnet.common.io import atomic_write
+from hvnet.data.bop import BopReader, read_image
+from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.mesh import load_mesh
+from hvnet.data.objects import BUILTIN_OBJECTS, builtin_object
+from hvnet.data.smoke import make_smoke_dataset
+from hvnet.export.graph import InferenceGraph
+from hvnet.export.parity import FIELDS, as_batch, parity_check, run_onnx, torch_reference
+from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
+from hvnet.models import HVNet, PVNet
+from hvnet.pose import ObjectInfo
+from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, encode_metadata
+
+__all__ = ["ExportResult", "GraphOptions", "Int8Options", "ModelDescription", "ParityOptions", "export_onnx",
+           "load_images", "MIN_OPSET", "PRECISIONS", "VARIANTS", "INPUT_FORMATS"]
 
 MIN_OPSET = 18
+PRECISIONS = ("fp32", "int8", "fp16")
+VARIANTS = ("hvnet", "pvnet")
+INPUT_FORMATS = ("uint8", "float32")
 _SPLITS = ("test", "val", "train", "train_pbr")
+#: Field tolerance of the parity check when none is given: fp32 graphs, fp16 graphs.
+DEFAULT_ATOL_FIELDS = {"fp32": 1e-4, "fp16": 2e-2}
+
+
+# ----------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    """What is traced (``configs/export.yaml`` top level).
+
+    variant: ``"hvnet"`` (whole graph with Hough voting) or ``"pvnet"`` (stage 1; RANSAC in the
+    runtime); None: the checkpoint's own class.  precision: ``"fp32"`` | ``"int8"`` | ``"fp16"``.
+    input_format: ``"uint8"`` RGB 0–255 or ``"float32"`` RGB in [0, 1].  opset: ≥ :data:`MIN_OPSET`.
+    include_voting: the HVNet graph ends with the voting (False: only the fields).
+    dynamic: symbolic batch / height / width; False: fixed to the parity images' size and
+    batch 1 (a fixed camera; the trace is several times faster).  example_batch: the trace
+    batch of a dynamic graph (≥ 2: a batch of 1 lets the exporter fix it).
+    """
+
+    variant: str | None = None
+    precision: str = "fp32"
+    input_format: str = "uint8"
+    opset: int = MIN_OPSET
+    include_voting: bool = True
+    dynamic: bool = True
+    example_batch: int = 2
+
+    def __post_init__(self):
+        if self.variant not in (None, *VARIANTS):
+            raise ValueError(f"variant: expected 'hvnet', 'pvnet' or None, got {self.variant!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision: expected 'fp32', 'int8' or 'fp16', got {self.precision!r}")
+        if self.input_format not in INPUT_FORMATS:
+            raise ValueError(f"input_format: expected 'uint8' or 'float32', got {self.input_format!r}")
+        opset = check_int(self.opset, "opset")
+        if opset < MIN_OPSET:
+            raise ValueError(f"opset: must be ≥ {MIN_OPSET}, got {self.opset}")
+        batch = check_int(self.example_batch, "example_batch", 1)
+        if self.dynamic and batch < 2:
+            raise ValueError(f"example_batch: must be ≥ 2 (a batch of 1 lets the exporter fix it), got {batch}")
+        object.__setattr__(self, "opset", opset)
+        object.__setattr__(self, "example_batch", batch)
+        object.__setattr__(self, "include_voting", bool(self.include_voting))
+        object.__setattr__(self, "dynamic", bool(self.dynamic))
+
+    @property
+    def graph_precision(self) -> str:
+        """The traced graph's precision: int8 files are quantised from an fp32 graph."""
+        return "fp16" if self.precision == "fp16" else "fp32"
+
+
+@dataclass(frozen=True)
+class ParityOptions:
+    """The parity check against PyTorch (``configs/export.yaml`` ``parity:``, and ``seed`` / ``threads``).
+
+    enabled: a failure raises (False: report only — never for files you ship).  dataset: a BOP
+    folder with images of the object (its ``split``, default the first of test, val, train,
+    train_pbr); None: synthetic images of the checkpoint's built-in object at ``image_size``
+    (H, W; default the checkpoint's input size).  num_images: parity images.  atol_fields:
+    max |Δ| of mask / vectors / heatmaps (None: 1e-4, fp16 2e-2); atol_px: keypoints;
+    max_near_tie_fraction: keypoints moved by an arg-max near tie (:mod:`hvnet.export.parity`).
+    seed: which dataset images / which synthetic renders.  threads: onnxruntime threads
+    (None: all cores).
+    """
+
+    enabled: bool = True
+    dataset: str | os.PathLike | None = None
+    split: str | None = None
+    num_images: int = 4
+    image_size: tuple[int, int] | None = None
+    atol_fields: float | None = None
+    atol_px: float = 0.05
+    max_near_tie_fraction: float = 0.05
+    seed: int = 0
+    threads: int | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "enabled", bool(self.enabled))
+        object.__setattr__(self, "dataset", None if self.dataset in (None, "") else Path(str(self.dataset)))
+        object.__setattr__(self, "split", None if self.split in (None, "") else str(self.split))
+        object.__setattr__(self, "num_images", check_int(self.num_images, "num_images", 1))
+        object.__setattr__(self, "seed", check_int(self.seed, "seed", 0))
+        if self.image_size is not None:
+            size = tuple(self.image_size)
+            if len(size) != 2:
+                raise ValueError(f"image_size: expected [H, W], got {self.image_size!r}")
+            object.__setattr__(self, "image_size", tuple(check_int(v, "image_size", 16) for v in size))
+        if self.threads is not None:
+            object.__setattr__(self, "threads", check_int(self.threads, "threads", 1))
+        for name in ("atol_px", "max_near_tie_fraction") + (("atol_fields",) if self.atol_fields is not None else ()):
+            v = float(getattr(self, name))
+            if not v >= 0:
+                raise ValueError(f"{name}: expected a number ≥ 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+    def tolerance(self, graph_precision: str) -> float:
+        """``atol_fields``, or the default of ``graph_precision``."""
+        return self.atol_fields if self.atol_fields is not None else DEFAULT_ATOL_FIELDS[graph_precision]
+
+
+@dataclass(frozen=True)
+class Int8Options:
+    """``precision="int8"`` (``configs/export.yaml`` ``int8:``): calibration images (disjoint from
+    the parity images) and the Conv weight-name patterns kept fp32 (None: the two output heads,
+    :data:`hvnet.export.quantize.DEFAULT_EXCLUDE`)."""
+
+    num_calibration: int = 16
+    exclude: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "num_calibration", check_int(self.num_calibration, "num_calibration", 1))
+        if self.exclude is not None:
+            if isinstance(self.exclude, str):
+                raise ValueError(f"exclude: expected a list of patterns, got the string {self.exclude!r}")
+            object.__setattr__(self, "exclude", tuple(str(p) for p in self.exclude))
+
+    @property
+    def patterns(self) -> tuple[str, ...]:
+        return DEFAULT_EXCLUDE if self.exclude is None else self.exclude
+
+
+@dataclass(frozen=True)
+class ModelDescription:
+    """What a checkpoint carries beside the weights, for exporting a bare HVNet / PVNet.
+
+    obj: the object (its keypoints are replaced by the model's own).  input_size: (H, W)
+    the model was trained at.  normalize: ``{"mean", "std"}`` (None: ImageNet's).
+    camera_K: (3, 3) the training camera, or None.  config: the training config (plain).
+    """
+
+    obj: ObjectInfo
+    input_size: tuple[int, int] = (480, 640)
+    normalize: Mapping | None = None
+    camera_K: np.ndarray | None = None
+    config: Mapping | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.obj, ObjectInfo):
+            raise ValueError(f"obj: expected an hvnet.pose.ObjectInfo, got {type(self.obj).__name__}")
+        size = tuple(self.input_size)
+        if len(size) != 2:
+            raise ValueError(f"input_size: expected (H, W), got {self.input_size!r}")
+        object.__setattr__(self, "input_size", tuple(check_int(v, "input_size", 1) for v in size))
+        if self.camera_K is not None:
+            object.__setattr__(self, "camera_K", np.asarray(self.camera_K, dtype=np.float64).reshape(3, 3))
 
 
 @dataclass
@@ -64,7 +235,22 @@ class ExportResult:
     seconds: dict = field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- inputs
+@dataclass(frozen=True)
+class _Source:
+    """The model to export and what the metadata says about it."""
+
+    model: torch.nn.Module
+    obj: ObjectInfo
+    input_size: tuple[int, int]
+    normalize: dict
+    camera_K: np.ndarray | None
+    config: dict
+    metrics: dict
+    model_class: str
+    provenance: dict  # source, source_sha256, checkpoint_hvnet_version
+
+
+# ----------------------------------------------------------------------------- the source
 
 
 def _sha256(path: Path) -> str:
@@ -75,51 +261,64 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _resolve(source, variant, obj, input_size, normalize, camera_K, config):
-    """(model, description dict with the checkpoint's keys) from a path, a checkpoint dict or a model."""
-    from hvnet import __version__
-    from hvnet.engine.checkpoint import build_model, load_checkpoint
-    from hvnet.models import HVNet, PVNet
+def _imagenet() -> dict:
+    return {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}
 
-    cls = {"pvnet": "PVNet", "hvnet": None, None: None}.get(variant, "?")
-    if cls == "?":
-        raise ValueError(f"variant: expected 'hvnet', 'pvnet' or None, got {variant!r}")
+
+def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Source:
+    model = build_model(ckpt, cls)
+    inp = ckpt["input"]
+    camera = ckpt.get("camera_K")
+    return _Source(model=model, obj=object_from_checkpoint(ckpt), input_size=(int(inp["height"]), int(inp["width"])),
+                   normalize=dict(inp.get("normalize") or _imagenet()),
+                   camera_K=None if camera is None else np.asarray(camera, float).reshape(3, 3),
+                   config=dict(ckpt.get("config") or {}), metrics=dict(ckpt.get("metrics") or {}),
+                   model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
+                   provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")))
+
+
+def _from_model(model, variant: str | None, describe: ModelDescription | None) -> _Source:
+    if describe is None:
+        raise ValueError("describe: exporting a model (not a checkpoint) needs describe=ModelDescription("
+                         "obj=ObjectInfo(obj_id, name, diameter_mm, symmetric, keypoints_3d), input_size=(H, W), …)")
+    if model.keypoints_3d is None:
+        raise ValueError("source: the model has no keypoints_3d; build it with keypoints_3d=(K, 3) mm")
+    if variant == "pvnet" and isinstance(model, HVNet):
+        model = PVNet.from_stage1(model)
+    cls = type(model).__name__  # a bare model's metadata names the exported network's class
+    return _Source(model=model.eval(), obj=describe.obj.with_keypoints(model.keypoints_3d.detach().double().numpy()),
+                   input_size=describe.input_size, normalize=dict(describe.normalize or _imagenet()),
+                   camera_K=describe.camera_K, config=dict(describe.config or {}), metrics={}, model_class=cls,
+                   provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__})
+
+
+def _resolve_source(source, variant: str | None, describe: ModelDescription | None) -> _Source:
+    """The model and its description from a checkpoint path, a checkpoint dict or a model."""
+    cls = "PVNet" if variant == "pvnet" else None
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
         ckpt = load_checkpoint(path)
-        desc = dict(ckpt, source=str(path), source_sha256=_sha256(path))
-        return build_model(ckpt, cls), desc
+        return _from_checkpoint(ckpt, cls, {"source": str(path), "source_sha256": _sha256(path)})
     if isinstance(source, Mapping):
-        return build_model(source, cls), dict(source, source="<checkpoint dict>")
+        return _from_checkpoint(source, cls, {"source": "<checkpoint dict>", "source_sha256": None})
     if isinstance(source, (HVNet, PVNet)):
-        if obj is None or "obj_id" not in obj or "diameter_mm" not in obj:
-            raise ValueError("obj: exporting a model (not a checkpoint) needs obj={'obj_id', 'diameter_mm', "
-                             "'symmetric', 'name'}")
-        if source.keypoints_3d is None:
-            raise ValueError("source: the model has no keypoints_3d; build it with keypoints_3d=(K, 3) mm")
-        model = source
-        if variant == "pvnet" and isinstance(source, HVNet):
-            model = PVNet.from_stage1(source)
-        h, w = (int(v) for v in (input_size or (480, 640)))
-        from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
-
-        desc = {"keypoints_3d": source.keypoints_3d.detach().double().tolist(),
-                "object": {"obj_id": int(obj["obj_id"]), "name": str(obj.get("name", f"obj_{int(obj['obj_id']):06d}")),
-                           "diameter_mm": float(obj["diameter_mm"]), "symmetric": bool(obj.get("symmetric", False))},
-                "input": {"height": h, "width": w,
-                          "normalize": dict(normalize or {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)})},
-                "camera_K": None if camera_K is None else np.asarray(camera_K, float).reshape(3, 3).tolist(),
-                "config": dict(config or {}), "metrics": {}, "hvnet_version": __version__, "source": "<model>"}
-        return model.eval(), desc
+        return _from_model(source, variant, describe)
     raise ValueError(f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}")
 
 
+def _variant(model, variant: str | None) -> str:
+    """The requested variant, or the model's own; an HVNet graph needs an HVNet."""
+    variant = variant or ("hvnet" if isinstance(model, HVNet) else "pvnet")
+    if variant == "hvnet" and not isinstance(model, HVNet):
+        raise ValueError(f"variant: 'hvnet' needs an HVNet checkpoint (confidence net + Hough voting), "
+                         f"this one holds a {type(model).__name__}; use variant=pvnet")
+    return variant
+
+
+# ----------------------------------------------------------------------------- images
+
+
 def _dataset_images(root: Path, split: str | None, obj_id: int, n: int, seed: int) -> tuple[list, np.ndarray, Path]:
-    import cv2
-
-    from hvnet.data.bop import BopReader, read_image
-
-    root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(2, "dataset folder not found", str(root))
     splits = [split] if split else [s for s in _SPLITS if (root / s).is_dir()]
@@ -139,63 +338,83 @@ def _dataset_images(root: Path, split: str | None, obj_id: int, n: int, seed: in
     return images, reader.images[idx[0]].K, root / splits[0]
 
 
-def load_images(desc: Mapping, n: int, *, dataset=None, split=None, size=None, seed: int = 0,
-                workdir=None) -> tuple[list[np.ndarray], np.ndarray | None, str]:
-    """``n`` real (H, W, 3) uint8 RGB images of the checkpoint's object for parity / calibration.
-
-    dataset: a BOP folder (its ``split``, default the first of test, val, train, train_pbr;
-    images chosen at random with ``seed``), else ``n`` images rendered with ``hvnet synth``'s
-    pipeline (background, lighting, noise) at ``size`` (default: the checkpoint's input size)
-    of the checkpoint's built-in object.  Returns ``(images, K of the first image, where)``.
-    """
-    obj = desc["object"]
-    if dataset not in (None, ""):
-        images, K, where = _dataset_images(Path(str(dataset)), split, int(obj["obj_id"]), n, seed)
-        return images, K, str(where)
-    from hvnet.data.objects import BUILTIN_OBJECTS
-
-    name = str(obj.get("name", ""))
-    if name not in BUILTIN_OBJECTS:
-        raise ValueError(f"dataset: the checkpoint's object {name!r} is not a built-in object "
-                         f"({sorted(BUILTIN_OBJECTS)}); give a BOP dataset folder holding its images")
-    import cv2
-
-    from hvnet.data.bop import BopReader, read_image
-    from hvnet.eval.evaluator import make_smoke_dataset
-
-    h, w = (int(v) for v in (size or (desc["input"]["height"], desc["input"]["width"])))
+def _synthetic_images(name: str, n: int, size: tuple[int, int], seed: int, workdir) -> tuple[list, np.ndarray]:
+    """``n`` renders of the built-in object ``name`` with ``hvnet synth``'s pipeline (background,
+    lighting, distractors, noise) at ``size`` (H, W)."""
+    h, w = size
     with tempfile.TemporaryDirectory(prefix="hvnet_export_images_", dir=workdir) as tmp:
         root = make_smoke_dataset(Path(tmp) / "data", name, num_images=n, width=w, height=h, seed=seed,
-                                  sequence=False, split="test")
+                                  sequence=False, split="test", distractors=True)
         reader = BopReader(root, split="test")
         images = [cv2.cvtColor(read_image(im.rgb_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for im in reader.images]
-        K = reader.images[0].K
+        return images, reader.images[0].K
+
+
+def load_images(n: int, *, obj_id: int, object_name: str, size: Sequence[int] | None = None, dataset=None,
+                split: str | None = None, seed: int = 0, workdir=None) -> tuple[list[np.ndarray], np.ndarray, str]:
+    """``n`` real (H, W, 3) uint8 RGB images of an object for parity / calibration.
+
+    dataset: a BOP folder (its ``split``, default the first of test, val, train, train_pbr;
+    images of ``obj_id`` chosen at random with ``seed``), else ``n`` images of the built-in
+    object ``object_name`` rendered with ``hvnet synth``'s pipeline (background, lighting,
+    noise) at ``size`` (H, W).  Returns ``(images, K of the first image, where they came from)``.
+    """
+    n = check_int(n, "n", 1)
+    if dataset not in (None, ""):
+        images, K, where = _dataset_images(Path(str(dataset)), split, check_int(obj_id, "obj_id"), n, seed)
+        return images, K, str(where)
+    name = str(object_name or "")
+    if name not in BUILTIN_OBJECTS:
+        raise ValueError(f"dataset: the object {name!r} is not a built-in object ({sorted(BUILTIN_OBJECTS)}); "
+                         "give a BOP dataset folder holding its images")
+    if size is None or len(tuple(size)) != 2:
+        raise ValueError(f"size: synthetic images need their size [H, W], got {size!r}")
+    h, w = (check_int(v, "size", 16) for v in size)
+    images, K = _synthetic_images(name, n, (h, w), seed, workdir)
     return images, K, f"{n} synthetic {name} images ({h}x{w}, seed {seed})"
 
 
-def _bbox_3d(desc: Mapping, dataset, mesh) -> tuple[list, str]:
-    """Model-frame 3D box for overlays: a mesh (given, the dataset's, the built-in object's), else the keypoints'."""
-    from hvnet.data.mesh import load_mesh
-    from hvnet.data.objects import BUILTIN_OBJECTS, builtin_object
+@dataclass(frozen=True)
+class _Images:
+    parity: list
+    calibration: list | None
+    camera_K: np.ndarray | None  # of the loaded images (None when all were given)
+    source: str
 
-    obj = desc["object"]
+
+def _gather_images(src: _Source, graph: GraphOptions, parity: ParityOptions, int8: Int8Options, images,
+                   calibration_images) -> _Images:
+    """Parity images (given or loaded) and, for int8, calibration images disjoint from them."""
+    n_cal = int8.num_calibration if graph.precision == "int8" and calibration_images is None else 0
+    if images is not None and not n_cal:
+        return _Images(list(images), calibration_images, None, "given")
+    loaded, K, where = load_images(parity.num_images + n_cal, obj_id=src.obj.obj_id, object_name=src.obj.name,
+                                   size=parity.image_size or src.input_size, dataset=parity.dataset,
+                                   split=parity.split, seed=parity.seed)
+    parity_images = list(images) if images is not None else loaded[:parity.num_images]
+    calibration = loaded[-n_cal:] if n_cal else calibration_images
+    return _Images(parity_images, calibration, K, where)
+
+
+def _bbox_3d(obj: ObjectInfo, dataset, mesh) -> tuple[np.ndarray, str]:
+    """Model-frame 3D box for overlays: a mesh (given, the dataset's, the built-in object's), else the keypoints'."""
     verts = None
     if mesh not in (None, ""):
         verts = load_mesh(str(mesh)).vertices
     elif dataset not in (None, ""):
-        p = Path(str(dataset)) / "models" / f"obj_{int(obj['obj_id']):06d}.ply"
+        p = Path(str(dataset)) / "models" / f"obj_{obj.obj_id:06d}.ply"
         if p.is_file():
             verts = load_mesh(p).vertices
-    if verts is None and obj.get("name") in BUILTIN_OBJECTS:
-        verts = builtin_object(obj["name"]).mesh.vertices
+    if verts is None and obj.name in BUILTIN_OBJECTS:
+        verts = builtin_object(obj.name).mesh.vertices
     src = "mesh"
     if verts is None:
-        verts, src = np.asarray(desc["keypoints_3d"], float), "keypoints"
+        verts, src = obj.keypoints_3d, "keypoints"
     v = np.asarray(verts, dtype=np.float64)
-    return [v.min(0).tolist(), v.max(0).tolist()], src
+    return np.stack([v.min(0), v.max(0)]), src
 
 
-# ----------------------------------------------------------------------------- export
+# ----------------------------------------------------------------------------- graph and file
 
 
 def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True):
@@ -220,10 +439,15 @@ def _check_dynamic(proto) -> list:
     return shape
 
 
-def _write(proto, path: Path, entries: Mapping) -> None:
-    from hvnet.common.io import atomic_write
-    from hvnet.runtime.metadata import encode_metadata
+def _example_input(images_bchw: np.ndarray, graph: GraphOptions) -> torch.Tensor:
+    """The trace input: ``example_batch`` images (repeated as needed) for a dynamic graph, one for a static one."""
+    n = graph.example_batch if graph.dynamic else 1  # a static graph runs one image at a time
+    reps = -(-n // len(images_bchw))
+    example = torch.from_numpy(np.concatenate([images_bchw] * reps)[:n])
+    return example.float() / 255.0 if graph.input_format == "float32" else example
 
+
+def _write(proto, path: Path, entries: Mapping) -> None:
     del proto.metadata_props[:]
     for key, value in encode_metadata(dict(entries)).items():
         proto.metadata_props.add(key=key, value=value)
@@ -231,45 +455,63 @@ def _write(proto, path: Path, entries: Mapping) -> None:
     atomic_write(path, lambda f: f.write(proto.SerializeToString()))
 
 
-def _metadata(desc, model, variant, precision, input_format, opset, shape, bbox, bbox_src, camera_K, extra) -> dict:
-    from hvnet import __version__
-    from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION
+def object_entries(obj: ObjectInfo) -> dict:
+    """The metadata entries of an object (``obj_id``, ``object_name``, ``diameter_mm``,
+    ``symmetric``, ``num_keypoints``, ``keypoints_3d``, ``bbox_3d``)."""
+    return {"num_keypoints": obj.num_keypoints, "keypoints_3d": obj.keypoints_3d, "obj_id": obj.obj_id,
+            "object_name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric,
+            "bbox_3d": None if obj.bbox_3d is None else obj.bbox_3d.tolist()}
 
-    obj = desc["object"]
-    stride = int(model.stage1.output_stride)
-    norm = desc["input"].get("normalize")
-    if not norm:
-        from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 
-        norm = {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}
-    kp = np.asarray(desc["keypoints_3d"], dtype=np.float64)
+def _metadata(src: _Source, graph_module: InferenceGraph, variant: str, graph: GraphOptions, shape, bbox_src: str,
+              camera_K, images_from: str) -> dict:
+    stride = int(src.model.stage1.output_stride)
+    norm = src.normalize
     return {
         "hvnet_format": FORMAT, "hvnet_format_version": FORMAT_VERSION, "hvnet_version": __version__,
-        "model_name": desc.get("model", {}).get("class", type(model).__name__), "variant": variant,
-        "precision": precision, "num_keypoints": int(kp.shape[0]), "keypoints_3d": kp,
-        "obj_id": int(obj["obj_id"]), "object_name": str(obj.get("name", "")),
-        "diameter_mm": float(obj["diameter_mm"]), "symmetric": bool(obj.get("symmetric", False)),
-        "bbox_3d": bbox, "bbox_3d_source": bbox_src,
-        "input_size": [int(desc["input"]["height"]), int(desc["input"]["width"])], "input_format": input_format,
+        "model_name": src.model_class, "variant": variant, "precision": graph.graph_precision,
+        **object_entries(src.obj), "bbox_3d_source": bbox_src,
+        "input_size": list(src.input_size), "input_format": graph.input_format,
         "normalize": {"mean": [float(v) for v in norm["mean"]], "std": [float(v) for v in norm["std"]]},
         "output_stride": stride, "min_size": 2 * stride,
         "camera_K": None if camera_K is None else np.asarray(camera_K, float).reshape(3, 3),
-        "voting": dict(getattr(model, "voting", {}) or {}),
-        "outputs": list(extra["outputs"]), "config": desc.get("config") or {}, "metrics": desc.get("metrics") or {},
-        "export": {"opset": int(opset), "input_shape": shape, "source": desc.get("source"),
-                   "source_sha256": desc.get("source_sha256"), "checkpoint_hvnet_version": desc.get("hvnet_version"),
+        "voting": dict(getattr(src.model, "voting", {}) or {}),
+        "outputs": list(graph_module.output_names), "config": src.config, "metrics": src.metrics,
+        "export": {"opset": graph.opset, "input_shape": shape, "source": src.provenance["source"],
+                   "source_sha256": src.provenance["source_sha256"],
+                   "checkpoint_hvnet_version": src.provenance["checkpoint_hvnet_version"],
                    "torch": torch.__version__, "date": datetime.datetime.now().isoformat(timespec="seconds"),
-                   "include_voting": extra["include_voting"], "dynamic": extra["dynamic"],
-                   "images": extra["images_from"]},
+                   "include_voting": graph.include_voting, "dynamic": graph.dynamic, "images": images_from},
     }
 
 
-def _int8_deviation(int8_path, fp32_path, images, variant, input_format: str = "uint8") -> dict:
+def _checked_write(proto, path: Path, entries: dict, src: _Source, variant: str, graph: GraphOptions,
+                   parity: ParityOptions, images: list, images_bchw: np.ndarray) -> dict:
+    """Write ``proto`` beside ``path``, check it against the model and move it to ``path`` with the
+    parity report in its metadata (``entries["parity"]``); a failed check leaves nothing at ``path``."""
+    tmp_path = path.with_name(f".{path.name}.unchecked")
+    _write(proto, tmp_path, entries)
+    ref = torch_reference(src.model, images_bchw, entries["normalize"], variant)
+    try:
+        report = parity_check(tmp_path, src.model, images, normalize=entries["normalize"], variant=variant,
+                              input_format=graph.input_format, atol_fields=parity.tolerance(graph.graph_precision),
+                              atol_px=parity.atol_px, check_keypoints=graph.graph_precision == "fp32",
+                              max_near_tie_fraction=parity.max_near_tie_fraction, threads=parity.threads,
+                              raise_on_fail=parity.enabled, reference=ref)
+    except Exception:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    report["images_from"] = entries["export"]["images"]
+    entries["parity"] = report
+    _write(proto, path, entries)
+    tmp_path.unlink(missing_ok=True)
+    return report
+
+
+def int8_deviation(int8_path, fp32_path, images, variant: str, input_format: str = "uint8") -> dict:
     """int8 vs fp32 onnxruntime outputs on the same images (mean / max |Δ| of the fields,
     mask agreement at 0.5, keypoint shifts)."""
-    from hvnet.export.parity import FIELDS, _batch, run_onnx
-
-    x = _batch(images)
+    x = as_batch(images)
     a, b = (run_onnx(p, x, input_format) for p in (fp32_path, int8_path))
     rep = {"images": len(images)}
     for f in FIELDS:
@@ -286,133 +528,91 @@ def _int8_deviation(int8_path, fp32_path, images, variant, input_format: str = "
     return rep
 
 
-def export_onnx(source, output, *, variant: str | None = None, precision: str = "fp32", input_format: str = "uint8",
-                opset: int = MIN_OPSET, include_voting: bool = True, dynamic: bool = True, example_batch: int = 2,
-                images: Sequence[np.ndarray] | None = None, calibration_images: Sequence[np.ndarray] | None = None,
-                dataset=None, split: str | None = None, num_images: int = 4, num_calibration: int = 16,
-                image_size: Sequence[int] | None = None, parity: bool = True, atol_fields: float | None = None,
-                atol_px: float = 0.05, max_near_tie_fraction: float = 0.05, int8_exclude: Sequence[str] | None = None,
-                obj: Mapping | None = None, input_size=None, normalize: Mapping | None = None, camera_K=None,
-                config: Mapping | None = None, mesh=None, seed: int = 0, threads: int | None = None,
-                progress: bool = True) -> ExportResult:
-    """Export a checkpoint (path or dict) or an HVNet / PVNet to ``output`` (module docstring).
+def _quantize(fp32_path: Path, output: Path, entries: dict, calibration: list, images: list, variant: str,
+              graph: GraphOptions, int8: Int8Options, progress: bool) -> tuple[dict, dict, dict]:
+    """int8 ``output`` from the checked fp32 graph; its deviation from fp32 is added to its
+    parity report.  Returns (metadata entries, deviation, quantisation summary)."""
+    import onnx
 
-    variant: ``"hvnet"`` (whole graph with Hough voting) or ``"pvnet"`` (stage 1; RANSAC in the
-    runtime); None: the checkpoint's own class.  precision: ``"fp32"`` | ``"int8"`` | ``"fp16"``.
-    input_format: ``"uint8"`` RGB 0–255 (default) or ``"float32"`` RGB in [0, 1].
-    dynamic: symbolic batch / height / width (default); False: fixed to the parity images' size
-    and ``example_batch`` (a fixed camera; the trace is several times faster).
-    images / calibration_images: (H, W, 3) uint8 RGB for the parity check / int8 calibration;
-    None: :func:`load_images` (``dataset``/``split``, else synthetic at ``image_size``).
-    atol_fields: field tolerance (default 1e-4, fp16 2e-2); atol_px: keypoint tolerance.
-    obj / input_size / normalize / camera_K / config: describe a bare model (checkpoints carry them).
-    mesh: a mesh file for the overlay box (default: the dataset's or built-in object's).
-    Returns :class:`ExportResult`; raises ``ParityError`` when the check fails.
-    """
-    from tqdm import tqdm
+    q = quantize_int8(fp32_path, output, calibration, input_format=graph.input_format, exclude=int8.patterns,
+                      progress=progress)
+    dev = int8_deviation(output, fp32_path, images, variant, graph.input_format)
+    qp = onnx.load(str(output))
+    meta = {p.key: p.value for p in qp.metadata_props}
+    par = json.loads(meta["parity"])
+    par["int8_vs_fp32"] = dev
+    entries_int8 = dict(entries, precision="int8", parity=par, export=json.loads(meta["export"]))
+    _write(qp, output, entries_int8)
+    return entries_int8, dev, q
 
-    from hvnet.export.graph import InferenceGraph
-    from hvnet.export.parity import parity_check, torch_reference, _batch
-    from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
 
-    if precision not in ("fp32", "int8", "fp16"):
-        raise ValueError(f"precision: expected 'fp32', 'int8' or 'fp16', got {precision!r}")
-    if int(opset) < MIN_OPSET:
-        raise ValueError(f"opset: must be ≥ {MIN_OPSET}, got {opset}")
-    if dynamic and int(example_batch) < 2:
-        raise ValueError(f"example_batch: must be ≥ 2 (a batch of 1 lets the exporter fix it), got {example_batch}")
+# ----------------------------------------------------------------------------- export
+
+
+def _check_output(output) -> Path:
     output = Path(output)
     if output.suffix != ".onnx":
         raise ValueError(f"output: expected a .onnx file name, got {output}")
+    return output
+
+
+def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: ParityOptions | None = None,
+                int8: Int8Options | None = None, images: Sequence[np.ndarray] | None = None,
+                calibration_images: Sequence[np.ndarray] | None = None, describe: ModelDescription | None = None,
+                mesh=None, progress: bool = True) -> ExportResult:
+    """Export a checkpoint (path or dict) or an HVNet / PVNet to ``output`` (module docstring).
+
+    graph / parity / int8: the option sets (None: their defaults).
+    images / calibration_images: (H, W, 3) uint8 RGB for the parity check / int8 calibration;
+    None: :func:`load_images` (``parity.dataset``/``split``, else synthetic at ``parity.image_size``).
+    describe: what a bare model's checkpoint would carry (required for a model, ignored for a checkpoint).
+    mesh: a mesh file for the overlay box (default: the dataset's or built-in object's).
+    Returns :class:`ExportResult`; raises ``ParityError`` when the check fails.
+    """
+    graph, parity, int8 = graph or GraphOptions(), parity or ParityOptions(), int8 or Int8Options()
+    output = _check_output(output)
     times = {}
     t0 = time.perf_counter()
-    model, desc = _resolve(source, variant, obj, input_size, normalize, camera_K, config)
-    model = model.float().cpu().eval()
-    from hvnet.models import HVNet
-
-    variant = variant or ("hvnet" if isinstance(model, HVNet) else "pvnet")
-    if variant == "hvnet" and not isinstance(model, HVNet):
-        raise ValueError(f"variant: 'hvnet' needs an HVNet checkpoint (confidence net + Hough voting), "
-                         f"this one holds a {type(model).__name__}; use variant=pvnet")
-    norm = desc["input"].get("normalize") or None
-    steps = ["images", "export", "parity"] + (["int8"] if precision == "int8" else [])
+    src = _resolve_source(source, graph.variant, describe)
+    src = replace(src, model=src.model.float().cpu().eval())
+    variant = _variant(src.model, graph.variant)
+    steps = ["images", "export", "parity"] + (["int8"] if graph.precision == "int8" else [])
     bar = tqdm(total=len(steps), desc="hvnet export", unit="step", disable=not progress)
 
-    # -- images: parity (+ calibration, disjoint)
     bar.set_postfix_str("images")
-    n_cal = int(num_calibration) if precision == "int8" and calibration_images is None else 0
-    images_from = "given"
-    K_data = None
-    if images is None or n_cal:
-        loaded, K_data, images_from = load_images(desc, int(num_images) + n_cal, dataset=dataset, split=split,
-                                                  size=image_size, seed=seed)
-        if images is None:
-            images = loaded[:int(num_images)]
-        if n_cal:
-            calibration_images = loaded[-n_cal:]
-    images = list(images)
+    imgs = _gather_images(src, graph, parity, int8, images, calibration_images)
     times["images_s"] = time.perf_counter() - t0
     bar.update()
 
-    # -- trace and write
     bar.set_postfix_str("torch.onnx.export")
     t = time.perf_counter()
-    graph_precision = "fp16" if precision == "fp16" else "fp32"
-    graph = InferenceGraph(model, variant, input_format, norm, graph_precision, include_voting).eval()
-    x_all = _batch(images)
-    n_example = int(example_batch) if dynamic else 1  # a static graph runs one image at a time
-    reps = -(-n_example // len(x_all))
-    example = torch.from_numpy(np.concatenate([x_all] * reps)[:n_example])
-    if input_format == "float32":
-        example = example.float() / 255.0
-    proto = _trace(graph, example, opset, dynamic)
-    shape = _check_dynamic(proto) if dynamic else [int(v) for v in example.shape]
-    bbox, bbox_src = _bbox_3d(desc, dataset, mesh)
-    camera = desc.get("camera_K") if desc.get("camera_K") is not None else K_data
-    entries = _metadata(desc, model, variant, graph_precision, input_format, opset, shape, bbox, bbox_src, camera,
-                        {"outputs": graph.output_names, "include_voting": include_voting, "images_from": images_from,
-                         "dynamic": bool(dynamic)})
-    graph_path = output.with_name(output.stem + ".fp32.onnx") if precision == "int8" else output
-    tmp_path = graph_path.with_name(f".{graph_path.name}.unchecked")
-    _write(proto, tmp_path, entries)
+    module = InferenceGraph(src.model, variant, graph.input_format, src.normalize, graph.graph_precision,
+                            graph.include_voting).eval()
+    x_all = as_batch(imgs.parity)
+    example = _example_input(x_all, graph)
+    proto = _trace(module, example, graph.opset, graph.dynamic)
+    shape = _check_dynamic(proto) if graph.dynamic else [int(v) for v in example.shape]
+    bbox, bbox_src = _bbox_3d(src.obj, parity.dataset, mesh)
+    src = replace(src, obj=replace(src.obj, bbox_3d=bbox))
+    camera = src.camera_K if src.camera_K is not None else imgs.camera_K
+    entries = _metadata(src, module, variant, graph, shape, bbox_src, camera, imgs.source)
+    graph_path = output.with_name(output.stem + ".fp32.onnx") if graph.precision == "int8" else output
     times["export_s"] = time.perf_counter() - t
     bar.update()
 
-    # -- parity (a failure leaves nothing at graph_path)
     bar.set_postfix_str("parity")
     t = time.perf_counter()
-    ref = torch_reference(model, x_all, norm or entries["normalize"], variant)
-    tol = atol_fields if atol_fields is not None else (2e-2 if graph_precision == "fp16" else 1e-4)
-    try:
-        report = parity_check(tmp_path, model, images, normalize=entries["normalize"], variant=variant,
-                              input_format=input_format, atol_fields=tol, atol_px=atol_px,
-                              check_keypoints=graph_precision == "fp32", max_near_tie_fraction=max_near_tie_fraction,
-                              threads=threads, raise_on_fail=bool(parity), reference=ref)
-    except Exception:
-        tmp_path.unlink(missing_ok=True)
-        raise
-    report["images_from"] = images_from
-    entries["parity"] = report
-    _write(proto, graph_path, entries)
-    tmp_path.unlink(missing_ok=True)
+    report = _checked_write(proto, graph_path, entries, src, variant, graph, parity, imgs.parity, x_all)
     times["parity_s"] = time.perf_counter() - t
     bar.update()
-    result = ExportResult(path=graph_path, parity=report, metadata=entries, precision=graph_precision, seconds=times)
+    result = ExportResult(path=graph_path, parity=report, metadata=entries, precision=graph.graph_precision,
+                          seconds=times)
 
-    if precision == "int8":
+    if graph.precision == "int8":
         bar.set_postfix_str("int8")
         t = time.perf_counter()
-        q = quantize_int8(graph_path, output, calibration_images, input_format=input_format,
-                          exclude=DEFAULT_EXCLUDE if int8_exclude is None else tuple(int8_exclude), progress=progress)
-        dev = _int8_deviation(output, graph_path, images, variant, input_format)
-        import onnx
-
-        qp = onnx.load(str(output))
-        meta = {p.key: p.value for p in qp.metadata_props}
-        par = json.loads(meta["parity"])
-        par["int8_vs_fp32"] = dev
-        entries_int8 = dict(entries, precision="int8", parity=par, export=json.loads(meta["export"]))
-        _write(qp, output, entries_int8)
+        entries_int8, dev, q = _quantize(graph_path, output, entries, imgs.calibration, imgs.parity, variant,
+                                         graph, int8, progress)
         times["int8_s"] = time.perf_counter() - t
         bar.update()
         result = ExportResult(path=output, parity=report, metadata=entries_int8, precision="int8",
@@ -420,38 +620,3 @@ def export_onnx(source, output, *, variant: str | None = None, precision: str = 
     bar.close()
     times["total_s"] = time.perf_counter() - t0
     return result
-
-
-def run_export(cfg) -> dict:
-    """`hvnet export` (Hydra, ``configs/export.yaml``): prints and returns a summary dict."""
-    from omegaconf import DictConfig, OmegaConf
-
-    c = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-    if c.get("ckpt") in (None, ""):
-        raise ValueError("ckpt: required, e.g. `hvnet export ckpt=outputs/train/…/checkpoints/best.pt output=model.onnx`")
-    p = c.get("parity") or {}
-    q = c.get("int8") or {}
-    res = export_onnx(
-        c["ckpt"], c["output"], variant=c.get("variant"), precision=str(c.get("precision", "fp32")),
-        input_format=str(c.get("input_format", "uint8")), opset=int(c.get("opset", MIN_OPSET)),
-        include_voting=bool(c.get("include_voting", True)), dynamic=bool(c.get("dynamic", True)),
-        example_batch=int(c.get("example_batch", 2)),
-        dataset=p.get("dataset"), split=p.get("split"), num_images=int(p.get("num_images", 4)),
-        image_size=p.get("image_size"), parity=bool(p.get("enabled", True)), atol_fields=p.get("atol_fields"),
-        atol_px=float(p.get("atol_px", 0.05)), max_near_tie_fraction=float(p.get("max_near_tie_fraction", 0.05)),
-        num_calibration=int(q.get("num_calibration", 16)), int8_exclude=q.get("exclude"), mesh=c.get("mesh"),
-        seed=int(c.get("seed", 0)), threads=c.get("threads"), progress=bool(c.get("progress", True)))
-    size_mb = res.path.stat().st_size / 2**20
-    summary = {"output": str(res.path), "precision": res.precision, "size_mb": round(size_mb, 2),
-               "variant": res.metadata["variant"], "parity": res.parity, "int8_vs_fp32": res.int8,
-               "fp32_path": None if res.fp32_path is None else str(res.fp32_path), "seconds": res.seconds}
-    par = res.parity
-    line = (f"hvnet export: {res.path} ({size_mb:.1f} MB, {res.metadata['variant']}, {res.precision}); parity on "
-            f"{par['images']} images {par['size'][0]}x{par['size'][1]}: "
-            + ", ".join(f"{k} max|Δ| {v:.2g}" for k, v in par["max_abs"].items()))
-    if "keypoints_max_px" in par:
-        line += f", keypoints max {par['keypoints_max_px']:.3g} px ({par.get('near_ties', 0)} near ties)"
-    print(line + (" — passed" if par["passed"] else " — FAILED (parity.enabled=false)"))
-    if res.int8 is not None:
-        print("int8 vs fp32: " + ", ".join(f"{k} {v:.3g}" for k, v in res.int8.items() if isinstance(v, float)))
-    return summary

@@ -26,7 +26,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["ParityError", "parity_check", "run_onnx", "torch_reference", "FIELDS"]
+from hvnet.runtime.session import open_session
+from hvnet.voting import hough_voting
+
+__all__ = ["ParityError", "as_batch", "parity_check", "run_onnx", "torch_reference", "FIELDS"]
 
 FIELDS = ("mask", "vectors", "heatmaps")
 
@@ -39,7 +42,8 @@ class ParityError(ValueError):
         self.report = report
 
 
-def _batch(images) -> np.ndarray:
+def as_batch(images) -> np.ndarray:
+    """Equal-size (H, W, 3) uint8 RGB images → one (B, 3, H, W) uint8 batch (``ValueError`` otherwise)."""
     arr = [np.asarray(im) for im in images]
     if not arr:
         raise ValueError("images: need at least one image for the parity check")
@@ -67,8 +71,6 @@ def torch_reference(model, images_bchw: np.ndarray, normalize: dict, variant: st
 def run_onnx(onnx_path, images_bchw: np.ndarray, input_format: str = "uint8", threads: int | None = None) -> dict:
     """All outputs of ``onnx_path`` (CPU) on (B, 3, H, W) uint8 images, as one batch — or one
     image per call when the graph's batch is fixed (a static export)."""
-    from hvnet.runtime.estimator import open_session
-
     sess, _ = open_session(onnx_path, providers=["CPUExecutionProvider"], threads=threads)
     names = [o.name for o in sess.get_outputs()]
     inp = sess.get_inputs()[0]
@@ -88,7 +90,7 @@ def parity_check(onnx_path, model, images, *, normalize: dict, variant: str, inp
     :func:`torch_reference` (reused across precisions).  Returns the report dict
     (``passed`` True/False, ``max_abs`` per field, ``keypoints_max_px``, ``near_ties``, …).
     """
-    x = _batch(images)
+    x = as_batch(images)
     ref = reference if reference is not None else torch_reference(model, x, normalize, variant)
     got = run_onnx(onnx_path, x, input_format, threads)
     B, _, H, W = x.shape
@@ -112,8 +114,6 @@ def parity_check(onnx_path, model, images, *, normalize: dict, variant: str, inp
 
 
 def _compare_keypoints(model, got, ref, report, atol_px, check, max_tie_fraction) -> None:
-    from hvnet.voting import hough_voting
-
     valid_o, valid_t = got["valid"].astype(bool), ref["valid"].astype(bool)
     both = valid_o & valid_t
     err = np.linalg.norm(got["keypoints"].astype(np.float64) - ref["keypoints"].astype(np.float64), axis=-1)

@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hvnet.common.io import atomic_write
+from hvnet.runtime.metadata import encode_metadata
+
 __all__ = ["quantize_int8", "DEFAULT_EXCLUDE"]
 
 #: Conv weight-name patterns kept in float32 by default: the output heads.
@@ -50,13 +53,15 @@ def quantize_int8(fp32_path, output, calibration_images, *, input_format: str = 
     """Quantise ``fp32_path`` → ``output`` (module docstring); returns a summary dict
     (``output``, ``calibration_images``, ``excluded`` node names, ``quantized_convs``, ``fp32_convs``)."""
     import onnx
-    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType,
-                                          quantize_static)
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
     from tqdm import tqdm
-
-    from hvnet.common.io import atomic_write
-    from hvnet.runtime.metadata import encode_metadata
 
     images = [np.asarray(im) for im in calibration_images]
     if not images or any(im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8 for im in images):

@@ -1,4 +1,4 @@
-"""The centre point (seed 000 §4): pixel from the mask, camera coordinates from depth."""
+"""The centre point (the L–V paper §4): pixel from the mask, camera coordinates from depth."""
 
 import numpy as np
 import pytest

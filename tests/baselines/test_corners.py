@@ -1,4 +1,4 @@
-"""Corner baselines (seed 000 §4.2): C–H, C–IPPE, C–EPnP from exact corners; corner
+"""Corner baselines (the L–V paper §4.2): C–H, C–IPPE, C–EPnP from exact corners; corner
 detection on drawn and rendered beacons; ordering; failure statuses."""
 
 import cv2

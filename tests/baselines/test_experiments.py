@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
-from hvnet.baselines.lv.experiments import resolve_config
+from hvnet.baselines.lv.config import BeaconConfig
 from hvnet.cli import main
-from hvnet.common.config import packaged_config
+from hvnet.common.config import load_config
 
 
 @pytest.mark.slow  # ~6 s: Hydra start-up plus 9 small jobs
@@ -37,11 +37,15 @@ def test_beacon_smoke_run(tmp_path):
 
 def test_config_checks():
     with pytest.raises(ValueError, match="tables: unknown"):
-        resolve_config(packaged_config("beacon", ["tables=[table9]", "out_dir=x"]))
-    from hvnet.baselines.lv.experiments import _camera
-
+        BeaconConfig.from_mapping(load_config("beacon", ["tables=[table9]", "out_dir=x"]))
+    with pytest.raises(ValueError, match="missing"):
+        BeaconConfig.from_mapping({"seed": 0})
     with pytest.raises(ValueError, match="fx = fy"):
-        _camera(resolve_config(packaged_config("beacon", ["camera.fy=600.0", "out_dir=x"])))
+        BeaconConfig.from_mapping(load_config("beacon", ["camera.fy=600.0", "out_dir=x"]))
+    with pytest.raises(ValueError, match="table1.frames"):
+        BeaconConfig.from_mapping(load_config("beacon", ["table1.frames=0", "out_dir=x"]))
+    c = BeaconConfig.from_mapping(load_config("beacon", ["smoke=true", "out_dir=x"]))
+    assert c.table1.frames == 6 and c.table2 == (20.0, -20.0) and c.K[0, 0] == 615.0 and c.workers == 2
 
 
 def test_baselines_do_not_import_torch():

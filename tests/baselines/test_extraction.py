@@ -1,4 +1,4 @@
-"""Beacon line extraction (seed 000 §2) on rendered shore-plug frames and synthetic images."""
+"""Beacon line extraction (the L–V paper §2) on rendered shore-plug frames and synthetic images."""
 
 import cv2
 import numpy as np

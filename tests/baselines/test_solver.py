@@ -1,4 +1,4 @@
-"""L–V solver (seed 000 §3.2) on exact projections of known poses: the exact method
+"""L–V solver (the L–V paper §3.2) on exact projections of known poses: the exact method
 recovers θ, φ and R; the paper method equals eqs. (7)–(15) computed here from the
 printed formulas; the linearisation's bias matches its closed form; edge cases."""
 

@@ -1,5 +1,5 @@
 """Zhang–Suen thinning: the vectorised implementation against a pixel-by-pixel loop
-written straight from the 1984 paper's rules (the description seed 000 §2 relies on),
+written straight from the 1984 paper's rules (the description the L–V paper §2 relies on),
 plus the properties the seed paper states (one pixel wide, connectivity kept)."""
 
 import cv2

@@ -1,11 +1,11 @@
-"""Ours, seed 000 §6: the rotation ψ about X_C from the beacon's length and from depth."""
+"""Ours, the L–V paper §6: the rotation ψ about X_C from the beacon's length and from depth."""
 
 import numpy as np
 import pytest
 
+from hvnet.baselines.lv.extraction import extract_beacon_line
 from hvnet.baselines.lv.pipeline import detector_box
 from hvnet.baselines.lv.sim import plug_rotation
-from hvnet.baselines.lv.extraction import extract_beacon_line
 from hvnet.baselines.lv.tilt import beacon_length_px, tilt_from_depth, tilt_from_length, tilt_sign_from_depth
 from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM
 from hvnet.data.render import Light

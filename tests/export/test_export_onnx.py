@@ -13,9 +13,20 @@ import pytest
 import torch
 from tiny_export_model import CONFIG, K_TINY, SIZE, tiny_hvnet
 
-from hvnet.engine.checkpoint import build_model, load_checkpoint
-from hvnet.export import ParityError, export_onnx, parity_check, quantize_int8
-from hvnet.export.parity import _batch, run_onnx, torch_reference
+from hvnet.checkpoint import build_model, load_checkpoint
+from hvnet.export import (
+    GraphOptions,
+    Int8Options,
+    ModelDescription,
+    ParityError,
+    ParityOptions,
+    as_batch,
+    export_onnx,
+    parity_check,
+    quantize_int8,
+    run_onnx,
+    torch_reference,
+)
 from hvnet.runtime import read_metadata
 
 pytestmark = pytest.mark.slow
@@ -94,7 +105,7 @@ def test_pvnet_variant_is_stage_1_only(pvnet_export, tiny_ckpt, ring_images):
     assert pvnet_export.parity["passed"] and max(pvnet_export.parity["max_abs"].values()) <= 1e-4
     # its stage 1 equals the HVNet checkpoint's (PVNet.from_stage1 shares it)
     model = build_model(load_checkpoint(tiny_ckpt))
-    x = _batch(ring_images["size1"][:2])
+    x = as_batch(ring_images["size1"][:2])
     ref = torch_reference(model, x, {"mean": info.mean, "std": info.std}, "hvnet")
     got = run_onnx(pvnet_export.path, x)
     for f in ("mask", "vectors"):
@@ -116,7 +127,7 @@ def test_int8_quantisation_of_the_dynamic_graph(hvnet_export, ring_images, tmp_p
     info = read_metadata(out)
     assert info.precision == "int8" and info.raw["export"]["int8"]["per_channel"] is True
     for key in ("size1", "size2"):
-        x = _batch(ring_images[key])
+        x = as_batch(ring_images[key])
         a, b = run_onnx(hvnet_export.path, x), run_onnx(out, x)
         assert b["keypoints"].shape == a["keypoints"].shape
         assert np.mean(np.abs(a["mask"] - b["mask"])) <= 0.01
@@ -126,8 +137,8 @@ def test_int8_quantisation_of_the_dynamic_graph(hvnet_export, ring_images, tmp_p
 
 
 def test_export_onnx_int8_keeps_the_fp32_graph_and_reports_the_deviation(tiny_ckpt, tmp_path):
-    res = export_onnx(tiny_ckpt, tmp_path / "m.onnx", precision="int8", dynamic=False, num_images=2,
-                      num_calibration=3, progress=False)
+    res = export_onnx(tiny_ckpt, tmp_path / "m.onnx", graph=GraphOptions(precision="int8", dynamic=False),
+                      parity=ParityOptions(num_images=2), int8=Int8Options(num_calibration=3), progress=False)
     assert res.precision == "int8" and res.path == tmp_path / "m.onnx"
     assert res.fp32_path == tmp_path / "m.fp32.onnx" and read_metadata(res.fp32_path).precision == "fp32"
     assert read_metadata(res.path).raw["parity"]["int8_vs_fp32"]["images"] == 2
@@ -155,19 +166,23 @@ def test_export_bad_arguments(tiny_ckpt, tmp_path):
     for kwargs, match in (({"precision": "int4"}, "precision"), ({"opset": 17}, "opset"),
                           ({"example_batch": 1}, "example_batch"), ({"variant": "yolo"}, "variant")):
         with pytest.raises(ValueError, match=match):
-            export_onnx(tiny_ckpt, tmp_path / "x.onnx", progress=False, **kwargs)
+            export_onnx(tiny_ckpt, tmp_path / "x.onnx", graph=GraphOptions(**kwargs), progress=False)
     with pytest.raises(ValueError, match="output"):
         export_onnx(tiny_ckpt, tmp_path / "x.pt", progress=False)
     with pytest.raises(ValueError, match="obj"):
         export_onnx(tiny_hvnet(), tmp_path / "x.onnx", progress=False)
+    with pytest.raises(ValueError, match="obj"):
+        ModelDescription(obj={"obj_id": 1, "diameter_mm": 469.0})
     # an HVNet graph from a PVNet checkpoint is refused (no confidence net)
-    from hvnet.engine.checkpoint import save_checkpoint
+    from hvnet.checkpoint import save_checkpoint
     from hvnet.models import PVNet
+    from hvnet.pose import ObjectInfo
 
     pv = PVNet.from_stage1(tiny_hvnet())
-    p = save_checkpoint(tmp_path / "pv.pt", pv, obj={"obj_id": 1, "diameter_mm": 469.0}, input_size=SIZE)
+    obj = ObjectInfo(obj_id=1, name="", diameter_mm=469.0, symmetric=False, keypoints_3d=pv.keypoints_3d.numpy())
+    p = save_checkpoint(tmp_path / "pv.pt", pv, obj=obj, input_size=SIZE)
     with pytest.raises(ValueError, match="HVNet"):
-        export_onnx(p, tmp_path / "x.onnx", variant="hvnet", progress=False)
+        export_onnx(p, tmp_path / "x.onnx", graph=GraphOptions(variant="hvnet"), progress=False)
     # an unknown object without a dataset: nothing to check parity on
     with pytest.raises(ValueError, match="dataset"):
         export_onnx(p, tmp_path / "x.onnx", progress=False)
@@ -176,16 +191,15 @@ def test_export_bad_arguments(tiny_ckpt, tmp_path):
 
 def test_parity_images_from_a_bop_dataset(tmp_path):
     """`parity.dataset`: images are read from the BOP folder (here a tiny synthetic one)."""
-    from hvnet.eval.evaluator import make_smoke_dataset
+    from hvnet.data.smoke import make_smoke_dataset
     from hvnet.export import load_images
 
     root = make_smoke_dataset(tmp_path / "d", "docking_ring", num_images=3, width=80, height=64, sequence=False)
-    desc = {"object": {"obj_id": 1, "name": "not_builtin"}, "input": {"height": 64, "width": 80}}
-    images, K, where = load_images(desc, 2, dataset=root)
+    images, K, where = load_images(2, obj_id=1, object_name="not_builtin", dataset=root)
     assert len(images) == 2 and images[0].shape == (64, 80, 3) and images[0].dtype == np.uint8
     assert where.endswith("test") and K.shape == (3, 3)
     with pytest.raises(FileNotFoundError):
-        load_images(desc, 2, dataset=tmp_path / "missing")
+        load_images(2, obj_id=1, object_name="not_builtin", dataset=tmp_path / "missing")
 
 
 def test_graph_matches_the_model_forward_in_torch_too(tiny_ckpt, ring_images):

@@ -17,7 +17,7 @@ import pytest
 import torch
 from tiny_export_model import K_TINY, SIZE
 
-from hvnet.engine.checkpoint import build_model, load_checkpoint
+from hvnet.checkpoint import build_model, load_checkpoint
 from hvnet.geometry import solve_pnp
 from hvnet.runtime import PoseEstimator, floor_covariance, ransac_voting_np
 
@@ -67,11 +67,11 @@ def test_hvnet_runtime_pose_equals_the_torch_pipeline(hvnet_export, tiny_ckpt, r
 def test_pvnet_runtime_votes_in_numpy_on_the_exported_fields(pvnet_export, tiny_ckpt, ring_images):
     """PVNet variant: the runtime's keypoints are ransac_voting_np on the graph's fields, and the
     graph's fields are the torch stage 1's (the torch/numpy RANSAC tie is tests/runtime)."""
-    from hvnet.export.parity import _batch, run_onnx
+    from hvnet.export import as_batch, run_onnx
 
     est = PoseEstimator(pvnet_export.path, threads=1)
     img = ring_images["size1"][0]
-    fields = run_onnx(pvnet_export.path, _batch([img]))
+    fields = run_onnx(pvnet_export.path, as_batch([img]))
     expect = ransac_voting_np(fields["mask"][0, 0], fields["vectors"][0], **est.voting)
     got = est.estimate(img, ring_images["K1"])
     np.testing.assert_allclose(got.keypoints, expect["keypoints"], atol=1e-9)
@@ -281,11 +281,12 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
     graph gives the torch model's keypoints (within the export's parity tolerance) and poses."""
     from hydra import compose, initialize_config_module
 
-    from hvnet.data.dataset import normalize_image
-    from hvnet.eval.evaluator import make_smoke_dataset, run_eval
+    from hvnet.apps.eval import run_eval
+    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.eval.inputs import INPUT_RGB_UINT8, input_kind, method_input
     from hvnet.eval.onnx_model import OnnxPoseModel
 
-    root = make_smoke_dataset(tmp_path / "seq", num_images=4)
+    root = make_smoke_dataset(tmp_path / "seq", num_images=4, sequence=True)
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
         cfg = compose(config_name="eval", overrides=[
             f"ckpt={tiny_ckpt}", f"onnx=[{hvnet_export.path},{pvnet_export.path}]", f"data.root={root}",
@@ -302,10 +303,14 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
     ok = [(x, y) for x, y in zip(a, b) if x.R is not None and y.R is not None]
     for x, y in ok:
         assert abs(x.proj2d_err_px - y.proj2d_err_px) < 0.5
-    # The wrapper undoes the evaluator's normalisation exactly (the file gets the camera's bytes).
-    img = np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8)
+    # The file gets the camera's bytes: the evaluator's input for it is the uint8 image exactly,
+    # and the wrapper's output is the onboard runtime's own prediction on those bytes.
+    img = np.random.default_rng(0).integers(0, 256, (32, 48, 3), dtype=np.uint8)
     m = OnnxPoseModel(hvnet_export.path)
-    np.testing.assert_array_equal(m._to_uint8(normalize_image(img)[None])[0], img)
+    assert input_kind(m) == INPUT_RGB_UINT8
+    x = method_input([img], input_kind(m))
+    np.testing.assert_array_equal(x[0].numpy(), img)
+    np.testing.assert_array_equal(m(x)["keypoints"][0].numpy(), m.estimator.predict(img)["keypoints"].astype(np.float32))
     with pytest.raises(FileNotFoundError, match="onnx: no such file"):
         OnnxPoseModel(tmp_path / "missing.onnx")
 
@@ -313,7 +318,8 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
 def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadata(hvnet_export, tmp_path):
     from hydra import compose, initialize_config_module
 
-    from hvnet.eval.evaluator import make_smoke_dataset, run_eval
+    from hvnet.apps.eval import run_eval
+    from hvnet.data.smoke import make_smoke_dataset
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):

@@ -23,6 +23,15 @@ def tiny_hvnet(seed: int = 0):
                  voting={"num_seeds": 5}).eval()
 
 
+def ring_object():
+    """The tiny checkpoint's object: the docking ring (obj 1, 469 mm, not symmetric) with the model's keypoints."""
+    from hvnet.data.objects import builtin_object
+    from hvnet.pose import ObjectInfo
+
+    return ObjectInfo(obj_id=1, name="docking_ring", diameter_mm=469.0, symmetric=False,
+                      keypoints_3d=builtin_object("docking_ring").keypoints_3d)
+
+
 @contextlib.contextmanager
 def torch_threads(n: int):
     """torch intra-op threads set to ``n`` inside the block (tiny tensors: one thread is fastest

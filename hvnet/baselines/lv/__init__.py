@@ -1,4 +1,4 @@
-"""Seed 000's L–V beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV, no torch).
+"""The L–V paper's (Sensors 2021) beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV, no torch).
 
 Cao, Peng, Liu, "State Estimation of Axisymmetric Target Based on Beacon Linear
 Features and View Relation", Sensors 21, 5750 (2021).  Modules:
@@ -11,8 +11,9 @@ Features and View Relation", Sensors 21, 5750 (2021).  Modules:
 * :mod:`~hvnet.baselines.lv.corners` — beacon corners and C–H / C–IPPE / C–EPnP;
 * :mod:`~hvnet.baselines.lv.pipeline` — one frame through the whole chain;
 * :mod:`~hvnet.baselines.lv.tilt` — ours, §6: the rotation about X_C;
+* :mod:`~hvnet.baselines.lv.config` — :class:`BeaconConfig`, the typed ``configs/beacon.yaml``;
 * :mod:`~hvnet.baselines.lv.sim`, :mod:`~hvnet.baselines.lv.experiments`,
-  :mod:`~hvnet.baselines.lv.report` — `hvnet beacon`, the reproduction of Tables 1–5.
+  :mod:`~hvnet.baselines.lv.report` — the reproduction of Tables 1–5 (`hvnet beacon`: :mod:`hvnet.apps.beacon`).
 """
 
 from hvnet.baselines.lv.corners import CORNER_METHODS, CornerPose, detect_beacon_corners, pose_from_corners

@@ -1,4 +1,4 @@
-"""The target's centre point C (seed 000 §4): its pixel from the target's mask or box,
+"""The target's centre point C (the L–V paper §4): its pixel from the target's mask or box,
 its camera coordinates from the depth image.
 
 The paper takes C from a YOLOv3 box and "the depth camera" for

@@ -1,4 +1,4 @@
-"""Seed 000's corner baselines (§4.2): the beacon's four corners → pose by C–H
+"""The L–V paper's corner baselines (§4.2): the beacon's four corners → pose by C–H
 (homography), C–IPPE (``SOLVEPNP_IPPE``) or C–EPnP (``SOLVEPNP_EPNP``).
 
 Corners (:func:`detect_beacon_corners`): the external contour of the
@@ -29,8 +29,8 @@ Poses (:func:`pose_from_corners`), all giving ``R_m2c``, ``t_m2c`` of the target
   in about 5 % of cases, with a reprojection error of ~0.4 px (measured; the
   test suite bounds it).  It is kept as OpenCV gives it — the paper's baseline.
 
-Euler angles ``(ψ, θ, φ)`` (about X, Y, Z) in the seed-001 order
-``R = Rz(φ) Ry(θ) Rx(ψ)`` (DESIGN.md §1); seed 000's θ, φ are the last two.
+Euler angles ``(ψ, θ, φ)`` (about X, Y, Z) in the HVNet paper's order
+``R = Rz(φ) Ry(θ) Rx(ψ)`` (docs/ARCHITECTURE.md §1); the L–V paper's θ, φ are the last two.
 """
 
 from __future__ import annotations

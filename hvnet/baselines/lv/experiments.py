@@ -1,4 +1,4 @@
-"""`hvnet beacon`: seed 000's experiments (§4) on rendered shore-plug frames.
+"""The L–V paper's experiments (§4; Sensors 2021) on rendered shore-plug frames (``hvnet beacon``).
 
 * **Table 1** (§4.1): line-extraction success η_L = N_L / N_P over ``frames``
   frames per sequence, ``repetitions`` sequences per depth z_C × light; the plug
@@ -19,105 +19,53 @@
 * **Extension** (ours, §6): ψ about ``X_C`` from the beacon's projected length
   and from the depth image (:mod:`~hvnet.baselines.lv.tilt`).
 
+:class:`~hvnet.baselines.lv.config.BeaconConfig` holds the settings (``configs/beacon.yaml``),
+:func:`beacon_experiments` runs its jobs; :func:`hvnet.apps.beacon.run_beacon` is the Hydra adapter that aggregates and writes.
+
 Randomness: job ``(kind, i, j, …)`` draws everything from
 ``Generator([seed, kind, i, j, …])``, so results do not depend on ``workers``.
 Workers are spawned processes (no GL context crosses a fork).
-Outputs in ``out_dir``: ``results.json``, ``tables.md`` and ``beacon_*.png``.
+The adapter writes ``results.json``, ``tables.md`` and ``beacon_*.png`` into ``out_dir``
+(:func:`hvnet.baselines.lv.report.write`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import multiprocessing as mp
 import os
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from hvnet.baselines.lv.extraction import ExtractionParams
-from hvnet.baselines.lv.pipeline import PipelineParams, detector_box, estimate_frame
-from hvnet.baselines.lv.sim import PlugScene, SensorParams, plug_rotation, sensor_frame
+from hvnet.baselines.lv.config import BeaconConfig
+from hvnet.baselines.lv.pipeline import detector_box, estimate_frame
+from hvnet.baselines.lv.sim import PlugScene, plug_rotation, sensor_frame
 from hvnet.baselines.lv.solver import LV_METHODS
 from hvnet.baselines.lv.tilt import beacon_length_px, tilt_from_depth, tilt_from_length, tilt_sign_from_depth
-from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_WIDTH_MM, PLUG_DIAMETER_MM
+from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_WIDTH_MM
 
-__all__ = ["METHODS", "run_beacon", "beacon_experiments", "sequence_job", "static_job", "resolve_config"]
+__all__ = ["METHODS", "beacon_experiments", "sequence_job", "static_job"]
 
 #: Table columns: L–V by the paper's equations, L–V exact (ours), the corner baselines.
 METHODS = ("L-V", "L-V exact", "C-H", "C-IPPE", "C-EPnP")
 _LV_NAMES = {"paper": "L-V", "exact": "L-V exact"}
 _KIND = {"table1": 1, "table2": 2, "table3": 3, "table4": 4, "extension": 6}
-_TABLES = ("table1", "table2", "table3", "table4", "extension")
 # Extra pixels around the detector box that get the sensor model (blur support).
 _REGION_PAD = 8
-
-_SMOKE = {
-    "table1": {"frames": 6, "repetitions": 1, "depths_mm": [790], "lights": ["normal"]},
-    "static": {"valid_frames": 4, "max_frames": 12},
-    "table2": {"theta_deg": [20, -20]},
-    "table3": {"phi_deg": [10, -10]},
-    "table4": {"theta_phi_deg": [[0, 0], [20, -20]]},
-    "extension": {"psi_deg": [-10, 10], "valid_frames": 4},
-}
-
-
-# --------------------------------------------------------------------------- configuration
-
-
-def resolve_config(cfg) -> dict:
-    """``cfg`` (DictConfig or mapping) → a plain dict, ``smoke`` applied, tables checked."""
-    try:
-        from omegaconf import DictConfig, OmegaConf
-
-        c = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else json.loads(json.dumps(cfg))
-    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core
-        c = json.loads(json.dumps(cfg))
-    if c.get("smoke"):
-        for key, sub in _SMOKE.items():
-            c[key] = {**c[key], **sub}
-    unknown = [t for t in c["tables"] if t not in _TABLES]
-    if unknown:
-        raise ValueError(f"tables: unknown {unknown}; choose from {list(_TABLES)} (table5 comes with table4)")
-    return c
-
-
-def _camera(c: dict) -> np.ndarray:
-    cam = c["camera"]
-    if abs(float(cam["fx"]) - float(cam["fy"])) > 1e-6 * float(cam["fx"]):
-        raise ValueError(f"camera: L–V assumes one focal length (fx = fy), got fx={cam['fx']}, fy={cam['fy']}")
-    return np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
-
-
-def _pipeline_params(c: dict) -> PipelineParams:
-    p = c["pipeline"]
-    return PipelineParams(
-        extraction=ExtractionParams.from_config(c["extraction"]),
-        radius_mm=float(p["radius_mm"] if p.get("radius_mm") is not None else PLUG_BEACON_RADIUS_MM),
-        center_mode=str(p["center_mode"]),
-        center_window=int(p["center_window"]),
-        axis_offset_mm=float(p["axis_offset_mm"] if p.get("axis_offset_mm") is not None else PLUG_DIAMETER_MM / 2),
-        roi_margin_frac=float(p["roi_margin_frac"]),
-        roi_margin_px=int(p["roi_margin_px"]),
-        region=str(p.get("region", "box")),
-    )
-
 
 class _Context:
     """Per-process state: the scene (mesh, renderer), parameters."""
 
-    def __init__(self, c: dict):
+    def __init__(self, c: BeaconConfig):
         self.c = c
-        self.K = _camera(c)
-        self.scene = PlugScene(self.K, int(c["width"]), int(c["height"]), backend=c.get("render_backend", "auto"))
-        self.sensor = SensorParams.from_config(c["sensor"])
-        self.params = _pipeline_params(c)
-        b = c["background"]
-        self.kinds = tuple(b["kinds"])
-        self.avoid_hue = None if b.get("beacon_colours") else self.params.extraction.hue
+        self.K = c.K
+        self.scene = PlugScene(self.K, c.width, c.height, backend=c.render_backend)
+        self.sensor = c.sensor
+        self.params = c.pipeline
+        self.kinds = c.background.kinds
+        self.avoid_hue = None if c.background.beacon_colours else self.params.extraction.hue
 
     def background(self, rng) -> np.ndarray:
         return self.scene.background(rng, self.kinds, self.avoid_hue)
@@ -126,7 +74,7 @@ class _Context:
 _CTX: _Context | None = None
 
 
-def _init_worker(c: dict) -> None:
+def _init_worker(c: BeaconConfig) -> None:
     global _CTX
     try:
         import cv2
@@ -141,8 +89,8 @@ def _region(box, pad: int = _REGION_PAD):
     return None if box is None else (box[0] - pad, box[1] - pad, box[2] + pad, box[3] + pad)
 
 
-def _rng(c: dict, *keys: int) -> np.random.Generator:
-    return np.random.default_rng([int(c["seed"]), *[int(k) for k in keys]])
+def _rng(c: BeaconConfig, *keys: int) -> np.random.Generator:
+    return np.random.default_rng([c.seed, *[int(k) for k in keys]])
 
 
 # --------------------------------------------------------------------------- Table 1: shaken sequences
@@ -168,34 +116,33 @@ def _line_check(line, gt_px: np.ndarray, max_angle: float, max_offset: float) ->
 
 def sequence_job(ctx: _Context, depth_idx: int, light_idx: int, rep: int, example: bool = False) -> dict:
     """One Table-1 sequence (module docstring)."""
-    c, t1 = ctx.c, ctx.c["table1"]
-    z0 = float(t1["depths_mm"][depth_idx])
-    light_name = t1["lights"][light_idx]
+    c, t1 = ctx.c, ctx.c.table1
+    z0 = t1.depths_mm[depth_idx]
+    light_name = t1.lights[light_idx]
     rng = _rng(c, _KIND["table1"], depth_idx, light_idx, rep)
-    mo = t1["motion"]
-    ox, oy = (float(v) for v in t1["offset_mm"])
+    mo = t1.motion
+    ox, oy = t1.offset_mm
     x0, y0 = rng.uniform(-ox, ox), rng.uniform(-oy, oy)
     phases = rng.uniform(0.0, 2 * math.pi, 6)
     light, preset, gain = ctx.scene.light(light_name, rng)
     background = ctx.background(rng)
-    amp = [float(v) for v in mo["xyz_mm"]]
-    per = [float(v) for v in mo["xyz_period"]]
+    amp, per = mo.xyz_mm, mo.xyz_period
 
     def pose(k: float):
         w = 2 * math.pi * k
-        theta = mo["theta_deg"] * math.sin(w / mo["theta_period"] + phases[0])
-        phi = mo["phi_deg"] * math.sin(w / mo["phi_period"] + phases[1])
-        psi = mo["psi_deg"] * math.sin(w / mo["psi_period"] + phases[2])
+        theta = mo.theta_deg * math.sin(w / mo.theta_period + phases[0])
+        phi = mo.phi_deg * math.sin(w / mo.phi_period + phases[1])
+        psi = mo.psi_deg * math.sin(w / mo.psi_period + phases[2])
         t = np.array([x0 + amp[0] * math.sin(w / per[0] + phases[3]), y0 + amp[1] * math.sin(w / per[1] + phases[4]),
                       z0 + amp[2] * math.sin(w / per[2] + phases[5])])
         return plug_rotation(theta, phi, psi), t, (theta, phi, psi)
 
-    sc = c["success"]
+    sc = c.success
     rec = {k: [] for k in ("in_view", "found", "correct", "angle_err", "offset_err", "theta", "phi", "psi",
                            "lv_theta", "lv_exact_theta", "lv_phi")}
     ex = None
     half = 0.5 * float(ctx.sensor.exposure_frac)
-    for k in range(int(t1["frames"])):
+    for k in range(t1.frames):
         R, t, (theta, phi, psi) = pose(k)
         clean = ctx.scene.render(R, t, light, background)
         box = detector_box(clean["mask"], ctx.params.roi_margin_frac, ctx.params.roi_margin_px, clean["mask"].shape)
@@ -215,8 +162,8 @@ def sequence_job(ctx: _Context, depth_idx: int, light_idx: int, rep: int, exampl
         region = None if (example and k == 0) else _region(box)
         rgb, depth = sensor_frame(clean["rgb"], clean["depth"], rng, preset, flicker, ctx.sensor, motion, region)
         est = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=False)
-        max_off = max(float(sc["min_offset_px"]), float(sc["band_frac"]) * _beacon_width_px(ctx, t))
-        ok, ang, off = _line_check(est.line, gt, float(sc["max_angle_deg"]), max_off)
+        max_off = max(sc.min_offset_px, sc.band_frac * _beacon_width_px(ctx, t))
+        ok, ang, off = _line_check(est.line, gt, sc.max_angle_deg, max_off)
         rec["found"].append(est.line.ok), rec["correct"].append(ok)
         rec["angle_err"].append(ang), rec["offset_err"].append(off)
         rec["lv_theta"].append(est.lv["paper"].theta_deg), rec["lv_exact_theta"].append(est.lv["exact"].theta_deg)
@@ -250,14 +197,14 @@ def _example(rgb, est, mask) -> dict:
 def static_job(ctx: _Context, table: str, row: int, theta: float, phi: float, psi: float = 0.0,
                example: bool = False) -> dict:
     """One static row: render once, then ``valid_frames`` valid noisy frames (module docstring)."""
-    c, st = ctx.c, ctx.c["static"]
-    want = int(c["extension"]["valid_frames"] if table == "extension" else st["valid_frames"])
+    c, st = ctx.c, ctx.c.static
+    want = c.extension.valid_frames if table == "extension" else st.valid_frames
     rng = _rng(c, _KIND[table], row)
-    z = rng.uniform(*[float(v) for v in st["depth_mm"]])
-    ox, oy = (float(v) for v in st["offset_mm"])
+    z = rng.uniform(*st.depth_mm)
+    ox, oy = st.offset_mm
     t = np.array([rng.uniform(-ox, ox), rng.uniform(-oy, oy), z])
     R = plug_rotation(theta, phi, psi)
-    light, preset, gain = ctx.scene.light(st["light"], rng)
+    light, preset, gain = ctx.scene.light(st.light, rng)
     clean = ctx.scene.render(R, t, light, ctx.background(rng))
     box = detector_box(clean["mask"], ctx.params.roi_margin_frac, ctx.params.roi_margin_px, clean["mask"].shape)
     values = {m: {"theta": [], "phi": [], "psi": []} for m in METHODS}
@@ -267,7 +214,7 @@ def static_job(ctx: _Context, table: str, row: int, theta: float, phi: float, ps
     ex = None
     # A frame counts for a method when that method's chain worked (line for L–V; corners for
     # the corner methods); rows stop when every method has `want` frames or after max_frames.
-    while (box is not None and tried < int(st["max_frames"])
+    while (box is not None and tried < st.max_frames
            and min(len(v["theta"]) for v in values.values()) < want):
         region = None if (example and ex is None) else _region(box)
         rgb, depth = sensor_frame(clean["rgb"], clean["depth"], rng, preset, gain, ctx.sensor, (0.0, 0.0), region)
@@ -322,28 +269,28 @@ def _failure_reason(est, is_lv: bool, status: str) -> str:
 # --------------------------------------------------------------------------- running
 
 
-def _jobs(c: dict) -> list[tuple]:
+def _jobs(c: BeaconConfig) -> list[tuple]:
     jobs = []
-    if "table1" in c["tables"]:
-        t1 = c["table1"]
-        for i in range(len(t1["depths_mm"])):
-            for j in range(len(t1["lights"])):
-                for r in range(int(t1["repetitions"])):
+    if "table1" in c.tables:
+        t1 = c.table1
+        for i in range(len(t1.depths_mm)):
+            for j in range(len(t1.lights)):
+                for r in range(t1.repetitions):
                     jobs.append(("table1", i, j, r, r == 0))
     examples = {"table2": 30.0, "table3": 20.0}
-    if "table2" in c["tables"]:
-        for i, th in enumerate(c["table2"]["theta_deg"]):
+    if "table2" in c.tables:
+        for i, th in enumerate(c.table2):
             jobs.append(("table2", i, float(th), 0.0, 0.0, float(th) == examples["table2"]))
-    if "table3" in c["tables"]:
-        for i, ph in enumerate(c["table3"]["phi_deg"]):
+    if "table3" in c.tables:
+        for i, ph in enumerate(c.table3):
             jobs.append(("table3", i, 0.0, float(ph), 0.0, float(ph) == examples["table3"]))
-    if "table4" in c["tables"]:
-        for i, (th, ph) in enumerate(c["table4"]["theta_phi_deg"]):
+    if "table4" in c.tables:
+        for i, (th, ph) in enumerate(c.table4):
             jobs.append(("table4", i, float(th), float(ph), 0.0, (float(th), float(ph)) == (20.0, -20.0)))
-    if "extension" in c["tables"]:
-        e = c["extension"]
-        for i, ps in enumerate(e["psi_deg"]):
-            jobs.append(("extension", i, float(e["theta_deg"]), float(e["phi_deg"]), float(ps), False))
+    if "extension" in c.tables:
+        e = c.extension
+        for i, ps in enumerate(e.psi_deg):
+            jobs.append(("extension", i, e.theta_deg, e.phi_deg, ps, False))
     return jobs
 
 
@@ -353,14 +300,16 @@ def _run_job(job: tuple) -> dict:
     return static_job(_CTX, *job)
 
 
-def beacon_experiments(c: dict) -> list[dict]:
+def beacon_experiments(c: BeaconConfig) -> list[dict]:
     """Run every configured job (in ``workers`` spawned processes, or here); results in job order."""
     jobs = _jobs(c)
     # The longest jobs first so the pool's tail is short.
     order = sorted(range(len(jobs)), key=lambda i: jobs[i][0] != "table1")
-    workers = int(c.get("workers") or 0)
+    if not isinstance(c, BeaconConfig):
+        raise ValueError(f"c: expected a BeaconConfig (hvnet.baselines.lv.config), got {type(c).__name__}")
+    workers = c.workers
     workers = min(workers if workers > 0 else (os.cpu_count() or 1), max(len(jobs), 1))
-    bar = tqdm(total=len(jobs), desc="hvnet beacon", unit="job", disable=not c.get("progress", True))
+    bar = tqdm(total=len(jobs), desc="hvnet beacon", unit="job", disable=not c.progress)
     results: list[dict | None] = [None] * len(jobs)
     if workers <= 1:
         _init_worker(c)
@@ -377,23 +326,3 @@ def beacon_experiments(c: dict) -> list[dict]:
     bar.close()
     return results
 
-
-def run_beacon(cfg) -> dict:
-    """`hvnet beacon` entry point (Hydra; ``configs/beacon.yaml``): run, aggregate, print
-    the tables beside the paper's, write ``results.json``, ``tables.md`` and plots."""
-    from hvnet.baselines.lv import report
-
-    c = resolve_config(cfg)
-    out_dir = Path(c["out_dir"])
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    raw = beacon_experiments(c)
-    wall = time.perf_counter() - t0
-    summary = report.summarize(raw, c)
-    summary["wall_s"] = wall
-    summary["machine"] = report.machine()
-    tables = report.markdown(summary)
-    print(tables)
-    print(f"hvnet beacon: {len(raw)} jobs in {wall:.1f} s ({c['workers']} workers) → {out_dir}")
-    report.write(summary, tables, raw, out_dir, plots=bool(c.get("plots", True)))
-    return summary

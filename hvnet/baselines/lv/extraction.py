@@ -1,10 +1,10 @@
-"""Beacon line extraction (seed 000 §2): HSV segmentation → Zhang–Suen thinning →
+"""Beacon line extraction (the L–V paper §2): HSV segmentation → Zhang–Suen thinning →
 progressive probabilistic Hough transform → segments of similar slope → least
 squares line L through their 2n endpoints.
 
 Everything runs inside the target's region (the paper's YOLOv3 box; here a box
 ``(x0, y0, x1, y1)`` in pixels, end-exclusive, or the whole image).  Pixel
-coordinates returned are full-image OpenCV pixels (DESIGN.md §1).
+coordinates returned are full-image OpenCV pixels (docs/ARCHITECTURE.md §1).
 
 Steps and their parameters (:class:`ExtractionParams`, ``configs/beacon.yaml``
 ``extraction``):

@@ -1,4 +1,5 @@
-"""The published numbers of seed 000 (Cao, Peng, Liu, Sensors 21, 5750, 2021), Tables 1–5,
+"""The published numbers of the L–V paper (Cao, Peng, Liu, "State Estimation of Axisymmetric
+Target Based on Beacon Linear Features and View Relation", Sensors 2021, 21, 5750), Tables 1–5,
 printed beside ours by :mod:`hvnet.baselines.lv.report`.  Angles in degrees, e in %."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One frame through seed 000's whole chain: the target's box and centre point, the
+"""One frame through the L–V paper's whole chain: the target's box and centre point, the
 beacon line, L–V (paper and exact), and the corner baselines C–H, C–IPPE, C–EPnP.
 
 The target's region comes from a mask (the paper uses a YOLOv3 box; here the

@@ -2,20 +2,24 @@
 
 Relative errors e = (estimate − true) / true · 100 and e_MAPE = mean |e|
 (:func:`hvnet.eval.metrics.relative_error_percent`, :func:`~hvnet.eval.metrics.mape`),
-as in seed 000 §4.2; e is left out where the true angle is 0.
+as in the L–V paper §4.2 (Sensors 2021); e is left out where the true angle is 0.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from hvnet.common.io import atomic_write
 from hvnet.baselines.lv import paper
+from hvnet.baselines.lv.config import BeaconConfig
+from hvnet.common.io import atomic_write
+from hvnet.common.machine import machine_info
+from hvnet.common.tables import MISSING, markdown_table
 from hvnet.eval.metrics import relative_error_percent
 
 __all__ = ["summarize", "markdown", "write", "machine", "METHOD_LABELS"]
@@ -26,10 +30,6 @@ _METHODS = tuple(METHOD_LABELS)
 
 def machine() -> dict:
     """CPU, cores, load and library versions (recorded beside the timing)."""
-    import os
-
-    from hvnet.benchmarks.run import machine_info
-
     info = machine_info()
     try:
         info["load_avg_1_5_15"] = [round(v, 2) for v in os.getloadavg()]
@@ -64,11 +64,11 @@ def _mape(values) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def _summarize_table1(rows: list[dict], c: dict) -> dict:
-    t1 = c["table1"]
+def _summarize_table1(rows: list[dict], c: BeaconConfig) -> dict:
+    t1 = c.table1
     out_rows = []
-    for z in t1["depths_mm"]:
-        for light in t1["lights"]:
+    for z in t1.depths_mm:
+        for light in t1.lights:
             reps = [r for r in rows if r["depth_mm"] == float(z) and r["light"] == light]
             eta, found, n_p, n_l = [], [], 0, 0
             ang, off, th_err = [], [], []
@@ -91,10 +91,10 @@ def _summarize_table1(rows: list[dict], c: dict) -> dict:
                 "lv_exact_theta_err_deg_median": float(np.median(th_err)) if th_err else math.nan,
                 "paper": pub,
             })
-    average = {light: _mean([r["eta_L"] for r in out_rows if r["light"] == light]) for light in t1["lights"]}
+    average = {light: _mean([r["eta_L"] for r in out_rows if r["light"] == light]) for light in t1.lights}
     # Fig. 7: the running success rate over frames (the middle depth, normal light when present).
-    z7 = float(t1["depths_mm"][len(t1["depths_mm"]) // 2])
-    l7 = "normal" if "normal" in t1["lights"] else t1["lights"][0]
+    z7 = float(t1.depths_mm[len(t1.depths_mm) // 2])
+    l7 = "normal" if "normal" in t1.lights else t1.lights[0]
     running = []
     for r in sorted((r for r in rows if r["depth_mm"] == z7 and r["light"] == l7), key=lambda r: r["rep"]):
         inv = np.asarray(r["in_view"], bool)
@@ -129,9 +129,9 @@ def _summarize_static(rows: list[dict]) -> dict:
     return {"rows": out_rows, "mape": mape}
 
 
-def summarize(raw: list[dict], c: dict) -> dict:
+def summarize(raw: list[dict], c: BeaconConfig) -> dict:
     """Per-frame job results → the tables' numbers (plus spreads and failure counts)."""
-    s: dict = {"config": {k: c[k] for k in ("seed", "smoke", "tables", "camera", "width", "height") if k in c}}
+    s: dict = {"config": c.summary()}
     t1 = [r for r in raw if r["kind"] == "table1"]
     if t1:
         s["table1"] = _summarize_table1(t1, c)
@@ -146,15 +146,10 @@ def summarize(raw: list[dict], c: dict) -> dict:
 
 
 def _f(v, nd: int = 3) -> str:
+    """A cell with ``nd`` decimals (also for numpy numbers); None / NaN / inf → :data:`~hvnet.common.tables.MISSING`."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "–"
+        return MISSING
     return f"{v:.{nd}f}"
-
-
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def _md_table1(t: dict) -> str:
@@ -170,14 +165,14 @@ def _md_table1(t: dict) -> str:
         rows.append(cells)
     rows.append(["average"] + [f"{_f(t['average'][light], 2)} % ({_f(t['paper_average'].get(light), 2)} %)"
                                for light in lights])
-    detail = _table(
+    detail = markdown_table(
         ["z_C", "light", "η_L %", "per repetition", "any line %", "N_P", "angle err ° (median)",
          "offset px (median)", "|θ err| L–V exact ° (median)"],
         [[f"{r['depth_mm']:.0f}", r["light"], _f(r["eta_L"], 2), " / ".join(_f(v, 1) for v in r["eta_L_reps"]),
           _f(r["found"], 2), str(r["N_P"]), _f(r["angle_err_deg_median"], 2), _f(r["offset_err_px_median"], 2),
           _f(r["lv_exact_theta_err_deg_median"], 2)] for r in t["rows"]],
     )
-    return ("### Table 1 — line-extraction success η_L = N_L / N_P\n\n" + _table(header, rows)
+    return ("### Table 1 — line-extraction success η_L = N_L / N_P\n\n" + markdown_table(header, rows)
             + "\n\nDetails (ours):\n\n" + detail)
 
 
@@ -199,7 +194,7 @@ def _md_table2(t: dict) -> str:
         rows.append(cells)
     rows.append(["e_MAPE", "", _f(paper.TABLE2_MAPE_LV), "", ""]
                 + sum([["", _f(t["mape"][m]["theta"])] for m in _METHODS], []))
-    return "### Table 2 — θ about Y_C (mean of the valid frames)\n\n" + _table(header, rows) + _md_frames(t)
+    return "### Table 2 — θ about Y_C (mean of the valid frames)\n\n" + markdown_table(header, rows) + _md_frames(t)
 
 
 def _md_table3(t: dict) -> str:
@@ -218,7 +213,7 @@ def _md_table3(t: dict) -> str:
     rows.append(["e_MAPE", "", _f(pm[0]), "", _f(pm[1]), "", _f(pm[2])]
                 + sum([["", _f(t["mape"][m]["phi"])] for m in _METHODS], []))
     return ("### Table 3 — φ about Z_C (mean of the valid frames; paper e_MAPE computed by us from its e column)\n\n"
-            + _table(header, rows) + _md_frames(t))
+            + markdown_table(header, rows) + _md_frames(t))
 
 
 def _md_table4(t: dict) -> str:
@@ -231,7 +226,7 @@ def _md_table4(t: dict) -> str:
         cells += [f"({_f(a)}, {_f(b)})" for a, b in p] if p else ["–"] * 3
         cells += [_pair(r["methods"][m]) for m in _METHODS]
         rows.append(cells)
-    return "### Table 4 — θ about Y_C, then φ about Z_C\n\n" + _table(header, rows) + _md_frames(t)
+    return "### Table 4 — θ about Y_C, then φ about Z_C\n\n" + markdown_table(header, rows) + _md_frames(t)
 
 
 def _md_table5(t: dict) -> str:
@@ -251,7 +246,7 @@ def _md_table5(t: dict) -> str:
     mape = [_f(v) for v in paper.TABLE5_MAPE]
     rows.append(["e_MAPE", ""] + mape + sum([[_f(t["mape"][m]["theta"]), _f(t["mape"][m]["phi"])] for m in _METHODS], []))
     return ("### Table 5 — relative errors e (%) of Table 4 (the paper leaves out C–H's and C–IPPE's θ; we show all)\n\n"
-            + _table(header, rows))
+            + markdown_table(header, rows))
 
 
 def _md_extension(t: dict) -> str:
@@ -269,8 +264,8 @@ def _md_extension(t: dict) -> str:
             _f(m["C-IPPE"]["psi"], 2),
         ])
     e = t["rows"][0]["true"] if t["rows"] else {"theta": math.nan, "phi": math.nan}
-    return (f"### Extension (ours, seed 000 §6) — rotation ψ about X_C at θ = {e['theta']:g}°, φ = {e['phi']:g}°\n\n"
-            + _table(header, rows))
+    return (f"### Extension (ours, the L–V paper's §6) — rotation ψ about X_C at θ = {e['theta']:g}°, φ = {e['phi']:g}°\n\n"
+            + markdown_table(header, rows))
 
 
 def _md_frames(t: dict) -> str:

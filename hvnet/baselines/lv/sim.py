@@ -1,5 +1,5 @@
-"""Rendered shore-plug frames for the seed-000 experiments: a static camera, the plug
-posed by ``(θ, φ, ψ, t)``, seed 000's weak / normal / strong light, a depth camera.
+"""Rendered shore-plug frames for the L–V paper's experiments (Sensors 2021): a static camera, the plug
+posed by ``(θ, φ, ψ, t)``, the L–V paper's weak / normal / strong light, a depth camera.
 
 Poses: ``R_m2c = Rz(φ) · Rx(ψ) · Ry(θ)`` — θ spins the plug about its own axis
 (model ``+y``), ψ tilts the axis towards (ψ < 0: the lower end comes closer)
@@ -43,7 +43,7 @@ from hvnet.geometry.rotations import rot_x, rot_y, rot_z
 __all__ = ["plug_rotation", "beacon_centre_line", "SensorParams", "PlugScene", "sensor_frame", "motion_blur",
            "shift_hue_band", "BEACON_BACKGROUNDS"]
 
-#: Procedural background kinds for a workshop scene (seed 001's gold foil would
+#: Procedural background kinds for a workshop scene (the HVNet paper's gold foil would
 #: put a beacon-coloured wall behind the plug).
 BEACON_BACKGROUNDS = ("noise", "clutter", "gradient", "dark")
 

@@ -1,7 +1,7 @@
 """The L–V solver (Cao, Peng, Liu, Sensors 2021, §3.2): the pose of an axisymmetric
 target from one beacon line L and its depth-measured centre point C.
 
-Geometry (seed 000 §3.1, Figs. 2–5; conventions DESIGN.md §1).  The target's
+Geometry (the L–V paper §3.1, Figs. 2–5; conventions docs/ARCHITECTURE.md §1).  The target's
 symmetry axis is its model ``+y``; the beacon is a stripe parallel to the axis
 on the surface at radius ``r``, at model ``−z`` (facing the camera at the
 identity pose); ``R_m2c = Rz(φ) · Ry(θ)`` (eq. 15) with θ the rotation about

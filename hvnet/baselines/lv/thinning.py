@@ -1,5 +1,5 @@
 """Zhang–Suen thinning (Zhang & Suen, "A fast parallel algorithm for thinning digital
-patterns", CACM 27(3), 1984), vectorised with numpy — seed 000 §2 thins the
+patterns", CACM 27(3), 1984), vectorised with numpy — the L–V paper §2 thins the
 segmented beacon to a one-pixel skeleton before the Hough transform.
 
 Why our own and not a dependency: OpenCV's ``ximgproc.thinning`` exists only in

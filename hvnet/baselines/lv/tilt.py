@@ -1,4 +1,4 @@
-"""Ours, after seed 000 §6 ("Future Work"): the rotation ψ about ``X_C`` that L–V
+"""Ours, after the L–V paper §6 ("Future Work"): the rotation ψ about ``X_C`` that L–V
 ignores, from the change of the beacon's projected length.  The paper only
 proposes it ("since there are no experiments, we are simply making
 assumptions"); this module is our realisation and is labelled as such in
