@@ -23,7 +23,8 @@ input_size: [128, 128]  # (H, W) crop around the object: the CPU default (GPUs: 
 sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/targets.py)
 batch_size: 8
 num_workers: 2
-on_error: skip          # skip: a bad sample is logged by name and counted, training goes on | raise
+on_error: skip          # skip: a bad sample is logged by name and counted (metrics.json: train_skipped, val_skipped);
+                        # training replaces it by the next good one, validation leaves it out (never replaced) | raise
 augment:                # hvnet.data.augment.AugmentConfig (geometry-consistent: K, R, t follow the pixels)
   enabled: true
   rotation_deg: 30.0

@@ -1,4 +1,4 @@
-epochs: 20
+epochs: 20                  # ≥ 1 (every numeric key is type- and range-checked before any work, naming the key)
 time_budget_min: null       # stop once this many minutes have passed (mid-epoch on one process; after the epoch under DDP), then validate and save
 limit_train_batches: null   # at most this many steps per epoch (null: the whole epoch)
 limit_val_batches: null
@@ -15,8 +15,11 @@ threads: null               # torch intra-op threads (null: torch's default)
 grad_clip: null             # max gradient norm (PVNet: 40)
 freeze_stage1: true         # stage=confidence: frozen stage 1 (false: fine-tuned with all loss terms)
 ckpt_every: 1               # write checkpoints/last.pt every N epochs (and after the last epoch)
-resume: false               # continue from checkpoints/last.pt in out_dir (model, optimiser, scheduler, RNG, epoch)
+resume: false               # continue from checkpoints/last.pt in out_dir (model, optimiser, scheduler, RNG, epoch);
+                            # a run already at trainer.epochs is reported and left as it is; a changed architecture
+                            # (model.*, stage, smoke.confidence_channels) is refused, naming each setting that differs
 monitor: val/add_s_recall   # best.pt: the checkpoint with the best value of this validation metric
+                            # (val/<one of hvnet.engine.settings.VAL_METRICS> or val/loss/<term | total>)
 monitor_mode: max
 monitor_tiebreak: val/kp_err_px   # decides equal monitor values (e.g. recall 0 early on); null: the first one stays
 monitor_tiebreak_mode: min

@@ -7,6 +7,8 @@ A data spec names its source function by ``_target_`` (``hvnet.data.sources.bop_
 that are parameters of the source function are passed to it; the others (``input_size``,
 ``batch_size``, ``val``, …) belong to the datasets.
 
+:func:`check_data_config` checks the types and ranges of a data spec's keys before any file is
+read or rendered (``ValueError`` naming the key, e.g. ``data.batch_size``);
 :func:`build_training_data` makes the training and validation datasets.  Validation is
 disjoint from training **by image id**: either a separate source (``data.val.root`` /
 ``data.val.split`` / ``data.val.image_ids``) or every ``val_every``-th image of the training
@@ -22,12 +24,15 @@ from __future__ import annotations
 
 import inspect
 import logging
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
+from pathlib import Path
 
 import numpy as np
 from torch.utils.data import Dataset
 
+from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
 from hvnet.data.augment import AugmentConfig
 from hvnet.data.sources import (
@@ -36,13 +41,15 @@ from hvnet.data.sources import (
     image_keys,
     keypoints_from_file,
     object_info,
+    parse_image_ids,
     source_camera,
     split_image_ids,
 )
 from hvnet.engine.data import training_datasets
 from hvnet.pose import ObjectInfo
 
-__all__ = ["TrainingData", "augment_config", "build_training_data", "source_from_config", "source_function"]
+__all__ = ["TrainingData", "augment_config", "build_training_data", "check_data_config", "source_from_config",
+           "source_function"]
 
 log = logging.getLogger(__name__)
 
@@ -96,14 +103,117 @@ def source_from_config(spec, image_ids=None, where: str = "data"):
         raise ValueError(f"{where}: {exc}") from exc
 
 
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_augment_value(name: str, v, default) -> None:
+    """One ``data.augment`` value against the type of AugmentConfig's field default."""
+    where = f"data.augment.{name}"
+    if isinstance(default, bool):
+        if not isinstance(v, bool):
+            raise ValueError(f"{where}: expected true or false, got {v!r}")
+    elif isinstance(default, int):
+        check_int(v, where)
+    elif isinstance(default, float):
+        if not _is_number(v):
+            raise ValueError(f"{where}: expected a finite number, got {v!r}")
+    elif isinstance(default, tuple):
+        items_ok = all(isinstance(x, str) for x in v) if name == "background_images" else all(_is_number(x) for x in v)
+        if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)) or not items_ok:
+            what = "a list of image paths" if name == "background_images" else "a list of finite numbers"
+            raise ValueError(f"{where}: expected {what}, got {v!r}")
+
+
 def augment_config(cfg_aug) -> AugmentConfig:
-    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig` (unknown keys: ``ValueError``)."""
-    known = {f.name for f in fields(AugmentConfig)}
+    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig`; unknown keys and values of the
+    wrong type or range are a ``ValueError`` naming the key (``data.augment.rotation_deg``)."""
+    defaults = {f.name: f.default for f in fields(AugmentConfig)}
     given = to_plain(cfg_aug) if cfg_aug is not None else {}
-    unknown = set(given) - known
+    if not isinstance(given, Mapping):
+        raise ValueError(f"data.augment: expected a mapping of AugmentConfig fields, got {given!r}")
+    unknown = set(given) - set(defaults)
     if unknown:
-        raise ValueError(f"data.augment: unknown keys {sorted(unknown)} (AugmentConfig has {sorted(known)})")
-    return AugmentConfig(**{k: tuple(v) if k in _TUPLE_AUGMENT_KEYS else v for k, v in given.items()})
+        raise ValueError(f"data.augment: unknown keys {sorted(unknown)} (AugmentConfig has {sorted(defaults)})")
+    for k, v in given.items():
+        if defaults[k] is not MISSING:
+            _check_augment_value(k, v, defaults[k])
+    try:
+        return AugmentConfig(**{k: tuple(v) if k in _TUPLE_AUGMENT_KEYS else v for k, v in given.items()})
+    except ValueError as exc:
+        raise ValueError(f"data.augment.{exc}") from None
+
+
+def _check_number(d: Mapping, key: str, where: str, *, low: float, high: float | None = None,
+                  strict: bool = False) -> None:
+    v = d.get(key)
+    ok = _is_number(v) and (v > low if strict else v >= low) and (high is None or v <= high)
+    if not ok:
+        bound = f"in [{low:g}, {high:g}]" if high is not None else f"{'>' if strict else '≥'} {low:g}"
+        raise ValueError(f"{where}.{key}: expected a finite number {bound}, got {v!r}")
+
+
+def _check_input_size(v, where: str) -> None:
+    if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ValueError(f"{where}.input_size: expected [H, W] px, got {v!r}")
+    for x in v:
+        check_int(x, f"{where}.input_size", 1)
+
+
+def _check_val(val, where: str) -> None:
+    """``data.val``: ``val_every`` ≥ 2, ``max_images`` ≥ 1 or null, ``image_ids``."""
+    if not isinstance(val, Mapping):
+        raise ValueError(f"{where}.val: expected a mapping (root, split, image_ids, val_every, max_images), "
+                         f"got {val!r}")
+    every = check_int(val.get("val_every"), f"{where}.val.val_every")
+    if every < 2:
+        raise ValueError(f"{where}.val.val_every: must be ≥ 2 (every n-th image is held out), got {every}")
+    if val.get("max_images") is not None:
+        check_int(val["max_images"], f"{where}.val.max_images", 1)
+    parse_image_ids(val.get("image_ids"), f"{where}.val.image_ids")
+
+
+def _check_source_keys(d: Mapping, where: str) -> None:
+    """The numeric source keys a data spec gives (the source function checks the files later)."""
+    if d.get("obj_id") is not None:
+        check_int(d["obj_id"], f"{where}.obj_id", 0)
+    if d.get("scenes") is not None:
+        if isinstance(d["scenes"], (str, bytes)) or not isinstance(d["scenes"], (list, tuple)):
+            raise ValueError(f"{where}.scenes: expected a list of scene ids or null, got {d['scenes']!r}")
+        for sc in d["scenes"]:
+            check_int(sc, f"{where}.scenes", 0)
+    if "min_visib_fract" in d:
+        _check_number(d, "min_visib_fract", where, low=0.0, high=1.0)
+    parse_image_ids(d.get("image_ids"), f"{where}.image_ids")
+
+
+def check_data_config(cfg_data, where: str = "data") -> dict:
+    """A training data spec (``configs/data/*.yaml``) as a plain dict, its keys' types and ranges checked.
+
+    Checked before anything is read or rendered, each failure a ``ValueError`` naming the key:
+    ``input_size`` ([H, W] ints ≥ 1), ``sigma_px`` (> 0), ``batch_size`` (≥ 1), ``num_workers`` (≥ 0),
+    ``on_error`` (skip | raise), ``val`` (``val_every`` ≥ 2, ``max_images`` ≥ 1 or null,
+    ``image_ids``), ``augment`` (:func:`augment_config`), ``extra`` (a list of mappings),
+    ``keypoints_file`` (an existing file: ``FileNotFoundError``) and the numeric source keys
+    (``obj_id``, ``scenes``, ``min_visib_fract``, ``image_ids``).  The dataset root is checked
+    when the source is built (a debug=smoke run renders it first)."""
+    d = to_plain(cfg_data)
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{where}: expected a mapping (a data spec), got {type(d).__name__}")
+    _check_input_size(d.get("input_size"), where)
+    _check_number(d, "sigma_px", where, low=0.0, strict=True)
+    check_int(d.get("batch_size"), f"{where}.batch_size", 1)
+    check_int(d.get("num_workers"), f"{where}.num_workers", 0)
+    if d.get("on_error") not in ("skip", "raise"):
+        raise ValueError(f"{where}.on_error: expected skip or raise, got {d.get('on_error')!r}")
+    _check_val(d.get("val"), where)
+    augment_config(d.get("augment"))
+    if not isinstance(d.get("extra") or [], list) or not all(isinstance(e, Mapping) for e in d.get("extra") or []):
+        raise ValueError(f"{where}.extra: expected a list of data specs (mappings), got {d.get('extra')!r}")
+    if d.get("keypoints_file") and not Path(str(d["keypoints_file"])).expanduser().is_file():
+        raise FileNotFoundError(2, f"{where}.keypoints_file: file not found", str(d["keypoints_file"]))
+    _check_source_keys(d, where)
+    return dict(d)
 
 
 @dataclass(frozen=True)
@@ -176,8 +286,8 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
     """The training and validation datasets and the object from the ``data`` config (module docstring).
 
     The training set concatenates the primary source (minus held-out images) and ``data.extra``.
-    seed: the augmentation seed (the run's ``seed``)."""
-    d = to_plain(cfg_data)
+    seed: the augmentation seed (the run's ``seed``).  The spec is checked first (:func:`check_data_config`)."""
+    d = check_data_config(cfg_data)
     full = source_from_config(d)
     obj_id = int(d["obj_id"]) if d.get("obj_id") is not None else int(full.obj_id)
     kp = keypoints_from_file(d["keypoints_file"], obj_id) if d["keypoints_file"] else None

@@ -7,6 +7,13 @@ run: the config → typed settings, datasets (:func:`hvnet.apps.data.build_train
 model (:func:`model_from_config`), optimiser and scheduler factories, then
 :func:`hvnet.engine.train.fit`.  ``debug=smoke`` (a ``smoke:`` block) renders its tiny
 dataset into the run dir first (:func:`hvnet.data.smoke.make_smoke_dataset`).
+
+Every setting is checked before any work (:func:`settings_from_config`: nothing is rendered,
+read or spawned first): types and ranges of ``stage``, ``seed``, ``trainer``, ``loss``,
+``logger``, ``data`` (:func:`hvnet.apps.data.check_data_config`), ``smoke``, ``optim`` and
+``sched`` (built once on a probe parameter), ``init_ckpt`` (an existing file) and, for
+``trainer.resume=true``, the checkpoint to resume from.  Each failure names its key
+(``trainer.epochs: expected an integer, got 2.5``).
 """
 
 from __future__ import annotations
@@ -14,6 +21,8 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +30,8 @@ import torch
 from hydra.utils import get_class, instantiate
 from omegaconf import OmegaConf
 
-from hvnet.apps.data import build_training_data
+from hvnet.apps.data import build_training_data, check_data_config
+from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.engine.data import write_split
@@ -34,11 +44,12 @@ from hvnet.engine.distributed import (
     launched_by_torchrun,
     spawn,
 )
+from hvnet.engine.rundir import resume_checkpoint
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.engine.train import check_stage, fit, initialise_from, prepare_process, resolve_device
 
-__all__ = ["model_from_config", "optimizer_factory", "run_train", "scheduler_factory", "smoke_data_root",
-           "train_from_config"]
+__all__ = ["TrainSettings", "check_smoke", "model_from_config", "optimizer_factory", "run_train",
+           "scheduler_factory", "settings_from_config", "smoke_data_root", "train_from_config"]
 
 log = logging.getLogger(__name__)
 
@@ -78,14 +89,93 @@ def scheduler_factory(sched_cfg):
     return instantiate(sched_cfg) if sched_cfg else None
 
 
+def check_smoke(smoke) -> dict | None:
+    """The ``smoke:`` block of debug=smoke as a plain dict, checked (``ValueError`` naming the key);
+    None stays None.  Keys: ``object`` (a name), ``num_images``, ``width``, ``height`` (ints ≥ 1),
+    ``confidence_channels`` (a list of ints ≥ 1, or null)."""
+    if smoke is None:
+        return None
+    m = to_plain(smoke)
+    if not isinstance(m, Mapping):
+        raise ValueError(f"smoke: expected a mapping (object, num_images, width, height, confidence_channels), "
+                         f"got {m!r}")
+    if not isinstance(m.get("object"), str) or not m["object"]:
+        raise ValueError(f"smoke.object: expected an object name (e.g. docking_ring), got {m.get('object')!r}")
+    for key in ("num_images", "width", "height"):
+        check_int(m.get(key), f"smoke.{key}", 1)
+    channels = m.get("confidence_channels")
+    if channels is not None:
+        if isinstance(channels, (str, bytes)) or not isinstance(channels, (list, tuple)):
+            raise ValueError(f"smoke.confidence_channels: expected a list of ints or null, got {channels!r}")
+        for c in channels:
+            check_int(c, "smoke.confidence_channels", 1)
+    return dict(m)
+
+
 def smoke_data_root(smoke, out_dir: Path, seed: int) -> str:
     """debug=smoke: render ``smoke.num_images`` views of ``smoke.object`` into ``out_dir/smoke_data``
     (once; a rerun in the same folder reuses them) and return that root."""
+    m = check_smoke(smoke)
+    if m is None:
+        raise ValueError("smoke: required (debug=smoke sets it)")
     root = Path(out_dir) / "smoke_data"
     if not (root / "train" / "000000" / "scene_gt.json").is_file():
-        make_smoke_dataset(root, object=str(smoke.object), num_images=int(smoke.num_images), width=int(smoke.width),
-                           height=int(smoke.height), seed=int(seed), split="train")
+        make_smoke_dataset(root, object=m["object"], num_images=m["num_images"], width=m["width"],
+                           height=m["height"], seed=check_int(seed, "seed", 0), split="train")
     return str(root)
+
+
+def _check_factories(optim_cfg, sched_cfg) -> None:
+    """``optim`` and ``sched`` built and stepped once on a probe parameter (no gradient: nothing moves): a
+    bad value fails here, naming the group."""
+    probe = [torch.nn.Parameter(torch.zeros(1))]
+    try:
+        opt = optimizer_factory(optim_cfg)(probe)
+    except Exception as exc:  # noqa: BLE001 - hydra and torch raise several types for a bad value
+        raise ValueError(f"optim: cannot build {optim_cfg.get('_target_')} from the config "
+                         f"({type(exc).__name__}: {exc})") from None
+    try:
+        factory = scheduler_factory(sched_cfg)
+        if factory is not None:
+            sched = factory(opt)
+            opt.step()
+            sched.step()
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"sched: cannot build {sched_cfg.get('_target_')} from the config "
+                         f"({type(exc).__name__}: {exc})") from None
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Every setting of one training run, checked (:func:`settings_from_config`).
+
+    data: the checked data spec (plain dict; :func:`hvnet.apps.data.check_data_config`).
+    smoke: the checked ``smoke:`` block or None.  init_ckpt: a checkpoint file or None."""
+
+    stage: str
+    seed: int
+    trainer: TrainerSettings
+    loss: LossSettings
+    logger: LogSettings
+    data: dict
+    smoke: dict | None
+    init_ckpt: str | None
+
+
+def settings_from_config(cfg) -> TrainSettings:
+    """The run's settings from ``configs/train.yaml``, every key's type and range checked before any
+    work; ``ValueError`` (``FileNotFoundError`` for a missing ``init_ckpt``) naming the key."""
+    seed = cfg.get("seed")
+    init = cfg.get("init_ckpt")
+    if init not in (None, "") and not Path(str(init)).expanduser().is_file():
+        raise FileNotFoundError(2, "init_ckpt: checkpoint not found", str(init))
+    settings = TrainSettings(
+        stage=check_stage(cfg.get("stage")), seed=check_int(seed, "seed", 0),
+        trainer=TrainerSettings.from_mapping(cfg.trainer), loss=LossSettings.from_mapping(cfg.loss),
+        logger=LogSettings.from_mapping(cfg.logger), data=check_data_config(cfg.data),
+        smoke=check_smoke(cfg.get("smoke")), init_ckpt=None if init in (None, "") else str(init))
+    _check_factories(cfg.optim, cfg.get("sched"))
+    return settings
 
 
 def _fill_smoke_root(cfg, out_dir: Path, dist_info: DistInfo) -> None:
@@ -107,27 +197,27 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     ``metrics.json`` (:func:`hvnet.engine.train.fit`).
 
     ``cfg.out_dir`` must be a concrete folder (:func:`run_train` fills it from Hydra).
-    dist_info: this rank of a DDP group (None: one process)."""
+    dist_info: this rank of a DDP group (None: one process).  Every setting is checked first
+    (:func:`settings_from_config`), then the checkpoint of a resume must exist."""
     dist_info = DistInfo() if dist_info is None else dist_info
     out_dir = Path(str(cfg.out_dir))
-    stage = check_stage(str(cfg.stage))
-    trainer = TrainerSettings.from_mapping(cfg.trainer)
-    seed = int(cfg.seed)
-    device = prepare_process(trainer, seed, dist_info)
+    s = settings_from_config(cfg)
+    if s.trainer.resume:
+        resume_checkpoint(out_dir)
+    device = prepare_process(s.trainer, s.seed, dist_info)
     out_dir.mkdir(parents=True, exist_ok=True)
     _fill_smoke_root(cfg, out_dir, dist_info)
-    data = build_training_data(cfg.data, seed=seed)
+    data = build_training_data(cfg.data, seed=s.seed)
     if dist_info.is_main:
         write_split(out_dir / "split.json", data.split)
     model = model_from_config(_smoke_model_config(cfg.model, cfg.smoke), data.obj.keypoints_3d)
-    if cfg.init_ckpt:
-        initialise_from(model, cfg.init_ckpt)
-    d = cfg.data
+    if s.init_ckpt:
+        initialise_from(model, s.init_ckpt)
+    d = s.data
     return fit(model, data.train, data.val, data.obj, out_dir=out_dir, optimizer=optimizer_factory(cfg.optim),
-               scheduler=scheduler_factory(cfg.get("sched")), loss=LossSettings.from_mapping(cfg.loss),
-               trainer=trainer, logger=LogSettings.from_mapping(cfg.logger), stage=stage,
-               batch_size=int(d.batch_size), num_workers=int(d.num_workers), sigma_px=float(d.sigma_px),
-               input_size=tuple(d.input_size), seed=seed, camera_K=data.camera_K, config=to_plain(cfg),
+               scheduler=scheduler_factory(cfg.get("sched")), loss=s.loss, trainer=s.trainer, logger=s.logger,
+               stage=s.stage, batch_size=d["batch_size"], num_workers=d["num_workers"], sigma_px=float(d["sigma_px"]),
+               input_size=tuple(d["input_size"]), seed=s.seed, camera_K=data.camera_K, config=to_plain(cfg),
                device=device, dist_info=dist_info)
 
 
@@ -162,18 +252,20 @@ def run_train(cfg) -> dict:
     """The ``hvnet train`` entry (Hydra): fills ``out_dir``, launches DDP when asked, trains.
 
     Returns the summary (``metrics.json``: ``stage, model, epochs, steps, seconds, val, best,
-    history, object, device, world_size, checkpoints, amp, channels_last,
-    stopped_by_time_budget``); a single-process run also prints its :data:`PRINTED_KEYS`."""
+    history, train_skipped, val_skipped, object, device, world_size, checkpoints, amp, channels_last,
+    stopped_by_time_budget``: :func:`hvnet.engine.train.fit`); a single-process run also prints its
+    :data:`PRINTED_KEYS`.  Every setting is checked before a rank is started (:func:`settings_from_config`)."""
     try:
         out_dir = str(cfg.out_dir)  # ${hydra:runtime.output_dir} by default
     except Exception as exc:  # noqa: BLE001 - an unresolvable interpolation outside a Hydra run
         raise ValueError(f"out_dir: required outside a Hydra run ({exc})") from None
     cfg.out_dir = out_dir
+    settings = settings_from_config(cfg)  # before any rank is started
     if launched_by_torchrun():
         return _under_torchrun(cfg)
-    devices = int(cfg.trainer.devices)
-    if devices < 1:
-        raise ValueError(f"trainer.devices: must be ≥ 1, got {devices}")
+    if settings.trainer.resume:
+        resume_checkpoint(out_dir)
+    devices = settings.trainer.devices
     if devices > 1:
         plain = OmegaConf.to_container(cfg, resolve=True)
         port = int(cfg.trainer.dist_port or free_port())

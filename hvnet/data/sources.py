@@ -37,6 +37,7 @@ __all__ = [
     "keypoints_from_file",
     "linemod_source",
     "object_info",
+    "parse_image_ids",
     "source_camera",
     "split_image_ids",
 ]
@@ -56,7 +57,7 @@ def check_dataset_root(root, name: str = "root") -> Path:
     return path
 
 
-def _image_ids(value, name: str = "image_ids") -> list | None:
+def parse_image_ids(value, name: str = "image_ids") -> list | None:
     """Image ids as ints (any scene) or ``(scene_id, im_id)`` tuples; None stays None."""
     if value is None:
         return None
@@ -90,7 +91,7 @@ def bop_source(root, split: str, obj_id: int, *, scenes: Iterable[int] | None = 
     scene_ids = None if scenes is None else [check_int(s, "scenes") for s in scenes]
     return BopReader(path, split=str(split), scenes=scene_ids,
                      obj_ids=[check_int(obj_id, "obj_id")], min_visib_fract=float(min_visib_fract),
-                     image_ids=_image_ids(image_ids), split_file=split_file, mask_source=str(mask_source))
+                     image_ids=parse_image_ids(image_ids), split_file=split_file, mask_source=str(mask_source))
 
 
 def linemod_source(root, obj_name: str, split: str | None, obj_id: int | None = None, *,
@@ -107,7 +108,7 @@ def linemod_source(root, obj_name: str, split: str | None, obj_id: int | None = 
     split = None if split in (None, "null") else str(split)
     reader = LinemodReader(path, str(obj_name), split=split,
                            obj_id=None if obj_id is None else check_int(obj_id, "obj_id"))
-    wanted = _image_ids(image_ids)
+    wanted = parse_image_ids(image_ids)
     if wanted is not None:
         keep = {w[-1] if isinstance(w, tuple) else w for w in wanted}
         reader.image_ids = [i for i in reader.image_ids if i in keep]

@@ -1,4 +1,6 @@
 """Training engine: the plain loop (:mod:`~hvnet.engine.train`), its typed settings
-(:mod:`~hvnet.engine.settings`), training datasets from sample sources
-(:mod:`~hvnet.engine.data`), distributed setup and TensorBoard panels.  No Hydra config is
-read here: ``hvnet train`` is :mod:`hvnet.apps.train`; checkpoints are :mod:`hvnet.checkpoint`."""
+(:mod:`~hvnet.engine.settings`), training datasets from sample sources and the skip
+bookkeeping (:mod:`~hvnet.engine.data`), the run folder — orphaned temp files, resume
+checks, strict metrics.json — (:mod:`~hvnet.engine.rundir`), distributed setup and
+TensorBoard panels.  No Hydra config is read here: ``hvnet train`` is
+:mod:`hvnet.apps.train`; checkpoints are :mod:`hvnet.checkpoint`."""

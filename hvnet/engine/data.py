@@ -6,21 +6,50 @@ all with one keypoint set) and the validation one (unaugmented, at most
 ``max_val_images`` evenly spaced samples).  The config → sources step, including the
 hold-out that keeps validation disjoint from training by image id, is
 :func:`hvnet.apps.data.build_training_data`.
+
+Bad samples (``on_error=skip``) are treated differently on the two sides, and counted on
+both in the batches themselves (so the count is exact with any ``num_workers``; the
+dataset's own ``skipped`` counter lives in whichever worker process loaded the item):
+
+* training (:class:`CountingSkips`): the dataset replaces a bad sample by the next one
+  that loads (the batch keeps its size); each item carries ``skipped``, how many bad
+  samples were passed over to find it;
+* validation (:class:`ValidationSamples` + :func:`collate_validation`): every sample is
+  scored at most once — a bad one is left out of its batch and counted in the batch's
+  ``skipped``, never replaced by another (a substitute would be scored twice and bias
+  the metrics, and so ``best.pt``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Sequence
 
-from torch.utils.data import ConcatDataset, Dataset, Subset
+import torch
+from torch.utils.data import ConcatDataset, Dataset, Subset, default_collate
 
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.data.augment import AugmentConfig
-from hvnet.data.dataset import KeypointDataset
+from hvnet.data.dataset import KeypointDataset, SampleError
 
-__all__ = ["evenly_spaced", "set_epoch", "skipped", "training_datasets", "write_split"]
+__all__ = [
+    "SKIP_REASON",
+    "CountingSkips",
+    "ValidationSamples",
+    "batch_skipped",
+    "collate_validation",
+    "evenly_spaced",
+    "set_epoch",
+    "skipped",
+    "training_datasets",
+    "write_split",
+]
+
+log = logging.getLogger(__name__)
+#: The key of a validation item that failed to load (its value: the reason, naming the sample).
+SKIP_REASON = "skip_reason"
 
 
 def evenly_spaced(ds: Dataset, n: int) -> Dataset:
@@ -30,6 +59,81 @@ def evenly_spaced(ds: Dataset, n: int) -> Dataset:
         return ds
     step = len(ds) / n
     return Subset(ds, [int(i * step) for i in range(n)])
+
+
+class CountingSkips(Dataset):
+    """A training dataset whose items say how many bad samples were skipped to find them.
+
+    ``cs[i]`` is ``dataset[i]`` plus ``"skipped"`` (int64 scalar): the growth of
+    :func:`skipped` over that one ``__getitem__`` in the process that ran it, i.e. the bad
+    samples ``on_error=skip`` passed over before the one returned.  Summed over a batch
+    (:func:`batch_skipped`) the count is exact with any number of DataLoader workers."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> dict:
+        before = skipped(self.dataset)
+        item = self.dataset[index]
+        return item | {"skipped": torch.tensor(skipped(self.dataset) - before, dtype=torch.int64)}
+
+
+def _loadable(ds: Dataset) -> tuple[Dataset, list[int] | None]:
+    """``(dataset with load(), its indices)`` of a KeypointDataset or a Subset of one; else ``(ds, None)``."""
+    if isinstance(ds, Subset) and hasattr(ds.dataset, "load"):
+        return ds.dataset, [int(i) for i in ds.indices]
+    if hasattr(ds, "load"):
+        return ds, list(range(len(ds)))
+    return ds, None
+
+
+class ValidationSamples(Dataset):
+    """Validation items, each sample at most once: a bad sample is skipped, never replaced.
+
+    ds: a :class:`~hvnet.data.dataset.KeypointDataset` or a :class:`Subset` of one (what
+    :func:`training_datasets` returns); ``vs[i]`` is its :meth:`~hvnet.data.dataset.KeypointDataset.load`
+    of sample ``i``, no substitution.  A sample that fails raises when the dataset's
+    ``on_error`` is ``raise``; with ``skip`` a warning names it and the item is
+    ``{SKIP_REASON: message}``, which :func:`collate_validation` leaves out of its batch and
+    counts.  Any other dataset is indexed as it is."""
+
+    def __init__(self, ds: Dataset):
+        self.source_dataset = ds
+        self.dataset, self.indices = _loadable(ds)
+
+    def __len__(self) -> int:
+        return len(self.source_dataset)
+
+    def __getitem__(self, index: int) -> dict:
+        if self.indices is None:
+            return self.source_dataset[index]
+        j = self.indices[int(index)]
+        try:
+            return self.dataset.load(j)
+        except SampleError as exc:
+            if getattr(self.dataset, "on_error", "raise") != "skip":
+                raise
+            log.warning("validation: skipping %s (left out of the metrics, not replaced)", exc)
+            return {SKIP_REASON: str(exc)}
+
+
+def collate_validation(items: list[dict]) -> dict:
+    """``default_collate`` of the items that loaded, plus ``"skipped"``: how many did not.
+
+    A batch whose every item failed is ``{"skipped": n}`` only (no ``image``)."""
+    good = [it for it in items if SKIP_REASON not in it]
+    batch = default_collate(good) if good else {}
+    batch["skipped"] = torch.tensor(len(items) - len(good), dtype=torch.int64)
+    return batch
+
+
+def batch_skipped(batch: dict) -> int:
+    """The bad samples a batch of :class:`CountingSkips` / :func:`collate_validation` skipped (0 without the key)."""
+    n = batch.get("skipped")
+    return 0 if n is None else int(torch.as_tensor(n).sum())
 
 
 def training_datasets(train_sources: Sequence, val_source, keypoints_3d, *, input_size: tuple[int, int],

@@ -1,36 +1,71 @@
 """Typed settings of the training loop: what ``configs/loss``, ``configs/trainer`` and ``configs/logger`` hold.
 
 :class:`LossSettings`, :class:`TrainerSettings` and :class:`LogSettings` are frozen,
-validated dataclasses; ``from_mapping`` reads a config group (unknown keys are a
-``ValueError`` naming them).  Their field defaults are the packaged YAML defaults
+validated dataclasses; ``from_mapping`` reads a config group (unknown or missing keys are a
+``ValueError`` naming them).  The fields have no Python defaults: the packaged YAML
 (``configs/loss/default.yaml``, ``configs/trainer/default.yaml``,
-``configs/logger/tensorboard.yaml``; tests/engine/test_settings.py keeps them equal),
-so the YAML stays the one place a default is set.
+``configs/logger/tensorboard.yaml``) is the one place a default is set, and
+tests/engine/test_settings.py keeps every YAML key a field and every field a YAML key.
+Types and ranges are checked on construction, so a bad ``trainer.epochs=2.5`` fails
+before any data is built.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
 
-__all__ = ["HEATMAP_REDUCTIONS", "LOSS_TERMS", "LogSettings", "LossSettings", "TrainerSettings"]
+__all__ = ["HEATMAP_REDUCTIONS", "LOSS_TERMS", "VAL_METRICS", "LogSettings", "LossSettings", "TrainerSettings"]
 
 #: The loss terms of the loop (``loss.weights`` names).
 LOSS_TERMS = ("vector_field", "segmentation", "heatmap", "keypoint")
 HEATMAP_REDUCTIONS = ("mean", "per_keypoint", "sum")
+#: The numbers a validation reports (:func:`hvnet.engine.train.evaluate`; also ``loss/<term>`` and
+#: ``loss/total``): what ``trainer.monitor`` / ``trainer.monitor_tiebreak`` may name, as ``val/<name>``.
+VAL_METRICS = ("kp_err_px", "add_s_recall", "proj2d_recall", "rot_err_deg_median", "trans_err_mm_median",
+               "pnp_failures", "num_samples", "skipped")
 
 
 def _from_mapping(cls, m: Mapping | None, where: str, **overrides):
     given = dict(to_plain(m) if m is not None else {}) | overrides
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(given) - known)
+    known = [f.name for f in fields(cls)]
+    unknown = sorted(set(given) - set(known))
     if unknown:
         raise ValueError(f"{where}: unknown keys {unknown} (known: {sorted(known)})")
+    missing = [k for k in known if k not in given]
+    if missing:
+        raise ValueError(f"{where}: missing keys {missing} (configs/{where}/*.yaml sets every one)")
     return cls(**given)
+
+
+def _number(obj, name: str, where: str, *, minimum: float = 0.0, optional: bool = False,
+            strict: bool = False) -> None:
+    """A finite real number ≥ ``minimum`` (> with ``strict``), or None when ``optional``."""
+    v = getattr(obj, name)
+    if v is None and optional:
+        return
+    bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
+        and (v > minimum if strict else v >= minimum)
+    if not ok:
+        raise ValueError(f"{where}.{name}: expected a finite number {bound}{' or null' if optional else ''}, "
+                         f"got {v!r}")
+
+
+def _val_metric(obj, name: str, where: str, optional: bool) -> None:
+    """``val/<one of VAL_METRICS>`` or ``val/loss/<term | total>`` (None when ``optional``)."""
+    v = getattr(obj, name)
+    if v is None and optional:
+        return
+    key = v.removeprefix("val/") if isinstance(v, str) and v.startswith("val/") else None
+    terms = (*LOSS_TERMS, "total")
+    if key is None or not (key in VAL_METRICS or key.removeprefix("loss/") in terms and key.startswith("loss/")):
+        raise ValueError(f"{where}.{name}: expected val/<metric> with metric one of {list(VAL_METRICS)} or "
+                         f"loss/<{' | '.join(terms)}>{', or null' if optional else ''}, got {v!r}")
 
 
 def _optional_int(obj, name: str, where: str, minimum: int) -> None:
@@ -44,19 +79,15 @@ def _choice(obj, name: str, where: str, choices: tuple) -> None:
         raise ValueError(f"{where}.{name}: expected one of {list(choices)}, got {getattr(obj, name)!r}")
 
 
-def _default_weights() -> dict:
-    return {"vector_field": 1.0, "segmentation": 1.0, "heatmap": 1.0, "keypoint": 0.0}
-
-
 @dataclass(frozen=True)
 class LossSettings:
     """``configs/loss``: term weights (name → float ≥ 0; terms absent from a model or a stage are
     left out), the vector-field smooth-L1 ``vector_field_beta`` and the ``heatmap_reduction``
     (``mean`` per pixel | ``per_keypoint``, the HVNet paper's per-map sum averaged | ``sum``)."""
 
-    weights: Mapping[str, float] = field(default_factory=_default_weights)
-    vector_field_beta: float = 1.0
-    heatmap_reduction: str = "mean"
+    weights: Mapping[str, float]
+    vector_field_beta: float
+    heatmap_reduction: str
 
     def __post_init__(self):
         w = to_plain(self.weights)
@@ -69,10 +100,8 @@ class LossSettings:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"loss.weights.{k}: expected a finite number ≥ 0, got {v!r}")
         object.__setattr__(self, "weights", {k: float(v) for k, v in w.items()})
-        beta = float(self.vector_field_beta)
-        if not (math.isfinite(beta) and beta > 0):
-            raise ValueError(f"loss.vector_field_beta: expected a positive number, got {self.vector_field_beta!r}")
-        object.__setattr__(self, "vector_field_beta", beta)
+        _number(self, "vector_field_beta", "loss", strict=True)
+        object.__setattr__(self, "vector_field_beta", float(self.vector_field_beta))
         _choice(self, "heatmap_reduction", "loss", HEATMAP_REDUCTIONS)
 
     @classmethod
@@ -84,49 +113,51 @@ class LossSettings:
 class TrainerSettings:
     """``configs/trainer``: the loop's knobs (each documented in configs/trainer/default.yaml)."""
 
-    epochs: int = 20
-    time_budget_min: float | None = None
-    limit_train_batches: int | None = None
-    limit_val_batches: int | None = None
-    shuffle: bool = True
-    val_every: int = 1
-    device: str = "auto"
-    devices: int = 1
-    dist_backend: str = "auto"
-    dist_port: int | None = None
-    amp: bool = False
-    amp_dtype: str = "auto"
-    channels_last: bool = False
-    threads: int | None = None
-    grad_clip: float | None = None
-    freeze_stage1: bool = True
-    ckpt_every: int = 1
-    resume: bool = False
-    monitor: str = "val/add_s_recall"
-    monitor_mode: str = "max"
-    monitor_tiebreak: str | None = "val/kp_err_px"
-    monitor_tiebreak_mode: str = "min"
-    deterministic: bool = False
-    progress: bool = True
-    sync_batchnorm: bool | str = "auto"
+    epochs: int
+    time_budget_min: float | None
+    limit_train_batches: int | None
+    limit_val_batches: int | None
+    shuffle: bool
+    val_every: int
+    device: str
+    devices: int
+    dist_backend: str
+    dist_port: int | None
+    amp: bool
+    amp_dtype: str
+    channels_last: bool
+    threads: int | None
+    grad_clip: float | None
+    freeze_stage1: bool
+    ckpt_every: int
+    resume: bool
+    monitor: str
+    monitor_mode: str
+    monitor_tiebreak: str | None
+    monitor_tiebreak_mode: str
+    deterministic: bool
+    progress: bool
+    sync_batchnorm: bool | str
 
     def __post_init__(self):
         w = "trainer"
-        check_int(self.epochs, f"{w}.epochs", 0)
-        check_int(self.devices, f"{w}.devices", 1)
-        for name in ("val_every", "ckpt_every"):
-            check_int(getattr(self, name), f"{w}.{name}")
+        for name in ("epochs", "devices", "val_every", "ckpt_every"):  # 0 epochs would write nothing
+            check_int(getattr(self, name), f"{w}.{name}", 1)
         for name in ("limit_train_batches", "limit_val_batches", "threads", "dist_port"):
-            _optional_int(self, name, w, 0 if name.startswith("limit") else 1)
-        for name in ("time_budget_min", "grad_clip"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0):
-                raise ValueError(f"{w}.{name}: expected a number ≥ 0 or null, got {v!r}")
+            _optional_int(self, name, w, 1)
+        if self.dist_port is not None and self.dist_port > 65535:
+            raise ValueError(f"{w}.dist_port: expected a TCP port 1…65535 or null, got {self.dist_port}")
+        _number(self, "time_budget_min", w, optional=True)
+        _number(self, "grad_clip", w, optional=True)  # 0 or null: no clipping
+        if not isinstance(self.device, str) or not self.device:
+            raise ValueError(f"{w}.device: expected auto, cpu, cuda or cuda:N, got {self.device!r}")
         _choice(self, "amp_dtype", w, ("auto", "bf16", "fp16"))
         _choice(self, "dist_backend", w, ("auto", "gloo", "nccl"))
         _choice(self, "monitor_mode", w, ("max", "min"))
         _choice(self, "monitor_tiebreak_mode", w, ("max", "min"))
         _choice(self, "sync_batchnorm", w, ("auto", True, False))
+        _val_metric(self, "monitor", w, optional=False)
+        _val_metric(self, "monitor_tiebreak", w, optional=True)
         for name in ("shuffle", "amp", "channels_last", "freeze_stage1", "resume", "deterministic", "progress"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{w}.{name}: expected true or false, got {getattr(self, name)!r}")
@@ -140,10 +171,10 @@ class TrainerSettings:
 class LogSettings:
     """``configs/logger``: TensorBoard on/off, steps between scalar logs and image panels, images per panel."""
 
-    enabled: bool = True
-    log_every: int = 10
-    image_every: int = 200
-    num_images: int = 2
+    enabled: bool
+    log_every: int
+    image_every: int
+    num_images: int
 
     def __post_init__(self):
         if not isinstance(self.enabled, bool):

@@ -24,7 +24,20 @@ ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error.
 
 Failure: a non-finite loss raises :class:`NonFiniteLossError` naming the step and every
 loss term; checkpoints already written (the last good epoch) are kept.  Bad samples are
-skipped by name (``on_error=skip`` of the dataset) and counted.
+skipped by name (``on_error=skip`` of the dataset) and counted in the batches
+(:mod:`hvnet.engine.data`): a training epoch's ``skipped`` (a bad sample is replaced by
+the next good one), a validation's ``skipped`` (a bad sample is left out, never
+replaced), both in the log line of the epoch and in ``metrics.json`` (``train_skipped``,
+``val_skipped``).
+
+Run directory: a start (resume or not) first removes the temporary files an interrupted
+checkpoint or metrics write left (:func:`~hvnet.engine.rundir.remove_orphaned_temp_files`).  A resume
+(``trainer.resume``) refuses a checkpoint whose architecture differs from the configured
+one, naming each setting that differs (:func:`~hvnet.engine.rundir.resume_conflicts`), and a run that already
+reached ``trainer.epochs`` is reported as finished and left as it is (its ``metrics.json``
+keeps the last validation).  ``metrics.json`` is strict JSON: a number that is undefined
+(no valid keypoint, at least half the PnP solves failed) is ``null`` with its reason in the
+``"nulls"`` map beside it.
 """
 
 from __future__ import annotations
@@ -43,10 +56,14 @@ import torch
 from torch.utils.data import DataLoader, RandomSampler
 
 from hvnet import checkpoint as ckpt_io
+from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
+from hvnet.common.plain import to_plain
+from hvnet.common.tables import fmt_number
 from hvnet.data.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
-from hvnet.engine.data import set_epoch, skipped
+from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, collate_validation, set_epoch
 from hvnet.engine.distributed import DistInfo
+from hvnet.engine.rundir import remove_orphaned_temp_files, resume_checkpoint, resume_conflicts, strict_metrics
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.eval.metrics import add, adds, proj2d, rotation_error_deg, translation_error
 from hvnet.losses import heatmap_loss, keypoint_loss, segmentation_loss, total_loss, vector_field_loss
@@ -67,6 +84,7 @@ __all__ = [
     "initialise_from",
     "is_better",
     "make_loader",
+    "make_val_loader",
     "prepare_process",
     "resolve_device",
     "train_one_epoch",
@@ -77,7 +95,6 @@ log = logging.getLogger(__name__)
 STAGES = ("joint", "stage1", "confidence")
 _ONE_PROCESS = DistInfo()  # the defaults of the typed arguments below (frozen values)
 _CPU = torch.device("cpu")
-_LOSS, _TRAINER, _LOGGER = LossSettings(), TrainerSettings(), LogSettings()
 #: ADD(-S) threshold as a fraction of the object diameter, and the 2D-projection threshold px.
 ADD_FRACTION, PROJ2D_PX = 0.1, 5.0
 
@@ -102,7 +119,10 @@ def resolve_device(name: str) -> torch.device:
     name = str(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
+    try:
+        dev = torch.device(name)
+    except RuntimeError as exc:
+        raise ValueError(f"trainer.device: expected auto, cpu, cuda or cuda:N, got {name!r} ({exc})") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"trainer.device: {name!r} requested but CUDA is not available")
     return dev
@@ -212,7 +232,10 @@ def compute_losses(out: dict, batch: dict, loss: LossSettings, stage: str, sigma
 
 def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int, epoch: int, dist_info: DistInfo,
                 drop_last: bool) -> DataLoader:
-    """A loader whose order depends only on (seed, epoch): exact resume, same order on every rerun."""
+    """A training loader whose order depends only on (seed, epoch): exact resume, same order on every rerun.
+
+    Its batches carry ``skipped`` per item (:class:`~hvnet.engine.data.CountingSkips`)."""
+    ds = CountingSkips(ds)
     if dist_info.enabled:
         from torch.utils.data.distributed import DistributedSampler
 
@@ -228,6 +251,13 @@ def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int,
     return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
                       drop_last=drop_last and sampler is not None and len(ds) >= batch_size,
                       persistent_workers=False, pin_memory=False)
+
+
+def make_val_loader(ds, batch_size: int, num_workers: int) -> DataLoader:
+    """The validation loader: every sample once, in order; a bad one is left out of its batch and
+    counted in the batch's ``skipped``, never replaced (:class:`~hvnet.engine.data.ValidationSamples`)."""
+    return DataLoader(ValidationSamples(ds), batch_size=batch_size, shuffle=False, num_workers=num_workers,
+                      collate_fn=collate_validation, persistent_workers=False, pin_memory=False)
 
 
 def _to(batch: dict, device: torch.device, channels_last: bool = False) -> dict:
@@ -320,7 +350,8 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
                     image_every: int = 0, num_images: int = 2, obj: ObjectInfo | None = None, progress: bool = False,
                     frozen_stage1: bool = False, deadline: float | None = None) -> dict:
     """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms
-    plus ``steps``, ``images``, ``seconds``, ``images_per_s``.
+    plus ``steps``, ``images``, ``seconds``, ``images_per_s`` and ``skipped`` (the bad samples the
+    dataset replaced, from the batches' ``skipped``: :func:`make_loader`).
 
     ``state.global_step`` advances by one per optimiser step; ``deadline`` (a
     ``time.perf_counter()`` value) ends the epoch early once passed (after at least one step).  Raises
@@ -329,7 +360,7 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
     model.train()
     net = _net(model)
     sums: dict[str, float] = {}
-    n_steps, n_images, t0 = 0, 0, time.perf_counter()
+    n_steps, n_images, n_skipped, t0 = 0, 0, 0, time.perf_counter()
     total_batches = len(loader) if limit is None else min(len(loader), int(limit))
     bar = _progress(loader, progress, total=total_batches, leave=False, desc=f"epoch {state.epoch + 1}")
     params = [p for p in model.parameters() if p.requires_grad]
@@ -338,6 +369,7 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
         if (limit is not None and i >= int(limit)) or past_deadline:
             break
         t_step = time.perf_counter()
+        n_skipped += batch_skipped(batch)
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
             out = _forward(model, batch["image"], stage)
@@ -361,7 +393,8 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
             _log_images(writer, "train/panel", model, batch, out, stage, obj, state.global_step, num_images)
     elapsed = time.perf_counter() - t0
     result = {k: v / max(n_steps, 1) for k, v in sums.items()}
-    result.update(steps=n_steps, images=n_images, seconds=elapsed, images_per_s=n_images / max(elapsed, 1e-9))
+    result.update(steps=n_steps, images=n_images, seconds=elapsed, images_per_s=n_images / max(elapsed, 1e-9),
+                  skipped=n_skipped)
     return result
 
 
@@ -388,16 +421,32 @@ class _PoseErrors:
         self.trans.append(np.inf)
 
     def summary(self, diameter_mm: float) -> dict:
+        """The validation numbers; an undefined one is None, its reason in ``"nulls"`` (only when one is)."""
         add_err, proj_err = np.asarray(self.add), np.asarray(self.proj)
         n = self.n
-        return dict(
-            kp_err_px=float(np.mean(self.kp)) if self.kp else float("nan"),
+        trans = float(np.median(self.trans)) if n else None
+        m = dict(
+            kp_err_px=float(np.mean(self.kp)) if self.kp else None,
             add_s_recall=float(np.mean(add_err < ADD_FRACTION * diameter_mm)) if n else 0.0,
             proj2d_recall=float(np.mean(proj_err < PROJ2D_PX)) if n else 0.0,
-            rot_err_deg_median=float(np.median(self.rot)) if n else float("nan"),
-            trans_err_mm_median=float(np.median(self.trans)) if n else float("nan"),
+            rot_err_deg_median=float(np.median(self.rot)) if n else None,
+            trans_err_mm_median=trans if trans is None or math.isfinite(trans) else None,
             pnp_failures=self.failures, num_samples=n,
         )
+        nulls = self._null_reasons(m)
+        return m | {"nulls": nulls} if nulls else m
+
+    def _null_reasons(self, m: dict) -> dict:
+        """``{key: why}`` for each None of :meth:`summary`'s numbers."""
+        if not self.n:
+            return {k: "no validation sample was scored" for k, v in m.items() if v is None}
+        out = {}
+        if m["kp_err_px"] is None:
+            out["kp_err_px"] = f"no valid voted keypoint that is in the image on any of the {self.n} samples"
+        if m["trans_err_mm_median"] is None:
+            out["trans_err_mm_median"] = (f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
+                                          "infinite error, so the median is infinite)")
+        return out
 
 
 def _score_batch(errors: _PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -> None:
@@ -434,18 +483,24 @@ def evaluate(model, loader, *, loss: LossSettings, obj: ObjectInfo, stage: str =
     """Validation: mean loss terms + voting → EPnP → ADD(-S)/2D-projection recalls and keypoint error.
 
     obj needs ``model_points``.  Returns ``{"loss/<term>", "kp_err_px", "add_s_recall", "proj2d_recall",
-    "rot_err_deg_median", "trans_err_mm_median", "pnp_failures", "num_samples", "voting"}`` (no "val/" prefix)."""
+    "rot_err_deg_median", "trans_err_mm_median", "pnp_failures", "num_samples", "skipped", "voting"}`` (no
+    "val/" prefix; ``"nulls"``: why a number is None, present only when one is).  ``num_samples``: the
+    samples scored, each once; ``skipped``: the bad ones left out (the batches' ``skipped``, from
+    :func:`make_val_loader`), never replaced by another sample."""
     if obj.model_points is None:
         raise ValueError("obj: model_points required for ADD(-S) (ObjectInfo.with_model_points)")
     net = _net(model)
     was_training = net.training
     net.eval()
     sums: dict[str, float] = {}
-    errors, n_batches = _PoseErrors(), 0
+    errors, n_batches, n_skipped, panel_done = _PoseErrors(), 0, 0, False
     total = len(loader) if limit is None else min(len(loader), int(limit))
     for i, batch in enumerate(_progress(loader, progress, total=total, leave=False, desc="validate")):
         if limit is not None and i >= int(limit):
             break
+        n_skipped += batch_skipped(batch)
+        if "image" not in batch:  # every sample of this batch failed to load
+            continue
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
             out = _forward(net, batch["image"], stage)
@@ -455,13 +510,15 @@ def evaluate(model, loader, *, loss: LossSettings, obj: ObjectInfo, stage: str =
             sums[k] = sums.get(k, 0.0) + v
         n_batches += 1
         voted = vote(net, out, stage)
-        if writer is not None and i == 0 and num_images:
+        if writer is not None and not panel_done and num_images:
             _log_images(writer, "val/panel", net, batch, out, stage, obj, step, num_images)
+            panel_done = True
         _score_batch(errors, voted, batch, obj)
     if was_training:
         net.train()
     result = {f"loss/{k}": s / max(n_batches, 1) for k, s in sums.items()}
-    result.update(errors.summary(obj.diameter_mm), voting="hough" if _runs_heatmaps(net, stage) else "ransac")
+    result.update(errors.summary(obj.diameter_mm), skipped=n_skipped,
+                  voting="hough" if _runs_heatmaps(net, stage) else "ransac")
     return result
 
 
@@ -489,14 +546,21 @@ def is_better(candidate: dict, best: dict, mode: str = "max", tiebreak_mode: str
 
 
 def _candidate(trainer: TrainerSettings, val_metrics: dict, epoch: int) -> dict | None:
-    """The monitored value of this validation ({"metric", "value", "epoch", "tiebreak"}), None if absent."""
+    """The monitored value of this validation ({"metric", "value", "epoch", "tiebreak"}), None if absent
+    or undefined.  A tie-break that is undefined is None, its reason in ``"nulls"``."""
     key = trainer.monitor.removeprefix("val/")
-    if key not in val_metrics:
+    if val_metrics.get(key) is None or not math.isfinite(float(val_metrics[key])):
         return None
     tb_key = str(trainer.monitor_tiebreak or "").removeprefix("val/")
     tb_value = val_metrics.get(tb_key) if tb_key else None
-    return {"metric": trainer.monitor, "value": float(val_metrics[key]), "epoch": epoch,
-            "tiebreak": None if tb_value is None else float(tb_value)}
+    tb_value = None if tb_value is None or not math.isfinite(float(tb_value)) else float(tb_value)
+    out = {"metric": trainer.monitor, "value": float(val_metrics[key]), "epoch": epoch, "tiebreak": tb_value}
+    if tb_value is None and tb_key:
+        why = (val_metrics.get("nulls") or {}).get(tb_key, "not reported")
+        out["nulls"] = {"tiebreak": f"{trainer.monitor_tiebreak} of epoch {epoch} is undefined: {why}"}
+    elif not tb_key:
+        out["nulls"] = {"tiebreak": "trainer.monitor_tiebreak is null (an equal monitored value keeps the earlier)"}
+    return out
 
 
 # ----------------------------------------------------------------------------- the run
@@ -523,15 +587,27 @@ class _Run:
     dist_info: DistInfo
     writer: object
     progress: bool
-    ckpt_dir: Path
+    out_dir: Path
     checkpoint_facts: dict  # what every checkpoint records besides the training state
 
+    @property
+    def ckpt_dir(self) -> Path:
+        return self.out_dir / "checkpoints"
 
-def _resume(run: _Run, last: Path) -> TrainState:
-    """Model, optimiser, scheduler, scaler and RNG state from ``last`` (``trainer.resume``)."""
-    if not last.is_file():
-        raise FileNotFoundError(2, "trainer.resume=true: no checkpoint to resume from", str(last))
+
+def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
+    """Model, optimiser, scheduler, scaler and RNG state from ``last`` (``trainer.resume``); returns the
+    state and the checkpoint's validation metrics.  ``ValueError`` naming every setting that differs
+    from the checkpoint's (:func:`~hvnet.engine.rundir.resume_conflicts`) before anything is loaded."""
     c = ckpt_io.load_checkpoint(last)
+    net = _net(run.model)
+    kp = getattr(net, "keypoints_3d", None)
+    conflicts = resume_conflicts(c, ckpt_io.model_description(net), None if kp is None else kp.detach().cpu().numpy(),
+                                 run.checkpoint_facts.get("config"))
+    if conflicts:
+        raise ValueError(f"trainer.resume: {last} was trained with other settings: " + "; ".join(conflicts)
+                         + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
+                         "init_ckpt= starts from its weights)")
     run.model.load_state_dict(c["state_dict"])
     if c.get("optimizer") is not None:
         run.optimizer.load_state_dict(c["optimizer"])
@@ -541,10 +617,11 @@ def _resume(run: _Run, last: Path) -> TrainState:
         run.scaler.load_state_dict(c["scaler"])
     if c.get("rng"):
         ckpt_io.set_rng_state(c["rng"])
+    metrics = c.get("metrics") or {}
     state = TrainState(int(c["epoch"]), int(c["global_step"]), dict(c.get("best") or {}),
-                       list((c.get("metrics") or {}).get("history", [])))
+                       list(metrics.get("history", [])))
     log.info("resumed from %s at epoch %d, step %d", last, state.epoch, state.global_step)
-    return state
+    return state, dict(metrics.get("val") or {})
 
 
 def _distributed(model, trainer: TrainerSettings, device: torch.device, dist_info: DistInfo):
@@ -571,6 +648,17 @@ def _out_of_time(run: _Run, t_run: float) -> bool:
     return out
 
 
+def _sum_over_ranks(run: _Run, n: int) -> int:
+    """``n`` summed over the DDP ranks (each rank loads its own share of the training samples)."""
+    if not run.dist_info.enabled:
+        return int(n)
+    import torch.distributed as dist
+
+    t = torch.tensor([int(n)], device=run.device if run.device.type == "cuda" else "cpu")
+    dist.all_reduce(t)
+    return int(t.item())
+
+
 def _validate(run: _Run, val_loader, state: TrainState, sigma_px: float) -> dict:
     metrics = evaluate(run.model, val_loader, loss=run.loss, obj=run.obj, stage=run.stage, device=run.device,
                        sigma_px=sigma_px, limit=run.trainer.limit_val_batches, amp=run.amp, amp_dtype=run.amp_dtype,
@@ -593,14 +681,19 @@ def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved:
         ckpt_io.save_checkpoint(run.ckpt_dir / "best.pt", run.model, **payload)
 
 
-def _report_epoch(run: _Run, state: TrainState, epoch_bar, tr: dict, val_metrics: dict, validated: bool) -> None:
+def _report_epoch(run: _Run, state: TrainState, epoch_bar, record: dict, val_metrics: dict, validated: bool) -> None:
+    tr = record["train"]
     if run.progress and hasattr(epoch_bar, "set_postfix"):
         epoch_bar.set_postfix(loss=f"{tr.get('total', float('nan')):.4f}",
-                              **({"add": f"{val_metrics['add_s_recall']:.2f}"} if val_metrics else {}))
-    log.info("epoch %d/%d step %d: loss %.5f (%.1f img/s)%s", state.epoch, run.trainer.epochs, state.global_step,
-             tr.get("total", float("nan")), tr["images_per_s"],
-             "" if not validated else f"; val ADD(-S) {val_metrics['add_s_recall']:.3f}, 2D "
-             f"{val_metrics['proj2d_recall']:.3f}, kp {val_metrics['kp_err_px']:.2f} px")
+                              **({"add": fmt_number(val_metrics.get("add_s_recall"), ".2f")} if val_metrics else {}))
+    v = val_metrics
+    val = "" if not validated else (
+        f"; val ADD(-S) {fmt_number(v.get('add_s_recall'), '.3f')}, 2D {fmt_number(v.get('proj2d_recall'), '.3f')}, "
+        f"kp {fmt_number(v.get('kp_err_px'), '.2f')} px on {v.get('num_samples', 0)} samples")
+    n_train, n_val = record["skipped_samples"], val_metrics.get("skipped", 0) if validated else 0
+    skips = f"; skipped bad samples: {n_train} training, {n_val} validation" if n_train or n_val else ""
+    log.info("epoch %d/%d step %d: loss %.5f (%.1f img/s)%s%s", state.epoch, run.trainer.epochs, state.global_step,
+             tr.get("total", float("nan")), tr["images_per_s"], val, skips)
 
 
 def _open_writer(out_dir: Path, logger: LogSettings, main: bool, step: int):
@@ -611,30 +704,49 @@ def _open_writer(out_dir: Path, logger: LogSettings, main: bool, step: int):
     return SummaryWriter(log_dir=str(out_dir / "tb"), purge_step=step or None)
 
 
+def _train_epoch(run: _Run, state: TrainState, train_ds, epoch: int, deadline: float | None, *, batch_size: int,
+                 num_workers: int, seed: int, sigma_px: float) -> dict:
+    """One epoch's training steps; returns :func:`train_one_epoch`'s numbers (``skipped`` over all ranks)."""
+    t = run.trainer
+    set_epoch(train_ds, epoch)
+    loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
+    tr = train_one_epoch(
+        run.train_model, loader, run.optimizer, loss=run.loss, stage=run.stage, device=run.device, state=state,
+        sigma_px=sigma_px, scaler=run.scaler, amp=run.amp, amp_dtype=run.amp_dtype, grad_clip=t.grad_clip,
+        channels_last=t.channels_last, limit=t.limit_train_batches, writer=run.writer,
+        log_every=run.logger.log_every, image_every=run.logger.image_every, num_images=run.logger.num_images,
+        obj=run.obj, progress=run.progress, frozen_stage1=run.frozen, deadline=deadline)
+    tr["skipped"] = _sum_over_ranks(run, tr["skipped"])
+    return tr
+
+
+def _keep_best(run: _Run, state: TrainState, val_metrics: dict, validated: bool) -> bool:
+    """Whether this validation beats ``state.best`` (which it then becomes)."""
+    t = run.trainer
+    candidate = _candidate(t, val_metrics, state.epoch) if validated else None
+    improved = candidate is not None and is_better(candidate, state.best, t.monitor_mode, t.monitor_tiebreak_mode)
+    if improved:
+        state.best = candidate
+    return improved
+
+
 def _epochs(run: _Run, state: TrainState, train_ds, val_ds, *, batch_size: int, num_workers: int, seed: int,
-            sigma_px: float, t_run: float) -> tuple[dict, bool]:
-    """The epoch loop from ``state.epoch`` to ``trainer.epochs``; returns the last validation and
-    whether the time budget stopped it early."""
+            sigma_px: float, t_run: float, val_metrics: dict) -> tuple[dict, bool]:
+    """The epoch loop from ``state.epoch`` to ``trainer.epochs``; returns the last validation (``val_metrics``,
+    the resumed checkpoint's, when none ran) and whether the time budget stopped it early."""
     t, main = run.trainer, run.dist_info.is_main
-    val_loader = make_loader(val_ds, batch_size, False, num_workers, seed, 0, DistInfo(), False)
+    val_loader = make_val_loader(val_ds, batch_size, num_workers)
     epoch_bar = _progress(range(state.epoch, t.epochs), run.progress, total=t.epochs, initial=state.epoch,
                           desc="train")
     deadline = None if t.time_budget_min is None or run.dist_info.enabled else t_run + 60.0 * t.time_budget_min
-    val_metrics: dict = {}
     for epoch in epoch_bar:
-        set_epoch(train_ds, epoch)
-        loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
-        tr = train_one_epoch(
-            run.train_model, loader, run.optimizer, loss=run.loss, stage=run.stage, device=run.device, state=state,
-            sigma_px=sigma_px, scaler=run.scaler, amp=run.amp, amp_dtype=run.amp_dtype, grad_clip=t.grad_clip,
-            channels_last=t.channels_last, limit=t.limit_train_batches, writer=run.writer,
-            log_every=run.logger.log_every, image_every=run.logger.image_every, num_images=run.logger.num_images,
-            obj=run.obj, progress=run.progress, frozen_stage1=run.frozen, deadline=deadline)
+        tr = _train_epoch(run, state, train_ds, epoch, deadline, batch_size=batch_size, num_workers=num_workers,
+                          seed=seed, sigma_px=sigma_px)
         state.epoch = epoch + 1
         if run.scheduler is not None:
             run.scheduler.step()
         record = {"epoch": state.epoch, "step": state.global_step, "lr": run.optimizer.param_groups[0]["lr"],
-                  "train": tr, "skipped_samples": skipped(train_ds)}
+                  "train": tr, "skipped_samples": tr["skipped"]}
         out_of_time = _out_of_time(run, t_run)
         final = state.epoch == t.epochs or out_of_time
         validated = main and (state.epoch % max(t.val_every, 1) == 0 or final)
@@ -645,40 +757,65 @@ def _epochs(run: _Run, state: TrainState, train_ds, val_ds, *, batch_size: int, 
             run.writer.add_scalar("train/epoch_images_per_s", tr["images_per_s"], state.global_step)
             run.writer.flush()
         if main:
-            candidate = _candidate(t, val_metrics, state.epoch) if validated else None
-            improved = candidate is not None and is_better(candidate, state.best, t.monitor_mode,
-                                                           t.monitor_tiebreak_mode)
-            if improved:
-                state.best = candidate
-            _save_checkpoints(run, state, val_metrics, improved, final)
-            _report_epoch(run, state, epoch_bar, tr, val_metrics, validated)
+            _save_checkpoints(run, state, val_metrics, _keep_best(run, state, val_metrics, validated), final)
+            _report_epoch(run, state, epoch_bar, record, val_metrics, validated)
         if out_of_time and state.epoch < t.epochs:
             log.info("trainer.time_budget_min=%s reached after epoch %d: stopping", t.time_budget_min, state.epoch)
             return val_metrics, True
     return val_metrics, False
 
 
-def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, optimizer: Callable,
-        scheduler: Callable | None = None, loss: LossSettings = _LOSS,
-        trainer: TrainerSettings = _TRAINER, logger: LogSettings = _LOGGER, stage: str = "joint",
-        batch_size: int, num_workers: int, sigma_px: float, input_size: tuple[int, int], seed: int = 0,
-        camera_K=None, config: Mapping | None = None, device: torch.device | None = None,
-        dist_info: DistInfo = _ONE_PROCESS) -> dict:
-    """Train ``model`` on ``train_ds``, validating on ``val_ds`` (module docstring); returns the summary
-    written to ``out_dir/metrics.json``.
+def _check_loader_args(batch_size, num_workers, sigma_px, input_size, seed) -> tuple:
+    """fit's plain arguments, checked: ``(batch_size, num_workers, sigma_px, (H, W), seed)``."""
+    batch_size, num_workers = check_int(batch_size, "batch_size", 1), check_int(num_workers, "num_workers", 0)
+    if isinstance(sigma_px, bool) or not isinstance(sigma_px, (int, float)) or not (math.isfinite(sigma_px)
+                                                                                  and sigma_px > 0):
+        raise ValueError(f"sigma_px: expected a finite number > 0, got {sigma_px!r}")
+    size = tuple(input_size) if isinstance(input_size, (list, tuple)) else ()
+    if len(size) != 2:
+        raise ValueError(f"input_size: expected (H, W) px, got {input_size!r}")
+    size = tuple(check_int(v, "input_size", 1) for v in size)
+    return batch_size, num_workers, float(sigma_px), size, check_int(seed, "seed", 0)
 
-    obj: the trained object (``model_points`` needed for validation).  optimizer: a factory
-    ``params → torch.optim.Optimizer`` (a Hydra ``_partial_`` optimiser), given the parameters
-    that train in ``stage``; scheduler: ``optimizer → scheduler`` (stepped once per epoch) or None.
-    batch_size / num_workers: of the loaders; sigma_px: the heatmap σ of the targets; input_size:
-    (H, W) crops (recorded in the checkpoints with ``camera_K`` and ``config``, the run's plain
-    config).  device: from :func:`prepare_process` (None: ``trainer.device``).  Summary keys:
-    ``stage, model, epochs, steps, seconds, val, best, history, object, device, world_size,
-    checkpoints, amp, channels_last, stopped_by_time_budget``."""
-    check_stage(stage)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    device = resolve_device(trainer.device) if device is None else device
+
+def _finished(run: _Run, state: TrainState, val_metrics: dict) -> dict:
+    """A resumed run that already reached ``trainer.epochs``: said so; its ``metrics.json`` is kept as it is
+    (written again from the checkpoint's last validation when it is missing or unreadable); returns that summary."""
+    log.warning("trainer.resume: the run in %s already finished (%d epochs done, trainer.epochs=%d): nothing to "
+                "train; metrics.json keeps the last validation (raise trainer.epochs to train on)", run.out_dir,
+                state.epoch, run.trainer.epochs)
+    path = run.out_dir / "metrics.json"
+    try:
+        summary = json.loads(path.read_text())
+        if isinstance(summary, dict) and summary.get("epochs") == state.epoch:
+            return summary | {"already_finished": True}
+    except (OSError, ValueError):
+        pass
+    summary = _summary(run, state, val_metrics, seconds=0.0, stopped=False)
+    if run.dist_info.is_main:
+        text = strict_metrics(summary)
+        atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
+    return summary | {"already_finished": True}
+
+
+def _summary(run: _Run, state: TrainState, val_metrics: dict, seconds: float, stopped: bool) -> dict:
+    """What ``metrics.json`` holds (:func:`fit`'s docstring)."""
+    ckpts = {k: str(run.ckpt_dir / f"{k}.pt") for k in ("last", "best") if (run.ckpt_dir / f"{k}.pt").is_file()}
+    return {
+        "stage": run.stage, "model": type(_net(run.model)).__name__, "epochs": state.epoch,
+        "steps": state.global_step, "seconds": seconds, "val": val_metrics, "best": state.best,
+        "history": state.history, "train_skipped": sum(int(r.get("skipped_samples", 0)) for r in state.history),
+        "val_skipped": int(val_metrics.get("skipped", 0)), "object": _object_summary(run.obj),
+        "device": str(run.device), "world_size": run.dist_info.world_size, "checkpoints": ckpts,
+        "amp": {"enabled": run.trainer.amp, "dtype": str(run.amp_dtype).removeprefix("torch.")},
+        "channels_last": run.trainer.channels_last, "stopped_by_time_budget": stopped,
+    }
+
+
+def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler: Callable | None, *,
+           loss: LossSettings, trainer: TrainerSettings, logger: LogSettings, stage: str, input_size: tuple,
+           camera_K, config, device: torch.device, dist_info: DistInfo) -> _Run:
+    """The model on its device in ``stage``, optimiser, scheduler, AMP scaler: the :class:`_Run`."""
     frozen = stage == "confidence" and trainer.freeze_stage1
     configure_stage(model, stage, trainer.freeze_stage1)
     model.to(device)
@@ -690,30 +827,55 @@ def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, o
     scaler = torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 \
         else None
     facts = dict(obj=obj, input_size=tuple(input_size), camera_K=camera_K,
-                 config=None if config is None else dict(config))
-    run = _Run(model, model, opt, sched, scaler, device, trainer.amp, amp_dtype, stage, frozen, loss, trainer, logger,
-               obj, dist_info, None, trainer.progress and dist_info.is_main, out_dir / "checkpoints", facts)
-    state = _resume(run, run.ckpt_dir / "last.pt") if trainer.resume else TrainState()
+                 config=None if config is None else to_plain(config))
+    return _Run(model, model, opt, sched, scaler, device, trainer.amp, amp_dtype, stage, frozen, loss, trainer,
+                logger, obj, dist_info, None, trainer.progress and dist_info.is_main, out_dir, facts)
+
+
+def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, optimizer: Callable,
+        scheduler: Callable | None = None, loss: LossSettings, trainer: TrainerSettings, logger: LogSettings,
+        stage: str = "joint", batch_size: int, num_workers: int, sigma_px: float, input_size: tuple[int, int],
+        seed: int = 0, camera_K=None, config: Mapping | None = None, device: torch.device | None = None,
+        dist_info: DistInfo = _ONE_PROCESS) -> dict:
+    """Train ``model`` on ``train_ds``, validating on ``val_ds`` (module docstring); returns the summary
+    written to ``out_dir/metrics.json``.
+
+    obj: the trained object (``model_points`` needed for validation).  optimizer: a factory
+    ``params → torch.optim.Optimizer`` (a Hydra ``_partial_`` optimiser), given the parameters
+    that train in ``stage``; scheduler: ``optimizer → scheduler`` (stepped once per epoch) or None.
+    batch_size (≥ 1) / num_workers (≥ 0): of the loaders; sigma_px: the heatmap σ of the targets;
+    input_size: (H, W) crops (recorded in the checkpoints with ``camera_K`` and ``config``, the
+    run's plain config, which a resume compares).  device: from :func:`prepare_process` (None:
+    ``trainer.device``).  Summary keys: ``stage, model, epochs, steps, seconds, val, best,
+    history, train_skipped, val_skipped, object, device, world_size, checkpoints`` (the files that
+    exist), ``amp, channels_last, stopped_by_time_budget`` (+ ``already_finished`` for a resume of a
+    finished run, + ``nulls`` when a non-finite number had to become null)."""
+    check_stage(stage)
+    batch_size, num_workers, sigma_px, input_size, seed = _check_loader_args(batch_size, num_workers, sigma_px,
+                                                                             input_size, seed)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if dist_info.is_main:
+        remove_orphaned_temp_files(out_dir)
+    device = resolve_device(trainer.device) if device is None else device
+    run = _start(model, obj, out_dir, optimizer, scheduler, loss=loss, trainer=trainer, logger=logger, stage=stage,
+                 input_size=input_size, camera_K=camera_K, config=config, device=device, dist_info=dist_info)
+    state, val_metrics = _resume(run, resume_checkpoint(out_dir)) if trainer.resume else (TrainState(), {})
+    if state.epoch >= trainer.epochs:
+        return _finished(run, state, val_metrics)
     run.train_model = _distributed(model, trainer, device, dist_info)
     run.writer = _open_writer(out_dir, logger, dist_info.is_main, state.global_step)
     t_run = time.perf_counter()
     try:
         val_metrics, stopped = _epochs(run, state, train_ds, val_ds, batch_size=batch_size, num_workers=num_workers,
-                                       seed=seed, sigma_px=sigma_px, t_run=t_run)
+                                       seed=seed, sigma_px=sigma_px, t_run=t_run, val_metrics=val_metrics)
     finally:
         if run.writer is not None:
             run.writer.close()
-    summary = {
-        "stage": stage, "model": type(_net(model)).__name__, "epochs": state.epoch, "steps": state.global_step,
-        "seconds": time.perf_counter() - t_run, "val": val_metrics, "best": state.best, "history": state.history,
-        "object": _object_summary(obj), "device": str(device), "world_size": dist_info.world_size,
-        "checkpoints": {"last": str(run.ckpt_dir / "last.pt"), "best": str(run.ckpt_dir / "best.pt")},
-        "amp": {"enabled": trainer.amp, "dtype": str(amp_dtype).removeprefix("torch.")},
-        "channels_last": trainer.channels_last, "stopped_by_time_budget": stopped,
-    }
+    summary = _summary(run, state, val_metrics, time.perf_counter() - t_run, stopped)
     if dist_info.is_main:
-        atomic_write(out_dir / "metrics.json", lambda f: f.write(json.dumps(summary, indent=1, default=str)),
-                     binary=False)
+        text = strict_metrics(summary)
+        atomic_write(out_dir / "metrics.json", lambda f: f.write(text + "\n"), binary=False)
     return summary
 
 
