@@ -12,17 +12,20 @@ opset: 18                   # >= 18
 include_voting: true        # hvnet variant: false exports only mask / vectors / heatmaps
 dynamic: true               # symbolic batch, height, width; false: fixed to the parity images (batch 1)
 example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)
-mesh: null                  # mesh for the overlay's 3D box (default: the dataset's or the built-in object's)
+mesh: null                  # PLY (mm) for the overlay's 3D box (default: the dataset's or the built-in object's);
+                            # also rendered for parity when no dataset has images of the object
 seed: 0
 threads: null               # onnxruntime threads for the parity check (null: all cores)
 progress: true
 
 parity:                     # onnxruntime vs PyTorch on real images; a failure is an error
   enabled: true             # false: report only (never for files you ship)
-  dataset: null             # a BOP dataset folder with images of the object; null: render synthetic ones
+  dataset: null             # a BOP dataset folder with images of the object; null: the checkpoint's training
+                            # dataset (its config's data.root) while it exists, else renders of the object
+                            # (the dataset's models/ mesh, the mesh above, or the built-in object)
   split: null               # null: the first of test, val, train, train_pbr
   num_images: 4
-  image_size: null          # [H, W] of synthetic images; null: the checkpoint's input size
+  image_size: null          # [H, W] of rendered images; null: the checkpoint's input size
   atol_fields: null         # max |Δ| of mask / vectors / heatmaps; null: 1e-4 (fp16: 2e-2)
   atol_px: 0.05             # keypoints
   max_near_tie_fraction: 0.05   # keypoints moved by an arg-max near tie (see hvnet/export/parity.py)

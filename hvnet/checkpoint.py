@@ -19,6 +19,8 @@ key                   meaning
 ``input``             ``{"height", "width", "normalize": {"mean", "std"}, "layout": "RGB"}``:
                       training crop size; images are /255 then (x - mean) / std
 ``camera_K``          (3, 3) the training camera (or None)
+``camera_size``       ``[H, W]`` px of the images ``camera_K`` belongs to (the training source's
+                      full frames, not the crops), or None: unknown (older checkpoints lack it)
 ``epoch``             epochs completed; ``global_step``: optimiser steps taken
 ``optimizer``         ``optimizer.state_dict()`` (None in an inference-only file)
 ``scheduler``         ``scheduler.state_dict()`` (or None); ``scaler``: the AMP GradScaler's
@@ -43,6 +45,7 @@ import numpy as np
 import torch
 
 from hvnet import __version__
+from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
@@ -140,9 +143,19 @@ def _check_object(obj, keypoints_3d: torch.Tensor) -> ObjectInfo:
     return obj
 
 
+def _camera_size(camera_size, camera_K) -> list[int] | None:
+    """``[H, W]`` px of ``camera_K``'s images, checked; None when either is None."""
+    if camera_size is None or camera_K is None:
+        return None
+    size = list(camera_size) if isinstance(camera_size, (list, tuple, np.ndarray)) else None
+    if size is None or len(size) != 2:
+        raise ValueError(f"camera_size: expected (H, W) px, got {camera_size!r}")
+    return [check_int(v, "camera_size", 1) for v in size]
+
+
 def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapping | None = None,
-                    camera_K=None, epoch: int = 0, global_step: int = 0, optimizer=None, scheduler=None,
-                    scaler=None, metrics: Mapping | None = None, best: Mapping | None = None,
+                    camera_K=None, camera_size=None, epoch: int = 0, global_step: int = 0, optimizer=None,
+                    scheduler=None, scaler=None, metrics: Mapping | None = None, best: Mapping | None = None,
                     config=None, with_rng: bool = True, extra: Mapping | None = None) -> Path:
     """Write a checkpoint of ``model`` to ``path`` atomically (temp file + ``os.replace``).
 
@@ -150,7 +163,11 @@ def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapp
     model's ``keypoints_3d`` buffer (K, 3) mm; stored as ``object`` (id, name, diameter,
     symmetry) and ``keypoints_3d`` (:func:`object_from_checkpoint` reads it back).
     input_size: (H, W) the model was trained at.  normalize: ``{"mean", "std"}``
-    (None: ImageNet's).  Returns the path.  Parent folders are created.
+    (None: ImageNet's).  camera_K: (3, 3) the training camera; camera_size: (H, W) px of the
+    images it belongs to — the training source's whole frames (a crop-trained model's
+    ``input_size`` is not it); stored as ``[H, W]``, None when unknown or without ``camera_K``
+    (the exported file's ``camera_size``: the runtime refuses, without an explicit K, a frame
+    of another size).  Returns the path.  Parent folders are created.
     """
     net = _unwrap(model)
     kp = getattr(net, "keypoints_3d", None)
@@ -170,6 +187,7 @@ def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapp
         "object": {"obj_id": obj.obj_id, "name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric},
         "input": {"height": h, "width": w, "normalize": norm, "layout": "RGB"},
         "camera_K": None if camera_K is None else np.asarray(camera_K, dtype=np.float64).reshape(3, 3).tolist(),
+        "camera_size": _camera_size(camera_size, camera_K),
         "epoch": int(epoch),
         "global_step": int(global_step),
         "optimizer": None if optimizer is None else optimizer.state_dict(),

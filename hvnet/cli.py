@@ -7,17 +7,26 @@ imported only when that command runs.  Every Hydra command is an adapter in
 overrides (and Hydra's own flags such as ``--cfg job`` or ``-m``); their
 configs ship inside the package as ``hvnet.configs`` and are found through
 ``pkg://hvnet.configs``, so they work from a regular (non-editable) install.
+A command refused for its input (a ``ValueError`` naming the argument, a file that is not
+there) prints ``hvnet <command>: <message>`` on stderr and exits with code 2
+(:data:`EXIT_USAGE`); ``HYDRA_FULL_ERROR=1`` shows the full traceback instead.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from dataclasses import dataclass
 
-__all__ = ["COMMANDS", "CONFIG_PATH", "Command", "main", "resolve_target", "run_hydra"]
+__all__ = ["COMMANDS", "CONFIG_PATH", "EXIT_USAGE", "USAGE_ERRORS", "Command", "error_line", "main",
+           "resolve_target", "run_hydra"]
 
 CONFIG_PATH = "pkg://hvnet.configs"
+#: Exit code of a command refused for its input (``hvnet infer``'s too).
+EXIT_USAGE = 2
+#: Exceptions a Hydra command raises for bad input: one line on stderr and :data:`EXIT_USAGE`.
+USAGE_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError)
 
 
 @dataclass(frozen=True)
@@ -92,16 +101,57 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
-def run_hydra(command: str, argv: list[str]) -> int:
-    """Run a Hydra command exactly as the console script does (used by tests too)."""
+def error_line(command: str, exc: BaseException) -> str:
+    """``hvnet <command>: <message>`` of a bad-input error (a file error names its file)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        message = f"{exc.strerror}: {exc.filename}"
+    else:
+        message = str(exc) or type(exc).__name__
+    return f"hvnet {command}: {message}"
+
+
+def _usage_error(exc: BaseException) -> BaseException | None:
+    """``exc`` when it is one of :data:`USAGE_ERRORS`, or the one a Hydra ``instantiate`` error
+    wraps (a constructor refusing its argument); else None."""
+    from hydra.errors import HydraException
+
+    while isinstance(exc, HydraException) and exc.__cause__ is not None:
+        exc = exc.__cause__
+    return exc if isinstance(exc, USAGE_ERRORS) else None
+
+
+def _full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0")
+
+
+def run_hydra(command: str, argv: list[str], *, raise_errors: bool = False) -> int:
+    """Run a Hydra command exactly as the console script does (used by tests too); the exit code.
+
+    A bad-input error of the command (:data:`USAGE_ERRORS`: a ``ValueError`` — an argument
+    refused —, a file not found, …) prints one line ``hvnet <command>: <message>`` on stderr
+    and returns :data:`EXIT_USAGE`; ``raise_errors=True`` raises it instead (tests).  With
+    ``HYDRA_FULL_ERROR=1``, and for any other exception, Hydra reports it as it does (the full
+    traceback, or Hydra's shortened one and exit code 1).  Errors in Hydra's own arguments
+    (an unknown config key, a malformed override) are Hydra's one-line messages, exit code 1."""
     import hydra
 
     cmd = COMMANDS[command]
     fn = resolve_target(cmd.target)
+    failures: list[BaseException] = []
+    catch = raise_errors or not _full_error()
 
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=cmd.config)
     def _main(cfg):
-        return fn(cfg)
+        if not catch:
+            return fn(cfg)
+        try:
+            return fn(cfg)
+        except Exception as exc:  # a usage error is reported after Hydra has finished the job (all of a sweep's)
+            usage = _usage_error(exc)
+            if usage is None:
+                raise
+            failures.append(usage)
+            return None
 
     saved = sys.argv
     sys.argv = [f"hvnet {command}", *argv]
@@ -109,7 +159,11 @@ def run_hydra(command: str, argv: list[str]) -> int:
         _main()
     finally:
         sys.argv = saved
-    return 0
+    if failures and raise_errors:
+        raise failures[0]
+    for exc in failures:
+        print(error_line(command, exc), file=sys.stderr)
+    return EXIT_USAGE if failures else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"hvnet: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     cmd = COMMANDS[name]
     if cmd.kind == "hydra":
         return run_hydra(name, rest)

@@ -118,3 +118,64 @@ def test_resolve_target_names_the_argument():
     assert resolve_target("hvnet.cli:main") is main
     with pytest.raises(ValueError, match="target"):
         resolve_target("hvnet.cli")
+
+
+def _nonempty_dir(tmp_path):
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "notes.txt").write_text("not a dataset")
+    return d
+
+
+def test_a_refused_argument_is_one_line_and_exit_code_2(tmp_path, capsys):
+    """`hvnet synth` refusing a non-empty out_dir, `hvnet export` without its checkpoint: one line
+    ``hvnet <command>: <message>`` on stderr, exit code 2, no traceback; the folder is untouched."""
+    d = _nonempty_dir(tmp_path)
+    rc = main(["synth", f"out_dir={d}", "num_images=2", "progress=false", f"hydra.run.dir={tmp_path / 'r1'}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("hvnet synth: out_dir: ") and "not empty" in line
+    assert sorted(p.name for p in d.iterdir()) == ["notes.txt"]
+    rc = main(["export", f"ckpt={tmp_path / 'nope.pt'}", f"output={tmp_path / 'm.onnx'}",
+               f"hydra.run.dir={tmp_path / 'r2'}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().splitlines()[-1] == f"hvnet export: checkpoint not found: {tmp_path / 'nope.pt'}"
+
+
+def test_run_hydra_raises_the_error_when_asked(tmp_path):
+    from hvnet.cli import run_hydra
+
+    with pytest.raises(ValueError, match="out_dir"):
+        run_hydra("synth", [f"out_dir={_nonempty_dir(tmp_path)}", "progress=false",
+                            f"hydra.run.dir={tmp_path / 'r'}"], raise_errors=True)
+
+
+def test_usage_errors_and_what_hydra_wraps():
+    from hydra.errors import InstantiationException
+
+    from hvnet.cli import _usage_error, error_line
+
+    wrapped = InstantiationException("Error in call to target 'x':\nValueError('lr: must be > 0')")
+    wrapped.__cause__ = ValueError("lr: must be > 0")
+    assert str(_usage_error(wrapped)) == "lr: must be > 0"
+    assert _usage_error(RuntimeError("a bug")) is None and _usage_error(KeyError("k")) is None
+    assert error_line("eval", FileNotFoundError(2, "checkpoint not found", "a.pt")) == \
+        "hvnet eval: checkpoint not found: a.pt"
+    assert error_line("train", ValueError("trainer.epochs: expected an integer, got 'abc'")) == \
+        "hvnet train: trainer.epochs: expected an integer, got 'abc'"
+
+
+def test_console_script_usage_error_and_full_error(tmp_path):
+    """The installed script: one line and exit 2; HYDRA_FULL_ERROR=1 shows the whole traceback."""
+    import os
+
+    d = _nonempty_dir(tmp_path)
+    cmd = ["hvnet", "synth", f"out_dir={d}", "num_images=2", f"hydra.run.dir={tmp_path / 'r'}"]
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().startswith("hvnet synth: out_dir: ") and len(res.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in res.stderr + res.stdout
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=dict(env, HYDRA_FULL_ERROR="1"))
+    assert res.returncode == 1 and "Traceback" in res.stderr and "ValueError: out_dir: " in res.stderr

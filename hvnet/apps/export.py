@@ -2,8 +2,9 @@
 
 :func:`export_options` reads the config's keys (top level: the graph; ``parity:``; ``int8:``)
 into :class:`~hvnet.export.GraphOptions`, :class:`~hvnet.export.ParityOptions` and
-:class:`~hvnet.export.Int8Options`; :func:`run_export` runs the export and prints one
-summary line (and the int8 deviation).  ``hvnet demo`` calls :func:`export_from_config` with
+:class:`~hvnet.export.Int8Options`; :func:`run_export` runs the export (a progress bar; the
+ONNX exporter's INFO logging held back) and prints the result: one summary line, where the
+parity images came from (and the int8 deviation).  ``hvnet demo`` calls :func:`export_from_config` with
 the same config.
 """
 
@@ -66,7 +67,8 @@ def export_summary(res: ExportResult) -> tuple[dict, list[str]]:
             + ", ".join(f"{k} max|Δ| {v:.2g}" for k, v in par["max_abs"].items()))
     if "keypoints_max_px" in par:
         line += f", keypoints max {par['keypoints_max_px']:.3g} px ({par.get('near_ties', 0)} near ties)"
-    lines = [line + (" — passed" if par["passed"] else " — FAILED (parity.enabled=false)")]
+    lines = [line + (" — passed" if par["passed"] else " — FAILED (parity.enabled=false)"),
+             f"parity images: {par.get('images_from', 'given')}"]
     if res.int8 is not None:
         lines.append("int8 vs fp32: " + ", ".join(f"{k} {v:.3g}" for k, v in res.int8.items() if isinstance(v, float)))
     return summary, lines

@@ -2,10 +2,12 @@
 
 ``export_onnx(ckpt_or_model, "model.onnx", graph=GraphOptions(...), parity=ParityOptions(...))
 -> ExportResult`` (``hvnet export`` is its Hydra front end, :mod:`hvnet.apps.export`); the
-file runs with :class:`hvnet.runtime.PoseEstimator` and nothing else.
+file runs with :class:`hvnet.runtime.PoseEstimator` and nothing else.  Its parity images come
+from :func:`plan_images` (:mod:`hvnet.export.images`).
 """
 
 from hvnet.export.graph import FIELD_OUTPUTS, HVNET_OUTPUTS, PVNET_OUTPUTS, InferenceGraph
+from hvnet.export.images import ImagePlan, plan_images
 from hvnet.export.onnx import (
     MIN_OPSET,
     ExportResult,
@@ -20,5 +22,6 @@ from hvnet.export.parity import ParityError, as_batch, parity_check, run_onnx, t
 from hvnet.export.quantize import quantize_int8
 
 __all__ = ["export_onnx", "ExportResult", "GraphOptions", "ParityOptions", "Int8Options", "ModelDescription",
-           "MIN_OPSET", "load_images", "InferenceGraph", "parity_check", "ParityError", "as_batch", "run_onnx",
-           "torch_reference", "quantize_int8", "HVNET_OUTPUTS", "FIELD_OUTPUTS", "PVNET_OUTPUTS"]
+           "MIN_OPSET", "load_images", "plan_images", "ImagePlan", "InferenceGraph", "parity_check", "ParityError",
+           "as_batch", "run_onnx", "torch_reference", "quantize_int8", "HVNET_OUTPUTS", "FIELD_OUTPUTS",
+           "PVNET_OUTPUTS"]

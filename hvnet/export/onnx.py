@@ -12,10 +12,12 @@ and :class:`Int8Options` (quantisation).  One call:
    (traced with a batch of ``example_batch ≥ 2``; the file's input shape is checked to be
    symbolic — the exporter has been seen to fix the batch to 1 silently);
 3. writes the metadata of :mod:`hvnet.runtime.metadata` (keypoints, object, input size,
-   normalisation, camera, voting, config, version, …) so the runtime needs nothing else;
+   normalisation, camera and the image size it belongs to, voting — a PVNet graph's every
+   RANSAC parameter —, config, version, …) so the runtime needs nothing else;
 4. runs the **parity check** (:func:`hvnet.export.parity.parity_check`) on real images —
-   a BOP dataset's images when ``ParityOptions.dataset`` is given, else a few freshly rendered
-   synthetic images of the checkpoint's object (:func:`hvnet.data.smoke.make_smoke_dataset`);
+   a BOP dataset's images (``ParityOptions.dataset``, else the checkpoint's recorded training
+   dataset while it exists), else a few freshly rendered synthetic images of the checkpoint's
+   object, its mesh or the built-in one (:mod:`hvnet.export.images`);
    a failed check raises :class:`~hvnet.export.parity.ParityError`, nothing is left at ``output``;
 5. ``precision="int8"``: the checked fp32 graph is kept as ``<stem>.fp32.onnx`` and
    quantised (:func:`hvnet.export.quantize.quantize_int8`, calibration on
@@ -30,18 +32,18 @@ parity check costs one torch and one onnxruntime pass over the parity images.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import json
+import logging
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -50,26 +52,28 @@ from hvnet import __version__
 from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
-from hvnet.data.bop import BopReader, read_image
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.mesh import load_mesh
 from hvnet.data.objects import BUILTIN_OBJECTS, builtin_object
-from hvnet.data.smoke import make_smoke_dataset
 from hvnet.export.graph import InferenceGraph
+from hvnet.export.images import ImagePlan, load_images, load_planned, plan_images
 from hvnet.export.parity import FIELDS, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
 from hvnet.models import HVNet, PVNet
-from hvnet.pose import ObjectInfo
+from hvnet.pose import ObjectInfo, RansacParams
 from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, encode_metadata
 
 __all__ = ["ExportResult", "GraphOptions", "Int8Options", "ModelDescription", "ParityOptions", "export_onnx",
-           "load_images", "MIN_OPSET", "PRECISIONS", "VARIANTS", "INPUT_FORMATS"]
+           "load_images", "voting_entry", "quiet_exporter_logs", "MIN_OPSET", "PRECISIONS", "VARIANTS",
+           "INPUT_FORMATS", "EXPORTER_LOGGERS"]
 
 MIN_OPSET = 18
 PRECISIONS = ("fp32", "int8", "fp16")
 VARIANTS = ("hvnet", "pvnet")
 INPUT_FORMATS = ("uint8", "float32")
-_SPLITS = ("test", "val", "train", "train_pbr")
+#: The ONNX exporter's loggers: hundreds of INFO lines per export (its optimisation passes);
+#: kept at WARNING while an export runs (:func:`quiet_exporter_logs`).
+EXPORTER_LOGGERS = ("onnx_ir", "onnxscript")
 #: Field tolerance of the parity check when none is given: fp32 graphs, fp16 graphs.
 DEFAULT_ATOL_FIELDS = {"fp32": 1e-4, "fp16": 2e-2}
 
@@ -128,8 +132,10 @@ class ParityOptions:
 
     enabled: a failure raises (False: report only — never for files you ship).  dataset: a BOP
     folder with images of the object (its ``split``, default the first of test, val, train,
-    train_pbr); None: synthetic images of the checkpoint's built-in object at ``image_size``
-    (H, W; default the checkpoint's input size).  num_images: parity images.  atol_fields:
+    train_pbr); None: the checkpoint's training dataset (config ``data.root``) while it exists,
+    else synthetic images of the checkpoint's object (its mesh, the built-in one) at
+    ``image_size`` (H, W; default the checkpoint's input size) — :mod:`hvnet.export.images`.
+    num_images: parity images.  atol_fields:
     max |Δ| of mask / vectors / heatmaps (None: 1e-4, fp16 2e-2); atol_px: keypoints;
     max_near_tie_fraction: keypoints moved by an arg-max near tie (:mod:`hvnet.export.parity`).
     seed: which dataset images / which synthetic renders.  threads: onnxruntime threads
@@ -198,7 +204,8 @@ class ModelDescription:
 
     obj: the object (its keypoints are replaced by the model's own).  input_size: (H, W)
     the model was trained at.  normalize: ``{"mean", "std"}`` (None: ImageNet's).
-    camera_K: (3, 3) the training camera, or None.  config: the training config (plain).
+    camera_K: (3, 3) the training camera, or None; camera_size: (H, W) px of its images (None:
+    unknown).  config: the training config (plain).
     """
 
     obj: ObjectInfo
@@ -206,6 +213,7 @@ class ModelDescription:
     normalize: Mapping | None = None
     camera_K: np.ndarray | None = None
     config: Mapping | None = None
+    camera_size: tuple[int, int] | None = None
 
     def __post_init__(self):
         if not isinstance(self.obj, ObjectInfo):
@@ -216,6 +224,11 @@ class ModelDescription:
         object.__setattr__(self, "input_size", tuple(check_int(v, "input_size", 1) for v in size))
         if self.camera_K is not None:
             object.__setattr__(self, "camera_K", np.asarray(self.camera_K, dtype=np.float64).reshape(3, 3))
+        if self.camera_size is not None:
+            cs = tuple(self.camera_size)
+            if len(cs) != 2:
+                raise ValueError(f"camera_size: expected (H, W), got {self.camera_size!r}")
+            object.__setattr__(self, "camera_size", tuple(check_int(v, "camera_size", 1) for v in cs))
 
 
 @dataclass
@@ -244,6 +257,7 @@ class _Source:
     input_size: tuple[int, int]
     normalize: dict
     camera_K: np.ndarray | None
+    camera_size: tuple[int, int] | None  # (H, W) px of camera_K's images, when recorded
     config: dict
     metrics: dict
     model_class: str
@@ -268,10 +282,11 @@ def _imagenet() -> dict:
 def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Source:
     model = build_model(ckpt, cls)
     inp = ckpt["input"]
-    camera = ckpt.get("camera_K")
+    camera, camera_size = ckpt.get("camera_K"), ckpt.get("camera_size")
     return _Source(model=model, obj=object_from_checkpoint(ckpt), input_size=(int(inp["height"]), int(inp["width"])),
                    normalize=dict(inp.get("normalize") or _imagenet()),
                    camera_K=None if camera is None else np.asarray(camera, float).reshape(3, 3),
+                   camera_size=None if camera is None or camera_size is None else tuple(int(v) for v in camera_size),
                    config=dict(ckpt.get("config") or {}), metrics=dict(ckpt.get("metrics") or {}),
                    model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
                    provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")))
@@ -288,7 +303,9 @@ def _from_model(model, variant: str | None, describe: ModelDescription | None) -
     cls = type(model).__name__  # a bare model's metadata names the exported network's class
     return _Source(model=model.eval(), obj=describe.obj.with_keypoints(model.keypoints_3d.detach().double().numpy()),
                    input_size=describe.input_size, normalize=dict(describe.normalize or _imagenet()),
-                   camera_K=describe.camera_K, config=dict(describe.config or {}), metrics={}, model_class=cls,
+                   camera_K=describe.camera_K,
+                   camera_size=describe.camera_size if describe.camera_K is not None else None,
+                   config=dict(describe.config or {}), metrics={}, model_class=cls,
                    provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__})
 
 
@@ -318,91 +335,50 @@ def _variant(model, variant: str | None) -> str:
 # ----------------------------------------------------------------------------- images
 
 
-def _dataset_images(root: Path, split: str | None, obj_id: int, n: int, seed: int) -> tuple[list, np.ndarray, Path]:
-    if not root.is_dir():
-        raise FileNotFoundError(2, "dataset folder not found", str(root))
-    splits = [split] if split else [s for s in _SPLITS if (root / s).is_dir()]
-    if not splits:
-        raise FileNotFoundError(2, f"no split folder ({', '.join(_SPLITS)}) in the dataset", str(root))
-    reader = BopReader(root, split=splits[0], obj_ids=[int(obj_id)])
-    idx = sorted({i for i, _ in reader.samples})
-    if not idx:
-        raise ValueError(f"dataset: {root}/{splits[0]} has no image of object {obj_id}")
-    pick = np.random.default_rng(seed).permutation(len(idx))[:n]
-    images = [cv2.cvtColor(read_image(reader.images[idx[j]].rgb_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-              for j in sorted(pick)]
-    sizes = {im.shape for im in images}
-    if len(sizes) > 1:
-        h, w = images[0].shape[:2]
-        images = [im for im in images if im.shape[:2] == (h, w)]
-    return images, reader.images[idx[0]].K, root / splits[0]
-
-
-def _synthetic_images(name: str, n: int, size: tuple[int, int], seed: int, workdir) -> tuple[list, np.ndarray]:
-    """``n`` renders of the built-in object ``name`` with ``hvnet synth``'s pipeline (background,
-    lighting, distractors, noise) at ``size`` (H, W)."""
-    h, w = size
-    with tempfile.TemporaryDirectory(prefix="hvnet_export_images_", dir=workdir) as tmp:
-        root = make_smoke_dataset(Path(tmp) / "data", name, num_images=n, width=w, height=h, seed=seed,
-                                  sequence=False, split="test", distractors=True)
-        reader = BopReader(root, split="test")
-        images = [cv2.cvtColor(read_image(im.rgb_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for im in reader.images]
-        return images, reader.images[0].K
-
-
-def load_images(n: int, *, obj_id: int, object_name: str, size: Sequence[int] | None = None, dataset=None,
-                split: str | None = None, seed: int = 0, workdir=None) -> tuple[list[np.ndarray], np.ndarray, str]:
-    """``n`` real (H, W, 3) uint8 RGB images of an object for parity / calibration.
-
-    dataset: a BOP folder (its ``split``, default the first of test, val, train, train_pbr;
-    images of ``obj_id`` chosen at random with ``seed``), else ``n`` images of the built-in
-    object ``object_name`` rendered with ``hvnet synth``'s pipeline (background, lighting,
-    noise) at ``size`` (H, W).  Returns ``(images, K of the first image, where they came from)``.
-    """
-    n = check_int(n, "n", 1)
-    if dataset not in (None, ""):
-        images, K, where = _dataset_images(Path(str(dataset)), split, check_int(obj_id, "obj_id"), n, seed)
-        return images, K, str(where)
-    name = str(object_name or "")
-    if name not in BUILTIN_OBJECTS:
-        raise ValueError(f"dataset: the object {name!r} is not a built-in object ({sorted(BUILTIN_OBJECTS)}); "
-                         "give a BOP dataset folder holding its images")
-    if size is None or len(tuple(size)) != 2:
-        raise ValueError(f"size: synthetic images need their size [H, W], got {size!r}")
-    h, w = (check_int(v, "size", 16) for v in size)
-    images, K = _synthetic_images(name, n, (h, w), seed, workdir)
-    return images, K, f"{n} synthetic {name} images ({h}x{w}, seed {seed})"
-
-
 @dataclass(frozen=True)
 class _Images:
     parity: list
     calibration: list | None
     camera_K: np.ndarray | None  # of the loaded images (None when all were given)
+    camera_size: tuple[int, int] | None  # (H, W) px of the image camera_K belongs to
     source: str
 
 
-def _gather_images(src: _Source, graph: GraphOptions, parity: ParityOptions, int8: Int8Options, images,
-                   calibration_images) -> _Images:
-    """Parity images (given or loaded) and, for int8, calibration images disjoint from them."""
+def _gather_images(src: _Source, plan: ImagePlan, graph: GraphOptions, parity: ParityOptions, int8: Int8Options,
+                   images, calibration_images) -> _Images:
+    """Parity images (given or loaded as ``plan`` says) and, for int8, calibration images disjoint from them."""
     n_cal = int8.num_calibration if graph.precision == "int8" and calibration_images is None else 0
     if images is not None and not n_cal:
-        return _Images(list(images), calibration_images, None, "given")
-    loaded, K, where = load_images(parity.num_images + n_cal, obj_id=src.obj.obj_id, object_name=src.obj.name,
-                                   size=parity.image_size or src.input_size, dataset=parity.dataset,
-                                   split=parity.split, seed=parity.seed)
-    parity_images = list(images) if images is not None else loaded[:parity.num_images]
-    calibration = loaded[-n_cal:] if n_cal else calibration_images
-    return _Images(parity_images, calibration, K, where)
+        return _Images(list(images), calibration_images, None, None, "given")
+    loaded = load_planned(plan, parity.num_images + n_cal, size=parity.image_size or src.input_size, seed=parity.seed)
+    parity_images = list(images) if images is not None else loaded.images[:parity.num_images]
+    calibration = loaded.images[-n_cal:] if n_cal else calibration_images
+    return _Images(parity_images, calibration, loaded.camera_K, loaded.camera_size, loaded.where)
 
 
-def _bbox_3d(obj: ObjectInfo, dataset, mesh) -> tuple[np.ndarray, str]:
-    """Model-frame 3D box for overlays: a mesh (given, the dataset's, the built-in object's), else the keypoints'."""
+def _camera(src: _Source, imgs: _Images) -> tuple[np.ndarray | None, list[int] | None]:
+    """The metadata's ``camera_K`` and ``camera_size``: the checkpoint's camera and its recorded
+    image size (else the loaded images' size when they come from that same camera), or, for a
+    checkpoint without a camera, the loaded images' camera and size."""
+    if src.camera_K is not None:
+        size = src.camera_size
+        same = imgs.camera_K is not None and np.allclose(imgs.camera_K, src.camera_K, rtol=1e-9, atol=1e-6)
+        if size is None and same:
+            size = imgs.camera_size
+        return src.camera_K, None if size is None else [int(v) for v in size]
+    if imgs.camera_K is None:
+        return None, None
+    return imgs.camera_K, [int(v) for v in imgs.camera_size]
+
+
+def _bbox_3d(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
+    """Model-frame 3D box for overlays: a mesh (given, the dataset's — ``models_root/models`` —,
+    the built-in object's), else the keypoints'."""
     verts = None
     if mesh not in (None, ""):
         verts = load_mesh(str(mesh)).vertices
-    elif dataset not in (None, ""):
-        p = Path(str(dataset)) / "models" / f"obj_{obj.obj_id:06d}.ply"
+    elif models_root not in (None, ""):
+        p = Path(str(models_root)) / "models" / f"obj_{obj.obj_id:06d}.ply"
         if p.is_file():
             verts = load_mesh(p).vertices
     if verts is None and obj.name in BUILTIN_OBJECTS:
@@ -463,8 +439,21 @@ def object_entries(obj: ObjectInfo) -> dict:
             "bbox_3d": None if obj.bbox_3d is None else obj.bbox_3d.tolist()}
 
 
+def voting_entry(model, variant: str) -> dict:
+    """The metadata's ``voting``: the arguments of the voting the runtime or graph runs.
+
+    ``"hvnet"``: the model's Hough voting arguments (the graph votes).  ``"pvnet"``: every
+    :class:`~hvnet.pose.RansacParams` field of the RANSAC voting the runtime runs — a PVNet's
+    own (a PVNet made from an HVNet checkpoint: the config's ``pvnet_voting``, else the
+    defaults); never an HVNet's Hough arguments, which the runtime's RANSAC refuses."""
+    if variant == "pvnet":
+        params = model.ransac_params if isinstance(model, PVNet) else RansacParams()
+        return params.to_dict()
+    return dict(getattr(model, "voting", {}) or {})
+
+
 def _metadata(src: _Source, graph_module: InferenceGraph, variant: str, graph: GraphOptions, shape, bbox_src: str,
-              camera_K, images_from: str) -> dict:
+              camera: tuple, images_from: str) -> dict:
     stride = int(src.model.stage1.output_stride)
     norm = src.normalize
     return {
@@ -474,8 +463,9 @@ def _metadata(src: _Source, graph_module: InferenceGraph, variant: str, graph: G
         "input_size": list(src.input_size), "input_format": graph.input_format,
         "normalize": {"mean": [float(v) for v in norm["mean"]], "std": [float(v) for v in norm["std"]]},
         "output_stride": stride, "min_size": 2 * stride,
-        "camera_K": None if camera_K is None else np.asarray(camera_K, float).reshape(3, 3),
-        "voting": dict(getattr(src.model, "voting", {}) or {}),
+        "camera_K": None if camera[0] is None else np.asarray(camera[0], float).reshape(3, 3),
+        "camera_size": camera[1],
+        "voting": voting_entry(src.model, variant),
         "outputs": list(graph_module.output_names), "config": src.config, "metrics": src.metrics,
         "export": {"opset": graph.opset, "input_shape": shape, "source": src.provenance["source"],
                    "source_sha256": src.provenance["source_sha256"],
@@ -549,6 +539,39 @@ def _quantize(fp32_path: Path, output: Path, entries: dict, calibration: list, i
 # ----------------------------------------------------------------------------- export
 
 
+class _BelowFrom(logging.Filter):
+    """Drops records below ``level`` logged from a module under one of ``packages``."""
+
+    def __init__(self, level: int, packages: Sequence[str]):
+        super().__init__()
+        self.level = level
+        self.parts = tuple(f"{os.sep}{p}{os.sep}" for p in packages)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= self.level or not any(part in record.pathname for part in self.parts)
+
+
+@contextlib.contextmanager
+def quiet_exporter_logs(level: int = logging.WARNING):
+    """Inside the block the ONNX exporter's loggers (:data:`EXPORTER_LOGGERS`) pass only records
+    at ``level`` or above — unless a logger's level was set explicitly (a user asking for its
+    DEBUG lines keeps them) — and so do the root-logger calls (``logging.info``) of onnxruntime's
+    quantisation; the levels are restored and the filter removed after."""
+    loggers = [logging.getLogger(name) for name in EXPORTER_LOGGERS]
+    before = [lg.level for lg in loggers]
+    for lg in loggers:
+        if lg.level == logging.NOTSET:
+            lg.setLevel(level)
+    root_filter = _BelowFrom(level, ("onnxruntime", *EXPORTER_LOGGERS))
+    logging.getLogger().addFilter(root_filter)
+    try:
+        yield
+    finally:
+        logging.getLogger().removeFilter(root_filter)
+        for lg, lvl in zip(loggers, before, strict=True):
+            lg.setLevel(lvl)
+
+
 def _check_output(output) -> Path:
     output = Path(output)
     if output.suffix != ".onnx":
@@ -564,23 +587,38 @@ def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: Pa
 
     graph / parity / int8: the option sets (None: their defaults).
     images / calibration_images: (H, W, 3) uint8 RGB for the parity check / int8 calibration;
-    None: :func:`load_images` (``parity.dataset``/``split``, else synthetic at ``parity.image_size``).
+    None: images as :func:`hvnet.export.images.plan_images` says (``parity.dataset``/``split``,
+    else the checkpoint's training dataset, else renders of its object at ``parity.image_size``).
     describe: what a bare model's checkpoint would carry (required for a model, ignored for a checkpoint).
-    mesh: a mesh file for the overlay box (default: the dataset's or built-in object's).
+    mesh: a mesh file (mm) for the overlay box (default: the dataset's or built-in object's), also
+    rendered for the parity images when no dataset has images of the object.
+    The exporter's own INFO logging is held back meanwhile (:func:`quiet_exporter_logs`); a
+    progress bar (``progress``) shows the steps.
     Returns :class:`ExportResult`; raises ``ParityError`` when the check fails.
     """
     graph, parity, int8 = graph or GraphOptions(), parity or ParityOptions(), int8 or Int8Options()
     output = _check_output(output)
-    times = {}
     t0 = time.perf_counter()
     src = _resolve_source(source, graph.variant, describe)
     src = replace(src, model=src.model.float().cpu().eval())
     variant = _variant(src.model, graph.variant)
+    plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)
     steps = ["images", "export", "parity"] + (["int8"] if graph.precision == "int8" else [])
     bar = tqdm(total=len(steps), desc="hvnet export", unit="step", disable=not progress)
+    try:
+        with quiet_exporter_logs():
+            return _export(src, variant, plan, output, graph, parity, int8, images, calibration_images, mesh, bar,
+                           progress, t0)
+    finally:
+        bar.close()
 
+
+def _export(src: _Source, variant: str, plan: ImagePlan, output: Path, graph: GraphOptions, parity: ParityOptions,
+            int8: Int8Options, images, calibration_images, mesh, bar, progress: bool, t0: float) -> ExportResult:
+    """The steps of :func:`export_onnx`: images, trace + metadata, checked write, int8."""
+    times = {}
     bar.set_postfix_str("images")
-    imgs = _gather_images(src, graph, parity, int8, images, calibration_images)
+    imgs = _gather_images(src, plan, graph, parity, int8, images, calibration_images)
     times["images_s"] = time.perf_counter() - t0
     bar.update()
 
@@ -592,10 +630,9 @@ def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: Pa
     example = _example_input(x_all, graph)
     proto = _trace(module, example, graph.opset, graph.dynamic)
     shape = _check_dynamic(proto) if graph.dynamic else [int(v) for v in example.shape]
-    bbox, bbox_src = _bbox_3d(src.obj, parity.dataset, mesh)
+    bbox, bbox_src = _bbox_3d(src.obj, plan.models_root, mesh)
     src = replace(src, obj=replace(src.obj, bbox_3d=bbox))
-    camera = src.camera_K if src.camera_K is not None else imgs.camera_K
-    entries = _metadata(src, module, variant, graph, shape, bbox_src, camera, imgs.source)
+    entries = _metadata(src, module, variant, graph, shape, bbox_src, _camera(src, imgs), imgs.source)
     graph_path = output.with_name(output.stem + ".fp32.onnx") if graph.precision == "int8" else output
     times["export_s"] = time.perf_counter() - t
     bar.update()
@@ -617,6 +654,5 @@ def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: Pa
         bar.update()
         result = ExportResult(path=output, parity=report, metadata=entries_int8, precision="int8",
                               fp32_path=graph_path, int8=dev, quantization=q, seconds=times)
-    bar.close()
     times["total_s"] = time.perf_counter() - t0
     return result

@@ -124,3 +124,28 @@ def test_rng_state_round_trip():
     set_rng_state(s)
     b = (torch.rand(3), np.random.rand(3), random.random())
     assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+
+
+def test_camera_size_is_stored_and_older_checkpoints_load_without_it(tmp_path):
+    """``camera_size``: the (H, W) px of the images the training camera belongs to (the export's
+    ``camera_size``); None without a camera; a file written before it existed still loads."""
+    m = tiny_hvnet()
+    K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
+    c = load_checkpoint(save_checkpoint(tmp_path / "a.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K,
+                                        camera_size=(480, 640)))
+    assert c["camera_size"] == [480, 640] and c["input"]["height"] == 64
+    c = load_checkpoint(save_checkpoint(tmp_path / "b.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K,
+                                        camera_size=np.array([480, 640])))
+    assert c["camera_size"] == [480, 640] and all(type(v) is int for v in c["camera_size"])
+    c = load_checkpoint(save_checkpoint(tmp_path / "c.pt", m, obj=obj_of(m), input_size=(64, 64)))
+    assert c["camera_size"] is None  # no camera, no size (also when one is given)
+    c = load_checkpoint(save_checkpoint(tmp_path / "d.pt", m, obj=obj_of(m), input_size=(64, 64), camera_size=(4, 4)))
+    assert c["camera_size"] is None
+    for bad in ((480,), (480, 0), (480.5, 640), "480x640"):
+        with pytest.raises(ValueError, match="camera_size"):
+            save_checkpoint(tmp_path / "e.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K, camera_size=bad)
+    old = torch.load(tmp_path / "a.pt", weights_only=True)
+    del old["camera_size"]
+    torch.save(old, tmp_path / "old.pt")
+    c = load_checkpoint(tmp_path / "old.pt")
+    assert "camera_size" not in c and isinstance(build_model(c), HVNet)
