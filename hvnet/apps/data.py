@@ -43,6 +43,7 @@ from hvnet.data.sources import (
     object_info,
     parse_image_ids,
     source_camera,
+    source_camera_size,
     split_image_ids,
 )
 from hvnet.engine.data import training_datasets
@@ -221,13 +222,15 @@ class TrainingData:
     """What :func:`build_training_data` returns.
 
     train / val: the datasets.  obj: the trained object (keypoints, diameter, symmetry,
-    model points).  camera_K: (3, 3) the training source's camera (None if it has none).
+    model points).  camera_K: (3, 3) the training source's camera (None if it has none);
+    camera_size: (H, W) px of the frames that camera belongs to (None likewise).
     split: the image ids used for training and validation (``split.json`` of the run)."""
 
     train: Dataset
     val: Dataset
     obj: ObjectInfo
     camera_K: np.ndarray | None
+    camera_size: tuple[int, int] | None
     split: dict
 
 
@@ -303,4 +306,4 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
              "train_samples": len(train_ds), "val_samples": len(val_ds)}
     log.info("data: %d training samples (%d images + %d extra sources), %d validation samples (%d images)",
              len(train_ds), len(train_keys), len(extra_entries), len(val_ds), len(val_keys))
-    return TrainingData(train_ds, val_ds, obj, source_camera(full), split)
+    return TrainingData(train_ds, val_ds, obj, source_camera(full), source_camera_size(full), split)

@@ -217,7 +217,7 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     return fit(model, data.train, data.val, data.obj, out_dir=out_dir, optimizer=optimizer_factory(cfg.optim),
                scheduler=scheduler_factory(cfg.get("sched")), loss=s.loss, trainer=s.trainer, logger=s.logger,
                stage=s.stage, batch_size=d["batch_size"], num_workers=d["num_workers"], sigma_px=float(d["sigma_px"]),
-               input_size=tuple(d["input_size"]), seed=s.seed, camera_K=data.camera_K, config=to_plain(cfg),
+               input_size=tuple(d["input_size"]), seed=s.seed, camera_K=data.camera_K, camera_size=data.camera_size, config=to_plain(cfg),
                device=device, dist_info=dist_info)
 
 

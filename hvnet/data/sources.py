@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.checks import check_int
-from hvnet.data.bop import BopReader, read_keypoints_json
+from hvnet.data.bop import BopReader, image_size, read_keypoints_json
 from hvnet.data.linemod import LinemodReader
 from hvnet.data.mesh import mesh_diameter
 from hvnet.pose import ObjectInfo
@@ -39,6 +39,7 @@ __all__ = [
     "object_info",
     "parse_image_ids",
     "source_camera",
+    "source_camera_size",
     "split_image_ids",
 ]
 
@@ -184,3 +185,16 @@ def source_camera(source) -> np.ndarray | None:
     if K is None and getattr(source, "images", None):
         K = source.images[0].K
     return None if K is None else np.asarray(K, dtype=np.float64)
+
+
+def source_camera_size(source) -> tuple[int, int] | None:
+    """(H, W) px of the full frames :func:`source_camera`'s K belongs to (a BOP split's first
+    image, LINEMOD's first image), None when the source has no images."""
+    images = getattr(source, "images", None)
+    if images:
+        return int(images[0].height), int(images[0].width)
+    ids = getattr(source, "image_ids", None)
+    if ids:
+        w, h = image_size(source.rgb_path(ids[0]))
+        return int(h), int(w)
+    return None

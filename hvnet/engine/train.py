@@ -814,7 +814,7 @@ def _summary(run: _Run, state: TrainState, val_metrics: dict, seconds: float, st
 
 def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler: Callable | None, *,
            loss: LossSettings, trainer: TrainerSettings, logger: LogSettings, stage: str, input_size: tuple,
-           camera_K, config, device: torch.device, dist_info: DistInfo) -> _Run:
+           camera_K, camera_size, config, device: torch.device, dist_info: DistInfo) -> _Run:
     """The model on its device in ``stage``, optimiser, scheduler, AMP scaler: the :class:`_Run`."""
     frozen = stage == "confidence" and trainer.freeze_stage1
     configure_stage(model, stage, trainer.freeze_stage1)
@@ -826,7 +826,7 @@ def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler
     amp_dtype = amp_dtype_for(device, trainer.amp_dtype)
     scaler = torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 \
         else None
-    facts = dict(obj=obj, input_size=tuple(input_size), camera_K=camera_K,
+    facts = dict(obj=obj, input_size=tuple(input_size), camera_K=camera_K, camera_size=camera_size,
                  config=None if config is None else to_plain(config))
     return _Run(model, model, opt, sched, scaler, device, trainer.amp, amp_dtype, stage, frozen, loss, trainer,
                 logger, obj, dist_info, None, trainer.progress and dist_info.is_main, out_dir, facts)
@@ -835,7 +835,7 @@ def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler
 def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, optimizer: Callable,
         scheduler: Callable | None = None, loss: LossSettings, trainer: TrainerSettings, logger: LogSettings,
         stage: str = "joint", batch_size: int, num_workers: int, sigma_px: float, input_size: tuple[int, int],
-        seed: int = 0, camera_K=None, config: Mapping | None = None, device: torch.device | None = None,
+        seed: int = 0, camera_K=None, camera_size=None, config: Mapping | None = None, device: torch.device | None = None,
         dist_info: DistInfo = _ONE_PROCESS) -> dict:
     """Train ``model`` on ``train_ds``, validating on ``val_ds`` (module docstring); returns the summary
     written to ``out_dir/metrics.json``.
@@ -844,7 +844,8 @@ def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, o
     ``params → torch.optim.Optimizer`` (a Hydra ``_partial_`` optimiser), given the parameters
     that train in ``stage``; scheduler: ``optimizer → scheduler`` (stepped once per epoch) or None.
     batch_size (≥ 1) / num_workers (≥ 0): of the loaders; sigma_px: the heatmap σ of the targets;
-    input_size: (H, W) crops (recorded in the checkpoints with ``camera_K`` and ``config``, the
+    input_size: (H, W) crops (recorded in the checkpoints with ``camera_K``, ``camera_size`` — the
+    (H, W) of the frames ``camera_K`` belongs to — and ``config``, the
     run's plain config, which a resume compares).  device: from :func:`prepare_process` (None:
     ``trainer.device``).  Summary keys: ``stage, model, epochs, steps, seconds, val, best,
     history, train_skipped, val_skipped, object, device, world_size, checkpoints`` (the files that
@@ -859,7 +860,8 @@ def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, o
         remove_orphaned_temp_files(out_dir)
     device = resolve_device(trainer.device) if device is None else device
     run = _start(model, obj, out_dir, optimizer, scheduler, loss=loss, trainer=trainer, logger=logger, stage=stage,
-                 input_size=input_size, camera_K=camera_K, config=config, device=device, dist_info=dist_info)
+                 input_size=input_size, camera_K=camera_K, camera_size=camera_size, config=config, device=device,
+                 dist_info=dist_info)
     state, val_metrics = _resume(run, resume_checkpoint(out_dir)) if trainer.resume else (TrainState(), {})
     if state.epoch >= trainer.epochs:
         return _finished(run, state, val_metrics)

@@ -85,6 +85,12 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
     # and training did change the weights
     c = load_checkpoint(tmp_path / "a/checkpoints/last.pt")
     assert c["epoch"] == 2 and c["global_step"] == 4 and c["object"]["obj_id"] == 1
+    # the training camera and the size of the frames it belongs to (the runtime checks frames against it)
+    from hvnet.data.bop import BopReader
+
+    first = BopReader(tiny_bop, split="train").images[0]
+    assert c["camera_size"] == [first.height, first.width] == [96, 128]
+    np.testing.assert_allclose(c["camera_K"], first.K)
     with pytest.raises(FileNotFoundError, match="resume"):
         train_from_config(_cfg(tiny_bop, tmp_path / "c", "trainer.resume=true"))
 
