@@ -93,8 +93,13 @@ def rng_state() -> dict:
     py_version, py_state, py_gauss = random.getstate()
     state = {
         "torch": torch.get_rng_state(),
-        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
         "python": {"version": py_version, "state": list(py_state), "gauss": py_gauss},
         "cuda": [s for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
     }
@@ -107,8 +112,9 @@ def set_rng_state(state: Mapping) -> None:
         torch.set_rng_state(state["torch"])
     if "numpy" in state:
         n = state["numpy"]
-        np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
-                             n["cached_gaussian"]))
+        np.random.set_state(
+            (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+        )
     if "python" in state:
         p = state["python"]
         random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
@@ -138,8 +144,10 @@ def _check_object(obj, keypoints_3d: torch.Tensor) -> ObjectInfo:
         raise ValueError(f"obj: expected an hvnet.pose.ObjectInfo, got {type(obj).__name__}")
     kp = keypoints_3d.detach().cpu().double().numpy()
     if obj.keypoints_3d.shape != kp.shape or not np.allclose(obj.keypoints_3d, kp, rtol=1e-5, atol=1e-3):
-        raise ValueError(f"obj.keypoints_3d: {obj.keypoints_3d.shape} mm differ from the model's keypoints_3d buffer "
-                         f"{kp.shape}; the checkpoint must describe the keypoints the network predicts")
+        raise ValueError(
+            f"obj.keypoints_3d: {obj.keypoints_3d.shape} mm differ from the model's keypoints_3d buffer "
+            f"{kp.shape}; the checkpoint must describe the keypoints the network predicts"
+        )
     return obj
 
 
@@ -153,10 +161,26 @@ def _camera_size(camera_size, camera_K) -> list[int] | None:
     return [check_int(v, "camera_size", 1) for v in size]
 
 
-def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapping | None = None,
-                    camera_K=None, camera_size=None, epoch: int = 0, global_step: int = 0, optimizer=None,
-                    scheduler=None, scaler=None, metrics: Mapping | None = None, best: Mapping | None = None,
-                    config=None, with_rng: bool = True, extra: Mapping | None = None) -> Path:
+def save_checkpoint(
+    path,
+    model,
+    *,
+    obj: ObjectInfo,
+    input_size,
+    normalize: Mapping | None = None,
+    camera_K=None,
+    camera_size=None,
+    epoch: int = 0,
+    global_step: int = 0,
+    optimizer=None,
+    scheduler=None,
+    scaler=None,
+    metrics: Mapping | None = None,
+    best: Mapping | None = None,
+    config=None,
+    with_rng: bool = True,
+    extra: Mapping | None = None,
+) -> Path:
     """Write a checkpoint of ``model`` to ``path`` atomically (temp file + ``os.replace``).
 
     obj: the object (:class:`hvnet.pose.ObjectInfo`); its ``keypoints_3d`` must be the
@@ -172,11 +196,16 @@ def save_checkpoint(path, model, *, obj: ObjectInfo, input_size, normalize: Mapp
     net = _unwrap(model)
     kp = getattr(net, "keypoints_3d", None)
     if kp is None:
-        raise ValueError("model: has no keypoints_3d; build it with keypoints_3d=(K, 3) mm so the checkpoint describes itself")
+        raise ValueError(
+            "model: has no keypoints_3d; build it with keypoints_3d=(K, 3) mm so the checkpoint describes itself"
+        )
     obj = _check_object(obj, kp)
     h, w = (int(v) for v in input_size)
-    norm = ({"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)} if normalize is None
-            else _plain(normalize, "normalize"))
+    norm = (
+        {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}
+        if normalize is None
+        else _plain(normalize, "normalize")
+    )
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -231,7 +260,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
             f"ckpt: {path} is refused: it is not plain checkpoint data (weights_only=True load failed: "
-            f"{str(exc).splitlines()[0]})") from None
+            f"{str(exc).splitlines()[0]})"
+        ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as exc:
         raise CheckpointError(f"ckpt: {path} cannot be read ({type(exc).__name__}: {exc})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
@@ -240,7 +270,9 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     if missing:
         raise CheckpointError(f"ckpt: {path} lacks {missing}")
     if int(ckpt["format_version"]) > FORMAT_VERSION:
-        raise CheckpointError(f"ckpt: {path} has format_version {ckpt['format_version']}, this hvnet reads ≤ {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"ckpt: {path} has format_version {ckpt['format_version']}, this hvnet reads ≤ {FORMAT_VERSION}"
+        )
     return ckpt
 
 

@@ -19,8 +19,17 @@ import os
 import sys
 from dataclasses import dataclass
 
-__all__ = ["COMMANDS", "CONFIG_PATH", "EXIT_USAGE", "USAGE_ERRORS", "Command", "error_line", "main",
-           "resolve_target", "run_hydra"]
+__all__ = [
+    "COMMANDS",
+    "CONFIG_PATH",
+    "EXIT_USAGE",
+    "USAGE_ERRORS",
+    "Command",
+    "error_line",
+    "main",
+    "resolve_target",
+    "run_hydra",
+]
 
 CONFIG_PATH = "pkg://hvnet.configs"
 #: Exit code of a command refused for its input (``hvnet infer``'s too).
@@ -39,39 +48,60 @@ class Command:
 
 COMMANDS: dict[str, Command] = {
     "synth": Command(
-        "hydra", "hvnet.apps.synth:run_synth", "synth",
-        "render a synthetic BOP dataset of the docking ring, the shore plug or any PLY (sequence=true: the HVNet paper's approach)",
+        "hydra",
+        "hvnet.apps.synth:run_synth",
+        "synth",
+        "render a synthetic BOP dataset of the docking ring, the shore plug or any PLY "
+        "(sequence=true: the HVNet paper's approach)",
     ),
     "check-dataset": Command(
-        "plain", "hvnet.data.check:main", None,
+        "plain",
+        "hvnet.data.check:main",
+        None,
         "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
     ),
     "train": Command(
-        "hydra", "hvnet.apps.train:run_train", "train",
+        "hydra",
+        "hvnet.apps.train:run_train",
+        "train",
         "train HVNet or PVNet on a BOP / LINEMOD dataset (checkpoints, TensorBoard; debug=smoke: a tiny self-made run)",
     ),
     "eval": Command(
-        "hydra", "hvnet.apps.eval:run_eval", "eval",
-        "evaluate HVNet (Hough voting) against the PVNet baseline (RANSAC voting): ADD(-S), 2D proj, the HVNet paper's tables",
+        "hydra",
+        "hvnet.apps.eval:run_eval",
+        "eval",
+        "evaluate HVNet (Hough voting) against the PVNet baseline (RANSAC voting): ADD(-S), 2D proj, "
+        "the HVNet paper's tables",
     ),
     "export": Command(
-        "hydra", "hvnet.apps.export:run_export", "export",
+        "hydra",
+        "hvnet.apps.export:run_export",
+        "export",
         "checkpoint -> one self-contained ONNX file with metadata and a parity check (int8 / fp16 options)",
     ),
     "infer": Command(
-        "plain", "hvnet.runtime.cli:main", None,
+        "plain",
+        "hvnet.runtime.cli:main",
+        None,
         "onboard inference with an exported .onnx (no torch): pose JSON on stdout, optional overlay image",
     ),
     "beacon": Command(
-        "hydra", "hvnet.apps.beacon:run_beacon", "beacon",
-        "the L-V paper's (Sensors 2021) beacon solver vs C-H / C-IPPE / C-EPnP on rendered shore-plug sequences (Tables 1-5)",
+        "hydra",
+        "hvnet.apps.beacon:run_beacon",
+        "beacon",
+        "the L-V paper's (Sensors 2021) beacon solver vs C-H / C-IPPE / C-EPnP on rendered shore-plug "
+        "sequences (Tables 1-5)",
     ),
     "demo": Command(
-        "hydra", "hvnet.apps.demo:run_demo", "demo",
+        "hydra",
+        "hvnet.apps.demo:run_demo",
+        "demo",
         "synthesise a docking-ring set, train HVNet + PVNet briefly, evaluate, export ONNX, run the onboard runtime",
     ),
     "bench": Command(
-        "hydra", "hvnet.apps.bench:run_bench", "bench",
+        "hydra",
+        "hvnet.apps.bench:run_bench",
+        "bench",
         "benchmarks: ADD-S and EPnP speed, PnP accuracy vs keypoint noise (tables, JSON, plot)",
     ),
 }

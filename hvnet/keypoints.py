@@ -42,7 +42,6 @@ DOCKING_RING_ANGLES: tuple[float, ...] = (60.0, 92.0, 125.0, 160.0, 198.0, 240.0
 DOCKING_RING_DIAMETER_MM: float = 469.0
 
 
-
 def _bbox_center(points: np.ndarray) -> np.ndarray:
     return 0.5 * (points.min(axis=0) + points.max(axis=0))
 

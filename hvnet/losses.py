@@ -44,7 +44,9 @@ def _mask_weights(mask, B: int, H: int, W: int, name: str = "mask") -> torch.Ten
     if mask.ndim == 3:
         mask = mask[:, None]
     if mask.ndim != 4 or tuple(mask.shape) != (B, 1, H, W):
-        raise ValueError(f"{name}: expected shape (B, H, W) or (B, 1, H, W) with (B, H, W) = {(B, H, W)}, got {_shape(mask)}")
+        raise ValueError(
+            f"{name}: expected shape (B, H, W) or (B, 1, H, W) with (B, H, W) = {(B, H, W)}, got {_shape(mask)}"
+        )
     return mask if mask.is_floating_point() else mask.float()
 
 
@@ -102,7 +104,9 @@ def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tenso
     if target.ndim == 4 and target.shape[1] == 1:
         target = target[:, 0]
     if tuple(target.shape) != (B, H, W):
-        raise ValueError(f"target: expected shape (B, H, W) or (B, 1, H, W) with (B, H, W) = {(B, H, W)}, got {_shape(target)}")
+        raise ValueError(
+            f"target: expected shape (B, H, W) or (B, 1, H, W) with (B, H, W) = {(B, H, W)}, got {_shape(target)}"
+        )
     if C == 1:
         return F.binary_cross_entropy_with_logits(logits[:, 0], target.to(logits.dtype))
     if target.dtype != torch.bool and not bool(torch.all((target == 0) | (target == 1))):
@@ -110,8 +114,9 @@ def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tenso
     return F.cross_entropy(logits, target.long())
 
 
-def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visibility: torch.Tensor | None = None,
-                 reduction: str = "mean") -> torch.Tensor:
+def heatmap_loss(
+    pred: torch.Tensor, target: torch.Tensor, visibility: torch.Tensor | None = None, reduction: str = "mean"
+) -> torch.Tensor:
     """The HVNet paper's heatmap loss ``L_hm = Σ_k Σ_p λ_k (Ĥ_k(p) − H_k(p))²`` (§3.2).
 
     pred, target: (B, K, H, W).  visibility: (B, K) — bool (the paper: λ_k = 1
@@ -145,7 +150,9 @@ def heatmap_loss(pred: torch.Tensor, target: torch.Tensor, visibility: torch.Ten
     return total / denom.clamp_min(torch.finfo(pred.dtype).tiny)
 
 
-def keypoint_loss(pred_kp: torch.Tensor, target_kp: torch.Tensor, visibility: torch.Tensor | None = None) -> torch.Tensor:
+def keypoint_loss(
+    pred_kp: torch.Tensor, target_kp: torch.Tensor, visibility: torch.Tensor | None = None
+) -> torch.Tensor:
     """L1 loss on 2D keypoints (for keypoints from soft, differentiable voting).
 
     pred_kp, target_kp: (B, K, 2) px.  visibility: (B, K) bool or float weights,
@@ -164,7 +171,9 @@ def keypoint_loss(pred_kp: torch.Tensor, target_kp: torch.Tensor, visibility: to
     return (lam * err).sum() / (2.0 * lam.sum()).clamp_min(torch.finfo(pred_kp.dtype).tiny)
 
 
-def total_loss(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> tuple[torch.Tensor, dict[str, float]]:
+def total_loss(
+    terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Weighted sum of named loss terms: ``Σ weights[name] · terms[name]``.
 
     terms: name → scalar tensor (e.g. ``{"vector_field": …, "segmentation": …,

@@ -27,8 +27,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=30, help="timed calls per case (median and p90 reported)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
-                    help="bf16 + channels_last torch backend (auto: only with AVX512-BF16/AMX)")
+    ap.add_argument(
+        "--bf16",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="bf16 + channels_last torch backend (auto: only with AVX512-BF16/AMX)",
+    )
     ap.add_argument("--ckpt", type=Path, default=None, help="trained checkpoint for hvnet / pvnet")
     ap.add_argument("--light-ckpt", type=Path, default=None, help="trained light-architecture checkpoint")
     ap.add_argument("--dataset", type=Path, default=None, help="BOP folder with ground truth (accuracy table)")
@@ -40,13 +44,30 @@ def main(argv=None) -> dict:
     ap.add_argument("--md", type=Path, default=None, help="also write the Markdown tables to this file")
     args = ap.parse_args(argv)
 
-    kw = dict(configs=args.configs, backends=args.backends, repeats=args.repeats, warmup=args.warmup,
-              threads=args.threads, bf16={"auto": "auto", "on": True, "off": False}[args.bf16],
-              memory=not args.no_memory, ckpt=args.ckpt, light_ckpt=args.light_ckpt, dataset=args.dataset,
-              split=args.split, accuracy_images=args.accuracy_images, out_dir=args.out_dir)
+    kw = dict(
+        configs=args.configs,
+        backends=args.backends,
+        repeats=args.repeats,
+        warmup=args.warmup,
+        threads=args.threads,
+        bf16={"auto": "auto", "on": True, "off": False}[args.bf16],
+        memory=not args.no_memory,
+        ckpt=args.ckpt,
+        light_ckpt=args.light_ckpt,
+        dataset=args.dataset,
+        split=args.split,
+        accuracy_images=args.accuracy_images,
+        out_dir=args.out_dir,
+    )
     if args.quick:
-        kw.update(repeats=min(args.repeats, 3), warmup=1, memory=False, num_calibration=2, num_images=2,
-                  sizes={"hvnet": [96, 128], "pvnet": [96, 128], "hvnet_light": [64, 80]})
+        kw.update(
+            repeats=min(args.repeats, 3),
+            warmup=1,
+            memory=False,
+            num_calibration=2,
+            num_images=2,
+            sizes={"hvnet": [96, 128], "pvnet": [96, 128], "hvnet_light": [64, 80]},
+        )
     result = bench_inference(**kw)
     text = format_inference_report(result)
     print(text)

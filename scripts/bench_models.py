@@ -34,14 +34,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
     ap.add_argument("--trials", type=int, default=5, help="synthetic scenes for the keypoint error")
-    ap.add_argument("--bf16-contiguous", action="store_true",
-                    help="also time bf16 autocast without channels_last (minutes per call without AMX)")
+    ap.add_argument(
+        "--bf16-contiguous",
+        action="store_true",
+        help="also time bf16 autocast without channels_last (minutes per call without AMX)",
+    )
     ap.add_argument("--no-memory", action="store_true", help="skip the per-case subprocess memory measurement")
     ap.add_argument("--json", type=Path, default=None, help="also write all rows + machine to this file")
     args = ap.parse_args(argv)
 
-    kw = dict(repeats=args.repeats, warmup=args.warmup, threads=args.threads, trials=args.trials,
-              memory=not args.no_memory)
+    kw = dict(
+        repeats=args.repeats, warmup=args.warmup, threads=args.threads, trials=args.trials, memory=not args.no_memory
+    )
     bf16 = ["stage_os8_bf16_cl"] + (["stage_os8_bf16"] if args.bf16_contiguous else [])
     if args.quick:
         kw.update(repeats=min(args.repeats, 3), warmup=1, trials=min(args.trials, 2))

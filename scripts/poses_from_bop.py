@@ -48,8 +48,10 @@ def main() -> None:
     base = [(e["cam_R_m2c"], e["cam_t_m2c"]) for im in ids for e in gt[str(im)] if int(e["obj_id"]) == a.obj_id]
     if not base:
         raise ValueError(f"obj-id: object {a.obj_id} is in none of the {len(ids)} images of {path}")
-    poses = [{"R_m2c": R.ravel().tolist(), "t_m2c": t.tolist()}
-             for R, t in jitter_poses(base, a.variants, a.rot_deg, a.dist_frac, a.seed)]
+    poses = [
+        {"R_m2c": R.ravel().tolist(), "t_m2c": t.tolist()}
+        for R, t in jitter_poses(base, a.variants, a.rot_deg, a.dist_frac, a.seed)
+    ]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(poses))
     print(f"{len(poses)} poses from {len(ids)} images of {path} → {a.out}")

@@ -49,8 +49,13 @@ def run(name: str, overrides: list[str], out: Path, workers: int) -> dict:
         sys.stderr.write(res.stdout + res.stderr)
         raise SystemExit(f"run {name!r} failed (exit {res.returncode})")
     summary = json.loads((out / name / "results.json").read_text())["summary"]
-    return {"name": name, "command": " ".join(cmd[:-1]), "wall_s": wall, "summary": summary,
-            "tables": (out / name / "tables.md").read_text()}
+    return {
+        "name": name,
+        "command": " ".join(cmd[:-1]),
+        "wall_s": wall,
+        "summary": summary,
+        "tables": (out / name / "tables.md").read_text(),
+    }
 
 
 def _section(title: str, md: str, keep: tuple[str, ...]) -> str:
@@ -62,17 +67,31 @@ def _section(title: str, md: str, keep: tuple[str, ...]) -> str:
 def generated(results: list[dict]) -> str:
     main = results[0]
     m = main["summary"]["machine"]
-    lines = [BEGIN, "", "### Runs", "",
-             "| run | command | wall time | load average (1, 5, 15 min) at the end |", "|---|---|---|---|"]
+    lines = [
+        BEGIN,
+        "",
+        "### Runs",
+        "",
+        "| run | command | wall time | load average (1, 5, 15 min) at the end |",
+        "|---|---|---|---|",
+    ]
     for r in results:
         load = r["summary"]["machine"].get("load_avg_1_5_15", [])
         lines.append(f"| {r['name']} | `{r['command']}` | {r['wall_s']:.0f} s | {', '.join(map(str, load))} |")
-    lines += ["", f"Machine: {m['cpu']}, {m['cores']} cores (shared with other jobs: see the load), "
-              f"Python {m['python']}, numpy {m['numpy']}, OpenCV {m['opencv']}, {m['os']}.", "",
-              "### Main run (`hvnet beacon`)", "", main["tables"].replace("### ", "#### ")]
-    names = {"band": ("Tables 2–4 with extraction.fit=band (ours)", ("Table 2", "Table 3", "Table 5")),
-             "as-described": ("Table 1 with the extraction as the paper describes it", ("Table 1",)),
-             "interference": ("Table 1 with beacon-coloured backgrounds", ("Table 1",))}
+    lines += [
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores (shared with other jobs: see the load), "
+        f"Python {m['python']}, numpy {m['numpy']}, OpenCV {m['opencv']}, {m['os']}.",
+        "",
+        "### Main run (`hvnet beacon`)",
+        "",
+        main["tables"].replace("### ", "#### "),
+    ]
+    names = {
+        "band": ("Tables 2–4 with extraction.fit=band (ours)", ("Table 2", "Table 3", "Table 5")),
+        "as-described": ("Table 1 with the extraction as the paper describes it", ("Table 1",)),
+        "interference": ("Table 1 with beacon-coloured backgrounds", ("Table 1",)),
+    }
     for r in results[1:]:
         title, keep = names[r["name"]]
         lines += [f"### Variant `{r['name']}`", "", _section(title, r["tables"], keep)]
@@ -81,7 +100,9 @@ def generated(results: list[dict]) -> str:
 
 
 def update_doc(text: str) -> None:
-    doc = DOC.read_text() if DOC.is_file() else f"# The L–V paper (Sensors 2021): beacon reproduction\n\n{BEGIN}\n{END}\n"
+    doc = (
+        DOC.read_text() if DOC.is_file() else f"# The L–V paper (Sensors 2021): beacon reproduction\n\n{BEGIN}\n{END}\n"
+    )
     if BEGIN not in doc or END not in doc:
         doc = doc.rstrip() + f"\n\n{BEGIN}\n{END}\n"
     head, rest = doc.split(BEGIN, 1)
@@ -130,15 +151,21 @@ def bench(frames: int = 60, repeats: int = 5) -> list[dict]:
 
     stages = {
         "beacon line (HSV + Zhang–Suen + PPHT + LS)": lambda: [extract_beacon_line(r, b) for r, _, _, b in data],
-        "solve_lv paper": lambda: [solve_lv(ln.start, ln.end, e.center.pixel, e.center.cam, 615.0, 44.5, "paper")
-                                   for ln, e in zip(lines, est)],
-        "solve_lv exact": lambda: [solve_lv(ln.start, ln.end, e.center.pixel, e.center.cam, 615.0, 44.5, "exact")
-                                   for ln, e in zip(lines, est)],
+        "solve_lv paper": lambda: [
+            solve_lv(ln.start, ln.end, e.center.pixel, e.center.cam, 615.0, 44.5, "paper")
+            for ln, e in zip(lines, est, strict=True)
+        ],
+        "solve_lv exact": lambda: [
+            solve_lv(ln.start, ln.end, e.center.pixel, e.center.cam, 615.0, 44.5, "exact")
+            for ln, e in zip(lines, est, strict=True)
+        ],
         "beacon corners": lambda: [detect_beacon_corners(ln.beacon_mask, ln.roi[:2]) for ln in lines],
         "C–H pose": lambda: [pose_from_corners(c, X, K, "homography") for c in corners],
         "C–IPPE pose": lambda: [pose_from_corners(c, X, K, "ippe") for c in corners],
         "C–EPnP pose": lambda: [pose_from_corners(c, X, K, "epnp") for c in corners],
-        "whole frame (estimate_frame, all methods)": lambda: [estimate_frame(r, d, m, K, params) for r, d, m, _ in data],
+        "whole frame (estimate_frame, all methods)": lambda: [
+            estimate_frame(r, d, m, K, params) for r, d, m, _ in data
+        ],
     }
     rows = [{"stage": name, "ms_per_frame": timed(fn)} for name, fn in stages.items()]
     print("| stage | ms / frame (median of 5 × 60 frames) |\n|---|---|")

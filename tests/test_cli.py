@@ -22,7 +22,8 @@ def test_import_and_help_do_not_import_torch_or_hydra():
         "with contextlib.redirect_stdout(buf):\n"
         "    rc = main(['--help'])\n"
         "assert rc == 0, rc\n"
-        "heavy = [m for m in ('torch', 'torchvision', 'hydra', 'omegaconf', 'tensorboard', 'cv2') if m in sys.modules]\n"
+        "heavy = [m for m in ('torch', 'torchvision', 'hydra', 'omegaconf', 'tensorboard', 'cv2')\n"
+        "         if m in sys.modules]\n"
         "assert not heavy, heavy\n"
         "print(buf.getvalue())\n"
     )
@@ -45,10 +46,16 @@ def test_console_script_bench_smoke(tmp_path):
     """The installed `hvnet` script runs the benchmark with small sizes and writes its results."""
     out = tmp_path / "run"
     cmd = [
-        "hvnet", "bench", "suites=[geometry]",
-        "geometry.adds.num_points=500", "geometry.adds.num_poses=10", "geometry.adds.brute_poses=2",
-        "geometry.adds.memory_points=2000", "geometry.epnp.num_problems=20",
-        "geometry.noise_study.trials=4", "geometry.noise_study.sigmas_px=[0.0,1.0]",
+        "hvnet",
+        "bench",
+        "suites=[geometry]",
+        "geometry.adds.num_points=500",
+        "geometry.adds.num_poses=10",
+        "geometry.adds.brute_poses=2",
+        "geometry.adds.memory_points=2000",
+        "geometry.epnp.num_problems=20",
+        "geometry.noise_study.trials=4",
+        "geometry.noise_study.sigmas_px=[0.0,1.0]",
         f"hydra.run.dir={out}",
     ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
@@ -87,10 +94,23 @@ def test_every_hydra_config_composes(name):
 def test_bench_data_suite_smoke(tmp_path):
     out = tmp_path / "run"
     res = subprocess.run(
-        ["hvnet", "bench", "suites=[data]", "data.render_frames=2", "data.synth_images=8", "data.synth_workers=1",
-         "data.loader_batches=1", "data.loader_workers=0", "data.batch_size=2", "data.crop_size=[64,64]",
-         f"hydra.run.dir={out}"],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        [
+            "hvnet",
+            "bench",
+            "suites=[data]",
+            "data.render_frames=2",
+            "data.synth_images=8",
+            "data.synth_workers=1",
+            "data.loader_batches=1",
+            "data.loader_workers=0",
+            "data.batch_size=2",
+            "data.crop_size=[64,64]",
+            f"hydra.run.dir={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     data = json.loads((out / "bench.json").read_text())["data"]
@@ -104,8 +124,9 @@ def test_bench_data_suite_smoke(tmp_path):
 def test_load_config_reads_yaml_overrides():
     from hvnet.common.config import load_config
 
-    cfg = load_config("synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false",
-                                    "poses.distance_mm=[500,900]"])
+    cfg = load_config(
+        "synth", ["num_images=8", "object=[docking_ring,shore_plug]", "progress=false", "poses.distance_mm=[500,900]"]
+    )
     assert cfg.num_images == 8 and list(cfg.object) == ["docking_ring", "shore_plug"] and cfg.progress is False
     assert list(cfg.poses.distance_mm) == [500, 900] and "hydra" not in cfg
     with pytest.raises(ValueError, match="key=value"):
@@ -137,8 +158,9 @@ def test_a_refused_argument_is_one_line_and_exit_code_2(tmp_path, capsys):
     line = err.strip().splitlines()[-1]
     assert line.startswith("hvnet synth: out_dir: ") and "not empty" in line
     assert sorted(p.name for p in d.iterdir()) == ["notes.txt"]
-    rc = main(["export", f"ckpt={tmp_path / 'nope.pt'}", f"output={tmp_path / 'm.onnx'}",
-               f"hydra.run.dir={tmp_path / 'r2'}"])
+    rc = main(
+        ["export", f"ckpt={tmp_path / 'nope.pt'}", f"output={tmp_path / 'm.onnx'}", f"hydra.run.dir={tmp_path / 'r2'}"]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and err.strip().splitlines()[-1] == f"hvnet export: checkpoint not found: {tmp_path / 'nope.pt'}"
 
@@ -147,8 +169,11 @@ def test_run_hydra_raises_the_error_when_asked(tmp_path):
     from hvnet.cli import run_hydra
 
     with pytest.raises(ValueError, match="out_dir"):
-        run_hydra("synth", [f"out_dir={_nonempty_dir(tmp_path)}", "progress=false",
-                            f"hydra.run.dir={tmp_path / 'r'}"], raise_errors=True)
+        run_hydra(
+            "synth",
+            [f"out_dir={_nonempty_dir(tmp_path)}", "progress=false", f"hydra.run.dir={tmp_path / 'r'}"],
+            raise_errors=True,
+        )
 
 
 def test_usage_errors_and_what_hydra_wraps():
@@ -160,10 +185,14 @@ def test_usage_errors_and_what_hydra_wraps():
     wrapped.__cause__ = ValueError("lr: must be > 0")
     assert str(_usage_error(wrapped)) == "lr: must be > 0"
     assert _usage_error(RuntimeError("a bug")) is None and _usage_error(KeyError("k")) is None
-    assert error_line("eval", FileNotFoundError(2, "checkpoint not found", "a.pt")) == \
-        "hvnet eval: checkpoint not found: a.pt"
-    assert error_line("train", ValueError("trainer.epochs: expected an integer, got 'abc'")) == \
-        "hvnet train: trainer.epochs: expected an integer, got 'abc'"
+    assert (
+        error_line("eval", FileNotFoundError(2, "checkpoint not found", "a.pt"))
+        == "hvnet eval: checkpoint not found: a.pt"
+    )
+    assert (
+        error_line("train", ValueError("trainer.epochs: expected an integer, got 'abc'"))
+        == "hvnet train: trainer.epochs: expected an integer, got 'abc'"
+    )
 
 
 def test_console_script_usage_error_and_full_error(tmp_path):

@@ -9,11 +9,27 @@ import numpy as np
 import pytest
 
 SMALLEST = [
-    "data.train_images=10", "data.test_images=3", "data.width=128", "data.height=96", "data.focal_px=120",
-    "data.workers=1", "train.epochs=1", "train.limit_train_batches=2", "train.input_size=[64,64]",
-    "train.batch_size=2", "train.num_workers=0", "train.threads=2", "train.confidence_channels=[8,8,8,8]",
-    "train.fc_dim=32", "train.decoder_channels=[16,16,8,8]", "eval.num_overlays=1",
-    "export.parity_images=1", "export.dynamic=false", "onboard.num_images=3", "onboard.num_overlays=1", "progress=false",
+    "data.train_images=10",
+    "data.test_images=3",
+    "data.width=128",
+    "data.height=96",
+    "data.focal_px=120",
+    "data.workers=1",
+    "train.epochs=1",
+    "train.limit_train_batches=2",
+    "train.input_size=[64,64]",
+    "train.batch_size=2",
+    "train.num_workers=0",
+    "train.threads=2",
+    "train.confidence_channels=[8,8,8,8]",
+    "train.fc_dim=32",
+    "train.decoder_channels=[16,16,8,8]",
+    "eval.num_overlays=1",
+    "export.parity_images=1",
+    "export.dynamic=false",
+    "onboard.num_images=3",
+    "onboard.num_overlays=1",
+    "progress=false",
 ]
 
 
@@ -23,9 +39,22 @@ def test_demo_knobs_reach_each_stage_config(tmp_path):
     from hvnet.common.config import load_config
 
     assert mapping_overrides({"trainer": {"epochs": 2, "devices": 1}, "sched": "cosine", "pnp": ["epnp"]}) == [
-        "trainer.epochs=2", "trainer.devices=1", "sched=cosine", "pnp=[epnp]"]
-    c = demo_config(load_config("demo", [f"out_dir={tmp_path}", "train.time_budget_min=30", "data.train_images=800",
-                                         "+stages.train.optim.weight_decay=0.0001"]))
+        "trainer.epochs=2",
+        "trainer.devices=1",
+        "sched=cosine",
+        "pnp=[epnp]",
+    ]
+    c = demo_config(
+        load_config(
+            "demo",
+            [
+                f"out_dir={tmp_path}",
+                "train.time_budget_min=30",
+                "data.train_images=800",
+                "+stages.train.optim.weight_decay=0.0001",
+            ],
+        )
+    )
     hv = stage_config(c, "train", ["out_dir=x"], blocks=("train", "train_hvnet"), choices=["model=hvnet"])
     assert hv.trainer.time_budget_min == 30 and hv.optim.weight_decay == 0.0001 and hv.data.input_size == [128, 160]
     assert list(hv.model.confidence.channels) == [16, 32, 64, 128] and hv.model.backbone.output_stride == 16
@@ -43,12 +72,27 @@ def test_demo_knobs_reach_each_stage_config(tmp_path):
 @pytest.mark.slow
 def test_demo_smallest_setting_end_to_end(tmp_path):
     out = tmp_path / "demo"
-    res = subprocess.run(["hvnet", "demo", f"out_dir={out}", *SMALLEST, f"hydra.run.dir={tmp_path / 'hydra'}"],
-                         capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    res = subprocess.run(
+        ["hvnet", "demo", f"out_dir={out}", *SMALLEST, f"hydra.run.dir={tmp_path / 'hydra'}"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
+    )
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
-    for f in ("report.md", "metrics.json", "metrics.md", "model.onnx", "timings.json", "onboard/onboard.json",
-              "onboard/000.png", "train_hvnet/checkpoints/best.pt", "data/train/000000/scene_gt.json",
-              "data/test/000000/scene_gt.json", "data/models/models_info.json"):
+    for f in (
+        "report.md",
+        "metrics.json",
+        "metrics.md",
+        "model.onnx",
+        "timings.json",
+        "onboard/onboard.json",
+        "onboard/000.png",
+        "train_hvnet/checkpoints/best.pt",
+        "data/train/000000/scene_gt.json",
+        "data/test/000000/scene_gt.json",
+        "data/models/models_info.json",
+    ):
         assert (out / f).is_file(), f
     # The default approach corridor reached the renderer (configs/demo.yaml data.poses).
     from hvnet.geometry.rotations import matrix_to_euler

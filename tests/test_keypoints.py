@@ -143,7 +143,7 @@ def test_published_set_differs_only_in_the_eighth_angle():
     published = list(DOCKING_RING_ANGLES)
     assert published == [60, 92, 125, 160, 198, 240, 287, 342]
     assert is_asymmetric(published) and is_asymmetric(RULE_AS_WRITTEN)
-    diff = [i for i, (a, b) in enumerate(zip(published, RULE_AS_WRITTEN)) if a != b]
+    diff = [i for i, (a, b) in enumerate(zip(published, RULE_AS_WRITTEN, strict=True)) if a != b]
     assert diff == [7]
     assert (published[7], RULE_AS_WRITTEN[7]) == (342, 341)
 

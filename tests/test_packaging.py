@@ -17,7 +17,9 @@ def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     res = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(ROOT)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stdout + res.stderr
     (whl,) = out.glob("hvnet-*.whl")
@@ -29,7 +31,9 @@ def test_wheel_holds_every_module_and_config(wheel):
     modules = {p.relative_to(ROOT).as_posix() for p in (ROOT / "hvnet").rglob("*.py")}
     missing = sorted(m for m in modules if m not in names)
     assert not missing, f"not in the wheel (add the package to pyproject's packages list): {missing}"
-    configs = {"hvnet/configs/" + p.relative_to(ROOT / "configs").as_posix() for p in (ROOT / "configs").rglob("*.yaml")}
+    configs = {
+        "hvnet/configs/" + p.relative_to(ROOT / "configs").as_posix() for p in (ROOT / "configs").rglob("*.yaml")
+    }
     assert configs and configs <= names, sorted(configs - names)
     assert "hvnet/configs/__init__.py" in names
     assert not any(n.startswith(("tests/", "configs/")) for n in names)
@@ -47,13 +51,19 @@ def test_configs_resolve_from_the_installed_wheel(wheel, tmp_path):
         "    cfg = compose(config_name='bench')\n"
         "print(cfg.geometry.epnp.num_points)\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120
+    )
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "9"
     # The console entry point itself, through Hydra's pkg:// search path.
     res = subprocess.run(
         [sys.executable, "-m", "hvnet", "bench", "--cfg", "job", "geometry.epnp.num_points=12"],
-        capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=120,
     )
     assert res.returncode == 0, res.stderr
     assert "num_points: 12" in res.stdout

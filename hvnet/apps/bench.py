@@ -51,7 +51,8 @@ def run_geometry_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
 
 
 def _meshes(extra: Mapping | None) -> dict:
-    """The built-in meshes and the ``extra_meshes`` files that exist (e.g. LM-O's driller where ../shared is present)."""
+    """The built-in meshes and the ``extra_meshes`` files that exist (e.g. LM-O's driller where ../shared
+    is present)."""
     meshes = {"docking_ring": builtin_object("docking_ring").mesh, "shore_plug": builtin_object("shore_plug").mesh}
     for name, path in (extra or {}).items():
         if Path(str(path)).is_file():
@@ -63,13 +64,26 @@ def _synth_rows(dataset_dir: Path, images: int, workers: int, progress: bool) ->
     """`hvnet synth` images/s written with 1 and ``workers`` processes (datasets in ``dataset_dir_<workers>``)."""
     rows = []
     for w in sorted({1, int(workers)}):
-        scfg = synth_config([f"out_dir={dataset_dir}_{w}", f"num_images={int(images)}", f"workers={w}",
-                             f"progress={str(progress).lower()}", "object=docking_ring"])
+        scfg = synth_config(
+            [
+                f"out_dir={dataset_dir}_{w}",
+                f"num_images={int(images)}",
+                f"workers={w}",
+                f"progress={str(progress).lower()}",
+                "object=docking_ring",
+            ]
+        )
         t0 = time.perf_counter()
         synthesize(scfg)
         dt = time.perf_counter() - t0
-        rows.append({"case": f"hvnet synth docking_ring 640x480, {w} worker(s)", "images": int(images),
-                     "images_per_s": int(images) / dt, "total_s": dt})
+        rows.append(
+            {
+                "case": f"hvnet synth docking_ring 640x480, {w} worker(s)",
+                "images": int(images),
+                "images_per_s": int(images) / dt,
+                "total_s": dt,
+            }
+        )
     return rows
 
 
@@ -77,11 +91,19 @@ def _loader_rows(reader, crop_size, batch_size: int, workers: int, batches: int)
     """DataLoader samples/s: the full image with augmentation, a crop with and without."""
     rows = []
     for size, augment in ((None, True), (tuple(crop_size), True), (tuple(crop_size), False)):
-        r = bench_dataloader(reader, size, batch_size=int(batch_size), num_workers=int(workers),
-                             batches=int(batches), augment=augment)
-        rows.append({"input": "480x640 (full)" if size is None else f"{size[0]}x{size[1]} crop",
-                     "augment": augment, "workers": r["num_workers"], "batch": r["batch_size"],
-                     "samples_per_s": r["samples_per_s"], "mb_per_batch": r["mb_per_batch"]})
+        r = bench_dataloader(
+            reader, size, batch_size=int(batch_size), num_workers=int(workers), batches=int(batches), augment=augment
+        )
+        rows.append(
+            {
+                "input": "480x640 (full)" if size is None else f"{size[0]}x{size[1]} crop",
+                "augment": augment,
+                "workers": r["num_workers"],
+                "batch": r["batch_size"],
+                "samples_per_s": r["samples_per_s"],
+                "mb_per_batch": r["mb_per_batch"],
+            }
+        )
     return rows
 
 
@@ -103,8 +125,13 @@ def run_models_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     result = bench_models(
         sizes=[tuple(s) for s in m.get("sizes", [(480, 640), (240, 320)])],
         bf16_cases=("stage_os8_bf16_cl",) if bool(m.get("bf16", True)) else (),
-        repeats=int(m.get("repeats", 10)), warmup=int(m.get("warmup", 2)), threads=int(m.get("threads", 2)),
-        trials=int(m.get("trials", 5)), memory=bool(m.get("memory", True)), progress=progress)
+        repeats=int(m.get("repeats", 10)),
+        warmup=int(m.get("warmup", 2)),
+        threads=int(m.get("threads", 2)),
+        trials=int(m.get("trials", 5)),
+        memory=bool(m.get("memory", True)),
+        progress=progress,
+    )
     return {k: result[k] for k in ("networks", "voting", "accuracy", "targets")}
 
 
@@ -113,19 +140,34 @@ def run_inference_suite(cfg, out_dir: Path | None = None, progress: bool = True)
     configuration (``cfg.inference``, configs/bench.yaml)."""
     c = _block(cfg, "inference")
     res = bench_inference(
-        configs=c.get("configs", ["hvnet", "pvnet", "hvnet_light"]), backends=c.get("backends", list(BACKENDS)),
-        repeats=int(c.get("repeats", 30)), warmup=int(c.get("warmup", 3)), threads=int(c.get("threads", 2)),
-        num_images=int(c.get("num_images", 4)), num_calibration=int(c.get("num_calibration", 8)),
-        bf16=c.get("bf16", "auto"), memory=bool(c.get("memory", True)), ckpt=c.get("ckpt"),
-        light_ckpt=c.get("light_ckpt"), dataset=c.get("dataset"), split=c.get("split"),
-        accuracy_images=int(c.get("accuracy_images", 30)), sizes=c.get("sizes"),
-        out_dir=None if out_dir is None else Path(out_dir) / "inference_models", progress=progress)
+        configs=c.get("configs", ["hvnet", "pvnet", "hvnet_light"]),
+        backends=c.get("backends", list(BACKENDS)),
+        repeats=int(c.get("repeats", 30)),
+        warmup=int(c.get("warmup", 3)),
+        threads=int(c.get("threads", 2)),
+        num_images=int(c.get("num_images", 4)),
+        num_calibration=int(c.get("num_calibration", 8)),
+        bf16=c.get("bf16", "auto"),
+        memory=bool(c.get("memory", True)),
+        ckpt=c.get("ckpt"),
+        light_ckpt=c.get("light_ckpt"),
+        dataset=c.get("dataset"),
+        split=c.get("split"),
+        accuracy_images=int(c.get("accuracy_images", 30)),
+        sizes=c.get("sizes"),
+        out_dir=None if out_dir is None else Path(out_dir) / "inference_models",
+        progress=progress,
+    )
     return {k: res[k] for k in ("conv_rate", "latency", "memory", "accuracy", "targets")}
 
 
 #: `models` and `inference` are not in the default suites: they run for long on a CPU (docs/BENCHMARKS.md).
-SUITES = {"geometry": run_geometry_suite, "data": run_data_suite, "models": run_models_suite,
-          "inference": run_inference_suite}
+SUITES = {
+    "geometry": run_geometry_suite,
+    "data": run_data_suite,
+    "models": run_models_suite,
+    "inference": run_inference_suite,
+}
 
 
 def _machine() -> dict:
@@ -147,8 +189,10 @@ def run_bench(cfg) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     machine = _machine()
     results = {"machine": machine}
-    md = [f"# hvnet bench\n\nMachine: {machine['cpu']}, {machine['cores']} cores; "
-          f"Python {machine['python']}, numpy {machine['numpy']}, OpenCV {machine['opencv']}\n"]
+    md = [
+        f"# hvnet bench\n\nMachine: {machine['cpu']}, {machine['cores']} cores; "
+        f"Python {machine['python']}, numpy {machine['numpy']}, OpenCV {machine['opencv']}\n"
+    ]
     for suite in suites:
         tables = SUITES[suite](cfg, out_dir)
         results[suite] = tables
@@ -158,6 +202,8 @@ def run_bench(cfg) -> dict:
     print(text)
     (out_dir / "bench.md").write_text(text)
     (out_dir / "bench.json").write_text(json.dumps(results, indent=2))
-    print(f"results: {out_dir / 'bench.json'}, {out_dir / 'bench.md'}" +
-          (f", {out_dir / 'pnp_noise.png'}" if "geometry" in suites else ""))
+    print(
+        f"results: {out_dir / 'bench.json'}, {out_dir / 'bench.md'}"
+        + (f", {out_dir / 'pnp_noise.png'}" if "geometry" in suites else "")
+    )
     return results

@@ -49,8 +49,14 @@ from hvnet.data.sources import (
 from hvnet.engine.data import training_datasets
 from hvnet.pose import ObjectInfo
 
-__all__ = ["TrainingData", "augment_config", "build_training_data", "check_data_config", "source_from_config",
-           "source_function"]
+__all__ = [
+    "TrainingData",
+    "augment_config",
+    "build_training_data",
+    "check_data_config",
+    "source_from_config",
+    "source_function",
+]
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +73,10 @@ def source_function(spec: Mapping, where: str = "data"):
         raise ValueError(f"{where}.type: expected one of {sorted(SOURCE_TYPES)}, got {kind!r}")
     if target is None:
         if kind is None:
-            raise ValueError(f"{where}._target_: required (hvnet.data.sources.bop_source | linemod_source), "
-                             f"or {where}.type: bop | linemod")
+            raise ValueError(
+                f"{where}._target_: required (hvnet.data.sources.bop_source | linemod_source), "
+                f"or {where}.type: bop | linemod"
+            )
         return SOURCE_TYPES[kind]
     from hydra.utils import get_method
 
@@ -145,8 +153,9 @@ def augment_config(cfg_aug) -> AugmentConfig:
         raise ValueError(f"data.augment.{exc}") from None
 
 
-def _check_number(d: Mapping, key: str, where: str, *, low: float, high: float | None = None,
-                  strict: bool = False) -> None:
+def _check_number(
+    d: Mapping, key: str, where: str, *, low: float, high: float | None = None, strict: bool = False
+) -> None:
     v = d.get(key)
     ok = _is_number(v) and (v > low if strict else v >= low) and (high is None or v <= high)
     if not ok:
@@ -164,8 +173,9 @@ def _check_input_size(v, where: str) -> None:
 def _check_val(val, where: str) -> None:
     """``data.val``: ``val_every`` ≥ 2, ``max_images`` ≥ 1 or null, ``image_ids``."""
     if not isinstance(val, Mapping):
-        raise ValueError(f"{where}.val: expected a mapping (root, split, image_ids, val_every, max_images), "
-                         f"got {val!r}")
+        raise ValueError(
+            f"{where}.val: expected a mapping (root, split, image_ids, val_every, max_images), got {val!r}"
+        )
     every = check_int(val.get("val_every"), f"{where}.val.val_every")
     if every < 2:
         raise ValueError(f"{where}.val.val_every: must be ≥ 2 (every n-th image is held out), got {every}")
@@ -264,8 +274,12 @@ def _held_out_validation(d: dict, full):
         raise ValueError(f"data.val.{exc}") from exc
     if not train_keys or not val_keys:
         raise ValueError(f"data: {len(keys)} images are too few to hold out every {val_every}-th for validation")
-    return (source_from_config(d, image_ids=_pairs(train_keys)), source_from_config(d, image_ids=_pairs(val_keys)),
-            train_keys, val_keys)
+    return (
+        source_from_config(d, image_ids=_pairs(train_keys)),
+        source_from_config(d, image_ids=_pairs(val_keys)),
+        train_keys,
+        val_keys,
+    )
 
 
 def _extra_sources(d: dict) -> tuple[list, list[dict]]:
@@ -299,11 +313,30 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
     train_src, val_src, train_keys, val_keys = (_separate_validation if separate else _held_out_validation)(d, full)
     extra, extra_entries = _extra_sources(d)
     train_ds, val_ds = training_datasets(
-        [train_src, *extra], val_src, obj.keypoints_3d, input_size=tuple(d["input_size"]), sigma_px=d["sigma_px"],
-        seed=seed, on_error=d["on_error"], augment=augment_config(d["augment"]), max_val_images=d["val"]["max_images"],
-        dense_targets=dense_targets)
-    split = {"train_images": _pairs(train_keys), "val_images": _pairs(val_keys), "extra_train_sources": extra_entries,
-             "train_samples": len(train_ds), "val_samples": len(val_ds)}
-    log.info("data: %d training samples (%d images + %d extra sources), %d validation samples (%d images)",
-             len(train_ds), len(train_keys), len(extra_entries), len(val_ds), len(val_keys))
+        [train_src, *extra],
+        val_src,
+        obj.keypoints_3d,
+        input_size=tuple(d["input_size"]),
+        sigma_px=d["sigma_px"],
+        seed=seed,
+        on_error=d["on_error"],
+        augment=augment_config(d["augment"]),
+        max_val_images=d["val"]["max_images"],
+        dense_targets=dense_targets,
+    )
+    split = {
+        "train_images": _pairs(train_keys),
+        "val_images": _pairs(val_keys),
+        "extra_train_sources": extra_entries,
+        "train_samples": len(train_ds),
+        "val_samples": len(val_ds),
+    }
+    log.info(
+        "data: %d training samples (%d images + %d extra sources), %d validation samples (%d images)",
+        len(train_ds),
+        len(train_keys),
+        len(extra_entries),
+        len(val_ds),
+        len(val_keys),
+    )
     return TrainingData(train_ds, val_ds, obj, source_camera(full), source_camera_size(full), split)

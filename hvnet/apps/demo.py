@@ -75,8 +75,9 @@ def mapping_overrides(mapping: Mapping, prefix: str = "") -> list[str]:
     return out
 
 
-def stage_config(c: Mapping, stage: str, wiring: Sequence[str] = (), blocks: Sequence[str] | None = None,
-                 choices: Sequence[str] = ()):
+def stage_config(
+    c: Mapping, stage: str, wiring: Sequence[str] = (), blocks: Sequence[str] | None = None, choices: Sequence[str] = ()
+):
     """The packaged config of ``stage`` (:data:`STAGE_CONFIGS`) composed with ``choices`` (config
     groups, e.g. ``model=pvnet``), the ``c["stages"]`` blocks ``blocks`` (default: the stage's own)
     and then ``wiring`` (``key=value``: the paths, counts and seeds the demo decides) — a
@@ -130,8 +131,13 @@ def synth_stage(c: Mapping, out: Path, split: str, n: int, seed: int) -> SynthCo
 
 def train_stage(c: Mapping, data_root: Path, out: Path, model: str):
     """``hvnet train`` of ``model`` (hvnet | pvnet) on ``data_root``'s train split; (summary, config)."""
-    cfg = stage_config(c, "train", [f"data.root={data_root}", f"out_dir={out}"],
-                       blocks=("train", "train_hvnet") if model == "hvnet" else ("train",), choices=[f"model={model}"])
+    cfg = stage_config(
+        c,
+        "train",
+        [f"data.root={data_root}", f"out_dir={out}"],
+        blocks=("train", "train_hvnet") if model == "hvnet" else ("train",),
+        choices=[f"model={model}"],
+    )
     return train_from_config(cfg), cfg
 
 
@@ -145,8 +151,9 @@ def eval_stage(c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: P
 
 def export_stage(c: Mapping, ckpt: Path, data_root: Path, output: Path):
     """``hvnet export`` of ``ckpt`` to ``output``, parity-checked on ``data_root``'s images."""
-    return export_from_config(stage_config(c, "export", [f"ckpt={ckpt}", f"output={output}",
-                                                         f"parity.dataset={data_root}"]))
+    return export_from_config(
+        stage_config(c, "export", [f"ckpt={ckpt}", f"output={output}", f"parity.dataset={data_root}"])
+    )
 
 
 def onboard_stage(onboard: Mapping, onnx_path: Path, data_root: Path, out: Path) -> dict:
@@ -161,12 +168,21 @@ def onboard_stage(onboard: Mapping, onnx_path: Path, data_root: Path, out: Path)
     for i in range(n):
         s = src.get_sample(i)
         r = est.estimate(s.rgb, s.K)
-        row = {"index": i, "source": s.source, "status": r.status, "total_ms": r.timings.get("total"),
-               "network_ms": r.timings.get("network"), "pnp_ms": r.timings.get("pnp")}
+        row = {
+            "index": i,
+            "source": s.source,
+            "status": r.status,
+            "total_ms": r.timings.get("total"),
+            "network_ms": r.timings.get("network"),
+            "pnp_ms": r.timings.get("pnp"),
+        }
         if r.success:
-            row.update(add_mm=add(r.R, r.t, s.R_m2c, s.t_m2c, pts), proj2d_px=proj2d(r.R, r.t, s.R_m2c, s.t_m2c, pts, s.K),
-                       rot_err_deg=float(rotation_error_deg(r.R, s.R_m2c)),
-                       trans_err_mm=float(translation_error(r.t, s.t_m2c)))
+            row.update(
+                add_mm=add(r.R, r.t, s.R_m2c, s.t_m2c, pts),
+                proj2d_px=proj2d(r.R, r.t, s.R_m2c, s.t_m2c, pts, s.K),
+                rot_err_deg=float(rotation_error_deg(r.R, s.R_m2c)),
+                trans_err_mm=float(translation_error(r.t, s.t_m2c)),
+            )
         rows.append(row)
         if i < int(onboard["num_overlays"]):
             img = draw_pose_overlay(s.rgb, r, s.K, getattr(est.info, "bbox_3d", None), est.info.keypoints_3d)
@@ -180,12 +196,16 @@ def _onboard_summary(rows: list[dict], n: int, diameter: float, providers) -> di
     ok = [r for r in rows if r["status"] == "ok"]
     lat = [r["total_ms"] for r in rows[1:] or rows]  # the first call includes onnxruntime's warm-up
     return {
-        "images": n, "ok": len(ok),
-        "add_recall": float(np.mean([r["add_mm"] < 0.1 * diameter for r in ok] + [False] * (n - len(ok)))) if n else 0.0,
+        "images": n,
+        "ok": len(ok),
+        "add_recall": float(np.mean([r["add_mm"] < 0.1 * diameter for r in ok] + [False] * (n - len(ok))))
+        if n
+        else 0.0,
         "proj2d_recall": float(np.mean([r["proj2d_px"] < 5.0 for r in ok] + [False] * (n - len(ok)))) if n else 0.0,
         "latency_ms_median": float(np.median(lat)) if lat else None,
         "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
-        "providers": list(providers), "rows": rows,
+        "providers": list(providers),
+        "rows": rows,
     }
 
 
@@ -196,70 +216,125 @@ def _poses_text(poses) -> str:
     """The synth config's poses (:class:`~hvnet.data.synth_config.PoseConfig`) in words."""
     if poses.mode == "euler":
         e = poses.euler_deg
-        return "an approach corridor (" + ", ".join(f"{k} {v[0]:g}…{v[1]:g}°" for k, v in
-                                                    (("pitch", e.pitch), ("yaw", e.yaw), ("roll", e.roll))) + ")"
+        return (
+            "an approach corridor ("
+            + ", ".join(f"{k} {v[0]:g}…{v[1]:g}°" for k, v in (("pitch", e.pitch), ("yaw", e.yaw), ("roll", e.roll)))
+            + ")"
+        )
     return "the view sphere (configs/synth.yaml)"
 
 
 def _report_head(c: Mapping, stages: StageConfigs, timings: dict) -> list[str]:
     s = stages.synth_train
     return [
-        "# hvnet demo report", "",
+        "# hvnet demo report",
+        "",
         f"The HVNet paper's docking ring ({c['object']}), {s.num_images} training and "
         f"{stages.synth_test.num_images} held-out test renders at {s.width}×{s.height} "
-        f"({s.lighting} lighting), dataset in `data/` (BOP layout); poses: {_poses_text(s.poses)}.", "",
+        f"({s.lighting} lighting), dataset in `data/` (BOP layout); poses: {_poses_text(s.poses)}.",
+        "",
         "Everything below was measured in this run. A few CPU minutes of training from random",
-        "initialisation give a weak model: the point is that every stage is real and connected.", "",
-        "## Stages", "", markdown_table(["stage", "seconds"], [[k, f"{v:.1f}"] for k, v in timings.items()]),
+        "initialisation give a weak model: the point is that every stage is real and connected.",
+        "",
+        "## Stages",
+        "",
+        markdown_table(["stage", "seconds"], [[k, f"{v:.1f}"] for k, v in timings.items()]),
     ]
 
 
 def _report_training(stages: StageConfigs, train_summ: dict, pvnet_summ: dict | None) -> list[str]:
     t = stages.train_hvnet
     val = train_summ["val"]
-    lines = ["", "## Training", "",
-             f"HVNet: {train_summ['epochs']} epochs, {train_summ['steps']} steps in {train_summ['seconds']:.0f} s "
-             f"(input {list(t.data.input_size)}, batch {int(t.data.batch_size)}, output stride "
-             f"{int(t.model.backbone.output_stride)}); last validation ADD(-S) recall "
-             f"{fmt_number(val.get('add_s_recall'), '.3f')}, keypoint error {fmt_number(val.get('kp_err_px'), '.2f')} px.",
-             ""]
+    lines = [
+        "",
+        "## Training",
+        "",
+        f"HVNet: {train_summ['epochs']} epochs, {train_summ['steps']} steps in {train_summ['seconds']:.0f} s "
+        f"(input {list(t.data.input_size)}, batch {int(t.data.batch_size)}, output stride "
+        f"{int(t.model.backbone.output_stride)}); last validation ADD(-S) recall "
+        f"{fmt_number(val.get('add_s_recall'), '.3f')}, keypoint error {fmt_number(val.get('kp_err_px'), '.2f')} px.",
+        "",
+    ]
     if pvnet_summ is not None:
         lines += [f"PVNet (own training, same budget): {pvnet_summ['epochs']} epochs, {pvnet_summ['steps']} steps.", ""]
     else:
-        lines += ["PVNet baseline: RANSAC voting on HVNet's stage 1 (same network, same data: the fair comparison).", ""]
+        lines += [
+            "PVNet baseline: RANSAC voting on HVNet's stage 1 (same network, same data: the fair comparison).",
+            "",
+        ]
     return lines
 
 
 def _report_eval(metrics: Mapping) -> list[str]:
-    header = ["method", "ADD(-S) recall", "2D proj recall", "rot. err. median (°)", "trans. err. median (mm)",
-              "kp err. mean (px)", "images"]
-    rows = [[name, fmt_number(v["add_s_recall"], ".3f"), fmt_number(v["proj2d_recall"], ".3f"),
-             fmt_number(v.get("rot_err_deg_median"), ".2f"), fmt_number(v.get("trans_err_mm_median"), ".1f"),
-             fmt_number(v.get("kp_err_px_mean"), ".2f"), str(v.get("num_images"))]
-            for name, v in metrics.items() if isinstance(v, dict) and "add_s_recall" in v]
-    return ["## Evaluation on the held-out test split (`metrics.json`, `metrics.md`)", "",
-            markdown_table(header, rows), "",
-            "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.", ""]
+    header = [
+        "method",
+        "ADD(-S) recall",
+        "2D proj recall",
+        "rot. err. median (°)",
+        "trans. err. median (mm)",
+        "kp err. mean (px)",
+        "images",
+    ]
+    rows = [
+        [
+            name,
+            fmt_number(v["add_s_recall"], ".3f"),
+            fmt_number(v["proj2d_recall"], ".3f"),
+            fmt_number(v.get("rot_err_deg_median"), ".2f"),
+            fmt_number(v.get("trans_err_mm_median"), ".1f"),
+            fmt_number(v.get("kp_err_px_mean"), ".2f"),
+            str(v.get("num_images")),
+        ]
+        for name, v in metrics.items()
+        if isinstance(v, dict) and "add_s_recall" in v
+    ]
+    return [
+        "## Evaluation on the held-out test split (`metrics.json`, `metrics.md`)",
+        "",
+        markdown_table(header, rows),
+        "",
+        "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.",
+        "",
+    ]
 
 
 def _report_export_onboard(export_res, onboard: dict) -> list[str]:
     par = export_res.parity
     scalars = {k: v for k, v in par.items() if not isinstance(v, (list, dict))}
-    return ["## Export (`model.onnx`)", "",
-            f"Size {Path(export_res.path).stat().st_size / 1e6:.1f} MB, precision {export_res.precision}; parity "
-            f"against PyTorch on test images: {json.dumps(scalars, default=str)}.",
-            "", "## Onboard runtime (onnxruntime + numpy, no torch)", "",
-            f"{onboard['ok']}/{onboard['images']} poses; ADD recall {fmt_number(onboard['add_recall'], '.3f')}, "
-            f"2D proj recall {fmt_number(onboard['proj2d_recall'], '.3f')}; latency median "
-            f"{fmt_number(onboard['latency_ms_median'], '.1f')} ms, p90 {fmt_number(onboard['latency_ms_p90'], '.1f')} ms "
-            f"({', '.join(onboard['providers'])}). Overlays: `onboard/`.", ""]
+    return [
+        "## Export (`model.onnx`)",
+        "",
+        f"Size {Path(export_res.path).stat().st_size / 1e6:.1f} MB, precision {export_res.precision}; parity "
+        f"against PyTorch on test images: {json.dumps(scalars, default=str)}.",
+        "",
+        "## Onboard runtime (onnxruntime + numpy, no torch)",
+        "",
+        f"{onboard['ok']}/{onboard['images']} poses; ADD recall {fmt_number(onboard['add_recall'], '.3f')}, "
+        f"2D proj recall {fmt_number(onboard['proj2d_recall'], '.3f')}; latency median "
+        f"{fmt_number(onboard['latency_ms_median'], '.1f')} ms, p90 {fmt_number(onboard['latency_ms_p90'], '.1f')} ms "
+        f"({', '.join(onboard['providers'])}). Overlays: `onboard/`.",
+        "",
+    ]
 
 
-def write_report(out: Path, c: Mapping, stages: StageConfigs, timings: dict, train_summ: dict, eval_res: dict,
-                 export_res, onboard: dict, pvnet_summ: dict | None) -> Path:
+def write_report(
+    out: Path,
+    c: Mapping,
+    stages: StageConfigs,
+    timings: dict,
+    train_summ: dict,
+    eval_res: dict,
+    export_res,
+    onboard: dict,
+    pvnet_summ: dict | None,
+) -> Path:
     """``out/report.md`` from every stage's results; returns its path."""
-    lines = (_report_head(c, stages, timings) + _report_training(stages, train_summ, pvnet_summ)
-             + _report_eval(eval_res["metrics"]) + _report_export_onboard(export_res, onboard))
+    lines = (
+        _report_head(c, stages, timings)
+        + _report_training(stages, train_summ, pvnet_summ)
+        + _report_eval(eval_res["metrics"])
+        + _report_export_onboard(export_res, onboard)
+    )
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
@@ -285,8 +360,10 @@ def _data(c: Mapping, data_root: Path):
     """Both splits (kept when ``data_root`` already holds a test split); their configs."""
     seed, d = int(c["seed"]), c["data"]
     step = synth_config if (data_root / "test" / "000000" / "scene_gt.json").is_file() else synth_stage
-    return (step(c, data_root, "train", int(d["train_images"]), seed),
-            step(c, data_root, "test", int(d["test_images"]), seed + TEST_SEED_OFFSET))
+    return (
+        step(c, data_root, "train", int(d["train_images"]), seed),
+        step(c, data_root, "test", int(d["test_images"]), seed + TEST_SEED_OFFSET),
+    )
 
 
 def demo(cfg) -> dict:
@@ -311,8 +388,15 @@ def demo(cfg) -> dict:
     (out / "timings.json").write_text(json.dumps(clock.timings, indent=1))
     print(report.read_text())
     print(f"hvnet demo: report in {report}")
-    return {"out_dir": out, "report": report, "metrics": ev["metrics"], "train": hv, "export": ex, "onboard": ob,
-            "timings": clock.timings}
+    return {
+        "out_dir": out,
+        "report": report,
+        "metrics": ev["metrics"],
+        "train": hv,
+        "export": ex,
+        "onboard": ob,
+        "timings": clock.timings,
+    }
 
 
 def run_demo(cfg) -> dict:

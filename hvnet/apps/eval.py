@@ -44,8 +44,17 @@ log = logging.getLogger(__name__)
 _SMOKE_SPLIT, _SMOKE_OBJ_ID = "test", 1
 
 
-def smoke_checkpoint(out_dir, *, object: str, num_images: int, width: int, height: int, seed: int,
-                     stage1: Mapping, confidence_channels: Sequence[int]) -> tuple[Path, Path]:
+def smoke_checkpoint(
+    out_dir,
+    *,
+    object: str,
+    num_images: int,
+    width: int,
+    height: int,
+    seed: int,
+    stage1: Mapping,
+    confidence_channels: Sequence[int],
+) -> tuple[Path, Path]:
     """A tiny translation sequence and a random-weight HVNet checkpoint of its object in ``out_dir``.
 
     object: ``docking_ring`` | ``shore_plug`` | a PLY path; num_images positions of
@@ -54,15 +63,33 @@ def smoke_checkpoint(out_dir, *, object: str, num_images: int, width: int, heigh
     net's.  Returns ``(checkpoint path, dataset root)`` (``smoke_ckpt.pt``, ``smoke_data/``).
     """
     out_dir = Path(out_dir)
-    root = make_smoke_dataset(out_dir / "smoke_data", object, num_images=num_images, width=width, height=height,
-                              seed=seed, sequence=True, split=_SMOKE_SPLIT)
+    root = make_smoke_dataset(
+        out_dir / "smoke_data",
+        object,
+        num_images=num_images,
+        width=width,
+        height=height,
+        seed=seed,
+        sequence=True,
+        split=_SMOKE_SPLIT,
+    )
     reader = bop_source(root, _SMOKE_SPLIT, _SMOKE_OBJ_ID)
     obj = dataclasses.replace(object_info(reader, _SMOKE_OBJ_ID), name=str(object), symmetric=False)
     torch.manual_seed(int(seed))
-    model = HVNet(num_keypoints=obj.num_keypoints, keypoints_3d=obj.keypoints_3d, stage1=dict(stage1),
-                  confidence={"channels": list(confidence_channels)})
-    ckpt = save_checkpoint(out_dir / "smoke_ckpt.pt", model, obj=obj, input_size=(height, width),
-                           camera_K=source_camera(reader), config={"smoke": True})
+    model = HVNet(
+        num_keypoints=obj.num_keypoints,
+        keypoints_3d=obj.keypoints_3d,
+        stage1=dict(stage1),
+        confidence={"channels": list(confidence_channels)},
+    )
+    ckpt = save_checkpoint(
+        out_dir / "smoke_ckpt.pt",
+        model,
+        obj=obj,
+        input_size=(height, width),
+        camera_K=source_camera(reader),
+        config={"smoke": True},
+    )
     return ckpt, root
 
 
@@ -78,9 +105,16 @@ def _out_dir(c: dict) -> Path:
 def _smoke_run(c: dict, out_dir: Path) -> tuple[str, dict]:
     """``debug=smoke``: ``(checkpoint, data spec)`` of a self-made tiny run."""
     sm = c["smoke"]
-    ckpt, root = smoke_checkpoint(out_dir, object=sm["object"], num_images=sm["num_images"], width=sm["width"],
-                                  height=sm["height"], seed=c["seed"], stage1=c["model"]["stage1"],
-                                  confidence_channels=sm["confidence_channels"])
+    ckpt, root = smoke_checkpoint(
+        out_dir,
+        object=sm["object"],
+        num_images=sm["num_images"],
+        width=sm["width"],
+        height=sm["height"],
+        seed=c["seed"],
+        stage1=c["model"]["stage1"],
+        confidence_channels=sm["confidence_channels"],
+    )
     return str(ckpt), dict(c["data"]) | {"root": str(root), "split": _SMOKE_SPLIT, "obj_id": _SMOKE_OBJ_ID}
 
 
@@ -95,18 +129,28 @@ def _source_spec(data: dict) -> dict:
     return spec
 
 
-def _eval_object(source, obj_id: int, described: ObjectInfo | None, max_points: int | None,
-                 diameters: str) -> tuple[ObjectInfo, MetricModel]:
+def _eval_object(
+    source, obj_id: int, described: ObjectInfo | None, max_points: int | None, diameters: str
+) -> tuple[ObjectInfo, MetricModel]:
     """The evaluated object and where its metric points and diameter come from
     (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` when the BOP dataset has it;
     ``eval.diameters``); name and keypoints from the checkpoint (or exported file) when there is one."""
-    info, mm = metric_object(source, obj_id, keypoints_3d=None if described is None else described.keypoints_3d,
-                             diameters=diameters, max_points=max_points)
+    info, mm = metric_object(
+        source,
+        obj_id,
+        keypoints_3d=None if described is None else described.keypoints_3d,
+        diameters=diameters,
+        max_points=max_points,
+    )
     if described is None:
         return info, mm
     if abs(described.diameter_mm - mm.dataset_diameter_mm) > 0.01 * mm.dataset_diameter_mm:
-        log.warning("eval: the checkpoint's object diameter %.1f mm differs from the dataset's %.1f mm (obj %d)",
-                    described.diameter_mm, mm.dataset_diameter_mm, obj_id)
+        log.warning(
+            "eval: the checkpoint's object diameter %.1f mm differs from the dataset's %.1f mm (obj %d)",
+            described.diameter_mm,
+            mm.dataset_diameter_mm,
+            obj_id,
+        )
     return dataclasses.replace(info, name=described.name), mm
 
 
@@ -149,8 +193,9 @@ def run_eval(cfg) -> dict:
     if c["smoke"] and not ckpt and not c["pvnet_ckpt"]:
         ckpt, data = _smoke_run(c, out_dir)
         oracle = True
-    methods = load_eval_models(ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (),
-                               int(c["threads"]) if c["threads"] else None)
+    methods = load_eval_models(
+        ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (), int(c["threads"]) if c["threads"] else None
+    )
     data = _data_with_object(data, methods)
     source = source_from_config(_source_spec(data))
     if len(source) == 0:
@@ -158,14 +203,27 @@ def run_eval(cfg) -> dict:
     obj_id = int(data["obj_id"])
     obj, metric_model = _eval_object(source, obj_id, methods.obj, c["model_points_max"], str(c["eval"]["diameters"]))
     input_size = c["input_size"]
-    result = evaluate_models(methods.models, source, objects={obj_id: obj}, pnp=tuple(c["pnp"]),
-                             device=_device(str(c["device"])), batch_size=int(c["batch_size"]),
-                             progress=bool(c["progress"]), input_size=None if input_size is None else tuple(input_size),
-                             indices=_spread_indices(len(source), data["max_images"]),
-                             num_examples=int(c["num_overlays"]), normalize=methods.normalize)
-    result.info.update(ckpt=None if ckpt is None else str(ckpt), pvnet_ckpt=c["pvnet_ckpt"],
-                       onnx=[str(x) for x in c["onnx"] or ()], obj_id=obj_id, data=data,
-                       metric_model={obj_id: metric_model.to_dict()})
+    result = evaluate_models(
+        methods.models,
+        source,
+        objects={obj_id: obj},
+        pnp=tuple(c["pnp"]),
+        device=_device(str(c["device"])),
+        batch_size=int(c["batch_size"]),
+        progress=bool(c["progress"]),
+        input_size=None if input_size is None else tuple(input_size),
+        indices=_spread_indices(len(source), data["max_images"]),
+        num_examples=int(c["num_overlays"]),
+        normalize=methods.normalize,
+    )
+    result.info.update(
+        ckpt=None if ckpt is None else str(ckpt),
+        pvnet_ckpt=c["pvnet_ckpt"],
+        onnx=[str(x) for x in c["onnx"] or ()],
+        obj_id=obj_id,
+        data=data,
+        metric_model={obj_id: metric_model.to_dict()},
+    )
     paths = write_reports(result, out_dir)
     print(metrics_markdown(result))
     print(f"hvnet eval: reports in {out_dir}")

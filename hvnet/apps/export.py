@@ -29,16 +29,28 @@ def export_options(c: Mapping) -> tuple[GraphOptions, ParityOptions, Int8Options
     """The three option sets of a plain ``configs/export.yaml`` dict (missing keys: the defaults)."""
     p = c.get("parity") or {}
     q = c.get("int8") or {}
-    graph = GraphOptions(variant=c.get("variant"), precision=str(c.get("precision", "fp32")),
-                         input_format=str(c.get("input_format", "uint8")), opset=c.get("opset", MIN_OPSET),
-                         include_voting=bool(c.get("include_voting", True)), dynamic=bool(c.get("dynamic", True)),
-                         example_batch=c.get("example_batch", 2))
+    graph = GraphOptions(
+        variant=c.get("variant"),
+        precision=str(c.get("precision", "fp32")),
+        input_format=str(c.get("input_format", "uint8")),
+        opset=c.get("opset", MIN_OPSET),
+        include_voting=bool(c.get("include_voting", True)),
+        dynamic=bool(c.get("dynamic", True)),
+        example_batch=c.get("example_batch", 2),
+    )
     image_size = p.get("image_size")
-    parity = ParityOptions(enabled=bool(p.get("enabled", True)), dataset=p.get("dataset"), split=p.get("split"),
-                           num_images=p.get("num_images", 4), image_size=None if image_size is None else tuple(image_size),
-                           atol_fields=p.get("atol_fields"), atol_px=p.get("atol_px", 0.05),
-                           max_near_tie_fraction=p.get("max_near_tie_fraction", 0.05), seed=c.get("seed", 0),
-                           threads=c.get("threads"))
+    parity = ParityOptions(
+        enabled=bool(p.get("enabled", True)),
+        dataset=p.get("dataset"),
+        split=p.get("split"),
+        num_images=p.get("num_images", 4),
+        image_size=None if image_size is None else tuple(image_size),
+        atol_fields=p.get("atol_fields"),
+        atol_px=p.get("atol_px", 0.05),
+        max_near_tie_fraction=p.get("max_near_tie_fraction", 0.05),
+        seed=c.get("seed", 0),
+        threads=c.get("threads"),
+    )
     int8 = Int8Options(num_calibration=q.get("num_calibration", 16), exclude=q.get("exclude"))
     return graph, parity, int8
 
@@ -47,28 +59,48 @@ def export_from_config(cfg) -> ExportResult:
     """:func:`~hvnet.export.export_onnx` of ``cfg`` (``configs/export.yaml``, composed or plain)."""
     c = _config_dict(cfg)
     if c.get("ckpt") in (None, ""):
-        raise ValueError("ckpt: required, e.g. `hvnet export ckpt=outputs/train/…/checkpoints/best.pt output=model.onnx`")
+        raise ValueError(
+            "ckpt: required, e.g. `hvnet export ckpt=outputs/train/…/checkpoints/best.pt output=model.onnx`"
+        )
     if c.get("output") in (None, ""):
         raise ValueError("output: required, a .onnx file name")
     graph, parity, int8 = export_options(c)
-    return export_onnx(c["ckpt"], c["output"], graph=graph, parity=parity, int8=int8, mesh=c.get("mesh"),
-                       progress=bool(c.get("progress", True)))
+    return export_onnx(
+        c["ckpt"],
+        c["output"],
+        graph=graph,
+        parity=parity,
+        int8=int8,
+        mesh=c.get("mesh"),
+        progress=bool(c.get("progress", True)),
+    )
 
 
 def export_summary(res: ExportResult) -> tuple[dict, list[str]]:
     """(summary dict, printed lines) of an export."""
     size_mb = res.path.stat().st_size / 2**20
-    summary = {"output": str(res.path), "precision": res.precision, "size_mb": round(size_mb, 2),
-               "variant": res.metadata["variant"], "parity": res.parity, "int8_vs_fp32": res.int8,
-               "fp32_path": None if res.fp32_path is None else str(res.fp32_path), "seconds": res.seconds}
+    summary = {
+        "output": str(res.path),
+        "precision": res.precision,
+        "size_mb": round(size_mb, 2),
+        "variant": res.metadata["variant"],
+        "parity": res.parity,
+        "int8_vs_fp32": res.int8,
+        "fp32_path": None if res.fp32_path is None else str(res.fp32_path),
+        "seconds": res.seconds,
+    }
     par = res.parity
-    line = (f"hvnet export: {res.path} ({size_mb:.1f} MB, {res.metadata['variant']}, {res.precision}); parity on "
-            f"{par['images']} images {par['size'][0]}x{par['size'][1]}: "
-            + ", ".join(f"{k} max|Δ| {v:.2g}" for k, v in par["max_abs"].items()))
+    line = (
+        f"hvnet export: {res.path} ({size_mb:.1f} MB, {res.metadata['variant']}, {res.precision}); parity on "
+        f"{par['images']} images {par['size'][0]}x{par['size'][1]}: "
+        + ", ".join(f"{k} max|Δ| {v:.2g}" for k, v in par["max_abs"].items())
+    )
     if "keypoints_max_px" in par:
         line += f", keypoints max {par['keypoints_max_px']:.3g} px ({par.get('near_ties', 0)} near ties)"
-    lines = [line + (" — passed" if par["passed"] else " — FAILED (parity.enabled=false)"),
-             f"parity images: {par.get('images_from', 'given')}"]
+    lines = [
+        line + (" — passed" if par["passed"] else " — FAILED (parity.enabled=false)"),
+        f"parity images: {par.get('images_from', 'given')}",
+    ]
     if res.int8 is not None:
         lines.append("int8 vs fp32: " + ", ".join(f"{k} {v:.3g}" for k, v in res.int8.items() if isinstance(v, float)))
     return summary, lines

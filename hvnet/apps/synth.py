@@ -22,7 +22,9 @@ def run_synth(cfg) -> dict:
     summary = synthesize(SynthConfig.from_mapping(OmegaConf.to_container(cfg, resolve=True)))
     first, last = summary["im_ids"]
     done = {"new": "a new dataset", "replace": "its scene replaced", "append": f"appended as images {first}…{last}"}
-    print(f"hvnet synth: {summary['num_images']} images of {list(summary['objects'].values())} → {summary['scene_dir']}"
-          f" ({done[summary['mode']]}; mean visib_fract {summary['visib_fract_mean']:.2f}, depth_scale "
-          f"{summary['depth_scale']:g} mm); preview {summary['preview']}")
+    print(
+        f"hvnet synth: {summary['num_images']} images of {list(summary['objects'].values())} → {summary['scene_dir']}"
+        f" ({done[summary['mode']]}; mean visib_fract {summary['visib_fract_mean']:.2f}, depth_scale "
+        f"{summary['depth_scale']:g} mm); preview {summary['preview']}"
+    )
     return summary

@@ -48,8 +48,17 @@ from hvnet.engine.rundir import resume_checkpoint
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.engine.train import check_stage, fit, initialise_from, prepare_process, resolve_device
 
-__all__ = ["TrainSettings", "check_smoke", "model_from_config", "optimizer_factory", "run_train",
-           "scheduler_factory", "settings_from_config", "smoke_data_root", "train_from_config"]
+__all__ = [
+    "TrainSettings",
+    "check_smoke",
+    "model_from_config",
+    "optimizer_factory",
+    "run_train",
+    "scheduler_factory",
+    "settings_from_config",
+    "smoke_data_root",
+    "train_from_config",
+]
 
 log = logging.getLogger(__name__)
 
@@ -97,8 +106,9 @@ def check_smoke(smoke) -> dict | None:
         return None
     m = to_plain(smoke)
     if not isinstance(m, Mapping):
-        raise ValueError(f"smoke: expected a mapping (object, num_images, width, height, confidence_channels), "
-                         f"got {m!r}")
+        raise ValueError(
+            f"smoke: expected a mapping (object, num_images, width, height, confidence_channels), got {m!r}"
+        )
     if not isinstance(m.get("object"), str) or not m["object"]:
         raise ValueError(f"smoke.object: expected an object name (e.g. docking_ring), got {m.get('object')!r}")
     for key in ("num_images", "width", "height"):
@@ -120,8 +130,15 @@ def smoke_data_root(smoke, out_dir: Path, seed: int) -> str:
         raise ValueError("smoke: required (debug=smoke sets it)")
     root = Path(out_dir) / "smoke_data"
     if not (root / "train" / "000000" / "scene_gt.json").is_file():
-        make_smoke_dataset(root, object=m["object"], num_images=m["num_images"], width=m["width"],
-                           height=m["height"], seed=check_int(seed, "seed", 0), split="train")
+        make_smoke_dataset(
+            root,
+            object=m["object"],
+            num_images=m["num_images"],
+            width=m["width"],
+            height=m["height"],
+            seed=check_int(seed, "seed", 0),
+            split="train",
+        )
     return str(root)
 
 
@@ -132,8 +149,9 @@ def _check_factories(optim_cfg, sched_cfg) -> None:
     try:
         opt = optimizer_factory(optim_cfg)(probe)
     except Exception as exc:  # noqa: BLE001 - hydra and torch raise several types for a bad value
-        raise ValueError(f"optim: cannot build {optim_cfg.get('_target_')} from the config "
-                         f"({type(exc).__name__}: {exc})") from None
+        raise ValueError(
+            f"optim: cannot build {optim_cfg.get('_target_')} from the config ({type(exc).__name__}: {exc})"
+        ) from None
     try:
         factory = scheduler_factory(sched_cfg)
         if factory is not None:
@@ -141,8 +159,9 @@ def _check_factories(optim_cfg, sched_cfg) -> None:
             opt.step()
             sched.step()
     except Exception as exc:  # noqa: BLE001
-        raise ValueError(f"sched: cannot build {sched_cfg.get('_target_')} from the config "
-                         f"({type(exc).__name__}: {exc})") from None
+        raise ValueError(
+            f"sched: cannot build {sched_cfg.get('_target_')} from the config ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -170,10 +189,15 @@ def settings_from_config(cfg) -> TrainSettings:
     if init not in (None, "") and not Path(str(init)).expanduser().is_file():
         raise FileNotFoundError(2, "init_ckpt: checkpoint not found", str(init))
     settings = TrainSettings(
-        stage=check_stage(cfg.get("stage")), seed=check_int(seed, "seed", 0),
-        trainer=TrainerSettings.from_mapping(cfg.trainer), loss=LossSettings.from_mapping(cfg.loss),
-        logger=LogSettings.from_mapping(cfg.logger), data=check_data_config(cfg.data),
-        smoke=check_smoke(cfg.get("smoke")), init_ckpt=None if init in (None, "") else str(init))
+        stage=check_stage(cfg.get("stage")),
+        seed=check_int(seed, "seed", 0),
+        trainer=TrainerSettings.from_mapping(cfg.trainer),
+        loss=LossSettings.from_mapping(cfg.loss),
+        logger=LogSettings.from_mapping(cfg.logger),
+        data=check_data_config(cfg.data),
+        smoke=check_smoke(cfg.get("smoke")),
+        init_ckpt=None if init in (None, "") else str(init),
+    )
     _check_factories(cfg.optim, cfg.get("sched"))
     return settings
 
@@ -214,11 +238,29 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     if s.init_ckpt:
         initialise_from(model, s.init_ckpt)
     d = s.data
-    return fit(model, data.train, data.val, data.obj, out_dir=out_dir, optimizer=optimizer_factory(cfg.optim),
-               scheduler=scheduler_factory(cfg.get("sched")), loss=s.loss, trainer=s.trainer, logger=s.logger,
-               stage=s.stage, batch_size=d["batch_size"], num_workers=d["num_workers"], sigma_px=float(d["sigma_px"]),
-               input_size=tuple(d["input_size"]), seed=s.seed, camera_K=data.camera_K, camera_size=data.camera_size, config=to_plain(cfg),
-               device=device, dist_info=dist_info)
+    return fit(
+        model,
+        data.train,
+        data.val,
+        data.obj,
+        out_dir=out_dir,
+        optimizer=optimizer_factory(cfg.optim),
+        scheduler=scheduler_factory(cfg.get("sched")),
+        loss=s.loss,
+        trainer=s.trainer,
+        logger=s.logger,
+        stage=s.stage,
+        batch_size=d["batch_size"],
+        num_workers=d["num_workers"],
+        sigma_px=float(d["sigma_px"]),
+        input_size=tuple(d["input_size"]),
+        seed=s.seed,
+        camera_K=data.camera_K,
+        camera_size=data.camera_size,
+        config=to_plain(cfg),
+        device=device,
+        dist_info=dist_info,
+    )
 
 
 def _ddp_worker(rank: int, cfg_plain: dict, world_size: int, port: int) -> None:
@@ -274,4 +316,3 @@ def run_train(cfg) -> dict:
     summary = train_from_config(cfg)
     print(json.dumps({k: summary[k] for k in PRINTED_KEYS}, indent=1, default=str))
     return summary
-

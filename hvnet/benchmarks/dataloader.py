@@ -24,9 +24,16 @@ from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 
 __all__ = ["SyntheticBoxSource", "bench_dataloader", "heatmap_sigma_study"]
 
-_BOX_FACES = np.array([
-    [0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3],
-])
+_BOX_FACES = np.array(
+    [
+        [0, 1, 3, 2],
+        [4, 6, 7, 5],
+        [0, 4, 5, 1],
+        [2, 3, 7, 6],
+        [0, 2, 6, 4],
+        [1, 5, 7, 3],
+    ]
+)
 
 
 class SyntheticBoxSource:
@@ -35,14 +42,16 @@ class SyntheticBoxSource:
     (z 500–900 mm), LINEMOD intrinsics scaled to the image size.  Keypoints:
     the 8 corners + the centre (centre last).  Deterministic given ``seed``."""
 
-    def __init__(self, num_samples: int = 16, height: int = 480, width: int = 640,
-                 size_mm=(90.0, 70.0, 50.0), seed: int = 0):
+    def __init__(
+        self, num_samples: int = 16, height: int = 480, width: int = 640, size_mm=(90.0, 70.0, 50.0), seed: int = 0
+    ):
         self.num_samples, self.height, self.width, self.seed = int(num_samples), int(height), int(width), int(seed)
         sx, sy, sz = (0.5 * float(v) for v in size_mm)
         self.vertices = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
         s = min(width / 640.0, height / 480.0)
-        self.K = np.array([[LINEMOD_K[0, 0] * s, 0, (width - 1) / 2.0], [0, LINEMOD_K[1, 1] * s, (height - 1) / 2.0],
-                           [0, 0, 1.0]])
+        self.K = np.array(
+            [[LINEMOD_K[0, 0] * s, 0, (width - 1) / 2.0], [0, LINEMOD_K[1, 1] * s, (height - 1) / 2.0], [0, 0, 1.0]]
+        )
 
     def __len__(self) -> int:
         return self.num_samples
@@ -64,12 +73,21 @@ class SyntheticBoxSource:
             poly = np.rint(uv[_BOX_FACES[f]] * 16).astype(np.int32)
             cv2.fillPoly(rgb, [poly], colours[f].tolist(), lineType=cv2.LINE_8, shift=4)
             cv2.fillPoly(mask, [poly], 1, lineType=cv2.LINE_8, shift=4)
-        return Sample(rgb=rgb, mask=mask.astype(bool), K=self.K, R_m2c=R, t_m2c=t, obj_id=1,
-                      source=f"synthetic-box:{index}")
+        return Sample(
+            rgb=rgb, mask=mask.astype(bool), K=self.K, R_m2c=R, t_m2c=t, obj_id=1, source=f"synthetic-box:{index}"
+        )
 
 
-def bench_dataloader(source, input_size, batch_size: int = 8, num_workers: int = 2, batches: int = 20,
-                     augment: bool = True, seed: int = 0, dense_targets: bool = True) -> dict:
+def bench_dataloader(
+    source,
+    input_size,
+    batch_size: int = 8,
+    num_workers: int = 2,
+    batches: int = 20,
+    augment: bool = True,
+    seed: int = 0,
+    dense_targets: bool = True,
+) -> dict:
     """Throughput of KeypointDataset(source, input_size, augmentation on/off)
     through a DataLoader (shuffled, ``num_workers`` workers); ``dense_targets``
     False leaves the vector fields and heatmaps to the training device.
@@ -83,8 +101,14 @@ def bench_dataloader(source, input_size, batch_size: int = 8, num_workers: int =
 
     from hvnet.data.dataset import KeypointDataset
 
-    ds = KeypointDataset(source, input_size=input_size, augment=AugmentConfig(enabled=bool(augment)), train=True,
-                         seed=seed, dense_targets=dense_targets)
+    ds = KeypointDataset(
+        source,
+        input_size=input_size,
+        augment=AugmentConfig(enabled=bool(augment)),
+        train=True,
+        seed=seed,
+        dense_targets=dense_targets,
+    )
     loader = DataLoader(ds, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True)
     if len(loader) == 0:
         raise ValueError(f"source: {len(ds)} samples give no full batch of {batch_size}")
@@ -124,8 +148,9 @@ def bench_dataloader(source, input_size, batch_size: int = 8, num_workers: int =
     }
 
 
-def heatmap_sigma_study(sigmas=(0.3, 0.5, 1.0, 1.5, 2.0, 3.0), noise_stds=(0.0, 0.02, 0.1), num: int = 400,
-                        size: int = 256, seed: int = 0) -> list[dict]:
+def heatmap_sigma_study(
+    sigmas=(0.3, 0.5, 1.0, 1.5, 2.0, 3.0), noise_stds=(0.0, 0.02, 0.1), num: int = 400, size: int = 256, seed: int = 0
+) -> list[dict]:
     """How well a heatmap target of width σ encodes a sub-pixel keypoint.
 
     For ``num`` uniform random keypoints per σ: the target map (size²) is
@@ -144,7 +169,7 @@ def heatmap_sigma_study(sigmas=(0.3, 0.5, 1.0, 1.5, 2.0, 3.0), noise_stds=(0.0, 
             kp = rng.uniform(0.25 * size, 0.75 * size, size=(num, 2))
             e_arg, e_soft, support = [], [], []
             for i in range(num):
-                hm = heatmaps(kp[i:i + 1], size, size, sigma)[0]
+                hm = heatmaps(kp[i : i + 1], size, size, sigma)[0]
                 support.append(int((hm > 0.01).sum()))
                 if noise > 0:
                     hm = np.clip(hm + rng.normal(0.0, noise, hm.shape), 0.0, None)
@@ -153,9 +178,15 @@ def heatmap_sigma_study(sigmas=(0.3, 0.5, 1.0, 1.5, 2.0, 3.0), noise_stds=(0.0, 
                 xy, _ = soft_argmax(hm, rad)
                 e_soft.append(float(np.hypot(*(xy - kp[i]))))
             e_soft = np.array(e_soft)
-            rows.append({
-                "sigma": sigma, "noise_std": noise, "argmax_err_px": float(np.mean(e_arg)),
-                "soft_err_px": float(e_soft.mean()), "gross_pct": float(100 * np.mean(e_soft > 3)),
-                "support_px": float(np.mean(support)), "grid_peak_min": math.exp(-0.5 / (2 * sigma * sigma)),
-            })
+            rows.append(
+                {
+                    "sigma": sigma,
+                    "noise_std": noise,
+                    "argmax_err_px": float(np.mean(e_arg)),
+                    "soft_err_px": float(e_soft.mean()),
+                    "gross_pct": float(100 * np.mean(e_soft > 3)),
+                    "support_px": float(np.mean(support)),
+                    "grid_peak_min": math.exp(-0.5 / (2 * sigma * sigma)),
+                }
+            )
     return rows

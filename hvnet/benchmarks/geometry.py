@@ -68,7 +68,11 @@ def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=
     ]
     brute_s = time.perf_counter() - t0
     max_diff = float(np.max(np.abs(np.asarray(brute) - batch[:n_brute])))
-    if not np.allclose(loop, batch[:n_loop], atol=1e-9) or not np.allclose(batch_all, batch, atol=1e-9) or max_diff > 1e-9:
+    if (
+        not np.allclose(loop, batch[:n_loop], atol=1e-9)
+        or not np.allclose(batch_all, batch, atol=1e-9)
+        or max_diff > 1e-9
+    ):
         raise RuntimeError(f"ADD-S implementations disagree (max |brute − kdtree| = {max_diff:.3g} mm)")
 
     # Peak memory of the chunked brute force at 10^5 model points.  The tiles bound
@@ -83,16 +87,41 @@ def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=
 
     per = lambda s, n: 1e3 * s / max(n, 1)  # noqa: E731  ms per pose
     return [
-        {"case": f"ADD-S k-d tree, batched ({num_poses} poses)", "points": num_points,
-         "ms_per_pose": per(batch_s, num_poses), "total_s": batch_s + build_s, "peak_MiB": None},
-        {"case": f"ADD-S k-d tree, batched, all {os.cpu_count()} cores ({num_poses} poses)", "points": num_points,
-         "ms_per_pose": per(batch_all_s, num_poses), "total_s": batch_all_s, "peak_MiB": None},
-        {"case": f"ADD-S k-d tree, one call per pose ({n_loop} poses)", "points": num_points,
-         "ms_per_pose": per(loop_s, n_loop), "total_s": loop_s, "peak_MiB": None},
-        {"case": f"ADD-S chunked brute force ({n_brute} poses)", "points": num_points,
-         "ms_per_pose": per(brute_s, n_brute), "total_s": brute_s, "peak_MiB": None},
-        {"case": "ADD-S brute-force kernel memory (2000 queries)", "points": memory_points,
-         "ms_per_pose": None, "total_s": mem_s, "peak_MiB": peak / 2**20},
+        {
+            "case": f"ADD-S k-d tree, batched ({num_poses} poses)",
+            "points": num_points,
+            "ms_per_pose": per(batch_s, num_poses),
+            "total_s": batch_s + build_s,
+            "peak_MiB": None,
+        },
+        {
+            "case": f"ADD-S k-d tree, batched, all {os.cpu_count()} cores ({num_poses} poses)",
+            "points": num_points,
+            "ms_per_pose": per(batch_all_s, num_poses),
+            "total_s": batch_all_s,
+            "peak_MiB": None,
+        },
+        {
+            "case": f"ADD-S k-d tree, one call per pose ({n_loop} poses)",
+            "points": num_points,
+            "ms_per_pose": per(loop_s, n_loop),
+            "total_s": loop_s,
+            "peak_MiB": None,
+        },
+        {
+            "case": f"ADD-S chunked brute force ({n_brute} poses)",
+            "points": num_points,
+            "ms_per_pose": per(brute_s, n_brute),
+            "total_s": brute_s,
+            "peak_MiB": None,
+        },
+        {
+            "case": "ADD-S brute-force kernel memory (2000 queries)",
+            "points": memory_points,
+            "ms_per_pose": None,
+            "total_s": mem_s,
+            "peak_MiB": peak / 2**20,
+        },
     ]
 
 
@@ -110,8 +139,14 @@ def bench_epnp(num_problems=10_000, num_points=9, seed=0, progress=True):
     for i in range(num_problems):
         cv2.solvePnP(X[i], x[i], LINEMOD_K, None, flags=cv2.SOLVEPNP_EPNP)
     cv_s = time.perf_counter() - t0
-    rows.append({"case": "cv2.solvePnP EPnP (bare loop)", "problems": num_problems,
-                 "us_per_problem": 1e6 * cv_s / num_problems, "total_s": cv_s})
+    rows.append(
+        {
+            "case": "cv2.solvePnP EPnP (bare loop)",
+            "problems": num_problems,
+            "us_per_problem": 1e6 * cv_s / num_problems,
+            "total_s": cv_s,
+        }
+    )
     for label, kwargs in [("hvnet solve_pnp epnp", {}), ("hvnet solve_pnp epnp + LM refine", {"refine": True})]:
         t0 = time.perf_counter()
         results = [
@@ -120,8 +155,15 @@ def bench_epnp(num_problems=10_000, num_points=9, seed=0, progress=True):
         ]
         s = time.perf_counter() - t0
         rot = rotation_error_deg(np.stack([r.R for r in results]), R)
-        rows.append({"case": label, "problems": num_problems, "us_per_problem": 1e6 * s / num_problems,
-                     "total_s": s, "rot_err_deg_mean": float(np.mean(rot))})
+        rows.append(
+            {
+                "case": label,
+                "problems": num_problems,
+                "us_per_problem": 1e6 * s / num_problems,
+                "total_s": s,
+                "rot_err_deg_mean": float(np.mean(rot)),
+            }
+        )
     return rows
 
 
@@ -133,8 +175,9 @@ NOISE_METHODS = {
 }
 
 
-def noise_study(sigmas_px=(0.0, 0.5, 1.0, 2.0, 4.0), trials=200, num_points=9, noisy_factor=10.0, seed=0,
-                progress=True):
+def noise_study(
+    sigmas_px=(0.0, 0.5, 1.0, 2.0, 4.0), trials=200, num_points=9, noisy_factor=10.0, seed=0, progress=True
+):
     """PnP accuracy vs Gaussian keypoint noise σ (px), 9 keypoints of an LM-sized object.
 
     For each σ: every method of :data:`NOISE_METHODS` on the same problems; then a
@@ -159,14 +202,23 @@ def noise_study(sigmas_px=(0.0, 0.5, 1.0, 2.0, 4.0), trials=200, num_points=9, n
             s = np.full(num_points, max(sigma, 1e-3))
             s[0] *= noisy_factor
             x2 = clean + rng.normal(size=clean.shape) * s[:, None]
-            for name, kw in [("EPnP + LM (1 noisy kp)", dict(refine=True)),
-                             ("weighted (1 noisy kp)", dict(weights=(s**2)[:, None, None] * np.eye(2)))]:
+            for name, kw in [
+                ("EPnP + LM (1 noisy kp)", dict(refine=True)),
+                ("weighted (1 noisy kp)", dict(weights=(s**2)[:, None, None] * np.eye(2))),
+            ]:
                 res = solve_pnp(X, x2, LINEMOD_K, **kw)
                 errs[name][0].append(rotation_error_deg(res.R, R))
                 errs[name][1].append(translation_error(res.t, t))
         for name, (r, tr) in errs.items():
-            rows.append({"sigma_px": float(sigma), "method": name, "rot_err_deg_mean": float(np.mean(r)),
-                         "rot_err_deg_median": float(np.median(r)), "trans_err_mm_mean": float(np.mean(tr))})
+            rows.append(
+                {
+                    "sigma_px": float(sigma),
+                    "method": name,
+                    "rot_err_deg_mean": float(np.mean(r)),
+                    "rot_err_deg_median": float(np.median(r)),
+                    "trans_err_mm_mean": float(np.mean(tr)),
+                }
+            )
     return rows
 
 
@@ -184,7 +236,9 @@ def plot_noise_study(rows, path) -> None:
         sig = [r["sigma_px"] for r in sel]
         axes[0].plot(sig, [r["rot_err_deg_mean"] for r in sel], style, marker="o", label=name)
         axes[1].plot(sig, [r["trans_err_mm_mean"] for r in sel], style, marker="o", label=name)
-    axes[0].set(xlabel="keypoint noise σ (px)", ylabel="mean rotation error (°)", title="PnP rotation error, 9 keypoints")
+    axes[0].set(
+        xlabel="keypoint noise σ (px)", ylabel="mean rotation error (°)", title="PnP rotation error, 9 keypoints"
+    )
     axes[1].set(xlabel="keypoint noise σ (px)", ylabel="mean translation error (mm)", title="PnP translation error")
     for ax in axes:
         ax.grid(alpha=0.3)

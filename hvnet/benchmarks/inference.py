@@ -66,13 +66,21 @@ from hvnet.geometry import euler_to_matrix, project, solve_pnp
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, floor_covariance
 from hvnet.runtime.estimator import PoseEstimator
-from hvnet.runtime.session import open_session
 from hvnet.runtime.metadata import read_metadata
 from hvnet.runtime.ransac import ransac_voting_np
+from hvnet.runtime.session import open_session
 from hvnet.voting import hough_voting, ransac_voting
 
-__all__ = ["CONFIGS", "BACKENDS", "ConfigModel", "TorchEstimator", "dense_conv_rate", "build_config_model",
-           "bench_inference", "format_inference_report"]
+__all__ = [
+    "CONFIGS",
+    "BACKENDS",
+    "ConfigModel",
+    "TorchEstimator",
+    "dense_conv_rate",
+    "build_config_model",
+    "bench_inference",
+    "format_inference_report",
+]
 
 #: name → architecture and input size.  "hvnet": the HVNet paper's full model; "pvnet": its stage 1 with
 #: RANSAC voting (the fair PVNet baseline, PVNet.from_stage1); "hvnet_light": output stride 16,
@@ -134,10 +142,14 @@ class TorchEstimator(PoseEstimator):
                 v = ransac_voting(mask, vec, **m.voting)
                 conf = v["inlier_ratio"]
         t3 = time.perf_counter()
-        return {"keypoints": v["keypoints"][0].double().numpy(), "confidence": conf[0].double().numpy(),
-                "covariance": v["covariance"][0].double().numpy(), "valid": v["valid"][0].numpy(),
-                "mask": mask[0, 0].numpy(),
-                "timings": {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)}}
+        return {
+            "keypoints": v["keypoints"][0].double().numpy(),
+            "confidence": conf[0].double().numpy(),
+            "covariance": v["covariance"][0].double().numpy(),
+            "valid": v["valid"][0].numpy(),
+            "mask": mask[0, 0].numpy(),
+            "timings": {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)},
+        }
 
 
 # ----------------------------------------------------------------------------- machine
@@ -156,9 +168,12 @@ def dense_conv_rate(threads: int = 2, repeats: int = 10, channels: int = 128, si
     w = (rng.standard_normal((C, C, 3, 3)) * 0.05).astype(np.float32)
     x = rng.standard_normal((1, C, H, W)).astype(np.float32)
     graph = helper.make_graph(
-        [helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])], "conv",
+        [helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])],
+        "conv",
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, C, H, W])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, C, H, W])], [numpy_helper.from_array(w, "w")])
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, C, H, W])],
+        [numpy_helper.from_array(w, "w")],
+    )
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
 
     def best(fn):  # seconds, the fastest call
@@ -175,8 +190,15 @@ def dense_conv_rate(threads: int = 2, repeats: int = 10, channels: int = 128, si
     with tempfile.TemporaryDirectory() as tmp:
         fp32, int8 = Path(tmp) / "conv.onnx", Path(tmp) / "conv_int8.onnx"
         onnx.save(proto, str(fp32))
-        quantize_static(str(fp32), str(int8), Reader(), quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, per_channel=True)
+        quantize_static(
+            str(fp32),
+            str(int8),
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=True,
+        )
         for name, path in (("ort_fp32", fp32), ("ort_int8", int8)):
             sess, _ = open_session(path, providers=["CPUExecutionProvider"], threads=threads)
             out[f"{name}_gflops"] = gflop / best(lambda s=sess: s.run(None, {"x": x}))
@@ -226,18 +248,33 @@ def build_config_model(name: str, ckpt=None, seed: int = 0) -> ConfigModel:
     spec = CONFIGS[name]
     if ckpt not in (None, ""):
         c = load_checkpoint(ckpt)
-        return ConfigModel(build_model(c, spec["model"]), object_from_checkpoint(c), dict(c["input"]["normalize"]),
-                           dict(c.get("config") or {}), Path(ckpt))
+        return ConfigModel(
+            build_model(c, spec["model"]),
+            object_from_checkpoint(c),
+            dict(c["input"]["normalize"]),
+            dict(c.get("config") or {}),
+            Path(ckpt),
+        )
     ring = builtin_object("docking_ring")
     torch.manual_seed(seed)
-    model = HVNet(num_keypoints=len(ring.keypoints_3d), keypoints_3d=ring.keypoints_3d,
-                  backbone={"output_stride": spec["output_stride"]}, confidence={"channels": spec["confidence"]})
+    model = HVNet(
+        num_keypoints=len(ring.keypoints_3d),
+        keypoints_3d=ring.keypoints_3d,
+        backbone={"output_stride": spec["output_stride"]},
+        confidence={"channels": spec["confidence"]},
+    )
     if spec["model"] == "PVNet":
         model = PVNet.from_stage1(model)
-    obj = ObjectInfo(obj_id=1, name="docking_ring", diameter_mm=float(ring.info["diameter"]), symmetric=False,
-                     keypoints_3d=ring.keypoints_3d)
-    return ConfigModel(model.eval(), obj, {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)},
-                       {"benchmark": name}, None)
+    obj = ObjectInfo(
+        obj_id=1,
+        name="docking_ring",
+        diameter_mm=float(ring.info["diameter"]),
+        symmetric=False,
+        keypoints_3d=ring.keypoints_3d,
+    )
+    return ConfigModel(
+        model.eval(), obj, {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}, {"benchmark": name}, None
+    )
 
 
 def _ground_truth_samples(dataset, split, obj_id, n, size, seed):
@@ -277,7 +314,7 @@ def _time_estimator(est, images, K, warmup: int, repeats: int, replace: dict | N
             parts[k].append(r.timings.get(k, 0.0) / 1e3)
     wall = time.perf_counter() - t0
     for k, ms in (replace or {}).items():
-        parts["total"] = [tot - old + ms / 1e3 for tot, old in zip(parts["total"], parts[k])]
+        parts["total"] = [tot - old + ms / 1e3 for tot, old in zip(parts["total"], parts[k], strict=True)]
         wall += len(parts[k]) * ms / 1e3 - sum(parts[k])
         parts[k] = [ms / 1e3] * len(parts[k])
     row = {f"{k}_ms": statistics.median(1e3 * v for v in parts[k]) for k in ("preprocess", "network", "voting", "pnp")}
@@ -307,8 +344,15 @@ def _onnx_voting_ms(model, images, info, warmup: int, repeats: int, threads: int
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         path = Path(tmp) / "voting.onnx"
-        torch.onnx.export(Voting(), fields[0], str(path), dynamo=True, opset_version=18, verbose=False,
-                          input_names=["mask", "vectors", "heatmaps"])
+        torch.onnx.export(
+            Voting(),
+            fields[0],
+            str(path),
+            dynamo=True,
+            opset_version=18,
+            verbose=False,
+            input_names=["mask", "vectors", "heatmaps"],
+        )
         sess, _ = open_session(path, providers=["CPUExecutionProvider"], threads=threads)
         feeds = [{"mask": m.numpy(), "vectors": v.numpy(), "heatmaps": h.numpy()} for m, v, h in fields]
         for i in range(int(warmup)):
@@ -327,6 +371,7 @@ def _content_costs(model, info, backend: str, size, K, warmup: int, repeats: int
     and — PVNet — RANSAC voting on a synthetic object field (:func:`hvnet.benchmarks.models.synthetic_scene`:
     an object covering 7.5 % of the image, 30 % random directions, 2° noise), in the backend's
     implementation (torch layer or the runtime's numpy one)."""
+
     def median_ms(fn):
         return time_call(fn, warmup=max(int(warmup), 1), repeats=repeats)["median_ms"]
 
@@ -380,7 +425,10 @@ def _peak_rss(args: dict, timeout_s: float = 1800.0) -> dict:
     if args["backend"].startswith("ort"):
         cmd = [sys.executable, "-c", _RUNTIME_RSS_CHILD, json.dumps(args)]
     else:
-        code = "import sys, json; from hvnet.benchmarks.inference import _torch_rss_child; _torch_rss_child(json.loads(sys.argv[1]))"
+        code = (
+            "import sys, json; from hvnet.benchmarks.inference import _torch_rss_child; "
+            "_torch_rss_child(json.loads(sys.argv[1]))"
+        )
         cmd = [sys.executable, "-c", code, json.dumps(args)]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=True)
@@ -407,10 +455,16 @@ def _accuracy(estimators: dict, samples, kp3d, reader, obj_id: int) -> list[dict
             else:
                 add_err.append(math.inf)
                 p2d.append(math.inf)
-        rows.append({"backend": name, "images": len(samples), "kp_err_px_mean": statistics.fmean(kp_err),
-                     "add_s_recall": add_recall(np.array(add_err), diameter) if diameter else None,
-                     "proj2d_recall": proj2d_recall(np.array(p2d)),
-                     "pose_ok_fraction": float(np.mean(np.isfinite(add_err)))})
+        rows.append(
+            {
+                "backend": name,
+                "images": len(samples),
+                "kp_err_px_mean": statistics.fmean(kp_err),
+                "add_s_recall": add_recall(np.array(add_err), diameter) if diameter else None,
+                "proj2d_recall": proj2d_recall(np.array(p2d)),
+                "pose_ok_fraction": float(np.mean(np.isfinite(add_err))),
+            }
+        )
     return rows
 
 
@@ -422,24 +476,54 @@ def _machine(threads: int) -> dict:
     import onnxruntime
 
     machine = machine_info()
-    machine.update(torch=torch.__version__, threads=int(threads), amx_or_avx512_bf16=has_bf16_hw(),
-                   cpu_capability=torch.backends.cpu.get_cpu_capability(), onnxruntime=onnxruntime.__version__)
+    machine.update(
+        torch=torch.__version__,
+        threads=int(threads),
+        amx_or_avx512_bf16=has_bf16_hw(),
+        cpu_capability=torch.backends.cpu.get_cpu_capability(),
+        onnxruntime=onnxruntime.__version__,
+    )
     return machine
 
 
-def _export_config(cm: ConfigModel, cname: str, variant: str, images, size, work: Path, want_int8: bool,
-                   num_calibration: int, threads: int, progress: bool) -> tuple[dict, dict | None]:
+def _export_config(
+    cm: ConfigModel,
+    cname: str,
+    variant: str,
+    images,
+    size,
+    work: Path,
+    want_int8: bool,
+    num_calibration: int,
+    threads: int,
+    progress: bool,
+) -> tuple[dict, dict | None]:
     """The configuration's ONNX files (``{"ort_fp32": path[, "ort_int8": path]}``) and the int8
     graph's deviation from fp32 (None without int8)."""
     src, describe = cm.export_source(size)
     parity = ParityOptions(threads=threads)
     if not want_int8:
-        res = export_onnx(src, work / f"{cname}.onnx", graph=GraphOptions(variant=variant), parity=parity,
-                          images=images, describe=describe, progress=progress)
+        res = export_onnx(
+            src,
+            work / f"{cname}.onnx",
+            graph=GraphOptions(variant=variant),
+            parity=parity,
+            images=images,
+            describe=describe,
+            progress=progress,
+        )
         return {"ort_fp32": res.path}, None
     cal = load_images(int(num_calibration), obj_id=cm.obj.obj_id, object_name=cm.obj.name, size=size, seed=2)[0]
-    res = export_onnx(src, work / f"{cname}_int8.onnx", graph=GraphOptions(variant=variant, precision="int8"),
-                      parity=parity, images=images, calibration_images=cal, describe=describe, progress=progress)
+    res = export_onnx(
+        src,
+        work / f"{cname}_int8.onnx",
+        graph=GraphOptions(variant=variant, precision="int8"),
+        parity=parity,
+        images=images,
+        calibration_images=cal,
+        describe=describe,
+        progress=progress,
+    )
     return {"ort_int8": res.path, "ort_fp32": res.fp32_path}, res.int8
 
 
@@ -451,15 +535,31 @@ def _estimator(b: str, model, info, onnx_paths: dict, threads: int):
     return est, sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20
 
 
-def _latency_row(est, b: str, cname: str, cm: ConfigModel, info, size, images, K, gflop: float, hough_ms,
-                 rate: dict, warmup: int, repeats: int) -> dict:
+def _latency_row(
+    est,
+    b: str,
+    cname: str,
+    cm: ConfigModel,
+    info,
+    size,
+    images,
+    K,
+    gflop: float,
+    hough_ms,
+    rate: dict,
+    warmup: int,
+    repeats: int,
+) -> dict:
     """One latency row: timings, the voting share of an ONNX graph, the FLOP floor."""
     row = {"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}", "GFLOP": gflop}
     replace = None
     if not cm.trained:  # random weights: no real object in the fields
         replace = _content_costs(cm.model, info, b, size, K, warmup, max(10, int(repeats)))
-        row["note"] = ("random weights: PnP" + (" and RANSAC" if info.variant == "pvnet" else "") +
-                       " timed on realistic input (synthetic object field / keypoints)")
+        row["note"] = (
+            "random weights: PnP"
+            + (" and RANSAC" if info.variant == "pvnet" else "")
+            + " timed on realistic input (synthetic object field / keypoints)"
+        )
     row.update(_time_estimator(est, images, K, warmup, repeats, replace))
     if b.startswith("ort") and hough_ms is not None:  # the graph holds the voting
         row["voting_ms"] = hough_ms
@@ -470,23 +570,37 @@ def _latency_row(est, b: str, cname: str, cm: ConfigModel, info, size, images, K
     return row
 
 
-def _accuracy_rows(cname: str, cm: ConfigModel, info, estimators: dict, int8_dev, dataset, split,
-                   accuracy_images: int, size, log) -> list[dict]:
+def _accuracy_rows(
+    cname: str, cm: ConfigModel, info, estimators: dict, int8_dev, dataset, split, accuracy_images: int, size, log
+) -> list[dict]:
     """The accuracy table's rows of one configuration (int8 vs fp32; per backend with a trained
     checkpoint and a dataset; a note for random weights)."""
     rows = []
     if int8_dev is not None:
-        rows.append({"config": cname, "backend": "ort_int8 vs ort_fp32 (same images)",
-                     "weights": "trained" if cm.trained else "random",
-                     **{k: v for k, v in int8_dev.items() if not isinstance(v, dict)}})
+        rows.append(
+            {
+                "config": cname,
+                "backend": "ort_int8 vs ort_fp32 (same images)",
+                "weights": "trained" if cm.trained else "random",
+                **{k: v for k, v in int8_dev.items() if not isinstance(v, dict)},
+            }
+        )
     if cm.trained and dataset not in (None, ""):
         log(f"{cname}: accuracy on {accuracy_images} images of {dataset}")
         samples, reader = _ground_truth_samples(dataset, split, info.obj_id, int(accuracy_images), size, 3)
-        rows += [{"config": cname, "weights": "trained", **r}
-                 for r in _accuracy(estimators, samples, info.keypoints_3d, reader, info.obj_id)]
+        rows += [
+            {"config": cname, "weights": "trained", **r}
+            for r in _accuracy(estimators, samples, info.keypoints_3d, reader, info.obj_id)
+        ]
     elif not cm.trained:
-        rows.append({"config": cname, "backend": "all", "weights": "random",
-                     "note": "accuracy not measured: no trained checkpoint for this configuration"})
+        rows.append(
+            {
+                "config": cname,
+                "backend": "all",
+                "weights": "random",
+                "note": "accuracy not measured: no trained checkpoint for this configuration",
+            }
+        )
     return rows
 
 
@@ -524,8 +638,9 @@ def _bench_config(cname: str, cm: ConfigModel, size: tuple[int, int], run: _Run)
         gflop = count_flops(lambda: cm.model.forward(x, vote=False)) / 1e9
     want_int8 = "ort_int8" in run.backends
     run.log(f"{cname} {size[0]}x{size[1]}: {gflop:.1f} GFLOP; export fp32" + (" + int8" if want_int8 else ""))
-    onnx_paths, int8_dev = _export_config(cm, cname, variant, images, size, run.work, want_int8, run.num_calibration,
-                                          run.threads, run.progress)
+    onnx_paths, int8_dev = _export_config(
+        cm, cname, variant, images, size, run.work, want_int8, run.num_calibration, run.threads, run.progress
+    )
     info = read_metadata(onnx_paths["ort_fp32"])
     hough_ms = None
     if variant == "hvnet" and any(b.startswith("ort") for b in run.backends):
@@ -536,34 +651,71 @@ def _bench_config(cname: str, cm: ConfigModel, size: tuple[int, int], run: _Run)
     latency, memory_rows, estimators = [], [], {}
     for b in run.backends:
         if b == "torch_bf16_cl" and not run.run_bf16:
-            latency.append({"config": cname, "backend": b, "input": f"{size[0]}x{size[1]}",
-                            "note": "skipped: no AVX512-BF16/AMX (emulated bf16 is 5-100x slower here)"})
+            latency.append(
+                {
+                    "config": cname,
+                    "backend": b,
+                    "input": f"{size[0]}x{size[1]}",
+                    "note": "skipped: no AVX512-BF16/AMX (emulated bf16 is 5-100x slower here)",
+                }
+            )
             continue
         est, file_mb = _estimator(b, cm.model, info, onnx_paths, run.threads)
         estimators[b] = est
         run.log(f"{cname} {b}: {run.warmup} warm-up + {run.repeats} timed calls")
-        row = _latency_row(est, b, cname, cm, info, size, images, K, gflop, hough_ms, run.rate, run.warmup,
-                           run.repeats)
+        row = _latency_row(est, b, cname, cm, info, size, images, K, gflop, hough_ms, run.rate, run.warmup, run.repeats)
         row["model_MB"] = file_mb
         latency.append(row)
         if run.memory:
             run.log(f"{cname} {b}: peak RSS (fresh process)")
-            m = _peak_rss({"backend": b, "onnx": str(onnx_paths.get(b, onnx_paths["ort_fp32"])), "config": cname,
-                           "ckpt": None if cm.ckpt is None else str(cm.ckpt), "threads": run.threads,
-                           "channels_last": b != "torch", "bf16": b == "torch_bf16_cl", "image": str(img_path),
-                           "K": np.asarray(K).tolist()})
-            memory_rows.append({"config": cname, "backend": b, "peak_rss_MB": m.get("peak_rss_mb"),
-                                "torch_imported": m.get("torch_imported"), "model_MB": file_mb})
-    accuracy = _accuracy_rows(cname, cm, info, estimators, int8_dev, run.dataset, run.split, run.accuracy_images,
-                              size, run.log)
+            m = _peak_rss(
+                {
+                    "backend": b,
+                    "onnx": str(onnx_paths.get(b, onnx_paths["ort_fp32"])),
+                    "config": cname,
+                    "ckpt": None if cm.ckpt is None else str(cm.ckpt),
+                    "threads": run.threads,
+                    "channels_last": b != "torch",
+                    "bf16": b == "torch_bf16_cl",
+                    "image": str(img_path),
+                    "K": np.asarray(K).tolist(),
+                }
+            )
+            memory_rows.append(
+                {
+                    "config": cname,
+                    "backend": b,
+                    "peak_rss_MB": m.get("peak_rss_mb"),
+                    "torch_imported": m.get("torch_imported"),
+                    "model_MB": file_mb,
+                }
+            )
+    accuracy = _accuracy_rows(
+        cname, cm, info, estimators, int8_dev, run.dataset, run.split, run.accuracy_images, size, run.log
+    )
     return latency, memory_rows, accuracy
 
 
-def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), backends: Sequence[str] = BACKENDS,
-                    *, repeats: int = 30, warmup: int = 3, threads: int = 2, num_images: int = 4,
-                    num_calibration: int = 8, bf16: str | bool = "auto", memory: bool = True, ckpt=None,
-                    light_ckpt=None, dataset=None, split: str | None = None, accuracy_images: int = 30,
-                    sizes: dict | None = None, out_dir=None, progress: bool = True) -> dict:
+def bench_inference(
+    configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"),
+    backends: Sequence[str] = BACKENDS,
+    *,
+    repeats: int = 30,
+    warmup: int = 3,
+    threads: int = 2,
+    num_images: int = 4,
+    num_calibration: int = 8,
+    bf16: str | bool = "auto",
+    memory: bool = True,
+    ckpt=None,
+    light_ckpt=None,
+    dataset=None,
+    split: str | None = None,
+    accuracy_images: int = 30,
+    sizes: dict | None = None,
+    out_dir=None,
+    progress: bool = True,
+) -> dict:
     """Run every configuration × backend (module docstring).  Returns
     ``{"machine", "conv_rate", "latency", "memory", "accuracy", "targets"}`` (lists of rows).
 
@@ -586,8 +738,22 @@ def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), 
     tmp = tempfile.TemporaryDirectory(prefix="hvnet_bench_inference_") if out_dir is None else None
     work = Path(tmp.name if tmp else out_dir)
     work.mkdir(parents=True, exist_ok=True)
-    run = _Run(tuple(backends), int(repeats), int(warmup), int(threads), int(num_images), int(num_calibration),
-               run_bf16, bool(memory), dataset, split, int(accuracy_images), work, rate, progress)
+    run = _Run(
+        tuple(backends),
+        int(repeats),
+        int(warmup),
+        int(threads),
+        int(num_images),
+        int(num_calibration),
+        run_bf16,
+        bool(memory),
+        dataset,
+        split,
+        int(accuracy_images),
+        work,
+        rate,
+        progress,
+    )
     latency, memory_rows, accuracy = [], [], []
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(int(threads))
@@ -603,57 +769,122 @@ def bench_inference(configs: Sequence[str] = ("hvnet", "pvnet", "hvnet_light"), 
         torch.set_num_threads(prev_threads)
         if tmp is not None:
             tmp.cleanup()
-    return {"machine": machine, "conv_rate": [rate], "latency": latency, "memory": memory_rows,
-            "accuracy": accuracy, "targets": _targets(latency)}
+    return {
+        "machine": machine,
+        "conv_rate": [rate],
+        "latency": latency,
+        "memory": memory_rows,
+        "accuracy": accuracy,
+        "targets": _targets(latency),
+    }
 
 
 def _targets(latency: list[dict]) -> list[dict]:
     """The targets (docs/BENCHMARKS.md), from the rows of this run."""
+
     def row(config, backend):
-        return next((r for r in latency if r["config"] == config and r["backend"] == backend and "median_ms" in r), None)
+        return next(
+            (r for r in latency if r["config"] == config and r["backend"] == backend and "median_ms" in r), None
+        )
 
     out = []
     h = row("hvnet", "ort_fp32")
     if h:
-        out.append({"target": "HVNet graph in onnxruntime fp32 within 2x of its FLOP floor",
-                    "measured": f"network {h['network_ms']:.0f} ms vs floor {h['floor_ms']:.0f} ms "
-                                f"= {h['network_over_floor']:.2f}x", "met": h["network_over_floor"] <= 2.0})
+        out.append(
+            {
+                "target": "HVNet graph in onnxruntime fp32 within 2x of its FLOP floor",
+                "measured": f"network {h['network_ms']:.0f} ms vs floor {h['floor_ms']:.0f} ms "
+                f"= {h['network_over_floor']:.2f}x",
+                "met": h["network_over_floor"] <= 2.0,
+            }
+        )
     t = row("hvnet", "torch")
     onboard = [r for r in (row("hvnet", "ort_fp32"), row("hvnet", "ort_int8")) if r]
     if t and onboard:
         best = min(onboard, key=lambda r: r["median_ms"])
         sp = t["median_ms"] / best["median_ms"]
-        out.append({"target": "onboard path (fp32 or int8) >= 2x faster than torch eager NCHW, end to end (HVNet)",
-                    "measured": f"{best['backend']} {best['median_ms']:.0f} ms vs torch {t['median_ms']:.0f} ms "
-                                f"= {sp:.2f}x", "met": sp >= 2.0})
+        out.append(
+            {
+                "target": "onboard path (fp32 or int8) >= 2x faster than torch eager NCHW, end to end (HVNet)",
+                "measured": f"{best['backend']} {best['median_ms']:.0f} ms vs torch {t['median_ms']:.0f} ms "
+                f"= {sp:.2f}x",
+                "met": sp >= 2.0,
+            }
+        )
     light = [r for r in (row("hvnet_light", "ort_fp32"), row("hvnet_light", "ort_int8")) if r]
     if light:
         best = max(light, key=lambda r: r["images_per_s"])
-        out.append({"target": "light configuration (os 16, conf 16-128, 240x320) >= 10 images/s",
-                    "measured": f"{best['backend']} {best['images_per_s']:.1f} images/s "
-                                f"({best['GFLOP']:.1f} GFLOP)", "met": best["images_per_s"] >= 10.0})
+        out.append(
+            {
+                "target": "light configuration (os 16, conf 16-128, 240x320) >= 10 images/s",
+                "measured": f"{best['backend']} {best['images_per_s']:.1f} images/s ({best['GFLOP']:.1f} GFLOP)",
+                "met": best["images_per_s"] >= 10.0,
+            }
+        )
     hv, pv = row("hvnet", "ort_fp32"), row("pvnet", "ort_fp32")
     if hv and pv:
-        out.append({"target": "(comparison) HVNet vs PVNet pipeline, onnxruntime fp32, end to end",
-                    "measured": f"HVNet {hv['median_ms']:.0f} ms (voting {hv['voting_ms']:.1f}) vs PVNet "
-                                f"{pv['median_ms']:.0f} ms (RANSAC {pv['voting_ms']:.1f})", "met": None})
+        out.append(
+            {
+                "target": "(comparison) HVNet vs PVNet pipeline, onnxruntime fp32, end to end",
+                "measured": f"HVNet {hv['median_ms']:.0f} ms (voting {hv['voting_ms']:.1f}) vs PVNet "
+                f"{pv['median_ms']:.0f} ms (RANSAC {pv['voting_ms']:.1f})",
+                "met": None,
+            }
+        )
     return out
 
 
 def format_inference_report(result: dict) -> str:
     """Markdown: the machine line and the tables."""
     m = result["machine"]
-    head = (f"Machine: {m['cpu']}, {m['cores']} cores, {m['threads']} threads, torch {m['torch']} (CPU capability "
-            f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
-            f"onnxruntime {m.get('onnxruntime')}; batch 1; latency = median / p90 of the timed calls after warm-up.")
-    lat_cols = ["config", "backend", "input", "median_ms", "p90_ms", "n", "images_per_s", "network_ms", "voting_ms",
-                "pnp_ms", "preprocess_ms", "GFLOP", "floor_ms", "network_over_floor", "model_MB", "note"]
-    return "\n".join([head, "", "## Dense-convolution rate (the compute floor's denominator)", "",
-                      rows_table(result["conv_rate"]), "", "## End-to-end latency and breakdown", "",
-                      rows_table(result["latency"], lat_cols), "", "## Peak RSS (fresh process per backend)", "",
-                      rows_table(result["memory"]) if result["memory"] else "(not measured)", "",
-                      "## Accuracy cost", "", rows_table(_uniform(result["accuracy"])), "",
-                      "## Targets", "", rows_table(result["targets"])])
+    head = (
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['threads']} threads, torch {m['torch']} (CPU capability "
+        f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
+        f"onnxruntime {m.get('onnxruntime')}; batch 1; latency = median / p90 of the timed calls after warm-up."
+    )
+    lat_cols = [
+        "config",
+        "backend",
+        "input",
+        "median_ms",
+        "p90_ms",
+        "n",
+        "images_per_s",
+        "network_ms",
+        "voting_ms",
+        "pnp_ms",
+        "preprocess_ms",
+        "GFLOP",
+        "floor_ms",
+        "network_over_floor",
+        "model_MB",
+        "note",
+    ]
+    return "\n".join(
+        [
+            head,
+            "",
+            "## Dense-convolution rate (the compute floor's denominator)",
+            "",
+            rows_table(result["conv_rate"]),
+            "",
+            "## End-to-end latency and breakdown",
+            "",
+            rows_table(result["latency"], lat_cols),
+            "",
+            "## Peak RSS (fresh process per backend)",
+            "",
+            rows_table(result["memory"]) if result["memory"] else "(not measured)",
+            "",
+            "## Accuracy cost",
+            "",
+            rows_table(_uniform(result["accuracy"])),
+            "",
+            "## Targets",
+            "",
+            rows_table(result["targets"]),
+        ]
+    )
 
 
 def _uniform(rows: list[dict]) -> list[dict]:
@@ -661,4 +892,3 @@ def _uniform(rows: list[dict]) -> list[dict]:
     for r in rows:
         cols += [k for k in r if k not in cols]
     return [{c: r.get(c) for c in cols} for r in rows]
-

@@ -151,8 +151,13 @@ def first_call_peak_rss_mb(case: dict, timeout_s: float = 1800.0) -> float | Non
     ``case``: the keyword arguments of :func:`make_case` (JSON-serialisable)."""
     code = "import sys, json; from hvnet.benchmarks.models import _memory_child; _memory_child(json.loads(sys.argv[1]))"
     try:
-        res = subprocess.run([sys.executable, "-c", code, json.dumps(case)], capture_output=True, text=True,
-                             timeout=timeout_s, check=True)
+        res = subprocess.run(
+            [sys.executable, "-c", code, json.dumps(case)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            check=True,
+        )
         return float(json.loads(res.stdout.strip().splitlines()[-1])["peak_mb"])
     except (subprocess.SubprocessError, ValueError, IndexError, KeyError):
         return None
@@ -167,8 +172,15 @@ def _memory_child(case: dict) -> None:
 # ----------------------------------------------------------------------------- synthetic fields
 
 
-def synthetic_scene(height: int, width: int, num_keypoints: int = 9, outlier_fraction: float = 0.3,
-                    noise_deg: float = 0.0, heatmap: str = "ideal", seed: int = 0) -> dict:
+def synthetic_scene(
+    height: int,
+    width: int,
+    num_keypoints: int = 9,
+    outlier_fraction: float = 0.3,
+    noise_deg: float = 0.0,
+    heatmap: str = "ideal",
+    seed: int = 0,
+) -> dict:
     """Ideal-ish network outputs for one image (batch 1), float32.
 
     Returns ``mask`` (1, 1, H, W) 0/1, ``vectors`` (1, 2K, H, W) unit vectors
@@ -216,12 +228,19 @@ def synthetic_scene(height: int, width: int, num_keypoints: int = 9, outlier_fra
 NETWORK_CASES = {
     "stage_os8": ("vector-field stage", "os 8, fp32", {"output_stride": 8}),
     "stage_os8_cl": ("vector-field stage", "os 8, fp32, channels_last", {"output_stride": 8, "channels_last": True}),
-    "stage_os8_bf16_cl": ("vector-field stage", "os 8, bf16 autocast, channels_last",
-                          {"output_stride": 8, "channels_last": True, "bf16": True}),
+    "stage_os8_bf16_cl": (
+        "vector-field stage",
+        "os 8, bf16 autocast, channels_last",
+        {"output_stride": 8, "channels_last": True, "bf16": True},
+    ),
     "stage_os8_bf16": ("vector-field stage", "os 8, bf16 autocast", {"output_stride": 8, "bf16": True}),
     "stage_os16": ("vector-field stage", "os 16, fp32", {"output_stride": 16}),
     "conf_32_256": ("confidence net", "32–256, fp32", {"channels": (32, 64, 128, 256)}),
-    "conf_32_256_cl": ("confidence net", "32–256, fp32, channels_last", {"channels": (32, 64, 128, 256), "channels_last": True}),
+    "conf_32_256_cl": (
+        "confidence net",
+        "32–256, fp32, channels_last",
+        {"channels": (32, 64, 128, 256), "channels_last": True},
+    ),
     "conf_16_128": ("confidence net", "16–128, fp32", {"channels": (16, 32, 64, 128)}),
 }
 VOTING_CASES = {
@@ -257,47 +276,83 @@ def make_case(name: str, height: int, width: int, num_keypoints: int = 9, seed: 
             with torch.inference_mode(), ctx:
                 return module(x)
 
-        return {"fn": fn, "component": component, "variant": variant, "params": count_parameters(module),
-                "module": module, "flops_ok": not (bf16 or cl)}
+        return {
+            "fn": fn,
+            "component": component,
+            "variant": variant,
+            "params": count_parameters(module),
+            "module": module,
+            "flops_ok": not (bf16 or cl),
+        }
     if name in VOTING_CASES:
         component, variant, kw = VOTING_CASES[name]
         scene = synthetic_scene(H, W, K, seed=seed)
         if component == "Hough voting":
+
             def fn():
                 with torch.inference_mode():
                     return hough_voting(scene["mask"], scene["vectors"], scene["heatmaps"], **kw)
         else:
+
             def fn():
                 with torch.inference_mode():
                     return ransac_voting(scene["mask"], scene["vectors"], **kw)
+
         return {"fn": fn, "component": component, "variant": variant, "params": 0, "module": None, "flops_ok": False}
     raise ValueError(f"name: unknown case {name!r}; available: {sorted(NETWORK_CASES) + sorted(VOTING_CASES)}")
 
 
-def bench_case(name: str, height: int, width: int, num_keypoints: int = 9, warmup: int = 2, repeats: int = 10,
-               threads: int = 2, slow_s: float = 30.0, memory: bool = True, flops: bool = True) -> dict:
+def bench_case(
+    name: str,
+    height: int,
+    width: int,
+    num_keypoints: int = 9,
+    warmup: int = 2,
+    repeats: int = 10,
+    threads: int = 2,
+    slow_s: float = 30.0,
+    memory: bool = True,
+    flops: bool = True,
+) -> dict:
     """One table row: params, GFLOP, median latency (ms), n, peak MB (fresh subprocess)."""
     prev = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
         c = make_case(name, height, width, num_keypoints)
-        row = {"component": c["component"], "variant": c["variant"], "input": f"{height}x{width}",
-               "params_M": c["params"] / 1e6 if c["params"] else None}
+        row = {
+            "component": c["component"],
+            "variant": c["variant"],
+            "input": f"{height}x{width}",
+            "params_M": c["params"] / 1e6 if c["params"] else None,
+        }
         row["GFLOP"] = count_flops(c["fn"]) / 1e9 if (flops and c["flops_ok"]) else None
         t = time_call(c["fn"], warmup=warmup, repeats=repeats, slow_s=slow_s)
         row.update(latency_ms=t["median_ms"], min_ms=t["min_ms"], n=t["n"])
     finally:
         torch.set_num_threads(prev)
-    row["peak_MB"] = first_call_peak_rss_mb({"name": name, "height": height, "width": width,
-                                             "num_keypoints": num_keypoints, "threads": threads}) if memory else None
+    row["peak_MB"] = (
+        first_call_peak_rss_mb(
+            {"name": name, "height": height, "width": width, "num_keypoints": num_keypoints, "threads": threads}
+        )
+        if memory
+        else None
+    )
     return row
 
 
 # ----------------------------------------------------------------------------- accuracy
 
 
-def voting_accuracy(height: int, width: int, num_keypoints: int = 9, trials: int = 5, outlier_fraction: float = 0.3,
-                    noise_degs: Sequence[float] = (0.0, 3.0), threads: int = 2, seed: int = 0) -> list[dict]:
+def voting_accuracy(
+    height: int,
+    width: int,
+    num_keypoints: int = 9,
+    trials: int = 5,
+    outlier_fraction: float = 0.3,
+    noise_degs: Sequence[float] = (0.0, 3.0),
+    threads: int = 2,
+    seed: int = 0,
+) -> list[dict]:
     """Keypoint error (px) of Hough (hard, soft) and RANSAC voting on the same synthetic
     fields (``trials`` scenes per case), for ``outlier_fraction`` random vectors and
     each angular noise in ``noise_degs``, with the ``ideal`` and ``degraded`` heatmaps;
@@ -336,14 +391,19 @@ def voting_accuracy(height: int, width: int, num_keypoints: int = 9, trials: int
                         valid[m] += ok.flatten().tolist()
                 for m in methods:  # RANSAC ignores heatmaps: its ideal/degraded rows are the same fields
                     e = errs[m]
-                    rows.append({
-                        "input": f"{height}x{width}", "field": field, "heatmaps": hm_kind, "method": m,
-                        "err_mean_px": statistics.fmean(e) if e else None,
-                        "err_median_px": statistics.median(e) if e else None,
-                        "err_max_px": max(e) if e else None,
-                        "valid_pct": 100.0 * sum(valid[m]) / max(len(valid[m]), 1),
-                        "median_ms": statistics.median(times[m]),
-                    })
+                    rows.append(
+                        {
+                            "input": f"{height}x{width}",
+                            "field": field,
+                            "heatmaps": hm_kind,
+                            "method": m,
+                            "err_mean_px": statistics.fmean(e) if e else None,
+                            "err_median_px": statistics.median(e) if e else None,
+                            "err_max_px": max(e) if e else None,
+                            "valid_pct": 100.0 * sum(valid[m]) / max(len(valid[m]), 1),
+                            "median_ms": statistics.median(times[m]),
+                        }
+                    )
     finally:
         torch.set_num_threads(prev)
     return rows
@@ -352,13 +412,28 @@ def voting_accuracy(height: int, width: int, num_keypoints: int = 9, trials: int
 # ----------------------------------------------------------------------------- the whole run
 
 
-def bench_models(sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)), num_keypoints: int = 9,
-                 network_cases: Sequence[str] = ("stage_os8", "stage_os8_cl", "stage_os16", "conf_32_256",
-                                                 "conf_32_256_cl", "conf_16_128"),
-                 bf16_cases: Sequence[str] = ("stage_os8_bf16_cl",), bf16_sizes: Sequence[Sequence[int]] | None = None,
-                 voting_cases: Sequence[str] = tuple(VOTING_CASES), warmup: int = 2, repeats: int = 10,
-                 threads: int = 2, slow_s: float = 30.0, trials: int = 5, memory: bool = True,
-                 progress: bool = True) -> dict:
+def bench_models(
+    sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)),
+    num_keypoints: int = 9,
+    network_cases: Sequence[str] = (
+        "stage_os8",
+        "stage_os8_cl",
+        "stage_os16",
+        "conf_32_256",
+        "conf_32_256_cl",
+        "conf_16_128",
+    ),
+    bf16_cases: Sequence[str] = ("stage_os8_bf16_cl",),
+    bf16_sizes: Sequence[Sequence[int]] | None = None,
+    voting_cases: Sequence[str] = tuple(VOTING_CASES),
+    warmup: int = 2,
+    repeats: int = 10,
+    threads: int = 2,
+    slow_s: float = 30.0,
+    trials: int = 5,
+    memory: bool = True,
+    progress: bool = True,
+) -> dict:
     """Run every case at every size; returns ``{"machine", "networks", "voting", "accuracy", "targets"}``.
 
     ``bf16_cases`` run only at ``bf16_sizes`` (default: the smallest size) because
@@ -367,9 +442,15 @@ def bench_models(sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)), num_
     sizes = [tuple(int(v) for v in s) for s in sizes]
     bf16_sizes = [tuple(int(v) for v in s) for s in (bf16_sizes or [min(sizes, key=lambda s: s[0] * s[1])])]
     machine = machine_info()
-    machine.update(torch=torch.__version__, cpu_capability=torch.backends.cpu.get_cpu_capability(),
-                   threads=int(threads), amx_or_avx512_bf16=has_bf16_hw())
-    kw = dict(num_keypoints=num_keypoints, warmup=warmup, repeats=repeats, threads=threads, slow_s=slow_s, memory=memory)
+    machine.update(
+        torch=torch.__version__,
+        cpu_capability=torch.backends.cpu.get_cpu_capability(),
+        threads=int(threads),
+        amx_or_avx512_bf16=has_bf16_hw(),
+    )
+    kw = dict(
+        num_keypoints=num_keypoints, warmup=warmup, repeats=repeats, threads=threads, slow_s=slow_s, memory=memory
+    )
 
     def log(msg):
         if progress:
@@ -381,15 +462,22 @@ def bench_models(sizes: Sequence[Sequence[int]] = ((480, 640), (240, 320)), num_
             log(f"[bench_models] {name} {h}x{w}")
             row = bench_case(name, h, w, **kw)
             if "bf16" in name:
-                row["variant"] += f" ({'AMX/AVX512-BF16' if machine['amx_or_avx512_bf16'] else 'no bf16 hardware: emulated'})"
+                row["variant"] += (
+                    f" ({'AMX/AVX512-BF16' if machine['amx_or_avx512_bf16'] else 'no bf16 hardware: emulated'})"
+                )
             networks.append(row)
         for name in voting_cases:
             log(f"[bench_models] {name} {h}x{w}")
             voting.append(bench_case(name, h, w, **kw))
         log(f"[bench_models] voting accuracy {h}x{w}")
         accuracy += voting_accuracy(h, w, num_keypoints, trials=trials, threads=threads)
-    return {"machine": machine, "networks": networks, "voting": voting, "accuracy": accuracy,
-            "targets": _targets(networks, voting, accuracy, sizes)}
+    return {
+        "machine": machine,
+        "networks": networks,
+        "voting": voting,
+        "accuracy": accuracy,
+        "targets": _targets(networks, voting, accuracy, sizes),
+    }
 
 
 def has_bf16_hw() -> bool:
@@ -412,9 +500,14 @@ def _targets(networks, voting, accuracy, sizes) -> list[dict]:
         soft = next((r for r in voting if r["input"] == inp and r["variant"].startswith("soft")), None)
         ransac = next((r for r in voting if r["input"] == inp and r["component"] == "RANSAC voting"), None)
         if stage and hough:
-            rows.append({"input": inp, "target": "Hough (hard) time ≤ 10 % of the vector-field stage (os 8, fp32)",
-                         "measured": f"{100 * hough['latency_ms'] / stage['latency_ms']:.2f} %",
-                         "met": hough["latency_ms"] <= 0.1 * stage["latency_ms"]})
+            rows.append(
+                {
+                    "input": inp,
+                    "target": "Hough (hard) time ≤ 10 % of the vector-field stage (os 8, fp32)",
+                    "measured": f"{100 * hough['latency_ms'] / stage['latency_ms']:.2f} %",
+                    "met": hough["latency_ms"] <= 0.1 * stage["latency_ms"],
+                }
+            )
         if ransac and hough:
             acc = {(r["field"], r["heatmaps"], r["method"]): r for r in accuracy if r["input"] == inp}
             for field, hm in dict.fromkeys((f, h) for f, h, _ in acc):
@@ -422,29 +515,49 @@ def _targets(networks, voting, accuracy, sizes) -> list[dict]:
                     a, b = acc.get((field, hm, mname)), acc.get((field, hm, "RANSAC"))
                     if vr is None or a is None or b is None or a["err_mean_px"] is None or b["err_mean_px"] is None:
                         continue
-                    rows.append({
-                        "input": inp,
-                        "target": f"Hough ({label}) time ≤ RANSAC time at equal error ({field}, {hm} heatmaps)",
-                        "measured": (f"{vr['latency_ms']:.1f} vs {ransac['latency_ms']:.1f} ms; "
-                                     f"error {a['err_mean_px']:.3f} vs {b['err_mean_px']:.3f} px"),
-                        "met": vr["latency_ms"] <= ransac["latency_ms"] and a["err_mean_px"] <= b["err_mean_px"] + 0.05,
-                    })
+                    rows.append(
+                        {
+                            "input": inp,
+                            "target": f"Hough ({label}) time ≤ RANSAC time at equal error ({field}, {hm} heatmaps)",
+                            "measured": (
+                                f"{vr['latency_ms']:.1f} vs {ransac['latency_ms']:.1f} ms; "
+                                f"error {a['err_mean_px']:.3f} vs {b['err_mean_px']:.3f} px"
+                            ),
+                            "met": vr["latency_ms"] <= ransac["latency_ms"]
+                            and a["err_mean_px"] <= b["err_mean_px"] + 0.05,
+                        }
+                    )
     return rows
 
 
 def format_report(result: dict) -> str:
     """Markdown: machine line + the four tables."""
     m = result["machine"]
-    head = (f"Machine: {m['cpu']}, {m['cores']} cores, torch {m.get('torch')} (CPU capability "
-            f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
-            f"{m.get('threads')} threads, batch 1, eval mode, inference_mode.  latency = median of n calls "
-            f"after warm-up; peak_MB = RSS growth during the first call in a fresh process; GFLOP from "
-            f"torch.utils.flop_counter (convs/matmuls only).")
+    head = (
+        f"Machine: {m['cpu']}, {m['cores']} cores, torch {m.get('torch')} (CPU capability "
+        f"{m.get('cpu_capability')}, bf16 hardware: {'yes' if m.get('amx_or_avx512_bf16') else 'no'}), "
+        f"{m.get('threads')} threads, batch 1, eval mode, inference_mode.  latency = median of n calls "
+        f"after warm-up; peak_MB = RSS growth during the first call in a fresh process; GFLOP from "
+        f"torch.utils.flop_counter (convs/matmuls only)."
+    )
     cols = ["component", "variant", "input", "params_M", "GFLOP", "latency_ms", "min_ms", "n", "peak_MB"]
-    parts = [head, "", "## Networks", "", rows_table(result["networks"], cols), "",
-             "## Voting (synthetic fields: 30 % random vectors, ideal heatmaps)", "",
-             rows_table(result["voting"], ["component", "variant", "input", "latency_ms", "min_ms", "n", "peak_MB"]), "",
-             "## Keypoint error on the same fields", "", rows_table(result["accuracy"]), "",
-             "## Targets", "", rows_table(result["targets"])]
+    parts = [
+        head,
+        "",
+        "## Networks",
+        "",
+        rows_table(result["networks"], cols),
+        "",
+        "## Voting (synthetic fields: 30 % random vectors, ideal heatmaps)",
+        "",
+        rows_table(result["voting"], ["component", "variant", "input", "latency_ms", "min_ms", "n", "peak_MB"]),
+        "",
+        "## Keypoint error on the same fields",
+        "",
+        rows_table(result["accuracy"]),
+        "",
+        "## Targets",
+        "",
+        rows_table(result["targets"]),
+    ]
     return "\n".join(parts)
-

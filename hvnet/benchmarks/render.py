@@ -56,7 +56,9 @@ def bench_pose(mesh: Mesh, K=LINEMOD_K, height: int = 480, fill: float = 0.5):
     return R, np.array([0.0, 0.0, z]) - R @ center
 
 
-def bench_render(meshes: dict[str, Mesh], width: int = 640, height: int = 480, frames: int = 50, backends=None) -> list[dict]:
+def bench_render(
+    meshes: dict[str, Mesh], width: int = 640, height: int = 480, frames: int = 50, backends=None
+) -> list[dict]:
     """Time ``frames`` renders of each mesh with each backend (default light; the
     LINEMOD focal lengths with the principal point at the image centre).
 

@@ -31,8 +31,12 @@ def make_batch(batch: int, height: int, width: int, num_keypoints: int = 9, seed
     r = 0.3 * min(height, width)
     mask = (((xs - width / 2) ** 2 + (ys - height / 2) ** 2) < r * r).float().expand(batch, height, width).clone()
     kp = torch.tensor([width / 2, height / 2]) + (torch.rand(batch, num_keypoints, 2, generator=g) - 0.5) * r
-    return {"image": torch.randn(batch, 3, height, width, generator=g), "mask": mask, "keypoints_2d": kp,
-            "visibility": torch.ones(batch, num_keypoints, dtype=torch.bool)}
+    return {
+        "image": torch.randn(batch, 3, height, width, generator=g),
+        "mask": mask,
+        "keypoints_2d": kp,
+        "visibility": torch.ones(batch, num_keypoints, dtype=torch.bool),
+    }
 
 
 def _model(kind: str, output_stride: int = 8):
@@ -65,9 +69,18 @@ def _step_fn(model, batch, loss: LossSettings, amp_dtype=None, channels_last=Fal
     return step
 
 
-def step_throughput(kind: str, batch: int, height: int, width: int, steps: int = 5, warmup: int = 2,
-                    amp_dtype=None, channels_last: bool = False, output_stride: int = 8,
-                    loss: LossSettings | None = None) -> dict:
+def step_throughput(
+    kind: str,
+    batch: int,
+    height: int,
+    width: int,
+    steps: int = 5,
+    warmup: int = 2,
+    amp_dtype=None,
+    channels_last: bool = False,
+    output_stride: int = 8,
+    loss: LossSettings | None = None,
+) -> dict:
     """Median seconds and images/s of one optimiser step of ``kind`` (hvnet | pvnet) on a (batch, 3, H, W)
     input; loss: None for :func:`default_loss`."""
     torch.manual_seed(0)
@@ -81,10 +94,17 @@ def step_throughput(kind: str, batch: int, height: int, width: int, steps: int =
         step()
         times.append(time.perf_counter() - t0)
     med = float(np.median(times))
-    return {"model": kind, "input": f"{height}x{width}", "batch": batch, "output_stride": output_stride,
-            "precision": "fp32" if amp_dtype is None else str(amp_dtype).removeprefix("torch."),
-            "channels_last": channels_last, "threads": torch.get_num_threads(), "s_per_step": med,
-            "images_per_s": batch / med}
+    return {
+        "model": kind,
+        "input": f"{height}x{width}",
+        "batch": batch,
+        "output_stride": output_stride,
+        "precision": "fp32" if amp_dtype is None else str(amp_dtype).removeprefix("torch."),
+        "channels_last": channels_last,
+        "threads": torch.get_num_threads(),
+        "s_per_step": med,
+        "images_per_s": batch / med,
+    }
 
 
 def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, result_path, loss: LossSettings):
@@ -119,8 +139,16 @@ def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, resu
     dist.destroy_process_group()
 
 
-def ddp_throughput(kind: str, batch_per_rank: int, height: int, width: int, world: int = 2, steps: int = 5,
-                   warmup: int = 2, loss: LossSettings | None = None) -> dict:
+def ddp_throughput(
+    kind: str,
+    batch_per_rank: int,
+    height: int,
+    width: int,
+    world: int = 2,
+    steps: int = 5,
+    warmup: int = 2,
+    loss: LossSettings | None = None,
+) -> dict:
     """Seconds per step and images/s of ``world`` gloo ranks (``batch_per_rank`` each) spawned here."""
     import tempfile
 
@@ -129,16 +157,34 @@ def ddp_throughput(kind: str, batch_per_rank: int, height: int, width: int, worl
     loss = loss or default_loss()
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "t.txt")
-        mp.spawn(_ddp_rank, args=(world, free_port(), kind, batch_per_rank, height, width, steps, warmup, path, loss),
-                 nprocs=world, join=True)
+        mp.spawn(
+            _ddp_rank,
+            args=(world, free_port(), kind, batch_per_rank, height, width, steps, warmup, path, loss),
+            nprocs=world,
+            join=True,
+        )
         s = float(open(path).read())
-    return {"model": kind, "input": f"{height}x{width}", "batch": batch_per_rank * world, "world_size": world,
-            "threads_per_rank": max(1, (os.cpu_count() or 2) // world), "s_per_step": s,
-            "images_per_s": batch_per_rank * world / s}
+    return {
+        "model": kind,
+        "input": f"{height}x{width}",
+        "batch": batch_per_rank * world,
+        "world_size": world,
+        "threads_per_rank": max(1, (os.cpu_count() or 2) // world),
+        "s_per_step": s,
+        "images_per_s": batch_per_rank * world / s,
+    }
 
 
-def run(height: int = 128, width: int = 128, batch: int = 8, steps: int = 5, threads: int = 2,
-        with_bf16: bool = True, with_ddp: bool = True, loss: LossSettings | None = None) -> dict:
+def run(
+    height: int = 128,
+    width: int = 128,
+    batch: int = 8,
+    steps: int = 5,
+    threads: int = 2,
+    with_bf16: bool = True,
+    with_ddp: bool = True,
+    loss: LossSettings | None = None,
+) -> dict:
     """Every row of docs/BENCHMARKS.md's training table: ``{"steps": [...], "ddp": [...]}``."""
     torch.set_num_threads(threads)
     loss = loss or default_loss()
@@ -147,8 +193,11 @@ def run(height: int = 128, width: int = 128, batch: int = 8, steps: int = 5, thr
         rows.append(step_throughput(kind, batch, height, width, steps, loss=loss))
         rows.append(step_throughput(kind, batch, height, width, steps, channels_last=True, loss=loss))
         if with_bf16:
-            rows.append(step_throughput(kind, batch, height, width, steps, amp_dtype=torch.bfloat16,
-                                        channels_last=True, loss=loss))
+            rows.append(
+                step_throughput(
+                    kind, batch, height, width, steps, amp_dtype=torch.bfloat16, channels_last=True, loss=loss
+                )
+            )
     rows.append(step_throughput("hvnet", batch, height, width, steps, output_stride=16, loss=loss))
     ddp = []
     if with_ddp:

@@ -46,11 +46,11 @@ def check_shape(arr: np.ndarray, shape: Sequence[int | None], name: str) -> np.n
     if shape and shape[0] is Ellipsis:
         tail = shape[1:]
         ok = arr.ndim >= len(tail) and all(
-            s is None or d == s for d, s in zip(arr.shape[arr.ndim - len(tail):], tail)
+            s is None or d == s for d, s in zip(arr.shape[arr.ndim - len(tail) :], tail, strict=True)
         )
     else:
         tail = shape
-        ok = arr.ndim == len(shape) and all(s is None or d == s for d, s in zip(arr.shape, shape))
+        ok = arr.ndim == len(shape) and all(s is None or d == s for d, s in zip(arr.shape, shape, strict=True))
     if not ok:
         dims = ", ".join("N" if s is None else str(s) for s in tail)
         want = f"(..., {dims})" if shape and shape[0] is Ellipsis else f"({dims})"
@@ -66,9 +66,7 @@ def check_finite(arr: np.ndarray, name: str) -> np.ndarray:
         return arr
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(
-            f"{name}: must be finite, found {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}"
-        )
+        raise ValueError(f"{name}: must be finite, found {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
     return arr
 
 
@@ -78,7 +76,9 @@ def check_camera_matrix(K, name: str = "K") -> np.ndarray:
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"{name}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
     if K[2, 0] != 0 or K[2, 1] != 0 or abs(K[2, 2] - 1.0) > 1e-9 or K[1, 0] != 0:
-        raise ValueError(f"{name}: expected an upper-triangular intrinsic matrix with last row [0, 0, 1], got {K.tolist()}")
+        raise ValueError(
+            f"{name}: expected an upper-triangular intrinsic matrix with last row [0, 0, 1], got {K.tolist()}"
+        )
     return K
 
 
@@ -103,8 +103,9 @@ def check_rotation(R, name: str = "R", atol: float = ROTATION_ATOL, batch: bool 
         (a, b, c), (d, e, f), (g, h, i) = R.tolist()
         cols = ((a, d, g), (b, e, h), (c, f, i))
         orth = max(
-            abs(sum(x * y for x, y in zip(cols[j], cols[k])) - (1.0 if j == k else 0.0))
-            for j in range(3) for k in range(j, 3)
+            abs(sum(x * y for x, y in zip(cols[j], cols[k], strict=True)) - (1.0 if j == k else 0.0))
+            for j in range(3)
+            for k in range(j, 3)
         )
         det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
         if orth > atol or abs(det - 1.0) > atol:

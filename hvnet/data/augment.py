@@ -266,8 +266,12 @@ def warp_image(image, A, output_size, interpolation=cv2.INTER_LINEAR, border_val
     """``cv2.warpAffine`` an image (H, W[, C]) with the old → new map ``A`` to
     ``output_size`` (H', W'); outside the source: ``border_value``."""
     return cv2.warpAffine(
-        np.ascontiguousarray(image), np.asarray(A, dtype=np.float64), _dsize(output_size),
-        flags=interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=border_value,
+        np.ascontiguousarray(image),
+        np.asarray(A, dtype=np.float64),
+        _dsize(output_size),
+        flags=interpolation,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=border_value,
     )
 
 
@@ -300,7 +304,9 @@ def _fit_scale(mask, output_size) -> float:
     return min(1.0, w / (cols[-1] - cols[0] + 2.0), h / (rows[-1] - rows[0] + 2.0))
 
 
-def sample_geometry(rng, cfg: AugmentConfig, mask, K, R_m2c, t_m2c, input_size, output_size=None, train=True) -> GeometryParams:
+def sample_geometry(
+    rng, cfg: AugmentConfig, mask, K, R_m2c, t_m2c, input_size, output_size=None, train=True
+) -> GeometryParams:
     """Draw (or, for ``train=False`` / ``cfg.enabled=False``, fix) the roll,
     scale and object placement; see the module docstring for the rules.
 
@@ -458,8 +464,16 @@ def random_occlusion(rgb, mask, rng, max_patches=2, size_range=(0.15, 0.45), max
         if rng.uniform() < 0.5:
             cv2.rectangle(patch, (int(cx - aw), int(cy - ah)), (int(cx + aw), int(cy + ah)), 1, thickness=-1)
         else:
-            cv2.ellipse(patch, (int(cx), int(cy)), (max(int(aw), 1), max(int(ah), 1)),
-                        float(rng.uniform(0, 180)), 0, 360, 1, thickness=-1)
+            cv2.ellipse(
+                patch,
+                (int(cx), int(cy)),
+                (max(int(aw), 1), max(int(ah), 1)),
+                float(rng.uniform(0, 180)),
+                0,
+                360,
+                1,
+                thickness=-1,
+            )
         cand = occluded | patch.astype(bool)
         if np.sum(m & cand) > max_fraction * total:
             continue
@@ -480,8 +494,19 @@ def random_occlusion(rgb, mask, rng, max_patches=2, size_range=(0.15, 0.45), max
 # ----------------------------------------------------------------------------- pipeline
 
 
-def augment(rgb, mask, K, R_m2c, t_m2c, rng, cfg: AugmentConfig | None = None, output_size=None,
-            train: bool = True, depth=None, mask_full=None) -> Augmented:
+def augment(
+    rgb,
+    mask,
+    K,
+    R_m2c,
+    t_m2c,
+    rng,
+    cfg: AugmentConfig | None = None,
+    output_size=None,
+    train: bool = True,
+    depth=None,
+    mask_full=None,
+) -> Augmented:
     """Geometry (exact, see module docstring), then in training: background,
     occlusion, colour jitter, blur, noise (each with its probability).
 
@@ -510,11 +535,17 @@ def augment(rgb, mask, K, R_m2c, t_m2c, rng, cfg: AugmentConfig | None = None, o
     else:
         rgb2 = warp_image(rgb, A, out, cv2.INTER_LINEAR, (cfg.border_value,) * 3)
         mask2 = warp_mask(mask, A, out)
-        depth2 = None if depth is None else warp_image(np.asarray(depth, dtype=np.float32), A, out, cv2.INTER_NEAREST, 0)
+        depth2 = (
+            None if depth is None else warp_image(np.asarray(depth, dtype=np.float32), A, out, cv2.INTER_NEAREST, 0)
+        )
         full2 = None if mask_full is None else warp_mask(mask_full, A, out)
-    info = {"theta_deg": g.theta_deg, "scale": g.scale, "center_src": g.center_src.tolist(),
-            "center_dst": g.center_dst.tolist(),
-            "visible_fraction": visible_fraction(mask, A, out)}
+    info = {
+        "theta_deg": g.theta_deg,
+        "scale": g.scale,
+        "center_src": g.center_src.tolist(),
+        "center_dst": g.center_dst.tolist(),
+        "visible_fraction": visible_fraction(mask, A, out),
+    }
 
     if train and cfg.enabled:
         hh, ww = out
@@ -525,8 +556,9 @@ def augment(rgb, mask, K, R_m2c, t_m2c, rng, cfg: AugmentConfig | None = None, o
                 depth2 = np.where(keep, depth2, 0.0).astype(np.float32)
             info["background"] = True
         if rng.uniform() < cfg.occlusion_prob:
-            rgb2, mask2, occ = random_occlusion(rgb2, mask2, rng, cfg.occlusion_max_patches,
-                                                cfg.occlusion_size, cfg.occlusion_max_fraction)
+            rgb2, mask2, occ = random_occlusion(
+                rgb2, mask2, rng, cfg.occlusion_max_patches, cfg.occlusion_size, cfg.occlusion_max_fraction
+            )
             if depth2 is not None:
                 depth2 = np.where(occ, 0.0, depth2).astype(np.float32)
             info["occluded_px"] = int(occ.sum())
@@ -547,10 +579,31 @@ def augment_sample(sample, rng, cfg: AugmentConfig | None = None, output_size=No
     """
     from hvnet.data.records import Sample
 
-    a = augment(sample.rgb, sample.mask, sample.K, sample.R_m2c, sample.t_m2c, rng, cfg, output_size,
-                train, sample.depth, sample.mask_full)
-    new = Sample(rgb=a.rgb, mask=a.mask, K=a.K, R_m2c=a.R_m2c, t_m2c=a.t_m2c, obj_id=sample.obj_id,
-                 depth=a.depth, mask_full=a.mask_full, source=sample.source, meta=dict(sample.meta))
+    a = augment(
+        sample.rgb,
+        sample.mask,
+        sample.K,
+        sample.R_m2c,
+        sample.t_m2c,
+        rng,
+        cfg,
+        output_size,
+        train,
+        sample.depth,
+        sample.mask_full,
+    )
+    new = Sample(
+        rgb=a.rgb,
+        mask=a.mask,
+        K=a.K,
+        R_m2c=a.R_m2c,
+        t_m2c=a.t_m2c,
+        obj_id=sample.obj_id,
+        depth=a.depth,
+        mask_full=a.mask_full,
+        source=sample.source,
+        meta=dict(sample.meta),
+    )
     return new, a
 
 

@@ -76,8 +76,8 @@ def _foil(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     pts = np.stack([xx.ravel() * w / gw, yy.ravel() * h / gh], 1)
     idx = np.empty(len(pts), np.int64)
     for s in range(0, len(pts), 4096):
-        d = ((pts[s:s + 4096, None, :] - seeds[None]) ** 2).sum(-1)
-        idx[s:s + 4096] = d.argmin(1)
+        d = ((pts[s : s + 4096, None, :] - seeds[None]) ** 2).sum(-1)
+        idx[s : s + 4096] = d.argmin(1)
     facet = cv2.resize(bright[idx].reshape(gh, gw), (w, h), interpolation=cv2.INTER_NEAREST)
     facet = facet * (0.8 + 0.4 * _smooth_noise(h, w, rng, 4))
     tint = np.array([255, 200, 90] if rng.random() < 0.6 else [220, 225, 235], np.float32)
@@ -97,7 +97,9 @@ PROCEDURAL_KINDS = {
     "clutter": _clutter,
     "foil": _foil,
     "gradient": _gradient,
-    "dark": lambda h, w, rng: np.full((h, w, 3), rng.uniform(0, 25), np.float32) + 8 * _smooth_noise(h, w, rng)[..., None],
+    "dark": lambda h, w, rng: (
+        np.full((h, w, 3), rng.uniform(0, 25), np.float32) + 8 * _smooth_noise(h, w, rng)[..., None]
+    ),
 }
 
 
@@ -144,7 +146,7 @@ def random_crop_fill(img: np.ndarray, height: int, width: int, rng: np.random.Ge
     img = cv2.resize(img, (max(width, math.ceil(w * s)), max(height, math.ceil(h * s))), interpolation=cv2.INTER_AREA)
     y = int(rng.integers(0, img.shape[0] - height + 1))
     x = int(rng.integers(0, img.shape[1] - width + 1))
-    return np.ascontiguousarray(img[y:y + height, x:x + width])
+    return np.ascontiguousarray(img[y : y + height, x : x + width])
 
 
 def apply_exposure(rgb: np.ndarray, gain: float = 1.0, gamma: float = 1.0, offset: float = 0.0) -> np.ndarray:
@@ -153,8 +155,14 @@ def apply_exposure(rgb: np.ndarray, gain: float = 1.0, gamma: float = 1.0, offse
     return np.clip(255.0 * x + offset, 0, 255).astype(np.uint8)
 
 
-def add_glare(rgb: np.ndarray, rng: np.random.Generator, threshold: int = 200, strength: float = 1.2,
-              radius_frac: float = 0.04, streaks: bool = True) -> np.ndarray:
+def add_glare(
+    rgb: np.ndarray,
+    rng: np.random.Generator,
+    threshold: int = 200,
+    strength: float = 1.2,
+    radius_frac: float = 0.04,
+    streaks: bool = True,
+) -> np.ndarray:
     """Bloom around saturated pixels plus optional lens streaks (the HVNet paper's halogen glare)."""
     img = rgb.astype(np.float32)
     bright = np.clip(img.max(axis=2) - threshold, 0, None)
@@ -200,8 +208,9 @@ def add_blur(rgb: np.ndarray, rng: np.random.Generator, sigma: float = 1.0, moti
     return out
 
 
-def add_depth_noise(depth_mm: np.ndarray, rng: np.random.Generator, sigma_at_1m: float = 1.0,
-                    dropout: float = 0.0) -> np.ndarray:
+def add_depth_noise(
+    depth_mm: np.ndarray, rng: np.random.Generator, sigma_at_1m: float = 1.0, dropout: float = 0.0
+) -> np.ndarray:
     """Axial depth noise growing with z² (structured-light / stereo sensors: σ(z) = σ₁ₘ·(z/1 m)²)
     and random pixel dropout (set to 0 = no measurement).  Empty pixels stay 0."""
     d = depth_mm.astype(np.float32)

@@ -15,8 +15,16 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation
 
-__all__ = ["bbox_from_mask", "gt_info_entry", "gt_entries_for_image", "as_mask", "json_floats", "check_depth_scale",
-           "VISIB_DELTA_MM", "depth_visible"]
+__all__ = [
+    "bbox_from_mask",
+    "gt_info_entry",
+    "gt_entries_for_image",
+    "as_mask",
+    "json_floats",
+    "check_depth_scale",
+    "VISIB_DELTA_MM",
+    "depth_visible",
+]
 
 #: Tolerance (mm) of the depth visibility test: bop_toolkit's ``calc_gt_info`` uses 15 mm.
 VISIB_DELTA_MM = 15.0
@@ -140,8 +148,9 @@ def _translation(value, name: str) -> np.ndarray:
     return t
 
 
-def gt_entries_for_image(K, objects: Sequence[Mapping], depth=None, depth_scale: float = 0.1,
-                         R_w2c=None, t_w2c=None) -> tuple[dict, list[dict], list[dict]]:
+def gt_entries_for_image(
+    K, objects: Sequence[Mapping], depth=None, depth_scale: float = 0.1, R_w2c=None, t_w2c=None
+) -> tuple[dict, list[dict], list[dict]]:
     """The three JSON entries of one image: ``(scene_camera entry, scene_gt list, scene_gt_info list)``.
 
     K: (3, 3).  objects: dicts with ``obj_id``, ``R_m2c`` (3, 3), ``t_m2c`` (3,) mm,
@@ -165,8 +174,7 @@ def gt_entries_for_image(K, objects: Sequence[Mapping], depth=None, depth_scale:
         t = _translation(o["t_m2c"], f"objects[{i}].t_m2c")
         gt.append({"cam_R_m2c": json_floats(R), "cam_t_m2c": json_floats(t), "obj_id": int(o["obj_id"])})
         try:
-            info.append(gt_info_entry(o["mask_full"], o["mask_visib"], depth,
-                                      o.get("px_count_all"), o.get("bbox_obj")))
+            info.append(gt_info_entry(o["mask_full"], o["mask_visib"], depth, o.get("px_count_all"), o.get("bbox_obj")))
         except ValueError as exc:
             raise ValueError(f"objects[{i}]: {exc}") from None
     return cam, gt, info

@@ -339,7 +339,10 @@ def read_split_file(path) -> tuple[list[tuple[int | None, int]], dict[tuple[int,
         for i, t in enumerate(raw):
             if not isinstance(t, dict) or not {"scene_id", "im_id", "obj_id"} <= set(t):
                 raise BopFormatError(path, f"target {i}", "must be an object with scene_id, im_id, obj_id")
-            key = (_integer(t["scene_id"], path, f"target {i}, scene_id"), _integer(t["im_id"], path, f"target {i}, im_id"))
+            key = (
+                _integer(t["scene_id"], path, f"target {i}, scene_id"),
+                _integer(t["im_id"], path, f"target {i}, im_id"),
+            )
             targets.setdefault(key, set()).add(_integer(t["obj_id"], path, f"target {i}, obj_id"))
             if key not in seen:
                 seen.add(key)
@@ -356,7 +359,9 @@ def read_split_file(path) -> tuple[list[tuple[int | None, int]], dict[tuple[int,
             else:
                 key = (None, int(Path(parts[-1]).stem))
         except ValueError:
-            raise BopFormatError(path, f"line {lineno}", f"expected 'scene_id/im_id' or 'im_id', got {line!r}") from None
+            raise BopFormatError(
+                path, f"line {lineno}", f"expected 'scene_id/im_id' or 'im_id', got {line!r}"
+            ) from None
         if key not in seen:
             seen.add(key)
             images.append(key)
@@ -627,9 +632,7 @@ class BopReader:
             ids = [int(s) for s in scenes]
             missing = [s for s in ids if s not in found]
             if missing:
-                raise FileNotFoundError(
-                    2, f"scene(s) {missing} not found (no scene_gt.json)", str(self.split_root)
-                )
+                raise FileNotFoundError(2, f"scene(s) {missing} not found (no scene_gt.json)", str(self.split_root))
             return sorted(set(ids))
         if wanted is not None and all(s is not None for s, _ in wanted):
             return sorted({s for s, _ in wanted} & set(found))
@@ -644,8 +647,11 @@ class BopReader:
                 return False
         if self.min_visib_fract > 0:
             if ann.visib_fract is None:  # scene_gt_info.json present but without the field
-                raise BopFormatError(im.split_dir / "scene_gt_info.json", f"image {im.im_id}, gt {ann.gt_index}, visib_fract",
-                                     "missing (needed for min_visib_fract)")
+                raise BopFormatError(
+                    im.split_dir / "scene_gt_info.json",
+                    f"image {im.im_id}, gt {ann.gt_index}, visib_fract",
+                    "missing (needed for min_visib_fract)",
+                )
             return ann.visib_fract >= self.min_visib_fract
         return True
 
@@ -674,7 +680,9 @@ class BopReader:
         n_before = len(self.images)
         for im_id in im_ids:
             if im_id not in cams:
-                raise BopFormatError(sdir / "scene_camera.json", f"image {im_id}", "missing (the image is in scene_gt.json)")
+                raise BopFormatError(
+                    sdir / "scene_camera.json", f"image {im_id}", "missing (the image is in scene_gt.json)"
+                )
             cam = cams[im_id]
             anns = []
             info_list = None
@@ -687,19 +695,32 @@ class BopReader:
                 inf = info_list[g] if info_list is not None else {}
                 anns.append(
                     BopAnnotation(
-                        obj_id=gt["obj_id"], gt_index=g, R_m2c=gt["R_m2c"], t_m2c=gt["t_m2c"],
-                        bbox_obj=inf.get("bbox_obj"), bbox_visib=inf.get("bbox_visib"),
-                        px_count_all=inf.get("px_count_all"), px_count_visib=inf.get("px_count_visib"),
-                        visib_fract=inf.get("visib_fract"), px_count_valid=inf.get("px_count_valid"),
+                        obj_id=gt["obj_id"],
+                        gt_index=g,
+                        R_m2c=gt["R_m2c"],
+                        t_m2c=gt["t_m2c"],
+                        bbox_obj=inf.get("bbox_obj"),
+                        bbox_visib=inf.get("bbox_visib"),
+                        px_count_all=inf.get("px_count_all"),
+                        px_count_visib=inf.get("px_count_visib"),
+                        visib_fract=inf.get("visib_fract"),
+                        px_count_valid=inf.get("px_count_valid"),
                     )
                 )
             self.images.append(
                 BopImage(
-                    scene_id=scene_id, im_id=im_id, rgb_path=rgb_files.get(im_id, rgb_dir / f"{im_id:06d}.png"),
+                    scene_id=scene_id,
+                    im_id=im_id,
+                    rgb_path=rgb_files.get(im_id, rgb_dir / f"{im_id:06d}.png"),
                     depth_path=None if depth_files is None else depth_files.get(im_id, depth_dir / f"{im_id:06d}.png"),
-                    K=cam["K"], depth_scale=cam["depth_scale"] if cam["depth_scale"] is not None else default_scale,
-                    width=width, height=height, annotations=anns, split_dir=sdir,
-                    R_w2c=cam["R_w2c"], t_w2c=cam["t_w2c"],
+                    K=cam["K"],
+                    depth_scale=cam["depth_scale"] if cam["depth_scale"] is not None else default_scale,
+                    width=width,
+                    height=height,
+                    annotations=anns,
+                    split_dir=sdir,
+                    R_w2c=cam["R_w2c"],
+                    t_w2c=cam["t_w2c"],
                 )
             )
         if self.min_visib_fract > 0 and infos is None:
@@ -708,7 +729,7 @@ class BopReader:
                 im = self.images[idx]
                 if self.obj_ids is not None and not any(a.obj_id in self.obj_ids for a in im.annotations):
                     continue
-                for ann, inf in zip(im.annotations, self.rendered_gt_info(idx)):
+                for ann, inf in zip(im.annotations, self.rendered_gt_info(idx), strict=True):
                     ann.visib_fract = inf["visib_fract"]
                     ann.px_count_all = inf["px_count_all"]
                     ann.px_count_visib = inf["px_count_visib"]
@@ -725,7 +746,9 @@ class BopReader:
         if size is None and paths:
             raise ValueError(f"{rgb_dir}: no readable rgb image and no camera.json width/height for the scene's size")
         if size is None:
-            raise FileNotFoundError(2, "no rgb image and no camera.json width/height for the scene's size", str(rgb_dir))
+            raise FileNotFoundError(
+                2, "no rgb image and no camera.json width/height for the scene's size", str(rgb_dir)
+            )
         return size
 
     # ------------------------------------------------------------------ SampleSource
@@ -744,11 +767,22 @@ class BopReader:
         depth = self.load_depth(im) if im.depth_path is not None else None
         mask_full, mask_visib = self.masks(im, ann)
         return Sample(
-            rgb=rgb, mask=mask_visib, K=im.K, R_m2c=ann.R_m2c, t_m2c=ann.t_m2c, obj_id=ann.obj_id,
-            depth=depth, mask_full=mask_full, source=f"{im.rgb_path} gt {ann.gt_index}",
+            rgb=rgb,
+            mask=mask_visib,
+            K=im.K,
+            R_m2c=ann.R_m2c,
+            t_m2c=ann.t_m2c,
+            obj_id=ann.obj_id,
+            depth=depth,
+            mask_full=mask_full,
+            source=f"{im.rgb_path} gt {ann.gt_index}",
             meta={
-                "scene_id": im.scene_id, "im_id": im.im_id, "gt_index": ann.gt_index,
-                "visib_fract": ann.visib_fract, "bbox_obj": ann.bbox_obj, "bbox_visib": ann.bbox_visib,
+                "scene_id": im.scene_id,
+                "im_id": im.im_id,
+                "gt_index": ann.gt_index,
+                "visib_fract": ann.visib_fract,
+                "bbox_obj": ann.bbox_obj,
+                "bbox_visib": ann.bbox_visib,
             },
         )
 
@@ -766,7 +800,11 @@ class BopReader:
         if image.depth_path is None:
             raise FileNotFoundError(2, "scene has no depth folder", str(image.split_dir / "depth"))
         if image.depth_scale is None:
-            raise BopFormatError(image.split_dir / "scene_camera.json", f"image {image.im_id}, depth_scale", "missing (needed to read depth)")
+            raise BopFormatError(
+                image.split_dir / "scene_camera.json",
+                f"image {image.im_id}, depth_scale",
+                "missing (needed to read depth)",
+            )
         d = read_image(image.depth_path, cv2.IMREAD_UNCHANGED)
         if d.ndim != 2:
             raise ValueError(f"{image.depth_path}: depth must be a single-channel image, got shape {d.shape}")
@@ -795,8 +833,16 @@ class BopReader:
 
     def render_full_mask(self, image: BopImage, ann: BopAnnotation) -> np.ndarray:
         """(H, W) bool silhouette of the object alone (pixel centres inside a projected triangle)."""
-        out = render(self.mesh(ann.obj_id), image.K, ann.R_m2c, ann.t_m2c, image.width, image.height,
-                     light=False, backend=self.render_backend)
+        out = render(
+            self.mesh(ann.obj_id),
+            image.K,
+            ann.R_m2c,
+            ann.t_m2c,
+            image.width,
+            image.height,
+            light=False,
+            backend=self.render_backend,
+        )
         return np.asarray(out["mask"], dtype=bool)
 
     def _depth_for_test(self, image: BopImage) -> np.ndarray | None:
@@ -859,13 +905,26 @@ class BopReader:
         inst, depth = self._instance_map(image_index)
         out = []
         for ann in im.annotations:
-            n_all, box_all, full = silhouette_stats(self.mesh(ann.obj_id), im.K, ann.R_m2c, ann.t_m2c, im.width,
-                                                    im.height, backend=self.render_backend, return_mask=True)
+            n_all, box_all, full = silhouette_stats(
+                self.mesh(ann.obj_id),
+                im.K,
+                ann.R_m2c,
+                ann.t_m2c,
+                im.width,
+                im.height,
+                backend=self.render_backend,
+                return_mask=True,
+            )
             visib = inst == ann.gt_index
             n_vis = int(visib.sum())
             box = box_all if n_vis > 0 and box_all is not None else [-1, -1, -1, -1]
-            entry = {"bbox_obj": box, "bbox_visib": bbox_from_mask(visib), "px_count_all": n_all,
-                     "px_count_visib": n_vis, "visib_fract": n_vis / n_all if n_all > 0 else 0.0}
+            entry = {
+                "bbox_obj": box,
+                "bbox_visib": bbox_from_mask(visib),
+                "px_count_all": n_all,
+                "px_count_visib": n_vis,
+                "visib_fract": n_vis / n_all if n_all > 0 else 0.0,
+            }
             if depth is not None:
                 entry["px_count_valid"] = int(np.count_nonzero(np.asarray(full) & (depth > 0)))
             out.append(entry)

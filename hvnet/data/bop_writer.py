@@ -55,6 +55,7 @@ def depth_scale_for(depth, minimum: float = MIN_AUTO_DEPTH_SCALE) -> float:
                 return s
         decade *= 10.0
 
+
 def _imwrite(path: Path, image: np.ndarray) -> None:
     """cv2.imwrite to a temp file in the same folder + os.replace (no half-written images)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
@@ -69,8 +70,15 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         raise
 
 
-def write_image_files(scene_dir, im_id: int, rgb, objects: Sequence[Mapping] = (), depth=None,
-                      depth_scale: float = 0.1, rgb_ext: str = ".png") -> None:
+def write_image_files(
+    scene_dir,
+    im_id: int,
+    rgb,
+    objects: Sequence[Mapping] = (),
+    depth=None,
+    depth_scale: float = 0.1,
+    rgb_ext: str = ".png",
+) -> None:
     """Write one image's files into ``scene_dir``: ``rgb/``, ``depth/`` (when given),
     ``mask/`` and ``mask_visib/`` (one PNG 0/255 per object, in order).
 
@@ -96,8 +104,10 @@ def write_image_files(scene_dir, im_id: int, rgb, objects: Sequence[Mapping] = (
             raise ValueError("depth: must be finite and >= 0 mm")
         q = np.round(d / s)
         if q.max() > 65535:
-            raise ValueError(f"depth: {d.max()} mm / depth_scale {s} exceeds uint16 (65535); use a larger depth_scale "
-                             f"(at least {d.max() / 65535:.4g} mm per unit; hvnet synth: depth_scale=auto picks one)")
+            raise ValueError(
+                f"depth: {d.max()} mm / depth_scale {s} exceeds uint16 (65535); use a larger depth_scale "
+                f"(at least {d.max() / 65535:.4g} mm per unit; hvnet synth: depth_scale=auto picks one)"
+            )
         _imwrite(scene_dir / "depth" / f"{im_id:06d}.png", q.astype(np.uint16))
     for g, o in enumerate(objects):
         for key, sub in (("mask_full", "mask"), ("mask_visib", "mask_visib")):
@@ -108,6 +118,7 @@ def write_image_files(scene_dir, im_id: int, rgb, objects: Sequence[Mapping] = (
 def _json_text(obj) -> str:
     """JSON with one top-level entry per line (BOP style), sorted by integer key when keys are ids."""
     if isinstance(obj, dict):
+
         def order(k):
             s = str(k)
             return (0, int(s), s) if s.lstrip("-").isdigit() else (1, 0, s)
@@ -165,8 +176,17 @@ class BopWriter:
         self.gt_info: dict[int, list] = {}
         self.closed = False
 
-    def write_image(self, im_id: int, rgb, K, objects: Sequence[Mapping] = (), depth=None,
-                    depth_scale: float = 0.1, R_w2c=None, t_w2c=None) -> tuple[dict, list, list]:
+    def write_image(
+        self,
+        im_id: int,
+        rgb,
+        K,
+        objects: Sequence[Mapping] = (),
+        depth=None,
+        depth_scale: float = 0.1,
+        R_w2c=None,
+        t_w2c=None,
+    ) -> tuple[dict, list, list]:
         """Write one image (see :func:`write_image_files`) and collect its entries (returned too)."""
         entries = gt_entries_for_image(K, objects, depth, depth_scale, R_w2c, t_w2c)
         write_image_files(self.scene_dir, im_id, rgb, objects, depth, depth_scale)
@@ -202,14 +222,27 @@ def write_camera_json(root, K, width: int, height: int, depth_scale: float = 0.1
     w, h = int(width), int(height)
     if w <= 0 or h <= 0:
         raise ValueError(f"width, height: must be > 0, got {width}x{height}")
-    write_json_atomic(Path(root) / "camera.json", {
-        "cx": float(K[0, 2]), "cy": float(K[1, 2]), "depth_scale": check_depth_scale(depth_scale),
-        "fx": float(K[0, 0]), "fy": float(K[1, 1]), "height": h, "width": w,
-    })
+    write_json_atomic(
+        Path(root) / "camera.json",
+        {
+            "cx": float(K[0, 2]),
+            "cy": float(K[1, 2]),
+            "depth_scale": check_depth_scale(depth_scale),
+            "fx": float(K[0, 0]),
+            "fy": float(K[1, 1]),
+            "height": h,
+            "width": w,
+        },
+    )
 
 
-def write_models(root, meshes: Mapping[int, Mesh], keypoints: Mapping[int, np.ndarray] | None = None,
-                 symmetries: Mapping[int, Mapping] | None = None, merge: bool = False) -> None:
+def write_models(
+    root,
+    meshes: Mapping[int, Mesh],
+    keypoints: Mapping[int, np.ndarray] | None = None,
+    symmetries: Mapping[int, Mapping] | None = None,
+    merge: bool = False,
+) -> None:
     """Write ``models/obj_{id:06d}.ply``, ``models/models_info.json`` and (when given)
     ``keypoints_3d.json`` at root.
 

@@ -63,7 +63,6 @@ from hvnet.geometry import LINEMOD_K
 __all__ = ["Problem", "CheckReport", "check_dataset", "run_checks", "main"]
 
 
-
 @dataclass(frozen=True)
 class Problem:
     """One problem: ``file`` (relative to the checked path), ``field`` (where in it), ``message``."""
@@ -197,8 +196,6 @@ def _principal_point_problem(K, width, height) -> str | None:
     if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
         return f"principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} image"
     return None
-
-
 
 
 # --------------------------------------------------------------------------- BOP
@@ -346,9 +343,18 @@ class _BopChecker:
         gts = self._instances(raw_gt, gt_path, parse_gt_entry) if raw_gt is not None else {}
         infos = self._instances(raw_info, info_path, parse_gt_info_entry) if raw_info is not None else None
         mask_dirs = [d for d in (sdir / "mask", sdir / "mask_visib") if d.is_dir()]
-        return _Scene(sdir=sdir, gt_path=gt_path, cam_path=cam_path, info_path=info_path, raw_gt=raw_gt,
-                      cams_given=isinstance(raw_cam, dict), gts=gts, cams=self._cameras(raw_cam, cam_path),
-                      infos=infos, mask_dirs=mask_dirs)
+        return _Scene(
+            sdir=sdir,
+            gt_path=gt_path,
+            cam_path=cam_path,
+            info_path=info_path,
+            raw_gt=raw_gt,
+            cams_given=isinstance(raw_cam, dict),
+            gts=gts,
+            cams=self._cameras(raw_cam, cam_path),
+            infos=infos,
+            mask_dirs=mask_dirs,
+        )
 
     def _cameras(self, raw_cam, cam_path: Path) -> dict[int, dict | None]:
         """scene_camera.json parsed per image (None: a malformed entry, reported)."""
@@ -412,8 +418,9 @@ class _BopChecker:
         model in view (unless scene_gt_info.json says nothing is visible), its masks exist."""
         where = f"image {im}, gt {g}"
         self.used_objects.setdefault(gt["obj_id"], (sc.gt_path, f"{where}, obj_id"))
-        prob = _pose_problem(gt["R_m2c"], gt["t_m2c"], K, self._corners(gt["obj_id"]),
-                             *(size if size is not None else (None, None)))
+        prob = _pose_problem(
+            gt["R_m2c"], gt["t_m2c"], K, self._corners(gt["obj_id"]), *(size if size is not None else (None, None))
+        )
         if prob is not None and prob[0] == "pose":
             # BOP annotates objects out of view too (LM-O image 97, gt 5): fine when
             # scene_gt_info.json agrees that nothing of it is visible.
@@ -471,10 +478,15 @@ class _BopChecker:
         cam = self.camera
         if cam is not None and cam["width"] and cam["height"]:
             if size != (cam["width"], cam["height"]):
-                self.col.add(path, "size", f"{size[0]}x{size[1]} != camera.json width x height {cam['width']}x{cam['height']}")
+                self.col.add(
+                    path, "size", f"{size[0]}x{size[1]} != camera.json width x height {cam['width']}x{cam['height']}"
+                )
         elif scene_size is not None and size != scene_size:
-            self.col.add(path, "size", f"{size[0]}x{size[1]} != {scene_size[0]}x{scene_size[1]}, the size of most of the "
-                                       "scene's images")
+            self.col.add(
+                path,
+                "size",
+                f"{size[0]}x{size[1]} != {scene_size[0]}x{scene_size[1]}, the size of most of the scene's images",
+            )
 
     def _check_orphans(self, sc: _Scene) -> None:
         """Image files of the scene that no scene_gt.json entry names."""
@@ -514,12 +526,18 @@ class _BopChecker:
             col.add(p, "image", f"depth must be single-channel, got {d.shape[2]} channels")
         elif size is not None and (d.shape[1], d.shape[0]) != size:
             col.add(p, "size", f"{d.shape[1]}x{d.shape[0]} != rgb {size[0]}x{size[1]}")
-        if cam is not None and cam["depth_scale"] is None and (self.camera is None or self.camera["depth_scale"] is None):
+        if (
+            cam is not None
+            and cam["depth_scale"] is None
+            and (self.camera is None or self.camera["depth_scale"] is None)
+        ):
             col.add(cam_path, f"image {im}, depth_scale", "missing (the image has depth)")
 
     def _check_mask(self, p: Path, size, im: int, g: int) -> None:
         if not p.is_file():
-            self.col.add(p, "file", f"missing (image {im}, gt {g} of scene_gt.json; the scene has a {p.parent.name} folder)")
+            self.col.add(
+                p, "file", f"missing (image {im}, gt {g} of scene_gt.json; the scene has a {p.parent.name} folder)"
+            )
             return
         m = read_image(p, self.col, "mask")
         if m is not None and size is not None and (m.shape[1], m.shape[0]) != size:
@@ -663,7 +681,9 @@ def _run_checks(path: Path, load_models: bool) -> CheckReport:
         col.problems.append(Problem(str(path), "path", "not found"))
         return report
     if not path.is_dir():
-        col.problems.append(Problem(str(path), "path", "not a folder (give a dataset, split, scene or LINEMOD object folder)"))
+        col.problems.append(
+            Problem(str(path), "path", "not a folder (give a dataset, split, scene or LINEMOD object folder)")
+        )
         return report
     if (path / "JPEGImages").is_dir():
         report.layout = "linemod"

@@ -112,10 +112,21 @@ class KeypointDataset(Dataset):
     K (3, 3), R_m2c (3, 3), t_m2c (3,) mm float32; obj_id, index int64.
     """
 
-    def __init__(self, source, keypoints_3d=None, input_size=None, augment: AugmentConfig | None = None,
-                 sigma_px: float = DEFAULT_SIGMA_PX, train: bool = True, seed: int = 0, on_error: str = "raise",
-                 normalize: bool = True, heatmap_support_px: int | None = None, visibility_margin: float = 0.0,
-                 dense_targets: bool = True):
+    def __init__(
+        self,
+        source,
+        keypoints_3d=None,
+        input_size=None,
+        augment: AugmentConfig | None = None,
+        sigma_px: float = DEFAULT_SIGMA_PX,
+        train: bool = True,
+        seed: int = 0,
+        on_error: str = "raise",
+        normalize: bool = True,
+        heatmap_support_px: int | None = None,
+        visibility_margin: float = 0.0,
+        dense_targets: bool = True,
+    ):
         if on_error not in ("raise", "skip"):
             raise ValueError(f"on_error: expected 'raise' or 'skip', got {on_error!r}")
         if input_size is not None:
@@ -185,7 +196,9 @@ class KeypointDataset(Dataset):
             raise SampleError(f"sample {index}: get_sample failed: {type(exc).__name__}: {exc}") from exc
         name = f"sample {index} ({sample.source})" if getattr(sample, "source", "") else f"sample {index}"
         if not isinstance(sample, Sample):
-            raise SampleError(f"{name}: get_sample returned {type(sample).__name__}, expected hvnet.data.records.Sample")
+            raise SampleError(
+                f"{name}: get_sample returned {type(sample).__name__}, expected hvnet.data.records.Sample"
+            )
         try:
             return self._build(index, sample)
         except SampleError as exc:
@@ -198,8 +211,19 @@ class KeypointDataset(Dataset):
             raise SampleError("the visible mask is empty")
         kp3d = self.keypoints_3d(sample.obj_id)
         keypoints_2d(kp3d, sample.K, sample.R_m2c, sample.t_m2c)  # raises for keypoints behind the camera
-        a = augment(sample.rgb, sample.mask, sample.K, sample.R_m2c, sample.t_m2c, self.rng(index), self.augment,
-                    self.input_size, self.train, sample.depth, sample.mask_full)
+        a = augment(
+            sample.rgb,
+            sample.mask,
+            sample.K,
+            sample.R_m2c,
+            sample.t_m2c,
+            self.rng(index),
+            self.augment,
+            self.input_size,
+            self.train,
+            sample.depth,
+            sample.mask_full,
+        )
         if not a.mask.any():
             raise SampleError("the visible mask is empty after augmentation / cropping")
         h, w = a.mask.shape
@@ -217,7 +241,11 @@ class KeypointDataset(Dataset):
                 import cv2
 
                 r = int(self.heatmap_support_px)
-                support = a.mask if r <= 0 else cv2.dilate(a.mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+                support = (
+                    a.mask
+                    if r <= 0
+                    else cv2.dilate(a.mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+                )
             item["vectors"] = torch.from_numpy(vector_field(a.mask, kp))
             item["heatmaps"] = torch.from_numpy(heatmaps(kp, h, w, self.sigma_px, support))
         return item | {
@@ -269,8 +297,8 @@ def crop_item(item: dict, size, x0: int | None = None, y0: int | None = None, ma
     out = dict(item)
     for key in ("image", "vectors", "heatmaps"):
         if key in item:
-            out[key] = item[key][:, y0:y0 + h, x0:x0 + w].contiguous()
-    out["mask"] = item["mask"][y0:y0 + h, x0:x0 + w].contiguous()
+            out[key] = item[key][:, y0 : y0 + h, x0 : x0 + w].contiguous()
+    out["mask"] = item["mask"][y0 : y0 + h, x0 : x0 + w].contiguous()
     shift = torch.tensor([x0, y0], dtype=item["keypoints_2d"].dtype)
     out["keypoints_2d"] = item["keypoints_2d"] - shift
     K = item["K"].clone()

@@ -65,8 +65,21 @@ __all__ = [
 
 #: BOP object ids of the LINEMOD objects (bop_toolkit's LM numbering).
 LINEMOD_OBJ_IDS = {
-    "ape": 1, "benchvise": 2, "bowl": 3, "cam": 4, "can": 5, "cat": 6, "cup": 7, "driller": 8,
-    "duck": 9, "eggbox": 10, "glue": 11, "holepuncher": 12, "iron": 13, "lamp": 14, "phone": 15,
+    "ape": 1,
+    "benchvise": 2,
+    "bowl": 3,
+    "cam": 4,
+    "can": 5,
+    "cat": 6,
+    "cup": 7,
+    "driller": 8,
+    "duck": 9,
+    "eggbox": 10,
+    "glue": 11,
+    "holepuncher": 12,
+    "iron": 13,
+    "lamp": 14,
+    "phone": 15,
 }
 
 
@@ -143,7 +156,9 @@ def _object_dir(root: Path, obj_name: str) -> Path:
         return root / obj_name
     if (root / "JPEGImages").is_dir():
         return root
-    raise FileNotFoundError(2, f"no LINEMOD object folder for {obj_name!r} (expected JPEGImages/)", str(root / obj_name))
+    raise FileNotFoundError(
+        2, f"no LINEMOD object folder for {obj_name!r} (expected JPEGImages/)", str(root / obj_name)
+    )
 
 
 class LinemodReader:
@@ -162,8 +177,16 @@ class LinemodReader:
     for the frames and units.
     """
 
-    def __init__(self, root, obj_name: str, split: str | None = "train", obj_id: int | None = None,
-                 camera=None, model_scale: float | None = None, pose_scale: float = 1000.0):
+    def __init__(
+        self,
+        root,
+        obj_name: str,
+        split: str | None = "train",
+        obj_id: int | None = None,
+        camera=None,
+        model_scale: float | None = None,
+        pose_scale: float = 1000.0,
+    ):
         self.root = Path(root)
         self.obj_name = str(obj_name)
         self.obj_dir = _object_dir(self.root, self.obj_name)
@@ -189,7 +212,9 @@ class LinemodReader:
         self._mesh: Mesh | None = None
         self._keypoints: np.ndarray | None = None
         if split is None:
-            self.image_ids = sorted(int(p.stem) for p in (self.obj_dir / "JPEGImages").glob("*.jpg") if p.stem.isdigit())
+            self.image_ids = sorted(
+                int(p.stem) for p in (self.obj_dir / "JPEGImages").glob("*.jpg") if p.stem.isdigit()
+            )
         else:
             if split not in ("train", "test"):
                 raise ValueError(f"split: expected 'train', 'test' or None, got {split!r}")
@@ -247,8 +272,14 @@ class LinemodReader:
         m = read_mask(self.mask_path(im_id), bgr.shape[:2])
         R, t = self.pose(im_id)
         return Sample(
-            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), mask=m, K=self.K, R_m2c=R, t_m2c=t,
-            obj_id=self.obj_id, source=str(path), meta={"im_id": im_id, "obj_name": self.obj_name},
+            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+            mask=m,
+            K=self.K,
+            R_m2c=R,
+            t_m2c=t,
+            obj_id=self.obj_id,
+            source=str(path),
+            meta={"im_id": im_id, "obj_name": self.obj_name},
         )
 
     def keypoints_3d(self, obj_id: int | None = None) -> np.ndarray:

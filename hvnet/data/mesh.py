@@ -63,9 +63,7 @@ class Mesh:
                 raise ValueError(f"faces: expected integer vertex indices, got dtype {faces.dtype}")
             faces = check_shape(faces.astype(np.int64), (None, 3), "faces")
             if faces.size and (faces.min() < 0 or faces.max() >= n):
-                raise ValueError(
-                    f"faces: vertex indices must be in [0, {n}), got range [{faces.min()}, {faces.max()}]"
-                )
+                raise ValueError(f"faces: vertex indices must be in [0, {n}), got range [{faces.min()}, {faces.max()}]")
             self.faces = faces
         if self.colors is not None:
             colors = np.asarray(self.colors)
@@ -76,7 +74,9 @@ class Mesh:
                 raise ValueError(f"colors: values must be in 0..255, got [{colors.min()}, {colors.max()}]")
             self.colors = colors.astype(np.uint8)
         if self.normals is not None:
-            self.normals = check_finite(check_shape(as_float_array(self.normals, "normals"), (n, 3), "normals"), "normals")
+            self.normals = check_finite(
+                check_shape(as_float_array(self.normals, "normals"), (n, 3), "normals"), "normals"
+            )
 
     @property
     def num_vertices(self) -> int:
@@ -229,7 +229,9 @@ def save_mesh(path, mesh: Mesh, binary: bool = True) -> None:
         fdata = np.empty(mesh.num_faces, dtype=[("vertex_indices", "i4", (3,))])
         fdata["vertex_indices"] = mesh.faces
         elements.append(
-            plyfile.PlyElement.describe(fdata, "face", len_types={"vertex_indices": "u1"}, val_types={"vertex_indices": "i4"})
+            plyfile.PlyElement.describe(
+                fdata, "face", len_types={"vertex_indices": "u1"}, val_types={"vertex_indices": "i4"}
+            )
         )
     ply = plyfile.PlyData(elements, text=not binary)
 
@@ -353,7 +355,9 @@ def _parse_model_info(entry, where: str) -> dict:
                 except (TypeError, ValueError):
                     raise ValueError(f"{where}: symmetries_continuous[{i}].{key} is not numeric") from None
                 if arr.size != 3 or not np.all(np.isfinite(arr)):
-                    raise ValueError(f"{where}: symmetries_continuous[{i}].{key} must be 3 finite numbers, got {s[key]!r}")
+                    raise ValueError(
+                        f"{where}: symmetries_continuous[{i}].{key} must be 3 finite numbers, got {s[key]!r}"
+                    )
                 sym[key] = arr
             if not np.linalg.norm(sym["axis"]) > 0:
                 raise ValueError(f"{where}: symmetries_continuous[{i}].axis must be non-zero")

@@ -1,4 +1,5 @@
-"""The objects of the HVNet paper (Information 2022) and the L–V paper (Sensors 2021) as meshes with keypoints, plus any PLY with FPS keypoints.
+"""The objects of the HVNet paper (Information 2022) and the L–V paper (Sensors 2021) as meshes with
+keypoints, plus any PLY with FPS keypoints.
 
 * **Docking ring** (the HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a
   Single Spatial Circle", Information 2022): 469 mm outer
@@ -97,7 +98,7 @@ def revolve_profile(profile_rz, segments: int = 128, color=(180, 180, 180)) -> M
     c, s = np.cos(phi), np.sin(phi)
     verts, faces = [], []
     base = 0
-    for a, b in zip(prof, np.roll(prof, -1, axis=0)):
+    for a, b in zip(prof, np.roll(prof, -1, axis=0), strict=True):
         if a[0] == 0 and b[0] == 0:
             continue
         ring_a = np.stack([a[0] * c, a[0] * s, np.full(segments, a[1])], axis=1)
@@ -146,7 +147,7 @@ def merge_meshes(meshes) -> Mesh:
         raise ValueError("meshes: need at least one mesh")
     offsets = np.cumsum([0] + [m.num_vertices for m in meshes[:-1]])
     V = np.concatenate([m.vertices for m in meshes])
-    F = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
+    F = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
     colored = [m.colors is not None for m in meshes]
     if any(colored) and not all(colored):
         raise ValueError("meshes: either all meshes have vertex colours or none")
@@ -158,8 +159,12 @@ def docking_ring(feature: bool = True, segments: int = 192) -> PoseObject:
     """The HVNet paper's (Information 2022) docking ring (module docstring); ``feature=False`` is the ideal ring."""
     r_out = DOCKING_RING_DIAMETER_MM / 2
     profile = [  # (r, z) mm, L-shaped cross-section, counter-clockwise
-        (r_out - 30.0, 0.0), (r_out, 0.0), (r_out, 10.0), (r_out - 22.0, 10.0),
-        (r_out - 22.0, 40.0), (r_out - 30.0, 40.0),
+        (r_out - 30.0, 0.0),
+        (r_out, 0.0),
+        (r_out, 10.0),
+        (r_out - 22.0, 10.0),
+        (r_out - 22.0, 40.0),
+        (r_out - 30.0, 40.0),
     ]
     ring = revolve_profile(profile, segments=segments, color=(190, 192, 198))
     parts = [ring]
@@ -228,5 +233,8 @@ def load_object(name_or_path, num_fps: int = 8, scale: float = 1.0) -> PoseObjec
         raise ValueError(f"object: expected a built-in name ({sorted(BUILTIN_OBJECTS)}) or a .ply file, got {key!r}")
     mesh = load_mesh(path, require_faces=True, scale=scale)
     return PoseObject(
-        name=path.stem, mesh=mesh, keypoints_3d=fps_keypoints(mesh.vertices, num_fps), info=model_info_entry(mesh.vertices)
+        name=path.stem,
+        mesh=mesh,
+        keypoints_3d=fps_keypoints(mesh.vertices, num_fps),
+        info=model_info_entry(mesh.vertices),
     )

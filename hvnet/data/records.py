@@ -57,7 +57,9 @@ class Sample:
         check_shape(mask, (h, w), f"mask{where}")
         self.mask = mask.astype(bool, copy=False)
         if self.mask_full is not None:
-            self.mask_full = check_shape(np.asarray(self.mask_full), (h, w), f"mask_full{where}").astype(bool, copy=False)
+            self.mask_full = check_shape(np.asarray(self.mask_full), (h, w), f"mask_full{where}").astype(
+                bool, copy=False
+            )
         if self.depth is not None:
             self.depth = check_shape(as_float_array(self.depth, f"depth{where}", np.float32), (h, w), f"depth{where}")
         self.K = check_camera_matrix(self.K, f"K{where}")

@@ -27,9 +27,18 @@ def smoke_camera(camera: dict, width: int, height: int) -> dict:
     return scale_camera(camera, width, height)
 
 
-def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 8, width: int = 128,
-                       height: int = 96, seed: int = 0, sequence: bool = False, split: str = "test",
-                       distractors: bool = False, overrides=()) -> Path:
+def make_smoke_dataset(
+    out_dir,
+    object: str = "docking_ring",
+    num_images: int = 8,
+    width: int = 128,
+    height: int = 96,
+    seed: int = 0,
+    sequence: bool = False,
+    split: str = "test",
+    distractors: bool = False,
+    overrides=(),
+) -> Path:
     """A tiny ``hvnet synth`` BOP dataset in ``out_dir``; returns ``out_dir``.
 
     object: ``docking_ring`` | ``shore_plug`` | a PLY path.  sequence: the HVNet paper's
@@ -39,9 +48,19 @@ def make_smoke_dataset(out_dir, object: str = "docking_ring", num_images: int = 
     """
     n = check_int(num_images, "num_images", 1)
     w, h = check_int(width, "width", 16), check_int(height, "height", 16)
-    ov = [f"object={object}", f"out_dir={Path(out_dir)}", f"split={split}", f"width={w}", f"height={h}",
-          "progress=false", "workers=1", f"seed={check_int(seed, 'seed', 0)}", f"num_images={n}",
-          f"sequence={override_value(bool(sequence))}", f"sequence_cfg.steps={n}"]
+    ov = [
+        f"object={object}",
+        f"out_dir={Path(out_dir)}",
+        f"split={split}",
+        f"width={w}",
+        f"height={h}",
+        "progress=false",
+        "workers=1",
+        f"seed={check_int(seed, 'seed', 0)}",
+        f"num_images={n}",
+        f"sequence={override_value(bool(sequence))}",
+        f"sequence_cfg.steps={n}",
+    ]
     if not distractors:
         ov += ["distractors.count=[0,0]", "distractors.occluder_prob=0.0"]
     synthesize(synth_config(ov + [str(o) for o in overrides]))

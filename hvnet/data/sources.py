@@ -50,8 +50,10 @@ DEFAULT_MAX_MODEL_POINTS = 2000
 def check_dataset_root(root, name: str = "root") -> Path:
     """``root`` as an existing folder; ``ValueError`` (missing) / ``FileNotFoundError`` naming ``name``."""
     if root is None or str(root) == "":
-        raise ValueError(f"{name}: required (a BOP or LINEMOD dataset folder); `hvnet synth` makes one, "
-                         "`debug=smoke` generates a tiny one")
+        raise ValueError(
+            f"{name}: required (a BOP or LINEMOD dataset folder); `hvnet synth` makes one, "
+            "`debug=smoke` generates a tiny one"
+        )
     path = Path(str(root)).expanduser()
     if not path.is_dir():
         raise FileNotFoundError(2, f"{name}: dataset folder not found", str(path))
@@ -76,9 +78,17 @@ def parse_image_ids(value, name: str = "image_ids") -> list | None:
     return out
 
 
-def bop_source(root, split: str, obj_id: int, *, scenes: Iterable[int] | None = None,
-               min_visib_fract: float = 0.0, image_ids: Iterable | None = None, split_file=None,
-               mask_source: str = "auto") -> BopReader:
+def bop_source(
+    root,
+    split: str,
+    obj_id: int,
+    *,
+    scenes: Iterable[int] | None = None,
+    min_visib_fract: float = 0.0,
+    image_ids: Iterable | None = None,
+    split_file=None,
+    mask_source: str = "auto",
+) -> BopReader:
     """The samples of object ``obj_id`` in split ``split`` of the BOP dataset at ``root``.
 
     scenes: scene ids (None: all).  min_visib_fract: keep instances at least this visible, in [0, 1].
@@ -90,13 +100,21 @@ def bop_source(root, split: str, obj_id: int, *, scenes: Iterable[int] | None = 
     if obj_id is None:
         raise ValueError("obj_id: required for a BOP dataset (the object to train)")
     scene_ids = None if scenes is None else [check_int(s, "scenes") for s in scenes]
-    return BopReader(path, split=str(split), scenes=scene_ids,
-                     obj_ids=[check_int(obj_id, "obj_id")], min_visib_fract=float(min_visib_fract),
-                     image_ids=parse_image_ids(image_ids), split_file=split_file, mask_source=str(mask_source))
+    return BopReader(
+        path,
+        split=str(split),
+        scenes=scene_ids,
+        obj_ids=[check_int(obj_id, "obj_id")],
+        min_visib_fract=float(min_visib_fract),
+        image_ids=parse_image_ids(image_ids),
+        split_file=split_file,
+        mask_source=str(mask_source),
+    )
 
 
-def linemod_source(root, obj_name: str, split: str | None, obj_id: int | None = None, *,
-                   image_ids: Iterable | None = None) -> LinemodReader:
+def linemod_source(
+    root, obj_name: str, split: str | None, obj_id: int | None = None, *, image_ids: Iterable | None = None
+) -> LinemodReader:
     """The images of object folder ``obj_name`` (e.g. ``cat``) of a LINEMOD / PVNet-layout dataset.
 
     split: ``train`` | ``test`` (``train.txt`` / ``test.txt``) or None (every image).
@@ -107,8 +125,9 @@ def linemod_source(root, obj_name: str, split: str | None, obj_id: int | None = 
     if obj_name is None or str(obj_name) == "":
         raise ValueError("obj_name: required for a LINEMOD dataset (the object folder, e.g. cat)")
     split = None if split in (None, "null") else str(split)
-    reader = LinemodReader(path, str(obj_name), split=split,
-                           obj_id=None if obj_id is None else check_int(obj_id, "obj_id"))
+    reader = LinemodReader(
+        path, str(obj_name), split=split, obj_id=None if obj_id is None else check_int(obj_id, "obj_id")
+    )
     wanted = parse_image_ids(image_ids)
     if wanted is not None:
         keep = {w[-1] if isinstance(w, tuple) else w for w in wanted}
@@ -175,8 +194,9 @@ def object_info(source, obj_id: int, keypoints_3d=None, max_points: int = DEFAUL
     V = np.asarray(mesh.vertices, dtype=np.float64)
     if len(V) > max_points:
         V = V[np.random.default_rng(0).choice(len(V), max_points, replace=False)]
-    return ObjectInfo(obj_id=obj_id, name=name, diameter_mm=diameter, symmetric=symmetric, keypoints_3d=kp,
-                      model_points=V)
+    return ObjectInfo(
+        obj_id=obj_id, name=name, diameter_mm=diameter, symmetric=symmetric, keypoints_3d=kp, model_points=V
+    )
 
 
 def source_camera(source) -> np.ndarray | None:

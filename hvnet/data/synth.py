@@ -79,6 +79,7 @@ __all__ = [
     "draw_overlay",
 ]
 
+
 def look_at_pose(camera_pos_m, target_m, up_m) -> tuple[np.ndarray, np.ndarray]:
     """``R_m2c, t_m2c`` of a camera at ``camera_pos_m`` (model frame, mm) looking at
     ``target_m`` with model direction ``up_m`` pointing up in the image (−y)."""
@@ -98,8 +99,19 @@ def look_at_pose(camera_pos_m, target_m, up_m) -> tuple[np.ndarray, np.ndarray]:
     return R, -R @ C
 
 
-def sample_view_pose(rng, K, width, height, center_m, view_axis, distance_mm, azimuth_deg=(0, 360),
-                     elevation_deg=(10, 89), inplane_deg=(-180, 180), center_jitter=0.25):
+def sample_view_pose(
+    rng,
+    K,
+    width,
+    height,
+    center_m,
+    view_axis,
+    distance_mm,
+    azimuth_deg=(0, 360),
+    elevation_deg=(10, 89),
+    inplane_deg=(-180, 180),
+    center_jitter=0.25,
+):
     """A random pose on a view sphere around ``center_m`` (the object's bbox centre).
 
     Elevation is measured from the plane perpendicular to ``view_axis`` (90° = the
@@ -132,8 +144,18 @@ def sample_view_pose(rng, K, width, height, center_m, view_axis, distance_mm, az
     return R, t
 
 
-def sample_euler_pose(rng, K, width, height, center_m, distance_mm, pitch_deg=(-30, 30), yaw_deg=(-30, 30),
-                      roll_deg=(-180, 180), center_jitter=0.25):
+def sample_euler_pose(
+    rng,
+    K,
+    width,
+    height,
+    center_m,
+    distance_mm,
+    pitch_deg=(-30, 30),
+    yaw_deg=(-30, 30),
+    roll_deg=(-180, 180),
+    center_jitter=0.25,
+):
     """A random pose from the HVNet paper's (Information 2022) Euler angles: ``R = Rz(roll) · Ry(yaw) · Rx(pitch)``.
 
     The model frame seen at identity is the built-in objects' face-on view (the docking
@@ -230,8 +252,14 @@ def _random_light(rng, preset: dict) -> Light:
     # A light from the camera's side of the scene, within ~40° of the optical axis.
     d = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0])
     tint = 1.0 + rng.uniform(-0.05, 0.05, 3)
-    return Light(direction=tuple(d), ambient=preset["ambient"], diffuse=preset["diffuse"],
-                 specular=preset["specular"], shininess=preset["shininess"], color=tuple(tint))
+    return Light(
+        direction=tuple(d),
+        ambient=preset["ambient"],
+        diffuse=preset["diffuse"],
+        specular=preset["specular"],
+        shininess=preset["shininess"],
+        color=tuple(tint),
+    )
 
 
 def _lighting_preset(lighting: str, rng) -> dict:
@@ -240,15 +268,28 @@ def _lighting_preset(lighting: str, rng) -> dict:
     return LIGHTING_PRESETS[name]
 
 
-def _sample_object_pose(rng, obj: PoseObject, center, p: PoseConfig, K, width: int, height: int,
-                        jitter: float) -> tuple[np.ndarray, np.ndarray]:
+def _sample_object_pose(
+    rng, obj: PoseObject, center, p: PoseConfig, K, width: int, height: int, jitter: float
+) -> tuple[np.ndarray, np.ndarray]:
     """One random pose of ``obj`` (bbox centre ``center``, model frame) as ``poses`` says."""
     if p.mode == "euler":
         e = p.euler_deg
-        return sample_euler_pose(rng, K, width, height, center, obj.info["distance_range"], e.pitch, e.yaw, e.roll,
-                                 jitter)
-    return sample_view_pose(rng, K, width, height, center, obj.info.get("view_axis", p.view_axis),
-                            obj.info["distance_range"], p.azimuth_deg, p.elevation_deg, p.inplane_deg, jitter)
+        return sample_euler_pose(
+            rng, K, width, height, center, obj.info["distance_range"], e.pitch, e.yaw, e.roll, jitter
+        )
+    return sample_view_pose(
+        rng,
+        K,
+        width,
+        height,
+        center,
+        obj.info.get("view_axis", p.view_axis),
+        obj.info["distance_range"],
+        p.azimuth_deg,
+        p.elevation_deg,
+        p.inplane_deg,
+        jitter,
+    )
 
 
 def _place_objects(job: SynthJob, im_id: int, rng) -> list[tuple]:
@@ -337,8 +378,17 @@ def _annotations(posed: list[tuple], instance, K, width: int, height: int, backe
     objects = []
     for k, (obj_id, obj, R, t) in enumerate(posed):
         n_all, bbox, full = silhouette_stats(obj.mesh, K, R, t, width, height, backend=backend, return_mask=True)
-        objects.append({"obj_id": obj_id, "R_m2c": R, "t_m2c": t, "mask_full": full,
-                        "mask_visib": (instance == k) & full, "px_count_all": n_all, "bbox_obj": bbox})
+        objects.append(
+            {
+                "obj_id": obj_id,
+                "R_m2c": R,
+                "t_m2c": t,
+                "mask_full": full,
+                "mask_visib": (instance == k) & full,
+                "px_count_all": n_all,
+                "bbox_obj": bbox,
+            }
+        )
     return objects
 
 
@@ -400,8 +450,14 @@ def draw_overlay(rgb, K, R, t, keypoints_3d, vertices, mask=None) -> np.ndarray:
         img[mask] = (0.6 * img[mask] + 0.4 * np.array([0, 200, 255])).astype(np.uint8)
     corners = project(model_bbox_corners(vertices), K, R, t)
     for a, b in [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]:
-        cv2.line(img, tuple(int(round(v)) for v in corners[a]), tuple(int(round(v)) for v in corners[b]),
-                 (60, 255, 60), 1, cv2.LINE_AA)
+        cv2.line(
+            img,
+            tuple(int(round(v)) for v in corners[a]),
+            tuple(int(round(v)) for v in corners[b]),
+            (60, 255, 60),
+            1,
+            cv2.LINE_AA,
+        )
     kp = project(keypoints_3d, K, R, t)
     for i, p in enumerate(kp):
         color = (255, 40, 40) if i == len(kp) - 1 else (255, 230, 0)
@@ -423,7 +479,7 @@ def _preview(root: Path, scene_dir: Path, objects, K, gt, n: int = 8) -> Path:
         tiles.append(cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA))
     while len(tiles) % 4:
         tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)]
+    rows = [np.hstack(tiles[i : i + 4]) for i in range(0, len(tiles), 4)]
     path = root / "preview.png"
     cv2.imwrite(str(path), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
     return path
@@ -452,8 +508,9 @@ def _given_poses(config: SynthConfig, num_objects: int) -> tuple[list | None, di
         return poses, {"step_mm": s.step_mm, "offsets_real_mm": offsets.tolist(), "euler_deg": list(s.euler_deg)}
     if config.poses.file:
         data = json.loads(Path(config.poses.file).read_text())
-        poses = [[(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects
-                 for p in data]
+        poses = [
+            [(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects for p in data
+        ]
         if not poses:
             raise ValueError(f"poses.file: {config.poses.file} holds no poses")
         return poses, None
@@ -473,8 +530,9 @@ def _render_all(job: SynthJob, im_ids: list[int]) -> tuple[dict, dict, dict]:
             camera[im_id], gt[im_id], gt_info[im_id] = render_synthetic_image(job, im_id)
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                 initargs=(job,)) as pool:
+        with ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(job,)
+        ) as pool:
             for im_id, (cam_e, gt_e, info_e) in pool.map(_worker_run, im_ids, chunksize=max(1, n // (8 * workers))):
                 camera[im_id], gt[im_id], gt_info[im_id] = cam_e, gt_e, info_e
                 bar.update()
@@ -485,9 +543,11 @@ def _render_all(job: SynthJob, im_ids: list[int]) -> tuple[dict, dict, dict]:
 def _check_visible(gt_info: dict, out_dir: str) -> None:
     """ValueError when no object is visible in any image (nothing to train or test on)."""
     if not any(e["px_count_visib"] > 0 for entries in gt_info.values() for e in entries):
-        raise ValueError(f"hvnet synth: no object is visible in any of the {len(gt_info)} images; nothing was kept "
-                         f"in {out_dir}: check camera (its principal point and focal length for width x height), "
-                         "poses.distance_mm / poses.image_fraction and the occluders")
+        raise ValueError(
+            f"hvnet synth: no object is visible in any of the {len(gt_info)} images; nothing was kept "
+            f"in {out_dir}: check camera (its principal point and focal length for width x height), "
+            "poses.distance_mm / poses.image_fraction and the occluders"
+        )
 
 
 def synthesize(config: SynthConfig) -> dict:
@@ -504,8 +564,10 @@ def synthesize(config: SynthConfig) -> dict:
     ``preview`` (path), ``visib_fract_mean`` and ``depth_scale`` (the largest used).
     """
     if not isinstance(config, SynthConfig):
-        raise TypeError(f"config: expected a SynthConfig (SynthConfig.from_mapping builds one from "
-                        f"configs/synth.yaml's keys), got {type(config).__name__}")
+        raise TypeError(
+            f"config: expected a SynthConfig (SynthConfig.from_mapping builds one from "
+            f"configs/synth.yaml's keys), got {type(config).__name__}"
+        )
     config.check_camera()
     K = config.camera.matrix()
     loaded = _load_objects(config, K)
@@ -514,8 +576,15 @@ def synthesize(config: SynthConfig) -> dict:
     objects = list(zip(plan.obj_ids, loaded, strict=True))
     im_ids = list(range(plan.first_im_id, plan.first_im_id + (config.num_images if given is None else len(given))))
     plan.render_dir.mkdir(parents=True, exist_ok=True)
-    job = SynthJob(objects=objects, K=K, width=config.width, height=config.height, scene_dir=str(plan.render_dir),
-                   config=config, poses=None if given is None else dict(zip(im_ids, given, strict=True)))
+    job = SynthJob(
+        objects=objects,
+        K=K,
+        width=config.width,
+        height=config.height,
+        scene_dir=str(plan.render_dir),
+        config=config,
+        poses=None if given is None else dict(zip(im_ids, given, strict=True)),
+    )
     try:
         camera, gt, gt_info = _render_all(job, im_ids)
         _check_visible(gt_info, config.out_dir)
@@ -529,7 +598,14 @@ def synthesize(config: SynthConfig) -> dict:
     finish_output(plan, config, objects, K, depth_scale)
     preview = _preview(plan.root, plan.scene_dir, objects, K, gt)
     visib = [e["visib_fract"] for v in gt_info.values() for e in v]
-    return {"out_dir": str(plan.root), "scene_dir": str(plan.scene_dir), "num_images": len(im_ids),
-            "im_ids": (im_ids[0], im_ids[-1]), "mode": plan.mode, "objects": {i: o.name for i, o in objects},
-            "preview": str(preview), "visib_fract_mean": float(np.mean(visib)) if visib else math.nan,
-            "depth_scale": depth_scale}
+    return {
+        "out_dir": str(plan.root),
+        "scene_dir": str(plan.scene_dir),
+        "num_images": len(im_ids),
+        "im_ids": (im_ids[0], im_ids[-1]),
+        "mode": plan.mode,
+        "objects": {i: o.name for i, o in objects},
+        "preview": str(preview),
+        "visib_fract_mean": float(np.mean(visib)) if visib else math.nan,
+        "depth_scale": depth_scale,
+    }

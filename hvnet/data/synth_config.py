@@ -55,14 +55,50 @@ LINEMOD_SIZE = (640, 480)
 #: normal and strong light; the HVNet paper (Information 2022) §4 lights the docking ring
 #: with a 2000 W halogen lamp among reflective wrapping material.
 LIGHTING_PRESETS = {
-    "normal": dict(ambient=0.35, diffuse=0.65, specular=0.25, shininess=32.0, gain=(0.9, 1.1), gamma=1.0,
-                   noise=2.0, glare=False, backgrounds=None),
-    "weak": dict(ambient=0.25, diffuse=0.45, specular=0.1, shininess=16.0, gain=(0.3, 0.5), gamma=1.0,
-                 noise=4.0, glare=False, backgrounds=None),
-    "strong": dict(ambient=0.45, diffuse=0.9, specular=0.6, shininess=48.0, gain=(1.3, 1.7), gamma=1.0,
-                   noise=2.0, glare=False, backgrounds=None),
-    "halogen": dict(ambient=0.12, diffuse=1.1, specular=1.6, shininess=80.0, gain=(1.2, 1.6), gamma=1.1,
-                    noise=3.0, glare=True, backgrounds=("foil", "dark")),
+    "normal": dict(
+        ambient=0.35,
+        diffuse=0.65,
+        specular=0.25,
+        shininess=32.0,
+        gain=(0.9, 1.1),
+        gamma=1.0,
+        noise=2.0,
+        glare=False,
+        backgrounds=None,
+    ),
+    "weak": dict(
+        ambient=0.25,
+        diffuse=0.45,
+        specular=0.1,
+        shininess=16.0,
+        gain=(0.3, 0.5),
+        gamma=1.0,
+        noise=4.0,
+        glare=False,
+        backgrounds=None,
+    ),
+    "strong": dict(
+        ambient=0.45,
+        diffuse=0.9,
+        specular=0.6,
+        shininess=48.0,
+        gain=(1.3, 1.7),
+        gamma=1.0,
+        noise=2.0,
+        glare=False,
+        backgrounds=None,
+    ),
+    "halogen": dict(
+        ambient=0.12,
+        diffuse=1.1,
+        specular=1.6,
+        shininess=80.0,
+        gain=(1.2, 1.6),
+        gamma=1.1,
+        noise=3.0,
+        glare=True,
+        backgrounds=("foil", "dark"),
+    ),
 }
 
 _POSE_MODES = ("sphere", "euler")
@@ -242,8 +278,9 @@ class BackgroundConfig:
                 raise ValueError(f"background.kinds: expected a non-empty list or null, got {self.kinds!r}")
             unknown = [k for k in self.kinds if k not in PROCEDURAL_KINDS]
             if unknown:
-                raise ValueError(f"background.kinds: unknown background kind(s) {unknown}; "
-                                 f"choose from {sorted(PROCEDURAL_KINDS)}")
+                raise ValueError(
+                    f"background.kinds: unknown background kind(s) {unknown}; choose from {sorted(PROCEDURAL_KINDS)}"
+                )
             _set(self, "kinds", tuple(str(k) for k in self.kinds))
 
 
@@ -395,9 +432,11 @@ class SynthConfig:
         built and then given a principal point)."""
         c = self.camera
         if not (-0.5 <= c.cx <= self.width - 0.5 and -0.5 <= c.cy <= self.height - 0.5):
-            raise ValueError(f"camera: the principal point ({c.cx:g}, {c.cy:g}) lies outside the "
-                             f"{self.width}x{self.height} image; give a camera for this size (or leave camera "
-                             f"at its LINEMOD default: it is scaled to width x height)")
+            raise ValueError(
+                f"camera: the principal point ({c.cx:g}, {c.cy:g}) lies outside the "
+                f"{self.width}x{self.height} image; give a camera for this size (or leave camera "
+                f"at its LINEMOD default: it is scaled to width x height)"
+            )
 
     @classmethod
     def from_mapping(cls, mapping) -> SynthConfig:

@@ -134,8 +134,10 @@ def _camera_differs(root: Path, config: SynthConfig) -> str | None:
         return f"the image size {config.width}x{config.height} differs from camera.json's {have[0]}x{have[1]}"
     if cam["K"] is not None and not np.allclose(cam["K"], config.camera.matrix(), rtol=0, atol=1e-9):
         c = config.camera
-        return (f"the camera (fx {c.fx:g}, fy {c.fy:g}, cx {c.cx:g}, cy {c.cy:g}) differs from camera.json's "
-                f"(fx {cam['K'][0, 0]:g}, fy {cam['K'][1, 1]:g}, cx {cam['K'][0, 2]:g}, cy {cam['K'][1, 2]:g})")
+        return (
+            f"the camera (fx {c.fx:g}, fy {c.fy:g}, cx {c.cx:g}, cy {c.cy:g}) differs from camera.json's "
+            f"(fx {cam['K'][0, 0]:g}, fy {cam['K'][1, 1]:g}, cx {cam['K'][0, 2]:g}, cy {cam['K'][1, 2]:g})"
+        )
     return None
 
 
@@ -164,8 +166,10 @@ def plan_output(config: SynthConfig, objects: list[PoseObject]) -> OutputPlan:
         n = len(objects)
         return OutputPlan("new", root, list(range(1, n + 1)), list(range(1, n + 1)), 0, scene_dir, scene_dir)
     if not is_synth_dataset(root):
-        raise ValueError(f"out_dir: {root} is not empty and is not an hvnet synth dataset (no {SYNTH_RECORD}); "
-                         "nothing was written: give a new or empty out_dir")
+        raise ValueError(
+            f"out_dir: {root} is not empty and is not an hvnet synth dataset (no {SYNTH_RECORD}); "
+            "nothing was written: give a new or empty out_dir"
+        )
     ids, new = _match_objects(objects, _existing_models(root))
     if config.append:
         return _plan_append(config, root, scene_dir, ids, new)
@@ -173,12 +177,16 @@ def plan_output(config: SynthConfig, objects: list[PoseObject]) -> OutputPlan:
         have = _names(root)
         names = ", ".join(f"{have.get(i, 'obj')} ({i})" for i in sorted(_existing_models(root))) or "no objects"
         missing = [config.object[k] for k, i in enumerate(ids) if i in new]
-        raise ValueError(f"out_dir: {root} holds an hvnet synth dataset of {names}, not of {', '.join(missing)}; "
-                         "nothing was written: append=true adds the object(s) to it, or give another out_dir")
+        raise ValueError(
+            f"out_dir: {root} holds an hvnet synth dataset of {names}, not of {', '.join(missing)}; "
+            "nothing was written: append=true adds the object(s) to it, or give another out_dir"
+        )
     problem = _camera_differs(root, config)
     if problem is not None and _other_scenes(root, scene_dir):
-        raise ValueError(f"out_dir: {root}: {problem} (camera.json holds one camera for all its scenes); "
-                         "nothing was written: give another out_dir")
+        raise ValueError(
+            f"out_dir: {root}: {problem} (camera.json holds one camera for all its scenes); "
+            "nothing was written: give another out_dir"
+        )
     staging = scene_dir.with_name(f".{scene_dir.name}.partial")
     if staging.exists():
         shutil.rmtree(staging)  # a run killed before its swap
@@ -188,12 +196,16 @@ def plan_output(config: SynthConfig, objects: list[PoseObject]) -> OutputPlan:
 def _plan_append(config: SynthConfig, root: Path, scene_dir: Path, ids: list[int], new: list[int]) -> OutputPlan:
     problem = _camera_differs(root, config)
     if problem is not None:
-        raise ValueError(f"out_dir: {root}: append=true needs the dataset's camera, but {problem}; "
-                         "nothing was written: give the same camera and size, or another out_dir")
+        raise ValueError(
+            f"out_dir: {root}: append=true needs the dataset's camera, but {problem}; "
+            "nothing was written: give the same camera and size, or another out_dir"
+        )
     camera, gt, gt_info = _read_scene_json(scene_dir)
     if config.sequence and gt:
-        raise ValueError(f"sequence: {scene_dir} already holds images; a sequence needs its own scene: "
-                         "give a new scene_id (nothing was written)")
+        raise ValueError(
+            f"sequence: {scene_dir} already holds images; a sequence needs its own scene: "
+            "give a new scene_id (nothing was written)"
+        )
     first = max(gt, default=-1) + 1
     return OutputPlan("append", root, ids, new, first, scene_dir, scene_dir, camera, gt, gt_info)
 
@@ -204,8 +216,9 @@ def _merged_keypoints(root: Path, keypoints: dict[int, np.ndarray]) -> dict[int,
     return {**old, **keypoints}
 
 
-def finish_output(plan: OutputPlan, config: SynthConfig, objects: list[tuple[int, PoseObject]], K,
-                  depth_scale: float) -> None:
+def finish_output(
+    plan: OutputPlan, config: SynthConfig, objects: list[tuple[int, PoseObject]], K, depth_scale: float
+) -> None:
     """Swap a replaced scene in, then write the root files: the models not yet there
     (``models_info.json`` and ``keypoints_3d.json`` merged), ``camera.json`` (unless the
     dataset has one that other scenes use; its ``depth_scale``: the largest of the run's
@@ -224,15 +237,26 @@ def finish_output(plan: OutputPlan, config: SynthConfig, objects: list[tuple[int
     new = {i: o for i, o in objects if plan.mode == "new" or i in plan.new_obj_ids}
     if new:
         keypoints = _merged_keypoints(root, {i: o.keypoints_3d for i, o in new.items()})
-        symmetries = {i: {k: o.info[k] for k in ("symmetries_continuous", "symmetries_discrete") if k in o.info}
-                      for i, o in new.items()}
+        symmetries = {
+            i: {k: o.info[k] for k in ("symmetries_continuous", "symmetries_discrete") if k in o.info}
+            for i, o in new.items()
+        }
         write_models(root, {i: o.mesh for i, o in new.items()}, keypoints, symmetries, merge=plan.mode != "new")
     if plan.mode == "append" and (root / "camera.json").is_file():
         depth_scale = max(depth_scale, read_camera_json(root / "camera.json")["depth_scale"] or 0.0)
     if plan.mode == "new" or not (root / "camera.json").is_file() or not _other_scenes(root, plan.scene_dir):
-        write_json_atomic(root / "camera.json", {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
-                                                 "cy": float(K[1, 2]), "width": config.width, "height": config.height,
-                                                 "depth_scale": float(depth_scale)})
+        write_json_atomic(
+            root / "camera.json",
+            {
+                "fx": float(K[0, 0]),
+                "fy": float(K[1, 1]),
+                "cx": float(K[0, 2]),
+                "cy": float(K[1, 2]),
+                "width": config.width,
+                "height": config.height,
+                "depth_scale": float(depth_scale),
+            },
+        )
     _write_record(root, plan, config, objects)
 
 

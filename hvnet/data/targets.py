@@ -87,7 +87,9 @@ def keypoints_2d(keypoints_3d, K, R_m2c, t_m2c) -> np.ndarray:
     when a keypoint lies at or behind the camera plane (z ≤ 0), where the
     projection is meaningless.
     """
-    X = check_finite(check_shape(as_float_array(keypoints_3d, "keypoints_3d"), (None, 3), "keypoints_3d"), "keypoints_3d")
+    X = check_finite(
+        check_shape(as_float_array(keypoints_3d, "keypoints_3d"), (None, 3), "keypoints_3d"), "keypoints_3d"
+    )
     R = as_float_array(R_m2c, "R_m2c")
     t = as_float_array(t_m2c, "t_m2c").reshape(-1)
     z = X @ R[2] + t[2] if R.shape == (3, 3) and t.shape == (3,) else None
@@ -112,7 +114,9 @@ def visibility(kp_2d, width: int, height: int, mask=None, margin: float = 0.0) -
     """
     kp = _check_kp2d(kp_2d)
     lo = -0.5 + margin
-    inside = (kp[:, 0] >= lo) & (kp[:, 0] < width - 0.5 - margin) & (kp[:, 1] >= lo) & (kp[:, 1] < height - 0.5 - margin)
+    inside = (
+        (kp[:, 0] >= lo) & (kp[:, 0] < width - 0.5 - margin) & (kp[:, 1] >= lo) & (kp[:, 1] < height - 0.5 - margin)
+    )
     if mask is not None:
         m = check_shape(_check_mask(mask), (height, width), "mask")
         ij = np.rint(kp[inside]).astype(np.int64)
@@ -165,7 +169,7 @@ def heatmaps(kp_2d, height: int, width: int, sigma_px: float = DEFAULT_SIGMA_PX,
     inv = -0.5 / (sigma * sigma)
     gx = np.exp(inv * (np.arange(width, dtype=np.float64)[None, :] - kp[:, 0:1]) ** 2)  # (K, W)
     gy = np.exp(inv * (np.arange(height, dtype=np.float64)[None, :] - kp[:, 1:2]) ** 2)  # (K, H)
-    out = (gy.astype(np.float32)[:, :, None] * gx.astype(np.float32)[:, None, :])
+    out = gy.astype(np.float32)[:, :, None] * gx.astype(np.float32)[:, None, :]
     if support is not None:
         s = check_shape(_check_mask(support), (height, width), "support")
         out *= s[None]

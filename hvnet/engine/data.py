@@ -136,9 +136,19 @@ def batch_skipped(batch: dict) -> int:
     return 0 if n is None else int(torch.as_tensor(n).sum())
 
 
-def training_datasets(train_sources: Sequence, val_source, keypoints_3d, *, input_size: tuple[int, int],
-                      sigma_px: float, seed: int, on_error: str, augment: AugmentConfig | None,
-                      max_val_images: int | None, dense_targets: bool = False) -> tuple[Dataset, Dataset]:
+def training_datasets(
+    train_sources: Sequence,
+    val_source,
+    keypoints_3d,
+    *,
+    input_size: tuple[int, int],
+    sigma_px: float,
+    seed: int,
+    on_error: str,
+    augment: AugmentConfig | None,
+    max_val_images: int | None,
+    dense_targets: bool = False,
+) -> tuple[Dataset, Dataset]:
     """``(train_ds, val_ds)``: augmented crops of every training source, unaugmented validation crops.
 
     keypoints_3d: (K, 3) mm, the one keypoint set of every source.  input_size: (H, W) crop px.
@@ -147,8 +157,14 @@ def training_datasets(train_sources: Sequence, val_source, keypoints_3d, *, inpu
     vector field and heatmaps per sample (False: the loop builds them per batch on its device)."""
     if not train_sources:
         raise ValueError("train_sources: at least one training source is required")
-    common = dict(keypoints_3d=keypoints_3d, input_size=tuple(int(s) for s in input_size), sigma_px=float(sigma_px),
-                  seed=check_int(seed, "seed"), on_error=str(on_error), dense_targets=bool(dense_targets))
+    common = dict(
+        keypoints_3d=keypoints_3d,
+        input_size=tuple(int(s) for s in input_size),
+        sigma_px=float(sigma_px),
+        seed=check_int(seed, "seed"),
+        on_error=str(on_error),
+        dense_targets=bool(dense_targets),
+    )
     parts = [KeypointDataset(src, augment=augment, train=True, **common) for src in train_sources]
     train_ds = parts[0] if len(parts) == 1 else ConcatDataset(parts)
     val_ds = KeypointDataset(val_source, augment=None, train=False, **common)

@@ -58,8 +58,9 @@ def backend_for(device: torch.device, requested: str = "auto") -> str:
     return "nccl" if device.type == "cuda" else "gloo"
 
 
-def init_process_group(backend: str, rank: int | None = None, world_size: int | None = None,
-                       port: int | None = None) -> DistInfo:
+def init_process_group(
+    backend: str, rank: int | None = None, world_size: int | None = None, port: int | None = None
+) -> DistInfo:
     """Join the group: explicit (rank, world_size, port) for spawned ranks, else torchrun's env."""
     if rank is None:
         rank, world_size = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
@@ -67,8 +68,9 @@ def init_process_group(backend: str, rank: int | None = None, world_size: int | 
         dist.init_process_group(backend, init_method="env://")
     else:
         local_rank = rank
-        dist.init_process_group(backend, init_method=f"tcp://127.0.0.1:{int(port)}", rank=rank,
-                                world_size=int(world_size))
+        dist.init_process_group(
+            backend, init_method=f"tcp://127.0.0.1:{int(port)}", rank=rank, world_size=int(world_size)
+        )
     return DistInfo(rank, int(world_size), local_rank)
 
 

@@ -75,8 +75,12 @@ def remove_orphaned_temp_files(run_dir) -> list[Path]:
             size = path.stat().st_size
             path.unlink(missing_ok=True)
             removed.append(path)
-            log.warning("removed %s (%d bytes): the temporary file of an interrupted write of %s", path, size,
-                        folder / m["target"])
+            log.warning(
+                "removed %s (%d bytes): the temporary file of an interrupted write of %s",
+                path,
+                size,
+                folder / m["target"],
+            )
     return removed
 
 
@@ -114,8 +118,11 @@ def _free(key: str, free: tuple[str, ...]) -> bool:
 def _differences(old: dict, new: dict, free: tuple[str, ...], label: str = "") -> list[str]:
     absent = "<not set>"
     keys = sorted(k for k in set(old) | set(new) if not _free(k, free))
-    return [f"{label}{k}: checkpoint {old.get(k, absent)!r}, now {new.get(k, absent)!r}"
-            for k in keys if old.get(k, absent) != new.get(k, absent)]
+    return [
+        f"{label}{k}: checkpoint {old.get(k, absent)!r}, now {new.get(k, absent)!r}"
+        for k in keys
+        if old.get(k, absent) != new.get(k, absent)
+    ]
 
 
 def _keypoint_difference(ckpt_kp, model_kp) -> list[str]:
@@ -123,13 +130,16 @@ def _keypoint_difference(ckpt_kp, model_kp) -> list[str]:
     if a.shape != b.shape:
         return [f"keypoints_3d: checkpoint {a.shape} mm, now {b.shape} mm (the data's keypoints)"]
     if not np.allclose(a, b, rtol=1e-5, atol=1e-3):
-        return [f"keypoints_3d: the data's keypoints differ from the checkpoint's by up to "
-                f"{float(np.abs(a - b).max()):.3g} mm"]
+        return [
+            f"keypoints_3d: the data's keypoints differ from the checkpoint's by up to "
+            f"{float(np.abs(a - b).max()):.3g} mm"
+        ]
     return []
 
 
-def resume_conflicts(ckpt: Mapping, description: Mapping, keypoints_3d=None,
-                     config: Mapping | None = None) -> list[str]:
+def resume_conflicts(
+    ckpt: Mapping, description: Mapping, keypoints_3d=None, config: Mapping | None = None
+) -> list[str]:
     """The settings that differ between a checkpoint and the run that would resume from it.
 
     ckpt: a loaded checkpoint (:func:`hvnet.checkpoint.load_checkpoint`).  description: the

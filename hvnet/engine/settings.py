@@ -26,8 +26,16 @@ LOSS_TERMS = ("vector_field", "segmentation", "heatmap", "keypoint")
 HEATMAP_REDUCTIONS = ("mean", "per_keypoint", "sum")
 #: The numbers a validation reports (:func:`hvnet.engine.train.evaluate`; also ``loss/<term>`` and
 #: ``loss/total``): what ``trainer.monitor`` / ``trainer.monitor_tiebreak`` may name, as ``val/<name>``.
-VAL_METRICS = ("kp_err_px", "add_s_recall", "proj2d_recall", "rot_err_deg_median", "trans_err_mm_median",
-               "pnp_failures", "num_samples", "skipped")
+VAL_METRICS = (
+    "kp_err_px",
+    "add_s_recall",
+    "proj2d_recall",
+    "rot_err_deg_median",
+    "trans_err_mm_median",
+    "pnp_failures",
+    "num_samples",
+    "skipped",
+)
 
 
 def _from_mapping(cls, m: Mapping | None, where: str, **overrides):
@@ -42,18 +50,20 @@ def _from_mapping(cls, m: Mapping | None, where: str, **overrides):
     return cls(**given)
 
 
-def _number(obj, name: str, where: str, *, minimum: float = 0.0, optional: bool = False,
-            strict: bool = False) -> None:
+def _number(obj, name: str, where: str, *, minimum: float = 0.0, optional: bool = False, strict: bool = False) -> None:
     """A finite real number ≥ ``minimum`` (> with ``strict``), or None when ``optional``."""
     v = getattr(obj, name)
     if v is None and optional:
         return
     bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
+    ok = (
+        isinstance(v, (int, float))
+        and not isinstance(v, bool)
+        and math.isfinite(v)
         and (v > minimum if strict else v >= minimum)
+    )
     if not ok:
-        raise ValueError(f"{where}.{name}: expected a finite number {bound}{' or null' if optional else ''}, "
-                         f"got {v!r}")
+        raise ValueError(f"{where}.{name}: expected a finite number {bound}{' or null' if optional else ''}, got {v!r}")
 
 
 def _val_metric(obj, name: str, where: str, optional: bool) -> None:
@@ -64,8 +74,10 @@ def _val_metric(obj, name: str, where: str, optional: bool) -> None:
     key = v.removeprefix("val/") if isinstance(v, str) and v.startswith("val/") else None
     terms = (*LOSS_TERMS, "total")
     if key is None or not (key in VAL_METRICS or key.removeprefix("loss/") in terms and key.startswith("loss/")):
-        raise ValueError(f"{where}.{name}: expected val/<metric> with metric one of {list(VAL_METRICS)} or "
-                         f"loss/<{' | '.join(terms)}>{', or null' if optional else ''}, got {v!r}")
+        raise ValueError(
+            f"{where}.{name}: expected val/<metric> with metric one of {list(VAL_METRICS)} or "
+            f"loss/<{' | '.join(terms)}>{', or null' if optional else ''}, got {v!r}"
+        )
 
 
 def _optional_int(obj, name: str, where: str, minimum: int) -> None:

@@ -205,8 +205,15 @@ def initialise_from(model, path) -> None:
     log.info("initialised from %s (%s)", path, c["model"]["class"])
 
 
-def compute_losses(out: dict, batch: dict, loss: LossSettings, stage: str, sigma_px: float,
-                   frozen_stage1: bool = False, voting: Mapping | None = None) -> dict:
+def compute_losses(
+    out: dict,
+    batch: dict,
+    loss: LossSettings,
+    stage: str,
+    sigma_px: float,
+    frozen_stage1: bool = False,
+    voting: Mapping | None = None,
+) -> dict:
     """The loss terms (name → scalar tensor) for this stage from the model output and the batch.
 
     Dense targets (vector field, heatmaps) are built here on the batch's device from
@@ -217,21 +224,27 @@ def compute_losses(out: dict, batch: dict, loss: LossSettings, stage: str, sigma
     terms = {}
     if not frozen_stage1:
         vec_t = batch["vectors"] if "vectors" in batch else batch_vector_field(mask, kp2d)
-        terms["vector_field"] = vector_field_loss(out["vectors"], vec_t.to(out["vectors"].dtype), mask,
-                                                  beta=loss.vector_field_beta)
+        terms["vector_field"] = vector_field_loss(
+            out["vectors"], vec_t.to(out["vectors"].dtype), mask, beta=loss.vector_field_beta
+        )
         terms["segmentation"] = segmentation_loss(out["seg_logits"], mask)
     if "heatmaps" in out and stage != "stage1":
         hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(kp2d, H, W, sigma_px)
         terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis, reduction=loss.heatmap_reduction)
         if loss.weights.get("keypoint", 0.0) > 0:  # no weight: the term is off
-            v = hough_voting(out["mask"].float(), out["vectors"].float(), out["heatmaps"].float(),
-                             **dict(voting or {}) | {"mode": "soft"})
+            v = hough_voting(
+                out["mask"].float(),
+                out["vectors"].float(),
+                out["heatmaps"].float(),
+                **dict(voting or {}) | {"mode": "soft"},
+            )
             terms["keypoint"] = keypoint_loss(v["keypoints"], kp2d, vis & v["valid"])
     return terms
 
 
-def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int, epoch: int, dist_info: DistInfo,
-                drop_last: bool) -> DataLoader:
+def make_loader(
+    ds, batch_size: int, shuffle: bool, num_workers: int, seed: int, epoch: int, dist_info: DistInfo, drop_last: bool
+) -> DataLoader:
     """A training loader whose order depends only on (seed, epoch): exact resume, same order on every rerun.
 
     Its batches carry ``skipped`` per item (:class:`~hvnet.engine.data.CountingSkips`)."""
@@ -239,8 +252,9 @@ def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int,
     if dist_info.enabled:
         from torch.utils.data.distributed import DistributedSampler
 
-        sampler = DistributedSampler(ds, num_replicas=dist_info.world_size, rank=dist_info.rank, shuffle=shuffle,
-                                     seed=seed, drop_last=drop_last)
+        sampler = DistributedSampler(
+            ds, num_replicas=dist_info.world_size, rank=dist_info.rank, shuffle=shuffle, seed=seed, drop_last=drop_last
+        )
         sampler.set_epoch(epoch)
     elif shuffle:
         g = torch.Generator()
@@ -248,16 +262,29 @@ def make_loader(ds, batch_size: int, shuffle: bool, num_workers: int, seed: int,
         sampler = RandomSampler(ds, generator=g)
     else:
         sampler = None
-    return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
-                      drop_last=drop_last and sampler is not None and len(ds) >= batch_size,
-                      persistent_workers=False, pin_memory=False)
+    return DataLoader(
+        ds,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=num_workers,
+        drop_last=drop_last and sampler is not None and len(ds) >= batch_size,
+        persistent_workers=False,
+        pin_memory=False,
+    )
 
 
 def make_val_loader(ds, batch_size: int, num_workers: int) -> DataLoader:
     """The validation loader: every sample once, in order; a bad one is left out of its batch and
     counted in the batch's ``skipped``, never replaced (:class:`~hvnet.engine.data.ValidationSamples`)."""
-    return DataLoader(ValidationSamples(ds), batch_size=batch_size, shuffle=False, num_workers=num_workers,
-                      collate_fn=collate_validation, persistent_workers=False, pin_memory=False)
+    return DataLoader(
+        ValidationSamples(ds),
+        batch_size=batch_size,
+        shuffle=False,
+        num_workers=num_workers,
+        collate_fn=collate_validation,
+        persistent_workers=False,
+        pin_memory=False,
+    )
 
 
 def _to(batch: dict, device: torch.device, channels_last: bool = False) -> dict:
@@ -333,7 +360,8 @@ def _check_finite(logged: dict, state: TrainState, i: int, batch: dict) -> None:
         detail = ", ".join(f"{k}={v:.6g}" for k, v in logged.items())
         raise NonFiniteLossError(
             f"non-finite loss at step {state.global_step + 1} (epoch {state.epoch + 1}, batch {i}, samples "
-            f"{batch['index'].tolist()}): {detail}; stopping, the checkpoints written so far are kept")
+            f"{batch['index'].tolist()}): {detail}; stopping, the checkpoints written so far are kept"
+        )
 
 
 def _log_step(writer, logged: dict, optimizer, state: TrainState, images_per_s: float) -> None:
@@ -343,12 +371,31 @@ def _log_step(writer, logged: dict, optimizer, state: TrainState, images_per_s: 
     writer.add_scalar("train/images_per_s", images_per_s, state.global_step)
 
 
-def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str = "joint",
-                    device: torch.device = _CPU, state: TrainState | None = None, sigma_px: float = 1.0, scaler=None,
-                    amp: bool = False, amp_dtype: torch.dtype = torch.bfloat16, grad_clip: float | None = None,
-                    channels_last: bool = False, limit: int | None = None, writer=None, log_every: int = 10,
-                    image_every: int = 0, num_images: int = 2, obj: ObjectInfo | None = None, progress: bool = False,
-                    frozen_stage1: bool = False, deadline: float | None = None) -> dict:
+def train_one_epoch(
+    model,
+    loader,
+    optimizer,
+    *,
+    loss: LossSettings,
+    stage: str = "joint",
+    device: torch.device = _CPU,
+    state: TrainState | None = None,
+    sigma_px: float = 1.0,
+    scaler=None,
+    amp: bool = False,
+    amp_dtype: torch.dtype = torch.bfloat16,
+    grad_clip: float | None = None,
+    channels_last: bool = False,
+    limit: int | None = None,
+    writer=None,
+    log_every: int = 10,
+    image_every: int = 0,
+    num_images: int = 2,
+    obj: ObjectInfo | None = None,
+    progress: bool = False,
+    frozen_stage1: bool = False,
+    deadline: float | None = None,
+) -> dict:
     """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms
     plus ``steps``, ``images``, ``seconds``, ``images_per_s`` and ``skipped`` (the bad samples the
     dataset replaced, from the batches' ``skipped``: :func:`make_loader`).
@@ -373,8 +420,15 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
             out = _forward(model, batch["image"], stage)
-        terms = compute_losses({k: v.float() if isinstance(v, torch.Tensor) else v for k, v in out.items()}, batch,
-                               loss, stage, sigma_px, frozen_stage1, net.voting)
+        terms = compute_losses(
+            {k: v.float() if isinstance(v, torch.Tensor) else v for k, v in out.items()},
+            batch,
+            loss,
+            stage,
+            sigma_px,
+            frozen_stage1,
+            net.voting,
+        )
         total, logged = total_loss(terms, loss.weights)
         _check_finite(logged, state, i, batch)
         _backward_step(total, optimizer, params, scaler, grad_clip)
@@ -393,8 +447,9 @@ def train_one_epoch(model, loader, optimizer, *, loss: LossSettings, stage: str 
             _log_images(writer, "train/panel", model, batch, out, stage, obj, state.global_step, num_images)
     elapsed = time.perf_counter() - t0
     result = {k: v / max(n_steps, 1) for k, v in sums.items()}
-    result.update(steps=n_steps, images=n_images, seconds=elapsed, images_per_s=n_images / max(elapsed, 1e-9),
-                  skipped=n_skipped)
+    result.update(
+        steps=n_steps, images=n_images, seconds=elapsed, images_per_s=n_images / max(elapsed, 1e-9), skipped=n_skipped
+    )
     return result
 
 
@@ -431,7 +486,8 @@ class _PoseErrors:
             proj2d_recall=float(np.mean(proj_err < PROJ2D_PX)) if n else 0.0,
             rot_err_deg_median=float(np.median(self.rot)) if n else None,
             trans_err_mm_median=trans if trans is None or math.isfinite(trans) else None,
-            pnp_failures=self.failures, num_samples=n,
+            pnp_failures=self.failures,
+            num_samples=n,
         )
         nulls = self._null_reasons(m)
         return m | {"nulls": nulls} if nulls else m
@@ -444,8 +500,10 @@ class _PoseErrors:
         if m["kp_err_px"] is None:
             out["kp_err_px"] = f"no valid voted keypoint that is in the image on any of the {self.n} samples"
         if m["trans_err_mm_median"] is None:
-            out["trans_err_mm_median"] = (f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
-                                          "infinite error, so the median is infinite)")
+            out["trans_err_mm_median"] = (
+                f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
+                "infinite error, so the median is infinite)"
+            )
         return out
 
 
@@ -476,10 +534,24 @@ def _score_batch(errors: _PoseErrors, voted: dict, batch: dict, obj: ObjectInfo)
 
 
 @torch.no_grad()
-def evaluate(model, loader, *, loss: LossSettings, obj: ObjectInfo, stage: str = "joint",
-             device: torch.device = _CPU, sigma_px: float = 1.0, limit: int | None = None, amp: bool = False,
-             amp_dtype: torch.dtype = torch.bfloat16, channels_last: bool = False, progress: bool = False,
-             writer=None, step: int = 0, num_images: int = 2) -> dict:
+def evaluate(
+    model,
+    loader,
+    *,
+    loss: LossSettings,
+    obj: ObjectInfo,
+    stage: str = "joint",
+    device: torch.device = _CPU,
+    sigma_px: float = 1.0,
+    limit: int | None = None,
+    amp: bool = False,
+    amp_dtype: torch.dtype = torch.bfloat16,
+    channels_last: bool = False,
+    progress: bool = False,
+    writer=None,
+    step: int = 0,
+    num_images: int = 2,
+) -> dict:
     """Validation: mean loss terms + voting → EPnP → ADD(-S)/2D-projection recalls and keypoint error.
 
     obj needs ``model_points``.  Returns ``{"loss/<term>", "kp_err_px", "add_s_recall", "proj2d_recall",
@@ -517,8 +589,9 @@ def evaluate(model, loader, *, loss: LossSettings, obj: ObjectInfo, stage: str =
     if was_training:
         net.train()
     result = {f"loss/{k}": s / max(n_batches, 1) for k, s in sums.items()}
-    result.update(errors.summary(obj.diameter_mm), skipped=n_skipped,
-                  voting="hough" if _runs_heatmaps(net, stage) else "ransac")
+    result.update(
+        errors.summary(obj.diameter_mm), skipped=n_skipped, voting="hough" if _runs_heatmaps(net, stage) else "ransac"
+    )
     return result
 
 
@@ -602,12 +675,19 @@ def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
     c = ckpt_io.load_checkpoint(last)
     net = _net(run.model)
     kp = getattr(net, "keypoints_3d", None)
-    conflicts = resume_conflicts(c, ckpt_io.model_description(net), None if kp is None else kp.detach().cpu().numpy(),
-                                 run.checkpoint_facts.get("config"))
+    conflicts = resume_conflicts(
+        c,
+        ckpt_io.model_description(net),
+        None if kp is None else kp.detach().cpu().numpy(),
+        run.checkpoint_facts.get("config"),
+    )
     if conflicts:
-        raise ValueError(f"trainer.resume: {last} was trained with other settings: " + "; ".join(conflicts)
-                         + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
-                         "init_ckpt= starts from its weights)")
+        raise ValueError(
+            f"trainer.resume: {last} was trained with other settings: "
+            + "; ".join(conflicts)
+            + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
+            "init_ckpt= starts from its weights)"
+        )
     run.model.load_state_dict(c["state_dict"])
     if c.get("optimizer") is not None:
         run.optimizer.load_state_dict(c["optimizer"])
@@ -618,8 +698,9 @@ def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
     if c.get("rng"):
         ckpt_io.set_rng_state(c["rng"])
     metrics = c.get("metrics") or {}
-    state = TrainState(int(c["epoch"]), int(c["global_step"]), dict(c.get("best") or {}),
-                       list(metrics.get("history", [])))
+    state = TrainState(
+        int(c["epoch"]), int(c["global_step"]), dict(c.get("best") or {}), list(metrics.get("history", []))
+    )
     log.info("resumed from %s at epoch %d, step %d", last, state.epoch, state.global_step)
     return state, dict(metrics.get("val") or {})
 
@@ -660,10 +741,23 @@ def _sum_over_ranks(run: _Run, n: int) -> int:
 
 
 def _validate(run: _Run, val_loader, state: TrainState, sigma_px: float) -> dict:
-    metrics = evaluate(run.model, val_loader, loss=run.loss, obj=run.obj, stage=run.stage, device=run.device,
-                       sigma_px=sigma_px, limit=run.trainer.limit_val_batches, amp=run.amp, amp_dtype=run.amp_dtype,
-                       channels_last=run.trainer.channels_last, progress=run.progress, writer=run.writer,
-                       step=state.global_step, num_images=run.logger.num_images)
+    metrics = evaluate(
+        run.model,
+        val_loader,
+        loss=run.loss,
+        obj=run.obj,
+        stage=run.stage,
+        device=run.device,
+        sigma_px=sigma_px,
+        limit=run.trainer.limit_val_batches,
+        amp=run.amp,
+        amp_dtype=run.amp_dtype,
+        channels_last=run.trainer.channels_last,
+        progress=run.progress,
+        writer=run.writer,
+        step=state.global_step,
+        num_images=run.logger.num_images,
+    )
     if run.writer is not None:
         for k, v in metrics.items():
             if isinstance(v, (int, float)) and math.isfinite(v):
@@ -672,9 +766,16 @@ def _validate(run: _Run, val_loader, state: TrainState, sigma_px: float) -> dict
 
 
 def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved: bool, final: bool) -> None:
-    payload = dict(run.checkpoint_facts, epoch=state.epoch, global_step=state.global_step, optimizer=run.optimizer,
-                   scheduler=run.scheduler, scaler=run.scaler, best=state.best,
-                   metrics={"val": val_metrics, "history": state.history})
+    payload = dict(
+        run.checkpoint_facts,
+        epoch=state.epoch,
+        global_step=state.global_step,
+        optimizer=run.optimizer,
+        scheduler=run.scheduler,
+        scaler=run.scaler,
+        best=state.best,
+        metrics={"val": val_metrics, "history": state.history},
+    )
     if state.epoch % max(run.trainer.ckpt_every, 1) == 0 or final:
         ckpt_io.save_checkpoint(run.ckpt_dir / "last.pt", run.model, **payload)
     if improved or (final and not (run.ckpt_dir / "best.pt").is_file()):
@@ -684,16 +785,32 @@ def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved:
 def _report_epoch(run: _Run, state: TrainState, epoch_bar, record: dict, val_metrics: dict, validated: bool) -> None:
     tr = record["train"]
     if run.progress and hasattr(epoch_bar, "set_postfix"):
-        epoch_bar.set_postfix(loss=f"{tr.get('total', float('nan')):.4f}",
-                              **({"add": fmt_number(val_metrics.get("add_s_recall"), ".2f")} if val_metrics else {}))
+        epoch_bar.set_postfix(
+            loss=f"{tr.get('total', float('nan')):.4f}",
+            **({"add": fmt_number(val_metrics.get("add_s_recall"), ".2f")} if val_metrics else {}),
+        )
     v = val_metrics
-    val = "" if not validated else (
-        f"; val ADD(-S) {fmt_number(v.get('add_s_recall'), '.3f')}, 2D {fmt_number(v.get('proj2d_recall'), '.3f')}, "
-        f"kp {fmt_number(v.get('kp_err_px'), '.2f')} px on {v.get('num_samples', 0)} samples")
+    val = (
+        ""
+        if not validated
+        else (
+            f"; val ADD(-S) {fmt_number(v.get('add_s_recall'), '.3f')}, "
+            f"2D {fmt_number(v.get('proj2d_recall'), '.3f')}, "
+            f"kp {fmt_number(v.get('kp_err_px'), '.2f')} px on {v.get('num_samples', 0)} samples"
+        )
+    )
     n_train, n_val = record["skipped_samples"], val_metrics.get("skipped", 0) if validated else 0
     skips = f"; skipped bad samples: {n_train} training, {n_val} validation" if n_train or n_val else ""
-    log.info("epoch %d/%d step %d: loss %.5f (%.1f img/s)%s%s", state.epoch, run.trainer.epochs, state.global_step,
-             tr.get("total", float("nan")), tr["images_per_s"], val, skips)
+    log.info(
+        "epoch %d/%d step %d: loss %.5f (%.1f img/s)%s%s",
+        state.epoch,
+        run.trainer.epochs,
+        state.global_step,
+        tr.get("total", float("nan")),
+        tr["images_per_s"],
+        val,
+        skips,
+    )
 
 
 def _open_writer(out_dir: Path, logger: LogSettings, main: bool, step: int):
@@ -704,18 +821,46 @@ def _open_writer(out_dir: Path, logger: LogSettings, main: bool, step: int):
     return SummaryWriter(log_dir=str(out_dir / "tb"), purge_step=step or None)
 
 
-def _train_epoch(run: _Run, state: TrainState, train_ds, epoch: int, deadline: float | None, *, batch_size: int,
-                 num_workers: int, seed: int, sigma_px: float) -> dict:
+def _train_epoch(
+    run: _Run,
+    state: TrainState,
+    train_ds,
+    epoch: int,
+    deadline: float | None,
+    *,
+    batch_size: int,
+    num_workers: int,
+    seed: int,
+    sigma_px: float,
+) -> dict:
     """One epoch's training steps; returns :func:`train_one_epoch`'s numbers (``skipped`` over all ranks)."""
     t = run.trainer
     set_epoch(train_ds, epoch)
     loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
     tr = train_one_epoch(
-        run.train_model, loader, run.optimizer, loss=run.loss, stage=run.stage, device=run.device, state=state,
-        sigma_px=sigma_px, scaler=run.scaler, amp=run.amp, amp_dtype=run.amp_dtype, grad_clip=t.grad_clip,
-        channels_last=t.channels_last, limit=t.limit_train_batches, writer=run.writer,
-        log_every=run.logger.log_every, image_every=run.logger.image_every, num_images=run.logger.num_images,
-        obj=run.obj, progress=run.progress, frozen_stage1=run.frozen, deadline=deadline)
+        run.train_model,
+        loader,
+        run.optimizer,
+        loss=run.loss,
+        stage=run.stage,
+        device=run.device,
+        state=state,
+        sigma_px=sigma_px,
+        scaler=run.scaler,
+        amp=run.amp,
+        amp_dtype=run.amp_dtype,
+        grad_clip=t.grad_clip,
+        channels_last=t.channels_last,
+        limit=t.limit_train_batches,
+        writer=run.writer,
+        log_every=run.logger.log_every,
+        image_every=run.logger.image_every,
+        num_images=run.logger.num_images,
+        obj=run.obj,
+        progress=run.progress,
+        frozen_stage1=run.frozen,
+        deadline=deadline,
+    )
     tr["skipped"] = _sum_over_ranks(run, tr["skipped"])
     return tr
 
@@ -730,23 +875,47 @@ def _keep_best(run: _Run, state: TrainState, val_metrics: dict, validated: bool)
     return improved
 
 
-def _epochs(run: _Run, state: TrainState, train_ds, val_ds, *, batch_size: int, num_workers: int, seed: int,
-            sigma_px: float, t_run: float, val_metrics: dict) -> tuple[dict, bool]:
+def _epochs(
+    run: _Run,
+    state: TrainState,
+    train_ds,
+    val_ds,
+    *,
+    batch_size: int,
+    num_workers: int,
+    seed: int,
+    sigma_px: float,
+    t_run: float,
+    val_metrics: dict,
+) -> tuple[dict, bool]:
     """The epoch loop from ``state.epoch`` to ``trainer.epochs``; returns the last validation (``val_metrics``,
     the resumed checkpoint's, when none ran) and whether the time budget stopped it early."""
     t, main = run.trainer, run.dist_info.is_main
     val_loader = make_val_loader(val_ds, batch_size, num_workers)
-    epoch_bar = _progress(range(state.epoch, t.epochs), run.progress, total=t.epochs, initial=state.epoch,
-                          desc="train")
+    epoch_bar = _progress(range(state.epoch, t.epochs), run.progress, total=t.epochs, initial=state.epoch, desc="train")
     deadline = None if t.time_budget_min is None or run.dist_info.enabled else t_run + 60.0 * t.time_budget_min
     for epoch in epoch_bar:
-        tr = _train_epoch(run, state, train_ds, epoch, deadline, batch_size=batch_size, num_workers=num_workers,
-                          seed=seed, sigma_px=sigma_px)
+        tr = _train_epoch(
+            run,
+            state,
+            train_ds,
+            epoch,
+            deadline,
+            batch_size=batch_size,
+            num_workers=num_workers,
+            seed=seed,
+            sigma_px=sigma_px,
+        )
         state.epoch = epoch + 1
         if run.scheduler is not None:
             run.scheduler.step()
-        record = {"epoch": state.epoch, "step": state.global_step, "lr": run.optimizer.param_groups[0]["lr"],
-                  "train": tr, "skipped_samples": tr["skipped"]}
+        record = {
+            "epoch": state.epoch,
+            "step": state.global_step,
+            "lr": run.optimizer.param_groups[0]["lr"],
+            "train": tr,
+            "skipped_samples": tr["skipped"],
+        }
         out_of_time = _out_of_time(run, t_run)
         final = state.epoch == t.epochs or out_of_time
         validated = main and (state.epoch % max(t.val_every, 1) == 0 or final)
@@ -768,8 +937,11 @@ def _epochs(run: _Run, state: TrainState, train_ds, val_ds, *, batch_size: int, 
 def _check_loader_args(batch_size, num_workers, sigma_px, input_size, seed) -> tuple:
     """fit's plain arguments, checked: ``(batch_size, num_workers, sigma_px, (H, W), seed)``."""
     batch_size, num_workers = check_int(batch_size, "batch_size", 1), check_int(num_workers, "num_workers", 0)
-    if isinstance(sigma_px, bool) or not isinstance(sigma_px, (int, float)) or not (math.isfinite(sigma_px)
-                                                                                  and sigma_px > 0):
+    if (
+        isinstance(sigma_px, bool)
+        or not isinstance(sigma_px, (int, float))
+        or not (math.isfinite(sigma_px) and sigma_px > 0)
+    ):
         raise ValueError(f"sigma_px: expected a finite number > 0, got {sigma_px!r}")
     size = tuple(input_size) if isinstance(input_size, (list, tuple)) else ()
     if len(size) != 2:
@@ -781,9 +953,13 @@ def _check_loader_args(batch_size, num_workers, sigma_px, input_size, seed) -> t
 def _finished(run: _Run, state: TrainState, val_metrics: dict) -> dict:
     """A resumed run that already reached ``trainer.epochs``: said so; its ``metrics.json`` is kept as it is
     (written again from the checkpoint's last validation when it is missing or unreadable); returns that summary."""
-    log.warning("trainer.resume: the run in %s already finished (%d epochs done, trainer.epochs=%d): nothing to "
-                "train; metrics.json keeps the last validation (raise trainer.epochs to train on)", run.out_dir,
-                state.epoch, run.trainer.epochs)
+    log.warning(
+        "trainer.resume: the run in %s already finished (%d epochs done, trainer.epochs=%d): nothing to "
+        "train; metrics.json keeps the last validation (raise trainer.epochs to train on)",
+        run.out_dir,
+        state.epoch,
+        run.trainer.epochs,
+    )
     path = run.out_dir / "metrics.json"
     try:
         summary = json.loads(path.read_text())
@@ -802,19 +978,44 @@ def _summary(run: _Run, state: TrainState, val_metrics: dict, seconds: float, st
     """What ``metrics.json`` holds (:func:`fit`'s docstring)."""
     ckpts = {k: str(run.ckpt_dir / f"{k}.pt") for k in ("last", "best") if (run.ckpt_dir / f"{k}.pt").is_file()}
     return {
-        "stage": run.stage, "model": type(_net(run.model)).__name__, "epochs": state.epoch,
-        "steps": state.global_step, "seconds": seconds, "val": val_metrics, "best": state.best,
-        "history": state.history, "train_skipped": sum(int(r.get("skipped_samples", 0)) for r in state.history),
-        "val_skipped": int(val_metrics.get("skipped", 0)), "object": _object_summary(run.obj),
-        "device": str(run.device), "world_size": run.dist_info.world_size, "checkpoints": ckpts,
+        "stage": run.stage,
+        "model": type(_net(run.model)).__name__,
+        "epochs": state.epoch,
+        "steps": state.global_step,
+        "seconds": seconds,
+        "val": val_metrics,
+        "best": state.best,
+        "history": state.history,
+        "train_skipped": sum(int(r.get("skipped_samples", 0)) for r in state.history),
+        "val_skipped": int(val_metrics.get("skipped", 0)),
+        "object": _object_summary(run.obj),
+        "device": str(run.device),
+        "world_size": run.dist_info.world_size,
+        "checkpoints": ckpts,
         "amp": {"enabled": run.trainer.amp, "dtype": str(run.amp_dtype).removeprefix("torch.")},
-        "channels_last": run.trainer.channels_last, "stopped_by_time_budget": stopped,
+        "channels_last": run.trainer.channels_last,
+        "stopped_by_time_budget": stopped,
     }
 
 
-def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler: Callable | None, *,
-           loss: LossSettings, trainer: TrainerSettings, logger: LogSettings, stage: str, input_size: tuple,
-           camera_K, camera_size, config, device: torch.device, dist_info: DistInfo) -> _Run:
+def _start(
+    model,
+    obj: ObjectInfo,
+    out_dir: Path,
+    optimizer: Callable,
+    scheduler: Callable | None,
+    *,
+    loss: LossSettings,
+    trainer: TrainerSettings,
+    logger: LogSettings,
+    stage: str,
+    input_size: tuple,
+    camera_K,
+    camera_size,
+    config,
+    device: torch.device,
+    dist_info: DistInfo,
+) -> _Run:
     """The model on its device in ``stage``, optimiser, scheduler, AMP scaler: the :class:`_Run`."""
     frozen = stage == "confidence" and trainer.freeze_stage1
     configure_stage(model, stage, trainer.freeze_stage1)
@@ -824,19 +1025,63 @@ def _start(model, obj: ObjectInfo, out_dir: Path, optimizer: Callable, scheduler
     opt = optimizer([p for p in model.parameters() if p.requires_grad])
     sched = scheduler(opt) if scheduler is not None else None
     amp_dtype = amp_dtype_for(device, trainer.amp_dtype)
-    scaler = torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 \
-        else None
-    facts = dict(obj=obj, input_size=tuple(input_size), camera_K=camera_K, camera_size=camera_size,
-                 config=None if config is None else to_plain(config))
-    return _Run(model, model, opt, sched, scaler, device, trainer.amp, amp_dtype, stage, frozen, loss, trainer,
-                logger, obj, dist_info, None, trainer.progress and dist_info.is_main, out_dir, facts)
+    scaler = (
+        torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 else None
+    )
+    facts = dict(
+        obj=obj,
+        input_size=tuple(input_size),
+        camera_K=camera_K,
+        camera_size=camera_size,
+        config=None if config is None else to_plain(config),
+    )
+    return _Run(
+        model,
+        model,
+        opt,
+        sched,
+        scaler,
+        device,
+        trainer.amp,
+        amp_dtype,
+        stage,
+        frozen,
+        loss,
+        trainer,
+        logger,
+        obj,
+        dist_info,
+        None,
+        trainer.progress and dist_info.is_main,
+        out_dir,
+        facts,
+    )
 
 
-def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, optimizer: Callable,
-        scheduler: Callable | None = None, loss: LossSettings, trainer: TrainerSettings, logger: LogSettings,
-        stage: str = "joint", batch_size: int, num_workers: int, sigma_px: float, input_size: tuple[int, int],
-        seed: int = 0, camera_K=None, camera_size=None, config: Mapping | None = None, device: torch.device | None = None,
-        dist_info: DistInfo = _ONE_PROCESS) -> dict:
+def fit(
+    model: torch.nn.Module,
+    train_ds,
+    val_ds,
+    obj: ObjectInfo,
+    *,
+    out_dir,
+    optimizer: Callable,
+    scheduler: Callable | None = None,
+    loss: LossSettings,
+    trainer: TrainerSettings,
+    logger: LogSettings,
+    stage: str = "joint",
+    batch_size: int,
+    num_workers: int,
+    sigma_px: float,
+    input_size: tuple[int, int],
+    seed: int = 0,
+    camera_K=None,
+    camera_size=None,
+    config: Mapping | None = None,
+    device: torch.device | None = None,
+    dist_info: DistInfo = _ONE_PROCESS,
+) -> dict:
     """Train ``model`` on ``train_ds``, validating on ``val_ds`` (module docstring); returns the summary
     written to ``out_dir/metrics.json``.
 
@@ -852,16 +1097,31 @@ def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, o
     exist), ``amp, channels_last, stopped_by_time_budget`` (+ ``already_finished`` for a resume of a
     finished run, + ``nulls`` when a non-finite number had to become null)."""
     check_stage(stage)
-    batch_size, num_workers, sigma_px, input_size, seed = _check_loader_args(batch_size, num_workers, sigma_px,
-                                                                             input_size, seed)
+    batch_size, num_workers, sigma_px, input_size, seed = _check_loader_args(
+        batch_size, num_workers, sigma_px, input_size, seed
+    )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if dist_info.is_main:
         remove_orphaned_temp_files(out_dir)
     device = resolve_device(trainer.device) if device is None else device
-    run = _start(model, obj, out_dir, optimizer, scheduler, loss=loss, trainer=trainer, logger=logger, stage=stage,
-                 input_size=input_size, camera_K=camera_K, camera_size=camera_size, config=config, device=device,
-                 dist_info=dist_info)
+    run = _start(
+        model,
+        obj,
+        out_dir,
+        optimizer,
+        scheduler,
+        loss=loss,
+        trainer=trainer,
+        logger=logger,
+        stage=stage,
+        input_size=input_size,
+        camera_K=camera_K,
+        camera_size=camera_size,
+        config=config,
+        device=device,
+        dist_info=dist_info,
+    )
     state, val_metrics = _resume(run, resume_checkpoint(out_dir)) if trainer.resume else (TrainState(), {})
     if state.epoch >= trainer.epochs:
         return _finished(run, state, val_metrics)
@@ -869,8 +1129,18 @@ def fit(model: torch.nn.Module, train_ds, val_ds, obj: ObjectInfo, *, out_dir, o
     run.writer = _open_writer(out_dir, logger, dist_info.is_main, state.global_step)
     t_run = time.perf_counter()
     try:
-        val_metrics, stopped = _epochs(run, state, train_ds, val_ds, batch_size=batch_size, num_workers=num_workers,
-                                       seed=seed, sigma_px=sigma_px, t_run=t_run, val_metrics=val_metrics)
+        val_metrics, stopped = _epochs(
+            run,
+            state,
+            train_ds,
+            val_ds,
+            batch_size=batch_size,
+            num_workers=num_workers,
+            seed=seed,
+            sigma_px=sigma_px,
+            t_run=t_run,
+            val_metrics=val_metrics,
+        )
     finally:
         if run.writer is not None:
             run.writer.close()

@@ -43,8 +43,14 @@ def keypoint_overlay(rgb, K, R_m2c, t_m2c, keypoints_3d, model_points, kp_pred=N
     img = np.ascontiguousarray(rgb).copy()
     corners = project(model_bbox_corners(model_points), K, R_m2c, t_m2c)
     for a, b in _EDGES:
-        cv2.line(img, tuple(int(round(v)) for v in corners[a]), tuple(int(round(v)) for v in corners[b]),
-                 (60, 255, 60), 1, cv2.LINE_AA)
+        cv2.line(
+            img,
+            tuple(int(round(v)) for v in corners[a]),
+            tuple(int(round(v)) for v in corners[b]),
+            (60, 255, 60),
+            1,
+            cv2.LINE_AA,
+        )
     for p in project(keypoints_3d, K, R_m2c, t_m2c):
         cv2.circle(img, (int(round(p[0])), int(round(p[1]))), 2, (255, 230, 0), -1, cv2.LINE_AA)
     if kp_pred is not None:
@@ -57,8 +63,10 @@ def keypoint_overlay(rgb, K, R_m2c, t_m2c, keypoints_3d, model_points, kp_pred=N
 def panel(rgb, item: dict, out: dict, keypoints_3d, model_points) -> np.ndarray:
     """One row: overlay | predicted mask | heatmaps (HVNet) | vector field of keypoint 0."""
     kp = out.get("keypoints")
-    tiles = [keypoint_overlay(rgb, item["K"], item["R_m2c"], item["t_m2c"], keypoints_3d, model_points, kp),
-             mask_rgb(out["mask"][0])]
+    tiles = [
+        keypoint_overlay(rgb, item["K"], item["R_m2c"], item["t_m2c"], keypoints_3d, model_points, kp),
+        mask_rgb(out["mask"][0]),
+    ]
     if out.get("heatmaps") is not None:
         tiles.append(heatmap_rgb(out["heatmaps"]))
     tiles.append(vector_field_rgb(out["vectors"], out["mask"][0]))

@@ -42,8 +42,9 @@ def _normalized(rgb: np.ndarray, mean, std) -> torch.Tensor:
     return (x - m) / torch.tensor(std, dtype=torch.float32).view(3, 1, 1)
 
 
-def method_input(rgbs: Sequence[np.ndarray], kind: str, normalize: Mapping | None = None,
-                 device: torch.device | str = "cpu") -> torch.Tensor:
+def method_input(
+    rgbs: Sequence[np.ndarray], kind: str, normalize: Mapping | None = None, device: torch.device | str = "cpu"
+) -> torch.Tensor:
     """One batch of (H, W, 3) uint8 RGB images as ``kind`` (module docstring).
 
     normalize: ``{"mean", "std"}`` (3 each; None: ImageNet's), used by :data:`INPUT_NORMALIZED`.

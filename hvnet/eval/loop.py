@@ -85,11 +85,14 @@ def _check_objects(objects) -> dict[int, _Object]:
     out = {}
     for oid, o in objects.items():
         if not isinstance(o, ObjectInfo):
-            raise ValueError(f"objects[{oid}]: expected an hvnet.pose.ObjectInfo (obj_id, name, diameter_mm, "
-                             f"symmetric, keypoints_3d, model_points), got {type(o).__name__}")
+            raise ValueError(
+                f"objects[{oid}]: expected an hvnet.pose.ObjectInfo (obj_id, name, diameter_mm, "
+                f"symmetric, keypoints_3d, model_points), got {type(o).__name__}"
+            )
         if o.model_points is None:
-            raise ValueError(f"objects[{oid}].model_points: required (N, 3) mm for ADD(-S); "
-                             "ObjectInfo.with_model_points adds them")
+            raise ValueError(
+                f"objects[{oid}].model_points: required (N, 3) mm for ADD(-S); ObjectInfo.with_model_points adds them"
+            )
         if o.obj_id != int(oid):
             raise ValueError(f"objects[{oid}].obj_id: is {o.obj_id}, expected the key {oid}")
         out[int(oid)] = _Object(o, ModelPointIndex(o.model_points) if o.symmetric else None)
@@ -177,17 +180,25 @@ def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K) -> dict:
         return {"add_s_err_mm": math.inf, "proj2d_err_px": math.inf, "rot_err_deg": math.inf, "trans_err_mm": math.inf}
     pts = obj.info.model_points
     e = obj.index.adds(R, t, R_gt, t_gt) if obj.index is not None else add(R, t, R_gt, t_gt, pts)
-    return {"add_s_err_mm": float(e), "proj2d_err_px": proj2d(R, t, R_gt, t_gt, pts, K),
-            "rot_err_deg": rotation_error_deg(R, R_gt), "trans_err_mm": translation_error(t, t_gt)}
+    return {
+        "add_s_err_mm": float(e),
+        "proj2d_err_px": proj2d(R, t, R_gt, t_gt, pts, K),
+        "rot_err_deg": rotation_error_deg(R, R_gt),
+        "trans_err_mm": translation_error(t, t_gt),
+    }
 
 
 def _describe_source(source) -> dict:
     """The dataset facts of eval_info.json: type, root, name (a BOP folder's name; ``lm`` for the
     LINEMOD layout, its object in ``obj_name``), split, sample count."""
     root = getattr(source, "root", None)
-    d = {"type": type(source).__name__, "root": None if root is None else str(root),
-         "name": None if root is None else Path(str(root)).resolve().name,
-         "split": getattr(source, "split", None), "num_samples": len(source)}
+    d = {
+        "type": type(source).__name__,
+        "root": None if root is None else str(root),
+        "name": None if root is None else Path(str(root)).resolve().name,
+        "split": getattr(source, "split", None),
+        "num_samples": len(source),
+    }
     if getattr(source, "obj_name", None):
         d["name"], d["obj_name"] = "lm", str(source.obj_name)
     return d
@@ -231,8 +242,9 @@ class _Run:
         key = (name, obj_id)
         if key not in self._kp3d:
             buf = getattr(self.nets.get(name), "keypoints_3d", None)
-            self._kp3d[key] = (buf.detach().cpu().double().numpy() if buf is not None
-                               else self.objs[obj_id].info.keypoints_3d)
+            self._kp3d[key] = (
+                buf.detach().cpu().double().numpy() if buf is not None else self.objs[obj_id].info.keypoints_3d
+            )
         return self._kp3d[key]
 
     # -- networks
@@ -260,8 +272,14 @@ class _Run:
 
     def method_keypoints(self, out, b: int, s, kp3d: np.ndarray, kp_gt: np.ndarray) -> _Keypoints:
         if out is None:  # the oracle
-            return _Keypoints(kp_gt, np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy(), np.ones(len(kp3d)),
-                              (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0, 0.0, 0.0)
+            return _Keypoints(
+                kp_gt,
+                np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy(),
+                np.ones(len(kp3d)),
+                (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0,
+                0.0,
+                0.0,
+            )
         o, t_net, t_vote = out
         return _Keypoints(o["keypoints"][b], o["covariance"][b], o["confidence"][b], o["valid"][b], t_net, t_vote)
 
@@ -270,9 +288,22 @@ class _Run:
         """The records of sample ``s`` (batch position ``b``) for every method that ran."""
         scene_id, im_id, gt_index = _sample_ids(s, i)
         obj = self.objs[s.obj_id]
-        example = {"index": i, "rgb": s.rgb, "K": s.K, "R_gt": s.R_m2c, "t_gt": s.t_m2c, "obj_id": s.obj_id,
-                   "scene_id": scene_id, "im_id": im_id, "model_points": obj.info.model_points, "methods": {}} \
-            if i in self.examples_at else None
+        example = (
+            {
+                "index": i,
+                "rgb": s.rgb,
+                "K": s.K,
+                "R_gt": s.R_m2c,
+                "t_gt": s.t_m2c,
+                "obj_id": s.obj_id,
+                "scene_id": scene_id,
+                "im_id": im_id,
+                "model_points": obj.info.model_points,
+                "methods": {},
+            }
+            if i in self.examples_at
+            else None
+        )
         for name in self.models:
             if name not in outs:
                 continue
@@ -280,13 +311,20 @@ class _Run:
             kp_gt = project(kp3d, s.K, s.R_m2c, s.t_m2c)
             k = self.method_keypoints(outs[name], b, s, kp3d, kp_gt)
             if k.kp2d.shape != kp_gt.shape:
-                self.skip(i, s.source, f"the model gives {k.kp2d.shape[0]} keypoints, keypoints_3d has {len(kp3d)}",
-                          name)
+                self.skip(
+                    i, s.source, f"the model gives {k.kp2d.shape[0]} keypoints, keypoints_3d has {len(kp3d)}", name
+                )
                 continue
             if example is not None:
                 example["methods"][name] = {"keypoints": k.kp2d, "keypoints_3d": kp3d, "valid": k.valid}
-            ids = {"index": i, "scene_id": scene_id, "im_id": im_id, "gt_index": gt_index, "obj_id": s.obj_id,
-                   "method": name}
+            ids = {
+                "index": i,
+                "scene_id": scene_id,
+                "im_id": im_id,
+                "gt_index": gt_index,
+                "obj_id": s.obj_id,
+                "method": name,
+            }
             self.variant_records(ids, obj, s, kp3d, kp_gt, k, example)
         if example is not None:
             self.examples.append(example)
@@ -298,10 +336,24 @@ class _Run:
         for variant in self.variants:
             est = keypoints_to_pose(k.kp2d, kp3d, s.K, valid=k.valid, covariance=k.cov, spec=pnp_spec(variant))
             err = _pose_errors(obj, est.R, est.t, s.R_m2c, s.t_m2c, s.K)
-            self.records.append(PoseRecord(
-                **ids, pnp=variant, status=est.status, message=est.message, R=est.R, t=est.t, kp_err_px=kp_err,
-                kp_valid=int(k.valid.sum()), reproj_err_px=est.reprojection_error, score=score,
-                time_network_s=k.t_net, time_voting_s=k.t_vote, time_pnp_s=est.time_pnp_s, **err))
+            self.records.append(
+                PoseRecord(
+                    **ids,
+                    pnp=variant,
+                    status=est.status,
+                    message=est.message,
+                    R=est.R,
+                    t=est.t,
+                    kp_err_px=kp_err,
+                    kp_valid=int(k.valid.sum()),
+                    reproj_err_px=est.reprojection_error,
+                    score=score,
+                    time_network_s=k.t_net,
+                    time_voting_s=k.t_vote,
+                    time_pnp_s=est.time_pnp_s,
+                    **err,
+                )
+            )
             if example is not None and variant == self.variants[0]:
                 example["methods"][ids["method"]].update(R=est.R, t=est.t, status=est.status)
 
@@ -354,10 +406,20 @@ def _batches(samples: Iterable, batch_size: int) -> Iterator[list]:
 # ----------------------------------------------------------------------------- entry
 
 
-def evaluate_models(models: Mapping, source, *, objects: Mapping[int, ObjectInfo],
-                    pnp: Sequence[str] | str = DEFAULT_PNP, device="cpu", batch_size: int = 1,
-                    progress: bool = True, input_size=None, indices: Iterable[int] | None = None,
-                    num_examples: int = 6, normalize: Mapping | None = None) -> EvalResult:
+def evaluate_models(
+    models: Mapping,
+    source,
+    *,
+    objects: Mapping[int, ObjectInfo],
+    pnp: Sequence[str] | str = DEFAULT_PNP,
+    device="cpu",
+    batch_size: int = 1,
+    progress: bool = True,
+    input_size=None,
+    indices: Iterable[int] | None = None,
+    num_examples: int = 6,
+    normalize: Mapping | None = None,
+) -> EvalResult:
     """Evaluate every model of ``models`` on ``source`` with every PnP variant (module docstring).
 
     models: ``{name: nn.Module}`` whose ``forward(image, vote=True)`` returns
@@ -402,11 +464,24 @@ def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> E
     """The :class:`EvalResult` of a finished run: summary, run facts and the sequence tables."""
     names = list(run.models)
     objects = {oid: o.info for oid, o in run.objs.items()}
-    info = {"num_samples": len(idx), "num_skipped": len({d["index"] for d in run.skipped}), "device": str(run.device),
-            "input_size": None if input_size is None else list(input_size), "batch_size": batch_size,
-            "dataset": _describe_source(source)}
-    result = EvalResult(records=run.records, methods=names, pnp=run.variants, objects=objects, skipped=run.skipped,
-                        summary=summarize(run.records, objects, names, run.variants), examples=run.examples, info=info)
+    info = {
+        "num_samples": len(idx),
+        "num_skipped": len({d["index"] for d in run.skipped}),
+        "device": str(run.device),
+        "input_size": None if input_size is None else list(input_size),
+        "batch_size": batch_size,
+        "dataset": _describe_source(source),
+    }
+    result = EvalResult(
+        records=run.records,
+        methods=names,
+        pnp=run.variants,
+        objects=objects,
+        skipped=run.skipped,
+        summary=summarize(run.records, objects, names, run.variants),
+        examples=run.examples,
+        info=info,
+    )
     seq = find_sequence(source, idx)
     if seq is not None:
         result.sequence = sequence_tables(result, seq)

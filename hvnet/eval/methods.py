@@ -36,8 +36,9 @@ class EvalMethods:
     normalize: dict | None
 
 
-def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx: Sequence = (),
-                     onnx_threads: int | None = None) -> EvalMethods:
+def load_eval_models(
+    ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx: Sequence = (), onnx_threads: int | None = None
+) -> EvalMethods:
     """The methods of `hvnet eval` and the object they describe.
 
     ckpt: an HVNet checkpoint → ``"hvnet"`` and ``"pvnet"`` (PVNet's RANSAC voting
@@ -73,6 +74,8 @@ def load_eval_models(ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx: Seq
     if oracle:
         models[ORACLE] = ORACLE
     if not models:
-        raise ValueError("ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
-                         "oracle=true, or debug=smoke for a self-made tiny run)")
+        raise ValueError(
+            "ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
+            "oracle=true, or debug=smoke for a self-made tiny run)"
+        )
     return EvalMethods(models, obj, normalize)

@@ -58,9 +58,22 @@ EVAL_MODELS_DIR = "models_eval"
 #: clean-pvnet's LINEMOD object diameters (``lib/utils/linemod/linemod_config.py``, given there
 #: in cm; here in mm), by LINEMOD object name ("cam" and "camera" are the same object).
 PVNET_LINEMOD_DIAMETERS_MM = {
-    "ape": 97.4298, "benchvise": 286.908, "bowl": 171.185, "cam": 171.593, "camera": 171.593, "can": 193.416,
-    "cat": 152.633, "cup": 125.961, "driller": 259.425, "duck": 107.131, "eggbox": 176.364, "glue": 164.857,
-    "holepuncher": 148.204, "iron": 303.153, "lamp": 285.155, "phone": 208.394,
+    "ape": 97.4298,
+    "benchvise": 286.908,
+    "bowl": 171.185,
+    "cam": 171.593,
+    "camera": 171.593,
+    "can": 193.416,
+    "cat": 152.633,
+    "cup": 125.961,
+    "driller": 259.425,
+    "duck": 107.131,
+    "eggbox": 176.364,
+    "glue": 164.857,
+    "holepuncher": 148.204,
+    "iron": 303.153,
+    "lamp": 285.155,
+    "phone": 208.394,
 }
 #: ``diameters="pvnet"`` refuses an object whose dataset diameter differs from PVNet's by more than
 #: this fraction (PVNet's differ from BOP's LINEMOD ones by −6 … +16 %; more means another object).
@@ -100,9 +113,16 @@ class MetricModel:
 def caller_metric_model(obj: ObjectInfo) -> MetricModel:
     """The :class:`MetricModel` of an ObjectInfo whose points and diameter the caller chose."""
     n = 0 if obj.model_points is None else int(len(obj.model_points))
-    return MetricModel(obj_id=obj.obj_id, points_folder="caller", points_file=None, num_points=n, num_vertices=n,
-                       diameter_source="caller", diameter_mm=float(obj.diameter_mm),
-                       dataset_diameter_mm=float(obj.diameter_mm))
+    return MetricModel(
+        obj_id=obj.obj_id,
+        points_folder="caller",
+        points_file=None,
+        num_points=n,
+        num_vertices=n,
+        diameter_source="caller",
+        diameter_mm=float(obj.diameter_mm),
+        dataset_diameter_mm=float(obj.diameter_mm),
+    )
 
 
 def _subsample(V: np.ndarray, max_points: int) -> np.ndarray:
@@ -137,21 +157,39 @@ def _bop_metric(source, base: ObjectInfo, max_points: int) -> tuple[ObjectInfo, 
         has_info = (models_dir / "models_info.json").is_file() and obj_id in source.models_info
         n_vert = len(source.mesh(obj_id).vertices)
         d_source = f"{models_dir.name}/models_info.json" if has_info else "mesh"
-        mm = MetricModel(obj_id=obj_id, points_folder=models_dir.name,
-                         points_file=str(models_dir / f"obj_{obj_id:06d}.ply"), num_points=len(base.model_points),
-                         num_vertices=n_vert, diameter_source=d_source, diameter_mm=base.diameter_mm,
-                         dataset_diameter_mm=base.diameter_mm, note=note)
+        mm = MetricModel(
+            obj_id=obj_id,
+            points_folder=models_dir.name,
+            points_file=str(models_dir / f"obj_{obj_id:06d}.ply"),
+            num_points=len(base.model_points),
+            num_vertices=n_vert,
+            diameter_source=d_source,
+            diameter_mm=base.diameter_mm,
+            dataset_diameter_mm=base.diameter_mm,
+            note=note,
+        )
         return base, mm
     V = np.asarray(load_mesh(ply).vertices, dtype=np.float64)
     points = _subsample(V, max_points)
     if entry is not None:
-        diameter, symmetric, d_source = float(entry["diameter"]), is_symmetric(entry), \
-            f"{EVAL_MODELS_DIR}/models_info.json"
+        diameter, symmetric, d_source = (
+            float(entry["diameter"]),
+            is_symmetric(entry),
+            f"{EVAL_MODELS_DIR}/models_info.json",
+        )
     else:  # models_eval/ without its models_info.json: the training models' facts
         diameter, symmetric, d_source = base.diameter_mm, base.symmetric, "models/models_info.json"
     obj = dataclasses.replace(base, diameter_mm=diameter, symmetric=symmetric, model_points=points)
-    mm = MetricModel(obj_id=obj_id, points_folder=EVAL_MODELS_DIR, points_file=str(ply), num_points=len(points),
-                     num_vertices=len(V), diameter_source=d_source, diameter_mm=diameter, dataset_diameter_mm=diameter)
+    mm = MetricModel(
+        obj_id=obj_id,
+        points_folder=EVAL_MODELS_DIR,
+        points_file=str(ply),
+        num_points=len(points),
+        num_vertices=len(V),
+        diameter_source=d_source,
+        diameter_mm=diameter,
+        dataset_diameter_mm=diameter,
+    )
     return obj, mm
 
 
@@ -159,9 +197,16 @@ def _linemod_metric(source, base: ObjectInfo) -> tuple[ObjectInfo, MetricModel]:
     """A LINEMOD-layout object: its folder's mesh, the mesh's diameter."""
     n_vert = len(source.mesh().vertices)
     ply = Path(source.obj_dir) / f"{source.obj_name}.ply"
-    mm = MetricModel(obj_id=base.obj_id, points_folder=Path(source.obj_dir).name, points_file=str(ply),
-                     num_points=len(base.model_points), num_vertices=n_vert, diameter_source="mesh",
-                     diameter_mm=base.diameter_mm, dataset_diameter_mm=base.diameter_mm)
+    mm = MetricModel(
+        obj_id=base.obj_id,
+        points_folder=Path(source.obj_dir).name,
+        points_file=str(ply),
+        num_points=len(base.model_points),
+        num_vertices=n_vert,
+        diameter_source="mesh",
+        diameter_mm=base.diameter_mm,
+        dataset_diameter_mm=base.diameter_mm,
+    )
     return base, mm
 
 
@@ -177,21 +222,25 @@ def _pvnet_diameter(source, obj: ObjectInfo, mm: MetricModel) -> tuple[ObjectInf
     """``obj`` with clean-pvnet's diameter (:data:`PVNET_LINEMOD_DIAMETERS_MM`); ValueError when PVNet has none."""
     name = _linemod_name(source, obj.obj_id)
     if name not in PVNET_LINEMOD_DIAMETERS_MM:
-        raise ValueError(f"diameters (eval.diameters=pvnet): PVNet has no diameter for object {obj.obj_id}"
-                         f"{'' if name is None else f' ({name!r})'}; it has LINEMOD's "
-                         f"{sorted(PVNET_LINEMOD_DIAMETERS_MM)} (BOP LM obj_ids 1-15); use eval.diameters=bop")
+        raise ValueError(
+            f"diameters (eval.diameters=pvnet): PVNet has no diameter for object {obj.obj_id}"
+            f"{'' if name is None else f' ({name!r})'}; it has LINEMOD's "
+            f"{sorted(PVNET_LINEMOD_DIAMETERS_MM)} (BOP LM obj_ids 1-15); use eval.diameters=bop"
+        )
     d = PVNET_LINEMOD_DIAMETERS_MM[name]
     ratio = d / mm.dataset_diameter_mm
     if abs(ratio - 1.0) > PVNET_DIAMETER_TOLERANCE:
-        raise ValueError(f"diameters (eval.diameters=pvnet): object {obj.obj_id} has diameter "
-                         f"{mm.dataset_diameter_mm:.1f} mm here ({mm.diameter_source}), PVNet's {name!r} "
-                         f"{d:.1f} mm ({ratio:.3f}x): not the LINEMOD object; use eval.diameters=bop")
-    return (dataclasses.replace(obj, diameter_mm=d),
-            dataclasses.replace(mm, diameter_source="pvnet", diameter_mm=d))
+        raise ValueError(
+            f"diameters (eval.diameters=pvnet): object {obj.obj_id} has diameter "
+            f"{mm.dataset_diameter_mm:.1f} mm here ({mm.diameter_source}), PVNet's {name!r} "
+            f"{d:.1f} mm ({ratio:.3f}x): not the LINEMOD object; use eval.diameters=bop"
+        )
+    return (dataclasses.replace(obj, diameter_mm=d), dataclasses.replace(mm, diameter_source="pvnet", diameter_mm=d))
 
 
-def metric_object(source, obj_id: int, *, keypoints_3d=None, diameters: str = "bop",
-                  max_points: int | None = None) -> tuple[ObjectInfo, MetricModel]:
+def metric_object(
+    source, obj_id: int, *, keypoints_3d=None, diameters: str = "bop", max_points: int | None = None
+) -> tuple[ObjectInfo, MetricModel]:
     """The object ``obj_id`` of ``source`` as the metrics measure it (module docstring).
 
     source: a :class:`~hvnet.data.bop.BopReader` or :class:`~hvnet.data.linemod.LinemodReader`.

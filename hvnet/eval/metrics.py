@@ -100,7 +100,9 @@ def _errors_1d(x, name: str, allow_inf: bool = False) -> np.ndarray:
         raise ValueError(f"{name}: empty input, need at least one value")
     if allow_inf:
         if np.any(np.isnan(arr)):
-            raise ValueError(f"{name}: must not contain NaN, found one at index {int(np.flatnonzero(np.isnan(arr))[0])}")
+            raise ValueError(
+                f"{name}: must not contain NaN, found one at index {int(np.flatnonzero(np.isnan(arr))[0])}"
+            )
         if np.any(arr == -np.inf):
             raise ValueError(f"{name}: must not contain -inf (errors are >= 0)")
     else:
@@ -202,8 +204,8 @@ class ModelPointIndex:
         chunk = max(1, _BATCH_QUERY_BYTES // (len(self) * 3 * 8))
         out = np.empty(n, dtype=np.float64)
         for s in range(0, n, chunk):
-            q = self.pts[None] @ A[s:s + chunk] + b[s:s + chunk, None, :]  # (c, M, 3)
-            out[s:s + chunk] = self._mean_nn(q)
+            q = self.pts[None] @ A[s : s + chunk] + b[s : s + chunk, None, :]  # (c, M, 3)
+            out[s : s + chunk] = self._mean_nn(q)
         return out
 
 
@@ -219,10 +221,10 @@ def nearest_distances(queries: np.ndarray, pts: np.ndarray, block_bytes: int = _
     row = max(1, n_elem // col)
     best = np.full(queries.shape[0], np.inf)
     for c0 in range(0, pts.shape[0], col):
-        P = np.ascontiguousarray(pts[c0:c0 + col])
+        P = np.ascontiguousarray(pts[c0 : c0 + col])
         for r0 in range(0, queries.shape[0], row):
-            d2 = cdist(queries[r0:r0 + row], P, "sqeuclidean")  # (row, col)
-            np.minimum(best[r0:r0 + row], d2.min(axis=1), out=best[r0:r0 + row])
+            d2 = cdist(queries[r0 : r0 + row], P, "sqeuclidean")  # (row, col)
+            np.minimum(best[r0 : r0 + row], d2.min(axis=1), out=best[r0 : r0 + row])
             del d2
     return np.sqrt(best)
 
@@ -365,7 +367,8 @@ def proj2d_recall(errors_px, threshold_px: float = 5.0) -> float:
 
 
 def cm_degree_recall(rot_err_deg, trans_err_mm, max_deg: float = 5.0, max_mm: float = 50.0) -> float:
-    """n°, n cm recall: fraction with rotation error < ``max_deg`` and translation error < ``max_mm`` (Shotton et al., CVPR 2013).
+    """n°, n cm recall: fraction with rotation error < ``max_deg`` and translation error < ``max_mm``
+    (Shotton et al., CVPR 2013).
 
     rot_err_deg, trans_err_mm: (N,) each, N ≥ 1 (``inf`` = failed estimate).
     Default 5°, 5 cm.  Returns [0, 1].
@@ -421,8 +424,12 @@ def translation_sequence_errors(t_est, offsets_real) -> dict:
         else:
             rmax = rmean = rstd = None
         out[axis] = {
-            "delta_max": dmax, "delta_mean": dmean, "delta_std": dstd,
-            "rel_max": rmax, "rel_mean": rmean, "rel_std": rstd,
+            "delta_max": dmax,
+            "delta_mean": dmean,
+            "delta_std": dstd,
+            "rel_max": rmax,
+            "rel_mean": rmean,
+            "rel_std": rstd,
             "delta": delta[:, k].copy(),
         }
     return out
@@ -452,7 +459,9 @@ def euler_sequence_errors(R_est, R_real=None) -> dict:
     ang = matrix_to_euler(R_est)  # (N, 3)
     d = ang[1:] - ang[0]
     if R_real is not None:
-        R_real = check_rotation(check_shape(as_float_array(R_real, "R_real"), (n, 3, 3), "R_real"), "R_real", batch=True)
+        R_real = check_rotation(
+            check_shape(as_float_array(R_real, "R_real"), (n, 3, 3), "R_real"), "R_real", batch=True
+        )
         ang_real = matrix_to_euler(R_real)
         d = d - (ang_real[1:] - ang_real[0])
     delta = np.abs(_wrap_deg(d))  # (N−1, 3)

@@ -68,9 +68,13 @@ class OnnxPoseModel(nn.Module):
             raise ValueError(f"image: expected (B, H, W, 3) uint8 RGB, got {rgb.dtype} {tuple(rgb.shape)}")
         outs = [self.estimator.predict(x) for x in rgb]
         stack = lambda key, dtype: torch.as_tensor(np.stack([o[key] for o in outs]), dtype=dtype)  # noqa: E731
-        return {"keypoints": stack("keypoints", torch.float32), "covariance": stack("covariance", torch.float32),
-                "confidence": stack("confidence", torch.float32), "valid": stack("valid", torch.bool),
-                "mask": stack("mask", torch.float32)[:, None]}
+        return {
+            "keypoints": stack("keypoints", torch.float32),
+            "covariance": stack("covariance", torch.float32),
+            "confidence": stack("confidence", torch.float32),
+            "valid": stack("valid", torch.bool),
+            "mask": stack("mask", torch.float32)[:, None],
+        }
 
     def extra_repr(self) -> str:
         return f"path={self.path}, variant={self.info.variant}"

@@ -18,8 +18,13 @@ from hvnet.geometry import project
 __all__ = ["METHOD_COLORS", "plot_error_cdfs", "plot_sequence_curves", "overlay_image", "write_overlays"]
 
 #: RGB colours of the methods in plots and overlays (others cycle through _EXTRA_COLORS).
-METHOD_COLORS = {"gt": (40, 220, 40), "hvnet": (255, 60, 60), "pvnet": (60, 140, 255), "pvnet_own": (200, 80, 255),
-                 "oracle": (255, 200, 0)}
+METHOD_COLORS = {
+    "gt": (40, 220, 40),
+    "hvnet": (255, 60, 60),
+    "pvnet": (60, 140, 255),
+    "pvnet_own": (200, 80, 255),
+    "oracle": (255, 200, 0),
+}
 _EXTRA_COLORS = [(0, 200, 200), (255, 128, 0), (128, 128, 128), (120, 60, 0)]
 _LINESTYLES = ["-", "--", ":", "-."]
 _BOX_EDGES = ((0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7))
@@ -85,9 +90,14 @@ def plot_error_cdfs(result, path) -> Path:
                 if finite.size == 0:
                     continue
                 y = np.arange(1, finite.size + 1) / len(vals)
-                ax.step(np.concatenate([[0.0], finite]), np.concatenate([[0.0], y]), where="post",
-                        color=_mpl(_color(m, k)), linestyle=_LINESTYLES[j % len(_LINESTYLES)],
-                        label=m if key == "kp_err_px" else f"{m} / {v}")
+                ax.step(
+                    np.concatenate([[0.0], finite]),
+                    np.concatenate([[0.0], y]),
+                    where="post",
+                    color=_mpl(_color(m, k)),
+                    linestyle=_LINESTYLES[j % len(_LINESTYLES)],
+                    label=m if key == "kp_err_px" else f"{m} / {v}",
+                )
         ax.axvline(thr, color="0.5", linewidth=0.8, linestyle=":")
         ax.set_xlim(0, xmax)
         ax.set_ylim(0, 1.0)
@@ -98,9 +108,15 @@ def plot_error_cdfs(result, path) -> Path:
             ax.legend(fontsize=7, loc="lower right")
     flat[5].axis("off")
     ds = result.info.get("dataset", {})
-    flat[5].text(0.0, 0.9, f"{ds.get('name')} / {ds.get('split')}\n{result.info.get('num_samples')} instances\n"
-                 f"methods: {', '.join(result.methods)}\nPnP: {', '.join(result.pnp)}\n"
-                 "dotted line: the recall threshold", va="top", fontsize=10)
+    flat[5].text(
+        0.0,
+        0.9,
+        f"{ds.get('name')} / {ds.get('split')}\n{result.info.get('num_samples')} instances\n"
+        f"methods: {', '.join(result.methods)}\nPnP: {', '.join(result.pnp)}\n"
+        "dotted line: the recall threshold",
+        va="top",
+        fontsize=10,
+    )
     return _save(fig, path)
 
 
@@ -124,8 +140,14 @@ def plot_sequence_curves(result, path_fig16, path_fig17, variant: str | None = N
                 e = seq["methods"][m][v]
                 if "error" in e:
                     continue
-                ax.plot(e["positions"][1:], e[table][key]["delta"], marker="o", markersize=3,
-                        color=_mpl(_color(m, k)), label=m)
+                ax.plot(
+                    e["positions"][1:],
+                    e[table][key]["delta"],
+                    marker="o",
+                    markersize=3,
+                    color=_mpl(_color(m, k)),
+                    label=m,
+                )
             ax.set_title(f"({'abc'[a]}) {key}")
             ax.set_xlabel("position (camera step)")
             ax.set_ylabel(f"|error| ({unit})")
@@ -160,8 +182,11 @@ def overlay_image(rgb, K, R_gt, t_gt, model_points, methods: dict, min_side: int
     Returns (H', W', 3) uint8 RGB."""
     h, w = rgb.shape[:2]
     s = max(1.0, float(min_side) / min(h, w))
-    img = cv2.resize(np.ascontiguousarray(rgb), (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_NEAREST) \
-        if s > 1 else np.ascontiguousarray(rgb).copy()
+    img = (
+        cv2.resize(np.ascontiguousarray(rgb), (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_NEAREST)
+        if s > 1
+        else np.ascontiguousarray(rgb).copy()
+    )
     corners3d = model_bbox_corners(model_points)
     gt_color = METHOD_COLORS["gt"]
     _draw_box(img, project(corners3d, K, R_gt, t_gt), gt_color, s, 2)

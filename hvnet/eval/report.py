@@ -75,9 +75,28 @@ __all__ = [
 
 #: Columns of per_image.csv.
 PER_IMAGE_COLUMNS = (
-    "index", "scene_id", "im_id", "gt_index", "obj_id", "method", "pnp", "status", "add_s_err_mm", "proj2d_err_px",
-    "rot_err_deg", "trans_err_mm", "kp_err_px", "kp_valid", "reproj_err_px", "score", "time_network_s",
-    "time_voting_s", "time_pnp_s", "R", "t", "message",
+    "index",
+    "scene_id",
+    "im_id",
+    "gt_index",
+    "obj_id",
+    "method",
+    "pnp",
+    "status",
+    "add_s_err_mm",
+    "proj2d_err_px",
+    "rot_err_deg",
+    "trans_err_mm",
+    "kp_err_px",
+    "kp_valid",
+    "reproj_err_px",
+    "score",
+    "time_network_s",
+    "time_voting_s",
+    "time_pnp_s",
+    "R",
+    "t",
+    "message",
 )
 
 #: metrics.md rows: (key, label, format spec) shown with the PnP variants as columns.
@@ -153,8 +172,11 @@ def _metric_models(result: EvalResult) -> dict[int, dict]:
     out = {}
     for oid, o in result.objects.items():
         mm = given.get(oid, given.get(str(oid)))
-        out[oid] = (mm.to_dict() if isinstance(mm, MetricModel) else dict(mm)) if mm is not None \
+        out[oid] = (
+            (mm.to_dict() if isinstance(mm, MetricModel) else dict(mm))
+            if mm is not None
             else caller_metric_model(o).to_dict()
+        )
     return out
 
 
@@ -168,15 +190,19 @@ def metric_conventions(result: EvalResult) -> dict:
     """metrics.json's ``"model_points"`` (folder, count per object) and ``"diameters"`` (source,
     values per object, mm) of ``result`` (:mod:`hvnet.eval.metric_objects`)."""
     mms = _metric_models(result)
-    points = {"folder": _one_or_each({o: m["points_folder"] for o, m in mms.items()}),
-              "count": {o: m["num_points"] for o, m in mms.items()},
-              "files": {o: m["points_file"] for o, m in mms.items() if m["points_file"] is not None}}
+    points = {
+        "folder": _one_or_each({o: m["points_folder"] for o, m in mms.items()}),
+        "count": {o: m["num_points"] for o, m in mms.items()},
+        "files": {o: m["points_file"] for o, m in mms.items() if m["points_file"] is not None},
+    }
     notes = {o: m["note"] for o, m in mms.items() if m.get("note")}
     if notes:
         points["notes"] = notes
-    diameters = {"source": _one_or_each({o: m["diameter_source"] for o, m in mms.items()}),
-                 "values": {o: m["diameter_mm"] for o, m in mms.items()},
-                 "dataset_values": {o: m["dataset_diameter_mm"] for o, m in mms.items()}}
+    diameters = {
+        "source": _one_or_each({o: m["diameter_source"] for o, m in mms.items()}),
+        "values": {o: m["diameter_mm"] for o, m in mms.items()},
+        "dataset_values": {o: m["dataset_diameter_mm"] for o, m in mms.items()},
+    }
     return {"model_points": points, "diameters": diameters}
 
 
@@ -196,8 +222,9 @@ def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
         default_obj = dict(by_v[default]["per_object"].get(oid) or {})
         entry = {"name": result.objects[oid].name, **default_obj}
         entry["variants"] = {v: by_v[v]["per_object"].get(oid) for v in result.pnp}
-        nulls.update({f"per_object.{oid}.variants.{v}": skipped for v in result.pnp
-                      if by_v[v]["per_object"].get(oid) is None})
+        nulls.update(
+            {f"per_object.{oid}.variants.{v}": skipped for v in result.pnp if by_v[v]["per_object"].get(oid) is None}
+        )
         per_obj[oid] = entry
     top["per_object"] = per_obj
     if result.sequence is not None:
@@ -221,10 +248,14 @@ def metrics_json(result: EvalResult) -> dict:
 def _sequence_entry(entry: dict) -> dict:
     if "error" in entry:
         return {"error": entry["error"], "positions": entry["positions"], "missing": entry["missing"]}
-    t1 = {axis: {k: v for k, v in d.items() if k != "delta"} | {"curve_mm": d["delta"]}
-          for axis, d in entry["table1"].items()}
-    t2 = {ang: {k: v for k, v in d.items() if k != "delta"} | {"curve_deg": d["delta"]}
-          for ang, d in entry["table2"].items()}
+    t1 = {
+        axis: {k: v for k, v in d.items() if k != "delta"} | {"curve_mm": d["delta"]}
+        for axis, d in entry["table1"].items()
+    }
+    t2 = {
+        ang: {k: v for k, v in d.items() if k != "delta"} | {"curve_deg": d["delta"]}
+        for ang, d in entry["table2"].items()
+    }
     return {"table1": t1, "table2": t2, "positions": entry["positions"], "missing": entry["missing"]}
 
 
@@ -241,8 +272,10 @@ def _variant_tables(result, get) -> list[str]:
     rows = []
     for key, label, f in _TABLE_ROWS:
         for m in result.methods:
-            rows.append([label if m == result.methods[0] else "", m]
-                        + [fmt_number((get(m, v) or {}).get(key), f) for v in result.pnp])
+            rows.append(
+                [label if m == result.methods[0] else "", m]
+                + [fmt_number((get(m, v) or {}).get(key), f) for v in result.pnp]
+            )
     return _table(["metric", "method", *result.pnp], rows)
 
 
@@ -252,11 +285,31 @@ def _runtime_table(result) -> list[str]:
     for m in result.methods:
         o = result.summary[m][d]["overall"] or {}
         pnp_ms = [fmt_number((result.summary[m][v]["overall"] or {}).get("time_pnp_ms"), ".2f") for v in result.pnp]
-        rows.append([m, fmt_number(o.get("kp_err_px_mean"), ".2f"), fmt_number(o.get("kp_err_px_median"), ".2f"),
-                     fmt_number(o.get("time_network_ms"), ".1f"), fmt_number(o.get("time_voting_ms"), ".1f"), *pnp_ms,
-                     fmt_number(o.get("time_total_ms"), ".1f"), fmt_number(o.get("fps"), ".1f")])
-    return _table(["method", "kp err mean (px)", "kp err median (px)", "network (ms)", "voting (ms)",
-                   *[f"PnP {v} (ms)" for v in result.pnp], f"total, {d} (ms)", "images/s"], rows)
+        rows.append(
+            [
+                m,
+                fmt_number(o.get("kp_err_px_mean"), ".2f"),
+                fmt_number(o.get("kp_err_px_median"), ".2f"),
+                fmt_number(o.get("time_network_ms"), ".1f"),
+                fmt_number(o.get("time_voting_ms"), ".1f"),
+                *pnp_ms,
+                fmt_number(o.get("time_total_ms"), ".1f"),
+                fmt_number(o.get("fps"), ".1f"),
+            ]
+        )
+    return _table(
+        [
+            "method",
+            "kp err mean (px)",
+            "kp err median (px)",
+            "network (ms)",
+            "voting (ms)",
+            *[f"PnP {v} (ms)" for v in result.pnp],
+            f"total, {d} (ms)",
+            "images/s",
+        ],
+        rows,
+    )
 
 
 def _conventions_line(result: EvalResult) -> str:
@@ -292,12 +345,16 @@ def metrics_markdown(result: EvalResult) -> str:
     sequence tables, skips."""
     ds = result.info.get("dataset", {})
     lines = ["# hvnet eval", ""]
-    lines.append(f"Dataset: `{ds.get('root')}` split `{ds.get('split')}` ({ds.get('type')}); "
-                 f"{result.info.get('num_samples')} instances, {result.info.get('num_skipped', 0)} of them not evaluated; "
-                 f"device {result.info.get('device')}; input "
-                 f"{'whole images' if result.info.get('input_size') is None else 'crops ' + str(result.info['input_size'])}.")
-    lines.append(f"Methods: {', '.join(result.methods)}. PnP variants (columns): {', '.join(result.pnp)}; "
-                 f"`{result.default_pnp}` is the one at the top level of metrics.json.")
+    lines.append(
+        f"Dataset: `{ds.get('root')}` split `{ds.get('split')}` ({ds.get('type')}); "
+        f"{result.info.get('num_samples')} instances, {result.info.get('num_skipped', 0)} of them not evaluated; "
+        f"device {result.info.get('device')}; input "
+        f"{'whole images' if result.info.get('input_size') is None else 'crops ' + str(result.info['input_size'])}."
+    )
+    lines.append(
+        f"Methods: {', '.join(result.methods)}. PnP variants (columns): {', '.join(result.pnp)}; "
+        f"`{result.default_pnp}` is the one at the top level of metrics.json."
+    )
     lines.append("Recalls count PnP failures as misses; means and medians are over the successful estimates.")
     lines.append(_conventions_line(result))
     lines += ["", "## All objects", ""]
@@ -316,8 +373,10 @@ def metrics_markdown(result: EvalResult) -> str:
         lines += ["", sequence_markdown(result)]
     if result.skipped:
         lines += ["", f"## Not evaluated ({len(result.skipped)})", ""]
-        lines += [f"- sample {s['index']} ({s['source']}){' ' + s['method'] if s.get('method') else ''}: {s['reason']}"
-                  for s in result.skipped[:100]]
+        lines += [
+            f"- sample {s['index']} ({s['source']}){' ' + s['method'] if s.get('method') else ''}: {s['reason']}"
+            for s in result.skipped[:100]
+        ]
         if len(result.skipped) > 100:
             lines.append(f"- … and {len(result.skipped) - 100} more (eval_info.json lists all)")
     return "\n".join(lines) + "\n"
@@ -327,11 +386,15 @@ def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
     """The HVNet paper's Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside its values."""
     seq = result.sequence
     v = variant or result.default_pnp
-    lines = [f"## The HVNet paper's translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm "
-             f"steps; PnP `{v}`)",
-             "", "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|, – on an axis whose "
-             "true offset is 0, null in metrics.json); "
-             "\"paper\" rows: Zhang, Xiao, Li, Information 2022, Table 1 (real docking ring, real images).", ""]
+    lines = [
+        f"## The HVNet paper's translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm "
+        f"steps; PnP `{v}`)",
+        "",
+        "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|, – on an axis whose "
+        "true offset is 0, null in metrics.json); "
+        '"paper" rows: Zhang, Xiao, Li, Information 2022, Table 1 (real docking ring, real images).',
+        "",
+    ]
     rows1, rows2 = [], []
     for m in result.methods:
         e = seq["methods"][m][v]
@@ -341,8 +404,13 @@ def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
                 rows1.append([f"{m} ({axis})", "ours", *["–"] * 6])
             else:
                 d = e["table1"][axis]
-                rows1.append([f"{m} ({axis})", "ours"] + [fmt_number(d[k], ".1f") for k in
-                             ("delta_max", "delta_mean", "delta_std", "rel_max", "rel_mean", "rel_std")])
+                rows1.append(
+                    [f"{m} ({axis})", "ours"]
+                    + [
+                        fmt_number(d[k], ".1f")
+                        for k in ("delta_max", "delta_mean", "delta_std", "rel_max", "rel_mean", "rel_std")
+                    ]
+                )
             if paper_key in PAPER_TABLE1:
                 rows1.append([f"{m} ({axis})", "paper"] + [fmt_number(x, ".1f") for x in PAPER_TABLE1[paper_key][axis]])
         for ang in ("pitch", "yaw", "roll"):
@@ -355,10 +423,19 @@ def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
                 rows2.append([f"{m} ({ang})", "paper"] + [fmt_number(x, ".1f") for x in PAPER_TABLE2[paper_key][ang]])
         if e.get("missing"):
             lines.append(f"- {m}: positions {e['missing']} failed and are left out")
-    lines += ["", *_table(["method (axis)", "source", "Δmax (mm)", "Δmean (mm)", "Δstd (mm)", "δmax (%)", "δmean (%)",
-                     "δstd (%)"], rows1)]
-    lines += ["", "Table 2 (angle change error |(θ_i − θ_0)| per Euler angle, the paper's order R = Rz·Ry·Rx); "
-              "\"paper\" rows: Table 2.", ""]
+    lines += [
+        "",
+        *_table(
+            ["method (axis)", "source", "Δmax (mm)", "Δmean (mm)", "Δstd (mm)", "δmax (%)", "δmean (%)", "δstd (%)"],
+            rows1,
+        ),
+    ]
+    lines += [
+        "",
+        "Table 2 (angle change error |(θ_i − θ_0)| per Euler angle, the paper's order R = Rz·Ry·Rx); "
+        '"paper" rows: Table 2.',
+        "",
+    ]
     lines += _table(["method (angle)", "source", "Δmax (°)", "Δmean (°)", "Δstd (°)"], rows2)
     return "\n".join(lines)
 
@@ -406,8 +483,17 @@ def bop_rows(result: EvalResult, method: str) -> list[list]:
     for r in recs:
         if not r.success:
             continue
-        rows.append([r.scene_id, r.im_id, r.obj_id, f"{r.score:.6f}", _nums(r.R), _nums(r.t),
-                     f"{per_image[(r.scene_id, r.im_id)]:.6f}"])
+        rows.append(
+            [
+                r.scene_id,
+                r.im_id,
+                r.obj_id,
+                f"{r.score:.6f}",
+                _nums(r.R),
+                _nums(r.t),
+                f"{per_image[(r.scene_id, r.im_id)]:.6f}",
+            ]
+        )
     return rows
 
 
@@ -490,25 +576,35 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
-    paths["metrics_json"] = _write_text(out / "metrics.json",
-                                        json.dumps(metrics_json(result), indent=2, allow_nan=False) + "\n")
+    paths["metrics_json"] = _write_text(
+        out / "metrics.json", json.dumps(metrics_json(result), indent=2, allow_nan=False) + "\n"
+    )
     paths["metrics_md"] = _write_text(out / "metrics.md", metrics_markdown(result))
     paths["per_image_csv"] = _write_text(out / "per_image.csv", _csv_text(PER_IMAGE_COLUMNS, _per_image_rows(result)))
     dataset, split = bop_dataset_split(result.info.get("dataset", {}))
     for m in result.methods:
         name = bop_result_name(m, dataset, split)
-        paths[f"bop_csv_{m}"] = _write_text(out / "bop19" / name,
-                                            _csv_text(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"),
-                                                      bop_rows(result, m)))
-    info = {"methods": result.methods, "pnp": result.pnp, "default_pnp": result.default_pnp,
-            "objects": {oid: {"name": o.name, "diameter_mm": o.diameter_mm, "symmetric": o.symmetric}
-                        for oid, o in result.objects.items()},
-            "skipped": result.skipped, **result.info}
+        paths[f"bop_csv_{m}"] = _write_text(
+            out / "bop19" / name,
+            _csv_text(("scene_id", "im_id", "obj_id", "score", "R", "t", "time"), bop_rows(result, m)),
+        )
+    info = {
+        "methods": result.methods,
+        "pnp": result.pnp,
+        "default_pnp": result.default_pnp,
+        "objects": {
+            oid: {"name": o.name, "diameter_mm": o.diameter_mm, "symmetric": o.symmetric}
+            for oid, o in result.objects.items()
+        },
+        "skipped": result.skipped,
+        **result.info,
+    }
     paths["eval_info"] = _write_text(out / "eval_info.json", strict_json(info, indent=2, default=str) + "\n")
     paths["error_cdfs"] = plot_error_cdfs(result, out / "plots" / "error_cdfs.png")
     if result.sequence is not None:
-        p16, p17 = plot_sequence_curves(result, out / "plots" / "fig16_position_error.png",
-                                        out / "plots" / "fig17_angle_error.png")
+        p16, p17 = plot_sequence_curves(
+            result, out / "plots" / "fig16_position_error.png", out / "plots" / "fig17_angle_error.png"
+        )
         paths["fig16"], paths["fig17"] = p16, p17
     for k, p in enumerate(write_overlays(result, out / "overlays")):
         paths[f"overlay_{k}"] = p

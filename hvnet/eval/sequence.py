@@ -29,10 +29,16 @@ log = logging.getLogger(__name__)
 #: The HVNet paper (Information 2022), Table 1 "Position error data": per method and axis
 #: (Δmax, Δmean, Δstd) in mm and (δmax, δmean, δstd) in % (None: the paper's '-').
 PAPER_TABLE1 = {
-    "pvnet": {"x": (16.7, 8.9, 4.9, None, None, None), "y": (35.7, 16.3, 10.1, None, None, None),
-              "z": (15.1, 8.1, 3.8, 46.0, 5.3, 7.2)},
-    "hvnet": {"x": (16.5, 8.7, 4.8, None, None, None), "y": (34.6, 16.2, 9.9, None, None, None),
-              "z": (10.3, 6.9, 2.5, 18.0, 4.2, 2.7)},
+    "pvnet": {
+        "x": (16.7, 8.9, 4.9, None, None, None),
+        "y": (35.7, 16.3, 10.1, None, None, None),
+        "z": (15.1, 8.1, 3.8, 46.0, 5.3, 7.2),
+    },
+    "hvnet": {
+        "x": (16.5, 8.7, 4.8, None, None, None),
+        "y": (34.6, 16.2, 9.9, None, None, None),
+        "z": (10.3, 6.9, 2.5, 18.0, 4.2, 2.7),
+    },
 }
 #: The HVNet paper (Information 2022), Table 2 "Angle error data": per method and angle
 #: (Δmax, Δmean, Δstd) in degrees.
@@ -68,9 +74,13 @@ def find_sequence(source, indices: Sequence[int] | None = None) -> dict | None:
     except (ValueError, KeyError, TypeError) as exc:
         log.warning("eval: ignoring %s: %s", path, exc)
         return None
-    return {"file": str(path), "scene_id": int(images[samples[next(iter(sel))][0]].scene_id),
-            "step_mm": float(data.get("step_mm", math.nan)), "offsets_real_mm": offsets,
-            "euler_deg": data.get("euler_deg")}
+    return {
+        "file": str(path),
+        "scene_id": int(images[samples[next(iter(sel))][0]].scene_id),
+        "step_mm": float(data.get("step_mm", math.nan)),
+        "offsets_real_mm": offsets,
+        "euler_deg": data.get("euler_deg"),
+    }
 
 
 def _variant_tables(result: EvalResult, method: str, variant: str, offsets: np.ndarray) -> dict:

@@ -26,9 +26,17 @@ CM_DEG = (5.0, 50.0)
 NO_ESTIMATE = "no successful estimate"
 
 #: The pose-error statistics (over successful estimates only).
-_POSE_STATS = ("add_s_err_mm_mean", "add_s_err_mm_median", "add_s_err_rel_mean", "proj2d_err_px_mean",
-               "proj2d_err_px_median", "rot_err_deg_mean", "rot_err_deg_median", "trans_err_mm_mean",
-               "trans_err_mm_median")
+_POSE_STATS = (
+    "add_s_err_mm_mean",
+    "add_s_err_mm_median",
+    "add_s_err_rel_mean",
+    "proj2d_err_px_mean",
+    "proj2d_err_px_median",
+    "rot_err_deg_mean",
+    "rot_err_deg_median",
+    "trans_err_mm_mean",
+    "trans_err_mm_median",
+)
 
 
 def _stat(values: np.ndarray, fn) -> float | None:
@@ -47,8 +55,9 @@ def _metrics(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
 
 def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
     col = lambda name: np.array([getattr(r, name) for r in recs], dtype=np.float64)  # noqa: E731
-    add_e, p2d, rot, tr, kp = (col(n) for n in ("add_s_err_mm", "proj2d_err_px", "rot_err_deg", "trans_err_mm",
-                                                 "kp_err_px"))
+    add_e, p2d, rot, tr, kp = (
+        col(n) for n in ("add_s_err_mm", "proj2d_err_px", "rot_err_deg", "trans_err_mm", "kp_err_px")
+    )
     t_net, t_vote, t_pnp = (col(n) * 1e3 for n in ("time_network_s", "time_voting_s", "time_pnp_s"))
     total = float(np.mean(t_net + t_vote + t_pnp))
     return {
@@ -58,14 +67,21 @@ def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
         "add_s_recall": add_recall(add_e, diameters, 0.1),
         "proj2d_recall": proj2d_recall(p2d, 5.0),
         "deg5_cm5_recall": cm_degree_recall(rot, tr, *CM_DEG),
-        "add_s_err_mm_mean": _stat(add_e, np.mean), "add_s_err_mm_median": _stat(add_e, np.median),
+        "add_s_err_mm_mean": _stat(add_e, np.mean),
+        "add_s_err_mm_median": _stat(add_e, np.median),
         "add_s_err_rel_mean": _stat(add_e / diameters, np.mean),
-        "proj2d_err_px_mean": _stat(p2d, np.mean), "proj2d_err_px_median": _stat(p2d, np.median),
-        "rot_err_deg_mean": _stat(rot, np.mean), "rot_err_deg_median": _stat(rot, np.median),
-        "trans_err_mm_mean": _stat(tr, np.mean), "trans_err_mm_median": _stat(tr, np.median),
-        "kp_err_px_mean": _stat(kp, np.mean), "kp_err_px_median": _stat(kp, np.median),
-        "time_network_ms": float(np.mean(t_net)), "time_voting_ms": float(np.mean(t_vote)),
-        "time_pnp_ms": float(np.mean(t_pnp)), "time_total_ms": total,
+        "proj2d_err_px_mean": _stat(p2d, np.mean),
+        "proj2d_err_px_median": _stat(p2d, np.median),
+        "rot_err_deg_mean": _stat(rot, np.mean),
+        "rot_err_deg_median": _stat(rot, np.median),
+        "trans_err_mm_mean": _stat(tr, np.mean),
+        "trans_err_mm_median": _stat(tr, np.median),
+        "kp_err_px_mean": _stat(kp, np.mean),
+        "kp_err_px_median": _stat(kp, np.median),
+        "time_network_ms": float(np.mean(t_net)),
+        "time_voting_ms": float(np.mean(t_vote)),
+        "time_pnp_ms": float(np.mean(t_pnp)),
+        "time_total_ms": total,
         "fps": 1e3 / total if total > 0 else None,
     }
 
@@ -78,8 +94,11 @@ def _null_reasons(m: dict) -> dict:
         if value is not None:
             continue
         if key in _POSE_STATS:
-            reasons[key] = (f"{NO_ESTIMATE} ({failed} of {n} PnP failed)" if failed == n
-                            else "no finite error among the successful estimates")
+            reasons[key] = (
+                f"{NO_ESTIMATE} ({failed} of {n} PnP failed)"
+                if failed == n
+                else "no finite error among the successful estimates"
+            )
         elif key.startswith("kp_err_px"):
             reasons[key] = f"no finite keypoint error (the method gave non-finite keypoints on all {n} instances)"
         elif key == "fps":
@@ -89,8 +108,9 @@ def _null_reasons(m: dict) -> dict:
     return reasons
 
 
-def summarize(records: Sequence[PoseRecord], objects: Mapping[int, ObjectInfo], methods: Sequence[str],
-              pnp: Sequence[str]) -> dict:
+def summarize(
+    records: Sequence[PoseRecord], objects: Mapping[int, ObjectInfo], methods: Sequence[str], pnp: Sequence[str]
+) -> dict:
     """``{method: {variant: {"overall": metrics, "per_object": {obj_id: metrics}}}}``.
 
     objects: ``{obj_id: ObjectInfo}`` of every record's object (its ``diameter_mm``).

@@ -21,7 +21,25 @@ from hvnet.export.onnx import (
 from hvnet.export.parity import ParityError, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import quantize_int8
 
-__all__ = ["export_onnx", "ExportResult", "GraphOptions", "ParityOptions", "Int8Options", "ModelDescription",
-           "MIN_OPSET", "load_images", "plan_images", "ImagePlan", "InferenceGraph", "parity_check", "ParityError",
-           "as_batch", "run_onnx", "torch_reference", "quantize_int8", "HVNET_OUTPUTS", "FIELD_OUTPUTS",
-           "PVNET_OUTPUTS"]
+__all__ = [
+    "export_onnx",
+    "ExportResult",
+    "GraphOptions",
+    "ParityOptions",
+    "Int8Options",
+    "ModelDescription",
+    "MIN_OPSET",
+    "load_images",
+    "plan_images",
+    "ImagePlan",
+    "InferenceGraph",
+    "parity_check",
+    "ParityError",
+    "as_batch",
+    "run_onnx",
+    "torch_reference",
+    "quantize_int8",
+    "HVNET_OUTPUTS",
+    "FIELD_OUTPUTS",
+    "PVNET_OUTPUTS",
+]

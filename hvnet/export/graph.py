@@ -46,19 +46,30 @@ class InferenceGraph(nn.Module):
     (3 each, applied after /255).
     """
 
-    def __init__(self, model: nn.Module, variant: str = "hvnet", input_format: str = "uint8",
-                 normalize: dict | None = None, precision: str = "fp32", include_voting: bool = True):
+    def __init__(
+        self,
+        model: nn.Module,
+        variant: str = "hvnet",
+        input_format: str = "uint8",
+        normalize: dict | None = None,
+        precision: str = "fp32",
+        include_voting: bool = True,
+    ):
         super().__init__()
         if variant not in ("hvnet", "pvnet"):
             raise ValueError(f"variant: expected 'hvnet' or 'pvnet', got {variant!r}")
         if variant == "hvnet" and not isinstance(model, HVNet):
-            raise ValueError(f"variant: 'hvnet' needs an HVNet (confidence net + Hough voting), got {type(model).__name__}")
+            raise ValueError(
+                f"variant: 'hvnet' needs an HVNet (confidence net + Hough voting), got {type(model).__name__}"
+            )
         if not isinstance(model, (HVNet, PVNet)):
             raise ValueError(f"model: expected an hvnet.models.HVNet or PVNet, got {type(model).__name__}")
         if input_format not in ("uint8", "float32"):
             raise ValueError(f"input_format: expected 'uint8' or 'float32', got {input_format!r}")
         if precision not in ("fp32", "fp16"):
-            raise ValueError(f"precision: the exported graph is 'fp32' or 'fp16' (int8 is made from fp32), got {precision!r}")
+            raise ValueError(
+                f"precision: the exported graph is 'fp32' or 'fp16' (int8 is made from fp32), got {precision!r}"
+            )
         self.variant, self.input_format, self.precision = variant, input_format, precision
         self.include_voting = bool(include_voting)
         norm = normalize or {"mean": IMAGENET_MEAN, "std": IMAGENET_STD}

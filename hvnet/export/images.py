@@ -36,8 +36,16 @@ from hvnet.data.objects import BUILTIN_OBJECTS
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.pose import ObjectInfo
 
-__all__ = ["ImagePlan", "LoadedImages", "RecordedData", "SPLITS", "load_images", "load_planned", "plan_images",
-           "recorded_dataset"]
+__all__ = [
+    "ImagePlan",
+    "LoadedImages",
+    "RecordedData",
+    "SPLITS",
+    "load_images",
+    "load_planned",
+    "plan_images",
+    "recorded_dataset",
+]
 
 #: Split folders looked for, in this order, when none is named.
 SPLITS = ("test", "val", "train", "train_pbr")
@@ -103,10 +111,13 @@ def recorded_dataset(config: Mapping | None) -> RecordedData:
         return RecordedData()
     target = f"{data.get('_target_') or ''} {data.get('type') or ''}"
     split, obj_id, obj_name = data.get("split"), data.get("obj_id"), data.get("obj_name")
-    return RecordedData(root=Path(str(data["root"])).expanduser(), split=None if split in (None, "") else str(split),
-                        obj_id=None if obj_id is None else int(obj_id),
-                        kind="linemod" if "linemod" in target else "bop",
-                        obj_name=None if obj_name in (None, "") else str(obj_name))
+    return RecordedData(
+        root=Path(str(data["root"])).expanduser(),
+        split=None if split in (None, "") else str(split),
+        obj_id=None if obj_id is None else int(obj_id),
+        kind="linemod" if "linemod" in target else "bop",
+        obj_name=None if obj_name in (None, "") else str(obj_name),
+    )
 
 
 def _linemod_dir(rec: RecordedData) -> Path | None:
@@ -143,8 +154,9 @@ def _render_target(obj: ObjectInfo, models_root: Path | None, mesh) -> tuple[str
     return None, why
 
 
-def plan_images(obj: ObjectInfo, config: Mapping | None = None, *, dataset=None, split: str | None = None,
-                mesh=None) -> ImagePlan:
+def plan_images(
+    obj: ObjectInfo, config: Mapping | None = None, *, dataset=None, split: str | None = None, mesh=None
+) -> ImagePlan:
     """Where the parity images of ``obj`` come from (module docstring).
 
     config: the checkpoint's training config (its ``data`` block).  dataset / split: the
@@ -159,24 +171,31 @@ def plan_images(obj: ObjectInfo, config: Mapping | None = None, *, dataset=None,
         notes.append("the checkpoint records no training dataset (config data.root)")
     elif rec.kind == "linemod":
         if _linemod_dir(rec) is None:
-            notes.append(f"the LINEMOD training data {rec.root} (config data.root, obj_name {rec.obj_name!r}) "
-                         + ("has no JPEGImages/" if rec.root.is_dir() else "no longer exists"))
+            notes.append(
+                f"the LINEMOD training data {rec.root} (config data.root, obj_name {rec.obj_name!r}) "
+                + ("has no JPEGImages/" if rec.root.is_dir() else "no longer exists")
+            )
     elif not _is_bop_folder(rec.root):
-        notes.append(f"the training dataset {rec.root} (config data.root) "
-                     + ("has no split folder" if rec.root.is_dir() else "no longer exists"))
+        notes.append(
+            f"the training dataset {rec.root} (config data.root) "
+            + ("has no split folder" if rec.root.is_dir() else "no longer exists")
+        )
     models_root = rec.root if rec.kind == "bop" and rec.root.is_dir() else None
     render, why = _render_target(obj, models_root, mesh)
     if rec.root is not None and not notes:
         obj_id = obj.obj_id if rec.obj_id is None else rec.obj_id
         if rec.kind == "linemod":
-            return ImagePlan(dataset=_linemod_dir(rec), split=split or rec.split, obj_id=obj_id, linemod=True,
-                             render=render)
+            return ImagePlan(
+                dataset=_linemod_dir(rec), split=split or rec.split, obj_id=obj_id, linemod=True, render=render
+            )
         use_split = split or (rec.split if rec.split and (rec.root / rec.split).is_dir() else None)
         return ImagePlan(dataset=rec.root, split=use_split, obj_id=obj_id, render=render, models_root=rec.root)
     if render is None:
-        problem = (f"parity.dataset: no images of object {obj.obj_id} ({obj.name!r}) to check the export on: "
-                   + "; ".join(notes + why)
-                   + ". Give a BOP folder with its images (parity.dataset=DIR) or its mesh in mm (mesh=PLY)")
+        problem = (
+            f"parity.dataset: no images of object {obj.obj_id} ({obj.name!r}) to check the export on: "
+            + "; ".join(notes + why)
+            + ". Give a BOP folder with its images (parity.dataset=DIR) or its mesh in mm (mesh=PLY)"
+        )
         return ImagePlan(obj_id=obj.obj_id, models_root=models_root, problem=problem, notes=tuple(notes + why))
     return ImagePlan(obj_id=obj.obj_id, render=render, models_root=models_root, notes=tuple(notes))
 
@@ -222,8 +241,17 @@ def _rendered_images(target: str, n: int, size: tuple[int, int], seed: int, work
     ``hvnet synth``'s pipeline (background, lighting, distractors, noise) at ``size`` (H, W)."""
     h, w = size
     with tempfile.TemporaryDirectory(prefix="hvnet_export_images_", dir=workdir) as tmp:
-        root = make_smoke_dataset(Path(tmp) / "data", target, num_images=n, width=w, height=h, seed=seed,
-                                  sequence=False, split="test", distractors=True)
+        root = make_smoke_dataset(
+            Path(tmp) / "data",
+            target,
+            num_images=n,
+            width=w,
+            height=h,
+            seed=seed,
+            sequence=False,
+            split="test",
+            distractors=True,
+        )
         reader = BopReader(root, split="test")
         images = [cv2.cvtColor(read_image(im.rgb_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for im in reader.images]
         K = np.asarray(reader.images[0].K, dtype=np.float64)
@@ -238,8 +266,9 @@ def _render_size(size) -> tuple[int, int]:
     return h, w
 
 
-def load_planned(plan: ImagePlan, n: int, *, size: Sequence[int] | None = None, seed: int = 0,
-                 workdir=None) -> LoadedImages:
+def load_planned(
+    plan: ImagePlan, n: int, *, size: Sequence[int] | None = None, seed: int = 0, workdir=None
+) -> LoadedImages:
     """``n`` images as ``plan`` says (a rendered fallback when a recorded dataset yields none).
 
     size: (H, W) of renders.  Raises ``ValueError`` (the plan's problem, or a recorded dataset
@@ -257,8 +286,10 @@ def load_planned(plan: ImagePlan, n: int, *, size: Sequence[int] | None = None, 
                 raise
             reason = f"the training dataset {plan.dataset} gave no images ({exc})"
             if plan.render is None:
-                raise ValueError(f"parity.dataset: {reason}; give a BOP folder with images of object {plan.obj_id} "
-                                 "(parity.dataset=DIR) or its mesh in mm (mesh=PLY)") from None
+                raise ValueError(
+                    f"parity.dataset: {reason}; give a BOP folder with images of object {plan.obj_id} "
+                    "(parity.dataset=DIR) or its mesh in mm (mesh=PLY)"
+                ) from None
             notes.append(reason)
         else:
             source = "parity.dataset" if plan.explicit else "the checkpoint's training dataset"
@@ -268,9 +299,18 @@ def load_planned(plan: ImagePlan, n: int, *, size: Sequence[int] | None = None, 
     return LoadedImages(got.images, got.camera_K, got.camera_size, where)
 
 
-def load_images(n: int, *, obj_id: int, object_name: str, size: Sequence[int] | None = None, dataset=None,
-                split: str | None = None, seed: int = 0, workdir=None,
-                mesh=None) -> tuple[list[np.ndarray], np.ndarray, str]:
+def load_images(
+    n: int,
+    *,
+    obj_id: int,
+    object_name: str,
+    size: Sequence[int] | None = None,
+    dataset=None,
+    split: str | None = None,
+    seed: int = 0,
+    workdir=None,
+    mesh=None,
+) -> tuple[list[np.ndarray], np.ndarray, str]:
     """``n`` real (H, W, 3) uint8 RGB images of an object for parity / calibration.
 
     dataset: a BOP folder (its ``split``, default the first of test, val, train, train_pbr;
@@ -290,7 +330,9 @@ def load_images(n: int, *, obj_id: int, object_name: str, size: Sequence[int] | 
     else:
         target = str(object_name or "")
         if target not in BUILTIN_OBJECTS:
-            raise ValueError(f"dataset: the object {target!r} is not a built-in object ({sorted(BUILTIN_OBJECTS)}); "
-                             "give a BOP dataset folder holding its images, or its mesh")
+            raise ValueError(
+                f"dataset: the object {target!r} is not a built-in object ({sorted(BUILTIN_OBJECTS)}); "
+                "give a BOP dataset folder holding its images, or its mesh"
+            )
     got = _rendered_images(target, n, _render_size(size), seed, workdir)
     return got.images, got.camera_K, got.where

@@ -63,9 +63,22 @@ from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, RansacParams
 from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, encode_metadata
 
-__all__ = ["ExportResult", "GraphOptions", "Int8Options", "ModelDescription", "ParityOptions", "export_onnx",
-           "load_images", "voting_entry", "quiet_exporter_logs", "MIN_OPSET", "PRECISIONS", "VARIANTS",
-           "INPUT_FORMATS", "EXPORTER_LOGGERS"]
+__all__ = [
+    "ExportResult",
+    "GraphOptions",
+    "Int8Options",
+    "ModelDescription",
+    "ParityOptions",
+    "export_onnx",
+    "load_images",
+    "voting_entry",
+    "quiet_exporter_logs",
+    "MIN_OPSET",
+    "PRECISIONS",
+    "VARIANTS",
+    "INPUT_FORMATS",
+    "EXPORTER_LOGGERS",
+]
 
 MIN_OPSET = 18
 PRECISIONS = ("fp32", "int8", "fp16")
@@ -283,30 +296,43 @@ def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Sourc
     model = build_model(ckpt, cls)
     inp = ckpt["input"]
     camera, camera_size = ckpt.get("camera_K"), ckpt.get("camera_size")
-    return _Source(model=model, obj=object_from_checkpoint(ckpt), input_size=(int(inp["height"]), int(inp["width"])),
-                   normalize=dict(inp.get("normalize") or _imagenet()),
-                   camera_K=None if camera is None else np.asarray(camera, float).reshape(3, 3),
-                   camera_size=None if camera is None or camera_size is None else tuple(int(v) for v in camera_size),
-                   config=dict(ckpt.get("config") or {}), metrics=dict(ckpt.get("metrics") or {}),
-                   model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
-                   provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")))
+    return _Source(
+        model=model,
+        obj=object_from_checkpoint(ckpt),
+        input_size=(int(inp["height"]), int(inp["width"])),
+        normalize=dict(inp.get("normalize") or _imagenet()),
+        camera_K=None if camera is None else np.asarray(camera, float).reshape(3, 3),
+        camera_size=None if camera is None or camera_size is None else tuple(int(v) for v in camera_size),
+        config=dict(ckpt.get("config") or {}),
+        metrics=dict(ckpt.get("metrics") or {}),
+        model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
+        provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
+    )
 
 
 def _from_model(model, variant: str | None, describe: ModelDescription | None) -> _Source:
     if describe is None:
-        raise ValueError("describe: exporting a model (not a checkpoint) needs describe=ModelDescription("
-                         "obj=ObjectInfo(obj_id, name, diameter_mm, symmetric, keypoints_3d), input_size=(H, W), …)")
+        raise ValueError(
+            "describe: exporting a model (not a checkpoint) needs describe=ModelDescription("
+            "obj=ObjectInfo(obj_id, name, diameter_mm, symmetric, keypoints_3d), input_size=(H, W), …)"
+        )
     if model.keypoints_3d is None:
         raise ValueError("source: the model has no keypoints_3d; build it with keypoints_3d=(K, 3) mm")
     if variant == "pvnet" and isinstance(model, HVNet):
         model = PVNet.from_stage1(model)
     cls = type(model).__name__  # a bare model's metadata names the exported network's class
-    return _Source(model=model.eval(), obj=describe.obj.with_keypoints(model.keypoints_3d.detach().double().numpy()),
-                   input_size=describe.input_size, normalize=dict(describe.normalize or _imagenet()),
-                   camera_K=describe.camera_K,
-                   camera_size=describe.camera_size if describe.camera_K is not None else None,
-                   config=dict(describe.config or {}), metrics={}, model_class=cls,
-                   provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__})
+    return _Source(
+        model=model.eval(),
+        obj=describe.obj.with_keypoints(model.keypoints_3d.detach().double().numpy()),
+        input_size=describe.input_size,
+        normalize=dict(describe.normalize or _imagenet()),
+        camera_K=describe.camera_K,
+        camera_size=describe.camera_size if describe.camera_K is not None else None,
+        config=dict(describe.config or {}),
+        metrics={},
+        model_class=cls,
+        provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__},
+    )
 
 
 def _resolve_source(source, variant: str | None, describe: ModelDescription | None) -> _Source:
@@ -320,15 +346,19 @@ def _resolve_source(source, variant: str | None, describe: ModelDescription | No
         return _from_checkpoint(source, cls, {"source": "<checkpoint dict>", "source_sha256": None})
     if isinstance(source, (HVNet, PVNet)):
         return _from_model(source, variant, describe)
-    raise ValueError(f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}")
+    raise ValueError(
+        f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}"
+    )
 
 
 def _variant(model, variant: str | None) -> str:
     """The requested variant, or the model's own; an HVNet graph needs an HVNet."""
     variant = variant or ("hvnet" if isinstance(model, HVNet) else "pvnet")
     if variant == "hvnet" and not isinstance(model, HVNet):
-        raise ValueError(f"variant: 'hvnet' needs an HVNet checkpoint (confidence net + Hough voting), "
-                         f"this one holds a {type(model).__name__}; use variant=pvnet")
+        raise ValueError(
+            f"variant: 'hvnet' needs an HVNet checkpoint (confidence net + Hough voting), "
+            f"this one holds a {type(model).__name__}; use variant=pvnet"
+        )
     return variant
 
 
@@ -344,14 +374,21 @@ class _Images:
     source: str
 
 
-def _gather_images(src: _Source, plan: ImagePlan, graph: GraphOptions, parity: ParityOptions, int8: Int8Options,
-                   images, calibration_images) -> _Images:
+def _gather_images(
+    src: _Source,
+    plan: ImagePlan,
+    graph: GraphOptions,
+    parity: ParityOptions,
+    int8: Int8Options,
+    images,
+    calibration_images,
+) -> _Images:
     """Parity images (given or loaded as ``plan`` says) and, for int8, calibration images disjoint from them."""
     n_cal = int8.num_calibration if graph.precision == "int8" and calibration_images is None else 0
     if images is not None and not n_cal:
         return _Images(list(images), calibration_images, None, None, "given")
     loaded = load_planned(plan, parity.num_images + n_cal, size=parity.image_size or src.input_size, seed=parity.seed)
-    parity_images = list(images) if images is not None else loaded.images[:parity.num_images]
+    parity_images = list(images) if images is not None else loaded.images[: parity.num_images]
     calibration = loaded.images[-n_cal:] if n_cal else calibration_images
     return _Images(parity_images, calibration, loaded.camera_K, loaded.camera_size, loaded.where)
 
@@ -396,22 +433,35 @@ def _bbox_3d(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
 def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True):
     """torch.onnx.export (dynamo) with dynamic batch / height / width (or the example's static
     shape) → onnx.ModelProto."""
-    dims = {0: torch.export.Dim("batch", min=1), 2: torch.export.Dim("height", min=2),
-            3: torch.export.Dim("width", min=2)} if dynamic else None
+    dims = (
+        {0: torch.export.Dim("batch", min=1), 2: torch.export.Dim("height", min=2), 3: torch.export.Dim("width", min=2)}
+        if dynamic
+        else None
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        prog = torch.onnx.export(graph, (example,), dynamo=True, dynamic_shapes={"image": dims} if dims else None,
-                                 opset_version=int(opset), input_names=["image"],
-                                 output_names=list(graph.output_names), external_data=False, optimize=True,
-                                 verbose=False)
+        prog = torch.onnx.export(
+            graph,
+            (example,),
+            dynamo=True,
+            dynamic_shapes={"image": dims} if dims else None,
+            opset_version=int(opset),
+            input_names=["image"],
+            output_names=list(graph.output_names),
+            external_data=False,
+            optimize=True,
+            verbose=False,
+        )
     return prog.model_proto
 
 
 def _check_dynamic(proto) -> list:
     shape = [d.dim_param or d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim]
     if len(shape) != 4 or any(not isinstance(shape[i], str) or not shape[i] for i in (0, 2, 3)) or shape[1] != 3:
-        raise RuntimeError(f"export: the ONNX input shape came out as {shape}; batch, height and width must be "
-                           "symbolic (the exporter specialised a dimension)")
+        raise RuntimeError(
+            f"export: the ONNX input shape came out as {shape}; batch, height and width must be "
+            "symbolic (the exporter specialised a dimension)"
+        )
     return shape
 
 
@@ -434,9 +484,15 @@ def _write(proto, path: Path, entries: Mapping) -> None:
 def object_entries(obj: ObjectInfo) -> dict:
     """The metadata entries of an object (``obj_id``, ``object_name``, ``diameter_mm``,
     ``symmetric``, ``num_keypoints``, ``keypoints_3d``, ``bbox_3d``)."""
-    return {"num_keypoints": obj.num_keypoints, "keypoints_3d": obj.keypoints_3d, "obj_id": obj.obj_id,
-            "object_name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric,
-            "bbox_3d": None if obj.bbox_3d is None else obj.bbox_3d.tolist()}
+    return {
+        "num_keypoints": obj.num_keypoints,
+        "keypoints_3d": obj.keypoints_3d,
+        "obj_id": obj.obj_id,
+        "object_name": obj.name,
+        "diameter_mm": obj.diameter_mm,
+        "symmetric": obj.symmetric,
+        "bbox_3d": None if obj.bbox_3d is None else obj.bbox_3d.tolist(),
+    }
 
 
 def voting_entry(model, variant: str) -> dict:
@@ -452,42 +508,85 @@ def voting_entry(model, variant: str) -> dict:
     return dict(getattr(model, "voting", {}) or {})
 
 
-def _metadata(src: _Source, graph_module: InferenceGraph, variant: str, graph: GraphOptions, shape, bbox_src: str,
-              camera: tuple, images_from: str) -> dict:
+def _metadata(
+    src: _Source,
+    graph_module: InferenceGraph,
+    variant: str,
+    graph: GraphOptions,
+    shape,
+    bbox_src: str,
+    camera: tuple,
+    images_from: str,
+) -> dict:
     stride = int(src.model.stage1.output_stride)
     norm = src.normalize
     return {
-        "hvnet_format": FORMAT, "hvnet_format_version": FORMAT_VERSION, "hvnet_version": __version__,
-        "model_name": src.model_class, "variant": variant, "precision": graph.graph_precision,
-        **object_entries(src.obj), "bbox_3d_source": bbox_src,
-        "input_size": list(src.input_size), "input_format": graph.input_format,
+        "hvnet_format": FORMAT,
+        "hvnet_format_version": FORMAT_VERSION,
+        "hvnet_version": __version__,
+        "model_name": src.model_class,
+        "variant": variant,
+        "precision": graph.graph_precision,
+        **object_entries(src.obj),
+        "bbox_3d_source": bbox_src,
+        "input_size": list(src.input_size),
+        "input_format": graph.input_format,
         "normalize": {"mean": [float(v) for v in norm["mean"]], "std": [float(v) for v in norm["std"]]},
-        "output_stride": stride, "min_size": 2 * stride,
+        "output_stride": stride,
+        "min_size": 2 * stride,
         "camera_K": None if camera[0] is None else np.asarray(camera[0], float).reshape(3, 3),
         "camera_size": camera[1],
         "voting": voting_entry(src.model, variant),
-        "outputs": list(graph_module.output_names), "config": src.config, "metrics": src.metrics,
-        "export": {"opset": graph.opset, "input_shape": shape, "source": src.provenance["source"],
-                   "source_sha256": src.provenance["source_sha256"],
-                   "checkpoint_hvnet_version": src.provenance["checkpoint_hvnet_version"],
-                   "torch": torch.__version__, "date": datetime.datetime.now().isoformat(timespec="seconds"),
-                   "include_voting": graph.include_voting, "dynamic": graph.dynamic, "images": images_from},
+        "outputs": list(graph_module.output_names),
+        "config": src.config,
+        "metrics": src.metrics,
+        "export": {
+            "opset": graph.opset,
+            "input_shape": shape,
+            "source": src.provenance["source"],
+            "source_sha256": src.provenance["source_sha256"],
+            "checkpoint_hvnet_version": src.provenance["checkpoint_hvnet_version"],
+            "torch": torch.__version__,
+            "date": datetime.datetime.now().isoformat(timespec="seconds"),
+            "include_voting": graph.include_voting,
+            "dynamic": graph.dynamic,
+            "images": images_from,
+        },
     }
 
 
-def _checked_write(proto, path: Path, entries: dict, src: _Source, variant: str, graph: GraphOptions,
-                   parity: ParityOptions, images: list, images_bchw: np.ndarray) -> dict:
+def _checked_write(
+    proto,
+    path: Path,
+    entries: dict,
+    src: _Source,
+    variant: str,
+    graph: GraphOptions,
+    parity: ParityOptions,
+    images: list,
+    images_bchw: np.ndarray,
+) -> dict:
     """Write ``proto`` beside ``path``, check it against the model and move it to ``path`` with the
     parity report in its metadata (``entries["parity"]``); a failed check leaves nothing at ``path``."""
     tmp_path = path.with_name(f".{path.name}.unchecked")
     _write(proto, tmp_path, entries)
     ref = torch_reference(src.model, images_bchw, entries["normalize"], variant)
     try:
-        report = parity_check(tmp_path, src.model, images, normalize=entries["normalize"], variant=variant,
-                              input_format=graph.input_format, atol_fields=parity.tolerance(graph.graph_precision),
-                              atol_px=parity.atol_px, check_keypoints=graph.graph_precision == "fp32",
-                              max_near_tie_fraction=parity.max_near_tie_fraction, threads=parity.threads,
-                              raise_on_fail=parity.enabled, reference=ref)
+        report = parity_check(
+            tmp_path,
+            src.model,
+            images,
+            normalize=entries["normalize"],
+            variant=variant,
+            input_format=graph.input_format,
+            atol_fields=parity.tolerance(graph.graph_precision),
+            atol_px=parity.atol_px,
+            check_keypoints=graph.graph_precision == "fp32",
+            max_near_tie_fraction=parity.max_near_tie_fraction,
+            threads=parity.threads,
+            raise_on_fail=parity.enabled,
+            reference=ref,
+        )
     except Exception:
         tmp_path.unlink(missing_ok=True)
         raise
@@ -512,20 +611,32 @@ def int8_deviation(int8_path, fp32_path, images, variant: str, input_format: str
     if variant == "hvnet" and "keypoints" in a:
         both = a["valid"].astype(bool) & b["valid"].astype(bool)
         e = np.linalg.norm(a["keypoints"] - b["keypoints"], axis=-1)[both]
-        rep.update(keypoints_shift_median_px=float(np.median(e)) if e.size else None,
-                   keypoints_shift_max_px=float(e.max()) if e.size else None,
-                   keypoints_within_1px=float(np.mean(e <= 1.0)) if e.size else None)
+        rep.update(
+            keypoints_shift_median_px=float(np.median(e)) if e.size else None,
+            keypoints_shift_max_px=float(e.max()) if e.size else None,
+            keypoints_within_1px=float(np.mean(e <= 1.0)) if e.size else None,
+        )
     return rep
 
 
-def _quantize(fp32_path: Path, output: Path, entries: dict, calibration: list, images: list, variant: str,
-              graph: GraphOptions, int8: Int8Options, progress: bool) -> tuple[dict, dict, dict]:
+def _quantize(
+    fp32_path: Path,
+    output: Path,
+    entries: dict,
+    calibration: list,
+    images: list,
+    variant: str,
+    graph: GraphOptions,
+    int8: Int8Options,
+    progress: bool,
+) -> tuple[dict, dict, dict]:
     """int8 ``output`` from the checked fp32 graph; its deviation from fp32 is added to its
     parity report.  Returns (metadata entries, deviation, quantisation summary)."""
     import onnx
 
-    q = quantize_int8(fp32_path, output, calibration, input_format=graph.input_format, exclude=int8.patterns,
-                      progress=progress)
+    q = quantize_int8(
+        fp32_path, output, calibration, input_format=graph.input_format, exclude=int8.patterns, progress=progress
+    )
     dev = int8_deviation(output, fp32_path, images, variant, graph.input_format)
     qp = onnx.load(str(output))
     meta = {p.key: p.value for p in qp.metadata_props}
@@ -579,10 +690,19 @@ def _check_output(output) -> Path:
     return output
 
 
-def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: ParityOptions | None = None,
-                int8: Int8Options | None = None, images: Sequence[np.ndarray] | None = None,
-                calibration_images: Sequence[np.ndarray] | None = None, describe: ModelDescription | None = None,
-                mesh=None, progress: bool = True) -> ExportResult:
+def export_onnx(
+    source,
+    output,
+    *,
+    graph: GraphOptions | None = None,
+    parity: ParityOptions | None = None,
+    int8: Int8Options | None = None,
+    images: Sequence[np.ndarray] | None = None,
+    calibration_images: Sequence[np.ndarray] | None = None,
+    describe: ModelDescription | None = None,
+    mesh=None,
+    progress: bool = True,
+) -> ExportResult:
     """Export a checkpoint (path or dict) or an HVNet / PVNet to ``output`` (module docstring).
 
     graph / parity / int8: the option sets (None: their defaults).
@@ -607,14 +727,28 @@ def export_onnx(source, output, *, graph: GraphOptions | None = None, parity: Pa
     bar = tqdm(total=len(steps), desc="hvnet export", unit="step", disable=not progress)
     try:
         with quiet_exporter_logs():
-            return _export(src, variant, plan, output, graph, parity, int8, images, calibration_images, mesh, bar,
-                           progress, t0)
+            return _export(
+                src, variant, plan, output, graph, parity, int8, images, calibration_images, mesh, bar, progress, t0
+            )
     finally:
         bar.close()
 
 
-def _export(src: _Source, variant: str, plan: ImagePlan, output: Path, graph: GraphOptions, parity: ParityOptions,
-            int8: Int8Options, images, calibration_images, mesh, bar, progress: bool, t0: float) -> ExportResult:
+def _export(
+    src: _Source,
+    variant: str,
+    plan: ImagePlan,
+    output: Path,
+    graph: GraphOptions,
+    parity: ParityOptions,
+    int8: Int8Options,
+    images,
+    calibration_images,
+    mesh,
+    bar,
+    progress: bool,
+    t0: float,
+) -> ExportResult:
     """The steps of :func:`export_onnx`: images, trace + metadata, checked write, int8."""
     times = {}
     bar.set_postfix_str("images")
@@ -624,8 +758,9 @@ def _export(src: _Source, variant: str, plan: ImagePlan, output: Path, graph: Gr
 
     bar.set_postfix_str("torch.onnx.export")
     t = time.perf_counter()
-    module = InferenceGraph(src.model, variant, graph.input_format, src.normalize, graph.graph_precision,
-                            graph.include_voting).eval()
+    module = InferenceGraph(
+        src.model, variant, graph.input_format, src.normalize, graph.graph_precision, graph.include_voting
+    ).eval()
     x_all = as_batch(imgs.parity)
     example = _example_input(x_all, graph)
     proto = _trace(module, example, graph.opset, graph.dynamic)
@@ -642,17 +777,27 @@ def _export(src: _Source, variant: str, plan: ImagePlan, output: Path, graph: Gr
     report = _checked_write(proto, graph_path, entries, src, variant, graph, parity, imgs.parity, x_all)
     times["parity_s"] = time.perf_counter() - t
     bar.update()
-    result = ExportResult(path=graph_path, parity=report, metadata=entries, precision=graph.graph_precision,
-                          seconds=times)
+    result = ExportResult(
+        path=graph_path, parity=report, metadata=entries, precision=graph.graph_precision, seconds=times
+    )
 
     if graph.precision == "int8":
         bar.set_postfix_str("int8")
         t = time.perf_counter()
-        entries_int8, dev, q = _quantize(graph_path, output, entries, imgs.calibration, imgs.parity, variant,
-                                         graph, int8, progress)
+        entries_int8, dev, q = _quantize(
+            graph_path, output, entries, imgs.calibration, imgs.parity, variant, graph, int8, progress
+        )
         times["int8_s"] = time.perf_counter() - t
         bar.update()
-        result = ExportResult(path=output, parity=report, metadata=entries_int8, precision="int8",
-                              fp32_path=graph_path, int8=dev, quantization=q, seconds=times)
+        result = ExportResult(
+            path=output,
+            parity=report,
+            metadata=entries_int8,
+            precision="int8",
+            fp32_path=graph_path,
+            int8=dev,
+            quantization=q,
+            seconds=times,
+        )
     times["total_s"] = time.perf_counter() - t0
     return result

@@ -76,14 +76,26 @@ def run_onnx(onnx_path, images_bchw: np.ndarray, input_format: str = "uint8", th
     inp = sess.get_inputs()[0]
     feed = images_bchw if input_format == "uint8" else images_bchw.astype(np.float32) / np.float32(255.0)
     step = inp.shape[0] if isinstance(inp.shape[0], int) else len(feed)
-    runs = [sess.run(names, {inp.name: feed[i:i + step]}) for i in range(0, len(feed), step)]
+    runs = [sess.run(names, {inp.name: feed[i : i + step]}) for i in range(0, len(feed), step)]
     return {n: np.concatenate([r[j] for r in runs]) for j, n in enumerate(names)}
 
 
-def parity_check(onnx_path, model, images, *, normalize: dict, variant: str, input_format: str = "uint8",
-                 atol_fields: float = 1e-4, atol_px: float = 0.05, check_keypoints: bool = True,
-                 max_near_tie_fraction: float = 0.05, threads: int | None = None, raise_on_fail: bool = True,
-                 reference: dict | None = None) -> dict:
+def parity_check(
+    onnx_path,
+    model,
+    images,
+    *,
+    normalize: dict,
+    variant: str,
+    input_format: str = "uint8",
+    atol_fields: float = 1e-4,
+    atol_px: float = 0.05,
+    check_keypoints: bool = True,
+    max_near_tie_fraction: float = 0.05,
+    threads: int | None = None,
+    raise_on_fail: bool = True,
+    reference: dict | None = None,
+) -> dict:
     """Compare ``onnx_path`` (onnxruntime) with ``model`` (torch) on ``images`` (module docstring).
 
     images: list of equal-size (H, W, 3) uint8 RGB.  reference: a precomputed
@@ -94,8 +106,15 @@ def parity_check(onnx_path, model, images, *, normalize: dict, variant: str, inp
     ref = reference if reference is not None else torch_reference(model, x, normalize, variant)
     got = run_onnx(onnx_path, x, input_format, threads)
     B, _, H, W = x.shape
-    report = {"images": int(B), "size": [int(H), int(W)], "atol_fields": atol_fields, "atol_px": atol_px,
-              "max_abs": {}, "passed": True, "failures": []}
+    report = {
+        "images": int(B),
+        "size": [int(H), int(W)],
+        "atol_fields": atol_fields,
+        "atol_px": atol_px,
+        "max_abs": {},
+        "passed": True,
+        "failures": [],
+    }
     for f in FIELDS:
         if f in got and f in ref:
             if got[f].shape != ref[f].shape:
@@ -132,13 +151,17 @@ def _compare_keypoints(model, got, ref, report, atol_px, check, max_tie_fraction
         if unexplained and check:
             report["failures"].append(
                 f"keypoints: {unexplained} differ by > {atol_px:g} px (max {report['keypoints_max_px']:.3g} px) "
-                "and torch's voting on onnxruntime's own fields does not reproduce them")
+                "and torch's voting on onnxruntime's own fields does not reproduce them"
+            )
     report["near_ties"] = ties
     report["keypoints_checked"] = int(np.count_nonzero(both))
     if not check:
         return
     if report["keypoints_valid_mismatch"]:
-        report["failures"].append(f"keypoints: the valid flag differs for {report['keypoints_valid_mismatch']} keypoints")
+        report["failures"].append(
+            f"keypoints: the valid flag differs for {report['keypoints_valid_mismatch']} keypoints"
+        )
     if both.any() and ties > max_tie_fraction * np.count_nonzero(both):
-        report["failures"].append(f"keypoints: {ties} of {int(np.count_nonzero(both))} are near ties "
-                                  f"(> {max_tie_fraction:.0%})")
+        report["failures"].append(
+            f"keypoints: {ties} of {int(np.count_nonzero(both))} are near ties (> {max_tie_fraction:.0%})"
+        )

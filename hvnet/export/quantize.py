@@ -47,9 +47,17 @@ def _excluded_nodes(model, patterns: Sequence[str]) -> list[str]:
     return names
 
 
-def quantize_int8(fp32_path, output, calibration_images, *, input_format: str = "uint8",
-                  exclude: Sequence[str] = DEFAULT_EXCLUDE, op_types: Sequence[str] = ("Conv",),
-                  per_channel: bool = True, progress: bool = True) -> dict:
+def quantize_int8(
+    fp32_path,
+    output,
+    calibration_images,
+    *,
+    input_format: str = "uint8",
+    exclude: Sequence[str] = DEFAULT_EXCLUDE,
+    op_types: Sequence[str] = ("Conv",),
+    per_channel: bool = True,
+    progress: bool = True,
+) -> dict:
     """Quantise ``fp32_path`` → ``output`` (module docstring); returns a summary dict
     (``output``, ``calibration_images``, ``excluded`` node names, ``quantized_convs``, ``fp32_convs``)."""
     import onnx
@@ -97,16 +105,31 @@ def quantize_int8(fp32_path, output, calibration_images, *, input_format: str = 
         n_conv = sum(1 for n in pre_model.graph.node if n.op_type == "Conv")
         q_path = Path(tmp) / "int8.onnx"
         quantize_static(
-            str(pre), str(q_path), Reader(src.graph.input[0].name), quant_format=QuantFormat.QDQ,
-            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=bool(per_channel),
-            op_types_to_quantize=list(op_types), nodes_to_exclude=excluded,
+            str(pre),
+            str(q_path),
+            Reader(src.graph.input[0].name),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=bool(per_channel),
+            op_types_to_quantize=list(op_types),
+            nodes_to_exclude=excluded,
             calibrate_method=CalibrationMethod.MinMax,
-            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True})
+            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+        )
         bar.close()
         q = onnx.load(str(q_path))
-    settings = {"activations": "QUInt8", "weights": "QInt8", "per_channel": bool(per_channel), "format": "QDQ",
-                "op_types": list(op_types), "excluded": excluded, "calibration_images": len(images),
-                "calibration_size": list(images[0].shape[:2]), "source": str(fp32_path)}
+    settings = {
+        "activations": "QUInt8",
+        "weights": "QInt8",
+        "per_channel": bool(per_channel),
+        "format": "QDQ",
+        "op_types": list(op_types),
+        "excluded": excluded,
+        "calibration_images": len(images),
+        "calibration_size": list(images[0].shape[:2]),
+        "source": str(fp32_path),
+    }
     export_info = json.loads(meta.get("export", "{}"))
     export_info["int8"] = settings
     meta.update(precision="int8", export=json.dumps(export_info))

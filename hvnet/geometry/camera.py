@@ -20,9 +20,7 @@ from hvnet.common.checks import (
 __all__ = ["project", "project_cam", "backproject", "LINEMOD_K", "camera_matrix"]
 
 #: The standard LINEMOD / LM-O intrinsics (640×480), as in BOP's LM camera.json.
-LINEMOD_K = np.array(
-    [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]], dtype=np.float64
-)
+LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 _Z_EPS = 1e-12
 

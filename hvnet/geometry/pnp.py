@@ -83,8 +83,13 @@ class PnPResult:
 
 def _failure(n: int, method: str, status: str) -> PnPResult:
     return PnPResult(
-        R=np.eye(3), t=np.zeros(3), success=False, reprojection_error=float("inf"),
-        inliers=np.zeros(n, dtype=bool), method=method, status=status,
+        R=np.eye(3),
+        t=np.zeros(3),
+        success=False,
+        reprojection_error=float("inf"),
+        inliers=np.zeros(n, dtype=bool),
+        method=method,
+        status=status,
     )
 
 
@@ -142,7 +147,8 @@ def _check_geometry(X: np.ndarray, method: str) -> bool:
         raise ValueError("points_3d: points are coincident or collinear; the pose is not observable")
     if method == "ippe" and s[2] / scale > 1e-6:
         raise ValueError(
-            f"points_3d: method='ippe' needs coplanar points (out-of-plane spread {s[2] / scale:.2e} of the in-plane one)"
+            f"points_3d: method='ippe' needs coplanar points (out-of-plane spread {s[2] / scale:.2e} "
+            "of the in-plane one)"
         )
     return bool(s[2] / scale < 1e-6)
 
@@ -271,7 +277,7 @@ def _solve_small_n(X, x, K, flag):
             candidates.append((rvec, tvec))
     if X.shape[0] == 4:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=cv2.SOLVEPNP_AP3P)
-        candidates += list(zip(rvecs, tvecs))
+        candidates += list(zip(rvecs, tvecs, strict=True))
     best = _best_candidate(X, x, K, candidates)
     if best is None:
         return False, None, None
@@ -291,7 +297,7 @@ def _solve_planar_epnp(X, x, K):
     if ok:
         candidates.append((rvec, tvec))
     n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=cv2.SOLVEPNP_IPPE)
-    candidates += list(zip(rvecs[:n_sol], tvecs[:n_sol]))
+    candidates += list(zip(rvecs[:n_sol], tvecs[:n_sol], strict=True))
     best = _best_candidate(X, x, K, candidates)
     if best is None:
         return False, None, None
@@ -352,14 +358,22 @@ def solve_pnp(
     try:
         if ransac:
             ok, rvec, tvec, idx = cv2.solvePnPRansac(
-                X, x, K, None, iterationsCount=int(ransac_iterations),
-                reprojectionError=float(ransac_threshold_px), confidence=float(ransac_confidence), flags=flag,
+                X,
+                x,
+                K,
+                None,
+                iterationsCount=int(ransac_iterations),
+                reprojectionError=float(ransac_threshold_px),
+                confidence=float(ransac_confidence),
+                flags=flag,
             )
             if not ok or idx is None or len(idx) < 4:
                 return _failure(n, method, "ransac_no_consensus")
             inliers = np.zeros(n, dtype=bool)
             inliers[idx.ravel()] = True
-            if planar and planar_guard and flag == cv2.SOLVEPNP_EPNP:  # OpenCV's final EPnP on the inliers: see _solve_planar_epnp
+            if (
+                planar and planar_guard and flag == cv2.SOLVEPNP_EPNP
+            ):  # OpenCV's final EPnP on the inliers: see _solve_planar_epnp
                 ok, rvec, tvec = _solve_planar_epnp(X[inliers], x[inliers], K)
         elif planar and planar_guard and flag == cv2.SOLVEPNP_EPNP:
             ok, rvec, tvec = _solve_planar_epnp(X, x, K)
@@ -392,7 +406,12 @@ def solve_pnp(
     d = h[:, :2] / h[:, 2:3] - x_in
     err = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / X_in.shape[0]
     return PnPResult(
-        R=R, t=t, success=True, reprojection_error=err, inliers=inliers,
-        method=method, status="ok", iterations=iters,
+        R=R,
+        t=t,
+        success=True,
+        reprojection_error=err,
+        inliers=inliers,
+        method=method,
+        status="ok",
+        iterations=iters,
     )
-

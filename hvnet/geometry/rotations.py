@@ -1,4 +1,4 @@
-"""Rotations: matrix ↔ axis-angle ↔ quaternion, and Euler angles in the seed-001 order.
+"""Rotations: matrix ↔ axis-angle ↔ quaternion, and Euler angles in the HVNet paper's order.
 
 All functions are vectorised over leading batch dimensions ``(...)``.
 
@@ -139,9 +139,7 @@ def matrix_to_quaternion(R) -> np.ndarray:
     R = check_rotation(R, "R", batch=True)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     # 4·(w², x², y², z²) from the diagonal.
-    sq = np.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1
-    )
+    sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
     best = np.argmax(sq, axis=-1)
     # sq[best] = 4·c² for the largest component c; denom = 4|c|.
     denom = 2.0 * np.sqrt(np.maximum(np.take_along_axis(sq, best[..., None], -1)[..., 0], 1e-300))

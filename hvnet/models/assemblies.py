@@ -87,7 +87,9 @@ def _build_stage1(num_keypoints: int, backbone, stage1) -> VectorFieldStage:
             raise ValueError(f"backbone: {bb} conflicts with the given (already built) stage1 module")
         return stage1
     if stage1 is not None and not isinstance(stage1, Mapping):
-        raise ValueError(f"stage1: expected a VectorFieldStage or a mapping of its arguments, got {type(stage1).__name__}")
+        raise ValueError(
+            f"stage1: expected a VectorFieldStage or a mapping of its arguments, got {type(stage1).__name__}"
+        )
     kwargs = to_plain(stage1 or {})
     kwargs.pop("num_keypoints", None)
     bb = to_plain(backbone or {})
@@ -215,7 +217,8 @@ class HVNet(_Assembly):
             if confidence.in_channels != in_ch or confidence.num_keypoints != self.num_keypoints:
                 raise ValueError(
                     f"confidence: expects {confidence.in_channels} input channels / {confidence.num_keypoints} "
-                    f"keypoints, the model gives {in_ch} / {self.num_keypoints}")
+                    f"keypoints, the model gives {in_ch} / {self.num_keypoints}"
+                )
             self.confidence = confidence
         elif confidence is None or isinstance(confidence, Mapping):
             kwargs = to_plain(confidence or {})
@@ -231,7 +234,9 @@ class HVNet(_Assembly):
         return {
             "num_keypoints": self.num_keypoints,
             "stage1": self._stage1_hparams(),
-            "confidence": {k: v for k, v in self.confidence.config.items() if k not in ("num_keypoints", "in_channels")},
+            "confidence": {
+                k: v for k, v in self.confidence.config.items() if k not in ("num_keypoints", "in_channels")
+            },
             "voting": dict(self.voting),
             "confidence_features": self.confidence_features,
         }
@@ -253,8 +258,13 @@ class HVNet(_Assembly):
         out.update(heatmaps=conf["heatmaps"], heatmap_logits=conf["heatmap_logits"])
         if vote:
             v = hough_voting(s1["mask_prob"], s1["vectors"], conf["heatmaps"], **self.voting)
-            out.update(keypoints=v["keypoints"], scores=v["scores"], confidence=v["confidence"],
-                       covariance=v["covariance"], valid=v["valid"])
+            out.update(
+                keypoints=v["keypoints"],
+                scores=v["scores"],
+                confidence=v["confidence"],
+                covariance=v["covariance"],
+                valid=v["valid"],
+            )
         return out
 
 
@@ -305,8 +315,13 @@ class PVNet(_Assembly):
         if vote:
             with torch.no_grad():
                 v = ransac_voting(s1["mask_prob"].detach(), s1["vectors"].detach(), self.ransac_params)
-            out.update(keypoints=v["keypoints"], scores=v["inlier_ratio"], confidence=v["inlier_ratio"],
-                       covariance=v["covariance"], valid=v["valid"])
+            out.update(
+                keypoints=v["keypoints"],
+                scores=v["inlier_ratio"],
+                confidence=v["inlier_ratio"],
+                covariance=v["covariance"],
+                valid=v["valid"],
+            )
         return out
 
 

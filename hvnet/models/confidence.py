@@ -88,8 +88,12 @@ class ConfidenceNet(nn.Module):
         self.pad_mode = pad_mode
         #: Constructor arguments as plain Python (``ConfidenceNet(**config)`` rebuilds it).
         self.config = {
-            "num_keypoints": self.num_keypoints, "in_channels": self.in_channels, "channels": list(channels),
-            "num_res_blocks": int(num_res_blocks), "prior": float(prior), "pad_mode": pad_mode,
+            "num_keypoints": self.num_keypoints,
+            "in_channels": self.in_channels,
+            "channels": list(channels),
+            "num_res_blocks": int(num_res_blocks),
+            "prior": float(prior),
+            "pad_mode": pad_mode,
         }
         pad_to_multiple(torch.zeros(1, 1, 1, 1), 8, pad_mode)  # validates pad_mode now, not at the first forward
 

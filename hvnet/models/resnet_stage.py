@@ -254,10 +254,15 @@ class VectorFieldStage(nn.Module):
         #: Constructor arguments as plain Python (``VectorFieldStage(**config)`` rebuilds the
         #: architecture; ``backbone_weights`` is left out: a checkpoint carries the weights).
         self.config = {
-            "num_keypoints": self.num_keypoints, "seg_channels": self.seg_channels,
-            "output_stride": self.output_stride, "fc_dim": int(fc_dim),
-            "decoder_channels": list(decoder_channels), "decoder_res_blocks": int(decoder_res_blocks),
-            "normalize_vectors": self.normalize_vectors, "pad_mode": pad_mode, "input_scale": self.input_scale,
+            "num_keypoints": self.num_keypoints,
+            "seg_channels": self.seg_channels,
+            "output_stride": self.output_stride,
+            "fc_dim": int(fc_dim),
+            "decoder_channels": list(decoder_channels),
+            "decoder_res_blocks": int(decoder_res_blocks),
+            "normalize_vectors": self.normalize_vectors,
+            "pad_mode": pad_mode,
+            "input_scale": self.input_scale,
         }
 
         net = torchvision.models.resnet18(weights=None)
@@ -274,7 +279,9 @@ class VectorFieldStage(nn.Module):
 
         c8, c4, c2, c1 = decoder_channels
         nres = int(decoder_res_blocks)
-        self.fc = nn.Sequential(nn.Conv2d(512, fc_dim, 3, padding=1, bias=False), nn.BatchNorm2d(fc_dim), nn.ReLU(inplace=True))
+        self.fc = nn.Sequential(
+            nn.Conv2d(512, fc_dim, 3, padding=1, bias=False), nn.BatchNorm2d(fc_dim), nn.ReLU(inplace=True)
+        )
         self.fuse8 = nn.Sequential(conv_bn_act(fc_dim + 128, c8), *[ResidualBlock(c8) for _ in range(nres)])
         self.fuse4 = nn.Sequential(conv_bn_act(c8 + 64, c4), *[ResidualBlock(c4) for _ in range(nres)])
         self.fuse2 = nn.Sequential(conv_bn_act(c4 + 64, c2), *[ResidualBlock(c2) for _ in range(nres)])
@@ -325,4 +332,9 @@ class VectorFieldStage(nn.Module):
         vectors = out[:, self.seg_channels :]
         if self.normalize_vectors:
             vectors = unit_vectors(vectors)
-        return {"seg_logits": seg_logits, "mask_prob": mask_probability(seg_logits), "vectors": vectors, "features": feats}
+        return {
+            "seg_logits": seg_logits,
+            "mask_prob": mask_probability(seg_logits),
+            "vectors": vectors,
+            "features": feats,
+        }

@@ -103,10 +103,19 @@ class ObjectInfo:
         if not isinstance(d, Mapping):
             raise ValueError(f"object: expected a mapping, got {type(d).__name__}")
         kp = d.get("keypoints_3d") if keypoints_3d is None else keypoints_3d
-        missing = [k for k, v in (("obj_id", d.get("obj_id")), ("diameter_mm", d.get("diameter_mm")),
-                                  ("keypoints_3d", kp)) if v is None]
+        missing = [
+            k
+            for k, v in (("obj_id", d.get("obj_id")), ("diameter_mm", d.get("diameter_mm")), ("keypoints_3d", kp))
+            if v is None
+        ]
         if missing:
             raise ValueError(f"object: missing {missing} (got keys {sorted(d)})")
-        return cls(obj_id=d["obj_id"], name=d.get("name") or default_object_name(d["obj_id"]),
-                   diameter_mm=d["diameter_mm"], symmetric=bool(d.get("symmetric", False)), keypoints_3d=kp,
-                   model_points=model_points, bbox_3d=d.get("bbox_3d"))
+        return cls(
+            obj_id=d["obj_id"],
+            name=d.get("name") or default_object_name(d["obj_id"]),
+            diameter_mm=d["diameter_mm"],
+            symmetric=bool(d.get("symmetric", False)),
+            keypoints_3d=kp,
+            model_points=model_points,
+            bbox_3d=d.get("bbox_3d"),
+        )

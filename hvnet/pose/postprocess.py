@@ -129,9 +129,18 @@ class RansacParams:
     uncertainty_pixels: int = 512
 
     def __post_init__(self):
-        for name, lo in (("num_hypotheses", 1), ("seed", 0), ("max_rounds", 1), ("min_rounds", 1),
-                         ("max_pixels", 2), ("min_pixels", 0), ("min_inliers", 0), ("refine_iters", 0),
-                         ("uncertainty_hypotheses", 0), ("uncertainty_pixels", 2)):
+        for name, lo in (
+            ("num_hypotheses", 1),
+            ("seed", 0),
+            ("max_rounds", 1),
+            ("min_rounds", 1),
+            ("max_pixels", 2),
+            ("min_pixels", 0),
+            ("min_inliers", 0),
+            ("refine_iters", 0),
+            ("uncertainty_hypotheses", 0),
+            ("uncertainty_pixels", 2),
+        ):
             _int_field(self, name, lo)
         if self.min_rounds > self.max_rounds:
             object.__setattr__(self, "max_rounds", self.min_rounds)
@@ -202,8 +211,12 @@ class PnPSpec:
 
     def solver_args(self) -> dict:
         """Keyword arguments of :func:`hvnet.geometry.solve_pnp` (weights added by the caller)."""
-        return {"method": self.method, "refine": self.refine, "ransac": self.ransac,
-                "ransac_threshold_px": self.ransac_threshold_px}
+        return {
+            "method": self.method,
+            "refine": self.refine,
+            "ransac": self.ransac,
+            "ransac_threshold_px": self.ransac_threshold_px,
+        }
 
 
 #: The named PnP variants (``hvnet eval pnp=[...]`` columns; the first given is the default).
@@ -233,8 +246,9 @@ def floor_covariance(cov, floor: float = COVARIANCE_FLOOR_PX2) -> np.ndarray:
     return np.einsum("nij,nj,nkj->nik", vecs, np.maximum(vals, floor), vecs)
 
 
-def pnp_covariances(cov, floor: float = COVARIANCE_FLOOR_PX2,
-                    degenerate: float = DEGENERATE_VARIANCE_PX2) -> np.ndarray:
+def pnp_covariances(
+    cov, floor: float = COVARIANCE_FLOOR_PX2, degenerate: float = DEGENERATE_VARIANCE_PX2
+) -> np.ndarray:
     """The covariances an uncertainty-weighted PnP is given: (N, 2, 2) px² → (N, 2, 2) px².
 
     A covariance that measured no spread (largest eigenvalue below ``degenerate``
@@ -275,9 +289,19 @@ class PoseEstimate:
         return self.status == "ok"
 
 
-def keypoints_to_pose(keypoints_2d, keypoints_3d, K, *, valid=None, confidence=None, covariance=None,
-                      spec: str | PnPSpec = "epnp", min_confidence: float = 0.0, mask_pixels: int | None = None,
-                      min_mask_pixels: int = 0) -> PoseEstimate:
+def keypoints_to_pose(
+    keypoints_2d,
+    keypoints_3d,
+    K,
+    *,
+    valid=None,
+    confidence=None,
+    covariance=None,
+    spec: str | PnPSpec = "epnp",
+    min_confidence: float = 0.0,
+    mask_pixels: int | None = None,
+    min_mask_pixels: int = 0,
+) -> PoseEstimate:
     """One object's pose from its K voted keypoints (module docstring for the policy).
 
     keypoints_2d: (K, 2) px [x, y].  keypoints_3d: (K, 3) mm, model frame.  K: (3, 3).
@@ -308,8 +332,11 @@ def keypoints_to_pose(keypoints_2d, keypoints_3d, K, *, valid=None, confidence=N
         return failed("no_object", f"{int(mask_pixels)} object pixels (< min_mask_pixels = {int(min_mask_pixels)})")
     n_used = int(used.sum())
     if n_used < _MIN_PNP_POINTS:
-        return failed("too_few_keypoints", f"{n_used} of {n} keypoints valid with confidence ≥ {float(min_confidence):g}"
-                                           f" (PnP needs {_MIN_PNP_POINTS})")
+        return failed(
+            "too_few_keypoints",
+            f"{n_used} of {n} keypoints valid with confidence ≥ {float(min_confidence):g}"
+            f" (PnP needs {_MIN_PNP_POINTS})",
+        )
     weights = None
     if spec.weighted:
         if covariance is None:

@@ -19,6 +19,17 @@ from hvnet.runtime.overlay import draw_pose_overlay
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 
-__all__ = ["PoseEstimator", "PoseResult", "STATUSES", "COVARIANCE_FLOOR_PX2", "floor_covariance", "ModelInfo",
-           "parse_metadata", "read_metadata", "camera_image_size", "draw_pose_overlay", "ransac_voting_np",
-           "FrameScale"]
+__all__ = [
+    "PoseEstimator",
+    "PoseResult",
+    "STATUSES",
+    "COVARIANCE_FLOOR_PX2",
+    "floor_covariance",
+    "ModelInfo",
+    "parse_metadata",
+    "read_metadata",
+    "camera_image_size",
+    "draw_pose_overlay",
+    "ransac_voting_np",
+    "FrameScale",
+]

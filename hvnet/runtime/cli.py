@@ -25,8 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "read_camera", "read_image", "check_output_path", "EXIT_OK", "EXIT_NO_POSE", "EXIT_USAGE",
-           "EXIT_INTERNAL"]
+__all__ = [
+    "main",
+    "read_camera",
+    "read_image",
+    "check_output_path",
+    "EXIT_OK",
+    "EXIT_NO_POSE",
+    "EXIT_USAGE",
+    "EXIT_INTERNAL",
+]
 
 EXIT_OK, EXIT_NO_POSE, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -56,8 +64,10 @@ def check_output_path(path, what: str, image: bool = False) -> Path:
         import cv2
 
         if not path.suffix or not cv2.haveImageWriter(str(path)):
-            raise ValueError(f"{what}: OpenCV cannot write {path.suffix or 'files without an extension'} images "
-                             f"({path}); use e.g. .png or .jpg")
+            raise ValueError(
+                f"{what}: OpenCV cannot write {path.suffix or 'files without an extension'} images "
+                f"({path}); use e.g. .png or .jpg"
+            )
     return path
 
 
@@ -88,8 +98,9 @@ def read_camera(path) -> np.ndarray:
             raise ValueError(f"camera: {path}: K must have 9 numbers, got {K.size}")
         K = K.reshape(3, 3)
     else:
-        raise ValueError(f"camera: {path} needs a JSON object with fx, fy, cx, cy or K (3x3) or cam_K, "
-                         f"got {sorted(raw)}")
+        raise ValueError(
+            f"camera: {path} needs a JSON object with fx, fy, cx, cy or K (3x3) or cam_K, got {sorted(raw)}"
+        )
     return check_camera_matrix(K, f"camera {path}")
 
 
@@ -106,8 +117,9 @@ def read_image(path) -> np.ndarray:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hvnet infer", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="hvnet infer", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--model", required=True, type=Path, help="an `hvnet export` .onnx file")
     ap.add_argument("--image", required=True, type=Path, help="RGB image file (PNG, JPEG, …)")
     ap.add_argument("--camera", type=Path, default=None, help="camera JSON (default: the model's training camera)")
@@ -133,9 +145,16 @@ def _estimate(args):
         check_output_path(args.json, "--json")
     image = read_image(args.image)
     K = read_camera(args.camera) if args.camera is not None else None
-    est = PoseEstimator(args.model, providers=args.providers, threads=args.threads,
-                        min_confidence=args.min_confidence, pnp=args.pnp, weighted=not args.no_weights,
-                        refine=args.refine, ransac=args.ransac)
+    est = PoseEstimator(
+        args.model,
+        providers=args.providers,
+        threads=args.threads,
+        min_confidence=args.min_confidence,
+        pnp=args.pnp,
+        weighted=not args.no_weights,
+        refine=args.refine,
+        ransac=args.ransac,
+    )
     K = est.camera(K, image.shape[:2])
     return est, K, image, est.estimate(image, K)
 
@@ -165,10 +184,20 @@ def main(argv=None) -> int:
     try:
         est, K, image, result = _estimate(args)
         info = est.info
-        payload = {"model": str(args.model), "image": str(args.image), "K": K.tolist(),
-                   "object": {"obj_id": info.obj_id, "name": info.object_name, "diameter_mm": info.diameter_mm,
-                              "symmetric": info.symmetric}, "variant": info.variant, "precision": info.precision,
-                   **result.to_dict()}
+        payload = {
+            "model": str(args.model),
+            "image": str(args.image),
+            "K": K.tolist(),
+            "object": {
+                "obj_id": info.obj_id,
+                "name": info.object_name,
+                "diameter_mm": info.diameter_mm,
+                "symmetric": info.symmetric,
+            },
+            "variant": info.variant,
+            "precision": info.precision,
+            **result.to_dict(),
+        }
         text = _write_outputs(args, est, K, image, result, payload)
     except (OSError, ValueError) as exc:
         print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)

@@ -58,8 +58,18 @@ from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
 
-__all__ = ["PoseEstimator", "PoseResult", "open_session", "floor_covariance", "STATUSES", "COVARIANCE_FLOOR_PX2",
-           "BYTES_PER_PIXEL", "DEFAULT_MEMORY_LIMIT_MB", "MAX_FRAME_SIDE", "SHRINK_ABOVE"]
+__all__ = [
+    "PoseEstimator",
+    "PoseResult",
+    "open_session",
+    "floor_covariance",
+    "STATUSES",
+    "COVARIANCE_FLOOR_PX2",
+    "BYTES_PER_PIXEL",
+    "DEFAULT_MEMORY_LIMIT_MB",
+    "MAX_FRAME_SIDE",
+    "SHRINK_ABOVE",
+]
 
 #: Peak memory (resident set growth) of one CPU inference per network input pixel, bytes: the
 #: default HVNet graph (configs/model/hvnet.yaml, fp32, onnxruntime CPU), the slope between
@@ -112,14 +122,21 @@ class PoseResult:
 
     def to_dict(self) -> dict:
         """JSON-ready (lists, floats; ``R_m2c`` / ``t_m2c`` null when there is no pose)."""
+
         def arr(a):
             return None if a is None else np.asarray(a).tolist()
+
         return {
-            "status": self.status, "message": self.message,
-            "R_m2c": arr(self.R), "t_m2c": arr(self.t),
+            "status": self.status,
+            "message": self.message,
+            "R_m2c": arr(self.R),
+            "t_m2c": arr(self.t),
             "reprojection_error_px": None if not math.isfinite(self.reprojection_error) else self.reprojection_error,
-            "keypoints": arr(self.keypoints), "confidences": arr(self.confidences),
-            "valid": arr(self.valid), "used": arr(self.used), "mask_pixels": int(self.mask_pixels),
+            "keypoints": arr(self.keypoints),
+            "confidences": arr(self.confidences),
+            "valid": arr(self.valid),
+            "used": arr(self.used),
+            "mask_pixels": int(self.mask_pixels),
             "timings_ms": {k: round(float(v), 3) for k, v in self.timings.items()},
         }
 
@@ -138,13 +155,18 @@ class PoseEstimator:
             ``ransac``, ``ransac_threshold_px``, ``voting``).
     """
 
-    def __init__(self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False,
-                 **settings):
+    def __init__(
+        self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False, **settings
+    ):
         self.path = Path(onnx_path)
         self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
         names = [o.name for o in self.session.get_outputs()]
-        need = ("keypoints", "confidence", "covariance", "valid", "mask") if self.info.variant == "hvnet" else ("mask", "vectors")
+        need = (
+            ("keypoints", "confidence", "covariance", "valid", "mask")
+            if self.info.variant == "hvnet"
+            else ("mask", "vectors")
+        )
         missing = [n for n in need if n not in names]
         if missing:
             raise ValueError(f"model: {self.path} ({self.info.variant}) lacks the outputs {missing} (has {names})")
@@ -154,15 +176,27 @@ class PoseEstimator:
             raise ValueError(f"model: {self.path} has {len(inp)} inputs, expected one image input")
         self._input_name = inp[0].name
         if inp[0].type != _INPUT_TYPES[self.info.input_format]:
-            raise ValueError(f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
-                             f"the graph's input type {inp[0].type} (a corrupted or hand-edited export)")
+            raise ValueError(
+                f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
+                f"the graph's input type {inp[0].type} (a corrupted or hand-edited export)"
+            )
         self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
         self.configure(**settings)
 
-    def configure(self, *, min_confidence: float = 0.0, min_mask_pixels: int = 10, pnp: str = "epnp",
-                  weighted: bool = True, refine: bool = False, ransac: bool = False,
-                  ransac_threshold_px: float = 8.0, voting: Mapping | None = None, downscale: bool = True,
-                  memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB) -> None:
+    def configure(
+        self,
+        *,
+        min_confidence: float = 0.0,
+        min_mask_pixels: int = 10,
+        pnp: str = "epnp",
+        weighted: bool = True,
+        refine: bool = False,
+        ransac: bool = False,
+        ransac_threshold_px: float = 8.0,
+        voting: Mapping | None = None,
+        downscale: bool = True,
+        memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB,
+    ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
         min_confidence: keypoints below this confidence are not used for PnP.
@@ -186,8 +220,13 @@ class PoseEstimator:
         A subclass with another :meth:`predict` (e.g. a torch model, for benchmarks) calls this."""
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
-        self.pnp_spec = PnPSpec(method=pnp, refine=bool(refine), weighted=bool(weighted), ransac=bool(ransac),
-                                ransac_threshold_px=ransac_threshold_px)
+        self.pnp_spec = PnPSpec(
+            method=pnp,
+            refine=bool(refine),
+            weighted=bool(weighted),
+            ransac=bool(ransac),
+            ransac_threshold_px=ransac_threshold_px,
+        )
         self.min_confidence = float(min_confidence)
         self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
         if not isinstance(downscale, (bool, np.bool_)):
@@ -200,7 +239,8 @@ class PoseEstimator:
         self.memory_limit_mb = float(memory_limit_mb)
         self.voting = {**self.info.voting, **dict(voting or {})}
         self.ransac_params: RansacParams | None = (
-            RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None)
+            RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
+        )
 
     _configure = configure  # the former private name
 
@@ -217,19 +257,24 @@ class PoseEstimator:
         if not isinstance(img, np.ndarray):
             raise ValueError(f"image_rgb: expected a numpy array (H, W, 3) uint8 RGB, got {type(img).__name__}")
         if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
-            raise ValueError(f"image_rgb: got a single-channel (grayscale) image of shape {img.shape}; the model "
-                             "needs RGB (H, W, 3) — convert with cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)")
+            raise ValueError(
+                f"image_rgb: got a single-channel (grayscale) image of shape {img.shape}; the model "
+                "needs RGB (H, W, 3) — convert with cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)"
+            )
         if img.ndim != 3 or img.shape[2] != 3:
             hint = " (RGBA? drop the alpha channel: img[..., :3])" if img.ndim == 3 and img.shape[2] == 4 else ""
             raise ValueError(f"image_rgb: expected shape (H, W, 3) RGB, got {img.shape}{hint}")
         if img.dtype != np.uint8:
-            raise ValueError(f"image_rgb: expected dtype uint8 (RGB 0-255), got {img.dtype}; a float image in "
-                             "[0, 1] needs (img * 255).round().astype(np.uint8)")
+            raise ValueError(
+                f"image_rgb: expected dtype uint8 (RGB 0-255), got {img.dtype}; a float image in "
+                "[0, 1] needs (img * 255).round().astype(np.uint8)"
+            )
         h, w = img.shape[:2]
         lo = self.info.min_size
         if min(h, w) < lo or max(h, w) > MAX_FRAME_SIDE:
-            raise ValueError(f"image_rgb: size {h}x{w} is outside what the model takes "
-                             f"(each side {lo}…{MAX_FRAME_SIDE} px)")
+            raise ValueError(
+                f"image_rgb: size {h}x{w} is outside what the model takes (each side {lo}…{MAX_FRAME_SIDE} px)"
+            )
         return img
 
     def camera(self, K=None, image_size: tuple[int, int] | None = None) -> np.ndarray:
@@ -248,12 +293,16 @@ class PoseEstimator:
             h, w = (int(v) for v in image_size)
             if self.camera_size is not None and (h, w) != self.camera_size:
                 ch, cw = self.camera_size
-                raise ValueError(f"K: the image is {h}x{w} but the camera stored in {self.path.name} is for {ch}x{cw} "
-                                 "images; pass this camera's K (3, 3) (or --camera K.json)")
+                raise ValueError(
+                    f"K: the image is {h}x{w} but the camera stored in {self.path.name} is for {ch}x{cw} "
+                    "images; pass this camera's K (3, 3) (or --camera K.json)"
+                )
             cx, cy = float(self.info.camera_K[0, 2]), float(self.info.camera_K[1, 2])
             if self.camera_size is None and not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
-                raise ValueError(f"K: the principal point ({cx:g}, {cy:g}) of the camera stored in {self.path.name} is "
-                                 f"outside this {h}x{w} image; pass this camera's K (3, 3) (or --camera K.json)")
+                raise ValueError(
+                    f"K: the principal point ({cx:g}, {cy:g}) of the camera stored in {self.path.name} is "
+                    f"outside this {h}x{w} image; pass this camera's K (3, 3) (or --camera K.json)"
+                )
         return self.info.camera_K
 
     def frame_scale(self, image_size: tuple[int, int], K=None) -> FrameScale:
@@ -276,16 +325,20 @@ class PoseEstimator:
         if sh is not None and sw is not None and net != (sh, sw):
             same_aspect = h >= sh and w >= sw and abs(h * sw / w - sh) <= 1.0
             if not (self.downscale and same_aspect):
-                raise ValueError(f"image_rgb: size {h}x{w}, but {self.path.name} was exported for {sh}x{sw} only "
-                                 "(or a larger frame of that aspect ratio)")
+                raise ValueError(
+                    f"image_rgb: size {h}x{w}, but {self.path.name} was exported for {sh}x{sw} only "
+                    "(or a larger frame of that aspect ratio)"
+                )
             net = (sh, sw)
         pixels = net[0] * net[1]
         if pixels > self.max_network_pixels:
             what = f"shrunk to {net[0]}x{net[1]}" if net != (h, w) else "at full size"
-            raise ValueError(f"image_rgb: a {h}x{w} frame ({what} for the network) needs about "
-                             f"{pixels * BYTES_PER_PIXEL / 2**20:.0f} MB ({BYTES_PER_PIXEL} B per pixel), over "
-                             f"memory_limit_mb = {self.memory_limit_mb:g}; pass a smaller frame, its K (so it is "
-                             "shrunk to the model's working resolution) or raise memory_limit_mb")
+            raise ValueError(
+                f"image_rgb: a {h}x{w} frame ({what} for the network) needs about "
+                f"{pixels * BYTES_PER_PIXEL / 2**20:.0f} MB ({BYTES_PER_PIXEL} B per pixel), over "
+                f"memory_limit_mb = {self.memory_limit_mb:g}; pass a smaller frame, its K (so it is "
+                "shrunk to the model's working resolution) or raise memory_limit_mb"
+            )
         return FrameScale((h, w), net)
 
     # ------------------------------------------------------------------ inference
@@ -311,13 +364,20 @@ class PoseEstimator:
         t2 = time.perf_counter()
         mask = outs["mask"][0, 0]
         if self.info.variant == "hvnet":
-            res = {"keypoints": outs["keypoints"][0].astype(np.float64),
-                   "confidence": outs["confidence"][0].astype(np.float64),
-                   "covariance": outs["covariance"][0].astype(np.float64), "valid": outs["valid"][0].astype(bool)}
+            res = {
+                "keypoints": outs["keypoints"][0].astype(np.float64),
+                "confidence": outs["confidence"][0].astype(np.float64),
+                "covariance": outs["covariance"][0].astype(np.float64),
+                "valid": outs["valid"][0].astype(bool),
+            }
         else:
             v = ransac_voting_np(mask, outs["vectors"][0], self.ransac_params)
-            res = {"keypoints": v["keypoints"], "confidence": v["inlier_ratio"], "covariance": v["covariance"],
-                   "valid": v["valid"]}
+            res = {
+                "keypoints": v["keypoints"],
+                "confidence": v["inlier_ratio"],
+                "covariance": v["covariance"],
+                "valid": v["valid"],
+            }
         t3 = time.perf_counter()
         res["mask"] = mask
         res["timings"] = {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)}
@@ -347,19 +407,44 @@ class PoseEstimator:
         mask_px = int(np.count_nonzero(p["mask"] > 0.5))
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
-        est = keypoints_to_pose(p["keypoints"], self.info.keypoints_3d, scale.camera_to_network(K), valid=p["valid"],
-                                confidence=p["confidence"], covariance=p["covariance"], spec=self.pnp_spec,
-                                min_confidence=self.min_confidence, mask_pixels=mask_px,
-                                min_mask_pixels=self.min_mask_pixels)
+        est = keypoints_to_pose(
+            p["keypoints"],
+            self.info.keypoints_3d,
+            scale.camera_to_network(K),
+            valid=p["valid"],
+            confidence=p["confidence"],
+            covariance=p["covariance"],
+            spec=self.pnp_spec,
+            min_confidence=self.min_confidence,
+            mask_pixels=mask_px,
+            min_mask_pixels=self.min_mask_pixels,
+        )
         f = self._to_frame(p, scale)
         err = est.reprojection_error
         if est.success and not scale.identity:  # in the frame's pixels
             used = est.used
-            err = float(np.mean(np.linalg.norm(project(self.info.keypoints_3d[used], K, est.R, est.t)
-                                               - f["keypoints"][used], axis=1)))
+            err = float(
+                np.mean(
+                    np.linalg.norm(
+                        project(self.info.keypoints_3d[used], K, est.R, est.t) - f["keypoints"][used], axis=1
+                    )
+                )
+            )
         timings["pnp"] = 1e3 * est.time_pnp_s
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         extra = {} if scale.identity else {"network_size": list(scale.network)}
-        return PoseResult(R=est.R, t=est.t, keypoints=f["keypoints"], confidences=f["confidence"], status=est.status,
-                          timings=timings, covariances=f["covariance"], valid=f["valid"], used=est.used,
-                          reprojection_error=err, mask_pixels=mask_px, message=est.message, extra=extra)
+        return PoseResult(
+            R=est.R,
+            t=est.t,
+            keypoints=f["keypoints"],
+            confidences=f["confidence"],
+            status=est.status,
+            timings=timings,
+            covariances=f["covariance"],
+            valid=f["valid"],
+            used=est.used,
+            reprojection_error=err,
+            mask_pixels=mask_px,
+            message=est.message,
+            extra=extra,
+        )

@@ -48,16 +48,49 @@ from hvnet.common.plain import to_plain
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "REQUIRED_KEYS", "ModelInfo", "camera_image_size", "encode_metadata",
-           "parse_metadata", "read_metadata"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "REQUIRED_KEYS",
+    "ModelInfo",
+    "camera_image_size",
+    "encode_metadata",
+    "parse_metadata",
+    "read_metadata",
+]
 
 FORMAT = "hvnet-onnx"
 FORMAT_VERSION = 1
-REQUIRED_KEYS = ("hvnet_format", "hvnet_format_version", "model_name", "variant", "precision", "num_keypoints",
-                 "keypoints_3d", "obj_id", "diameter_mm", "symmetric", "input_size", "input_format", "normalize",
-                 "outputs")
-_JSON_KEYS = ("keypoints_3d", "bbox_3d", "input_size", "normalize", "camera_K", "camera_size", "voting", "outputs",
-              "config", "metrics", "export", "parity")
+REQUIRED_KEYS = (
+    "hvnet_format",
+    "hvnet_format_version",
+    "model_name",
+    "variant",
+    "precision",
+    "num_keypoints",
+    "keypoints_3d",
+    "obj_id",
+    "diameter_mm",
+    "symmetric",
+    "input_size",
+    "input_format",
+    "normalize",
+    "outputs",
+)
+_JSON_KEYS = (
+    "keypoints_3d",
+    "bbox_3d",
+    "input_size",
+    "normalize",
+    "camera_K",
+    "camera_size",
+    "voting",
+    "outputs",
+    "config",
+    "metrics",
+    "export",
+    "parity",
+)
 VARIANTS = ("hvnet", "pvnet")
 INPUT_FORMATS = ("uint8", "float32")
 
@@ -97,8 +130,14 @@ class ModelInfo:
     def object(self) -> ObjectInfo:
         """The exported object as the one object type (``obj_id``, ``object_name``,
         ``diameter_mm``, ``symmetric``, ``keypoints_3d``, ``bbox_3d``; no model points)."""
-        return ObjectInfo(obj_id=self.obj_id, name=self.object_name, diameter_mm=self.diameter_mm,
-                          symmetric=self.symmetric, keypoints_3d=self.keypoints_3d, bbox_3d=self.bbox_3d)
+        return ObjectInfo(
+            obj_id=self.obj_id,
+            name=self.object_name,
+            diameter_mm=self.diameter_mm,
+            symmetric=self.symmetric,
+            keypoints_3d=self.keypoints_3d,
+            bbox_3d=self.bbox_3d,
+        )
 
 
 def encode_metadata(entries: dict) -> dict[str, str]:
@@ -156,16 +195,28 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
     return ModelInfo(
-        model_name=raw["model_name"], variant=raw["variant"], precision=raw["precision"], keypoints_3d=kp,
-        obj_id=int(raw["obj_id"]), object_name=raw.get("object_name", ""), diameter_mm=float(raw["diameter_mm"]),
-        symmetric=raw["symmetric"].lower() == "true", input_size=tuple(int(v) for v in raw["input_size"]),
-        input_format=raw["input_format"], mean=mean, std=std, outputs=tuple(raw["outputs"]),
-        output_stride=int(raw.get("output_stride", 8)), min_size=int(raw.get("min_size", 16)),
+        model_name=raw["model_name"],
+        variant=raw["variant"],
+        precision=raw["precision"],
+        keypoints_3d=kp,
+        obj_id=int(raw["obj_id"]),
+        object_name=raw.get("object_name", ""),
+        diameter_mm=float(raw["diameter_mm"]),
+        symmetric=raw["symmetric"].lower() == "true",
+        input_size=tuple(int(v) for v in raw["input_size"]),
+        input_format=raw["input_format"],
+        mean=mean,
+        std=std,
+        outputs=tuple(raw["outputs"]),
+        output_stride=int(raw.get("output_stride", 8)),
+        min_size=int(raw.get("min_size", 16)),
         camera_K=None if cam is None else np.asarray(cam, dtype=np.float64).reshape(3, 3),
         camera_size=None if cam_size is None else (int(cam_size[0]), int(cam_size[1])),
         bbox_3d=None if bbox is None else np.asarray(bbox, dtype=np.float64).reshape(2, 3),
-        bbox_3d_source=raw.get("bbox_3d_source", ""), voting=dict(raw.get("voting") or {}),
-        hvnet_version=raw.get("hvnet_version", ""), raw=raw,
+        bbox_3d_source=raw.get("bbox_3d_source", ""),
+        voting=dict(raw.get("voting") or {}),
+        hvnet_version=raw.get("hvnet_version", ""),
+        raw=raw,
     )
 
 

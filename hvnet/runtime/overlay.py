@@ -48,7 +48,7 @@ def draw_pose_overlay(image_rgb, result, K, bbox_3d=None, keypoints_3d=None) -> 
             for p in project(np.asarray(keypoints_3d, dtype=np.float64), K, result.R, result.t):
                 cv2.drawMarker(img, _px(p), (255, 255, 255), cv2.MARKER_CROSS, 4 * thick + 4, thick, cv2.LINE_AA)
     used = result.used if result.used is not None else np.ones(len(result.keypoints), bool)
-    for p, c, u in zip(result.keypoints, result.confidences, used):
+    for p, c, u in zip(result.keypoints, result.confidences, used, strict=True):
         if not np.all(np.isfinite(p)):
             continue
         c = float(np.clip(c, 0.0, 1.0))

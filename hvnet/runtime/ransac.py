@@ -64,10 +64,13 @@ def _check_fields(mask, vectors) -> tuple[np.ndarray, np.ndarray]:
 def _invalid_result(K: int) -> dict:
     """Every keypoint invalid: zeros, covariance ``INVALID_VARIANCE_PX2 · I``."""
     return {
-        "keypoints": np.zeros((K, 2)), "mean": np.zeros((K, 2)),
+        "keypoints": np.zeros((K, 2)),
+        "mean": np.zeros((K, 2)),
         "covariance": np.tile(INVALID_VARIANCE_PX2 * np.eye(2), (K, 1, 1)),
-        "valid": np.zeros(K, dtype=bool), "inlier_ratio": np.zeros(K),
-        "num_pixels": np.zeros(K, dtype=np.int64), "rounds": np.zeros(K, dtype=np.int64),
+        "valid": np.zeros(K, dtype=bool),
+        "inlier_ratio": np.zeros(K),
+        "num_pixels": np.zeros(K, dtype=np.int64),
+        "rounds": np.zeros(K, dtype=np.int64),
     }
 
 
@@ -112,10 +115,10 @@ class _Lines:
         t = f4(self.tan_theta)
         out = np.empty(len(h), dtype=np.int64)
         for s in range(0, len(h), chunk):
-            hx, hy = h[s:s + chunk, :1].astype(f4), h[s:s + chunk, 1:].astype(f4)
+            hx, hy = h[s : s + chunk, :1].astype(f4), h[s : s + chunk, 1:].astype(f4)
             dv = hx * vx + hy * vy - qv  # (h − q)·v
             dxv = hx * vy - hy * vx - qxv  # (h − q) × v
-            out[s:s + chunk] = np.count_nonzero(np.abs(dxv) < t * dv, axis=1)
+            out[s : s + chunk] = np.count_nonzero(np.abs(dxv) < t * dv, axis=1)
         return out
 
 
@@ -229,7 +232,7 @@ def ransac_voting_np(mask, vectors, params: RansacParams | None = None, **overri
     rng_u = np.random.default_rng([p.seed, _UNCERTAINTY_STREAM])  # its own stream: the keypoints do not change
     n_u = p.uncertainty_pixels
     usub = np.sort(rng_u.choice(N, n_u, replace=False)) if N > n_u else np.arange(N)
-    tan_theta = math.sqrt(1.0 - p.inlier_threshold ** 2) / p.inlier_threshold
+    tan_theta = math.sqrt(1.0 - p.inlier_threshold**2) / p.inlier_threshold
     flat = vectors.reshape(2 * K, -1)
     centre = np.array([cx, cy])
     for k in range(K):

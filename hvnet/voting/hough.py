@@ -184,7 +184,9 @@ def _check_inputs(mask_prob, vectors, heatmaps):
         if not isinstance(t, torch.Tensor):
             raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
     if heatmaps.ndim != 4 or not heatmaps.is_floating_point():
-        raise ValueError(f"heatmaps: expected a float (B, K, H, W) tensor, got shape {tuple(heatmaps.shape)} dtype {heatmaps.dtype}")
+        raise ValueError(
+            f"heatmaps: expected a float (B, K, H, W) tensor, got shape {tuple(heatmaps.shape)} dtype {heatmaps.dtype}"
+        )
     B, K, H, W = heatmaps.shape
     if K < 1 or H < 1 or W < 1:
         raise ValueError(f"heatmaps: expected K, H, W >= 1, got shape {tuple(heatmaps.shape)}")
@@ -197,7 +199,10 @@ def _check_inputs(mask_prob, vectors, heatmaps):
             raise ValueError(f"mask_prob: expected shape (B, 1, H, W) or (B, H, W), got {tuple(mask_prob.shape)}")
         mask_prob = mask_prob[:, 0]
     if mask_prob.ndim != 3 or tuple(mask_prob.shape) != (B, H, W):
-        raise ValueError(f"mask_prob: expected shape (B, 1, H, W) or (B, H, W) with B, H, W = {(B, H, W)}, got {tuple(mask_prob.shape)}")
+        raise ValueError(
+            f"mask_prob: expected shape (B, 1, H, W) or (B, H, W) with B, H, W = {(B, H, W)}, "
+            f"got {tuple(mask_prob.shape)}"
+        )
     return mask_prob
 
 
@@ -238,10 +243,14 @@ def _seeds(mask_prob: torch.Tensor, threshold: float, num_seeds: int, dtype: tor
     col_any = obj.any(dim=1)  # (B, W)
     row_any = obj.any(dim=2)  # (B, H)
     big = float(max(H, W))
-    cx = 0.5 * (torch.where(col_any, xs, torch.full_like(xs, big)).amin(dim=1, keepdim=True)
-                + torch.where(col_any, xs, torch.full_like(xs, -1.0)).amax(dim=1, keepdim=True))  # (B, 1)
-    cy = 0.5 * (torch.where(row_any, ys, torch.full_like(ys, big)).amin(dim=1, keepdim=True)
-                + torch.where(row_any, ys, torch.full_like(ys, -1.0)).amax(dim=1, keepdim=True))
+    cx = 0.5 * (
+        torch.where(col_any, xs, torch.full_like(xs, big)).amin(dim=1, keepdim=True)
+        + torch.where(col_any, xs, torch.full_like(xs, -1.0)).amax(dim=1, keepdim=True)
+    )  # (B, 1)
+    cy = 0.5 * (
+        torch.where(row_any, ys, torch.full_like(ys, big)).amin(dim=1, keepdim=True)
+        + torch.where(row_any, ys, torch.full_like(ys, -1.0)).amax(dim=1, keepdim=True)
+    )
 
     def dist2(px, py):  # (B, 1) each → (B, H, W), separable: one pass over the grid
         return ((ys - py) ** 2).unsqueeze(2) + ((xs - px) ** 2).unsqueeze(1)
@@ -297,8 +306,9 @@ class _Settings(NamedTuple):
     inlier_radius: float
 
 
-def _check_settings(num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius,
-                    inlier_radius) -> _Settings:
+def _check_settings(
+    num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius, inlier_radius
+) -> _Settings:
     if mode not in ("hard", "soft"):
         raise ValueError(f"mode: expected 'hard' or 'soft', got {mode!r}")
     try:
@@ -306,7 +316,9 @@ def _check_settings(num_seeds, mode, mask_threshold, temperature, candidates, bo
     except (TypeError, ValueError):
         raise ValueError(f"mask_threshold: expected a number, got {mask_threshold!r}") from None
     return _Settings(
-        num_seeds=check_int(num_seeds, "num_seeds", 1), mode=mode, mask_threshold=mask_threshold,
+        num_seeds=check_int(num_seeds, "num_seeds", 1),
+        mode=mode,
+        mask_threshold=mask_threshold,
         temperature=_check_positive(temperature, "temperature"),
         candidates=None if candidates is None else check_int(candidates, "candidates", 1),
         border_margin=check_int(border_margin, "border_margin", 0),
@@ -427,14 +439,13 @@ def _covariance(wsm, cx, cy, kx, ky, seeds: _Seeds, dtype: torch.dtype) -> torch
     inv_var = 1.0 / var_theta.clamp_min(_VAR_THETA_MIN)
     c_xx, c_xy, c_yy = _inv2(i_xx + g_xx * inv_var, i_xy + g_xy * inv_var, i_yy + g_yy * inv_var)
     floor = COVARIANCE_FLOOR_PX2
-    return torch.stack(
-        [torch.stack([c_xx + floor, c_xy], -1), torch.stack([c_xy, c_yy + floor], -1)], -2
-    ).to(dtype)
+    return torch.stack([torch.stack([c_xx + floor, c_xy], -1), torch.stack([c_xy, c_yy + floor], -1)], -2).to(dtype)
 
 
 @torch.no_grad()
-def _confidence_and_validity(kx, ky, best, h_best, exact_bound, grid_hw, candidates, seeds: _Seeds,
-                             inlier_radius: float, dtype: torch.dtype):
+def _confidence_and_validity(
+    kx, ky, best, h_best, exact_bound, grid_hw, candidates, seeds: _Seeds, inlier_radius: float, dtype: torch.dtype
+):
     """(confidence (B, K), valid (B, K), exact (B, K)): module docstring, "Outputs"."""
     B, _, _, n = seeds.x.shape
     rx = kx.unsqueeze(-1) - seeds.x.view(B, 1, n)  # (B, K, n): seed → keypoint
@@ -501,8 +512,9 @@ def hough_voting(
     See the module docstring for the definitions and degenerate cases.
     """
     mask_prob = _check_inputs(mask_prob, vectors, heatmaps)
-    st = _check_settings(num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius,
-                         inlier_radius)
+    st = _check_settings(
+        num_seeds, mode, mask_threshold, temperature, candidates, border_margin, soft_radius, inlier_radius
+    )
     dtype = heatmaps.dtype
     seeds = _seed_directions(mask_prob, vectors, st.mask_threshold, st.num_seeds, dtype)
     vals, cx, cy, exact_bound, Hp, Wp = _candidates(heatmaps, st.border_margin, st.candidates)
@@ -522,8 +534,9 @@ def hough_voting(
         kx, ky = hx, hy
 
     covariance = _covariance(wsm, cx, cy, kx, ky, seeds, dtype)
-    confidence, valid, exact = _confidence_and_validity(kx, ky, best, h_best, exact_bound, (Hp, Wp), st.candidates,
-                                                        seeds, st.inlier_radius, dtype)
+    confidence, valid, exact = _confidence_and_validity(
+        kx, ky, best, h_best, exact_bound, (Hp, Wp), st.candidates, seeds, st.inlier_radius, dtype
+    )
     return {
         "keypoints": torch.stack([kx, ky], dim=-1),
         "scores": best,

@@ -79,7 +79,8 @@ the angular extent of the object seen from the keypoint).  Measured on a
 30 % outliers: mean / max error 0.06 / 0.15 px without noise, 0.65 / 1.4 px
 at 2°, 2.3 / 5.9 px at 5°; on the 2° field without outliers the plain least
 squares over all pixels (numpy, no RANSAC) has the same per-keypoint errors as
-this function to 0.01 px, so it is the estimator, not the sampling.  PVNet's refinement shares it; iterating the refinement does
+this function to 0.01 px, so it is the estimator, not the sampling.  PVNet's refinement shares it;
+iterating the refinement does
 not remove it (at 5° the error grows with more iterations), hence
 ``refine_iters=1``.
 
@@ -117,7 +118,8 @@ def _check_inputs(mask, vectors) -> tuple[torch.Tensor, torch.Tensor]:
     B, _, H, W = vectors.shape
     if mask.ndim != 3 or tuple(mask.shape) != (B, H, W):
         raise ValueError(
-            f"mask: expected shape (B, H, W) = {(B, H, W)} or (B, 1, H, W) to match vectors, got shape {tuple(mask.shape)}"
+            f"mask: expected shape (B, H, W) = {(B, H, W)} or (B, 1, H, W) to match vectors, "
+            f"got shape {tuple(mask.shape)}"
         )
     if mask.device != vectors.device:
         raise ValueError(f"mask: on {mask.device}, vectors on {vectors.device}; expected the same device")
@@ -141,7 +143,7 @@ def _count_inliers(h: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
     (rows, Hn, 2M) temporaries under ~``_CHUNK_ELEMENTS``."""
     R, Hn, _ = h.shape
     rows = max(1, _CHUNK_ELEMENTS // max(1, Hn * cols.shape[-1]))
-    return torch.cat([_inliers(h[r:r + rows], cols[r:r + rows]).sum(-1) for r in range(0, R, rows)], 0)
+    return torch.cat([_inliers(h[r : r + rows], cols[r : r + rows]).sum(-1) for r in range(0, R, rows)], 0)
 
 
 def _voting_columns(x, y, vx, vy, tan_theta: float) -> torch.Tensor:
@@ -280,8 +282,9 @@ def _generators(seed: int, device) -> tuple[torch.Generator, torch.Generator, to
     return gen, gen_sub, gen_unc
 
 
-def _scoring_columns(lines: _Lines, all_cols: torch.Tensor, max_pixels: int, tan_theta: float, hw: int,
-                     gen_sub: torch.Generator):
+def _scoring_columns(
+    lines: _Lines, all_cols: torch.Tensor, max_pixels: int, tan_theta: float, hw: int, gen_sub: torch.Generator
+):
     """The pixels that count inliers: all object pixels, or a random subsample of
     ``max_pixels`` of them — one random key per image position, shared by the batch, so an
     image's subsample does not depend on the others.  Returns (columns (B·K, 3, 2M) of
@@ -293,8 +296,13 @@ def _scoring_columns(lines: _Lines, all_cols: torch.Tensor, max_pixels: int, tan
         sel = torch.topk(key, max_pixels, dim=1, largest=False).indices  # (B, M)
         sel_k = sel[:, None].expand(B, K, -1)
         s_votes = lines.votes.gather(2, sel_k)
-        sub_cols = _voting_columns(lines.xs.gather(1, sel), lines.ys.gather(1, sel), lines.vx.gather(2, sel_k),
-                                   lines.vy.gather(2, sel_k), tan_theta)
+        sub_cols = _voting_columns(
+            lines.xs.gather(1, sel),
+            lines.ys.gather(1, sel),
+            lines.vx.gather(2, sel_k),
+            lines.vy.gather(2, sel_k),
+            tan_theta,
+        )
     else:
         s_votes, sub_cols = lines.votes, all_cols
     return sub_cols, s_votes.sum(-1).clamp_min(1).to(lines.vx.dtype)
@@ -322,8 +330,14 @@ def _hypotheses(lines: _Lines, u: torch.Tensor):
     return torch.where(degenerate[..., None], torch.zeros_like(h), h), degenerate
 
 
-def _rounds(lines: _Lines, sub_cols: torch.Tensor, n_sub: torch.Tensor, active: torch.Tensor, p: RansacParams,
-            gen: torch.Generator):
+def _rounds(
+    lines: _Lines,
+    sub_cols: torch.Tensor,
+    n_sub: torch.Tensor,
+    active: torch.Tensor,
+    p: RansacParams,
+    gen: torch.Generator,
+):
     """Rounds of hypotheses until each keypoint's RANSAC confidence (after ``min_rounds``)
     or ``max_rounds``; ``active`` (B, K): the keypoints that draw at all.
 
@@ -384,14 +398,16 @@ def _refine(kp: torch.Tensor, lines: _Lines, all_cols: torch.Tensor, iters: int)
     return kp, _inliers(kp.reshape(B * K, 1, 2), all_cols).view(B, K, N).sum(-1)
 
 
-def _voting_distribution(ph: torch.Tensor, pc: torch.Tensor, n_sub: torch.Tensor, kp: torch.Tensor,
-                         p: RansacParams):
+def _voting_distribution(ph: torch.Tensor, pc: torch.Tensor, n_sub: torch.Tensor, kp: torch.Tensor, p: RansacParams):
     """PVNet's voting distribution: the hypotheses ``ph`` (B, K, R, 2) weighted by their inlier
     counts ``pc`` (0 below ``min_inliers`` or more than ``weight_margin`` under the best ratio).
     Returns (weighted mean (B, K, 2), second moment about ``kp`` (B, K, 2, 2), weight sum (B, K))."""
     pr = pc.to(kp.dtype) / n_sub[..., None]
-    top = pr.max(-1, keepdim=True).values if pr.shape[-1] else torch.zeros(*pr.shape[:2], 1, dtype=kp.dtype,
-                                                                             device=kp.device)
+    top = (
+        pr.max(-1, keepdim=True).values
+        if pr.shape[-1]
+        else torch.zeros(*pr.shape[:2], 1, dtype=kp.dtype, device=kp.device)
+    )
     wgt = torch.where((pc >= p.min_inliers) & (pr >= top - p.weight_margin), pc.to(kp.dtype), torch.zeros_like(pr))
     wsum = wgt.sum(-1)  # (B, K)
     wn = wgt / wsum.clamp_min(1e-12)[..., None]
@@ -401,8 +417,7 @@ def _voting_distribution(ph: torch.Tensor, pc: torch.Tensor, n_sub: torch.Tensor
 
 
 @torch.no_grad()
-def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParams | None = None,
-                  **overrides) -> dict:
+def ransac_voting(mask: torch.Tensor, vectors: torch.Tensor, params: RansacParams | None = None, **overrides) -> dict:
     """PVNet RANSAC voting: keypoints from a vector field (algorithm: module docstring).
 
     mask: (B, H, W) or (B, 1, H, W) object pixels — bool, or a probability /

@@ -47,7 +47,7 @@ def test_epnp_on_four_coplanar_corners(K):
     """OpenCV's EPnP recovers most exact poses; the rest are its mirrored planar solution,
     which shows as a reprojection error well above zero (documented in corners.py)."""
     exact = 0
-    for th, ph, R, t in random_poses(200, seed=1):
+    for _th, _ph, R, t in random_poses(200, seed=1):
         res = pose_from_corners(project(X, K, R, t), X, K, "epnp")
         assert res.ok
         if rot_err_deg(res.R, R) < 0.01:
@@ -78,7 +78,7 @@ def test_detect_corners_of_a_drawn_quadrilateral():
     # Rasterise by pixel centres (the renderer's rule): inside all four edges of the convex quad.
     yy, xx = np.mgrid[0:170, 0:100].astype(np.float64)
     inside = np.ones((170, 100), bool)
-    for a, b in zip(quad, np.roll(quad, -1, axis=0)):
+    for a, b in zip(quad, np.roll(quad, -1, axis=0), strict=True):
         inside &= (b[0] - a[0]) * (yy - a[1]) - (b[1] - a[1]) * (xx - a[0]) >= 0
     # A hard mask's boundary pixel centres lie half a pixel inside its edges on average.
     res = detect_beacon_corners(inside, offset=(100, 50), edge_offset_px=0.5)

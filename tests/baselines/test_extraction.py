@@ -79,10 +79,14 @@ def test_no_beacon_and_no_segment_statuses():
 
 
 def test_segment_selection_and_least_squares():
-    segs = np.array([[10.0, 0.0, 10.0, 100.0],   # the longest: vertical
-                     [12.0, 10.0, 13.0, 60.0],   # ~1.1° off, 2 px away: kept
-                     [60.0, 0.0, 60.0, 50.0],    # parallel but 50 px away: kept by slope only
-                     [0.0, 0.0, 50.0, 50.0]])    # 45°: dropped
+    segs = np.array(
+        [
+            [10.0, 0.0, 10.0, 100.0],  # the longest: vertical
+            [12.0, 10.0, 13.0, 60.0],  # ~1.1° off, 2 px away: kept
+            [60.0, 0.0, 60.0, 50.0],  # parallel but 50 px away: kept by slope only
+            [0.0, 0.0, 50.0, 50.0],
+        ]
+    )  # 45°: dropped
     assert len(select_similar_slope(segs, 5.0)) == 3
     assert len(select_similar_slope(segs, 5.0, max_offset_px=10.0)) == 2
     # Orthogonal least squares is exact for a vertical line (a y-on-x regression is not).

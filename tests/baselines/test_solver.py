@@ -41,9 +41,9 @@ def printed_equations(S, E, C, P, f, r):
 
 # θ relative to α decides the side of C (θ > α: C right of L); x_C of both signs; off-axis in y too.
 POSES = [
-    (25.0, 0.0, (100.0, 0.0, 700.0)),    # x_C > 0, C right of L
-    (-5.0, 0.0, (100.0, 0.0, 700.0)),    # x_C > 0, C left of L (α ≈ 8.1°)
-    (5.0, 0.0, (-100.0, 0.0, 700.0)),    # x_C < 0, C right of L (α ≈ −8.1°)
+    (25.0, 0.0, (100.0, 0.0, 700.0)),  # x_C > 0, C right of L
+    (-5.0, 0.0, (100.0, 0.0, 700.0)),  # x_C > 0, C left of L (α ≈ 8.1°)
+    (5.0, 0.0, (-100.0, 0.0, 700.0)),  # x_C < 0, C right of L (α ≈ −8.1°)
     (-25.0, 0.0, (-100.0, 0.0, 700.0)),  # x_C < 0, C left of L
     (40.0, -20.0, (60.0, 45.0, 520.0)),
     (-50.0, 30.0, (-70.0, -50.0, 900.0)),
@@ -79,7 +79,7 @@ def test_paper_method_is_the_printed_equations(theta, phi, t):
 
 def test_four_sign_cases_give_the_documented_zeta():
     expected = [1, -1, 1, -1]  # ζ = +1: C right of L, −1: left (eq. 13)
-    for (theta, phi, t), z in zip(POSES[:4], expected):
+    for (theta, phi, t), z in zip(POSES[:4], expected, strict=True):
         S, E, C, _, t = observe(theta, phi, t)
         res = solve_lv(S, E, C, t, F, R_B, method="paper")
         assert res.zeta == z

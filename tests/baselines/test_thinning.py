@@ -41,11 +41,19 @@ def reference_zhang_suen(img: np.ndarray) -> np.ndarray:
 def blob_images():
     rng = np.random.default_rng(0)
     imgs = []
-    for k in range(6):
+    for _ in range(6):
         img = np.zeros((28, 34), np.uint8)
         for _ in range(3):
-            cv2.ellipse(img, (int(rng.integers(6, 28)), int(rng.integers(6, 22))),
-                        (int(rng.integers(2, 9)), int(rng.integers(2, 9))), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+            cv2.ellipse(
+                img,
+                (int(rng.integers(6, 28)), int(rng.integers(6, 22))),
+                (int(rng.integers(2, 9)), int(rng.integers(2, 9))),
+                float(rng.uniform(0, 180)),
+                0,
+                360,
+                1,
+                -1,
+            )
         imgs.append(img)
     bar = np.zeros((20, 40), np.uint8)
     cv2.line(bar, (3, 5), (36, 14), 1, 5)

@@ -16,12 +16,17 @@ from hvnet.geometry import project
 def test_length_inverts_the_exact_projection(K, psi):
     theta, phi, t = 15.0, -10.0, np.array([20.0, -10.0, 650.0])
     R = plug_rotation(theta, phi, psi)
-    ends = np.array([[0.0, -PLUG_BEACON_LENGTH_MM / 2, -PLUG_BEACON_RADIUS_MM],
-                     [0.0, PLUG_BEACON_LENGTH_MM / 2, -PLUG_BEACON_RADIUS_MM]])
+    ends = np.array(
+        [
+            [0.0, -PLUG_BEACON_LENGTH_MM / 2, -PLUG_BEACON_RADIUS_MM],
+            [0.0, PLUG_BEACON_LENGTH_MM / 2, -PLUG_BEACON_RADIUS_MM],
+        ]
+    )
     uv = project(ends, K, R, t)
     length = float(np.linalg.norm(uv[1] - uv[0]))
-    res = tilt_from_length(length, theta, phi, t, K, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_LENGTH_MM,
-                           sign=int(np.sign(psi)))
+    res = tilt_from_length(
+        length, theta, phi, t, K, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_LENGTH_MM, sign=int(np.sign(psi))
+    )
     assert res.status == "ok" and res.psi_deg == pytest.approx(psi, abs=0.01)
     longer = tilt_from_length(length + 50, theta, phi, t, K, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_LENGTH_MM)
     assert longer.status == "at_zero" and longer.psi_deg == 0.0
@@ -38,10 +43,12 @@ def test_rendered_tilt_from_depth_and_length(plug_scene, grey_background, K):
         depth_est = tilt_from_depth(out["depth"], out["mask"], K, line.start, line.end)
         assert depth_est.ok and depth_est.psi_deg == pytest.approx(psi, abs=2.0)
         length = beacon_length_px(line.beacon_mask, line.roi[:2], line.start, line.end)
-        true_uv = project(np.array([[0.0, -60.0, -PLUG_BEACON_RADIUS_MM], [0.0, 60.0, -PLUG_BEACON_RADIUS_MM]]),
-                          K, R, t)
+        true_uv = project(
+            np.array([[0.0, -60.0, -PLUG_BEACON_RADIUS_MM], [0.0, 60.0, -PLUG_BEACON_RADIUS_MM]]), K, R, t
+        )
         assert length == pytest.approx(np.linalg.norm(true_uv[1] - true_uv[0]), abs=2.0)
-        est = tilt_from_length(length, 10.0, 5.0, t, K, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_LENGTH_MM,
-                               sign=int(np.sign(psi)))
+        est = tilt_from_length(
+            length, 10.0, 5.0, t, K, PLUG_BEACON_RADIUS_MM, PLUG_BEACON_LENGTH_MM, sign=int(np.sign(psi))
+        )
         assert est.ok and est.psi_deg == pytest.approx(psi, abs=4.0)
     assert tilt_from_depth(np.zeros((10, 10)), np.ones((10, 10), bool), K).status == "no_data"

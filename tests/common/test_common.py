@@ -19,8 +19,13 @@ from hvnet.common.tables import fmt_number, markdown_table, rows_table
 def test_to_plain():
     cfg = OmegaConf.create({"a": [1, 2, {"b": 3}], "c": {"d": None}})
     value = {"cfg": cfg, "arr": np.arange(3), "f": np.float32(0.5), "t": (1, 2), "p": Path("/x")}
-    assert to_plain(value) == {"cfg": {"a": [1, 2, {"b": 3}], "c": {"d": None}}, "arr": [0, 1, 2], "f": 0.5,
-                               "t": [1, 2], "p": "/x"}
+    assert to_plain(value) == {
+        "cfg": {"a": [1, 2, {"b": 3}], "c": {"d": None}},
+        "arr": [0, 1, 2],
+        "f": 0.5,
+        "t": [1, 2],
+        "p": "/x",
+    }
     with pytest.raises(TypeError, match=r"ckpt\.extra\.obj"):
         to_plain({"extra": {"obj": object()}}, "ckpt", strict=True)
     marker = object()
@@ -28,8 +33,15 @@ def test_to_plain():
 
 
 def test_tables():
-    assert [fmt_number(v) for v in (None, math.nan, math.inf, 0.123456, 123456.7, 7, "x")] == \
-        ["–", "–", "–", "0.1235", "123457", "7", "x"]
+    assert [fmt_number(v) for v in (None, math.nan, math.inf, 0.123456, 123456.7, 7, "x")] == [
+        "–",
+        "–",
+        "–",
+        "0.1235",
+        "123457",
+        "7",
+        "x",
+    ]
     assert fmt_number(3.14159, ".2f") == "3.14" and fmt_number(3.0, "d") == "3" and fmt_number(2e7, ".1f") == "2e+07"
     t = markdown_table(["a", "b"], [["1", "2"]], align_numbers=True).splitlines()
     assert t == ["| a | b |", "|---|--:|", "| 1 | 2 |"]
@@ -65,8 +77,14 @@ def test_load_config_inside_a_running_hydra():
 
 def test_override_value_round_trips_through_hydra():
     v = {"fx": 1.5, "fy": 2.5, "cx": 3.0, "cy": -0.5}
-    cfg = load_config("synth", [f"camera={override_value(v)}", f"distractors.count={override_value([0, 0])}",
-                                f"sequence={override_value(True)}"])
+    cfg = load_config(
+        "synth",
+        [
+            f"camera={override_value(v)}",
+            f"distractors.count={override_value([0, 0])}",
+            f"sequence={override_value(True)}",
+        ],
+    )
     assert dict(cfg.camera) == v and list(cfg.distractors.count) == [0, 0] and cfg.sequence is True
     assert override_value(None) == "null"
 

@@ -141,9 +141,9 @@ def test_disabled_crop_is_a_pixel_copy_and_no_crop_is_identity():
     dx, dy = -a.affine[:, 2]
     assert dx == int(dx) and dy == int(dy) and np.array_equal(a.affine[:, :2], np.eye(2))
     x0, y0 = int(dx), int(dy)
-    np.testing.assert_array_equal(a.rgb, rgb[y0:y0 + 96, x0:x0 + 128])
-    np.testing.assert_array_equal(a.mask, mask[y0:y0 + 96, x0:x0 + 128])
-    np.testing.assert_array_equal(a.depth, depth[y0:y0 + 96, x0:x0 + 128])
+    np.testing.assert_array_equal(a.rgb, rgb[y0 : y0 + 96, x0 : x0 + 128])
+    np.testing.assert_array_equal(a.mask, mask[y0 : y0 + 96, x0 : x0 + 128])
+    np.testing.assert_array_equal(a.depth, depth[y0 : y0 + 96, x0 : x0 + 128])
     np.testing.assert_allclose(a.K[:2, 2], K[:2, 2] - [x0, y0])
     # centred on the mask's bounding box
     rows, cols = np.nonzero(a.mask)
@@ -180,7 +180,7 @@ def test_random_combination_keeps_camera_pixels_and_mask_consistent(seed):
     Kp = a.K.copy()
     Kp[:2, 2] += pad
     full = render_box(Kp, a.R_m2c, a.t_m2c, out[0] + 2 * pad, out[1] + 2 * pad)[1]
-    inside = full[pad:pad + out[0], pad:pad + out[1]].sum() / full.sum()
+    inside = full[pad : pad + out[0], pad : pad + out[1]].sum() / full.sum()
     assert inside >= 0.8 - 0.02
     # depth travelled with nearest-neighbour sampling: the value at p is the source column of A⁻¹ p
     rr, cc = np.nonzero(a.depth > 0)
@@ -205,7 +205,9 @@ def test_object_larger_than_the_output_is_shrunk_to_fit():
         big = render_box(Kp, a.R_m2c, a.t_m2c, 248, 248)[1]
         assert full.sum() / big.sum() >= 0.78
         assert a.info["scale"] < 1.0 or train
-        np.testing.assert_allclose(apply_affine(a.affine, project(KP3D, K, R, t)), project(KP3D, a.K, a.R_m2c, a.t_m2c), atol=1e-6)
+        np.testing.assert_allclose(
+            apply_affine(a.affine, project(KP3D, K, R, t)), project(KP3D, a.K, a.R_m2c, a.t_m2c), atol=1e-6
+        )
 
 
 def test_photometric_ops_leave_geometry_untouched():
@@ -218,7 +220,17 @@ def test_photometric_ops_leave_geometry_untouched():
         np.testing.assert_array_equal(getattr(p, f), getattr(base, f))
     assert np.mean(p.rgb != base.rgb) > 0.5
     # occlusion: only the visible mask shrinks
-    o = augment(rgb, mask, K, R, t, np.random.default_rng(9), AugmentConfig(**{**NO_PHOTO, "occlusion_prob": 1.0}), (96, 96), mask_full=full)
+    o = augment(
+        rgb,
+        mask,
+        K,
+        R,
+        t,
+        np.random.default_rng(9),
+        AugmentConfig(**{**NO_PHOTO, "occlusion_prob": 1.0}),
+        (96, 96),
+        mask_full=full,
+    )
     for f in ("K", "R_m2c", "t_m2c", "affine", "mask_full"):
         np.testing.assert_array_equal(getattr(o, f), getattr(base, f))
     assert np.all(o.mask <= base.mask) and o.mask.sum() < base.mask.sum()
@@ -228,7 +240,9 @@ def test_photometric_ops_leave_geometry_untouched():
 def test_background_replacement_keeps_object_pixels():
     rgb, mask, K, R, t = scene(10)
     base = augment(rgb, mask, K, R, t, np.random.default_rng(3), AugmentConfig(**NO_PHOTO), (96, 96))
-    b = augment(rgb, mask, K, R, t, np.random.default_rng(3), AugmentConfig(**{**NO_PHOTO, "background_prob": 1.0}), (96, 96))
+    b = augment(
+        rgb, mask, K, R, t, np.random.default_rng(3), AugmentConfig(**{**NO_PHOTO, "background_prob": 1.0}), (96, 96)
+    )
     np.testing.assert_array_equal(b.rgb[b.mask], base.rgb[base.mask])
     assert np.mean(np.any(b.rgb[~b.mask] != base.rgb[~base.mask], axis=-1)) > 0.9
     bg = procedural_texture(20, 30, np.random.default_rng(0))
@@ -300,7 +314,9 @@ def test_photometric_primitives():
     delta[10, 10] = 255
     blurred = gaussian_blur(delta, 1.5).astype(float)
     assert blurred[10, 10, 0] < 255 and blurred[10, 10, 0] == blurred.max()
-    assert blurred[10, 8, 0] == pytest.approx(blurred[10, 12, 0]) and blurred[8, 10, 0] == pytest.approx(blurred[12, 10, 0])
+    assert blurred[10, 8, 0] == pytest.approx(blurred[10, 12, 0]) and blurred[8, 10, 0] == pytest.approx(
+        blurred[12, 10, 0]
+    )
     noisy = sensor_noise(np.full((100, 100, 3), 128, np.uint8), rng, 5.0).astype(float)
     assert abs(noisy.mean() - 128) < 0.5 and 4.5 < noisy.std() < 5.5
 

@@ -50,7 +50,9 @@ def lmo(lmo_root):
 @pytest.fixture(scope="module")
 def lmo_raw(lmo_root):
     d = lmo_root / LMO_SCENE
-    return {name: json.loads((d / f"{name}.json").read_text()) for name in ("scene_gt", "scene_camera", "scene_gt_info")}
+    return {
+        name: json.loads((d / f"{name}.json").read_text()) for name in ("scene_gt", "scene_camera", "scene_gt_info")
+    }
 
 
 # --------------------------------------------------------------------------- real LM-O
@@ -74,7 +76,7 @@ def test_lmo_all_images_with_k_and_size(lmo, lmo_raw, lmo_root):
     np.testing.assert_array_equal(lmo.load_rgb(lmo.images[0]), bgr[:, :, ::-1])
     # poses as in the JSON, t in mm
     im = lmo.images[7]
-    for ann, raw in zip(im.annotations, lmo_raw["scene_gt"][str(im.im_id)]):
+    for ann, raw in zip(im.annotations, lmo_raw["scene_gt"][str(im.im_id)], strict=True):
         np.testing.assert_array_equal(ann.R_m2c, np.reshape(raw["cam_R_m2c"], (3, 3)))
         np.testing.assert_array_equal(ann.t_m2c, raw["cam_t_m2c"])
         assert ann.obj_id == raw["obj_id"]
@@ -84,7 +86,9 @@ def test_lmo_object_and_visibility_filters(lmo_root, lmo_raw):
     raw_gt, raw_info = lmo_raw["scene_gt"], lmo_raw["scene_gt_info"]
     r = BopReader(lmo_root, obj_ids=[1, 9], min_visib_fract=0.3)
     want = [
-        (int(k), g) for k in raw_gt for g, (gt, inf) in enumerate(zip(raw_gt[k], raw_info[k]))
+        (int(k), g)
+        for k in raw_gt
+        for g, (gt, inf) in enumerate(zip(raw_gt[k], raw_info[k], strict=True))
         if gt["obj_id"] in (1, 9) and inf["visib_fract"] >= 0.3
     ]
     got = [(r.images[i].im_id, r.images[i].annotations[a].gt_index) for i, a in r.samples]
@@ -147,9 +151,11 @@ def test_lmo_rendered_visible_masks_vs_bop_gt_info(lmo):
                 rbox[ry : ry + rh + 1, rx : rx + rw + 1] = True
             cover.append((box & rbox).sum() / box.sum())
     rel, cover = np.array(rel), np.array(cover)
-    print(f"\n{n} instances: visible px vs px_count_visib: median {np.median(rel):+.3f}, "
-          f"median |.| {np.median(np.abs(rel)):.3f}, min {rel.min():+.3f}, max {rel.max():+.3f}; "
-          f"bbox_visib coverage median {np.median(cover):.3f}, min {cover.min():.3f}")
+    print(
+        f"\n{n} instances: visible px vs px_count_visib: median {np.median(rel):+.3f}, "
+        f"median |.| {np.median(np.abs(rel)):.3f}, min {rel.min():+.3f}, max {rel.max():+.3f}; "
+        f"bbox_visib coverage median {np.median(cover):.3f}, min {cover.min():.3f}"
+    )
     assert n > 70
     assert np.median(np.abs(rel)) < 0.15
     assert np.mean(np.abs(rel) < 0.25) > 0.7
@@ -162,8 +168,22 @@ def test_lmo_rendered_visible_masks_vs_bop_gt_info(lmo):
 
 def _box_mesh(sx, sy, sz) -> Mesh:
     v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)], dtype=np.float64)
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return Mesh(v, f)
 
 
@@ -182,8 +202,14 @@ def test_bbox_and_gt_info_by_hand():
     depth = np.full(shape, 800.0)
     depth[10:12, 5:15] = 0.0  # 20 silhouette pixels without a measurement
     e = gt_info_entry(full, visib, depth)
-    assert e == {"bbox_obj": [5, 10, 9, 9], "bbox_visib": [5, 10, 9, 4], "px_count_all": 100,
-                 "px_count_valid": 80, "px_count_visib": 50, "visib_fract": 0.5}
+    assert e == {
+        "bbox_obj": [5, 10, 9, 9],
+        "bbox_visib": [5, 10, 9, 4],
+        "px_count_all": 100,
+        "px_count_valid": 80,
+        "px_count_visib": 50,
+        "visib_fract": 0.5,
+    }
     # nothing visible: BOP writes no bbox_obj either
     e = gt_info_entry(full, np.zeros(shape, bool))
     assert e["bbox_obj"] == [-1, -1, -1, -1] and e["visib_fract"] == 0.0 and e["px_count_valid"] == 100
@@ -215,8 +241,12 @@ def _write_dataset(root: Path, with_depth=True):
             rgb = rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
             w.write_image(im_id, rgb, K, objects, depth=depth, depth_scale=0.1)
             written[im_id] = (rgb, depth, objects)
-    write_models(root, meshes, keypoints={3: np.arange(12.0).reshape(4, 3)},
-                 symmetries={7: {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}})
+    write_models(
+        root,
+        meshes,
+        keypoints={3: np.arange(12.0).reshape(4, 3)},
+        symmetries={7: {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}},
+    )
     write_camera_json(root, K, shape[1], shape[0], depth_scale=0.1)
     return K, meshes, written
 
@@ -224,8 +254,15 @@ def _write_dataset(root: Path, with_depth=True):
 def test_writer_reader_round_trip(tmp_path):
     K, meshes, written = _write_dataset(tmp_path)
     sdir = tmp_path / "train_pbr" / "000004"
-    assert {p.name for p in sdir.iterdir()} == {"rgb", "depth", "mask", "mask_visib", "scene_camera.json",
-                                                "scene_gt.json", "scene_gt_info.json"}
+    assert {p.name for p in sdir.iterdir()} == {
+        "rgb",
+        "depth",
+        "mask",
+        "mask_visib",
+        "scene_camera.json",
+        "scene_gt.json",
+        "scene_gt_info.json",
+    }
     assert not [p for p in tmp_path.rglob("*.tmp")] and not [p for p in tmp_path.rglob(".*")]
     d16 = cv2.imread(str(sdir / "depth" / "000005.png"), cv2.IMREAD_UNCHANGED)
     assert d16.dtype == np.uint16
@@ -239,7 +276,7 @@ def test_writer_reader_round_trip(tmp_path):
         assert (im.width, im.height, im.scene_id, im.depth_scale) == (80, 60, 4, 0.1)
         np.testing.assert_array_equal(r.load_rgb(im), rgb)
         np.testing.assert_allclose(r.load_depth(im), depth, atol=1e-3)
-        for ann, o in zip(im.annotations, objects):
+        for ann, o in zip(im.annotations, objects, strict=True):
             assert ann.obj_id == o["obj_id"]
             np.testing.assert_array_equal(ann.R_m2c, o["R_m2c"])  # JSON floats round-trip exactly
             np.testing.assert_array_equal(ann.t_m2c, o["t_m2c"])
@@ -287,8 +324,15 @@ def test_worker_functions_match_writer(tmp_path):
             R = euler_to_matrix(rng.uniform(-180, 180, 3))
             t = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 900)])
             full = _rect(shape, 10 + 30 * k, 5 + im_id, 30 + 30 * k, 40)
-            objects.append({"obj_id": obj_id, "R_m2c": R, "t_m2c": t, "mask_full": full,
-                            "mask_visib": full & ~_rect(shape, 0, 0, 79, 12 + im_id)})
+            objects.append(
+                {
+                    "obj_id": obj_id,
+                    "R_m2c": R,
+                    "t_m2c": t,
+                    "mask_full": full,
+                    "mask_visib": full & ~_rect(shape, 0, 0, 79, 12 + im_id),
+                }
+            )
         rgb = rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
         write_image_files(sdir, im_id, rgb, objects)
         cams[im_id], gts[im_id], infos[im_id] = gt_entries_for_image(K, objects, depth_scale=0.1)
@@ -310,13 +354,23 @@ def test_rendered_masks_and_visib_without_gt_info(tmp_path):
     K = np.array([[400.0, 0.0, 47.5], [0.0, 400.0, 35.5], [0.0, 0.0, 1.0]])
     W, H = 96, 72
     meshes = {1: _box_mesh(15, 15, 15), 2: _box_mesh(10, 25, 10)}
-    poses = [(1, euler_to_matrix([20, 30, 10]), np.array([0.0, 0.0, 500.0])),
-             (2, euler_to_matrix([0, 0, 15]), np.array([10.0, 5.0, 400.0])),     # in front of object 1
-             (1, euler_to_matrix([5, 5, 5]), np.array([-60.0, 0.0, 500.0]))]     # half out of view
+    poses = [
+        (1, euler_to_matrix([20, 30, 10]), np.array([0.0, 0.0, 500.0])),
+        (2, euler_to_matrix([0, 0, 15]), np.array([10.0, 5.0, 400.0])),  # in front of object 1
+        (1, euler_to_matrix([5, 5, 5]), np.array([-60.0, 0.0, 500.0])),
+    ]  # half out of view
     objs = [(meshes[o], R, t) for o, R, t in poses]
     inst = render_scene(objs, K, W, H, backend="numpy")["instance"]
-    objects = [{"obj_id": o, "R_m2c": R, "t_m2c": t, "mask_full": render(meshes[o], K, R, t, W, H, backend="numpy")["mask"],
-                "mask_visib": inst == k} for k, (o, R, t) in enumerate(poses)]
+    objects = [
+        {
+            "obj_id": o,
+            "R_m2c": R,
+            "t_m2c": t,
+            "mask_full": render(meshes[o], K, R, t, W, H, backend="numpy")["mask"],
+            "mask_visib": inst == k,
+        }
+        for k, (o, R, t) in enumerate(poses)
+    ]
     with BopWriter(tmp_path, split="test", scene_id=1) as w:
         w.write_image(3, np.zeros((H, W, 3), np.uint8), K, objects)
     write_models(tmp_path, meshes)
@@ -330,14 +384,14 @@ def test_rendered_masks_and_visib_without_gt_info(tmp_path):
     r = BopReader(tmp_path, render_backend="numpy")
     im = r.images[0]
     assert r.scene_has_gt_info == {1: False}
-    for ann, o in zip(im.annotations, objects):
+    for ann, o in zip(im.annotations, objects, strict=True):
         full, vis = r.masks(im, ann)
         np.testing.assert_array_equal(full, o["mask_full"])
         np.testing.assert_array_equal(vis, o["mask_visib"])
     with pytest.raises(FileNotFoundError):
         BopReader(tmp_path, mask_source="files").get_sample(0)
     info = r.rendered_gt_info(0)
-    for got, want, o in zip(info, written_info, objects):
+    for got, want, _obj in zip(info, written_info, objects, strict=True):
         assert got["px_count_visib"] == want["px_count_visib"]
         assert got["bbox_visib"] == want["bbox_visib"]
     # in-view objects: the uncropped count equals the in-image count
@@ -348,8 +402,12 @@ def test_rendered_masks_and_visib_without_gt_info(tmp_path):
     _, R2, t2 = poses[2]
     hull = cv2.convexHull(project(meshes[1].vertices, K, R2, t2).astype(np.float32))
     xs, ys = np.meshgrid(np.arange(-100, W + 100), np.arange(-100, H + 100))
-    inside = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), False) > 0
-                       for x, y in zip(xs.ravel(), ys.ravel())]).reshape(xs.shape)
+    inside = np.array(
+        [
+            cv2.pointPolygonTest(hull, (float(x), float(y)), False) > 0
+            for x, y in zip(xs.ravel(), ys.ravel(), strict=True)
+        ]
+    ).reshape(xs.shape)
     assert info[2]["px_count_all"] > 1.5 * written_info[2]["px_count_all"]
     assert abs(info[2]["px_count_all"] - inside.sum()) <= 3
     want_box = [int(xs[inside].min()), int(ys[inside].min()), int(np.ptp(xs[inside])), int(np.ptp(ys[inside]))]
@@ -393,8 +451,14 @@ def test_split_files(tmp_path):
     txt.write_text("2/3\n# comment\n\n000008\n2/3\nrgb/000017.png\n")
     assert read_split_file(txt) == ([(2, 3), (None, 8), (None, 17)], None)
     js = tmp_path / "targets.json"
-    js.write_text(json.dumps([{"scene_id": 2, "im_id": 3, "obj_id": 1, "inst_count": 1},
-                              {"scene_id": 2, "im_id": 3, "obj_id": 5, "inst_count": 1}]))
+    js.write_text(
+        json.dumps(
+            [
+                {"scene_id": 2, "im_id": 3, "obj_id": 1, "inst_count": 1},
+                {"scene_id": 2, "im_id": 3, "obj_id": 5, "inst_count": 1},
+            ]
+        )
+    )
     assert read_split_file(js) == ([(2, 3)], {(2, 3): {1, 5}})
     bad = tmp_path / "bad.txt"
     bad.write_text("3\nthree\n")
@@ -413,8 +477,13 @@ def _three_image_scene(root: Path, camera_json: bool) -> Path:
     with BopWriter(root, split="test", scene_id=1) as w:
         for im_id in range(3):
             full = _rect(shape, 20 + im_id, 15, 55, 45)
-            obj = {"obj_id": 1, "R_m2c": np.eye(3), "t_m2c": np.array([0.0, 0.0, 600.0]), "mask_full": full,
-                   "mask_visib": full}
+            obj = {
+                "obj_id": 1,
+                "R_m2c": np.eye(3),
+                "t_m2c": np.array([0.0, 0.0, 600.0]),
+                "mask_full": full,
+                "mask_visib": full,
+            }
             w.write_image(im_id, rng.integers(0, 256, (*shape, 3), dtype=np.uint8), K, [obj])
     write_models(root, {1: _box_mesh(30, 30, 30)})
     if camera_json:
@@ -506,9 +575,14 @@ def _occluded_scene(root: Path):
     depth = both["depth"].astype(np.float64)
     depth[5, :] = 0.0  # a row without measurements: visible where the object is (BOP)
     with BopWriter(root, split="test", scene_id=0) as w:
-        w.write_image(0, np.zeros((H, W, 3), np.uint8), K, [{"obj_id": 1, "R_m2c": pose[0], "t_m2c": pose[1],
-                                                             "mask_full": full, "mask_visib": truth}],
-                      depth=depth, depth_scale=0.1)
+        w.write_image(
+            0,
+            np.zeros((H, W, 3), np.uint8),
+            K,
+            [{"obj_id": 1, "R_m2c": pose[0], "t_m2c": pose[1], "mask_full": full, "mask_visib": truth}],
+            depth=depth,
+            depth_scale=0.1,
+        )
     write_models(root, {1: obj})
     sdir = root / "test" / "000000"
     for p in [*(sdir / "mask").iterdir(), *(sdir / "mask_visib").iterdir(), sdir / "scene_gt_info.json"]:
@@ -538,8 +612,9 @@ def test_rendered_visible_mask_is_depth_tested_against_the_depth_image(tmp_path)
     assert info["px_count_valid"] == int((full & measured).sum())
     assert "px_count_valid" not in plain.rendered_gt_info(0)[0]
     r = BopReader(tmp_path, render_backend="numpy", min_visib_fract=0.9)  # visib_fract from the depth test too
-    assert len(r) == 0 and len(BopReader(tmp_path, render_backend="numpy", visib_delta_mm=None,
-                                         min_visib_fract=0.9)) == 1
+    assert (
+        len(r) == 0 and len(BopReader(tmp_path, render_backend="numpy", visib_delta_mm=None, min_visib_fract=0.9)) == 1
+    )
     # the rule itself: within the tolerance behind, in front, or unmeasured -> visible
     dm = np.array([[500.0, 500.0, 500.0, 500.0, 0.0]])
     dt = np.array([[486.0, 484.0, 900.0, 0.0, 300.0]])

@@ -22,8 +22,22 @@ SCENE = "train/000001"
 
 def _box(sx, sy, sz) -> Mesh:
     v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)], dtype=np.float64)
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return Mesh(v, f)
 
 
@@ -36,12 +50,21 @@ def clean_bop(tmp_path_factory) -> Path:
     meshes = {1: _box(20, 15, 10), 2: _box(10, 10, 25)}
     with BopWriter(root, split="train", scene_id=1) as w:
         for im_id, angle in ((0, 10.0), (1, 40.0)):
-            poses = [(1, euler_to_matrix([angle, 20, 5]), np.array([-25.0, 0.0, 400.0])),
-                     (2, euler_to_matrix([5, angle, 30]), np.array([20.0, 5.0, 350.0]))]
+            poses = [
+                (1, euler_to_matrix([angle, 20, 5]), np.array([-25.0, 0.0, 400.0])),
+                (2, euler_to_matrix([5, angle, 30]), np.array([20.0, 5.0, 350.0])),
+            ]
             sc = render_scene([(meshes[o], R, t) for o, R, t in poses], K, W, H, backend="numpy")
-            objects = [{"obj_id": o, "R_m2c": R, "t_m2c": t,
-                        "mask_full": render(meshes[o], K, R, t, W, H, backend="numpy")["mask"],
-                        "mask_visib": sc["instance"] == k} for k, (o, R, t) in enumerate(poses)]
+            objects = [
+                {
+                    "obj_id": o,
+                    "R_m2c": R,
+                    "t_m2c": t,
+                    "mask_full": render(meshes[o], K, R, t, W, H, backend="numpy")["mask"],
+                    "mask_visib": sc["instance"] == k,
+                }
+                for k, (o, R, t) in enumerate(poses)
+            ]
             w.write_image(im_id, sc["rgb"], K, objects, depth=sc["depth"], depth_scale=0.1)
     write_models(root, meshes)
     write_camera_json(root, K, W, H, depth_scale=0.1)
@@ -95,54 +118,177 @@ def _corrupt(path: Path) -> None:
 
 # (what to break, expected file, expected field substring, expected message substring)
 BREAKS = {
-    "missing rgb": (lambda r: (r / SCENE / "rgb" / "000001.png").unlink(), f"{SCENE}/rgb/000001.png", "file", "missing"),
-    "missing depth": (lambda r: (r / SCENE / "depth" / "000000.png").unlink(), f"{SCENE}/depth/000000.png", "file", "missing"),
-    "missing mask": (lambda r: (r / SCENE / "mask_visib" / "000001_000001.png").unlink(),
-                     f"{SCENE}/mask_visib/000001_000001.png", "file", "missing"),
-    "missing models_info": (lambda r: (r / "models" / "models_info.json").unlink(), "models/models_info.json", "file", "missing"),
-    "missing model ply": (lambda r: (r / "models" / "obj_000002.ply").unlink(), "models/obj_000002.ply", "file", "missing"),
+    "missing rgb": (
+        lambda r: (r / SCENE / "rgb" / "000001.png").unlink(),
+        f"{SCENE}/rgb/000001.png",
+        "file",
+        "missing",
+    ),
+    "missing depth": (
+        lambda r: (r / SCENE / "depth" / "000000.png").unlink(),
+        f"{SCENE}/depth/000000.png",
+        "file",
+        "missing",
+    ),
+    "missing mask": (
+        lambda r: (r / SCENE / "mask_visib" / "000001_000001.png").unlink(),
+        f"{SCENE}/mask_visib/000001_000001.png",
+        "file",
+        "missing",
+    ),
+    "missing models_info": (
+        lambda r: (r / "models" / "models_info.json").unlink(),
+        "models/models_info.json",
+        "file",
+        "missing",
+    ),
+    "missing model ply": (
+        lambda r: (r / "models" / "obj_000002.ply").unlink(),
+        "models/obj_000002.ply",
+        "file",
+        "missing",
+    ),
     "missing models folder": (lambda r: shutil.rmtree(r / "models"), "models", "folder", "missing"),
-    "missing scene_camera": (lambda r: (r / SCENE / "scene_camera.json").unlink(), f"{SCENE}/scene_camera.json", "file", "missing"),
-    "corrupt rgb": (lambda r: _corrupt(r / SCENE / "rgb" / "000000.png"), f"{SCENE}/rgb/000000.png", "image", "not a readable"),
-    "corrupt depth": (lambda r: _corrupt(r / SCENE / "depth" / "000001.png"), f"{SCENE}/depth/000001.png", "image", "not a readable"),
-    "corrupt mask": (lambda r: _corrupt(r / SCENE / "mask" / "000000_000000.png"), f"{SCENE}/mask/000000_000000.png", "image", "not a readable"),
-    "corrupt ply": (lambda r: (r / "models" / "obj_000001.ply").write_text("hello\n"), "models/obj_000001.ply", "ply", "not a PLY"),
-    "scaled rotation": (lambda r: _edit_json(r / SCENE / "scene_gt.json", _rot_scaled),
-                        f"{SCENE}/scene_gt.json", "image 0, gt 1, cam_R_m2c", "not a rotation"),
-    "reflection": (lambda r: _edit_json(r / SCENE / "scene_gt.json", _rot_reflect),
-                   f"{SCENE}/scene_gt.json", "image 1, gt 0, cam_R_m2c", "not a rotation"),
-    "behind camera": (lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "1", 1, "cam_t_m2c", [0.0, 0.0, -300.0])),
-                      f"{SCENE}/scene_gt.json", "image 1, gt 1, cam_t_m2c", "behind the camera"),
-    "outside image": (lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "0", 0, "cam_t_m2c", [900.0, 0.0, 400.0])),
-                      f"{SCENE}/scene_gt.json", "image 0, gt 0, pose", "entirely outside"),
-    "unknown object": (lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "1", 0, "obj_id", 99)),
-                       f"{SCENE}/scene_gt.json", "image 1, gt 0, obj_id", "no model"),
-    "short translation": (lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "0", 1, "cam_t_m2c", [1.0, 2.0])),
-                          f"{SCENE}/scene_gt.json", "image 0, gt 1, cam_t_m2c", "must have 3 numbers, got 2"),
-    "missing field": (lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: d["0"][0].pop("obj_id")),
-                      f"{SCENE}/scene_gt.json", "image 0, gt 0, obj_id", "missing"),
-    "nan in K": (lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d["1"]["cam_K"].__setitem__(4, float("nan"))),
-                 f"{SCENE}/scene_camera.json", "image 1, cam_K", "finite"),
-    "nan in bbox": (lambda r: _edit_json(r / SCENE / "scene_gt_info.json", lambda d: _set(d, "0", 0, "bbox_visib", [1, float("nan"), 3, 4])),
-                    f"{SCENE}/scene_gt_info.json", "image 0, gt 0, bbox_visib", "finite"),
-    "malformed json": (lambda r: (r / SCENE / "scene_gt.json").write_text('{"0": [{"obj_id": 1,'),
-                       f"{SCENE}/scene_gt.json", "json", "not valid JSON"),
-    "malformed models_info": (lambda r: (r / "models" / "models_info.json").write_text("[1, 2"),
-                              "models/models_info.json", "json", "not valid JSON"),
-    "models_info without diameter": (lambda r: _edit_json(r / "models" / "models_info.json", lambda d: d["2"].pop("diameter")),
-                                     "models/models_info.json", "object 2", "diameter"),
-    "gt_info count": (lambda r: _edit_json(r / SCENE / "scene_gt_info.json", lambda d: d["1"].pop()),
-                      f"{SCENE}/scene_gt_info.json", "image 1", "1 entries, scene_gt.json has 2"),
-    "image missing from scene_camera": (lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d.pop("0")),
-                                        f"{SCENE}/scene_camera.json", "image 0", "missing"),
-    "rgb size vs camera.json": (lambda r: _edit_json(r / "camera.json", lambda d: d.__setitem__("width", 80)),
-                                f"{SCENE}/rgb/000000.png", "size", "64x48 != camera.json width x height 80x48"),
-    "principal point outside": (lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d["0"]["cam_K"].__setitem__(2, 70.0)),
-                                f"{SCENE}/scene_camera.json", "image 0, cam_K", "principal point"),
-    "depth size": (lambda r: cv2.imwrite(str(r / SCENE / "depth" / "000001.png"), np.zeros((10, 10), np.uint16)),
-                   f"{SCENE}/depth/000001.png", "size", "10x10 != rgb 64x48"),
-    "mask size": (lambda r: cv2.imwrite(str(r / SCENE / "mask" / "000001_000000.png"), np.zeros((48, 32), np.uint8)),
-                  f"{SCENE}/mask/000001_000000.png", "size", "32x48"),
+    "missing scene_camera": (
+        lambda r: (r / SCENE / "scene_camera.json").unlink(),
+        f"{SCENE}/scene_camera.json",
+        "file",
+        "missing",
+    ),
+    "corrupt rgb": (
+        lambda r: _corrupt(r / SCENE / "rgb" / "000000.png"),
+        f"{SCENE}/rgb/000000.png",
+        "image",
+        "not a readable",
+    ),
+    "corrupt depth": (
+        lambda r: _corrupt(r / SCENE / "depth" / "000001.png"),
+        f"{SCENE}/depth/000001.png",
+        "image",
+        "not a readable",
+    ),
+    "corrupt mask": (
+        lambda r: _corrupt(r / SCENE / "mask" / "000000_000000.png"),
+        f"{SCENE}/mask/000000_000000.png",
+        "image",
+        "not a readable",
+    ),
+    "corrupt ply": (
+        lambda r: (r / "models" / "obj_000001.ply").write_text("hello\n"),
+        "models/obj_000001.ply",
+        "ply",
+        "not a PLY",
+    ),
+    "scaled rotation": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", _rot_scaled),
+        f"{SCENE}/scene_gt.json",
+        "image 0, gt 1, cam_R_m2c",
+        "not a rotation",
+    ),
+    "reflection": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", _rot_reflect),
+        f"{SCENE}/scene_gt.json",
+        "image 1, gt 0, cam_R_m2c",
+        "not a rotation",
+    ),
+    "behind camera": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "1", 1, "cam_t_m2c", [0.0, 0.0, -300.0])),
+        f"{SCENE}/scene_gt.json",
+        "image 1, gt 1, cam_t_m2c",
+        "behind the camera",
+    ),
+    "outside image": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "0", 0, "cam_t_m2c", [900.0, 0.0, 400.0])),
+        f"{SCENE}/scene_gt.json",
+        "image 0, gt 0, pose",
+        "entirely outside",
+    ),
+    "unknown object": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "1", 0, "obj_id", 99)),
+        f"{SCENE}/scene_gt.json",
+        "image 1, gt 0, obj_id",
+        "no model",
+    ),
+    "short translation": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: _set(d, "0", 1, "cam_t_m2c", [1.0, 2.0])),
+        f"{SCENE}/scene_gt.json",
+        "image 0, gt 1, cam_t_m2c",
+        "must have 3 numbers, got 2",
+    ),
+    "missing field": (
+        lambda r: _edit_json(r / SCENE / "scene_gt.json", lambda d: d["0"][0].pop("obj_id")),
+        f"{SCENE}/scene_gt.json",
+        "image 0, gt 0, obj_id",
+        "missing",
+    ),
+    "nan in K": (
+        lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d["1"]["cam_K"].__setitem__(4, float("nan"))),
+        f"{SCENE}/scene_camera.json",
+        "image 1, cam_K",
+        "finite",
+    ),
+    "nan in bbox": (
+        lambda r: _edit_json(
+            r / SCENE / "scene_gt_info.json", lambda d: _set(d, "0", 0, "bbox_visib", [1, float("nan"), 3, 4])
+        ),
+        f"{SCENE}/scene_gt_info.json",
+        "image 0, gt 0, bbox_visib",
+        "finite",
+    ),
+    "malformed json": (
+        lambda r: (r / SCENE / "scene_gt.json").write_text('{"0": [{"obj_id": 1,'),
+        f"{SCENE}/scene_gt.json",
+        "json",
+        "not valid JSON",
+    ),
+    "malformed models_info": (
+        lambda r: (r / "models" / "models_info.json").write_text("[1, 2"),
+        "models/models_info.json",
+        "json",
+        "not valid JSON",
+    ),
+    "models_info without diameter": (
+        lambda r: _edit_json(r / "models" / "models_info.json", lambda d: d["2"].pop("diameter")),
+        "models/models_info.json",
+        "object 2",
+        "diameter",
+    ),
+    "gt_info count": (
+        lambda r: _edit_json(r / SCENE / "scene_gt_info.json", lambda d: d["1"].pop()),
+        f"{SCENE}/scene_gt_info.json",
+        "image 1",
+        "1 entries, scene_gt.json has 2",
+    ),
+    "image missing from scene_camera": (
+        lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d.pop("0")),
+        f"{SCENE}/scene_camera.json",
+        "image 0",
+        "missing",
+    ),
+    "rgb size vs camera.json": (
+        lambda r: _edit_json(r / "camera.json", lambda d: d.__setitem__("width", 80)),
+        f"{SCENE}/rgb/000000.png",
+        "size",
+        "64x48 != camera.json width x height 80x48",
+    ),
+    "principal point outside": (
+        lambda r: _edit_json(r / SCENE / "scene_camera.json", lambda d: d["0"]["cam_K"].__setitem__(2, 70.0)),
+        f"{SCENE}/scene_camera.json",
+        "image 0, cam_K",
+        "principal point",
+    ),
+    "depth size": (
+        lambda r: cv2.imwrite(str(r / SCENE / "depth" / "000001.png"), np.zeros((10, 10), np.uint16)),
+        f"{SCENE}/depth/000001.png",
+        "size",
+        "10x10 != rgb 64x48",
+    ),
+    "mask size": (
+        lambda r: cv2.imwrite(str(r / SCENE / "mask" / "000001_000000.png"), np.zeros((48, 32), np.uint8)),
+        f"{SCENE}/mask/000001_000000.png",
+        "size",
+        "32x48",
+    ),
 }
 
 
@@ -161,9 +307,11 @@ def test_each_break_is_reported(bop_copy, case, capsys):
 
 def test_small_rotation_deviation_passes(bop_copy):
     """LM-O's real rotations deviate from orthonormal by up to 9.4e-3: accepted."""
+
     def perturb(d):
         R = np.array(d["0"][0]["cam_R_m2c"]).reshape(3, 3) @ np.diag([1.009, 1.0, 0.995])
         d["0"][0]["cam_R_m2c"] = R.reshape(-1).tolist()
+
     _edit_json(bop_copy / SCENE / "scene_gt.json", perturb)
     assert check_dataset(bop_copy) == []
 

@@ -66,11 +66,17 @@ class BoxSource:
 
 
 FIELDS = {
-    "image": ((3, 64, 80), torch.float32), "mask": ((64, 80), torch.float32),
-    "keypoints_2d": ((9, 2), torch.float32), "visibility": ((9,), torch.bool),
-    "vectors": ((18, 64, 80), torch.float32), "heatmaps": ((9, 64, 80), torch.float32),
-    "K": ((3, 3), torch.float32), "R_m2c": ((3, 3), torch.float32), "t_m2c": ((3,), torch.float32),
-    "obj_id": ((), torch.int64), "index": ((), torch.int64),
+    "image": ((3, 64, 80), torch.float32),
+    "mask": ((64, 80), torch.float32),
+    "keypoints_2d": ((9, 2), torch.float32),
+    "visibility": ((9,), torch.bool),
+    "vectors": ((18, 64, 80), torch.float32),
+    "heatmaps": ((9, 64, 80), torch.float32),
+    "K": ((3, 3), torch.float32),
+    "R_m2c": ((3, 3), torch.float32),
+    "t_m2c": ((3,), torch.float32),
+    "obj_id": ((), torch.int64),
+    "index": ((), torch.int64),
 }
 
 
@@ -99,8 +105,11 @@ def test_normalisation_round_trip_and_unaugmented_items_are_the_source():
     np.testing.assert_array_equal(item["mask"].numpy() > 0.5, s.mask)
     np.testing.assert_allclose(item["K"].numpy(), s.K, atol=1e-5)
     mean = torch.tensor([0.485, 0.456, 0.406])
-    assert torch.allclose(item["image"].mean(dim=(1, 2)) * torch.tensor([0.229, 0.224, 0.225]) + mean,
-                          torch.from_numpy(s.rgb).float().div(255).mean(dim=(0, 1)), atol=1e-5)
+    assert torch.allclose(
+        item["image"].mean(dim=(1, 2)) * torch.tensor([0.229, 0.224, 0.225]) + mean,
+        torch.from_numpy(s.rgb).float().div(255).mean(dim=(0, 1)),
+        atol=1e-5,
+    )
     x = normalize_image(s.rgb)
     assert torch.allclose(denormalize(x) * 255, torch.from_numpy(s.rgb).permute(2, 0, 1).float(), atol=1e-3)
     batch = torch.stack([x, x])
@@ -112,7 +121,9 @@ def test_normalisation_round_trip_and_unaugmented_items_are_the_source():
         denormalize(torch.zeros(4, 5))
 
 
-@pytest.mark.parametrize("how, what", [("empty", "box:000002.*visible mask is empty"), ("raise", "sample 2.*/data/box/rgb/000002.png")])
+@pytest.mark.parametrize(
+    "how, what", [("empty", "box:000002.*visible mask is empty"), ("raise", "sample 2.*/data/box/rgb/000002.png")]
+)
 def test_on_error_raise_names_the_sample(how, what):
     ds = KeypointDataset(BoxSource(broken=2, how=how), input_size=(64, 80))
     ds[1]
@@ -155,15 +166,20 @@ def test_dataloader_with_workers_is_deterministic_and_epoch_dependent():
     a, b = _run(ds, 2), _run(ds, 2)
     c = _run(ds, 0)
     assert len(a) == 2 and a[0]["image"].shape == (2, 3, 48, 64)
-    for x, y, z in zip(a, b, c):
+    for x, y, z in zip(a, b, c, strict=True):
         for k in x:
             assert torch.equal(x[k], y[k]) and torch.equal(x[k], z[k]), k
     ds.set_epoch(1)
     d = _run(ds, 0)
-    by_index = {int(i): im for bt in a for i, im in zip(bt["index"], bt["image"])}
-    assert all(not torch.equal(by_index[int(i)], im) for bt in d for i, im in zip(bt["index"], bt["image"]))
+    by_index = {int(i): im for bt in a for i, im in zip(bt["index"], bt["image"], strict=True)}
+    assert all(
+        not torch.equal(by_index[int(i)], im) for bt in d for i, im in zip(bt["index"], bt["image"], strict=True)
+    )
     other = KeypointDataset(BoxSource(n=4), input_size=(48, 64), augment=AugmentConfig(), seed=8)
-    assert not torch.equal(other[0]["image"], KeypointDataset(BoxSource(n=4), input_size=(48, 64), augment=AugmentConfig(), seed=7)[0]["image"])
+    assert not torch.equal(
+        other[0]["image"],
+        KeypointDataset(BoxSource(n=4), input_size=(48, 64), augment=AugmentConfig(), seed=7)[0]["image"],
+    )
 
 
 def test_random_size_collate_recrops_with_K_updated():
@@ -213,8 +229,9 @@ def test_keypoints_argument_forms():
 
 
 def test_bench_dataloader_smoke():
-    res = bench_dataloader(SyntheticBoxSource(num_samples=4, height=96, width=128), (64, 64), batch_size=2,
-                           num_workers=0, batches=2)
+    res = bench_dataloader(
+        SyntheticBoxSource(num_samples=4, height=96, width=128), (64, 64), batch_size=2, num_workers=0, batches=2
+    )
     assert res["batches"] == 2 and res["samples_per_s"] > 0 and res["input_size"] == (64, 64)
     assert res["mb_per_batch"] > 0
 

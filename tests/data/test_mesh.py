@@ -28,8 +28,20 @@ LMO_OBJ_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 def _cube_mesh(with_colors=True, with_normals=True, with_faces=True) -> Mesh:
     v = np.array([[x, y, z] for x in (-10.0, 10.0) for y in (-20.0, 20.0) for z in (-5.5, 5.5)])
     f = np.array(
-        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
     )
     c = (np.arange(24).reshape(8, 3) * 10).astype(np.uint8)
     n = v / np.linalg.norm(v, axis=1, keepdims=True)
@@ -56,7 +68,10 @@ def _write_ply(path: Path, vertex_fields, vertices, faces=None, face_key="vertex
 
 
 @pytest.mark.parametrize("binary", [True, False])
-@pytest.mark.parametrize("with_colors, with_normals, with_faces", [(True, True, True), (False, False, False), (True, False, True), (False, True, False)])
+@pytest.mark.parametrize(
+    "with_colors, with_normals, with_faces",
+    [(True, True, True), (False, False, False), (True, False, True), (False, True, False)],
+)
 def test_save_load_round_trip(tmp_path, binary, with_colors, with_normals, with_faces):
     m = _cube_mesh(with_colors, with_normals, with_faces)
     p = tmp_path / "m.ply"
@@ -258,8 +273,12 @@ def test_models_info_parsing(tmp_path):
     sym[:3, 3] = [0.5, -0.25, 2.0]
     raw = {
         "1": {"diameter": 100, "min_x": -1, "min_y": -2, "min_z": -3, "size_x": 2, "size_y": 4, "size_z": 6},
-        "7": {"diameter": 55.5, "symmetries_discrete": [sym.ravel().tolist()],
-              "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}], "note": "kept"},
+        "7": {
+            "diameter": 55.5,
+            "symmetries_discrete": [sym.ravel().tolist()],
+            "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}],
+            "note": "kept",
+        },
     }
     p = tmp_path / "models_info.json"
     p.write_text(json.dumps(raw))
@@ -321,7 +340,9 @@ def test_lmo_models_eval_diameters_match_models_info(lmo_root):
         # models_info describes the full model; the decimated eval mesh has the same box to ~1 mm.
         lo = np.array([info[obj_id][k] for k in ("min_x", "min_y", "min_z")])
         size = np.array([info[obj_id][k] for k in ("size_x", "size_y", "size_z")])
-        np.testing.assert_allclose(model_bbox_corners(m.vertices)[[0, 7]], [lo, lo + size], atol=0.01 * info[obj_id]["diameter"])
+        np.testing.assert_allclose(
+            model_bbox_corners(m.vertices)[[0, 7]], [lo, lo + size], atol=0.01 * info[obj_id]["diameter"]
+        )
     # LM's symmetric objects: eggbox (10) and glue (11), one discrete symmetry each.
     assert {k for k, v in info.items() if "symmetries_discrete" in v} == {10, 11}
     for k in (10, 11):
@@ -371,7 +392,7 @@ def test_lmo_projected_bbox_matches_bbox_obj(lmo_root):
         infos = scene_info[im_id]
         assert len(infos) == len(gts)
         K = tuple(scene_cam[im_id]["cam_K"])
-        for gt, inf in zip(gts, infos):
+        for gt, inf in zip(gts, infos, strict=True):
             if inf["bbox_obj"] == [-1, -1, -1, -1]:
                 assert inf["px_count_visib"] == 0
                 skipped += 1

@@ -1,4 +1,5 @@
-"""The two papers' objects (HVNet, Information 2022; L–V, Sensors 2021): dimensions from the papers, keypoints on the geometry."""
+"""The two papers' objects (HVNet, Information 2022; L–V, Sensors 2021): dimensions from the papers,
+keypoints on the geometry."""
 
 import cv2
 import numpy as np

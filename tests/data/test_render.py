@@ -65,13 +65,45 @@ def icosphere(radius: float, level: int) -> Mesh:
     """Icosahedron subdivided ``level`` times, vertices on the sphere (20·4^level faces)."""
     p = (1 + 5**0.5) / 2
     V = np.array(
-        [(-1, p, 0), (1, p, 0), (-1, -p, 0), (1, -p, 0), (0, -1, p), (0, 1, p),
-         (0, -1, -p), (0, 1, -p), (p, 0, -1), (p, 0, 1), (-p, 0, -1), (-p, 0, 1)], dtype=float
+        [
+            (-1, p, 0),
+            (1, p, 0),
+            (-1, -p, 0),
+            (1, -p, 0),
+            (0, -1, p),
+            (0, 1, p),
+            (0, -1, -p),
+            (0, 1, -p),
+            (p, 0, -1),
+            (p, 0, 1),
+            (-p, 0, -1),
+            (-p, 0, 1),
+        ],
+        dtype=float,
     )
     F = np.array(
-        [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
-         (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5),
-         (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+        [
+            (0, 11, 5),
+            (0, 5, 1),
+            (0, 1, 7),
+            (0, 7, 10),
+            (0, 10, 11),
+            (1, 5, 9),
+            (5, 11, 4),
+            (11, 10, 2),
+            (10, 7, 6),
+            (7, 1, 8),
+            (3, 9, 4),
+            (3, 4, 2),
+            (3, 2, 6),
+            (3, 6, 8),
+            (3, 8, 9),
+            (4, 9, 5),
+            (2, 4, 11),
+            (6, 2, 10),
+            (8, 6, 7),
+            (9, 8, 1),
+        ]
     )
     V /= np.linalg.norm(V, axis=1, keepdims=True)
     for _ in range(level):
@@ -81,7 +113,9 @@ def icosphere(radius: float, level: int) -> Mesh:
         m = len(V) + inv.reshape(3, -1)  # midpoint index of edges 01, 12, 20 of each face
         V = np.vstack([V, mid / np.linalg.norm(mid, axis=1, keepdims=True)])
         a, b, c = F.T
-        F = np.concatenate([np.stack(x, 1) for x in ((a, m[0], m[2]), (b, m[1], m[0]), (c, m[2], m[1]), (m[0], m[1], m[2]))])
+        F = np.concatenate(
+            [np.stack(x, 1) for x in ((a, m[0], m[2]), (b, m[1], m[0]), (c, m[2], m[1]), (m[0], m[1], m[2]))]
+        )
     return Mesh(vertices=V * radius, faces=F)
 
 
@@ -89,8 +123,22 @@ def box_mesh(half_sizes, colors=None) -> Mesh:
     """Closed axis-aligned box centred at the origin (12 triangles)."""
     hx, hy, hz = half_sizes
     V = np.array([[x, y, z] for x in (-hx, hx) for y in (-hy, hy) for z in (-hz, hz)], dtype=float)
-    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    F = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return Mesh(vertices=V, faces=F, colors=colors)
 
 
@@ -129,7 +177,7 @@ def test_gl_projection_maps_pixel_centres():
     # GL window coordinate = (ndc + 1) / 2 · size; its pixel centres are at k + 0.5.
     np.testing.assert_allclose((ndc[:, 0] + 1) / 2 * W - 0.5, uv[:, 0], atol=1e-9)
     np.testing.assert_allclose((ndc[:, 1] + 1) / 2 * H - 0.5, uv[:, 1], atol=1e-9)
-    zn = (np.array([[0, 0, n, 1.0], [0, 0, f, 1.0]]) @ P.T)
+    zn = np.array([[0, 0, n, 1.0], [0, 0, f, 1.0]]) @ P.T
     np.testing.assert_allclose(zn[:, 2] / zn[:, 3], [-1.0, 1.0], atol=1e-12)
 
 
@@ -170,8 +218,8 @@ def test_sphere_silhouette_and_depth(backend, sphere, center):
     # Distance from the sphere centre to each pixel-centre ray.
     t = (d @ C) / np.einsum("ijk,ijk->ij", d, d)
     dist = np.linalg.norm(C - t[..., None] * d, axis=-1)
-    assert np.all(dist[mask] <= r + 1e-9)          # inside the sphere's silhouette
-    assert np.all(mask[dist < r_in - 1e-9])        # covers the inscribed ball's silhouette
+    assert np.all(dist[mask] <= r + 1e-9)  # inside the sphere's silhouette
+    assert np.all(mask[dist < r_in - 1e-9])  # covers the inscribed ball's silhouette
     assert np.all(depth[~mask] == 0)
     # Every back-projected pixel lies on the polyhedron: between the two spheres.
     P = depth[mask][:, None] * d[mask]
@@ -289,7 +337,9 @@ def _compare_backends(a: dict, b: dict):
 
 def test_numpy_matches_egl_on_lmo_meshes(egl, lmo_meshes, lmo_eval_mesh):
     rng = np.random.default_rng(2)
-    cases = [(lmo_meshes[i], None) for i in (1, 5, 8, 10)] + [(lmo_eval_mesh, (180, 90, 60))]  # colours+normals / neither
+    cases = [(lmo_meshes[i], None) for i in (1, 5, 8, 10)] + [
+        (lmo_eval_mesh, (180, 90, 60))
+    ]  # colours+normals / neither
     for mesh, color in cases:
         for _ in range(2):
             R = euler_to_matrix(rng.uniform(-180, 180, 3))
@@ -541,13 +591,15 @@ def _full_silhouettes(lmo_root, meshes, backend, image_step, shift=0.0):
     jobs = []
     for im in images:
         K = np.array(cam[im]["cam_K"], dtype=float).reshape(3, 3)
-        for g, inf in zip(gt[im], info[im]):
+        for g, inf in zip(gt[im], info[im], strict=True):
             R = np.array(g["cam_R_m2c"], dtype=float).reshape(3, 3)
             t = np.array(g["cam_t_m2c"], dtype=float)
             uv = project(meshes[g["obj_id"]].vertices, K, R, t)
-            jobs.append((g["obj_id"], K, R, t, inf, np.floor(uv.min(axis=0)).astype(int), np.ceil(uv.max(axis=0)).astype(int)))
+            jobs.append(
+                (g["obj_id"], K, R, t, inf, np.floor(uv.min(axis=0)).astype(int), np.ceil(uv.max(axis=0)).astype(int))
+            )
     size = int(np.ceil((max(int((hi - lo).max()) for *_, lo, hi in jobs) + 6) / 64.0)) * 64
-    for obj_id, K, R, t, inf, lo, hi in jobs:
+    for obj_id, K, R, t, inf, lo, _hi in jobs:
         # Window origin on the big canvas, kept inside it (BOP clips at the big canvas).
         ox = int(np.clip(lo[0] - 3 + W, 0, 3 * W - size))
         oy = int(np.clip(lo[1] - 3 + H, 0, 3 * H - size))

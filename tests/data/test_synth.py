@@ -12,16 +12,32 @@ from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_dept
 from hvnet.data.bop import BopReader
 from hvnet.data.check import check_dataset
 from hvnet.data.render import available_backends
-from hvnet.data.synth import (LIGHTING_PRESETS, jitter_poses, look_at_pose, sample_euler_pose, sample_view_pose, sequence_poses,
-                              synthesize)
+from hvnet.data.synth import (
+    LIGHTING_PRESETS,
+    jitter_poses,
+    look_at_pose,
+    sample_euler_pose,
+    sample_view_pose,
+    sequence_poses,
+    synthesize,
+)
 from hvnet.data.synth_config import SynthConfig, synth_config
 from hvnet.geometry import LINEMOD_K, project
 
 
 def small_cfg(out_dir, **overrides):
     """configs/synth.yaml at 160×120 (LINEMOD K scaled by 1/4)."""
-    ov = [f"out_dir={out_dir}", "width=160", "height=120", "camera.fx=143.1", "camera.fy=143.4",
-          "camera.cx=81.3", "camera.cy=60.5", "progress=false", "workers=1"]
+    ov = [
+        f"out_dir={out_dir}",
+        "width=160",
+        "height=120",
+        "camera.fx=143.1",
+        "camera.fy=143.4",
+        "camera.cx=81.3",
+        "camera.cy=60.5",
+        "progress=false",
+        "workers=1",
+    ]
     ov += [f"{k}={v}" for k, v in overrides.items()]
     return synth_config(ov)
 
@@ -36,8 +52,16 @@ def ring_dataset(tmp_path_factory):
 def test_synth_writes_a_bop_dataset_the_reader_reads_back(ring_dataset):
     out, summary = ring_dataset
     assert summary["num_images"] == 6
-    for rel in ("models/models_info.json", "models/obj_000001.ply", "keypoints_3d.json", "camera.json", "preview.png",
-                "train/000000/scene_gt.json", "train/000000/scene_camera.json", "train/000000/scene_gt_info.json"):
+    for rel in (
+        "models/models_info.json",
+        "models/obj_000001.ply",
+        "keypoints_3d.json",
+        "camera.json",
+        "preview.png",
+        "train/000000/scene_gt.json",
+        "train/000000/scene_camera.json",
+        "train/000000/scene_gt_info.json",
+    ):
         assert (out / rel).is_file(), rel
     reader = BopReader(out, split="train", mask_source="files")
     assert len(reader) == 6
@@ -85,8 +109,14 @@ def test_synth_is_deterministic_and_independent_of_workers(tmp_path):
 
 
 def test_sequence_mode_is_the_hvnet_paper_translation_sequence(tmp_path):
-    synthesize(small_cfg(tmp_path, sequence=True, object="docking_ring", **{"distractors.count": "[0,0]",
-                                                                            "distractors.occluder_prob": 0.0}))
+    synthesize(
+        small_cfg(
+            tmp_path,
+            sequence=True,
+            object="docking_ring",
+            **{"distractors.count": "[0,0]", "distractors.occluder_prob": 0.0},
+        )
+    )
     gt = json.loads((tmp_path / "train/000000/scene_gt.json").read_text())
     seq = json.loads((tmp_path / "train/000000/sequence.json").read_text())
     assert len(gt) == 40 and seq["step_mm"] == 10.0
@@ -106,8 +136,9 @@ def test_view_pose_looks_at_the_object_from_the_requested_elevation():
     rng = np.random.default_rng(0)
     center = np.array([1.0, 2.0, 3.0])
     for _ in range(20):
-        R, t = sample_view_pose(rng, LINEMOD_K, 640, 480, center, [0, 0, 1], (500, 900), elevation_deg=(60, 60),
-                                center_jitter=0.0)
+        R, t = sample_view_pose(
+            rng, LINEMOD_K, 640, 480, center, [0, 0, 1], (500, 900), elevation_deg=(60, 60), center_jitter=0.0
+        )
         cam = -R.T @ t  # camera centre in the model frame
         d = cam - center
         assert 500 - 1e-6 <= np.linalg.norm(d) <= 900 + 1e-6
@@ -124,8 +155,9 @@ def test_euler_pose_stays_in_the_corridor_and_centres_the_object():
     rng = np.random.default_rng(3)
     center = np.array([0.0, 0.0, 20.0])
     for _ in range(50):
-        R, t = sample_euler_pose(rng, LINEMOD_K, 640, 480, center, (800, 1200), (-20, 10), (5, 25), (20, 40),
-                                 center_jitter=0.0)
+        R, t = sample_euler_pose(
+            rng, LINEMOD_K, 640, 480, center, (800, 1200), (-20, 10), (5, 25), (20, 40), center_jitter=0.0
+        )
         pitch, yaw, roll = matrix_to_euler(R)  # the inverse, tested in tests/geometry
         assert -20 - 1e-9 <= pitch <= 10 + 1e-9 and 5 - 1e-9 <= yaw <= 25 + 1e-9 and 20 - 1e-9 <= roll <= 40 + 1e-9
         c = R @ center + t
@@ -187,8 +219,16 @@ def test_config_from_mapping_names_unknown_and_missing_keys(tmp_path):
 
     from hvnet.data import synth_config as sc
 
-    for cls in (sc.SynthConfig, sc.PoseConfig, sc.EulerRanges, sc.SequenceConfig, sc.BackgroundConfig,
-                sc.DistractorConfig, sc.NoiseConfig, sc.CameraConfig):  # the YAML is the one place for defaults
+    for cls in (
+        sc.SynthConfig,
+        sc.PoseConfig,
+        sc.EulerRanges,
+        sc.SequenceConfig,
+        sc.BackgroundConfig,
+        sc.DistractorConfig,
+        sc.NoiseConfig,
+        sc.CameraConfig,
+    ):  # the YAML is the one place for defaults
         for f in fields(cls):
             assert f.default is MISSING and f.default_factory is MISSING, f"{cls.__name__}.{f.name}"
 
@@ -225,17 +265,38 @@ def test_backgrounds(tmp_path):
 def test_synth_from_folder_backgrounds_and_a_ply(tmp_path, lmo_root):
     (tmp_path / "bg").mkdir()
     cv2.imwrite(str(tmp_path / "bg" / "a.jpg"), np.random.default_rng(0).integers(0, 255, (100, 100, 3), np.uint8))
-    synthesize(small_cfg(tmp_path / "out", num_images=2, object=str(lmo_root / "models" / "obj_000005.ply"),
-                         **{"background.mode": "folder", "background.folder": str(tmp_path / "bg")}))
+    synthesize(
+        small_cfg(
+            tmp_path / "out",
+            num_images=2,
+            object=str(lmo_root / "models" / "obj_000005.ply"),
+            **{"background.mode": "folder", "background.folder": str(tmp_path / "bg")},
+        )
+    )
     info = json.loads((tmp_path / "out/models/models_info.json").read_text())
     assert info["1"]["diameter"] == pytest.approx(201.404, rel=5e-3)  # LM-O's can, as in its models_info
 
 
 def test_hvnet_synth_command(tmp_path):
     res = subprocess.run(
-        [sys.executable, "-m", "hvnet", "synth", "num_images=2", "width=160", "height=120", "camera.fx=143.1",
-         "camera.fy=143.4", "camera.cx=81.3", "camera.cy=60.5", "workers=1", f"hydra.run.dir={tmp_path}"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "hvnet",
+            "synth",
+            "num_images=2",
+            "width=160",
+            "height=120",
+            "camera.fx=143.1",
+            "camera.fy=143.4",
+            "camera.cx=81.3",
+            "camera.cy=60.5",
+            "workers=1",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert (tmp_path / "dataset" / "train" / "000000" / "scene_gt.json").is_file()
@@ -248,8 +309,7 @@ def test_full_silhouette_crop_equals_bop_canvas(backend):
     3W × 3H canvas gives — exactly with the numpy rasteriser; llvmpipe snaps vertices
     to 1/256 px relative to the viewport, so an edge pixel may flip there."""
     from hvnet.data.objects import builtin_object
-    from hvnet.data.render import Light, render
-    from hvnet.data.render import silhouette_stats
+    from hvnet.data.render import Light, render, silhouette_stats
     from hvnet.geometry import euler_to_matrix
 
     obj = builtin_object("docking_ring")
@@ -291,8 +351,14 @@ def test_silhouette_stats_mask_is_the_image_window_of_the_silhouette(backend):
 
     obj = builtin_object("shore_plug")
     R = euler_to_matrix([30.0, -20.0, 10.0])
-    for t in ([0.0, 0.0, 600.0], [250.0, 150.0, 700.0], [0.0, 0.0, 5.0]):  # inside, crossing the border, around the camera
-        n, bbox, mask = silhouette_stats(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend=backend, return_mask=True)
+    for t in (
+        [0.0, 0.0, 600.0],
+        [250.0, 150.0, 700.0],
+        [0.0, 0.0, 5.0],
+    ):  # inside, crossing the border, around the camera
+        n, bbox, mask = silhouette_stats(
+            obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, backend=backend, return_mask=True
+        )
         direct = render(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, light=False, backend=backend)["mask"]
         assert mask.shape == (480, 640) and n >= mask.sum()
         assert np.count_nonzero(mask ^ direct) <= (0 if backend == "numpy" else 2e-3 * max(direct.sum(), 1))

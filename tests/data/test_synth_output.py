@@ -21,8 +21,19 @@ SCENE = "train/000000"
 
 def cfg(out_dir, *extra, n=2):
     """A tiny synth run: 64×48, only the size given (the LINEMOD camera is scaled to it)."""
-    return synth_config([f"out_dir={out_dir}", "width=64", "height=48", f"num_images={n}", "progress=false",
-                         "workers=1", "distractors.count=[0,0]", "distractors.occluder_prob=0.0", *extra])
+    return synth_config(
+        [
+            f"out_dir={out_dir}",
+            "width=64",
+            "height=48",
+            f"num_images={n}",
+            "progress=false",
+            "workers=1",
+            "distractors.count=[0,0]",
+            "distractors.occluder_prob=0.0",
+            *extra,
+        ]
+    )
 
 
 def snapshot(root):
@@ -102,34 +113,39 @@ def test_check_dataset_reports_orphaned_files(tmp_path):
     shutil.copy(sdir / "mask_visib/000001_000000.png", sdir / "mask_visib/000001_000003.png")
     shutil.copy(sdir / "mask/000001_000000.png", sdir / "mask/000012_000000.png")
     got = sorted(str(p) for p in check_dataset(out))
-    assert got == sorted([
-        f"{SCENE}/rgb/000007.png: file: orphaned: no scene_gt.json entry names image 7",
-        f"{SCENE}/rgb/000001.jpg: file: orphaned: image 1's rgb is 000001.png",
-        f"{SCENE}/depth/000009.png: file: orphaned: no scene_gt.json entry names image 9",
-        f"{SCENE}/mask_visib/000001_000003.png: file: orphaned: image 1 has 1 instance(s) in scene_gt.json",
-        f"{SCENE}/mask/000012_000000.png: file: orphaned: no scene_gt.json entry names image 12",
-    ])
+    assert got == sorted(
+        [
+            f"{SCENE}/rgb/000007.png: file: orphaned: no scene_gt.json entry names image 7",
+            f"{SCENE}/rgb/000001.jpg: file: orphaned: image 1's rgb is 000001.png",
+            f"{SCENE}/depth/000009.png: file: orphaned: no scene_gt.json entry names image 9",
+            f"{SCENE}/mask_visib/000001_000003.png: file: orphaned: image 1 has 1 instance(s) in scene_gt.json",
+            f"{SCENE}/mask/000012_000000.png: file: orphaned: no scene_gt.json entry names image 12",
+        ]
+    )
 
 
 def test_only_the_size_given_scales_the_default_camera(tmp_path):
     """`hvnet synth width=96 height=64`: LINEMOD's principal point (325, 242) was outside the image."""
     c = synth_config(["out_dir=x", "width=96", "height=64"])
-    want = scale_camera({"fx": LINEMOD_K[0, 0], "fy": LINEMOD_K[1, 1], "cx": LINEMOD_K[0, 2], "cy": LINEMOD_K[1, 2]},
-                        96, 64)
+    want = scale_camera(
+        {"fx": LINEMOD_K[0, 0], "fy": LINEMOD_K[1, 1], "cx": LINEMOD_K[0, 2], "cy": LINEMOD_K[1, 2]}, 96, 64
+    )
     assert vars(c.camera) == pytest.approx(want)
     assert c.camera.cx == pytest.approx((325.2611 + 0.5) * 96 / 640 - 0.5)
     np.testing.assert_array_equal(synth_config(["out_dir=x"]).camera.matrix(), LINEMOD_K)  # 640×480: as given
     assert LINEMOD_SIZE == (640, 480)
     given = synth_config(["out_dir=x", "width=96", "height=64", "camera.fx=90.0", "camera.cx=47.5", "camera.cy=31.5"])
     assert (given.camera.fx, given.camera.cx, given.camera.fy) == (90.0, 47.5, LINEMOD_K[1, 1])  # a given camera stays
-    s = synthesize(synth_config([f"out_dir={tmp_path}", "width=96", "height=64", "num_images=2", "progress=false",
-                                 "workers=1"]))
+    s = synthesize(
+        synth_config([f"out_dir={tmp_path}", "width=96", "height=64", "num_images=2", "progress=false", "workers=1"])
+    )
     assert s["visib_fract_mean"] > 0.5
     cam = json.loads((tmp_path / "camera.json").read_text())
     assert (cam["width"], cam["height"]) == (96, 64) and cam["cx"] == pytest.approx(want["cx"])
     with pytest.raises(ValueError, match=r"camera: the principal point \(325.261, 31.5\) lies outside the 96x64"):
-        synthesize(synth_config([f"out_dir={tmp_path / 'e'}", "width=96", "height=64", "camera.fx=90.0",
-                                 "camera.cy=31.5"]))
+        synthesize(
+            synth_config([f"out_dir={tmp_path / 'e'}", "width=96", "height=64", "camera.fx=90.0", "camera.cy=31.5"])
+        )
 
 
 def test_depth_beyond_uint16_gets_a_larger_depth_scale(tmp_path):

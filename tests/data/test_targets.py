@@ -61,7 +61,7 @@ def test_vector_field_points_at_keypoints_unit_on_mask_zero_off():
     assert vf.shape == (8, h, w) and vf.dtype == np.float32
     assert not np.any(np.isnan(vf))
     # independent per-pixel truth: the angle of (x_k − p)
-    for r, c in zip(*np.nonzero(mask)):
+    for r, c in zip(*np.nonzero(mask), strict=True):
         for k, (kx, ky) in enumerate(kp):
             vx, vy = vf[2 * k, r, c], vf[2 * k + 1, r, c]
             if (c, r) == (kx, ky):
@@ -135,7 +135,10 @@ def test_soft_argmax_recovers_sub_pixel_keypoints_at_default_sigma():
 
 
 def test_heatmap_sigma_study_shows_the_hvnet_paper_sigma_cannot_encode_sub_pixel_positions():
-    rows = {(r["sigma"], r["noise_std"]): r for r in heatmap_sigma_study(sigmas=(0.3, 1.0), noise_stds=(0.0,), num=30, size=48)}
+    rows = {
+        (r["sigma"], r["noise_std"]): r
+        for r in heatmap_sigma_study(sigmas=(0.3, 1.0), noise_stds=(0.0,), num=30, size=48)
+    }
     for r in rows.values():
         assert 0.2 < r["argmax_err_px"] < 0.6  # uniform rounding error, about 0.38 px on average
     assert rows[(0.3, 0.0)]["soft_err_px"] > 0.1 > 0.01 > rows[(1.0, 0.0)]["soft_err_px"]

@@ -31,15 +31,29 @@ def tiny_hvnet(seed=0):
 
 def obj_of(model, obj_id=8, diameter_mm=261.5, **kw):
     """The ObjectInfo a checkpoint of ``model`` records (its own keypoints)."""
-    return ObjectInfo(obj_id=obj_id, name=kw.pop("name", ""), diameter_mm=diameter_mm,
-                      symmetric=kw.pop("symmetric", False), keypoints_3d=model.keypoints_3d.double().numpy(), **kw)
+    return ObjectInfo(
+        obj_id=obj_id,
+        name=kw.pop("name", ""),
+        diameter_mm=diameter_mm,
+        symmetric=kw.pop("symmetric", False),
+        keypoints_3d=model.keypoints_3d.double().numpy(),
+        **kw,
+    )
 
 
 def test_round_trip_rebuilds_the_same_network(tmp_path):
     m = tiny_hvnet()
     opt = torch.optim.Adam(m.parameters())
-    path = save_checkpoint(tmp_path / "c" / "a.pt", m, obj=obj_of(m),
-                           input_size=(64, 96), optimizer=opt, epoch=3, global_step=12, metrics={"x": np.float32(1.5)})
+    path = save_checkpoint(
+        tmp_path / "c" / "a.pt",
+        m,
+        obj=obj_of(m),
+        input_size=(64, 96),
+        optimizer=opt,
+        epoch=3,
+        global_step=12,
+        metrics={"x": np.float32(1.5)},
+    )
     c = load_checkpoint(path)
     assert c["object"] == {"obj_id": 8, "name": "obj_000008", "diameter_mm": 261.5, "symmetric": False}
     assert c["input"]["height"] == 64 and c["input"]["width"] == 96 and len(c["input"]["normalize"]["mean"]) == 3
@@ -131,11 +145,15 @@ def test_camera_size_is_stored_and_older_checkpoints_load_without_it(tmp_path):
     ``camera_size``); None without a camera; a file written before it existed still loads."""
     m = tiny_hvnet()
     K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
-    c = load_checkpoint(save_checkpoint(tmp_path / "a.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K,
-                                        camera_size=(480, 640)))
+    c = load_checkpoint(
+        save_checkpoint(tmp_path / "a.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K, camera_size=(480, 640))
+    )
     assert c["camera_size"] == [480, 640] and c["input"]["height"] == 64
-    c = load_checkpoint(save_checkpoint(tmp_path / "b.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K,
-                                        camera_size=np.array([480, 640])))
+    c = load_checkpoint(
+        save_checkpoint(
+            tmp_path / "b.pt", m, obj=obj_of(m), input_size=(64, 64), camera_K=K, camera_size=np.array([480, 640])
+        )
+    )
     assert c["camera_size"] == [480, 640] and all(type(v) is int for v in c["camera_size"])
     c = load_checkpoint(save_checkpoint(tmp_path / "c.pt", m, obj=obj_of(m), input_size=(64, 64)))
     assert c["camera_size"] is None  # no camera, no size (also when one is given)

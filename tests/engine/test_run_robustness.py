@@ -104,36 +104,39 @@ def test_orphaned_temp_files_of_interrupted_writes_are_removed(tmp_path, caplog)
 # ----------------------------------------------------------------------------- settings before any work
 
 
-@pytest.mark.parametrize(("override", "match"), [
-    ("trainer.epochs=-1", "trainer.epochs: must be >= 1, got -1"),
-    ("trainer.epochs=0", "trainer.epochs: must be >= 1, got 0"),
-    ("trainer.epochs=abc", "trainer.epochs: expected an integer, got 'abc'"),
-    ("trainer.epochs=2.5", "trainer.epochs: expected an integer, got 2.5"),
-    ("trainer.limit_val_batches=0", "trainer.limit_val_batches"),
-    ("trainer.threads=1.5", "trainer.threads"),
-    ("data.batch_size=2.5", "data.batch_size: expected an integer, got 2.5"),
-    ("data.batch_size=0", "data.batch_size: must be >= 1"),
-    ("data.num_workers=-1", "data.num_workers"),
-    ("data.sigma_px=abc", "data.sigma_px: expected a finite number > 0"),
-    ("data.input_size=[64]", "data.input_size"),
-    ("data.input_size=[64,6.5]", "data.input_size"),
-    ("data.on_error=ignore", "data.on_error"),
-    ("data.min_visib_fract=1.5", r"data.min_visib_fract: expected a finite number in \[0, 1\]"),
-    ("data.obj_id=one", "data.obj_id"),
-    ("data.val.max_images=0", "data.val.max_images"),
-    ("data.val.val_every=1", "data.val.val_every: must be ≥ 2"),
-    ("data.augment.rotation_deg=abc", "data.augment.rotation_deg"),
-    ("data.augment.color_prob=2.0", "data.augment.color_prob"),
-    ("data.image_ids=[1.5]", "data.image_ids"),
-    ("smoke.num_images=abc", "smoke.num_images: expected an integer"),
-    ("smoke.width=0", "smoke.width"),
-    ("seed=-1", "seed: must be >= 0"),
-    ("stage=both", "stage: expected one of"),
-    ("optim.lr=abc", "optim: cannot build torch.optim.Adam"),
-    ("sched.step_size=abc", "sched: cannot build torch.optim.lr_scheduler.StepLR"),
-    ("loss.vector_field_beta=0", "loss.vector_field_beta"),
-    ("logger.log_every=-1", "logger.log_every"),
-])
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("trainer.epochs=-1", "trainer.epochs: must be >= 1, got -1"),
+        ("trainer.epochs=0", "trainer.epochs: must be >= 1, got 0"),
+        ("trainer.epochs=abc", "trainer.epochs: expected an integer, got 'abc'"),
+        ("trainer.epochs=2.5", "trainer.epochs: expected an integer, got 2.5"),
+        ("trainer.limit_val_batches=0", "trainer.limit_val_batches"),
+        ("trainer.threads=1.5", "trainer.threads"),
+        ("data.batch_size=2.5", "data.batch_size: expected an integer, got 2.5"),
+        ("data.batch_size=0", "data.batch_size: must be >= 1"),
+        ("data.num_workers=-1", "data.num_workers"),
+        ("data.sigma_px=abc", "data.sigma_px: expected a finite number > 0"),
+        ("data.input_size=[64]", "data.input_size"),
+        ("data.input_size=[64,6.5]", "data.input_size"),
+        ("data.on_error=ignore", "data.on_error"),
+        ("data.min_visib_fract=1.5", r"data.min_visib_fract: expected a finite number in \[0, 1\]"),
+        ("data.obj_id=one", "data.obj_id"),
+        ("data.val.max_images=0", "data.val.max_images"),
+        ("data.val.val_every=1", "data.val.val_every: must be ≥ 2"),
+        ("data.augment.rotation_deg=abc", "data.augment.rotation_deg"),
+        ("data.augment.color_prob=2.0", "data.augment.color_prob"),
+        ("data.image_ids=[1.5]", "data.image_ids"),
+        ("smoke.num_images=abc", "smoke.num_images: expected an integer"),
+        ("smoke.width=0", "smoke.width"),
+        ("seed=-1", "seed: must be >= 0"),
+        ("stage=both", "stage: expected one of"),
+        ("optim.lr=abc", "optim: cannot build torch.optim.Adam"),
+        ("sched.step_size=abc", "sched: cannot build torch.optim.lr_scheduler.StepLR"),
+        ("loss.vector_field_beta=0", "loss.vector_field_beta"),
+        ("logger.log_every=-1", "logger.log_every"),
+    ],
+)
 def test_bad_settings_fail_before_any_work_naming_the_key(tmp_path, override, match):
     out = tmp_path / "run"
     with pytest.raises(ValueError, match=match):
@@ -166,7 +169,8 @@ def test_resume_of_a_finished_run_and_of_a_changed_architecture(tiny_bop, tmp_pa
         again = train_from_config(_cfg(tiny_bop, out, "trainer.epochs=1", "trainer.resume=true"))
     assert "already finished (1 epochs done, trainer.epochs=1)" in caplog.text
     assert again["already_finished"] and again["val"] == _strict_load(text)["val"] == json.loads(
-        json.dumps(first["val"]))
+        json.dumps(first["val"])
+    )
     assert (out / "metrics.json").read_text() == text  # kept, last validation included
     assert not orphan.exists()  # the start of the run folder removed it
     (out / "metrics.json").unlink()  # written again from the checkpoint's last validation
@@ -175,18 +179,30 @@ def test_resume_of_a_finished_run_and_of_a_changed_architecture(tiny_bop, tmp_pa
     with pytest.raises(ValueError, match=r"model\.stage1\.fc_dim: checkpoint 32, now 16"):
         train_from_config(_cfg(tiny_bop, out, "trainer.epochs=2", "trainer.resume=true", "model.stage1.fc_dim=16"))
     with pytest.raises(ValueError, match=r"smoke\.confidence_channels: checkpoint \[8, 8, 8, 8\], now \[4, 4, 4, 4\]"):
-        train_from_config(_cfg(tiny_bop, out, "trainer.epochs=2", "trainer.resume=true",
-                               "smoke.confidence_channels=[4,4,4,4]"))
+        train_from_config(
+            _cfg(tiny_bop, out, "trainer.epochs=2", "trainer.resume=true", "smoke.confidence_channels=[4,4,4,4]")
+        )
     # a voting setting may change on a resume (no parameter depends on it)
-    s = train_from_config(_cfg(tiny_bop, out, "trainer.epochs=2", "trainer.resume=true",
-                               "trainer.limit_train_batches=1", "model.voting.num_seeds=5"))
+    s = train_from_config(
+        _cfg(
+            tiny_bop,
+            out,
+            "trainer.epochs=2",
+            "trainer.resume=true",
+            "trainer.limit_train_batches=1",
+            "model.voting.num_seeds=5",
+        )
+    )
     assert s["epochs"] == 2 and not s.get("already_finished")
 
 
 def test_resume_conflicts_without_a_config_name_the_hyper_parameter():
     kp = np.zeros((9, 3))
-    ckpt = {"model": {"class": "HVNet", "hparams": {"stage1": {"fc_dim": 256}, "voting": {"num_seeds": 10}}},
-            "keypoints_3d": kp.tolist(), "config": {}}
+    ckpt = {
+        "model": {"class": "HVNet", "hparams": {"stage1": {"fc_dim": 256}, "voting": {"num_seeds": 10}}},
+        "keypoints_3d": kp.tolist(),
+        "config": {},
+    }
     now = {"class": "HVNet", "hparams": {"stage1": {"fc_dim": 32}, "voting": {"num_seeds": 3}}}
     assert resume_conflicts(ckpt, now, kp) == ["model hyper-parameter stage1.fc_dim: checkpoint 256, now 32"]
     assert resume_conflicts(ckpt, {"class": "PVNet", "hparams": {}}) == ["model class: checkpoint 'HVNet', now 'PVNet'"]
@@ -208,14 +224,25 @@ def test_undefined_validation_numbers_are_null_with_their_reason():
     assert "no valid voted keypoint" in m["nulls"]["kp_err_px"]
     assert "3 of 3 PnP solves failed" in m["nulls"]["trans_err_mm_median"]
     empty = _PoseErrors().summary(100.0)
-    assert empty["num_samples"] == 0 and set(empty["nulls"]) == {"kp_err_px", "rot_err_deg_median",
-                                                                 "trans_err_mm_median"}
+    assert empty["num_samples"] == 0 and set(empty["nulls"]) == {
+        "kp_err_px",
+        "rot_err_deg_median",
+        "trans_err_mm_median",
+    }
 
 
 def test_metrics_json_text_is_strict_json_and_says_why_a_field_is_null():
-    summary = {"val": {"kp_err_px": float("nan"), "trans_err_mm_median": float("inf"), "nulls": {
-        "trans_err_mm_median": "2 of 2 PnP solves failed"}}, "best": {"tiebreak": float("nan")},
-        "history": [{"train": {"total": 1.0}}], "seconds": 3.5, "path": Path("/some/where")}
+    summary = {
+        "val": {
+            "kp_err_px": float("nan"),
+            "trans_err_mm_median": float("inf"),
+            "nulls": {"trans_err_mm_median": "2 of 2 PnP solves failed"},
+        },
+        "best": {"tiebreak": float("nan")},
+        "history": [{"train": {"total": 1.0}}],
+        "seconds": 3.5,
+        "path": Path("/some/where"),
+    }
     text = strict_metrics(summary)
     m = _strict_load(text)
     assert m["val"]["kp_err_px"] is None and m["best"]["tiebreak"] is None and m["val"]["trans_err_mm_median"] is None

@@ -20,8 +20,9 @@ def test_every_yaml_key_is_a_field_and_every_field_a_yaml_key(group):
     cls = GROUPS[group]
     names = [f.name for f in dataclasses.fields(cls)]
     # No Python default: the YAML is the one place a default is set.
-    assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-               for f in dataclasses.fields(cls))
+    assert all(
+        f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING for f in dataclasses.fields(cls)
+    )
     files = sorted((CONFIGS / group).glob("*.yaml"))
     assert files
     for path in files:
@@ -39,27 +40,30 @@ def test_experiment_settings_read_from_the_config():
     assert not LogSettings.from_mapping(cfg.logger).enabled
 
 
-@pytest.mark.parametrize(("cls", "given", "match"), [
-    (TrainerSettings, {"epochz": 3}, r"trainer: unknown keys \['epochz'\]"),
-    (TrainerSettings, {"monitor_mode": "up"}, "trainer.monitor_mode"),
-    (TrainerSettings, {"devices": 0}, "trainer.devices"),
-    (TrainerSettings, {"amp": "yes"}, "trainer.amp"),
-    (TrainerSettings, {"epochs": -1}, "trainer.epochs: must be >= 1"),
-    (TrainerSettings, {"epochs": 0}, "trainer.epochs: must be >= 1"),
-    (TrainerSettings, {"epochs": "abc"}, "trainer.epochs: expected an integer, got 'abc'"),
-    (TrainerSettings, {"epochs": 2.5}, "trainer.epochs: expected an integer, got 2.5"),
-    (TrainerSettings, {"val_every": 0}, "trainer.val_every"),
-    (TrainerSettings, {"limit_train_batches": 1.5}, "trainer.limit_train_batches"),
-    (TrainerSettings, {"time_budget_min": "soon"}, "trainer.time_budget_min"),
-    (TrainerSettings, {"grad_clip": float("nan")}, "trainer.grad_clip"),
-    (TrainerSettings, {"dist_port": 70000}, "trainer.dist_port"),
-    (TrainerSettings, {"monitor": "val/add_recall"}, "trainer.monitor: expected val/<metric>"),
-    (LossSettings, {"weights": {"vector_feld": 1.0}}, "loss.weights: unknown terms"),
-    (LossSettings, {"weights": {"heatmap": -1.0}}, "loss.weights.heatmap"),
-    (LossSettings, {"heatmap_reduction": "max"}, "loss.heatmap_reduction"),
-    (LossSettings, {"vector_field_beta": "abc"}, "loss.vector_field_beta"),
-    (LogSettings, {"log_every": 1.5}, "logger.log_every"),
-])
+@pytest.mark.parametrize(
+    ("cls", "given", "match"),
+    [
+        (TrainerSettings, {"epochz": 3}, r"trainer: unknown keys \['epochz'\]"),
+        (TrainerSettings, {"monitor_mode": "up"}, "trainer.monitor_mode"),
+        (TrainerSettings, {"devices": 0}, "trainer.devices"),
+        (TrainerSettings, {"amp": "yes"}, "trainer.amp"),
+        (TrainerSettings, {"epochs": -1}, "trainer.epochs: must be >= 1"),
+        (TrainerSettings, {"epochs": 0}, "trainer.epochs: must be >= 1"),
+        (TrainerSettings, {"epochs": "abc"}, "trainer.epochs: expected an integer, got 'abc'"),
+        (TrainerSettings, {"epochs": 2.5}, "trainer.epochs: expected an integer, got 2.5"),
+        (TrainerSettings, {"val_every": 0}, "trainer.val_every"),
+        (TrainerSettings, {"limit_train_batches": 1.5}, "trainer.limit_train_batches"),
+        (TrainerSettings, {"time_budget_min": "soon"}, "trainer.time_budget_min"),
+        (TrainerSettings, {"grad_clip": float("nan")}, "trainer.grad_clip"),
+        (TrainerSettings, {"dist_port": 70000}, "trainer.dist_port"),
+        (TrainerSettings, {"monitor": "val/add_recall"}, "trainer.monitor: expected val/<metric>"),
+        (LossSettings, {"weights": {"vector_feld": 1.0}}, "loss.weights: unknown terms"),
+        (LossSettings, {"weights": {"heatmap": -1.0}}, "loss.weights.heatmap"),
+        (LossSettings, {"heatmap_reduction": "max"}, "loss.heatmap_reduction"),
+        (LossSettings, {"vector_field_beta": "abc"}, "loss.vector_field_beta"),
+        (LogSettings, {"log_every": 1.5}, "logger.log_every"),
+    ],
+)
 def test_bad_settings_name_the_key(cls, given, match):
     group = {TrainerSettings: "trainer", LossSettings: "loss", LogSettings: "logger"}[cls]
     with pytest.raises(ValueError, match=match):

@@ -72,8 +72,9 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
     full = train_from_config(_cfg(tiny_bop, tmp_path / "a", "logger.enabled=false", "trainer.epochs=2"))
     assert full["steps"] == 4
     train_from_config(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=1"))
-    resumed = train_from_config(_cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=2",
-                                     "trainer.resume=true"))
+    resumed = train_from_config(
+        _cfg(tiny_bop, tmp_path / "b", "logger.enabled=false", "trainer.epochs=2", "trainer.resume=true")
+    )
     assert resumed["steps"] == 4 and resumed["epochs"] == 2
     a, b = _state(tmp_path / "a/checkpoints/last.pt"), _state(tmp_path / "b/checkpoints/last.pt")
     assert a.keys() == b.keys()
@@ -97,8 +98,9 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
 
 @pytest.mark.slow
 def test_overfit_one_batch_loss_drops_tenfold(tiny_bop, tmp_path):
-    cfg = compose_train(["debug=overfit", "model=pvnet", f"data.root={tiny_bop}", f"out_dir={tmp_path}",
-                         "trainer.progress=false"])
+    cfg = compose_train(
+        ["debug=overfit", "model=pvnet", f"data.root={tiny_bop}", f"out_dir={tmp_path}", "trainer.progress=false"]
+    )
     s = train_from_config(cfg)
     losses = [r["train"]["total"] for r in s["history"]]
     assert len(losses) == cfg.trainer.epochs
@@ -119,8 +121,14 @@ def test_non_finite_loss_stops_naming_step_and_terms(tiny_bop, tmp_path):
     opt = torch.optim.Adam(model.parameters())
     loader = DataLoader(train_ds, batch_size=2)
     with pytest.raises(NonFiniteLossError, match=r"step 6 \(epoch 2, batch 0.*vector_field=nan.*total=nan"):
-        train_one_epoch(model, loader, opt, loss=LossSettings.from_mapping(cfg.loss),
-                        state=TrainState(epoch=1, global_step=5), limit=1)
+        train_one_epoch(
+            model,
+            loader,
+            opt,
+            loss=LossSettings.from_mapping(cfg.loss),
+            state=TrainState(epoch=1, global_step=5),
+            limit=1,
+        )
 
 
 @pytest.mark.slow
@@ -128,8 +136,16 @@ def test_stage_wise_confidence_on_frozen_stage1(tiny_bop, tmp_path):
     s1 = train_from_config(_cfg(tiny_bop, tmp_path / "s1", "stage=stage1", "trainer.epochs=1", "logger.enabled=false"))
     assert s1["val"]["voting"] == "ransac" and "loss/heatmap" not in s1["val"]
     init = tmp_path / "s1/checkpoints/last.pt"
-    train_from_config(_cfg(tiny_bop, tmp_path / "s2", "stage=confidence", f"init_ckpt={init}", "trainer.epochs=1",
-               "logger.enabled=false"))
+    train_from_config(
+        _cfg(
+            tiny_bop,
+            tmp_path / "s2",
+            "stage=confidence",
+            f"init_ckpt={init}",
+            "trainer.epochs=1",
+            "logger.enabled=false",
+        )
+    )
     a, b = _state(init), _state(tmp_path / "s2/checkpoints/last.pt")
     stage1 = [k for k in a if k.startswith("stage1.")]
     conf = [k for k in a if k.startswith("confidence.") and a[k].is_floating_point()]
@@ -144,11 +160,23 @@ def test_stage_wise_confidence_on_frozen_stage1(tiny_bop, tmp_path):
 def test_cli_smoke_writes_everything(tmp_path):
     """`hvnet train debug=smoke` on its own generated data, as a user types it."""
     out = tmp_path / "run"
-    res = subprocess.run(["hvnet", "train", "debug=smoke", f"hydra.run.dir={out}"], capture_output=True, text=True,
-                         timeout=600, cwd=tmp_path)
+    res = subprocess.run(
+        ["hvnet", "train", "debug=smoke", f"hydra.run.dir={out}"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    for f in ("checkpoints/last.pt", "checkpoints/best.pt", "metrics.json", "split.json", "train.log",
-              ".hydra/config.yaml", "smoke_data/train/000000/scene_gt.json"):
+    for f in (
+        "checkpoints/last.pt",
+        "checkpoints/best.pt",
+        "metrics.json",
+        "split.json",
+        "train.log",
+        ".hydra/config.yaml",
+        "smoke_data/train/000000/scene_gt.json",
+    ):
         assert (out / f).is_file(), f
     events = list((out / "tb").glob("events.out.tfevents.*"))
     assert events
@@ -156,8 +184,17 @@ def test_cli_smoke_writes_everything(tmp_path):
 
     acc = EventAccumulator(str(out / "tb"), size_guidance={"images": 0}).Reload()
     tags = set(acc.Tags()["scalars"])
-    assert {"train/vector_field", "train/segmentation", "train/heatmap", "train/total", "train/lr",
-            "train/images_per_s", "val/add_s_recall", "val/proj2d_recall", "val/loss/total"} <= tags
+    assert {
+        "train/vector_field",
+        "train/segmentation",
+        "train/heatmap",
+        "train/total",
+        "train/lr",
+        "train/images_per_s",
+        "val/add_s_recall",
+        "val/proj2d_recall",
+        "val/loss/total",
+    } <= tags
     # (val/kp_err_px is logged when finite: a random-weight smoke model may have no valid keypoint)
     assert {"train/panel", "val/panel"} <= set(acc.Tags()["images"])
     split = json.loads((out / "split.json").read_text())
@@ -202,10 +239,27 @@ def test_torchrun_two_processes(tiny_bop, tmp_path):
     torchrun = shutil.which("torchrun")
     cmd = [torchrun] if torchrun else [sys.executable, "-m", "torch.distributed.run"]
     out = tmp_path / "run"
-    res = subprocess.run([*cmd, "--nproc_per_node=2", "--rdzv_backend=c10d",
-                          "--rdzv_endpoint=127.0.0.1:0", "-m", "hvnet", "train", "debug=smoke", f"data.root={tiny_bop}",
-                          "trainer.epochs=1", "trainer.threads=1", "logger.image_every=0", f"hydra.run.dir={out}"],
-                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    res = subprocess.run(
+        [
+            *cmd,
+            "--nproc_per_node=2",
+            "--rdzv_backend=c10d",
+            "--rdzv_endpoint=127.0.0.1:0",
+            "-m",
+            "hvnet",
+            "train",
+            "debug=smoke",
+            f"data.root={tiny_bop}",
+            "trainer.epochs=1",
+            "trainer.threads=1",
+            "logger.image_every=0",
+            f"hydra.run.dir={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["world_size"] == 2 and summary["steps"] == 1
@@ -213,8 +267,9 @@ def test_torchrun_two_processes(tiny_bop, tmp_path):
 
 
 def test_time_budget_stops_mid_epoch_and_still_saves(tiny_bop, tmp_path):
-    s = train_from_config(_cfg(tiny_bop, tmp_path, "trainer.time_budget_min=0.0001", "trainer.epochs=5",
-                               "logger.enabled=false"))
+    s = train_from_config(
+        _cfg(tiny_bop, tmp_path, "trainer.time_budget_min=0.0001", "trainer.epochs=5", "logger.enabled=false")
+    )
     assert s["stopped_by_time_budget"] and s["epochs"] == 1 and s["steps"] == 1
     assert s["val"]["num_samples"] == 2  # the final validation ran
     assert load_checkpoint(tmp_path / "checkpoints/last.pt")["global_step"] == 1

@@ -26,13 +26,16 @@ def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
     assert compose_train(["data=linemod"]).data._target_ == "hvnet.data.sources.linemod_source"
 
 
-@pytest.mark.parametrize(("spec", "error", "match"), [
-    ({"type": "bop", "root": None}, ValueError, "data.root: required"),
-    ({"type": "bop", "root": "/nonexistent/x"}, FileNotFoundError, "data.root: dataset folder not found"),
-    ({"type": "coco", "root": "."}, ValueError, "data.type: expected one of"),
-    ({"root": "."}, ValueError, "data._target_: required"),
-    ({"type": "linemod", "_target_": "hvnet.data.sources.bop_source", "root": "."}, ValueError, "contradicts"),
-])
+@pytest.mark.parametrize(
+    ("spec", "error", "match"),
+    [
+        ({"type": "bop", "root": None}, ValueError, "data.root: required"),
+        ({"type": "bop", "root": "/nonexistent/x"}, FileNotFoundError, "data.root: dataset folder not found"),
+        ({"type": "coco", "root": "."}, ValueError, "data.type: expected one of"),
+        ({"root": "."}, ValueError, "data._target_: required"),
+        ({"type": "linemod", "_target_": "hvnet.data.sources.bop_source", "root": "."}, ValueError, "contradicts"),
+    ],
+)
 def test_bad_data_specs_name_the_key(spec, error, match):
     with pytest.raises(error, match=match):
         source_from_config(spec)

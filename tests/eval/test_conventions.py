@@ -73,8 +73,12 @@ class _ShiftedGroundTruth(torch.nn.Module):
         self.body(image)
         kp = torch.from_numpy(np.stack([self.queue.pop(0) for _ in range(image.shape[0])]))
         B, K = kp.shape[:2]
-        return {"keypoints": kp, "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
-                "confidence": torch.full((B, K), 0.5), "valid": torch.ones(B, K, dtype=torch.bool)}
+        return {
+            "keypoints": kp,
+            "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
+            "confidence": torch.full((B, K), 0.5),
+            "valid": torch.ones(B, K, dtype=torch.bool),
+        }
 
 
 # ----------------------------------------------------------------------------- models_eval (real LM-O)
@@ -92,16 +96,22 @@ def test_lmo_metrics_use_models_eval_like_bop_toolkit(lmo_root, obj_id):
     info_eval = json.loads((lmo_root / "models_eval/models_info.json").read_text())[str(obj_id)]
     np.testing.assert_allclose(obj.model_points, pts_eval)
     assert obj.diameter_mm == info_eval["diameter"] and obj.symmetric == (obj_id == 11)
-    assert (mm.points_folder, mm.num_points, mm.diameter_source) == ("models_eval", len(pts_eval),
-                                                                      "models_eval/models_info.json")
+    assert (mm.points_folder, mm.num_points, mm.diameter_source) == (
+        "models_eval",
+        len(pts_eval),
+        "models_eval/models_info.json",
+    )
     assert len(pts_eval) != len(pts_full)
 
     rng = np.random.default_rng(obj_id)
     kp3d = reader.keypoints_3d(obj_id)
-    shifted = [project(kp3d, s.K, s.R_m2c, s.t_m2c) + rng.normal(0, 4.0, (len(kp3d), 2))
-               for s in (reader.get_sample(i) for i in range(len(reader)))]
-    res = evaluate_models({"net": _ShiftedGroundTruth(shifted)}, reader, objects={obj_id: obj}, pnp="epnp",
-                          progress=False, num_examples=0)
+    shifted = [
+        project(kp3d, s.K, s.R_m2c, s.t_m2c) + rng.normal(0, 4.0, (len(kp3d), 2))
+        for s in (reader.get_sample(i) for i in range(len(reader)))
+    ]
+    res = evaluate_models(
+        {"net": _ShiftedGroundTruth(shifted)}, reader, objects={obj_id: obj}, pnp="epnp", progress=False, num_examples=0
+    )
     assert len(res.records) == len(reader) and all(r.success for r in res.records)
     for r in res.records:
         s = reader.get_sample(r.index)
@@ -118,13 +128,28 @@ def test_lmo_metrics_use_models_eval_like_bop_toolkit(lmo_root, obj_id):
 
 def test_run_eval_on_lmo_records_points_and_diameters(lmo_root, tmp_path):
     out = tmp_path / "run"
-    res = run_eval(load_config("eval", ["oracle=true", f"data.root={lmo_root}", "data.obj_id=8", "data.max_images=2",
-                                        f"out_dir={out}", "progress=false", "num_overlays=0"]))
+    res = run_eval(
+        load_config(
+            "eval",
+            [
+                "oracle=true",
+                f"data.root={lmo_root}",
+                "data.obj_id=8",
+                "data.max_images=2",
+                f"out_dir={out}",
+                "progress=false",
+                "num_overlays=0",
+            ],
+        )
+    )
     m = _strict_load((out / "metrics.json").read_text())["oracle"]
     n_eval = len(_ply_vertices(lmo_root / "models_eval/obj_000008.ply"))
     assert m["model_points"]["folder"] == "models_eval" and m["model_points"]["count"] == {"8": n_eval}
-    assert m["diameters"] == {"source": "models_eval/models_info.json", "values": {"8": 261.472},
-                              "dataset_values": {"8": 261.472}}
+    assert m["diameters"] == {
+        "source": "models_eval/models_info.json",
+        "values": {"8": 261.472},
+        "dataset_values": {"8": 261.472},
+    }
     assert res["metrics"]["oracle"]["model_points"] == m["model_points"]
     md = (out / "metrics.md").read_text()
     assert f"Model points: `models_eval`; diameters: `models_eval/models_info.json` (obj 8: {n_eval} points" in md
@@ -141,8 +166,21 @@ def test_pvnet_diameters_on_lmo(lmo_root, tmp_path):
         assert mm.points_folder == "models_eval"  # the points stay bop_toolkit's
     assert PVNET_LINEMOD_DIAMETERS_MM["glue"] == pytest.approx(164.857)
     out = tmp_path / "run"
-    run_eval(load_config("eval", ["oracle=true", f"data.root={lmo_root}", "data.obj_id=11", "data.max_images=1",
-                                  f"out_dir={out}", "progress=false", "num_overlays=0", "eval.diameters=pvnet"]))
+    run_eval(
+        load_config(
+            "eval",
+            [
+                "oracle=true",
+                f"data.root={lmo_root}",
+                "data.obj_id=11",
+                "data.max_images=1",
+                f"out_dir={out}",
+                "progress=false",
+                "num_overlays=0",
+                "eval.diameters=pvnet",
+            ],
+        )
+    )
     d = _strict_load((out / "metrics.json").read_text())["oracle"]["diameters"]
     assert d["source"] == "pvnet" and d["values"] == {"11": pytest.approx(164.857)}
     assert d["dataset_values"] == {"11": pytest.approx(175.889)}
@@ -159,8 +197,19 @@ def test_pvnet_diameters_refuse_an_object_pvnet_has_none_for(tmp_path):
     with pytest.raises(ValueError, match=r"eval\.diameters=pvnet.*no diameter for object 20 \('ring'\)"):
         metric_object(LinemodReader(tmp_path / "lm", "ring", split="test", obj_id=20), 20, diameters="pvnet")
     with pytest.raises(ValueError, match=r"eval\.diameters"):
-        run_eval(load_config("eval", ["oracle=true", f"data.root={root}", "data.obj_id=1", f"out_dir={tmp_path / 'r'}",
-                                      "progress=false", "eval.diameters=pvnet"]))
+        run_eval(
+            load_config(
+                "eval",
+                [
+                    "oracle=true",
+                    f"data.root={root}",
+                    "data.obj_id=1",
+                    f"out_dir={tmp_path / 'r'}",
+                    "progress=false",
+                    "eval.diameters=pvnet",
+                ],
+            )
+        )
 
 
 def test_a_bop_dataset_without_models_eval_uses_models(tmp_path):
@@ -179,8 +228,16 @@ def sequence_root(tmp_path_factory):
 
 
 def _ring(reader) -> dict:
-    return {1: ObjectInfo(obj_id=1, name="ring", diameter_mm=reader.models_info[1]["diameter"], symmetric=False,
-                          keypoints_3d=reader.keypoints_3d(1), model_points=reader.mesh(1).vertices)}
+    return {
+        1: ObjectInfo(
+            obj_id=1,
+            name="ring",
+            diameter_mm=reader.models_info[1]["diameter"],
+            symmetric=False,
+            keypoints_3d=reader.keypoints_3d(1),
+            model_points=reader.mesh(1).vertices,
+        )
+    }
 
 
 class _TooFewValid(torch.nn.Module):
@@ -196,8 +253,12 @@ class _TooFewValid(torch.nn.Module):
         B, K = image.shape[0], self.k
         valid = torch.zeros(B, K, dtype=torch.bool)
         valid[:, :3] = True
-        return {"keypoints": torch.full((B, K, 2), 10.0), "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
-                "confidence": torch.full((B, K), 0.5), "valid": valid}
+        return {
+            "keypoints": torch.full((B, K, 2), 10.0),
+            "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
+            "confidence": torch.full((B, K), 0.5),
+            "valid": valid,
+        }
 
 
 def test_metrics_json_is_strict_and_says_why_a_field_is_null(sequence_root, tmp_path):
@@ -266,8 +327,15 @@ class _Broken(torch.nn.Module):
 
 def test_a_method_with_no_instance_has_null_variants_with_a_reason(sequence_root):
     reader = BopReader(sequence_root, split="test")
-    res = evaluate_models({"broken": _Broken(), ORACLE: ORACLE}, reader, objects=_ring(reader), pnp="epnp",
-                          progress=False, indices=[0, 1], num_examples=0)
+    res = evaluate_models(
+        {"broken": _Broken(), ORACLE: ORACLE},
+        reader,
+        objects=_ring(reader),
+        pnp="epnp",
+        progress=False,
+        indices=[0, 1],
+        num_examples=0,
+    )
     m = metrics_json(res)
     assert m["broken"]["variants"] == {"epnp": None} and m["broken"]["num_instances"] == 0
     assert m["broken"]["nulls"]["variants.epnp"].startswith("no instance of this method was evaluated")
@@ -289,8 +357,22 @@ def _box_mesh() -> Mesh:
     """A 90 × 60 × 40 mm box (in metres, PVNet's unit)."""
     v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
     v *= np.array([0.045, 0.03, 0.02])
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return Mesh(v, f)
 
 
@@ -318,9 +400,21 @@ def _make_linemod(root: Path, name: str, n: int = 2) -> Path:
 def test_bop19_name_of_linemod_layout_data_parses_as_lm_test(tmp_path):
     _make_linemod(tmp_path / "linemod", "duck")
     out = tmp_path / "run"
-    res = run_eval(load_config("eval", ["data=linemod", f"data.root={tmp_path / 'linemod'}", "data.obj_name=duck",
-                                        "data.split=test", "oracle=true", f"out_dir={out}", "progress=false",
-                                        "num_overlays=0"]))
+    res = run_eval(
+        load_config(
+            "eval",
+            [
+                "data=linemod",
+                f"data.root={tmp_path / 'linemod'}",
+                "data.obj_name=duck",
+                "data.split=test",
+                "oracle=true",
+                f"out_dir={out}",
+                "progress=false",
+                "num_overlays=0",
+            ],
+        )
+    )
     (csv_file,) = (out / "bop19").iterdir()
     assert _bop_toolkit_parse(csv_file.name) == ("oracle", "lm", "test")
     assert csv_file.name == "oracle_lm-test.csv"
@@ -329,19 +423,35 @@ def test_bop19_name_of_linemod_layout_data_parses_as_lm_test(tmp_path):
     mp = res["metrics"]["oracle"]["model_points"]
     assert mp["folder"] == "duck" and res["metrics"]["oracle"]["diameters"]["source"] == "mesh"
     # eval.diameters=pvnet accepts LINEMOD's duck (this box's 115 mm is within PVNet's 107 mm ± 20 %)
-    res = run_eval(load_config("eval", ["data=linemod", f"data.root={tmp_path / 'linemod'}", "data.obj_name=duck",
-                                        "data.split=test", "oracle=true", f"out_dir={tmp_path / 'pv'}",
-                                        "progress=false", "num_overlays=0", "eval.diameters=pvnet"]))
+    res = run_eval(
+        load_config(
+            "eval",
+            [
+                "data=linemod",
+                f"data.root={tmp_path / 'linemod'}",
+                "data.obj_name=duck",
+                "data.split=test",
+                "oracle=true",
+                f"out_dir={tmp_path / 'pv'}",
+                "progress=false",
+                "num_overlays=0",
+                "eval.diameters=pvnet",
+            ],
+        )
+    )
     assert res["metrics"]["oracle"]["diameters"]["values"] == {"9": pytest.approx(107.131)}
 
 
-@pytest.mark.parametrize("method, dataset, split, parsed", [
-    ("hvnet", "lmo", "test", ("hvnet", "lmo", "test")),
-    ("pvnet_own", "lm", "test", ("pvnet-own", "lm", "test")),
-    ("onnx_model.int8", "lm", "test", ("onnx-model-int8", "lm", "test")),
-    ("hvnet", "ring_seq", "train", ("hvnet", "ringseq", "train")),
-    ("hvnet", "lm", "train_pbr", ("hvnet", "lm", "train")),  # split type "pbr": bop_toolkit's train_pbr
-])
+@pytest.mark.parametrize(
+    "method, dataset, split, parsed",
+    [
+        ("hvnet", "lmo", "test", ("hvnet", "lmo", "test")),
+        ("pvnet_own", "lm", "test", ("pvnet-own", "lm", "test")),
+        ("onnx_model.int8", "lm", "test", ("onnx-model-int8", "lm", "test")),
+        ("hvnet", "ring_seq", "train", ("hvnet", "ringseq", "train")),
+        ("hvnet", "lm", "train_pbr", ("hvnet", "lm", "train")),  # split type "pbr": bop_toolkit's train_pbr
+    ],
+)
 def test_bop19_names_parse_back_with_bop_toolkits_rule(method, dataset, split, parsed):
     name = bop_result_name(method, dataset, split)
     assert name.endswith(".csv") and _bop_toolkit_parse(name) == parsed
@@ -351,8 +461,9 @@ def test_bop19_names_parse_back_with_bop_toolkits_rule(method, dataset, split, p
 
 def test_written_bop19_names_of_a_bop_folder_with_separators(sequence_root, tmp_path):
     reader = BopReader(sequence_root, split="test")
-    res = evaluate_models({ORACLE: ORACLE}, reader, objects=_ring(reader), pnp="epnp", progress=False, indices=[0],
-                          num_examples=0)
+    res = evaluate_models(
+        {ORACLE: ORACLE}, reader, objects=_ring(reader), pnp="epnp", progress=False, indices=[0], num_examples=0
+    )
     paths = write_reports(res, tmp_path)
     name = paths["bop_csv_oracle"].name
     assert "_" in sequence_root.name  # "ring_seq0": an underscore that must not end the method part

@@ -40,8 +40,14 @@ def sequence_root(tmp_path_factory):
 
 
 def _ring(reader, obj_id=1) -> ObjectInfo:
-    return ObjectInfo(obj_id=obj_id, name="ring", diameter_mm=reader.models_info[obj_id]["diameter"], symmetric=False,
-                      keypoints_3d=reader.keypoints_3d(obj_id), model_points=reader.mesh(obj_id).vertices)
+    return ObjectInfo(
+        obj_id=obj_id,
+        name="ring",
+        diameter_mm=reader.models_info[obj_id]["diameter"],
+        symmetric=False,
+        keypoints_3d=reader.keypoints_3d(obj_id),
+        model_points=reader.mesh(obj_id).vertices,
+    )
 
 
 def _objects(reader, obj_id=1):
@@ -50,8 +56,12 @@ def _objects(reader, obj_id=1):
 
 def _tiny_hvnet(kp3d, seed=0):
     torch.manual_seed(seed)
-    return HVNet(num_keypoints=len(kp3d), keypoints_3d=kp3d, stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
-                 confidence={"channels": [8, 8, 8, 8]})
+    return HVNet(
+        num_keypoints=len(kp3d),
+        keypoints_3d=kp3d,
+        stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+        confidence={"channels": [8, 8, 8, 8]},
+    )
 
 
 class ScriptedNet(torch.nn.Module):
@@ -68,8 +78,12 @@ class ScriptedNet(torch.nn.Module):
         kp = torch.from_numpy(np.stack([self.queue.pop(0) for _ in range(image.shape[0])]))
         B, K = kp.shape[:2]
         valid = torch.ones(B, K, dtype=torch.bool) if self.valid is None else torch.as_tensor(self.valid).expand(B, K)
-        return {"keypoints": kp, "covariance": torch.zeros(B, K, 2, 2), "confidence": torch.full((B, K), 0.5),
-                "valid": valid}
+        return {
+            "keypoints": kp,
+            "covariance": torch.zeros(B, K, 2, 2),
+            "confidence": torch.full((B, K), 0.5),
+            "valid": valid,
+        }
 
 
 def _gt_keypoints(reader, shift_t=(0.0, 0.0, 0.0), shift_px=(0.0, 0.0)):
@@ -88,8 +102,13 @@ def _gt_keypoints(reader, shift_t=(0.0, 0.0, 0.0), shift_px=(0.0, 0.0)):
 
 def test_oracle_keypoints_give_add_zero_and_recall_one(sequence_root):
     reader = BopReader(sequence_root, split="test")
-    res = evaluate_models({"oracle": ORACLE}, reader, objects=_objects(reader),
-                          pnp=("epnp", "epnp_refine", "weighted", "sqpnp"), progress=False)
+    res = evaluate_models(
+        {"oracle": ORACLE},
+        reader,
+        objects=_objects(reader),
+        pnp=("epnp", "epnp_refine", "weighted", "sqpnp"),
+        progress=False,
+    )
     assert len(res.records) == N_POS * 4 and not res.skipped
     for r in res.records:
         assert r.success and r.add_s_err_mm < 1e-2 and r.proj2d_err_px < 1e-3 and r.rot_err_deg < 1e-3
@@ -106,8 +125,15 @@ def test_oracle_keypoints_give_add_zero_and_recall_one(sequence_root):
 def test_crops_keep_the_pose(sequence_root):
     """input_size crops move the principal point; the oracle's pose is still the ground truth."""
     reader = BopReader(sequence_root, split="test")
-    res = evaluate_models({"oracle": ORACLE}, reader, objects=_objects(reader), pnp="epnp", progress=False,
-                          input_size=(64, 64), num_examples=1)
+    res = evaluate_models(
+        {"oracle": ORACLE},
+        reader,
+        objects=_objects(reader),
+        pnp="epnp",
+        progress=False,
+        input_size=(64, 64),
+        num_examples=1,
+    )
     assert res.examples[0]["rgb"].shape == (64, 64, 3)
     gt = json.loads((sequence_root / "test/000000/scene_gt.json").read_text())
     for r in res.records:
@@ -209,8 +235,15 @@ def test_each_method_gets_the_input_it_declares(sequence_root):
     """A uint8 method gets the samples' bytes (crops included); the others the normalised floats."""
     reader = BopReader(sequence_root, split="test")
     net = BytesNet(_gt_keypoints(reader)[:2])
-    res = evaluate_models({"bytes": net, ORACLE: ORACLE}, reader, objects=_objects(reader), pnp="epnp",
-                          progress=False, indices=[0, 1], batch_size=2)
+    res = evaluate_models(
+        {"bytes": net, ORACLE: ORACLE},
+        reader,
+        objects=_objects(reader),
+        pnp="epnp",
+        progress=False,
+        indices=[0, 1],
+        batch_size=2,
+    )
     assert len(net.seen) == 1 and net.seen[0].dtype == np.uint8
     np.testing.assert_array_equal(net.seen[0], np.stack([reader.get_sample(i).rgb for i in (0, 1)]))
     assert all(r.success and r.kp_err_px < 1e-3 for r in res.records)
@@ -225,8 +258,14 @@ def test_each_method_gets_the_input_it_declares(sequence_root):
 def test_failures_carry_the_shared_status_and_its_reason(sequence_root):
     """The statuses are hvnet.pose's (one policy with the onboard runtime); the reason is the message."""
     reader = BopReader(sequence_root, split="test")
-    res = evaluate_models({"few": ScriptedNet(_gt_keypoints(reader)[:1], valid=np.arange(9) < 3)}, reader,
-                          objects=_objects(reader), pnp="epnp", progress=False, indices=[0])
+    res = evaluate_models(
+        {"few": ScriptedNet(_gt_keypoints(reader)[:1], valid=np.arange(9) < 3)},
+        reader,
+        objects=_objects(reader),
+        pnp="epnp",
+        progress=False,
+        indices=[0],
+    )
     (r,) = res.records
     assert r.status == "too_few_keypoints" and r.status in STATUSES and "3 of 9" in r.message
     assert r.R is None and r.reproj_err_px == np.inf
@@ -237,8 +276,9 @@ def test_batches_give_the_per_image_results(sequence_root):
     kp3d = reader.keypoints_3d(1)
     net = _tiny_hvnet(kp3d)
     one = evaluate_models({"hvnet": net}, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0, 1])
-    two = evaluate_models({"hvnet": net}, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0, 1],
-                          batch_size=2)
+    two = evaluate_models(
+        {"hvnet": net}, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0, 1], batch_size=2
+    )
     assert [r.kp_err_px for r in one.records] == pytest.approx([r.kp_err_px for r in two.records], abs=1e-3)
     assert net.training is True  # the caller's mode is restored
 
@@ -258,8 +298,14 @@ def test_reports_of_tiny_random_models(sequence_root, tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert list(metrics) == ["hvnet", "pvnet", "oracle"]
     for m in metrics.values():
-        for key in ("add_s_recall", "proj2d_recall", "rot_err_deg_mean", "trans_err_mm_mean", "kp_err_px_mean",
-                    "num_images"):
+        for key in (
+            "add_s_recall",
+            "proj2d_recall",
+            "rot_err_deg_mean",
+            "trans_err_mm_mean",
+            "kp_err_px_mean",
+            "num_images",
+        ):
             assert key in m
         assert m["num_images"] == N_POS and m["pnp"] == "epnp"
         assert set(m["variants"]) == {"epnp", "epnp_refine", "weighted"}
@@ -317,8 +363,18 @@ def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, 
     hv = save_checkpoint(tmp_path / "hv.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64))
     pv = save_checkpoint(tmp_path / "pv.pt", PVNet.from_stage1(_tiny_hvnet(kp3d, seed=1)), obj=obj, input_size=(64, 64))
     out = tmp_path / "run"
-    cfg = _eval_cfg([f"ckpt={hv}", f"pvnet_ckpt={pv}", f"data.root={sequence_root}", "data.max_images=2",
-                     f"out_dir={out}", "progress=false", "num_overlays=1", "pnp=[epnp]"])
+    cfg = _eval_cfg(
+        [
+            f"ckpt={hv}",
+            f"pvnet_ckpt={pv}",
+            f"data.root={sequence_root}",
+            "data.max_images=2",
+            f"out_dir={out}",
+            "progress=false",
+            "num_overlays=1",
+            "pnp=[epnp]",
+        ]
+    )
     res = run_eval(cfg)
     assert list(res["metrics"]) == ["hvnet", "pvnet", "pvnet_own"]
     assert res["metrics"]["hvnet"]["num_images"] == 2  # data.obj_id came from the checkpoint
@@ -335,8 +391,16 @@ def test_run_eval_without_a_checkpoint_says_what_is_missing(tmp_path):
 def test_debug_smoke_writes_everything(tmp_path):
     out = tmp_path / "smoke"
     res = run_eval(_eval_cfg(["debug=smoke", "smoke.num_images=4", f"out_dir={out}", "progress=false"]))
-    for rel in ("metrics.json", "metrics.md", "per_image.csv", "eval_info.json", "plots/error_cdfs.png",
-                "plots/fig16_position_error.png", "plots/fig17_angle_error.png", "smoke_ckpt.pt"):
+    for rel in (
+        "metrics.json",
+        "metrics.md",
+        "per_image.csv",
+        "eval_info.json",
+        "plots/error_cdfs.png",
+        "plots/fig16_position_error.png",
+        "plots/fig17_angle_error.png",
+        "smoke_ckpt.pt",
+    ):
         assert (out / rel).is_file(), rel
     assert sorted(p.name.split("_")[0] for p in (out / "bop19").iterdir()) == ["hvnet", "oracle", "pvnet"]
     assert list((out / "overlays").glob("*.png"))
@@ -365,12 +429,20 @@ def test_lmo_oracle_every_instance_of_the_first_images(lmo_root, obj_id):
     ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:12]
     reader = _PosesOnlyReader(lmo_root, split="test", obj_ids=[obj_id], image_ids=ids)
     info = reader.models_info[obj_id]
-    objects = {obj_id: ObjectInfo(obj_id=obj_id, name=str(obj_id), diameter_mm=info["diameter"],
-                                  symmetric=is_symmetric(info), keypoints_3d=reader.keypoints_3d(obj_id),
-                                  model_points=reader.mesh(obj_id).vertices)}
+    objects = {
+        obj_id: ObjectInfo(
+            obj_id=obj_id,
+            name=str(obj_id),
+            diameter_mm=info["diameter"],
+            symmetric=is_symmetric(info),
+            keypoints_3d=reader.keypoints_3d(obj_id),
+            model_points=reader.mesh(obj_id).vertices,
+        )
+    }
     assert objects[obj_id].symmetric == (obj_id == 10)
-    res = evaluate_models({"oracle": ORACLE}, reader, objects=objects, pnp=("epnp", "weighted"), progress=False,
-                          num_examples=0)
+    res = evaluate_models(
+        {"oracle": ORACLE}, reader, objects=objects, pnp=("epnp", "weighted"), progress=False, num_examples=0
+    )
     for v in res.pnp:
         m = res.metrics("oracle", v, obj_id=obj_id)
         assert m["num_instances"] == len(reader) >= 10 and m["num_failed"] == 0

@@ -20,8 +20,15 @@ def tiny_ckpt(tmp_path_factory):
     from hvnet.checkpoint import save_checkpoint
 
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_checkpoint(path, tiny_hvnet(), obj=ring_object(), input_size=SIZE, camera_K=K_TINY, config=CONFIG,
-                    metrics={"add_s_recall": 0.0})
+    save_checkpoint(
+        path,
+        tiny_hvnet(),
+        obj=ring_object(),
+        input_size=SIZE,
+        camera_K=K_TINY,
+        config=CONFIG,
+        metrics={"add_s_recall": 0.0},
+    )
     return path
 
 
@@ -31,8 +38,12 @@ def hvnet_export(tiny_ckpt, tmp_path_factory):
     from hvnet.export import ParityOptions, export_onnx
 
     with torch.no_grad():
-        return export_onnx(tiny_ckpt, tmp_path_factory.mktemp("hvnet") / "model.onnx",
-                           parity=ParityOptions(num_images=3), progress=False)
+        return export_onnx(
+            tiny_ckpt,
+            tmp_path_factory.mktemp("hvnet") / "model.onnx",
+            parity=ParityOptions(num_images=3),
+            progress=False,
+        )
 
 
 @pytest.fixture(scope="session")
@@ -41,9 +52,13 @@ def pvnet_export(tiny_ckpt, tmp_path_factory):
     exercised by ``hvnet_export``, whose stage 1 is the same code)."""
     from hvnet.export import GraphOptions, ParityOptions, export_onnx
 
-    return export_onnx(tiny_ckpt, tmp_path_factory.mktemp("pvnet") / "pvnet.onnx",
-                       graph=GraphOptions(variant="pvnet", dynamic=False), parity=ParityOptions(num_images=2),
-                       progress=False)
+    return export_onnx(
+        tiny_ckpt,
+        tmp_path_factory.mktemp("pvnet") / "pvnet.onnx",
+        graph=GraphOptions(variant="pvnet", dynamic=False),
+        parity=ParityOptions(num_images=2),
+        progress=False,
+    )
 
 
 @pytest.fixture(scope="session")

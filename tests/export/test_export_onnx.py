@@ -41,8 +41,16 @@ def test_file_is_self_contained_opset_18_with_symbolic_batch_height_width(hvnet_
     dims = [d.dim_param or d.dim_value for d in m.graph.input[0].type.tensor_type.shape.dim]
     assert dims[1] == 3 and all(isinstance(dims[i], str) and dims[i] for i in (0, 2, 3)), dims
     assert m.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.UINT8
-    assert [o.name for o in m.graph.output] == ["keypoints", "scores", "confidence", "covariance", "valid", "mask",
-                                                "vectors", "heatmaps"]
+    assert [o.name for o in m.graph.output] == [
+        "keypoints",
+        "scores",
+        "confidence",
+        "covariance",
+        "valid",
+        "mask",
+        "vectors",
+        "heatmaps",
+    ]
     # the weights are inside: the file is at least as large as the float32 parameters
     n_params = sum(p.numel() for p in tiny_hvnet().parameters())
     assert path.stat().st_size > 4 * n_params
@@ -59,8 +67,7 @@ def test_export_parity_passed_on_its_images(hvnet_export):
 def test_onnxruntime_matches_torch_at_other_batches_and_sizes(hvnet_export, tiny_ckpt, ring_images, size_key, batch):
     model = build_model(load_checkpoint(tiny_ckpt))
     images = ring_images[size_key][:batch]
-    rep = parity_check(hvnet_export.path, model, images, normalize=hvnet_export.metadata["normalize"],
-                       variant="hvnet")
+    rep = parity_check(hvnet_export.path, model, images, normalize=hvnet_export.metadata["normalize"], variant="hvnet")
     assert rep["passed"] and rep["images"] == batch
     assert max(rep["max_abs"].values()) <= 1e-4
     # keypoints equal to 0.05 px wherever the arg-max is not a near tie (and those are reproduced
@@ -94,8 +101,13 @@ def test_metadata_round_trip(hvnet_export, tiny_ckpt):
 def test_a_model_that_differs_fails_the_parity_check(hvnet_export, ring_images):
     other = tiny_hvnet(seed=1)  # same architecture, other weights
     with pytest.raises(ParityError, match="mask|vectors|heatmaps") as err:
-        parity_check(hvnet_export.path, other, ring_images["size1"][:1], normalize=hvnet_export.metadata["normalize"],
-                     variant="hvnet")
+        parity_check(
+            hvnet_export.path,
+            other,
+            ring_images["size1"][:1],
+            normalize=hvnet_export.metadata["normalize"],
+            variant="hvnet",
+        )
     assert err.value.report["passed"] is False
 
 
@@ -137,8 +149,14 @@ def test_int8_quantisation_of_the_dynamic_graph(hvnet_export, ring_images, tmp_p
 
 
 def test_export_onnx_int8_keeps_the_fp32_graph_and_reports_the_deviation(tiny_ckpt, tmp_path):
-    res = export_onnx(tiny_ckpt, tmp_path / "m.onnx", graph=GraphOptions(precision="int8", dynamic=False),
-                      parity=ParityOptions(num_images=2), int8=Int8Options(num_calibration=3), progress=False)
+    res = export_onnx(
+        tiny_ckpt,
+        tmp_path / "m.onnx",
+        graph=GraphOptions(precision="int8", dynamic=False),
+        parity=ParityOptions(num_images=2),
+        int8=Int8Options(num_calibration=3),
+        progress=False,
+    )
     assert res.precision == "int8" and res.path == tmp_path / "m.onnx"
     assert res.fp32_path == tmp_path / "m.fp32.onnx" and read_metadata(res.fp32_path).precision == "fp32"
     assert read_metadata(res.path).raw["parity"]["int8_vs_fp32"]["images"] == 2
@@ -151,8 +169,18 @@ def test_hvnet_export_cli_fp16(tiny_ckpt, tmp_path):
     from hvnet.cli import run_hydra
 
     out = tmp_path / "half.onnx"
-    run_hydra("export", [f"ckpt={tiny_ckpt}", f"output={out}", "precision=fp16", "dynamic=false",
-                         "parity.num_images=1", "progress=false", f"hydra.run.dir={tmp_path / 'run'}"])
+    run_hydra(
+        "export",
+        [
+            f"ckpt={tiny_ckpt}",
+            f"output={out}",
+            "precision=fp16",
+            "dynamic=false",
+            "parity.num_images=1",
+            "progress=false",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ],
+    )
     info = read_metadata(out)
     assert info.precision == "fp16" and info.raw["parity"]["passed"]
     m = onnx.load(str(out))
@@ -163,8 +191,12 @@ def test_hvnet_export_cli_fp16(tiny_ckpt, tmp_path):
 def test_export_bad_arguments(tiny_ckpt, tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         export_onnx(tmp_path / "nope.pt", tmp_path / "x.onnx")
-    for kwargs, match in (({"precision": "int4"}, "precision"), ({"opset": 17}, "opset"),
-                          ({"example_batch": 1}, "example_batch"), ({"variant": "yolo"}, "variant")):
+    for kwargs, match in (
+        ({"precision": "int4"}, "precision"),
+        ({"opset": 17}, "opset"),
+        ({"example_batch": 1}, "example_batch"),
+        ({"variant": "yolo"}, "variant"),
+    ):
         with pytest.raises(ValueError, match=match):
             export_onnx(tiny_ckpt, tmp_path / "x.onnx", graph=GraphOptions(**kwargs), progress=False)
     with pytest.raises(ValueError, match="output"):

@@ -32,8 +32,13 @@ CROP = (64, 64)  # the checkpoints' input size: crops, not the dataset's 96×128
 
 def bop_object(name: str = "obj_000001") -> ObjectInfo:
     """Object 1 of a BOP folder (the docking ring rendered by hvnet synth), named as BOP names it."""
-    return ObjectInfo(obj_id=1, name=name, diameter_mm=469.0, symmetric=False,
-                      keypoints_3d=builtin_object("docking_ring").keypoints_3d)
+    return ObjectInfo(
+        obj_id=1,
+        name=name,
+        diameter_mm=469.0,
+        symmetric=False,
+        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+    )
 
 
 def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvnet.data.sources.bop_source") -> dict:
@@ -41,15 +46,23 @@ def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvne
 
 
 def checkpoint(path, config: dict, name: str = "obj_000001", camera_K=None, camera_size=None):
-    return save_checkpoint(path, tiny_hvnet(), obj=bop_object(name), input_size=CROP, camera_K=camera_K,
-                           camera_size=camera_size, config=config)
+    return save_checkpoint(
+        path,
+        tiny_hvnet(),
+        obj=bop_object(name),
+        input_size=CROP,
+        camera_K=camera_K,
+        camera_size=camera_size,
+        config=config,
+    )
 
 
 @pytest.fixture(scope="module")
 def bop_root(tmp_path_factory):
     """A BOP folder with a train split of 3 images (96×128) of object 1, and its models/."""
-    return make_smoke_dataset(tmp_path_factory.mktemp("bop") / "ring", "docking_ring", num_images=3, width=128,
-                              height=96, split="train")
+    return make_smoke_dataset(
+        tmp_path_factory.mktemp("bop") / "ring", "docking_ring", num_images=3, width=128, height=96, split="train"
+    )
 
 
 def test_plan_prefers_given_then_recorded_dataset_then_mesh_then_builtin(bop_root, tmp_path):
@@ -85,8 +98,15 @@ def test_a_recorded_linemod_folder_gives_its_images(tmp_path):
     for i in range(4):
         cv2.imwrite(str(d / "JPEGImages" / f"{i:06d}.jpg"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
     (d / "train.txt").write_text("".join(f"data/linemod/cat/JPEGImages/{i:06d}.jpg\n" for i in (0, 2, 3)))
-    config = {"data": {"_target_": "hvnet.data.sources.linemod_source", "root": str(tmp_path / "linemod"),
-                       "obj_name": "cat", "split": "train", "obj_id": None}}
+    config = {
+        "data": {
+            "_target_": "hvnet.data.sources.linemod_source",
+            "root": str(tmp_path / "linemod"),
+            "obj_name": "cat",
+            "split": "train",
+            "obj_id": None,
+        }
+    }
     plan = plan_images(bop_object(), config)
     assert plan.linemod and plan.dataset == d and plan.split == "train" and plan.problem is None
     got = load_planned(plan, 5)
@@ -115,8 +135,13 @@ def test_no_dataset_and_nothing_to_render_names_the_override(tmp_path):
 
 def test_a_recorded_dataset_without_images_of_the_object_falls_back_to_renders(bop_root):
     """Object 5 has no image in the folder: the built-in object is rendered and the reason kept."""
-    obj = ObjectInfo(obj_id=5, name="docking_ring", diameter_mm=469.0, symmetric=False,
-                     keypoints_3d=builtin_object("docking_ring").keypoints_3d)
+    obj = ObjectInfo(
+        obj_id=5,
+        name="docking_ring",
+        diameter_mm=469.0,
+        symmetric=False,
+        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+    )
     got = load_planned(plan_images(obj, data_config(bop_root, obj_id=5)), 1, size=(32, 40))
     assert len(got.images) == 1 and got.images[0].shape == (32, 40, 3) and got.camera_size == (32, 40)
     assert "synthetic images of docking_ring" in got.where and "has no image of object 5" in got.where
@@ -129,8 +154,16 @@ def test_export_reads_the_recorded_bop_dataset_and_the_runtime_checks_its_camera
     K = BopReader(bop_root, split="train").images[0].K
     ckpt = checkpoint(tmp_path / "bop.pt", data_config(bop_root), camera_K=K)  # an older checkpoint: no camera_size
     out = tmp_path / "m.onnx"
-    rc = main(["export", f"ckpt={ckpt}", f"output={out}", "dynamic=false", "parity.num_images=2",
-               f"hydra.run.dir={tmp_path / 'run'}"])
+    rc = main(
+        [
+            "export",
+            f"ckpt={ckpt}",
+            f"output={out}",
+            "dynamic=false",
+            "parity.num_images=2",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ]
+    )
     assert rc == 0
     console = "".join(capfd.readouterr())
     assert "hvnet export:" in console and "passed" in console and "parity images:" in console
@@ -162,8 +195,9 @@ def test_export_renders_the_mesh_of_a_dataset_whose_images_are_gone(bop_root, tm
     root = tmp_path / "ring"
     shutil.copytree(bop_root / "models", root / "models")
     ckpt = checkpoint(tmp_path / "c.pt", data_config(root), camera_K=LINEMOD_K, camera_size=(480, 640))
-    res = export_onnx(ckpt, tmp_path / "m.onnx", graph=GraphOptions(dynamic=False),
-                      parity=ParityOptions(num_images=1), progress=False)
+    res = export_onnx(
+        ckpt, tmp_path / "m.onnx", graph=GraphOptions(dynamic=False), parity=ParityOptions(num_images=1), progress=False
+    )
     info = read_metadata(res.path)
     where = info.raw["export"]["images"]
     assert "synthetic images of the mesh" in where and str(root / "models" / "obj_000001.ply") in where

@@ -94,15 +94,22 @@ def test_statuses_and_the_pnp_round_trip(hvnet_export, monkeypatch):
     def fake_predict(valid, conf, mask_px):
         mask = np.zeros(SIZE, np.float32)
         mask.flat[:mask_px] = 1.0
-        return lambda image: {"keypoints": kp2d.copy(), "confidence": conf, "valid": valid,
-                              "covariance": np.tile(0.5 * np.eye(2), (9, 1, 1)), "mask": mask,
-                              "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0}}
+        return lambda image: {
+            "keypoints": kp2d.copy(),
+            "confidence": conf,
+            "valid": valid,
+            "covariance": np.tile(0.5 * np.eye(2), (9, 1, 1)),
+            "mask": mask,
+            "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
+        }
 
     img = np.zeros((*SIZE, 3), np.uint8)
-    for name, valid, conf, mask_px in (("ok", np.ones(9, bool), np.full(9, 0.9), 500),
-                                       ("no_object", np.ones(9, bool), np.full(9, 0.9), 3),
-                                       ("too_few", np.arange(9) < 3, np.full(9, 0.9), 500),
-                                       ("low_conf", np.ones(9, bool), np.r_[np.full(3, 0.9), np.full(6, 0.01)], 500)):
+    for name, valid, conf, mask_px in (
+        ("ok", np.ones(9, bool), np.full(9, 0.9), 500),
+        ("no_object", np.ones(9, bool), np.full(9, 0.9), 3),
+        ("too_few", np.arange(9) < 3, np.full(9, 0.9), 500),
+        ("low_conf", np.ones(9, bool), np.r_[np.full(3, 0.9), np.full(6, 0.01)], 500),
+    ):
         monkeypatch.setattr(est, "predict", fake_predict(valid, conf, mask_px))
         est.min_confidence = 0.5
         cases[name] = est.estimate(img, K)
@@ -184,8 +191,20 @@ def test_hvnet_infer_cli(hvnet_export, ring_images, tmp_path, capsys):
     K = ring_images["K1"]
     cam.write_text(json.dumps({"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": 128}))
     out = tmp_path / "over" / "overlay.png"
-    rc = main(["--model", str(hvnet_export.path), "--image", str(img_path), "--camera", str(cam), "--out", str(out),
-               "--threads", "1"])
+    rc = main(
+        [
+            "--model",
+            str(hvnet_export.path),
+            "--image",
+            str(img_path),
+            "--camera",
+            str(cam),
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+        ]
+    )
     res = json.loads(capsys.readouterr().out)
     assert rc == (0 if res["status"] == "ok" else 1)
     np.testing.assert_allclose(res["K"], K)
@@ -237,11 +256,23 @@ def test_onboard_path_runs_with_torch_unimportable(hvnet_export, pvnet_export, r
     img_path = tmp_path / "frame.png"
     img = ring_images["size1"][1]
     cv2.imwrite(str(img_path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    proc = subprocess.run([sys.executable, "-c", _NO_TORCH, str(hvnet_export.path), str(pvnet_export.path),
-                           str(img_path), str(tmp_path / "o.png")], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _NO_TORCH,
+            str(hvnet_export.path),
+            str(pvnet_export.path),
+            str(img_path),
+            str(tmp_path / "o.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT"))
-    out = json.loads(line[len("RESULT"):])
+    out = json.loads(line[len("RESULT") :])
     assert out["loaded"] == []
     assert out["cli_rc"] in (0, 1) and (tmp_path / "o.png").is_file()
     # same numbers as in this (torch-importing) process
@@ -251,8 +282,7 @@ def test_onboard_path_runs_with_torch_unimportable(hvnet_export, pvnet_export, r
         np.testing.assert_allclose(out[variant]["keypoints"], here.keypoints, atol=1e-9)
 
 
-def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export, pvnet_export, tiny_ckpt,
-                                                                    ring_images):
+def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export, pvnet_export, tiny_ckpt, ring_images):
     """hvnet.benchmarks.inference.TorchEstimator (torch eager behind the runtime's interface) gives
     the onnxruntime estimator's keypoints: the benchmark compares like with like."""
     from hvnet.benchmarks.inference import TorchEstimator, dense_conv_rate
@@ -270,8 +300,12 @@ def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export
                 np.testing.assert_array_equal(t["valid"], o["valid"])
                 assert np.mean(np.linalg.norm(t["keypoints"] - o["keypoints"], axis=1) <= 0.05) >= 0.8
             assert set(t["timings"]) == {"preprocess", "network", "voting"}
-        assert TorchEstimator(m, ort_est.info).estimate(img, K).status in ("ok", "no_object", "too_few_keypoints",
-                                                                           "pnp_failed")
+        assert TorchEstimator(m, ort_est.info).estimate(img, K).status in (
+            "ok",
+            "no_object",
+            "too_few_keypoints",
+            "pnp_failed",
+        )
     rate = dense_conv_rate(threads=1, repeats=1, channels=8, size=(16, 16))
     assert all(rate[k] > 0 for k in ("ort_fp32_gflops", "ort_int8_gflops", "torch_fp32_gflops"))
 
@@ -288,19 +322,30 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=4, sequence=True)
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(config_name="eval", overrides=[
-            f"ckpt={tiny_ckpt}", f"onnx=[{hvnet_export.path},{pvnet_export.path}]", f"data.root={root}",
-            "pnp=[epnp]", "progress=false", "num_overlays=1", f"out_dir={tmp_path / 'run'}", "threads=1"])
+        cfg = compose(
+            config_name="eval",
+            overrides=[
+                f"ckpt={tiny_ckpt}",
+                f"onnx=[{hvnet_export.path},{pvnet_export.path}]",
+                f"data.root={root}",
+                "pnp=[epnp]",
+                "progress=false",
+                "num_overlays=1",
+                f"out_dir={tmp_path / 'run'}",
+                "threads=1",
+            ],
+        )
     res = run_eval(cfg)
     assert list(res["metrics"]) == ["hvnet", "pvnet", "onnx_model", "onnx_pvnet"]
-    recs = {m: sorted((r for r in res["result"].records if r.method == m), key=lambda r: r.index)
-            for m in res["metrics"]}
+    recs = {
+        m: sorted((r for r in res["result"].records if r.method == m), key=lambda r: r.index) for m in res["metrics"]
+    }
     assert all(len(v) == 4 for v in recs.values())
     a, b = recs["hvnet"], recs["onnx_model"]
     assert sum(np.isfinite(r.kp_err_px) for r in a) >= 2  # something to compare
     np.testing.assert_allclose([r.kp_err_px for r in b], [r.kp_err_px for r in a], atol=0.05)
     assert [r.status for r in b] == [r.status for r in a]
-    ok = [(x, y) for x, y in zip(a, b) if x.R is not None and y.R is not None]
+    ok = [(x, y) for x, y in zip(a, b, strict=True) if x.R is not None and y.R is not None]
     for x, y in ok:
         assert abs(x.proj2d_err_px - y.proj2d_err_px) < 0.5
     # The file gets the camera's bytes: the evaluator's input for it is the uint8 image exactly,
@@ -310,7 +355,9 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
     assert input_kind(m) == INPUT_RGB_UINT8
     x = method_input([img], input_kind(m))
     np.testing.assert_array_equal(x[0].numpy(), img)
-    np.testing.assert_array_equal(m(x)["keypoints"][0].numpy(), m.estimator.predict(img)["keypoints"].astype(np.float32))
+    np.testing.assert_array_equal(
+        m(x)["keypoints"][0].numpy(), m.estimator.predict(img)["keypoints"].astype(np.float32)
+    )
     with pytest.raises(FileNotFoundError, match="onnx: no such file"):
         OnnxPoseModel(tmp_path / "missing.onnx")
 
@@ -323,9 +370,18 @@ def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadat
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(config_name="eval", overrides=[
-            f"onnx=[{hvnet_export.path}]", f"data.root={root}", "pnp=[epnp]", "progress=false",
-            "num_overlays=0", f"out_dir={tmp_path / 'run'}", "oracle=true"])
+        cfg = compose(
+            config_name="eval",
+            overrides=[
+                f"onnx=[{hvnet_export.path}]",
+                f"data.root={root}",
+                "pnp=[epnp]",
+                "progress=false",
+                "num_overlays=0",
+                f"out_dir={tmp_path / 'run'}",
+                "oracle=true",
+            ],
+        )
     res = run_eval(cfg)
     assert list(res["metrics"]) == ["onnx_model", "oracle"]
     assert res["metrics"]["oracle"]["num_images"] == 2 and res["metrics"]["oracle"]["add_s_recall"] == 1.0

@@ -18,9 +18,13 @@ def tiny_hvnet(seed: int = 0):
     from hvnet.models import HVNet
 
     torch.manual_seed(seed)
-    return HVNet(num_keypoints=9, keypoints_3d=builtin_object("docking_ring").keypoints_3d,
-                 stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32}, confidence={"channels": [8, 8, 8, 8]},
-                 voting={"num_seeds": 5}).eval()
+    return HVNet(
+        num_keypoints=9,
+        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+        stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+        confidence={"channels": [8, 8, 8, 8]},
+        voting={"num_seeds": 5},
+    ).eval()
 
 
 def ring_object():
@@ -28,8 +32,13 @@ def ring_object():
     from hvnet.data.objects import builtin_object
     from hvnet.pose import ObjectInfo
 
-    return ObjectInfo(obj_id=1, name="docking_ring", diameter_mm=469.0, symmetric=False,
-                      keypoints_3d=builtin_object("docking_ring").keypoints_3d)
+    return ObjectInfo(
+        obj_id=1,
+        name="docking_ring",
+        diameter_mm=469.0,
+        symmetric=False,
+        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+    )
 
 
 @contextlib.contextmanager

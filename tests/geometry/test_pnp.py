@@ -37,11 +37,21 @@ def random_problem(rng, n, planar=False, sigma=0.0):
 
 
 CASES = [
-    ("epnp", 4, False), ("epnp", 5, False), ("epnp", 9, False), ("epnp", 30, False),
-    ("sqpnp", 4, False), ("sqpnp", 9, False),
-    ("iterative", 4, False), ("iterative", 5, False), ("iterative", 6, False), ("iterative", 9, False),
-    ("ippe", 4, True), ("ippe", 9, True),
-    ("epnp", 4, True), ("epnp", 9, True), ("sqpnp", 9, True),
+    ("epnp", 4, False),
+    ("epnp", 5, False),
+    ("epnp", 9, False),
+    ("epnp", 30, False),
+    ("sqpnp", 4, False),
+    ("sqpnp", 9, False),
+    ("iterative", 4, False),
+    ("iterative", 5, False),
+    ("iterative", 6, False),
+    ("iterative", 9, False),
+    ("ippe", 4, True),
+    ("ippe", 9, True),
+    ("epnp", 4, True),
+    ("epnp", 9, True),
+    ("sqpnp", 9, True),
 ]
 
 
@@ -94,9 +104,10 @@ def test_noise_study_refinement_and_sqpnp_beat_epnp():
         r = solve_pnp(X, x, K, method="epnp", refine=True)
         s = solve_pnp(X, x, K, method="sqpnp")
         # LM minimises the sum of squared residuals (not their mean length).
-        assert np.sum(reprojection_errors(X, x, K, r.R, r.t) ** 2) <= np.sum(
-            reprojection_errors(X, x, K, e.R, e.t) ** 2
-        ) + 1e-9
+        assert (
+            np.sum(reprojection_errors(X, x, K, r.R, r.t) ** 2)
+            <= np.sum(reprojection_errors(X, x, K, e.R, e.t) ** 2) + 1e-9
+        )
         err["epnp"].append(rot_err_rad(e.R, R))
         err["epnp+lm"].append(rot_err_rad(r.R, R))
         err["sqpnp"].append(rot_err_rad(s.R, R))

@@ -37,7 +37,7 @@ def test_axis_angle_matches_opencv_rodrigues():
     rng = np.random.default_rng(0)
     w = _random_rotvecs(200, rng)
     R = axis_angle_to_matrix(w)
-    for wi, Ri in zip(w, R):
+    for wi, Ri in zip(w, R, strict=True):
         np.testing.assert_allclose(Ri, cv2.Rodrigues(wi)[0], atol=1e-12)
         np.testing.assert_allclose(matrix_to_axis_angle(Ri), cv2.Rodrigues(Ri)[0].ravel(), atol=1e-9)
 
@@ -87,9 +87,7 @@ def test_lv_papers_rz_ry_is_the_alpha_zero_case():
 
 def test_euler_round_trip_away_from_gimbal_lock():
     rng = np.random.default_rng(2)
-    e = np.column_stack(
-        [rng.uniform(-180, 180, 2000), rng.uniform(-89.9, 89.9, 2000), rng.uniform(-180, 180, 2000)]
-    )
+    e = np.column_stack([rng.uniform(-180, 180, 2000), rng.uniform(-89.9, 89.9, 2000), rng.uniform(-180, 180, 2000)])
     np.testing.assert_allclose(matrix_to_euler(euler_to_matrix(e)), e, atol=1e-9)
 
 

@@ -105,8 +105,11 @@ def test_voting_wiring_equals_direct_calls():
 def test_confidence_input_is_unit_vectors_and_mask():
     torch.manual_seed(0)
     hv = HVNet(2, stage1=SMALL_STAGE, confidence=SMALL_CONF, voting={"num_seeds": 4}).eval()
-    s1 = {"vectors": torch.tensor([3.0, 4.0, 0.0, 0.0]).view(1, 4, 1, 1),
-          "mask_prob": torch.full((1, 1, 1, 1), 0.25), "features": torch.zeros(1, 8, 1, 1)}
+    s1 = {
+        "vectors": torch.tensor([3.0, 4.0, 0.0, 0.0]).view(1, 4, 1, 1),
+        "mask_prob": torch.full((1, 1, 1, 1), 0.25),
+        "features": torch.zeros(1, 8, 1, 1),
+    }
     x = hv.confidence_input(s1)
     torch.testing.assert_close(x.view(5), torch.tensor([0.6, 0.8, 0.0, 0.0, 0.25]))
     hf = HVNet(2, stage1=SMALL_STAGE, confidence=SMALL_CONF, confidence_features=True)
@@ -225,9 +228,10 @@ def test_hydra_config_composes_and_instantiates(name, cls):
     from hydra.utils import instantiate
 
     with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(config_name=f"model/{name}",
-                      overrides=[f"model.stage1.decoder_channels={SMALL_STAGE['decoder_channels']}",
-                                 "model.stage1.fc_dim=64"])
+        cfg = compose(
+            config_name=f"model/{name}",
+            overrides=[f"model.stage1.decoder_channels={SMALL_STAGE['decoder_channels']}", "model.stage1.fc_dim=64"],
+        )
     assert cfg.model._target_ == f"hvnet.models.{cls.__name__}"
     assert cfg.model.backbone.weights is None and cfg.model.num_keypoints == K
     torch.manual_seed(0)

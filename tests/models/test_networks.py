@@ -22,7 +22,6 @@ from hvnet.models import (
 K = 9
 
 
-
 @pytest.fixture(scope="module")
 def stage() -> VectorFieldStage:
     torch.manual_seed(0)
@@ -170,8 +169,9 @@ def test_stage_padding_equals_manual_padding(stage):
 
 def test_normalized_vectors_and_input_scale():
     torch.manual_seed(0)
-    s = VectorFieldStage(num_keypoints=3, normalize_vectors=True, input_scale=0.5,
-                         decoder_channels=(16, 16, 8, 8), fc_dim=32).eval()
+    s = VectorFieldStage(
+        num_keypoints=3, normalize_vectors=True, input_scale=0.5, decoder_channels=(16, 16, 8, 8), fc_dim=32
+    ).eval()
     with torch.inference_mode():
         out = s(torch.randn(2, 3, 64, 80))
     assert out["vectors"].shape == (2, 6, 64, 80) and out["features"].shape == (2, 8, 64, 80)
@@ -197,9 +197,14 @@ def test_stage_rejects_bad_input_and_knobs(stage):
         stage(torch.zeros(1, 4, 32, 32))
     with pytest.raises(ValueError, match="image"):
         stage(torch.zeros(1, 3, 32, 32, dtype=torch.uint8))
-    for kwargs, name in (({"output_stride": 32}, "output_stride"), ({"seg_channels": 3}, "seg_channels"),
-                         ({"decoder_channels": (1, 2, 3)}, "decoder_channels"), ({"pad_mode": "x"}, "pad_mode"),
-                         ({"num_keypoints": 0}, "num_keypoints"), ({"input_scale": 0.0}, "input_scale")):
+    for kwargs, name in (
+        ({"output_stride": 32}, "output_stride"),
+        ({"seg_channels": 3}, "seg_channels"),
+        ({"decoder_channels": (1, 2, 3)}, "decoder_channels"),
+        ({"pad_mode": "x"}, "pad_mode"),
+        ({"num_keypoints": 0}, "num_keypoints"),
+        ({"input_scale": 0.0}, "input_scale"),
+    ):
         with pytest.raises(ValueError, match=name):
             VectorFieldStage(**kwargs)
 
@@ -237,7 +242,11 @@ def test_confidence_options():
         assert c.eval()(torch.randn(1, 41, 24, 40))["heatmaps"].shape == (1, 4, 24, 40)
     with pytest.raises(ValueError, match="x"):
         full(torch.randn(1, 8, 16, 16))
-    for kwargs, name in (({"channels": (8, 8)}, "channels"), ({"prior": 1.0}, "prior"), ({"pad_mode": "x"}, "pad_mode")):
+    for kwargs, name in (
+        ({"channels": (8, 8)}, "channels"),
+        ({"prior": 1.0}, "prior"),
+        ({"pad_mode": "x"}, "pad_mode"),
+    ):
         with pytest.raises(ValueError, match=name):
             ConfidenceNet(**kwargs)
 
@@ -245,8 +254,10 @@ def test_confidence_options():
 def test_confidence_structure_is_three_downsamplings(conf):
     """HVNet (Information 2022) §3.2: three downsamplings to 1/8, two residual blocks, three upsamplings."""
     feats = {}
-    hooks = [getattr(conf, n).register_forward_hook(lambda m, i, o, n=n: feats.__setitem__(n, o.shape))
-             for n in ("stem", "down1", "down2", "down3", "bottom", "up3", "up2", "up1")]
+    hooks = [
+        getattr(conf, n).register_forward_hook(lambda m, i, o, n=n: feats.__setitem__(n, o.shape))
+        for n in ("stem", "down1", "down2", "down3", "bottom", "up3", "up2", "up1")
+    ]
     with torch.inference_mode():
         conf(torch.randn(1, 2 * K + 1, 64, 96))
     for h in hooks:
@@ -286,15 +297,22 @@ def test_onnx_export_matches_torch(tmp_path):
     path = tmp_path / "stage.onnx"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(model, (torch.randn(2, 3, 32, 40),), str(path), dynamo=False, opset_version=18,
-                          input_names=["image"], output_names=["seg_logits", "vectors", "heatmaps"],
-                          dynamic_axes={"image": {0: "B", 2: "H", 3: "W"}})
+        torch.onnx.export(
+            model,
+            (torch.randn(2, 3, 32, 40),),
+            str(path),
+            dynamo=False,
+            opset_version=18,
+            input_names=["image"],
+            output_names=["seg_logits", "vectors", "heatmaps"],
+            dynamic_axes={"image": {0: "B", 2: "H", 3: "W"}},
+        )
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     for shape in ((2, 3, 32, 40), (1, 3, 28, 52), (3, 3, 48, 64)):
         x = torch.randn(*shape)
         with torch.inference_mode():
             ref = model(x)
         got = sess.run(None, {"image": x.numpy()})
-        for g, r in zip(got, ref):
+        for g, r in zip(got, ref, strict=True):
             assert g.shape == tuple(r.shape)
             np.testing.assert_allclose(g, r.numpy(), rtol=0, atol=1e-4)

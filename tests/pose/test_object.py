@@ -36,21 +36,25 @@ def test_checkpoint_layout_keeps_keypoints_beside_the_object():
 
 def test_copies_and_defaults():
     o = _ring()
-    assert ObjectInfo(obj_id=8, name="", diameter_mm=1.0, symmetric=0, keypoints_3d=np.zeros((4, 3))).name == \
-        "obj_000008"
+    assert (
+        ObjectInfo(obj_id=8, name="", diameter_mm=1.0, symmetric=0, keypoints_3d=np.zeros((4, 3))).name == "obj_000008"
+    )
     pts = np.random.default_rng(0).normal(size=(50, 3))
     o2 = o.with_model_points(pts).with_keypoints(pts[:5])
     assert o2.num_keypoints == 5 and o2.model_points.shape == (50, 3) and o.model_points is None
 
 
-@pytest.mark.parametrize(("field", "value", "match"), [
-    ("diameter_mm", 0.0, "diameter_mm"),
-    ("diameter_mm", float("nan"), "diameter_mm"),
-    ("keypoints_3d", np.zeros((4, 2)), "keypoints_3d"),
-    ("model_points", np.full((3, 3), np.inf), "model_points"),
-    ("bbox_3d", np.zeros((3, 3)), "bbox_3d"),
-    ("obj_id", 1.5, "obj_id"),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("diameter_mm", 0.0, "diameter_mm"),
+        ("diameter_mm", float("nan"), "diameter_mm"),
+        ("keypoints_3d", np.zeros((4, 2)), "keypoints_3d"),
+        ("model_points", np.full((3, 3), np.inf), "model_points"),
+        ("bbox_3d", np.zeros((3, 3)), "bbox_3d"),
+        ("obj_id", 1.5, "obj_id"),
+    ],
+)
 def test_bad_values_are_named(field, value, match):
     args = dict(obj_id=1, name="x", diameter_mm=10.0, symmetric=False, keypoints_3d=np.zeros((4, 3)))
     args[field] = value

@@ -107,8 +107,12 @@ def test_floor_covariance():
 
 def test_pnp_vocabulary():
     assert pnp_spec("weighted") is PNP_VARIANTS["weighted"] and PNP_VARIANTS["weighted"].weighted
-    assert PNP_VARIANTS["ransac"].solver_args() == {"method": "epnp", "refine": True, "ransac": True,
-                                                     "ransac_threshold_px": 8.0}
+    assert PNP_VARIANTS["ransac"].solver_args() == {
+        "method": "epnp",
+        "refine": True,
+        "ransac": True,
+        "ransac_threshold_px": 8.0,
+    }
     spec = PnPSpec(method="sqpnp")
     assert pnp_spec(spec) is spec
     with pytest.raises(ValueError, match="pnp"):
@@ -122,8 +126,9 @@ def test_pnp_vocabulary():
 def test_ransac_params():
     p = RansacParams()
     assert RansacParams.from_mapping(p.to_dict()) == p
-    assert RansacParams.from_mapping({"num_hypotheses": 64}, seed=3) == dataclasses.replace(p, num_hypotheses=64,
-                                                                                            seed=3)
+    assert RansacParams.from_mapping({"num_hypotheses": 64}, seed=3) == dataclasses.replace(
+        p, num_hypotheses=64, seed=3
+    )
     # min_rounds above max_rounds raises max_rounds to it (the request for more rounds wins; the
     # default cap, and so the default keypoints, stay as they were)
     assert RansacParams(min_rounds=32, max_rounds=32).min_rounds == 32
@@ -162,8 +167,16 @@ def test_a_covariance_without_spread_gets_no_weight():
     """PVNet's evaluator: a (near-)zero variance → weight 0.  The floor alone would make such a
     keypoint the most trusted one (weight 12 px⁻², every measured one less)."""
     rot = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
-    cov = np.stack([np.zeros((2, 2)), np.full((2, 2), 1e-9), rot @ np.diag([4.0, 0.0]) @ rot.T, np.diag([0.01, 0.02]),
-                    np.diag([1.0, 2.0]), np.full((2, 2), np.nan)])
+    cov = np.stack(
+        [
+            np.zeros((2, 2)),
+            np.full((2, 2), 1e-9),
+            rot @ np.diag([4.0, 0.0]) @ rot.T,
+            np.diag([0.01, 0.02]),
+            np.diag([1.0, 2.0]),
+            np.full((2, 2), np.nan),
+        ]
+    )
     out = pnp_covariances(cov)
     for i in (0, 1, 5):  # no spread at all, or not finite: ignored
         np.testing.assert_array_equal(out[i], INVALID_VARIANCE_PX2 * np.eye(2))
@@ -182,8 +195,9 @@ def test_weighted_pnp_does_not_trust_a_degenerate_keypoint():
     cov = np.tile(4.0 * np.eye(2), (len(X), 1, 1))
     cov[3] = 0.0
     est = keypoints_to_pose(noisy, X, K, covariance=cov, spec="weighted")
-    clean = keypoints_to_pose(np.delete(noisy, 3, 0), np.delete(X, 3, 0), K, covariance=np.delete(cov, 3, 0),
-                              spec="weighted")
+    clean = keypoints_to_pose(
+        np.delete(noisy, 3, 0), np.delete(X, 3, 0), K, covariance=np.delete(cov, 3, 0), spec="weighted"
+    )
     assert est.status == "ok" and est.used.all()
     np.testing.assert_allclose(est.t, clean.t, atol=0.05)  # as if the keypoint were not there
     floored = solve_pnp(X, noisy, K, weights=floor_covariance(cov))  # the former weighting

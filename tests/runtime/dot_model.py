@@ -14,9 +14,19 @@ from __future__ import annotations
 import numpy as np
 
 #: (9, 3) mm, not coplanar (8 box-like points + the centre)
-KEYPOINTS_3D = np.array([[-60.0, -40.0, -30.0], [60.0, -40.0, 25.0], [55.0, 45.0, -30.0], [-50.0, 40.0, 30.0],
-                         [0.0, -45.0, 35.0], [-65.0, 0.0, -20.0], [20.0, 50.0, 30.0], [65.0, 5.0, -10.0],
-                         [0.0, 0.0, 0.0]])
+KEYPOINTS_3D = np.array(
+    [
+        [-60.0, -40.0, -30.0],
+        [60.0, -40.0, 25.0],
+        [55.0, 45.0, -30.0],
+        [-50.0, 40.0, 30.0],
+        [0.0, -45.0, 35.0],
+        [-65.0, 0.0, -20.0],
+        [20.0, 50.0, 30.0],
+        [65.0, 5.0, -10.0],
+        [0.0, 0.0, 0.0],
+    ]
+)
 CODES = np.arange(1, 10, dtype=np.float32) * 25.0  # red value of keypoint k's dot
 SIZE = (96, 128)  # (H, W) the "training" size
 K0 = np.array([[110.0, 0.0, 63.5], [0.0, 110.0, 47.5], [0.0, 0.0, 1.0]])  # its camera (principal point centred)
@@ -50,50 +60,89 @@ def _graph(input_format: str, static: bool = False):
     n = len(CODES)
     f = TensorProto.FLOAT
     in_type = TensorProto.UINT8 if input_format == "uint8" else TensorProto.FLOAT
-    c = {name: numpy_helper.from_array(np.asarray(v), name) for name, v in {
-        "codes": CODES.reshape(1, n, 1, 1), "half": np.float32(0.5), "zero": np.float32(0.0),
-        "tiny": np.float32(1e-6), "g_min": np.float32(254.5),
-        "scale": np.float32(255.0 if input_format == "float32" else 1.0),
-        "axes_hw": np.array([2, 3], np.int64), "axes_c": np.array([1], np.int64), "ax2": np.array([2], np.int64),
-        "i0": np.array(0, np.int64), "i1": np.array(1, np.int64), "i2": np.array(2, np.int64),
-        "i3": np.array(3, np.int64), "s0": np.array([0], np.int64), "s1": np.array([1], np.int64),
-        "i2_1": np.array([2], np.int64),
-        "shape_x": np.array([1, 1, 1, -1], np.int64), "shape_y": np.array([1, 1, -1, 1], np.int64),
-        "cov": np.tile(np.eye(2, dtype=np.float32), (1, n, 1, 1)),
-    }.items()}
+    c = {
+        name: numpy_helper.from_array(np.asarray(v), name)
+        for name, v in {
+            "codes": CODES.reshape(1, n, 1, 1),
+            "half": np.float32(0.5),
+            "zero": np.float32(0.0),
+            "tiny": np.float32(1e-6),
+            "g_min": np.float32(254.5),
+            "scale": np.float32(255.0 if input_format == "float32" else 1.0),
+            "axes_hw": np.array([2, 3], np.int64),
+            "axes_c": np.array([1], np.int64),
+            "ax2": np.array([2], np.int64),
+            "i0": np.array(0, np.int64),
+            "i1": np.array(1, np.int64),
+            "i2": np.array(2, np.int64),
+            "i3": np.array(3, np.int64),
+            "s0": np.array([0], np.int64),
+            "s1": np.array([1], np.int64),
+            "i2_1": np.array([2], np.int64),
+            "shape_x": np.array([1, 1, 1, -1], np.int64),
+            "shape_y": np.array([1, 1, -1, 1], np.int64),
+            "cov": np.tile(np.eye(2, dtype=np.float32), (1, n, 1, 1)),
+        }.items()
+    }
     N = helper.make_node
     nodes = [
-        N("Cast", ["image"], ["imgc"], to=f), N("Mul", ["imgc", "scale"], ["img"]),
+        N("Cast", ["image"], ["imgc"], to=f),
+        N("Mul", ["imgc", "scale"], ["img"]),
         N("Slice", ["img", "s0", "s1", "s1"], ["red"]),
-        N("Slice", ["img", "s1", "i2_1", "s1"], ["green"]), N("Greater", ["green", "g_min"], ["full"]),
-        N("Sub", ["red", "codes"], ["d"]), N("Abs", ["d"], ["ad"]), N("Less", ["ad", "half"], ["code"]),
-        N("And", ["code", "full"], ["m"]), N("Cast", ["m"], ["mf"], to=f),
-        N("Shape", ["image"], ["shape"]), N("Gather", ["shape", "i2"], ["H"]), N("Gather", ["shape", "i3"], ["W"]),
-        N("Range", ["i0", "W", "i1"], ["xr"]), N("Cast", ["xr"], ["xf"], to=f),
+        N("Slice", ["img", "s1", "i2_1", "s1"], ["green"]),
+        N("Greater", ["green", "g_min"], ["full"]),
+        N("Sub", ["red", "codes"], ["d"]),
+        N("Abs", ["d"], ["ad"]),
+        N("Less", ["ad", "half"], ["code"]),
+        N("And", ["code", "full"], ["m"]),
+        N("Cast", ["m"], ["mf"], to=f),
+        N("Shape", ["image"], ["shape"]),
+        N("Gather", ["shape", "i2"], ["H"]),
+        N("Gather", ["shape", "i3"], ["W"]),
+        N("Range", ["i0", "W", "i1"], ["xr"]),
+        N("Cast", ["xr"], ["xf"], to=f),
         N("Reshape", ["xf", "shape_x"], ["xs"]),
-        N("Range", ["i0", "H", "i1"], ["yr"]), N("Cast", ["yr"], ["yf"], to=f),
+        N("Range", ["i0", "H", "i1"], ["yr"]),
+        N("Cast", ["yr"], ["yf"], to=f),
         N("Reshape", ["yf", "shape_y"], ["ys"]),
         N("ReduceSum", ["mf", "axes_hw"], ["cnt"], keepdims=0),
-        N("Mul", ["mf", "xs"], ["mx"]), N("ReduceSum", ["mx", "axes_hw"], ["sx"], keepdims=0),
-        N("Mul", ["mf", "ys"], ["my"]), N("ReduceSum", ["my", "axes_hw"], ["sy"], keepdims=0),
-        N("Max", ["cnt", "tiny"], ["den"]), N("Div", ["sx", "den"], ["kx"]), N("Div", ["sy", "den"], ["ky"]),
-        N("Unsqueeze", ["kx", "ax2"], ["kx3"]), N("Unsqueeze", ["ky", "ax2"], ["ky3"]),
+        N("Mul", ["mf", "xs"], ["mx"]),
+        N("ReduceSum", ["mx", "axes_hw"], ["sx"], keepdims=0),
+        N("Mul", ["mf", "ys"], ["my"]),
+        N("ReduceSum", ["my", "axes_hw"], ["sy"], keepdims=0),
+        N("Max", ["cnt", "tiny"], ["den"]),
+        N("Div", ["sx", "den"], ["kx"]),
+        N("Div", ["sy", "den"], ["ky"]),
+        N("Unsqueeze", ["kx", "ax2"], ["kx3"]),
+        N("Unsqueeze", ["ky", "ax2"], ["ky3"]),
         N("Concat", ["kx3", "ky3"], ["keypoints"], axis=2),
-        N("Greater", ["cnt", "zero"], ["valid"]), N("Cast", ["valid"], ["confidence"], to=f),
+        N("Greater", ["cnt", "zero"], ["valid"]),
+        N("Cast", ["valid"], ["confidence"], to=f),
         N("Identity", ["cov"], ["covariance"]),
-        N("ReduceMax", ["img"], ["peak"], axes=[1], keepdims=1), N("Greater", ["peak", "zero"], ["fg"]),
+        N("ReduceMax", ["img"], ["peak"], axes=[1], keepdims=1),
+        N("Greater", ["peak", "zero"], ["fg"]),
         N("Cast", ["fg"], ["mask"], to=f),
     ]
     V = helper.make_tensor_value_info
     h, w = SIZE if static else ("H", "W")
     return helper.make_graph(
-        nodes, "dots", [V("image", in_type, [1, 3, h, w])],
-        [V("keypoints", f, [1, n, 2]), V("confidence", f, [1, n]), V("covariance", f, [1, n, 2, 2]),
-         V("valid", TensorProto.BOOL, [1, n]), V("mask", f, [1, 1, h, w])], list(c.values()))
+        nodes,
+        "dots",
+        [V("image", in_type, [1, 3, h, w])],
+        [
+            V("keypoints", f, [1, n, 2]),
+            V("confidence", f, [1, n]),
+            V("covariance", f, [1, n, 2, 2]),
+            V("valid", TensorProto.BOOL, [1, n]),
+            V("mask", f, [1, 1, h, w]),
+        ],
+        list(c.values()),
+    )
 
 
-def write_dot_model(path, *, input_format: str = "uint8", graph_input_format: str | None = None,
-                    static: bool = False, **metadata) -> str:
+def write_dot_model(
+    path, *, input_format: str = "uint8", graph_input_format: str | None = None, static: bool = False, **metadata
+) -> str:
     """Write the dot model to ``path`` with hvnet metadata (``metadata`` entries override the
     defaults: ``camera_K`` = :data:`K0`, ``input_size`` = :data:`SIZE`, no ``camera_size``).
     graph_input_format: the graph's input type when it should contradict the metadata.
@@ -103,16 +152,31 @@ def write_dot_model(path, *, input_format: str = "uint8", graph_input_format: st
 
     from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, encode_metadata
 
-    entries = {"hvnet_format": FORMAT, "hvnet_format_version": FORMAT_VERSION, "model_name": "HVNet",
-               "variant": "hvnet", "precision": "fp32", "num_keypoints": len(CODES), "keypoints_3d": KEYPOINTS_3D,
-               "obj_id": 1, "object_name": "dots", "diameter_mm": 160.0, "symmetric": False,
-               "input_size": list(SIZE), "input_format": input_format,
-               "normalize": {"mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0]},
-               "outputs": ["keypoints", "confidence", "covariance", "valid", "mask"], "output_stride": 8,
-               "min_size": 16, "camera_K": K0, "bbox_3d": [[-65.0, -45.0, -30.0], [65.0, 50.0, 35.0]]}
+    entries = {
+        "hvnet_format": FORMAT,
+        "hvnet_format_version": FORMAT_VERSION,
+        "model_name": "HVNet",
+        "variant": "hvnet",
+        "precision": "fp32",
+        "num_keypoints": len(CODES),
+        "keypoints_3d": KEYPOINTS_3D,
+        "obj_id": 1,
+        "object_name": "dots",
+        "diameter_mm": 160.0,
+        "symmetric": False,
+        "input_size": list(SIZE),
+        "input_format": input_format,
+        "normalize": {"mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0]},
+        "outputs": ["keypoints", "confidence", "covariance", "valid", "mask"],
+        "output_stride": 8,
+        "min_size": 16,
+        "camera_K": K0,
+        "bbox_3d": [[-65.0, -45.0, -30.0], [65.0, 50.0, 35.0]],
+    }
     entries.update(metadata)
-    model = helper.make_model(_graph(graph_input_format or input_format, static),
-                              opset_imports=[helper.make_opsetid("", 17)])
+    model = helper.make_model(
+        _graph(graph_input_format or input_format, static), opset_imports=[helper.make_opsetid("", 17)]
+    )
     model.ir_version = 8
     for key, value in encode_metadata({k: v for k, v in entries.items() if v is not None}).items():
         model.metadata_props.add(key=key, value=value)

@@ -17,20 +17,35 @@ from hvnet.runtime.overlay import box_corners, box_edges
 
 
 def test_importing_the_runtime_imports_no_torch_hydra_or_tensorboard():
-    code = ("import sys, json; import hvnet.runtime, hvnet.runtime.cli, hvnet.runtime.overlay; "
-            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "{'torch', 'torchvision', 'hydra', 'omegaconf', 'tensorboard', 'scipy', 'onnx'})))")
+    code = (
+        "import sys, json; import hvnet.runtime, hvnet.runtime.cli, hvnet.runtime.overlay; "
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
+        "{'torch', 'torchvision', 'hydra', 'omegaconf', 'tensorboard', 'scipy', 'onnx'})))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
 
 
 def _props(**over):
-    base = {"hvnet_format": "hvnet-onnx", "hvnet_format_version": 1, "model_name": "HVNet", "variant": "hvnet",
-            "precision": "fp32", "num_keypoints": 2, "keypoints_3d": [[0.0, 1.0, 2.0], [3.0, 4.0, 5.5]],
-            "obj_id": 7, "object_name": "thing", "diameter_mm": 12.5, "symmetric": True, "input_size": [48, 64],
-            "input_format": "uint8", "normalize": {"mean": [0.1, 0.2, 0.3], "std": [0.5, 0.5, 0.5]},
-            "outputs": ["keypoints", "mask"], "camera_K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]],
-            "config": {"a": {"b": [1, 2]}}}
+    base = {
+        "hvnet_format": "hvnet-onnx",
+        "hvnet_format_version": 1,
+        "model_name": "HVNet",
+        "variant": "hvnet",
+        "precision": "fp32",
+        "num_keypoints": 2,
+        "keypoints_3d": [[0.0, 1.0, 2.0], [3.0, 4.0, 5.5]],
+        "obj_id": 7,
+        "object_name": "thing",
+        "diameter_mm": 12.5,
+        "symmetric": True,
+        "input_size": [48, 64],
+        "input_format": "uint8",
+        "normalize": {"mean": [0.1, 0.2, 0.3], "std": [0.5, 0.5, 0.5]},
+        "outputs": ["keypoints", "mask"],
+        "camera_K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]],
+        "config": {"a": {"b": [1, 2]}},
+    }
     base.update(over)
     return encode_metadata({k: v for k, v in base.items() if v is not None})
 
@@ -51,15 +66,18 @@ def test_metadata_encode_parse_round_trip():
     np.testing.assert_array_equal(parse_metadata(_props(bbox_3d=box)).object.bbox_3d, box)
 
 
-@pytest.mark.parametrize("over,match", [
-    ({"keypoints_3d": None}, "lacks the metadata"),
-    ({"hvnet_format": "other"}, "hvnet_format"),
-    ({"hvnet_format_version": 99}, "reads ≤"),
-    ({"num_keypoints": 3}, r"\(3, 3\)"),
-    ({"variant": "yolo"}, "variant"),
-    ({"input_format": "bgr"}, "input_format"),
-    ({"normalize": {"mean": [0, 0, 0], "std": [1, 0, 1]}}, "positive"),
-])
+@pytest.mark.parametrize(
+    "over,match",
+    [
+        ({"keypoints_3d": None}, "lacks the metadata"),
+        ({"hvnet_format": "other"}, "hvnet_format"),
+        ({"hvnet_format_version": 99}, "reads ≤"),
+        ({"num_keypoints": 3}, r"\(3, 3\)"),
+        ({"variant": "yolo"}, "variant"),
+        ({"input_format": "bgr"}, "input_format"),
+        ({"normalize": {"mean": [0, 0, 0], "std": [1, 0, 1]}}, "positive"),
+    ],
+)
 def test_metadata_errors_name_the_entry(over, match):
     with pytest.raises(ValueError, match=match):
         parse_metadata(_props(**over), "m.onnx")
@@ -71,16 +89,23 @@ def test_metadata_errors_name_the_entry(over, match):
 
 def test_read_camera_formats_and_errors(tmp_path):
     K = np.array([[500.0, 0, 320.5], [0, 501.0, 240.25], [0, 0, 1]])
-    files = {"bop.json": {"fx": 500.0, "fy": 501.0, "cx": 320.5, "cy": 240.25, "width": 640, "height": 480},
-             "k.json": {"K": K.tolist()}, "cam_k.json": {"cam_K": K.ravel().tolist(), "depth_scale": 1.0}}
+    files = {
+        "bop.json": {"fx": 500.0, "fy": 501.0, "cx": 320.5, "cy": 240.25, "width": 640, "height": 480},
+        "k.json": {"K": K.tolist()},
+        "cam_k.json": {"cam_K": K.ravel().tolist(), "depth_scale": 1.0},
+    }
     for name, raw in files.items():
         (tmp_path / name).write_text(json.dumps(raw))
         np.testing.assert_array_equal(read_camera(tmp_path / name), K)
     with pytest.raises(FileNotFoundError, match="none.json"):
         read_camera(tmp_path / "none.json")
-    for name, text, match in (("bad.json", "{", "not valid JSON"), ("list.json", "[1, 2]", "JSON object"),
-                              ("keys.json", '{"f": 1}', "fx, fy, cx, cy"), ("size.json", '{"K": [1, 2]}', "9 numbers"),
-                              ("nan.json", '{"K": [1, 0, 0, 0, 1, 0, 0, 0, NaN]}', "finite")):
+    for name, text, match in (
+        ("bad.json", "{", "not valid JSON"),
+        ("list.json", "[1, 2]", "JSON object"),
+        ("keys.json", '{"f": 1}', "fx, fy, cx, cy"),
+        ("size.json", '{"K": [1, 2]}', "9 numbers"),
+        ("nan.json", '{"K": [1, 0, 0, 0, 1, 0, 0, 0, NaN]}', "finite"),
+    ):
         (tmp_path / name).write_text(text)
         with pytest.raises(ValueError, match=match):
             read_camera(tmp_path / name)

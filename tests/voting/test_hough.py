@@ -28,7 +28,7 @@ def ideal_inputs(masks, kps, sigma: float = 1.0):
     masks = np.asarray(masks)
     kps = np.asarray(kps, dtype=np.float64)
     _, h, w = masks.shape
-    vec = np.stack([np_vector_field(m, kp) for m, kp in zip(masks, kps)])
+    vec = np.stack([np_vector_field(m, kp) for m, kp in zip(masks, kps, strict=True)])
     hm = np.stack([np_heatmaps(kp, h, w, sigma_px=sigma) for kp in kps])
     return (torch.from_numpy(masks.astype(np.float32))[:, None], torch.from_numpy(vec), torch.from_numpy(hm))
 
@@ -61,14 +61,14 @@ def brute_force(seeds, seed_w, vectors, heatmaps, margin: int = 0):
     s = np.asarray(seeds, dtype=np.float64)
     wts = np.asarray(seed_w, dtype=np.float64)
     K, h, w = hm.shape
-    ys, xs = np.mgrid[-margin:h + margin, -margin:w + margin]
+    ys, xs = np.mgrid[-margin : h + margin, -margin : w + margin]
     proxy = hm[:, np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)]  # (K, H', W')
     sx, sy = s[:, 0].astype(int), s[:, 1].astype(int)
     best_pos, best_score = [], []
     for k in range(K):
         vote = np.zeros(xs.shape)
         for i in range(len(s)):
-            d = v[2 * k:2 * k + 2, sy[i], sx[i]]
+            d = v[2 * k : 2 * k + 2, sy[i], sx[i]]
             nd = np.hypot(*d)
             ux, uy = xs - s[i, 0], ys - s[i, 1]
             nu = np.hypot(ux, uy)
@@ -87,7 +87,9 @@ def random_problem(B: int, K: int, h: int, w: int, seed: int):
     Gaussian noise, heatmaps = a blob at each keypoint + a distractor blob +
     uniform noise (continuous values: no ties)."""
     rng = np.random.default_rng(seed)
-    masks = np.stack([disc(h, w, rng.uniform(0.3, 0.7) * w, rng.uniform(0.3, 0.7) * h, 0.3 * min(h, w)) for _ in range(B)])
+    masks = np.stack(
+        [disc(h, w, rng.uniform(0.3, 0.7) * w, rng.uniform(0.3, 0.7) * h, 0.3 * min(h, w)) for _ in range(B)]
+    )
     prob = np.where(masks, rng.uniform(0.6, 1.0, masks.shape), rng.uniform(0.0, 0.4, masks.shape))
     kps = rng.uniform([0, 0], [w - 1, h - 1], size=(B, K, 2))
     vec = np.stack([np_vector_field(np.ones((h, w), bool), kp) for kp in kps]) + rng.normal(0, 0.4, (B, 2 * K, h, w))
@@ -133,10 +135,12 @@ def test_seeds_are_farthest_point_sampling_over_object_pixels():
 def test_hard_voting_recovers_ideal_keypoints_to_the_nearest_pixel():
     h, w = 48, 64
     masks = np.stack([disc(h, w, 30.2, 24.7, 14.0), disc(h, w, 40.0, 20.0, 10.0)])
-    kps = np.array([
-        [[30.3, 24.6], [10.2, 5.7], [50.5, 40.1], [23.7, 31.9]],  # centre (on mask), off-mask points
-        [[40.0, 20.0], [44.49, 27.51], [5.8, 44.3], [62.6, 0.4]],
-    ])
+    kps = np.array(
+        [
+            [[30.3, 24.6], [10.2, 5.7], [50.5, 40.1], [23.7, 31.9]],  # centre (on mask), off-mask points
+            [[40.0, 20.0], [44.49, 27.51], [5.8, 44.3], [62.6, 0.4]],
+        ]
+    )
     out = hough_voting(*ideal_inputs(masks, kps))
     err = kp_error(out, kps)
     assert err.max() <= 0.75, err
@@ -167,7 +171,7 @@ def test_hard_voting_with_30_percent_random_directions():
     rng = np.random.default_rng(7)
     kps = rng.uniform([4, 4], [w - 5, h - 5], size=(2, 6, 2))
     mp, vec, hm = ideal_inputs(masks, kps, sigma=1.5)
-    hm = (hm + 0.02 * torch.from_numpy(rng.random(hm.shape).astype(np.float32)))
+    hm = hm + 0.02 * torch.from_numpy(rng.random(hm.shape).astype(np.float32))
     noisy, hit = with_random_directions(vec, masks, 0.3, seed=11)
     out = hough_voting(mp, noisy, hm)
     seeds = out["seeds"].numpy().astype(int)
@@ -239,7 +243,9 @@ def test_empty_and_background_masks_are_invalid_without_nan():
         solo = hough_voting(mp[3:], vec[3:], hm[3:], mode=mode)
         torch.testing.assert_close(out["keypoints"][3:], solo["keypoints"])
     # the whole image as object, and a (B, H, W) boolean mask, work too
-    full = hough_voting(torch.ones(1, h, w, dtype=torch.bool), *ideal_inputs(np.ones((1, h, w), bool), [[[9.4, 7.6]]])[1:])
+    full = hough_voting(
+        torch.ones(1, h, w, dtype=torch.bool), *ideal_inputs(np.ones((1, h, w), bool), [[[9.4, 7.6]]])[1:]
+    )
     assert bool(full["valid"].all()) and kp_error(full, [[[9.4, 7.6]]]).max() <= 0.75
 
 
@@ -248,9 +254,9 @@ def test_batched_equals_per_item():
     for mode, margin in (("hard", 0), ("soft", 0), ("hard", 3)):
         batched = hough_voting(mp, vec, hm, mode=mode, border_margin=margin)
         for b in range(3):
-            solo = hough_voting(mp[b:b + 1], vec[b:b + 1], hm[b:b + 1], mode=mode, border_margin=margin)
+            solo = hough_voting(mp[b : b + 1], vec[b : b + 1], hm[b : b + 1], mode=mode, border_margin=margin)
             for key in batched:
-                torch.testing.assert_close(batched[key][b:b + 1], solo[key], atol=1e-5, rtol=1e-5, msg=key)
+                torch.testing.assert_close(batched[key][b : b + 1], solo[key], atol=1e-5, rtol=1e-5, msg=key)
 
 
 def test_covariance_grows_with_noisier_fields():
@@ -282,7 +288,9 @@ def test_candidate_restriction_matches_brute_force():
             np.testing.assert_allclose(full["keypoints"][b].numpy(), pos)
             np.testing.assert_allclose(full["scores"][b].numpy(), score, atol=1e-5)
             for m in (2, 32):  # 2 candidates: the flag must catch the misses
-                restricted = hough_voting(mp[b:b + 1], vec[b:b + 1], hm[b:b + 1], candidates=m, border_margin=margin)
+                restricted = hough_voting(
+                    mp[b : b + 1], vec[b : b + 1], hm[b : b + 1], candidates=m, border_margin=margin
+                )
                 assert torch.equal(restricted["seeds"][0], full["seeds"][b])
                 ex = restricted["exact"][0].numpy()
                 inexact += int((~ex).sum())
@@ -326,15 +334,16 @@ def test_onnx_export_with_dynamic_shapes_matches_onnxruntime(tmp_path):
     B, H, W = (torch.export.Dim(n, min=1) for n in ("B", "H", "W"))
     dyn = {name: {0: B, 2: H, 3: W} for name in ("mask_prob", "vectors", "heatmaps")}
     path = tmp_path / "hough.onnx"
-    torch.onnx.export(Voting().eval(), tuple(example), str(path), dynamo=True, dynamic_shapes=dyn,
-                      opset_version=18, optimize=False)
+    torch.onnx.export(
+        Voting().eval(), tuple(example), str(path), dynamo=True, dynamic_shapes=dyn, opset_version=18, optimize=False
+    )
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     names = [i.name for i in sess.get_inputs()]
     # the export example, another size and batch, and a map with fewer pixels than candidates
     for shape, seed in (((2, 3, 32, 40), 0), ((3, 3, 24, 29), 5), ((1, 3, 6, 7), 6)):
         _, *inputs = random_problem(*shape, seed=seed)
         ref = Voting()(*inputs)
-        got = sess.run(None, {n: t.numpy() for n, t in zip(names, inputs)})
+        got = sess.run(None, {n: t.numpy() for n, t in zip(names, inputs, strict=True)})
         np.testing.assert_allclose(got[0], ref[0].numpy(), atol=1e-3, rtol=0)
         np.testing.assert_allclose(got[1], ref[1].numpy(), atol=1e-4, rtol=0)
         np.testing.assert_array_equal(got[2], ref[2].numpy())

@@ -19,8 +19,19 @@ from hvnet.voting.ransac import INVALID_VARIANCE_PX2
 H, W = 96, 128
 
 #: inside the object, slightly outside it, and outside the image (x > W − 0.5)
-KP = torch.tensor([[64.0, 48.0], [40.0, 40.0], [85.3, 57.6], [60.7, 28.2], [70.0, 66.0],
-                   [108.0, 50.0], [64.0, 82.0], [20.0, 30.0], [131.5, 48.0]])
+KP = torch.tensor(
+    [
+        [64.0, 48.0],
+        [40.0, 40.0],
+        [85.3, 57.6],
+        [60.7, 28.2],
+        [70.0, 66.0],
+        [108.0, 50.0],
+        [64.0, 82.0],
+        [20.0, 30.0],
+        [131.5, 48.0],
+    ]
+)
 
 
 def ellipse(cx: float, cy: float, ax: float, ay: float) -> torch.Tensor:
@@ -33,7 +44,9 @@ def ellipse(cx: float, cy: float, ax: float, ay: float) -> torch.Tensor:
 BIG = ellipse(64, 48, 40, 30)
 
 
-def field(mask: torch.Tensor, kp: torch.Tensor, outliers: float = 0.3, noise_deg: float = 0.0, seed: int = 0) -> torch.Tensor:
+def field(
+    mask: torch.Tensor, kp: torch.Tensor, outliers: float = 0.3, noise_deg: float = 0.0, seed: int = 0
+) -> torch.Tensor:
     """Ideal unit-vector field (B, 2K, H, W) for mask (B, H, W), kp (B, K, 2), with
     i.i.d. N(0, noise_deg) angular noise and a fraction of pixels replaced by random directions."""
     g = torch.Generator().manual_seed(seed)
@@ -63,7 +76,9 @@ def assert_invalid(out: dict, B: int, K: int) -> None:
     for name in ("keypoints", "mean", "covariance", "inlier_ratio"):
         assert torch.isfinite(out[name]).all(), name
     assert torch.all(out["keypoints"] == 0) and torch.all(out["inlier_ratio"] == 0)
-    assert torch.allclose(out["covariance"], INVALID_VARIANCE_PX2 * torch.eye(2, dtype=out["covariance"].dtype).expand(B, K, 2, 2))
+    assert torch.allclose(
+        out["covariance"], INVALID_VARIANCE_PX2 * torch.eye(2, dtype=out["covariance"].dtype).expand(B, K, 2, 2)
+    )
 
 
 # ----------------------------------------------------------------------------- accuracy
@@ -154,18 +169,18 @@ def test_batch_equals_items_alone():
     half = (KP - torch.tensor([64.0, 48.0])) * 0.5 + torch.tensor([50.0, 40.0])
     masks = torch.stack([BIG, ellipse(50, 40, 20, 15), torch.zeros(H, W, dtype=torch.bool), ellipse(80, 50, 30, 25)])
     kp = torch.stack([KP, half, KP, KP.flip(0)])
-    v = torch.cat([field(masks[i:i + 1], kp[i:i + 1], seed=20 + i) for i in range(4)])
+    v = torch.cat([field(masks[i : i + 1], kp[i : i + 1], seed=20 + i) for i in range(4)])
     batch = ransac_voting(masks, v, seed=3)
     assert batch["valid"][[0, 1, 3]].all() and not batch["valid"][2].any()
     for i in range(4):
-        alone = ransac_voting(masks[i:i + 1], v[i:i + 1], seed=3)
-        assert torch.equal(alone["valid"], batch["valid"][i:i + 1])
-        assert torch.equal(alone["rounds"], batch["rounds"][i:i + 1])
-        assert torch.equal(alone["num_pixels"], batch["num_pixels"][i:i + 1])
+        alone = ransac_voting(masks[i : i + 1], v[i : i + 1], seed=3)
+        assert torch.equal(alone["valid"], batch["valid"][i : i + 1])
+        assert torch.equal(alone["rounds"], batch["rounds"][i : i + 1])
+        assert torch.equal(alone["num_pixels"], batch["num_pixels"][i : i + 1])
         for name in ("keypoints", "mean", "covariance", "inlier_ratio"):
-            assert torch.allclose(alone[name], batch[name][i:i + 1], rtol=1e-4, atol=1e-3), (i, name)
+            assert torch.allclose(alone[name], batch[name][i : i + 1], rtol=1e-4, atol=1e-3), (i, name)
     for i in (0, 1, 3):
-        assert errors({"keypoints": batch["keypoints"][i:i + 1]}, kp[i:i + 1]).max() <= 1.0
+        assert errors({"keypoints": batch["keypoints"][i : i + 1]}, kp[i : i + 1]).max() <= 1.0
 
 
 def test_rounds_follow_the_confidence_rule():
@@ -255,8 +270,10 @@ def test_parameters_as_a_ransac_params_or_as_keywords_are_the_same_call():
     v = field(mask, KP[None], seed=8)
     kw = ransac_voting(mask, v, num_hypotheses=64, seed=1, max_rounds=3)
     params = RansacParams(num_hypotheses=64, seed=1, max_rounds=3)
-    for other in (ransac_voting(mask, v, params), ransac_voting(mask, v, RansacParams(seed=1), num_hypotheses=64,
-                                                                 max_rounds=3)):
+    for other in (
+        ransac_voting(mask, v, params),
+        ransac_voting(mask, v, RansacParams(seed=1), num_hypotheses=64, max_rounds=3),
+    ):
         for name in kw:
             assert torch.equal(kw[name], other[name]), name
     with pytest.raises(ValueError, match="unknown"):
@@ -279,7 +296,7 @@ def test_device_accuracy_and_determinism(device):
     half = (KP - torch.tensor([64.0, 48.0])) * 0.5 + torch.tensor([50.0, 40.0])
     masks = torch.stack([BIG, ellipse(50, 40, 20, 15)])
     kp = torch.stack([KP, half])
-    v = torch.cat([field(masks[i:i + 1], kp[i:i + 1], seed=30 + i) for i in range(2)])
+    v = torch.cat([field(masks[i : i + 1], kp[i : i + 1], seed=30 + i) for i in range(2)])
     a = ransac_voting(masks.to(dev), v.to(dev), seed=1)
     b = ransac_voting(masks.to(dev), v.to(dev), seed=1)
     assert a["keypoints"].device.type == dev.type and a["covariance"].device.type == dev.type

@@ -21,7 +21,14 @@ from hvnet.baselines.lv.extraction import BeaconLine, ExtractionParams, extract_
 from hvnet.baselines.lv.solver import LV_METHODS, LVResult, solve_lv
 
 __all__ = [
-    "CORNER_METHODS", "CornerPose", "detect_beacon_corners", "pose_from_corners",
-    "BeaconLine", "ExtractionParams", "extract_beacon_line",
-    "LV_METHODS", "LVResult", "solve_lv",
+    "CORNER_METHODS",
+    "CornerPose",
+    "detect_beacon_corners",
+    "pose_from_corners",
+    "BeaconLine",
+    "ExtractionParams",
+    "extract_beacon_line",
+    "LV_METHODS",
+    "LVResult",
+    "solve_lv",
 ]

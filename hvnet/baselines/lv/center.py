@@ -71,8 +71,9 @@ def center_pixel(mask, mode: str = "centroid") -> np.ndarray | None:
     return np.array([mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]])
 
 
-def center_from_mask(mask, depth_mm, K, window: int = 3, mode: str = "centroid",
-                     axis_offset_mm: float = 0.0) -> CenterPoint:
+def center_from_mask(
+    mask, depth_mm, K, window: int = 3, mode: str = "centroid", axis_offset_mm: float = 0.0
+) -> CenterPoint:
     """C in the image and the camera frame (module docstring).
 
     mask: (H, W) bool target mask.  depth_mm: (H, W) depth (mm along z; 0 / NaN = none).
@@ -85,14 +86,16 @@ def center_from_mask(mask, depth_mm, K, window: int = 3, mode: str = "centroid",
     if depth.shape != m.shape:
         raise ValueError(f"depth_mm: expected shape {m.shape} to match mask, got {depth.shape}")
     if int(window) < 0 or not math.isfinite(float(axis_offset_mm)):
-        raise ValueError(f"window / axis_offset_mm: need window >= 0 and a finite offset, got {window}, {axis_offset_mm}")
+        raise ValueError(
+            f"window / axis_offset_mm: need window >= 0 and a finite offset, got {window}, {axis_offset_mm}"
+        )
     px = center_pixel(m, mode)
     nan3 = np.full(3, np.nan)
     if px is None:
         return CenterPoint(pixel=np.full(2, np.nan), cam=nan3, depth_mm=math.nan, status="empty_mask")
     h, w = m.shape
     cx, cy = int(round(px[0])), int(round(px[1]))
-    win = depth[max(cy - window, 0):min(cy + window + 1, h), max(cx - window, 0):min(cx + window + 1, w)]
+    win = depth[max(cy - window, 0) : min(cy + window + 1, h), max(cx - window, 0) : min(cx + window + 1, w)]
     valid = win[np.isfinite(win) & (win > 0)]
     if valid.size == 0:
         return CenterPoint(pixel=px, cam=nan3, depth_mm=math.nan, status="no_depth")

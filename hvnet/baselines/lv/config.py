@@ -24,8 +24,17 @@ from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
 from hvnet.data.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM
 
-__all__ = ["TABLES", "BeaconConfig", "Motion", "Table1Config", "StaticConfig", "ExtensionConfig", "SuccessConfig",
-           "BackgroundConfig", "beacon_config"]
+__all__ = [
+    "TABLES",
+    "BeaconConfig",
+    "Motion",
+    "Table1Config",
+    "StaticConfig",
+    "ExtensionConfig",
+    "SuccessConfig",
+    "BackgroundConfig",
+    "beacon_config",
+]
 
 #: The tables the experiments can run (Table 5 comes with Table 4).
 TABLES = ("table1", "table2", "table3", "table4", "extension")
@@ -76,9 +85,11 @@ class Motion:
     @classmethod
     def from_mapping(cls, m: Mapping) -> Motion:
         w = "table1.motion."
-        return cls(**{k: float(m[k]) for k in ("theta_deg", "theta_period", "phi_deg", "phi_period", "psi_deg",
-                                               "psi_period")},
-                   xyz_mm=_floats(m["xyz_mm"], w + "xyz_mm", 3), xyz_period=_floats(m["xyz_period"], w + "xyz_period", 3))
+        return cls(
+            **{k: float(m[k]) for k in ("theta_deg", "theta_period", "phi_deg", "phi_period", "psi_deg", "psi_period")},
+            xyz_mm=_floats(m["xyz_mm"], w + "xyz_mm", 3),
+            xyz_period=_floats(m["xyz_period"], w + "xyz_period", 3),
+        )
 
 
 @dataclass(frozen=True)
@@ -94,11 +105,14 @@ class Table1Config:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> Table1Config:
-        return cls(frames=check_int(m["frames"], "table1.frames", 1),
-                   repetitions=check_int(m["repetitions"], "table1.repetitions", 1),
-                   depths_mm=_floats(m["depths_mm"], "table1.depths_mm"), lights=tuple(str(v) for v in m["lights"]),
-                   offset_mm=_floats(m["offset_mm"], "table1.offset_mm", 2),
-                   motion=Motion.from_mapping(_node(m, "motion", "table1.")))
+        return cls(
+            frames=check_int(m["frames"], "table1.frames", 1),
+            repetitions=check_int(m["repetitions"], "table1.repetitions", 1),
+            depths_mm=_floats(m["depths_mm"], "table1.depths_mm"),
+            lights=tuple(str(v) for v in m["lights"]),
+            offset_mm=_floats(m["offset_mm"], "table1.offset_mm", 2),
+            motion=Motion.from_mapping(_node(m, "motion", "table1.")),
+        )
 
 
 @dataclass(frozen=True)
@@ -114,10 +128,13 @@ class StaticConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> StaticConfig:
-        return cls(valid_frames=check_int(m["valid_frames"], "static.valid_frames", 1),
-                   max_frames=check_int(m["max_frames"], "static.max_frames", 1), light=str(m["light"]),
-                   depth_mm=_floats(m["depth_mm"], "static.depth_mm", 2),
-                   offset_mm=_floats(m["offset_mm"], "static.offset_mm", 2))
+        return cls(
+            valid_frames=check_int(m["valid_frames"], "static.valid_frames", 1),
+            max_frames=check_int(m["max_frames"], "static.max_frames", 1),
+            light=str(m["light"]),
+            depth_mm=_floats(m["depth_mm"], "static.depth_mm", 2),
+            offset_mm=_floats(m["offset_mm"], "static.offset_mm", 2),
+        )
 
 
 @dataclass(frozen=True)
@@ -131,8 +148,12 @@ class ExtensionConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> ExtensionConfig:
-        return cls(psi_deg=_floats(m["psi_deg"], "extension.psi_deg"), theta_deg=float(m["theta_deg"]),
-                   phi_deg=float(m["phi_deg"]), valid_frames=check_int(m["valid_frames"], "extension.valid_frames", 1))
+        return cls(
+            psi_deg=_floats(m["psi_deg"], "extension.psi_deg"),
+            theta_deg=float(m["theta_deg"]),
+            phi_deg=float(m["phi_deg"]),
+            valid_frames=check_int(m["valid_frames"], "extension.valid_frames", 1),
+        )
 
 
 @dataclass(frozen=True)
@@ -145,8 +166,11 @@ class SuccessConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> SuccessConfig:
-        return cls(max_angle_deg=float(m["max_angle_deg"]), band_frac=float(m["band_frac"]),
-                   min_offset_px=float(m["min_offset_px"]))
+        return cls(
+            max_angle_deg=float(m["max_angle_deg"]),
+            band_frac=float(m["band_frac"]),
+            min_offset_px=float(m["min_offset_px"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -218,8 +242,14 @@ class BeaconConfig:
 
     def summary(self) -> dict:
         """What ``results.json`` records of the run's settings."""
-        return {"seed": self.seed, "smoke": self.smoke, "tables": list(self.tables), "camera": dict(self.camera),
-                "width": self.width, "height": self.height}
+        return {
+            "seed": self.seed,
+            "smoke": self.smoke,
+            "tables": list(self.tables),
+            "camera": dict(self.camera),
+            "width": self.width,
+            "height": self.height,
+        }
 
     @classmethod
     def from_mapping(cls, cfg: Mapping) -> BeaconConfig:
@@ -242,16 +272,23 @@ class BeaconConfig:
         if unknown:
             raise ValueError(f"tables: unknown {unknown}; choose from {list(TABLES)} (table5 comes with table4)")
         return cls(
-            seed=check_int(c["seed"], "seed", 0), workers=check_int(c.get("workers") or 0, "workers", 0),
-            progress=bool(c.get("progress", True)), smoke=bool(c.get("smoke", False)), tables=tables,
-            out_dir=str(c["out_dir"]), render_backend=str(c.get("render_backend", "auto")),
-            plots=bool(c.get("plots", True)), width=check_int(c["width"], "width", 1),
-            height=check_int(c["height"], "height", 1), camera=_camera(_node(c, "camera")),
+            seed=check_int(c["seed"], "seed", 0),
+            workers=check_int(c.get("workers") or 0, "workers", 0),
+            progress=bool(c.get("progress", True)),
+            smoke=bool(c.get("smoke", False)),
+            tables=tables,
+            out_dir=str(c["out_dir"]),
+            render_backend=str(c.get("render_backend", "auto")),
+            plots=bool(c.get("plots", True)),
+            width=check_int(c["width"], "width", 1),
+            height=check_int(c["height"], "height", 1),
+            camera=_camera(_node(c, "camera")),
             background=BackgroundConfig.from_mapping(_node(c, "background")),
             sensor=SensorParams.from_config(_node(c, "sensor")),
             pipeline=_pipeline_params(_node(c, "pipeline"), _node(c, "extraction")),
             success=SuccessConfig.from_mapping(_node(c, "success")),
-            table1=Table1Config.from_mapping(_node(c, "table1")), static=StaticConfig.from_mapping(_node(c, "static")),
+            table1=Table1Config.from_mapping(_node(c, "table1")),
+            static=StaticConfig.from_mapping(_node(c, "static")),
             table2=_floats(_node(c, "table2")["theta_deg"], "table2.theta_deg"),
             table3=_floats(_node(c, "table3")["phi_deg"], "table3.phi_deg"),
             table4=tuple(_floats(p, "table4.theta_phi_deg", 2) for p in _node(c, "table4")["theta_phi_deg"]),

@@ -45,8 +45,16 @@ from hvnet.common.checks import check_camera_matrix, check_points
 from hvnet.geometry.pnp import reprojection_errors, solve_pnp
 from hvnet.geometry.rotations import matrix_to_euler
 
-__all__ = ["CORNER_METHODS", "CornerPose", "BeaconCorners", "detect_beacon_corners", "order_corners",
-           "homography_dlt", "homography_pose", "pose_from_corners"]
+__all__ = [
+    "CORNER_METHODS",
+    "CornerPose",
+    "BeaconCorners",
+    "detect_beacon_corners",
+    "order_corners",
+    "homography_dlt",
+    "homography_pose",
+    "pose_from_corners",
+]
 
 #: Table name → pose method.
 CORNER_METHODS = {"C-H": "homography", "C-IPPE": "ippe", "C-EPnP": "epnp"}
@@ -155,8 +163,9 @@ def _fit_sides(pts: np.ndarray, quad: np.ndarray, edge_offset_px: float) -> np.n
     return np.asarray(corners)
 
 
-def detect_beacon_corners(beacon_mask, offset=(0, 0), min_pixels: int = 10, near=None,
-                          edge_offset_px: float = 0.0, min_fill: float = 0.85) -> BeaconCorners:
+def detect_beacon_corners(
+    beacon_mask, offset=(0, 0), min_pixels: int = 10, near=None, edge_offset_px: float = 0.0, min_fill: float = 0.85
+) -> BeaconCorners:
     """The beacon's 4 corners from its segmentation (module docstring).
 
     beacon_mask: (h, w) bool crop; offset: (x0, y0) of the crop in the full image

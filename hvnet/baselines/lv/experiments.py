@@ -20,7 +20,8 @@
   and from the depth image (:mod:`~hvnet.baselines.lv.tilt`).
 
 :class:`~hvnet.baselines.lv.config.BeaconConfig` holds the settings (``configs/beacon.yaml``),
-:func:`beacon_experiments` runs its jobs; :func:`hvnet.apps.beacon.run_beacon` is the Hydra adapter that aggregates and writes.
+:func:`beacon_experiments` runs its jobs; :func:`hvnet.apps.beacon.run_beacon` is the Hydra adapter
+that aggregates and writes.
 
 Randomness: job ``(kind, i, j, …)`` draws everything from
 ``Generator([seed, kind, i, j, …])``, so results do not depend on ``workers``.
@@ -54,6 +55,7 @@ _LV_NAMES = {"paper": "L-V", "exact": "L-V exact"}
 _KIND = {"table1": 1, "table2": 2, "table3": 3, "table4": 4, "extension": 6}
 # Extra pixels around the detector box that get the sensor model (blur support).
 _REGION_PAD = 8
+
 
 class _Context:
     """Per-process state: the scene (mesh, renderer), parameters."""
@@ -133,13 +135,32 @@ def sequence_job(ctx: _Context, depth_idx: int, light_idx: int, rep: int, exampl
         theta = mo.theta_deg * math.sin(w / mo.theta_period + phases[0])
         phi = mo.phi_deg * math.sin(w / mo.phi_period + phases[1])
         psi = mo.psi_deg * math.sin(w / mo.psi_period + phases[2])
-        t = np.array([x0 + amp[0] * math.sin(w / per[0] + phases[3]), y0 + amp[1] * math.sin(w / per[1] + phases[4]),
-                      z0 + amp[2] * math.sin(w / per[2] + phases[5])])
+        t = np.array(
+            [
+                x0 + amp[0] * math.sin(w / per[0] + phases[3]),
+                y0 + amp[1] * math.sin(w / per[1] + phases[4]),
+                z0 + amp[2] * math.sin(w / per[2] + phases[5]),
+            ]
+        )
         return plug_rotation(theta, phi, psi), t, (theta, phi, psi)
 
     sc = c.success
-    rec = {k: [] for k in ("in_view", "found", "correct", "angle_err", "offset_err", "theta", "phi", "psi",
-                           "lv_theta", "lv_exact_theta", "lv_phi")}
+    rec = {
+        k: []
+        for k in (
+            "in_view",
+            "found",
+            "correct",
+            "angle_err",
+            "offset_err",
+            "theta",
+            "phi",
+            "psi",
+            "lv_theta",
+            "lv_exact_theta",
+            "lv_phi",
+        )
+    }
     ex = None
     half = 0.5 * float(ctx.sensor.exposure_frac)
     for k in range(t1.frames):
@@ -183,7 +204,9 @@ def _example(rgb, est, mask) -> dict:
     h, w = mask.shape
     X0, Y0, X1, Y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
     return {
-        "crop": rgb[Y0:Y1, X0:X1].copy(), "origin": (X0, Y0), "box": est.box,
+        "crop": rgb[Y0:Y1, X0:X1].copy(),
+        "origin": (X0, Y0),
+        "box": est.box,
         "line": None if not est.line.ok else (est.line.start.tolist(), est.line.end.tolist()),
         "segments": est.line.segments.tolist(),
         "corners": None if est.corners is None or not est.corners.ok else est.corners.corners.tolist(),
@@ -194,8 +217,9 @@ def _example(rgb, est, mask) -> dict:
 # --------------------------------------------------------------------------- Tables 2–4 and the extension: static rows
 
 
-def static_job(ctx: _Context, table: str, row: int, theta: float, phi: float, psi: float = 0.0,
-               example: bool = False) -> dict:
+def static_job(
+    ctx: _Context, table: str, row: int, theta: float, phi: float, psi: float = 0.0, example: bool = False
+) -> dict:
     """One static row: render once, then ``valid_frames`` valid noisy frames (module docstring)."""
     c, st = ctx.c, ctx.c.static
     want = c.extension.valid_frames if table == "extension" else st.valid_frames
@@ -214,8 +238,7 @@ def static_job(ctx: _Context, table: str, row: int, theta: float, phi: float, ps
     ex = None
     # A frame counts for a method when that method's chain worked (line for L–V; corners for
     # the corner methods); rows stop when every method has `want` frames or after max_frames.
-    while (box is not None and tried < st.max_frames
-           and min(len(v["theta"]) for v in values.values()) < want):
+    while box is not None and tried < st.max_frames and min(len(v["theta"]) for v in values.values()) < want:
         region = None if (example and ex is None) else _region(box)
         rgb, depth = sensor_frame(clean["rgb"], clean["depth"], rng, preset, gain, ctx.sensor, (0.0, 0.0), region)
         tried += 1
@@ -237,15 +260,30 @@ def static_job(ctx: _Context, table: str, row: int, theta: float, phi: float, ps
             lv = est.lv["exact"]
             length = beacon_length_px(est.line.beacon_mask, est.line.roi[:2], est.line.start, est.line.end)
             sign = tilt_sign_from_depth(depth, clean["mask"], est.line.start, est.line.end)
-            res = tilt_from_length(length, lv.theta_deg, lv.phi_deg, est.center.cam, ctx.K, ctx.params.radius_mm,
-                                   PLUG_BEACON_LENGTH_MM, sign=sign or 1)
+            res = tilt_from_length(
+                length,
+                lv.theta_deg,
+                lv.phi_deg,
+                est.center.cam,
+                ctx.K,
+                ctx.params.radius_mm,
+                PLUG_BEACON_LENGTH_MM,
+                sign=sign or 1,
+            )
             tilt["length"].append(res.psi_deg)
             tilt["length_px"].append(length)
             tilt["depth"].append(tilt_from_depth(depth, clean["mask"], ctx.K, est.line.start, est.line.end).psi_deg)
-    out = {"kind": "static", "table": table, "row": row, "true": {"theta": theta, "phi": phi, "psi": psi},
-           "t_mm": t.tolist(), "frames_tried": tried, "valid": {m: len(v["theta"]) for m, v in values.items()},
-           "values": values,
-           "failures": failures}
+    out = {
+        "kind": "static",
+        "table": table,
+        "row": row,
+        "true": {"theta": theta, "phi": phi, "psi": psi},
+        "t_mm": t.tolist(),
+        "frames_tried": tried,
+        "valid": {m: len(v["theta"]) for m, v in values.items()},
+        "values": values,
+        "failures": failures,
+    }
     if table == "extension":
         out["tilt"] = tilt
     if ex is not None:
@@ -258,8 +296,10 @@ def _failure_reason(est, is_lv: bool, status: str) -> str:
     if is_lv:
         stages = [("line", est.line.status), ("centre", est.center.status)]
     else:
-        stages = [("line", est.line.status if est.line.beacon_mask is None else "ok"),
-                  ("corners", est.corners.status if est.corners is not None else "not run")]
+        stages = [
+            ("line", est.line.status if est.line.beacon_mask is None else "ok"),
+            ("corners", est.corners.status if est.corners is not None else "not run"),
+        ]
     for stage, st in stages:
         if st != "ok":
             return f"{stage} {st}"
@@ -317,12 +357,12 @@ def beacon_experiments(c: BeaconConfig) -> list[dict]:
             results[i] = _run_job(jobs[i])
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(c,)) as pool:
+        with ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(c,)
+        ) as pool:
             futures = {pool.submit(_run_job, jobs[i]): i for i in order}
             for fut in as_completed(futures):
                 results[futures[fut]] = fut.result()
                 bar.update()
     bar.close()
     return results
-

@@ -55,8 +55,16 @@ from hvnet.baselines.lv.thinning import zhang_suen_thinning
 
 FIT_MODES = ("endpoints", "band")
 
-__all__ = ["FIT_MODES", "ExtractionParams", "BeaconLine", "segment_beacon", "fill_holes", "detect_segments", "fit_line",
-           "extract_beacon_line"]
+__all__ = [
+    "FIT_MODES",
+    "ExtractionParams",
+    "BeaconLine",
+    "segment_beacon",
+    "fill_holes",
+    "detect_segments",
+    "fit_line",
+    "extract_beacon_line",
+]
 
 
 @dataclass(frozen=True)
@@ -169,8 +177,13 @@ def segment_beacon(rgb_crop: np.ndarray, params: ExtractionParams) -> np.ndarray
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
     t1, t2 = params.hue
     hue_ok = (h >= t1) & (h <= t2) if t1 <= t2 else (h >= t1) | (h <= t2)
-    return (hue_ok & (s >= params.saturation[0]) & (s <= params.saturation[1])
-            & (v >= params.value[0]) & (v <= params.value[1]))
+    return (
+        hue_ok
+        & (s >= params.saturation[0])
+        & (s <= params.saturation[1])
+        & (v >= params.value[0])
+        & (v <= params.value[1])
+    )
 
 
 def fill_holes(mask: np.ndarray) -> np.ndarray:
@@ -188,8 +201,12 @@ def detect_segments(skeleton: np.ndarray, params: ExtractionParams, long_side_px
     votes = int(max(params.min_votes_px, round(params.min_votes_frac * long_side_px)))
     min_len = float(max(params.min_length_px, params.min_length_frac * long_side_px))
     lines = cv2.HoughLinesP(
-        skeleton.astype(np.uint8) * 255, rho=float(params.rho_px), theta=math.radians(params.theta_deg),
-        threshold=max(votes, 1), minLineLength=min_len, maxLineGap=float(params.max_gap_px),
+        skeleton.astype(np.uint8) * 255,
+        rho=float(params.rho_px),
+        theta=math.radians(params.theta_deg),
+        threshold=max(votes, 1),
+        minLineLength=min_len,
+        maxLineGap=float(params.max_gap_px),
     )
     if lines is None:  # OpenCV returns None when it finds nothing
         return np.zeros((0, 4))

@@ -85,15 +85,23 @@ def estimate_frame(rgb, depth_mm, mask, K, params: PipelineParams | None = None,
     params = params or PipelineParams()
     K = np.asarray(K, dtype=np.float64)
     box = detector_box(mask, params.roi_margin_frac, params.roi_margin_px, np.shape(mask))
-    center = center_from_mask(mask, depth_mm, K, window=params.center_window, mode=params.center_mode,
-                              axis_offset_mm=params.axis_offset_mm)
+    center = center_from_mask(
+        mask, depth_mm, K, window=params.center_window, mode=params.center_mode, axis_offset_mm=params.axis_offset_mm
+    )
     if box is None:
         line = BeaconLine(status="empty_region")
     else:
         line = extract_beacon_line(rgb, box, params.extraction, region_mask=mask if params.region == "mask" else None)
     lv = {
-        m: solve_lv(line.start, line.end, center.pixel if center.ok else (np.nan, np.nan),
-                    center.cam, K[0, 0], params.radius_mm, method=m)
+        m: solve_lv(
+            line.start,
+            line.end,
+            center.pixel if center.ok else (np.nan, np.nan),
+            center.cam,
+            K[0, 0],
+            params.radius_mm,
+            method=m,
+        )
         for m in LV_METHODS
     }
     est = FrameEstimate(box=box, line=line, center=center, lv=lv)
@@ -102,8 +110,9 @@ def estimate_frame(rgb, depth_mm, mask, K, params: PipelineParams | None = None,
             est.corners = BeaconCorners(None, "no_beacon_pixels")
         else:
             near = 0.5 * (line.start + line.end) if line.ok else None
-            est.corners = detect_beacon_corners(line.beacon_mask, offset=line.roi[:2],
-                                                min_pixels=params.extraction.min_pixels, near=near)
+            est.corners = detect_beacon_corners(
+                line.beacon_mask, offset=line.roi[:2], min_pixels=params.extraction.min_pixels, near=near
+            )
         est.corner_poses = {
             name: pose_from_corners(est.corners.corners, params.corners_3d, K, method)
             for name, method in CORNER_METHODS.items()

@@ -83,14 +83,21 @@ def _summarize_table1(rows: list[dict], c: BeaconConfig) -> dict:
                 off += list(np.asarray(r["offset_err"])[cor])
                 th_err += list(np.abs(np.asarray(r["lv_exact_theta"]) - np.asarray(r["theta"]))[cor])
             pub = paper.TABLE1.get(int(z), {}).get(light)
-            out_rows.append({
-                "depth_mm": float(z), "light": light, "eta_L": float(np.mean(eta)) if eta else math.nan,
-                "eta_L_reps": eta, "found": float(np.mean(found)) if found else math.nan, "N_P": n_p, "N_L": n_l,
-                "angle_err_deg_median": float(np.median(ang)) if ang else math.nan,
-                "offset_err_px_median": float(np.median(off)) if off else math.nan,
-                "lv_exact_theta_err_deg_median": float(np.median(th_err)) if th_err else math.nan,
-                "paper": pub,
-            })
+            out_rows.append(
+                {
+                    "depth_mm": float(z),
+                    "light": light,
+                    "eta_L": float(np.mean(eta)) if eta else math.nan,
+                    "eta_L_reps": eta,
+                    "found": float(np.mean(found)) if found else math.nan,
+                    "N_P": n_p,
+                    "N_L": n_l,
+                    "angle_err_deg_median": float(np.median(ang)) if ang else math.nan,
+                    "offset_err_px_median": float(np.median(off)) if off else math.nan,
+                    "lv_exact_theta_err_deg_median": float(np.median(th_err)) if th_err else math.nan,
+                    "paper": pub,
+                }
+            )
     average = {light: _mean([r["eta_L"] for r in out_rows if r["light"] == light]) for light in t1.lights}
     # Fig. 7: the running success rate over frames (the middle depth, normal light when present).
     z7 = float(t1.depths_mm[len(t1.depths_mm) // 2])
@@ -100,8 +107,12 @@ def _summarize_table1(rows: list[dict], c: BeaconConfig) -> dict:
         inv = np.asarray(r["in_view"], bool)
         cor = np.asarray(r["correct"], bool) & inv
         running.append((100.0 * np.cumsum(cor) / np.maximum(np.cumsum(inv), 1)).tolist())
-    return {"rows": out_rows, "average": average, "paper_average": paper.TABLE1_AVERAGE,
-            "fig7": {"depth_mm": z7, "light": l7, "running": running}}
+    return {
+        "rows": out_rows,
+        "average": average,
+        "paper_average": paper.TABLE1_AVERAGE,
+        "fig7": {"depth_mm": z7, "light": l7, "running": running},
+    }
 
 
 def _summarize_static(rows: list[dict]) -> dict:
@@ -113,19 +124,31 @@ def _summarize_static(rows: list[dict]) -> dict:
             v = r["values"][m]
             th, ph, ps = _mean(v["theta"]), _mean(v["phi"]), _mean(v["psi"])
             methods[m] = {
-                "theta": th, "theta_std": _std(v["theta"]), "phi": ph, "phi_std": _std(v["phi"]),
-                "psi": ps, "psi_std": _std(v["psi"]),
-                "e_theta": _rel(th, true["theta"]), "e_phi": _rel(ph, true["phi"]),
+                "theta": th,
+                "theta_std": _std(v["theta"]),
+                "phi": ph,
+                "phi_std": _std(v["phi"]),
+                "psi": ps,
+                "psi_std": _std(v["psi"]),
+                "e_theta": _rel(th, true["theta"]),
+                "e_phi": _rel(ph, true["phi"]),
                 "abs_err_theta": abs(th - true["theta"]) if math.isfinite(th) else None,
                 "abs_err_phi": abs(ph - true["phi"]) if math.isfinite(ph) else None,
             }
-        row = {"true": true, "t_mm": r["t_mm"], "frames_tried": r["frames_tried"], "valid": r["valid"],
-               "failures": r["failures"], "methods": methods}
+        row = {
+            "true": true,
+            "t_mm": r["t_mm"],
+            "frames_tried": r["frames_tried"],
+            "valid": r["valid"],
+            "failures": r["failures"],
+            "methods": methods,
+        }
         if "tilt" in r:
             row["tilt"] = {k: {"mean": _mean(v), "std": _std(v)} for k, v in r["tilt"].items()}
         out_rows.append(row)
-    mape = {m: {a: _mape([row["methods"][m][f"e_{a}"] for row in out_rows]) for a in ("theta", "phi")}
-            for m in _METHODS}
+    mape = {
+        m: {a: _mape([row["methods"][m][f"e_{a}"] for row in out_rows]) for a in ("theta", "phi")} for m in _METHODS
+    }
     return {"rows": out_rows, "mape": mape}
 
 
@@ -163,17 +186,42 @@ def _md_table1(t: dict) -> str:
             r = next(r for r in t["rows"] if r["depth_mm"] == z and r["light"] == light)
             cells.append(f"{_f(r['eta_L'], 2)} % ({_f(r['paper'], 2)} %)")
         rows.append(cells)
-    rows.append(["average"] + [f"{_f(t['average'][light], 2)} % ({_f(t['paper_average'].get(light), 2)} %)"
-                               for light in lights])
-    detail = markdown_table(
-        ["z_C", "light", "η_L %", "per repetition", "any line %", "N_P", "angle err ° (median)",
-         "offset px (median)", "|θ err| L–V exact ° (median)"],
-        [[f"{r['depth_mm']:.0f}", r["light"], _f(r["eta_L"], 2), " / ".join(_f(v, 1) for v in r["eta_L_reps"]),
-          _f(r["found"], 2), str(r["N_P"]), _f(r["angle_err_deg_median"], 2), _f(r["offset_err_px_median"], 2),
-          _f(r["lv_exact_theta_err_deg_median"], 2)] for r in t["rows"]],
+    rows.append(
+        ["average"] + [f"{_f(t['average'][light], 2)} % ({_f(t['paper_average'].get(light), 2)} %)" for light in lights]
     )
-    return ("### Table 1 — line-extraction success η_L = N_L / N_P\n\n" + markdown_table(header, rows)
-            + "\n\nDetails (ours):\n\n" + detail)
+    detail = markdown_table(
+        [
+            "z_C",
+            "light",
+            "η_L %",
+            "per repetition",
+            "any line %",
+            "N_P",
+            "angle err ° (median)",
+            "offset px (median)",
+            "|θ err| L–V exact ° (median)",
+        ],
+        [
+            [
+                f"{r['depth_mm']:.0f}",
+                r["light"],
+                _f(r["eta_L"], 2),
+                " / ".join(_f(v, 1) for v in r["eta_L_reps"]),
+                _f(r["found"], 2),
+                str(r["N_P"]),
+                _f(r["angle_err_deg_median"], 2),
+                _f(r["offset_err_px_median"], 2),
+                _f(r["lv_exact_theta_err_deg_median"], 2),
+            ]
+            for r in t["rows"]
+        ],
+    )
+    return (
+        "### Table 1 — line-extraction success η_L = N_L / N_P\n\n"
+        + markdown_table(header, rows)
+        + "\n\nDetails (ours):\n\n"
+        + detail
+    )
 
 
 def _pair(m: dict) -> str:
@@ -192,8 +240,9 @@ def _md_table2(t: dict) -> str:
         for m in _METHODS:
             cells += [_f(r["methods"][m]["theta"]), _f(r["methods"][m]["e_theta"], 2)]
         rows.append(cells)
-    rows.append(["e_MAPE", "", _f(paper.TABLE2_MAPE_LV), "", ""]
-                + sum([["", _f(t["mape"][m]["theta"])] for m in _METHODS], []))
+    rows.append(
+        ["e_MAPE", "", _f(paper.TABLE2_MAPE_LV), "", ""] + sum([["", _f(t["mape"][m]["theta"])] for m in _METHODS], [])
+    )
     return "### Table 2 — θ about Y_C (mean of the valid frames)\n\n" + markdown_table(header, rows) + _md_frames(t)
 
 
@@ -205,15 +254,22 @@ def _md_table3(t: dict) -> str:
     for r in t["rows"]:
         ph = r["true"]["phi"]
         p = paper.TABLE3.get(int(round(ph)))
-        cells = [f"{ph:g}"] + ([_f(p[0]), _f(p[1], 2), _f(p[2]), _f(p[3], 2), _f(p[4]), _f(p[5], 2)] if p else ["–"] * 6)
+        cells = [f"{ph:g}"] + (
+            [_f(p[0]), _f(p[1], 2), _f(p[2]), _f(p[3], 2), _f(p[4]), _f(p[5], 2)] if p else ["–"] * 6
+        )
         for m in _METHODS:
             cells += [_f(r["methods"][m]["phi"]), _f(r["methods"][m]["e_phi"], 2)]
         rows.append(cells)
     pm = [_mape([p[i] for p in paper.TABLE3.values()]) for i in (1, 3, 5)]
-    rows.append(["e_MAPE", "", _f(pm[0]), "", _f(pm[1]), "", _f(pm[2])]
-                + sum([["", _f(t["mape"][m]["phi"])] for m in _METHODS], []))
-    return ("### Table 3 — φ about Z_C (mean of the valid frames; paper e_MAPE computed by us from its e column)\n\n"
-            + markdown_table(header, rows) + _md_frames(t))
+    rows.append(
+        ["e_MAPE", "", _f(pm[0]), "", _f(pm[1]), "", _f(pm[2])]
+        + sum([["", _f(t["mape"][m]["phi"])] for m in _METHODS], [])
+    )
+    return (
+        "### Table 3 — φ about Z_C (mean of the valid frames; paper e_MAPE computed by us from its e column)\n\n"
+        + markdown_table(header, rows)
+        + _md_frames(t)
+    )
 
 
 def _md_table4(t: dict) -> str:
@@ -244,28 +300,49 @@ def _md_table5(t: dict) -> str:
             cells += [_f(r["methods"][m]["e_theta"], 2), _f(r["methods"][m]["e_phi"], 2)]
         rows.append(cells)
     mape = [_f(v) for v in paper.TABLE5_MAPE]
-    rows.append(["e_MAPE", ""] + mape + sum([[_f(t["mape"][m]["theta"]), _f(t["mape"][m]["phi"])] for m in _METHODS], []))
-    return ("### Table 5 — relative errors e (%) of Table 4 (the paper leaves out C–H's and C–IPPE's θ; we show all)\n\n"
-            + markdown_table(header, rows))
+    rows.append(
+        ["e_MAPE", ""] + mape + sum([[_f(t["mape"][m]["theta"]), _f(t["mape"][m]["phi"])] for m in _METHODS], [])
+    )
+    return (
+        "### Table 5 — relative errors e (%) of Table 4 (the paper leaves out C–H's and C–IPPE's θ; we show all)\n\n"
+        + markdown_table(header, rows)
+    )
 
 
 def _md_extension(t: dict) -> str:
-    header = ["ψ_r °", "ψ from length (§6) °", "± std", "ψ from depth (ours) °", "± std", "beacon length px",
-              "L–V exact θ err °", "L–V exact φ err °", "C–IPPE ψ °"]
+    header = [
+        "ψ_r °",
+        "ψ from length (§6) °",
+        "± std",
+        "ψ from depth (ours) °",
+        "± std",
+        "beacon length px",
+        "L–V exact θ err °",
+        "L–V exact φ err °",
+        "C–IPPE ψ °",
+    ]
     rows = []
     for r in t["rows"]:
         tr, m = r["true"], r["methods"]
         tl = r.get("tilt", {})
-        rows.append([
-            f"{tr['psi']:g}", _f(tl.get("length", {}).get("mean"), 2), _f(tl.get("length", {}).get("std"), 2),
-            _f(tl.get("depth", {}).get("mean"), 2), _f(tl.get("depth", {}).get("std"), 2),
-            _f(tl.get("length_px", {}).get("mean"), 1),
-            _f(m["L-V exact"]["theta"] - tr["theta"], 2), _f(m["L-V exact"]["phi"] - tr["phi"], 2),
-            _f(m["C-IPPE"]["psi"], 2),
-        ])
+        rows.append(
+            [
+                f"{tr['psi']:g}",
+                _f(tl.get("length", {}).get("mean"), 2),
+                _f(tl.get("length", {}).get("std"), 2),
+                _f(tl.get("depth", {}).get("mean"), 2),
+                _f(tl.get("depth", {}).get("std"), 2),
+                _f(tl.get("length_px", {}).get("mean"), 1),
+                _f(m["L-V exact"]["theta"] - tr["theta"], 2),
+                _f(m["L-V exact"]["phi"] - tr["phi"], 2),
+                _f(m["C-IPPE"]["psi"], 2),
+            ]
+        )
     e = t["rows"][0]["true"] if t["rows"] else {"theta": math.nan, "phi": math.nan}
-    return (f"### Extension (ours, the L–V paper's §6) — rotation ψ about X_C at θ = {e['theta']:g}°, φ = {e['phi']:g}°\n\n"
-            + markdown_table(header, rows))
+    return (
+        f"### Extension (ours, the L–V paper's §6) — rotation ψ about X_C at θ = {e['theta']:g}°, φ = {e['phi']:g}°\n\n"
+        + markdown_table(header, rows)
+    )
 
 
 def _md_frames(t: dict) -> str:
@@ -316,7 +393,13 @@ def _save(fig, path: Path, dpi: int = 120) -> None:
 
 
 _PAPER_LABELS = {"L-V": "L–V", "C-H": "C–H", "C-IPPE": "C–IPPE"}
-_COLORS = {"L-V": "tab:blue", "L-V exact": "tab:green", "C-H": "tab:red", "C-IPPE": "tab:orange", "C-EPnP": "tab:purple"}
+_COLORS = {
+    "L-V": "tab:blue",
+    "L-V exact": "tab:green",
+    "C-H": "tab:red",
+    "C-IPPE": "tab:orange",
+    "C-EPnP": "tab:purple",
+}
 
 
 def _plot_table1(t: dict, path: Path) -> None:
@@ -324,10 +407,18 @@ def _plot_table1(t: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     rows = t["rows"]
     x = np.arange(len(rows))
-    ax.bar(x - 0.2, [r["eta_L"] for r in rows], 0.4, label="ours", color="tab:blue",
-           yerr=[np.std(r["eta_L_reps"]) for r in rows], capsize=3)
-    ax.bar(x + 0.2, [r["paper"] if r["paper"] is not None else np.nan for r in rows], 0.4, label="paper",
-           color="tab:gray")
+    ax.bar(
+        x - 0.2,
+        [r["eta_L"] for r in rows],
+        0.4,
+        label="ours",
+        color="tab:blue",
+        yerr=[np.std(r["eta_L_reps"]) for r in rows],
+        capsize=3,
+    )
+    ax.bar(
+        x + 0.2, [r["paper"] if r["paper"] is not None else np.nan for r in rows], 0.4, label="paper", color="tab:gray"
+    )
     ax.set_xticks(x, [f"{r['depth_mm']:.0f} mm\n{r['light']}" for r in rows], fontsize=8)
     ax.set_ylabel("η_L (%)")
     ax.set_ylim(0, 105)
@@ -362,12 +453,27 @@ def _plot_angle_table(t: dict, angle: str, paper_values: dict, title: str, path:
     for m in _METHODS:
         est = np.array([r["methods"][m][angle] for r in t["rows"]])
         err = np.array([r["methods"][m][f"{angle}_std"] for r in t["rows"]])
-        ax.errorbar(true[order], est[order], yerr=err[order], marker="o", ms=4, capsize=2, color=_COLORS[m],
-                    label=f"{METHOD_LABELS[m]} (ours)")
+        ax.errorbar(
+            true[order],
+            est[order],
+            yerr=err[order],
+            marker="o",
+            ms=4,
+            capsize=2,
+            color=_COLORS[m],
+            label=f"{METHOD_LABELS[m]} (ours)",
+        )
     for name, (idx, marker) in paper_values.items():
         keys = sorted(table)
-        ax.scatter(keys, [table[k][idx] for k in keys], marker=marker, facecolors="none",
-                   edgecolors=_COLORS[name[1]], s=50, label=f"{_PAPER_LABELS[name[1]]} (paper)")
+        ax.scatter(
+            keys,
+            [table[k][idx] for k in keys],
+            marker=marker,
+            facecolors="none",
+            edgecolors=_COLORS[name[1]],
+            s=50,
+            label=f"{_PAPER_LABELS[name[1]]} (paper)",
+        )
     ax.set_xlabel(f"true {'θ' if angle == 'theta' else 'φ'} (°)")
     ax.set_ylabel("estimate (°)")
     ax.set_title(title)
@@ -383,14 +489,28 @@ def _plot_table4(t: dict, path: Path) -> None:
     for ax, angle, idx in ((axes[0], "theta", 0), (axes[1], "phi", 1)):
         ax.plot(x, [r["true"][angle] for r in rows], "k_", ms=20, mew=2, label="true")
         for j, m in enumerate(_METHODS):
-            ax.errorbar(x + (j - 2) * 0.08, [r["methods"][m][angle] for r in rows],
-                        yerr=[r["methods"][m][f"{angle}_std"] for r in rows], fmt="o", ms=4, capsize=2,
-                        color=_COLORS[m], label=f"{METHOD_LABELS[m]} (ours)")
+            ax.errorbar(
+                x + (j - 2) * 0.08,
+                [r["methods"][m][angle] for r in rows],
+                yerr=[r["methods"][m][f"{angle}_std"] for r in rows],
+                fmt="o",
+                ms=4,
+                capsize=2,
+                color=_COLORS[m],
+                label=f"{METHOD_LABELS[m]} (ours)",
+            )
         keys = [(int(round(r["true"]["theta"])), int(round(r["true"]["phi"]))) for r in rows]
         for k, m in ((0, "L-V"), (1, "C-H"), (2, "C-IPPE")):
             vals = [paper.TABLE4[key][k][idx] if key in paper.TABLE4 else np.nan for key in keys]
-            ax.scatter(x + 0.3, vals, marker="s", facecolors="none", edgecolors=_COLORS[m], s=40,
-                       label=f"{_PAPER_LABELS[m]} (paper)")
+            ax.scatter(
+                x + 0.3,
+                vals,
+                marker="s",
+                facecolors="none",
+                edgecolors=_COLORS[m],
+                s=40,
+                label=f"{_PAPER_LABELS[m]} (paper)",
+            )
         ax.set_xticks(x, [f"({k[0]},{k[1]})" for k in keys], fontsize=7)
         ax.set_title(f"Table 4: {'θ' if angle == 'theta' else 'φ'}")
         ax.set_ylabel("°")
@@ -403,8 +523,12 @@ def _plot_fig9(row_raw: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     v = row_raw["values"]
     tr = row_raw["true"]
-    for m, angle, ls, label in (("L-V", "theta", "-", "θ L–V (eqs.)"), ("L-V exact", "theta", "-", "θ L–V exact"),
-                                ("C-H", "phi", "-", "φ C–H"), ("C-H", "theta", ":", "θ C–H")):
+    for m, angle, ls, label in (
+        ("L-V", "theta", "-", "θ L–V (eqs.)"),
+        ("L-V exact", "theta", "-", "θ L–V exact"),
+        ("C-H", "phi", "-", "φ C–H"),
+        ("C-H", "theta", ":", "θ C–H"),
+    ):
         y = v[m][angle]
         ax.plot(np.arange(1, len(y) + 1), y, color=_COLORS[m], ls=ls, label=label)
     ax.axhline(tr["theta"], color="k", lw=0.8)
@@ -422,10 +546,19 @@ def _plot_extension(t: dict, path: Path) -> None:
     true = np.array([r["true"]["psi"] for r in t["rows"]])
     lim = max(abs(true).max() * 1.3, 10)
     ax.plot([-lim, lim], [-lim, lim], color="k", lw=0.8, label="true")
-    for key, color, label in (("length", "tab:blue", "from beacon length (§6), sign from depth"),
-                              ("depth", "tab:green", "from the depth image (ours)")):
-        ax.errorbar(true, [r["tilt"][key]["mean"] for r in t["rows"]], yerr=[r["tilt"][key]["std"] for r in t["rows"]],
-                    fmt="o", capsize=3, color=color, label=label)
+    for key, color, label in (
+        ("length", "tab:blue", "from beacon length (§6), sign from depth"),
+        ("depth", "tab:green", "from the depth image (ours)"),
+    ):
+        ax.errorbar(
+            true,
+            [r["tilt"][key]["mean"] for r in t["rows"]],
+            yerr=[r["tilt"][key]["std"] for r in t["rows"]],
+            fmt="o",
+            capsize=3,
+            color=color,
+            label=label,
+        )
     ax.set_xlabel("true ψ (°)")
     ax.set_ylabel("estimated ψ (°)")
     ax.set_title("Extension (ours): rotation about X_C")
@@ -463,12 +596,13 @@ def _plot_examples(examples: list[tuple[str, dict]], path: Path) -> None:
     n = len(examples)
     fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 4.2))
     axes = np.atleast_1d(axes)
-    for ax, (title, ex) in zip(axes, examples):
+    for ax, (title, ex) in zip(axes, examples, strict=True):
         ax.imshow(draw_example(ex))
         ax.set_title(title, fontsize=8)
         ax.axis("off")
-    fig.suptitle("Frames (Figs. 6 and 8): box blue, PPHT segments yellow, line L green, corners blue, centre red",
-                 fontsize=8)
+    fig.suptitle(
+        "Frames (Figs. 6 and 8): box blue, PPHT segments yellow, line L green, corners blue, centre red", fontsize=8
+    )
     _save(fig, path, dpi=90)
 
 
@@ -486,17 +620,33 @@ def write_plots(summary: dict, raw: list[dict], out_dir: Path) -> list[Path]:
         if summary["table1"]["fig7"]["running"]:
             save("beacon_fig7.png", _plot_fig7, summary["table1"])
     if "table2" in summary:
-        save("beacon_table2.png", _plot_angle_table, summary["table2"], "theta",
-             {("TABLE2", "L-V"): (0, "s"), ("TABLE2", "C-H"): (2, "s"), ("TABLE2", "C-IPPE"): (3, "s")},
-             "Table 2: rotation θ about Y_C")
+        save(
+            "beacon_table2.png",
+            _plot_angle_table,
+            summary["table2"],
+            "theta",
+            {("TABLE2", "L-V"): (0, "s"), ("TABLE2", "C-H"): (2, "s"), ("TABLE2", "C-IPPE"): (3, "s")},
+            "Table 2: rotation θ about Y_C",
+        )
     if "table3" in summary:
-        save("beacon_table3.png", _plot_angle_table, summary["table3"], "phi",
-             {("TABLE3", "L-V"): (0, "s"), ("TABLE3", "C-H"): (2, "s"), ("TABLE3", "C-IPPE"): (4, "s")},
-             "Table 3: rotation φ about Z_C")
+        save(
+            "beacon_table3.png",
+            _plot_angle_table,
+            summary["table3"],
+            "phi",
+            {("TABLE3", "L-V"): (0, "s"), ("TABLE3", "C-H"): (2, "s"), ("TABLE3", "C-IPPE"): (4, "s")},
+            "Table 3: rotation φ about Z_C",
+        )
     if "table4" in summary:
         save("beacon_table4.png", _plot_table4, summary["table4"])
-        fig9 = [r for r in raw if r["kind"] == "static" and r["table"] == "table4"
-                and (r["true"]["theta"], r["true"]["phi"]) == (20.0, -20.0) and r["valid"]["L-V"]]
+        fig9 = [
+            r
+            for r in raw
+            if r["kind"] == "static"
+            and r["table"] == "table4"
+            and (r["true"]["theta"], r["true"]["phi"]) == (20.0, -20.0)
+            and r["valid"]["L-V"]
+        ]
         if fig9:
             save("beacon_fig9.png", _plot_fig9, fig9[0])
     if "extension" in summary:
@@ -505,11 +655,16 @@ def write_plots(summary: dict, raw: list[dict], out_dir: Path) -> list[Path]:
     t1 = [r for r in raw if r["kind"] == "table1" and "example" in r]
     depths = sorted({r["depth_mm"] for r in t1})
     lights = ("weak", "normal", "strong")
-    t1 = sorted((r for r in t1 if r["depth_mm"] == depths[len(depths) // 2]),
-                key=lambda r: lights.index(r["light"]) if r["light"] in lights else len(lights))
+    t1 = sorted(
+        (r for r in t1 if r["depth_mm"] == depths[len(depths) // 2]),
+        key=lambda r: lights.index(r["light"]) if r["light"] in lights else len(lights),
+    )
     examples = [(f"z {r['depth_mm']:.0f} mm, {r['light']} light", r["example"]) for r in t1]
-    examples += [(f"{r['table']}: θ {r['true']['theta']:g}°, φ {r['true']['phi']:g}°", r["example"]) for r in raw
-                 if r["kind"] == "static" and "example" in r]
+    examples += [
+        (f"{r['table']}: θ {r['true']['theta']:g}°, φ {r['true']['phi']:g}°", r["example"])
+        for r in raw
+        if r["kind"] == "static" and "example" in r
+    ]
     if examples:
         save("beacon_frames.png", _plot_examples, examples)
     return paths

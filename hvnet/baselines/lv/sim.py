@@ -40,8 +40,16 @@ from hvnet.data.synth import LIGHTING_PRESETS
 from hvnet.geometry.camera import project
 from hvnet.geometry.rotations import rot_x, rot_y, rot_z
 
-__all__ = ["plug_rotation", "beacon_centre_line", "SensorParams", "PlugScene", "sensor_frame", "motion_blur",
-           "shift_hue_band", "BEACON_BACKGROUNDS"]
+__all__ = [
+    "plug_rotation",
+    "beacon_centre_line",
+    "SensorParams",
+    "PlugScene",
+    "sensor_frame",
+    "motion_blur",
+    "shift_hue_band",
+    "BEACON_BACKGROUNDS",
+]
 
 #: Procedural background kinds for a workshop scene (the HVNet paper's gold foil would
 #: put a beacon-coloured wall behind the plug).
@@ -53,7 +61,9 @@ def plug_rotation(theta_deg: float, phi_deg: float, psi_deg: float = 0.0) -> np.
     return rot_z(phi_deg) @ rot_x(psi_deg) @ rot_y(theta_deg)
 
 
-def beacon_centre_line(radius_mm: float = PLUG_BEACON_RADIUS_MM, length_mm: float = PLUG_BEACON_LENGTH_MM) -> np.ndarray:
+def beacon_centre_line(
+    radius_mm: float = PLUG_BEACON_RADIUS_MM, length_mm: float = PLUG_BEACON_LENGTH_MM
+) -> np.ndarray:
     """The two ends (2, 3) mm of the beacon face's centre line, model frame (upper end first)."""
     return np.array([[0.0, -length_mm / 2, -radius_mm], [0.0, length_mm / 2, -radius_mm]])
 
@@ -90,20 +100,25 @@ def motion_blur(rgb: np.ndarray, displacement_px) -> np.ndarray:
     return cv2.filter2D(rgb, -1, kern / kern.sum(), borderType=cv2.BORDER_REFLECT)
 
 
-def sensor_frame(clean_rgb, clean_depth, rng, preset: dict, gain: float, params: SensorParams,
-                 motion_px=(0.0, 0.0), region=None) -> tuple[np.ndarray, np.ndarray]:
+def sensor_frame(
+    clean_rgb, clean_depth, rng, preset: dict, gain: float, params: SensorParams, motion_px=(0.0, 0.0), region=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Exposure, blur and noise on a clean render (module docstring) → (rgb uint8, depth float32 mm)."""
     rgb, depth = clean_rgb.copy(), clean_depth.copy()
     h, w = depth.shape
-    x0, y0, x1, y1 = (0, 0, w, h) if region is None else (max(int(region[0]), 0), max(int(region[1]), 0),
-                                                        min(int(region[2]), w), min(int(region[3]), h))
+    x0, y0, x1, y1 = (
+        (0, 0, w, h)
+        if region is None
+        else (max(int(region[0]), 0), max(int(region[1]), 0), min(int(region[2]), w), min(int(region[3]), h))
+    )
     crop = apply_exposure(clean_rgb[y0:y1, x0:x1], gain=gain, gamma=preset["gamma"])
     if params.psf_sigma_px > 0:
         crop = cv2.GaussianBlur(crop, (0, 0), params.psf_sigma_px)
     crop = motion_blur(crop, motion_px)
     rgb[y0:y1, x0:x1] = add_sensor_noise(crop, rng, sigma=preset["noise"] * params.noise_scale)
-    depth[y0:y1, x0:x1] = add_depth_noise(clean_depth[y0:y1, x0:x1], rng, sigma_at_1m=params.depth_sigma_at_1m,
-                                          dropout=params.depth_dropout)
+    depth[y0:y1, x0:x1] = add_depth_noise(
+        clean_depth[y0:y1, x0:x1], rng, sigma_at_1m=params.depth_sigma_at_1m, dropout=params.depth_dropout
+    )
     return rgb, depth
 
 
@@ -139,8 +154,9 @@ class PlugScene:
             raise ValueError(f"light: unknown preset {preset_name!r}; choose from {sorted(LIGHTING_PRESETS)}")
         p = LIGHTING_PRESETS[preset_name]
         d = (float(rng.uniform(-0.45, 0.45)), float(rng.uniform(-0.45, 0.45)), 1.0)
-        light = Light(direction=d, ambient=p["ambient"], diffuse=p["diffuse"], specular=p["specular"],
-                      shininess=p["shininess"])
+        light = Light(
+            direction=d, ambient=p["ambient"], diffuse=p["diffuse"], specular=p["specular"], shininess=p["shininess"]
+        )
         return light, p, float(rng.uniform(*p["gain"]))
 
     def background(self, rng, kinds=BEACON_BACKGROUNDS, avoid_hue=None) -> np.ndarray:
@@ -156,8 +172,9 @@ class PlugScene:
     def render(self, R_m2c, t_m2c, light: Light, background) -> dict:
         """Clean render over ``background`` (H, W, 3) uint8: rgb (H, W, 3) uint8,
         depth (H, W) mm (0 off the plug), mask (H, W) bool."""
-        out = render_scene([(self.obj.mesh, R_m2c, t_m2c)], self.K, self.width, self.height, light=light,
-                           backend=self.backend)
+        out = render_scene(
+            [(self.obj.mesh, R_m2c, t_m2c)], self.K, self.width, self.height, light=light, backend=self.backend
+        )
         mask = out["mask"]
         rgb = np.array(background, dtype=np.uint8, copy=True)
         box = mask_box(mask)

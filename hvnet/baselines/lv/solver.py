@@ -212,8 +212,15 @@ def solve_lv(
 
     R = rot_z(math.degrees(phi)) @ rot_y(math.degrees(theta))  # eq. (15)
     return LVResult(
-        theta_deg=math.degrees(theta) + 0.0, phi_deg=math.degrees(phi) + 0.0, R=R, t=P.copy(),
-        status="clamped" if clamped else "ok", method=method, alpha_deg=math.degrees(alpha),
+        theta_deg=math.degrees(theta) + 0.0,
+        phi_deg=math.degrees(phi) + 0.0,
+        R=R,
+        t=P.copy(),
+        status="clamped" if clamped else "ok",
+        method=method,
+        alpha_deg=math.degrees(alpha),
         beta_deg=math.degrees(theta - alpha) if method == "exact" else math.degrees(beta_paper),
-        d_cl_px=d_cl, zeta=zeta, extra=extra,
+        d_cl_px=d_cl,
+        zeta=zeta,
+        extra=extra,
     )

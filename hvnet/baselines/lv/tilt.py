@@ -69,8 +69,9 @@ def beacon_length_px(beacon_mask, offset, line_start, line_end, band_px: float =
     return float(along.max() - along.min() + 1.0)
 
 
-def _model_lengths(psi_deg: np.ndarray, theta_deg: float, phi_deg: float, center_cam, K, radius_mm: float,
-                   beacon_length_mm: float) -> np.ndarray:
+def _model_lengths(
+    psi_deg: np.ndarray, theta_deg: float, phi_deg: float, center_cam, K, radius_mm: float, beacon_length_mm: float
+) -> np.ndarray:
     ends = np.array([[0.0, -beacon_length_mm / 2, -radius_mm], [0.0, beacon_length_mm / 2, -radius_mm]])
     R = rot_z(phi_deg) @ rot_x(psi_deg) @ rot_y(theta_deg)  # (G, 3, 3)
     t = np.broadcast_to(np.asarray(center_cam, np.float64), (len(psi_deg), 3))
@@ -78,8 +79,18 @@ def _model_lengths(psi_deg: np.ndarray, theta_deg: float, phi_deg: float, center
     return np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)
 
 
-def tilt_from_length(length_px: float, theta_deg: float, phi_deg: float, center_cam, K, radius_mm: float,
-                     beacon_length_mm: float, sign: int = 1, max_deg: float = 70.0, step_deg: float = 0.05) -> TiltResult:
+def tilt_from_length(
+    length_px: float,
+    theta_deg: float,
+    phi_deg: float,
+    center_cam,
+    K,
+    radius_mm: float,
+    beacon_length_mm: float,
+    sign: int = 1,
+    max_deg: float = 70.0,
+    step_deg: float = 0.05,
+) -> TiltResult:
     """ψ from the beacon's projected length (module docstring).
 
     length_px: measured ℓ; theta_deg, phi_deg: the L–V estimate; center_cam: (3,) mm;
@@ -87,7 +98,9 @@ def tilt_from_length(length_px: float, theta_deg: float, phi_deg: float, center_
     branch (from :func:`tilt_sign_from_depth`); max_deg, step_deg: the ψ grid.
     """
     c = np.asarray(center_cam, np.float64)
-    if not (math.isfinite(length_px) and np.all(np.isfinite(c)) and math.isfinite(theta_deg) and math.isfinite(phi_deg)):
+    if not (
+        math.isfinite(length_px) and np.all(np.isfinite(c)) and math.isfinite(theta_deg) and math.isfinite(phi_deg)
+    ):
         return TiltResult(math.nan, "no_data")
     sgn = 1.0 if sign >= 0 else -1.0
     grid = np.arange(0.0, max_deg + step_deg / 2, step_deg)
@@ -126,8 +139,9 @@ def tilt_sign_from_depth(depth_mm, mask, line_start, line_end) -> int:
     return 0 if diff == 0 else (1 if diff > 0 else -1)
 
 
-def tilt_from_depth(depth_mm, mask, K, line_start=None, line_end=None, min_points: int = 50,
-                    keep_frac: float = 0.6) -> TiltResult:
+def tilt_from_depth(
+    depth_mm, mask, K, line_start=None, line_end=None, min_points: int = 50, keep_frac: float = 0.6
+) -> TiltResult:
     """ψ from the principal direction of the target's back-projected depth points
     (module docstring); the direction is oriented along L (downwards) when given,
     else towards +y.  With L given only the middle ``keep_frac`` of the target along

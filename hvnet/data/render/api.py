@@ -127,7 +127,8 @@ def render_scene(
         background = np.asarray(background)
         if background.shape != (H, W, 3) or background.dtype != np.uint8:
             raise ValueError(
-                f"background: expected a ({H}, {W}, 3) uint8 image, got shape {background.shape} dtype {background.dtype}"
+                f"background: expected a ({H}, {W}, 3) uint8 image, got shape {background.shape} "
+                f"dtype {background.dtype}"
             )
     rgb, depth, instance = create_backend(backend).render(objs, K, W, H, light, znear, zfar)
     mask = instance >= 0
@@ -136,8 +137,9 @@ def render_scene(
     return {"rgb": rgb, "depth": depth, "instance": instance.astype(np.int16), "mask": mask}
 
 
-def silhouette_stats(mesh, K, R_m2c, t_m2c, width: int, height: int, *, backend: str | RenderBackend = "auto",
-                     return_mask: bool = False):
+def silhouette_stats(
+    mesh, K, R_m2c, t_m2c, width: int, height: int, *, backend: str | RenderBackend = "auto", return_mask: bool = False
+):
     """``(px_count_all, bbox_obj)`` of the whole silhouette, also beyond the image border,
     as bop_toolkit's ``calc_gt_info`` counts it (on a canvas of at most 3W × 3H centred
     on the image).  Renders only the part of that canvas the projected vertices cover
@@ -160,7 +162,7 @@ def silhouette_stats(mesh, K, R_m2c, t_m2c, width: int, height: int, *, backend:
             ix0, iy0 = max(0, x0), max(0, y0)
             ix1, iy1 = min(W, x0 + crop.shape[1]), min(H, y0 + crop.shape[0])
             if ix1 > ix0 and iy1 > iy0:
-                mask[iy0:iy1, ix0:ix1] = crop[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+                mask[iy0:iy1, ix0:ix1] = crop[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
         return count, bbox, mask
 
     X = mesh.vertices @ R.T + t

@@ -344,8 +344,9 @@ class RenderBackend(ABC):
         """Whether this backend can render in this process (may create its context)."""
 
     @abstractmethod
-    def render(self, objects: list[PosedMesh], K: np.ndarray, width: int, height: int, light: Light,
-               znear: float, zfar: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render(
+        self, objects: list[PosedMesh], K: np.ndarray, width: int, height: int, light: Light, znear: float, zfar: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Render ``objects`` together.
 
         K: (3, 3).  width, height: px.  light: a :class:`Light`.  znear, zfar: clipping

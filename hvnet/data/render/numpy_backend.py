@@ -64,7 +64,7 @@ def _clip_near(P: np.ndarray, znear: float):
         Q = np.take_along_axis(P[sel], order[:, :, None], axis=1)  # (m, 3, 3)
         B = eye[order]  # (m, 3, 3): vertex i of Q is B[i] @ P[sel]
 
-        def cut(a, b):  # point on edge a (inside) -> b (outside) at z = znear, and its weights
+        def cut(a, b, Q=Q, B=B):  # point on edge a (inside) -> b (outside) at z = znear, and its weights
             s = (znear - Q[:, a, 2]) / (Q[:, b, 2] - Q[:, a, 2])
             pt = Q[:, a] + (Q[:, b] - Q[:, a]) * s[:, None]
             pt[:, 2] = znear
@@ -153,7 +153,7 @@ def _rasterize(xy: np.ndarray, z: np.ndarray, width: int, height: int, zfar: flo
     ends = np.r_[starts[1:], key.size]
     inv_z = 1.0 / z
     out_pix, out_z, out_tri = [], [], []
-    for s0, s1 in zip(starts, ends):
+    for s0, s1 in zip(starts, ends, strict=True):
         gw, gh = 1 << int(key[s0] // 64), 1 << int(key[s0] % 64)
         step = max(1, _CHUNK_CANDIDATES // (gw * gh))
         ar_w, ar_h = np.arange(gw, dtype=np.float64), np.arange(gh, dtype=np.float64)
@@ -256,7 +256,8 @@ class _NumpyObject:
 
 
 def render_numpy(objects, K, width, height, light, znear, zfar):
-    """objects: list of :class:`~hvnet.data.render.base.PosedMesh` (mesh, R, t, color01).  Returns rgb uint8 (H, W, 3) (0 empty),
+    """objects: list of :class:`~hvnet.data.render.base.PosedMesh` (mesh, R, t, color01).
+    Returns rgb uint8 (H, W, 3) (0 empty),
     depth float32 (H, W) mm (0 empty), instance int64 (H, W) (-1 empty)."""
     prepared = [_NumpyObject(m, K, R, t, znear, c) for m, R, t, c in objects]
     pix, dep, tri, inst = [], [], [], []

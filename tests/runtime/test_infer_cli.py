@@ -26,9 +26,14 @@ def files(tmp_path_factory):
     (d / "camera.json").write_text(json.dumps({"K": K0.tolist()}))
     (d / "a_file").write_text("not a directory")
     (d / "a_dir").mkdir()
-    return {"dir": d, "model": write_dot_model(d / "dots.onnx"), "image": str(d / "frame.png"),
-            "black": str(d / "black.png"), "camera": str(d / "camera.json"),
-            "float_model": write_dot_model(d / "bad_format.onnx", input_format="float32", graph_input_format="uint8")}
+    return {
+        "dir": d,
+        "model": write_dot_model(d / "dots.onnx"),
+        "image": str(d / "frame.png"),
+        "black": str(d / "black.png"),
+        "camera": str(d / "camera.json"),
+        "float_model": write_dot_model(d / "bad_format.onnx", input_format="float32", graph_input_format="uint8"),
+    }
 
 
 def run(capsys, *argv):
@@ -38,8 +43,17 @@ def run(capsys, *argv):
 
 
 def test_a_pose_is_0_and_no_pose_is_1(files, capsys, tmp_path):
-    code, out, err = run(capsys, "--model", files["model"], "--image", files["image"], "--out", tmp_path / "o.png",
-                         "--json", tmp_path / "sub" / "r.json")
+    code, out, err = run(
+        capsys,
+        "--model",
+        files["model"],
+        "--image",
+        files["image"],
+        "--out",
+        tmp_path / "o.png",
+        "--json",
+        tmp_path / "sub" / "r.json",
+    )
     assert code == EXIT_OK, err
     res = json.loads(out)
     assert res["status"] == "ok" and (tmp_path / "o.png").is_file()
@@ -48,20 +62,23 @@ def test_a_pose_is_0_and_no_pose_is_1(files, capsys, tmp_path):
     assert code == EXIT_NO_POSE and json.loads(out)["status"] == "no_object"
 
 
-@pytest.mark.parametrize("case,match", [
-    ("out_extension", r"--out: OpenCV cannot write \.xyz images"),
-    ("out_no_extension", "--out: OpenCV cannot write files without an extension"),
-    ("out_is_dir", r"--out: .*a_dir is a directory"),
-    ("json_is_dir", r"--json: .*a_dir is a directory"),
-    ("json_parent_is_file", r"--json: .*a_file is a file, not a directory"),
-    ("out_parent_is_file", r"--out: .*a_file is a file, not a directory"),
-    ("image_is_dir", r"image is a directory, not a file: .*a_dir"),
-    ("model_is_dir", r"ONNX model is a directory, not a \.onnx file: .*a_dir"),
-    ("camera_is_dir", r"camera file is a directory, not a file: .*a_dir"),
-    ("image_missing", r"image not found: .*none\.png"),
-    ("input_format", r"input_format 'float32' contradicts the graph's input type tensor\(uint8\)"),
-    ("wrong_size_without_K", r"pass this camera's K"),
-])
+@pytest.mark.parametrize(
+    "case,match",
+    [
+        ("out_extension", r"--out: OpenCV cannot write \.xyz images"),
+        ("out_no_extension", "--out: OpenCV cannot write files without an extension"),
+        ("out_is_dir", r"--out: .*a_dir is a directory"),
+        ("json_is_dir", r"--json: .*a_dir is a directory"),
+        ("json_parent_is_file", r"--json: .*a_file is a file, not a directory"),
+        ("out_parent_is_file", r"--out: .*a_file is a file, not a directory"),
+        ("image_is_dir", r"image is a directory, not a file: .*a_dir"),
+        ("model_is_dir", r"ONNX model is a directory, not a \.onnx file: .*a_dir"),
+        ("camera_is_dir", r"camera file is a directory, not a file: .*a_dir"),
+        ("image_missing", r"image not found: .*none\.png"),
+        ("input_format", r"input_format 'float32' contradicts the graph's input type tensor\(uint8\)"),
+        ("wrong_size_without_K", r"pass this camera's K"),
+    ],
+)
 def test_usage_problems_are_one_line_with_exit_code_2(files, capsys, case, match):
     d = files["dir"]
     argv = {"model": files["model"], "image": files["image"]}
@@ -100,15 +117,20 @@ def test_usage_problems_are_one_line_with_exit_code_2(files, capsys, case, match
 
 def test_outputs_are_checked_before_the_model_runs(files, capsys, tmp_path):
     # the model does not even exist: the bad --out is what is reported
-    code, _, err = run(capsys, "--model", tmp_path / "missing.onnx", "--image", files["image"], "--out",
-                       tmp_path / "o.nope")
+    code, _, err = run(
+        capsys, "--model", tmp_path / "missing.onnx", "--image", files["image"], "--out", tmp_path / "o.nope"
+    )
     assert code == EXIT_USAGE and "--out" in err
     assert check_output_path(tmp_path / "new" / "r.json", "--json") == tmp_path / "new" / "r.json"
 
 
 def test_the_command_line_entry_point(files, tmp_path):
     """Through `python -m hvnet.runtime.cli` (as `hvnet infer` runs it): the exit code and one line."""
-    proc = subprocess.run([sys.executable, "-m", "hvnet.runtime.cli", "--model", files["model"], "--image",
-                           str(files["dir"] / "a_dir")], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hvnet.runtime.cli", "--model", files["model"], "--image", str(files["dir"] / "a_dir")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == EXIT_USAGE and "Traceback" not in proc.stderr
     assert proc.stderr.strip().endswith("a_dir") and "is a directory" in proc.stderr
