@@ -1,4 +1,4 @@
-# hvnet beacon: the L–V paper's (Sensors 2021) beacon solver (eqs. 7–15 and our exact variant) against its
+# hvnet beacon: the L–V paper's beacon solver (eqs. 7–15 and our exact variant) against its
 # corner baselines C–H, C–IPPE, C–EPnP on rendered shore-plug frames: Tables 1–5 and the §6 extension.
 #   hvnet beacon                      # the full reproduction (its wall time: docs/BENCHMARKS.md)
 #   hvnet beacon smoke=true           # the smallest setting: a few frames of everything (seconds)
@@ -7,8 +7,8 @@
 seed: 0
 workers: 2                    # processes (0: one per core; 1: in this process); results do not depend on it
 progress: true
-smoke: false                  # true: 1 repetition of 6 frames per Table-1 condition, 4 valid frames per static row,
-                              # two rows per table (overrides the sizes below)
+smoke: false                  # true: smoke_sizes (bottom) merged over the nodes below: 1 repetition of 6 frames
+                              # per Table-1 condition, 4 valid frames per static row, two rows per table
 tables: [table1, table2, table3, table4, extension]   # table5 is computed from table4
 out_dir: ${hydra:runtime.output_dir}
 render_backend: auto          # auto | egl | numpy
@@ -92,6 +92,14 @@ extension:                    # ours (§6 future work): the rotation ψ about X_
   theta_deg: 20.0
   phi_deg: -10.0
   valid_frames: 50
+
+smoke_sizes:                  # smoke: true merges each node over the node of the same name above
+  table1: {frames: 6, repetitions: 1, depths_mm: [790], lights: [normal]}
+  static: {valid_frames: 4, max_frames: 12}
+  table2: {theta_deg: [20, -20]}
+  table3: {phi_deg: [10, -10]}
+  table4: {theta_phi_deg: [[0, 0], [20, -20]]}
+  extension: {psi_deg: [-10, 10], valid_frames: 4}
 
 hydra:
   run:

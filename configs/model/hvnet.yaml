@@ -1,4 +1,4 @@
-# HVNet (Information 2022, §3): ResNet18 vector-field stage + confidence net + Hough voting.
+# HVNet (the HVNet paper, §3): ResNet18 vector-field stage + confidence net + Hough voting.
 # One object: hvnet.models.HVNet (hvnet/models/assemblies.py); the nested blocks are
 # its keyword arguments.  Stage 1 defaults equal configs/model/pvnet.yaml, so one
 # stage-1 checkpoint serves both assemblies (PVNet.from_stage1 / HVNet.from_stage1).

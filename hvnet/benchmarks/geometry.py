@@ -34,39 +34,38 @@ def _perturb(R, t, rng, deg=3.0, mm=10.0):
     return dR @ R, t + rng.normal(size=t.shape) * mm
 
 
-def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=100_000, seed=0, progress=True):
-    """ADD-S of ``num_poses`` pose pairs on a ``num_points`` model (a noisy ellipsoid
-    shell, LM-sized: 100 mm).  Rows: k-d tree (batched and per call) and chunked
-    brute force; plus the brute-force peak memory for ``memory_points`` points."""
-    rng = np.random.default_rng(seed)
-    d = rng.normal(size=(num_points, 3))
-    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * [60.0, 40.0, 30.0] + rng.normal(0, 1.0, (num_points, 3))
-    R_gt, t_gt = random_poses(num_poses, rng)
-    R_est, t_est = _perturb(R_gt, t_gt, rng)
+def _timed(fn):
+    """(fn(), wall seconds)."""
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    index = ModelPointIndex(pts)
-    build_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    batch = index.adds_batch(R_est, t_est, R_gt, t_gt)
-    batch_s = time.perf_counter() - t0
+
+def _adds_model(num_points: int, rng: np.random.Generator) -> np.ndarray:
+    """A noisy ellipsoid shell, LM-sized (100 mm): (num_points, 3) mm."""
+    d = rng.normal(size=(num_points, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True) * [60.0, 40.0, 30.0] + rng.normal(0, 1.0, (num_points, 3))
+
+
+def _adds_timings(pts, R_est, t_est, R_gt, t_gt, brute_poses: int, progress: bool) -> dict:
+    """Time the k-d tree (batched on one core and all cores, one call per pose) and the
+    chunked brute force on the same pose pairs; raise if they disagree."""
+    num_poses = len(R_gt)
+    index, build_s = _timed(lambda: ModelPointIndex(pts))
+    batch, batch_s = _timed(lambda: index.adds_batch(R_est, t_est, R_gt, t_gt))
     index_all = ModelPointIndex(pts, workers=-1)
-    t0 = time.perf_counter()
-    batch_all = index_all.adds_batch(R_est, t_est, R_gt, t_gt)
-    batch_all_s = time.perf_counter() - t0
+    batch_all, batch_all_s = _timed(lambda: index_all.adds_batch(R_est, t_est, R_gt, t_gt))
 
     n_loop = min(num_poses, 200)
-    t0 = time.perf_counter()
-    loop = [adds(R_est[i], t_est[i], R_gt[i], t_gt[i], index) for i in range(n_loop)]
-    loop_s = time.perf_counter() - t0
+    loop, loop_s = _timed(lambda: [adds(R_est[i], t_est[i], R_gt[i], t_gt[i], index) for i in range(n_loop)])
 
     n_brute = min(brute_poses, num_poses)
-    t0 = time.perf_counter()
-    brute = [
-        adds(R_est[i], t_est[i], R_gt[i], t_gt[i], pts, method="brute")
-        for i in tqdm(range(n_brute), desc="ADD-S brute force", disable=not progress, leave=False)
-    ]
-    brute_s = time.perf_counter() - t0
+    brute, brute_s = _timed(
+        lambda: [
+            adds(R_est[i], t_est[i], R_gt[i], t_gt[i], pts, method="brute")
+            for i in tqdm(range(n_brute), desc="ADD-S brute force", disable=not progress, leave=False)
+        ]
+    )
     max_diff = float(np.max(np.abs(np.asarray(brute) - batch[:n_brute])))
     if (
         not np.allclose(loop, batch[:n_loop], atol=1e-9)
@@ -74,54 +73,65 @@ def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=
         or max_diff > 1e-9
     ):
         raise RuntimeError(f"ADD-S implementations disagree (max |brute − kdtree| = {max_diff:.3g} mm)")
+    return {
+        "build_s": build_s,
+        "batch_s": batch_s,
+        "batch_all_s": batch_all_s,
+        "n_loop": n_loop,
+        "loop_s": loop_s,
+        "n_brute": n_brute,
+        "brute_s": brute_s,
+    }
 
-    # Peak memory of the chunked brute force at 10^5 model points.  The tiles bound
-    # the memory whatever the number of query points, so 2 000 queries measure it.
+
+def _brute_memory(memory_points: int, rng: np.random.Generator) -> tuple[float, int]:
+    """Peak memory of the chunked brute force at ``memory_points`` model points: (seconds, bytes).
+    The tiles bound the memory whatever the number of query points, so 2 000 queries measure it."""
     big = rng.normal(size=(memory_points, 3)) * 50.0
     tracemalloc.start()
-    t0 = time.perf_counter()
-    nearest_distances(big[:2000] + 1.0, big)  # the kernel adds(method="brute") runs
-    mem_s = time.perf_counter() - t0
+    _, mem_s = _timed(lambda: nearest_distances(big[:2000] + 1.0, big))  # the kernel adds(method="brute") runs
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    return mem_s, peak
+
+
+def _adds_row(case: str, points: int, ms_per_pose, total_s: float, peak_MiB=None) -> dict:
+    return {"case": case, "points": points, "ms_per_pose": ms_per_pose, "total_s": total_s, "peak_MiB": peak_MiB}
+
+
+def bench_adds(num_points=10_000, num_poses=1000, brute_poses=20, memory_points=100_000, seed=0, progress=True):
+    """ADD-S of ``num_poses`` pose pairs on a ``num_points`` model (a noisy ellipsoid
+    shell, LM-sized: 100 mm).  Rows: k-d tree (batched and per call) and chunked
+    brute force; plus the brute-force peak memory for ``memory_points`` points."""
+    rng = np.random.default_rng(seed)
+    pts = _adds_model(num_points, rng)
+    R_gt, t_gt = random_poses(num_poses, rng)
+    R_est, t_est = _perturb(R_gt, t_gt, rng)
+    tm = _adds_timings(pts, R_est, t_est, R_gt, t_gt, brute_poses, progress)
+    mem_s, peak = _brute_memory(memory_points, rng)
 
     per = lambda s, n: 1e3 * s / max(n, 1)  # noqa: E731  ms per pose
+    n_loop, n_brute = tm["n_loop"], tm["n_brute"]
     return [
-        {
-            "case": f"ADD-S k-d tree, batched ({num_poses} poses)",
-            "points": num_points,
-            "ms_per_pose": per(batch_s, num_poses),
-            "total_s": batch_s + build_s,
-            "peak_MiB": None,
-        },
-        {
-            "case": f"ADD-S k-d tree, batched, all {os.cpu_count()} cores ({num_poses} poses)",
-            "points": num_points,
-            "ms_per_pose": per(batch_all_s, num_poses),
-            "total_s": batch_all_s,
-            "peak_MiB": None,
-        },
-        {
-            "case": f"ADD-S k-d tree, one call per pose ({n_loop} poses)",
-            "points": num_points,
-            "ms_per_pose": per(loop_s, n_loop),
-            "total_s": loop_s,
-            "peak_MiB": None,
-        },
-        {
-            "case": f"ADD-S chunked brute force ({n_brute} poses)",
-            "points": num_points,
-            "ms_per_pose": per(brute_s, n_brute),
-            "total_s": brute_s,
-            "peak_MiB": None,
-        },
-        {
-            "case": "ADD-S brute-force kernel memory (2000 queries)",
-            "points": memory_points,
-            "ms_per_pose": None,
-            "total_s": mem_s,
-            "peak_MiB": peak / 2**20,
-        },
+        _adds_row(
+            f"ADD-S k-d tree, batched ({num_poses} poses)",
+            num_points,
+            per(tm["batch_s"], num_poses),
+            tm["batch_s"] + tm["build_s"],
+        ),
+        _adds_row(
+            f"ADD-S k-d tree, batched, all {os.cpu_count()} cores ({num_poses} poses)",
+            num_points,
+            per(tm["batch_all_s"], num_poses),
+            tm["batch_all_s"],
+        ),
+        _adds_row(
+            f"ADD-S k-d tree, one call per pose ({n_loop} poses)", num_points, per(tm["loop_s"], n_loop), tm["loop_s"]
+        ),
+        _adds_row(
+            f"ADD-S chunked brute force ({n_brute} poses)", num_points, per(tm["brute_s"], n_brute), tm["brute_s"]
+        ),
+        _adds_row("ADD-S brute-force kernel memory (2000 queries)", memory_points, None, mem_s, peak / 2**20),
     ]
 
 

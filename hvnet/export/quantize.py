@@ -1,10 +1,9 @@
 """int8 static quantisation of an exported fp32 graph (onnxruntime, QDQ format).
 
-Choices (measured on this project's AVX2 CPU, docs/BENCHMARKS.md):
+Choices (the timings behind them: docs/BENCHMARKS.md, "Inference"):
 
 * **QDQ** format, activations **QUInt8** (asymmetric), weights **QInt8** per output
-  channel (symmetric).  U8S8 runs on the AVX2 ``VPMADDUBSW`` path; S8S8 was slower than
-  fp32 here.
+  channel (symmetric): U8S8, the AVX2 ``VPMADDUBSW`` path.
 * only ``Conv`` nodes are quantised (``op_types``): the voting layer and the
   normalisation stay float32; the last convolutions — the stage-1 head (mask logits +
   vector field) and the confidence net's heatmap head — stay float32 by default
@@ -47,6 +46,79 @@ def _excluded_nodes(model, patterns: Sequence[str]) -> list[str]:
     return names
 
 
+def _check_calibration_images(calibration_images) -> list[np.ndarray]:
+    images = [np.asarray(im) for im in calibration_images]
+    if not images or any(im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8 for im in images):
+        raise ValueError("calibration_images: expected a non-empty list of (H, W, 3) uint8 RGB images")
+    return images
+
+
+def _calibration_reader(images: list[np.ndarray], input_name: str, input_format: str, bar):
+    """The onnxruntime calibration reader: one (1, 3, H, W) image at a time, uint8 or [0, 1] float32."""
+    from onnxruntime.quantization import CalibrationDataReader
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.i = 0
+
+        def get_next(self):
+            if self.i >= len(images):
+                return None
+            x = np.ascontiguousarray(images[self.i].transpose(2, 0, 1)[None])
+            self.i += 1
+            bar.update()
+            return {input_name: x if input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)}
+
+        def rewind(self):
+            self.i = 0
+
+    return Reader()
+
+
+def _quantize_graph(fp32_path: Path, reader_for, exclude, op_types, per_channel: bool):
+    """Pre-process and statically quantise (module docstring); returns the quantised
+    model, the excluded Conv node names and the number of Conv nodes."""
+    import onnx
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    with tempfile.TemporaryDirectory(prefix="hvnet_int8_") as tmp:
+        pre = Path(tmp) / "pre.onnx"
+        quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        pre_model = onnx.load(str(pre))
+        excluded = _excluded_nodes(pre_model, exclude)
+        n_conv = sum(1 for n in pre_model.graph.node if n.op_type == "Conv")
+        q_path = Path(tmp) / "int8.onnx"
+        quantize_static(
+            str(pre),
+            str(q_path),
+            reader_for(),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=bool(per_channel),
+            op_types_to_quantize=list(op_types),
+            nodes_to_exclude=excluded,
+            calibrate_method=CalibrationMethod.MinMax,
+            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+        )
+        q = onnx.load(str(q_path))
+    return q, excluded, n_conv
+
+
+def _write_with_metadata(q, meta: dict, settings: dict, output: Path) -> None:
+    """Carry the fp32 metadata over with ``precision = "int8"`` and ``export.int8 = settings``."""
+    meta = dict(meta)
+    export_info = json.loads(meta.get("export", "{}"))
+    export_info["int8"] = settings
+    meta.update(precision="int8", export=json.dumps(export_info))
+    del q.metadata_props[:]
+    for key, value in meta.items():
+        q.metadata_props.add(key=key, value=value if isinstance(value, str) else encode_metadata({key: value})[key])
+    output.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(output, lambda f: f.write(q.SerializeToString()))
+
+
 def quantize_int8(
     fp32_path,
     output,
@@ -61,64 +133,27 @@ def quantize_int8(
     """Quantise ``fp32_path`` → ``output`` (module docstring); returns a summary dict
     (``output``, ``calibration_images``, ``excluded`` node names, ``quantized_convs``, ``fp32_convs``)."""
     import onnx
-    from onnxruntime.quantization import (
-        CalibrationDataReader,
-        CalibrationMethod,
-        QuantFormat,
-        QuantType,
-        quantize_static,
-    )
-    from onnxruntime.quantization.shape_inference import quant_pre_process
     from tqdm import tqdm
 
-    images = [np.asarray(im) for im in calibration_images]
-    if not images or any(im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8 for im in images):
-        raise ValueError("calibration_images: expected a non-empty list of (H, W, 3) uint8 RGB images")
+    images = _check_calibration_images(calibration_images)
     fp32_path, output = Path(fp32_path), Path(output)
     if not fp32_path.is_file():
         raise FileNotFoundError(2, "fp32 ONNX model not found", str(fp32_path))
 
-    bar = tqdm(total=len(images), desc="int8 calibration", unit="img", disable=not progress)
-
-    class Reader(CalibrationDataReader):
-        def __init__(self, name):
-            self.name, self.i = name, 0
-
-        def get_next(self):
-            if self.i >= len(images):
-                return None
-            x = np.ascontiguousarray(images[self.i].transpose(2, 0, 1)[None])
-            self.i += 1
-            bar.update()
-            return {self.name: x if input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)}
-
-        def rewind(self):
-            self.i = 0
-
     src = onnx.load(str(fp32_path))
     meta = {p.key: p.value for p in src.metadata_props}
-    with tempfile.TemporaryDirectory(prefix="hvnet_int8_") as tmp:
-        pre = Path(tmp) / "pre.onnx"
-        quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
-        pre_model = onnx.load(str(pre))
-        excluded = _excluded_nodes(pre_model, exclude)
-        n_conv = sum(1 for n in pre_model.graph.node if n.op_type == "Conv")
-        q_path = Path(tmp) / "int8.onnx"
-        quantize_static(
-            str(pre),
-            str(q_path),
-            Reader(src.graph.input[0].name),
-            quant_format=QuantFormat.QDQ,
-            activation_type=QuantType.QUInt8,
-            weight_type=QuantType.QInt8,
-            per_channel=bool(per_channel),
-            op_types_to_quantize=list(op_types),
-            nodes_to_exclude=excluded,
-            calibrate_method=CalibrationMethod.MinMax,
-            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+    input_name = src.graph.input[0].name
+    bar = tqdm(total=len(images), desc="int8 calibration", unit="img", disable=not progress)
+    try:
+        q, excluded, n_conv = _quantize_graph(
+            fp32_path,
+            lambda: _calibration_reader(images, input_name, input_format, bar),
+            exclude,
+            op_types,
+            per_channel,
         )
+    finally:
         bar.close()
-        q = onnx.load(str(q_path))
     settings = {
         "activations": "QUInt8",
         "weights": "QInt8",
@@ -130,12 +165,5 @@ def quantize_int8(
         "calibration_size": list(images[0].shape[:2]),
         "source": str(fp32_path),
     }
-    export_info = json.loads(meta.get("export", "{}"))
-    export_info["int8"] = settings
-    meta.update(precision="int8", export=json.dumps(export_info))
-    del q.metadata_props[:]
-    for key, value in meta.items():
-        q.metadata_props.add(key=key, value=value if isinstance(value, str) else encode_metadata({key: value})[key])
-    output.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(output, lambda f: f.write(q.SerializeToString()))
+    _write_with_metadata(q, meta, settings, output)
     return {"output": str(output), "quantized_convs": n_conv - len(excluded), "fp32_convs": len(excluded), **settings}

@@ -330,9 +330,36 @@ def solve_pnp(
         the inliers (this replaces ``refine``; zero-confidence points are ignored).
     planar_guard: coplanar points with ``"epnp"``: keep the best of EPnP's and IPPE's
         poses (module docstring); False gives OpenCV's EPnP as it is (a baseline
-        that reproduces a paper's "EPnP", e.g. the L–V paper's (Sensors 2021) C–EPnP).
+        that reproduces a paper's "EPnP", e.g. the L–V paper's C–EPnP).
     Returns a :class:`PnPResult`; degenerate cases in the module docstring.
     """
+    X, x, K, planar, W = _check_pnp_inputs(
+        points_3d, points_2d, K, method, weights, ransac_threshold_px, ransac_iterations, ransac_confidence
+    )
+    n = X.shape[0]
+    try:
+        initial = _initial_pose(
+            X,
+            x,
+            K,
+            method,
+            planar=planar,
+            planar_guard=planar_guard,
+            ransac=ransac,
+            ransac_params=(ransac_threshold_px, ransac_iterations, ransac_confidence),
+            refine=refine and W is None,
+        )
+    except cv2.error as exc:  # OpenCV rejects a configuration we did not foresee
+        return PnPResult(**{**_failure(n, method, "solver_error").__dict__, "extra": {"opencv": str(exc)}})
+    if isinstance(initial, PnPResult):
+        return initial
+    rvec, tvec, inliers = initial
+    return _finish_pose(X, x, K, W, rvec, tvec, inliers, method, ransac)
+
+
+def _check_pnp_inputs(points_3d, points_2d, K, method, weights, threshold_px, iterations, confidence):
+    """solve_pnp's argument checks: (X, x, K, planar, W) with W the (N, 2, 2) information
+    matrices from ``weights`` or None."""
     if method not in PNP_METHODS:
         raise ValueError(f"method: expected one of {sorted(PNP_METHODS)}, got {method!r}")
     X = check_points(points_3d, 3, "points_3d")
@@ -347,47 +374,56 @@ def solve_pnp(
     W = _information_matrices(weights, n) if weights is not None else None
     if W is not None and int(np.sum(np.abs(W).sum(axis=(1, 2)) > 0)) < 4:
         raise ValueError("weights: fewer than 4 correspondences have non-zero weight")
-    if ransac_threshold_px <= 0 or not 0 < ransac_confidence < 1 or ransac_iterations < 1:
+    if threshold_px <= 0 or not 0 < confidence < 1 or iterations < 1:
         raise ValueError(
             "ransac_*: need threshold > 0, 0 < confidence < 1, iterations >= 1, got "
-            f"{ransac_threshold_px}, {ransac_confidence}, {ransac_iterations}"
+            f"{threshold_px}, {confidence}, {iterations}"
         )
+    return X, x, K, planar, W
 
+
+def _initial_pose(X, x, K, method, *, planar, planar_guard, ransac, ransac_params, refine):
+    """OpenCV's pose (RANSAC or not, optionally LM-refined on the inliers): (rvec, tvec,
+    inliers) or a failed :class:`PnPResult`.  May raise ``cv2.error``."""
+    n = X.shape[0]
     flag = PNP_METHODS[method]
+    epnp_guard = planar and planar_guard and flag == cv2.SOLVEPNP_EPNP
     inliers = np.ones(n, dtype=bool)
-    try:
-        if ransac:
-            ok, rvec, tvec, idx = cv2.solvePnPRansac(
-                X,
-                x,
-                K,
-                None,
-                iterationsCount=int(ransac_iterations),
-                reprojectionError=float(ransac_threshold_px),
-                confidence=float(ransac_confidence),
-                flags=flag,
-            )
-            if not ok or idx is None or len(idx) < 4:
-                return _failure(n, method, "ransac_no_consensus")
-            inliers = np.zeros(n, dtype=bool)
-            inliers[idx.ravel()] = True
-            if (
-                planar and planar_guard and flag == cv2.SOLVEPNP_EPNP
-            ):  # OpenCV's final EPnP on the inliers: see _solve_planar_epnp
-                ok, rvec, tvec = _solve_planar_epnp(X[inliers], x[inliers], K)
-        elif planar and planar_guard and flag == cv2.SOLVEPNP_EPNP:
-            ok, rvec, tvec = _solve_planar_epnp(X, x, K)
-        elif n <= 5 and not planar:
-            ok, rvec, tvec = _solve_small_n(X, x, K, flag)
-        else:
-            ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=flag)
-        if not ok:
-            return _failure(n, method, "solver_failed")
-        if refine and W is None:
-            rvec, tvec = cv2.solvePnPRefineLM(X[inliers], x[inliers], K, None, rvec, tvec)
-    except cv2.error as exc:  # OpenCV rejects a configuration we did not foresee
-        return PnPResult(**{**_failure(n, method, "solver_error").__dict__, "extra": {"opencv": str(exc)}})
+    if ransac:
+        threshold_px, iterations, confidence = ransac_params
+        ok, rvec, tvec, idx = cv2.solvePnPRansac(
+            X,
+            x,
+            K,
+            None,
+            iterationsCount=int(iterations),
+            reprojectionError=float(threshold_px),
+            confidence=float(confidence),
+            flags=flag,
+        )
+        if not ok or idx is None or len(idx) < 4:
+            return _failure(n, method, "ransac_no_consensus")
+        inliers = np.zeros(n, dtype=bool)
+        inliers[idx.ravel()] = True
+        if epnp_guard:  # OpenCV's final EPnP on the inliers: see _solve_planar_epnp
+            ok, rvec, tvec = _solve_planar_epnp(X[inliers], x[inliers], K)
+    elif epnp_guard:
+        ok, rvec, tvec = _solve_planar_epnp(X, x, K)
+    elif n <= 5 and not planar:
+        ok, rvec, tvec = _solve_small_n(X, x, K, flag)
+    else:
+        ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=flag)
+    if not ok:
+        return _failure(n, method, "solver_failed")
+    if refine:
+        rvec, tvec = cv2.solvePnPRefineLM(X[inliers], x[inliers], K, None, rvec, tvec)
+    return rvec, tvec, inliers
 
+
+def _finish_pose(X, x, K, W, rvec, tvec, inliers, method, ransac) -> PnPResult:
+    """The weighted refinement (when ``W``), the cheirality check and the mean
+    reprojection error (on the inliers after RANSAC)."""
+    n = X.shape[0]
     rvec = np.asarray(rvec, np.float64).reshape(3)
     t = np.asarray(tvec, np.float64).reshape(3)
     if not math.isfinite(float(rvec.sum() + t.sum())):

@@ -7,10 +7,10 @@ Conventions
 * Axis-angle is a rotation vector ``ω = θ·n`` (radians), as ``cv2.Rodrigues``.
 * Quaternions are scalar-first ``(w, x, y, z)``, unit norm, returned with
   ``w ≥ 0`` (q and −q are the same rotation).
-* Euler angles (the HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a
-  Single Spatial Circle", Information 2022, eq. 11): ``R = Rz(γ) · Ry(β) · Rx(α)`` with pitch α about X, yaw β
+* Euler angles (the HVNet paper, eq. 11; docs/ARCHITECTURE.md
+  names the papers): ``R = Rz(γ) · Ry(β) · Rx(α)`` with pitch α about X, yaw β
   about Y, roll γ about Z, passed as ``(α, β, γ)`` = ``(pitch, yaw, roll)`` in
-  **degrees**.  The L–V paper's (Cao, Peng, Liu, Sensors 2021) ``R = Rz(φ) · Ry(θ)`` is
+  **degrees**.  The L–V paper's ``R = Rz(φ) · Ry(θ)`` is
   the case α = 0, β = θ, γ = φ.
 
 Gimbal lock

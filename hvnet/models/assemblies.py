@@ -1,4 +1,4 @@
-"""The two networks compared in the HVNet paper (Information 2022): HVNet and its PVNet baseline.
+"""The two networks compared in the HVNet paper: HVNet and its PVNet baseline.
 
 * :class:`HVNet` = :class:`~hvnet.models.resnet_stage.VectorFieldStage` (stage 1)
   + :class:`~hvnet.models.confidence.ConfidenceNet` (stage 2, heatmaps) +
@@ -180,7 +180,7 @@ class _Assembly(nn.Module):
 
 
 class HVNet(_Assembly):
-    """HVNet (Information 2022, §3): vector-field stage + confidence net + Hough voting.
+    """HVNet (the HVNet paper, §3): vector-field stage + confidence net + Hough voting.
 
     Args:
         num_keypoints: K (PVNet / docking ring: 9, centre last).

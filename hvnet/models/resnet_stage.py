@@ -1,4 +1,4 @@
-"""Stage 1 of HVNet / the whole PVNet network: ResNet18 vector-field stage (HVNet, Information 2022,
+"""Stage 1 of HVNet / the whole PVNet network: ResNet18 vector-field stage (the HVNet paper,
 §3.1).
 
 Architecture (PVNet-compatible, Peng et al. CVPR 2019; HVNet Fig. 11)

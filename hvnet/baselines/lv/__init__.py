@@ -1,4 +1,4 @@
-"""The L–V paper's (Sensors 2021) beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV, no torch).
+"""The L–V paper's beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV, no torch).
 
 Cao, Peng, Liu, "State Estimation of Axisymmetric Target Based on Beacon Linear
 Features and View Relation", Sensors 21, 5750 (2021).  Modules:

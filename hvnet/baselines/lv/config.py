@@ -5,9 +5,9 @@
 :class:`ExtensionConfig`, :class:`SuccessConfig`, :class:`BackgroundConfig`) and the
 per-frame parameters the pipeline already takes (:class:`~hvnet.baselines.lv.sim.SensorParams`,
 :class:`~hvnet.baselines.lv.pipeline.PipelineParams`).  :meth:`BeaconConfig.from_mapping`
-builds it from a plain mapping with the YAML's keys (``smoke: true`` applies the smallest
-sizes first); a missing key, an unknown table or an invalid value raises ``ValueError``
-naming it.  The YAML is the one place for defaults.
+builds it from a plain mapping with the YAML's keys (``smoke: true`` merges the YAML's
+``smoke_sizes`` nodes first); a missing or unknown key, an unknown table or an invalid value
+raises ``ValueError`` naming it.  The YAML is the one place for defaults.
 """
 
 from __future__ import annotations
@@ -17,12 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hvnet.baselines.lv.extraction import ExtractionParams
 from hvnet.baselines.lv.pipeline import PipelineParams
 from hvnet.baselines.lv.sim import SensorParams
 from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
-from hvnet.data.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM
 
 __all__ = [
     "TABLES",
@@ -33,21 +31,23 @@ __all__ = [
     "ExtensionConfig",
     "SuccessConfig",
     "BackgroundConfig",
-    "beacon_config",
 ]
 
 #: The tables the experiments can run (Table 5 comes with Table 4).
 TABLES = ("table1", "table2", "table3", "table4", "extension")
 
-#: ``smoke: true``: the smallest setting, merged over the YAML's nodes.
-SMOKE = {
-    "table1": {"frames": 6, "repetitions": 1, "depths_mm": [790], "lights": ["normal"]},
-    "static": {"valid_frames": 4, "max_frames": 12},
-    "table2": {"theta_deg": [20, -20]},
-    "table3": {"phi_deg": [10, -10]},
-    "table4": {"theta_phi_deg": [[0, 0], [20, -20]]},
-    "extension": {"psi_deg": [-10, 10], "valid_frames": 4},
-}
+#: Top-level keys of configs/beacon.yaml that are not :class:`BeaconConfig` fields.
+_YAML_ONLY = ("extraction", "smoke_sizes")
+
+
+def _check_keys(m: Mapping, keys, where: str) -> None:
+    """``m`` has exactly ``keys``: unknown or missing ones raise ``ValueError`` naming ``where``."""
+    unknown = sorted(str(k) for k in m if k not in keys)
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown} (known: {list(keys)}; configs/beacon.yaml)")
+    missing = [k for k in keys if k not in m]
+    if missing:
+        raise ValueError(f"{where}: missing keys {missing} (configs/beacon.yaml sets every one)")
 
 
 def _node(m: Mapping, key: str, where: str = "") -> Mapping:
@@ -85,6 +85,7 @@ class Motion:
     @classmethod
     def from_mapping(cls, m: Mapping) -> Motion:
         w = "table1.motion."
+        _check_keys(m, cls.__dataclass_fields__, "table1.motion")
         return cls(
             **{k: float(m[k]) for k in ("theta_deg", "theta_period", "phi_deg", "phi_period", "psi_deg", "psi_period")},
             xyz_mm=_floats(m["xyz_mm"], w + "xyz_mm", 3),
@@ -105,6 +106,7 @@ class Table1Config:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> Table1Config:
+        _check_keys(m, cls.__dataclass_fields__, "table1")
         return cls(
             frames=check_int(m["frames"], "table1.frames", 1),
             repetitions=check_int(m["repetitions"], "table1.repetitions", 1),
@@ -128,6 +130,7 @@ class StaticConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> StaticConfig:
+        _check_keys(m, cls.__dataclass_fields__, "static")
         return cls(
             valid_frames=check_int(m["valid_frames"], "static.valid_frames", 1),
             max_frames=check_int(m["max_frames"], "static.max_frames", 1),
@@ -148,6 +151,7 @@ class ExtensionConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> ExtensionConfig:
+        _check_keys(m, cls.__dataclass_fields__, "extension")
         return cls(
             psi_deg=_floats(m["psi_deg"], "extension.psi_deg"),
             theta_deg=float(m["theta_deg"]),
@@ -166,6 +170,7 @@ class SuccessConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> SuccessConfig:
+        _check_keys(m, cls.__dataclass_fields__, "success")
         return cls(
             max_angle_deg=float(m["max_angle_deg"]),
             band_frac=float(m["band_frac"]),
@@ -182,23 +187,19 @@ class BackgroundConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping) -> BackgroundConfig:
-        return cls(kinds=tuple(str(k) for k in m["kinds"]), beacon_colours=bool(m.get("beacon_colours")))
+        _check_keys(m, cls.__dataclass_fields__, "background")
+        return cls(kinds=tuple(str(k) for k in m["kinds"]), beacon_colours=bool(m["beacon_colours"]))
 
 
-def _pipeline_params(p: Mapping, extraction: Mapping) -> PipelineParams:
-    return PipelineParams(
-        extraction=ExtractionParams.from_config(extraction),
-        radius_mm=float(p["radius_mm"] if p.get("radius_mm") is not None else PLUG_BEACON_RADIUS_MM),
-        center_mode=str(p["center_mode"]),
-        center_window=int(p["center_window"]),
-        axis_offset_mm=float(p["axis_offset_mm"] if p.get("axis_offset_mm") is not None else PLUG_DIAMETER_MM / 2),
-        roi_margin_frac=float(p["roi_margin_frac"]),
-        roi_margin_px=int(p["roi_margin_px"]),
-        region=str(p.get("region", "box")),
-    )
+def _row_list(c: Mapping, table: str, key: str):
+    """``c[table][key]``, the table's one key (the rows)."""
+    node = _node(c, table)
+    _check_keys(node, (key,), table)
+    return node[key]
 
 
 def _camera(m: Mapping) -> dict:
+    _check_keys(m, ("fx", "fy", "cx", "cy"), "camera")
     cam = {k: float(m[k]) for k in ("fx", "fy", "cx", "cy")}
     if abs(cam["fx"] - cam["fy"]) > 1e-6 * cam["fx"]:
         raise ValueError(f"camera: L–V assumes one focal length (fx = fy), got fx={m['fx']}, fy={m['fy']}")
@@ -257,9 +258,11 @@ class BeaconConfig:
         if not isinstance(cfg, Mapping):
             raise ValueError(f"cfg: expected a mapping with configs/beacon.yaml's keys, got {type(cfg).__name__}")
         c = to_plain(cfg, "cfg", strict=True)
-        if c.get("smoke"):
-            for key, sub in SMOKE.items():
-                c[key] = {**_node(c, key), **sub}
+        if "smoke" not in c:
+            raise ValueError("cfg: missing key 'smoke' (configs/beacon.yaml)")
+        if c["smoke"]:
+            for key in _node(c, "smoke_sizes"):
+                c[key] = {**_node(c, key), **_node(c["smoke_sizes"], key, "smoke_sizes.")}
         try:
             return cls._build(c)
         except KeyError as exc:
@@ -267,35 +270,31 @@ class BeaconConfig:
 
     @classmethod
     def _build(cls, c: dict) -> BeaconConfig:
+        _check_keys(c, (*cls.__dataclass_fields__, *_YAML_ONLY), "cfg")
         tables = tuple(str(t) for t in c["tables"])
         unknown = [t for t in tables if t not in TABLES]
         if unknown:
             raise ValueError(f"tables: unknown {unknown}; choose from {list(TABLES)} (table5 comes with table4)")
         return cls(
             seed=check_int(c["seed"], "seed", 0),
-            workers=check_int(c.get("workers") or 0, "workers", 0),
-            progress=bool(c.get("progress", True)),
-            smoke=bool(c.get("smoke", False)),
+            workers=check_int(c["workers"], "workers", 0),
+            progress=bool(c["progress"]),
+            smoke=bool(c["smoke"]),
             tables=tables,
             out_dir=str(c["out_dir"]),
-            render_backend=str(c.get("render_backend", "auto")),
-            plots=bool(c.get("plots", True)),
+            render_backend=str(c["render_backend"]),
+            plots=bool(c["plots"]),
             width=check_int(c["width"], "width", 1),
             height=check_int(c["height"], "height", 1),
             camera=_camera(_node(c, "camera")),
             background=BackgroundConfig.from_mapping(_node(c, "background")),
             sensor=SensorParams.from_config(_node(c, "sensor")),
-            pipeline=_pipeline_params(_node(c, "pipeline"), _node(c, "extraction")),
+            pipeline=PipelineParams.from_config(_node(c, "pipeline"), _node(c, "extraction")),
             success=SuccessConfig.from_mapping(_node(c, "success")),
             table1=Table1Config.from_mapping(_node(c, "table1")),
             static=StaticConfig.from_mapping(_node(c, "static")),
-            table2=_floats(_node(c, "table2")["theta_deg"], "table2.theta_deg"),
-            table3=_floats(_node(c, "table3")["phi_deg"], "table3.phi_deg"),
-            table4=tuple(_floats(p, "table4.theta_phi_deg", 2) for p in _node(c, "table4")["theta_phi_deg"]),
+            table2=_floats(_row_list(c, "table2", "theta_deg"), "table2.theta_deg"),
+            table3=_floats(_row_list(c, "table3", "phi_deg"), "table3.phi_deg"),
+            table4=tuple(_floats(p, "table4.theta_phi_deg", 2) for p in _row_list(c, "table4", "theta_phi_deg")),
             extension=ExtensionConfig.from_mapping(_node(c, "extension")),
         )
-
-
-def beacon_config(cfg: Mapping) -> BeaconConfig:
-    """:meth:`BeaconConfig.from_mapping`."""
-    return BeaconConfig.from_mapping(cfg)

@@ -1,4 +1,4 @@
-"""The L–V paper's experiments (§4; Sensors 2021) on rendered shore-plug frames (``hvnet beacon``).
+"""The L–V paper's experiments (§4) on rendered shore-plug frames (``hvnet beacon``).
 
 * **Table 1** (§4.1): line-extraction success η_L = N_L / N_P over ``frames``
   frames per sequence, ``repetitions`` sequences per depth z_C × light; the plug

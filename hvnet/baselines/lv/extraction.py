@@ -50,8 +50,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from hvnet.baselines.lv._util import dataclass_from_mapping
+from hvnet.baselines.lv._util import yaml_default
 from hvnet.baselines.lv.thinning import zhang_suen_thinning
+from hvnet.common.checks import dataclass_from_mapping
 
 FIT_MODES = ("endpoints", "band")
 
@@ -67,9 +68,15 @@ __all__ = [
 ]
 
 
+def _tuple(v):
+    """YAML lists as tuples (the dataclasses are frozen and hashable)."""
+    return tuple(v) if isinstance(v, (list, tuple)) else v
+
+
 @dataclass(frozen=True)
 class ExtractionParams:
-    """Parameters of :func:`extract_beacon_line` (module docstring).
+    """Parameters of :func:`extract_beacon_line` (module docstring); a field not given is
+    ``configs/beacon.yaml``'s ``extraction`` value.
 
     hue: (T₁, T₂) OpenCV hue 0 … 179, inclusive; saturation, value: (min, max) 0 … 255.
     min_pixels: fewer segmented pixels than this → ``"no_beacon_pixels"``.
@@ -84,21 +91,21 @@ class ExtractionParams:
       (ours: the segmented band's centre line, module docstring).
     """
 
-    hue: tuple = (18, 33)
-    saturation: tuple = (90, 255)
-    value: tuple = (30, 255)
-    min_pixels: int = 10
-    rho_px: float = 1.0
-    theta_deg: float = 1.0
-    min_votes_frac: float = 0.08
-    min_votes_px: int = 8
-    min_length_frac: float = 0.15
-    min_length_px: float = 10.0
-    max_gap_px: float = 4.0
-    slope_tol_deg: float = 5.0
-    max_offset_frac: float | None = 0.1
-    fill_holes: bool = True
-    fit: str = "endpoints"
+    hue: tuple = yaml_default("extraction", "hue", _tuple)
+    saturation: tuple = yaml_default("extraction", "saturation", _tuple)
+    value: tuple = yaml_default("extraction", "value", _tuple)
+    min_pixels: int = yaml_default("extraction", "min_pixels")
+    rho_px: float = yaml_default("extraction", "rho_px")
+    theta_deg: float = yaml_default("extraction", "theta_deg")
+    min_votes_frac: float = yaml_default("extraction", "min_votes_frac")
+    min_votes_px: int = yaml_default("extraction", "min_votes_px")
+    min_length_frac: float = yaml_default("extraction", "min_length_frac")
+    min_length_px: float = yaml_default("extraction", "min_length_px")
+    max_gap_px: float = yaml_default("extraction", "max_gap_px")
+    slope_tol_deg: float = yaml_default("extraction", "slope_tol_deg")
+    max_offset_frac: float | None = yaml_default("extraction", "max_offset_frac")
+    fill_holes: bool = yaml_default("extraction", "fill_holes")
+    fit: str = yaml_default("extraction", "fit")
 
     def __post_init__(self) -> None:
         if self.fit not in FIT_MODES:
@@ -121,8 +128,8 @@ class ExtractionParams:
 
     @classmethod
     def from_config(cls, cfg) -> ExtractionParams:
-        """From a plain mapping (the ``extraction`` node of ``configs/beacon.yaml``); unknown keys raise."""
-        return dataclass_from_mapping(cls, cfg, "extraction", lambda v: tuple(v) if isinstance(v, (list, tuple)) else v)
+        """From a plain mapping (the ``extraction`` node of ``configs/beacon.yaml``); unknown and missing keys raise."""
+        return dataclass_from_mapping(cls, cfg, "extraction", source="configs/beacon.yaml", convert=_tuple)
 
 
 @dataclass

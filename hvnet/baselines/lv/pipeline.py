@@ -13,10 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hvnet.baselines.lv._util import yaml_default
 from hvnet.baselines.lv.center import CenterPoint, center_from_mask, mask_box
 from hvnet.baselines.lv.corners import CORNER_METHODS, BeaconCorners, detect_beacon_corners, pose_from_corners
 from hvnet.baselines.lv.extraction import BeaconLine, ExtractionParams, extract_beacon_line
 from hvnet.baselines.lv.solver import LV_METHODS, solve_lv
+from hvnet.common.checks import dataclass_from_mapping
 from hvnet.data.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM, shore_plug_beacon_corners
 
 __all__ = ["PipelineParams", "FrameEstimate", "detector_box", "estimate_frame"]
@@ -24,28 +26,51 @@ __all__ = ["PipelineParams", "FrameEstimate", "detector_box", "estimate_frame"]
 
 @dataclass(frozen=True)
 class PipelineParams:
-    """radius_mm: r of L–V (the beacon face's distance from the axis).
+    """radius_mm: r of L–V (the beacon face's distance from the axis; None: the plug's,
+      ``PLUG_BEACON_RADIUS_MM``).
     corners_3d: (4, 3) mm, the beacon face corners (model frame) for C–H / C–IPPE / C–EPnP.
     center_mode: ``"centroid"`` | ``"box"``; center_window: depth window half-size;
-    axis_offset_mm: seen surface → axis along the ray (:mod:`~hvnet.baselines.lv.center`).
+    axis_offset_mm: seen surface → axis along the ray (:mod:`~hvnet.baselines.lv.center`;
+      None: the plug's radius, ``PLUG_DIAMETER_MM / 2``).
     roi_margin_frac, roi_margin_px: detector box growth (module docstring).
     region: ``"box"`` (the paper: segment the beacon inside the detector box) |
       ``"mask"`` (inside the target's mask too, as an instance-segmentation network gives).
+    A field not given is ``configs/beacon.yaml``'s ``pipeline`` (``extraction``) value; corners_3d
+    (no YAML key) is the shore plug's.
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
-    radius_mm: float = PLUG_BEACON_RADIUS_MM
+    radius_mm: float | None = yaml_default("pipeline", "radius_mm")
     corners_3d: np.ndarray = field(default_factory=shore_plug_beacon_corners)
-    center_mode: str = "centroid"
-    center_window: int = 3
-    axis_offset_mm: float = PLUG_DIAMETER_MM / 2
-    roi_margin_frac: float = 0.05
-    roi_margin_px: int = 4
-    region: str = "box"
+    center_mode: str = yaml_default("pipeline", "center_mode")
+    center_window: int = yaml_default("pipeline", "center_window")
+    axis_offset_mm: float | None = yaml_default("pipeline", "axis_offset_mm")
+    roi_margin_frac: float = yaml_default("pipeline", "roi_margin_frac")
+    roi_margin_px: int = yaml_default("pipeline", "roi_margin_px")
+    region: str = yaml_default("pipeline", "region")
 
     def __post_init__(self) -> None:
         if self.region not in ("box", "mask"):
             raise ValueError(f"pipeline.region: expected 'box' or 'mask', got {self.region!r}")
+        radius = PLUG_BEACON_RADIUS_MM if self.radius_mm is None else self.radius_mm
+        offset = PLUG_DIAMETER_MM / 2 if self.axis_offset_mm is None else self.axis_offset_mm
+        object.__setattr__(self, "radius_mm", float(radius))
+        object.__setattr__(self, "axis_offset_mm", float(offset))
+        object.__setattr__(self, "center_mode", str(self.center_mode))
+        object.__setattr__(self, "center_window", int(self.center_window))
+        object.__setattr__(self, "roi_margin_frac", float(self.roi_margin_frac))
+        object.__setattr__(self, "roi_margin_px", int(self.roi_margin_px))
+
+    @classmethod
+    def from_config(cls, pipeline, extraction) -> PipelineParams:
+        """From the ``pipeline`` and ``extraction`` nodes of ``configs/beacon.yaml``; unknown
+        and missing keys raise."""
+        not_keys = [k for k in ("extraction", "corners_3d") if k in pipeline]
+        if not_keys:
+            raise ValueError(f"pipeline: unknown keys {not_keys} (configs/beacon.yaml: extraction is its own node)")
+        given = {**pipeline, "extraction": ExtractionParams.from_config(extraction)}
+        given["corners_3d"] = shore_plug_beacon_corners()
+        return dataclass_from_mapping(cls, given, "pipeline", source="configs/beacon.yaml")
 
 
 @dataclass

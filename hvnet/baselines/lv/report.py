@@ -2,12 +2,11 @@
 
 Relative errors e = (estimate − true) / true · 100 and e_MAPE = mean |e|
 (:func:`hvnet.eval.metrics.relative_error_percent`, :func:`~hvnet.eval.metrics.mape`),
-as in the L–V paper §4.2 (Sensors 2021); e is left out where the true angle is 0.
+as in the L–V paper §4.2; e is left out where the true angle is 0.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -18,8 +17,9 @@ import numpy as np
 from hvnet.baselines.lv import paper
 from hvnet.baselines.lv.config import BeaconConfig
 from hvnet.common.io import atomic_write
+from hvnet.common.jsonio import strict_json
 from hvnet.common.machine import machine_info
-from hvnet.common.tables import MISSING, markdown_table
+from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.eval.metrics import relative_error_percent
 
 __all__ = ["summarize", "markdown", "write", "machine", "METHOD_LABELS"]
@@ -168,13 +168,6 @@ def summarize(raw: list[dict], c: BeaconConfig) -> dict:
 # --------------------------------------------------------------------------- Markdown
 
 
-def _f(v, nd: int = 3) -> str:
-    """A cell with ``nd`` decimals (also for numpy numbers); None / NaN / inf → :data:`~hvnet.common.tables.MISSING`."""
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return MISSING
-    return f"{v:.{nd}f}"
-
-
 def _md_table1(t: dict) -> str:
     lights = list(t["average"])
     depths = sorted({r["depth_mm"] for r in t["rows"]})
@@ -184,10 +177,14 @@ def _md_table1(t: dict) -> str:
         cells = [f"{z:.0f} mm"]
         for light in lights:
             r = next(r for r in t["rows"] if r["depth_mm"] == z and r["light"] == light)
-            cells.append(f"{_f(r['eta_L'], 2)} % ({_f(r['paper'], 2)} %)")
+            cells.append(f"{fmt_number(r['eta_L'], '.2f')} % ({fmt_number(r['paper'], '.2f')} %)")
         rows.append(cells)
     rows.append(
-        ["average"] + [f"{_f(t['average'][light], 2)} % ({_f(t['paper_average'].get(light), 2)} %)" for light in lights]
+        ["average"]
+        + [
+            f"{fmt_number(t['average'][light], '.2f')} % ({fmt_number(t['paper_average'].get(light), '.2f')} %)"
+            for light in lights
+        ]
     )
     detail = markdown_table(
         [
@@ -205,13 +202,13 @@ def _md_table1(t: dict) -> str:
             [
                 f"{r['depth_mm']:.0f}",
                 r["light"],
-                _f(r["eta_L"], 2),
-                " / ".join(_f(v, 1) for v in r["eta_L_reps"]),
-                _f(r["found"], 2),
+                fmt_number(r["eta_L"], ".2f"),
+                " / ".join(fmt_number(v, ".1f") for v in r["eta_L_reps"]),
+                fmt_number(r["found"], ".2f"),
                 str(r["N_P"]),
-                _f(r["angle_err_deg_median"], 2),
-                _f(r["offset_err_px_median"], 2),
-                _f(r["lv_exact_theta_err_deg_median"], 2),
+                fmt_number(r["angle_err_deg_median"], ".2f"),
+                fmt_number(r["offset_err_px_median"], ".2f"),
+                fmt_number(r["lv_exact_theta_err_deg_median"], ".2f"),
             ]
             for r in t["rows"]
         ],
@@ -225,7 +222,7 @@ def _md_table1(t: dict) -> str:
 
 
 def _pair(m: dict) -> str:
-    return f"({_f(m['theta'])}, {_f(m['phi'])})"
+    return f"({fmt_number(m['theta'], '.3f')}, {fmt_number(m['phi'], '.3f')})"
 
 
 def _md_table2(t: dict) -> str:
@@ -236,12 +233,17 @@ def _md_table2(t: dict) -> str:
     for r in t["rows"]:
         th = r["true"]["theta"]
         p = paper.TABLE2.get(int(round(th)))
-        cells = [f"{th:g}"] + ([_f(p[0]), _f(p[1], 2), _f(p[2]), _f(p[3])] if p else ["–"] * 4)
+        cells = [f"{th:g}"] + (
+            [fmt_number(p[0], ".3f"), fmt_number(p[1], ".2f"), fmt_number(p[2], ".3f"), fmt_number(p[3], ".3f")]
+            if p
+            else ["–"] * 4
+        )
         for m in _METHODS:
-            cells += [_f(r["methods"][m]["theta"]), _f(r["methods"][m]["e_theta"], 2)]
+            cells += [fmt_number(r["methods"][m]["theta"], ".3f"), fmt_number(r["methods"][m]["e_theta"], ".2f")]
         rows.append(cells)
     rows.append(
-        ["e_MAPE", "", _f(paper.TABLE2_MAPE_LV), "", ""] + sum([["", _f(t["mape"][m]["theta"])] for m in _METHODS], [])
+        ["e_MAPE", "", fmt_number(paper.TABLE2_MAPE_LV, ".3f"), "", ""]
+        + sum([["", fmt_number(t["mape"][m]["theta"], ".3f")] for m in _METHODS], [])
     )
     return "### Table 2 — θ about Y_C (mean of the valid frames)\n\n" + markdown_table(header, rows) + _md_frames(t)
 
@@ -255,15 +257,24 @@ def _md_table3(t: dict) -> str:
         ph = r["true"]["phi"]
         p = paper.TABLE3.get(int(round(ph)))
         cells = [f"{ph:g}"] + (
-            [_f(p[0]), _f(p[1], 2), _f(p[2]), _f(p[3], 2), _f(p[4]), _f(p[5], 2)] if p else ["–"] * 6
+            [
+                fmt_number(p[0], ".3f"),
+                fmt_number(p[1], ".2f"),
+                fmt_number(p[2], ".3f"),
+                fmt_number(p[3], ".2f"),
+                fmt_number(p[4], ".3f"),
+                fmt_number(p[5], ".2f"),
+            ]
+            if p
+            else ["–"] * 6
         )
         for m in _METHODS:
-            cells += [_f(r["methods"][m]["phi"]), _f(r["methods"][m]["e_phi"], 2)]
+            cells += [fmt_number(r["methods"][m]["phi"], ".3f"), fmt_number(r["methods"][m]["e_phi"], ".2f")]
         rows.append(cells)
     pm = [_mape([p[i] for p in paper.TABLE3.values()]) for i in (1, 3, 5)]
     rows.append(
-        ["e_MAPE", "", _f(pm[0]), "", _f(pm[1]), "", _f(pm[2])]
-        + sum([["", _f(t["mape"][m]["phi"])] for m in _METHODS], [])
+        ["e_MAPE", "", fmt_number(pm[0], ".3f"), "", fmt_number(pm[1], ".3f"), "", fmt_number(pm[2], ".3f")]
+        + sum([["", fmt_number(t["mape"][m]["phi"], ".3f")] for m in _METHODS], [])
     )
     return (
         "### Table 3 — φ about Z_C (mean of the valid frames; paper e_MAPE computed by us from its e column)\n\n"
@@ -279,7 +290,7 @@ def _md_table4(t: dict) -> str:
         key = (int(round(r["true"]["theta"])), int(round(r["true"]["phi"])))
         p = paper.TABLE4.get(key)
         cells = [str(i), f"({key[0]}, {key[1]})"]
-        cells += [f"({_f(a)}, {_f(b)})" for a, b in p] if p else ["–"] * 3
+        cells += [f"({fmt_number(a, '.3f')}, {fmt_number(b, '.3f')})" for a, b in p] if p else ["–"] * 3
         cells += [_pair(r["methods"][m]) for m in _METHODS]
         rows.append(cells)
     return "### Table 4 — θ about Y_C, then φ about Z_C\n\n" + markdown_table(header, rows) + _md_frames(t)
@@ -295,13 +306,17 @@ def _md_table5(t: dict) -> str:
         if key[0] == 0 and key[1] == 0:
             continue
         p = paper.TABLE5.get(key)
-        cells = [str(i), f"({key[0]}, {key[1]})"] + ([_f(v, 2) for v in p] if p else ["–"] * 4)
+        cells = [str(i), f"({key[0]}, {key[1]})"] + ([fmt_number(v, ".2f") for v in p] if p else ["–"] * 4)
         for m in _METHODS:
-            cells += [_f(r["methods"][m]["e_theta"], 2), _f(r["methods"][m]["e_phi"], 2)]
+            cells += [fmt_number(r["methods"][m]["e_theta"], ".2f"), fmt_number(r["methods"][m]["e_phi"], ".2f")]
         rows.append(cells)
-    mape = [_f(v) for v in paper.TABLE5_MAPE]
+    mape = [fmt_number(v, ".3f") for v in paper.TABLE5_MAPE]
     rows.append(
-        ["e_MAPE", ""] + mape + sum([[_f(t["mape"][m]["theta"]), _f(t["mape"][m]["phi"])] for m in _METHODS], [])
+        ["e_MAPE", ""]
+        + mape
+        + sum(
+            [[fmt_number(t["mape"][m]["theta"], ".3f"), fmt_number(t["mape"][m]["phi"], ".3f")] for m in _METHODS], []
+        )
     )
     return (
         "### Table 5 — relative errors e (%) of Table 4 (the paper leaves out C–H's and C–IPPE's θ; we show all)\n\n"
@@ -328,14 +343,14 @@ def _md_extension(t: dict) -> str:
         rows.append(
             [
                 f"{tr['psi']:g}",
-                _f(tl.get("length", {}).get("mean"), 2),
-                _f(tl.get("length", {}).get("std"), 2),
-                _f(tl.get("depth", {}).get("mean"), 2),
-                _f(tl.get("depth", {}).get("std"), 2),
-                _f(tl.get("length_px", {}).get("mean"), 1),
-                _f(m["L-V exact"]["theta"] - tr["theta"], 2),
-                _f(m["L-V exact"]["phi"] - tr["phi"], 2),
-                _f(m["C-IPPE"]["psi"], 2),
+                fmt_number(tl.get("length", {}).get("mean"), ".2f"),
+                fmt_number(tl.get("length", {}).get("std"), ".2f"),
+                fmt_number(tl.get("depth", {}).get("mean"), ".2f"),
+                fmt_number(tl.get("depth", {}).get("std"), ".2f"),
+                fmt_number(tl.get("length_px", {}).get("mean"), ".1f"),
+                fmt_number(m["L-V exact"]["theta"] - tr["theta"], ".2f"),
+                fmt_number(m["L-V exact"]["phi"] - tr["phi"], ".2f"),
+                fmt_number(m["C-IPPE"]["psi"], ".2f"),
             ]
         )
     e = t["rows"][0]["true"] if t["rows"] else {"theta": math.nan, "phi": math.nan}
@@ -673,29 +688,12 @@ def write_plots(summary: dict, raw: list[dict], out_dir: Path) -> list[Path]:
 # --------------------------------------------------------------------------- files
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items() if k != "example"}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    return obj
-
-
 def write(summary: dict, tables: str, raw: list[dict], out_dir, plots: bool = True) -> dict:
     """results.json (summary + per-frame values), tables.md and the plots into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = {"summary": summary, "raw": raw}
-    atomic_write(out_dir / "results.json", lambda f: f.write(json.dumps(_jsonable(data), indent=1)), binary=False)
+    data = {"summary": summary, "raw": [{k: v for k, v in r.items() if k != "example"} for r in raw]}  # no image crops
+    atomic_write(out_dir / "results.json", lambda f: f.write(strict_json(data, indent=1)), binary=False)
     atomic_write(out_dir / "tables.md", lambda f: f.write(tables), binary=False)
     paths = write_plots(summary, raw, out_dir) if plots else []
     return {"results": out_dir / "results.json", "tables": out_dir / "tables.md", "plots": paths}

@@ -1,4 +1,4 @@
-"""Rendered shore-plug frames for the L–V paper's experiments (Sensors 2021): a static camera, the plug
+"""Rendered shore-plug frames for the L–V paper's experiments: a static camera, the plug
 posed by ``(θ, φ, ψ, t)``, the L–V paper's weak / normal / strong light, a depth camera.
 
 Poses: ``R_m2c = Rz(φ) · Rx(ψ) · Ry(θ)`` — θ spins the plug about its own axis
@@ -31,8 +31,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hvnet.baselines.lv._util import dataclass_from_mapping
+from hvnet.baselines.lv._util import yaml_default
 from hvnet.baselines.lv.center import mask_box
+from hvnet.common.checks import dataclass_from_mapping
 from hvnet.data.backgrounds import add_depth_noise, add_sensor_noise, apply_exposure, procedural_background
 from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM, shore_plug
 from hvnet.data.render import Light, render_scene
@@ -72,18 +73,19 @@ def beacon_centre_line(
 class SensorParams:
     """noise_scale: × the preset's read noise σ; psf_sigma_px: optics blur;
     depth_sigma_at_1m (mm), depth_dropout: the depth camera (synth conventions);
-    exposure_frac: exposure time / frame time (motion blur length factor)."""
+    exposure_frac: exposure time / frame time (motion blur length factor).
+    A field not given is ``configs/beacon.yaml``'s ``sensor`` value."""
 
-    noise_scale: float = 1.0
-    psf_sigma_px: float = 0.6
-    depth_sigma_at_1m: float = 1.0
-    depth_dropout: float = 0.002
-    exposure_frac: float = 0.5
+    noise_scale: float = yaml_default("sensor", "noise_scale", float)
+    psf_sigma_px: float = yaml_default("sensor", "psf_sigma_px", float)
+    depth_sigma_at_1m: float = yaml_default("sensor", "depth_sigma_at_1m", float)
+    depth_dropout: float = yaml_default("sensor", "depth_dropout", float)
+    exposure_frac: float = yaml_default("sensor", "exposure_frac", float)
 
     @classmethod
     def from_config(cls, cfg) -> SensorParams:
-        """From the ``sensor`` node of ``configs/beacon.yaml``; unknown keys raise."""
-        return dataclass_from_mapping(cls, cfg, "sensor", float)
+        """From the ``sensor`` node of ``configs/beacon.yaml``; unknown and missing keys raise."""
+        return dataclass_from_mapping(cls, cfg, "sensor", source="configs/beacon.yaml", convert=float)
 
 
 def motion_blur(rgb: np.ndarray, displacement_px) -> np.ndarray:

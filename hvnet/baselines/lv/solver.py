@@ -1,4 +1,4 @@
-"""The L–V solver (Cao, Peng, Liu, Sensors 2021, §3.2): the pose of an axisymmetric
+"""The L–V solver (the L–V paper, §3.2): the pose of an axisymmetric
 target from one beacon line L and its depth-measured centre point C.
 
 Geometry (the L–V paper §3.1, Figs. 2–5; conventions docs/ARCHITECTURE.md §1).  The target's
@@ -157,6 +157,45 @@ def solve_lv(
     horizontal_tol_deg: a line within this angle of horizontal → ``"line_horizontal"``.
     Returns an :class:`LVResult`.
     """
+    f, r, C_px, P = _check_lv_inputs(center_px, center_cam, focal, radius, method)
+    if line_start is None or line_end is None:
+        return _failed("no_line", method)
+    S, E = _point2(line_start, "line_start"), _point2(line_end, "line_end")
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(C_px)) and P[2] > 0):
+        return _failed("invalid_center", method)
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(E))) or math.hypot(*(E - S)) < 1e-9:
+        return _failed("degenerate_line", method, P)
+
+    phi = _line_phi(S, E)
+    if abs(abs(phi) - math.pi / 2) < math.radians(horizontal_tol_deg):
+        return _failed("line_horizontal", method, P)
+    c_phi, s_phi = math.cos(phi), math.sin(phi)
+    x_p, z = P[0] * c_phi + P[1] * s_phi, float(P[2])  # eq. (14): x′_C, z′_C = z_C
+    paper = _theta_paper(S, E, C_px, x_p, z, f, r)
+    if method == "paper":
+        theta, clamped, extra = paper["theta"], paper["clamped"], paper["extra"]
+    else:
+        theta, clamped, extra = _theta_exact(S, C_px, c_phi, s_phi, x_p, z, f, r, paper)
+
+    R = rot_z(math.degrees(phi)) @ rot_y(math.degrees(theta))  # eq. (15)
+    alpha = paper["alpha"]
+    return LVResult(
+        theta_deg=math.degrees(theta) + 0.0,
+        phi_deg=math.degrees(phi) + 0.0,
+        R=R,
+        t=P.copy(),
+        status="clamped" if clamped else "ok",
+        method=method,
+        alpha_deg=math.degrees(alpha),
+        beta_deg=math.degrees(theta - alpha) if method == "exact" else math.degrees(paper["beta"]),
+        d_cl_px=paper["d_cl"],
+        zeta=paper["zeta"],
+        extra=extra,
+    )
+
+
+def _check_lv_inputs(center_px, center_cam, focal, radius, method):
+    """solve_lv's argument checks: (f, r, C_px, P)."""
     if method not in LV_METHODS:
         raise ValueError(f"method: expected one of {LV_METHODS}, got {method!r}")
     f, r = float(focal), float(radius)
@@ -168,59 +207,48 @@ def solve_lv(
     P = as_float_array(center_cam, "center_cam").reshape(-1)
     if P.shape != (3,):
         raise ValueError(f"center_cam: expected 3 numbers (x, y, z) mm, got shape {np.shape(center_cam)}")
-    if line_start is None or line_end is None:
-        return _failed("no_line", method)
-    S, E = _point2(line_start, "line_start"), _point2(line_end, "line_end")
-    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(C_px)) and P[2] > 0):
-        return _failed("invalid_center", method)
-    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(E))) or math.hypot(*(E - S)) < 1e-9:
-        return _failed("degenerate_line", method, P)
+    return f, r, C_px, P
 
-    # φ (eq. 10, sign for image y down): direction (−sin φ, cos φ), oriented downwards.
+
+def _line_phi(S, E) -> float:
+    """φ (eq. 10, sign for image y down): L's direction (−sin φ, cos φ), oriented downwards."""
     d = E - S if E[1] >= S[1] else S - E
-    phi = math.atan2(-d[0], d[1])
-    if abs(abs(phi) - math.pi / 2) < math.radians(horizontal_tol_deg):
-        return _failed("line_horizontal", method, P)
-    c_phi, s_phi = math.cos(phi), math.sin(phi)
-    x_p, z = P[0] * c_phi + P[1] * s_phi, float(P[2])  # eq. (14): x′_C, z′_C = z_C
+    return math.atan2(-d[0], d[1])
+
+
+def _theta_paper(S, E, C_px, x_p: float, z: float, f: float, r: float) -> dict:
+    """The paper's θ = α + ζ·β (eqs. 7, 8, 13): a dict of theta, alpha, beta, zeta,
+    d_cl, clamped and extra (A, arcsin_arg)."""
     alpha = math.atan(x_p / z)
     d_cl = point_line_distance(S, E, C_px)  # eq. (7)
     A = line_side_scalar(S, E, C_px)  # eq. (8)
     zeta = 0 if A == 0 else (-1 if A > 0 else 1)
     arg = z * d_cl * math.cos(alpha) / (f * r)
-    clamped = abs(arg) > 1.0
-    beta_paper = math.asin(max(-1.0, min(1.0, arg)))
-    theta_paper = alpha + zeta * beta_paper  # eq. (13)
-    extra = {"A": A, "arcsin_arg": arg}
+    beta = math.asin(max(-1.0, min(1.0, arg)))
+    return {
+        "theta": alpha + zeta * beta,  # eq. (13)
+        "alpha": alpha,
+        "beta": beta,
+        "zeta": zeta,
+        "d_cl": d_cl,
+        "clamped": abs(arg) > 1.0,
+        "extra": {"A": A, "arcsin_arg": arg},
+    }
 
-    if method == "paper":
-        theta = theta_paper
-    else:
-        # Signed offset of L from C along x′ = (cos φ, sin φ); u = L's column in the de-rotated image.
-        delta = float((S - C_px) @ np.array([c_phi, s_phi]))
-        u = f * x_p / z + delta
-        a, b, k = f * r, -u * r, f * x_p - u * z
-        rho, gamma = math.hypot(a, b), math.atan2(b, a)
-        s = k / rho
-        clamped = abs(s) > 1.0
-        base = math.asin(max(-1.0, min(1.0, s)))
-        roots = [_wrap(base - gamma), _wrap(math.pi - base - gamma)]
-        visible = [th for th in roots if _visible(th, x_p, z, r) > 0]
-        pool = visible or roots
-        theta = min(pool, key=lambda th: abs(_wrap(th - theta_paper)))
-        extra.update(delta_px=delta, sin_arg=s, roots_deg=[math.degrees(v) for v in roots])
 
-    R = rot_z(math.degrees(phi)) @ rot_y(math.degrees(theta))  # eq. (15)
-    return LVResult(
-        theta_deg=math.degrees(theta) + 0.0,
-        phi_deg=math.degrees(phi) + 0.0,
-        R=R,
-        t=P.copy(),
-        status="clamped" if clamped else "ok",
-        method=method,
-        alpha_deg=math.degrees(alpha),
-        beta_deg=math.degrees(theta - alpha) if method == "exact" else math.degrees(beta_paper),
-        d_cl_px=d_cl,
-        zeta=zeta,
-        extra=extra,
-    )
+def _theta_exact(S, C_px, c_phi, s_phi, x_p, z, f, r, paper: dict):
+    """The exact θ: the visible root of L's projection closest to the paper's θ;
+    returns (theta, clamped, extra)."""
+    # Signed offset of L from C along x′ = (cos φ, sin φ); u = L's column in the de-rotated image.
+    delta = float((S - C_px) @ np.array([c_phi, s_phi]))
+    u = f * x_p / z + delta
+    a, b, k = f * r, -u * r, f * x_p - u * z
+    rho, gamma = math.hypot(a, b), math.atan2(b, a)
+    s = k / rho
+    base = math.asin(max(-1.0, min(1.0, s)))
+    roots = [_wrap(base - gamma), _wrap(math.pi - base - gamma)]
+    visible = [th for th in roots if _visible(th, x_p, z, r) > 0]
+    pool = visible or roots
+    theta = min(pool, key=lambda th: abs(_wrap(th - paper["theta"])))
+    extra = {**paper["extra"], "delta_px": delta, "sin_arg": s, "roots_deg": [math.degrees(v) for v in roots]}
+    return theta, abs(s) > 1.0, extra
