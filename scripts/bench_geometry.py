@@ -14,11 +14,17 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
 from hvnet.apps.bench import run_bench
+from hvnet.common.config import load_config, override_value
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "bench.yaml"
+#: --quick: small sizes (configs/bench.yaml overrides).
+QUICK = [
+    "geometry.adds.num_poses=50",
+    "geometry.adds.brute_poses=2",
+    "geometry.adds.memory_points=20000",
+    "geometry.epnp.num_problems=300",
+    "geometry.noise_study.trials=20",
+]
 
 
 def main() -> None:
@@ -26,15 +32,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: a temporary one)")
     args = ap.parse_args()
-    cfg = OmegaConf.load(CONFIG)
-    cfg.pop("hydra")
-    cfg.out_dir = str(args.out or tempfile.mkdtemp(prefix="hvnet-bench-"))
-    if args.quick:
-        cfg.geometry.adds.num_poses, cfg.geometry.adds.brute_poses = 50, 2
-        cfg.geometry.adds.memory_points = 20_000
-        cfg.geometry.epnp.num_problems = 300
-        cfg.geometry.noise_study.trials = 20
-    run_bench(cfg)
+    out = args.out or Path(tempfile.mkdtemp(prefix="hvnet-bench-"))
+    run_bench(load_config("bench", [f"out_dir={override_value(Path(out))}", *(QUICK if args.quick else [])]))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Peak memory of the onboard runtime per network pixel: what ``hvnet.runtime.BYTES_PER_PIXEL``
+"""Peak memory of the onboard runtime per network pixel: what ``hvnet.runtime.estimator.BYTES_PER_PIXEL``
 (and so ``PoseEstimator``'s ``memory_limit_mb`` frame limit) rests on.
 
 Exports a configuration of :data:`hvnet.benchmarks.inference.CONFIGS` (default ``hvnet``, the

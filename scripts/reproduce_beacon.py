@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+from hvnet.common.config import override_value
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "RESULTS.md"  # section 3; only the marked block is rewritten
 BEGIN, END = "<!-- BEGIN GENERATED: scripts/reproduce_beacon.py -->", "<!-- END GENERATED -->"
@@ -40,7 +42,14 @@ RUNS = {
 
 
 def run(name: str, overrides: list[str], out: Path, workers: int) -> dict:
-    cmd = ["hvnet", "beacon", f"workers={workers}", "progress=false", *overrides, f"hydra.run.dir={out / name}"]
+    cmd = [
+        "hvnet",
+        "beacon",
+        f"workers={workers}",
+        "progress=false",
+        *overrides,
+        f"hydra.run.dir={override_value(out / name)}",
+    ]
     print("$", " ".join(cmd), flush=True)
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True)

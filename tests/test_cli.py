@@ -83,10 +83,9 @@ def test_bench_rejects_unknown_suite(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(n for n, c in COMMANDS.items() if c.kind == "hydra"))
 def test_every_hydra_config_composes(name):
-    from hydra import compose, initialize_config_module
+    from hvnet.common.config import load_config
 
-    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(config_name=COMMANDS[name].config, return_hydra_config=True)
+    cfg = load_config(COMMANDS[name].config, hydra_block=True)
     assert cfg.hydra.job.name == name
     assert callable(resolve_target(COMMANDS[name].target))
 

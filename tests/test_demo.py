@@ -63,6 +63,8 @@ def test_demo_knobs_reach_each_stage_config(tmp_path):
     s = synth_config(c, tmp_path / "data", "train", c["data"]["train_images"], 0)
     assert s.num_images == 800 and (s.width, s.height) == (160, 128) and s.lighting == "halogen"
     assert (s.camera.fx, s.camera.cx, s.camera.cy) == (143.0, 79.5, 63.5) and s.poses.euler_deg.roll == (15.0, 45.0)
+    awkward = tmp_path / "a,b=c [d] it's"
+    assert synth_config(c, awkward, "test", 2, 1).out_dir == str(awkward)
     ex = stage_config(c, "export", ["ckpt=a.pt", "output=m.onnx"])
     assert ex.parity.num_images == 2 and ex.parity.split == "test" and ex.precision == "fp32"
     with pytest.raises(ValueError, match="stages: unknown"):

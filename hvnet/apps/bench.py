@@ -15,9 +15,10 @@ from pathlib import Path
 
 from hvnet.benchmarks.dataloader import bench_dataloader
 from hvnet.benchmarks.geometry import bench_adds, bench_epnp, noise_study, plot_noise_study
-from hvnet.benchmarks.inference import BACKENDS, bench_inference
+from hvnet.benchmarks.inference import bench_inference
 from hvnet.benchmarks.models import bench_models
 from hvnet.benchmarks.render import bench_render
+from hvnet.common.config import override_value
 from hvnet.common.machine import machine_info
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import rows_table
@@ -32,9 +33,8 @@ __all__ = ["SUITES", "run_bench", "run_data_suite", "run_geometry_suite", "run_i
 
 
 def _block(cfg, name: str) -> dict:
-    """``cfg[name]`` as a plain dict ({} when absent)."""
-    block = cfg.get(name) if hasattr(cfg, "get") else None
-    return to_plain(block) if block else {}
+    """``cfg[name]`` (a block of configs/bench.yaml) as a plain dict."""
+    return to_plain(cfg[name])
 
 
 def run_geometry_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
@@ -66,7 +66,7 @@ def _synth_rows(dataset_dir: Path, images: int, workers: int, progress: bool) ->
     for w in sorted({1, int(workers)}):
         scfg = synth_config(
             [
-                f"out_dir={dataset_dir}_{w}",
+                f"out_dir={override_value(Path(f'{dataset_dir}_{w}'))}",
                 f"num_images={int(images)}",
                 f"workers={w}",
                 f"progress={str(progress).lower()}",
@@ -110,7 +110,7 @@ def _loader_rows(reader, crop_size, batch_size: int, workers: int, batches: int)
 def run_data_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     """Renderer frames/s (both backends), `hvnet synth` images/s written, DataLoader samples/s."""
     d = _block(cfg, "data")
-    render_rows = bench_render(_meshes(d.get("extra_meshes")), frames=int(d["render_frames"]))
+    render_rows = bench_render(_meshes(d["extra_meshes"]), frames=int(d["render_frames"]))
     dataset_dir = out_dir / "synth_bench"
     synth_rows = _synth_rows(dataset_dir, d["synth_images"], d["synth_workers"], progress)
     reader = BopReader(f"{dataset_dir}_1", split="train", mask_source="files")
@@ -123,13 +123,13 @@ def run_models_suite(cfg, out_dir: Path, progress: bool = True) -> dict:
     (``cfg.models``: sizes, repeats, warmup, threads, trials, memory, bf16)."""
     m = _block(cfg, "models")
     result = bench_models(
-        sizes=[tuple(s) for s in m.get("sizes", [(480, 640), (240, 320)])],
-        bf16_cases=("stage_os8_bf16_cl",) if bool(m.get("bf16", True)) else (),
-        repeats=int(m.get("repeats", 10)),
-        warmup=int(m.get("warmup", 2)),
-        threads=int(m.get("threads", 2)),
-        trials=int(m.get("trials", 5)),
-        memory=bool(m.get("memory", True)),
+        sizes=[tuple(s) for s in m["sizes"]],
+        bf16_cases=("stage_os8_bf16_cl",) if bool(m["bf16"]) else (),
+        repeats=int(m["repeats"]),
+        warmup=int(m["warmup"]),
+        threads=int(m["threads"]),
+        trials=int(m["trials"]),
+        memory=bool(m["memory"]),
         progress=progress,
     )
     return {k: result[k] for k in ("networks", "voting", "accuracy", "targets")}
@@ -140,21 +140,21 @@ def run_inference_suite(cfg, out_dir: Path | None = None, progress: bool = True)
     configuration (``cfg.inference``, configs/bench.yaml)."""
     c = _block(cfg, "inference")
     res = bench_inference(
-        configs=c.get("configs", ["hvnet", "pvnet", "hvnet_light"]),
-        backends=c.get("backends", list(BACKENDS)),
-        repeats=int(c.get("repeats", 30)),
-        warmup=int(c.get("warmup", 3)),
-        threads=int(c.get("threads", 2)),
-        num_images=int(c.get("num_images", 4)),
-        num_calibration=int(c.get("num_calibration", 8)),
-        bf16=c.get("bf16", "auto"),
-        memory=bool(c.get("memory", True)),
-        ckpt=c.get("ckpt"),
-        light_ckpt=c.get("light_ckpt"),
-        dataset=c.get("dataset"),
-        split=c.get("split"),
-        accuracy_images=int(c.get("accuracy_images", 30)),
-        sizes=c.get("sizes"),
+        configs=c["configs"],
+        backends=c["backends"],
+        repeats=int(c["repeats"]),
+        warmup=int(c["warmup"]),
+        threads=int(c["threads"]),
+        num_images=int(c["num_images"]),
+        num_calibration=int(c["num_calibration"]),
+        bf16=c["bf16"],
+        memory=bool(c["memory"]),
+        ckpt=c["ckpt"],
+        light_ckpt=c["light_ckpt"],
+        dataset=c["dataset"],
+        split=c["split"],
+        accuracy_images=int(c["accuracy_images"]),
+        sizes=c["sizes"],
         out_dir=None if out_dir is None else Path(out_dir) / "inference_models",
         progress=progress,
     )

@@ -23,6 +23,7 @@ train.epochs=E train.time_budget_min=M`` scales it (``configs/demo.yaml``).
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -40,7 +41,16 @@ from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.data.bop import BopReader
 from hvnet.data.synth import synthesize
 from hvnet.data.synth_config import SynthConfig
-from hvnet.eval.metrics import add, proj2d, rotation_error_deg, translation_error
+from hvnet.eval.metrics import (
+    ADD_RECALL_FRACTION,
+    PROJ2D_RECALL_PX,
+    add,
+    add_recall,
+    proj2d,
+    proj2d_recall,
+    rotation_error_deg,
+    translation_error,
+)
 from hvnet.runtime import PoseEstimator
 from hvnet.runtime.overlay import draw_pose_overlay
 
@@ -117,7 +127,12 @@ class StageConfigs:
 
 def synth_config(c: Mapping, out: Path, split: str, n: int, seed: int) -> SynthConfig:
     """The ``hvnet synth`` config of one split into ``out``, the principal point at the image centre."""
-    wiring = [f"num_images={int(n)}", f"out_dir={out}", f"split={split}", f"seed={int(seed)}"]
+    wiring = [
+        f"num_images={int(n)}",
+        f"out_dir={override_value(Path(out))}",
+        f"split={override_value(str(split))}",
+        f"seed={int(seed)}",
+    ]
     cfg = SynthConfig.from_mapping(stage_config(c, "synth", wiring))
     return replace(cfg, camera=replace(cfg.camera, cx=(cfg.width - 1) / 2.0, cy=(cfg.height - 1) / 2.0))
 
@@ -134,31 +149,43 @@ def train_stage(c: Mapping, data_root: Path, out: Path, model: str):
     cfg = stage_config(
         c,
         "train",
-        [f"data.root={data_root}", f"out_dir={out}"],
+        [f"data.root={override_value(Path(data_root))}", f"out_dir={override_value(Path(out))}"],
         blocks=("train", "train_hvnet") if model == "hvnet" else ("train",),
-        choices=[f"model={model}"],
+        choices=[f"model={override_value(str(model))}"],
     )
     return train_from_config(cfg), cfg
 
 
 def eval_stage(c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: Path | None) -> dict:
     """``hvnet eval`` of the checkpoint(s) on ``data_root``'s test split, reports into ``out``."""
-    wiring = [f"ckpt={ckpt}", f"data.root={data_root}", f"out_dir={out}"]
+    wiring = [
+        f"ckpt={override_value(Path(ckpt))}",
+        f"data.root={override_value(Path(data_root))}",
+        f"out_dir={override_value(Path(out))}",
+    ]
     if pvnet_ckpt is not None:
-        wiring.append(f"pvnet_ckpt={pvnet_ckpt}")
+        wiring.append(f"pvnet_ckpt={override_value(Path(pvnet_ckpt))}")
     return run_eval(stage_config(c, "eval", wiring))
 
 
 def export_stage(c: Mapping, ckpt: Path, data_root: Path, output: Path):
     """``hvnet export`` of ``ckpt`` to ``output``, parity-checked on ``data_root``'s images."""
     return export_from_config(
-        stage_config(c, "export", [f"ckpt={ckpt}", f"output={output}", f"parity.dataset={data_root}"])
+        stage_config(
+            c,
+            "export",
+            [
+                f"ckpt={override_value(Path(ckpt))}",
+                f"output={override_value(Path(output))}",
+                f"parity.dataset={override_value(Path(data_root))}",
+            ],
+        )
     )
 
 
 def onboard_stage(onboard: Mapping, onnx_path: Path, data_root: Path, out: Path) -> dict:
     """The onboard runtime on the held-out images: pose errors vs ground truth, latency, overlays."""
-    est = PoseEstimator(onnx_path, threads=onboard.get("threads"))
+    est = PoseEstimator(onnx_path, threads=onboard["threads"])
     src = BopReader(data_root, split="test", obj_ids=[1])
     pts = np.asarray(src.mesh(1).vertices)
     diameter = float(src.models_info[1]["diameter"])
@@ -195,13 +222,12 @@ def onboard_stage(onboard: Mapping, onnx_path: Path, data_root: Path, out: Path)
 def _onboard_summary(rows: list[dict], n: int, diameter: float, providers) -> dict:
     ok = [r for r in rows if r["status"] == "ok"]
     lat = [r["total_ms"] for r in rows[1:] or rows]  # the first call includes onnxruntime's warm-up
+    missed = [math.inf] * (n - len(ok))  # no pose: a miss of both recalls
     return {
         "images": n,
         "ok": len(ok),
-        "add_recall": float(np.mean([r["add_mm"] < 0.1 * diameter for r in ok] + [False] * (n - len(ok))))
-        if n
-        else 0.0,
-        "proj2d_recall": float(np.mean([r["proj2d_px"] < 5.0 for r in ok] + [False] * (n - len(ok)))) if n else 0.0,
+        "add_recall": add_recall([r["add_mm"] for r in ok] + missed, diameter, ADD_RECALL_FRACTION) if n else 0.0,
+        "proj2d_recall": proj2d_recall([r["proj2d_px"] for r in ok] + missed, PROJ2D_RECALL_PX) if n else 0.0,
         "latency_ms_median": float(np.median(lat)) if lat else None,
         "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
         "providers": list(providers),

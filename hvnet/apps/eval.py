@@ -29,6 +29,7 @@ from hvnet.common.plain import to_plain
 from hvnet.data.linemod import LINEMOD_OBJ_IDS
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.data.sources import bop_source, object_info, source_camera
+from hvnet.engine.device import resolve_device
 from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
@@ -161,12 +162,6 @@ def _spread_indices(n: int, max_images: int | None) -> list[int] | None:
     return np.unique(np.linspace(0, n - 1, int(max_images)).round().astype(int)).tolist()
 
 
-def _device(name: str) -> str:
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return name
-
-
 def _data_with_object(data: dict, methods: EvalMethods) -> dict:
     """``data`` with ``obj_id`` filled in when the config leaves it null: the checkpoint's object, else
     LINEMOD's id of ``data.obj_name`` (a LINEMOD-layout folder, as ``configs/data/linemod.yaml`` says)."""
@@ -208,7 +203,7 @@ def run_eval(cfg) -> dict:
         source,
         objects={obj_id: obj},
         pnp=tuple(c["pnp"]),
-        device=_device(str(c["device"])),
+        device=resolve_device(str(c["device"])),
         batch_size=int(c["batch_size"]),
         progress=bool(c["progress"]),
         input_size=None if input_size is None else tuple(input_size),

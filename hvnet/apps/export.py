@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from hvnet.common.plain import to_plain
-from hvnet.export import MIN_OPSET, ExportResult, GraphOptions, Int8Options, ParityOptions, export_onnx
+from hvnet.export import ExportResult, GraphOptions, Int8Options, ParityOptions, export_onnx
 
 __all__ = ["export_options", "export_from_config", "export_summary", "run_export"]
 
@@ -26,43 +26,43 @@ def _config_dict(cfg) -> dict:
 
 
 def export_options(c: Mapping) -> tuple[GraphOptions, ParityOptions, Int8Options]:
-    """The three option sets of a plain ``configs/export.yaml`` dict (missing keys: the defaults)."""
-    p = c.get("parity") or {}
-    q = c.get("int8") or {}
+    """The three option sets of a plain ``configs/export.yaml`` dict (every key is read; the YAML holds
+    the defaults, a missing key is a ``KeyError`` naming it)."""
+    p, q = c["parity"], c["int8"]
     graph = GraphOptions(
-        variant=c.get("variant"),
-        precision=str(c.get("precision", "fp32")),
-        input_format=str(c.get("input_format", "uint8")),
-        opset=c.get("opset", MIN_OPSET),
-        include_voting=bool(c.get("include_voting", True)),
-        dynamic=bool(c.get("dynamic", True)),
-        example_batch=c.get("example_batch", 2),
+        variant=c["variant"],
+        precision=str(c["precision"]),
+        input_format=str(c["input_format"]),
+        opset=c["opset"],
+        include_voting=bool(c["include_voting"]),
+        dynamic=bool(c["dynamic"]),
+        example_batch=c["example_batch"],
     )
-    image_size = p.get("image_size")
+    image_size = p["image_size"]
     parity = ParityOptions(
-        enabled=bool(p.get("enabled", True)),
-        dataset=p.get("dataset"),
-        split=p.get("split"),
-        num_images=p.get("num_images", 4),
+        enabled=bool(p["enabled"]),
+        dataset=p["dataset"],
+        split=p["split"],
+        num_images=p["num_images"],
         image_size=None if image_size is None else tuple(image_size),
-        atol_fields=p.get("atol_fields"),
-        atol_px=p.get("atol_px", 0.05),
-        max_near_tie_fraction=p.get("max_near_tie_fraction", 0.05),
-        seed=c.get("seed", 0),
-        threads=c.get("threads"),
+        atol_fields=p["atol_fields"],
+        atol_px=p["atol_px"],
+        max_near_tie_fraction=p["max_near_tie_fraction"],
+        seed=c["seed"],
+        threads=c["threads"],
     )
-    int8 = Int8Options(num_calibration=q.get("num_calibration", 16), exclude=q.get("exclude"))
+    int8 = Int8Options(num_calibration=q["num_calibration"], exclude=q["exclude"])
     return graph, parity, int8
 
 
 def export_from_config(cfg) -> ExportResult:
     """:func:`~hvnet.export.export_onnx` of ``cfg`` (``configs/export.yaml``, composed or plain)."""
     c = _config_dict(cfg)
-    if c.get("ckpt") in (None, ""):
+    if c["ckpt"] in (None, ""):
         raise ValueError(
             "ckpt: required, e.g. `hvnet export ckpt=outputs/train/…/checkpoints/best.pt output=model.onnx`"
         )
-    if c.get("output") in (None, ""):
+    if c["output"] in (None, ""):
         raise ValueError("output: required, a .onnx file name")
     graph, parity, int8 = export_options(c)
     return export_onnx(
@@ -71,8 +71,8 @@ def export_from_config(cfg) -> ExportResult:
         graph=graph,
         parity=parity,
         int8=int8,
-        mesh=c.get("mesh"),
-        progress=bool(c.get("progress", True)),
+        mesh=c["mesh"],
+        progress=bool(c["progress"]),
     )
 
 

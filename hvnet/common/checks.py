@@ -7,7 +7,9 @@ Each helper converts its input to a numpy array, checks it once and raises
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import fields, is_dataclass
+from typing import get_type_hints
 
 import numpy as np
 
@@ -19,6 +21,7 @@ __all__ = [
     "check_camera_matrix",
     "check_rotation",
     "check_translation",
+    "dataclass_from_mapping",
 ]
 
 
@@ -154,3 +157,62 @@ def check_int(value, name: str, minimum: int | None = None) -> int:
     if minimum is not None and value < minimum:
         raise ValueError(f"{name}: must be >= {minimum}, got {value}")
     return int(value)
+
+
+def _dataclass_fields(cls) -> tuple[list[str], dict[str, type]]:
+    """``cls``'s field names and, for the fields typed as a dataclass, that type."""
+    names = [f.name for f in fields(cls)]
+    try:
+        hints = get_type_hints(cls)
+    except (NameError, TypeError):  # an annotation that cannot be resolved: no nesting
+        hints = {}
+    return names, {n: hints[n] for n in names if n in hints and is_dataclass(hints[n])}
+
+
+def dataclass_from_mapping(
+    cls,
+    mapping,
+    where: str,
+    *,
+    partial: bool = False,
+    source: str | None = None,
+    convert: Callable | None = None,
+    noun: str = "keys",
+):
+    """``cls(**mapping)`` for a (frozen) config dataclass: THE from-mapping validator.
+
+    mapping: a plain mapping or an OmegaConf ``DictConfig`` (None: empty); a field typed as a
+    dataclass is built the same way from its sub-mapping.  Unknown keys, and missing keys unless
+    ``partial`` (then the dataclass defaults fill them), raise ``ValueError`` naming ``where``
+    and the keys by their dotted path below it (``"synth: unknown keys ['poses.azimuth']"``).
+    source: where the keys are defined (e.g. ``"configs/synth.yaml"``), named in the message.
+    convert: applied to every leaf value before construction.  noun: what the keys are called in
+    the message (``"RANSAC voting parameters"``).  The dataclass validates the values itself.
+    """
+    if not is_dataclass(cls) or not isinstance(cls, type):
+        raise ValueError(f"cls: expected a dataclass type, got {cls!r}")
+    return _build(cls, mapping, where, "", partial, source, convert, noun)
+
+
+def _build(cls, mapping, where, prefix, partial, source, convert, noun):
+    at = prefix.rstrip(".")
+    if mapping is None:
+        mapping = {}
+    if not isinstance(mapping, Mapping) and type(mapping).__name__ != "DictConfig":
+        raise ValueError(f"{where}{'.' + at if at else ''}: expected a mapping, got {mapping!r}")
+    given = {str(k): v for k, v in mapping.items()}
+    names, nested = _dataclass_fields(cls)
+    unknown = [f"{prefix}{k}" for k in given if k not in names]
+    if unknown:
+        see = f"; see {source}" if source else ""
+        raise ValueError(f"{where}: unknown {noun} {unknown} (known{' at ' + at if at else ''}: {names}{see})")
+    missing = [f"{prefix}{k}" for k in names if k not in given]
+    if missing and not partial:
+        raise ValueError(f"{where}: missing {noun} {missing}" + (f" ({source} sets every one)" if source else ""))
+    kwargs = {}
+    for k, v in given.items():
+        if k in nested and v is not None and not isinstance(v, nested[k]):
+            kwargs[k] = _build(nested[k], v, where, f"{prefix}{k}.", partial, source, convert, noun)
+        else:
+            kwargs[k] = convert(v) if convert is not None else v
+    return cls(**kwargs)

@@ -14,17 +14,9 @@ from pathlib import Path
 from hvnet.common.checks import check_int
 from hvnet.common.config import override_value
 from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import scale_camera, synth_config
+from hvnet.data.synth_config import synth_config
 
-__all__ = ["make_smoke_dataset", "smoke_camera"]
-
-
-def smoke_camera(camera: dict, width: int, height: int) -> dict:
-    """``{fx, fy, cx, cy}`` of ``camera`` (given for 640×480) scaled to ``width`` × ``height``
-    (pixel centres stay pixel centres: c' = (c + 0.5)·s − 0.5): the rule of
-    :func:`hvnet.data.synth_config.scale_camera`, which ``hvnet synth`` applies to its
-    default camera whenever only the image size is given."""
-    return scale_camera(camera, width, height)
+__all__ = ["make_smoke_dataset"]
 
 
 def make_smoke_dataset(
@@ -49,9 +41,9 @@ def make_smoke_dataset(
     n = check_int(num_images, "num_images", 1)
     w, h = check_int(width, "width", 16), check_int(height, "height", 16)
     ov = [
-        f"object={object}",
-        f"out_dir={Path(out_dir)}",
-        f"split={split}",
+        f"object={override_value(str(object))}",
+        f"out_dir={override_value(Path(out_dir))}",
+        f"split={override_value(str(split))}",
         f"width={w}",
         f"height={h}",
         "progress=false",

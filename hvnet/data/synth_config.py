@@ -24,7 +24,7 @@ from typing import get_type_hints
 
 import numpy as np
 
-from hvnet.common.checks import check_int
+from hvnet.common.checks import check_int, dataclass_from_mapping
 from hvnet.common.config import load_config
 from hvnet.common.plain import to_plain
 from hvnet.data.backgrounds import PROCEDURAL_KINDS
@@ -443,30 +443,13 @@ class SynthConfig:
         """The config tree of a mapping with exactly ``configs/synth.yaml``'s keys (a
         ``DictConfig``, resolved, or nested dicts); ValueError naming unknown or missing
         keys (``poses.mode``) and bad values."""
-        return _build(cls, to_plain(mapping, "synth"), "")
+        return dataclass_from_mapping(cls, to_plain(mapping, "synth"), "synth", source="configs/synth.yaml")
 
 
 def _nested_types(cls) -> dict[str, type]:
     """field name → dataclass type of ``cls``'s nested-config fields."""
     hints = get_type_hints(cls)
     return {f.name: hints[f.name] for f in fields(cls) if is_dataclass(hints[f.name])}
-
-
-def _build(cls, mapping, where: str):
-    """``cls(**mapping)`` with the nested dataclass fields built the same way."""
-    label = where.rstrip(".") or "synth config"
-    if not isinstance(mapping, Mapping):
-        raise ValueError(f"{label}: expected a mapping, got {mapping!r}")
-    names = [f.name for f in fields(cls)]
-    unknown = [f"{where}{k}" for k in mapping if k not in names]
-    if unknown:
-        raise ValueError(f"{label}: unknown key(s) {', '.join(unknown)} (configs/synth.yaml has {', '.join(names)})")
-    missing = [f"{where}{k}" for k in names if k not in mapping]
-    if missing:
-        raise ValueError(f"{label}: missing key(s) {', '.join(missing)}")
-    nested = _nested_types(cls)
-    kwargs = {k: _build(nested[k], v, f"{where}{k}.") if k in nested else v for k, v in mapping.items()}
-    return cls(**kwargs)
 
 
 def synth_config(overrides: Sequence[str] = ()) -> SynthConfig:

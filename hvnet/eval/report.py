@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.io import atomic_write
+from hvnet.common.jsonio import json_ready, strict_json
 from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.eval.metric_objects import MetricModel, caller_metric_model
 from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
@@ -116,54 +117,6 @@ _TABLE_ROWS = (
 
 #: Why a relative sequence error is null (the HVNet paper's '-').
 _REL_NULL = "the true offset along this axis is 0 at every position: no relative error (the paper's '-')"
-
-
-def _null_reason(key: str, value) -> str:
-    if isinstance(value, float):
-        return "not a number (NaN)" if math.isnan(value) else f"infinite ({value})"
-    if str(key).startswith("rel_"):
-        return _REL_NULL
-    return "not available"
-
-
-def json_ready(value, nulls: dict | None = None, where: str = ""):
-    """``value`` as plain, strict-JSON-ready Python: numpy → Python, tuples → lists, keys → str,
-    non-finite floats → None.
-
-    nulls: when a dict, each None of the result that its mapping's own ``"nulls"`` map does not
-    explain is recorded as ``nulls[path] = why`` (path: the keys from ``value`` down, joined by
-    ``.``, list items as ``[i]``; ``where`` prefixes them).
-    """
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    if isinstance(value, dict):
-        own = value.get("nulls") if isinstance(value.get("nulls"), dict) else {}
-        items = [(str(k), f"{where}.{k}" if where else str(k), x) for k, x in value.items()]
-        out = {}
-        for key, path, x in items:
-            out[key] = _json_child(key, path, x, nulls, explained=key in own or key == "nulls")
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_json_child("", f"{where}[{i}]", x, nulls, explained=False) for i, x in enumerate(value)]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _json_child(key: str, path: str, x, nulls: dict | None, explained: bool):
-    """One item of a mapping or list for :func:`json_ready`, its null recorded unless ``explained``."""
-    out = json_ready(x, nulls, path)
-    if out is None and nulls is not None and not explained:
-        nulls[path] = _null_reason(key, x.item() if isinstance(x, np.generic) else x)
-    return out
-
-
-def strict_json(value, **kwargs) -> str:
-    """``json.dumps`` of :func:`json_ready`'s ``value`` with ``allow_nan=False`` (no NaN / Infinity
-    tokens: every reader's JSON).  kwargs: ``json.dumps``'s (``indent``, ``default``, …)."""
-    return json.dumps(json_ready(value), allow_nan=False, **kwargs)
 
 
 def _metric_models(result: EvalResult) -> dict[int, dict]:
@@ -232,7 +185,7 @@ def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
     top.update(conventions)
     top["nulls"] = nulls
     found: dict = {}
-    out = json_ready(top, found)
+    out = json_ready(top, found, null_reasons={"rel_": _REL_NULL})
     out["nulls"] = found | out["nulls"]  # the explicit reasons win over the generic ones
     if not out["nulls"]:
         del out["nulls"]

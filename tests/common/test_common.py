@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from hvnet.common.checks import check_int
-from hvnet.common.config import load_config, override_value
+from hvnet.common.checks import check_int, dataclass_from_mapping
+from hvnet.common.config import load_config, override_value, quote_string
 from hvnet.common.machine import cpu_model, machine_info
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number, markdown_table, rows_table
@@ -89,6 +90,90 @@ def test_override_value_round_trips_through_hydra():
     assert override_value(None) == "null"
 
 
+#: Paths Hydra's override grammar would split, reject or reinterpret when pasted unquoted.
+AWKWARD_PATHS = [
+    "/tmp/a,b",
+    "/tmp/k=v",
+    "/tmp/x[1]",
+    "/tmp/with space",
+    "/tmp/it's",
+    'd"q',
+    "C:\\dir\\",
+    "${x}",
+    "true",
+]
+
+
+@pytest.mark.parametrize("text", AWKWARD_PATHS)
+def test_override_value_quotes_strings_and_paths(text):
+    for value in (text, Path(text)):
+        cfg = load_config("synth", [f"out_dir={override_value(value)}", f"object={override_value([value, 'x'])}"])
+        assert cfg.out_dir == str(value) and list(cfg.object) == [str(value), "x"]
+    assert quote_string(text).startswith("'") and quote_string(text).endswith("'")
+
+
+def test_override_value_keeps_bare_words():
+    """Group choices and plain words stay unquoted (``sched=cosine``); words Hydra would read
+    as another type are quoted."""
+    assert [override_value(v) for v in ("cosine", "epnp_refine", "a-b", 3, 0.5)] == [
+        "cosine",
+        "epnp_refine",
+        "a-b",
+        "3",
+        "0.5",
+    ]
+    assert [override_value(v) for v in ("true", "null", "1", "nan", "", Path("pvnet"))] == [
+        "'true'",
+        "'null'",
+        "'1'",
+        "'nan'",
+        "''",
+        "'pvnet'",
+    ]
+
+
+@dataclass(frozen=True)
+class Inner:
+    a: int
+    b: int = 2
+
+
+@dataclass(frozen=True)
+class Outer:
+    inner: Inner
+    name: str
+
+
+def test_dataclass_from_mapping_names_keys_by_dotted_path():
+    assert dataclass_from_mapping(Outer, {"inner": {"a": 1, "b": 3}, "name": "n"}, "cfg") == Outer(Inner(1, 3), "n")
+    assert dataclass_from_mapping(Outer, OmegaConf.create({"inner": {"a": 1}, "name": "n"}), "cfg", partial=True) == (
+        Outer(Inner(1, 2), "n")
+    )
+    with pytest.raises(
+        ValueError, match=r"cfg: unknown keys \['inner\.c'\] \(known at inner: \['a', 'b'\]; see x\.yaml\)"
+    ):
+        dataclass_from_mapping(Outer, {"inner": {"a": 1, "b": 2, "c": 0}, "name": "n"}, "cfg", source="x.yaml")
+    with pytest.raises(ValueError, match=r"cfg: missing keys \['inner\.b'\] \(x\.yaml sets every one\)"):
+        dataclass_from_mapping(Outer, {"inner": {"a": 1}, "name": "n"}, "cfg", source="x.yaml")
+    with pytest.raises(ValueError, match=r"cfg\.inner: expected a mapping"):
+        dataclass_from_mapping(Outer, {"inner": 3, "name": "n"}, "cfg")
+    with pytest.raises(ValueError, match=r"v: unknown parameters \['z'\]"):
+        dataclass_from_mapping(Inner, {"a": 1, "z": 0}, "v", partial=True, noun="parameters")
+    assert dataclass_from_mapping(Inner, {"a": "1"}, "v", partial=True, convert=int) == Inner(1)
+
+
 def test_machine_info_names_the_cpu():
     info = machine_info()
     assert info["cpu"] == cpu_model() and info["cores"] >= 1
+
+
+def test_json_ready_lives_in_common_and_eval_report_re_exports_it():
+    from hvnet.common.jsonio import json_ready, strict_json
+    from hvnet.eval import report
+
+    assert report.json_ready is json_ready and report.strict_json is strict_json
+    found = {}
+    out = json_ready({"rel_x": None, "y": None, "z": (np.float64(np.inf), 1)}, found, null_reasons={"rel_": "why"})
+    assert out == {"rel_x": None, "y": None, "z": [None, 1]}
+    assert found == {"rel_x": "why", "y": "not available", "z[0]": "infinite (inf)"}
+    assert strict_json({"a": [np.nan]}) == '{"a": [null]}'

@@ -204,11 +204,11 @@ def test_config_from_mapping_names_unknown_and_missing_keys(tmp_path):
 
     plain = asdict(small_cfg(tmp_path))
     assert SynthConfig.from_mapping(plain) == small_cfg(tmp_path)
-    with pytest.raises(ValueError, match=r"unknown key\(s\) poses\.azimuth"):
+    with pytest.raises(ValueError, match=r"synth: unknown keys \['poses\.azimuth'\]"):
         SynthConfig.from_mapping({**plain, "poses": {**plain["poses"], "azimuth": [0, 1]}})
-    with pytest.raises(ValueError, match=r"unknown key\(s\) worker\b"):
+    with pytest.raises(ValueError, match=r"synth: unknown keys \['worker'\]"):
         SynthConfig.from_mapping({**plain, "worker": 1})
-    with pytest.raises(ValueError, match=r"missing key\(s\) noise\.shot"):
+    with pytest.raises(ValueError, match=r"synth: missing keys \['noise\.shot'\]"):
         SynthConfig.from_mapping({**plain, "noise": {k: v for k, v in plain["noise"].items() if k != "shot"}})
     with pytest.raises(ValueError, match="lighting"):
         small_cfg(tmp_path, lighting="dim")
@@ -362,3 +362,27 @@ def test_silhouette_stats_mask_is_the_image_window_of_the_silhouette(backend):
         direct = render(obj.mesh, LINEMOD_K, R, np.array(t), 640, 480, light=False, backend=backend)["mask"]
         assert mask.shape == (480, 640) and n >= mask.sum()
         assert np.count_nonzero(mask ^ direct) <= (0 if backend == "numpy" else 2e-3 * max(direct.sum(), 1))
+
+
+#: Directory names Hydra's override grammar would split (``,``), reject (``=``, ``[``, ``'``) or
+#: reinterpret (``${``) if a path were pasted into ``out_dir=`` unquoted.
+AWKWARD_DIRS = ["a,b", "k=v", "x[1]", "with space", "it's", 'dq"', "${x}"]
+
+
+def test_smoke_dataset_and_synth_config_take_awkward_paths(tmp_path):
+    """Paths reach Hydra through override_value: out_dir, data and object paths with any characters."""
+    import shutil
+
+    from hvnet.common.config import override_value
+    from hvnet.data.smoke import make_smoke_dataset
+
+    for name in AWKWARD_DIRS:
+        out = tmp_path / name
+        assert synth_config([f"out_dir={override_value(out)}"]).out_dir == str(out)
+    out = tmp_path / "".join(AWKWARD_DIRS)
+    assert make_smoke_dataset(out, num_images=1, width=32, height=24) == out
+    assert len(BopReader(out, split="test")) == 1
+    ply = tmp_path / "mesh, it's [v=1].ply"
+    shutil.copy(next((out / "models").glob("*.ply")), ply)
+    make_smoke_dataset(tmp_path / "from ply", object=str(ply), num_images=1, width=32, height=24)
+    assert len(BopReader(tmp_path / "from ply", split="test")) == 1
