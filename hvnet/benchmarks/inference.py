@@ -62,9 +62,9 @@ from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.objects import builtin_object
 from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
 from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images
-from hvnet.geometry import euler_to_matrix, project, solve_pnp
+from hvnet.geometry import euler_to_matrix, project
 from hvnet.models import HVNet, PVNet
-from hvnet.pose import ObjectInfo, floor_covariance
+from hvnet.pose import ObjectInfo, keypoints_to_pose
 from hvnet.runtime.estimator import PoseEstimator
 from hvnet.runtime.metadata import read_metadata
 from hvnet.runtime.ransac import ransac_voting_np
@@ -109,16 +109,13 @@ class TorchEstimator(PoseEstimator):
     :class:`~hvnet.runtime.ModelInfo` of the model's export (keypoints, normalisation, voting)."""
 
     def __init__(self, model, info, *, channels_last: bool = False, bf16: bool = False, **post):
-        self.path = Path(f"<torch {type(model).__name__}>")
-        self.info = info
-        self._static_hw = (None, None)
         self.model = model.eval()
         self.channels_last, self.bf16 = bool(channels_last), bool(bf16)
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self._mean = torch.tensor(info.mean, dtype=torch.float32).view(3, 1, 1)
         self._std = torch.tensor(info.std, dtype=torch.float32).view(3, 1, 1)
-        self.configure(**post)
+        self.init_without_session(info, f"<torch {type(model).__name__}>", **post)
 
     def predict(self, image_rgb) -> dict:
         t0 = time.perf_counter()
@@ -132,7 +129,7 @@ class TorchEstimator(PoseEstimator):
         with torch.inference_mode():
             with ctx:
                 s1 = m.forward_stage1(x)
-                hm = m.confidence(m.confidence_input(s1))["heatmaps"] if isinstance(m, HVNet) else None
+                hm = m.confidence(m.confidence_input(s1))["heatmaps"] if m.predicts_heatmaps else None
             mask, vec = s1["mask_prob"].float().contiguous(), s1["vectors"].float().contiguous()
             t2 = time.perf_counter()
             if hm is not None:
@@ -379,8 +376,8 @@ def _content_costs(model, info, backend: str, size, K, warmup: int, repeats: int
     z = 2.5 * info.diameter_mm * float(K[0, 0]) / size[1]  # the object spans ≈ 40 % of the width
     kp2d = project(kp3d, K, euler_to_matrix([25.0, -10.0, 40.0]), np.array([0.05 * z, -0.03 * z, z]))
     kp2d = kp2d + np.random.default_rng(0).normal(0, 1.0, kp2d.shape)
-    w = floor_covariance(np.tile(np.eye(2), (len(kp3d), 1, 1)))
-    out = {"pnp": median_ms(lambda: solve_pnp(kp3d, kp2d, K, weights=w))}
+    cov = np.tile(np.eye(2), (len(kp3d), 1, 1))
+    out = {"pnp": median_ms(lambda: keypoints_to_pose(kp2d, kp3d, K, covariance=cov, spec="weighted"))}
     if info.variant == "pvnet":
         sc = synthetic_scene(size[0], size[1], len(kp3d), outlier_fraction=0.3, noise_deg=2.0, seed=0)
         if backend.startswith("ort"):

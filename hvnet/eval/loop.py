@@ -16,6 +16,9 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   (:mod:`hvnet.eval.inputs`: normalised floats, or the uint8 bytes for an exported file);
 * keypoints → pose through the one policy of the torch and the onboard side,
   :func:`hvnet.pose.keypoints_to_pose` with the variant's :class:`~hvnet.pose.PnPSpec`:
+  ``no_object`` when the model's mask (where it gives one) has fewer than
+  :data:`hvnet.pose.MIN_MASK_PIXELS` object pixels (:func:`hvnet.pose.count_mask_pixels`
+  at the model's voting ``mask_threshold``, as the onboard runtime counts), then
   the keypoints whose ``valid`` flag is set (fewer than 4: status
   ``too_few_keypoints``); ``"weighted"`` uses the voting covariances (Mahalanobis
   reprojection error, PVNet §3.2) with eigenvalues floored at
@@ -58,7 +61,15 @@ from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
 from hvnet.geometry import project
-from hvnet.pose import PNP_VARIANTS, ObjectInfo, keypoints_to_pose, pnp_spec
+from hvnet.pose import (
+    MIN_MASK_PIXELS,
+    PNP_VARIANTS,
+    ObjectInfo,
+    count_mask_pixels,
+    keypoints_to_pose,
+    mask_threshold,
+    pnp_spec,
+)
 
 __all__ = ["DEFAULT_PNP", "evaluate_models"]
 
@@ -217,6 +228,7 @@ class _Keypoints:
     valid: np.ndarray  # (K,) bool
     t_net: float
     t_vote: float
+    mask_pixels: int | None = None  # the model's object pixels (None: it gives no mask)
 
 
 class _Run:
@@ -267,6 +279,10 @@ class _Run:
                 continue
             arrays = {k: out[k].detach().float().cpu().numpy() for k in ("keypoints", "covariance", "confidence")}
             arrays["valid"] = out["valid"].detach().cpu().numpy().astype(bool)
+            if "mask" in out:
+                thr = mask_threshold(getattr(m, "voting", None))
+                masks = out["mask"].detach().float().cpu().numpy()
+                arrays["mask_pixels"] = [count_mask_pixels(mk, thr) for mk in masks]
             outs[name] = (arrays, t_net / len(batch), t_vote / len(batch))
         return outs
 
@@ -281,7 +297,10 @@ class _Run:
                 0.0,
             )
         o, t_net, t_vote = out
-        return _Keypoints(o["keypoints"][b], o["covariance"][b], o["confidence"][b], o["valid"][b], t_net, t_vote)
+        mask_px = o["mask_pixels"][b] if "mask_pixels" in o else None
+        return _Keypoints(
+            o["keypoints"][b], o["covariance"][b], o["confidence"][b], o["valid"][b], t_net, t_vote, mask_px
+        )
 
     # -- one instance
     def instance(self, i: int, b: int, s, outs: dict) -> None:
@@ -334,7 +353,16 @@ class _Run:
         kp_err = float(np.linalg.norm(k.kp2d - kp_gt, axis=1).mean())
         score = float(k.conf[k.valid].mean()) if k.valid.any() else 0.0
         for variant in self.variants:
-            est = keypoints_to_pose(k.kp2d, kp3d, s.K, valid=k.valid, covariance=k.cov, spec=pnp_spec(variant))
+            est = keypoints_to_pose(
+                k.kp2d,
+                kp3d,
+                s.K,
+                valid=k.valid,
+                covariance=k.cov,
+                spec=pnp_spec(variant),
+                mask_pixels=k.mask_pixels,
+                min_mask_pixels=MIN_MASK_PIXELS,
+            )
             err = _pose_errors(obj, est.R, est.t, s.R_m2c, s.t_m2c, s.K)
             self.records.append(
                 PoseRecord(

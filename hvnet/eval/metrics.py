@@ -52,6 +52,8 @@ __all__ = [
     "proj2d",
     "rotation_error_deg",
     "translation_error",
+    "ADD_RECALL_FRACTION",
+    "PROJ2D_RECALL_PX",
     "add_recall",
     "proj2d_recall",
     "cm_degree_recall",
@@ -61,6 +63,11 @@ __all__ = [
     "mape",
     "nearest_distances",
 ]
+
+#: The ADD(-S) recall threshold as a fraction of the object diameter (ADD < 0.1·d).
+ADD_RECALL_FRACTION = 0.1
+#: The 2D projection recall threshold in pixels (2D < 5 px).
+PROJ2D_RECALL_PX = 5.0
 
 #: Memory for one block of the brute-force distance matrix (float64 entries).
 #: The peak of ``adds(method="brute")`` is about this plus the posed points.
@@ -338,7 +345,7 @@ def translation_error(t_est, t_gt):
 # --------------------------------------------------------------------------- recalls
 
 
-def add_recall(errors_mm, diameter_mm, threshold: float = 0.1) -> float:
+def add_recall(errors_mm, diameter_mm, threshold: float = ADD_RECALL_FRACTION) -> float:
     """ADD(-S) recall: fraction with error < ``threshold`` · diameter (Hinterstoisser et al., ACCV 2012).
 
     errors_mm: (N,) ADD or ADD-S errors, N ≥ 1 (``inf`` allowed: a failed
@@ -357,7 +364,7 @@ def add_recall(errors_mm, diameter_mm, threshold: float = 0.1) -> float:
     return float(np.mean(errors < thr * diam))
 
 
-def proj2d_recall(errors_px, threshold_px: float = 5.0) -> float:
+def proj2d_recall(errors_px, threshold_px: float = PROJ2D_RECALL_PX) -> float:
     """2D projection recall: fraction with error < ``threshold_px`` (Brachmann et al., CVPR 2016).
 
     errors_px: (N,) pixels, N ≥ 1 (``inf`` = failed estimate, a miss).  Returns [0, 1].

@@ -59,6 +59,11 @@ class OnnxPoseModel(nn.Module):
         self.info = self.estimator.info
         self.register_buffer("keypoints_3d", torch.as_tensor(np.asarray(self.info.keypoints_3d, np.float64)))
 
+    @property
+    def voting(self) -> dict:
+        """The export's voting arguments (its ``mask_threshold`` counts the mask's object pixels)."""
+        return dict(self.estimator.voting)
+
     def forward(self, image, vote: bool = True) -> dict:
         """image: (B, H, W, 3) uint8 RGB (tensor or array) → the evaluator's output dict
         (``keypoints (B, K, 2)``, ``covariance (B, K, 2, 2)``, ``confidence``, ``valid (B, K)``,

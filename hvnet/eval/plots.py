@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from hvnet.data.mesh import model_bbox_corners
+from hvnet.eval.metrics import ADD_RECALL_FRACTION, PROJ2D_RECALL_PX
 from hvnet.geometry import project
 
 __all__ = ["METHOD_COLORS", "plot_error_cdfs", "plot_sequence_curves", "overlay_image", "write_overlays"]
@@ -59,8 +60,8 @@ def _save(fig, path) -> Path:
 
 #: (record attribute, x label, threshold line, x axis limit).
 _CDF_PANELS = (
-    ("add_rel", "ADD(-S) / diameter", 0.1, 0.5),
-    ("proj2d_err_px", "2D projection error (px)", 5.0, 40.0),
+    ("add_rel", "ADD(-S) / diameter", ADD_RECALL_FRACTION, 0.5),
+    ("proj2d_err_px", "2D projection error (px)", PROJ2D_RECALL_PX, 40.0),
     ("rot_err_deg", "rotation error (°)", 5.0, 30.0),
     ("trans_err_mm", "translation error (mm)", 50.0, 250.0),
     ("kp_err_px", "keypoint error (px)", 5.0, 40.0),

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from hvnet.eval.metrics import add_recall, cm_degree_recall, proj2d_recall
+from hvnet.eval.metrics import ADD_RECALL_FRACTION, PROJ2D_RECALL_PX, add_recall, cm_degree_recall, proj2d_recall
 from hvnet.eval.records import PoseRecord
 from hvnet.pose import ObjectInfo
 
@@ -64,8 +64,8 @@ def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
         "num_images": len({(r.scene_id, r.im_id) for r in recs}),
         "num_instances": len(recs),
         "num_failed": int(sum(not r.success for r in recs)),
-        "add_s_recall": add_recall(add_e, diameters, 0.1),
-        "proj2d_recall": proj2d_recall(p2d, 5.0),
+        "add_s_recall": add_recall(add_e, diameters, ADD_RECALL_FRACTION),
+        "proj2d_recall": proj2d_recall(p2d, PROJ2D_RECALL_PX),
         "deg5_cm5_recall": cm_degree_recall(rot, tr, *CM_DEG),
         "add_s_err_mm_mean": _stat(add_e, np.mean),
         "add_s_err_mm_median": _stat(add_e, np.median),

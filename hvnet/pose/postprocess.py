@@ -9,8 +9,9 @@ the PnP vocabulary and the keypoints → pose policy.
 * :class:`PnPSpec` and :data:`PNP_VARIANTS`: one name per way of turning keypoints into a
   pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"sqpnp"``, ``"ransac"``).
 * :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
-  ``min_mask_pixels`` pixels, ``"too_few_keypoints"`` when fewer than 4 keypoints are
-  ``valid``, finite and at least ``min_confidence`` confident, then
+  ``min_mask_pixels`` (default of both callers: :data:`MIN_MASK_PIXELS`) object pixels
+  (:func:`count_mask_pixels` with the voting's :func:`mask_threshold`), ``"too_few_keypoints"``
+  when fewer than 4 keypoints are ``valid``, finite and at least ``min_confidence`` confident, then
   :func:`hvnet.geometry.solve_pnp` (when weighted: covariances floored at
   :data:`COVARIANCE_FLOOR_PX2`, a covariance without spread — below
   :data:`DEGENERATE_VARIANCE_PX2` — giving its keypoint no weight, :func:`pnp_covariances`);
@@ -25,7 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -33,6 +34,8 @@ from hvnet.geometry.pnp import solve_pnp
 
 __all__ = [
     "STATUSES",
+    "MIN_MASK_PIXELS",
+    "MASK_THRESHOLD",
     "COVARIANCE_FLOOR_PX2",
     "DEGENERATE_VARIANCE_PX2",
     "INVALID_VARIANCE_PX2",
@@ -43,6 +46,8 @@ __all__ = [
     "PnPSpec",
     "PNP_VARIANTS",
     "pnp_spec",
+    "mask_threshold",
+    "count_mask_pixels",
     "PoseEstimate",
     "floor_covariance",
     "pnp_covariances",
@@ -51,6 +56,11 @@ __all__ = [
 
 #: Every status a pose estimate can have; only ``"ok"`` carries a pose.
 STATUSES = ("ok", "no_object", "too_few_keypoints", "pnp_failed")
+#: Fewer object pixels than this → ``"no_object"`` (``min_mask_pixels`` of ``hvnet eval`` and the onboard runtime).
+MIN_MASK_PIXELS = 10
+#: Object pixels are those whose mask probability exceeds this, unless the voting says otherwise
+#: (the default ``mask_threshold`` of Hough and RANSAC voting).
+MASK_THRESHOLD = 0.5
 #: Smallest covariance eigenvalue (px²) used as a PnP weight: a position uniform within one pixel.
 COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
 #: Variance (px²) on the diagonal of an invalid keypoint's covariance: large enough that an
@@ -123,7 +133,7 @@ class RansacParams:
     min_pixels: int = 5
     min_inliers: int = 3
     refine_iters: int = 1
-    mask_threshold: float = 0.5
+    mask_threshold: float = MASK_THRESHOLD
     weight_margin: float = 0.1
     uncertainty_hypotheses: int = 4096
     uncertainty_pixels: int = 512
@@ -155,12 +165,10 @@ class RansacParams:
     @classmethod
     def from_mapping(cls, m: Mapping | None = None, **overrides) -> RansacParams:
         """From a mapping of field values (a config block, ONNX metadata); unknown keys are an error."""
+        from hvnet.common.checks import dataclass_from_mapping
+
         given = {**dict(m or {}), **overrides}
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(given) - known)
-        if unknown:
-            raise ValueError(f"voting: unknown RANSAC voting parameter(s) {unknown}; known: {sorted(known)}")
-        return cls(**given)
+        return dataclass_from_mapping(cls, given, "voting", partial=True, noun="RANSAC voting parameters")
 
     @classmethod
     def resolve(cls, params: RansacParams | None = None, **overrides) -> RansacParams:
@@ -236,6 +244,23 @@ def pnp_spec(spec: str | PnPSpec) -> PnPSpec:
     if spec not in PNP_VARIANTS:
         raise ValueError(f"pnp: unknown variant {spec!r}; choose from {sorted(PNP_VARIANTS)}")
     return PNP_VARIANTS[spec]
+
+
+def mask_threshold(voting: Mapping | None) -> float:
+    """The object-pixel threshold of a voting configuration (a model's or an export's ``voting``
+    keyword arguments, Hough or RANSAC): its ``mask_threshold``, else :data:`MASK_THRESHOLD`."""
+    value = (voting or {}).get("mask_threshold", MASK_THRESHOLD)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"mask_threshold: expected a number, got {value!r}") from None
+
+
+def count_mask_pixels(mask, threshold: float = MASK_THRESHOLD) -> int:
+    """Object pixels of one mask: a bool mask's true pixels, else those with probability > ``threshold``
+    (the ``mask_pixels`` of :func:`keypoints_to_pose`)."""
+    m = np.asarray(mask)
+    return int(np.count_nonzero(m if m.dtype == bool else m > float(threshold)))
 
 
 def floor_covariance(cov, floor: float = COVARIANCE_FLOOR_PX2) -> np.ndarray:

@@ -117,6 +117,8 @@ def read_image(path) -> np.ndarray:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from hvnet.pose.postprocess import PNP_VARIANTS
+
     ap = argparse.ArgumentParser(
         prog="hvnet infer", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -128,10 +130,15 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads (default: all cores)")
     ap.add_argument("--providers", nargs="+", default=None, help="onnxruntime execution providers")
     ap.add_argument("--min-confidence", type=float, default=0.0, help="keypoints below this are not used for PnP")
-    ap.add_argument("--pnp", choices=("epnp", "sqpnp", "iterative"), default="epnp")
-    ap.add_argument("--no-weights", action="store_true", help="plain PnP, not weighted by the voting covariances")
-    ap.add_argument("--refine", action="store_true", help="LM refinement (with --no-weights)")
-    ap.add_argument("--ransac", action="store_true", help="RANSAC PnP over the keypoints")
+    ap.add_argument(
+        "--pnp",
+        choices=sorted(PNP_VARIANTS),
+        default="weighted",
+        help="the PnP variant (as `hvnet eval pnp=`; default: weighted, EPnP weighted by the voting covariances)",
+    )
+    ap.add_argument("--no-weights", action="store_true", help="the variant without the covariance weights")
+    ap.add_argument("--refine", action="store_true", help="the variant with LM refinement (with --no-weights)")
+    ap.add_argument("--ransac", action="store_true", help="the variant with RANSAC PnP over the keypoints")
     return ap
 
 
@@ -151,9 +158,9 @@ def _estimate(args):
         threads=args.threads,
         min_confidence=args.min_confidence,
         pnp=args.pnp,
-        weighted=not args.no_weights,
-        refine=args.refine,
-        ransac=args.ransac,
+        weighted=False if args.no_weights else None,
+        refine=True if args.refine else None,
+        ransac=True if args.ransac else None,
     )
     K = est.camera(K, image.shape[:2])
     return est, K, image, est.estimate(image, K)

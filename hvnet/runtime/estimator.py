@@ -17,10 +17,11 @@
    :func:`hvnet.runtime.ransac.ransac_voting_np` votes here (the parameters the
    checkpoint was trained with, from the metadata, as a :class:`~hvnet.pose.RansacParams`);
 3. keypoints → pose by :func:`hvnet.pose.keypoints_to_pose`, the policy ``hvnet eval``
-   uses too: ``"no_object"`` (fewer than ``min_mask_pixels`` object pixels),
+   uses too: ``"no_object"`` (fewer than ``min_mask_pixels`` object pixels,
+   :func:`hvnet.pose.count_mask_pixels` at the voting's mask threshold),
    ``"too_few_keypoints"`` (fewer than 4 keypoints that are ``valid`` and have
-   confidence ≥ ``min_confidence``), then PnP (:class:`~hvnet.pose.PnPSpec`: EPnP by
-   default, weighted by the voting covariances floored at
+   confidence ≥ ``min_confidence``), then PnP (a :data:`~hvnet.pose.PNP_VARIANTS` name or a
+   :class:`~hvnet.pose.PnPSpec`; default ``"weighted"``: EPnP weighted by the voting covariances floored at
    :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2` — one without spread gets no weight,
    :func:`~hvnet.pose.pnp_covariances` — as ``hvnet eval``'s "weighted" variant,
    optional LM refinement and RANSAC); a solver failure or a pose behind the camera is
@@ -38,7 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,11 +48,15 @@ from hvnet.common.checks import check_camera_matrix, check_int
 from hvnet.geometry import project
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
+    MIN_MASK_PIXELS,
     STATUSES,
     PnPSpec,
     RansacParams,
+    count_mask_pixels,
     floor_covariance,
     keypoints_to_pose,
+    mask_threshold,
+    pnp_spec,
 )
 from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata
 from hvnet.runtime.ransac import ransac_voting_np
@@ -151,8 +156,10 @@ class PoseEstimator:
         threads: intra-op threads (None: onnxruntime's default).
         memory_pattern: onnxruntime's memory-pattern planner (off: lower peak memory, see :func:`open_session`).
         settings: the post-processing settings, keyword arguments of :meth:`configure`
-            (``min_confidence``, ``min_mask_pixels``, ``pnp``, ``weighted``, ``refine``,
-            ``ransac``, ``ransac_threshold_px``, ``voting``).
+            (``pnp``, ``min_confidence``, ``min_mask_pixels``, ``voting``, …).
+
+    A subclass with another network (its own :meth:`predict`, e.g. a torch model for
+    benchmarks) opens no session: its ``__init__`` calls :meth:`init_without_session`.
     """
 
     def __init__(
@@ -183,50 +190,58 @@ class PoseEstimator:
         self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
         self.configure(**settings)
 
+    def init_without_session(self, info: ModelInfo, name: str, *, static_hw=(None, None), **settings) -> None:
+        """Set up an estimator whose subclass runs its own network (its :meth:`predict`) instead of
+        an onnxruntime session: ``info`` (the :class:`ModelInfo` of the model's export), ``name``
+        (stands for the file in messages), ``static_hw``: the (h, w) the network is fixed to
+        ((None, None): any size); ``settings``: :meth:`configure`'s keyword arguments."""
+        self.path = Path(name)
+        self.info = info
+        h, w = static_hw
+        self._static_hw = (None if h is None else int(h), None if w is None else int(w))
+        self.configure(**settings)
+
     def configure(
         self,
         *,
+        pnp: str | PnPSpec = "weighted",
         min_confidence: float = 0.0,
-        min_mask_pixels: int = 10,
-        pnp: str = "epnp",
-        weighted: bool = True,
-        refine: bool = False,
-        ransac: bool = False,
-        ransac_threshold_px: float = 8.0,
+        min_mask_pixels: int = MIN_MASK_PIXELS,
+        weighted: bool | None = None,
+        refine: bool | None = None,
+        ransac: bool | None = None,
+        ransac_threshold_px: float | None = None,
         voting: Mapping | None = None,
         downscale: bool = True,
         memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
+        pnp: a name of :data:`~hvnet.pose.PNP_VARIANTS` (``hvnet eval``'s ``pnp`` columns;
+        default ``"weighted"``: EPnP weighted by the voting covariances) or a
+        :class:`~hvnet.pose.PnPSpec`.  weighted, refine, ransac, ransac_threshold_px: None
+        keeps the spec's field; a value replaces it (the fields of :class:`~hvnet.pose.PnPSpec`).
         min_confidence: keypoints below this confidence are not used for PnP.
-        min_mask_pixels: fewer object pixels (mask > 0.5) → ``"no_object"``.
-        pnp: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"`` (:func:`hvnet.geometry.solve_pnp`).
-        weighted: weight PnP by the voting covariances (replaces ``refine``).
-        refine: LM refinement after the solver (unweighted).
-        ransac: RANSAC PnP over the keypoints (threshold ``ransac_threshold_px``).
-        voting: overrides of the RANSAC voting parameters (PVNet variant; fields of
-            :class:`~hvnet.pose.RansacParams`).
+        min_mask_pixels: fewer object pixels (:func:`~hvnet.pose.count_mask_pixels` above the
+        voting's ``mask_threshold``) → ``"no_object"``.
+        voting: overrides of the metadata's voting arguments (PVNet variant: fields of
+            :class:`~hvnet.pose.RansacParams`; either variant: ``mask_threshold``, which counts
+            the object pixels).
         downscale: shrink frames whose focal length exceeds the training camera's to the
             model's working resolution (module docstring); False: the network sees every pixel.
         memory_limit_mb: the network input may take at most this much memory
             (:data:`BYTES_PER_PIXEL` per pixel); a larger one is a ``ValueError``.
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
-        ``min_mask_pixels``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
+        ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
         camera's image size, :func:`~hvnet.runtime.metadata.camera_image_size`), ``voting`` (the
         metadata's voting arguments with ``voting`` applied) and ``ransac_params`` (PVNet variant;
-        None for HVNet, whose graph votes).
-        A subclass with another :meth:`predict` (e.g. a torch model, for benchmarks) calls this."""
+        None for HVNet, whose graph votes)."""
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
-        self.pnp_spec = PnPSpec(
-            method=pnp,
-            refine=bool(refine),
-            weighted=bool(weighted),
-            ransac=bool(ransac),
-            ransac_threshold_px=ransac_threshold_px,
-        )
+        spec = pnp_spec(pnp)
+        fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
+        self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
         self.min_confidence = float(min_confidence)
         self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
         if not isinstance(downscale, (bool, np.bool_)):
@@ -241,8 +256,7 @@ class PoseEstimator:
         self.ransac_params: RansacParams | None = (
             RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
         )
-
-    _configure = configure  # the former private name
+        self.mask_threshold = mask_threshold(self.voting)
 
     # ------------------------------------------------------------------ checks
 
@@ -404,7 +418,7 @@ class PoseEstimator:
         p = self.predict(net_img)  # the network input's pixels
         timings = dict(p["timings"])
         timings["preprocess"] = timings.get("preprocess", 0.0) + 1e3 * t_resize
-        mask_px = int(np.count_nonzero(p["mask"] > 0.5))
+        mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
         est = keypoints_to_pose(

@@ -38,14 +38,9 @@ import numpy as np
 
 from hvnet.pose.postprocess import DET_EPS, INVALID_VARIANCE_PX2, PARALLEL_EPS, ZERO_VECTOR_EPS, RansacParams
 
-__all__ = ["ransac_voting_np", "ransac_params", "INVALID_VARIANCE_PX2"]
+__all__ = ["ransac_voting_np", "INVALID_VARIANCE_PX2"]
 
 _UNCERTAINTY_STREAM = 1  # second entropy word of the uncertainty set's generator
-
-
-def ransac_params(params: RansacParams | None = None, **overrides) -> RansacParams:
-    """:meth:`RansacParams.resolve <hvnet.pose.RansacParams.resolve>` (the former name, kept)."""
-    return RansacParams.resolve(params, **overrides)
 
 
 def _check_fields(mask, vectors) -> tuple[np.ndarray, np.ndarray]:

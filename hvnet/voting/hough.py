@@ -109,8 +109,9 @@ Outputs
 -------
 ``scores`` (B, K): the hard winner's normalised score (both modes).
 
-``covariance`` (B, K, 2, 2) px², usable as PnP weights (its inverse): two
-pieces of evidence fused in information form, ``Σ = (Σ_S⁻¹ + Σ_V⁻¹)⁻¹ + I/12``:
+``covariance`` (B, K, 2, 2) px², PnP weights (its inverse) once floored by
+:func:`hvnet.pose.pnp_covariances`: two pieces of evidence fused in information
+form, ``Σ = (Σ_S⁻¹ + Σ_V⁻¹)⁻¹``:
 ``Σ_S`` the spread (second moment about the keypoint) of the soft weights
 above — the shape of the score peak; ``Σ_V = σ_θ² · (Σ_i n_i n_iᵀ / r_i²)⁻¹``
 the least-squares covariance of the seed rays' intersection, with ``n_i`` the
@@ -118,8 +119,12 @@ unit normal of seed ray i, ``r_i`` its distance to the keypoint and
 ``σ_θ² = mean_i 2(1 − cos θ_i)`` (≈ θ² for small angles) the rays' angular
 scatter about the keypoint.  Noisier directions → larger ``σ_θ²`` → larger
 Σ; nearly parallel rays (a keypoint far from the object) → large along the
-rays; a wide or weak heatmap peak → larger ``Σ_S``.  ``I/12`` px² (the
-variance of a position uniform within one pixel) keeps it positive definite.
+rays; a wide or weak heatmap peak → larger ``Σ_S``.  It is not floored here:
+a peak without spread stays (near) zero, so hvnet.pose's zero-spread rule
+(:data:`~hvnet.pose.DEGENERATE_VARIANCE_PX2`) can give that keypoint no weight, and
+every other covariance is floored once, at :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2`
+(the variance of a position uniform within one pixel); a small ``δ = 10⁻⁶`` px² on
+``Σ_S``'s diagonal keeps it positive definite.
 Computed in float64 (the fused 2×2 can be ill-conditioned), returned in the
 input dtype.
 
@@ -146,7 +151,7 @@ import torch
 import torch.nn.functional as F
 
 from hvnet.common.checks import check_int
-from hvnet.pose.postprocess import COVARIANCE_FLOOR_PX2
+from hvnet.pose.postprocess import MASK_THRESHOLD, ZERO_VECTOR_EPS
 
 __all__ = ["hough_voting", "DEFAULT_CANDIDATES", "DEFAULT_TEMPERATURE", "DEFAULT_SOFT_RADIUS"]
 
@@ -157,7 +162,6 @@ DEFAULT_TEMPERATURE = 0.5
 #: Radius (px) of the soft-argmax / covariance window around the hard winner.
 DEFAULT_SOFT_RADIUS = 4.0
 
-_EPS = 1e-6  # px: shorter vectors count as "no direction"
 _TINY = 1e-30  # scores below this get (practically) no soft weight
 _DELTA = 1e-6  # px²: keeps the 2×2 inversions finite
 _VAR_THETA_MIN = 1e-8  # rad²: the seed rays' angular variance is at least this (0.1 mrad std)
@@ -219,9 +223,9 @@ def _unravel(flat_idx: torch.Tensor, width: torch.Tensor):
 
 
 def _safe_unit(x: torch.Tensor, y: torch.Tensor):
-    """(x, y) / ‖(x, y)‖, zero where the norm is < _EPS (no NaN, finite gradients)."""
+    """(x, y) / ‖(x, y)‖, zero (no direction) where the norm is < ZERO_VECTOR_EPS (no NaN, finite gradients)."""
     n = torch.sqrt(x * x + y * y)
-    inv = torch.where(n > _EPS, 1.0 / n.clamp_min(_EPS), torch.zeros_like(n))
+    inv = torch.where(n > ZERO_VECTOR_EPS, 1.0 / n.clamp_min(ZERO_VECTOR_EPS), torch.zeros_like(n))
     return x * inv, y * inv
 
 
@@ -409,7 +413,7 @@ def _soft_weights(score, cx, cy, hx, hy, soft_radius: float, temperature: float)
 
 def _covariance(wsm, cx, cy, kx, ky, seeds: _Seeds, dtype: torch.dtype) -> torch.Tensor:
     """(B, K, 2, 2) px²: the score spread Σ_S fused with the seed-ray intersection Σ_V
-    (module docstring: "Outputs"), + the one-pixel floor.
+    (module docstring: "Outputs"); not floored (hvnet.pose floors it for PnP).
 
     Small (B, K, C) / (B, K, n) tensors, computed in float64: the fused 2×2 information can
     be ill-conditioned (nearly parallel rays), float32 is not enough."""
@@ -429,7 +433,7 @@ def _covariance(wsm, cx, cy, kx, ky, seeds: _Seeds, dtype: torch.dtype) -> torch
     has_dir = (vx8 * vx8 + vy8 * vy8 > 0.25).to(f8)  # unit vs zero direction
     om = seeds.weights.to(f8).view(B, 1, n) * has_dir  # (B, K, n) seeds that vote
     along8 = rx8 * vx8 + ry8 * vy8
-    cos_r = along8 / torch.sqrt(r2).clamp_min(_EPS)
+    cos_r = along8 / torch.sqrt(r2).clamp_min(ZERO_VECTOR_EPS)
     var_theta = (om * 2.0 * (1.0 - cos_r)).sum(dim=-1) / om.sum(dim=-1).clamp_min(1.0)  # rad²
     # normal n_i = (−vy, vx); lateral std at the keypoint = r_i · σ_θ
     g_w = om / r2.clamp_min(1.0)
@@ -438,8 +442,7 @@ def _covariance(wsm, cx, cy, kx, ky, seeds: _Seeds, dtype: torch.dtype) -> torch
     g_xy = -(g_w * vx8 * vy8).sum(dim=-1)
     inv_var = 1.0 / var_theta.clamp_min(_VAR_THETA_MIN)
     c_xx, c_xy, c_yy = _inv2(i_xx + g_xx * inv_var, i_xy + g_xy * inv_var, i_yy + g_yy * inv_var)
-    floor = COVARIANCE_FLOOR_PX2
-    return torch.stack([torch.stack([c_xx + floor, c_xy], -1), torch.stack([c_xy, c_yy + floor], -1)], -2).to(dtype)
+    return torch.stack([torch.stack([c_xx, c_xy], -1), torch.stack([c_xy, c_yy], -1)], -2).to(dtype)
 
 
 @torch.no_grad()
@@ -476,7 +479,7 @@ def hough_voting(
     num_seeds: int = 10,
     mode: str = "hard",
     *,
-    mask_threshold: float = 0.5,
+    mask_threshold: float = MASK_THRESHOLD,
     temperature: float = DEFAULT_TEMPERATURE,
     candidates: int | None = DEFAULT_CANDIDATES,
     border_margin: int = 0,

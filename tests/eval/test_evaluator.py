@@ -25,7 +25,7 @@ from hvnet.eval.metrics import is_symmetric
 from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
 from hvnet.geometry import project
 from hvnet.models import HVNet, PVNet
-from hvnet.pose import STATUSES, ObjectInfo
+from hvnet.pose import MIN_MASK_PIXELS, STATUSES, ObjectInfo
 
 N_POS = 5  # positions of the synthetic translation sequence
 
@@ -253,6 +253,37 @@ def test_each_method_gets_the_input_it_declares(sequence_root):
         bad = ScriptedNet([])
         bad.input_kind = "jpeg"
         evaluate_models({"bad": bad}, reader, objects=_objects(reader))
+
+
+class MaskedNet(ScriptedNet):
+    """ScriptedNet with a mask output of ``pixels`` object pixels (probability 0.8) per image."""
+
+    def __init__(self, keypoints, pixels: int, voting=None):
+        super().__init__(keypoints)
+        self.pixels, self.voting = pixels, dict(voting or {})
+
+    def forward(self, image, vote=True):
+        out = super().forward(image, vote)
+        mask = torch.zeros(image.shape[0], 1, *image.shape[2:])
+        mask.view(image.shape[0], -1)[:, : self.pixels] = 0.8
+        return out | {"mask": mask}
+
+
+def test_eval_says_no_object_where_the_runtime_does(sequence_root):
+    """hvnet eval counts the model's mask with hvnet.pose's rule (its voting's mask_threshold,
+    MIN_MASK_PIXELS) as the onboard runtime does."""
+    reader = BopReader(sequence_root, split="test")
+    kps = _gt_keypoints(reader)[:1]
+    cases = {
+        "empty": MaskedNet(kps, MIN_MASK_PIXELS - 1),
+        "enough": MaskedNet(kps, MIN_MASK_PIXELS),
+        "strict": MaskedNet(kps, 50, voting={"mask_threshold": 0.9}),
+    }
+    res = evaluate_models(cases, reader, objects=_objects(reader), pnp="epnp", progress=False, indices=[0])
+    status = {r.method: r for r in res.records}
+    assert status["empty"].status == "no_object" and f"{MIN_MASK_PIXELS - 1} object pixels" in status["empty"].message
+    assert status["enough"].status == "ok"
+    assert status["strict"].status == "no_object" and "0 object pixels" in status["strict"].message
 
 
 def test_failures_carry_the_shared_status_and_its_reason(sequence_root):

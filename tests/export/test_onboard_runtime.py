@@ -18,15 +18,15 @@ import torch
 from tiny_export_model import K_TINY, SIZE
 
 from hvnet.checkpoint import build_model, load_checkpoint
-from hvnet.geometry import solve_pnp
-from hvnet.runtime import PoseEstimator, floor_covariance, ransac_voting_np
+from hvnet.pose import keypoints_to_pose
+from hvnet.runtime import PoseEstimator, ransac_voting_np
 
 pytestmark = pytest.mark.slow
 
 
 def torch_pose(model, image, K, weighted: bool):
-    """The PyTorch pipeline: HVNet's forward (Hough voting), its valid keypoints, EPnP (weighted by
-    the voting covariances, floored as `hvnet eval`'s "weighted" variant, or plain)."""
+    """The PyTorch pipeline: HVNet's forward (Hough voting), its valid keypoints, hvnet.pose's policy
+    with `hvnet eval`'s "weighted" variant (EPnP weighted by the voting covariances) or "epnp"."""
     from hvnet.data.dataset import normalize_image
 
     with torch.inference_mode():
@@ -34,8 +34,8 @@ def torch_pose(model, image, K, weighted: bool):
     kp = out["keypoints"][0].double().numpy()
     cov = out["covariance"][0].double().numpy()
     valid = out["valid"][0].numpy()
-    w = floor_covariance(cov[valid]) if weighted else None
-    res = solve_pnp(model.keypoints_3d.double().numpy()[valid], kp[valid], K, weights=w)
+    kp3d = model.keypoints_3d.double().numpy()
+    res = keypoints_to_pose(kp, kp3d, K, valid=valid, covariance=cov, spec="weighted" if weighted else "epnp")
     return res, kp, cov, valid
 
 
@@ -57,6 +57,7 @@ def test_hvnet_runtime_pose_equals_the_torch_pipeline(hvnet_export, tiny_ckpt, r
             if not same_kp or (weighted and not same_cov):
                 continue
             assert got.status == ("ok" if ref.success else "pnp_failed")
+            assert got.status == ref.status
             if ref.success:  # random weights: some keypoint sets put the object behind the camera
                 np.testing.assert_allclose(got.R, ref.R, atol=1e-4)
                 np.testing.assert_allclose(got.t, ref.t, rtol=1e-4, atol=1e-3)
@@ -313,28 +314,26 @@ def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export
 def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvnet_export, tiny_ckpt, tmp_path):
     """`hvnet eval onnx=[...]`: each exported file is a method of the same tables; the fp32 HVNet
     graph gives the torch model's keypoints (within the export's parity tolerance) and poses."""
-    from hydra import compose, initialize_config_module
-
     from hvnet.apps.eval import run_eval
+    from hvnet.common.config import load_config
     from hvnet.data.smoke import make_smoke_dataset
     from hvnet.eval.inputs import INPUT_RGB_UINT8, input_kind, method_input
     from hvnet.eval.onnx_model import OnnxPoseModel
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=4, sequence=True)
-    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(
-            config_name="eval",
-            overrides=[
-                f"ckpt={tiny_ckpt}",
-                f"onnx=[{hvnet_export.path},{pvnet_export.path}]",
-                f"data.root={root}",
-                "pnp=[epnp]",
-                "progress=false",
-                "num_overlays=1",
-                f"out_dir={tmp_path / 'run'}",
-                "threads=1",
-            ],
-        )
+    cfg = load_config(
+        "eval",
+        [
+            f"ckpt={tiny_ckpt}",
+            f"onnx=[{hvnet_export.path},{pvnet_export.path}]",
+            f"data.root={root}",
+            "pnp=[epnp]",
+            "progress=false",
+            "num_overlays=1",
+            f"out_dir={tmp_path / 'run'}",
+            "threads=1",
+        ],
+    )
     res = run_eval(cfg)
     assert list(res["metrics"]) == ["hvnet", "pvnet", "onnx_model", "onnx_pvnet"]
     recs = {
@@ -363,25 +362,23 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
 
 
 def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadata(hvnet_export, tmp_path):
-    from hydra import compose, initialize_config_module
-
     from hvnet.apps.eval import run_eval
+    from hvnet.common.config import load_config
     from hvnet.data.smoke import make_smoke_dataset
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
-    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
-        cfg = compose(
-            config_name="eval",
-            overrides=[
-                f"onnx=[{hvnet_export.path}]",
-                f"data.root={root}",
-                "pnp=[epnp]",
-                "progress=false",
-                "num_overlays=0",
-                f"out_dir={tmp_path / 'run'}",
-                "oracle=true",
-            ],
-        )
+    cfg = load_config(
+        "eval",
+        [
+            f"onnx=[{hvnet_export.path}]",
+            f"data.root={root}",
+            "pnp=[epnp]",
+            "progress=false",
+            "num_overlays=0",
+            f"out_dir={tmp_path / 'run'}",
+            "oracle=true",
+        ],
+    )
     res = run_eval(cfg)
     assert list(res["metrics"]) == ["onnx_model", "oracle"]
     assert res["metrics"]["oracle"]["num_images"] == 2 and res["metrics"]["oracle"]["add_s_recall"] == 1.0

@@ -15,12 +15,16 @@ from hvnet.geometry import project, solve_pnp
 from hvnet.pose import (
     COVARIANCE_FLOOR_PX2,
     INVALID_VARIANCE_PX2,
+    MASK_THRESHOLD,
+    MIN_MASK_PIXELS,
     PNP_VARIANTS,
     STATUSES,
     PnPSpec,
     RansacParams,
+    count_mask_pixels,
     floor_covariance,
     keypoints_to_pose,
+    mask_threshold,
     pnp_covariances,
     pnp_spec,
 )
@@ -205,3 +209,19 @@ def test_weighted_pnp_does_not_trust_a_degenerate_keypoint():
     # every keypoint degenerate (an ideal field): equal weights, the unweighted refinement's pose
     exact = keypoints_to_pose(x, X, K, covariance=np.zeros((len(X), 2, 2)), spec="weighted")
     np.testing.assert_allclose(exact.t, t, atol=1e-3)
+
+
+def test_one_mask_rule_for_both_callers():
+    """The object-pixel count and its threshold are hvnet.pose's: eval and the runtime both call them."""
+    prob = np.array([[0.2, 0.5, 0.51], [0.9, 1.0, 0.0]])
+    assert count_mask_pixels(prob) == 3 and count_mask_pixels(prob, 0.95) == 1
+    assert count_mask_pixels(prob[None]) == 3  # (1, H, W) too
+    assert count_mask_pixels(np.array([[True, False], [True, True]]), 0.99) == 3  # a bool mask as it is
+    assert mask_threshold(None) == mask_threshold({}) == MASK_THRESHOLD == RansacParams().mask_threshold
+    assert mask_threshold({"mask_threshold": 0.7}) == 0.7
+    with pytest.raises(ValueError, match="mask_threshold"):
+        mask_threshold({"mask_threshold": "high"})
+    X, _, _, x = _scene()
+    few = keypoints_to_pose(x, X, K, mask_pixels=MIN_MASK_PIXELS - 1, min_mask_pixels=MIN_MASK_PIXELS)
+    assert few.status == "no_object"
+    assert keypoints_to_pose(x, X, K, mask_pixels=MIN_MASK_PIXELS, min_mask_pixels=MIN_MASK_PIXELS).success

@@ -151,3 +151,32 @@ def test_a_static_graph_takes_its_size_or_a_larger_frame_of_its_aspect(tmp_path)
         est.estimate(dot_image((96, 160)), K0)
     with pytest.raises(ValueError, match="exported for 96x128 only"):
         PoseEstimator(est.path, threads=1, downscale=False).estimate(big, scale_camera(K0, 2))
+
+
+# ----------------------------------------------------------------------------- item: the post-processing settings
+
+
+def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
+    from hvnet.pose import MIN_MASK_PIXELS, PNP_VARIANTS, PnPSpec
+    from hvnet.runtime.cli import _parser
+
+    e = PoseEstimator(model, threads=1)
+    assert e.pnp_spec == PNP_VARIANTS["weighted"] and e.min_mask_pixels == MIN_MASK_PIXELS
+    assert e.mask_threshold == 0.5
+    for name, spec in PNP_VARIANTS.items():
+        e.configure(pnp=name)
+        assert e.pnp_spec == spec
+    e.configure(pnp=PnPSpec(method="sqpnp", refine=True))
+    assert e.pnp_spec == PnPSpec(method="sqpnp", refine=True)
+    e.configure(weighted=False)  # the former keyword options replace the variant's fields
+    assert e.pnp_spec == PNP_VARIANTS["epnp"]
+    e.configure(pnp="epnp", ransac=True, refine=True, ransac_threshold_px=4.0)
+    assert e.pnp_spec == PnPSpec(ransac=True, refine=True, ransac_threshold_px=4.0)
+    with pytest.raises(ValueError, match="unknown variant"):
+        e.configure(pnp="dlt")
+    assert e.estimate(dot_image()).status == "ok"
+    e.configure(voting={"mask_threshold": 1.0})  # the dots' mask is 1: nothing above the threshold
+    r = e.estimate(dot_image())
+    assert e.mask_threshold == 1.0 and r.status == "no_object" and r.mask_pixels == 0
+    pnp = next(a for a in _parser()._actions if a.dest == "pnp")
+    assert pnp.choices == sorted(PNP_VARIANTS) and pnp.default == "weighted"

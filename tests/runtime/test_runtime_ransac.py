@@ -14,7 +14,7 @@ import torch
 from hvnet.benchmarks.models import synthetic_scene
 from hvnet.pose import INVALID_VARIANCE_PX2 as POSE_INVALID
 from hvnet.pose import RansacParams
-from hvnet.runtime.ransac import INVALID_VARIANCE_PX2, ransac_params, ransac_voting_np
+from hvnet.runtime.ransac import INVALID_VARIANCE_PX2, ransac_voting_np
 from hvnet.voting import ransac_voting
 from hvnet.voting.ransac import INVALID_VARIANCE_PX2 as TORCH_INVALID
 
@@ -118,11 +118,11 @@ def test_one_set_of_parameters_and_constants():
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
         np.testing.assert_array_equal(a[k], c[k])
-    assert ransac_params() == RansacParams() and ransac_params(seed=2).seed == 2  # the former name
+    assert RansacParams.resolve() == RansacParams() and RansacParams.resolve(seed=2).seed == 2
     p = RansacParams(seed=4)
-    assert ransac_params(p) is p and ransac_params(p, max_rounds=2) == RansacParams.resolve(p, max_rounds=2)
+    assert RansacParams.resolve(p) is p and RansacParams.resolve(p, max_rounds=2) == RansacParams(seed=4, max_rounds=2)
     with pytest.raises(ValueError, match="params"):
-        ransac_params({"seed": 1})
+        RansacParams.resolve({"seed": 1})
     with pytest.raises(ValueError, match="unknown"):
         ransac_voting_np(*args, rounds=3)
 

@@ -15,6 +15,7 @@ import torch
 from hvnet.data.targets import heatmaps as np_heatmaps
 from hvnet.data.targets import vector_field as np_vector_field
 from hvnet.keypoints import farthest_point_sampling
+from hvnet.pose import DEGENERATE_VARIANCE_PX2, INVALID_VARIANCE_PX2, pnp_covariances
 from hvnet.voting import hough_voting
 
 
@@ -274,7 +275,25 @@ def test_covariance_grows_with_noisier_fields():
         c = out["covariance"]
         torch.testing.assert_close(c, c.transpose(-1, -2))
         det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
-        assert torch.all(c[..., 0, 0] >= 1 / 12 - 1e-6) and torch.all(det > 0)
+        assert torch.all(c[..., 0, 0] > 0) and torch.all(det > 0)
+        # the floor is hvnet.pose's, applied once, to what the weighted PnP gets
+        floored = torch.as_tensor(pnp_covariances(c.reshape(-1, 2, 2).double().numpy()))
+        assert torch.all(floored[..., 0, 0] >= 1 / 12 - 1e-6)
+
+
+def test_covariance_is_not_floored_so_a_peak_without_spread_gets_no_pnp_weight():
+    """The Hough covariance carries no floor of its own (hvnet.pose floors it, once): a keypoint
+    whose score peak and rays have no spread stays below DEGENERATE_VARIANCE_PX2 → no PnP weight."""
+    h, w = 48, 64
+    masks = disc(h, w, 30.0, 24.0, 15.0)[None]
+    kps = np.array([[[30.0, 24.0], [20.0, 20.0], [40.0, 28.0]]])
+    mp, vec, hm = ideal_inputs(masks, kps, sigma=1.5)
+    one_hot = torch.zeros_like(hm)
+    for k, (x, y) in enumerate(kps[0]):
+        one_hot[0, k, int(y), int(x)] = 1.0  # a single-pixel peak: no score spread
+    c = hough_voting(mp, vec, one_hot)["covariance"][0].double().numpy()
+    assert np.all(np.linalg.eigvalsh(c)[:, -1] < DEGENERATE_VARIANCE_PX2)
+    assert np.allclose(pnp_covariances(c), INVALID_VARIANCE_PX2 * np.eye(2))
 
 
 def test_candidate_restriction_matches_brute_force():
