@@ -25,13 +25,27 @@ batch_size: 8
 num_workers: 2
 on_error: skip          # skip: a bad sample is logged by name and counted (metrics.json: train_skipped, val_skipped);
                         # training replaces it by the next good one, validation leaves it out (never replaced) | raise
-augment:                # hvnet.data.augment.AugmentConfig (geometry-consistent: K, R, t follow the pixels)
+augment:                # hvnet.data.augment.AugmentConfig, every field (geometry-consistent: K, R, t follow the pixels)
   enabled: true
-  rotation_deg: 30.0
+  rotation_deg: 30.0            # camera roll θ ~ U(−r, r)
   scale_range: [0.8, 1.2]
-  translate_frac: 0.1
+  translate_frac: 0.1           # object-centre jitter, fraction of the output W / H
+  min_visible_fraction: 0.8     # of the visible mask that must stay in the output
+  max_tries: 20                 # draws before the centred fallback
+  shrink_to_fit: true           # the fallback shrinks an object larger than the output
+  border_value: 0               # 0–255 fill outside the source image
   color_prob: 0.8
+  brightness: 0.2               # colour jitter: ± fractions
+  contrast: 0.2
+  saturation: 0.2
+  hue: 0.03                     # ± a fraction of the hue circle
   blur_prob: 0.2
+  blur_sigma: [0.3, 1.5]        # Gaussian blur σ px range
   noise_prob: 0.3
+  noise_std: [1.0, 6.0]         # sensor noise std range (0–255 units)
   background_prob: 0.2
+  background_images: []         # image paths (empty: a procedural texture)
   occlusion_prob: 0.2
+  occlusion_max_patches: 2
+  occlusion_size: [0.15, 0.45]  # patch side, fraction of the object's bounding box
+  occlusion_max_fraction: 0.35  # of the visible mask hidden in total at most

@@ -10,7 +10,7 @@ dist_backend: auto          # auto: nccl on GPU, gloo on CPU
 dist_port: null             # TCP port for the spawned group (null: a free one)
 amp: false                  # autocast: bf16 on CPU (fast only on AVX-512/AMX CPUs), fp16 + GradScaler on CUDA
 amp_dtype: auto             # auto | bf16 | fp16
-channels_last: false        # NHWC memory format (measured faster on CPU for convolutions)
+channels_last: false        # NHWC memory format (CPU timings: docs/BENCHMARKS.md, "Models and voting layers")
 threads: null               # torch intra-op threads (null: torch's default)
 grad_clip: null             # max gradient norm (PVNet: 40)
 freeze_stage1: true         # stage=confidence: frozen stage 1 (false: fine-tuned with all loss terms)

@@ -26,8 +26,9 @@ import inspect
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import get_origin, get_type_hints
 
 import numpy as np
 from torch.utils.data import Dataset
@@ -56,6 +57,7 @@ __all__ = [
     "check_data_config",
     "source_from_config",
     "source_function",
+    "unused_source_keys",
 ]
 
 log = logging.getLogger(__name__)
@@ -63,6 +65,20 @@ log = logging.getLogger(__name__)
 #: Keys a ``data.extra`` entry takes from the primary data spec when it does not give them.
 INHERITED_SOURCE_KEYS = ("split", "obj_id", "obj_name", "min_visib_fract", "mask_source")
 _VAL_SOURCE_KEYS = ("root", "split", "image_ids")
+#: The keys of a training data node that are not source parameters: :func:`build_training_data` reads them.
+DATA_LOADER_KEYS = (
+    "_target_",
+    "type",
+    "keypoints_file",
+    "extra",
+    "val",
+    "input_size",
+    "sigma_px",
+    "batch_size",
+    "num_workers",
+    "on_error",
+    "augment",
+)
 _TUPLE_AUGMENT_KEYS = ("scale_range", "blur_sigma", "noise_std", "occlusion_size", "background_images")
 
 
@@ -89,15 +105,30 @@ def source_function(spec: Mapping, where: str = "data"):
     return fn
 
 
-def source_from_config(spec, image_ids=None, where: str = "data"):
+def unused_source_keys(spec: Mapping, fn) -> list[str]:
+    """The keys of a training data spec that are set (not null) but that neither the source function
+    ``fn`` takes nor :func:`build_training_data` reads (:data:`DATA_LOADER_KEYS`), sorted."""
+    params = inspect.signature(fn).parameters
+    return sorted(k for k, v in spec.items() if v is not None and k not in params and k not in DATA_LOADER_KEYS)
+
+
+def source_from_config(spec, image_ids=None, where: str = "data", strict: bool = False):
     """One sample source from a data spec (``_target_`` or ``type``, ``root``, ``split``, ``obj_id``, …).
 
-    image_ids: replaces the spec's ``image_ids`` (ints or ``[scene, im]`` pairs).  Errors name
+    image_ids: replaces the spec's ``image_ids`` (ints or ``[scene, im]`` pairs).  strict: a training
+    data node — a set key that is neither a parameter of the source function nor a loader key
+    (:func:`unused_source_keys`) is a ``ValueError`` naming it instead of being ignored.  Errors name
     the config key (``data.root: required``, ``data: obj_id: required for a BOP dataset``)."""
     spec = to_plain(spec)
     if not isinstance(spec, Mapping):
         raise ValueError(f"{where}: expected a mapping (a data spec), got {type(spec).__name__}")
     fn = source_function(spec, where)
+    unused = unused_source_keys(spec, fn) if strict else []
+    if unused:
+        raise ValueError(
+            f"{where}: {unused} set but {fn.__module__}.{fn.__name__} does not take them (and they are no "
+            f"data loader keys): set them to null or choose the data group / type that reads them"
+        )
     check_dataset_root(spec.get("root"), f"{where}.root")
     params = inspect.signature(fn).parameters
     kwargs = {k: spec[k] for k in params if k in spec}
@@ -116,18 +147,19 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _check_augment_value(name: str, v, default) -> None:
-    """One ``data.augment`` value against the type of AugmentConfig's field default."""
+def _check_augment_value(name: str, v, kind: type) -> None:
+    """One ``data.augment`` value against the type of its AugmentConfig field (``kind``: bool, int, float
+    or tuple)."""
     where = f"data.augment.{name}"
-    if isinstance(default, bool):
+    if kind is bool:
         if not isinstance(v, bool):
             raise ValueError(f"{where}: expected true or false, got {v!r}")
-    elif isinstance(default, int):
+    elif kind is int:
         check_int(v, where)
-    elif isinstance(default, float):
+    elif kind is float:
         if not _is_number(v):
             raise ValueError(f"{where}: expected a finite number, got {v!r}")
-    elif isinstance(default, tuple):
+    elif kind is tuple:
         items_ok = all(isinstance(x, str) for x in v) if name == "background_images" else all(_is_number(x) for x in v)
         if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)) or not items_ok:
             what = "a list of image paths" if name == "background_images" else "a list of finite numbers"
@@ -135,18 +167,22 @@ def _check_augment_value(name: str, v, default) -> None:
 
 
 def augment_config(cfg_aug) -> AugmentConfig:
-    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig`; unknown keys and values of the
-    wrong type or range are a ``ValueError`` naming the key (``data.augment.rotation_deg``)."""
-    defaults = {f.name: f.default for f in fields(AugmentConfig)}
+    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig`; every field is given (configs/data/bop.yaml
+    sets every one, no Python default is used); unknown or missing keys and values of the wrong type or range
+    are a ``ValueError`` naming the key (``data.augment.rotation_deg``)."""
+    hints = get_type_hints(AugmentConfig)
+    kinds = {f.name: get_origin(hints[f.name]) or hints[f.name] for f in fields(AugmentConfig)}
     given = to_plain(cfg_aug) if cfg_aug is not None else {}
     if not isinstance(given, Mapping):
         raise ValueError(f"data.augment: expected a mapping of AugmentConfig fields, got {given!r}")
-    unknown = set(given) - set(defaults)
+    unknown = set(given) - set(kinds)
     if unknown:
-        raise ValueError(f"data.augment: unknown keys {sorted(unknown)} (AugmentConfig has {sorted(defaults)})")
+        raise ValueError(f"data.augment: unknown keys {sorted(unknown)} (AugmentConfig has {sorted(kinds)})")
+    missing = [k for k in kinds if k not in given]
+    if missing:
+        raise ValueError(f"data.augment: missing keys {missing} (configs/data/bop.yaml sets every one)")
     for k, v in given.items():
-        if defaults[k] is not MISSING:
-            _check_augment_value(k, v, defaults[k])
+        _check_augment_value(k, v, kinds[k])
     try:
         return AugmentConfig(**{k: tuple(v) if k in _TUPLE_AUGMENT_KEYS else v for k, v in given.items()})
     except ValueError as exc:
@@ -193,7 +229,7 @@ def _check_source_keys(d: Mapping, where: str) -> None:
             raise ValueError(f"{where}.scenes: expected a list of scene ids or null, got {d['scenes']!r}")
         for sc in d["scenes"]:
             check_int(sc, f"{where}.scenes", 0)
-    if "min_visib_fract" in d:
+    if d.get("min_visib_fract") is not None:
         _check_number(d, "min_visib_fract", where, low=0.0, high=1.0)
     parse_image_ids(d.get("image_ids"), f"{where}.image_ids")
 
@@ -290,10 +326,11 @@ def _extra_sources(d: dict) -> tuple[list, list[dict]]:
         if spec.get("_target_") is None and spec.get("type") is None:
             spec["_target_"] = d.get("_target_")
             spec["type"] = d.get("type")
+        takes = inspect.signature(source_function(spec, f"data.extra[{i}]")).parameters
         for k in INHERITED_SOURCE_KEYS:
-            if k in d:
+            if k in d and k in takes:  # only what this source takes (a LINEMOD extra has no min_visib_fract)
                 spec.setdefault(k, d[k])
-        src = source_from_config(spec, where=f"data.extra[{i}]")
+        src = source_from_config(spec, where=f"data.extra[{i}]", strict=True)
         sources.append(src)
         entries.append({"root": str(spec.get("root")), "split": spec.get("split"), "images": len(image_keys(src))})
     return sources, entries
@@ -305,7 +342,7 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
     The training set concatenates the primary source (minus held-out images) and ``data.extra``.
     seed: the augmentation seed (the run's ``seed``).  The spec is checked first (:func:`check_data_config`)."""
     d = check_data_config(cfg_data)
-    full = source_from_config(d)
+    full = source_from_config(d, strict=True)
     obj_id = int(d["obj_id"]) if d.get("obj_id") is not None else int(full.obj_id)
     kp = keypoints_from_file(d["keypoints_file"], obj_id) if d["keypoints_file"] else None
     obj = object_info(full, obj_id, kp)

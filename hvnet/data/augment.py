@@ -96,7 +96,12 @@ __all__ = [
 @dataclass
 class AugmentConfig:
     """Every knob of :func:`augment`.  ``enabled=False``: identity except the
-    (centred, integer-offset) crop to the output size.
+    (centred, integer-offset) crop to the output size (:meth:`identity`).
+
+    Configs give every field (``data.augment`` of configs/data/bop.yaml, read by
+    :func:`hvnet.apps.data.augment_config`, which uses no default below); the field
+    defaults are for library and benchmark use without a config and equal that YAML
+    (tests/data/test_augment.py keeps them equal).
 
     Geometry: ``rotation_deg`` (θ ~ U(−r, r), camera roll), ``scale_range``,
     ``translate_frac`` (object-centre jitter, fraction of output W / H),
@@ -154,6 +159,11 @@ class AugmentConfig:
         self.noise_std = tuple(float(v) for v in self.noise_std)
         self.occlusion_size = tuple(float(v) for v in self.occlusion_size)
         self.background_images = tuple(str(p) for p in self.background_images)
+
+    @classmethod
+    def identity(cls) -> AugmentConfig:
+        """No augmentation: only the centred, integer-offset crop to the output size (validation)."""
+        return cls(enabled=False)
 
 
 @dataclass
@@ -387,7 +397,8 @@ def sensor_noise(rgb, rng, std: float) -> np.ndarray:
 
     The normal deviates are drawn by inverse-CDF look-up of uniform uint16
     draws (65536 quantiles, |z| ≤ 4.3): statistically a Gaussian at image
-    precision and ~4× faster than ``Generator.standard_normal``."""
+    precision and cheaper than ``Generator.standard_normal`` (DataLoader timings: docs/BENCHMARKS.md,
+    "Data: renderer, `hvnet synth`, DataLoader")."""
     noise = np.take(_normal_quantiles(), rng.integers(0, 65536, size=np.shape(rgb), dtype=np.uint16))
     noise *= np.float32(std)
     noise += np.asarray(rgb, dtype=np.float32)
@@ -514,7 +525,7 @@ def augment(
     t_m2c (3,) mm; rng: numpy Generator; output_size (H', W') or None (keep);
     depth (H, W) mm or None; mask_full (H, W) bool or None.
     """
-    cfg = AugmentConfig(enabled=False) if cfg is None else cfg
+    cfg = AugmentConfig.identity() if cfg is None else cfg
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb: expected (H, W, 3) uint8, got shape {rgb.shape} dtype {rgb.dtype}")

@@ -139,7 +139,7 @@ class KeypointDataset(Dataset):
             raise ValueError(f"seed: must be >= 0, got {seed}")
         self.source = source
         self.input_size = input_size
-        self.augment = AugmentConfig(enabled=False) if augment is None else augment
+        self.augment = AugmentConfig.identity() if augment is None else augment
         self.sigma_px = float(sigma_px)
         self.train = bool(train)
         self.seed = int(seed)
@@ -356,7 +356,7 @@ def batch_vector_field(mask: torch.Tensor, kp_2d: torch.Tensor) -> torch.Tensor:
     return torch.stack([dx * scale, dy * scale], dim=2).reshape(B, -1, H, W)
 
 
-def batch_heatmaps(kp_2d: torch.Tensor, height: int, width: int, sigma_px: float = DEFAULT_SIGMA_PX) -> torch.Tensor:
+def batch_heatmaps(kp_2d: torch.Tensor, height: int, width: int, sigma_px: float) -> torch.Tensor:
     """Torch twin of :func:`hvnet.data.targets.heatmaps`: kp_2d (B, K, 2) → (B, K, H, W)."""
     if kp_2d.ndim != 3 or kp_2d.shape[-1] != 2:
         raise ValueError(f"kp_2d: expected shape (B, K, 2), got {tuple(kp_2d.shape)}")

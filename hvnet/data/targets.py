@@ -62,7 +62,8 @@ __all__ = [
 HVNET_PAPER_SIGMA_PX = 0.3
 #: :data:`HVNET_PAPER_SIGMA_PX` under its older name (kept: it is a public key).
 SEED001_SIGMA_PX = HVNET_PAPER_SIGMA_PX
-#: The default heatmap standard deviation (pixels); see the module docstring.
+#: The recommended heatmap standard deviation (pixels; see the module docstring): what
+#: configs/data/bop.yaml's ``sigma_px`` sets (tests/data/test_targets.py keeps them equal).
 DEFAULT_SIGMA_PX = 1.0
 
 # Norms below this (px) count as "the pixel is the keypoint": zero vector.
@@ -149,7 +150,7 @@ def vector_field(mask, kp_2d) -> np.ndarray:
     return out
 
 
-def heatmaps(kp_2d, height: int, width: int, sigma_px: float = DEFAULT_SIGMA_PX, support=None) -> np.ndarray:
+def heatmaps(kp_2d, height: int, width: int, sigma_px: float, support=None) -> np.ndarray:
     """Gaussian keypoint heatmaps: (K, H, W) float32.
 
     ``H_k(p) = exp(−‖p − x_k‖² / (2σ²))``, peak 1 at the keypoint (< 1 on the

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
-from hvnet.common.checks import check_int
+from hvnet.common.checks import check_int, dataclass_from_mapping
 from hvnet.common.plain import to_plain
 
 __all__ = ["HEATMAP_REDUCTIONS", "LOSS_TERMS", "VAL_METRICS", "LogSettings", "LossSettings", "TrainerSettings"]
@@ -39,15 +39,9 @@ VAL_METRICS = (
 
 
 def _from_mapping(cls, m: Mapping | None, where: str, **overrides):
+    """``cls`` from config group ``where`` (+ ``overrides``): :func:`hvnet.common.checks.dataclass_from_mapping`."""
     given = dict(to_plain(m) if m is not None else {}) | overrides
-    known = [f.name for f in fields(cls)]
-    unknown = sorted(set(given) - set(known))
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown} (known: {sorted(known)})")
-    missing = [k for k in known if k not in given]
-    if missing:
-        raise ValueError(f"{where}: missing keys {missing} (configs/{where}/*.yaml sets every one)")
-    return cls(**given)
+    return dataclass_from_mapping(cls, given, where, source=f"configs/{where}/*.yaml")
 
 
 def _number(obj, name: str, where: str, *, minimum: float = 0.0, optional: bool = False, strict: bool = False) -> None:
@@ -93,9 +87,10 @@ def _choice(obj, name: str, where: str, choices: tuple) -> None:
 
 @dataclass(frozen=True)
 class LossSettings:
-    """``configs/loss``: term weights (name → float ≥ 0; terms absent from a model or a stage are
-    left out), the vector-field smooth-L1 ``vector_field_beta`` and the ``heatmap_reduction``
-    (``mean`` per pixel | ``per_keypoint``, the HVNet paper's per-map sum averaged | ``sum``)."""
+    """``configs/loss``: term weights (every one of :data:`LOSS_TERMS` → float ≥ 0; a term a model
+    or a stage does not produce is left out of the sum, weight 0 turns one off), the vector-field
+    smooth-L1 ``vector_field_beta`` and the ``heatmap_reduction`` (``mean`` per pixel |
+    ``per_keypoint``, the HVNet paper's per-map sum averaged | ``sum``)."""
 
     weights: Mapping[str, float]
     vector_field_beta: float
@@ -111,6 +106,11 @@ class LossSettings:
         for k, v in w.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"loss.weights.{k}: expected a finite number ≥ 0, got {v!r}")
+        missing = [t for t in LOSS_TERMS if t not in w]
+        if missing:
+            raise ValueError(
+                f"loss.weights: missing terms {missing} (configs/loss/default.yaml sets every one; 0 turns a term off)"
+            )
         object.__setattr__(self, "weights", {k: float(v) for k, v in w.items()})
         _number(self, "vector_field_beta", "loss", strict=True)
         object.__setattr__(self, "vector_field_beta", float(self.vector_field_beta))

@@ -20,7 +20,10 @@ and calls ``model(image, vote=False[, heatmaps=…])``.
 Validation (every ``val_every`` epochs, rank 0): the loss terms on centred validation
 crops, then voting (Hough for a heatmap model past stage 1, else RANSAC), EPnP through
 the one keypoints → pose policy (:func:`hvnet.pose.keypoints_to_pose`), and
-ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error.
+ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error (scored in :mod:`hvnet.engine.scoring`;
+the best checkpoint's comparison is :mod:`hvnet.engine.best`).  The device, thread, seed and AMP
+setup is :mod:`hvnet.engine.device` (``resolve_device``, ``prepare_process``, ``amp_dtype_for`` and
+``autocast`` are re-exported here).
 
 Failure: a non-finite loss raises :class:`NonFiniteLossError` naming the step and every
 loss term; checkpoints already written (the last good epoch) are kept.  Bad samples are
@@ -47,7 +50,6 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,13 +63,15 @@ from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number
 from hvnet.data.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
+from hvnet.engine.best import candidate, is_better
 from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, collate_validation, set_epoch
+from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
 from hvnet.engine.distributed import DistInfo
 from hvnet.engine.rundir import remove_orphaned_temp_files, resume_checkpoint, resume_conflicts, strict_metrics
+from hvnet.engine.scoring import PoseErrors, score_batch
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
-from hvnet.eval.metrics import add, adds, proj2d, rotation_error_deg, translation_error
 from hvnet.losses import heatmap_loss, keypoint_loss, segmentation_loss, total_loss, vector_field_loss
-from hvnet.pose import ObjectInfo, keypoints_to_pose
+from hvnet.pose import ObjectInfo
 from hvnet.voting import hough_voting, ransac_voting
 
 __all__ = [
@@ -95,8 +99,6 @@ log = logging.getLogger(__name__)
 STAGES = ("joint", "stage1", "confidence")
 _ONE_PROCESS = DistInfo()  # the defaults of the typed arguments below (frozen values)
 _CPU = torch.device("cpu")
-#: ADD(-S) threshold as a fraction of the object diameter, and the 2D-projection threshold px.
-ADD_FRACTION, PROJ2D_PX = 0.1, 5.0
 
 
 class NonFiniteLossError(RuntimeError):
@@ -109,53 +111,6 @@ class TrainState:
     global_step: int = 0  # optimiser steps taken
     best: dict = field(default_factory=dict)  # {"metric", "value", "epoch"}
     history: list = field(default_factory=list)  # one dict per epoch
-
-
-# ----------------------------------------------------------------------------- setup
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` (cuda if available, else cpu) | ``cpu`` | ``cuda`` | ``cuda:N``."""
-    name = str(name)
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(name)
-    except RuntimeError as exc:
-        raise ValueError(f"trainer.device: expected auto, cpu, cuda or cuda:N, got {name!r} ({exc})") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"trainer.device: {name!r} requested but CUDA is not available")
-    return dev
-
-
-def amp_dtype_for(device: torch.device, name: str) -> torch.dtype:
-    """The autocast dtype of ``trainer.amp_dtype``: ``auto`` → fp16 on CUDA, bf16 on CPU."""
-    if name not in ("auto", "bf16", "fp16"):
-        raise ValueError(f"trainer.amp_dtype: expected auto, bf16 or fp16, got {name!r}")
-    if name == "fp16" or (name == "auto" and device.type == "cuda"):
-        return torch.float16
-    return torch.bfloat16
-
-
-def autocast(device: torch.device, enabled: bool, dtype: torch.dtype):
-    return torch.autocast(device.type, dtype=dtype) if enabled else nullcontext()
-
-
-def prepare_process(trainer: TrainerSettings, seed: int, dist_info: DistInfo = _ONE_PROCESS) -> torch.device:
-    """This process's device (its own GPU under DDP), threads, determinism and seeds.
-
-    Call it before building the model and the data: it seeds torch and numpy with ``seed``."""
-    device = resolve_device(trainer.device)
-    if device.type == "cuda" and dist_info.enabled:
-        device = torch.device("cuda", dist_info.local_rank)
-        torch.cuda.set_device(device)
-    if trainer.threads:
-        torch.set_num_threads(int(trainer.threads))
-    if trainer.deterministic:
-        torch.use_deterministic_algorithms(True)
-    torch.manual_seed(int(seed))
-    np.random.seed(int(seed) % 2**32)
-    return device
 
 
 def check_stage(stage: str) -> str:
@@ -193,12 +148,13 @@ def configure_stage(model, stage: str, freeze_stage1: bool = True) -> None:
 
 
 def initialise_from(model, path) -> None:
-    """Load weights from a full checkpoint at ``path`` (only stage 1 when the classes or
-    hyper-parameters differ, e.g. a PVNet stage 1 into an HVNet).  Not a resume."""
+    """Load weights from a full checkpoint at ``path`` (only stage 1 when the checkpoint's recorded
+    model description — class and hyper-parameters — differs from ``model``'s, e.g. a PVNet stage 1
+    into an HVNet).  Not a resume."""
     c = ckpt_io.load_checkpoint(path)
     src = ckpt_io.build_model(c)
     net = _net(model)
-    if type(src).__name__ == type(net).__name__ and src.hparams == net.hparams:
+    if c["model"] == ckpt_io.model_description(net):
         net.load_state_dict(src.state_dict())
     else:
         net.stage1.load_state_dict(src.stage1.state_dict())
@@ -231,7 +187,7 @@ def compute_losses(
     if "heatmaps" in out and stage != "stage1":
         hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(kp2d, H, W, sigma_px)
         terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis, reduction=loss.heatmap_reduction)
-        if loss.weights.get("keypoint", 0.0) > 0:  # no weight: the term is off
+        if loss.weights["keypoint"] > 0:  # weight 0: the term is off
             v = hough_voting(
                 out["mask"].float(),
                 out["vectors"].float(),
@@ -377,10 +333,10 @@ def train_one_epoch(
     optimizer,
     *,
     loss: LossSettings,
-    stage: str = "joint",
+    stage: str,
     device: torch.device = _CPU,
     state: TrainState | None = None,
-    sigma_px: float = 1.0,
+    sigma_px: float,
     scaler=None,
     amp: bool = False,
     amp_dtype: torch.dtype = torch.bfloat16,
@@ -388,9 +344,9 @@ def train_one_epoch(
     channels_last: bool = False,
     limit: int | None = None,
     writer=None,
-    log_every: int = 10,
+    log_every: int,
     image_every: int = 0,
-    num_images: int = 2,
+    num_images: int,
     obj: ObjectInfo | None = None,
     progress: bool = False,
     frozen_stage1: bool = False,
@@ -453,86 +409,6 @@ def train_one_epoch(
     return result
 
 
-# ----------------------------------------------------------------------------- validation
-
-
-@dataclass
-class _PoseErrors:
-    """Per-sample validation errors (a failed PnP counts as infinitely wrong)."""
-
-    kp: list = field(default_factory=list)
-    add: list = field(default_factory=list)
-    proj: list = field(default_factory=list)
-    rot: list = field(default_factory=list)
-    trans: list = field(default_factory=list)
-    failures: int = 0
-    n: int = 0
-
-    def fail(self) -> None:
-        self.failures += 1
-        self.add.append(np.inf)
-        self.proj.append(np.inf)
-        self.rot.append(180.0)
-        self.trans.append(np.inf)
-
-    def summary(self, diameter_mm: float) -> dict:
-        """The validation numbers; an undefined one is None, its reason in ``"nulls"`` (only when one is)."""
-        add_err, proj_err = np.asarray(self.add), np.asarray(self.proj)
-        n = self.n
-        trans = float(np.median(self.trans)) if n else None
-        m = dict(
-            kp_err_px=float(np.mean(self.kp)) if self.kp else None,
-            add_s_recall=float(np.mean(add_err < ADD_FRACTION * diameter_mm)) if n else 0.0,
-            proj2d_recall=float(np.mean(proj_err < PROJ2D_PX)) if n else 0.0,
-            rot_err_deg_median=float(np.median(self.rot)) if n else None,
-            trans_err_mm_median=trans if trans is None or math.isfinite(trans) else None,
-            pnp_failures=self.failures,
-            num_samples=n,
-        )
-        nulls = self._null_reasons(m)
-        return m | {"nulls": nulls} if nulls else m
-
-    def _null_reasons(self, m: dict) -> dict:
-        """``{key: why}`` for each None of :meth:`summary`'s numbers."""
-        if not self.n:
-            return {k: "no validation sample was scored" for k, v in m.items() if v is None}
-        out = {}
-        if m["kp_err_px"] is None:
-            out["kp_err_px"] = f"no valid voted keypoint that is in the image on any of the {self.n} samples"
-        if m["trans_err_mm_median"] is None:
-            out["trans_err_mm_median"] = (
-                f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
-                "infinite error, so the median is infinite)"
-            )
-        return out
-
-
-def _score_batch(errors: _PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -> None:
-    """Keypoint error, then EPnP (:func:`hvnet.pose.keypoints_to_pose`) → ADD(-S), 2D projection,
-    rotation and translation errors of every sample of a batch."""
-    metric = adds if obj.symmetric else add
-    kp = voted["keypoints"].cpu().double().numpy()
-    valid = voted["valid"].cpu().numpy()
-    gt = batch["keypoints_2d"].cpu().double().numpy()
-    vis = batch["visibility"].cpu().numpy()
-    for b in range(kp.shape[0]):
-        errors.n += 1
-        Kb = batch["K"][b].cpu().double().numpy()
-        R_gt = batch["R_m2c"][b].cpu().double().numpy()
-        t_gt = batch["t_m2c"][b].cpu().double().numpy()
-        ok = valid[b] & vis[b]
-        if ok.any():
-            errors.kp.append(float(np.linalg.norm(kp[b][ok] - gt[b][ok], axis=1).mean()))
-        pose = keypoints_to_pose(kp[b], obj.keypoints_3d, Kb, valid=valid[b], spec="epnp")
-        if not pose.success:
-            errors.fail()
-            continue
-        errors.add.append(metric(pose.R, pose.t, R_gt, t_gt, obj.model_points))
-        errors.proj.append(proj2d(pose.R, pose.t, R_gt, t_gt, obj.model_points, Kb))
-        errors.rot.append(float(rotation_error_deg(pose.R, R_gt)))
-        errors.trans.append(float(translation_error(pose.t, t_gt)))
-
-
 @torch.no_grad()
 def evaluate(
     model,
@@ -540,9 +416,9 @@ def evaluate(
     *,
     loss: LossSettings,
     obj: ObjectInfo,
-    stage: str = "joint",
+    stage: str,
     device: torch.device = _CPU,
-    sigma_px: float = 1.0,
+    sigma_px: float,
     limit: int | None = None,
     amp: bool = False,
     amp_dtype: torch.dtype = torch.bfloat16,
@@ -550,7 +426,7 @@ def evaluate(
     progress: bool = False,
     writer=None,
     step: int = 0,
-    num_images: int = 2,
+    num_images: int,
 ) -> dict:
     """Validation: mean loss terms + voting → EPnP → ADD(-S)/2D-projection recalls and keypoint error.
 
@@ -565,7 +441,7 @@ def evaluate(
     was_training = net.training
     net.eval()
     sums: dict[str, float] = {}
-    errors, n_batches, n_skipped, panel_done = _PoseErrors(), 0, 0, False
+    errors, n_batches, n_skipped, panel_done = PoseErrors(), 0, 0, False
     total = len(loader) if limit is None else min(len(loader), int(limit))
     for i, batch in enumerate(_progress(loader, progress, total=total, leave=False, desc="validate")):
         if limit is not None and i >= int(limit):
@@ -585,7 +461,7 @@ def evaluate(
         if writer is not None and not panel_done and num_images:
             _log_images(writer, "val/panel", net, batch, out, stage, obj, step, num_images)
             panel_done = True
-        _score_batch(errors, voted, batch, obj)
+        score_batch(errors, voted, batch, obj)
     if was_training:
         net.train()
     result = {f"loss/{k}": s / max(n_batches, 1) for k, s in sums.items()}
@@ -593,47 +469,6 @@ def evaluate(
         errors.summary(obj.diameter_mm), skipped=n_skipped, voting="hough" if _runs_heatmaps(net, stage) else "ransac"
     )
     return result
-
-
-# ----------------------------------------------------------------------------- best checkpoint
-
-
-def is_better(candidate: dict, best: dict, mode: str = "max", tiebreak_mode: str = "min") -> bool:
-    """Whether ``candidate`` ({"value", "tiebreak"}) beats ``best`` (empty: anything does).
-
-    An equal monitored value is decided by the tie-break metric (``trainer.monitor_tiebreak``,
-    e.g. the validation keypoint error): early in a CPU run every epoch's ADD recall is 0,
-    and keeping the first epoch on that tie would make ``best.pt`` the least-trained model.
-    """
-    if best.get("value") is None:
-        return True
-    value, old = float(candidate["value"]), float(best["value"])
-    if value != old:
-        return value > old if mode == "max" else value < old
-    a, b = candidate.get("tiebreak"), best.get("tiebreak")
-    if a is None or not math.isfinite(a):
-        return False
-    if b is None or not math.isfinite(b):
-        return True
-    return a < b if tiebreak_mode == "min" else a > b
-
-
-def _candidate(trainer: TrainerSettings, val_metrics: dict, epoch: int) -> dict | None:
-    """The monitored value of this validation ({"metric", "value", "epoch", "tiebreak"}), None if absent
-    or undefined.  A tie-break that is undefined is None, its reason in ``"nulls"``."""
-    key = trainer.monitor.removeprefix("val/")
-    if val_metrics.get(key) is None or not math.isfinite(float(val_metrics[key])):
-        return None
-    tb_key = str(trainer.monitor_tiebreak or "").removeprefix("val/")
-    tb_value = val_metrics.get(tb_key) if tb_key else None
-    tb_value = None if tb_value is None or not math.isfinite(float(tb_value)) else float(tb_value)
-    out = {"metric": trainer.monitor, "value": float(val_metrics[key]), "epoch": epoch, "tiebreak": tb_value}
-    if tb_value is None and tb_key:
-        why = (val_metrics.get("nulls") or {}).get(tb_key, "not reported")
-        out["nulls"] = {"tiebreak": f"{trainer.monitor_tiebreak} of epoch {epoch} is undefined: {why}"}
-    elif not tb_key:
-        out["nulls"] = {"tiebreak": "trainer.monitor_tiebreak is null (an equal monitored value keeps the earlier)"}
-    return out
 
 
 # ----------------------------------------------------------------------------- the run
@@ -868,10 +703,10 @@ def _train_epoch(
 def _keep_best(run: _Run, state: TrainState, val_metrics: dict, validated: bool) -> bool:
     """Whether this validation beats ``state.best`` (which it then becomes)."""
     t = run.trainer
-    candidate = _candidate(t, val_metrics, state.epoch) if validated else None
-    improved = candidate is not None and is_better(candidate, state.best, t.monitor_mode, t.monitor_tiebreak_mode)
+    new = candidate(t, val_metrics, state.epoch) if validated else None
+    improved = new is not None and is_better(new, state.best, t.monitor_mode, t.monitor_tiebreak_mode)
     if improved:
-        state.best = candidate
+        state.best = new
     return improved
 
 
@@ -968,9 +803,7 @@ def _finished(run: _Run, state: TrainState, val_metrics: dict) -> dict:
     except (OSError, ValueError):
         pass
     summary = _summary(run, state, val_metrics, seconds=0.0, stopped=False)
-    if run.dist_info.is_main:
-        text = strict_metrics(summary)
-        atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
+    _write_metrics(run, summary)
     return summary | {"already_finished": True}
 
 
@@ -1025,9 +858,7 @@ def _start(
     opt = optimizer([p for p in model.parameters() if p.requires_grad])
     sched = scheduler(opt) if scheduler is not None else None
     amp_dtype = amp_dtype_for(device, trainer.amp_dtype)
-    scaler = (
-        torch.amp.GradScaler("cuda") if trainer.amp and device.type == "cuda" and amp_dtype == torch.float16 else None
-    )
+    scaler = grad_scaler(trainer, device, amp_dtype)
     facts = dict(
         obj=obj,
         input_size=tuple(input_size),
@@ -1070,12 +901,12 @@ def fit(
     loss: LossSettings,
     trainer: TrainerSettings,
     logger: LogSettings,
-    stage: str = "joint",
+    stage: str,
     batch_size: int,
     num_workers: int,
     sigma_px: float,
     input_size: tuple[int, int],
-    seed: int = 0,
+    seed: int,
     camera_K=None,
     camera_size=None,
     config: Mapping | None = None,
@@ -1125,30 +956,32 @@ def fit(
     state, val_metrics = _resume(run, resume_checkpoint(out_dir)) if trainer.resume else (TrainState(), {})
     if state.epoch >= trainer.epochs:
         return _finished(run, state, val_metrics)
-    run.train_model = _distributed(model, trainer, device, dist_info)
-    run.writer = _open_writer(out_dir, logger, dist_info.is_main, state.global_step)
+    loader_args = dict(batch_size=batch_size, num_workers=num_workers, seed=seed, sigma_px=sigma_px)
+    summary = _train(run, state, train_ds, val_ds, val_metrics, **loader_args)
+    _write_metrics(run, summary)
+    return summary
+
+
+def _train(run: _Run, state: TrainState, train_ds, val_ds, val_metrics: dict, **loader_args) -> dict:
+    """The epochs of :func:`fit` on the (DDP-wrapped) model with its TensorBoard writer; returns the summary."""
+    run.train_model = _distributed(run.model, run.trainer, run.device, run.dist_info)
+    run.writer = _open_writer(run.out_dir, run.logger, run.dist_info.is_main, state.global_step)
     t_run = time.perf_counter()
     try:
         val_metrics, stopped = _epochs(
-            run,
-            state,
-            train_ds,
-            val_ds,
-            batch_size=batch_size,
-            num_workers=num_workers,
-            seed=seed,
-            sigma_px=sigma_px,
-            t_run=t_run,
-            val_metrics=val_metrics,
+            run, state, train_ds, val_ds, t_run=t_run, val_metrics=val_metrics, **loader_args
         )
     finally:
         if run.writer is not None:
             run.writer.close()
-    summary = _summary(run, state, val_metrics, time.perf_counter() - t_run, stopped)
-    if dist_info.is_main:
+    return _summary(run, state, val_metrics, time.perf_counter() - t_run, stopped)
+
+
+def _write_metrics(run: _Run, summary: dict) -> None:
+    """``metrics.json`` (strict JSON, :func:`~hvnet.engine.rundir.strict_metrics`), written by rank 0 only."""
+    if run.dist_info.is_main:
         text = strict_metrics(summary)
-        atomic_write(out_dir / "metrics.json", lambda f: f.write(text + "\n"), binary=False)
-    return summary
+        atomic_write(run.out_dir / "metrics.json", lambda f: f.write(text + "\n"), binary=False)
 
 
 def _object_summary(obj: ObjectInfo) -> dict:

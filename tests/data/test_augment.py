@@ -342,3 +342,18 @@ def test_bad_inputs_raise_named_errors():
         augment(rgb, mask, K, 2 * R, t, np.random.default_rng(0), AugmentConfig(), (64, 64))
     with pytest.raises(ValueError, match="scale_range"):
         AugmentConfig(scale_range=(1.2, 0.8))
+
+
+def test_the_config_gives_every_field_and_the_defaults_equal_it():
+    from dataclasses import fields
+
+    from hvnet.apps.data import augment_config
+    from hvnet.common.config import load_config
+
+    yaml_aug = load_config("train").data.augment
+    assert set(yaml_aug) == {f.name for f in fields(AugmentConfig)}  # configs/data/bop.yaml lists every field
+    assert augment_config(yaml_aug) == AugmentConfig()  # the library defaults are that YAML
+    assert AugmentConfig.identity() == AugmentConfig(enabled=False)
+    partial = {k: v for k, v in yaml_aug.items() if k != "hue"}
+    with pytest.raises(ValueError, match=r"data.augment: missing keys \['hue'\]"):
+        augment_config(partial)

@@ -143,3 +143,9 @@ def test_heatmap_sigma_study_shows_the_hvnet_paper_sigma_cannot_encode_sub_pixel
         assert 0.2 < r["argmax_err_px"] < 0.6  # uniform rounding error, about 0.38 px on average
     assert rows[(0.3, 0.0)]["soft_err_px"] > 0.1 > 0.01 > rows[(1.0, 0.0)]["soft_err_px"]
     assert rows[(0.3, 0.0)]["support_px"] < 5 < rows[(1.0, 0.0)]["support_px"]
+
+
+def test_the_recommended_sigma_is_the_config_value():
+    from hvnet.common.config import load_config
+
+    assert load_config("train").data.sigma_px == DEFAULT_SIGMA_PX  # configs/data/bop.yaml

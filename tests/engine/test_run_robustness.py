@@ -57,7 +57,15 @@ def test_validation_scores_each_good_sample_once_and_counts_the_bad_one(bad_bop,
     assert [sorted(b) for b in only_bad][1] == ["skipped"] and int(only_bad[1]["skipped"]) == 1
     cfg = _cfg(bad_bop, tmp_path)
     model = model_from_config(cfg.model, data.obj.keypoints_3d)
-    m = evaluate(model, make_val_loader(data.val, 1, 0), loss=LossSettings.from_mapping(cfg.loss), obj=data.obj)
+    m = evaluate(
+        model,
+        make_val_loader(data.val, 1, 0),
+        loss=LossSettings.from_mapping(cfg.loss),
+        obj=data.obj,
+        stage=cfg.stage,
+        sigma_px=cfg.data.sigma_px,
+        num_images=cfg.logger.num_images,
+    )
     assert m["num_samples"] == 1 and m["skipped"] == 1
 
 
@@ -213,9 +221,9 @@ def test_resume_conflicts_without_a_config_name_the_hyper_parameter():
 
 
 def test_undefined_validation_numbers_are_null_with_their_reason():
-    from hvnet.engine.train import _PoseErrors
+    from hvnet.engine.scoring import PoseErrors
 
-    errors = _PoseErrors()
+    errors = PoseErrors()
     for _ in range(3):
         errors.n += 1
         errors.fail()
@@ -223,7 +231,7 @@ def test_undefined_validation_numbers_are_null_with_their_reason():
     assert m["kp_err_px"] is None and m["trans_err_mm_median"] is None and m["rot_err_deg_median"] == 180.0
     assert "no valid voted keypoint" in m["nulls"]["kp_err_px"]
     assert "3 of 3 PnP solves failed" in m["nulls"]["trans_err_mm_median"]
-    empty = _PoseErrors().summary(100.0)
+    empty = PoseErrors().summary(100.0)
     assert empty["num_samples"] == 0 and set(empty["nulls"]) == {
         "kp_err_px",
         "rot_err_deg_median",

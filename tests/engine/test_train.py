@@ -126,8 +126,12 @@ def test_non_finite_loss_stops_naming_step_and_terms(tiny_bop, tmp_path):
             loader,
             opt,
             loss=LossSettings.from_mapping(cfg.loss),
+            stage=cfg.stage,
             state=TrainState(epoch=1, global_step=5),
+            sigma_px=cfg.data.sigma_px,
             limit=1,
+            log_every=cfg.logger.log_every,
+            num_images=cfg.logger.num_images,
         )
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import compose_train
 
-from hvnet.apps.data import build_training_data, source_from_config
+from hvnet.apps.data import build_training_data, source_from_config, source_function, unused_source_keys
+from hvnet.common.plain import to_plain
 from hvnet.data.sources import bop_source, object_info, source_camera, split_image_ids
 from hvnet.pose import ObjectInfo
 
@@ -39,6 +40,17 @@ def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
 def test_bad_data_specs_name_the_key(spec, error, match):
     with pytest.raises(error, match=match):
         source_from_config(spec)
+
+
+def test_source_keys_the_source_does_not_take_are_named(tiny_bop):
+    linemod = to_plain(compose_train(["data=linemod", f"data.root={tiny_bop}"]).data)
+    fn = source_function(linemod)
+    assert unused_source_keys(linemod, fn) == []  # configs/data/linemod.yaml turns bop.yaml's BOP-only keys off
+    with pytest.raises(ValueError, match=r"data: \['mask_source', 'min_visib_fract'\] set but .*linemod_source"):
+        source_from_config(linemod | {"min_visib_fract": 0.3, "mask_source": "files"}, strict=True)
+    with pytest.raises(ValueError, match=r"data: \['scenes'\] set but"):
+        build_training_data(linemod | {"scenes": [1]}, seed=0)
+    assert unused_source_keys(to_plain(_data(tiny_bop)), bop_source) == []
 
 
 def test_bop_obj_id_is_required(tiny_bop):

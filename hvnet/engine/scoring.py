@@ -1,0 +1,98 @@
+"""Validation scoring of the training loop: voted keypoints → EPnP → pose errors → the validation numbers.
+
+:func:`score_batch` adds one batch's per-sample errors to a :class:`PoseErrors` (EPnP through the
+one keypoints → pose policy, :func:`hvnet.pose.keypoints_to_pose`); :meth:`PoseErrors.summary` turns
+them into ``kp_err_px``, the ADD(-S) and 2D-projection recalls (the thresholds of
+:mod:`hvnet.eval.metrics`: :data:`~hvnet.eval.metrics.ADD_RECALL_FRACTION`,
+:data:`~hvnet.eval.metrics.PROJ2D_RECALL_PX`), median rotation / translation errors and the PnP
+failures, with the reason of every undefined (None) number in ``"nulls"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hvnet.eval.metrics import add, add_recall, adds, proj2d, proj2d_recall, rotation_error_deg, translation_error
+from hvnet.pose import ObjectInfo, keypoints_to_pose
+
+__all__ = ["PoseErrors", "score_batch"]
+
+
+@dataclass
+class PoseErrors:
+    """Per-sample validation errors (a failed PnP counts as infinitely wrong)."""
+
+    kp: list = field(default_factory=list)
+    add: list = field(default_factory=list)
+    proj: list = field(default_factory=list)
+    rot: list = field(default_factory=list)
+    trans: list = field(default_factory=list)
+    failures: int = 0
+    n: int = 0
+
+    def fail(self) -> None:
+        self.failures += 1
+        self.add.append(np.inf)
+        self.proj.append(np.inf)
+        self.rot.append(180.0)
+        self.trans.append(np.inf)
+
+    def summary(self, diameter_mm: float) -> dict:
+        """The validation numbers; an undefined one is None, its reason in ``"nulls"`` (only when one is)."""
+        add_err, proj_err = np.asarray(self.add), np.asarray(self.proj)
+        n = self.n
+        trans = float(np.median(self.trans)) if n else None
+        m = dict(
+            kp_err_px=float(np.mean(self.kp)) if self.kp else None,
+            add_s_recall=add_recall(add_err, diameter_mm) if n else 0.0,
+            proj2d_recall=proj2d_recall(proj_err) if n else 0.0,
+            rot_err_deg_median=float(np.median(self.rot)) if n else None,
+            trans_err_mm_median=trans if trans is None or math.isfinite(trans) else None,
+            pnp_failures=self.failures,
+            num_samples=n,
+        )
+        nulls = self._null_reasons(m)
+        return m | {"nulls": nulls} if nulls else m
+
+    def _null_reasons(self, m: dict) -> dict:
+        """``{key: why}`` for each None of :meth:`summary`'s numbers."""
+        if not self.n:
+            return {k: "no validation sample was scored" for k, v in m.items() if v is None}
+        out = {}
+        if m["kp_err_px"] is None:
+            out["kp_err_px"] = f"no valid voted keypoint that is in the image on any of the {self.n} samples"
+        if m["trans_err_mm_median"] is None:
+            out["trans_err_mm_median"] = (
+                f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
+                "infinite error, so the median is infinite)"
+            )
+        return out
+
+
+def score_batch(errors: PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -> None:
+    """Keypoint error, then EPnP (:func:`hvnet.pose.keypoints_to_pose`) → ADD(-S), 2D projection,
+    rotation and translation errors of every sample of a batch."""
+    metric = adds if obj.symmetric else add
+    kp = voted["keypoints"].cpu().double().numpy()
+    valid = voted["valid"].cpu().numpy()
+    gt = batch["keypoints_2d"].cpu().double().numpy()
+    vis = batch["visibility"].cpu().numpy()
+    for b in range(kp.shape[0]):
+        errors.n += 1
+        Kb = batch["K"][b].cpu().double().numpy()
+        R_gt = batch["R_m2c"][b].cpu().double().numpy()
+        t_gt = batch["t_m2c"][b].cpu().double().numpy()
+        ok = valid[b] & vis[b]
+        if ok.any():
+            errors.kp.append(float(np.linalg.norm(kp[b][ok] - gt[b][ok], axis=1).mean()))
+        pose = keypoints_to_pose(kp[b], obj.keypoints_3d, Kb, valid=valid[b], spec="epnp")
+        if not pose.success:
+            errors.fail()
+            continue
+        errors.add.append(metric(pose.R, pose.t, R_gt, t_gt, obj.model_points))
+        errors.proj.append(proj2d(pose.R, pose.t, R_gt, t_gt, obj.model_points, Kb))
+        errors.rot.append(float(rotation_error_deg(pose.R, R_gt)))
+        errors.trans.append(float(translation_error(pose.t, t_gt)))
