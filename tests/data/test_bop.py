@@ -25,6 +25,7 @@ from hvnet.data.bop import (
     write_scene_json,
 )
 from hvnet.data.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
+from hvnet.data.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
 LMO_SCENE = "test/000002"
@@ -167,24 +168,8 @@ def test_lmo_rendered_visible_masks_vs_bop_gt_info(lmo):
 
 
 def _box_mesh(sx, sy, sz) -> Mesh:
-    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)], dtype=np.float64)
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-    )
-    return Mesh(v, f)
+    """A box of half sizes (sx, sy, sz) mm about the origin."""
+    return box_mesh((0.0, 0.0, 0.0), (2 * sx, 2 * sy, 2 * sz))
 
 
 def _rect(shape, x0, y0, x1, y1):

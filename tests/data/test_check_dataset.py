@@ -13,6 +13,7 @@ import pytest
 from hvnet.data.bop import BopWriter, write_camera_json, write_models
 from hvnet.data.check import Problem, check_dataset, main, run_checks
 from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.objects import box_mesh
 from hvnet.geometry import euler_to_matrix, project
 
 W, H = 64, 48
@@ -21,24 +22,8 @@ SCENE = "train/000001"
 
 
 def _box(sx, sy, sz) -> Mesh:
-    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)], dtype=np.float64)
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-    )
-    return Mesh(v, f)
+    """A box of half sizes (sx, sy, sz) about the origin."""
+    return box_mesh((0.0, 0.0, 0.0), (2 * sx, 2 * sy, 2 * sz))
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import pytest
 
 from hvnet.data.linemod import LinemodReader, guess_model_scale, read_id_list, read_pose_npy
 from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
 # An asymmetric box (metres), 12 triangles: a wrong axis or unit shows in the mask.
@@ -19,24 +20,8 @@ W, H = 640, 480
 
 
 def _box_m() -> Mesh:
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * HALF_M + OFFSET_M
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-    )
-    return Mesh(v, f)
+    """The fixture's box in metres (LINEMOD's unit): half size HALF_M about OFFSET_M."""
+    return box_mesh(OFFSET_M, 2 * HALF_M)
 
 
 def _fill_mask(vertices, faces, K, R, t) -> np.ndarray:

@@ -15,6 +15,7 @@ from hvnet.common.config import load_config
 from hvnet.data.bop import BopReader
 from hvnet.data.linemod import LinemodReader
 from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.objects import box_mesh
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.metric_objects import PVNET_LINEMOD_DIAMETERS_MM, metric_object
@@ -355,25 +356,7 @@ def test_json_ready_replaces_every_non_finite_number_and_names_it():
 
 def _box_mesh() -> Mesh:
     """A 90 × 60 × 40 mm box (in metres, PVNet's unit)."""
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-    v *= np.array([0.045, 0.03, 0.02])
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-    )
-    return Mesh(v, f)
+    return box_mesh((0.0, 0.0, 0.0), (0.09, 0.06, 0.04))
 
 
 def _make_linemod(root: Path, name: str, n: int = 2) -> Path:
