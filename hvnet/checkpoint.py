@@ -18,6 +18,9 @@ key                   meaning
                       ``keypoints_3d`` the :class:`hvnet.pose.ObjectInfo` (:func:`object_from_checkpoint`)
 ``input``             ``{"height", "width", "normalize": {"mean", "std"}, "layout": "RGB"}``:
                       training crop size; images are /255 then (x - mean) / std
+``zoom``              ``{"size": S, "padding": p}``: a zoom-in model (pass 2 sees S×S crops of the object's
+                      box, side = max(w, h) · (1 + p), :mod:`hvnet.geometry.zoom`; pass 1 is
+                      ``model.localizer``), or None: a whole-frame model (older checkpoints lack it)
 ``camera_K``          (3, 3) the training camera (or None)
 ``camera_size``       ``[H, W]`` px of the images ``camera_K`` belongs to (the training source's
                       full frames, not the crops), or None: unknown (older checkpoints lack it)
@@ -161,6 +164,20 @@ def _camera_size(camera_size, camera_K) -> list[int] | None:
     return [check_int(v, "camera_size", 1) for v in size]
 
 
+def _zoom(zoom, input_size) -> dict | None:
+    if zoom is None:
+        return None
+    if not isinstance(zoom, Mapping) or set(zoom) != {"size", "padding"}:
+        raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
+    size = check_int(zoom["size"], "zoom.size", minimum=8)
+    padding = float(zoom["padding"])
+    if not padding >= 0.0:
+        raise ValueError(f"zoom.padding: expected a number >= 0, got {zoom['padding']!r}")
+    if tuple(input_size) != (size, size):
+        raise ValueError(f"zoom: a zoom-in model's input_size must be ({size}, {size}), got {tuple(input_size)}")
+    return {"size": size, "padding": padding}
+
+
 def save_checkpoint(
     path,
     model,
@@ -170,6 +187,7 @@ def save_checkpoint(
     normalize: Mapping | None = None,
     camera_K=None,
     camera_size=None,
+    zoom: Mapping | None = None,
     epoch: int = 0,
     global_step: int = 0,
     optimizer=None,
@@ -191,7 +209,8 @@ def save_checkpoint(
     images it belongs to — the training source's whole frames (a crop-trained model's
     ``input_size`` is not it); stored as ``[H, W]``, None when unknown or without ``camera_K``
     (the exported file's ``camera_size``: the runtime refuses, without an explicit K, a frame
-    of another size).  Returns the path.  Parent folders are created.
+    of another size).  zoom: ``{"size", "padding"}`` for a zoom-in model (``input_size`` must then be
+    (S, S)), None for a whole-frame one.  Returns the path.  Parent folders are created.
     """
     net = _unwrap(model)
     kp = getattr(net, "keypoints_3d", None)
@@ -217,6 +236,7 @@ def save_checkpoint(
         "input": {"height": h, "width": w, "normalize": norm, "layout": "RGB"},
         "camera_K": None if camera_K is None else np.asarray(camera_K, dtype=np.float64).reshape(3, 3).tolist(),
         "camera_size": _camera_size(camera_size, camera_K),
+        "zoom": _zoom(zoom, (h, w)),
         "epoch": int(epoch),
         "global_step": int(global_step),
         "optimizer": None if optimizer is None else optimizer.state_dict(),

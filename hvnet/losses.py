@@ -22,6 +22,7 @@ __all__ = [
     "segmentation_loss",
     "heatmap_loss",
     "keypoint_loss",
+    "localizer_loss",
     "total_loss",
 ]
 
@@ -169,6 +170,22 @@ def keypoint_loss(
     lam = _keypoint_weights(visibility, B, K, pred_kp)
     err = (pred_kp - target_kp.to(pred_kp.dtype)).abs().sum(-1)  # (B, K)
     return (lam * err).sum() / (2.0 * lam.sum()).clamp_min(torch.finfo(pred_kp.dtype).tiny)
+
+
+def localizer_loss(logits: torch.Tensor, target: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
+    """The zoom-in localiser's loss: binary cross-entropy (mean over pixels) + soft Dice
+    ``1 − (2 Σ p·y + ε) / (Σ p + Σ y + ε)`` per image, averaged.  The Dice term keeps a small
+    object (a few per cent of the frame) from being drowned by the background's pixels.
+    logits (B, 1, H, W); target (B, H, W) or (B, 1, H, W) in [0, 1]."""
+    bce = segmentation_loss(logits, target)
+    target = _tensor(target, "target")
+    if target.ndim == 4:
+        target = target[:, 0]
+    p = torch.sigmoid(logits[:, 0])
+    y = target.to(p.dtype)
+    inter = (p * y).flatten(1).sum(1)
+    dice = 1.0 - (2.0 * inter + eps) / (p.flatten(1).sum(1) + y.flatten(1).sum(1) + eps)
+    return bce + dice.mean()
 
 
 def total_loss(

@@ -19,7 +19,15 @@ val:                    # validation images: a separate source, or a held-out fr
   image_ids: null       # null with root/split null: every val_every-th image id of the training split is held out
   val_every: 10         # hold out image ids with index % val_every == 0 (disjoint from training, by image id)
   max_images: 200
-input_size: [128, 128]  # (H, W) crop around the object: the CPU default (GPUs: [256, 256] or the full 480×640)
+input_size: [128, 128]  # (H, W) crop around the ground-truth object when zoom is off (GPUs: [256, 256] or the full 480×640)
+zoom:                   # object-centric zoom-in (hvnet.data.augment.ZoomConfig): S×S crops of the object's box,
+                        # side = max(w, h)·(1 + padding), so every object has one apparent size; a localiser
+                        # (model.localizer) finds the box on whole frames at test time (hvnet eval, the runtime)
+  enabled: true          # false: the fixed-size crops of input_size (whole-frame models)
+  size: 128              # S px (the CPU default; GPUs: 256)
+  padding: 0.5           # GDR-Net's DZI pad scale 1.5
+  scale_jitter: 0.25     # training: side × U(1 ± 0.25) (GDR-Net DZI_SCALE_RATIO)
+  shift_jitter: 0.25     # training: centre ± U(0.25) × box size (GDR-Net DZI_SHIFT_RATIO)
 sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/targets.py)
 batch_size: 8
 num_workers: 2

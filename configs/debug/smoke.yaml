@@ -4,11 +4,13 @@ data:
   root: null                 # null: generated (smoke.num_images renders of smoke.object)
   obj_id: 1
   input_size: [64, 64]
+  zoom: {size: 64}
   batch_size: 2
   num_workers: 0
   val: {val_every: 4, max_images: 4}
 model:
   stage1: {fc_dim: 32, decoder_channels: [16, 16, 8, 8]}
+  localizer: {input_size: [48, 64], channels: [8, 8, 16]}
 trainer:
   epochs: 2
   limit_train_batches: 2

@@ -4,4 +4,5 @@ model:
   backbone: {output_stride: 16}
 data:
   input_size: [96, 96]
+  zoom: {size: 96}
   batch_size: 8

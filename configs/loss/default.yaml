@@ -6,6 +6,7 @@ weights:
   segmentation: 1.0
   heatmap: 1.0
   keypoint: 0.0         # > 0 with model.voting.mode=soft: L1 on the voted keypoints (differentiable Hough)
+  localizer: 1.0        # zoom-in pass 1: BCE + soft Dice of the localiser's whole-frame mask (a model without one: no term)
 vector_field_beta: 1.0  # smooth-L1 transition (PVNet: 1)
 heatmap_reduction: mean # mean (per pixel) | per_keypoint (the paper's per-map sum, averaged) | sum
 # Why mean by default: with the paper's per-map sum the heatmap term starts at

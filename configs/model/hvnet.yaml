@@ -4,7 +4,11 @@
 # stage-1 checkpoint serves both assemblies (PVNet.from_stage1 / HVNet.from_stage1).
 _target_: hvnet.models.HVNet
 num_keypoints: 9            # 8 surface / circle points + the centre (last)
-keypoints_3d: null          # (K, 3) mm, model frame; set by the training run from the data
+keypoints_3d: null
+localizer:                  # zoom-in pass 1 (hvnet.models.localizer.Localizer): whole-frame segmentation → the box
+  enabled: true             # false: no localiser (whole-frame models, data.zoom.enabled=false)
+  input_size: [120, 160]    # (H, W) the frame is resized to (480×640 / 4)
+  channels: [16, 32, 64]    # widths at strides 2, 4, 8          # (K, 3) mm, model frame; set by the training run from the data
 confidence_features: false  # also feed the stage-1 decoder features (32 ch) to the confidence net
 backbone:
   weights: null             # LOCAL torchvision resnet18 state_dict (.pth); null = random init, nothing downloaded

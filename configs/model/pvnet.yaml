@@ -5,6 +5,10 @@
 _target_: hvnet.models.PVNet
 num_keypoints: 9
 keypoints_3d: null
+localizer:                  # zoom-in pass 1 (hvnet.models.localizer.Localizer): whole-frame segmentation → the box
+  enabled: true             # false: no localiser (whole-frame models, data.zoom.enabled=false)
+  input_size: [120, 160]    # (H, W) the frame is resized to (480×640 / 4)
+  channels: [16, 32, 64]    # widths at strides 2, 4, 8
 backbone:
   weights: null             # LOCAL torchvision resnet18 state_dict (.pth); null = random init
   output_stride: 8

@@ -33,9 +33,9 @@ from typing import get_origin, get_type_hints
 import numpy as np
 from torch.utils.data import Dataset
 
-from hvnet.common.checks import check_int
+from hvnet.common.checks import check_int, dataclass_from_mapping
 from hvnet.common.plain import to_plain
-from hvnet.data.augment import AugmentConfig
+from hvnet.data.augment import AugmentConfig, ZoomConfig
 from hvnet.data.sources import (
     SOURCE_TYPES,
     check_dataset_root,
@@ -58,6 +58,7 @@ __all__ = [
     "source_from_config",
     "source_function",
     "unused_source_keys",
+    "zoom_config",
 ]
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,7 @@ DATA_LOADER_KEYS = (
     "num_workers",
     "on_error",
     "augment",
+    "zoom",
 )
 _TUPLE_AUGMENT_KEYS = ("scale_range", "blur_sigma", "noise_std", "occlusion_size", "background_images")
 
@@ -189,6 +191,19 @@ def augment_config(cfg_aug) -> AugmentConfig:
         raise ValueError(f"data.augment.{exc}") from None
 
 
+def zoom_config(cfg_zoom) -> ZoomConfig:
+    """``data.zoom`` → :class:`~hvnet.data.augment.ZoomConfig` (every field given in configs/data/bop.yaml;
+    unknown / missing keys or bad values: a ``ValueError`` naming ``data.zoom.<key>``)."""
+    given = to_plain(cfg_zoom) if cfg_zoom is not None else None
+    if not isinstance(given, Mapping):
+        raise ValueError(f"data.zoom: expected a mapping of ZoomConfig fields, got {given!r}")
+    try:
+        return dataclass_from_mapping(ZoomConfig, given, "data.zoom", source="configs/data/bop.yaml")
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith("data.zoom") else f"data.{msg}") from None
+
+
 def _check_number(
     d: Mapping, key: str, where: str, *, low: float, high: float | None = None, strict: bool = False
 ) -> None:
@@ -255,6 +270,7 @@ def check_data_config(cfg_data, where: str = "data") -> dict:
         raise ValueError(f"{where}.on_error: expected skip or raise, got {d.get('on_error')!r}")
     _check_val(d.get("val"), where)
     augment_config(d.get("augment"))
+    zoom_config(d.get("zoom"))
     if not isinstance(d.get("extra") or [], list) or not all(isinstance(e, Mapping) for e in d.get("extra") or []):
         raise ValueError(f"{where}.extra: expected a list of data specs (mappings), got {d.get('extra')!r}")
     if d.get("keypoints_file") and not Path(str(d["keypoints_file"])).expanduser().is_file():
@@ -270,7 +286,9 @@ class TrainingData:
     train / val: the datasets.  obj: the trained object (keypoints, diameter, symmetry,
     model points).  camera_K: (3, 3) the training source's camera (None if it has none);
     camera_size: (H, W) px of the frames that camera belongs to (None likewise).
-    split: the image ids used for training and validation (``split.json`` of the run)."""
+    split: the image ids used for training and validation (``split.json`` of the run).
+    zoom: the zoom-in crops (``data.zoom``) when enabled, else None; ``input_size`` is then
+    ``zoom.output_size``."""
 
     train: Dataset
     val: Dataset
@@ -278,6 +296,7 @@ class TrainingData:
     camera_K: np.ndarray | None
     camera_size: tuple[int, int] | None
     split: dict
+    zoom: ZoomConfig | None = None
 
 
 def _pairs(keys) -> list[list[int]]:
@@ -336,9 +355,10 @@ def _extra_sources(d: dict) -> tuple[list, list[dict]]:
     return sources, entries
 
 
-def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> TrainingData:
+def build_training_data(cfg_data, seed: int, dense_targets: bool = False, localizer_size=None) -> TrainingData:
     """The training and validation datasets and the object from the ``data`` config (module docstring).
 
+    localizer_size: (h, w) of the model's localiser (its whole-frame targets are added), or None.
     The training set concatenates the primary source (minus held-out images) and ``data.extra``.
     seed: the augmentation seed (the run's ``seed``).  The spec is checked first (:func:`check_data_config`)."""
     d = check_data_config(cfg_data)
@@ -349,11 +369,15 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
     separate = any(d["val"].get(k) is not None for k in _VAL_SOURCE_KEYS)
     train_src, val_src, train_keys, val_keys = (_separate_validation if separate else _held_out_validation)(d, full)
     extra, extra_entries = _extra_sources(d)
+    zoom = zoom_config(d["zoom"])
+    zoom = zoom if zoom.enabled else None
     train_ds, val_ds = training_datasets(
         [train_src, *extra],
         val_src,
         obj.keypoints_3d,
-        input_size=tuple(d["input_size"]),
+        input_size=zoom.output_size if zoom is not None else tuple(d["input_size"]),
+        zoom=zoom,
+        localizer_size=localizer_size,
         sigma_px=d["sigma_px"],
         seed=seed,
         on_error=d["on_error"],
@@ -376,4 +400,4 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False) -> Tra
         len(val_ds),
         len(val_keys),
     )
-    return TrainingData(train_ds, val_ds, obj, source_camera(full), source_camera_size(full), split)
+    return TrainingData(train_ds, val_ds, obj, source_camera(full), source_camera_size(full), split, zoom)

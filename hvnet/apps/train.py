@@ -80,6 +80,19 @@ def model_from_config(model_cfg, keypoints_3d) -> torch.nn.Module:
     return instantiate(cfg, _convert_="all")
 
 
+def localizer_size(model_cfg) -> tuple[int, int] | None:
+    """``model.localizer.input_size`` when the model config has an enabled localiser, else None."""
+    loc = to_plain(model_cfg.get("localizer")) if model_cfg is not None else None
+    if not loc or not loc.get("enabled", True):
+        return None
+    size = loc.get("input_size")
+    if not isinstance(size, list | tuple) or len(size) != 2:
+        raise ValueError(f"model.localizer.input_size: expected [H, W], got {size!r}")
+    return check_int(size[0], "model.localizer.input_size[0]", 8), check_int(
+        size[1], "model.localizer.input_size[1]", 8
+    )
+
+
 def _smoke_model_config(model_cfg, smoke):
     """debug=smoke: a narrow confidence net (``smoke.confidence_channels``) for a heatmap model."""
     channels = None if smoke is None else smoke.confidence_channels
@@ -231,7 +244,7 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     device = prepare_process(s.trainer, s.seed, dist_info)
     out_dir.mkdir(parents=True, exist_ok=True)
     _fill_smoke_root(cfg, out_dir, dist_info)
-    data = build_training_data(cfg.data, seed=s.seed)
+    data = build_training_data(cfg.data, seed=s.seed, localizer_size=localizer_size(cfg.model))
     if dist_info.is_main:
         write_split(out_dir / "split.json", data.split)
     model = model_from_config(_smoke_model_config(cfg.model, cfg.smoke), data.obj.keypoints_3d)
@@ -253,10 +266,11 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
         batch_size=d["batch_size"],
         num_workers=d["num_workers"],
         sigma_px=float(d["sigma_px"]),
-        input_size=tuple(d["input_size"]),
+        input_size=data.zoom.output_size if data.zoom is not None else tuple(d["input_size"]),
         seed=s.seed,
         camera_K=data.camera_K,
         camera_size=data.camera_size,
+        zoom=None if data.zoom is None else data.zoom.checkpoint_entry(),
         config=to_plain(cfg),
         device=device,
         dist_info=dist_info,

@@ -44,6 +44,15 @@ integer offset (a pure pixel copy).  In both, when the object cannot keep
 object uses its ground-truth mask: right for training and validation, a
 test-time pipeline needs a detector (or the full image) instead.
 
+Zoom-in (:class:`ZoomConfig`, ``data.zoom``): the output is an S×S crop of the object's box
+(the ground-truth visible mask's in training and validation, a localiser's at test time), side
+= max(w, h) × (1 + padding): the scale is no longer drawn from ``scale_range`` but is the one that
+makes every object the same apparent size, ``s = S / side``, and the box is jittered the
+way CDPN / GDR-Net's dynamic zoom-in does (:func:`hvnet.geometry.zoom.jitter_box`: centre
+± ``shift_jitter`` × the box size, side × 1 ± ``scale_jitter``) instead of ``translate_frac``;
+the roll θ and every photometric operation stay.  Without roll this is exactly
+:func:`hvnet.geometry.zoom.zoom_affine` (the map the runtime crops with).
+
 No flips: a mirror image is not the image of any pose of the same object.
 
 Photometric operations (training only, after the geometry) never touch K, R,
@@ -68,9 +77,11 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation, check_translation
 from hvnet.geometry import rot_z
+from hvnet.geometry.zoom import DZI_SCALE, DZI_SHIFT, ZOOM_PADDING, box_from_mask, check_box, jitter_box
 
 __all__ = [
     "AugmentConfig",
+    "ZoomConfig",
     "Augmented",
     "GeometryParams",
     "object_center",
@@ -164,6 +175,39 @@ class AugmentConfig:
     def identity(cls) -> AugmentConfig:
         """No augmentation: only the centred, integer-offset crop to the output size (validation)."""
         return cls(enabled=False)
+
+
+@dataclass(frozen=True)
+class ZoomConfig:
+    """``data.zoom``: scale-normalised S×S crops of the object's box (module docstring).
+
+    enabled; size S px; padding (side = max(w, h) × (1 + padding)); scale_jitter, shift_jitter:
+    dynamic zoom-in (GDR-Net's 0.25 / 0.25), training only.  Defaults equal configs/data/bop.yaml.
+    """
+
+    enabled: bool = True
+    size: int = 128
+    padding: float = ZOOM_PADDING
+    scale_jitter: float = DZI_SCALE
+    shift_jitter: float = DZI_SHIFT
+
+    def __post_init__(self) -> None:
+        if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)) or self.size < 8:
+            raise ValueError(f"zoom.size: expected an integer crop side >= 8 px, got {self.size!r}")
+        if not (math.isfinite(float(self.padding)) and float(self.padding) >= 0.0):
+            raise ValueError(f"zoom.padding: expected a number >= 0, got {self.padding!r}")
+        if not 0.0 <= float(self.scale_jitter) < 1.0:
+            raise ValueError(f"zoom.scale_jitter: expected 0 <= value < 1, got {self.scale_jitter!r}")
+        if not 0.0 <= float(self.shift_jitter) <= 1.0:
+            raise ValueError(f"zoom.shift_jitter: expected 0 <= value <= 1, got {self.shift_jitter!r}")
+
+    @property
+    def output_size(self) -> tuple[int, int]:
+        return (int(self.size), int(self.size))
+
+    def checkpoint_entry(self) -> dict | None:
+        """The checkpoint's ``zoom`` entry (None when disabled)."""
+        return {"size": int(self.size), "padding": float(self.padding)} if self.enabled else None
 
 
 @dataclass
@@ -314,15 +358,55 @@ def _fit_scale(mask, output_size) -> float:
     return min(1.0, w / (cols[-1] - cols[0] + 2.0), h / (rows[-1] - rows[0] + 2.0))
 
 
+def _box_scale(box, zoom: ZoomConfig) -> tuple[np.ndarray, float]:
+    side = max(box[2] - box[0] + 1.0, box[3] - box[1] + 1.0) * (1.0 + float(zoom.padding))
+    return np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0]), zoom.size / side
+
+
+def _zoom_geometry(rng, cfg: AugmentConfig, zoom: ZoomConfig, mask, K, R_m2c, t_m2c, box, train) -> GeometryParams:
+    """The zoom-in draw: the (jittered) box's centre to the crop centre at scale S / side."""
+    if box is None:
+        box = box_from_mask(mask)
+        if box is None:
+            raise ValueError("zoom: the visible mask is empty and no box was given")
+    box = check_box(box)
+    S = int(zoom.size)
+    c_out = np.array([(S - 1) / 2.0, (S - 1) / 2.0])
+    if train and cfg.enabled:
+        for _ in range(cfg.max_tries):
+            jb = jitter_box(box, rng, zoom.scale_jitter, zoom.shift_jitter)
+            c_src, s = _box_scale(jb, zoom)
+            theta = float(rng.uniform(-cfg.rotation_deg, cfg.rotation_deg))
+            A = geometric_transform(K, R_m2c, t_m2c, theta, s, c_src, c_out)[0]
+            if visible_fraction(mask, A, (S, S)) >= cfg.min_visible_fraction:
+                return GeometryParams(theta, s, c_src, c_out)
+    c_src, s = _box_scale(box, zoom)
+    return GeometryParams(0.0, s, c_src, c_out)
+
+
 def sample_geometry(
-    rng, cfg: AugmentConfig, mask, K, R_m2c, t_m2c, input_size, output_size=None, train=True
+    rng,
+    cfg: AugmentConfig,
+    mask,
+    K,
+    R_m2c,
+    t_m2c,
+    input_size,
+    output_size=None,
+    train=True,
+    zoom: ZoomConfig | None = None,
+    box=None,
 ) -> GeometryParams:
     """Draw (or, for ``train=False`` / ``cfg.enabled=False``, fix) the roll,
     scale and object placement; see the module docstring for the rules.
 
     input_size, output_size: (H, W); output_size None = keep the input size and
-    the object where it is (jitter still applies in training).
+    the object where it is (jitter still applies in training).  zoom: an enabled
+    :class:`ZoomConfig` makes the output its S×S crop of ``box`` (None: the visible
+    mask's box); output_size is then ignored.
     """
+    if zoom is not None and zoom.enabled:
+        return _zoom_geometry(rng, cfg, zoom, mask, K, R_m2c, t_m2c, box, train)
     c_src = object_center(mask, K, R_m2c, t_m2c)
     crop = output_size is not None
     out = tuple(input_size) if output_size is None else tuple(output_size)
@@ -517,13 +601,17 @@ def augment(
     train: bool = True,
     depth=None,
     mask_full=None,
+    zoom: ZoomConfig | None = None,
+    box=None,
 ) -> Augmented:
     """Geometry (exact, see module docstring), then in training: background,
     occlusion, colour jitter, blur, noise (each with its probability).
 
     rgb (H, W, 3) uint8; mask (H, W) bool visible; K (3, 3); R_m2c (3, 3);
     t_m2c (3,) mm; rng: numpy Generator; output_size (H', W') or None (keep);
-    depth (H, W) mm or None; mask_full (H, W) bool or None.
+    depth (H, W) mm or None; mask_full (H, W) bool or None; zoom: an enabled
+    :class:`ZoomConfig` → the S×S zoom-in crop of ``box`` (None: the visible mask's box),
+    ``output_size`` ignored.
     """
     cfg = AugmentConfig.identity() if cfg is None else cfg
     rgb = np.asarray(rgb)
@@ -533,10 +621,13 @@ def augment(
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != (h, w):
         raise ValueError(f"mask: expected shape ({h}, {w}), got {mask.shape}")
+    zoomed = zoom is not None and zoom.enabled
+    if zoomed:
+        output_size = zoom.output_size
     out = (h, w) if output_size is None else (int(output_size[0]), int(output_size[1]))
     _dsize(out)
 
-    g = sample_geometry(rng, cfg, mask, K, R_m2c, t_m2c, (h, w), output_size, train)
+    g = sample_geometry(rng, cfg, mask, K, R_m2c, t_m2c, (h, w), output_size, train, zoom, box)
     A, K2, R2, t2 = geometric_transform(K, R_m2c, t_m2c, g.theta_deg, g.scale, g.center_src, g.center_dst)
     identity = out == (h, w) and np.array_equal(A, np.array([[1.0, 0, 0], [0, 1.0, 0]]))
     if identity:
@@ -582,8 +673,10 @@ def augment(
     return Augmented(rgb2, mask2, K2, R2, t2, depth2, full2, A, info)
 
 
-def augment_sample(sample, rng, cfg: AugmentConfig | None = None, output_size=None, train: bool = True):
-    """:func:`augment` on a :class:`hvnet.data.records.Sample`.
+def augment_sample(
+    sample, rng, cfg: AugmentConfig | None = None, output_size=None, train: bool = True, zoom=None, box=None
+):
+    """:func:`augment` on a :class:`hvnet.data.records.Sample` (zoom, box: as :func:`augment`).
 
     Returns ``(Sample, Augmented)``: a new Sample (same ``obj_id``, ``source``,
     ``meta``) and the full result (``.affine``, ``.info``).
@@ -602,6 +695,8 @@ def augment_sample(sample, rng, cfg: AugmentConfig | None = None, output_size=No
         train,
         sample.depth,
         sample.mask_full,
+        zoom,
+        box,
     )
     new = Sample(
         rgb=a.rgb,

@@ -17,13 +17,15 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping, Sequence
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from hvnet.data.augment import AugmentConfig, augment
+from hvnet.data.augment import AugmentConfig, ZoomConfig, augment, warp_mask
 from hvnet.data.records import Sample
 from hvnet.data.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
+from hvnet.geometry.zoom import crop_camera, resize_affine
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -104,7 +106,12 @@ class KeypointDataset(Dataset):
     ``vectors`` and ``heatmaps`` (compute them on the training device with
     :func:`batch_vector_field` / :func:`batch_heatmaps` from ``mask`` and
     ``keypoints_2d``): at 480×640 with K = 9 they are 27 of the 31 float
-    channels an item carries to the main process.
+    channels an item carries to the main process.  zoom: an enabled
+    :class:`~hvnet.data.augment.ZoomConfig` makes every item the S×S zoom-in crop of the
+    object's visible-mask box (jittered in training; ``input_size`` is then ignored).
+    localizer_size: (h, w) — also give each item the whole frame resized to (h, w) for the
+    localiser (``loc_image``, ``loc_mask``; the same photometric augmentation, its own
+    roll / scale / shift draw), None: no localiser targets.
 
     ``ds[i]`` is a dict: image (3, H, W) float32; mask (H, W) float32 0/1
     (visible); keypoints_2d (K, 2) float32 px; visibility (K,) bool (in the
@@ -126,6 +133,8 @@ class KeypointDataset(Dataset):
         heatmap_support_px: int | None = None,
         visibility_margin: float = 0.0,
         dense_targets: bool = True,
+        zoom: ZoomConfig | None = None,
+        localizer_size=None,
     ):
         if on_error not in ("raise", "skip"):
             raise ValueError(f"on_error: expected 'raise' or 'skip', got {on_error!r}")
@@ -148,6 +157,14 @@ class KeypointDataset(Dataset):
         self.heatmap_support_px = heatmap_support_px
         self.visibility_margin = float(visibility_margin)
         self.dense_targets = bool(dense_targets)
+        if zoom is not None and not isinstance(zoom, ZoomConfig):
+            raise ValueError(f"zoom: expected a ZoomConfig or None, got {type(zoom).__name__}")
+        self.zoom = zoom if zoom is not None and zoom.enabled else None
+        if localizer_size is not None:
+            localizer_size = (int(localizer_size[0]), int(localizer_size[1]))
+            if min(localizer_size) < 8:
+                raise ValueError(f"localizer_size: expected (h, w) of at least 8 px, got {localizer_size}")
+        self.localizer_size = localizer_size
         self.epoch = 0
         self.skipped = 0
         self._kp_given = keypoints_3d
@@ -223,6 +240,7 @@ class KeypointDataset(Dataset):
             self.train,
             sample.depth,
             sample.mask_full,
+            self.zoom,
         )
         if not a.mask.any():
             raise SampleError("the visible mask is empty after augmentation / cropping")
@@ -248,12 +266,33 @@ class KeypointDataset(Dataset):
                 )
             item["vectors"] = torch.from_numpy(vector_field(a.mask, kp))
             item["heatmaps"] = torch.from_numpy(heatmaps(kp, h, w, self.sigma_px, support))
+        if self.localizer_size is not None:
+            item.update(self._localizer_item(index, sample))
         return item | {
             "K": torch.from_numpy(a.K.astype(np.float32)),
             "R_m2c": torch.from_numpy(a.R_m2c.astype(np.float32)),
             "t_m2c": torch.from_numpy(a.t_m2c.astype(np.float32)),
             "obj_id": torch.tensor(sample.obj_id, dtype=torch.int64),
             "index": torch.tensor(index, dtype=torch.int64),
+        }
+
+    def _localizer_item(self, index: int, sample: Sample) -> dict:
+        """The whole frame at the localiser's size (cv2.resize INTER_AREA, as the runtime does) and
+        its visible mask (warped with the same pixel map), augmented with their own draw."""
+        h, w = self.localizer_size
+        A = resize_affine(sample.mask.shape, (h, w))
+        rgb = cv2.resize(np.ascontiguousarray(sample.rgb), (w, h), interpolation=cv2.INTER_AREA)
+        mask = warp_mask(sample.mask, A, (h, w))
+        if not mask.any():  # an object smaller than a localiser pixel: its centre pixel
+            c = np.clip(np.rint(A[:, :2] @ np.argwhere(sample.mask).mean(axis=0)[::-1] + A[:, 2]), 0, [w - 1, h - 1])
+            mask[int(c[1]), int(c[0])] = True
+        full = None if sample.mask_full is None else warp_mask(sample.mask_full, A, (h, w))
+        rng = np.random.default_rng([self.seed, self.epoch, int(index), 1])
+        K = crop_camera(sample.K, A)
+        a = augment(rgb, mask, K, sample.R_m2c, sample.t_m2c, rng, self.augment, None, self.train, None, full)
+        return {
+            "loc_image": normalize_image(a.rgb, self.normalize),
+            "loc_mask": torch.from_numpy(a.mask.astype(np.float32)),
         }
 
     def __getitem__(self, index: int) -> dict:

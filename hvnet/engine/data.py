@@ -148,13 +148,18 @@ def training_datasets(
     augment: AugmentConfig | None,
     max_val_images: int | None,
     dense_targets: bool = False,
+    zoom=None,
+    localizer_size=None,
 ) -> tuple[Dataset, Dataset]:
     """``(train_ds, val_ds)``: augmented crops of every training source, unaugmented validation crops.
 
     keypoints_3d: (K, 3) mm, the one keypoint set of every source.  input_size: (H, W) crop px.
     sigma_px: heatmap σ.  on_error: ``skip`` | ``raise`` for a bad sample.  max_val_images:
     at most this many evenly spaced validation samples (None: all).  dense_targets: build the
-    vector field and heatmaps per sample (False: the loop builds them per batch on its device)."""
+    vector field and heatmaps per sample (False: the loop builds them per batch on its device).
+    zoom: a :class:`~hvnet.data.augment.ZoomConfig` (zoom-in crops of the ground-truth box, jittered
+    in training, unjittered in validation) or None; localizer_size: (h, w) whole-frame items for the
+    model's localiser, or None."""
     if not train_sources:
         raise ValueError("train_sources: at least one training source is required")
     common = dict(
@@ -164,6 +169,8 @@ def training_datasets(
         seed=check_int(seed, "seed"),
         on_error=str(on_error),
         dense_targets=bool(dense_targets),
+        zoom=zoom,
+        localizer_size=localizer_size,
     )
     parts = [KeypointDataset(src, augment=augment, train=True, **common) for src in train_sources]
     train_ds = parts[0] if len(parts) == 1 else ConcatDataset(parts)

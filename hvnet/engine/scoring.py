@@ -14,11 +14,17 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from hvnet.eval.metrics import add, add_recall, adds, proj2d, proj2d_recall, rotation_error_deg, translation_error
+from hvnet.geometry.zoom import box_from_mask, box_iou
 from hvnet.pose import ObjectInfo, keypoints_to_pose
+from hvnet.pose.localize import box_from_probability
 
-__all__ = ["PoseErrors", "score_batch"]
+__all__ = ["BOX_IOU_HIT", "PoseErrors", "box_hits", "score_batch"]
+
+#: A localised box counts as found at IoU ≥ this with the ground-truth visible-mask box (the detection standard).
+BOX_IOU_HIT = 0.5
 
 
 @dataclass
@@ -96,3 +102,17 @@ def score_batch(errors: PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -
         errors.proj.append(proj2d(pose.R, pose.t, R_gt, t_gt, obj.model_points, Kb))
         errors.rot.append(float(rotation_error_deg(pose.R, R_gt)))
         errors.trans.append(float(translation_error(pose.t, t_gt)))
+
+
+def box_hits(loc_logits, loc_mask) -> list[bool]:
+    """Per image of a validation batch: does the localiser's box (:func:`hvnet.pose.localize.box_from_probability`
+    on sigmoid(logits), at the localiser's resolution) reach IoU ≥ :data:`BOX_IOU_HIT` with the
+    box of the ground-truth visible mask?  No box → False."""
+    probs = torch.sigmoid(loc_logits.detach().float())[:, 0].cpu().numpy()
+    masks = loc_mask.detach().cpu().numpy() > 0.5
+    hits = []
+    for p, m in zip(probs, masks, strict=True):
+        gt = box_from_mask(m)
+        loc = box_from_probability(p)
+        hits.append(gt is not None and loc is not None and box_iou(loc.box, gt) >= BOX_IOU_HIT)
+    return hits

@@ -22,12 +22,13 @@ from hvnet.common.plain import to_plain
 __all__ = ["HEATMAP_REDUCTIONS", "LOSS_TERMS", "VAL_METRICS", "LogSettings", "LossSettings", "TrainerSettings"]
 
 #: The loss terms of the loop (``loss.weights`` names).
-LOSS_TERMS = ("vector_field", "segmentation", "heatmap", "keypoint")
+LOSS_TERMS = ("vector_field", "segmentation", "heatmap", "keypoint", "localizer")
 HEATMAP_REDUCTIONS = ("mean", "per_keypoint", "sum")
 #: The numbers a validation reports (:func:`hvnet.engine.train.evaluate`; also ``loss/<term>`` and
 #: ``loss/total``): what ``trainer.monitor`` / ``trainer.monitor_tiebreak`` may name, as ``val/<name>``.
 VAL_METRICS = (
     "kp_err_px",
+    "loc_box_recall",
     "add_s_recall",
     "proj2d_recall",
     "rot_err_deg_median",

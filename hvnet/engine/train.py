@@ -68,9 +68,16 @@ from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, c
 from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
 from hvnet.engine.distributed import DistInfo
 from hvnet.engine.rundir import remove_orphaned_temp_files, resume_checkpoint, resume_conflicts, strict_metrics
-from hvnet.engine.scoring import PoseErrors, score_batch
+from hvnet.engine.scoring import PoseErrors, box_hits, score_batch
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
-from hvnet.losses import heatmap_loss, keypoint_loss, segmentation_loss, total_loss, vector_field_loss
+from hvnet.losses import (
+    heatmap_loss,
+    keypoint_loss,
+    localizer_loss,
+    segmentation_loss,
+    total_loss,
+    vector_field_loss,
+)
 from hvnet.pose import ObjectInfo
 from hvnet.voting import hough_voting, ransac_voting
 
@@ -128,11 +135,15 @@ def _runs_heatmaps(model, stage: str) -> bool:
     return _net(model).predicts_heatmaps and stage != "stage1"
 
 
-def _forward(model, image: torch.Tensor, stage: str) -> dict:
-    """The network outputs the losses need, no voting (stage 1 only for a heatmap model in stage 1)."""
+def _forward(model, image: torch.Tensor, stage: str, localize: torch.Tensor | None = None) -> dict:
+    """The network outputs the losses need, no voting (stage 1 only for a heatmap model in stage 1);
+    ``localize``: the batch's whole frames for the model's localiser (zoom-in pass 1), or None."""
+    if localize is not None and getattr(_net(model), "localizer", None) is None:
+        localize = None
+    extra = {} if localize is None else {"localize": localize}
     if _net(model).predicts_heatmaps:
-        return model(image, vote=False, heatmaps=stage != "stage1")
-    return model(image, vote=False)
+        return model(image, vote=False, heatmaps=stage != "stage1", **extra)
+    return model(image, vote=False, **extra)
 
 
 def configure_stage(model, stage: str, freeze_stage1: bool = True) -> None:
@@ -184,6 +195,8 @@ def compute_losses(
             out["vectors"], vec_t.to(out["vectors"].dtype), mask, beta=loss.vector_field_beta
         )
         terms["segmentation"] = segmentation_loss(out["seg_logits"], mask)
+    if "loc_logits" in out and "loc_mask" in batch:
+        terms["localizer"] = localizer_loss(out["loc_logits"], batch["loc_mask"])
     if "heatmaps" in out and stage != "stage1":
         hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(kp2d, H, W, sigma_px)
         terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis, reduction=loss.heatmap_reduction)
@@ -375,7 +388,7 @@ def train_one_epoch(
         n_skipped += batch_skipped(batch)
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
-            out = _forward(model, batch["image"], stage)
+            out = _forward(model, batch["image"], stage, batch.get("loc_image"))
         terms = compute_losses(
             {k: v.float() if isinstance(v, torch.Tensor) else v for k, v in out.items()},
             batch,
@@ -442,6 +455,7 @@ def evaluate(
     net.eval()
     sums: dict[str, float] = {}
     errors, n_batches, n_skipped, panel_done = PoseErrors(), 0, 0, False
+    loc_hits: list[bool] = []
     total = len(loader) if limit is None else min(len(loader), int(limit))
     for i, batch in enumerate(_progress(loader, progress, total=total, leave=False, desc="validate")):
         if limit is not None and i >= int(limit):
@@ -451,8 +465,10 @@ def evaluate(
             continue
         batch = _to(batch, device, channels_last)
         with autocast(device, amp, amp_dtype):
-            out = _forward(net, batch["image"], stage)
+            out = _forward(net, batch["image"], stage, batch.get("loc_image"))
         out = {k: v.float() for k, v in out.items()}
+        if "loc_logits" in out:
+            loc_hits += box_hits(out["loc_logits"], batch["loc_mask"])
         _, logged = total_loss(compute_losses(out, batch, loss, stage, sigma_px), loss.weights)
         for k, v in logged.items():
             sums[k] = sums.get(k, 0.0) + v
@@ -468,6 +484,8 @@ def evaluate(
     result.update(
         errors.summary(obj.diameter_mm), skipped=n_skipped, voting="hough" if _runs_heatmaps(net, stage) else "ransac"
     )
+    if loc_hits:
+        result["loc_box_recall"] = float(np.mean(loc_hits))
     return result
 
 
@@ -845,6 +863,7 @@ def _start(
     input_size: tuple,
     camera_K,
     camera_size,
+    zoom,
     config,
     device: torch.device,
     dist_info: DistInfo,
@@ -864,6 +883,7 @@ def _start(
         input_size=tuple(input_size),
         camera_K=camera_K,
         camera_size=camera_size,
+        zoom=None if zoom is None else dict(zoom),
         config=None if config is None else to_plain(config),
     )
     return _Run(
@@ -909,6 +929,7 @@ def fit(
     seed: int,
     camera_K=None,
     camera_size=None,
+    zoom: Mapping | None = None,
     config: Mapping | None = None,
     device: torch.device | None = None,
     dist_info: DistInfo = _ONE_PROCESS,
@@ -921,8 +942,9 @@ def fit(
     that train in ``stage``; scheduler: ``optimizer → scheduler`` (stepped once per epoch) or None.
     batch_size (≥ 1) / num_workers (≥ 0): of the loaders; sigma_px: the heatmap σ of the targets;
     input_size: (H, W) crops (recorded in the checkpoints with ``camera_K``, ``camera_size`` — the
-    (H, W) of the frames ``camera_K`` belongs to — and ``config``, the
-    run's plain config, which a resume compares).  device: from :func:`prepare_process` (None:
+    (H, W) of the frames ``camera_K`` belongs to —, ``zoom`` — ``{"size", "padding"}`` of a zoom-in
+    model, whose input_size is (S, S), or None — and ``config``, the run's plain config, which a
+    resume compares).  device: from :func:`prepare_process` (None:
     ``trainer.device``).  Summary keys: ``stage, model, epochs, steps, seconds, val, best,
     history, train_skipped, val_skipped, object, device, world_size, checkpoints`` (the files that
     exist), ``amp, channels_last, stopped_by_time_budget`` (+ ``already_finished`` for a resume of a
@@ -949,6 +971,7 @@ def fit(
         input_size=input_size,
         camera_K=camera_K,
         camera_size=camera_size,
+        zoom=zoom,
         config=config,
         device=device,
         dist_info=dist_info,

@@ -63,6 +63,7 @@ from torch import nn
 from hvnet.common.checks import as_float_array, check_finite, check_shape
 from hvnet.common.plain import to_plain
 from hvnet.models.confidence import ConfidenceNet
+from hvnet.models.localizer import Localizer
 from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
 from hvnet.pose.postprocess import RansacParams
 from hvnet.voting import hough_voting, ransac_voting
@@ -103,6 +104,19 @@ def _build_stage1(num_keypoints: int, backbone, stage1) -> VectorFieldStage:
     return VectorFieldStage(num_keypoints=num_keypoints, **kwargs)
 
 
+def _build_localizer(localizer) -> Localizer | None:
+    """None / a mapping with ``enabled`` false → no localiser; a mapping of
+    :class:`~hvnet.models.localizer.Localizer` arguments or an instance → that."""
+    if localizer is None or isinstance(localizer, Localizer):
+        return localizer
+    if not isinstance(localizer, Mapping):
+        raise ValueError(f"localizer: expected a Localizer, a mapping or None, got {type(localizer).__name__}")
+    kwargs = to_plain(localizer)
+    if not kwargs.pop("enabled", True):
+        return None
+    return Localizer(**kwargs)
+
+
 def _keypoints_buffer(keypoints_3d, num_keypoints: int):
     if keypoints_3d is None:
         return None
@@ -122,11 +136,12 @@ def _check_image(image) -> None:
 class _Assembly(nn.Module):
     """Stage-1 plumbing shared by HVNet and PVNet."""
 
-    def _init_common(self, num_keypoints, backbone, stage1, keypoints_3d) -> None:
+    def _init_common(self, num_keypoints, backbone, stage1, keypoints_3d, localizer=None) -> None:
         if int(num_keypoints) < 1:
             raise ValueError(f"num_keypoints: must be ≥ 1, got {num_keypoints}")
         self.num_keypoints = int(num_keypoints)
         self.stage1 = _build_stage1(self.num_keypoints, backbone, stage1)
+        self.localizer = _build_localizer(localizer)
         kp = _keypoints_buffer(keypoints_3d, self.num_keypoints)
         if kp is not None:
             self.register_buffer("keypoints_3d", kp)  # (K, 3) mm, model frame; saved in the state_dict
@@ -166,6 +181,14 @@ class _Assembly(nn.Module):
         """``forward(image, vote=False)``: the network outputs the losses need, no voting."""
         return self.forward(image, vote=False)
 
+    def _localize(self, out: dict, frames: torch.Tensor | None) -> dict:
+        """Add the localiser's ``loc_logits`` for ``frames`` (whole frames at its input size)."""
+        if frames is not None:
+            if self.localizer is None:
+                raise ValueError("localize: this model has no localizer (model.localizer.enabled=false)")
+            out.update(self.localizer(frames))
+        return out
+
     @classmethod
     def from_stage1(cls, other: nn.Module, copy: bool = False, **kwargs):
         """This assembly around ``other``'s stage 1 (an HVNet, PVNet or VectorFieldStage):
@@ -173,10 +196,16 @@ class _Assembly(nn.Module):
         ``PVNet.from_stage1(hvnet)`` is the fair PVNet baseline on HVNet's backbone."""
         stage1, num_kp, kp3d = _stage1_of(other, copy)
         kwargs.setdefault("keypoints_3d", kp3d)
+        loc = getattr(other, "localizer", None)
+        if loc is not None and "localizer" not in kwargs:
+            kwargs["localizer"] = _copy.deepcopy(loc) if copy else loc
         return cls(num_keypoints=num_kp, stage1=stage1, **kwargs)
 
     def _stage1_hparams(self) -> dict:
         return dict(self.stage1.config)
+
+    def _localizer_hparams(self) -> dict | None:
+        return None if self.localizer is None else self.localizer.config
 
 
 class HVNet(_Assembly):
@@ -208,9 +237,10 @@ class HVNet(_Assembly):
         voting: Mapping | None = None,
         keypoints_3d=None,
         confidence_features: bool = False,
+        localizer: Localizer | Mapping | None = None,
     ):
         super().__init__()
-        self._init_common(num_keypoints, backbone, stage1, keypoints_3d)
+        self._init_common(num_keypoints, backbone, stage1, keypoints_3d, localizer)
         self.confidence_features = bool(confidence_features)
         in_ch = 2 * self.num_keypoints + 1 + (self.stage1.feature_channels if self.confidence_features else 0)
         if isinstance(confidence, ConfidenceNet):
@@ -239,6 +269,7 @@ class HVNet(_Assembly):
             },
             "voting": dict(self.voting),
             "confidence_features": self.confidence_features,
+            "localizer": self._localizer_hparams(),
         }
 
     def confidence_input(self, s1: dict) -> torch.Tensor:
@@ -248,10 +279,14 @@ class HVNet(_Assembly):
             parts.append(s1["features"])
         return torch.cat(parts, dim=1)
 
-    def forward(self, image: torch.Tensor, vote: bool = True, heatmaps: bool = True) -> dict:
-        """``heatmaps=False`` (implies no voting): stage 1 only, for stage-1 training."""
+    def forward(
+        self, image: torch.Tensor, vote: bool = True, heatmaps: bool = True, localize: torch.Tensor | None = None
+    ) -> dict:
+        """``heatmaps=False`` (implies no voting): stage 1 only, for stage-1 training.
+        ``localize``: whole frames for the localiser (adds ``loc_logits``; training)."""
         s1 = self.forward_stage1(image)
         out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
+        self._localize(out, localize)
         if not heatmaps:
             return out
         conf = self.confidence(self.confidence_input(s1))
@@ -289,9 +324,10 @@ class PVNet(_Assembly):
         stage1: VectorFieldStage | Mapping | None = None,
         voting: Mapping | None = None,
         keypoints_3d=None,
+        localizer: Localizer | Mapping | None = None,
     ):
         super().__init__()
-        self._init_common(num_keypoints, backbone, stage1, keypoints_3d)
+        self._init_common(num_keypoints, backbone, stage1, keypoints_3d, localizer)
         self.voting = voting
 
     @property
@@ -307,11 +343,17 @@ class PVNet(_Assembly):
 
     @property
     def hparams(self) -> dict:
-        return {"num_keypoints": self.num_keypoints, "stage1": self._stage1_hparams(), "voting": dict(self._voting)}
+        return {
+            "num_keypoints": self.num_keypoints,
+            "stage1": self._stage1_hparams(),
+            "voting": dict(self._voting),
+            "localizer": self._localizer_hparams(),
+        }
 
-    def forward(self, image: torch.Tensor, vote: bool = True) -> dict:
+    def forward(self, image: torch.Tensor, vote: bool = True, localize: torch.Tensor | None = None) -> dict:
         s1 = self.forward_stage1(image)
         out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
+        self._localize(out, localize)
         if vote:
             with torch.no_grad():
                 v = ransac_voting(s1["mask_prob"].detach(), s1["vectors"].detach(), self.ransac_params)

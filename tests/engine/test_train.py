@@ -52,7 +52,13 @@ def test_every_train_config_composes_and_instantiates():
         assert opt.param_groups[0]["lr"] == pytest.approx(cfg.optim.lr) and sched is not None
         if overrides in (["experiment=seed001"], ["experiment=hvnet_paper"]):
             assert (cfg.trainer.epochs, cfg.sched.step_size, cfg.sched.gamma) == (300, 20, 0.5)
-            assert dict(cfg.loss.weights) == {"vector_field": 1.0, "segmentation": 1.0, "heatmap": 1.0, "keypoint": 0.0}
+            assert dict(cfg.loss.weights) == {
+                "vector_field": 1.0,
+                "segmentation": 1.0,
+                "heatmap": 1.0,
+                "keypoint": 0.0,
+                "localizer": 1.0,
+            }
         if overrides == ["experiment=pvnet"]:
             assert cfg.trainer.epochs == 240 and cfg.trainer.grad_clip == 40.0
             assert list(cfg.sched.milestones) == list(range(20, 221, 20)) and type(model).__name__ == "PVNet"
@@ -102,9 +108,12 @@ def test_overfit_one_batch_loss_drops_tenfold(tiny_bop, tmp_path):
         ["debug=overfit", "model=pvnet", f"data.root={tiny_bop}", f"out_dir={tmp_path}", "trainer.progress=false"]
     )
     s = train_from_config(cfg)
-    losses = [r["train"]["total"] for r in s["history"]]
-    assert len(losses) == cfg.trainer.epochs
-    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
+    first, last = s["history"][0]["train"], s["history"][-1]["train"]
+    assert len(s["history"]) == cfg.trainer.epochs
+    stage1 = [first["vector_field"] + first["segmentation"], last["vector_field"] + last["segmentation"]]
+    assert stage1[1] < stage1[0] / 10, stage1
+    # the localiser's BCE + Dice on 48×64 frames: it learns too (measured 1.13 → 0.29 in 100 steps)
+    assert last["localizer"] < first["localizer"] / 3, (first["localizer"], last["localizer"])
 
 
 def test_non_finite_loss_stops_naming_step_and_terms(tiny_bop, tmp_path):

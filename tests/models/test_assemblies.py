@@ -254,3 +254,26 @@ def test_backbone_block_conflicting_with_a_built_stage1_is_refused():
     with pytest.raises(ValueError, match="backbone"):
         HVNet(K, stage1=stage, backbone={"weights": "/nonexistent.pth"})
     assert PVNet(K, stage1=stage, backbone={"weights": None, "output_stride": 8}).stage1 is stage
+
+
+def test_localizer_travels_with_the_assembly():
+    """The zoom-in localiser: built from its config, in hparams, shared by PVNet.from_stage1, rebuilt."""
+    from hvnet.models.localizer import Localizer
+
+    stage1 = {"fc_dim": 16, "decoder_channels": [8, 8, 8, 8]}
+    conf = {"channels": [4, 4, 4, 4]}
+    hv = HVNet(num_keypoints=3, stage1=stage1, confidence=conf, localizer={"input_size": [24, 32]})
+    assert isinstance(hv.localizer, Localizer) and hv.hparams["localizer"]["input_size"] == [24, 32]
+    out = hv(torch.zeros(2, 3, 32, 32), vote=False, localize=torch.zeros(2, 3, 24, 32))
+    assert out["loc_logits"].shape == (2, 1, 24, 32)
+    pv = PVNet.from_stage1(hv)
+    assert pv.localizer is hv.localizer
+    again = HVNet(**hv.hparams)
+    again.load_state_dict(hv.state_dict())
+    assert again.localizer.config == hv.localizer.config
+    off = HVNet(num_keypoints=3, stage1=stage1, confidence={"channels": [4, 4, 4, 4]}, localizer={"enabled": False})
+    assert off.localizer is None and off.hparams["localizer"] is None
+    with pytest.raises(ValueError, match="no localizer"):
+        off(torch.zeros(1, 3, 32, 32), vote=False, localize=torch.zeros(1, 3, 24, 32))
+    with pytest.raises(ValueError, match="localizer.input_size"):
+        Localizer(input_size=[4, 4])

@@ -1,0 +1,191 @@
+"""Object-centric zoom-in: box → scale-normalised square crop → and back, exactly.
+
+Conventions: docs/ARCHITECTURE.md §1 (pixel centres at integers, x right, y down; boxes
+``(x0, y0, x1, y1)`` in pixels, inclusive pixel centres, so a one-pixel box has x0 = x1).
+
+The crop of a box is one 2D map ``A = [[s, 0, bx], [0, s, by]]`` (frame pixel → crop pixel):
+the box centre c goes to the crop centre ``((S − 1) / 2, (S − 1) / 2)`` and the box's longer
+side × (1 + padding) spans the crop's S pixels, ``s = S / (max(w, h) · (1 + padding))`` with
+w, h the box's extent in pixels (x1 − x0 + 1).  Because A is an isotropic scale plus a
+translation it is exactly a new pinhole camera, ``K' = A₃ K`` (A₃ = A with the row [0, 0, 1]):
+fx, fy, cx, cy scale and shift, R and t do not change, and
+``project(X, K', R, t) = A · project(X, K, R, t)`` for every point.  Keypoints found in the crop
+go back with the inverse map (:func:`invert_affine`), their 2×2 covariances with
+``L Σ Lᵀ``, ``L = 1 / s`` (:func:`covariance_to_frame`), and PnP runs with the frame's K.
+
+Training draws the box from the ground-truth visible mask and jitters it the way CDPN /
+GDR-Net's *dynamic zoom-in* does (:func:`jitter_box`): the centre moves by up to
+``shift`` × the box size, the side scales by 1 ± ``scale``, both uniform.  At test time
+the box comes from a localiser (pass 1), or, for sequences, from the previous frame's pose
+(:func:`projected_box`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hvnet.common.checks import check_camera_matrix
+
+__all__ = [
+    "ZOOM_PADDING",
+    "DZI_SCALE",
+    "DZI_SHIFT",
+    "check_box",
+    "box_from_mask",
+    "projected_box",
+    "box_iou",
+    "jitter_box",
+    "zoom_affine",
+    "invert_affine",
+    "affine_points",
+    "crop_camera",
+    "covariance_to_frame",
+    "resize_affine",
+    "box_to_frame",
+]
+
+#: Padding of the crop around the box: side = max(w, h) × (1 + padding).  GDR-Net's DZI pad
+#: scale 1.5 (CDPN the same): half the box again, so jittered boxes keep the whole object.
+ZOOM_PADDING = 0.5
+#: Dynamic zoom-in jitter (GDR-Net ``DZI_SCALE_RATIO`` / ``DZI_SHIFT_RATIO``, both 0.25).
+DZI_SCALE = 0.25
+DZI_SHIFT = 0.25
+
+
+def check_box(box, name: str = "box") -> np.ndarray:
+    """(4,) float64 ``(x0, y0, x1, y1)`` with x0 ≤ x1, y0 ≤ y1, finite; else ValueError naming ``name``."""
+    try:
+        b = np.asarray(box, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected 4 finite numbers (x0, y0, x1, y1), got {box!r}") from None
+    if b.shape != (4,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"{name}: expected 4 finite numbers (x0, y0, x1, y1), got {box!r}")
+    if b[2] < b[0] or b[3] < b[1]:
+        raise ValueError(f"{name}: expected x0 <= x1 and y0 <= y1, got {b.tolist()}")
+    return b
+
+
+def box_from_mask(mask) -> np.ndarray | None:
+    """The bounding box (4,) of a bool mask's true pixels (inclusive), or None when it is empty."""
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"mask: expected shape (H, W), got {m.shape}")
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(m.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1], rows[-1]], dtype=np.float64)
+
+
+def projected_box(points, K, R_m2c, t_m2c) -> np.ndarray | None:
+    """The box of model points (N, 3) mm projected with (K, R, t); None when any is behind the camera."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    Xc = P @ np.asarray(R_m2c, dtype=np.float64).T + np.asarray(t_m2c, dtype=np.float64).reshape(3)
+    if P.shape[0] == 0 or np.any(Xc[:, 2] <= 1e-6):
+        return None
+    uv = Xc @ check_camera_matrix(K).T
+    uv = uv[:, :2] / uv[:, 2:3]
+    if not np.all(np.isfinite(uv)):
+        return None
+    return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two inclusive pixel boxes (each pixel has area 1)."""
+    a, b = check_box(a, "a"), check_box(b, "b")
+    iw = min(a[2], b[2]) - max(a[0], b[0]) + 1.0
+    ih = min(a[3], b[3]) - max(a[1], b[1]) + 1.0
+    if iw <= 0 or ih <= 0:
+        return 0.0
+    inter = iw * ih
+    area = lambda x: (x[2] - x[0] + 1.0) * (x[3] - x[1] + 1.0)  # noqa: E731
+    return float(inter / (area(a) + area(b) - inter))
+
+
+def jitter_box(box, rng, scale: float = DZI_SCALE, shift: float = DZI_SHIFT) -> np.ndarray:
+    """Dynamic zoom-in: centre + U(−shift, shift) × (w, h), size × U(1 − scale, 1 + scale)."""
+    b = check_box(box)
+    if not (0.0 <= float(scale) < 1.0) or not (0.0 <= float(shift) <= 1.0):
+        raise ValueError(f"scale, shift: expected 0 <= scale < 1 and 0 <= shift <= 1, got {scale}, {shift}")
+    w, h = b[2] - b[0] + 1.0, b[3] - b[1] + 1.0
+    c = np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0])
+    c = c + rng.uniform(-shift, shift, size=2) * np.array([w, h])
+    f = float(rng.uniform(1.0 - scale, 1.0 + scale))
+    hw, hh = (w * f - 1.0) / 2.0, (h * f - 1.0) / 2.0
+    return np.array([c[0] - max(hw, 0.0), c[1] - max(hh, 0.0), c[0] + max(hw, 0.0), c[1] + max(hh, 0.0)])
+
+
+def zoom_affine(box, size: int, padding: float = ZOOM_PADDING) -> np.ndarray:
+    """The (2, 3) frame → crop map of ``box`` into an S×S crop (module docstring)."""
+    b = check_box(box)
+    S = int(size)
+    if S < 1:
+        raise ValueError(f"size: expected a positive crop side, got {size}")
+    if not (float(padding) >= 0.0 and math.isfinite(float(padding))):
+        raise ValueError(f"padding: expected a finite value >= 0, got {padding}")
+    side = max(b[2] - b[0] + 1.0, b[3] - b[1] + 1.0) * (1.0 + float(padding))
+    s = S / side
+    c = np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0])
+    t = (S - 1) / 2.0 - s * c
+    return np.array([[s, 0.0, t[0]], [0.0, s, t[1]]])
+
+
+def invert_affine(A) -> np.ndarray:
+    """The inverse (2, 3) map of an invertible (2, 3) affine."""
+    A = np.asarray(A, dtype=np.float64)
+    if A.shape != (2, 3):
+        raise ValueError(f"A: expected shape (2, 3), got {A.shape}")
+    L = A[:, :2]
+    if abs(np.linalg.det(L)) < 1e-12:
+        raise ValueError("A: the affine map is singular")
+    Li = np.linalg.inv(L)
+    return np.concatenate([Li, -(Li @ A[:, 2])[:, None]], axis=1)
+
+
+def affine_points(A, points) -> np.ndarray:
+    """Map points (..., 2) px with a (2, 3) affine."""
+    A = np.asarray(A, dtype=np.float64)
+    P = np.asarray(points, dtype=np.float64)
+    if P.shape[-1:] != (2,):
+        raise ValueError(f"points: expected shape (..., 2), got {P.shape}")
+    return P @ A[:, :2].T + A[:, 2]
+
+
+def crop_camera(K, A) -> np.ndarray:
+    """``K' = A₃ K``: the pinhole camera of the crop (A: scale + translation, no rotation)."""
+    K = check_camera_matrix(K)
+    A = np.asarray(A, dtype=np.float64)
+    if A.shape != (2, 3) or abs(A[0, 1]) > 1e-12 or abs(A[1, 0]) > 1e-12:
+        raise ValueError(f"A: expected a (2, 3) scale + translation map, got {A.tolist()}")
+    K2 = np.vstack([A, [0.0, 0.0, 1.0]]) @ K
+    K2[1, 0] = K2[2, 0] = K2[2, 1] = 0.0
+    K2[2, 2] = 1.0
+    return K2
+
+
+def covariance_to_frame(cov, A) -> np.ndarray:
+    """2×2 keypoint covariances (..., 2, 2) px² of the crop → the frame: ``L Σ Lᵀ``, L = A⁻¹'s linear part."""
+    L = invert_affine(A)[:, :2]
+    C = np.asarray(cov, dtype=np.float64)
+    return L @ C @ L.T
+
+
+def resize_affine(src_size, dst_size) -> np.ndarray:
+    """The map of ``cv2.resize`` from (H, W) to (H', W') (pixel centres): x' = (x + 0.5) W'/W − 0.5."""
+    (h, w), (h2, w2) = (tuple(int(v) for v in s) for s in (src_size, dst_size))
+    if min(h, w, h2, w2) < 1:
+        raise ValueError(f"src_size, dst_size: expected positive (H, W), got {src_size}, {dst_size}")
+    sx, sy = w2 / w, h2 / h
+    return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])
+
+
+def box_to_frame(box, A) -> np.ndarray:
+    """A box in a resized image's pixels back to the frame through the frame → image map ``A``
+    (each pixel's extent is kept: the box's outer edges ±0.5 are mapped, then ∓0.5 again)."""
+    b = check_box(box)
+    Ai = invert_affine(A)
+    lo = affine_points(Ai, b[:2] - 0.5) + 0.5
+    hi = affine_points(Ai, b[2:] + 0.5) - 0.5
+    return np.concatenate([np.minimum(lo, hi), np.maximum(lo, hi)])
