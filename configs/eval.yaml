@@ -6,6 +6,8 @@
 #   hvnet eval ckpt=HV.pt 'onnx=[model.onnx,model_int8.onnx]' data.root=DIR  # + the exported files (int8 accuracy cost)
 #   hvnet eval data=linemod data.root=DIR data.obj_name=cat ckpt=HV.pt  # a LINEMOD / PVNet-layout folder
 #   hvnet eval debug=smoke                                        # a tiny self-made sequence + random-weight checkpoint
+#   hvnet eval ckpt=ZOOM.pt data.root=data/ring_seq track=true    # a zoom-in model: localiser → crop → keypoints, + tracking
+#   hvnet eval ckpt=ZOOM.pt crop=gt data.root=DIR                 # the oracle-localisation ablation (ground-truth boxes)
 # Outputs (Hydra's run dir): metrics.json {"hvnet": {...}, "pvnet": {...}}, metrics.md, per_image.csv,
 # bop19/<method>_<dataset>-<split>.csv (bop_toolkit's rule; LINEMOD layout: _lm-test), eval_info.json, plots/ (error CDFs; Fig. 16/17 curves), overlays/.
 defaults:
@@ -25,7 +27,12 @@ data:                      # what evaluation changes in the data group (root, sc
   min_visib_fract: 0.0
   max_images: null         # evaluate at most this many instances (evenly spaced)
 pnp: [epnp, epnp_refine, weighted]   # columns of the tables; the first is the top level of metrics.json
-input_size: null           # null: whole images; [H, W]: crops centred on the object's visible mask (GT localisation)
+input_size: null           # null: whole images; [H, W]: crops centred on the object's visible mask (GT localisation; whole-frame models)
+crop: auto                 # a zoom-in checkpoint (ckpt zoom set) on whole frames: auto = localizer (pass 1 → its S×S crop →
+                           #   pass 2, keypoints back to the frame) | gt = the ground-truth visible-mask box (the oracle-localisation
+                           #   ablation, labelled so in every report) | none = whole frames (auto for a whole-frame checkpoint)
+track: false               # zoom-in only: also a tracking pass (next box = the previous estimate's projected model box while ok,
+                           #   else pass 1 again); the sequence tables for both
 batch_size: 1
 device: auto               # auto | cpu | cuda
 threads: null              # torch intra-op threads (null: torch's default)

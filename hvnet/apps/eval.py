@@ -5,7 +5,10 @@ methods (:func:`hvnet.eval.methods.load_eval_models`), builds the sample source
 (:func:`hvnet.apps.data.source_from_config`) and the object the metrics measure with
 (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` points when the BOP dataset
 has them, ``eval.diameters``), runs :func:`hvnet.eval.loop.evaluate_models`
-and writes the run directory (:func:`hvnet.eval.report.write_reports`).
+and writes the run directory (:func:`hvnet.eval.report.write_reports`).  A zoom-in checkpoint
+is evaluated on whole frames through its two passes (``crop``: ``auto`` = its localiser;
+``gt`` = the oracle-localisation ablation), ``track=true`` adds the tracking pass
+(:mod:`hvnet.eval.crops`).
 
 ``debug=smoke`` (``configs/debug/smoke.yaml``'s ``smoke:`` block) first makes its own
 tiny run in ``out_dir``: the HVNet paper's translation sequence rendered by
@@ -210,6 +213,10 @@ def run_eval(cfg) -> dict:
         indices=_spread_indices(len(source), data["max_images"]),
         num_examples=int(c["num_overlays"]),
         normalize=methods.normalize,
+        zoom=methods.zoom,
+        crop=str(c["crop"]),
+        localizer=methods.localizer,
+        track=bool(c["track"]),
     )
     result.info.update(
         ckpt=None if ckpt is None else str(ckpt),

@@ -6,6 +6,9 @@ keeps working:
 
 * :mod:`hvnet.eval.records`: :data:`ORACLE`, :class:`PoseRecord`, :class:`EvalResult`;
 * :mod:`hvnet.eval.loop`: :func:`evaluate_models` (the protocol, per instance and method);
+* :mod:`hvnet.eval.crops`: what a zoom-in model's pass 2 sees (:data:`CROP_MODES`: the
+  localiser's box, the ground truth's — the oracle-localisation ablation —, whole frames;
+  :data:`CROP_LABELS`, how the reports name them);
 * :mod:`hvnet.eval.summary`: :func:`summarize` (recalls, errors, runtime);
 * :mod:`hvnet.eval.sequence`: the HVNet paper's (Information 2022) Tables 1–2:
   :data:`PAPER_TABLE1`, :data:`PAPER_TABLE2`, :func:`find_sequence`, :func:`sequence_tables`;
@@ -22,6 +25,7 @@ The Hydra entry ``hvnet eval`` is :func:`hvnet.apps.eval.run_eval`; the smoke da
 
 from __future__ import annotations
 
+from hvnet.eval.crops import CROP_LABELS, CROP_MODES
 from hvnet.eval.loop import DEFAULT_PNP, evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
@@ -35,6 +39,8 @@ __all__ = [
     "PNP_VARIANTS",
     "DEFAULT_PNP",
     "COVARIANCE_FLOOR_PX2",
+    "CROP_MODES",
+    "CROP_LABELS",
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "PoseRecord",

@@ -14,6 +14,17 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   localisation, as training validation crops; ``K`` shifted accordingly, the
   pose unchanged); each method gets the input kind it declares
   (:mod:`hvnet.eval.inputs`: normalised floats, or the uint8 bytes for an exported file);
+* a zoom-in model (``zoom`` set, :mod:`hvnet.eval.crops`) runs on the whole frame in two
+  passes instead: the box of the frame (``crop="localizer"``: the localiser's, no ground
+  truth read; ``crop="gt"``: the ground-truth visible mask's, the oracle-localisation
+  ablation), then every torch method on THE SAME S×S crop of it (a fair comparison), its
+  keypoints and covariances mapped back to the frame; PnP and every error use the frame's K
+  and pixels.  No box → every such method's record is ``no_object`` (a miss in the recalls).
+  An exported zoom-in file (input kind ``"frame"``) runs the onboard runtime's own two passes
+  on the frame (``crop="gt"``: given the ground-truth box).  The oracle needs no box;
+* ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order,
+  each method's box from its own previous estimate (the default PnP variant's pose,
+  :func:`hvnet.eval.crops.tracked_box`) while that was ``ok``, else the frame's box as above;
 * keypoints → pose through the one policy of the torch and the onboard side,
   :func:`hvnet.pose.keypoints_to_pose` with the variant's :class:`~hvnet.pose.PnPSpec`:
   ``no_object`` when the model's mask (where it gives one) has fewer than
@@ -34,11 +45,15 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
 Images or objects that cannot be evaluated (a reader error, an object missing
 from ``objects``, keypoints behind the camera, …) are counted and listed in
 :attr:`EvalResult.skipped`, never fatal.  The summary is :func:`hvnet.eval.summary.summarize`'s,
-the HVNet paper's sequence tables :func:`hvnet.eval.sequence.sequence_tables`'.
+the HVNet paper's sequence tables :func:`hvnet.eval.sequence.sequence_tables`' (for the
+tracking pass too).
 
 Timings: the network time runs from the call to the end of the model's last
 direct child module (forward hooks: stage 1, and HVNet's confidence net); the
-rest of ``forward`` is the voting.  On CUDA each mark synchronises the device.
+rest of ``forward`` is the voting.  On CUDA each mark synchronises the device.  Zoom-in runs
+add pass 1 (``time_localize_s``: resize, normalisation, localiser, box; shared evenly by the
+frames of a batch) and the crop (``time_crop_s``: the warp); an exported file reports its
+runtime's own timings.
 """
 
 from __future__ import annotations
@@ -55,7 +70,28 @@ import torch
 from tqdm.auto import tqdm
 
 from hvnet.data.augment import augment_sample
-from hvnet.eval.inputs import input_kind, method_input
+from hvnet.eval.crops import (
+    BOX_IOU_THRESHOLD,
+    BOX_TRACK,
+    CROP_AUTO,
+    CROP_GT,
+    CROP_LABELS,
+    CROP_LOCALIZER,
+    CROP_NONE,
+    FrameLocalizer,
+    FrameView,
+    Zoom,
+    boxes_iou,
+    crop_view,
+    gt_box,
+    gt_view,
+    no_box_view,
+    resolve_crop,
+    to_frame,
+    tracked_box,
+    whole_frame_view,
+)
+from hvnet.eval.inputs import INPUT_FRAME, input_kind, method_input
 from hvnet.eval.metrics import ModelPointIndex, add, proj2d, rotation_error_deg, translation_error
 from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import find_sequence, sequence_tables
@@ -156,6 +192,53 @@ def _example_indices(idx: list[int], num_examples: int) -> set[int]:
     return {idx[k] for k in np.unique(np.linspace(0, len(idx) - 1, num_examples).round().astype(int)).tolist()}
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """How the run's methods see the frames (:mod:`hvnet.eval.crops`)."""
+
+    mode: str  # the resolved crop mode
+    zoom: Zoom | None  # the torch methods' zoom-in (None: whole frames)
+    localizer: torch.nn.Module | None  # pass 1 of the torch methods (crop="localizer")
+    track: bool
+
+
+def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
+    """The run's crop plan, or ValueError naming the argument that makes it impossible.
+
+    Zoom-in torch methods (``zoom`` set) and zoom-in exports (input kind ``"frame"``) may be
+    mixed; a whole-frame method (``zoom`` None with torch methods, or a method whose own
+    ``zoom`` attribute is None) may not join them: it would need other inputs."""
+    zoom = Zoom.from_mapping(zoom)
+    nets = {n: m for n, m in models.items() if not isinstance(m, str)}
+    frame = [n for n, m in nets.items() if input_kind(m) == INPUT_FRAME]
+    croppers = [n for n in nets if n not in frame]
+    zoomed = zoom is not None or bool(frame)
+    if zoomed and zoom is None and croppers:
+        raise ValueError(
+            f"models: {frame} are zoom-in exports but {croppers} are whole-frame models (zoom=None); "
+            "evaluate them in separate runs"
+        )
+    whole = [n for n in croppers if zoomed and getattr(nets[n], "zoom", zoom) is None]
+    if whole:
+        raise ValueError(f"models: {whole} are whole-frame exports in a zoom-in run; evaluate them in a separate run")
+    if localizer is not None and not isinstance(localizer, torch.nn.Module):
+        raise ValueError(f"localizer: expected a torch module (the checkpoint's model.localizer), got {localizer!r}")
+    mode = resolve_crop(
+        str(crop) if crop is not None else CROP_AUTO,
+        zoomed=zoomed,
+        has_localizer=localizer is not None,
+        needs_localizer=bool(croppers),
+    )
+    if zoomed and input_size is not None:
+        raise ValueError(
+            f"input_size: {list(input_size)} is for whole-frame models (GT-centred crops); a zoom-in model "
+            "sees its own S×S crops (leave input_size null)"
+        )
+    if track and mode == CROP_NONE:
+        raise ValueError("track: tracking moves a zoom-in model's box; these methods see whole frames (crop=none)")
+    return _Plan(mode, zoom, localizer if mode == CROP_LOCALIZER and croppers else None, bool(track))
+
+
 # ----------------------------------------------------------------------------- network
 
 
@@ -186,9 +269,17 @@ def _sample_ids(sample, index: int) -> tuple[int, int, int]:
     return int(meta.get("scene_id", 0)), int(meta.get("im_id", index)), int(meta.get("gt_index", 0))
 
 
+_FAILED_ERRORS = {
+    "add_s_err_mm": math.inf,
+    "proj2d_err_px": math.inf,
+    "rot_err_deg": math.inf,
+    "trans_err_mm": math.inf,
+}
+
+
 def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K) -> dict:
     if R is None:
-        return {"add_s_err_mm": math.inf, "proj2d_err_px": math.inf, "rot_err_deg": math.inf, "trans_err_mm": math.inf}
+        return dict(_FAILED_ERRORS)
     pts = obj.info.model_points
     e = obj.index.adds(R, t, R_gt, t_gt) if obj.index is not None else add(R, t, R_gt, t_gt, pts)
     return {
@@ -220,7 +311,7 @@ def _describe_source(source) -> dict:
 
 @dataclass
 class _Keypoints:
-    """One method's keypoints of one instance (the oracle's: the ground truth's)."""
+    """One method's keypoints of one instance in frame pixels (the oracle's: the ground truth's)."""
 
     kp2d: np.ndarray  # (K, 2) px
     cov: np.ndarray  # (K, 2, 2) px²
@@ -229,17 +320,24 @@ class _Keypoints:
     t_net: float
     t_vote: float
     mask_pixels: int | None = None  # the model's object pixels (None: it gives no mask)
+    view: FrameView | None = None  # the box it saw (None: whole frames, the oracle)
+    no_object: str | None = None  # why there was no box (the records say "no_object")
 
 
 class _Run:
     """The state of one :func:`evaluate_models` call: its arguments, records, skips and examples."""
 
-    def __init__(self, models, objs, variants, device, normalize, examples_at, progress, total):
+    def __init__(self, models, objs, variants, device, normalize, examples_at, progress, total, plan: _Plan):
         self.models, self.objs, self.variants = models, objs, variants
         self.device, self.sync = device, device.type == "cuda"
         self.normalize, self.examples_at = normalize, examples_at
+        self.plan = plan
         self.nets = {n: m for n, m in models.items() if not isinstance(m, str)}
+        self.localizer = None if plan.localizer is None else FrameLocalizer(plan.localizer, normalize, device)
         self.records: list[PoseRecord] = []
+        self.track_records: list[PoseRecord] = []
+        self.track_state: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self.pass1: list[FrameView] = []  # the localiser's view of every frame (crop="localizer")
         self.skipped: list[dict] = []
         self.examples: list[dict] = []
         self._kp3d: dict[tuple[str, int], np.ndarray] = {}
@@ -259,56 +357,131 @@ class _Run:
             )
         return self._kp3d[key]
 
-    # -- networks
-    def forward_all(self, batch) -> dict:
-        """``{method: (numpy outputs, network s, voting s) per image | None (oracle)}``; a failed method is absent."""
-        inputs: dict[str, torch.Tensor] = {}
-        outs = {}
-        for name, m in self.models.items():
-            if isinstance(m, str):
-                outs[name] = None
-                continue
-            kind = input_kind(m)
-            if kind not in inputs:
-                inputs[kind] = method_input([s.rgb for _, s in batch], kind, self.normalize, self.device)
-            try:
-                out, t_net, t_vote = _timed_forward(m, inputs[kind], self.sync)
-            except (RuntimeError, ValueError) as exc:
-                for i, s in batch:
-                    self.skip(i, s.source, f"forward failed: {type(exc).__name__}: {exc}", name)
-                continue
-            arrays = {k: out[k].detach().float().cpu().numpy() for k in ("keypoints", "covariance", "confidence")}
-            arrays["valid"] = out["valid"].detach().cpu().numpy().astype(bool)
-            if "mask" in out:
-                thr = mask_threshold(getattr(m, "voting", None))
-                masks = out["mask"].detach().float().cpu().numpy()
-                arrays["mask_pixels"] = [count_mask_pixels(mk, thr) for mk in masks]
-            outs[name] = (arrays, t_net / len(batch), t_vote / len(batch))
-        return outs
+    # -- pass 1: what each frame's crop methods see
+    def frame_views(self, batch) -> list[FrameView]:
+        """One :class:`FrameView` per sample of the batch, shared by every crop method."""
+        mode, zoom = self.plan.mode, self.plan.zoom
+        if mode == CROP_NONE:
+            return [whole_frame_view(s.rgb) for _, s in batch]
+        if mode == CROP_GT:
+            return [gt_view(s, zoom) for _, s in batch]
+        gts = [gt_box(s) for _, s in batch]
+        if self.localizer is None:  # only exports (they localise themselves) and the oracle
+            return [no_box_view(CROP_LOCALIZER, g, "no torch localiser in this run") for g in gts]
+        views = []
+        for (_, s), g, (loc, dt) in zip(batch, gts, self.localizer([s.rgb for _, s in batch]), strict=True):
+            if loc is None:
+                views.append(no_box_view(CROP_LOCALIZER, g, "the localiser found no object (pass 1)", dt))
+            else:
+                views.append(crop_view(s.rgb, loc.box, zoom, CROP_LOCALIZER, g, loc.score, dt))
+        self.pass1.extend(views)
+        return views
 
-    def method_keypoints(self, out, b: int, s, kp3d: np.ndarray, kp_gt: np.ndarray) -> _Keypoints:
-        if out is None:  # the oracle
-            return _Keypoints(
-                kp_gt,
-                np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy(),
-                np.ones(len(kp3d)),
-                (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0,
-                0.0,
-                0.0,
-            )
-        o, t_net, t_vote = out
-        mask_px = o["mask_pixels"][b] if "mask_pixels" in o else None
+    # -- pass 2: one method on the views of a batch
+    def no_object(self, name: str, s, view: FrameView, reason: str, t_net=0.0, t_vote=0.0) -> _Keypoints:
+        n = len(self.keypoints_3d(name, s.obj_id))
+        nan = np.full((n, 2), np.nan)
         return _Keypoints(
-            o["keypoints"][b], o["covariance"][b], o["confidence"][b], o["valid"][b], t_net, t_vote, mask_px
+            nan, np.full((n, 2, 2), np.nan), np.zeros(n), np.zeros(n, bool), t_net, t_vote, None, view, reason
         )
 
-    # -- one instance
-    def instance(self, i: int, b: int, s, outs: dict) -> None:
-        """The records of sample ``s`` (batch position ``b``) for every method that ran."""
+    def run_method(self, name, m, batch, views, inputs: dict) -> list[_Keypoints | None] | None:
+        """``m`` on every view that has an image (the others: ``no_object``); None when the forward failed
+        (every sample of the batch skipped for it).  inputs: the batch's network inputs by kind (a cache)."""
+        kind = input_kind(m)
+        if kind == INPUT_FRAME:
+            return [
+                self.frame_method(name, m, i, s, self.frame_box(v), v) for (i, s), v in zip(batch, views, strict=True)
+            ]
+        pos = [b for b, v in enumerate(views) if v.image is not None]
+        out: list[_Keypoints | None] = [
+            None if b in pos else self.no_object(name, s, views[b], views[b].reason) for b, (_, s) in enumerate(batch)
+        ]
+        if not pos:
+            return out
+        if kind not in inputs:
+            inputs[kind] = method_input([views[b].image for b in pos], kind, self.normalize, self.device)
+        try:
+            res, t_net, t_vote = _timed_forward(m, inputs[kind], self.sync)
+        except (RuntimeError, ValueError) as exc:
+            for i, s in batch:
+                self.skip(i, s.source, f"forward failed: {type(exc).__name__}: {exc}", name)
+            return None
+        a = {k: res[k].detach().float().cpu().numpy() for k in ("keypoints", "covariance", "confidence")}
+        valid = res["valid"].detach().cpu().numpy().astype(bool)
+        masks = None
+        if "mask" in res:
+            thr = mask_threshold(getattr(m, "voting", None))
+            masks = [count_mask_pixels(mk, thr) for mk in res["mask"].detach().float().cpu().numpy()]
+        n = len(pos)
+        for j, b in enumerate(pos):
+            v = views[b]
+            kp, cov = to_frame(a["keypoints"][j], a["covariance"][j], v.A)
+            box_view = None if v.A is None else v
+            mpx = None if masks is None else masks[j]
+            out[b] = _Keypoints(kp, cov, a["confidence"][j], valid[j], t_net / n, t_vote / n, mpx, box_view)
+        return out
+
+    def frame_box(self, view: FrameView) -> np.ndarray | None:
+        """The box a frame method (an export's own two passes) is given: crop=gt's or a tracked one;
+        None (crop="localizer"): it localises itself."""
+        return None if view.source == CROP_LOCALIZER else view.box
+
+    def frame_method(self, name, m, i, s, box, view: FrameView) -> _Keypoints | None:
+        """An exported zoom-in file's own pipeline on the whole frame (``estimate_frame``)."""
+        if box is None and view.source == CROP_GT:
+            return self.no_object(name, s, view, view.reason)
+        try:
+            r = m.estimate_frame(s.rgb, s.K, box=box)
+        except (RuntimeError, ValueError) as exc:
+            self.skip(i, s.source, f"estimate failed: {type(exc).__name__}: {exc}", name)
+            return None
+        source = view.source if box is not None else CROP_LOCALIZER
+        got = None if r["box"] is None else np.asarray(r["box"], dtype=np.float64)
+        v = FrameView(
+            None,
+            None,
+            got,
+            source,
+            view.gt_box,
+            boxes_iou(got, view.gt_box),
+            None,
+            float(r["time_localize_s"]),
+            float(r["time_crop_s"]),
+        )
+        t_net, t_vote = float(r["time_network_s"]), float(r["time_voting_s"])
+        if got is None:
+            return self.no_object(name, s, v, r.get("message") or "the export's localiser found no object", t_net)
+        return _Keypoints(
+            np.asarray(r["keypoints"], np.float64),
+            np.asarray(r["covariance"], np.float64),
+            np.asarray(r["confidence"], np.float64),
+            np.asarray(r["valid"], bool),
+            t_net,
+            t_vote,
+            None if r.get("mask_pixels") is None else int(r["mask_pixels"]),
+            v,
+        )
+
+    def oracle_keypoints(self, s, kp3d: np.ndarray, kp_gt: np.ndarray) -> _Keypoints:
+        return _Keypoints(
+            kp_gt,
+            np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy(),
+            np.ones(len(kp3d)),
+            (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0,
+            0.0,
+            0.0,
+        )
+
+    # -- records
+    def instance(self, i: int, s, ks: Mapping, out: list, with_example: bool = True) -> dict[str, PoseRecord]:
+        """The records of sample ``s`` for every method in ``ks`` (``{name: _Keypoints | ORACLE}``; a method
+        that failed on it is absent) into ``out``; returns each method's default-variant record."""
         scene_id, im_id, gt_index = _sample_ids(s, i)
         obj = self.objs[s.obj_id]
-        example = (
-            {
+        example = None
+        if with_example and i in self.examples_at:
+            example = {
                 "index": i,
                 "rgb": s.rgb,
                 "K": s.K,
@@ -320,15 +493,12 @@ class _Run:
                 "model_points": obj.info.model_points,
                 "methods": {},
             }
-            if i in self.examples_at
-            else None
-        )
-        for name in self.models:
-            if name not in outs:
-                continue
+        firsts = {}
+        for name, k in ks.items():
             kp3d = self.keypoints_3d(name, s.obj_id)
             kp_gt = project(kp3d, s.K, s.R_m2c, s.t_m2c)
-            k = self.method_keypoints(outs[name], b, s, kp3d, kp_gt)
+            if isinstance(k, str):
+                k = self.oracle_keypoints(s, kp3d, kp_gt)
             if k.kp2d.shape != kp_gt.shape:
                 self.skip(
                     i, s.source, f"the model gives {k.kp2d.shape[0]} keypoints, keypoints_3d has {len(kp3d)}", name
@@ -336,6 +506,8 @@ class _Run:
                 continue
             if example is not None:
                 example["methods"][name] = {"keypoints": k.kp2d, "keypoints_3d": kp3d, "valid": k.valid}
+                if k.view is not None and k.view.box is not None:
+                    example["methods"][name]["box"] = k.view.box
             ids = {
                 "index": i,
                 "scene_id": scene_id,
@@ -344,53 +516,114 @@ class _Run:
                 "obj_id": s.obj_id,
                 "method": name,
             }
-            self.variant_records(ids, obj, s, kp3d, kp_gt, k, example)
+            recs = self.variant_records(ids, obj, s, kp3d, kp_gt, k, example)
+            out.extend(recs)
+            firsts[name] = recs[0]
         if example is not None:
             self.examples.append(example)
+        return firsts
 
-    def variant_records(self, ids: dict, obj: _Object, s, kp3d, kp_gt, k: _Keypoints, example) -> None:
+    def variant_records(self, ids: dict, obj: _Object, s, kp3d, kp_gt, k: _Keypoints, example) -> list[PoseRecord]:
         """One :class:`PoseRecord` per PnP variant, through :func:`hvnet.pose.keypoints_to_pose`."""
-        kp_err = float(np.linalg.norm(k.kp2d - kp_gt, axis=1).mean())
-        score = float(k.conf[k.valid].mean()) if k.valid.any() else 0.0
+        v = k.view
+        box = (
+            {}
+            if v is None
+            else {
+                "crop": v.source,
+                "box": v.box,
+                "box_iou": v.iou,
+                "time_localize_s": v.t_localize,
+                "time_crop_s": v.t_crop,
+            }
+        )
+        if k.no_object is not None:
+            kp_err, score = math.inf, 0.0
+        else:
+            kp_err = float(np.linalg.norm(k.kp2d - kp_gt, axis=1).mean())
+            score = float(k.conf[k.valid].mean()) if k.valid.any() else 0.0
+        recs = []
         for variant in self.variants:
-            est = keypoints_to_pose(
-                k.kp2d,
-                kp3d,
-                s.K,
-                valid=k.valid,
-                covariance=k.cov,
-                spec=pnp_spec(variant),
-                mask_pixels=k.mask_pixels,
-                min_mask_pixels=MIN_MASK_PIXELS,
-            )
-            err = _pose_errors(obj, est.R, est.t, s.R_m2c, s.t_m2c, s.K)
-            self.records.append(
+            if k.no_object is not None:
+                status, message, R, t, reproj, t_pnp = "no_object", k.no_object, None, None, math.inf, 0.0
+            else:
+                est = keypoints_to_pose(
+                    k.kp2d,
+                    kp3d,
+                    s.K,
+                    valid=k.valid,
+                    covariance=k.cov,
+                    spec=pnp_spec(variant),
+                    mask_pixels=k.mask_pixels,
+                    min_mask_pixels=MIN_MASK_PIXELS,
+                )
+                status, message, R, t = est.status, est.message, est.R, est.t
+                reproj, t_pnp = est.reprojection_error, est.time_pnp_s
+            recs.append(
                 PoseRecord(
                     **ids,
                     pnp=variant,
-                    status=est.status,
-                    message=est.message,
-                    R=est.R,
-                    t=est.t,
+                    status=status,
+                    message=message,
+                    R=R,
+                    t=t,
                     kp_err_px=kp_err,
-                    kp_valid=int(k.valid.sum()),
-                    reproj_err_px=est.reprojection_error,
+                    kp_valid=0 if k.no_object is not None else int(k.valid.sum()),
+                    reproj_err_px=reproj,
                     score=score,
                     time_network_s=k.t_net,
                     time_voting_s=k.t_vote,
-                    time_pnp_s=est.time_pnp_s,
-                    **err,
+                    time_pnp_s=t_pnp,
+                    **box,
+                    **_pose_errors(obj, R, t, s.R_m2c, s.t_m2c, s.K),
                 )
             )
             if example is not None and variant == self.variants[0]:
-                example["methods"][ids["method"]].update(R=est.R, t=est.t, status=est.status)
+                example["methods"][ids["method"]].update(R=R, t=t, status=status)
+        return recs
 
+    # -- one batch, then (track=True) each of its frames tracked
     def run_batch(self, batch) -> None:
-        """batch: list of (index, sample); all images of one size."""
-        outs = self.forward_all(batch)
+        """batch: list of (index, sample); all images of one size.  Pass 1 and pass 2 for the whole batch,
+        then (track=True) each frame in order through the tracking pass."""
+        views = self.frame_views(batch)
+        outs: dict = {}
+        inputs: dict = {}
+        for name, m in self.models.items():
+            outs[name] = ORACLE if isinstance(m, str) else self.run_method(name, m, batch, views, inputs)
         for b, (i, s) in enumerate(batch):
-            self.instance(i, b, s, outs)
+            ks = {n: o if isinstance(o, str) else o[b] for n, o in outs.items() if o is not None}
+            self.instance(i, s, {n: k for n, k in ks.items() if k is not None}, self.records)
+            if self.plan.track:
+                self.track_frame(i, s, views[b])
             self.bar.update()
+
+    def track_frame(self, i: int, s, view: FrameView) -> None:
+        """The tracking pass on frame ``s``: each method's box from its own previous estimate, else ``view``'s."""
+        scene_id = _sample_ids(s, i)[0]
+        points = self.objs[s.obj_id].info.model_points
+        ks: dict = {}
+        for name, m in self.models.items():
+            if isinstance(m, str):
+                ks[name] = ORACLE
+                continue
+            prev = self.track_state.get((name, scene_id, s.obj_id))
+            box = None if prev is None else tracked_box(points, s.K, prev[0], prev[1], s.rgb.shape[:2])
+            if input_kind(m) == INPUT_FRAME:
+                v = view if box is None else FrameView(None, None, box, BOX_TRACK, view.gt_box)
+                k = self.frame_method(name, m, i, s, self.frame_box(v), v)
+            else:
+                v = view if box is None else crop_view(s.rgb, box, self.plan.zoom, BOX_TRACK, view.gt_box)
+                res = self.run_method(name, m, [(i, s)], [v], {})
+                k = None if res is None else res[0]
+            if k is not None:
+                ks[name] = k
+        for name, r in self.instance(i, s, ks, self.track_records, with_example=False).items():
+            key = (name, scene_id, s.obj_id)
+            if r.success:
+                self.track_state[key] = (r.R, r.t)
+            else:
+                self.track_state.pop(key, None)
 
 
 def _samples(run: _Run, source, idx: list[int], input_size) -> Iterator[tuple[int, object]]:
@@ -447,24 +680,34 @@ def evaluate_models(
     indices: Iterable[int] | None = None,
     num_examples: int = 6,
     normalize: Mapping | None = None,
+    zoom: Mapping | None = None,
+    crop: str = CROP_AUTO,
+    localizer: torch.nn.Module | None = None,
+    track: bool = False,
 ) -> EvalResult:
     """Evaluate every model of ``models`` on ``source`` with every PnP variant (module docstring).
 
     models: ``{name: nn.Module}`` whose ``forward(image, vote=True)`` returns
         ``keypoints (B, K, 2)``, ``covariance (B, K, 2, 2)``, ``confidence (B, K)``,
         ``valid (B, K)`` (HVNet, PVNet; ``image`` of the module's ``input_kind``,
-        :mod:`hvnet.eval.inputs`); a value equal to :data:`ORACLE` (``"oracle"``) is the
-        ground-truth keypoints.  Models are moved to ``device`` and put in eval mode
-        (their train/eval mode is restored).
+        :mod:`hvnet.eval.inputs`; a ``"frame"`` method's ``estimate_frame`` instead); a value
+        equal to :data:`ORACLE` (``"oracle"``) is the ground-truth keypoints.  Models are moved
+        to ``device`` and put in eval mode (their train/eval mode is restored).
     source: a SampleSource (``len``, ``get_sample(i)``).
     objects: ``{obj_id: ObjectInfo}`` carrying ``model_points`` (N, 3) mm.  A model's
         keypoints are its own ``keypoints_3d`` buffer, else the object's (the oracle's).
     pnp: variant names of :data:`hvnet.pose.PNP_VARIANTS`; the first is the default.
     batch_size: images per forward pass (consecutive images of one size).
-    input_size: None (whole images) or (H, W): crops centred on the object.
+    input_size: None (whole images) or (H, W): crops centred on the object (whole-frame models).
     indices: the samples to evaluate (None: all).  num_examples: instances kept
         for overlay images (evenly spread).  normalize: ``{"mean", "std"}`` of the
         normalised input (None: ImageNet's).
+    zoom: ``{"size", "padding"}`` (a checkpoint's ``zoom``): the torch methods are zoom-in
+        models (None: whole-frame ones).  crop: ``"auto"`` | ``"localizer"`` | ``"gt"`` |
+        ``"none"`` (:mod:`hvnet.eval.crops`).  localizer: the primary checkpoint's pass 1
+        (``model.localizer``), needed by crop="localizer" with torch methods.
+    track: also evaluate in tracking mode (:attr:`EvalResult.tracking`; zoom-in runs only): the
+        samples in order, each method's box from its previous estimate while that was ``ok``.
     """
     objs = _check_objects(objects)
     variants = _check_pnp(pnp)
@@ -472,26 +715,48 @@ def evaluate_models(
     if int(batch_size) < 1:
         raise ValueError(f"batch_size: must be ≥ 1, got {batch_size}")
     input_size = _check_input_size(input_size)
+    plan = _check_plan(models, crop, zoom, localizer, input_size, track)
     device = torch.device(device)
     idx = _check_indices(indices, len(source))
-    run = _Run(models, objs, variants, device, normalize, _example_indices(idx, num_examples), progress, len(idx))
-    modes = {n: m.training for n, m in run.nets.items()}
-    for m in run.nets.values():
+    run = _Run(models, objs, variants, device, normalize, _example_indices(idx, num_examples), progress, len(idx), plan)
+    modules = dict(run.nets) | ({} if plan.localizer is None else {"<localizer>": plan.localizer})
+    modes = {n: m.training for n, m in modules.items()}
+    for m in modules.values():
         m.to(device).eval()
     try:
         for batch in _batches(_samples(run, source, idx, input_size), int(batch_size)):
             run.run_batch(batch)
     finally:
         run.bar.close()
-        for n, m in run.nets.items():
+        for n, m in modules.items():
             m.train(modes[n])
     return _result(run, source, idx, input_size, int(batch_size))
+
+
+def _pass1_info(views: list[FrameView]) -> dict:
+    """The localiser's run facts: frames, localised frames, box recall (IoU ≥ :data:`BOX_IOU_THRESHOLD`
+    with the ground-truth visible-mask box, a miss when nothing was found; frames without a
+    ground-truth box left out), mean IoU of the found boxes, time per frame."""
+    ious = np.array([v.iou for v in views], dtype=np.float64)
+    judged = ious[np.isfinite(ious)]
+    found = np.array([v.box is not None for v in views], dtype=bool)
+    found_ious = ious[found & np.isfinite(ious)]
+    return {
+        "num_frames": len(views),
+        "num_localized": int(found.sum()),
+        "iou_threshold": BOX_IOU_THRESHOLD,
+        "box_recall": float(np.mean(judged >= BOX_IOU_THRESHOLD)) if judged.size else None,
+        "box_iou_mean": float(found_ious.mean()) if found_ious.size else None,
+        "time_ms": float(np.mean([v.t_localize for v in views]) * 1e3) if views else None,
+    }
 
 
 def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> EvalResult:
     """The :class:`EvalResult` of a finished run: summary, run facts and the sequence tables."""
     names = list(run.models)
     objects = {oid: o.info for oid, o in run.objs.items()}
+    plan = run.plan
+    zoomed = plan.mode != CROP_NONE
     info = {
         "num_samples": len(idx),
         "num_skipped": len({d["index"] for d in run.skipped}),
@@ -500,17 +765,39 @@ def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> E
         "batch_size": batch_size,
         "dataset": _describe_source(source),
     }
+    if zoomed:
+        info |= {
+            "crop": plan.mode,
+            "crop_label": CROP_LABELS[plan.mode],
+            "zoom": None if plan.zoom is None else plan.zoom.to_dict(),
+            "track": plan.track,
+        }
+        if run.localizer is not None:
+            info["localizer"] = _pass1_info(run.pass1) | {"input_size": list(run.localizer.size)}
     result = EvalResult(
         records=run.records,
         methods=names,
         pnp=run.variants,
         objects=objects,
         skipped=run.skipped,
-        summary=summarize(run.records, objects, names, run.variants),
+        summary=summarize(run.records, objects, names, run.variants, boxes=zoomed),
         examples=run.examples,
         info=info,
     )
     seq = find_sequence(source, idx)
     if seq is not None:
         result.sequence = sequence_tables(result, seq)
+    if plan.track:
+        tracking = EvalResult(
+            records=run.track_records,
+            methods=names,
+            pnp=run.variants,
+            objects=objects,
+            skipped=[],
+            summary=summarize(run.track_records, objects, names, run.variants, boxes=True),
+            info={"mode": "tracking", "crop": plan.mode, "box_source": BOX_TRACK},
+        )
+        if seq is not None:
+            tracking.sequence = sequence_tables(tracking, seq)
+        result.tracking = tracking
     return result

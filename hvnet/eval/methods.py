@@ -28,12 +28,17 @@ class EvalMethods:
     models: ``{name: nn.Module | "oracle"}`` in table order.  obj: the object the primary
     checkpoint (else the first exported file) describes — id, name, diameter, symmetry,
     keypoints; no model points — or None (only the oracle).  normalize: the primary
-    checkpoint's input normalisation ``{"mean", "std"}`` (None: ImageNet's).
+    checkpoint's input normalisation ``{"mean", "std"}`` (None: ImageNet's).  zoom: the
+    primary checkpoint's ``zoom`` (``{"size", "padding"}``: its methods are zoom-in models,
+    :mod:`hvnet.eval.crops`; None: whole-frame ones).  localizer: the primary checkpoint's
+    pass 1 (``model.localizer``; None when it has none).
     """
 
     models: dict[str, nn.Module | str]
     obj: ObjectInfo | None
     normalize: dict | None
+    zoom: dict | None = None
+    localizer: nn.Module | None = None
 
 
 def load_eval_models(
@@ -49,6 +54,9 @@ def load_eval_models(
     the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
     first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
     intra-op threads (None: its default).
+
+    A zoom-in checkpoint (``ckpt["zoom"]`` set) and a separate ``pvnet_ckpt`` must share one
+    ``zoom`` (every torch method sees the same crop); otherwise ValueError naming ``pvnet_ckpt``.
     """
     models: dict = {}
     primary = None
@@ -61,11 +69,18 @@ def load_eval_models(
             models["pvnet"] = build_model(primary)
     if pvnet_ckpt:
         own = load_checkpoint(pvnet_ckpt)
+        if primary is not None and primary.get("zoom") != own.get("zoom"):
+            raise ValueError(
+                f"pvnet_ckpt: its zoom {own.get('zoom')} differs from ckpt's {primary.get('zoom')}; every torch "
+                "method of a run sees the same input (whole frames, or the same S×S crops): evaluate them separately"
+            )
         models["pvnet_own"] = build_model(own, "PVNet")
         if primary is None:
             primary = own
     obj = None if primary is None else object_from_checkpoint(primary)
     normalize = None if primary is None else primary["input"].get("normalize")
+    zoom = None if primary is None else primary.get("zoom")
+    localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
     for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
         m = OnnxPoseModel(path, threads=onnx_threads)
         models[onnx_method_name(path, models)] = m
@@ -78,4 +93,4 @@ def load_eval_models(
             "ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
             "oracle=true, or debug=smoke for a self-made tiny run)"
         )
-    return EvalMethods(models, obj, normalize)
+    return EvalMethods(models, obj, normalize, zoom, localizer)

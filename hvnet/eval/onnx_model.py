@@ -13,6 +13,13 @@ itself, with the normalisation stored in its metadata), and it runs
 :meth:`hvnet.runtime.PoseEstimator.predict` per image — the onboard runtime's own
 code: onnxruntime for the network (+ Hough voting in the HVNet graph), numpy RANSAC
 voting for a PVNet-variant file.
+
+A zoom-in export (its metadata's ``zoom`` set) declares ``input_kind =``
+:data:`~hvnet.eval.inputs.INPUT_FRAME` instead: the evaluator gives it whole frames and it runs
+the runtime's own two passes, :meth:`hvnet.runtime.PoseEstimator.estimate` ``(image, K, box=None)``
+(localise → crop → keypoints, mapped back to the frame), through :meth:`OnnxPoseModel.estimate_frame`;
+with ``crop=gt`` or while tracking the evaluator passes the box to crop.  The evaluator solves
+the pose itself from the returned frame keypoints (every PnP variant, as for the other methods).
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hvnet.eval.inputs import INPUT_RGB_UINT8
+from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
 from hvnet.runtime import PoseEstimator
 
 __all__ = ["OnnxPoseModel", "onnx_method_name"]
@@ -38,6 +45,18 @@ def onnx_method_name(path, taken=()) -> str:
     return name
 
 
+def _zoom_entry(zoom) -> dict | None:
+    """The metadata's zoom (:class:`hvnet.runtime.ZoomInfo`, or a ``{"size", "padding"}`` mapping) as a dict."""
+    if zoom is None:
+        return None
+    get = zoom.get if isinstance(zoom, dict) else lambda k: getattr(zoom, k)
+    return {"size": int(get("size")), "padding": float(get("padding"))}
+
+
+def _ms_to_s(timings: dict, *keys: str) -> float:
+    return sum(float(timings.get(k) or 0.0) for k in keys) / 1e3
+
+
 class OnnxPoseModel(nn.Module):
     """An ``hvnet export`` file behind the evaluator's model interface (module docstring).
 
@@ -45,6 +64,11 @@ class OnnxPoseModel(nn.Module):
         path: the ``.onnx`` file (``FileNotFoundError`` if missing; the runtime's
             ``ValueError`` if it is not an hvnet export).
         threads: onnxruntime intra-op threads (None: its default).
+
+    ``zoom``: the export's ``{"size", "padding"}`` (None: a whole-frame export);
+    ``input_kind``: :data:`~hvnet.eval.inputs.INPUT_FRAME` for a zoom-in export, else
+    :data:`~hvnet.eval.inputs.INPUT_RGB_UINT8`.  :meth:`from_estimator` wraps an estimator
+    that is already open (a :class:`~hvnet.runtime.PoseEstimator` or one with its interface).
     """
 
     input_kind = INPUT_RGB_UINT8
@@ -54,9 +78,23 @@ class OnnxPoseModel(nn.Module):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"onnx: no such file {path}")
+        self._setup(PoseEstimator(path, providers=["CPUExecutionProvider"], threads=threads), path)
+
+    @classmethod
+    def from_estimator(cls, estimator, path=None) -> OnnxPoseModel:
+        """The method of an open estimator (``info``, ``voting``, ``predict``, ``estimate``); path: names it
+        (default: the estimator's ``path``)."""
+        self = cls.__new__(cls)
+        nn.Module.__init__(self)
+        self._setup(estimator, Path(path if path is not None else getattr(estimator, "path", "estimator")))
+        return self
+
+    def _setup(self, estimator, path: Path) -> None:
         self.path = path
-        self.estimator = PoseEstimator(path, providers=["CPUExecutionProvider"], threads=threads)
-        self.info = self.estimator.info
+        self.estimator = estimator
+        self.info = estimator.info
+        self.zoom = _zoom_entry(getattr(self.info, "zoom", None))
+        self.input_kind = INPUT_FRAME if self.zoom is not None else INPUT_RGB_UINT8
         self.register_buffer("keypoints_3d", torch.as_tensor(np.asarray(self.info.keypoints_3d, np.float64)))
 
     @property
@@ -81,5 +119,37 @@ class OnnxPoseModel(nn.Module):
             "mask": stack("mask", torch.float32)[:, None],
         }
 
+    def estimate_frame(self, image, K, box=None) -> dict:
+        """A zoom-in export's two passes on one whole frame (``estimator.estimate(image, K=K, box=box)``).
+
+        image: (H, W, 3) uint8 RGB; K: its (3, 3) camera; box: (4,) frame px to crop (None: the
+        export's localiser finds it).  Returns ``box`` (4,) frame px or None (not localised),
+        ``keypoints (K, 2)`` / ``covariance (K, 2, 2)`` in frame px, ``confidence``, ``valid``,
+        ``mask_pixels``, ``status``, ``message`` and the runtime's timings in seconds:
+        ``time_localize_s``, ``time_crop_s``, ``time_network_s`` (its preprocessing included),
+        ``time_voting_s``."""
+        rgb = np.ascontiguousarray(image.detach().cpu().numpy() if isinstance(image, torch.Tensor) else image)
+        r = self.estimator.estimate(rgb, K=K) if box is None else self.estimator.estimate(rgb, K=K, box=box)
+        n = len(self.info.keypoints_3d)
+        got = getattr(r, "box", None)
+        tm = dict(r.timings or {})
+        cov = r.covariances if r.covariances is not None else np.full((n, 2, 2), np.nan)
+        valid = r.valid if r.valid is not None else np.ones(n, dtype=bool)
+        return {
+            "box": None if got is None else np.asarray(got, dtype=np.float64),
+            "keypoints": np.asarray(r.keypoints, np.float64),
+            "covariance": np.asarray(cov, np.float64),
+            "confidence": np.asarray(r.confidences, np.float64),
+            "valid": np.asarray(valid, bool),
+            "mask_pixels": getattr(r, "mask_pixels", None),
+            "status": r.status,
+            "message": r.message,
+            "time_localize_s": _ms_to_s(tm, "localize"),
+            "time_crop_s": _ms_to_s(tm, "crop"),
+            "time_network_s": _ms_to_s(tm, "network", "preprocess"),
+            "time_voting_s": _ms_to_s(tm, "voting"),
+        }
+
     def extra_repr(self) -> str:
-        return f"path={self.path}, variant={self.info.variant}"
+        zoom = "" if self.zoom is None else f", zoom={self.zoom}"
+        return f"path={self.path}, variant={self.info.variant}{zoom}"

@@ -155,7 +155,8 @@ def plot_sequence_curves(result, path_fig16, path_fig17, variant: str | None = N
             ax.grid(alpha=0.3)
             if ax.lines:
                 ax.legend(fontsize=8)
-        fig.suptitle(f"{title}, PnP {v}")
+        mode = ", tracking" if result.info.get("mode") == "tracking" else ""
+        fig.suptitle(f"{title}, PnP {v}{mode}")
         out.append(_save(fig, path))
     return out[0], out[1]
 
@@ -178,7 +179,8 @@ def overlay_image(rgb, K, R_gt, t_gt, model_points, methods: dict, min_side: int
     """Ground truth (green box, filled dots at its keypoints) and each method (its colour: box from
     the estimated pose, crosses at its voted keypoints) over ``rgb``.
 
-    methods: ``{name: {"keypoints" (K, 2) px, "keypoints_3d" (K, 3), "R", "t" (None: PnP failed)}}``.
+    methods: ``{name: {"keypoints" (K, 2) px, "keypoints_3d" (K, 3), "R", "t" (None: PnP failed)}}``
+    and, in a zoom-in run, ``"box"`` (4,) px: the box its crop was cut from (a thin rectangle).
     Small images are enlarged (nearest pixel) so the shorter side is ≥ ``min_side``.
     Returns (H', W', 3) uint8 RGB."""
     h, w = rgb.shape[:2]
@@ -199,6 +201,9 @@ def overlay_image(rgb, K, R_gt, t_gt, model_points, methods: dict, min_side: int
         for p in np.asarray(m["keypoints"], np.float64):
             if np.all(np.isfinite(p)) and np.abs(p).max() < 1e5:
                 cv2.drawMarker(img, _pt(p, s), color, cv2.MARKER_CROSS, 10, 2)
+        if m.get("box") is not None:  # the box pass 2 cropped (a zoom-in run)
+            b = np.asarray(m["box"], np.float64)
+            cv2.rectangle(img, _pt(b[:2], s), _pt(b[2:], s), color, 1, cv2.LINE_AA)
         legend.append((name if m.get("R") is not None else f"{name} (PnP failed)", color))
     kp_gt = project(next(iter(methods.values()))["keypoints_3d"], K, R_gt, t_gt) if methods else np.zeros((0, 2))
     for p in kp_gt:

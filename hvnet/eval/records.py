@@ -6,6 +6,7 @@ Units and frames: docs/ARCHITECTURE.md §1 (mm, ``X_cam = R_m2c X_model + t_m2c`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +32,12 @@ class PoseRecord:
     every variant).  kp_valid: keypoints the voting marked valid.  reproj_err_px:
     PnP's reprojection error (inf on failure).  score: mean confidence of the valid
     keypoints.  time_*_s: seconds per image.
+
+    Zoom-in runs (:mod:`hvnet.eval.crops`): crop: where the box came from (``"none"``: no box,
+    whole frames or the oracle; ``"localizer"``, ``"gt"``, ``"track"``); box: (4,) frame px, the
+    box pass 2 cropped (None: none); box_iou: its IoU with the ground-truth visible mask's box (0
+    when no box was found, NaN without a ground-truth box or a box); time_localize_s (pass 1)
+    and time_crop_s (the warp) count in :attr:`time_total_s`.
     """
 
     index: int
@@ -55,6 +62,11 @@ class PoseRecord:
     time_voting_s: float
     time_pnp_s: float
     message: str = ""
+    crop: str = "none"
+    box: np.ndarray | None = None
+    box_iou: float = math.nan
+    time_localize_s: float = 0.0
+    time_crop_s: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -62,7 +74,7 @@ class PoseRecord:
 
     @property
     def time_total_s(self) -> float:
-        return self.time_network_s + self.time_voting_s + self.time_pnp_s
+        return self.time_localize_s + self.time_crop_s + self.time_network_s + self.time_voting_s + self.time_pnp_s
 
 
 @dataclass
@@ -76,7 +88,10 @@ class EvalResult:
     :func:`hvnet.eval.summary.summarize`'s output.  sequence:
     :func:`hvnet.eval.sequence.sequence_tables`'s or None.  examples: material for
     overlay images (image, K, ground truth and each method's keypoints and pose).
-    info: dataset and run facts.
+    info: dataset and run facts (``crop``: the crop mode, :mod:`hvnet.eval.crops`).
+    tracking: the tracking pass of a zoom-in run (``track=True``): the same methods on the same
+    frames, each frame's box from the method's previous estimate — an EvalResult of its own
+    (records, summary, sequence), or None.
     """
 
     records: list[PoseRecord]
@@ -88,6 +103,7 @@ class EvalResult:
     sequence: dict | None = None
     examples: list[dict] = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    tracking: EvalResult | None = None
 
     @property
     def default_pnp(self) -> str:

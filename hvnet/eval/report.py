@@ -23,12 +23,21 @@ file                                    content
                                         numbers row-major space-separated, ``t`` mm, ``time`` seconds per
                                         image, the same for every estimate of an image), default variant;
                                         named by bop_toolkit's rule (:func:`bop_result_name`)
+``per_image_tracking.csv``              the tracking pass's rows (``track=True``), the same columns
 ``eval_info.json``                      dataset, methods, variants, objects, skipped instances, run facts
 ``plots/error_cdfs.png``                error CDFs (ADD(-S)/d, 2D proj, rotation, translation, keypoints)
 ``plots/fig16_position_error.png``      the HVNet paper's Fig. 16-style curves (sequence datasets only)
-``plots/fig17_angle_error.png``         the HVNet paper's Fig. 17-style curves (sequence datasets only)
+``plots/fig17_angle_error.png``         the HVNet paper's Fig. 17-style curves (sequence datasets only;
+                                        ``*_tracking.png``: the tracking pass's)
 ``overlays/*.png``                      a few images: ground truth and each method's keypoints + 3D box
 ======================================  ====================================================================
+
+A zoom-in run (:mod:`hvnet.eval.crops`) says which boxes pass 2 cropped everywhere: eval_info.json's
+``crop`` / ``crop_label`` / ``zoom`` / ``localizer`` (pass 1's box recall and time per frame), each
+method's ``"crop"`` / ``"crop_label"`` in metrics.json, the table titles of metrics.md (``crop=gt``,
+the oracle-localisation ablation, is named so wherever its numbers are), and the per-image columns
+:data:`ZOOM_COLUMNS`; with ``track=True`` each method's metrics.json entry holds ``"tracking"`` (the
+tracking pass's default numbers, ``"variants"``, ``"sequence"``) and metrics.md a tracking section.
 
 Every JSON file is strict JSON (``json.dumps(..., allow_nan=False)``): a number that does not
 exist (no successful estimate, a relative error of a zero offset, NaN, infinity) is ``null``,
@@ -54,6 +63,7 @@ import numpy as np
 from hvnet.common.io import atomic_write
 from hvnet.common.jsonio import json_ready, strict_json
 from hvnet.common.tables import fmt_number, markdown_table
+from hvnet.eval.crops import CROP_LABELS, CROP_NONE
 from hvnet.eval.metric_objects import MetricModel, caller_metric_model
 from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
 from hvnet.eval.records import EvalResult
@@ -72,6 +82,7 @@ __all__ = [
     "strict_json",
     "write_reports",
     "PER_IMAGE_COLUMNS",
+    "ZOOM_COLUMNS",
 ]
 
 #: Columns of per_image.csv.
@@ -99,6 +110,8 @@ PER_IMAGE_COLUMNS = (
     "t",
     "message",
 )
+#: Columns per_image.csv adds in a zoom-in run (:class:`~hvnet.eval.records.PoseRecord`'s box fields).
+ZOOM_COLUMNS = ("crop", "box", "box_iou", "time_localize_s", "time_crop_s")
 
 #: metrics.md rows: (key, label, format spec) shown with the PnP variants as columns.
 _TABLE_ROWS = (
@@ -159,6 +172,30 @@ def metric_conventions(result: EvalResult) -> dict:
     return {"model_points": points, "diameters": diameters}
 
 
+def _crop_mode(result: EvalResult) -> str:
+    """The run's crop mode (``"none"``: whole frames, :mod:`hvnet.eval.crops`)."""
+    return str(result.info.get("crop") or CROP_NONE)
+
+
+def _crop_title(result: EvalResult) -> str:
+    """What metrics.md's table titles add in a zoom-in run: the crop mode, named."""
+    mode = _crop_mode(result)
+    return "" if mode == CROP_NONE else f" — crop={mode}: {CROP_LABELS.get(mode, mode)}"
+
+
+def _tracking_entry(result: EvalResult, m: str) -> dict:
+    """One method's ``"tracking"`` entry: the tracking pass's default numbers, variants and sequence tables."""
+    tr = result.tracking
+    by_v = tr.summary[m]
+    entry = dict(by_v[tr.default_pnp]["overall"] or {"num_images": 0, "num_instances": 0})
+    entry["pnp"] = tr.default_pnp
+    entry["box_source"] = "the method's previous estimate (re-localised when it was not ok)"
+    entry["variants"] = {v: by_v[v]["overall"] for v in tr.pnp}
+    if tr.sequence is not None:
+        entry["sequence"] = {v: _sequence_entry(tr.sequence["methods"][m][v]) for v in tr.pnp}
+    return entry
+
+
 def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
     """One method's metrics.json entry, with its ``"nulls"`` map (why a field is null)."""
     default = result.default_pnp
@@ -182,6 +219,11 @@ def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
     top["per_object"] = per_obj
     if result.sequence is not None:
         top["sequence"] = {v: _sequence_entry(result.sequence["methods"][m][v]) for v in result.pnp}
+    if _crop_mode(result) != CROP_NONE:
+        top["crop"] = _crop_mode(result)
+        top["crop_label"] = CROP_LABELS.get(top["crop"], top["crop"])
+    if result.tracking is not None:
+        top["tracking"] = _tracking_entry(result, m)
     top.update(conventions)
     top["nulls"] = nulls
     found: dict = {}
@@ -235,14 +277,17 @@ def _variant_tables(result, get) -> list[str]:
 def _runtime_table(result) -> list[str]:
     rows = []
     d = result.default_pnp
+    zoomed = _crop_mode(result) != CROP_NONE
     for m in result.methods:
         o = result.summary[m][d]["overall"] or {}
         pnp_ms = [fmt_number((result.summary[m][v]["overall"] or {}).get("time_pnp_ms"), ".2f") for v in result.pnp]
+        zoom_ms = [fmt_number(o.get(k), ".1f") for k in ("time_localize_ms", "time_crop_ms")] if zoomed else []
         rows.append(
             [
                 m,
                 fmt_number(o.get("kp_err_px_mean"), ".2f"),
                 fmt_number(o.get("kp_err_px_median"), ".2f"),
+                *zoom_ms,
                 fmt_number(o.get("time_network_ms"), ".1f"),
                 fmt_number(o.get("time_voting_ms"), ".1f"),
                 *pnp_ms,
@@ -255,6 +300,7 @@ def _runtime_table(result) -> list[str]:
             "method",
             "kp err mean (px)",
             "kp err median (px)",
+            *(["pass 1 (ms)", "crop (ms)"] if zoomed else []),
             "network (ms)",
             "voting (ms)",
             *[f"PnP {v} (ms)" for v in result.pnp],
@@ -293,6 +339,89 @@ def _empty_cells(result: EvalResult) -> list[str]:
     return ["", "Empty cells (–, null in metrics.json):", "", *lines] if lines else []
 
 
+def _input_words(result: EvalResult) -> str:
+    """metrics.md's words for what pass 2 saw."""
+    mode = _crop_mode(result)
+    if mode != CROP_NONE:
+        z = result.info.get("zoom") or {}
+        size = f" ({z['size']}×{z['size']} px, padding {z['padding']:g})" if z else ""
+        return f"{CROP_LABELS.get(mode, mode)}{size}, keypoints mapped back to the frame (its K and pixels)"
+    return "whole images" if result.info.get("input_size") is None else "crops " + str(result.info["input_size"])
+
+
+def _box_rows(result: EvalResult) -> list[list[str]]:
+    d = result.default_pnp
+    rows = []
+    for m in result.methods:
+        o = result.summary[m][d]["overall"] or {}
+        rows.append(
+            [
+                m,
+                fmt_number(o.get("box_recall"), ".3f"),
+                fmt_number(o.get("box_iou_mean"), ".3f"),
+                fmt_number(o.get("num_no_box"), "d"),
+                fmt_number(o.get("num_tracked"), "d"),
+                fmt_number(o.get("time_localize_ms"), ".1f"),
+                fmt_number(o.get("time_crop_ms"), ".2f"),
+            ]
+        )
+    return rows
+
+
+_BOX_HEADER = [
+    "method",
+    "box recall (IoU ≥ 0.5)",
+    "box IoU mean",
+    "no box (no_object)",
+    "tracked boxes",
+    "pass 1 (ms)",
+    "crop (ms)",
+]
+
+
+def _boxes_section(result: EvalResult) -> list[str]:
+    """Pass 1: the localiser's box recall and time (eval_info.json ``localizer``), and each method's boxes."""
+    lines = ["", f"## Boxes (pass 1){_crop_title(result)}", ""]
+    loc = result.info.get("localizer")
+    if loc:
+        lines.append(
+            f"Localiser (the checkpoint's pass 1, input {loc.get('input_size')}): "
+            f"{loc['num_localized']} of {loc['num_frames']} frames localised, box recall (IoU ≥ "
+            f"{loc['iou_threshold']} with the ground-truth visible-mask box) {fmt_number(loc['box_recall'], '.3f')}, "
+            f"mean IoU of its boxes {fmt_number(loc['box_iou_mean'], '.3f')}, {fmt_number(loc['time_ms'], '.1f')} ms "
+            "per frame."
+        )
+        lines.append("")
+    if _crop_mode(result) == "gt":
+        lines += [
+            "The boxes are the ground truth's (crop=gt, the oracle-localisation ablation): recall 1 by design.",
+            "",
+        ]
+    lines += _table(_BOX_HEADER, _box_rows(result))
+    return lines
+
+
+def _tracking_section(result: EvalResult) -> list[str]:
+    """metrics.md's tracking pass: the same tables, each frame's box from the method's previous estimate."""
+    tr = result.tracking
+    title = f" — crop={_crop_mode(result)} for the first and lost frames" if _crop_mode(result) != CROP_NONE else ""
+    lines = [
+        "",
+        f"## Tracking{title}",
+        "",
+        "The frames in order; each method's box is its previous frame's estimate (default PnP "
+        f"`{tr.default_pnp}`) projected (its model points' box) while that estimate was ok, else the frame's own "
+        "box (re-localisation).",
+        "",
+    ]
+    lines += _variant_tables(tr, lambda m, v: tr.summary[m][v]["overall"])
+    lines += ["", "Boxes and runtime of the tracking pass:", ""]
+    lines += _table(_BOX_HEADER, _box_rows(tr))
+    if tr.sequence is not None:
+        lines += ["", sequence_markdown(tr, heading="The HVNet paper's translation sequence, tracking")]
+    return lines
+
+
 def metrics_markdown(result: EvalResult) -> str:
     """metrics.md: overall and per-object tables (PnP variants as columns), runtime, the HVNet paper's
     sequence tables, skips."""
@@ -301,8 +430,7 @@ def metrics_markdown(result: EvalResult) -> str:
     lines.append(
         f"Dataset: `{ds.get('root')}` split `{ds.get('split')}` ({ds.get('type')}); "
         f"{result.info.get('num_samples')} instances, {result.info.get('num_skipped', 0)} of them not evaluated; "
-        f"device {result.info.get('device')}; input "
-        f"{'whole images' if result.info.get('input_size') is None else 'crops ' + str(result.info['input_size'])}."
+        f"device {result.info.get('device')}; input {_input_words(result)}."
     )
     lines.append(
         f"Methods: {', '.join(result.methods)}. PnP variants (columns): {', '.join(result.pnp)}; "
@@ -310,20 +438,24 @@ def metrics_markdown(result: EvalResult) -> str:
     )
     lines.append("Recalls count PnP failures as misses; means and medians are over the successful estimates.")
     lines.append(_conventions_line(result))
-    lines += ["", "## All objects", ""]
+    lines += ["", f"## All objects{_crop_title(result)}", ""]
     lines += _variant_tables(result, lambda m, v: result.summary[m][v]["overall"])
     lines += _empty_cells(result)
-    lines += ["", "## Keypoints and runtime per image", ""]
+    lines += ["", f"## Keypoints and runtime per image{_crop_title(result)}", ""]
     lines += _runtime_table(result)
+    if _crop_mode(result) != CROP_NONE:
+        lines += _boxes_section(result)
     obj_ids = sorted({o for m in result.methods for v in result.pnp for o in result.summary[m][v]["per_object"]})
     if len(obj_ids) > 1:
         for oid in obj_ids:
             o = result.objects[oid]
             sym = ", symmetric: ADD-S" if o.symmetric else ""
-            lines += ["", f"## Object {oid} ({o.name}, {o.diameter_mm:.1f} mm{sym})", ""]
+            lines += ["", f"## Object {oid} ({o.name}, {o.diameter_mm:.1f} mm{sym}){_crop_title(result)}", ""]
             lines += _variant_tables(result, lambda m, v, oid=oid: result.summary[m][v]["per_object"].get(oid))
     if result.sequence is not None:
         lines += ["", sequence_markdown(result)]
+    if result.tracking is not None:
+        lines += _tracking_section(result)
     if result.skipped:
         lines += ["", f"## Not evaluated ({len(result.skipped)})", ""]
         lines += [
@@ -335,13 +467,16 @@ def metrics_markdown(result: EvalResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def sequence_markdown(result: EvalResult, variant: str | None = None) -> str:
-    """The HVNet paper's Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside its values."""
+def sequence_markdown(result: EvalResult, variant: str | None = None, heading: str | None = None) -> str:
+    """The HVNet paper's Tables 1 and 2 (our numbers for ``variant``, default the default PnP) beside its values.
+
+    heading: the section's title (default: "The HVNet paper's translation sequence" and, in a
+    zoom-in run, its crop mode)."""
     seq = result.sequence
     v = variant or result.default_pnp
+    heading = heading or f"The HVNet paper's translation sequence{_crop_title(result)}"
     lines = [
-        f"## The HVNet paper's translation sequence ({seq['num_positions']} positions, {seq['step_mm']} mm "
-        f"steps; PnP `{v}`)",
+        f"## {heading} ({seq['num_positions']} positions, {seq['step_mm']} mm steps; PnP `{v}`)",
         "",
         "Table 1 (position error: Δ = |ΔT_real − ΔT_m| per axis, δ = Δ / |ΔT_real|, – on an axis whose "
         "true offset is 0, null in metrics.json); "
@@ -408,13 +543,17 @@ def _csv_text(header, rows) -> str:
     return buf.getvalue()
 
 
-def _per_image_rows(result) -> list[list]:
+def _per_image_columns(result) -> tuple[str, ...]:
+    return PER_IMAGE_COLUMNS + (ZOOM_COLUMNS if _crop_mode(result) != CROP_NONE else ())
+
+
+def _per_image_rows(result, records=None) -> list[list]:
     rows = []
-    for r in result.records:
+    for r in result.records if records is None else records:
         row = []
-        for col in PER_IMAGE_COLUMNS:
+        for col in _per_image_columns(result):
             v = getattr(r, col)
-            if col in ("R", "t"):
+            if col in ("R", "t", "box"):
                 v = _nums(v)
             elif isinstance(v, float):
                 v = "inf" if math.isinf(v) else f"{v:.6g}"
@@ -525,7 +664,8 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
 
     Names: ``metrics_json``, ``metrics_md``, ``per_image_csv``, ``eval_info``,
     ``bop_csv_{method}``, ``error_cdfs``, ``fig16``, ``fig17`` (sequence only),
-    ``overlay_{k}``."""
+    ``overlay_{k}``; with a tracking pass ``per_image_tracking_csv`` and (sequence only)
+    ``fig16_tracking``, ``fig17_tracking``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -533,7 +673,12 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
         out / "metrics.json", json.dumps(metrics_json(result), indent=2, allow_nan=False) + "\n"
     )
     paths["metrics_md"] = _write_text(out / "metrics.md", metrics_markdown(result))
-    paths["per_image_csv"] = _write_text(out / "per_image.csv", _csv_text(PER_IMAGE_COLUMNS, _per_image_rows(result)))
+    columns = _per_image_columns(result)
+    paths["per_image_csv"] = _write_text(out / "per_image.csv", _csv_text(columns, _per_image_rows(result)))
+    if result.tracking is not None:
+        paths["per_image_tracking_csv"] = _write_text(
+            out / "per_image_tracking.csv", _csv_text(columns, _per_image_rows(result, result.tracking.records))
+        )
     dataset, split = bop_dataset_split(result.info.get("dataset", {}))
     for m in result.methods:
         name = bop_result_name(m, dataset, split)
@@ -559,6 +704,13 @@ def write_reports(result: EvalResult, out_dir) -> dict[str, Path]:
             result, out / "plots" / "fig16_position_error.png", out / "plots" / "fig17_angle_error.png"
         )
         paths["fig16"], paths["fig17"] = p16, p17
+    if result.tracking is not None and result.tracking.sequence is not None:
+        p16, p17 = plot_sequence_curves(
+            result.tracking,
+            out / "plots" / "fig16_position_error_tracking.png",
+            out / "plots" / "fig17_angle_error_tracking.png",
+        )
+        paths["fig16_tracking"], paths["fig17_tracking"] = p16, p17
     for k, p in enumerate(write_overlays(result, out / "overlays")):
         paths[f"overlay_{k}"] = p
     return paths

@@ -1,0 +1,589 @@
+"""`hvnet eval` of zoom-in models on whole frames: pass 1 (localiser) → the S×S crop → pass 2 → the frame.
+
+Truth is independent of the evaluator: keypoints projected with the crop's own camera K' = A₃K
+(A from the box, ``zoom_affine``), boxes worked out by hand from a scripted localiser's
+rectangle, coordinate images from which a fake network reads back where its crop came from."""
+
+import csv
+import json
+import math
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+
+from hvnet.apps.eval import run_eval
+from hvnet.checkpoint import save_checkpoint
+from hvnet.data.bop import BopReader
+from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.records import Sample
+from hvnet.data.smoke import make_smoke_dataset
+from hvnet.eval.crops import CROP_LABELS, to_frame
+from hvnet.eval.evaluator import ORACLE, evaluate_models
+from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
+from hvnet.eval.onnx_model import OnnxPoseModel
+from hvnet.eval.report import PER_IMAGE_COLUMNS, ZOOM_COLUMNS, metrics_json, metrics_markdown, write_reports
+from hvnet.geometry import project
+from hvnet.geometry.zoom import box_from_mask, box_iou, crop_camera, zoom_affine
+from hvnet.models import HVNet
+from hvnet.models.localizer import Localizer
+from hvnet.pose import ObjectInfo
+from hvnet.runtime import PoseResult, ZoomInfo
+
+N_POS = 5
+S, PAD = 32, 0.5
+ZOOM = {"size": S, "padding": PAD}
+LOC_SIZE = (24, 32)  # the localiser's input (h, w) for the 96×128 frames: 4 frame px per localiser px
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+
+@pytest.fixture(scope="module")
+def sequence_root(tmp_path_factory):
+    """A 128×96 docking-ring translation sequence (`hvnet synth sequence=true`) of N_POS positions."""
+    return make_smoke_dataset(tmp_path_factory.mktemp("zoom_seq"), num_images=N_POS, sequence=True)
+
+
+@pytest.fixture(scope="module")
+def reader(sequence_root):
+    return BopReader(sequence_root, split="test")
+
+
+def _objects(reader):
+    return {
+        1: ObjectInfo(
+            obj_id=1,
+            name="ring",
+            diameter_mm=reader.models_info[1]["diameter"],
+            symmetric=False,
+            keypoints_3d=reader.keypoints_3d(1),
+            model_points=reader.mesh(1).vertices,
+        )
+    }
+
+
+class ScriptedNet(torch.nn.Module):
+    """Returns given keypoints (one (K, 2) array per image, in call order) and records its inputs."""
+
+    def __init__(self, keypoints, covariance=None):
+        super().__init__()
+        self.body = torch.nn.Conv2d(3, 1, 1)
+        self.queue = [np.asarray(k, np.float32) for k in keypoints]
+        self.seen: list[tuple] = []
+
+    def forward(self, image, vote=True):
+        self.body(image.float() if image.dtype != torch.float32 else image)
+        self.seen.append(tuple(image.shape))
+        kp = torch.from_numpy(np.stack([self.queue.pop(0) for _ in range(image.shape[0])]))
+        B, K = kp.shape[:2]
+        return {
+            "keypoints": kp,
+            "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
+            "confidence": torch.full((B, K), 0.5),
+            "valid": torch.ones(B, K, dtype=torch.bool),
+        }
+
+
+class RectLocalizer(torch.nn.Module):
+    """A scripted pass 1: logits +20 on a rectangle (rows r0..r1, cols c0..c1 at its input size), -20 elsewhere;
+    ``rect=None``: nothing anywhere.  Records the frames it was given (un-normalised to 0-255)."""
+
+    def __init__(self, rect, input_size=LOC_SIZE):
+        super().__init__()
+        self.input_size, self.rect = input_size, rect
+        self.seen: list[np.ndarray] = []
+
+    def forward(self, image):
+        mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+        self.seen.append(((image * std + mean) * 255.0).permute(0, 2, 3, 1).numpy())
+        logits = torch.full((image.shape[0], 1, *image.shape[2:]), -20.0)
+        if self.rect is not None:
+            r0, r1, c0, c1 = self.rect
+            logits[:, :, r0 : r1 + 1, c0 : c1 + 1] = 20.0
+        return {"loc_logits": logits}
+
+
+class BrightLocalizer(torch.nn.Module):
+    """A pass 1 that looks at the pixels only: bright pixels (grey > 80) are the object."""
+
+    input_size = LOC_SIZE
+
+    def forward(self, image):
+        mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+        grey = ((image * std + mean) * 255.0).mean(dim=1, keepdim=True)
+        return {"loc_logits": (grey - 80.0) / 5.0}
+
+
+def _rect_box(rect) -> np.ndarray:
+    """The frame box of a localiser rectangle: each localiser pixel is 4 × 4 frame pixels (128×96 → 32×24)."""
+    r0, r1, c0, c1 = rect
+    return np.array([4 * c0, 4 * r0, 4 * (c1 + 1) - 1, 4 * (r1 + 1) - 1], dtype=np.float64)
+
+
+def _crop_keypoints(reader, box_of) -> list[np.ndarray]:
+    """Per sample: the ground-truth keypoints in the crop of ``box_of(sample)``, projected with the crop's camera."""
+    kp3d = reader.keypoints_3d(1)
+    out = []
+    for i in range(len(reader)):
+        s = reader.get_sample(i)
+        A = zoom_affine(box_of(s), S, PAD)
+        out.append(project(kp3d, crop_camera(s.K, A), s.R_m2c, s.t_m2c))
+    return out
+
+
+# ----------------------------------------------------------------------------- back to the frame, exactly
+
+
+def test_gt_crop_keypoints_map_back_to_the_oracle_pose(reader):
+    """crop=gt: keypoints exact in the crop's camera → the oracle's pose, zero error in frame pixels."""
+    net = ScriptedNet(_crop_keypoints(reader, lambda s: box_from_mask(s.mask)))
+    res = evaluate_models(
+        {"net": net, ORACLE: ORACLE}, reader, objects=_objects(reader), pnp=("epnp", "weighted"), progress=False,
+        zoom=ZOOM, crop="gt", batch_size=2,
+    )  # fmt: skip
+    assert all(shape[-2:] == (S, S) for shape in net.seen)  # the network saw S×S crops only
+    oracle = {(r.im_id, r.pnp): r for r in res.records if r.method == ORACLE}
+    for r in (r for r in res.records if r.method == "net"):
+        s = reader.get_sample(r.index)
+        assert r.success and r.crop == "gt" and r.box_iou == 1.0
+        np.testing.assert_array_equal(r.box, box_from_mask(s.mask))
+        assert r.kp_err_px < 1e-4 and r.proj2d_err_px < 1e-3 and r.add_s_err_mm < 1e-2
+        np.testing.assert_allclose(r.t, oracle[(r.im_id, r.pnp)].t, atol=1e-2)
+    assert res.info["crop"] == "gt" and res.info["zoom"] == ZOOM and "localizer" not in res.info
+    assert res.metrics("net")["box_recall"] == 1.0
+
+
+def test_localizer_box_off_centre_and_scaled(reader):
+    """crop=localizer: pass 1's rectangle (off-centre, larger than the object) is the box, worked out by hand."""
+    rect = (2, 17, 4, 21)  # rows, cols at 24×32 → frame box [16, 8, 87, 71]
+    box = _rect_box(rect)
+    loc = RectLocalizer(rect)
+    net = ScriptedNet(_crop_keypoints(reader, lambda s: box))
+    res = evaluate_models(
+        {"net": net}, reader, objects=_objects(reader), pnp="epnp", progress=False,
+        zoom=ZOOM, crop="localizer", localizer=loc, batch_size=3,
+    )  # fmt: skip
+    for r in res.records:
+        s = reader.get_sample(r.index)
+        assert r.success and r.crop == "localizer" and r.time_localize_s > 0
+        np.testing.assert_allclose(r.box, box, atol=1e-9)
+        assert r.box_iou == pytest.approx(box_iou(box, box_from_mask(s.mask)))
+        assert r.kp_err_px < 1e-4 and r.proj2d_err_px < 1e-3
+    # pass 1 saw the frame resized with INTER_AREA to its input size (ImageNet-normalised)
+    frames = np.concatenate(loc.seen)
+    want = np.stack([cv2.resize(reader.get_sample(i).rgb, (32, 24), interpolation=cv2.INTER_AREA) for i in range(5)])
+    np.testing.assert_allclose(frames, want, atol=1e-3)
+    loc_info = res.info["localizer"]
+    assert loc_info["num_frames"] == N_POS and loc_info["num_localized"] == N_POS
+    ious = [box_iou(box, box_from_mask(reader.get_sample(i).mask)) for i in range(N_POS)]
+    assert loc_info["box_recall"] == pytest.approx(np.mean(np.array(ious) >= 0.5))
+    assert loc_info["box_iou_mean"] == pytest.approx(np.mean(ious))
+
+
+def test_covariances_go_back_with_the_scale():
+    """A crop covariance Σ becomes Σ / s² in the frame (s: the crop's scale), keypoints the inverse map."""
+    A = zoom_affine([10.0, 20.0, 49.0, 39.0], S, PAD)  # side 40 · 1.5 = 60 px → s = 32 / 60
+    s = A[0, 0]
+    kp, cov = to_frame(np.array([[0.0, 0.0], [S - 1.0, 15.5]]), np.diag([1.0, 4.0])[None].repeat(2, 0), A)
+    np.testing.assert_allclose(cov, np.diag([1.0, 4.0])[None].repeat(2, 0) / s**2)
+    np.testing.assert_allclose(kp[0], -A[:, 2] / s)
+    np.testing.assert_allclose(kp @ A[:, :2].T + A[:, 2], [[0.0, 0.0], [S - 1.0, 15.5]], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- no ground truth in pass 1
+
+
+class _CorruptMasks:
+    """The reader with every visible mask moved 30 px right: only the scoring (IoU) may notice."""
+
+    def __init__(self, reader):
+        self.reader = reader
+
+    def __len__(self):
+        return len(self.reader)
+
+    def get_sample(self, i):
+        s = self.reader.get_sample(i)
+        return Sample(
+            np.ascontiguousarray(s.rgb), np.roll(s.mask, 30, axis=1), s.K, s.R_m2c, s.t_m2c, s.obj_id,
+            source=s.source, meta=s.meta,
+        )  # fmt: skip
+
+    def keypoints_3d(self, obj_id):
+        return self.reader.keypoints_3d(obj_id)
+
+
+def test_the_localised_box_reads_no_ground_truth(reader):
+    torch.manual_seed(0)
+    kp3d = reader.keypoints_3d(1)
+    net = HVNet(
+        num_keypoints=len(kp3d), keypoints_3d=kp3d, stage1={"decoder_channels": [8, 8, 8, 8], "fc_dim": 16},
+        confidence={"channels": [4, 4, 4, 4]},
+    )  # fmt: skip
+    kw = dict(objects=_objects(reader), pnp="epnp", progress=False, zoom=ZOOM, crop="localizer", indices=[1, 2, 3])
+    clean = evaluate_models({"hvnet": net}, reader, localizer=BrightLocalizer(), **kw)
+    moved = evaluate_models({"hvnet": net}, _CorruptMasks(reader), localizer=BrightLocalizer(), **kw)
+    assert len(clean.records) == len(moved.records) == 3
+    for a, b in zip(clean.records, moved.records, strict=True):
+        assert a.box is not None
+        np.testing.assert_array_equal(a.box, b.box)  # the same box from the same pixels
+        assert a.status == b.status and a.kp_err_px == pytest.approx(b.kp_err_px, rel=1e-6)
+        # only the score against the (moved) ground truth changed
+        mask = reader.get_sample(a.index).mask
+        assert a.box_iou == pytest.approx(box_iou(a.box, box_from_mask(mask)))
+        assert b.box_iou == pytest.approx(box_iou(b.box, box_from_mask(np.roll(mask, 30, axis=1))))
+    assert any(a.box_iou != b.box_iou for a, b in zip(clean.records, moved.records, strict=True))
+
+
+def test_no_localisation_is_no_object_for_every_method(reader):
+    models = {"a": ScriptedNet([]), "b": ScriptedNet([]), ORACLE: ORACLE}
+    res = evaluate_models(
+        models, reader, objects=_objects(reader), pnp=("epnp", "weighted"), progress=False,
+        zoom=ZOOM, crop="localizer", localizer=RectLocalizer(None),
+    )  # fmt: skip
+    for r in res.records:
+        if r.method == ORACLE:
+            assert r.success and r.crop == "none"
+        else:
+            assert r.status == "no_object" and "localiser found no object" in r.message
+            assert r.box is None and r.box_iou == 0.0 and r.add_s_err_mm == math.inf
+    assert models["a"].seen == []  # pass 2 never ran
+    m = res.metrics("a", "weighted")
+    assert m["num_failed"] == N_POS and m["add_s_recall"] == 0.0 and m["box_recall"] == 0.0
+    assert m["num_no_box"] == N_POS and "without a box" in m["nulls"]["rot_err_deg_mean"]
+    assert res.info["localizer"]["num_localized"] == 0 and res.info["localizer"]["box_recall"] == 0.0
+    assert res.metrics(ORACLE)["box_recall"] is None
+
+
+# ----------------------------------------------------------------------------- labels
+
+
+def test_gt_and_localizer_runs_are_labelled(reader, tmp_path):
+    rect = (2, 17, 4, 21)
+    kw = dict(objects=_objects(reader), pnp="epnp", progress=False, zoom=ZOOM, indices=[0, 1])
+    gt = evaluate_models(
+        {"net": ScriptedNet(_crop_keypoints(reader, lambda s: box_from_mask(s.mask)))}, reader, crop="gt",
+        num_examples=1, **kw,
+    )  # fmt: skip
+    loc = evaluate_models(
+        {"net": ScriptedNet(_crop_keypoints(reader, lambda s: _rect_box(rect)))}, reader, crop="auto",
+        localizer=RectLocalizer(rect), num_examples=0, **kw,
+    )  # fmt: skip
+    for res, mode, words in ((gt, "gt", "oracle-localisation ablation"), (loc, "localizer", "deployed pipeline")):
+        m = metrics_json(res)["net"]
+        assert m["crop"] == mode and words in m["crop_label"] and m["crop_label"] == CROP_LABELS[mode]
+        assert {"box_recall", "box_iou_mean", "time_localize_ms", "time_crop_ms"} <= set(m)
+        md = metrics_markdown(res)
+        assert f"## All objects — crop={mode}: " in md and f"## Boxes (pass 1) — crop={mode}" in md and words in md
+        assert "pass 1 (ms)" in md and ("Localiser (the checkpoint's pass 1" in md) == (mode == "localizer")
+        assert res.info["crop"] == mode and res.info["zoom"] == ZOOM
+        assert ("localizer" in res.info) == (mode == "localizer")
+    # the run directory of the ablation says so too
+    paths = write_reports(gt, tmp_path)
+    assert json.loads((tmp_path / "metrics.json").read_text())["net"]["crop"] == "gt"
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert info["crop"] == "gt" and "oracle-localisation ablation" in info["crop_label"]
+    with open(tmp_path / "per_image.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == PER_IMAGE_COLUMNS + ZOOM_COLUMNS and {r["crop"] for r in rows} == {"gt"}
+    assert [float(v) for v in rows[0]["box"].split()] == box_from_mask(reader.get_sample(0).mask).tolist()
+    assert cv2.imread(str(paths["overlay_0"])) is not None
+
+
+def test_whole_frame_runs_are_unchanged(reader):
+    """No zoom: no crop keys, columns or sections (test_evaluator.py checks the whole-frame files)."""
+    res = evaluate_models({ORACLE: ORACLE}, reader, objects=_objects(reader), pnp="epnp", progress=False)
+    m = metrics_json(res)["oracle"]
+    assert not {"crop", "crop_label", "box_recall", "time_localize_ms", "tracking"} & set(m)
+    assert "crop" not in res.info and res.tracking is None
+    assert all(r.crop == "none" and r.box is None and r.time_localize_s == 0.0 for r in res.records)
+    md = metrics_markdown(res)
+    assert "## All objects\n" in md and "crop=" not in md and "pass 1" not in md
+
+
+def test_impossible_crop_settings_name_themselves(reader):
+    objs = _objects(reader)
+    net = ScriptedNet([])
+    with pytest.raises(ValueError, match="crop: 'gt' needs a zoom-in model"):
+        evaluate_models({"n": net}, reader, objects=objs, crop="gt")
+    with pytest.raises(ValueError, match="crop: 'none'"):
+        evaluate_models({"n": net}, reader, objects=objs, crop="none", zoom=ZOOM)
+    with pytest.raises(ValueError, match="crop: 'localizer' needs the checkpoint's localiser"):
+        evaluate_models({"n": net}, reader, objects=objs, zoom=ZOOM)  # auto → localizer, but none given
+    with pytest.raises(ValueError, match="crop: expected one of"):
+        evaluate_models({"n": net}, reader, objects=objs, crop="box", zoom=ZOOM)
+    with pytest.raises(ValueError, match="input_size"):
+        evaluate_models({"n": net}, reader, objects=objs, crop="gt", zoom=ZOOM, input_size=(64, 64))
+    with pytest.raises(ValueError, match="track"):
+        evaluate_models({"n": net}, reader, objects=objs, track=True)
+    with pytest.raises(ValueError, match="zoom.size"):
+        evaluate_models({"n": net}, reader, objects=objs, crop="gt", zoom={"size": 0, "padding": 0.5})
+
+
+# ----------------------------------------------------------------------------- tracking
+
+
+class _CoordinateFrames:
+    """The reader's samples with coordinate images: R = x·255/(W−1), G = y·255/(H−1), B = 200 + 10·position
+    (anything else, e.g. the sequence facts the evaluator finds, is the reader's)."""
+
+    def __init__(self, reader):
+        self.reader = reader
+
+    def __getattr__(self, name):
+        return getattr(self.reader, name)
+
+    def __len__(self):
+        return len(self.reader)
+
+    def get_sample(self, i):
+        s = self.reader.get_sample(i)
+        H, W = s.mask.shape
+        y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+        rgb = np.stack([x * 255 / (W - 1), y * 255 / (H - 1), np.full((H, W), 200.0 + 10 * s.meta["im_id"])], -1)
+        return Sample(
+            np.rint(rgb).astype(np.uint8), s.mask, s.K, s.R_m2c, s.t_m2c, s.obj_id, source=s.source, meta=s.meta
+        )
+
+    def keypoints_3d(self, obj_id):
+        return self.reader.keypoints_3d(obj_id)
+
+
+class CoordinateNet(torch.nn.Module):
+    """A perfect pass 2 on coordinate images: it reads the frame position (B) and where each crop pixel lies
+    in the frame (R, G: a least-squares fit of the crop → frame map) and returns the ground-truth keypoints
+    in the crop's pixels.  ``fail_at``: positions where it marks every keypoint invalid."""
+
+    input_kind = INPUT_RGB_UINT8
+
+    def __init__(self, keypoints_by_position, frame_size, fail_at=()):
+        super().__init__()
+        self.body = torch.nn.Conv2d(3, 1, 1)
+        self.kp, self.fail_at = keypoints_by_position, set(fail_at)
+        self.H, self.W = frame_size
+
+    def _one(self, crop: np.ndarray):
+        b = crop[..., 2].astype(int)
+        pos = int(np.bincount(b.ravel(), minlength=256)[200:].argmax()) // 10
+        inner = cv2.erode((b == 200 + 10 * pos).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        v, u = np.nonzero(inner)
+        c = crop.astype(np.float64)
+        fx = np.polyfit(u, c[v, u, 0] * (self.W - 1) / 255.0, 1)  # frame x = a·u + bx
+        fy = np.polyfit(v, c[v, u, 1] * (self.H - 1) / 255.0, 1)
+        a = 0.5 * (fx[0] + fy[0])
+        kp = (self.kp[pos] - np.array([fx[1], fy[1]])) / a  # frame → crop
+        return kp, pos not in self.fail_at
+
+    def forward(self, image, vote=True):
+        self.body(image.permute(0, 3, 1, 2).float())
+        outs = [self._one(x) for x in image.numpy()]
+        kp = torch.as_tensor(np.stack([o[0] for o in outs]), dtype=torch.float32)
+        B, K = kp.shape[:2]
+        valid = torch.as_tensor(np.array([[o[1]] * K for o in outs]))
+        return {
+            "keypoints": kp,
+            "covariance": torch.eye(2).expand(B, K, 2, 2).clone(),
+            "confidence": torch.full((B, K), 0.5),
+            "valid": valid,
+        }
+
+
+def _model_box(reader, K, R, t, frame_size):
+    uv = project(reader.mesh(1).vertices, K, R, t)
+    H, W = frame_size
+    return np.array(
+        [max(uv[:, 0].min(), 0), max(uv[:, 1].min(), 0), min(uv[:, 0].max(), W - 1), min(uv[:, 1].max(), H - 1)]
+    )
+
+
+def test_tracking_follows_each_methods_previous_estimate(reader):
+    src = _CoordinateFrames(reader)
+    kp3d = reader.keypoints_3d(1)
+    gt_kp = {}
+    for i in range(N_POS):
+        s = reader.get_sample(i)
+        gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
+    size = reader.get_sample(0).mask.shape
+    rect = (2, 17, 4, 21)
+    models = {"coord": CoordinateNet(gt_kp, size), "flaky": CoordinateNet(gt_kp, size, fail_at={2}), ORACLE: ORACLE}
+    res = evaluate_models(
+        models, src, objects=_objects(reader), pnp=("epnp", "weighted"), progress=False, zoom=ZOOM,
+        localizer=RectLocalizer(rect), track=True, batch_size=2, num_examples=0,
+    )  # fmt: skip
+    # frame by frame: every frame the localiser's box, and the fake is exact there too
+    for r in (r for r in res.records if r.method == "coord"):
+        assert r.crop == "localizer" and r.success and r.proj2d_err_px < 0.5
+        np.testing.assert_allclose(r.box, _rect_box(rect))
+    tr = res.tracking
+    assert tr is not None and tr.methods == res.methods and tr.pnp == res.pnp
+    for name, relocalised in (("coord", {0}), ("flaky", {0, 3})):
+        recs = sorted((r for r in tr.records if r.method == name and r.pnp == "epnp"), key=lambda r: r.im_id)
+        assert [r.im_id for r in recs] == list(range(N_POS))
+        for prev, r in zip([None, *recs[:-1]], recs, strict=True):
+            s = reader.get_sample(r.index)
+            if r.im_id in relocalised:  # the first frame and the one after a lost estimate: pass 1 again
+                assert r.crop == "localizer" and r.time_localize_s > 0
+                np.testing.assert_allclose(r.box, _rect_box(rect))
+            else:  # the previous estimate's projected model box
+                assert r.crop == "track" and r.time_localize_s == 0.0 and prev.success
+                np.testing.assert_allclose(r.box, _model_box(reader, s.K, prev.R, prev.t, size), atol=1e-6)
+                np.testing.assert_allclose(r.box, _model_box(reader, s.K, s.R_m2c, s.t_m2c, size), atol=1.0)
+            if name == "flaky" and r.im_id == 2:
+                assert r.status == "too_few_keypoints"
+            else:
+                assert r.success and r.proj2d_err_px < 0.5
+    assert tr.metrics("coord")["num_tracked"] == N_POS - 1 and tr.metrics("flaky")["num_tracked"] == N_POS - 2
+    seq = tr.sequence["methods"]
+    assert seq["coord"]["epnp"]["positions"] == list(range(N_POS)) and "table1" in seq["coord"]["epnp"]
+    assert seq["flaky"]["epnp"]["missing"] == [2]
+    # the reports carry both passes (the run directory's files: test_hvnet_eval_on_a_tiny_zoom_checkpoint)
+    m = metrics_json(res)["coord"]
+    assert m["tracking"]["num_tracked"] == N_POS - 1 and set(m["tracking"]["sequence"]) == {"epnp", "weighted"}
+    assert "sequence" in m and m["num_tracked"] == 0
+    md = metrics_markdown(res)
+    assert "## Tracking" in md and "translation sequence, tracking" in md
+
+
+# ----------------------------------------------------------------------------- an export's own two passes
+
+
+class FakeZoomRuntime:
+    """The runtime's contract for a zoom-in export: ``estimate(image, K=None, box=None)`` localises (or takes
+    ``box``), crops, and returns a PoseResult with frame-pixel keypoints and ``.box``.  This one answers the
+    ground-truth keypoints of the frame it recognises, its own box a fixed one (none at ``lost``)."""
+
+    def __init__(self, reader, lost=()):
+        kp3d = reader.keypoints_3d(1)
+        self.info = SimpleNamespace(keypoints_3d=kp3d, variant="hvnet", zoom=ZoomInfo(S, PAD))
+        self.voting = {}
+        self.path = "fake_zoom.onnx"
+        self.truth = {}
+        for i in range(len(reader)):
+            s = reader.get_sample(i)
+            self.truth[s.rgb.tobytes()] = (s.meta["im_id"], project(kp3d, s.K, s.R_m2c, s.t_m2c))
+        self.lost, self.calls = set(lost), []
+
+    def estimate(self, image, K=None, box=None):
+        im_id, kp = self.truth[image.tobytes()]
+        self.calls.append((im_id, None if box is None else np.asarray(box, float)))
+        own = box is None
+        if own and im_id in self.lost:
+            box = None
+        elif own:
+            box = np.array([30.0, 20.0, 90.0, 70.0])
+        n = len(kp)
+        if box is None:  # as the runtime says it: no box, empty keypoint arrays
+            kp, n = np.zeros((0, 2)), 0
+        return PoseResult(
+            R=None, t=None, keypoints=kp, confidences=np.ones(n), status="ok" if box is not None else "no_object",
+            timings={"localize": 2.0 if own else 0.0, "crop": 0.5, "network": 3.0, "voting": 0.0},
+            covariances=np.broadcast_to(np.eye(2), (n, 2, 2)).copy(), valid=np.ones(n, bool), mask_pixels=100,
+            box=box, box_source="localizer" if own else "given",
+        )  # fmt: skip
+
+
+def test_a_zoom_export_runs_its_own_two_passes(reader):
+    fake = FakeZoomRuntime(reader, lost={3})
+    method = OnnxPoseModel.from_estimator(fake)
+    assert method.input_kind == INPUT_FRAME and method.zoom == ZOOM
+    objs = _objects(reader)
+    res = evaluate_models({"onnx_zoom": method}, reader, objects=objs, pnp="epnp", progress=False, track=True)
+    assert res.info["crop"] == "localizer"
+    for r in res.records:
+        if r.im_id == 3:
+            assert r.status == "no_object" and r.box is None
+        else:
+            assert r.success and r.proj2d_err_px < 1e-3 and r.crop == "localizer"
+            np.testing.assert_array_equal(r.box, [30.0, 20.0, 90.0, 70.0])
+            assert r.time_localize_s == pytest.approx(2e-3) and r.time_network_s == pytest.approx(3e-3)
+    fbf_calls = fake.calls[0::2]  # frame by frame, then the frame tracked (batch_size 1)
+    assert all(box is None for _, box in fbf_calls)  # it localised itself
+    tracked = {im: box for im, box in fake.calls[1::2]}
+    assert tracked[0] is None  # the first frame: it localises itself
+    assert all(tracked[im] is not None for im in range(1, N_POS))  # then the previous estimate's box
+    for r in (r for r in res.tracking.records if r.im_id > 0):
+        assert r.crop == "track" and r.success
+        np.testing.assert_allclose(tracked[r.im_id], r.box)
+    # crop=gt hands it the ground-truth box
+    fake.calls.clear()
+    gt = evaluate_models({"onnx_zoom": method}, reader, objects=objs, pnp="epnp", progress=False, crop="gt")
+    for (_, box), r in zip(fake.calls, gt.records, strict=True):
+        np.testing.assert_array_equal(box, box_from_mask(reader.get_sample(r.index).mask))
+        assert r.success and r.crop == "gt" and r.box_iou == 1.0
+
+
+def test_whole_frame_and_zoom_methods_do_not_mix(reader):
+    whole = FakeZoomRuntime(reader)
+    whole.info = SimpleNamespace(keypoints_3d=whole.info.keypoints_3d, variant="hvnet", zoom=None)
+    with pytest.raises(ValueError, match="whole-frame exports in a zoom-in run"):
+        evaluate_models(
+            {"w": OnnxPoseModel.from_estimator(whole), "n": ScriptedNet([])}, reader, objects=_objects(reader),
+            zoom=ZOOM, crop="gt",
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="zoom-in exports but"):
+        evaluate_models(
+            {"z": OnnxPoseModel.from_estimator(FakeZoomRuntime(reader)), "n": ScriptedNet([])}, reader,
+            objects=_objects(reader),
+        )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- hvnet eval, end to end
+
+
+def _tiny_zoom_checkpoint(reader, path):
+    kp3d = reader.keypoints_3d(1)
+    torch.manual_seed(0)
+    model = HVNet(
+        num_keypoints=len(kp3d), keypoints_3d=kp3d, stage1={"decoder_channels": [8, 8, 8, 8], "fc_dim": 16},
+        confidence={"channels": [4, 4, 4, 4]}, localizer=Localizer(LOC_SIZE, (4, 8, 8)),
+    )  # fmt: skip
+    with torch.no_grad():  # a hand-set pass 1: "object" everywhere (logit 4)
+        for mod in model.localizer.modules():
+            if isinstance(mod, torch.nn.Conv2d):
+                mod.weight.zero_()
+        model.localizer.head.bias.fill_(4.0)
+    obj = _objects(reader)[1]
+    return save_checkpoint(path, model, obj=obj, input_size=(S, S), zoom=ZOOM)
+
+
+@pytest.mark.slow
+def test_hvnet_eval_on_a_tiny_zoom_checkpoint(sequence_root, reader, tmp_path):
+    """`hvnet eval ckpt=ZOOM.pt track=true`: the checkpoint's own localiser → crops → both methods, both passes."""
+    ckpt = _tiny_zoom_checkpoint(reader, tmp_path / "zoom.pt")
+    out = tmp_path / "run"
+    with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+        cfg = compose(
+            config_name="eval",
+            overrides=[
+                f"ckpt={ckpt}", f"data.root={sequence_root}", f"out_dir={out}", "progress=false", "data.max_images=3",
+                "num_overlays=0", "pnp=[epnp]", "track=true", "oracle=true",
+            ],
+        )  # fmt: skip
+    res = run_eval(cfg)
+    m = res["metrics"]
+    assert list(m) == ["hvnet", "pvnet", "oracle"]
+    for name in ("hvnet", "pvnet"):
+        assert m[name]["crop"] == "localizer" and m[name]["num_instances"] == 3
+        assert m[name]["tracking"]["num_instances"] == 3 and "sequence" in m[name]["tracking"]
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["crop"] == "localizer" and info["zoom"] == ZOOM and info["track"] is True
+    # the hand-set localiser calls everything object: the whole frame's box
+    assert info["localizer"]["num_localized"] == 3 and info["localizer"]["input_size"] == list(LOC_SIZE)
+    fbf = [r for r in res["result"].records if r.method != ORACLE]
+    assert all(r.crop == "localizer" and r.box.tolist() == [0, 0, 127, 95] for r in fbf)
+    md = (out / "metrics.md").read_text()
+    assert "## All objects — crop=localizer" in md and "## Tracking" in md
+    for rel in (
+        "per_image_tracking.csv",
+        "plots/fig16_position_error_tracking.png",
+        "plots/fig17_angle_error_tracking.png",
+    ):
+        assert (out / rel).is_file(), rel
+    with open(out / "per_image_tracking.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * 3 and tuple(rows[0]) == PER_IMAGE_COLUMNS + ZOOM_COLUMNS
