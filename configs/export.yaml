@@ -3,6 +3,9 @@
 #   hvnet export ckpt=best.pt output=model_int8.onnx precision=int8 parity.dataset=data/ring
 #   hvnet export ckpt=best.pt output=pvnet.onnx variant=pvnet      # stage 1; RANSAC in the runtime
 # Run the file with `hvnet infer --model model.onnx --image frame.png` (no torch needed).
+# A zoom-in checkpoint (trained with data.zoom.enabled=true) exports to one file holding both passes:
+# the localiser on the frame and the keypoint network on the S x S crop (dynamic shapes required);
+# its parity images are whole frames with the object's box, checked on their crops and the frames.
 ckpt: null                  # an hvnet checkpoint (hvnet.checkpoint format)
 output: ${hydra:runtime.output_dir}/model.onnx
 variant: null               # null: the checkpoint's class; hvnet: whole graph with Hough voting; pvnet: stage 1 only
@@ -25,13 +28,15 @@ parity:                     # onnxruntime vs PyTorch on real images; a failure i
                             # (the dataset's models/ mesh, the mesh above, or the built-in object)
   split: null               # null: the first of test, val, train, train_pbr
   num_images: 4
-  image_size: null          # [H, W] of rendered images; null: the checkpoint's input size
+  image_size: null          # [H, W] of rendered images; null: the checkpoint's input size (zoom-in: its
+                            # training frames' size, camera_size, else the localiser's input size)
   atol_fields: null         # max |Δ| of mask / vectors / heatmaps; null: 1e-4 (fp16: 2e-2)
   atol_px: 0.05             # keypoints
   max_near_tie_fraction: 0.05   # keypoints moved by an arg-max near tie (see hvnet/export/parity.py)
 
 int8:                       # precision=int8
-  num_calibration: 16       # calibration images (from parity.dataset or synthetic, disjoint from the parity ones)
+  num_calibration: 16       # calibration images (from parity.dataset or synthetic, disjoint from the parity ones;
+                            # zoom-in: frames, each giving a crop and a localiser input)
   exclude: null             # Conv weight-name patterns kept fp32; null: the two output heads
 
 hydra:

@@ -83,7 +83,8 @@ COMMANDS: dict[str, Command] = {
         "plain",
         "hvnet.runtime.cli:main",
         None,
-        "onboard inference with an exported .onnx (no torch): pose JSON on stdout, optional overlay image",
+        "onboard inference with an exported .onnx (no torch): pose JSON on stdout "
+        "(one line per frame for --images / --video), optional overlays",
     ),
     "beacon": Command(
         "hydra",

@@ -5,7 +5,8 @@ into :class:`~hvnet.export.GraphOptions`, :class:`~hvnet.export.ParityOptions` a
 :class:`~hvnet.export.Int8Options`; :func:`run_export` runs the export (a progress bar; the
 ONNX exporter's INFO logging held back) and prints the result: one summary line, where the
 parity images came from (and the int8 deviation).  ``hvnet demo`` calls :func:`export_from_config` with
-the same config.
+the same config.  A zoom-in checkpoint (its ``zoom`` set) needs nothing more: the file gets both
+passes (:mod:`hvnet.export.onnx`), and the summary says so.
 """
 
 from __future__ import annotations
@@ -90,9 +91,15 @@ def export_summary(res: ExportResult) -> tuple[dict, list[str]]:
         "seconds": res.seconds,
     }
     par = res.parity
+    zoom = res.metadata.get("zoom")
+    if zoom is not None:
+        loc = res.metadata["localizer"]["input_size"]
+        summary["zoom"] = dict(zoom, localizer_input_size=list(loc))
+    what = "" if zoom is None else f", zoom-in: {zoom['size']}x{zoom['size']} crops + localiser {loc[0]}x{loc[1]}"
+    frames = "" if "frame_size" not in par else f" (+ frames {par['frame_size'][0]}x{par['frame_size'][1]})"
     line = (
-        f"hvnet export: {res.path} ({size_mb:.1f} MB, {res.metadata['variant']}, {res.precision}); parity on "
-        f"{par['images']} images {par['size'][0]}x{par['size'][1]}: "
+        f"hvnet export: {res.path} ({size_mb:.1f} MB, {res.metadata['variant']}, {res.precision}{what}); parity on "
+        f"{par['images']} images {par['size'][0]}x{par['size'][1]}{frames}: "
         + ", ".join(f"{k} max|Δ| {v:.2g}" for k, v in par["max_abs"].items())
     )
     if "keypoints_max_px" in par:

@@ -3,11 +3,12 @@
 ``export_onnx(ckpt_or_model, "model.onnx", graph=GraphOptions(...), parity=ParityOptions(...))
 -> ExportResult`` (``hvnet export`` is its Hydra front end, :mod:`hvnet.apps.export`); the
 file runs with :class:`hvnet.runtime.PoseEstimator` and nothing else.  Its parity images come
-from :func:`plan_images` (:mod:`hvnet.export.images`).
+from :func:`plan_images` (:mod:`hvnet.export.images`).  A zoom-in checkpoint becomes one file with
+both passes (:class:`ZoomInferenceGraph`: the keypoint graph on crops, the localiser on frames).
 """
 
-from hvnet.export.graph import FIELD_OUTPUTS, HVNET_OUTPUTS, PVNET_OUTPUTS, InferenceGraph
-from hvnet.export.images import ImagePlan, plan_images
+from hvnet.export.graph import FIELD_OUTPUTS, HVNET_OUTPUTS, PVNET_OUTPUTS, InferenceGraph, ZoomInferenceGraph
+from hvnet.export.images import ImagePlan, load_planned_frames, plan_images
 from hvnet.export.onnx import (
     MIN_OPSET,
     ExportResult,
@@ -33,6 +34,8 @@ __all__ = [
     "plan_images",
     "ImagePlan",
     "InferenceGraph",
+    "ZoomInferenceGraph",
+    "load_planned_frames",
     "parity_check",
     "ParityError",
     "as_batch",

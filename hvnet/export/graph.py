@@ -12,6 +12,12 @@
   traceable (data-dependent sizes) and runs in the runtime (numpy);
 * ``precision="fp16"``: the networks run in float16 (a deep copy of them; the caller's
   model is not changed); normalisation, voting and every output stay float32.
+
+:class:`ZoomInferenceGraph` is the zoom-in model's graph: the same keypoint branch on the
+S×S crop (input ``image``) and, independent of it, the localiser (pass 1) on the frame resized
+to its input size (input ``frame``, the same uint8 / float32 format and normalisation), whose
+output ``loc_logits`` (B, 1, h, w) follows the keypoint branch's outputs.  The runtime runs pass 1
+with a dummy crop and pass 2 with a dummy frame (an empty batch, hvnet/runtime/estimator.py).
 """
 
 from __future__ import annotations
@@ -25,11 +31,23 @@ from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.models import HVNet, PVNet
 from hvnet.voting import hough_voting
 
-__all__ = ["InferenceGraph", "HVNET_OUTPUTS", "FIELD_OUTPUTS", "PVNET_OUTPUTS", "output_names"]
+__all__ = [
+    "InferenceGraph",
+    "ZoomInferenceGraph",
+    "HVNET_OUTPUTS",
+    "FIELD_OUTPUTS",
+    "PVNET_OUTPUTS",
+    "LOCALIZER_OUTPUT",
+    "FRAME_INPUT",
+    "output_names",
+]
 
 HVNET_OUTPUTS = ("keypoints", "scores", "confidence", "covariance", "valid", "mask", "vectors", "heatmaps")
 FIELD_OUTPUTS = ("mask", "vectors", "heatmaps")
 PVNET_OUTPUTS = ("mask", "vectors")
+#: The zoom-in graph's localiser output and frame input.
+LOCALIZER_OUTPUT = "loc_logits"
+FRAME_INPUT = "frame"
 
 
 def output_names(variant: str, include_voting: bool = True) -> tuple[str, ...]:
@@ -90,6 +108,11 @@ class InferenceGraph(nn.Module):
                 self.confidence = copy.deepcopy(model.confidence).half()
         self.output_names = output_names(variant, self.include_voting)
 
+    def normalize(self, image: torch.Tensor) -> torch.Tensor:
+        """uint8 / [0, 1] RGB → the network's normalised input (float16 for an fp16 graph)."""
+        x = image.to(torch.float32) * self.scale - self.shift
+        return x.half() if self.precision == "fp16" else x
+
     def forward(self, image: torch.Tensor):
         x = image.to(torch.float32) * self.scale - self.shift
         if self.precision == "fp16":
@@ -104,3 +127,21 @@ class InferenceGraph(nn.Module):
             return mask, vectors, heatmaps
         v = hough_voting(mask, vectors, heatmaps, **self.voting)
         return v["keypoints"], v["scores"], v["confidence"], v["covariance"], v["valid"], mask, vectors, heatmaps
+
+
+class ZoomInferenceGraph(InferenceGraph):
+    """The zoom-in graph (module docstring): ``forward(image, frame)`` → the keypoint branch's
+    outputs on the crops ``image`` (B, 3, S, S), then ``loc_logits`` (B', 1, h, w) of the frames
+    ``frame`` (B', 3, h, w).  model: an HVNet / PVNet with a ``localizer``."""
+
+    def __init__(self, model: nn.Module, *args, **kwargs):
+        super().__init__(model, *args, **kwargs)
+        if getattr(model, "localizer", None) is None:
+            raise ValueError("model: a zoom-in graph needs a model with a localizer (model.localizer.enabled=true)")
+        self.localizer = copy.deepcopy(model.localizer).half() if self.precision == "fp16" else model.localizer
+        self.output_names = (*self.output_names, LOCALIZER_OUTPUT)
+
+    def forward(self, image: torch.Tensor, frame: torch.Tensor):
+        out = super().forward(image)
+        logits = self.localizer(self.normalize(frame))["loc_logits"].float()
+        return (*out, logits)

@@ -16,7 +16,10 @@ that works:
 A recorded dataset that exists but yields no image of the object (e.g. its images were
 deleted) falls back to the renders, and the reason is kept in the images' description.
 :func:`load_planned` loads a plan; :func:`load_images` is the direct form (a dataset, else a
-built-in object or a PLY rendered).
+built-in object or a PLY rendered).  :func:`load_planned_frames` loads whole frames with the
+object's box in each (the bounding box of its visible ground-truth mask, as training draws
+it): a zoom-in export checks its keypoint branch on the crops of those boxes and its
+localiser on the frames.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from hvnet.data.bop import BopReader, read_image
 from hvnet.data.linemod import LinemodReader
 from hvnet.data.objects import BUILTIN_OBJECTS
 from hvnet.data.smoke import make_smoke_dataset
+from hvnet.geometry.zoom import box_from_mask
 from hvnet.pose import ObjectInfo
 
 __all__ = [
@@ -43,6 +47,7 @@ __all__ = [
     "SPLITS",
     "load_images",
     "load_planned",
+    "load_planned_frames",
     "plan_images",
     "recorded_dataset",
 ]
@@ -79,12 +84,14 @@ class ImagePlan:
 @dataclass(frozen=True)
 class LoadedImages:
     """(H, W, 3) uint8 RGB images, the camera of the first one and the (H, W) px it belongs to,
-    and where they came from (a sentence)."""
+    and where they came from (a sentence); boxes: the object's (4,) box (x0, y0, x1, y1) in each
+    image (:func:`load_planned_frames`), or None."""
 
     images: list
     camera_K: np.ndarray
     camera_size: tuple[int, int]
     where: str
+    boxes: list | None = None
 
 
 def _is_bop_folder(root: Path) -> bool:
@@ -336,3 +343,103 @@ def load_images(
             )
     got = _rendered_images(target, n, _render_size(size), seed, workdir)
     return got.images, got.camera_K, got.where
+
+
+# ----------------------------------------------------------------------------- frames with boxes
+
+
+def _sample_frames(reader, n: int, seed: int) -> tuple[list, list, np.ndarray | None]:
+    """``n`` samples of a reader (``get_sample``; chosen with ``seed``, distinct images where it can,
+    those of the first one's size) as (frames, boxes of their visible masks, K of the first)."""
+    frames, boxes, K, seen, tried = [], [], None, set(), set()
+    order = [int(j) for j in np.random.default_rng(seed).permutation(len(reader))]
+    samples = getattr(reader, "samples", None)
+    image_of = (lambda j: samples[j][0]) if samples is not None else (lambda j: j)
+    for distinct in (True, False):  # one sample per image first
+        for j in order:
+            if len(frames) == n:
+                break
+            if j in tried or (distinct and image_of(j) in seen):
+                continue
+            tried.add(j)
+            s = reader.get_sample(j)
+            box = box_from_mask(s.mask)
+            if box is None or (frames and s.rgb.shape != frames[0].shape):
+                continue
+            seen.add(image_of(j))
+            frames.append(s.rgb)
+            boxes.append(box)
+            K = s.K if K is None else K
+    return frames, boxes, None if K is None else np.asarray(K, dtype=np.float64)
+
+
+def _reader_frames(plan: ImagePlan, n: int, seed: int) -> LoadedImages:
+    """``n`` frames with boxes from the plan's dataset (BOP or LINEMOD layout)."""
+    root = plan.dataset
+    if plan.linemod:
+        reader = LinemodReader(
+            root, root.name, split=plan.split if plan.split in ("train", "test") else None, obj_id=plan.obj_id
+        )
+        where = str(root / "JPEGImages")
+    else:
+        if not root.is_dir():
+            raise FileNotFoundError(2, "dataset folder not found", str(root))
+        splits = [plan.split] if plan.split else [s for s in SPLITS if (root / s).is_dir()]
+        if not splits:
+            raise FileNotFoundError(2, f"no split folder ({', '.join(SPLITS)}) in the dataset", str(root))
+        reader = BopReader(root, split=splits[0], obj_ids=[int(plan.obj_id)])
+        where = str(root / splits[0])
+    frames, boxes, K = _sample_frames(reader, n, seed) if len(reader) else ([], [], None)
+    if not frames:
+        raise ValueError(f"dataset: {where} has no image of object {plan.obj_id} with a visible mask")
+    return LoadedImages(frames, K, frames[0].shape[:2], where, boxes)
+
+
+def _rendered_frames(target: str, n: int, size: tuple[int, int], seed: int, workdir=None) -> LoadedImages:
+    """``n`` renders of ``target`` (:func:`_rendered_images`' pipeline) with the object's boxes."""
+    h, w = size
+    with tempfile.TemporaryDirectory(prefix="hvnet_export_frames_", dir=workdir) as tmp:
+        root = make_smoke_dataset(
+            Path(tmp) / "data",
+            target,
+            num_images=n,
+            width=w,
+            height=h,
+            seed=seed,
+            sequence=False,
+            split="test",
+            distractors=True,
+        )
+        frames, boxes, K = _sample_frames(BopReader(root, split="test"), n, seed)
+    what = target if target in BUILTIN_OBJECTS else f"the mesh {target}"
+    return LoadedImages(frames, K, (h, w), f"synthetic images of {what} ({h}x{w}, seed {seed})", boxes)
+
+
+def load_planned_frames(
+    plan: ImagePlan, n: int, *, size: Sequence[int] | None = None, seed: int = 0, workdir=None
+) -> LoadedImages:
+    """:func:`load_planned` for a zoom-in export: ``n`` whole frames and the object's box in each
+    (``boxes``: the bounding box of its visible ground-truth mask); size: (H, W) of renders."""
+    n = check_int(n, "n", 1)
+    if plan.problem is not None:
+        raise ValueError(plan.problem)
+    notes = list(plan.notes)
+    if plan.dataset is not None:
+        try:
+            got = _reader_frames(plan, n, seed)
+        except (FileNotFoundError, ValueError) as exc:
+            if plan.explicit:
+                raise
+            reason = f"the training dataset {plan.dataset} gave no frames ({exc})"
+            if plan.render is None:
+                raise ValueError(
+                    f"parity.dataset: {reason}; give a BOP folder with images of object {plan.obj_id} "
+                    "(parity.dataset=DIR) or its mesh in mm (mesh=PLY)"
+                ) from None
+            notes.append(reason)
+        else:
+            source = "parity.dataset" if plan.explicit else "the checkpoint's training dataset"
+            return LoadedImages(got.images, got.camera_K, got.camera_size, f"{got.where} ({source})", got.boxes)
+    got = _rendered_frames(plan.render, n, _render_size(size), seed, workdir)
+    where = got.where + (f" — {'; '.join(notes)}" if notes else "")
+    return LoadedImages(got.images, got.camera_K, got.camera_size, where, got.boxes)

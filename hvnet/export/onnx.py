@@ -26,6 +26,18 @@ and :class:`Int8Options` (quantisation).  One call:
    networks run in half precision (for GPUs), checked against fp32 with ``atol_fields``
    (default 2e-2).
 
+**Zoom-in checkpoints** (``ckpt["zoom"]`` set, ``model.localizer`` present) export to one file
+too (:class:`~hvnet.export.graph.ZoomInferenceGraph`): the keypoint branch on S×S crops (input
+``image``) and the localiser on the frame at its input size (input ``frame``, output
+``loc_logits``), two independent branches of one graph; it must be dynamic (each runtime pass
+feeds the other input a dummy, an empty batch).  The metadata adds ``zoom``, ``localizer`` and
+``track_points_3d`` (:mod:`hvnet.runtime.metadata`, format version 2).  Its parity images are
+whole frames with the object's box (a dataset's visible ground-truth masks, or renders): the
+keypoint branch is checked on the crops of those boxes, made as training and the runtime make
+them (:func:`hvnet.runtime.zoom.crop_frame`), the localiser on the frames resized to its input;
+int8 calibrates on crops and frames of further images.  A checkpoint without ``zoom`` exports
+as a whole-frame model (a localiser it may hold is left out).
+
 Export takes tens of seconds even for a tiny model (the dynamic-shape trace); the
 parity check costs one torch and one onnxruntime pass over the parity images.
 """
@@ -55,13 +67,17 @@ from hvnet.common.io import atomic_write
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.mesh import load_mesh
 from hvnet.data.objects import BUILTIN_OBJECTS, builtin_object
-from hvnet.export.graph import InferenceGraph
-from hvnet.export.images import ImagePlan, load_images, load_planned, plan_images
-from hvnet.export.parity import FIELDS, as_batch, parity_check, run_onnx, torch_reference
+from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, ZoomInferenceGraph
+from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images
+from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
+from hvnet.geometry.zoom import check_box
+from hvnet.keypoints import farthest_point_sampling
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, RansacParams
-from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, encode_metadata
+from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
+from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, WHOLE_FRAME_FORMAT_VERSION, encode_metadata
+from hvnet.runtime.zoom import crop_frame, localizer_input
 
 __all__ = [
     "ExportResult",
@@ -89,6 +105,9 @@ INPUT_FORMATS = ("uint8", "float32")
 EXPORTER_LOGGERS = ("onnx_ir", "onnxscript")
 #: Field tolerance of the parity check when none is given: fp32 graphs, fp16 graphs.
 DEFAULT_ATOL_FIELDS = {"fp32": 1e-4, "fp16": 2e-2}
+#: Model points stored for the tracking box (``track_points_3d``): farthest-point samples of the
+#: mesh's vertices (their projected box is within a fraction of a pixel of the silhouette's).
+TRACK_POINTS = 256
 
 
 # ----------------------------------------------------------------------------- options
@@ -218,7 +237,8 @@ class ModelDescription:
     obj: the object (its keypoints are replaced by the model's own).  input_size: (H, W)
     the model was trained at.  normalize: ``{"mean", "std"}`` (None: ImageNet's).
     camera_K: (3, 3) the training camera, or None; camera_size: (H, W) px of its images (None:
-    unknown).  config: the training config (plain).
+    unknown).  config: the training config (plain).  zoom: ``{"size": S, "padding": p}`` for a
+    zoom-in model (``input_size`` must be (S, S), the model needs its ``localizer``), None: whole frames.
     """
 
     obj: ObjectInfo
@@ -227,6 +247,7 @@ class ModelDescription:
     camera_K: np.ndarray | None = None
     config: Mapping | None = None
     camera_size: tuple[int, int] | None = None
+    zoom: Mapping | None = None
 
     def __post_init__(self):
         if not isinstance(self.obj, ObjectInfo):
@@ -242,6 +263,23 @@ class ModelDescription:
             if len(cs) != 2:
                 raise ValueError(f"camera_size: expected (H, W), got {self.camera_size!r}")
             object.__setattr__(self, "camera_size", tuple(check_int(v, "camera_size", 1) for v in cs))
+        if self.zoom is not None:
+            zoom = _check_zoom(self.zoom)
+            if self.input_size != (zoom["size"], zoom["size"]):
+                S = zoom["size"]
+                raise ValueError(f"zoom: a zoom-in model's input_size must be ({S}, {S}), got {self.input_size}")
+            object.__setattr__(self, "zoom", zoom)
+
+
+def _check_zoom(zoom) -> dict:
+    """``{"size": S, "padding": p}`` checked (S ≥ 8 px, p ≥ 0)."""
+    if not isinstance(zoom, Mapping) or set(zoom) != {"size", "padding"}:
+        raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
+    size = check_int(zoom["size"], "zoom.size", 8)
+    padding = float(zoom["padding"])
+    if not (padding >= 0.0 and np.isfinite(padding)):
+        raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
+    return {"size": size, "padding": padding}
 
 
 @dataclass
@@ -275,6 +313,11 @@ class _Source:
     metrics: dict
     model_class: str
     provenance: dict  # source, source_sha256, checkpoint_hvnet_version
+    zoom: dict | None = None  # {"size", "padding"}: a zoom-in model (the model has a localizer)
+
+    @property
+    def localizer_size(self) -> tuple[int, int]:
+        return tuple(int(v) for v in self.model.localizer.input_size)
 
 
 # ----------------------------------------------------------------------------- the source
@@ -296,6 +339,7 @@ def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Sourc
     model = build_model(ckpt, cls)
     inp = ckpt["input"]
     camera, camera_size = ckpt.get("camera_K"), ckpt.get("camera_size")
+    zoom = ckpt.get("zoom")
     return _Source(
         model=model,
         obj=object_from_checkpoint(ckpt),
@@ -307,6 +351,7 @@ def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Sourc
         metrics=dict(ckpt.get("metrics") or {}),
         model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
         provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
+        zoom=None if zoom is None else _check_zoom(zoom),
     )
 
 
@@ -332,6 +377,7 @@ def _from_model(model, variant: str | None, describe: ModelDescription | None) -
         metrics={},
         model_class=cls,
         provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__},
+        zoom=None if describe.zoom is None else dict(describe.zoom),
     )
 
 
@@ -341,14 +387,21 @@ def _resolve_source(source, variant: str | None, describe: ModelDescription | No
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
         ckpt = load_checkpoint(path)
-        return _from_checkpoint(ckpt, cls, {"source": str(path), "source_sha256": _sha256(path)})
-    if isinstance(source, Mapping):
-        return _from_checkpoint(source, cls, {"source": "<checkpoint dict>", "source_sha256": None})
-    if isinstance(source, (HVNet, PVNet)):
-        return _from_model(source, variant, describe)
-    raise ValueError(
-        f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}"
-    )
+        src = _from_checkpoint(ckpt, cls, {"source": str(path), "source_sha256": _sha256(path)})
+    elif isinstance(source, Mapping):
+        src = _from_checkpoint(source, cls, {"source": "<checkpoint dict>", "source_sha256": None})
+    elif isinstance(source, (HVNet, PVNet)):
+        src = _from_model(source, variant, describe)
+    else:
+        raise ValueError(
+            f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}"
+        )
+    if src.zoom is not None and getattr(src.model, "localizer", None) is None:
+        raise ValueError(
+            "zoom: the checkpoint is a zoom-in model (zoom set) but its model has no localizer "
+            "(model.localizer.enabled=false): nothing can find the object's box in a frame"
+        )
+    return src
 
 
 def _variant(model, variant: str | None) -> str:
@@ -367,11 +420,13 @@ def _variant(model, variant: str | None) -> str:
 
 @dataclass(frozen=True)
 class _Images:
-    parity: list
-    calibration: list | None
+    parity: list  # zoom-in: the crops of the parity frames
+    calibration: list | None  # zoom-in: the crops of the calibration frames
     camera_K: np.ndarray | None  # of the loaded images (None when all were given)
     camera_size: tuple[int, int] | None  # (H, W) px of the image camera_K belongs to
     source: str
+    frames: list | None = None  # zoom-in: the parity frames at the localiser's size
+    calibration_frames: list | None = None  # zoom-in: the calibration frames at the localiser's size
 
 
 def _gather_images(
@@ -393,6 +448,59 @@ def _gather_images(
     return _Images(parity_images, calibration, loaded.camera_K, loaded.camera_size, loaded.where)
 
 
+def _given_boxes(boxes, frames, name: str) -> list[np.ndarray]:
+    """One checked box (x0, y0, x1, y1) per given frame of a zoom-in export."""
+    if boxes is None:
+        raise ValueError(
+            f"{name}: a zoom-in export's given frames need the object's box in each (x0, y0, x1, y1) frame px, "
+            "to check the keypoint branch on its crop"
+        )
+    boxes = [check_box(b, name) for b in boxes]
+    if len(boxes) != len(frames):
+        raise ValueError(f"{name}: expected one box per frame ({len(frames)}), got {len(boxes)}")
+    return boxes
+
+
+def _zoom_inputs(src: _Source, frames, boxes) -> tuple[list, list]:
+    """(crops, localiser inputs) of whole frames and their boxes, as training and the runtime make them."""
+    S, pad = src.zoom["size"], src.zoom["padding"]
+    crops = [crop_frame(f, b, S, pad)[0] for f, b in zip(frames, boxes, strict=True)]
+    return crops, [localizer_input(np.asarray(f), src.localizer_size) for f in frames]
+
+
+def _gather_zoom_images(
+    src: _Source,
+    plan: ImagePlan,
+    graph: GraphOptions,
+    parity: ParityOptions,
+    int8: Int8Options,
+    given: tuple,
+) -> _Images:
+    """:func:`_gather_images` of a zoom-in export: whole frames with the object's box (given, or
+    loaded as ``plan`` says at ``parity.image_size``, else the training frames' size, else the
+    localiser's) → crops and localiser inputs."""
+    images, boxes, calibration_images, calibration_boxes = given
+    n_cal = int8.num_calibration if graph.precision == "int8" and calibration_images is None else 0
+    frames_p = None if images is None else list(images)
+    boxes_p = None if images is None else _given_boxes(boxes, frames_p, "boxes")
+    frames_c = None if calibration_images is None else list(calibration_images)
+    boxes_c = None if frames_c is None else _given_boxes(calibration_boxes, frames_c, "calibration_boxes")
+    loaded = None
+    need = (0 if frames_p is not None else parity.num_images) + n_cal
+    if need:
+        size = parity.image_size or src.camera_size or src.localizer_size
+        loaded = load_planned_frames(plan, need, size=size, seed=parity.seed)
+        if frames_p is None:
+            frames_p, boxes_p = loaded.images[: parity.num_images], loaded.boxes[: parity.num_images]
+        if n_cal:
+            frames_c, boxes_c = loaded.images[-n_cal:], loaded.boxes[-n_cal:]
+    crops, loc = _zoom_inputs(src, frames_p, boxes_p)
+    cal_crops, cal_loc = (None, None) if frames_c is None else _zoom_inputs(src, frames_c, boxes_c)
+    if loaded is None:
+        return _Images(crops, cal_crops, None, None, "given", loc, cal_loc)
+    return _Images(crops, cal_crops, loaded.camera_K, loaded.camera_size, loaded.where, loc, cal_loc)
+
+
 def _camera(src: _Source, imgs: _Images) -> tuple[np.ndarray | None, list[int] | None]:
     """The metadata's ``camera_K`` and ``camera_size``: the checkpoint's camera and its recorded
     image size (else the loaded images' size when they come from that same camera), or, for a
@@ -411,6 +519,23 @@ def _camera(src: _Source, imgs: _Images) -> tuple[np.ndarray | None, list[int] |
 def _bbox_3d(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
     """Model-frame 3D box for overlays: a mesh (given, the dataset's — ``models_root/models`` —,
     the built-in object's), else the keypoints'."""
+    v, src = _model_vertices(obj, models_root, mesh)
+    return np.stack([v.min(0), v.max(0)]), src
+
+
+def _track_points(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
+    """A zoom-in file's ``track_points_3d``: :data:`TRACK_POINTS` farthest-point samples of the
+    mesh's vertices (:func:`_bbox_3d`'s mesh), else the corners of the keypoints' box."""
+    v, src = _model_vertices(obj, models_root, mesh)
+    if src == "mesh":
+        return farthest_point_sampling(v, min(TRACK_POINTS, len(v)), seed=0), "mesh"
+    lo, hi = v.min(0), v.max(0)
+    return np.array([[hi[a] if (i >> a) & 1 else lo[a] for a in range(3)] for i in range(8)]), "bbox_3d"
+
+
+def _model_vertices(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
+    """The object's mesh vertices (mm; given, the dataset's, the built-in object's) and ``"mesh"``,
+    else its keypoints and ``"keypoints"``."""
     verts = None
     if mesh not in (None, ""):
         verts = load_mesh(str(mesh)).vertices
@@ -423,30 +548,33 @@ def _bbox_3d(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
     src = "mesh"
     if verts is None:
         verts, src = obj.keypoints_3d, "keypoints"
-    v = np.asarray(verts, dtype=np.float64)
-    return np.stack([v.min(0), v.max(0)]), src
+    return np.asarray(verts, dtype=np.float64), src
 
 
 # ----------------------------------------------------------------------------- graph and file
 
 
-def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True):
+def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True, example_frame=None):
     """torch.onnx.export (dynamo) with dynamic batch / height / width (or the example's static
-    shape) → onnx.ModelProto."""
-    dims = (
-        {0: torch.export.Dim("batch", min=1), 2: torch.export.Dim("height", min=2), 3: torch.export.Dim("width", min=2)}
-        if dynamic
-        else None
-    )
+    shape) → onnx.ModelProto.  example_frame: a zoom-in graph's second input (``frame``), with its
+    own dynamic batch / height / width."""
+
+    def dims(prefix: str) -> dict:
+        D = torch.export.Dim
+        return {0: D(f"{prefix}batch", min=1), 2: D(f"{prefix}height", min=2), 3: D(f"{prefix}width", min=2)}
+
+    names = ["image"] if example_frame is None else ["image", FRAME_INPUT]
+    args = (example,) if example_frame is None else (example, example_frame)
+    shapes = {"image": dims("")} | ({} if example_frame is None else {FRAME_INPUT: dims(f"{FRAME_INPUT}_")})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         prog = torch.onnx.export(
             graph,
-            (example,),
+            args,
             dynamo=True,
-            dynamic_shapes={"image": dims} if dims else None,
+            dynamic_shapes=shapes if dynamic else None,
             opset_version=int(opset),
-            input_names=["image"],
+            input_names=names,
             output_names=list(graph.output_names),
             external_data=False,
             optimize=True,
@@ -456,13 +584,15 @@ def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True):
 
 
 def _check_dynamic(proto) -> list:
-    shape = [d.dim_param or d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim]
-    if len(shape) != 4 or any(not isinstance(shape[i], str) or not shape[i] for i in (0, 2, 3)) or shape[1] != 3:
-        raise RuntimeError(
-            f"export: the ONNX input shape came out as {shape}; batch, height and width must be "
-            "symbolic (the exporter specialised a dimension)"
-        )
-    return shape
+    """The first input's shape; every input's batch, height and width must be symbolic."""
+    shapes = [[d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in proto.graph.input]
+    for name, shape in zip((i.name for i in proto.graph.input), shapes, strict=True):
+        if len(shape) != 4 or any(not isinstance(shape[i], str) or not shape[i] for i in (0, 2, 3)) or shape[1] != 3:
+            raise RuntimeError(
+                f"export: the ONNX input {name!r} shape came out as {shape}; batch, height and width must be "
+                "symbolic (the exporter specialised a dimension)"
+            )
+    return shapes[0]
 
 
 def _example_input(images_bchw: np.ndarray, graph: GraphOptions) -> torch.Tensor:
@@ -517,12 +647,13 @@ def _metadata(
     bbox_src: str,
     camera: tuple,
     images_from: str,
+    track: tuple | None = None,
 ) -> dict:
     stride = int(src.model.stage1.output_stride)
     norm = src.normalize
-    return {
+    entries = {
         "hvnet_format": FORMAT,
-        "hvnet_format_version": FORMAT_VERSION,
+        "hvnet_format_version": WHOLE_FRAME_FORMAT_VERSION if src.zoom is None else FORMAT_VERSION,
         "hvnet_version": __version__,
         "model_name": src.model_class,
         "variant": variant,
@@ -553,6 +684,26 @@ def _metadata(
             "images": images_from,
         },
     }
+    if src.zoom is not None:
+        entries.update(_zoom_metadata(src, track))
+    return entries
+
+
+def _zoom_metadata(src: _Source, track: tuple[np.ndarray, str]) -> dict:
+    """A zoom-in file's ``zoom``, ``localizer`` and ``track_points_3d`` entries."""
+    return {
+        "zoom": dict(src.zoom),
+        "localizer": {
+            "input_size": list(src.localizer_size),
+            "channels": list(src.model.localizer.channels),
+            "threshold": LOCALIZER_THRESHOLD,
+            "min_pixels": LOCALIZER_MIN_PIXELS,
+            "input": FRAME_INPUT,
+            "output": LOCALIZER_OUTPUT,
+        },
+        "track_points_3d": track[0],
+        "track_points_source": track[1],
+    }
 
 
 def _checked_write(
@@ -565,12 +716,15 @@ def _checked_write(
     parity: ParityOptions,
     images: list,
     images_bchw: np.ndarray,
+    frames: list | None = None,
 ) -> dict:
     """Write ``proto`` beside ``path``, check it against the model and move it to ``path`` with the
-    parity report in its metadata (``entries["parity"]``); a failed check leaves nothing at ``path``."""
+    parity report in its metadata (``entries["parity"]``); a failed check leaves nothing at ``path``.
+    frames: a zoom-in graph's localiser inputs, one per image."""
     tmp_path = path.with_name(f".{path.name}.unchecked")
     _write(proto, tmp_path, entries)
-    ref = torch_reference(src.model, images_bchw, entries["normalize"], variant)
+    frames_bchw = None if frames is None else as_batch(frames)
+    ref = torch_reference(src.model, images_bchw, entries["normalize"], variant, frames_bchw)
     try:
         report = parity_check(
             tmp_path,
@@ -586,10 +740,13 @@ def _checked_write(
             threads=parity.threads,
             raise_on_fail=parity.enabled,
             reference=ref,
+            frames=frames,
         )
     except Exception:
         tmp_path.unlink(missing_ok=True)
         raise
+    if frames is not None:
+        report["frame_size"] = list(frames_bchw.shape[2:])
     report["images_from"] = entries["export"]["images"]
     entries["parity"] = report
     _write(proto, path, entries)
@@ -597,17 +754,22 @@ def _checked_write(
     return report
 
 
-def int8_deviation(int8_path, fp32_path, images, variant: str, input_format: str = "uint8") -> dict:
+def int8_deviation(int8_path, fp32_path, images, variant: str, input_format: str = "uint8", frames=None) -> dict:
     """int8 vs fp32 onnxruntime outputs on the same images (mean / max |Δ| of the fields,
-    mask agreement at 0.5, keypoint shifts)."""
+    mask agreement at 0.5, keypoint shifts); frames: a zoom-in graph's localiser inputs, one per
+    image (adds the localiser's probability: |Δ| and agreement at its threshold)."""
     x = as_batch(images)
-    a, b = (run_onnx(p, x, input_format) for p in (fp32_path, int8_path))
+    fx = None if frames is None else as_batch(frames)
+    a, b = (run_onnx(p, x, input_format, None, fx) for p in (fp32_path, int8_path))
     rep = {"images": len(images)}
-    for f in FIELDS:
+    for f in (*FIELDS, LOC_FIELD):
         if f in a:
             d = np.abs(a[f].astype(np.float64) - b[f])
             rep[f"{f}_mean_abs"], rep[f"{f}_max_abs"] = float(d.mean()), float(d.max())
     rep["mask_agreement"] = float(np.mean((a["mask"] > 0.5) == (b["mask"] > 0.5)))
+    if LOC_FIELD in a:
+        t = LOCALIZER_THRESHOLD
+        rep["loc_agreement"] = float(np.mean((a[LOC_FIELD] >= t) == (b[LOC_FIELD] >= t)))
     if variant == "hvnet" and "keypoints" in a:
         both = a["valid"].astype(bool) & b["valid"].astype(bool)
         e = np.linalg.norm(a["keypoints"] - b["keypoints"], axis=-1)[both]
@@ -629,15 +791,23 @@ def _quantize(
     graph: GraphOptions,
     int8: Int8Options,
     progress: bool,
+    frames: tuple = (None, None),
 ) -> tuple[dict, dict, dict]:
     """int8 ``output`` from the checked fp32 graph; its deviation from fp32 is added to its
-    parity report.  Returns (metadata entries, deviation, quantisation summary)."""
+    parity report.  frames: a zoom-in graph's (calibration, parity) localiser inputs.
+    Returns (metadata entries, deviation, quantisation summary)."""
     import onnx
 
     q = quantize_int8(
-        fp32_path, output, calibration, input_format=graph.input_format, exclude=int8.patterns, progress=progress
+        fp32_path,
+        output,
+        calibration,
+        input_format=graph.input_format,
+        exclude=int8.patterns,
+        progress=progress,
+        calibration_frames=frames[0],
     )
-    dev = int8_deviation(output, fp32_path, images, variant, graph.input_format)
+    dev = int8_deviation(output, fp32_path, images, variant, graph.input_format, frames[1])
     qp = onnx.load(str(output))
     meta = {p.key: p.value for p in qp.metadata_props}
     par = json.loads(meta["parity"])
@@ -702,6 +872,8 @@ def export_onnx(
     describe: ModelDescription | None = None,
     mesh=None,
     progress: bool = True,
+    boxes=None,
+    calibration_boxes=None,
 ) -> ExportResult:
     """Export a checkpoint (path or dict) or an HVNet / PVNet to ``output`` (module docstring).
 
@@ -709,6 +881,8 @@ def export_onnx(
     images / calibration_images: (H, W, 3) uint8 RGB for the parity check / int8 calibration;
     None: images as :func:`hvnet.export.images.plan_images` says (``parity.dataset``/``split``,
     else the checkpoint's training dataset, else renders of its object at ``parity.image_size``).
+    A zoom-in export takes whole frames here, and ``boxes`` / ``calibration_boxes``: the object's
+    (x0, y0, x1, y1) box in each (their crops are what the keypoint branch is checked on).
     describe: what a bare model's checkpoint would carry (required for a model, ignored for a checkpoint).
     mesh: a mesh file (mm) for the overlay box (default: the dataset's or built-in object's), also
     rendered for the parity images when no dataset has images of the object.
@@ -722,14 +896,18 @@ def export_onnx(
     src = _resolve_source(source, graph.variant, describe)
     src = replace(src, model=src.model.float().cpu().eval())
     variant = _variant(src.model, graph.variant)
+    if src.zoom is not None and not graph.dynamic:
+        raise ValueError(
+            "dynamic: a zoom-in export must have dynamic shapes (each runtime pass feeds the graph "
+            "input it does not use an empty-batch dummy; a static graph would run both networks every pass)"
+        )
     plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)
     steps = ["images", "export", "parity"] + (["int8"] if graph.precision == "int8" else [])
     bar = tqdm(total=len(steps), desc="hvnet export", unit="step", disable=not progress)
     try:
         with quiet_exporter_logs():
-            return _export(
-                src, variant, plan, output, graph, parity, int8, images, calibration_images, mesh, bar, progress, t0
-            )
+            given = (images, boxes, calibration_images, calibration_boxes)
+            return _export(src, variant, plan, output, graph, parity, int8, given, mesh, bar, progress, t0)
     finally:
         bar.close()
 
@@ -742,39 +920,44 @@ def _export(
     graph: GraphOptions,
     parity: ParityOptions,
     int8: Int8Options,
-    images,
-    calibration_images,
+    given: tuple,
     mesh,
     bar,
     progress: bool,
     t0: float,
 ) -> ExportResult:
-    """The steps of :func:`export_onnx`: images, trace + metadata, checked write, int8."""
+    """The steps of :func:`export_onnx`: images, trace + metadata, checked write, int8.
+    given: (images, boxes, calibration_images, calibration_boxes) as the caller gave them."""
     times = {}
     bar.set_postfix_str("images")
-    imgs = _gather_images(src, plan, graph, parity, int8, images, calibration_images)
+    if src.zoom is None:
+        imgs = _gather_images(src, plan, graph, parity, int8, given[0], given[2])
+    else:
+        imgs = _gather_zoom_images(src, plan, graph, parity, int8, given)
     times["images_s"] = time.perf_counter() - t0
     bar.update()
 
     bar.set_postfix_str("torch.onnx.export")
     t = time.perf_counter()
-    module = InferenceGraph(
-        src.model, variant, graph.input_format, src.normalize, graph.graph_precision, graph.include_voting
-    ).eval()
+    cls = InferenceGraph if src.zoom is None else ZoomInferenceGraph
+    module = cls(src.model, variant, graph.input_format, src.normalize, graph.graph_precision, graph.include_voting)
+    module = module.eval()
     x_all = as_batch(imgs.parity)
     example = _example_input(x_all, graph)
-    proto = _trace(module, example, graph.opset, graph.dynamic)
+    example_frame = None if imgs.frames is None else _example_input(as_batch(imgs.frames), graph)
+    proto = _trace(module, example, graph.opset, graph.dynamic, example_frame)
     shape = _check_dynamic(proto) if graph.dynamic else [int(v) for v in example.shape]
     bbox, bbox_src = _bbox_3d(src.obj, plan.models_root, mesh)
+    track = None if src.zoom is None else _track_points(src.obj, plan.models_root, mesh)
     src = replace(src, obj=replace(src.obj, bbox_3d=bbox))
-    entries = _metadata(src, module, variant, graph, shape, bbox_src, _camera(src, imgs), imgs.source)
+    entries = _metadata(src, module, variant, graph, shape, bbox_src, _camera(src, imgs), imgs.source, track)
     graph_path = output.with_name(output.stem + ".fp32.onnx") if graph.precision == "int8" else output
     times["export_s"] = time.perf_counter() - t
     bar.update()
 
     bar.set_postfix_str("parity")
     t = time.perf_counter()
-    report = _checked_write(proto, graph_path, entries, src, variant, graph, parity, imgs.parity, x_all)
+    report = _checked_write(proto, graph_path, entries, src, variant, graph, parity, imgs.parity, x_all, imgs.frames)
     times["parity_s"] = time.perf_counter() - t
     bar.update()
     result = ExportResult(
@@ -785,7 +968,16 @@ def _export(
         bar.set_postfix_str("int8")
         t = time.perf_counter()
         entries_int8, dev, q = _quantize(
-            graph_path, output, entries, imgs.calibration, imgs.parity, variant, graph, int8, progress
+            graph_path,
+            output,
+            entries,
+            imgs.calibration,
+            imgs.parity,
+            variant,
+            graph,
+            int8,
+            progress,
+            (imgs.calibration_frames, imgs.frames),
         )
         times["int8_s"] = time.perf_counter() - t
         bar.update()

@@ -19,6 +19,11 @@ compares:
 A failed check raises :class:`ParityError` (a ``ValueError``) carrying the report.
 fp16 graphs are compared with the fp32 model with the fp16 tolerances of the caller
 (keypoints reported, not checked: half-precision fields move arg-maxes).
+
+A zoom-in graph (two inputs) is checked on real crops (``images``: S×S crops of the object's
+box) and real frames (``frames``: whole frames resized to the localiser's size), both
+branches at once: the keypoint branch as above, the localiser as ``loc_prob`` (the sigmoid of
+``loc_logits``, a probability like ``mask``) within ``atol_fields``.
 """
 
 from __future__ import annotations
@@ -29,9 +34,17 @@ import torch
 from hvnet.runtime.session import open_session
 from hvnet.voting import hough_voting
 
-__all__ = ["ParityError", "as_batch", "parity_check", "run_onnx", "torch_reference", "FIELDS"]
+__all__ = ["ParityError", "as_batch", "parity_check", "run_onnx", "torch_reference", "FIELDS", "LOC_FIELD"]
 
 FIELDS = ("mask", "vectors", "heatmaps")
+#: The localiser's compared field: the object probability, sigmoid of the graph's ``loc_logits``.
+LOC_FIELD = "loc_prob"
+
+
+def _with_loc_prob(out: dict) -> dict:
+    if "loc_logits" in out:
+        out[LOC_FIELD] = 1.0 / (1.0 + np.exp(-out["loc_logits"].astype(np.float64)))
+    return out
 
 
 class ParityError(ValueError):
@@ -53,31 +66,63 @@ def as_batch(images) -> np.ndarray:
     return np.stack(arr).transpose(0, 3, 1, 2).copy()  # (B, 3, H, W) uint8
 
 
-def torch_reference(model, images_bchw: np.ndarray, normalize: dict, variant: str) -> dict:
-    """The model's own forward on (B, 3, H, W) uint8 images (normalised in torch, float32) → numpy dict."""
+def _normalized(images_bchw: np.ndarray, normalize: dict) -> torch.Tensor:
     x = torch.from_numpy(images_bchw).to(torch.float32).div_(255.0)
     mean = torch.tensor([float(v) for v in normalize["mean"]]).view(1, 3, 1, 1)
     std = torch.tensor([float(v) for v in normalize["std"]]).view(1, 3, 1, 1)
-    x = (x - mean) / std
+    return (x - mean) / std
+
+
+def torch_reference(
+    model, images_bchw: np.ndarray, normalize: dict, variant: str, frames_bchw: np.ndarray | None = None
+) -> dict:
+    """The model's own forward on (B, 3, H, W) uint8 images (normalised in torch, float32) → numpy
+    dict; frames_bchw: (B', 3, h, w) uint8 frames at the localiser's size → also ``loc_logits``
+    and ``loc_prob`` (``model.localizer``'s)."""
+    x = _normalized(images_bchw, normalize)
     with torch.inference_mode():
         if variant == "pvnet":
             s1 = model.forward_stage1(x)
             out = {"mask": s1["mask_prob"], "vectors": s1["vectors"]}
         else:
             out = model(x)
-    return {k: v.detach().float().numpy() if v.dtype != torch.bool else v.numpy() for k, v in out.items()}
+        if frames_bchw is not None:
+            out = dict(out, loc_logits=model.localizer(_normalized(frames_bchw, normalize))["loc_logits"])
+    ref = {k: v.detach().float().numpy() if v.dtype != torch.bool else v.numpy() for k, v in out.items()}
+    return _with_loc_prob(ref)
 
 
-def run_onnx(onnx_path, images_bchw: np.ndarray, input_format: str = "uint8", threads: int | None = None) -> dict:
+def run_onnx(
+    onnx_path,
+    images_bchw: np.ndarray,
+    input_format: str = "uint8",
+    threads: int | None = None,
+    frames_bchw: np.ndarray | None = None,
+) -> dict:
     """All outputs of ``onnx_path`` (CPU) on (B, 3, H, W) uint8 images, as one batch — or one
-    image per call when the graph's batch is fixed (a static export)."""
+    image per call when the graph's batch is fixed (a static export).  A zoom-in graph also
+    needs ``frames_bchw`` (B, 3, h, w) uint8 (its ``frame`` input, one per image; the output
+    adds ``loc_prob``)."""
     sess, _ = open_session(onnx_path, providers=["CPUExecutionProvider"], threads=threads)
     names = [o.name for o in sess.get_outputs()]
-    inp = sess.get_inputs()[0]
-    feed = images_bchw if input_format == "uint8" else images_bchw.astype(np.float32) / np.float32(255.0)
+    inputs = sess.get_inputs()
+    inp = inputs[0]
+    if len(inputs) > 1 and (frames_bchw is None or len(frames_bchw) != len(images_bchw)):
+        raise ValueError(f"frames_bchw: {onnx_path} is a zoom-in graph; give one frame per image")
+
+    def as_input(x):
+        return x if input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)
+
+    feed = as_input(images_bchw)
+    frames = None if len(inputs) == 1 else as_input(frames_bchw)
     step = inp.shape[0] if isinstance(inp.shape[0], int) else len(feed)
-    runs = [sess.run(names, {inp.name: feed[i : i + step]}) for i in range(0, len(feed), step)]
-    return {n: np.concatenate([r[j] for r in runs]) for j, n in enumerate(names)}
+    runs = []
+    for i in range(0, len(feed), step):
+        f = {inp.name: feed[i : i + step]}
+        if frames is not None:
+            f[inputs[1].name] = frames[i : i + step]
+        runs.append(sess.run(names, f))
+    return _with_loc_prob({n: np.concatenate([r[j] for r in runs]) for j, n in enumerate(names)})
 
 
 def parity_check(
@@ -95,16 +140,19 @@ def parity_check(
     threads: int | None = None,
     raise_on_fail: bool = True,
     reference: dict | None = None,
+    frames=None,
 ) -> dict:
     """Compare ``onnx_path`` (onnxruntime) with ``model`` (torch) on ``images`` (module docstring).
 
     images: list of equal-size (H, W, 3) uint8 RGB.  reference: a precomputed
-    :func:`torch_reference` (reused across precisions).  Returns the report dict
+    :func:`torch_reference` (reused across precisions).  frames: a zoom-in graph's frames at the
+    localiser's size (h, w, 3) uint8, one per image (module docstring).  Returns the report dict
     (``passed`` True/False, ``max_abs`` per field, ``keypoints_max_px``, ``near_ties``, …).
     """
     x = as_batch(images)
-    ref = reference if reference is not None else torch_reference(model, x, normalize, variant)
-    got = run_onnx(onnx_path, x, input_format, threads)
+    fx = None if frames is None else as_batch(frames)
+    ref = reference if reference is not None else torch_reference(model, x, normalize, variant, fx)
+    got = run_onnx(onnx_path, x, input_format, threads, fx)
     B, _, H, W = x.shape
     report = {
         "images": int(B),
@@ -115,7 +163,7 @@ def parity_check(
         "passed": True,
         "failures": [],
     }
-    for f in FIELDS:
+    for f in (*FIELDS, LOC_FIELD):
         if f in got and f in ref:
             if got[f].shape != ref[f].shape:
                 report["failures"].append(f"{f}: shape {got[f].shape} vs torch {ref[f].shape}")

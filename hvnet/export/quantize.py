@@ -12,7 +12,9 @@ Choices (the timings behind them: docs/BENCHMARKS.md, "Inference"):
 * pre-processing with ``quant_pre_process(..., skip_symbolic_shape=True)``: the symbolic
   shape inference fails on the voting layer's shape arithmetic; ONNX shape inference
   plus onnxruntime's graph optimisations (Conv+BN folding) are enough.
-* calibration: MinMax over ``calibration_images`` (uint8 RGB, one at a time).
+* calibration: MinMax over ``calibration_images`` (uint8 RGB, one at a time); a zoom-in graph
+  (two inputs) takes one ``calibration_frames`` entry (the frame at the localiser's size) with
+  each crop, so both branches see real data; its localiser head stays float32 as well.
 
 The metadata of the fp32 file is carried over with ``precision = "int8"`` and the
 quantisation settings added under ``export``.
@@ -32,8 +34,9 @@ from hvnet.runtime.metadata import encode_metadata
 
 __all__ = ["quantize_int8", "DEFAULT_EXCLUDE"]
 
-#: Conv weight-name patterns kept in float32 by default: the output heads.
-DEFAULT_EXCLUDE = ("stage1.head.", "confidence.head.")
+#: Conv weight-name patterns kept in float32 by default: the output heads (the zoom-in
+#: localiser's too; a whole-frame graph has none).
+DEFAULT_EXCLUDE = ("stage1.head.", "confidence.head.", "localizer.head.")
 
 
 def _excluded_nodes(model, patterns: Sequence[str]) -> list[str]:
@@ -53,9 +56,28 @@ def _check_calibration_images(calibration_images) -> list[np.ndarray]:
     return images
 
 
-def _calibration_reader(images: list[np.ndarray], input_name: str, input_format: str, bar):
-    """The onnxruntime calibration reader: one (1, 3, H, W) image at a time, uint8 or [0, 1] float32."""
+def _calibration_frames(frames, num_inputs: int, num_images: int) -> list[np.ndarray] | None:
+    """The frames of a two-input (zoom-in) graph's calibration, checked; None for one input."""
+    if num_inputs == 1:
+        if frames is not None:
+            raise ValueError("calibration_frames: this graph has one input; frames are for zoom-in graphs")
+        return None
+    if frames is None:
+        raise ValueError("calibration_frames: a zoom-in graph needs a frame (localiser input) per calibration image")
+    frames = _check_calibration_images(frames)
+    if len(frames) != num_images:
+        raise ValueError(f"calibration_frames: expected {num_images} frames (one per image), got {len(frames)}")
+    return frames
+
+
+def _calibration_reader(images: list[np.ndarray], input_names: list[str], input_format: str, bar, frames=None):
+    """The onnxruntime calibration reader: one (1, 3, H, W) image at a time (with its frame for a
+    zoom-in graph's second input), uint8 or [0, 1] float32."""
     from onnxruntime.quantization import CalibrationDataReader
+
+    def tensor(im):
+        x = np.ascontiguousarray(im.transpose(2, 0, 1)[None])
+        return x if input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)
 
     class Reader(CalibrationDataReader):
         def __init__(self):
@@ -64,10 +86,12 @@ def _calibration_reader(images: list[np.ndarray], input_name: str, input_format:
         def get_next(self):
             if self.i >= len(images):
                 return None
-            x = np.ascontiguousarray(images[self.i].transpose(2, 0, 1)[None])
+            feed = {input_names[0]: tensor(images[self.i])}
+            if frames is not None:
+                feed[input_names[1]] = tensor(frames[self.i])
             self.i += 1
             bar.update()
-            return {input_name: x if input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)}
+            return feed
 
         def rewind(self):
             self.i = 0
@@ -129,9 +153,12 @@ def quantize_int8(
     op_types: Sequence[str] = ("Conv",),
     per_channel: bool = True,
     progress: bool = True,
+    calibration_frames=None,
 ) -> dict:
     """Quantise ``fp32_path`` → ``output`` (module docstring); returns a summary dict
-    (``output``, ``calibration_images``, ``excluded`` node names, ``quantized_convs``, ``fp32_convs``)."""
+    (``output``, ``calibration_images``, ``excluded`` node names, ``quantized_convs``, ``fp32_convs``).
+    calibration_frames: a zoom-in graph's frames at the localiser's size, one per calibration
+    image (required for a graph with a second input, refused otherwise)."""
     import onnx
     from tqdm import tqdm
 
@@ -142,12 +169,13 @@ def quantize_int8(
 
     src = onnx.load(str(fp32_path))
     meta = {p.key: p.value for p in src.metadata_props}
-    input_name = src.graph.input[0].name
+    input_names = [i.name for i in src.graph.input]
+    frames = _calibration_frames(calibration_frames, len(input_names), len(images))
     bar = tqdm(total=len(images), desc="int8 calibration", unit="img", disable=not progress)
     try:
         q, excluded, n_conv = _quantize_graph(
             fp32_path,
-            lambda: _calibration_reader(images, input_name, input_format, bar),
+            lambda: _calibration_reader(images, input_names, input_format, bar, frames),
             exclude,
             op_types,
             per_channel,
@@ -163,6 +191,7 @@ def quantize_int8(
         "excluded": excluded,
         "calibration_images": len(images),
         "calibration_size": list(images[0].shape[:2]),
+        **({} if frames is None else {"calibration_frame_size": list(frames[0].shape[:2])}),
         "source": str(fp32_path),
     }
     _write_with_metadata(q, meta, settings, output)

@@ -9,15 +9,29 @@ voting parameters) in its metadata::
     if res.status == "ok":
         R_m2c, t_m2c = res.R, res.t        # X_cam = R_m2c @ X_model + t_m2c, mm
 
+A zoom-in export (``est.info.is_zoom``) takes the same whole frame: the localiser finds the
+object's box, the keypoint network sees its crop (``res.box``); for a stream
+``est.track(frame)`` reuses the previous pose's box and localises only when lost
+(``res.tracked``), ``est.reset()`` starts over.
+
 Runtime-only install (no torch): ``pip install -r requirements-runtime.txt`` then
 ``pip install --no-deps hvnet`` (or the source tree); see README.
 """
 
 from hvnet.runtime.estimator import COVARIANCE_FLOOR_PX2, STATUSES, PoseEstimator, PoseResult, floor_covariance
-from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata, read_metadata
+from hvnet.runtime.metadata import (
+    LocalizerInfo,
+    ModelInfo,
+    ZoomInfo,
+    camera_image_size,
+    parse_metadata,
+    read_metadata,
+)
 from hvnet.runtime.overlay import draw_pose_overlay
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
+from hvnet.runtime.tracking import Tracker
+from hvnet.runtime.zoom import crop_frame, localizer_input
 
 __all__ = [
     "PoseEstimator",
@@ -26,6 +40,11 @@ __all__ = [
     "COVARIANCE_FLOOR_PX2",
     "floor_covariance",
     "ModelInfo",
+    "ZoomInfo",
+    "LocalizerInfo",
+    "Tracker",
+    "crop_frame",
+    "localizer_input",
     "parse_metadata",
     "read_metadata",
     "camera_image_size",

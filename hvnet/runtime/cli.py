@@ -1,9 +1,12 @@
 """`hvnet infer`: onboard inference with an exported model — plain argparse, no torch, no Hydra.
 
     hvnet infer --model model.onnx --image frame.png [--camera camera.json] [--out overlay.png]
+    hvnet infer --model model.onnx --images DIR [--track] [--overlay-video out.avi] [--overlay-dir DIR]
+    hvnet infer --model model.onnx --video clip.mp4 [--track] [--overlay-video out.avi]
 
-Prints the pose as JSON on stdout (``status``, ``R_m2c``, ``t_m2c`` mm, keypoints,
-confidences, timings).  Exit code 0: a pose; 1: no pose (the status says why:
+One image: prints the pose as JSON on stdout (``status``, ``R_m2c``, ``t_m2c`` mm, keypoints,
+confidences, timings; a zoom-in model adds ``box``, the frame box its crop was made of, and
+``box_source``).  Exit code 0: a pose; 1: no pose (the status says why:
 ``no_object``, ``too_few_keypoints``, ``pnp_failed``); 2: a usage problem — a missing file or
 a directory in its place, an unreadable model / image / camera, an image the model cannot
 take, an ``--out`` extension OpenCV cannot write, an output path that is a directory or whose
@@ -12,6 +15,17 @@ parent is a file — said in one line on stderr, checked before the model runs w
 ``--camera``: a JSON file with ``fx, fy, cx, cy`` (BOP ``camera.json``), ``K`` (3×3 or
 9 numbers) or ``cam_K`` (BOP ``scene_camera.json`` entry); without it the camera stored
 in the model is used.
+
+Streams — ``--images DIR`` (its image files, :data:`IMAGE_EXTENSIONS`, in sorted name order) or
+``--video FILE`` (any file OpenCV's ``VideoCapture`` reads) — print one JSON object per line per
+frame, in frame order, flushed as each frame is done: ``index`` (0, 1, …), ``frame`` (the file
+name, or the video's frame index), the result's fields as above, ``box`` (null for whole-frame
+models) and ``tracked``.  ``--track`` follows the object (:meth:`PoseEstimator.track
+<hvnet.runtime.PoseEstimator.track>`: a zoom-in model crops the previous pose's box and runs
+its localiser only when lost).  A stream's exit code: 0 when at least one frame gave a pose, 1
+when none did, 2 for a usage problem — before the first frame, or a frame that cannot be read
+or taken (the lines of the frames before it stay valid; the stream stops there) —, 3 as above.
+A progress bar goes to stderr when stderr is a terminal (never to stdout; ``--no-progress``).
 """
 
 from __future__ import annotations
@@ -27,6 +41,9 @@ import numpy as np
 
 __all__ = [
     "main",
+    "IMAGE_EXTENSIONS",
+    "VIDEO_FOURCC",
+    "list_images",
     "read_camera",
     "read_image",
     "check_output_path",
@@ -37,6 +54,12 @@ __all__ = [
 ]
 
 EXIT_OK, EXIT_NO_POSE, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
+#: The files of ``--images DIR`` that are frames (case-insensitive).
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+#: ``--overlay-video``'s codec by extension (what opencv-python-headless writes).
+VIDEO_FOURCC = {".avi": "MJPG", ".mp4": "mp4v", ".mkv": "FFV1"}
+#: Frame rate of an ``--overlay-video`` made from ``--images`` (a video keeps its own).
+IMAGES_FPS = 10.0
 
 
 def _input_file(path, what: str) -> Path:
@@ -116,6 +139,20 @@ def read_image(path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def list_images(folder) -> list[Path]:
+    """The frames of ``--images``: the files of ``folder`` with an :data:`IMAGE_EXTENSIONS`
+    extension, sorted by name; ValueError / FileNotFoundError naming the folder otherwise."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        if folder.exists():
+            raise ValueError(f"--images: {folder} is a file; give a folder of images (or use --image)")
+        raise FileNotFoundError(errno.ENOENT, "image folder not found", str(folder))
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+    if not files:
+        raise ValueError(f"--images: no image files ({', '.join(IMAGE_EXTENSIONS)}) in {folder}")
+    return files
+
+
 def _parser() -> argparse.ArgumentParser:
     from hvnet.pose.postprocess import PNP_VARIANTS
 
@@ -123,10 +160,24 @@ def _parser() -> argparse.ArgumentParser:
         prog="hvnet infer", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--model", required=True, type=Path, help="an `hvnet export` .onnx file")
-    ap.add_argument("--image", required=True, type=Path, help="RGB image file (PNG, JPEG, …)")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--image", type=Path, help="RGB image file (PNG, JPEG, …)")
+    src.add_argument("--images", type=Path, help="a folder of frames (sorted by name): one JSON line each")
+    src.add_argument("--video", type=Path, help="a video file (OpenCV VideoCapture): one JSON line per frame")
     ap.add_argument("--camera", type=Path, default=None, help="camera JSON (default: the model's training camera)")
-    ap.add_argument("--out", type=Path, default=None, help="write an overlay image (keypoints + 3D box) here")
-    ap.add_argument("--json", type=Path, default=None, help="also write the JSON result to this file")
+    ap.add_argument("--out", type=Path, default=None, help="--image: write an overlay image (keypoints + 3D box) here")
+    ap.add_argument("--json", type=Path, default=None, help="also write the JSON result (streams: its lines) here")
+    ap.add_argument(
+        "--track",
+        action="store_true",
+        help="streams: follow the object (zoom-in: the last pose's box, re-localise when lost)",
+    )
+    ap.add_argument(
+        "--overlay-video", type=Path, default=None, help="streams: the overlays as a video (.avi MJPG, .mp4, .mkv FFV1)"
+    )
+    ap.add_argument("--overlay-dir", type=Path, default=None, help="streams: one overlay PNG per frame in this folder")
+    ap.add_argument("--max-frames", type=int, default=None, help="streams: stop after this many frames")
+    ap.add_argument("--no-progress", action="store_true", help="streams: no progress bar on stderr")
     ap.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads (default: all cores)")
     ap.add_argument("--providers", nargs="+", default=None, help="onnxruntime execution providers")
     ap.add_argument("--min-confidence", type=float, default=0.0, help="keypoints below this are not used for PnP")
@@ -142,17 +193,43 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _estimate(args):
-    """The model, the camera, the image and the result; usage problems raise (OSError, ValueError)."""
-    from hvnet.runtime.estimator import PoseEstimator
+def _check_stream_outputs(args) -> None:
+    """The outputs a stream takes (and refuses), checked before the model runs."""
+    stream = args.image is None
+    if not stream:
+        for flag, value in (("--overlay-video", args.overlay_video), ("--overlay-dir", args.overlay_dir)):
+            if value is not None:
+                raise ValueError(f"{flag}: for --images / --video; one --image takes --out")
+        return
+    if args.out is not None:
+        raise ValueError("--out: for one --image; a stream takes --overlay-video FILE or --overlay-dir DIR")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ValueError(f"--max-frames: expected a positive number of frames, got {args.max_frames}")
+    if args.overlay_video is not None:
+        check_output_path(args.overlay_video, "--overlay-video")
+        if args.overlay_video.suffix.lower() not in VIDEO_FOURCC:
+            raise ValueError(
+                f"--overlay-video: {args.overlay_video}: expected one of {', '.join(VIDEO_FOURCC)} "
+                "(the codec follows the extension)"
+            )
+    if args.overlay_dir is not None and args.overlay_dir.exists() and not args.overlay_dir.is_dir():
+        raise ValueError(f"--overlay-dir: {args.overlay_dir} is a file, not a directory")
 
+
+def _check_outputs(args) -> None:
+    """Every output path, checked before anything is read (usage problems raise ValueError)."""
     if args.out is not None:
         check_output_path(args.out, "--out", image=True)
     if args.json is not None:
         check_output_path(args.json, "--json")
-    image = read_image(args.image)
-    K = read_camera(args.camera) if args.camera is not None else None
-    est = PoseEstimator(
+    _check_stream_outputs(args)
+
+
+def _open_estimator(args):
+    """The model with the command line's post-processing settings."""
+    from hvnet.runtime.estimator import PoseEstimator
+
+    return PoseEstimator(
         args.model,
         providers=args.providers,
         threads=args.threads,
@@ -162,8 +239,23 @@ def _estimate(args):
         refine=True if args.refine else None,
         ransac=True if args.ransac else None,
     )
+
+
+def _estimate(args):
+    """The model, the camera, the image and the result; usage problems raise (OSError, ValueError)."""
+    _check_outputs(args)
+    image = read_image(args.image)
+    K = read_camera(args.camera) if args.camera is not None else None
+    est = _open_estimator(args)
     K = est.camera(K, image.shape[:2])
     return est, K, image, est.estimate(image, K)
+
+
+def _overlay(est, image, result, K) -> np.ndarray:
+    from hvnet.runtime.overlay import draw_pose_overlay
+
+    info = est.info
+    return draw_pose_overlay(image, result, K, info.bbox_3d, info.keypoints_3d)
 
 
 def _write_outputs(args, est, K, image, result, payload: dict) -> str:
@@ -171,10 +263,7 @@ def _write_outputs(args, est, K, image, result, payload: dict) -> str:
     if args.out is not None:
         import cv2
 
-        from hvnet.runtime.overlay import draw_pose_overlay
-
-        info = est.info
-        over = draw_pose_overlay(image, result, K, info.bbox_3d, info.keypoints_3d)
+        over = _overlay(est, image, result, K)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(args.out), cv2.cvtColor(over, cv2.COLOR_RGB2BGR)):
             raise ValueError(f"--out: cannot write the overlay {args.out}")
@@ -186,26 +275,166 @@ def _write_outputs(args, est, K, image, result, payload: dict) -> str:
     return text
 
 
+def _single(args) -> int:
+    est, K, image, result = _estimate(args)
+    info = est.info
+    payload = {
+        "model": str(args.model),
+        "image": str(args.image),
+        "K": K.tolist(),
+        "object": {
+            "obj_id": info.obj_id,
+            "name": info.object_name,
+            "diameter_mm": info.diameter_mm,
+            "symmetric": info.symmetric,
+        },
+        "variant": info.variant,
+        "precision": info.precision,
+        **result.to_dict(),
+    }
+    text = _write_outputs(args, est, K, image, result, payload)
+    print(text)
+    return EXIT_OK if result.success else EXIT_NO_POSE
+
+
+# ----------------------------------------------------------------------------- streams
+
+
+def _stream_frames(args):
+    """``(count or None, iterator of (frame id, loader), fps)``: a loader returns the (H, W, 3) RGB frame."""
+    import cv2
+
+    if args.images is not None:
+        files = list_images(args.images)
+        return len(files), ((p.name, lambda p=p: read_image(p)) for p in files), IMAGES_FPS
+    path = _input_file(args.video, "video")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(f"--video: OpenCV cannot open {path} (not a video, or no decoder for it)")
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    fps = float(cap.get(cv2.CAP_PROP_FPS))
+
+    def frames():
+        i = 0
+        try:
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                yield i, lambda bgr=bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                i += 1
+        finally:
+            cap.release()
+
+    return (count if count > 0 else None), frames(), (fps if fps > 0 else IMAGES_FPS)
+
+
+class _OverlaySink:
+    """``--overlay-video`` (opened on the first frame, at its size; later frames of another size are
+    resized to it) and ``--overlay-dir`` (one PNG per frame)."""
+
+    def __init__(self, args, fps: float):
+        self.video_path, self.dir, self.fps = args.overlay_video, args.overlay_dir, fps
+        self.writer = None
+        if self.dir is not None:
+            self.dir.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def active(self) -> bool:
+        return self.video_path is not None or self.dir is not None
+
+    def add(self, index: int, frame_id, over_rgb: np.ndarray) -> None:
+        import cv2
+
+        bgr = cv2.cvtColor(over_rgb, cv2.COLOR_RGB2BGR)
+        if self.dir is not None:
+            name = self.dir / f"{index:06d}_{Path(str(frame_id)).stem}.png"
+            if not cv2.imwrite(str(name), bgr):
+                raise ValueError(f"--overlay-dir: cannot write {name}")
+        if self.video_path is None:
+            return
+        if self.writer is None:
+            self.size = (bgr.shape[1], bgr.shape[0])
+            self.video_path.parent.mkdir(parents=True, exist_ok=True)
+            fourcc = cv2.VideoWriter_fourcc(*VIDEO_FOURCC[self.video_path.suffix.lower()])
+            self.writer = cv2.VideoWriter(str(self.video_path), fourcc, self.fps, self.size)
+            if not self.writer.isOpened():
+                raise ValueError(f"--overlay-video: OpenCV cannot write {self.video_path}")
+        if (bgr.shape[1], bgr.shape[0]) != self.size:
+            bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
+        self.writer.write(bgr)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+
+
+def _progress(total, disable: bool):
+    """A tqdm bar on stderr (None without tqdm — it is not a runtime requirement — or when disabled)."""
+    if disable:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc="hvnet infer", unit="frame", file=sys.stderr)
+
+
+def _stream(args) -> int:
+    """``--images`` / ``--video``: one JSON line per frame (module docstring)."""
+    _check_outputs(args)
+    count, frames, fps = _stream_frames(args)
+    K_given = read_camera(args.camera) if args.camera is not None else None
+    est = _open_estimator(args)
+    if args.max_frames is not None:
+        count = args.max_frames if count is None else min(count, args.max_frames)
+    sink = _OverlaySink(args, fps)
+    bar = _progress(count, args.no_progress or not sys.stderr.isatty())
+    lines = None
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        lines = open(args.json, "w")
+    poses = 0
+    try:
+        for index, (frame_id, load) in enumerate(frames):
+            if args.max_frames is not None and index >= args.max_frames:
+                break
+            try:
+                image = load()
+                K = est.camera(K_given, image.shape[:2])
+                result = est.track(image, K) if args.track else est.estimate(image, K)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"frame {index} ({frame_id}): {_message(exc)}") from None
+            poses += result.success
+            line = json.dumps(
+                {
+                    "index": index,
+                    "frame": frame_id,
+                    **result.to_dict(),
+                    "box": None if result.box is None else result.box.tolist(),
+                    "tracked": result.tracked,
+                }
+            )
+            print(line, flush=True)
+            if lines is not None:
+                lines.write(line + "\n")
+            if sink.active:
+                sink.add(index, frame_id, _overlay(est, image, result, K))
+            if bar is not None:
+                bar.update()
+    finally:
+        sink.close()
+        if lines is not None:
+            lines.close()
+        if bar is not None:
+            bar.close()
+    return EXIT_OK if poses else EXIT_NO_POSE
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        est, K, image, result = _estimate(args)
-        info = est.info
-        payload = {
-            "model": str(args.model),
-            "image": str(args.image),
-            "K": K.tolist(),
-            "object": {
-                "obj_id": info.obj_id,
-                "name": info.object_name,
-                "diameter_mm": info.diameter_mm,
-                "symmetric": info.symmetric,
-            },
-            "variant": info.variant,
-            "precision": info.precision,
-            **result.to_dict(),
-        }
-        text = _write_outputs(args, est, K, image, result, payload)
+        return _single(args) if args.image is not None else _stream(args)
     except (OSError, ValueError) as exc:
         print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)
         return EXIT_USAGE
@@ -213,8 +442,6 @@ def main(argv=None) -> int:
         traceback.print_exc()
         print("hvnet infer: internal error (the traceback above); please report it", file=sys.stderr)
         return EXIT_INTERNAL
-    print(text)
-    return EXIT_OK if result.success else EXIT_NO_POSE
 
 
 if __name__ == "__main__":

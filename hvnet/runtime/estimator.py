@@ -32,6 +32,26 @@ when ``status == "ok"``, else None; keypoints and covariances are in the frame's
 runs on the network's, with the scaled camera: the same pose).  ``timings`` (ms):
 ``preprocess`` (shrinking included), ``network`` (the graph, Hough voting included for HVNet),
 ``voting`` (RANSAC, PVNet only), ``pnp``, ``total``.
+
+**Zoom-in models** (the metadata's ``zoom`` is set: :attr:`ModelInfo.is_zoom`) take a whole frame
+too, in two passes of the one graph (:mod:`hvnet.runtime.zoom`; the graph has two independent
+inputs, and the pass that does not need one feeds it a dummy, an empty batch, :data:`DUMMY_SIDE`):
+
+1. pass 1, unless ``estimate(..., box=...)`` gives the box: the frame resized to the localiser's
+   size (``cv2.INTER_AREA``) → the graph's ``loc_logits`` → sigmoid →
+   :func:`hvnet.pose.localize.localize_frame` → the object's box in frame pixels; nothing found
+   is ``"no_object"`` (empty keypoint arrays, ``box`` None);
+2. the S×S crop of the box (:func:`hvnet.geometry.zoom.zoom_affine`, ``cv2.warpAffine``
+   bilinear, black outside the frame: what training does) → pass 2, the keypoint graph (+ numpy
+   RANSAC for a PVNet file) → keypoints and covariances mapped back to frame pixels (``A⁻¹``,
+   ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K``.
+
+The crop is always S×S and the localiser's input fixed, so the network's memory does not grow
+with the frame (no shrinking; the memory limit is checked once, on S² + h·w pixels).
+``PoseResult.box`` is the frame box used and ``box_source`` where it came from (``"localizer"``,
+``"given"``, ``"track"``); timings add ``localize`` (pass 1, or the tracking box's projection)
+and ``crop``.  :meth:`PoseEstimator.track` (:class:`~hvnet.runtime.tracking.Tracker`) follows
+an object through a stream: the next box is the previous ok pose's projected model box.
 """
 
 from __future__ import annotations
@@ -46,6 +66,8 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int
 from hvnet.geometry import project
+from hvnet.geometry.zoom import check_box
+from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
     MIN_MASK_PIXELS,
@@ -62,6 +84,8 @@ from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
+from hvnet.runtime.tracking import BOX_SOURCES, Tracker
+from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input, sigmoid
 
 __all__ = [
     "PoseEstimator",
@@ -74,6 +98,7 @@ __all__ = [
     "DEFAULT_MEMORY_LIMIT_MB",
     "MAX_FRAME_SIDE",
     "SHRINK_ABOVE",
+    "DUMMY_SIDE",
 ]
 
 #: Peak memory (resident set growth) of one CPU inference per network input pixel, bytes: the
@@ -91,6 +116,13 @@ MAX_FRAME_SIDE = 32767
 #: factor: within the training's scale augmentation (``augment.scale_range`` [0.8, 1.2]) the
 #: model takes the frame as it is, and resampling would only blur it.
 SHRINK_ABOVE = 1.25
+#: Side (px) of the dummy a zoom-in pass feeds the graph input it does not need (the trace's
+#: smallest height / width).  The graph's two branches are independent, but onnxruntime runs every
+#: node whatever the outputs asked for, so the dummy is an *empty batch* (0, 3, 2, 2): the unused
+#: branch then costs its nodes' dispatch only; a graph or execution provider that refuses an empty
+#: batch (probed when the file is opened) gets one black 2×2 image, (1, 3, 2, 2), instead
+#: (docs/BENCHMARKS.md "Zoom-in onboard runtime" measures both).
+DUMMY_SIDE = 2
 _INPUT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)"}
 
 
@@ -104,7 +136,11 @@ class PoseResult:
     keypoints, covariances and reprojection_error are in the frame's pixels; mask_pixels
     counts the network's (object pixels at its input's resolution).  status: one of
     :data:`STATUSES`; message: why, when not ok.  timings: ms.  extra: ``network_size``
-    [h, w] when the frame was shrunk for the network.
+    [h, w] when the frame was shrunk for the network; zoom-in: ``crop_scale`` (crop px per frame
+    px), ``localizer_score`` / ``localizer_pixels`` when pass 1 ran.
+    box: zoom-in models: the (4,) frame box ``(x0, y0, x1, y1)`` the crop was made of (None: no
+    box, or a whole-frame model); box_source: ``"localizer"`` | ``"given"`` | ``"track"`` (None
+    for whole-frame models).  With no box found the keypoint arrays are empty ((0, 2), …).
     """
 
     R: np.ndarray | None
@@ -120,10 +156,17 @@ class PoseResult:
     mask_pixels: int = 0
     message: str = ""
     extra: dict = field(default_factory=dict)
+    box: np.ndarray | None = None
+    box_source: str | None = None
 
     @property
     def success(self) -> bool:
         return self.status == "ok"
+
+    @property
+    def tracked(self) -> bool:
+        """The box came from the previous frame's pose (:meth:`PoseEstimator.track`)."""
+        return self.box_source == "track"
 
     def to_dict(self) -> dict:
         """JSON-ready (lists, floats; ``R_m2c`` / ``t_m2c`` null when there is no pose)."""
@@ -143,7 +186,16 @@ class PoseResult:
             "used": arr(self.used),
             "mask_pixels": int(self.mask_pixels),
             "timings_ms": {k: round(float(v), 3) for k, v in self.timings.items()},
-        }
+        } | ({} if self.box_source is None else {"box": arr(self.box), "box_source": self.box_source})
+
+
+def _quiet_run():
+    """onnxruntime run options that log nothing below FATAL (a probe expected to fail may)."""
+    import onnxruntime as ort
+
+    opts = ort.RunOptions()
+    opts.log_severity_level = 4
+    return opts
 
 
 class PoseEstimator:
@@ -178,17 +230,62 @@ class PoseEstimator:
         if missing:
             raise ValueError(f"model: {self.path} ({self.info.variant}) lacks the outputs {missing} (has {names})")
         self._outputs = list(need)
-        inp = self.session.get_inputs()
-        if len(inp) != 1:
-            raise ValueError(f"model: {self.path} has {len(inp)} inputs, expected one image input")
-        self._input_name = inp[0].name
-        if inp[0].type != _INPUT_TYPES[self.info.input_format]:
-            raise ValueError(
-                f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
-                f"the graph's input type {inp[0].type} (a corrupted or hand-edited export)"
-            )
-        self._static_hw = tuple(d if isinstance(d, int) else None for d in inp[0].shape[2:4])
+        if self.info.is_zoom and self.info.localizer.output not in names:
+            out = self.info.localizer.output
+            raise ValueError(f"model: {self.path} (zoom-in) lacks the output {out!r} (has {names})")
+        inp = self._bind_inputs(self.session.get_inputs())
+        self._static_hw = tuple(d if isinstance(d, int) else None for d in inp.shape[2:4])
         self.configure(**settings)
+
+    def _bind_inputs(self, inputs):
+        """Check the graph's inputs against the metadata (one image input; zoom-in: the crop
+        input and the localiser's frame input) and prepare a zoom-in pass's dummies; returns the
+        keypoint graph's input."""
+        want = 2 if self.info.is_zoom else 1
+        if len(inputs) != want:
+            what = "a crop input and a frame input (zoom-in)" if want == 2 else "one image input"
+            raise ValueError(f"model: {self.path} has {len(inputs)} inputs, expected {what}")
+        for i in inputs:
+            if i.type != _INPUT_TYPES[self.info.input_format]:
+                raise ValueError(
+                    f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
+                    f"the graph's input type {i.type} (input {i.name!r}; a corrupted or hand-edited export)"
+                )
+        if not self.info.is_zoom:
+            self._input_name = inputs[0].name
+            return inputs[0]
+        frame_name = self.info.localizer.input
+        frame = [i for i in inputs if i.name == frame_name]
+        if not frame:
+            raise ValueError(f"model: {self.path} has no input {frame_name!r} (the localiser's frame input)")
+        crop = next(i for i in inputs if i.name != frame_name)
+        self._input_name, self._frame_input = crop.name, frame_name
+        frame_shape = frame.pop().shape
+        for batch in (0, 1):  # an empty batch where the graph takes one (module docstring)
+            self._dummy_frame = {frame_name: self._dummy(frame_shape, batch)}
+            self._dummy_crop = {crop.name: self._dummy(crop.shape, batch)}
+            try:
+                self.session.run(None, {**self._dummy_frame, **self._dummy_crop}, _quiet_run())
+                break
+            except Exception:  # onnxruntime's own exception types; the 2×2 image is the fallback
+                if batch == 1:
+                    raise
+        return crop
+
+    def _dummy(self, shape, batch: int) -> np.ndarray:
+        """A black input of the graph's smallest accepted shape (symbolic batch → ``batch``,
+        symbolic height / width → :data:`DUMMY_SIDE`)."""
+        smallest = (batch, 3, DUMMY_SIDE, DUMMY_SIDE)
+        dims = [d if isinstance(d, int) else s for d, s in zip(shape, smallest, strict=True)]
+        return np.zeros(dims, np.uint8 if self.info.input_format == "uint8" else np.float32)
+
+    @property
+    def dummy_shapes(self) -> dict:
+        """A zoom-in file's dummies: ``{input name: shape}`` fed to the input a pass does not use
+        (:data:`DUMMY_SIDE`); empty for whole-frame files."""
+        if not self.info.is_zoom or not hasattr(self, "_dummy_frame"):
+            return {}
+        return {k: tuple(v.shape) for k, v in (self._dummy_frame | self._dummy_crop).items()}
 
     def init_without_session(self, info: ModelInfo, name: str, *, static_hw=(None, None), **settings) -> None:
         """Set up an estimator whose subclass runs its own network (its :meth:`predict`) instead of
@@ -214,6 +311,8 @@ class PoseEstimator:
         voting: Mapping | None = None,
         downscale: bool = True,
         memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB,
+        localizer_threshold: float | None = None,
+        localizer_min_pixels: int | None = None,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
@@ -230,7 +329,11 @@ class PoseEstimator:
         downscale: shrink frames whose focal length exceeds the training camera's to the
             model's working resolution (module docstring); False: the network sees every pixel.
         memory_limit_mb: the network input may take at most this much memory
-            (:data:`BYTES_PER_PIXEL` per pixel); a larger one is a ``ValueError``.
+            (:data:`BYTES_PER_PIXEL` per pixel); a larger one is a ``ValueError`` (zoom-in
+            models: checked here, on the crop's and the localiser's pixels, which no frame changes).
+        localizer_threshold, localizer_min_pixels: zoom-in models: the localiser's probability
+            threshold and smallest component (None: the metadata's,
+            :func:`hvnet.pose.localize.localize_frame`).
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
         ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
@@ -257,6 +360,29 @@ class PoseEstimator:
             RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
         )
         self.mask_threshold = mask_threshold(self.voting)
+        self._configure_zoom(localizer_threshold, localizer_min_pixels)
+
+    def _configure_zoom(self, threshold, min_pixels) -> None:
+        """A zoom-in model's pass-1 settings and its (fixed) network memory; the tracker."""
+        self.tracker = Tracker(self)
+        loc = self.info.localizer
+        if loc is None:
+            return
+        t = loc.threshold if threshold is None else float(threshold)
+        if not 0.0 < t < 1.0:
+            raise ValueError(f"localizer_threshold: expected a probability in (0, 1), got {threshold!r}")
+        self.localizer_threshold = t
+        self.localizer_min_pixels = check_int(
+            loc.min_pixels if min_pixels is None else min_pixels, "localizer_min_pixels", 1
+        )
+        S = self.info.zoom.size
+        pixels = S * S + loc.input_size[0] * loc.input_size[1]
+        if pixels > self.max_network_pixels:
+            raise ValueError(
+                f"memory_limit_mb: {self.memory_limit_mb:g} MB is below what this zoom-in model's networks need "
+                f"({S}x{S} crop + {loc.input_size[0]}x{loc.input_size[1]} localiser input, about "
+                f"{pixels * BYTES_PER_PIXEL / 2**20:.0f} MB at {BYTES_PER_PIXEL} B per pixel)"
+            )
 
     # ------------------------------------------------------------------ checks
 
@@ -368,13 +494,15 @@ class PoseEstimator:
         K: the image's camera, for shrinking it to the working resolution (None: the network sees
         the image as it is, :meth:`frame_scale`).  (A subclass with another network — a torch
         model, for benchmarks — overrides this; :meth:`estimate` calls it without ``K`` on the
-        network input it prepared.)"""
+        network input it prepared.)  A zoom-in model's image is a crop (its S×S pass 2; the
+        frame input gets the dummy)."""
         t0 = time.perf_counter()
         img = self.check_image(image_rgb)
         scale = self.frame_scale(img.shape[:2], None if K is None else check_camera_matrix(K, "K"))
         x = self._input_tensor(scale.resize(img))
         t1 = time.perf_counter()
-        outs = dict(zip(self._outputs, self.session.run(self._outputs, {self._input_name: x}), strict=True))
+        feed = {self._input_name: x, **(self._dummy_frame if self.info.is_zoom else {})}
+        outs = dict(zip(self._outputs, self.session.run(self._outputs, feed), strict=True))
         t2 = time.perf_counter()
         mask = outs["mask"][0, 0]
         if self.info.variant == "hvnet":
@@ -406,9 +534,138 @@ class PoseEstimator:
             out["covariance"] = scale.covariances_to_frame(res["covariance"])
         return out
 
-    def estimate(self, image_rgb, K=None) -> PoseResult:
+    def estimate(self, image_rgb, K=None, box=None) -> PoseResult:
         """Pose of the model's object in one (H, W, 3) uint8 RGB image; ``K`` (3, 3) or the exported
-        camera (for an image of the stored camera's size only, :meth:`camera`)."""
+        camera (for an image of the stored camera's size only, :meth:`camera`).  box: zoom-in
+        models only, the object's (x0, y0, x1, y1) frame box (None: the localiser finds it)."""
+        if not self.info.is_zoom:
+            if box is not None:
+                raise ValueError(f"box: {self.path.name} is a whole-frame model; only zoom-in models take a box")
+            return self._estimate_frame(image_rgb, K)
+        t0 = time.perf_counter()
+        img = self.check_image(image_rgb)
+        K = self.camera(K, img.shape[:2])
+        if box is not None:
+            return self._estimate_in_box(img, K, check_box(box, "box"), "given", t0=t0)
+        loc = self._localize(img)
+        if loc is None:
+            return self._no_box(1e3 * (time.perf_counter() - t0))
+        extra = {"localizer_score": loc.score, "localizer_pixels": loc.pixels}
+        return self._estimate_in_box(img, K, loc.box, "localizer", t0=t0, extra=extra)
+
+    def track(self, image_rgb, K=None) -> PoseResult:
+        """:meth:`estimate` for a stream: the box is the previous ok pose's projected model box,
+        the localiser runs only when there is none (:class:`~hvnet.runtime.tracking.Tracker`);
+        ``result.tracked`` says which.  Whole-frame models: :meth:`estimate`."""
+        return self.tracker.track(image_rgb, K)
+
+    def reset(self) -> None:
+        """Forget the tracked pose: the next :meth:`track` localises."""
+        self.tracker.reset()
+
+    # ------------------------------------------------------------------ zoom-in
+
+    def _require_zoom(self, what: str) -> None:
+        if not self.info.is_zoom:
+            raise ValueError(f"{what}: {self.path.name} is a whole-frame model (no localiser, no zoom-in)")
+
+    def predict_localizer(self, small_rgb) -> np.ndarray:
+        """Pass 1: the localiser's object probability (h, w) float32 of the frame already resized
+        to its input size (h, w, 3) uint8 (the crop input gets the dummy).  A subclass with another
+        network overrides this."""
+        x = self._input_tensor(np.ascontiguousarray(small_rgb))
+        (logits,) = self.session.run([self.info.localizer.output], {self._frame_input: x, **self._dummy_crop})
+        return sigmoid(logits[0, 0])
+
+    def localize(self, image_rgb, K=None) -> Localization | None:
+        """The object's box in a whole (H, W, 3) uint8 RGB frame (pass 1, module docstring), or
+        None when the localiser finds nothing.  K: not needed (the box is in pixels); checked
+        when given."""
+        self._require_zoom("localize")
+        img = self.check_image(image_rgb)
+        if K is not None:
+            check_camera_matrix(K, "K")
+        return self._localize(img)
+
+    def _localize(self, img: np.ndarray) -> Localization | None:
+        prob = self.predict_localizer(localizer_input(img, self.info.localizer.input_size))
+        return localize_frame(prob, img.shape[:2], self.localizer_threshold, self.localizer_min_pixels)
+
+    def crop(self, image_rgb, box) -> tuple[np.ndarray, np.ndarray]:
+        """``(crop (S, S, 3) uint8, A (2, 3) frame → crop)`` of ``box`` in a frame, as training
+        makes it (:func:`hvnet.runtime.zoom.crop_frame`)."""
+        self._require_zoom("crop")
+        return crop_frame(image_rgb, box, self.info.zoom.size, self.info.zoom.padding)
+
+    def _no_box(self, localize_ms: float) -> PoseResult:
+        """The result when the localiser finds no object: ``"no_object"``, no keypoints."""
+        t = {"localize": localize_ms, "crop": 0.0, "preprocess": 0.0, "network": 0.0, "voting": 0.0, "pnp": 0.0}
+        return PoseResult(
+            R=None,
+            t=None,
+            keypoints=np.zeros((0, 2)),
+            confidences=np.zeros(0),
+            status="no_object",
+            timings=t | {"total": localize_ms},
+            covariances=np.zeros((0, 2, 2)),
+            valid=np.zeros(0, bool),
+            used=np.zeros(0, bool),
+            message="the localiser found no object in the frame",
+            box_source="localizer",
+        )
+
+    def _estimate_in_box(
+        self, img: np.ndarray, K: np.ndarray, box: np.ndarray, source: str, *, t0: float, extra: dict | None = None
+    ) -> PoseResult:
+        """Pass 2 of a zoom-in model on the crop of ``box`` in the checked frame ``img`` with its
+        checked camera ``K``: keypoints back in frame pixels, PnP with ``K``.  source: where the
+        box came from (:data:`~hvnet.runtime.tracking.BOX_SOURCES`); t0: ``time.perf_counter()`` at
+        the start of the call (all before the crop is ``localize`` time)."""
+        if source not in BOX_SOURCES:
+            raise ValueError(f"source: expected one of {BOX_SOURCES}, got {source!r}")
+        t1 = time.perf_counter()
+        crop, A = self.crop(img, box)
+        t2 = time.perf_counter()
+        p = self.predict(crop)  # the crop's pixels
+        timings = {"localize": 1e3 * (t1 - t0), "crop": 1e3 * (t2 - t1), **p["timings"]}
+        mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
+        kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
+        est = keypoints_to_pose(
+            kp,
+            self.info.keypoints_3d,
+            K,
+            valid=p["valid"],
+            confidence=p["confidence"],
+            covariance=cov,
+            spec=self.pnp_spec,
+            min_confidence=self.min_confidence,
+            mask_pixels=mask_px,
+            min_mask_pixels=self.min_mask_pixels,
+        )
+        timings["pnp"] = 1e3 * est.time_pnp_s
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        return PoseResult(
+            R=est.R,
+            t=est.t,
+            keypoints=kp,
+            confidences=p["confidence"],
+            status=est.status,
+            timings=timings,
+            covariances=cov,
+            valid=p["valid"],
+            used=est.used,
+            reprojection_error=est.reprojection_error,
+            mask_pixels=mask_px,
+            message=est.message,
+            extra={"crop_scale": float(A[0, 0]), **(extra or {})},
+            box=np.asarray(box, dtype=np.float64).copy(),
+            box_source=source,
+        )
+
+    # ------------------------------------------------------------------ whole frames
+
+    def _estimate_frame(self, image_rgb, K=None) -> PoseResult:
+        """:meth:`estimate` of a whole-frame model."""
         t0 = time.perf_counter()
         img = self.check_image(image_rgb)
         K = self.camera(K, img.shape[:2])

@@ -33,7 +33,21 @@ key                    value
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
 ``parity``             JSON summary of the parity check run at export time
+``zoom``               zoom-in models only (format version 2): JSON ``{"size": S, "padding": p}``, the
+                       crop of the object's box the keypoint graph (input ``image``, S×S) sees
+                       (:mod:`hvnet.geometry.zoom`); absent or ``null``: a whole-frame model
+``localizer``          zoom-in models: JSON ``{"input_size": [h, w], "channels", "threshold",
+                       "min_pixels", "input": "frame", "output": "loc_logits"}``: pass 1, the graph's
+                       second input takes the frame resized to (h, w) (``cv2.INTER_AREA``), its
+                       output is the object's logits at (h, w) (:mod:`hvnet.pose.localize`)
+``track_points_3d``    zoom-in models: JSON (N, 3) mm model points whose projection's box is the
+                       next frame's box while tracking; ``track_points_source``: ``"mesh"``
+                       (farthest-point samples of its vertices), ``"bbox_3d"`` (the box corners)
 =====================  ======================================================================
+
+A zoom-in file is written with ``hvnet_format_version`` :data:`FORMAT_VERSION` (2), so a
+runtime that predates the zoom-in refuses it by its version; whole-frame files keep
+:data:`WHOLE_FRAME_FORMAT_VERSION` (1).
 """
 
 from __future__ import annotations
@@ -52,7 +66,10 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "REQUIRED_KEYS",
+    "WHOLE_FRAME_FORMAT_VERSION",
     "ModelInfo",
+    "ZoomInfo",
+    "LocalizerInfo",
     "camera_image_size",
     "encode_metadata",
     "parse_metadata",
@@ -60,7 +77,9 @@ __all__ = [
 ]
 
 FORMAT = "hvnet-onnx"
-FORMAT_VERSION = 1
+#: The newest format this runtime reads (2: zoom-in files); whole-frame files are written as 1.
+FORMAT_VERSION = 2
+WHOLE_FRAME_FORMAT_VERSION = 1
 REQUIRED_KEYS = (
     "hvnet_format",
     "hvnet_format_version",
@@ -90,9 +109,35 @@ _JSON_KEYS = (
     "metrics",
     "export",
     "parity",
+    "zoom",
+    "localizer",
+    "track_points_3d",
 )
 VARIANTS = ("hvnet", "pvnet")
 INPUT_FORMATS = ("uint8", "float32")
+
+
+@dataclass(frozen=True)
+class ZoomInfo:
+    """A zoom-in model's crop: ``size`` S px (the keypoint graph's S×S input) and ``padding`` p
+    (side = max(w, h) · (1 + p), :func:`hvnet.geometry.zoom.zoom_affine`)."""
+
+    size: int
+    padding: float
+
+
+@dataclass(frozen=True)
+class LocalizerInfo:
+    """A zoom-in model's pass 1: the frame resized to ``input_size`` (h, w) goes to the graph input
+    ``input``, whose output ``output`` holds the object's logits at (h, w); the box is the best
+    component of probability ≥ ``threshold`` with ≥ ``min_pixels`` pixels
+    (:func:`hvnet.pose.localize.localize_frame`)."""
+
+    input_size: tuple[int, int]
+    threshold: float
+    min_pixels: int
+    input: str = "frame"
+    output: str = "loc_logits"
 
 
 @dataclass(frozen=True)
@@ -120,7 +165,15 @@ class ModelInfo:
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
     hvnet_version: str = ""
+    zoom: ZoomInfo | None = None  # a zoom-in model (pass 2 on S×S crops), None: whole frames
+    localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1
+    track_points_3d: np.ndarray | None = None  # (N, 3) mm, the tracking box's model points
     raw: dict = field(default_factory=dict)  # every entry, decoded
+
+    @property
+    def is_zoom(self) -> bool:
+        """A zoom-in model: the frame goes through the localiser, the keypoint graph sees crops."""
+        return self.zoom is not None
 
     @property
     def num_keypoints(self) -> int:
@@ -194,6 +247,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     if cam_size is not None and (len(cam_size) != 2 or min(int(v) for v in cam_size) < 1):
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
+    zoom, loc, track = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],
         variant=raw["variant"],
@@ -216,8 +270,42 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         bbox_3d_source=raw.get("bbox_3d_source", ""),
         voting=dict(raw.get("voting") or {}),
         hvnet_version=raw.get("hvnet_version", ""),
+        zoom=zoom,
+        localizer=loc,
+        track_points_3d=track,
         raw=raw,
     )
+
+
+def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo | None, np.ndarray | None]:
+    """The ``zoom`` / ``localizer`` / ``track_points_3d`` entries, checked (all three or none)."""
+    z = raw.get("zoom")
+    if z is None:
+        return None, None, None
+    loc = raw.get("localizer")
+    if not isinstance(z, dict) or not isinstance(loc, dict):
+        raise ValueError(
+            f"{where}: a zoom-in file needs the metadata zoom {{size, padding}} and localizer {{input_size, …}}"
+        )
+    try:
+        zoom = ZoomInfo(size=int(z["size"]), padding=float(z["padding"]))
+        size = tuple(int(v) for v in loc["input_size"])
+        info = LocalizerInfo(
+            input_size=size,
+            threshold=float(loc["threshold"]),
+            min_pixels=int(loc["min_pixels"]),
+            input=str(loc.get("input", "frame")),
+            output=str(loc.get("output", "loc_logits")),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: malformed zoom / localizer metadata ({type(exc).__name__}: {exc})") from None
+    if zoom.size < 1 or not zoom.padding >= 0.0 or len(size) != 2 or min(size) < 1:
+        raise ValueError(f"{where}: zoom {z} / localizer input_size {loc.get('input_size')} out of range")
+    pts = raw.get("track_points_3d")
+    track = None if pts is None else np.asarray(pts, dtype=np.float64)
+    if track is not None and (track.ndim != 2 or track.shape[1] != 3 or not len(track) or not np.isfinite(track).all()):
+        raise ValueError(f"{where}: track_points_3d must be finite (N, 3) mm, got shape {track.shape}")
+    return zoom, info, track
 
 
 #: An older file's ``input_size`` is taken as its camera's image size when the camera's principal
@@ -235,6 +323,8 @@ def camera_image_size(info: ModelInfo) -> tuple[int, int] | None:
         return None
     if info.camera_size is not None:
         return info.camera_size
+    if info.zoom is not None:  # input_size is the crop's, never the frame's
+        return None
     h, w = info.input_size
     cx, cy = float(info.camera_K[0, 2]), float(info.camera_K[1, 2])
     if abs(cx - (w - 1) / 2) <= _CENTRED_PRINCIPAL_POINT * w and abs(cy - (h - 1) / 2) <= _CENTRED_PRINCIPAL_POINT * h:

@@ -25,6 +25,21 @@ def _px(p) -> tuple[int, int]:
     return int(round(float(p[0]))), int(round(float(p[1])))
 
 
+def _draw_box(img: np.ndarray, box, source, thick: int) -> None:
+    """The zoom-in box: a rectangle (localised / given), or only its corners (tracked)."""
+    if box is None:
+        return
+    x0, y0, x1, y1 = (int(round(float(v))) for v in box)
+    color = (0, 200, 255)
+    if source != "track":
+        cv2.rectangle(img, (x0, y0), (x1, y1), color, thick, cv2.LINE_AA)
+        return
+    arm = max(3, min(x1 - x0, y1 - y0) // 4)
+    for cx, cy, dx, dy in ((x0, y0, 1, 1), (x1, y0, -1, 1), (x0, y1, 1, -1), (x1, y1, -1, -1)):
+        cv2.line(img, (cx, cy), (cx + dx * arm, cy), color, thick, cv2.LINE_AA)
+        cv2.line(img, (cx, cy), (cx, cy + dy * arm), color, thick, cv2.LINE_AA)
+
+
 def draw_pose_overlay(image_rgb, result, K, bbox_3d=None, keypoints_3d=None) -> np.ndarray:
     """A copy of ``image_rgb`` (H, W, 3) uint8 with ``result`` (a :class:`~hvnet.runtime.PoseResult`) drawn:
 
@@ -32,11 +47,14 @@ def draw_pose_overlay(image_rgb, result, K, bbox_3d=None, keypoints_3d=None) -> 
       colour from red (confidence 0) to green (1);
     * with a pose: the projected ``bbox_3d`` (green box) and the projected ``keypoints_3d``
       (small white crosses: their offset from the discs is the reprojection error);
+    * a zoom-in result's frame box (``result.box``, the crop's source; cyan, dashed corners
+      when it came from tracking);
     * the status (and the translation in mm with a pose) written top-left.
     """
     img = np.ascontiguousarray(image_rgb).copy()
     h, w = img.shape[:2]
     thick = max(1, round(min(h, w) / 240))
+    _draw_box(img, getattr(result, "box", None), getattr(result, "box_source", None), thick)
     if result.R is not None and result.t is not None:
         from hvnet.geometry import project
 

@@ -5,7 +5,18 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tiny_export_model import CONFIG, K_TINY, SIZE, SIZE2, ring_object, tiny_hvnet, torch_threads
+from tiny_export_model import (
+    CONFIG,
+    K_TINY,
+    LOC_SIZE,
+    SIZE,
+    SIZE2,
+    ZOOM,
+    ring_object,
+    tiny_hvnet,
+    tiny_zoom_hvnet,
+    torch_threads,
+)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -69,3 +80,50 @@ def ring_images():
     a, K_a, _ = load_images(3, obj_id=1, object_name="docking_ring", size=SIZE, seed=11)
     b, K_b, _ = load_images(3, obj_id=1, object_name="docking_ring", size=SIZE2, seed=12)
     return {"size1": a, "size2": b, "K1": K_a, "K2": K_b}
+
+
+@pytest.fixture(scope="session")
+def zoom_ckpt(tmp_path_factory):
+    """A random-weight zoom-in HVNet checkpoint of the docking ring: 64×64 crops, a 24×32 localiser,
+    frames of 96×128 (its camera).  The localiser's head bias is shifted so that about a fifth of
+    a rendered frame's pixels come out as object: random weights then give real boxes to compare."""
+    import cv2
+
+    from hvnet.checkpoint import save_checkpoint
+    from hvnet.data.dataset import normalize_image
+    from hvnet.export import load_images
+
+    model = tiny_zoom_hvnet()
+    frame = load_images(1, obj_id=1, object_name="docking_ring", size=SIZE, seed=3)[0][0]
+    small = cv2.resize(frame, LOC_SIZE[::-1], interpolation=cv2.INTER_AREA)
+    with torch.no_grad():
+        logits = model.localizer(normalize_image(small)[None])["loc_logits"]
+        model.localizer.head.bias -= torch.quantile(logits.flatten(), 0.8)
+    path = tmp_path_factory.mktemp("zoom_ckpt") / "zoom.pt"
+    save_checkpoint(
+        path,
+        model,
+        obj=ring_object(),
+        input_size=(ZOOM["size"], ZOOM["size"]),
+        camera_K=K_TINY,
+        camera_size=SIZE,
+        zoom=ZOOM,
+        config=CONFIG,
+    )
+    return path
+
+
+@pytest.fixture(scope="session")
+def zoom_export(zoom_ckpt, tmp_path_factory):
+    """The zoom-in checkpoint as one int8 file (``zoom.onnx``) and the checked fp32 graph it was made
+    from (``zoom.fp32.onnx``): one trace serves the fp32 and the int8 tests."""
+    from hvnet.export import GraphOptions, Int8Options, ParityOptions, export_onnx
+
+    return export_onnx(
+        zoom_ckpt,
+        tmp_path_factory.mktemp("zoom") / "zoom.onnx",
+        graph=GraphOptions(precision="int8"),
+        parity=ParityOptions(num_images=3),
+        int8=Int8Options(num_calibration=4),
+        progress=False,
+    )

@@ -27,6 +27,26 @@ def tiny_hvnet(seed: int = 0):
     ).eval()
 
 
+ZOOM = {"size": 64, "padding": 0.5}  # the tiny zoom-in checkpoint's crop
+LOC_SIZE = (24, 32)  # its localiser's input: SIZE frames / 4
+
+
+def tiny_zoom_hvnet(seed: int = 0):
+    """:func:`tiny_hvnet` with a tiny localiser (input :data:`LOC_SIZE`)."""
+    from hvnet.data.objects import builtin_object
+    from hvnet.models import HVNet
+
+    torch.manual_seed(seed)
+    return HVNet(
+        num_keypoints=9,
+        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
+        stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+        confidence={"channels": [8, 8, 8, 8]},
+        voting={"num_seeds": 5},
+        localizer={"input_size": list(LOC_SIZE), "channels": [8, 8, 16]},
+    ).eval()
+
+
 def ring_object():
     """The tiny checkpoint's object: the docking ring (obj 1, 469 mm, not symmetric) with the model's keypoints."""
     from hvnet.data.objects import builtin_object

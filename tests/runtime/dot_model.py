@@ -54,7 +54,9 @@ def scale_camera(K, s: float) -> np.ndarray:
     return K
 
 
-def _graph(input_format: str, static: bool = False):
+def dot_graph(input_format: str, static: bool = False):
+    """The dot model's graph: input ``image`` (1, 3, H, W), outputs keypoints / confidence /
+    covariance / valid / mask (module docstring); ``static``: fixed to :data:`SIZE`."""
     from onnx import TensorProto, helper, numpy_helper
 
     n = len(CODES)
@@ -175,7 +177,7 @@ def write_dot_model(
     }
     entries.update(metadata)
     model = helper.make_model(
-        _graph(graph_input_format or input_format, static), opset_imports=[helper.make_opsetid("", 17)]
+        dot_graph(graph_input_format or input_format, static), opset_imports=[helper.make_opsetid("", 17)]
     )
     model.ir_version = 8
     for key, value in encode_metadata({k: v for k, v in entries.items() if v is not None}).items():

@@ -1,0 +1,78 @@
+"""Following one object through a stream with a zoom-in model: the localiser only when lost.
+
+While the previous frame's status was ``"ok"``, the next frame's box is the previous pose's
+projection of the object's model points (the metadata's ``track_points_3d``: farthest-point
+samples of its mesh, else the corners of ``bbox_3d``, else the keypoints), clipped to the frame
+as the localiser's and the training's boxes are; the crop's padding (``zoom.padding``) leaves
+room for the motion between frames.  The localiser runs (pass 1) on the first frame, after a
+frame whose status was not ok, when the projected box is None (a point behind the camera) or
+falls wholly outside the frame, and after :meth:`Tracker.reset`.  A frame whose tracked box loses
+the object gives its status (no retry in the same frame): the next frame localises.
+
+Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hvnet.geometry.zoom import projected_box
+from hvnet.runtime.overlay import box_corners
+from hvnet.runtime.zoom import clip_box
+
+__all__ = ["Tracker", "BOX_SOURCES", "track_points"]
+
+#: Where a zoom-in result's box came from: pass 1, the caller, the previous pose.
+BOX_SOURCES = ("localizer", "given", "track")
+
+
+def track_points(info) -> np.ndarray:
+    """(N, 3) mm model points whose projected box is the tracking box of a model's
+    :class:`~hvnet.runtime.ModelInfo` (module docstring)."""
+    if info.track_points_3d is not None:
+        return np.asarray(info.track_points_3d, dtype=np.float64)
+    if info.bbox_3d is not None:
+        return box_corners(info.bbox_3d)
+    return np.asarray(info.keypoints_3d, dtype=np.float64)
+
+
+class Tracker:
+    """The tracking state of one :class:`~hvnet.runtime.PoseEstimator` (module docstring).
+
+    ``track(image_rgb, K=None) -> PoseResult`` (``result.tracked``: the box came from the
+    previous pose; ``box_source`` ``"localizer"`` otherwise); ``reset()`` forgets the pose.
+    """
+
+    def __init__(self, estimator):
+        self.estimator = estimator
+        self.points = track_points(estimator.info)
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_pose: tuple[np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c) of the last ok frame
+
+    def next_box(self, frame_size, K) -> np.ndarray | None:
+        """The box the previous ok pose predicts in a frame of ``frame_size`` (H, W) seen with ``K``,
+        or None (lost, behind the camera, outside the frame)."""
+        if self.last_pose is None:
+            return None
+        box = projected_box(self.points, K, *self.last_pose)
+        return None if box is None else clip_box(box, frame_size)
+
+    def track(self, image_rgb, K=None):
+        """The next frame of the stream (module docstring)."""
+        est = self.estimator
+        if not est.info.is_zoom:
+            return est.estimate(image_rgb, K)
+        t0 = time.perf_counter()
+        img = est.check_image(image_rgb)
+        K = est.camera(K, img.shape[:2])
+        box = self.next_box(img.shape[:2], K)
+        if box is None:
+            res = est.estimate(img, K)
+        else:
+            res = est._estimate_in_box(img, K, box, "track", t0=t0)
+        self.last_pose = (res.R, res.t) if res.success else None
+        return res

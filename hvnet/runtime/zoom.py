@@ -1,0 +1,60 @@
+"""The onboard side of the zoom-in: the localiser's input, the crop of a box, the crop's keypoints
+back in the frame (numpy + OpenCV only; the maps are :mod:`hvnet.geometry.zoom`'s).
+
+Exactly what training does (``hvnet.data``): the localiser sees the whole frame resized with
+``cv2.resize(..., INTER_AREA)`` to its ``input_size``; the keypoint network sees the S×S crop
+``cv2.warpAffine(frame, A, (S, S), INTER_LINEAR, BORDER_CONSTANT, 0)`` with
+``A = zoom_affine(box, S, padding)`` (frame → crop).  Keypoints found in the crop go back with
+``A⁻¹`` and their covariances with ``L Σ Lᵀ`` (:func:`hvnet.geometry.zoom.covariance_to_frame`),
+so PnP runs on frame pixels with the frame's own camera.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from hvnet.geometry.zoom import affine_points, check_box, covariance_to_frame, invert_affine, zoom_affine
+
+__all__ = ["crop_frame", "localizer_input", "sigmoid", "crop_to_frame", "clip_box"]
+
+
+def localizer_input(frame_rgb: np.ndarray, input_size) -> np.ndarray:
+    """The (H, W, 3) frame resized to the localiser's ``input_size`` (h, w) with pixel-area
+    averaging (``cv2.INTER_AREA``, as training); the frame itself when it has that size."""
+    h, w = (int(v) for v in input_size)
+    if frame_rgb.shape[:2] == (h, w):
+        return frame_rgb
+    return cv2.resize(np.ascontiguousarray(frame_rgb), (w, h), interpolation=cv2.INTER_AREA)
+
+
+def crop_frame(frame_rgb: np.ndarray, box, size: int, padding: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(crop (S, S, 3), A (2, 3))``: the zoom-in crop of ``box`` (x0, y0, x1, y1) frame px and its
+    frame → crop map; outside the frame the crop is black (module docstring)."""
+    A = zoom_affine(check_box(box), int(size), float(padding))
+    S = int(size)
+    img = np.ascontiguousarray(frame_rgb)
+    crop = cv2.warpAffine(img, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return crop, A
+
+
+def sigmoid(logits: np.ndarray) -> np.ndarray:
+    """Logistic function, float32, without overflow warnings for large |logits|."""
+    x = np.asarray(logits, dtype=np.float32)
+    return (0.5 * (1.0 + np.tanh(0.5 * x))).astype(np.float32)
+
+
+def crop_to_frame(keypoints, covariance, A) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) keypoints and (K, 2, 2) covariances in crop pixels → the frame's, through the
+    inverse of the frame → crop map ``A``."""
+    return affine_points(invert_affine(A), keypoints), covariance_to_frame(covariance, A)
+
+
+def clip_box(box, frame_size) -> np.ndarray | None:
+    """``box`` clipped to a frame of ``frame_size`` (H, W) (pixel centres 0 … W − 1, 0 … H − 1);
+    None when no part of it lies inside the frame."""
+    b = check_box(box)
+    H, W = (int(v) for v in frame_size)
+    if b[2] < 0.0 or b[3] < 0.0 or b[0] > W - 1.0 or b[1] > H - 1.0:
+        return None
+    return np.clip(b, 0.0, [W - 1.0, H - 1.0, W - 1.0, H - 1.0])

@@ -1,0 +1,310 @@
+"""PoseEstimator with a zoom-in file: the whole frame → localiser → crop → keypoints back in the
+frame → PnP with the frame's K, exactly; tracking; the metadata of zoom-in files.
+
+The models are tests/runtime/zoom_dot_model.py's hand-made ONNX graphs (no training, no torch);
+the exactness checks replace pass 2 by the projected ground truth in crop pixels."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from dot_model import KEYPOINTS_3D, write_dot_model
+from zoom_dot_model import CROP, FRAME, K_FRAME, LOC_SIZE, PADDING, R1, T1, write_zoom_dot_model, zoom_frame
+
+from hvnet.geometry import euler_to_matrix, project
+from hvnet.geometry.zoom import box_from_mask, crop_camera, projected_box, zoom_affine
+from hvnet.runtime import PoseEstimator, Tracker, parse_metadata
+from hvnet.runtime.estimator import DUMMY_SIDE
+from hvnet.runtime.metadata import FORMAT_VERSION, camera_image_size, encode_metadata
+
+
+def rotation_error_deg(R1_, R2_) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R1_.T @ R2_) - 1) / 2, -1, 1))))
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("zoom")
+    return {
+        "hvnet": write_zoom_dot_model(d / "zoom.onnx"),
+        "pvnet": write_zoom_dot_model(d / "zoom_pvnet.onnx", variant="pvnet"),
+        "float": write_zoom_dot_model(d / "zoom_float.onnx", input_format="float32"),
+        "whole": write_dot_model(d / "whole.onnx"),
+    }
+
+
+@pytest.fixture(scope="module")
+def est(models):
+    return PoseEstimator(models["hvnet"], threads=1)
+
+
+class GroundTruth(PoseEstimator):
+    """Pass 2 replaced by the truth: the keypoints are the ground-truth keypoints projected with
+    the crop's camera ``crop_camera(K, A)`` (the crop the estimator made), with a known anisotropic
+    covariance; pass 1 is the file's own localiser."""
+
+    COV = np.diag([0.5, 2.0])
+
+    def __init__(self, path, R, t, K):
+        super().__init__(path, threads=1)
+        self.truth = (R, t, K)
+        self.affines = []
+
+    def crop(self, image_rgb, box):
+        crop, A = super().crop(image_rgb, box)
+        self.affines.append(A)
+        return crop, A
+
+    def predict(self, image_rgb, K=None):
+        R, t, K_frame = self.truth
+        assert image_rgb.shape == (CROP, CROP, 3)
+        kp = project(self.info.keypoints_3d, crop_camera(K_frame, self.affines[-1]), R, t)
+        n = len(kp)
+        return {
+            "keypoints": kp,
+            "confidence": np.ones(n),
+            "covariance": np.tile(self.COV, (n, 1, 1)),
+            "valid": np.ones(n, bool),
+            "mask": np.ones((CROP, CROP), np.float32),
+            "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
+        }
+
+
+# ----------------------------------------------------------------------------- the pipeline, exactly
+
+
+@pytest.mark.parametrize("pnp", ["epnp", "weighted"])
+def test_crop_keypoints_map_back_to_the_exact_frame_pose(models, pnp):
+    """Keypoints exact in crop pixels → the exact pose in the frame, box localised or given (a box
+    reaching outside the frame too), with the frame's own K (another camera than the stored one)."""
+    R, t = euler_to_matrix([25.0, -15.0, 40.0]), np.array([-40.0, 25.0, 1100.0])
+    K = K_FRAME.copy()
+    K[0, 0], K[1, 1], K[0, 2] = 480.0, 470.0, 120.0
+    frame = zoom_frame(R, t, K=K)
+    est = GroundTruth(models["hvnet"], R, t, K)
+    est.configure(pnp=pnp)
+    kp_true = project(KEYPOINTS_3D, K, R, t)
+    for box in (None, [-30.0, -20.0, 60.0, 40.0], [100.0, 60.0, 170.0, 130.0]):
+        r = est.estimate(frame, K, box=box)
+        assert r.status == "ok" and r.box_source == ("localizer" if box is None else "given")
+        np.testing.assert_allclose(r.keypoints, kp_true, atol=1e-9)
+        s = est.affines[-1][0, 0]
+        assert r.extra["crop_scale"] == pytest.approx(s)
+        np.testing.assert_allclose(r.covariances, np.tile(GroundTruth.COV / s**2, (9, 1, 1)), rtol=1e-12)
+        np.testing.assert_allclose(r.R, R, atol=1e-7)
+        np.testing.assert_allclose(r.t, t, atol=1e-4)
+        assert r.reprojection_error < 1e-6
+    # the localised box is the object's box (the localiser sees the frame at a quarter of its size)
+    loc = est.localize(frame)
+    truth = box_from_mask(frame.any(axis=2))
+    assert np.max(np.abs(loc.box - truth)) <= 4.0 and loc.pixels > 10
+
+
+def test_the_crop_is_trainings_crop(est):
+    """The runtime's crop is hvnet.data.augment.warp_image with zoom_affine (what training feeds
+    the network), black outside the frame."""
+    from hvnet.data.augment import warp_image
+
+    frame = zoom_frame()
+    for box in ([110.0, 70.0, 160.0, 112.0], [-40.0, -10.0, 30.0, 50.0]):
+        crop, A = est.crop(frame, box)
+        np.testing.assert_array_equal(A, zoom_affine(box, CROP, PADDING))
+        np.testing.assert_array_equal(crop, warp_image(frame, A, (CROP, CROP)))
+    assert crop.shape == (CROP, CROP, 3) and not crop[:10, :10].any()
+
+
+@pytest.mark.parametrize("key", ["hvnet", "pvnet", "float"])
+def test_zoom_files_end_to_end(models, key):
+    """A real session: localise → crop → the dot graph (or its vectors + numpy RANSAC) → pose."""
+    est = PoseEstimator(models[key], threads=1)
+    assert est.info.is_zoom and est.info.zoom.size == CROP and est.info.localizer.input_size == LOC_SIZE
+    r = est.estimate(zoom_frame())
+    assert r.status == "ok" and r.box_source == "localizer" and not r.tracked
+    assert rotation_error_deg(r.R, R1) < 2.0 and np.linalg.norm(r.t - T1) < 0.01 * T1[2]
+    assert set(r.timings) == {"localize", "crop", "preprocess", "network", "voting", "pnp", "total"}
+    if key == "pvnet":
+        assert r.timings["voting"] > 0
+    d = json.loads(json.dumps(r.to_dict()))
+    assert d["box_source"] == "localizer" and len(d["box"]) == 4
+
+
+def test_no_object_in_the_frame(est):
+    black = np.zeros((*FRAME, 3), np.uint8)
+    assert est.localize(black) is None
+    r = est.estimate(black)
+    assert r.status == "no_object" and r.box is None and r.R is None and "localiser" in r.message
+    assert r.keypoints.shape == (0, 2) and r.covariances.shape == (0, 2, 2)
+    d = json.loads(json.dumps(r.to_dict()))  # strict JSON: no NaN
+    assert d["keypoints"] == [] and d["box"] is None and d["box_source"] == "localizer"
+    assert r.timings["network"] == 0.0 and r.timings["total"] >= r.timings["localize"] > 0
+
+
+def test_dummy_inputs_and_the_fixed_network_memory(est, models, tmp_path, capfd):
+    # the pass that does not use an input feeds it an empty batch …
+    empty = (0, 3, DUMMY_SIDE, DUMMY_SIDE)
+    assert est.dummy_shapes == {"frame": empty, "image": empty}
+    # … or, where the graph refuses one (probed quietly when the file is opened), one 2×2 image
+    capfd.readouterr()
+    strict = PoseEstimator(write_zoom_dot_model(tmp_path / "strict.onnx", empty_batch=False), threads=1)
+    assert strict.dummy_shapes == {"frame": (1, 3, DUMMY_SIDE, DUMMY_SIDE), "image": (1, 3, DUMMY_SIDE, DUMMY_SIDE)}
+    assert capfd.readouterr().err == ""
+    a, b = strict.estimate(zoom_frame()), est.estimate(zoom_frame())
+    assert a.status == b.status == "ok"
+    np.testing.assert_array_equal(a.keypoints, b.keypoints)
+    assert PoseEstimator(models["whole"], threads=1).dummy_shapes == {}
+    # a huge frame costs the network nothing more: crop and localiser input are fixed …
+    big = np.zeros((3000, 4000, 3), np.uint8)
+    big[1000:1400, 1500:2100] = 30
+    assert est.localize(big) is not None
+    # … so the memory limit is checked once, on those pixels
+    with pytest.raises(ValueError, match=r"memory_limit_mb: .*64x64 crop \+ 48x64 localiser input"):
+        PoseEstimator(models["hvnet"], threads=1, memory_limit_mb=1)
+
+
+def test_whole_frame_models_take_no_box(models):
+    est = PoseEstimator(models["whole"], threads=1)
+    assert not est.info.is_zoom
+    from dot_model import dot_image
+
+    with pytest.raises(ValueError, match="box: .*whole-frame model"):
+        est.estimate(dot_image(), box=[0, 0, 10, 10])
+    for call in (lambda: est.localize(dot_image()), lambda: est.crop(dot_image(), [0, 0, 10, 10])):
+        with pytest.raises(ValueError, match="whole-frame model"):
+            call()
+    r = est.track(dot_image())  # plain estimate
+    assert r.status == "ok" and r.box is None and r.box_source is None and not r.tracked
+    assert "box" not in r.to_dict()  # the whole-frame JSON is unchanged
+
+
+def test_bad_boxes_and_settings(est):
+    frame = zoom_frame()
+    for box, match in (([1, 2, 3], "box"), ([10, 10, 5, 20], "x0 <= x1"), ([0, 0, np.nan, 4], "finite")):
+        with pytest.raises(ValueError, match=match):
+            est.estimate(frame, box=box)
+    with pytest.raises(ValueError, match="localizer_threshold"):
+        est.configure(localizer_threshold=1.5)
+    with pytest.raises(ValueError, match="localizer_min_pixels"):
+        est.configure(localizer_min_pixels=0)
+    est.configure(localizer_min_pixels=10_000)  # larger than the object: nothing is found
+    assert est.estimate(frame).status == "no_object"
+    est.configure()
+    assert est.estimate(frame).status == "ok"
+    with pytest.raises(ValueError, match="pass this camera's K"):
+        est.estimate(np.zeros((100, 120, 3), np.uint8))
+
+
+# ----------------------------------------------------------------------------- tracking
+
+
+def test_tracking_uses_the_last_pose_and_relocalises_when_lost(models):
+    est = PoseEstimator(models["hvnet"], threads=1)
+    R2, t2 = euler_to_matrix([3.0, -4.0, 20.0]), T1 + np.array([8.0, 5.0, 20.0])
+    black = np.zeros((*FRAME, 3), np.uint8)
+    frames = [zoom_frame(), zoom_frame(R2, t2), black, zoom_frame(R2, t2), zoom_frame()]
+    res = [est.track(f) for f in frames]
+    assert [r.box_source for r in res] == ["localizer", "track", "track", "localizer", "track"]
+    assert [r.status for r in res] == ["ok", "ok", "no_object", "ok", "ok"]
+    assert [r.tracked for r in res] == [False, True, True, False, True]
+    # the tracked box is the previous pose's projected model box (the file's track points)
+    np.testing.assert_allclose(res[1].box, projected_box(KEYPOINTS_3D, K_FRAME, res[0].R, res[0].t), atol=1e-9)
+    assert rotation_error_deg(res[1].R, R2) < 2.0 and np.linalg.norm(res[1].t - t2) < 0.01 * t2[2]
+    assert res[1].timings["localize"] < res[0].timings["localize"]  # a projection, not a network pass
+    # reset: the next frame localises
+    est.reset()
+    assert est.track(frames[0]).box_source == "localizer"
+    # a pose whose box lies outside the frame (or behind the camera) is lost: the localiser runs
+    tracker = est.tracker
+    assert isinstance(tracker, Tracker)
+    for t_far in (np.array([5000.0, 0.0, 900.0]), np.array([0.0, 0.0, -900.0])):
+        tracker.last_pose = (R1, t_far)
+        assert tracker.next_box(FRAME, K_FRAME) is None
+        assert est.track(frames[0]).box_source == "localizer"
+    # partly outside: clipped to the frame, as the localiser's and training's boxes are
+    tracker.last_pose = (R1, np.array([-560.0, 0.0, 900.0]))
+    box = tracker.next_box(FRAME, K_FRAME)
+    assert box is not None and box[0] == 0.0
+
+
+def test_track_points_fall_back_to_the_box_corners(models, tmp_path):
+    from hvnet.runtime.tracking import track_points
+
+    est = PoseEstimator(write_zoom_dot_model(tmp_path / "m.onnx", track_points_3d=None), threads=1)
+    assert est.info.track_points_3d is None
+    pts = track_points(est.info)
+    assert pts.shape == (8, 3)
+    np.testing.assert_allclose(pts.min(0), KEYPOINTS_3D.min(0))
+    np.testing.assert_allclose(pts.max(0), KEYPOINTS_3D.max(0))
+
+
+# ----------------------------------------------------------------------------- metadata
+
+
+def _zoom_props(**over):
+    base = {
+        "hvnet_format": "hvnet-onnx",
+        "hvnet_format_version": 2,
+        "model_name": "HVNet",
+        "variant": "hvnet",
+        "precision": "fp32",
+        "num_keypoints": 2,
+        "keypoints_3d": [[0.0, 1.0, 2.0], [3.0, 4.0, 5.5]],
+        "obj_id": 7,
+        "diameter_mm": 12.5,
+        "symmetric": False,
+        "input_size": [64, 64],
+        "input_format": "uint8",
+        "normalize": {"mean": [0.1, 0.2, 0.3], "std": [0.5, 0.5, 0.5]},
+        "outputs": ["keypoints", "mask", "loc_logits"],
+        "camera_K": [[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]],
+        "zoom": {"size": 64, "padding": 0.5},
+        "localizer": {"input_size": [30, 40], "threshold": 0.5, "min_pixels": 4},
+        "track_points_3d": [[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]],
+    }
+    base.update(over)
+    return encode_metadata({k: v for k, v in base.items() if v is not None})
+
+
+def test_zoom_metadata_round_trip_and_errors():
+    assert FORMAT_VERSION == 2
+    info = parse_metadata(_zoom_props())
+    assert info.is_zoom and info.zoom.size == 64 and info.zoom.padding == 0.5
+    assert info.localizer.input_size == (30, 40) and info.localizer.input == "frame"
+    assert info.localizer.output == "loc_logits" and info.track_points_3d.shape == (2, 3)
+    # a crop-sized input_size is never taken for the camera's image size, even with a centred camera
+    assert camera_image_size(info) is None
+    assert camera_image_size(dataclasses.replace(info, camera_size=(480, 640))) == (480, 640)
+    for over, match in (
+        ({"localizer": None}, "needs the metadata zoom"),
+        ({"zoom": {"size": 64}}, "malformed zoom"),
+        ({"localizer": {"input_size": [30, 40]}}, "malformed zoom"),
+        ({"zoom": {"size": 64, "padding": -1}}, "out of range"),
+        ({"track_points_3d": [[1.0, 2.0]]}, "track_points_3d"),
+        ({"hvnet_format_version": 3}, "reads ≤ 2"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            parse_metadata(_zoom_props(**over))
+    assert not parse_metadata(_zoom_props(zoom=None, localizer=None, track_points_3d=None)).is_zoom
+
+
+def test_a_zoom_file_must_have_both_inputs_and_the_localiser_output(tmp_path):
+    # metadata says zoom-in, graph has one input: refused with what is wrong
+    path = write_dot_model(
+        tmp_path / "one_input.onnx",
+        zoom={"size": 64, "padding": 0.5},
+        localizer={"input_size": [24, 32], "threshold": 0.5, "min_pixels": 4},
+        outputs=["keypoints", "confidence", "covariance", "valid", "mask", "loc_logits"],
+    )
+    with pytest.raises(ValueError, match="lacks the output 'loc_logits'"):
+        PoseEstimator(path)
+    import onnx
+
+    m = onnx.load(write_zoom_dot_model(tmp_path / "z.onnx"))
+    m.graph.input[1].name = "not_frame"
+    for node in m.graph.node:
+        node.input[:] = ["not_frame" if i == "frame" else i for i in node.input]
+    onnx.save(m, str(tmp_path / "renamed.onnx"))
+    with pytest.raises(ValueError, match="no input 'frame'"):
+        PoseEstimator(tmp_path / "renamed.onnx")
