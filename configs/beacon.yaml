@@ -3,6 +3,9 @@
 #   hvnet beacon                      # the full reproduction (its wall time: docs/BENCHMARKS.md)
 #   hvnet beacon smoke=true           # the smallest setting: a few frames of everything (seconds)
 #   hvnet beacon tables=[table2] static.valid_frames=20
+#   hvnet beacon detector=localizer detector_ckpt=RUN/checkpoints/best.pt   # a trained localiser finds the plug
+#                                     # (hvnet train ... model.localizer.enabled=true; docs/RESULTS.md §3,
+#                                     # "L–V Table 1 with a trained detector"; scripts/reproduce_beacon.py --detector)
 # Writes results.json, tables.md and the plots (beacon_*.png) into out_dir.
 seed: 0
 workers: 2                    # processes (0: one per core; 1: in this process); results do not depend on it
@@ -13,6 +16,11 @@ tables: [table1, table2, table3, table4, extension]   # table5 is computed from 
 out_dir: ${hydra:runtime.output_dir}
 render_backend: auto          # auto | egl | numpy
 plots: true
+detector: gt                  # gt: the ground-truth mask's box stands in for the paper's YOLOv3 |
+                              # localizer: the pass-1 localiser of detector_ckpt on each whole frame (torch, CPU);
+                              # its box is grown like the mask's (pipeline.roi_margin_*); a miss (no box, or IoU < 0.5
+                              # with the mask box) is a detection failure: not in N_P (Table 1 reports the rate beside)
+detector_ckpt: null           # detector=localizer: an hvnet train checkpoint with model.localizer
 
 width: 640
 height: 480

@@ -5,6 +5,12 @@ plus three variants, and refresh the generated block of docs/RESULTS.md (section
     python scripts/reproduce_beacon.py --no-variants   # the main run only
     python scripts/reproduce_beacon.py --no-docs       # leave docs/ alone
     python scripts/reproduce_beacon.py --bench         # per-frame cost of each stage (docs/BENCHMARKS.md)
+    python scripts/reproduce_beacon.py --train-detector /work/exp/lv_detector   # render + train a plug localiser,
+                                                       # then the --detector runs with its best.pt
+    python scripts/reproduce_beacon.py --detector RUN/checkpoints/best.pt [--repetitions 1]
+                                                       # Table 1 with detector=gt and detector=localizer,
+                                                       # side by side (docs/RESULTS.md, "L–V Table 1 with a
+                                                       # trained detector"; printed, docs left alone)
 
 Runs (each the console script, timed, into OUT/<name>):
 
@@ -28,6 +34,7 @@ import time
 from pathlib import Path
 
 from hvnet.common.config import override_value
+from hvnet.common.tables import fmt_number, markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "RESULTS.md"  # section 3; only the marked block is rewritten
@@ -105,6 +112,146 @@ def generated(results: list[dict]) -> str:
         title, keep = names[r["name"]]
         lines += [f"### Variant `{r['name']}`", "", _section(title, r["tables"], keep)]
     lines.append(END)
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- the trained detector
+
+#: The beacon's camera and frames (configs/beacon.yaml) for hvnet synth.
+BEACON_CAMERA = "camera={fx:615.0,fy:615.0,cx:319.5,cy:239.5}"
+DETECTOR_LIGHTS = {"weak": 134, "normal": 133, "strong": 133}  # 400 renders in the experiments' three lights
+DETECTOR_TRAIN = [
+    "model=pvnet",
+    "model.localizer.enabled=true",
+    "data.zoom.enabled=true",
+    "model.backbone.output_stride=16",
+    "model.stage1.fc_dim=64",
+    "model.stage1.decoder_channels=[32,16,16,16]",
+    "trainer.time_budget_min=8",
+    "trainer.epochs=200",
+    "data.num_workers=1",
+    "trainer.monitor=val/loc_box_recall",
+    "trainer.progress=false",
+]
+
+
+def _call(cmd: list[str]) -> float:
+    print("$", " ".join(cmd), flush=True)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    return time.perf_counter() - t0
+
+
+def train_detector(out: Path) -> Path:
+    """Render the shore plug in the beacon's camera, lights and backgrounds at the experiments'
+    poses (hvnet.baselines.lv.detector.detector_training_poses) and train a localiser on it
+    (8 minutes on 128-px crops, then 8 resumed minutes on 64-px crops); returns the best checkpoint
+    (best val/loc_box_recall)."""
+    from hvnet.baselines.lv.detector import detector_training_poses
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data"
+    for i, (light, n) in enumerate(DETECTOR_LIGHTS.items()):
+        poses = out / f"poses_{light}.json"
+        poses.write_text(json.dumps(detector_training_poses(n, seed=i)))
+        _call(
+            [
+                "hvnet",
+                "synth",
+                "object=shore_plug",
+                f"out_dir={override_value(data)}",
+                f"append={'false' if i == 0 else 'true'}",
+                f"poses.file={override_value(poses)}",
+                f"lighting={light}",
+                "seed=13",
+                "workers=2",
+                "progress=false",
+                "width=640",
+                "height=480",
+                BEACON_CAMERA,
+                "background.kinds=[noise,clutter,gradient,dark]",
+                "distractors.count=[0,2]",
+                "distractors.occluder_prob=0.0",
+                f"hydra.run.dir={override_value(out / f'synth_{light}')}",
+            ]
+        )
+    run_dir = out / "train"
+    train = ["hvnet", "train", f"data.root={override_value(data)}", "data.obj_id=1", *DETECTOR_TRAIN]
+    _call([*train, f"hydra.run.dir={override_value(run_dir)}"])
+    # 8 more minutes on 64-px crops (stage 1 four times cheaper; the localiser sees whole frames either way).
+    _call([*train, "trainer.resume=true", "data.zoom.size=64", f"hydra.run.dir={override_value(run_dir)}"])
+    return run_dir / "checkpoints" / "best.pt"
+
+
+def side_by_side(gt: dict, loc: dict) -> str:
+    """Table 1 with the mask box and with the localiser, one row per depth × light."""
+    header = [
+        "z_C",
+        "light",
+        "η_L mask box %",
+        "η_L localiser %",
+        "detected %",
+        "N_L / N_view localiser %",
+        "η_L mask box, same frames %",
+        "box IoU (median)",
+        "any box %",
+        "η_L in any box %",
+        "paper η_L %",
+    ]
+    rows = []
+    for a, b in zip(gt["table1"]["rows"], loc["table1"]["rows"], strict=True):
+        rows.append(
+            [
+                f"{a['depth_mm']:.0f}",
+                a["light"],
+                fmt_number(a["eta_L"], ".2f"),
+                fmt_number(b["eta_L"], ".2f"),
+                fmt_number(b["detection_rate"], ".2f"),
+                fmt_number(b["eta_end_to_end"], ".2f"),
+                fmt_number(b.get("eta_L_mask_box_same_frames"), ".2f"),
+                fmt_number(b["box_iou_median"], ".3f"),
+                fmt_number(b["box_rate"], ".2f"),
+                fmt_number(b["eta_L_any_box"], ".2f"),
+                fmt_number(a["paper"], ".2f"),
+            ]
+        )
+    for light in gt["table1"]["average"]:
+        sel = [(a, b) for a, b in zip(gt["table1"]["rows"], loc["table1"]["rows"], strict=True) if a["light"] == light]
+
+        def mean(key, which, sel=sel):
+            vals = [(a if which == 0 else b).get(key) for a, b in sel]
+            vals = [v for v in vals if v is not None and v == v]
+            return sum(vals) / len(vals) if vals else None
+
+        rows.append(
+            [
+                "average",
+                light,
+                fmt_number(mean("eta_L", 0), ".2f"),
+                fmt_number(mean("eta_L", 1), ".2f"),
+                fmt_number(mean("detection_rate", 1), ".2f"),
+                fmt_number(mean("eta_end_to_end", 1), ".2f"),
+                fmt_number(mean("eta_L_mask_box_same_frames", 1), ".2f"),
+                fmt_number(mean("box_iou_median", 1), ".3f"),
+                fmt_number(mean("box_rate", 1), ".2f"),
+                fmt_number(mean("eta_L_any_box", 1), ".2f"),
+                fmt_number(gt["table1"]["paper_average"].get(light), ".2f"),
+            ]
+        )
+    return markdown_table(header, rows)
+
+
+def detector_runs(ckpt: Path, out: Path, workers: int, repetitions: int | None) -> str:
+    """Table 1 with detector=gt and detector=localizer; the side-by-side table and the runs' lines."""
+    extra = ["tables=[table1]"] + ([f"table1.repetitions={repetitions}"] if repetitions else [])
+    gt = run("detector-gt", [*extra, "detector=gt"], out, workers)
+    loc = run(
+        "detector-localizer", [*extra, "detector=localizer", f"detector_ckpt={override_value(ckpt)}"], out, workers
+    )
+    m = loc["summary"]["machine"]
+    lines = [side_by_side(gt["summary"], loc["summary"]), "", "| run | command | wall time |", "|---|---|---|"]
+    lines += [f"| {r['name']} | `{r['command']}` | {r['wall_s']:.0f} s |" for r in (gt, loc)]
+    lines += ["", f"Machine: {m['cpu']}, {m['cores']} cores, load {m.get('load_avg_1_5_15')}."]
     return "\n".join(lines) + "\n"
 
 
@@ -190,9 +337,19 @@ def main(argv=None) -> int:
     ap.add_argument("--no-variants", action="store_true")
     ap.add_argument("--no-docs", action="store_true")
     ap.add_argument("--bench", action="store_true", help="time the stages and exit")
+    ap.add_argument(
+        "--train-detector", type=Path, metavar="DIR", help="render + train a plug localiser in DIR, then run --detector"
+    )
+    ap.add_argument("--detector", type=Path, metavar="CKPT", help="Table 1 with the mask box and this localiser")
+    ap.add_argument("--repetitions", type=int, default=None, help="--detector: table1.repetitions (default: 3)")
     args = ap.parse_args(argv)
     if args.bench:
         bench()
+        return 0
+    if args.train_detector or args.detector:
+        ckpt = train_detector(args.train_detector) if args.train_detector else args.detector
+        print(f"detector checkpoint: {ckpt}")
+        print(detector_runs(ckpt, args.out, args.workers, args.repetitions))
         return 0
     names = ["main"] if args.no_variants else list(RUNS)
     results = [run(n, RUNS[n], args.out, args.workers) for n in names]

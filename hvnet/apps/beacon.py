@@ -4,7 +4,9 @@ The composed config becomes a typed :class:`~hvnet.baselines.lv.config.BeaconCon
 (missing keys, unknown tables and invalid values are errors naming them); the jobs run in
 :func:`~hvnet.baselines.lv.experiments.beacon_experiments`; :mod:`hvnet.baselines.lv.report`
 aggregates them, prints the tables beside the paper's numbers and writes ``results.json``,
-``tables.md`` and the plots (``beacon_*.png``) into ``out_dir``.
+``tables.md`` and the plots (``beacon_*.png``) into ``out_dir``.  ``detector=localizer
+detector_ckpt=CKPT`` finds the plug with a trained localiser instead of the mask's box
+(:mod:`hvnet.baselines.lv.detector`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,6 @@ def run_beacon(cfg) -> dict:
     summary["machine"] = report.machine()
     tables = report.markdown(summary)
     print(tables)
-    print(f"hvnet beacon: {len(raw)} jobs in {wall:.1f} s ({c.workers} workers) → {out_dir}")
+    print(f"hvnet beacon: {len(raw)} jobs in {wall:.1f} s ({c.workers} workers, detector {c.detector}) → {out_dir}")
     report.write(summary, tables, raw, out_dir, plots=c.plots)
     return summary

@@ -1,4 +1,5 @@
-"""The L–V paper's beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV, no torch).
+"""The L–V paper's beacon solver and its corner baselines C–H, C–IPPE, C–EPnP (numpy + OpenCV; torch only
+when a trained localiser is the detector).
 
 Cao, Peng, Liu, "State Estimation of Axisymmetric Target Based on Beacon Linear
 Features and View Relation", Sensors 21, 5750 (2021).  Modules:
@@ -10,6 +11,7 @@ Features and View Relation", Sensors 21, 5750 (2021).  Modules:
 * :mod:`~hvnet.baselines.lv.center` — the centre point from a mask and the depth image;
 * :mod:`~hvnet.baselines.lv.corners` — beacon corners and C–H / C–IPPE / C–EPnP;
 * :mod:`~hvnet.baselines.lv.pipeline` — one frame through the whole chain;
+* :mod:`~hvnet.baselines.lv.detector` — the target detector: the mask box or a checkpoint's localiser;
 * :mod:`~hvnet.baselines.lv.tilt` — ours, §6: the rotation about X_C;
 * :mod:`~hvnet.baselines.lv.config` — :class:`BeaconConfig`, the typed ``configs/beacon.yaml``;
 * :mod:`~hvnet.baselines.lv.sim`, :mod:`~hvnet.baselines.lv.experiments`,

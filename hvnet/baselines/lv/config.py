@@ -14,9 +14,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from hvnet.baselines.lv.detector import DETECTORS
 from hvnet.baselines.lv.pipeline import PipelineParams
 from hvnet.baselines.lv.sim import SensorParams
 from hvnet.common.checks import check_int
@@ -198,6 +200,19 @@ def _row_list(c: Mapping, table: str, key: str):
     return node[key]
 
 
+def _detector(detector, ckpt) -> tuple[str, str | None]:
+    """``detector`` checked; ``detector_ckpt`` must name an existing file for ``localizer``."""
+    if detector not in DETECTORS:
+        raise ValueError(f"detector: expected one of {list(DETECTORS)}, got {detector!r} (configs/beacon.yaml)")
+    if detector == "gt":
+        return detector, None if ckpt is None else str(ckpt)
+    if ckpt is None or str(ckpt) == "":
+        raise ValueError("detector_ckpt: detector=localizer needs a checkpoint path (detector_ckpt=PATH)")
+    if not Path(str(ckpt)).is_file():
+        raise FileNotFoundError(2, "detector_ckpt: checkpoint not found", str(ckpt))
+    return detector, str(ckpt)
+
+
 def _camera(m: Mapping) -> dict:
     _check_keys(m, ("fx", "fy", "cx", "cy"), "camera")
     cam = {k: float(m[k]) for k in ("fx", "fy", "cx", "cy")}
@@ -221,6 +236,8 @@ class BeaconConfig:
     out_dir: str
     render_backend: str
     plots: bool
+    detector: str
+    detector_ckpt: str | None
     width: int
     height: int
     camera: dict
@@ -250,6 +267,8 @@ class BeaconConfig:
             "camera": dict(self.camera),
             "width": self.width,
             "height": self.height,
+            "detector": self.detector,
+            "detector_ckpt": self.detector_ckpt,
         }
 
     @classmethod
@@ -275,6 +294,7 @@ class BeaconConfig:
         unknown = [t for t in tables if t not in TABLES]
         if unknown:
             raise ValueError(f"tables: unknown {unknown}; choose from {list(TABLES)} (table5 comes with table4)")
+        detector, detector_ckpt = _detector(c["detector"], c["detector_ckpt"])
         return cls(
             seed=check_int(c["seed"], "seed", 0),
             workers=check_int(c["workers"], "workers", 0),
@@ -284,6 +304,8 @@ class BeaconConfig:
             out_dir=str(c["out_dir"]),
             render_backend=str(c["render_backend"]),
             plots=bool(c["plots"]),
+            detector=detector,
+            detector_ckpt=detector_ckpt,
             width=check_int(c["width"], "width", 1),
             height=check_int(c["height"], "height", 1),
             camera=_camera(_node(c, "camera")),

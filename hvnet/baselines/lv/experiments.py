@@ -3,18 +3,25 @@
 * **Table 1** (§4.1): line-extraction success η_L = N_L / N_P over ``frames``
   frames per sequence, ``repetitions`` sequences per depth z_C × light; the plug
   "shaken" (turning about its axis, two pendulum swings, a translation),
-  motion-blurred.  N_P counts the frames in which the plug is in view (the
-  ground-truth mask stands in for the detector); N_L those whose line L lies on
-  the beacon: both ends of the beacon face's true centre line within
+  motion-blurred.  N_P counts the frames in which the detector found the plug
+  (``detector: gt``, the ground-truth mask's box: every frame with the plug in view;
+  ``detector: localizer``: a box of the trained localiser with IoU ≥ 0.5 with the mask's
+  box, :mod:`~hvnet.baselines.lv.detector`; a frame it misses is a detection failure, left
+  out of N_P as the paper's "frames of successfully detecting plug" leave it, and reported
+  as the detection rate N_P / N_view and in the end-to-end rate N_L / N_view); N_L those
+  of N_P whose line L lies on the beacon: both ends of the beacon face's true centre line within
   ``success.band_frac`` × the beacon's nominal image width ``f · 12 mm / z``
   (at least ``success.min_offset_px``) of L, and L's direction within
-  ``success.max_angle_deg``.  Any-line rates are reported beside.
+  ``success.max_angle_deg``.  Any-line rates are reported beside.  With the
+  localiser the sensor model covers the whole frame (the localiser reads all of it) and
+  the mask box's chain runs on the same frames too (``gt_correct``: a paired comparison).
 * **Tables 2–4** (§4.2): static scenes, the plug at a random position, θ about
   ``Y_C``, φ about ``Z_C``, and θ then φ; per row and method the estimates of
   ``static.valid_frames`` valid frames are averaged (the paper discards frames
   whose line or corners were not found: here a frame counts for L–V when its
   line was found and for a corner method when the corners were, so one failing
-  detector does not empty the other's row), for L–V (eqs. 7–15, "paper"), L–V
+  detector does not empty the other's row; with ``detector: localizer`` a frame
+  it misses is counted as a failure "detector miss"), for L–V (eqs. 7–15, "paper"), L–V
   exact (ours), C–H, C–IPPE and C–EPnP.  **Table 5** is Table 4's relative errors.
 * **Extension** (ours, §6): ψ about ``X_C`` from the beacon's projected length
   and from the depth image (:mod:`~hvnet.baselines.lv.tilt`).
@@ -41,11 +48,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hvnet.baselines.lv.config import BeaconConfig
-from hvnet.baselines.lv.pipeline import detector_box, estimate_frame
+from hvnet.baselines.lv.detector import DETECTION_IOU, load_detector
+from hvnet.baselines.lv.pipeline import detector_box, estimate_frame, grow_box
 from hvnet.baselines.lv.sim import PlugScene, plug_rotation, sensor_frame
 from hvnet.baselines.lv.solver import LV_METHODS
 from hvnet.baselines.lv.tilt import beacon_length_px, tilt_from_depth, tilt_from_length, tilt_sign_from_depth
 from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_WIDTH_MM
+from hvnet.geometry.zoom import box_from_mask, box_iou
 
 __all__ = ["METHODS", "beacon_experiments", "sequence_job", "static_job"]
 
@@ -58,9 +67,9 @@ _REGION_PAD = 8
 
 
 class _Context:
-    """Per-process state: the scene (mesh, renderer), parameters."""
+    """Per-process state: the scene (mesh, renderer), parameters, the detector (None: the mask box)."""
 
-    def __init__(self, c: BeaconConfig):
+    def __init__(self, c: BeaconConfig, threads: int | None = None):
         self.c = c
         self.K = c.K
         self.scene = PlugScene(self.K, c.width, c.height, backend=c.render_backend)
@@ -68,6 +77,7 @@ class _Context:
         self.params = c.pipeline
         self.kinds = c.background.kinds
         self.avoid_hue = None if c.background.beacon_colours else self.params.extraction.hue
+        self.detector = load_detector(c.detector, c.detector_ckpt, threads=threads)
 
     def background(self, rng) -> np.ndarray:
         return self.scene.background(rng, self.kinds, self.avoid_hue)
@@ -76,7 +86,7 @@ class _Context:
 _CTX: _Context | None = None
 
 
-def _init_worker(c: BeaconConfig) -> None:
+def _init_worker(c: BeaconConfig, threads: int | None = 1) -> None:
     global _CTX
     try:
         import cv2
@@ -84,11 +94,22 @@ def _init_worker(c: BeaconConfig) -> None:
         cv2.setNumThreads(1)  # the processes are the parallelism
     except Exception:  # pragma: no cover
         pass
-    _CTX = _Context(c)
+    _CTX = _Context(c, threads)
 
 
 def _region(box, pad: int = _REGION_PAD):
     return None if box is None else (box[0] - pad, box[1] - pad, box[2] + pad, box[3] + pad)
+
+
+def _detect(ctx: _Context, rgb, mask) -> tuple[tuple | None, float]:
+    """The localiser's grown box on ``rgb`` (None: no box) and the IoU of its raw box with the
+    mask's box (NaN without either)."""
+    loc = ctx.detector.detect(rgb)
+    if loc is None:
+        return None, math.nan
+    truth = box_from_mask(mask)
+    iou = math.nan if truth is None else float(box_iou(loc.box, truth))
+    return grow_box(loc.box, ctx.params.roi_margin_frac, ctx.params.roi_margin_px, mask.shape), iou
 
 
 def _rng(c: BeaconConfig, *keys: int) -> np.random.Generator:
@@ -145,45 +166,53 @@ def sequence_job(ctx: _Context, depth_idx: int, light_idx: int, rep: int, exampl
         return plug_rotation(theta, phi, psi), t, (theta, phi, psi)
 
     sc = c.success
-    rec = {
-        k: []
-        for k in (
-            "in_view",
-            "found",
-            "correct",
-            "angle_err",
-            "offset_err",
-            "theta",
-            "phi",
-            "psi",
-            "lv_theta",
-            "lv_exact_theta",
-            "lv_phi",
-        )
-    }
+    keys = ["in_view", "detected", "box_iou", "found", "correct", "angle_err", "offset_err"]
+    keys += ["theta", "phi", "psi", "lv_theta", "lv_exact_theta", "lv_phi"]
+    if ctx.detector is not None:
+        keys.append("gt_correct")
+    rec: dict[str, list] = {k: [] for k in keys}
+
+    def skip(detected: bool, iou: float, gt_correct: bool = False) -> None:
+        rec["detected"].append(detected), rec["box_iou"].append(iou)
+        for key in ("found", "correct"):
+            rec[key].append(False)
+        for key in ("angle_err", "offset_err", "lv_theta", "lv_exact_theta", "lv_phi"):
+            rec[key].append(math.nan)
+        if "gt_correct" in rec:
+            rec["gt_correct"].append(gt_correct)
+
     ex = None
     half = 0.5 * float(ctx.sensor.exposure_frac)
     for k in range(t1.frames):
         R, t, (theta, phi, psi) = pose(k)
         clean = ctx.scene.render(R, t, light, background)
-        box = detector_box(clean["mask"], ctx.params.roi_margin_frac, ctx.params.roi_margin_px, clean["mask"].shape)
-        rec["in_view"].append(box is not None)
+        gt_box = detector_box(clean["mask"], ctx.params.roi_margin_frac, ctx.params.roi_margin_px, clean["mask"].shape)
+        rec["in_view"].append(gt_box is not None)
         rec["theta"].append(theta), rec["phi"].append(phi), rec["psi"].append(psi)
-        if box is None:
-            for key in ("found", "correct"):
-                rec[key].append(False)
-            for key in ("angle_err", "offset_err", "lv_theta", "lv_exact_theta", "lv_phi"):
-                rec[key].append(math.nan)
+        if gt_box is None:
+            skip(False, math.nan)
             continue
         gt = ctx.scene.beacon_line_px(R, t)
         Ra, ta, _ = pose(k - half)
         Rb, tb, _ = pose(k + half)
         motion = ctx.scene.beacon_line_px(Rb, tb).mean(0) - ctx.scene.beacon_line_px(Ra, ta).mean(0)
         flicker = gain * (1.0 + rng.uniform(-0.02, 0.02))
-        region = None if (example and k == 0) else _region(box)
+        # The localiser reads the whole frame: the sensor model everywhere (else only around the box).
+        region = None if (example and k == 0) or ctx.detector is not None else _region(gt_box)
         rgb, depth = sensor_frame(clean["rgb"], clean["depth"], rng, preset, flicker, ctx.sensor, motion, region)
-        est = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=False)
         max_off = max(sc.min_offset_px, sc.band_frac * _beacon_width_px(ctx, t))
+        if ctx.detector is None:
+            box, iou = gt_box, 1.0
+        else:
+            box, iou = _detect(ctx, rgb, clean["mask"])
+            est_gt = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=False, box=gt_box)
+            gt_ok = _line_check(est_gt.line, gt, sc.max_angle_deg, max_off)[0]
+            if box is None:
+                skip(False, iou, gt_ok)
+                continue
+            rec["gt_correct"].append(gt_ok)
+        rec["detected"].append(bool(iou >= DETECTION_IOU)), rec["box_iou"].append(iou)
+        est = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=False, box=box)
         ok, ang, off = _line_check(est.line, gt, sc.max_angle_deg, max_off)
         rec["found"].append(est.line.ok), rec["correct"].append(ok)
         rec["angle_err"].append(ang), rec["offset_err"].append(off)
@@ -239,10 +268,16 @@ def static_job(
     # A frame counts for a method when that method's chain worked (line for L–V; corners for
     # the corner methods); rows stop when every method has `want` frames or after max_frames.
     while box is not None and tried < st.max_frames and min(len(v["theta"]) for v in values.values()) < want:
-        region = None if (example and ex is None) else _region(box)
+        region = None if (example and ex is None) or ctx.detector is not None else _region(box)
         rgb, depth = sensor_frame(clean["rgb"], clean["depth"], rng, preset, gain, ctx.sensor, (0.0, 0.0), region)
         tried += 1
-        est = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=True)
+        frame_box = box
+        if ctx.detector is not None:
+            frame_box, iou = _detect(ctx, rgb, clean["mask"])
+            if frame_box is None or not iou >= DETECTION_IOU:
+                failures["detector miss"] = failures.get("detector miss", 0) + 1
+                continue
+        est = estimate_frame(rgb, depth, clean["mask"], ctx.K, ctx.params, corners=True, box=frame_box)
         results = {_LV_NAMES[m]: est.lv[m] for m in LV_METHODS} | est.corner_poses
         for name, r in results.items():
             if not r.ok:
@@ -352,7 +387,7 @@ def beacon_experiments(c: BeaconConfig) -> list[dict]:
     bar = tqdm(total=len(jobs), desc="hvnet beacon", unit="job", disable=not c.progress)
     results: list[dict | None] = [None] * len(jobs)
     if workers <= 1:
-        _init_worker(c)
+        _init_worker(c, None)
         for i in order:
             results[i] = _run_job(jobs[i])
             bar.update()

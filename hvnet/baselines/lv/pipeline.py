@@ -1,10 +1,10 @@
 """One frame through the L–V paper's whole chain: the target's box and centre point, the
 beacon line, L–V (paper and exact), and the corner baselines C–H, C–IPPE, C–EPnP.
 
-The target's region comes from a mask (the paper uses a YOLOv3 box; here the
-ground-truth mask in the controlled experiments): the detector box is the
-mask's bounding box grown by ``roi_margin_frac`` of its size plus
-``roi_margin_px`` on every side.
+The target's region comes from a detector box (the paper uses a YOLOv3 box; here the
+ground-truth mask's bounding box in the controlled experiments, or a trained localiser's
+box, :mod:`~hvnet.baselines.lv.detector`): the box grown by ``roi_margin_frac`` of its size
+plus ``roi_margin_px`` on every side (:func:`grow_box`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from hvnet.baselines.lv.solver import LV_METHODS, solve_lv
 from hvnet.common.checks import dataclass_from_mapping
 from hvnet.data.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM, shore_plug_beacon_corners
 
-__all__ = ["PipelineParams", "FrameEstimate", "detector_box", "estimate_frame"]
+__all__ = ["PipelineParams", "FrameEstimate", "grow_box", "detector_box", "estimate_frame"]
 
 
 @dataclass(frozen=True)
@@ -87,29 +87,54 @@ class FrameEstimate:
     corner_poses: dict = field(default_factory=dict)
 
 
-def detector_box(mask, margin_frac: float, margin_px: int, shape) -> tuple[int, int, int, int] | None:
-    """The mask's bounding box grown by ``margin_frac`` × its size + ``margin_px``, clipped to ``shape``."""
-    box = mask_box(mask)
+def grow_box(box, margin_frac: float, margin_px: int, shape) -> tuple[int, int, int, int] | None:
+    """The detector box: ``box`` grown by ``margin_frac`` × its size + ``margin_px`` on every side,
+    clipped to ``shape``; None stays None.
+
+    box: ``(x0, y0, x1, y1)`` end-exclusive integer pixels (:func:`~hvnet.baselines.lv.center.mask_box`'s),
+    or a float box of inclusive pixel centres (a localiser's, :class:`~hvnet.pose.localize.Localization`)
+    given as ``np.ndarray``: its corners are rounded to pixels and its end made exclusive
+    (``x1 + 1``), so a mask's inclusive box gives exactly the mask box's growth."""
     if box is None:
         return None
-    x0, y0, x1, y1 = box
+    if isinstance(box, np.ndarray):
+        b = np.asarray(box, dtype=np.float64)
+        if b.shape != (4,) or not np.all(np.isfinite(b)):
+            raise ValueError(f"box: expected 4 finite numbers (x0, y0, x1, y1), got {box!r}")
+        x0, y0, x1, y1 = (int(v) for v in np.floor(b + 0.5))
+        x1, y1 = x1 + 1, y1 + 1
+    else:
+        x0, y0, x1, y1 = (int(v) for v in box)
     mx = int(round(margin_frac * (x1 - x0))) + int(margin_px)
     my = int(round(margin_frac * (y1 - y0))) + int(margin_px)
     h, w = shape[:2]
     return max(x0 - mx, 0), max(y0 - my, 0), min(x1 + mx, w), min(y1 + my, h)
 
 
-def estimate_frame(rgb, depth_mm, mask, K, params: PipelineParams | None = None, corners: bool = True) -> FrameEstimate:
+def detector_box(mask, margin_frac: float, margin_px: int, shape) -> tuple[int, int, int, int] | None:
+    """The mask's bounding box grown by ``margin_frac`` × its size + ``margin_px``, clipped to ``shape``
+    (:func:`grow_box` of :func:`~hvnet.baselines.lv.center.mask_box`)."""
+    return grow_box(mask_box(mask), margin_frac, margin_px, shape)
+
+
+def estimate_frame(
+    rgb, depth_mm, mask, K, params: PipelineParams | None = None, corners: bool = True, box=None
+) -> FrameEstimate:
     """Run the chain on one frame.
 
     rgb: (H, W, 3) uint8 RGB; depth_mm: (H, W) mm (0 = no measurement); mask: (H, W)
     bool, the target; K: (3, 3) with fx ≈ fy (L–V uses fx).  corners: also run the
-    corner baselines.  Every stage reports its own status; nothing raises on a
-    frame where the beacon or the target is missing.
+    corner baselines.  box: the grown detector box (:func:`grow_box`; None: the mask's,
+    :func:`detector_box`); the centre point (and ``region="mask"``) still read ``mask``.
+    Every stage reports its own status; nothing raises on a frame where the beacon or
+    the target is missing.
     """
     params = params or PipelineParams()
     K = np.asarray(K, dtype=np.float64)
-    box = detector_box(mask, params.roi_margin_frac, params.roi_margin_px, np.shape(mask))
+    if box is None:
+        box = detector_box(mask, params.roi_margin_frac, params.roi_margin_px, np.shape(mask))
+    else:
+        box = tuple(int(v) for v in box)
     center = center_from_mask(
         mask, depth_mm, K, window=params.center_window, mode=params.center_mode, axis_offset_mm=params.axis_offset_mm
     )

@@ -64,50 +64,77 @@ def _mape(values) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
+def _pct(num, den) -> float:
+    """100 · num / den; NaN for den = 0 (no frame to count: a rate of nothing, not 0 %)."""
+    return 100.0 * float(num) / float(den) if den else math.nan
+
+
 def _summarize_table1(rows: list[dict], c: BeaconConfig) -> dict:
+    """Per depth × light: η_L = N_L / N_P over the detected frames (the paper's rate), the
+    detection rate N_P / N_view, the end-to-end rate N_L / N_view (a missed frame is a failure),
+    the rate of frames with a box of any IoU and η_L over those, and, with a localiser, the
+    mask box's η_L on the same frames."""
     t1 = c.table1
     out_rows = []
     for z in t1.depths_mm:
         for light in t1.lights:
             reps = [r for r in rows if r["depth_mm"] == float(z) and r["light"] == light]
-            eta, found, n_p, n_l = [], [], 0, 0
-            ang, off, th_err = [], [], []
+            eta, found, n_p, n_l, n_view = [], [], 0, 0, 0
+            ang, off, th_err, ious, gt_cor, n_box, n_box_l = [], [], [], [], 0, 0, 0
             for r in sorted(reps, key=lambda r: r["rep"]):
                 inv = np.asarray(r["in_view"], bool)
-                cor = np.asarray(r["correct"], bool) & inv
-                n_p += int(inv.sum())
+                det = np.asarray(r.get("detected", r["in_view"]), bool) & inv
+                cor = np.asarray(r["correct"], bool) & det
+                n_view += int(inv.sum())
+                n_p += int(det.sum())
                 n_l += int(cor.sum())
-                eta.append(100.0 * cor.sum() / max(inv.sum(), 1))
-                found.append(100.0 * (np.asarray(r["found"], bool) & inv).sum() / max(inv.sum(), 1))
+                eta.append(_pct(cor.sum(), det.sum()))
+                found.append(_pct((np.asarray(r["found"], bool) & det).sum(), det.sum()))
                 ang += list(np.asarray(r["angle_err"])[cor])
                 off += list(np.asarray(r["offset_err"])[cor])
                 th_err += list(np.abs(np.asarray(r["lv_exact_theta"]) - np.asarray(r["theta"]))[cor])
+                if "box_iou" in r:
+                    iou = np.asarray(r["box_iou"], np.float64)
+                    boxed = np.isfinite(iou) & inv  # a box of any IoU (the chain ran in it)
+                    ious += list(iou[boxed])
+                    n_box += int(boxed.sum())
+                    n_box_l += int((np.asarray(r["correct"], bool) & boxed).sum())
+                if "gt_correct" in r:
+                    gt_cor += int((np.asarray(r["gt_correct"], bool) & inv).sum())
             pub = paper.TABLE1.get(int(z), {}).get(light)
-            out_rows.append(
-                {
-                    "depth_mm": float(z),
-                    "light": light,
-                    "eta_L": float(np.mean(eta)) if eta else math.nan,
-                    "eta_L_reps": eta,
-                    "found": float(np.mean(found)) if found else math.nan,
-                    "N_P": n_p,
-                    "N_L": n_l,
-                    "angle_err_deg_median": float(np.median(ang)) if ang else math.nan,
-                    "offset_err_px_median": float(np.median(off)) if off else math.nan,
-                    "lv_exact_theta_err_deg_median": float(np.median(th_err)) if th_err else math.nan,
-                    "paper": pub,
-                }
-            )
+            row = {
+                "depth_mm": float(z),
+                "light": light,
+                "eta_L": _mean(eta),
+                "eta_L_reps": eta,
+                "found": _mean(found),
+                "N_P": n_p,
+                "N_L": n_l,
+                "N_view": n_view,
+                "detection_rate": _pct(n_p, n_view),
+                "eta_end_to_end": _pct(n_l, n_view),
+                "box_iou_median": float(np.median(ious)) if ious else math.nan,
+                "box_rate": _pct(n_box, n_view),
+                "eta_L_any_box": _pct(n_box_l, n_box),
+                "angle_err_deg_median": float(np.median(ang)) if ang else math.nan,
+                "offset_err_px_median": float(np.median(off)) if off else math.nan,
+                "lv_exact_theta_err_deg_median": float(np.median(th_err)) if th_err else math.nan,
+                "paper": pub,
+            }
+            if any("gt_correct" in r for r in reps):
+                row["eta_L_mask_box_same_frames"] = _pct(gt_cor, n_view)
+            out_rows.append(row)
     average = {light: _mean([r["eta_L"] for r in out_rows if r["light"] == light]) for light in t1.lights}
     # Fig. 7: the running success rate over frames (the middle depth, normal light when present).
     z7 = float(t1.depths_mm[len(t1.depths_mm) // 2])
     l7 = "normal" if "normal" in t1.lights else t1.lights[0]
     running = []
     for r in sorted((r for r in rows if r["depth_mm"] == z7 and r["light"] == l7), key=lambda r: r["rep"]):
-        inv = np.asarray(r["in_view"], bool)
-        cor = np.asarray(r["correct"], bool) & inv
-        running.append((100.0 * np.cumsum(cor) / np.maximum(np.cumsum(inv), 1)).tolist())
+        det = np.asarray(r.get("detected", r["in_view"]), bool) & np.asarray(r["in_view"], bool)
+        cor = np.asarray(r["correct"], bool) & det
+        running.append((100.0 * np.cumsum(cor) / np.maximum(np.cumsum(det), 1)).tolist())
     return {
+        "detector": c.detector,
         "rows": out_rows,
         "average": average,
         "paper_average": paper.TABLE1_AVERAGE,
@@ -171,7 +198,7 @@ def summarize(raw: list[dict], c: BeaconConfig) -> dict:
 def _md_table1(t: dict) -> str:
     lights = list(t["average"])
     depths = sorted({r["depth_mm"] for r in t["rows"]})
-    header = ["z_C"] + [f"{light}: ours (paper)" for light in lights]
+    header_main = ["z_C"] + [f"{light}: ours (paper)" for light in lights]
     rows = []
     for z in depths:
         cells = [f"{z:.0f} mm"]
@@ -186,38 +213,55 @@ def _md_table1(t: dict) -> str:
             for light in lights
         ]
     )
-    detail = markdown_table(
+    header = [
+        "z_C",
+        "light",
+        "η_L %",
+        "per repetition",
+        "any line %",
+        "N_P",
+        "angle err ° (median)",
+        "offset px (median)",
+        "|θ err| L–V exact ° (median)",
+    ]
+    detail_rows = [
         [
-            "z_C",
-            "light",
-            "η_L %",
-            "per repetition",
-            "any line %",
-            "N_P",
-            "angle err ° (median)",
-            "offset px (median)",
-            "|θ err| L–V exact ° (median)",
-        ],
-        [
-            [
-                f"{r['depth_mm']:.0f}",
-                r["light"],
-                fmt_number(r["eta_L"], ".2f"),
-                " / ".join(fmt_number(v, ".1f") for v in r["eta_L_reps"]),
-                fmt_number(r["found"], ".2f"),
-                str(r["N_P"]),
-                fmt_number(r["angle_err_deg_median"], ".2f"),
-                fmt_number(r["offset_err_px_median"], ".2f"),
-                fmt_number(r["lv_exact_theta_err_deg_median"], ".2f"),
+            f"{r['depth_mm']:.0f}",
+            r["light"],
+            fmt_number(r["eta_L"], ".2f"),
+            " / ".join(fmt_number(v, ".1f") for v in r["eta_L_reps"]),
+            fmt_number(r["found"], ".2f"),
+            str(r["N_P"]),
+            fmt_number(r["angle_err_deg_median"], ".2f"),
+            fmt_number(r["offset_err_px_median"], ".2f"),
+            fmt_number(r["lv_exact_theta_err_deg_median"], ".2f"),
+        ]
+        for r in t["rows"]
+    ]
+    detector = t.get("detector", "gt")
+    note = ""
+    if detector != "gt":
+        header += ["N_view", "detected %", "N_L / N_view %", "box IoU (median)", "mask box, same frames %"]
+        for cells, r in zip(detail_rows, t["rows"], strict=True):
+            cells += [
+                str(r["N_view"]),
+                fmt_number(r["detection_rate"], ".2f"),
+                fmt_number(r["eta_end_to_end"], ".2f"),
+                fmt_number(r["box_iou_median"], ".3f"),
+                fmt_number(r.get("eta_L_mask_box_same_frames"), ".2f"),
             ]
-            for r in t["rows"]
-        ],
-    )
+        note = (
+            f"\n\nDetector: {detector} (N_P: frames with a box of IoU ≥ 0.5 with the mask's box; "
+            "a miss is a detection failure, out of N_P; N_L / N_view counts it as a failed frame; "
+            "the last column: the mask box's chain on the same frames)."
+        )
+    detail = markdown_table(header, detail_rows)
     return (
         "### Table 1 — line-extraction success η_L = N_L / N_P\n\n"
-        + markdown_table(header, rows)
+        + markdown_table(header_main, rows)
         + "\n\nDetails (ours):\n\n"
         + detail
+        + note
     )
 
 
@@ -428,7 +472,7 @@ def _plot_table1(t: dict, path: Path) -> None:
         0.4,
         label="ours",
         color="tab:blue",
-        yerr=[np.std(r["eta_L_reps"]) for r in rows],
+        yerr=[_std(r["eta_L_reps"]) for r in rows],
         capsize=3,
     )
     ax.bar(
