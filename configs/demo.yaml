@@ -34,7 +34,11 @@ train:
   epochs: 30
   time_budget_min: 9.0      # training stops once this many minutes have passed (then validates and saves)
   limit_train_batches: null
-  input_size: [128, 160]    # the whole 160×128 image
+  zoom: true                # object-centric zoom-in: pass 1 localises on the whole frame, pass 2 sees the
+                            # box's zoom_size² crop (false: the network sees input_size, the whole frame)
+  zoom_size: 80             # crop side px (the ring spans ≈ 40–110 px of the 160×128 frames: about its own scale)
+  localizer_size: [64, 80]  # the localiser's input: the frame at half size
+  input_size: [128, 160]    # zoom=false: the whole 160×128 image
   batch_size: 8
   sigma_px: 2.0             # heatmap σ (data.sigma_px)
   augment_rotation_deg: 5.0 # in-plane augmentation (data.augment.rotation_deg): keeps roll in the corridor
@@ -82,6 +86,9 @@ stages:
       split: train
       obj_id: 1
       input_size: ${train.input_size}
+      zoom:
+        enabled: ${train.zoom}
+        size: ${train.zoom_size}
       batch_size: ${train.batch_size}
       num_workers: ${train.num_workers}
       sigma_px: ${train.sigma_px}
@@ -99,6 +106,9 @@ stages:
       lr: ${train.lr}
     logger: {image_every: 50}
     model:
+      localizer:
+        enabled: ${train.zoom}
+        input_size: ${train.localizer_size}
       backbone:
         output_stride: ${train.output_stride}
       stage1:

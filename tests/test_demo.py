@@ -18,6 +18,8 @@ SMALLEST = [
     "train.epochs=1",
     "train.limit_train_batches=2",
     "train.input_size=[64,64]",
+    "train.zoom_size=48",
+    "train.localizer_size=[48,64]",
     "train.batch_size=2",
     "train.num_workers=0",
     "train.threads=2",
@@ -26,7 +28,6 @@ SMALLEST = [
     "train.decoder_channels=[16,16,8,8]",
     "eval.num_overlays=1",
     "export.parity_images=1",
-    "export.dynamic=false",
     "onboard.num_images=3",
     "onboard.num_overlays=1",
     "progress=false",
@@ -57,6 +58,7 @@ def test_demo_knobs_reach_each_stage_config(tmp_path):
     )
     hv = stage_config(c, "train", ["out_dir=x"], blocks=("train", "train_hvnet"), choices=["model=hvnet"])
     assert hv.trainer.time_budget_min == 30 and hv.optim.weight_decay == 0.0001 and hv.data.input_size == [128, 160]
+    assert hv.data.zoom.enabled and hv.data.zoom.size == 80 and list(hv.model.localizer.input_size) == [64, 80]
     assert list(hv.model.confidence.channels) == [16, 32, 64, 128] and hv.model.backbone.output_stride == 16
     pv = stage_config(c, "train", ["out_dir=x"], choices=["model=pvnet"])
     assert pv.model._target_.endswith("PVNet") and "confidence" not in pv.model

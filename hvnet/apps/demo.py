@@ -5,10 +5,13 @@ overrides of ``configs/demo.yaml`` ``stages:``):
 
 1. **data** — ``hvnet synth``: the HVNet paper's docking ring (8 sparse circle keypoints +
    centre) under halogen lighting, a ``train`` and a ``test`` split in BOP layout under ``OUT/data``;
-2. **train** — ``hvnet train``: HVNet (stage 1 + confidence net, the HVNet paper's loss) for a
-   few epochs or ``train.time_budget_min``; the PVNet baseline is RANSAC voting on the *same*
+2. **train** — ``hvnet train``: HVNet (stage 1 + confidence net, the HVNet paper's loss) on
+   zoom-in crops of the ring's box (``train.zoom``, ``train.zoom_size``) with its whole-frame
+   localiser, for a few epochs or ``train.time_budget_min``; the PVNet baseline is RANSAC voting on the *same*
    stage 1 (the fair comparison), or its own separately trained PVNet with ``pvnet.train=true``;
-3. **eval** — ``hvnet eval``: both methods on the held-out test split (ADD(-S), 2D projection,
+3. **eval** — ``hvnet eval``: both methods on the held-out test split's whole frames (pass 1
+   localises, pass 2 runs on the crop; again with ground-truth boxes, ``crop=gt``, as the
+   oracle-localisation ablation in ``eval_crop_gt/``) (ADD(-S), 2D projection,
    errors, EPnP / EPnP + refine / uncertainty-weighted columns) → ``metrics.json``, ``metrics.md``,
    CSVs, error CDFs, overlays in OUT;
 4. **export** — ``hvnet export``: one self-contained ``OUT/model.onnx``, parity-checked
@@ -156,8 +159,11 @@ def train_stage(c: Mapping, data_root: Path, out: Path, model: str):
     return train_from_config(cfg), cfg
 
 
-def eval_stage(c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: Path | None) -> dict:
-    """``hvnet eval`` of the checkpoint(s) on ``data_root``'s test split, reports into ``out``."""
+def eval_stage(
+    c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: Path | None, crop: str | None = None
+) -> dict:
+    """``hvnet eval`` of the checkpoint(s) on ``data_root``'s test split, reports into ``out``
+    (``crop``: the eval config's ``crop`` key, None: its default — a zoom-in model's localiser)."""
     wiring = [
         f"ckpt={override_value(Path(ckpt))}",
         f"data.root={override_value(Path(data_root))}",
@@ -165,7 +171,17 @@ def eval_stage(c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: P
     ]
     if pvnet_ckpt is not None:
         wiring.append(f"pvnet_ckpt={override_value(Path(pvnet_ckpt))}")
+    if crop is not None:
+        wiring.append(f"crop={override_value(str(crop))}")
     return run_eval(stage_config(c, "eval", wiring))
+
+
+def gt_crop_stage(c: Mapping, ckpt: Path, data_root: Path, out: Path, pvnet_ckpt: Path | None) -> dict | None:
+    """A zoom-in model only: the same evaluation with ground-truth boxes (``crop=gt``, the
+    oracle-localisation ablation) into ``out``; None for a whole-frame model."""
+    if not c["train"]["zoom"]:
+        return None
+    return eval_stage(c, ckpt, data_root, out, pvnet_ckpt, crop="gt")
 
 
 def export_stage(c: Mapping, ckpt: Path, data_root: Path, output: Path):
@@ -268,6 +284,15 @@ def _report_head(c: Mapping, stages: StageConfigs, timings: dict) -> list[str]:
     ]
 
 
+def _input_text(t) -> str:
+    """What the network saw: zoom-in crops (and the localiser's frames) or the fixed input size."""
+    if t.data.zoom.enabled:
+        loc = t.model.get("localizer")
+        where = f", localiser on {list(loc.input_size)} frames" if loc is not None and loc.enabled else ""
+        return f"{int(t.data.zoom.size)}² zoom-in crops of the object's box{where}"
+    return str(list(t.data.input_size))
+
+
 def _report_training(stages: StageConfigs, train_summ: dict, pvnet_summ: dict | None) -> list[str]:
     t = stages.train_hvnet
     val = train_summ["val"]
@@ -276,7 +301,7 @@ def _report_training(stages: StageConfigs, train_summ: dict, pvnet_summ: dict | 
         "## Training",
         "",
         f"HVNet: {train_summ['epochs']} epochs, {train_summ['steps']} steps in {train_summ['seconds']:.0f} s "
-        f"(input {list(t.data.input_size)}, batch {int(t.data.batch_size)}, output stride "
+        f"(input {_input_text(t)}, batch {int(t.data.batch_size)}, output stride "
         f"{int(t.model.backbone.output_stride)}); last validation ADD(-S) recall "
         f"{fmt_number(val.get('add_s_recall'), '.3f')}, keypoint error {fmt_number(val.get('kp_err_px'), '.2f')} px.",
         "",
@@ -291,19 +316,10 @@ def _report_training(stages: StageConfigs, train_summ: dict, pvnet_summ: dict | 
     return lines
 
 
-def _report_eval(metrics: Mapping) -> list[str]:
-    header = [
-        "method",
-        "ADD(-S) recall",
-        "2D proj recall",
-        "rot. err. median (°)",
-        "trans. err. median (mm)",
-        "kp err. mean (px)",
-        "images",
-    ]
-    rows = [
+def _eval_rows(metrics: Mapping, suffix: str = "") -> list[list[str]]:
+    return [
         [
-            name,
+            name + suffix,
             fmt_number(v["add_s_recall"], ".3f"),
             fmt_number(v["proj2d_recall"], ".3f"),
             fmt_number(v.get("rot_err_deg_median"), ".2f"),
@@ -314,11 +330,50 @@ def _report_eval(metrics: Mapping) -> list[str]:
         for name, v in metrics.items()
         if isinstance(v, dict) and "add_s_recall" in v
     ]
+
+
+def _box_line(metrics: Mapping) -> list[str]:
+    """The localiser's box recall (a zoom-in run's metrics carry it per method; every method shares the boxes)."""
+    for v in metrics.values():
+        if isinstance(v, dict) and v.get("box_recall") is not None:
+            return [
+                f"Pass 1 (the localiser on whole frames, no ground truth): box recall (IoU ≥ 0.5) "
+                f"{fmt_number(v['box_recall'], '.3f')}, mean IoU {fmt_number(v.get('box_iou_mean'), '.3f')}, "
+                f"{fmt_number(v.get('time_localize_ms'), '.1f')} ms per frame.",
+                "",
+            ]
+    return []
+
+
+def _report_eval(metrics: Mapping, metrics_gt: Mapping | None = None) -> list[str]:
+    header = [
+        "method",
+        "ADD(-S) recall",
+        "2D proj recall",
+        "rot. err. median (°)",
+        "trans. err. median (mm)",
+        "kp err. mean (px)",
+        "images",
+    ]
+    rows = _eval_rows(metrics)
+    gt = []
+    if metrics_gt is not None:
+        rows += _eval_rows(metrics_gt, " (crop=gt)")
+        gt = [
+            "Rows marked crop=gt are the oracle-localisation ablation (ground-truth boxes, `eval_crop_gt/`): "
+            "what a perfect localiser would give, not the deployed pipeline.",
+            "",
+        ]
     return [
         "## Evaluation on the held-out test split (`metrics.json`, `metrics.md`)",
         "",
+        "Whole frames in, no ground truth before the metrics"
+        + (" (zoom-in: localise → crop → keypoints → PnP in the frame)." if metrics_gt is not None else "."),
+        "",
         markdown_table(header, rows),
         "",
+        *gt,
+        *_box_line(metrics),
         "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.",
         "",
     ]
@@ -353,12 +408,13 @@ def write_report(
     export_res,
     onboard: dict,
     pvnet_summ: dict | None,
+    eval_gt: dict | None = None,
 ) -> Path:
     """``out/report.md`` from every stage's results; returns its path."""
     lines = (
         _report_head(c, stages, timings)
         + _report_training(stages, train_summ, pvnet_summ)
-        + _report_eval(eval_res["metrics"])
+        + _report_eval(eval_res["metrics"], None if eval_gt is None else eval_gt["metrics"])
         + _report_export_onboard(export_res, onboard)
     )
     path = out / "report.md"
@@ -407,10 +463,11 @@ def demo(cfg) -> dict:
         pv_ckpt = Path(pv["checkpoints"]["best"])
     ckpt = Path(hv["checkpoints"]["best"])
     ev = clock.stage("eval", eval_stage, c, ckpt, data_root, out, pv_ckpt)
+    ev_gt = clock.stage("eval crop=gt", gt_crop_stage, c, ckpt, data_root, out / "eval_crop_gt", pv_ckpt)
     ex = clock.stage("export + parity", export_stage, c, ckpt, data_root, out / "model.onnx")
     ob = clock.stage("onboard runtime", onboard_stage, c["onboard"], out / "model.onnx", data_root, out / "onboard")
     stages = StageConfigs(synth_train, synth_test, hv_cfg, pv_cfg)
-    report = write_report(out, c, stages, clock.timings, hv, ev, ex, ob, pv)
+    report = write_report(out, c, stages, clock.timings, hv, ev, ex, ob, pv, ev_gt)
     (out / "timings.json").write_text(json.dumps(clock.timings, indent=1))
     print(report.read_text())
     print(f"hvnet demo: report in {report}")
@@ -418,6 +475,7 @@ def demo(cfg) -> dict:
         "out_dir": out,
         "report": report,
         "metrics": ev["metrics"],
+        "metrics_crop_gt": None if ev_gt is None else ev_gt["metrics"],
         "train": hv,
         "export": ex,
         "onboard": ob,
