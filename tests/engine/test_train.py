@@ -21,7 +21,7 @@ GROUPS = {
     "model": ["hvnet", "pvnet"],
     "optim": ["adam", "adamw"],
     "sched": ["step", "multistep", "cosine"],
-    "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small"],
+    "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small", "lmo_cpu"],
     "debug": ["smoke", "overfit"],
     "data": ["bop", "linemod"],
 }

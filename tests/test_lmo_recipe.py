@@ -1,0 +1,84 @@
+"""experiment=lmo_cpu: it composes, every setting passes `hvnet train`'s checks, and its three training
+sources build on the real LM-O files (../shared/data/lmo) without touching a validation image.
+
+To stay fast the primary source is cut to LM-O's first 12 images (8 training, 4 validation) and the
+renders to 3 in-process; everything else is the recipe as it ships.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from hvnet.apps.data import build_training_data
+from hvnet.apps.train import localizer_size, settings_from_config
+from hvnet.common.config import load_config, override_value
+
+
+def _recipe(lmo_root, out_dir, *more):
+    return load_config(
+        "train",
+        [
+            "experiment=lmo_cpu",
+            f"data.root={override_value(str(lmo_root))}",
+            "data.split=test",
+            "data.obj_id=8",
+            f"out_dir={override_value(str(out_dir))}",
+            *more,
+        ],
+    )
+
+
+def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
+    cfg = _recipe(lmo_root, tmp_path)
+    s = settings_from_config(cfg)
+    assert s.trainer.time_budget_min == 45
+    assert cfg.data.zoom.enabled and cfg.data.zoom.size == 128
+    assert cfg.model.localizer.enabled and list(cfg.model.localizer.input_size) == [120, 160]
+    assert cfg.loss.weights.localizer == 1.0
+    assert cfg.sched._target_.endswith("CosineAnnealingLR")
+    targets = [e._target_ for e in cfg.data.extra]
+    assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
+    assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
+    assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
+
+
+def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
+    gt = json.loads((lmo_root / "test/000002/scene_gt.json").read_text())
+    first = sorted(int(k) for k in gt)[:12]
+    cfg = _recipe(
+        lmo_root,
+        tmp_path,
+        f"data.image_ids={override_value([[2, i] for i in first])}",
+        "data.extra.0.num_images=3",
+        "data.extra.0.workers=1",
+        "data.extra.0.progress=false",
+        "data.extra.1.num_samples=4",
+    )
+    data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
+    val = {tuple(k) for k in data.split["val_images"]}
+    train = {tuple(k) for k in data.split["train_images"]}
+    assert val == {(2, i) for n, i in enumerate(first) if n % 3 == 0} and train.isdisjoint(val)
+    assert [e["images"] for e in data.split["extra_train_sources"]] == [3, 4]
+    # the renders' poses come from training images; their backgrounds are the training frames
+    poses = json.loads((tmp_path / "renders/poses.json").read_text())
+    assert {tuple(p["from_image"]) for p in poses} <= train
+    backgrounds = {tuple(int(x) for x in p.stem.split("_")) for p in (tmp_path / "renders/backgrounds").iterdir()}
+    assert backgrounds == train
+    # one item of each source: the 128-px zoom crop and the localiser's whole frame
+    render_ds, fusion_ds = data.train.datasets[1], data.train.datasets[2]
+    for ds in (data.train.datasets[0], render_ds, fusion_ds):
+        item = ds[0]
+        assert tuple(item["image"].shape) == (3, 128, 128) and tuple(item["loc_image"].shape) == (3, 120, 160)
+        assert item["mask"].sum() > 0 and item["loc_mask"].sum() > 0
+    for i in range(len(fusion_ds)):
+        f = fusion_ds.source.get_sample(i).meta["fusion"]
+        used = [f["frame"], f["background"], (f["fill"] or {}).get("donor")] + [o["frame"] for o in f["occluders"]]
+        assert {tuple(k) for k in used if k is not None} <= train
+    assert np.allclose(
+        data.camera_K,
+        np.asarray(
+            json.loads((lmo_root / "test/000002/scene_camera.json").read_text())[str(first[0])]["cam_K"]
+        ).reshape(3, 3),
+    )
