@@ -54,7 +54,7 @@ pvnet:
   train: false              # true: a separately trained PVNet (same budget) as a third method
 
 eval:
-  pnp: [epnp, epnp_refine, weighted]
+  pnp: [weighted, epnp, epnp_refine]   # the first is the report's (and metrics.json's top level): the onboard runtime's default
   num_overlays: 6
 
 export:

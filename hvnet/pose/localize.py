@@ -1,10 +1,14 @@
 """Pass 1's output → the object's box in the frame (numpy + OpenCV; shared by eval and the runtime).
 
 The localiser (:class:`hvnet.models.localizer.Localizer`) gives an object probability map at
-its input size (h, w), a resized copy of the (H, W) frame.  The box is the bounding box of
-the connected component (8-connectivity) of ``prob ≥ threshold`` with the largest summed
-probability — one object per frame, so stray blobs of clutter lose to the object's body — if
-it has at least ``min_pixels`` pixels; its score is the component's mean probability.  The
+its input size (h, w), a resized copy of the (H, W) frame.  The foreground ``prob ≥ threshold``
+is grouped into objects by 8-connectivity *after* a dilation by :data:`MERGE_FRACTION` of the
+map's longer side (a thin or hollow object — the docking ring is an annulus — or one cut by an
+occluder falls apart into pieces a few pixels apart, which must stay one object); the group
+with the largest summed probability wins — one object per frame, so stray blobs of clutter
+lose to the object's body — if it has at least ``min_pixels`` foreground pixels.  The box is
+the bounding box of the group's foreground pixels (not of the dilation), its score their mean
+probability.  The
 box goes back to frame pixels through the inverse of ``cv2.resize``'s map
 (:func:`hvnet.geometry.zoom.box_to_frame`).
 """
@@ -18,11 +22,20 @@ import numpy as np
 
 from hvnet.geometry.zoom import box_to_frame, resize_affine
 
-__all__ = ["LOCALIZER_THRESHOLD", "LOCALIZER_MIN_PIXELS", "Localization", "box_from_probability", "localize_frame"]
+__all__ = [
+    "LOCALIZER_THRESHOLD",
+    "LOCALIZER_MIN_PIXELS",
+    "MERGE_FRACTION",
+    "Localization",
+    "box_from_probability",
+    "localize_frame",
+]
 
 LOCALIZER_THRESHOLD = 0.5
 #: Fewer object pixels than this at the localiser's resolution: "no object".
 LOCALIZER_MIN_PIXELS = 4
+#: Foreground pieces closer than this fraction of the map's longer side are one object.
+MERGE_FRACTION = 0.04
 
 
 @dataclass(frozen=True)
@@ -42,16 +55,21 @@ def box_from_probability(
     p = np.asarray(prob, dtype=np.float32)
     if p.ndim != 2:
         raise ValueError(f"prob: expected shape (h, w), got {p.shape}")
-    fg = (p >= float(threshold)).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
-    if n <= 1:
+    fg = p >= float(threshold)
+    if not fg.any():
         return None
-    sums = np.bincount(labels.ravel(), weights=p.ravel(), minlength=n)[1:]
+    r = max(1, int(round(MERGE_FRACTION * max(p.shape))))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    grown = cv2.dilate(fg.astype(np.uint8), kernel)
+    n, labels = cv2.connectedComponents(grown, connectivity=8)
+    lab = np.where(fg, labels, 0)  # each foreground pixel's group; dilation-only pixels are 0
+    sums = np.bincount(lab.ravel(), weights=np.where(fg, p, 0.0).ravel(), minlength=n)[1:]
     best = int(np.argmax(sums)) + 1
-    x, y, w, h, area = (int(v) for v in stats[best])
+    rows, cols = np.nonzero(lab == best)
+    area = int(rows.size)
     if area < int(min_pixels):
         return None
-    box = np.array([x, y, x + w - 1, y + h - 1], dtype=np.float64)
+    box = np.array([cols.min(), rows.min(), cols.max(), rows.max()], dtype=np.float64)
     return Localization(box, float(sums[best - 1] / area), area)
 
 

@@ -16,6 +16,16 @@ def test_best_component_wins_by_summed_probability():
     assert loc.pixels == 600 and loc.score == pytest.approx(0.9)
 
 
+def test_a_broken_annulus_stays_one_object():
+    """The docking ring's mask is an annulus: pieces a pixel or two apart are one box, far clutter is not."""
+    p = np.zeros((64, 80), np.float32)
+    cv2.circle(p, (40, 30), 15, 0.9, thickness=2)
+    p[28:33, :] = 0.0  # an occluding bar cuts the ring into two arcs 5 px apart
+    p[5:8, 70:76] = 0.95  # clutter far away
+    loc = box_from_probability(p)
+    np.testing.assert_array_equal(loc.box, [24, 14, 56, 46])
+
+
 def test_nothing_found():
     assert box_from_probability(np.zeros((10, 10))) is None
     p = np.zeros((10, 10))
