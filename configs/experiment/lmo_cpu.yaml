@@ -89,11 +89,13 @@ data:
       progress: ${trainer.progress}
 
 trainer:
-  epochs: 14                # cosine over 14 "epochs" of limit_train_batches steps: ~45 min at ~4.5 images/s
+  epochs: 26                # cosine over 26 "epochs" of limit_train_batches steps: 2 600 steps ≈ 45 min at the ~1 step/s
+                            # (8 images/s) an idle 2-core Zen 3 gives; a slower machine is stopped by time_budget_min
   limit_train_batches: 100  # 800 samples an epoch (a random subset of the 4 100: shuffle)
   val_every: 2
   time_budget_min: 45
-  threads: 1               # + 1 DataLoader worker: one core each (2 torch threads beside a busy core spin-wait)
+  threads: 2               # + 1 DataLoader worker (light: renders 20 ms, fusions 14 ms an item); on a machine busy
+                           # with other jobs trainer.threads=1 is faster (2 threads beside a busy core spin-wait)
   monitor: val/kp_err_px
   monitor_mode: min
   monitor_tiebreak: val/add_s_recall
