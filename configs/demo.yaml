@@ -32,7 +32,7 @@ data:
 
 train:
   epochs: 30
-  time_budget_min: 9.0      # training stops once this many minutes have passed (then validates and saves)
+  time_budget_min: 11.0     # training stops once this many minutes have passed (then validates and saves)
   limit_train_batches: null
   zoom: true                # object-centric zoom-in: pass 1 localises on the whole frame, pass 2 sees the
                             # box's zoom_size² crop (false: the network sees input_size, the whole frame)
