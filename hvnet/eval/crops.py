@@ -39,11 +39,9 @@ import torch
 from hvnet.data.augment import warp_image
 from hvnet.eval.inputs import INPUT_NORMALIZED, method_input
 from hvnet.geometry.zoom import (
-    affine_points,
     box_from_mask,
     box_iou,
-    covariance_to_frame,
-    invert_affine,
+    crop_to_frame,
     projected_box,
     zoom_affine,
 )
@@ -258,7 +256,7 @@ def to_frame(keypoints, covariance, A) -> tuple[np.ndarray, np.ndarray]:
     cov = np.asarray(covariance, dtype=np.float64)
     if A is None:
         return kp, cov
-    return affine_points(invert_affine(A), kp), covariance_to_frame(cov, A)
+    return crop_to_frame(kp, cov, A)
 
 
 def tracked_box(points, K, R_m2c, t_m2c, frame_size) -> np.ndarray | None:

@@ -42,6 +42,7 @@ __all__ = [
     "affine_points",
     "crop_camera",
     "covariance_to_frame",
+    "crop_to_frame",
     "resize_affine",
     "box_to_frame",
 ]
@@ -170,6 +171,13 @@ def covariance_to_frame(cov, A) -> np.ndarray:
     L = invert_affine(A)[:, :2]
     C = np.asarray(cov, dtype=np.float64)
     return L @ C @ L.T
+
+
+def crop_to_frame(keypoints, covariance, A) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints (K, 2) px and covariances (K, 2, 2) px² of the crop → the frame's, through the inverse of
+    the frame → crop map ``A`` (the one way back of eval and the runtime)."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    return affine_points(invert_affine(A), kp), covariance_to_frame(covariance, A)
 
 
 def resize_affine(src_size, dst_size) -> np.ndarray:

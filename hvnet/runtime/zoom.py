@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hvnet.geometry.zoom import affine_points, check_box, covariance_to_frame, invert_affine, zoom_affine
+from hvnet.geometry.zoom import check_box, crop_to_frame, zoom_affine
 
 __all__ = ["crop_frame", "localizer_input", "sigmoid", "crop_to_frame", "clip_box"]
 
@@ -42,12 +42,6 @@ def sigmoid(logits: np.ndarray) -> np.ndarray:
     """Logistic function, float32, without overflow warnings for large |logits|."""
     x = np.asarray(logits, dtype=np.float32)
     return (0.5 * (1.0 + np.tanh(0.5 * x))).astype(np.float32)
-
-
-def crop_to_frame(keypoints, covariance, A) -> tuple[np.ndarray, np.ndarray]:
-    """(K, 2) keypoints and (K, 2, 2) covariances in crop pixels → the frame's, through the
-    inverse of the frame → crop map ``A``."""
-    return affine_points(invert_affine(A), keypoints), covariance_to_frame(covariance, A)
 
 
 def clip_box(box, frame_size) -> np.ndarray | None:
