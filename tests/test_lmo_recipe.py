@@ -37,7 +37,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert cfg.data.zoom.enabled and cfg.data.zoom.size == 128
     assert cfg.model.localizer.enabled and list(cfg.model.localizer.input_size) == [120, 160]
     assert cfg.loss.weights.localizer == 1.0
-    assert cfg.sched._target_.endswith("CosineAnnealingLR")
+    assert cfg.sched._target_.endswith("BudgetCosine")
     targets = [e._target_ for e in cfg.data.extra]
     assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"

@@ -17,7 +17,7 @@
 defaults:
   - override /model: hvnet
   - override /optim: adamw
-  - override /sched: cosine
+  - override /sched: budget_cosine   # anneals to the end of the epochs or the 45 minutes, whichever comes first
 
 model:
   backbone: {output_stride: 16}
@@ -89,8 +89,9 @@ data:
       progress: ${trainer.progress}
 
 trainer:
-  epochs: 26                # cosine over 26 "epochs" of limit_train_batches steps: 2 600 steps ≈ 45 min at the ~1 step/s
-                            # (8 images/s) an idle 2-core Zen 3 gives; a slower machine is stopped by time_budget_min
+  epochs: 26                # 26 "epochs" of limit_train_batches steps: 2 600 steps ≈ 45 min at the ~1 step/s (8 images/s)
+                            # an idle 2-core Zen 3 gives; a slower machine is stopped by time_budget_min, and the
+                            # schedule (budget_cosine) then anneals over the minutes instead of the steps
   limit_train_batches: 100  # 800 samples an epoch (a random subset of the 4 100: shuffle)
   val_every: 2
   time_budget_min: 45

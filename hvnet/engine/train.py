@@ -68,6 +68,7 @@ from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, c
 from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
 from hvnet.engine.distributed import DistInfo
 from hvnet.engine.rundir import remove_orphaned_temp_files, resume_checkpoint, resume_conflicts, strict_metrics
+from hvnet.engine.schedule import RunClock
 from hvnet.engine.scoring import PoseErrors, box_hits, score_batch
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.losses import (
@@ -364,13 +365,15 @@ def train_one_epoch(
     progress: bool = False,
     frozen_stage1: bool = False,
     deadline: float | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> dict:
     """One pass over ``loader``: forward, loss dict, backward, (clip), step. Returns mean loss terms
     plus ``steps``, ``images``, ``seconds``, ``images_per_s`` and ``skipped`` (the bad samples the
     dataset replaced, from the batches' ``skipped``: :func:`make_loader`).
 
     ``state.global_step`` advances by one per optimiser step; ``deadline`` (a
-    ``time.perf_counter()`` value) ends the epoch early once passed (after at least one step).  Raises
+    ``time.perf_counter()`` value) ends the epoch early once passed (after at least one step);
+    ``on_step(global_step)`` runs after every optimiser step (the per-step schedule).  Raises
     :class:`NonFiniteLossError` (step, epoch, batch and every term) on a NaN / inf loss."""
     state = state if state is not None else TrainState()
     model.train()
@@ -402,6 +405,8 @@ def train_one_epoch(
         _check_finite(logged, state, i, batch)
         _backward_step(total, optimizer, params, scaler, grad_clip)
         state.global_step += 1
+        if on_step is not None:
+            on_step(state.global_step)
         n_steps += 1
         bsz = int(batch["image"].shape[0])
         n_images += bsz
@@ -685,11 +690,21 @@ def _train_epoch(
     num_workers: int,
     seed: int,
     sigma_px: float,
+    clock: RunClock | None = None,
 ) -> dict:
-    """One epoch's training steps; returns :func:`train_one_epoch`'s numbers (``skipped`` over all ranks)."""
+    """One epoch's training steps; returns :func:`train_one_epoch`'s numbers (``skipped`` over all ranks).
+    ``clock``: the run's progress, fed to a per-step schedule (:class:`~hvnet.engine.schedule.BudgetCosine`)."""
     t = run.trainer
     set_epoch(train_ds, epoch)
     loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
+    on_step = None
+    if clock is not None:
+        per_epoch = len(loader) if t.limit_train_batches is None else min(len(loader), int(t.limit_train_batches))
+        clock.total_steps = max(int(t.epochs) * per_epoch, 1)
+
+        def on_step(step: int) -> None:
+            run.scheduler.set_progress(clock(step))
+
     tr = train_one_epoch(
         run.train_model,
         loader,
@@ -713,6 +728,7 @@ def _train_epoch(
         progress=run.progress,
         frozen_stage1=run.frozen,
         deadline=deadline,
+        on_step=on_step,
     )
     tr["skipped"] = _sum_over_ranks(run, tr["skipped"])
     return tr
@@ -747,6 +763,14 @@ def _epochs(
     val_loader = make_val_loader(val_ds, batch_size, num_workers)
     epoch_bar = _progress(range(state.epoch, t.epochs), run.progress, total=t.epochs, initial=state.epoch, desc="train")
     deadline = None if t.time_budget_min is None or run.dist_info.enabled else t_run + 60.0 * t.time_budget_min
+    clock = None
+    if hasattr(run.scheduler, "set_progress"):  # a per-step schedule over the run's progress (epochs or time)
+        clock = RunClock(
+            total_steps=1,
+            start=t_run,
+            budget_s=None if deadline is None else 60.0 * float(t.time_budget_min),
+            start_progress=float(getattr(run.scheduler, "progress", 0.0)),
+        )
     for epoch in epoch_bar:
         tr = _train_epoch(
             run,
@@ -758,6 +782,7 @@ def _epochs(
             num_workers=num_workers,
             seed=seed,
             sigma_px=sigma_px,
+            clock=clock,
         )
         state.epoch = epoch + 1
         if run.scheduler is not None:

@@ -20,7 +20,7 @@ from hvnet.engine.train import NonFiniteLossError, TrainState, train_one_epoch
 GROUPS = {
     "model": ["hvnet", "pvnet"],
     "optim": ["adam", "adamw"],
-    "sched": ["step", "multistep", "cosine"],
+    "sched": ["step", "multistep", "cosine", "budget_cosine"],
     "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small", "lmo_cpu"],
     "debug": ["smoke", "overfit"],
     "data": ["bop", "linemod"],
