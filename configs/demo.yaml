@@ -63,7 +63,7 @@ export:
   dynamic: true
 
 onboard:                    # hvnet.runtime.PoseEstimator on the held-out images
-  num_images: 24
+  num_images: null          # null: every held-out test render (the same frames `hvnet eval` scores)
   num_overlays: 8
   threads: null
 
@@ -81,7 +81,7 @@ stages:
     poses: ${data.poses}
   train:                    # configs/train.yaml (the HVNet run and the PVNet one)
     seed: ${seed}
-    sched: cosine
+    sched: budget_cosine    # anneals over the epochs or train.time_budget_min, whichever ends first
     data:
       split: train
       obj_id: 1

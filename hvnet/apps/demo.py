@@ -205,7 +205,7 @@ def onboard_stage(onboard: Mapping, onnx_path: Path, data_root: Path, out: Path)
     src = BopReader(data_root, split="test", obj_ids=[1])
     pts = np.asarray(src.mesh(1).vertices)
     diameter = float(src.models_info[1]["diameter"])
-    n = min(int(onboard["num_images"]), len(src))
+    n = len(src) if onboard["num_images"] is None else min(int(onboard["num_images"]), len(src))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i in range(n):
