@@ -10,6 +10,34 @@ import pytest
 #: The repository root's parent holds shared/ (tests/conftest.py -> parents[1] is the repository root).
 LMO_ROOT = (Path(__file__).resolve().parents[1] / "../shared/data/lmo").resolve()
 
+#: Test folders whose session fixtures are expensive (tests/export traces ONNX graphs: ~50 s each):
+#: under pytest-xdist (``-n 2 --dist loadgroup``, pyproject.toml) each folder's tests run on one worker,
+#: so those fixtures are built once, not once per worker.
+ONE_WORKER_FOLDERS = ("export", "baselines")
+
+#: The xdist worker's name (``gw0``…), None outside xdist.
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+
+
+def pytest_collection_modifyitems(config, items):
+    tests = Path(__file__).resolve().parent
+    for item in items:
+        try:
+            first = Path(str(item.fspath)).resolve().relative_to(tests).parts[0]
+        except ValueError:
+            continue
+        if first in ONE_WORKER_FOLDERS:
+            item.add_marker(pytest.mark.xdist_group(first))
+
+
+def pytest_configure(config):
+    """Two xdist workers on two cores: one torch thread each (two threads per worker would make four
+    OpenMP threads spin-wait on two cores).  Tests that want more set it themselves."""
+    if XDIST_WORKER is not None:
+        import torch
+
+        torch.set_num_threads(1)
+
 
 @pytest.fixture(scope="session")
 def lmo_root() -> Path:
