@@ -9,8 +9,12 @@ keypoints, plus any PLY with FPS keypoints.
   plane ``z = 0`` (the flange's bottom face), ring axis ``+z``, so the 8 sparse
   keypoints (``hvnet.keypoints.DOCKING_RING_ANGLES`` on the 469 mm circle) lie
   exactly on the outer bottom edge, centre last.  ``"docking_ring"`` carries a
-  small bracket (a 30 × 20 × 25 mm lug on the wall at 0°) so roll is visible in
-  the image (§4.1: an ideal circle leaves roll unobservable);
+  latch tab at 0° (model +x) so roll is visible in the image (§4.1: an ideal
+  circle leaves roll unobservable): a 60 mm inward extension of the flange,
+  80 mm wide and as thick as the flange (10 mm), so it shows as a bump of the
+  ring's inner contour from both faces.  (Until 2026-12-17 the feature was a
+  30 × 20 × 25 mm lug on the wall's outer face, above the flange: the flange hid
+  it from every approach-side view, so no ring model could read roll.)
   ``"docking_ring_ideal"`` is the bare ring, declared continuously symmetric
   about ``z`` in its models_info.
 * **Shore power plug** (the L–V paper: Cao, Peng, Liu, "State Estimation of Axisymmetric Target
@@ -155,6 +159,10 @@ def merge_meshes(meshes) -> Mesh:
     return Mesh(vertices=V, faces=F, colors=C)
 
 
+#: The docking ring's roll feature (module docstring): inward depth, width, thickness (mm).
+LATCH_TAB_MM = (60.0, 80.0, 10.0)
+
+
 def docking_ring(feature: bool = True, segments: int = 192) -> PoseObject:
     """The HVNet paper's (Information 2022) docking ring (module docstring); ``feature=False`` is the ideal ring."""
     r_out = DOCKING_RING_DIAMETER_MM / 2
@@ -169,9 +177,16 @@ def docking_ring(feature: bool = True, segments: int = 192) -> PoseObject:
     ring = revolve_profile(profile, segments=segments, color=(190, 192, 198))
     parts = [ring]
     if feature:
-        # A bracket on the outer face of the wall at angle 0° (model +x), above the flange.
-        wall_outer = r_out - 22.0
-        parts.append(box_mesh(center=(wall_outer + 10.0, 0.0, 22.5), size=(20.0, 30.0, 25.0), color=(70, 72, 80)))
+        # The latch tab at 0° (model +x): the flange's inner edge (r 204.5) extended inwards by
+        # LATCH_TAB_MM[0], LATCH_TAB_MM[1] wide, flush with both faces of the flange; it reaches 6 mm
+        # into the flange so that no gap is left where the 192-gon's inner face curves away.
+        r_in = r_out - 30.0
+        depth, width, thick = LATCH_TAB_MM
+        parts.append(
+            box_mesh(
+                center=(r_in - depth / 2 + 3.0, 0.0, thick / 2), size=(depth + 6.0, width, thick), color=(190, 192, 198)
+            )
+        )
     mesh = merge_meshes(parts)
     kp = circle_keypoints(r_out, DOCKING_RING_ANGLES)
     sym = None if feature else [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}]

@@ -65,6 +65,29 @@ def test_ideal_ring_is_rotation_symmetric_and_feature_breaks_it():
     assert not np.allclose(key(Vf @ rot_z(180.0).T), key(Vf), atol=1e-3)  # the bracket sits at 0° only
 
 
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0])
+def test_ring_roll_feature_is_seen_from_the_approach_side(tilt_deg):
+    """The camera of the approach corridor faces the flange's bottom (z = 0) face: the roll feature
+    must change the silhouette there, at 0° of the ring (the old lug on the wall hid behind the flange)."""
+    from hvnet.data.render import render
+    from hvnet.geometry import rot_x
+
+    K = np.array([[286.0, 0, 159.5], [0, 286.0, 127.5], [0, 0, 1]])
+    R, t = rot_x(tilt_deg), np.array([0.0, 0.0, 900.0])
+    assert (R @ [0.0, 0.0, 1.0])[2] > 0  # the ring axis points away: the z = 0 face is the one seen
+    masks = {
+        n: render(builtin_object(n).mesh, K, R, t, 320, 256, backend="numpy")["mask"]
+        for n in ("docking_ring", "docking_ring_ideal")
+    }
+    diff = masks["docking_ring"] & ~masks["docking_ring_ideal"]
+    # the tab's image: 60 × 80 mm at 900 mm and f = 286 px is ≈ 19 × 25 px, foreshortened by the tilt
+    assert diff.sum() > 0.6 * (60 * 80 * 286**2 / 900**2) * np.cos(np.radians(tilt_deg))
+    ys, xs = np.nonzero(diff)
+    tab = np.array([234.5 - 30.0 - 30.0, 0.0, 5.0])  # the tab's middle, model frame
+    u = K @ (R @ tab + t)
+    assert abs(xs.mean() - u[0] / u[2]) < 5 and abs(ys.mean() - u[1] / u[2]) < 5
+
+
 def test_shore_plug_dimensions_beacon_and_keypoints():
     obj = builtin_object("shore_plug")
     V = obj.mesh.vertices
