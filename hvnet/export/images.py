@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -243,9 +244,11 @@ def _linemod_images(obj_dir: Path, split: str | None, obj_id: int, n: int, seed:
     return LoadedImages(images, np.asarray(reader.K, dtype=np.float64), (h, w), str(obj_dir / "JPEGImages"))
 
 
-def _rendered_images(target: str, n: int, size: tuple[int, int], seed: int, workdir=None) -> LoadedImages:
-    """``n`` renders of ``target`` (a built-in object name or a PLY path in mm) with
-    ``hvnet synth``'s pipeline (background, lighting, distractors, noise) at ``size`` (H, W)."""
+@contextmanager
+def _rendered_reader(target: str, n: int, size: tuple[int, int], seed: int, workdir=None):
+    """A :class:`BopReader` of ``n`` fresh renders of ``target`` (a built-in object name or a PLY path
+    in mm) with ``hvnet synth``'s pipeline (background, lighting, distractors, noise) at ``size``
+    (H, W), in a temporary folder that is removed on exit."""
     h, w = size
     with tempfile.TemporaryDirectory(prefix="hvnet_export_images_", dir=workdir) as tmp:
         root = make_smoke_dataset(
@@ -259,11 +262,20 @@ def _rendered_images(target: str, n: int, size: tuple[int, int], seed: int, work
             split="test",
             distractors=True,
         )
-        reader = BopReader(root, split="test")
+        yield BopReader(root, split="test")
+
+
+def _rendered_where(target: str, size: tuple[int, int], seed: int) -> str:
+    what = target if target in BUILTIN_OBJECTS else f"the mesh {target}"
+    return f"synthetic images of {what} ({size[0]}x{size[1]}, seed {seed})"
+
+
+def _rendered_images(target: str, n: int, size: tuple[int, int], seed: int, workdir=None) -> LoadedImages:
+    """``n`` renders of ``target`` (:func:`_rendered_reader`)."""
+    with _rendered_reader(target, n, size, seed, workdir) as reader:
         images = [cv2.cvtColor(read_image(im.rgb_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for im in reader.images]
         K = np.asarray(reader.images[0].K, dtype=np.float64)
-    what = target if target in BUILTIN_OBJECTS else f"the mesh {target}"
-    return LoadedImages(images, K, (h, w), f"synthetic images of {what} ({h}x{w}, seed {seed})")
+    return LoadedImages(images, K, (int(size[0]), int(size[1])), _rendered_where(target, size, seed))
 
 
 def _render_size(size) -> tuple[int, int]:
@@ -396,23 +408,10 @@ def _reader_frames(plan: ImagePlan, n: int, seed: int) -> LoadedImages:
 
 
 def _rendered_frames(target: str, n: int, size: tuple[int, int], seed: int, workdir=None) -> LoadedImages:
-    """``n`` renders of ``target`` (:func:`_rendered_images`' pipeline) with the object's boxes."""
-    h, w = size
-    with tempfile.TemporaryDirectory(prefix="hvnet_export_frames_", dir=workdir) as tmp:
-        root = make_smoke_dataset(
-            Path(tmp) / "data",
-            target,
-            num_images=n,
-            width=w,
-            height=h,
-            seed=seed,
-            sequence=False,
-            split="test",
-            distractors=True,
-        )
-        frames, boxes, K = _sample_frames(BopReader(root, split="test"), n, seed)
-    what = target if target in BUILTIN_OBJECTS else f"the mesh {target}"
-    return LoadedImages(frames, K, (h, w), f"synthetic images of {what} ({h}x{w}, seed {seed})", boxes)
+    """``n`` renders of ``target`` (:func:`_rendered_reader`) with the object's boxes."""
+    with _rendered_reader(target, n, size, seed, workdir) as reader:
+        frames, boxes, K = _sample_frames(reader, n, seed)
+    return LoadedImages(frames, K, (int(size[0]), int(size[1])), _rendered_where(target, size, seed), boxes)
 
 
 def load_planned_frames(
