@@ -12,8 +12,9 @@
 # so the training run finds them cached); (2) `hvnet train` with trainer.time_budget_min = what is left of
 # TOTAL_MIN after the renders and EVAL_MIN; (3) the two evaluations; (4) the block.
 # Environment (defaults): LMO_ROOT (../shared/data/lmo), OBJ_ID (8), OUT (runs/gpu_full_scale_obj$OBJ_ID),
-# TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (4000), FUSIONS (10000), EPOCHS (30: the cosine
-# schedule's length; the budget may stop it first), BATCH (32), WORKERS (12), SEED (0).
+# TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (4000), FUSIONS (10000), EPOCHS (30; lmo_cpu's
+# sched=budget_cosine anneals to the end of the epochs or the time budget, whichever comes first), BATCH (32),
+# WORKERS (12), SEED (0).
 # Exits 2 with a message when there is no CUDA device (it does not fall back to the CPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -6,6 +6,8 @@ plus N(0, σ²) px per coordinate, through :func:`hvnet.pose.keypoints_to_pose` 
 true covariance σ² I) and ADD(-S) < 0.1 d, 2D projection < 5 px, 5°5 cm (a failed solve counts as
 a miss).  A measured keypoint error then reads off as an accuracy ceiling: the mean error of
 isotropic noise is σ·√(π/2) ≈ 1.25 σ.  ``scripts/pnp_noise_floor.py`` prints the table.
+(:func:`hvnet.benchmarks.geometry.noise_study` compares the solvers on random keypoints of an
+LM-sized object; this is one dataset's own poses, keypoints and recalls.)
 """
 
 from __future__ import annotations
