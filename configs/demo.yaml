@@ -42,6 +42,8 @@ train:
   batch_size: 8
   sigma_px: 2.0             # heatmap σ (data.sigma_px)
   augment_rotation_deg: 5.0 # in-plane augmentation (data.augment.rotation_deg): keeps roll in the corridor
+  roll_axis: null           # roll normalisation (data.zoom.roll_axis): [1.0, 0.0, 0.0] (the ring's latch tab) for every
+                            # roll: a second pass turns the crop so that the tab points up (docs/RESULTS.md §0b)
   num_workers: 1
   lr: 1.0e-3
   output_stride: 16         # the lighter stage 1 (≈ 0.45× the FLOPs of stride 8)
@@ -89,6 +91,7 @@ stages:
       zoom:
         enabled: ${train.zoom}
         size: ${train.zoom_size}
+        roll_axis: ${train.roll_axis}
       batch_size: ${train.batch_size}
       num_workers: ${train.num_workers}
       sigma_px: ${train.sigma_px}

@@ -20,7 +20,8 @@ key                   meaning
                       training crop size; images are /255 then (x - mean) / std
 ``zoom``              ``{"size": S, "padding": p}``: a zoom-in model (pass 2 sees S×S crops of the object's
                       box, side = max(w, h) · (1 + p), :mod:`hvnet.geometry.zoom`; pass 1 is
-                      ``model.localizer``), or None: a whole-frame model (older checkpoints lack it)
+                      ``model.localizer``; ``"roll_axis": [x, y, z]`` when trained with roll normalisation),
+                      or None: a whole-frame model (older checkpoints lack it)
 ``camera_K``          (3, 3) the training camera (or None)
 ``camera_size``       ``[H, W]`` px of the images ``camera_K`` belongs to (the training source's
                       full frames, not the crops), or None: unknown (older checkpoints lack it)
@@ -52,6 +53,7 @@ from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.geometry.zoom import check_roll_axis
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo
 
@@ -167,15 +169,16 @@ def _camera_size(camera_size, camera_K) -> list[int] | None:
 def _zoom(zoom, input_size) -> dict | None:
     if zoom is None:
         return None
-    if not isinstance(zoom, Mapping) or set(zoom) != {"size", "padding"}:
-        raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
+    if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= {"size", "padding", "roll_axis"}:
+        raise ValueError(f"zoom: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}} or None, got {zoom!r}")
     size = check_int(zoom["size"], "zoom.size", minimum=8)
     padding = float(zoom["padding"])
     if not padding >= 0.0:
         raise ValueError(f"zoom.padding: expected a number >= 0, got {zoom['padding']!r}")
     if tuple(input_size) != (size, size):
         raise ValueError(f"zoom: a zoom-in model's input_size must be ({size}, {size}), got {tuple(input_size)}")
-    return {"size": size, "padding": padding}
+    axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
+    return {"size": size, "padding": padding} | ({} if axis is None else {"roll_axis": [float(v) for v in axis]})
 
 
 def save_checkpoint(

@@ -28,6 +28,11 @@ zoom:                   # object-centric zoom-in (hvnet.data.augment.ZoomConfig)
   padding: 0.5           # GDR-Net's DZI pad scale 1.5
   scale_jitter: 0.25     # training: side × U(1 ± 0.25) (GDR-Net DZI_SCALE_RATIO)
   shift_jitter: 0.25     # training: centre ± U(0.25) × box size (GDR-Net DZI_SHIFT_RATIO)
+  roll_axis: null        # roll normalisation (hvnet.geometry.zoom): a model-frame direction, e.g. [1, 0, 0], for
+                         # objects with every roll whose roll cue is small (the docking ring); test time adds a
+                         # second pass on the crop turned so that this axis points up (null: off, one pass)
+  roll_prob: 0.5         # training: this share of the crops is turned to the canonical roll …
+  roll_jitter_deg: 30.0  # … ± U(30°) (the first pass's roll error the second pass must absorb)
 sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/targets.py)
 batch_size: 8
 num_workers: 2

@@ -34,7 +34,7 @@ optim:
 
 data:
   min_visib_fract: 0.1
-  zoom: {enabled: true, size: 128, padding: 0.5, scale_jitter: 0.25, shift_jitter: 0.25}
+  zoom: {enabled: true, size: 128, padding: 0.5, scale_jitter: 0.25, shift_jitter: 0.25, roll_axis: null}
   sigma_px: 2.0
   batch_size: 8
   num_workers: 1

@@ -50,8 +50,12 @@ Zoom-in (:class:`ZoomConfig`, ``data.zoom``): the output is an S×S crop of the 
 makes every object the same apparent size, ``s = S / side``, and the box is jittered the
 way CDPN / GDR-Net's dynamic zoom-in does (:func:`hvnet.geometry.zoom.jitter_box`: centre
 ± ``shift_jitter`` × the box size, side × 1 ± ``scale_jitter``) instead of ``translate_frac``;
-the roll θ and every photometric operation stay.  Without roll this is exactly
-:func:`hvnet.geometry.zoom.zoom_affine` (the map the runtime crops with).
+the roll θ and every photometric operation stay.  This is exactly
+:func:`hvnet.geometry.zoom.zoom_affine` of the jittered box with θ (the map the runtime crops with).
+Roll normalisation (``roll_axis`` set; :mod:`hvnet.geometry.zoom`): a share ``roll_prob`` of the
+training crops takes θ = the ground-truth pose's :func:`~hvnet.geometry.zoom.derotation_deg`
++ U(± ``roll_jitter_deg``) instead of U(± ``rotation_deg``), so the network learns the object at
+the canonical roll the test-time second pass turns it to, and at every roll for the first pass.
 
 No flips: a mirror image is not the image of any pose of the same object.
 
@@ -77,7 +81,17 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation, check_translation
 from hvnet.geometry import rot_z
-from hvnet.geometry.zoom import DZI_SCALE, DZI_SHIFT, ZOOM_PADDING, box_from_mask, check_box, jitter_box
+from hvnet.geometry.zoom import (
+    DZI_SCALE,
+    DZI_SHIFT,
+    ZOOM_PADDING,
+    box_from_mask,
+    check_box,
+    check_roll_axis,
+    derotation_deg,
+    jitter_box,
+    roll_homography,
+)
 
 __all__ = [
     "AugmentConfig",
@@ -177,12 +191,19 @@ class AugmentConfig:
         return cls(enabled=False)
 
 
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
 @dataclass(frozen=True)
 class ZoomConfig:
     """``data.zoom``: scale-normalised S×S crops of the object's box (module docstring).
 
     enabled; size S px; padding (side = max(w, h) × (1 + padding)); scale_jitter, shift_jitter:
-    dynamic zoom-in (GDR-Net's 0.25 / 0.25), training only.  Defaults equal configs/data/bop.yaml.
+    dynamic zoom-in (GDR-Net's 0.25 / 0.25), training only.  roll_axis: None, or the model-frame
+    direction of roll normalisation (module docstring); roll_prob: the share of training crops turned
+    to the canonical roll; roll_jitter_deg: their residual roll, ± degrees.  Defaults equal
+    configs/data/bop.yaml.
     """
 
     enabled: bool = True
@@ -190,6 +211,9 @@ class ZoomConfig:
     padding: float = ZOOM_PADDING
     scale_jitter: float = DZI_SCALE
     shift_jitter: float = DZI_SHIFT
+    roll_axis: tuple | None = None
+    roll_prob: float = 0.5
+    roll_jitter_deg: float = 30.0
 
     def __post_init__(self) -> None:
         if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)) or self.size < 8:
@@ -200,6 +224,12 @@ class ZoomConfig:
             raise ValueError(f"zoom.scale_jitter: expected 0 <= value < 1, got {self.scale_jitter!r}")
         if not 0.0 <= float(self.shift_jitter) <= 1.0:
             raise ValueError(f"zoom.shift_jitter: expected 0 <= value <= 1, got {self.shift_jitter!r}")
+        axis = check_roll_axis(self.roll_axis, "zoom.roll_axis")
+        object.__setattr__(self, "roll_axis", None if axis is None else tuple(float(v) for v in axis))
+        if not (_is_real(self.roll_prob) and 0.0 <= float(self.roll_prob) <= 1.0):
+            raise ValueError(f"zoom.roll_prob: expected a number in [0, 1], got {self.roll_prob!r}")
+        if not (_is_real(self.roll_jitter_deg) and 0.0 <= float(self.roll_jitter_deg) <= 180.0):
+            raise ValueError(f"zoom.roll_jitter_deg: expected degrees in [0, 180], got {self.roll_jitter_deg!r}")
 
     @property
     def output_size(self) -> tuple[int, int]:
@@ -207,7 +237,12 @@ class ZoomConfig:
 
     def checkpoint_entry(self) -> dict | None:
         """The checkpoint's ``zoom`` entry (None when disabled)."""
-        return {"size": int(self.size), "padding": float(self.padding)} if self.enabled else None
+        if not self.enabled:
+            return None
+        entry = {"size": int(self.size), "padding": float(self.padding)}
+        if self.roll_axis is not None:
+            entry["roll_axis"] = [float(v) for v in self.roll_axis]
+        return entry
 
 
 @dataclass
@@ -260,15 +295,8 @@ def object_center(mask, K, R_m2c, t_m2c) -> np.ndarray:
     return u[:2].copy()
 
 
-def rotation_homography(K, theta_deg: float) -> np.ndarray:
-    """The image map of a camera roll by ``theta_deg`` about the optical axis:
-    ``H = K Rz(θ) K⁻¹`` as a (2, 3) affine (its last row is exactly [0, 0, 1]).
-    Positive θ turns the image clockwise on screen (x right, y down)."""
-    K = check_camera_matrix(K)
-    if float(theta_deg) == 0.0:
-        return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    H = K @ rot_z(theta_deg) @ np.linalg.inv(K)
-    return H[:2] / H[2, 2]
+#: The image map of a camera roll about the optical axis (:func:`hvnet.geometry.zoom.roll_homography`).
+rotation_homography = roll_homography
 
 
 def geometric_transform(K, R_m2c, t_m2c, theta_deg: float, scale: float, center_src, center_dst):
@@ -377,6 +405,10 @@ def _zoom_geometry(rng, cfg: AugmentConfig, zoom: ZoomConfig, mask, K, R_m2c, t_
             jb = jitter_box(box, rng, zoom.scale_jitter, zoom.shift_jitter)
             c_src, s = _box_scale(jb, zoom)
             theta = float(rng.uniform(-cfg.rotation_deg, cfg.rotation_deg))
+            if zoom.roll_axis is not None and rng.random() < zoom.roll_prob:
+                d = derotation_deg(R_m2c, zoom.roll_axis)
+                if d is not None:
+                    theta = d + float(rng.uniform(-zoom.roll_jitter_deg, zoom.roll_jitter_deg))
             A = geometric_transform(K, R_m2c, t_m2c, theta, s, c_src, c_out)[0]
             if visible_fraction(mask, A, (S, S)) >= cfg.min_visible_fraction:
                 return GeometryParams(theta, s, c_src, c_out)

@@ -23,6 +23,11 @@ The box of a frame (``crop``, configs/eval.yaml):
 Tracking (``track``): a frame's box is the previous frame's estimated pose's projected model
 points (:func:`tracked_box`, source :data:`BOX_TRACK`) while that estimate was ``ok``, else
 the frame's own box as above (re-localisation).
+
+Roll normalisation (the checkpoint's ``zoom`` has a ``roll_axis``, :mod:`hvnet.geometry.zoom`):
+pass 2 runs twice, first on the plain crop, then on the crop of the same box turned by the first
+pass's pose (:func:`roll_view`; the default PnP variant's pose, a first pass without a pose
+keeps its result); a tracked frame is turned by the previous estimate and runs once.
 """
 
 from __future__ import annotations
@@ -41,7 +46,9 @@ from hvnet.eval.inputs import INPUT_NORMALIZED, method_input
 from hvnet.geometry.zoom import (
     box_from_mask,
     box_iou,
+    check_roll_axis,
     crop_to_frame,
+    derotation_deg,
     projected_box,
     zoom_affine,
 )
@@ -62,6 +69,7 @@ __all__ = [
     "resolve_crop",
     "whole_frame_view",
     "crop_view",
+    "roll_view",
     "no_box_view",
     "gt_box",
     "gt_view",
@@ -90,14 +98,17 @@ BOX_IOU_THRESHOLD = 0.5
 
 @dataclass(frozen=True)
 class Zoom:
-    """A checkpoint's ``zoom`` entry: pass 2 sees ``size`` × ``size`` crops, side = max(w, h) · (1 + padding)."""
+    """A checkpoint's ``zoom`` entry: pass 2 sees ``size`` × ``size`` crops, side = max(w, h) · (1 + padding);
+    ``roll_axis`` (3,) model-frame direction or None: roll normalisation (module docstring)."""
 
     size: int
     padding: float
+    roll_axis: tuple | None = None
 
     @classmethod
     def from_mapping(cls, zoom: Mapping | None) -> Zoom | None:
-        """``{"size", "padding"}`` (a checkpoint's ``zoom``) → Zoom; None → None; else ValueError naming ``zoom``."""
+        """``{"size", "padding"[, "roll_axis"]}`` (a checkpoint's ``zoom``) → Zoom; None → None; else
+        ValueError naming ``zoom``."""
         if zoom is None or isinstance(zoom, Zoom):
             return zoom
         if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom):
@@ -107,10 +118,19 @@ class Zoom:
             raise ValueError(f"zoom.size: expected a positive integer crop side, got {size!r}")
         if not (math.isfinite(padding) and padding >= 0.0):
             raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
-        return cls(int(size), padding)
+        axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
+        return cls(int(size), padding, None if axis is None else tuple(float(v) for v in axis))
 
     def to_dict(self) -> dict:
-        return {"size": self.size, "padding": self.padding}
+        d = {"size": self.size, "padding": self.padding}
+        if self.roll_axis is not None:
+            d["roll_axis"] = list(self.roll_axis)
+        return d
+
+    def derotation(self, R_m2c) -> float | None:
+        """The roll θ (degrees) of the normalised crop for an object at ``R_m2c``; None: no roll
+        normalisation, or no roll to read."""
+        return None if self.roll_axis is None else derotation_deg(R_m2c, self.roll_axis)
 
 
 def resolve_crop(crop: str, *, zoomed: bool, has_localizer: bool, needs_localizer: bool) -> str:
@@ -150,7 +170,7 @@ class FrameView:
     gt_box: the ground-truth visible mask's box (scoring only), None when the mask is empty.
     iou: IoU(box, gt_box); 0 when there is no box, NaN when there is no ground-truth box (or
     no box is involved, ``source == "none"``).  score: the localiser's.  t_localize, t_crop:
-    seconds.  reason: why there is no box.
+    seconds.  reason: why there is no box.  theta_deg: the crop's camera roll (roll normalisation).
     """
 
     image: np.ndarray | None
@@ -163,6 +183,7 @@ class FrameView:
     t_localize: float = 0.0
     t_crop: float = 0.0
     reason: str = ""
+    theta_deg: float = 0.0
 
 
 def gt_box(sample) -> np.ndarray | None:
@@ -182,14 +203,29 @@ def whole_frame_view(rgb) -> FrameView:
     return FrameView(rgb, None, None, CROP_NONE)
 
 
-def crop_view(rgb, box, zoom: Zoom, source: str, gt=None, score=None, t_localize: float = 0.0) -> FrameView:
-    """The S×S zoom-in crop of ``box`` (frame px) out of ``rgb`` (module docstring)."""
+def crop_view(
+    rgb, box, zoom: Zoom, source: str, gt=None, score=None, t_localize: float = 0.0, K=None, theta_deg: float = 0.0
+) -> FrameView:
+    """The S×S zoom-in crop of ``box`` (frame px) out of ``rgb`` (module docstring), its camera rolled
+    by ``theta_deg`` (needs the frame's ``K`` when not 0)."""
     t0 = time.perf_counter()
-    A = zoom_affine(box, zoom.size, zoom.padding)
+    A = zoom_affine(box, zoom.size, zoom.padding, K, theta_deg)
     image = warp_image(rgb, A, (zoom.size, zoom.size))
     dt = time.perf_counter() - t0
     box = np.asarray(box, dtype=np.float64)
-    return FrameView(image, A, box, source, gt, boxes_iou(box, gt), score, t_localize, dt)
+    return FrameView(image, A, box, source, gt, boxes_iou(box, gt), score, t_localize, dt, "", float(theta_deg))
+
+
+def roll_view(rgb, view: FrameView, zoom: Zoom, K, R_m2c) -> FrameView | None:
+    """The crop of ``view``'s box turned to the canonical roll of an object at ``R_m2c`` (the second
+    pass of roll normalisation); None when ``zoom`` has no roll axis, ``view`` no box, or the axis
+    no roll."""
+    theta = zoom.derotation(R_m2c)
+    if theta is None or view.box is None:
+        return None
+    v = crop_view(rgb, view.box, zoom, view.source, view.gt_box, view.score, view.t_localize, K, theta)
+    v.t_crop += view.t_crop
+    return v
 
 
 def no_box_view(source: str, gt, reason: str, t_localize: float = 0.0) -> FrameView:

@@ -22,6 +22,9 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   and pixels.  No box → every such method's record is ``no_object`` (a miss in the recalls).
   An exported zoom-in file (input kind ``"frame"``) runs the onboard runtime's own two passes
   on the frame (``crop="gt"``: given the ground-truth box).  The oracle needs no box;
+* roll normalisation (the zoom's ``roll_axis`` set, :mod:`hvnet.eval.crops`): each torch method
+  runs a second pass on the crop of the same box turned by its own first-pass pose (the default
+  PnP variant's); its records are the second pass's (times: both passes);
 * ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order,
   each method's box from its own previous estimate (the default PnP variant's pose,
   :func:`hvnet.eval.crops.tracked_box`) while that was ``ok``, else the frame's box as above;
@@ -87,6 +90,7 @@ from hvnet.eval.crops import (
     gt_view,
     no_box_view,
     resolve_crop,
+    roll_view,
     to_frame,
     tracked_box,
     whole_frame_view,
@@ -422,17 +426,63 @@ class _Run:
             out[b] = _Keypoints(kp, cov, a["confidence"][j], valid[j], t_net / n, t_vote / n, mpx, box_view)
         return out
 
+    def rolls(self, m) -> bool:
+        """Whether torch method ``m`` runs roll normalisation's second pass."""
+        z = self.plan.zoom
+        return z is not None and z.roll_axis is not None and input_kind(m) != INPUT_FRAME
+
+    def first_pose(self, name: str, s, k: _Keypoints) -> np.ndarray | None:
+        """R_m2c of a first pass's keypoints through the default PnP variant, None when it has none."""
+        est = keypoints_to_pose(
+            k.kp2d,
+            self.keypoints_3d(name, s.obj_id),
+            s.K,
+            valid=k.valid,
+            covariance=k.cov,
+            spec=pnp_spec(self.variants[0]),
+            mask_pixels=k.mask_pixels,
+            min_mask_pixels=MIN_MASK_PIXELS,
+        )
+        return est.R if est.success else None
+
+    def roll_refine(self, name, m, batch, out: list) -> list:
+        """Roll normalisation's second pass of crop method ``m`` on a batch's first-pass results
+        ``out`` (module docstring): each result with a pose is replaced by the turned crop's."""
+        todo, views2 = [], []
+        for b, (_, s) in enumerate(batch):
+            k = out[b]
+            if k is None or k.no_object is not None or k.view is None:
+                continue
+            R = self.first_pose(name, s, k)
+            v2 = None if R is None else roll_view(s.rgb, k.view, self.plan.zoom, s.K, R)
+            if v2 is not None:
+                todo.append(b)
+                views2.append(v2)
+        if not todo:
+            return out
+        res = self.run_method(name, m, [batch[b] for b in todo], views2, {})
+        if res is None:  # the forward failed: the samples are listed in skipped; keep the first pass
+            return out
+        out = list(out)
+        for b, k2 in zip(todo, res, strict=True):
+            if k2 is not None:
+                k2.t_net += out[b].t_net
+                k2.t_vote += out[b].t_vote
+                out[b] = k2
+        return out
+
     def frame_box(self, view: FrameView) -> np.ndarray | None:
         """The box a frame method (an export's own two passes) is given: crop=gt's or a tracked one;
         None (crop="localizer"): it localises itself."""
         return None if view.source == CROP_LOCALIZER else view.box
 
-    def frame_method(self, name, m, i, s, box, view: FrameView) -> _Keypoints | None:
-        """An exported zoom-in file's own pipeline on the whole frame (``estimate_frame``)."""
+    def frame_method(self, name, m, i, s, box, view: FrameView, rotation=None) -> _Keypoints | None:
+        """An exported zoom-in file's own pipeline on the whole frame (``estimate_frame``); rotation: the
+        previous estimate's R_m2c for a tracked frame (a roll-normalised file turns its crop with it)."""
         if box is None and view.source == CROP_GT:
             return self.no_object(name, s, view, view.reason)
         try:
-            r = m.estimate_frame(s.rgb, s.K, box=box)
+            r = m.estimate_frame(s.rgb, s.K, box=box, rotation=rotation)
         except (RuntimeError, ValueError) as exc:
             self.skip(i, s.source, f"estimate failed: {type(exc).__name__}: {exc}", name)
             return None
@@ -590,7 +640,12 @@ class _Run:
         outs: dict = {}
         inputs: dict = {}
         for name, m in self.models.items():
-            outs[name] = ORACLE if isinstance(m, str) else self.run_method(name, m, batch, views, inputs)
+            if isinstance(m, str):
+                outs[name] = ORACLE
+                continue
+            outs[name] = self.run_method(name, m, batch, views, inputs)
+            if outs[name] is not None and self.rolls(m):
+                outs[name] = self.roll_refine(name, m, batch, outs[name])
         for b, (i, s) in enumerate(batch):
             ks = {n: o if isinstance(o, str) else o[b] for n, o in outs.items() if o is not None}
             self.instance(i, s, {n: k for n, k in ks.items() if k is not None}, self.records)
@@ -611,9 +666,15 @@ class _Run:
             box = None if prev is None else tracked_box(points, s.K, prev[0], prev[1], s.rgb.shape[:2])
             if input_kind(m) == INPUT_FRAME:
                 v = view if box is None else FrameView(None, None, box, BOX_TRACK, view.gt_box)
-                k = self.frame_method(name, m, i, s, self.frame_box(v), v)
-            else:
-                v = view if box is None else crop_view(s.rgb, box, self.plan.zoom, BOX_TRACK, view.gt_box)
+                k = self.frame_method(name, m, i, s, self.frame_box(v), v, None if box is None else prev[0])
+            elif box is None:  # lost: the frame's own box, as frame by frame
+                res = self.run_method(name, m, [(i, s)], [view], {})
+                if res is not None and self.rolls(m):
+                    res = self.roll_refine(name, m, [(i, s)], res)
+                k = None if res is None else res[0]
+            else:  # tracked: a roll-normalised crop is turned by the previous pose (one pass)
+                theta = (self.plan.zoom.derotation(prev[0]) if self.rolls(m) else None) or 0.0
+                v = crop_view(s.rgb, box, self.plan.zoom, BOX_TRACK, view.gt_box, K=s.K, theta_deg=theta)
                 res = self.run_method(name, m, [(i, s)], [v], {})
                 k = None if res is None else res[0]
             if k is not None:

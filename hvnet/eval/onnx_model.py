@@ -119,17 +119,20 @@ class OnnxPoseModel(nn.Module):
             "mask": stack("mask", torch.float32)[:, None],
         }
 
-    def estimate_frame(self, image, K, box=None) -> dict:
+    def estimate_frame(self, image, K, box=None, rotation=None) -> dict:
         """A zoom-in export's two passes on one whole frame (``estimator.estimate(image, K=K, box=box)``).
 
         image: (H, W, 3) uint8 RGB; K: its (3, 3) camera; box: (4,) frame px to crop (None: the
-        export's localiser finds it).  Returns ``box`` (4,) frame px or None (not localised),
+        export's localiser finds it); rotation: an approximate R_m2c (a tracked frame's previous
+        estimate) that turns a roll-normalised export's crop (None: its own first pass).
+        Returns ``box`` (4,) frame px or None (not localised),
         ``keypoints (K, 2)`` / ``covariance (K, 2, 2)`` in frame px, ``confidence``, ``valid``,
         ``mask_pixels``, ``status``, ``message`` and the runtime's timings in seconds:
         ``time_localize_s``, ``time_crop_s``, ``time_network_s`` (its preprocessing included),
         ``time_voting_s``."""
         rgb = np.ascontiguousarray(image.detach().cpu().numpy() if isinstance(image, torch.Tensor) else image)
-        r = self.estimator.estimate(rgb, K=K) if box is None else self.estimator.estimate(rgb, K=K, box=box)
+        kw = {} if box is None else {"box": box}
+        r = self.estimator.estimate(rgb, K=K, **kw, **({} if rotation is None else {"rotation": rotation}))
         n = len(self.info.keypoints_3d)
         got = getattr(r, "box", None)
         tm = dict(r.timings or {})

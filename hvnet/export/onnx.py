@@ -71,7 +71,7 @@ from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, Zo
 from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images
 from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
-from hvnet.geometry.zoom import check_box
+from hvnet.geometry.zoom import check_box, check_roll_axis
 from hvnet.keypoints import farthest_point_sampling
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, RansacParams
@@ -272,14 +272,18 @@ class ModelDescription:
 
 
 def _check_zoom(zoom) -> dict:
-    """``{"size": S, "padding": p}`` checked (S ≥ 8 px, p ≥ 0)."""
-    if not isinstance(zoom, Mapping) or set(zoom) != {"size", "padding"}:
-        raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
+    """``{"size": S, "padding": p[, "roll_axis": [x, y, z]]}`` checked (S ≥ 8 px, p ≥ 0, a non-zero axis)."""
+    if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= {"size", "padding", "roll_axis"}:
+        raise ValueError(f"zoom: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}} or None, got {zoom!r}")
     size = check_int(zoom["size"], "zoom.size", 8)
     padding = float(zoom["padding"])
     if not (padding >= 0.0 and np.isfinite(padding)):
         raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
-    return {"size": size, "padding": padding}
+    out = {"size": size, "padding": padding}
+    axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
+    if axis is not None:
+        out["roll_axis"] = [float(v) for v in axis]
+    return out
 
 
 @dataclass

@@ -18,6 +18,18 @@ GDR-Net's *dynamic zoom-in* does (:func:`jitter_box`): the centre moves by up to
 ``shift`` × the box size, the side scales by 1 ± ``scale``, both uniform.  At test time
 the box comes from a localiser (pass 1), or, for sequences, from the previous frame's pose
 (:func:`projected_box`).
+
+**Roll normalisation** (optional, ``roll_axis`` set: objects whose only roll cue is small, such as
+the docking ring's latch tab).  The crop may also turn the camera about its optical axis by θ:
+``A = s · H_θ + b`` with ``H_θ = K Rz(θ) K⁻¹`` (:func:`roll_homography`, an exact camera roll:
+R → Rz(θ) R, t → Rz(θ) t, so the crop's camera is ``S K`` with that pose), the box centre still
+going to the crop centre.  θ is chosen so that the object's model axis ``roll_axis`` points
+straight up in the crop (:func:`derotation_deg`: the direction ``R · axis`` in the camera's
+x-y plane turns to −y, :data:`ROLL_TARGET_DEG`).  Training draws it from the ground-truth pose
+(plus jitter) for a share of its crops; at test time a first pass without the turn gives a
+pose, and a second pass on the crop turned by that pose's θ gives the keypoints (a tracked frame
+takes θ from the previous pose and needs one pass).  A is still affine, so the way back
+(:func:`crop_to_frame`) is unchanged.
 """
 
 from __future__ import annotations
@@ -27,6 +39,7 @@ import math
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix
+from hvnet.geometry.rotations import rot_z
 
 __all__ = [
     "ZOOM_PADDING",
@@ -45,6 +58,11 @@ __all__ = [
     "crop_to_frame",
     "resize_affine",
     "box_to_frame",
+    "ROLL_TARGET_DEG",
+    "check_roll_axis",
+    "roll_homography",
+    "roll_angle_deg",
+    "derotation_deg",
 ]
 
 #: Padding of the crop around the box: side = max(w, h) × (1 + padding).  GDR-Net's DZI pad
@@ -53,6 +71,11 @@ ZOOM_PADDING = 0.5
 #: Dynamic zoom-in jitter (GDR-Net ``DZI_SCALE_RATIO`` / ``DZI_SHIFT_RATIO``, both 0.25).
 DZI_SCALE = 0.25
 DZI_SHIFT = 0.25
+#: Where a roll-normalised crop turns the object's ``roll_axis``: straight up in the image (−y;
+#: x right, y down, angles atan2(y, x) in degrees).
+ROLL_TARGET_DEG = -90.0
+#: ``roll_axis`` has no usable roll when it lies within this sine of the optical axis (≈ 3°).
+_ROLL_MIN_SINE = 0.05
 
 
 def check_box(box, name: str = "box") -> np.ndarray:
@@ -118,19 +141,79 @@ def jitter_box(box, rng, scale: float = DZI_SCALE, shift: float = DZI_SHIFT) -> 
     return np.array([c[0] - max(hw, 0.0), c[1] - max(hh, 0.0), c[0] + max(hw, 0.0), c[1] + max(hh, 0.0)])
 
 
-def zoom_affine(box, size: int, padding: float = ZOOM_PADDING) -> np.ndarray:
-    """The (2, 3) frame → crop map of ``box`` into an S×S crop (module docstring)."""
+def zoom_affine(box, size: int, padding: float = ZOOM_PADDING, K=None, theta_deg: float = 0.0) -> np.ndarray:
+    """The (2, 3) frame → crop map of ``box`` into an S×S crop (module docstring); ``theta_deg`` ≠ 0
+    also rolls the camera by θ about its optical axis (needs the frame's camera ``K``)."""
     b = check_box(box)
     S = int(size)
     if S < 1:
         raise ValueError(f"size: expected a positive crop side, got {size}")
     if not (float(padding) >= 0.0 and math.isfinite(float(padding))):
         raise ValueError(f"padding: expected a finite value >= 0, got {padding}")
+    theta = float(theta_deg)
+    if not math.isfinite(theta):
+        raise ValueError(f"theta_deg: expected a finite angle, got {theta_deg!r}")
     side = max(b[2] - b[0] + 1.0, b[3] - b[1] + 1.0) * (1.0 + float(padding))
     s = S / side
     c = np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0])
-    t = (S - 1) / 2.0 - s * c
-    return np.array([[s, 0.0, t[0]], [0.0, s, t[1]]])
+    if theta == 0.0:
+        t = (S - 1) / 2.0 - s * c
+        return np.array([[s, 0.0, t[0]], [0.0, s, t[1]]])
+    if K is None:
+        raise ValueError("K: a rolled crop (theta_deg != 0) needs the frame's camera matrix")
+    H = roll_homography(K, theta)
+    c_rot = H[:, :2] @ c + H[:, 2]
+    A = s * H
+    A[:, 2] += (S - 1) / 2.0 - s * c_rot
+    return A
+
+
+def roll_homography(K, theta_deg: float) -> np.ndarray:
+    """The image map of a camera roll by ``theta_deg`` about the optical axis:
+    ``H = K Rz(θ) K⁻¹`` as a (2, 3) affine (its last row is exactly [0, 0, 1]).
+    Positive θ turns the image clockwise on screen (x right, y down)."""
+    K = check_camera_matrix(K)
+    if float(theta_deg) == 0.0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    H = K @ rot_z(theta_deg) @ np.linalg.inv(K)
+    return H[:2] / H[2, 2]
+
+
+def check_roll_axis(axis, name: str = "roll_axis") -> np.ndarray | None:
+    """None, or a unit (3,) float64 model-frame direction; else ValueError naming ``name``."""
+    if axis is None:
+        return None
+    try:
+        a = np.asarray(axis, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected null or 3 numbers (a model-frame direction), got {axis!r}") from None
+    n = float(np.linalg.norm(a)) if a.shape == (3,) and np.all(np.isfinite(a)) else 0.0
+    if n < 1e-9:
+        raise ValueError(f"{name}: expected null or a non-zero finite 3-vector (a model-frame direction), got {axis!r}")
+    return a / n
+
+
+def roll_angle_deg(R_m2c, axis) -> float | None:
+    """The angle (degrees, atan2(y, x)) of the object's model direction ``axis`` in the camera's
+    x-y plane under ``R_m2c``; None when it is within ~3° of the optical axis (no roll to read).
+    A camera roll by θ (R → Rz(θ) R) adds exactly θ."""
+    a = check_roll_axis(axis, "axis")
+    if a is None:
+        raise ValueError("axis: expected a model-frame direction, got None")
+    v = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3) @ a
+    if math.hypot(v[0], v[1]) < _ROLL_MIN_SINE * float(np.linalg.norm(v)):
+        return None
+    return math.degrees(math.atan2(v[1], v[0]))
+
+
+def derotation_deg(R_m2c, axis) -> float | None:
+    """The camera roll θ in (−180°, 180°] that turns ``axis`` to :data:`ROLL_TARGET_DEG` under
+    ``R_m2c`` (the roll-normalised crop's θ); None when ``axis`` has no roll (:func:`roll_angle_deg`)."""
+    ang = roll_angle_deg(R_m2c, axis)
+    if ang is None:
+        return None
+    d = (ROLL_TARGET_DEG - ang) % 360.0
+    return d - 360.0 if d > 180.0 else d
 
 
 def invert_affine(A) -> np.ndarray:

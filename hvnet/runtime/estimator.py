@@ -44,7 +44,13 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
 2. the S×S crop of the box (:func:`hvnet.geometry.zoom.zoom_affine`, ``cv2.warpAffine``
    bilinear, black outside the frame: what training does) → pass 2, the keypoint graph (+ numpy
    RANSAC for a PVNet file) → keypoints and covariances mapped back to frame pixels (``A⁻¹``,
-   ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K``.
+   ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K``;
+3. roll normalisation (the metadata's ``zoom.roll_axis`` set): when step 2 gave a pose, pass 2
+   again on the crop of the same box with the camera rolled so that the model's roll axis points
+   up (:func:`hvnet.geometry.zoom.derotation_deg` of that pose; the crop map stays affine, the way
+   back is the same); its pose is the result (timings: both passes summed, ``extra["roll_deg"]``
+   the turn).  ``estimate(..., rotation=R)`` (and tracking, with the previous pose) turns the first
+   crop with ``R`` and runs pass 2 once.
 
 The crop is always S×S and the localiser's input fixed, so the network's memory does not grow
 with the frame (no shrinking; the memory limit is checked once, on S² + h·w pixels).
@@ -64,9 +70,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.common.checks import check_camera_matrix, check_int
+from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.geometry import project
-from hvnet.geometry.zoom import check_box
+from hvnet.geometry.zoom import check_box, derotation_deg
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
@@ -534,24 +540,30 @@ class PoseEstimator:
             out["covariance"] = scale.covariances_to_frame(res["covariance"])
         return out
 
-    def estimate(self, image_rgb, K=None, box=None) -> PoseResult:
+    def estimate(self, image_rgb, K=None, box=None, rotation=None) -> PoseResult:
         """Pose of the model's object in one (H, W, 3) uint8 RGB image; ``K`` (3, 3) or the exported
         camera (for an image of the stored camera's size only, :meth:`camera`).  box: zoom-in
-        models only, the object's (x0, y0, x1, y1) frame box (None: the localiser finds it)."""
+        models only, the object's (x0, y0, x1, y1) frame box (None: the localiser finds it).
+        rotation: zoom-in models only, an approximate R_m2c (e.g. the previous frame's): a
+        roll-normalised file turns its crop with it and runs pass 2 once (ignored by other
+        zoom-in files)."""
         if not self.info.is_zoom:
-            if box is not None:
-                raise ValueError(f"box: {self.path.name} is a whole-frame model; only zoom-in models take a box")
+            if box is not None or rotation is not None:
+                what = "box" if box is not None else "rotation"
+                raise ValueError(f"{what}: {self.path.name} is a whole-frame model; only zoom-in models take one")
             return self._estimate_frame(image_rgb, K)
         t0 = time.perf_counter()
         img = self.check_image(image_rgb)
         K = self.camera(K, img.shape[:2])
+        if rotation is not None:
+            rotation = check_rotation(rotation, "rotation")
         if box is not None:
-            return self._estimate_in_box(img, K, check_box(box, "box"), "given", t0=t0)
+            return self._estimate_in_box(img, K, check_box(box, "box"), "given", t0=t0, rotation=rotation)
         loc = self._localize(img)
         if loc is None:
             return self._no_box(1e3 * (time.perf_counter() - t0))
         extra = {"localizer_score": loc.score, "localizer_pixels": loc.pixels}
-        return self._estimate_in_box(img, K, loc.box, "localizer", t0=t0, extra=extra)
+        return self._estimate_in_box(img, K, loc.box, "localizer", t0=t0, extra=extra, rotation=rotation)
 
     def track(self, image_rgb, K=None) -> PoseResult:
         """:meth:`estimate` for a stream: the box is the previous ok pose's projected model box,
@@ -591,11 +603,18 @@ class PoseEstimator:
         prob = self.predict_localizer(localizer_input(img, self.info.localizer.input_size))
         return localize_frame(prob, img.shape[:2], self.localizer_threshold, self.localizer_min_pixels)
 
-    def crop(self, image_rgb, box) -> tuple[np.ndarray, np.ndarray]:
+    def crop(self, image_rgb, box, K=None, theta_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """``(crop (S, S, 3) uint8, A (2, 3) frame → crop)`` of ``box`` in a frame, as training
-        makes it (:func:`hvnet.runtime.zoom.crop_frame`)."""
+        makes it (:func:`hvnet.runtime.zoom.crop_frame`), the camera rolled by ``theta_deg``
+        (roll normalisation; needs the frame's ``K`` when not 0)."""
         self._require_zoom("crop")
-        return crop_frame(image_rgb, box, self.info.zoom.size, self.info.zoom.padding)
+        return crop_frame(image_rgb, box, self.info.zoom.size, self.info.zoom.padding, K, theta_deg)
+
+    def roll_deg(self, R_m2c) -> float | None:
+        """The crop's camera roll for an object at ``R_m2c`` (:func:`hvnet.geometry.zoom.derotation_deg`
+        of the file's ``zoom.roll_axis``); None: no roll normalisation, or no roll to read."""
+        axis = self.info.zoom.roll_axis if self.info.zoom is not None else None
+        return None if axis is None or R_m2c is None else derotation_deg(R_m2c, axis)
 
     def _no_box(self, localize_ms: float) -> PoseResult:
         """The result when the localiser finds no object: ``"no_object"``, no keypoints."""
@@ -615,19 +634,63 @@ class PoseEstimator:
         )
 
     def _estimate_in_box(
-        self, img: np.ndarray, K: np.ndarray, box: np.ndarray, source: str, *, t0: float, extra: dict | None = None
+        self,
+        img: np.ndarray,
+        K: np.ndarray,
+        box: np.ndarray,
+        source: str,
+        *,
+        t0: float,
+        extra: dict | None = None,
+        rotation: np.ndarray | None = None,
     ) -> PoseResult:
         """Pass 2 of a zoom-in model on the crop of ``box`` in the checked frame ``img`` with its
-        checked camera ``K``: keypoints back in frame pixels, PnP with ``K``.  source: where the
-        box came from (:data:`~hvnet.runtime.tracking.BOX_SOURCES`); t0: ``time.perf_counter()`` at
-        the start of the call (all before the crop is ``localize`` time)."""
+        checked camera ``K``: keypoints back in frame pixels, PnP with ``K``; a roll-normalised file
+        turns the crop with ``rotation`` (one pass) or with its own first pass's pose (two; module
+        docstring).  source: where the box came from (:data:`~hvnet.runtime.tracking.BOX_SOURCES`);
+        t0: ``time.perf_counter()`` at the start of the call (all before the crop is ``localize``
+        time)."""
         if source not in BOX_SOURCES:
             raise ValueError(f"source: expected one of {BOX_SOURCES}, got {source!r}")
         t1 = time.perf_counter()
-        crop, A = self.crop(img, box)
+        theta = self.roll_deg(rotation) or 0.0
+        r = self._pass2(img, K, box, theta)
+        if rotation is None and r["est"].success and (turn := self.roll_deg(r["est"].R)) is not None:
+            first = r["timings"]
+            r = self._pass2(img, K, box, turn)
+            r["timings"] = {k: v + first.get(k, 0.0) for k, v in r["timings"].items()}
+            theta = turn
+        timings = {"localize": 1e3 * (t1 - t0), **r["timings"]}
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        est, p, A = r["est"], r["p"], r["A"]
+        more = {"crop_scale": float(math.hypot(A[0, 0], A[0, 1])), **(extra or {})}
+        if self.info.zoom.roll_axis is not None:
+            more["roll_deg"] = float(theta)
+        return PoseResult(
+            R=est.R,
+            t=est.t,
+            keypoints=r["kp"],
+            confidences=p["confidence"],
+            status=est.status,
+            timings=timings,
+            covariances=r["cov"],
+            valid=p["valid"],
+            used=est.used,
+            reprojection_error=est.reprojection_error,
+            mask_pixels=r["mask_px"],
+            message=est.message,
+            extra=more,
+            box=np.asarray(box, dtype=np.float64).copy(),
+            box_source=source,
+        )
+
+    def _pass2(self, img: np.ndarray, K: np.ndarray, box: np.ndarray, theta: float) -> dict:
+        """One crop → keypoints → frame → PnP: ``{"A", "p", "kp", "cov", "mask_px", "est", "timings"}``
+        (timings ms: crop, the network's, pnp)."""
+        t1 = time.perf_counter()
+        crop, A = self.crop(img, box, K, theta)
         t2 = time.perf_counter()
         p = self.predict(crop)  # the crop's pixels
-        timings = {"localize": 1e3 * (t1 - t0), "crop": 1e3 * (t2 - t1), **p["timings"]}
         mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
         kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
         est = keypoints_to_pose(
@@ -642,25 +705,8 @@ class PoseEstimator:
             mask_pixels=mask_px,
             min_mask_pixels=self.min_mask_pixels,
         )
-        timings["pnp"] = 1e3 * est.time_pnp_s
-        timings["total"] = 1e3 * (time.perf_counter() - t0)
-        return PoseResult(
-            R=est.R,
-            t=est.t,
-            keypoints=kp,
-            confidences=p["confidence"],
-            status=est.status,
-            timings=timings,
-            covariances=cov,
-            valid=p["valid"],
-            used=est.used,
-            reprojection_error=est.reprojection_error,
-            mask_pixels=mask_px,
-            message=est.message,
-            extra={"crop_scale": float(A[0, 0]), **(extra or {})},
-            box=np.asarray(box, dtype=np.float64).copy(),
-            box_source=source,
-        )
+        timings = {"crop": 1e3 * (t2 - t1), **p["timings"], "pnp": 1e3 * est.time_pnp_s}
+        return {"A": A, "p": p, "kp": kp, "cov": cov, "mask_px": mask_px, "est": est, "timings": timings}
 
     # ------------------------------------------------------------------ whole frames
 

@@ -35,7 +35,9 @@ key                    value
 ``parity``             JSON summary of the parity check run at export time
 ``zoom``               zoom-in models only (format version 2): JSON ``{"size": S, "padding": p}``, the
                        crop of the object's box the keypoint graph (input ``image``, S×S) sees
-                       (:mod:`hvnet.geometry.zoom`); absent or ``null``: a whole-frame model
+                       (:mod:`hvnet.geometry.zoom`), + ``"roll_axis": [x, y, z]`` for roll
+                       normalisation (a second pass on the turned crop; a runtime that does not
+                       know the key runs the first pass only); absent or ``null``: a whole-frame model
 ``localizer``          zoom-in models: JSON ``{"input_size": [h, w], "channels", "threshold",
                        "min_pixels", "input": "frame", "output": "loc_logits"}``: pass 1, the graph's
                        second input takes the frame resized to (h, w) (``cv2.INTER_AREA``), its
@@ -59,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.plain import to_plain
+from hvnet.geometry.zoom import check_roll_axis
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
@@ -120,10 +123,13 @@ INPUT_FORMATS = ("uint8", "float32")
 @dataclass(frozen=True)
 class ZoomInfo:
     """A zoom-in model's crop: ``size`` S px (the keypoint graph's S×S input) and ``padding`` p
-    (side = max(w, h) · (1 + p), :func:`hvnet.geometry.zoom.zoom_affine`)."""
+    (side = max(w, h) · (1 + p), :func:`hvnet.geometry.zoom.zoom_affine`); ``roll_axis``: the
+    model-frame direction of roll normalisation (a second pass on the crop turned by the first
+    pass's pose, :mod:`hvnet.geometry.zoom`), None: one pass."""
 
     size: int
     padding: float
+    roll_axis: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -288,7 +294,12 @@ def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo
             f"{where}: a zoom-in file needs the metadata zoom {{size, padding}} and localizer {{input_size, …}}"
         )
     try:
-        zoom = ZoomInfo(size=int(z["size"]), padding=float(z["padding"]))
+        axis = check_roll_axis(z.get("roll_axis"), f"{where}: zoom.roll_axis")
+        zoom = ZoomInfo(
+            size=int(z["size"]),
+            padding=float(z["padding"]),
+            roll_axis=None if axis is None else tuple(float(v) for v in axis),
+        )
         size = tuple(int(v) for v in loc["input_size"])
         info = LocalizerInfo(
             input_size=size,

@@ -6,7 +6,8 @@ samples of its mesh, else the corners of ``bbox_3d``, else the keypoints), clipp
 as the localiser's and the training's boxes are; the crop's padding (``zoom.padding``) leaves
 room for the motion between frames.  The localiser runs (pass 1) on the first frame, after a
 frame whose status was not ok, when the projected box is None (a point behind the camera) or
-falls wholly outside the frame, and after :meth:`Tracker.reset`.  A frame whose tracked box loses
+falls wholly outside the frame, and after :meth:`Tracker.reset`.  A roll-normalised file turns a
+tracked frame's crop with the previous pose, so pass 2 runs once.  A frame whose tracked box loses
 the object gives its status (no retry in the same frame): the next frame localises.
 
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
@@ -73,6 +74,6 @@ class Tracker:
         if box is None:
             res = est.estimate(img, K)
         else:
-            res = est._estimate_in_box(img, K, box, "track", t0=t0)
+            res = est._estimate_in_box(img, K, box, "track", t0=t0, rotation=self.last_pose[0])
         self.last_pose = (res.R, res.t) if res.success else None
         return res

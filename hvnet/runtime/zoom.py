@@ -28,10 +28,13 @@ def localizer_input(frame_rgb: np.ndarray, input_size) -> np.ndarray:
     return cv2.resize(np.ascontiguousarray(frame_rgb), (w, h), interpolation=cv2.INTER_AREA)
 
 
-def crop_frame(frame_rgb: np.ndarray, box, size: int, padding: float) -> tuple[np.ndarray, np.ndarray]:
+def crop_frame(
+    frame_rgb: np.ndarray, box, size: int, padding: float, K=None, theta_deg: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """``(crop (S, S, 3), A (2, 3))``: the zoom-in crop of ``box`` (x0, y0, x1, y1) frame px and its
-    frame → crop map; outside the frame the crop is black (module docstring)."""
-    A = zoom_affine(check_box(box), int(size), float(padding))
+    frame → crop map, the camera rolled by ``theta_deg`` about its optical axis (roll normalisation;
+    needs the frame's ``K`` when not 0); outside the frame the crop is black (module docstring)."""
+    A = zoom_affine(check_box(box), int(size), float(padding), K, theta_deg)
     S = int(size)
     img = np.ascontiguousarray(frame_rgb)
     crop = cv2.warpAffine(img, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -64,6 +64,44 @@ def test_zoom_config_is_checked():
     with pytest.raises(ValueError, match="zoom.scale_jitter"):
         ZoomConfig(scale_jitter=1.5)
     assert ZoomConfig(enabled=False).checkpoint_entry() is None
+    for kw, name in (
+        ({"roll_axis": [0.0, 0.0, 0.0]}, "zoom.roll_axis"),
+        ({"roll_axis": [1.0, 0.0]}, "zoom.roll_axis"),
+        ({"roll_prob": 1.5}, "zoom.roll_prob"),
+        ({"roll_prob": True}, "zoom.roll_prob"),
+        ({"roll_jitter_deg": -1.0}, "zoom.roll_jitter_deg"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            ZoomConfig(**kw)
+    z = ZoomConfig(size=64, roll_axis=[2.0, 0.0, 0.0])
+    assert z.roll_axis == (1.0, 0.0, 0.0)
+    assert z.checkpoint_entry() == {"size": 64, "padding": 0.5, "roll_axis": [1.0, 0.0, 0.0]}
+    assert "roll_axis" not in ZoomConfig(size=64).checkpoint_entry()
+
+
+def test_roll_normalised_crops_turn_the_axis_up_and_stay_exact():
+    """roll_prob=1, no jitter: every training crop has the model's +x pointing up (the canonical roll of the
+    second pass); roll_prob=0.5: about half of them; the crop's K, R, t stay exact either way."""
+    from hvnet.geometry import euler_to_matrix
+    from hvnet.geometry.zoom import ROLL_TARGET_DEG, roll_angle_deg
+
+    t = np.array([10.0, 5.0, 600.0])
+    R = euler_to_matrix([20.0, -15.0, 110.0])
+    rgb, mask = _scene(t, R)
+    cfg = AugmentConfig(rotation_deg=180.0)
+    canon = ZoomConfig(size=64, roll_axis=(1.0, 0.0, 0.0), roll_prob=1.0, roll_jitter_deg=0.0)
+    half = ZoomConfig(size=64, roll_axis=(1.0, 0.0, 0.0), roll_prob=0.5, roll_jitter_deg=5.0)
+    uv = project(CUBE, K, R, t)
+    angles = {"canon": [], "half": []}
+    for i in range(40):
+        for name, zoom in (("canon", canon), ("half", half)):
+            a = augment(rgb, mask, K, R, t, np.random.default_rng(i), cfg, None, True, zoom=zoom)
+            np.testing.assert_allclose(project(CUBE, a.K, a.R_m2c, a.t_m2c), uv @ a.affine[:, :2].T + a.affine[:, 2],
+                                       atol=1e-6)  # fmt: skip
+            angles[name].append(roll_angle_deg(a.R_m2c, (1.0, 0.0, 0.0)))
+    np.testing.assert_allclose(angles["canon"], ROLL_TARGET_DEG, atol=1e-6)
+    near = np.abs((np.array(angles["half"]) - ROLL_TARGET_DEG + 180.0) % 360.0 - 180.0) <= 5.0 + 1e-9
+    assert 10 <= near.sum() <= 30  # ≈ half canonical (± 5°), the rest anywhere in ± 180°
 
 
 class _Source:

@@ -367,11 +367,17 @@ class CoordinateNet(torch.nn.Module):
         self.kp, self.fail_at = keypoints_by_position, set(fail_at)
         self.H, self.W = frame_size
 
-    def _one(self, crop: np.ndarray):
+    @staticmethod
+    def position_pixels(crop: np.ndarray):
+        """(frame position, crop pixel rows v, columns u) of the crop's pixels well inside the frame."""
         b = crop[..., 2].astype(int)
         pos = int(np.bincount(b.ravel(), minlength=256)[200:].argmax()) // 10
         inner = cv2.erode((b == 200 + 10 * pos).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
         v, u = np.nonzero(inner)
+        return pos, v, u
+
+    def _one(self, crop: np.ndarray):
+        pos, v, u = self.position_pixels(crop)
         c = crop.astype(np.float64)
         fx = np.polyfit(u, c[v, u, 0] * (self.W - 1) / 255.0, 1)  # frame x = a·u + bx
         fy = np.polyfit(v, c[v, u, 1] * (self.H - 1) / 255.0, 1)
@@ -453,8 +459,9 @@ def test_tracking_follows_each_methods_previous_estimate(reader):
 
 
 class FakeZoomRuntime:
-    """The runtime's contract for a zoom-in export: ``estimate(image, K=None, box=None)`` localises (or takes
-    ``box``), crops, and returns a PoseResult with frame-pixel keypoints and ``.box``.  This one answers the
+    """The runtime's contract for a zoom-in export: ``estimate(image, K=None, box=None, rotation=None)`` localises
+    (or takes ``box``; ``rotation``: a tracked frame's previous pose, given only then), crops, and returns a
+    PoseResult with frame-pixel keypoints and ``.box``.  This one answers the
     ground-truth keypoints of the frame it recognises, its own box a fixed one (none at ``lost``)."""
 
     def __init__(self, reader, lost=()):
@@ -466,11 +473,13 @@ class FakeZoomRuntime:
         for i in range(len(reader)):
             s = reader.get_sample(i)
             self.truth[s.rgb.tobytes()] = (s.meta["im_id"], project(kp3d, s.K, s.R_m2c, s.t_m2c))
-        self.lost, self.calls = set(lost), []
+        self.lost, self.calls, self.rotations = set(lost), [], {}
 
-    def estimate(self, image, K=None, box=None):
+    def estimate(self, image, K=None, box=None, **kw):
         im_id, kp = self.truth[image.tobytes()]
         self.calls.append((im_id, None if box is None else np.asarray(box, float)))
+        if "rotation" in kw:
+            self.rotations[im_id] = kw["rotation"]
         own = box is None
         if own and im_id in self.lost:
             box = None
@@ -506,9 +515,12 @@ def test_a_zoom_export_runs_its_own_two_passes(reader):
     tracked = {im: box for im, box in fake.calls[1::2]}
     assert tracked[0] is None  # the first frame: it localises itself
     assert all(tracked[im] is not None for im in range(1, N_POS))  # then the previous estimate's box
+    prev = {r.im_id: r for r in res.tracking.records}
     for r in (r for r in res.tracking.records if r.im_id > 0):
         assert r.crop == "track" and r.success
         np.testing.assert_allclose(tracked[r.im_id], r.box)
+        np.testing.assert_array_equal(fake.rotations[r.im_id], prev[r.im_id - 1].R)  # and its pose
+    assert 0 not in fake.rotations
     # crop=gt hands it the ground-truth box
     fake.calls.clear()
     gt = evaluate_models({"onnx_zoom": method}, reader, objects=objs, pnp="epnp", progress=False, crop="gt")
@@ -587,3 +599,76 @@ def test_hvnet_eval_on_a_tiny_zoom_checkpoint(sequence_root, reader, tmp_path):
     with open(out / "per_image_tracking.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3 * 3 and tuple(rows[0]) == PER_IMAGE_COLUMNS + ZOOM_COLUMNS
+
+
+# ----------------------------------------------------------------------------- roll normalisation
+
+ROLL_AXIS = (1.0, 0.0, 0.0)  # the ring's latch tab (model +x)
+
+
+class RollCoordinateNet(CoordinateNet):
+    """A pass 2 that is exact only near the canonical roll (the second pass of roll normalisation): it fits
+    the full crop → frame affine from the coordinate image, and when the crop's roll leaves the ring's +x axis
+    more than 30° from straight up it returns the ground-truth keypoints turned by 20° about their mean (a roll
+    error, as a network that cannot read the roll); ``thetas``: the residual roll (°) of every crop it saw."""
+
+    def __init__(self, keypoints_by_position, frame_size, rotations):
+        super().__init__(keypoints_by_position, frame_size)
+        self.rotations, self.thetas = rotations, []
+
+    def _one(self, crop: np.ndarray):
+        from hvnet.geometry.zoom import affine_points, derotation_deg, invert_affine
+
+        pos, v, u = self.position_pixels(crop)
+        c = crop.astype(np.float64)
+        design = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64)
+        frame_xy = np.stack([c[v, u, 0] * (self.W - 1) / 255.0, c[v, u, 1] * (self.H - 1) / 255.0], axis=1)
+        M = np.linalg.lstsq(design, frame_xy, rcond=None)[0].T  # crop → frame (2, 3)
+        A = invert_affine(M)
+        theta = math.degrees(math.atan2(A[1, 0], A[0, 0]))  # the crop's camera roll (fx ≈ fy)
+        residual = (theta - derotation_deg(self.rotations[pos], ROLL_AXIS) + 180.0) % 360.0 - 180.0
+        self.thetas.append(residual)
+        kp = self.kp[pos]
+        if abs(residual) > 30.0:
+            m = kp.mean(axis=0)
+            a = math.radians(20.0)
+            kp = (kp - m) @ np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]) + m
+        return affine_points(A, kp), True
+
+
+def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
+    """zoom.roll_axis: each method's first-pass pose turns its second crop so that the axis points up; that
+    pass's keypoints, mapped back through the rolled crop's map, are the records (exact here); a tracked frame
+    is turned by the previous estimate and needs one pass.  Without roll_axis the same net stays 20° off."""
+    src = _CoordinateFrames(reader)
+    kp3d = reader.keypoints_3d(1)
+    gt_kp, rotations = {}, {}
+    for i in range(N_POS):
+        s = reader.get_sample(i)
+        gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
+        rotations[s.meta["im_id"]] = s.R_m2c
+        assert abs(s.K[0, 0] / s.K[1, 1] - 1.0) < 0.01  # fx ≈ fy: the crop map's angle is the roll
+    size = reader.get_sample(0).mask.shape
+    rect = (2, 17, 4, 21)
+    kw = dict(objects=_objects(reader), pnp=("weighted", "epnp"), progress=False, localizer=RectLocalizer(rect),
+              num_examples=0, batch_size=1)  # fmt: skip
+    net = RollCoordinateNet(gt_kp, size, rotations)
+    res = evaluate_models({"net": net}, src, zoom=dict(ZOOM, roll_axis=list(ROLL_AXIS)), track=True, **kw)
+    assert res.info["zoom"]["roll_axis"] == list(ROLL_AXIS)
+    for r in res.records:
+        assert r.success and r.crop == "localizer" and r.kp_err_px < 0.5 and r.rot_err_deg < 1.0
+        assert r.time_network_s > 0
+    for r in res.tracking.records:
+        assert r.success and r.kp_err_px < 0.5
+    # per frame: the plain crop (far from the canonical roll), the turned one; then the tracking pass: frame 0
+    # localises (two passes again), every later frame is turned by the previous pose (one pass)
+    far = [abs(x) > 30.0 for x in net.thetas]
+    assert far == [True, False, True, False] + [True, False, False] * (N_POS - 1)
+    # a second pass is off by the first pass's roll error (20°), a tracked crop by the exact last pose's (≈ 0)
+    turned = [abs(x) for x, f in zip(net.thetas, far, strict=True) if not f]  # frame 0: [2nd, tracking's 2nd]
+    assert all(15.0 < x < 25.0 for x in turned[:2] + turned[2::2]) and all(x < 2.0 for x in turned[3::2])
+    # the same net without roll normalisation: one pass on the plain crop, the 20° roll error stays
+    plain = RollCoordinateNet(gt_kp, size, rotations)
+    res0 = evaluate_models({"net": plain}, src, zoom=ZOOM, **kw)
+    assert len(plain.thetas) == N_POS
+    assert all(r.kp_err_px > 3.0 for r in res0.records)

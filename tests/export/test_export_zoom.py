@@ -238,3 +238,51 @@ def test_the_zoom_onboard_path_runs_with_torch_unimportable(zoom_export, fresh, 
     np.testing.assert_allclose(out["given"]["keypoints"], given.keypoints, atol=1e-9)
     assert out["plain"]["status"] == here.estimate(img).status
     assert out["tracked"][0] == "localizer"
+
+
+def test_a_roll_normalised_checkpoint_exports_and_runs_both_passes(zoom_export, zoom_ckpt, fresh, tmp_path):
+    """zoom.roll_axis travels checkpoint → export description → file metadata, and the runtime's second pass
+    is torch on the crop turned by the first pass's pose (derotation_deg), its keypoints back in the frame
+    through that crop's map.  (The file is the zoom export's graph with roll_axis in its metadata: the
+    graph does not depend on it.)"""
+    from hvnet.geometry.zoom import derotation_deg
+
+    roll = dict(ZOOM, roll_axis=[1.0, 0.0, 0.0])
+    path = save_checkpoint(
+        tmp_path / "roll.pt", build_model(load_checkpoint(zoom_ckpt)), obj=ring_object(),
+        input_size=(ZOOM["size"], ZOOM["size"]), camera_K=K_TINY, camera_size=SIZE, zoom=roll,
+    )  # fmt: skip
+    assert load_checkpoint(path)["zoom"] == roll
+    assert ModelDescription(obj=ring_object(), input_size=(64, 64), zoom=roll).zoom == roll
+    with pytest.raises(ValueError, match="zoom.roll_axis"):
+        ModelDescription(obj=ring_object(), input_size=(64, 64), zoom=dict(ZOOM, roll_axis=[0, 0, 0]))
+    m = onnx.load(str(zoom_export.fp32_path))
+    for p in m.metadata_props:
+        if p.key == "zoom":
+            p.value = json.dumps(roll)
+    onnx.save(m, str(tmp_path / "roll.onnx"))
+    info = read_metadata(tmp_path / "roll.onnx")
+    assert info.zoom.roll_axis == (1.0, 0.0, 0.0)
+    model = build_model(load_checkpoint(path))
+    est = PoseEstimator(tmp_path / "roll.onnx", threads=1, min_mask_pixels=0, pnp="epnp")
+    K = fresh.camera_K
+    turned = 0
+    for frame, box in zip(fresh.images, fresh.boxes, strict=True):
+        first = est._pass2(est.check_image(frame), K, np.asarray(box, float), 0.0)
+        r = est.estimate(frame, K, box=box)
+        if not first["est"].success:
+            assert r.extra["roll_deg"] == 0.0
+            continue
+        theta = derotation_deg(first["est"].R, [1.0, 0.0, 0.0])
+        assert r.extra["roll_deg"] == pytest.approx(theta, abs=1e-9)
+        crop, A = crop_frame(frame, box, ZOOM["size"], ZOOM["padding"], K, theta)
+        with torch.inference_mode():
+            out = model(normalize_image(crop)[None])
+        Ai = invert_affine(A)
+        kp_frame = out["keypoints"][0].double().numpy() @ Ai[:, :2].T + Ai[:, 2]
+        valid = out["valid"][0].numpy()
+        np.testing.assert_array_equal(r.valid, valid)
+        close = np.linalg.norm(r.keypoints - kp_frame, axis=1)[valid] <= 0.05 / np.hypot(*A[0, :2])
+        assert close.mean() >= 0.8  # arg-max near ties aside (tests/export/test_export_onnx.py)
+        turned += 1
+    assert turned >= 2

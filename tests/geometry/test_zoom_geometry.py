@@ -6,16 +6,21 @@ import pytest
 
 from hvnet.geometry import project
 from hvnet.geometry.zoom import (
+    ROLL_TARGET_DEG,
     affine_points,
     box_from_mask,
     box_iou,
     box_to_frame,
+    check_roll_axis,
     covariance_to_frame,
     crop_camera,
+    crop_to_frame,
+    derotation_deg,
     invert_affine,
     jitter_box,
     projected_box,
     resize_affine,
+    roll_angle_deg,
     zoom_affine,
 )
 
@@ -116,3 +121,70 @@ def test_bad_arguments():
         jitter_box([0, 0, 9, 9], np.random.default_rng(0), 1.5, 0.1)
     with pytest.raises(ValueError, match="scale \\+ translation"):
         crop_camera(K, np.array([[1.0, 0.2, 0], [0, 1.0, 0]]))
+
+
+# ----------------------------------------------------------------------------- roll normalisation
+
+
+def _random_pose(rng):
+    from hvnet.geometry import euler_to_matrix
+
+    R = euler_to_matrix(rng.uniform([-40, -40, -180], [40, 40, 180]))
+    return R, np.array([*rng.uniform(-150, 150, 2), rng.uniform(700, 1500)])
+
+
+def test_a_rolled_crop_is_an_exact_camera_roll():
+    """zoom_affine with θ is training's map (augment.geometric_transform) and projects like the rolled camera."""
+    from hvnet.data.augment import geometric_transform
+
+    rng = np.random.default_rng(3)
+    K = np.array([[520.0, 0.0, 322.0], [0.0, 505.0, 236.0], [0.0, 0.0, 1.0]])  # fx != fy: H is affine, not Euclidean
+    X = rng.uniform(-100, 100, size=(30, 3))
+    for _ in range(10):
+        R, t = _random_pose(rng)
+        box = np.array([*rng.uniform(100, 300, 2), 0, 0])
+        box[2:] = box[:2] + rng.uniform(20, 120, 2)
+        theta = float(rng.uniform(-180, 180))
+        A = zoom_affine(box, 96, 0.5, K, theta)
+        side = max(box[2] - box[0] + 1, box[3] - box[1] + 1) * 1.5
+        c = (box[:2] + box[2:]) / 2
+        A_train, K2, R2, t2 = geometric_transform(K, R, t, theta, 96 / side, c, np.array([47.5, 47.5]))
+        np.testing.assert_allclose(A, A_train, atol=1e-9)
+        # the crop's pixels of every point are the rolled camera's projection (K' = S K, R' = Rz R)
+        np.testing.assert_allclose(affine_points(A, project(X, K, R, t)), project(X, K2, R2, t2), atol=1e-6)
+        # the box centre lands on the crop centre, and the way back is exact
+        np.testing.assert_allclose(affine_points(A, c), [47.5, 47.5], atol=1e-9)
+        uv = project(X, K, R, t)
+        back, _ = crop_to_frame(affine_points(A, uv), np.tile(np.eye(2), (len(X), 1, 1)), A)
+        np.testing.assert_allclose(back, uv, atol=1e-8)
+    np.testing.assert_array_equal(zoom_affine(box, 96, 0.5, K, 0.0), zoom_affine(box, 96, 0.5))
+    with pytest.raises(ValueError, match="K: a rolled crop"):
+        zoom_affine(box, 96, 0.5, None, 10.0)
+    with pytest.raises(ValueError, match="theta_deg"):
+        zoom_affine(box, 96, 0.5, K, float("nan"))
+
+
+def test_derotation_turns_the_roll_axis_up():
+    from hvnet.geometry import rot_z
+
+    rng = np.random.default_rng(4)
+    axis = np.array([1.0, 0.0, 0.0])
+    for _ in range(20):
+        R, _ = _random_pose(rng)
+        theta = derotation_deg(R, axis)
+        assert -180.0 < theta <= 180.0
+        assert roll_angle_deg(rot_z(theta) @ R, axis) == pytest.approx(ROLL_TARGET_DEG, abs=1e-9)
+        # a camera roll adds exactly its angle (mod 360)
+        d = float(rng.uniform(-90, 90))
+        diff = (roll_angle_deg(rot_z(d) @ R, axis) - roll_angle_deg(R, axis) - d + 180.0) % 360.0 - 180.0
+        assert abs(diff) < 1e-9
+    # by hand: the ring's tab axis (model +x) seen head-on with the ring rolled by 30° points 30° below +x
+    assert roll_angle_deg(rot_z(30.0), axis) == pytest.approx(30.0)
+    assert derotation_deg(rot_z(30.0), axis) == pytest.approx(-120.0)
+    # an axis along the optical axis has no roll to read; the axis is normalised and checked
+    assert roll_angle_deg(np.eye(3), [0.0, 0.0, 1.0]) is None and derotation_deg(np.eye(3), [0.01, 0.0, 1.0]) is None
+    np.testing.assert_allclose(check_roll_axis([0.0, 3.0, 4.0]), [0.0, 0.6, 0.8])
+    assert check_roll_axis(None) is None
+    for bad in ([0.0, 0.0, 0.0], [1.0, 2.0], "x", [1.0, float("inf"), 0.0]):
+        with pytest.raises(ValueError, match="roll_axis"):
+            check_roll_axis(bad)

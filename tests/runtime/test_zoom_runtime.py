@@ -15,7 +15,14 @@ from dot_model import KEYPOINTS_3D, write_dot_model
 from zoom_dot_model import CROP, FRAME, K_FRAME, LOC_SIZE, PADDING, R1, T1, write_zoom_dot_model, zoom_frame
 
 from hvnet.geometry import euler_to_matrix, project
-from hvnet.geometry.zoom import box_from_mask, crop_camera, projected_box, zoom_affine
+from hvnet.geometry.zoom import (
+    affine_points,
+    box_from_mask,
+    crop_camera,
+    derotation_deg,
+    projected_box,
+    zoom_affine,
+)
 from hvnet.runtime import PoseEstimator, Tracker, parse_metadata
 from hvnet.runtime.estimator import DUMMY_SIDE
 from hvnet.runtime.metadata import FORMAT_VERSION, camera_image_size, encode_metadata
@@ -43,25 +50,30 @@ def est(models):
 
 class GroundTruth(PoseEstimator):
     """Pass 2 replaced by the truth: the keypoints are the ground-truth keypoints projected with
-    the crop's camera ``crop_camera(K, A)`` (the crop the estimator made), with a known anisotropic
-    covariance; pass 1 is the file's own localiser."""
+    the crop's camera (the frame's projection through the crop map A the estimator made; ``crop_camera(K, A)``
+    for an unrolled crop), with a known anisotropic covariance; pass 1 is the file's own localiser."""
 
     COV = np.diag([0.5, 2.0])
 
     def __init__(self, path, R, t, K):
         super().__init__(path, threads=1)
         self.truth = (R, t, K)
-        self.affines = []
+        self.affines, self.thetas = [], []
 
-    def crop(self, image_rgb, box):
-        crop, A = super().crop(image_rgb, box)
+    def crop(self, image_rgb, box, K=None, theta_deg=0.0):
+        crop, A = super().crop(image_rgb, box, K, theta_deg)
         self.affines.append(A)
+        self.thetas.append(theta_deg)
         return crop, A
 
     def predict(self, image_rgb, K=None):
         R, t, K_frame = self.truth
         assert image_rgb.shape == (CROP, CROP, 3)
-        kp = project(self.info.keypoints_3d, crop_camera(K_frame, self.affines[-1]), R, t)
+        A = self.affines[-1]
+        if self.thetas[-1] == 0.0:
+            kp = project(self.info.keypoints_3d, crop_camera(K_frame, A), R, t)
+        else:
+            kp = affine_points(A, project(self.info.keypoints_3d, K_frame, R, t))
         n = len(kp)
         return {
             "keypoints": kp,
@@ -101,6 +113,46 @@ def test_crop_keypoints_map_back_to_the_exact_frame_pose(models, pnp):
     loc = est.localize(frame)
     truth = box_from_mask(frame.any(axis=2))
     assert np.max(np.abs(loc.box - truth)) <= 4.0 and loc.pixels > 10
+
+
+def test_roll_normalised_files_run_a_second_pass_on_the_turned_crop(models, tmp_path):
+    """zoom.roll_axis in the metadata: the first pass's pose turns the second crop so that the axis points up
+    (derotation_deg), its keypoints come back exactly; a given rotation (and tracking) needs one pass."""
+    axis = [1.0, 0.0, 0.0]
+    path = write_zoom_dot_model(tmp_path / "roll.onnx", zoom={"size": CROP, "padding": PADDING, "roll_axis": axis})
+    R, t = euler_to_matrix([20.0, -10.0, 130.0]), np.array([-30.0, 20.0, 1000.0])
+    frame = zoom_frame(R, t)
+    est = GroundTruth(path, R, t, K_FRAME)
+    assert est.info.zoom.roll_axis == (1.0, 0.0, 0.0)
+    r = est.estimate(frame, K_FRAME)
+    want = derotation_deg(R, axis)
+    assert abs(want) > 90.0  # the plain crop is far from the canonical roll
+    assert est.thetas == [0.0, pytest.approx(want, abs=1e-6)] and r.extra["roll_deg"] == pytest.approx(want)
+    np.testing.assert_allclose(r.keypoints, project(KEYPOINTS_3D, K_FRAME, R, t), atol=1e-8)
+    np.testing.assert_allclose(r.R, R, atol=1e-7)
+    assert r.extra["crop_scale"] == pytest.approx(est.affines[0][0, 0], rel=0.02)
+    # a given rotation: one pass, turned by it
+    est.thetas.clear()
+    R_prior = euler_to_matrix([20.0, -10.0, 120.0])
+    r = est.estimate(frame, K_FRAME, rotation=R_prior)
+    assert est.thetas == [pytest.approx(derotation_deg(R_prior, axis))] and r.status == "ok"
+    np.testing.assert_allclose(r.R, R, atol=1e-7)
+    # tracking: the first frame localises and runs two passes, a tracked one runs one, turned by the last pose
+    est.thetas.clear()
+    first, second = est.track(frame, K_FRAME), est.track(frame, K_FRAME)
+    assert first.box_source == "localizer" and second.tracked
+    assert est.thetas == [0.0, pytest.approx(want, abs=1e-6), pytest.approx(want, abs=1e-6)]
+    # the real dot graph (rotation-blind) through the same two passes
+    real = PoseEstimator(path, threads=1).estimate(frame)
+    assert real.status == "ok" and rotation_error_deg(real.R, R) < 2.0 and "roll_deg" in real.extra
+    # files without roll normalisation ignore a rotation; whole-frame files refuse one
+    plain = GroundTruth(models["hvnet"], R, t, K_FRAME)
+    plain.estimate(frame, K_FRAME, rotation=R_prior)
+    assert plain.thetas == [0.0]
+    with pytest.raises(ValueError, match="rotation: .*whole-frame model"):
+        PoseEstimator(models["whole"], threads=1).estimate(np.zeros((96, 128, 3), np.uint8), rotation=R)
+    with pytest.raises(ValueError, match="rotation"):
+        est.estimate(frame, K_FRAME, rotation=np.ones((3, 3)))
 
 
 def test_the_crop_is_trainings_crop(est):
