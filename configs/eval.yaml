@@ -33,6 +33,9 @@ crop: auto                 # a zoom-in checkpoint (ckpt zoom set) on whole frame
                            #   ablation, labelled so in every report) | none = whole frames (auto for a whole-frame checkpoint)
 track: false               # zoom-in only: also a tracking pass (next box = the previous estimate's projected model box while ok,
                            #   else pass 1 again); the sequence tables for both
+roll_pass: true            # a roll-normalised checkpoint (zoom.roll_axis): true = pass 2 again on the crop turned by the first
+                           #   pass's pose (the deployed pipeline) | false = the first pass only (the ablation; torch methods only:
+                           #   an exported file runs what its metadata says)
 batch_size: 1
 device: auto               # auto | cpu | cuda
 threads: null              # torch intra-op threads (null: torch's default)

@@ -201,6 +201,9 @@ def run_eval(cfg) -> dict:
     obj_id = int(data["obj_id"])
     obj, metric_model = _eval_object(source, obj_id, methods.obj, c["model_points_max"], str(c["eval"]["diameters"]))
     input_size = c["input_size"]
+    zoom = methods.zoom
+    if zoom is not None and not bool(c.get("roll_pass", True)):  # the one-pass ablation of roll normalisation
+        zoom = {k: v for k, v in zoom.items() if k != "roll_axis"}
     result = evaluate_models(
         methods.models,
         source,
@@ -213,7 +216,7 @@ def run_eval(cfg) -> dict:
         indices=_spread_indices(len(source), data["max_images"]),
         num_examples=int(c["num_overlays"]),
         normalize=methods.normalize,
-        zoom=methods.zoom,
+        zoom=zoom,
         crop=str(c["crop"]),
         localizer=methods.localizer,
         track=bool(c["track"]),

@@ -547,7 +547,7 @@ def test_whole_frame_and_zoom_methods_do_not_mix(reader):
 # ----------------------------------------------------------------------------- hvnet eval, end to end
 
 
-def _tiny_zoom_checkpoint(reader, path):
+def _tiny_zoom_checkpoint(reader, path, zoom=ZOOM):
     kp3d = reader.keypoints_3d(1)
     torch.manual_seed(0)
     model = HVNet(
@@ -560,7 +560,7 @@ def _tiny_zoom_checkpoint(reader, path):
                 mod.weight.zero_()
         model.localizer.head.bias.fill_(4.0)
     obj = _objects(reader)[1]
-    return save_checkpoint(path, model, obj=obj, input_size=(S, S), zoom=ZOOM)
+    return save_checkpoint(path, model, obj=obj, input_size=(S, S), zoom=zoom)
 
 
 @pytest.mark.slow
@@ -672,3 +672,24 @@ def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
     res0 = evaluate_models({"net": plain}, src, zoom=ZOOM, **kw)
     assert len(plain.thetas) == N_POS
     assert all(r.kp_err_px > 3.0 for r in res0.records)
+
+
+def test_hvnet_eval_of_a_roll_normalised_checkpoint_and_its_one_pass_ablation(sequence_root, reader, tmp_path):
+    """`hvnet eval` takes roll normalisation from the checkpoint (eval_info's zoom says so); roll_pass=false is
+    the first pass alone, the same run otherwise."""
+    zoom = dict(ZOOM, roll_axis=list(ROLL_AXIS))
+    ckpt = _tiny_zoom_checkpoint(reader, tmp_path / "roll.pt", zoom)
+    infos = {}
+    for flag in ("true", "false"):
+        out = tmp_path / f"run_{flag}"
+        with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+            cfg = compose(
+                config_name="eval",
+                overrides=[
+                    f"ckpt={ckpt}", f"data.root={sequence_root}", f"out_dir={out}", "progress=false",
+                    "data.max_images=2", "num_overlays=0", "pnp=[epnp]", f"roll_pass={flag}",
+                ],
+            )  # fmt: skip
+        run_eval(cfg)
+        infos[flag] = json.loads((out / "eval_info.json").read_text())
+    assert infos["true"]["zoom"] == zoom and infos["false"]["zoom"] == ZOOM
