@@ -24,7 +24,8 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   on the frame (``crop="gt"``: given the ground-truth box).  The oracle needs no box;
 * roll normalisation (the zoom's ``roll_axis`` set, :mod:`hvnet.eval.crops`): each torch method
   runs a second pass on the crop of the same box turned by its own first-pass pose (the default
-  PnP variant's); its records are the second pass's (times: both passes);
+  PnP variant's); its records are the second pass's (times: both passes), or the first's when the
+  turned crop gives no pose;
 * ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order,
   each method's box from its own previous estimate (the default PnP variant's pose,
   :func:`hvnet.eval.crops.tracked_box`) while that was ``ok``, else the frame's box as above;
@@ -465,10 +466,15 @@ class _Run:
             return out
         out = list(out)
         for b, k2 in zip(todo, res, strict=True):
-            if k2 is not None:
-                k2.t_net += out[b].t_net
-                k2.t_vote += out[b].t_vote
-                out[b] = k2
+            if k2 is None:
+                continue
+            if self.first_pose(name, batch[b][1], k2) is None:  # no pose from the turned crop: keep the first pass
+                out[b].t_net += k2.t_net
+                out[b].t_vote += k2.t_vote
+                continue
+            k2.t_net += out[b].t_net
+            k2.t_vote += out[b].t_vote
+            out[b] = k2
         return out
 
     def frame_box(self, view: FrameView) -> np.ndarray | None:

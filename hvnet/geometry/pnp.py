@@ -26,9 +26,12 @@ Degenerate cases (documented, not silent):
   EPnP gets the rotation but not the translation (metres off on exact data), so
   its pose is compared with IPPE's two planar solutions and the lowest
   reprojection error is kept (also after RANSAC, on the inliers);
-* a solver that fails, RANSAC that finds no consensus, or a pose putting points
-  behind the camera → ``success=False`` with a ``status`` saying which, identity
-  ``R``, zero ``t`` and ``reprojection_error = inf``.
+* a solver that fails, RANSAC that finds no consensus, a pose putting points
+  behind the camera, or a pose "at infinity" (``"degenerate_far"``: it projects the
+  points onto less than :data:`MIN_PROJECTED_SPREAD` of the spread the 2D points have —
+  seen with noisy keypoints of the coplanar ring: a "best" fit 10³⁰ mm away, 86 px off)
+  → ``success=False`` with a ``status`` saying which, identity ``R``, zero ``t`` and
+  ``reprojection_error = inf``.
 """
 
 from __future__ import annotations
@@ -79,6 +82,16 @@ class PnPResult:
     status: str = "ok"
     iterations: int = 0
     extra: dict = field(default_factory=dict)
+
+
+#: A pose whose projection of the points spreads less than this fraction of the 2D points' own
+#: spread (median distance from their median) is a degenerate fit at infinity, not an estimate.
+MIN_PROJECTED_SPREAD = 0.05
+
+
+def _spread(points) -> float:
+    """Median distance (px) of 2D points from their coordinate-wise median (a few wild points do not move it)."""
+    return float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
 
 
 def _failure(n: int, method: str, status: str) -> PnPResult:
@@ -439,7 +452,10 @@ def _finish_pose(X, x, K, W, rvec, tvec, inliers, method, ransac) -> PnPResult:
     h = (X_in @ R.T + t) @ K.T
     if float(h[:, 2].min()) <= 0:
         return _failure(n, method, "behind_camera")
-    d = h[:, :2] / h[:, 2:3] - x_in
+    uv = h[:, :2] / h[:, 2:3]
+    if _spread(uv) < MIN_PROJECTED_SPREAD * _spread(x_in):
+        return _failure(n, method, "degenerate_far")
+    d = uv - x_in
     err = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / X_in.shape[0]
     return PnPResult(
         R=R,

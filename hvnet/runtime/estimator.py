@@ -48,9 +48,10 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
 3. roll normalisation (the metadata's ``zoom.roll_axis`` set): when step 2 gave a pose, pass 2
    again on the crop of the same box with the camera rolled so that the model's roll axis points
    up (:func:`hvnet.geometry.zoom.derotation_deg` of that pose; the crop map stays affine, the way
-   back is the same); its pose is the result (timings: both passes summed, ``extra["roll_deg"]``
-   the turn).  ``estimate(..., rotation=R)`` (and tracking, with the previous pose) turns the first
-   crop with ``R`` and runs pass 2 once.
+   back is the same); its pose is the result when it has one, else the first pass's (timings: both
+   passes summed, ``extra["roll_deg"]`` the turn of the crop whose result it is).
+   ``estimate(..., rotation=R)`` (and tracking, with the previous pose) turns the first crop with
+   ``R`` and runs pass 2 once.
 
 The crop is always S×S and the localiser's input fixed, so the network's memory does not grow
 with the frame (no shrinking; the memory limit is checked once, on S² + h·w pixels).
@@ -656,10 +657,12 @@ class PoseEstimator:
         theta = self.roll_deg(rotation) or 0.0
         r = self._pass2(img, K, box, theta)
         if rotation is None and r["est"].success and (turn := self.roll_deg(r["est"].R)) is not None:
-            first = r["timings"]
-            r = self._pass2(img, K, box, turn)
-            r["timings"] = {k: v + first.get(k, 0.0) for k, v in r["timings"].items()}
-            theta = turn
+            r2 = self._pass2(img, K, box, turn)
+            r2["timings"] = {k: v + r["timings"].get(k, 0.0) for k, v in r2["timings"].items()}
+            if r2["est"].success:  # a second pass without a pose keeps the first's (its times count)
+                r, theta = r2, turn
+            else:
+                r["timings"] = r2["timings"]
         timings = {"localize": 1e3 * (t1 - t0), **r["timings"]}
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         est, p, A = r["est"], r["p"], r["A"]

@@ -612,9 +612,9 @@ class RollCoordinateNet(CoordinateNet):
     more than 30° from straight up it returns the ground-truth keypoints turned by 20° about their mean (a roll
     error, as a network that cannot read the roll); ``thetas``: the residual roll (°) of every crop it saw."""
 
-    def __init__(self, keypoints_by_position, frame_size, rotations):
+    def __init__(self, keypoints_by_position, frame_size, rotations, fail_turned=False):
         super().__init__(keypoints_by_position, frame_size)
-        self.rotations, self.thetas = rotations, []
+        self.rotations, self.thetas, self.fail_turned = rotations, [], fail_turned
 
     def _one(self, crop: np.ndarray):
         from hvnet.geometry.zoom import affine_points, derotation_deg, invert_affine
@@ -633,7 +633,7 @@ class RollCoordinateNet(CoordinateNet):
             m = kp.mean(axis=0)
             a = math.radians(20.0)
             kp = (kp - m) @ np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]) + m
-        return affine_points(A, kp), True
+        return affine_points(A, kp), not (self.fail_turned and abs(residual) <= 30.0)
 
 
 def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
@@ -672,6 +672,12 @@ def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
     res0 = evaluate_models({"net": plain}, src, zoom=ZOOM, **kw)
     assert len(plain.thetas) == N_POS
     assert all(r.kp_err_px > 3.0 for r in res0.records)
+    # a turned crop that gives no pose (every keypoint invalid) keeps the first pass's records
+    failing = RollCoordinateNet(gt_kp, size, rotations, fail_turned=True)
+    res1 = evaluate_models({"net": failing}, src, zoom=dict(ZOOM, roll_axis=list(ROLL_AXIS)), **kw)
+    assert len(failing.thetas) == 2 * N_POS
+    for a, b in zip(res0.records, res1.records, strict=True):
+        assert b.success and b.kp_err_px == pytest.approx(a.kp_err_px) and b.kp_valid == a.kp_valid
 
 
 def test_hvnet_eval_of_a_roll_normalised_checkpoint_and_its_one_pass_ablation(sequence_root, reader, tmp_path):

@@ -241,3 +241,25 @@ def test_epnp_on_the_docking_ring_keypoints_is_exact(ransac):
         if not ransac:  # planar_guard=False is OpenCV's EPnP as it is (the L-V baseline's C-EPnP)
             np.testing.assert_allclose(solve_pnp(X, x, Kq, method="epnp", planar_guard=False).t, tv.ravel(), atol=1e-9)
     assert opencv_wrong > 0  # the failure this guards against is real on these poses
+
+
+def test_a_pose_at_infinity_is_degenerate_not_ok():
+    """A fit that shrinks the object to a point (seen: the coplanar ring's noisy keypoints solved 10³⁰ mm
+    away, 86 px off) fails as "degenerate_far"; the same points at their true pose pass, also with one
+    wild keypoint (the spread is a median)."""
+    from hvnet.geometry import rot_x
+    from hvnet.geometry.pnp import _finish_pose
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-100, 100, size=(9, 3))
+    R, t = rot_x(20.0), np.array([10.0, -20.0, 900.0])
+    x = project(X, K, R, t)
+    rvec = matrix_to_axis_angle(R)
+    inl = np.ones(9, bool)
+    ok = _finish_pose(X, x, K, None, rvec, t, inl, "epnp", False)
+    assert ok.success and ok.reprojection_error < 1e-9
+    wild = x.copy()
+    wild[0] += 2000.0
+    assert _finish_pose(X, wild, K, None, rvec, t, inl, "epnp", False).success
+    far = _finish_pose(X, x, K, None, rvec, t * 1e6, inl, "epnp", False)
+    assert not far.success and far.status == "degenerate_far" and far.reprojection_error == np.inf

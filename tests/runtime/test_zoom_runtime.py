@@ -59,6 +59,7 @@ class GroundTruth(PoseEstimator):
         super().__init__(path, threads=1)
         self.truth = (R, t, K)
         self.affines, self.thetas = [], []
+        self.fail_turned = False  # True: no valid keypoint on a turned crop
 
     def crop(self, image_rgb, box, K=None, theta_deg=0.0):
         crop, A = super().crop(image_rgb, box, K, theta_deg)
@@ -79,7 +80,7 @@ class GroundTruth(PoseEstimator):
             "keypoints": kp,
             "confidence": np.ones(n),
             "covariance": np.tile(self.COV, (n, 1, 1)),
-            "valid": np.ones(n, bool),
+            "valid": np.full(n, not (self.fail_turned and self.thetas[-1] != 0.0)),
             "mask": np.ones((CROP, CROP), np.float32),
             "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
         }
@@ -145,6 +146,13 @@ def test_roll_normalised_files_run_a_second_pass_on_the_turned_crop(models, tmp_
     # the real dot graph (rotation-blind) through the same two passes
     real = PoseEstimator(path, threads=1).estimate(frame)
     assert real.status == "ok" and rotation_error_deg(real.R, R) < 2.0 and "roll_deg" in real.extra
+    # a turned crop without a pose keeps the first pass's (the times of both count)
+    est.thetas.clear()
+    est.fail_turned = True
+    r = est.estimate(frame, K_FRAME)
+    assert est.thetas == [0.0, pytest.approx(want, abs=1e-6)] and r.status == "ok" and r.extra["roll_deg"] == 0.0
+    np.testing.assert_allclose(r.R, R, atol=1e-7)
+    est.fail_turned = False
     # files without roll normalisation ignore a rotation; whole-frame files refuse one
     plain = GroundTruth(models["hvnet"], R, t, K_FRAME)
     plain.estimate(frame, K_FRAME, rotation=R_prior)
