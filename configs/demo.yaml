@@ -27,7 +27,7 @@ data:
   lighting: halogen         # the HVNet paper's harsh light
   workers: 2
   poses:                    # configs/synth.yaml poses.*: the HVNet paper's approach corridor (roll within ±15° of 30°);
-    mode: euler             # mode: sphere gives every roll, which a few CPU minutes cannot learn to read
+    mode: euler             # mode: sphere gives every roll (add train.roll_axis: docs/RESULTS.md §0b)
     euler_deg: {pitch: [-35.0, 35.0], yaw: [-35.0, 35.0], roll: [15.0, 45.0]}
 
 train:
