@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import inspect
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -33,7 +32,7 @@ from typing import get_origin, get_type_hints
 import numpy as np
 from torch.utils.data import Dataset
 
-from hvnet.common.checks import check_int, dataclass_from_mapping
+from hvnet.common.checks import check_int, dataclass_from_mapping, is_real_number
 from hvnet.common.plain import to_plain
 from hvnet.data.augment import AugmentConfig, ZoomConfig
 from hvnet.data.sources import (
@@ -145,10 +144,6 @@ def source_from_config(spec, image_ids=None, where: str = "data", strict: bool =
         raise ValueError(f"{where}: {exc}") from exc
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_augment_value(name: str, v, kind: type) -> None:
     """One ``data.augment`` value against the type of its AugmentConfig field (``kind``: bool, int, float
     or tuple)."""
@@ -159,10 +154,12 @@ def _check_augment_value(name: str, v, kind: type) -> None:
     elif kind is int:
         check_int(v, where)
     elif kind is float:
-        if not _is_number(v):
+        if not is_real_number(v):
             raise ValueError(f"{where}: expected a finite number, got {v!r}")
     elif kind is tuple:
-        items_ok = all(isinstance(x, str) for x in v) if name == "background_images" else all(_is_number(x) for x in v)
+        items_ok = (
+            all(isinstance(x, str) for x in v) if name == "background_images" else all(is_real_number(x) for x in v)
+        )
         if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)) or not items_ok:
             what = "a list of image paths" if name == "background_images" else "a list of finite numbers"
             raise ValueError(f"{where}: expected {what}, got {v!r}")
@@ -208,7 +205,7 @@ def _check_number(
     d: Mapping, key: str, where: str, *, low: float, high: float | None = None, strict: bool = False
 ) -> None:
     v = d.get(key)
-    ok = _is_number(v) and (v > low if strict else v >= low) and (high is None or v <= high)
+    ok = is_real_number(v) and (v > low if strict else v >= low) and (high is None or v <= high)
     if not ok:
         bound = f"in [{low:g}, {high:g}]" if high is not None else f"{'>' if strict else '≥'} {low:g}"
         raise ValueError(f"{where}.{key}: expected a finite number {bound}, got {v!r}")

@@ -150,6 +150,11 @@ def check_points(points, dim: int, name: str, min_count: int = 0) -> np.ndarray:
     return arr
 
 
+def is_real_number(v) -> bool:
+    """A finite int or float (numpy scalars included), not a bool."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
 def check_int(value, name: str, minimum: int | None = None) -> int:
     """An integer (not a bool, not a float such as 2.5) ≥ ``minimum``; ``ValueError`` naming ``name`` otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):

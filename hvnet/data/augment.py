@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from hvnet.common.checks import check_camera_matrix, check_rotation, check_translation
+from hvnet.common.checks import check_camera_matrix, check_rotation, check_translation, is_real_number
 from hvnet.geometry import rot_z
 from hvnet.geometry.zoom import (
     DZI_SCALE,
@@ -191,10 +191,6 @@ class AugmentConfig:
         return cls(enabled=False)
 
 
-def _is_real(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
-
-
 @dataclass(frozen=True)
 class ZoomConfig:
     """``data.zoom``: scale-normalised S×S crops of the object's box (module docstring).
@@ -226,9 +222,9 @@ class ZoomConfig:
             raise ValueError(f"zoom.shift_jitter: expected 0 <= value <= 1, got {self.shift_jitter!r}")
         axis = check_roll_axis(self.roll_axis, "zoom.roll_axis")
         object.__setattr__(self, "roll_axis", None if axis is None else tuple(float(v) for v in axis))
-        if not (_is_real(self.roll_prob) and 0.0 <= float(self.roll_prob) <= 1.0):
+        if not (is_real_number(self.roll_prob) and 0.0 <= float(self.roll_prob) <= 1.0):
             raise ValueError(f"zoom.roll_prob: expected a number in [0, 1], got {self.roll_prob!r}")
-        if not (_is_real(self.roll_jitter_deg) and 0.0 <= float(self.roll_jitter_deg) <= 180.0):
+        if not (is_real_number(self.roll_jitter_deg) and 0.0 <= float(self.roll_jitter_deg) <= 180.0):
             raise ValueError(f"zoom.roll_jitter_deg: expected degrees in [0, 180], got {self.roll_jitter_deg!r}")
 
     @property
