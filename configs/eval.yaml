@@ -36,6 +36,8 @@ track: false               # zoom-in only: also a tracking pass (next box = the 
 roll_pass: true            # a roll-normalised checkpoint (zoom.roll_axis): true = pass 2 again on the crop turned by the first
                            #   pass's pose (the deployed pipeline) | false = the first pass only (the ablation; torch methods only:
                            #   an exported file runs what its metadata says)
+roll_passes: 4             # at most this many turned passes: each turned pass's pose turns the next crop until the turn
+                           #   settles within 2° (hvnet.geometry.zoom.settle_roll; 1 = one turned pass); exports too
 batch_size: 1
 device: auto               # auto | cpu | cuda
 threads: null              # torch intra-op threads (null: torch's default)

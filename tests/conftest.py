@@ -14,6 +14,10 @@ LMO_ROOT = (Path(__file__).resolve().parents[1] / "../shared/data/lmo").resolve(
 #: under pytest-xdist (``-n 2 --dist loadgroup``, pyproject.toml) each folder's tests run on one worker,
 #: so those fixtures are built once, not once per worker.
 ONE_WORKER_FOLDERS = ("export", "baselines")
+#: Files of those folders that share none of the folder's other session fixtures: a group of their own, so
+#: that the other worker can take them (tests/export/test_export_zoom.py builds the zoom-in checkpoint and
+#: its int8 export, which nothing else uses; one group made tests/export the suite's critical path).
+OWN_GROUP_FILES = {("export", "test_export_zoom.py"): "export_zoom"}
 
 #: The xdist worker's name (``gw0``…), None outside xdist.
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
@@ -27,7 +31,8 @@ def pytest_collection_modifyitems(config, items):
         except ValueError:
             continue
         if first in ONE_WORKER_FOLDERS:
-            item.add_marker(pytest.mark.xdist_group(first))
+            group = OWN_GROUP_FILES.get((first, Path(str(item.fspath)).name), first)
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 def pytest_configure(config):

@@ -37,6 +37,7 @@ from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
+from hvnet.geometry.zoom import ROLL_PASSES, check_roll_passes
 from hvnet.models import HVNet
 from hvnet.pose import ObjectInfo
 
@@ -191,8 +192,9 @@ def run_eval(cfg) -> dict:
     if c["smoke"] and not ckpt and not c["pvnet_ckpt"]:
         ckpt, data = _smoke_run(c, out_dir)
         oracle = True
+    roll_passes = check_roll_passes(c.get("roll_passes", ROLL_PASSES), "roll_passes")
     methods = load_eval_models(
-        ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (), int(c["threads"]) if c["threads"] else None
+        ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (), int(c["threads"]) if c["threads"] else None, roll_passes
     )
     data = _data_with_object(data, methods)
     source = source_from_config(_source_spec(data))
@@ -204,6 +206,8 @@ def run_eval(cfg) -> dict:
     zoom = methods.zoom
     if zoom is not None and not bool(c.get("roll_pass", True)):  # the one-pass ablation of roll normalisation
         zoom = {k: v for k, v in zoom.items() if k != "roll_axis"}
+    elif zoom is not None and zoom.get("roll_axis") is not None:
+        zoom = dict(zoom, roll_passes=roll_passes)
     result = evaluate_models(
         methods.models,
         source,

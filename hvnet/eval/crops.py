@@ -25,9 +25,11 @@ points (:func:`tracked_box`, source :data:`BOX_TRACK`) while that estimate was `
 the frame's own box as above (re-localisation).
 
 Roll normalisation (the checkpoint's ``zoom`` has a ``roll_axis``, :mod:`hvnet.geometry.zoom`):
-pass 2 runs twice, first on the plain crop, then on the crop of the same box turned by the first
-pass's pose (:func:`roll_view`; the default PnP variant's pose, a first pass without a pose
-keeps its result); a tracked frame is turned by the previous estimate and runs once.
+pass 2 runs first on the plain crop, then on the crop of the same box turned by that pass's pose
+(the default PnP variant's), each turned pass's pose turning the next crop until the turn settles
+(:func:`hvnet.geometry.zoom.settle_roll`, at most ``Zoom.roll_passes`` turned passes; a turned
+pass without a pose keeps the result before it); a tracked frame's first crop is turned by the
+previous estimate (it usually settles at once).
 """
 
 from __future__ import annotations
@@ -44,9 +46,11 @@ import torch
 from hvnet.data.augment import warp_image
 from hvnet.eval.inputs import INPUT_NORMALIZED, method_input
 from hvnet.geometry.zoom import (
+    ROLL_PASSES,
     box_from_mask,
     box_iou,
     check_roll_axis,
+    check_roll_passes,
     crop_to_frame,
     derotation_deg,
     projected_box,
@@ -69,7 +73,6 @@ __all__ = [
     "resolve_crop",
     "whole_frame_view",
     "crop_view",
-    "roll_view",
     "no_box_view",
     "gt_box",
     "gt_view",
@@ -99,16 +102,18 @@ BOX_IOU_THRESHOLD = 0.5
 @dataclass(frozen=True)
 class Zoom:
     """A checkpoint's ``zoom`` entry: pass 2 sees ``size`` × ``size`` crops, side = max(w, h) · (1 + padding);
-    ``roll_axis`` (3,) model-frame direction or None: roll normalisation (module docstring)."""
+    ``roll_axis`` (3,) model-frame direction or None: roll normalisation (module docstring), with at
+    most ``roll_passes`` turned passes."""
 
     size: int
     padding: float
     roll_axis: tuple | None = None
+    roll_passes: int = ROLL_PASSES
 
     @classmethod
     def from_mapping(cls, zoom: Mapping | None) -> Zoom | None:
-        """``{"size", "padding"[, "roll_axis"]}`` (a checkpoint's ``zoom``) → Zoom; None → None; else
-        ValueError naming ``zoom``."""
+        """``{"size", "padding"[, "roll_axis", "roll_passes"]}`` (a checkpoint's ``zoom``, eval's
+        ``roll_passes``) → Zoom; None → None; else ValueError naming ``zoom``."""
         if zoom is None or isinstance(zoom, Zoom):
             return zoom
         if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom):
@@ -119,12 +124,14 @@ class Zoom:
         if not (math.isfinite(padding) and padding >= 0.0):
             raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
         axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
-        return cls(int(size), padding, None if axis is None else tuple(float(v) for v in axis))
+        passes = check_roll_passes(zoom.get("roll_passes", ROLL_PASSES), "zoom.roll_passes")
+        return cls(int(size), padding, None if axis is None else tuple(float(v) for v in axis), passes)
 
     def to_dict(self) -> dict:
         d = {"size": self.size, "padding": self.padding}
         if self.roll_axis is not None:
             d["roll_axis"] = list(self.roll_axis)
+            d["roll_passes"] = self.roll_passes
         return d
 
     def derotation(self, R_m2c) -> float | None:
@@ -214,18 +221,6 @@ def crop_view(
     dt = time.perf_counter() - t0
     box = np.asarray(box, dtype=np.float64)
     return FrameView(image, A, box, source, gt, boxes_iou(box, gt), score, t_localize, dt, "", float(theta_deg))
-
-
-def roll_view(rgb, view: FrameView, zoom: Zoom, K, R_m2c) -> FrameView | None:
-    """The crop of ``view``'s box turned to the canonical roll of an object at ``R_m2c`` (the second
-    pass of roll normalisation); None when ``zoom`` has no roll axis, ``view`` no box, or the axis
-    no roll."""
-    theta = zoom.derotation(R_m2c)
-    if theta is None or view.box is None:
-        return None
-    v = crop_view(rgb, view.box, zoom, view.source, view.gt_box, view.score, view.t_localize, K, theta)
-    v.t_crop += view.t_crop
-    return v
 
 
 def no_box_view(source: str, gt, reason: str, t_localize: float = 0.0) -> FrameView:

@@ -66,7 +66,7 @@ import logging
 import math
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -91,7 +91,6 @@ from hvnet.eval.crops import (
     gt_view,
     no_box_view,
     resolve_crop,
-    roll_view,
     to_frame,
     tracked_box,
     whole_frame_view,
@@ -102,6 +101,7 @@ from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
 from hvnet.geometry import project
+from hvnet.geometry.zoom import settle_roll
 from hvnet.pose import (
     MIN_MASK_PIXELS,
     PNP_VARIANTS,
@@ -447,35 +447,36 @@ class _Run:
         return est.R if est.success else None
 
     def roll_refine(self, name, m, batch, out: list) -> list:
-        """Roll normalisation's second pass of crop method ``m`` on a batch's first-pass results
-        ``out`` (module docstring): each result with a pose is replaced by the turned crop's."""
-        todo, views2 = [], []
-        for b, (_, s) in enumerate(batch):
-            k = out[b]
-            if k is None or k.no_object is not None or k.view is None:
-                continue
-            R = self.first_pose(name, s, k)
-            v2 = None if R is None else roll_view(s.rgb, k.view, self.plan.zoom, s.K, R)
-            if v2 is not None:
-                todo.append(b)
-                views2.append(v2)
-        if not todo:
-            return out
-        res = self.run_method(name, m, [batch[b] for b in todo], views2, {})
-        if res is None:  # the forward failed: the samples are listed in skipped; keep the first pass
-            return out
-        out = list(out)
-        for b, k2 in zip(todo, res, strict=True):
-            if k2 is None:
-                continue
-            if self.first_pose(name, batch[b][1], k2) is None:  # no pose from the turned crop: keep the first pass
-                out[b].t_net += k2.t_net
-                out[b].t_vote += k2.t_vote
-                continue
-            k2.t_net += out[b].t_net
-            k2.t_vote += out[b].t_vote
-            out[b] = k2
-        return out
+        """Roll normalisation's turned passes of crop method ``m`` on a batch's results ``out`` (module
+        docstring, :func:`hvnet.geometry.zoom.settle_roll`): each result with a pose is replaced by
+        the turned crop's while the turn has not settled; a turned crop without a pose keeps the
+        result before it."""
+        zoom = self.plan.zoom
+        items = [
+            None if k is None or k.no_object is not None or k.view is None or k.view.box is None else k for k in out
+        ]
+
+        def run(todo, thetas):  # the same box, turned by each theta
+            views = []
+            for b, theta in zip(todo, thetas, strict=True):
+                v, s = out[b].view, batch[b][1]
+                args = (s.rgb, v.box, zoom, v.source, v.gt_box, v.score, v.t_localize)
+                views.append(crop_view(*args, K=s.K, theta_deg=theta))
+            return self.run_method(name, m, [batch[b] for b in todo], views, {})
+
+        def merge(old, new, use_new):  # the kept result carries both passes' times
+            keep, other = (new, old) if use_new else (old, new)
+            keep.t_net += other.t_net
+            keep.t_vote += other.t_vote
+            keep.view = replace(keep.view, t_crop=keep.view.t_crop + other.view.t_crop)  # views are shared
+            return keep
+
+        def pose_of(b, k):
+            return self.first_pose(name, batch[b][1], k)
+
+        thetas = [0.0 if k is None else k.view.theta_deg for k in items]
+        got, _ = settle_roll(items, thetas, run, pose_of, zoom.derotation, merge, zoom.roll_passes)
+        return [o if g is None else g for o, g in zip(out, got, strict=True)]
 
     def frame_box(self, view: FrameView) -> np.ndarray | None:
         """The box a frame method (an export's own two passes) is given: crop=gt's or a tracked one;
@@ -678,10 +679,12 @@ class _Run:
                 if res is not None and self.rolls(m):
                     res = self.roll_refine(name, m, [(i, s)], res)
                 k = None if res is None else res[0]
-            else:  # tracked: a roll-normalised crop is turned by the previous pose (one pass)
+            else:  # tracked: a roll-normalised crop is turned by the previous pose, then settles
                 theta = (self.plan.zoom.derotation(prev[0]) if self.rolls(m) else None) or 0.0
                 v = crop_view(s.rgb, box, self.plan.zoom, BOX_TRACK, view.gt_box, K=s.K, theta_deg=theta)
                 res = self.run_method(name, m, [(i, s)], [v], {})
+                if res is not None and self.rolls(m):
+                    res = self.roll_refine(name, m, [(i, s)], res)
                 k = None if res is None else res[0]
             if k is not None:
                 ks[name] = k

@@ -16,6 +16,7 @@ from torch import nn
 from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
 from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
 from hvnet.eval.records import ORACLE
+from hvnet.geometry.zoom import ROLL_PASSES
 from hvnet.pose import ObjectInfo
 
 __all__ = ["EvalMethods", "load_eval_models"]
@@ -42,7 +43,12 @@ class EvalMethods:
 
 
 def load_eval_models(
-    ckpt=None, pvnet_ckpt=None, oracle: bool = False, onnx: Sequence = (), onnx_threads: int | None = None
+    ckpt=None,
+    pvnet_ckpt=None,
+    oracle: bool = False,
+    onnx: Sequence = (),
+    onnx_threads: int | None = None,
+    roll_passes: int = ROLL_PASSES,
 ) -> EvalMethods:
     """The methods of `hvnet eval` and the object they describe.
 
@@ -53,7 +59,8 @@ def load_eval_models(
     onnx: ``hvnet export`` files → ``"onnx_<stem>"`` each (:mod:`hvnet.eval.onnx_model`:
     the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
     first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
-    intra-op threads (None: its default).
+    intra-op threads (None: its default).  roll_passes: a roll-normalised file's most turned passes
+    (:meth:`hvnet.runtime.PoseEstimator.configure`).
 
     A zoom-in checkpoint (``ckpt["zoom"]`` set) and a separate ``pvnet_ckpt`` must share one
     ``zoom`` (every torch method sees the same crop); otherwise ValueError naming ``pvnet_ckpt``.
@@ -82,7 +89,7 @@ def load_eval_models(
     zoom = None if primary is None else primary.get("zoom")
     localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
     for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
-        m = OnnxPoseModel(path, threads=onnx_threads)
+        m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes)
         models[onnx_method_name(path, models)] = m
         if obj is None:
             obj = m.info.object  # the metadata's object

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
+from hvnet.geometry.zoom import ROLL_PASSES
 from hvnet.runtime import PoseEstimator
 
 __all__ = ["OnnxPoseModel", "onnx_method_name"]
@@ -64,6 +65,8 @@ class OnnxPoseModel(nn.Module):
         path: the ``.onnx`` file (``FileNotFoundError`` if missing; the runtime's
             ``ValueError`` if it is not an hvnet export).
         threads: onnxruntime intra-op threads (None: its default).
+        roll_passes: a roll-normalised file's most turned passes
+            (:meth:`hvnet.runtime.PoseEstimator.configure`).
 
     ``zoom``: the export's ``{"size", "padding"}`` (None: a whole-frame export);
     ``input_kind``: :data:`~hvnet.eval.inputs.INPUT_FRAME` for a zoom-in export, else
@@ -73,12 +76,13 @@ class OnnxPoseModel(nn.Module):
 
     input_kind = INPUT_RGB_UINT8
 
-    def __init__(self, path, threads: int | None = None):
+    def __init__(self, path, threads: int | None = None, roll_passes: int = ROLL_PASSES):
         super().__init__()
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"onnx: no such file {path}")
-        self._setup(PoseEstimator(path, providers=["CPUExecutionProvider"], threads=threads), path)
+        estimator = PoseEstimator(path, providers=["CPUExecutionProvider"], threads=threads, roll_passes=roll_passes)
+        self._setup(estimator, path)
 
     @classmethod
     def from_estimator(cls, estimator, path=None) -> OnnxPoseModel:

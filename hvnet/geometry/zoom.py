@@ -27,9 +27,11 @@ going to the crop centre.  θ is chosen so that the object's model axis ``roll_a
 straight up in the crop (:func:`derotation_deg`: the direction ``R · axis`` in the camera's
 x-y plane turns to −y, :data:`ROLL_TARGET_DEG`).  Training draws it from the ground-truth pose
 (plus jitter) for a share of its crops; at test time a first pass without the turn gives a
-pose, and a second pass on the crop turned by that pose's θ gives the keypoints (a tracked frame
-takes θ from the previous pose and needs one pass).  A is still affine, so the way back
-(:func:`crop_to_frame`) is unchanged.
+pose, and pass 2 runs again on the crop turned by that pose's θ; each turned pass's own pose
+turns the next crop until the turn settles (:func:`settle_roll`: at most :data:`ROLL_PASSES`
+turned passes, stopping once a pose asks for a turn within :data:`ROLL_SETTLED_DEG` of its crop's).
+A tracked frame starts from the previous pose's θ, and usually settles at once.  A is still
+affine, so the way back (:func:`crop_to_frame`) is unchanged.
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ __all__ = [
     "roll_homography",
     "roll_angle_deg",
     "derotation_deg",
+    "ROLL_PASSES",
+    "ROLL_SETTLED_DEG",
+    "check_roll_passes",
+    "roll_settled",
+    "settle_roll",
 ]
 
 #: Padding of the crop around the box: side = max(w, h) × (1 + padding).  GDR-Net's DZI pad
@@ -74,6 +81,14 @@ DZI_SHIFT = 0.25
 #: Where a roll-normalised crop turns the object's ``roll_axis``: straight up in the image (−y;
 #: x right, y down, angles atan2(y, x) in degrees).
 ROLL_TARGET_DEG = -90.0
+#: The most turned passes of roll normalisation (:func:`settle_roll`) after the plain crop's.  The
+#: first pass's roll error shrinks with each turned pass (a network trained on turned crops reads
+#: the roll better the closer the crop is to upright): on the every-roll ring of docs/RESULTS.md
+#: §0b, ADD(-S) 0.163 with one turned pass, 0.200 with two, 0.237 with four.
+ROLL_PASSES = 4
+#: A turned pass whose own pose asks for a turn within this many degrees of its crop's settles the
+#: roll (no further pass): well inside the training crops' roll jitter (``data.zoom.roll_jitter_deg``).
+ROLL_SETTLED_DEG = 2.0
 #: ``roll_axis`` has no usable roll when it lies within this sine of the optical axis (≈ 3°).
 _ROLL_MIN_SINE = 0.05
 
@@ -214,6 +229,60 @@ def derotation_deg(R_m2c, axis) -> float | None:
         return None
     d = (ROLL_TARGET_DEG - ang) % 360.0
     return d - 360.0 if d > 180.0 else d
+
+
+def check_roll_passes(n, name: str = "roll_passes") -> int:
+    """A number of turned passes, an int >= 1; else ValueError naming ``name``."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or int(n) < 1:
+        raise ValueError(f"{name}: expected an integer >= 1 (turned passes of roll normalisation), got {n!r}")
+    return int(n)
+
+
+def roll_settled(theta_deg: float, turn_deg: float, tol_deg: float = ROLL_SETTLED_DEG) -> bool:
+    """Whether a crop turned by ``theta_deg`` is settled for a pose asking for ``turn_deg``: the two
+    within ``tol_deg`` on the circle."""
+    return abs((float(turn_deg) - float(theta_deg) + 180.0) % 360.0 - 180.0) <= float(tol_deg)
+
+
+def settle_roll(results, thetas, run, pose_of, turn_of, merge, passes: int = ROLL_PASSES, tol_deg=ROLL_SETTLED_DEG):
+    """Roll normalisation's turned passes for a batch (module docstring), shared by ``hvnet eval`` and
+    the onboard runtime.
+
+    results: one pass's result per item (None: nothing to refine); thetas: the roll (degrees) each
+    result's crop was turned by.  ``run(indices, thetas) -> list`` runs pass 2 on those items' crops
+    turned by those thetas (a None entry: that item's pass failed; a None list: all failed).
+    ``pose_of(index, result) -> R_m2c | None``; ``turn_of(R_m2c) -> θ | None`` (no roll to read);
+    ``merge(old, new, use_new) -> result``: the item's result after a turned pass (``use_new`` False:
+    the turned pass gave no pose, the old result stays; both add their times).  An item stops when
+    its pose asks for no turn or one within ``tol_deg`` of its crop's (:func:`roll_settled`), when a
+    turned pass gives no pose, or after ``passes`` turned passes.  Returns ``(results, thetas)``
+    (new lists).
+    """
+    results, thetas = list(results), [float(t) for t in thetas]
+    poses = [None if r is None else pose_of(i, r) for i, r in enumerate(results)]
+    active = [i for i, R in enumerate(poses) if R is not None]
+    for _ in range(check_roll_passes(passes, "passes")):
+        todo, turns = [], []
+        for i in active:
+            turn = turn_of(poses[i])
+            if turn is not None and not roll_settled(thetas[i], turn, tol_deg):
+                todo.append(i)
+                turns.append(float(turn))
+        if not todo:
+            break
+        got = run(todo, turns)
+        if got is None:
+            break
+        active = []
+        for i, turn, new in zip(todo, turns, got, strict=True):
+            R = None if new is None else pose_of(i, new)
+            if R is None:  # no pose from the turned crop: the item keeps its result (times added)
+                if new is not None:
+                    results[i] = merge(results[i], new, False)
+                continue
+            results[i], thetas[i], poses[i] = merge(results[i], new, True), turn, R
+            active.append(i)
+    return results, thetas
 
 
 def invert_affine(A) -> np.ndarray:

@@ -48,10 +48,12 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
 3. roll normalisation (the metadata's ``zoom.roll_axis`` set): when step 2 gave a pose, pass 2
    again on the crop of the same box with the camera rolled so that the model's roll axis points
    up (:func:`hvnet.geometry.zoom.derotation_deg` of that pose; the crop map stays affine, the way
-   back is the same); its pose is the result when it has one, else the first pass's (timings: both
-   passes summed, ``extra["roll_deg"]`` the turn of the crop whose result it is).
-   ``estimate(..., rotation=R)`` (and tracking, with the previous pose) turns the first crop with
-   ``R`` and runs pass 2 once.
+   back is the same), each turned pass's pose turning the next crop until the turn settles
+   (:func:`hvnet.geometry.zoom.settle_roll`: at most ``roll_passes`` turned passes,
+   :meth:`configure`); a turned pass without a pose keeps the result before it (timings: every
+   pass summed, ``extra["roll_deg"]`` the turn of the crop whose result it is, ``extra["roll_passes"]``
+   how many passes ran).  ``estimate(..., rotation=R)`` (and tracking, with the previous pose)
+   turns the first crop with ``R``; a good ``R`` settles at once (one pass).
 
 The crop is always S×S and the localiser's input fixed, so the network's memory does not grow
 with the frame (no shrinking; the memory limit is checked once, on S² + h·w pixels).
@@ -73,7 +75,7 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.geometry import project
-from hvnet.geometry.zoom import check_box, derotation_deg
+from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
@@ -320,6 +322,7 @@ class PoseEstimator:
         memory_limit_mb: float = DEFAULT_MEMORY_LIMIT_MB,
         localizer_threshold: float | None = None,
         localizer_min_pixels: int | None = None,
+        roll_passes: int = ROLL_PASSES,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
@@ -341,6 +344,8 @@ class PoseEstimator:
         localizer_threshold, localizer_min_pixels: zoom-in models: the localiser's probability
             threshold and smallest component (None: the metadata's,
             :func:`hvnet.pose.localize.localize_frame`).
+        roll_passes: roll-normalised zoom-in models: at most this many turned passes after the
+            first (module docstring; 1: one turned pass).
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
         ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
@@ -367,6 +372,7 @@ class PoseEstimator:
             RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
         )
         self.mask_threshold = mask_threshold(self.voting)
+        self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
         self._configure_zoom(localizer_threshold, localizer_min_pixels)
 
     def _configure_zoom(self, threshold, min_pixels) -> None:
@@ -546,8 +552,8 @@ class PoseEstimator:
         camera (for an image of the stored camera's size only, :meth:`camera`).  box: zoom-in
         models only, the object's (x0, y0, x1, y1) frame box (None: the localiser finds it).
         rotation: zoom-in models only, an approximate R_m2c (e.g. the previous frame's): a
-        roll-normalised file turns its crop with it and runs pass 2 once (ignored by other
-        zoom-in files)."""
+        roll-normalised file turns its first crop with it (a good one settles in one pass;
+        ignored by other zoom-in files)."""
         if not self.info.is_zoom:
             if box is not None or rotation is not None:
                 what = "box" if box is not None else "rotation"
@@ -656,19 +662,30 @@ class PoseEstimator:
         t1 = time.perf_counter()
         theta = self.roll_deg(rotation) or 0.0
         r = self._pass2(img, K, box, theta)
-        if rotation is None and r["est"].success and (turn := self.roll_deg(r["est"].R)) is not None:
-            r2 = self._pass2(img, K, box, turn)
-            r2["timings"] = {k: v + r["timings"].get(k, 0.0) for k, v in r2["timings"].items()}
-            if r2["est"].success:  # a second pass without a pose keeps the first's (its times count)
-                r, theta = r2, turn
-            else:
-                r["timings"] = r2["timings"]
+        passes = 1
+        if self.info.zoom.roll_axis is not None:
+
+            def run(_, thetas):
+                nonlocal passes
+                passes += 1
+                return [self._pass2(img, K, box, thetas[0])]
+
+            def merge(old, new, use_new):  # the kept pass carries every pass's times
+                keep, other = (new, old) if use_new else (old, new)
+                keep["timings"] = {k: v + other["timings"].get(k, 0.0) for k, v in keep["timings"].items()}
+                return keep
+
+            def pose_of(_, res):
+                return res["est"].R if res["est"].success else None
+
+            (r,), (theta,) = settle_roll([r], [theta], run, pose_of, self.roll_deg, merge, self.roll_passes)
         timings = {"localize": 1e3 * (t1 - t0), **r["timings"]}
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         est, p, A = r["est"], r["p"], r["A"]
         more = {"crop_scale": float(math.hypot(A[0, 0], A[0, 1])), **(extra or {})}
         if self.info.zoom.roll_axis is not None:
             more["roll_deg"] = float(theta)
+            more["roll_passes"] = passes
         return PoseResult(
             R=est.R,
             t=est.t,

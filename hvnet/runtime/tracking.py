@@ -7,8 +7,9 @@ as the localiser's and the training's boxes are; the crop's padding (``zoom.padd
 room for the motion between frames.  The localiser runs (pass 1) on the first frame, after a
 frame whose status was not ok, when the projected box is None (a point behind the camera) or
 falls wholly outside the frame, and after :meth:`Tracker.reset`.  A roll-normalised file turns a
-tracked frame's crop with the previous pose, so pass 2 runs once.  A frame whose tracked box loses
-the object gives its status (no retry in the same frame): the next frame localises.
+tracked frame's first crop with the previous pose, which usually settles the turn in one pass.  A
+frame whose tracked box loses the object gives its status (no retry in the same frame): the next
+frame localises.
 
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
 """

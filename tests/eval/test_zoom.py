@@ -610,11 +610,13 @@ class RollCoordinateNet(CoordinateNet):
     """A pass 2 that is exact only near the canonical roll (the second pass of roll normalisation): it fits
     the full crop → frame affine from the coordinate image, and when the crop's roll leaves the ring's +x axis
     more than 30° from straight up it returns the ground-truth keypoints turned by 20° about their mean (a roll
-    error, as a network that cannot read the roll); ``thetas``: the residual roll (°) of every crop it saw."""
+    error, as a network that cannot read the roll); ``gain`` set: every crop's keypoints are turned by ``gain`` ×
+    its residual roll instead (a network that reads the roll the better the closer the crop is to upright);
+    ``thetas``: the residual roll (°) of every crop it saw."""
 
-    def __init__(self, keypoints_by_position, frame_size, rotations, fail_turned=False):
+    def __init__(self, keypoints_by_position, frame_size, rotations, fail_turned=False, gain=None):
         super().__init__(keypoints_by_position, frame_size)
-        self.rotations, self.thetas, self.fail_turned = rotations, [], fail_turned
+        self.rotations, self.thetas, self.fail_turned, self.gain = rotations, [], fail_turned, gain
 
     def _one(self, crop: np.ndarray):
         from hvnet.geometry.zoom import affine_points, derotation_deg, invert_affine
@@ -629,18 +631,15 @@ class RollCoordinateNet(CoordinateNet):
         residual = (theta - derotation_deg(self.rotations[pos], ROLL_AXIS) + 180.0) % 360.0 - 180.0
         self.thetas.append(residual)
         kp = self.kp[pos]
-        if abs(residual) > 30.0:
+        if abs(residual) > 30.0 or self.gain is not None:
             m = kp.mean(axis=0)
-            a = math.radians(20.0)
+            a = math.radians(20.0 if self.gain is None else self.gain * residual)
             kp = (kp - m) @ np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]) + m
         return affine_points(A, kp), not (self.fail_turned and abs(residual) <= 30.0)
 
 
-def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
-    """zoom.roll_axis: each method's first-pass pose turns its second crop so that the axis points up; that
-    pass's keypoints, mapped back through the rolled crop's map, are the records (exact here); a tracked frame
-    is turned by the previous estimate and needs one pass.  Without roll_axis the same net stays 20° off."""
-    src = _CoordinateFrames(reader)
+def _roll_truth(reader):
+    """The sequence's ground-truth keypoints and rotations by image id, and its frame size."""
     kp3d = reader.keypoints_3d(1)
     gt_kp, rotations = {}, {}
     for i in range(N_POS):
@@ -648,7 +647,16 @@ def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
         gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
         rotations[s.meta["im_id"]] = s.R_m2c
         assert abs(s.K[0, 0] / s.K[1, 1] - 1.0) < 0.01  # fx ≈ fy: the crop map's angle is the roll
-    size = reader.get_sample(0).mask.shape
+    return gt_kp, rotations, reader.get_sample(0).mask.shape
+
+
+def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
+    """zoom.roll_axis: each method's first-pass pose turns its second crop so that the axis points up, and each
+    turned pass's pose the next until the turn settles; the last pass's keypoints, mapped back through the rolled
+    crop's map, are the records (exact here); a tracked frame is turned by the previous estimate and settles in
+    one pass.  roll_passes=1: one turned pass.  Without roll_axis the same net stays 20° off."""
+    src = _CoordinateFrames(reader)
+    gt_kp, rotations, size = _roll_truth(reader)
     rect = (2, 17, 4, 21)
     kw = dict(objects=_objects(reader), pnp=("weighted", "epnp"), progress=False, localizer=RectLocalizer(rect),
               num_examples=0, batch_size=1)  # fmt: skip
@@ -660,13 +668,20 @@ def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
         assert r.time_network_s > 0
     for r in res.tracking.records:
         assert r.success and r.kp_err_px < 0.5
-    # per frame: the plain crop (far from the canonical roll), the turned one; then the tracking pass: frame 0
-    # localises (two passes again), every later frame is turned by the previous pose (one pass)
-    far = [abs(x) > 30.0 for x in net.thetas]
-    assert far == [True, False, True, False] + [True, False, False] * (N_POS - 1)
-    # a second pass is off by the first pass's roll error (20°), a tracked crop by the exact last pose's (≈ 0)
-    turned = [abs(x) for x, f in zip(net.thetas, far, strict=True) if not f]  # frame 0: [2nd, tracking's 2nd]
-    assert all(15.0 < x < 25.0 for x in turned[:2] + turned[2::2]) and all(x < 2.0 for x in turned[3::2])
+    # per frame: the plain crop (far from the canonical roll), the one turned by its pose (off by that pose's 20°
+    # roll error), the one turned by that exact pose (settled: no fourth pass); then the tracking pass: frame 0
+    # localises (three passes again), every later frame is turned by the previous exact pose (settled at once)
+    th = [abs(x) for x in net.thetas]
+    frame = [(lambda x: x > 30.0), (lambda x: 15.0 < x < 25.0), (lambda x: x < 0.5)]
+    want = frame + frame + (frame + [lambda x: x < 0.5]) * (N_POS - 1)
+    assert len(th) == len(want) and all(f(x) for f, x in zip(want, th, strict=True)), th
+    # one turned pass at most: the plain crop and the first turned one, the records then 20°-crop keypoints
+    one = RollCoordinateNet(gt_kp, size, rotations)
+    res_one = evaluate_models({"net": one}, src, zoom=dict(ZOOM, roll_axis=list(ROLL_AXIS), roll_passes=1), **kw)
+    assert res_one.info["zoom"]["roll_passes"] == 1
+    assert [abs(x) > 30.0 for x in one.thetas] == [True, False] * N_POS
+    for r in res_one.records:  # within the net's exact range (±30°), so exact too
+        assert r.success and r.kp_err_px < 0.5
     # the same net without roll normalisation: one pass on the plain crop, the 20° roll error stays
     plain = RollCoordinateNet(gt_kp, size, rotations)
     res0 = evaluate_models({"net": plain}, src, zoom=ZOOM, **kw)
@@ -680,22 +695,55 @@ def test_roll_normalisation_runs_a_second_pass_on_the_turned_crop(reader):
         assert b.success and b.kp_err_px == pytest.approx(a.kp_err_px) and b.kp_valid == a.kp_valid
 
 
+def test_turned_passes_shrink_a_roll_error_until_it_settles(reader):
+    """A pass 2 whose roll error is half its crop's residual roll (gain 0.5): each turned pass halves the residual
+    of the next crop, so more turned passes give a smaller error; the loop stops at roll_passes, or once the
+    turn settles within ROLL_SETTLED_DEG."""
+    from hvnet.geometry.zoom import ROLL_SETTLED_DEG
+
+    src = _CoordinateFrames(reader)
+    gt_kp, rotations, size = _roll_truth(reader)
+    kw = dict(objects=_objects(reader), pnp=("epnp",), progress=False, localizer=RectLocalizer((2, 17, 4, 21)),
+              num_examples=0, batch_size=1)  # fmt: skip
+    errs, seqs = {}, {}
+    for passes in (1, 4, 12):
+        net = RollCoordinateNet(gt_kp, size, rotations, gain=0.5)
+        res = evaluate_models({"net": net}, src, zoom=dict(ZOOM, roll_axis=list(ROLL_AXIS), roll_passes=passes), **kw)
+        errs[passes] = np.array([r.rot_err_deg for r in res.records])
+        seqs[passes] = [abs(x) for x in net.thetas]
+    n4 = len(seqs[4]) // N_POS
+    assert len(seqs[1]) == 2 * N_POS and len(seqs[4]) == 5 * N_POS  # 4 turned passes never settle from 120°
+    frame = seqs[4][:n4]  # 120° → 60° → 30° → 15° → 7.5°: each residual about half the one before
+    assert frame[0] == pytest.approx(120.0, abs=1.0)
+    for a, b in zip(frame, frame[1:], strict=False):
+        assert 0.35 < b / a < 0.65, frame
+    assert np.all(errs[4] < 0.3 * errs[1]) and np.all(errs[4] < 6.0)
+    # unbounded: the loop runs until the residual is inside the settle tolerance (its own pose asks for less)
+    per = len(seqs[12]) // N_POS
+    assert len(seqs[12]) == per * N_POS and 6 < per < 13
+    assert seqs[12][per - 1] < 2 * ROLL_SETTLED_DEG and np.all(errs[12] < ROLL_SETTLED_DEG)
+
+
 def test_hvnet_eval_of_a_roll_normalised_checkpoint_and_its_one_pass_ablation(sequence_root, reader, tmp_path):
-    """`hvnet eval` takes roll normalisation from the checkpoint (eval_info's zoom says so); roll_pass=false is
-    the first pass alone, the same run otherwise."""
+    """`hvnet eval` takes roll normalisation from the checkpoint (eval_info's zoom says so, with roll_passes);
+    roll_pass=false is the first pass alone, the same run otherwise; a bad roll_passes is refused by name."""
     zoom = dict(ZOOM, roll_axis=list(ROLL_AXIS))
     ckpt = _tiny_zoom_checkpoint(reader, tmp_path / "roll.pt", zoom)
     infos = {}
-    for flag in ("true", "false"):
+    for flag, passes in (("true", 3), ("false", 3), ("true", 0)):
         out = tmp_path / f"run_{flag}"
         with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
             cfg = compose(
                 config_name="eval",
                 overrides=[
                     f"ckpt={ckpt}", f"data.root={sequence_root}", f"out_dir={out}", "progress=false",
-                    "data.max_images=2", "num_overlays=0", "pnp=[epnp]", f"roll_pass={flag}",
+                    "data.max_images=2", "num_overlays=0", "pnp=[epnp]", f"roll_pass={flag}", f"roll_passes={passes}",
                 ],
             )  # fmt: skip
+        if passes < 1:
+            with pytest.raises(ValueError, match="roll_passes"):
+                run_eval(cfg)
+            continue
         run_eval(cfg)
         infos[flag] = json.loads((out / "eval_info.json").read_text())
-    assert infos["true"]["zoom"] == zoom and infos["false"]["zoom"] == ZOOM
+    assert infos["true"]["zoom"] == dict(zoom, roll_passes=3) and infos["false"]["zoom"] == ZOOM

@@ -264,7 +264,7 @@ def test_a_roll_normalised_checkpoint_exports_and_runs_both_passes(zoom_export, 
     info = read_metadata(tmp_path / "roll.onnx")
     assert info.zoom.roll_axis == (1.0, 0.0, 0.0)
     model = build_model(load_checkpoint(path))
-    est = PoseEstimator(tmp_path / "roll.onnx", threads=1, min_mask_pixels=0, pnp="epnp")
+    est = PoseEstimator(tmp_path / "roll.onnx", threads=1, min_mask_pixels=0, pnp="epnp", roll_passes=1)
     K = fresh.camera_K
     turned = 0
     for frame, box in zip(fresh.images, fresh.boxes, strict=True):

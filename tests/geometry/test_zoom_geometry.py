@@ -188,3 +188,47 @@ def test_derotation_turns_the_roll_axis_up():
     for bad in ([0.0, 0.0, 0.0], [1.0, 2.0], "x", [1.0, float("inf"), 0.0]):
         with pytest.raises(ValueError, match="roll_axis"):
             check_roll_axis(bad)
+
+
+def test_roll_settled_is_a_distance_on_the_circle_and_roll_passes_is_checked():
+    from hvnet.geometry.zoom import ROLL_SETTLED_DEG, check_roll_passes, roll_settled
+
+    assert roll_settled(179.5, -179.5) and roll_settled(-90.0, -90.0 + ROLL_SETTLED_DEG)
+    assert not roll_settled(0.0, 2.5 * ROLL_SETTLED_DEG) and not roll_settled(170.0, -170.0)
+    assert check_roll_passes(3) == 3 and check_roll_passes(np.int64(2)) == 2
+    for bad in (0, -1, 1.5, True, "2", None):
+        with pytest.raises(ValueError, match="roll_passes"):
+            check_roll_passes(bad)
+
+
+def test_settle_roll_skips_what_it_cannot_refine_and_keeps_a_result_whose_turn_fails():
+    """Items without a result or a pose are left alone; a failed turned pass keeps the result before it (merged
+    with use_new False); a whole failed batch (run → None) stops the loop; the rest turn until settled."""
+    from hvnet.geometry.zoom import settle_roll
+
+    calls, merges = [], []
+
+    def run(todo, thetas):
+        calls.append((list(todo), [round(t, 6) for t in thetas]))
+        return [{"pose": None if i == 2 else "R", "turn": th} for i, th in zip(todo, thetas, strict=True)]
+
+    def pose_of(i, r):
+        return None if r.get("pose") is None else r
+
+    def turn_of(r):  # the pose asks for its crop's turn + 10°, up to 30° (then settled)
+        return min(r["turn"] + 10.0, 30.0)
+
+    def merge(old, new, use_new):
+        merges.append((old, new, use_new))
+        return new if use_new else old
+
+    first = [None, {"pose": None, "turn": 0.0}, {"pose": "R", "turn": 0.0}, {"pose": "R", "turn": 0.0}]
+    out, thetas = settle_roll(first, [0.0] * 4, run, pose_of, turn_of, merge, passes=5)
+    assert calls == [([2, 3], [10.0, 10.0]), ([3], [20.0]), ([3], [30.0])]  # 3 settles at 30°
+    assert out[0] is None and out[1] is first[1] and out[2] is first[2] and thetas == [0.0, 0.0, 0.0, 30.0]
+    assert out[3]["turn"] == 30.0 and [m[2] for m in merges] == [False, True, True, True]  # 2's turn: no pose
+    calls.clear()
+    out, thetas = settle_roll(first, [0.0] * 4, lambda todo, th: None, pose_of, turn_of, merge, passes=5)
+    assert out == first and thetas == [0.0] * 4
+    out, _ = settle_roll(first, [0.0] * 4, run, pose_of, turn_of, merge, passes=1)
+    assert calls == [([2, 3], [10.0, 10.0])] and out[3]["turn"] == 10.0

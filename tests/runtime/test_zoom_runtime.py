@@ -15,6 +15,7 @@ from dot_model import KEYPOINTS_3D, write_dot_model
 from zoom_dot_model import CROP, FRAME, K_FRAME, LOC_SIZE, PADDING, R1, T1, write_zoom_dot_model, zoom_frame
 
 from hvnet.geometry import euler_to_matrix, project
+from hvnet.geometry.rotations import rot_z
 from hvnet.geometry.zoom import (
     affine_points,
     box_from_mask,
@@ -55,11 +56,12 @@ class GroundTruth(PoseEstimator):
 
     COV = np.diag([0.5, 2.0])
 
-    def __init__(self, path, R, t, K):
-        super().__init__(path, threads=1)
+    def __init__(self, path, R, t, K, **settings):
+        super().__init__(path, threads=1, **settings)
         self.truth = (R, t, K)
         self.affines, self.thetas = [], []
         self.fail_turned = False  # True: no valid keypoint on a turned crop
+        self.gain = None  # set: the keypoints are those of a camera rolled by gain × the crop's residual roll
 
     def crop(self, image_rgb, box, K=None, theta_deg=0.0):
         crop, A = super().crop(image_rgb, box, K, theta_deg)
@@ -71,7 +73,11 @@ class GroundTruth(PoseEstimator):
         R, t, K_frame = self.truth
         assert image_rgb.shape == (CROP, CROP, 3)
         A = self.affines[-1]
-        if self.thetas[-1] == 0.0:
+        if self.gain is not None:  # a roll error proportional to how far the crop is from upright
+            residual = (self.thetas[-1] - derotation_deg(R, [1.0, 0.0, 0.0]) + 180.0) % 360.0 - 180.0
+            Rz = rot_z(self.gain * residual)
+            R, t = Rz @ R, Rz @ t
+        if self.thetas[-1] == 0.0 and self.gain is None:
             kp = project(self.info.keypoints_3d, crop_camera(K_frame, A), R, t)
         else:
             kp = affine_points(A, project(self.info.keypoints_3d, K_frame, R, t))
@@ -118,7 +124,9 @@ def test_crop_keypoints_map_back_to_the_exact_frame_pose(models, pnp):
 
 def test_roll_normalised_files_run_a_second_pass_on_the_turned_crop(models, tmp_path):
     """zoom.roll_axis in the metadata: the first pass's pose turns the second crop so that the axis points up
-    (derotation_deg), its keypoints come back exactly; a given rotation (and tracking) needs one pass."""
+    (derotation_deg), its keypoints come back exactly, and the turn settles there (the turned pass's pose asks for
+    the same turn); a given rotation turns the first crop (a 10° error costs one more pass, tracking by the last
+    exact pose none); roll_passes bounds the turned passes."""
     axis = [1.0, 0.0, 0.0]
     path = write_zoom_dot_model(tmp_path / "roll.onnx", zoom={"size": CROP, "padding": PADDING, "roll_axis": axis})
     R, t = euler_to_matrix([20.0, -10.0, 130.0]), np.array([-30.0, 20.0, 1000.0])
@@ -129,16 +137,25 @@ def test_roll_normalised_files_run_a_second_pass_on_the_turned_crop(models, tmp_
     want = derotation_deg(R, axis)
     assert abs(want) > 90.0  # the plain crop is far from the canonical roll
     assert est.thetas == [0.0, pytest.approx(want, abs=1e-6)] and r.extra["roll_deg"] == pytest.approx(want)
+    assert r.extra["roll_passes"] == 2
     np.testing.assert_allclose(r.keypoints, project(KEYPOINTS_3D, K_FRAME, R, t), atol=1e-8)
     np.testing.assert_allclose(r.R, R, atol=1e-7)
     assert r.extra["crop_scale"] == pytest.approx(est.affines[0][0, 0], rel=0.02)
-    # a given rotation: one pass, turned by it
+    # a given rotation 10° off: the first crop turned by it, then by its exact pose (settled there)
     est.thetas.clear()
     R_prior = euler_to_matrix([20.0, -10.0, 120.0])
     r = est.estimate(frame, K_FRAME, rotation=R_prior)
-    assert est.thetas == [pytest.approx(derotation_deg(R_prior, axis))] and r.status == "ok"
+    prior = derotation_deg(R_prior, axis)
+    assert abs((prior - want + 180.0) % 360.0 - 180.0) > 5.0
+    assert est.thetas == [pytest.approx(prior), pytest.approx(want, abs=1e-6)] and r.status == "ok"
+    assert r.extra["roll_passes"] == 2 and r.extra["roll_deg"] == pytest.approx(want, abs=1e-6)
     np.testing.assert_allclose(r.R, R, atol=1e-7)
+    # the exact rotation settles at once: one pass
+    est.thetas.clear()
+    r = est.estimate(frame, K_FRAME, rotation=R)
+    assert est.thetas == [pytest.approx(want, abs=1e-6)] and r.extra["roll_passes"] == 1
     # tracking: the first frame localises and runs two passes, a tracked one runs one, turned by the last pose
+    # (exact here, so settled at once)
     est.thetas.clear()
     first, second = est.track(frame, K_FRAME), est.track(frame, K_FRAME)
     assert first.box_source == "localizer" and second.tracked
@@ -161,6 +178,40 @@ def test_roll_normalised_files_run_a_second_pass_on_the_turned_crop(models, tmp_
         PoseEstimator(models["whole"], threads=1).estimate(np.zeros((96, 128, 3), np.uint8), rotation=R)
     with pytest.raises(ValueError, match="rotation"):
         est.estimate(frame, K_FRAME, rotation=np.ones((3, 3)))
+
+
+def test_turned_passes_repeat_until_the_roll_settles_or_roll_passes_is_reached(tmp_path):
+    """A pass 2 whose roll error is half its crop's residual roll: every turned pass halves the next crop's
+    residual; roll_passes bounds them (extra["roll_passes"] counts every pass), and an unbounded run stops once
+    a pose asks for a turn within ROLL_SETTLED_DEG of its crop's."""
+    from hvnet.geometry.zoom import ROLL_PASSES, ROLL_SETTLED_DEG, roll_settled
+
+    axis = [1.0, 0.0, 0.0]
+    path = write_zoom_dot_model(tmp_path / "roll.onnx", zoom={"size": CROP, "padding": PADDING, "roll_axis": axis})
+    R, t = euler_to_matrix([20.0, -10.0, 130.0]), np.array([-30.0, 20.0, 1000.0])
+    frame = zoom_frame(R, t)
+    want = derotation_deg(R, axis)
+    errors = {}
+    for passes in (1, 2, ROLL_PASSES, 30):
+        est = GroundTruth(path, R, t, K_FRAME, roll_passes=passes)
+        est.gain = 0.5
+        r = est.estimate(frame, K_FRAME)
+        res = [abs((th - want + 180.0) % 360.0 - 180.0) for th in est.thetas]
+        assert r.status == "ok" and r.extra["roll_passes"] == len(est.thetas)
+        assert r.extra["roll_deg"] == pytest.approx(est.thetas[-1])
+        for a, b in zip(res, res[1:], strict=False):
+            assert b == pytest.approx(a / 2.0, rel=1e-3)  # each turned crop half as far from upright
+        if passes < 30:
+            assert len(est.thetas) == passes + 1
+        else:  # stopped by the settle rule, not the bound: the last pose asks for (almost) its crop's turn
+            assert len(est.thetas) < 31
+            assert roll_settled(est.thetas[-1], derotation_deg(r.R, axis))
+            assert not roll_settled(est.thetas[-2], est.thetas[-1])
+        errors[passes] = rotation_error_deg(r.R, R)
+    assert errors[1] > errors[2] > errors[ROLL_PASSES] > errors[30]
+    assert errors[30] <= ROLL_SETTLED_DEG
+    with pytest.raises(ValueError, match="roll_passes"):
+        PoseEstimator(path, threads=1, roll_passes=0)
 
 
 def test_the_crop_is_trainings_crop(est):
