@@ -16,7 +16,8 @@ trainer:
   limit_train_batches: 2
   limit_val_batches: 2
   device: cpu
-  threads: 2
+  threads: null             # torch's default (every core; one under the test suite's xdist workers, which
+                            # share two cores: two threads each made the training tests several times slower)
 logger:
   log_every: 1
   image_every: 2
