@@ -53,7 +53,7 @@ from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
-from hvnet.geometry.zoom import check_roll_axis
+from hvnet.geometry.zoom import check_zoom_entry
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo
 
@@ -169,16 +169,11 @@ def _camera_size(camera_size, camera_K) -> list[int] | None:
 def _zoom(zoom, input_size) -> dict | None:
     if zoom is None:
         return None
-    if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= {"size", "padding", "roll_axis"}:
-        raise ValueError(f"zoom: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}} or None, got {zoom!r}")
-    size = check_int(zoom["size"], "zoom.size", minimum=8)
-    padding = float(zoom["padding"])
-    if not padding >= 0.0:
-        raise ValueError(f"zoom.padding: expected a number >= 0, got {zoom['padding']!r}")
+    zoom = check_zoom_entry(zoom, "zoom")
+    size = zoom["size"]
     if tuple(input_size) != (size, size):
         raise ValueError(f"zoom: a zoom-in model's input_size must be ({size}, {size}), got {tuple(input_size)}")
-    axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
-    return {"size": size, "padding": padding} | ({} if axis is None else {"roll_axis": [float(v) for v in axis]})
+    return zoom
 
 
 def save_checkpoint(

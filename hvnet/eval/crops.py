@@ -49,8 +49,8 @@ from hvnet.geometry.zoom import (
     ROLL_PASSES,
     box_from_mask,
     box_iou,
-    check_roll_axis,
     check_roll_passes,
+    check_zoom_entry,
     crop_to_frame,
     derotation_deg,
     projected_box,
@@ -116,16 +116,12 @@ class Zoom:
         ``roll_passes``) → Zoom; None → None; else ValueError naming ``zoom``."""
         if zoom is None or isinstance(zoom, Zoom):
             return zoom
-        if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom):
+        if not isinstance(zoom, Mapping):
             raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
-        size, padding = zoom["size"], float(zoom["padding"])
-        if isinstance(size, bool) or int(size) != size or int(size) < 1:
-            raise ValueError(f"zoom.size: expected a positive integer crop side, got {size!r}")
-        if not (math.isfinite(padding) and padding >= 0.0):
-            raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
-        axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
         passes = check_roll_passes(zoom.get("roll_passes", ROLL_PASSES), "zoom.roll_passes")
-        return cls(int(size), padding, None if axis is None else tuple(float(v) for v in axis), passes)
+        z = check_zoom_entry({k: v for k, v in zoom.items() if k != "roll_passes"}, "zoom")
+        axis = z.get("roll_axis")
+        return cls(z["size"], z["padding"], None if axis is None else tuple(axis), passes)
 
     def to_dict(self) -> dict:
         d = {"size": self.size, "padding": self.padding}

@@ -71,7 +71,7 @@ from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, Zo
 from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images
 from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
-from hvnet.geometry.zoom import check_box, check_roll_axis
+from hvnet.geometry.zoom import check_box, check_zoom_entry
 from hvnet.keypoints import farthest_point_sampling
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, RansacParams
@@ -264,26 +264,11 @@ class ModelDescription:
                 raise ValueError(f"camera_size: expected (H, W), got {self.camera_size!r}")
             object.__setattr__(self, "camera_size", tuple(check_int(v, "camera_size", 1) for v in cs))
         if self.zoom is not None:
-            zoom = _check_zoom(self.zoom)
+            zoom = check_zoom_entry(self.zoom)
             if self.input_size != (zoom["size"], zoom["size"]):
                 S = zoom["size"]
                 raise ValueError(f"zoom: a zoom-in model's input_size must be ({S}, {S}), got {self.input_size}")
             object.__setattr__(self, "zoom", zoom)
-
-
-def _check_zoom(zoom) -> dict:
-    """``{"size": S, "padding": p[, "roll_axis": [x, y, z]]}`` checked (S ≥ 8 px, p ≥ 0, a non-zero axis)."""
-    if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= {"size", "padding", "roll_axis"}:
-        raise ValueError(f"zoom: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}} or None, got {zoom!r}")
-    size = check_int(zoom["size"], "zoom.size", 8)
-    padding = float(zoom["padding"])
-    if not (padding >= 0.0 and np.isfinite(padding)):
-        raise ValueError(f"zoom.padding: expected a finite number >= 0, got {zoom['padding']!r}")
-    out = {"size": size, "padding": padding}
-    axis = check_roll_axis(zoom.get("roll_axis"), "zoom.roll_axis")
-    if axis is not None:
-        out["roll_axis"] = [float(v) for v in axis]
-    return out
 
 
 @dataclass
@@ -355,7 +340,7 @@ def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Sourc
         metrics=dict(ckpt.get("metrics") or {}),
         model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
         provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
-        zoom=None if zoom is None else _check_zoom(zoom),
+        zoom=None if zoom is None else check_zoom_entry(zoom),
     )
 
 

@@ -37,16 +37,19 @@ affine, so the way back (:func:`crop_to_frame`) is unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
-from hvnet.common.checks import check_camera_matrix
+from hvnet.common.checks import check_camera_matrix, check_int
 from hvnet.geometry.rotations import rot_z
 
 __all__ = [
     "ZOOM_PADDING",
     "DZI_SCALE",
     "DZI_SHIFT",
+    "ZOOM_MIN_SIZE",
+    "check_zoom_entry",
     "check_box",
     "box_from_mask",
     "projected_box",
@@ -75,6 +78,8 @@ __all__ = [
 #: Padding of the crop around the box: side = max(w, h) × (1 + padding).  GDR-Net's DZI pad
 #: scale 1.5 (CDPN the same): half the box again, so jittered boxes keep the whole object.
 ZOOM_PADDING = 0.5
+#: The smallest crop side a zoom-in model may have (px).
+ZOOM_MIN_SIZE = 8
 #: Dynamic zoom-in jitter (GDR-Net ``DZI_SCALE_RATIO`` / ``DZI_SHIFT_RATIO``, both 0.25).
 DZI_SCALE = 0.25
 DZI_SHIFT = 0.25
@@ -92,6 +97,25 @@ ROLL_PASSES = 4
 ROLL_SETTLED_DEG = 2.0
 #: ``roll_axis`` has no usable roll when it lies within this sine of the optical axis (≈ 3°).
 _ROLL_MIN_SINE = 0.05
+
+
+def check_zoom_entry(zoom, name: str = "zoom") -> dict:
+    """A zoom-in model's ``zoom`` entry, the one form that a checkpoint, an export and its file's
+    metadata carry: ``{"size": S, "padding": p[, "roll_axis": [x, y, z]]}``, S an integer ≥
+    :data:`ZOOM_MIN_SIZE`, p a finite number ≥ 0, the axis a non-zero 3-vector (returned unit, the
+    key left out when null).  Anything else is a ValueError naming ``name`` and the field."""
+    keys = {"size", "padding", "roll_axis"}
+    if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= keys:
+        raise ValueError(f"{name}: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}}, got {zoom!r}")
+    size = check_int(zoom["size"], f"{name}.size", ZOOM_MIN_SIZE)
+    try:
+        padding = float(zoom["padding"])
+    except (TypeError, ValueError):
+        padding = math.nan
+    if isinstance(zoom["padding"], bool) or not (math.isfinite(padding) and padding >= 0.0):
+        raise ValueError(f"{name}.padding: expected a finite number >= 0, got {zoom['padding']!r}")
+    axis = check_roll_axis(zoom.get("roll_axis"), f"{name}.roll_axis")
+    return {"size": size, "padding": padding} | ({} if axis is None else {"roll_axis": [float(v) for v in axis]})
 
 
 def check_box(box, name: str = "box") -> np.ndarray:

@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.plain import to_plain
-from hvnet.geometry.zoom import check_roll_axis
+from hvnet.geometry.zoom import check_zoom_entry
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
@@ -294,12 +294,9 @@ def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo
             f"{where}: a zoom-in file needs the metadata zoom {{size, padding}} and localizer {{input_size, …}}"
         )
     try:
-        axis = check_roll_axis(z.get("roll_axis"), f"{where}: zoom.roll_axis")
-        zoom = ZoomInfo(
-            size=int(z["size"]),
-            padding=float(z["padding"]),
-            roll_axis=None if axis is None else tuple(float(v) for v in axis),
-        )
+        zc = check_zoom_entry(z, f"{where}: zoom")
+        axis = zc.get("roll_axis")
+        zoom = ZoomInfo(size=zc["size"], padding=zc["padding"], roll_axis=None if axis is None else tuple(axis))
         size = tuple(int(v) for v in loc["input_size"])
         info = LocalizerInfo(
             input_size=size,
@@ -310,8 +307,8 @@ def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{where}: malformed zoom / localizer metadata ({type(exc).__name__}: {exc})") from None
-    if zoom.size < 1 or not zoom.padding >= 0.0 or len(size) != 2 or min(size) < 1:
-        raise ValueError(f"{where}: zoom {z} / localizer input_size {loc.get('input_size')} out of range")
+    if len(size) != 2 or min(size) < 1:
+        raise ValueError(f"{where}: localizer input_size {loc.get('input_size')} out of range")
     pts = raw.get("track_points_3d")
     track = None if pts is None else np.asarray(pts, dtype=np.float64)
     if track is not None and (track.ndim != 2 or track.shape[1] != 3 or not len(track) or not np.isfinite(track).all()):

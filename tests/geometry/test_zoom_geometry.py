@@ -232,3 +232,26 @@ def test_settle_roll_skips_what_it_cannot_refine_and_keeps_a_result_whose_turn_f
     assert out == first and thetas == [0.0] * 4
     out, _ = settle_roll(first, [0.0] * 4, run, pose_of, turn_of, merge, passes=1)
     assert calls == [([2, 3], [10.0, 10.0])] and out[3]["turn"] == 10.0
+
+
+def test_check_zoom_entry_is_the_one_form_of_a_zoom_entry():
+    from hvnet.geometry.zoom import ZOOM_MIN_SIZE, check_zoom_entry
+
+    assert check_zoom_entry({"size": 64, "padding": 0.5}) == {"size": 64, "padding": 0.5}
+    z = check_zoom_entry({"size": np.int64(80), "padding": 1, "roll_axis": [2.0, 0.0, 0.0]})
+    assert z == {"size": 80, "padding": 1.0, "roll_axis": [1.0, 0.0, 0.0]} and type(z["size"]) is int
+    assert check_zoom_entry({"size": 64, "padding": 0.5, "roll_axis": None}) == {"size": 64, "padding": 0.5}
+    for bad, match in (
+        (None, "ckpt.zoom: expected"),
+        ({"size": 64}, "ckpt.zoom: expected"),
+        ({"size": 64, "padding": 0.5, "roll": 1}, "ckpt.zoom: expected"),
+        ({"size": ZOOM_MIN_SIZE - 1, "padding": 0.5}, "ckpt.zoom.size: must be >= 8"),
+        ({"size": 64.0, "padding": 0.5}, "ckpt.zoom.size: expected an integer"),
+        ({"size": 64, "padding": -0.1}, "ckpt.zoom.padding"),
+        ({"size": 64, "padding": float("inf")}, "ckpt.zoom.padding"),
+        ({"size": 64, "padding": "wide"}, "ckpt.zoom.padding"),
+        ({"size": 64, "padding": True}, "ckpt.zoom.padding"),
+        ({"size": 64, "padding": 0.5, "roll_axis": [0, 0, 0]}, "ckpt.zoom.roll_axis"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            check_zoom_entry(bad, "ckpt.zoom")

@@ -391,7 +391,9 @@ def test_zoom_metadata_round_trip_and_errors():
         ({"localizer": None}, "needs the metadata zoom"),
         ({"zoom": {"size": 64}}, "malformed zoom"),
         ({"localizer": {"input_size": [30, 40]}}, "malformed zoom"),
-        ({"zoom": {"size": 64, "padding": -1}}, "out of range"),
+        ({"zoom": {"size": 64, "padding": -1}}, "zoom.padding: expected a finite number >= 0"),
+        ({"zoom": {"size": 4, "padding": 0.5}}, "zoom.size: must be >= 8"),
+        ({"localizer": {"input_size": [0, 40], "threshold": 0.5, "min_pixels": 4}}, "input_size .* out of range"),
         ({"track_points_3d": [[1.0, 2.0]]}, "track_points_3d"),
         ({"hvnet_format_version": 3}, "reads ≤ 2"),
     ):
