@@ -686,22 +686,43 @@ class PoseEstimator:
         if self.info.zoom.roll_axis is not None:
             more["roll_deg"] = float(theta)
             more["roll_passes"] = passes
+        box = np.asarray(box, dtype=np.float64).copy()
+        return self._result(est, r["kp"], r["cov"], p, r["mask_px"], timings, more, box=box, box_source=source)
+
+    def _solve(self, keypoints, K, p: dict, covariance, mask_px: int):
+        """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);
+        ``p``: the prediction's ``valid`` and ``confidence``."""
+        return keypoints_to_pose(
+            keypoints,
+            self.info.keypoints_3d,
+            K,
+            valid=p["valid"],
+            confidence=p["confidence"],
+            covariance=covariance,
+            spec=self.pnp_spec,
+            min_confidence=self.min_confidence,
+            mask_pixels=mask_px,
+            min_mask_pixels=self.min_mask_pixels,
+        )
+
+    @staticmethod
+    def _result(est, keypoints, covariance, p: dict, mask_px, timings, extra, reprojection_error=None, **box):
+        """The :class:`PoseResult` of a solved estimate (``box``: ``box`` / ``box_source`` of a zoom-in pass)."""
         return PoseResult(
             R=est.R,
             t=est.t,
-            keypoints=r["kp"],
+            keypoints=keypoints,
             confidences=p["confidence"],
             status=est.status,
             timings=timings,
-            covariances=r["cov"],
+            covariances=covariance,
             valid=p["valid"],
             used=est.used,
-            reprojection_error=est.reprojection_error,
-            mask_pixels=r["mask_px"],
+            reprojection_error=est.reprojection_error if reprojection_error is None else reprojection_error,
+            mask_pixels=mask_px,
             message=est.message,
-            extra=more,
-            box=np.asarray(box, dtype=np.float64).copy(),
-            box_source=source,
+            extra=extra,
+            **box,
         )
 
     def _pass2(self, img: np.ndarray, K: np.ndarray, box: np.ndarray, theta: float) -> dict:
@@ -713,18 +734,7 @@ class PoseEstimator:
         p = self.predict(crop)  # the crop's pixels
         mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
         kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
-        est = keypoints_to_pose(
-            kp,
-            self.info.keypoints_3d,
-            K,
-            valid=p["valid"],
-            confidence=p["confidence"],
-            covariance=cov,
-            spec=self.pnp_spec,
-            min_confidence=self.min_confidence,
-            mask_pixels=mask_px,
-            min_mask_pixels=self.min_mask_pixels,
-        )
+        est = self._solve(kp, K, p, cov, mask_px)
         timings = {"crop": 1e3 * (t2 - t1), **p["timings"], "pnp": 1e3 * est.time_pnp_s}
         return {"A": A, "p": p, "kp": kp, "cov": cov, "mask_px": mask_px, "est": est, "timings": timings}
 
@@ -744,18 +754,7 @@ class PoseEstimator:
         mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
-        est = keypoints_to_pose(
-            p["keypoints"],
-            self.info.keypoints_3d,
-            scale.camera_to_network(K),
-            valid=p["valid"],
-            confidence=p["confidence"],
-            covariance=p["covariance"],
-            spec=self.pnp_spec,
-            min_confidence=self.min_confidence,
-            mask_pixels=mask_px,
-            min_mask_pixels=self.min_mask_pixels,
-        )
+        est = self._solve(p["keypoints"], scale.camera_to_network(K), p, p["covariance"], mask_px)
         f = self._to_frame(p, scale)
         err = est.reprojection_error
         if est.success and not scale.identity:  # in the frame's pixels
@@ -770,18 +769,4 @@ class PoseEstimator:
         timings["pnp"] = 1e3 * est.time_pnp_s
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         extra = {} if scale.identity else {"network_size": list(scale.network)}
-        return PoseResult(
-            R=est.R,
-            t=est.t,
-            keypoints=f["keypoints"],
-            confidences=f["confidence"],
-            status=est.status,
-            timings=timings,
-            covariances=f["covariance"],
-            valid=f["valid"],
-            used=est.used,
-            reprojection_error=err,
-            mask_pixels=mask_px,
-            message=est.message,
-            extra=extra,
-        )
+        return self._result(est, f["keypoints"], f["covariance"], f, mask_px, timings, extra, err)
