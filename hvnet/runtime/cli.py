@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hvnet.geometry.zoom import ROLL_PASSES
+
 __all__ = [
     "main",
     "IMAGE_EXTENSIONS",
@@ -190,6 +192,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-weights", action="store_true", help="the variant without the covariance weights")
     ap.add_argument("--refine", action="store_true", help="the variant with LM refinement (with --no-weights)")
     ap.add_argument("--ransac", action="store_true", help="the variant with RANSAC PnP over the keypoints")
+    ap.add_argument(
+        "--roll-passes",
+        type=int,
+        default=ROLL_PASSES,
+        help=f"a roll-normalised zoom-in model: at most this many turned passes (default {ROLL_PASSES}; 1: one)",
+    )
     return ap
 
 
@@ -238,6 +246,7 @@ def _open_estimator(args):
         weighted=False if args.no_weights else None,
         refine=True if args.refine else None,
         ransac=True if args.ransac else None,
+        roll_passes=args.roll_passes,
     )
 
 

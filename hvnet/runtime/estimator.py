@@ -74,6 +74,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
+from hvnet.common.jsonio import json_ready
 from hvnet.geometry import project
 from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
 from hvnet.pose.localize import Localization, localize_frame
@@ -178,24 +179,32 @@ class PoseResult:
         return self.box_source == "track"
 
     def to_dict(self) -> dict:
-        """JSON-ready (lists, floats; ``R_m2c`` / ``t_m2c`` null when there is no pose)."""
+        """JSON-ready (lists, floats; ``R_m2c`` / ``t_m2c`` null when there is no pose; ``extra`` when
+        there is any: the crop scale, the localiser's score, a roll-normalised file's ``roll_deg`` and
+        ``roll_passes``, a shrunk frame's ``network_size``)."""
 
         def arr(a):
             return None if a is None else np.asarray(a).tolist()
 
-        return {
-            "status": self.status,
-            "message": self.message,
-            "R_m2c": arr(self.R),
-            "t_m2c": arr(self.t),
-            "reprojection_error_px": None if not math.isfinite(self.reprojection_error) else self.reprojection_error,
-            "keypoints": arr(self.keypoints),
-            "confidences": arr(self.confidences),
-            "valid": arr(self.valid),
-            "used": arr(self.used),
-            "mask_pixels": int(self.mask_pixels),
-            "timings_ms": {k: round(float(v), 3) for k, v in self.timings.items()},
-        } | ({} if self.box_source is None else {"box": arr(self.box), "box_source": self.box_source})
+        return (
+            {
+                "status": self.status,
+                "message": self.message,
+                "R_m2c": arr(self.R),
+                "t_m2c": arr(self.t),
+                "reprojection_error_px": None
+                if not math.isfinite(self.reprojection_error)
+                else self.reprojection_error,
+                "keypoints": arr(self.keypoints),
+                "confidences": arr(self.confidences),
+                "valid": arr(self.valid),
+                "used": arr(self.used),
+                "mask_pixels": int(self.mask_pixels),
+                "timings_ms": {k: round(float(v), 3) for k, v in self.timings.items()},
+            }
+            | ({} if self.box_source is None else {"box": arr(self.box), "box_source": self.box_source})
+            | ({"extra": json_ready(self.extra)} if self.extra else {})
+        )
 
 
 def _quiet_run():

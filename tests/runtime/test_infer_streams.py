@@ -161,3 +161,22 @@ def test_list_images_sorts_by_name(tmp_path):
     for name in ("b.PNG", "a.jpg", "c.txt", "10.png", "2.png"):
         (tmp_path / name).write_bytes(b"")
     assert [p.name for p in list_images(tmp_path)] == ["10.png", "2.png", "a.jpg", "b.PNG"]
+
+
+def test_roll_passes_reaches_a_roll_normalised_file_and_is_checked(files, capsys, tmp_path):
+    """--roll-passes caps the turned passes of a roll-normalised file (each JSON line's extra says how many
+    ran and the crop's turn); 0 is a usage error naming the flag's argument."""
+    zoom = {"size": 64, "padding": 0.5, "roll_axis": [1.0, 0.0, 0.0]}
+    model = write_zoom_dot_model(tmp_path / "roll.onnx", zoom=zoom)
+    passes = {}
+    for n in (1, 3):
+        code, out, err = run(capsys, "--model", model, "--images", files["frames"], "--roll-passes", n)
+        assert code == EXIT_OK, err
+        lines = lines_of(out)
+        ok = [d for d in lines if d["status"] == "ok"]
+        assert len(ok) == 4 and all("roll_deg" in d["extra"] and "crop_scale" in d["extra"] for d in ok)
+        passes[n] = [d["extra"]["roll_passes"] for d in ok]
+        assert all(1 <= p <= n + 1 for p in passes[n])
+    assert max(passes[1]) == 2  # the rotation-blind dot graph: its plain crop asks for a turn
+    code, out, err = run(capsys, "--model", model, "--images", files["frames"], "--roll-passes", 0)
+    assert code == EXIT_USAGE and out == "" and "roll_passes" in err
