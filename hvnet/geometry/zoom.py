@@ -41,7 +41,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from hvnet.common.checks import check_camera_matrix, check_int
+from hvnet.common.checks import check_camera_matrix, check_int, is_real_number
 from hvnet.geometry.rotations import rot_z
 
 __all__ = [
@@ -108,12 +108,9 @@ def check_zoom_entry(zoom, name: str = "zoom") -> dict:
     if not isinstance(zoom, Mapping) or not {"size", "padding"} <= set(zoom) <= keys:
         raise ValueError(f"{name}: expected {{'size': S, 'padding': p[, 'roll_axis': [x, y, z]]}}, got {zoom!r}")
     size = check_int(zoom["size"], f"{name}.size", ZOOM_MIN_SIZE)
-    try:
-        padding = float(zoom["padding"])
-    except (TypeError, ValueError):
-        padding = math.nan
-    if isinstance(zoom["padding"], bool) or not (math.isfinite(padding) and padding >= 0.0):
+    if not (is_real_number(zoom["padding"]) and zoom["padding"] >= 0):
         raise ValueError(f"{name}.padding: expected a finite number >= 0, got {zoom['padding']!r}")
+    padding = float(zoom["padding"])
     axis = check_roll_axis(zoom.get("roll_axis"), f"{name}.roll_axis")
     return {"size": size, "padding": padding} | ({} if axis is None else {"roll_axis": [float(v) for v in axis]})
 
@@ -258,9 +255,7 @@ def derotation_deg(R_m2c, axis) -> float | None:
 
 def check_roll_passes(n, name: str = "roll_passes") -> int:
     """A number of turned passes, an int >= 1; else ValueError naming ``name``."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or int(n) < 1:
-        raise ValueError(f"{name}: expected an integer >= 1 (turned passes of roll normalisation), got {n!r}")
-    return int(n)
+    return check_int(n, name, 1)
 
 
 def roll_settled(theta_deg: float, turn_deg: float, tol_deg: float = ROLL_SETTLED_DEG) -> bool:
