@@ -13,7 +13,8 @@ precision: fp32             # fp32 | int8 (onnxruntime QDQ U8S8, the fp32 graph 
 input_format: uint8         # uint8: RGB 0-255, normalisation in the graph | float32: RGB in [0, 1]
 opset: 18                   # >= 18
 include_voting: true        # hvnet variant: false exports only mask / vectors / heatmaps
-dynamic: true               # symbolic batch, height, width; false: fixed to the parity images (batch 1)
+dynamic: true               # symbolic batch, height, width (zoom-in: symbolic batch at the fixed crop and localiser
+                            # sizes); false: fixed to the parity images (batch 1; whole-frame models only)
 example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)
 mesh: null                  # PLY (mm) for the overlay's 3D box (default: the dataset's or the built-in object's);
                             # also rendered for parity when no dataset has images of the object

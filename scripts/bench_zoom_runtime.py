@@ -15,7 +15,8 @@ What is timed (median of ``--repeats`` calls after ``--warmup``, frames/s = call
   tracks: random weights give no pose to track from);
 * the stages: pass 1 (the graph with the 120×160 frame and a dummy crop), pass 2 (the 128×128
   crop and a dummy frame), the graph on two dummies (what the dummy branch of either pass costs at
-  most), each with the runtime's empty-batch dummy (0, 3, 2, 2) and with a black 2×2 image, and
+  most), each with the runtime's empty-batch dummy (0, 3, h, w) and with one black image of the
+  input's fixed size (what the runtime's fallback for a graph that refused an empty batch costs), and
   the runtime's own steps (``localize`` / ``crop`` / ``network`` / ``pnp``);
 * the FLOP floor: the networks' GFLOP (``torch.utils.flop_counter``, convolutions) ÷ this
   machine's dense-convolution rate in onnxruntime fp32 (:func:`hvnet.benchmarks.inference.dense_conv_rate`),
@@ -173,23 +174,24 @@ def main(argv=None) -> dict:
         loc_out = info.localizer.output
         crop_outs = [o for o in outs if o != loc_out]
         stages = {}
-        for batch, what in ((0, "empty-batch"), (1, "2×2")):
-            d = np.zeros((batch, 3, 2, 2), np.uint8)
+        for batch, what in ((0, "empty-batch"), (1, "one black image")):
+            dc = np.zeros((batch, 3, S, S), np.uint8)  # the file's fixed input sizes
+            df = np.zeros((batch, 3, *loc_size), np.uint8)
             runs = {
                 f"pass 1: localiser + {what} dummy crop": (
                     f"{loc_size[0]}x{loc_size[1]}",
                     gflop_loc,
-                    lambda d=d: sess.run([loc_out], {frame_in: small, crop_in: d}),
+                    lambda dc=dc: sess.run([loc_out], {frame_in: small, crop_in: dc}),
                 ),
                 f"pass 2: HVNet + Hough + {what} dummy frame": (
                     f"{S}x{S}",
                     gflop_crop,
-                    lambda d=d: sess.run(crop_outs, {crop_in: crop, frame_in: d}),
+                    lambda df=df: sess.run(crop_outs, {crop_in: crop, frame_in: df}),
                 ),
                 f"the graph on two {what} dummies": (
                     "dummies",
-                    0.0,
-                    lambda d=d: sess.run(outs, {crop_in: d, frame_in: d}),
+                    gflop_loc + gflop_crop if batch else 0.0,
+                    lambda dc=dc, df=df: sess.run(outs, {crop_in: dc, frame_in: df}),
                 ),
             }
             for name, (inp, g, fn) in runs.items():

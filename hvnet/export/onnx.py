@@ -9,8 +9,9 @@ and :class:`Int8Options` (quantisation).  One call:
    :class:`ModelDescription`); the object becomes an :class:`hvnet.pose.ObjectInfo`;
 2. exports :class:`~hvnet.export.graph.InferenceGraph` with ``torch.onnx.export(dynamo=True)``,
    opset ≥ 18, weights embedded (no external data), **dynamic batch, height and width**
-   (traced with a batch of ``example_batch ≥ 2``; the file's input shape is checked to be
-   symbolic — the exporter has been seen to fix the batch to 1 silently);
+   (a zoom-in graph: dynamic batch at its fixed input sizes, below; traced with a batch of
+   ``example_batch ≥ 2``; the file's input shape is checked to be symbolic — the exporter has
+   been seen to fix the batch to 1 silently);
 3. writes the metadata of :mod:`hvnet.runtime.metadata` (keypoints, object, input size,
    normalisation, camera and the image size it belongs to, voting — a PVNet graph's every
    RANSAC parameter —, config, version, …) so the runtime needs nothing else;
@@ -26,17 +27,19 @@ and :class:`Int8Options` (quantisation).  One call:
    networks run in half precision (for GPUs), checked against fp32 with ``atol_fields``
    (default 2e-2).
 
-**Zoom-in checkpoints** (``ckpt["zoom"]`` set, ``model.localizer`` present) export to one file
-too (:class:`~hvnet.export.graph.ZoomInferenceGraph`): the keypoint branch on S×S crops (input
+**Zoom-in checkpoints** (``ckpt["zoom"]`` set, ``model.localizer`` present) export to one file too
+(:class:`~hvnet.export.graph.ZoomInferenceGraph`): the keypoint branch on S×S crops (input
 ``image``) and the localiser on the frame at its input size (input ``frame``, output
-``loc_logits``), two independent branches of one graph; it must be dynamic (each runtime pass
-feeds the other input a dummy, an empty batch).  The metadata adds ``zoom``, ``localizer`` and
-``track_points_3d`` (:mod:`hvnet.runtime.metadata`, format version 2).  Its parity images are
-whole frames with the object's box (a dataset's visible ground-truth masks, or renders): the
-keypoint branch is checked on the crops of those boxes, made as training and the runtime make
-them (:func:`hvnet.runtime.zoom.crop_frame`), the localiser on the frames resized to its input;
-int8 calibrates on crops and frames of further images.  A checkpoint without ``zoom`` exports
-as a whole-frame model (a localiser it may hold is left out).
+``loc_logits``), two independent branches of one graph; its batch must be dynamic (each runtime
+pass feeds the other input a dummy, an empty batch), its sizes are fixed: S×S and the localiser's
+input size are the only sizes the runtime feeds it, and symbolic sizes made the trace ~2.5×
+slower. The metadata adds ``zoom``, ``localizer`` and ``track_points_3d``
+(:mod:`hvnet.runtime.metadata`, format version 2). Its parity images are whole frames with the
+object's box (a dataset's visible ground-truth masks, or renders): the keypoint branch is checked
+on the crops of those boxes, made as training and the runtime make them
+(:func:`hvnet.runtime.zoom.crop_frame`), the localiser on the frames resized to its input; int8
+calibrates on crops and frames of further images. A checkpoint without ``zoom`` exports as a
+whole-frame model (a localiser it may hold is left out).
 
 Export takes tens of seconds even for a tiny model (the dynamic-shape trace); the
 parity check costs one torch and one onnxruntime pass over the parity images.
@@ -121,8 +124,9 @@ class GraphOptions:
     runtime); None: the checkpoint's own class.  precision: ``"fp32"`` | ``"int8"`` | ``"fp16"``.
     input_format: ``"uint8"`` RGB 0–255 or ``"float32"`` RGB in [0, 1].  opset: ≥ :data:`MIN_OPSET`.
     include_voting: the HVNet graph ends with the voting (False: only the fields).
-    dynamic: symbolic batch / height / width; False: fixed to the parity images' size and
-    batch 1 (a fixed camera; the trace is several times faster).  example_batch: the trace
+    dynamic: symbolic batch / height / width (a zoom-in graph: symbolic batch at its fixed crop
+    and localiser sizes); False: fixed to the parity images' size and batch 1 (a fixed camera;
+    the trace is several times faster; not for zoom-in graphs).  example_batch: the trace
     batch of a dynamic graph (≥ 2: a batch of 1 lets the exporter fix it).
     """
 
@@ -544,17 +548,21 @@ def _model_vertices(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str
 
 
 def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True, example_frame=None):
-    """torch.onnx.export (dynamo) with dynamic batch / height / width (or the example's static
-    shape) → onnx.ModelProto.  example_frame: a zoom-in graph's second input (``frame``), with its
-    own dynamic batch / height / width."""
+    """torch.onnx.export (dynamo) → onnx.ModelProto.  dynamic: a whole-frame graph gets a symbolic
+    batch, height and width; a zoom-in graph (``example_frame``: its second input, ``frame``) a
+    symbolic batch on both inputs and the fixed sizes the runtime always feeds it (the S×S crop,
+    the localiser's input size), which traces ~2.5× faster than symbolic sizes (the exporter's
+    symbolic-shape reasoning is most of an export's time).  False: the example's static shape."""
 
-    def dims(prefix: str) -> dict:
+    def dims(prefix: str, spatial: bool) -> dict:
         D = torch.export.Dim
-        return {0: D(f"{prefix}batch", min=1), 2: D(f"{prefix}height", min=2), 3: D(f"{prefix}width", min=2)}
+        batch = {0: D(f"{prefix}batch", min=1)}
+        return batch | ({2: D(f"{prefix}height", min=2), 3: D(f"{prefix}width", min=2)} if spatial else {})
 
-    names = ["image"] if example_frame is None else ["image", FRAME_INPUT]
-    args = (example,) if example_frame is None else (example, example_frame)
-    shapes = {"image": dims("")} | ({} if example_frame is None else {FRAME_INPUT: dims(f"{FRAME_INPUT}_")})
+    zoom = example_frame is not None
+    names = ["image"] if not zoom else ["image", FRAME_INPUT]
+    args = (example,) if not zoom else (example, example_frame)
+    shapes = {"image": dims("", not zoom)} | ({FRAME_INPUT: dims(f"{FRAME_INPUT}_", False)} if zoom else {})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         prog = torch.onnx.export(
@@ -572,14 +580,27 @@ def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True, examp
     return prog.model_proto
 
 
-def _check_dynamic(proto) -> list:
-    """The first input's shape; every input's batch, height and width must be symbolic."""
+def _check_dynamic(proto, sizes: Sequence | None = None) -> list:
+    """The first input's shape.  Every input's batch must be symbolic; sizes None: its height and
+    width too (a whole-frame graph), else the (h, w) of each input in order (a zoom-in graph)."""
     shapes = [[d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in proto.graph.input]
-    for name, shape in zip((i.name for i in proto.graph.input), shapes, strict=True):
-        if len(shape) != 4 or any(not isinstance(shape[i], str) or not shape[i] for i in (0, 2, 3)) or shape[1] != 3:
+    names = [i.name for i in proto.graph.input]
+    if sizes is not None and len(sizes) != len(shapes):
+        raise RuntimeError(f"export: the ONNX graph has the inputs {names}, expected {len(sizes)}")
+    for k, (name, shape) in enumerate(zip(names, shapes, strict=True)):
+        symbolic = (0, 2, 3) if sizes is None else (0,)
+        ok = len(shape) == 4 and shape[1] == 3 and all(isinstance(shape[i], str) and shape[i] for i in symbolic)
+        if ok and sizes is not None:
+            ok = [shape[2], shape[3]] == [int(v) for v in sizes[k]]
+        if not ok:
+            want = (
+                "batch, height and width must be symbolic"
+                if sizes is None
+                else f"the batch must be symbolic and the size {tuple(int(v) for v in sizes[k])}"
+            )
             raise RuntimeError(
-                f"export: the ONNX input {name!r} shape came out as {shape}; batch, height and width must be "
-                "symbolic (the exporter specialised a dimension)"
+                f"export: the ONNX input {name!r} shape came out as {shape}; {want} "
+                "(the exporter specialised a dimension)"
             )
     return shapes[0]
 
@@ -935,7 +956,8 @@ def _export(
     example = _example_input(x_all, graph)
     example_frame = None if imgs.frames is None else _example_input(as_batch(imgs.frames), graph)
     proto = _trace(module, example, graph.opset, graph.dynamic, example_frame)
-    shape = _check_dynamic(proto) if graph.dynamic else [int(v) for v in example.shape]
+    sizes = None if example_frame is None else [example.shape[2:], example_frame.shape[2:]]
+    shape = _check_dynamic(proto, sizes) if graph.dynamic else [int(v) for v in example.shape]
     bbox, bbox_src = _bbox_3d(src.obj, plan.models_root, mesh)
     track = None if src.zoom is None else _track_points(src.obj, plan.models_root, mesh)
     src = replace(src, obj=replace(src.obj, bbox_3d=bbox))

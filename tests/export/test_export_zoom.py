@@ -38,13 +38,15 @@ def fresh():
     return got
 
 
-def test_one_file_two_dynamic_inputs_and_the_zoom_metadata(zoom_export):
+def test_one_file_two_inputs_with_a_dynamic_batch_and_the_zoom_metadata(zoom_export):
     fp32 = zoom_export.fp32_path
     m = onnx.load(str(fp32))
     assert [i.name for i in m.graph.input] == ["image", "frame"]
-    for i in m.graph.input:
+    # a symbolic batch on both inputs (a pass feeds the unused one an empty batch), the sizes fixed
+    # to the only ones the runtime feeds: the S×S crop and the localiser's input
+    for i, size in zip(m.graph.input, [(ZOOM["size"],) * 2, LOC_SIZE], strict=True):
         dims = [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim]
-        assert dims[1] == 3 and all(isinstance(dims[k], str) and dims[k] for k in (0, 2, 3)), dims
+        assert isinstance(dims[0], str) and dims[0] and dims[1:] == [3, *size], dims
         assert i.type.tensor_type.elem_type == onnx.TensorProto.UINT8
     assert [o.name for o in m.graph.output] == [*HVNET_OUTPUTS, "loc_logits"]
     info = read_metadata(fp32)
@@ -89,6 +91,8 @@ def test_runtime_on_the_zoom_file_is_the_torch_pipeline(zoom_export, zoom_ckpt, 
     pose = keypoints_to_pose with the frame's K on those."""
     model = build_model(load_checkpoint(zoom_ckpt))
     est = PoseEstimator(zoom_export.fp32_path, threads=1, min_mask_pixels=0, pnp="epnp")
+    # the input a pass does not use gets an empty batch of its fixed size: it costs no network pass
+    assert est.dummy_shapes == {"image": (0, 3, ZOOM["size"], ZOOM["size"]), "frame": (0, 3, *LOC_SIZE)}
     K = fresh.camera_K
     found = compared = 0
     for frame, box in zip(fresh.images, fresh.boxes, strict=True):
