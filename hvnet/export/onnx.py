@@ -908,7 +908,7 @@ def export_onnx(
     variant = _variant(src.model, graph.variant)
     if src.zoom is not None and not graph.dynamic:
         raise ValueError(
-            "dynamic: a zoom-in export must have dynamic shapes (each runtime pass feeds the graph "
+            "dynamic: a zoom-in export must have a dynamic batch (each runtime pass feeds the graph "
             "input it does not use an empty-batch dummy; a static graph would run both networks every pass)"
         )
     plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)

@@ -155,7 +155,7 @@ def test_int8_zoom_file_calibrated_on_crops_and_frames_loads_and_runs(zoom_expor
 
 
 def test_zoom_export_refusals(zoom_ckpt, tmp_path):
-    with pytest.raises(ValueError, match="dynamic: a zoom-in export"):
+    with pytest.raises(ValueError, match="dynamic: a zoom-in export must have a dynamic batch"):
         export_onnx(zoom_ckpt, tmp_path / "x.onnx", graph=GraphOptions(dynamic=False), progress=False)
     frames = [np.zeros((*SIZE, 3), np.uint8)]
     with pytest.raises(ValueError, match="boxes: a zoom-in export's given frames need"):
