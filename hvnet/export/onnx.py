@@ -32,11 +32,11 @@ and :class:`Int8Options` (quantisation).  One call:
 ``image``) and the localiser on the frame at its input size (input ``frame``, output
 ``loc_logits``), two independent branches of one graph; its batch must be dynamic (each runtime
 pass feeds the other input a dummy, an empty batch), its sizes are fixed: S×S and the localiser's
-input size are the only sizes the runtime feeds it, and symbolic sizes made the trace ~2.5×
-slower. The metadata adds ``zoom``, ``localizer`` and ``track_points_3d``
-(:mod:`hvnet.runtime.metadata`, format version 2). Its parity images are whole frames with the
-object's box (a dataset's visible ground-truth masks, or renders): the keypoint branch is checked
-on the crops of those boxes, made as training and the runtime make them
+input size are the only sizes the runtime feeds it, and symbolic sizes made the trace several
+times slower (``scripts/bench_export.py``). The metadata adds ``zoom``, ``localizer`` and
+``track_points_3d`` (:mod:`hvnet.runtime.metadata`, format version 2). Its parity images are whole
+frames with the object's box (a dataset's visible ground-truth masks, or renders): the keypoint
+branch is checked on the crops of those boxes, made as training and the runtime make them
 (:func:`hvnet.runtime.zoom.crop_frame`), the localiser on the frames resized to its input; int8
 calibrates on crops and frames of further images. A checkpoint without ``zoom`` exports as a
 whole-frame model (a localiser it may hold is left out).
@@ -547,12 +547,14 @@ def _model_vertices(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str
 # ----------------------------------------------------------------------------- graph and file
 
 
-def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True, example_frame=None):
+def trace_onnx(graph, example: torch.Tensor, opset: int, dynamic: bool = True, example_frame=None, symbolic_sizes=None):
     """torch.onnx.export (dynamo) → onnx.ModelProto.  dynamic: a whole-frame graph gets a symbolic
     batch, height and width; a zoom-in graph (``example_frame``: its second input, ``frame``) a
     symbolic batch on both inputs and the fixed sizes the runtime always feeds it (the S×S crop,
-    the localiser's input size), which traces ~2.5× faster than symbolic sizes (the exporter's
-    symbolic-shape reasoning is most of an export's time).  False: the example's static shape."""
+    the localiser's input size), which traces several times faster than symbolic sizes (the
+    exporter's symbolic-shape reasoning is most of an export's time; ``scripts/bench_export.py``).
+    False: the example's static shape.  symbolic_sizes: None (the rule above), or True / False
+    for every input (the benchmark's comparison)."""
 
     def dims(prefix: str, spatial: bool) -> dict:
         D = torch.export.Dim
@@ -560,9 +562,10 @@ def _trace(graph, example: torch.Tensor, opset: int, dynamic: bool = True, examp
         return batch | ({2: D(f"{prefix}height", min=2), 3: D(f"{prefix}width", min=2)} if spatial else {})
 
     zoom = example_frame is not None
+    spatial = not zoom if symbolic_sizes is None else bool(symbolic_sizes)
     names = ["image"] if not zoom else ["image", FRAME_INPUT]
     args = (example,) if not zoom else (example, example_frame)
-    shapes = {"image": dims("", not zoom)} | ({FRAME_INPUT: dims(f"{FRAME_INPUT}_", False)} if zoom else {})
+    shapes = {"image": dims("", spatial)} | ({FRAME_INPUT: dims(f"{FRAME_INPUT}_", spatial)} if zoom else {})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         prog = torch.onnx.export(
@@ -955,7 +958,7 @@ def _export(
     x_all = as_batch(imgs.parity)
     example = _example_input(x_all, graph)
     example_frame = None if imgs.frames is None else _example_input(as_batch(imgs.frames), graph)
-    proto = _trace(module, example, graph.opset, graph.dynamic, example_frame)
+    proto = trace_onnx(module, example, graph.opset, graph.dynamic, example_frame)
     sizes = None if example_frame is None else [example.shape[2:], example_frame.shape[2:]]
     shape = _check_dynamic(proto, sizes) if graph.dynamic else [int(v) for v in example.shape]
     bbox, bbox_src = _bbox_3d(src.obj, plan.models_root, mesh)

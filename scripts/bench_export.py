@@ -1,0 +1,111 @@
+#!/usr/bin/env python
+"""What an ONNX export's trace costs, by the input shapes it is traced with: the default full-size
+zoom-in HVNet (configs/model/hvnet.yaml + its localiser, data.zoom's 128×128 crop; random weights:
+a trace does not depend on them) through ``torch.onnx.export(dynamo=True)`` as
+:func:`hvnet.export.onnx.trace_onnx` does it, once per shape mode:
+
+* zoom-in graph, symbolic batch at the fixed crop and localiser sizes (what ``hvnet export`` writes);
+* zoom-in graph, symbolic batch, height and width on both inputs (what it wrote before);
+* zoom-in graph, static shapes (batch 2: the floor of the trace's cost);
+* the whole-frame graph (keypoint branch alone) at the crop's size, symbolic batch, height and width
+  (what a whole-frame checkpoint's export traces).
+
+Each row: the trace's wall time (one run each, in this order, in one process, after an untimed
+static trace that pays the exporter's one-time setup) and the graph's node count.  Prints a
+Markdown table with the machine (docs/BENCHMARKS.md, "Export trace time").
+
+    python scripts/bench_export.py              # the default model (several minutes)
+    python scripts/bench_export.py --quick      # narrow heads, 64×64 crop (a smoke run)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from hvnet.common.config import load_config
+from hvnet.common.machine import machine_info
+from hvnet.common.plain import to_plain
+from hvnet.common.tables import markdown_table
+from hvnet.data.objects import builtin_object
+from hvnet.export.graph import InferenceGraph, ZoomInferenceGraph
+from hvnet.export.onnx import MIN_OPSET, trace_onnx
+from hvnet.models import HVNet
+
+
+def build_model(quick: bool) -> tuple[HVNet, int]:
+    """The default HVNet of configs/model/hvnet.yaml with its localiser and data.zoom's crop size, or
+    (quick) a tiny one; random weights."""
+    c = load_config("train", ["model=hvnet"])
+    kwargs = to_plain(c.model, "model")
+    size = int(to_plain(c.data.zoom["size"], "size"))
+    for key in ("_target_", "keypoints_3d"):
+        kwargs.pop(key)
+    if quick:
+        kwargs.update(
+            stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+            confidence={"channels": [8, 8, 8, 8]},
+            localizer={"input_size": [30, 40], "channels": [8, 8, 16]},
+        )
+        size = 64
+    torch.manual_seed(0)
+    ring = builtin_object("docking_ring")
+    return HVNet(**kwargs, keypoints_3d=ring.keypoints_3d).eval(), size
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="narrow heads, 64x64 crop (smoke run)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads while tracing")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()[0]
+    model, S = build_model(args.quick)
+    loc = tuple(model.localizer.input_size)
+    crop = torch.zeros(2, 3, S, S, dtype=torch.uint8)
+    frame = torch.zeros(2, 3, *loc, dtype=torch.uint8)
+    zoom_graph = ZoomInferenceGraph(model).eval()
+    whole_graph = InferenceGraph(model).eval()
+    modes = [
+        ("zoom-in, symbolic batch, fixed sizes (hvnet export)", zoom_graph, frame, True, None),
+        ("zoom-in, symbolic batch, height and width (before)", zoom_graph, frame, True, True),
+        ("zoom-in, static (batch 2)", zoom_graph, frame, False, None),
+        ("whole-frame graph, symbolic batch, height and width", whole_graph, None, True, None),
+    ]
+    with torch.no_grad():  # untimed: the exporter's one-time setup (registries, decompositions) is paid here
+        trace_onnx(zoom_graph, crop, MIN_OPSET, False, frame)
+    rows = []
+    for name, graph, example_frame, dynamic, symbolic in modes:
+        t = time.perf_counter()
+        with torch.no_grad():
+            proto = trace_onnx(graph, crop, MIN_OPSET, dynamic, example_frame, symbolic_sizes=symbolic)
+        seconds = time.perf_counter() - t
+        shapes = [[d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in proto.graph.input]
+        rows.append({"graph": name, "trace_s": seconds, "nodes": len(proto.graph.node), "inputs": shapes})
+        print(f"{name}: {seconds:.1f} s", flush=True)
+    machine = machine_info()
+    base = rows[0]["trace_s"]
+    what = "tiny" if args.quick else "default"
+    print(f"\n# Export trace time: {what} HVNet, crop {S}x{S}, localiser {loc[0]}x{loc[1]}")
+    print(
+        f"Machine: {machine['cpu']}, {machine['cores']} cores; torch {torch.__version__}, {args.threads} thread(s); "
+        f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after\n"
+    )
+    table = [
+        [r["graph"], f"{r['trace_s']:.1f}", f"{r['trace_s'] / base:.2f}", str(r["nodes"]), str(r["inputs"])]
+        for r in rows
+    ]
+    print(markdown_table(["graph", "trace s", "÷ hvnet export's", "nodes", "input shapes"], table))
+    if args.json is not None:
+        args.json.write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
