@@ -28,34 +28,11 @@ from pathlib import Path
 
 import torch
 
-from hvnet.common.config import load_config
+from hvnet.benchmarks.models import default_zoom_hvnet
 from hvnet.common.machine import machine_info
-from hvnet.common.plain import to_plain
 from hvnet.common.tables import markdown_table
-from hvnet.data.objects import builtin_object
 from hvnet.export.graph import InferenceGraph, ZoomInferenceGraph
 from hvnet.export.onnx import MIN_OPSET, trace_onnx
-from hvnet.models import HVNet
-
-
-def build_model(quick: bool) -> tuple[HVNet, int]:
-    """The default HVNet of configs/model/hvnet.yaml with its localiser and data.zoom's crop size, or
-    (quick) a tiny one; random weights."""
-    c = load_config("train", ["model=hvnet"])
-    kwargs = to_plain(c.model, "model")
-    size = int(to_plain(c.data.zoom["size"], "size"))
-    for key in ("_target_", "keypoints_3d"):
-        kwargs.pop(key)
-    if quick:
-        kwargs.update(
-            stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
-            confidence={"channels": [8, 8, 8, 8]},
-            localizer={"input_size": [30, 40], "channels": [8, 8, 16]},
-        )
-        size = 64
-    torch.manual_seed(0)
-    ring = builtin_object("docking_ring")
-    return HVNet(**kwargs, keypoints_3d=ring.keypoints_3d).eval(), size
 
 
 def main(argv=None) -> list[dict]:
@@ -66,7 +43,8 @@ def main(argv=None) -> list[dict]:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()[0]
-    model, S = build_model(args.quick)
+    model, zoom = default_zoom_hvnet(args.quick)
+    S = int(zoom["size"])
     loc = tuple(model.localizer.input_size)
     crop = torch.zeros(2, 3, S, S, dtype=torch.uint8)
     frame = torch.zeros(2, 3, *loc, dtype=torch.uint8)

@@ -41,10 +41,8 @@ import numpy as np
 import torch
 
 from hvnet.benchmarks.inference import dense_conv_rate
-from hvnet.benchmarks.models import count_flops
-from hvnet.common.config import load_config
+from hvnet.benchmarks.models import count_flops, default_zoom_hvnet
 from hvnet.common.machine import machine_info
-from hvnet.common.plain import to_plain
 from hvnet.data.objects import builtin_object
 from hvnet.export import ModelDescription, ParityOptions, export_onnx
 from hvnet.export.images import load_planned_frames, plan_images
@@ -58,22 +56,9 @@ TARGETS = {"localise + estimate": 4.0, "tracking": 6.0}  # frames/s
 
 def build_model(quick: bool) -> tuple[HVNet, dict]:
     """The default model of configs/model/hvnet.yaml (+ its localiser) and data.zoom's crop, or (quick)
-    a tiny one; random weights, every pixel object (module docstring)."""
-    c = load_config("train", ["model=hvnet"])
-    kwargs = to_plain(c.model, "model")
-    zoom = {k: to_plain(c.data.zoom[k], k) for k in ("size", "padding")}
-    for key in ("_target_", "keypoints_3d"):
-        kwargs.pop(key)
-    if quick:
-        kwargs.update(
-            stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
-            confidence={"channels": [8, 8, 8, 8]},
-            localizer={"input_size": [30, 40], "channels": [8, 8, 16]},
-        )
-        zoom["size"] = 64
-    ring = builtin_object("docking_ring")
-    torch.manual_seed(0)
-    model = HVNet(**kwargs, keypoints_3d=ring.keypoints_3d).eval()
+    a tiny one (:func:`hvnet.benchmarks.models.default_zoom_hvnet`); random weights, every pixel
+    object (module docstring)."""
+    model, zoom = default_zoom_hvnet(quick)
     with torch.no_grad():
         n = model.stage1.seg_channels
         model.stage1.head.weight[:n] = 0.0

@@ -60,7 +60,7 @@ import torch
 from hvnet.common.machine import machine_info
 from hvnet.common.tables import rows_table
 from hvnet.data.dataset import batch_heatmaps, batch_vector_field
-from hvnet.models import ConfidenceNet, VectorFieldStage
+from hvnet.models import ConfidenceNet, HVNet, VectorFieldStage
 from hvnet.voting import hough_voting, ransac_voting
 
 __all__ = [
@@ -80,6 +80,32 @@ __all__ = [
 ]
 
 # ----------------------------------------------------------------------------- measurement helpers
+
+
+def default_zoom_hvnet(quick: bool = False):
+    """The default full-size HVNet of ``configs/model/hvnet.yaml`` with its localiser, for the docking
+    ring, and ``data.zoom``'s ``{"size", "padding"}`` (random weights, ``torch.manual_seed(0)``, eval
+    mode); quick: narrow decoder and confidence net, a 30×40 localiser and a 64-px crop (smoke runs).
+    The onboard benchmarks' model (``scripts/bench_zoom_runtime.py``, ``scripts/bench_export.py``)."""
+    from hvnet.common.config import load_config
+    from hvnet.common.plain import to_plain
+    from hvnet.data.objects import builtin_object
+
+    c = load_config("train", ["model=hvnet"])
+    kwargs = to_plain(c.model, "model")
+    zoom = {k: to_plain(c.data.zoom[k], k) for k in ("size", "padding")}
+    for key in ("_target_", "keypoints_3d"):
+        kwargs.pop(key)
+    if quick:
+        kwargs.update(
+            stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
+            confidence={"channels": [8, 8, 8, 8]},
+            localizer={"input_size": [30, 40], "channels": [8, 8, 16]},
+        )
+        zoom["size"] = 64
+    torch.manual_seed(0)
+    ring = builtin_object("docking_ring")
+    return HVNet(**kwargs, keypoints_3d=ring.keypoints_3d).eval(), zoom
 
 
 def count_parameters(module: torch.nn.Module) -> int:
