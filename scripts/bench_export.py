@@ -11,7 +11,9 @@ a trace does not depend on them) through ``torch.onnx.export(dynamo=True)`` as
   (what a whole-frame checkpoint's export traces).
 
 Each row: the trace's wall time (one run each, in this order, in one process, after an untimed
-static trace that pays the exporter's one-time setup) and the graph's node count.  Prints a
+static trace that pays the exporter's one-time setup), the graph's node count and what its pass 2
+costs in onnxruntime (a black crop, batch 1, the frame input an empty batch; median / min of
+``--repeats`` runs): a fixed-size graph must not run slower.  Prints a
 Markdown table with the machine (docs/BENCHMARKS.md, "Export trace time").
 
     python scripts/bench_export.py              # the default model (several minutes)
@@ -23,22 +25,46 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import time
 from pathlib import Path
 
+import numpy as np
+import onnxruntime as ort
 import torch
 
 from hvnet.benchmarks.models import default_zoom_hvnet
 from hvnet.common.machine import machine_info
 from hvnet.common.tables import markdown_table
-from hvnet.export.graph import InferenceGraph, ZoomInferenceGraph
+from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, ZoomInferenceGraph
 from hvnet.export.onnx import MIN_OPSET, trace_onnx
+
+
+def pass2_ms(proto, S: int, loc: tuple, threads: int, repeats: int) -> dict:
+    """Median / min ms of one onnxruntime pass 2 of the graph: a black S×S crop (batch 1) and, for a
+    zoom-in graph, the runtime's empty-batch dummy frame."""
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+    sess = ort.InferenceSession(proto.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    feed = {"image": np.zeros((1, 3, S, S), np.uint8)}
+    if len(sess.get_inputs()) == 2:
+        feed[FRAME_INPUT] = np.zeros((0, 3, *loc), np.uint8)
+    outs = [o.name for o in sess.get_outputs() if o.name != LOCALIZER_OUTPUT]
+    times = []
+    for i in range(3 + repeats):
+        t = time.perf_counter()
+        sess.run(outs, feed)
+        if i >= 3:
+            times.append(1e3 * (time.perf_counter() - t))
+    return {"pass2_median_ms": statistics.median(times), "pass2_min_ms": min(times)}
 
 
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="narrow heads, 64x64 crop (smoke run)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads while tracing")
+    ap.add_argument("--ort-threads", type=int, default=2, help="onnxruntime threads for the pass-2 timing")
+    ap.add_argument("--repeats", type=int, default=20, help="timed pass-2 runs (after 3 warm-up runs)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -65,7 +91,8 @@ def main(argv=None) -> list[dict]:
             proto = trace_onnx(graph, crop, MIN_OPSET, dynamic, example_frame, symbolic_sizes=symbolic)
         seconds = time.perf_counter() - t
         shapes = [[d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in proto.graph.input]
-        rows.append({"graph": name, "trace_s": seconds, "nodes": len(proto.graph.node), "inputs": shapes})
+        run = pass2_ms(proto, S, loc, args.ort_threads, args.repeats) if dynamic else {}
+        rows.append({"graph": name, "trace_s": seconds, "nodes": len(proto.graph.node), "inputs": shapes, **run})
         print(f"{name}: {seconds:.1f} s", flush=True)
     machine = machine_info()
     base = rows[0]["trace_s"]
@@ -75,11 +102,16 @@ def main(argv=None) -> list[dict]:
         f"Machine: {machine['cpu']}, {machine['cores']} cores; torch {torch.__version__}, {args.threads} thread(s); "
         f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after\n"
     )
+
+    def ms(r: dict) -> str:
+        return f"{r['pass2_median_ms']:.1f} / {r['pass2_min_ms']:.1f}" if "pass2_median_ms" in r else "–"
+
     table = [
-        [r["graph"], f"{r['trace_s']:.1f}", f"{r['trace_s'] / base:.2f}", str(r["nodes"]), str(r["inputs"])]
+        [r["graph"], f"{r['trace_s']:.1f}", f"{r['trace_s'] / base:.2f}", str(r["nodes"]), ms(r), str(r["inputs"])]
         for r in rows
     ]
-    print(markdown_table(["graph", "trace s", "÷ hvnet export's", "nodes", "input shapes"], table))
+    header = ["graph", "trace s", "÷ hvnet export's", "nodes", f"pass 2 ms median / min ({args.ort_threads} thr.)"]
+    print(markdown_table([*header, "input shapes"], table))
     if args.json is not None:
         args.json.write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
     return rows

@@ -126,11 +126,13 @@ MAX_FRAME_SIDE = 32767
 #: factor: within the training's scale augmentation (``augment.scale_range`` [0.8, 1.2]) the
 #: model takes the frame as it is, and resampling would only blur it.
 SHRINK_ABOVE = 1.25
-#: Side (px) of the dummy a zoom-in pass feeds the graph input it does not need (the trace's
-#: smallest height / width).  The graph's two branches are independent, but onnxruntime runs every
-#: node whatever the outputs asked for, so the dummy is an *empty batch* (0, 3, 2, 2): the unused
-#: branch then costs its nodes' dispatch only; a graph or execution provider that refuses an empty
-#: batch (probed when the file is opened) gets one black 2×2 image, (1, 3, 2, 2), instead
+#: Side (px) of the dummy a zoom-in pass feeds the graph input it does not need, where that input's
+#: height / width are symbolic (the trace's smallest); ``hvnet export`` writes zoom-in files with
+#: fixed sizes (the S×S crop, the localiser's input), and a fixed size is kept.  The graph's two
+#: branches are independent, but onnxruntime runs every node whatever the outputs asked for, so the
+#: dummy is an *empty batch* (0, 3, h, w): the unused branch then costs its nodes' dispatch only; a
+#: graph or execution provider that refuses an empty batch (probed when the file is opened) gets
+#: one black image, (1, 3, h, w), instead — on a fixed-size file a whole pass of the other branch
 #: (docs/BENCHMARKS.md "Zoom-in onboard runtime" measures both).
 DUMMY_SIDE = 2
 _INPUT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)"}
@@ -285,7 +287,7 @@ class PoseEstimator:
             try:
                 self.session.run(None, {**self._dummy_frame, **self._dummy_crop}, _quiet_run())
                 break
-            except Exception:  # onnxruntime's own exception types; the 2×2 image is the fallback
+            except Exception:  # onnxruntime's own exception types; one black image is the fallback
                 if batch == 1:
                     raise
         return crop
