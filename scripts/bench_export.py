@@ -26,11 +26,11 @@ import argparse
 import json
 import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 import torch
 
 from hvnet.benchmarks.models import default_zoom_hvnet
@@ -38,14 +38,16 @@ from hvnet.common.machine import machine_info
 from hvnet.common.tables import markdown_table
 from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, ZoomInferenceGraph
 from hvnet.export.onnx import MIN_OPSET, trace_onnx
+from hvnet.runtime.session import open_session
 
 
 def pass2_ms(proto, S: int, loc: tuple, threads: int, repeats: int) -> dict:
     """Median / min ms of one onnxruntime pass 2 of the graph: a black S×S crop (batch 1) and, for a
     zoom-in graph, the runtime's empty-batch dummy frame."""
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
-    sess = ort.InferenceSession(proto.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    with tempfile.TemporaryDirectory(prefix="hvnet_bench_export_") as tmp:  # the runtime's own session settings
+        path = Path(tmp) / "graph.onnx"
+        path.write_bytes(proto.SerializeToString())
+        sess = open_session(path, ["CPUExecutionProvider"], threads)[0]
     feed = {"image": np.zeros((1, 3, S, S), np.uint8)}
     if len(sess.get_inputs()) == 2:
         feed[FRAME_INPUT] = np.zeros((0, 3, *loc), np.uint8)
