@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from hvnet.apps.data import build_training_data
 from hvnet.apps.train import localizer_size, settings_from_config
@@ -82,3 +83,22 @@ def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
             json.loads((lmo_root / "test/000002/scene_camera.json").read_text())[str(first[0])]["cam_K"]
         ).reshape(3, 3),
     )
+
+
+def test_a_null_extra_entry_leaves_that_source_out(lmo_root, tmp_path, caplog):
+    """The ablation switch: ``data.extra.0=null`` trains on the real images and the fusions only (no renders
+    are made: the cache folder stays absent); a non-mapping entry is refused by name."""
+    gt = json.loads((lmo_root / "test/000002/scene_gt.json").read_text())
+    first = sorted(int(k) for k in gt)[:6]
+    ids = f"data.image_ids={override_value([[2, i] for i in first])}"
+    cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.0=null", "data.extra.1.num_samples=4")
+    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+        data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
+    assert "data.extra[0]: null, left out of training" in caplog.text
+    assert [e["images"] for e in data.split["extra_train_sources"]] == [4]
+    assert len(data.train.datasets) == 2 and len(data.train.datasets[1]) == 4
+    assert "fusion" in data.train.datasets[1].source.get_sample(0).meta
+    assert not (tmp_path / "renders").exists()
+    bad = _recipe(lmo_root, tmp_path, ids, "data.extra.0=renders")
+    with pytest.raises(ValueError, match=r"data\.extra: expected a list of data specs"):
+        build_training_data(bad.data, seed=0, localizer_size=localizer_size(bad.model))

@@ -12,6 +12,7 @@
 #   3. PVNet's cut-and-paste fusions: real instances pasted into other real frames at a random
 #      shift, K's principal point shifted with them (exact), the frame's own instance removed,
 #      other objects' instances pasted over it as occluders (hvnet.apps.renders.fusion_source).
+# Ablations drop a source by its index: data.extra.0=null (no renders), data.extra.1=null (no fusions).
 # The renders are made before training starts (2 000 renders + 100 backgrounds: ~5 min on 2 busy cores,
 # 6-8 renders/s); trainer.time_budget_min counts training only.
 defaults:

@@ -252,7 +252,8 @@ def check_data_config(cfg_data, where: str = "data") -> dict:
     Checked before anything is read or rendered, each failure a ``ValueError`` naming the key:
     ``input_size`` ([H, W] ints ≥ 1), ``sigma_px`` (> 0), ``batch_size`` (≥ 1), ``num_workers`` (≥ 0),
     ``on_error`` (skip | raise), ``val`` (``val_every`` ≥ 2, ``max_images`` ≥ 1 or null,
-    ``image_ids``), ``augment`` (:func:`augment_config`), ``extra`` (a list of mappings),
+    ``image_ids``), ``augment`` (:func:`augment_config`), ``extra`` (a list of mappings; a null
+    entry is left out, so ``data.extra.1=null`` drops one source of a recipe),
     ``keypoints_file`` (an existing file: ``FileNotFoundError``) and the numeric source keys
     (``obj_id``, ``scenes``, ``min_visib_fract``, ``image_ids``).  The dataset root is checked
     when the source is built (a debug=smoke run renders it first)."""
@@ -268,8 +269,9 @@ def check_data_config(cfg_data, where: str = "data") -> dict:
     _check_val(d.get("val"), where)
     augment_config(d.get("augment"))
     zoom_config(d.get("zoom"))
-    if not isinstance(d.get("extra") or [], list) or not all(isinstance(e, Mapping) for e in d.get("extra") or []):
-        raise ValueError(f"{where}.extra: expected a list of data specs (mappings), got {d.get('extra')!r}")
+    extra = d.get("extra") or []
+    if not isinstance(extra, list) or not all(e is None or isinstance(e, Mapping) for e in extra):
+        raise ValueError(f"{where}.extra: expected a list of data specs (mappings or null), got {d.get('extra')!r}")
     if d.get("keypoints_file") and not Path(str(d["keypoints_file"])).expanduser().is_file():
         raise FileNotFoundError(2, f"{where}.keypoints_file: file not found", str(d["keypoints_file"]))
     _check_source_keys(d, where)
@@ -338,6 +340,9 @@ def _extra_sources(d: dict) -> tuple[list, list[dict]]:
     """The ``data.extra`` sources and their split.json entries."""
     sources, entries = [], []
     for i, entry in enumerate(d["extra"] or []):
+        if entry is None:  # an ablation's switch: data.extra.1=null leaves that source out
+            log.info("data.extra[%d]: null, left out of training", i)
+            continue
         spec = dict(entry)
         if spec.get("_target_") is None and spec.get("type") is None:
             spec["_target_"] = d.get("_target_")
