@@ -8,11 +8,12 @@
 #   bash scripts/gpu_full_scale.sh                      # driller (obj 8), ../shared/data/lmo, 10 minutes in all
 #   OBJ_ID=6 TOTAL_MIN=30 bash scripts/gpu_full_scale.sh
 #
-# Steps, each timed: (1) the renders (made into $OUT/renders by composing the very config `hvnet train` gets,
-# so the training run finds them cached); (2) `hvnet train` with trainer.time_budget_min = what is left of
+# Steps, each timed: (1) the training data (with RENDERS > 0 the renders, made into $OUT/renders by composing the
+# very config `hvnet train` gets, so the training run finds them cached); (2) `hvnet train` with trainer.time_budget_min = what is left of
 # TOTAL_MIN after the renders and EVAL_MIN; (3) the two evaluations; (4) the block.
 # Environment (defaults): LMO_ROOT (../shared/data/lmo), OBJ_ID (8), OUT (runs/gpu_full_scale_obj$OBJ_ID),
-# TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (4000), FUSIONS (10000), EPOCHS (30; lmo_cpu's
+# TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (0: the recipe's default, real images + fusions,
+# measured better than + renders at CPU scale, docs/RESULTS.md §0a-3; N > 0 adds N renders), FUSIONS (10000), EPOCHS (30; lmo_cpu's
 # sched=budget_cosine anneals to the end of the epochs or the time budget, whichever comes first), BATCH (32),
 # WORKERS (12), SEED (0).
 # Exits 2 with a message when there is no CUDA device (it does not fall back to the CPU).
@@ -24,7 +25,7 @@ OBJ_ID=${OBJ_ID:-8}
 OUT=${OUT:-runs/gpu_full_scale_obj${OBJ_ID}}
 TOTAL_MIN=${TOTAL_MIN:-10}
 EVAL_MIN=${EVAL_MIN:-1.5}
-RENDERS=${RENDERS:-4000}
+RENDERS=${RENDERS:-0}
 FUSIONS=${FUSIONS:-10000}
 EPOCHS=${EPOCHS:-30}
 BATCH=${BATCH:-32}
@@ -54,13 +55,15 @@ OVERRIDES=(
   model.stage1.fc_dim=256 'model.stage1.decoder_channels=[128,64,32,32]'
   'model.confidence.channels=[32,64,128,256]'
   "data.batch_size=$BATCH" "data.num_workers=$WORKERS"
-  "data.extra.0.num_images=$RENDERS" "data.extra.0.workers=$WORKERS" data.extra.0.progress=false
   "data.extra.1.num_samples=$FUSIONS"
   trainer.device=cuda trainer.threads=null "trainer.epochs=$EPOCHS" trainer.limit_train_batches=100
   trainer.progress=false
 )
+if [ "$RENDERS" -gt 0 ]; then  # the recipe ships its renders switched off (configs/experiment/lmo_cpu.yaml)
+  OVERRIDES+=(data.extra.0.enabled=true "data.extra.0.num_images=$RENDERS" "data.extra.0.workers=$WORKERS" data.extra.0.progress=false)
+fi
 
-echo "== 1/4 renders into $OUT/renders ($RENDERS renders, $NCPU CPU cores)"
+echo "== 1/4 training data ($RENDERS renders into $OUT/renders, $NCPU CPU cores)"
 T0=$(date +%s)
 python - "$OUT" "${OVERRIDES[@]}" <<'EOF'
 import sys
@@ -71,7 +74,7 @@ from hvnet.common.config import load_config, override_value
 out, overrides = sys.argv[1], sys.argv[2:]
 cfg = load_config("train", [*overrides, f"out_dir={override_value(out)}"])
 data = build_training_data(cfg.data, seed=int(cfg.seed))
-print(f"renders ready: {data.split['extra_train_sources']}")
+print(f"training data ready: {data.split['extra_train_sources']}")
 EOF
 T_RENDER=$(( $(date +%s) - T0 ))
 

@@ -1,5 +1,6 @@
-"""experiment=lmo_cpu: it composes, every setting passes `hvnet train`'s checks, and its three training
-sources build on the real LM-O files (../shared/data/lmo) without touching a validation image.
+"""experiment=lmo_cpu: it composes, every setting passes `hvnet train`'s checks, and its training sources
+(the real images and the fusions; the renders when switched on) build on the real LM-O files
+(../shared/data/lmo) without touching a validation image.
 
 To stay fast the primary source is cut to LM-O's first 12 images (8 training, 4 validation) and the
 renders to 3 in-process; everything else is the recipe as it ships.
@@ -43,6 +44,8 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
     assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
+    # the renders ship switched off (docs/RESULTS.md §0a-3: real + fusions 0.46 ADD(-S), + renders 0.18)
+    assert cfg.data.extra[0].enabled is False and "enabled" not in cfg.data.extra[1]
 
 
 def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
@@ -52,6 +55,7 @@ def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
         lmo_root,
         tmp_path,
         f"data.image_ids={override_value([[2, i] for i in first])}",
+        "data.extra.0.enabled=true",
         "data.extra.0.num_images=3",
         "data.extra.0.workers=1",
         "data.extra.0.progress=false",
@@ -85,20 +89,34 @@ def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
     )
 
 
-def test_a_null_extra_entry_leaves_that_source_out(lmo_root, tmp_path, caplog):
-    """The ablation switch: ``data.extra.0=null`` trains on the real images and the fusions only (no renders
-    are made: the cache folder stays absent); a non-mapping entry is refused by name."""
+def test_a_switched_off_or_null_extra_entry_leaves_that_source_out(lmo_root, tmp_path, caplog):
+    """The recipe as it ships trains on the real images and the fusions only (its renders are
+    ``enabled: false``: no renders are made, the cache folder stays absent); ``data.extra.1=null`` is the
+    other ablation switch (no fusions: the renders alone once switched on); a non-mapping entry or a
+    non-bool ``enabled`` is refused by name."""
     gt = json.loads((lmo_root / "test/000002/scene_gt.json").read_text())
     first = sorted(int(k) for k in gt)[:6]
     ids = f"data.image_ids={override_value([[2, i] for i in first])}"
-    cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.0=null", "data.extra.1.num_samples=4")
+    cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.1.num_samples=4")
     with caplog.at_level("INFO", logger="hvnet.apps.data"):
         data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
-    assert "data.extra[0]: null, left out of training" in caplog.text
+    assert "data.extra[0]: enabled=false, left out of training" in caplog.text
     assert [e["images"] for e in data.split["extra_train_sources"]] == [4]
     assert len(data.train.datasets) == 2 and len(data.train.datasets[1]) == 4
     assert "fusion" in data.train.datasets[1].source.get_sample(0).meta
     assert not (tmp_path / "renders").exists()
+    more = ("data.extra.0.enabled=true", "data.extra.0.num_images=2", "data.extra.0.workers=1", "data.extra.1=null")
+    cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.0.progress=false", *more)
+    caplog.clear()
+    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+        data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
+    assert "data.extra[1]: null, left out of training" in caplog.text
+    assert [e["images"] for e in data.split["extra_train_sources"]] == [2]
+    assert len(data.train.datasets) == 2 and "fusion" not in data.train.datasets[1].source.get_sample(0).meta
+    assert (tmp_path / "renders/poses.json").is_file()
     bad = _recipe(lmo_root, tmp_path, ids, "data.extra.0=renders")
     with pytest.raises(ValueError, match=r"data\.extra: expected a list of data specs"):
+        build_training_data(bad.data, seed=0, localizer_size=localizer_size(bad.model))
+    bad = _recipe(lmo_root, tmp_path, ids, "data.extra.0.enabled=sometimes")
+    with pytest.raises(ValueError, match=r"data\.extra\[0\]\.enabled: expected true or false, got 'sometimes'"):
         build_training_data(bad.data, seed=0, localizer_size=localizer_size(bad.model))

@@ -3,18 +3,22 @@
 #   hvnet train experiment=lmo_cpu data.root=../shared/data/lmo data.split=test data.obj_id=8
 #   hvnet export ckpt=outputs/train/<run>/checkpoints/best.pt output=driller.onnx
 # Object-centric zoom-in (128-px crops of the object's box; a localiser finds the box on whole
-# frames) on three kinds of training data, all from the training images only (every
-# data.val.val_every-th image id is held out for validation and never used by any of them):
+# frames) on training data made from the training images only (every data.val.val_every-th image id
+# is held out for validation and never used by any of them):
 #   1. the real training images (data.root);
-#   2. renders of the object's mesh at poses jittered around the training images' poses,
-#      composited over the training frames with the object removed (hvnet.apps.renders.render_source:
-#      made once into ${out_dir}/renders, reused by a run in the same folder, e.g. trainer.resume=true);
-#   3. PVNet's cut-and-paste fusions: real instances pasted into other real frames at a random
+#   2. PVNet's cut-and-paste fusions: real instances pasted into other real frames at a random
 #      shift, K's principal point shifted with them (exact), the frame's own instance removed,
-#      other objects' instances pasted over it as occluders (hvnet.apps.renders.fusion_source).
-# Ablations drop a source by its index: data.extra.0=null (no renders), data.extra.1=null (no fusions).
-# The renders are made before training starts (2 000 renders + 100 backgrounds: ~5 min on 2 busy cores,
-# 6-8 renders/s); trainer.time_budget_min counts training only.
+#      other objects' instances pasted over it as occluders (hvnet.apps.renders.fusion_source);
+#   3. switched off (data.extra.0.enabled=true turns it on): renders of the object's mesh at poses
+#      jittered around the training images' poses, composited over the training frames with the
+#      object removed (hvnet.apps.renders.render_source: made once into ${out_dir}/renders, reused by
+#      a run in the same folder, e.g. trainer.resume=true).  Measured on the LM-O driller at the same
+#      2 600 steps (docs/RESULTS.md §0a-3): real + fusions ADD(-S) 0.46 on whole frames, + the 2 000
+#      renders 0.18, renders without fusions 0.10; the renders take half the samples and look
+#      unlike the real frames.
+# Ablations: data.extra.1=null (no fusions), data.extra.0.enabled=true (with renders).  Renders, when
+# on, are made before training starts (2 000 in 1-5 min, 6-33 renders/s by machine and load);
+# trainer.time_budget_min counts training only.
 defaults:
   - override /model: hvnet
   - override /optim: adamw
@@ -57,6 +61,7 @@ data:
     occlusion_prob: 0.2
   extra:
     - _target_: hvnet.apps.renders.render_source
+      enabled: false                        # measured worse at this scale (above): data.extra.0.enabled=true
       root: ${data.root}
       cache_dir: ${out_dir}/renders
       num_images: 2000

@@ -253,7 +253,8 @@ def check_data_config(cfg_data, where: str = "data") -> dict:
     ``input_size`` ([H, W] ints ≥ 1), ``sigma_px`` (> 0), ``batch_size`` (≥ 1), ``num_workers`` (≥ 0),
     ``on_error`` (skip | raise), ``val`` (``val_every`` ≥ 2, ``max_images`` ≥ 1 or null,
     ``image_ids``), ``augment`` (:func:`augment_config`), ``extra`` (a list of mappings; a null
-    entry is left out, so ``data.extra.1=null`` drops one source of a recipe),
+    entry, or one with ``enabled: false``, is left out, so ``data.extra.1=null`` drops one source of a
+    recipe and ``data.extra.0.enabled=true`` turns on one it ships switched off; ``enabled`` is a bool),
     ``keypoints_file`` (an existing file: ``FileNotFoundError``) and the numeric source keys
     (``obj_id``, ``scenes``, ``min_visib_fract``, ``image_ids``).  The dataset root is checked
     when the source is built (a debug=smoke run renders it first)."""
@@ -272,6 +273,9 @@ def check_data_config(cfg_data, where: str = "data") -> dict:
     extra = d.get("extra") or []
     if not isinstance(extra, list) or not all(e is None or isinstance(e, Mapping) for e in extra):
         raise ValueError(f"{where}.extra: expected a list of data specs (mappings or null), got {d.get('extra')!r}")
+    for i, e in enumerate(extra):
+        if e is not None and not isinstance(e.get("enabled", True), bool):
+            raise ValueError(f"{where}.extra[{i}].enabled: expected true or false, got {e['enabled']!r}")
     if d.get("keypoints_file") and not Path(str(d["keypoints_file"])).expanduser().is_file():
         raise FileNotFoundError(2, f"{where}.keypoints_file: file not found", str(d["keypoints_file"]))
     _check_source_keys(d, where)
@@ -344,6 +348,9 @@ def _extra_sources(d: dict) -> tuple[list, list[dict]]:
             log.info("data.extra[%d]: null, left out of training", i)
             continue
         spec = dict(entry)
+        if not spec.pop("enabled", True):  # a recipe's source shipped switched off (data.extra.0.enabled=true)
+            log.info("data.extra[%d]: enabled=false, left out of training", i)
+            continue
         if spec.get("_target_") is None and spec.get("type") is None:
             spec["_target_"] = d.get("_target_")
             spec["type"] = d.get("type")
