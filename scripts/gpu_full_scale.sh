@@ -129,7 +129,7 @@ lines = [
     f"### LM-O obj {obj_id}: experiment=lmo_cpu at full scale on one GPU ({datetime.date.today()})",
     "",
     f"**Machine:** {gpu} (nvidia-smi), {cpu} × {ncpu} cores (lscpu), torch {torch.__version__}, CUDA {torch.version.cuda}.",
-    f"**Time:** renders {t_render} s, training {t_train} s (trainer.time_budget_min={budget}), "
+    f"**Time:** training data (renders when RENDERS > 0) {t_render} s, training {t_train} s (trainer.time_budget_min={budget}), "
     f"evaluation {t_frames} s + {t_gt} s.",
     "",
     "```bash",

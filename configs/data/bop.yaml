@@ -13,6 +13,7 @@ mask_source: auto       # files | render | auto
 keypoints_file: null    # JSON {obj_id: (K, 3) mm}; null: keypoints_3d.json in the dataset, else PVNet's FPS 8 + centre
 extra: []               # more training sources, each {root, type: bop|linemod or _target_, split, obj_id, image_ids, ...};
                         # keys not given come from this spec (not root, image_ids, scenes, split_file); same keypoints
+                        # a null entry or one with enabled: false is left out (a recipe's ablation switch)
 val:                    # validation images: a separate source, or a held-out fraction of the training images
   root: null            # null: same dataset as training
   split: null           # null: same split
