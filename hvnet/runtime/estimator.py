@@ -90,12 +90,13 @@ from hvnet.pose.postprocess import (
     mask_threshold,
     pnp_spec,
 )
-from hvnet.runtime.metadata import ModelInfo, camera_image_size, parse_metadata
+from hvnet.runtime.backend import DUMMY_SIDE, OnnxBackend
+from hvnet.runtime.metadata import ModelInfo, camera_image_size
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
 from hvnet.runtime.tracking import BOX_SOURCES, Tracker
-from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input, sigmoid
+from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input
 
 __all__ = [
     "PoseEstimator",
@@ -126,16 +127,6 @@ MAX_FRAME_SIDE = 32767
 #: factor: within the training's scale augmentation (``augment.scale_range`` [0.8, 1.2]) the
 #: model takes the frame as it is, and resampling would only blur it.
 SHRINK_ABOVE = 1.25
-#: Side (px) of the dummy a zoom-in pass feeds the graph input it does not need, where that input's
-#: height / width are symbolic (the trace's smallest); ``hvnet export`` writes zoom-in files with
-#: fixed sizes (the S×S crop, the localiser's input), and a fixed size is kept.  The graph's two
-#: branches are independent, but onnxruntime runs every node whatever the outputs asked for, so the
-#: dummy is an *empty batch* (0, 3, h, w): the unused branch then costs its nodes' dispatch only; a
-#: graph or execution provider that refuses an empty batch (probed when the file is opened) gets
-#: one black image, (1, 3, h, w), instead — on a fixed-size file a whole pass of the other branch
-#: (docs/BENCHMARKS.md "Zoom-in onboard runtime" measures both).
-DUMMY_SIDE = 2
-_INPUT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)"}
 
 
 @dataclass
@@ -165,7 +156,7 @@ class PoseResult:
     valid: np.ndarray | None = None
     used: np.ndarray | None = None
     reprojection_error: float = math.inf
-    mask_pixels: int = 0
+    mask_pixels: int | None = 0
     message: str = ""
     extra: dict = field(default_factory=dict)
     box: np.ndarray | None = None
@@ -201,7 +192,7 @@ class PoseResult:
                 "confidences": arr(self.confidences),
                 "valid": arr(self.valid),
                 "used": arr(self.used),
-                "mask_pixels": int(self.mask_pixels),
+                "mask_pixels": None if self.mask_pixels is None else int(self.mask_pixels),
                 "timings_ms": {k: round(float(v), 3) for k, v in self.timings.items()},
             }
             | ({} if self.box_source is None else {"box": arr(self.box), "box_source": self.box_source})
@@ -209,17 +200,8 @@ class PoseResult:
         )
 
 
-def _quiet_run():
-    """onnxruntime run options that log nothing below FATAL (a probe expected to fail may)."""
-    import onnxruntime as ort
-
-    opts = ort.RunOptions()
-    opts.log_severity_level = 4
-    return opts
-
-
 class PoseEstimator:
-    """Pose from one RGB image with an ``hvnet export`` file (module docstring).
+    """THE inference pipeline: whole frames in, poses out (module docstring).
 
     Args:
         onnx_path: the ``.onnx`` file; everything else (keypoints, object, camera,
@@ -230,93 +212,46 @@ class PoseEstimator:
         settings: the post-processing settings, keyword arguments of :meth:`configure`
             (``pnp``, ``min_confidence``, ``min_mask_pixels``, ``voting``, …).
 
-    A subclass with another network (its own :meth:`predict`, e.g. a torch model for
-    benchmarks) opens no session: its ``__init__`` calls :meth:`init_without_session`.
+    :meth:`from_backend` runs the same pipeline on another network (:mod:`hvnet.runtime.backend`: a torch
+    model for ``hvnet eval`` and the benchmarks).
     """
 
     def __init__(
         self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False, **settings
     ):
-        self.path = Path(onnx_path)
-        self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
-        self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
-        names = [o.name for o in self.session.get_outputs()]
-        need = (
-            ("keypoints", "confidence", "covariance", "valid", "mask")
-            if self.info.variant == "hvnet"
-            else ("mask", "vectors")
-        )
-        missing = [n for n in need if n not in names]
-        if missing:
-            raise ValueError(f"model: {self.path} ({self.info.variant}) lacks the outputs {missing} (has {names})")
-        self._outputs = list(need)
-        if self.info.is_zoom and self.info.localizer.output not in names:
-            out = self.info.localizer.output
-            raise ValueError(f"model: {self.path} (zoom-in) lacks the output {out!r} (has {names})")
-        inp = self._bind_inputs(self.session.get_inputs())
-        self._static_hw = tuple(d if isinstance(d, int) else None for d in inp.shape[2:4])
+        self._attach(OnnxBackend(onnx_path, providers, threads, memory_pattern), settings)
+
+    @classmethod
+    def from_backend(cls, backend, **settings) -> PoseEstimator:
+        """The pipeline on ``backend`` (:mod:`hvnet.runtime.backend`'s interface); settings: :meth:`configure`'s."""
+        self = cls.__new__(cls)
+        self._attach(backend, settings)
+        return self
+
+    def _attach(self, backend, settings: dict) -> None:
+        self.backend = backend
+        self.info: ModelInfo = backend.info
+        self.path = Path(str(backend.name))
         self.configure(**settings)
 
-    def _bind_inputs(self, inputs):
-        """Check the graph's inputs against the metadata (one image input; zoom-in: the crop
-        input and the localiser's frame input) and prepare a zoom-in pass's dummies; returns the
-        keypoint graph's input."""
-        want = 2 if self.info.is_zoom else 1
-        if len(inputs) != want:
-            what = "a crop input and a frame input (zoom-in)" if want == 2 else "one image input"
-            raise ValueError(f"model: {self.path} has {len(inputs)} inputs, expected {what}")
-        for i in inputs:
-            if i.type != _INPUT_TYPES[self.info.input_format]:
-                raise ValueError(
-                    f"model: {self.path}: the metadata's input_format {self.info.input_format!r} contradicts "
-                    f"the graph's input type {i.type} (input {i.name!r}; a corrupted or hand-edited export)"
-                )
-        if not self.info.is_zoom:
-            self._input_name = inputs[0].name
-            return inputs[0]
-        frame_name = self.info.localizer.input
-        frame = [i for i in inputs if i.name == frame_name]
-        if not frame:
-            raise ValueError(f"model: {self.path} has no input {frame_name!r} (the localiser's frame input)")
-        crop = next(i for i in inputs if i.name != frame_name)
-        self._input_name, self._frame_input = crop.name, frame_name
-        frame_shape = frame.pop().shape
-        for batch in (0, 1):  # an empty batch where the graph takes one (module docstring)
-            self._dummy_frame = {frame_name: self._dummy(frame_shape, batch)}
-            self._dummy_crop = {crop.name: self._dummy(crop.shape, batch)}
-            try:
-                self.session.run(None, {**self._dummy_frame, **self._dummy_crop}, _quiet_run())
-                break
-            except Exception:  # onnxruntime's own exception types; one black image is the fallback
-                if batch == 1:
-                    raise
-        return crop
+    @property
+    def session(self):
+        """The onnxruntime session (an :class:`~hvnet.runtime.backend.OnnxBackend`'s; None for other backends)."""
+        return getattr(self.backend, "session", None)
 
-    def _dummy(self, shape, batch: int) -> np.ndarray:
-        """A black input of the graph's smallest accepted shape (symbolic batch → ``batch``,
-        symbolic height / width → :data:`DUMMY_SIDE`)."""
-        smallest = (batch, 3, DUMMY_SIDE, DUMMY_SIDE)
-        dims = [d if isinstance(d, int) else s for d, s in zip(shape, smallest, strict=True)]
-        return np.zeros(dims, np.uint8 if self.info.input_format == "uint8" else np.float32)
+    @property
+    def providers(self) -> list:
+        return list(getattr(self.backend, "providers", []))
 
     @property
     def dummy_shapes(self) -> dict:
-        """A zoom-in file's dummies: ``{input name: shape}`` fed to the input a pass does not use
-        (:data:`DUMMY_SIDE`); empty for whole-frame files."""
-        if not self.info.is_zoom or not hasattr(self, "_dummy_frame"):
-            return {}
-        return {k: tuple(v.shape) for k, v in (self._dummy_frame | self._dummy_crop).items()}
+        """A zoom-in file's dummies (:data:`~hvnet.runtime.backend.DUMMY_SIDE`): ``{input name: shape}`` fed
+        to the input a pass does not use; empty for whole-frame files and other backends."""
+        return dict(getattr(self.backend, "dummy_shapes", {}))
 
-    def init_without_session(self, info: ModelInfo, name: str, *, static_hw=(None, None), **settings) -> None:
-        """Set up an estimator whose subclass runs its own network (its :meth:`predict`) instead of
-        an onnxruntime session: ``info`` (the :class:`ModelInfo` of the model's export), ``name``
-        (stands for the file in messages), ``static_hw``: the (h, w) the network is fixed to
-        ((None, None): any size); ``settings``: :meth:`configure`'s keyword arguments."""
-        self.path = Path(name)
-        self.info = info
-        h, w = static_hw
-        self._static_hw = (None if h is None else int(h), None if w is None else int(w))
-        self.configure(**settings)
+    @property
+    def _static_hw(self) -> tuple:
+        return tuple(self.backend.static_hw)
 
     def configure(
         self,
@@ -505,48 +440,69 @@ class PoseEstimator:
             )
         return FrameScale((h, w), net)
 
-    # ------------------------------------------------------------------ inference
+    # ------------------------------------------------------------------ the network
 
-    def _input_tensor(self, img: np.ndarray) -> np.ndarray:
-        x = np.ascontiguousarray(img.transpose(2, 0, 1)[None])  # (1, 3, H, W)
-        return x if self.info.input_format == "uint8" else x.astype(np.float32) / np.float32(255.0)
+    def predict_batch(self, images) -> list[dict]:
+        """The keypoint network on images of one size exactly as given (no resize, no check): per image
+        ``keypoints (K, 2)`` px of the image, ``confidence (K,)``, ``covariance (K, 2, 2)`` px², ``valid (K,)``,
+        ``mask`` (h', w') probability or None, ``timings`` (ms, the batch's shared evenly: ``preprocess``,
+        ``network``, ``voting``).  A vector-field backend's output is voted on here (numpy RANSAC with the
+        metadata's parameters, :attr:`ransac_params`)."""
+        n = len(images)
+        t0 = time.perf_counter()
+        x = np.stack([np.ascontiguousarray(i) for i in images])
+        t1 = time.perf_counter()
+        out = dict(self.backend.keypoints(x))
+        t2 = time.perf_counter()
+        voted_ms = float(out.pop("voting_ms", 0.0))
+        masks = out.get("mask")
+        per = []
+        for b in range(n):
+            mask = None if masks is None else masks[b]
+            if "keypoints" in out:
+                res = {
+                    "keypoints": np.asarray(out["keypoints"][b], np.float64),
+                    "confidence": np.asarray(out["confidence"][b], np.float64),
+                    "covariance": np.asarray(out["covariance"][b], np.float64),
+                    "valid": np.asarray(out["valid"][b]).astype(bool),
+                }
+            else:
+                if self.ransac_params is None:
+                    raise ValueError(f"model: {self.path.name} gives a vector field but no RANSAC voting parameters")
+                v = ransac_voting_np(mask, out["vectors"][b], self.ransac_params)
+                res = {
+                    "keypoints": v["keypoints"],
+                    "confidence": v["inlier_ratio"],
+                    "covariance": v["covariance"],
+                    "valid": v["valid"],
+                }
+            res["mask"] = mask
+            per.append(res)
+        t3 = time.perf_counter()
+        net_ms = max(0.0, 1e3 * (t2 - t1) - voted_ms)
+        timings = {
+            "preprocess": 1e3 * (t1 - t0) / n,
+            "network": net_ms / n,
+            "voting": (1e3 * (t3 - t2) + voted_ms) / n,
+        }
+        for r in per:
+            r["timings"] = dict(timings)
+        return per
 
     def predict(self, image_rgb, K=None) -> dict:
         """Keypoints of one image without PnP, in the image's pixels: ``keypoints (K, 2)``,
         ``confidence (K,)``, ``covariance (K, 2, 2)`` px², ``valid (K,)``, ``mask (h, w)``
-        probability at the network's resolution, ``scale`` (:class:`FrameScale`), ``timings`` (ms).
-        K: the image's camera, for shrinking it to the working resolution (None: the network sees
-        the image as it is, :meth:`frame_scale`).  (A subclass with another network — a torch
-        model, for benchmarks — overrides this; :meth:`estimate` calls it without ``K`` on the
-        network input it prepared.)  A zoom-in model's image is a crop (its S×S pass 2; the
-        frame input gets the dummy)."""
+        probability at the network's resolution (None: the network gives none), ``scale``
+        (:class:`FrameScale`), ``timings`` (ms).  K: the image's camera, for shrinking it to the working
+        resolution (None: the network sees the image as it is, :meth:`frame_scale`).  A zoom-in model's
+        image is a crop (its S×S pass 2)."""
         t0 = time.perf_counter()
         img = self.check_image(image_rgb)
         scale = self.frame_scale(img.shape[:2], None if K is None else check_camera_matrix(K, "K"))
-        x = self._input_tensor(scale.resize(img))
-        t1 = time.perf_counter()
-        feed = {self._input_name: x, **(self._dummy_frame if self.info.is_zoom else {})}
-        outs = dict(zip(self._outputs, self.session.run(self._outputs, feed), strict=True))
-        t2 = time.perf_counter()
-        mask = outs["mask"][0, 0]
-        if self.info.variant == "hvnet":
-            res = {
-                "keypoints": outs["keypoints"][0].astype(np.float64),
-                "confidence": outs["confidence"][0].astype(np.float64),
-                "covariance": outs["covariance"][0].astype(np.float64),
-                "valid": outs["valid"][0].astype(bool),
-            }
-        else:
-            v = ransac_voting_np(mask, outs["vectors"][0], self.ransac_params)
-            res = {
-                "keypoints": v["keypoints"],
-                "confidence": v["inlier_ratio"],
-                "covariance": v["covariance"],
-                "valid": v["valid"],
-            }
-        t3 = time.perf_counter()
-        res["mask"] = mask
-        res["timings"] = {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)}
+        x = scale.resize(img)
+        dt = 1e3 * (time.perf_counter() - t0)
+        (res,) = self.predict_batch([x])
+        res["timings"]["preprocess"] += dt
         return self._to_frame(res, scale)
 
     @staticmethod
@@ -558,6 +514,11 @@ class PoseEstimator:
             out["covariance"] = scale.covariances_to_frame(res["covariance"])
         return out
 
+    def _mask_pixels(self, mask) -> int | None:
+        return None if mask is None else count_mask_pixels(mask, self.mask_threshold)
+
+    # ------------------------------------------------------------------ the pipeline
+
     def estimate(self, image_rgb, K=None, box=None, rotation=None) -> PoseResult:
         """Pose of the model's object in one (H, W, 3) uint8 RGB image; ``K`` (3, 3) or the exported
         camera (for an image of the stored camera's size only, :meth:`camera`).  box: zoom-in
@@ -565,23 +526,63 @@ class PoseEstimator:
         rotation: zoom-in models only, an approximate R_m2c (e.g. the previous frame's): a
         roll-normalised file turns its first crop with it (a good one settles in one pass;
         ignored by other zoom-in files)."""
+        return self.estimate_batch([image_rgb], [K], [box], [rotation])[0]
+
+    def estimate_batch(self, images, Ks=None, boxes=None, rotations=None) -> list[PoseResult]:
+        """:meth:`estimate` of several frames at once (one :class:`PoseResult` each, in order): pass 1 runs on
+        every frame without a box in one call of the localiser, pass 2 on every crop in one call of the
+        keypoint network, the turned passes of roll normalisation likewise; whole-frame models batch the
+        frames whose network input has one size.  Ks, boxes, rotations: one per frame (None: all None)."""
+        n = len(images)
+        Ks, boxes, rotations = (
+            self._per_frame(v, n, name) for v, name in ((Ks, "Ks"), (boxes, "boxes"), (rotations, "rotations"))
+        )
         if not self.info.is_zoom:
-            if box is not None or rotation is not None:
-                what = "box" if box is not None else "rotation"
-                raise ValueError(f"{what}: {self.path.name} is a whole-frame model; only zoom-in models take one")
-            return self._estimate_frame(image_rgb, K)
+            for what, vals in (("box", boxes), ("rotation", rotations)):
+                if any(v is not None for v in vals):
+                    raise ValueError(f"{what}: {self.path.name} is a whole-frame model; only zoom-in models take one")
+            return self._estimate_frames(images, Ks)
         t0 = time.perf_counter()
-        img = self.check_image(image_rgb)
-        K = self.camera(K, img.shape[:2])
-        if rotation is not None:
-            rotation = check_rotation(rotation, "rotation")
-        if box is not None:
-            return self._estimate_in_box(img, K, check_box(box, "box"), "given", t0=t0, rotation=rotation)
-        loc = self._localize(img)
-        if loc is None:
-            return self._no_box(1e3 * (time.perf_counter() - t0))
-        extra = {"localizer_score": loc.score, "localizer_pixels": loc.pixels}
-        return self._estimate_in_box(img, K, loc.box, "localizer", t0=t0, extra=extra, rotation=rotation)
+        imgs = [self.check_image(i) for i in images]
+        Ks = [self.camera(K, img.shape[:2]) for K, img in zip(Ks, imgs, strict=True)]
+        rotations = [None if R is None else check_rotation(R, "rotation") for R in rotations]
+        boxes = [None if b is None else check_box(b, "box") for b in boxes]
+        checked_ms = 1e3 * (time.perf_counter() - t0) / max(n, 1)
+        need = [i for i in range(n) if boxes[i] is None]
+        t1 = time.perf_counter()
+        locs = self._localize_many([imgs[i] for i in need])
+        loc_ms = 1e3 * (time.perf_counter() - t1) / max(len(need), 1)
+        results: list = [None] * n
+        sources, extras, localize_ms = ["given"] * n, [{} for _ in range(n)], [checked_ms] * n
+        for i, loc in zip(need, locs, strict=True):
+            sources[i], localize_ms[i] = "localizer", checked_ms + loc_ms
+            if loc is None:
+                results[i] = self._no_box(localize_ms[i])
+            else:
+                boxes[i] = loc.box
+                extras[i] = {"localizer_score": loc.score, "localizer_pixels": loc.pixels}
+        todo = [i for i in range(n) if results[i] is None]
+        done = self._estimate_in_boxes(
+            [imgs[i] for i in todo],
+            [Ks[i] for i in todo],
+            [boxes[i] for i in todo],
+            [sources[i] for i in todo],
+            [localize_ms[i] for i in todo],
+            [extras[i] for i in todo],
+            [rotations[i] for i in todo],
+        )
+        for i, r in zip(todo, done, strict=True):
+            results[i] = r
+        return results
+
+    @staticmethod
+    def _per_frame(values, n: int, name: str) -> list:
+        if values is None:
+            return [None] * n
+        values = list(values)
+        if len(values) != n:
+            raise ValueError(f"{name}: expected one per image ({n}), got {len(values)}")
+        return values
 
     def track(self, image_rgb, K=None) -> PoseResult:
         """:meth:`estimate` for a stream: the box is the previous ok pose's projected model box,
@@ -601,11 +602,8 @@ class PoseEstimator:
 
     def predict_localizer(self, small_rgb) -> np.ndarray:
         """Pass 1: the localiser's object probability (h, w) float32 of the frame already resized
-        to its input size (h, w, 3) uint8 (the crop input gets the dummy).  A subclass with another
-        network overrides this."""
-        x = self._input_tensor(np.ascontiguousarray(small_rgb))
-        (logits,) = self.session.run([self.info.localizer.output], {self._frame_input: x, **self._dummy_crop})
-        return sigmoid(logits[0, 0])
+        to its input size (h, w, 3) uint8."""
+        return self.backend.localizer(np.ascontiguousarray(small_rgb)[None])[0]
 
     def localize(self, image_rgb, K=None) -> Localization | None:
         """The object's box in a whole (H, W, 3) uint8 RGB frame (pass 1, module docstring), or
@@ -615,11 +613,18 @@ class PoseEstimator:
         img = self.check_image(image_rgb)
         if K is not None:
             check_camera_matrix(K, "K")
-        return self._localize(img)
+        return self._localize_many([img])[0]
 
-    def _localize(self, img: np.ndarray) -> Localization | None:
-        prob = self.predict_localizer(localizer_input(img, self.info.localizer.input_size))
-        return localize_frame(prob, img.shape[:2], self.localizer_threshold, self.localizer_min_pixels)
+    def _localize_many(self, imgs: list) -> list[Localization | None]:
+        """Pass 1 on checked frames (any sizes: each is resized to the localiser's input, one call)."""
+        if not imgs:
+            return []
+        size = self.info.localizer.input_size
+        probs = self.backend.localizer(np.stack([localizer_input(img, size) for img in imgs]))
+        return [
+            localize_frame(p, img.shape[:2], self.localizer_threshold, self.localizer_min_pixels)
+            for p, img in zip(probs, imgs, strict=True)
+        ]
 
     def crop(self, image_rgb, box, K=None, theta_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """``(crop (S, S, 3) uint8, A (2, 3) frame → crop)`` of ``box`` in a frame, as training
@@ -651,35 +656,28 @@ class PoseEstimator:
             box_source="localizer",
         )
 
-    def _estimate_in_box(
-        self,
-        img: np.ndarray,
-        K: np.ndarray,
-        box: np.ndarray,
-        source: str,
-        *,
-        t0: float,
-        extra: dict | None = None,
-        rotation: np.ndarray | None = None,
-    ) -> PoseResult:
-        """Pass 2 of a zoom-in model on the crop of ``box`` in the checked frame ``img`` with its
-        checked camera ``K``: keypoints back in frame pixels, PnP with ``K``; a roll-normalised file
-        turns the crop with ``rotation`` (one pass) or with its own first pass's pose (two; module
-        docstring).  source: where the box came from (:data:`~hvnet.runtime.tracking.BOX_SOURCES`);
-        t0: ``time.perf_counter()`` at the start of the call (all before the crop is ``localize``
-        time)."""
-        if source not in BOX_SOURCES:
-            raise ValueError(f"source: expected one of {BOX_SOURCES}, got {source!r}")
+    def _estimate_in_boxes(self, imgs, Ks, boxes, sources, localize_ms, extras, rotations) -> list[PoseResult]:
+        """Pass 2 of a zoom-in model on the crops of ``boxes`` in checked frames with checked cameras:
+        keypoints back in frame pixels, PnP with each frame's ``K``; a roll-normalised file turns each crop
+        with its ``rotations`` entry, else with its own first pass's pose, until the turn settles (module
+        docstring).  sources: where each box came from (:data:`~hvnet.runtime.tracking.BOX_SOURCES`);
+        localize_ms: the time before the crop, per frame."""
+        if not imgs:
+            return []
+        for s in sources:
+            if s not in BOX_SOURCES:
+                raise ValueError(f"source: expected one of {BOX_SOURCES}, got {s!r}")
         t1 = time.perf_counter()
-        theta = self.roll_deg(rotation) or 0.0
-        r = self._pass2(img, K, box, theta)
-        passes = 1
-        if self.info.zoom.roll_axis is not None:
+        thetas = [self.roll_deg(R) or 0.0 for R in rotations]
+        firsts = self._pass2_many(imgs, Ks, boxes, thetas)
+        passes = [1] * len(imgs)
+        rolls = self.info.zoom.roll_axis is not None
+        if rolls:
 
-            def run(_, thetas):
-                nonlocal passes
-                passes += 1
-                return [self._pass2(img, K, box, thetas[0])]
+            def run(todo, turns):
+                for b in todo:
+                    passes[b] += 1
+                return self._pass2_many([imgs[b] for b in todo], [Ks[b] for b in todo], [boxes[b] for b in todo], turns)
 
             def merge(old, new, use_new):  # the kept pass carries every pass's times
                 keep, other = (new, old) if use_new else (old, new)
@@ -689,18 +687,27 @@ class PoseEstimator:
             def pose_of(_, res):
                 return res["est"].R if res["est"].success else None
 
-            (r,), (theta,) = settle_roll([r], [theta], run, pose_of, self.roll_deg, merge, self.roll_passes)
-        timings = {"localize": 1e3 * (t1 - t0), **r["timings"]}
-        timings["total"] = 1e3 * (time.perf_counter() - t0)
-        est, p, A = r["est"], r["p"], r["A"]
-        more = {"crop_scale": float(math.hypot(A[0, 0], A[0, 1])), **(extra or {})}
-        if self.info.zoom.roll_axis is not None:
-            more["roll_deg"] = float(theta)
-            more["roll_passes"] = passes
-        box = np.asarray(box, dtype=np.float64).copy()
-        return self._result(est, r["kp"], r["cov"], p, r["mask_px"], timings, more, box=box, box_source=source)
+            firsts, thetas = settle_roll(firsts, thetas, run, pose_of, self.roll_deg, merge, self.roll_passes)
+        t_end = time.perf_counter()
+        share_ms = 1e3 * (t_end - t1) / len(imgs)
+        out = []
+        for b, r in enumerate(firsts):
+            timings = {"localize": localize_ms[b], **r["timings"]}
+            timings["total"] = localize_ms[b] + share_ms
+            A = r["A"]
+            more = {"crop_scale": float(math.hypot(A[0, 0], A[0, 1])), **extras[b]}
+            if rolls:
+                more["roll_deg"] = float(thetas[b])
+                more["roll_passes"] = passes[b]
+            box = np.asarray(boxes[b], dtype=np.float64).copy()
+            out.append(
+                self._result(
+                    r["est"], r["kp"], r["cov"], r["p"], r["mask_px"], timings, more, box=box, box_source=sources[b]
+                )
+            )
+        return out
 
-    def _solve(self, keypoints, K, p: dict, covariance, mask_px: int):
+    def _solve(self, keypoints, K, p: dict, covariance, mask_px):
         """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);
         ``p``: the prediction's ``valid`` and ``confidence``."""
         return keypoints_to_pose(
@@ -737,32 +744,50 @@ class PoseEstimator:
         )
 
     def _pass2(self, img: np.ndarray, K: np.ndarray, box: np.ndarray, theta: float) -> dict:
-        """One crop → keypoints → frame → PnP: ``{"A", "p", "kp", "cov", "mask_px", "est", "timings"}``
-        (timings ms: crop, the network's, pnp)."""
-        t1 = time.perf_counter()
-        crop, A = self.crop(img, box, K, theta)
-        t2 = time.perf_counter()
-        p = self.predict(crop)  # the crop's pixels
-        mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
-        kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
-        est = self._solve(kp, K, p, cov, mask_px)
-        timings = {"crop": 1e3 * (t2 - t1), **p["timings"], "pnp": 1e3 * est.time_pnp_s}
-        return {"A": A, "p": p, "kp": kp, "cov": cov, "mask_px": mask_px, "est": est, "timings": timings}
+        """One crop → keypoints → frame → PnP (:meth:`_pass2_many` of one frame)."""
+        return self._pass2_many([img], [K], [box], [theta])[0]
+
+    def _pass2_many(self, imgs, Ks, boxes, thetas) -> list[dict]:
+        """Crops → keypoints (one network call) → frame → PnP, per frame ``{"A", "p", "kp", "cov", "mask_px",
+        "est", "timings"}`` (timings ms: crop, the network's, pnp)."""
+        t0 = time.perf_counter()
+        crops = [self.crop(img, box, K, th) for img, K, box, th in zip(imgs, Ks, boxes, thetas, strict=True)]
+        crop_ms = 1e3 * (time.perf_counter() - t0) / len(imgs)
+        preds = self.predict_batch([c for c, _ in crops])  # the crops' pixels
+        out = []
+        for (_, A), p, K in zip(crops, preds, Ks, strict=True):
+            mask_px = self._mask_pixels(p["mask"])
+            kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
+            est = self._solve(kp, K, p, cov, mask_px)
+            timings = {"crop": crop_ms, **p["timings"], "pnp": 1e3 * est.time_pnp_s}
+            out.append({"A": A, "p": p, "kp": kp, "cov": cov, "mask_px": mask_px, "est": est, "timings": timings})
+        return out
 
     # ------------------------------------------------------------------ whole frames
 
-    def _estimate_frame(self, image_rgb, K=None) -> PoseResult:
-        """:meth:`estimate` of a whole-frame model."""
+    def _estimate_frames(self, images, Ks) -> list[PoseResult]:
+        """:meth:`estimate_batch` of a whole-frame model: frames whose network input has one size share a call."""
+        prepared = []
+        for image_rgb, K in zip(images, Ks, strict=True):
+            t0 = time.perf_counter()
+            img = self.check_image(image_rgb)
+            K = self.camera(K, img.shape[:2])
+            scale = self.frame_scale(img.shape[:2], K)
+            prepared.append((img, K, scale, scale.resize(img), 1e3 * (time.perf_counter() - t0)))
+        groups: dict = {}
+        for i, (_, _, _, x, _) in enumerate(prepared):
+            groups.setdefault(x.shape, []).append(i)
+        preds: list = [None] * len(prepared)
+        for idx in groups.values():
+            for i, p in zip(idx, self.predict_batch([prepared[i][3] for i in idx]), strict=True):
+                preds[i] = p
+        return [self._frame_result(*prepared[i][:3], preds[i], prepared[i][4]) for i in range(len(prepared))]
+
+    def _frame_result(self, img, K, scale: FrameScale, p: dict, prep_ms: float) -> PoseResult:
         t0 = time.perf_counter()
-        img = self.check_image(image_rgb)
-        K = self.camera(K, img.shape[:2])
-        scale = self.frame_scale(img.shape[:2], K)
-        net_img = scale.resize(img)
-        t_resize = time.perf_counter() - t0
-        p = self.predict(net_img)  # the network input's pixels
         timings = dict(p["timings"])
-        timings["preprocess"] = timings.get("preprocess", 0.0) + 1e3 * t_resize
-        mask_px = count_mask_pixels(p["mask"], self.mask_threshold)
+        timings["preprocess"] = timings.get("preprocess", 0.0) + prep_ms
+        mask_px = self._mask_pixels(p["mask"])
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
         est = self._solve(p["keypoints"], scale.camera_to_network(K), p, p["covariance"], mask_px)
@@ -778,6 +803,8 @@ class PoseEstimator:
                 )
             )
         timings["pnp"] = 1e3 * est.time_pnp_s
-        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        timings["total"] = sum(timings[k] for k in ("preprocess", "network", "voting")) + 1e3 * (
+            time.perf_counter() - t0
+        )
         extra = {} if scale.identity else {"network_size": list(scale.network)}
         return self._result(est, f["keypoints"], f["covariance"], f, mask_px, timings, extra, err)

@@ -17,6 +17,7 @@ Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -33,18 +34,21 @@ BOX_SOURCES = ("localizer", "given", "track")
 def track_points(info) -> np.ndarray:
     """(N, 3) mm model points whose projected box is the tracking box of a model's
     :class:`~hvnet.runtime.ModelInfo` (module docstring)."""
-    if info.track_points_3d is not None:
+    if getattr(info, "track_points_3d", None) is not None:
         return np.asarray(info.track_points_3d, dtype=np.float64)
-    if info.bbox_3d is not None:
+    if getattr(info, "bbox_3d", None) is not None:
         return box_corners(info.bbox_3d)
     return np.asarray(info.keypoints_3d, dtype=np.float64)
 
 
 class Tracker:
-    """The tracking state of one :class:`~hvnet.runtime.PoseEstimator` (module docstring).
+    """The tracking state of one stream through a :class:`~hvnet.runtime.PoseEstimator` (module docstring).
 
     ``track(image_rgb, K=None) -> PoseResult`` (``result.tracked``: the box came from the
-    previous pose; ``box_source`` ``"localizer"`` otherwise); ``reset()`` forgets the pose.
+    previous pose; ``box_source`` ``"localizer"`` otherwise); ``reset()`` forgets the pose;
+    ``observe(R_m2c, t_m2c)`` sets the pose the next box comes from (``hvnet eval`` feeds the pose of its
+    first PnP variant, which is the pipeline's own when the pipeline is configured with it).  The estimator
+    is used through its public :meth:`~hvnet.runtime.PoseEstimator.estimate` only.
     """
 
     def __init__(self, estimator):
@@ -55,6 +59,10 @@ class Tracker:
     def reset(self) -> None:
         self.last_pose: tuple[np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c) of the last ok frame
 
+    def observe(self, R_m2c, t_m2c) -> None:
+        """The pose the next frame's box is projected with (None: lost, the next frame localises)."""
+        self.last_pose = None if R_m2c is None or t_m2c is None else (np.asarray(R_m2c), np.asarray(t_m2c))
+
     def next_box(self, frame_size, K) -> np.ndarray | None:
         """The box the previous ok pose predicts in a frame of ``frame_size`` (H, W) seen with ``K``,
         or None (lost, behind the camera, outside the frame)."""
@@ -63,18 +71,27 @@ class Tracker:
         box = projected_box(self.points, K, *self.last_pose)
         return None if box is None else clip_box(box, frame_size)
 
-    def track(self, image_rgb, K=None):
-        """The next frame of the stream (module docstring)."""
+    def track(self, image_rgb, K=None, *, remember: bool = True):
+        """The next frame of the stream (module docstring); remember: keep the result's pose for the next
+        frame (False: the caller :meth:`observe` gives one)."""
         est = self.estimator
         if not est.info.is_zoom:
             return est.estimate(image_rgb, K)
         t0 = time.perf_counter()
-        img = est.check_image(image_rgb)
-        K = est.camera(K, img.shape[:2])
-        box = self.next_box(img.shape[:2], K)
+        img = image_rgb
+        box = None
+        if self.last_pose is not None and np.ndim(img) == 3:  # anything else: estimate says what is wrong
+            size = np.shape(img)[:2]
+            box = self.next_box(size, est.camera(None, size) if K is None else K)
         if box is None:
             res = est.estimate(img, K)
         else:
-            res = est._estimate_in_box(img, K, box, "track", t0=t0, rotation=self.last_pose[0])
-        self.last_pose = (res.R, res.t) if res.success else None
+            res = est.estimate(img, K, box=box, rotation=self.last_pose[0])
+            projected_ms = 1e3 * (time.perf_counter() - t0) - float(res.timings.get("total", 0.0))
+            timings = dict(res.timings)
+            if "localize" in timings:  # the box's projection is this frame's pass 1
+                timings["localize"] = float(timings["localize"]) + max(0.0, projected_ms)
+            res = replace(res, box_source="track", timings=timings)
+        if remember:
+            self.observe(res.R, res.t) if res.success else self.reset()
         return res

@@ -69,15 +69,18 @@ class GroundTruth(PoseEstimator):
         self.thetas.append(theta_deg)
         return crop, A
 
-    def predict(self, image_rgb, K=None):
+    def predict_batch(self, images):  # the pipeline's network call: one result per crop, crops in order
+        n = len(images)
+        return [self._one(img, A, th) for img, A, th in zip(images, self.affines[-n:], self.thetas[-n:], strict=True)]
+
+    def _one(self, image_rgb, A, theta):
         R, t, K_frame = self.truth
         assert image_rgb.shape == (CROP, CROP, 3)
-        A = self.affines[-1]
         if self.gain is not None:  # a roll error proportional to how far the crop is from upright
-            residual = (self.thetas[-1] - derotation_deg(R, [1.0, 0.0, 0.0]) + 180.0) % 360.0 - 180.0
+            residual = (theta - derotation_deg(R, [1.0, 0.0, 0.0]) + 180.0) % 360.0 - 180.0
             Rz = rot_z(self.gain * residual)
             R, t = Rz @ R, Rz @ t
-        if self.thetas[-1] == 0.0 and self.gain is None:
+        if theta == 0.0 and self.gain is None:
             kp = project(self.info.keypoints_3d, crop_camera(K_frame, A), R, t)
         else:
             kp = affine_points(A, project(self.info.keypoints_3d, K_frame, R, t))
@@ -86,7 +89,7 @@ class GroundTruth(PoseEstimator):
             "keypoints": kp,
             "confidence": np.ones(n),
             "covariance": np.tile(self.COV, (n, 1, 1)),
-            "valid": np.full(n, not (self.fail_turned and self.thetas[-1] != 0.0)),
+            "valid": np.full(n, not (self.fail_turned and theta != 0.0)),
             "mask": np.ones((CROP, CROP), np.float32),
             "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
         }
