@@ -193,8 +193,15 @@ def run_eval(cfg) -> dict:
         ckpt, data = _smoke_run(c, out_dir)
         oracle = True
     roll_passes = check_roll_passes(c.get("roll_passes", ROLL_PASSES), "roll_passes")
+    pnp = [c["pnp"]] if isinstance(c["pnp"], str) else list(c["pnp"])
     methods = load_eval_models(
-        ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (), int(c["threads"]) if c["threads"] else None, roll_passes
+        ckpt,
+        c["pvnet_ckpt"],
+        oracle,
+        c["onnx"] or (),
+        int(c["threads"]) if c["threads"] else None,
+        roll_passes,
+        pnp=str(pnp[0]) if pnp else "weighted",
     )
     data = _data_with_object(data, methods)
     source = source_from_config(_source_spec(data))

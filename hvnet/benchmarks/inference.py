@@ -45,7 +45,6 @@ import tempfile
 import time
 import warnings
 from collections.abc import Sequence
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +60,7 @@ from hvnet.data.bop import BopReader
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.objects import builtin_object
 from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
+from hvnet.eval.torch_backend import TorchBackend
 from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images
 from hvnet.geometry import euler_to_matrix, project
 from hvnet.models import HVNet, PVNet
@@ -104,49 +104,22 @@ def _stats_ms(times_s: Sequence[float]) -> dict:
 
 
 class TorchEstimator(PoseEstimator):
-    """The PyTorch model behind the runtime's interface: same checks, statuses and PnP
-    (:meth:`PoseEstimator.estimate`), network and voting in torch.  ``info``: the
+    """The PyTorch model behind the runtime's pipeline (:class:`hvnet.eval.torch_backend.TorchBackend`): same
+    checks, statuses and PnP (:meth:`PoseEstimator.estimate`), network and voting in torch.  ``info``: the
     :class:`~hvnet.runtime.ModelInfo` of the model's export (keypoints, normalisation, voting)."""
 
     def __init__(self, model, info, *, channels_last: bool = False, bf16: bool = False, **post):
         self.model = model.eval()
-        self.channels_last, self.bf16 = bool(channels_last), bool(bf16)
-        if self.channels_last:
+        if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
-        self._mean = torch.tensor(info.mean, dtype=torch.float32).view(3, 1, 1)
-        self._std = torch.tensor(info.std, dtype=torch.float32).view(3, 1, 1)
-        self.init_without_session(info, f"<torch {type(model).__name__}>", **post)
-
-    def predict(self, image_rgb) -> dict:
-        t0 = time.perf_counter()
-        img = self.check_image(image_rgb)
-        x = ((torch.from_numpy(img).permute(2, 0, 1).float() / 255.0 - self._mean) / self._std)[None]
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        t1 = time.perf_counter()
-        m = self.model
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16 else nullcontext()
-        with torch.inference_mode():
-            with ctx:
-                s1 = m.forward_stage1(x)
-                hm = m.confidence(m.confidence_input(s1))["heatmaps"] if m.predicts_heatmaps else None
-            mask, vec = s1["mask_prob"].float().contiguous(), s1["vectors"].float().contiguous()
-            t2 = time.perf_counter()
-            if hm is not None:
-                v = hough_voting(mask, vec, hm.float().contiguous(), **m.voting)
-                conf = v["confidence"]
-            else:
-                v = ransac_voting(mask, vec, **m.voting)
-                conf = v["inlier_ratio"]
-        t3 = time.perf_counter()
-        return {
-            "keypoints": v["keypoints"][0].double().numpy(),
-            "confidence": conf[0].double().numpy(),
-            "covariance": v["covariance"][0].double().numpy(),
-            "valid": v["valid"][0].numpy(),
-            "mask": mask[0, 0].numpy(),
-            "timings": {"preprocess": 1e3 * (t1 - t0), "network": 1e3 * (t2 - t1), "voting": 1e3 * (t3 - t2)},
-        }
+        backend = TorchBackend(
+            self.model,
+            info,
+            localizer=getattr(self.model, "localizer", None),
+            channels_last=channels_last,
+            bf16=bf16,
+        )
+        self._attach(backend, post)
 
 
 # ----------------------------------------------------------------------------- machine

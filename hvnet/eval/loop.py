@@ -64,9 +64,8 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -82,35 +81,29 @@ from hvnet.eval.crops import (
     CROP_LABELS,
     CROP_LOCALIZER,
     CROP_NONE,
-    FrameLocalizer,
     FrameView,
     Zoom,
     boxes_iou,
-    crop_view,
     gt_box,
-    gt_view,
     no_box_view,
     resolve_crop,
-    to_frame,
-    tracked_box,
-    whole_frame_view,
 )
-from hvnet.eval.inputs import INPUT_FRAME, input_kind, method_input
+from hvnet.eval.inputs import INPUT_FRAME, input_kind
 from hvnet.eval.metrics import ModelPointIndex, add, proj2d, rotation_error_deg, translation_error
 from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
+from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
-from hvnet.geometry.zoom import settle_roll
+from hvnet.geometry.zoom import ROLL_PASSES
 from hvnet.pose import (
     MIN_MASK_PIXELS,
     PNP_VARIANTS,
     ObjectInfo,
-    count_mask_pixels,
     keypoints_to_pose,
-    mask_threshold,
     pnp_spec,
 )
+from hvnet.runtime import Tracker
 
 __all__ = ["DEFAULT_PNP", "evaluate_models"]
 
@@ -247,28 +240,6 @@ def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
 # ----------------------------------------------------------------------------- network
 
 
-def _now(sync_cuda: bool) -> float:
-    if sync_cuda:
-        torch.cuda.synchronize()
-    return time.perf_counter()
-
-
-def _timed_forward(model, x, sync_cuda: bool):
-    """``model(x, vote=True)`` → (outputs, network seconds, voting seconds) for the batch."""
-    marks: list[float] = []
-    hooks = [m.register_forward_hook(lambda *_: marks.append(_now(sync_cuda))) for m in model.children()]
-    try:
-        t0 = _now(sync_cuda)
-        with torch.inference_mode():
-            out = model(x, vote=True)
-        t1 = _now(sync_cuda)
-    finally:
-        for h in hooks:
-            h.remove()
-    t_net = (max(marks) - t0) if marks else (t1 - t0)
-    return out, t_net, max(0.0, t1 - t0 - t_net)
-
-
 def _sample_ids(sample, index: int) -> tuple[int, int, int]:
     meta = getattr(sample, "meta", None) or {}
     return int(meta.get("scene_id", 0)), int(meta.get("im_id", index)), int(meta.get("gt_index", 0))
@@ -330,19 +301,21 @@ class _Keypoints:
 
 
 class _Run:
-    """The state of one :func:`evaluate_models` call: its arguments, records, skips and examples."""
+    """The state of one :func:`evaluate_models` call: its arguments, pipelines, records, skips and examples."""
 
     def __init__(self, models, objs, variants, device, normalize, examples_at, progress, total, plan: _Plan):
         self.models, self.objs, self.variants = models, objs, variants
-        self.device, self.sync = device, device.type == "cuda"
+        self.device = device
         self.normalize, self.examples_at = normalize, examples_at
         self.plan = plan
         self.nets = {n: m for n, m in models.items() if not isinstance(m, str)}
-        self.localizer = None if plan.localizer is None else FrameLocalizer(plan.localizer, normalize, device)
         self.records: list[PoseRecord] = []
         self.track_records: list[PoseRecord] = []
-        self.track_state: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-        self.pass1: list[FrameView] = []  # the localiser's view of every frame (crop="localizer")
+        self.pipes: dict[tuple[str, int], object] = {}
+        self.trackers: dict[tuple, Tracker] = {}
+        # the localiser's view of every frame (crop="localizer"): the first torch method's pass 1
+        self.pass1: list[FrameView] = []
+        self.pass1_method = next((n for n, m in self.nets.items() if not _is_export(m)), None)
         self.skipped: list[dict] = []
         self.examples: list[dict] = []
         self._kp3d: dict[tuple[str, int], np.ndarray] = {}
@@ -362,163 +335,99 @@ class _Run:
             )
         return self._kp3d[key]
 
-    # -- pass 1: what each frame's crop methods see
-    def frame_views(self, batch) -> list[FrameView]:
-        """One :class:`FrameView` per sample of the batch, shared by every crop method."""
-        mode, zoom = self.plan.mode, self.plan.zoom
-        if mode == CROP_NONE:
-            return [whole_frame_view(s.rgb) for _, s in batch]
-        if mode == CROP_GT:
-            return [gt_view(s, zoom) for _, s in batch]
-        gts = [gt_box(s) for _, s in batch]
-        if self.localizer is None:  # only exports (they localise themselves) and the oracle
-            return [no_box_view(CROP_LOCALIZER, g, "no torch localiser in this run") for g in gts]
-        views = []
-        for (_, s), g, (loc, dt) in zip(batch, gts, self.localizer([s.rgb for _, s in batch]), strict=True):
-            if loc is None:
-                views.append(no_box_view(CROP_LOCALIZER, g, "the localiser found no object (pass 1)", dt))
+    # -- the one pipeline of every method
+    def pipeline(self, name: str, obj_id: int):
+        """Method ``name``'s :class:`hvnet.runtime.PoseEstimator` for object ``obj_id``: an exported file's own,
+        or the onboard pipeline on the torch model (:func:`hvnet.eval.torch_backend.torch_pipeline`: the run's
+        zoom and localiser, the first PnP variant steering roll settling and tracking)."""
+        key = (name, obj_id)
+        if key not in self.pipes:
+            m = self.nets[name]
+            if _is_export(m):
+                self.pipes[key] = m.estimator
             else:
-                views.append(crop_view(s.rgb, loc.box, zoom, CROP_LOCALIZER, g, loc.score, dt))
-        self.pass1.extend(views)
-        return views
+                z = self.plan.zoom
+                self.pipes[key] = torch_pipeline(
+                    m,
+                    self.objs[obj_id].info,
+                    keypoints_3d=self.keypoints_3d(name, obj_id),
+                    zoom=None if z is None else z.to_dict(),
+                    localizer=self.plan.localizer,
+                    normalize=self.normalize,
+                    device=self.device,
+                    pnp=self.variants[0],
+                    min_mask_pixels=MIN_MASK_PIXELS,
+                    roll_passes=ROLL_PASSES if z is None else z.roll_passes,
+                )
+        return self.pipes[key]
 
-    # -- pass 2: one method on the views of a batch
-    def no_object(self, name: str, s, view: FrameView, reason: str, t_net=0.0, t_vote=0.0) -> _Keypoints:
+    def no_object(self, name: str, s, view: FrameView | None, reason: str, t_net=0.0, t_vote=0.0) -> _Keypoints:
         n = len(self.keypoints_3d(name, s.obj_id))
         nan = np.full((n, 2), np.nan)
         return _Keypoints(
             nan, np.full((n, 2, 2), np.nan), np.zeros(n), np.zeros(n, bool), t_net, t_vote, None, view, reason
         )
 
-    def run_method(self, name, m, batch, views, inputs: dict) -> list[_Keypoints | None] | None:
-        """``m`` on every view that has an image (the others: ``no_object``); None when the forward failed
-        (every sample of the batch skipped for it).  inputs: the batch's network inputs by kind (a cache)."""
-        kind = input_kind(m)
-        if kind == INPUT_FRAME:
-            return [
-                self.frame_method(name, m, i, s, self.frame_box(v), v) for (i, s), v in zip(batch, views, strict=True)
-            ]
-        pos = [b for b, v in enumerate(views) if v.image is not None]
-        out: list[_Keypoints | None] = [
-            None if b in pos else self.no_object(name, s, views[b], views[b].reason) for b, (_, s) in enumerate(batch)
-        ]
-        if not pos:
-            return out
-        if kind not in inputs:
-            inputs[kind] = method_input([views[b].image for b in pos], kind, self.normalize, self.device)
-        try:
-            res, t_net, t_vote = _timed_forward(m, inputs[kind], self.sync)
-        except (RuntimeError, ValueError) as exc:
-            for i, s in batch:
-                self.skip(i, s.source, f"forward failed: {type(exc).__name__}: {exc}", name)
-            return None
-        a = {k: res[k].detach().float().cpu().numpy() for k in ("keypoints", "covariance", "confidence")}
-        valid = res["valid"].detach().cpu().numpy().astype(bool)
-        masks = None
-        if "mask" in res:
-            thr = mask_threshold(getattr(m, "voting", None))
-            masks = [count_mask_pixels(mk, thr) for mk in res["mask"].detach().float().cpu().numpy()]
-        n = len(pos)
-        for j, b in enumerate(pos):
-            v = views[b]
-            kp, cov = to_frame(a["keypoints"][j], a["covariance"][j], v.A)
-            box_view = None if v.A is None else v
-            mpx = None if masks is None else masks[j]
-            out[b] = _Keypoints(kp, cov, a["confidence"][j], valid[j], t_net / n, t_vote / n, mpx, box_view)
-        return out
-
-    def rolls(self, m) -> bool:
-        """Whether torch method ``m`` runs roll normalisation's second pass."""
-        z = self.plan.zoom
-        return z is not None and z.roll_axis is not None and input_kind(m) != INPUT_FRAME
-
-    def first_pose(self, name: str, s, k: _Keypoints) -> np.ndarray | None:
-        """R_m2c of a first pass's keypoints through the default PnP variant, None when it has none."""
-        est = keypoints_to_pose(
-            k.kp2d,
-            self.keypoints_3d(name, s.obj_id),
-            s.K,
-            valid=k.valid,
-            covariance=k.cov,
-            spec=pnp_spec(self.variants[0]),
-            mask_pixels=k.mask_pixels,
-            min_mask_pixels=MIN_MASK_PIXELS,
-        )
-        return est.R if est.success else None
-
-    def roll_refine(self, name, m, batch, out: list) -> list:
-        """Roll normalisation's turned passes of crop method ``m`` on a batch's results ``out`` (module
-        docstring, :func:`hvnet.geometry.zoom.settle_roll`): each result with a pose is replaced by
-        the turned crop's while the turn has not settled; a turned crop without a pose keeps the
-        result before it."""
-        zoom = self.plan.zoom
-        items = [
-            None if k is None or k.no_object is not None or k.view is None or k.view.box is None else k for k in out
-        ]
-
-        def run(todo, thetas):  # the same box, turned by each theta
-            views = []
-            for b, theta in zip(todo, thetas, strict=True):
-                v, s = out[b].view, batch[b][1]
-                args = (s.rgb, v.box, zoom, v.source, v.gt_box, v.score, v.t_localize)
-                views.append(crop_view(*args, K=s.K, theta_deg=theta))
-            return self.run_method(name, m, [batch[b] for b in todo], views, {})
-
-        def merge(old, new, use_new):  # the kept result carries both passes' times
-            keep, other = (new, old) if use_new else (old, new)
-            keep.t_net += other.t_net
-            keep.t_vote += other.t_vote
-            keep.view = replace(keep.view, t_crop=keep.view.t_crop + other.view.t_crop)  # views are shared
-            return keep
-
-        def pose_of(b, k):
-            return self.first_pose(name, batch[b][1], k)
-
-        thetas = [0.0 if k is None else k.view.theta_deg for k in items]
-        got, _ = settle_roll(items, thetas, run, pose_of, zoom.derotation, merge, zoom.roll_passes)
-        return [o if g is None else g for o, g in zip(out, got, strict=True)]
-
-    def frame_box(self, view: FrameView) -> np.ndarray | None:
-        """The box a frame method (an export's own two passes) is given: crop=gt's or a tracked one;
-        None (crop="localizer"): it localises itself."""
-        return None if view.source == CROP_LOCALIZER else view.box
-
-    def frame_method(self, name, m, i, s, box, view: FrameView, rotation=None) -> _Keypoints | None:
-        """An exported zoom-in file's own pipeline on the whole frame (``estimate_frame``); rotation: the
-        previous estimate's R_m2c for a tracked frame (a roll-normalised file turns its crop with it)."""
-        if box is None and view.source == CROP_GT:
-            return self.no_object(name, s, view, view.reason)
-        try:
-            r = m.estimate_frame(s.rgb, s.K, box=box, rotation=rotation)
-        except (RuntimeError, ValueError) as exc:
-            self.skip(i, s.source, f"estimate failed: {type(exc).__name__}: {exc}", name)
-            return None
-        source = view.source if box is not None else CROP_LOCALIZER
-        got = None if r["box"] is None else np.asarray(r["box"], dtype=np.float64)
-        v = FrameView(
-            None,
-            None,
-            got,
-            source,
-            view.gt_box,
-            boxes_iou(got, view.gt_box),
-            None,
-            float(r["time_localize_s"]),
-            float(r["time_crop_s"]),
-        )
-        t_net, t_vote = float(r["time_network_s"]), float(r["time_voting_s"])
-        if got is None:
-            return self.no_object(name, s, v, r.get("message") or "the export's localiser found no object", t_net)
+    def keypoints_of(self, name: str, s, r, gt) -> _Keypoints:
+        """A pipeline's :class:`~hvnet.runtime.PoseResult` as the records' keypoints (frame pixels) and box."""
+        tm = dict(r.timings or {})
+        ms = lambda *keys: sum(float(tm.get(k) or 0.0) for k in keys) / 1e3  # noqa: E731
+        t_net, t_vote = ms("preprocess", "network"), ms("voting")
+        view = None
+        if self.plan.mode != CROP_NONE:
+            box = None if r.box is None else np.asarray(r.box, dtype=np.float64)
+            source = _BOX_SOURCE_MODES.get(r.box_source, self.plan.mode)
+            view = FrameView(
+                box,
+                source,
+                gt,
+                boxes_iou(box, gt),
+                (r.extra or {}).get("localizer_score"),
+                ms("localize") if source == CROP_LOCALIZER else 0.0,
+                ms("crop"),
+                "" if box is not None else r.message,
+                float((r.extra or {}).get("roll_deg", 0.0)),
+            )
+            if box is None:
+                return self.no_object(name, s, view, r.message or "the localiser found no object", t_net, t_vote)
+        n = len(self.keypoints_3d(name, s.obj_id))
+        cov = r.covariances if r.covariances is not None else np.full((n, 2, 2), np.nan)
+        valid = r.valid if r.valid is not None else np.ones(n, dtype=bool)
         return _Keypoints(
-            np.asarray(r["keypoints"], np.float64),
-            np.asarray(r["covariance"], np.float64),
-            np.asarray(r["confidence"], np.float64),
-            np.asarray(r["valid"], bool),
+            np.asarray(r.keypoints, np.float64),
+            np.asarray(cov, np.float64),
+            np.asarray(r.confidences, np.float64),
+            np.asarray(valid, bool),
             t_net,
             t_vote,
-            None if r.get("mask_pixels") is None else int(r["mask_pixels"]),
-            v,
+            None if r.mask_pixels is None else int(r.mask_pixels),
+            view,
         )
+
+    def run_method(self, name, batch, gts) -> list[_Keypoints | None]:
+        """Method ``name`` through its pipeline on a batch's frames (crop=gt: given the ground-truth boxes; a frame
+        without one is ``no_object``); None for a frame whose estimate failed (skipped for this method)."""
+        out: list[_Keypoints | None] = [None] * len(batch)
+        by_obj: dict[int, list[int]] = {}
+        for b, (_, s) in enumerate(batch):
+            if self.plan.mode == CROP_GT and gts[b] is None:
+                reason = "the ground-truth visible mask is empty (crop=gt has no box)"
+                out[b] = self.no_object(name, s, no_box_view(CROP_GT, None, reason), reason)
+            else:
+                by_obj.setdefault(s.obj_id, []).append(b)
+        for obj_id, idx in by_obj.items():
+            pipe = self.pipeline(name, obj_id)
+            boxes = [gts[b] for b in idx] if self.plan.mode == CROP_GT else None
+            try:
+                results = _estimate_all(pipe, [batch[b][1].rgb for b in idx], [batch[b][1].K for b in idx], boxes)
+            except (RuntimeError, ValueError) as exc:
+                for b in idx:
+                    i, s = batch[b]
+                    self.skip(i, s.source, f"estimate failed: {type(exc).__name__}: {exc}", name)
+                continue
+            for b, r in zip(idx, results, strict=True):
+                out[b] = self.keypoints_of(name, batch[b][1], r, gts[b])
+        return out
 
     def oracle_keypoints(self, s, kp3d: np.ndarray, kp_gt: np.ndarray) -> _Keypoints:
         return _Keypoints(
@@ -641,59 +550,77 @@ class _Run:
 
     # -- one batch, then (track=True) each of its frames tracked
     def run_batch(self, batch) -> None:
-        """batch: list of (index, sample); all images of one size.  Pass 1 and pass 2 for the whole batch,
+        """batch: list of (index, sample); all images of one size.  Every method's pipeline on the whole batch,
         then (track=True) each frame in order through the tracking pass."""
-        views = self.frame_views(batch)
+        gts = [None if self.plan.mode == CROP_NONE else gt_box(s) for _, s in batch]
         outs: dict = {}
-        inputs: dict = {}
         for name, m in self.models.items():
-            if isinstance(m, str):
-                outs[name] = ORACLE
-                continue
-            outs[name] = self.run_method(name, m, batch, views, inputs)
-            if outs[name] is not None and self.rolls(m):
-                outs[name] = self.roll_refine(name, m, batch, outs[name])
+            outs[name] = ORACLE if isinstance(m, str) else self.run_method(name, batch, gts)
+            if name == self.pass1_method and self.plan.localizer is not None:
+                self.pass1.extend(
+                    k.view if k is not None else no_box_view(CROP_LOCALIZER, g, "estimate failed")
+                    for k, g in zip(outs[name], gts, strict=True)
+                )
         for b, (i, s) in enumerate(batch):
-            ks = {n: o if isinstance(o, str) else o[b] for n, o in outs.items() if o is not None}
+            ks = {n: o if isinstance(o, str) else o[b] for n, o in outs.items()}
             self.instance(i, s, {n: k for n, k in ks.items() if k is not None}, self.records)
             if self.plan.track:
-                self.track_frame(i, s, views[b])
+                self.track_frame(i, s, gts[b])
             self.bar.update()
 
-    def track_frame(self, i: int, s, view: FrameView) -> None:
-        """The tracking pass on frame ``s``: each method's box from its own previous estimate, else ``view``'s."""
+    def track_frame(self, i: int, s, gt) -> None:
+        """The tracking pass on frame ``s``: each method's :class:`hvnet.runtime.Tracker` (one per method, scene and
+        object) — the box of its previous estimate while that was ``ok``, else the frame's own box (the localiser's;
+        crop=gt: the ground truth's)."""
         scene_id = _sample_ids(s, i)[0]
-        points = self.objs[s.obj_id].info.model_points
         ks: dict = {}
         for name, m in self.models.items():
             if isinstance(m, str):
                 ks[name] = ORACLE
                 continue
-            prev = self.track_state.get((name, scene_id, s.obj_id))
-            box = None if prev is None else tracked_box(points, s.K, prev[0], prev[1], s.rgb.shape[:2])
-            if input_kind(m) == INPUT_FRAME:
-                v = view if box is None else FrameView(None, None, box, BOX_TRACK, view.gt_box)
-                k = self.frame_method(name, m, i, s, self.frame_box(v), v, None if box is None else prev[0])
-            elif box is None:  # lost: the frame's own box, as frame by frame
-                res = self.run_method(name, m, [(i, s)], [view], {})
-                if res is not None and self.rolls(m):
-                    res = self.roll_refine(name, m, [(i, s)], res)
-                k = None if res is None else res[0]
-            else:  # tracked: a roll-normalised crop is turned by the previous pose, then settles
-                theta = (self.plan.zoom.derotation(prev[0]) if self.rolls(m) else None) or 0.0
-                v = crop_view(s.rgb, box, self.plan.zoom, BOX_TRACK, view.gt_box, K=s.K, theta_deg=theta)
-                res = self.run_method(name, m, [(i, s)], [v], {})
-                if res is not None and self.rolls(m):
-                    res = self.roll_refine(name, m, [(i, s)], res)
-                k = None if res is None else res[0]
-            if k is not None:
-                ks[name] = k
-        for name, r in self.instance(i, s, ks, self.track_records, with_example=False).items():
             key = (name, scene_id, s.obj_id)
-            if r.success:
-                self.track_state[key] = (r.R, r.t)
-            else:
-                self.track_state.pop(key, None)
+            if key not in self.trackers:
+                self.trackers[key] = Tracker(self.pipeline(name, s.obj_id))
+            tracker = self.trackers[key]
+            lost_box = gt if self.plan.mode == CROP_GT else None
+            if lost_box is None and self.plan.mode == CROP_GT:
+                reason = "the ground-truth visible mask is empty (crop=gt has no box)"
+                tracker.reset()
+                ks[name] = self.no_object(name, s, no_box_view(CROP_GT, None, reason), reason)
+                continue
+            try:
+                r = tracker.track(s.rgb, s.K, box=lost_box, remember=False)
+            except (RuntimeError, ValueError) as exc:
+                self.skip(i, s.source, f"tracking failed: {type(exc).__name__}: {exc}", name)
+                tracker.reset()
+                continue
+            ks[name] = self.keypoints_of(name, s, r, gt)
+        firsts = self.instance(i, s, ks, self.track_records, with_example=False)
+        for name in self.models:
+            tracker = self.trackers.get((name, scene_id, s.obj_id))
+            if tracker is None:
+                continue
+            r = firsts.get(name)
+            tracker.observe(r.R, r.t) if r is not None and r.success else tracker.reset()
+
+
+#: A pipeline result's ``box_source`` → the records' ``crop`` (where the box came from).
+_BOX_SOURCE_MODES = {"localizer": CROP_LOCALIZER, "given": CROP_GT, "track": BOX_TRACK}
+
+
+def _is_export(m) -> bool:
+    """An exported file as a method (:class:`hvnet.eval.onnx_model.OnnxPoseModel`: it brings its own pipeline)."""
+    return getattr(m, "estimator", None) is not None
+
+
+def _estimate_all(pipe, rgbs, Ks, boxes) -> list:
+    """``pipe.estimate_batch`` (one call per network for the whole batch), or frame by frame for a pipeline that
+    has only ``estimate`` (an estimator with the runtime's interface)."""
+    if hasattr(pipe, "estimate_batch"):
+        return pipe.estimate_batch(rgbs, Ks, boxes)
+    boxes = [None] * len(rgbs) if boxes is None else boxes
+    kws = [{} if box is None else {"box": box} for box in boxes]
+    return [pipe.estimate(rgb, K=K, **kw) for rgb, K, kw in zip(rgbs, Ks, kws, strict=True)]
 
 
 def _samples(run: _Run, source, idx: list[int], input_size) -> Iterator[tuple[int, object]]:
@@ -842,8 +769,9 @@ def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> E
             "zoom": None if plan.zoom is None else plan.zoom.to_dict(),
             "track": plan.track,
         }
-        if run.localizer is not None:
-            info["localizer"] = _pass1_info(run.pass1) | {"input_size": list(run.localizer.size)}
+        if plan.localizer is not None and run.pass1_method is not None:
+            size = [int(v) for v in plan.localizer.input_size]
+            info["localizer"] = _pass1_info(run.pass1) | {"input_size": size}
     result = EvalResult(
         records=run.records,
         methods=names,

@@ -49,6 +49,7 @@ def load_eval_models(
     onnx: Sequence = (),
     onnx_threads: int | None = None,
     roll_passes: int = ROLL_PASSES,
+    pnp: str = "weighted",
 ) -> EvalMethods:
     """The methods of `hvnet eval` and the object they describe.
 
@@ -60,7 +61,8 @@ def load_eval_models(
     the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
     first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
     intra-op threads (None: its default).  roll_passes: a roll-normalised file's most turned passes
-    (:meth:`hvnet.runtime.PoseEstimator.configure`).
+    (:meth:`hvnet.runtime.PoseEstimator.configure`).  pnp: the files' PnP variant for roll settling and
+    tracking (``hvnet eval``'s first ``pnp`` column, which steers its torch methods too).
 
     A zoom-in checkpoint (``ckpt["zoom"]`` set) and a separate ``pvnet_ckpt`` must share one
     ``zoom`` (every torch method sees the same crop); otherwise ValueError naming ``pvnet_ckpt``.
@@ -89,7 +91,7 @@ def load_eval_models(
     zoom = None if primary is None else primary.get("zoom")
     localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
     for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
-        m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes)
+        m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes, pnp=pnp)
         models[onnx_method_name(path, models)] = m
         if obj is None:
             obj = m.info.object  # the metadata's object

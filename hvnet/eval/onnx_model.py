@@ -6,20 +6,14 @@ scores each file with exactly the evaluator, PnP variants and reports the PyTorc
 methods get — the int8 accuracy cost is then a column of the same table.
 
 :class:`OnnxPoseModel` is a ``torch.nn.Module`` only so that the evaluator treats it like
-the other methods; it holds no parameters.  It declares ``input_kind =``
-:data:`~hvnet.eval.inputs.INPUT_RGB_UINT8`: the evaluator gives it the camera's uint8
-bytes of the same crops the torch methods see (the exported graph normalises inside
-itself, with the normalisation stored in its metadata), and it runs
-:meth:`hvnet.runtime.PoseEstimator.predict` per image — the onboard runtime's own
-code: onnxruntime for the network (+ Hough voting in the HVNet graph), numpy RANSAC
-voting for a PVNet-variant file.
-
-A zoom-in export (its metadata's ``zoom`` set) declares ``input_kind =``
-:data:`~hvnet.eval.inputs.INPUT_FRAME` instead: the evaluator gives it whole frames and it runs
-the runtime's own two passes, :meth:`hvnet.runtime.PoseEstimator.estimate` ``(image, K, box=None)``
-(localise → crop → keypoints, mapped back to the frame), through :meth:`OnnxPoseModel.estimate_frame`;
-with ``crop=gt`` or while tracking the evaluator passes the box to crop.  The evaluator solves
-the pose itself from the returned frame keypoints (every PnP variant, as for the other methods).
+the other methods; it holds no parameters.  Its :attr:`~OnnxPoseModel.estimator` is the onboard
+runtime itself (:class:`hvnet.runtime.PoseEstimator`), and the evaluator runs every frame through it —
+the same pipeline its torch methods run through (:mod:`hvnet.eval.torch_backend`): a zoom-in file
+localises, crops, maps keypoints back to the frame, settles the roll and tracks as onboard, a
+whole-frame file sees the (whole or ground-truth-centred) image; with ``crop=gt`` the evaluator gives
+the box.  The evaluator solves every PnP variant itself from the returned frame keypoints, as for the
+other methods.  ``forward`` (the runtime's :meth:`~hvnet.runtime.PoseEstimator.predict` on a batch of
+uint8 images) is the file's network alone, for comparisons with a torch model on the same inputs.
 """
 
 from __future__ import annotations
@@ -54,10 +48,6 @@ def _zoom_entry(zoom) -> dict | None:
     return {"size": int(get("size")), "padding": float(get("padding"))}
 
 
-def _ms_to_s(timings: dict, *keys: str) -> float:
-    return sum(float(timings.get(k) or 0.0) for k in keys) / 1e3
-
-
 class OnnxPoseModel(nn.Module):
     """An ``hvnet export`` file behind the evaluator's model interface (module docstring).
 
@@ -67,6 +57,8 @@ class OnnxPoseModel(nn.Module):
         threads: onnxruntime intra-op threads (None: its default).
         roll_passes: a roll-normalised file's most turned passes
             (:meth:`hvnet.runtime.PoseEstimator.configure`).
+        pnp: the PnP variant whose pose steers roll settling and tracking (``hvnet eval``: its first
+            ``pnp`` column, as for its torch methods).
 
     ``zoom``: the export's ``{"size", "padding"}`` (None: a whole-frame export);
     ``input_kind``: :data:`~hvnet.eval.inputs.INPUT_FRAME` for a zoom-in export, else
@@ -76,12 +68,14 @@ class OnnxPoseModel(nn.Module):
 
     input_kind = INPUT_RGB_UINT8
 
-    def __init__(self, path, threads: int | None = None, roll_passes: int = ROLL_PASSES):
+    def __init__(self, path, threads: int | None = None, roll_passes: int = ROLL_PASSES, pnp: str = "weighted"):
         super().__init__()
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"onnx: no such file {path}")
-        estimator = PoseEstimator(path, providers=["CPUExecutionProvider"], threads=threads, roll_passes=roll_passes)
+        estimator = PoseEstimator(
+            path, providers=["CPUExecutionProvider"], threads=threads, roll_passes=roll_passes, pnp=pnp
+        )
         self._setup(estimator, path)
 
     @classmethod
@@ -121,40 +115,6 @@ class OnnxPoseModel(nn.Module):
             "confidence": stack("confidence", torch.float32),
             "valid": stack("valid", torch.bool),
             "mask": stack("mask", torch.float32)[:, None],
-        }
-
-    def estimate_frame(self, image, K, box=None, rotation=None) -> dict:
-        """A zoom-in export's two passes on one whole frame (``estimator.estimate(image, K=K, box=box)``).
-
-        image: (H, W, 3) uint8 RGB; K: its (3, 3) camera; box: (4,) frame px to crop (None: the
-        export's localiser finds it); rotation: an approximate R_m2c (a tracked frame's previous
-        estimate) that turns a roll-normalised export's crop (None: its own first pass).
-        Returns ``box`` (4,) frame px or None (not localised),
-        ``keypoints (K, 2)`` / ``covariance (K, 2, 2)`` in frame px, ``confidence``, ``valid``,
-        ``mask_pixels``, ``status``, ``message`` and the runtime's timings in seconds:
-        ``time_localize_s``, ``time_crop_s``, ``time_network_s`` (its preprocessing included),
-        ``time_voting_s``."""
-        rgb = np.ascontiguousarray(image.detach().cpu().numpy() if isinstance(image, torch.Tensor) else image)
-        kw = {} if box is None else {"box": box}
-        r = self.estimator.estimate(rgb, K=K, **kw, **({} if rotation is None else {"rotation": rotation}))
-        n = len(self.info.keypoints_3d)
-        got = getattr(r, "box", None)
-        tm = dict(r.timings or {})
-        cov = r.covariances if r.covariances is not None else np.full((n, 2, 2), np.nan)
-        valid = r.valid if r.valid is not None else np.ones(n, dtype=bool)
-        return {
-            "box": None if got is None else np.asarray(got, dtype=np.float64),
-            "keypoints": np.asarray(r.keypoints, np.float64),
-            "covariance": np.asarray(cov, np.float64),
-            "confidence": np.asarray(r.confidences, np.float64),
-            "valid": np.asarray(valid, bool),
-            "mask_pixels": getattr(r, "mask_pixels", None),
-            "status": r.status,
-            "message": r.message,
-            "time_localize_s": _ms_to_s(tm, "localize"),
-            "time_crop_s": _ms_to_s(tm, "crop"),
-            "time_network_s": _ms_to_s(tm, "network", "preprocess"),
-            "time_voting_s": _ms_to_s(tm, "voting"),
         }
 
     def extra_repr(self) -> str:

@@ -75,10 +75,10 @@ from hvnet.export.images import ImagePlan, load_images, load_planned, load_plann
 from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
 from hvnet.geometry.zoom import check_box, check_zoom_entry
-from hvnet.keypoints import farthest_point_sampling
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo, RansacParams
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
+from hvnet.pose.object import track_points_3d
 from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, WHOLE_FRAME_FORMAT_VERSION, encode_metadata
 from hvnet.runtime.zoom import crop_frame, localizer_input
 
@@ -108,9 +108,6 @@ INPUT_FORMATS = ("uint8", "float32")
 EXPORTER_LOGGERS = ("onnx_ir", "onnxscript")
 #: Field tolerance of the parity check when none is given: fp32 graphs, fp16 graphs.
 DEFAULT_ATOL_FIELDS = {"fp32": 1e-4, "fp16": 2e-2}
-#: Model points stored for the tracking box (``track_points_3d``): farthest-point samples of the
-#: mesh's vertices (their projected box is within a fraction of a pixel of the silhouette's).
-TRACK_POINTS = 256
 
 
 # ----------------------------------------------------------------------------- options
@@ -517,11 +514,11 @@ def _bbox_3d(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
 
 
 def _track_points(obj: ObjectInfo, models_root, mesh) -> tuple[np.ndarray, str]:
-    """A zoom-in file's ``track_points_3d``: :data:`TRACK_POINTS` farthest-point samples of the
+    """A zoom-in file's ``track_points_3d``: :func:`hvnet.pose.object.track_points_3d` of the
     mesh's vertices (:func:`_bbox_3d`'s mesh), else the corners of the keypoints' box."""
     v, src = _model_vertices(obj, models_root, mesh)
     if src == "mesh":
-        return farthest_point_sampling(v, min(TRACK_POINTS, len(v)), seed=0), "mesh"
+        return track_points_3d(v), "mesh"
     lo, hi = v.min(0), v.max(0)
     return np.array([[hi[a] if (i >> a) & 1 else lo[a] for a in range(3)] for i in range(8)]), "bbox_3d"
 

@@ -17,12 +17,27 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["ObjectInfo", "default_object_name"]
+from hvnet.keypoints import farthest_point_sampling
+
+__all__ = ["ObjectInfo", "TRACK_POINTS", "default_object_name", "track_points_3d"]
+
+#: Model points of the tracking box (a zoom-in file's ``track_points_3d``): farthest-point samples of the
+#: mesh's vertices (their projected box is within a fraction of a pixel of the silhouette's).
+TRACK_POINTS = 256
 
 
 def default_object_name(obj_id: int) -> str:
     """BOP's file stem for an object id: ``obj_000008``."""
     return f"obj_{int(obj_id):06d}"
+
+
+def track_points_3d(vertices) -> np.ndarray:
+    """(N, 3) mm: the model points whose projected box is the next frame's box while tracking —
+    :data:`TRACK_POINTS` farthest-point samples of the object's vertices (all of them when fewer).  The
+    one rule of ``hvnet export`` (the file's ``track_points_3d``) and of ``hvnet eval``'s torch methods."""
+    v = _points(vertices, "vertices", 1)
+    distinct = len(np.unique(v, axis=0))
+    return farthest_point_sampling(v, min(TRACK_POINTS, distinct), seed=0)
 
 
 def _points(value, name: str, min_count: int) -> np.ndarray:

@@ -71,11 +71,13 @@ class Tracker:
         box = projected_box(self.points, K, *self.last_pose)
         return None if box is None else clip_box(box, frame_size)
 
-    def track(self, image_rgb, K=None, *, remember: bool = True):
-        """The next frame of the stream (module docstring); remember: keep the result's pose for the next
-        frame (False: the caller :meth:`observe` gives one)."""
+    def track(self, image_rgb, K=None, *, box=None, remember: bool = True):
+        """The next frame of the stream (module docstring).  box: the frame's box when there is no pose to
+        track (an outside detector's, the ground truth's in ``hvnet eval crop=gt``; None: the localiser finds
+        it); remember: keep the result's pose for the next frame (False: the caller :meth:`observe` gives one)."""
+        lost_box = box
         est = self.estimator
-        if not est.info.is_zoom:
+        if getattr(est.info, "zoom", None) is None:
             return est.estimate(image_rgb, K)
         t0 = time.perf_counter()
         img = image_rgb
@@ -84,7 +86,7 @@ class Tracker:
             size = np.shape(img)[:2]
             box = self.next_box(size, est.camera(None, size) if K is None else K)
         if box is None:
-            res = est.estimate(img, K)
+            res = est.estimate(img, K) if lost_box is None else est.estimate(img, K, box=lost_box)
         else:
             res = est.estimate(img, K, box=box, rotation=self.last_pose[0])
             projected_ms = 1e3 * (time.perf_counter() - t0) - float(res.timings.get("total", 0.0))

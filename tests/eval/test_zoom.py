@@ -21,13 +21,13 @@ from hvnet.data.bop import BopReader
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.records import Sample
 from hvnet.data.smoke import make_smoke_dataset
-from hvnet.eval.crops import CROP_LABELS, to_frame
+from hvnet.eval.crops import CROP_LABELS
 from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
 from hvnet.eval.onnx_model import OnnxPoseModel
 from hvnet.eval.report import PER_IMAGE_COLUMNS, ZOOM_COLUMNS, metrics_json, metrics_markdown, write_reports
 from hvnet.geometry import project
-from hvnet.geometry.zoom import box_from_mask, box_iou, crop_camera, zoom_affine
+from hvnet.geometry.zoom import box_from_mask, box_iou, crop_camera, crop_to_frame, zoom_affine
 from hvnet.models import HVNet
 from hvnet.models.localizer import Localizer
 from hvnet.pose import ObjectInfo
@@ -189,7 +189,7 @@ def test_covariances_go_back_with_the_scale():
     """A crop covariance Σ becomes Σ / s² in the frame (s: the crop's scale), keypoints the inverse map."""
     A = zoom_affine([10.0, 20.0, 49.0, 39.0], S, PAD)  # side 40 · 1.5 = 60 px → s = 32 / 60
     s = A[0, 0]
-    kp, cov = to_frame(np.array([[0.0, 0.0], [S - 1.0, 15.5]]), np.diag([1.0, 4.0])[None].repeat(2, 0), A)
+    kp, cov = crop_to_frame(np.array([[0.0, 0.0], [S - 1.0, 15.5]]), np.diag([1.0, 4.0])[None].repeat(2, 0), A)
     np.testing.assert_allclose(cov, np.diag([1.0, 4.0])[None].repeat(2, 0) / s**2)
     np.testing.assert_allclose(kp[0], -A[:, 2] / s)
     np.testing.assert_allclose(kp @ A[:, :2].T + A[:, 2], [[0.0, 0.0], [S - 1.0, 15.5]], atol=1e-12)
@@ -400,7 +400,11 @@ class CoordinateNet(torch.nn.Module):
 
 
 def _model_box(reader, K, R, t, frame_size):
-    uv = project(reader.mesh(1).vertices, K, R, t)
+    """The tracking box: the runtime's tracking points (farthest-point samples of the mesh, as an export stores
+    them) projected with (R, t), clipped to the frame."""
+    from hvnet.pose.object import track_points_3d
+
+    uv = project(track_points_3d(reader.mesh(1).vertices), K, R, t)
     H, W = frame_size
     return np.array(
         [max(uv[:, 0].min(), 0), max(uv[:, 1].min(), 0), min(uv[:, 0].max(), W - 1), min(uv[:, 1].max(), H - 1)]

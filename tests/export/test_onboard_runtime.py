@@ -95,14 +95,17 @@ def test_statuses_and_the_pnp_round_trip(hvnet_export, monkeypatch):
     def fake_predict(valid, conf, mask_px):
         mask = np.zeros(SIZE, np.float32)
         mask.flat[:mask_px] = 1.0
-        return lambda image: {
-            "keypoints": kp2d.copy(),
-            "confidence": conf,
-            "valid": valid,
-            "covariance": np.tile(0.5 * np.eye(2), (9, 1, 1)),
-            "mask": mask,
-            "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
-        }
+        return lambda images: [  # the pipeline's network call: one prediction per image
+            {
+                "keypoints": kp2d.copy(),
+                "confidence": conf,
+                "valid": valid,
+                "covariance": np.tile(0.5 * np.eye(2), (9, 1, 1)),
+                "mask": mask,
+                "timings": {"preprocess": 0.0, "network": 0.0, "voting": 0.0},
+            }
+            for _ in images
+        ]
 
     img = np.zeros((*SIZE, 3), np.uint8)
     for name, valid, conf, mask_px in (
@@ -111,7 +114,7 @@ def test_statuses_and_the_pnp_round_trip(hvnet_export, monkeypatch):
         ("too_few", np.arange(9) < 3, np.full(9, 0.9), 500),
         ("low_conf", np.ones(9, bool), np.r_[np.full(3, 0.9), np.full(6, 0.01)], 500),
     ):
-        monkeypatch.setattr(est, "predict", fake_predict(valid, conf, mask_px))
+        monkeypatch.setattr(est, "predict_batch", fake_predict(valid, conf, mask_px))
         est.min_confidence = 0.5
         cases[name] = est.estimate(img, K)
     assert cases["ok"].status == "ok" and cases["ok"].used.all()
@@ -123,7 +126,7 @@ def test_statuses_and_the_pnp_round_trip(hvnet_export, monkeypatch):
     # collinear 3D keypoints: PnP cannot solve it → pnp_failed with the reason, not an exception
     import dataclasses
 
-    monkeypatch.setattr(est, "predict", fake_predict(np.ones(9, bool), np.full(9, 0.9), 500))
+    monkeypatch.setattr(est, "predict_batch", fake_predict(np.ones(9, bool), np.full(9, 0.9), 500))
     line = np.array([[x, 0.0, 0.0] for x in np.linspace(-200.0, 200.0, 9)])
     monkeypatch.setattr(est, "info", dataclasses.replace(est.info, keypoints_3d=line))
     failed = est.estimate(img, K)
