@@ -13,7 +13,7 @@
 # TOTAL_MIN after the renders and EVAL_MIN; (3) the two evaluations; (4) the block.
 # Environment (defaults): LMO_ROOT (../shared/data/lmo), OBJ_ID (8), OUT (runs/gpu_full_scale_obj$OBJ_ID),
 # TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (0: the recipe's default, real images + fusions,
-# measured better than + renders at CPU scale, docs/RESULTS.md §0a-3; N > 0 adds N renders), FUSIONS (10000), EPOCHS (30; lmo_cpu's
+# docs/RESULTS.md §0a-3; N > 0 adds N renders), FUSIONS (10000), EPOCHS (30; lmo_cpu's
 # sched=budget_cosine anneals to the end of the epochs or the time budget, whichever comes first), BATCH (32),
 # WORKERS (12), SEED (0).
 # Exits 2 with a message when there is no CUDA device (it does not fall back to the CPU).

@@ -44,7 +44,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
     assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
-    # the renders ship switched off (docs/RESULTS.md §0a-3: real + fusions 0.46 ADD(-S), + renders 0.18)
+    # the renders ship switched off (why: docs/RESULTS.md §0a-3)
     assert cfg.data.extra[0].enabled is False and "enabled" not in cfg.data.extra[1]
 
 

@@ -12,13 +12,11 @@
 #   3. switched off (data.extra.0.enabled=true turns it on): renders of the object's mesh at poses
 #      jittered around the training images' poses, composited over the training frames with the
 #      object removed (hvnet.apps.renders.render_source: made once into ${out_dir}/renders, reused by
-#      a run in the same folder, e.g. trainer.resume=true).  Measured on the LM-O driller at the same
-#      2 600 steps (docs/RESULTS.md §0a-3): real + fusions ADD(-S) 0.46 on whole frames, + the 2 000
-#      renders 0.18, renders without fusions 0.10; the renders take half the samples and look
-#      unlike the real frames.
+#      a run in the same folder, e.g. trainer.resume=true).  Off because of the renders-vs-fusions
+#      ablation, docs/RESULTS.md §0a-3: the renders take half the samples and look unlike the real
+#      frames.
 # Ablations: data.extra.1=null (no fusions), data.extra.0.enabled=true (with renders).  Renders, when
-# on, are made before training starts (2 000 in 1-5 min, 6-33 renders/s by machine and load);
-# trainer.time_budget_min counts training only.
+# on, are made before training starts; trainer.time_budget_min counts training only.
 defaults:
   - override /model: hvnet
   - override /optim: adamw
@@ -61,7 +59,7 @@ data:
     occlusion_prob: 0.2
   extra:
     - _target_: hvnet.apps.renders.render_source
-      enabled: false                        # measured worse at this scale (above): data.extra.0.enabled=true
+      enabled: false                        # off (docs/RESULTS.md §0a-3): data.extra.0.enabled=true
       root: ${data.root}
       cache_dir: ${out_dir}/renders
       num_images: 2000
@@ -95,14 +93,14 @@ data:
       progress: ${trainer.progress}
 
 trainer:
-  epochs: 26                # 26 "epochs" of limit_train_batches steps: 2 600 steps ≈ 45 min at the ~1 step/s (8 images/s)
-                            # an idle 2-core Zen 3 gives; a slower machine is stopped by time_budget_min, and the
+  epochs: 26                # 26 "epochs" of limit_train_batches steps: 2 600 steps (training times: docs/RESULTS.md);
+                            # a machine too slow for them is stopped by time_budget_min, and the
                             # schedule (budget_cosine) then anneals over the minutes instead of the steps
   limit_train_batches: 100  # 800 samples an epoch (a random subset of the 4 100: shuffle)
   val_every: 2
   time_budget_min: 45
-  threads: 2               # + 1 DataLoader worker (light: renders 20 ms, fusions 14 ms an item); on a machine busy
-                           # with other jobs trainer.threads=1 is faster (2 threads beside a busy core spin-wait)
+  threads: 2               # + 1 DataLoader worker (renders and fusions are light items); on a machine busy
+                           # with other jobs trainer.threads=1 can be faster (2 threads beside a busy core spin-wait)
   monitor: val/kp_err_px
   monitor_mode: min
   monitor_tiebreak: val/add_s_recall

@@ -463,7 +463,7 @@ def bench_models(
     """Run every case at every size; returns ``{"machine", "networks", "voting", "accuracy", "targets"}``.
 
     ``bf16_cases`` run only at ``bf16_sizes`` (default: the smallest size) because
-    without AMX / AVX512-BF16 they are 5–100× slower than fp32.
+    without AMX / AVX512-BF16 they are emulated, many times slower than fp32 (docs/BENCHMARKS.md).
     """
     sizes = [tuple(int(v) for v in s) for s in sizes]
     bf16_sizes = [tuple(int(v) for v in s) for s in (bf16_sizes or [min(sizes, key=lambda s: s[0] * s[1])])]

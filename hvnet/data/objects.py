@@ -12,9 +12,9 @@ keypoints, plus any PLY with FPS keypoints.
   latch tab at 0° (model +x) so roll is visible in the image (§4.1: an ideal
   circle leaves roll unobservable): a 60 mm inward extension of the flange,
   80 mm wide and as thick as the flange (10 mm), so it shows as a bump of the
-  ring's inner contour from both faces.  (Until 2026-12-17 the feature was a
-  30 × 20 × 25 mm lug on the wall's outer face, above the flange: the flange hid
-  it from every approach-side view, so no ring model could read roll.)
+  ring's inner contour from both faces.  (A lug on the wall's outer face, above
+  the flange, would be hidden by the flange from every approach-side view, so no
+  ring model could read roll from it: docs/RESULTS.md §0b.)
   ``"docking_ring_ideal"`` is the bare ring, declared continuously symmetric
   about ``z`` in its models_info.
 * **Shore power plug** (the L–V paper: Cao, Peng, Liu, "State Estimation of Axisymmetric Target

@@ -1,6 +1,6 @@
 """What the pass-2 networks of ``hvnet eval`` see: whole frames, or the zoom-in crop of a box.
 
-A zoom-in model (a checkpoint whose ``zoom`` is ``{"size": S, "padding": p}``, docs issue 13)
+A zoom-in model (a checkpoint whose ``zoom`` is ``{"size": S, "padding": p}``)
 runs in two passes: pass 1, the localiser (``model.localizer``), finds the object's box in
 the whole frame; pass 2, the keypoint network, sees the S×S crop of that box
 (:func:`hvnet.geometry.zoom.zoom_affine`, warped as training warps,

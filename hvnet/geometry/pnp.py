@@ -302,9 +302,9 @@ def _solve_small_n(X, x, K, flag):
 
 def _solve_planar_epnp(X, x, K):
     """Coplanar points (the docking ring: 8 circle points + its centre): OpenCV's EPnP
-    returns an exact rotation with a translation off by metres on exact data (measured:
-    GT ring keypoints at 1 m gave t at 7.9 m, reprojection error 24 px), so its pose is
-    compared with IPPE's two planar solutions and the lowest reprojection error is kept."""
+    can return an exact rotation with a translation off by metres on exact data (the
+    docking ring's ground-truth keypoints: docs/NOTEBOOK.md, RESULTS §2, "The planar-EPnP bug"), so its
+    pose is compared with IPPE's two planar solutions and the lowest reprojection error is kept."""
     candidates = []
     ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_EPNP)
     if ok:

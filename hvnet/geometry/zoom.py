@@ -88,9 +88,8 @@ DZI_SHIFT = 0.25
 ROLL_TARGET_DEG = -90.0
 #: The most turned passes of roll normalisation (:func:`settle_roll`) after the plain crop's.  The
 #: first pass's roll error shrinks with each turned pass (a network trained on turned crops reads
-#: the roll better the closer the crop is to upright): on the every-roll ring of docs/RESULTS.md
-#: §0b, ADD(-S) 0.163 with at most one turned pass, 0.212 with two, 0.237 with four, 0.225 with
-#: eight (3.8 passes a frame on average at four, twice the one-turn latency).
+#: the roll better the closer the crop is to upright); accuracy and latency per value: docs/RESULTS.md
+#: §0b and docs/BENCHMARKS.md, "Roll normalisation's turned passes".
 ROLL_PASSES = 4
 #: A turned pass whose own pose asks for a turn within this many degrees of its crop's settles the
 #: roll (no further pass): well inside the training crops' roll jitter (``data.zoom.roll_jitter_deg``).

@@ -32,8 +32,8 @@ def open_session(path, providers=None, threads: int | None = None, memory_patter
 
     threads: intra-op threads (None: onnxruntime's default, all cores).  memory_pattern:
     onnxruntime's memory-pattern planner (one pre-planned block per input shape); off by
-    default: on the 480×640 HVNet graph it raised the peak RSS from 600 to 1001 MB at no
-    measurable speed gain (docs/BENCHMARKS.md).  Raises ``FileNotFoundError`` for a missing file,
+    default: it raises the peak memory of the default HVNet graph and gains no speed
+    (docs/BENCHMARKS.md, "Inference").  Raises ``FileNotFoundError`` for a missing file,
     ``IsADirectoryError`` for a directory, ``ValueError`` for a file onnxruntime cannot load
     (corrupt, truncated, not ONNX) — the message names the file."""
     import onnxruntime as ort

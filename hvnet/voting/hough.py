@@ -54,13 +54,11 @@ results agree wherever ``exact`` holds and the winner is unique.
 Choosing M (``B = 1, K = 9, n = 10``, ideal fields on a disc mask): the
 layer's time hardly depends on M in 32…512 — the top-k and the seeds dominate,
 both set by H·W, not M — while the full-map evaluation (``candidates=None``) is
-much slower (timings: docs/BENCHMARKS.md) and needs ≈ 230 MB / 35 MB
-of temporaries at 480×640 / 240×320, the candidate path a few MB (the (B, H, W)
-seed distances).
-With 30–50 % random directions and uniform heatmap noise up to 0.2 on
-160×120 maps, M ≥ 16 already returned the full-map arg-max for 99–100 % of
-the keypoints (``exact`` true for ≥ 97 %).  M = 128 costs nothing extra and
-leaves room for wide or multi-modal peaks, the soft window (radius 4 px ≈ 50
+much slower and needs O(B·K·H·W) temporaries, the candidate path a few MB (the
+(B, H, W) seed distances; timings and memory: docs/BENCHMARKS.md, "Models and voting
+layers").  On noisy fields a small M already returns the full-map arg-max for nearly
+every keypoint (docs/NOTEBOOK.md, "Moved from the code"); M = 128 costs nothing extra
+and leaves room for wide or multi-modal peaks, the soft window (radius 4 px ≈ 50
 pixels) and the border proxies.
 
 Keypoints outside the image (``border_margin``)
@@ -84,26 +82,13 @@ Soft mode
 (scores ≤ 0 get weight 0) and the keypoint their weighted mean — sub-pixel,
 differentiable w.r.t. ``vectors`` (through the seed directions) and
 ``heatmaps`` (the seed and candidate choices are piecewise constant).  The
-softmax over the log-score rather than the raw score is a measured choice:
-with ``softmax(score / τ)`` every near-zero candidate keeps a weight floor
-``exp(−peak/τ)`` and a narrow τ snaps to the pixel grid, whereas
-``score^(1/τ)`` of a Gaussian peak is again a Gaussian (σ√τ wide), scale-free
-(a peak of 0.3 behaves like a peak of 1) and without a floor.  Mean / max error
-(px) of the soft keypoint on σ = 1 px heatmaps, 300 uniform sub-pixel
-keypoints, window radius 4 px, clean and with uniform heatmap noise:
-
-==========================  =========  ==========  ==========
-weights                     clean      noise 0.02  noise 0.05
-==========================  =========  ==========  ==========
-softmax(score / 0.1)        0.14/0.20  0.14/0.25   0.16/0.38
-softmax(score / 0.2)        0.09/0.13  0.10/0.16   0.11/0.29
-softmax(log score / 0.25)   0.02/0.03  0.03/0.09   0.07/0.20
-softmax(log score / 0.5)    0.00/0.00  0.02/0.05   0.06/0.14
-softmax(log score / 1.0)    0.00/0.00  0.05/0.14   0.11/0.33
-==========================  =========  ==========  ==========
-
-so τ = 0.5 (:data:`DEFAULT_TEMPERATURE`); radius 4 px (3 px truncates σ = 2
-px peaks: 0.10 px mean error there vs 0.03 px at 4 px).
+softmax over the log-score rather than the raw score: with ``softmax(score / τ)``
+every near-zero candidate keeps a weight floor ``exp(−peak/τ)`` and a narrow τ
+snaps to the pixel grid, whereas ``score^(1/τ)`` of a Gaussian peak is again a
+Gaussian (σ√τ wide), scale-free (a peak of 0.3 behaves like a peak of 1) and
+without a floor.  τ = 0.5 (:data:`DEFAULT_TEMPERATURE`) and the 4 px radius (3 px
+truncates σ = 2 px peaks) were chosen on synthetic sub-pixel keypoints, clean and
+with heatmap noise (the comparison: docs/NOTEBOOK.md, "Moved from the code").
 
 Outputs
 -------

@@ -179,7 +179,7 @@ def test_bad_inputs_give_clear_errors(hvnet_export, pvnet_export, tmp_path):
         PoseEstimator(hvnet_export.path, providers=["NoSuchExecutionProvider"])
     with pytest.raises(ValueError, match="threads"):
         PoseEstimator(hvnet_export.path, threads=0)
-    # the low-memory default: no memory-pattern pre-planning (docs/BENCHMARKS.md: 1001 → 600 MB)
+    # the low-memory default: no memory-pattern pre-planning (docs/BENCHMARKS.md, "Inference")
     assert est.session.get_session_options().enable_mem_pattern is False
 
 

@@ -26,8 +26,8 @@ Poses (:func:`pose_from_corners`), all giving ``R_m2c``, ``t_m2c`` of the target
   al. 2009) through :func:`hvnet.geometry.solve_pnp`.  OpenCV's EPnP is not
   reliable on four *coplanar* points: on exact corners of random poses
   (θ ±50°, φ ±30°, 480 … 1100 mm) it returns the mirrored solution (θ → −θ)
-  in about 5 % of cases, with a reprojection error of ~0.4 px (measured; the
-  test suite bounds it).  It is kept as OpenCV gives it — the paper's baseline.
+  in a few per cent of cases, with a sub-pixel reprojection error (the test
+  suite bounds both).  It is kept as OpenCV gives it — the paper's baseline.
 
 Euler angles ``(ψ, θ, φ)`` (about X, Y, Z) in the HVNet paper's order
 ``R = Rz(φ) Ry(θ) Rx(ψ)`` (docs/ARCHITECTURE.md §1); the L–V paper's θ, φ are the last two.
