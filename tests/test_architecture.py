@@ -184,3 +184,43 @@ def test_tests_and_scripts_use_public_names(folder):
                 if bad:
                     wrong.append(f"{folder}/{'/'.join(rel)}:{line}: imports {bad} from {dep}")
     assert not wrong, "private names used outside their package:\n" + "\n".join(sorted(set(wrong)))
+
+
+#: What only the one inference pipeline (hvnet.runtime.estimator, docs/ARCHITECTURE.md §2.3) may do: crop a
+#: box, localise a frame, map crop keypoints back, settle the roll.  hvnet/eval scores what the pipeline gives.
+PIPELINE_ONLY = {
+    "crop_frame",
+    "zoom_affine",
+    "warp_image",
+    "warpAffine",
+    "localize_frame",
+    "localizer_input",
+    "crop_to_frame",
+    "settle_roll",
+    "derotation_deg",
+    "projected_box",
+}
+
+
+def _called_or_imported(path: Path) -> set[str]:
+    """Every name ``path`` imports or calls (attribute calls by their last name)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.Call):
+            f = node.func
+            names.add(f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", ""))
+    return names
+
+
+def test_eval_crops_and_localises_nothing_itself():
+    """hvnet eval runs every method through the runtime's pipeline (torch models behind a backend), so the
+    crop, the localiser, the way back and the roll loop are written once: none of them in hvnet/eval."""
+    found = {
+        str(p.relative_to(ROOT)): sorted(_called_or_imported(p) & PIPELINE_ONLY)
+        for p in sorted((PKG / "eval").glob("*.py"))
+    }
+    assert not {k: v for k, v in found.items() if v}, found
+    # the check sees what it looks for: the pipeline itself does all of it
+    assert {"crop_to_frame", "settle_roll", "localize_frame"} <= _called_or_imported(PKG / "runtime" / "estimator.py")

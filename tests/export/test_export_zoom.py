@@ -295,3 +295,90 @@ def test_a_roll_normalised_checkpoint_exports_and_runs_both_passes(zoom_export, 
         assert close.mean() >= 0.8  # arg-max near ties aside (tests/export/test_export_onnx.py)
         turned += 1
     assert turned >= 1
+
+
+# ----------------------------------------------------------------------------- one pipeline, two backends
+
+
+def _roll_file(zoom_export, path):
+    """The fp32 zoom-in file with roll normalisation switched on in its metadata (the graph is the same)."""
+    m = onnx.load(str(zoom_export.fp32_path))
+    for p in m.metadata_props:
+        if p.key == "zoom":
+            p.value = json.dumps(dict(ZOOM, roll_axis=[1.0, 0.0, 0.0]))
+    onnx.save(m, str(path))
+    return path
+
+
+def _ring_with_points():
+    from hvnet.data.objects import builtin_object
+
+    return ring_object().with_model_points(builtin_object("docking_ring").mesh.vertices)
+
+
+def _same_pose(a, b) -> bool:
+    """Two records of one frame agree: the same status, and within the export's parity where both have a pose
+    (rotations 0.05° apart, translations 0.05 % of the distance)."""
+    from hvnet.eval.metrics import rotation_error_deg
+
+    if a.status != b.status:
+        return False
+    if a.R is None:
+        return True
+    return rotation_error_deg(a.R, b.R) < 0.05 and np.linalg.norm(a.t - b.t) < 5e-4 * np.linalg.norm(b.t)
+
+
+def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
+    """`hvnet eval` of the checkpoint (torch backend) and of its file (onnxruntime) through the one pipeline, frame
+    by frame and tracked: the same statuses, boxes and poses (near ties of the arg-max aside:
+    tests/export/test_export_onnx.py); a tracked frame whose previous poses agreed gets the same tracked box."""
+    from hvnet.eval.evaluator import evaluate_models
+    from hvnet.eval.onnx_model import OnnxPoseModel
+
+    model = build_model(load_checkpoint(zoom_ckpt))
+    zoom = dict(ZOOM, roll_axis=[1.0, 0.0, 0.0]) if roll else ZOOM
+    res = evaluate_models(
+        {"torch": model, "file": OnnxPoseModel(path, threads=1, roll_passes=4, pnp=pnp)}, source,
+        objects={1: _ring_with_points()}, pnp=(pnp,), progress=False, zoom=zoom, localizer=model.localizer,
+        track=True, num_examples=0,
+    )  # fmt: skip
+    pairs = {}
+    for name, recs in (("frame", res.records), ("track", res.tracking.records)):
+        by = {}
+        for r in recs:
+            by.setdefault(r.index, {})[r.method] = r
+        pairs[name] = [(by[i]["torch"], by[i]["file"]) for i in sorted(by)]
+        assert len(pairs[name]) == len(source)
+    fbf = pairs["frame"]
+    assert sum(_same_pose(a, b) for a, b in fbf) >= 0.8 * len(fbf), [(a.status, b.status) for a, b in fbf]
+    assert sum(a.success and b.success for a, b in fbf) >= 2  # poses were compared, not only failures
+    for a, b in fbf:  # pass 1: the same localiser, the same box
+        assert (a.box is None) == (b.box is None) and (a.box is None or np.allclose(a.box, b.box, atol=1e-3))
+    tracked = 0
+    for (pa, pb), (a, b) in zip(pairs["track"], pairs["track"][1:], strict=False):
+        if pa.success and pb.success and _same_pose(pa, pb):  # the same previous pose → the same tracked box
+            assert a.crop == b.crop == "track"
+            np.testing.assert_allclose(a.box, b.box, atol=1e-2)
+            tracked += 1
+    assert tracked >= 1
+    return res
+
+
+def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_the_ring(zoom_export, zoom_ckpt, tmp_path):
+    """The ring's translation sequence, tracking and roll normalisation's turned passes included."""
+    from hvnet.data.bop import BopReader
+    from hvnet.data.smoke import make_smoke_dataset
+
+    root = make_smoke_dataset(tmp_path / "seq", num_images=6, width=SIZE[1], height=SIZE[0], sequence=True)
+    _tie_backends(zoom_ckpt, _roll_file(zoom_export, tmp_path / "roll.onnx"), BopReader(root, split="test"))
+
+
+def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_real_lmo_frames(zoom_export, zoom_ckpt, lmo_root):
+    """Real LM-O frames (640×480, their own camera) through both backends: the same pipeline, the same poses
+    and tracked boxes.  (Roll normalisation's turns: on the ring above; a random-weight network's poses on
+    real frames are so ill-conditioned that a turn chosen by one makes the next crop chaotic.)"""
+    from hvnet.data.bop import BopReader
+
+    ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:6]
+    source = BopReader(lmo_root, split="test", obj_ids=[1], image_ids=ids)
+    _tie_backends(zoom_ckpt, zoom_export.fp32_path, source, pnp="weighted", roll=False)
