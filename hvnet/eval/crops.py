@@ -27,14 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hvnet.geometry.zoom import (
-    ROLL_PASSES,
-    box_from_mask,
-    box_iou,
-    check_roll_passes,
-    check_zoom_entry,
-    derotation_deg,
-)
+from hvnet.geometry.zoom import ROLL_PASSES, Zoom, box_from_mask, box_iou, check_roll_passes
 
 __all__ = [
     "CROP_AUTO",
@@ -45,7 +38,8 @@ __all__ = [
     "CROP_LABELS",
     "BOX_TRACK",
     "BOX_IOU_THRESHOLD",
-    "Zoom",
+    "zoom_plan",
+    "zoom_report",
     "FrameView",
     "resolve_crop",
     "no_box_view",
@@ -71,41 +65,23 @@ BOX_TRACK = "track"
 BOX_IOU_THRESHOLD = 0.5
 
 
-@dataclass(frozen=True)
-class Zoom:
-    """A checkpoint's ``zoom`` entry: pass 2 sees ``size`` × ``size`` crops, side = max(w, h) · (1 + padding);
-    ``roll_axis`` (3,) model-frame direction or None: roll normalisation (module docstring), with at
-    most ``roll_passes`` turned passes."""
+def zoom_plan(zoom) -> tuple[Zoom | None, int]:
+    """A run's zoom — a checkpoint's ``zoom`` entry, optionally with eval's ``roll_passes`` — as THE zoom type
+    (:class:`hvnet.geometry.zoom.Zoom`) and the most turned passes; None → (None, :data:`ROLL_PASSES`); else
+    ValueError naming ``zoom`` and the field."""
+    if zoom is None or isinstance(zoom, Zoom):
+        return zoom, ROLL_PASSES
+    if not isinstance(zoom, Mapping):
+        raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
+    passes = check_roll_passes(zoom.get("roll_passes", ROLL_PASSES), "zoom.roll_passes")
+    return Zoom.from_entry({k: v for k, v in zoom.items() if k != "roll_passes"}, "zoom"), passes
 
-    size: int
-    padding: float
-    roll_axis: tuple | None = None
-    roll_passes: int = ROLL_PASSES
 
-    @classmethod
-    def from_mapping(cls, zoom: Mapping | None) -> Zoom | None:
-        """``{"size", "padding"[, "roll_axis", "roll_passes"]}`` (a checkpoint's ``zoom``, eval's
-        ``roll_passes``) → Zoom; None → None; else ValueError naming ``zoom``."""
-        if zoom is None or isinstance(zoom, Zoom):
-            return zoom
-        if not isinstance(zoom, Mapping):
-            raise ValueError(f"zoom: expected {{'size': S, 'padding': p}} or None, got {zoom!r}")
-        passes = check_roll_passes(zoom.get("roll_passes", ROLL_PASSES), "zoom.roll_passes")
-        z = check_zoom_entry({k: v for k, v in zoom.items() if k != "roll_passes"}, "zoom")
-        axis = z.get("roll_axis")
-        return cls(z["size"], z["padding"], None if axis is None else tuple(axis), passes)
-
-    def to_dict(self) -> dict:
-        d = {"size": self.size, "padding": self.padding}
-        if self.roll_axis is not None:
-            d["roll_axis"] = list(self.roll_axis)
-            d["roll_passes"] = self.roll_passes
-        return d
-
-    def derotation(self, R_m2c) -> float | None:
-        """The roll θ (degrees) of the normalised crop for an object at ``R_m2c``; None: no roll
-        normalisation, or no roll to read."""
-        return None if self.roll_axis is None else derotation_deg(R_m2c, self.roll_axis)
+def zoom_report(zoom: Zoom | None, roll_passes: int) -> dict | None:
+    """eval_info.json's ``zoom``: the entry, with ``roll_passes`` when the roll is normalised."""
+    if zoom is None:
+        return None
+    return zoom.entry() | ({} if zoom.roll_axis is None else {"roll_passes": int(roll_passes)})
 
 
 def resolve_crop(crop: str, *, zoomed: bool, has_localizer: bool, needs_localizer: bool) -> str:

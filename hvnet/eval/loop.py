@@ -82,11 +82,12 @@ from hvnet.eval.crops import (
     CROP_LOCALIZER,
     CROP_NONE,
     FrameView,
-    Zoom,
     boxes_iou,
     gt_box,
     no_box_view,
     resolve_crop,
+    zoom_plan,
+    zoom_report,
 )
 from hvnet.eval.inputs import INPUT_FRAME, input_kind
 from hvnet.eval.metrics import ModelPointIndex, add, proj2d, rotation_error_deg, translation_error
@@ -95,7 +96,7 @@ from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
 from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
-from hvnet.geometry.zoom import ROLL_PASSES
+from hvnet.geometry.zoom import Zoom
 from hvnet.pose import (
     MIN_MASK_PIXELS,
     PNP_VARIANTS,
@@ -196,6 +197,7 @@ class _Plan:
 
     mode: str  # the resolved crop mode
     zoom: Zoom | None  # the torch methods' zoom-in (None: whole frames)
+    roll_passes: int  # a roll-normalised zoom's most turned passes
     localizer: torch.nn.Module | None  # pass 1 of the torch methods (crop="localizer")
     track: bool
 
@@ -206,7 +208,7 @@ def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
     Zoom-in torch methods (``zoom`` set) and zoom-in exports (input kind ``"frame"``) may be
     mixed; a whole-frame method (``zoom`` None with torch methods, or a method whose own
     ``zoom`` attribute is None) may not join them: it would need other inputs."""
-    zoom = Zoom.from_mapping(zoom)
+    zoom, roll_passes = zoom_plan(zoom)
     nets = {n: m for n, m in models.items() if not isinstance(m, str)}
     frame = [n for n, m in nets.items() if input_kind(m) == INPUT_FRAME]
     croppers = [n for n in nets if n not in frame]
@@ -234,7 +236,7 @@ def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
         )
     if track and mode == CROP_NONE:
         raise ValueError("track: tracking moves a zoom-in model's box; these methods see whole frames (crop=none)")
-    return _Plan(mode, zoom, localizer if mode == CROP_LOCALIZER and croppers else None, bool(track))
+    return _Plan(mode, zoom, roll_passes, localizer if mode == CROP_LOCALIZER and croppers else None, bool(track))
 
 
 # ----------------------------------------------------------------------------- network
@@ -351,13 +353,13 @@ class _Run:
                     m,
                     self.objs[obj_id].info,
                     keypoints_3d=self.keypoints_3d(name, obj_id),
-                    zoom=None if z is None else z.to_dict(),
+                    zoom=z,
                     localizer=self.plan.localizer,
                     normalize=self.normalize,
                     device=self.device,
                     pnp=self.variants[0],
                     min_mask_pixels=MIN_MASK_PIXELS,
-                    roll_passes=ROLL_PASSES if z is None else z.roll_passes,
+                    roll_passes=self.plan.roll_passes,
                 )
         return self.pipes[key]
 
@@ -766,7 +768,7 @@ def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> E
         info |= {
             "crop": plan.mode,
             "crop_label": CROP_LABELS[plan.mode],
-            "zoom": None if plan.zoom is None else plan.zoom.to_dict(),
+            "zoom": zoom_report(plan.zoom, plan.roll_passes),
             "track": plan.track,
         }
         if plan.localizer is not None and run.pass1_method is not None:

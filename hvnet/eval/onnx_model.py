@@ -40,14 +40,6 @@ def onnx_method_name(path, taken=()) -> str:
     return name
 
 
-def _zoom_entry(zoom) -> dict | None:
-    """The metadata's zoom (:class:`hvnet.runtime.ZoomInfo`, or a ``{"size", "padding"}`` mapping) as a dict."""
-    if zoom is None:
-        return None
-    get = zoom.get if isinstance(zoom, dict) else lambda k: getattr(zoom, k)
-    return {"size": int(get("size")), "padding": float(get("padding"))}
-
-
 class OnnxPoseModel(nn.Module):
     """An ``hvnet export`` file behind the evaluator's model interface (module docstring).
 
@@ -91,7 +83,8 @@ class OnnxPoseModel(nn.Module):
         self.path = path
         self.estimator = estimator
         self.info = estimator.info
-        self.zoom = _zoom_entry(getattr(self.info, "zoom", None))
+        zoom = getattr(self.info, "zoom", None)
+        self.zoom = None if zoom is None else zoom.entry()
         self.input_kind = INPUT_FRAME if self.zoom is not None else INPUT_RGB_UINT8
         self.register_buffer("keypoints_3d", torch.as_tensor(np.asarray(self.info.keypoints_3d, np.float64)))
 

@@ -28,10 +28,11 @@ import numpy as np
 import torch
 
 from hvnet.eval.inputs import INPUT_NORMALIZED, input_kind, method_input
+from hvnet.geometry.zoom import Zoom
 from hvnet.pose import ObjectInfo
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.pose.object import track_points_3d
-from hvnet.runtime import LocalizerInfo, ModelInfo, PoseEstimator, ZoomInfo
+from hvnet.runtime import LocalizerInfo, ModelInfo, PoseEstimator
 
 __all__ = ["TorchBackend", "torch_model_info", "torch_pipeline"]
 
@@ -105,16 +106,6 @@ class TorchBackend:
         return torch.sigmoid(logits).cpu().numpy()
 
 
-def _zoom_info(zoom) -> ZoomInfo | None:
-    if zoom is None:
-        return None
-    if isinstance(zoom, ZoomInfo):
-        return zoom
-    get = zoom.get if isinstance(zoom, Mapping) else lambda k, d=None: getattr(zoom, k, d)
-    axis = get("roll_axis", None)
-    return ZoomInfo(int(get("size")), float(get("padding")), None if axis is None else tuple(float(a) for a in axis))
-
-
 def torch_model_info(
     model,
     obj: ObjectInfo,
@@ -128,8 +119,9 @@ def torch_model_info(
 
     obj: the object (its ``model_points`` give the tracking points, :func:`hvnet.pose.object.track_points_3d`;
     else its ``bbox_3d`` corners, else the keypoints).  keypoints_3d: (K, 3) mm the model predicts (None: its
-    ``keypoints_3d`` buffer, else the object's).  zoom: ``{"size", "padding"[, "roll_axis"]}`` (a checkpoint's
-    ``zoom``; None: a whole-frame model).  localizer: the zoom-in model's pass 1 (its ``input_size`` (h, w)).
+    ``keypoints_3d`` buffer, else the object's).  zoom: a :class:`hvnet.geometry.zoom.Zoom` or a checkpoint's
+    ``zoom`` entry (None: a whole-frame model); its localiser size and tracking points are set here.
+    localizer: the zoom-in model's pass 1 (its ``input_size`` (h, w)).
     normalize: ``{"mean", "std"}`` (None: ImageNet's)."""
     from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 
@@ -137,19 +129,19 @@ def torch_model_info(
         buf = getattr(model, "keypoints_3d", None)
         keypoints_3d = buf.detach().cpu().double().numpy() if buf is not None else obj.keypoints_3d
     kp = np.asarray(keypoints_3d, dtype=np.float64)
-    zoom_info = _zoom_info(zoom)
+    zoom = Zoom.from_entry(zoom)
     loc = None
-    if zoom_info is not None and localizer is not None:
-        size = tuple(int(v) for v in localizer.input_size)
-        loc = LocalizerInfo(size, LOCALIZER_THRESHOLD, LOCALIZER_MIN_PIXELS)
+    if zoom is not None:
+        track = None if obj.model_points is None else track_points_3d(obj.model_points)
+        loc_size = None if localizer is None else tuple(int(v) for v in localizer.input_size)
+        zoom = Zoom(zoom.size, zoom.padding, zoom.roll_axis, loc_size, track)
+        if loc_size is not None:
+            loc = LocalizerInfo(loc_size, LOCALIZER_THRESHOLD, LOCALIZER_MIN_PIXELS)
     mean, std = (IMAGENET_MEAN, IMAGENET_STD) if normalize is None else (normalize["mean"], normalize["std"])
     stage1 = getattr(model, "stage1", None)
     stride = int(getattr(stage1, "output_stride", 1) or 1)
-    track = None
-    if zoom_info is not None and obj.model_points is not None:
-        track = track_points_3d(obj.model_points)
     voting = dict(getattr(model, "voting", None) or {})
-    size = (zoom_info.size, zoom_info.size) if zoom_info is not None else (0, 0)
+    size = (zoom.size, zoom.size) if zoom is not None else (0, 0)
     return ModelInfo(
         model_name=type(model).__name__,
         variant="hvnet",  # the keypoint contract: the torch model votes itself
@@ -168,9 +160,8 @@ def torch_model_info(
         min_size=2 * stride if stage1 is not None else 1,
         bbox_3d=obj.bbox_3d,
         voting=voting,
-        zoom=zoom_info,
+        zoom=zoom,
         localizer=loc,
-        track_points_3d=track,
     )
 
 

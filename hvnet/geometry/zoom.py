@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,6 +46,8 @@ from hvnet.common.checks import check_camera_matrix, check_int, is_real_number
 from hvnet.geometry.rotations import rot_z
 
 __all__ = [
+    "Zoom",
+    "box_centre_scale",
     "ZOOM_PADDING",
     "DZI_SCALE",
     "DZI_SHIFT",
@@ -114,6 +117,87 @@ def check_zoom_entry(zoom, name: str = "zoom") -> dict:
     return {"size": size, "padding": padding} | ({} if axis is None else {"roll_axis": [float(v) for v in axis]})
 
 
+@dataclass(frozen=True, eq=False)
+class Zoom:
+    """THE zoom-in of a model, from ``data.zoom`` / ``model.localizer`` through the checkpoint and the ONNX
+    metadata back to the runtime (docs/ARCHITECTURE.md §2.3).
+
+    size: S, the keypoint network's S×S crop (px, ≥ :data:`ZOOM_MIN_SIZE`).  padding: p, side = max(w, h) ·
+    (1 + p).  roll_axis: (3,) unit model-frame direction of roll normalisation, or None.  localizer_size:
+    (h, w) the localiser's input (pass 1; None: the box is given, e.g. ``crop=gt``).  track_points: (N, 3) mm
+    model points whose projected box is the next frame's while tracking, or None (a runtime then uses the
+    3D box's corners or the keypoints).  The checkpoint's and the metadata's ``zoom`` entry is
+    :meth:`entry` (``{"size", "padding"[, "roll_axis"]}``, :func:`check_zoom_entry`); the localiser's size and
+    the tracking points travel beside it (``localizer.input_size``, ``track_points_3d``).
+    """
+
+    size: int
+    padding: float
+    roll_axis: tuple | None = None
+    localizer_size: tuple | None = None
+    track_points: np.ndarray | None = None
+
+    def __post_init__(self):
+        e = check_zoom_entry(
+            {"size": self.size, "padding": self.padding}
+            | ({} if self.roll_axis is None else {"roll_axis": list(self.roll_axis)}),
+            "zoom",
+        )
+        object.__setattr__(self, "size", e["size"])
+        object.__setattr__(self, "padding", e["padding"])
+        object.__setattr__(self, "roll_axis", None if "roll_axis" not in e else tuple(e["roll_axis"]))
+        if self.localizer_size is not None:
+            loc = tuple(check_int(v, "zoom.localizer_size", 1) for v in self.localizer_size)
+            if len(loc) != 2:
+                raise ValueError(f"zoom.localizer_size: expected (h, w) px, got {self.localizer_size!r}")
+            object.__setattr__(self, "localizer_size", loc)
+        if self.track_points is not None:
+            pts = np.asarray(self.track_points, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 3 or not len(pts) or not np.isfinite(pts).all():
+                raise ValueError(f"zoom.track_points: expected finite (N, 3) mm, got shape {pts.shape}")
+            object.__setattr__(self, "track_points", pts)
+
+    @classmethod
+    def from_entry(cls, entry, name: str = "zoom", *, localizer_size=None, track_points=None) -> Zoom | None:
+        """A checkpoint's / file's ``zoom`` entry (:func:`check_zoom_entry`; a Zoom passes through) → Zoom;
+        None → None."""
+        if entry is None or isinstance(entry, Zoom):
+            return entry
+        e = check_zoom_entry(entry, name)
+        axis = e.get("roll_axis")
+        return cls(e["size"], e["padding"], None if axis is None else tuple(axis), localizer_size, track_points)
+
+    def entry(self) -> dict:
+        """The ``zoom`` entry of a checkpoint and of the ONNX metadata: ``{"size", "padding"[, "roll_axis"]}``."""
+        return {"size": self.size, "padding": self.padding} | (
+            {} if self.roll_axis is None else {"roll_axis": list(self.roll_axis)}
+        )
+
+    def affine(self, box, K=None, theta_deg: float = 0.0) -> np.ndarray:
+        """The frame → crop map of ``box`` (:func:`zoom_affine`)."""
+        return zoom_affine(box, self.size, self.padding, K, theta_deg)
+
+    def derotation(self, R_m2c) -> float | None:
+        """The crop's camera roll for an object at ``R_m2c`` (:func:`derotation_deg`); None: no roll
+        normalisation, or no roll to read."""
+        return None if self.roll_axis is None or R_m2c is None else derotation_deg(R_m2c, self.roll_axis)
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Zoom):
+            return NotImplemented
+        same_pts = (self.track_points is None) == (other.track_points is None) and (
+            self.track_points is None or np.array_equal(self.track_points, other.track_points)
+        )
+        return (self.size, self.padding, self.roll_axis, self.localizer_size) == (
+            other.size,
+            other.padding,
+            other.roll_axis,
+            other.localizer_size,
+        ) and same_pts
+
+    __hash__ = None
+
+
 def check_box(box, name: str = "box") -> np.ndarray:
     """(4,) float64 ``(x0, y0, x1, y1)`` with x0 ≤ x1, y0 ≤ y1, finite; else ValueError naming ``name``."""
     try:
@@ -177,6 +261,14 @@ def jitter_box(box, rng, scale: float = DZI_SCALE, shift: float = DZI_SHIFT) -> 
     return np.array([c[0] - max(hw, 0.0), c[1] - max(hh, 0.0), c[0] + max(hw, 0.0), c[1] + max(hh, 0.0)])
 
 
+def box_centre_scale(box, size: int, padding: float) -> tuple[np.ndarray, float]:
+    """THE box → crop rule (module docstring), of inference's crop and of training's jittered one: the
+    box's centre (2,) px and the scale ``s = S / side``, ``side = max(w, h) · (1 + padding)``."""
+    b = np.asarray(box, dtype=np.float64)
+    side = max(b[2] - b[0] + 1.0, b[3] - b[1] + 1.0) * (1.0 + float(padding))
+    return np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0]), int(size) / side
+
+
 def zoom_affine(box, size: int, padding: float = ZOOM_PADDING, K=None, theta_deg: float = 0.0) -> np.ndarray:
     """The (2, 3) frame → crop map of ``box`` into an S×S crop (module docstring); ``theta_deg`` ≠ 0
     also rolls the camera by θ about its optical axis (needs the frame's camera ``K``)."""
@@ -189,9 +281,7 @@ def zoom_affine(box, size: int, padding: float = ZOOM_PADDING, K=None, theta_deg
     theta = float(theta_deg)
     if not math.isfinite(theta):
         raise ValueError(f"theta_deg: expected a finite angle, got {theta_deg!r}")
-    side = max(b[2] - b[0] + 1.0, b[3] - b[1] + 1.0) * (1.0 + float(padding))
-    s = S / side
-    c = np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0])
+    c, s = box_centre_scale(b, S, padding)
     if theta == 0.0:
         t = (S - 1) / 2.0 - s * c
         return np.array([[s, 0.0, t[0]], [0.0, s, t[1]]])

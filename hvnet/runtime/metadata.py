@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.plain import to_plain
-from hvnet.geometry.zoom import check_zoom_entry
+from hvnet.geometry.zoom import Zoom
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
@@ -120,16 +120,9 @@ VARIANTS = ("hvnet", "pvnet")
 INPUT_FORMATS = ("uint8", "float32")
 
 
-@dataclass(frozen=True)
-class ZoomInfo:
-    """A zoom-in model's crop: ``size`` S px (the keypoint graph's S×S input) and ``padding`` p
-    (side = max(w, h) · (1 + p), :func:`hvnet.geometry.zoom.zoom_affine`); ``roll_axis``: the
-    model-frame direction of roll normalisation (a second pass on the crop turned by the first
-    pass's pose, :mod:`hvnet.geometry.zoom`), None: one pass."""
-
-    size: int
-    padding: float
-    roll_axis: tuple | None = None
+#: A zoom-in model's crop, localiser size and tracking points: THE zoom type, :class:`hvnet.geometry.zoom.Zoom`
+#: (the name the runtime has always used).
+ZoomInfo = Zoom
 
 
 @dataclass(frozen=True)
@@ -171,10 +164,14 @@ class ModelInfo:
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
     hvnet_version: str = ""
-    zoom: ZoomInfo | None = None  # a zoom-in model (pass 2 on S×S crops), None: whole frames
-    localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1
-    track_points_3d: np.ndarray | None = None  # (N, 3) mm, the tracking box's model points
+    zoom: Zoom | None = None  # a zoom-in model (pass 2 on S×S crops, its localiser size, tracking points)
+    localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1 in the file (threshold, input, output)
     raw: dict = field(default_factory=dict)  # every entry, decoded
+
+    @property
+    def track_points_3d(self) -> np.ndarray | None:
+        """(N, 3) mm, the tracking box's model points (the zoom's), None: none stored."""
+        return None if self.zoom is None else self.zoom.track_points
 
     @property
     def is_zoom(self) -> bool:
@@ -253,7 +250,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     if cam_size is not None and (len(cam_size) != 2 or min(int(v) for v in cam_size) < 1):
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
-    zoom, loc, track = _zoom_entries(raw, where)
+    zoom, loc = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],
         variant=raw["variant"],
@@ -278,26 +275,29 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         hvnet_version=raw.get("hvnet_version", ""),
         zoom=zoom,
         localizer=loc,
-        track_points_3d=track,
         raw=raw,
     )
 
 
-def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo | None, np.ndarray | None]:
+def _zoom_entries(raw: dict, where: str) -> tuple[Zoom | None, LocalizerInfo | None]:
     """The ``zoom`` / ``localizer`` / ``track_points_3d`` entries, checked (all three or none)."""
     z = raw.get("zoom")
     if z is None:
-        return None, None, None
+        return None, None
     loc = raw.get("localizer")
     if not isinstance(z, dict) or not isinstance(loc, dict):
         raise ValueError(
             f"{where}: a zoom-in file needs the metadata zoom {{size, padding}} and localizer {{input_size, …}}"
         )
+    pts = raw.get("track_points_3d")
+    track = None if pts is None else np.asarray(pts, dtype=np.float64)
+    if track is not None and (track.ndim != 2 or track.shape[1] != 3 or not len(track) or not np.isfinite(track).all()):
+        raise ValueError(f"{where}: track_points_3d must be finite (N, 3) mm, got shape {track.shape}")
     try:
-        zc = check_zoom_entry(z, f"{where}: zoom")
-        axis = zc.get("roll_axis")
-        zoom = ZoomInfo(size=zc["size"], padding=zc["padding"], roll_axis=None if axis is None else tuple(axis))
         size = tuple(int(v) for v in loc["input_size"])
+        if len(size) != 2 or min(size) < 1:
+            raise ValueError(f"localizer input_size {loc.get('input_size')} out of range")
+        zoom = Zoom.from_entry(z, f"{where}: zoom", localizer_size=size, track_points=track)
         info = LocalizerInfo(
             input_size=size,
             threshold=float(loc["threshold"]),
@@ -307,13 +307,7 @@ def _zoom_entries(raw: dict, where: str) -> tuple[ZoomInfo | None, LocalizerInfo
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{where}: malformed zoom / localizer metadata ({type(exc).__name__}: {exc})") from None
-    if len(size) != 2 or min(size) < 1:
-        raise ValueError(f"{where}: localizer input_size {loc.get('input_size')} out of range")
-    pts = raw.get("track_points_3d")
-    track = None if pts is None else np.asarray(pts, dtype=np.float64)
-    if track is not None and (track.ndim != 2 or track.shape[1] != 3 or not len(track) or not np.isfinite(track).all()):
-        raise ValueError(f"{where}: track_points_3d must be finite (N, 3) mm, got shape {track.shape}")
-    return zoom, info, track
+    return zoom, info
 
 
 #: An older file's ``input_size`` is taken as its camera's image size when the camera's principal
