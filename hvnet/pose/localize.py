@@ -10,7 +10,8 @@ lose to the object's body — if it has at least ``min_pixels`` foreground pixel
 the bounding box of the group's foreground pixels (not of the dilation), its score their mean
 probability.  The
 box goes back to frame pixels through the inverse of ``cv2.resize``'s map
-(:func:`hvnet.geometry.zoom.box_to_frame`).
+(:func:`hvnet.geometry.zoom.box_to_frame`).  What the localiser sees is :func:`localizer_input`: THE one
+resize of a frame to its input, for training, eval, the runtime and the L–V detector alike.
 """
 
 from __future__ import annotations
@@ -29,7 +30,18 @@ __all__ = [
     "Localization",
     "box_from_probability",
     "localize_frame",
+    "localizer_input",
 ]
+
+
+def localizer_input(frame_rgb: np.ndarray, input_size) -> np.ndarray:
+    """The (H, W, 3) frame resized to the localiser's ``input_size`` (h, w) with pixel-area averaging
+    (``cv2.INTER_AREA``); the frame itself when it has that size."""
+    h, w = (int(v) for v in input_size)
+    if frame_rgb.shape[:2] == (h, w):
+        return frame_rgb
+    return cv2.resize(np.ascontiguousarray(frame_rgb), (w, h), interpolation=cv2.INTER_AREA)
+
 
 LOCALIZER_THRESHOLD = 0.5
 #: Fewer object pixels than this at the localiser's resolution: "no object".

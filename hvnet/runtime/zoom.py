@@ -15,17 +15,9 @@ import cv2
 import numpy as np
 
 from hvnet.geometry.zoom import check_box, crop_to_frame, zoom_affine
+from hvnet.pose.localize import localizer_input
 
 __all__ = ["crop_frame", "localizer_input", "sigmoid", "crop_to_frame", "clip_box"]
-
-
-def localizer_input(frame_rgb: np.ndarray, input_size) -> np.ndarray:
-    """The (H, W, 3) frame resized to the localiser's ``input_size`` (h, w) with pixel-area
-    averaging (``cv2.INTER_AREA``, as training); the frame itself when it has that size."""
-    h, w = (int(v) for v in input_size)
-    if frame_rgb.shape[:2] == (h, w):
-        return frame_rgb
-    return cv2.resize(np.ascontiguousarray(frame_rgb), (w, h), interpolation=cv2.INTER_AREA)
 
 
 def crop_frame(

@@ -27,11 +27,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from hvnet.baselines.lv.sim import plug_rotation
-from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD, Localization, localize_frame
+from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD, Localization, localize_frame, localizer_input
 
 __all__ = [
     "DETECTORS",
@@ -102,8 +101,7 @@ class LocalizerDetector:
         img = np.asarray(rgb)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"rgb: expected an (H, W, 3) uint8 RGB frame, got {img.shape} {img.dtype}")
-        h, w = self.input_size
-        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        small = localizer_input(img, self.input_size)
         x = (small.astype(np.float32) / 255.0 - self.mean) / self.std
         t = self._torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
         with self._torch.inference_mode():
