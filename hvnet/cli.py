@@ -56,7 +56,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "check-dataset": Command(
         "plain",
-        "hvnet.data.check:main",
+        "hvnet.data.io.check:main",
         None,
         "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
     ),

@@ -22,7 +22,7 @@ import numpy as np
 
 from hvnet.common.machine import machine_info
 from hvnet.common.tables import markdown_table
-from hvnet.data.bop_reader import BopReader
+from hvnet.data.io.bop_reader import BopReader
 from hvnet.runtime import PoseEstimator
 
 

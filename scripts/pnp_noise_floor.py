@@ -20,8 +20,8 @@ import math
 import time
 
 from hvnet.common.machine import cpu_model
-from hvnet.data.bop import BopReader
-from hvnet.data.sources import object_info
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.sources import object_info
 from hvnet.eval.noise_floor import DEFAULT_SIGMAS, noise_floor, object_samples
 from hvnet.pose.postprocess import PNP_VARIANTS
 

@@ -1,8 +1,8 @@
-# The original LINEMOD / PVNet layout (hvnet.data.linemod.LinemodReader; metres → mm).
+# The original LINEMOD / PVNet layout (hvnet.data.io.linemod.LinemodReader; metres → mm).
 defaults:
   - bop
   - _self_
-_target_: hvnet.data.sources.linemod_source
+_target_: hvnet.data.io.sources.linemod_source
 obj_name: cat           # LINEMOD folder name (root/<obj_name>/JPEGImages, mask/, pose/, ...)
 obj_id: null            # null: LINEMOD's id of obj_name
 split: train            # train.txt / test.txt of the PVNet layout (null: all images)

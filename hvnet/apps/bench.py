@@ -22,8 +22,8 @@ from hvnet.common.config import override_value
 from hvnet.common.machine import machine_info
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import rows_table
-from hvnet.data.bop import BopReader
-from hvnet.data.mesh import load_mesh
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.mesh import load_mesh
 from hvnet.data.objects import builtin_object
 from hvnet.data.render import available_backends
 from hvnet.data.synth import synthesize

@@ -1,9 +1,9 @@
 """The ``data`` config (``configs/data/*.yaml``) → sample sources and training datasets.
 
-A data spec names its source function by ``_target_`` (``hvnet.data.sources.bop_source`` |
+A data spec names its source function by ``_target_`` (``hvnet.data.io.sources.bop_source`` |
 ``linemod_source``), like every other configured object; a spec without ``_target_`` (a
 ``data.extra`` entry, ``configs/eval.yaml``'s ``data`` block) may name it by the short
-``type`` (``bop`` | ``linemod``, :data:`hvnet.data.sources.SOURCE_TYPES`).  The spec's keys
+``type`` (``bop`` | ``linemod``, :data:`hvnet.data.io.sources.SOURCE_TYPES`).  The spec's keys
 that are parameters of the source function are passed to it; the others (``input_size``,
 ``batch_size``, ``val``, …) belong to the datasets.
 
@@ -35,7 +35,7 @@ from torch.utils.data import Dataset
 from hvnet.common.checks import check_int, dataclass_from_mapping, is_real_number
 from hvnet.common.plain import to_plain
 from hvnet.data.augment import AugmentConfig, ZoomConfig
-from hvnet.data.sources import (
+from hvnet.data.io.sources import (
     SOURCE_TYPES,
     check_dataset_root,
     image_keys,
@@ -91,7 +91,7 @@ def source_function(spec: Mapping, where: str = "data"):
     if target is None:
         if kind is None:
             raise ValueError(
-                f"{where}._target_: required (hvnet.data.sources.bop_source | linemod_source), "
+                f"{where}._target_: required (hvnet.data.io.sources.bop_source | linemod_source), "
                 f"or {where}.type: bop | linemod"
             )
         return SOURCE_TYPES[kind]

@@ -41,7 +41,7 @@ from hvnet.apps.train import train_from_config
 from hvnet.common.config import load_config, override_value
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number, markdown_table
-from hvnet.data.bop import BopReader
+from hvnet.data.io.bop import BopReader
 from hvnet.data.synth import synthesize
 from hvnet.data.synth_config import SynthConfig
 from hvnet.eval.metrics import (

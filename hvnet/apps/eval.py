@@ -29,9 +29,9 @@ import torch
 from hvnet.apps.data import source_from_config
 from hvnet.checkpoint import save_checkpoint
 from hvnet.common.plain import to_plain
-from hvnet.data.linemod import LINEMOD_OBJ_IDS
+from hvnet.data.io.linemod import LINEMOD_OBJ_IDS
+from hvnet.data.io.sources import bop_source, object_info, source_camera
 from hvnet.data.smoke import make_smoke_dataset
-from hvnet.data.sources import bop_source, object_info, source_camera
 from hvnet.engine.device import resolve_device
 from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models

@@ -39,9 +39,9 @@ from tqdm.auto import tqdm
 from hvnet.common.checks import check_int
 from hvnet.common.config import load_config, override_value
 from hvnet.common.io import atomic_write
-from hvnet.data.bop import BopReader
 from hvnet.data.fusion import FILL_MODES, BopFrames, FusionSource, remove_object
-from hvnet.data.sources import bop_source, image_keys, parse_image_ids, split_image_ids
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.sources import bop_source, image_keys, parse_image_ids, split_image_ids
 from hvnet.data.synth import jitter_poses, synthesize
 from hvnet.data.synth_config import LIGHTING_PRESETS, SynthConfig
 
@@ -75,9 +75,9 @@ def training_images(
     """``(reader, train_keys)``: the primary source's training images, as
     :func:`hvnet.apps.data.build_training_data` leaves them.
 
-    The source is :func:`hvnet.data.sources.bop_source` of the same keys; its sorted
+    The source is :func:`hvnet.data.io.sources.bop_source` of the same keys; its sorted
     ``(scene, im)`` ids lose every ``hold_out_every``-th (index % n == 0,
-    :func:`hvnet.data.sources.split_image_ids`; None: none) and ``exclude_image_ids`` (ints:
+    :func:`hvnet.data.io.sources.split_image_ids`; None: none) and ``exclude_image_ids`` (ints:
     any scene, or pairs).  ValueError when no training image is left."""
     full = bop_source(
         root,

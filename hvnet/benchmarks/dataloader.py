@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from hvnet.data.augment import AugmentConfig, procedural_texture
-from hvnet.data.records import Sample
+from hvnet.data.io.records import Sample
 from hvnet.data.targets import heatmaps, soft_argmax
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 

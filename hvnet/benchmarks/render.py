@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from hvnet.data.mesh import Mesh, mesh_diameter
+from hvnet.data.io.mesh import Mesh, mesh_diameter
 from hvnet.data.render import available_backends, render
 from hvnet.geometry import LINEMOD_K, camera_matrix, euler_to_matrix
 

@@ -704,12 +704,12 @@ def augment(
 def augment_sample(
     sample, rng, cfg: AugmentConfig | None = None, output_size=None, train: bool = True, zoom=None, box=None
 ):
-    """:func:`augment` on a :class:`hvnet.data.records.Sample` (zoom, box: as :func:`augment`).
+    """:func:`augment` on a :class:`hvnet.data.io.records.Sample` (zoom, box: as :func:`augment`).
 
     Returns ``(Sample, Augmented)``: a new Sample (same ``obj_id``, ``source``,
     ``meta``) and the full result (``.affine``, ``.info``).
     """
-    from hvnet.data.records import Sample
+    from hvnet.data.io.records import Sample
 
     a = augment(
         sample.rgb,

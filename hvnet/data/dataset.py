@@ -1,7 +1,7 @@
 """The torch Dataset for keypoint training: Sample → augmentation → targets → tensors.
 
 Conventions: README "Conventions" (docs/ARCHITECTURE.md §1).  Reads any
-:class:`hvnet.data.records.SampleSource`; geometry and targets are the numpy
+:class:`hvnet.data.io.records.SampleSource`; geometry and targets are the numpy
 functions of :mod:`hvnet.data.augment` and :mod:`hvnet.data.targets`.
 
 Randomness: item ``i`` of epoch ``e`` draws from
@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import Dataset, default_collate
 
 from hvnet.data.augment import AugmentConfig, ZoomConfig, augment, warp_mask
-from hvnet.data.records import Sample
+from hvnet.data.io.records import Sample
 from hvnet.data.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
 from hvnet.geometry.zoom import crop_camera, resize_affine
 
@@ -214,7 +214,7 @@ class KeypointDataset(Dataset):
         name = f"sample {index} ({sample.source})" if getattr(sample, "source", "") else f"sample {index}"
         if not isinstance(sample, Sample):
             raise SampleError(
-                f"{name}: get_sample returned {type(sample).__name__}, expected hvnet.data.records.Sample"
+                f"{name}: get_sample returned {type(sample).__name__}, expected hvnet.data.io.records.Sample"
             )
         try:
             return self._build(index, sample)

@@ -2,8 +2,8 @@
 
 PVNet (Peng et al., CVPR 2019) trains on real images, renders, and *fusions*: real object
 instances cut out with their masks and pasted into other real frames.  :class:`FusionSource`
-is that, as a :class:`~hvnet.data.records.SampleSource` over a set of real frames
-(:class:`BopFrames`: the images of a :class:`~hvnet.data.bop.BopReader`; :class:`FrameList`:
+is that, as a :class:`~hvnet.data.io.records.SampleSource` over a set of real frames
+(:class:`BopFrames`: the images of a :class:`~hvnet.data.io.bop.BopReader`; :class:`FrameList`:
 frames in memory).
 
 Sample ``i`` (everything drawn from ``numpy.random.default_rng([seed, i])``, so a sample
@@ -56,8 +56,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hvnet.common.checks import check_camera_matrix, check_int
-from hvnet.data.bop_reader import read_mask
-from hvnet.data.records import Sample
+from hvnet.data.io.bop_reader import read_mask
+from hvnet.data.io.records import Sample
 
 __all__ = [
     "FILL_MODES",
@@ -156,7 +156,7 @@ def _uncrop(packed: tuple) -> np.ndarray:
 
 
 class BopFrames:
-    """The images of a :class:`~hvnet.data.bop.BopReader` as fusion frames.
+    """The images of a :class:`~hvnet.data.io.bop.BopReader` as fusion frames.
 
     reader: its ``images`` are the frames, with all their annotated instances whatever the
     reader's ``obj_ids``; masks come from the reader's mask files or its renders (its

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.data.mesh import Mesh, bbox_center, load_mesh, model_info_entry
+from hvnet.data.io.mesh import Mesh, bbox_center, load_mesh, model_info_entry
 from hvnet.geometry.rotations import rot_x
 from hvnet.keypoints import DOCKING_RING_ANGLES, DOCKING_RING_DIAMETER_MM, circle_keypoints, farthest_point_sampling
 

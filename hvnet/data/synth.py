@@ -48,9 +48,9 @@ from hvnet.data.backgrounds import (
     apply_exposure,
     procedural_background,
 )
-from hvnet.data.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
-from hvnet.data.bop_writer import depth_scale_for
-from hvnet.data.mesh import Mesh, model_bbox_corners
+from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
+from hvnet.data.io.bop_writer import depth_scale_for
+from hvnet.data.io.mesh import Mesh, model_bbox_corners
 from hvnet.data.objects import PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.render import Light, render_scene, silhouette_stats
 from hvnet.data.synth_config import (

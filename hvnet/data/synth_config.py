@@ -366,7 +366,7 @@ class SynthConfig:
     size than its 640 × 480 is scaled to the size (:func:`scale_camera`); a principal point
     outside the image is an error of :meth:`check_camera`.  depth_scale: mm per depth-PNG unit, or ``auto``: per
     image the smallest of 0.1, 0.2, 0.5, 1, 2, … that holds its depth
-    (:func:`~hvnet.data.bop_writer.depth_scale_for`), recorded in ``scene_camera.json``.
+    (:func:`~hvnet.data.io.bop_writer.depth_scale_for`), recorded in ``scene_camera.json``.
     sequence: the HVNet paper's approach sequence (``sequence_cfg``) instead of ``poses``.
     lighting: a :data:`LIGHTING_PRESETS` name or ``random``.
     """

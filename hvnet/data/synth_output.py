@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.data.bop_reader import read_camera_json, read_keypoints_json
-from hvnet.data.bop_writer import write_json_atomic, write_models
-from hvnet.data.mesh import save_mesh
+from hvnet.data.io.bop_reader import read_camera_json, read_keypoints_json
+from hvnet.data.io.bop_writer import write_json_atomic, write_models
+from hvnet.data.io.mesh import save_mesh
 from hvnet.data.objects import PoseObject
 from hvnet.data.synth_config import SynthConfig
 
@@ -90,7 +90,7 @@ def _existing_models(root: Path) -> dict[int, bytes]:
 
 
 def _ply_bytes(objects: list[PoseObject]) -> list[bytes]:
-    """The PLY files :func:`~hvnet.data.bop_writer.write_models` would write for ``objects``."""
+    """The PLY files :func:`~hvnet.data.io.bop_writer.write_models` would write for ``objects``."""
     with tempfile.TemporaryDirectory() as tmp:
         out = []
         for k, obj in enumerate(objects):

@@ -1,6 +1,6 @@
 """Training datasets from sample sources: keypoint crops, the validation subset, epoch and skip bookkeeping.
 
-:func:`training_datasets` turns sample sources (:mod:`hvnet.data.sources`) into the
+:func:`training_datasets` turns sample sources (:mod:`hvnet.data.io.sources`) into the
 training :class:`~hvnet.data.dataset.KeypointDataset` (several sources concatenated,
 all with one keypoint set) and the validation one (unaugmented, at most
 ``max_val_images`` evenly spaced samples).  The config → sources step, including the

@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hvnet.data.mesh import model_bbox_corners
+from hvnet.data.io.mesh import model_bbox_corners
 from hvnet.geometry import project
 
 __all__ = ["vector_field_rgb", "heatmap_rgb", "mask_rgb", "keypoint_overlay", "panel"]

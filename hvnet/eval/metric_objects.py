@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.checks import check_int
-from hvnet.data.linemod import LINEMOD_OBJ_IDS
-from hvnet.data.mesh import load_mesh, load_models_info
-from hvnet.data.sources import object_info
+from hvnet.data.io.linemod import LINEMOD_OBJ_IDS
+from hvnet.data.io.mesh import load_mesh, load_models_info
+from hvnet.data.io.sources import object_info
 from hvnet.eval.metrics import is_symmetric
 from hvnet.pose import ObjectInfo
 
@@ -127,7 +127,7 @@ def caller_metric_model(obj: ObjectInfo) -> MetricModel:
 
 def _subsample(V: np.ndarray, max_points: int) -> np.ndarray:
     """At most ``max_points`` rows of ``V``: a fixed random subset (seed 0), as
-    :func:`hvnet.data.sources.object_info` takes it."""
+    :func:`hvnet.data.io.sources.object_info` takes it."""
     if len(V) <= max_points:
         return V
     return V[np.random.default_rng(0).choice(len(V), max_points, replace=False)]
@@ -243,7 +243,7 @@ def metric_object(
 ) -> tuple[ObjectInfo, MetricModel]:
     """The object ``obj_id`` of ``source`` as the metrics measure it (module docstring).
 
-    source: a :class:`~hvnet.data.bop.BopReader` or :class:`~hvnet.data.linemod.LinemodReader`.
+    source: a :class:`~hvnet.data.io.bop.BopReader` or :class:`~hvnet.data.io.linemod.LinemodReader`.
     keypoints_3d: (K, 3) mm (None: the source's).  diameters: ``"bop"`` | ``"pvnet"``.
     max_points: at most this many model points (a fixed random subset; None: all).
     Returns ``(ObjectInfo with model_points, MetricModel)``.

@@ -46,7 +46,7 @@ class PosedView:
 
 
 def object_samples(reader, obj_id: int, limit: int | None = None) -> list[PosedView]:
-    """The instances of ``obj_id`` in a :class:`~hvnet.data.bop.BopReader` (the first ``limit``; None:
+    """The instances of ``obj_id`` in a :class:`~hvnet.data.io.bop.BopReader` (the first ``limit``; None:
     all) as :class:`PosedView` (no image is read)."""
     out = []
     for i, a in reader.samples:

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hvnet.data.mesh import model_bbox_corners
+from hvnet.data.io.mesh import model_bbox_corners
 from hvnet.eval.metrics import ADD_RECALL_FRACTION, PROJ2D_RECALL_PX
 from hvnet.geometry import project
 

@@ -51,7 +51,7 @@ PAPER_TABLE2 = {
 def find_sequence(source, indices: Sequence[int] | None = None) -> dict | None:
     """The ``sequence.json`` of a synthetic translation sequence the samples come from, or None.
 
-    Needs a :class:`~hvnet.data.bop.BopReader` whose selected samples all lie in
+    Needs a :class:`~hvnet.data.io.bop.BopReader` whose selected samples all lie in
     one scene that holds ``sequence.json`` (``hvnet synth sequence=true``).
     Returns ``{"file", "scene_id", "step_mm", "offsets_real_mm" (N, 3), "euler_deg"}``;
     image id i is position i.

@@ -34,8 +34,8 @@ import cv2
 import numpy as np
 
 from hvnet.common.checks import check_int
-from hvnet.data.bop import BopReader, read_image
-from hvnet.data.linemod import LinemodReader
+from hvnet.data.io.bop import BopReader, read_image
+from hvnet.data.io.linemod import LinemodReader
 from hvnet.data.objects import BUILTIN_OBJECTS
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.geometry.zoom import box_from_mask

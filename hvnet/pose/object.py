@@ -1,6 +1,6 @@
 """The one object type: what every stage needs to know about the object whose pose it estimates.
 
-:class:`ObjectInfo` is built from a dataset (:func:`hvnet.data.sources.object_info`),
+:class:`ObjectInfo` is built from a dataset (:func:`hvnet.data.io.sources.object_info`),
 written into a checkpoint (``ckpt["object"]`` + ``ckpt["keypoints_3d"]``,
 :meth:`ObjectInfo.to_dict`), into an exported ONNX file's metadata
 (``obj_id``, ``object_name``, ``diameter_mm``, ``symmetric``, ``keypoints_3d``,

@@ -29,7 +29,7 @@ from hvnet.data.augment import (
     warp_image,
     warp_mask,
 )
-from hvnet.data.records import Sample
+from hvnet.data.io.records import Sample
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 
 H, W = 240, 320

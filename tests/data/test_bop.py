@@ -1,4 +1,4 @@
-"""hvnet.data.bop: the reader on the real LM-O files, writer -> reader round trips, errors."""
+"""hvnet.data.io.bop: the reader on the real LM-O files, writer -> reader round trips, errors."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.bop import (
+from hvnet.data.io.bop import (
     BopFormatError,
     BopReader,
     BopWriter,
@@ -24,7 +24,7 @@ from hvnet.data.bop import (
     write_models,
     write_scene_json,
 )
-from hvnet.data.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
+from hvnet.data.io.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
 from hvnet.data.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
@@ -518,13 +518,13 @@ def test_a_zero_byte_first_image_does_not_stop_reading(tmp_path, camera_json):
 
 
 def check_dataset_of(root):
-    from hvnet.data.check import check_dataset
+    from hvnet.data.io.check import check_dataset
 
     return check_dataset(root)
 
 
 def test_image_size_reads_png_and_jpeg_headers(tmp_path):
-    from hvnet.data.bop import consensus_size, image_size
+    from hvnet.data.io.bop import consensus_size, image_size
 
     img = np.random.default_rng(0).integers(0, 255, (37, 53, 3), np.uint8)
     for ext in (".png", ".jpg", ".tif"):
@@ -578,7 +578,7 @@ def _occluded_scene(root: Path):
 def test_rendered_visible_mask_is_depth_tested_against_the_depth_image(tmp_path):
     """An un-annotated occluder is in the depth image only: without the depth test the whole
     silhouette counts as visible, with it (BOP's 15 mm rule) the occluded part does not."""
-    from hvnet.data.bop import VISIB_DELTA_MM, depth_visible
+    from hvnet.data.io.bop import VISIB_DELTA_MM, depth_visible
 
     K, full, truth, measured = _occluded_scene(tmp_path)
     want = truth | (full & ~measured)  # no measurement: visible

@@ -1,4 +1,4 @@
-"""hvnet.data.check: one broken copy of a tiny generated dataset per problem it claims to catch."""
+"""hvnet.data.io.check: one broken copy of a tiny generated dataset per problem it claims to catch."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.bop import BopWriter, write_camera_json, write_models
-from hvnet.data.check import Problem, check_dataset, main, run_checks
-from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.io.bop import BopWriter, write_camera_json, write_models
+from hvnet.data.io.check import Problem, check_dataset, main, run_checks
+from hvnet.data.io.mesh import Mesh, save_mesh
 from hvnet.data.objects import box_mesh
 from hvnet.geometry import euler_to_matrix, project
 

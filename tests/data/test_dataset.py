@@ -23,7 +23,7 @@ from hvnet.data.dataset import (
     normalize_image,
     to_rgb_uint8,
 )
-from hvnet.data.records import Sample
+from hvnet.data.io.records import Sample
 from hvnet.data.targets import heatmaps, vector_field
 from hvnet.geometry import axis_angle_to_matrix, project
 

@@ -20,10 +20,10 @@ from hvnet.data.fusion import (
     shift_camera,
     shift_mask,
 )
+from hvnet.data.io.sources import bop_source
 from hvnet.data.objects import box_mesh
 from hvnet.data.render import render, render_scene
 from hvnet.data.smoke import make_smoke_dataset
-from hvnet.data.sources import bop_source
 from hvnet.geometry import euler_to_matrix, project
 
 H, W = 96, 128

@@ -1,4 +1,4 @@
-"""hvnet.data.linemod: the PVNet LINEMOD layout (model and poses in metres) on a generated fixture."""
+"""hvnet.data.io.linemod: the PVNet LINEMOD layout (model and poses in metres) on a generated fixture."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.linemod import LinemodReader, guess_model_scale, read_id_list, read_pose_npy
-from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.io.linemod import LinemodReader, guess_model_scale, read_id_list, read_pose_npy
+from hvnet.data.io.mesh import Mesh, save_mesh
 from hvnet.data.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 

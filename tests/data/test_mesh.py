@@ -1,4 +1,4 @@
-"""hvnet.data.mesh: PLY round trips, errors, exact diameters, models_info, real LM-O files."""
+"""hvnet.data.io.mesh: PLY round trips, errors, exact diameters, models_info, real LM-O files."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import plyfile
 import pytest
 from scipy.spatial.distance import cdist
 
-import hvnet.data.mesh as mesh_mod
-from hvnet.data.mesh import (
+import hvnet.data.io.mesh as mesh_mod
+from hvnet.data.io.mesh import (
     Mesh,
     bbox_center,
     load_mesh,

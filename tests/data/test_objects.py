@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.mesh import load_mesh, mesh_diameter, save_mesh
+from hvnet.data.io.mesh import load_mesh, mesh_diameter, save_mesh
 from hvnet.data.objects import (
     BEACON_YELLOW,
     PLUG_BEACON_RADIUS_MM,

@@ -21,7 +21,7 @@ import pytest
 import hvnet.data.render.gl_backend as gl_backend
 import hvnet.data.render.numpy_backend as numpy_backend
 from hvnet.benchmarks.render import bench_pose, bench_render, torus_mesh
-from hvnet.data.mesh import Mesh, load_mesh
+from hvnet.data.io.mesh import Mesh, load_mesh
 from hvnet.data.render import (
     Light,
     SceneObject,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_depth_noise, procedural_background
-from hvnet.data.bop import BopReader
-from hvnet.data.check import check_dataset
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.check import check_dataset
 from hvnet.data.render import available_backends
 from hvnet.data.synth import (
     LIGHTING_PRESETS,

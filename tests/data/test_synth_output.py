@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.bop import BopReader, depth_scale_for
-from hvnet.data.check import check_dataset
+from hvnet.data.io.bop import BopReader, depth_scale_for
+from hvnet.data.io.check import check_dataset
 from hvnet.data.synth import synthesize
 from hvnet.data.synth_config import LINEMOD_SIZE, scale_camera, synth_config
 from hvnet.data.synth_output import SYNTH_RECORD

@@ -6,7 +6,7 @@ import pytest
 
 from hvnet.data.augment import AugmentConfig, ZoomConfig, augment
 from hvnet.data.dataset import KeypointDataset
-from hvnet.data.records import Sample
+from hvnet.data.io.records import Sample
 from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, crop_camera, zoom_affine
 

@@ -93,7 +93,7 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
     c = load_checkpoint(tmp_path / "a/checkpoints/last.pt")
     assert c["epoch"] == 2 and c["global_step"] == 4 and c["object"]["obj_id"] == 1
     # the training camera and the size of the frames it belongs to (the runtime checks frames against it)
-    from hvnet.data.bop import BopReader
+    from hvnet.data.io.bop import BopReader
 
     first = BopReader(tiny_bop, split="train").images[0]
     assert c["camera_size"] == [first.height, first.width] == [96, 128]

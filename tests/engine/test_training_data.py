@@ -8,7 +8,7 @@ from conftest import compose_train
 
 from hvnet.apps.data import build_training_data, source_from_config, source_function, unused_source_keys
 from hvnet.common.plain import to_plain
-from hvnet.data.sources import bop_source, object_info, source_camera, split_image_ids
+from hvnet.data.io.sources import bop_source, object_info, source_camera, split_image_ids
 from hvnet.pose import ObjectInfo
 
 
@@ -18,13 +18,13 @@ def _data(root, *extra):
 
 def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
     d = _data(tiny_bop)
-    assert d._target_ == "hvnet.data.sources.bop_source"
+    assert d._target_ == "hvnet.data.io.sources.bop_source"
     src = source_from_config(d)
     assert src.min_visib_fract == pytest.approx(0.1)  # configs/data/bop.yaml's, not a Python fallback
     by_type = source_from_config({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": 1, "batch_size": 2})
     assert len(by_type) == len(bop_source(tiny_bop, "train", 1)) == 8
     assert len(source_from_config(d, image_ids=[[0, 1], [0, 2]])) == 2
-    assert compose_train(["data=linemod"]).data._target_ == "hvnet.data.sources.linemod_source"
+    assert compose_train(["data=linemod"]).data._target_ == "hvnet.data.io.sources.linemod_source"
 
 
 @pytest.mark.parametrize(
@@ -34,7 +34,7 @@ def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
         ({"type": "bop", "root": "/nonexistent/x"}, FileNotFoundError, "data.root: dataset folder not found"),
         ({"type": "coco", "root": "."}, ValueError, "data.type: expected one of"),
         ({"root": "."}, ValueError, "data._target_: required"),
-        ({"type": "linemod", "_target_": "hvnet.data.sources.bop_source", "root": "."}, ValueError, "contradicts"),
+        ({"type": "linemod", "_target_": "hvnet.data.io.sources.bop_source", "root": "."}, ValueError, "contradicts"),
     ],
 )
 def test_bad_data_specs_name_the_key(spec, error, match):

@@ -12,9 +12,9 @@ import torch
 
 from hvnet.apps.eval import run_eval
 from hvnet.common.config import load_config
-from hvnet.data.bop import BopReader
-from hvnet.data.linemod import LinemodReader
-from hvnet.data.mesh import Mesh, save_mesh
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.linemod import LinemodReader
+from hvnet.data.io.mesh import Mesh, save_mesh
 from hvnet.data.objects import box_mesh
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.eval.evaluator import ORACLE, evaluate_models

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from hvnet.data.bop import BopReader
-from hvnet.data.sources import object_info
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.sources import object_info
 from hvnet.eval.noise_floor import noise_floor, object_samples
 
 pytestmark = pytest.mark.lmo

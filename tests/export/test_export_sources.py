@@ -15,7 +15,7 @@ from tiny_export_model import tiny_hvnet
 
 from hvnet.checkpoint import build_model, load_checkpoint, save_checkpoint
 from hvnet.cli import main
-from hvnet.data.bop import BopReader
+from hvnet.data.io.bop import BopReader
 from hvnet.data.objects import builtin_object
 from hvnet.data.smoke import make_smoke_dataset
 from hvnet.export import GraphOptions, ParityOptions, export_onnx
@@ -41,7 +41,7 @@ def bop_object(name: str = "obj_000001") -> ObjectInfo:
     )
 
 
-def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvnet.data.sources.bop_source") -> dict:
+def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvnet.data.io.sources.bop_source") -> dict:
     return {"data": {"_target_": target, "root": str(root), "split": split, "obj_id": obj_id}}
 
 
@@ -86,7 +86,7 @@ def test_plan_prefers_given_then_recorded_dataset_then_mesh_then_builtin(bop_roo
     mesh = no_images / "models" / "obj_000001.ply"
     assert plan_images(obj, data_config(gone), mesh=mesh).render == str(mesh)
     # a LINEMOD-layout training source is not read for parity (it needs a BOP folder)
-    plan = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.sources.linemod_source"))
+    plan = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.io.sources.linemod_source"))
     assert plan.dataset is None and plan.render == "docking_ring" and "has no JPEGImages/" in plan.notes[0]
 
 
@@ -100,7 +100,7 @@ def test_a_recorded_linemod_folder_gives_its_images(tmp_path):
     (d / "train.txt").write_text("".join(f"data/linemod/cat/JPEGImages/{i:06d}.jpg\n" for i in (0, 2, 3)))
     config = {
         "data": {
-            "_target_": "hvnet.data.sources.linemod_source",
+            "_target_": "hvnet.data.io.sources.linemod_source",
             "root": str(tmp_path / "linemod"),
             "obj_name": "cat",
             "split": "train",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix
-from hvnet.data.mesh import Mesh
+from hvnet.data.io.mesh import Mesh
 from hvnet.data.render.base import (
     PosedMesh,
     RenderBackend,
@@ -44,7 +44,7 @@ def render(
 ) -> dict:
     """Render one mesh (rules: :mod:`hvnet.data.render`).
 
-    mesh: a :class:`~hvnet.data.mesh.Mesh` with faces, mm, model frame.
+    mesh: a :class:`~hvnet.data.io.mesh.Mesh` with faces, mm, model frame.
     K: (3, 3) OpenCV intrinsics for a ``width × height`` image.
     R_m2c: (3, 3), t_m2c: (3,) mm: ``X_cam = R_m2c @ X_model + t_m2c``.
     color: RGB 0..255 used when the mesh has no vertex colours (default mid grey).

@@ -18,7 +18,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from hvnet.common.checks import as_float_array, check_camera_matrix, check_finite, check_rotation, check_translation
-from hvnet.data.mesh import Mesh
+from hvnet.data.io.mesh import Mesh
 
 __all__ = [
     "DEFAULT_COLOR",
@@ -140,7 +140,7 @@ def as_light(light) -> Light:
 class SceneObject:
     """One object of :func:`render_scene`: a mesh, its pose and an optional colour.
 
-    mesh: a :class:`~hvnet.data.mesh.Mesh` with faces.  R_m2c: (3, 3).
+    mesh: a :class:`~hvnet.data.io.mesh.Mesh` with faces.  R_m2c: (3, 3).
     t_m2c: (3,) mm.  color: RGB 0..255 used when the mesh has no vertex
     colours (None: :data:`DEFAULT_COLOR`).
     """
@@ -165,9 +165,9 @@ class PosedMesh(NamedTuple):
 
 
 def check_mesh(mesh, name: str = "mesh") -> Mesh:
-    """A :class:`~hvnet.data.mesh.Mesh` with faces (TypeError / ValueError naming ``name``)."""
+    """A :class:`~hvnet.data.io.mesh.Mesh` with faces (TypeError / ValueError naming ``name``)."""
     if not isinstance(mesh, Mesh):
-        raise TypeError(f"{name}: expected a hvnet.data.mesh.Mesh, got {type(mesh).__name__}")
+        raise TypeError(f"{name}: expected a hvnet.data.io.mesh.Mesh, got {type(mesh).__name__}")
     if mesh.faces is None or mesh.faces.shape[0] == 0:
         raise ValueError(f"{name}: has no faces (a point cloud cannot be rendered)")
     return mesh

@@ -35,7 +35,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from hvnet.data.mesh import Mesh
+from hvnet.data.io.mesh import Mesh
 from hvnet.data.render.base import MeshCache, PosedMesh, RenderBackend, gl_projection_matrix, unit_normals
 
 __all__ = ["EGL_APT_PACKAGES", "EglBackend", "load_llvm_users_first", "egl_unavailable_reason"]

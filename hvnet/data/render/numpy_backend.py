@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from hvnet.data.mesh import Mesh
+from hvnet.data.io.mesh import Mesh
 from hvnet.data.render.base import Light, MeshCache, PosedMesh, RenderBackend, to_uint8, unit_normals
 
 __all__ = ["NumpyBackend", "render_numpy"]

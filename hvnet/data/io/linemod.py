@@ -49,9 +49,9 @@ import cv2
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation
-from hvnet.data.bop import read_image, read_mask
-from hvnet.data.mesh import Mesh, load_mesh
-from hvnet.data.records import Sample
+from hvnet.data.io.bop import read_image, read_mask
+from hvnet.data.io.mesh import Mesh, load_mesh
+from hvnet.data.io.records import Sample
 from hvnet.geometry import LINEMOD_K
 
 __all__ = [
@@ -162,7 +162,7 @@ def _object_dir(root: Path, obj_name: str) -> Path:
 
 
 class LinemodReader:
-    """One object of the PVNet LINEMOD layout as a :class:`~hvnet.data.records.SampleSource`.
+    """One object of the PVNet LINEMOD layout as a :class:`~hvnet.data.io.records.SampleSource`.
 
     root: the LINEMOD folder holding ``{obj_name}/`` (or the object folder itself).
     obj_name: e.g. "cat".  split: "train" / "test" (ids from ``{split}.txt``) or
@@ -288,7 +288,7 @@ class LinemodReader:
         if obj_id is not None and int(obj_id) != self.obj_id:
             raise ValueError(f"obj_id: this reader holds object {self.obj_id}, got {obj_id}")
         if self._keypoints is None:
-            from hvnet.data.mesh import bbox_center
+            from hvnet.data.io.mesh import bbox_center
             from hvnet.keypoints import fps_keypoints
 
             mesh = self.mesh()

@@ -43,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hvnet.data.bop import (
+from hvnet.data.io.bop import (
     DEPTH_EXTS,
     RGB_EXTS,
     BopFormatError,
@@ -56,8 +56,8 @@ from hvnet.data.bop import (
     read_camera_json,
     scene_images,
 )
-from hvnet.data.linemod import guess_model_scale, read_camera_txt, read_id_list, read_pose_npy
-from hvnet.data.mesh import load_mesh, load_models_info
+from hvnet.data.io.linemod import guess_model_scale, read_camera_txt, read_id_list, read_pose_npy
+from hvnet.data.io.mesh import load_mesh, load_models_info
 from hvnet.geometry import LINEMOD_K
 
 __all__ = ["Problem", "CheckReport", "check_dataset", "run_checks", "main"]

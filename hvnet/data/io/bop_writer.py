@@ -3,7 +3,7 @@ image files, the scene / camera JSON files and the models (``models/``, ``models
 ``keypoints_3d.json``).
 
 Every file is written atomically (a temp file in the same folder + ``os.replace``), so an
-interrupted run leaves no half-written file.  Layout: :mod:`hvnet.data.bop`.
+interrupted run leaves no half-written file.  Layout: :mod:`hvnet.data.io.bop`.
 numpy + OpenCV + json only (no torch).
 """
 
@@ -20,9 +20,9 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix
 from hvnet.common.io import atomic_write
-from hvnet.data.bop_gt_info import as_mask, check_depth_scale, gt_entries_for_image, json_floats
-from hvnet.data.bop_reader import mask_filename
-from hvnet.data.mesh import Mesh, model_info_entry, save_mesh
+from hvnet.data.io.bop_gt_info import as_mask, check_depth_scale, gt_entries_for_image, json_floats
+from hvnet.data.io.bop_reader import mask_filename
+from hvnet.data.io.mesh import Mesh, model_info_entry, save_mesh
 
 __all__ = [
     "BopWriter",

@@ -1,15 +1,15 @@
-"""BOP datasets, reading: :class:`BopReader` (a :class:`~hvnet.data.records.SampleSource`),
+"""BOP datasets, reading: :class:`BopReader` (a :class:`~hvnet.data.io.records.SampleSource`),
 the ``read_*`` / ``parse_*`` functions of the JSON files and the image / mask lookups.
 
-Layout and conventions: :mod:`hvnet.data.bop` (the facade that re-exports this module,
-:mod:`hvnet.data.bop_gt_info` and :mod:`hvnet.data.bop_writer`).  Malformed files raise
+Layout and conventions: :mod:`hvnet.data.io.bop` (the facade that re-exports this module,
+:mod:`hvnet.data.io.bop_gt_info` and :mod:`hvnet.data.io.bop_writer`).  Malformed files raise
 :class:`BopFormatError` naming the file, the image / instance and the field.
 
 When a scene has no masks, the reader renders them (:mod:`hvnet.data.render`): the
 full silhouette by ``render`` of the object alone, the visible mask by
 ``render_scene`` of *all* annotated objects of the image and, when the image has a
-depth file, BOP's depth test against it (:func:`~hvnet.data.bop_gt_info.depth_visible`;
-see :mod:`hvnet.data.bop` for what it cannot know without depth).
+depth file, BOP's depth test against it (:func:`~hvnet.data.io.bop_gt_info.depth_visible`;
+see :mod:`hvnet.data.io.bop` for what it cannot know without depth).
 
 numpy + OpenCV + json only (no torch).
 """
@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_rotation
-from hvnet.data.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible
-from hvnet.data.mesh import Mesh, load_mesh, load_models_info
-from hvnet.data.records import Sample
+from hvnet.data.io.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible
+from hvnet.data.io.mesh import Mesh, load_mesh, load_models_info
+from hvnet.data.io.records import Sample
 from hvnet.data.render import render, render_scene, silhouette_stats
 from hvnet.keypoints import fps_keypoints
 
@@ -521,7 +521,7 @@ def find_image(folder: Path, im_id: int, exts: Sequence[str]) -> Path | None:
 
 
 class BopReader:
-    """A BOP dataset split as a :class:`~hvnet.data.records.SampleSource`.
+    """A BOP dataset split as a :class:`~hvnet.data.io.records.SampleSource`.
 
     root: dataset folder (holds ``models/`` and split folders).  split: the split
     folder name ("test", "train", "train_pbr", ...).  scenes: scene ids to read
@@ -941,7 +941,7 @@ class BopReader:
 
     @property
     def models_info(self) -> dict[int, dict]:
-        """``models/models_info.json`` via :func:`hvnet.data.mesh.load_models_info`."""
+        """``models/models_info.json`` via :func:`hvnet.data.io.mesh.load_models_info`."""
         if self._models_info is None:
             self._models_info = load_models_info(self.models_dir / "models_info.json")
         return self._models_info
@@ -979,7 +979,7 @@ _MESH_CACHE_SIZE = 32
 
 
 def cached_mesh(path) -> Mesh:
-    """:func:`~hvnet.data.mesh.load_mesh` with a per-process cache of the last 32 files,
+    """:func:`~hvnet.data.io.mesh.load_mesh` with a per-process cache of the last 32 files,
     keyed by (resolved path, size, mtime): readers of the same dataset share meshes
     (ASCII PLY models such as LM-O's take seconds to parse).  Do not modify the
     returned mesh in place."""

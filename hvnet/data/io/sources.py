@@ -1,7 +1,7 @@
 """Dataset sources as typed library functions: a BOP or LINEMOD folder → a sample source, its object, its images.
 
-* :func:`bop_source` / :func:`linemod_source`: one :class:`~hvnet.data.records.SampleSource`
-  (a :class:`~hvnet.data.bop.BopReader` of one object, a :class:`~hvnet.data.linemod.LinemodReader`).
+* :func:`bop_source` / :func:`linemod_source`: one :class:`~hvnet.data.io.records.SampleSource`
+  (a :class:`~hvnet.data.io.bop.BopReader` of one object, a :class:`~hvnet.data.io.linemod.LinemodReader`).
   ``configs/data/bop.yaml`` / ``linemod.yaml`` name them as their ``_target_``
   (:func:`hvnet.apps.data.source_from_config` is the config → source step);
   :data:`SOURCE_TYPES` maps the short names ``bop`` / ``linemod`` (a data spec's ``type``)
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.common.checks import check_int
-from hvnet.data.bop import BopReader, image_size, read_keypoints_json
-from hvnet.data.linemod import LinemodReader
-from hvnet.data.mesh import mesh_diameter
+from hvnet.data.io.bop import BopReader, image_size, read_keypoints_json
+from hvnet.data.io.linemod import LinemodReader
+from hvnet.data.io.mesh import mesh_diameter
 from hvnet.pose import ObjectInfo
 
 __all__ = [
@@ -94,7 +94,7 @@ def bop_source(
     scenes: scene ids (None: all).  min_visib_fract: keep instances at least this visible, in [0, 1].
     image_ids: ints (any scene) or ``(scene_id, im_id)`` pairs (None: all).  split_file: a BOP
     targets / image-list file restricting the images.  mask_source: ``files`` | ``render`` | ``auto``.
-    The keyword defaults are :class:`~hvnet.data.bop.BopReader`'s (configs pass every key).
+    The keyword defaults are :class:`~hvnet.data.io.bop.BopReader`'s (configs pass every key).
     """
     path = check_dataset_root(root)
     if obj_id is None:

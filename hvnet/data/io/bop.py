@@ -1,9 +1,9 @@
 """BOP datasets: read (:class:`BopReader`) and write (:class:`BopWriter`, :func:`write_models`).
 
-The public facade of three modules: :mod:`hvnet.data.bop_reader` (reading: the reader,
+The public facade of three modules: :mod:`hvnet.data.io.bop_reader` (reading: the reader,
 the ``parse_*`` / ``read_*`` functions, image and mask lookups),
-:mod:`hvnet.data.bop_gt_info` (``scene_gt_info.json`` entries computed from masks) and
-:mod:`hvnet.data.bop_writer` (the writer, ``write_*``).  Import from here.
+:mod:`hvnet.data.io.bop_gt_info` (``scene_gt_info.json`` entries computed from masks) and
+:mod:`hvnet.data.io.bop_writer` (the writer, ``write_*``).  Import from here.
 
 Layout (bop_toolkit ``docs/bop_datasets_format.md``; ``datasets/README.md``)::
 
@@ -42,8 +42,8 @@ numpy + OpenCV + json only (no torch).
 
 from __future__ import annotations
 
-from hvnet.data.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible, gt_entries_for_image, gt_info_entry
-from hvnet.data.bop_reader import (
+from hvnet.data.io.bop_gt_info import VISIB_DELTA_MM, bbox_from_mask, depth_visible, gt_entries_for_image, gt_info_entry
+from hvnet.data.io.bop_reader import (
     DEPTH_EXTS,
     RGB_EXTS,
     BopAnnotation,
@@ -68,7 +68,7 @@ from hvnet.data.bop_reader import (
     read_split_file,
     scene_images,
 )
-from hvnet.data.bop_writer import (
+from hvnet.data.io.bop_writer import (
     BopWriter,
     depth_scale_for,
     write_camera_json,
