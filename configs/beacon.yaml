@@ -27,10 +27,10 @@ height: 480
 camera: {fx: 615.0, fy: 615.0, cx: 319.5, cy: 239.5}   # RealSense-D435-like colour camera; L–V uses one focal length
 
 background:
-  kinds: [noise, clutter, gradient, dark]   # hvnet.data.backgrounds procedural kinds
+  kinds: [noise, clutter, gradient, dark]   # hvnet.data.synth.backgrounds procedural kinds
   beacon_colours: false       # false: background surfaces of the beacon's hue band get another hue; true: interference
 
-sensor:                       # hvnet.data.synth conventions (read noise σ from the lighting preset)
+sensor:                       # hvnet.data.synth.scenes conventions (read noise σ from the lighting preset)
   noise_scale: 1.0
   psf_sigma_px: 0.6           # optics blur
   depth_sigma_at_1m: 1.0      # mm, grows with z²
@@ -38,7 +38,7 @@ sensor:                       # hvnet.data.synth conventions (read noise σ from
   exposure_frac: 0.5          # motion blur = image motion during half a frame
 
 pipeline:
-  radius_mm: null             # null: the plug's beacon radius (44.5 mm, hvnet.data.objects.PLUG_BEACON_RADIUS_MM)
+  radius_mm: null             # null: the plug's beacon radius (44.5 mm, hvnet.data.synth.objects.PLUG_BEACON_RADIUS_MM)
   center_mode: centroid       # centroid | box: C from the target mask (ground truth here; the paper: a YOLOv3 box)
   center_window: 3            # depth median over a (2w+1)² window
   axis_offset_mm: null        # seen surface → axis along the ray; null: the plug radius (43 mm)

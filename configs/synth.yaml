@@ -4,7 +4,7 @@
 #   hvnet synth object=docking_ring sequence=true        # the HVNet paper's 40-position approach
 #   hvnet synth out_dir=data/ring append=true num_images=50   # 50 more images (ids after the last) in data/ring
 #   hvnet synth width=96 height=64                       # LINEMOD's camera scaled to 96×64
-# The one place for these defaults: hvnet.data.synth_config.SynthConfig mirrors this file key
+# The one place for these defaults: hvnet.data.synth.config.SynthConfig mirrors this file key
 # for key (no defaults of its own) and rejects unknown or missing keys.
 object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH.ply | a list (obj ids 1, 2, …)
 num_images: 100

@@ -43,7 +43,7 @@ import torch
 from hvnet.benchmarks.inference import dense_conv_rate
 from hvnet.benchmarks.models import count_flops, default_zoom_hvnet
 from hvnet.common.machine import machine_info
-from hvnet.data.objects import builtin_object
+from hvnet.data.synth.objects import builtin_object
 from hvnet.export import ModelDescription, ParityOptions, export_onnx
 from hvnet.export.images import load_planned_frames, plan_images
 from hvnet.models import HVNet

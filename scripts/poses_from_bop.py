@@ -5,7 +5,7 @@ set's pose distribution; this does the same in the simplest faithful way: every
 ground-truth pose of ``--obj-id`` in the chosen images, ``--variants`` times, each
 rotated by at most ``--rot-deg`` about a random camera-frame axis and moved
 ``--dist-frac`` in depth along its viewing ray (the object's origin keeps its
-image position): :func:`hvnet.data.synth.jitter_poses`.
+image position): :func:`hvnet.data.synth.scenes.jitter_poses`.
 
 Only training images may feed it: ``--hold-out-every N`` drops the image ids that
 `hvnet train data.val.val_every=N` holds out (index % N == 0 of the sorted ids), so
@@ -22,7 +22,7 @@ import argparse
 import json
 from pathlib import Path
 
-from hvnet.data.synth import jitter_poses
+from hvnet.data.synth.scenes import jitter_poses
 
 
 def main() -> None:

@@ -278,7 +278,7 @@ def bench(frames: int = 60, repeats: int = 5) -> list[dict]:
     from hvnet.baselines.lv.pipeline import PipelineParams, detector_box, estimate_frame
     from hvnet.baselines.lv.sim import PlugScene, SensorParams, plug_rotation, sensor_frame
     from hvnet.baselines.lv.solver import solve_lv
-    from hvnet.data.objects import shore_plug_beacon_corners
+    from hvnet.data.synth.objects import shore_plug_beacon_corners
 
     cv2.setNumThreads(1)
     K = np.array([[615.0, 0.0, 319.5], [0.0, 615.0, 239.5], [0.0, 0.0, 1.0]])

@@ -41,7 +41,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert cfg.loss.weights.localizer == 1.0
     assert cfg.sched._target_.endswith("BudgetCosine")
     targets = [e._target_ for e in cfg.data.extra]
-    assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
+    assert targets == ["hvnet.data.synth.sources.render_source", "hvnet.data.synth.sources.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
     assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
     # the renders ship switched off (docs/RESULTS.md §0a-3: real + fusions 0.46 ADD(-S), + renders 0.18)

@@ -8,10 +8,10 @@
 #   1. the real training images (data.root);
 #   2. PVNet's cut-and-paste fusions: real instances pasted into other real frames at a random
 #      shift, K's principal point shifted with them (exact), the frame's own instance removed,
-#      other objects' instances pasted over it as occluders (hvnet.apps.renders.fusion_source);
+#      other objects' instances pasted over it as occluders (hvnet.data.synth.sources.fusion_source);
 #   3. switched off (data.extra.0.enabled=true turns it on): renders of the object's mesh at poses
 #      jittered around the training images' poses, composited over the training frames with the
-#      object removed (hvnet.apps.renders.render_source: made once into ${out_dir}/renders, reused by
+#      object removed (hvnet.data.synth.sources.render_source: made once into ${out_dir}/renders, reused by
 #      a run in the same folder, e.g. trainer.resume=true).  Measured on the LM-O driller at the same
 #      2 600 steps (docs/RESULTS.md §0a-3): real + fusions ADD(-S) 0.46 on whole frames, + the 2 000
 #      renders 0.18, renders without fusions 0.10; the renders take half the samples and look
@@ -60,7 +60,7 @@ data:
     background_prob: 0.0    # procedural backgrounds: none (the crops keep their real surroundings)
     occlusion_prob: 0.2
   extra:
-    - _target_: hvnet.apps.renders.render_source
+    - _target_: hvnet.data.synth.sources.render_source
       enabled: false                        # measured worse at this scale (above): data.extra.0.enabled=true
       root: ${data.root}
       cache_dir: ${out_dir}/renders
@@ -74,11 +74,11 @@ data:
       lighting: [weak, normal, strong]      # hvnet synth presets, an equal share each
       rot_deg: 15.0                         # pose jitter: ≤ 15° about a random axis, depth ± 15 %
       dist_frac: 0.15
-      fill: patch                           # how the object leaves the background frames (hvnet.data.fusion)
+      fill: patch                           # how the object leaves the background frames (hvnet.data.synth.fusion)
       synth_overrides: ["distractors.count=[0,1]", "distractors.occluder_prob=0.3"]
       workers: 2
       progress: ${trainer.progress}
-    - _target_: hvnet.apps.renders.fusion_source
+    - _target_: hvnet.data.synth.sources.fusion_source
       root: ${data.root}
       num_samples: 2000
       hold_out_every: ${data.val.val_every}

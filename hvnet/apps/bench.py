@@ -24,10 +24,10 @@ from hvnet.common.plain import to_plain
 from hvnet.common.tables import rows_table
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.mesh import load_mesh
-from hvnet.data.objects import builtin_object
 from hvnet.data.render import available_backends
-from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import synth_config
+from hvnet.data.synth.config import synth_config
+from hvnet.data.synth.objects import builtin_object
+from hvnet.data.synth.scenes import synthesize
 
 __all__ = ["SUITES", "run_bench", "run_data_suite", "run_geometry_suite", "run_inference_suite", "run_models_suite"]
 

@@ -42,8 +42,8 @@ from hvnet.common.config import load_config, override_value
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.data.io.bop import BopReader
-from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import SynthConfig
+from hvnet.data.synth.config import SynthConfig
+from hvnet.data.synth.scenes import synthesize
 from hvnet.eval.metrics import (
     ADD_RECALL_FRACTION,
     PROJ2D_RECALL_PX,
@@ -255,7 +255,7 @@ def _onboard_summary(rows: list[dict], n: int, diameter: float, providers) -> di
 
 
 def _poses_text(poses) -> str:
-    """The synth config's poses (:class:`~hvnet.data.synth_config.PoseConfig`) in words."""
+    """The synth config's poses (:class:`~hvnet.data.synth.config.PoseConfig`) in words."""
     if poses.mode == "euler":
         e = poses.euler_deg
         return (

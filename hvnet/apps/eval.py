@@ -12,7 +12,7 @@ is evaluated on whole frames through its two passes (``crop``: ``auto`` = its lo
 
 ``debug=smoke`` (``configs/debug/smoke.yaml``'s ``smoke:`` block) first makes its own
 tiny run in ``out_dir``: the HVNet paper's translation sequence rendered by
-:func:`hvnet.data.smoke.make_smoke_dataset` and a random-weight HVNet checkpoint
+:func:`hvnet.data.synth.smoke.make_smoke_dataset` and a random-weight HVNet checkpoint
 (:func:`smoke_checkpoint`); the oracle is added.
 """
 
@@ -31,7 +31,7 @@ from hvnet.checkpoint import save_checkpoint
 from hvnet.common.plain import to_plain
 from hvnet.data.io.linemod import LINEMOD_OBJ_IDS
 from hvnet.data.io.sources import bop_source, object_info, source_camera
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.device import resolve_device
 from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models

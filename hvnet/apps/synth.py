@@ -1,18 +1,18 @@
-"""``hvnet synth``: the Hydra adapter of :func:`hvnet.data.synth.synthesize`.
+"""``hvnet synth``: the Hydra adapter of :func:`hvnet.data.synth.scenes.synthesize`.
 
 The composed ``configs/synth.yaml`` (command-line overrides applied, ``out_dir``'s
-``${hydra:…}`` resolved) becomes a :class:`~hvnet.data.synth_config.SynthConfig`
+``${hydra:…}`` resolved) becomes a :class:`~hvnet.data.synth.config.SynthConfig`
 (unknown or missing keys are errors naming them); the library writes the dataset and
 this prints a one-line summary (what became of ``out_dir``: a new dataset, its scene
-replaced, or images appended; :mod:`hvnet.data.synth_output`).
+replaced, or images appended; :mod:`hvnet.data.synth.output`).
 """
 
 from __future__ import annotations
 
 from omegaconf import OmegaConf
 
-from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import SynthConfig
+from hvnet.data.synth.config import SynthConfig
+from hvnet.data.synth.scenes import synthesize
 
 __all__ = ["run_synth"]
 

@@ -6,7 +6,7 @@ the launcher's group) and prints the summary.  :func:`train_from_config` is one 
 run: the config → typed settings, datasets (:func:`hvnet.apps.data.build_training_data`),
 model (:func:`model_from_config`), optimiser and scheduler factories, then
 :func:`hvnet.engine.train.fit`.  ``debug=smoke`` (a ``smoke:`` block) renders its tiny
-dataset into the run dir first (:func:`hvnet.data.smoke.make_smoke_dataset`).
+dataset into the run dir first (:func:`hvnet.data.synth.smoke.make_smoke_dataset`).
 
 Every setting is checked before any work (:func:`settings_from_config`: nothing is rendered,
 read or spawned first): types and ranges of ``stage``, ``seed``, ``trainer``, ``loss``,
@@ -33,7 +33,7 @@ from omegaconf import OmegaConf
 from hvnet.apps.data import build_training_data, check_data_config
 from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.data import write_split
 from hvnet.engine.distributed import (
     DistInfo,

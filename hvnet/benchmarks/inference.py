@@ -59,7 +59,7 @@ from hvnet.common.machine import machine_info
 from hvnet.common.tables import rows_table
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.bop import BopReader
-from hvnet.data.objects import builtin_object
+from hvnet.data.synth.objects import builtin_object
 from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
 from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images
 from hvnet.geometry import euler_to_matrix, project

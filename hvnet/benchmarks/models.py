@@ -89,7 +89,7 @@ def default_zoom_hvnet(quick: bool = False):
     The onboard benchmarks' model (``scripts/bench_zoom_runtime.py``, ``scripts/bench_export.py``)."""
     from hvnet.common.config import load_config
     from hvnet.common.plain import to_plain
-    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth.objects import builtin_object
 
     c = load_config("train", ["model=hvnet"])
     kwargs = to_plain(c.model, "model")

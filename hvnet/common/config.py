@@ -3,7 +3,7 @@
 :func:`load_config` composes ``NAME.yaml`` with its defaults list and ``key=value``
 overrides exactly as the command line does (Hydra's compose API), inside a running
 Hydra app (``hvnet demo`` composing ``train``) and outside one (tests, library code that
-needs a packaged default such as :func:`hvnet.data.smoke.make_smoke_dataset`).  The
+needs a packaged default such as :func:`hvnet.data.synth.smoke.make_smoke_dataset`).  The
 ``hydra:`` block is not part of the result (unless ``hydra_block``); ``${hydra:…}`` interpolations are left
 unresolved (callers set ``out_dir`` and the like explicitly).  hydra is imported lazily.
 """

@@ -549,7 +549,7 @@ def _load_rgb(path: str) -> np.ndarray:
 def _background(height, width, rng, images) -> np.ndarray:
     if not images:
         return procedural_texture(height, width, rng)
-    from hvnet.data.backgrounds import random_crop_fill
+    from hvnet.data.synth.backgrounds import random_crop_fill
 
     return random_crop_fill(_load_rgb(images[int(rng.integers(len(images)))]), height, width, rng)
 

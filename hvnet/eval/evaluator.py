@@ -20,7 +20,7 @@ keeps working:
   :data:`COVARIANCE_FLOOR_PX2`), shared with the onboard runtime.
 
 The Hydra entry ``hvnet eval`` is :func:`hvnet.apps.eval.run_eval`; the smoke dataset
-:func:`hvnet.data.smoke.make_smoke_dataset`.
+:func:`hvnet.data.synth.smoke.make_smoke_dataset`.
 """
 
 from __future__ import annotations

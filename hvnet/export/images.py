@@ -8,7 +8,7 @@ that works:
 2. the dataset the checkpoint was trained on — its config's ``data.root`` (and ``data.split``,
    ``data.obj_id``) — when that BOP folder (or LINEMOD-layout object folder) still exists;
 3. renders of the object with ``hvnet synth``'s pipeline
-   (:func:`hvnet.data.smoke.make_smoke_dataset`): its mesh when the training dataset's
+   (:func:`hvnet.data.synth.smoke.make_smoke_dataset`): its mesh when the training dataset's
    ``models/`` still holds it, else the ``mesh`` given to the export, else the built-in
    object of the checkpoint's object name;
 4. none of these: a ``ValueError`` that names the ``parity.dataset=`` (and ``mesh=``) override.
@@ -36,8 +36,8 @@ import numpy as np
 from hvnet.common.checks import check_int
 from hvnet.data.io.bop import BopReader, read_image
 from hvnet.data.io.linemod import LinemodReader
-from hvnet.data.objects import BUILTIN_OBJECTS
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.objects import BUILTIN_OBJECTS
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.geometry.zoom import box_from_mask
 from hvnet.pose import ObjectInfo
 

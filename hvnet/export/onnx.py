@@ -69,7 +69,7 @@ from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.mesh import load_mesh
-from hvnet.data.objects import BUILTIN_OBJECTS, builtin_object
+from hvnet.data.synth.objects import BUILTIN_OBJECTS, builtin_object
 from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, ZoomInferenceGraph
 from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images
 from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference

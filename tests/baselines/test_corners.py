@@ -14,8 +14,8 @@ from hvnet.baselines.lv.corners import (
 from hvnet.baselines.lv.extraction import ExtractionParams, segment_beacon
 from hvnet.baselines.lv.pipeline import detector_box
 from hvnet.baselines.lv.sim import plug_rotation
-from hvnet.data.objects import shore_plug_beacon_corners
 from hvnet.data.render import Light
+from hvnet.data.synth.objects import shore_plug_beacon_corners
 from hvnet.geometry import matrix_to_axis_angle, project
 
 X = shore_plug_beacon_corners()

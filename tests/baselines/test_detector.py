@@ -16,7 +16,7 @@ from hvnet.baselines.lv.pipeline import detector_box, estimate_frame, grow_box
 from hvnet.baselines.lv.sim import plug_rotation
 from hvnet.checkpoint import save_checkpoint
 from hvnet.common.config import load_config, override_value
-from hvnet.data.objects import shore_plug
+from hvnet.data.synth.objects import shore_plug
 from hvnet.geometry.zoom import box_from_mask
 from hvnet.models import PVNet
 from hvnet.pose import ObjectInfo

@@ -13,8 +13,8 @@ from hvnet.baselines.lv.extraction import (
 )
 from hvnet.baselines.lv.pipeline import detector_box
 from hvnet.baselines.lv.sim import plug_rotation
-from hvnet.data.objects import BEACON_YELLOW
 from hvnet.data.render import Light
+from hvnet.data.synth.objects import BEACON_YELLOW
 
 
 def line_errors(line, gt):

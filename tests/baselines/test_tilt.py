@@ -7,8 +7,8 @@ from hvnet.baselines.lv.extraction import extract_beacon_line
 from hvnet.baselines.lv.pipeline import detector_box
 from hvnet.baselines.lv.sim import plug_rotation
 from hvnet.baselines.lv.tilt import beacon_length_px, tilt_from_depth, tilt_from_length, tilt_sign_from_depth
-from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM
 from hvnet.data.render import Light
+from hvnet.data.synth.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM
 from hvnet.geometry import project
 
 

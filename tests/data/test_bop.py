@@ -25,7 +25,7 @@ from hvnet.data.io.bop import (
     write_scene_json,
 )
 from hvnet.data.io.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
-from hvnet.data.objects import box_mesh
+from hvnet.data.synth.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
 LMO_SCENE = "test/000002"

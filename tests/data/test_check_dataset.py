@@ -13,7 +13,7 @@ import pytest
 from hvnet.data.io.bop import BopWriter, write_camera_json, write_models
 from hvnet.data.io.check import Problem, check_dataset, main, run_checks
 from hvnet.data.io.mesh import Mesh, save_mesh
-from hvnet.data.objects import box_mesh
+from hvnet.data.synth.objects import box_mesh
 from hvnet.geometry import euler_to_matrix, project
 
 W, H = 64, 48

@@ -1,4 +1,4 @@
-"""hvnet.data.fusion: cut-and-paste fusion samples are exact (K shift), deterministic and duplicate-free.
+"""hvnet.data.synth.fusion: cut-and-paste fusion samples are exact (K shift), deterministic and duplicate-free.
 
 The frames are rendered here: a flat pure-red box (the target, obj 1) and a flat pure-blue box
 (another object, obj 2) over backgrounds whose red channel stays below 100, so "red pixels" of a
@@ -10,7 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hvnet.data.fusion import (
+from hvnet.data.io.sources import bop_source
+from hvnet.data.render import render, render_scene
+from hvnet.data.synth.fusion import (
     BopFrames,
     Frame,
     FrameList,
@@ -20,10 +22,8 @@ from hvnet.data.fusion import (
     shift_camera,
     shift_mask,
 )
-from hvnet.data.io.sources import bop_source
-from hvnet.data.objects import box_mesh
-from hvnet.data.render import render, render_scene
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.objects import box_mesh
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.geometry import euler_to_matrix, project
 
 H, W = 96, 128

@@ -10,7 +10,7 @@ import pytest
 
 from hvnet.data.io.linemod import LinemodReader, guess_model_scale, read_id_list, read_pose_npy
 from hvnet.data.io.mesh import Mesh, save_mesh
-from hvnet.data.objects import box_mesh
+from hvnet.data.synth.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
 # An asymmetric box (metres), 12 triangles: a wrong axis or unit shows in the mask.

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hvnet.data.io.mesh import load_mesh, mesh_diameter, save_mesh
-from hvnet.data.objects import (
+from hvnet.data.synth.objects import (
     BEACON_YELLOW,
     PLUG_BEACON_RADIUS_MM,
     box_mesh,

@@ -680,7 +680,7 @@ def test_gl_context_then_torch_dynamo_does_not_crash():
 
     code = (
         "from hvnet.data.render import available_backends, render\n"
-        "from hvnet.data.objects import box_mesh\n"
+        "from hvnet.data.synth.objects import box_mesh\n"
         "import numpy as np\n"
         "from hvnet.geometry import LINEMOD_K\n"
         "print(available_backends())\n"

@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_depth_noise, procedural_background
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.check import check_dataset
 from hvnet.data.render import available_backends
-from hvnet.data.synth import (
+from hvnet.data.synth.backgrounds import PROCEDURAL_KINDS, FolderBackgrounds, add_depth_noise, procedural_background
+from hvnet.data.synth.config import SynthConfig, synth_config
+from hvnet.data.synth.scenes import (
     LIGHTING_PRESETS,
     jitter_poses,
     look_at_pose,
@@ -21,7 +22,6 @@ from hvnet.data.synth import (
     sequence_poses,
     synthesize,
 )
-from hvnet.data.synth_config import SynthConfig, synth_config
 from hvnet.geometry import LINEMOD_K, project
 
 
@@ -217,7 +217,7 @@ def test_config_from_mapping_names_unknown_and_missing_keys(tmp_path):
     with pytest.raises(TypeError, match="SynthConfig"):
         synthesize(plain)
 
-    from hvnet.data import synth_config as sc
+    from hvnet.data.synth import config as sc
 
     for cls in (
         sc.SynthConfig,
@@ -308,8 +308,8 @@ def test_full_silhouette_crop_equals_bop_canvas(backend):
     """px_count_all / bbox_obj beyond the image border: the bbox crop gives what BOP's
     3W × 3H canvas gives — exactly with the numpy rasteriser; llvmpipe snaps vertices
     to 1/256 px relative to the viewport, so an edge pixel may flip there."""
-    from hvnet.data.objects import builtin_object
     from hvnet.data.render import Light, render, silhouette_stats
+    from hvnet.data.synth.objects import builtin_object
     from hvnet.geometry import euler_to_matrix
 
     obj = builtin_object("docking_ring")
@@ -345,8 +345,8 @@ def test_synth_from_a_list_of_poses(tmp_path):
 
 @pytest.mark.parametrize("backend", available_backends())
 def test_silhouette_stats_mask_is_the_image_window_of_the_silhouette(backend):
-    from hvnet.data.objects import builtin_object
     from hvnet.data.render import render, silhouette_stats
+    from hvnet.data.synth.objects import builtin_object
     from hvnet.geometry import euler_to_matrix
 
     obj = builtin_object("shore_plug")
@@ -374,7 +374,7 @@ def test_smoke_dataset_and_synth_config_take_awkward_paths(tmp_path):
     import shutil
 
     from hvnet.common.config import override_value
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
 
     for name in AWKWARD_DIRS:
         out = tmp_path / name

@@ -11,9 +11,9 @@ import pytest
 
 from hvnet.data.io.bop import BopReader, depth_scale_for
 from hvnet.data.io.check import check_dataset
-from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import LINEMOD_SIZE, scale_camera, synth_config
-from hvnet.data.synth_output import SYNTH_RECORD
+from hvnet.data.synth.config import LINEMOD_SIZE, scale_camera, synth_config
+from hvnet.data.synth.output import SYNTH_RECORD
+from hvnet.data.synth.scenes import synthesize
 from hvnet.geometry import LINEMOD_K
 
 SCENE = "train/000000"

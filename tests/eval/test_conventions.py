@@ -15,8 +15,8 @@ from hvnet.common.config import load_config
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.linemod import LinemodReader
 from hvnet.data.io.mesh import Mesh, save_mesh
-from hvnet.data.objects import box_mesh
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.objects import box_mesh
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.metric_objects import PVNET_LINEMOD_DIAMETERS_MM, metric_object
 from hvnet.eval.report import bop_result_name, json_ready, metrics_json, strict_json, write_reports

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_module
 from hvnet.apps.eval import run_eval
 from hvnet.checkpoint import save_checkpoint
 from hvnet.data.io.bop import BopReader
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.evaluator import (
     ORACLE,
     PAPER_TABLE1,

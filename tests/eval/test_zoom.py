@@ -20,7 +20,7 @@ from hvnet.checkpoint import save_checkpoint
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.records import Sample
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.crops import CROP_LABELS, to_frame
 from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8

@@ -223,7 +223,7 @@ def test_export_bad_arguments(tiny_ckpt, tmp_path):
 
 def test_parity_images_from_a_bop_dataset(tmp_path):
     """`parity.dataset`: images are read from the BOP folder (here a tiny synthetic one)."""
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
     from hvnet.export import load_images
 
     root = make_smoke_dataset(tmp_path / "d", "docking_ring", num_images=3, width=80, height=64, sequence=False)

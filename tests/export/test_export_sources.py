@@ -16,8 +16,8 @@ from tiny_export_model import tiny_hvnet
 from hvnet.checkpoint import build_model, load_checkpoint, save_checkpoint
 from hvnet.cli import main
 from hvnet.data.io.bop import BopReader
-from hvnet.data.objects import builtin_object
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.synth.objects import builtin_object
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.export import GraphOptions, ParityOptions, export_onnx
 from hvnet.export.images import load_planned, plan_images
 from hvnet.export.onnx import EXPORTER_LOGGERS, voting_entry

@@ -316,7 +316,7 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
     graph gives the torch model's keypoints (within the export's parity tolerance) and poses."""
     from hvnet.apps.eval import run_eval
     from hvnet.common.config import load_config
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
     from hvnet.eval.inputs import INPUT_RGB_UINT8, input_kind, method_input
     from hvnet.eval.onnx_model import OnnxPoseModel
 
@@ -364,7 +364,7 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
 def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadata(hvnet_export, tmp_path):
     from hvnet.apps.eval import run_eval
     from hvnet.common.config import load_config
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
     cfg = load_config(

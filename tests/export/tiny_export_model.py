@@ -14,7 +14,7 @@ CONFIG = {"note": "tiny test checkpoint", "lr": 0.001, "data": {"obj_id": 1}}
 
 
 def tiny_hvnet(seed: int = 0):
-    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth.objects import builtin_object
     from hvnet.models import HVNet
 
     torch.manual_seed(seed)
@@ -33,7 +33,7 @@ LOC_SIZE = (24, 32)  # its localiser's input: SIZE frames / 4
 
 def tiny_zoom_hvnet(seed: int = 0):
     """:func:`tiny_hvnet` with a tiny localiser (input :data:`LOC_SIZE`)."""
-    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth.objects import builtin_object
     from hvnet.models import HVNet
 
     torch.manual_seed(seed)
@@ -49,7 +49,7 @@ def tiny_zoom_hvnet(seed: int = 0):
 
 def ring_object():
     """The tiny checkpoint's object: the docking ring (obj 1, 469 mm, not symmetric) with the model's keypoints."""
-    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth.objects import builtin_object
     from hvnet.pose import ObjectInfo
 
     return ObjectInfo(

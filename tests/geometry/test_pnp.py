@@ -224,7 +224,7 @@ def test_epnp_on_the_docking_ring_keypoints_is_exact(ransac):
     returned the exact rotation with t several metres off here (hvnet.geometry.pnp docstring)."""
     import cv2
 
-    from hvnet.data.synth import sample_euler_pose
+    from hvnet.data.synth.scenes import sample_euler_pose
     from hvnet.keypoints import docking_ring_keypoints
 
     X = docking_ring_keypoints()

@@ -10,7 +10,7 @@ squares) to each side's contour points, adjacent lines intersected (median
 corner error 0.7 px on rendered frames, 480–1100 mm; ``cv2.cornerSubPix``
 after ``approxPolyDP`` gave 1.7 px) →
 ordered like the model corners
-(:func:`hvnet.data.objects.shore_plug_beacon_corners`: (−x, −y), (+x, −y),
+(:func:`hvnet.data.synth.objects.shore_plug_beacon_corners`: (−x, −y), (+x, −y),
 (+x, +y), (−x, +y); model +y is the axis, drawn downwards in the image for
 |φ| < 90°, model +x to the right).
 

@@ -53,7 +53,7 @@ from hvnet.baselines.lv.pipeline import detector_box, estimate_frame, grow_box
 from hvnet.baselines.lv.sim import PlugScene, plug_rotation, sensor_frame
 from hvnet.baselines.lv.solver import LV_METHODS
 from hvnet.baselines.lv.tilt import beacon_length_px, tilt_from_depth, tilt_from_length, tilt_sign_from_depth
-from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_WIDTH_MM
+from hvnet.data.synth.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_WIDTH_MM
 from hvnet.geometry.zoom import box_from_mask, box_iou
 
 __all__ = ["METHODS", "beacon_experiments", "sequence_job", "static_job"]

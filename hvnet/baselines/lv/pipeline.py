@@ -19,7 +19,7 @@ from hvnet.baselines.lv.corners import CORNER_METHODS, BeaconCorners, detect_bea
 from hvnet.baselines.lv.extraction import BeaconLine, ExtractionParams, extract_beacon_line
 from hvnet.baselines.lv.solver import LV_METHODS, solve_lv
 from hvnet.common.checks import dataclass_from_mapping
-from hvnet.data.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM, shore_plug_beacon_corners
+from hvnet.data.synth.objects import PLUG_BEACON_RADIUS_MM, PLUG_DIAMETER_MM, shore_plug_beacon_corners
 
 __all__ = ["PipelineParams", "FrameEstimate", "grow_box", "detector_box", "estimate_frame"]
 

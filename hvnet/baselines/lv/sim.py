@@ -7,9 +7,9 @@ or away from the camera about ``X_C``, φ turns it in the image about ``Z_C``.
 With ψ = 0 this is the paper's ``Rz(φ) Ry(θ)`` (eq. 15); ψ is the rotation the
 paper ignores (§3.1) and its §6 proposes to recover (:mod:`~hvnet.baselines.lv.tilt`).
 
-Sensor model (the conventions of :mod:`hvnet.data.synth` and
-:mod:`hvnet.data.backgrounds`): the lighting preset's Lambert / Blinn–Phong light
-and exposure gain (:data:`hvnet.data.synth.LIGHTING_PRESETS`), an optics blur
+Sensor model (the conventions of :mod:`hvnet.data.synth.scenes` and
+:mod:`hvnet.data.synth.backgrounds`): the lighting preset's Lambert / Blinn–Phong light
+and exposure gain (:data:`hvnet.data.synth.scenes.LIGHTING_PRESETS`), an optics blur
 (Gaussian PSF) plus motion blur along the image motion, Gaussian read noise σ of
 the preset; depth noise σ(z) = σ₁ₘ (z / 1 m)² and pixel dropout.  The sensor
 model is applied inside ``region`` only when one is given (the detector box
@@ -34,10 +34,10 @@ import numpy as np
 from hvnet.baselines.lv._util import yaml_default
 from hvnet.baselines.lv.center import mask_box
 from hvnet.common.checks import dataclass_from_mapping
-from hvnet.data.backgrounds import add_depth_noise, add_sensor_noise, apply_exposure, procedural_background
-from hvnet.data.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM, shore_plug
 from hvnet.data.render import Light, render_scene
-from hvnet.data.synth import LIGHTING_PRESETS
+from hvnet.data.synth.backgrounds import add_depth_noise, add_sensor_noise, apply_exposure, procedural_background
+from hvnet.data.synth.objects import PLUG_BEACON_LENGTH_MM, PLUG_BEACON_RADIUS_MM, shore_plug
+from hvnet.data.synth.scenes import LIGHTING_PRESETS
 from hvnet.geometry.camera import project
 from hvnet.geometry.rotations import rot_x, rot_y, rot_z
 

@@ -1,4 +1,4 @@
-"""hvnet.apps.renders: renders cached in the run folder, made from the training images only.
+"""hvnet.data.synth.sources: renders cached in the run folder, made from the training images only.
 
 A 9-image smoke dataset (128×96): holding out every 3rd image leaves 6 training images; a few
 renders of its mesh, in-process (workers=1), keep each call to a second or two.
@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-import hvnet.apps.renders as renders
-from hvnet.apps.renders import fusion_source, render_source, training_images
-from hvnet.data.smoke import make_smoke_dataset
+import hvnet.data.synth.sources as renders
+from hvnet.data.synth.smoke import make_smoke_dataset
+from hvnet.data.synth.sources import fusion_source, render_source, training_images
 
 HOLD_OUT = 3
 

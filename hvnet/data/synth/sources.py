@@ -8,16 +8,16 @@ the sorted ``(scene, im)`` ids, ``data.val.val_every``; and any ``exclude_image_
 ``data.val.image_ids``), so no validation image's pose, pixels or background reaches them.
 
 * :func:`render_source`: ``num_images`` renders of the object's mesh (``hvnet synth``'s
-  library, :func:`hvnet.data.synth.synthesize`) at poses jittered around the training images'
-  ground-truth poses (:func:`hvnet.data.synth.jitter_poses`, as PVNet samples its renders from
+  library, :func:`hvnet.data.synth.scenes.synthesize`) at poses jittered around the training images'
+  ground-truth poses (:func:`hvnet.data.synth.scenes.jitter_poses`, as PVNet samples its renders from
   its training set's poses), composited over **real backgrounds**: the training frames with
-  the object removed (:func:`hvnet.data.fusion.remove_object`), which ``background.mode=folder``
+  the object removed (:func:`hvnet.data.synth.fusion.remove_object`), which ``background.mode=folder``
   crops.  So a render shows the same table, clutter, camera and scale as the real frames, and
   no unannotated copy of the object.  Written once into ``cache_dir`` (in the run directory);
   a later call with the same arguments reuses it (``manifest.json`` holds them, written last),
   other arguments re-render it.
 * :func:`fusion_source`: PVNet's cut-and-paste fusions of the training frames
-  (:class:`hvnet.data.fusion.FusionSource`), made on the fly (nothing is written).
+  (:class:`hvnet.data.synth.fusion.FusionSource`), made on the fly (nothing is written).
 """
 
 from __future__ import annotations
@@ -39,11 +39,11 @@ from tqdm.auto import tqdm
 from hvnet.common.checks import check_int
 from hvnet.common.config import load_config, override_value
 from hvnet.common.io import atomic_write
-from hvnet.data.fusion import FILL_MODES, BopFrames, FusionSource, remove_object
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.sources import bop_source, image_keys, parse_image_ids, split_image_ids
-from hvnet.data.synth import jitter_poses, synthesize
-from hvnet.data.synth_config import LIGHTING_PRESETS, SynthConfig
+from hvnet.data.synth.config import LIGHTING_PRESETS, SynthConfig
+from hvnet.data.synth.fusion import FILL_MODES, BopFrames, FusionSource, remove_object
+from hvnet.data.synth.scenes import jitter_poses, synthesize
 
 __all__ = ["CACHE_VERSION", "fusion_source", "render_source", "training_images"]
 
@@ -135,7 +135,7 @@ def fusion_source(
     exclude_image_ids: Iterable | None = None,
 ) -> FusionSource:
     """``num_samples`` cut-and-paste fusions of object ``obj_id`` from the training images
-    (:func:`training_images`; the other keywords: :class:`hvnet.data.fusion.FusionSource`).
+    (:func:`training_images`; the other keywords: :class:`hvnet.data.synth.fusion.FusionSource`).
     Every image of a training frame takes part (as the target's frame, a background, a patch
     or an occluder); the held-out ones never do.  The frames' masks are computed and their images
     decoded here, once (``progress``: a bar; images up to :data:`FUSION_IMAGE_CACHE_BYTES`), so the
@@ -332,9 +332,9 @@ def render_source(
     (:func:`training_images`).  cache_dir: where they go (``manifest.json``, ``backgrounds/``,
     ``poses.json``, ``dataset/``: a BOP dataset of ``hvnet synth``); it must be new, empty or an
     earlier cache.  lighting: ``hvnet synth`` presets, an equal share of the images each.
-    rot_deg, dist_frac, seed: :func:`hvnet.data.synth.jitter_poses` (each training instance's
+    rot_deg, dist_frac, seed: :func:`hvnet.data.synth.scenes.jitter_poses` (each training instance's
     pose gives ⌈num_images / instances⌉ variants, ``num_images`` of them drawn).  fill:
-    how the object is removed from the backgrounds (:func:`hvnet.data.fusion.remove_object`).
+    how the object is removed from the backgrounds (:func:`hvnet.data.synth.fusion.remove_object`).
     synth_overrides: more ``configs/synth.yaml`` overrides (distractors, noise; applied last).
     workers, progress: the renderer's processes and bar (the output does not depend on them).
 

@@ -1,4 +1,4 @@
-"""The typed configuration of :func:`hvnet.data.synth.synthesize` (``hvnet synth``).
+"""The typed configuration of :func:`hvnet.data.synth.scenes.synthesize` (``hvnet synth``).
 
 :class:`SynthConfig` mirrors ``configs/synth.yaml`` key for key (``poses``,
 ``sequence_cfg``, ``background``, ``distractors``, ``noise`` and ``camera`` are nested
@@ -27,8 +27,8 @@ import numpy as np
 from hvnet.common.checks import check_int, dataclass_from_mapping
 from hvnet.common.config import load_config
 from hvnet.common.plain import to_plain
-from hvnet.data.backgrounds import PROCEDURAL_KINDS
 from hvnet.data.render import BACKEND_NAMES
+from hvnet.data.synth.backgrounds import PROCEDURAL_KINDS
 from hvnet.geometry import LINEMOD_K
 
 __all__ = [
@@ -263,7 +263,7 @@ class SequenceConfig:
 @dataclass(frozen=True)
 class BackgroundConfig:
     """``background``: mode ``procedural`` (``kinds``: a subset of
-    :data:`~hvnet.data.backgrounds.PROCEDURAL_KINDS`, None: all), ``folder`` (crops of the
+    :data:`~hvnet.data.synth.backgrounds.PROCEDURAL_KINDS`, None: all), ``folder`` (crops of the
     images in ``folder``) or ``none`` (black)."""
 
     mode: str
@@ -352,12 +352,12 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """Everything :func:`~hvnet.data.synth.synthesize` needs (``configs/synth.yaml``, key for key).
+    """Everything :func:`~hvnet.data.synth.scenes.synthesize` needs (``configs/synth.yaml``, key for key).
 
     object: built-in names or .ply paths (obj ids 1, 2, … in order in a new dataset;
     ``from_mapping`` accepts one name).  num_images: ignored with ``sequence`` (its
     ``steps``) or a ``poses.file`` (its length).  out_dir: the dataset root (what may
-    be there: :mod:`hvnet.data.synth_output`).  append: add the images to the scene of
+    be there: :mod:`hvnet.data.synth.output`).  append: add the images to the scene of
     an existing hvnet synth dataset instead of refusing it.  split, scene_id: the scene
     folder ``{split}/{scene_id:06d}``.  seed: image i draws from ``Generator([seed, i])``.
     workers: processes (0: one per core).  progress: a progress bar.  render_backend:
@@ -428,7 +428,7 @@ class SynthConfig:
 
     def check_camera(self) -> None:
         """ValueError when the camera's principal point lies outside the ``width`` × ``height``
-        image (checked by :func:`~hvnet.data.synth.synthesize`, so that a config can be
+        image (checked by :func:`~hvnet.data.synth.scenes.synthesize`, so that a config can be
         built and then given a principal point)."""
         c = self.camera
         if not (-0.5 <= c.cx <= self.width - 0.5 and -0.5 <= c.cy <= self.height - 0.5):

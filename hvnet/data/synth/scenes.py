@@ -2,7 +2,7 @@
 
 One call of :func:`synthesize` (what `hvnet synth` runs, through
 :func:`hvnet.apps.synth.run_synth`; its typed configuration:
-:class:`~hvnet.data.synth_config.SynthConfig`) writes a BOP dataset
+:class:`~hvnet.data.synth.config.SynthConfig`) writes a BOP dataset
 root: ``models/`` + ``models_info.json``, ``keypoints_3d.json``,
 ``camera.json`` and ``{split}/{scene_id:06d}/`` with ``rgb/``, ``depth/``,
 ``mask/``, ``mask_visib/``, ``scene_gt.json``, ``scene_camera.json`` and
@@ -39,7 +39,11 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from hvnet.data.backgrounds import (
+from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
+from hvnet.data.io.bop_writer import depth_scale_for
+from hvnet.data.io.mesh import Mesh, model_bbox_corners
+from hvnet.data.render import Light, render_scene, silhouette_stats
+from hvnet.data.synth.backgrounds import (
     FolderBackgrounds,
     add_blur,
     add_depth_noise,
@@ -48,12 +52,7 @@ from hvnet.data.backgrounds import (
     apply_exposure,
     procedural_background,
 )
-from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
-from hvnet.data.io.bop_writer import depth_scale_for
-from hvnet.data.io.mesh import Mesh, model_bbox_corners
-from hvnet.data.objects import PoseObject, box_mesh, load_object, revolve_profile
-from hvnet.data.render import Light, render_scene, silhouette_stats
-from hvnet.data.synth_config import (
+from hvnet.data.synth.config import (
     LIGHTING_PRESETS,
     BackgroundConfig,
     DistractorConfig,
@@ -61,7 +60,8 @@ from hvnet.data.synth_config import (
     PoseConfig,
     SynthConfig,
 )
-from hvnet.data.synth_output import discard_scene, finish_output, plan_output
+from hvnet.data.synth.objects import PoseObject, box_mesh, load_object, revolve_profile
+from hvnet.data.synth.output import discard_scene, finish_output, plan_output
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
 __all__ = [
@@ -553,11 +553,11 @@ def _check_visible(gt_info: dict, out_dir: str) -> None:
 def synthesize(config: SynthConfig) -> dict:
     """Write the synthetic BOP dataset ``config`` describes; returns a summary.
 
-    config: a :class:`~hvnet.data.synth_config.SynthConfig` (``SynthConfig.from_mapping``
-    of ``configs/synth.yaml``'s keys, or :func:`~hvnet.data.synth_config.synth_config`).
+    config: a :class:`~hvnet.data.synth.config.SynthConfig` (``SynthConfig.from_mapping``
+    of ``configs/synth.yaml``'s keys, or :func:`~hvnet.data.synth.config.synth_config`).
     What ``out_dir`` may hold and what the run does with it (new dataset, the scene
     replaced, images appended, or a ValueError before anything is written):
-    :mod:`hvnet.data.synth_output`.  A run in which no object is visible in any image is
+    :mod:`hvnet.data.synth.output`.  A run in which no object is visible in any image is
     a ValueError (its images are removed).
     Summary: ``out_dir``, ``scene_dir``, ``num_images``, ``im_ids`` (first, last),
     ``mode`` (``new`` | ``replace`` | ``append``), ``objects`` ``{obj_id: name}``,

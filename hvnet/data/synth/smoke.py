@@ -1,7 +1,7 @@
 """The one tiny self-made dataset: ``debug=smoke`` runs, export's synthetic parity images, and the tests.
 
-:func:`make_smoke_dataset` renders a small BOP dataset with :func:`hvnet.data.synth.synthesize`
-from the packaged ``configs/synth.yaml`` (through :func:`hvnet.data.synth_config.synth_config`,
+:func:`make_smoke_dataset` renders a small BOP dataset with :func:`hvnet.data.synth.scenes.synthesize`
+from the packaged ``configs/synth.yaml`` (through :func:`hvnet.data.synth.config.synth_config`,
 the path ``hvnet synth`` takes too) with one camera rule: LINEMOD's camera
 (``configs/synth.yaml`` ``camera``) scaled to the requested image size, as ``hvnet synth``
 does when only ``width`` / ``height`` are given.
@@ -13,8 +13,8 @@ from pathlib import Path
 
 from hvnet.common.checks import check_int
 from hvnet.common.config import override_value
-from hvnet.data.synth import synthesize
-from hvnet.data.synth_config import synth_config
+from hvnet.data.synth.config import synth_config
+from hvnet.data.synth.scenes import synthesize
 
 __all__ = ["make_smoke_dataset"]
 

@@ -34,8 +34,8 @@ import numpy as np
 from hvnet.data.io.bop_reader import read_camera_json, read_keypoints_json
 from hvnet.data.io.bop_writer import write_json_atomic, write_models
 from hvnet.data.io.mesh import save_mesh
-from hvnet.data.objects import PoseObject
-from hvnet.data.synth_config import SynthConfig
+from hvnet.data.synth.config import SynthConfig
+from hvnet.data.synth.objects import PoseObject
 
 __all__ = ["SYNTH_RECORD", "OutputPlan", "is_synth_dataset", "plan_output", "finish_output", "discard_scene"]
 
