@@ -52,7 +52,7 @@ from hvnet import __version__
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.geometry.zoom import check_zoom_entry
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hvnet.common.machine import cpu_model, machine_info
-from hvnet.data.targets import vector_field
+from hvnet.data.samples.targets import vector_field
 from hvnet.eval.metrics import add, add_recall, rotation_error_deg, translation_error
 from hvnet.geometry import axis_angle_to_matrix, project, solve_pnp
 from hvnet.pose.postprocess import (

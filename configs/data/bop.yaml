@@ -1,4 +1,4 @@
-# A BOP dataset (hvnet.data.io.bop.BopReader) → hvnet.data.dataset.KeypointDataset crops.
+# A BOP dataset (hvnet.data.io.bop.BopReader) → hvnet.data.samples.dataset.KeypointDataset crops.
 # The source keys (_target_ … mask_source) are the source function's arguments
 # (hvnet.data.io.sources.bop_source); hvnet.apps.data.build_training_data reads the rest.
 _target_: hvnet.data.io.sources.bop_source   # data=linemod: hvnet.data.io.sources.linemod_source
@@ -21,7 +21,7 @@ val:                    # validation images: a separate source, or a held-out fr
   val_every: 10         # hold out image ids with index % val_every == 0 (disjoint from training, by image id)
   max_images: 200
 input_size: [128, 128]  # (H, W) crop around the ground-truth object when zoom is off (GPUs: [256, 256] or the full 480×640)
-zoom:                   # object-centric zoom-in (hvnet.data.augment.ZoomConfig): S×S crops of the object's box,
+zoom:                   # object-centric zoom-in (hvnet.data.samples.augment.ZoomConfig): S×S crops of the object's box,
                         # side = max(w, h)·(1 + padding), so every object has one apparent size; a localiser
                         # (model.localizer) finds the box on whole frames at test time (hvnet eval, the runtime)
   enabled: true          # false: the fixed-size crops of input_size (whole-frame models)
@@ -34,12 +34,12 @@ zoom:                   # object-centric zoom-in (hvnet.data.augment.ZoomConfig)
                          # second pass on the crop turned so that this axis points up (null: off, one pass)
   roll_prob: 0.5         # training: this share of the crops is turned to the canonical roll …
   roll_jitter_deg: 30.0  # … ± U(30°) (the first pass's roll error the second pass must absorb)
-sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/targets.py)
+sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/samples/targets.py)
 batch_size: 8
 num_workers: 2
 on_error: skip          # skip: a bad sample is logged by name and counted (metrics.json: train_skipped, val_skipped);
                         # training replaces it by the next good one, validation leaves it out (never replaced) | raise
-augment:                # hvnet.data.augment.AugmentConfig, every field (geometry-consistent: K, R, t follow the pixels)
+augment:                # hvnet.data.samples.augment.AugmentConfig, every field (geometry-consistent: K, R, t follow the pixels)
   enabled: true
   rotation_deg: 30.0            # camera roll θ ~ U(−r, r)
   scale_range: [0.8, 1.2]

@@ -34,7 +34,6 @@ from torch.utils.data import Dataset
 
 from hvnet.common.checks import check_int, dataclass_from_mapping, is_real_number
 from hvnet.common.plain import to_plain
-from hvnet.data.augment import AugmentConfig, ZoomConfig
 from hvnet.data.io.sources import (
     SOURCE_TYPES,
     check_dataset_root,
@@ -46,6 +45,7 @@ from hvnet.data.io.sources import (
     source_camera_size,
     split_image_ids,
 )
+from hvnet.data.samples.augment import AugmentConfig, ZoomConfig
 from hvnet.engine.data import training_datasets
 from hvnet.pose import ObjectInfo
 
@@ -166,9 +166,9 @@ def _check_augment_value(name: str, v, kind: type) -> None:
 
 
 def augment_config(cfg_aug) -> AugmentConfig:
-    """``data.augment`` → :class:`~hvnet.data.augment.AugmentConfig`; every field is given (configs/data/bop.yaml
-    sets every one, no Python default is used); unknown or missing keys and values of the wrong type or range
-    are a ``ValueError`` naming the key (``data.augment.rotation_deg``)."""
+    """``data.augment`` → :class:`~hvnet.data.samples.augment.AugmentConfig`; every field is given
+    (configs/data/bop.yaml sets every one, no Python default is used); unknown or missing keys and values
+    of the wrong type or range are a ``ValueError`` naming the key (``data.augment.rotation_deg``)."""
     hints = get_type_hints(AugmentConfig)
     kinds = {f.name: get_origin(hints[f.name]) or hints[f.name] for f in fields(AugmentConfig)}
     given = to_plain(cfg_aug) if cfg_aug is not None else {}
@@ -189,7 +189,7 @@ def augment_config(cfg_aug) -> AugmentConfig:
 
 
 def zoom_config(cfg_zoom) -> ZoomConfig:
-    """``data.zoom`` → :class:`~hvnet.data.augment.ZoomConfig` (every field given in configs/data/bop.yaml;
+    """``data.zoom`` → :class:`~hvnet.data.samples.augment.ZoomConfig` (every field given in configs/data/bop.yaml;
     unknown / missing keys or bad values: a ``ValueError`` naming ``data.zoom.<key>``)."""
     given = to_plain(cfg_zoom) if cfg_zoom is not None else None
     if not isinstance(given, Mapping):

@@ -1,10 +1,10 @@
 """Data-pipeline benchmarks: DataLoader throughput and the heatmap-σ study.
 
-``bench_dataloader`` times a :class:`hvnet.data.dataset.KeypointDataset`
+``bench_dataloader`` times a :class:`hvnet.data.samples.dataset.KeypointDataset`
 behind a torch DataLoader on any SampleSource; :class:`SyntheticBoxSource` is
 an in-memory source (a colour box drawn with the painter's algorithm on a
 procedural background) for when no dataset is at hand.
-``heatmap_sigma_study`` produced the table in :mod:`hvnet.data.targets`.
+``heatmap_sigma_study`` produced the table in :mod:`hvnet.data.samples.targets`.
 Timings are wall-clock on the machine that runs them.
 """
 
@@ -17,9 +17,9 @@ import time
 import cv2
 import numpy as np
 
-from hvnet.data.augment import AugmentConfig, procedural_texture
 from hvnet.data.io.records import Sample
-from hvnet.data.targets import heatmaps, soft_argmax
+from hvnet.data.samples.augment import AugmentConfig, procedural_texture
+from hvnet.data.samples.targets import heatmaps, soft_argmax
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 
 __all__ = ["SyntheticBoxSource", "bench_dataloader", "heatmap_sigma_study"]
@@ -99,7 +99,7 @@ def bench_dataloader(
     """
     from torch.utils.data import DataLoader  # torch only when a loader is timed
 
-    from hvnet.data.dataset import KeypointDataset
+    from hvnet.data.samples.dataset import KeypointDataset
 
     ds = KeypointDataset(
         source,
@@ -154,7 +154,7 @@ def heatmap_sigma_study(
     """How well a heatmap target of width σ encodes a sub-pixel keypoint.
 
     For ``num`` uniform random keypoints per σ: the target map (size²) is
-    decoded with the arg-max and with :func:`hvnet.data.targets.soft_argmax`
+    decoded with the arg-max and with :func:`hvnet.data.samples.targets.soft_argmax`
     (window radius ⌈3σ⌉), clean and with i.i.d. N(0, std) noise added
     (clipped at 0) as a stand-in for an imperfect prediction.  Rows: sigma,
     noise_std, argmax_err_px, soft_err_px (means), gross_pct (soft error >

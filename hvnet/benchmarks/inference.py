@@ -57,8 +57,8 @@ from hvnet.benchmarks.models import count_flops, has_bf16_hw, synthetic_scene, t
 from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
 from hvnet.common.machine import machine_info
 from hvnet.common.tables import rows_table
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.bop import BopReader
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.synth.objects import builtin_object
 from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
 from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images

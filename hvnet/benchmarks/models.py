@@ -59,7 +59,7 @@ import torch
 
 from hvnet.common.machine import machine_info
 from hvnet.common.tables import rows_table
-from hvnet.data.dataset import batch_heatmaps, batch_vector_field
+from hvnet.data.samples.dataset import batch_heatmaps, batch_vector_field
 from hvnet.models import ConfidenceNet, HVNet, VectorFieldStage
 from hvnet.voting import hough_voting, ransac_voting
 

@@ -1,7 +1,7 @@
 """Training datasets from sample sources: keypoint crops, the validation subset, epoch and skip bookkeeping.
 
 :func:`training_datasets` turns sample sources (:mod:`hvnet.data.io.sources`) into the
-training :class:`~hvnet.data.dataset.KeypointDataset` (several sources concatenated,
+training :class:`~hvnet.data.samples.dataset.KeypointDataset` (several sources concatenated,
 all with one keypoint set) and the validation one (unaugmented, at most
 ``max_val_images`` evenly spaced samples).  The config → sources step, including the
 hold-out that keeps validation disjoint from training by image id, is
@@ -31,8 +31,8 @@ from torch.utils.data import ConcatDataset, Dataset, Subset, default_collate
 
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
-from hvnet.data.augment import AugmentConfig
-from hvnet.data.dataset import KeypointDataset, SampleError
+from hvnet.data.samples.augment import AugmentConfig
+from hvnet.data.samples.dataset import KeypointDataset, SampleError
 
 __all__ = [
     "SKIP_REASON",
@@ -93,8 +93,8 @@ def _loadable(ds: Dataset) -> tuple[Dataset, list[int] | None]:
 class ValidationSamples(Dataset):
     """Validation items, each sample at most once: a bad sample is skipped, never replaced.
 
-    ds: a :class:`~hvnet.data.dataset.KeypointDataset` or a :class:`Subset` of one (what
-    :func:`training_datasets` returns); ``vs[i]`` is its :meth:`~hvnet.data.dataset.KeypointDataset.load`
+    ds: a :class:`~hvnet.data.samples.dataset.KeypointDataset` or a :class:`Subset` of one (what
+    :func:`training_datasets` returns); ``vs[i]`` is its :meth:`~hvnet.data.samples.dataset.KeypointDataset.load`
     of sample ``i``, no substitution.  A sample that fails raises when the dataset's
     ``on_error`` is ``raise``; with ``skip`` a warning names it and the item is
     ``{SKIP_REASON: message}``, which :func:`collate_validation` leaves out of its batch and
@@ -157,7 +157,7 @@ def training_datasets(
     sigma_px: heatmap σ.  on_error: ``skip`` | ``raise`` for a bad sample.  max_val_images:
     at most this many evenly spaced validation samples (None: all).  dense_targets: build the
     vector field and heatmaps per sample (False: the loop builds them per batch on its device).
-    zoom: a :class:`~hvnet.data.augment.ZoomConfig` (zoom-in crops of the ground-truth box, jittered
+    zoom: a :class:`~hvnet.data.samples.augment.ZoomConfig` (zoom-in crops of the ground-truth box, jittered
     in training, unjittered in validation) or None; localizer_size: (h, w) whole-frame items for the
     model's localiser, or None."""
     if not train_sources:

@@ -62,7 +62,7 @@ from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number
-from hvnet.data.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
+from hvnet.data.samples.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
 from hvnet.engine.best import candidate, is_better
 from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, collate_validation, set_epoch
 from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
@@ -185,7 +185,7 @@ def compute_losses(
     """The loss terms (name → scalar tensor) for this stage from the model output and the batch.
 
     Dense targets (vector field, heatmaps) are built here on the batch's device from
-    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.dataset.batch_vector_field`).
+    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.samples.dataset.batch_vector_field`).
     voting: the model's Hough arguments (the ``keypoint`` term votes softly)."""
     mask, kp2d, vis = batch["mask"], batch["keypoints_2d"], batch["visibility"]
     B, H, W = mask.shape

@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 import torch
 
-from hvnet.data.augment import warp_image
+from hvnet.data.samples.augment import warp_image
 from hvnet.eval.inputs import INPUT_NORMALIZED, method_input
 from hvnet.geometry.zoom import (
     ROLL_PASSES,

@@ -21,7 +21,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 
 __all__ = ["INPUT_NORMALIZED", "INPUT_RGB_UINT8", "INPUT_FRAME", "INPUT_KINDS", "input_kind", "method_input"]
 

@@ -73,7 +73,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from hvnet.data.augment import augment_sample
+from hvnet.data.samples.augment import augment_sample
 from hvnet.eval.crops import (
     BOX_IOU_THRESHOLD,
     BOX_TRACK,

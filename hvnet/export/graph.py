@@ -27,7 +27,7 @@ import copy
 import torch
 from torch import nn
 
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.models import HVNet, PVNet
 from hvnet.voting import hough_voting
 

@@ -67,8 +67,8 @@ from hvnet import __version__
 from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.mesh import load_mesh
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.synth.objects import BUILTIN_OBJECTS, builtin_object
 from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, ZoomInferenceGraph
 from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images

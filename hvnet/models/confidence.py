@@ -22,7 +22,7 @@ residual blocks are a quarter of it, the three full-/half-/quarter-resolution
 fusion convs most of the rest.
 
 Output: ``heatmaps = sigmoid(heatmap_logits)``.  The targets are Gaussians
-with peak 1 (``hvnet.data.targets.heatmaps``) trained with the paper's L2
+with peak 1 (``hvnet.data.samples.targets.heatmaps``) trained with the paper's L2
 loss, so the net predicts values in [0, 1] directly: the sigmoid keeps them in
 the target's range and — what matters for Hough voting — non-negative, since
 ``score_k(p) = H_k(p) · Σ cos`` would flip the vote's sign under a negative

@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.augment import (
+from hvnet.data.io.records import Sample
+from hvnet.data.samples.augment import (
     AugmentConfig,
     apply_affine,
     augment,
@@ -29,7 +30,6 @@ from hvnet.data.augment import (
     warp_image,
     warp_mask,
 )
-from hvnet.data.io.records import Sample
 from hvnet.geometry import LINEMOD_K, axis_angle_to_matrix, project
 
 H, W = 240, 320

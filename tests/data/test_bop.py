@@ -480,7 +480,7 @@ def _three_image_scene(root: Path, camera_json: bool) -> Path:
 def test_an_odd_size_first_image_is_the_bad_sample_not_the_scene_size(tmp_path, camera_json):
     """The scene's size came from the first wanted image: a wrong-size first image made every
     correct image fail and the wrong one load.  Now camera.json's size, or most images' size."""
-    from hvnet.data.dataset import KeypointDataset
+    from hvnet.data.samples.dataset import KeypointDataset
 
     sdir = _three_image_scene(tmp_path, camera_json)
     cv2.imwrite(str(sdir / "rgb" / "000000.png"), np.zeros((30, 40, 3), np.uint8))
@@ -499,7 +499,7 @@ def test_an_odd_size_first_image_is_the_bad_sample_not_the_scene_size(tmp_path, 
 
 @pytest.mark.parametrize("camera_json", [True, False])
 def test_a_zero_byte_first_image_does_not_stop_reading(tmp_path, camera_json):
-    from hvnet.data.dataset import KeypointDataset
+    from hvnet.data.samples.dataset import KeypointDataset
 
     sdir = _three_image_scene(tmp_path, camera_json)
     (sdir / "rgb" / "000000.png").write_bytes(b"")

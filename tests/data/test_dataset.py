@@ -11,8 +11,9 @@ import torch
 from torch.utils.data import DataLoader
 
 from hvnet.benchmarks.dataloader import SyntheticBoxSource, bench_dataloader
-from hvnet.data.augment import AugmentConfig, random_size_choices
-from hvnet.data.dataset import (
+from hvnet.data.io.records import Sample
+from hvnet.data.samples.augment import AugmentConfig, random_size_choices
+from hvnet.data.samples.dataset import (
     KeypointDataset,
     RandomSizeCollate,
     SampleError,
@@ -23,8 +24,7 @@ from hvnet.data.dataset import (
     normalize_image,
     to_rgb_uint8,
 )
-from hvnet.data.io.records import Sample
-from hvnet.data.targets import heatmaps, vector_field
+from hvnet.data.samples.targets import heatmaps, vector_field
 from hvnet.geometry import axis_angle_to_matrix, project
 
 HALF = np.array([30.0, 22.0, 15.0])
@@ -133,7 +133,7 @@ def test_on_error_raise_names_the_sample(how, what):
 
 def test_on_error_skip_returns_the_next_valid_sample_and_counts(caplog):
     ds = KeypointDataset(BoxSource(broken=2), input_size=(64, 80), on_error="skip")
-    with caplog.at_level(logging.WARNING, logger="hvnet.data.dataset"):
+    with caplog.at_level(logging.WARNING, logger="hvnet.data.samples.dataset"):
         item = ds[2]
     assert int(item["index"]) == 3 and ds.skipped == 1
     assert "box:000002" in caplog.text and "empty" in caplog.text

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hvnet.benchmarks.dataloader import heatmap_sigma_study
-from hvnet.data.targets import (
+from hvnet.data.samples.targets import (
     DEFAULT_SIGMA_PX,
     HVNET_PAPER_SIGMA_PX,
     SEED001_SIGMA_PX,

@@ -4,9 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.augment import AugmentConfig, ZoomConfig, augment
-from hvnet.data.dataset import KeypointDataset
 from hvnet.data.io.records import Sample
+from hvnet.data.samples.augment import AugmentConfig, ZoomConfig, augment
+from hvnet.data.samples.dataset import KeypointDataset
 from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, crop_camera, zoom_affine
 

@@ -17,9 +17,9 @@ from hydra import compose, initialize_config_module
 
 from hvnet.apps.eval import run_eval
 from hvnet.checkpoint import save_checkpoint
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.records import Sample
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.crops import CROP_LABELS, to_frame
 from hvnet.eval.evaluator import ORACLE, evaluate_models

@@ -90,7 +90,7 @@ def zoom_ckpt(tmp_path_factory):
     import cv2
 
     from hvnet.checkpoint import save_checkpoint
-    from hvnet.data.dataset import normalize_image
+    from hvnet.data.samples.dataset import normalize_image
     from hvnet.export import load_images
 
     model = tiny_zoom_hvnet()

@@ -236,7 +236,7 @@ def test_parity_images_from_a_bop_dataset(tmp_path):
 
 def test_graph_matches_the_model_forward_in_torch_too(tiny_ckpt, ring_images):
     """The wrapper's normalisation (one multiply-add on uint8) equals the dataset's (x/255 − mean)/std."""
-    from hvnet.data.dataset import normalize_image
+    from hvnet.data.samples.dataset import normalize_image
     from hvnet.export import InferenceGraph
 
     model = build_model(load_checkpoint(tiny_ckpt))

@@ -19,7 +19,7 @@ import torch
 from tiny_export_model import K_TINY, LOC_SIZE, SIZE, ZOOM, ring_object, tiny_hvnet, tiny_zoom_hvnet
 
 from hvnet.checkpoint import build_model, load_checkpoint, save_checkpoint
-from hvnet.data.dataset import normalize_image
+from hvnet.data.samples.dataset import normalize_image
 from hvnet.export import HVNET_OUTPUTS, GraphOptions, ModelDescription, ParityOptions, export_onnx, parity_check
 from hvnet.export.images import load_planned_frames, plan_images
 from hvnet.geometry.zoom import invert_affine, zoom_affine

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.slow
 def torch_pose(model, image, K, weighted: bool):
     """The PyTorch pipeline: HVNet's forward (Hough voting), its valid keypoints, hvnet.pose's policy
     with `hvnet eval`'s "weighted" variant (EPnP weighted by the voting covariances) or "epnp"."""
-    from hvnet.data.dataset import normalize_image
+    from hvnet.data.samples.dataset import normalize_image
 
     with torch.inference_mode():
         out = model(normalize_image(image)[None])

@@ -135,7 +135,7 @@ def _random_pose(rng):
 
 def test_a_rolled_crop_is_an_exact_camera_roll():
     """zoom_affine with θ is training's map (augment.geometric_transform) and projects like the rolled camera."""
-    from hvnet.data.augment import geometric_transform
+    from hvnet.data.samples.augment import geometric_transform
 
     rng = np.random.default_rng(3)
     K = np.array([[520.0, 0.0, 322.0], [0.0, 505.0, 236.0], [0.0, 0.0, 1.0]])  # fx != fy: H is affine, not Euclidean

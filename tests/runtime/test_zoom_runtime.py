@@ -215,9 +215,9 @@ def test_turned_passes_repeat_until_the_roll_settles_or_roll_passes_is_reached(t
 
 
 def test_the_crop_is_trainings_crop(est):
-    """The runtime's crop is hvnet.data.augment.warp_image with zoom_affine (what training feeds
+    """The runtime's crop is hvnet.data.samples.augment.warp_image with zoom_affine (what training feeds
     the network), black outside the frame."""
-    from hvnet.data.augment import warp_image
+    from hvnet.data.samples.augment import warp_image
 
     frame = zoom_frame()
     for box in ([110.0, 70.0, 160.0, 112.0], [-40.0, -10.0, 30.0, 50.0]):

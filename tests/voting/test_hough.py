@@ -1,6 +1,6 @@
 """The HVNet paper's (Information 2022) Hough voting layer (hvnet.voting.hough_voting).
 
-Ideal inputs come from the numpy targets (hvnet.data.targets.vector_field /
+Ideal inputs come from the numpy targets (hvnet.data.samples.targets.vector_field /
 heatmaps); the seeds are checked against hvnet.keypoints.farthest_point_sampling
 and the candidate restriction against a brute-force numpy evaluation written
 here; the export against ONNX Runtime.
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from hvnet.data.targets import heatmaps as np_heatmaps
-from hvnet.data.targets import vector_field as np_vector_field
+from hvnet.data.samples.targets import heatmaps as np_heatmaps
+from hvnet.data.samples.targets import vector_field as np_vector_field
 from hvnet.keypoints import farthest_point_sampling
 from hvnet.pose import DEGENERATE_VARIANCE_PX2, INVALID_VARIANCE_PX2, pnp_covariances
 from hvnet.voting import hough_voting

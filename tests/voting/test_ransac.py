@@ -1,6 +1,6 @@
 """hvnet.voting.ransac_voting (PVNet RANSAC voting) on ideal and corrupted vector fields.
 
-The fields come from :func:`hvnet.data.dataset.batch_vector_field` (the training
+The fields come from :func:`hvnet.data.samples.dataset.batch_vector_field` (the training
 targets), so the truth is the keypoints they were made from.
 """
 
@@ -11,7 +11,7 @@ import math
 import pytest
 import torch
 
-from hvnet.data.dataset import batch_vector_field
+from hvnet.data.samples.dataset import batch_vector_field
 from hvnet.pose import RansacParams
 from hvnet.voting import ransac_voting
 from hvnet.voting.ransac import INVALID_VARIANCE_PX2

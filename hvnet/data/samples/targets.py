@@ -1,6 +1,6 @@
 """Training targets: 2D keypoints, their visibility, PVNet vector fields, Gaussian heatmaps.
 
-numpy only (batched torch versions live in :mod:`hvnet.data.dataset`).
+numpy only (batched torch versions live in :mod:`hvnet.data.samples.dataset`).
 Conventions: README "Conventions" (docs/ARCHITECTURE.md §1): pixels ``(x, y)`` with the
 centre of the top-left pixel at (0, 0), so pixel ``(col, row)`` *is* the point
 ``p = (col, row)``; vector channels ``[x_0, y_0, x_1, y_1, …]``.

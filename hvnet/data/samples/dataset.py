@@ -2,7 +2,7 @@
 
 Conventions: README "Conventions" (docs/ARCHITECTURE.md §1).  Reads any
 :class:`hvnet.data.io.records.SampleSource`; geometry and targets are the numpy
-functions of :mod:`hvnet.data.augment` and :mod:`hvnet.data.targets`.
+functions of :mod:`hvnet.data.samples.augment` and :mod:`hvnet.data.samples.targets`.
 
 Randomness: item ``i`` of epoch ``e`` draws from
 ``numpy.random.default_rng([seed, e, i])`` — nothing global — so the same
@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from hvnet.data.augment import AugmentConfig, ZoomConfig, augment, warp_mask
 from hvnet.data.io.records import Sample
-from hvnet.data.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
+from hvnet.data.samples.augment import AugmentConfig, ZoomConfig, augment, warp_mask
+from hvnet.data.samples.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
 from hvnet.geometry.zoom import crop_camera, resize_affine
 
 __all__ = [
@@ -102,12 +102,12 @@ class KeypointDataset(Dataset):
     that works, deterministically).  normalize: ImageNet mean/std.
     heatmap_support_px: None = heatmaps over the whole image; r ≥ 0 = only on
     the visible mask dilated by r px.  visibility_margin: see
-    :func:`hvnet.data.targets.visibility`.  dense_targets: False leaves out
+    :func:`hvnet.data.samples.targets.visibility`.  dense_targets: False leaves out
     ``vectors`` and ``heatmaps`` (compute them on the training device with
     :func:`batch_vector_field` / :func:`batch_heatmaps` from ``mask`` and
     ``keypoints_2d``): at 480×640 with K = 9 they are 27 of the 31 float
     channels an item carries to the main process.  zoom: an enabled
-    :class:`~hvnet.data.augment.ZoomConfig` makes every item the S×S zoom-in crop of the
+    :class:`~hvnet.data.samples.augment.ZoomConfig` makes every item the S×S zoom-in crop of the
     object's visible-mask box (jittered in training; ``input_size`` is then ignored).
     localizer_size: (h, w) — also give each item the whole frame resized to (h, w) for the
     localiser (``loc_image``, ``loc_mask``; the same photometric augmentation, its own
@@ -351,7 +351,7 @@ def crop_item(item: dict, size, x0: int | None = None, y0: int | None = None, ma
 class RandomSizeCollate:
     """Collate with one random input size per batch, chosen from ``sizes``
     ((h, w) pairs no larger than the items, e.g. from
-    :func:`hvnet.data.augment.random_size_choices`): each item is re-cropped
+    :func:`hvnet.data.samples.augment.random_size_choices`): each item is re-cropped
     (:func:`crop_item`, K updated), then stacked.  The size is drawn from
     ``default_rng([seed, *indices of the batch])``, so it is deterministic and
     worker-safe."""
@@ -380,7 +380,7 @@ def make_collate(sizes: Sequence[tuple[int, int]] | None = None, seed: int = 0):
 
 
 def batch_vector_field(mask: torch.Tensor, kp_2d: torch.Tensor) -> torch.Tensor:
-    """Torch twin of :func:`hvnet.data.targets.vector_field` for a batch:
+    """Torch twin of :func:`hvnet.data.samples.targets.vector_field` for a batch:
     mask (B, H, W) (bool or 0/1), kp_2d (B, K, 2) px → (B, 2K, H, W)."""
     if mask.ndim != 3 or kp_2d.ndim != 3 or kp_2d.shape[-1] != 2 or kp_2d.shape[0] != mask.shape[0]:
         raise ValueError(f"mask (B, H, W), kp_2d (B, K, 2): got {tuple(mask.shape)}, {tuple(kp_2d.shape)}")
@@ -396,7 +396,7 @@ def batch_vector_field(mask: torch.Tensor, kp_2d: torch.Tensor) -> torch.Tensor:
 
 
 def batch_heatmaps(kp_2d: torch.Tensor, height: int, width: int, sigma_px: float) -> torch.Tensor:
-    """Torch twin of :func:`hvnet.data.targets.heatmaps`: kp_2d (B, K, 2) → (B, K, H, W)."""
+    """Torch twin of :func:`hvnet.data.samples.targets.heatmaps`: kp_2d (B, K, 2) → (B, K, H, W)."""
     if kp_2d.ndim != 3 or kp_2d.shape[-1] != 2:
         raise ValueError(f"kp_2d: expected shape (B, K, 2), got {tuple(kp_2d.shape)}")
     if not sigma_px > 0:

@@ -64,7 +64,7 @@ t or the mask, except random occluding patches: pixels they cover leave the
 visible mask (and ``depth`` is set to 0 = "no measurement" there), while
 ``mask_full`` and the keypoints are unchanged — occluded keypoints remain
 targets (the vector field votes for them, PVNet-style), keypoint visibility
-(``hvnet.data.targets.visibility``) is "inside the image".  Background
+(``hvnet.data.samples.targets.visibility``) is "inside the image".  Background
 replacement keeps the pixels of ``mask_full`` when given (so occluders that
 cover the object stay), else of the visible mask; ``depth`` becomes 0 on the
 replaced pixels.
