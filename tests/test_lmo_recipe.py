@@ -98,7 +98,7 @@ def test_a_switched_off_or_null_extra_entry_leaves_that_source_out(lmo_root, tmp
     first = sorted(int(k) for k in gt)[:6]
     ids = f"data.image_ids={override_value([[2, i] for i in first])}"
     cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.1.num_samples=4")
-    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+    with caplog.at_level("INFO", logger="hvnet.data.spec"):
         data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
     assert "data.extra[0]: enabled=false, left out of training" in caplog.text
     assert [e["images"] for e in data.split["extra_train_sources"]] == [4]
@@ -108,7 +108,7 @@ def test_a_switched_off_or_null_extra_entry_leaves_that_source_out(lmo_root, tmp
     more = ("data.extra.0.enabled=true", "data.extra.0.num_images=2", "data.extra.0.workers=1", "data.extra.1=null")
     cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.0.progress=false", *more)
     caplog.clear()
-    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+    with caplog.at_level("INFO", logger="hvnet.data.spec"):
         data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
     assert "data.extra[1]: null, left out of training" in caplog.text
     assert [e["images"] for e in data.split["extra_train_sources"]] == [2]

@@ -1,6 +1,6 @@
 # A BOP dataset (hvnet.data.io.bop.BopReader) → hvnet.data.samples.dataset.KeypointDataset crops.
 # The source keys (_target_ … mask_source) are the source function's arguments
-# (hvnet.data.io.sources.bop_source); hvnet.apps.data.build_training_data reads the rest.
+# (hvnet.data.io.sources.bop_source); hvnet.data.spec.DataSettings reads the rest.
 _target_: hvnet.data.io.sources.bop_source   # data=linemod: hvnet.data.io.sources.linemod_source
 root: null              # required: the dataset folder (holds models/ and the split folders)
 split: train

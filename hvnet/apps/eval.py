@@ -2,7 +2,7 @@
 
 :func:`run_eval` reads the config (every default lives in ``configs/eval.yaml``), loads the
 methods (:func:`hvnet.eval.methods.load_eval_models`), builds the sample source
-(:func:`hvnet.apps.data.source_from_config`) and the object the metrics measure with
+(:func:`hvnet.data.spec.source_from_spec`) and the object the metrics measure with
 (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` points when the BOP dataset
 has them, ``eval.diameters``), runs :func:`hvnet.eval.loop.evaluate_models`
 and writes the run directory (:func:`hvnet.eval.report.write_reports`).  A zoom-in checkpoint
@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hvnet.apps.data import source_from_config
 from hvnet.checkpoint import save_checkpoint
 from hvnet.common.plain import to_plain
 from hvnet.data.io.linemod import LINEMOD_OBJ_IDS
 from hvnet.data.io.sources import bop_source, object_info, source_camera
+from hvnet.data.spec import source_from_spec
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.device import resolve_device
 from hvnet.eval.loop import evaluate_models
@@ -197,7 +197,7 @@ def run_eval(cfg) -> dict:
         ckpt, c["pvnet_ckpt"], oracle, c["onnx"] or (), int(c["threads"]) if c["threads"] else None, roll_passes
     )
     data = _data_with_object(data, methods)
-    source = source_from_config(_source_spec(data))
+    source = source_from_spec(_source_spec(data))
     if len(source) == 0:
         raise ValueError(f"data: no samples of object {data['obj_id']} in {data['root']} split {data['split']}")
     obj_id = int(data["obj_id"])

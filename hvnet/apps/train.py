@@ -10,7 +10,7 @@ dataset into the run dir first (:func:`hvnet.data.synth.smoke.make_smoke_dataset
 
 Every setting is checked before any work (:func:`settings_from_config`: nothing is rendered,
 read or spawned first): types and ranges of ``stage``, ``seed``, ``trainer``, ``loss``,
-``logger``, ``data`` (:func:`hvnet.apps.data.check_data_config`), ``smoke``, ``optim`` and
+``logger``, ``data`` (:func:`hvnet.apps.data.data_settings`), ``smoke``, ``optim`` and
 ``sched`` (built once on a probe parameter), ``init_ckpt`` (an existing file) and, for
 ``trainer.resume=true``, the checkpoint to resume from.  Each failure names its key
 (``trainer.epochs: expected an integer, got 2.5``).
@@ -30,9 +30,10 @@ import torch
 from hydra.utils import get_class, instantiate
 from omegaconf import OmegaConf
 
-from hvnet.apps.data import build_training_data, check_data_config
+from hvnet.apps.data import build_training_data, data_settings
 from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
+from hvnet.data.spec import DataSettings
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.data import write_split
 from hvnet.engine.distributed import (
@@ -181,7 +182,7 @@ def _check_factories(optim_cfg, sched_cfg) -> None:
 class TrainSettings:
     """Every setting of one training run, checked (:func:`settings_from_config`).
 
-    data: the checked data spec (plain dict; :func:`hvnet.apps.data.check_data_config`).
+    data: the checked data settings (:class:`hvnet.data.spec.DataSettings`).
     smoke: the checked ``smoke:`` block or None.  init_ckpt: a checkpoint file or None."""
 
     stage: str
@@ -189,7 +190,7 @@ class TrainSettings:
     trainer: TrainerSettings
     loss: LossSettings
     logger: LogSettings
-    data: dict
+    data: DataSettings
     smoke: dict | None
     init_ckpt: str | None
 
@@ -207,7 +208,7 @@ def settings_from_config(cfg) -> TrainSettings:
         trainer=TrainerSettings.from_mapping(cfg.trainer),
         loss=LossSettings.from_mapping(cfg.loss),
         logger=LogSettings.from_mapping(cfg.logger),
-        data=check_data_config(cfg.data),
+        data=data_settings(cfg.data),
         smoke=check_smoke(cfg.get("smoke")),
         init_ckpt=None if init in (None, "") else str(init),
     )
@@ -263,10 +264,10 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
         trainer=s.trainer,
         logger=s.logger,
         stage=s.stage,
-        batch_size=d["batch_size"],
-        num_workers=d["num_workers"],
-        sigma_px=float(d["sigma_px"]),
-        input_size=data.zoom.output_size if data.zoom is not None else tuple(d["input_size"]),
+        batch_size=d.batch_size,
+        num_workers=d.num_workers,
+        sigma_px=d.sigma_px,
+        input_size=data.zoom.output_size if data.zoom is not None else d.input_size,
         seed=s.seed,
         camera_K=data.camera_K,
         camera_size=data.camera_size,

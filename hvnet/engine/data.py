@@ -5,7 +5,7 @@ training :class:`~hvnet.data.samples.dataset.KeypointDataset` (several sources c
 all with one keypoint set) and the validation one (unaugmented, at most
 ``max_val_images`` evenly spaced samples).  The config → sources step, including the
 hold-out that keeps validation disjoint from training by image id, is
-:func:`hvnet.apps.data.build_training_data`.
+:func:`hvnet.data.spec.training_sources`.
 
 Bad samples (``on_error=skip``) are treated differently on the two sides, and counted on
 both in the batches themselves (so the count is exact with any ``num_workers``; the

@@ -36,6 +36,7 @@ import numpy as np
 from hvnet.common.checks import check_int
 from hvnet.data.io.bop import BopReader, read_image
 from hvnet.data.io.linemod import LinemodReader
+from hvnet.data.spec import source_kind
 from hvnet.data.synth.objects import BUILTIN_OBJECTS
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.geometry.zoom import box_from_mask
@@ -102,14 +103,17 @@ def _is_bop_folder(root: Path) -> bool:
 @dataclass(frozen=True)
 class RecordedData:
     """The training data a checkpoint's config records (``data.root`` / ``split`` / ``obj_id``;
-    ``obj_name`` of a LINEMOD-layout source).  kind: ``"bop"``, ``"linemod"`` (``data._target_``
-    / ``data.type`` names the LINEMOD source) or ``""`` (no root recorded)."""
+    ``obj_name`` of a LINEMOD-layout source).  kind: ``"bop"`` or ``"linemod"``, the folder the
+    source function that ``data._target_`` / ``data.type`` names reads
+    (:func:`hvnet.data.spec.source_kind`), or ``""``: no root recorded, or (``problem`` says why) a
+    source that reads neither."""
 
     root: Path | None = None
     split: str | None = None
     obj_id: int | None = None
     kind: str = ""
     obj_name: str | None = None
+    problem: str | None = None
 
 
 def recorded_dataset(config: Mapping | None) -> RecordedData:
@@ -117,14 +121,18 @@ def recorded_dataset(config: Mapping | None) -> RecordedData:
     data = (config or {}).get("data") if isinstance(config, Mapping) else None
     if not isinstance(data, Mapping) or data.get("root") in (None, ""):
         return RecordedData()
-    target = f"{data.get('_target_') or ''} {data.get('type') or ''}"
+    try:
+        kind, problem = source_kind(data, "config data"), None
+    except ValueError as exc:
+        kind, problem = "", str(exc)
     split, obj_id, obj_name = data.get("split"), data.get("obj_id"), data.get("obj_name")
     return RecordedData(
         root=Path(str(data["root"])).expanduser(),
         split=None if split in (None, "") else str(split),
         obj_id=None if obj_id is None else int(obj_id),
-        kind="linemod" if "linemod" in target else "bop",
+        kind=kind,
         obj_name=None if obj_name in (None, "") else str(obj_name),
+        problem=problem,
     )
 
 
@@ -177,6 +185,8 @@ def plan_images(
     notes = []
     if rec.root is None:
         notes.append("the checkpoint records no training dataset (config data.root)")
+    elif rec.problem is not None:
+        notes.append(f"the training dataset {rec.root} cannot be read for parity: {rec.problem}")
     elif rec.kind == "linemod":
         if _linemod_dir(rec) is None:
             notes.append(

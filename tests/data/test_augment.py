@@ -347,8 +347,8 @@ def test_bad_inputs_raise_named_errors():
 def test_the_config_gives_every_field_and_the_defaults_equal_it():
     from dataclasses import fields
 
-    from hvnet.apps.data import augment_config
     from hvnet.common.config import load_config
+    from hvnet.data.spec import augment_config
 
     yaml_aug = load_config("train").data.augment
     assert set(yaml_aug) == {f.name for f in fields(AugmentConfig)}  # configs/data/bop.yaml lists every field

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from conftest import compose_train
 
-from hvnet.apps.data import build_training_data, source_from_config, source_function, unused_source_keys
+from hvnet.apps.data import build_training_data
 from hvnet.common.plain import to_plain
 from hvnet.data.io.sources import bop_source, object_info, source_camera, split_image_ids
+from hvnet.data.spec import source_from_spec, source_function, unused_source_keys
 from hvnet.pose import ObjectInfo
 
 
@@ -19,11 +20,11 @@ def _data(root, *extra):
 def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
     d = _data(tiny_bop)
     assert d._target_ == "hvnet.data.io.sources.bop_source"
-    src = source_from_config(d)
+    src = source_from_spec(d)
     assert src.min_visib_fract == pytest.approx(0.1)  # configs/data/bop.yaml's, not a Python fallback
-    by_type = source_from_config({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": 1, "batch_size": 2})
+    by_type = source_from_spec({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": 1, "batch_size": 2})
     assert len(by_type) == len(bop_source(tiny_bop, "train", 1)) == 8
-    assert len(source_from_config(d, image_ids=[[0, 1], [0, 2]])) == 2
+    assert len(source_from_spec(d, image_ids=[[0, 1], [0, 2]])) == 2
     assert compose_train(["data=linemod"]).data._target_ == "hvnet.data.io.sources.linemod_source"
 
 
@@ -39,7 +40,7 @@ def test_source_named_by_target_or_type_with_the_yaml_defaults(tiny_bop):
 )
 def test_bad_data_specs_name_the_key(spec, error, match):
     with pytest.raises(error, match=match):
-        source_from_config(spec)
+        source_from_spec(spec)
 
 
 def test_source_keys_the_source_does_not_take_are_named(tiny_bop):
@@ -47,7 +48,7 @@ def test_source_keys_the_source_does_not_take_are_named(tiny_bop):
     fn = source_function(linemod)
     assert unused_source_keys(linemod, fn) == []  # configs/data/linemod.yaml turns bop.yaml's BOP-only keys off
     with pytest.raises(ValueError, match=r"data: \['mask_source', 'min_visib_fract'\] set but .*linemod_source"):
-        source_from_config(linemod | {"min_visib_fract": 0.3, "mask_source": "files"}, strict=True)
+        source_from_spec(linemod | {"min_visib_fract": 0.3, "mask_source": "files"}, strict=True)
     with pytest.raises(ValueError, match=r"data: \['scenes'\] set but"):
         build_training_data(linemod | {"scenes": [1]}, seed=0)
     assert unused_source_keys(to_plain(_data(tiny_bop)), bop_source) == []
@@ -55,7 +56,7 @@ def test_source_keys_the_source_does_not_take_are_named(tiny_bop):
 
 def test_bop_obj_id_is_required(tiny_bop):
     with pytest.raises(ValueError, match="data: obj_id: required"):
-        source_from_config({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": None})
+        source_from_spec({"type": "bop", "root": tiny_bop, "split": "train", "obj_id": None})
 
 
 def test_object_info_is_the_one_object_type(tiny_bop):

@@ -118,6 +118,20 @@ def test_a_recorded_linemod_folder_gives_its_images(tmp_path):
     assert plan.problem is not None and "has no JPEGImages/" in plan.problem and "parity.dataset=" in plan.problem
 
 
+def test_the_recorded_source_function_decides_the_layout(bop_root):
+    """The layout is the one the recorded source function reads (hvnet.data.spec.source_kind), also under
+    the path an older checkpoint recorded; a source that reads no BOP or LINEMOD folder is not read for
+    parity, and the note says why."""
+    old = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.sources.linemod_source"))
+    assert old.dataset is None and "has no JPEGImages/" in old.notes[0]
+    assert plan_images(bop_object(), data_config(bop_root, target="hvnet.data.sources.bop_source")).dataset == bop_root
+    plan = plan_images(
+        bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.synth.sources.fusion_source")
+    )
+    assert plan.dataset is None and plan.render == "docking_ring"
+    assert "cannot be read for parity" in plan.notes[0] and "reads no BOP or LINEMOD folder" in plan.notes[0]
+
+
 def test_no_dataset_and_nothing_to_render_names_the_override(tmp_path):
     """The recorded folder is gone and the object is not built-in: the error says so and names
     ``parity.dataset=`` (and ``mesh=``); nothing is written."""

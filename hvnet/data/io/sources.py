@@ -3,7 +3,7 @@
 * :func:`bop_source` / :func:`linemod_source`: one :class:`~hvnet.data.io.records.SampleSource`
   (a :class:`~hvnet.data.io.bop.BopReader` of one object, a :class:`~hvnet.data.io.linemod.LinemodReader`).
   ``configs/data/bop.yaml`` / ``linemod.yaml`` name them as their ``_target_``
-  (:func:`hvnet.apps.data.source_from_config` is the config → source step);
+  (:mod:`hvnet.data.spec` is the data spec → source step);
   :data:`SOURCE_TYPES` maps the short names ``bop`` / ``linemod`` (a data spec's ``type``)
   to them.
 * :func:`object_info`: the source's object as the one object type :class:`hvnet.pose.ObjectInfo`

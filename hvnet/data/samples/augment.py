@@ -124,7 +124,7 @@ class AugmentConfig:
     (centred, integer-offset) crop to the output size (:meth:`identity`).
 
     Configs give every field (``data.augment`` of configs/data/bop.yaml, read by
-    :func:`hvnet.apps.data.augment_config`, which uses no default below); the field
+    :func:`hvnet.data.spec.augment_config`, which uses no default below); the field
     defaults are for library and benchmark use without a config and equal that YAML
     (tests/data/test_augment.py keeps them equal).
 

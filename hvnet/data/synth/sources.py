@@ -1,9 +1,9 @@
 """Training sources a recipe makes for itself from a real BOP split: renders and fusions.
 
 Both are ``data.extra`` entries (``configs/experiment/lmo_cpu.yaml``), built by
-:func:`hvnet.apps.data.source_from_config` like any source; both use only the **training**
+:class:`hvnet.data.spec.SourceSpec` like any source; both use only the **training**
 images of the primary source: the images :func:`training_images` keeps after the hold-out
-that :func:`hvnet.apps.data.build_training_data` applies (every ``hold_out_every``-th image of
+that :func:`hvnet.data.spec.training_sources` applies (every ``hold_out_every``-th image of
 the sorted ``(scene, im)`` ids, ``data.val.val_every``; and any ``exclude_image_ids``,
 ``data.val.image_ids``), so no validation image's pose, pixels or background reaches them.
 
@@ -73,7 +73,7 @@ def training_images(
     exclude_image_ids: Iterable | None = None,
 ) -> tuple[BopReader, list[tuple[int, int]]]:
     """``(reader, train_keys)``: the primary source's training images, as
-    :func:`hvnet.apps.data.build_training_data` leaves them.
+    :func:`hvnet.data.spec.training_sources` leaves them.
 
     The source is :func:`hvnet.data.io.sources.bop_source` of the same keys; its sorted
     ``(scene, im)`` ids lose every ``hold_out_every``-th (index % n == 0,
@@ -339,7 +339,7 @@ def render_source(
     workers, progress: the renderer's processes and bar (the output does not depend on them).
 
     Returns the BOP source of the renders (``min_visib_fract`` applied; the renders' object id is
-    ``hvnet synth``'s, the keypoints are the primary source's: :mod:`hvnet.apps.data`)."""
+    ``hvnet synth``'s, the keypoints are the primary source's: :mod:`hvnet.data.spec`)."""
     names = _check_render_args(
         num_images, hold_out_every, seed, lighting, rot_deg, dist_frac, fill, synth_overrides, workers
     )
