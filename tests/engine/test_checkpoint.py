@@ -100,14 +100,6 @@ def test_a_checkpoint_carrying_a_pickled_object_is_refused(tmp_path, capsys):
     assert pickle  # (module used by torch's refusal path)
 
 
-def test_the_old_import_path_is_the_same_module():
-    import hvnet.checkpoint
-    import hvnet.engine.checkpoint
-
-    for name in hvnet.checkpoint.__all__:
-        assert getattr(hvnet.engine.checkpoint, name) is getattr(hvnet.checkpoint, name), name
-
-
 def test_pvnet_checkpoint_cannot_make_an_hvnet(tmp_path):
     pv = PVNet.from_stage1(tiny_hvnet())
     c = load_checkpoint(save_checkpoint(tmp_path / "p.pt", pv, obj=obj_of(pv, 1, 10.0), input_size=(8, 8)))

@@ -17,8 +17,9 @@ from hvnet.data.io.linemod import LinemodReader
 from hvnet.data.io.mesh import Mesh, save_mesh
 from hvnet.data.synth.objects import box_mesh
 from hvnet.data.synth.smoke import make_smoke_dataset
-from hvnet.eval.evaluator import ORACLE, evaluate_models
+from hvnet.eval.loop import evaluate_models
 from hvnet.eval.metric_objects import PVNET_LINEMOD_DIAMETERS_MM, metric_object
+from hvnet.eval.records import ORACLE
 from hvnet.eval.report import bop_result_name, json_ready, metrics_json, strict_json, write_reports
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 from hvnet.pose import ObjectInfo

@@ -14,15 +14,12 @@ from hvnet.apps.eval import run_eval
 from hvnet.checkpoint import save_checkpoint
 from hvnet.data.io.bop import BopReader
 from hvnet.data.synth.smoke import make_smoke_dataset
-from hvnet.eval.evaluator import (
-    ORACLE,
-    PAPER_TABLE1,
-    PAPER_TABLE2,
-    evaluate_models,
-)
 from hvnet.eval.inputs import INPUT_NORMALIZED, INPUT_RGB_UINT8, method_input
+from hvnet.eval.loop import evaluate_models
 from hvnet.eval.metrics import is_symmetric
+from hvnet.eval.records import ORACLE
 from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
+from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
 from hvnet.geometry import project
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import MIN_MASK_PIXELS, STATUSES, ObjectInfo

@@ -22,9 +22,10 @@ from hvnet.data.io.records import Sample
 from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.crops import CROP_LABELS, to_frame
-from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
+from hvnet.eval.loop import evaluate_models
 from hvnet.eval.onnx_model import OnnxPoseModel
+from hvnet.eval.records import ORACLE
 from hvnet.eval.report import PER_IMAGE_COLUMNS, ZOOM_COLUMNS, metrics_json, metrics_markdown, write_reports
 from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, box_iou, crop_camera, zoom_affine
