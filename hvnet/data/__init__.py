@@ -1,11 +1,12 @@
-"""Data: meshes and models_info (``mesh``), the papers' objects (``objects``), BOP and
-LINEMOD readers + BOP writer (``bop``, the facade of ``bop_reader``, ``bop_gt_info`` and
-``bop_writer``; ``linemod``), ``check`` (check-dataset), the renderer (the ``render``
-package: one module per backend), scene synthesis (``synth`` with its typed
-``synth_config``, ``synth_output`` (what ``out_dir`` may hold: new, replace, append),
-``backgrounds``), the smoke dataset (``smoke``), dataset sources
-(``sources``), training targets (``targets``), augmentation (``augment``) and the torch
-dataset (``dataset``).
+"""Data, split by job (docs/ARCHITECTURE.md §2.1):
 
-Only ``dataset`` imports torch.
+* ``io``: reading (and writing) datasets: the BOP and LINEMOD layouts, meshes, the sample
+  record, ``hvnet check-dataset`` and the typed dataset sources;
+* ``render``: the renderer (one module per backend), used by reading (missing masks) and synthesis;
+* ``synth``: rendering and synthesis: ``hvnet synth``'s scenes, backgrounds, the papers' objects,
+  the smoke dataset, PVNet's fusions and the renders and fusions a recipe makes from a real split;
+* ``samples``: training samples: augmentation and the zoom-in crops, targets, the torch dataset;
+* ``spec``: the ``data:`` block as one typed object (``DataSettings``) and a data spec → its source.
+
+Only ``samples.dataset`` imports torch.
 """
