@@ -41,7 +41,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert cfg.loss.weights.localizer == 1.0
     assert cfg.sched._target_.endswith("BudgetCosine")
     targets = [e._target_ for e in cfg.data.extra]
-    assert targets == ["hvnet.apps.renders.render_source", "hvnet.apps.renders.fusion_source"]
+    assert targets == ["hvnet.data.synth.sources.render_source", "hvnet.data.synth.sources.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
     assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
     # the renders ship switched off (why: docs/RESULTS.md §0a-3)
@@ -98,7 +98,7 @@ def test_a_switched_off_or_null_extra_entry_leaves_that_source_out(lmo_root, tmp
     first = sorted(int(k) for k in gt)[:6]
     ids = f"data.image_ids={override_value([[2, i] for i in first])}"
     cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.1.num_samples=4")
-    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+    with caplog.at_level("INFO", logger="hvnet.data.spec"):
         data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
     assert "data.extra[0]: enabled=false, left out of training" in caplog.text
     assert [e["images"] for e in data.split["extra_train_sources"]] == [4]
@@ -108,7 +108,7 @@ def test_a_switched_off_or_null_extra_entry_leaves_that_source_out(lmo_root, tmp
     more = ("data.extra.0.enabled=true", "data.extra.0.num_images=2", "data.extra.0.workers=1", "data.extra.1=null")
     cfg = _recipe(lmo_root, tmp_path, ids, "data.extra.0.progress=false", *more)
     caplog.clear()
-    with caplog.at_level("INFO", logger="hvnet.apps.data"):
+    with caplog.at_level("INFO", logger="hvnet.data.spec"):
         data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
     assert "data.extra[1]: null, left out of training" in caplog.text
     assert [e["images"] for e in data.split["extra_train_sources"]] == [2]

@@ -1,4 +1,4 @@
-"""hvnet.data.bop: the reader on the real LM-O files, writer -> reader round trips, errors."""
+"""hvnet.data.io.bop: the reader on the real LM-O files, writer -> reader round trips, errors."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hvnet.data.bop import (
+from hvnet.data.io.bop import (
     BopFormatError,
     BopReader,
     BopWriter,
@@ -24,8 +24,8 @@ from hvnet.data.bop import (
     write_models,
     write_scene_json,
 )
-from hvnet.data.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
-from hvnet.data.objects import box_mesh
+from hvnet.data.io.mesh import Mesh, bbox_center, load_mesh, load_models_info, mesh_diameter
+from hvnet.data.synth.objects import box_mesh
 from hvnet.geometry import LINEMOD_K, euler_to_matrix, project
 
 LMO_SCENE = "test/000002"
@@ -480,7 +480,7 @@ def _three_image_scene(root: Path, camera_json: bool) -> Path:
 def test_an_odd_size_first_image_is_the_bad_sample_not_the_scene_size(tmp_path, camera_json):
     """The scene's size came from the first wanted image: a wrong-size first image made every
     correct image fail and the wrong one load.  Now camera.json's size, or most images' size."""
-    from hvnet.data.dataset import KeypointDataset
+    from hvnet.data.samples.dataset import KeypointDataset
 
     sdir = _three_image_scene(tmp_path, camera_json)
     cv2.imwrite(str(sdir / "rgb" / "000000.png"), np.zeros((30, 40, 3), np.uint8))
@@ -499,7 +499,7 @@ def test_an_odd_size_first_image_is_the_bad_sample_not_the_scene_size(tmp_path, 
 
 @pytest.mark.parametrize("camera_json", [True, False])
 def test_a_zero_byte_first_image_does_not_stop_reading(tmp_path, camera_json):
-    from hvnet.data.dataset import KeypointDataset
+    from hvnet.data.samples.dataset import KeypointDataset
 
     sdir = _three_image_scene(tmp_path, camera_json)
     (sdir / "rgb" / "000000.png").write_bytes(b"")
@@ -518,13 +518,13 @@ def test_a_zero_byte_first_image_does_not_stop_reading(tmp_path, camera_json):
 
 
 def check_dataset_of(root):
-    from hvnet.data.check import check_dataset
+    from hvnet.data.io.check import check_dataset
 
     return check_dataset(root)
 
 
 def test_image_size_reads_png_and_jpeg_headers(tmp_path):
-    from hvnet.data.bop import consensus_size, image_size
+    from hvnet.data.io.bop import consensus_size, image_size
 
     img = np.random.default_rng(0).integers(0, 255, (37, 53, 3), np.uint8)
     for ext in (".png", ".jpg", ".tif"):
@@ -578,7 +578,7 @@ def _occluded_scene(root: Path):
 def test_rendered_visible_mask_is_depth_tested_against_the_depth_image(tmp_path):
     """An un-annotated occluder is in the depth image only: without the depth test the whole
     silhouette counts as visible, with it (BOP's 15 mm rule) the occluded part does not."""
-    from hvnet.data.bop import VISIB_DELTA_MM, depth_visible
+    from hvnet.data.io.bop import VISIB_DELTA_MM, depth_visible
 
     K, full, truth, measured = _occluded_scene(tmp_path)
     want = truth | (full & ~measured)  # no measurement: visible

@@ -17,14 +17,15 @@ from hydra import compose, initialize_config_module
 
 from hvnet.apps.eval import run_eval
 from hvnet.checkpoint import save_checkpoint
-from hvnet.data.bop import BopReader
-from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
-from hvnet.data.records import Sample
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.io.bop import BopReader
+from hvnet.data.io.records import Sample
+from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.crops import CROP_LABELS
-from hvnet.eval.evaluator import ORACLE, evaluate_models
 from hvnet.eval.inputs import INPUT_FRAME, INPUT_RGB_UINT8
+from hvnet.eval.loop import evaluate_models
 from hvnet.eval.onnx_model import OnnxPoseModel
+from hvnet.eval.records import ORACLE
 from hvnet.eval.report import PER_IMAGE_COLUMNS, ZOOM_COLUMNS, metrics_json, metrics_markdown, write_reports
 from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, box_iou, crop_camera, crop_to_frame, zoom_affine

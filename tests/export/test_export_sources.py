@@ -15,9 +15,9 @@ from tiny_export_model import tiny_hvnet
 
 from hvnet.checkpoint import build_model, load_checkpoint, save_checkpoint
 from hvnet.cli import main
-from hvnet.data.bop import BopReader
-from hvnet.data.objects import builtin_object
-from hvnet.data.smoke import make_smoke_dataset
+from hvnet.data.io.bop import BopReader
+from hvnet.data.synth.objects import builtin_object
+from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.export import GraphOptions, ParityOptions, export_onnx
 from hvnet.export.images import load_planned, plan_images
 from hvnet.export.onnx import EXPORTER_LOGGERS, voting_entry
@@ -41,7 +41,7 @@ def bop_object(name: str = "obj_000001") -> ObjectInfo:
     )
 
 
-def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvnet.data.sources.bop_source") -> dict:
+def data_config(root, split: str = "train", obj_id: int = 1, target: str = "hvnet.data.io.sources.bop_source") -> dict:
     return {"data": {"_target_": target, "root": str(root), "split": split, "obj_id": obj_id}}
 
 
@@ -86,7 +86,7 @@ def test_plan_prefers_given_then_recorded_dataset_then_mesh_then_builtin(bop_roo
     mesh = no_images / "models" / "obj_000001.ply"
     assert plan_images(obj, data_config(gone), mesh=mesh).render == str(mesh)
     # a LINEMOD-layout training source is not read for parity (it needs a BOP folder)
-    plan = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.sources.linemod_source"))
+    plan = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.io.sources.linemod_source"))
     assert plan.dataset is None and plan.render == "docking_ring" and "has no JPEGImages/" in plan.notes[0]
 
 
@@ -100,7 +100,7 @@ def test_a_recorded_linemod_folder_gives_its_images(tmp_path):
     (d / "train.txt").write_text("".join(f"data/linemod/cat/JPEGImages/{i:06d}.jpg\n" for i in (0, 2, 3)))
     config = {
         "data": {
-            "_target_": "hvnet.data.sources.linemod_source",
+            "_target_": "hvnet.data.io.sources.linemod_source",
             "root": str(tmp_path / "linemod"),
             "obj_name": "cat",
             "split": "train",
@@ -116,6 +116,20 @@ def test_a_recorded_linemod_folder_gives_its_images(tmp_path):
     shutil.rmtree(d / "JPEGImages")
     plan = plan_images(bop_object(), config)
     assert plan.problem is not None and "has no JPEGImages/" in plan.problem and "parity.dataset=" in plan.problem
+
+
+def test_the_recorded_source_function_decides_the_layout(bop_root):
+    """The layout is the one the recorded source function reads (hvnet.data.spec.source_kind), also under
+    the path an older checkpoint recorded; a source that reads no BOP or LINEMOD folder is not read for
+    parity, and the note says why."""
+    old = plan_images(bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.sources.linemod_source"))
+    assert old.dataset is None and "has no JPEGImages/" in old.notes[0]
+    assert plan_images(bop_object(), data_config(bop_root, target="hvnet.data.sources.bop_source")).dataset == bop_root
+    plan = plan_images(
+        bop_object("docking_ring"), data_config(bop_root, target="hvnet.data.synth.sources.fusion_source")
+    )
+    assert plan.dataset is None and plan.render == "docking_ring"
+    assert "cannot be read for parity" in plan.notes[0] and "reads no BOP or LINEMOD folder" in plan.notes[0]
 
 
 def test_no_dataset_and_nothing_to_render_names_the_override(tmp_path):

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.slow
 def torch_pose(model, image, K, weighted: bool):
     """The PyTorch pipeline: HVNet's forward (Hough voting), its valid keypoints, hvnet.pose's policy
     with `hvnet eval`'s "weighted" variant (EPnP weighted by the voting covariances) or "epnp"."""
-    from hvnet.data.dataset import normalize_image
+    from hvnet.data.samples.dataset import normalize_image
 
     with torch.inference_mode():
         out = model(normalize_image(image)[None])
@@ -319,7 +319,7 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
     graph gives the torch model's keypoints (within the export's parity tolerance) and poses."""
     from hvnet.apps.eval import run_eval
     from hvnet.common.config import load_config
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
     from hvnet.eval.inputs import INPUT_RGB_UINT8, input_kind, method_input
     from hvnet.eval.onnx_model import OnnxPoseModel
 
@@ -367,7 +367,7 @@ def test_hvnet_eval_scores_exported_files_like_the_torch_model(hvnet_export, pvn
 def test_hvnet_eval_with_only_an_exported_file_reads_the_object_from_its_metadata(hvnet_export, tmp_path):
     from hvnet.apps.eval import run_eval
     from hvnet.common.config import load_config
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.synth.smoke import make_smoke_dataset
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=2, sequence=False)
     cfg = load_config(

@@ -64,7 +64,7 @@ t or the mask, except random occluding patches: pixels they cover leave the
 visible mask (and ``depth`` is set to 0 = "no measurement" there), while
 ``mask_full`` and the keypoints are unchanged — occluded keypoints remain
 targets (the vector field votes for them, PVNet-style), keypoint visibility
-(``hvnet.data.targets.visibility``) is "inside the image".  Background
+(``hvnet.data.samples.targets.visibility``) is "inside the image".  Background
 replacement keeps the pixels of ``mask_full`` when given (so occluders that
 cover the object stay), else of the visible mask; ``depth`` becomes 0 on the
 replaced pixels.
@@ -124,7 +124,7 @@ class AugmentConfig:
     (centred, integer-offset) crop to the output size (:meth:`identity`).
 
     Configs give every field (``data.augment`` of configs/data/bop.yaml, read by
-    :func:`hvnet.apps.data.augment_config`, which uses no default below); the field
+    :func:`hvnet.data.spec.augment_config`, which uses no default below); the field
     defaults are for library and benchmark use without a config and equal that YAML
     (tests/data/test_augment.py keeps them equal).
 
@@ -549,7 +549,7 @@ def _load_rgb(path: str) -> np.ndarray:
 def _background(height, width, rng, images) -> np.ndarray:
     if not images:
         return procedural_texture(height, width, rng)
-    from hvnet.data.backgrounds import random_crop_fill
+    from hvnet.data.synth.backgrounds import random_crop_fill
 
     return random_crop_fill(_load_rgb(images[int(rng.integers(len(images)))]), height, width, rng)
 
@@ -704,12 +704,12 @@ def augment(
 def augment_sample(
     sample, rng, cfg: AugmentConfig | None = None, output_size=None, train: bool = True, zoom=None, box=None
 ):
-    """:func:`augment` on a :class:`hvnet.data.records.Sample` (zoom, box: as :func:`augment`).
+    """:func:`augment` on a :class:`hvnet.data.io.records.Sample` (zoom, box: as :func:`augment`).
 
     Returns ``(Sample, Augmented)``: a new Sample (same ``obj_id``, ``source``,
     ``meta``) and the full result (``.affine``, ``.info``).
     """
-    from hvnet.data.records import Sample
+    from hvnet.data.io.records import Sample
 
     a = augment(
         sample.rgb,
