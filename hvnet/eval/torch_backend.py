@@ -123,7 +123,7 @@ def torch_model_info(
     ``zoom`` entry (None: a whole-frame model); its localiser size and tracking points are set here.
     localizer: the zoom-in model's pass 1 (its ``input_size`` (h, w)).
     normalize: ``{"mean", "std"}`` (None: ImageNet's)."""
-    from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
+    from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 
     if keypoints_3d is None:
         buf = getattr(model, "keypoints_3d", None)

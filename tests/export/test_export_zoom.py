@@ -311,7 +311,7 @@ def _roll_file(zoom_export, path):
 
 
 def _ring_with_points():
-    from hvnet.data.objects import builtin_object
+    from hvnet.data.synth.objects import builtin_object
 
     return ring_object().with_model_points(builtin_object("docking_ring").mesh.vertices)
 
@@ -332,7 +332,7 @@ def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
     """`hvnet eval` of the checkpoint (torch backend) and of its file (onnxruntime) through the one pipeline, frame
     by frame and tracked: the same statuses, boxes and poses (near ties of the arg-max aside:
     tests/export/test_export_onnx.py); a tracked frame whose previous poses agreed gets the same tracked box."""
-    from hvnet.eval.evaluator import evaluate_models
+    from hvnet.eval.loop import evaluate_models
     from hvnet.eval.onnx_model import OnnxPoseModel
 
     model = build_model(load_checkpoint(zoom_ckpt))
@@ -366,8 +366,8 @@ def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
 
 def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_the_ring(zoom_export, zoom_ckpt, tmp_path):
     """The ring's translation sequence, tracking and roll normalisation's turned passes included."""
-    from hvnet.data.bop import BopReader
-    from hvnet.data.smoke import make_smoke_dataset
+    from hvnet.data.io.bop import BopReader
+    from hvnet.data.synth.smoke import make_smoke_dataset
 
     root = make_smoke_dataset(tmp_path / "seq", num_images=6, width=SIZE[1], height=SIZE[0], sequence=True)
     _tie_backends(zoom_ckpt, _roll_file(zoom_export, tmp_path / "roll.onnx"), BopReader(root, split="test"))
@@ -377,7 +377,7 @@ def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_real_lmo_fr
     """Real LM-O frames (640×480, their own camera) through both backends: the same pipeline, the same poses
     and tracked boxes.  (Roll normalisation's turns: on the ring above; a random-weight network's poses on
     real frames are so ill-conditioned that a turn chosen by one makes the next crop chaotic.)"""
-    from hvnet.data.bop import BopReader
+    from hvnet.data.io.bop import BopReader
 
     ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:6]
     source = BopReader(lmo_root, split="test", obj_ids=[1], image_ids=ids)

@@ -85,6 +85,8 @@ from hvnet.geometry.zoom import (
     DZI_SCALE,
     DZI_SHIFT,
     ZOOM_PADDING,
+    Zoom,
+    box_centre_scale,
     box_from_mask,
     check_box,
     check_roll_axis,
@@ -231,14 +233,16 @@ class ZoomConfig:
     def output_size(self) -> tuple[int, int]:
         return (int(self.size), int(self.size))
 
+    @property
+    def zoom(self) -> Zoom | None:
+        """THE zoom type of these crops (:class:`hvnet.geometry.zoom.Zoom`: size, padding, roll axis; the
+        localiser's size and the tracking points join it in the checkpoint's model and the export); None
+        when disabled."""
+        return Zoom(int(self.size), float(self.padding), self.roll_axis) if self.enabled else None
+
     def checkpoint_entry(self) -> dict | None:
-        """The checkpoint's ``zoom`` entry (None when disabled)."""
-        if not self.enabled:
-            return None
-        entry = {"size": int(self.size), "padding": float(self.padding)}
-        if self.roll_axis is not None:
-            entry["roll_axis"] = [float(v) for v in self.roll_axis]
-        return entry
+        """The checkpoint's ``zoom`` entry (:meth:`hvnet.geometry.zoom.Zoom.entry`; None when disabled)."""
+        return None if self.zoom is None else self.zoom.entry()
 
 
 @dataclass
@@ -383,8 +387,8 @@ def _fit_scale(mask, output_size) -> float:
 
 
 def _box_scale(box, zoom: ZoomConfig) -> tuple[np.ndarray, float]:
-    side = max(box[2] - box[0] + 1.0, box[3] - box[1] + 1.0) * (1.0 + float(zoom.padding))
-    return np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0]), zoom.size / side
+    """The (jittered) box's centre and scale, by inference's box → crop rule (geometry.zoom.box_centre_scale)."""
+    return box_centre_scale(box, zoom.size, zoom.padding)
 
 
 def _zoom_geometry(rng, cfg: AugmentConfig, zoom: ZoomConfig, mask, K, R_m2c, t_m2c, box, train) -> GeometryParams:

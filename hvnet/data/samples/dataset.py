@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping, Sequence
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
@@ -26,6 +25,7 @@ from hvnet.data.io.records import Sample
 from hvnet.data.samples.augment import AugmentConfig, ZoomConfig, augment, warp_mask
 from hvnet.data.samples.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
 from hvnet.geometry.zoom import crop_camera, resize_affine
+from hvnet.pose.localize import localizer_input
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -277,11 +277,11 @@ class KeypointDataset(Dataset):
         }
 
     def _localizer_item(self, index: int, sample: Sample) -> dict:
-        """The whole frame at the localiser's size (cv2.resize INTER_AREA, as the runtime does) and
+        """The whole frame at the localiser's size (:func:`hvnet.pose.localize.localizer_input`, the runtime's) and
         its visible mask (warped with the same pixel map), augmented with their own draw."""
         h, w = self.localizer_size
         A = resize_affine(sample.mask.shape, (h, w))
-        rgb = cv2.resize(np.ascontiguousarray(sample.rgb), (w, h), interpolation=cv2.INTER_AREA)
+        rgb = np.ascontiguousarray(localizer_input(sample.rgb, (h, w)))
         mask = warp_mask(sample.mask, A, (h, w))
         if not mask.any():  # an object smaller than a localiser pixel: its centre pixel
             c = np.clip(np.rint(A[:, :2] @ np.argwhere(sample.mask).mean(axis=0)[::-1] + A[:, 2]), 0, [w - 1, h - 1])
