@@ -2,33 +2,34 @@
 
 :func:`evaluate_models` runs every model of a mapping (e.g. ``{"hvnet": HVNet,
 "pvnet": PVNet}``; ``"oracle"`` = the ground-truth 2D keypoints) on every sample
-of a :class:`~hvnet.data.records.SampleSource` and solves each image's pose with
+of a :class:`~hvnet.data.io.records.SampleSource` and solves each image's pose with
 every PnP variant of :data:`hvnet.pose.PNP_VARIANTS`.  Conventions:
 docs/ARCHITECTURE.md §1 (mm, ``X_cam = R_m2c X_model + t_m2c``, OpenCV camera,
 pixels (x, y)).
 
 Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP variant)
 --------------------------------------------------------------------------------------
-* the network on the whole image (``input_size=None``) or on a crop of
-  ``input_size`` centred on the object's visible mask (ground-truth
-  localisation, as training validation crops; ``K`` shifted accordingly, the
-  pose unchanged); each method gets the input kind it declares
-  (:mod:`hvnet.eval.inputs`: normalised floats, or the uint8 bytes for an exported file);
-* a zoom-in model (``zoom`` set, :mod:`hvnet.eval.crops`) runs on the whole frame in two
-  passes instead: the box of the frame (``crop="localizer"``: the localiser's, no ground
-  truth read; ``crop="gt"``: the ground-truth visible mask's, the oracle-localisation
-  ablation), then every torch method on THE SAME S×S crop of it (a fair comparison), its
-  keypoints and covariances mapped back to the frame; PnP and every error use the frame's K
-  and pixels.  No box → every such method's record is ``no_object`` (a miss in the recalls).
-  An exported zoom-in file (input kind ``"frame"``) runs the onboard runtime's own two passes
-  on the frame (``crop="gt"``: given the ground-truth box).  The oracle needs no box;
-* roll normalisation (the zoom's ``roll_axis`` set, :mod:`hvnet.eval.crops`): each torch method
-  runs a second pass on the crop of the same box turned by its own first-pass pose (the default
-  PnP variant's); its records are the second pass's (times: both passes), or the first's when the
-  turned crop gives no pose;
-* ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order,
-  each method's box from its own previous estimate (the default PnP variant's pose,
-  :func:`hvnet.eval.crops.tracked_box`) while that was ``ok``, else the frame's box as above;
+* every method runs through THE inference pipeline, the onboard runtime's
+  :class:`hvnet.runtime.PoseEstimator` (docs/ARCHITECTURE.md §2.3): an exported file through its
+  own, a torch model through :func:`hvnet.eval.torch_backend.torch_pipeline` (the same pipeline,
+  the networks in torch), configured with the first PnP variant, which steers roll settling and
+  tracking as the runtime's ``pnp`` does; a batch's frames go through it together
+  (:meth:`~hvnet.runtime.PoseEstimator.estimate_batch`).  What the pipeline gives — keypoints and
+  covariances in the frame's pixels, the box, the mask's pixel count — is what is scored;
+* a whole-frame model sees the whole image (``input_size=None``) or a crop of ``input_size``
+  centred on the object's visible mask (ground-truth localisation, as training validation crops;
+  ``K`` shifted accordingly, the pose unchanged); each torch method gets the input kind it
+  declares (:mod:`hvnet.eval.inputs`: normalised floats, or the uint8 bytes);
+* a zoom-in model (``zoom`` set, :mod:`hvnet.eval.crops`) runs on the whole frame in two passes:
+  ``crop="localizer"``: the pipeline's own pass 1, no ground truth read (the torch methods share
+  the primary checkpoint's localiser, so they see the same box); ``crop="gt"``: the ground-truth
+  visible mask's box is given, the oracle-localisation ablation.  PnP and every error use the
+  frame's K and pixels.  No box → the method's record is ``no_object`` (a miss in the recalls).
+  The oracle needs no box.  Roll normalisation (the zoom's ``roll_axis``) is the pipeline's
+  turned passes, at most ``roll_passes``;
+* ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order, each
+  method's :class:`hvnet.runtime.Tracker` per scene and object — the box of its own previous
+  estimate (the first variant's pose) while that was ``ok``, else the frame's box as above;
 * keypoints → pose through the one policy of the torch and the onboard side,
   :func:`hvnet.pose.keypoints_to_pose` with the variant's :class:`~hvnet.pose.PnPSpec`:
   ``no_object`` when the model's mask (where it gives one) has fewer than
@@ -52,12 +53,11 @@ from ``objects``, keypoints behind the camera, …) are counted and listed in
 the HVNet paper's sequence tables :func:`hvnet.eval.sequence.sequence_tables`' (for the
 tracking pass too).
 
-Timings: the network time runs from the call to the end of the model's last
-direct child module (forward hooks: stage 1, and HVNet's confidence net); the
-rest of ``forward`` is the voting.  On CUDA each mark synchronises the device.  Zoom-in runs
-add pass 1 (``time_localize_s``: resize, normalisation, localiser, box; shared evenly by the
-frames of a batch) and the crop (``time_crop_s``: the warp); an exported file reports its
-runtime's own timings.
+Timings are the pipeline's (:class:`~hvnet.runtime.PoseResult` ``timings``): network (its
+preprocessing included) and voting per frame, the batch's shared evenly (a torch model's network
+time ends with its last direct child module: :class:`~hvnet.eval.torch_backend.TorchBackend`);
+zoom-in runs add pass 1 (``time_localize_s``; 0 when the box was given or tracked) and the crop
+(``time_crop_s``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,11 @@
-"""The onboard pose estimator: an exported ``.onnx`` file → 6D pose, with numpy, OpenCV and onnxruntime only.
+"""THE inference pipeline: whole frames → 6D pose, with numpy and OpenCV (docs/ARCHITECTURE.md §2.3).
 
-``PoseEstimator(onnx_path).estimate(image_rgb, K=None) -> PoseResult``:
+``PoseEstimator(onnx_path).estimate(image_rgb, K=None) -> PoseResult`` runs an exported ``.onnx`` file
+(onnxruntime: :class:`~hvnet.runtime.backend.OnnxBackend`); ``PoseEstimator.from_backend(backend)`` runs
+the same pipeline on another network (:mod:`hvnet.runtime.backend`; ``hvnet eval`` and the benchmarks:
+a torch model).  :meth:`PoseEstimator.estimate_batch` takes several frames at once: one call of the
+localiser for every frame without a box, one of the keypoint network for every crop (and for each round
+of turned passes); the results are those of :meth:`~PoseEstimator.estimate` frame by frame.
 
 1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side), and
    ``K`` (none given: the stored training camera, which needs an image of that camera's
@@ -9,9 +14,9 @@
    to the model's working resolution (:class:`~hvnet.runtime.scaling.FrameScale`, ``K``
    scaled exactly),
    so a 4000×3000 frame costs what one at the training resolution does; the network input
-   must then fit ``memory_limit_mb`` (:data:`BYTES_PER_PIXEL` per pixel); it is laid out as
-   the graph wants (``(1, 3, h, w)``; uint8, or float32 in [0, 1]);
-2. the graph runs (onnxruntime).  ``variant = "hvnet"``: it holds the Hough voting of
+   must then fit ``memory_limit_mb`` (:data:`BYTES_PER_PIXEL` per pixel);
+2. the network runs (the backend; an ONNX file: the input laid out as the graph wants,
+   ``(B, 3, h, w)`` uint8 or float32 in [0, 1]).  ``variant = "hvnet"``: it holds the Hough voting of
    the HVNet paper (Information 2022) and returns keypoints, confidences and
    covariances; ``"pvnet"``: it returns the mask and the vector field and
    :func:`hvnet.runtime.ransac.ransac_voting_np` votes here (the parameters the
@@ -38,7 +43,7 @@ too, in two passes of the one graph (:mod:`hvnet.runtime.zoom`; the graph has tw
 inputs, and the pass that does not need one feeds it a dummy, an empty batch, :data:`DUMMY_SIDE`):
 
 1. pass 1, unless ``estimate(..., box=...)`` gives the box: the frame resized to the localiser's
-   size (``cv2.INTER_AREA``) → the graph's ``loc_logits`` → sigmoid →
+   size (:func:`hvnet.pose.localize.localizer_input`) → the graph's ``loc_logits`` → sigmoid →
    :func:`hvnet.pose.localize.localize_frame` → the object's box in frame pixels; nothing found
    is ``"no_object"`` (empty keypoint arrays, ``box`` None);
 2. the S×S crop of the box (:func:`hvnet.geometry.zoom.zoom_affine`, ``cv2.warpAffine``
