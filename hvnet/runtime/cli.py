@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.geometry.zoom import ROLL_PASSES
+from hvnet.runtime.tracking import RELOCALIZE_EVERY
 
 __all__ = [
     "main",
@@ -198,6 +199,13 @@ def _parser() -> argparse.ArgumentParser:
         default=ROLL_PASSES,
         help=f"a roll-normalised zoom-in model: at most this many turned passes (default {ROLL_PASSES}; 1: one)",
     )
+    ap.add_argument(
+        "--relocalize-every",
+        type=int,
+        default=RELOCALIZE_EVERY,
+        help=f"--track: run the localiser after this many tracked frames in a row (default {RELOCALIZE_EVERY}; "
+        "0: only when lost or when a tracked pose disagrees with its box)",
+    )
     return ap
 
 
@@ -247,6 +255,7 @@ def _open_estimator(args):
         refine=True if args.refine else None,
         ransac=True if args.ransac else None,
         roll_passes=args.roll_passes,
+        track_relocalize_every=args.relocalize_every,
     )
 
 

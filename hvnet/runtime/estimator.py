@@ -100,7 +100,7 @@ from hvnet.runtime.metadata import ModelInfo, camera_image_size
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
-from hvnet.runtime.tracking import BOX_SOURCES, Tracker
+from hvnet.runtime.tracking import BOX_SOURCES, RELOCALIZE_EVERY, TRACK_MIN_IOU, Tracker
 from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input
 
 __all__ = [
@@ -274,6 +274,8 @@ class PoseEstimator:
         localizer_threshold: float | None = None,
         localizer_min_pixels: int | None = None,
         roll_passes: int = ROLL_PASSES,
+        track_min_iou: float = TRACK_MIN_IOU,
+        track_relocalize_every: int = RELOCALIZE_EVERY,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
@@ -297,6 +299,10 @@ class PoseEstimator:
             :func:`hvnet.pose.localize.localize_frame`).
         roll_passes: roll-normalised zoom-in models: at most this many turned passes after the
             first (module docstring; 1: one turned pass).
+        track_min_iou, track_relocalize_every: :meth:`track`'s doubt and interval
+            (:class:`~hvnet.runtime.tracking.Tracker`: a tracked pose whose box overlaps its crop's by less
+            than this IoU is estimated again from the localiser's box; the localiser runs after this many
+            tracked frames in a row, 0: never).
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
         ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
@@ -324,6 +330,7 @@ class PoseEstimator:
         )
         self.mask_threshold = mask_threshold(self.voting)
         self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
+        self.track_min_iou, self.track_relocalize_every = track_min_iou, track_relocalize_every
         self._configure_zoom(localizer_threshold, localizer_min_pixels)
 
     def _configure_zoom(self, threshold, min_pixels) -> None:

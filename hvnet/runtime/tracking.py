@@ -1,4 +1,4 @@
-"""Following one object through a stream with a zoom-in model: the localiser only when lost.
+"""Following one object through a stream with a zoom-in model: the localiser only when lost or in doubt.
 
 While the previous frame's status was ``"ok"``, the next frame's box is the previous pose's
 projection of the object's model points (the metadata's ``track_points_3d``: farthest-point
@@ -6,10 +6,14 @@ samples of its mesh, else the corners of ``bbox_3d``, else the keypoints), clipp
 as the localiser's and the training's boxes are; the crop's padding (``zoom.padding``) leaves
 room for the motion between frames.  The localiser runs (pass 1) on the first frame, after a
 frame whose status was not ok, when the projected box is None (a point behind the camera) or
-falls wholly outside the frame, and after :meth:`Tracker.reset`.  A roll-normalised file turns a
-tracked frame's first crop with the previous pose, which usually settles the turn in one pass.  A
-frame whose tracked box loses the object gives its status (no retry in the same frame): the next
-frame localises.
+falls wholly outside the frame, after :meth:`Tracker.reset`, and every ``relocalize_every``
+tracked frames in a row (drift the next test cannot see; 0: never).  A tracked frame whose pose
+disagrees with the box it was cropped from — the box that pose projects overlaps the tracked box by
+less than ``min_iou`` (a box that shrank, grew or slid: the tracker feeding on its own errors) — is
+estimated again in the same frame from the localiser's box, and that result stands (its ``extra``
+says ``relocalized`` and why).  A roll-normalised file turns a tracked frame's first crop with the
+previous pose, which usually settles the turn in one pass.  A frame whose tracked box gives no pose
+keeps its status: the next frame localises.
 
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
 """
@@ -21,14 +25,20 @@ from dataclasses import replace
 
 import numpy as np
 
-from hvnet.geometry.zoom import projected_box
+from hvnet.common.checks import check_int
+from hvnet.geometry.zoom import box_iou, projected_box
 from hvnet.runtime.overlay import box_corners
 from hvnet.runtime.zoom import clip_box
 
-__all__ = ["Tracker", "BOX_SOURCES", "track_points"]
+__all__ = ["Tracker", "BOX_SOURCES", "TRACK_MIN_IOU", "RELOCALIZE_EVERY", "track_points"]
 
 #: Where a zoom-in result's box came from: pass 1, the caller, the previous pose.
 BOX_SOURCES = ("localizer", "given", "track")
+#: A tracked frame whose pose projects a box overlapping the tracked box by less than this IoU is
+#: estimated again from the localiser's box (module docstring).
+TRACK_MIN_IOU = 0.5
+#: The localiser runs after this many tracked frames in a row (0: only when lost or in doubt).
+RELOCALIZE_EVERY = 10
 
 
 def track_points(info) -> np.ndarray:
@@ -49,15 +59,28 @@ class Tracker:
     ``observe(R_m2c, t_m2c)`` sets the pose the next box comes from (``hvnet eval`` feeds the pose of its
     first PnP variant, which is the pipeline's own when the pipeline is configured with it).  The estimator
     is used through its public :meth:`~hvnet.runtime.PoseEstimator.estimate` only.
+
+    min_iou: the agreement a tracked pose must keep with its box (:data:`TRACK_MIN_IOU`; 0: never in doubt).
+    relocalize_every: localise after this many tracked frames in a row (:data:`RELOCALIZE_EVERY`; 0: never).
+    Both default to the estimator's ``track_min_iou`` / ``track_relocalize_every`` where it has them.
     """
 
-    def __init__(self, estimator):
+    def __init__(self, estimator, *, min_iou: float | None = None, relocalize_every: int | None = None):
         self.estimator = estimator
         self.points = track_points(estimator.info)
+        if min_iou is None:
+            min_iou = getattr(estimator, "track_min_iou", TRACK_MIN_IOU)
+        if relocalize_every is None:
+            relocalize_every = getattr(estimator, "track_relocalize_every", RELOCALIZE_EVERY)
+        if isinstance(min_iou, bool) or not (isinstance(min_iou, (int, float)) and 0.0 <= min_iou <= 1.0):
+            raise ValueError(f"min_iou: expected an IoU in [0, 1], got {min_iou!r}")
+        self.min_iou = float(min_iou)
+        self.relocalize_every = check_int(relocalize_every, "relocalize_every", 0)
         self.reset()
 
     def reset(self) -> None:
         self.last_pose: tuple[np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c) of the last ok frame
+        self.tracked_run = 0  # tracked frames since the localiser last ran
 
     def observe(self, R_m2c, t_m2c) -> None:
         """The pose the next frame's box is projected with (None: lost, the next frame localises)."""
@@ -71,29 +94,51 @@ class Tracker:
         box = projected_box(self.points, K, *self.last_pose)
         return None if box is None else clip_box(box, frame_size)
 
+    def agreement(self, res, box, frame_size, K) -> float | None:
+        """IoU of the box ``res``'s pose projects (clipped to the frame) with the ``box`` it was cropped from;
+        None when there is no pose to compare."""
+        if not res.success or res.R is None or res.t is None:
+            return None
+        got = projected_box(self.points, K, res.R, res.t)
+        got = None if got is None else clip_box(got, frame_size)
+        return 0.0 if got is None else box_iou(got, box)
+
     def track(self, image_rgb, K=None, *, box=None, remember: bool = True):
         """The next frame of the stream (module docstring).  box: the frame's box when there is no pose to
         track (an outside detector's, the ground truth's in ``hvnet eval crop=gt``; None: the localiser finds
         it); remember: keep the result's pose for the next frame (False: the caller :meth:`observe` gives one)."""
-        lost_box = box
         est = self.estimator
         if getattr(est.info, "zoom", None) is None:
             return est.estimate(image_rgb, K)
+        lost_box = box
+
+        def fresh():
+            self.tracked_run = 0
+            return est.estimate(image_rgb, K) if lost_box is None else est.estimate(image_rgb, K, box=lost_box)
+
         t0 = time.perf_counter()
-        img = image_rgb
-        box = None
-        if self.last_pose is not None and np.ndim(img) == 3:  # anything else: estimate says what is wrong
-            size = np.shape(img)[:2]
-            box = self.next_box(size, est.camera(None, size) if K is None else K)
+        box = size = K_box = None
+        due = self.relocalize_every > 0 and self.tracked_run >= self.relocalize_every
+        if self.last_pose is not None and not due and np.ndim(image_rgb) == 3:  # else estimate says what is wrong
+            size = np.shape(image_rgb)[:2]
+            K_box = est.camera(None, size) if K is None else K
+            box = self.next_box(size, K_box)
         if box is None:
-            res = est.estimate(img, K) if lost_box is None else est.estimate(img, K, box=lost_box)
+            res = fresh()
         else:
-            res = est.estimate(img, K, box=box, rotation=self.last_pose[0])
-            projected_ms = 1e3 * (time.perf_counter() - t0) - float(res.timings.get("total", 0.0))
-            timings = dict(res.timings)
-            if "localize" in timings:  # the box's projection is this frame's pass 1
-                timings["localize"] = float(timings["localize"]) + max(0.0, projected_ms)
-            res = replace(res, box_source="track", timings=timings)
+            res = est.estimate(image_rgb, K, box=box, rotation=self.last_pose[0])
+            iou = self.agreement(res, box, size, K_box)
+            if iou is not None and iou < self.min_iou:  # the pose disagrees with its box: pass 1 on this frame
+                why = f"the tracked pose's box overlaps its crop's box by IoU {iou:.2f} < {self.min_iou:g}"
+                res = fresh()
+                res = replace(res, extra=dict(res.extra or {}, relocalized=why))
+            else:
+                self.tracked_run += 1
+                projected_ms = 1e3 * (time.perf_counter() - t0) - float(res.timings.get("total", 0.0))
+                timings = dict(res.timings)
+                if "localize" in timings:  # the box's projection is this frame's pass 1
+                    timings["localize"] = float(timings["localize"]) + max(0.0, projected_ms)
+                res = replace(res, box_source="track", timings=timings)
         if remember:
-            self.observe(res.R, res.t) if res.success else self.reset()
+            self.observe(res.R, res.t) if res.success else self.observe(None, None)
         return res

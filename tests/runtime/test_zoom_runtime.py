@@ -424,3 +424,41 @@ def test_a_zoom_file_must_have_both_inputs_and_the_localiser_output(tmp_path):
     onnx.save(m, str(tmp_path / "renamed.onnx"))
     with pytest.raises(ValueError, match="no input 'frame'"):
         PoseEstimator(tmp_path / "renamed.onnx")
+
+
+def test_tracking_relocalises_a_pose_that_disagrees_with_its_box_and_at_an_interval(models):
+    """The object jumps by 40 % of its box between frames: the tracked crop (1.5× the box) still holds it and
+    the pose is right, but the box that pose projects overlaps the tracked box by IoU < 0.5 — the tracker
+    would feed on a box that no longer fits, so that frame is estimated again from the localiser's box.
+    min_iou=0 keeps the tracked result; relocalize_every=N localises after N tracked frames in a row."""
+    from hvnet.geometry.zoom import box_iou
+
+    est = PoseEstimator(models["hvnet"], threads=1)
+    b0 = projected_box(KEYPOINTS_3D, K_FRAME, R1, T1)
+    dx_mm = 0.4 * (b0[2] - b0[0]) * T1[2] / K_FRAME[0, 0]
+    t_jump = T1 + np.array([dx_mm, 0.0, 0.0])
+    f0, f1 = zoom_frame(), zoom_frame(R1, t_jump)
+    first = est.track(f0)
+    tracked_box = projected_box(KEYPOINTS_3D, K_FRAME, first.R, first.t)
+    assert box_iou(projected_box(KEYPOINTS_3D, K_FRAME, R1, t_jump), tracked_box) < 0.5  # the jump is a doubt
+    jumped = est.track(f1)
+    assert jumped.status == "ok" and jumped.box_source == "localizer" and not jumped.tracked
+    assert "IoU" in jumped.extra["relocalized"]
+    np.testing.assert_allclose(jumped.box, est.localize(f1).box)  # the localiser's box of this very frame
+    assert np.linalg.norm(jumped.t - t_jump) < 0.01 * t_jump[2]
+    # no doubt allowed: the tracked result stands (right pose, stale box)
+    lax = PoseEstimator(models["hvnet"], threads=1, track_min_iou=0.0)
+    lax.track(f0)
+    kept = lax.track(f1)
+    assert kept.tracked and "relocalized" not in kept.extra
+    np.testing.assert_allclose(kept.box, tracked_box, atol=1e-6)
+    # the interval: after 2 tracked frames in a row the localiser runs again
+    every = PoseEstimator(models["hvnet"], threads=1, track_relocalize_every=2)
+    sources = [every.track(f0).box_source for _ in range(6)]
+    assert sources == ["localizer", "track", "track", "localizer", "track", "track"]
+    never = PoseEstimator(models["hvnet"], threads=1, track_relocalize_every=0)
+    assert [never.track(f0).box_source for _ in range(4)] == ["localizer", "track", "track", "track"]
+    with pytest.raises(ValueError, match="relocalize_every"):
+        PoseEstimator(models["hvnet"], threads=1, track_relocalize_every=-1)
+    with pytest.raises(ValueError, match="min_iou"):
+        PoseEstimator(models["hvnet"], threads=1, track_min_iou=1.5)
