@@ -1,0 +1,111 @@
+"""Tracking benchmark: per-frame localisation vs the runtime's tracking on a sequence (numbers: docs/BENCHMARKS.md).
+
+An exported zoom-in file runs through :class:`hvnet.runtime.PoseEstimator` on the frames of a BOP split in
+frame order (e.g. ``hvnet synth sequence=true``: the HVNet paper's 40-position approach), whole frames in, no
+ground truth before the metric, in several modes:
+
+* ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame;
+* ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
+  tracked pose disagrees with its box, and every ``RELOCALIZE_EVERY`` tracked frames);
+* ``tracked, no interval``: ``track_relocalize_every=0`` (only the doubt test);
+* ``tracked, no doubt``: ``track_min_iou=0, track_relocalize_every=0`` — the tracker that never re-localises
+  while it has a pose (it feeds on its own errors).
+
+Per mode: ADD(-S) recall as k of n with its 95 % Wilson interval, the box's mean IoU with the ground-truth
+visible-mask box, how many frames ran the localiser, and the median latency.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hvnet.common.tables import markdown_table
+from hvnet.data.io.bop import BopReader
+from hvnet.eval.card import wilson_interval
+from hvnet.eval.metrics import ADD_RECALL_FRACTION, add, adds
+from hvnet.geometry.zoom import box_from_mask, box_iou
+from hvnet.runtime import PoseEstimator
+
+__all__ = ["MODES", "bench_tracking", "format_tracking_report"]
+
+#: The modes (module docstring): name → PoseEstimator settings, and whether it tracks.
+MODES = {
+    "per frame": ({}, False),
+    "tracked": ({}, True),
+    "tracked, no interval": ({"track_relocalize_every": 0}, True),
+    "tracked, no doubt": ({"track_min_iou": 0.0, "track_relocalize_every": 0}, True),
+}
+
+
+def _error_mm(R, t, s, pts, symmetric: bool) -> float:
+    if R is None:
+        return float("inf")
+    return float((adds if symmetric else add)(R, t, s.R_m2c, s.t_m2c, pts))
+
+
+def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = None, threads: int = 1, modes=None):
+    """Each mode of :data:`MODES` (or ``modes``, a subset of its names) on the frames of ``root``/``split`` in
+    order (image id).  model: an ``hvnet export`` zoom-in file.  obj_id: the object (None: the file's).
+    Returns ``{"frames", "model", "dataset", "rows": [...]}``, one row per mode."""
+    model, root = Path(model), Path(root)
+    probe = PoseEstimator(model, threads=threads)
+    if not probe.info.is_zoom:
+        raise ValueError(f"model: {model} is a whole-frame file; tracking needs a zoom-in export")
+    oid = int(probe.info.obj_id if obj_id is None else obj_id)
+    reader = BopReader(root, split=split, obj_ids=[oid])
+    if len(reader) == 0:
+        raise ValueError(f"root: no frames of object {oid} in {root} split {split}")
+    samples = sorted((reader.get_sample(i) for i in range(len(reader))), key=lambda s: s.meta["im_id"])
+    pts = reader.mesh(oid).vertices
+    diameter = float(reader.models_info[oid]["diameter"])
+    symmetric = probe.info.symmetric
+    rows = []
+    for name in modes or MODES:
+        settings, tracks = MODES[name]
+        est = PoseEstimator(model, threads=threads, **settings)
+        errs, ious, localised, ms = [], [], 0, []
+        for s in samples:
+            t0 = time.perf_counter()
+            r = est.track(s.rgb, s.K) if tracks else est.estimate(s.rgb, s.K)
+            ms.append(1e3 * (time.perf_counter() - t0))
+            errs.append(_error_mm(r.R, r.t, s, pts, symmetric))
+            gt = box_from_mask(s.mask)
+            ious.append(0.0 if r.box is None or gt is None else box_iou(r.box, gt))
+            localised += r.box_source == "localizer"
+        k = int(np.sum(np.asarray(errs) < ADD_RECALL_FRACTION * diameter))
+        n = len(samples)
+        lo, hi = wilson_interval(k, n)
+        rows.append(
+            {
+                "mode": name,
+                "add_s_k": k,
+                "n": n,
+                "add_s_recall": k / n,
+                "ci95": [lo, hi],
+                "box_iou_mean": float(np.mean(ious)),
+                "localized_frames": int(localised),
+                "latency_ms_median": float(statistics.median(ms)),
+            }
+        )
+    return {"frames": len(samples), "model": str(model), "dataset": f"{root} ({split}, obj {oid})", "rows": rows}
+
+
+def format_tracking_report(result: dict) -> str:
+    """The benchmark's table (markdown)."""
+    rows = [
+        [
+            r["mode"],
+            f"{r['add_s_k']}/{r['n']} = {r['add_s_recall']:.3f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]",
+            f"{r['box_iou_mean']:.3f}",
+            str(r["localized_frames"]),
+            f"{r['latency_ms_median']:.1f}",
+        ]
+        for r in result["rows"]
+    ]
+    head = ["mode", "ADD(-S) k/n [95 %]", "box IoU", "frames localised", "median ms"]
+    title = f"{result['model']} on {result['dataset']}, {result['frames']} frames in order"
+    return f"{title}\n\n{markdown_table(head, rows)}"

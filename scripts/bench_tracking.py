@@ -1,0 +1,39 @@
+#!/usr/bin/env python
+"""Per-frame localisation vs the runtime's tracking on a sequence (hvnet.benchmarks.tracking): ADD(-S) k of n
+with its 95 % interval, box IoU, frames that ran the localiser, latency; prints a Markdown table with the
+machine (docs/BENCHMARKS.md, "Tracking on a sequence").
+
+    hvnet synth object=docking_ring sequence=true out_dir=SEQ width=160 height=128 camera.fx=143 camera.fy=143 \\
+        camera.cx=79.5 camera.cy=63.5 lighting=halogen split=test
+    python scripts/bench_tracking.py --model DEMO/model.onnx --data SEQ
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hvnet.benchmarks.tracking import bench_tracking, format_tracking_report
+from hvnet.common.machine import machine_info
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True, help="an hvnet export zoom-in .onnx file")
+    ap.add_argument("--data", required=True, help="a BOP folder whose split holds the sequence")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--obj-id", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", default=None, help="also write the result here")
+    args = ap.parse_args()
+    res = bench_tracking(args.model, args.data, split=args.split, obj_id=args.obj_id, threads=args.threads)
+    res["machine"] = machine_info()
+    print(format_tracking_report(res))
+    print(f"\nmachine: {res['machine']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
