@@ -8,11 +8,12 @@
 # its parity images are whole frames with the object's box, checked on their crops and the frames.
 ckpt: null                  # an hvnet checkpoint (hvnet.checkpoint format)
 output: ${hydra:runtime.output_dir}/model.onnx
-variant: null               # null: the checkpoint's class; hvnet: whole graph with Hough voting; pvnet: stage 1 only
+variant: null               # the graph's output contract. null: the model's own; keypoints (older name hvnet): the graph
+                            # votes (HVNet: Hough voting); vector_field (pvnet): mask + vectors only (HVNet: stage 1)
 precision: fp32             # fp32 | int8 (onnxruntime QDQ U8S8, the fp32 graph kept as <stem>.fp32.onnx) | fp16 (GPUs)
 input_format: uint8         # uint8: RGB 0-255, normalisation in the graph | float32: RGB in [0, 1]
 opset: 18                   # >= 18
-include_voting: true        # hvnet variant: false exports only mask / vectors / heatmaps
+include_voting: true        # keypoints graph: false exports only the fields (HVNet: mask / vectors / heatmaps)
 dynamic: true               # symbolic batch, height, width (zoom-in: symbolic batch at the fixed crop and localiser
                             # sizes); false: fixed to the parity images (batch 1; whole-frame models only)
 example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)

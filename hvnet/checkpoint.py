@@ -8,10 +8,14 @@ object is refused.  Everything eval, export and the runtime need travels in it:
 ====================  =====================================================================
 key                   meaning
 ====================  =====================================================================
-``format``            ``"hvnet-checkpoint"``; ``format_version`` = :data:`FORMAT_VERSION`
+``format``            ``"hvnet-checkpoint"``; ``format_version`` = :data:`FORMAT_VERSION` (2: the model's
+                      ``_target_``; 1 is read too)
 ``hvnet_version``     the package version that wrote it
-``model``             ``{"class": "HVNet" | "PVNet", "hparams": {...}}``: ``cls(**hparams, keypoints_3d=…)``
-                      rebuilds the architecture (:func:`build_model`)
+``model``             ``{"_target_": "hvnet.models.HVNet", "args": {...}}``: the network's import path
+                      (a :class:`~hvnet.models.KeypointModel`, the model contract; any installed module)
+                      and its ``hparams``; ``target(**args, keypoints_3d=…)`` rebuilds the architecture
+                      (:func:`build_model`).  Format version 1 wrote ``{"class": "HVNet" | "PVNet",
+                      "hparams": {...}}`` (a class of :mod:`hvnet.models`), still read (:func:`model_target`)
 ``state_dict``        the model's parameters and buffers (``keypoints_3d`` included)
 ``keypoints_3d``      (K, 3) mm, model frame, as nested lists
 ``object``            ``{"obj_id", "name", "diameter_mm", "symmetric"}`` (ADD vs ADD-S); with
@@ -33,15 +37,19 @@ key                   meaning
 ``config``            the resolved training config (plain dict)
 ====================  =====================================================================
 
-This module is the checkpoint layer of docs/ARCHITECTURE.md §2: above the models it
-rebuilds, below eval, engine and export, which read and write it.
+The model's import path names code that is already installed (imported by name, as Hydra's
+``_target_``); nothing in the file is executed.  This module is the checkpoint layer of
+docs/ARCHITECTURE.md §2: above the models it rebuilds, below eval, engine and export, which read
+and write it.
 """
 
 from __future__ import annotations
 
+import importlib
 import io
 import pickle
 import random
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -54,8 +62,8 @@ from hvnet.common.io import atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.geometry.zoom import check_zoom_entry
-from hvnet.models import HVNet, PVNet
-from hvnet.pose import ObjectInfo
+from hvnet.models import KeypointModel
+from hvnet.pose import VECTOR_FIELD, ObjectInfo, output_contract
 
 __all__ = [
     "FORMAT",
@@ -66,13 +74,14 @@ __all__ = [
     "build_model",
     "load_model",
     "model_description",
+    "model_target",
     "object_from_checkpoint",
     "rng_state",
     "set_rng_state",
 ]
 
 FORMAT = "hvnet-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _REQUIRED = ("format", "format_version", "model", "state_dict", "keypoints_3d", "object", "input")
 
 
@@ -135,12 +144,51 @@ def _unwrap(model):
     return model.module if hasattr(model, "module") and isinstance(model.module, torch.nn.Module) else model
 
 
+def _import_path(cls: type) -> str:
+    """``module.Name`` of a class, through the shortest already imported package that exports it
+    (``hvnet.models.HVNet``, not ``hvnet.models.assemblies.HVNet``)."""
+    parts = cls.__module__.split(".")
+    for i in range(1, len(parts)):
+        mod = sys.modules.get(".".join(parts[:i]))
+        if mod is not None and getattr(mod, cls.__qualname__, None) is cls:
+            return f"{'.'.join(parts[:i])}.{cls.__qualname__}"
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
 def model_description(model) -> dict:
-    """``{"class", "hparams"}`` of an HVNet / PVNet (DDP-wrapped is fine)."""
+    """``{"_target_", "args"}`` of a :class:`~hvnet.models.KeypointModel` (DDP-wrapped is fine):
+    its import path and ``hparams``."""
     model = _unwrap(model)
-    if not isinstance(model, (HVNet, PVNet)):
-        raise ValueError(f"model: expected an hvnet.models.HVNet or PVNet, got {type(model).__name__}")
-    return {"class": type(model).__name__, "hparams": _plain(model.hparams, "model.hparams")}
+    if not isinstance(model, KeypointModel):
+        raise ValueError(f"model: expected an hvnet.models.KeypointModel (HVNet, PVNet, …), got {type(model).__name__}")
+    return {"_target_": _import_path(type(model)), "args": _plain(model.hparams, "model.hparams")}
+
+
+def model_target(description: Mapping) -> tuple[str, dict]:
+    """``(import path, constructor arguments)`` of a checkpoint's ``model`` entry: ``_target_`` /
+    ``args``, or format 1's ``class`` / ``hparams`` (a class of :mod:`hvnet.models`)."""
+    if not isinstance(description, Mapping):
+        raise CheckpointError(f"ckpt: its model entry is not a mapping ({type(description).__name__})")
+    if "_target_" in description:
+        return str(description["_target_"]), dict(description.get("args") or {})
+    if "class" in description:
+        return f"hvnet.models.{description['class']}", dict(description.get("hparams") or {})
+    raise CheckpointError(f"ckpt: its model entry has no _target_ (keys: {sorted(description)})")
+
+
+def _model_class(target: str) -> type:
+    """The class ``target`` names (``package.module.Name``), imported; it must be a KeypointModel."""
+    module, _, name = target.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), name) if module else None
+    except (ImportError, AttributeError) as exc:
+        raise CheckpointError(f"ckpt: its model {target!r} cannot be imported ({type(exc).__name__}: {exc})") from None
+    if not (isinstance(cls, type) and issubclass(cls, KeypointModel)):
+        raise CheckpointError(
+            f"ckpt: its model {target!r} is not an hvnet.models.KeypointModel subclass (the model contract), "
+            f"got {cls!r}"
+        )
+    return cls
 
 
 def _check_object(obj, keypoints_3d: torch.Tensor) -> ObjectInfo:
@@ -294,34 +342,32 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return ckpt
 
 
-def build_model(ckpt: Mapping, cls: str | None = None, load_weights: bool = True):
-    """The model a checkpoint describes (eval mode), its weights loaded.
+def build_model(ckpt: Mapping, contract: str | None = None, load_weights: bool = True):
+    """The model a checkpoint describes (eval mode), its weights loaded: its ``_target_`` class
+    (imported; a :class:`~hvnet.models.KeypointModel`, else :class:`CheckpointError`) built with
+    its arguments and keypoints.
 
-    cls: None (the checkpoint's own class) or ``"HVNet"`` / ``"PVNet"``: a PVNet
-    from an HVNet checkpoint is the fair baseline on the same stage 1
-    (``PVNet.from_stage1``; the PVNet voting defaults of configs/model/pvnet.yaml
-    apply unless the checkpoint's config has ``pvnet_voting``); an HVNet from a
-    PVNet checkpoint is refused (it has no confidence net)."""
-    desc = ckpt["model"]
-    own = desc["class"]
-    classes = {"HVNet": HVNet, "PVNet": PVNet}
-    if own not in classes:
-        raise CheckpointError(f"ckpt: unknown model class {own!r}")
-    model = classes[own](**desc["hparams"], keypoints_3d=ckpt["keypoints_3d"])
+    contract: None (the model as trained) or an output contract (:func:`hvnet.pose.output_contract`:
+    ``"keypoints"`` | ``"vector_field"``, or the older ``"HVNet"`` / ``"PVNet"``): the vector field
+    of a keypoints model is its :meth:`~hvnet.models.KeypointModel.as_vector_field_model` — for
+    HVNet the fair PVNet baseline on the same stage 1, with the checkpoint config's
+    ``pvnet_voting`` (else the RANSAC defaults); a vector-field model cannot make a keypoints one."""
+    target, args = model_target(ckpt["model"])
+    model = _model_class(target)(**args, keypoints_3d=ckpt["keypoints_3d"])
     if load_weights:
         model.load_state_dict(ckpt["state_dict"])
-    want = own if cls is None else cls
-    if want not in classes:
-        raise ValueError(f"cls: expected 'HVNet', 'PVNet' or None, got {cls!r}")
-    if want != own:
-        if own == "PVNet":
-            raise ValueError("cls: a PVNet checkpoint has no confidence net, it cannot make an HVNet")
-        voting = (ckpt.get("config") or {}).get("pvnet_voting")
-        model = PVNet.from_stage1(model, voting=voting)
+    want = model.output_contract if contract is None else output_contract(contract, "contract")
+    if want != model.output_contract:
+        if want != VECTOR_FIELD:
+            raise ValueError(
+                f"contract: {target} outputs a vector field and has no keypoint head of its own (no "
+                f"confidence net, no voting in its graph): it cannot make a {want!r} model"
+            )
+        model = model.as_vector_field_model(voting=(ckpt.get("config") or {}).get("pvnet_voting"))
     return model.eval()
 
 
-def load_model(path, cls: str | None = None, map_location="cpu"):
+def load_model(path, contract: str | None = None, map_location="cpu"):
     """``(model, ckpt)`` from a checkpoint file (:func:`load_checkpoint` + :func:`build_model`)."""
     ckpt = load_checkpoint(path, map_location)
-    return build_model(ckpt, cls), ckpt
+    return build_model(ckpt, contract), ckpt

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra.utils import get_class, instantiate
+from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from hvnet.apps.data import build_training_data, check_data_config
@@ -94,9 +94,10 @@ def localizer_size(model_cfg) -> tuple[int, int] | None:
 
 
 def _smoke_model_config(model_cfg, smoke):
-    """debug=smoke: a narrow confidence net (``smoke.confidence_channels``) for a heatmap model."""
+    """debug=smoke: a narrow confidence net (``smoke.confidence_channels``) for a model configured
+    with one (a ``confidence`` block: HVNet)."""
     channels = None if smoke is None else smoke.confidence_channels
-    if not channels or not get_class(str(model_cfg._target_)).predicts_heatmaps:
+    if not channels or "confidence" not in model_cfg:
         return model_cfg
     return OmegaConf.merge(model_cfg, {"confidence": {"channels": list(channels)}})
 

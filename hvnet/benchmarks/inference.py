@@ -63,13 +63,13 @@ from hvnet.data.objects import builtin_object
 from hvnet.eval.metrics import add_or_adds, add_recall, proj2d, proj2d_recall
 from hvnet.export import GraphOptions, ModelDescription, ParityOptions, export_onnx, load_images
 from hvnet.geometry import euler_to_matrix, project
-from hvnet.models import HVNet, PVNet
-from hvnet.pose import ObjectInfo, keypoints_to_pose
+from hvnet.models import HVNet
+from hvnet.pose import KEYPOINTS, VECTOR_FIELD, VOTE_OUTPUTS, ObjectInfo, keypoints_to_pose
 from hvnet.runtime.estimator import PoseEstimator
 from hvnet.runtime.metadata import read_metadata
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.session import open_session
-from hvnet.voting import hough_voting, ransac_voting
+from hvnet.voting import ransac_voting
 
 __all__ = [
     "CONFIGS",
@@ -82,13 +82,13 @@ __all__ = [
     "format_inference_report",
 ]
 
-#: name → architecture and input size.  "hvnet": the HVNet paper's full model; "pvnet": its stage 1 with
-#: RANSAC voting (the fair PVNet baseline, PVNet.from_stage1); "hvnet_light": output stride 16,
-#: the narrow confidence net, 240×320 input.
+#: name → architecture, output contract (hvnet.pose.contract) and input size.  "hvnet": the HVNet paper's
+#: full model; "pvnet": its stage 1 with RANSAC voting (the vector-field contract: the fair PVNet baseline,
+#: ``as_vector_field_model``); "hvnet_light": output stride 16, the narrow confidence net, 240×320 input.
 CONFIGS = {
-    "hvnet": {"model": "HVNet", "output_stride": 8, "confidence": [32, 64, 128, 256], "size": [480, 640]},
-    "pvnet": {"model": "PVNet", "output_stride": 8, "confidence": [32, 64, 128, 256], "size": [480, 640]},
-    "hvnet_light": {"model": "HVNet", "output_stride": 16, "confidence": [16, 32, 64, 128], "size": [240, 320]},
+    "hvnet": {"contract": KEYPOINTS, "output_stride": 8, "confidence": [32, 64, 128, 256], "size": [480, 640]},
+    "pvnet": {"contract": VECTOR_FIELD, "output_stride": 8, "confidence": [32, 64, 128, 256], "size": [480, 640]},
+    "hvnet_light": {"contract": KEYPOINTS, "output_stride": 16, "confidence": [16, 32, 64, 128], "size": [240, 320]},
 }
 #: torch eager (NCHW, channels_last, bf16 autocast + channels_last) and onnxruntime (fp32, int8).
 BACKENDS = ("torch", "torch_cl", "torch_bf16_cl", "ort_fp32", "ort_int8")
@@ -128,16 +128,12 @@ class TorchEstimator(PoseEstimator):
         ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16 else nullcontext()
         with torch.inference_mode():
             with ctx:
-                s1 = m.forward_stage1(x)
-                hm = m.confidence(m.confidence_input(s1))["heatmaps"] if m.predicts_heatmaps else None
-            mask, vec = s1["mask_prob"].float().contiguous(), s1["vectors"].float().contiguous()
+                fields = m.forward_fields(x)
+            fields = {k: v.float().contiguous() for k, v in fields.items()}
+            mask = fields["mask"]
             t2 = time.perf_counter()
-            if hm is not None:
-                v = hough_voting(mask, vec, hm.float().contiguous(), **m.voting)
-                conf = v["confidence"]
-            else:
-                v = ransac_voting(mask, vec, **m.voting)
-                conf = v["inlier_ratio"]
+            v = m.vote(fields)
+            conf = v["confidence"]
         t3 = time.perf_counter()
         return {
             "keypoints": v["keypoints"][0].double().numpy(),
@@ -237,8 +233,8 @@ class ConfigModel:
 
 
 def build_config_model(name: str, ckpt=None, seed: int = 0) -> ConfigModel:
-    """A configuration (:data:`CONFIGS`): the checkpoint's weights when ``ckpt`` is given (PVNet
-    configs: ``PVNet.from_stage1`` of it), else random weights of the configuration's
+    """A configuration (:data:`CONFIGS`): the checkpoint's weights when ``ckpt`` is given (vector-field
+    configs: its ``as_vector_field_model``), else random weights of the configuration's
     architecture around the docking ring's keypoints."""
     if name not in CONFIGS:
         raise ValueError(f"name: unknown configuration {name!r}; available: {sorted(CONFIGS)}")
@@ -246,7 +242,7 @@ def build_config_model(name: str, ckpt=None, seed: int = 0) -> ConfigModel:
     if ckpt not in (None, ""):
         c = load_checkpoint(ckpt)
         return ConfigModel(
-            build_model(c, spec["model"]),
+            build_model(c, spec["contract"]),
             object_from_checkpoint(c),
             dict(c["input"]["normalize"]),
             dict(c.get("config") or {}),
@@ -260,8 +256,8 @@ def build_config_model(name: str, ckpt=None, seed: int = 0) -> ConfigModel:
         backbone={"output_stride": spec["output_stride"]},
         confidence={"channels": spec["confidence"]},
     )
-    if spec["model"] == "PVNet":
-        model = PVNet.from_stage1(model)
+    if spec["contract"] == VECTOR_FIELD:
+        model = model.as_vector_field_model()
     obj = ObjectInfo(
         obj_id=1,
         name="docking_ring",
@@ -322,21 +318,21 @@ def _time_estimator(est, images, K, warmup: int, repeats: int, replace: dict | N
 
 
 def _onnx_voting_ms(model, images, info, warmup: int, repeats: int, threads: int) -> float:
-    """Median onnxruntime time of the Hough voting alone (a static voting-only graph) on the
-    network's own fields of the benchmark images."""
+    """Median onnxruntime time of a keypoints model's voting alone (HVNet: the Hough voting; a static
+    voting-only graph) on the network's own fields of the benchmark images."""
     est = TorchEstimator(model, info)
+    names = tuple(model.field_names)
     fields = []
     with torch.inference_mode():
         for img in images:
             x = ((torch.from_numpy(img).permute(2, 0, 1).float() / 255.0 - est._mean) / est._std)[None]
-            s1 = model.forward_stage1(x)
-            hm = model.confidence(model.confidence_input(s1))["heatmaps"]
-            fields.append((s1["mask_prob"].contiguous(), s1["vectors"].contiguous(), hm.contiguous()))
+            f = model.forward_fields(x)
+            fields.append(tuple(f[n].float().contiguous() for n in names))
 
     class Voting(torch.nn.Module):
-        def forward(self, mask, vectors, heatmaps):
-            v = hough_voting(mask, vectors, heatmaps, **model.voting)
-            return v["keypoints"], v["scores"], v["confidence"], v["covariance"], v["valid"]
+        def forward(self, *tensors):
+            v = model.vote(dict(zip(names, tensors, strict=True)))
+            return tuple(v[k] for k in VOTE_OUTPUTS)
 
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -348,10 +344,10 @@ def _onnx_voting_ms(model, images, info, warmup: int, repeats: int, threads: int
             dynamo=True,
             opset_version=18,
             verbose=False,
-            input_names=["mask", "vectors", "heatmaps"],
+            input_names=list(names),
         )
         sess, _ = open_session(path, providers=["CPUExecutionProvider"], threads=threads)
-        feeds = [{"mask": m.numpy(), "vectors": v.numpy(), "heatmaps": h.numpy()} for m, v, h in fields]
+        feeds = [{n: t.numpy() for n, t in zip(names, f, strict=True)} for f in fields]
         for i in range(int(warmup)):
             sess.run(None, feeds[i % len(feeds)])
         ts = []
@@ -378,7 +374,7 @@ def _content_costs(model, info, backend: str, size, K, warmup: int, repeats: int
     kp2d = kp2d + np.random.default_rng(0).normal(0, 1.0, kp2d.shape)
     cov = np.tile(np.eye(2), (len(kp3d), 1, 1))
     out = {"pnp": median_ms(lambda: keypoints_to_pose(kp2d, kp3d, K, covariance=cov, spec="weighted"))}
-    if info.variant == "pvnet":
+    if info.variant == VECTOR_FIELD:
         sc = synthetic_scene(size[0], size[1], len(kp3d), outlier_fraction=0.3, noise_deg=2.0, seed=0)
         if backend.startswith("ort"):
             m, v = sc["mask"][0, 0].numpy(), sc["vectors"][0].numpy()
@@ -554,7 +550,7 @@ def _latency_row(
         replace = _content_costs(cm.model, info, b, size, K, warmup, max(10, int(repeats)))
         row["note"] = (
             "random weights: PnP"
-            + (" and RANSAC" if info.variant == "pvnet" else "")
+            + (" and RANSAC" if info.variant == VECTOR_FIELD else "")
             + " timed on realistic input (synthetic object field / keypoints)"
         )
     row.update(_time_estimator(est, images, K, warmup, repeats, replace))
@@ -629,7 +625,7 @@ def _bench_config(cname: str, cm: ConfigModel, size: tuple[int, int], run: _Run)
     """Export one configuration and time it on every backend: (latency, memory, accuracy) rows."""
     spec = CONFIGS[cname]
     images, K, _ = load_images(run.num_images, obj_id=cm.obj.obj_id, object_name=cm.obj.name, size=size, seed=1)
-    variant = "hvnet" if spec["model"] == "HVNet" else "pvnet"
+    variant = spec["contract"]
     with torch.inference_mode():
         x = torch.zeros(1, 3, *size)
         gflop = count_flops(lambda: cm.model.forward(x, vote=False)) / 1e9
@@ -640,7 +636,7 @@ def _bench_config(cname: str, cm: ConfigModel, size: tuple[int, int], run: _Run)
     )
     info = read_metadata(onnx_paths["ort_fp32"])
     hough_ms = None
-    if variant == "hvnet" and any(b.startswith("ort") for b in run.backends):
+    if variant == KEYPOINTS and any(b.startswith("ort") for b in run.backends):
         run.log(f"{cname}: Hough voting alone in onnxruntime")
         hough_ms = _onnx_voting_ms(cm.model, images, info, run.warmup, max(10, run.repeats // 3), run.threads)
     img_path = run.work / f"{cname}_image.npy"

@@ -61,7 +61,7 @@ def _step_fn(model, batch, loss: LossSettings, amp_dtype=None, channels_last=Fal
         with ctx:
             out = model(image, vote=False)
         out = {k: v.float() for k, v in out.items()}
-        total, _ = total_loss(compute_losses(out, batch, loss, "joint", 1.0), loss.weights)
+        total, _ = total_loss(compute_losses(out, batch, loss, "joint", 1.0, model=model), loss.weights)
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
@@ -120,7 +120,7 @@ def _ddp_rank(rank, world, port, kind, batch, height, width, steps, warmup, resu
 
     def step():
         out = model(b["image"], vote=False)
-        total, _ = total_loss(compute_losses(out, b, loss, "joint", 1.0), loss.weights)
+        total, _ = total_loss(compute_losses(out, b, loss, "joint", 1.0, model=model), loss.weights)
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()

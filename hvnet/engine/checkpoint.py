@@ -7,6 +7,7 @@ from hvnet.checkpoint import build_model as build_model
 from hvnet.checkpoint import load_checkpoint as load_checkpoint
 from hvnet.checkpoint import load_model as load_model
 from hvnet.checkpoint import model_description as model_description
+from hvnet.checkpoint import model_target as model_target
 from hvnet.checkpoint import object_from_checkpoint as object_from_checkpoint
 from hvnet.checkpoint import rng_state as rng_state
 from hvnet.checkpoint import save_checkpoint as save_checkpoint
@@ -21,6 +22,7 @@ __all__ = [
     "build_model",
     "load_model",
     "model_description",
+    "model_target",
     "object_from_checkpoint",
     "rng_state",
     "set_rng_state",

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hvnet.checkpoint import model_target
 from hvnet.eval.report import json_ready
 
 __all__ = [
@@ -143,7 +144,8 @@ def resume_conflicts(
     """The settings that differ between a checkpoint and the run that would resume from it.
 
     ckpt: a loaded checkpoint (:func:`hvnet.checkpoint.load_checkpoint`).  description: the
-    configured model's ``{"class", "hparams"}`` (:func:`hvnet.checkpoint.model_description`).
+    configured model's ``{"_target_", "args"}`` (:func:`hvnet.checkpoint.model_description`; format 1's
+    ``{"class", "hparams"}`` on either side is read too, :func:`hvnet.checkpoint.model_target`).
     keypoints_3d: its (K, 3) mm keypoints (None: not compared).  config: the run's plain config
     (None: only the model is compared).  Each entry names one setting, e.g.
     ``model.stage1.fc_dim: checkpoint 256, now 32``: the config keys of :data:`RESUME_KEYS`
@@ -160,12 +162,18 @@ def resume_conflicts(
             old, new = {k: v for k, v in old.items() if v is not None}, {k: v for k, v in new.items() if v is not None}
             out += _differences(old, new, RESUME_FREE_KEYS)
     if not out:
-        old_desc = ckpt.get("model") or {}
-        if old_desc.get("class") != description.get("class"):
-            out.append(f"model class: checkpoint {old_desc.get('class')!r}, now {description.get('class')!r}")
+        (old_target, old_args), (new_target, new_args) = (
+            model_target(ckpt.get("model") or {}),
+            model_target(description),
+        )
+        if old_target != new_target:
+            a, b = (t.rpartition(".")[2] for t in (old_target, new_target))
+            a, b = (old_target, new_target) if a == b else (a, b)
+            out.append(f"model class: checkpoint {a!r}, now {b!r}")
         else:
-            old, new = _leaves(old_desc.get("hparams") or {}, ""), _leaves(description.get("hparams") or {}, "")
-            out += _differences(old, new, _FREE_HPARAMS, label="model hyper-parameter ")
+            out += _differences(
+                _leaves(old_args, ""), _leaves(new_args, ""), _FREE_HPARAMS, label="model hyper-parameter "
+            )
     if keypoints_3d is not None and ckpt.get("keypoints_3d") is not None:
         out += _keypoint_difference(ckpt["keypoints_3d"], keypoints_3d)
     return out

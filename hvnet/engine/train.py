@@ -8,17 +8,21 @@ the monitored validation metric improves, and ``metrics.json`` at the end.  Ever
 setting is typed (:mod:`hvnet.engine.settings`); ``hvnet train`` (the config → model,
 data and settings step, the DDP launcher) is :func:`hvnet.apps.train.run_train`.
 
-Stages (``stage=``): ``joint`` — every loss term the model has (the HVNet paper's
-``L_vf + L_sg + L_hm``); ``stage1`` — vector field + segmentation only (a heatmap
-model's confidence net is not run; PVNet is always this); ``confidence`` — the
-heatmap term on a frozen stage 1 (``freeze_stage1=True``), or every term with stage 1
+Models: the loop knows a model only by the model contract (:class:`hvnet.models.KeypointModel`,
+docs/ARCHITECTURE.md §2.3), never by its name: it checks ``stage`` against the model's
+``stages``, lets :meth:`~hvnet.models.KeypointModel.configure_stage` set which parameters train,
+calls ``model(image, vote=False, stage=stage[, localize=frames])``, computes the loss terms
+:meth:`~hvnet.models.KeypointModel.loss_terms` names (:func:`compute_losses`) and validates on
+:meth:`~hvnet.models.KeypointModel.vote`'s keypoints.
+
+Stages (``stage=``) of the packaged models (:data:`STAGES`): ``joint`` — every loss term the
+model has (HVNet: the HVNet paper's ``L_vf + L_sg + L_hm``); ``stage1`` — vector field +
+segmentation only (HVNet's confidence net is not run; PVNet is always this); ``confidence`` —
+HVNet's heatmap term on a frozen stage 1 (``freeze_stage1=True``), or every term with stage 1
 fine-tuned (``False``); start it from a stage-1 run with :func:`initialise_from`.
 
-Models: the loop asks a model only ``predicts_heatmaps`` (HVNet: True, PVNet: False)
-and calls ``model(image, vote=False[, heatmaps=…])``.
-
 Validation (every ``val_every`` epochs, rank 0): the loss terms on centred validation
-crops, then voting (Hough for a heatmap model past stage 1, else RANSAC), EPnP through
+crops, then the model's voting (HVNet: Hough past stage 1, else RANSAC), EPnP through
 the one keypoints → pose policy (:func:`hvnet.pose.keypoints_to_pose`), and
 ADD(-S) < 0.1 d, 2D projection < 5 px, keypoint pixel error (scored in :mod:`hvnet.engine.scoring`;
 the best checkpoint's comparison is :mod:`hvnet.engine.best`).  The device, thread, seed and AMP
@@ -80,7 +84,6 @@ from hvnet.losses import (
     vector_field_loss,
 )
 from hvnet.pose import ObjectInfo
-from hvnet.voting import hough_voting, ransac_voting
 
 __all__ = [
     "STAGES",
@@ -104,6 +107,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+#: The stages of the packaged models (a model's own are its ``stages``).
 STAGES = ("joint", "stage1", "confidence")
 _ONE_PROCESS = DistInfo()  # the defaults of the typed arguments below (frozen values)
 _CPU = torch.device("cpu")
@@ -121,8 +125,11 @@ class TrainState:
     history: list = field(default_factory=list)  # one dict per epoch
 
 
-def check_stage(stage: str) -> str:
-    """``stage`` if it is one of :data:`STAGES`; ``ValueError`` naming it otherwise."""
+def check_stage(stage: str, model=None) -> str:
+    """``stage`` if it is one of ``model``'s ``stages`` (None: of :data:`STAGES`, the packaged
+    models'); ``ValueError`` naming it otherwise."""
+    if model is not None:
+        return _net(model).check_stage(stage)
     if stage not in STAGES:
         raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
     return stage
@@ -132,45 +139,72 @@ def _net(model):
     return model.module if hasattr(model, "module") else model
 
 
-def _runs_heatmaps(model, stage: str) -> bool:
-    return _net(model).predicts_heatmaps and stage != "stage1"
-
-
 def _forward(model, image: torch.Tensor, stage: str, localize: torch.Tensor | None = None) -> dict:
-    """The network outputs the losses need, no voting (stage 1 only for a heatmap model in stage 1);
-    ``localize``: the batch's whole frames for the model's localiser (zoom-in pass 1), or None."""
+    """The network outputs the losses of ``stage`` need, no voting (through ``model``'s own call,
+    so a DDP wrapper synchronises); ``localize``: the batch's whole frames for the model's
+    localiser (zoom-in pass 1), or None."""
     if localize is not None and getattr(_net(model), "localizer", None) is None:
         localize = None
     extra = {} if localize is None else {"localize": localize}
-    if _net(model).predicts_heatmaps:
-        return model(image, vote=False, heatmaps=stage != "stage1", **extra)
-    return model(image, vote=False, **extra)
+    return model(image, vote=False, stage=stage, **extra)
 
 
 def configure_stage(model, stage: str, freeze_stage1: bool = True) -> None:
-    """Set which parameters train for ``stage`` (requires_grad; frozen BatchNorm in eval mode)."""
-    check_stage(stage)
-    net = _net(model)
-    if stage == "confidence" and not net.predicts_heatmaps:
-        raise ValueError("stage: 'confidence' needs model=hvnet (PVNet has no confidence net)")
-    net.freeze_stage1(stage == "confidence" and freeze_stage1)
-    if net.predicts_heatmaps:
-        for p in net.confidence.parameters():
-            p.requires_grad_(stage != "stage1")
+    """Set which parameters train for ``stage`` (the model's
+    :meth:`~hvnet.models.KeypointModel.configure_stage`: requires_grad, frozen BatchNorm in eval mode)."""
+    _net(model).configure_stage(stage, freeze_stage1)
 
 
 def initialise_from(model, path) -> None:
     """Load weights from a full checkpoint at ``path`` (only stage 1 when the checkpoint's recorded
-    model description — class and hyper-parameters — differs from ``model``'s, e.g. a PVNet stage 1
-    into an HVNet).  Not a resume."""
+    model — import path and arguments — differs from ``model``'s, e.g. a PVNet stage 1 into an
+    HVNet; both must then have a ``stage1``).  Not a resume."""
     c = ckpt_io.load_checkpoint(path)
     src = ckpt_io.build_model(c)
     net = _net(model)
-    if c["model"] == ckpt_io.model_description(net):
+    target, args = ckpt_io.model_target(c["model"])
+    if (target, args) == ckpt_io.model_target(ckpt_io.model_description(net)):
         net.load_state_dict(src.state_dict())
-    else:
+    elif isinstance(getattr(net, "stage1", None), torch.nn.Module) and hasattr(src, "stage1"):
         net.stage1.load_state_dict(src.stage1.state_dict())
-    log.info("initialised from %s (%s)", path, c["model"]["class"])
+    else:
+        raise ValueError(f"init_ckpt: {path} holds another network ({target}) and the two share no stage1 to load")
+    log.info("initialised from %s (%s)", path, target)
+
+
+def _vector_field_term(out, batch, loss, **_):
+    mask, kp2d = batch["mask"], batch["keypoints_2d"]
+    vec_t = batch["vectors"] if "vectors" in batch else batch_vector_field(mask, kp2d)
+    return vector_field_loss(out["vectors"], vec_t.to(out["vectors"].dtype), mask, beta=loss.vector_field_beta)
+
+
+def _segmentation_term(out, batch, **_):
+    return segmentation_loss(out["seg_logits"], batch["mask"])
+
+
+def _heatmap_term(out, batch, loss, sigma_px, **_):
+    H, W = batch["mask"].shape[-2:]
+    hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(batch["keypoints_2d"], H, W, sigma_px)
+    return heatmap_loss(out["heatmaps"].float(), hm_t, batch["visibility"], reduction=loss.heatmap_reduction)
+
+
+def _keypoint_term(out, batch, model, stage, **_):
+    v = _net(model).vote(out, stage, differentiable=True)
+    return keypoint_loss(v["keypoints"], batch["keypoints_2d"], batch["visibility"] & v["valid"])
+
+
+def _localizer_term(out, batch, **_):
+    return localizer_loss(out["loc_logits"], batch["loc_mask"])
+
+
+#: How each loss term a model names (:meth:`~hvnet.models.KeypointModel.loss_terms`) is computed.
+_TERMS = {
+    "vector_field": _vector_field_term,
+    "segmentation": _segmentation_term,
+    "heatmap": _heatmap_term,
+    "keypoint": _keypoint_term,
+    "localizer": _localizer_term,
+}
 
 
 def compute_losses(
@@ -179,36 +213,29 @@ def compute_losses(
     loss: LossSettings,
     stage: str,
     sigma_px: float,
+    *,
+    model,
     frozen_stage1: bool = False,
-    voting: Mapping | None = None,
 ) -> dict:
-    """The loss terms (name → scalar tensor) for this stage from the model output and the batch.
+    """The loss terms (name → scalar tensor) ``model`` trains in ``stage``
+    (:meth:`~hvnet.models.KeypointModel.loss_terms`, with ``frozen_stage1`` as the run's
+    ``trainer.freeze_stage1``) from its output ``out`` and the batch.
 
     Dense targets (vector field, heatmaps) are built here on the batch's device from
-    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.dataset.batch_vector_field`).
-    voting: the model's Hough arguments (the ``keypoint`` term votes softly)."""
-    mask, kp2d, vis = batch["mask"], batch["keypoints_2d"], batch["visibility"]
-    B, H, W = mask.shape
+    ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.dataset.batch_vector_field`).  The
+    ``keypoint`` term (L1 on the model's differentiable votes) is computed only with a weight > 0,
+    the ``localizer`` term only when ``out`` has ``loc_logits`` and the batch ``loc_mask``."""
+    names = _net(model).loss_terms(stage, frozen_stage1)
+    unknown = [n for n in names if n not in _TERMS]
+    if unknown:
+        raise ValueError(f"model: names the loss terms {unknown}; the loop computes {list(_TERMS)}")
     terms = {}
-    if not frozen_stage1:
-        vec_t = batch["vectors"] if "vectors" in batch else batch_vector_field(mask, kp2d)
-        terms["vector_field"] = vector_field_loss(
-            out["vectors"], vec_t.to(out["vectors"].dtype), mask, beta=loss.vector_field_beta
-        )
-        terms["segmentation"] = segmentation_loss(out["seg_logits"], mask)
-    if "loc_logits" in out and "loc_mask" in batch:
-        terms["localizer"] = localizer_loss(out["loc_logits"], batch["loc_mask"])
-    if "heatmaps" in out and stage != "stage1":
-        hm_t = batch["heatmaps"] if "heatmaps" in batch else batch_heatmaps(kp2d, H, W, sigma_px)
-        terms["heatmap"] = heatmap_loss(out["heatmaps"].float(), hm_t, vis, reduction=loss.heatmap_reduction)
-        if loss.weights["keypoint"] > 0:  # weight 0: the term is off
-            v = hough_voting(
-                out["mask"].float(),
-                out["vectors"].float(),
-                out["heatmaps"].float(),
-                **dict(voting or {}) | {"mode": "soft"},
-            )
-            terms["keypoint"] = keypoint_loss(v["keypoints"], kp2d, vis & v["valid"])
+    for name in names:
+        if name == "keypoint" and not loss.weights["keypoint"] > 0:  # weight 0: the term is off
+            continue
+        if name == "localizer" and not ("loc_logits" in out and "loc_mask" in batch):
+            continue
+        terms[name] = _TERMS[name](out, batch, loss=loss, sigma_px=sigma_px, model=model, stage=stage)
     return terms
 
 
@@ -280,13 +307,9 @@ def _progress(iterable, enabled: bool, **kw):
 
 
 def vote(model, out: dict, stage: str) -> dict:
-    """Voting on (detached) network outputs: Hough for a heatmap model past stage 1, else RANSAC
-    (with a RANSAC model's own voting arguments)."""
-    net = _net(model)
-    if _runs_heatmaps(net, stage):
-        return hough_voting(out["mask"].float(), out["vectors"].float(), out["heatmaps"].float(), **net.voting)
-    rv = {} if net.predicts_heatmaps else dict(net.voting)
-    return ransac_voting(out["mask"].float(), out["vectors"].float(), **rv)
+    """The model's voting on (detached) network outputs (:meth:`~hvnet.models.KeypointModel.vote`:
+    HVNet Hough past stage 1, else RANSAC; PVNet RANSAC with its own voting arguments)."""
+    return _net(model).vote({k: v.detach() if isinstance(v, torch.Tensor) else v for k, v in out.items()}, stage)
 
 
 def _log_images(writer, tag: str, model, batch: dict, out: dict, stage: str, obj: ObjectInfo, step: int, n: int):
@@ -398,8 +421,8 @@ def train_one_epoch(
             loss,
             stage,
             sigma_px,
-            frozen_stage1,
-            net.voting,
+            model=net,
+            frozen_stage1=frozen_stage1,
         )
         total, logged = total_loss(terms, loss.weights)
         _check_finite(logged, state, i, batch)
@@ -474,7 +497,7 @@ def evaluate(
         out = {k: v.float() for k, v in out.items()}
         if "loc_logits" in out:
             loc_hits += box_hits(out["loc_logits"], batch["loc_mask"])
-        _, logged = total_loss(compute_losses(out, batch, loss, stage, sigma_px), loss.weights)
+        _, logged = total_loss(compute_losses(out, batch, loss, stage, sigma_px, model=net), loss.weights)
         for k, v in logged.items():
             sums[k] = sums.get(k, 0.0) + v
         n_batches += 1
@@ -486,9 +509,7 @@ def evaluate(
     if was_training:
         net.train()
     result = {f"loss/{k}": s / max(n_batches, 1) for k, s in sums.items()}
-    result.update(
-        errors.summary(obj.diameter_mm), skipped=n_skipped, voting="hough" if _runs_heatmaps(net, stage) else "ransac"
-    )
+    result.update(errors.summary(obj.diameter_mm), skipped=n_skipped, voting=net.voting_name(stage))
     if loc_hits:
         result["loc_box_recall"] = float(np.mean(loc_hits))
     return result
@@ -894,7 +915,7 @@ def _start(
     dist_info: DistInfo,
 ) -> _Run:
     """The model on its device in ``stage``, optimiser, scheduler, AMP scaler: the :class:`_Run`."""
-    frozen = stage == "confidence" and trainer.freeze_stage1
+    frozen = bool(trainer.freeze_stage1)  # the model's loss_terms say which stage it freezes
     configure_stage(model, stage, trainer.freeze_stage1)
     model.to(device)
     if trainer.channels_last:
@@ -974,7 +995,7 @@ def fit(
     history, train_skipped, val_skipped, object, device, world_size, checkpoints`` (the files that
     exist), ``amp, channels_last, stopped_by_time_budget`` (+ ``already_finished`` for a resume of a
     finished run, + ``nulls`` when a non-finite number had to become null)."""
-    check_stage(stage)
+    check_stage(stage, model)
     batch_size, num_workers, sigma_px, input_size, seed = _check_loader_args(
         batch_size, num_workers, sigma_px, input_size, seed
     )

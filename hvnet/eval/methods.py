@@ -17,7 +17,7 @@ from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoin
 from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
 from hvnet.eval.records import ORACLE
 from hvnet.geometry.zoom import ROLL_PASSES
-from hvnet.pose import ObjectInfo
+from hvnet.pose import VECTOR_FIELD, ObjectInfo
 
 __all__ = ["EvalMethods", "load_eval_models"]
 
@@ -42,6 +42,15 @@ class EvalMethods:
     localizer: nn.Module | None = None
 
 
+def _has_vector_field_form(model) -> bool:
+    """Whether a keypoints model says how to be a vector-field one (``as_vector_field_model``)."""
+    try:
+        model.as_vector_field_model()
+    except ValueError:
+        return False
+    return True
+
+
 def load_eval_models(
     ckpt=None,
     pvnet_ckpt=None,
@@ -52,10 +61,11 @@ def load_eval_models(
 ) -> EvalMethods:
     """The methods of `hvnet eval` and the object they describe.
 
-    ckpt: an HVNet checkpoint → ``"hvnet"`` and ``"pvnet"`` (PVNet's RANSAC voting
-    on the same stage 1, :func:`hvnet.checkpoint.build_model`); a PVNet
-    checkpoint → ``"pvnet"``.  pvnet_ckpt: a separately trained PVNet →
-    ``"pvnet_own"``.  oracle: add ``"oracle"`` (ground-truth keypoints).
+    ckpt: a checkpoint → its model under its ``method_name`` (the model contract,
+    :class:`hvnet.models.KeypointModel`: ``"hvnet"``, ``"pvnet"``, …) and, for a keypoints model
+    with a vector-field form, that too (HVNet's: ``"pvnet"``, PVNet's RANSAC voting on the same
+    stage 1, :func:`hvnet.checkpoint.build_model`).  pvnet_ckpt: a separately trained model's
+    vector-field form (PVNet) → ``"pvnet_own"``.  oracle: add ``"oracle"`` (ground-truth keypoints).
     onnx: ``hvnet export`` files → ``"onnx_<stem>"`` each (:mod:`hvnet.eval.onnx_model`:
     the onboard runtime's predictions, e.g. fp32 vs int8).  Without a checkpoint the
     first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
@@ -69,11 +79,11 @@ def load_eval_models(
     primary = None
     if ckpt:
         primary = load_checkpoint(ckpt)
-        if primary["model"]["class"] == "HVNet":
-            models["hvnet"] = build_model(primary)
-            models["pvnet"] = build_model(primary, "PVNet")
-        else:
-            models["pvnet"] = build_model(primary)
+        model = build_model(primary)
+        models[model.method_name] = model
+        if model.output_contract != VECTOR_FIELD and _has_vector_field_form(model):
+            baseline = build_model(primary, VECTOR_FIELD)
+            models.setdefault(baseline.method_name, baseline)
     if pvnet_ckpt:
         own = load_checkpoint(pvnet_ckpt)
         if primary is not None and primary.get("zoom") != own.get("zoom"):
@@ -81,7 +91,7 @@ def load_eval_models(
                 f"pvnet_ckpt: its zoom {own.get('zoom')} differs from ckpt's {primary.get('zoom')}; every torch "
                 "method of a run sees the same input (whole frames, or the same S×S crops): evaluate them separately"
             )
-        models["pvnet_own"] = build_model(own, "PVNet")
+        models["pvnet_own"] = build_model(own, VECTOR_FIELD)
         if primary is None:
             primary = own
     obj = None if primary is None else object_from_checkpoint(primary)

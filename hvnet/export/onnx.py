@@ -13,8 +13,9 @@ and :class:`Int8Options` (quantisation).  One call:
    ``example_batch ≥ 2``; the file's input shape is checked to be symbolic — the exporter has
    been seen to fix the batch to 1 silently);
 3. writes the metadata of :mod:`hvnet.runtime.metadata` (keypoints, object, input size,
-   normalisation, camera and the image size it belongs to, voting — a PVNet graph's every
-   RANSAC parameter —, config, version, …) so the runtime needs nothing else;
+   normalisation, camera and the image size it belongs to, ``variant`` — the model's output
+   contract, :mod:`hvnet.pose.contract` —, voting — a vector-field graph's every RANSAC
+   parameter —, config, version, …) so the runtime needs nothing else;
 4. runs the **parity check** (:func:`hvnet.export.parity.parity_check`) on real images —
    a BOP dataset's images (``ParityOptions.dataset``, else the checkpoint's recorded training
    dataset while it exists), else a few freshly rendered synthetic images of the checkpoint's
@@ -64,7 +65,7 @@ import torch
 from tqdm import tqdm
 
 from hvnet import __version__
-from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoint
+from hvnet.checkpoint import build_model, load_checkpoint, model_target, object_from_checkpoint
 from hvnet.common.checks import check_int
 from hvnet.common.io import atomic_write
 from hvnet.data.dataset import IMAGENET_MEAN, IMAGENET_STD
@@ -76,8 +77,16 @@ from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_o
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
 from hvnet.geometry.zoom import check_box, check_zoom_entry
 from hvnet.keypoints import farthest_point_sampling
-from hvnet.models import HVNet, PVNet
-from hvnet.pose import ObjectInfo, RansacParams
+from hvnet.models import KeypointModel
+from hvnet.pose import (
+    KEYPOINTS,
+    LEGACY_NAMES,
+    OUTPUT_CONTRACTS,
+    VECTOR_FIELD,
+    ObjectInfo,
+    RansacParams,
+    output_contract,
+)
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, WHOLE_FRAME_FORMAT_VERSION, encode_metadata
 from hvnet.runtime.zoom import crop_frame, localizer_input
@@ -101,7 +110,9 @@ __all__ = [
 
 MIN_OPSET = 18
 PRECISIONS = ("fp32", "int8", "fp16")
-VARIANTS = ("hvnet", "pvnet")
+#: The graphs export makes: the output contracts (``GraphOptions.variant`` also takes their older
+#: names, ``"hvnet"`` / ``"pvnet"``).
+VARIANTS = OUTPUT_CONTRACTS
 INPUT_FORMATS = ("uint8", "float32")
 #: The ONNX exporter's loggers: hundreds of INFO lines per export (its optimisation passes);
 #: kept at WARNING while an export runs (:func:`quiet_exporter_logs`).
@@ -120,10 +131,13 @@ TRACK_POINTS = 256
 class GraphOptions:
     """What is traced (``configs/export.yaml`` top level).
 
-    variant: ``"hvnet"`` (whole graph with Hough voting) or ``"pvnet"`` (stage 1; RANSAC in the
-    runtime); None: the checkpoint's own class.  precision: ``"fp32"`` | ``"int8"`` | ``"fp16"``.
-    input_format: ``"uint8"`` RGB 0–255 or ``"float32"`` RGB in [0, 1].  opset: ≥ :data:`MIN_OPSET`.
-    include_voting: the HVNet graph ends with the voting (False: only the fields).
+    variant: the output contract of the graph (:mod:`hvnet.pose.contract`): ``"keypoints"`` (the
+    model votes in the graph: HVNet's whole graph with Hough voting; older name ``"hvnet"``) or
+    ``"vector_field"`` (mask + vectors, RANSAC in the runtime: PVNet, or a keypoints model's
+    ``as_vector_field_model`` — HVNet's stage 1; older name ``"pvnet"``); None: the model's own.
+    Stored as given; :attr:`contract` is the contract name.  precision: ``"fp32"`` | ``"int8"`` |
+    ``"fp16"``.  input_format: ``"uint8"`` RGB 0–255 or ``"float32"`` RGB in [0, 1].  opset: ≥
+    :data:`MIN_OPSET`.  include_voting: a keypoints graph ends with the voting (False: only the fields).
     dynamic: symbolic batch / height / width (a zoom-in graph: symbolic batch at its fixed crop
     and localiser sizes); False: fixed to the parity images' size and batch 1 (a fixed camera;
     the trace is several times faster; not for zoom-in graphs).  example_batch: the trace
@@ -139,8 +153,8 @@ class GraphOptions:
     example_batch: int = 2
 
     def __post_init__(self):
-        if self.variant not in (None, *VARIANTS):
-            raise ValueError(f"variant: expected 'hvnet', 'pvnet' or None, got {self.variant!r}")
+        if self.variant is not None:
+            output_contract(self.variant)  # ValueError naming variant
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: expected 'fp32', 'int8' or 'fp16', got {self.precision!r}")
         if self.input_format not in INPUT_FORMATS:
@@ -155,6 +169,11 @@ class GraphOptions:
         object.__setattr__(self, "example_batch", batch)
         object.__setattr__(self, "include_voting", bool(self.include_voting))
         object.__setattr__(self, "dynamic", bool(self.dynamic))
+
+    @property
+    def contract(self) -> str | None:
+        """``variant`` as an output contract name (None: the model's own)."""
+        return None if self.variant is None else output_contract(self.variant)
 
     @property
     def graph_precision(self) -> str:
@@ -236,7 +255,7 @@ class Int8Options:
 
 @dataclass(frozen=True)
 class ModelDescription:
-    """What a checkpoint carries beside the weights, for exporting a bare HVNet / PVNet.
+    """What a checkpoint carries beside the weights, for exporting a bare model (a KeypointModel).
 
     obj: the object (its keypoints are replaced by the model's own).  input_size: (H, W)
     the model was trained at.  normalize: ``{"mean", "std"}`` (None: ImageNet's).
@@ -328,8 +347,26 @@ def _imagenet() -> dict:
     return {"mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD)}
 
 
-def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Source:
-    model = build_model(ckpt, cls)
+def _check_contract(model, contract: str | None, variant) -> str:
+    """The contract to export: ``contract`` (None: the model's own); a keypoints graph needs a model
+    that votes itself."""
+    if contract is None or contract == model.output_contract:
+        return model.output_contract
+    if contract == KEYPOINTS:
+        old = f" (variant={variant})" if variant in LEGACY_NAMES else ""
+        raise ValueError(
+            f"variant: a {KEYPOINTS!r} graph{old} needs a model that votes itself (HVNet: confidence net + "
+            f"Hough voting); this one is a {type(model).__name__} ({model.output_contract!r}): use "
+            f"variant={VECTOR_FIELD}"
+        )
+    return contract
+
+
+def _from_checkpoint(ckpt: Mapping, graph: GraphOptions, provenance: dict) -> _Source:
+    model = build_model(ckpt)
+    contract = _check_contract(model, graph.contract, graph.variant)
+    if contract != model.output_contract:  # its vector-field form, with the config's pvnet_voting
+        model = build_model(ckpt, contract)
     inp = ckpt["input"]
     camera, camera_size = ckpt.get("camera_K"), ckpt.get("camera_size")
     zoom = ckpt.get("zoom")
@@ -342,13 +379,13 @@ def _from_checkpoint(ckpt: Mapping, cls: str | None, provenance: dict) -> _Sourc
         camera_size=None if camera is None or camera_size is None else tuple(int(v) for v in camera_size),
         config=dict(ckpt.get("config") or {}),
         metrics=dict(ckpt.get("metrics") or {}),
-        model_class=str(ckpt.get("model", {}).get("class", type(model).__name__)),
+        model_class=model_target(ckpt["model"])[0].rpartition(".")[2],
         provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
         zoom=None if zoom is None else check_zoom_entry(zoom),
     )
 
 
-def _from_model(model, variant: str | None, describe: ModelDescription | None) -> _Source:
+def _from_model(model, graph: GraphOptions, describe: ModelDescription | None) -> _Source:
     if describe is None:
         raise ValueError(
             "describe: exporting a model (not a checkpoint) needs describe=ModelDescription("
@@ -356,8 +393,8 @@ def _from_model(model, variant: str | None, describe: ModelDescription | None) -
         )
     if model.keypoints_3d is None:
         raise ValueError("source: the model has no keypoints_3d; build it with keypoints_3d=(K, 3) mm")
-    if variant == "pvnet" and isinstance(model, HVNet):
-        model = PVNet.from_stage1(model)
+    if _check_contract(model, graph.contract, graph.variant) != model.output_contract:
+        model = model.as_vector_field_model()
     cls = type(model).__name__  # a bare model's metadata names the exported network's class
     return _Source(
         model=model.eval(),
@@ -374,20 +411,21 @@ def _from_model(model, variant: str | None, describe: ModelDescription | None) -
     )
 
 
-def _resolve_source(source, variant: str | None, describe: ModelDescription | None) -> _Source:
-    """The model and its description from a checkpoint path, a checkpoint dict or a model."""
-    cls = "PVNet" if variant == "pvnet" else None
+def _resolve_source(source, graph: GraphOptions, describe: ModelDescription | None) -> _Source:
+    """The model (with the contract ``graph.variant`` asks for) and its description from a
+    checkpoint path, a checkpoint dict or a model."""
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
         ckpt = load_checkpoint(path)
-        src = _from_checkpoint(ckpt, cls, {"source": str(path), "source_sha256": _sha256(path)})
+        src = _from_checkpoint(ckpt, graph, {"source": str(path), "source_sha256": _sha256(path)})
     elif isinstance(source, Mapping):
-        src = _from_checkpoint(source, cls, {"source": "<checkpoint dict>", "source_sha256": None})
-    elif isinstance(source, (HVNet, PVNet)):
-        src = _from_model(source, variant, describe)
+        src = _from_checkpoint(source, graph, {"source": "<checkpoint dict>", "source_sha256": None})
+    elif isinstance(source, KeypointModel):
+        src = _from_model(source, graph, describe)
     else:
         raise ValueError(
-            f"source: expected a checkpoint path, a checkpoint dict or an HVNet/PVNet, got {type(source).__name__}"
+            "source: expected a checkpoint path, a checkpoint dict or an hvnet.models.KeypointModel (HVNet, "
+            f"PVNet, …), got {type(source).__name__}"
         )
     if src.zoom is not None and getattr(src.model, "localizer", None) is None:
         raise ValueError(
@@ -395,17 +433,6 @@ def _resolve_source(source, variant: str | None, describe: ModelDescription | No
             "(model.localizer.enabled=false): nothing can find the object's box in a frame"
         )
     return src
-
-
-def _variant(model, variant: str | None) -> str:
-    """The requested variant, or the model's own; an HVNet graph needs an HVNet."""
-    variant = variant or ("hvnet" if isinstance(model, HVNet) else "pvnet")
-    if variant == "hvnet" and not isinstance(model, HVNet):
-        raise ValueError(
-            f"variant: 'hvnet' needs an HVNet checkpoint (confidence net + Hough voting), "
-            f"this one holds a {type(model).__name__}; use variant=pvnet"
-        )
-    return variant
 
 
 # ----------------------------------------------------------------------------- images
@@ -641,13 +668,14 @@ def object_entries(obj: ObjectInfo) -> dict:
 def voting_entry(model, variant: str) -> dict:
     """The metadata's ``voting``: the arguments of the voting the runtime or graph runs.
 
-    ``"hvnet"``: the model's Hough voting arguments (the graph votes).  ``"pvnet"``: every
-    :class:`~hvnet.pose.RansacParams` field of the RANSAC voting the runtime runs — a PVNet's
-    own (a PVNet made from an HVNet checkpoint: the config's ``pvnet_voting``, else the
-    defaults); never an HVNet's Hough arguments, which the runtime's RANSAC refuses."""
-    if variant == "pvnet":
-        params = model.ransac_params if isinstance(model, PVNet) else RansacParams()
-        return params.to_dict()
+    ``"keypoints"`` (``"hvnet"``): the model's own voting arguments (the graph votes; HVNet's
+    Hough voting).  ``"vector_field"`` (``"pvnet"``): every :class:`~hvnet.pose.RansacParams`
+    field of the RANSAC voting the runtime runs — a vector-field model's own ``voting`` (PVNet made
+    from an HVNet checkpoint: the config's ``pvnet_voting``, else the defaults); never a keypoints
+    model's arguments (HVNet's Hough ones), which the runtime's RANSAC refuses."""
+    if output_contract(variant) == VECTOR_FIELD:
+        own = model.output_contract == VECTOR_FIELD
+        return RansacParams.from_mapping(dict(model.voting or {}) if own else {}).to_dict()
     return dict(getattr(model, "voting", {}) or {})
 
 
@@ -662,7 +690,7 @@ def _metadata(
     images_from: str,
     track: tuple | None = None,
 ) -> dict:
-    stride = int(src.model.stage1.output_stride)
+    stride = int(src.model.output_stride)
     norm = src.normalize
     entries = {
         "hvnet_format": FORMAT,
@@ -783,7 +811,7 @@ def int8_deviation(int8_path, fp32_path, images, variant: str, input_format: str
     if LOC_FIELD in a:
         t = LOCALIZER_THRESHOLD
         rep["loc_agreement"] = float(np.mean((a[LOC_FIELD] >= t) == (b[LOC_FIELD] >= t)))
-    if variant == "hvnet" and "keypoints" in a:
+    if output_contract(variant) == KEYPOINTS and "keypoints" in a:
         both = a["valid"].astype(bool) & b["valid"].astype(bool)
         e = np.linalg.norm(a["keypoints"] - b["keypoints"], axis=-1)[both]
         rep.update(
@@ -888,7 +916,7 @@ def export_onnx(
     boxes=None,
     calibration_boxes=None,
 ) -> ExportResult:
-    """Export a checkpoint (path or dict) or an HVNet / PVNet to ``output`` (module docstring).
+    """Export a checkpoint (path or dict) or a :class:`~hvnet.models.KeypointModel` to ``output`` (module docstring).
 
     graph / parity / int8: the option sets (None: their defaults).
     images / calibration_images: (H, W, 3) uint8 RGB for the parity check / int8 calibration;
@@ -906,9 +934,9 @@ def export_onnx(
     graph, parity, int8 = graph or GraphOptions(), parity or ParityOptions(), int8 or Int8Options()
     output = _check_output(output)
     t0 = time.perf_counter()
-    src = _resolve_source(source, graph.variant, describe)
+    src = _resolve_source(source, graph, describe)
     src = replace(src, model=src.model.float().cpu().eval())
-    variant = _variant(src.model, graph.variant)
+    variant = src.model.output_contract
     if src.zoom is not None and not graph.dynamic:
         raise ValueError(
             "dynamic: a zoom-in export must have a dynamic batch (each runtime pass feeds the graph "

@@ -1,17 +1,17 @@
 """Parity of an exported graph with the PyTorch model it came from, on real images.
 
-:func:`parity_check` runs the *model's own forward* (``HVNet.forward`` with its
-voting, or PVNet's stage 1) on the images normalised in torch, and the ``.onnx`` file
-in onnxruntime on the raw uint8 images (one batch: the dynamic batch is exercised), and
-compares:
+:func:`parity_check` runs the *model's own forward* on the images normalised in torch — a
+keypoints model (the model contract's ``"keypoints"``: HVNet) with its voting, a vector-field one
+(PVNet) its ``forward_fields`` — and the ``.onnx`` file in onnxruntime on the raw uint8 images
+(one batch: the dynamic batch is exercised), and compares:
 
-* the fields — ``mask`` (probability), ``vectors``, ``heatmaps``: max |Δ| ≤ ``atol_fields``
-  (1e-4 for fp32);
-* HVNet's keypoints: ``valid`` must agree, and every valid keypoint within ``atol_px``
-  (0.05 px).  Hough voting takes an arg-max over candidates, so two nearly equal
-  candidate scores can swap under float32 noise far below ``atol_fields``.  Such a
-  keypoint is counted as a ``near_tie`` and not as a failure **only if** the torch voting
-  layer, run on onnxruntime's own fields, lands on onnxruntime's keypoint (≤ ``atol_px``):
+* the fields — the model's ``field_names`` (HVNet: ``mask`` (probability), ``vectors``,
+  ``heatmaps``; a vector field: ``mask``, ``vectors``): max |Δ| ≤ ``atol_fields`` (1e-4 for fp32);
+* a keypoints graph's keypoints: ``valid`` must agree, and every valid keypoint within ``atol_px``
+  (0.05 px).  Voting by arg-max (HVNet's Hough voting over candidates) lets two nearly equal
+  candidate scores swap under float32 noise far below ``atol_fields``.  Such a
+  keypoint is counted as a ``near_tie`` and not as a failure **only if** the model's torch
+  voting, run on onnxruntime's own fields, lands on onnxruntime's keypoint (≤ ``atol_px``):
   the voting in the graph is then exact and the networks agree to ``atol_fields``, so the
   difference is the arg-max's sensitivity, not the export.  More than
   ``max_near_tie_fraction`` of the keypoints as near ties fails as well.
@@ -31,11 +31,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from hvnet.pose import KEYPOINTS, VECTOR_FIELD, output_contract
 from hvnet.runtime.session import open_session
-from hvnet.voting import hough_voting
 
 __all__ = ["ParityError", "as_batch", "parity_check", "run_onnx", "torch_reference", "FIELDS", "LOC_FIELD"]
 
+#: HVNet's fields (a model's own are its ``field_names``).
 FIELDS = ("mask", "vectors", "heatmaps")
 #: The localiser's compared field: the object probability, sigmoid of the graph's ``loc_logits``.
 LOC_FIELD = "loc_prob"
@@ -73,6 +74,16 @@ def _normalized(images_bchw: np.ndarray, normalize: dict) -> torch.Tensor:
     return (x - mean) / std
 
 
+def _as_contract(model, variant: str):
+    """``model`` with the output contract ``variant`` (a keypoints model's vector-field form)."""
+    contract = output_contract(variant)
+    return model if contract == model.output_contract else model.as_vector_field_model()
+
+
+def _field_names(model) -> tuple[str, ...]:
+    return tuple(model.field_names) if model.output_contract == KEYPOINTS else ("mask", "vectors")
+
+
 def torch_reference(
     model, images_bchw: np.ndarray, normalize: dict, variant: str, frames_bchw: np.ndarray | None = None
 ) -> dict:
@@ -80,10 +91,10 @@ def torch_reference(
     dict; frames_bchw: (B', 3, h, w) uint8 frames at the localiser's size → also ``loc_logits``
     and ``loc_prob`` (``model.localizer``'s)."""
     x = _normalized(images_bchw, normalize)
+    model = _as_contract(model, variant)
     with torch.inference_mode():
-        if variant == "pvnet":
-            s1 = model.forward_stage1(x)
-            out = {"mask": s1["mask_prob"], "vectors": s1["vectors"]}
+        if model.output_contract == VECTOR_FIELD:
+            out = model.forward_fields(x)
         else:
             out = model(x)
         if frames_bchw is not None:
@@ -153,6 +164,7 @@ def parity_check(
     fx = None if frames is None else as_batch(frames)
     ref = reference if reference is not None else torch_reference(model, x, normalize, variant, fx)
     got = run_onnx(onnx_path, x, input_format, threads, fx)
+    model = _as_contract(model, variant)
     B, _, H, W = x.shape
     report = {
         "images": int(B),
@@ -163,7 +175,7 @@ def parity_check(
         "passed": True,
         "failures": [],
     }
-    for f in (*FIELDS, LOC_FIELD):
+    for f in (*_field_names(model), LOC_FIELD):
         if f in got and f in ref:
             if got[f].shape != ref[f].shape:
                 report["failures"].append(f"{f}: shape {got[f].shape} vs torch {ref[f].shape}")
@@ -172,7 +184,7 @@ def parity_check(
             report["max_abs"][f] = d
             if not d <= atol_fields:
                 report["failures"].append(f"{f}: max |onnx - torch| = {d:.3g} > {atol_fields:g}")
-    if variant == "hvnet" and "keypoints" in got:
+    if model.output_contract == KEYPOINTS and "keypoints" in got:
         _compare_keypoints(model, got, ref, report, atol_px, check_keypoints, max_near_tie_fraction)
     report["passed"] = not report["failures"]
     if raise_on_fail and not report["passed"]:
@@ -191,7 +203,7 @@ def _compare_keypoints(model, got, ref, report, atol_px, check, max_tie_fraction
     ties = 0
     if far.any():
         with torch.inference_mode():
-            again = hough_voting(*(torch.from_numpy(got[f]) for f in FIELDS), **dict(model.voting))
+            again = model.vote({f: torch.from_numpy(got[f]) for f in _field_names(model)})
         e2 = np.linalg.norm(again["keypoints"].numpy().astype(np.float64) - got["keypoints"], axis=-1)
         explained = far & (e2 <= atol_px)
         ties = int(np.count_nonzero(explained))

@@ -23,15 +23,19 @@ key                 shape               meaning
 ``valid``           (B, K) bool         False: empty mask / no consensus (values finite)
 ==================  ==================  =====================================================
 
-``vote=False`` (or :meth:`forward_train`) skips voting for training speed.  What a
-training loop may rely on, for both assemblies: the class attribute
-``predicts_heatmaps`` (HVNet True, PVNet False); ``forward(image, vote=False)`` → the
-keys above up to ``heatmap_logits`` (the heatmaps only where ``predicts_heatmaps``;
-HVNet's ``heatmaps=False`` runs stage 1 alone); ``forward(image, vote=True)`` adds
-``keypoints``, ``scores``, ``confidence``, ``covariance`` and ``valid``;
-``voting`` (a plain dict of the voting's keyword arguments; PVNet also has them as
-``ransac_params``, a :class:`~hvnet.pose.RansacParams`), ``freeze_stage1``, ``stage1``,
-``num_keypoints``, ``keypoints_3d``, ``hparams``.
+``vote=False`` (or :meth:`forward_train`) skips voting for training speed.  Both
+assemblies are :class:`~hvnet.models.contract.KeypointModel` s (the model contract): HVNet
+outputs keypoints (``output_contract = "keypoints"``: its graph votes; fields ``mask``,
+``vectors``, ``heatmaps``; stages ``joint``, ``stage1`` — stage 1 alone, RANSAC voting in
+validation —, ``confidence``), PVNet a vector field (``"vector_field"``: RANSAC voting outside
+its graph; stages ``joint``, ``stage1``, the same training).  ``forward(image, vote=False,
+stage=…)`` → the keys above up to ``heatmap_logits`` (HVNet's heatmaps not in ``stage1``, nor with
+``heatmaps=False``); ``forward(image, vote=True)`` adds ``keypoints``, ``scores``,
+``confidence``, ``covariance`` and ``valid``; ``voting`` (a plain dict of the voting's keyword
+arguments; PVNet also has them as ``ransac_params``, a :class:`~hvnet.pose.RansacParams`),
+``freeze_stage1``, ``stage1``, ``num_keypoints``, ``keypoints_3d``, ``hparams``.
+``predicts_heatmaps`` (HVNet True, PVNet False) stays for code that asks it; the engine asks the
+contract.
 
 HVNet's confidence net sees the stage-1 output as ``[unit(vectors), mask]`` (2K + 1
 channels; unit vectors because the voting uses only their directions, and
@@ -39,8 +43,8 @@ bounded inputs), plus the stage-1 decoder features when ``confidence_features``.
 RANSAC voting runs without gradient; Hough voting keeps the graph (``mode="soft"``
 is differentiable end to end, for a keypoint loss).
 
-Sharing stage 1 — the fair comparison: ``PVNet.from_stage1(hvnet)`` and
-``HVNet.from_stage1(pvnet)`` build the other assembly around the *same*
+Sharing stage 1 — the fair comparison: ``PVNet.from_stage1(hvnet)`` (the contract's
+``hvnet.as_vector_field_model()``) and ``HVNet.from_stage1(pvnet)`` build the other assembly around the *same*
 stage-1 module (same parameters, not a copy; ``copy=True`` deep-copies), so a
 stage-1 checkpoint serves both.  Stage-wise training: ``freeze_stage1()`` stops
 stage-1 gradients and keeps its BatchNorm in eval mode (the module is shared,
@@ -63,8 +67,10 @@ from torch import nn
 from hvnet.common.checks import as_float_array, check_finite, check_shape
 from hvnet.common.plain import to_plain
 from hvnet.models.confidence import ConfidenceNet
+from hvnet.models.contract import KeypointModel
 from hvnet.models.localizer import Localizer
 from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
+from hvnet.pose.contract import KEYPOINTS, VECTOR_FIELD
 from hvnet.pose.postprocess import RansacParams
 from hvnet.voting import hough_voting, ransac_voting
 
@@ -133,7 +139,19 @@ def _check_image(image) -> None:
         raise ValueError(f"image: expected a tensor of shape (B, 3, H, W), got {shape}")
 
 
-class _Assembly(nn.Module):
+#: The loss terms of stage 1 (vector field + segmentation) and of the confidence net.
+_STAGE1_TERMS = ("vector_field", "segmentation")
+_HEATMAP_TERMS = ("heatmap", "keypoint")
+
+
+def _ransac_votes(out: dict, params: RansacParams | None = None) -> dict:
+    """RANSAC voting on (detached) ``mask`` / ``vectors``, with ``scores`` and ``confidence``: the inlier ratio."""
+    with torch.no_grad():
+        v = ransac_voting(out["mask"].detach().float(), out["vectors"].detach().float(), params)
+    return dict(v, scores=v["inlier_ratio"], confidence=v["inlier_ratio"])
+
+
+class _Assembly(KeypointModel):
     """Stage-1 plumbing shared by HVNet and PVNet."""
 
     def _init_common(self, num_keypoints, backbone, stage1, keypoints_3d, localizer=None) -> None:
@@ -170,6 +188,13 @@ class _Assembly(nn.Module):
         if self._stage1_frozen:
             self.stage1.eval()
         return self
+
+    @property
+    def output_stride(self) -> int:
+        return int(self.stage1.output_stride)
+
+    def _localizer_terms(self) -> tuple[str, ...]:
+        return () if self.localizer is None else ("localizer",)
 
     def forward_stage1(self, image: torch.Tensor) -> dict:
         """Stage 1 only → {seg_logits, mask_prob, vectors, features} (no gradient when frozen)."""
@@ -225,7 +250,11 @@ class HVNet(_Assembly):
     ``forward(image, vote=True)`` → dict (module docstring).
     """
 
-    #: The model has a confidence net and returns ``heatmaps`` (the training loop's one question).
+    output_contract = KEYPOINTS
+    field_names = ("mask", "vectors", "heatmaps")
+    stages = ("joint", "stage1", "confidence")
+    method_name = "hvnet"
+    #: The model has a confidence net and returns ``heatmaps``.
     predicts_heatmaps: bool = True
 
     def __init__(
@@ -280,10 +309,17 @@ class HVNet(_Assembly):
         return torch.cat(parts, dim=1)
 
     def forward(
-        self, image: torch.Tensor, vote: bool = True, heatmaps: bool = True, localize: torch.Tensor | None = None
+        self,
+        image: torch.Tensor,
+        vote: bool = True,
+        heatmaps: bool = True,
+        localize: torch.Tensor | None = None,
+        *,
+        stage: str = "joint",
     ) -> dict:
-        """``heatmaps=False`` (implies no voting): stage 1 only, for stage-1 training.
-        ``localize``: whole frames for the localiser (adds ``loc_logits``; training)."""
+        """``heatmaps=False`` or ``stage="stage1"`` (implies no voting): stage 1 only, for stage-1
+        training.  ``localize``: whole frames for the localiser (adds ``loc_logits``; training)."""
+        heatmaps = heatmaps and self.check_stage(stage) != "stage1"
         s1 = self.forward_stage1(image)
         out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
         self._localize(out, localize)
@@ -302,6 +338,45 @@ class HVNet(_Assembly):
             )
         return out
 
+    # -- the model contract (hvnet.models.contract)
+    def forward_fields(self, image: torch.Tensor) -> dict:
+        """The exported network: ``mask``, ``vectors``, ``heatmaps`` (stage 1 + confidence net)."""
+        s1 = self.stage1(image)
+        heatmaps = self.confidence(self.confidence_input(s1))["heatmaps"]
+        return {"mask": s1["mask_prob"], "vectors": s1["vectors"], "heatmaps": heatmaps}
+
+    def vote(self, out: dict, stage: str = "joint", differentiable: bool = False) -> dict:
+        """The HVNet paper's Hough voting on ``mask``, ``vectors``, ``heatmaps`` (``differentiable``: its
+        soft mode); in ``stage1`` (no heatmaps) RANSAC voting with the default parameters."""
+        if self.check_stage(stage) == "stage1":
+            return _ransac_votes(out)
+        args = dict(self.voting) | ({"mode": "soft"} if differentiable else {})
+        return hough_voting(out["mask"].float(), out["vectors"].float(), out["heatmaps"].float(), **args)
+
+    def voting_name(self, stage: str = "joint") -> str:
+        return "ransac" if self.check_stage(stage) == "stage1" else "hough"
+
+    def loss_terms(self, stage: str, freeze_stage1: bool = False) -> tuple[str, ...]:
+        """``stage1``: vector field + segmentation; ``confidence`` on a frozen stage 1: heatmap +
+        keypoint; otherwise all four (+ ``localizer`` with a localiser)."""
+        if self.check_stage(stage) == "stage1":
+            return _STAGE1_TERMS + self._localizer_terms()
+        if stage == "confidence" and freeze_stage1:
+            return _HEATMAP_TERMS + self._localizer_terms()
+        return _STAGE1_TERMS + _HEATMAP_TERMS + self._localizer_terms()
+
+    def configure_stage(self, stage: str, freeze_stage1: bool = True) -> None:
+        """``stage1``: the confidence net does not train; ``confidence``: stage 1 frozen unless
+        ``freeze_stage1`` is False; ``joint``: everything trains."""
+        self.check_stage(stage)
+        self.freeze_stage1(stage == "confidence" and freeze_stage1)
+        for p in self.confidence.parameters():
+            p.requires_grad_(stage != "stage1")
+
+    def as_vector_field_model(self, voting=None) -> PVNet:
+        """PVNet's RANSAC voting on this stage 1 (shared, not copied): the fair baseline."""
+        return PVNet.from_stage1(self, voting=voting)
+
 
 class PVNet(_Assembly):
     """PVNet (Peng et al., CVPR 2019): vector-field stage + RANSAC voting.
@@ -314,6 +389,10 @@ class PVNet(_Assembly):
     :class:`~hvnet.pose.RansacParams` the voting runs with (defaults filled in).
     """
 
+    output_contract = VECTOR_FIELD
+    field_names = ("mask", "vectors")
+    stages = ("joint", "stage1")
+    method_name = "pvnet"
     #: No confidence net, no ``heatmaps``: stage 1 and RANSAC voting only.
     predicts_heatmaps: bool = False
 
@@ -350,7 +429,11 @@ class PVNet(_Assembly):
             "localizer": self._localizer_hparams(),
         }
 
-    def forward(self, image: torch.Tensor, vote: bool = True, localize: torch.Tensor | None = None) -> dict:
+    def forward(
+        self, image: torch.Tensor, vote: bool = True, localize: torch.Tensor | None = None, *, stage: str = "joint"
+    ) -> dict:
+        """``stage``: any of ``stages`` (the same outputs: PVNet trains stage 1 only)."""
+        self.check_stage(stage)
         s1 = self.forward_stage1(image)
         out = {"seg_logits": s1["seg_logits"], "mask": s1["mask_prob"], "vectors": s1["vectors"]}
         self._localize(out, localize)
@@ -365,6 +448,36 @@ class PVNet(_Assembly):
                 valid=v["valid"],
             )
         return out
+
+    # -- the model contract (hvnet.models.contract)
+    def forward_fields(self, image: torch.Tensor) -> dict:
+        """The exported network: ``mask`` and ``vectors`` (stage 1)."""
+        s1 = self.stage1(image)
+        return {"mask": s1["mask_prob"], "vectors": s1["vectors"]}
+
+    def vote(self, out: dict, stage: str = "joint", differentiable: bool = False) -> dict:
+        """RANSAC voting with ``ransac_params`` (never differentiable: it runs without gradient)."""
+        self.check_stage(stage)
+        return _ransac_votes(out, self.ransac_params)
+
+    def check_stage(self, stage: str) -> str:
+        if stage == "confidence":
+            raise ValueError("stage: 'confidence' needs model=hvnet (PVNet has no confidence net)")
+        return super().check_stage(stage)
+
+    def loss_terms(self, stage: str, freeze_stage1: bool = False) -> tuple[str, ...]:
+        """Vector field + segmentation (+ ``localizer`` with a localiser), in every stage."""
+        self.check_stage(stage)
+        return _STAGE1_TERMS + self._localizer_terms()
+
+    def configure_stage(self, stage: str, freeze_stage1: bool = True) -> None:
+        """Every stage trains stage 1 (and the localiser)."""
+        self.check_stage(stage)
+        self.freeze_stage1(False)
+
+    def as_vector_field_model(self, voting=None) -> PVNet:
+        """Itself (``voting`` None), else a PVNet on the same stage 1 with these RANSAC fields."""
+        return self if voting is None else PVNet.from_stage1(self, voting=voting)
 
 
 def _stage1_of(other: nn.Module, copy: bool):

@@ -7,11 +7,22 @@
   (:class:`RansacParams`), the PnP vocabulary (:class:`PnPSpec`,
   :data:`PNP_VARIANTS`) and the one keypoints → pose policy
   (:func:`keypoints_to_pose`) that ``hvnet eval`` and
-  :class:`hvnet.runtime.PoseEstimator` both call.
+  :class:`hvnet.runtime.PoseEstimator` both call;
+* :mod:`hvnet.pose.contract`: the output contracts of a network (:data:`KEYPOINTS`: the graph
+  votes; :data:`VECTOR_FIELD`: the consumer runs RANSAC voting), which export and the runtime read.
 
 No torch, no hydra (docs/ARCHITECTURE.md §2: this layer sits on geometry).
 """
 
+from hvnet.pose.contract import (
+    KEYPOINTS,
+    LEGACY_NAMES,
+    OUTPUT_CONTRACTS,
+    REQUIRED_OUTPUTS,
+    VECTOR_FIELD,
+    VOTE_OUTPUTS,
+    output_contract,
+)
 from hvnet.pose.object import ObjectInfo
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
@@ -33,6 +44,13 @@ from hvnet.pose.postprocess import (
 )
 
 __all__ = [
+    "KEYPOINTS",
+    "LEGACY_NAMES",
+    "OUTPUT_CONTRACTS",
+    "REQUIRED_OUTPUTS",
+    "VECTOR_FIELD",
+    "VOTE_OUTPUTS",
+    "output_contract",
     "ObjectInfo",
     "COVARIANCE_FLOOR_PX2",
     "DEGENERATE_VARIANCE_PX2",

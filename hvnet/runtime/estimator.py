@@ -11,9 +11,10 @@
    so a 4000×3000 frame costs what one at the training resolution does; the network input
    must then fit ``memory_limit_mb`` (:data:`BYTES_PER_PIXEL` per pixel); it is laid out as
    the graph wants (``(1, 3, h, w)``; uint8, or float32 in [0, 1]);
-2. the graph runs (onnxruntime).  ``variant = "hvnet"``: it holds the Hough voting of
-   the HVNet paper (Information 2022) and returns keypoints, confidences and
-   covariances; ``"pvnet"``: it returns the mask and the vector field and
+2. the graph runs (onnxruntime).  ``variant`` is the file's output contract
+   (:mod:`hvnet.pose.contract`): ``"keypoints"``: the graph votes (HVNet: the Hough voting of
+   the HVNet paper, Information 2022) and returns keypoints, confidences and
+   covariances; ``"vector_field"``: it returns the mask and the vector field and
    :func:`hvnet.runtime.ransac.ransac_voting_np` votes here (the parameters the
    checkpoint was trained with, from the metadata, as a :class:`~hvnet.pose.RansacParams`);
 3. keypoints → pose by :func:`hvnet.pose.keypoints_to_pose`, the policy ``hvnet eval``
@@ -77,6 +78,7 @@ from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
 from hvnet.geometry import project
 from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
+from hvnet.pose.contract import KEYPOINTS, REQUIRED_OUTPUTS, VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
@@ -241,11 +243,7 @@ class PoseEstimator:
         self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
         names = [o.name for o in self.session.get_outputs()]
-        need = (
-            ("keypoints", "confidence", "covariance", "valid", "mask")
-            if self.info.variant == "hvnet"
-            else ("mask", "vectors")
-        )
+        need = REQUIRED_OUTPUTS[self.info.variant]  # by the output contract (hvnet.pose.contract)
         missing = [n for n in need if n not in names]
         if missing:
             raise ValueError(f"model: {self.path} ({self.info.variant}) lacks the outputs {missing} (has {names})")
@@ -380,7 +378,7 @@ class PoseEstimator:
         self.memory_limit_mb = float(memory_limit_mb)
         self.voting = {**self.info.voting, **dict(voting or {})}
         self.ransac_params: RansacParams | None = (
-            RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
+            RansacParams.from_mapping(self.voting) if self.info.variant == VECTOR_FIELD else None
         )
         self.mask_threshold = mask_threshold(self.voting)
         self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
@@ -529,7 +527,7 @@ class PoseEstimator:
         outs = dict(zip(self._outputs, self.session.run(self._outputs, feed), strict=True))
         t2 = time.perf_counter()
         mask = outs["mask"][0, 0]
-        if self.info.variant == "hvnet":
+        if self.info.variant == KEYPOINTS:
             res = {
                 "keypoints": outs["keypoints"][0].astype(np.float64),
                 "confidence": outs["confidence"][0].astype(np.float64),

@@ -9,9 +9,11 @@ key                    value
 =====================  ======================================================================
 ``hvnet_format``       ``"hvnet-onnx"``; ``hvnet_format_version``: :data:`FORMAT_VERSION`
 ``hvnet_version``      the package version that exported it
-``model_name``         ``"HVNet"`` | ``"PVNet"`` (the checkpoint's class)
-``variant``            ``"hvnet"``: the graph votes (Hough, HVNet paper) and outputs keypoints;
-                       ``"pvnet"``: stage 1 only, the runtime runs RANSAC voting in numpy
+``model_name``         the checkpoint's network class (``"HVNet"``, ``"PVNet"``, …), for people
+``variant``            the output contract (:mod:`hvnet.pose.contract`): ``"keypoints"``: the graph
+                       votes (HVNet: Hough, HVNet paper) and outputs keypoints; ``"vector_field"``:
+                       mask + vectors (PVNet, HVNet's stage 1), the runtime runs RANSAC voting in
+                       numpy.  Older files say ``"hvnet"`` / ``"pvnet"``: read as those two
 ``precision``          ``"fp32"`` | ``"int8"`` (QDQ) | ``"fp16"`` (network; voting fp32)
 ``num_keypoints``      K the model was trained with
 ``keypoints_3d``       JSON (K, 3) mm, model frame, centre last
@@ -28,7 +30,7 @@ key                    value
 ``camera_size``        JSON ``[H, W]`` the image size ``camera_K`` belongs to, or ``null`` (older
                        files: :func:`camera_image_size` infers it from ``input_size`` when the
                        training input was the whole frame)
-``voting``             JSON keyword arguments of the voting (PVNet: :class:`~hvnet.pose.RansacParams` fields)
+``voting``             JSON keyword arguments of the voting (a vector field: :class:`~hvnet.pose.RansacParams` fields)
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
@@ -62,6 +64,7 @@ import numpy as np
 
 from hvnet.common.plain import to_plain
 from hvnet.geometry.zoom import check_zoom_entry
+from hvnet.pose.contract import LEGACY_NAMES, OUTPUT_CONTRACTS, output_contract
 from hvnet.pose.object import ObjectInfo
 from hvnet.runtime.session import open_session
 
@@ -116,7 +119,9 @@ _JSON_KEYS = (
     "localizer",
     "track_points_3d",
 )
-VARIANTS = ("hvnet", "pvnet")
+#: The ``variant`` values (:data:`hvnet.pose.OUTPUT_CONTRACTS`; the older names of
+#: :data:`hvnet.pose.LEGACY_NAMES` are read as them).
+VARIANTS = OUTPUT_CONTRACTS
 INPUT_FORMATS = ("uint8", "float32")
 
 
@@ -151,7 +156,7 @@ class ModelInfo:
     """The parsed metadata of an exported model (module docstring)."""
 
     model_name: str
-    variant: str
+    variant: str  # the output contract: "keypoints" | "vector_field" (older files' names mapped)
     precision: str
     keypoints_3d: np.ndarray  # (K, 3) mm
     obj_id: int
@@ -240,8 +245,8 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     k = int(raw["num_keypoints"])
     if kp.ndim != 2 or kp.shape != (k, 3) or not np.all(np.isfinite(kp)):
         raise ValueError(f"{where}: keypoints_3d must be finite ({k}, 3) mm, got shape {kp.shape}")
-    if raw["variant"] not in VARIANTS:
-        raise ValueError(f"{where}: variant {raw['variant']!r} is not one of {VARIANTS}")
+    if raw["variant"] not in (*VARIANTS, *LEGACY_NAMES):
+        raise ValueError(f"{where}: variant {raw['variant']!r} is not one of {VARIANTS} (or {tuple(LEGACY_NAMES)})")
     if raw["input_format"] not in INPUT_FORMATS:
         raise ValueError(f"{where}: input_format {raw['input_format']!r} is not one of {INPUT_FORMATS}")
     norm = raw["normalize"]
@@ -256,7 +261,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     zoom, loc, track = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],
-        variant=raw["variant"],
+        variant=output_contract(raw["variant"]),
         precision=raw["precision"],
         keypoints_3d=kp,
         obj_id=int(raw["obj_id"]),

@@ -79,7 +79,7 @@ def test_metadata_round_trip(hvnet_export, tiny_ckpt):
     ckpt = load_checkpoint(tiny_ckpt)
     info = read_metadata(hvnet_export.path)
     np.testing.assert_array_equal(info.keypoints_3d, np.asarray(ckpt["keypoints_3d"]))
-    assert info.num_keypoints == 9 and info.model_name == "HVNet" and info.variant == "hvnet"
+    assert info.num_keypoints == 9 and info.model_name == "HVNet" and info.variant == "keypoints"
     assert (info.obj_id, info.object_name, info.diameter_mm, info.symmetric) == (1, "docking_ring", 469.0, False)
     assert info.input_size == SIZE and info.input_format == "uint8" and info.precision == "fp32"
     np.testing.assert_allclose(info.mean, ckpt["input"]["normalize"]["mean"])
@@ -113,7 +113,8 @@ def test_a_model_that_differs_fails_the_parity_check(hvnet_export, ring_images):
 
 def test_pvnet_variant_is_stage_1_only(pvnet_export, tiny_ckpt, ring_images):
     info = read_metadata(pvnet_export.path)
-    assert info.variant == "pvnet" and info.model_name == "HVNet" and info.outputs == ("mask", "vectors")
+    assert info.variant == "vector_field" and info.model_name == "HVNet" and info.outputs == ("mask", "vectors")
+    assert info.raw["variant"] == "vector_field"  # the output contract's name (variant=pvnet asked for it)
     assert pvnet_export.parity["passed"] and max(pvnet_export.parity["max_abs"].values()) <= 1e-4
     # its stage 1 equals the HVNet checkpoint's (PVNet.from_stage1 shares it)
     model = build_model(load_checkpoint(tiny_ckpt))

@@ -210,7 +210,7 @@ def test_hvnet_infer_cli(hvnet_export, ring_images, tmp_path, capsys):
     assert rc == (0 if res["status"] == "ok" else 1)
     np.testing.assert_allclose(res["K"], K)
     assert len(res["keypoints"]) == 9 and res["object"]["name"] == "docking_ring"
-    assert res["variant"] == "hvnet" and set(res["timings_ms"]) >= {"network", "pnp", "total"}
+    assert res["variant"] == "keypoints" and set(res["timings_ms"]) >= {"network", "pnp", "total"}
     over = cv2.imread(str(out))
     assert over.shape == (*SIZE, 3) and np.any(over != cv2.imread(str(img_path)))
     # the same as the library call
@@ -277,7 +277,7 @@ def test_onboard_path_runs_with_torch_unimportable(hvnet_export, pvnet_export, r
     assert out["loaded"] == []
     assert out["cli_rc"] in (0, 1) and (tmp_path / "o.png").is_file()
     # same numbers as in this (torch-importing) process
-    for path, variant in ((hvnet_export.path, "hvnet"), (pvnet_export.path, "pvnet")):
+    for path, variant in ((hvnet_export.path, "keypoints"), (pvnet_export.path, "vector_field")):
         here = PoseEstimator(path, threads=1).estimate(img)
         assert out[variant]["status"] == here.status
         np.testing.assert_allclose(out[variant]["keypoints"], here.keypoints, atol=1e-9)
@@ -297,7 +297,7 @@ def test_benchmark_torch_estimator_is_the_runtime_pipeline_in_torch(hvnet_export
             t = TorchEstimator(m, ort_est.info, channels_last=cl).predict(img)
             o = ort_est.predict(img)
             np.testing.assert_allclose(t["mask"], o["mask"], atol=1e-4)
-            if ort_est.info.variant == "hvnet":  # (PVNet: torch vs numpy RANSAC, tied in tests/runtime)
+            if ort_est.info.variant == "keypoints":  # (PVNet: torch vs numpy RANSAC, tied in tests/runtime)
                 np.testing.assert_array_equal(t["valid"], o["valid"])
                 assert np.mean(np.linalg.norm(t["keypoints"] - o["keypoints"], axis=1) <= 0.05) >= 0.8
             assert set(t["timings"]) == {"preprocess", "network", "voting"}

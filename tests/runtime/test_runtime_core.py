@@ -66,6 +66,15 @@ def test_metadata_encode_parse_round_trip():
     np.testing.assert_array_equal(parse_metadata(_props(bbox_3d=box)).object.bbox_3d, box)
 
 
+def test_metadata_variant_is_the_output_contract_and_older_names_still_load():
+    """``variant`` names the output contract; files written with the older network names keep loading."""
+    assert parse_metadata(_props()).variant == "keypoints"  # an older file's "hvnet"
+    assert parse_metadata(_props(variant="pvnet", outputs=["mask", "vectors"])).variant == "vector_field"
+    for contract in ("keypoints", "vector_field"):
+        info = parse_metadata(_props(variant=contract))
+        assert info.variant == contract and info.raw["variant"] == contract
+
+
 @pytest.mark.parametrize(
     "over,match",
     [
