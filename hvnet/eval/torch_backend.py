@@ -29,7 +29,7 @@ import torch
 
 from hvnet.eval.inputs import INPUT_NORMALIZED, input_kind, method_input
 from hvnet.geometry.zoom import Zoom
-from hvnet.pose import ObjectInfo
+from hvnet.pose import KEYPOINTS, ObjectInfo
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.pose.object import track_points_3d
 from hvnet.runtime import LocalizerInfo, ModelInfo, PoseEstimator
@@ -144,7 +144,7 @@ def torch_model_info(
     size = (zoom.size, zoom.size) if zoom is not None else (0, 0)
     return ModelInfo(
         model_name=type(model).__name__,
-        variant="hvnet",  # the keypoint contract: the torch model votes itself
+        variant=KEYPOINTS,  # the keypoint contract: the torch model votes itself (PVNet: torch RANSAC)
         precision="fp32",
         keypoints_3d=kp,
         obj_id=obj.obj_id,

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hvnet.pose.contract import REQUIRED_OUTPUTS
 from hvnet.runtime.metadata import ModelInfo, parse_metadata
 from hvnet.runtime.session import open_session
 from hvnet.runtime.zoom import sigmoid
@@ -48,8 +49,6 @@ __all__ = ["OnnxBackend", "DUMMY_SIDE"]
 #: (docs/BENCHMARKS.md "Zoom-in onboard runtime" measures both).
 DUMMY_SIDE = 2
 _INPUT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)"}
-_KEYPOINT_OUTPUTS = ("keypoints", "confidence", "covariance", "valid", "mask")
-_VECTOR_OUTPUTS = ("mask", "vectors")
 
 
 def _quiet_run():
@@ -75,7 +74,7 @@ class OnnxBackend:
         self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
         names = [o.name for o in self.session.get_outputs()]
-        need = _KEYPOINT_OUTPUTS if self.info.variant == "hvnet" else _VECTOR_OUTPUTS
+        need = REQUIRED_OUTPUTS[self.info.variant]  # by the output contract (hvnet.pose.contract)
         missing = [n for n in need if n not in names]
         if missing:
             raise ValueError(f"model: {self.path} ({self.info.variant}) lacks the outputs {missing} (has {names})")

@@ -16,9 +16,10 @@ of turned passes); the results are those of :meth:`~PoseEstimator.estimate` fram
    so a 4000×3000 frame costs what one at the training resolution does; the network input
    must then fit ``memory_limit_mb`` (:data:`BYTES_PER_PIXEL` per pixel);
 2. the network runs (the backend; an ONNX file: the input laid out as the graph wants,
-   ``(B, 3, h, w)`` uint8 or float32 in [0, 1]).  ``variant = "hvnet"``: it holds the Hough voting of
-   the HVNet paper (Information 2022) and returns keypoints, confidences and
-   covariances; ``"pvnet"``: it returns the mask and the vector field and
+   ``(B, 3, h, w)`` uint8 or float32 in [0, 1]).  ``variant`` is the model's output contract
+   (:mod:`hvnet.pose.contract`): ``"keypoints"``: the network votes (HVNet: the Hough voting of
+   the HVNet paper, Information 2022) and returns keypoints, confidences and
+   covariances; ``"vector_field"``: it returns the mask and the vector field and
    :func:`hvnet.runtime.ransac.ransac_voting_np` votes here (the parameters the
    checkpoint was trained with, from the metadata, as a :class:`~hvnet.pose.RansacParams`);
 3. keypoints → pose by :func:`hvnet.pose.keypoints_to_pose`, the policy ``hvnet eval``
@@ -82,6 +83,7 @@ from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
 from hvnet.geometry import project
 from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
+from hvnet.pose.contract import VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
@@ -326,7 +328,7 @@ class PoseEstimator:
         self.memory_limit_mb = float(memory_limit_mb)
         self.voting = {**self.info.voting, **dict(voting or {})}
         self.ransac_params: RansacParams | None = (
-            RansacParams.from_mapping(self.voting) if self.info.variant == "pvnet" else None
+            RansacParams.from_mapping(self.voting) if self.info.variant == VECTOR_FIELD else None
         )
         self.mask_threshold = mask_threshold(self.voting)
         self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
