@@ -1,8 +1,8 @@
 """Tracking benchmark: per-frame localisation vs the runtime's tracking on a sequence (numbers: docs/BENCHMARKS.md).
 
 An exported zoom-in file runs through :class:`hvnet.runtime.PoseEstimator` on the frames of a BOP split in
-frame order (e.g. ``hvnet synth sequence=true``: the HVNet paper's 40-position approach), whole frames in, no
-ground truth before the metric, in several modes:
+frame order, each scene a stream of its own (e.g. ``hvnet synth sequence=true``: the HVNet paper's 40-position
+approach, one scene per sequence), whole frames in, no ground truth before the metric, in several modes:
 
 * ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame;
 * ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
@@ -12,7 +12,8 @@ ground truth before the metric, in several modes:
   while it has a pose (it feeds on its own errors).
 
 Per mode: ADD(-S) recall as k of n with its 95 % Wilson interval, the box's mean IoU with the ground-truth
-visible-mask box, how many frames ran the localiser, and the median latency.
+visible-mask box, the median keypoint error (px, frames with keypoints), how many frames ran the localiser,
+and the median latency.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from hvnet.common.tables import markdown_table
 from hvnet.data.io.bop import BopReader
 from hvnet.eval.card import wilson_interval
 from hvnet.eval.metrics import ADD_RECALL_FRACTION, add, adds
+from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, box_iou
 from hvnet.runtime import PoseEstimator
 
@@ -59,7 +61,9 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
     reader = BopReader(root, split=split, obj_ids=[oid])
     if len(reader) == 0:
         raise ValueError(f"root: no frames of object {oid} in {root} split {split}")
-    samples = sorted((reader.get_sample(i) for i in range(len(reader))), key=lambda s: s.meta["im_id"])
+    samples = sorted(
+        (reader.get_sample(i) for i in range(len(reader))), key=lambda s: (s.meta["scene_id"], s.meta["im_id"])
+    )
     pts = reader.mesh(oid).vertices
     diameter = float(reader.models_info[oid]["diameter"])
     symmetric = probe.info.symmetric
@@ -67,12 +71,19 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
     for name in modes or MODES:
         settings, tracks = MODES[name]
         est = PoseEstimator(model, threads=threads, **settings)
-        errs, ious, localised, ms = [], [], 0, []
+        errs, ious, kp_errs, localised, ms = [], [], [], 0, []
+        scene = None
         for s in samples:
+            if s.meta["scene_id"] != scene:  # a new sequence: the stream starts over
+                scene = s.meta["scene_id"]
+                est.reset()
             t0 = time.perf_counter()
             r = est.track(s.rgb, s.K) if tracks else est.estimate(s.rgb, s.K)
             ms.append(1e3 * (time.perf_counter() - t0))
             errs.append(_error_mm(r.R, r.t, s, pts, symmetric))
+            if len(r.keypoints):
+                gt_kp = project(probe.info.keypoints_3d, s.K, s.R_m2c, s.t_m2c)
+                kp_errs.append(float(np.linalg.norm(r.keypoints - gt_kp, axis=1).mean()))
             gt = box_from_mask(s.mask)
             ious.append(0.0 if r.box is None or gt is None else box_iou(r.box, gt))
             localised += r.box_source == "localizer"
@@ -87,6 +98,7 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
                 "add_s_recall": k / n,
                 "ci95": [lo, hi],
                 "box_iou_mean": float(np.mean(ious)),
+                "kp_err_px_median": float(np.median(kp_errs)) if kp_errs else None,
                 "localized_frames": int(localised),
                 "latency_ms_median": float(statistics.median(ms)),
             }
@@ -101,11 +113,12 @@ def format_tracking_report(result: dict) -> str:
             r["mode"],
             f"{r['add_s_k']}/{r['n']} = {r['add_s_recall']:.3f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]",
             f"{r['box_iou_mean']:.3f}",
+            "–" if r["kp_err_px_median"] is None else f"{r['kp_err_px_median']:.2f}",
             str(r["localized_frames"]),
             f"{r['latency_ms_median']:.1f}",
         ]
         for r in result["rows"]
     ]
-    head = ["mode", "ADD(-S) k/n [95 %]", "box IoU", "frames localised", "median ms"]
+    head = ["mode", "ADD(-S) k/n [95 %]", "box IoU", "keypoint error (median px)", "frames localised", "median ms"]
     title = f"{result['model']} on {result['dataset']}, {result['frames']} frames in order"
     return f"{title}\n\n{markdown_table(head, rows)}"

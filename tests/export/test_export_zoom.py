@@ -382,3 +382,26 @@ def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_real_lmo_fr
     ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:6]
     source = BopReader(lmo_root, split="test", obj_ids=[1], image_ids=ids)
     _tie_backends(zoom_ckpt, zoom_export.fp32_path, source, pnp="weighted", roll=False)
+
+
+def test_the_tracking_benchmark_runs_each_mode_through_the_runtime(zoom_export, tmp_path):
+    """hvnet.benchmarks.tracking on a tiny two-scene sequence: per frame localises every frame, the tracked modes
+    fewer, each scene starts over; recalls are k of n with an interval that holds them."""
+    from hvnet.benchmarks.tracking import MODES, bench_tracking, format_tracking_report
+    from hvnet.data.synth.smoke import make_smoke_dataset
+
+    root = make_smoke_dataset(tmp_path / "seq", num_images=4, width=SIZE[1], height=SIZE[0], sequence=True)
+    make_smoke_dataset(
+        root, num_images=4, width=SIZE[1], height=SIZE[0], sequence=True, overrides=["append=true", "scene_id=1"]
+    )
+    res = bench_tracking(zoom_export.fp32_path, root)
+    assert res["frames"] == 8 and [r["mode"] for r in res["rows"]] == list(MODES)
+    rows = {r["mode"]: r for r in res["rows"]}
+    assert rows["per frame"]["localized_frames"] == 8
+    for r in res["rows"]:
+        assert r["n"] == 8 and 0 <= r["add_s_k"] <= 8 and r["ci95"][0] <= r["add_s_recall"] <= r["ci95"][1]
+        assert 0.0 <= r["box_iou_mean"] <= 1.0
+    # a tracked stream localises at least once per scene (its first frame), never more often than per frame
+    for mode in ("tracked", "tracked, no interval", "tracked, no doubt"):
+        assert 2 <= rows[mode]["localized_frames"] <= 8
+    assert "| per frame |" in format_tracking_report(res)
