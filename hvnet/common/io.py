@@ -1,12 +1,20 @@
-"""Atomic file writes: a temp file in the target's folder, fsync, then ``os.replace``,
-so a reader (or a crash) never sees a half-written file.  Used for meshes, JSON and
-(later) checkpoints."""
+"""Atomic file writes, output folders, and exclusive locks.
+
+* :func:`atomic_write`: a temp file in the target's folder, fsync, then ``os.replace``, so a
+  reader (or a crash) never sees a half-written file.  Used for meshes, JSON and checkpoints.
+* :func:`make_writable_dir`: an output folder created and tried with a file before any work, so
+  a read-only disk or a folder without permission is one ``ValueError`` naming the setting.
+* :func:`file_lock`: an exclusive ``fcntl.flock`` on a lock file (one writer of a folder at a time).
+"""
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -31,3 +39,67 @@ def atomic_write(path, write: Callable, binary: bool = True) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def make_writable_dir(path, key: str) -> list[Path]:
+    """Create the folder ``path`` (parents too) and check that a file can be created in it.
+
+    Returns the folders this call created, outermost first (a caller failing later removes
+    them).  ``ValueError`` naming ``key``, the folder and the system's reason (a read-only
+    disk, no permission, a full disk) otherwise, with nothing left behind.  The trial file is
+    unnamed (``tempfile.TemporaryFile``) and gone when the call returns."""
+    path = Path(path)
+    missing = [p for p in (path, *path.parents) if not p.exists()][::-1]
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        for p in reversed(missing):
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(
+            f"{key}: cannot write in {path} ({reason}); nothing was written: give a folder on a writable disk"
+        ) from None
+    return missing
+
+
+@contextmanager
+def file_lock(path, *, wait: bool = True, remove: bool = False) -> Iterator[Path]:
+    """Hold an exclusive ``fcntl.flock`` on the file ``path`` (created) while the block runs.
+
+    wait: block until the holder lets go; ``False``: ``BlockingIOError`` (``EWOULDBLOCK``, its
+    ``filename`` the lock file) when another process holds it.  remove: delete the lock file on
+    exit, while still holding it; a process that meanwhile opened the deleted file finds, once
+    it has the lock, that the path no longer names its file and locks the new one instead, so
+    two holders never overlap.  Yields ``path``.  The lock goes with the process: a killed
+    holder leaves at most the file, never a held lock."""
+    path = Path(path)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(fd)
+            raise BlockingIOError(errno.EWOULDBLOCK, "held by another process", str(path)) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder before us removed this file: lock the one the path names now
+    try:
+        yield path
+    finally:
+        try:
+            if remove:
+                path.unlink(missing_ok=True)
+        finally:
+            os.close(fd)  # closing releases the lock

@@ -22,7 +22,6 @@ the sorted ``(scene, im)`` ids, ``data.val.val_every``; and any ``exclude_image_
 
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
 import math
@@ -38,7 +37,7 @@ from tqdm.auto import tqdm
 
 from hvnet.common.checks import check_int
 from hvnet.common.config import load_config, override_value
-from hvnet.common.io import atomic_write
+from hvnet.common.io import atomic_write, file_lock
 from hvnet.data.io.bop import BopReader
 from hvnet.data.io.sources import bop_source, image_keys, parse_image_ids, split_image_ids
 from hvnet.data.synth.config import LIGHTING_PRESETS, SynthConfig
@@ -180,12 +179,8 @@ def _images_that_fit(reader: BopReader) -> int:
 def _locked(cache: Path):
     """An exclusive lock on ``cache/.lock`` (DDP ranks building the same cache wait for the first)."""
     cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / ".lock", "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    with file_lock(cache / ".lock"):
+        yield
 
 
 def _read_manifest(cache: Path) -> dict | None:
