@@ -69,3 +69,53 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def read_only(monkeypatch):
+    """``read_only(folder)``: ``folder`` (created, its contents kept) behaves as on a read-only disk.
+
+    Its permission bits become read-only (0o555, restored after the test); for root, which
+    ignores them, every ``os.mkdir`` and every ``os.open`` for writing below it fails as a
+    read-only filesystem fails (``OSError`` EROFS).  ``pathlib``, ``tempfile`` and
+    :mod:`hvnet.common.io` create folders and files through those two calls, so a write the
+    code tries there fails as it would on the disk."""
+    import errno
+
+    folders: list[Path] = []
+    real_mkdir, real_open = os.mkdir, os.open
+    writing = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+
+    def below(path) -> bool:
+        p = Path(os.fsdecode(path)).absolute()
+        return any(p == f or f in p.parents for f in folders)
+
+    def refuse(path):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), os.fsdecode(path))
+
+    def mkdir(path, *args, **kwargs):
+        if below(path):
+            refuse(path)
+        return real_mkdir(path, *args, **kwargs)
+
+    def open_(path, flags, *args, **kwargs):
+        if flags & writing and below(path):
+            refuse(path)
+        return real_open(path, flags, *args, **kwargs)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    monkeypatch.setattr(os, "open", open_)
+    modes: list[tuple[Path, int]] = []
+
+    def make(folder) -> Path:
+        folder = Path(folder).absolute()
+        folder.mkdir(parents=True, exist_ok=True)
+        for p in [folder, *(q for q in folder.rglob("*") if q.is_dir())]:
+            modes.append((p, p.stat().st_mode))
+            p.chmod(0o555)
+        folders.append(folder)
+        return folder
+
+    yield make
+    for p, mode in reversed(modes):
+        p.chmod(mode)

@@ -3,7 +3,10 @@ output, the default camera scaled to the image size, a fitting depth scale, an i
 dataset is an error; `check-dataset` reports orphaned files."""
 
 import json
+import re
 import shutil
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -11,8 +14,8 @@ import pytest
 
 from hvnet.data.io.bop import BopReader, depth_scale_for
 from hvnet.data.io.check import check_dataset
-from hvnet.data.synth.config import LINEMOD_SIZE, scale_camera, synth_config
-from hvnet.data.synth.output import SYNTH_RECORD
+from hvnet.data.synth.config import LINEMOD_SIZE, SynthConfig, scale_camera, synth_config
+from hvnet.data.synth.output import SYNTH_LOCK, SYNTH_RECORD
 from hvnet.data.synth.scenes import synthesize
 from hvnet.geometry import LINEMOD_K
 
@@ -87,10 +90,10 @@ def test_another_objects_dataset_is_refused_unless_appended_and_then_merged(tmp_
         synthesize(synth_config([f"out_dir={out}", "width=80", "height=48", "append=true", "progress=false"]))
 
 
-def test_a_rerun_replaces_its_own_scene_without_orphans(tmp_path):
+def test_an_overwrite_replaces_its_own_scene_without_orphans(tmp_path):
     out = tmp_path / "d"
     synthesize(cfg(out, n=4))
-    s = synthesize(cfg(out, "seed=1", n=2))
+    s = synthesize(cfg(out, "seed=1", "overwrite=true", n=2))
     assert s["mode"] == "replace"
     assert sorted(p.name for p in (out / SCENE / "rgb").iterdir()) == ["000000.png", "000001.png"]
     assert sorted(map(int, json.loads((out / SCENE / "scene_gt.json").read_text()))) == [0, 1]
@@ -174,3 +177,169 @@ def test_a_dataset_in_which_nothing_is_visible_is_an_error(tmp_path):
     assert not [p for p in out.rglob("*") if p.is_file()]  # nothing kept
     synthesize(cfg(out))  # and the folder is still usable
     assert cv2.imread(str(out / SCENE / "rgb/000000.png")) is not None
+
+
+def test_a_rerun_that_would_change_a_dataset_is_refused_and_the_record_keeps_every_run(tmp_path):
+    """`hvnet synth out_dir=DIR num_images=2 seed=5` on an 8-image dataset replaced its images, exit 0, and the
+    record lost the first run's seed and config: refused now unless overwrite=true or append=true."""
+    out = tmp_path / "d"
+    synthesize(cfg(out, n=8))
+    before = snapshot(out)
+    with pytest.raises(
+        ValueError,
+        match=rf"out_dir: {re.escape(str(out))}: the scene {SCENE} already holds 8 images of the run\(s\) with seed 0 "
+        r"in hvnet_synth.json, which this run would replace; nothing was written: overwrite=true .*append=true",
+    ):
+        synthesize(cfg(out, "seed=5", n=2))
+    assert snapshot(out) == before
+    s = synthesize(cfg(out, n=8))  # the identical rerun: nothing to do
+    assert (s["mode"], s["num_images"], s["im_ids"]) == ("unchanged", 8, (0, 7)) and snapshot(out) == before
+    with pytest.raises(ValueError, match="already holds 8 images"):  # the same seed, another count
+        synthesize(cfg(out, n=7))
+    assert synthesize(cfg(out, "seed=5", "overwrite=true", n=2))["mode"] == "replace"
+    assert synthesize(cfg(out, "seed=6", "append=true", n=1))["im_ids"] == (2, 2)
+    runs = json.loads((out / SYNTH_RECORD).read_text())["runs"]
+    assert [(r["mode"], r["config"]["seed"], r["num_images"], r["first_im_id"]) for r in runs] == [
+        ("new", 0, 8, 0),
+        ("replace", 5, 2, 0),
+        ("append", 6, 1, 2),
+    ]
+    # the replaced images can be rendered again from the record: byte for byte the first run's
+    again = tmp_path / "again"
+    synthesize(SynthConfig.from_mapping({**runs[0]["config"], "out_dir": str(again)}))
+    for rel, data in before.items():
+        if rel.startswith(f"{SCENE}/"):
+            assert (again / rel).read_bytes() == data, rel
+    with pytest.raises(ValueError, match="append, overwrite: give one of them"):
+        cfg(out, "append=true", "overwrite=true")
+
+
+def test_an_identical_rerun_with_another_poses_file_is_not_identical(tmp_path):
+    poses = tmp_path / "poses.json"
+    view = {"R_m2c": np.eye(3).ravel().tolist(), "t_m2c": [0.0, 0.0, 600.0]}
+    poses.write_text(json.dumps([view, view]))
+    out = tmp_path / "d"
+    synthesize(cfg(out, f"poses.file={poses}"))
+    assert synthesize(cfg(out, f"poses.file={poses}"))["mode"] == "unchanged"
+    poses.write_text(json.dumps([view, {**view, "t_m2c": [0.0, 0.0, 700.0]}]))
+    with pytest.raises(ValueError, match="already holds 2 images"):
+        synthesize(cfg(out, f"poses.file={poses}"))
+    run = json.loads((out / SYNTH_RECORD).read_text())["runs"][0]
+    assert len(run["poses_file_sha256"]) == 64
+
+
+_SLOW_WRITER = """
+import pathlib, sys, time
+from hvnet.data.synth import scenes
+from hvnet.data.synth.config import synth_config
+
+render = scenes._render_all
+
+def wait_then_render(job, im_ids):
+    print("rendering", flush=True)
+    go = pathlib.Path(sys.argv[1])
+    while not go.exists():
+        time.sleep(0.05)
+    return render(job, im_ids)
+
+scenes._render_all = wait_then_render
+print(scenes.synthesize(synth_config(sys.argv[2:]))["mode"], flush=True)
+"""
+
+
+def test_a_second_writer_of_a_folder_is_refused_while_the_first_renders(tmp_path):
+    """Two `hvnet synth` runs on one folder both said "a new dataset" and the last one's files won: now the
+    second (here: this process, while another process is rendering) is refused, naming the folder and the lock."""
+    out, go = tmp_path / "d", tmp_path / "go"
+    over = [
+        f"out_dir={out}",
+        "width=64",
+        "height=48",
+        "num_images=2",
+        "progress=false",
+        "workers=1",
+        "distractors.count=[0,0]",
+        "distractors.occluder_prob=0.0",
+    ]
+    first = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_WRITER, str(go), *over], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert first.stdout.readline().strip() == "rendering", first.stderr.read()
+        lock = out / SYNTH_LOCK
+        with pytest.raises(
+            ValueError,
+            match=rf"out_dir: {re.escape(str(out))} is being written by another hvnet synth run "
+            rf"\(it holds the lock {re.escape(str(lock))}\); nothing was written",
+        ):
+            synthesize(cfg(out, "seed=3"))
+        with pytest.raises(ValueError, match="holds the lock"):
+            synthesize(cfg(out, "append=true"))
+        go.touch()
+        assert first.wait(timeout=300) == 0, first.stderr.read()
+        assert first.stdout.read().strip() == "new"
+    finally:
+        go.touch()
+        first.wait(timeout=300)
+    assert not lock.exists() and check_dataset(out) == []
+    gt = json.loads((out / SCENE / "scene_gt.json").read_text())
+    assert sorted(map(int, gt)) == [0, 1]
+    runs = json.loads((out / SYNTH_RECORD).read_text())["runs"]
+    assert [(r["mode"], r["config"]["seed"]) for r in runs] == [("new", 0)]  # the first writer's, alone
+
+
+def test_the_lock_of_a_killed_run_does_not_stop_the_next(tmp_path):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / SYNTH_LOCK).touch()  # a killed run's lock file: nobody holds it
+    staging = out / "train" / ".000000.partial" / "rgb"
+    staging.mkdir(parents=True)
+    (staging / "000000.png").write_bytes(b"half")
+    assert synthesize(cfg(out))["mode"] == "new"
+    assert not (out / SYNTH_LOCK).exists() and not (out / "train" / ".000000.partial").exists()
+    assert check_dataset(out) == []
+
+
+def test_a_failed_run_removes_only_what_it_wrote(tmp_path):
+    """A failed new run removed the whole scene folder (another writer's too): now only its own files go."""
+    poses = [{"R_m2c": np.eye(3).ravel().tolist(), "t_m2c": [9000.0, 0.0, 1000.0]}]  # nothing visible: an error
+    (tmp_path / "poses.json").write_text(json.dumps(poses))
+    invisible = f"poses.file={tmp_path / 'poses.json'}"
+    out = tmp_path / "d"
+    (out / SCENE / "rgb").mkdir(parents=True)  # the scene folder is there already (empty: a new dataset)
+    with pytest.raises(ValueError, match="no object is visible"):
+        synthesize(cfg(out, invisible))
+    assert (out / SCENE / "rgb").is_dir() and not [p for p in out.rglob("*") if p.is_file()]
+    synthesize(cfg(out, n=2))
+    before = snapshot(out)
+    for extra in (["split=test"], ["append=true"], ["scene_id=3", "append=true"]):
+        with pytest.raises(ValueError, match="no object is visible"):
+            synthesize(cfg(out, invisible, *extra))
+        assert snapshot(out) == before, extra
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["camera.json", "hvnet_synth.json", "keypoints_3d.json", "models", "preview.png", "train"]
+    )
+    assert sorted(p.name for p in (out / "train").iterdir()) == ["000000"]
+    new = tmp_path / "new" / "deeper"
+    with pytest.raises(ValueError, match="no object is visible"):
+        synthesize(cfg(new, invisible))
+    assert not (tmp_path / "new").exists()  # the folders it made
+
+
+def test_a_read_only_out_dir_is_refused_before_any_work(tmp_path, read_only):
+    """`hvnet synth out_dir=` on a read-only disk: an OSError traceback; now one ValueError naming the folder."""
+    ro = read_only(tmp_path / "ro")
+    target = ro / "d"
+    with pytest.raises(
+        ValueError, match=rf"out_dir: cannot write in {re.escape(str(target))} \(Read-only file system\)"
+    ):
+        synthesize(cfg(target))
+    assert list(ro.iterdir()) == []
+    ds = tmp_path / "ds"
+    synthesize(cfg(ds))
+    before = snapshot(ds)
+    read_only(ds)
+    for extra in (["append=true"], ["overwrite=true", "seed=2"], ["split=test"]):
+        with pytest.raises(ValueError, match=rf"out_dir: cannot write in {re.escape(str(ds))} \(Read-only"):
+            synthesize(cfg(ds, *extra))
+    assert snapshot(ds) == before

@@ -358,7 +358,8 @@ class SynthConfig:
     ``from_mapping`` accepts one name).  num_images: ignored with ``sequence`` (its
     ``steps``) or a ``poses.file`` (its length).  out_dir: the dataset root (what may
     be there: :mod:`hvnet.data.synth.output`).  append: add the images to the scene of
-    an existing hvnet synth dataset instead of refusing it.  split, scene_id: the scene
+    an existing hvnet synth dataset instead of refusing it.  overwrite: replace the images
+    the scene holds instead of refusing them (not with ``append``).  split, scene_id: the scene
     folder ``{split}/{scene_id:06d}``.  seed: image i draws from ``Generator([seed, i])``.
     workers: processes (0: one per core).  progress: a progress bar.  render_backend:
     ``auto`` | ``egl`` | ``numpy``.  width, height: px.  camera: the intrinsics for that
@@ -375,6 +376,7 @@ class SynthConfig:
     num_images: int
     out_dir: str
     append: bool
+    overwrite: bool
     split: str
     scene_id: int
     seed: int
@@ -401,6 +403,12 @@ class SynthConfig:
         _set(self, "num_images", check_int(self.num_images, "num_images", 1))
         _set(self, "out_dir", _text(self.out_dir, "out_dir"))
         _set(self, "append", _bool(self.append, "append"))
+        _set(self, "overwrite", _bool(self.overwrite, "overwrite"))
+        if self.append and self.overwrite:
+            raise ValueError(
+                "append, overwrite: give one of them (append=true adds images after the scene's, "
+                "overwrite=true replaces them)"
+            )
         _set(self, "split", _text(self.split, "split"))
         _set(self, "scene_id", check_int(self.scene_id, "scene_id", 0))
         _set(self, "seed", check_int(self.seed, "seed", 0))

@@ -61,7 +61,7 @@ from hvnet.data.synth.config import (
     SynthConfig,
 )
 from hvnet.data.synth.objects import PoseObject, box_mesh, load_object, revolve_profile
-from hvnet.data.synth.output import discard_scene, finish_output, plan_output
+from hvnet.data.synth.output import OutputPlan, discard_scene, finish_output, locked_output, open_scene, plan_output
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
 __all__ = [
@@ -555,13 +555,15 @@ def synthesize(config: SynthConfig) -> dict:
 
     config: a :class:`~hvnet.data.synth.config.SynthConfig` (``SynthConfig.from_mapping``
     of ``configs/synth.yaml``'s keys, or :func:`~hvnet.data.synth.config.synth_config`).
-    What ``out_dir`` may hold and what the run does with it (new dataset, the scene
-    replaced, images appended, or a ValueError before anything is written):
+    What ``out_dir`` may hold and what the run does with it (new dataset, a scene added or
+    replaced, images appended, an identical rerun left unchanged, or a ValueError before
+    anything is written), and the lock that keeps a second run out of the folder:
     :mod:`hvnet.data.synth.output`.  A run in which no object is visible in any image is
-    a ValueError (its images are removed).
+    a ValueError; a failed run removes what it wrote, nothing else.
     Summary: ``out_dir``, ``scene_dir``, ``num_images``, ``im_ids`` (first, last),
-    ``mode`` (``new`` | ``replace`` | ``append``), ``objects`` ``{obj_id: name}``,
-    ``preview`` (path), ``visib_fract_mean`` and ``depth_scale`` (the largest used).
+    ``mode`` (``new`` | ``add`` | ``replace`` | ``append`` | ``unchanged``), ``objects``
+    ``{obj_id: name}``, ``preview`` (path), ``visib_fract_mean`` and ``depth_scale`` (the
+    largest used).
     """
     if not isinstance(config, SynthConfig):
         raise TypeError(
@@ -572,32 +574,42 @@ def synthesize(config: SynthConfig) -> dict:
     K = config.camera.matrix()
     loaded = _load_objects(config, K)
     given, seq = _given_poses(config, len(loaded))
-    plan = plan_output(config, loaded)
-    objects = list(zip(plan.obj_ids, loaded, strict=True))
-    im_ids = list(range(plan.first_im_id, plan.first_im_id + (config.num_images if given is None else len(given))))
-    plan.render_dir.mkdir(parents=True, exist_ok=True)
-    job = SynthJob(
-        objects=objects,
-        K=K,
-        width=config.width,
-        height=config.height,
-        scene_dir=str(plan.render_dir),
-        config=config,
-        poses=None if given is None else dict(zip(im_ids, given, strict=True)),
-    )
-    try:
-        camera, gt, gt_info = _render_all(job, im_ids)
-        _check_visible(gt_info, config.out_dir)
-    except BaseException:
-        discard_scene(plan, im_ids, len(objects))
-        raise
-    write_scene_json(plan.render_dir, {**plan.camera, **camera}, {**plan.gt, **gt}, {**plan.gt_info, **gt_info})
-    if seq is not None:
-        write_json_atomic(plan.render_dir / "sequence.json", seq)
-    depth_scale = max(e["depth_scale"] for e in camera.values())
-    finish_output(plan, config, objects, K, depth_scale)
-    preview = _preview(plan.root, plan.scene_dir, objects, K, gt)
+    num_images = config.num_images if given is None else len(given)
+    with locked_output(config.out_dir):
+        plan = plan_output(config, loaded, num_images)
+        objects = list(zip(plan.obj_ids, loaded, strict=True))
+        if plan.mode == "unchanged":
+            return _summary(plan, objects, plan.camera, plan.gt_info, plan.root / "preview.png")
+        im_ids = list(range(plan.first_im_id, plan.first_im_id + num_images))
+        open_scene(plan)
+        job = SynthJob(
+            objects=objects,
+            K=K,
+            width=config.width,
+            height=config.height,
+            scene_dir=str(plan.render_dir),
+            config=config,
+            poses=None if given is None else dict(zip(im_ids, given, strict=True)),
+        )
+        try:
+            camera, gt, gt_info = _render_all(job, im_ids)
+            _check_visible(gt_info, config.out_dir)
+        except BaseException:
+            discard_scene(plan, im_ids, len(objects))
+            raise
+        write_scene_json(plan.render_dir, {**plan.camera, **camera}, {**plan.gt, **gt}, {**plan.gt_info, **gt_info})
+        if seq is not None:
+            write_json_atomic(plan.render_dir / "sequence.json", seq)
+        depth_scale = max(e["depth_scale"] for e in camera.values())
+        finish_output(plan, config, objects, K, depth_scale)
+        preview = _preview(plan.root, plan.scene_dir, objects, K, gt)
+        return _summary(plan, objects, camera, gt_info, preview)
+
+
+def _summary(plan: OutputPlan, objects, camera: dict, gt_info: dict, preview: Path) -> dict:
+    """:func:`synthesize`'s summary of the images ``camera`` / ``gt_info`` (``{im_id: entry}``)."""
     visib = [e["visib_fract"] for v in gt_info.values() for e in v]
+    im_ids = sorted(camera)
     return {
         "out_dir": str(plan.root),
         "scene_dir": str(plan.scene_dir),
@@ -607,5 +619,5 @@ def synthesize(config: SynthConfig) -> dict:
         "objects": {i: o.name for i, o in objects},
         "preview": str(preview),
         "visib_fract_mean": float(np.mean(visib)) if visib else math.nan,
-        "depth_scale": depth_scale,
+        "depth_scale": max(float(e["depth_scale"]) for e in camera.values()),
     }
