@@ -61,3 +61,6 @@ hydra:
   job:
     name: eval
     chdir: false
+  callbacks:
+    output_folder:            # the run folder made and tried before Hydra writes there (read-only: one line, exit 2)
+      _target_: hvnet.apps.hydra_output.OutputFolderCheck

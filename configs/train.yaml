@@ -34,3 +34,6 @@ hydra:
   job:
     name: train
     chdir: false
+  callbacks:
+    output_folder:            # the run folder made and tried before Hydra writes there (read-only: one line, exit 2)
+      _target_: hvnet.apps.hydra_output.OutputFolderCheck

@@ -8,8 +8,11 @@ overrides (and Hydra's own flags such as ``--cfg job`` or ``-m``); their
 configs ship inside the package as ``hvnet.configs`` and are found through
 ``pkg://hvnet.configs``, so they work from a regular (non-editable) install.
 A command refused for its input (a ``ValueError`` naming the argument, a file that is not
-there) prints ``hvnet <command>: <message>`` on stderr and exits with code 2
-(:data:`EXIT_USAGE`); ``HYDRA_FULL_ERROR=1`` shows the full traceback instead.
+there, a run folder that cannot be written) prints ``hvnet <command>: <message>`` on stderr
+and exits with code 2 (:data:`EXIT_USAGE`); ``HYDRA_FULL_ERROR=1`` shows the full traceback
+instead.  Every command's config (``hydra.callbacks.output_folder``) runs the callback
+:class:`hvnet.apps.hydra_output.OutputFolderCheck`: Hydra's run folder checked before Hydra
+writes into it.
 """
 
 from __future__ import annotations
@@ -163,8 +166,12 @@ def run_hydra(command: str, argv: list[str], *, raise_errors: bool = False) -> i
     and returns :data:`EXIT_USAGE`; ``raise_errors=True`` raises it instead (tests).  With
     ``HYDRA_FULL_ERROR=1``, and for any other exception, Hydra reports it as it does (the full
     traceback, or Hydra's shortened one and exit code 1).  Errors in Hydra's own arguments
-    (an unknown config key, a malformed override) are Hydra's one-line messages, exit code 1."""
+    (an unknown config key, a malformed override) are Hydra's one-line messages, exit code 1.
+    A run folder that cannot be written (``hydra.run.dir`` on a read-only disk) is a usage
+    error too, found before Hydra writes anything (:mod:`hvnet.apps.hydra_output`)."""
     import hydra
+
+    from hvnet.apps.hydra_output import OutputFolderRefused
 
     cmd = COMMANDS[command]
     fn = resolve_target(cmd.target)
@@ -188,6 +195,10 @@ def run_hydra(command: str, argv: list[str], *, raise_errors: bool = False) -> i
     sys.argv = [f"hvnet {command}", *argv]
     try:
         _main()
+    except OutputFolderRefused as stop:
+        if not catch:
+            raise stop.args[0] from None
+        failures.append(stop.args[0])
     finally:
         sys.argv = saved
     if failures and raise_errors:

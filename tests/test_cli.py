@@ -88,6 +88,7 @@ def test_every_hydra_config_composes(name):
     cfg = load_config(COMMANDS[name].config, hydra_block=True)
     assert cfg.hydra.job.name == name
     assert callable(resolve_target(COMMANDS[name].target))
+    assert cfg.hydra.callbacks.output_folder._target_ == "hvnet.apps.hydra_output.OutputFolderCheck"
 
 
 def test_bench_data_suite_smoke(tmp_path):
@@ -207,3 +208,66 @@ def test_console_script_usage_error_and_full_error(tmp_path):
     assert "Traceback" not in res.stderr + res.stdout
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=dict(env, HYDRA_FULL_ERROR="1"))
     assert res.returncode == 1 and "Traceback" in res.stderr and "ValueError: out_dir: " in res.stderr
+
+
+def _last_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    return err.strip().splitlines()[-1]
+
+
+def test_a_read_only_run_folder_or_out_dir_is_one_line_and_exit_code_2(tmp_path, capsys, read_only):
+    """A training run folder or `hvnet synth out_dir` on a read-only disk ended in a traceback: now one line naming
+    the folder, exit 2, nothing written (the disk is simulated: the `read_only` fixture of tests/conftest.py)."""
+    ro = read_only(tmp_path / "ro")
+    how = "(Read-only file system); nothing was written: give a folder on a writable disk"
+    smoke = ["debug=smoke", "trainer.progress=false", "logger.enabled=false"]
+    assert main(["train", *smoke, f"hydra.run.dir={ro / 'run'}"]) == 2
+    assert _last_line(capsys) == f"hvnet train: hydra.run.dir: cannot write in {ro / 'run'} {how}"
+    run = tmp_path / "run"
+    assert main(["train", *smoke, f"out_dir={ro / 'out'}", f"hydra.run.dir={run}"]) == 2
+    assert _last_line(capsys) == f"hvnet train: out_dir: cannot write in {ro / 'out'} {how}"
+    assert not (run / "smoke_data").exists()  # refused before any work
+    assert main(["synth", "num_images=1", f"out_dir={ro / 'd'}", f"hydra.run.dir={tmp_path / 'r'}"]) == 2
+    assert _last_line(capsys) == f"hvnet synth: out_dir: cannot write in {ro / 'd'} {how}"
+    assert main(["synth", "-m", "seed=1,2", f"hydra.sweep.dir={ro / 'sweep'}"]) == 2
+    assert _last_line(capsys) == f"hvnet synth: hydra.sweep.dir: cannot write in {ro / 'sweep'} {how}"
+    assert list(ro.iterdir()) == []
+
+
+_HOLD_LOCK = """
+import fcntl, sys
+f = open(sys.argv[1], "w")
+fcntl.flock(f, fcntl.LOCK_EX)
+print("locked", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_a_second_synth_writer_and_a_rerun_that_would_replace_images_are_exit_code_2(tmp_path, capsys):
+    """Another process holds the dataset folder's lock (plain fcntl here): `hvnet synth` on it is one line naming
+    the folder and the lock, exit 2; an 8-image dataset rerun with 2 images and another seed likewise."""
+    out = tmp_path / "d"
+    out.mkdir()
+    lock = out / ".hvnet_synth.lock"
+    args = ["synth", f"out_dir={out}", "width=64", "height=48", "workers=1", "progress=false"]
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(lock)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert main([*args, "num_images=8", f"hydra.run.dir={tmp_path / 'r1'}"]) == 2
+        assert _last_line(capsys) == (
+            f"hvnet synth: out_dir: {out} is being written by another hvnet synth run (it holds the lock {lock}); "
+            "nothing was written: wait for that run to end, or give another out_dir"
+        )
+        assert sorted(p.name for p in out.iterdir()) == [lock.name]
+    finally:
+        holder.communicate("", timeout=60)
+    assert main([*args, "num_images=8", f"hydra.run.dir={tmp_path / 'r2'}"]) == 0
+    assert main([*args, "num_images=2", "seed=5", f"hydra.run.dir={tmp_path / 'r3'}"]) == 2
+    line = _last_line(capsys)
+    assert line.startswith(f"hvnet synth: out_dir: {out}: the scene train/000000 already holds 8 images") and (
+        "overwrite=true" in line
+    )
+    assert len(list((out / "train" / "000000" / "rgb").iterdir())) == 8

@@ -12,7 +12,8 @@ Every setting is checked before any work (:func:`settings_from_config`: nothing 
 read or spawned first): types and ranges of ``stage``, ``seed``, ``trainer``, ``loss``,
 ``logger``, ``data`` (:func:`hvnet.apps.data.data_settings`), ``smoke``, ``optim`` and
 ``sched`` (built once on a probe parameter), ``init_ckpt`` (an existing file) and, for
-``trainer.resume=true``, the checkpoint to resume from.  Each failure names its key
+``trainer.resume=true``, the checkpoint to resume from; then ``out_dir`` is made and tried
+with a file (a read-only disk is a ``ValueError`` naming it).  Each failure names its key
 (``trainer.epochs: expected an integer, got 2.5``).
 """
 
@@ -32,6 +33,7 @@ from omegaconf import OmegaConf
 
 from hvnet.apps.data import build_training_data, data_settings
 from hvnet.common.checks import check_int
+from hvnet.common.io import make_writable_dir
 from hvnet.common.plain import to_plain
 from hvnet.data.spec import DataSettings
 from hvnet.data.synth.smoke import make_smoke_dataset
@@ -242,8 +244,8 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     s = settings_from_config(cfg)
     if s.trainer.resume:
         resume_checkpoint(out_dir)
+    make_writable_dir(out_dir, "out_dir")  # a read-only disk: one line naming the folder, before any work
     device = prepare_process(s.trainer, s.seed, dist_info)
-    out_dir.mkdir(parents=True, exist_ok=True)
     _fill_smoke_root(cfg, out_dir, dist_info)
     data = build_training_data(cfg.data, seed=s.seed, localizer_size=localizer_size(cfg.model))
     if dist_info.is_main:
@@ -322,6 +324,7 @@ def run_train(cfg) -> dict:
         return _under_torchrun(cfg)
     if settings.trainer.resume:
         resume_checkpoint(out_dir)
+    make_writable_dir(out_dir, "out_dir")  # before a rank is started
     devices = settings.trainer.devices
     if devices > 1:
         plain = OmegaConf.to_container(cfg, resolve=True)

@@ -163,6 +163,18 @@ def test_bad_settings_fail_before_ranks_are_spawned(tmp_path):
     assert not out.exists()
 
 
+def test_a_read_only_out_dir_fails_before_any_work(tmp_path, read_only):
+    """A run folder on a read-only disk (simulated: the `read_only` fixture) ended in an OSError traceback once
+    the data were built; now a ValueError naming out_dir before any work, by either entry."""
+    ro = read_only(tmp_path / "ro")
+    want = rf"out_dir: cannot write in {ro / 'run'} \(Read-only file system\); nothing was written"
+    with pytest.raises(ValueError, match=want):
+        train_from_config(_cfg(None, ro / "run"))
+    with pytest.raises(ValueError, match=want):
+        run_train(_cfg(None, ro / "run"))
+    assert list(ro.iterdir()) == []
+
+
 # ----------------------------------------------------------------------------- resume
 
 
