@@ -200,6 +200,7 @@ class _Plan:
     roll_passes: int  # a roll-normalised zoom's most turned passes
     localizer: torch.nn.Module | None  # pass 1 of the torch methods (crop="localizer")
     track: bool
+    crops: bool = False  # input_size: GT-centred crops, whose K's principal point may lie outside them
 
 
 def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
@@ -236,7 +237,8 @@ def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
         )
     if track and mode == CROP_NONE:
         raise ValueError("track: tracking moves a zoom-in model's box; these methods see whole frames (crop=none)")
-    return _Plan(mode, zoom, roll_passes, localizer if mode == CROP_LOCALIZER and croppers else None, bool(track))
+    loc = localizer if mode == CROP_LOCALIZER and croppers else None
+    return _Plan(mode, zoom, roll_passes, loc, bool(track), crops=input_size is not None)
 
 
 # ----------------------------------------------------------------------------- network
@@ -341,12 +343,16 @@ class _Run:
     def pipeline(self, name: str, obj_id: int):
         """Method ``name``'s :class:`hvnet.runtime.PoseEstimator` for object ``obj_id``: an exported file's own,
         or the onboard pipeline on the torch model (:func:`hvnet.eval.torch_backend.torch_pipeline`: the run's
-        zoom and localiser, the first PnP variant steering roll settling and tracking)."""
+        zoom and localiser, the first PnP variant steering roll settling and tracking).  With ``input_size``
+        crops the pipeline takes each crop's K as it is (``check_principal_point`` off: a GT-centred crop keeps
+        the frame's principal point, which may lie outside the crop)."""
         key = (name, obj_id)
         if key not in self.pipes:
             m = self.nets[name]
             if _is_export(m):
                 self.pipes[key] = m.estimator
+                if self.plan.crops:
+                    m.estimator.check_principal_point = False
             else:
                 z = self.plan.zoom
                 self.pipes[key] = torch_pipeline(
@@ -360,6 +366,7 @@ class _Run:
                     pnp=self.variants[0],
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,
+                    check_principal_point=not self.plan.crops,
                 )
         return self.pipes[key]
 

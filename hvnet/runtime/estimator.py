@@ -134,6 +134,12 @@ MAX_FRAME_SIDE = 32767
 SHRINK_ABOVE = 1.25
 
 
+def _centred_side(c: float) -> int:
+    """The image side whose centre is the principal point coordinate ``c``: ``(n − 1) / 2`` (pixel
+    centres) when ``c`` is a half-integer, else ``n / 2``."""
+    return round(2 * c + 1) if c % 1 == 0.5 else round(2 * c)
+
+
 @dataclass
 class PoseResult:
     """One image's result (module docstring).
@@ -274,6 +280,7 @@ class PoseEstimator:
         localizer_threshold: float | None = None,
         localizer_min_pixels: int | None = None,
         roll_passes: int = ROLL_PASSES,
+        check_principal_point: bool = True,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
@@ -297,9 +304,14 @@ class PoseEstimator:
             :func:`hvnet.pose.localize.localize_frame`).
         roll_passes: roll-normalised zoom-in models: at most this many turned passes after the
             first (module docstring; 1: one turned pass).
+        check_principal_point: a given ``K`` must have its principal point inside the image it
+            comes with (a whole frame's camera; :meth:`camera`); False: the images may be crops
+            whose ``K`` keeps the frame's principal point, which can then lie outside the crop
+            (``hvnet eval``'s ground-truth-centred ``input_size`` crops).
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
-        ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``camera_size`` (the stored
+        ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``check_principal_point``,
+        ``camera_size`` (the stored
         camera's image size, :func:`~hvnet.runtime.metadata.camera_image_size`), ``voting`` (the
         metadata's voting arguments with ``voting`` applied) and ``ransac_params`` (PVNet variant;
         None for HVNet, whose graph votes)."""
@@ -313,6 +325,9 @@ class PoseEstimator:
         if not isinstance(downscale, (bool, np.bool_)):
             raise ValueError(f"downscale: expected true or false, got {downscale!r}")
         self.downscale = bool(downscale)
+        if not isinstance(check_principal_point, (bool, np.bool_)):
+            raise ValueError(f"check_principal_point: expected true or false, got {check_principal_point!r}")
+        self.check_principal_point = bool(check_principal_point)
         self.camera_size: tuple[int, int] | None = camera_image_size(self.info)
         limit = memory_limit_mb
         if isinstance(limit, bool) or not (isinstance(limit, (int, float)) and math.isfinite(limit) and limit > 0):
@@ -375,22 +390,51 @@ class PoseEstimator:
             )
         h, w = img.shape[:2]
         lo = self.info.min_size
-        if min(h, w) < lo or max(h, w) > MAX_FRAME_SIDE:
+        if min(h, w) < lo:
             raise ValueError(
-                f"image_rgb: size {h}x{w} is outside what the model takes (each side {lo}…{MAX_FRAME_SIDE} px)"
+                f"image_rgb: image {h}x{w} is smaller than the model's minimum ({lo} px; "
+                f"each side {lo}…{MAX_FRAME_SIDE} px)"
+            )
+        if max(h, w) > MAX_FRAME_SIDE:
+            raise ValueError(
+                f"image_rgb: image {h}x{w} is larger than any frame the model takes (each side "
+                f"{lo}…{MAX_FRAME_SIDE} px); shrink it and scale its K by the same factor"
             )
         return img
 
     def camera(self, K=None, image_size: tuple[int, int] | None = None) -> np.ndarray:
         """``K`` checked (finite, positive focal lengths, last row [0, 0, 1]), or the metadata's camera.
 
-        image_size: (H, W) of the image the camera is for; without ``K`` it must be the stored
-        camera's image size (:attr:`camera_size`) — a frame of another size comes from another
+        image_size: (H, W) of the image the camera is for.  A given ``K`` must have its principal
+        point on the image (``0 ≤ cx ≤ W − 1``, ``0 ≤ cy ≤ H − 1``): a whole frame's camera has it
+        near the centre, so one outside is a camera for another image size (a frame resized
+        without scaling its ``K``), and would give a wrong pose without an error — a
+        ``ValueError`` naming both sizes.  Crops whose ``K`` keeps the frame's principal point
+        (``hvnet eval``'s ground-truth-centred crops) set ``check_principal_point=False``
+        (:meth:`configure`); the check is only on the principal point, so a camera of a larger
+        frame that still holds it is not caught here.  Without ``K`` the image must be of the
+        stored camera's size (:attr:`camera_size`) — a frame of another size comes from another
         camera (or a resized one), so that is a ``ValueError`` that says to pass ``K``.  When
         the stored camera's image size is unknown (older files of crop-trained models), its
         principal point must at least lie inside the image."""
         if K is not None:
-            return check_camera_matrix(K, "K")
+            K = check_camera_matrix(K, "K")
+            if image_size is not None and self.check_principal_point:
+                h, w = (int(v) for v in image_size)
+                cx, cy = float(K[0, 2]), float(K[1, 2])
+                if not (0.0 <= cx <= w - 1 and 0.0 <= cy <= h - 1):
+                    other = (
+                        f": the camera of {_centred_side(cy)}x{_centred_side(cx)} images (principal point at "
+                        "their centre)?"
+                        if cx > 0 and cy > 0
+                        else ""
+                    )
+                    raise ValueError(
+                        f"K: its principal point ({cx:g}, {cy:g}) lies outside this {h}x{w} image{other}; pass "
+                        "the K of the camera that took this image (a resized image: its K scaled by the same "
+                        "factor; crops of a frame: check_principal_point=False)"
+                    )
+            return K
         if self.info.camera_K is None:
             raise ValueError(f"K: {self.path.name} carries no camera matrix; pass K (3, 3) (or --camera K.json)")
         if image_size is not None:

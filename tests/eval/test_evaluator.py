@@ -2,6 +2,7 @@
 the Hydra entry (checkpoints, debug=smoke) and the real LM-O files."""
 
 import csv
+import dataclasses
 import json
 
 import cv2
@@ -13,6 +14,7 @@ from hydra import compose, initialize_config_module
 from hvnet.apps.eval import run_eval
 from hvnet.checkpoint import save_checkpoint
 from hvnet.data.io.bop import BopReader
+from hvnet.data.samples.augment import augment_sample
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.inputs import INPUT_NORMALIZED, INPUT_RGB_UINT8, method_input
 from hvnet.eval.loop import evaluate_models
@@ -136,6 +138,52 @@ def test_crops_keep_the_pose(sequence_root):
     for r in res.records:
         np.testing.assert_allclose(r.t, gt[str(r.im_id)][0]["cam_t_m2c"], atol=1e-2)
         assert r.add_s_err_mm < 1e-2
+
+
+class _OffAxis:
+    """The sequence with the object moved 200 px right of the optical axis: the frames padded on the left,
+    K kept, t shifted to match (``(t_x' − t_x) f / t_z = 200``), so a GT-centred crop's principal point lies
+    far outside it."""
+
+    PAD = 200
+
+    def __init__(self, reader):
+        self.reader = reader
+
+    def __len__(self):
+        return len(self.reader)
+
+    def keypoints_3d(self, obj_id):
+        return self.reader.keypoints_3d(obj_id)
+
+    def get_sample(self, i):
+        s = self.reader.get_sample(i)
+        pad = ((0, 0), (self.PAD, 0))
+        t = s.t_m2c + np.array([self.PAD * s.t_m2c[2] / s.K[0, 0], 0.0, 0.0])
+        mask_full = None if s.mask_full is None else np.pad(s.mask_full, pad)
+        return dataclasses.replace(
+            s, rgb=np.pad(s.rgb, (*pad, (0, 0))), mask=np.pad(s.mask, pad), mask_full=mask_full, t_m2c=t, depth=None
+        )
+
+
+def test_crops_whose_principal_point_lies_outside_them_run_through_the_pipeline(sequence_root):
+    """A GT-centred crop keeps the frame's principal point, which may lie outside the crop: the evaluator's
+    pipeline takes such a crop's K (the runtime refuses it for whole frames), and the pose is the truth."""
+    src = _OffAxis(BopReader(sequence_root, split="test"))
+    crops = [
+        augment_sample(src.get_sample(i), np.random.default_rng(0), None, (64, 64), train=False)[0]
+        for i in range(len(src))
+    ]
+    assert all(c.K[0, 2] < -100 for c in crops)  # the principal point is far left of every crop
+    kp3d = src.keypoints_3d(1)
+    net = ScriptedNet([project(kp3d, c.K, c.R_m2c, c.t_m2c) for c in crops])
+    res = evaluate_models(
+        {"scripted": net}, src, objects=_objects(src.reader), pnp="epnp", progress=False, input_size=(64, 64)
+    )
+    assert not res.skipped and len(res.records) == len(src)
+    for r, c in zip(res.records, crops, strict=True):
+        assert r.success and r.add_s_err_mm < 0.5, r
+        np.testing.assert_allclose(r.t, c.t_m2c, atol=0.5)
 
 
 def test_scripted_errors_are_measured_exactly(sequence_root):

@@ -67,6 +67,41 @@ def test_stored_camera_size_recorded_inferred_or_unknown(tmp_path):
     assert camera_image_size(dataclasses.replace(recorded.info, camera_K=None)) is None  # no camera, no size
 
 
+# ----------------------------------------------------------------------------- item: a given K for another size
+
+
+def test_a_given_K_whose_principal_point_is_off_the_frame_is_refused_naming_both_sizes(est, tmp_path):
+    """A 96x128 frame with the K of a 480x640 camera (the frame resized, its K not): refused, not a wrong pose;
+    in a batch every frame's K is checked; crops of a frame (check_principal_point=False) take such a K."""
+    K_big = scale_camera(K0, 5.0)  # principal point (319.5, 239.5): the camera of 480x640 images
+    with pytest.raises(ValueError, match=r"principal point \(319.5, 239.5\) lies outside this 96x128 image.*480x640"):
+        est.estimate(dot_image(), K_big)
+    with pytest.raises(ValueError, match="lies outside this 96x128 image"):
+        est.estimate_batch([dot_image(), dot_image()], [K0, K_big])
+    edge = K0.copy()
+    edge[0, 2] = 127.5  # the pixel edge of a 128-wide image (the 256-wide camera's centre): off its pixels
+    with pytest.raises(ValueError, match="outside"):
+        est.camera(edge, SIZE)
+    assert est.estimate(dot_image(), K0).status == "ok" and est.camera_size == SIZE  # the stored camera: as before
+    # a crop 300 px right of a frame's principal point: its K has cx = -236.5, the pose is the frame's
+    K_crop, t = K0.copy(), T0 + np.array([300.0 * T0[2] / K0[0, 0], 0.0, 0.0])
+    K_crop[0, 2] -= 300.0
+    crop = dot_image(K=K_crop, t=t)
+    with pytest.raises(ValueError, match=r"principal point \(-236.5, 47.5\) lies outside"):
+        est.estimate(crop, K_crop)
+    crops = PoseEstimator(est.path, threads=1, min_mask_pixels=0, check_principal_point=False)
+    r = crops.estimate(crop, K_crop)
+    assert r.status == "ok" and rotation_error_deg(r.R, R0) < 2.0 and np.linalg.norm(r.t - t) < 0.02 * t[2]
+    with pytest.raises(ValueError, match="check_principal_point"):
+        PoseEstimator(est.path, threads=1, check_principal_point="no")
+
+
+def test_a_too_small_image_says_so_before_any_camera_check(est, tmp_path):
+    for K in (None, K0):
+        with pytest.raises(ValueError, match=r"image 1x1 is smaller than the model's minimum \(16 px"):
+            est.estimate(np.zeros((1, 1, 3), np.uint8), K)
+
+
 # ----------------------------------------------------------------------------- item: huge frames
 
 
