@@ -14,7 +14,8 @@ def atomic_write(path, write: Callable, binary: bool = True) -> None:
     """Call ``write(f)`` on a temp file beside ``path``, then move it over ``path``.
 
     The parent folder must exist (``FileNotFoundError`` otherwise); on any error the
-    temp file is removed and ``path`` is left as it was."""
+    temp file is removed and ``path`` is left as it was (an ``OSError`` without a file name, such
+    as a full disk's, is raised again naming ``path``)."""
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
@@ -27,7 +28,10 @@ def atomic_write(path, write: Callable, binary: bool = True) -> None:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+            # a refused write (a full or read-only disk) says which file it was
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
         raise

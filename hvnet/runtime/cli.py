@@ -8,13 +8,17 @@ One image: prints the pose as JSON on stdout (``status``, ``R_m2c``, ``t_m2c`` m
 confidences, timings; a zoom-in model adds ``box``, the frame box its crop was made of, and
 ``box_source``).  Exit code 0: a pose; 1: no pose (the status says why:
 ``no_object``, ``too_few_keypoints``, ``pnp_failed``); 2: a usage problem — a missing file or
-a directory in its place, an unreadable model / image / camera, an image the model cannot
-take, an ``--out`` extension OpenCV cannot write, an output path that is a directory or whose
-parent is a file — said in one line on stderr, checked before the model runs where it can be;
-3: an unexpected internal error (a traceback, on stderr).
+a directory in its place, an unreadable model / image / camera, a damaged image (one OpenCV
+cannot decode, a truncated JPEG), an image the model cannot take (its size is checked before
+the camera), a camera for another image size, an ``--out`` extension OpenCV cannot write, an
+output path that is a directory or whose parent is a file, an output the disk refuses (full,
+read-only; the message names the file) — said in one line on stderr, checked before the model
+runs where it can be; 3: an unexpected internal error (a traceback, on stderr).  The pose is
+printed before ``--json`` is written, so a refused ``--json`` (exit 2) does not lose it.
 ``--camera``: a JSON file with ``fx, fy, cx, cy`` (BOP ``camera.json``), ``K`` (3×3 or
-9 numbers) or ``cam_K`` (BOP ``scene_camera.json`` entry); without it the camera stored
-in the model is used.
+9 numbers) or ``cam_K`` (BOP ``scene_camera.json`` entry); its principal point must lie on the
+image (one outside is a camera of another image size: refused, naming both sizes).  Without it
+the camera stored in the model is used (for images of that camera's size only).
 
 Streams — ``--images DIR`` (its image files, :data:`IMAGE_EXTENSIONS`, in sorted name order) or
 ``--video FILE`` (any file OpenCV's ``VideoCapture`` reads) — print one JSON object per line per
@@ -23,16 +27,25 @@ name, or the video's frame index), the result's fields as above, ``box`` (null f
 models) and ``tracked``.  ``--track`` follows the object (:meth:`PoseEstimator.track
 <hvnet.runtime.PoseEstimator.track>`: a zoom-in model crops the previous pose's box and runs
 its localiser only when lost).  A stream's exit code: 0 when at least one frame gave a pose, 1
-when none did, 2 for a usage problem — before the first frame, or a frame that cannot be read
-or taken (the lines of the frames before it stay valid; the stream stops there) —, 3 as above.
+when none did, 2 for a usage problem — before the first frame (a video with no frames), or a
+frame that cannot be read or taken (the lines of the frames before it stay valid; the stream
+stops there) —, 3 as above.  Every frame is checked as one ``--image`` is; with ``--camera``
+every frame must also have the first frame's size (one K is for one image size).  A video that
+ends before the frame count its header promises (a truncated file) says so in a warning line on
+stderr.  ``--json``'s lines are written as the frames are done (a disk that refuses one: exit
+2, the file cut back to its whole lines).  ``--overlay-video`` is read back when the stream ends:
+a video that does not hold every frame (OpenCV's writer does not report a full disk) is removed
+and the stream exits 2 saying so.
 A progress bar goes to stderr when stderr is a terminal (never to stdout; ``--no-progress``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -48,6 +61,7 @@ __all__ = [
     "list_images",
     "read_camera",
     "read_image",
+    "jpeg_truncated",
     "check_output_path",
     "EXIT_OK",
     "EXIT_NO_POSE",
@@ -129,14 +143,59 @@ def read_camera(path) -> np.ndarray:
     return check_camera_matrix(K, f"camera {path}")
 
 
+#: The first bytes of the image formats :func:`read_image` names when OpenCV cannot decode a file.
+_SIGNATURES = {b"\x89PNG": "PNG", b"\xff\xd8": "JPEG", b"BM": "BMP", b"II*\x00": "TIFF", b"MM\x00*": "TIFF"}
+#: JPEG markers without a length field (TEM, RST0–7, SOI, EOI).
+_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xDA)])
+
+
+def jpeg_truncated(data: bytes) -> bool:
+    """Whether JPEG bytes stop before the end-of-image marker (``FF D9``) of their image data.
+
+    The header segments are walked by their lengths up to the first start-of-scan (so an EXIF
+    thumbnail's own end marker does not count); in the compressed data that follows, ``FF`` is
+    never followed by ``D9`` except at the end of the image, so its absence means the file was cut
+    short (libjpeg decodes the rest as grey and only warns).  Bytes after the end marker (a phone's
+    appended video, say) are allowed; headers that cannot be walked are left to the decoder."""
+    n, i = len(data), 2
+    while i < n:
+        if data[i] != 0xFF:
+            return False  # not a marker where one must be: malformed, not known to be cut short
+        while i < n and data[i] == 0xFF:  # fill bytes
+            i += 1
+        if i >= n:
+            return True
+        marker = data[i]
+        i += 1
+        if marker == 0xDA:
+            return data.find(b"\xff\xd9", i) < 0
+        if marker in _STANDALONE_MARKERS:
+            continue
+        if i + 2 > n:
+            return True
+        i += int.from_bytes(data[i : i + 2], "big")
+    return True  # the file ends inside its headers
+
+
 def read_image(path) -> np.ndarray:
     """(H, W, 3) uint8 RGB from an image file (a grayscale file is expanded to 3 channels);
-    ValueError / FileNotFoundError / IsADirectoryError naming the file."""
+    ValueError / FileNotFoundError / IsADirectoryError naming the file.  A damaged file is
+    refused, not analysed: one OpenCV cannot decode, and a truncated JPEG
+    (:func:`jpeg_truncated`), which OpenCV would decode with its missing part grey."""
     import cv2
 
     path = _input_file(path, "image")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    data = path.read_bytes()
+    kind = next((name for sig, name in _SIGNATURES.items() if data.startswith(sig)), None)
+    if kind == "JPEG" and jpeg_truncated(data):
+        raise ValueError(
+            f"image: {path} is damaged: its JPEG data stops before the end-of-image marker (a truncated "
+            "file); copy it again or leave it out"
+        )
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
     if bgr is None:
+        if kind is not None:
+            raise ValueError(f"image: {path} is damaged: OpenCV cannot decode this {kind} file (truncated or corrupt)")
         raise ValueError(f"image: {path} cannot be decoded by OpenCV (not an image file?)")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
@@ -250,13 +309,26 @@ def _open_estimator(args):
     )
 
 
+def _frame_camera(est, args, K_given, image) -> np.ndarray:
+    """The camera of one checked frame: ``--camera``'s K (its principal point on the frame, else a
+    ValueError naming the file and both sizes) or the model's stored one (:meth:`PoseEstimator.camera
+    <hvnet.runtime.PoseEstimator.camera>`)."""
+    try:
+        return est.camera(K_given, image.shape[:2])
+    except ValueError as exc:
+        if K_given is None:
+            raise
+        raise ValueError(f"--camera {args.camera}: {exc}") from None
+
+
 def _estimate(args):
     """The model, the camera, the image and the result; usage problems raise (OSError, ValueError)."""
     _check_outputs(args)
     image = read_image(args.image)
     K = read_camera(args.camera) if args.camera is not None else None
     est = _open_estimator(args)
-    K = est.camera(K, image.shape[:2])
+    image = est.check_image(image)  # its size first: a camera cannot help an image the model cannot take
+    K = _frame_camera(est, args, K, image)
     return est, K, image, est.estimate(image, K)
 
 
@@ -267,8 +339,8 @@ def _overlay(est, image, result, K) -> np.ndarray:
     return draw_pose_overlay(image, result, K, info.bbox_3d, info.keypoints_3d)
 
 
-def _write_outputs(args, est, K, image, result, payload: dict) -> str:
-    """The overlay (``--out``) and the JSON file (``--json``); returns the JSON text."""
+def _write_overlay(args, est, K, image, result, payload: dict) -> None:
+    """The overlay image (``--out``)."""
     if args.out is not None:
         import cv2
 
@@ -277,11 +349,22 @@ def _write_outputs(args, est, K, image, result, payload: dict) -> str:
         if not cv2.imwrite(str(args.out), cv2.cvtColor(over, cv2.COLOR_RGB2BGR)):
             raise ValueError(f"--out: cannot write the overlay {args.out}")
         payload["overlay"] = str(args.out)
-    text = json.dumps(payload, indent=2)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    return text
+
+
+def _named(exc: OSError, flag: str, path) -> OSError:
+    """``exc`` (a refused write: a full or read-only disk) as an OSError naming ``flag`` and ``path``."""
+    return OSError(exc.errno, f"{flag}: {exc.strerror or exc}", str(path))
+
+
+def _write_json(path: Path, text: str) -> None:
+    """``--json`` of one image, written atomically (a refused write leaves no file and an earlier one as it was)."""
+    from hvnet.common.io import atomic_write
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
+    except OSError as exc:
+        raise _named(exc, "--json", path) from None
 
 
 def _single(args) -> int:
@@ -301,8 +384,11 @@ def _single(args) -> int:
         "precision": info.precision,
         **result.to_dict(),
     }
-    text = _write_outputs(args, est, K, image, result, payload)
-    print(text)
+    _write_overlay(args, est, K, image, result, payload)
+    text = json.dumps(payload, indent=2)
+    print(text, flush=True)  # the result first: a --json the disk refuses does not lose it
+    if args.json is not None:
+        _write_json(args.json, text)
     return EXIT_OK if result.success else EXIT_NO_POSE
 
 
@@ -329,22 +415,63 @@ def _stream_frames(args):
             while True:
                 ok, bgr = cap.read()
                 if not ok:
-                    return
+                    break
                 yield i, lambda bgr=bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 i += 1
         finally:
             cap.release()
+        if i == 0:
+            raise ValueError(f"--video: no frames in {path} (OpenCV opens it but reads none)")
+        if 0 < i < count:
+            print(
+                f"hvnet infer: warning: --video {path}: the stream ended after frame {i - 1} ({i} frames read), "
+                f"but its header promises {count} frames: the file is truncated or damaged",
+                file=sys.stderr,
+                flush=True,
+            )
 
     return (count if count > 0 else None), frames(), (fps if fps > 0 else IMAGES_FPS)
 
 
+def _count_frames(path: Path) -> int:
+    """The frames OpenCV reads back from a video file (0: none, or it does not open)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    try:
+        while cap.isOpened() and cap.grab():
+            n += 1
+    finally:
+        cap.release()
+    return n
+
+
+def _free_space(path: Path) -> str:
+    """The free space of the disk holding ``path`` (its nearest existing folder), for messages."""
+    import shutil
+
+    folder = next((p for p in (path, *path.parents) if p.is_dir()), Path("."))
+    try:
+        return f"{shutil.disk_usage(folder).free / 2**20:.1f} MB free"
+    except OSError:
+        return "free space unknown"
+
+
 class _OverlaySink:
     """``--overlay-video`` (opened on the first frame, at its size; later frames of another size are
-    resized to it) and ``--overlay-dir`` (one PNG per frame)."""
+    resized to it) and ``--overlay-dir`` (one PNG per frame).
+
+    OpenCV's video writer does not report a refused write (a full disk leaves a file it cannot read
+    back), so the video is written to a temp file beside ``--overlay-video`` and :meth:`close`
+    reads it back: only a file that holds every frame written is moved to the name asked for; else
+    the temp file is removed and :meth:`close` raises ``ValueError`` saying how many frames were
+    lost and the disk's free space (an earlier file of that name is left as it was)."""
 
     def __init__(self, args, fps: float):
         self.video_path, self.dir, self.fps = args.overlay_video, args.overlay_dir, fps
         self.writer = None
+        self.frames = 0
         if self.dir is not None:
             self.dir.mkdir(parents=True, exist_ok=True)
 
@@ -365,17 +492,63 @@ class _OverlaySink:
         if self.writer is None:
             self.size = (bgr.shape[1], bgr.shape[0])
             self.video_path.parent.mkdir(parents=True, exist_ok=True)
+            # the container follows the extension: the temp name keeps it
+            self.tmp = self.video_path.with_name(f".{self.video_path.stem}.writing{self.video_path.suffix}")
             fourcc = cv2.VideoWriter_fourcc(*VIDEO_FOURCC[self.video_path.suffix.lower()])
-            self.writer = cv2.VideoWriter(str(self.video_path), fourcc, self.fps, self.size)
+            self.writer = cv2.VideoWriter(str(self.tmp), fourcc, self.fps, self.size)
             if not self.writer.isOpened():
+                self.writer = None
+                self.tmp.unlink(missing_ok=True)
                 raise ValueError(f"--overlay-video: OpenCV cannot write {self.video_path}")
         if (bgr.shape[1], bgr.shape[0]) != self.size:
             bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
         self.writer.write(bgr)
+        self.frames += 1
 
     def close(self) -> None:
-        if self.writer is not None:
-            self.writer.release()
+        """Finish the video (class docstring): ``--overlay-video`` holds every frame written, or ValueError."""
+        if self.writer is None:
+            return
+        self.writer.release()
+        self.writer = None
+        try:
+            read = _count_frames(self.tmp)
+            if read != self.frames:
+                raise ValueError(
+                    f"--overlay-video: {self.video_path}: only {read} of its {self.frames} frames could be written "
+                    f"and read back ({_free_space(self.video_path)} on its disk: full?); no video was kept"
+                )
+            self.tmp.replace(self.video_path)
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+class _JsonLines:
+    """``--json`` of a stream: each frame's line written as it is done, unbuffered; a write the disk
+    refuses (full, read-only) is an OSError naming the file, which is cut back to its last whole line."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError as exc:
+            raise _named(exc, "--json", path) from None
+        self.size = 0  # bytes of whole lines
+
+    def write(self, line: str) -> None:
+        data = memoryview((line + "\n").encode())
+        try:
+            while data:
+                data = data[os.write(self.fd, data) :]
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self.fd, self.size)
+            raise _named(exc, "--json", self.path) from None
+        self.size += len(line.encode()) + 1
+
+    def close(self) -> None:
+        os.close(self.fd)
 
 
 def _progress(total, disable: bool):
@@ -399,18 +572,25 @@ def _stream(args) -> int:
         count = args.max_frames if count is None else min(count, args.max_frames)
     sink = _OverlaySink(args, fps)
     bar = _progress(count, args.no_progress or not sys.stderr.isatty())
-    lines = None
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        lines = open(args.json, "w")
+    lines = None if args.json is None else _JsonLines(args.json)
     poses = 0
+    first_size = None  # one --camera is for frames of one size
+    done = False
     try:
         for index, (frame_id, load) in enumerate(frames):
             if args.max_frames is not None and index >= args.max_frames:
                 break
             try:
-                image = load()
-                K = est.camera(K_given, image.shape[:2])
+                image = est.check_image(load())  # its size first, then the camera
+                size = image.shape[:2]
+                first_size = size if first_size is None else first_size
+                if K_given is not None and size != first_size:
+                    raise ValueError(
+                        f"--camera {args.camera}: this frame is {size[0]}x{size[1]}, the first was "
+                        f"{first_size[0]}x{first_size[1]}; one camera's K is for one image size (give frames "
+                        "of another size their own --camera, in another run)"
+                    )
+                K = _frame_camera(est, args, K_given, image)
                 result = est.track(image, K) if args.track else est.estimate(image, K)
             except (OSError, ValueError) as exc:
                 raise ValueError(f"frame {index} ({frame_id}): {_message(exc)}") from None
@@ -426,17 +606,24 @@ def _stream(args) -> int:
             )
             print(line, flush=True)
             if lines is not None:
-                lines.write(line + "\n")
+                lines.write(line)
             if sink.active:
                 sink.add(index, frame_id, _overlay(est, image, result, K))
             if bar is not None:
                 bar.update()
+        done = True
     finally:
-        sink.close()
         if lines is not None:
             lines.close()
         if bar is not None:
             bar.close()
+        if done:
+            sink.close()
+        else:  # the stream stopped on an error: keep the overlays of the frames before it, or say why not
+            try:
+                sink.close()
+            except (OSError, ValueError) as exc:
+                print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)
     return EXIT_OK if poses else EXIT_NO_POSE
 
 
