@@ -7,8 +7,10 @@ a torch model).  :meth:`PoseEstimator.estimate_batch` takes several frames at on
 localiser for every frame without a box, one of the keypoint network for every crop (and for each round
 of turned passes); the results are those of :meth:`~PoseEstimator.estimate` frame by frame.
 
-1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side), and
-   ``K`` (none given: the stored training camera, which needs an image of that camera's
+1. the image is checked (``(H, W, 3)`` uint8 RGB, at least ``min_size`` px each side), then
+   ``K`` (a given one must have its principal point on the image, else it is a camera of
+   another image size: a ``ValueError``, unless ``check_principal_point=False`` for crops; none
+   given: the stored training camera, which needs an image of that camera's
    size — any other size is a ``ValueError`` saying to pass ``K``); a frame whose focal
    length exceeds the training camera's by ``s >`` :data:`SHRINK_ABOVE` is shrunk by ``1/s``
    to the model's working resolution (:class:`~hvnet.runtime.scaling.FrameScale`, ``K``
