@@ -394,12 +394,12 @@ class PoseEstimator:
         lo = self.info.min_size
         if min(h, w) < lo:
             raise ValueError(
-                f"image_rgb: image {h}x{w} is smaller than the model's minimum ({lo} px; "
+                f"image_rgb: image size {h}x{w} is smaller than the model's minimum ({lo} px; "
                 f"each side {lo}…{MAX_FRAME_SIDE} px)"
             )
         if max(h, w) > MAX_FRAME_SIDE:
             raise ValueError(
-                f"image_rgb: image {h}x{w} is larger than any frame the model takes (each side "
+                f"image_rgb: image size {h}x{w} is larger than any frame the model takes (each side "
                 f"{lo}…{MAX_FRAME_SIDE} px); shrink it and scale its K by the same factor"
             )
         return img

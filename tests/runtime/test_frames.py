@@ -98,7 +98,7 @@ def test_a_given_K_whose_principal_point_is_off_the_frame_is_refused_naming_both
 
 def test_a_too_small_image_says_so_before_any_camera_check(est, tmp_path):
     for K in (None, K0):
-        with pytest.raises(ValueError, match=r"image 1x1 is smaller than the model's minimum \(16 px"):
+        with pytest.raises(ValueError, match=r"image size 1x1 is smaller than the model's minimum \(16 px"):
             est.estimate(np.zeros((1, 1, 3), np.uint8), K)
 
 

@@ -102,7 +102,7 @@ def test_a_1x1_image_is_too_small_not_a_camera_problem(model, capsys, tmp_path):
     for extra in ([], ["--camera", write_camera(tmp_path / "k.json", K0)]):
         code, out, err = run(capsys, "--model", model, "--image", tiny, *extra)
         assert code == EXIT_USAGE and out == ""
-        assert "image 1x1 is smaller than the model's minimum (16 px" in err and "pass" not in err, err
+        assert "image size 1x1 is smaller than the model's minimum (16 px" in err and "pass" not in err, err
 
 
 # ----------------------------------------------------------------------------- damaged images and videos
