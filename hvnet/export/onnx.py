@@ -49,10 +49,12 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import errno
 import hashlib
 import json
 import logging
 import os
+import shutil
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -734,8 +736,8 @@ def _checked_write(
     tmp_path = path.with_name(f".{path.name}.unchecked")
     _write(proto, tmp_path, entries)
     frames_bchw = None if frames is None else as_batch(frames)
-    ref = torch_reference(src.model, images_bchw, entries["normalize"], variant, frames_bchw)
-    try:
+    try:  # whatever happens (a failed check, a full disk at the final write), the unchecked file goes
+        ref = torch_reference(src.model, images_bchw, entries["normalize"], variant, frames_bchw)
         report = parity_check(
             tmp_path,
             src.model,
@@ -752,15 +754,13 @@ def _checked_write(
             reference=ref,
             frames=frames,
         )
-    except Exception:
+        if frames is not None:
+            report["frame_size"] = list(frames_bchw.shape[2:])
+        report["images_from"] = entries["export"]["images"]
+        entries["parity"] = report
+        _write(proto, path, entries)
+    finally:
         tmp_path.unlink(missing_ok=True)
-        raise
-    if frames is not None:
-        report["frame_size"] = list(frames_bchw.shape[2:])
-    report["images_from"] = entries["export"]["images"]
-    entries["parity"] = report
-    _write(proto, path, entries)
-    tmp_path.unlink(missing_ok=True)
     return report
 
 
@@ -863,11 +863,65 @@ def quiet_exporter_logs(level: int = logging.WARNING):
             lg.setLevel(lvl)
 
 
+#: Errors of a write the disk refuses (full, over quota, read-only, file too large): one line, not a traceback.
+_DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG})
+
+
+def _output_folder(output: Path) -> Path:
+    """The nearest existing folder of ``output``'s parents (where the export's folders and files go)."""
+    return next(p for p in (*output.parents, Path(".")) if p.exists())
+
+
+def _free_mb(folder: Path) -> float:
+    return shutil.disk_usage(folder).free / 2**20
+
+
 def _check_output(output) -> Path:
+    """``output`` as a ``.onnx`` path that can be written: not a directory, no parent that is a file, a
+    folder this process may write in (not read-only); ValueError naming it otherwise — before any work."""
     output = Path(output)
     if output.suffix != ".onnx":
         raise ValueError(f"output: expected a .onnx file name, got {output}")
+    if output.is_dir():
+        raise ValueError(f"output: {output} is a directory; give a .onnx file name")
+    folder = _output_folder(output)
+    if not folder.is_dir():
+        raise ValueError(f"output: {output}: {folder} is a file, not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(
+            f"output: cannot write in {folder} (a read-only disk or folder); choose another output= (or fix its "
+            "permissions)"
+        )
     return output
+
+
+def _check_space(output: Path, model: torch.nn.Module, graph: GraphOptions) -> None:
+    """Enough free space at ``output`` for the export's files at their peak, before the trace: the unchecked
+    graph and the checked one while it is moved in place (about the fp32 weights each), and for int8 the kept
+    fp32 graph beside the int8 one; ValueError naming the folder and both sizes otherwise."""
+    weights = sum(t.numel() * 4 for t in (*model.parameters(), *model.buffers()))
+    need_mb = ((3 if graph.precision == "int8" else 2) * weights + 2**20) / 2**20
+    folder = _output_folder(output)
+    free = _free_mb(folder)
+    if free < need_mb:
+        raise ValueError(
+            f"output: {folder} has {free:.1f} MB free, the export of {output.name} needs about {need_mb:.1f} MB "
+            f"there (the graph is {weights / 2**20:.1f} MB, written twice while it is checked); free space or "
+            "choose another output="
+        )
+
+
+def _disk_error(exc: OSError) -> ValueError:
+    """A write the disk refused as one line: the file, the reason, the free space."""
+    path = Path(exc.filename)
+    try:
+        free = f"{_free_mb(_output_folder(path)):.1f} MB free"
+    except OSError:
+        free = "free space unknown"
+    return ValueError(
+        f"output: cannot write {path}: {exc.strerror} ({free} there); no partial file was left — free space "
+        "or choose another output="
+    )
 
 
 def export_onnx(
@@ -898,6 +952,9 @@ def export_onnx(
     rendered for the parity images when no dataset has images of the object.
     The exporter's own INFO logging is held back meanwhile (:func:`quiet_exporter_logs`); a
     progress bar (``progress``) shows the steps.
+    ``output`` is checked before any work: a ``.onnx`` name, not a directory, in a folder that can be
+    written (not read-only) with free space for the export's files at their peak; a write the disk
+    refuses later (full) is a ``ValueError`` naming the file, and the unchecked graph and temp files go.
     Returns :class:`ExportResult`; raises ``ParityError`` when the check fails.
     """
     graph, parity, int8 = graph or GraphOptions(), parity or ParityOptions(), int8 or Int8Options()
@@ -905,6 +962,7 @@ def export_onnx(
     t0 = time.perf_counter()
     src = _resolve_source(source, graph.variant, describe)
     src = replace(src, model=src.model.float().cpu().eval())
+    _check_space(output, src.model, graph)
     variant = _variant(src.model, graph.variant)
     if src.zoom is not None and not graph.dynamic:
         raise ValueError(
@@ -918,6 +976,10 @@ def export_onnx(
         with quiet_exporter_logs():
             given = (images, boxes, calibration_images, calibration_boxes)
             return _export(src, variant, plan, output, graph, parity, int8, given, mesh, bar, progress, t0)
+    except OSError as exc:
+        if exc.errno in _DISK_ERRNOS and exc.filename is not None:
+            raise _disk_error(exc) from None
+        raise
     finally:
         bar.close()
 
