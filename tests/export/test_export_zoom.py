@@ -354,13 +354,14 @@ def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
     assert sum(a.success and b.success for a, b in fbf) >= 2  # poses were compared, not only failures
     for a, b in fbf:  # pass 1: the same localiser, the same box
         assert (a.box is None) == (b.box is None) and (a.box is None or np.allclose(a.box, b.box, atol=1e-3))
-    tracked = 0
+    compared = 0
     for (pa, pb), (a, b) in zip(pairs["track"], pairs["track"][1:], strict=False):
         if pa.success and pb.success and _same_pose(pa, pb):  # the same previous pose → the same tracked box
-            assert a.crop == b.crop == "track"
+            # (or, where that pose disagrees with its box, the same re-localisation: hvnet.runtime.tracking)
+            assert a.crop == b.crop and a.crop in ("track", "localizer")
             np.testing.assert_allclose(a.box, b.box, atol=1e-2)
-            tracked += 1
-    assert tracked >= 1
+            compared += 1
+    assert compared >= 1
     return res
 
 
