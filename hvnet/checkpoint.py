@@ -251,7 +251,8 @@ def save_checkpoint(
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     torch.save(payload, buf)
-    atomic_write(path, lambda f: f.write(buf.getvalue()))
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data), size=len(data))  # a full disk: NoSpaceError, the old file kept
     return path
 
 

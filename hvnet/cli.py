@@ -8,7 +8,8 @@ overrides (and Hydra's own flags such as ``--cfg job`` or ``-m``); their
 configs ship inside the package as ``hvnet.configs`` and are found through
 ``pkg://hvnet.configs``, so they work from a regular (non-editable) install.
 A command refused for its input (a ``ValueError`` naming the argument, a file that is not
-there) prints ``hvnet <command>: <message>`` on stderr and exits with code 2
+there) or stopped by a full disk (:class:`hvnet.common.io.NoSpaceError`: the file and the free
+space) prints ``hvnet <command>: <message>`` on stderr and exits with code 2
 (:data:`EXIT_USAGE`); ``HYDRA_FULL_ERROR=1`` shows the full traceback instead.
 """
 
@@ -18,6 +19,8 @@ import importlib
 import os
 import sys
 from dataclasses import dataclass
+
+from hvnet.common.io import NoSpaceError
 
 __all__ = [
     "COMMANDS",
@@ -34,8 +37,9 @@ __all__ = [
 CONFIG_PATH = "pkg://hvnet.configs"
 #: Exit code of a command refused for its input (``hvnet infer``'s too).
 EXIT_USAGE = 2
-#: Exceptions a Hydra command raises for bad input: one line on stderr and :data:`EXIT_USAGE`.
-USAGE_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError)
+#: Exceptions a Hydra command raises for bad input (and a full disk, which names its file and the free
+#: space): one line on stderr and :data:`EXIT_USAGE`.
+USAGE_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError, NoSpaceError)
 
 
 @dataclass(frozen=True)

@@ -194,6 +194,30 @@ def test_usage_errors_and_what_hydra_wraps():
     )
 
 
+def test_a_full_disk_is_one_line_naming_the_file_and_the_free_space(tmp_path):
+    """A :class:`hvnet.common.io.NoSpaceError` (a write that found the disk full) is reported like a refused
+    argument: one line, the file and the free space of its folder, exit code 2."""
+    import errno
+
+    from hvnet.cli import USAGE_ERRORS, _usage_error, error_line
+    from hvnet.common.io import NoSpaceError, atomic_write
+
+    target = tmp_path / "metrics.json"
+    target.write_text("{}")
+
+    def full(f):
+        f.write("{")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(NoSpaceError) as info:
+        atomic_write(target, full, binary=False)
+    assert NoSpaceError in USAGE_ERRORS and _usage_error(info.value) is info.value
+    line = error_line("eval", info.value)
+    assert line.startswith(f"hvnet eval: no space left on the device of {tmp_path} (") and line.endswith(f": {target}")
+    assert " MB free" in line and "the earlier file is left as it was" in line and "\n" not in line
+    assert target.read_text() == "{}" and [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
+
+
 def test_console_script_usage_error_and_full_error(tmp_path):
     """The installed script: one line and exit 2; HYDRA_FULL_ERROR=1 shows the whole traceback."""
     import os

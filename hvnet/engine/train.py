@@ -59,7 +59,7 @@ from torch.utils.data import DataLoader, RandomSampler
 
 from hvnet import checkpoint as ckpt_io
 from hvnet.common.checks import check_int
-from hvnet.common.io import atomic_write
+from hvnet.common.io import NoSpaceError, atomic_write
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number
 from hvnet.data.samples.dataset import batch_heatmaps, batch_vector_field, to_rgb_uint8
@@ -635,9 +635,23 @@ def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved:
         metrics={"val": val_metrics, "history": state.history},
     )
     if state.epoch % max(run.trainer.ckpt_every, 1) == 0 or final:
-        ckpt_io.save_checkpoint(run.ckpt_dir / "last.pt", run.model, **payload)
+        _save_checkpoint(run.ckpt_dir / "last.pt", run.model, payload)
     if improved or (final and not (run.ckpt_dir / "best.pt").is_file()):
-        ckpt_io.save_checkpoint(run.ckpt_dir / "best.pt", run.model, **payload)
+        _save_checkpoint(run.ckpt_dir / "best.pt", run.model, payload)
+
+
+def _save_checkpoint(path: Path, model, payload: dict) -> None:
+    """One checkpoint of the run; a full disk ends the run with one line (:class:`NoSpaceError`: the file,
+    the free space, the earlier checkpoint kept) that says how to go on."""
+    try:
+        ckpt_io.save_checkpoint(path, model, **payload)
+    except NoSpaceError as exc:
+        raise NoSpaceError(
+            exc.errno,
+            f"{exc.strerror}; epoch {payload['epoch']} is not saved: trainer.resume=true continues from the "
+            "checkpoint kept",
+            exc.filename,
+        ) from None
 
 
 def _report_epoch(run: _Run, state: TrainState, epoch_bar, record: dict, val_metrics: dict, validated: bool) -> None:

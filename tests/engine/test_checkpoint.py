@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import pickle
+import re
+import shutil
 
 import numpy as np
 import pytest
@@ -17,6 +21,7 @@ from hvnet.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from hvnet.common.io import NoSpaceError
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import ObjectInfo
 
@@ -159,3 +164,58 @@ def test_camera_size_is_stored_and_older_checkpoints_load_without_it(tmp_path):
     torch.save(old, tmp_path / "old.pt")
     c = load_checkpoint(tmp_path / "old.pt")
     assert "camera_size" not in c and isinstance(build_model(c), HVNet)
+
+
+class _FullDisk:
+    """``os.fdopen`` of a disk with ``room`` bytes left: the file takes that much, then fails as a full disk
+    does (``OSError(ENOSPC)``)."""
+
+    def __init__(self, real, room: int):
+        self.real, self.room = real, room
+
+    def __call__(self, fd, mode="r", *args, **kwargs):
+        f = self.real(fd, mode, *args, **kwargs)
+        room = self.room
+        real_write = f.write
+
+        def write(data):
+            nonlocal room
+            if len(data) > room:
+                real_write(data[:room])
+                room = 0
+                raise OSError(errno.ENOSPC, "No space left on device")
+            room -= len(data)
+            return real_write(data)
+
+        f.write = write
+        return f
+
+
+def test_a_full_disk_at_a_checkpoint_write_names_the_file_and_the_free_space_and_keeps_the_old_one(
+    tmp_path, monkeypatch
+):
+    import hvnet.common.io as hio
+    from hvnet.cli import error_line
+
+    m = tiny_hvnet()
+    path = save_checkpoint(tmp_path / "ckpts" / "last.pt", m, obj=obj_of(m), input_size=(64, 64), epoch=1)
+    before = path.read_bytes()
+    monkeypatch.setattr(hio.os, "fdopen", _FullDisk(os.fdopen, room=4096))
+    with pytest.raises(NoSpaceError) as info:
+        save_checkpoint(path, m, obj=obj_of(m), input_size=(64, 64), epoch=2)
+    monkeypatch.undo()
+    exc = info.value
+    assert isinstance(exc, OSError) and exc.errno == errno.ENOSPC and exc.filename == str(path)
+    line = error_line("train", exc)
+    assert "\n" not in line and line.endswith(f": {path}") and "the earlier file is left as it was" in line
+    free_mb = float(re.search(r"([\d.]+) MB free", line).group(1))
+    assert free_mb == pytest.approx(shutil.disk_usage(path.parent).free / 1e6, rel=0.05, abs=5.0)
+    needed_mb = float(re.search(r"([\d.]+) MB needed", line).group(1))
+    assert needed_mb == pytest.approx(len(before) / 1e6, rel=0.05)  # the same network: the same size
+    assert path.read_bytes() == before and load_checkpoint(path)["epoch"] == 1  # the previous checkpoint intact
+    assert [p.name for p in path.parent.iterdir()] == ["last.pt"]  # no temp file left
+    # a first write on a full disk: nothing there, nothing left behind
+    monkeypatch.setattr(hio.os, "fdopen", _FullDisk(os.fdopen, room=0))
+    with pytest.raises(NoSpaceError, match="nothing was written"):
+        save_checkpoint(tmp_path / "ckpts" / "best.pt", m, obj=obj_of(m), input_size=(64, 64))
+    assert [p.name for p in path.parent.iterdir()] == ["last.pt"]
