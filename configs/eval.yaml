@@ -19,6 +19,9 @@ ckpt: null                 # an HVNet checkpoint (→ methods hvnet + pvnet) or 
 pvnet_ckpt: null           # a separately trained PVNet checkpoint (→ method pvnet_own)
 onnx: []                   # `hvnet export` files, each a method "onnx_<stem>" (the onboard runtime: fp32 vs int8)
 oracle: false              # also evaluate the ground-truth keypoints through the same PnP (method "oracle")
+allow_object_mismatch: false  # true: evaluate a checkpoint (or export) whose object diameter is not the dataset's
+                           #   object's (another object under the same obj id): refused otherwise; metrics.json's
+                           #   "object_mismatch" and eval_info.json record it
 data:                      # what evaluation changes in the data group (root, scenes, image_ids, split_file, mask_source: as there)
   type: null               # bop | linemod: names the source instead of the group's _target_ (or choose data=linemod)
   obj_name: null           # linemod: the object folder (e.g. cat)

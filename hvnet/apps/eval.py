@@ -4,7 +4,9 @@
 methods (:func:`hvnet.eval.methods.load_eval_models`), builds the sample source
 (:func:`hvnet.data.spec.source_from_spec`) and the object the metrics measure with
 (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` points when the BOP dataset
-has them, ``eval.diameters``), runs :func:`hvnet.eval.loop.evaluate_models`
+has them, ``eval.diameters``; a checkpoint of another object — its diameter not the dataset's — is
+refused unless ``allow_object_mismatch=true``, which metrics.json and eval_info.json then record),
+runs :func:`hvnet.eval.loop.evaluate_models`
 and writes the run directory (:func:`hvnet.eval.report.write_reports`).  A zoom-in checkpoint
 is evaluated on whole frames through its two passes (``crop``: ``auto`` = its localiser;
 ``gt`` = the oracle-localisation ablation), ``track=true`` adds the tracking pass
@@ -134,12 +136,59 @@ def _source_spec(data: dict) -> dict:
     return spec
 
 
+#: The most the object diameter a model describes may differ from the dataset's (a fraction of the
+#: dataset's) and still be the same object: the BOP datasets' ``models/`` and ``models_eval/`` meshes
+#: of one object agree far closer than this, another object differs by far more.
+OBJECT_DIAMETER_TOLERANCE = 0.01
+
+
+def _object_mismatch(
+    described: ObjectInfo, mm: MetricModel, obj_id: int, described_by: str, allow: bool
+) -> dict | None:
+    """None when the model's object is the dataset's (same diameter within
+    :data:`OBJECT_DIAMETER_TOLERANCE`); else ``ValueError`` naming both diameters, unless ``allow``
+    (``allow_object_mismatch=true``): then the mismatch as metrics.json and eval_info.json record it."""
+    model_d, data_d = float(described.diameter_mm), float(mm.dataset_diameter_mm)
+    if abs(model_d - data_d) <= OBJECT_DIAMETER_TOLERANCE * data_d:
+        return None
+    if not allow:
+        raise ValueError(
+            f"data: {described_by} describes object {described.obj_id} ({described.name!r}) {model_d:.1f} mm across, "
+            f"the dataset's object {obj_id} is {data_d:.1f} mm across: another object, whose keypoints and metrics "
+            "would not fit; evaluate on that object's data (data.root, data.obj_id), or pass "
+            "allow_object_mismatch=true to evaluate anyway (recorded in metrics.json and eval_info.json)"
+        )
+    log.warning(
+        "eval: allow_object_mismatch=true: %s describes an object %.1f mm across, the dataset's object %d is "
+        "%.1f mm across (recorded in metrics.json)",
+        described_by,
+        model_d,
+        obj_id,
+        data_d,
+    )
+    return {
+        "allowed_by": "allow_object_mismatch=true",
+        "described_by": described_by,
+        "model_object": {"obj_id": described.obj_id, "name": described.name, "diameter_mm": model_d},
+        "dataset_object": {"obj_id": int(obj_id), "diameter_mm": data_d},
+    }
+
+
 def _eval_object(
-    source, obj_id: int, described: ObjectInfo | None, max_points: int | None, diameters: str
-) -> tuple[ObjectInfo, MetricModel]:
-    """The evaluated object and where its metric points and diameter come from
+    source,
+    obj_id: int,
+    described: ObjectInfo | None,
+    max_points: int | None,
+    diameters: str,
+    *,
+    described_by: str = "the checkpoint",
+    allow_mismatch: bool = False,
+) -> tuple[ObjectInfo, MetricModel, dict | None]:
+    """The evaluated object, where its metric points and diameter come from
     (:func:`hvnet.eval.metric_objects.metric_object`: ``models_eval/`` when the BOP dataset has it;
-    ``eval.diameters``); name and keypoints from the checkpoint (or exported file) when there is one."""
+    ``eval.diameters``) and the object mismatch allowed (None: none); name and keypoints from the
+    checkpoint (or exported file) when there is one, which must describe the dataset's object
+    (:func:`_object_mismatch`)."""
     info, mm = metric_object(
         source,
         obj_id,
@@ -148,15 +197,19 @@ def _eval_object(
         max_points=max_points,
     )
     if described is None:
-        return info, mm
-    if abs(described.diameter_mm - mm.dataset_diameter_mm) > 0.01 * mm.dataset_diameter_mm:
-        log.warning(
-            "eval: the checkpoint's object diameter %.1f mm differs from the dataset's %.1f mm (obj %d)",
-            described.diameter_mm,
-            mm.dataset_diameter_mm,
-            obj_id,
-        )
-    return dataclasses.replace(info, name=described.name), mm
+        return info, mm, None
+    mismatch = _object_mismatch(described, mm, obj_id, described_by, allow_mismatch)
+    return dataclasses.replace(info, name=described.name), mm, mismatch
+
+
+def _described_by(c: dict, ckpt) -> str:
+    """Which file describes the evaluated object (the methods' primary checkpoint, else the first export)."""
+    if ckpt:
+        return f"the checkpoint {ckpt}"
+    if c["pvnet_ckpt"]:
+        return f"the checkpoint {c['pvnet_ckpt']}"
+    onnx = [c["onnx"]] if isinstance(c["onnx"], str) else list(c["onnx"] or ())
+    return f"the exported file {onnx[0]}" if onnx else "the model"
 
 
 def _spread_indices(n: int, max_images: int | None) -> list[int] | None:
@@ -184,6 +237,9 @@ def run_eval(cfg) -> dict:
     Returns ``{"metrics": metrics.json's dict, "paths": {name: Path}, "out_dir": Path, "result": EvalResult}``.
     """
     c = to_plain(cfg)
+    allow_mismatch = c["allow_object_mismatch"]
+    if not isinstance(allow_mismatch, bool):
+        raise ValueError(f"allow_object_mismatch: expected true or false, got {allow_mismatch!r}")
     out_dir = _out_dir(c)
     out_dir.mkdir(parents=True, exist_ok=True)
     if c["threads"]:
@@ -208,7 +264,15 @@ def run_eval(cfg) -> dict:
     if len(source) == 0:
         raise ValueError(f"data: no samples of object {data['obj_id']} in {data['root']} split {data['split']}")
     obj_id = int(data["obj_id"])
-    obj, metric_model = _eval_object(source, obj_id, methods.obj, c["model_points_max"], str(c["eval"]["diameters"]))
+    obj, metric_model, mismatch = _eval_object(
+        source,
+        obj_id,
+        methods.obj,
+        c["model_points_max"],
+        str(c["eval"]["diameters"]),
+        described_by=_described_by(c, ckpt),
+        allow_mismatch=allow_mismatch,
+    )
     input_size = c["input_size"]
     zoom = methods.zoom
     if zoom is not None and not bool(c.get("roll_pass", True)):  # the one-pass ablation of roll normalisation
@@ -239,6 +303,8 @@ def run_eval(cfg) -> dict:
         obj_id=obj_id,
         data=data,
         metric_model={obj_id: metric_model.to_dict()},
+        allow_object_mismatch=allow_mismatch,
+        object_mismatch=mismatch,
     )
     paths = write_reports(result, out_dir)
     print(metrics_markdown(result))

@@ -154,7 +154,9 @@ def _one_or_each(values: dict):
 
 def metric_conventions(result: EvalResult) -> dict:
     """metrics.json's ``"model_points"`` (folder, count per object) and ``"diameters"`` (source,
-    values per object, mm) of ``result`` (:mod:`hvnet.eval.metric_objects`)."""
+    values per object, mm) of ``result`` (:mod:`hvnet.eval.metric_objects`); ``"object_mismatch"`` when
+    ``result.info`` has one (``hvnet eval allow_object_mismatch=true``: the model's object is not the
+    dataset's)."""
     mms = _metric_models(result)
     points = {
         "folder": _one_or_each({o: m["points_folder"] for o, m in mms.items()}),
@@ -169,7 +171,10 @@ def metric_conventions(result: EvalResult) -> dict:
         "values": {o: m["diameter_mm"] for o, m in mms.items()},
         "dataset_values": {o: m["dataset_diameter_mm"] for o, m in mms.items()},
     }
-    return {"model_points": points, "diameters": diameters}
+    out = {"model_points": points, "diameters": diameters}
+    if result.info.get("object_mismatch"):  # hvnet eval allow_object_mismatch=true: the model describes another object
+        out["object_mismatch"] = result.info["object_mismatch"]
+    return out
 
 
 def _crop_mode(result: EvalResult) -> str:
@@ -317,8 +322,17 @@ def _conventions_line(result: EvalResult) -> str:
     pts, dia = c["model_points"], c["diameters"]
     objs = ", ".join(f"obj {o}: {pts['count'][o]} points, d = {dia['values'][o]:.3f} mm" for o in sorted(pts["count"]))
     if pts["folder"] == "caller" and dia["source"] == "caller":
-        return f"Model points and diameters: the objects given to the evaluator ({objs})."
-    return f"Model points: `{pts['folder']}`; diameters: `{dia['source']}` ({objs})."
+        line = f"Model points and diameters: the objects given to the evaluator ({objs})."
+    else:
+        line = f"Model points: `{pts['folder']}`; diameters: `{dia['source']}` ({objs})."
+    mis = c.get("object_mismatch")
+    if mis:
+        line += (
+            f" **Another object** (`{mis['allowed_by']}`): {mis['described_by']} describes one "
+            f"{mis['model_object']['diameter_mm']:.1f} mm across, the dataset's is "
+            f"{mis['dataset_object']['diameter_mm']:.1f} mm."
+        )
+    return line
 
 
 def _empty_cells(result: EvalResult) -> list[str]:

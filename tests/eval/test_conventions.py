@@ -453,3 +453,61 @@ def test_written_bop19_names_of_a_bop_folder_with_separators(sequence_root, tmp_
     assert "_" in sequence_root.name  # "ring_seq0": an underscore that must not end the method part
     method, dataset, split = _bop_toolkit_parse(name)
     assert (method, split) == ("oracle", "test") and dataset == "".join(c for c in sequence_root.name if c.isalnum())
+
+
+# ----------------------------------------------------------------------------- another object, same obj id
+
+
+def _models_info_diameter(root: Path, obj_id: int = 1) -> float:
+    """The object's diameter as the dataset's models_info.json says, read here without hvnet."""
+    return float(json.loads((root / "models" / "models_info.json").read_text())[str(obj_id)]["diameter"])
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_another_object_is_refused_unless_allowed_and_then_recorded(tmp_path, capsys):
+    """A docking-ring checkpoint on a shore-plug dataset (both obj 1): `hvnet eval` exits 2 naming both
+    diameters; ``allow_object_mismatch=true`` evaluates and metrics.json / eval_info.json / metrics.md say so."""
+    from hvnet.apps.eval import smoke_checkpoint
+    from hvnet.cli import main
+
+    ring_ckpt, ring_root = smoke_checkpoint(
+        tmp_path / "ring",
+        object="docking_ring",
+        num_images=1,
+        width=96,
+        height=64,
+        seed=0,
+        stage1={"fc_dim": 16, "decoder_channels": [8, 8, 8, 8]},
+        confidence_channels=[4, 4, 4, 4],
+    )
+    plug_root = make_smoke_dataset(tmp_path / "plug", "shore_plug", num_images=2, width=96, height=64)
+    ring_d, plug_d = _models_info_diameter(ring_root), _models_info_diameter(plug_root)
+    assert abs(ring_d - plug_d) > 0.5 * plug_d  # truly two objects
+    args = [f"ckpt={ring_ckpt}", f"data.root={plug_root}", "progress=false", "num_overlays=0", "pnp=[epnp]"]
+    with pytest.raises(ValueError, match="allow_object_mismatch=true") as info:
+        run_eval(load_config("eval", [*args, f"out_dir={tmp_path / 'refused'}"]))
+    assert f"{ring_d:.1f} mm" in str(info.value) and f"{plug_d:.1f} mm" in str(info.value)
+    assert not (tmp_path / "refused" / "metrics.json").exists()
+    rc = main(["eval", *args, f"out_dir={tmp_path / 'cli'}", f"hydra.run.dir={tmp_path / 'h'}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("hvnet eval: data: ") and f"{plug_d:.1f} mm" in err[0]
+    with pytest.raises(ValueError, match="allow_object_mismatch: expected true or false"):
+        run_eval(load_config("eval", [*args, "allow_object_mismatch=yes", f"out_dir={tmp_path / 'bad'}"]))
+    # allowed: evaluated, and every report says which object the model describes
+    out = tmp_path / "allowed"
+    res = run_eval(load_config("eval", [*args, "allow_object_mismatch=true", f"out_dir={out}"]))
+    m = _strict_load((out / "metrics.json").read_text())
+    for method in ("hvnet", "pvnet"):
+        mis = m[method]["object_mismatch"]
+        assert mis["allowed_by"] == "allow_object_mismatch=true" and str(ring_ckpt) in mis["described_by"]
+        assert mis["model_object"]["diameter_mm"] == pytest.approx(ring_d)
+        assert mis["dataset_object"] == {"obj_id": 1, "diameter_mm": pytest.approx(plug_d)}
+    assert res["metrics"]["hvnet"]["num_instances"] == 2
+    info_json = _strict_load((out / "eval_info.json").read_text())
+    assert info_json["allow_object_mismatch"] is True and info_json["object_mismatch"] == m["hvnet"]["object_mismatch"]
+    assert "**Another object** (`allow_object_mismatch=true`)" in (out / "metrics.md").read_text()
+    # the checkpoint on its own object's data: nothing to allow, nothing recorded
+    own = tmp_path / "own"
+    run_eval(load_config("eval", [*args[:1], f"data.root={ring_root}", *args[2:], f"out_dir={own}"]))
+    assert "object_mismatch" not in _strict_load((own / "metrics.json").read_text())["hvnet"]
+    assert _strict_load((own / "eval_info.json").read_text())["object_mismatch"] is None
