@@ -145,8 +145,8 @@ def _call(cmd: list[str]) -> float:
 def train_detector(out: Path) -> Path:
     """Render the shore plug in the beacon's camera, lights and backgrounds at the experiments'
     poses (hvnet.baselines.lv.detector.detector_training_poses) and train a localiser on it
-    (8 minutes on 128-px crops, then 8 resumed minutes on 64-px crops); returns the best checkpoint
-    (best val/loc_box_recall)."""
+    (8 minutes on 128-px crops, then 8 minutes on 64-px crops: a second run from the first one's weights,
+    since a resume keeps the crop size); returns the second run's best checkpoint (best val/loc_box_recall)."""
     from hvnet.baselines.lv.detector import detector_training_poses
 
     out.mkdir(parents=True, exist_ok=True)
@@ -178,9 +178,12 @@ def train_detector(out: Path) -> Path:
     run_dir = out / "train"
     train = ["hvnet", "train", f"data.root={override_value(data)}", "data.obj_id=1", *DETECTOR_TRAIN]
     _call([*train, f"hydra.run.dir={override_value(run_dir)}"])
-    # 8 more minutes on 64-px crops (stage 1 four times cheaper; the localiser sees whole frames either way).
-    _call([*train, "trainer.resume=true", "data.zoom.size=64", f"hydra.run.dir={override_value(run_dir)}"])
-    return run_dir / "checkpoints" / "best.pt"
+    # 8 more minutes on 64-px crops (stage 1 four times cheaper; the localiser sees whole frames either way),
+    # starting from the first run's weights: a new run, since trainer.resume=true refuses another crop size.
+    small = out / "train_64"
+    first = override_value(run_dir / "checkpoints" / "last.pt")
+    _call([*train, f"init_ckpt={first}", "data.zoom.size=64", f"hydra.run.dir={override_value(small)}"])
+    return small / "checkpoints" / "best.pt"
 
 
 def side_by_side(gt: dict, loc: dict) -> str:

@@ -10,9 +10,13 @@ dataset into the run dir first (:func:`hvnet.data.synth.smoke.make_smoke_dataset
 
 Every setting is checked before any work (:func:`settings_from_config`: nothing is rendered,
 read or spawned first): types and ranges of ``stage``, ``seed``, ``trainer``, ``loss``,
-``logger``, ``data`` (:func:`hvnet.apps.data.data_settings`), ``smoke``, ``optim`` and
-``sched`` (built once on a probe parameter), ``init_ckpt`` (an existing file) and, for
-``trainer.resume=true``, the checkpoint to resume from.  Each failure names its key
+``logger``, ``data`` (:func:`hvnet.apps.data.data_settings`), ``smoke``, ``model`` (every key
+typed against its packaged YAML, :func:`hvnet.apps.model.check_model_config`, then built once on
+the CPU), ``optim`` and ``sched`` (built once on a probe parameter), ``init_ckpt`` (an existing
+file), a localiser only where a zoom-in uses it (:func:`check_localizer_use`) and, for
+``trainer.resume=true``, the checkpoint to resume from and every setting it must keep
+(:func:`check_resume`: the architecture, and what the network sees — ``data.zoom.*``,
+``data.input_size``, ``data.obj_id``).  Each failure names its key
 (``trainer.epochs: expected an integer, got 2.5``).
 """
 
@@ -31,6 +35,8 @@ from hydra.utils import get_class, instantiate
 from omegaconf import OmegaConf
 
 from hvnet.apps.data import build_training_data, data_settings
+from hvnet.apps.model import check_model_config
+from hvnet.checkpoint import load_checkpoint, model_description
 from hvnet.common.checks import check_int
 from hvnet.common.plain import to_plain
 from hvnet.data.spec import DataSettings
@@ -45,12 +51,14 @@ from hvnet.engine.distributed import (
     launched_by_torchrun,
     spawn,
 )
-from hvnet.engine.rundir import resume_checkpoint
+from hvnet.engine.rundir import resume_checkpoint, resume_conflicts
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.engine.train import check_stage, fit, initialise_from, prepare_process, resolve_device
 
 __all__ = [
     "TrainSettings",
+    "check_localizer_use",
+    "check_resume",
     "check_smoke",
     "model_from_config",
     "optimizer_factory",
@@ -178,6 +186,75 @@ def _check_factories(optim_cfg, sched_cfg) -> None:
         ) from None
 
 
+def _check_model(model_cfg, smoke) -> None:
+    """``model`` typed key by key (:func:`hvnet.apps.model.check_model_config`), then built once on the CPU
+    with stand-in keypoints (the global random state is left as it was): a value the model refuses fails
+    here, before any data is built, naming the model class."""
+    m = check_model_config(model_cfg)
+    k = m.get("num_keypoints")
+    k = k if isinstance(k, int) and not isinstance(k, bool) and k >= 1 else 9
+    target = m["_target_"]
+    with torch.random.fork_rng(devices=[]):
+        try:
+            model_from_config(_smoke_model_config(OmegaConf.create(m), smoke), np.zeros((k, 3)))
+        except Exception as exc:  # noqa: BLE001 - hydra wraps the constructor's error; torch raises several types
+            cause = exc
+            while cause.__cause__ is not None:
+                cause = cause.__cause__
+            raise ValueError(
+                f"model: cannot build {target} from the config ({type(cause).__name__}: {cause})"
+            ) from None
+
+
+def check_localizer_use(data: DataSettings, model_cfg) -> None:
+    """A localiser (``model.localizer.enabled=true``) only for a zoom-in model (``data.zoom.enabled=true``):
+    it is the zoom-in's pass 1, finding the box whose crop the network sees; a whole-frame model has no
+    crop, so nothing would use it (eval, export and the runtime leave it out).  ``ValueError`` naming
+    both keys otherwise."""
+    if not data.zoom.enabled and localizer_size(model_cfg) is not None:
+        raise ValueError(
+            "model.localizer.enabled=true with data.zoom.enabled=false: the localiser finds the box of a zoom-in "
+            "crop, a whole-frame model has none, so nothing would use it (time spent training it for nothing); "
+            "set model.localizer.enabled=false for a whole-frame model, or data.zoom.enabled=true for a zoom-in one"
+        )
+
+
+def _network_input(data: DataSettings) -> dict:
+    """What the network of a run sees, in the checkpoint's terms (:func:`resume_conflicts`' ``facts``)."""
+    zoom = data.zoom.checkpoint_entry()
+    obj_id = data.source.kwargs.get("obj_id")
+    return {
+        "input_size": data.zoom.output_size if zoom is not None else data.input_size,
+        "zoom": zoom,
+        "obj_id": obj_id,
+    }
+
+
+def check_resume(cfg, settings: TrainSettings, out_dir) -> None:
+    """``trainer.resume=true``: the run folder's ``checkpoints/last.pt`` exists and was trained with the
+    settings of ``cfg`` that a resume must keep (:func:`hvnet.engine.rundir.resume_conflicts`: the model's
+    architecture and what the network sees — zoom size, padding and roll axis, input size, localiser input
+    size, object), checked before any data is built; ``FileNotFoundError`` / ``ValueError`` naming each key
+    that differs.  The keypoints, which come from the data, are compared when the data is there
+    (:func:`hvnet.engine.train.fit`)."""
+    last = resume_checkpoint(out_dir)
+    ckpt = load_checkpoint(last)
+    m = check_model_config(cfg.model)
+    k = len(ckpt["keypoints_3d"])
+    with torch.random.fork_rng(devices=[]):
+        model = model_from_config(_smoke_model_config(OmegaConf.create(m), cfg.get("smoke")), np.zeros((k, 3)))
+    conflicts = resume_conflicts(
+        ckpt, model_description(model), config=to_plain(cfg), facts=_network_input(settings.data)
+    )
+    if conflicts:
+        raise ValueError(
+            f"trainer.resume: {last} was trained with other settings: "
+            + "; ".join(conflicts)
+            + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
+            "init_ckpt= starts from its weights)"
+        )
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """Every setting of one training run, checked (:func:`settings_from_config`).
@@ -212,6 +289,8 @@ def settings_from_config(cfg) -> TrainSettings:
         smoke=check_smoke(cfg.get("smoke")),
         init_ckpt=None if init in (None, "") else str(init),
     )
+    _check_model(cfg.model, cfg.get("smoke"))
+    check_localizer_use(settings.data, cfg.model)
     _check_factories(cfg.optim, cfg.get("sched"))
     return settings
 
@@ -241,7 +320,7 @@ def train_from_config(cfg, dist_info: DistInfo | None = None) -> dict:
     out_dir = Path(str(cfg.out_dir))
     s = settings_from_config(cfg)
     if s.trainer.resume:
-        resume_checkpoint(out_dir)
+        check_resume(cfg, s, out_dir)
     device = prepare_process(s.trainer, s.seed, dist_info)
     out_dir.mkdir(parents=True, exist_ok=True)
     _fill_smoke_root(cfg, out_dir, dist_info)

@@ -10,7 +10,8 @@ keep, and the strict ``metrics.json``.
   folder would lose its in-flight temp file).
 * :func:`resume_checkpoint` / :func:`resume_conflicts`: ``checkpoints/last.pt`` of a run
   and the settings that differ between it and the configured run (a resume continues
-  the same network: its architecture, its keypoints, the parameters that train).
+  the same network: its architecture, its keypoints, the parameters that train, and what it
+  sees — the zoom-in crop, the input size, the object).
 * :func:`strict_metrics`: the run's summary as strict JSON (``json.dumps(...,
   allow_nan=False)`` succeeds): a number that is not finite becomes ``null`` and, unless the
   mapping holding it already says why in its ``"nulls"`` map, the top-level ``"nulls"`` map
@@ -137,8 +138,53 @@ def _keypoint_difference(ckpt_kp, model_kp) -> list[str]:
     return []
 
 
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        return x.shape == y.shape and bool(np.allclose(x, y, rtol=0.0, atol=1e-6))
+    return a == b
+
+
+def _network_input_differences(ckpt: Mapping, facts: Mapping) -> list[str]:
+    """What the network saw in training (the checkpoint's ``zoom``, ``input``, ``object``) against what
+    the run would show it (``facts``: ``zoom`` entry or None, ``input_size`` (H, W), ``obj`` — an
+    ObjectInfo — or ``obj_id``), each named by the config key that sets it."""
+    out = []
+    old_zoom, new_zoom = ckpt.get("zoom"), facts.get("zoom")
+    if (old_zoom is None) != (new_zoom is None):
+        word = {True: "true", False: "false"}
+        out.append(f"data.zoom.enabled: checkpoint {word[old_zoom is not None]}, now {word[new_zoom is not None]}")
+    elif new_zoom is not None:
+        for key in ("size", "padding", "roll_axis"):
+            a, b = old_zoom.get(key), new_zoom.get(key)
+            if not _same(a, b):
+                out.append(f"data.zoom.{key}: checkpoint {a!r}, now {b!r}")
+    elif facts.get("input_size") is not None:
+        inp = ckpt.get("input") or {}
+        old_size = [inp.get("height"), inp.get("width")]
+        new_size = [int(v) for v in facts["input_size"]]
+        if old_size != new_size:
+            out.append(f"data.input_size: checkpoint {old_size}, now {new_size}")
+    old_obj = ckpt.get("object") or {}
+    obj = facts.get("obj")
+    obj_id = obj.obj_id if obj is not None else facts.get("obj_id")
+    if obj_id is not None and old_obj.get("obj_id") is not None and int(obj_id) != int(old_obj["obj_id"]):
+        out.append(f"data.obj_id: checkpoint {old_obj['obj_id']}, now {obj_id}")
+    elif obj is not None and old_obj.get("diameter_mm"):
+        a, b = float(old_obj["diameter_mm"]), float(obj.diameter_mm)
+        if abs(a - b) > 0.01 * a:
+            out.append(f"data.root: the checkpoint's object is {a:.1f} mm across, the data's {b:.1f} mm (another one)")
+    return out
+
+
 def resume_conflicts(
-    ckpt: Mapping, description: Mapping, keypoints_3d=None, config: Mapping | None = None
+    ckpt: Mapping,
+    description: Mapping,
+    keypoints_3d=None,
+    config: Mapping | None = None,
+    facts: Mapping | None = None,
 ) -> list[str]:
     """The settings that differ between a checkpoint and the run that would resume from it.
 
@@ -149,7 +195,11 @@ def resume_conflicts(
     ``model.stage1.fc_dim: checkpoint 256, now 32``: the config keys of :data:`RESUME_KEYS`
     first (less :data:`RESUME_FREE_KEYS`), then — when those agree or a config is missing — the
     model's class and hyper-parameters (``model hyper-parameter confidence.channels: …``), then
-    the keypoints.  Empty: the resume continues the same network."""
+    the keypoints, then — with ``facts``, what the run would show the network: ``zoom`` (the
+    checkpoint's entry form or None), ``input_size`` (H, W), ``obj`` (an ObjectInfo) or ``obj_id`` —
+    the crop, the input size and the object, named by their config keys (``data.zoom.size: checkpoint
+    64, now 48``, ``data.zoom.enabled``, ``data.input_size`` of a whole-frame model, ``data.obj_id``).
+    Empty: the resume continues the same network on the same input."""
     out: list[str] = []
     old_cfg = ckpt.get("config") or {}
     if config is not None and old_cfg:
@@ -168,6 +218,8 @@ def resume_conflicts(
             out += _differences(old, new, _FREE_HPARAMS, label="model hyper-parameter ")
     if keypoints_3d is not None and ckpt.get("keypoints_3d") is not None:
         out += _keypoint_difference(ckpt["keypoints_3d"], keypoints_3d)
+    if facts is not None:
+        out += _network_input_differences(ckpt, facts)
     return out
 
 

@@ -538,6 +538,7 @@ def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
         ckpt_io.model_description(net),
         None if kp is None else kp.detach().cpu().numpy(),
         run.checkpoint_facts.get("config"),
+        facts=run.checkpoint_facts,
     )
     if conflicts:
         raise ValueError(

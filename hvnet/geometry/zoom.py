@@ -52,6 +52,7 @@ __all__ = [
     "DZI_SCALE",
     "DZI_SHIFT",
     "ZOOM_MIN_SIZE",
+    "ZOOM_MAX_SIZE",
     "check_zoom_entry",
     "check_box",
     "box_from_mask",
@@ -83,6 +84,13 @@ __all__ = [
 ZOOM_PADDING = 0.5
 #: The smallest crop side a zoom-in model may have (px).
 ZOOM_MIN_SIZE = 8
+#: The largest crop side a zoom-in model may train at (px, ``data.zoom.size``).  The crop resamples the
+#: object's box to S×S, and the frames of the datasets and cameras hvnet works with are 640×480
+#: (LINEMOD, BOP's LM / LM-O, the beacon's camera): a side beyond 1024 px only upsamples pixels the frame
+#: does not have, while the network's memory and time grow with S² (a typo such as 100000 asks for a
+#: 10¹⁰-pixel crop, an allocation failure long after the data is built).  Four times the GPU
+#: recipes' 256 px leaves room for high-resolution cameras.
+ZOOM_MAX_SIZE = 1024
 #: Dynamic zoom-in jitter (GDR-Net ``DZI_SCALE_RATIO`` / ``DZI_SHIFT_RATIO``, both 0.25).
 DZI_SCALE = 0.25
 DZI_SHIFT = 0.25

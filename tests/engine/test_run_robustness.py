@@ -3,13 +3,16 @@ orphaned temp files removed, settings checked before any work, resume refusals, 
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from conftest import compose_train
 
 from hvnet.apps.data import build_training_data
@@ -143,6 +146,25 @@ def test_orphaned_temp_files_of_interrupted_writes_are_removed(tmp_path, caplog)
         ("sched.step_size=abc", "sched: cannot build torch.optim.lr_scheduler.StepLR"),
         ("loss.vector_field_beta=0", "loss.vector_field_beta"),
         ("logger.log_every=-1", "logger.log_every"),
+        ("model.stage1.fc_dim=abc", "model.stage1.fc_dim: expected an integer, got 'abc'"),
+        ("model.stage1.fc_dim=2.5", "model.stage1.fc_dim: expected an integer, got 2.5"),
+        ("model.stage1.fc_dim=true", "model.stage1.fc_dim: expected an integer, got True"),
+        ("model.stage1.normalize_vectors=maybe", "model.stage1.normalize_vectors: expected true or false"),
+        ("model.stage1.input_scale=abc", "model.stage1.input_scale: expected a finite number"),
+        ("model.stage1.pad_mode=1", "model.stage1.pad_mode: expected a string"),
+        ("model.stage1.decoder_channels=16", "model.stage1.decoder_channels: expected a list"),
+        ("model.stage1.decoder_channels=[16,x,8,8]", "model.stage1.decoder_channels item: expected an integer"),
+        ("model.confidence.prior=abc", "model.confidence.prior: expected a finite number"),
+        ("model.backbone=abc", "model.backbone: expected a mapping"),
+        ("model.voting.num_seeds=ten", "model.voting.num_seeds: expected an integer, got 'ten'"),
+        ("model.voting.candidates=many", "model.voting.candidates: expected an integer or null"),
+        ("model.localizer.enabled=1", "model.localizer.enabled: expected true or false"),
+        ("+model.stage1.fcdim=32", r"model.stage1.fcdim: unknown key \(the keys of model.stage1 in configs/model"),
+        ("model.backbone.output_stride=7", r"model: cannot build hvnet.models.HVNet .*output_stride"),
+        ("model.stage1.seg_channels=3", r"model: cannot build hvnet.models.HVNet .*seg_channels"),
+        ("data.zoom.size=100000", "data.zoom.size: expected a crop side of 8 to 1024 px"),
+        ("data.zoom.size=4", "data.zoom.size: expected a crop side of 8 to 1024 px"),
+        ("data.zoom.enabled=false", "model.localizer.enabled=true with data.zoom.enabled=false"),
     ],
 )
 def test_bad_settings_fail_before_any_work_naming_the_key(tmp_path, override, match):
@@ -150,6 +172,31 @@ def test_bad_settings_fail_before_any_work_naming_the_key(tmp_path, override, ma
     with pytest.raises(ValueError, match=match):
         train_from_config(_cfg(None, out, override))
     assert not out.exists()  # nothing rendered, no folder made
+
+
+def test_model_settings_of_the_packaged_configs_pass_and_the_build_check_leaves_the_random_state(tmp_path):
+    """Every packaged model and recipe passes the model check; a whole-frame model without a localiser, a
+    documented null (Hough voting's every-pixel candidates) and an int for a float are accepted; building
+    the model to check it draws no random number the run would see; PVNet's own keys are typed too."""
+    from hvnet.apps.train import settings_from_config
+
+    for extra in (
+        [],
+        ["model=pvnet"],
+        ["experiment=lmo_cpu"],
+        ["experiment=pvnet"],
+        ["data.zoom.enabled=false", "model.localizer.enabled=false"],
+        ["model.voting.candidates=null", "model.stage1.input_scale=1"],
+    ):
+        torch.manual_seed(3)
+        before = torch.get_rng_state()
+        settings_from_config(_cfg(None, tmp_path / "run", *extra))
+        assert torch.equal(torch.get_rng_state(), before), extra
+    with pytest.raises(ValueError, match="model.voting.num_hypotheses: expected an integer, got 2.5"):
+        settings_from_config(_cfg(None, tmp_path / "run", "model=pvnet", "model.voting.num_hypotheses=2.5"))
+    with pytest.raises(ValueError, match="model.voting.num_seeds: unknown key"):  # Hough voting's, not PVNet's
+        settings_from_config(_cfg(None, tmp_path / "run", "model=pvnet", "+model.voting.num_seeds=3"))
+    assert not (tmp_path / "run").exists()
 
 
 def test_bad_settings_fail_before_ranks_are_spawned(tmp_path):
@@ -202,6 +249,77 @@ def test_resume_of_a_finished_run_and_of_a_changed_architecture(tiny_bop, tmp_pa
         )
     )
     assert s["epochs"] == 2 and not s.get("already_finished")
+
+
+@pytest.mark.slow
+def test_resume_refuses_what_changes_what_the_network_sees_before_any_data_is_built(tiny_bop, tmp_path, monkeypatch):
+    """``trainer.resume=true`` with another zoom size, padding or roll axis, localiser input size, zoom on/off
+    or object: refused naming the key, before the data is built; a training-only draw may change."""
+    import hvnet.apps.train as train_app
+
+    out = tmp_path / "run"
+    train_from_config(_cfg(tiny_bop, out, "trainer.epochs=1", "trainer.limit_train_batches=1"))
+    built = train_app.build_training_data
+
+    def refuse(*a, **kw):
+        raise AssertionError("the data was built before the resume was checked")
+
+    monkeypatch.setattr(train_app, "build_training_data", refuse)
+    resume = ("trainer.epochs=2", "trainer.resume=true", "trainer.limit_train_batches=1")
+    for extra, match in (
+        (["data.zoom.size=48"], r"data\.zoom\.size: checkpoint 64, now 48"),
+        (["data.zoom.padding=0.25"], r"data\.zoom\.padding: checkpoint 0\.5, now 0\.25"),
+        (["data.zoom.roll_axis=[1,0,0]"], r"data\.zoom\.roll_axis: checkpoint None, now \[1\.0, 0\.0, 0\.0\]"),
+        (
+            ["model.localizer.input_size=[24,32]"],
+            r"model\.localizer\.input_size: checkpoint \[48, 64\], now \[24, 32\]",
+        ),
+        (
+            ["data.zoom.enabled=false", "model.localizer.enabled=false"],
+            r"data\.zoom\.enabled: checkpoint true, now false",
+        ),
+        (["data.obj_id=2"], r"data\.obj_id: checkpoint 1, now 2"),
+    ):
+        with pytest.raises(ValueError, match=f"trainer.resume: .* was trained with other settings: .*{match}"):
+            train_from_config(_cfg(tiny_bop, out, *resume, *extra))
+    monkeypatch.setattr(train_app, "build_training_data", built)
+    s = train_from_config(_cfg(tiny_bop, out, *resume, "data.zoom.scale_jitter=0.1"))  # a training draw only
+    assert s["epochs"] == 2
+
+
+def test_resume_conflicts_name_what_the_network_would_see_differently():
+    """The checkpoint's zoom, input size and object against the run's (``facts``), named by config key."""
+    kp = np.zeros((9, 3))
+    desc = {"class": "HVNet", "hparams": {"stage1": {"fc_dim": 32}}}
+    zoomed = {
+        "model": desc,
+        "keypoints_3d": kp.tolist(),
+        "config": {},
+        "zoom": {"size": 64, "padding": 0.5, "roll_axis": [1.0, 0.0, 0.0]},
+        "input": {"height": 64, "width": 64},
+        "object": {"obj_id": 1, "name": "ring", "diameter_mm": 469.1, "symmetric": False},
+    }
+    same = {"zoom": {"size": 64, "padding": 0.5, "roll_axis": [1.0, 0.0, 0.0]}, "input_size": (64, 64), "obj_id": 1}
+    assert resume_conflicts(zoomed, desc, kp, facts=same) == []
+    assert resume_conflicts(zoomed, desc, kp, facts=same | {"zoom": {"size": 48, "padding": 0.25}}) == [
+        "data.zoom.size: checkpoint 64, now 48",
+        "data.zoom.padding: checkpoint 0.5, now 0.25",
+        "data.zoom.roll_axis: checkpoint [1.0, 0.0, 0.0], now None",
+    ]
+    assert resume_conflicts(zoomed, desc, kp, facts=same | {"zoom": None, "input_size": (64, 64)}) == [
+        "data.zoom.enabled: checkpoint true, now false"
+    ]
+    whole = zoomed | {"zoom": None, "input": {"height": 96, "width": 128}}
+    assert resume_conflicts(whole, desc, kp, facts={"zoom": None, "input_size": (64, 64), "obj_id": 2}) == [
+        "data.input_size: checkpoint [96, 128], now [64, 64]",
+        "data.obj_id: checkpoint 1, now 2",
+    ]
+    from hvnet.pose import ObjectInfo
+
+    plug = ObjectInfo(obj_id=1, name="plug", diameter_mm=192.5, symmetric=False, keypoints_3d=kp)
+    (line,) = resume_conflicts(zoomed, desc, kp, facts=same | {"obj": plug})
+    assert line.startswith("data.root: ") and "469.1 mm" in line and "192.5 mm" in line
+    assert resume_conflicts(zoomed, desc, kp) == []  # no facts: only the network itself is compared
 
 
 def test_resume_conflicts_without_a_config_name_the_hyper_parameter():
@@ -257,3 +375,57 @@ def test_metrics_json_text_is_strict_json_and_says_why_a_field_is_null():
     assert m["val"]["nulls"] == {"trans_err_mm_median": "2 of 2 PnP solves failed"}  # its own reason stays
     assert m["nulls"] == {"val.kp_err_px": "not a number (NaN)", "best.tiebreak": "not a number (NaN)"}
     assert m["path"] == "/some/where" and m["seconds"] == 3.5
+
+
+# ----------------------------------------------------------------------------- a full disk
+
+
+@pytest.mark.slow
+def test_a_full_disk_at_a_checkpoint_write_ends_the_run_with_one_line_and_keeps_the_last_checkpoint(
+    tiny_bop, tmp_path, monkeypatch, capsys
+):
+    """Epoch 2's ``last.pt`` write fails as a full disk does: ``hvnet train`` ends with exit code 2 and one
+    line naming the file and the free space; epoch 1's ``last.pt`` is intact, no temp file is left, and
+    ``trainer.resume=true`` continues from it."""
+    import hvnet.checkpoint as ckpt_module
+    from hvnet.checkpoint import load_checkpoint
+    from hvnet.cli import main
+
+    real = ckpt_module.atomic_write
+
+    def full_at_the_second_last_pt(path, write, binary=True, **kw):
+        if Path(path).name == "last.pt" and Path(path).exists():
+
+            def write_until_full(f):
+                f.write(b"\0" * 1000)
+                raise OSError(errno.ENOSPC, "No space left on device")
+
+            return real(path, write_until_full, binary, **kw)
+        return real(path, write, binary, **kw)
+
+    monkeypatch.setattr(ckpt_module, "atomic_write", full_at_the_second_last_pt)
+    out = tmp_path / "run"
+    args = [
+        "debug=smoke",
+        f"data.root={tiny_bop}",
+        f"out_dir={out}",
+        f"hydra.run.dir={tmp_path / 'hydra'}",
+        "trainer.progress=false",
+        "logger.enabled=false",
+        "trainer.epochs=2",
+        "trainer.limit_train_batches=1",
+        "trainer.limit_val_batches=1",
+    ]
+    rc = main(["train", *args])
+    err = capsys.readouterr().err
+    last = out / "checkpoints" / "last.pt"
+    assert rc == 2 and "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("hvnet train: no space left on the device of ") and line.endswith(f": {last}")
+    assert re.search(r"[\d.]+ MB free, [\d.]+ MB needed", line) and "epoch 2 is not saved" in line
+    assert "trainer.resume=true" in line
+    assert load_checkpoint(last)["epoch"] == 1  # the previous checkpoint intact
+    assert not [p for p in (out / "checkpoints").iterdir() if p.name.endswith(".tmp")]
+    monkeypatch.undo()
+    s = train_from_config(_cfg(tiny_bop, out, *args[4:], "trainer.resume=true"))
+    assert s["epochs"] == 2 and load_checkpoint(last)["epoch"] == 2

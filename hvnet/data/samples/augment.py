@@ -84,6 +84,8 @@ from hvnet.geometry import rot_z
 from hvnet.geometry.zoom import (
     DZI_SCALE,
     DZI_SHIFT,
+    ZOOM_MAX_SIZE,
+    ZOOM_MIN_SIZE,
     ZOOM_PADDING,
     Zoom,
     box_centre_scale,
@@ -214,8 +216,13 @@ class ZoomConfig:
     roll_jitter_deg: float = 30.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)) or self.size < 8:
-            raise ValueError(f"zoom.size: expected an integer crop side >= 8 px, got {self.size!r}")
+        if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)):
+            raise ValueError(f"zoom.size: expected an integer crop side in px, got {self.size!r}")
+        if not ZOOM_MIN_SIZE <= self.size <= ZOOM_MAX_SIZE:
+            raise ValueError(
+                f"zoom.size: expected a crop side of {ZOOM_MIN_SIZE} to {ZOOM_MAX_SIZE} px "
+                f"(hvnet.geometry.zoom.ZOOM_MAX_SIZE says why), got {self.size}"
+            )
         if not (math.isfinite(float(self.padding)) and float(self.padding) >= 0.0):
             raise ValueError(f"zoom.padding: expected a number >= 0, got {self.padding!r}")
         if not 0.0 <= float(self.scale_jitter) < 1.0:
