@@ -36,6 +36,8 @@ crop: auto                 # a zoom-in checkpoint (ckpt zoom set) on whole frame
                            #   ablation, labelled so in every report) | none = whole frames (auto for a whole-frame checkpoint)
 track: false               # zoom-in only: also a tracking pass (next box = the previous estimate's projected model box while ok,
                            #   else pass 1 again); the sequence tables for both
+track_min_iou: 0.5         # track=true: a tracked pose whose box overlaps its crop's box by less is estimated again from pass 1
+track_relocalize_every: 10 # track=true: pass 1 again after this many tracked frames in a row (0: only when lost or in doubt)
 roll_pass: true            # a roll-normalised checkpoint (zoom.roll_axis): true = pass 2 again on the crop turned by the first
                            #   pass's pose (the deployed pipeline) | false = the first pass only (the ablation; torch methods only:
                            #   an exported file runs what its metadata says)

@@ -295,6 +295,8 @@ def run_eval(cfg) -> dict:
         crop=str(c["crop"]),
         localizer=methods.localizer,
         track=bool(c["track"]),
+        track_min_iou=float(c["track_min_iou"]),
+        track_relocalize_every=int(c["track_relocalize_every"]),
     )
     result.info.update(
         ckpt=None if ckpt is None else str(ckpt),

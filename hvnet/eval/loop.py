@@ -72,6 +72,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from hvnet.common.checks import check_int
 from hvnet.data.samples.augment import augment_sample
 from hvnet.eval.crops import (
     BOX_IOU_THRESHOLD,
@@ -105,6 +106,7 @@ from hvnet.pose import (
     pnp_spec,
 )
 from hvnet.runtime import Tracker
+from hvnet.runtime.tracking import RELOCALIZE_EVERY, TRACK_MIN_IOU
 
 __all__ = ["DEFAULT_PNP", "evaluate_models"]
 
@@ -317,6 +319,7 @@ class _Run:
         self.track_records: list[PoseRecord] = []
         self.pipes: dict[tuple[str, int], object] = {}
         self.trackers: dict[tuple, Tracker] = {}
+        self.tracker_settings: dict = {}  # Tracker's min_iou / relocalize_every (evaluate_models)
         # the localiser's view of every frame (crop="localizer"): the first torch method's pass 1
         self.pass1: list[FrameView] = []
         self.pass1_method = next((n for n, m in self.nets.items() if not _is_export(m)), None)
@@ -589,7 +592,7 @@ class _Run:
                 continue
             key = (name, scene_id, s.obj_id)
             if key not in self.trackers:
-                self.trackers[key] = Tracker(self.pipeline(name, s.obj_id))
+                self.trackers[key] = Tracker(self.pipeline(name, s.obj_id), **self.tracker_settings)
             tracker = self.trackers[key]
             lost_box = gt if self.plan.mode == CROP_GT else None
             if lost_box is None and self.plan.mode == CROP_GT:
@@ -690,6 +693,8 @@ def evaluate_models(
     crop: str = CROP_AUTO,
     localizer: torch.nn.Module | None = None,
     track: bool = False,
+    track_min_iou: float = TRACK_MIN_IOU,
+    track_relocalize_every: int = RELOCALIZE_EVERY,
 ) -> EvalResult:
     """Evaluate every model of ``models`` on ``source`` with every PnP variant (module docstring).
 
@@ -714,6 +719,8 @@ def evaluate_models(
         (``model.localizer``), needed by crop="localizer" with torch methods.
     track: also evaluate in tracking mode (:attr:`EvalResult.tracking`; zoom-in runs only): the
         samples in order, each method's box from its previous estimate while that was ``ok``.
+    track_min_iou, track_relocalize_every: the tracker's doubt and interval (:class:`hvnet.runtime.Tracker`,
+        the runtime's ``PoseEstimator(track_min_iou=, track_relocalize_every=)``), for every method.
     """
     objs = _check_objects(objects)
     variants = _check_pnp(pnp)
@@ -725,6 +732,10 @@ def evaluate_models(
     device = torch.device(device)
     idx = _check_indices(indices, len(source))
     run = _Run(models, objs, variants, device, normalize, _example_indices(idx, num_examples), progress, len(idx), plan)
+    run.tracker_settings = {
+        "min_iou": float(track_min_iou),
+        "relocalize_every": check_int(track_relocalize_every, "track_relocalize_every", 0),
+    }
     modules = dict(run.nets) | ({} if plan.localizer is None else {"<localizer>": plan.localizer})
     modes = {n: m.training for n, m in modules.items()}
     for m in modules.values():

@@ -69,7 +69,7 @@ from tqdm import tqdm
 from hvnet import __version__
 from hvnet.checkpoint import build_model, load_checkpoint, model_target, object_from_checkpoint
 from hvnet.common.checks import check_int
-from hvnet.common.io import atomic_write
+from hvnet.common.io import NoSpaceError, atomic_write
 from hvnet.data.io.mesh import load_mesh
 from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.data.synth.objects import BUILTIN_OBJECTS, builtin_object
@@ -942,6 +942,10 @@ def _check_space(output: Path, model: torch.nn.Module, graph: GraphOptions) -> N
 def _disk_error(exc: OSError) -> ValueError:
     """A write the disk refused as one line: the file, the reason, the free space."""
     path = Path(exc.filename)
+    if isinstance(exc, NoSpaceError):  # atomic_write's: it already says the free space
+        return ValueError(
+            f"output: cannot write {path}: {exc.strerror}; no partial file was left — or choose another output="
+        )
     try:
         free = f"{_free_mb(_output_folder(path)):.1f} MB free"
     except OSError:

@@ -94,7 +94,7 @@ def test_a_disk_that_fills_up_during_the_write_is_one_line_and_leaves_no_temp_fi
         return real(path, half, binary)
 
     monkeypatch.setattr(onnx_export, "atomic_write", fills_up)
-    with pytest.raises(ValueError, match=rf"output: cannot write {out / 'm.onnx'}: No space left on device"):
+    with pytest.raises(ValueError, match=rf"(?i)output: cannot write {out / 'm.onnx'}: no space left on"):
         export_onnx(
             tiny_ckpt,
             out / "m.onnx",

@@ -328,7 +328,7 @@ def _same_pose(a, b) -> bool:
     return rotation_error_deg(a.R, b.R) < 0.05 and np.linalg.norm(a.t - b.t) < 5e-4 * np.linalg.norm(b.t)
 
 
-def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
+def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True, doubt: bool = True):
     """`hvnet eval` of the checkpoint (torch backend) and of its file (onnxruntime) through the one pipeline, frame
     by frame and tracked: the same statuses, boxes and poses (near ties of the arg-max aside:
     tests/export/test_export_onnx.py); a tracked frame whose previous poses agreed gets the same tracked box."""
@@ -340,7 +340,7 @@ def _tie_backends(zoom_ckpt, path, source, pnp="epnp", roll: bool = True):
     res = evaluate_models(
         {"torch": model, "file": OnnxPoseModel(path, threads=1, roll_passes=4, pnp=pnp)}, source,
         objects={1: _ring_with_points()}, pnp=(pnp,), progress=False, zoom=zoom, localizer=model.localizer,
-        track=True, num_examples=0,
+        track=True, num_examples=0, **({} if doubt else {"track_min_iou": 0.0, "track_relocalize_every": 0}),
     )  # fmt: skip
     pairs = {}
     for name, recs in (("frame", res.records), ("track", res.tracking.records)):
@@ -378,13 +378,14 @@ def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_the_ring(zo
 
 def test_eval_of_a_checkpoint_and_of_its_file_give_the_same_poses_on_real_lmo_frames(zoom_export, zoom_ckpt, lmo_root):
     """Real LM-O frames (640×480, their own camera) through both backends: the same pipeline, the same poses
-    and tracked boxes.  (Roll normalisation's turns: on the ring above; a random-weight network's poses on
-    real frames are so ill-conditioned that a turn chosen by one makes the next crop chaotic.)"""
+    and tracked boxes.  The tracker's doubt test is off and so are roll normalisation's turns (both on the ring
+    above): a random-weight network's poses on real frames are so ill-conditioned that its doubt sits at the
+    IoU threshold and a turn chosen by one pose makes the next crop chaotic."""
     from hvnet.data.io.bop import BopReader
 
     ids = sorted(int(p.stem) for p in (lmo_root / "test/000002/rgb").glob("*.png"))[:6]
     source = BopReader(lmo_root, split="test", obj_ids=[1], image_ids=ids)
-    _tie_backends(zoom_ckpt, zoom_export.fp32_path, source, pnp="weighted", roll=False)
+    _tie_backends(zoom_ckpt, zoom_export.fp32_path, source, pnp="weighted", roll=False, doubt=False)
 
 
 def test_the_tracking_benchmark_runs_each_mode_through_the_runtime(zoom_export, tmp_path):

@@ -240,6 +240,13 @@ def test_overlay_video_on_a_full_tmpfs(model, capsys, tmp_path):
         assert "MB free on its disk" in err
 
 
+def _no_space_line(err: str, path) -> bool:
+    """One ``--json`` line that says the disk is full and names the file (the atomic write of one image also
+    gives the free space: hvnet.common.io.NoSpaceError)."""
+    line = err.strip()
+    return "\n" not in line and "--json: " in line and "no space left on" in line.lower() and line.endswith(f": {path}")
+
+
 def test_json_on_a_full_disk_names_the_file_and_keeps_the_result(model, capsys, tmp_path, monkeypatch):
     image = write_png(tmp_path / "f.png", dot_image())
     r = tmp_path / "r.json"
@@ -253,7 +260,7 @@ def test_json_on_a_full_disk_names_the_file_and_keeps_the_result(model, capsys, 
     code, out, err = run(capsys, "--model", model, "--image", image, "--json", r)
     monkeypatch.setattr(os, "fsync", real_fsync)
     assert code == EXIT_USAGE and json.loads(out)["status"] == "ok"  # the pose is on stdout
-    assert err.strip().endswith(f"--json: No space left on device: {r}"), err
+    assert _no_space_line(err, r), err
     assert r.read_text() == "earlier result\n" and sorted(p.name for p in tmp_path.iterdir()) == ["f.png", "r.json"]
 
 
@@ -278,7 +285,7 @@ def test_stream_json_on_a_full_disk_keeps_whole_lines(model, capsys, tmp_path, m
     code, out, err = run(capsys, "--model", model, "--images", folder, "--json", r)
     monkeypatch.undo()
     assert code == EXIT_USAGE and len(out.splitlines()) == 2  # the frame whose line did not fit stops the stream
-    assert f"--json: No space left on device: {r}" in err, err
+    assert _no_space_line(err, r), err
     assert r.read_text() == out.splitlines()[0] + "\n"  # whole lines only
 
 
@@ -288,10 +295,10 @@ def test_json_on_a_full_tmpfs(model, capsys, tmp_path):
         fill(disk)
         code, out, err = run(capsys, "--model", model, "--image", image, "--json", disk / "r.json")
         assert code == EXIT_USAGE and json.loads(out)["status"] == "ok", err
-        assert f"--json: No space left on device: {disk / 'r.json'}" in err, err
+        assert _no_space_line(err, disk / "r.json"), err
         assert os.listdir(disk) == ["filler"]  # no temp file left
         folder = frames_folder(tmp_path / "frames")
         code, out, err = run(capsys, "--model", model, "--images", folder, "--json", disk / "r.jsonl")
         assert code == EXIT_USAGE and len(out.splitlines()) == 1, err
-        assert f"--json: No space left on device: {disk / 'r.jsonl'}" in err, err
+        assert _no_space_line(err, disk / "r.jsonl"), err
         assert (disk / "r.jsonl").read_text() == ""  # no part of a line
