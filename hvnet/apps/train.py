@@ -53,7 +53,7 @@ from hvnet.engine.distributed import (
     launched_by_torchrun,
     spawn,
 )
-from hvnet.engine.rundir import resume_checkpoint, resume_conflicts
+from hvnet.engine.rundir import refuse_resume_conflicts, resume_checkpoint, resume_conflicts
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.engine.train import check_stage, fit, initialise_from, prepare_process, resolve_device
 
@@ -249,13 +249,7 @@ def check_resume(cfg, settings: TrainSettings, out_dir) -> None:
     conflicts = resume_conflicts(
         ckpt, model_description(model), config=to_plain(cfg), facts=_network_input(settings.data)
     )
-    if conflicts:
-        raise ValueError(
-            f"trainer.resume: {last} was trained with other settings: "
-            + "; ".join(conflicts)
-            + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
-            "init_ckpt= starts from its weights)"
-        )
+    refuse_resume_conflicts(last, conflicts)
 
 
 @dataclass(frozen=True)

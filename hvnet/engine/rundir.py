@@ -38,6 +38,7 @@ __all__ = [
     "remove_orphaned_temp_files",
     "resume_checkpoint",
     "resume_conflicts",
+    "refuse_resume_conflicts",
     "strict_metrics",
 ]
 
@@ -178,6 +179,18 @@ def _network_input_differences(ckpt: Mapping, facts: Mapping) -> list[str]:
         if abs(a - b) > 0.01 * a:
             out.append(f"data.root: the checkpoint's object is {a:.1f} mm across, the data's {b:.1f} mm (another one)")
     return out
+
+
+def refuse_resume_conflicts(last, conflicts) -> None:
+    """The one refusal of a resume whose checkpoint ``last`` was trained with other settings (``conflicts``:
+    :func:`resume_conflicts`' lines); nothing when there are none."""
+    if conflicts:
+        raise ValueError(
+            f"trainer.resume: {last} was trained with other settings: "
+            + "; ".join(conflicts)
+            + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
+            "init_ckpt= starts from its weights)"
+        )
 
 
 def resume_conflicts(

@@ -71,7 +71,13 @@ from hvnet.engine.best import candidate, is_better
 from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, collate_validation, set_epoch
 from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
 from hvnet.engine.distributed import DistInfo
-from hvnet.engine.rundir import remove_orphaned_temp_files, resume_checkpoint, resume_conflicts, strict_metrics
+from hvnet.engine.rundir import (
+    refuse_resume_conflicts,
+    remove_orphaned_temp_files,
+    resume_checkpoint,
+    resume_conflicts,
+    strict_metrics,
+)
 from hvnet.engine.schedule import RunClock
 from hvnet.engine.scoring import PoseErrors, box_hits, score_batch
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
@@ -561,13 +567,7 @@ def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
         run.checkpoint_facts.get("config"),
         facts=run.checkpoint_facts,
     )
-    if conflicts:
-        raise ValueError(
-            f"trainer.resume: {last} was trained with other settings: "
-            + "; ".join(conflicts)
-            + ". Resume with the checkpoint's settings, or start a new run (another out_dir; "
-            "init_ckpt= starts from its weights)"
-        )
+    refuse_resume_conflicts(last, conflicts)
     run.model.load_state_dict(c["state_dict"])
     if c.get("optimizer") is not None:
         run.optimizer.load_state_dict(c["optimizer"])
