@@ -4,7 +4,16 @@ numpy + OpenCV only (no torch).  Conventions: README "Conventions" (docs/ARCHITE
 """
 
 from hvnet.geometry.camera import LINEMOD_K, backproject, camera_matrix, project, project_cam
-from hvnet.geometry.pnp import PNP_METHODS, PnPResult, refine_pnp_weighted, reprojection_errors, solve_pnp
+from hvnet.geometry.pnp import (
+    PNP_METHODS,
+    PnPResult,
+    pose_covariance,
+    pose_jacobian,
+    pose_perturbation,
+    refine_pnp_weighted,
+    reprojection_errors,
+    solve_pnp,
+)
 from hvnet.geometry.rotations import (
     axis_angle_to_matrix,
     axis_angle_to_quaternion,
@@ -37,6 +46,9 @@ __all__ = [
     "matrix_to_euler",
     "matrix_to_quaternion",
     "orthonormalize",
+    "pose_covariance",
+    "pose_jacobian",
+    "pose_perturbation",
     "project",
     "project_cam",
     "quaternion_to_axis_angle",

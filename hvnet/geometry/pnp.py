@@ -51,9 +51,18 @@ from hvnet.common.checks import (
     check_translation,
 )
 from hvnet.geometry.camera import project
-from hvnet.geometry.rotations import axis_angle_to_matrix
+from hvnet.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
-__all__ = ["PnPResult", "solve_pnp", "refine_pnp_weighted", "reprojection_errors", "PNP_METHODS"]
+__all__ = [
+    "PnPResult",
+    "solve_pnp",
+    "refine_pnp_weighted",
+    "reprojection_errors",
+    "pose_jacobian",
+    "pose_covariance",
+    "pose_perturbation",
+    "PNP_METHODS",
+]
 
 PNP_METHODS = {
     "epnp": cv2.SOLVEPNP_EPNP,
@@ -166,6 +175,27 @@ def _check_geometry(X: np.ndarray, method: str) -> bool:
     return bool(s[2] / scale < 1e-6)
 
 
+def _pose_jacobian(Xc, RX, K) -> np.ndarray:
+    """(N, 2, 6) Jacobian of the pixel projections of the camera points ``Xc = R X + t`` (``RX = R X``)
+    w.r.t. the pose perturbation ``[δr, δt]`` of :func:`pose_covariance` (``R ← exp([δr]×) R``, ``t ← t + δt``)."""
+    n = Xc.shape[0]
+    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+    z = Xc[:, 2]
+    # Jacobian of the projection wrt the camera point, (N, 2, 3).
+    Jp = np.zeros((n, 2, 3))
+    Jp[:, 0, 0] = fx / z
+    Jp[:, 0, 1] = s / z
+    Jp[:, 0, 2] = -(fx * Xc[:, 0] + s * Xc[:, 1]) / z**2
+    Jp[:, 1, 1] = fy / z
+    Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
+    # d(exp(δω) R X)/dδω = −[R X]×.
+    S = np.zeros((n, 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = RX[:, 2], -RX[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = -RX[:, 2], RX[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = RX[:, 1], -RX[:, 0]
+    return np.concatenate([Jp @ S, Jp], axis=2)
+
+
 def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
     """LM on 6 DoF (left-perturbation of R, additive t) of Σ r_kᵀ W_k r_k. Returns R, t, cost, iters."""
     # Whitening: W = L Lᵀ (Cholesky; zero-weight points → zero rows), e_k = Lᵀ r_k.
@@ -190,26 +220,12 @@ def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
         return Xc, z, np.einsum("nij,nj->ni", Lt, r)
 
     R, t = R0.copy(), t0.copy()
-    Xc, z, e = residuals(R, t)
+    Xc, _, e = residuals(R, t)
     cost = float(np.sum(e * e))
     lam = 1e-3
     it = 0
     for it in range(1, max_iters + 1):
-        # Jacobian of the projection wrt the camera point, (N, 2, 3).
-        Jp = np.zeros((n, 2, 3))
-        Jp[:, 0, 0] = fx / z
-        Jp[:, 0, 1] = s / z
-        Jp[:, 0, 2] = -(fx * Xc[:, 0] + s * Xc[:, 1]) / z**2
-        Jp[:, 1, 1] = fy / z
-        Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
-        RX = Xc - t
-        # d(exp(δω) R X)/dδω = −[R X]×.
-        S = np.zeros((n, 3, 3))
-        S[:, 0, 1], S[:, 0, 2] = RX[:, 2], -RX[:, 1]
-        S[:, 1, 0], S[:, 1, 2] = -RX[:, 2], RX[:, 0]
-        S[:, 2, 0], S[:, 2, 1] = RX[:, 1], -RX[:, 0]
-        J = np.concatenate([Jp @ S, Jp], axis=2)  # (N, 2, 6)
-        J = Lt @ J
+        J = Lt @ _pose_jacobian(Xc, Xc - t, K)
         J2 = J.reshape(-1, 6)
         e2 = e.reshape(-1)
         H = J2.T @ J2
@@ -229,7 +245,7 @@ def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
             if cost_new < cost:
                 step_small = np.linalg.norm(delta) < 1e-12 * (1 + np.linalg.norm(t))
                 rel = (cost - cost_new) / max(cost, 1e-300)
-                R, t, Xc, z, e, cost = R_new, t_new, Xc_new, z_new, e_new, cost_new
+                R, t, Xc, e, cost = R_new, t_new, Xc_new, e_new, cost_new
                 lam = max(lam / 10, 1e-12)
                 improved = True
                 if step_small or rel < tol:
@@ -257,6 +273,58 @@ def refine_pnp_weighted(points_3d, points_2d, K, R_init, t_init, weights, max_it
     R0 = check_rotation(R_init, "R_init")
     t0 = check_translation(t_init, "t_init")
     return _lm_weighted(X, x, K, W, R0, t0, max_iters=max_iters)
+
+
+def pose_jacobian(points_3d, K, R, t) -> np.ndarray:
+    """(N, 2, 6) Jacobian of the projections ``π(K(R X + t))`` (px) w.r.t. the pose perturbation
+    ``[δr, δt]`` at ``(R, t)``: ``R ← exp([δr]×) R`` (δr a rotation vector in the camera frame, rad),
+    ``t ← t + δt`` (mm), the parameterisation of :func:`pose_covariance` (docs/ARCHITECTURE.md §1)."""
+    X = check_points(points_3d, 3, "points_3d")
+    K = check_camera_matrix(K)
+    R = check_rotation(R, "R")
+    t = check_translation(t, "t")
+    RX = X @ R.T
+    return _pose_jacobian(RX + t, RX, K)
+
+
+def pose_covariance(points_3d, K, R, t, covariances, weighted: bool = True) -> np.ndarray | None:
+    """First-order 6×6 covariance of a PnP pose from its 2D points' (N, 2, 2) covariances (px²).
+
+    Order and frame: ``[rx, ry, rz, tx, ty, tz]``, rad and mm, the error of the estimate as the
+    perturbation ``R = exp([δr]×) · R̂``, ``t = t̂ + δt`` (δr in the camera frame: the left
+    perturbation the weighted refinement steps in).  ``J`` (:func:`pose_jacobian`) at the solution:
+    ``weighted`` (the pose minimises ``Σ rᵀ Σ⁻¹ r``): ``(Jᵀ W J)⁻¹`` with ``W = Σ⁻¹``; else (the pose
+    minimises the plain reprojection error, or nearly, as EPnP): the sandwich
+    ``(JᵀJ)⁻¹ Jᵀ Σ J (JᵀJ)⁻¹``.  None when the normal matrix is singular (the pose is not observable
+    from these points) or the result is not finite."""
+    X = check_points(points_3d, 3, "points_3d")
+    C = check_finite(as_float_array(covariances, "covariances"), "covariances")
+    if C.shape != (X.shape[0], 2, 2):
+        raise ValueError(f"covariances: expected ({X.shape[0]}, 2, 2) px², got shape {C.shape}")
+    J = pose_jacobian(X, K, R, t).reshape(-1, 6)
+    # Block-diagonal (2N, 2N) keypoint covariance, applied per keypoint.
+    try:
+        if weighted:
+            WJ = (np.linalg.inv(C) @ J.reshape(-1, 2, 6)).reshape(-1, 6)
+            out = np.linalg.inv(J.T @ WJ)
+        else:
+            Hinv = np.linalg.inv(J.T @ J)
+            CJ = (C @ J.reshape(-1, 2, 6)).reshape(-1, 6)
+            out = Hinv @ (J.T @ CJ) @ Hinv
+    except np.linalg.LinAlgError:
+        return None
+    out = 0.5 * (out + out.T)
+    return out if np.all(np.isfinite(out)) else None
+
+
+def pose_perturbation(R_ref, t_ref, R, t) -> np.ndarray:
+    """(6,) ``[δr, δt]`` with ``R = exp([δr]×) · R_ref`` and ``t = t_ref + δt`` (rad, mm): the
+    parameterisation of :func:`pose_covariance`, e.g. an estimate's error against the ground truth
+    (``R_ref, t_ref`` the estimate, ``R, t`` the truth)."""
+    R_ref = check_rotation(R_ref, "R_ref")
+    R = check_rotation(R, "R")
+    dr = matrix_to_axis_angle(R @ R_ref.T)
+    return np.concatenate([dr, check_translation(t, "t") - check_translation(t_ref, "t_ref")])
 
 
 def _best_candidate(X, x, K, candidates):

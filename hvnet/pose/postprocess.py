@@ -16,7 +16,12 @@ the PnP vocabulary and the keypoints → pose policy.
   :data:`COVARIANCE_FLOOR_PX2`, a covariance without spread — below
   :data:`DEGENERATE_VARIANCE_PX2` — giving its keypoint no weight, :func:`pnp_covariances`);
   a solver error, failure or a pose behind
-  the camera is ``"pnp_failed"`` with the reason in ``message``.
+  the camera is ``"pnp_failed"`` with the reason in ``message``.  Given keypoint covariances (any
+  spec), an ok estimate carries the pose's first-order 6×6 covariance
+  (:func:`hvnet.geometry.pose_covariance` of the keypoints PnP used, with the covariances
+  :func:`pnp_covariances` makes: the weighted PnP's ``(Jᵀ W J)⁻¹``, an unweighted one's sandwich); a
+  keypoint without a measured spread counts as unknown (no weight; an unweighted PnP's covariance grows
+  with it) and without any measured spread there is none.
 
 Conventions: docs/ARCHITECTURE.md §1 (pixels (x, y), mm, ``X_cam = R_m2c X_model + t_m2c``).
 """
@@ -30,7 +35,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hvnet.geometry.pnp import solve_pnp
+from hvnet.geometry.pnp import pose_covariance, solve_pnp
 
 __all__ = [
     "STATUSES",
@@ -299,6 +304,11 @@ class PoseEstimate:
     status: one of :data:`STATUSES`; message: why, when not ``"ok"``.  R, t: ``R_m2c`` (3, 3),
     ``t_m2c`` (3,) mm, None unless ok.  reprojection_error: px (inf unless ok).
     used: (K,) bool, the keypoints PnP was given.  time_pnp_s: seconds spent in PnP.
+    covariance: (6, 6) the pose's first-order covariance, ``[rx, ry, rz, tx, ty, tz]`` (rad, mm) as
+    the perturbation ``R = exp([δr]×) · R̂``, ``t = t̂ + δt`` in the camera frame
+    (:func:`hvnet.geometry.pose_covariance`, docs/ARCHITECTURE.md §1), propagated from the keypoint
+    covariances PnP was given (:func:`pnp_covariances`; after RANSAC its inliers'); None without
+    keypoint covariances, unless ok, or when the pose is not observable from them.
     """
 
     status: str
@@ -308,6 +318,7 @@ class PoseEstimate:
     used: np.ndarray
     message: str = ""
     time_pnp_s: float = 0.0
+    covariance: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -362,11 +373,10 @@ def keypoints_to_pose(
             f"{n_used} of {n} keypoints valid with confidence ≥ {float(min_confidence):g}"
             f" (PnP needs {_MIN_PNP_POINTS})",
         )
-    weights = None
-    if spec.weighted:
-        if covariance is None:
-            raise ValueError("covariance: required (K, 2, 2) px² for a weighted PnP spec")
-        weights = pnp_covariances(np.asarray(covariance, dtype=np.float64).reshape(n, 2, 2)[used])
+    if spec.weighted and covariance is None:
+        raise ValueError("covariance: required (K, 2, 2) px² for a weighted PnP spec")
+    given = None if covariance is None else pnp_covariances(np.asarray(covariance, np.float64).reshape(n, 2, 2)[used])
+    weights = given if spec.weighted else None
     t0 = time.perf_counter()
     try:
         res = solve_pnp(kp3[used], kp[used], K, weights=weights, **spec.solver_args())
@@ -375,4 +385,8 @@ def keypoints_to_pose(
     dt = time.perf_counter() - t0
     if not res.success:
         return failed("pnp_failed", res.status, dt)
-    return PoseEstimate("ok", res.R, res.t, float(res.reprojection_error), used, "", dt)
+    pose_cov = None
+    inl = np.asarray(res.inliers, dtype=bool)
+    if given is not None and np.any(given[inl][:, 0, 0] < INVALID_VARIANCE_PX2):  # some spread was measured
+        pose_cov = pose_covariance(kp3[used][inl], K, res.R, res.t, given[inl], weighted=spec.weighted)
+    return PoseEstimate("ok", res.R, res.t, float(res.reprojection_error), used, "", dt, pose_cov)
