@@ -4,9 +4,10 @@
     hvnet infer --model model.onnx --images DIR [--track] [--overlay-video out.avi] [--overlay-dir DIR]
     hvnet infer --model model.onnx --video clip.mp4 [--track] [--overlay-video out.avi]
 
-One image: prints the pose as JSON on stdout (``status``, ``R_m2c``, ``t_m2c`` mm, keypoints,
-confidences, timings; a zoom-in model adds ``box``, the frame box its crop was made of, and
-``box_source``).  Exit code 0: a pose; 1: no pose (the status says why:
+One image: prints the pose as JSON on stdout (``status``, ``R_m2c``, ``q_m2c`` (w, x, y, z),
+``t_m2c`` in ``--units`` (mm; m), ``pose_covariance`` 6×6 (``[rx, ry, rz, tx, ty, tz]``, rad and those
+units: docs/ARCHITECTURE.md §1), keypoints, confidences, timings; a zoom-in model adds ``box``, the
+frame box its crop was made of, and ``box_source``).  Exit code 0: a pose; 1: no pose (the status says why:
 ``no_object``, ``too_few_keypoints``, ``pnp_failed``); 2: a usage problem — a missing file or
 a directory in its place, an unreadable model / image / camera, a damaged image (one OpenCV
 cannot decode, a truncated JPEG), an image the model cannot take (its size is checked before
@@ -253,6 +254,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--refine", action="store_true", help="the variant with LM refinement (with --no-weights)")
     ap.add_argument("--ransac", action="store_true", help="the variant with RANSAC PnP over the keypoints")
     ap.add_argument(
+        "--units",
+        choices=["mm", "m"],
+        default="mm",
+        help="of t_m2c and pose_covariance's translation rows and columns in the JSON (default: mm)",
+    )
+    ap.add_argument(
         "--roll-passes",
         type=int,
         default=ROLL_PASSES,
@@ -391,7 +398,7 @@ def _single(args) -> int:
         },
         "variant": info.variant,
         "precision": info.precision,
-        **result.to_dict(),
+        **result.to_dict(units=args.units),
     }
     _write_overlay(args, est, K, image, result, payload)
     text = json.dumps(payload, indent=2)
@@ -608,7 +615,7 @@ def _stream(args) -> int:
                 {
                     "index": index,
                     "frame": frame_id,
-                    **result.to_dict(),
+                    **result.to_dict(units=args.units),
                     "box": None if result.box is None else result.box.tolist(),
                     "tracked": result.tracked,
                 }

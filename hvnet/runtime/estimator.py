@@ -83,7 +83,7 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
-from hvnet.geometry import project
+from hvnet.geometry import matrix_to_quaternion, project
 from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
 from hvnet.pose.contract import VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
@@ -110,6 +110,7 @@ from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input
 __all__ = [
     "PoseEstimator",
     "PoseResult",
+    "UNITS",
     "open_session",
     "floor_covariance",
     "STATUSES",
@@ -138,6 +139,10 @@ MAX_FRAME_SIDE = 32767
 SHRINK_ABOVE = 1.25
 
 
+#: The translation units of :meth:`PoseResult.to_dict`: name → factor from mm.
+UNITS = {"mm": 1.0, "m": 1e-3}
+
+
 def _centred_side(c: float) -> int:
     """The image side whose centre is the principal point coordinate ``c``: ``(n − 1) / 2`` (pixel
     centres) when ``c`` is a half-integer, else ``n / 2``."""
@@ -159,6 +164,10 @@ class PoseResult:
     box: zoom-in models: the (4,) frame box ``(x0, y0, x1, y1)`` the crop was made of (None: no
     box, or a whole-frame model); box_source: ``"localizer"`` | ``"given"`` | ``"track"`` (None
     for whole-frame models).  With no box found the keypoint arrays are empty ((0, 2), …).
+    pose_covariance: (6, 6) the pose's first-order covariance ``[rx, ry, rz, tx, ty, tz]`` (rad, mm; the
+    camera-frame perturbation ``R = exp([δr]×) · R̂``, ``t = t̂ + δt``, docs/ARCHITECTURE.md §1), from
+    the keypoint covariances through the PnP (:attr:`hvnet.pose.PoseEstimate.covariance`); None unless
+    ok or without keypoint covariances.
     """
 
     R: np.ndarray | None
@@ -176,6 +185,7 @@ class PoseResult:
     extra: dict = field(default_factory=dict)
     box: np.ndarray | None = None
     box_source: str | None = None
+    pose_covariance: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -186,20 +196,32 @@ class PoseResult:
         """The box came from the previous frame's pose (:meth:`PoseEstimator.track`)."""
         return self.box_source == "track"
 
-    def to_dict(self) -> dict:
-        """JSON-ready (lists, floats; ``R_m2c`` / ``t_m2c`` null when there is no pose; ``extra`` when
-        there is any: the crop scale, the localiser's score, a roll-normalised file's ``roll_deg`` and
-        ``roll_passes``, a shrunk frame's ``network_size``)."""
+    def to_dict(self, units: str = "mm") -> dict:
+        """JSON-ready (lists, floats; ``R_m2c`` / ``q_m2c`` (scalar-first ``(w, x, y, z)``, w ≥ 0) /
+        ``t_m2c`` / ``pose_covariance`` null when there is no pose; ``extra`` when there is any: the crop
+        scale, the localiser's score, a roll-normalised file's ``roll_deg`` and ``roll_passes``, a shrunk
+        frame's ``network_size``).  units: ``"mm"`` | ``"m"``, of ``t_m2c`` and the covariance's
+        translation rows and columns (rotation in rad; pixels stay pixels); said in ``units``."""
+        if units not in UNITS:
+            raise ValueError(f"units: expected one of {list(UNITS)}, got {units!r}")
+        scale = UNITS[units]
 
         def arr(a):
             return None if a is None else np.asarray(a).tolist()
 
+        cov = None
+        if self.pose_covariance is not None:
+            S = np.diag([1.0, 1.0, 1.0, scale, scale, scale])
+            cov = S @ np.asarray(self.pose_covariance, np.float64) @ S
         return (
             {
                 "status": self.status,
                 "message": self.message,
+                "units": units,
                 "R_m2c": arr(self.R),
-                "t_m2c": arr(self.t),
+                "q_m2c": None if self.R is None else matrix_to_quaternion(self.R).tolist(),
+                "t_m2c": None if self.t is None else arr(np.asarray(self.t, np.float64) * scale),
+                "pose_covariance": arr(cov),
                 "reprojection_error_px": None
                 if not math.isfinite(self.reprojection_error)
                 else self.reprojection_error,
@@ -800,6 +822,7 @@ class PoseEstimator:
             mask_pixels=mask_px,
             message=est.message,
             extra=extra,
+            pose_covariance=est.covariance,
             **box,
         )
 

@@ -134,3 +134,37 @@ def test_the_command_line_entry_point(files, tmp_path):
     )
     assert proc.returncode == EXIT_USAGE and "Traceback" not in proc.stderr
     assert proc.stderr.strip().endswith("a_dir") and "is a directory" in proc.stderr
+
+
+def test_the_json_has_a_quaternion_a_pose_covariance_and_units(files, capsys):
+    code, out, err = run(capsys, "--model", files["model"], "--image", files["image"])
+    assert code == EXIT_OK, err
+    mm = json.loads(out)
+    assert mm["units"] == "mm"
+    R = np.array(mm["R_m2c"])
+    q = np.array(mm["q_m2c"])
+    assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-9
+    # R from the quaternion (w, x, y, z), written out: the JSON's rotation, scalar first
+    w, x, y, z = q
+    Rq = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    np.testing.assert_allclose(Rq, R, atol=1e-9)
+    cov = np.array(mm["pose_covariance"])
+    assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > 0)
+    code, out, err = run(capsys, "--model", files["model"], "--image", files["image"], "--units", "m")
+    assert code == EXIT_OK, err
+    m = json.loads(out)
+    assert m["units"] == "m" and m["R_m2c"] == mm["R_m2c"] and m["q_m2c"] == mm["q_m2c"]
+    np.testing.assert_allclose(np.array(m["t_m2c"]), np.array(mm["t_m2c"]) / 1000, rtol=1e-12)
+    cov_m = np.array(m["pose_covariance"])
+    np.testing.assert_allclose(cov_m[:3, :3], cov[:3, :3], rtol=1e-12)
+    np.testing.assert_allclose(cov_m[:3, 3:], cov[:3, 3:] / 1e3, rtol=1e-12)
+    np.testing.assert_allclose(cov_m[3:, 3:], cov[3:, 3:] / 1e6, rtol=1e-12)
+    with pytest.raises(SystemExit) as exc:  # argparse's one line
+        main(["--model", str(files["model"]), "--image", files["image"], "--units", "km"])
+    assert exc.value.code == EXIT_USAGE and "--units" in capsys.readouterr().err

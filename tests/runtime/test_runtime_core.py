@@ -164,3 +164,24 @@ def test_box_corners_and_edges():
     assert len(edges) == 12
     lengths = sorted(round(float(np.linalg.norm(c[i] - c[j])), 6) for i, j in edges)
     assert lengths == [2.0] * 4 + [4.0] * 4 + [6.0] * 4  # each edge along one axis
+
+
+def test_pose_result_json_quaternion_units_and_covariance():
+    from hvnet.runtime import PoseResult
+
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90° about z
+    cov = np.diag([1e-4, 2e-4, 3e-4, 4.0, 9.0, 100.0])
+    cov[0, 5] = cov[5, 0] = 0.05
+    kw = dict(keypoints=np.zeros((0, 2)), confidences=np.zeros(0), timings={})
+    r = PoseResult(R=R, t=np.array([10.0, -20.0, 500.0]), status="ok", pose_covariance=cov, **kw)
+    d = json.loads(json.dumps(r.to_dict()))
+    np.testing.assert_allclose(d["q_m2c"], [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-12)
+    assert d["units"] == "mm" and d["t_m2c"] == [10.0, -20.0, 500.0] and d["pose_covariance"] == cov.tolist()
+    m = r.to_dict(units="m")
+    np.testing.assert_allclose(m["t_m2c"], [0.01, -0.02, 0.5])
+    np.testing.assert_allclose(np.diag(m["pose_covariance"]), [1e-4, 2e-4, 3e-4, 4e-6, 9e-6, 1e-4])
+    assert m["pose_covariance"][0][5] == pytest.approx(5e-5) and m["pose_covariance"][5][0] == pytest.approx(5e-5)
+    none = PoseResult(R=None, t=None, status="pnp_failed", **kw).to_dict(units="m")
+    assert none["q_m2c"] is None and none["t_m2c"] is None and none["pose_covariance"] is None
+    with pytest.raises(ValueError, match="units: expected one of"):
+        r.to_dict(units="km")
