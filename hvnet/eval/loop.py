@@ -91,7 +91,14 @@ from hvnet.eval.crops import (
     zoom_report,
 )
 from hvnet.eval.inputs import INPUT_FRAME, input_kind
-from hvnet.eval.metrics import ModelPointIndex, add, proj2d, rotation_error_deg, translation_error
+from hvnet.eval.metrics import (
+    ModelPointIndex,
+    add,
+    pose_mahalanobis_sq,
+    proj2d,
+    rotation_error_deg,
+    translation_error,
+)
 from hvnet.eval.records import ORACLE, EvalResult, PoseRecord
 from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
@@ -524,6 +531,7 @@ class _Run:
         for variant in self.variants:
             if k.no_object is not None:
                 status, message, R, t, reproj, t_pnp = "no_object", k.no_object, None, None, math.inf, 0.0
+                pose_cov = None
             else:
                 est = keypoints_to_pose(
                     k.kp2d,
@@ -537,6 +545,8 @@ class _Run:
                 )
                 status, message, R, t = est.status, est.message, est.R, est.t
                 reproj, t_pnp = est.reprojection_error, est.time_pnp_s
+                exact = isinstance(self.models.get(ids["method"]), str)  # the oracle: no noise to calibrate
+                pose_cov = None if exact or obj.info.symmetric else est.covariance
             recs.append(
                 PoseRecord(
                     **ids,
@@ -554,6 +564,7 @@ class _Run:
                     time_pnp_s=t_pnp,
                     **box,
                     **_pose_errors(obj, R, t, s.R_m2c, s.t_m2c, s.K),
+                    pose_mahalanobis_sq=pose_mahalanobis_sq(R, t, pose_cov, s.R_m2c, s.t_m2c),
                 )
             )
             if example is not None and variant == self.variants[0]:

@@ -15,6 +15,8 @@ Contents
 * the papers' table statistics: :func:`translation_sequence_errors`,
   :func:`euler_sequence_errors` (the HVNet paper, Information 2022, §4.2, Tables 1–2),
   :func:`relative_error_percent`, :func:`mape` (the L–V paper, Sensors 2021, §4.2, Tables 2–5);
+* the pose covariance's calibration: :func:`pose_mahalanobis_sq` (an error against its propagated 6×6
+  covariance), :data:`SIGMA_PROBABILITIES` and :data:`CHI2_6DOF_SIGMA` (the 1σ / 2σ / 3σ ellipsoids);
 * :func:`nearest_distances`: the exact, memory-bounded nearest-neighbour kernel of
   ``adds(method="brute")``.
 
@@ -25,11 +27,13 @@ Axisymmetric Target Based on Beacon Linear Features and View Relation", Sensors 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
+from scipy.stats import chi2
 
 from hvnet.common.checks import (
     as_float_array,
@@ -41,6 +45,7 @@ from hvnet.common.checks import (
     check_translation,
 )
 from hvnet.geometry.camera import project
+from hvnet.geometry.pnp import pose_perturbation
 from hvnet.geometry.rotations import matrix_to_euler
 
 __all__ = [
@@ -62,12 +67,20 @@ __all__ = [
     "relative_error_percent",
     "mape",
     "nearest_distances",
+    "SIGMA_PROBABILITIES",
+    "CHI2_6DOF_SIGMA",
+    "pose_mahalanobis_sq",
 ]
 
 #: The ADD(-S) recall threshold as a fraction of the object diameter (ADD < 0.1·d).
 ADD_RECALL_FRACTION = 0.1
 #: The 2D projection recall threshold in pixels (2D < 5 px).
 PROJ2D_RECALL_PX = 5.0
+
+#: The probability mass within 1σ, 2σ, 3σ of a 1-D Gaussian: erf(k / √2).
+SIGMA_PROBABILITIES = tuple(math.erf(k / math.sqrt(2.0)) for k in (1, 2, 3))
+#: The 6-dof ellipsoids holding those probabilities: χ²₆ quantiles of a squared Mahalanobis distance.
+CHI2_6DOF_SIGMA = tuple(float(chi2.ppf(p, 6)) for p in SIGMA_PROBABILITIES)
 
 #: Memory for one block of the brute-force distance matrix (float64 entries).
 #: The peak of ``adds(method="brute")`` is about this plus the posed points.
@@ -509,3 +522,22 @@ def mape(est, true) -> float:
     if e.size == 0:
         raise ValueError("est: empty input, need at least one value")
     return float(np.mean(np.abs(e)))
+
+
+def pose_mahalanobis_sq(R_est, t_est, covariance, R_gt, t_gt) -> float:
+    """Squared Mahalanobis distance of an estimate's error under its 6×6 pose covariance.
+
+    The error is the ground truth as a perturbation of the estimate, ``R_gt = exp([δr]×) · R_est``,
+    ``t_gt = t_est + δt`` (rad, mm: :func:`hvnet.geometry.pose_perturbation`, the parameterisation of
+    :func:`hvnet.geometry.pose_covariance`); ``δᵀ Σ⁻¹ δ`` follows χ² with 6 degrees of freedom when the
+    covariance is right.  NaN without an estimate or a covariance (or a singular one)."""
+    if R_est is None or covariance is None:
+        return math.nan
+    C = np.asarray(covariance, dtype=np.float64)
+    if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+        return math.nan
+    e = pose_perturbation(R_est, t_est, R_gt, t_gt)
+    try:
+        return float(e @ np.linalg.solve(C, e))
+    except np.linalg.LinAlgError:
+        return math.nan

@@ -38,6 +38,11 @@ class PoseRecord:
     box pass 2 cropped (None: none); box_iou: its IoU with the ground-truth visible mask's box (0
     when no box was found, NaN without a ground-truth box or a box); time_localize_s (pass 1)
     and time_crop_s (the warp) count in :attr:`time_total_s`.
+
+    pose_mahalanobis_sq: the error's squared Mahalanobis distance under the estimate's propagated
+    6×6 pose covariance (:func:`hvnet.eval.metrics.pose_mahalanobis_sq`); NaN without one (no pose,
+    no keypoint covariances, the oracle, a symmetric object whose error to one ground truth is not its
+    error).
     """
 
     index: int
@@ -67,6 +72,7 @@ class PoseRecord:
     box_iou: float = math.nan
     time_localize_s: float = 0.0
     time_crop_s: float = 0.0
+    pose_mahalanobis_sq: float = math.nan
 
     @property
     def success(self) -> bool:

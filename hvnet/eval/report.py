@@ -65,6 +65,7 @@ from hvnet.common.jsonio import json_ready, strict_json
 from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.eval.crops import CROP_LABELS, CROP_NONE
 from hvnet.eval.metric_objects import MetricModel, caller_metric_model
+from hvnet.eval.metrics import CHI2_6DOF_SIGMA, SIGMA_PROBABILITIES
 from hvnet.eval.plots import plot_error_cdfs, plot_sequence_curves, write_overlays
 from hvnet.eval.records import EvalResult
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
@@ -436,6 +437,39 @@ def _tracking_section(result: EvalResult) -> list[str]:
     return lines
 
 
+def _calibration_section(result: EvalResult) -> list[str]:
+    """How well each (method, variant)'s propagated pose covariance fits its errors (summary ``cov_*``);
+    nothing when no estimate had a covariance."""
+    rows = []
+    for m in result.methods:
+        for v in result.pnp:
+            o = result.summary[m][v]["overall"] or {}
+            if not o.get("cov_num"):
+                continue
+            rows.append(
+                [
+                    m,
+                    v,
+                    fmt_number(o["cov_num"], "d"),
+                    *(fmt_number(o.get(f"cov_within_{k}sigma"), ".3f") for k in (1, 2, 3)),
+                    fmt_number(o.get("cov_mahalanobis_sq_median"), ".2f"),
+                ]
+            )
+    if not rows:
+        return []
+    p, q = SIGMA_PROBABILITIES, CHI2_6DOF_SIGMA
+    lines = ["", f"## Pose covariance calibration{_crop_title(result)}", ""]
+    lines.append(
+        "Each ok estimate's error (the ground truth as `R = exp([δr]×) · R̂`, `t = t̂ + δt`, camera frame) against its "
+        "6×6 covariance propagated from the keypoint covariances: the fraction inside the 1σ / 2σ / 3σ "
+        f"ellipsoids (6-dof Mahalanobis d² ≤ {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}; calibrated: "
+        f"{p[0]:.3f} / {p[1]:.3f} / {p[2]:.3f}, median d² 5.35). Symmetric objects and the oracle are left out."
+    )
+    lines.append("")
+    header = ["method", "PnP", "estimates", "within 1σ", "within 2σ", "within 3σ", "median d²"]
+    return lines + _table(header, rows)
+
+
 def metrics_markdown(result: EvalResult) -> str:
     """metrics.md: overall and per-object tables (PnP variants as columns), runtime, the HVNet paper's
     sequence tables, skips."""
@@ -457,6 +491,7 @@ def metrics_markdown(result: EvalResult) -> str:
     lines += _empty_cells(result)
     lines += ["", f"## Keypoints and runtime per image{_crop_title(result)}", ""]
     lines += _runtime_table(result)
+    lines += _calibration_section(result)
     if _crop_mode(result) != CROP_NONE:
         lines += _boxes_section(result)
     obj_ids = sorted({o for m in result.methods for v in result.pnp for o in result.summary[m][v]["per_object"]})

@@ -7,7 +7,12 @@ PnP, total, fps).  Zoom-in runs (``boxes=True``) add pass 1 and the crop: ``box_
 box's IoU with the ground-truth visible-mask box ≥ :data:`~hvnet.eval.crops.BOX_IOU_THRESHOLD`,
 no box a miss, instances without a ground-truth box left out), ``box_iou_mean`` (of the boxes
 found), ``num_no_box``, ``num_tracked`` (boxes from the previous estimate),
-``time_localize_ms`` and ``time_crop_ms`` (both in the total).  A number that is None has
+``time_localize_ms`` and ``time_crop_ms`` (both in the total).  The pose covariance's calibration, over
+the estimates with one (:attr:`~hvnet.eval.records.PoseRecord.pose_mahalanobis_sq`, the 6-dof error
+against its propagated covariance): ``cov_num`` of them, ``cov_within_1sigma`` / ``_2sigma`` / ``_3sigma``
+the fractions inside the χ²₆ ellipsoids of :data:`~hvnet.eval.metrics.CHI2_6DOF_SIGMA` (a calibrated
+covariance: :data:`~hvnet.eval.metrics.SIGMA_PROBABILITIES`, 0.683 / 0.954 / 0.997) and
+``cov_mahalanobis_sq_median`` (χ²₆'s median is 5.35).  A number that is None has
 its reason in the group's ``"nulls"`` map (``{key: why}``, present only when something is
 None), so metrics.json says why a field is ``null``.
 """
@@ -19,7 +24,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from hvnet.eval.crops import BOX_IOU_THRESHOLD, BOX_TRACK, CROP_NONE
-from hvnet.eval.metrics import ADD_RECALL_FRACTION, PROJ2D_RECALL_PX, add_recall, cm_degree_recall, proj2d_recall
+from hvnet.eval.metrics import (
+    ADD_RECALL_FRACTION,
+    CHI2_6DOF_SIGMA,
+    PROJ2D_RECALL_PX,
+    add_recall,
+    cm_degree_recall,
+    proj2d_recall,
+)
 from hvnet.eval.records import PoseRecord
 from hvnet.pose import ObjectInfo
 
@@ -54,7 +66,7 @@ def _metrics(recs: list[PoseRecord], diameters: np.ndarray, boxes: bool = False)
 
     boxes: add the zoom-in numbers (:func:`_box_numbers`).  Adds ``"nulls"`` (:func:`_null_reasons`)
     when a number is None."""
-    m = _numbers(recs, diameters)
+    m = _numbers(recs, diameters) | _calibration(recs)
     if boxes:
         m |= _box_numbers(recs)
     nulls = _null_reasons(m)
@@ -95,6 +107,17 @@ def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
     }
 
 
+def _calibration(recs: list[PoseRecord]) -> dict:
+    """The pose covariance's calibration over the records that have one (module docstring)."""
+    d2 = np.array([r.pose_mahalanobis_sq for r in recs], dtype=np.float64)
+    d2 = d2[np.isfinite(d2)]
+    inside = {
+        f"cov_within_{k}sigma": float(np.mean(d2 <= q)) if d2.size else None
+        for k, q in enumerate(CHI2_6DOF_SIGMA, start=1)
+    }
+    return {"cov_num": int(d2.size), **inside, "cov_mahalanobis_sq_median": _stat(d2, np.median)}
+
+
 def _box_numbers(recs: list[PoseRecord]) -> dict:
     """Pass 1 and the crop of one group (module docstring); box numbers over the records that had a box
     to find (``crop != "none"``: not the oracle's)."""
@@ -128,6 +151,11 @@ def _null_reasons(m: dict) -> dict:
             reasons[key] = f"no keypoints: none of the {n} instances had a box (no_object)"
         elif key.startswith("kp_err_px"):
             reasons[key] = f"no finite keypoint error (the method gave non-finite keypoints on all {n} instances)"
+        elif key.startswith("cov_"):
+            reasons[key] = (
+                "no estimate with a pose covariance (no keypoint covariances, no ok pose, the oracle, or only "
+                "symmetric objects)"
+            )
         elif key == "fps":
             reasons[key] = "no measured time (0 ms per image)"
         elif key.startswith("box_"):

@@ -18,13 +18,14 @@ from hvnet.data.samples.augment import augment_sample
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.inputs import INPUT_NORMALIZED, INPUT_RGB_UINT8, method_input
 from hvnet.eval.loop import evaluate_models
-from hvnet.eval.metrics import is_symmetric
-from hvnet.eval.records import ORACLE
+from hvnet.eval.metrics import CHI2_6DOF_SIGMA, SIGMA_PROBABILITIES, is_symmetric, pose_mahalanobis_sq
+from hvnet.eval.records import ORACLE, PoseRecord
 from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
+from hvnet.eval.summary import summarize
 from hvnet.geometry import project
 from hvnet.models import HVNet, PVNet
-from hvnet.pose import MIN_MASK_PIXELS, STATUSES, ObjectInfo
+from hvnet.pose import MIN_MASK_PIXELS, STATUSES, ObjectInfo, keypoints_to_pose
 
 N_POS = 5  # positions of the synthetic translation sequence
 
@@ -66,11 +67,12 @@ def _tiny_hvnet(kp3d, seed=0):
 class ScriptedNet(torch.nn.Module):
     """Returns given keypoints, one (K, 2) array per image in call order (valid: (K,) bool for all)."""
 
-    def __init__(self, keypoints, valid=None):
+    def __init__(self, keypoints, valid=None, covariance=None):
         super().__init__()
         self.body = torch.nn.Conv2d(3, 1, 1)  # a child module, as the network stage of a real model
         self.queue = [np.asarray(k, np.float32) for k in keypoints]
         self.valid = valid
+        self.covariance = covariance  # (K, 2, 2) px² for every image (None: zeros, no spread)
 
     def forward(self, image, vote=True):
         self.body(image)
@@ -79,7 +81,9 @@ class ScriptedNet(torch.nn.Module):
         valid = torch.ones(B, K, dtype=torch.bool) if self.valid is None else torch.as_tensor(self.valid).expand(B, K)
         return {
             "keypoints": kp,
-            "covariance": torch.zeros(B, K, 2, 2),
+            "covariance": torch.zeros(B, K, 2, 2)
+            if self.covariance is None
+            else torch.as_tensor(self.covariance, dtype=torch.float32).expand(B, K, 2, 2).clone(),
             "confidence": torch.full((B, K), 0.5),
             "valid": valid,
         }
@@ -526,3 +530,78 @@ def test_lmo_oracle_every_instance_of_the_first_images(lmo_root, obj_id):
         assert m["add_s_err_mm_mean"] < 5e-3 * info["diameter"]
         assert max(r.add_s_err_mm for r in res.records if r.pnp == v) < 0.02 * info["diameter"]
     assert res.sequence is None and res.info["dataset"]["name"] == "lmo"
+
+
+def test_pose_covariance_calibration_of_known_keypoint_noise():
+    """Keypoints with Gaussian noise of known covariances → each pose's propagated covariance; the errors'
+    6-dof Mahalanobis distances fall inside the 1σ / 2σ / 3σ ellipsoids 68.3 / 95.4 / 99.7 % of the time."""
+    rng = np.random.default_rng(0)
+    K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
+    kp3d = rng.uniform(-60, 60, size=(9, 3))
+    vals = rng.uniform(0.5, 4.0, size=(9, 2))
+    ang = rng.uniform(0, np.pi, 9)
+    V = np.stack([np.stack([np.cos(ang), -np.sin(ang)], -1), np.stack([np.sin(ang), np.cos(ang)], -1)], -2)
+    cov = np.einsum("nij,nj,nkj->nik", V, vals, V)
+    L = np.linalg.cholesky(cov)
+    recs = []
+    for i in range(1000):
+        R = cv2.Rodrigues(rng.normal(0, 1.0, 3))[0]
+        t = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(500, 900)])
+        x = project(kp3d, K, R, t) + np.einsum("nij,nj->ni", L, rng.standard_normal((9, 2)))
+        est = keypoints_to_pose(x, kp3d, K, covariance=cov, spec="weighted")
+        assert est.success
+        d2 = pose_mahalanobis_sq(est.R, est.t, est.covariance, R, t)
+        recs.append(
+            PoseRecord(
+                i,
+                0,
+                i,
+                0,
+                1,
+                "noisy",
+                "weighted",
+                "ok",
+                est.R,
+                est.t,
+                *([0.0] * 5),
+                9,
+                0.0,
+                1.0,
+                0,
+                0,
+                0,
+                pose_mahalanobis_sq=d2,
+            )
+        )
+    obj = ObjectInfo(obj_id=1, name="o", diameter_mm=170.0, symmetric=False, keypoints_3d=kp3d)
+    m = summarize(recs, {1: obj}, ["noisy"], ["weighted"])["noisy"]["weighted"]["overall"]
+    assert m["cov_num"] == 1000
+    assert SIGMA_PROBABILITIES == pytest.approx((0.6827, 0.9545, 0.9973), abs=1e-4)
+    assert CHI2_6DOF_SIGMA == pytest.approx((7.04, 12.85, 20.06), abs=1e-2)
+    assert m["cov_within_1sigma"] == pytest.approx(0.683, abs=0.05)
+    assert m["cov_within_2sigma"] == pytest.approx(0.954, abs=0.025)
+    assert m["cov_within_3sigma"] >= 0.985
+    assert m["cov_mahalanobis_sq_median"] == pytest.approx(5.35, rel=0.12)
+
+
+def test_eval_reports_the_pose_covariance_calibration(sequence_root, tmp_path):
+    """The loop takes each variant's covariance from keypoints_to_pose; metrics.json / metrics.md report it;
+    the oracle and a method without keypoint covariances have none (a null with its reason)."""
+    reader = BopReader(sequence_root, split="test")
+    rng = np.random.default_rng(1)
+    noisy = [k + rng.normal(0, 1.0, k.shape) for k in _gt_keypoints(reader)]
+    models = {
+        "noisy": ScriptedNet(noisy, covariance=np.eye(2)),
+        "zeros": ScriptedNet(_gt_keypoints(reader)),
+        "oracle": ORACLE,
+    }
+    res = evaluate_models(models, reader, objects=_objects(reader), pnp=("epnp", "weighted"), progress=False)
+    for r in res.records:
+        assert np.isfinite(r.pose_mahalanobis_sq) == (r.method == "noisy")
+    assert res.metrics("noisy", "weighted")["cov_num"] == N_POS
+    write_reports(res, tmp_path)
+    mj = json.loads((tmp_path / "metrics.json").read_text())
+    assert mj["noisy"]["variants"]["weighted"]["cov_num"] == N_POS
+    assert mj["zeros"]["cov_within_1sigma"] is None and "cov_within_1sigma" in mj["zeros"]["nulls"]
+    md = (tmp_path / "metrics.md").read_text()
+    assert "## Pose covariance calibration" in md and "| noisy" in md
