@@ -28,7 +28,9 @@ def _config_files() -> list[Path]:
 
 
 def _python_files() -> list[Path]:
-    return sorted([*(ROOT / "hvnet").rglob("*.py"), *(ROOT / "scripts").glob("*.py")])
+    return sorted(
+        [*(ROOT / "hvnet").rglob("*.py"), *(ROOT / "scripts").glob("*.py"), *(ROOT / "examples").glob("*.py")]
+    )
 
 
 def _docstring_nodes(tree: ast.AST):

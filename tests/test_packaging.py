@@ -36,7 +36,7 @@ def test_wheel_holds_every_module_and_config(wheel):
     }
     assert configs and configs <= names, sorted(configs - names)
     assert "hvnet/configs/__init__.py" in names
-    assert not any(n.startswith(("tests/", "configs/")) for n in names)
+    assert not any(n.startswith(("tests/", "configs/", "examples/", "onnx_consumer")) for n in names)
 
 
 def test_configs_resolve_from_the_installed_wheel(wheel, tmp_path):

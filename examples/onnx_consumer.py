@@ -1,0 +1,463 @@
+#!/usr/bin/env python3
+"""A reference consumer of an ``hvnet export`` file: onnxruntime, numpy and OpenCV only.
+
+Written from docs/ONNX.md alone (it imports nothing from hvnet), so a port to C++, ROS or a flight
+computer can follow the same steps::
+
+    python examples/onnx_consumer.py --model model.onnx --image frame.png --camera K.json
+
+prints one JSON line: ``status`` (``ok`` | ``no_object`` | ``too_few_keypoints`` | ``pnp_failed``),
+``R_m2c`` (3×3) and ``t_m2c`` (3, mm) or null, ``message``, the frame's ``keypoints`` (K×2 px) and,
+for a zoom-in file, ``box`` (the object's frame box).  The camera JSON holds ``K`` (3×3 or 9
+numbers), ``cam_K`` (9 numbers, a BOP ``scene_camera.json`` entry) or ``fx, fy, cx, cy`` (BOP
+``camera.json``); without ``--camera`` the file's own camera is used, for images of its size only.
+
+What it runs (docs/ONNX.md §5–§11): zoom-in files pass 1 (localiser → box) → the S×S crop → pass 2
+(keypoints) → back to the frame → PnP, and roll normalisation's turned passes where the file has a
+``roll_axis``; whole-frame files shrink a frame whose camera resolves more than the training camera
+did, run the network and PnP.  The PnP is the runtime's default: EPnP (the best of EPnP and IPPE for
+coplanar keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the
+keypoints' covariances.  Vector-field files (``variant: vector_field``) are refused: their RANSAC
+voting is not part of this example (docs/ONNX.md §9).  Exit code 0 with a result line (whatever its
+status), 2 with one line on stderr for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+SUPPORTED_FORMAT_VERSIONS = (1, 2)
+ROLL_PASSES = 4  # turned passes after the plain crop's (a runtime setting, the runtime's default)
+ROLL_SETTLED_DEG = 2.0
+ROLL_TARGET_DEG = -90.0
+SHRINK_ABOVE = 1.25
+MIN_MASK_PIXELS = 10
+COVARIANCE_FLOOR_PX2 = 1.0 / 12.0
+DEGENERATE_VARIANCE_PX2 = 1e-6
+INVALID_VARIANCE_PX2 = 1e8
+MERGE_FRACTION = 0.04
+DUMMY_SIDE = 2
+
+
+class InputError(ValueError):
+    """Bad input: one line naming the argument and the fix, exit code 2."""
+
+
+# ---------------------------------------------------------------------------- the file
+
+
+class Model:
+    """An hvnet export file: its metadata (§2), its inputs (§3), its outputs (§4) and its two passes."""
+
+    def __init__(self, path: str | Path, threads: int = 1):
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"--model: {path} is not a file")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime's own exception types
+            raise InputError(f"--model: {path} is not an ONNX file onnxruntime can open ({exc})") from None
+        props = self.session.get_modelmeta().custom_metadata_map
+        if props.get("hvnet_format") != "hvnet-onnx":
+            raise InputError(f"--model: {path} has no hvnet_format 'hvnet-onnx' metadata (not an hvnet export)")
+        version = int(props["hvnet_format_version"])
+        if version not in SUPPORTED_FORMAT_VERSIONS:
+            raise InputError(f"--model: {path} has hvnet_format_version {version}; this consumer reads 1 and 2")
+        self.name = path.name
+        self.variant = {"hvnet": "keypoints", "pvnet": "vector_field"}.get(props["variant"], props["variant"])
+        if self.variant != "keypoints":
+            raise InputError(
+                f"--model: {path} is a {self.variant!r} file (mask + vector field, RANSAC voting outside the "
+                "graph); this example reads 'keypoints' files only (docs/ONNX.md §9): use hvnet.runtime"
+            )
+        self.uint8 = props["input_format"] == "uint8"
+        self.keypoints_3d = np.asarray(json.loads(props["keypoints_3d"]), np.float64).reshape(-1, 3)
+        self.min_size = int(props.get("min_size", 16))
+        cam = json.loads(props.get("camera_K", "null"))
+        self.camera_K = None if cam is None else np.asarray(cam, np.float64).reshape(3, 3)
+        size = json.loads(props.get("camera_size", "null"))
+        self.camera_size = None if size is None else (int(size[0]), int(size[1]))
+        self.mask_threshold = float((json.loads(props.get("voting", "{}")) or {}).get("mask_threshold", 0.5))
+        self.zoom = json.loads(props.get("zoom", "null"))
+        self.localizer = json.loads(props["localizer"]) if self.zoom is not None else None
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        self.crop_input = "image"
+        self.dummies: dict = {}
+        if self.zoom is not None:
+            self.frame_input = self.localizer.get("input", "frame")
+            self.loc_output = self.localizer.get("output", "loc_logits")
+            self.roll_axis = self.zoom.get("roll_axis")
+            self._probe_dummies(inputs)
+        self.static_hw = tuple(d if isinstance(d, int) else None for d in inputs[self.crop_input].shape[2:4])
+
+    def _dummy(self, shape, batch: int) -> np.ndarray:
+        dims = [d if isinstance(d, int) else s for d, s in zip(shape, (batch, 3, DUMMY_SIDE, DUMMY_SIDE), strict=True)]
+        return np.zeros(dims, np.uint8 if self.uint8 else np.float32)
+
+    def _probe_dummies(self, inputs) -> None:
+        """The input a pass does not use gets an empty batch, or one black image where the graph refuses it."""
+        for batch in (0, 1):
+            self.dummies = {name: self._dummy(inputs[name].shape, batch) for name in inputs}
+            try:
+                self.session.run(None, self.dummies)
+                return
+            except Exception:
+                if batch == 1:
+                    raise
+
+    def _tensor(self, image: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(image.transpose(2, 0, 1)[None])  # (1, 3, h, w)
+        return x if self.uint8 else x.astype(np.float32) / np.float32(255.0)
+
+    def keypoints(self, image: np.ndarray) -> dict:
+        """Pass 2 (or the whole-frame network) on one (h, w, 3) uint8 RGB image, in its pixels."""
+        names = ["keypoints", "confidence", "covariance", "valid", "mask"]
+        feed = {**self.dummies, self.crop_input: self._tensor(image)}
+        out = dict(zip(names, self.session.run(names, feed), strict=True))
+        return {
+            "keypoints": out["keypoints"][0].astype(np.float64),
+            "confidence": out["confidence"][0].astype(np.float64),
+            "covariance": out["covariance"][0].astype(np.float64),
+            "valid": out["valid"][0].astype(bool),
+            "mask_pixels": int(np.count_nonzero(out["mask"][0, 0] > self.mask_threshold)),
+        }
+
+    def localizer_probability(self, frame: np.ndarray) -> np.ndarray:
+        """Pass 1: the frame resized to the localiser's input (INTER_AREA) → sigmoid of ``loc_logits``."""
+        h, w = (int(v) for v in self.localizer["input_size"])
+        small = frame if frame.shape[:2] == (h, w) else cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
+        feed = {**self.dummies, self.frame_input: self._tensor(small)}
+        (logits,) = self.session.run([self.loc_output], feed)
+        return (0.5 * (1.0 + np.tanh(0.5 * logits[0, 0].astype(np.float32)))).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------- pass 1: the box (§7)
+
+
+def localize(prob: np.ndarray, frame_size, threshold: float, min_pixels: int) -> np.ndarray | None:
+    """The object's (x0, y0, x1, y1) frame box from the localiser's probability map, or None."""
+    fg = prob >= threshold
+    if not fg.any():
+        return None
+    r = max(1, int(round(MERGE_FRACTION * max(prob.shape))))
+    grown = cv2.dilate(fg.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    n, labels = cv2.connectedComponents(grown, connectivity=8)
+    labels = np.where(fg, labels, 0)
+    sums = np.bincount(labels.ravel(), weights=np.where(fg, prob, 0.0).ravel(), minlength=n)[1:]
+    rows, cols = np.nonzero(labels == int(np.argmax(sums)) + 1)
+    if rows.size < min_pixels:
+        return None
+    H, W = frame_size
+    h, w = prob.shape
+    sx, sy = W / w, H / h  # frame px per map px; each map pixel's extent goes back whole (cv2.resize's map inverted)
+    box = np.array([cols.min() * sx, rows.min() * sy, (cols.max() + 1) * sx - 1.0, (rows.max() + 1) * sy - 1.0])
+    return np.clip(box, 0.0, [W - 1.0, H - 1.0, W - 1.0, H - 1.0])
+
+
+# ---------------------------------------------------------------------------- the crop and its inverse (§8)
+
+
+def rot_z(theta_deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(theta_deg)), math.sin(math.radians(theta_deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def zoom_affine(box, size: int, padding: float, K, theta_deg: float = 0.0) -> np.ndarray:
+    """The (2, 3) frame → crop map of a box, the camera rolled by ``theta_deg`` about its optical axis."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    c = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
+    s = size / (max(x1 - x0 + 1.0, y1 - y0 + 1.0) * (1.0 + padding))
+    if theta_deg == 0.0:
+        t = (size - 1) / 2.0 - s * c
+        return np.array([[s, 0.0, t[0]], [0.0, s, t[1]]])
+    Hm = K @ rot_z(theta_deg) @ np.linalg.inv(K)
+    Hm = Hm[:2] / Hm[2, 2]
+    A = s * Hm
+    A[:, 2] += (size - 1) / 2.0 - s * (Hm[:, :2] @ c + Hm[:, 2])
+    return A
+
+
+def crop_to_frame(keypoints, covariance, A) -> tuple[np.ndarray, np.ndarray]:
+    """Crop keypoints (K, 2) and covariances (K, 2, 2) → the frame's: ``A⁻¹`` and ``L Σ Lᵀ``."""
+    L = np.linalg.inv(A[:, :2])
+    return (keypoints - A[:, 2]) @ L.T, L @ covariance @ L.T
+
+
+def derotation_deg(R_m2c, axis) -> float | None:
+    """The camera roll that turns the model's ``axis`` straight up (−y) in the image, or None (no roll to read)."""
+    a = np.asarray(axis, np.float64)
+    v = R_m2c @ (a / np.linalg.norm(a))
+    if math.hypot(v[0], v[1]) < 0.05 * float(np.linalg.norm(v)):
+        return None
+    d = (ROLL_TARGET_DEG - math.degrees(math.atan2(v[1], v[0]))) % 360.0
+    return d - 360.0 if d > 180.0 else d
+
+
+# ---------------------------------------------------------------------------- keypoints → pose (§10)
+
+
+def _project(X, K, R, t):
+    h = (X @ R.T + t) @ K.T
+    return h[:, :2] / h[:, 2:3], h[:, 2]
+
+
+def _spread(points) -> float:
+    return float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
+
+
+def _initial_pose(X, x, K):
+    """EPnP; for coplanar points the best of EPnP's and IPPE's poses; for 4–5 other points the best of
+    EPnP's, SQPnP's (and AP3P's at 4)."""
+    centred = X - X.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[0] < 1e-9 or sv[1] / sv[0] < 1e-6:
+        return None, "points_3d are collinear"
+    planar = sv[2] / sv[0] < 1e-6
+    if not planar and len(X) > 5:
+        ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_EPNP)
+        return ((rvec, tvec) if ok else None), "solver_failed"
+    candidates = []
+    flags = [cv2.SOLVEPNP_EPNP] if planar else [cv2.SOLVEPNP_EPNP, cv2.SOLVEPNP_SQPNP]
+    for f in flags:
+        ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=f)
+        if ok:
+            candidates.append((rvec, tvec))
+    extra = cv2.SOLVEPNP_IPPE if planar else (cv2.SOLVEPNP_AP3P if len(X) == 4 else None)
+    if extra is not None:
+        n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K, None, flags=extra)
+        candidates += list(zip(rvecs[:n_sol], tvecs[:n_sol], strict=True))
+    best, best_err = None, math.inf
+    for rvec, tvec in candidates:
+        rvec, tvec = np.asarray(rvec, np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
+        if not np.all(np.isfinite(rvec)) or not np.all(np.isfinite(tvec)):
+            continue
+        uv, z = _project(X, K, cv2.Rodrigues(rvec)[0], tvec)
+        err = float(np.mean(np.sum((uv - x) ** 2, axis=1)))
+        if np.all(z > 0) and err < best_err:
+            best, best_err = (rvec, tvec), err
+    return best, "solver_failed"
+
+
+def _skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _refine_weighted(X, x, K, W, R, t, max_iters: int = 50):
+    """Levenberg–Marquardt on Σ rᵀ W r (W: the 2×2 information matrices), R ← exp(δω) R, t ← t + δt."""
+    Lt = np.swapaxes(np.linalg.cholesky(W), 1, 2)  # W = L Lᵀ; whitened residual Lᵀ r
+
+    def cost_of(R, t):
+        uv, z = _project(X, K, R, t)
+        e = np.einsum("nij,nj->ni", Lt, uv - x)
+        return (float(np.sum(e * e)) if np.all(z > 0) else math.inf), e
+
+    cost, e = cost_of(R, t)
+    lam = 1e-3
+    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+    for _ in range(max_iters):
+        Xc = X @ R.T + t
+        z = Xc[:, 2]
+        Jp = np.zeros((len(X), 2, 3))
+        Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s / z, -(fx * Xc[:, 0] + s * Xc[:, 1]) / z**2
+        Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * Xc[:, 1] / z**2
+        RX = Xc - t
+        J = Lt @ np.concatenate([Jp @ -np.stack([_skew(p) for p in RX]), Jp], axis=2)
+        J2, e2 = J.reshape(-1, 6), e.reshape(-1)
+        H, g = J2.T @ J2, J2.T @ e2
+        improved = False
+        while lam < 1e10:
+            delta = -np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-12)), g)
+            R_new = cv2.Rodrigues(delta[:3])[0] @ R
+            t_new = t + delta[3:]
+            cost_new, e_new = cost_of(R_new, t_new)
+            if cost_new < cost:
+                small = np.linalg.norm(delta) < 1e-12 * (1 + np.linalg.norm(t))
+                rel = (cost - cost_new) / max(cost, 1e-300)
+                R, t, cost, e = R_new, t_new, cost_new, e_new
+                lam, improved = max(lam / 10, 1e-12), True
+                if small or rel < 1e-12:
+                    return R, t
+                break
+            lam *= 10
+        if not improved:
+            break
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt, t
+
+
+def pnp_covariances(cov) -> np.ndarray:
+    """Floor each covariance's eigenvalues at 1/12 px²; one without spread (or not finite) gets no weight."""
+    finite = np.all(np.isfinite(cov), axis=(1, 2))
+    c = np.where(finite[:, None, None], cov, 0.0)
+    c = 0.5 * (c + np.swapaxes(c, 1, 2))
+    vals, vecs = np.linalg.eigh(c)
+    floored = np.einsum("nij,nj,nkj->nik", vecs, np.maximum(vals, COVARIANCE_FLOOR_PX2), vecs)
+    none = ~finite | (vals[:, -1] < DEGENERATE_VARIANCE_PX2)
+    return np.where(none[:, None, None], INVALID_VARIANCE_PX2 * np.eye(2), floored)
+
+
+def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K) -> dict:
+    """The statuses and the weighted PnP of §10: ``{"status", "message", "R", "t"}``."""
+    used = p["valid"] & (p["confidence"] >= 0.0) & np.all(np.isfinite(keypoints), axis=1)
+
+    def failed(status, message):
+        return {"status": status, "message": message, "R": None, "t": None}
+
+    if p["mask_pixels"] < MIN_MASK_PIXELS:
+        return failed("no_object", f"{p['mask_pixels']} object pixels (< {MIN_MASK_PIXELS})")
+    if used.sum() < 4:
+        return failed("too_few_keypoints", f"{int(used.sum())} of {len(used)} keypoints valid (PnP needs 4)")
+    X, x = keypoints_3d[used], keypoints[used]
+    initial, why = _initial_pose(X, x, K)
+    if initial is None:
+        return failed("pnp_failed", why)
+    R, t = cv2.Rodrigues(initial[0])[0], initial[1]
+    R, t = _refine_weighted(X, x, K, np.linalg.inv(pnp_covariances(covariance[used])), R, t)
+    uv, z = _project(X, K, R, t)
+    if z.min() <= 0:
+        return failed("pnp_failed", "behind_camera")
+    if _spread(uv) < 0.05 * _spread(x):
+        return failed("pnp_failed", "degenerate_far")
+    return {"status": "ok", "message": "", "R": R, "t": t}
+
+
+# ---------------------------------------------------------------------------- the pipeline (§5, §6, §8, §11)
+
+
+def check_camera(K, image_size, where: str) -> np.ndarray:
+    K = np.asarray(K, np.float64).reshape(3, 3)
+    h, w = image_size
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise InputError(f"{where}: K must be finite with positive focal lengths and last row [0, 0, 1]")
+    if not (0.0 <= K[0, 2] <= w - 1 and 0.0 <= K[1, 2] <= h - 1):
+        raise InputError(f"{where}: the principal point lies outside this {h}x{w} image (a camera of another size)")
+    return K
+
+
+def frame_camera(model: Model, K, image_size) -> np.ndarray:
+    if K is not None:
+        return check_camera(K, image_size, "--camera")
+    if model.camera_K is None or (model.camera_size is not None and tuple(image_size) != model.camera_size):
+        raise InputError(f"--camera: {model.name} has no camera for {image_size[0]}x{image_size[1]} images; pass K")
+    return model.camera_K
+
+
+def _pass2(model: Model, frame, K, box, theta_deg: float) -> dict:
+    S, pad = int(model.zoom["size"]), float(model.zoom["padding"])
+    A = zoom_affine(box, S, pad, K, theta_deg)
+    crop = cv2.warpAffine(frame, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    p = model.keypoints(crop)
+    kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
+    return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K)}
+
+
+def estimate(model: Model, frame: np.ndarray, K=None) -> dict:
+    """One (H, W, 3) uint8 RGB frame → ``{"status", "message", "R_m2c", "t_m2c", "keypoints"[, "box", "roll_deg"]}``."""
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+        raise InputError(f"--image: expected an (H, W, 3) uint8 RGB image, got {frame.shape} {frame.dtype}")
+    H, W = frame.shape[:2]
+    if min(H, W) < model.min_size:
+        raise InputError(f"--image: {H}x{W} is smaller than the model's minimum side ({model.min_size} px)")
+    K = frame_camera(model, K, (H, W))
+    extra: dict = {}
+    if model.zoom is not None:
+        loc = model.localizer
+        box = localize(model.localizer_probability(frame), (H, W), float(loc["threshold"]), int(loc["min_pixels"]))
+        if box is None:
+            why = "the localiser found no object in the frame"
+            return _out("no_object", why, None, None, np.zeros((0, 2)), box=None)
+        res, theta = _pass2(model, frame, K, box, 0.0), 0.0
+        if model.roll_axis is not None:
+            for _ in range(ROLL_PASSES):
+                turn = None if res["status"] != "ok" else derotation_deg(res["R"], model.roll_axis)
+                if turn is None or abs((turn - theta + 180.0) % 360.0 - 180.0) <= ROLL_SETTLED_DEG:
+                    break
+                new = _pass2(model, frame, K, box, turn)
+                if new["status"] != "ok":
+                    break
+                res, theta = new, turn
+            extra["roll_deg"] = theta
+        return _out(res["status"], res["message"], res["R"], res["t"], res["kp"], box=box, **extra)
+    net = (H, W)
+    if model.camera_K is not None:
+        s = math.sqrt(K[0, 0] * K[1, 1] / (model.camera_K[0, 0] * model.camera_K[1, 1]))
+        if s > SHRINK_ABOVE:
+            net = (min(H, max(model.min_size, round(H / s))), min(W, max(model.min_size, round(W / s))))
+    if None not in model.static_hw and net != model.static_hw:
+        sh, sw = model.static_hw
+        if not (H >= sh and W >= sw and abs(H * sw / W - sh) <= 1.0):
+            raise InputError(f"--image: {H}x{W}, but {model.name} takes {sh}x{sw} frames (or larger of that aspect)")
+        net = model.static_hw
+    sx, sy = W / net[1], H / net[0]
+    x = frame if net == (H, W) else cv2.resize(frame, (net[1], net[0]), interpolation=cv2.INTER_AREA)
+    p = model.keypoints(x)
+    K_net = np.array([[1 / sx, 0.0, 0.5 / sx - 0.5], [0.0, 1 / sy, 0.5 / sy - 0.5], [0.0, 0.0, 1.0]]) @ K
+    res = keypoints_to_pose(p, p["keypoints"], p["covariance"], model.keypoints_3d, K_net)
+    kp = (p["keypoints"] + 0.5) * np.array([sx, sy]) - 0.5
+    return _out(res["status"], res["message"], res["R"], res["t"], kp)
+
+
+def _out(status, message, R, t, keypoints, **extra) -> dict:
+    """The result line: ``box`` (null: none found) for zoom-in files only, ``roll_deg`` with a roll axis."""
+
+    def arr(a):
+        return None if a is None else np.asarray(a, np.float64).tolist()
+
+    head = {"status": status, "message": message, "R_m2c": arr(R), "t_m2c": arr(t), "keypoints": arr(keypoints)}
+    return head | {k: arr(v) if k == "box" else v for k, v in extra.items()}
+
+
+# ---------------------------------------------------------------------------- command line
+
+
+def read_camera(path: str | Path) -> np.ndarray:
+    """K (3, 3) from a camera JSON file: ``K`` (3×3 or 9 numbers), ``cam_K`` (9) or ``fx, fy, cx, cy``."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"--camera: {path} not found") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--camera: {path} is not a readable JSON file ({exc})") from None
+    raw = raw if isinstance(raw, dict) else {}
+    if all(k in raw for k in ("fx", "fy", "cx", "cy")):
+        return np.array([[raw["fx"], 0.0, raw["cx"]], [0.0, raw["fy"], raw["cy"]], [0.0, 0.0, 1.0]], np.float64)
+    if "K" in raw or "cam_K" in raw:
+        K = np.asarray(raw.get("K", raw.get("cam_K")), np.float64)
+        if K.size != 9:
+            raise InputError(f"--camera: {path}: K must have 9 numbers, got {K.size}")
+        return K.reshape(3, 3)
+    raise InputError(f"--camera: {path} needs a JSON object with fx, fy, cx, cy or K (3x3) or cam_K (9 numbers)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", required=True, help="an `hvnet export` .onnx file")
+    ap.add_argument("--image", required=True, help="an RGB image file")
+    ap.add_argument("--camera", help="a camera JSON file (K, cam_K or fx, fy, cx, cy); default: the file's camera")
+    args = ap.parse_args(argv)
+    try:
+        K = None if args.camera is None else read_camera(args.camera)
+        bgr = cv2.imread(args.image, cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"--image: {args.image} is missing or not an image OpenCV can read")
+        result = estimate(Model(args.model), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), K)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""examples/onnx_consumer.py, the reference consumer written from docs/ONNX.md alone, gives
+hvnet.runtime.PoseEstimator's results: on real LM-O frames with the tiny zoom-in export (int8 and fp32)
+and the whole-frame export, on the ring with roll normalisation's turned passes, and with hvnet
+unimportable.  The document is complete when a program that knows only it agrees with the runtime.
+
+Random-weight networks give ill-conditioned poses, so what is compared exactly is what decides them
+(statuses, boxes, keypoints in frame pixels); poses are compared where both are ok, to the export's
+parity (tests/export/test_export_zoom.py's _same_pose)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnx
+import pytest
+from tiny_export_model import K_TINY, ZOOM
+
+from hvnet.eval.metrics import rotation_error_deg
+from hvnet.runtime import PoseEstimator
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "examples" / "onnx_consumer.py"
+
+
+@pytest.fixture(scope="module")
+def consumer():
+    spec = importlib.util.spec_from_file_location("onnx_consumer", EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def lmo_frames(lmo_root):
+    """Six real LM-O frames (640×480 RGB) with their cameras."""
+    scene = lmo_root / "test/000002"
+    cams = json.loads((scene / "scene_camera.json").read_text())
+    ids = sorted(int(p.stem) for p in (scene / "rgb").glob("*.png"))[:6]
+    frames = []
+    for i in ids:
+        img = cv2.cvtColor(cv2.imread(str(scene / "rgb" / f"{i:06d}.png")), cv2.COLOR_BGR2RGB)
+        frames.append((img, np.asarray(cams[str(i)]["cam_K"], np.float64).reshape(3, 3)))
+    return frames
+
+
+def _same_pose(mine: dict, theirs) -> bool:
+    """The export's parity: rotations 0.05° apart, translations 0.05 % of the distance."""
+    R, t = np.asarray(mine["R_m2c"]), np.asarray(mine["t_m2c"])
+    return rotation_error_deg(R, theirs.R) < 0.05 and np.linalg.norm(t - theirs.t) < 5e-4 * np.linalg.norm(theirs.t)
+
+
+def _compare(consumer, path, frames, zoom: bool):
+    """The consumer and the runtime on the same frames: the same statuses, boxes and frame keypoints, and the
+    same poses where both have one.  Returns how many frames had a pose."""
+    model = consumer.Model(path)
+    est = PoseEstimator(path, threads=1)
+    posed = 0
+    for img, K in frames:
+        mine, ref = consumer.estimate(model, img, K), est.estimate(img, K)
+        assert mine["status"] == ref.status, (mine["message"], ref.message)
+        assert ("box" in mine) == zoom
+        if zoom:
+            assert (mine["box"] is None) == (ref.box is None)
+        if zoom and ref.box is not None:
+            np.testing.assert_allclose(mine["box"], ref.box, atol=1e-6)
+        np.testing.assert_allclose(np.reshape(mine["keypoints"], (-1, 2)), ref.keypoints, atol=1e-3)
+        if ref.status == "ok":
+            posed += 1
+            assert _same_pose(mine, ref), (mine, ref.R, ref.t)
+        else:
+            assert mine["R_m2c"] is None and mine["t_m2c"] is None
+        if "roll_deg" in ref.extra:
+            assert mine["roll_deg"] == pytest.approx(ref.extra["roll_deg"], abs=1e-3)
+    return posed
+
+
+@pytest.mark.parametrize("precision", ["int8", "fp32"])
+def test_the_consumer_gives_the_runtime_results_of_a_zoom_in_file_on_real_lmo_frames(
+    consumer, zoom_export, lmo_frames, precision
+):
+    path = zoom_export.path if precision == "int8" else zoom_export.fp32_path
+    assert _compare(consumer, path, lmo_frames, zoom=True) >= 1  # poses were compared, not only failures
+
+
+def test_the_consumer_gives_the_runtime_results_of_a_whole_frame_file_on_real_lmo_frames(
+    consumer, hvnet_export, lmo_frames
+):
+    """LM-O's camera resolves five times the tiny model's: the frame is shrunk to its working resolution first."""
+    assert _compare(consumer, hvnet_export.path, lmo_frames, zoom=False) >= 1
+
+
+def test_the_consumer_runs_roll_normalisations_turned_passes_as_the_runtime(
+    consumer, zoom_export, ring_images, tmp_path
+):
+    """The fp32 zoom-in file with a roll axis in its metadata (the graph is the same), on ring frames."""
+    m = onnx.load(str(zoom_export.fp32_path))
+    for p in m.metadata_props:
+        if p.key == "zoom":
+            p.value = json.dumps(dict(ZOOM, roll_axis=[1.0, 0.0, 0.0]))
+    path = tmp_path / "roll.onnx"
+    onnx.save(m, str(path))
+    frames = [(img, K_TINY) for img in ring_images["size1"]]
+    posed = _compare(consumer, path, frames, zoom=True)
+    mine = consumer.estimate(consumer.Model(path), *frames[0])
+    assert "roll_deg" in mine and posed >= 1
+
+
+def test_the_consumer_refuses_a_vector_field_file_and_bad_input_in_one_line(consumer, pvnet_export, tmp_path, capsys):
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), np.zeros((96, 128, 3), np.uint8))
+    assert consumer.main(["--model", str(pvnet_export.path), "--image", str(img)]) == 2
+    err = capsys.readouterr().err
+    assert "vector_field" in err and "--model" in err and len(err.strip().splitlines()) == 1
+    cam = tmp_path / "K.json"
+    cam.write_text('{"fx": 100}')
+    assert consumer.main(["--model", str(pvnet_export.path), "--image", str(img), "--camera", str(cam)]) == 2
+    assert "fx, fy, cx, cy" in capsys.readouterr().err
+    assert consumer.main(["--model", str(pvnet_export.path), "--image", str(tmp_path / "none.png")]) == 2
+    assert "none.png" in capsys.readouterr().err
+
+
+_NO_HVNET = textwrap.dedent("""
+    import importlib.abc, runpy, sys
+
+    class Block(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in ("hvnet", "torch"):
+                raise ImportError(f"{name} is blocked: the reference consumer must not need it")
+            return None
+
+    sys.meta_path.insert(0, Block())
+    sys.argv = [sys.argv[1], *sys.argv[2:]]
+    try:
+        runpy.run_path(sys.argv[0], run_name="__main__")
+    finally:
+        print("LOADED", sorted(m for m in sys.modules if m.split(".")[0] in ("hvnet", "torch")), file=sys.stderr)
+""")
+
+
+@pytest.mark.parametrize("camera", ["K", "cam_K", "fx"])
+def test_the_consumer_runs_with_hvnet_unimportable(zoom_export, lmo_frames, tmp_path, camera):
+    """The command line of the brief, in a process where importing hvnet (or torch) fails: one JSON line, the
+    runtime's status and pose."""
+    img, K = lmo_frames[0]
+    img_path, cam_path = tmp_path / "frame.png", tmp_path / "K.json"
+    cv2.imwrite(str(img_path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    cam = {
+        "K": {"K": K.tolist()},
+        "cam_K": {"cam_K": K.ravel().tolist()},
+        "fx": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]},
+    }[camera]
+    cam_path.write_text(json.dumps(cam))
+    args = ["--model", str(zoom_export.path), "--image", str(img_path), "--camera", str(cam_path)]
+    proc = subprocess.run(
+        [sys.executable, "-c", _NO_HVNET, str(EXAMPLE), *args], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "LOADED []" in proc.stderr
+    (line,) = proc.stdout.splitlines()
+    out = json.loads(line)
+    ref = PoseEstimator(zoom_export.path, threads=1).estimate(img, K)
+    assert {"R_m2c", "t_m2c", "status"} <= set(out) and out["status"] == ref.status
+    if ref.status == "ok":
+        assert rotation_error_deg(np.asarray(out["R_m2c"]), ref.R) < 0.05
