@@ -3,6 +3,7 @@
     hvnet infer --model model.onnx --image frame.png [--camera camera.json] [--out overlay.png]
     hvnet infer --model model.onnx --images DIR [--track] [--overlay-video out.avi] [--overlay-dir DIR]
     hvnet infer --model model.onnx --video clip.mp4 [--track] [--overlay-video out.avi]
+    hvnet infer --model model.onnx --video 0 --camera webcam.json --track   (a webcam; Ctrl-C ends it)
 
 One image: prints the pose as JSON on stdout (``status``, ``R_m2c``, ``q_m2c`` (w, x, y, z),
 ``t_m2c`` in ``--units`` (mm; m), ``pose_covariance`` 6×6 (``[rx, ry, rz, tx, ty, tz]``, rad and those
@@ -22,15 +23,23 @@ image (one outside is a camera of another image size: refused, naming both sizes
 the camera stored in the model is used (for images of that camera's size only).
 
 Streams — ``--images DIR`` (its image files, :data:`IMAGE_EXTENSIONS`, in sorted name order) or
-``--video FILE`` (any file OpenCV's ``VideoCapture`` reads) — print one JSON object per line per
-frame, in frame order, flushed as each frame is done: ``index`` (0, 1, …), ``frame`` (the file
-name, or the video's frame index), the result's fields as above, ``box`` (null for whole-frame
-models) and ``tracked``.  ``--track`` follows the object (:meth:`PoseEstimator.track
+``--video SOURCE`` (:func:`video_source`: a file OpenCV's ``VideoCapture`` reads, or a live source:
+a camera index ``0``, a device path ``/dev/video0``, a URL ``rtsp://…`` / ``http(s)://…``) — print
+one JSON object per line per frame, in frame order, flushed as each frame is done: ``index`` (0, 1,
+…), ``frame`` (the file name, or the video's frame index), ``timestamp_s`` (the frame's time in
+seconds: a video file's stream position, ``CAP_PROP_POS_MSEC`` / 1000; a live source's time since
+it opened on a monotonic clock, taken as the frame is read; null for ``--images``), the result's
+fields as above, ``box`` (null for whole-frame models) and ``tracked``.  A source that cannot be
+opened is one line naming it and what was tried (exit 2; a URL's password is not printed).  A
+stream ends cleanly at its end and on Ctrl-C (SIGINT: the frame in hand is finished first; a
+second one stops at once): every line printed and written, ``--overlay-video`` finalised, the exit
+code as below.  ``--track`` follows the object (:meth:`PoseEstimator.track
 <hvnet.runtime.PoseEstimator.track>`: a zoom-in model crops the previous pose's box and runs
 its localiser only when lost).  A stream's exit code: 0 when at least one frame gave a pose, 1
 when none did, 2 for a usage problem — before the first frame (a video with no frames), or a
 frame that cannot be read or taken (the lines of the frames before it stay valid; the stream
-stops there) —, 3 as above.  Every frame is checked as one ``--image`` is; with ``--camera``
+stops there) —, 3 as above, 130 for Ctrl-C before the first frame.  Every frame is checked as
+one ``--image`` is; with ``--camera``
 every frame must also have the first frame's size (one K is for one image size).  A video that
 ends before the frame count its header promises (a truncated file) says so in a warning line on
 stderr.  ``--json``'s lines are written as the frames are done (a disk that refuses one: exit
@@ -46,8 +55,13 @@ import argparse
 import contextlib
 import errno
 import json
+import math
 import os
+import re
+import signal
 import sys
+import threading
+import time
 import traceback
 from pathlib import Path
 
@@ -61,6 +75,7 @@ __all__ = [
     "IMAGE_EXTENSIONS",
     "VIDEO_FOURCC",
     "list_images",
+    "video_source",
     "read_camera",
     "read_image",
     "jpeg_truncated",
@@ -69,15 +84,20 @@ __all__ = [
     "EXIT_NO_POSE",
     "EXIT_USAGE",
     "EXIT_INTERNAL",
+    "EXIT_INTERRUPTED",
 ]
 
 EXIT_OK, EXIT_NO_POSE, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
+#: Ctrl-C before a stream's first frame (or during one --image): the shell's code for SIGINT.
+EXIT_INTERRUPTED = 130
 #: The files of ``--images DIR`` that are frames (case-insensitive).
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 #: ``--overlay-video``'s codec by extension (what opencv-python-headless writes).
 VIDEO_FOURCC = {".avi": "MJPG", ".mp4": "mp4v", ".mkv": "FFV1"}
 #: Frame rate of an ``--overlay-video`` made from ``--images`` (a video keeps its own).
 IMAGES_FPS = 10.0
+#: The clock of a live source's ``timestamp_s`` (seconds, monotonic).
+_clock = time.monotonic
 
 
 def _input_file(path, what: str) -> Path:
@@ -226,7 +246,11 @@ def _parser() -> argparse.ArgumentParser:
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--image", type=Path, help="RGB image file (PNG, JPEG, …)")
     src.add_argument("--images", type=Path, help="a folder of frames (sorted by name): one JSON line each")
-    src.add_argument("--video", type=Path, help="a video file (OpenCV VideoCapture): one JSON line per frame")
+    src.add_argument(
+        "--video",
+        help="a video file, a camera index (0), a device (/dev/video0) or a URL (rtsp://, http(s)://), "
+        "through OpenCV's VideoCapture: one JSON line per frame",
+    )
     ap.add_argument("--camera", type=Path, default=None, help="camera JSON (default: the model's training camera)")
     ap.add_argument("--out", type=Path, default=None, help="--image: write an overlay image (keypoints + 3D box) here")
     ap.add_argument("--json", type=Path, default=None, help="also write the JSON result (streams: its lines) here")
@@ -411,19 +435,101 @@ def _single(args) -> int:
 # ----------------------------------------------------------------------------- streams
 
 
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+
+
+def video_source(text: str) -> tuple[str, int | str]:
+    """``--video``'s argument as ``(kind, what VideoCapture opens)``: ``("camera", index)`` for a
+    non-negative integer (``0``; a file named so is ``./0``), ``("url", text)`` for ``scheme://…``
+    (rtsp, http, https, …), ``("device", text)`` for a path under ``/dev/`` or a character device,
+    else ``("file", text)``.  The first three are live sources."""
+    text = str(text)
+    if text.isdigit():
+        return "camera", int(text)
+    if _URL.match(text):
+        return "url", text
+    if text.startswith("/dev/") or Path(text).is_char_device():
+        return "device", text
+    return "file", text
+
+
+def _shown(source) -> str:
+    """A source for messages: a URL without its password."""
+    return re.sub(r"^([A-Za-z][A-Za-z0-9+.-]*://[^/@:]*):[^/@]*@", r"\1:***@", str(source))
+
+
+def _backends(camera: bool) -> str:
+    """The VideoCapture backends of this OpenCV build (cameras', or files' and streams'), for messages."""
+    import cv2
+
+    try:
+        reg = cv2.videoio_registry
+        ids = reg.getCameraBackends() if camera else reg.getStreamBackends()
+        return ", ".join(reg.getBackendName(b) for b in ids) or "none"
+    except (AttributeError, cv2.error):
+        return "unknown"
+
+
+def _open_capture(kind: str, source):
+    """``cv2.VideoCapture(source)``, opened, or ValueError naming the source and what was tried
+    (OpenCV's own warnings are held back while it tries: this line says it)."""
+    import cv2
+
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    level = None
+    if logging is not None:
+        level = logging.getLogLevel()
+        logging.setLogLevel(logging.LOG_LEVEL_ERROR)
+    try:
+        cap = cv2.VideoCapture(source)
+    finally:
+        if level is not None:
+            logging.setLogLevel(level)
+    if cap.isOpened():
+        return cap
+    cap.release()
+    shown = _shown(source)
+    if kind == "file":
+        raise ValueError(f"--video: OpenCV cannot open {shown} (not a video, or no decoder for it)")
+    tried = f"cv2.VideoCapture({source!r})" if kind == "camera" else f"cv2.VideoCapture('{shown}')"
+    hint = {
+        "camera": f"no camera {source}, or it is in use; a device path (/dev/video{source}) or a file also work",
+        "device": "not a camera, in use by another program, or no permission (the video group?)",
+        "url": "check the address, the network and the stream's credentials",
+    }[kind]
+    raise ValueError(
+        f"--video {shown}: OpenCV cannot open this {kind} (tried {tried}, backends {_backends(kind != 'url')}): {hint}"
+    )
+
+
 def _stream_frames(args):
-    """``(count or None, iterator of (frame id, loader), fps)``: a loader returns the (H, W, 3) RGB frame."""
+    """``(count or None, iterator of (frame id, timestamp_s, loader), fps)``: a loader returns the
+    (H, W, 3) RGB frame; timestamp_s as in the module docstring."""
     import cv2
 
     if args.images is not None:
         files = list_images(args.images)
-        return len(files), ((p.name, lambda p=p: read_image(p)) for p in files), IMAGES_FPS
-    path = _input_file(args.video, "video")
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise ValueError(f"--video: OpenCV cannot open {path} (not a video, or no decoder for it)")
-    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        return len(files), ((p.name, None, lambda p=p: read_image(p)) for p in files), IMAGES_FPS
+    kind, source = video_source(args.video)
+    if kind == "file":
+        source = str(_input_file(source, "video"))
+    elif kind == "device" and not Path(source).exists():
+        raise ValueError(f"--video {source}: no such device (is the camera connected? `v4l2-ctl --list-devices`)")
+    live = kind != "file"
+    cap = _open_capture(kind, source)
+    opened = _clock()
+    count = -1 if live else int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     fps = float(cap.get(cv2.CAP_PROP_FPS))
+    fps = fps if math.isfinite(fps) and fps > 0 else IMAGES_FPS
+    shown = _shown(source)
+
+    def timestamp(i: int) -> float:
+        if live:
+            return _clock() - opened
+        ms = float(cap.get(cv2.CAP_PROP_POS_MSEC))
+        if not math.isfinite(ms) or (i > 0 and ms <= 0):  # a backend without positions: the frame rate's
+            return i / fps
+        return ms / 1000.0
 
     def frames():
         i = 0
@@ -432,21 +538,29 @@ def _stream_frames(args):
                 ok, bgr = cap.read()
                 if not ok:
                     break
-                yield i, lambda bgr=bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                yield i, timestamp(i), lambda bgr=bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 i += 1
         finally:
             cap.release()
         if i == 0:
-            raise ValueError(f"--video: no frames in {path} (OpenCV opens it but reads none)")
-        if 0 < i < count:
+            if live:
+                raise ValueError(f"--video {shown}: the {kind} opens but gives no frame")
+            raise ValueError(f"--video: no frames in {shown} (OpenCV opens it but reads none)")
+        if live:
             print(
-                f"hvnet infer: warning: --video {path}: the stream ended after frame {i - 1} ({i} frames read), "
+                f"hvnet infer: --video {shown}: the stream ended after {i} frames (OpenCV read no further frame)",
+                file=sys.stderr,
+                flush=True,
+            )
+        elif 0 < i < count:
+            print(
+                f"hvnet infer: warning: --video {shown}: the stream ended after frame {i - 1} ({i} frames read), "
                 f"but its header promises {count} frames: the file is truncated or damaged",
                 file=sys.stderr,
                 flush=True,
             )
 
-    return (count if count > 0 else None), frames(), (fps if fps > 0 else IMAGES_FPS)
+    return (count if count > 0 else None), frames(), fps
 
 
 def _count_frames(path: Path) -> int:
@@ -557,10 +671,12 @@ class _JsonLines:
         try:
             while data:
                 data = data[os.write(self.fd, data) :]
-        except OSError as exc:
+        except BaseException as exc:  # a refused write, or Ctrl-C inside one: only whole lines stay
             with contextlib.suppress(OSError):
                 os.ftruncate(self.fd, self.size)
-            raise _named(exc, "--json", self.path) from None
+            if isinstance(exc, OSError):
+                raise _named(exc, "--json", self.path) from None
+            raise
         self.size += len(line.encode()) + 1
 
     def close(self) -> None:
@@ -578,6 +694,29 @@ def _progress(total, disable: bool):
     return tqdm(total=total, desc="hvnet infer", unit="frame", file=sys.stderr)
 
 
+class _StopOnSigint:
+    """SIGINT (Ctrl-C) during a stream asks it to stop after the frame in hand (:attr:`requested`);
+    a second one raises KeyboardInterrupt there and then, unless the outputs are being finished
+    (:attr:`armed` False).  Only the main thread can own SIGINT; elsewhere Python's
+    KeyboardInterrupt is left as it is (the stream catches it too)."""
+
+    def __enter__(self):
+        self.requested, self.armed, self.previous = False, True, None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested and self.armed:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        return False
+
+
 def _stream(args) -> int:
     """``--images`` / ``--video``: one JSON line per frame (module docstring)."""
     _check_outputs(args)
@@ -589,57 +728,74 @@ def _stream(args) -> int:
     sink = _OverlaySink(args, fps)
     bar = _progress(count, args.no_progress or not sys.stderr.isatty())
     lines = None if args.json is None else _JsonLines(args.json)
-    poses = 0
+    poses = written = 0
     first_size = None  # one --camera is for frames of one size
-    done = False
-    try:
-        for index, (frame_id, load) in enumerate(frames):
-            if args.max_frames is not None and index >= args.max_frames:
-                break
+    done = interrupted = False
+    with _StopOnSigint() as sigint:
+        try:
             try:
-                image = est.check_image(load())  # its size first, then the camera
-                size = image.shape[:2]
-                first_size = size if first_size is None else first_size
-                if K_given is not None and size != first_size:
-                    raise ValueError(
-                        f"--camera {args.camera}: this frame is {size[0]}x{size[1]}, the first was "
-                        f"{first_size[0]}x{first_size[1]}; one camera's K is for one image size (give frames "
-                        "of another size their own --camera, in another run)"
+                for index, (frame_id, timestamp_s, load) in enumerate(frames):
+                    if args.max_frames is not None and index >= args.max_frames:
+                        break
+                    try:
+                        image = est.check_image(load())  # its size first, then the camera
+                        size = image.shape[:2]
+                        first_size = size if first_size is None else first_size
+                        if K_given is not None and size != first_size:
+                            raise ValueError(
+                                f"--camera {args.camera}: this frame is {size[0]}x{size[1]}, the first was "
+                                f"{first_size[0]}x{first_size[1]}; one camera's K is for one image size (give "
+                                "frames of another size their own --camera, in another run)"
+                            )
+                        K = _frame_camera(est, args, K_given, image)
+                        result = est.track(image, K) if args.track else est.estimate(image, K)
+                    except (OSError, ValueError) as exc:
+                        raise ValueError(f"frame {index} ({frame_id}): {_message(exc)}") from None
+                    poses += result.success
+                    line = json.dumps(
+                        {
+                            "index": index,
+                            "frame": frame_id,
+                            "timestamp_s": timestamp_s,
+                            **result.to_dict(units=args.units),
+                            "box": None if result.box is None else result.box.tolist(),
+                            "tracked": result.tracked,
+                        }
                     )
-                K = _frame_camera(est, args, K_given, image)
-                result = est.track(image, K) if args.track else est.estimate(image, K)
-            except (OSError, ValueError) as exc:
-                raise ValueError(f"frame {index} ({frame_id}): {_message(exc)}") from None
-            poses += result.success
-            line = json.dumps(
-                {
-                    "index": index,
-                    "frame": frame_id,
-                    **result.to_dict(units=args.units),
-                    "box": None if result.box is None else result.box.tolist(),
-                    "tracked": result.tracked,
-                }
-            )
-            print(line, flush=True)
+                    print(line, flush=True)
+                    if lines is not None:
+                        lines.write(line)
+                    if sink.active:
+                        sink.add(index, frame_id, _overlay(est, image, result, K))
+                    written += 1
+                    if bar is not None:
+                        bar.update()
+                    if sigint.requested:
+                        break
+            except KeyboardInterrupt:  # a second Ctrl-C, or one raised as Python does: the lines so far stand
+                interrupted = True
+            interrupted = interrupted or sigint.requested
+            done = True
+        finally:
+            sigint.armed = False  # Ctrl-C now waits: the outputs are being finished
+            frames.close()  # the capture is released now, not when the generator is collected
             if lines is not None:
-                lines.write(line)
-            if sink.active:
-                sink.add(index, frame_id, _overlay(est, image, result, K))
+                lines.close()
             if bar is not None:
-                bar.update()
-        done = True
-    finally:
-        if lines is not None:
-            lines.close()
-        if bar is not None:
-            bar.close()
-        if done:
-            sink.close()
-        else:  # the stream stopped on an error: keep the overlays of the frames before it, or say why not
-            try:
+                bar.close()
+            if done:
                 sink.close()
-            except (OSError, ValueError) as exc:
-                print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)
+            else:  # the stream stopped on an error: keep the overlays of the frames before it, or say why not
+                try:
+                    sink.close()
+                except (OSError, ValueError) as exc:
+                    print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)
+    if interrupted:
+        print(
+            f"hvnet infer: interrupted (Ctrl-C) after {written} frames; their lines and overlays are written",
+            file=sys.stderr,
+            flush=True,
+        )
     return EXIT_OK if poses else EXIT_NO_POSE
 
 
@@ -650,6 +806,9 @@ def main(argv=None) -> int:
     except (OSError, ValueError) as exc:
         print(f"hvnet infer: error: {_message(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:  # before a stream's first frame (a stream itself ends cleanly)
+        print("hvnet infer: interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception:  # a bug, not a usage problem: keep the traceback, never the "no pose" code
         traceback.print_exc()
         print("hvnet infer: internal error (the traceback above); please report it", file=sys.stderr)
