@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.geometry.zoom import ROLL_PASSES
+from hvnet.runtime.session import execution_providers, parse_providers
 from hvnet.runtime.tracking import RELOCALIZE_EVERY
 
 __all__ = [
@@ -242,7 +243,14 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-frames", type=int, default=None, help="streams: stop after this many frames")
     ap.add_argument("--no-progress", action="store_true", help="streams: no progress bar on stderr")
     ap.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads (default: all cores)")
-    ap.add_argument("--providers", nargs="+", default=None, help="onnxruntime execution providers")
+    ap.add_argument(
+        "--providers",
+        nargs="+",
+        default=None,
+        help="onnxruntime execution providers in order: names (CUDAExecutionProvider CPUExecutionProvider, or cuda "
+        'cpu) or one JSON list with options, e.g. \'[["TensorrtExecutionProvider", {"trt_fp16_enable": true}], '
+        '"CPUExecutionProvider"]\' (default: TensorRT, CUDA, OpenVINO where installed, then CPU)',
+    )
     ap.add_argument("--min-confidence", type=float, default=0.0, help="keypoints below this are not used for PnP")
     ap.add_argument(
         "--pnp",
@@ -311,9 +319,15 @@ def _open_estimator(args):
     """The model with the command line's post-processing settings."""
     from hvnet.runtime.estimator import PoseEstimator
 
+    providers = parse_providers(args.providers)
+    if providers is not None:
+        try:
+            execution_providers(providers)
+        except ValueError as exc:  # its messages start with "providers"
+            raise ValueError(f"--{exc}") from None
     return PoseEstimator(
         args.model,
-        providers=args.providers,
+        providers=providers,
         threads=args.threads,
         min_confidence=args.min_confidence,
         pnp=args.pnp,

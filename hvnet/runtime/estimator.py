@@ -243,7 +243,8 @@ class PoseEstimator:
     Args:
         onnx_path: the ``.onnx`` file; everything else (keypoints, object, camera,
             normalisation, voting parameters) is read from its metadata.
-        providers: onnxruntime execution providers (None: CUDA when available, then CPU).
+        providers: onnxruntime execution providers: names and ``(name, options)`` pairs, in order
+            (None: TensorRT, CUDA, OpenVINO where installed, then CPU; :func:`open_session`'s).
         threads: intra-op threads (None: onnxruntime's default).
         memory_pattern: onnxruntime's memory-pattern planner (off: lower peak memory, see :func:`open_session`).
         settings: the post-processing settings, keyword arguments of :meth:`configure`
