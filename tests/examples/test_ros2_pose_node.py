@@ -7,6 +7,7 @@ import array
 import ast
 import importlib.util
 import math
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -190,3 +191,85 @@ def test_main_without_rclpy_says_so(node, capsys):
     assert node.main(["ros2_pose_node"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "rclpy" in err and "setup.bash" in err
+
+
+def _fake_ros(monkeypatch, events):
+    """rclpy, rclpy.node, geometry_msgs.msg and sensor_msgs.msg stand-ins: ``spin`` plays ``events``
+    (topic, message) into the node's subscriptions, then ends as Ctrl-C does."""
+    subs, published, logs = {}, [], []
+
+    class Node:
+        def __init__(self, name):
+            pass
+
+        def get_logger(self):
+            return SimpleNamespace(**{lvl: (lambda m, _l=lvl, **kw: logs.append((_l, m))) for lvl in
+                                      ("debug", "info", "warning", "error")})  # fmt: skip
+
+        def declare_parameter(self, name, default):
+            return SimpleNamespace(value={"model": "model.onnx"}.get(name, default))
+
+        def create_publisher(self, cls, topic, depth):
+            return SimpleNamespace(publish=lambda msg: published.append((topic, msg)))
+
+        def create_subscription(self, cls, topic, callback, depth):
+            subs[topic] = callback
+
+        def destroy_node(self):
+            pass
+
+    def spin(node):
+        for topic, msg in events:
+            subs[topic](msg)
+        raise KeyboardInterrupt
+
+    def pose_msg():
+        pose = SimpleNamespace(position=SimpleNamespace(), orientation=SimpleNamespace())
+        return SimpleNamespace(header=SimpleNamespace(), pose=SimpleNamespace(pose=pose, covariance=None))
+
+    rclpy = SimpleNamespace(init=lambda args: None, spin=spin, ok=lambda: True, shutdown=lambda: None)
+    modules = {
+        "rclpy": rclpy,
+        "rclpy.node": SimpleNamespace(Node=Node),
+        "geometry_msgs": SimpleNamespace(),
+        "geometry_msgs.msg": SimpleNamespace(PoseWithCovarianceStamped=pose_msg),
+        "sensor_msgs": SimpleNamespace(),
+        "sensor_msgs.msg": SimpleNamespace(CameraInfo=object, Image=object),
+    }
+    for name, mod in modules.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    return published, logs
+
+
+def test_main_wires_topics_to_the_estimator(node, monkeypatch):
+    import hvnet.runtime
+
+    statuses, seen = iter(["ok", "no_object"]), []
+
+    class Estimator:
+        def __init__(self, path):
+            assert path == "model.onnx"
+
+        def track(self, rgb, K):
+            seen.append((rgb.shape, K[0, 0]))
+            return _result(_rot("z", 60.0), status=next(statuses))
+
+    monkeypatch.setattr(hvnet.runtime, "PoseEstimator", Estimator)
+    img = _image_msg(_rgb(), "bgr8")
+    img.header = SimpleNamespace(stamp="t1", frame_id="camera_optical_frame")
+    bad = _info(K9, d=(0.1, 0.0, 0.0, 0.0, 0.0))
+    events = [("image", img), ("camera_info", bad), ("camera_info", bad), ("camera_info", _info(K9))]
+    published, logs = _fake_ros(monkeypatch, [*events, ("image", img), ("image", img)])
+    assert node.main(["ros2_pose_node"]) == 0
+    assert seen == [((3, 4, 3), 572.4)] * 2  # the image before any camera_info is skipped
+    assert [lvl for lvl, m in logs if lvl != "info" and "camera_info" in m] == [
+        "warning",
+        "error",
+    ]  # a refusal logged once
+    assert ("debug", "no pose: no_object") in logs
+    assert len(published) == 1  # the no_object frame publishes nothing
+    topic, msg = published[0]
+    assert topic == "pose" and (msg.header.stamp, msg.header.frame_id) == ("t1", "camera_optical_frame")
+    assert (msg.pose.pose.orientation.z, msg.pose.pose.orientation.w) == pytest.approx((S30, C30))
+    assert msg.pose.pose.position.z == pytest.approx(1.5)
+    np.testing.assert_allclose(msg.pose.covariance, COV_ROS, rtol=1e-12, atol=0)
