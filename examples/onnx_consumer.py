@@ -17,9 +17,9 @@ What it runs (docs/ONNX.md §5–§11): zoom-in files pass 1 (localiser → box)
 ``roll_axis``; whole-frame files shrink a frame whose camera resolves more than the training camera
 did, run the network and PnP.  The PnP is the runtime's default: EPnP (the best of EPnP and IPPE for
 coplanar keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the
-keypoints' covariances.  Vector-field files (``variant: vector_field``) are refused: their RANSAC
-voting is not part of this example (docs/ONNX.md §9).  Exit code 0 with a result line (whatever its
-status), 2 with one line on stderr for bad input.
+keypoints' covariances.  Vector-field files (``variant: vector_field``: mask + vectors) get §9's
+RANSAC voting here, with its seeded draws, so their keypoints are the runtime's too.  Exit code 0 with
+a result line (whatever its status), 2 with one line on stderr for bad input.
 """
 
 from __future__ import annotations
@@ -75,10 +75,9 @@ class Model:
             raise InputError(f"--model: {path} has hvnet_format_version {version}; this consumer reads 1 and 2")
         self.name = path.name
         self.variant = {"hvnet": "keypoints", "pvnet": "vector_field"}.get(props["variant"], props["variant"])
-        if self.variant != "keypoints":
+        if self.variant not in ("keypoints", "vector_field"):
             raise InputError(
-                f"--model: {path} is a {self.variant!r} file (mask + vector field, RANSAC voting outside the "
-                "graph); this example reads 'keypoints' files only (docs/ONNX.md §9): use hvnet.runtime"
+                f"--model: {path} has variant {self.variant!r}; this consumer reads 'keypoints' and 'vector_field'"
             )
         self.uint8 = props["input_format"] == "uint8"
         self.keypoints_3d = np.asarray(json.loads(props["keypoints_3d"]), np.float64).reshape(-1, 3)
@@ -87,7 +86,8 @@ class Model:
         self.camera_K = None if cam is None else np.asarray(cam, np.float64).reshape(3, 3)
         size = json.loads(props.get("camera_size", "null"))
         self.camera_size = None if size is None else (int(size[0]), int(size[1]))
-        self.mask_threshold = float((json.loads(props.get("voting", "{}")) or {}).get("mask_threshold", 0.5))
+        self.voting = {**RANSAC_DEFAULTS, **(json.loads(props.get("voting", "{}")) or {})}
+        self.mask_threshold = float(self.voting["mask_threshold"])
         self.zoom = json.loads(props.get("zoom", "null"))
         self.localizer = json.loads(props["localizer"]) if self.zoom is not None else None
         inputs = {i.name: i for i in self.session.get_inputs()}
@@ -121,8 +121,13 @@ class Model:
 
     def keypoints(self, image: np.ndarray) -> dict:
         """Pass 2 (or the whole-frame network) on one (h, w, 3) uint8 RGB image, in its pixels."""
-        names = ["keypoints", "confidence", "covariance", "valid", "mask"]
         feed = {**self.dummies, self.crop_input: self._tensor(image)}
+        if self.variant == "vector_field":
+            mask, vectors = self.session.run(["mask", "vectors"], feed)
+            out = ransac_voting(mask[0, 0], vectors[0], self.voting)
+            out["mask_pixels"] = int(np.count_nonzero(mask[0, 0] > self.mask_threshold))
+            return out
+        names = ["keypoints", "confidence", "covariance", "valid", "mask"]
         out = dict(zip(names, self.session.run(names, feed), strict=True))
         return {
             "keypoints": out["keypoints"][0].astype(np.float64),
@@ -139,6 +144,157 @@ class Model:
         feed = {**self.dummies, self.frame_input: self._tensor(small)}
         (logits,) = self.session.run([self.loc_output], feed)
         return (0.5 * (1.0 + np.tanh(0.5 * logits[0, 0].astype(np.float32)))).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------- vector-field voting (§9)
+
+RANSAC_DEFAULTS = {
+    "num_hypotheses": 128,
+    "inlier_threshold": 0.99,
+    "seed": 0,
+    "max_rounds": 20,
+    "min_rounds": 1,
+    "confidence": 0.99,
+    "max_pixels": 2048,
+    "min_pixels": 5,
+    "min_inliers": 3,
+    "refine_iters": 1,
+    "mask_threshold": 0.5,
+    "weight_margin": 0.1,
+    "uncertainty_hypotheses": 4096,
+    "uncertainty_pixels": 512,
+}
+VOTE_MIN_NORM = 1e-6
+PARALLEL_SINE = 1e-3
+SINGULAR_DET = 1e-6
+
+
+def _inlier_counts(h, x, y, vx, vy, t, dtype=np.float64, chunk: int = 1024) -> np.ndarray:
+    """(n, 2) hypotheses → (n,) counts of pixels (x, y, unit v) whose direction points at h (§9 step 4)."""
+    qv, qxv = x * vx + y * vy, x * vy - y * vx
+    vx, vy, qv, qxv = (a.astype(dtype) for a in (vx, vy, qv, qxv))
+    t = dtype(t)
+    counts = np.empty(len(h), np.int64)
+    for s in range(0, len(h), chunk):
+        hx, hy = h[s : s + chunk, :1].astype(dtype), h[s : s + chunk, 1:].astype(dtype)
+        dv = hx * vx + hy * vy - qv
+        dxv = hx * vy - hy * vx - qxv
+        counts[s : s + chunk] = np.count_nonzero(np.abs(dxv) < t * dv, axis=1)
+    return counts
+
+
+def _draw_hypotheses(g, x, y, vx, vy, votes, num: int):
+    """§9 step 5: ``num`` random pixel pairs → their lines' intersections (num, 2) and the degenerate flags."""
+    i, j = g.integers(0, len(x), size=(2, num))
+    d = vx[i] * vy[j] - vy[i] * vx[j]
+    degenerate = ~(votes[i] & votes[j]) | (np.abs(d) < PARALLEL_SINE)
+    d = np.where(degenerate, 1.0, d)
+    s = ((x[j] - x[i]) * vy[j] - (y[j] - y[i]) * vx[j]) / d
+    h = np.stack([x[i] + s * vx[i], y[i] + s * vy[i]], axis=1)
+    h[degenerate] = 0.0
+    return h, degenerate
+
+
+def _weights(counts, m: int, p: dict) -> np.ndarray:
+    """§9 step 8: a hypothesis weighs its count, 0 under ``min_inliers`` or ``weight_margin`` below the best ratio."""
+    ratio = counts / m
+    keep = (counts >= p["min_inliers"]) & (ratio >= ratio.max() - p["weight_margin"])
+    return np.where(keep, counts, 0).astype(np.float64)
+
+
+def ransac_voting(mask: np.ndarray, vectors: np.ndarray, params: dict) -> dict:
+    """§9 on one image: mask (H, W) probability, vectors (2K, H, W) → keypoints (K, 2) px, confidence (K,),
+    covariance (K, 2, 2) px², valid (K,)."""
+    p = {**RANSAC_DEFAULTS, **params}
+    p["max_rounds"] = max(p["max_rounds"], p["min_rounds"])
+    K, W = vectors.shape[0] // 2, vectors.shape[2]
+    out = {
+        "keypoints": np.zeros((K, 2)),
+        "confidence": np.zeros(K),
+        "covariance": np.tile(INVALID_VARIANCE_PX2 * np.eye(2), (K, 1, 1)),
+        "valid": np.zeros(K, bool),
+    }
+    pix = np.flatnonzero(mask > p["mask_threshold"])  # step 1: raster order
+    N = pix.size
+    if N == 0:
+        return out
+    cols, rows = (pix % W).astype(np.float64), (pix // W).astype(np.float64)
+    cx, cy = float(np.mean(pix % W)), float(np.mean(pix // W))
+    x, y = cols - cx, rows - cy
+    rng = np.random.default_rng(p["seed"])  # step 2
+    rng_u = np.random.default_rng([p["seed"], 1])
+    sub = np.sort(rng.choice(N, p["max_pixels"], replace=False)) if N > p["max_pixels"] else np.arange(N)
+    nu = p["uncertainty_pixels"]
+    usub = np.sort(rng_u.choice(N, nu, replace=False)) if N > nu else np.arange(N)
+    c = p["inlier_threshold"]
+    t = math.sqrt(1.0 - c * c) / c
+    flat = vectors.reshape(2 * K, -1)
+    for k in range(K):  # step 3
+        raw_x, raw_y = flat[2 * k, pix].astype(np.float64), flat[2 * k + 1, pix].astype(np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.hypot(raw_x, raw_y)
+            votes = np.isfinite(norm) & (norm > VOTE_MIN_NORM)
+            safe = np.where(votes, norm, 1.0)
+            vx, vy = np.where(votes, raw_x / safe, 0.0), np.where(votes, raw_y / safe, 0.0)
+        n_votes = int(votes.sum())
+        if n_votes < max(p["min_pixels"], 2):
+            continue
+        n_sub = max(int(votes[sub].sum()), 1)
+        best, best_h, pool_h, pool_c = -1, np.zeros(2), [], []
+        for r in range(1, p["max_rounds"] + 1):  # step 6
+            h, degenerate = _draw_hypotheses(rng, x, y, vx, vy, votes, p["num_hypotheses"])
+            cnt = _inlier_counts(h, x[sub], y[sub], vx[sub], vy[sub], t, chunk=len(h))
+            cnt[degenerate] = -1
+            pool_h.append(h)
+            pool_c.append(cnt)
+            a = int(np.argmax(cnt))
+            if cnt[a] > best:
+                best, best_h = int(cnt[a]), h[a].copy()
+            w = max(best, 0) / n_sub
+            if 1.0 - (1.0 - w * w) ** (r * p["num_hypotheses"]) >= p["confidence"] and r >= p["min_rounds"]:
+                break
+        if best < p["min_inliers"]:
+            continue
+        kp = best_h
+        for _ in range(p["refine_iters"]):  # step 7
+            inl = _inlier_mask(kp, x, y, vx, vy, t)
+            kp = _least_squares(kp, x, y, vx, vy, inl.astype(np.float64))
+        ratio = float(_inlier_mask(kp, x, y, vx, vy, t).sum()) / n_votes
+        hyps, wgt = np.concatenate(pool_h), _weights(np.concatenate(pool_c), n_sub, p)  # step 8
+        if wgt.sum() <= 0:
+            continue
+        if p["uncertainty_hypotheses"]:  # step 9
+            uh, degenerate = _draw_hypotheses(rng_u, x, y, vx, vy, votes, p["uncertainty_hypotheses"])
+            uc = _inlier_counts(uh, x[usub], y[usub], vx[usub], vy[usub], t, dtype=np.float32)
+            uc[degenerate] = -1
+            uw = _weights(uc, max(int(votes[usub].sum()), 1), p)
+            if uw.sum() > 0:
+                hyps, wgt = uh, uw
+        wn = wgt / wgt.sum()
+        d = hyps - kp
+        out["keypoints"][k] = kp + (cx, cy)  # step 10
+        out["covariance"][k] = (wn[:, None] * d).T @ d
+        out["confidence"][k] = ratio
+        out["valid"][k] = True
+    return out
+
+
+def _inlier_mask(h, x, y, vx, vy, t) -> np.ndarray:
+    """§9 step 4 for one hypothesis h (2,) over the given pixels, float64."""
+    dv = h[0] * vx + h[1] * vy - (x * vx + y * vy)
+    dxv = h[0] * vy - h[1] * vx - (x * vy - y * vx)
+    return np.abs(dxv) < t * dv
+
+
+def _least_squares(p, x, y, vx, vy, w) -> np.ndarray:
+    """§9 step 7: the weighted least-squares intersection of the lines, or p itself when singular."""
+    a, b, c = float(np.sum(w * vy * vy)), -float(np.sum(w * vx * vy)), float(np.sum(w * vx * vx))
+    r0 = float(np.sum(w * (vy * vy * x - vx * vy * y)))
+    r1 = float(np.sum(w * (vx * vx * y - vx * vy * x)))
+    det, half = a * c - b * b, 0.5 * (a + c)
+    if not (half > 0 and det > SINGULAR_DET * half * half):
+        return p
+    return np.array([(c * r0 - b * r1) / det, (a * r1 - b * r0) / det])
 
 
 # ---------------------------------------------------------------------------- pass 1: the box (§7)

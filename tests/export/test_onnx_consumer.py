@@ -1,7 +1,8 @@
 """examples/onnx_consumer.py, the reference consumer written from docs/ONNX.md alone, gives
 hvnet.runtime.PoseEstimator's results: on real LM-O frames with the tiny zoom-in export (int8 and fp32)
-and the whole-frame export, on the ring with roll normalisation's turned passes, and with hvnet
-unimportable.  The document is complete when a program that knows only it agrees with the runtime.
+and the whole-frame exports (keypoints and vector-field), on the ring with roll normalisation's turned
+passes, and with hvnet unimportable.  The document is complete when a program that knows only it agrees
+with the runtime.
 
 Random-weight networks give ill-conditioned poses, so what is compared exactly is what decides them
 (statuses, boxes, keypoints in frame pixels); poses are compared where both are ok, to the export's
@@ -114,18 +115,46 @@ def test_the_consumer_runs_roll_normalisations_turned_passes_as_the_runtime(
     assert "roll_deg" in mine and posed >= 1
 
 
-def test_the_consumer_refuses_a_vector_field_file_and_bad_input_in_one_line(consumer, pvnet_export, tmp_path, capsys):
+def test_the_consumer_votes_on_a_vector_field_file_as_the_runtime(consumer, pvnet_export, lmo_frames, ring_images):
+    """The whole-frame vector-field file on real LM-O frames (shrunk to the fixed 96×128 graph) and ring images:
+    §9's seeded RANSAC gives the runtime's statuses and keypoints (the same draws, not only their distribution)."""
+    assert consumer.Model(pvnet_export.path).variant == "vector_field"
+    _compare(consumer, pvnet_export.path, lmo_frames, zoom=False)
+    _compare(consumer, pvnet_export.path, [(img, ring_images["K1"]) for img in ring_images["size1"]], zoom=False)
+
+
+def test_the_consumers_voting_follows_the_documented_draws_on_an_ideal_field(consumer):
+    """Independent truth: a field pointing exactly at known keypoints gives them back, valid, with confidence 1."""
+    H, W = 40, 50
+    mask = np.zeros((H, W), np.float32)
+    mask[10:30, 12:40] = 0.9
+    rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
+    targets = np.array([[20.0, 15.0], [35.5, 25.25], [5.0, 2.0]])
+    vectors = np.zeros((6, H, W), np.float32)
+    for k, (tx, ty) in enumerate(targets):
+        d = np.hypot(tx - cols, ty - rows) + 1e-12
+        vectors[2 * k], vectors[2 * k + 1] = (tx - cols) / d, (ty - rows) / d
+    out = consumer.ransac_voting(mask, vectors, {"max_pixels": 100, "uncertainty_pixels": 50})
+    assert out["valid"].all()
+    np.testing.assert_allclose(out["keypoints"], targets, atol=1e-3)
+    np.testing.assert_allclose(out["confidence"], 1.0, atol=0.01)
+    empty = consumer.ransac_voting(np.zeros((H, W), np.float32), vectors, {})
+    assert not empty["valid"].any() and np.allclose(empty["covariance"][:, 0, 0], 1e8)
+
+
+def test_the_consumer_refuses_bad_input_in_one_line(consumer, pvnet_export, tmp_path, capsys):
     img = tmp_path / "frame.png"
     cv2.imwrite(str(img), np.zeros((96, 128, 3), np.uint8))
-    assert consumer.main(["--model", str(pvnet_export.path), "--image", str(img)]) == 2
-    err = capsys.readouterr().err
-    assert "vector_field" in err and "--model" in err and len(err.strip().splitlines()) == 1
     cam = tmp_path / "K.json"
     cam.write_text('{"fx": 100}')
     assert consumer.main(["--model", str(pvnet_export.path), "--image", str(img), "--camera", str(cam)]) == 2
-    assert "fx, fy, cx, cy" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "fx, fy, cx, cy" in err and len(err.strip().splitlines()) == 1
     assert consumer.main(["--model", str(pvnet_export.path), "--image", str(tmp_path / "none.png")]) == 2
     assert "none.png" in capsys.readouterr().err
+    assert consumer.main(["--model", str(tmp_path / "none.onnx"), "--image", str(img)]) == 2
+    err = capsys.readouterr().err
+    assert "--model" in err and len(err.strip().splitlines()) == 1
 
 
 _NO_HVNET = textwrap.dedent("""
