@@ -119,3 +119,20 @@ def read_only(monkeypatch):
     yield make
     for p, mode in reversed(modes):
         p.chmod(mode)
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture(scope="session")
+def load_example():
+    """``load_example("onnx_consumer")``: a script of examples/ imported as a module (they are not a package)."""
+    import importlib.util
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

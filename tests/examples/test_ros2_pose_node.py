@@ -21,11 +21,8 @@ EXAMPLE = ROOT / "examples" / "ros2_pose_node.py"
 
 
 @pytest.fixture(scope="module")
-def node():
-    spec = importlib.util.spec_from_file_location("ros2_pose_node", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def node(load_example):
+    return load_example("ros2_pose_node")
 
 
 def _rgb(h=3, w=4):

@@ -10,7 +10,6 @@ parity (tests/export/test_export_zoom.py's _same_pose)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -33,11 +32,8 @@ EXAMPLE = ROOT / "examples" / "onnx_consumer.py"
 
 
 @pytest.fixture(scope="module")
-def consumer():
-    spec = importlib.util.spec_from_file_location("onnx_consumer", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def consumer(load_example):
+    return load_example("onnx_consumer")
 
 
 @pytest.fixture(scope="module")
