@@ -7,7 +7,7 @@ A method (a ``torch.nn.Module``) may set the class attribute ``input_kind``:
 * :data:`INPUT_RGB_UINT8` (an exported ONNX file, :class:`hvnet.eval.onnx_model.OnnxPoseModel`):
   the camera's bytes, ``(B, H, W, 3)`` uint8 RGB on the CPU (the graph normalises itself);
 * :data:`INPUT_FRAME` (a zoom-in export): the method runs its own two-pass pipeline on the
-  whole frame — ``estimate_frame(rgb, K, box=None)`` (:class:`hvnet.eval.onnx_model.OnnxPoseModel`)
+  whole frame — its ``estimator``'s ``estimate(rgb, K, box=None)`` (:class:`hvnet.eval.onnx_model.OnnxPoseModel`)
   — and gives keypoints in the frame's pixels; the evaluator gives it the frame, its K and,
   with ``crop=gt`` or while tracking, the box to crop.
 

@@ -316,7 +316,9 @@ class _Keypoints:
 class _Run:
     """The state of one :func:`evaluate_models` call: its arguments, pipelines, records, skips and examples."""
 
-    def __init__(self, models, objs, variants, device, normalize, examples_at, progress, total, plan: _Plan):
+    def __init__(
+        self, models, objs, variants, device, normalize, examples_at, progress, total, plan: _Plan, tracker_settings
+    ):
         self.models, self.objs, self.variants = models, objs, variants
         self.device = device
         self.normalize, self.examples_at = normalize, examples_at
@@ -326,7 +328,8 @@ class _Run:
         self.track_records: list[PoseRecord] = []
         self.pipes: dict[tuple[str, int], object] = {}
         self.trackers: dict[tuple, Tracker] = {}
-        self.tracker_settings: dict = {}  # Tracker's min_iou / relocalize_every (evaluate_models)
+        self.tracker_settings: dict = dict(tracker_settings)  # Tracker's min_iou / relocalize_every
+        self.restore: list[tuple] = []  # (estimator, check_principal_point) of the exports this run changed
         # the localiser's view of every frame (crop="localizer"): the first torch method's pass 1
         self.pass1: list[FrameView] = []
         self.pass1_method = next((n for n, m in self.nets.items() if not _is_export(m)), None)
@@ -361,7 +364,8 @@ class _Run:
             m = self.nets[name]
             if _is_export(m):
                 self.pipes[key] = m.estimator
-                if self.plan.crops:
+                if self.plan.crops:  # for this run only: evaluate_models restores it
+                    self.restore.append((m.estimator, m.estimator.check_principal_point))
                     m.estimator.check_principal_point = False
             else:
                 z = self.plan.zoom
@@ -712,7 +716,7 @@ def evaluate_models(
     models: ``{name: nn.Module}`` whose ``forward(image, vote=True)`` returns
         ``keypoints (B, K, 2)``, ``covariance (B, K, 2, 2)``, ``confidence (B, K)``,
         ``valid (B, K)`` (HVNet, PVNet; ``image`` of the module's ``input_kind``,
-        :mod:`hvnet.eval.inputs`; a ``"frame"`` method's ``estimate_frame`` instead); a value
+        :mod:`hvnet.eval.inputs`; an exported file's method brings its own pipeline, ``.estimator``); a value
         equal to :data:`ORACLE` (``"oracle"``) is the ground-truth keypoints.  Models are moved
         to ``device`` and put in eval mode (their train/eval mode is restored).
     source: a SampleSource (``len``, ``get_sample(i)``).
@@ -742,11 +746,12 @@ def evaluate_models(
     plan = _check_plan(models, crop, zoom, localizer, input_size, track)
     device = torch.device(device)
     idx = _check_indices(indices, len(source))
-    run = _Run(models, objs, variants, device, normalize, _example_indices(idx, num_examples), progress, len(idx), plan)
-    run.tracker_settings = {
+    tracker_settings = {
         "min_iou": float(track_min_iou),
         "relocalize_every": check_int(track_relocalize_every, "track_relocalize_every", 0),
     }
+    examples_at = _example_indices(idx, num_examples)
+    run = _Run(models, objs, variants, device, normalize, examples_at, progress, len(idx), plan, tracker_settings)
     modules = dict(run.nets) | ({} if plan.localizer is None else {"<localizer>": plan.localizer})
     modes = {n: m.training for n, m in modules.items()}
     for m in modules.values():
@@ -758,6 +763,8 @@ def evaluate_models(
         run.bar.close()
         for n, m in modules.items():
             m.train(modes[n])
+        for est, check in run.restore:
+            est.check_principal_point = check
     return _result(run, source, idx, input_size, int(batch_size))
 
 

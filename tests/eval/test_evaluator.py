@@ -190,6 +190,48 @@ def test_crops_whose_principal_point_lies_outside_them_run_through_the_pipeline(
         np.testing.assert_allclose(r.t, c.t_m2c, atol=0.5)
 
 
+class _FakeExport:
+    """The runtime's interface for a whole-frame export (``estimate``), recording its principal-point check."""
+
+    def __init__(self, keypoints_3d, keypoints_by_image):
+        from types import SimpleNamespace
+
+        self.info = SimpleNamespace(keypoints_3d=keypoints_3d, zoom=None, variant="keypoints")
+        self.voting, self.path, self.check_principal_point, self.checks = {}, "fake.onnx", True, []
+        self.kp = keypoints_by_image
+
+    def estimate(self, image, K=None, **kw):
+        from hvnet.runtime import PoseResult
+
+        self.checks.append(self.check_principal_point)
+        kp = self.kp[image.tobytes()]
+        n = len(kp)
+        return PoseResult(
+            R=None, t=None, keypoints=kp, confidences=np.ones(n), status="ok", timings={},
+            covariances=np.broadcast_to(np.eye(2), (n, 2, 2)).copy(), valid=np.ones(n, bool), mask_pixels=None,
+        )  # fmt: skip
+
+
+def test_an_exports_principal_point_check_is_off_for_crops_and_restored_after_the_run(sequence_root):
+    """GT-centred crops switch the export's principal-point check off for that run only: the file's estimator
+    is the caller's, and after the run it checks whole frames again."""
+    from hvnet.eval.onnx_model import OnnxPoseModel
+
+    src = _OffAxis(BopReader(sequence_root, split="test"))
+    crops = [
+        augment_sample(src.get_sample(i), np.random.default_rng(0), None, (64, 64), train=False)[0]
+        for i in range(len(src))
+    ]
+    kp3d = src.keypoints_3d(1)
+    fake = _FakeExport(kp3d, {c.rgb.tobytes(): project(kp3d, c.K, c.R_m2c, c.t_m2c) for c in crops})
+    res = evaluate_models(
+        {"file": OnnxPoseModel.from_estimator(fake)}, src, objects=_objects(src.reader), pnp="epnp",
+        progress=False, input_size=(64, 64),
+    )  # fmt: skip
+    assert len(res.records) == len(src) and all(r.success for r in res.records)
+    assert fake.checks == [False] * len(src) and fake.check_principal_point is True
+
+
 def test_scripted_errors_are_measured_exactly(sequence_root):
     """A translation drift of i mm at position i → ADD = i mm and Table 1's x row = |0 − i|;
     keypoints off by (3, 4) px → keypoint error 5 px; 3 valid keypoints → a counted failure."""
