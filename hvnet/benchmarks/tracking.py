@@ -7,6 +7,7 @@ approach, one scene per sequence), whole frames in, no ground truth before the m
 * ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame;
 * ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
   tracked pose disagrees with its box, and every ``RELOCALIZE_EVERY`` tracked frames);
+* ``tracked, no filter``: ``track_filter=False`` — each frame's own PnP pose (no pose filter);
 * ``tracked, no interval``: ``track_relocalize_every=0`` (only the doubt test);
 * ``tracked, no doubt``: ``track_min_iou=0, track_relocalize_every=0`` — the tracker that never re-localises
   while it has a pose (it feeds on its own errors).
@@ -38,6 +39,7 @@ __all__ = ["MODES", "bench_tracking", "format_tracking_report"]
 MODES = {
     "per frame": ({}, False),
     "tracked": ({}, True),
+    "tracked, no filter": ({"track_filter": False}, True),
     "tracked, no interval": ({"track_relocalize_every": 0}, True),
     "tracked, no doubt": ({"track_min_iou": 0.0, "track_relocalize_every": 0}, True),
 }

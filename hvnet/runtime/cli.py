@@ -304,6 +304,12 @@ def _parser() -> argparse.ArgumentParser:
         help=f"--track: run the localiser after this many tracked frames in a row (default {RELOCALIZE_EVERY}; "
         "0: only when lost or when a tracked pose disagrees with its box)",
     )
+    ap.add_argument(
+        "--no-track-filter",
+        action="store_true",
+        help="--track: each frame's own PnP pose (default: the poses are filtered over the stream, "
+        "hvnet.runtime.tracking.PoseFilter)",
+    )
     return ap
 
 
@@ -360,6 +366,7 @@ def _open_estimator(args):
         ransac=True if args.ransac else None,
         roll_passes=args.roll_passes,
         track_relocalize_every=args.relocalize_every,
+        track_filter=not args.no_track_filter,
     )
 
 

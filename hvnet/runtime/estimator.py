@@ -104,7 +104,14 @@ from hvnet.runtime.metadata import ModelInfo, camera_image_size
 from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
-from hvnet.runtime.tracking import BOX_SOURCES, RELOCALIZE_EVERY, TRACK_MIN_IOU, Tracker
+from hvnet.runtime.tracking import (
+    BOX_SOURCES,
+    RELOCALIZE_EVERY,
+    ROTATION_NOISE_DEG,
+    TRACK_MIN_IOU,
+    TRANSLATION_NOISE,
+    Tracker,
+)
 from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input
 
 __all__ = [
@@ -309,6 +316,9 @@ class PoseEstimator:
         roll_passes: int = ROLL_PASSES,
         track_min_iou: float = TRACK_MIN_IOU,
         track_relocalize_every: int = RELOCALIZE_EVERY,
+        track_filter: bool = True,
+        track_rotation_noise_deg: float = ROTATION_NOISE_DEG,
+        track_translation_noise: float = TRANSLATION_NOISE,
         check_principal_point: bool = True,
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
@@ -337,6 +347,9 @@ class PoseEstimator:
             (:class:`~hvnet.runtime.tracking.Tracker`: a tracked pose whose box overlaps its crop's by less
             than this IoU is estimated again from the localiser's box; the localiser runs after this many
             tracked frames in a row, 0: never).
+        track_filter, track_rotation_noise_deg, track_translation_noise: :meth:`track`'s pose filter (on or
+            off; its random walk per frame in degrees and object diameters:
+            :class:`~hvnet.runtime.tracking.PoseFilter`).
         check_principal_point: a given ``K`` must have its principal point inside the image it
             comes with (a whole frame's camera; :meth:`camera`); False: the images may be crops
             whose ``K`` keeps the frame's principal point, which can then lie outside the crop
@@ -373,6 +386,8 @@ class PoseEstimator:
         self.mask_threshold = mask_threshold(self.voting)
         self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
         self.track_min_iou, self.track_relocalize_every = track_min_iou, track_relocalize_every
+        self.track_filter = track_filter
+        self.track_rotation_noise_deg, self.track_translation_noise = track_rotation_noise_deg, track_translation_noise
         self._configure_zoom(localizer_threshold, localizer_min_pixels)
 
     def _configure_zoom(self, threshold, min_pixels) -> None:

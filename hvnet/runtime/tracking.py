@@ -15,6 +15,17 @@ says ``relocalized`` and why).  A roll-normalised file turns a tracked frame's f
 previous pose, which usually settles the turn in one pass.  A frame whose tracked box gives no pose
 keeps its status: the next frame localises.
 
+The tracked poses are filtered (:class:`PoseFilter`): the pose is a random walk between frames (per frame,
+``rotation_noise_deg`` about each camera axis and ``translation_noise`` object diameters along each), each
+frame's PnP pose with its 6×6 covariance (``PoseResult.pose_covariance``) is a measurement of it, and the
+result is their information-weighted fusion (a Kalman update in the camera-frame perturbation of
+docs/ARCHITECTURE.md §1).  A measurement whose Mahalanobis distance² from the prediction exceeds ``gate``
+(the target moved more than the walk allows, or one of the two is wrong) restarts the filter at the
+measurement, as does a frame without a pose or without a covariance, and a frame re-localised in doubt.  The result then carries the filtered
+pose and covariance; its ``extra["filter"]`` says the distance² and whether it fused.  The next frame's box
+is projected with the filtered pose.  A caller that keeps the poses itself (``remember=False``, ``hvnet
+eval``) gets the frame's own PnP pose.
+
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
 """
 
@@ -26,11 +37,22 @@ from dataclasses import replace
 import numpy as np
 
 from hvnet.common.checks import check_int
+from hvnet.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from hvnet.geometry.zoom import box_iou, projected_box
 from hvnet.runtime.overlay import box_corners
 from hvnet.runtime.zoom import clip_box
 
-__all__ = ["Tracker", "BOX_SOURCES", "TRACK_MIN_IOU", "RELOCALIZE_EVERY", "track_points"]
+__all__ = [
+    "Tracker",
+    "PoseFilter",
+    "BOX_SOURCES",
+    "TRACK_MIN_IOU",
+    "RELOCALIZE_EVERY",
+    "ROTATION_NOISE_DEG",
+    "TRANSLATION_NOISE",
+    "FILTER_GATE",
+    "track_points",
+]
 
 #: Where a zoom-in result's box came from: pass 1, the caller, the previous pose.
 BOX_SOURCES = ("localizer", "given", "track")
@@ -39,6 +61,69 @@ BOX_SOURCES = ("localizer", "given", "track")
 TRACK_MIN_IOU = 0.5
 #: The localiser runs after this many tracked frames in a row (0: only when lost or in doubt).
 RELOCALIZE_EVERY = 10
+#: The pose filter's random walk per frame: degrees about each camera axis, object diameters along each
+#: (chosen on validation sequences apart from the benchmark's: docs/BENCHMARKS.md "Tracking").
+ROTATION_NOISE_DEG = 1.0
+TRANSLATION_NOISE = 0.05
+#: A measurement farther than this Mahalanobis distance² from the filter's prediction restarts the filter.
+FILTER_GATE = 50.0
+
+
+def _positive(value, name: str) -> float:
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+class PoseFilter:
+    """A random-walk pose filter fed with PnP poses and their covariances (module docstring).
+
+    rotation_noise_deg: the walk's standard deviation per frame about each camera axis (degrees).
+    translation_noise_mm: the same along each camera axis (mm).  gate: the Mahalanobis distance² of a
+    measurement from the prediction above which the filter restarts at the measurement.
+    """
+
+    def __init__(self, rotation_noise_deg: float, translation_noise_mm: float, gate: float = FILTER_GATE):
+        r = np.radians(_positive(rotation_noise_deg, "rotation_noise_deg"))
+        t = _positive(translation_noise_mm, "translation_noise_mm")
+        self.process = np.diag([r * r] * 3 + [t * t] * 3)
+        self.gate = _positive(gate, "gate")
+        self.reset()
+
+    def reset(self) -> None:
+        self.state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c, covariance)
+
+    def update(self, R, t, covariance) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict]:
+        """Fuse one measured pose; returns the filtered ``(R, t, covariance, info)``.  info: ``fused`` (bool)
+        and ``d2`` (the measurement's Mahalanobis distance² from the prediction; None when it restarted
+        without one)."""
+        R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+        cov = None if covariance is None else np.asarray(covariance, dtype=np.float64)
+        if cov is None or not np.all(np.isfinite(cov)):
+            self.state = None  # nothing to weigh it by: no filtering until a measurement with a covariance
+            return R, t, cov, {"fused": False, "d2": None}
+        if self.state is None:
+            self.state = (R, t, cov)
+            return R, t, cov, {"fused": False, "d2": None}
+        Rp, tp, cp = self.state
+        prior = cp + self.process
+        # The prediction in the measurement's perturbation: R_p = exp([d_r]x) R, t_p = t + d_t.
+        d = np.concatenate([matrix_to_axis_angle(Rp @ R.T), tp - t])
+        try:
+            d2 = float(d @ np.linalg.solve(prior + cov, d))
+            info_p, info_m = np.linalg.inv(prior), np.linalg.inv(cov)
+            fused_cov = np.linalg.inv(info_p + info_m)
+        except np.linalg.LinAlgError:
+            self.state = (R, t, cov)
+            return R, t, cov, {"fused": False, "d2": None}
+        if not np.isfinite(d2) or d2 > self.gate:
+            self.state = (R, t, cov)
+            return R, t, cov, {"fused": False, "d2": d2}
+        x = fused_cov @ (info_p @ d)
+        R_f, t_f = axis_angle_to_matrix(x[:3]) @ R, t + x[3:]
+        fused_cov = 0.5 * (fused_cov + fused_cov.T)
+        self.state = (R_f, t_f, fused_cov)
+        return R_f, t_f, fused_cov, {"fused": True, "d2": d2}
 
 
 def track_points(info) -> np.ndarray:
@@ -62,10 +147,23 @@ class Tracker:
 
     min_iou: the agreement a tracked pose must keep with its box (:data:`TRACK_MIN_IOU`; 0: never in doubt).
     relocalize_every: localise after this many tracked frames in a row (:data:`RELOCALIZE_EVERY`; 0: never).
-    Both default to the estimator's ``track_min_iou`` / ``track_relocalize_every`` where it has them.
+    filter_poses: filter the poses (:class:`PoseFilter`; default: the estimator's ``track_filter``, else True);
+    rotation_noise_deg, translation_noise: its walk per frame (:data:`ROTATION_NOISE_DEG`, degrees;
+    :data:`TRANSLATION_NOISE`, object diameters — the metadata's ``diameter_mm``); gate: :data:`FILTER_GATE`.
+    Each defaults to the estimator's ``track_*`` attribute where it has one.
     """
 
-    def __init__(self, estimator, *, min_iou: float | None = None, relocalize_every: int | None = None):
+    def __init__(
+        self,
+        estimator,
+        *,
+        min_iou: float | None = None,
+        relocalize_every: int | None = None,
+        filter_poses: bool | None = None,
+        rotation_noise_deg: float | None = None,
+        translation_noise: float | None = None,
+        gate: float | None = None,
+    ):
         self.estimator = estimator
         self.points = track_points(estimator.info)
         if min_iou is None:
@@ -76,11 +174,31 @@ class Tracker:
             raise ValueError(f"min_iou: expected an IoU in [0, 1], got {min_iou!r}")
         self.min_iou = float(min_iou)
         self.relocalize_every = check_int(relocalize_every, "relocalize_every", 0)
+
+        def setting(value, name, default):
+            return getattr(estimator, f"track_{name}", default) if value is None else value
+
+        use = setting(filter_poses, "filter", True)
+        if not isinstance(use, (bool, np.bool_)):
+            raise ValueError(f"filter_poses: expected true or false, got {use!r}")
+        self.pose_filter: PoseFilter | None = None
+        if use:
+            diameter = float(getattr(estimator.info, "diameter_mm", 0.0) or 0.0)
+            if not diameter > 0:
+                raise ValueError("filter_poses: the metadata has no object diameter to scale translation_noise by")
+            noise = _positive(setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise")
+            self.pose_filter = PoseFilter(
+                setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG),
+                noise * diameter,
+                setting(gate, "filter_gate", FILTER_GATE),
+            )
         self.reset()
 
     def reset(self) -> None:
         self.last_pose: tuple[np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c) of the last ok frame
         self.tracked_run = 0  # tracked frames since the localiser last ran
+        if getattr(self, "pose_filter", None) is not None:
+            self.pose_filter.reset()
 
     def observe(self, R_m2c, t_m2c) -> None:
         """The pose the next frame's box is projected with (None: lost, the next frame localises)."""
@@ -132,6 +250,8 @@ class Tracker:
                 why = f"the tracked pose's box overlaps its crop's box by IoU {iou:.2f} < {self.min_iou:g}"
                 res = fresh()
                 res = replace(res, extra=dict(res.extra or {}, relocalized=why))
+                if self.pose_filter is not None:  # in doubt of its own state: the filter starts again here
+                    self.pose_filter.reset()
             else:
                 self.tracked_run += 1
                 projected_ms = 1e3 * (time.perf_counter() - t0) - float(res.timings.get("total", 0.0))
@@ -140,5 +260,17 @@ class Tracker:
                     timings["localize"] = float(timings["localize"]) + max(0.0, projected_ms)
                 res = replace(res, box_source="track", timings=timings)
         if remember:
+            res = self._filtered(res)
             self.observe(res.R, res.t) if res.success else self.observe(None, None)
         return res
+
+    def _filtered(self, res):
+        """``res`` with the filter's pose and covariance (module docstring); the filter restarts on a frame
+        without a pose."""
+        if self.pose_filter is None:
+            return res
+        if not res.success or res.R is None or res.t is None:
+            self.pose_filter.reset()
+            return res
+        R, t, cov, info = self.pose_filter.update(res.R, res.t, res.pose_covariance)
+        return replace(res, R=R, t=t, pose_covariance=cov, extra=dict(res.extra or {}, filter=info))

@@ -314,7 +314,9 @@ def test_bad_boxes_and_settings(est):
 
 
 def test_tracking_uses_the_last_pose_and_relocalises_when_lost(models):
-    est = PoseEstimator(models["hvnet"], threads=1)
+    # each frame's own pose: the object turns 20 degrees between frames, more than the pose filter's walk
+    # (its own test: tests/runtime/test_tracking_filter.py)
+    est = PoseEstimator(models["hvnet"], threads=1, track_filter=False)
     R2, t2 = euler_to_matrix([3.0, -4.0, 20.0]), T1 + np.array([8.0, 5.0, 20.0])
     black = np.zeros((*FRAME, 3), np.uint8)
     frames = [zoom_frame(), zoom_frame(R2, t2), black, zoom_frame(R2, t2), zoom_frame()]
