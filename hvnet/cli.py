@@ -67,6 +67,12 @@ COMMANDS: dict[str, Command] = {
         None,
         "check a BOP or LINEMOD dataset folder: one line per problem, exit code 1 if any",
     ),
+    "import-labels": Command(
+        "hydra",
+        "hvnet.apps.import_labels:run_import_labels",
+        "import_labels",
+        "photos + clicked 2D points of known 3D keypoints -> PnP poses, rendered masks, overlays: a BOP dataset",
+    ),
     "train": Command(
         "hydra",
         "hvnet.apps.train:run_train",
