@@ -323,3 +323,19 @@ def test_fewer_than_four_clicks_are_refused():
     uv[:3] = [[10, 10], [50, 10], [10, 50]]
     pose = solve_label_pose(kp3d, uv, np.array([[500, 0, 100], [0, 500, 100], [0, 0, 1.0]]))
     assert pose.status == "too_few_points" and "3 clicked points" in pose.message
+
+
+@pytest.mark.parametrize(
+    ("setting", "named"),
+    [("max_reproj_px=0.2", "> max_reproj_px 0.2"), ("distance_mm=[10,500]", "outside distance_mm [10, 500]")],
+)
+def test_an_implausible_pose_is_refused_naming_the_image_and_its_error(lmo_labels, tmp_path, capsys, setting, named):
+    name = f"frame_{GOOD[0]}.png"
+    points = _write_points(tmp_path / "p.json", lmo_labels["kp3d"], {name: lmo_labels["clicks"][name]})
+    out = tmp_path / "out"
+    assert _run(lmo_labels, out, points, tmp_path, setting) == 2
+    captured = capsys.readouterr()
+    refused = [line for line in captured.out.splitlines() if line.startswith(f"hvnet import-labels: {name}: refused")]
+    assert len(refused) == 1 and named in refused[0] and " px" in refused[0]
+    assert "nothing was written" in captured.err
+    assert not out.exists()
