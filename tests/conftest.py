@@ -35,6 +35,33 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(group))
 
 
+#: The distributions whose versions head every test run (README "Requirements": what CI ran).
+REPORTED_VERSIONS = ("torch", "torchvision", "onnxruntime", "numpy", "opencv-python-headless", "onnx", "hydra-core")
+
+
+def pytest_report_header(config):
+    """One line of the versions this run tests: Python, and torch's own build string (``+cpu`` /
+    ``+cu…``) beside the installed distributions' versions."""
+    import platform
+    from importlib import metadata
+
+    def version(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    versions = {name: version(name) for name in REPORTED_VERSIONS}
+    try:
+        import torch
+
+        versions["torch"] = torch.__version__
+    except ImportError:
+        pass
+    listed = ", ".join(f"{k} {v}" for k, v in versions.items())
+    return f"hvnet versions: python {platform.python_version()}, {listed}"
+
+
 def pytest_configure(config):
     """Two xdist workers on two cores: one torch thread each (two threads per worker would make four
     OpenMP threads spin-wait on two cores).  Tests that want more set it themselves."""
