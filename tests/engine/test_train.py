@@ -245,7 +245,9 @@ def test_ddp_two_processes_on_cpu(tiny_bop, tmp_path):
 
 @pytest.mark.slow
 def test_torchrun_two_processes(tiny_bop, tmp_path):
-    """`torchrun --nproc_per_node=2 -m hvnet train …`: the launcher's env:// group, one shared output folder."""
+    """README's multi-node command on one node (`torchrun --nnodes=1 --nproc_per_node=2 --rdzv_id=…
+    --rdzv_backend=c10d --rdzv_endpoint=HOST:PORT -m hvnet train …`): the launcher's env:// group, one
+    shared output folder."""
     import shutil
     import sys
 
@@ -255,7 +257,9 @@ def test_torchrun_two_processes(tiny_bop, tmp_path):
     res = subprocess.run(
         [
             *cmd,
+            "--nnodes=1",
             "--nproc_per_node=2",
+            "--rdzv_id=hvnet-test",
             "--rdzv_backend=c10d",
             "--rdzv_endpoint=127.0.0.1:0",
             "-m",
