@@ -105,6 +105,20 @@ def test_render_source_renders_once_from_training_poses_only(smoke_root, tmp_pat
     assert len(again) == 4 and np.array_equal(again.get_sample(0).rgb, src.get_sample(0).rgb)
 
 
+def test_render_source_gives_every_node_the_same_renders(smoke_root, tmp_path):
+    """A per-node render cache (README, "Training on more than one machine"): two folders rendered with
+    the same arguments, on another worker count, hold the same poses, backgrounds and images."""
+    a = render_source(smoke_root, "test", 1, **_args(tmp_path / "node0" / "renders", workers=1))
+    b = render_source(smoke_root, "test", 1, **_args(tmp_path / "node1" / "renders", workers=2))
+    ca, cb = tmp_path / "node0" / "renders", tmp_path / "node1" / "renders"
+    assert (ca / "poses.json").read_text() == (cb / "poses.json").read_text()
+    files = sorted(p.relative_to(ca) for p in ca.rglob("*.png"))
+    assert len(files) >= 8  # backgrounds, renders, masks
+    for f in files:
+        assert np.array_equal(cv2.imread(str(ca / f), cv2.IMREAD_UNCHANGED), cv2.imread(str(cb / f), -1)), f
+    assert len(a) == len(b) == 4
+
+
 def test_render_source_rerenders_when_arguments_change(smoke_root, tmp_path):
     cache = tmp_path / "renders"
     render_source(smoke_root, "test", 1, **_args(cache))
