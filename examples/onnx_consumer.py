@@ -381,7 +381,9 @@ def _initial_pose(X, x, K):
     planar = sv[2] / sv[0] < 1e-6
     if not planar and len(X) > 5:
         ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_EPNP)
-        return ((rvec, tvec) if ok else None), "solver_failed"
+        if not ok:
+            return None, "solver_failed"
+        return (np.asarray(rvec, np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)), "solver_failed"
     candidates = []
     flags = [cv2.SOLVEPNP_EPNP] if planar else [cv2.SOLVEPNP_EPNP, cv2.SOLVEPNP_SQPNP]
     for f in flags:

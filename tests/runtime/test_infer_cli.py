@@ -13,7 +13,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from dot_model import K0, dot_image, write_dot_model
+from dot_model import K0, T0, dot_image, write_dot_model
 
 from hvnet.runtime.cli import EXIT_NO_POSE, EXIT_OK, EXIT_USAGE, check_output_path, main
 
@@ -168,3 +168,19 @@ def test_the_json_has_a_quaternion_a_pose_covariance_and_units(files, capsys):
     with pytest.raises(SystemExit) as exc:  # argparse's one line
         main(["--model", str(files["model"]), "--image", files["image"], "--units", "km"])
     assert exc.value.code == EXIT_USAGE and "--units" in capsys.readouterr().err
+
+
+def test_the_reference_consumer_gives_the_runtime_pose_of_the_dot_model(tmp_path, load_example):
+    """examples/onnx_consumer.py on a whole-frame file with nine non-coplanar keypoints (its EPnP-only start):
+    the runtime's pose, and both near the drawn one."""
+    consumer = load_example("onnx_consumer")
+    path = write_dot_model(tmp_path / "dots.onnx")
+    image = dot_image()
+    mine = consumer.estimate(consumer.Model(path), image, K0)
+    from hvnet.runtime import PoseEstimator
+
+    ref = PoseEstimator(path, threads=1).estimate(image, K0)
+    assert mine["status"] == ref.status == "ok"
+    np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, rtol=5e-4)
+    np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-3)
+    assert np.linalg.norm(ref.t - T0) < 0.01 * T0[2]
