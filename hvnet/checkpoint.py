@@ -18,7 +18,9 @@ key                   meaning
                       "hparams": {...}}`` (a class of :mod:`hvnet.models`), still read (:func:`model_target`)
 ``state_dict``        the model's parameters and buffers (``keypoints_3d`` included)
 ``keypoints_3d``      (K, 3) mm, model frame, as nested lists
-``object``            ``{"obj_id", "name", "diameter_mm", "symmetric"}`` (ADD vs ADD-S); with
+``object``            ``{"obj_id", "name", "diameter_mm", "symmetric"}`` (ADD vs ADD-S) and, where the object
+                      declares them, BOP's ``symmetries_discrete`` / ``symmetries_continuous`` (older
+                      checkpoints lack them: none declared); with
                       ``keypoints_3d`` the :class:`hvnet.pose.ObjectInfo` (:func:`object_from_checkpoint`)
 ``input``             ``{"height", "width", "normalize": {"mean", "std"}, "layout": "RGB"}``:
                       training crop size; images are /255 then (x - mean) / std
@@ -278,7 +280,13 @@ def save_checkpoint(
         "model": model_description(net),
         "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
         "keypoints_3d": kp.detach().cpu().double().tolist(),
-        "object": {"obj_id": obj.obj_id, "name": obj.name, "diameter_mm": obj.diameter_mm, "symmetric": obj.symmetric},
+        "object": {
+            "obj_id": obj.obj_id,
+            "name": obj.name,
+            "diameter_mm": obj.diameter_mm,
+            "symmetric": obj.symmetric,
+            **obj.symmetries.to_models_info(),
+        },
         "input": {"height": h, "width": w, "normalize": norm, "layout": "RGB"},
         "camera_K": None if camera_K is None else np.asarray(camera_K, dtype=np.float64).reshape(3, 3).tolist(),
         "camera_size": _camera_size(camera_size, camera_K),

@@ -2,7 +2,8 @@
 
 * :class:`ObjectInfo` (:mod:`hvnet.pose.object`): the one description of an object
   (id, name, diameter, symmetry, keypoints, model points) that travels from the
-  dataset to the checkpoint, to the ONNX metadata and back;
+  dataset to the checkpoint, to the ONNX metadata and back; its :class:`Symmetries`
+  (:mod:`hvnet.pose.symmetry`) pick the canonical pose of a symmetric object's training labels;
 * :mod:`hvnet.pose.postprocess`: the RANSAC voting parameters
   (:class:`RansacParams`), the PnP vocabulary (:class:`PnPSpec`,
   :data:`PNP_VARIANTS`) and the one keypoints → pose policy
@@ -42,6 +43,7 @@ from hvnet.pose.postprocess import (
     pnp_covariances,
     pnp_spec,
 )
+from hvnet.pose.symmetry import Symmetries
 
 __all__ = [
     "KEYPOINTS",
@@ -52,6 +54,7 @@ __all__ = [
     "VOTE_OUTPUTS",
     "output_contract",
     "ObjectInfo",
+    "Symmetries",
     "COVARIANCE_FLOOR_PX2",
     "DEGENERATE_VARIANCE_PX2",
     "INVALID_VARIANCE_PX2",

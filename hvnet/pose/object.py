@@ -4,7 +4,8 @@
 written into a checkpoint (``ckpt["object"]`` + ``ckpt["keypoints_3d"]``,
 :meth:`ObjectInfo.to_dict`), into an exported ONNX file's metadata
 (``obj_id``, ``object_name``, ``diameter_mm``, ``symmetric``, ``keypoints_3d``,
-``bbox_3d``) and read back from both (:meth:`ObjectInfo.from_dict`,
+``bbox_3d``; the symmetry set itself stays in the checkpoint: the runtime needs only the bool)
+and read back from both (:meth:`ObjectInfo.from_dict`,
 :attr:`hvnet.runtime.metadata.ModelInfo.object`).  Units and frames:
 docs/ARCHITECTURE.md §1 (mm, model frame).
 """
@@ -18,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hvnet.keypoints import farthest_point_sampling
+from hvnet.pose.symmetry import Symmetries
 
 __all__ = ["ObjectInfo", "TRACK_POINTS", "default_object_name", "track_points_3d"]
 
@@ -53,11 +55,14 @@ class ObjectInfo:
 
     obj_id: BOP object id.  name: a readable name (BOP: ``obj_000008``).
     diameter_mm: the largest distance between two model points (ADD(-S) threshold 0.1 d).
-    symmetric: ADD-S instead of ADD (``models_info.json`` lists symmetries).
+    symmetric: ADD-S instead of ADD; derived: true when ``symmetries`` lists any (an older
+        checkpoint may say true without listing them).
     keypoints_3d: (K, 3) mm, model frame, centre last.
     model_points: (N, 3) mm the metrics use (None where they are not carried, e.g. in
         a checkpoint or an ONNX file: :meth:`with_model_points` adds them back).
     bbox_3d: (2, 3) ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` mm for overlays, or None.
+    symmetries: the declared symmetry set (:class:`~hvnet.pose.symmetry.Symmetries`, BOP's
+        ``models_info.json`` fields; a mapping of those fields is accepted), None: none declared.
     """
 
     obj_id: int
@@ -67,6 +72,7 @@ class ObjectInfo:
     keypoints_3d: np.ndarray
     model_points: np.ndarray | None = None
     bbox_3d: np.ndarray | None = None
+    symmetries: Symmetries | None = None
 
     def __post_init__(self):
         if isinstance(self.obj_id, bool) or int(self.obj_id) != self.obj_id:
@@ -77,7 +83,13 @@ class ObjectInfo:
         if not (math.isfinite(d) and d > 0):
             raise ValueError(f"diameter_mm: expected a positive number, got {self.diameter_mm!r} (obj {self.obj_id})")
         object.__setattr__(self, "diameter_mm", d)
-        object.__setattr__(self, "symmetric", bool(self.symmetric))
+        sym = self.symmetries
+        if sym is None:
+            sym = Symmetries.none()
+        elif not isinstance(sym, Symmetries):
+            sym = Symmetries.from_models_info(sym, f"object {self.obj_id}")
+        object.__setattr__(self, "symmetries", sym)
+        object.__setattr__(self, "symmetric", bool(self.symmetric) or not sym.empty)
         object.__setattr__(self, "keypoints_3d", _points(self.keypoints_3d, "keypoints_3d", 1))
         if self.model_points is not None:
             object.__setattr__(self, "model_points", _points(self.model_points, "model_points", 1))
@@ -101,7 +113,8 @@ class ObjectInfo:
 
     def to_dict(self) -> dict:
         """Plain values (checkpoint / JSON): ``obj_id``, ``name``, ``diameter_mm``, ``symmetric``,
-        ``keypoints_3d`` (lists), ``bbox_3d`` (lists or None).  Model points are not included."""
+        ``keypoints_3d`` (lists), ``bbox_3d`` (lists or None) and, where declared, BOP's
+        ``symmetries_discrete`` / ``symmetries_continuous``.  Model points are not included."""
         return {
             "obj_id": self.obj_id,
             "name": self.name,
@@ -109,12 +122,14 @@ class ObjectInfo:
             "symmetric": self.symmetric,
             "keypoints_3d": self.keypoints_3d.tolist(),
             "bbox_3d": None if self.bbox_3d is None else self.bbox_3d.tolist(),
+            **self.symmetries.to_models_info(),
         }
 
     @classmethod
     def from_dict(cls, d: Mapping, keypoints_3d=None, model_points=None) -> ObjectInfo:
         """The inverse of :meth:`to_dict`.  keypoints_3d: where the mapping does not hold them
-        (a checkpoint keeps them beside ``object``).  Missing keys raise ``ValueError`` naming them."""
+        (a checkpoint keeps them beside ``object``).  Missing keys raise ``ValueError`` naming them;
+        a mapping without the symmetry fields (an older checkpoint) declares none."""
         if not isinstance(d, Mapping):
             raise ValueError(f"object: expected a mapping, got {type(d).__name__}")
         kp = d.get("keypoints_3d") if keypoints_3d is None else keypoints_3d
@@ -133,4 +148,5 @@ class ObjectInfo:
             keypoints_3d=kp,
             model_points=model_points,
             bbox_3d=d.get("bbox_3d"),
+            symmetries=Symmetries.from_models_info(d, f"object {d['obj_id']}"),
         )

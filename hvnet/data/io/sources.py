@@ -27,7 +27,7 @@ from hvnet.common.checks import check_int
 from hvnet.data.io.bop import BopReader, image_size, read_keypoints_json
 from hvnet.data.io.linemod import LinemodReader
 from hvnet.data.io.mesh import mesh_diameter
-from hvnet.pose import ObjectInfo
+from hvnet.pose import ObjectInfo, Symmetries
 
 __all__ = [
     "SOURCE_TYPES",
@@ -182,20 +182,27 @@ def _object_facts(source, obj_id: int) -> tuple:
 def object_info(source, obj_id: int, keypoints_3d=None, max_points: int = DEFAULT_MAX_MODEL_POINTS) -> ObjectInfo:
     """Object ``obj_id`` of ``source`` (a BOP or LINEMOD reader) as an :class:`~hvnet.pose.ObjectInfo`.
 
-    Diameter and symmetry from ``models_info.json`` (else the mesh's diameter, not symmetric);
+    Diameter and the full symmetry set from ``models_info.json`` (else the mesh's diameter, no
+    symmetries; ``symmetric`` is true when any is listed);
     keypoints_3d: (K, 3) mm (None: the source's, i.e. ``keypoints_3d.json`` or PVNet's FPS 8 +
     centre); model_points: at most ``max_points`` mesh vertices (a fixed random subset)."""
     obj_id = check_int(obj_id, "obj_id")
     max_points = check_int(max_points, "max_points", 1)
     mesh, info, name = _object_facts(source, obj_id)
     diameter = float(info.get("diameter") or mesh_diameter(mesh.vertices))
-    symmetric = bool(info.get("symmetries_discrete") or info.get("symmetries_continuous"))
+    symmetries = Symmetries.from_models_info(info, f"models_info.json: object {obj_id}")
     kp = np.asarray(source.keypoints_3d(obj_id) if keypoints_3d is None else keypoints_3d, dtype=np.float64)
     V = np.asarray(mesh.vertices, dtype=np.float64)
     if len(V) > max_points:
         V = V[np.random.default_rng(0).choice(len(V), max_points, replace=False)]
     return ObjectInfo(
-        obj_id=obj_id, name=name, diameter_mm=diameter, symmetric=symmetric, keypoints_3d=kp, model_points=V
+        obj_id=obj_id,
+        name=name,
+        diameter_mm=diameter,
+        symmetric=not symmetries.empty,
+        keypoints_3d=kp,
+        model_points=V,
+        symmetries=symmetries,
     )
 
 
