@@ -37,6 +37,9 @@ zoom:                   # object-centric zoom-in (hvnet.data.samples.augment.Zoo
 sigma_px: 1.0           # heatmap σ (the HVNet paper uses 0.3 px; see hvnet/data/samples/targets.py)
 batch_size: 8
 num_workers: 2
+symmetry_targets: canonical  # a symmetric object (models_info.json symmetries): each view labelled with its one
+                        # canonical equivalent pose, the rotation closest to the camera frame (Pitteri et al.,
+                        # 3DV 2019); a no-op for an object without symmetries | none: the ground-truth pose as is
 on_error: skip          # skip: a bad sample is logged by name and counted (metrics.json: train_skipped, val_skipped);
                         # training replaces it by the next good one, validation leaves it out (never replaced) | raise
 augment:                # hvnet.data.samples.augment.AugmentConfig, every field (geometry-consistent: K, R, t follow the pixels)

@@ -74,6 +74,7 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False, locali
         augment=s.augment,
         max_val_images=s.val.max_images,
         dense_targets=dense_targets,
+        symmetries=src.obj.symmetries if s.symmetry_targets == "canonical" else None,
     )
     split = {
         "train_images": [list(k) for k in src.train_keys],

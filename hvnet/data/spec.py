@@ -95,6 +95,7 @@ DATA_LOADER_KEYS = (
     "on_error",
     "augment",
     "zoom",
+    "symmetry_targets",
 )
 #: ``_target_`` paths older configs (and the configs inside older checkpoints) name → today's.
 LEGACY_TARGETS = {
@@ -104,6 +105,10 @@ LEGACY_TARGETS = {
     "hvnet.apps.renders.fusion_source": "hvnet.data.synth.sources.fusion_source",
 }
 ON_ERROR = ("skip", "raise")
+#: ``data.symmetry_targets``: ``canonical`` labels a symmetric object with the canonical equivalent pose of
+#: each view (:meth:`hvnet.pose.Symmetries.canonical`; a no-op for an object without symmetries); ``none``: the
+#: ground-truth pose as it is.
+SYMMETRY_TARGETS = ("canonical", "none")
 _TUPLE_AUGMENT_KEYS = ("scale_range", "blur_sigma", "noise_std", "occlusion_size", "background_images")
 
 
@@ -395,7 +400,8 @@ class DataSettings:
     source's keypoints).  extra: the enabled ``data.extra`` sources; extra_left_out: a line for each
     entry left out.  val: the validation images.  input_size: (H, W) px of the crops when zoom is
     off.  zoom / augment: the zoom-in crops and the augmentation.  sigma_px: the heatmaps' σ.
-    batch_size, num_workers: the DataLoader's.  on_error: ``skip`` | ``raise`` for a bad sample."""
+    batch_size, num_workers: the DataLoader's.  on_error: ``skip`` | ``raise`` for a bad sample.
+    symmetry_targets: ``canonical`` | ``none`` (:data:`SYMMETRY_TARGETS`)."""
 
     source: SourceSpec
     keypoints_file: str | None
@@ -409,6 +415,7 @@ class DataSettings:
     num_workers: int
     on_error: str
     augment: AugmentConfig
+    symmetry_targets: str
 
     @classmethod
     def from_mapping(cls, cfg_data, where: str = "data") -> DataSettings:
@@ -433,6 +440,12 @@ class DataSettings:
         num_workers = check_int(d.get("num_workers"), f"{where}.num_workers", 0)
         if d.get("on_error") not in ON_ERROR:
             raise ValueError(f"{where}.on_error: expected skip or raise, got {d.get('on_error')!r}")
+        symmetry_targets = d.get("symmetry_targets")
+        if symmetry_targets not in SYMMETRY_TARGETS:
+            raise ValueError(
+                f"{where}.symmetry_targets: expected canonical or none, got {symmetry_targets!r} "
+                "(configs/data/bop.yaml sets canonical)"
+            )
         val = _val_settings(d.get("val"), where)
         augment = augment_config(d.get("augment"), f"{where}.augment")
         zoom = zoom_config(d.get("zoom"), f"{where}.zoom")
@@ -456,6 +469,7 @@ class DataSettings:
             num_workers=num_workers,
             on_error=str(d["on_error"]),
             augment=augment,
+            symmetry_targets=str(symmetry_targets),
         )
 
 

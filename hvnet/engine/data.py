@@ -150,6 +150,7 @@ def training_datasets(
     dense_targets: bool = False,
     zoom=None,
     localizer_size=None,
+    symmetries=None,
 ) -> tuple[Dataset, Dataset]:
     """``(train_ds, val_ds)``: augmented crops of every training source, unaugmented validation crops.
 
@@ -159,7 +160,8 @@ def training_datasets(
     vector field and heatmaps per sample (False: the loop builds them per batch on its device).
     zoom: a :class:`~hvnet.data.samples.augment.ZoomConfig` (zoom-in crops of the ground-truth box, jittered
     in training, unjittered in validation) or None; localizer_size: (h, w) whole-frame items for the
-    model's localiser, or None."""
+    model's localiser, or None.  symmetries: the object's :class:`~hvnet.pose.Symmetries` when its
+    targets are made canonical (``data.symmetry_targets: canonical``), else None."""
     if not train_sources:
         raise ValueError("train_sources: at least one training source is required")
     common = dict(
@@ -171,6 +173,7 @@ def training_datasets(
         dense_targets=bool(dense_targets),
         zoom=zoom,
         localizer_size=localizer_size,
+        symmetries=symmetries,
     )
     parts = [KeypointDataset(src, augment=augment, train=True, **common) for src in train_sources]
     train_ds = parts[0] if len(parts) == 1 else ConcatDataset(parts)

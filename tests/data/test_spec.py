@@ -50,7 +50,17 @@ def test_no_field_has_a_python_default():
             assert f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING, (cls, f.name)
 
 
-LOADER_KEYS = ("input_size", "sigma_px", "batch_size", "num_workers", "on_error", "val", "augment", "zoom")
+LOADER_KEYS = (
+    "input_size",
+    "sigma_px",
+    "batch_size",
+    "num_workers",
+    "on_error",
+    "val",
+    "augment",
+    "zoom",
+    "symmetry_targets",
+)
 
 
 @pytest.mark.parametrize("key", [*LOADER_KEYS, "keypoints_file"])

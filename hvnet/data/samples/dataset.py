@@ -25,6 +25,7 @@ from hvnet.data.io.records import Sample
 from hvnet.data.samples.augment import AugmentConfig, ZoomConfig, augment, warp_mask
 from hvnet.data.samples.targets import DEFAULT_SIGMA_PX, heatmaps, keypoints_2d, vector_field, visibility
 from hvnet.geometry.zoom import crop_camera, resize_affine
+from hvnet.pose import Symmetries
 from hvnet.pose.localize import localizer_input
 
 __all__ = [
@@ -112,6 +113,11 @@ class KeypointDataset(Dataset):
     localizer_size: (h, w) — also give each item the whole frame resized to (h, w) for the
     localiser (``loc_image``, ``loc_mask``; the same photometric augmentation, its own
     roll / scale / shift draw), None: no localiser targets.
+    symmetries: a :class:`~hvnet.pose.Symmetries` (every object) or a mapping obj_id → one, None: the
+    ground-truth pose as it is.  A symmetric object's item is labelled with the canonical
+    equivalent pose of the (augmented) view (:meth:`~hvnet.pose.Symmetries.canonical`): its
+    keypoints, vectors, heatmaps, ``R_m2c`` and ``t_m2c`` all follow that one pose, so two images
+    that look the same get the same targets (docs/ARCHITECTURE.md §1, symmetric objects).
 
     ``ds[i]`` is a dict: image (3, H, W) float32; mask (H, W) float32 0/1
     (visible); keypoints_2d (K, 2) float32 px; visibility (K,) bool (in the
@@ -135,6 +141,7 @@ class KeypointDataset(Dataset):
         dense_targets: bool = True,
         zoom: ZoomConfig | None = None,
         localizer_size=None,
+        symmetries: Symmetries | Mapping[int, Symmetries] | None = None,
     ):
         if on_error not in ("raise", "skip"):
             raise ValueError(f"on_error: expected 'raise' or 'skip', got {on_error!r}")
@@ -165,6 +172,9 @@ class KeypointDataset(Dataset):
             if min(localizer_size) < 8:
                 raise ValueError(f"localizer_size: expected (h, w) of at least 8 px, got {localizer_size}")
         self.localizer_size = localizer_size
+        if symmetries is not None and not isinstance(symmetries, (Symmetries, Mapping)):
+            raise ValueError(f"symmetries: expected a Symmetries, a mapping obj_id → one, or None, got {symmetries!r}")
+        self.symmetries = symmetries
         self.epoch = 0
         self.skipped = 0
         self._kp_given = keypoints_3d
@@ -200,6 +210,13 @@ class KeypointDataset(Dataset):
                 raise ValueError(f"keypoints_3d: expected finite (K, 3) mm for obj_id {obj_id}, got shape {kp.shape}")
             self._kp_cache[obj_id] = kp
         return self._kp_cache[obj_id]
+
+    def object_symmetries(self, obj_id: int) -> Symmetries | None:
+        """The symmetries the targets of ``obj_id`` are made canonical with (None: none)."""
+        sym = self.symmetries
+        if isinstance(sym, Mapping):
+            sym = sym.get(obj_id)
+        return None if sym is None or sym.empty else sym
 
     def load(self, index: int) -> dict:
         """Build item ``index`` (no skipping): the dict of ``__getitem__``.
@@ -245,7 +262,11 @@ class KeypointDataset(Dataset):
         if not a.mask.any():
             raise SampleError("the visible mask is empty after augmentation / cropping")
         h, w = a.mask.shape
-        kp = keypoints_2d(kp3d, a.K, a.R_m2c, a.t_m2c)
+        R_m2c, t_m2c = a.R_m2c, a.t_m2c
+        sym = self.object_symmetries(sample.obj_id)
+        if sym is not None:
+            R_m2c, t_m2c, _ = sym.canonical(R_m2c, t_m2c)
+        kp = keypoints_2d(kp3d, a.K, R_m2c, t_m2c)
         vis = visibility(kp, w, h, margin=self.visibility_margin)
         item = {
             "image": normalize_image(a.rgb, self.normalize),
@@ -270,8 +291,8 @@ class KeypointDataset(Dataset):
             item.update(self._localizer_item(index, sample))
         return item | {
             "K": torch.from_numpy(a.K.astype(np.float32)),
-            "R_m2c": torch.from_numpy(a.R_m2c.astype(np.float32)),
-            "t_m2c": torch.from_numpy(a.t_m2c.astype(np.float32)),
+            "R_m2c": torch.from_numpy(R_m2c.astype(np.float32)),
+            "t_m2c": torch.from_numpy(t_m2c.astype(np.float32)),
             "obj_id": torch.tensor(sample.obj_id, dtype=torch.int64),
             "index": torch.tensor(index, dtype=torch.int64),
         }
