@@ -24,7 +24,12 @@ camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K
 depth_scale: auto             # mm per depth-PNG unit (BOP); auto: per image the smallest of 0.1, 0.2, 0.5, 1, … that fits uint16
 
 poses:
-  mode: sphere                # sphere: view sphere (azimuth / elevation / in-plane) | euler: an approach corridor
+  mode: sphere                # sphere: view sphere about view_axis (azimuth / elevation / in-plane ranges below; the
+                              #   default elevation 15–89° sees one hemisphere)
+                              # euler: an approach corridor (euler_deg)
+                              # uniform: the full view sphere, a tumbling target: rotations uniform over SO(3)
+                              #   (Shoemake's unit quaternions); distance and image position as below
+                              # list: the poses of `file` as given, one image each (no drawing at all)
   euler_deg:                  # mode=euler: R = Rz(roll)·Ry(yaw)·Rx(pitch) (HVNet, Information 2022); identity = face-on
     pitch: [-30.0, 30.0]
     yaw: [-30.0, 30.0]
@@ -36,7 +41,15 @@ poses:
   distance_mm: null           # [near, far]; null: from image_fraction and the object's diameter
   image_fraction: [0.25, 0.7] # object diameter / image width
   center_jitter: 0.3          # image-position jitter, fraction of half the image size
-  file: null                  # JSON list of {"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}: one image each
+  file: null                  # mode=list (used in any mode when set): a JSON list of {"R_m2c": 9 numbers, "t_m2c": 3
+                              # numbers (mm)}, a BOP scene_gt.json (its first instance per image, by image id) or an
+                              # .npz with R (N, 3, 3) and t (N, 3) mm: one image each
+
+symmetries:                   # the object's symmetries, BOP models_info.json form (one object; written to models_info.json;
+                              # they replace a built-in object's own): ADD-S and the canonical training labels use them
+  discrete: []                # 4x4 row-major transforms, 16 numbers each (translation mm), identity implied
+                              #   e.g. a 180° turn about z: [[-1,0,0,0, 0,-1,0,0, 0,0,1,0, 0,0,0,1]]
+  continuous: []              # [{axis: [0, 0, 1], offset: [0, 0, 0]}]: every rotation about the axis (a cylinder's)
 
 sequence: false               # HVNet (Information 2022) §4.2: camera moves along its own Z toward the object
 sequence_cfg:

@@ -30,11 +30,14 @@ from hvnet.common.plain import to_plain
 from hvnet.data.render import BACKEND_NAMES
 from hvnet.data.synth.backgrounds import PROCEDURAL_KINDS
 from hvnet.geometry import LINEMOD_K
+from hvnet.pose import Symmetries
 
 __all__ = [
     "LIGHTING_PRESETS",
     "EulerRanges",
     "PoseConfig",
+    "POSE_FILE_SUFFIXES",
+    "SymmetryConfig",
     "SequenceConfig",
     "BackgroundConfig",
     "DistractorConfig",
@@ -101,7 +104,9 @@ LIGHTING_PRESETS = {
     ),
 }
 
-_POSE_MODES = ("sphere", "euler")
+_POSE_MODES = ("sphere", "euler", "uniform", "list")
+#: The suffixes a ``poses.file`` may have: JSON (a list of poses, BOP ``scene_gt.json``) or NPZ (``R``, ``t``).
+POSE_FILE_SUFFIXES = (".json", ".npz")
 _BACKGROUND_MODES = ("procedural", "folder", "none")
 
 
@@ -201,11 +206,14 @@ class PoseConfig:
     """``poses``: how each image's object poses are drawn (``configs/synth.yaml`` explains each key).
 
     mode: ``sphere`` (view sphere about ``view_axis``: ``azimuth_deg``, ``elevation_deg``,
-    ``inplane_deg``) or ``euler`` (an approach corridor, ``euler_deg``).  distance_mm:
-    ``[near, far]`` mm or None (from ``image_fraction`` of the width and the object's
-    diameter).  center_jitter: image-position jitter, fraction of half the image size.
-    file: a JSON list of ``{"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}`` (one image
-    each) or None.
+    ``inplane_deg``), ``euler`` (an approach corridor, ``euler_deg``), ``uniform`` (the full
+    view sphere: rotations uniform over SO(3), a tumbling target) or ``list`` (the poses of
+    ``file``, as given).  distance_mm: ``[near, far]`` mm or None (from ``image_fraction`` of the
+    width and the object's diameter).  center_jitter: image-position jitter, fraction of half
+    the image size.  file: required with ``list`` (a given file is used in any mode): a JSON
+    list of ``{"R_m2c": 9 numbers, "t_m2c": 3 numbers (mm)}``, a BOP ``scene_gt.json`` (its
+    first instance per image, images in id order) or an NPZ with ``R`` (N, 3, 3) and ``t``
+    (N, 3) mm; one image each.
     """
 
     mode: str
@@ -240,6 +248,44 @@ class PoseConfig:
         _set(self, "image_fraction", (lo, hi))
         _set(self, "center_jitter", _number(self.center_jitter, "poses.center_jitter", 0.0))
         _set(self, "file", _text(self.file, "poses.file", optional=True))
+        if self.mode == "list" and self.file is None:
+            raise ValueError("poses.file: required with poses.mode=list (a JSON list of poses, scene_gt.json or .npz)")
+        if self.file is not None and Path(self.file).suffix.lower() not in POSE_FILE_SUFFIXES:
+            raise ValueError(
+                f"poses.file: expected a {' or '.join(POSE_FILE_SUFFIXES)} file (poses list, scene_gt.json, "
+                f"npz with R and t), got {self.file!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SymmetryConfig:
+    """``symmetries``: the object's declared symmetries in BOP's ``models_info.json`` form,
+    written into the dataset's ``models_info.json`` (they replace a built-in object's own).
+
+    discrete: 4 × 4 row-major transforms, 16 numbers each (translation mm), the identity implied.
+    continuous: ``{axis: [x, y, z], offset: [x, y, z] mm}`` each.  Both empty: none declared."""
+
+    discrete: tuple
+    continuous: tuple
+
+    def __post_init__(self) -> None:
+        for key in ("discrete", "continuous"):
+            value = getattr(self, key)
+            if value is None:
+                value = ()
+            if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
+                raise ValueError(f"symmetries.{key}: expected a list, got {value!r}")
+            _set(self, key, tuple(value))
+        self.models_info()  # the one validator of BOP's fields
+
+    @property
+    def declared(self) -> bool:
+        return bool(self.discrete or self.continuous)
+
+    def models_info(self) -> dict:
+        """The BOP fields (only the declared ones), validated: ``ValueError`` naming the entry."""
+        sym = Symmetries.from_lists(self.discrete, self.continuous, "symmetries.discrete", "symmetries.continuous")
+        return sym.to_models_info()
 
 
 @dataclass(frozen=True)
@@ -369,7 +415,8 @@ class SynthConfig:
     image the smallest of 0.1, 0.2, 0.5, 1, 2, … that holds its depth
     (:func:`~hvnet.data.io.bop_writer.depth_scale_for`), recorded in ``scene_camera.json``.
     sequence: the HVNet paper's approach sequence (``sequence_cfg``) instead of ``poses``.
-    lighting: a :data:`LIGHTING_PRESETS` name or ``random``.
+    lighting: a :data:`LIGHTING_PRESETS` name or ``random``.  symmetries: the object's declared
+    symmetries (:class:`SymmetryConfig`; declared ones need exactly one ``object``).
     """
 
     object: tuple[str, ...]
@@ -394,6 +441,7 @@ class SynthConfig:
     lighting: str
     distractors: DistractorConfig
     noise: NoiseConfig
+    symmetries: SymmetryConfig
 
     def __post_init__(self) -> None:
         names = [self.object] if isinstance(self.object, (str, Path)) else self.object
@@ -427,6 +475,11 @@ class SynthConfig:
         for key, cls in _nested_types(SynthConfig).items():
             if not isinstance(getattr(self, key), cls):
                 raise ValueError(f"{key}: expected a {cls.__name__}, got {type(getattr(self, key)).__name__}")
+        if self.symmetries.declared and len(self.object) != 1:
+            raise ValueError(
+                f"symmetries: declared for one object, got {len(self.object)} objects; synthesize them one at a "
+                "time (append=true adds the next object to the dataset)"
+            )
         self._fit_camera()
 
     def _fit_camera(self) -> None:

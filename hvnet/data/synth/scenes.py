@@ -62,7 +62,7 @@ from hvnet.data.synth.config import (
 )
 from hvnet.data.synth.objects import PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.synth.output import OutputPlan, discard_scene, finish_output, locked_output, open_scene, plan_output
-from hvnet.geometry import euler_to_matrix, project, rot_z
+from hvnet.geometry import euler_to_matrix, project, quaternion_to_matrix, rot_z
 
 __all__ = [
     "LIGHTING_PRESETS",
@@ -70,6 +70,9 @@ __all__ = [
     "look_at_pose",
     "sample_view_pose",
     "sample_euler_pose",
+    "sample_uniform_pose",
+    "uniform_rotation",
+    "read_pose_file",
     "jitter_poses",
     "sequence_poses",
     "distractor_mesh",
@@ -175,6 +178,83 @@ def sample_euler_pose(
     return R, t
 
 
+def uniform_rotation(rng) -> np.ndarray:
+    """(3, 3) a rotation drawn uniformly over SO(3) (the Haar measure): Shoemake's uniform unit
+    quaternion from three uniform numbers (Shoemake, "Uniform random rotations", Graphics Gems III)."""
+    u1, u2, u3 = rng.uniform(size=3)
+    a, b = math.sqrt(1.0 - u1), math.sqrt(u1)
+    w, z = b * math.cos(2 * math.pi * u3), b * math.sin(2 * math.pi * u3)
+    q = np.array([w, a * math.sin(2 * math.pi * u2), a * math.cos(2 * math.pi * u2), z])
+    return quaternion_to_matrix(q if q[0] >= 0 else -q)
+
+
+def sample_uniform_pose(rng, K, width, height, center_m, distance_mm, center_jitter=0.25):
+    """A pose from the full view sphere (a tumbling target): ``R_m2c`` uniform over SO(3)
+    (:func:`uniform_rotation`), the object's bbox centre on the optical axis at a uniform distance
+    in ``distance_mm``, then shifted in the image by up to ``center_jitter`` × half the image size.
+    Returns ``R_m2c``, ``t_m2c`` (mm)."""
+    R = uniform_rotation(rng)
+    d = rng.uniform(*distance_mm)
+    t = np.array([0.0, 0.0, d]) - R @ np.asarray(center_m, np.float64)
+    du = rng.uniform(-1, 1) * center_jitter * width / 2
+    dv = rng.uniform(-1, 1) * center_jitter * height / 2
+    return R, t + np.array([du * d / K[0, 0], dv * d / K[1, 1], 0.0])
+
+
+def read_pose_file(path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``[(R_m2c (3, 3), t_m2c (3,) mm)]`` of a ``poses.file``, in order (one image each).
+
+    ``.json``: a list of ``{"R_m2c": 9 numbers, "t_m2c": 3 numbers}``, or a BOP ``scene_gt.json``
+    (``{im_id: [{"cam_R_m2c", "cam_t_m2c", ...}, ...]}``: the first instance of each image, by image
+    id).  ``.npz``: arrays ``R`` (N, 3, 3) and ``t`` (N, 3) mm.  ``ValueError`` naming the file and
+    the entry for anything else (a file with no poses included)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "poses.file: file not found", str(path))
+    where = f"poses.file: {path}"
+    if path.suffix.lower() == ".npz":
+        with np.load(path) as z:
+            if "R" not in z or "t" not in z:
+                raise ValueError(f"{where}: expected arrays R (N, 3, 3) and t (N, 3) mm, got {sorted(z.files)}")
+            Rs, ts = np.asarray(z["R"], np.float64), np.asarray(z["t"], np.float64)
+        if Rs.ndim != 3 or Rs.shape[1:] != (3, 3) or ts.shape != (len(Rs), 3):
+            raise ValueError(f"{where}: expected R (N, 3, 3) and t (N, 3), got {Rs.shape} and {ts.shape}")
+        entries = list(zip(Rs, ts, strict=True))
+    else:
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{where}: not valid JSON ({exc})") from None
+        if isinstance(data, dict):  # BOP scene_gt.json
+            try:
+                order = sorted(data, key=int)
+                entries = [(data[k][0]["cam_R_m2c"], data[k][0]["cam_t_m2c"]) for k in order]
+            except (ValueError, TypeError, KeyError, IndexError):
+                raise ValueError(f"{where}: not a BOP scene_gt.json ({{im_id: [{{cam_R_m2c, cam_t_m2c}}]}})") from None
+        elif isinstance(data, list):
+            try:
+                entries = [(p["R_m2c"], p["t_m2c"]) for p in data]
+            except (TypeError, KeyError):
+                raise ValueError(f"{where}: expected a list of {{R_m2c: 9 numbers, t_m2c: 3 numbers}}") from None
+        else:
+            raise ValueError(f"{where}: expected a list of poses or a BOP scene_gt.json, got {type(data).__name__}")
+    poses = []
+    for i, (R, t) in enumerate(entries):
+        try:
+            R = np.asarray(R, np.float64).reshape(3, 3)
+            t = np.asarray(t, np.float64).reshape(3)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: pose {i} is not 9 + 3 numbers") from None
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or np.abs(R.T @ R - np.eye(3)).max() > 1e-3:
+            raise ValueError(f"{where}: pose {i}: R_m2c is not a rotation (or a value is not finite)")
+        if not t[2] > 0:
+            raise ValueError(f"{where}: pose {i}: t_m2c z = {t[2]:g} mm puts the object behind the camera")
+        poses.append((R, t))
+    if not poses:
+        raise ValueError(f"{where}: holds no poses")
+    return poses
+
+
 def jitter_poses(poses, variants: int = 6, rot_deg: float = 15.0, dist_frac: float = 0.15, seed: int = 0) -> list:
     """Render poses around given ones (PVNet renders at poses drawn from its training set's).
 
@@ -272,6 +352,8 @@ def _sample_object_pose(
     rng, obj: PoseObject, center, p: PoseConfig, K, width: int, height: int, jitter: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """One random pose of ``obj`` (bbox centre ``center``, model frame) as ``poses`` says."""
+    if p.mode == "uniform":
+        return sample_uniform_pose(rng, K, width, height, center, obj.info["distance_range"], jitter)
     if p.mode == "euler":
         e = p.euler_deg
         return sample_euler_pose(
@@ -486,11 +568,15 @@ def _preview(root: Path, scene_dir: Path, objects, K, gt, n: int = 8) -> Path:
 
 
 def _load_objects(config: SynthConfig, K) -> list[PoseObject]:
-    """The run's objects (``config.object`` order) with their distance range and, for the
-    built-in objects, the face-on view axis."""
+    """The run's objects (``config.object`` order) with their distance range, the declared
+    ``symmetries`` and, for the built-in objects, the face-on view axis."""
     objects = []
     for name in config.object:
         obj = load_object(name)
+        if config.symmetries.declared:  # the declared ones replace the object's own
+            for key in ("symmetries_discrete", "symmetries_continuous"):
+                obj.info.pop(key, None)
+            obj.info.update(config.symmetries.models_info())
         obj.info["distance_range"] = _distance_range(obj, K, config.width, config.poses)
         if obj.name.startswith(("docking_ring", "shore_plug")):
             obj.info["view_axis"] = [0.0, 0.0, -1.0]  # face-on: the ring's docking face / the beacon side
@@ -507,13 +593,7 @@ def _given_poses(config: SynthConfig, num_objects: int) -> tuple[list | None, di
         poses = [[(Rs[i], ts[i])] * num_objects for i in range(len(Rs))]
         return poses, {"step_mm": s.step_mm, "offsets_real_mm": offsets.tolist(), "euler_deg": list(s.euler_deg)}
     if config.poses.file:
-        data = json.loads(Path(config.poses.file).read_text())
-        poses = [
-            [(np.asarray(p["R_m2c"], float).reshape(3, 3), np.asarray(p["t_m2c"], float))] * num_objects for p in data
-        ]
-        if not poses:
-            raise ValueError(f"poses.file: {config.poses.file} holds no poses")
-        return poses, None
+        return [[pose] * num_objects for pose in read_pose_file(config.poses.file)], None
     return None, None
 
 
