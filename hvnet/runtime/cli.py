@@ -18,7 +18,12 @@ read-only; the message names the file) — said in one line on stderr, checked b
 runs where it can be; 3: an unexpected internal error (a traceback, on stderr).  The pose is
 printed before ``--json`` is written, so a refused ``--json`` (exit 2) does not lose it.
 ``--camera``: a JSON file with ``fx, fy, cx, cy`` (BOP ``camera.json``), ``K`` (3×3 or
-9 numbers) or ``cam_K`` (BOP ``scene_camera.json`` entry); its principal point must lie on the
+9 numbers), ``cam_K`` (BOP ``scene_camera.json`` entry) or ``cameraMatrix`` + ``distCoeffs``
+(SPEED+'s ``camera.json``), an OpenCV ``FileStorage`` YAML / XML or a ROS ``camera_info`` YAML
+(:func:`hvnet.geometry.camera_model.load_camera`: OpenCV's distortion with 4, 5, 8, 12 or 14
+coefficients; fisheye models are refused).  A lens with distortion is handled by the estimator
+(:class:`~hvnet.runtime.PoseEstimator`'s ``undistort``; ``--undistort keypoints|frame``): frames need
+not be undistorted first.  Its principal point must lie on the
 image (one outside is a camera of another image size: refused, naming both sizes).  Without it
 the camera stored in the model is used (for images of that camera's size only).
 
@@ -67,6 +72,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hvnet.geometry.camera_model import Camera
 from hvnet.geometry.zoom import ROLL_PASSES
 from hvnet.runtime.session import execution_providers, parse_providers
 from hvnet.runtime.tracking import RELOCALIZE_EVERY
@@ -140,30 +146,13 @@ def _message(exc: Exception) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
-def read_camera(path) -> np.ndarray:
-    """K (3, 3) from a camera JSON file (module docstring); ValueError / FileNotFoundError /
+def read_camera(path) -> Camera:
+    """The :class:`~hvnet.geometry.camera_model.Camera` (K and lens distortion) of a camera file (module
+    docstring; :func:`hvnet.geometry.camera_model.load_camera`); ValueError / FileNotFoundError /
     IsADirectoryError naming the file."""
-    from hvnet.common.checks import check_camera_matrix
+    from hvnet.geometry.camera_model import load_camera
 
-    path = _input_file(path, "camera file")
-    text = path.read_bytes().decode("utf-8", errors="replace")
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"camera: {path} is not valid JSON ({exc})") from None
-    raw = raw if isinstance(raw, dict) else {"(not an object)": raw}
-    if all(k in raw for k in ("fx", "fy", "cx", "cy")):
-        K = [[raw["fx"], 0.0, raw["cx"]], [0.0, raw["fy"], raw["cy"]], [0.0, 0.0, 1.0]]
-    elif "K" in raw or "cam_K" in raw:
-        K = np.asarray(raw.get("K", raw.get("cam_K")), dtype=np.float64)
-        if K.size != 9:
-            raise ValueError(f"camera: {path}: K must have 9 numbers, got {K.size}")
-        K = K.reshape(3, 3)
-    else:
-        raise ValueError(
-            f"camera: {path} needs a JSON object with fx, fy, cx, cy or K (3x3) or cam_K, got {sorted(raw)}"
-        )
-    return check_camera_matrix(K, f"camera {path}")
+    return load_camera(_input_file(path, "camera file"))
 
 
 #: The first bytes of the image formats :func:`read_image` names when OpenCV cannot decode a file.
@@ -427,7 +416,8 @@ def _single(args) -> int:
     payload = {
         "model": str(args.model),
         "image": str(args.image),
-        "K": K.tolist(),
+        "K": np.asarray(K).tolist(),
+        **({"dist_coeffs": K.dist.tolist()} if isinstance(K, Camera) and K.has_distortion else {}),
         "object": {
             "obj_id": info.obj_id,
             "name": info.object_name,
