@@ -21,6 +21,7 @@ render_backend: auto          # auto | egl | numpy
 width: 640
 height: 480
 camera: {fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899}   # LINEMOD K (640×480); left so, scaled to width×height
+dist_coeffs: null             # OpenCV's lens distortion k1 k2 p1 p2 [k3 …] (4, 5, 8, 12 or 14): render through it; scene_camera.json records it
 depth_scale: auto             # mm per depth-PNG unit (BOP); auto: per image the smallest of 0.1, 0.2, 0.5, 1, … that fits uint16
 
 poses:

@@ -104,6 +104,7 @@ from hvnet.eval.sequence import find_sequence, sequence_tables
 from hvnet.eval.summary import summarize
 from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
+from hvnet.geometry.camera_model import Camera
 from hvnet.geometry.zoom import Zoom
 from hvnet.pose import (
     MIN_MASK_PIXELS,
@@ -442,7 +443,8 @@ class _Run:
             pipe = self.pipeline(name, obj_id)
             boxes = [gts[b] for b in idx] if self.plan.mode == CROP_GT else None
             try:
-                results = _estimate_all(pipe, [batch[b][1].rgb for b in idx], [batch[b][1].K for b in idx], boxes)
+                cams = [sample_camera(batch[b][1]) for b in idx]
+                results = _estimate_all(pipe, [batch[b][1].rgb for b in idx], cams, boxes)
             except (RuntimeError, ValueError) as exc:
                 for b in idx:
                     i, s = batch[b]
@@ -616,7 +618,7 @@ class _Run:
                 ks[name] = self.no_object(name, s, no_box_view(CROP_GT, None, reason), reason)
                 continue
             try:
-                r = tracker.track(s.rgb, s.K, box=lost_box, remember=False)
+                r = tracker.track(s.rgb, sample_camera(s), box=lost_box, remember=False)
             except (RuntimeError, ValueError) as exc:
                 self.skip(i, s.source, f"tracking failed: {type(exc).__name__}: {exc}", name)
                 tracker.reset()
@@ -638,6 +640,14 @@ _BOX_SOURCE_MODES = {"localizer": CROP_LOCALIZER, "given": CROP_GT, "track": BOX
 def _is_export(m) -> bool:
     """An exported file as a method (:class:`hvnet.eval.onnx_model.OnnxPoseModel`: it brings its own pipeline)."""
     return getattr(m, "estimator", None) is not None
+
+
+def sample_camera(s):
+    """The camera the pipeline gets for a sample: its ``K``, or a :class:`~hvnet.geometry.camera_model.Camera`
+    when its dataset records the lens (scene_camera.json's ``dist_coeffs``, ``meta["dist_coeffs"]``).  The
+    metrics use ``K``: poses are the camera's whatever its lens."""
+    dist = s.meta.get("dist_coeffs")
+    return s.K if dist is None else Camera(s.K, dist, (s.height, s.width))
 
 
 def _estimate_all(pipe, rgbs, Ks, boxes) -> list:
@@ -664,6 +674,8 @@ def _samples(run: _Run, source, idx: list[int], input_size) -> Iterator[tuple[in
             reason = f"object {s.obj_id} is not in objects (have {sorted(run.objs)})"
         elif s.t_m2c[2] <= 0:
             reason = f"object origin behind the camera (t_m2c z = {s.t_m2c[2]} mm)"
+        elif input_size is not None and "dist_coeffs" in s.meta:
+            reason = "input_size crops of a camera with lens distortion are not supported: evaluate whole frames"
         elif input_size is not None:
             try:
                 s, _ = augment_sample(s, np.random.default_rng(0), None, input_size, train=False)

@@ -44,12 +44,16 @@ __all__ = [
     "Camera",
     "DIST_LENGTHS",
     "ROS_MODELS",
+    "UNDISTORT_MODES",
     "load_camera",
     "camera_from_mapping",
 ]
 
 #: The coefficient counts of OpenCV's model (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]]).
 DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
+#: How a pipeline handles a distorted frame (module docstring): undistort the keypoints before PnP (the
+#: default, first) or the whole frame before the network.
+UNDISTORT_MODES = ("keypoints", "frame")
 #: ROS ``distortion_model`` values read, and the coefficient counts each allows.
 ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,)}
 #: Models that are another projection, named in the refusal.

@@ -72,7 +72,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.geometry.camera_model import Camera
+from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
 from hvnet.geometry.zoom import ROLL_PASSES
 from hvnet.runtime.session import execution_providers, parse_providers
 from hvnet.runtime.tracking import RELOCALIZE_EVERY
@@ -241,7 +241,19 @@ def _parser() -> argparse.ArgumentParser:
         help="a video file, a camera index (0), a device (/dev/video0) or a URL (rtsp://, http(s)://), "
         "through OpenCV's VideoCapture: one JSON line per frame",
     )
-    ap.add_argument("--camera", type=Path, default=None, help="camera JSON (default: the model's training camera)")
+    ap.add_argument(
+        "--camera",
+        type=Path,
+        default=None,
+        help="camera file: JSON, OpenCV FileStorage YAML/XML or ROS camera_info YAML, with lens distortion "
+        "(default: the model's training camera)",
+    )
+    ap.add_argument(
+        "--undistort",
+        choices=UNDISTORT_MODES,
+        default=UNDISTORT_MODES[0],
+        help="a --camera with distortion: undistort the keypoints before PnP (default) or the whole frame first",
+    )
     ap.add_argument("--out", type=Path, default=None, help="--image: write an overlay image (keypoints + 3D box) here")
     ap.add_argument("--json", type=Path, default=None, help="also write the JSON result (streams: its lines) here")
     ap.add_argument(
@@ -349,6 +361,7 @@ def _open_estimator(args):
         ransac=True if args.ransac else None,
         roll_passes=args.roll_passes,
         track_relocalize_every=args.relocalize_every,
+        undistort=args.undistort,
     )
 
 

@@ -35,6 +35,18 @@ of turned passes); the results are those of :meth:`~PoseEstimator.estimate` fram
    optional LM refinement and RANSAC); a solver failure or a pose behind the camera is
    ``"pnp_failed"`` (the message says why).
 
+**Lens distortion**: wherever a ``K`` is taken, a :class:`~hvnet.geometry.camera_model.Camera` (``K`` and
+OpenCV's distortion coefficients, :func:`~hvnet.geometry.camera_model.load_camera`) may be given instead; one
+without distortion is its ``K`` (the same results, bit for bit).  With distortion, ``undistort``
+(:meth:`PoseEstimator.configure`, :data:`UNDISTORT_MODES`) says how: ``"keypoints"`` (the default) — the network
+sees the frame as the lens took it and its keypoints and covariances are undistorted
+(:meth:`~hvnet.geometry.camera_model.Camera.undistort_points`, ``J Σ Jᵀ``) before PnP with ``K``, so keypoints,
+boxes and the reprojection error stay in the given frame's pixels; ``"frame"`` — the frame is undistorted first
+(:meth:`~hvnet.geometry.camera_model.Camera.undistort_image`, maps cached per camera) and the pinhole pipeline
+runs on it (the keypoints are distorted back to the given frame's pixels; boxes, given or found, are the
+undistorted frame's).  The keypoint path is the default because it was measured at least as accurate and
+cheaper (docs/BENCHMARKS.md, "Lens distortion: undistorting keypoints or frames").
+
 ``PoseResult.R`` / ``.t`` are ``R_m2c`` (3, 3) and ``t_m2c`` (3,) mm (``X_cam = R X_model + t``)
 when ``status == "ok"``, else None; keypoints and covariances are in the frame's pixels (PnP
 runs on the network's, with the scaled camera: the same pose).  ``timings`` (ms):
@@ -84,6 +96,7 @@ import numpy as np
 from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
 from hvnet.geometry import matrix_to_quaternion, project
+from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
 from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
 from hvnet.pose.contract import VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
@@ -120,6 +133,7 @@ __all__ = [
     "MAX_FRAME_SIDE",
     "SHRINK_ABOVE",
     "DUMMY_SIDE",
+    "UNDISTORT_MODES",
 ]
 
 #: Peak memory (resident set growth) of one CPU inference per network input pixel, bytes: the
@@ -310,6 +324,7 @@ class PoseEstimator:
         track_min_iou: float = TRACK_MIN_IOU,
         track_relocalize_every: int = RELOCALIZE_EVERY,
         check_principal_point: bool = True,
+        undistort: str = UNDISTORT_MODES[0],
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
@@ -341,6 +356,8 @@ class PoseEstimator:
             comes with (a whole frame's camera; :meth:`camera`); False: the images may be crops
             whose ``K`` keeps the frame's principal point, which can then lie outside the crop
             (``hvnet eval``'s ground-truth-centred ``input_size`` crops).
+        undistort: a camera with lens distortion (module docstring): ``"keypoints"`` (undistort the
+            network's keypoints before PnP) or ``"frame"`` (undistort the frame before the network).
 
         Sets ``pnp_spec`` (:class:`~hvnet.pose.PnPSpec`), ``min_confidence``,
         ``min_mask_pixels``, ``mask_threshold``, ``downscale``, ``memory_limit_mb``, ``check_principal_point``,
@@ -361,6 +378,9 @@ class PoseEstimator:
         if not isinstance(check_principal_point, (bool, np.bool_)):
             raise ValueError(f"check_principal_point: expected true or false, got {check_principal_point!r}")
         self.check_principal_point = bool(check_principal_point)
+        if undistort not in UNDISTORT_MODES:
+            raise ValueError(f"undistort: expected one of {UNDISTORT_MODES}, got {undistort!r}")
+        self.undistort = undistort
         self.camera_size: tuple[int, int] | None = camera_image_size(self.info)
         limit = memory_limit_mb
         if isinstance(limit, bool) or not (isinstance(limit, (int, float)) and math.isfinite(limit) and limit > 0):
@@ -450,7 +470,20 @@ class PoseEstimator:
         stored camera's size (:attr:`camera_size`) — a frame of another size comes from another
         camera (or a resized one), so that is a ``ValueError`` that says to pass ``K``.  When
         the stored camera's image size is unknown (older files of crop-trained models), its
-        principal point must at least lie inside the image."""
+        principal point must at least lie inside the image.
+
+        A :class:`~hvnet.geometry.camera_model.Camera` is checked the same way (and, when it names the image
+        size it was calibrated for, against that size); one with distortion is returned as it is, one
+        without as its ``K``."""
+        if isinstance(K, Camera):
+            if image_size is not None and K.size is not None and tuple(int(v) for v in image_size) != K.size:
+                h, w = (int(v) for v in image_size)
+                raise ValueError(
+                    f"K: the camera was calibrated for {K.size[0]}x{K.size[1]} images but this image is {h}x{w}; "
+                    "its distortion is in those pixels (give the camera of this image size)"
+                )
+            matrix = self.camera(K.K, image_size)
+            return K if K.has_distortion else matrix
         if K is not None:
             K = check_camera_matrix(K, "K")
             if image_size is not None and self.check_principal_point:
@@ -620,6 +653,8 @@ class PoseEstimator:
         Ks, boxes, rotations = (
             self._per_frame(v, n, name) for v, name in ((Ks, "Ks"), (boxes, "boxes"), (rotations, "rotations"))
         )
+        if self.undistort == "frame" and any(isinstance(K, Camera) and K.has_distortion for K in Ks):
+            return self._estimate_undistorted(images, Ks, boxes, rotations)
         if not self.info.is_zoom:
             for what, vals in (("box", boxes), ("rotation", rotations)):
                 if any(v is not None for v in vals):
@@ -657,6 +692,31 @@ class PoseEstimator:
         for i, r in zip(todo, done, strict=True):
             results[i] = r
         return results
+
+    def _estimate_undistorted(self, images, Ks, boxes, rotations) -> list[PoseResult]:
+        """``undistort="frame"``: the frames of distorted cameras undistorted (their ``K`` then a pinhole
+        camera's), the pipeline on them, the keypoints distorted back to the given frames' pixels."""
+        t0 = time.perf_counter()
+        cams, frames = [], []
+        for image_rgb, K in zip(images, Ks, strict=True):
+            img = self.check_image(image_rgb)
+            cam = self.camera(K, img.shape[:2])
+            cam = cam if isinstance(cam, Camera) else None
+            cams.append(cam)
+            frames.append(img if cam is None else cam.undistort_image(img))
+        undistort_ms = 1e3 * (time.perf_counter() - t0) / max(len(frames), 1)
+        Ks = [K if cam is None else cam.K for K, cam in zip(Ks, cams, strict=True)]
+        results = self.estimate_batch(frames, Ks, boxes, rotations)
+        out = []
+        for res, cam in zip(results, cams, strict=True):
+            if cam is not None:
+                timings = dict(res.timings)
+                timings["undistort"] = undistort_ms
+                timings["total"] = float(timings.get("total", 0.0)) + undistort_ms
+                kp = cam.distort_points(res.keypoints) if len(res.keypoints) else res.keypoints
+                res = replace(res, keypoints=kp, timings=timings)
+            out.append(res)
+        return out
 
     @staticmethod
     def _per_frame(values, n: int, name: str) -> list:
@@ -792,7 +852,11 @@ class PoseEstimator:
 
     def _solve(self, keypoints, K, p: dict, covariance, mask_px):
         """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);
-        ``p``: the prediction's ``valid`` and ``confidence``."""
+        ``p``: the prediction's ``valid`` and ``confidence``.  A :class:`~hvnet.geometry.camera_model.Camera`
+        with distortion: the keypoints and covariances are undistorted first, PnP runs with its ``K``."""
+        if isinstance(K, Camera):
+            covariance = K.undistort_covariances(keypoints, covariance)
+            keypoints, K = K.undistort_points(keypoints), K.K
         return keypoints_to_pose(
             keypoints,
             self.info.keypoints_3d,
@@ -856,7 +920,7 @@ class PoseEstimator:
             t0 = time.perf_counter()
             img = self.check_image(image_rgb)
             K = self.camera(K, img.shape[:2])
-            scale = self.frame_scale(img.shape[:2], K)
+            scale = self.frame_scale(img.shape[:2], np.asarray(K))
             prepared.append((img, K, scale, scale.resize(img), 1e3 * (time.perf_counter() - t0)))
         groups: dict = {}
         for i, (_, _, _, x, _) in enumerate(prepared):
@@ -874,17 +938,20 @@ class PoseEstimator:
         mask_px = self._mask_pixels(p["mask"])
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
-        est = self._solve(p["keypoints"], scale.camera_to_network(K), p, p["covariance"], mask_px)
+        kp_net, cov_net = p["keypoints"], p["covariance"]
+        if isinstance(K, Camera):  # undistorted in the frame's pixels, then back to the network's
+            f = self._to_frame(p, scale)
+            s = np.array([scale.sx, scale.sy])
+            kp_net = (K.undistort_points(f["keypoints"]) + 0.5) / s - 0.5
+            cov_net = K.undistort_covariances(f["keypoints"], f["covariance"]) / (s[:, None] * s[None, :])
+        est = self._solve(kp_net, scale.camera_to_network(np.asarray(K)), p, cov_net, mask_px)
         f = self._to_frame(p, scale)
         err = est.reprojection_error
-        if est.success and not scale.identity:  # in the frame's pixels
+        if est.success and (not scale.identity or isinstance(K, Camera)):  # in the frame's pixels
             used = est.used
+            proj = K.project if isinstance(K, Camera) else lambda X, R, t: project(X, K, R, t)
             err = float(
-                np.mean(
-                    np.linalg.norm(
-                        project(self.info.keypoints_3d[used], K, est.R, est.t) - f["keypoints"][used], axis=1
-                    )
-                )
+                np.mean(np.linalg.norm(proj(self.info.keypoints_3d[used], est.R, est.t) - f["keypoints"][used], axis=1))
             )
         timings["pnp"] = 1e3 * est.time_pnp_s
         timings["total"] = sum(timings[k] for k in ("preprocess", "network", "voting")) + 1e3 * (

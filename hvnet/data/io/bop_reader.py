@@ -108,7 +108,9 @@ class BopImage:
     K: (3, 3).  depth_scale: depth PNG value × depth_scale = mm (None when the
     camera file gives none).  width, height: px, the scene's size (camera.json's, else
     the size most of its images have).  depth_path: None when the scene has no depth.
-    split_dir: the scene folder (``ROOT/split/000002``).
+    split_dir: the scene folder (``ROOT/split/000002``).  dist_coeffs: OpenCV's lens distortion of the
+    image (scene_camera.json's ``dist_coeffs``: 4, 5, 8, 12 or 14 numbers, k1 k2 p1 p2 [k3 …]), or None
+    for a pinhole image (every BOP dataset's).
     """
 
     scene_id: int
@@ -123,6 +125,7 @@ class BopImage:
     split_dir: Path = Path(".")
     R_w2c: np.ndarray | None = None
     t_w2c: np.ndarray | None = None
+    dist_coeffs: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- JSON parsing
@@ -189,7 +192,10 @@ def _top_dict(raw, file) -> dict:
 
 
 def parse_camera_entry(entry, file, im_id: int) -> dict:
-    """One scene_camera.json entry -> ``{"K" (3,3), "depth_scale" float|None, "R_w2c", "t_w2c"}``."""
+    """One scene_camera.json entry -> ``{"K" (3,3), "depth_scale" float|None, "R_w2c", "t_w2c", "dist_coeffs"}``.
+
+    ``dist_coeffs`` (an hvnet key, not BOP's; None when absent): the image's OpenCV lens distortion,
+    k1 k2 p1 p2 [k3 [k4 k5 k6 …]] (4, 5, 8, 12 or 14 numbers; ``hvnet synth dist_coeffs=[...]``)."""
     where = f"image {im_id}"
     if not isinstance(entry, dict):
         raise BopFormatError(file, where, f"expected an object, got {type(entry).__name__}")
@@ -208,7 +214,16 @@ def parse_camera_entry(entry, file, im_id: int) -> dict:
         R_w2c = _rotation(entry["cam_R_w2c"], file, f"{where}, cam_R_w2c")
     if "cam_t_w2c" in entry:
         t_w2c = _numbers(entry["cam_t_w2c"], 3, file, f"{where}, cam_t_w2c")
-    return {"K": K, "depth_scale": depth_scale, "R_w2c": R_w2c, "t_w2c": t_w2c}
+    dist = None
+    if entry.get("dist_coeffs") is not None:
+        raw = entry["dist_coeffs"]
+        n = len(raw) if isinstance(raw, list) else -1
+        if n not in (4, 5, 8, 12, 14):
+            raise BopFormatError(
+                file, f"{where}, dist_coeffs", "must be a list of 4, 5, 8, 12 or 14 numbers (OpenCV's)"
+            )
+        dist = _numbers(raw, n, file, f"{where}, dist_coeffs")
+    return {"K": K, "depth_scale": depth_scale, "R_w2c": R_w2c, "t_w2c": t_w2c, "dist_coeffs": dist}
 
 
 def _rotation(value, file, fld: str) -> np.ndarray:
@@ -721,6 +736,7 @@ class BopReader:
                     split_dir=sdir,
                     R_w2c=cam["R_w2c"],
                     t_w2c=cam["t_w2c"],
+                    dist_coeffs=cam["dist_coeffs"],
                 )
             )
         if self.min_visib_fract > 0 and infos is None:
@@ -783,6 +799,7 @@ class BopReader:
                 "visib_fract": ann.visib_fract,
                 "bbox_obj": ann.bbox_obj,
                 "bbox_visib": ann.bbox_visib,
+                **({} if im.dist_coeffs is None else {"dist_coeffs": im.dist_coeffs}),
             },
         )
 

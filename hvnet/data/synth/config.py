@@ -176,6 +176,18 @@ def scale_camera(camera: Mapping, width: int, height: int, size: tuple[int, int]
     return {"fx": fx * sx, "fy": fy * sy, "cx": (cx + 0.5) * sx - 0.5, "cy": (cy + 0.5) * sy - 0.5}
 
 
+def _dist_coeffs(value) -> tuple | None:
+    """``dist_coeffs``: null, or OpenCV's 4, 5, 8, 12 or 14 lens coefficients as floats."""
+    if value is None:
+        return None
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) not in (4, 5, 8, 12, 14):
+        raise ValueError(
+            f"dist_coeffs: expected null or OpenCV's 4, 5, 8, 12 or 14 lens coefficients (k1 k2 p1 p2 [k3 ...]), "
+            f"got {value!r}"
+        )
+    return tuple(_number(v, "dist_coeffs") for v in value)
+
+
 def _is_linemod(camera: CameraConfig) -> bool:
     return bool(np.array_equal(camera.matrix(), LINEMOD_K))
 
@@ -365,7 +377,10 @@ class SynthConfig:
     ``auto`` | ``egl`` | ``numpy``.  width, height: px.  camera: the intrinsics for that
     size; LINEMOD's (:data:`~hvnet.geometry.LINEMOD_K`, the YAML's default) with another
     size than its 640 × 480 is scaled to the size (:func:`scale_camera`); a principal point
-    outside the image is an error of :meth:`check_camera`.  depth_scale: mm per depth-PNG unit, or ``auto``: per
+    outside the image is an error of :meth:`check_camera`.  dist_coeffs: null, or OpenCV's lens distortion
+    (k1 k2 p1 p2 [k3 …]; 4, 5, 8, 12 or 14 numbers): the images are rendered through that lens (pinhole, then
+    warped; masks nearest) and scene_camera.json records it as ``dist_coeffs``.
+    depth_scale: mm per depth-PNG unit, or ``auto``: per
     image the smallest of 0.1, 0.2, 0.5, 1, 2, … that holds its depth
     (:func:`~hvnet.data.io.bop_writer.depth_scale_for`), recorded in ``scene_camera.json``.
     sequence: the HVNet paper's approach sequence (``sequence_cfg``) instead of ``poses``.
@@ -386,6 +401,7 @@ class SynthConfig:
     width: int
     height: int
     camera: CameraConfig
+    dist_coeffs: tuple | None
     depth_scale: float | str
     poses: PoseConfig
     sequence: bool
@@ -428,6 +444,7 @@ class SynthConfig:
             if not isinstance(getattr(self, key), cls):
                 raise ValueError(f"{key}: expected a {cls.__name__}, got {type(getattr(self, key)).__name__}")
         self._fit_camera()
+        _set(self, "dist_coeffs", _dist_coeffs(self.dist_coeffs))
 
     def _fit_camera(self) -> None:
         """LINEMOD's camera (the YAML's default) scaled to another image size."""

@@ -63,6 +63,7 @@ from hvnet.data.synth.config import (
 from hvnet.data.synth.objects import PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.synth.output import OutputPlan, discard_scene, finish_output, locked_output, open_scene, plan_output
 from hvnet.geometry import euler_to_matrix, project, rot_z
+from hvnet.geometry.camera_model import Camera
 
 __all__ = [
     "LIGHTING_PRESETS",
@@ -392,6 +393,20 @@ def _annotations(posed: list[tuple], instance, K, width: int, height: int, backe
     return objects
 
 
+def _lens(dist_coeffs, K) -> Camera | None:
+    """The config's lens (``dist_coeffs``), or None for a pinhole camera."""
+    lens = None if dist_coeffs is None else Camera(K, np.asarray(dist_coeffs, np.float64))
+    return lens if lens is not None and lens.has_distortion else None
+
+
+def _distorted_masks(obj: dict, lens: Camera) -> dict:
+    """An instance's pinhole masks through the lens (nearest neighbour); its counts and box then come from
+    the distorted silhouette (the part outside the frame is not counted)."""
+    full = lens.distort_image(obj["mask_full"].astype(np.uint8), cv2.INTER_NEAREST) > 0
+    visib = lens.distort_image(obj["mask_visib"].astype(np.uint8), cv2.INTER_NEAREST) > 0
+    return {**obj, "mask_full": full, "mask_visib": visib & full, "px_count_all": None, "bbox_obj": None}
+
+
 def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]:
     """Render, post-process and write image ``im_id``; returns its three BOP JSON entries.
 
@@ -409,10 +424,21 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
     light = _random_light(rng, preset)
     scene = [(o.mesh, R, t) for _, o, R, t in posed] + extras
     out = render_scene(scene, K, W, H, light=light, backend=c.render_backend, background=background)
+    lens = _lens(c.dist_coeffs, K)
+    if lens is not None:
+        out = {
+            **out,
+            "rgb": lens.distort_image(out["rgb"]),
+            "depth": lens.distort_image(out["depth"], cv2.INTER_NEAREST),
+        }
     rgb, depth = _sensor_effects(rng, out["rgb"], out["depth"], preset, c.noise)
     objects = _annotations(posed, out["instance"], K, W, H, c.render_backend)
+    if lens is not None:
+        objects = [_distorted_masks(o, lens) for o in objects]
     scale = depth_scale_for(depth) if c.depth_scale == "auto" else c.depth_scale
     entries = gt_entries_for_image(K, objects, depth, scale)
+    if lens is not None:
+        entries[0]["dist_coeffs"] = [float(v) for v in lens.dist]
     write_image_files(job.scene_dir, im_id, rgb, objects, depth, scale)
     return entries
 
