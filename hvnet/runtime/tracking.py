@@ -21,10 +21,10 @@ frame's PnP pose with its 6×6 covariance (``PoseResult.pose_covariance``) is a 
 result is their information-weighted fusion (a Kalman update in the camera-frame perturbation of
 docs/ARCHITECTURE.md §1).  A measurement whose Mahalanobis distance² from the prediction exceeds ``gate``
 (the target moved more than the walk allows, or one of the two is wrong) restarts the filter at the
-measurement, as does a frame without a pose or without a covariance, and a frame re-localised in doubt.  The result then carries the filtered
-pose and covariance; its ``extra["filter"]`` says the distance² and whether it fused.  The next frame's box
-is projected with the filtered pose.  A caller that keeps the poses itself (``remember=False``, ``hvnet
-eval``) gets the frame's own PnP pose.
+measurement, as do a frame without a pose or without a covariance and a frame re-localised in doubt.  The
+result then carries the filtered pose and covariance; its ``extra["filter"]`` says the distance² and
+whether it fused.  The next frame's box is projected with the filtered pose.  A caller that keeps the
+poses itself (``remember=False``, ``hvnet eval``) gets the frame's own PnP pose.
 
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
 """
