@@ -419,3 +419,192 @@ def test_lmo_projected_bbox_matches_bbox_obj(lmo_root):
     assert np.abs(dev).max() <= 3, f"image {rows[worst][5]} object {rows[worst][0]}: deviation {dev[worst]}"
     assert np.mean(np.all(dev == 0, axis=1)) >= 0.9  # observed 0.93 with the stored rotations
     assert np.abs(dev.mean(axis=0)).max() < 0.1  # no systematic offset in the convention
+
+
+# --------------------------------------------------------------------------- other formats and units
+
+
+def _write_glb(path: Path, V, uv, F, texture, nodes=({},)) -> None:
+    """A minimal glTF 2.0 binary written from the specification (not by trimesh): one mesh with
+    POSITION, TEXCOORD_0 (glTF's convention: (0, 0) is the image's top-left corner) and a PNG
+    base-colour texture sampled nearest, placed by each of ``nodes`` (glTF node dicts)."""
+    import struct
+
+    import cv2
+
+    V, uv = np.asarray(V, np.float32), np.asarray(uv, np.float32)
+    F = np.asarray(F, np.uint32)
+    png = cv2.imencode(".png", cv2.cvtColor(np.asarray(texture, np.uint8), cv2.COLOR_RGB2BGR))[1].tobytes()
+    blobs, views, offset = [V.tobytes(), uv.tobytes(), F.tobytes(), png], [], 0
+    for b in blobs:
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b)})
+        offset += len(b) + (-len(b)) % 4
+    binary = b"".join(b + b"\0" * ((-len(b)) % 4) for b in blobs)
+    gltf = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": list(range(len(nodes)))}],
+        "nodes": [{"mesh": 0, **n} for n in nodes],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}],
+        "textures": [{"source": 0, "sampler": 0}],
+        "samplers": [{"magFilter": 9728, "minFilter": 9728}],
+        "images": [{"bufferView": 3, "mimeType": "image/png"}],
+        "buffers": [{"byteLength": len(binary)}],
+        "bufferViews": views,
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(V), "type": "VEC3",
+             "min": V.min(0).tolist(), "max": V.max(0).tolist()},
+            {"bufferView": 1, "componentType": 5126, "count": len(uv), "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5125, "count": F.size, "type": "SCALAR"},
+        ],
+    }  # fmt: skip
+    js = json.dumps(gltf).encode()
+    js += b" " * ((-len(js)) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
+    path.write_bytes(struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body)
+
+
+def _trimesh_of(mesh: Mesh, factor: float):
+    import trimesh
+
+    return trimesh.Trimesh(mesh.vertices * factor, mesh.faces, vertex_colors=mesh.colors, process=False)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl", ".glb", ".ply"])
+def test_trimesh_written_formats_read_back_as_the_ply_path(tmp_path, suffix):
+    """The cube in metres, written by trimesh in each format, reads back (units=m) as the mm cube
+    saved and read by the PLY path: the same triangles, and the same vertices and colours where the
+    format keeps them (STL stores a triangle soup without colours)."""
+    ref_path = tmp_path / "ref.ply"
+    save_mesh(ref_path, _cube_mesh(with_normals=False))
+    ref = load_mesh(ref_path)
+    p = tmp_path / f"cube{suffix}"
+    _trimesh_of(ref, 1e-3).export(str(p))
+    r = load_mesh(p, require_faces=True, units="m")
+    np.testing.assert_allclose(r.vertices[r.faces], ref.vertices[ref.faces], atol=1e-4)
+    if suffix != ".stl":
+        np.testing.assert_allclose(r.vertices, ref.vertices, atol=1e-4)
+        np.testing.assert_array_equal(r.colors, ref.colors)
+
+
+def test_glb_texture_colours_reach_the_vertices_of_each_texel(tmp_path):
+    """A 2×2 texture of known colours: the four sub-squares of a square, each UV-mapped inside one
+    texel, get that texel's colour on every vertex; a second node (translated, scaled) places a copy."""
+    texture = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)  # rows top → bottom
+    V, uv, F, expect = [], [], [], []
+    for row in range(2):
+        for col in range(2):
+            b = len(V)
+            for dx, dy in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                V.append([col + 0.2 + 0.6 * dx, row + 0.2 + 0.6 * dy, 0.0])
+                uv.append([(col + 0.2 + 0.6 * dx) / 2, (row + 0.2 + 0.6 * dy) / 2])  # glTF: v down the image
+                expect.append(texture[row, col])
+            F += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+    p = tmp_path / "tex.glb"
+    _write_glb(p, V, uv, F, texture, nodes=({}, {"translation": [5.0, 0.0, 0.0], "scale": [2.0, 2.0, 2.0]}))
+    m = load_mesh(p, units="m")
+    V = np.asarray(V) * 1000.0
+    assert m.num_vertices == 32 and m.num_faces == 16
+    np.testing.assert_allclose(m.vertices[:16], V, atol=1e-3)
+    np.testing.assert_allclose(m.vertices[16:], 2.0 * V + [5000.0, 0.0, 0.0], atol=1e-3)
+    np.testing.assert_array_equal(m.colors, np.concatenate([expect, expect]))
+
+
+def test_obj_texture_written_by_trimesh_gives_the_texel_colours(tmp_path):
+    """The same 2×2-texel squares as an OBJ + MTL + PNG written by trimesh (its UV convention: v up)."""
+    import PIL.Image
+    import trimesh
+
+    texture = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)
+    V, uv, F, expect = [], [], [], []
+    for row in range(2):
+        for col in range(2):
+            b = len(V)
+            for dx, dy in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                V.append([col + 0.2 + 0.6 * dx, row + 0.2 + 0.6 * dy, 0.0])
+                uv.append([(col + 0.2 + 0.6 * dx) / 2, 1.0 - (row + 0.2 + 0.6 * dy) / 2])
+                expect.append(texture[row, col])
+            F += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+    visual = trimesh.visual.TextureVisuals(uv=uv, image=PIL.Image.fromarray(texture))
+    p = tmp_path / "tex.obj"
+    trimesh.Trimesh(V, F, visual=visual, process=False).export(str(p))
+    m = load_mesh(p, units="inch")
+    np.testing.assert_allclose(m.vertices, np.asarray(V) * 25.4, atol=1e-9)
+    np.testing.assert_array_equal(m.colors, expect)
+
+
+def test_large_textured_faces_are_split_until_the_vertices_carry_the_texture(tmp_path):
+    """One square (2 triangles) over an 8×8 texture of distinct colours: its faces are split while an
+    edge spans more than TEXEL_SPACING texels, and each vertex gets the texel under its UV (the UV is
+    an affine map of the position, so the texel follows from the vertex alone)."""
+    texture = (np.arange(64 * 3).reshape(8, 8, 3) * 5 % 256).astype(np.uint8)
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    uv = 0.03 + 0.9 * V[:, :2]
+    p = tmp_path / "big.glb"
+    _write_glb(p, V, uv, [[0, 1, 2], [0, 2, 3]], texture)
+    m = load_mesh(p)
+    span = 0.9 * 8 / 2 ** np.arange(5)  # texels per edge after 0, 1, … rounds
+    rounds = int(np.argmax(span <= mesh_mod.TEXEL_SPACING))
+    assert m.num_faces == 2 * 4**rounds and rounds >= 2
+    t = (0.03 + 0.9 * m.vertices[:, :2]) * 8
+    np.testing.assert_array_equal(m.colors, texture[np.floor(t[:, 1]).astype(int), np.floor(t[:, 0]).astype(int)])
+
+
+def test_base_colour_without_texture_and_mixed_scenes(tmp_path):
+    import trimesh
+
+    red = trimesh.creation.box((1.0, 1.0, 1.0))
+    red.visual = trimesh.visual.TextureVisuals(
+        material=trimesh.visual.material.PBRMaterial(baseColorFactor=[200, 10, 20, 255])
+    )
+    plain = trimesh.creation.box((1.0, 1.0, 1.0))
+    plain.apply_translation([3.0, 0.0, 0.0])
+    p = tmp_path / "two.glb"
+    trimesh.Scene([red, plain]).export(str(p))
+    m = load_mesh(p, units="cm")
+    assert m.num_vertices == 16 and np.ptp(m.vertices[:, 0]) == pytest.approx(40.0)
+    colours = {tuple(c) for c in m.colors}
+    assert colours == {(200, 10, 20), mesh_mod.DEFAULT_GREY}
+
+
+@pytest.mark.parametrize("units, factor", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0), ("inch", 25.4)])
+def test_units_factors(tmp_path, units, factor):
+    p = tmp_path / "m.ply"
+    save_mesh(p, _cube_mesh())
+    base = load_mesh(p).vertices
+    np.testing.assert_allclose(load_mesh(p, units=units).vertices, base * factor)
+    np.testing.assert_allclose(load_mesh(p, units=units, scale=0.5).vertices, base * factor * 0.5)
+    assert mesh_mod.units_factor(units) == factor
+
+
+def test_bad_units_suffix_and_unreadable_files(tmp_path):
+    p = tmp_path / "m.ply"
+    save_mesh(p, _cube_mesh())
+    with pytest.raises(ValueError, match=r"units: unknown unit 'metre'; choose one of mm, cm, m, inch"):
+        load_mesh(p, units="metre")
+    odd = tmp_path / "m.3ds"
+    odd.write_bytes(b"\0" * 16)
+    with pytest.raises(
+        ValueError, match=r"m\.3ds: unsupported mesh file suffix '\.3ds'; supported: \.ply, \.obj, \.stl"
+    ):
+        load_mesh(odd)
+    bad = tmp_path / "broken.glb"
+    bad.write_bytes(b"not a glb file")
+    with pytest.raises(ValueError, match=r"broken\.glb: not a readable \.glb mesh .*supported: \.ply"):
+        load_mesh(bad)
+    with pytest.raises(FileNotFoundError):
+        load_mesh(tmp_path / "missing.obj")
+
+
+def test_lmo_mesh_converted_to_obj_by_trimesh_reads_back_as_the_ply(lmo_root, tmp_path):
+    import trimesh
+
+    ply = lmo_root / "models" / "obj_000001.ply"
+    ref = load_mesh(ply, require_faces=True)
+    p = tmp_path / "ape.obj"
+    trimesh.load(str(ply), process=False).export(str(p))
+    r = load_mesh(p, require_faces=True)
+    np.testing.assert_allclose(r.vertices, ref.vertices, atol=1e-5)
+    np.testing.assert_array_equal(r.faces, ref.faces)
+    np.testing.assert_array_equal(r.colors, ref.colors)

@@ -1,14 +1,17 @@
 """Object meshes and BOP ``models_info.json``: read, write, measure.
 
 Conventions: docs/ARCHITECTURE.md §1 (3D units mm, model frame).  BOP / LINEMOD models are
-stored in mm; a model stored in metres is read with ``load_mesh(path, scale=1000.0)``.
+stored in mm; a model stored in another unit is read with ``load_mesh(path, units="m")``
+(:data:`UNITS_MM`).  :func:`load_mesh` is the one mesh reader: PLY through plyfile, OBJ,
+STL and glTF / GLB through ``trimesh`` (imported only when such a file is read).
 
-numpy + plyfile + scipy (no torch).
+numpy + plyfile + scipy (no torch); trimesh lazily.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +24,9 @@ from hvnet.common.io import atomic_write
 
 __all__ = [
     "Mesh",
+    "MESH_SUFFIXES",
+    "UNITS_MM",
+    "units_factor",
     "load_mesh",
     "save_mesh",
     "mesh_diameter",
@@ -31,6 +37,11 @@ __all__ = [
 ]
 
 _TRIANGLE_LISTS = {"face": {"vertex_indices": 3, "vertex_index": 3}}
+
+#: Length units of a mesh file → millimetres per unit.
+UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
+#: The file suffixes :func:`load_mesh` reads (lower case).
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
 
 # Bytes of float64 differences one chunk of the pairwise-distance search may hold.
 _PAIRWISE_CHUNK_BYTES = 32 * 2**20
@@ -133,25 +144,59 @@ def _colour_channel(values: np.ndarray) -> np.ndarray:
     return np.clip(values, 0, 255).astype(np.uint8)
 
 
-def load_mesh(path, require_faces: bool = False, scale: float = 1.0) -> Mesh:
-    """Read a PLY mesh (binary or ascii; BOP / LINEMOD models).
+def units_factor(units) -> float:
+    """Millimetres per unit of ``units`` (a :data:`UNITS_MM` name); ValueError listing the choices."""
+    if not isinstance(units, str) or units not in UNITS_MM:
+        raise ValueError(
+            f"units: unknown unit {units!r}; choose one of {', '.join(UNITS_MM)} (the mesh file's length unit)"
+        )
+    return UNITS_MM[units]
 
-    path: the .ply file.  require_faces: raise if the file has no faces.
-    scale: multiplies the vertices (1.0 keeps the stored units, mm for BOP / LINEMOD;
-      1000.0 for a model stored in metres).
-    Returns a :class:`Mesh`: vertices from ``x, y, z``; colours from
+
+def load_mesh(path, require_faces: bool = False, scale: float = 1.0, units: str = "mm") -> Mesh:
+    """Read a mesh file into a :class:`Mesh` in mm: PLY, OBJ, STL, glTF / GLB (by the suffix).
+
+    path: the file (:data:`MESH_SUFFIXES`).  require_faces: raise if the file has no faces.
+    units: the file's length unit (:data:`UNITS_MM`: mm, cm, m, inch; BOP / LINEMOD models
+      are mm; glTF files are metres by their specification, so give ``units="m"`` for them).
+    scale: a further factor on the vertices (1.0: the unit alone; the vertices are
+      multiplied by ``UNITS_MM[units] * scale``).
+    PLY (binary or ascii; plyfile): vertices from ``x, y, z``; colours from
     ``red, green, blue`` (uchar, or float 0..1 scaled to 0..255); normals from
     ``nx, ny, nz``; faces from ``vertex_indices`` (or ``vertex_index``), polygons
     with more than 3 vertices triangulated as a fan.
-    Raises FileNotFoundError (missing file), ValueError naming the file (not a
-    readable PLY, no ``vertex`` element, bad indices, no faces with ``require_faces``).
+    OBJ / STL / glTF / GLB (trimesh, imported here only): :func:`_read_trimesh` — every
+    triangle geometry of a scene merged with its node transform applied, colours from
+    vertex colours, a sampled texture or the material's base colour.
+    Raises FileNotFoundError (missing file), ValueError naming the file (an unsupported
+    suffix, with the supported ones; not a readable mesh; bad indices; no faces with
+    ``require_faces``) or naming ``units`` / ``scale``.
     """
     path = Path(path)
     scale = float(scale)
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale: must be a finite number > 0, got {scale}")
+    factor = units_factor(units) * scale
     if not path.is_file():
         raise FileNotFoundError(2, "mesh file not found", str(path))
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise ValueError(f"{path}: unsupported mesh file suffix {path.suffix!r}; supported: {', '.join(MESH_SUFFIXES)}")
+    if suffix == ".ply":
+        vertices, faces, colors, normals = _read_ply(path)
+    else:
+        vertices, faces, colors = _read_trimesh(path)
+        normals = None
+    if require_faces and (faces is None or faces.shape[0] == 0):
+        raise ValueError(f"{path}: no faces (require_faces=True)")
+    try:
+        return Mesh(vertices=vertices * factor, faces=faces, colors=colors, normals=normals)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def _read_ply(path: Path):
+    """(vertices in the file's unit, faces, colours, normals) of a PLY file (:func:`load_mesh`)."""
     try:
         try:
             # Fast path: triangle lists of fixed length 3 are memory-mapped (binary files);
@@ -171,7 +216,7 @@ def load_mesh(path, require_faces: bool = False, scale: float = 1.0) -> Mesh:
     if vert.count == 0:
         raise ValueError(f"{path}: PLY file has no vertices")
     data = vert.data
-    vertices = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64) * scale
+    vertices = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64)
     colors = None
     if {"red", "green", "blue"} <= names:
         colors = np.stack([_colour_channel(data[c]) for c in ("red", "green", "blue")], axis=1)
@@ -187,12 +232,151 @@ def load_mesh(path, require_faces: bool = False, scale: float = 1.0) -> Mesh:
         if key is not None:
             faces = _triangulate(fel.data[key])
     del ply, vert, data  # release the memory map
-    if require_faces and (faces is None or faces.shape[0] == 0):
-        raise ValueError(f"{path}: no faces (require_faces=True)")
+    return vertices, faces, colors, normals
+
+
+#: A textured face is split (midpoints, 4 faces) while one of its UV edges spans more than this
+#: many texels, so that the per-vertex colours can carry the texture at about this spacing ...
+TEXEL_SPACING = 2.0
+#: ... for at most this many rounds ...
+MAX_TEXTURE_SUBDIVISIONS = 4
+#: ... and while a geometry keeps at most this many faces (the renderer's cost grows with them).
+MAX_TEXTURED_FACES = 200_000
+#: The colour of an uncoloured geometry merged with coloured ones (RGB).
+DEFAULT_GREY = (180, 180, 180)
+
+
+def _read_trimesh(path: Path):
+    """(vertices in the file's unit, faces, colours or None) of an OBJ / STL / glTF / GLB file.
+
+    trimesh reads the file without processing (no vertex merging or reordering: the file's
+    vertices as they are).  A scene's triangle geometries are merged (in the order of their
+    node names, numbers by value), each placed by its node transform (a mirroring transform
+    keeps the faces' outward winding); points and lines are ignored.  Colours, per geometry:
+    vertex colours; face colours (vertices split per face); a texture (UV + image) sampled
+    onto the vertices by :func:`_texture_colours` after :func:`_subdivide_for_texture`; else
+    the material's base colour (glTF ``baseColorFactor``, OBJ ``Kd``); none of these:
+    uncoloured (:data:`DEFAULT_GREY` when merged with coloured geometries).
+
+    What a texture loses on the way to per-vertex colours (the renderer shades per vertex and
+    interpolates between vertices): detail finer than the vertex spacing after the bounded
+    subdivision (faces still wider than :data:`TEXEL_SPACING` texels when the rounds or the
+    face budget run out keep a blurred texture), sharp texel edges (blended across a face),
+    the texture's alpha, filtering / mipmaps, and every other map (normal, metallic-roughness,
+    emissive, occlusion).
+    """
     try:
-        return Mesh(vertices=vertices, faces=faces, colors=colors, normals=normals)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+        import trimesh
+    except ImportError:
+        raise ValueError(
+            f"{path}: reading {path.suffix} meshes needs the trimesh package (pip install trimesh); "
+            "PLY files are read without it"
+        ) from None
+    try:
+        loaded = trimesh.load(str(path), process=False)
+    except Exception as exc:  # trimesh's loaders raise many types for malformed files
+        raise ValueError(
+            f"{path}: not a readable {path.suffix} mesh ({type(exc).__name__}: {exc}); "
+            f"supported: {', '.join(MESH_SUFFIXES)}"
+        ) from exc
+    if isinstance(loaded, trimesh.Scene):
+        parts = []
+        for node in sorted(loaded.graph.nodes_geometry, key=_natural_key):
+            T, name = loaded.graph[node]
+            geom = loaded.geometry.get(name)
+            if isinstance(geom, trimesh.Trimesh):
+                parts.append((geom, np.asarray(T, dtype=np.float64)))
+    else:
+        parts = [(loaded, np.eye(4))] if isinstance(loaded, trimesh.Trimesh) else []
+    parts = [(g, T) for g, T in parts if len(g.vertices)]
+    if not parts:
+        raise ValueError(f"{path}: no triangle mesh in the file (points or lines only, or empty)")
+    pieces = [_trimesh_part(g, T) for g, T in parts]
+    coloured = any(c is not None for _, _, c in pieces)
+    verts, faces, colours, offset = [], [], [], 0
+    for V, F, C in pieces:
+        verts.append(V)
+        faces.append(F + offset)
+        offset += len(V)
+        if coloured:
+            colours.append(np.tile(np.asarray(DEFAULT_GREY, np.uint8), (len(V), 1)) if C is None else C)
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(colours) if coloured else None
+
+
+def _natural_key(name) -> list:
+    """Sort key of a scene node's name, numbers by value (``"node2"`` before ``"node10"``)."""
+    return [(0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", str(name)) if p]
+
+
+def _trimesh_part(geom, T: np.ndarray):
+    """One trimesh geometry → (vertices placed by ``T``, faces, colours or None)."""
+    V = np.asarray(geom.vertices, dtype=np.float64)
+    F = np.asarray(geom.faces, dtype=np.int64).reshape(-1, 3)
+    C = None
+    visual = getattr(geom, "visual", None)
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
+        C = np.asarray(visual.vertex_colors)[:, :3].astype(np.uint8)
+    elif kind == "face":
+        fc = np.asarray(visual.face_colors)[:, :3].astype(np.uint8)
+        V, F = V[F].reshape(-1, 3), np.arange(3 * len(F), dtype=np.int64).reshape(-1, 3)
+        C = np.repeat(fc, 3, axis=0)
+    elif kind == "texture" or hasattr(visual, "material"):
+        V, F, C = _material_colours(V, F, visual)
+    V = V @ T[:3, :3].T + T[:3, 3]
+    if np.linalg.det(T[:3, :3]) < 0:
+        F = F[:, ::-1]
+    return V, F, C
+
+
+def _material_colours(V, F, visual):
+    """(vertices, faces, colours or None) of a geometry with a material: its texture sampled
+    (faces split first where the texture is finer than the vertices), else its base colour."""
+    material = getattr(visual, "material", None)
+    image = getattr(material, "baseColorTexture", None)
+    if image is None:
+        image = getattr(material, "image", None)
+    factor = getattr(material, "baseColorFactor", None)  # glTF (PBR); None on OBJ materials
+    uv = getattr(visual, "uv", None)
+    if image is not None and uv is not None and len(uv) == len(V):
+        texture = np.asarray(image.convert("RGB"), dtype=np.uint8)
+        V, F, uv = _subdivide_for_texture(V, F, np.asarray(uv, dtype=np.float64), texture.shape[:2])
+        C = _texture_colours(uv, texture)
+        if factor is not None:  # glTF: colour = texture × baseColorFactor
+            C = np.clip(np.round(C * (np.asarray(factor, np.float64)[:3] / 255.0)), 0, 255).astype(np.uint8)
+        return V, F, C
+    if factor is None:
+        factor = getattr(material, "diffuse", None)  # OBJ: Kd
+    if factor is not None:
+        return V, F, np.tile(np.asarray(factor)[:3].astype(np.uint8), (len(V), 1))
+    return V, F, None
+
+
+def _texture_colours(uv: np.ndarray, texture: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8: the texel under each UV (nearest texel, the texture repeated outside
+    [0, 1]; trimesh's UV convention: ``v`` up, so row ``floor((1 − v)·H)``)."""
+    h, w = texture.shape[:2]
+    col = np.floor(uv[:, 0] * w).astype(np.int64) % w
+    row = np.floor((1.0 - uv[:, 1]) * h).astype(np.int64) % h
+    return texture[row, col]
+
+
+def _subdivide_for_texture(V, F, uv, shape):
+    """Split the faces a UV edge of which spans more than :data:`TEXEL_SPACING` texels
+    (bounded by :data:`MAX_TEXTURE_SUBDIVISIONS` rounds and :data:`MAX_TEXTURED_FACES`)."""
+    from trimesh.remesh import subdivide
+
+    scale = np.array([shape[1], shape[0]], dtype=np.float64)
+    for _ in range(MAX_TEXTURE_SUBDIVISIONS):
+        t = uv[F] * scale  # (F, 3, 2) texel coordinates
+        span = np.abs(t - np.roll(t, 1, axis=1)).max(axis=(1, 2))
+        coarse = np.flatnonzero(span > TEXEL_SPACING)
+        if not len(coarse) or len(F) + 3 * len(coarse) > MAX_TEXTURED_FACES:
+            break
+        V, F, attrs = subdivide(V, F, face_index=coarse, vertex_attributes={"uv": uv})
+        uv = np.asarray(attrs["uv"], dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+    return V, F, uv
 
 
 def save_mesh(path, mesh: Mesh, binary: bool = True) -> None:

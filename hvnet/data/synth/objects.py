@@ -1,5 +1,6 @@
 """The objects of the HVNet paper (Information 2022) and the L–V paper (Sensors 2021) as meshes with
-keypoints, plus any PLY with FPS keypoints.
+keypoints, plus any mesh file (PLY, OBJ, STL, glTF / GLB: :func:`~hvnet.data.io.mesh.load_mesh`)
+with FPS keypoints.
 
 * **Docking ring** (the HVNet paper: Zhang, Xiao, Li, "Satellite Pose Estimation via Only a
   Single Spatial Circle", Information 2022): 469 mm outer
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hvnet.data.io.mesh import Mesh, bbox_center, load_mesh, model_info_entry
+from hvnet.data.io.mesh import MESH_SUFFIXES, Mesh, bbox_center, load_mesh, model_info_entry
 from hvnet.geometry.rotations import rot_x
 from hvnet.keypoints import DOCKING_RING_ANGLES, DOCKING_RING_DIAMETER_MM, circle_keypoints, farthest_point_sampling
 
@@ -231,22 +232,32 @@ BUILTIN_OBJECTS = {
 def builtin_object(name: str) -> PoseObject:
     """One of :data:`BUILTIN_OBJECTS` by name."""
     if name not in BUILTIN_OBJECTS:
-        raise ValueError(f"object: unknown built-in {name!r}; choose one of {sorted(BUILTIN_OBJECTS)} or a .ply path")
+        raise ValueError(
+            f"object: unknown built-in {name!r}; choose one of {sorted(BUILTIN_OBJECTS)} or a mesh file "
+            f"({', '.join(MESH_SUFFIXES)})"
+        )
     return BUILTIN_OBJECTS[name]()
 
 
-def load_object(name_or_path, num_fps: int = 8, scale: float = 1.0) -> PoseObject:
-    """A built-in object by name, or any PLY mesh with PVNet keypoints (``num_fps`` FPS
-    surface points + bbox centre, last).  ``scale`` converts the PLY's units to mm."""
+def load_object(name_or_path, num_fps: int = 8, scale: float = 1.0, units: str = "mm") -> PoseObject:
+    """A built-in object by name, or any mesh file (:data:`~hvnet.data.io.mesh.MESH_SUFFIXES`)
+    with PVNet keypoints (``num_fps`` FPS surface points + bbox centre, last).
+
+    units: the file's length unit (mm, cm, m, inch); scale: a further factor (both only for a
+    file: the built-in objects are built in mm).  Name: the file's stem.
+    """
     from hvnet.keypoints import fps_keypoints
 
     key = str(name_or_path)
     if key in BUILTIN_OBJECTS:
         return builtin_object(key)
     path = Path(key)
-    if path.suffix.lower() != ".ply":
-        raise ValueError(f"object: expected a built-in name ({sorted(BUILTIN_OBJECTS)}) or a .ply file, got {key!r}")
-    mesh = load_mesh(path, require_faces=True, scale=scale)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(
+            f"object: expected a built-in name ({sorted(BUILTIN_OBJECTS)}) or a mesh file "
+            f"({', '.join(MESH_SUFFIXES)}), got {key!r}"
+        )
+    mesh = load_mesh(path, require_faces=True, scale=scale, units=units)
     return PoseObject(
         name=path.stem,
         mesh=mesh,
