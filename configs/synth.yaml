@@ -1,13 +1,15 @@
 # hvnet synth: render N images of one or more objects into a BOP dataset folder.
 #   hvnet synth object=docking_ring num_images=200 out_dir=data/ring seed=0
 #   hvnet synth object=[shore_plug,/path/obj.ply] lighting=random workers=2
+#   hvnet synth object=/path/part.glb units=m           # OBJ, STL, glTF / GLB too; units: the file's length unit
 #   hvnet synth object=docking_ring sequence=true        # the HVNet paper's 40-position approach
 #   hvnet synth out_dir=data/ring append=true num_images=50   # 50 more images (ids after the last) in data/ring
 #   hvnet synth out_dir=data/ring overwrite=true seed=1       # its scene rendered anew (the old run stays in hvnet_synth.json)
 #   hvnet synth width=96 height=64                       # LINEMOD's camera scaled to 96×64
 # The one place for these defaults: hvnet.data.synth.config.SynthConfig mirrors this file key
 # for key (no defaults of its own) and rejects unknown or missing keys.
-object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH.ply | a list (obj ids 1, 2, …)
+object: docking_ring          # docking_ring | docking_ring_ideal | shore_plug | PATH (.ply .obj .stl .glb .gltf) | a list (obj ids 1, 2, …)
+units: mm                     # the mesh files' length unit: mm | cm | m | inch (glTF files are m); built-in objects are mm
 num_images: 100
 out_dir: ${hydra:runtime.output_dir}/dataset   # new or empty, or an hvnet synth dataset of the same objects (a new scene in it)
 append: false                 # true: add images (new ids) to out_dir's hvnet synth dataset, new objects merged in

@@ -27,6 +27,7 @@ import numpy as np
 from hvnet.common.checks import check_int, dataclass_from_mapping
 from hvnet.common.config import load_config
 from hvnet.common.plain import to_plain
+from hvnet.data.io.mesh import UNITS_MM
 from hvnet.data.render import BACKEND_NAMES
 from hvnet.data.synth.backgrounds import PROCEDURAL_KINDS
 from hvnet.geometry import LINEMOD_K
@@ -354,8 +355,9 @@ class CameraConfig:
 class SynthConfig:
     """Everything :func:`~hvnet.data.synth.scenes.synthesize` needs (``configs/synth.yaml``, key for key).
 
-    object: built-in names or .ply paths (obj ids 1, 2, … in order in a new dataset;
-    ``from_mapping`` accepts one name).  num_images: ignored with ``sequence`` (its
+    object: built-in names or mesh files (PLY, OBJ, STL, glTF / GLB; obj ids 1, 2, … in order
+    in a new dataset; ``from_mapping`` accepts one name).  units: the length unit of the mesh
+    files (``mm`` | ``cm`` | ``m`` | ``inch``; the built-in objects are mm).  num_images: ignored with ``sequence`` (its
     ``steps``) or a ``poses.file`` (its length).  out_dir: the dataset root (what may
     be there: :mod:`hvnet.data.synth.output`).  append: add the images to the scene of
     an existing hvnet synth dataset instead of refusing it.  overwrite: replace the images
@@ -373,6 +375,7 @@ class SynthConfig:
     """
 
     object: tuple[str, ...]
+    units: str
     num_images: int
     out_dir: str
     append: bool
@@ -398,8 +401,9 @@ class SynthConfig:
     def __post_init__(self) -> None:
         names = [self.object] if isinstance(self.object, (str, Path)) else self.object
         if not isinstance(names, Sequence) or not names:
-            raise ValueError(f"object: expected a name, a .ply path or a non-empty list of them, got {self.object!r}")
+            raise ValueError(f"object: expected a name, a mesh file or a non-empty list of them, got {self.object!r}")
         _set(self, "object", tuple(_text(n, f"object[{i}]") for i, n in enumerate(names)))
+        _set(self, "units", _choice(self.units, "units", tuple(UNITS_MM)))
         _set(self, "num_images", check_int(self.num_images, "num_images", 1))
         _set(self, "out_dir", _text(self.out_dir, "out_dir"))
         _set(self, "append", _bool(self.append, "append"))

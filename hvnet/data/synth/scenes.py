@@ -41,7 +41,7 @@ from tqdm.auto import tqdm
 
 from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
 from hvnet.data.io.bop_writer import depth_scale_for
-from hvnet.data.io.mesh import Mesh, model_bbox_corners
+from hvnet.data.io.mesh import UNITS_MM, Mesh, model_bbox_corners
 from hvnet.data.render import Light, render_scene, silhouette_stats
 from hvnet.data.synth.backgrounds import (
     FolderBackgrounds,
@@ -60,7 +60,7 @@ from hvnet.data.synth.config import (
     PoseConfig,
     SynthConfig,
 )
-from hvnet.data.synth.objects import PoseObject, box_mesh, load_object, revolve_profile
+from hvnet.data.synth.objects import BUILTIN_OBJECTS, PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.synth.output import OutputPlan, discard_scene, finish_output, locked_output, open_scene, plan_output
 from hvnet.geometry import euler_to_matrix, project, rot_z
 
@@ -76,6 +76,7 @@ __all__ = [
     "SynthJob",
     "render_synthetic_image",
     "synthesize",
+    "check_object_size",
     "draw_overlay",
 ]
 
@@ -408,7 +409,10 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
     background = _background(rng, c.background, preset, W, H)
     light = _random_light(rng, preset)
     scene = [(o.mesh, R, t) for _, o, R, t in posed] + extras
-    out = render_scene(scene, K, W, H, light=light, backend=c.render_backend, background=background)
+    znear, zfar = CLIP_MM
+    out = render_scene(
+        scene, K, W, H, light=light, backend=c.render_backend, background=background, znear=znear, zfar=zfar
+    )
     rgb, depth = _sensor_effects(rng, out["rgb"], out["depth"], preset, c.noise)
     objects = _annotations(posed, out["instance"], K, W, H, c.render_backend)
     scale = depth_scale_for(depth) if c.depth_scale == "auto" else c.depth_scale
@@ -485,12 +489,79 @@ def _preview(root: Path, scene_dir: Path, objects, K, gt, n: int = 8) -> Path:
     return path
 
 
+#: The renderer's clipping planes (mm, camera z) for every synthetic image.
+CLIP_MM = (10.0, 10000.0)
+#: A mesh file's object is refused before rendering when it is smaller than this (mm) ...
+MIN_DIAMETER_MM = 1.0
+#: ... or when its diameter would span fewer pixels than this at the far distance ...
+MIN_SPAN_PX = 3.0
+#: ... or more than this many times the image's larger side at the near distance.
+MAX_SPAN_IMAGES = 20.0
+
+
+def _mm(x: float) -> str:
+    """A length in mm for a message: 4 significant digits, whole millimetres from 1000 on."""
+    return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.4g}"
+
+
+def _size_problem(diameter: float, near: float, far: float, fx: float, side: int) -> str | None:
+    """Why an object ``diameter`` mm across cannot be rendered at distances ``near``…``far``
+    mm (focal length ``fx`` px, the image's larger side ``side`` px), or None."""
+    if diameter < MIN_DIAMETER_MM:
+        return f"smaller than {MIN_DIAMETER_MM:g} mm"
+    span_far, span_near = diameter * fx / far, diameter * fx / near
+    if span_far < MIN_SPAN_PX:
+        return f"{span_far:.3g} px across at the far distance {_mm(far)} mm"
+    if span_near > MAX_SPAN_IMAGES * side:
+        return f"{span_near:.4g} px across at the near distance {_mm(near)} mm, {span_near / side:.3g}x the image"
+    if near - diameter / 2 < CLIP_MM[0]:
+        return f"closer than the renderer's near plane ({CLIP_MM[0]:g} mm) at the near distance {_mm(near)} mm"
+    if far + diameter / 2 > CLIP_MM[1]:
+        return f"beyond the renderer's far plane ({CLIP_MM[1]:g} mm) at the far distance {_mm(far)} mm"
+    return None
+
+
+def check_object_size(obj: PoseObject, path: str, K, config: SynthConfig) -> None:
+    """ValueError, before anything is rendered, when the mesh file ``path``'s object is too
+    small or too large to be seen at the configured distances (``poses.distance_mm``, or those
+    ``poses.image_fraction`` gives): its unit is then the likely mistake, and the message names
+    ``units`` (the one that would fit, where one does) and the file."""
+    diameter = float(obj.info["diameter"])
+    side = max(config.width, config.height)
+    near, far = _distance_range(obj, K, config.width, config.poses)
+    problem = _size_problem(diameter, near, far, K[0, 0], side)
+    if problem is None:
+        return
+    fits = []
+    for unit, mm in UNITS_MM.items():
+        if unit == config.units:
+            continue
+        ratio = mm / UNITS_MM[config.units]
+        d = diameter * ratio
+        n, f = (near, far) if config.poses.distance_mm is not None else (near * ratio, far * ratio)
+        if _size_problem(d, n, f, K[0, 0], side) is None:
+            fits.append(unit)
+    words = {"mm": "millimetres", "cm": "centimetres", "m": "metres", "inch": "inches"}
+    hint = (
+        "; ".join(f"if it is stored in {words.get(u, u)} pass units={u}" for u in fits)
+        if fits
+        else "give units (mm | cm | m | inch) as the file's unit"
+    )
+    raise ValueError(
+        f"the mesh {path} is {_mm(diameter)} mm across with units={config.units}: {problem}; {hint} "
+        "(or poses.distance_mm / poses.image_fraction: the distances it is seen at)"
+    )
+
+
 def _load_objects(config: SynthConfig, K) -> list[PoseObject]:
     """The run's objects (``config.object`` order) with their distance range and, for the
-    built-in objects, the face-on view axis."""
+    built-in objects, the face-on view axis; a mesh file's object of an implausible size for
+    the distances is a ValueError naming ``units`` (:func:`check_object_size`)."""
     objects = []
     for name in config.object:
-        obj = load_object(name)
+        obj = load_object(name, units=config.units)
+        if name not in BUILTIN_OBJECTS:
+            check_object_size(obj, name, K, config)
         obj.info["distance_range"] = _distance_range(obj, K, config.width, config.poses)
         if obj.name.startswith(("docking_ring", "shore_plug")):
             obj.info["view_axis"] = [0.0, 0.0, -1.0]  # face-on: the ring's docking face / the beacon side
@@ -544,7 +615,7 @@ def _check_visible(gt_info: dict, out_dir: str) -> None:
     """ValueError when no object is visible in any image (nothing to train or test on)."""
     if not any(e["px_count_visib"] > 0 for entries in gt_info.values() for e in entries):
         raise ValueError(
-            f"hvnet synth: no object is visible in any of the {len(gt_info)} images; nothing was kept "
+            f"no object is visible in any of the {len(gt_info)} images; nothing was kept "
             f"in {out_dir}: check camera (its principal point and focal length for width x height), "
             "poses.distance_mm / poses.image_fraction and the occluders"
         )
