@@ -3,6 +3,7 @@
 #   hvnet demo                                   # the built-in default (its wall time: docs/BENCHMARKS.md)
 #   hvnet demo out_dir=DIR train.time_budget_min=30 data.train_images=800
 #   hvnet demo pvnet.train=true                  # also train a separate PVNet with the same budget
+#   hvnet demo object=/path/part.glb units=m     # your own mesh (.ply .obj .stl .glb .gltf) in its unit → model.onnx
 #   hvnet demo +stages.train.optim.weight_decay=1e-4  # any key of a stage's own config (+: not in the block yet)
 # out_dir gets report.md, metrics.json (as `hvnet eval` writes it), metrics.md, model.onnx, data/ (BOP:
 # train + test), train_hvnet/ (checkpoints, TensorBoard), overlays/, plots/, onboard/, timings.json.
@@ -13,7 +14,8 @@
 # values read the knobs.  The demo adds only the wiring: output folders, the dataset and
 # checkpoint paths, the image count and seed of each split, the model (hvnet / pvnet), and the
 # synthetic camera's principal point (the image centre).
-object: docking_ring
+object: docking_ring        # a built-in object (configs/synth.yaml) or a mesh file: PVNet's 8 FPS keypoints + centre
+units: mm                   # the mesh file's length unit: mm | cm | m | inch (glTF files are m)
 seed: 0                     # the test split is rendered with seed + 1000
 out_dir: ${hydra:runtime.output_dir}
 progress: true
@@ -72,6 +74,7 @@ onboard:                    # hvnet.runtime.PoseEstimator on the held-out images
 stages:
   synth:                    # configs/synth.yaml (both splits)
     object: ${object}
+    units: ${units}
     width: ${data.width}
     height: ${data.height}
     camera:

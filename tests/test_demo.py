@@ -115,3 +115,23 @@ def test_demo_smallest_setting_end_to_end(tmp_path):
     report = (out / "report.md").read_text()
     assert "## Evaluation" in report and "## Onboard runtime" in report and "| hvnet |" in report
     assert list((out / "plots").glob("*.png")) and list((out / "overlays").glob("*.png"))
+
+
+@pytest.mark.slow
+def test_demo_on_an_obj_mesh_in_metres_gives_a_model_onnx_of_its_size_in_mm(tmp_path, capsys):
+    """`hvnet demo object=PATH units=m`: a box mesh written as OBJ in metres → trained model →
+    model.onnx, which the onboard runtime loads with the box's diameter in mm."""
+    import trimesh
+
+    from hvnet.apps.demo import demo
+    from hvnet.common.config import load_config
+    from hvnet.runtime import PoseEstimator
+
+    mesh = tmp_path / "part.obj"
+    trimesh.creation.box((0.12, 0.08, 0.05)).export(str(mesh))  # metres
+    out = tmp_path / "demo"
+    demo(load_config("demo", [f"out_dir={out}", f"object={mesh}", "units=m", *SMALLEST]))
+    capsys.readouterr()
+    est = PoseEstimator(out / "model.onnx")
+    assert est.info.diameter_mm == pytest.approx(float(np.sqrt(120.0**2 + 80.0**2 + 50.0**2)), rel=1e-6)
+    assert f"The mesh `{mesh}` (units=m" in (out / "report.md").read_text()

@@ -43,6 +43,7 @@ from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number, markdown_table
 from hvnet.data.io.bop import BopReader
 from hvnet.data.synth.config import SynthConfig
+from hvnet.data.synth.objects import BUILTIN_OBJECTS
 from hvnet.data.synth.scenes import synthesize
 from hvnet.eval.metrics import (
     ADD_RECALL_FRACTION,
@@ -60,7 +61,7 @@ from hvnet.runtime.overlay import draw_pose_overlay
 __all__ = ["run_demo", "demo", "demo_config", "mapping_overrides", "stage_config", "synth_config", "STAGE_CONFIGS"]
 
 #: What ``configs/demo.yaml`` must hold beside ``stages``.
-_REQUIRED = ("object", "seed", "out_dir", "progress", "data", "pvnet", "onboard", "stages")
+_REQUIRED = ("object", "units", "seed", "out_dir", "progress", "data", "pvnet", "onboard", "stages")
 #: The stage blocks of ``configs/demo.yaml`` ``stages:`` → the packaged config each overrides.
 STAGE_CONFIGS = {"synth": "synth", "train": "train", "train_hvnet": "train", "eval": "eval", "export": "export"}
 #: The test split is rendered with the demo's seed plus this.
@@ -266,12 +267,22 @@ def _poses_text(poses) -> str:
     return "the view sphere (configs/synth.yaml)"
 
 
+def _object_text(c: Mapping) -> str:
+    """The demo's object in words: a built-in one, or the mesh file with its unit."""
+    name = str(c["object"])
+    if name.startswith("docking_ring"):
+        return f"The HVNet paper's docking ring ({name})"
+    if name in BUILTIN_OBJECTS:
+        return f"The built-in object {name}"
+    return f"The mesh `{name}` (units={c['units']}; PVNet's FPS keypoints + centre)"
+
+
 def _report_head(c: Mapping, stages: StageConfigs, timings: dict) -> list[str]:
     s = stages.synth_train
     return [
         "# hvnet demo report",
         "",
-        f"The HVNet paper's docking ring ({c['object']}), {s.num_images} training and "
+        f"{_object_text(c)}, {s.num_images} training and "
         f"{stages.synth_test.num_images} held-out test renders at {s.width}×{s.height} "
         f"({s.lighting} lighting), dataset in `data/` (BOP layout); poses: {_poses_text(s.poses)}.",
         "",
