@@ -149,7 +149,8 @@ class Tracker:
     relocalize_every: localise after this many tracked frames in a row (:data:`RELOCALIZE_EVERY`; 0: never).
     filter_poses: filter the poses (:class:`PoseFilter`; default: the estimator's ``track_filter``, else True);
     rotation_noise_deg, translation_noise: its walk per frame (:data:`ROTATION_NOISE_DEG`, degrees;
-    :data:`TRANSLATION_NOISE`, object diameters — the metadata's ``diameter_mm``); gate: :data:`FILTER_GATE`.
+    :data:`TRANSLATION_NOISE`, object diameters — the metadata's ``diameter_mm``, else the tracking points'
+    extent); gate: :data:`FILTER_GATE`.
     Each defaults to the estimator's ``track_*`` attribute where it has one.
     """
 
@@ -184,8 +185,10 @@ class Tracker:
         self.pose_filter: PoseFilter | None = None
         if use:
             diameter = float(getattr(estimator.info, "diameter_mm", 0.0) or 0.0)
+            if not diameter > 0:  # no diameter stored: the tracking points' extent stands in for it
+                diameter = float(np.ptp(self.points, axis=0).max()) if len(self.points) else 0.0
             if not diameter > 0:
-                raise ValueError("filter_poses: the metadata has no object diameter to scale translation_noise by")
+                raise ValueError("filter_poses: the metadata has no object size to scale translation_noise by")
             noise = _positive(setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise")
             self.pose_filter = PoseFilter(
                 setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG),
