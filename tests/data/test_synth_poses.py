@@ -133,3 +133,23 @@ def test_declared_symmetries_reach_models_info_and_the_object(tmp_path):
     np.testing.assert_allclose(info["symmetries_continuous"][0]["axis"], [0, 1, 0])
     o = object_info(bop_source(tmp_path / "d", "train", 1, mask_source="files"), 1)
     assert o.symmetric and o.symmetries.discrete.shape == (1, 4, 4) and o.symmetries.continuous.shape == (1, 2, 3)
+
+
+@pytest.mark.lmo
+def test_real_bop_ground_truth_reads_as_given_poses_made_exact(lmo_root, tmp_path):
+    """LM-O's scene_gt.json stores rotations to a few digits (|RᵀR − I| up to ~1e-2): read as given poses,
+    each is accepted and made an exact rotation next to the stored one; a matrix that is no rotation is refused."""
+    gt_path = lmo_root / "test/000002/scene_gt.json"
+    poses = read_pose_file(gt_path)
+    gt = json.loads(gt_path.read_text())
+    first = [np.asarray(gt[k][0]["cam_R_m2c"], np.float64).reshape(3, 3) for k in sorted(gt, key=int)]
+    assert len(poses) == len(first)
+    for (R, _), R_gt in zip(poses, first, strict=True):
+        assert np.abs(R.T @ R - np.eye(3)).max() < 1e-9 and np.linalg.det(R) > 0
+        assert np.abs(R - R_gt).max() < 2e-2
+    sheared = np.eye(3)
+    sheared[0, 1] = 0.3
+    path = tmp_path / "sheared.json"
+    path.write_text(json.dumps([{"R_m2c": sheared.ravel().tolist(), "t_m2c": [0, 0, 500]}]))
+    with pytest.raises(ValueError, match=r"sheared\.json: pose 0: R_m2c"):
+        read_pose_file(path)

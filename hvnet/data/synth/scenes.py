@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
+from hvnet.common.checks import check_rotation
 from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
 from hvnet.data.io.bop_writer import depth_scale_for
 from hvnet.data.io.mesh import UNITS_MM, Mesh, model_bbox_corners
@@ -62,7 +63,7 @@ from hvnet.data.synth.config import (
 )
 from hvnet.data.synth.objects import BUILTIN_OBJECTS, PoseObject, box_mesh, load_object, revolve_profile
 from hvnet.data.synth.output import OutputPlan, discard_scene, finish_output, locked_output, open_scene, plan_output
-from hvnet.geometry import euler_to_matrix, project, quaternion_to_matrix, rot_z
+from hvnet.geometry import euler_to_matrix, orthonormalize, project, quaternion_to_matrix, rot_z
 from hvnet.geometry.camera_model import Camera
 
 __all__ = [
@@ -247,8 +248,14 @@ def read_pose_file(path) -> list[tuple[np.ndarray, np.ndarray]]:
             t = np.asarray(t, np.float64).reshape(3)
         except (TypeError, ValueError):
             raise ValueError(f"{where}: pose {i} is not 9 + 3 numbers") from None
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or np.abs(R.T @ R - np.eye(3)).max() > 1e-3:
-            raise ValueError(f"{where}: pose {i}: R_m2c is not a rotation (or a value is not finite)")
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+            raise ValueError(f"{where}: pose {i}: a value is not finite")
+        try:  # the project's tolerance (BOP ground truth is stored to a few digits), then made exact
+            R = check_rotation(R, f"{where}: pose {i}: R_m2c")
+            if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:  # an exact rotation is kept bit for bit
+                R = orthonormalize(R)
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
         if not t[2] > 0:
             raise ValueError(f"{where}: pose {i}: t_m2c z = {t[2]:g} mm puts the object behind the camera")
         poses.append((R, t))
