@@ -8,8 +8,10 @@
 # The one place for these defaults: hvnet.data.labels.ImportLabelsConfig mirrors this file key for key.
 images: null                  # folder of the photos (names as in the points file)
 points: null                  # hvnet JSON, a labelme JSON file or folder, or a CVAT XML export
-mesh: null                    # the object's mesh, mm, model frame (the frame of keypoints_3d)
-camera: null                  # camera JSON: fx, fy, cx, cy | K | cam_K (hvnet infer --camera's reader)
+mesh: null                    # the object's mesh (.ply .obj .stl .glb .gltf), model frame (the frame of keypoints_3d)
+units: mm                     # the mesh's length unit: mm | cm | m | inch (keypoints_3d are mm)
+camera: null                  # hvnet infer --camera's file: JSON (K | cam_K | fx.. | cameraMatrix + distCoeffs),
+                              # OpenCV FileStorage YAML/XML or ROS camera_info YAML; distortion is undone
 out_dir: null                 # new or empty, or an earlier import of the same mesh (new images appended)
 keypoints_3d: null            # labelme / CVAT: JSON list of [x, y, z] mm (index = the points' label)
 obj_id: 1

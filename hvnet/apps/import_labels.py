@@ -2,8 +2,10 @@
 
 The composed ``configs/import_labels.yaml`` becomes an
 :class:`~hvnet.data.labels.ImportLabelsConfig` (unknown or missing keys are errors naming them);
-``camera`` is read by ``hvnet infer``'s reader (:func:`hvnet.runtime.cli.read_camera`) into ``K``
-and the library gets ``K`` and the distortion coefficients (none for this reader).
+``camera`` is read by ``hvnet infer``'s reader (:func:`hvnet.runtime.cli.read_camera`: JSON, OpenCV
+FileStorage YAML/XML or ROS ``camera_info`` YAML) into a camera with lens distortion, and the library gets
+its ``K`` and distortion coefficients (the photos and clicks are undistorted before PnP; the dataset
+written is pinhole).
 """
 
 from __future__ import annotations
@@ -22,5 +24,6 @@ def run_import_labels(cfg) -> dict:
     camera = plain.pop("camera")
     config = ImportLabelsConfig.from_mapping(plain)
     if not camera:
-        raise ValueError("camera: required: camera=FILE.json (fx, fy, cx, cy | K | cam_K) of the photos")
-    return import_labels(config, read_camera(camera), dist=None)
+        raise ValueError("camera: required: camera=FILE (JSON, OpenCV YAML/XML or ROS camera_info YAML) of the photos")
+    cam = read_camera(camera)
+    return import_labels(config, cam.K, dist=cam.dist if cam.has_distortion else None)

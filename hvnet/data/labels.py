@@ -53,7 +53,7 @@ from hvnet.common.checks import check_camera_matrix, dataclass_from_mapping
 from hvnet.common.io import file_lock
 from hvnet.common.tables import rows_table
 from hvnet.data.io.bop_writer import BopWriter, write_camera_json, write_json_atomic, write_models
-from hvnet.data.io.mesh import Mesh, load_mesh
+from hvnet.data.io.mesh import Mesh, load_mesh, units_factor
 from hvnet.data.render.api import render
 from hvnet.data.synth.scenes import draw_overlay
 from hvnet.geometry.pnp import reprojection_errors, solve_pnp
@@ -83,6 +83,7 @@ class ImportLabelsConfig:
     images: str
     points: str
     mesh: str
+    units: str
     out_dir: str
     keypoints_3d: str | None
     obj_id: int
@@ -96,6 +97,7 @@ class ImportLabelsConfig:
     overlays: bool
 
     def __post_init__(self) -> None:
+        units_factor(self.units)  # an unknown unit: named before anything is read
         for key in ("images", "points", "mesh", "out_dir"):
             if not getattr(self, key):
                 raise ValueError(
@@ -457,6 +459,7 @@ def _plan_output(config: ImportLabelsConfig, mesh_path: Path, kp3d: np.ndarray) 
         "split": config.split,
         "scene_id": int(config.scene_id),
         "mesh_sha256": _sha256(mesh_path),
+        "units": config.units,
         "keypoints_3d": kp3d.tolist(),
         "images": {},
     }
@@ -469,8 +472,9 @@ def _plan_output(config: ImportLabelsConfig, mesh_path: Path, kp3d: np.ndarray) 
             "give a new or empty folder (nothing was written)"
         )
     old = _load_json(rec_path, "out_dir")
-    for key, what in (("obj_id", "obj_id"), ("split", "split"), ("scene_id", "scene_id"), ("mesh_sha256", "mesh")):
-        if old.get(key) != record[key]:
+    checks = (("obj_id", "obj_id"), ("split", "split"), ("scene_id", "scene_id"), ("mesh_sha256", "mesh"))
+    for key, what in (*checks, ("units", "units")):
+        if old.get(key, "mm" if key == "units" else None) != record[key]:
             raise ValueError(
                 f"out_dir: {root} was imported with another {what} ({old.get(key)!r}); give a new out_dir "
                 "to import these labels (nothing was written)"
@@ -520,7 +524,7 @@ def _prepare(config: ImportLabelsConfig, K, dist):
     mesh_path = Path(config.mesh)
     if not mesh_path.is_file():
         raise FileNotFoundError(2, "mesh file not found", str(mesh_path))
-    mesh = load_mesh(mesh_path, require_faces=True)
+    mesh = load_mesh(mesh_path, require_faces=True, units=config.units)
     plan = _plan_output(config, mesh_path, clicks.keypoints_3d)
     photos = {name: _read_photo(_image_path(images_dir, name)) for name in clicks.images if name not in plan.existing}
     if dist is not None and np.any(np.asarray(dist, np.float64)):

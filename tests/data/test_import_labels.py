@@ -18,7 +18,7 @@ import pytest
 from hvnet.cli import main
 from hvnet.data.io.bop_reader import BopReader
 from hvnet.data.io.check import main as check_main
-from hvnet.data.io.mesh import bbox_center, load_mesh
+from hvnet.data.io.mesh import bbox_center, load_mesh, mesh_diameter
 from hvnet.data.labels import RECORD_NAME, read_points_file, solve_label_pose
 from hvnet.data.samples.dataset import KeypointDataset
 from hvnet.eval.metrics import rotation_error_deg
@@ -339,3 +339,83 @@ def test_an_implausible_pose_is_refused_naming_the_image_and_its_error(lmo_label
     assert len(refused) == 1 and named in refused[0] and " px" in refused[0]
     assert "nothing was written" in captured.err
     assert not out.exists()
+
+
+def test_a_distorted_camera_file_and_a_mesh_in_metres_import_the_same_poses(lmo_labels, tmp_path, capsys):
+    """The command end to end with a lens: the photos distorted with known coefficients (cv2.remap through the
+    lens), the clicks where the lens puts the keypoints, the camera as a ROS camera_info YAML, the mesh as
+    an OBJ in metres (units=m).  The poses are the ground truth within the same tolerance, and the written
+    photos are the undistorted ones (pinhole, the dataset's camera)."""
+    import trimesh
+
+    from hvnet.geometry.camera_model import Camera
+
+    lab = lmo_labels
+    K, dist = lab["K"], np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
+    lens = Camera(K, dist, size=(H, W))
+    src = lab["dir"] / "images"
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    names = [f"frame_{im}.png" for im in GOOD]
+    clicks = {}
+    for name in names:
+        bgr = cv2.imread(str(src / name))
+        cv2.imwrite(str(photos / name), lens.distort_image(bgr))
+        truth = lab["truth"][name]
+        rvec = cv2.Rodrigues(truth["R"])[0]
+        uv = cv2.projectPoints(lab["kp3d"], rvec, truth["t"], K, dist)[0].reshape(-1, 2)
+        clicks[name] = (uv + np.random.default_rng(1).normal(0.0, 1.0, uv.shape)).tolist()
+    points = _write_points(tmp_path / "points.json", lab["kp3d"], clicks)
+    cam = tmp_path / "camera_info.yaml"
+    cam.write_text(
+        f"image_width: {W}\nimage_height: {H}\ndistortion_model: plumb_bob\n"
+        f"camera_matrix: {{rows: 3, cols: 3, data: {K.ravel().tolist()}}}\n"
+        f"distortion_coefficients: {{rows: 1, cols: 5, data: {dist.tolist()}}}\n"
+    )
+    mesh = load_mesh(lab["mesh"])
+    obj = tmp_path / "part.obj"
+    trimesh.Trimesh(mesh.vertices / 1000.0, mesh.faces, process=False).export(obj)
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "import-labels",
+            f"images={photos}",
+            f"points={points}",
+            f"mesh={obj}",
+            "units=m",
+            f"camera={cam}",
+            f"out_dir={out}",
+            "render_backend=numpy",
+            "overlays=false",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    s = _scene(out)
+    assert sorted(s["record"]["images"]) == sorted(names)
+    for name, entry in s["record"]["images"].items():
+        g = s["gt"][str(entry["im_id"])][0]
+        truth = lab["truth"][name]
+        assert rotation_error_deg(np.asarray(g["cam_R_m2c"]).reshape(3, 3), truth["R"]) < ROT_TOL_DEG, name
+        assert np.linalg.norm(np.asarray(g["cam_t_m2c"]) - truth["t"]) < TRANS_TOL_MM, name
+    written = load_mesh(out / "models" / "obj_000001.ply")
+    np.testing.assert_allclose(written.vertices, mesh.vertices, atol=1e-3)  # stored in mm
+    info = json.loads((out / "models" / "models_info.json").read_text())
+    assert abs(info["1"]["diameter"] - mesh_diameter(mesh.vertices)) < 0.5
+    # a second import of the same folder with another unit is refused, nothing changed
+    before = _files(out)
+    rc = main(
+        [
+            "import-labels",
+            f"images={photos}",
+            f"points={points}",
+            f"mesh={obj}",
+            "units=mm",
+            f"camera={cam}",
+            f"out_dir={out}",
+            "render_backend=numpy",
+            f"hydra.run.dir={tmp_path / 'run2'}",
+        ]
+    )
+    assert rc == 2 and "units" in capsys.readouterr().err
+    assert _files(out) == before
