@@ -419,3 +419,36 @@ def test_a_distorted_camera_file_and_a_mesh_in_metres_import_the_same_poses(lmo_
     )
     assert rc == 2 and "units" in capsys.readouterr().err
     assert _files(out) == before
+
+
+@pytest.mark.slow
+def test_hvnet_train_and_eval_read_the_imported_dataset(imported, tmp_path, capsys):
+    """The imported folder is a dataset `hvnet train` trains on (one tiny epoch: its four photos split into
+    training and validation) and `hvnet eval` scores (every photo; the one-step model finds no object)."""
+    out = imported[0]
+    run = tmp_path / "train"
+    common = [f"data.root={out}", "data.split=train", "data.obj_id=1"]
+    rc = main(
+        [
+            "train",
+            "debug=smoke",
+            *common,
+            f"out_dir={run}",
+            f"hydra.run.dir={tmp_path / 'hydra_train'}",
+            "trainer.progress=false",
+            "logger.enabled=false",
+            "trainer.epochs=1",
+            "trainer.limit_train_batches=1",
+            "trainer.limit_val_batches=1",
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    split = json.loads((run / "split.json").read_text())
+    assert split["train_samples"] + split["val_samples"] == 4  # the four imported photos, nothing else
+    ckpt = run / "checkpoints" / "last.pt"
+    assert ckpt.is_file()
+    ev = tmp_path / "eval"
+    rc = main(["eval", f"ckpt={ckpt}", *common, f"out_dir={ev}", f"hydra.run.dir={tmp_path / 'hydra_eval'}"])
+    assert rc == 0, capsys.readouterr().err
+    metrics = json.loads((ev / "metrics.json").read_text())
+    assert metrics["hvnet"]["num_images"] == metrics["hvnet"]["num_instances"] == 4  # every photo scored
