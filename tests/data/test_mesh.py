@@ -608,3 +608,29 @@ def test_lmo_mesh_converted_to_obj_by_trimesh_reads_back_as_the_ply(lmo_root, tm
     np.testing.assert_allclose(r.vertices, ref.vertices, atol=1e-5)
     np.testing.assert_array_equal(r.faces, ref.faces)
     np.testing.assert_array_equal(r.colors, ref.colors)
+
+
+def test_a_bop_textured_ply_gets_its_texels_on_the_vertices(tmp_path):
+    """A PLY with per-vertex ``texture_u, texture_v`` and ``comment TextureFile`` (BOP's YCB-V layout): each
+    vertex gets the texel at its UV (v up).  The texture is a 2×2 image of four known colours and each vertex's
+    UV is the centre of one texel; a TextureFile that is missing is named."""
+    import cv2
+
+    rgb = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)  # rows top→bottom
+    cv2.imwrite(str(tmp_path / "tex.png"), rgb[..., ::-1])
+    # (u, v) of each texel centre, v up: the top row is v = 0.75
+    uv = np.array([[0.25, 0.75], [0.75, 0.75], [0.25, 0.25], [0.75, 0.25]])
+    expected = np.array([rgb[0, 0], rgb[0, 1], rgb[1, 0], rgb[1, 1]])
+    v = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("texture_u", "f4"), ("texture_v", "f4")])
+    v["x"], v["y"], v["z"] = [0, 10, 0, 10], [0, 0, 10, 10], [0, 0, 0, 5]
+    v["texture_u"], v["texture_v"] = uv[:, 0], uv[:, 1]
+    f = np.zeros(2, dtype=[("vertex_indices", "i4", (3,))])
+    f["vertex_indices"] = [[0, 1, 2], [1, 3, 2]]
+    els = [plyfile.PlyElement.describe(v, "vertex"), plyfile.PlyElement.describe(f, "face")]
+    path = tmp_path / "obj.ply"
+    plyfile.PlyData(els, comments=["TextureFile tex.png"]).write(str(path))
+    m = load_mesh(path)
+    np.testing.assert_array_equal(m.colors, expected)
+    (tmp_path / "tex.png").unlink()
+    with pytest.raises(ValueError, match=r"obj\.ply: its texture .*tex\.png"):
+        load_mesh(path)

@@ -163,7 +163,8 @@ def load_mesh(path, require_faces: bool = False, scale: float = 1.0, units: str 
       multiplied by ``UNITS_MM[units] * scale``).
     PLY (binary or ascii; plyfile): vertices from ``x, y, z``; colours from
     ``red, green, blue`` (uchar, or float 0..1 scaled to 0..255); normals from
-    ``nx, ny, nz``; faces from ``vertex_indices`` (or ``vertex_index``), polygons
+    ``nx, ny, nz``; without colours, BOP's per-vertex ``texture_u, texture_v`` with ``comment
+    TextureFile`` sample that image; faces from ``vertex_indices`` (or ``vertex_index``), polygons
     with more than 3 vertices triangulated as a fan.
     OBJ / STL / glTF / GLB (trimesh, imported here only): :func:`_read_trimesh` — every
     triangle geometry of a scene merged with its node transform applied, colours from
@@ -220,6 +221,8 @@ def _read_ply(path: Path):
     colors = None
     if {"red", "green", "blue"} <= names:
         colors = np.stack([_colour_channel(data[c]) for c in ("red", "green", "blue")], axis=1)
+    elif {"texture_u", "texture_v"} <= names:  # BOP's textured models (e.g. YCB-V): a texture per vertex
+        colors = _ply_texture_colours(path, ply.comments, data["texture_u"], data["texture_v"])
     normals = None
     if {"nx", "ny", "nz"} <= names:
         normals = np.stack([data["nx"], data["ny"], data["nz"]], axis=1).astype(np.float64)
@@ -233,6 +236,28 @@ def _read_ply(path: Path):
             faces = _triangulate(fel.data[key])
     del ply, vert, data  # release the memory map
     return vertices, faces, colors, normals
+
+
+def _ply_texture_colours(path: Path, comments, u, v) -> np.ndarray | None:
+    """Per-vertex RGB of a PLY whose vertices carry ``texture_u, texture_v`` and whose header names the
+    image (``comment TextureFile NAME``, beside the PLY): the nearest texel at each vertex's UV (v up, as
+    in OBJ / glTF: row ``(1 − v) · (H − 1)``).  None without a ``TextureFile`` comment; a named image that
+    is missing or unreadable is a ValueError naming both files."""
+    import cv2
+
+    name = next((c.split(None, 1)[1].strip() for c in comments if c.lower().startswith("texturefile ")), None)
+    if not name:
+        return None
+    tex_path = path.parent / name
+    img = cv2.imread(str(tex_path), cv2.IMREAD_COLOR) if tex_path.is_file() else None
+    if img is None:
+        raise ValueError(f"{path}: its texture {tex_path} (comment TextureFile) is missing or not a readable image")
+    h, w = img.shape[:2]
+    uu = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    vv = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    cols = np.rint(uu * (w - 1)).astype(np.int64)
+    rows = np.rint((1.0 - vv) * (h - 1)).astype(np.int64)
+    return img[rows, cols, ::-1].astype(np.uint8)  # BGR → RGB
 
 
 #: A textured face is split (midpoints, 4 faces) while one of its UV edges spans more than this
