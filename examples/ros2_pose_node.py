@@ -32,7 +32,9 @@ What is published, in the image's header (its stamp; its frame, unless ``frame_i
   (unknown).
 
 The camera frame is OpenCV's (x right, y down, z forward), REP 103's ``*_optical_frame``.  hvnet's
-pipeline takes undistorted frames: a ``camera_info`` with a non-zero ``d`` is refused with a
+pipeline takes a raw image with its lens: a ``camera_info`` with a non-zero ``d`` of the
+``plumb_bob`` or ``rational_polynomial`` model becomes an :class:`hvnet.geometry.camera_model.Camera`
+(the keypoints are undistorted before PnP); another model (``equidistant``, …) is refused with a
 logged error (publish the rectified image and set ``rectified:=true``) and no pose is published
 until a usable one arrives.
 
@@ -77,13 +79,14 @@ def image_to_rgb(msg) -> np.ndarray:
     return np.ascontiguousarray(img[..., ::-1] if encoding == "bgr8" else img)
 
 
-def camera_matrix(info, rectified: bool = False) -> np.ndarray:
-    """A ``sensor_msgs/msg/CameraInfo`` → K (3, 3) float64.
+def camera_matrix(info, rectified: bool = False):
+    """A ``sensor_msgs/msg/CameraInfo`` → K (3, 3) float64, or a ``Camera`` (K + lens) for a raw image.
 
-    rectified False: K is ``k`` (9 numbers, row-major) and the distortion ``d`` must be all zero
-    (hvnet's pipeline takes undistorted frames); True: K is the left 3×3 of ``p`` (3×4), the camera
-    of the rectified image, and ``d`` describes the raw one, so it is not read.  Raises ValueError
-    for a non-zero ``d``, a wrong size or an uncalibrated (zero) camera."""
+    rectified False: K is ``k`` (9 numbers, row-major); an all-zero (or empty) ``d`` gives K, a non-zero
+    one of ``distortion_model`` ``plumb_bob`` / ``rational_polynomial`` a
+    :class:`hvnet.geometry.camera_model.Camera` with those coefficients; True: K is the left 3×3 of
+    ``p`` (3×4), the camera of the rectified image, and ``d`` describes the raw one, so it is not read.
+    Raises ValueError for another distortion model, a wrong size or an uncalibrated (zero) camera."""
     name = "p" if rectified else "k"
     values = np.asarray(list(info.p if rectified else info.k), np.float64)
     if values.size != (12 if rectified else 9):
@@ -91,14 +94,22 @@ def camera_matrix(info, rectified: bool = False) -> np.ndarray:
     K = values.reshape(3, 4)[:, :3].copy() if rectified else values.reshape(3, 3)
     if not rectified:
         d = np.asarray(list(info.d), np.float64)
-        if np.any(d != 0.0):
-            raise ValueError(
-                f"camera_info.d = {d.tolist()} is not zero: hvnet takes undistorted frames; "
-                "subscribe to the rectified image (image_proc) and set rectified:=true"
-            )
     if not (K[0, 0] > 0 and K[1, 1] > 0 and np.all(np.isfinite(K))):
         raise ValueError(f"camera_info.{name}: fx, fy must be positive (an uncalibrated camera?), got {K.tolist()}")
-    return K
+    if rectified or not np.any(d != 0.0):
+        return K
+    model = str(getattr(info, "distortion_model", "") or "")
+    if model not in ("plumb_bob", "rational_polynomial"):
+        raise ValueError(
+            f"camera_info.distortion_model = {model!r} with d = {d.tolist()}: hvnet takes OpenCV's plumb_bob / "
+            "rational_polynomial lens; subscribe to the rectified image (image_proc) and set rectified:=true"
+        )
+    from hvnet.geometry.camera_model import Camera
+
+    try:
+        return Camera(K, d)
+    except ValueError as e:
+        raise ValueError(f"camera_info.d: {e}") from None
 
 
 def pose_with_covariance(result, header, frame_id: str | None = None) -> dict | None:

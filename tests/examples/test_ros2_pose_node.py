@@ -81,8 +81,8 @@ def test_short_data_is_refused(node):
         node.image_to_rgb(msg)
 
 
-def _info(k, d=(0.0, 0.0, 0.0, 0.0, 0.0), p=None):
-    return SimpleNamespace(k=list(k), d=list(d), p=list(p if p is not None else [0.0] * 12))
+def _info(k, d=(0.0, 0.0, 0.0, 0.0, 0.0), p=None, model="plumb_bob"):
+    return SimpleNamespace(k=list(k), d=list(d), p=list(p if p is not None else [0.0] * 12), distortion_model=model)
 
 
 K9 = (572.4, 0.0, 325.3, 0.0, 573.6, 242.0, 0.0, 0.0, 1.0)
@@ -100,9 +100,20 @@ def test_a_rectified_camera_comes_from_p(node):
     np.testing.assert_array_equal(K, [[500.0, 0.0, 320.0], [0.0, 501.0, 240.0], [0.0, 0.0, 1.0]])
 
 
-def test_a_non_zero_distortion_is_refused(node):
-    with pytest.raises(ValueError, match=r"camera_info\.d = \[0\.1, .*not zero.*rectified:=true"):
-        node.camera_matrix(_info(K9, d=(0.1, -0.2, 0.0, 0.0, 0.0)))
+def test_a_lens_becomes_a_camera_and_other_lens_models_are_refused(node):
+    """plumb_bob / rational_polynomial coefficients give the runtime's Camera with exactly them (the runtime
+    undistorts the keypoints); a fisheye (equidistant) lens is refused, naming the model and rectified:=true."""
+    from hvnet.geometry.camera_model import Camera
+
+    d5 = (0.1, -0.2, 0.001, 0.002, 0.03)
+    cam = node.camera_matrix(_info(K9, d=d5, model="plumb_bob"))
+    assert isinstance(cam, Camera)
+    np.testing.assert_array_equal(cam.K, np.reshape(K9, (3, 3)))
+    np.testing.assert_array_equal(cam.dist, d5)
+    d8 = (*d5, 0.01, 0.0, 0.002)
+    np.testing.assert_array_equal(node.camera_matrix(_info(K9, d=d8, model="rational_polynomial")).dist, d8)
+    with pytest.raises(ValueError, match=r"distortion_model = 'equidistant'.*rectified:=true"):
+        node.camera_matrix(_info(K9, d=(0.1, -0.2, 0.0, 0.0), model="equidistant"))
 
 
 def test_an_uncalibrated_camera_is_refused(node):
@@ -254,7 +265,7 @@ def test_main_wires_topics_to_the_estimator(node, monkeypatch):
     monkeypatch.setattr(hvnet.runtime, "PoseEstimator", Estimator)
     img = _image_msg(_rgb(), "bgr8")
     img.header = SimpleNamespace(stamp="t1", frame_id="camera_optical_frame")
-    bad = _info(K9, d=(0.1, 0.0, 0.0, 0.0, 0.0))
+    bad = _info(K9, d=(0.1, 0.0, 0.0, 0.0), model="equidistant")  # a lens model hvnet refuses
     events = [("image", img), ("camera_info", bad), ("camera_info", bad), ("camera_info", _info(K9))]
     published, logs = _fake_ros(monkeypatch, [*events, ("image", img), ("image", img)])
     assert node.main(["ros2_pose_node"]) == 0
