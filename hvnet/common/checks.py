@@ -16,6 +16,7 @@ import numpy as np
 __all__ = [
     "as_float_array",
     "check_int",
+    "check_positive",
     "check_shape",
     "check_finite",
     "check_camera_matrix",
@@ -153,6 +154,19 @@ def check_points(points, dim: int, name: str, min_count: int = 0) -> np.ndarray:
 def is_real_number(v) -> bool:
     """A finite int or float (numpy scalars included), not a bool."""
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def check_positive(value, name: str) -> float:
+    """A finite number > 0 as a float (a bool is refused); ValueError naming ``name`` otherwise."""
+    if isinstance(value, (bool, np.bool_)) or np.ndim(value) != 0:
+        raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a finite positive number, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+    return v
 
 
 def check_int(value, name: str, minimum: int | None = None) -> int:

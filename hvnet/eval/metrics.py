@@ -40,6 +40,7 @@ from hvnet.common.checks import (
     check_camera_matrix,
     check_finite,
     check_points,
+    check_positive,
     check_rotation,
     check_shape,
     check_translation,
@@ -128,13 +129,6 @@ def _errors_1d(x, name: str, allow_inf: bool = False) -> np.ndarray:
     else:
         check_finite(arr, name)
     return arr
-
-
-def _positive_scalar(x, name: str) -> float:
-    arr = as_float_array(x, name)
-    if arr.ndim != 0 or not np.isfinite(arr) or arr <= 0:
-        raise ValueError(f"{name}: expected a finite positive number, got {x!r}")
-    return float(arr)
 
 
 def _model_points(pts) -> np.ndarray:
@@ -368,12 +362,12 @@ def add_recall(errors_mm, diameter_mm, threshold: float = ADD_RECALL_FRACTION) -
     errors = _errors_1d(errors_mm, "errors_mm", allow_inf=True)
     diam = as_float_array(diameter_mm, "diameter_mm")
     if diam.ndim == 0:
-        diam = np.full(errors.shape, _positive_scalar(diam, "diameter_mm"))
+        diam = np.full(errors.shape, check_positive(diam, "diameter_mm"))
     else:
         check_finite(check_shape(diam, errors.shape, "diameter_mm"), "diameter_mm")
         if np.any(diam <= 0):
             raise ValueError(f"diameter_mm: must be positive, found {diam[diam <= 0][0]}")
-    thr = _positive_scalar(threshold, "threshold")
+    thr = check_positive(threshold, "threshold")
     return float(np.mean(errors < thr * diam))
 
 
@@ -383,7 +377,7 @@ def proj2d_recall(errors_px, threshold_px: float = PROJ2D_RECALL_PX) -> float:
     errors_px: (N,) pixels, N ≥ 1 (``inf`` = failed estimate, a miss).  Returns [0, 1].
     """
     errors = _errors_1d(errors_px, "errors_px", allow_inf=True)
-    return float(np.mean(errors < _positive_scalar(threshold_px, "threshold_px")))
+    return float(np.mean(errors < check_positive(threshold_px, "threshold_px")))
 
 
 def cm_degree_recall(rot_err_deg, trans_err_mm, max_deg: float = 5.0, max_mm: float = 50.0) -> float:
@@ -397,7 +391,7 @@ def cm_degree_recall(rot_err_deg, trans_err_mm, max_deg: float = 5.0, max_mm: fl
     trans = _errors_1d(trans_err_mm, "trans_err_mm", allow_inf=True)
     if trans.shape != rot.shape:
         raise ValueError(f"trans_err_mm: expected shape {rot.shape} to match rot_err_deg, got {trans.shape}")
-    ok = (rot < _positive_scalar(max_deg, "max_deg")) & (trans < _positive_scalar(max_mm, "max_mm"))
+    ok = (rot < check_positive(max_deg, "max_deg")) & (trans < check_positive(max_mm, "max_mm"))
     return float(np.mean(ok))
 
 

@@ -36,7 +36,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from hvnet.common.checks import check_int
+from hvnet.common.checks import check_int, check_positive
 from hvnet.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from hvnet.geometry.zoom import box_iou, projected_box
 from hvnet.runtime.overlay import box_corners
@@ -69,12 +69,6 @@ TRANSLATION_NOISE = 0.05
 FILTER_GATE = 50.0
 
 
-def _positive(value, name: str) -> float:
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}")
-    return float(value)
-
-
 class PoseFilter:
     """A random-walk pose filter fed with PnP poses and their covariances (module docstring).
 
@@ -84,10 +78,10 @@ class PoseFilter:
     """
 
     def __init__(self, rotation_noise_deg: float, translation_noise_mm: float, gate: float = FILTER_GATE):
-        r = np.radians(_positive(rotation_noise_deg, "rotation_noise_deg"))
-        t = _positive(translation_noise_mm, "translation_noise_mm")
+        r = np.radians(check_positive(rotation_noise_deg, "rotation_noise_deg"))
+        t = check_positive(translation_noise_mm, "translation_noise_mm")
         self.process = np.diag([r * r] * 3 + [t * t] * 3)
-        self.gate = _positive(gate, "gate")
+        self.gate = check_positive(gate, "gate")
         self.reset()
 
     def reset(self) -> None:
@@ -189,7 +183,9 @@ class Tracker:
                 diameter = float(np.ptp(self.points, axis=0).max()) if len(self.points) else 0.0
             if not diameter > 0:
                 raise ValueError("filter_poses: the metadata has no object size to scale translation_noise by")
-            noise = _positive(setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise")
+            noise = check_positive(
+                setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise"
+            )
             self.pose_filter = PoseFilter(
                 setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG),
                 noise * diameter,

@@ -135,7 +135,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from hvnet.common.checks import check_int
+from hvnet.common.checks import check_int, check_positive
 from hvnet.pose.postprocess import MASK_THRESHOLD, ZERO_VECTOR_EPS
 
 __all__ = ["hough_voting", "DEFAULT_CANDIDATES", "DEFAULT_TEMPERATURE", "DEFAULT_SOFT_RADIUS"]
@@ -156,16 +156,6 @@ def _inv2(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor):
     """Inverse of the symmetric 2×2 [[a, b], [b, c]] (positive definite) → (a', b', c')."""
     det = (a * c - b * b).clamp_min(1e-300)
     return c / det, -b / det, a / det
-
-
-def _check_positive(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    return v
 
 
 def _check_inputs(mask_prob, vectors, heatmaps):
@@ -308,11 +298,11 @@ def _check_settings(
         num_seeds=check_int(num_seeds, "num_seeds", 1),
         mode=mode,
         mask_threshold=mask_threshold,
-        temperature=_check_positive(temperature, "temperature"),
+        temperature=check_positive(temperature, "temperature"),
         candidates=None if candidates is None else check_int(candidates, "candidates", 1),
         border_margin=check_int(border_margin, "border_margin", 0),
-        soft_radius=_check_positive(soft_radius, "soft_radius"),
-        inlier_radius=_check_positive(inlier_radius, "inlier_radius"),
+        soft_radius=check_positive(soft_radius, "soft_radius"),
+        inlier_radius=check_positive(inlier_radius, "inlier_radius"),
     )
 
 

@@ -177,3 +177,12 @@ def test_json_ready_lives_in_common_and_eval_report_re_exports_it():
     assert out == {"rel_x": None, "y": None, "z": [None, 1]}
     assert found == {"rel_x": "why", "y": "not available", "z[0]": "infinite (inf)"}
     assert strict_json({"a": [np.nan]}) == '{"a": [null]}'
+
+
+def test_check_positive_takes_finite_numbers_above_zero_only():
+    from hvnet.common.checks import check_positive
+
+    assert check_positive(2, "x") == 2.0 and isinstance(check_positive(np.float32(0.5), "x"), float)
+    for bad in (0, -1.0, float("nan"), float("inf"), True, np.array([1.0]), None, "many"):
+        with pytest.raises(ValueError, match=r"^x: expected a finite positive number"):
+            check_positive(bad, "x")
