@@ -246,6 +246,7 @@ def save_checkpoint(
     config=None,
     with_rng: bool = True,
     extra: Mapping | None = None,
+    train_state_dict=None,
 ) -> Path:
     """Write a checkpoint of ``model`` to ``path`` atomically (temp file + ``os.replace``).
 
@@ -258,7 +259,10 @@ def save_checkpoint(
     ``input_size`` is not it); stored as ``[H, W]``, None when unknown or without ``camera_K``
     (the exported file's ``camera_size``: the runtime refuses, without an explicit K, a frame
     of another size).  zoom: ``{"size", "padding"}`` for a zoom-in model (``input_size`` must then be
-    (S, S)), None for a whole-frame one.  Returns the path.  Parent folders are created.
+    (S, S)), None for a whole-frame one.  train_state_dict: a module whose weights are the trained
+    ones when ``model`` is their average (``trainer.ema_decay``: ``state_dict`` is then the average,
+    what export and eval use; a resume continues from these).  Returns the path.  Parent folders are
+    created.
     """
     net = _unwrap(model)
     kp = getattr(net, "keypoints_3d", None)
@@ -303,6 +307,8 @@ def save_checkpoint(
     }
     if extra:
         payload.update(_plain(extra, "extra"))
+    if train_state_dict is not None:
+        payload["train_state_dict"] = {k: v.detach().cpu() for k, v in _unwrap(train_state_dict).state_dict().items()}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()

@@ -1,8 +1,8 @@
 """experiment=lmo_cpu: it composes, every setting passes `hvnet train`'s checks, and its training sources
 (the real images and the fusions; the renders when switched on) build on the real LM-O files
-(../shared/data/lmo) without touching a validation image.
+(../shared/data/lmo) without touching a validation or test image.
 
-To stay fast the primary source is cut to LM-O's first 12 images (8 training, 4 validation) and the
+To stay fast the primary source is cut to LM-O's first 12 images (4 test frames, 2 validation, 6 training) and the
 renders to 3 in-process; everything else is the recipe as it ships.
 """
 
@@ -44,6 +44,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert targets == ["hvnet.data.synth.sources.render_source", "hvnet.data.synth.sources.fusion_source"]
     assert cfg.data.extra[0].cache_dir == f"{tmp_path}/renders"
     assert cfg.data.extra[0].hold_out_every == cfg.data.extra[1].hold_out_every == cfg.data.val.val_every
+    assert cfg.data.extra[0].test_every == cfg.data.extra[1].test_every == cfg.data.val.test_every == 3
     # the renders ship switched off (why: docs/RESULTS.md §0a-3)
     assert cfg.data.extra[0].enabled is False and "enabled" not in cfg.data.extra[1]
 
@@ -64,7 +65,13 @@ def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
     data = build_training_data(cfg.data, seed=0, localizer_size=localizer_size(cfg.model))
     val = {tuple(k) for k in data.split["val_images"]}
     train = {tuple(k) for k in data.split["train_images"]}
-    assert val == {(2, i) for n, i in enumerate(first) if n % 3 == 0} and train.isdisjoint(val)
+    test = {tuple(k) for k in data.split["test_images"]}
+    # every 3rd id is a test frame; every 6th of the rest validates; the others train
+    assert test == {(2, i) for n, i in enumerate(first) if n % 3 == 0}
+    rest = [i for n, i in enumerate(first) if n % 3 != 0]
+    assert val == {(2, i) for n, i in enumerate(rest) if n % 6 == 0}
+    assert train == {(2, i) for n, i in enumerate(rest) if n % 6 != 0}
+    assert len(test) == 4 and len(val) == 2 and len(train) == 6
     assert [e["images"] for e in data.split["extra_train_sources"]] == [3, 4]
     # the renders' poses come from training images; their backgrounds are the training frames
     poses = json.loads((tmp_path / "renders/poses.json").read_text())

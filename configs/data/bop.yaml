@@ -20,6 +20,9 @@ val:                    # validation images: a separate source, or a held-out fr
   image_ids: null       # null with root/split null: every val_every-th image id of the training split is held out
   val_every: 10         # hold out image ids with index % val_every == 0 (disjoint from training, by image id)
   max_images: 200
+  test_every: null      # N: every N-th image id (index % N == 0) is a test frame, held out of training AND validation
+                        # (split.json test_images: the frames to report; best.pt is never chosen on them); val_every
+                        # then counts over the rest.  null: no test hold-out (report on another split or dataset)
 input_size: [128, 128]  # (H, W) crop around the ground-truth object when zoom is off (GPUs: [256, 256] or the full 480×640)
 zoom:                   # object-centric zoom-in (hvnet.data.samples.augment.ZoomConfig): S×S crops of the object's box,
                         # side = max(w, h)·(1 + padding), so every object has one apparent size; a localiser

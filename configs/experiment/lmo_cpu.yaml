@@ -3,8 +3,8 @@
 #   hvnet train experiment=lmo_cpu data.root=../shared/data/lmo data.split=test data.obj_id=8
 #   hvnet export ckpt=outputs/train/<run>/checkpoints/best.pt output=driller.onnx
 # Object-centric zoom-in (128-px crops of the object's box; a localiser finds the box on whole
-# frames) on training data made from the training images only (every data.val.val_every-th image id
-# is held out for validation and never used by any of them):
+# frames) on training data made from the training images only (every data.val.test_every-th image id
+# is a test frame, every data.val.val_every-th of the rest validates; neither is used by any of them):
 #   1. the real training images (data.root);
 #   2. PVNet's cut-and-paste fusions: real instances pasted into other real frames at a random
 #      shift, K's principal point shifted with them (exact), the frame's own instance removed,
@@ -42,7 +42,9 @@ data:
   batch_size: 8
   num_workers: 1
   val:
-    val_every: 3            # 150 LM-O images: 100 train, 50 validation (index % 3 == 0 of the sorted ids)
+    test_every: 3           # 150 LM-O images: 50 test frames (index % 3 == 0 of the sorted ids), never trained on
+                            # or validated on: report them (split.json test_images) …
+    val_every: 6            # … and of the other 100, 17 validate (pick best.pt; index % 6 == 0), 83 train
     max_images: 50
   augment:                  # for real Kinect frames: the zoom draws scale and shift; mild roll and colour
     rotation_deg: 15.0
@@ -64,6 +66,7 @@ data:
       cache_dir: ${out_dir}/renders
       num_images: 2000
       hold_out_every: ${data.val.val_every}
+      test_every: ${data.val.test_every}
       exclude_image_ids: ${data.val.image_ids}
       seed: ${seed}
       scenes: ${data.scenes}
@@ -80,6 +83,7 @@ data:
       root: ${data.root}
       num_samples: 2000
       hold_out_every: ${data.val.val_every}
+      test_every: ${data.val.test_every}
       exclude_image_ids: ${data.val.image_ids}
       seed: ${seed}
       scenes: ${data.scenes}

@@ -26,3 +26,5 @@ monitor_tiebreak_mode: min
 deterministic: false        # torch.use_deterministic_algorithms (slower; exact reruns on GPU)
 progress: true              # tqdm bars (epoch and step)
 sync_batchnorm: auto        # auto: SyncBatchNorm only for DDP on GPUs (plain BatchNorm on CPU)
+ema_decay: null             # a number in (0, 1), e.g. 0.999: validate, keep (best.pt / last.pt) and export an exponential
+                            # moving average of the weights (hvnet.engine.ema: ramped in over the first steps); null: off

@@ -79,6 +79,7 @@ def build_training_data(cfg_data, seed: int, dense_targets: bool = False, locali
     split = {
         "train_images": [list(k) for k in src.train_keys],
         "val_images": [list(k) for k in src.val_keys],
+        "test_images": [list(k) for k in src.test_keys],
         "extra_train_sources": list(src.extra_entries),
         "train_samples": len(train_ds),
         "val_samples": len(val_ds),

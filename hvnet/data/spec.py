@@ -46,6 +46,7 @@ from hvnet.data.io.sources import (
     SOURCE_TYPES,
     bop_source,
     check_dataset_root,
+    hold_out_test,
     image_keys,
     keypoints_from_file,
     linemod_source,
@@ -327,13 +328,17 @@ def _check_source_keys(d: Mapping, where: str) -> None:
 class ValSettings:
     """``data.val``: a separate validation source (``root`` / ``split`` / ``image_ids``, any of them
     set) or, all three null, every ``val_every``-th image id of the training split held out;
-    ``max_images``: at most this many validation samples (None: all)."""
+    ``max_images``: at most this many validation samples (None: all).  ``test_every`` (None: none):
+    first, every ``test_every``-th image id of the training split is a test frame, held out of
+    training *and* validation (the frames a run reports; ``split.json``'s ``test_images``), so
+    ``best.pt`` is never chosen on them; ``val_every`` then counts over the rest."""
 
     root: str | None
     split: str | None
     image_ids: tuple | None
     val_every: int
     max_images: int | None
+    test_every: int | None
 
     def __post_init__(self) -> None:
         every = check_int(self.val_every, "val_every")
@@ -341,6 +346,8 @@ class ValSettings:
             raise ValueError(f"val_every: must be ≥ 2 (every n-th image is held out), got {every}")
         if self.max_images is not None:
             check_int(self.max_images, "max_images", 1)
+        if self.test_every is not None:
+            hold_out_test([], self.test_every)  # the range check, before anything is read
         ids = parse_image_ids(self.image_ids, "image_ids")
         object.__setattr__(self, "image_ids", None if ids is None else tuple(ids))
 
@@ -353,7 +360,7 @@ class ValSettings:
 def _val_settings(val, where: str) -> ValSettings:
     if not isinstance(val, Mapping):
         raise ValueError(
-            f"{where}.val: expected a mapping (root, split, image_ids, val_every, max_images), got {val!r}"
+            f"{where}.val: expected a mapping (root, split, image_ids, val_every, max_images, test_every), got {val!r}"
         )
     try:
         return dataclass_from_mapping(ValSettings, val, f"{where}.val", source="configs/data/bop.yaml")
@@ -484,7 +491,8 @@ class TrainingSources:
     the ``data.extra`` sources.  obj: the trained object (keypoints, diameter, symmetry, model points).
     camera_K: (3, 3) the primary source's camera (None if it has none); camera_size: (H, W) px of the
     frames it belongs to.  train_keys / val_keys: the ``(scene, im)`` image ids of each side;
-    extra_entries: ``{root, split, images}`` of each extra source (``split.json``)."""
+    extra_entries: ``{root, split, images}`` of each extra source (``split.json``); test_keys: the test
+    frames (``data.val.test_every``) held out of both sides, empty when none."""
 
     train: Any
     val: Any
@@ -495,6 +503,7 @@ class TrainingSources:
     train_keys: tuple
     val_keys: tuple
     extra_entries: tuple
+    test_keys: tuple = ()
 
 
 def _pairs(keys) -> list[list[int]]:
@@ -509,30 +518,41 @@ def _separate_validation(s: DataSettings, full):
         given["image_ids"] = list(given["image_ids"])
     spec = s.source.with_kwargs(f"{s.source.where}.val", **given)
     val_src = spec.build()
-    train_src, train_keys, val_keys = full, image_keys(full), image_keys(val_src)
+    train_src, val_keys = full, image_keys(val_src)
+    train_keys, test_keys = hold_out_test(image_keys(full), s.val.test_every)
     same = all(spec.kwargs.get(k) == s.source.kwargs.get(k) for k in ("root", "split"))
     if same:
-        overlap = set(train_keys) & set(val_keys)
-        if overlap:
-            train_keys = [k for k in train_keys if k not in overlap]
-            train_src = s.source.build(image_ids=_pairs(train_keys))
-    return train_src, val_src, train_keys, val_keys
+        leak = set(val_keys) & set(test_keys)
+        if leak:
+            raise ValueError(
+                f"{s.source.where}.val.image_ids: {len(leak)} validation images are test frames "
+                f"(every {s.val.test_every}-th, data.val.test_every), e.g. {sorted(leak)[0]}: best.pt would be "
+                "chosen on the reported frames"
+            )
+        train_keys = [k for k in train_keys if k not in set(val_keys)]
+    if len(train_keys) != len(image_keys(full)):
+        train_src = s.source.build(image_ids=_pairs(train_keys))
+    return train_src, val_src, train_keys, val_keys, test_keys
 
 
 def _held_out_validation(s: DataSettings, full):
     """Every ``data.val.val_every``-th image of the training split validates: ``(train_src, val_src,
     train_keys, val_keys)``."""
     keys = image_keys(full)
-    train_keys, val_keys = split_image_ids(keys, s.val.val_every)
+    rest, test_keys = hold_out_test(keys, s.val.test_every)
+    train_keys, val_keys = split_image_ids(rest, s.val.val_every)
     if not train_keys or not val_keys:
+        tests = f" after {len(test_keys)} test frames (every {s.val.test_every}-th)" if test_keys else ""
         raise ValueError(
-            f"{s.source.where}: {len(keys)} images are too few to hold out every {s.val.val_every}-th for validation"
+            f"{s.source.where}: {len(keys)} images are too few to hold out every {s.val.val_every}-th for "
+            f"validation{tests}"
         )
     return (
         s.source.build(image_ids=_pairs(train_keys)),
         s.source.build(image_ids=_pairs(val_keys)),
         train_keys,
         val_keys,
+        test_keys,
     )
 
 
@@ -544,9 +564,9 @@ def training_sources(settings: DataSettings) -> TrainingSources:
     obj_id = int(full.obj_id) if obj_id is None else int(obj_id)
     kp = keypoints_from_file(s.keypoints_file, obj_id) if s.keypoints_file else None
     obj = object_info(full, obj_id, kp)
-    train_src, val_src, train_keys, val_keys = (_separate_validation if s.val.separate else _held_out_validation)(
-        s, full
-    )
+    train_src, val_src, train_keys, val_keys, test_keys = (
+        _separate_validation if s.val.separate else _held_out_validation
+    )(s, full)
     for line in s.extra_left_out:
         log.info("%s", line)
     extra = tuple(e.build() for e in s.extra)
@@ -564,4 +584,5 @@ def training_sources(settings: DataSettings) -> TrainingSources:
         train_keys=tuple(train_keys),
         val_keys=tuple(val_keys),
         extra_entries=entries,
+        test_keys=tuple(test_keys),
     )

@@ -151,6 +151,7 @@ class TrainerSettings:
     deterministic: bool
     progress: bool
     sync_batchnorm: bool | str
+    ema_decay: float | None
 
     def __post_init__(self):
         w = "trainer"
@@ -169,6 +170,9 @@ class TrainerSettings:
         _choice(self, "monitor_mode", w, ("max", "min"))
         _choice(self, "monitor_tiebreak_mode", w, ("max", "min"))
         _choice(self, "sync_batchnorm", w, ("auto", True, False))
+        _number(self, "ema_decay", w, optional=True)
+        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
+            raise ValueError(f"{w}.ema_decay: expected a number in (0, 1) (e.g. 0.999) or null, got {self.ema_decay!r}")
         _val_metric(self, "monitor", w, optional=False)
         _val_metric(self, "monitor_tiebreak", w, optional=True)
         for name in ("shuffle", "amp", "channels_last", "freeze_stage1", "resume", "deterministic", "progress"):

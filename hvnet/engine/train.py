@@ -71,6 +71,7 @@ from hvnet.engine.best import candidate, is_better
 from hvnet.engine.data import CountingSkips, ValidationSamples, batch_skipped, collate_validation, set_epoch
 from hvnet.engine.device import amp_dtype_for, autocast, grad_scaler, prepare_process, resolve_device
 from hvnet.engine.distributed import DistInfo
+from hvnet.engine.ema import WeightEma
 from hvnet.engine.rundir import (
     refuse_resume_conflicts,
     remove_orphaned_temp_files,
@@ -547,6 +548,12 @@ class _Run:
     progress: bool
     out_dir: Path
     checkpoint_facts: dict  # what every checkpoint records besides the training state
+    ema: WeightEma | None = None  # trainer.ema_decay: the averaged weights validated, kept and exported
+
+    @property
+    def scored_model(self) -> torch.nn.Module:
+        """The model validation scores and the checkpoints carry: the weight average when there is one."""
+        return self.model if self.ema is None else self.ema.module
 
     @property
     def ckpt_dir(self) -> Path:
@@ -568,7 +575,13 @@ def _resume(run: _Run, last: Path) -> tuple[TrainState, dict]:
         facts=run.checkpoint_facts,
     )
     refuse_resume_conflicts(last, conflicts)
-    run.model.load_state_dict(c["state_dict"])
+    trained = c.get("train_state_dict")  # a run with a weight average: its state_dict is the average
+    run.model.load_state_dict(c["state_dict"] if trained is None else trained)
+    if run.ema is not None:
+        if trained is None:  # the checkpoint had no average: it starts again from the trained weights
+            run.ema = WeightEma(run.model, run.ema.decay)
+        else:
+            run.ema.load(c["state_dict"], c.get("ema"))
     if c.get("optimizer") is not None:
         run.optimizer.load_state_dict(c["optimizer"])
     if run.scheduler is not None and c.get("scheduler") is not None:
@@ -622,7 +635,7 @@ def _sum_over_ranks(run: _Run, n: int) -> int:
 
 def _validate(run: _Run, val_loader, state: TrainState, sigma_px: float) -> dict:
     metrics = evaluate(
-        run.model,
+        run.scored_model,
         val_loader,
         loss=run.loss,
         obj=run.obj,
@@ -656,10 +669,13 @@ def _save_checkpoints(run: _Run, state: TrainState, val_metrics: dict, improved:
         best=state.best,
         metrics={"val": val_metrics, "history": state.history},
     )
+    if run.ema is not None:
+        payload["train_state_dict"] = run.model
+        payload["extra"] = {"ema": run.ema.state()}
     if state.epoch % max(run.trainer.ckpt_every, 1) == 0 or final:
-        _save_checkpoint(run.ckpt_dir / "last.pt", run.model, payload)
+        _save_checkpoint(run.ckpt_dir / "last.pt", run.scored_model, payload)
     if improved or (final and not (run.ckpt_dir / "best.pt").is_file()):
-        _save_checkpoint(run.ckpt_dir / "best.pt", run.model, payload)
+        _save_checkpoint(run.ckpt_dir / "best.pt", run.scored_model, payload)
 
 
 def _save_checkpoint(path: Path, model, payload: dict) -> None:
@@ -733,13 +749,15 @@ def _train_epoch(
     t = run.trainer
     set_epoch(train_ds, epoch)
     loader = make_loader(train_ds, batch_size, t.shuffle, num_workers, seed, epoch, run.dist_info, True)
-    on_step = None
     if clock is not None:
         per_epoch = len(loader) if t.limit_train_batches is None else min(len(loader), int(t.limit_train_batches))
         clock.total_steps = max(int(t.epochs) * per_epoch, 1)
 
-        def on_step(step: int) -> None:
+    def on_step(step: int) -> None:
+        if clock is not None:
             run.scheduler.set_progress(clock(step))
+        if run.ema is not None:
+            run.ema.update(run.model)
 
     tr = train_one_epoch(
         run.train_model,
@@ -947,6 +965,7 @@ def _start(
         zoom=None if zoom is None else dict(zoom),
         config=None if config is None else to_plain(config),
     )
+    ema = None if trainer.ema_decay is None else WeightEma(model, trainer.ema_decay)
     return _Run(
         model,
         model,
@@ -967,6 +986,7 @@ def _start(
         trainer.progress and dist_info.is_main,
         out_dir,
         facts,
+        ema,
     )
 
 

@@ -8,7 +8,7 @@ from conftest import compose_train
 
 from hvnet.apps.data import build_training_data
 from hvnet.common.plain import to_plain
-from hvnet.data.io.sources import bop_source, object_info, source_camera, split_image_ids
+from hvnet.data.io.sources import bop_source, hold_out_test, object_info, source_camera, split_image_ids
 from hvnet.data.spec import source_from_spec, source_function, unused_source_keys
 from hvnet.pose import ObjectInfo
 
@@ -77,6 +77,32 @@ def test_held_out_validation_is_disjoint_by_image_id(tiny_bop):
     assert split_image_ids([(0, i) for i in range(8)], 4) == ([(0, i) for i in (1, 2, 3, 5, 6, 7)], [(0, 0), (0, 4)])
     with pytest.raises(ValueError, match="data.val.val_every: must be ≥ 2"):
         build_training_data(_data(tiny_bop, "data.val.val_every=1"), seed=0)
+
+
+def test_test_frames_are_held_out_of_training_and_validation(tiny_bop):
+    """data.val.test_every: every n-th image id is a test frame (split.json test_images), then validation is
+    every val_every-th of the rest, so best.pt is never chosen on the frames a run reports."""
+    keys = [(0, i) for i in range(8)]
+    assert hold_out_test(keys, 4) == ([(0, i) for i in (1, 2, 3, 5, 6, 7)], [(0, 0), (0, 4)])
+    assert hold_out_test(keys, None) == (keys, [])
+    data = build_training_data(_data(tiny_bop, "data.val.test_every=4", "data.val.val_every=3"), seed=0)
+    test = [tuple(k) for k in data.split["test_images"]]
+    val = [tuple(k) for k in data.split["val_images"]]
+    train = [tuple(k) for k in data.split["train_images"]]
+    assert test == [(0, 0), (0, 4)]
+    assert val == [(0, 1), (0, 5)]  # positions 0 and 3 of the remaining (1, 2, 3, 5, 6, 7)
+    assert train == [(0, 2), (0, 3), (0, 6), (0, 7)]
+    assert len(data.train) == 4 and len(data.val) == 2
+    assert build_training_data(_data(tiny_bop), seed=0).split["test_images"] == []  # the default: none
+    with pytest.raises(ValueError, match=r"data.val.test_every: must be ≥ 2"):
+        build_training_data(_data(tiny_bop, "data.val.test_every=1"), seed=0)
+    # a separate validation list that names a test frame is refused: it would pick best.pt on a reported frame
+    with pytest.raises(ValueError, match=r"data.val.image_ids: 1 validation images are test frames"):
+        build_training_data(_data(tiny_bop, "data.val.test_every=4", "data.val.image_ids=[1,4]"), seed=0)
+    sep = build_training_data(_data(tiny_bop, "data.val.test_every=4", "data.val.image_ids=[1,5]"), seed=0)
+    assert [tuple(k) for k in sep.split["val_images"]] == [(0, 1), (0, 5)]
+    assert [tuple(k) for k in sep.split["train_images"]] == [(0, 2), (0, 3), (0, 6), (0, 7)]
+    assert [tuple(k) for k in sep.split["test_images"]] == [(0, 0), (0, 4)]
 
 
 def test_extra_sources_take_the_primary_keys_they_do_not_give(tiny_bop):

@@ -40,6 +40,7 @@ __all__ = [
     "parse_image_ids",
     "source_camera",
     "source_camera_size",
+    "hold_out_test",
     "split_image_ids",
 ]
 
@@ -156,6 +157,22 @@ def split_image_ids(keys: list[tuple[int, int]], val_every: int) -> tuple[list, 
     val = [k for i, k in enumerate(keys) if i % val_every == 0]
     train = [k for i, k in enumerate(keys) if i % val_every != 0]
     return train, val
+
+
+def hold_out_test(keys: list[tuple[int, int]], test_every: int | None) -> tuple[list, list]:
+    """Every ``test_every``-th image (by position in ``keys``) → the test frames; the rest stay.
+
+    Returns ``(rest, test_keys)``; ``test_every`` None holds out nothing, else it must be ≥ 2.  The test
+    frames are the ones a run reports: neither training nor validation (which picks ``best.pt``) sees
+    them; validation is then every ``val_every``-th of the rest (:func:`split_image_ids`)."""
+    if test_every is None:
+        return list(keys), []
+    test_every = check_int(test_every, "test_every")
+    if test_every < 2:
+        raise ValueError(f"test_every: must be ≥ 2 (every n-th image is a test frame) or null, got {test_every}")
+    test = [k for i, k in enumerate(keys) if i % test_every == 0]
+    rest = [k for i, k in enumerate(keys) if i % test_every != 0]
+    return rest, test
 
 
 def keypoints_from_file(path, obj_id: int) -> np.ndarray:

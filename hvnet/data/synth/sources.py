@@ -39,7 +39,7 @@ from hvnet.common.checks import check_int
 from hvnet.common.config import load_config, override_value
 from hvnet.common.io import atomic_write, file_lock
 from hvnet.data.io.bop import BopReader
-from hvnet.data.io.sources import bop_source, image_keys, parse_image_ids, split_image_ids
+from hvnet.data.io.sources import bop_source, hold_out_test, image_keys, parse_image_ids, split_image_ids
 from hvnet.data.synth.config import LIGHTING_PRESETS, SynthConfig
 from hvnet.data.synth.fusion import FILL_MODES, BopFrames, FusionSource, remove_object
 from hvnet.data.synth.scenes import jitter_poses, synthesize
@@ -70,14 +70,17 @@ def training_images(
     min_visib_fract: float,
     mask_source: str,
     exclude_image_ids: Iterable | None = None,
+    test_every: int | None = None,
 ) -> tuple[BopReader, list[tuple[int, int]]]:
     """``(reader, train_keys)``: the primary source's training images, as
     :func:`hvnet.data.spec.training_sources` leaves them.
 
     The source is :func:`hvnet.data.io.sources.bop_source` of the same keys; its sorted
-    ``(scene, im)`` ids lose every ``hold_out_every``-th (index % n == 0,
-    :func:`hvnet.data.io.sources.split_image_ids`; None: none) and ``exclude_image_ids`` (ints:
-    any scene, or pairs).  ValueError when no training image is left."""
+    ``(scene, im)`` ids lose first every ``test_every``-th (the test frames,
+    :func:`hvnet.data.io.sources.hold_out_test`; None: none), then every ``hold_out_every``-th of the rest
+    (index % n == 0, :func:`hvnet.data.io.sources.split_image_ids`; None: none) and ``exclude_image_ids``
+    (ints: any scene, or pairs), as ``data.val`` splits the primary source.  ValueError when no training
+    image is left."""
     full = bop_source(
         root,
         split,
@@ -89,7 +92,8 @@ def training_images(
         mask_source=mask_source,
     )
     keys = image_keys(full)
-    train = keys if hold_out_every is None else split_image_ids(keys, hold_out_every)[0]
+    rest = hold_out_test(keys, test_every)[0]
+    train = rest if hold_out_every is None else split_image_ids(rest, hold_out_every)[0]
     excluded = parse_image_ids(exclude_image_ids, "exclude_image_ids") or []
     drop_pairs = {tuple(e) for e in excluded if isinstance(e, tuple)}
     drop_ids = {e for e in excluded if not isinstance(e, tuple)}
@@ -132,6 +136,7 @@ def fusion_source(
     fill: str,
     progress: bool,
     exclude_image_ids: Iterable | None = None,
+    test_every: int | None = None,
 ) -> FusionSource:
     """``num_samples`` cut-and-paste fusions of object ``obj_id`` from the training images
     (:func:`training_images`; the other keywords: :class:`hvnet.data.synth.fusion.FusionSource`).
@@ -150,6 +155,7 @@ def fusion_source(
         min_visib_fract=min_visib_fract,
         mask_source=mask_source,
         exclude_image_ids=exclude_image_ids,
+        test_every=test_every,
     )
     frames = BopFrames(reader, cache_images=_images_that_fit(reader))
     frames.precompute(progress)
@@ -319,11 +325,12 @@ def render_source(
     workers: int,
     progress: bool,
     exclude_image_ids: Iterable | None = None,
+    test_every: int | None = None,
 ) -> BopReader:
     """``num_images`` renders of object ``obj_id`` on the training frames (module docstring), cached.
 
     root, split, obj_id, scenes, image_ids, split_file, min_visib_fract, mask_source,
-    hold_out_every, exclude_image_ids: the primary source and its hold-out
+    hold_out_every, exclude_image_ids, test_every: the primary source and its hold-outs
     (:func:`training_images`).  cache_dir: where they go (``manifest.json``, ``backgrounds/``,
     ``poses.json``, ``dataset/``: a BOP dataset of ``hvnet synth``); it must be new, empty or an
     earlier cache.  lighting: ``hvnet synth`` presets, an equal share of the images each.
@@ -349,6 +356,7 @@ def render_source(
         min_visib_fract=min_visib_fract,
         mask_source=mask_source,
         exclude_image_ids=exclude_image_ids,
+        test_every=test_every,
     )
     if cache_dir is None or str(cache_dir) == "":
         raise ValueError("cache_dir: required (the folder the renders are cached in, e.g. ${out_dir}/renders)")
