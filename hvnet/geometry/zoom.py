@@ -75,6 +75,8 @@ __all__ = [
     "ROLL_PASSES",
     "ROLL_SETTLED_DEG",
     "check_roll_passes",
+    "RECENTRE_PASSES",
+    "check_recentre_passes",
     "roll_settled",
     "settle_roll",
 ]
@@ -105,6 +107,10 @@ ROLL_PASSES = 4
 #: A turned pass whose own pose asks for a turn within this many degrees of its crop's settles the
 #: roll (no further pass): well inside the training crops' roll jitter (``data.zoom.roll_jitter_deg``).
 ROLL_SETTLED_DEG = 2.0
+#: The recentre passes after pass 2 (and after roll normalisation's turned passes): pass 2 again on the crop
+#: of the box the last pose projects (:func:`projected_box` of the tracking points, as the tracker's next
+#: box); 0: none, the first crop's result stands.
+RECENTRE_PASSES = 0
 #: ``roll_axis`` has no usable roll when it lies within this sine of the optical axis (≈ 3°).
 _ROLL_MIN_SINE = 0.05
 
@@ -353,6 +359,11 @@ def derotation_deg(R_m2c, axis) -> float | None:
 def check_roll_passes(n, name: str = "roll_passes") -> int:
     """A number of turned passes, an int >= 1; else ValueError naming ``name``."""
     return check_int(n, name, 1)
+
+
+def check_recentre_passes(n, name: str = "recentre_passes") -> int:
+    """A number of recentre passes, an int >= 0 (0: none); else ValueError naming ``name``."""
+    return check_int(n, name, 0)
 
 
 def roll_settled(theta_deg: float, turn_deg: float, tol_deg: float = ROLL_SETTLED_DEG) -> bool:

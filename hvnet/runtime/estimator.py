@@ -73,7 +73,17 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
    :meth:`configure`); a turned pass without a pose keeps the result before it (timings: every
    pass summed, ``extra["roll_deg"]`` the turn of the crop whose result it is, ``extra["roll_passes"]``
    how many passes ran).  ``estimate(..., rotation=R)`` (and tracking, with the previous pose)
-   turns the first crop with ``R``; a good ``R`` settles at once (one pass).
+   turns the first crop with ``R``; a good ``R`` settles at once (one pass);
+4. recentring (``recentre_passes`` ≥ 1, :meth:`configure`; 0, the default, runs none): when the result so
+   far has a pose, pass 2 again on the crop of the box that pose projects — the tracking points' box
+   (:func:`~hvnet.runtime.tracking.track_points`, :func:`hvnet.geometry.zoom.projected_box`) clipped to the
+   frame, the box :meth:`track` would crop in the next frame — turned by the settled roll; a tighter,
+   centred crop.  Its result replaces the one before when it gives a pose, else the one before stays and
+   recentring stops (as it does when the box is None: a point behind the camera, or wholly outside the
+   frame); at most ``recentre_passes`` passes (timings: every pass summed; ``extra["recentre_passes"]``
+   how many ran, ``extra["recentre_boxes"]`` the box each cropped, ``extra["recentre_kept"]`` how many of
+   them the result went through, 0: the first crop's).  ``PoseResult.box`` stays the first crop's box
+   (where ``box_source`` says it came from).
 
 The crop is always S×S and the localiser's input fixed, so the network's memory does not grow
 with the frame (no shrinking; the memory limit is checked once, on S² + h·w pixels).
@@ -97,7 +107,16 @@ from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
 from hvnet.geometry import matrix_to_quaternion, project
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
-from hvnet.geometry.zoom import ROLL_PASSES, check_box, check_roll_passes, derotation_deg, settle_roll
+from hvnet.geometry.zoom import (
+    RECENTRE_PASSES,
+    ROLL_PASSES,
+    check_box,
+    check_recentre_passes,
+    check_roll_passes,
+    derotation_deg,
+    projected_box,
+    settle_roll,
+)
 from hvnet.pose.contract import VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
@@ -124,8 +143,9 @@ from hvnet.runtime.tracking import (
     TRACK_MIN_IOU,
     TRANSLATION_NOISE,
     Tracker,
+    track_points,
 )
-from hvnet.runtime.zoom import crop_frame, crop_to_frame, localizer_input
+from hvnet.runtime.zoom import clip_box, crop_frame, crop_to_frame, localizer_input
 
 __all__ = [
     "PoseEstimator",
@@ -164,6 +184,14 @@ SHRINK_ABOVE = 1.25
 UNITS = {"mm": 1.0, "m": 1e-3}
 
 
+def _merge_passes(old: dict, new: dict, use_new: bool) -> dict:
+    """An item's pass-2 result after one more pass (turned or recentred): the new one when ``use_new`` (it
+    gave a pose), else the old; the kept one carries both passes' times."""
+    keep, other = (new, old) if use_new else (old, new)
+    keep["timings"] = {k: v + other["timings"].get(k, 0.0) for k, v in keep["timings"].items()}
+    return keep
+
+
 def _centred_side(c: float) -> int:
     """The image side whose centre is the principal point coordinate ``c``: ``(n − 1) / 2`` (pixel
     centres) when ``c`` is a half-integer, else ``n / 2``."""
@@ -181,7 +209,8 @@ class PoseResult:
     counts the network's (object pixels at its input's resolution).  status: one of
     :data:`STATUSES`; message: why, when not ok.  timings: ms.  extra: ``network_size``
     [h, w] when the frame was shrunk for the network; zoom-in: ``crop_scale`` (crop px per frame
-    px), ``localizer_score`` / ``localizer_pixels`` when pass 1 ran.
+    px), ``localizer_score`` / ``localizer_pixels`` when pass 1 ran, ``roll_deg`` / ``roll_passes`` (roll
+    normalisation), ``recentre_passes`` / ``recentre_boxes`` / ``recentre_kept`` (recentring on).
     box: zoom-in models: the (4,) frame box ``(x0, y0, x1, y1)`` the crop was made of (None: no
     box, or a whole-frame model); box_source: ``"localizer"`` | ``"given"`` | ``"track"`` (None
     for whole-frame models).  With no box found the keypoint arrays are empty ((0, 2), …).
@@ -328,6 +357,7 @@ class PoseEstimator:
         localizer_threshold: float | None = None,
         localizer_min_pixels: int | None = None,
         roll_passes: int = ROLL_PASSES,
+        recentre_passes: int = RECENTRE_PASSES,
         track_min_iou: float = TRACK_MIN_IOU,
         track_relocalize_every: int = RELOCALIZE_EVERY,
         track_filter: bool = True,
@@ -358,6 +388,8 @@ class PoseEstimator:
             :func:`hvnet.pose.localize.localize_frame`).
         roll_passes: roll-normalised zoom-in models: at most this many turned passes after the
             first (module docstring; 1: one turned pass).
+        recentre_passes: zoom-in models: at most this many recentre passes after pass 2 (module docstring,
+            step 4; 0: none).
         track_min_iou, track_relocalize_every: :meth:`track`'s doubt and interval
             (:class:`~hvnet.runtime.tracking.Tracker`: a tracked pose whose box overlaps its crop's by less
             than this IoU is estimated again from the localiser's box; the localiser runs after this many
@@ -405,6 +437,7 @@ class PoseEstimator:
         )
         self.mask_threshold = mask_threshold(self.voting)
         self.roll_passes = check_roll_passes(roll_passes, "roll_passes")
+        self.recentre_passes = check_recentre_passes(recentre_passes, "recentre_passes")
         self.track_min_iou, self.track_relocalize_every = track_min_iou, track_relocalize_every
         self.track_filter = track_filter
         self.track_rotation_noise_deg, self.track_translation_noise = track_rotation_noise_deg, track_translation_noise
@@ -413,6 +446,7 @@ class PoseEstimator:
     def _configure_zoom(self, threshold, min_pixels) -> None:
         """A zoom-in model's pass-1 settings and its (fixed) network memory; the tracker."""
         self.tracker = Tracker(self)
+        self._track_points = track_points(self.info)
         loc = self.info.localizer
         if loc is None:
             return
@@ -837,15 +871,11 @@ class PoseEstimator:
                     passes[b] += 1
                 return self._pass2_many([imgs[b] for b in todo], [Ks[b] for b in todo], [boxes[b] for b in todo], turns)
 
-            def merge(old, new, use_new):  # the kept pass carries every pass's times
-                keep, other = (new, old) if use_new else (old, new)
-                keep["timings"] = {k: v + other["timings"].get(k, 0.0) for k, v in keep["timings"].items()}
-                return keep
-
             def pose_of(_, res):
                 return res["est"].R if res["est"].success else None
 
-            firsts, thetas = settle_roll(firsts, thetas, run, pose_of, self.roll_deg, merge, self.roll_passes)
+            firsts, thetas = settle_roll(firsts, thetas, run, pose_of, self.roll_deg, _merge_passes, self.roll_passes)
+        recentred = self._recentre(imgs, Ks, firsts, thetas) if self.recentre_passes > 0 else None
         t_end = time.perf_counter()
         share_ms = 1e3 * (t_end - t1) / len(imgs)
         out = []
@@ -857,6 +887,8 @@ class PoseEstimator:
             if rolls:
                 more["roll_deg"] = float(thetas[b])
                 more["roll_passes"] = passes[b]
+            if recentred is not None:
+                more |= recentred[b]
             box = np.asarray(boxes[b], dtype=np.float64).copy()
             out.append(
                 self._result(
@@ -864,6 +896,46 @@ class PoseEstimator:
                 )
             )
         return out
+
+    def recentre_box(self, R_m2c, t_m2c, K, frame_size) -> np.ndarray | None:
+        """The box a recentre pass crops for a pose (module docstring, step 4): the tracking points'
+        projected box in a frame of ``frame_size`` (H, W) seen with ``K`` (a distorted
+        :class:`~hvnet.geometry.camera_model.Camera`: the distorted points' box), clipped to the frame;
+        None when a point is behind the camera or the box lies wholly outside the frame."""
+        points = self._track_points
+        box = projected_box(points, K.K if isinstance(K, Camera) else K, R_m2c, t_m2c)
+        if box is not None and isinstance(K, Camera):
+            uv = K.project(points, R_m2c, t_m2c)
+            box = np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+            box = box if np.all(np.isfinite(box)) else None
+        return None if box is None else clip_box(box, frame_size)
+
+    def _recentre(self, imgs, Ks, results: list, thetas) -> list[dict]:
+        """The recentre passes of a batch (module docstring, step 4): ``results`` replaced in place by each
+        item's kept pass; returns each item's ``extra`` entries."""
+        info = [{"recentre_passes": 0, "recentre_boxes": [], "recentre_kept": 0} for _ in results]
+        active = list(range(len(results)))
+        for _ in range(self.recentre_passes):
+            todo, crops = [], []
+            for b in active:
+                est = results[b]["est"]
+                box = self.recentre_box(est.R, est.t, Ks[b], imgs[b].shape[:2]) if est.success else None
+                if box is not None:
+                    todo.append(b)
+                    crops.append(box)
+            if not todo:
+                break
+            got = self._pass2_many([imgs[b] for b in todo], [Ks[b] for b in todo], crops, [thetas[b] for b in todo])
+            active = []
+            for b, box, new in zip(todo, crops, got, strict=True):
+                ok = new["est"].success
+                info[b]["recentre_passes"] += 1
+                info[b]["recentre_boxes"].append([float(v) for v in box])
+                results[b] = _merge_passes(results[b], new, ok)
+                if ok:
+                    info[b]["recentre_kept"] = info[b]["recentre_passes"]
+                    active.append(b)
+        return info
 
     def _solve(self, keypoints, K, p: dict, covariance, mask_px):
         """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);

@@ -464,3 +464,153 @@ def test_tracking_relocalises_a_pose_that_disagrees_with_its_box_and_at_an_inter
         PoseEstimator(models["hvnet"], threads=1, track_relocalize_every=-1)
     with pytest.raises(ValueError, match="min_iou"):
         PoseEstimator(models["hvnet"], threads=1, track_min_iou=1.5)
+
+
+# ----------------------------------------------------------------------------- recentring
+
+
+class Recentred(GroundTruth):
+    """:class:`GroundTruth` whose network call takes ``NET_MS`` per crop (so the passes' times can be counted)
+    and, from network call ``fail_from`` on (1: the first call), finds no valid keypoint."""
+
+    NET_MS = 5.0
+
+    def __init__(self, path, R, t, K, **settings):
+        super().__init__(path, R, t, K, **settings)
+        self.calls, self.fail_from = 0, None
+
+    def predict_batch(self, images):
+        out = super().predict_batch(images)
+        self.calls += 1
+        for r in out:
+            r["timings"] = dict(r["timings"], network=self.NET_MS)
+            if self.fail_from is not None and self.calls >= self.fail_from:
+                r["valid"] = np.zeros_like(r["valid"])
+        return out
+
+
+def _frame_box(points, K, R, t, size) -> np.ndarray:
+    """The box of ``points`` projected with (K, R, t), clipped to a frame of ``size`` (H, W): by hand."""
+    uv = project(points, K, R, t)
+    H, W = size
+    box = np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+    return np.clip(box, 0.0, [W - 1.0, H - 1.0, W - 1.0, H - 1.0])
+
+
+def test_recentre_passes_zero_is_the_pipeline_without_them(models):
+    """recentre_passes=0 (the default) runs one crop and adds nothing to the result: the same result, field
+    for field, as the estimator configured without the setting; the real dot graph with one recentre pass
+    still finds the pose, and says so."""
+    frame = zoom_frame()
+    base = PoseEstimator(models["hvnet"], threads=1)
+    zero = PoseEstimator(models["hvnet"], threads=1, recentre_passes=0)
+    assert base.recentre_passes == 0
+    for box in (None, [100.0, 60.0, 170.0, 130.0]):
+        a, b = base.estimate(frame, box=box), zero.estimate(frame, box=box)
+        da, db = a.to_dict(), b.to_dict()
+        da.pop("timings_ms"), db.pop("timings_ms")
+        assert da == db and not any(k.startswith("recentre") for k in b.extra)
+        assert set(a.timings) == set(b.timings)
+    counted = Recentred(models["hvnet"], R1, T1, K_FRAME)
+    counted.estimate(frame, K_FRAME)
+    assert len(counted.affines) == 1 and counted.calls == 1
+    one = PoseEstimator(models["hvnet"], threads=1, recentre_passes=1).estimate(frame)
+    assert one.status == "ok" and one.extra["recentre_passes"] == 1 and one.extra["recentre_kept"] == 1
+    assert rotation_error_deg(one.R, R1) < 2.0 and np.linalg.norm(one.t - T1) < 0.01 * T1[2]
+
+
+def test_a_recentre_pass_crops_the_box_the_first_pose_projects(models):
+    """recentre_passes=1: the second crop is exactly the zoom-in crop of the first pose's projected tracking
+    points' box (clipped to the frame), the result is that pass's (its crop scale), the network times of both
+    passes are summed, ``extra`` lists the box; PoseResult.box stays the first crop's box."""
+    R, t = euler_to_matrix([25.0, -15.0, 40.0]), np.array([-40.0, 25.0, 1100.0])
+    frame = zoom_frame(R, t)
+    first = Recentred(models["hvnet"], R, t, K_FRAME)
+    est = Recentred(models["hvnet"], R, t, K_FRAME, recentre_passes=1)
+    for box, source in ((None, "localizer"), ([60.0, 40.0, 200.0, 150.0], "given")):
+        r0 = first.estimate(frame, K_FRAME, box=box)
+        est.affines.clear()
+        r = est.estimate(frame, K_FRAME, box=box)
+        assert r0.status == r.status == "ok" and r.box_source == source
+        np.testing.assert_array_equal(r.box, r0.box)  # the first crop's box, where box_source says
+        np.testing.assert_array_equal(est.affines[0], first.affines[-1])  # the same first pass
+        want = _frame_box(KEYPOINTS_3D, K_FRAME, r0.R, r0.t, FRAME)
+        np.testing.assert_allclose(want, np.clip(projected_box(KEYPOINTS_3D, K_FRAME, r0.R, r0.t), 0, None))
+        assert len(est.affines) == 2
+        np.testing.assert_allclose(est.affines[1], zoom_affine(want, CROP, PADDING), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(r.extra["recentre_boxes"], [want], atol=1e-9)
+        assert r.extra["recentre_passes"] == 1 and r.extra["recentre_kept"] == 1
+        assert r.extra["crop_scale"] == pytest.approx(est.affines[1][0, 0])
+        assert r.timings["network"] == pytest.approx(2 * Recentred.NET_MS)
+        assert r0.timings["network"] == pytest.approx(Recentred.NET_MS)
+        np.testing.assert_allclose(r.R, R, atol=1e-7)
+        np.testing.assert_allclose(r.t, t, atol=1e-4)
+    # a given box far too large: the recentred crop is the object's own box (tighter, centred)
+    r = est.estimate(frame, K_FRAME, box=[0.0, 0.0, 255.0, 191.0])
+    assert est.affines[-1][0, 0] > 1.5 * est.affines[-2][0, 0]
+
+
+def test_a_recentre_pass_without_a_pose_keeps_the_first_result(models):
+    """The recentred crop gives no pose: the first pass's result stands (its pose, keypoints and crop scale),
+    with both passes' times; recentring stops there (recentre_passes=3 runs one pass).  A first pass without a
+    pose runs no recentre pass."""
+    frame = zoom_frame()
+    est = Recentred(models["hvnet"], R1, T1, K_FRAME, recentre_passes=3)
+    r_all = est.estimate(frame, K_FRAME)
+    assert r_all.extra["recentre_passes"] == 3 and r_all.extra["recentre_kept"] == 3
+    assert r_all.timings["network"] == pytest.approx(4 * Recentred.NET_MS)
+    plain = Recentred(models["hvnet"], R1, T1, K_FRAME).estimate(frame, K_FRAME)
+    est.fail_from, est.calls = 2, 0
+    est.affines.clear()
+    r = est.estimate(frame, K_FRAME)
+    assert r.status == "ok" and est.calls == 2
+    assert r.extra["recentre_passes"] == 1 and r.extra["recentre_kept"] == 0 and len(r.extra["recentre_boxes"]) == 1
+    np.testing.assert_array_equal(r.R, plain.R)
+    np.testing.assert_array_equal(r.keypoints, plain.keypoints)
+    assert r.extra["crop_scale"] == pytest.approx(est.affines[0][0, 0])
+    assert r.timings["network"] == pytest.approx(2 * Recentred.NET_MS)
+    est.fail_from, est.calls = 1, 0
+    r = est.estimate(frame, K_FRAME)
+    assert r.status == "too_few_keypoints" and est.calls == 1
+    assert r.extra["recentre_passes"] == 0 and r.extra["recentre_boxes"] == []
+
+
+def test_recentring_after_roll_normalisation_reuses_the_settled_turn(tmp_path):
+    """A roll-normalised file: the recentre pass comes after the turned passes, its crop turned by the settled
+    roll (the rolled zoom map of the recentred box)."""
+    axis = [1.0, 0.0, 0.0]
+    path = write_zoom_dot_model(tmp_path / "roll.onnx", zoom={"size": CROP, "padding": PADDING, "roll_axis": axis})
+    R, t = euler_to_matrix([20.0, -10.0, 130.0]), np.array([-30.0, 20.0, 1000.0])
+    frame = zoom_frame(R, t)
+    want = derotation_deg(R, axis)
+    before = GroundTruth(path, R, t, K_FRAME)
+    r0 = before.estimate(frame, K_FRAME)
+    est = GroundTruth(path, R, t, K_FRAME, recentre_passes=1)
+    r = est.estimate(frame, K_FRAME)
+    assert est.thetas == [0.0, pytest.approx(want, abs=1e-6), pytest.approx(want, abs=1e-6)]
+    assert r.extra["roll_passes"] == 2 and r.extra["recentre_passes"] == 1 and r.extra["recentre_kept"] == 1
+    box = _frame_box(KEYPOINTS_3D, K_FRAME, r0.R, r0.t, FRAME)
+    np.testing.assert_allclose(est.affines[2], zoom_affine(box, CROP, PADDING, K_FRAME, est.thetas[1]), atol=1e-9)
+    assert r.extra["roll_deg"] == pytest.approx(want, abs=1e-6)
+    np.testing.assert_allclose(r.R, R, atol=1e-7)
+
+
+def test_tracking_with_recentring_keeps_the_filter(models):
+    """track(): a tracked frame's box is the previous pose's, then the recentre pass runs on it as on any
+    box; the pose filter still fuses the frames' poses and the next box is projected from the filtered pose."""
+    est = Recentred(models["hvnet"], R1, T1, K_FRAME, recentre_passes=1)
+    frame = zoom_frame()
+    first, second = est.track(frame, K_FRAME), est.track(frame, K_FRAME)
+    assert first.box_source == "localizer" and second.tracked
+    for r in (first, second):
+        assert r.status == "ok" and r.extra["recentre_passes"] == 1 and r.extra["recentre_kept"] == 1
+    assert first.extra["filter"] == {"fused": False, "d2": None} and second.extra["filter"]["fused"]
+    np.testing.assert_allclose(second.box, projected_box(KEYPOINTS_3D, K_FRAME, first.R, first.t), atol=1e-9)
+    np.testing.assert_allclose(second.R, R1, atol=1e-6)
+    assert len(est.affines) == 4  # two crops per frame
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "1", None])
+def test_bad_recentre_passes_are_refused_by_name(models, bad):
+    with pytest.raises(ValueError, match="recentre_passes"):
+        PoseEstimator(models["hvnet"], threads=1, recentre_passes=bad)
