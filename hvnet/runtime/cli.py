@@ -73,7 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
-from hvnet.geometry.zoom import ROLL_PASSES
+from hvnet.geometry.zoom import RECENTRE_PASSES, ROLL_PASSES
 from hvnet.runtime.session import execution_providers, parse_providers
 from hvnet.runtime.tracking import RELOCALIZE_EVERY
 
@@ -299,6 +299,13 @@ def _parser() -> argparse.ArgumentParser:
         help=f"a roll-normalised zoom-in model: at most this many turned passes (default {ROLL_PASSES}; 1: one)",
     )
     ap.add_argument(
+        "--recentre-passes",
+        type=int,
+        default=RECENTRE_PASSES,
+        help="a zoom-in model: pass 2 again on the crop of the box its pose projects, at most this many times "
+        f"(default {RECENTRE_PASSES}: none)",
+    )
+    ap.add_argument(
         "--relocalize-every",
         type=int,
         default=RELOCALIZE_EVERY,
@@ -366,6 +373,7 @@ def _open_estimator(args):
         refine=True if args.refine else None,
         ransac=True if args.ransac else None,
         roll_passes=args.roll_passes,
+        recentre_passes=args.recentre_passes,
         track_relocalize_every=args.relocalize_every,
         track_filter=not args.no_track_filter,
         undistort=args.undistort,

@@ -180,3 +180,18 @@ def test_roll_passes_reaches_a_roll_normalised_file_and_is_checked(files, capsys
     assert max(passes[1]) == 2  # the rotation-blind dot graph: its plain crop asks for a turn
     code, out, err = run(capsys, "--model", model, "--images", files["frames"], "--roll-passes", 0)
     assert code == EXIT_USAGE and out == "" and "roll_passes" in err
+
+
+def test_recentre_passes_reaches_the_estimator_and_is_checked(files, capsys):
+    """--recentre-passes N runs the recentre passes (each ok line's extra says how many and their boxes); the
+    default runs none (no such entry); -1 is a usage error naming the setting, nothing on stdout."""
+    code, out, err = run(capsys, "--model", files["model"], "--images", files["frames"], "--recentre-passes", 1)
+    assert code == EXIT_OK, err
+    ok = [d for d in lines_of(out) if d["status"] == "ok"]
+    assert len(ok) == 4
+    assert all(d["extra"]["recentre_passes"] == 1 and len(d["extra"]["recentre_boxes"]) == 1 for d in ok)
+    code, out, err = run(capsys, "--model", files["model"], "--images", files["frames"])
+    assert code == EXIT_OK and not any("recentre_passes" in d.get("extra", {}) for d in lines_of(out))
+    code, out, err = run(capsys, "--model", files["model"], "--images", files["frames"], "--recentre-passes", -1)
+    assert code == EXIT_USAGE and out == ""
+    assert "recentre_passes: must be >= 0, got -1" in err and len(err.strip().splitlines()) == 1
