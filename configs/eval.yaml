@@ -43,6 +43,9 @@ roll_pass: true            # a roll-normalised checkpoint (zoom.roll_axis): true
                            #   an exported file runs what its metadata says)
 roll_passes: 4             # at most this many turned passes: each turned pass's pose turns the next crop until the turn
                            #   settles within 2° (hvnet.geometry.zoom.settle_roll; 1 = one turned pass); exports too
+recentre_passes: 0         # zoom-in only: pass 2 again, at most this many times, on the crop of the box the pose projects
+                           #   (the tracker's next box; after the turned passes, with their turn); kept when it gives a
+                           #   pose; 0 = none; exports too (metrics.json and eval_info.json say it)
 batch_size: 1
 device: auto               # auto | cpu | cuda
 threads: null              # torch intra-op threads (null: torch's default)

@@ -39,7 +39,7 @@ from hvnet.eval.loop import evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
-from hvnet.geometry.zoom import ROLL_PASSES, check_roll_passes
+from hvnet.geometry.zoom import RECENTRE_PASSES, ROLL_PASSES, check_recentre_passes, check_roll_passes
 from hvnet.models import HVNet
 from hvnet.pose import ObjectInfo
 
@@ -249,6 +249,7 @@ def run_eval(cfg) -> dict:
         ckpt, data = _smoke_run(c, out_dir)
         oracle = True
     roll_passes = check_roll_passes(c.get("roll_passes", ROLL_PASSES), "roll_passes")
+    recentre_passes = check_recentre_passes(c.get("recentre_passes", RECENTRE_PASSES), "recentre_passes")
     pnp = [c["pnp"]] if isinstance(c["pnp"], str) else list(c["pnp"])
     methods = load_eval_models(
         ckpt,
@@ -297,6 +298,7 @@ def run_eval(cfg) -> dict:
         track=bool(c["track"]),
         track_min_iou=float(c["track_min_iou"]),
         track_relocalize_every=int(c["track_relocalize_every"]),
+        recentre_passes=recentre_passes,
     )
     result.info.update(
         ckpt=None if ckpt is None else str(ckpt),

@@ -26,7 +26,9 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   visible mask's box is given, the oracle-localisation ablation.  PnP and every error use the
   frame's K and pixels.  No box → the method's record is ``no_object`` (a miss in the recalls).
   The oracle needs no box.  Roll normalisation (the zoom's ``roll_axis``) is the pipeline's
-  turned passes, at most ``roll_passes``;
+  turned passes, at most ``roll_passes``; ``recentre_passes`` ≥ 1: the pipeline's recentre passes (pass 2
+  again on the crop of the box its pose projects, :meth:`hvnet.runtime.PoseEstimator.configure`), for every
+  zoom-in method, exports included (the box scored for the localiser stays the first crop's);
 * ``track=True`` adds a tracking pass (:attr:`EvalResult.tracking`): the frames in order, each
   method's :class:`hvnet.runtime.Tracker` per scene and object — the box of its own previous
   estimate (the first variant's pose) while that was ``ok``, else the frame's box as above;
@@ -105,7 +107,7 @@ from hvnet.eval.summary import summarize
 from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
 from hvnet.geometry.camera_model import Camera
-from hvnet.geometry.zoom import Zoom
+from hvnet.geometry.zoom import RECENTRE_PASSES, Zoom, check_recentre_passes
 from hvnet.pose import (
     MIN_MASK_PIXELS,
     PNP_VARIANTS,
@@ -211,9 +213,10 @@ class _Plan:
     localizer: torch.nn.Module | None  # pass 1 of the torch methods (crop="localizer")
     track: bool
     crops: bool = False  # input_size: GT-centred crops, whose K's principal point may lie outside them
+    recentre_passes: int = RECENTRE_PASSES  # the zoom-in pipeline's recentre passes
 
 
-def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
+def _check_plan(models, crop, zoom, localizer, input_size, track, recentre_passes=RECENTRE_PASSES) -> _Plan:
     """The run's crop plan, or ValueError naming the argument that makes it impossible.
 
     Zoom-in torch methods (``zoom`` set) and zoom-in exports (input kind ``"frame"``) may be
@@ -248,7 +251,8 @@ def _check_plan(models, crop, zoom, localizer, input_size, track) -> _Plan:
     if track and mode == CROP_NONE:
         raise ValueError("track: tracking moves a zoom-in model's box; these methods see whole frames (crop=none)")
     loc = localizer if mode == CROP_LOCALIZER and croppers else None
-    return _Plan(mode, zoom, roll_passes, loc, bool(track), crops=input_size is not None)
+    recentre = check_recentre_passes(recentre_passes, "recentre_passes")
+    return _Plan(mode, zoom, roll_passes, loc, bool(track), crops=input_size is not None, recentre_passes=recentre)
 
 
 # ----------------------------------------------------------------------------- network
@@ -330,7 +334,7 @@ class _Run:
         self.pipes: dict[tuple[str, int], object] = {}
         self.trackers: dict[tuple, Tracker] = {}
         self.tracker_settings: dict = dict(tracker_settings)  # Tracker's min_iou / relocalize_every
-        self.restore: list[tuple] = []  # (estimator, check_principal_point) of the exports this run changed
+        self.restore: list[tuple] = []  # (estimator, attribute, value) of the exports' settings this run changed
         # the localiser's view of every frame (crop="localizer"): the first torch method's pass 1
         self.pass1: list[FrameView] = []
         self.pass1_method = next((n for n, m in self.nets.items() if not _is_export(m)), None)
@@ -359,15 +363,19 @@ class _Run:
         or the onboard pipeline on the torch model (:func:`hvnet.eval.torch_backend.torch_pipeline`: the run's
         zoom and localiser, the first PnP variant steering roll settling and tracking).  With ``input_size``
         crops the pipeline takes each crop's K as it is (``check_principal_point`` off: a GT-centred crop keeps
-        the frame's principal point, which may lie outside the crop)."""
+        the frame's principal point, which may lie outside the crop).  An export's own estimator takes the run's
+        ``recentre_passes`` for the run (restored after it)."""
         key = (name, obj_id)
         if key not in self.pipes:
             m = self.nets[name]
             if _is_export(m):
                 self.pipes[key] = m.estimator
-                if self.plan.crops:  # for this run only: evaluate_models restores it
-                    self.restore.append((m.estimator, m.estimator.check_principal_point))
-                    m.estimator.check_principal_point = False
+                run_settings = {"check_principal_point": False} if self.plan.crops else {}
+                if self.plan.mode != CROP_NONE and hasattr(m.estimator, "recentre_passes"):  # a PoseEstimator's
+                    run_settings["recentre_passes"] = self.plan.recentre_passes
+                for attr, value in run_settings.items():  # for this run only: evaluate_models restores them
+                    self.restore.append((m.estimator, attr, getattr(m.estimator, attr)))
+                    setattr(m.estimator, attr, value)
             else:
                 z = self.plan.zoom
                 self.pipes[key] = torch_pipeline(
@@ -381,6 +389,7 @@ class _Run:
                     pnp=self.variants[0],
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,
+                    recentre_passes=self.plan.recentre_passes,
                     check_principal_point=not self.plan.crops,
                 )
         return self.pipes[key]
@@ -722,6 +731,7 @@ def evaluate_models(
     track: bool = False,
     track_min_iou: float = TRACK_MIN_IOU,
     track_relocalize_every: int = RELOCALIZE_EVERY,
+    recentre_passes: int = RECENTRE_PASSES,
 ) -> EvalResult:
     """Evaluate every model of ``models`` on ``source`` with every PnP variant (module docstring).
 
@@ -748,6 +758,8 @@ def evaluate_models(
         samples in order, each method's box from its previous estimate while that was ``ok``.
     track_min_iou, track_relocalize_every: the tracker's doubt and interval (:class:`hvnet.runtime.Tracker`,
         the runtime's ``PoseEstimator(track_min_iou=, track_relocalize_every=)``), for every method.
+    recentre_passes: zoom-in runs: the pipeline's recentre passes (module docstring; 0: none), for every
+        method; eval_info.json and each method's metrics.json entry say it.
     """
     objs = _check_objects(objects)
     variants = _check_pnp(pnp)
@@ -755,7 +767,7 @@ def evaluate_models(
     if int(batch_size) < 1:
         raise ValueError(f"batch_size: must be ≥ 1, got {batch_size}")
     input_size = _check_input_size(input_size)
-    plan = _check_plan(models, crop, zoom, localizer, input_size, track)
+    plan = _check_plan(models, crop, zoom, localizer, input_size, track, recentre_passes)
     device = torch.device(device)
     idx = _check_indices(indices, len(source))
     tracker_settings = {
@@ -775,8 +787,8 @@ def evaluate_models(
         run.bar.close()
         for n, m in modules.items():
             m.train(modes[n])
-        for est, check in run.restore:
-            est.check_principal_point = check
+        for est, attr, value in reversed(run.restore):
+            setattr(est, attr, value)
     return _result(run, source, idx, input_size, int(batch_size))
 
 
@@ -818,6 +830,7 @@ def _result(run: _Run, source, idx: list[int], input_size, batch_size: int) -> E
             "crop_label": CROP_LABELS[plan.mode],
             "zoom": zoom_report(plan.zoom, plan.roll_passes),
             "track": plan.track,
+            "recentre_passes": plan.recentre_passes,
         }
         if plan.localizer is not None and run.pass1_method is not None:
             size = [int(v) for v in plan.localizer.input_size]

@@ -228,6 +228,8 @@ def _method_entry(result: EvalResult, m: str, conventions: dict) -> dict:
     if _crop_mode(result) != CROP_NONE:
         top["crop"] = _crop_mode(result)
         top["crop_label"] = CROP_LABELS.get(top["crop"], top["crop"])
+        if "recentre_passes" in result.info:
+            top["recentre_passes"] = result.info["recentre_passes"]
     if result.tracking is not None:
         top["tracking"] = _tracking_entry(result, m)
     top.update(conventions)

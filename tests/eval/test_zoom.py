@@ -752,3 +752,72 @@ def test_hvnet_eval_of_a_roll_normalised_checkpoint_and_its_one_pass_ablation(se
         run_eval(cfg)
         infos[flag] = json.loads((out / "eval_info.json").read_text())
     assert infos["true"]["zoom"] == dict(zoom, roll_passes=3) and infos["false"]["zoom"] == ZOOM
+
+
+def test_recentre_passes_reach_a_zoom_export_for_the_run_only(reader):
+    """evaluate_models(recentre_passes=N): an export's estimator runs with N during the run and gets its own
+    setting back after it; eval_info and each method's metrics.json entry say N; a bad N is refused by name."""
+    from hvnet.eval.report import metrics_json
+
+    fake = FakeZoomRuntime(reader)
+    fake.recentre_passes = 0
+    seen = []
+    own = fake.estimate
+
+    def estimate(*args, **kw):
+        seen.append(fake.recentre_passes)
+        return own(*args, **kw)
+
+    fake.estimate = estimate
+    method = OnnxPoseModel.from_estimator(fake)
+    kw = {"objects": _objects(reader), "pnp": "epnp", "progress": False}
+    res = evaluate_models({"onnx_zoom": method}, reader, recentre_passes=2, **kw)
+    assert seen and set(seen) == {2} and fake.recentre_passes == 0
+    assert res.info["recentre_passes"] == 2 and metrics_json(res)["onnx_zoom"]["recentre_passes"] == 2
+    seen.clear()
+    res = evaluate_models({"onnx_zoom": method}, reader, **kw)
+    assert set(seen) == {0} and res.info["recentre_passes"] == 0
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="recentre_passes"):
+            evaluate_models({"onnx_zoom": method}, reader, recentre_passes=bad, **kw)
+
+
+@pytest.mark.slow
+def test_hvnet_eval_recentre_passes_on_a_tiny_zoom_checkpoint(sequence_root, reader, tmp_path, monkeypatch):
+    """`hvnet eval ckpt=ZOOM.pt recentre_passes=1`: every method's pipeline runs with it, the run records it in
+    metrics.json and eval_info.json (0 by default); a negative one is refused by name."""
+    import hvnet.eval.loop as loop
+
+    pipes, torch_pipeline = [], loop.torch_pipeline
+
+    def spy(*args, **kw):
+        pipes.append(pipe := torch_pipeline(*args, **kw))
+        return pipe
+
+    monkeypatch.setattr(loop, "torch_pipeline", spy)
+    ckpt = _tiny_zoom_checkpoint(reader, tmp_path / "zoom.pt")
+    runs = {}
+    for extra in ([], ["recentre_passes=1"], ["recentre_passes=-1"]):
+        out = tmp_path / f"run{len(runs)}"
+        with initialize_config_module(config_module="hvnet.configs", version_base="1.3"):
+            cfg = compose(
+                config_name="eval",
+                overrides=[
+                    f"ckpt={ckpt}", f"data.root={sequence_root}", f"out_dir={out}", "progress=false",
+                    "data.max_images=2", "num_overlays=0", "pnp=[epnp]", *extra,
+                ],
+            )  # fmt: skip
+        if extra == ["recentre_passes=-1"]:
+            with pytest.raises(ValueError, match="recentre_passes"):
+                run_eval(cfg)
+            continue
+        pipes.clear()
+        run_eval(cfg)
+        metrics = json.loads((out / "metrics.json").read_text())
+        info = json.loads((out / "eval_info.json").read_text())
+        runs[tuple(extra)] = (metrics, info, list(pipes))
+    for extra, want in (((), 0), (("recentre_passes=1",), 1)):
+        metrics, info, pipes = runs[extra]
+        assert info["recentre_passes"] == want and pipes and {p.recentre_passes for p in pipes} == {want}
+        for name in ("hvnet", "pvnet"):
+            assert metrics[name]["recentre_passes"] == want and metrics[name]["num_instances"] == 2
