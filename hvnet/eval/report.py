@@ -33,9 +33,10 @@ file                                    content
 ======================================  ====================================================================
 
 A zoom-in run (:mod:`hvnet.eval.crops`) says which boxes pass 2 cropped everywhere: eval_info.json's
-``crop`` / ``crop_label`` / ``zoom`` / ``localizer`` (pass 1's box recall and time per frame), each
-method's ``"crop"`` / ``"crop_label"`` in metrics.json, the table titles of metrics.md (``crop=gt``,
-the oracle-localisation ablation, is named so wherever its numbers are), and the per-image columns
+``crop`` / ``crop_label`` / ``zoom`` / ``localizer`` (pass 1's box recall and time per frame) /
+``recentre_passes``, each method's ``"crop"`` / ``"crop_label"`` / ``"recentre_passes"`` in metrics.json, the
+table titles of metrics.md (``crop=gt``, the oracle-localisation ablation, is named so wherever its numbers
+are), and the per-image columns
 :data:`ZOOM_COLUMNS`; with ``track=True`` each method's metrics.json entry holds ``"tracking"`` (the
 tracking pass's default numbers, ``"variants"``, ``"sequence"``) and metrics.md a tracking section.
 
