@@ -1,0 +1,43 @@
+# @package _global_
+# A model from the mesh alone (2 cores): no real image is read, not for training and not for validation.
+#   hvnet train experiment=synthetic_cpu data.root=DIR data.obj_id=8 trainer.time_budget_min=45
+#   hvnet eval ckpt=outputs/train/<run>/checkpoints/best.pt data.root=../shared/data/lmo data.split=test \
+#       data.split_file=../shared/data/lmo/test_targets_bop19.json     # on real frames: bop19/hvnet_lmo-test.csv
+# DIR holds only models/ (BOP models_info.json + obj_{id:06d}.ply, mm) and a BOP camera.json (fx, fy, cx, cy,
+# width, height: the camera the model is for).  The model, crops and schedule are experiment=lmo_cpu's (the
+# zoom-in's 128-px crops, the localiser), so the two compare; only the data differs:
+#   training: data.num_images renders of the mesh (hvnet.data.synth.mesh_renders.mesh_source: hvnet synth at
+#     poses over the view range pose_mode, distances where the diameter spans image_fraction of the width),
+#     domain-randomised as SPNv2 / ZebraPose: procedural backgrounds, the lighting presets, distractor
+#     primitives and occluders, sensor noise and blur; colour / blur / noise / pasted occluders at load time;
+#   validation (best.pt): data.num_val_images renders from other seeds (data.val.split=val), never a real frame.
+# Rendered once into ${out_dir}/renders/{train,val} (a progress bar, then a log line with the count and the
+# seconds) and reused by a run in the same folder (trainer.resume=true).  The renders are made before
+# training starts: trainer.time_budget_min counts training only.
+defaults:
+  - lmo_cpu
+
+data:
+  _target_: hvnet.data.synth.mesh_renders.mesh_source
+  split: train
+  scenes: null
+  image_ids: null
+  split_file: null
+  mask_source: files
+  cache_dir: ${out_dir}/renders
+  num_images: 2000
+  num_val_images: 50
+  seed: ${seed}
+  pose_mode: uniform                    # every rotation (configs/synth.yaml poses.mode; sphere: a view hemisphere)
+  image_fraction: [0.15, 0.5]           # the object's diameter / the image width
+  lighting: [weak, normal, strong, halogen]
+  synth_overrides: ["distractors.count=[0,3]", "distractors.occluder_prob=0.4"]
+  workers: 2
+  progress: ${trainer.progress}
+  extra: []                             # nothing made from real frames
+  val:
+    split: val                          # the validation renders (another seed), a source of their own
+    max_images: 50
+  augment:
+    background_prob: 0.3                # a procedural texture behind the object's crop, beside the render's own
+    occlusion_prob: 0.3
