@@ -56,6 +56,7 @@ from hvnet.data.io.sources import (
     split_image_ids,
 )
 from hvnet.data.samples.augment import AugmentConfig, ZoomConfig
+from hvnet.data.synth.mesh_renders import mesh_source
 from hvnet.pose import ObjectInfo
 
 __all__ = [
@@ -149,11 +150,12 @@ def source_function(spec: Mapping, where: str = "data") -> Callable:
 def source_kind(spec: Mapping, where: str = "data") -> str:
     """``"linemod"`` when the spec's source reads a LINEMOD / PVNet-layout folder
     (:func:`~hvnet.data.io.sources.linemod_source`), ``"bop"`` when it reads a BOP folder
-    (:func:`~hvnet.data.io.sources.bop_source`), else ``ValueError`` naming the key."""
+    (:func:`~hvnet.data.io.sources.bop_source`; :func:`~hvnet.data.synth.mesh_renders.mesh_source` reads a BOP
+    folder's ``models/`` and ``camera.json`` only), else ``ValueError`` naming the key."""
     fn = source_function(spec, where)
     if fn is linemod_source:
         return "linemod"
-    if fn is bop_source:
+    if fn is bop_source or fn is mesh_source:
         return "bop"
     raise ValueError(f"{where}._target_: {fn.__module__}.{fn.__name__} reads no BOP or LINEMOD folder")
 
