@@ -7,6 +7,14 @@
 #
 #   bash scripts/gpu_full_scale.sh                      # driller (obj 8), ../shared/data/lmo, 10 minutes in all
 #   OBJ_ID=6 TOTAL_MIN=30 bash scripts/gpu_full_scale.sh
+#   PROTOCOL=standard LM_ROOT=/data/lm TOTAL_MIN=60 bash scripts/gpu_full_scale.sh   # train on LINEMOD, test on LM-O
+#
+# Protocols (README "Protocols"): PROTOCOL=same_scene (the default) trains on LM-O's own frames and evaluates on the
+# ones held out for validation; PROTOCOL=standard trains on a LINEMOD BOP split (LM_ROOT/LM_SPLIT, e.g. BOP's
+# lm train_pbr: physically based renders; the object ids and meshes are LM-O's; LM's real frames of scene 2 are
+# LM-O's, so LM_SPLIT=test would need data.scenes without 2) and evaluates on every LM-O
+# BOP19 target of the object (LMO_ROOT/test_targets_bop19.json; bop19/*.csv for bop_toolkit), as PVNet's and
+# the BOP challenge's LM-O figures do.
 #
 # Steps, each timed: (1) the training data (with RENDERS > 0 the renders, made into $OUT/renders by composing the
 # very config `hvnet train` gets, so the training run finds them cached); (2) `hvnet train` with trainer.time_budget_min = what is left of
@@ -15,7 +23,7 @@
 # TOTAL_MIN (10), EVAL_MIN (1.5: kept for step 3), RENDERS (0: the recipe's default, real images + fusions,
 # docs/RESULTS.md §0a-3; N > 0 adds N renders), FUSIONS (10000), EPOCHS (30; lmo_cpu's
 # sched=budget_cosine anneals to the end of the epochs or the time budget, whichever comes first), BATCH (32),
-# WORKERS (12), SEED (0).
+# WORKERS (12), SEED (0), PROTOCOL (same_scene | standard), LM_ROOT (../shared/data/lm), LM_SPLIT (train_pbr).
 # Exits 2 with a message when there is no CUDA device (it does not fall back to the CPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +39,9 @@ EPOCHS=${EPOCHS:-30}
 BATCH=${BATCH:-32}
 WORKERS=${WORKERS:-12}
 SEED=${SEED:-0}
+PROTOCOL=${PROTOCOL:-same_scene}
+LM_ROOT=${LM_ROOT:-../shared/data/lm}
+LM_SPLIT=${LM_SPLIT:-train_pbr}
 
 die() { echo "gpu_full_scale.sh: $*" >&2; exit 2; }
 
@@ -38,6 +49,14 @@ command -v nvidia-smi >/dev/null 2>&1 || die "no nvidia-smi: this script needs a
 python -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' \
   || die "torch.cuda.is_available() is False (torch $(python -c 'import torch; print(torch.__version__)')): this script needs a CUDA GPU"
 [ -d "$LMO_ROOT/test" ] || die "LMO_ROOT=$LMO_ROOT: no BOP test split there (the real LM-O files)"
+case "$PROTOCOL" in
+  same_scene) TRAIN_ROOT=$LMO_ROOT; TRAIN_SPLIT=test ;;
+  standard)
+    [ -d "$LM_ROOT/$LM_SPLIT" ] || die "PROTOCOL=standard: LM_ROOT=$LM_ROOT has no $LM_SPLIT split (BOP's lm dataset: lm_train_pbr.zip)"
+    [ -f "$LMO_ROOT/test_targets_bop19.json" ] || die "PROTOCOL=standard: no $LMO_ROOT/test_targets_bop19.json (BOP's lmo test targets)"
+    TRAIN_ROOT=$LM_ROOT; TRAIN_SPLIT=$LM_SPLIT ;;
+  *) die "PROTOCOL=$PROTOCOL: expected same_scene or standard" ;;
+esac
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 T_START=$(date +%s)
@@ -49,7 +68,7 @@ NCPU=$(nproc)
 # The full-scale overrides of experiment=lmo_cpu (one list: the renders step and `hvnet train` get the same).
 OVERRIDES=(
   experiment=lmo_cpu
-  "data.root='$LMO_ROOT'" data.split=test "data.obj_id=$OBJ_ID" "seed=$SEED"
+  "data.root='$TRAIN_ROOT'" "data.split=$TRAIN_SPLIT" "data.obj_id=$OBJ_ID" "seed=$SEED"
   data.zoom.size=256
   model.backbone.output_stride=8
   model.stage1.fc_dim=256 'model.stage1.decoder_channels=[128,64,32,32]'
@@ -89,9 +108,16 @@ T_TRAIN=$(( $(date +%s) - T0 ))
 CKPT="$OUT/checkpoints/best.pt"
 [ -f "$CKPT" ] || die "training wrote no $CKPT"
 
-VAL_IDS=$(python -c "import json, sys; print(json.dumps(json.load(open(sys.argv[1]))['val_images']).replace(' ', ''))" "$OUT/split.json")
-EVAL_COMMON=("ckpt='$CKPT'" "data.root='$LMO_ROOT'" data.split=test "data.obj_id=$OBJ_ID" "data.image_ids=$VAL_IDS" device=cuda progress=false)
-echo "== 3/4 hvnet eval on the held-out real images: whole frames (localiser), then crop=gt"
+EVAL_COMMON=("ckpt='$CKPT'" "data.root='$LMO_ROOT'" data.split=test "data.obj_id=$OBJ_ID" device=cuda progress=false)
+if [ "$PROTOCOL" = standard ]; then  # every LM-O BOP19 target of the object (none of them trained on)
+  EVAL_COMMON+=("data.split_file='$LMO_ROOT/test_targets_bop19.json'")
+  EVAL_WHAT="LM-O's BOP19 targets"
+else  # the LM-O frames held out for validation
+  VAL_IDS=$(python -c "import json, sys; print(json.dumps(json.load(open(sys.argv[1]))['val_images']).replace(' ', ''))" "$OUT/split.json")
+  EVAL_COMMON+=("data.image_ids=$VAL_IDS")
+  EVAL_WHAT="the held-out real images"
+fi
+echo "== 3/4 hvnet eval on $EVAL_WHAT: whole frames (localiser), then crop=gt"
 T0=$(date +%s)
 hvnet eval "${EVAL_COMMON[@]}" crop=auto "hydra.run.dir='$OUT/eval_frames'"
 T_EVAL_FRAMES=$(( $(date +%s) - T0 ))
@@ -100,7 +126,7 @@ hvnet eval "${EVAL_COMMON[@]}" crop=gt "hydra.run.dir='$OUT/eval_crop_gt'"
 T_EVAL_GT=$(( $(date +%s) - T0 ))
 
 echo "== 4/4 $OUT/RESULTS_block.md"
-python - "$OUT" "$OBJ_ID" "$GPU_NAME" "$CPU_NAME" "$NCPU" "$T_RENDER" "$T_TRAIN" "$T_EVAL_FRAMES" "$T_EVAL_GT" "$BUDGET_MIN" \
+python - "$OUT" "$OBJ_ID" "$PROTOCOL" "$GPU_NAME" "$CPU_NAME" "$NCPU" "$T_RENDER" "$T_TRAIN" "$T_EVAL_FRAMES" "$T_EVAL_GT" "$BUDGET_MIN" \
   "${TRAIN_CMD[*]}" "hvnet eval ${EVAL_COMMON[*]}" <<'EOF'
 import datetime
 import json
@@ -109,7 +135,7 @@ from pathlib import Path
 
 import torch
 
-out, obj_id, gpu, cpu, ncpu, t_render, t_train, t_frames, t_gt, budget, train_cmd, eval_cmd = sys.argv[1:]
+out, obj_id, protocol, gpu, cpu, ncpu, t_render, t_train, t_frames, t_gt, budget, train_cmd, eval_cmd = sys.argv[1:]
 out = Path(out)
 train = json.loads((out / "metrics.json").read_text())
 KEYS = ("add_s_recall", "proj2d_recall", "rot_err_deg_median", "trans_err_mm_median", "kp_err_px_mean", "num_images")
@@ -126,7 +152,7 @@ for name in ("eval_frames", "eval_crop_gt"):
         label = m.get("crop_label", m.get("crop", "whole frames"))
         rows.append(f"| {method} | {label} | " + " | ".join(cell(m.get(k)) for k in KEYS) + " |")
 lines = [
-    f"### LM-O obj {obj_id}: experiment=lmo_cpu at full scale on one GPU ({datetime.date.today()})",
+    f"### LM-O obj {obj_id}: experiment=lmo_cpu at full scale on one GPU, protocol {protocol} ({datetime.date.today()})",
     "",
     f"**Machine:** {gpu} (nvidia-smi), {cpu} × {ncpu} cores (lscpu), torch {torch.__version__}, CUDA {torch.version.cuda}.",
     f"**Time:** training data (renders when RENDERS > 0) {t_render} s, training {t_train} s (trainer.time_budget_min={budget}), "
