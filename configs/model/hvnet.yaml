@@ -9,6 +9,7 @@ localizer:                  # zoom-in pass 1 (hvnet.models.localizer.Localizer):
   enabled: true             # false: no localiser (whole-frame models, data.zoom.enabled=false)
   input_size: [120, 160]    # (H, W) the frame is resized to (480×640 / 4)
   channels: [16, 32, 64]    # widths at strides 2, 4, 8          # (K, 3) mm, model frame; set by the training run from the data
+norm: batch                 # batch | group: every BatchNorm as GroupNorm (hvnet.models.norm: batch-size independent)
 confidence_features: false  # also feed the stage-1 decoder features (32 ch) to the confidence net
 backbone:
   weights: null             # LOCAL torchvision resnet18 state_dict (.pth); null = random init, nothing downloaded

@@ -5,6 +5,7 @@
 _target_: hvnet.models.PVNet
 num_keypoints: 9
 keypoints_3d: null
+norm: batch                 # batch | group: every BatchNorm as GroupNorm (hvnet.models.norm: batch-size independent)
 localizer:                  # zoom-in pass 1 (hvnet.models.localizer.Localizer): whole-frame segmentation → the box
   enabled: true             # false: no localiser (whole-frame models, data.zoom.enabled=false)
   input_size: [120, 160]    # (H, W) the frame is resized to (480×640 / 4)

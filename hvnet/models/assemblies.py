@@ -69,6 +69,7 @@ from hvnet.common.plain import to_plain
 from hvnet.models.confidence import ConfidenceNet
 from hvnet.models.contract import KeypointModel
 from hvnet.models.localizer import Localizer
+from hvnet.models.norm import apply_norm, check_norm, norm_of
 from hvnet.models.resnet_stage import VectorFieldStage, unit_vectors
 from hvnet.pose.contract import KEYPOINTS, VECTOR_FIELD
 from hvnet.pose.postprocess import RansacParams
@@ -167,6 +168,11 @@ class _Assembly(KeypointModel):
             self.keypoints_3d = None
         self._stage1_frozen = False
 
+    def _apply_norm(self, norm) -> None:
+        """Every part's normalisation layers as ``norm`` (:mod:`hvnet.models.norm`), after they are built."""
+        self.norm = check_norm(norm, "norm")
+        apply_norm(self, self.norm)
+
     # -- stage-wise training
     def freeze_stage1(self, frozen: bool = True):
         """Stop (``frozen=False``: restart) stage-1 training: no gradients, BatchNorm in eval mode."""
@@ -221,6 +227,7 @@ class _Assembly(KeypointModel):
         ``PVNet.from_stage1(hvnet)`` is the fair PVNet baseline on HVNet's backbone."""
         stage1, num_kp, kp3d = _stage1_of(other, copy)
         kwargs.setdefault("keypoints_3d", kp3d)
+        kwargs.setdefault("norm", norm_of(stage1))
         loc = getattr(other, "localizer", None)
         if loc is not None and "localizer" not in kwargs:
             kwargs["localizer"] = _copy.deepcopy(loc) if copy else loc
@@ -246,6 +253,7 @@ class HVNet(_Assembly):
             (``num_seeds``, ``mode``, ``candidates``, ``temperature``, …).
         keypoints_3d: (K, 3) mm model-frame keypoints, stored as a buffer (or None).
         confidence_features: also feed the stage-1 decoder features to the confidence net.
+        norm: ``"batch"`` | ``"group"``: every part's normalisation layers (:mod:`hvnet.models.norm`).
 
     ``forward(image, vote=True)`` → dict (module docstring).
     """
@@ -267,6 +275,7 @@ class HVNet(_Assembly):
         keypoints_3d=None,
         confidence_features: bool = False,
         localizer: Localizer | Mapping | None = None,
+        norm: str = "batch",
     ):
         super().__init__()
         self._init_common(num_keypoints, backbone, stage1, keypoints_3d, localizer)
@@ -287,6 +296,7 @@ class HVNet(_Assembly):
         else:
             raise ValueError(f"confidence: expected a ConfidenceNet or a mapping, got {type(confidence).__name__}")
         self.voting = _voting_args(voting, "hough_voting")
+        self._apply_norm(norm)
 
     @property
     def hparams(self) -> dict:
@@ -299,6 +309,7 @@ class HVNet(_Assembly):
             "voting": dict(self.voting),
             "confidence_features": self.confidence_features,
             "localizer": self._localizer_hparams(),
+            "norm": self.norm,
         }
 
     def confidence_input(self, s1: dict) -> torch.Tensor:
@@ -381,7 +392,7 @@ class HVNet(_Assembly):
 class PVNet(_Assembly):
     """PVNet (Peng et al., CVPR 2019): vector-field stage + RANSAC voting.
 
-    Args: ``num_keypoints``, ``backbone``, ``stage1``, ``keypoints_3d`` as :class:`HVNet`;
+    Args: ``num_keypoints``, ``backbone``, ``stage1``, ``keypoints_3d``, ``norm`` as :class:`HVNet`;
     ``voting``: fields of :class:`~hvnet.pose.RansacParams`, the parameters of
     :func:`hvnet.voting.ransac_voting` (``num_hypotheses``, ``inlier_threshold``, ``seed``,
     ``max_rounds``, …; checked here).  ``voting`` reads back the given fields as a plain
@@ -404,10 +415,12 @@ class PVNet(_Assembly):
         voting: Mapping | None = None,
         keypoints_3d=None,
         localizer: Localizer | Mapping | None = None,
+        norm: str = "batch",
     ):
         super().__init__()
         self._init_common(num_keypoints, backbone, stage1, keypoints_3d, localizer)
         self.voting = voting
+        self._apply_norm(norm)
 
     @property
     def voting(self) -> dict:
@@ -427,6 +440,7 @@ class PVNet(_Assembly):
             "stage1": self._stage1_hparams(),
             "voting": dict(self._voting),
             "localizer": self._localizer_hparams(),
+            "norm": self.norm,
         }
 
     def forward(
