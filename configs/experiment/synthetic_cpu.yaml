@@ -38,6 +38,7 @@ data:
   val:
     split: val                          # the validation renders (another seed), a source of their own
     max_images: 50
+    test_every: null                    # no test hold-out among the renders: the test frames are real ones
   augment:
     background_prob: 0.3                # a procedural texture behind the object's crop, beside the render's own
     occlusion_prob: 0.3

@@ -118,6 +118,7 @@ def test_synthetic_cpu_keeps_lmo_cpus_model_and_crops(tmp_path):
     assert syn.data.zoom == lmo.data.zoom and syn.data.batch_size == lmo.data.batch_size
     assert syn.data._target_ == "hvnet.data.synth.mesh_renders.mesh_source" and list(syn.data.extra) == []
     assert syn.data.val.split == "val" and syn.data.cache_dir == f"{tmp_path}/renders"
+    assert syn.data.val.test_every is None and lmo.data.val.test_every == 3  # renders: every one trains
 
 
 @pytest.mark.slow
