@@ -9,8 +9,8 @@
 #   OBJ_ID=6 TOTAL_MIN=30 bash scripts/gpu_full_scale.sh
 #   PROTOCOL=standard LM_ROOT=/data/lm TOTAL_MIN=60 bash scripts/gpu_full_scale.sh   # train on LINEMOD, test on LM-O
 #
-# Protocols (README "Protocols"): PROTOCOL=same_scene (the default) trains on LM-O's own frames and evaluates on the
-# ones held out for validation; PROTOCOL=standard trains on a LINEMOD BOP split (LM_ROOT/LM_SPLIT, e.g. BOP's
+# Protocols (README "Protocols"): PROTOCOL=same_scene (the default) trains on LM-O's own frames and evaluates on its
+# test frames (data.val.test_every: neither trained on nor used to pick best.pt); PROTOCOL=standard trains on a LINEMOD BOP split (LM_ROOT/LM_SPLIT, e.g. BOP's
 # lm train_pbr: physically based renders; the object ids and meshes are LM-O's; LM's real frames of scene 2 are
 # LM-O's, so LM_SPLIT=test would need data.scenes without 2) and evaluates on every LM-O
 # BOP19 target of the object (LMO_ROOT/test_targets_bop19.json; bop19/*.csv for bop_toolkit), as PVNet's and
@@ -50,11 +50,11 @@ python -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' \
   || die "torch.cuda.is_available() is False (torch $(python -c 'import torch; print(torch.__version__)')): this script needs a CUDA GPU"
 [ -d "$LMO_ROOT/test" ] || die "LMO_ROOT=$LMO_ROOT: no BOP test split there (the real LM-O files)"
 case "$PROTOCOL" in
-  same_scene) TRAIN_ROOT=$LMO_ROOT; TRAIN_SPLIT=test ;;
+  same_scene) TRAIN_ROOT=$LMO_ROOT; TRAIN_SPLIT=test; TEST_HOLD_OUT=() ;;
   standard)
     [ -d "$LM_ROOT/$LM_SPLIT" ] || die "PROTOCOL=standard: LM_ROOT=$LM_ROOT has no $LM_SPLIT split (BOP's lm dataset: lm_train_pbr.zip)"
     [ -f "$LMO_ROOT/test_targets_bop19.json" ] || die "PROTOCOL=standard: no $LMO_ROOT/test_targets_bop19.json (BOP's lmo test targets)"
-    TRAIN_ROOT=$LM_ROOT; TRAIN_SPLIT=$LM_SPLIT ;;
+    TRAIN_ROOT=$LM_ROOT; TRAIN_SPLIT=$LM_SPLIT; TEST_HOLD_OUT=(data.val.test_every=null) ;;
   *) die "PROTOCOL=$PROTOCOL: expected same_scene or standard" ;;
 esac
 mkdir -p "$OUT"
@@ -77,6 +77,7 @@ OVERRIDES=(
   "data.extra.1.num_samples=$FUSIONS"
   trainer.device=cuda trainer.threads=null "trainer.epochs=$EPOCHS" trainer.limit_train_batches=100
   trainer.progress=false
+  "${TEST_HOLD_OUT[@]}"  # standard: the test frames are another dataset's, every training image trains
 )
 if [ "$RENDERS" -gt 0 ]; then  # the recipe ships its renders switched off (configs/experiment/lmo_cpu.yaml)
   OVERRIDES+=(data.extra.0.enabled=true "data.extra.0.num_images=$RENDERS" "data.extra.0.workers=$WORKERS" data.extra.0.progress=false)
@@ -112,10 +113,10 @@ EVAL_COMMON=("ckpt='$CKPT'" "data.root='$LMO_ROOT'" data.split=test "data.obj_id
 if [ "$PROTOCOL" = standard ]; then  # every LM-O BOP19 target of the object (none of them trained on)
   EVAL_COMMON+=("data.split_file='$LMO_ROOT/test_targets_bop19.json'")
   EVAL_WHAT="LM-O's BOP19 targets"
-else  # the LM-O frames held out for validation
-  VAL_IDS=$(python -c "import json, sys; print(json.dumps(json.load(open(sys.argv[1]))['val_images']).replace(' ', ''))" "$OUT/split.json")
-  EVAL_COMMON+=("data.image_ids=$VAL_IDS")
-  EVAL_WHAT="the held-out real images"
+else  # the LM-O test frames (data.val.test_every): neither trained on nor used to pick best.pt
+  TEST_IDS=$(python -c "import json, sys; print(json.dumps(json.load(open(sys.argv[1]))['test_images']).replace(' ', ''))" "$OUT/split.json")
+  EVAL_COMMON+=("data.image_ids=$TEST_IDS")
+  EVAL_WHAT="the held-out real test frames"
 fi
 echo "== 3/4 hvnet eval on $EVAL_WHAT: whole frames (localiser), then crop=gt"
 T0=$(date +%s)

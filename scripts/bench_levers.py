@@ -1,0 +1,74 @@
+#!/usr/bin/env python
+"""Onboard cost of the precision levers on real 640×480 frames: exported files (e.g. a BatchNorm and a
+GroupNorm model) × test-time recentre passes, through ``hvnet.runtime.PoseEstimator.estimate`` (whole
+frame → localiser → crop → keypoints → PnP) in onnxruntime fp32 on CPU threads.  Prints a Markdown table
+with the machine (docs/BENCHMARKS.md, "Precision levers: onboard cost").
+
+    python scripts/bench_levers.py --onnx bn.onnx gn.onnx --recentre 0 1 --root ../shared/data/lmo
+
+Every configuration runs on the same frames in interleaved rounds (one frame each, in turn), so a busy
+machine slows them alike; the table gives the median ms a frame and the frames/s relative to the first
+configuration measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from hvnet.common.machine import machine_info
+from hvnet.runtime import PoseEstimator
+
+
+def _frames(root: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    scene = root / "test/000002"
+    cams = json.loads((scene / "scene_camera.json").read_text())
+    ids = sorted(int(k) for k in cams)[:n]
+    out = []
+    for i in ids:
+        bgr = cv2.imread(str(scene / "rgb" / f"{i:06d}.png"))
+        if bgr is None:
+            raise FileNotFoundError(2, "frame not readable", str(scene / "rgb" / f"{i:06d}.png"))
+        out.append((cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.asarray(cams[str(i)]["cam_K"], float).reshape(3, 3)))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--onnx", nargs="+", required=True, help="exported zoom-in files (hvnet export)")
+    ap.add_argument("--recentre", nargs="+", type=int, default=[0, 1], help="recentre_passes values")
+    ap.add_argument("--root", default="../shared/data/lmo", help="a BOP dataset with test/000002 (LM-O)")
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=3, help="passes over the frames (the first is warm-up)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    frames = _frames(Path(args.root), args.frames)
+    configs = [(Path(p), rc) for p in args.onnx for rc in args.recentre]
+    ests = {c: PoseEstimator(str(c[0]), threads=args.threads, recentre_passes=c[1]) for c in configs}
+    times: dict = {c: [] for c in configs}
+    for r in tqdm(range(args.rounds), desc="rounds"):
+        for img, K in frames:
+            for c in configs:
+                t0 = time.perf_counter()
+                ests[c].estimate(img, K)
+                if r > 0:
+                    times[c].append(1e3 * (time.perf_counter() - t0))
+    base = statistics.median(times[configs[0]])
+    print(json.dumps(machine_info()))
+    print(f"\n{len(frames)} LM-O frames 640×480, {args.rounds - 1} timed rounds, {args.threads} threads\n")
+    print("| file | recentre passes | ms / frame (median) | frames/s | vs first row |")
+    print("|---|--:|--:|--:|--:|")
+    for c in configs:
+        ms = statistics.median(times[c])
+        print(f"| {c[0].name} | {c[1]} | {ms:.1f} | {1e3 / ms:.1f} | {base / ms:.2f}× |")
+
+
+if __name__ == "__main__":
+    main()
