@@ -27,6 +27,8 @@ model:
   stage1: {fc_dim: 128, decoder_channels: [64, 32, 32, 16]}
   confidence: {channels: [8, 16, 32, 64]}
   localizer: {enabled: true, input_size: [120, 160], channels: [16, 32, 64]}
+  voting: {num_seeds: 50, candidates: 1024}   # Hough voting over more seeds and heatmap candidates than the paper's 10
+                                              # and 128: chosen on the validation frames (docs/RESULTS.md §0a-4)
 
 loss:
   weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}
