@@ -6,25 +6,23 @@ with the machine (docs/BENCHMARKS.md, "Precision levers: onboard cost").
 
     python scripts/bench_levers.py --onnx bn.onnx gn.onnx --recentre 0 1 --root ../shared/data/lmo
 
-Every configuration runs on the same frames in interleaved rounds (one frame each, in turn), so a busy
-machine slows them alike; the table gives the median ms a frame and the frames/s relative to the first
-configuration measured in the same run.
+The measurement is :func:`hvnet.benchmarks.levers.bench_levers`: interleaved rounds over the same frames, so a
+busy machine slows every configuration alike; the table gives the median ms a frame and the frames/s
+relative to the first configuration measured in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
+from hvnet.benchmarks.levers import bench_levers, format_levers_report
 from hvnet.common.machine import machine_info
-from hvnet.runtime import PoseEstimator
 
 
 def _frames(root: Path, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -50,24 +48,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     frames = _frames(Path(args.root), args.frames)
-    configs = [(Path(p), rc) for p in args.onnx for rc in args.recentre]
-    ests = {c: PoseEstimator(str(c[0]), threads=args.threads, recentre_passes=c[1]) for c in configs}
-    times: dict = {c: [] for c in configs}
-    for r in tqdm(range(args.rounds), desc="rounds"):
-        for img, K in frames:
-            for c in configs:
-                t0 = time.perf_counter()
-                ests[c].estimate(img, K)
-                if r > 0:
-                    times[c].append(1e3 * (time.perf_counter() - t0))
-    base = statistics.median(times[configs[0]])
+    res = bench_levers(
+        args.onnx, frames, args.recentre, args.rounds, args.threads, progress=lambda it: tqdm(it, desc="rounds")
+    )
     print(json.dumps(machine_info()))
-    print(f"\n{len(frames)} LM-O frames 640×480, {args.rounds - 1} timed rounds, {args.threads} threads\n")
-    print("| file | recentre passes | ms / frame (median) | frames/s | vs first row |")
-    print("|---|--:|--:|--:|--:|")
-    for c in configs:
-        ms = statistics.median(times[c])
-        print(f"| {c[0].name} | {c[1]} | {ms:.1f} | {1e3 / ms:.1f} | {base / ms:.2f}× |")
+    print(f"\n{res['frames']} LM-O frames 640×480, {res['rounds'] - 1} timed rounds, {args.threads} threads\n")
+    print(format_levers_report(res))
 
 
 if __name__ == "__main__":

@@ -409,3 +409,19 @@ def test_the_tracking_benchmark_runs_each_mode_through_the_runtime(zoom_export, 
     for mode in ("tracked", "tracked, no interval", "tracked, no doubt"):
         assert 2 <= rows[mode]["localized_frames"] <= 8
     assert "| per frame |" in format_tracking_report(res)
+
+
+def test_the_levers_benchmark_times_every_file_and_recentre_setting(zoom_export):
+    """hvnet.benchmarks.levers: one row per (file, recentre passes), the first row the reference (1.00×)."""
+    from hvnet.benchmarks.levers import bench_levers, format_levers_report
+
+    rng = np.random.default_rng(0)
+    frames = [(rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8), K_TINY) for _ in range(2)]
+    res = bench_levers([zoom_export.fp32_path], frames, recentre=(0, 1), rounds=2, threads=1)
+    name = zoom_export.fp32_path.name
+    assert [(r["file"], r["recentre_passes"]) for r in res["rows"]] == [(name, 0), (name, 1)]
+    assert res["rows"][0]["relative"] == 1.0 and all(r["ms_median"] > 0 for r in res["rows"])
+    table = format_levers_report(res).splitlines()
+    assert table[0].startswith("| file | recentre passes |") and len(table) == 2 + 2
+    with pytest.raises(ValueError, match="rounds"):
+        bench_levers([zoom_export.fp32_path], frames, rounds=1)
