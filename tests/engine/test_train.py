@@ -21,7 +21,7 @@ GROUPS = {
     "model": ["hvnet", "pvnet"],
     "optim": ["adam", "adamw"],
     "sched": ["step", "multistep", "cosine", "budget_cosine"],
-    "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small", "lmo_cpu"],
+    "experiment": ["seed001", "hvnet_paper", "pvnet", "cpu_small", "lmo_cpu", "synthetic_cpu"],
     "debug": ["smoke", "overfit"],
     "data": ["bop", "linemod"],
 }
