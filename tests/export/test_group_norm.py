@@ -6,26 +6,17 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tiny_export_model import K_TINY, SIZE, ring_object
+from tiny_export_model import K_TINY, SIZE, ring_object, tiny_hvnet, tiny_zoom_hvnet
 from torch import nn
 
 from hvnet.checkpoint import load_model, save_checkpoint
-from hvnet.data.synth.objects import builtin_object
-from hvnet.models import HVNet, PVNet
+from hvnet.models import PVNet
 from hvnet.models.norm import apply_norm, group_count, norm_of
 
 
 def _tiny(norm, localizer=True):
-    torch.manual_seed(0)
-    return HVNet(
-        num_keypoints=9,
-        keypoints_3d=builtin_object("docking_ring").keypoints_3d,
-        stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
-        confidence={"channels": [8, 8, 8, 8]},
-        voting={"num_seeds": 5},
-        localizer={"input_size": [24, 32], "channels": [8, 8, 16]} if localizer else None,
-        norm=norm,
-    )
+    """The shared tiny export models (tests/export/tiny_export_model.py) with ``norm``, in training mode."""
+    return (tiny_zoom_hvnet if localizer else tiny_hvnet)(norm=norm).train()
 
 
 def test_group_counts_and_the_swap_keep_widths_and_affine_weights():

@@ -13,7 +13,7 @@ K_TINY = np.array([[110.0, 0.0, 63.5], [0.0, 110.0, 47.5], [0.0, 0.0, 1.0]])
 CONFIG = {"note": "tiny test checkpoint", "lr": 0.001, "data": {"obj_id": 1}}
 
 
-def tiny_hvnet(seed: int = 0):
+def tiny_hvnet(seed: int = 0, norm: str = "batch"):
     from hvnet.data.synth.objects import builtin_object
     from hvnet.models import HVNet
 
@@ -24,6 +24,7 @@ def tiny_hvnet(seed: int = 0):
         stage1={"decoder_channels": [16, 16, 8, 8], "fc_dim": 32},
         confidence={"channels": [8, 8, 8, 8]},
         voting={"num_seeds": 5},
+        norm=norm,
     ).eval()
 
 
@@ -31,7 +32,7 @@ ZOOM = {"size": 64, "padding": 0.5}  # the tiny zoom-in checkpoint's crop
 LOC_SIZE = (24, 32)  # its localiser's input: SIZE frames / 4
 
 
-def tiny_zoom_hvnet(seed: int = 0):
+def tiny_zoom_hvnet(seed: int = 0, norm: str = "batch"):
     """:func:`tiny_hvnet` with a tiny localiser (input :data:`LOC_SIZE`)."""
     from hvnet.data.synth.objects import builtin_object
     from hvnet.models import HVNet
@@ -44,6 +45,7 @@ def tiny_zoom_hvnet(seed: int = 0):
         confidence={"channels": [8, 8, 8, 8]},
         voting={"num_seeds": 5},
         localizer={"input_size": list(LOC_SIZE), "channels": [8, 8, 16]},
+        norm=norm,
     ).eval()
 
 

@@ -147,16 +147,20 @@ def image_keys(source) -> list[tuple[int, int]]:
     return sorted((0, int(i)) for i in source.image_ids)
 
 
+def _every_nth(keys, every, name: str, what: str) -> tuple[list, list]:
+    """``(rest, taken)``: the keys at positions ``i % every == 0`` taken, ``every`` an int ≥ 2 (else a
+    ValueError naming ``name``)."""
+    every = check_int(every, name)
+    if every < 2:
+        raise ValueError(f"{name}: must be ≥ 2 (every n-th image {what}), got {every}")
+    return [k for i, k in enumerate(keys) if i % every != 0], [k for i, k in enumerate(keys) if i % every == 0]
+
+
 def split_image_ids(keys: list[tuple[int, int]], val_every: int) -> tuple[list, list]:
     """Every ``val_every``-th image (by position in ``keys``) → validation; the rest → training.
 
     Returns ``(train_keys, val_keys)``; ``val_every`` must be ≥ 2."""
-    val_every = check_int(val_every, "val_every")
-    if val_every < 2:
-        raise ValueError(f"val_every: must be ≥ 2 (every n-th image is held out), got {val_every}")
-    val = [k for i, k in enumerate(keys) if i % val_every == 0]
-    train = [k for i, k in enumerate(keys) if i % val_every != 0]
-    return train, val
+    return _every_nth(keys, val_every, "val_every", "is held out")
 
 
 def hold_out_test(keys: list[tuple[int, int]], test_every: int | None) -> tuple[list, list]:
@@ -167,12 +171,7 @@ def hold_out_test(keys: list[tuple[int, int]], test_every: int | None) -> tuple[
     them; validation is then every ``val_every``-th of the rest (:func:`split_image_ids`)."""
     if test_every is None:
         return list(keys), []
-    test_every = check_int(test_every, "test_every")
-    if test_every < 2:
-        raise ValueError(f"test_every: must be ≥ 2 (every n-th image is a test frame) or null, got {test_every}")
-    test = [k for i, k in enumerate(keys) if i % test_every == 0]
-    rest = [k for i, k in enumerate(keys) if i % test_every != 0]
-    return rest, test
+    return _every_nth(keys, test_every, "test_every", "is a test frame; or null")
 
 
 def keypoints_from_file(path, obj_id: int) -> np.ndarray:
