@@ -488,19 +488,28 @@ def test_trimesh_written_formats_read_back_as_the_ply_path(tmp_path, suffix):
         np.testing.assert_array_equal(r.colors, ref.colors)
 
 
-def test_glb_texture_colours_reach_the_vertices_of_each_texel(tmp_path):
-    """A 2×2 texture of known colours: the four sub-squares of a square, each UV-mapped inside one
-    texel, get that texel's colour on every vertex; a second node (translated, scaled) places a copy."""
-    texture = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)  # rows top → bottom
+def _texel_squares(v_up: bool):
+    """A 2×2 texture of known colours (rows top → bottom) and four squares, each UV-mapped inside one texel:
+    ``(texture, V, uv, F, expect)`` with ``expect`` the texel colour of every vertex; ``v_up``: OBJ's
+    convention (v up the image), else glTF's (v down)."""
+    texture = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)
     V, uv, F, expect = [], [], [], []
     for row in range(2):
         for col in range(2):
             b = len(V)
             for dx, dy in ((0, 0), (1, 0), (1, 1), (0, 1)):
-                V.append([col + 0.2 + 0.6 * dx, row + 0.2 + 0.6 * dy, 0.0])
-                uv.append([(col + 0.2 + 0.6 * dx) / 2, (row + 0.2 + 0.6 * dy) / 2])  # glTF: v down the image
+                x, y = col + 0.2 + 0.6 * dx, row + 0.2 + 0.6 * dy
+                V.append([x, y, 0.0])
+                uv.append([x / 2, 1.0 - y / 2 if v_up else y / 2])
                 expect.append(texture[row, col])
             F += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+    return texture, V, uv, F, expect
+
+
+def test_glb_texture_colours_reach_the_vertices_of_each_texel(tmp_path):
+    """A 2×2 texture of known colours: the four sub-squares of a square, each UV-mapped inside one
+    texel, get that texel's colour on every vertex; a second node (translated, scaled) places a copy."""
+    texture, V, uv, F, expect = _texel_squares(v_up=False)
     p = tmp_path / "tex.glb"
     _write_glb(p, V, uv, F, texture, nodes=({}, {"translation": [5.0, 0.0, 0.0], "scale": [2.0, 2.0, 2.0]}))
     m = load_mesh(p, units="m")
@@ -516,16 +525,7 @@ def test_obj_texture_written_by_trimesh_gives_the_texel_colours(tmp_path):
     import PIL.Image
     import trimesh
 
-    texture = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 0]]], np.uint8)
-    V, uv, F, expect = [], [], [], []
-    for row in range(2):
-        for col in range(2):
-            b = len(V)
-            for dx, dy in ((0, 0), (1, 0), (1, 1), (0, 1)):
-                V.append([col + 0.2 + 0.6 * dx, row + 0.2 + 0.6 * dy, 0.0])
-                uv.append([(col + 0.2 + 0.6 * dx) / 2, 1.0 - (row + 0.2 + 0.6 * dy) / 2])
-                expect.append(texture[row, col])
-            F += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+    texture, V, uv, F, expect = _texel_squares(v_up=True)
     visual = trimesh.visual.TextureVisuals(uv=uv, image=PIL.Image.fromarray(texture))
     p = tmp_path / "tex.obj"
     trimesh.Trimesh(V, F, visual=visual, process=False).export(str(p))
