@@ -7,18 +7,22 @@ approach, one scene per sequence), whole frames in, no ground truth before the m
 * ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame;
 * ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
   tracked pose disagrees with its box, and every ``RELOCALIZE_EVERY`` tracked frames);
-* ``tracked, no filter``: ``track_filter=False`` — each frame's own PnP pose (no pose filter);
+* ``tracked, no prior``: ``track_prior=False`` — the pose filter without the temporal prior for the PnP;
+* ``tracked, no filter``: ``track_filter=False`` — each frame's own PnP pose (no pose filter, no prior);
 * ``tracked, no interval``: ``track_relocalize_every=0`` (only the doubt test);
 * ``tracked, no doubt``: ``track_min_iou=0, track_relocalize_every=0`` — the tracker that never re-localises
   while it has a pose (it feeds on its own errors).
 
-Per mode: ADD(-S) recall as k of n with its 95 % Wilson interval, the box's mean IoU with the ground-truth
-visible-mask box, the median keypoint error (px, frames with keypoints), how many frames ran the localiser,
-and the median latency.
+Per mode: ADD(-S) recall as k of n with its 95 % Wilson interval, the frames paired with the first mode
+(``per frame``): how many pass only in this mode and how many only in the first, with McNemar's exact
+two-sided p-value (the same frames in both modes: the paired test, far tighter than two intervals), the box's
+mean IoU with the ground-truth visible-mask box, the median keypoint error (px, frames with keypoints), how
+many frames ran the localiser, and the median latency.
 """
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from pathlib import Path
@@ -33,16 +37,30 @@ from hvnet.geometry import project
 from hvnet.geometry.zoom import box_from_mask, box_iou
 from hvnet.runtime import PoseEstimator
 
-__all__ = ["MODES", "bench_tracking", "format_tracking_report"]
+__all__ = ["MODES", "bench_tracking", "format_tracking_report", "mcnemar_exact_p"]
 
 #: The modes (module docstring): name → PoseEstimator settings, and whether it tracks.
 MODES = {
     "per frame": ({}, False),
     "tracked": ({}, True),
+    "tracked, no prior": ({"track_prior": False}, True),
     "tracked, no filter": ({"track_filter": False}, True),
     "tracked, no interval": ({"track_relocalize_every": 0}, True),
     "tracked, no doubt": ({"track_min_iou": 0.0, "track_relocalize_every": 0}, True),
 }
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """McNemar's exact two-sided p-value for paired pass/fail outcomes: ``only_a`` pairs pass only under A,
+    ``only_b`` only under B (the discordant pairs; under the null each is a fair coin)."""
+    for name, v in (("only_a", only_a), ("only_b", only_b)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name}: expected a count >= 0, got {v!r}")
+    n = int(only_a) + int(only_b)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2.0**n
+    return float(min(1.0, 2.0 * tail))
 
 
 def _error_mm(R, t, s, pts, symmetric: bool) -> float:
@@ -70,6 +88,7 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
     diameter = float(reader.models_info[oid]["diameter"])
     symmetric = probe.info.symmetric
     rows = []
+    first = None  # the first mode's pass/fail per frame: the pairing of every other mode
     for name in modes or MODES:
         settings, tracks = MODES[name]
         est = PoseEstimator(model, threads=threads, **settings)
@@ -89,9 +108,12 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
             gt = box_from_mask(s.mask)
             ious.append(0.0 if r.box is None or gt is None else box_iou(r.box, gt))
             localised += r.box_source == "localizer"
-        k = int(np.sum(np.asarray(errs) < ADD_RECALL_FRACTION * diameter))
+        passed = np.asarray(errs) < ADD_RECALL_FRACTION * diameter
+        k = int(np.sum(passed))
         n = len(samples)
         lo, hi = wilson_interval(k, n)
+        first = passed if first is None else first
+        only_this, only_first = int(np.sum(passed & ~first)), int(np.sum(first & ~passed))
         rows.append(
             {
                 "mode": name,
@@ -99,6 +121,9 @@ def bench_tracking(model, root, *, split: str = "test", obj_id: int | None = Non
                 "n": n,
                 "add_s_recall": k / n,
                 "ci95": [lo, hi],
+                "only_this": only_this,
+                "only_first": only_first,
+                "mcnemar_p": mcnemar_exact_p(only_this, only_first),
                 "box_iou_mean": float(np.mean(ious)),
                 "kp_err_px_median": float(np.median(kp_errs)) if kp_errs else None,
                 "localized_frames": int(localised),
@@ -114,13 +139,23 @@ def format_tracking_report(result: dict) -> str:
         [
             r["mode"],
             f"{r['add_s_k']}/{r['n']} = {r['add_s_recall']:.3f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]",
+            "–" if i == 0 else f"+{r['only_this']} / −{r['only_first']} (p = {r['mcnemar_p']:.2g})",
             f"{r['box_iou_mean']:.3f}",
             "–" if r["kp_err_px_median"] is None else f"{r['kp_err_px_median']:.2f}",
             str(r["localized_frames"]),
             f"{r['latency_ms_median']:.1f}",
         ]
-        for r in result["rows"]
+        for i, r in enumerate(result["rows"])
     ]
-    head = ["mode", "ADD(-S) k/n [95 %]", "box IoU", "keypoint error (median px)", "frames localised", "median ms"]
+    first = result["rows"][0]["mode"] if result["rows"] else "the first mode"
+    head = [
+        "mode",
+        "ADD(-S) k/n [95 %]",
+        f"paired with {first}: frames only here / only there",
+        "box IoU",
+        "keypoint error (median px)",
+        "frames localised",
+        "median ms",
+    ]
     title = f"{result['model']} on {result['dataset']}, {result['frames']} frames in order"
     return f"{title}\n\n{markdown_table(head, rows)}"

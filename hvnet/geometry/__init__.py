@@ -13,6 +13,7 @@ from hvnet.geometry.pnp import (
     refine_pnp_weighted,
     reprojection_errors,
     solve_pnp,
+    weighted_reprojection_cost,
 )
 from hvnet.geometry.rotations import (
     axis_angle_to_matrix,
@@ -62,4 +63,5 @@ __all__ = [
     "solve_pnp",
     "to_matrix",
     "transform_points",
+    "weighted_reprojection_cost",
 ]

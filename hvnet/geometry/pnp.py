@@ -57,6 +57,7 @@ __all__ = [
     "PnPResult",
     "solve_pnp",
     "refine_pnp_weighted",
+    "weighted_reprojection_cost",
     "reprojection_errors",
     "pose_jacobian",
     "pose_covariance",
@@ -264,15 +265,29 @@ def refine_pnp_weighted(points_3d, points_2d, K, R_init, t_init, weights, max_it
 
     Returns ``(R_m2c, t_m2c, cost, iterations)``.
     """
-    X = check_points(points_3d, 3, "points_3d", min_count=4)
+    X, x, K, W, R0, t0 = _weighted_problem(points_3d, points_2d, K, R_init, t_init, weights, 4, "_init")
+    return _lm_weighted(X, x, K, W, R0, t0, max_iters=max_iters)
+
+
+def _weighted_problem(points_3d, points_2d, K, R, t, weights, min_count: int, suffix: str = ""):
+    """The checked ``(X, x, K, W, R, t)`` of a weighted reprojection problem (W: information matrices);
+    ``suffix`` names the pose arguments (``R_init`` …)."""
+    X = check_points(points_3d, 3, "points_3d", min_count=min_count)
     x = check_points(points_2d, 2, "points_2d")
     if x.shape[0] != X.shape[0]:
         raise ValueError(f"points_2d: expected {X.shape[0]} points to match points_3d, got {x.shape[0]}")
-    K = check_camera_matrix(K)
     W = _information_matrices(weights, X.shape[0])
-    R0 = check_rotation(R_init, "R_init")
-    t0 = check_translation(t_init, "t_init")
-    return _lm_weighted(X, x, K, W, R0, t0, max_iters=max_iters)
+    return X, x, check_camera_matrix(K), W, check_rotation(R, f"R{suffix}"), check_translation(t, f"t{suffix}")
+
+
+def weighted_reprojection_cost(points_3d, points_2d, K, R, t, weights) -> float:
+    """``Σ_k r_kᵀ W_k r_k`` at a pose (W_k = Σ_k⁻¹ of (N, 2, 2) covariances, or w_k·I of (N,)
+    confidences): the cost :func:`refine_pnp_weighted` minimises; inf when a point is behind the camera."""
+    X, x, K, W, R, t = _weighted_problem(points_3d, points_2d, K, R, t, weights, 1)
+    if np.any((X @ R.T + t)[:, 2] <= 0):
+        return math.inf
+    r = project(X, K, R, t) - x
+    return float(np.einsum("ni,nij,nj->", r, W, r))
 
 
 def pose_jacobian(points_3d, K, R, t) -> np.ndarray:

@@ -318,6 +318,12 @@ def _parser() -> argparse.ArgumentParser:
         help="--track: each frame's own PnP pose (default: the poses are filtered over the stream, "
         "hvnet.runtime.tracking.PoseFilter)",
     )
+    ap.add_argument(
+        "--no-track-prior",
+        action="store_true",
+        help="--track: no temporal prior for the PnP (default: the filter's prediction chooses between the "
+        "frame's pose and the PnP minimum nearest the prediction, hvnet.runtime.tracking.Tracker)",
+    )
     return ap
 
 
@@ -376,6 +382,7 @@ def _open_estimator(args):
         recentre_passes=args.recentre_passes,
         track_relocalize_every=args.relocalize_every,
         track_filter=not args.no_track_filter,
+        track_prior=not args.no_track_prior,
         undistort=args.undistort,
     )
 

@@ -105,7 +105,14 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_int, check_rotation
 from hvnet.common.jsonio import json_ready
-from hvnet.geometry import matrix_to_quaternion, project
+from hvnet.geometry import (
+    matrix_to_quaternion,
+    pose_covariance,
+    project,
+    refine_pnp_weighted,
+    reprojection_errors,
+    weighted_reprojection_cost,
+)
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
 from hvnet.geometry.zoom import (
     RECENTRE_PASSES,
@@ -129,6 +136,7 @@ from hvnet.pose.postprocess import (
     floor_covariance,
     keypoints_to_pose,
     mask_threshold,
+    pnp_covariances,
     pnp_spec,
 )
 from hvnet.runtime.backend import DUMMY_SIDE, OnnxBackend
@@ -138,6 +146,7 @@ from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
 from hvnet.runtime.tracking import (
     BOX_SOURCES,
+    MAX_REJECTS,
     RELOCALIZE_EVERY,
     ROTATION_NOISE_DEG,
     TRACK_MIN_IOU,
@@ -361,6 +370,8 @@ class PoseEstimator:
         track_min_iou: float = TRACK_MIN_IOU,
         track_relocalize_every: int = RELOCALIZE_EVERY,
         track_filter: bool = True,
+        track_prior: bool = True,
+        track_filter_rejects: int = MAX_REJECTS,
         track_rotation_noise_deg: float = ROTATION_NOISE_DEG,
         track_translation_noise: float = TRANSLATION_NOISE,
         check_principal_point: bool = True,
@@ -397,6 +408,10 @@ class PoseEstimator:
         track_filter, track_rotation_noise_deg, track_translation_noise: :meth:`track`'s pose filter (on or
             off; its random walk per frame in degrees and object diameters:
             :class:`~hvnet.runtime.tracking.PoseFilter`).
+        track_filter_rejects: gated measurements the pose filter rejects in a row before it restarts at one
+            (:class:`~hvnet.runtime.tracking.PoseFilter`, ``max_rejects``).
+        track_prior: :meth:`track`'s temporal prior for the PnP (the filter's prediction picks between the
+            frame's pose and the PnP minimum nearest the prediction: :class:`~hvnet.runtime.tracking.Tracker`).
         check_principal_point: a given ``K`` must have its principal point inside the image it
             comes with (a whole frame's camera; :meth:`camera`); False: the images may be crops
             whose ``K`` keeps the frame's principal point, which can then lie outside the crop
@@ -440,6 +455,8 @@ class PoseEstimator:
         self.recentre_passes = check_recentre_passes(recentre_passes, "recentre_passes")
         self.track_min_iou, self.track_relocalize_every = track_min_iou, track_relocalize_every
         self.track_filter = track_filter
+        self.track_prior = track_prior
+        self.track_filter_rejects = track_filter_rejects
         self.track_rotation_noise_deg, self.track_translation_noise = track_rotation_noise_deg, track_translation_noise
         self._configure_zoom(localizer_threshold, localizer_min_pixels)
 
@@ -956,6 +973,46 @@ class PoseEstimator:
             mask_pixels=mask_px,
             min_mask_pixels=self.min_mask_pixels,
         )
+
+    def pose_near(self, result: PoseResult, K, R_init, t_init) -> dict | None:
+        """The uncertainty-weighted PnP's local minimum nearest an initial pose, for the keypoints of ``result``
+        (an ok result with covariances): LM (:func:`~hvnet.geometry.refine_pnp_weighted`) from
+        ``(R_init, t_init)`` on the keypoints ``result`` gave PnP (``used``), weighted by their
+        :func:`~hvnet.pose.pnp_covariances`, with the frame's ``K`` (a distorted
+        :class:`~hvnet.geometry.camera_model.Camera`: the keypoints undistorted first, as for PnP).
+
+        Returns ``{"R", "t", "cost", "own_cost", "covariance", "reprojection_error"}`` — ``cost`` the weighted
+        reprojection cost ``Σ rᵀ Σ⁻¹ r`` there, ``own_cost`` the same at ``result``'s own pose, ``covariance``
+        the new pose's 6×6 (:func:`~hvnet.geometry.pose_covariance`) — or None: no pose, no covariances, fewer
+        than 4 keypoints used, or a minimum with a point behind the camera.  The tracker's temporal prior
+        (:class:`~hvnet.runtime.tracking.Tracker`) starts it from the pose filter's prediction."""
+        if not result.success or result.R is None or result.covariances is None or result.used is None:
+            return None
+        used = np.asarray(result.used, dtype=bool)
+        if int(used.sum()) < 4:
+            return None
+        kp = np.asarray(result.keypoints, dtype=np.float64)
+        cov = np.asarray(result.covariances, dtype=np.float64)
+        if isinstance(K, Camera):
+            cov = K.undistort_covariances(kp, cov)
+            kp, K = K.undistort_points(kp), K.K
+        X, x = np.asarray(self.info.keypoints_3d, dtype=np.float64)[used], kp[used]
+        C = pnp_covariances(cov[used])
+        try:
+            R, t, cost, _ = refine_pnp_weighted(X, x, K, R_init, t_init, C)
+            own = weighted_reprojection_cost(X, x, K, result.R, result.t, C)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        if not (math.isfinite(cost) and np.all((X @ R.T + t)[:, 2] > 0)):
+            return None
+        return {
+            "R": R,
+            "t": t,
+            "cost": float(cost),
+            "own_cost": float(own),
+            "covariance": pose_covariance(X, K, R, t, C, weighted=True),
+            "reprojection_error": float(reprojection_errors(X, x, K, R, t).mean()),
+        }
 
     @staticmethod
     def _result(est, keypoints, covariance, p: dict, mask_px, timings, extra, reprojection_error=None, **box):

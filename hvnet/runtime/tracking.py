@@ -20,11 +20,25 @@ The tracked poses are filtered (:class:`PoseFilter`): the pose is a random walk 
 frame's PnP pose with its 6×6 covariance (``PoseResult.pose_covariance``) is a measurement of it, and the
 result is their information-weighted fusion (a Kalman update in the camera-frame perturbation of
 docs/ARCHITECTURE.md §1).  A measurement whose Mahalanobis distance² from the prediction exceeds ``gate``
-(the target moved more than the walk allows, or one of the two is wrong) restarts the filter at the
-measurement, as do a frame without a pose or without a covariance and a frame re-localised in doubt.  The
-result then carries the filtered pose and covariance; its ``extra["filter"]`` says the distance² and
-whether it fused.  The next frame's box is projected with the filtered pose.  A caller that keeps the
-poses itself (``remember=False``, ``hvnet eval``) gets the frame's own PnP pose.
+(the target moved more than the walk allows, or one of the two is wrong) is rejected — the prediction
+stands, its covariance grown by the walk — up to ``max_rejects`` frames in a row (a single wrong PnP pose,
+e.g. the ring's mirror image, does not take the filter with it); the next one restarts the filter at the
+measurement (the target did move), as do a frame without a pose or without a covariance and a frame
+re-localised in doubt (a jump the box sees at once).  The result then carries the filtered pose and
+covariance; its ``extra["filter"]`` says the distance², whether it fused and whether it was rejected.
+The next frame's box is projected with the filtered pose.  A caller that keeps the poses itself
+(``remember=False``, ``hvnet eval``) gets the frame's own PnP pose.
+
+The prediction is also a temporal prior for the PnP (``prior``, on by default with the filter): a frame's
+keypoints can fit two poses almost equally well — the docking ring's coplanar keypoints at a metre or more
+give a pose and its out-of-plane mirror image a few tenths of a pixel apart — and PnP alone picks one by those
+tenths.  Before the update the weighted PnP is run again from the prediction
+(:meth:`~hvnet.runtime.PoseEstimator.pose_near`: the local minimum nearest it), and of the frame's own pose and
+that one the pose with the lower ``cost + d²`` stands — ``cost`` the weighted reprojection cost ``Σ rᵀ Σ⁻¹ r``,
+``d²`` its Mahalanobis distance² from the prediction under the prediction's covariance: the larger
+posterior of the two modes, keypoints and motion together.  A target that really moved fits its keypoints
+far better at its own pose than near the prediction, so the frame's pose stands there (and the gate then
+restarts the filter); ``extra["prior"]`` says both costs and which pose stood.
 
 Whole-frame models have no box: :meth:`Tracker.track` is then plain ``estimate``.
 """
@@ -51,6 +65,7 @@ __all__ = [
     "ROTATION_NOISE_DEG",
     "TRANSLATION_NOISE",
     "FILTER_GATE",
+    "MAX_REJECTS",
     "track_points",
 ]
 
@@ -62,11 +77,14 @@ TRACK_MIN_IOU = 0.5
 #: The localiser runs after this many tracked frames in a row (0: only when lost or in doubt).
 RELOCALIZE_EVERY = 10
 #: The pose filter's random walk per frame: degrees about each camera axis, object diameters along each
-#: (chosen on validation sequences apart from the benchmark's: docs/BENCHMARKS.md "Tracking").
-ROTATION_NOISE_DEG = 1.0
+#: (chosen with MAX_REJECTS on validation sequences apart from the reported ones: docs/BENCHMARKS.md
+#: 'Tracking on a sequence').
+ROTATION_NOISE_DEG = 0.5
 TRANSLATION_NOISE = 0.05
-#: A measurement farther than this Mahalanobis distance² from the filter's prediction restarts the filter.
+#: A measurement farther than this Mahalanobis distance² from the filter's prediction is rejected (the
+#: prediction stands) up to MAX_REJECTS times in a row; the next one restarts the filter at the measurement.
 FILTER_GATE = 50.0
+MAX_REJECTS = 2
 
 
 class PoseFilter:
@@ -74,18 +92,47 @@ class PoseFilter:
 
     rotation_noise_deg: the walk's standard deviation per frame about each camera axis (degrees).
     translation_noise_mm: the same along each camera axis (mm).  gate: the Mahalanobis distance² of a
-    measurement from the prediction above which the filter restarts at the measurement.
+    measurement from the prediction above which it is rejected (the prediction stands), ``max_rejects`` times
+    in a row at most; the next such measurement restarts the filter there (0: every one restarts it).
     """
 
-    def __init__(self, rotation_noise_deg: float, translation_noise_mm: float, gate: float = FILTER_GATE):
+    def __init__(
+        self,
+        rotation_noise_deg: float,
+        translation_noise_mm: float,
+        gate: float = FILTER_GATE,
+        max_rejects: int = MAX_REJECTS,
+    ):
         r = np.radians(check_positive(rotation_noise_deg, "rotation_noise_deg"))
         t = check_positive(translation_noise_mm, "translation_noise_mm")
         self.process = np.diag([r * r] * 3 + [t * t] * 3)
         self.gate = check_positive(gate, "gate")
+        self.max_rejects = check_int(max_rejects, "max_rejects", 0)
         self.reset()
 
     def reset(self) -> None:
         self.state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (R_m2c, t_m2c, covariance)
+        self.rejected = 0  # measurements rejected in a row by the gate
+
+    def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The next frame's predicted ``(R, t, covariance)`` (the state with one step of the walk added), or
+        None before the first measurement."""
+        if self.state is None:
+            return None
+        R, t, cov = self.state
+        return R, t, cov + self.process
+
+    def distance2(self, R, t) -> float | None:
+        """The Mahalanobis distance² of a pose from :meth:`prediction` under its covariance (None without one)."""
+        pred = self.prediction()
+        if pred is None:
+            return None
+        Rp, tp, P = pred
+        d = np.concatenate([matrix_to_axis_angle(np.asarray(R, np.float64) @ Rp.T), np.asarray(t, np.float64) - tp])
+        try:
+            return float(d @ np.linalg.solve(P, d))
+        except np.linalg.LinAlgError:
+            return None
 
     def update(self, R, t, covariance) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict]:
         """Fuse one measured pose; returns the filtered ``(R, t, covariance, info)``.  info: ``fused`` (bool)
@@ -111,8 +158,13 @@ class PoseFilter:
             self.state = (R, t, cov)
             return R, t, cov, {"fused": False, "d2": None}
         if not np.isfinite(d2) or d2 > self.gate:
-            self.state = (R, t, cov)
+            if self.rejected < self.max_rejects:  # an outlier until more follow: the prediction stands
+                self.rejected += 1
+                self.state = (Rp, tp, prior)
+                return Rp, tp, prior, {"fused": False, "d2": d2, "rejected": True}
+            self.state, self.rejected = (R, t, cov), 0
             return R, t, cov, {"fused": False, "d2": d2}
+        self.rejected = 0
         x = fused_cov @ (info_p @ d)
         R_f, t_f = axis_angle_to_matrix(x[:3]) @ R, t + x[3:]
         fused_cov = 0.5 * (fused_cov + fused_cov.T)
@@ -142,9 +194,11 @@ class Tracker:
     min_iou: the agreement a tracked pose must keep with its box (:data:`TRACK_MIN_IOU`; 0: never in doubt).
     relocalize_every: localise after this many tracked frames in a row (:data:`RELOCALIZE_EVERY`; 0: never).
     filter_poses: filter the poses (:class:`PoseFilter`; default: the estimator's ``track_filter``, else True);
+    prior: the prediction as a temporal prior for the PnP (module docstring; default: the estimator's
+    ``track_prior``, else True; needs the filter);
     rotation_noise_deg, translation_noise: its walk per frame (:data:`ROTATION_NOISE_DEG`, degrees;
     :data:`TRANSLATION_NOISE`, object diameters — the metadata's ``diameter_mm``, else the tracking points'
-    extent); gate: :data:`FILTER_GATE`.
+    extent); gate: :data:`FILTER_GATE`; max_rejects: :data:`MAX_REJECTS`.
     Each defaults to the estimator's ``track_*`` attribute where it has one.
     """
 
@@ -155,9 +209,11 @@ class Tracker:
         min_iou: float | None = None,
         relocalize_every: int | None = None,
         filter_poses: bool | None = None,
+        prior: bool | None = None,
         rotation_noise_deg: float | None = None,
         translation_noise: float | None = None,
         gate: float | None = None,
+        max_rejects: int | None = None,
     ):
         self.estimator = estimator
         self.points = track_points(estimator.info)
@@ -176,6 +232,10 @@ class Tracker:
         use = setting(filter_poses, "filter", True)
         if not isinstance(use, (bool, np.bool_)):
             raise ValueError(f"filter_poses: expected true or false, got {use!r}")
+        use_prior = setting(prior, "prior", True)
+        if not isinstance(use_prior, (bool, np.bool_)):
+            raise ValueError(f"prior: expected true or false, got {use_prior!r}")
+        self.prior = bool(use_prior) and bool(use)
         self.pose_filter: PoseFilter | None = None
         if use:
             diameter = float(getattr(estimator.info, "diameter_mm", 0.0) or 0.0)
@@ -190,6 +250,7 @@ class Tracker:
                 setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG),
                 noise * diameter,
                 setting(gate, "filter_gate", FILTER_GATE),
+                setting(max_rejects, "filter_rejects", MAX_REJECTS),
             )
         self.reset()
 
@@ -259,17 +320,48 @@ class Tracker:
                     timings["localize"] = float(timings["localize"]) + max(0.0, projected_ms)
                 res = replace(res, box_source="track", timings=timings)
         if remember:
-            res = self._filtered(res)
+            res = self._filtered(res, image_rgb, K, K_box)
             self.observe(res.R, res.t) if res.success else self.observe(None, None)
         return res
 
-    def _filtered(self, res):
-        """``res`` with the filter's pose and covariance (module docstring); the filter restarts on a frame
-        without a pose."""
+    def _filtered(self, res, image_rgb=None, K=None, K_frame=None):
+        """``res`` with the filter's pose and covariance (module docstring), after the temporal prior when on;
+        the filter restarts on a frame without a pose.  K_frame: the camera the frame was estimated with
+        (None: ``K``, else the estimator's own for the frame's size)."""
         if self.pose_filter is None:
             return res
         if not res.success or res.R is None or res.t is None:
             self.pose_filter.reset()
             return res
+        if self.prior and self.pose_filter.state is not None:
+            if K_frame is None:
+                K_frame = K if K is not None else self.estimator.camera(None, np.shape(image_rgb)[:2])
+            res = self._with_prior(res, K_frame)
         R, t, cov, info = self.pose_filter.update(res.R, res.t, res.pose_covariance)
         return replace(res, R=R, t=t, pose_covariance=cov, extra=dict(res.extra or {}, filter=info))
+
+    def _with_prior(self, res, K):
+        """``res`` or its keypoints' PnP minimum nearest the filter's prediction, whichever has the lower
+        ``cost + d²`` (module docstring)."""
+        pred = self.pose_filter.prediction()
+        near = self.estimator.pose_near(res, K, pred[0], pred[1])
+        if near is None:
+            return res
+        d2_own = self.pose_filter.distance2(res.R, res.t)
+        d2_near = self.pose_filter.distance2(near["R"], near["t"])
+        if d2_own is None or d2_near is None:
+            return res
+        own, alt = near["own_cost"] + d2_own, near["cost"] + d2_near
+        moved = float(np.degrees(np.linalg.norm(matrix_to_axis_angle(near["R"] @ np.asarray(res.R).T))))
+        info = {"own": own, "near": alt, "rotation_deg": moved, "chose": "own"}
+        if not alt < own:
+            return replace(res, extra=dict(res.extra or {}, prior=info))
+        info["chose"] = "near"
+        return replace(
+            res,
+            R=near["R"],
+            t=near["t"],
+            reprojection_error=near["reprojection_error"],
+            pose_covariance=near["covariance"],
+            extra=dict(res.extra or {}, prior=info),
+        )

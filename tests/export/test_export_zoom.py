@@ -405,6 +405,10 @@ def test_the_tracking_benchmark_runs_each_mode_through_the_runtime(zoom_export, 
     for r in res["rows"]:
         assert r["n"] == 8 and 0 <= r["add_s_k"] <= 8 and r["ci95"][0] <= r["add_s_recall"] <= r["ci95"][1]
         assert 0.0 <= r["box_iou_mean"] <= 1.0
+        # the pairing with per frame: the counts' difference is the recalls' difference
+        assert r["add_s_k"] - rows["per frame"]["add_s_k"] == r["only_this"] - r["only_first"]
+        assert 0.0 < r["mcnemar_p"] <= 1.0
+    assert rows["per frame"]["only_this"] == rows["per frame"]["only_first"] == 0
     # a tracked stream localises at least once per scene (its first frame), never more often than per frame
     for mode in ("tracked", "tracked, no interval", "tracked, no doubt"):
         assert 2 <= rows[mode]["localized_frames"] <= 8

@@ -116,6 +116,21 @@ def test_video_with_tracking_and_overlays(files, capsys, tmp_path):
     assert len(list((tmp_path / "png").iterdir())) == 5
 
 
+def test_track_filter_and_prior_switches_reach_the_tracker(files, capsys):
+    """--track filters the poses and applies the temporal prior (each says so in the line's extra once the
+    filter has a pose); --no-track-prior keeps the filter without the prior; --no-track-filter drops both."""
+    base = ("--model", files["model"], "--images", files["frames"], "--track")
+    extras = {}
+    for flag in ((), ("--no-track-prior",), ("--no-track-filter",)):
+        code, out, err = run(capsys, *base, *flag)
+        assert code in (EXIT_OK, EXIT_NO_POSE), err
+        extras[flag] = [d.get("extra", {}) for d in lines_of(out) if d["status"] == "ok"]
+    default = extras[()]
+    assert all("filter" in e for e in default) and any("prior" in e for e in default)
+    assert all("filter" in e and "prior" not in e for e in extras[("--no-track-prior",)])
+    assert all("filter" not in e and "prior" not in e for e in extras[("--no-track-filter",)])
+
+
 def test_max_frames_and_a_whole_frame_model(files, capsys, tmp_path):
     code, out, _ = run(capsys, "--model", files["model"], "--video", files["video"], "--max-frames", "2")
     assert code == EXIT_OK and [d["index"] for d in lines_of(out)] == [0, 1]

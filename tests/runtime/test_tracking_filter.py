@@ -66,7 +66,7 @@ def test_a_static_object_is_measured_better_than_each_frame():
 
 
 def test_a_measurement_beyond_the_gate_restarts_the_filter_and_none_without_a_covariance():
-    f = PoseFilter(1.0, 5.0)
+    f = PoseFilter(1.0, 5.0, max_rejects=0)
     cov = np.diag([1e-4] * 3 + [4.0] * 3)
     I3 = np.eye(3)
     f.update(I3, np.array([0.0, 0.0, 1000.0]), cov)
@@ -85,6 +85,31 @@ def test_a_measurement_beyond_the_gate_restarts_the_filter_and_none_without_a_co
         args = {"rotation_noise_deg": 1.0, "translation_noise_mm": 1.0, **bad}
         with pytest.raises(ValueError, match=next(iter(bad))):
             PoseFilter(**args)
+
+
+def test_a_gated_measurement_is_rejected_up_to_max_rejects_times_then_restarts_the_filter():
+    """max_rejects=2: two measurements beyond the gate in a row leave the prediction standing (its covariance
+    grown by the walk each time), the third restarts the filter there; a good one in between resets the count."""
+    cov = np.diag([1e-4] * 3 + [4.0] * 3)
+    I3, t0 = np.eye(3), np.array([0.0, 0.0, 1000.0])
+    f = PoseFilter(1.0, 5.0, max_rejects=2)
+    f.update(I3, t0, cov)
+    far = t0 + np.array([0.0, 0.0, 200.0])
+    traces = []
+    for _ in range(2):
+        R, t, cv, info = f.update(I3, far, cov)
+        assert info["rejected"] and not info["fused"] and info["d2"] > FILTER_GATE
+        assert np.array_equal(t, t0) and np.array_equal(R, I3)  # the prediction of a random walk: the last pose
+        traces.append(np.trace(cv))
+    assert traces[1] > traces[0] > np.trace(cov)  # each rejected frame adds one step of the walk
+    R, t, cv, info = f.update(I3, far, cov)  # the third in a row: the target did move
+    assert "rejected" not in info and not info["fused"] and np.array_equal(t, far)
+    # the count starts again after a measurement that passes the gate
+    f.update(I3, far + 1.0, cov)
+    assert f.rejected == 0
+    assert f.update(I3, far + 300.0, cov)[3].get("rejected")
+    with pytest.raises(ValueError, match="max_rejects"):
+        PoseFilter(1.0, 5.0, max_rejects=-1)
 
 
 @pytest.fixture(scope="module")
@@ -114,3 +139,138 @@ def test_track_returns_the_filtered_pose_and_the_setting_turns_it_off(model):
         PoseEstimator(model, threads=1, track_filter="yes")
     with pytest.raises(ValueError, match="translation_noise"):
         PoseEstimator(model, threads=1, track_translation_noise=0.0)
+
+
+# ---------------------------------------------------------------- the temporal prior for the PnP
+
+RING_R = 234.5  # mm: the docking ring's radius (469 mm diameter, HVNet paper)
+K_RING = np.array([[143.0, 0.0, 79.5], [0.0, 143.0, 63.5], [0.0, 0.0, 1.0]])  # the demo's camera (160×128)
+
+
+def _ring_points() -> np.ndarray:
+    a = np.radians(np.arange(8) * 45.0 + 10.0)
+    return np.vstack([np.stack([RING_R * np.cos(a), RING_R * np.sin(a), np.zeros(8)], 1), np.zeros((1, 3))])
+
+
+class _RingEstimator:
+    """What the Tracker needs of an estimator for the prior: ``info`` and the real
+    :meth:`PoseEstimator.pose_near` (which reads only ``info.keypoints_3d``)."""
+
+    pose_near = PoseEstimator.pose_near
+
+    def __init__(self):
+        from types import SimpleNamespace
+
+        pts = _ring_points()
+        self.info = SimpleNamespace(keypoints_3d=pts, track_points_3d=pts, diameter_mm=2 * RING_R, zoom=None)
+
+
+def _result(R, t, keypoints, sigma_px):
+    from hvnet.runtime import PoseResult
+
+    n = len(keypoints)
+    return PoseResult(
+        R=R,
+        t=t,
+        keypoints=keypoints,
+        confidences=np.ones(n),
+        status="ok",
+        timings={},
+        covariances=np.tile(np.eye(2) * sigma_px**2, (n, 1, 1)),
+        valid=np.ones(n, bool),
+        used=np.ones(n, bool),
+        reprojection_error=0.0,
+    )
+
+
+def _ring_ambiguity():
+    """A ring tilted 8° about 1.5 m away seen by the demo's camera, its keypoints with 0.4 px of noise: IPPE's
+    two poses (near the true one, and its out-of-plane mirror image 20° off) fit them about equally well."""
+    import cv2
+
+    from hvnet.geometry import project
+
+    X = _ring_points()
+    R_true, t_true = axis_angle_to_matrix([np.radians(8.0), np.radians(-4.8), 0.3]), np.array([30.0, -15.0, 1500.0])
+    x = project(X, K_RING, R_true, t_true) + np.random.default_rng(5).normal(0.0, 0.4, (9, 2))
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, x, K_RING, None, flags=cv2.SOLVEPNP_IPPE)
+    poses = [(cv2.Rodrigues(rvecs[i])[0], tvecs[i].reshape(3)) for i in range(n)]
+    mirror = max(poses, key=lambda p: _angle_deg(p[0], R_true))
+    return X, x, R_true, t_true, mirror
+
+
+def test_the_weighted_cost_is_the_one_the_refinement_minimises():
+    """weighted_reprojection_cost at refine_pnp_weighted's minimum is the cost it returns; by hand it is
+    Σ |r|² / σ² for isotropic covariances; a pose with a point behind the camera costs inf."""
+    from hvnet.geometry import project, refine_pnp_weighted, weighted_reprojection_cost
+
+    X, x, R_true, t_true, _ = _ring_ambiguity()
+    C = np.tile(np.eye(2) * 0.16, (9, 1, 1))
+    R, t, cost, _ = refine_pnp_weighted(X, x, K_RING, R_true, t_true, C)
+    assert weighted_reprojection_cost(X, x, K_RING, R, t, C) == pytest.approx(cost, rel=1e-9)
+    by_hand = float(np.sum((project(X, K_RING, R_true, t_true) - x) ** 2) / 0.16)
+    assert weighted_reprojection_cost(X, x, K_RING, R_true, t_true, C) == pytest.approx(by_hand, rel=1e-9)
+    assert weighted_reprojection_cost(X, x, K_RING, R_true, np.array([0.0, 0.0, 20.0]), C) == float("inf")
+    with pytest.raises(ValueError, match="points_2d"):
+        weighted_reprojection_cost(X, x[:5], K_RING, R_true, t_true, C)
+
+
+def test_the_prior_turns_a_mirrored_ring_pose_back_and_lets_a_real_move_stand():
+    """The frame's own pose is the mirror image of the truth (both fit the keypoints within a few tenths of a
+    pixel): with the filter's prediction at the previous (true) pose the tracker's prior takes the PnP minimum
+    near the prediction — the truth, to the keypoints' noise — and says so in ``extra["prior"]``.  When the
+    object really moved (keypoints of a pose 150 mm and 30° from the prediction, exact), the frame's own pose stands."""
+    from hvnet.geometry import project, reprojection_errors
+    from hvnet.runtime.tracking import Tracker
+
+    X, x, R_true, t_true, (R_m, t_m) = _ring_ambiguity()
+    assert _angle_deg(R_m, R_true) > 15.0  # a real ambiguity: the mirror is far off ...
+    assert reprojection_errors(X, x, K_RING, R_m, t_m).mean() < 1.0  # ... and fits the keypoints all the same
+    tracker = Tracker(_RingEstimator(), min_iou=0.0, relocalize_every=0)
+    small = np.diag([np.radians(0.5) ** 2] * 3 + [4.0] * 3)
+    tracker.pose_filter.update(R_true, t_true, small)
+    got = tracker._with_prior(_result(R_m, t_m, x, 0.4), K_RING)
+    assert got.extra["prior"]["chose"] == "near" and got.extra["prior"]["near"] < got.extra["prior"]["own"]
+    assert _angle_deg(got.R, R_true) < 5.0 and np.linalg.norm(got.t - t_true) < 30.0
+    assert got.pose_covariance is not None and got.pose_covariance.shape == (6, 6)
+    # without the prior's filter state nothing changes, and the setting turns it off
+    off = Tracker(_RingEstimator(), prior=False)
+    assert off.prior is False and off.pose_filter is not None
+    with pytest.raises(ValueError, match="prior"):
+        Tracker(_RingEstimator(), prior="yes")
+    # a real move: the keypoints of another pose, far from the prediction
+    R_new = axis_angle_to_matrix([np.radians(-20.0), np.radians(15.0), 0.6])
+    t_new = t_true + np.array([150.0, 20.0, -60.0])
+    x_new = project(X, K_RING, R_new, t_new)
+    moved = tracker._with_prior(_result(R_new, t_new, x_new, 0.4), K_RING)
+    assert moved.extra["prior"]["chose"] == "own"
+    assert np.array_equal(moved.R, R_new) and np.array_equal(moved.t, t_new)
+
+
+def test_track_applies_the_prior_from_the_second_frame_and_the_setting_turns_it_off(model):
+    """On a stream the prior runs once the filter has a pose (frame 2 on) and reports its choice; on the same
+    frame again the minimum near the prediction is the frame's own pose (the choice makes no difference);
+    track_prior=False never runs it; a non-boolean setting is refused."""
+    frame = zoom_frame()
+    on = PoseEstimator(model, threads=1)
+    res = [on.track(frame) for _ in range(3)]
+    assert "prior" not in res[0].extra and all("prior" in r.extra for r in res[1:])
+    assert all(r.extra["prior"]["rotation_deg"] < 0.5 for r in res[1:])
+    off = PoseEstimator(model, threads=1, track_prior=False)
+    assert all("prior" not in off.track(frame).extra for _ in range(3))
+    with pytest.raises(ValueError, match="prior"):
+        PoseEstimator(model, threads=1, track_prior="yes")
+
+
+def test_mcnemar_exact_p_is_the_two_sided_binomial_tail():
+    """McNemar's exact test on the discordant pairs: 2 · P(X ≤ min) under Binomial(b + c, 1/2), capped at 1."""
+    from math import comb
+
+    from hvnet.benchmarks.tracking import mcnemar_exact_p
+
+    assert mcnemar_exact_p(0, 0) == 1.0 and mcnemar_exact_p(5, 5) == 1.0
+    assert mcnemar_exact_p(10, 2) == pytest.approx(2 * sum(comb(12, i) for i in range(3)) / 2**12)
+    assert mcnemar_exact_p(2, 10) == mcnemar_exact_p(10, 2)
+    assert mcnemar_exact_p(6, 0) == pytest.approx(2 / 64)
+    with pytest.raises(ValueError, match="only_a"):
+        mcnemar_exact_p(-1, 3)
