@@ -8,6 +8,8 @@ approach, one scene per sequence), whole frames in, no ground truth before the m
 * ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
   tracked pose disagrees with its box, and every ``RELOCALIZE_EVERY`` tracked frames);
 * ``tracked, no prior``: ``track_prior=False`` — the pose filter without the temporal prior for the PnP;
+* ``tracked, constant velocity``: ``track_motion="velocity"`` — the filter's constant-velocity model in place of
+  the random walk;
 * ``tracked, no filter``: ``track_filter=False`` — each frame's own PnP pose (no pose filter, no prior);
 * ``tracked, no interval``: ``track_relocalize_every=0`` (only the doubt test);
 * ``tracked, no doubt``: ``track_min_iou=0, track_relocalize_every=0`` — the tracker that never re-localises
@@ -44,6 +46,7 @@ MODES = {
     "per frame": ({}, False),
     "tracked": ({}, True),
     "tracked, no prior": ({"track_prior": False}, True),
+    "tracked, constant velocity": ({"track_motion": "velocity"}, True),
     "tracked, no filter": ({"track_filter": False}, True),
     "tracked, no interval": ({"track_relocalize_every": 0}, True),
     "tracked, no doubt": ({"track_min_iou": 0.0, "track_relocalize_every": 0}, True),

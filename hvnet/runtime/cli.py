@@ -75,7 +75,7 @@ import numpy as np
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
 from hvnet.geometry.zoom import RECENTRE_PASSES, ROLL_PASSES
 from hvnet.runtime.session import execution_providers, parse_providers
-from hvnet.runtime.tracking import RELOCALIZE_EVERY
+from hvnet.runtime.tracking import MOTIONS, RELOCALIZE_EVERY
 
 __all__ = [
     "main",
@@ -319,6 +319,13 @@ def _parser() -> argparse.ArgumentParser:
         "hvnet.runtime.tracking.PoseFilter)",
     )
     ap.add_argument(
+        "--track-motion",
+        choices=MOTIONS,
+        default=MOTIONS[0],
+        help="--track: the pose filter's motion model: a random walk of the pose (default) or constant velocity "
+        "(hvnet.runtime.tracking.VelocityPoseFilter)",
+    )
+    ap.add_argument(
         "--no-track-prior",
         action="store_true",
         help="--track: no temporal prior for the PnP (default: the filter's prediction chooses between the "
@@ -383,6 +390,7 @@ def _open_estimator(args):
         track_relocalize_every=args.relocalize_every,
         track_filter=not args.no_track_filter,
         track_prior=not args.no_track_prior,
+        track_motion=args.track_motion,
         undistort=args.undistort,
     )
 

@@ -145,8 +145,11 @@ from hvnet.runtime.ransac import ransac_voting_np
 from hvnet.runtime.scaling import FrameScale
 from hvnet.runtime.session import open_session
 from hvnet.runtime.tracking import (
+    ACCELERATION_NOISE,
+    ACCELERATION_NOISE_DEG,
     BOX_SOURCES,
     MAX_REJECTS,
+    MOTIONS,
     RELOCALIZE_EVERY,
     ROTATION_NOISE_DEG,
     TRACK_MIN_IOU,
@@ -372,6 +375,9 @@ class PoseEstimator:
         track_filter: bool = True,
         track_prior: bool = True,
         track_filter_rejects: int = MAX_REJECTS,
+        track_motion: str = MOTIONS[0],
+        track_acceleration_noise_deg: float = ACCELERATION_NOISE_DEG,
+        track_acceleration_noise: float = ACCELERATION_NOISE,
         track_rotation_noise_deg: float = ROTATION_NOISE_DEG,
         track_translation_noise: float = TRANSLATION_NOISE,
         check_principal_point: bool = True,
@@ -410,6 +416,9 @@ class PoseEstimator:
             :class:`~hvnet.runtime.tracking.PoseFilter`).
         track_filter_rejects: gated measurements the pose filter rejects in a row before it restarts at one
             (:class:`~hvnet.runtime.tracking.PoseFilter`, ``max_rejects``).
+        track_motion, track_acceleration_noise_deg, track_acceleration_noise: the filter's motion model,
+            ``"walk"`` or ``"velocity"`` (constant velocity, whose velocity walks by these per frame:
+            :class:`~hvnet.runtime.tracking.VelocityPoseFilter`).
         track_prior: :meth:`track`'s temporal prior for the PnP (the filter's prediction picks between the
             frame's pose and the PnP minimum nearest the prediction: :class:`~hvnet.runtime.tracking.Tracker`).
         check_principal_point: a given ``K`` must have its principal point inside the image it
@@ -457,6 +466,9 @@ class PoseEstimator:
         self.track_filter = track_filter
         self.track_prior = track_prior
         self.track_filter_rejects = track_filter_rejects
+        self.track_motion = track_motion
+        self.track_acceleration_noise_deg = track_acceleration_noise_deg
+        self.track_acceleration_noise = track_acceleration_noise
         self.track_rotation_noise_deg, self.track_translation_noise = track_rotation_noise_deg, track_translation_noise
         self._configure_zoom(localizer_threshold, localizer_min_pixels)
 

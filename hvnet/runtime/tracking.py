@@ -29,6 +29,10 @@ covariance; its ``extra["filter"]`` says the distance², whether it fused and wh
 The next frame's box is projected with the filtered pose.  A caller that keeps the poses itself
 (``remember=False``, ``hvnet eval``) gets the frame's own PnP pose.
 
+``motion="velocity"`` (:class:`VelocityPoseFilter`) adds the pose's change per frame to the state (constant
+velocity, the change itself a random walk) for targets that turn or move steadily; the random walk is the
+default (docs/BENCHMARKS.md 'Tracking on a sequence': chosen on validation sequences, approaching and turning).
+
 The prediction is also a temporal prior for the PnP (``prior``, on by default with the filter): a frame's
 keypoints can fit two poses almost equally well — the docking ring's coplanar keypoints at a metre or more
 give a pose and its out-of-plane mirror image a few tenths of a pixel apart — and PnP alone picks one by those
@@ -66,6 +70,8 @@ __all__ = [
     "TRANSLATION_NOISE",
     "FILTER_GATE",
     "MAX_REJECTS",
+    "MOTIONS",
+    "VelocityPoseFilter",
     "track_points",
 ]
 
@@ -85,6 +91,14 @@ TRANSLATION_NOISE = 0.05
 #: prediction stands) up to MAX_REJECTS times in a row; the next one restarts the filter at the measurement.
 FILTER_GATE = 50.0
 MAX_REJECTS = 2
+#: The pose filter's motion models (Tracker ``motion``): a random walk of the pose, or constant velocity.
+MOTIONS = ("walk", "velocity")
+#: Constant velocity: the velocity's walk per frame (degrees about each axis; object diameters along each) and
+#: its spread at a (re)start, where it is taken as zero (degrees and diameters per frame).
+ACCELERATION_NOISE_DEG = 0.2
+ACCELERATION_NOISE = 0.01
+VELOCITY_SD_DEG = 2.0
+VELOCITY_SD = 0.05
 
 
 class PoseFilter:
@@ -172,6 +186,94 @@ class PoseFilter:
         return R_f, t_f, fused_cov, {"fused": True, "d2": d2}
 
 
+class VelocityPoseFilter(PoseFilter):
+    """A constant-velocity pose filter (``motion="velocity"``, module docstring): the state is the pose and its
+    change per frame (a rotation vector in the camera frame and a translation, rad and mm per frame), the pose
+    moves by that change each frame and the change itself walks — ``rotation_noise_deg`` and
+    ``translation_noise_mm`` are then the walk of the *velocity* per frame (white-noise acceleration, the
+    discrete model's ``Q = σ² [[1/4, 1/2], [1/2, 1]]`` per axis).  A (re)start takes the measured pose with a
+    velocity of zero, uncertain by ``velocity_sd_deg`` / ``velocity_sd_mm`` per frame.  Gate, rejections and
+    the outputs are :class:`PoseFilter`'s; a rejected frame coasts on the velocity."""
+
+    def __init__(
+        self,
+        rotation_noise_deg: float,
+        translation_noise_mm: float,
+        gate: float = FILTER_GATE,
+        max_rejects: int = MAX_REJECTS,
+        *,
+        velocity_sd_deg: float,
+        velocity_sd_mm: float,
+    ):
+        super().__init__(rotation_noise_deg, translation_noise_mm, gate, max_rejects)
+        q = np.diag(self.process)
+        self.process = np.block([[np.diag(q / 4), np.diag(q / 2)], [np.diag(q / 2), np.diag(q)]])
+        vr = np.radians(check_positive(velocity_sd_deg, "velocity_sd_deg"))
+        vt = check_positive(velocity_sd_mm, "velocity_sd_mm")
+        self.velocity_prior = np.diag([vr * vr] * 3 + [vt * vt] * 3)
+
+    def reset(self) -> None:
+        super().reset()
+        self.velocity = np.zeros(6)
+
+    def _start(self, R, t, cov):
+        self.velocity = np.zeros(6)
+        P = np.zeros((12, 12))
+        P[:6, :6], P[6:, 6:] = cov, self.velocity_prior
+        self.state, self.rejected = (R, t, P), 0
+
+    def _predict(self):
+        R, t, P = self.state
+        w = self.velocity
+        F = np.eye(12)
+        F[:6, 6:] = np.eye(6)
+        return axis_angle_to_matrix(w[:3]) @ R, t + w[3:], F @ P @ F.T + self.process
+
+    def prediction(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The next frame's predicted ``(R, t, covariance)`` (6×6, the pose's block), or None before the first
+        measurement."""
+        if self.state is None:
+            return None
+        Rp, tp, P = self._predict()
+        return Rp, tp, P[:6, :6]
+
+    def update(self, R, t, covariance) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict]:
+        """:meth:`PoseFilter.update` for the constant-velocity state (the returned covariance: the pose's 6×6)."""
+        R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+        cov = None if covariance is None else np.asarray(covariance, dtype=np.float64)
+        if cov is None or not np.all(np.isfinite(cov)):
+            self.state = None
+            self.velocity = np.zeros(6)
+            return R, t, cov, {"fused": False, "d2": None}
+        if self.state is None:
+            self._start(R, t, cov)
+            return R, t, cov, {"fused": False, "d2": None}
+        Rp, tp, P = self._predict()
+        y = np.concatenate([matrix_to_axis_angle(R @ Rp.T), t - tp])  # the measurement about the prediction
+        try:
+            S = P[:6, :6] + cov
+            d2 = float(y @ np.linalg.solve(S, y))
+            gain = np.linalg.solve(S, P[:6, :]).T  # (12, 6): P Hᵀ S⁻¹ with H = [I 0]
+        except np.linalg.LinAlgError:
+            self._start(R, t, cov)
+            return R, t, cov, {"fused": False, "d2": None}
+        if not np.isfinite(d2) or d2 > self.gate:
+            if self.rejected < self.max_rejects:  # coast: the prediction stands, the velocity kept
+                self.rejected += 1
+                self.state = (Rp, tp, P)
+                return Rp, tp, P[:6, :6], {"fused": False, "d2": d2, "rejected": True}
+            self._start(R, t, cov)
+            return R, t, cov, {"fused": False, "d2": d2}
+        self.rejected = 0
+        x = gain @ y
+        R_f, t_f = axis_angle_to_matrix(x[:3]) @ Rp, tp + x[3:6]
+        self.velocity = self.velocity + x[6:]
+        P_f = P - gain @ P[:6, :]
+        P_f = 0.5 * (P_f + P_f.T)
+        self.state = (R_f, t_f, P_f)
+        return R_f, t_f, P_f[:6, :6], {"fused": True, "d2": d2}
+
+
 def track_points(info) -> np.ndarray:
     """(N, 3) mm model points whose projected box is the tracking box of a model's
     :class:`~hvnet.runtime.ModelInfo` (module docstring)."""
@@ -198,7 +300,10 @@ class Tracker:
     ``track_prior``, else True; needs the filter);
     rotation_noise_deg, translation_noise: its walk per frame (:data:`ROTATION_NOISE_DEG`, degrees;
     :data:`TRANSLATION_NOISE`, object diameters — the metadata's ``diameter_mm``, else the tracking points'
-    extent); gate: :data:`FILTER_GATE`; max_rejects: :data:`MAX_REJECTS`.
+    extent); gate: :data:`FILTER_GATE`; max_rejects: :data:`MAX_REJECTS`;
+    motion: the filter's motion model, ``"walk"`` (:class:`PoseFilter`) or ``"velocity"``
+    (:class:`VelocityPoseFilter`, whose velocity walks by acceleration_noise_deg, :data:`ACCELERATION_NOISE_DEG`,
+    and acceleration_noise, :data:`ACCELERATION_NOISE` diameters, per frame; :data:`MOTIONS`, the first the default).
     Each defaults to the estimator's ``track_*`` attribute where it has one.
     """
 
@@ -214,6 +319,9 @@ class Tracker:
         translation_noise: float | None = None,
         gate: float | None = None,
         max_rejects: int | None = None,
+        motion: str | None = None,
+        acceleration_noise_deg: float | None = None,
+        acceleration_noise: float | None = None,
     ):
         self.estimator = estimator
         self.points = track_points(estimator.info)
@@ -243,15 +351,28 @@ class Tracker:
                 diameter = float(np.ptp(self.points, axis=0).max()) if len(self.points) else 0.0
             if not diameter > 0:
                 raise ValueError("filter_poses: the metadata has no object size to scale translation_noise by")
-            noise = check_positive(
-                setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise"
-            )
-            self.pose_filter = PoseFilter(
-                setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG),
-                noise * diameter,
-                setting(gate, "filter_gate", FILTER_GATE),
-                setting(max_rejects, "filter_rejects", MAX_REJECTS),
-            )
+            gate_args = (setting(gate, "filter_gate", FILTER_GATE), setting(max_rejects, "filter_rejects", MAX_REJECTS))
+            kind = setting(motion, "motion", MOTIONS[0])
+            if kind not in MOTIONS:
+                raise ValueError(f"motion: expected one of {list(MOTIONS)}, got {kind!r}")
+            if kind == "walk":
+                noise = check_positive(
+                    setting(translation_noise, "translation_noise", TRANSLATION_NOISE), "translation_noise"
+                )
+                self.pose_filter = PoseFilter(
+                    setting(rotation_noise_deg, "rotation_noise_deg", ROTATION_NOISE_DEG), noise * diameter, *gate_args
+                )
+            else:
+                noise = check_positive(
+                    setting(acceleration_noise, "acceleration_noise", ACCELERATION_NOISE), "acceleration_noise"
+                )
+                self.pose_filter = VelocityPoseFilter(
+                    setting(acceleration_noise_deg, "acceleration_noise_deg", ACCELERATION_NOISE_DEG),
+                    noise * diameter,
+                    *gate_args,
+                    velocity_sd_deg=VELOCITY_SD_DEG,
+                    velocity_sd_mm=VELOCITY_SD * diameter,
+                )
         self.reset()
 
     def reset(self) -> None:

@@ -118,10 +118,11 @@ def test_video_with_tracking_and_overlays(files, capsys, tmp_path):
 
 def test_track_filter_and_prior_switches_reach_the_tracker(files, capsys):
     """--track filters the poses and applies the temporal prior (each says so in the line's extra once the
-    filter has a pose); --no-track-prior keeps the filter without the prior; --no-track-filter drops both."""
+    filter has a pose); --no-track-prior keeps the filter without the prior; --no-track-filter drops both;
+    --track-motion picks the filter's motion model (an unknown one is a usage error)."""
     base = ("--model", files["model"], "--images", files["frames"], "--track")
     extras = {}
-    for flag in ((), ("--no-track-prior",), ("--no-track-filter",)):
+    for flag in ((), ("--no-track-prior",), ("--no-track-filter",), ("--track-motion", "velocity")):
         code, out, err = run(capsys, *base, *flag)
         assert code in (EXIT_OK, EXIT_NO_POSE), err
         extras[flag] = [d.get("extra", {}) for d in lines_of(out) if d["status"] == "ok"]
@@ -129,6 +130,10 @@ def test_track_filter_and_prior_switches_reach_the_tracker(files, capsys):
     assert all("filter" in e for e in default) and any("prior" in e for e in default)
     assert all("filter" in e and "prior" not in e for e in extras[("--no-track-prior",)])
     assert all("filter" not in e and "prior" not in e for e in extras[("--no-track-filter",)])
+    assert all("filter" in e for e in extras[("--track-motion", "velocity")])
+    with pytest.raises(SystemExit) as exit_info:  # argparse's usage error
+        run(capsys, *base, "--track-motion", "spline")
+    assert exit_info.value.code == EXIT_USAGE and "--track-motion" in capsys.readouterr().err
 
 
 def test_max_frames_and_a_whole_frame_model(files, capsys, tmp_path):

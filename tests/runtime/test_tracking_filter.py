@@ -274,3 +274,65 @@ def test_mcnemar_exact_p_is_the_two_sided_binomial_tail():
     assert mcnemar_exact_p(6, 0) == pytest.approx(2 / 64)
     with pytest.raises(ValueError, match="only_a"):
         mcnemar_exact_p(-1, 3)
+
+
+# ---------------------------------------------------------------- the constant-velocity model
+
+
+def _turning_target(n: int = 60, seed: int = 4):
+    """A target turning 1° a frame about a tilted axis and approaching 10 mm a frame, measured with known
+    Gaussian noise (1.5°, 6 mm per axis): (truth, measurements, their covariance)."""
+    rng = np.random.default_rng(seed)
+    axis = np.array([0.2, 1.0, 0.1]) / np.linalg.norm([0.2, 1.0, 0.1])
+    R0, t0 = axis_angle_to_matrix([0.3, -0.2, 0.1]), np.array([20.0, -10.0, 1500.0])
+    sr, st = np.radians(1.5), 6.0
+    truth, meas = [], []
+    for i in range(n):
+        R = axis_angle_to_matrix(axis * np.radians(1.0) * i) @ R0
+        t = t0 + np.array([0.5, 0.0, -10.0]) * i
+        truth.append((R, t))
+        meas.append((axis_angle_to_matrix(rng.normal(0, sr, 3)) @ R, t + rng.normal(0, st, 3)))
+    return truth, meas, np.diag([sr**2] * 3 + [st**2] * 3)
+
+
+def test_the_constant_velocity_filter_follows_a_turning_target_that_a_small_walk_lags():
+    """On a target turning at a constant rate the velocity filter learns the rate (1° and 10 mm a frame) and its
+    poses beat the measurements; a random walk as small lags behind the turn (its error grows above the
+    measurements'), which is what the velocity state removes."""
+    from hvnet.runtime.tracking import VelocityPoseFilter
+
+    truth, meas, cov = _turning_target()
+    vel = VelocityPoseFilter(0.05, 0.5, gate=1e9, velocity_sd_deg=2.0, velocity_sd_mm=20.0)
+    walk = PoseFilter(0.05, 0.5, gate=1e9)
+    err = {"raw": [], "vel": [], "walk": []}
+    for i, ((Rt, _), (Rm, tm)) in enumerate(zip(truth, meas, strict=True)):
+        Rv, _, cv, info = vel.update(Rm, tm, cov)
+        Rw, _, _, _ = walk.update(Rm, tm, cov)
+        assert cv.shape == (6, 6) and (i == 0 or info["fused"])
+        if i >= 30:
+            err["raw"].append(_angle_deg(Rm, Rt))
+            err["vel"].append(_angle_deg(Rv, Rt))
+            err["walk"].append(_angle_deg(Rw, Rt))
+    assert np.degrees(np.linalg.norm(vel.velocity[:3])) == pytest.approx(1.0, abs=0.15)
+    np.testing.assert_allclose(vel.velocity[3:], [0.5, 0.0, -10.0], atol=1.0)
+    assert np.mean(err["vel"]) < 0.7 * np.mean(err["raw"])
+    assert np.mean(err["walk"]) > np.mean(err["raw"]) > np.mean(err["vel"])
+
+
+def test_a_rejected_measurement_coasts_on_the_velocity_and_the_tracker_takes_the_model_by_name():
+    from hvnet.runtime.tracking import Tracker, VelocityPoseFilter
+
+    cov = np.diag([1e-4] * 3 + [4.0] * 3)
+    f = VelocityPoseFilter(0.1, 1.0, max_rejects=1, velocity_sd_deg=1.0, velocity_sd_mm=20.0)
+    for i in range(20):
+        f.update(np.eye(3), np.array([0.0, 0.0, 1000.0 - 10.0 * i]), cov)
+    R, t, _, info = f.update(np.eye(3), np.array([0.0, 0.0, 2000.0]), cov)  # a wild pose
+    assert info["rejected"] and np.allclose(t, [0.0, 0.0, 800.0], atol=0.5)  # coasted one frame on −10 mm
+    R, t, _, info = f.update(np.eye(3), np.array([0.0, 0.0, 790.0]), cov)  # back on track: fused
+    assert info["fused"] and abs(t[2] - 790.0) < 1.0
+    assert isinstance(Tracker(_RingEstimator(), motion="velocity").pose_filter, VelocityPoseFilter)
+    assert type(Tracker(_RingEstimator()).pose_filter) is PoseFilter
+    with pytest.raises(ValueError, match="motion"):
+        Tracker(_RingEstimator(), motion="spline")
+    with pytest.raises(ValueError, match="velocity_sd_deg"):
+        VelocityPoseFilter(0.1, 1.0, velocity_sd_deg=0.0, velocity_sd_mm=1.0)
