@@ -36,7 +36,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     cfg = _recipe(lmo_root, tmp_path)
     s = settings_from_config(cfg)
     assert s.trainer.time_budget_min == 45
-    assert cfg.data.zoom.enabled and cfg.data.zoom.size == 128
+    assert cfg.data.zoom.enabled and cfg.data.zoom.size == 96  # docs/RESULTS.md §0a-4
     assert cfg.model.localizer.enabled and list(cfg.model.localizer.input_size) == [120, 160]
     assert cfg.loss.weights.localizer == 1.0
     assert cfg.model.voting.num_seeds == 50 and cfg.model.voting.candidates == 1024  # docs/RESULTS.md §0a-4
@@ -79,11 +79,11 @@ def test_lmo_cpu_sources_build_on_real_lmo(lmo_root, tmp_path):
     assert {tuple(p["from_image"]) for p in poses} <= train
     backgrounds = {tuple(int(x) for x in p.stem.split("_")) for p in (tmp_path / "renders/backgrounds").iterdir()}
     assert backgrounds == train
-    # one item of each source: the 128-px zoom crop and the localiser's whole frame
+    # one item of each source: the 96-px zoom crop and the localiser's whole frame
     render_ds, fusion_ds = data.train.datasets[1], data.train.datasets[2]
     for ds in (data.train.datasets[0], render_ds, fusion_ds):
         item = ds[0]
-        assert tuple(item["image"].shape) == (3, 128, 128) and tuple(item["loc_image"].shape) == (3, 120, 160)
+        assert tuple(item["image"].shape) == (3, 96, 96) and tuple(item["loc_image"].shape) == (3, 120, 160)
         assert item["mask"].sum() > 0 and item["loc_mask"].sum() > 0
     for i in range(len(fusion_ds)):
         f = fusion_ds.source.get_sample(i).meta["fusion"]

@@ -2,7 +2,7 @@
 # The CPU recipe for a real LM-O object (2 cores, judged at a 45-minute budget):
 #   hvnet train experiment=lmo_cpu data.root=../shared/data/lmo data.split=test data.obj_id=8
 #   hvnet export ckpt=outputs/train/<run>/checkpoints/best.pt output=driller.onnx
-# Object-centric zoom-in (128-px crops of the object's box; a localiser finds the box on whole
+# Object-centric zoom-in (96-px crops of the object's box; a localiser finds the box on whole
 # frames) on training data made from the training images only (every data.val.test_every-th image id
 # is a test frame, every data.val.val_every-th of the rest validates; neither is used by any of them):
 #   1. the real training images (data.root);
@@ -39,7 +39,9 @@ optim:
 
 data:
   min_visib_fract: 0.1
-  zoom: {enabled: true, size: 128, padding: 0.5, scale_jitter: 0.25, shift_jitter: 0.25, roll_axis: null}
+  zoom: {enabled: true, size: 96, padding: 0.5, scale_jitter: 0.25, shift_jitter: 0.25, roll_axis: null}
+                            # 96 px, not 128: more steps in the same minutes and finer keypoints at the same
+                            # CPU budget (chosen on the validation frames, docs/RESULTS.md §0a-4)
   sigma_px: 2.0
   batch_size: 8
   num_workers: 1

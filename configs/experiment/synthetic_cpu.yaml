@@ -5,7 +5,7 @@
 #       data.split_file=../shared/data/lmo/test_targets_bop19.json     # on real frames: bop19/hvnet_lmo-test.csv
 # DIR holds only models/ (BOP models_info.json + obj_{id:06d}.ply, mm) and a BOP camera.json (fx, fy, cx, cy,
 # width, height: the camera the model is for).  The model, crops and schedule are experiment=lmo_cpu's (the
-# zoom-in's 128-px crops, the localiser), so the two compare; only the data differs:
+# zoom-in's crops, the localiser), so the two compare; only the data differs:
 #   training: data.num_images renders of the mesh (hvnet.data.synth.mesh_renders.mesh_source: hvnet synth at
 #     poses over the view range pose_mode, distances where the diameter spans image_fraction of the width),
 #     domain-randomised as SPNv2 / ZebraPose: procedural backgrounds, the lighting presets, distractor
