@@ -136,9 +136,10 @@ class PoseFilter:
         R, t, cov = self.state
         return R, t, cov + self.process
 
-    def distance2(self, R, t) -> float | None:
-        """The Mahalanobis distance² of a pose from :meth:`prediction` under its covariance (None without one)."""
-        pred = self.prediction()
+    def distance2(self, R, t, prediction=None) -> float | None:
+        """The Mahalanobis distance² of a pose from :meth:`prediction` under its covariance (None without one);
+        prediction: that prediction when the caller already has it (it is not computed again)."""
+        pred = self.prediction() if prediction is None else prediction
         if pred is None:
             return None
         Rp, tp, P = pred
@@ -468,8 +469,8 @@ class Tracker:
         near = self.estimator.pose_near(res, K, pred[0], pred[1])
         if near is None:
             return res
-        d2_own = self.pose_filter.distance2(res.R, res.t)
-        d2_near = self.pose_filter.distance2(near["R"], near["t"])
+        d2_own = self.pose_filter.distance2(res.R, res.t, pred)
+        d2_near = self.pose_filter.distance2(near["R"], near["t"], pred)
         if d2_own is None or d2_near is None:
             return res
         own, alt = near["own_cost"] + d2_own, near["cost"] + d2_near
