@@ -72,6 +72,8 @@ distractors:
   count: [0, 3]               # random primitives per image (unannotated)
   size: [0.2, 0.6]            # × the object's diameter
   occluder_prob: 0.3          # probability of one primitive between camera and object
+  meshes: []                  # mesh files (units as above) drawn instead of the primitives, each at its own
+                              #   size and colours (e.g. a BOP models/ folder's other objects); []: primitives
 
 noise:
   scale: 1.0                  # × the lighting preset's read noise σ

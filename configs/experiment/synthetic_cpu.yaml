@@ -32,6 +32,8 @@ data:
   image_fraction: [0.15, 0.5]           # the object's diameter / the image width
   lighting: [weak, normal, strong, halogen]
   synth_overrides: ["distractors.count=[0,3]", "distractors.occluder_prob=0.4"]
+  distractor_meshes: none               # others: the root's other models/obj_*.ply as the distractors (as BOP's
+                                        #   PBR renders surround an object with the dataset's others); none: primitives
   workers: 2
   progress: ${trainer.progress}
   extra: []                             # nothing made from real frames

@@ -20,7 +20,8 @@ from hvnet.cli import main
 from hvnet.common.config import load_config, override_value
 from hvnet.data.io.mesh import load_mesh
 from hvnet.data.spec import source_kind
-from hvnet.data.synth.mesh_renders import mesh_source, read_mesh_root, render_seed
+from hvnet.data.synth import mesh_renders
+from hvnet.data.synth.mesh_renders import mesh_source, other_meshes, read_mesh_root, render_seed
 from hvnet.export.images import plan_images
 from hvnet.keypoints import fps_keypoints
 
@@ -62,6 +63,7 @@ def _source(root, cache, split, **over):
         "progress": False,
         "min_visib_fract": 0.0,
         "mask_source": "files",
+        "distractor_meshes": "none",
     } | over
     return mesh_source(root, split, OBJ_ID, **kwargs)
 
@@ -94,6 +96,32 @@ def test_mesh_source_renders_training_and_validation_from_other_seeds(mesh_root,
     _source(mesh_root, cache, "train")
     assert (cache / "train/manifest.json").stat().st_mtime_ns == stamp
     assert len(_source(mesh_root, cache, "train", num_images=3).images) == 3
+
+
+def test_the_roots_other_meshes_become_the_distractors(mesh_root, lmo_root, tmp_path):
+    """distractor_meshes=others: every other models/obj_*.ply of the root is handed to hvnet synth as
+    distractors.meshes, and recorded in the manifest (a changed mesh re-renders); the object stays the only
+    annotation."""
+    assert other_meshes(mesh_root, OBJ_ID) == []
+    shutil.copyfile(lmo_root / "models/obj_000005.ply", mesh_root / "models/obj_000005.ply")
+    assert other_meshes(mesh_root, OBJ_ID) == [mesh_root / "models/obj_000005.ply"]
+    seen = []
+    real = mesh_renders.synthesize
+
+    def spy(cfg):
+        seen.append(cfg.distractors.meshes)
+        return real(cfg)
+
+    over = {"synth_overrides": ["distractors.count=[2,2]"], "lighting": ["normal"], "num_images": 2}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mesh_renders, "synthesize", spy)
+        reader = _source(mesh_root, tmp_path / "r", "train", distractor_meshes="others", **over)
+    assert seen == [(str((mesh_root / "models/obj_000005.ply").resolve()),)]
+    manifest = json.loads((tmp_path / "r/train/manifest.json").read_text())
+    assert [d["path"] for d in manifest["distractor_meshes"]] == list(seen[0])
+    assert reader.object_ids == [OBJ_ID] and all(len(im.annotations) == 1 for im in reader.images)
+    with pytest.raises(ValueError, match="distractor_meshes: expected one of"):
+        _source(mesh_root, tmp_path / "r2", "train", distractor_meshes="all")
 
 
 def test_a_mesh_only_root_missing_its_camera_or_object_is_named(mesh_root, tmp_path):

@@ -386,3 +386,41 @@ def test_smoke_dataset_and_synth_config_take_awkward_paths(tmp_path):
     shutil.copy(next((out / "models").glob("*.ply")), ply)
     make_smoke_dataset(tmp_path / "from ply", object=str(ply), num_images=1, width=32, height=24)
     assert len(BopReader(tmp_path / "from ply", split="test")) == 1
+
+
+def test_distractor_meshes_render_at_their_own_size_and_stay_unannotated(tmp_path):
+    """distractors.meshes: a 60 mm pure-red cube (stored 1 m off its origin) is drawn instead of the
+    primitives, centred, at its own size: its pixels lie outside the object's masks and cover no more than
+    two such cubes can at the nearest distractor depth (0.8 × the object's)."""
+    from hvnet.data.io.bop_writer import write_models
+    from hvnet.data.synth.objects import box_mesh
+    from hvnet.data.synth.scenes import load_distractor_meshes
+
+    write_models(tmp_path / "cube", {1: box_mesh((1000.0, 0.0, 0.0), (60.0, 60.0, 60.0), color=(255, 0, 0))})
+    cube = str(tmp_path / "cube/models/obj_000001.ply")
+    quiet = {"background.mode": "none", "noise.scale": 0.0, "noise.blur_prob": 0.0, "lighting": "normal"}
+    over = {"distractors.count": "[2,2]", "distractors.occluder_prob": 0.0, **quiet}
+    cfg = small_cfg(tmp_path / "out", num_images=4, seed=5, **over, **{"distractors.meshes": f"[{cube}]"})
+    (mesh,) = load_distractor_meshes(cfg)
+    np.testing.assert_allclose(0.5 * (mesh.vertices.min(0) + mesh.vertices.max(0)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(np.ptp(mesh.vertices, 0), 60.0)
+    synthesize(cfg)
+    reader = BopReader(tmp_path / "out", "train")
+    fx = reader.images[0].K[0, 0]
+    red_total = 0
+    for k, image in enumerate(reader.images):
+        rgb = reader.load_rgb(image).astype(int)
+        red = (rgb[..., 0] > 40) & (rgb[..., 0] > 3 * rgb[..., 1]) & (rgb[..., 0] > 3 * rgb[..., 2])
+        (ann,) = image.annotations
+        full, _ = reader.masks(image, ann)
+        assert not np.any(red & full)  # never annotated as the object
+        side_px = fx * 60.0 / (0.8 * ann.t_m2c[2])
+        assert red.sum() <= 2 * np.sqrt(3) * side_px**2 * 1.1, k  # at most two cubes, corner-on, at the nearest depth
+        red_total += int(red.sum())
+    assert red_total > 0
+    with pytest.raises(FileNotFoundError, match=r"distractors\.meshes\[0\]"):
+        synthesize(small_cfg(tmp_path / "o2", num_images=1, **{"distractors.meshes": f"[{tmp_path}/none.ply]"}))
+    with pytest.raises(ValueError, match=r"distractors\.meshes\[0\]: expected a mesh file"):
+        synthesize(small_cfg(tmp_path / "o3", num_images=1, **{"distractors.meshes": f"[{tmp_path}/cube.txt]"}))
+    with pytest.raises(ValueError, match=r"distractors\.meshes: expected a list"):
+        small_cfg(tmp_path / "o4", **{"distractors.meshes": "a.ply"})

@@ -347,11 +347,15 @@ class BackgroundConfig:
 class DistractorConfig:
     """``distractors``: ``count`` [low, high] random primitives per image (unannotated),
     ``size`` [low, high] × the object's diameter, ``occluder_prob`` the probability of one
-    primitive between the camera and an object."""
+    primitive between the camera and an object.  ``meshes``: mesh files (the run's ``units``)
+    drawn instead of the primitives, one per distractor at its own size and colours (e.g. the
+    other objects of a BOP dataset's ``models/``: a cluttered table top rather than flat shapes);
+    empty: primitives.  The occluder stays a primitive."""
 
     count: tuple[int, int]
     size: tuple[float, float]
     occluder_prob: float
+    meshes: tuple[str, ...]
 
     def __post_init__(self) -> None:
         c = self.count
@@ -363,6 +367,10 @@ class DistractorConfig:
         _set(self, "count", (lo, hi))
         _set(self, "size", _range(self.size, "distractors.size", 0.0))
         _set(self, "occluder_prob", _number(self.occluder_prob, "distractors.occluder_prob", 0.0, 1.0))
+        m = self.meshes
+        if isinstance(m, (str, bytes, Mapping)) or not isinstance(m, Sequence):
+            raise ValueError(f"distractors.meshes: expected a list of mesh files (empty: primitives), got {m!r}")
+        _set(self, "meshes", tuple(_text(v, f"distractors.meshes[{i}]") for i, v in enumerate(m)))
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,10 @@ is the run's **primary** source (``data._target_``): ``hvnet synth`` renders of 
 ``configs/synth.yaml``'s ``poses.mode``, ``uniform`` is every rotation) and at distances where the
 object's diameter spans ``image_fraction`` of the camera's image width, with the domain
 randomisation of SPNv2 (Park and D'Amico) and ZebraPose (Su et al.): procedural backgrounds, the
-lighting presets in equal shares, distractor primitives and occluders, sensor noise and blur (the
-load-time colour / blur / noise / occlusion augmentation is ``data.augment``'s).
+lighting presets in equal shares, distractors and occluders, sensor noise and blur (the load-time
+colour / blur / noise / occlusion augmentation is ``data.augment``'s).  The distractors are
+primitives, or (``distractor_meshes=others``) the root's other meshes in ``models/`` at their own
+size and colours, as BOP's PBR renders surround each object with the dataset's others.
 
 Two splits, each rendered once into its own folder ``cache_dir/{split}`` and reused by a later call
 with the same arguments (``manifest.json``, written last; other arguments re-render): ``train``
@@ -41,7 +43,15 @@ from hvnet.data.synth.config import LIGHTING_PRESETS, SynthConfig
 from hvnet.data.synth.scenes import synthesize
 from hvnet.data.synth.sources import _clear_cache, _locked, _read_manifest
 
-__all__ = ["MESH_CACHE_VERSION", "SPLITS", "mesh_source", "read_mesh_root", "render_seed"]
+__all__ = [
+    "DISTRACTOR_MESHES",
+    "MESH_CACHE_VERSION",
+    "SPLITS",
+    "mesh_source",
+    "other_meshes",
+    "read_mesh_root",
+    "render_seed",
+]
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +63,8 @@ SPLITS = ("train", "val")
 MAX_GROUPS = 16
 #: ``configs/synth.yaml`` ``poses.mode`` values that draw poses (``list`` reads them from a file).
 POSE_MODES = ("sphere", "euler", "uniform")
+#: ``distractor_meshes``: ``others`` (the root's other ``models/obj_*.ply``) or ``none`` (primitives).
+DISTRACTOR_MESHES = ("others", "none")
 
 
 def render_seed(seed: int, split: str, group: int) -> int:
@@ -87,6 +99,12 @@ def read_mesh_root(root, obj_id: int) -> tuple[Path, dict, dict]:
     if missing:
         raise ValueError(f"{cam_path}: needs fx, fy, cx, cy, width and height (BOP camera.json); {missing} missing")
     return mesh, entry, camera
+
+
+def other_meshes(root, obj_id: int) -> list[Path]:
+    """The meshes ``root/models/obj_*.ply`` other than object ``obj_id``'s, in id order (none: empty)."""
+    own = f"obj_{int(obj_id):06d}.ply"
+    return sorted(p for p in (Path(str(root)).expanduser() / "models").glob("obj_*.ply") if p.name != own)
 
 
 def _check_args(split, num_images, num_val_images, seed, pose_mode, image_fraction, lighting, synth_overrides, workers):
@@ -161,6 +179,7 @@ def _synth_overrides(m: dict, mesh: Path, out: Path, workers: int, progress: boo
         "background.mode=procedural",
         f"workers={int(workers)}",
         f"progress={override_value(bool(progress))}",
+        f"distractors.meshes={override_value([d['path'] for d in m['distractor_meshes']])}",
         *m["synth_overrides"],
     ]
 
@@ -198,6 +217,7 @@ def mesh_source(
     progress: bool,
     min_visib_fract: float,
     mask_source: str,
+    distractor_meshes: str,
 ) -> BopReader:
     """The renders of split ``split`` (``train``: ``num_images``; ``val``: ``num_val_images``) of object
     ``obj_id`` of the mesh-only ``root`` (module docstring), rendered into ``cache_dir/{split}`` once.
@@ -206,12 +226,20 @@ def mesh_source(
     (the object's diameter / the image width).  lighting: presets, an equal share each.
     synth_overrides: more ``hvnet synth`` overrides (distractors, noise; applied last).  workers,
     progress: the renderer's processes and bar (the output does not depend on them).
+    distractor_meshes: ``others`` (the distractors are the root's other meshes, :func:`other_meshes`;
+    primitives when it has none) or ``none`` (primitives).
     min_visib_fract, mask_source: the returned reader's (:func:`hvnet.data.io.sources.bop_source`;
     the renders' masks are files)."""
     fraction, names = _check_args(
         split, num_images, num_val_images, seed, pose_mode, image_fraction, lighting, synth_overrides, workers
     )
     mesh, info, camera = read_mesh_root(root, obj_id)
+    if distractor_meshes not in DISTRACTOR_MESHES:
+        raise ValueError(
+            f"distractor_meshes: expected one of {DISTRACTOR_MESHES} (the root's other meshes as distractors, "
+            f"or primitives), got {distractor_meshes!r}"
+        )
+    others = other_meshes(root, obj_id) if distractor_meshes == "others" else []
     if cache_dir is None or str(cache_dir) == "":
         raise ValueError("cache_dir: required (the folder the renders are cached in, e.g. ${out_dir}/renders)")
     cache = Path(str(cache_dir)).expanduser() / split
@@ -229,6 +257,9 @@ def mesh_source(
         "image_fraction": fraction,
         "lighting": names,
         "synth_overrides": list(synth_overrides or []),
+        "distractor_meshes": [
+            {"path": str(p.resolve()), "bytes": p.stat().st_size, "mtime_ns": p.stat().st_mtime_ns} for p in others
+        ],
     }
     with _locked(cache):
         old = _read_manifest(cache)

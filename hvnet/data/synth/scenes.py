@@ -42,7 +42,7 @@ from tqdm.auto import tqdm
 from hvnet.common.checks import check_rotation
 from hvnet.data.io.bop import gt_entries_for_image, write_image_files, write_json_atomic, write_scene_json
 from hvnet.data.io.bop_writer import depth_scale_for
-from hvnet.data.io.mesh import UNITS_MM, Mesh, model_bbox_corners
+from hvnet.data.io.mesh import MESH_SUFFIXES, UNITS_MM, Mesh, load_mesh, model_bbox_corners
 from hvnet.data.render import Light, render_scene, silhouette_stats
 from hvnet.data.synth.backgrounds import (
     FolderBackgrounds,
@@ -325,7 +325,8 @@ class SynthJob:
     objects: ``[(obj_id, PoseObject)]`` with ``info["distance_range"]`` (mm) set.  K: (3, 3).
     width, height: px.  scene_dir: the scene folder the images go to.  config: the run's
     :class:`SynthConfig`.  poses: ``{im_id: [(R_m2c, t_m2c) per object]}`` for the sequence
-    and pose-file modes, None when poses are drawn per image.
+    and pose-file modes, None when poses are drawn per image.  distractor_meshes: the loaded
+    ``distractors.meshes``, each centred on its bounding box.
     """
 
     objects: list
@@ -335,6 +336,25 @@ class SynthJob:
     scene_dir: str
     config: SynthConfig
     poses: dict | None = None
+    distractor_meshes: tuple = ()
+
+
+def load_distractor_meshes(config: SynthConfig) -> tuple[Mesh, ...]:
+    """``distractors.meshes`` loaded in the run's ``units``, each centred on its bounding box (it
+    turns about its middle); a missing file is a FileNotFoundError, another suffix a ValueError,
+    both naming the entry."""
+    meshes = []
+    for i, name in enumerate(config.distractors.meshes):
+        path = Path(name).expanduser()
+        if path.suffix.lower() not in MESH_SUFFIXES:
+            suffixes = ", ".join(MESH_SUFFIXES)
+            raise ValueError(f"distractors.meshes[{i}]: expected a mesh file ({suffixes}), got {name!r}")
+        if not path.is_file():
+            raise FileNotFoundError(2, f"distractors.meshes[{i}]: mesh file not found", str(path))
+        m = load_mesh(path, require_faces=True, units=config.units)
+        middle = 0.5 * (m.vertices.min(0) + m.vertices.max(0))
+        meshes.append(Mesh(m.vertices - middle, m.faces, m.colors, m.normals))
+    return tuple(meshes)
 
 
 def _random_light(rng, preset: dict) -> Light:
@@ -414,9 +434,10 @@ def _ray_point(K, u: float, v: float, z: float) -> np.ndarray:
     return np.array([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
 
 
-def _extras(rng, d: DistractorConfig, posed: list[tuple], K, width: int, height: int) -> list[tuple]:
-    """Unannotated ``(mesh, R, t)``: random distractor primitives around the objects' depth,
-    then (with probability ``occluder_prob``) one occluder between the camera and an object."""
+def _extras(rng, d: DistractorConfig, posed: list[tuple], K, width: int, height: int, meshes=()) -> list[tuple]:
+    """Unannotated ``(mesh, R, t)``: random distractors around the objects' depth (primitives, or one of
+    ``meshes`` each at its own size), then (with probability ``occluder_prob``) one occluder primitive
+    between the camera and an object."""
     extras = []
     for _ in range(int(rng.integers(d.count[0], d.count[1] + 1))):
         ref = posed[int(rng.integers(len(posed)))]
@@ -424,7 +445,10 @@ def _extras(rng, d: DistractorConfig, posed: list[tuple], K, width: int, height:
         z = float(ref[3][2]) * rng.uniform(0.8, 1.6)
         t = _ray_point(K, rng.uniform(0, width), rng.uniform(0, height), z)
         R = euler_to_matrix(rng.uniform(-180, 180, 3))
-        extras.append((distractor_mesh(rng, diam * rng.uniform(d.size[0], d.size[1])), R, t))
+        if meshes:
+            extras.append((meshes[int(rng.integers(len(meshes)))], R, t))
+        else:
+            extras.append((distractor_mesh(rng, diam * rng.uniform(d.size[0], d.size[1])), R, t))
     if rng.random() < d.occluder_prob:
         ref = posed[int(rng.integers(len(posed)))]
         c_img = project(ref[1].keypoints_3d[-1:], K, ref[2], ref[3])[0]
@@ -509,7 +533,7 @@ def render_synthetic_image(job: SynthJob, im_id: int) -> tuple[dict, list, list]
     W, H, K = job.width, job.height, job.K
     preset = _lighting_preset(c.lighting, rng)
     posed = _place_objects(job, im_id, rng)
-    extras = _extras(rng, c.distractors, posed, K, W, H)
+    extras = _extras(rng, c.distractors, posed, K, W, H, job.distractor_meshes)
     background = _background(rng, c.background, preset, W, H)
     light = _random_light(rng, preset)
     scene = [(o.mesh, R, t) for _, o, R, t in posed] + extras
@@ -757,6 +781,7 @@ def synthesize(config: SynthConfig) -> dict:
     config.check_camera()
     K = config.camera.matrix()
     loaded = _load_objects(config, K)
+    distractor_meshes = load_distractor_meshes(config)
     given, seq = _given_poses(config, len(loaded))
     num_images = config.num_images if given is None else len(given)
     with locked_output(config.out_dir):
@@ -774,6 +799,7 @@ def synthesize(config: SynthConfig) -> dict:
             scene_dir=str(plan.render_dir),
             config=config,
             poses=None if given is None else dict(zip(im_ids, given, strict=True)),
+            distractor_meshes=distractor_meshes,
         )
         try:
             camera, gt, gt_info = _render_all(job, im_ids)
