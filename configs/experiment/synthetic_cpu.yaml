@@ -8,8 +8,10 @@
 # zoom-in's crops, the localiser), so the two compare; only the data differs:
 #   training: data.num_images renders of the mesh (hvnet.data.synth.mesh_renders.mesh_source: hvnet synth at
 #     poses over the view range pose_mode, distances where the diameter spans image_fraction of the width),
-#     domain-randomised as SPNv2 / ZebraPose: procedural backgrounds, the lighting presets, distractor
-#     primitives and occluders, sensor noise and blur; colour / blur / noise / pasted occluders at load time;
+#     domain-randomised as SPNv2 / ZebraPose: procedural backgrounds, the lighting presets, distractors (the
+#     root's other meshes, as BOP's PBR renders surround an object with the dataset's others; primitives when
+#     models/ holds one mesh) and occluders, sensor noise and blur; colour / blur / noise / pasted occluders
+#     at load time;
 #   validation (best.pt): data.num_val_images renders from other seeds (data.val.split=val), never a real frame.
 # Rendered once into ${out_dir}/renders/{train,val} (a progress bar, then a log line with the count and the
 # seconds) and reused by a run in the same folder (trainer.resume=true).  The renders are made before
@@ -28,12 +30,15 @@ data:
   num_images: 2000
   num_val_images: 50
   seed: ${seed}
-  pose_mode: uniform                    # every rotation (configs/synth.yaml poses.mode; sphere: a view hemisphere)
+  pose_mode: sphere                     # configs/synth.yaml poses.mode: a table-top object seen by an upright
+                                        #   camera: the hemisphere above its base plane (BOP's LINEMOD meshes
+                                        #   stand upright, z up), in-plane within 45° (synth_overrides); a
+                                        #   tumbling target in orbit: uniform (every rotation)
   image_fraction: [0.15, 0.5]           # the object's diameter / the image width
-  lighting: [weak, normal, strong, halogen]
-  synth_overrides: ["distractors.count=[0,3]", "distractors.occluder_prob=0.4"]
-  distractor_meshes: none               # others: the root's other models/obj_*.ply as the distractors (as BOP's
-                                        #   PBR renders surround an object with the dataset's others); none: primitives
+  lighting: [normal, strong]            # indoor light; a spacecraft's: [weak, normal, strong, halogen]
+  synth_overrides: ["poses.elevation_deg=[0,89]", "poses.inplane_deg=[-45,45]", "distractors.count=[1,5]",
+                    "distractors.occluder_prob=0.4"]
+  distractor_meshes: others             # others: the root's other models/obj_*.ply as the distractors; none: primitives
   workers: 2
   progress: ${trainer.progress}
   extra: []                             # nothing made from real frames
