@@ -41,7 +41,7 @@ from hvnet.data.io.mesh import load_models_info
 from hvnet.data.io.sources import bop_source, check_dataset_root
 from hvnet.data.synth.config import LIGHTING_PRESETS, SynthConfig
 from hvnet.data.synth.scenes import synthesize
-from hvnet.data.synth.sources import _clear_cache, _locked, _read_manifest
+from hvnet.data.synth.sources import _clear_cache, _file_stamp, _locked, _read_manifest
 
 __all__ = [
     "DISTRACTOR_MESHES",
@@ -248,7 +248,7 @@ def mesh_source(
         "root": str(Path(str(root)).expanduser().resolve()),
         "obj_id": int(obj_id),
         "models_info": info,
-        "mesh": {"path": str(mesh.resolve()), "bytes": mesh.stat().st_size, "mtime_ns": mesh.stat().st_mtime_ns},
+        "mesh": _file_stamp(mesh),
         "camera": {"K": np.asarray(camera["K"], float).ravel().tolist(), "size": [camera["height"], camera["width"]]},
         "split": split,
         "num_images": int(num_images if split == "train" else num_val_images),
@@ -257,9 +257,7 @@ def mesh_source(
         "image_fraction": fraction,
         "lighting": names,
         "synth_overrides": list(synth_overrides or []),
-        "distractor_meshes": [
-            {"path": str(p.resolve()), "bytes": p.stat().st_size, "mtime_ns": p.stat().st_mtime_ns} for p in others
-        ],
+        "distractor_meshes": [_file_stamp(p) for p in others],
     }
     with _locked(cache):
         old = _read_manifest(cache)

@@ -189,6 +189,13 @@ def _locked(cache: Path):
         yield
 
 
+def _file_stamp(path: Path) -> dict:
+    """A cache manifest's record of an input file: its resolved path, size and modification time (a changed
+    file no longer matches, so the cache is made anew)."""
+    st = path.stat()
+    return {"path": str(path.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
 def _read_manifest(cache: Path) -> dict | None:
     try:
         return json.loads((cache / "manifest.json").read_text())
@@ -370,7 +377,7 @@ def render_source(
         "root": str(Path(str(root)).expanduser().resolve()),
         "split": str(split),
         "obj_id": int(obj_id),
-        "mesh": {"path": str(mesh.resolve()), "bytes": mesh.stat().st_size, "mtime_ns": mesh.stat().st_mtime_ns},
+        "mesh": _file_stamp(mesh),
         "train_images": [list(k) for k in train],
         "num_images": int(num_images),
         "seed": int(seed),
