@@ -29,7 +29,9 @@ data:                      # what evaluation changes in the data group (root, sc
   obj_id: null             # null: the checkpoint's object
   min_visib_fract: 0.0
   max_images: null         # evaluate at most this many instances (evenly spaced)
-pnp: [epnp, epnp_refine, weighted]   # columns of the tables; the first is the top level of metrics.json
+pnp: null                  # columns of the tables, e.g. [ransac, weighted]; the first is the top level of metrics.json and
+                           #   what the files run; null: the variant the methods recommend (the checkpoint's training config's
+                           #   pnp, else the file's metadata pnp, else weighted), then epnp, epnp_refine, weighted
 input_size: null           # null: whole images; [H, W]: crops centred on the object's visible mask (GT localisation; whole-frame models)
 crop: auto                 # a zoom-in checkpoint (ckpt zoom set) on whole frames: auto = localizer (pass 1 → its S×S crop →
                            #   pass 2, keypoints back to the frame) | gt = the ground-truth visible-mask box (the oracle-localisation

@@ -17,6 +17,8 @@ include_voting: true        # keypoints graph: false exports only the fields (HV
 dynamic: true               # symbolic batch, height, width (zoom-in: symbolic batch at the fixed crop and localiser
                             # sizes); false: fixed to the parity images (batch 1; whole-frame models only)
 example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)
+pnp: null                   # the PnP variant the file recommends (metadata pnp: the runtime's default for it, hvnet eval's
+                            # first column); null: the checkpoint's training config's pnp (the recipe's), else weighted
 mesh: null                  # PLY (mm) for the overlay's 3D box (default: the dataset's or the built-in object's);
                             # also rendered for parity when no dataset has images of the object
 seed: 0

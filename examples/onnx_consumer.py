@@ -15,11 +15,13 @@ numbers), ``cam_K`` (9 numbers, a BOP ``scene_camera.json`` entry) or ``fx, fy, 
 What it runs (docs/ONNX.md §5–§11): zoom-in files pass 1 (localiser → box) → the S×S crop → pass 2
 (keypoints) → back to the frame → PnP, and roll normalisation's turned passes where the file has a
 ``roll_axis``; whole-frame files shrink a frame whose camera resolves more than the training camera
-did, run the network and PnP.  The PnP is the runtime's default: EPnP (the best of EPnP and IPPE for
-coplanar keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the
-keypoints' covariances.  Vector-field files (``variant: vector_field``: mask + vectors) get §9's
-RANSAC voting here, with its seeded draws, so their keypoints are the runtime's too.  Exit code 0 with
-a result line (whatever its status), 2 with one line on stderr for bad input.
+did, run the network and PnP.  The PnP is the one the file's metadata ``pnp`` names, as the runtime's
+default: ``weighted`` (also for files that name none): EPnP (the best of EPnP and IPPE for coplanar
+keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the keypoints'
+covariances; ``ransac``: OpenCV's RANSAC PnP over the keypoints, then LM on its inliers.  Vector-field
+files (``variant: vector_field``: mask + vectors) get §9's RANSAC voting here, with its seeded draws, so
+their keypoints are the runtime's too.  Exit code 0 with a result line (whatever its status), 2 with one
+line on stderr for bad input.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ DEGENERATE_VARIANCE_PX2 = 1e-6
 INVALID_VARIANCE_PX2 = 1e8
 MERGE_FRACTION = 0.04
 DUMMY_SIDE = 2
+PNP_RANSAC = {"reprojectionError": 8.0, "iterationsCount": 100, "confidence": 0.99}  # §10, the ransac variant
+PNP_VARIANTS = ("weighted", "ransac")  # the ones this consumer implements
 
 
 class InputError(ValueError):
@@ -78,6 +82,11 @@ class Model:
         if self.variant not in ("keypoints", "vector_field"):
             raise InputError(
                 f"--model: {path} has variant {self.variant!r}; this consumer reads 'keypoints' and 'vector_field'"
+            )
+        self.pnp = props.get("pnp", "weighted")
+        if self.pnp not in PNP_VARIANTS:
+            raise InputError(
+                f"--model: {path} names the PnP variant {self.pnp!r}; this consumer implements {list(PNP_VARIANTS)}"
             )
         self.uint8 = props["input_format"] == "uint8"
         self.keypoints_3d = np.asarray(json.loads(props["keypoints_3d"]), np.float64).reshape(-1, 3)
@@ -464,8 +473,32 @@ def pnp_covariances(cov) -> np.ndarray:
     return np.where(none[:, None, None], INVALID_VARIANCE_PX2 * np.eye(2), floored)
 
 
-def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K) -> dict:
-    """The statuses and the weighted PnP of §10: ``{"status", "message", "R", "t"}``."""
+def _ransac_pose(X, x, K):
+    """The ransac variant's pose: OpenCV's RANSAC EPnP (coplanar points: the best of EPnP and IPPE on its
+    inliers), then LM on the inliers: ``((R, t), inliers, "")`` or ``(None, None, why)``."""
+    sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
+    if sv[0] < 1e-9 or sv[1] / sv[0] < 1e-6:
+        return None, None, "points_3d are collinear"
+    try:
+        ok, rvec, tvec, idx = cv2.solvePnPRansac(X, x, K, None, flags=cv2.SOLVEPNP_EPNP, **PNP_RANSAC)
+    except cv2.error:
+        return None, None, "solver_error"
+    if not ok or idx is None or len(idx) < 4:
+        return None, None, "ransac_no_consensus"
+    inl = np.zeros(len(X), dtype=bool)
+    inl[np.asarray(idx).ravel()] = True
+    if sv[2] / sv[0] < 1e-6:  # coplanar keypoints: OpenCV's final EPnP replaced as in the weighted variant
+        initial, why = _initial_pose(X[inl], x[inl], K)
+        if initial is None:
+            return None, None, why
+        rvec, tvec = initial
+    rvec, tvec = np.asarray(rvec, np.float64), np.asarray(tvec, np.float64)
+    rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec, tvec)
+    return (cv2.Rodrigues(rvec)[0], np.asarray(tvec, np.float64).reshape(3)), inl, ""
+
+
+def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K, pnp: str = "weighted") -> dict:
+    """The statuses and the PnP of §10 (``pnp``: ``"weighted"`` | ``"ransac"``): ``{"status", "message", "R", "t"}``."""
     used = p["valid"] & (p["confidence"] >= 0.0) & np.all(np.isfinite(keypoints), axis=1)
 
     def failed(status, message):
@@ -476,11 +509,17 @@ def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K) -> dict:
     if used.sum() < 4:
         return failed("too_few_keypoints", f"{int(used.sum())} of {len(used)} keypoints valid (PnP needs 4)")
     X, x = keypoints_3d[used], keypoints[used]
-    initial, why = _initial_pose(X, x, K)
-    if initial is None:
-        return failed("pnp_failed", why)
-    R, t = cv2.Rodrigues(initial[0])[0], initial[1]
-    R, t = _refine_weighted(X, x, K, np.linalg.inv(pnp_covariances(covariance[used])), R, t)
+    if pnp == "ransac":
+        pose, inl, why = _ransac_pose(X, x, K)
+        if pose is None:
+            return failed("pnp_failed", why)
+        (R, t), X, x = pose, X[inl], x[inl]
+    else:
+        initial, why = _initial_pose(X, x, K)
+        if initial is None:
+            return failed("pnp_failed", why)
+        R, t = cv2.Rodrigues(initial[0])[0], initial[1]
+        R, t = _refine_weighted(X, x, K, np.linalg.inv(pnp_covariances(covariance[used])), R, t)
     uv, z = _project(X, K, R, t)
     if z.min() <= 0:
         return failed("pnp_failed", "behind_camera")
@@ -516,7 +555,7 @@ def _pass2(model: Model, frame, K, box, theta_deg: float) -> dict:
     crop = cv2.warpAffine(frame, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     p = model.keypoints(crop)
     kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
-    return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K)}
+    return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K, model.pnp)}
 
 
 def estimate(model: Model, frame: np.ndarray, K=None) -> dict:
@@ -560,7 +599,7 @@ def estimate(model: Model, frame: np.ndarray, K=None) -> dict:
     x = frame if net == (H, W) else cv2.resize(frame, (net[1], net[0]), interpolation=cv2.INTER_AREA)
     p = model.keypoints(x)
     K_net = np.array([[1 / sx, 0.0, 0.5 / sx - 0.5], [0.0, 1 / sy, 0.5 / sy - 0.5], [0.0, 0.0, 1.0]]) @ K
-    res = keypoints_to_pose(p, p["keypoints"], p["covariance"], model.keypoints_3d, K_net)
+    res = keypoints_to_pose(p, p["keypoints"], p["covariance"], model.keypoints_3d, K_net, model.pnp)
     kp = (p["keypoints"] + 0.5) * np.array([sx, sy]) - 0.5
     return _out(res["status"], res["message"], res["R"], res["t"], kp)
 

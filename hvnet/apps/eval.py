@@ -35,13 +35,13 @@ from hvnet.data.io.sources import bop_source, object_info, source_camera
 from hvnet.data.spec import source_from_spec
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.device import resolve_device
-from hvnet.eval.loop import evaluate_models
+from hvnet.eval.loop import DEFAULT_PNP, evaluate_models
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
 from hvnet.geometry.zoom import RECENTRE_PASSES, ROLL_PASSES, check_recentre_passes, check_roll_passes
 from hvnet.models import HVNet
-from hvnet.pose import ObjectInfo
+from hvnet.pose import PNP_VARIANTS, ObjectInfo
 
 __all__ = ["run_eval", "smoke_checkpoint"]
 
@@ -250,7 +250,9 @@ def run_eval(cfg) -> dict:
         oracle = True
     roll_passes = check_roll_passes(c.get("roll_passes", ROLL_PASSES), "roll_passes")
     recentre_passes = check_recentre_passes(c.get("recentre_passes", RECENTRE_PASSES), "recentre_passes")
-    pnp = [c["pnp"]] if isinstance(c["pnp"], str) else list(c["pnp"])
+    pnp = None if c["pnp"] is None else [c["pnp"]] if isinstance(c["pnp"], str) else list(c["pnp"])
+    if pnp is not None and not pnp:
+        raise ValueError(f"pnp: expected at least one of {sorted(PNP_VARIANTS)} (or null: the methods' own first)")
     methods = load_eval_models(
         ckpt,
         c["pvnet_ckpt"],
@@ -258,8 +260,10 @@ def run_eval(cfg) -> dict:
         c["onnx"] or (),
         int(c["threads"]) if c["threads"] else None,
         roll_passes,
-        pnp=str(pnp[0]) if pnp else "weighted",
+        pnp=None if pnp is None else str(pnp[0]),
     )
+    if pnp is None:  # the variant the methods recommend (their recipe's) first, then the usual columns
+        pnp = [methods.pnp, *(v for v in DEFAULT_PNP if v != methods.pnp)]
     data = _data_with_object(data, methods)
     source = source_from_spec(_source_spec(data))
     if len(source) == 0:
@@ -284,7 +288,7 @@ def run_eval(cfg) -> dict:
         methods.models,
         source,
         objects={obj_id: obj},
-        pnp=tuple(c["pnp"]),
+        pnp=tuple(pnp),
         device=resolve_device(str(c["device"])),
         batch_size=int(c["batch_size"]),
         progress=bool(c["progress"]),

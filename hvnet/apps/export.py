@@ -74,6 +74,7 @@ def export_from_config(cfg) -> ExportResult:
         int8=int8,
         mesh=c["mesh"],
         progress=bool(c["progress"]),
+        pnp=c["pnp"],
     )
 
 

@@ -17,7 +17,8 @@ from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoin
 from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
 from hvnet.eval.records import ORACLE
 from hvnet.geometry.zoom import ROLL_PASSES
-from hvnet.pose import VECTOR_FIELD, ObjectInfo
+from hvnet.pose import PNP_VARIANTS, VECTOR_FIELD, ObjectInfo
+from hvnet.runtime.metadata import DEFAULT_FILE_PNP, read_metadata
 
 __all__ = ["EvalMethods", "load_eval_models"]
 
@@ -32,7 +33,9 @@ class EvalMethods:
     checkpoint's input normalisation ``{"mean", "std"}`` (None: ImageNet's).  zoom: the
     primary checkpoint's ``zoom`` (``{"size", "padding"}``: its methods are zoom-in models,
     :mod:`hvnet.eval.crops`; None: whole-frame ones).  localizer: the primary checkpoint's
-    pass 1 (``model.localizer``; None when it has none).
+    pass 1 (``model.localizer``; None when it has none).  pnp: the PnP variant the files run
+    (:func:`load_eval_models`' ``pnp``, else the one the methods recommend: the primary checkpoint's
+    training config's ``pnp``, else the first file's metadata ``pnp``, else ``"weighted"``).
     """
 
     models: dict[str, nn.Module | str]
@@ -40,6 +43,7 @@ class EvalMethods:
     normalize: dict | None
     zoom: dict | None = None
     localizer: nn.Module | None = None
+    pnp: str = DEFAULT_FILE_PNP
 
 
 def _has_vector_field_form(model) -> bool:
@@ -58,7 +62,7 @@ def load_eval_models(
     onnx: Sequence = (),
     onnx_threads: int | None = None,
     roll_passes: int = ROLL_PASSES,
-    pnp: str = "weighted",
+    pnp: str | None = None,
 ) -> EvalMethods:
     """The methods of `hvnet eval` and the object they describe.
 
@@ -72,7 +76,8 @@ def load_eval_models(
     first file's metadata names the object and keypoints.  onnx_threads: onnxruntime
     intra-op threads (None: its default).  roll_passes: a roll-normalised file's most turned passes
     (:meth:`hvnet.runtime.PoseEstimator.configure`).  pnp: the files' PnP variant for roll settling and
-    tracking (``hvnet eval``'s first ``pnp`` column, which steers its torch methods too).
+    tracking (``hvnet eval``'s first ``pnp`` column, which steers its torch methods too); None: the one the
+    methods recommend (:class:`EvalMethods`' ``pnp``).
 
     A zoom-in checkpoint (``ckpt["zoom"]`` set) and a separate ``pvnet_ckpt`` must share one
     ``zoom`` (every torch method sees the same crop); otherwise ValueError naming ``pvnet_ckpt``.
@@ -100,7 +105,10 @@ def load_eval_models(
     normalize = None if primary is None else primary["input"].get("normalize")
     zoom = None if primary is None else primary.get("zoom")
     localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
-    for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
+    files = [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ())
+    if pnp is None:
+        pnp = _recommended_pnp(primary, ckpt or pvnet_ckpt, files)
+    for path in files:
         m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes, pnp=pnp)
         models[onnx_method_name(path, models)] = m
         if obj is None:
@@ -112,4 +120,20 @@ def load_eval_models(
             "ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
             "oracle=true, or debug=smoke for a self-made tiny run)"
         )
-    return EvalMethods(models, obj, normalize, zoom, localizer)
+    return EvalMethods(models, obj, normalize, zoom, localizer, pnp)
+
+
+def _recommended_pnp(primary: dict | None, ckpt_path, files: list) -> str:
+    """The PnP variant the methods recommend: the primary checkpoint's training config's ``pnp``
+    (``ValueError`` naming the checkpoint when it is no variant), else the first file's metadata ``pnp``,
+    else :data:`~hvnet.runtime.metadata.DEFAULT_FILE_PNP`."""
+    if primary is not None:
+        name = (primary.get("config") or {}).get("pnp", DEFAULT_FILE_PNP)
+        if name not in PNP_VARIANTS:
+            raise ValueError(
+                f"ckpt: {ckpt_path} names the PnP variant {name!r} (config pnp); choose from {sorted(PNP_VARIANTS)}"
+            )
+        return str(name)
+    if files:
+        return read_metadata(files[0]).pnp
+    return DEFAULT_FILE_PNP

@@ -83,6 +83,7 @@ from hvnet.pose import (
     KEYPOINTS,
     LEGACY_NAMES,
     OUTPUT_CONTRACTS,
+    PNP_VARIANTS,
     VECTOR_FIELD,
     ObjectInfo,
     RansacParams,
@@ -90,7 +91,13 @@ from hvnet.pose import (
 )
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.pose.object import track_points_3d
-from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, WHOLE_FRAME_FORMAT_VERSION, encode_metadata
+from hvnet.runtime.metadata import (
+    DEFAULT_FILE_PNP,
+    FORMAT,
+    FORMAT_VERSION,
+    WHOLE_FRAME_FORMAT_VERSION,
+    encode_metadata,
+)
 from hvnet.runtime.zoom import crop_frame, localizer_input
 
 __all__ = [
@@ -325,6 +332,7 @@ class _Source:
     model_class: str
     provenance: dict  # source, source_sha256, checkpoint_hvnet_version
     zoom: dict | None = None  # {"size", "padding"}: a zoom-in model (the model has a localizer)
+    pnp: str = DEFAULT_FILE_PNP  # the PnP variant the file recommends (metadata pnp)
 
     @property
     def localizer_size(self) -> tuple[int, int]:
@@ -678,6 +686,17 @@ def voting_entry(model, variant: str) -> dict:
     return dict(getattr(model, "voting", {}) or {})
 
 
+def _recommended_pnp(pnp: str | None, config: Mapping | None) -> str:
+    """The file's ``pnp`` entry: ``pnp`` when given, else the training config's ``pnp``, else
+    :data:`~hvnet.runtime.metadata.DEFAULT_FILE_PNP`; ``ValueError`` naming an unknown variant and its source."""
+    given, where = (pnp, "pnp") if pnp is not None else ((config or {}).get("pnp"), "the checkpoint's config pnp")
+    if given is None:
+        return DEFAULT_FILE_PNP
+    if given not in PNP_VARIANTS:
+        raise ValueError(f"{where}: unknown PnP variant {given!r}; choose from {sorted(PNP_VARIANTS)}")
+    return str(given)
+
+
 def _metadata(
     src: _Source,
     graph_module: InferenceGraph,
@@ -708,6 +727,7 @@ def _metadata(
         "camera_K": None if camera[0] is None else np.asarray(camera[0], float).reshape(3, 3),
         "camera_size": camera[1],
         "voting": voting_entry(src.model, variant),
+        "pnp": src.pnp,
         "outputs": list(graph_module.output_names),
         "config": src.config,
         "metrics": src.metrics,
@@ -970,6 +990,7 @@ def export_onnx(
     progress: bool = True,
     boxes=None,
     calibration_boxes=None,
+    pnp: str | None = None,
 ) -> ExportResult:
     """Export a checkpoint (path or dict) or a :class:`~hvnet.models.KeypointModel` to ``output`` (module docstring).
 
@@ -982,6 +1003,9 @@ def export_onnx(
     describe: what a bare model's checkpoint would carry (required for a model, ignored for a checkpoint).
     mesh: a mesh file (mm) for the overlay box (default: the dataset's or built-in object's), also
     rendered for the parity images when no dataset has images of the object.
+    pnp: the PnP variant the file recommends (its metadata ``pnp``, the runtime's default for it): a name of
+    :data:`hvnet.pose.PNP_VARIANTS`; None: the checkpoint's training config's ``pnp`` (the recipe's choice),
+    else ``"weighted"``.
     The exporter's own INFO logging is held back meanwhile (:func:`quiet_exporter_logs`); a
     progress bar (``progress``) shows the steps.
     ``output`` is checked before any work: a ``.onnx`` name, not a directory, in a folder that can be
@@ -993,7 +1017,7 @@ def export_onnx(
     output = _check_output(output)
     t0 = time.perf_counter()
     src = _resolve_source(source, graph, describe)
-    src = replace(src, model=src.model.float().cpu().eval())
+    src = replace(src, model=src.model.float().cpu().eval(), pnp=_recommended_pnp(pnp, src.config))
     _check_space(output, src.model, graph)
     variant = src.model.output_contract
     if src.zoom is not None and not graph.dynamic:

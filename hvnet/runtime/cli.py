@@ -280,8 +280,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--pnp",
         choices=sorted(PNP_VARIANTS),
-        default="weighted",
-        help="the PnP variant (as `hvnet eval pnp=`; default: weighted, EPnP weighted by the voting covariances)",
+        default=None,
+        help="the PnP variant (as `hvnet eval pnp=`; default: the one the file names, its training recipe's choice, "
+        "else weighted, EPnP weighted by the voting covariances)",
     )
     ap.add_argument("--no-weights", action="store_true", help="the variant without the covariance weights")
     ap.add_argument("--refine", action="store_true", help="the variant with LM refinement (with --no-weights)")

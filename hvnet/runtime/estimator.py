@@ -29,7 +29,8 @@ of turned passes); the results are those of :meth:`~PoseEstimator.estimate` fram
    :func:`hvnet.pose.count_mask_pixels` at the voting's mask threshold),
    ``"too_few_keypoints"`` (fewer than 4 keypoints that are ``valid`` and have
    confidence ≥ ``min_confidence``), then PnP (a :data:`~hvnet.pose.PNP_VARIANTS` name or a
-   :class:`~hvnet.pose.PnPSpec`; default ``"weighted"``: EPnP weighted by the voting covariances floored at
+   :class:`~hvnet.pose.PnPSpec`; default: the file's metadata ``pnp``, the variant its training recipe chose, and
+   ``"weighted"`` where it names none: EPnP weighted by the voting covariances floored at
    :data:`~hvnet.pose.COVARIANCE_FLOOR_PX2` — one without spread gets no weight,
    :func:`~hvnet.pose.pnp_covariances` — as ``hvnet eval``'s "weighted" variant,
    optional LM refinement and RANSAC); a solver failure or a pose behind the camera is
@@ -356,7 +357,7 @@ class PoseEstimator:
     def configure(
         self,
         *,
-        pnp: str | PnPSpec = "weighted",
+        pnp: str | PnPSpec | None = None,
         min_confidence: float = 0.0,
         min_mask_pixels: int = MIN_MASK_PIXELS,
         weighted: bool | None = None,
@@ -385,9 +386,10 @@ class PoseEstimator:
     ) -> None:
         """Set the post-processing (statuses, PnP, RANSAC voting), checked; ``self.info`` must be set.
 
-        pnp: a name of :data:`~hvnet.pose.PNP_VARIANTS` (``hvnet eval``'s ``pnp`` columns;
-        default ``"weighted"``: EPnP weighted by the voting covariances) or a
-        :class:`~hvnet.pose.PnPSpec`.  weighted, refine, ransac, ransac_threshold_px: None
+        pnp: a name of :data:`~hvnet.pose.PNP_VARIANTS` (``hvnet eval``'s ``pnp`` columns) or a
+        :class:`~hvnet.pose.PnPSpec`; None (the default): the variant the file recommends (its metadata
+        ``pnp``, the training recipe's choice; ``"weighted"``, EPnP weighted by the voting covariances, for
+        files that name none).  weighted, refine, ransac, ransac_threshold_px: None
         keeps the spec's field; a value replaces it (the fields of :class:`~hvnet.pose.PnPSpec`).
         min_confidence: keypoints below this confidence are not used for PnP.
         min_mask_pixels: fewer object pixels (:func:`~hvnet.pose.count_mask_pixels` above the
@@ -436,7 +438,7 @@ class PoseEstimator:
         None for HVNet, whose graph votes)."""
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
-        spec = pnp_spec(pnp)
+        spec = pnp_spec(self.info.pnp if pnp is None else pnp)
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
         self.min_confidence = float(min_confidence)

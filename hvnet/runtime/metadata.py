@@ -31,6 +31,8 @@ key                    value
                        files: :func:`camera_image_size` infers it from ``input_size`` when the
                        training input was the whole frame)
 ``voting``             JSON keyword arguments of the voting (a vector field: :class:`~hvnet.pose.RansacParams` fields)
+``pnp``                the PnP variant the file recommends (a name of :data:`hvnet.pose.PNP_VARIANTS`): the
+                       runtime's default for the file; absent (older files): ``"weighted"``
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
@@ -66,6 +68,7 @@ from hvnet.common.plain import to_plain
 from hvnet.geometry.zoom import Zoom
 from hvnet.pose.contract import LEGACY_NAMES, OUTPUT_CONTRACTS, output_contract
 from hvnet.pose.object import ObjectInfo
+from hvnet.pose.postprocess import PNP_VARIANTS
 from hvnet.runtime.session import open_session
 
 __all__ = [
@@ -73,6 +76,7 @@ __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_KEYS",
     "WHOLE_FRAME_FORMAT_VERSION",
+    "DEFAULT_FILE_PNP",
     "ModelInfo",
     "ZoomInfo",
     "LocalizerInfo",
@@ -123,6 +127,8 @@ _JSON_KEYS = (
 #: :data:`hvnet.pose.LEGACY_NAMES` are read as them).
 VARIANTS = OUTPUT_CONTRACTS
 INPUT_FORMATS = ("uint8", "float32")
+#: The PnP variant of a file whose metadata names none (files written before the ``pnp`` entry).
+DEFAULT_FILE_PNP = "weighted"
 
 
 #: A zoom-in model's crop, localiser size and tracking points: THE zoom type, :class:`hvnet.geometry.zoom.Zoom`
@@ -168,6 +174,7 @@ class ModelInfo:
     bbox_3d: np.ndarray | None = None  # (2, 3) mm
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
+    pnp: str = DEFAULT_FILE_PNP  # the PnP variant the file recommends (the runtime's default for it)
     hvnet_version: str = ""
     zoom: Zoom | None = None  # a zoom-in model (pass 2 on S×S crops, its localiser size, tracking points)
     localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1 in the file (threshold, input, output)
@@ -255,6 +262,9 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     if cam_size is not None and (len(cam_size) != 2 or min(int(v) for v in cam_size) < 1):
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
+    pnp = raw.get("pnp", DEFAULT_FILE_PNP)
+    if pnp not in PNP_VARIANTS:
+        raise ValueError(f"{where}: metadata pnp {pnp!r} is not a PnP variant of this runtime ({sorted(PNP_VARIANTS)})")
     zoom, loc = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],
@@ -277,6 +287,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         bbox_3d=None if bbox is None else np.asarray(bbox, dtype=np.float64).reshape(2, 3),
         bbox_3d_source=raw.get("bbox_3d_source", ""),
         voting=dict(raw.get("voting") or {}),
+        pnp=pnp,
         hvnet_version=raw.get("hvnet_version", ""),
         zoom=zoom,
         localizer=loc,

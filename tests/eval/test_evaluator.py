@@ -504,6 +504,30 @@ def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, 
     assert "| metric | method | epnp |" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tmp_path):
+    """pnp=null (eval.yaml's default): the training config's pnp (experiment=lmo_cpu: ransac) is the first
+    column and the top level of metrics.json, then the usual ones; a checkpoint that names none gives
+    weighted first; one that names an unknown variant is refused naming the checkpoint."""
+    reader = BopReader(sequence_root, split="test")
+    kp3d, obj = reader.keypoints_3d(1), _ring(reader)
+    runs = {}
+    for name, config in (("ransac", {"pnp": "ransac"}), ("none", {}), ("bad", {"pnp": "nope"})):
+        ckpt = save_checkpoint(tmp_path / f"{name}.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64), config=config)
+        cfg = _eval_cfg(
+            [f"ckpt={ckpt}", f"data.root={sequence_root}", "data.max_images=1", f"out_dir={tmp_path / name}"]
+            + ["progress=false", "num_overlays=0"]
+        )
+        if name == "bad":
+            with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt names the PnP variant 'nope'"):
+                run_eval(cfg)
+        else:
+            runs[name] = run_eval(cfg)["metrics"]["hvnet"]
+    assert runs["ransac"]["pnp"] == "ransac"
+    assert list(runs["ransac"]["variants"]) == ["ransac", "epnp", "epnp_refine", "weighted"]
+    assert runs["none"]["pnp"] == "weighted" and list(runs["none"]["variants"]) == ["weighted", "epnp", "epnp_refine"]
+
+
 def test_run_eval_without_a_checkpoint_says_what_is_missing(tmp_path):
     with pytest.raises(ValueError, match="ckpt"):
         run_eval(_eval_cfg([f"out_dir={tmp_path}", "data.root=/nonexistent"]))

@@ -1,0 +1,64 @@
+"""The PnP variant a file recommends (metadata ``pnp``): written by the export from its own ``pnp``, else
+the training config's, else ``weighted``; read by the runtime as its default; older files without it are
+``weighted``; a name the reference consumer does not implement is refused.  The ransac pipeline itself:
+tests/runtime/test_runtime_pnp_choice.py."""
+
+from __future__ import annotations
+
+import onnx
+import pytest
+
+from hvnet.export.onnx import _recommended_pnp
+from hvnet.pose import PNP_VARIANTS
+from hvnet.runtime import PoseEstimator
+from hvnet.runtime.metadata import read_metadata
+
+pytestmark = pytest.mark.slow
+
+
+def _with_pnp(src, dst, value):
+    """A copy of the exported file ``src`` whose metadata ``pnp`` is ``value`` (None: the entry removed)."""
+    m = onnx.load(str(src))
+    props = [p for p in m.metadata_props if p.key != "pnp"]
+    del m.metadata_props[:]
+    m.metadata_props.extend(props)
+    if value is not None:
+        entry = m.metadata_props.add()
+        entry.key, entry.value = "pnp", value
+    onnx.save(m, str(dst))
+    return dst
+
+
+def test_the_export_takes_the_pnp_from_its_argument_then_the_training_config_then_weighted():
+    assert _recommended_pnp(None, {"pnp": "ransac"}) == "ransac"
+    assert _recommended_pnp("epnp", {"pnp": "ransac"}) == "epnp"  # the export's own setting wins
+    assert _recommended_pnp(None, {}) == "weighted" and _recommended_pnp(None, None) == "weighted"
+    with pytest.raises(ValueError, match="^pnp: unknown PnP variant 'bogus'"):
+        _recommended_pnp("bogus", {})
+    with pytest.raises(ValueError, match="the checkpoint's config pnp: unknown PnP variant 'nope'"):
+        _recommended_pnp(None, {"pnp": "nope"})
+
+
+def test_the_file_names_its_pnp_and_the_runtime_defaults_to_it(zoom_export, tmp_path):
+    """The tiny checkpoint's config names no pnp: its file says weighted.  A file that says ransac gets the
+    ransac spec by default and the weighted one when asked; a file without the entry (older) is weighted;
+    an unknown name is refused when the file is read, naming the file and the entry."""
+    assert zoom_export.metadata["pnp"] == "weighted"
+    fp32 = zoom_export.fp32_path
+    assert read_metadata(fp32).pnp == "weighted"
+    ransac = _with_pnp(fp32, tmp_path / "ransac.onnx", "ransac")
+    assert read_metadata(ransac).pnp == "ransac"
+    assert PoseEstimator(ransac, threads=1).pnp_spec == PNP_VARIANTS["ransac"]
+    assert PoseEstimator(ransac, threads=1, pnp="weighted").pnp_spec == PNP_VARIANTS["weighted"]
+    old = _with_pnp(fp32, tmp_path / "old.onnx", None)
+    assert PoseEstimator(old, threads=1).pnp_spec == PNP_VARIANTS["weighted"]
+    bad = _with_pnp(fp32, tmp_path / "bad.onnx", "bogus")
+    with pytest.raises(ValueError, match=r"bad\.onnx: metadata pnp 'bogus' is not a PnP variant"):
+        read_metadata(bad)
+
+
+def test_the_consumer_refuses_a_pnp_it_does_not_implement(zoom_export, load_example, tmp_path):
+    consumer = load_example("onnx_consumer")
+    path = _with_pnp(zoom_export.fp32_path, tmp_path / "sq.onnx", "sqpnp")
+    with pytest.raises(consumer.InputError, match=r"sq\.onnx names the PnP variant 'sqpnp'"):
+        consumer.Model(path)

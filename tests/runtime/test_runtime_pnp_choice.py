@@ -1,0 +1,78 @@
+"""A file that recommends the ransac PnP (metadata ``pnp``, ``experiment=lmo_cpu``'s) runs it by default:
+on the zoom-in dot model (its keypoints are the dots' centroids, so the truth is the pose the frame was
+drawn with), one dot drawn in the wrong place is rejected by RANSAC and the pose stays exact, where the
+weighted PnP is pulled off; the pose is OpenCV's RANSAC EPnP + LM on the runtime's own keypoints; the
+reference consumer, written from docs/ONNX.md alone, gives the runtime's statuses, keypoints and poses."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from dot_model import CODES, KEYPOINTS_3D
+from zoom_dot_model import BODY, K_FRAME, write_zoom_dot_model, zoom_frame
+
+from hvnet.eval.metrics import rotation_error_deg
+from hvnet.geometry import euler_to_matrix, project, solve_pnp
+from hvnet.pose import PNP_VARIANTS
+from hvnet.runtime import PoseEstimator
+
+R_TRUE = euler_to_matrix([20.0, -10.0, 35.0])
+T_TRUE = np.array([-20.0, 15.0, 650.0])
+MOVED = 2  # the keypoint whose dot is drawn in the wrong place
+
+
+def _frame_with_a_misplaced_dot(shift=(-18, 14)) -> np.ndarray:
+    """The dots under (R_TRUE, T_TRUE), dot MOVED painted over with the body and drawn ``shift`` px away."""
+    img = zoom_frame(R_TRUE, T_TRUE)
+    p = np.round(project(KEYPOINTS_3D, K_FRAME, R_TRUE, T_TRUE)[MOVED]).astype(int)
+    cv2.circle(img, (int(p[0]), int(p[1])), 6, BODY, -1)
+    cv2.circle(img, (int(p[0] + shift[0]), int(p[1] + shift[1])), 4, (int(CODES[MOVED]), 255, 90), -1)
+    return img
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pnp")
+    return {
+        "ransac": write_zoom_dot_model(d / "ransac.onnx", pnp="ransac"),
+        "weighted": write_zoom_dot_model(d / "weighted.onnx"),  # names no pnp: an older file
+    }
+
+
+def test_ransac_rejects_the_misplaced_keypoint_that_pulls_the_weighted_pose_off(files):
+    frame = _frame_with_a_misplaced_dot()
+    ransac = PoseEstimator(files["ransac"], threads=1)
+    weighted = PoseEstimator(files["weighted"], threads=1)
+    assert ransac.pnp_spec == PNP_VARIANTS["ransac"] and weighted.pnp_spec == PNP_VARIANTS["weighted"]
+    r, w = ransac.estimate(frame, K_FRAME), weighted.estimate(frame, K_FRAME)
+    assert r.status == w.status == "ok"
+    kp_true = project(KEYPOINTS_3D, K_FRAME, R_TRUE, T_TRUE)
+    err = np.linalg.norm(r.keypoints - kp_true, axis=1)
+    assert err[MOVED] > 15.0 and np.delete(err, MOVED).max() < 1.5  # dots drawn at whole pixels
+    np.testing.assert_allclose(w.keypoints, r.keypoints)
+    # the clean frame's pose is about 1.5° / 2 mm off (a ~100 px object, its dots at whole pixels): ransac stays
+    # at that level with the misplaced dot, the weighted PnP moves far beyond it
+    rot_r, rot_w = rotation_error_deg(r.R, R_TRUE), rotation_error_deg(w.R, R_TRUE)
+    tr_r, tr_w = np.linalg.norm(r.t - T_TRUE), np.linalg.norm(w.t - T_TRUE)
+    assert rot_r < 2.0 and tr_r < 8.0
+    assert rot_w > 5 * rot_r and tr_w > 5 * tr_r
+    # the pose is OpenCV's RANSAC EPnP + LM on the inliers of the runtime's keypoints
+    used = np.asarray(r.used, bool)
+    truth = solve_pnp(KEYPOINTS_3D[used], r.keypoints[used], K_FRAME, ransac=True, refine=True)
+    assert truth.success and not truth.inliers[MOVED]
+    np.testing.assert_allclose(r.R, truth.R, atol=1e-9)
+    np.testing.assert_allclose(r.t, truth.t, atol=1e-6)
+
+
+def test_the_consumer_runs_the_files_ransac_as_the_runtime(files, load_example):
+    consumer = load_example("onnx_consumer")
+    model = consumer.Model(files["ransac"])
+    assert model.pnp == "ransac" and consumer.Model(files["weighted"]).pnp == "weighted"
+    est = PoseEstimator(files["ransac"], threads=1)
+    for frame in (_frame_with_a_misplaced_dot(), zoom_frame(R_TRUE, T_TRUE), _frame_with_a_misplaced_dot((25, -5))):
+        mine, ref = consumer.estimate(model, frame, K_FRAME), est.estimate(frame, K_FRAME)
+        assert mine["status"] == ref.status == "ok", (mine["message"], ref.message)
+        np.testing.assert_allclose(np.reshape(mine["keypoints"], (-1, 2)), ref.keypoints, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, atol=1e-4)
