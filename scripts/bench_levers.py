@@ -1,10 +1,11 @@
 #!/usr/bin/env python
 """Onboard cost of the precision levers on real 640×480 frames: exported files (e.g. a BatchNorm and a
-GroupNorm model) × test-time recentre passes, through ``hvnet.runtime.PoseEstimator.estimate`` (whole
+GroupNorm model) × test-time recentre passes × PnP variants, through ``hvnet.runtime.PoseEstimator.estimate`` (whole
 frame → localiser → crop → keypoints → PnP) in onnxruntime fp32 on CPU threads.  Prints a Markdown table
 with the machine (docs/BENCHMARKS.md, "Precision levers: onboard cost").
 
     python scripts/bench_levers.py --onnx bn.onnx gn.onnx --recentre 0 1 --root ../shared/data/lmo
+    python scripts/bench_levers.py --onnx lmo.onnx --recentre 0 --pnp weighted ransac
 
 The measurement is :func:`hvnet.benchmarks.levers.bench_levers`: interleaved rounds over the same frames, so a
 busy machine slows every configuration alike; the table gives the median ms a frame and the frames/s
@@ -42,6 +43,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--onnx", nargs="+", required=True, help="exported zoom-in files (hvnet export)")
     ap.add_argument("--recentre", nargs="+", type=int, default=[0, 1], help="recentre_passes values")
+    ap.add_argument(
+        "--pnp", nargs="+", default=None, help="PnP variants (hvnet eval's names; default: each file's own)"
+    )
     ap.add_argument("--root", default="../shared/data/lmo", help="a BOP dataset with test/000002 (LM-O)")
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=3, help="passes over the frames (the first is warm-up)")
@@ -49,7 +53,13 @@ def main() -> None:
     args = ap.parse_args()
     frames = _frames(Path(args.root), args.frames)
     res = bench_levers(
-        args.onnx, frames, args.recentre, args.rounds, args.threads, progress=lambda it: tqdm(it, desc="rounds")
+        args.onnx,
+        frames,
+        args.recentre,
+        args.rounds,
+        args.threads,
+        progress=lambda it: tqdm(it, desc="rounds"),
+        pnp=args.pnp or [None],
     )
     print(json.dumps(machine_info()))
     print(f"\n{res['frames']} LM-O frames 640×480, {res['rounds'] - 1} timed rounds, {args.threads} threads\n")

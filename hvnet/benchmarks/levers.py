@@ -1,7 +1,7 @@
 """Onboard cost of the precision levers (numbers: docs/BENCHMARKS.md, "Precision levers: onboard cost").
 
 Exported zoom-in files (e.g. a BatchNorm and a GroupNorm model, or one model exported with other Hough voting
-settings) × test-time recentre passes (``recentre_passes``), through
+settings) × test-time recentre passes (``recentre_passes``) × PnP variants (``pnp``: None, the file's own), through
 :meth:`hvnet.runtime.PoseEstimator.estimate` on whole frames (localiser → crop → keypoints → PnP), onnxruntime
 on CPU threads.  Every configuration runs on the same frames in interleaved rounds (one frame each, in turn;
 the first round is warm-up), so a busy machine slows them alike: compare the ratios of one run.
@@ -28,16 +28,19 @@ def bench_levers(
     rounds: int = 3,
     threads: int | None = 2,
     progress=None,
+    pnp: Sequence[str | None] = (None,),
 ) -> dict:
-    """``{"rows": [{file, recentre_passes, ms_median, fps, relative}], "frames", "rounds"}``.
+    """``{"rows": [{file, recentre_passes, pnp, ms_median, fps, relative}], "frames", "rounds"}``.
 
     files: exported ``.onnx`` paths; frames: ``(image_rgb, K)`` pairs; recentre: the ``recentre_passes``
-    values; rounds ≥ 2 (the first is not timed); progress: a wrapper for the rounds' iterable (e.g. tqdm)."""
+    values; rounds ≥ 2 (the first is not timed); progress: a wrapper for the rounds' iterable (e.g. tqdm);
+    pnp: PnP variant names of :data:`hvnet.pose.PNP_VARIANTS` (None: the file's own, its metadata ``pnp``);
+    a row's ``pnp`` is the variant that ran."""
     rounds = check_int(rounds, "rounds", 2)
-    if not files or not frames:
-        raise ValueError("files, frames: need at least one exported file and one frame")
-    configs = [(Path(f), int(rc)) for f in files for rc in recentre]
-    ests = {c: PoseEstimator(str(c[0]), threads=threads, recentre_passes=c[1]) for c in configs}
+    if not files or not frames or not pnp:
+        raise ValueError("files, frames, pnp: need at least one exported file, one frame and one PnP variant")
+    configs = [(Path(f), int(rc), v) for f in files for rc in recentre for v in pnp]
+    ests = {c: PoseEstimator(str(c[0]), threads=threads, recentre_passes=c[1], pnp=c[2]) for c in configs}
     times: dict = {c: [] for c in configs}
     it = range(rounds) if progress is None else progress(range(rounds))
     for r in it:
@@ -51,17 +54,32 @@ def bench_levers(
     rows = []
     for c in configs:
         ms = statistics.median(times[c])
+        used = c[2] if c[2] is not None else ests[c].info.pnp
         rows.append(
-            {"file": c[0].name, "recentre_passes": c[1], "ms_median": ms, "fps": 1e3 / ms, "relative": base / ms}
+            {
+                "file": c[0].name,
+                "recentre_passes": c[1],
+                "pnp": used,
+                "ms_median": ms,
+                "fps": 1e3 / ms,
+                "relative": base / ms,
+            }
         )
     return {"rows": rows, "frames": len(frames), "rounds": rounds}
 
 
 def format_levers_report(res: dict) -> str:
     """The Markdown table of :func:`bench_levers`'s result."""
-    head = ["file", "recentre passes", "ms / frame (median)", "frames/s", "frames/s vs the first row"]
+    head = ["file", "recentre passes", "PnP", "ms / frame (median)", "frames/s", "frames/s vs the first row"]
     body = [
-        [r["file"], str(r["recentre_passes"]), f"{r['ms_median']:.1f}", f"{r['fps']:.1f}", f"{r['relative']:.2f}×"]
+        [
+            r["file"],
+            str(r["recentre_passes"]),
+            r["pnp"],
+            f"{r['ms_median']:.1f}",
+            f"{r['fps']:.1f}",
+            f"{r['relative']:.2f}×",
+        ]
         for r in res["rows"]
     ]
     return markdown_table(head, body)

@@ -423,9 +423,14 @@ def test_the_levers_benchmark_times_every_file_and_recentre_setting(zoom_export)
     frames = [(rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8), K_TINY) for _ in range(2)]
     res = bench_levers([zoom_export.fp32_path], frames, recentre=(0, 1), rounds=2, threads=1)
     name = zoom_export.fp32_path.name
-    assert [(r["file"], r["recentre_passes"]) for r in res["rows"]] == [(name, 0), (name, 1)]
+    assert [(r["file"], r["recentre_passes"], r["pnp"]) for r in res["rows"]] == [
+        (name, 0, "weighted"),  # the file's own PnP (its metadata pnp)
+        (name, 1, "weighted"),
+    ]
     assert res["rows"][0]["relative"] == 1.0 and all(r["ms_median"] > 0 for r in res["rows"])
     table = format_levers_report(res).splitlines()
-    assert table[0].startswith("| file | recentre passes |") and len(table) == 2 + 2
+    assert table[0].startswith("| file | recentre passes | PnP |") and len(table) == 2 + 2
+    res = bench_levers([zoom_export.fp32_path], frames, recentre=(0,), rounds=2, threads=1, pnp=(None, "ransac"))
+    assert [r["pnp"] for r in res["rows"]] == ["weighted", "ransac"]
     with pytest.raises(ValueError, match="rounds"):
         bench_levers([zoom_export.fp32_path], frames, rounds=1)
