@@ -19,6 +19,7 @@ dynamic: true               # symbolic batch, height, width (zoom-in: symbolic b
 example_batch: 2            # trace batch (>= 2 so the exported batch stays dynamic)
 pnp: null                   # the PnP variant the file recommends (metadata pnp: the runtime's default for it, hvnet eval's
                             # first column); null: the checkpoint's training config's pnp (the recipe's), else weighted
+                            # (also for a variant other than the model's own: HVNet's stage 1 as a PVNet file)
 mesh: null                  # PLY (mm) for the overlay's 3D box (default: the dataset's or the built-in object's);
                             # also rendered for parity when no dataset has images of the object
 seed: 0

@@ -333,6 +333,7 @@ class _Source:
     provenance: dict  # source, source_sha256, checkpoint_hvnet_version
     zoom: dict | None = None  # {"size", "padding"}: a zoom-in model (the model has a localizer)
     pnp: str = DEFAULT_FILE_PNP  # the PnP variant the file recommends (metadata pnp)
+    converted: bool = False  # the graph is another contract than the checkpoint model's own (HVNet's stage 1 as PVNet)
 
     @property
     def localizer_size(self) -> tuple[int, int]:
@@ -372,7 +373,8 @@ def _check_contract(model, contract: str | None, variant) -> str:
 def _from_checkpoint(ckpt: Mapping, graph: GraphOptions, provenance: dict) -> _Source:
     model = build_model(ckpt)
     contract = _check_contract(model, graph.contract, graph.variant)
-    if contract != model.output_contract:  # its vector-field form, with the config's pvnet_voting
+    converted = contract != model.output_contract
+    if converted:  # its vector-field form, with the config's pvnet_voting
         model = build_model(ckpt, contract)
     inp = ckpt["input"]
     camera, camera_size = ckpt.get("camera_K"), ckpt.get("camera_size")
@@ -389,6 +391,7 @@ def _from_checkpoint(ckpt: Mapping, graph: GraphOptions, provenance: dict) -> _S
         model_class=model_target(ckpt["model"])[0].rpartition(".")[2],
         provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
         zoom=None if zoom is None else check_zoom_entry(zoom),
+        converted=converted,
     )
 
 
@@ -1004,8 +1007,9 @@ def export_onnx(
     mesh: a mesh file (mm) for the overlay box (default: the dataset's or built-in object's), also
     rendered for the parity images when no dataset has images of the object.
     pnp: the PnP variant the file recommends (its metadata ``pnp``, the runtime's default for it): a name of
-    :data:`hvnet.pose.PNP_VARIANTS`; None: the checkpoint's training config's ``pnp`` (the recipe's choice),
-    else ``"weighted"``.
+    :data:`hvnet.pose.PNP_VARIANTS`; None: the checkpoint's training config's ``pnp`` (the recipe's choice, made
+    for the model's own keypoints), else ``"weighted"`` — also for a graph of another contract than the model's
+    (HVNet's stage 1 as a PVNet file: PVNet's uncertainty-driven PnP).
     The exporter's own INFO logging is held back meanwhile (:func:`quiet_exporter_logs`); a
     progress bar (``progress``) shows the steps.
     ``output`` is checked before any work: a ``.onnx`` name, not a directory, in a folder that can be
@@ -1017,7 +1021,8 @@ def export_onnx(
     output = _check_output(output)
     t0 = time.perf_counter()
     src = _resolve_source(source, graph, describe)
-    src = replace(src, model=src.model.float().cpu().eval(), pnp=_recommended_pnp(pnp, src.config))
+    config = None if src.converted else src.config  # the recipe chose its PnP for the model's own keypoints
+    src = replace(src, model=src.model.float().cpu().eval(), pnp=_recommended_pnp(pnp, config))
     _check_space(output, src.model, graph)
     variant = src.model.output_contract
     if src.zoom is not None and not graph.dynamic:

@@ -62,3 +62,28 @@ def test_the_consumer_refuses_a_pnp_it_does_not_implement(zoom_export, load_exam
     path = _with_pnp(zoom_export.fp32_path, tmp_path / "sq.onnx", "sqpnp")
     with pytest.raises(consumer.InputError, match=r"sq\.onnx names the PnP variant 'sqpnp'"):
         consumer.Model(path)
+
+
+def test_the_export_writes_the_recipes_pnp_for_the_models_own_graph_only(tmp_path):
+    """A checkpoint trained with pnp=ransac: its keypoints file says ransac; its stage 1 exported as a PVNet
+    (vector-field) file says weighted (PVNet's uncertainty-driven PnP: the recipe chose for HVNet's
+    keypoints), unless the export names one."""
+    from tiny_export_model import CONFIG, K_TINY, SIZE, ring_object, tiny_hvnet
+
+    from hvnet.checkpoint import save_checkpoint
+    from hvnet.export import GraphOptions, ParityOptions, export_onnx
+
+    ckpt = save_checkpoint(
+        tmp_path / "ransac.pt",
+        tiny_hvnet(),
+        obj=ring_object(),
+        input_size=SIZE,
+        camera_K=K_TINY,
+        config=dict(CONFIG, pnp="ransac"),
+    )
+    common = dict(parity=ParityOptions(num_images=1), progress=False)
+    own = export_onnx(ckpt, tmp_path / "own.onnx", graph=GraphOptions(dynamic=False), **common)
+    assert own.metadata["pnp"] == "ransac" and read_metadata(own.path).pnp == "ransac"
+    pv = GraphOptions(variant="vector_field", dynamic=False)
+    assert export_onnx(ckpt, tmp_path / "pv.onnx", graph=pv, **common).metadata["pnp"] == "weighted"
+    assert export_onnx(ckpt, tmp_path / "pv2.onnx", graph=pv, pnp="sqpnp", **common).metadata["pnp"] == "sqpnp"
