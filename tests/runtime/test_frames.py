@@ -214,4 +214,4 @@ def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
     r = e.estimate(dot_image())
     assert e.mask_threshold == 1.0 and r.status == "no_object" and r.mask_pixels == 0
     pnp = next(a for a in _parser()._actions if a.dest == "pnp")
-    assert pnp.choices == sorted(PNP_VARIANTS) and pnp.default == "weighted"
+    assert pnp.choices == sorted(PNP_VARIANTS) and pnp.default is None  # None: the file's own (metadata pnp)
