@@ -56,7 +56,7 @@ from hvnet.engine.distributed import (
 from hvnet.engine.rundir import refuse_resume_conflicts, resume_checkpoint, resume_conflicts
 from hvnet.engine.settings import LogSettings, LossSettings, TrainerSettings
 from hvnet.engine.train import check_stage, fit, initialise_from, prepare_process, resolve_device
-from hvnet.pose import PNP_VARIANTS
+from hvnet.pose import recommended_pnp
 
 __all__ = [
     "TrainSettings",
@@ -277,9 +277,7 @@ def settings_from_config(cfg) -> TrainSettings:
     init = cfg.get("init_ckpt")
     if init not in (None, "") and not Path(str(init)).expanduser().is_file():
         raise FileNotFoundError(2, "init_ckpt: checkpoint not found", str(init))
-    pnp = cfg.get("pnp")
-    if pnp not in PNP_VARIANTS:
-        raise ValueError(f"pnp: expected one of {sorted(PNP_VARIANTS)} (the exported file's PnP variant), got {pnp!r}")
+    recommended_pnp(cfg.get("pnp"), "pnp")  # the exported file's PnP variant: a bad name fails before any work
     settings = TrainSettings(
         stage=check_stage(cfg.get("stage")),
         seed=check_int(seed, "seed", 0),

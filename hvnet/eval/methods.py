@@ -17,8 +17,7 @@ from hvnet.checkpoint import build_model, load_checkpoint, object_from_checkpoin
 from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
 from hvnet.eval.records import ORACLE
 from hvnet.geometry.zoom import ROLL_PASSES
-from hvnet.pose import PNP_VARIANTS, VECTOR_FIELD, ObjectInfo
-from hvnet.runtime.metadata import DEFAULT_FILE_PNP, read_metadata
+from hvnet.pose import DEFAULT_PNP_VARIANT, VECTOR_FIELD, ObjectInfo, recommended_pnp
 
 __all__ = ["EvalMethods", "load_eval_models"]
 
@@ -43,7 +42,7 @@ class EvalMethods:
     normalize: dict | None
     zoom: dict | None = None
     localizer: nn.Module | None = None
-    pnp: str = DEFAULT_FILE_PNP
+    pnp: str = DEFAULT_PNP_VARIANT
 
 
 def _has_vector_field_form(model) -> bool:
@@ -105,11 +104,11 @@ def load_eval_models(
     normalize = None if primary is None else primary["input"].get("normalize")
     zoom = None if primary is None else primary.get("zoom")
     localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
-    files = [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ())
-    if pnp is None:
-        pnp = _recommended_pnp(primary, ckpt or pvnet_ckpt, files)
-    for path in files:
-        m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes, pnp=pnp)
+    if pnp is None and primary is not None:  # the checkpoint's recipe
+        pnp = recommended_pnp((primary.get("config") or {}).get("pnp"), f"ckpt: {ckpt or pvnet_ckpt} (config pnp)")
+    for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
+        m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes, pnp=pnp)  # None: the file's own
+        pnp = m.info.pnp if pnp is None else pnp  # no checkpoint: the first file's, for every file
         models[onnx_method_name(path, models)] = m
         if obj is None:
             obj = m.info.object  # the metadata's object
@@ -120,20 +119,4 @@ def load_eval_models(
             "ckpt: required (an HVNet or PVNet checkpoint; or pvnet_ckpt=PATH, onnx=[FILE.onnx], "
             "oracle=true, or debug=smoke for a self-made tiny run)"
         )
-    return EvalMethods(models, obj, normalize, zoom, localizer, pnp)
-
-
-def _recommended_pnp(primary: dict | None, ckpt_path, files: list) -> str:
-    """The PnP variant the methods recommend: the primary checkpoint's training config's ``pnp``
-    (``ValueError`` naming the checkpoint when it is no variant), else the first file's metadata ``pnp``,
-    else :data:`~hvnet.runtime.metadata.DEFAULT_FILE_PNP`."""
-    if primary is not None:
-        name = (primary.get("config") or {}).get("pnp", DEFAULT_FILE_PNP)
-        if name not in PNP_VARIANTS:
-            raise ValueError(
-                f"ckpt: {ckpt_path} names the PnP variant {name!r} (config pnp); choose from {sorted(PNP_VARIANTS)}"
-            )
-        return str(name)
-    if files:
-        return read_metadata(files[0]).pnp
-    return DEFAULT_FILE_PNP
+    return EvalMethods(models, obj, normalize, zoom, localizer, pnp or DEFAULT_PNP_VARIANT)

@@ -50,7 +50,7 @@ class OnnxPoseModel(nn.Module):
         roll_passes: a roll-normalised file's most turned passes
             (:meth:`hvnet.runtime.PoseEstimator.configure`).
         pnp: the PnP variant whose pose steers roll settling and tracking (``hvnet eval``: its first
-            ``pnp`` column, as for its torch methods).
+            ``pnp`` column, as for its torch methods); None: the file's own (its metadata ``pnp``).
 
     ``zoom``: the export's ``{"size", "padding"}`` (None: a whole-frame export);
     ``input_kind``: :data:`~hvnet.eval.inputs.INPUT_FRAME` for a zoom-in export, else
@@ -60,7 +60,7 @@ class OnnxPoseModel(nn.Module):
 
     input_kind = INPUT_RGB_UINT8
 
-    def __init__(self, path, threads: int | None = None, roll_passes: int = ROLL_PASSES, pnp: str = "weighted"):
+    def __init__(self, path, threads: int | None = None, roll_passes: int = ROLL_PASSES, pnp: str | None = None):
         super().__init__()
         path = Path(path)
         if not path.is_file():

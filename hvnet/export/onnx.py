@@ -80,24 +80,19 @@ from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
 from hvnet.geometry.zoom import check_box, check_zoom_entry
 from hvnet.models import KeypointModel
 from hvnet.pose import (
+    DEFAULT_PNP_VARIANT,
     KEYPOINTS,
     LEGACY_NAMES,
     OUTPUT_CONTRACTS,
-    PNP_VARIANTS,
     VECTOR_FIELD,
     ObjectInfo,
     RansacParams,
     output_contract,
+    recommended_pnp,
 )
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.pose.object import track_points_3d
-from hvnet.runtime.metadata import (
-    DEFAULT_FILE_PNP,
-    FORMAT,
-    FORMAT_VERSION,
-    WHOLE_FRAME_FORMAT_VERSION,
-    encode_metadata,
-)
+from hvnet.runtime.metadata import FORMAT, FORMAT_VERSION, WHOLE_FRAME_FORMAT_VERSION, encode_metadata
 from hvnet.runtime.zoom import crop_frame, localizer_input
 
 __all__ = [
@@ -332,7 +327,7 @@ class _Source:
     model_class: str
     provenance: dict  # source, source_sha256, checkpoint_hvnet_version
     zoom: dict | None = None  # {"size", "padding"}: a zoom-in model (the model has a localizer)
-    pnp: str = DEFAULT_FILE_PNP  # the PnP variant the file recommends (metadata pnp)
+    pnp: str = DEFAULT_PNP_VARIANT  # the PnP variant the file recommends (metadata pnp)
     converted: bool = False  # the graph is another contract than the checkpoint model's own (HVNet's stage 1 as PVNet)
 
     @property
@@ -691,13 +686,10 @@ def voting_entry(model, variant: str) -> dict:
 
 def _recommended_pnp(pnp: str | None, config: Mapping | None) -> str:
     """The file's ``pnp`` entry: ``pnp`` when given, else the training config's ``pnp``, else
-    :data:`~hvnet.runtime.metadata.DEFAULT_FILE_PNP`; ``ValueError`` naming an unknown variant and its source."""
-    given, where = (pnp, "pnp") if pnp is not None else ((config or {}).get("pnp"), "the checkpoint's config pnp")
-    if given is None:
-        return DEFAULT_FILE_PNP
-    if given not in PNP_VARIANTS:
-        raise ValueError(f"{where}: unknown PnP variant {given!r}; choose from {sorted(PNP_VARIANTS)}")
-    return str(given)
+    :data:`~hvnet.pose.DEFAULT_PNP_VARIANT` (:func:`~hvnet.pose.recommended_pnp`: an unknown one names its source)."""
+    if pnp is not None:
+        return recommended_pnp(pnp, "pnp")
+    return recommended_pnp((config or {}).get("pnp"), "the checkpoint's config pnp")
 
 
 def _metadata(

@@ -27,6 +27,7 @@ from hvnet.pose.contract import (
 from hvnet.pose.object import ObjectInfo
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
+    DEFAULT_PNP_VARIANT,
     DEGENERATE_VARIANCE_PX2,
     INVALID_VARIANCE_PX2,
     MASK_THRESHOLD,
@@ -42,6 +43,7 @@ from hvnet.pose.postprocess import (
     mask_threshold,
     pnp_covariances,
     pnp_spec,
+    recommended_pnp,
 )
 from hvnet.pose.symmetry import Symmetries
 
@@ -56,6 +58,8 @@ __all__ = [
     "ObjectInfo",
     "Symmetries",
     "COVARIANCE_FLOOR_PX2",
+    "DEFAULT_PNP_VARIANT",
+    "recommended_pnp",
     "DEGENERATE_VARIANCE_PX2",
     "INVALID_VARIANCE_PX2",
     "MASK_THRESHOLD",

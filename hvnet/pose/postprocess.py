@@ -50,6 +50,8 @@ __all__ = [
     "RansacParams",
     "PnPSpec",
     "PNP_VARIANTS",
+    "DEFAULT_PNP_VARIANT",
+    "recommended_pnp",
     "pnp_spec",
     "mask_threshold",
     "count_mask_pixels",
@@ -240,6 +242,20 @@ PNP_VARIANTS: dict[str, PnPSpec] = {
     "sqpnp": PnPSpec(method="sqpnp"),
     "ransac": PnPSpec(ransac=True, refine=True),
 }
+
+
+#: The PnP variant a recipe, checkpoint or exported file stands for when it names none.
+DEFAULT_PNP_VARIANT = "weighted"
+
+
+def recommended_pnp(name: str | None, where: str) -> str:
+    """A recommended PnP variant (a training config's ``pnp``, an export's, a file's metadata ``pnp``): ``name``
+    when it is one of :data:`PNP_VARIANTS`, :data:`DEFAULT_PNP_VARIANT` for None; ``ValueError`` naming ``where``."""
+    if name is None:
+        return DEFAULT_PNP_VARIANT
+    if name not in PNP_VARIANTS:
+        raise ValueError(f"{where}: unknown PnP variant {name!r}; choose from {sorted(PNP_VARIANTS)}")
+    return str(name)
 
 
 def pnp_spec(spec: str | PnPSpec) -> PnPSpec:

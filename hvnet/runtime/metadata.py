@@ -68,7 +68,7 @@ from hvnet.common.plain import to_plain
 from hvnet.geometry.zoom import Zoom
 from hvnet.pose.contract import LEGACY_NAMES, OUTPUT_CONTRACTS, output_contract
 from hvnet.pose.object import ObjectInfo
-from hvnet.pose.postprocess import PNP_VARIANTS
+from hvnet.pose.postprocess import DEFAULT_PNP_VARIANT, recommended_pnp
 from hvnet.runtime.session import open_session
 
 __all__ = [
@@ -76,7 +76,6 @@ __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_KEYS",
     "WHOLE_FRAME_FORMAT_VERSION",
-    "DEFAULT_FILE_PNP",
     "ModelInfo",
     "ZoomInfo",
     "LocalizerInfo",
@@ -127,8 +126,6 @@ _JSON_KEYS = (
 #: :data:`hvnet.pose.LEGACY_NAMES` are read as them).
 VARIANTS = OUTPUT_CONTRACTS
 INPUT_FORMATS = ("uint8", "float32")
-#: The PnP variant of a file whose metadata names none (files written before the ``pnp`` entry).
-DEFAULT_FILE_PNP = "weighted"
 
 
 #: A zoom-in model's crop, localiser size and tracking points: THE zoom type, :class:`hvnet.geometry.zoom.Zoom`
@@ -174,7 +171,7 @@ class ModelInfo:
     bbox_3d: np.ndarray | None = None  # (2, 3) mm
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
-    pnp: str = DEFAULT_FILE_PNP  # the PnP variant the file recommends (the runtime's default for it)
+    pnp: str = DEFAULT_PNP_VARIANT  # the PnP variant the file recommends (the runtime's default for it)
     hvnet_version: str = ""
     zoom: Zoom | None = None  # a zoom-in model (pass 2 on S×S crops, its localiser size, tracking points)
     localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1 in the file (threshold, input, output)
@@ -262,9 +259,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     if cam_size is not None and (len(cam_size) != 2 or min(int(v) for v in cam_size) < 1):
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
-    pnp = raw.get("pnp", DEFAULT_FILE_PNP)
-    if pnp not in PNP_VARIANTS:
-        raise ValueError(f"{where}: metadata pnp {pnp!r} is not a PnP variant of this runtime ({sorted(PNP_VARIANTS)})")
+    pnp = recommended_pnp(raw.get("pnp"), f"{where}: metadata pnp")  # absent (files written before it): weighted
     zoom, loc = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],

@@ -196,7 +196,7 @@ def test_model_settings_of_the_packaged_configs_pass_and_the_build_check_leaves_
         settings_from_config(_cfg(None, tmp_path / "run", "model=pvnet", "model.voting.num_hypotheses=2.5"))
     with pytest.raises(ValueError, match="model.voting.num_seeds: unknown key"):  # Hough voting's, not PVNet's
         settings_from_config(_cfg(None, tmp_path / "run", "model=pvnet", "+model.voting.num_seeds=3"))
-    bad_pnp = r"pnp: expected one of \[.*'ransac'.*\] \(the exported file's PnP variant\), got 'nope'"
+    bad_pnp = r"^pnp: unknown PnP variant 'nope'; choose from \[.*'ransac'.*\]"
     with pytest.raises(ValueError, match=bad_pnp):
         settings_from_config(_cfg(None, tmp_path / "run", "pnp=nope"))
     assert not (tmp_path / "run").exists()

@@ -519,7 +519,7 @@ def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tm
             + ["progress=false", "num_overlays=0"]
         )
         if name == "bad":
-            with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt names the PnP variant 'nope'"):
+            with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt \(config pnp\): unknown PnP variant 'nope'"):
                 run_eval(cfg)
         else:
             runs[name] = run_eval(cfg)["metrics"]["hvnet"]

@@ -53,7 +53,7 @@ def test_the_file_names_its_pnp_and_the_runtime_defaults_to_it(zoom_export, tmp_
     old = _with_pnp(fp32, tmp_path / "old.onnx", None)
     assert PoseEstimator(old, threads=1).pnp_spec == PNP_VARIANTS["weighted"]
     bad = _with_pnp(fp32, tmp_path / "bad.onnx", "bogus")
-    with pytest.raises(ValueError, match=r"bad\.onnx: metadata pnp 'bogus' is not a PnP variant"):
+    with pytest.raises(ValueError, match=r"bad\.onnx: metadata pnp: unknown PnP variant 'bogus'"):
         read_metadata(bad)
 
 
