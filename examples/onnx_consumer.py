@@ -18,7 +18,9 @@ What it runs (docs/ONNX.md §5–§11): zoom-in files pass 1 (localiser → box)
 did, run the network and PnP.  The PnP is the one the file's metadata ``pnp`` names, as the runtime's
 default: ``weighted`` (also for files that name none): EPnP (the best of EPnP and IPPE for coplanar
 keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the keypoints'
-covariances; ``ransac``: OpenCV's RANSAC PnP over the keypoints, then LM on its inliers.  Vector-field
+covariances; ``ransac``: OpenCV's RANSAC PnP over the keypoints, then LM on its inliers;
+``ransac_weighted``: the same RANSAC at 6 px, then LM on the inliers weighted by the file's per-keypoint
+calibration (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped to the frame's).  Vector-field
 files (``variant: vector_field``: mask + vectors) get §9's RANSAC voting here, with its seeded draws, so
 their keypoints are the runtime's too.  Exit code 0 with a result line (whatever its status), 2 with one
 line on stderr for bad input.
@@ -48,7 +50,8 @@ INVALID_VARIANCE_PX2 = 1e8
 MERGE_FRACTION = 0.04
 DUMMY_SIDE = 2
 PNP_RANSAC = {"reprojectionError": 8.0, "iterationsCount": 100, "confidence": 0.99}  # §10, the ransac variant
-PNP_VARIANTS = ("weighted", "ransac")  # the ones this consumer implements
+PNP_RANSAC_WEIGHTED = {**PNP_RANSAC, "reprojectionError": 6.0}  # §10, the ransac_weighted variant
+PNP_VARIANTS = ("weighted", "ransac", "ransac_weighted")  # the ones this consumer implements
 
 
 class InputError(ValueError):
@@ -90,6 +93,10 @@ class Model:
             )
         self.uint8 = props["input_format"] == "uint8"
         self.keypoints_3d = np.asarray(json.loads(props["keypoints_3d"]), np.float64).reshape(-1, 3)
+        sigma = json.loads(props.get("keypoint_sigma_px", "null"))
+        self.calibrated = None if sigma is None else np.asarray(sigma, np.float64)[:, None, None] ** 2 * np.eye(2)
+        if self.pnp == "ransac_weighted" and (self.calibrated is None or len(sigma) != len(self.keypoints_3d)):
+            raise InputError(f"--model: {path} names pnp 'ransac_weighted' but lacks a keypoint_sigma_px per keypoint")
         self.min_size = int(props.get("min_size", 16))
         cam = json.loads(props.get("camera_K", "null"))
         self.camera_K = None if cam is None else np.asarray(cam, np.float64).reshape(3, 3)
@@ -473,14 +480,16 @@ def pnp_covariances(cov) -> np.ndarray:
     return np.where(none[:, None, None], INVALID_VARIANCE_PX2 * np.eye(2), floored)
 
 
-def _ransac_pose(X, x, K):
+def _ransac_pose(X, x, K, W=None):
     """The ransac variant's pose: OpenCV's RANSAC EPnP (coplanar points: the best of EPnP and IPPE on its
-    inliers), then LM on the inliers: ``((R, t), inliers, "")`` or ``(None, None, why)``."""
+    inliers), then LM on the inliers: ``((R, t), inliers, "")`` or ``(None, None, why)``.  ``W`` (N, 2, 2)
+    information matrices: the ransac_weighted variant (RANSAC at its threshold, then the weighted LM)."""
     sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
     if sv[0] < 1e-9 or sv[1] / sv[0] < 1e-6:
         return None, None, "points_3d are collinear"
     try:
-        ok, rvec, tvec, idx = cv2.solvePnPRansac(X, x, K, None, flags=cv2.SOLVEPNP_EPNP, **PNP_RANSAC)
+        params = PNP_RANSAC if W is None else PNP_RANSAC_WEIGHTED
+        ok, rvec, tvec, idx = cv2.solvePnPRansac(X, x, K, None, flags=cv2.SOLVEPNP_EPNP, **params)
     except cv2.error:
         return None, None, "solver_error"
     if not ok or idx is None or len(idx) < 4:
@@ -493,12 +502,16 @@ def _ransac_pose(X, x, K):
             return None, None, why
         rvec, tvec = initial
     rvec, tvec = np.asarray(rvec, np.float64), np.asarray(tvec, np.float64)
+    if W is not None:
+        R, t = _refine_weighted(X[inl], x[inl], K, W[inl], cv2.Rodrigues(rvec)[0], tvec.reshape(3))
+        return (R, t), inl, ""
     rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec, tvec)
     return (cv2.Rodrigues(rvec)[0], np.asarray(tvec, np.float64).reshape(3)), inl, ""
 
 
 def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K, pnp: str = "weighted") -> dict:
-    """The statuses and the PnP of §10 (``pnp``: ``"weighted"`` | ``"ransac"``): ``{"status", "message", "R", "t"}``."""
+    """The statuses and the PnP of §10 (``pnp``: ``"weighted"`` | ``"ransac"`` | ``"ransac_weighted"``, whose
+    ``covariance`` is the calibrated one): ``{"status", "message", "R", "t"}``."""
     used = p["valid"] & (p["confidence"] >= 0.0) & np.all(np.isfinite(keypoints), axis=1)
 
     def failed(status, message):
@@ -509,8 +522,9 @@ def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K, pnp: str 
     if used.sum() < 4:
         return failed("too_few_keypoints", f"{int(used.sum())} of {len(used)} keypoints valid (PnP needs 4)")
     X, x = keypoints_3d[used], keypoints[used]
-    if pnp == "ransac":
-        pose, inl, why = _ransac_pose(X, x, K)
+    if pnp in ("ransac", "ransac_weighted"):
+        W = None if pnp == "ransac" else np.linalg.inv(pnp_covariances(covariance[used]))
+        pose, inl, why = _ransac_pose(X, x, K, W)
         if pose is None:
             return failed("pnp_failed", why)
         (R, t), X, x = pose, X[inl], x[inl]
@@ -549,12 +563,17 @@ def frame_camera(model: Model, K, image_size) -> np.ndarray:
     return model.camera_K
 
 
+def _pnp_covariance(model: Model, p: dict) -> np.ndarray:
+    """The covariances (network px²) the file's PnP weighs by: ransac_weighted's calibrated ones, else the voting's."""
+    return model.calibrated if model.pnp == "ransac_weighted" else p["covariance"]
+
+
 def _pass2(model: Model, frame, K, box, theta_deg: float) -> dict:
     S, pad = int(model.zoom["size"]), float(model.zoom["padding"])
     A = zoom_affine(box, S, pad, K, theta_deg)
     crop = cv2.warpAffine(frame, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     p = model.keypoints(crop)
-    kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
+    kp, cov = crop_to_frame(p["keypoints"], _pnp_covariance(model, p), A)
     return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K, model.pnp)}
 
 
@@ -599,7 +618,7 @@ def estimate(model: Model, frame: np.ndarray, K=None) -> dict:
     x = frame if net == (H, W) else cv2.resize(frame, (net[1], net[0]), interpolation=cv2.INTER_AREA)
     p = model.keypoints(x)
     K_net = np.array([[1 / sx, 0.0, 0.5 / sx - 0.5], [0.0, 1 / sy, 0.5 / sy - 0.5], [0.0, 0.0, 1.0]]) @ K
-    res = keypoints_to_pose(p, p["keypoints"], p["covariance"], model.keypoints_3d, K_net, model.pnp)
+    res = keypoints_to_pose(p, p["keypoints"], _pnp_covariance(model, p), model.keypoints_3d, K_net, model.pnp)
     kp = (p["keypoints"] + 0.5) * np.array([sx, sy]) - 0.5
     return _out(res["status"], res["message"], res["R"], res["t"], kp)
 

@@ -35,7 +35,9 @@ key                   meaning
 ``optimizer``         ``optimizer.state_dict()`` (None in an inference-only file)
 ``scheduler``         ``scheduler.state_dict()`` (or None); ``scaler``: the AMP GradScaler's
 ``rng``               ``{"torch", "numpy", "python", "cuda"}`` generator states (exact resume)
-``metrics``           the validation metrics at save time; ``best``: the best value so far
+``metrics``           the validation metrics at save time (``metrics.val.kp_sigma_px``: each keypoint's error
+                      spread on the validation samples, the calibration of a ``calibrated`` PnP,
+                      :func:`keypoint_calibration`); ``best``: the best value so far
 ``config``            the resolved training config (plain dict)
 ====================  =====================================================================
 
@@ -65,7 +67,7 @@ from hvnet.common.plain import to_plain
 from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 from hvnet.geometry.zoom import check_zoom_entry
 from hvnet.models import KeypointModel
-from hvnet.pose import VECTOR_FIELD, ObjectInfo, output_contract
+from hvnet.pose import VECTOR_FIELD, ObjectInfo, check_keypoint_sigma, output_contract
 
 __all__ = [
     "FORMAT",
@@ -78,6 +80,7 @@ __all__ = [
     "model_description",
     "model_target",
     "object_from_checkpoint",
+    "keypoint_calibration",
     "rng_state",
     "set_rng_state",
 ]
@@ -366,7 +369,10 @@ def build_model(ckpt: Mapping, contract: str | None = None, load_weights: bool =
     ``"keypoints"`` | ``"vector_field"``, or the older ``"HVNet"`` / ``"PVNet"``): the vector field
     of a keypoints model is its :meth:`~hvnet.models.KeypointModel.as_vector_field_model` — for
     HVNet the fair PVNet baseline on the same stage 1, with the checkpoint config's
-    ``pvnet_voting`` (else the RANSAC defaults); a vector-field model cannot make a keypoints one."""
+    ``pvnet_voting`` (else the RANSAC defaults); a vector-field model cannot make a keypoints one.
+
+    The model's ``keypoint_sigma_px`` is the checkpoint's :func:`keypoint_calibration` (None: none), also for the
+    vector field of a keypoints model: its keypoints vote on the same stage 1, so the same keypoints are hard."""
     target, args = model_target(ckpt["model"])
     model = _model_class(target)(**args, keypoints_3d=ckpt["keypoints_3d"])
     if load_weights:
@@ -379,7 +385,22 @@ def build_model(ckpt: Mapping, contract: str | None = None, load_weights: bool =
                 f"confidence net, no voting in its graph): it cannot make a {want!r} model"
             )
         model = model.as_vector_field_model(voting=(ckpt.get("config") or {}).get("pvnet_voting"))
+    model.keypoint_sigma_px = keypoint_calibration(ckpt)
     return model.eval()
+
+
+def keypoint_calibration(ckpt: Mapping) -> tuple[float, ...] | None:
+    """The checkpoint's per-keypoint calibration: ``metrics.val.kp_sigma_px`` (K error spreads σ_k, px of the
+    network's input, from the validation that saved it: :func:`hvnet.engine.scoring.keypoint_sigma`), or None
+    when it has none (older checkpoints, or a keypoint never scored); :class:`CheckpointError` when malformed."""
+    val = ((ckpt.get("metrics") or {}).get("val") or {}) if isinstance(ckpt.get("metrics"), Mapping) else {}
+    sigma = val.get("kp_sigma_px") if isinstance(val, Mapping) else None
+    if sigma is None or (isinstance(sigma, (list, tuple)) and any(v is None for v in sigma)):
+        return None
+    try:
+        return check_keypoint_sigma(sigma, len(ckpt["keypoints_3d"]), "metrics.val.kp_sigma_px")
+    except ValueError as exc:
+        raise CheckpointError(str(exc)) from None
 
 
 def load_model(path, contract: str | None = None, map_location="cpu"):

@@ -2,7 +2,8 @@
 
 :func:`score_batch` adds one batch's per-sample errors to a :class:`PoseErrors` (EPnP through the
 one keypoints → pose policy, :func:`hvnet.pose.keypoints_to_pose`); :meth:`PoseErrors.summary` turns
-them into ``kp_err_px``, the ADD(-S) and 2D-projection recalls (the thresholds of
+them into ``kp_err_px``, ``kp_sigma_px`` (each keypoint's error spread: :func:`keypoint_sigma`), the ADD(-S)
+and 2D-projection recalls (the thresholds of
 :mod:`hvnet.eval.metrics`: :data:`~hvnet.eval.metrics.ADD_RECALL_FRACTION`,
 :data:`~hvnet.eval.metrics.PROJ2D_RECALL_PX`), median rotation / translation errors and the PnP
 failures, with the reason of every undefined (None) number in ``"nulls"``.
@@ -21,10 +22,31 @@ from hvnet.geometry.zoom import box_from_mask, box_iou
 from hvnet.pose import ObjectInfo, keypoints_to_pose
 from hvnet.pose.localize import box_from_probability
 
-__all__ = ["BOX_IOU_HIT", "PoseErrors", "box_hits", "score_batch"]
+__all__ = ["BOX_IOU_HIT", "RAYLEIGH_MEDIAN", "PoseErrors", "box_hits", "keypoint_sigma", "score_batch"]
 
 #: A localised box counts as found at IoU ≥ this with the ground-truth visible-mask box (the detection standard).
 BOX_IOU_HIT = 0.5
+
+#: The median of the length of an isotropic 2D Gaussian error of σ per axis, in units of σ: the Rayleigh
+#: distribution's median √(2 ln 2).
+RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
+
+
+def keypoint_sigma(errors) -> list[float | None]:
+    """Each keypoint's error spread σ_k (px per axis) from per-sample keypoint errors ``errors`` (N, K) px
+    (NaN: not scored on that sample): the median error / :data:`RAYLEIGH_MEDIAN`, the σ of the isotropic
+    Gaussian with that median, robust to the few far-off votes; None for a keypoint never scored.
+
+    This is the calibration the ``ransac_weighted`` PnP weighs keypoints by (:data:`hvnet.pose.PNP_VARIANTS`):
+    the voting's own covariances rank keypoints within one frame but are far too tight on real frames."""
+    e = np.asarray(errors, dtype=np.float64)
+    if e.ndim != 2:
+        raise ValueError(f"errors: expected (N, K) px, got shape {e.shape}")
+    out: list[float | None] = []
+    for k in range(e.shape[1]):
+        col = e[:, k][np.isfinite(e[:, k])]
+        out.append(float(np.median(col)) / RAYLEIGH_MEDIAN if col.size else None)
+    return out
 
 
 @dataclass
@@ -32,6 +54,7 @@ class PoseErrors:
     """Per-sample validation errors (a failed PnP counts as infinitely wrong)."""
 
     kp: list = field(default_factory=list)
+    kp_each: list = field(default_factory=list)  # (K,) per sample: each keypoint's error, NaN where not scored
     add: list = field(default_factory=list)
     proj: list = field(default_factory=list)
     rot: list = field(default_factory=list)
@@ -53,6 +76,7 @@ class PoseErrors:
         trans = float(np.median(self.trans)) if n else None
         m = dict(
             kp_err_px=float(np.mean(self.kp)) if self.kp else None,
+            kp_sigma_px=keypoint_sigma(np.stack(self.kp_each)) if self.kp_each else None,
             add_s_recall=add_recall(add_err, diameter_mm) if n else 0.0,
             proj2d_recall=proj2d_recall(proj_err) if n else 0.0,
             rot_err_deg_median=float(np.median(self.rot)) if n else None,
@@ -70,6 +94,8 @@ class PoseErrors:
         out = {}
         if m["kp_err_px"] is None:
             out["kp_err_px"] = f"no valid voted keypoint that is in the image on any of the {self.n} samples"
+        if m["kp_sigma_px"] is None or None in m["kp_sigma_px"]:
+            out["kp_sigma_px"] = "a keypoint was not valid and in the image on any validation sample"
         if m["trans_err_mm_median"] is None:
             out["trans_err_mm_median"] = (
                 f"{self.failures} of {self.n} PnP solves failed (a failure counts as an "
@@ -92,8 +118,10 @@ def score_batch(errors: PoseErrors, voted: dict, batch: dict, obj: ObjectInfo) -
         R_gt = batch["R_m2c"][b].cpu().double().numpy()
         t_gt = batch["t_m2c"][b].cpu().double().numpy()
         ok = valid[b] & vis[b]
+        each = np.linalg.norm(kp[b] - gt[b], axis=1)
+        errors.kp_each.append(np.where(ok, each, np.nan))
         if ok.any():
-            errors.kp.append(float(np.linalg.norm(kp[b][ok] - gt[b][ok], axis=1).mean()))
+            errors.kp.append(float(each[ok].mean()))
         pose = keypoints_to_pose(kp[b], obj.keypoints_3d, Kb, valid=valid[b], spec="epnp")
         if not pose.success:
             errors.fail()

@@ -316,6 +316,13 @@ class _Keypoints:
     mask_pixels: int | None = None  # the model's object pixels (None: it gives no mask)
     view: FrameView | None = None  # the box it saw (None: whole frames, the oracle)
     no_object: str | None = None  # why there was no box (the records say "no_object")
+    cal_cov: np.ndarray | None = None  # (K, 2, 2) px²: the model's calibrated covariances (None: no calibration)
+
+
+def _steering_pnp(variants, calibrated: bool) -> str:
+    """The PnP variant a torch method's pipeline is configured with: the first of ``variants`` it can run (a
+    ``calibrated`` one needs the model's calibration), else ``"ransac"``."""
+    return next((v for v in variants if calibrated or not pnp_spec(v).calibrated), "ransac")
 
 
 class _Run:
@@ -386,7 +393,7 @@ class _Run:
                     localizer=self.plan.localizer,
                     normalize=self.normalize,
                     device=self.device,
-                    pnp=self.variants[0],
+                    pnp=_steering_pnp(self.variants, getattr(m, "keypoint_sigma_px", None) is not None),
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,
                     recentre_passes=self.plan.recentre_passes,
@@ -426,6 +433,7 @@ class _Run:
         n = len(self.keypoints_3d(name, s.obj_id))
         cov = r.covariances if r.covariances is not None else np.full((n, 2, 2), np.nan)
         valid = r.valid if r.valid is not None else np.ones(n, dtype=bool)
+        cal = getattr(r, "calibrated_covariances", None)
         return _Keypoints(
             np.asarray(r.keypoints, np.float64),
             np.asarray(cov, np.float64),
@@ -435,6 +443,7 @@ class _Run:
             t_vote,
             None if r.mask_pixels is None else int(r.mask_pixels),
             view,
+            cal_cov=None if cal is None else np.asarray(cal, np.float64),
         )
 
     def run_method(self, name, batch, gts) -> list[_Keypoints | None]:
@@ -464,13 +473,9 @@ class _Run:
         return out
 
     def oracle_keypoints(self, s, kp3d: np.ndarray, kp_gt: np.ndarray) -> _Keypoints:
+        unit = np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy()  # exact keypoints: every one weighs the same
         return _Keypoints(
-            kp_gt,
-            np.broadcast_to(np.eye(2), (len(kp3d), 2, 2)).copy(),
-            np.ones(len(kp3d)),
-            (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0,
-            0.0,
-            0.0,
+            kp_gt, unit, np.ones(len(kp3d)), (kp3d @ s.R_m2c.T + s.t_m2c)[:, 2] > 0, 0.0, 0.0, cal_cov=unit.copy()
         )
 
     # -- records
@@ -544,17 +549,21 @@ class _Run:
             score = float(k.conf[k.valid].mean()) if k.valid.any() else 0.0
         recs = []
         for variant in self.variants:
+            spec = pnp_spec(variant)
             if k.no_object is not None:
                 status, message, R, t, reproj, t_pnp = "no_object", k.no_object, None, None, math.inf, 0.0
                 pose_cov = None
+            elif spec.calibrated and k.cal_cov is None:
+                status, R, t, reproj, t_pnp, pose_cov = "pnp_failed", None, None, math.inf, 0.0, None
+                message = f"{variant}: the model has no per-keypoint calibration (keypoint_sigma_px)"
             else:
                 est = keypoints_to_pose(
                     k.kp2d,
                     kp3d,
                     s.K,
                     valid=k.valid,
-                    covariance=k.cov,
-                    spec=pnp_spec(variant),
+                    covariance=k.cal_cov if spec.calibrated else k.cov,
+                    spec=spec,
                     mask_pixels=k.mask_pixels,
                     min_mask_pixels=MIN_MASK_PIXELS,
                 )

@@ -122,7 +122,8 @@ def torch_model_info(
     ``keypoints_3d`` buffer, else the object's).  zoom: a :class:`hvnet.geometry.zoom.Zoom` or a checkpoint's
     ``zoom`` entry (None: a whole-frame model); its localiser size and tracking points are set here.
     localizer: the zoom-in model's pass 1 (its ``input_size`` (h, w)).
-    normalize: ``{"mean", "std"}`` (None: ImageNet's)."""
+    normalize: ``{"mean", "std"}`` (None: ImageNet's).  The model's ``keypoint_sigma_px`` (set by
+    :func:`hvnet.checkpoint.build_model`; None: none) is its calibration, as its export's metadata says it."""
     from hvnet.data.samples.dataset import IMAGENET_MEAN, IMAGENET_STD
 
     if keypoints_3d is None:
@@ -160,6 +161,7 @@ def torch_model_info(
         min_size=2 * stride if stage1 is not None else 1,
         bbox_3d=obj.bbox_3d,
         voting=voting,
+        keypoint_sigma_px=getattr(model, "keypoint_sigma_px", None),
         zoom=zoom,
         localizer=loc,
     )

@@ -67,7 +67,7 @@ import torch
 from tqdm import tqdm
 
 from hvnet import __version__
-from hvnet.checkpoint import build_model, load_checkpoint, model_target, object_from_checkpoint
+from hvnet.checkpoint import build_model, keypoint_calibration, load_checkpoint, model_target, object_from_checkpoint
 from hvnet.common.checks import check_int
 from hvnet.common.io import NoSpaceError, atomic_write
 from hvnet.data.io.mesh import load_mesh
@@ -88,6 +88,7 @@ from hvnet.pose import (
     ObjectInfo,
     RansacParams,
     output_contract,
+    pnp_spec,
     recommended_pnp,
 )
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
@@ -328,6 +329,7 @@ class _Source:
     provenance: dict  # source, source_sha256, checkpoint_hvnet_version
     zoom: dict | None = None  # {"size", "padding"}: a zoom-in model (the model has a localizer)
     pnp: str = DEFAULT_PNP_VARIANT  # the PnP variant the file recommends (metadata pnp)
+    keypoint_sigma_px: tuple | None = None  # the per-keypoint calibration (metadata keypoint_sigma_px), or None
     converted: bool = False  # the graph is another contract than the checkpoint model's own (HVNet's stage 1 as PVNet)
 
     @property
@@ -386,6 +388,7 @@ def _from_checkpoint(ckpt: Mapping, graph: GraphOptions, provenance: dict) -> _S
         model_class=model_target(ckpt["model"])[0].rpartition(".")[2],
         provenance=dict(provenance, checkpoint_hvnet_version=ckpt.get("hvnet_version")),
         zoom=None if zoom is None else check_zoom_entry(zoom),
+        keypoint_sigma_px=keypoint_calibration(ckpt),
         converted=converted,
     )
 
@@ -413,6 +416,7 @@ def _from_model(model, graph: GraphOptions, describe: ModelDescription | None) -
         model_class=cls,
         provenance={"source": "<model>", "source_sha256": None, "checkpoint_hvnet_version": __version__},
         zoom=None if describe.zoom is None else dict(describe.zoom),
+        keypoint_sigma_px=getattr(model, "keypoint_sigma_px", None),
     )
 
 
@@ -723,6 +727,7 @@ def _metadata(
         "camera_size": camera[1],
         "voting": voting_entry(src.model, variant),
         "pnp": src.pnp,
+        **({} if src.keypoint_sigma_px is None else {"keypoint_sigma_px": list(src.keypoint_sigma_px)}),
         "outputs": list(graph_module.output_names),
         "config": src.config,
         "metrics": src.metrics,
@@ -1015,6 +1020,12 @@ def export_onnx(
     src = _resolve_source(source, graph, describe)
     config = None if src.converted else src.config  # the recipe chose its PnP for the model's own keypoints
     src = replace(src, model=src.model.float().cpu().eval(), pnp=_recommended_pnp(pnp, config))
+    if pnp_spec(src.pnp).calibrated and src.keypoint_sigma_px is None:
+        raise ValueError(
+            f"pnp: {src.pnp!r} weighs keypoints by the checkpoint's per-keypoint calibration "
+            "(metrics.val.kp_sigma_px, written by training's validation), which this source lacks; "
+            "export with another pnp, e.g. pnp=ransac"
+        )
     _check_space(output, src.model, graph)
     variant = src.model.output_contract
     if src.zoom is not None and not graph.dynamic:

@@ -37,6 +37,8 @@ from hvnet.pose.postprocess import (
     PnPSpec,
     PoseEstimate,
     RansacParams,
+    calibrated_covariances,
+    check_keypoint_sigma,
     count_mask_pixels,
     floor_covariance,
     keypoints_to_pose,
@@ -75,4 +77,6 @@ __all__ = [
     "mask_threshold",
     "pnp_covariances",
     "pnp_spec",
+    "calibrated_covariances",
+    "check_keypoint_sigma",
 ]

@@ -7,7 +7,9 @@ the PnP vocabulary and the keypoints → pose policy.
   :func:`hvnet.voting.ransac_voting` (torch) and :func:`hvnet.runtime.ransac.ransac_voting_np`
   take exactly these fields.
 * :class:`PnPSpec` and :data:`PNP_VARIANTS`: one name per way of turning keypoints into a
-  pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"sqpnp"``, ``"ransac"``).
+  pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"sqpnp"``, ``"ransac"``, ``"ransac_weighted"``);
+  a ``calibrated`` spec weighs the keypoints by the model's per-keypoint calibration instead of the
+  voting covariances (:func:`calibrated_covariances`).
 * :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
   ``min_mask_pixels`` (default of both callers: :data:`MIN_MASK_PIXELS`) object pixels
   (:func:`count_mask_pixels` with the voting's :func:`mask_threshold`), ``"too_few_keypoints"``
@@ -53,6 +55,8 @@ __all__ = [
     "DEFAULT_PNP_VARIANT",
     "recommended_pnp",
     "pnp_spec",
+    "calibrated_covariances",
+    "check_keypoint_sigma",
     "mask_threshold",
     "count_mask_pixels",
     "PoseEstimate",
@@ -203,7 +207,10 @@ class PnPSpec:
     method: ``"epnp"`` | ``"sqpnp"`` | ``"iterative"``.  refine: LM refinement (unweighted).
     weighted: minimise the Mahalanobis reprojection error under the voting covariances
     (PVNet §3.2; replaces ``refine``).  ransac: RANSAC over the keypoints with
-    ``ransac_threshold_px``.
+    ``ransac_threshold_px``.  calibrated (with ``weighted``): the covariances are the model's
+    per-keypoint calibration, σ_k² I in the network's pixels mapped to the frame's
+    (:func:`calibrated_covariances`: each keypoint's error spread on the validation samples),
+    not the voting's own; the caller passes those as ``covariance``.
     """
 
     method: str = "epnp"
@@ -211,11 +218,12 @@ class PnPSpec:
     weighted: bool = False
     ransac: bool = False
     ransac_threshold_px: float = 8.0
+    calibrated: bool = False
 
     def __post_init__(self):
         if self.method not in ("epnp", "sqpnp", "iterative"):
             raise ValueError(f"pnp: expected 'epnp', 'sqpnp' or 'iterative', got {self.method!r}")
-        for name in ("refine", "weighted", "ransac"):
+        for name in ("refine", "weighted", "ransac", "calibrated"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -223,6 +231,8 @@ class PnPSpec:
         if not (math.isfinite(thr) and thr > 0):
             raise ValueError(f"ransac_threshold_px: expected a positive number, got {self.ransac_threshold_px!r}")
         object.__setattr__(self, "ransac_threshold_px", thr)
+        if self.calibrated and not self.weighted:
+            raise ValueError("calibrated: a calibrated PnP spec weighs keypoints, so it needs weighted=true")
 
     def solver_args(self) -> dict:
         """Keyword arguments of :func:`hvnet.geometry.solve_pnp` (weights added by the caller)."""
@@ -241,6 +251,9 @@ PNP_VARIANTS: dict[str, PnPSpec] = {
     "weighted": PnPSpec(weighted=True),
     "sqpnp": PnPSpec(method="sqpnp"),
     "ransac": PnPSpec(ransac=True, refine=True),
+    # RANSAC at a tighter threshold, then LM weighted by the validation-calibrated per-keypoint spread
+    # (docs/RESULTS.md §0a-4 for the choice)
+    "ransac_weighted": PnPSpec(ransac=True, weighted=True, calibrated=True, ransac_threshold_px=6.0),
 }
 
 
@@ -265,6 +278,25 @@ def pnp_spec(spec: str | PnPSpec) -> PnPSpec:
     if spec not in PNP_VARIANTS:
         raise ValueError(f"pnp: unknown variant {spec!r}; choose from {sorted(PNP_VARIANTS)}")
     return PNP_VARIANTS[spec]
+
+
+def check_keypoint_sigma(sigma, num_keypoints: int, where: str) -> tuple[float, ...]:
+    """A per-keypoint calibration (``keypoint_sigma_px``: K error spreads σ_k, px of the network's input) checked:
+    K finite numbers > 0, else ``ValueError`` naming ``where``."""
+    try:
+        values = tuple(float(v) for v in sigma)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: expected {num_keypoints} numbers (px), got {sigma!r}") from None
+    if len(values) != int(num_keypoints) or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"{where}: expected {num_keypoints} finite numbers > 0 (px), got {list(values)}")
+    return values
+
+
+def calibrated_covariances(sigma_px) -> np.ndarray:
+    """(K,) per-keypoint error spreads σ_k px → (K, 2, 2) covariances σ_k² I px², in the pixels σ is given in
+    (a caller maps them to the frame's as it maps the voting covariances)."""
+    sig = np.asarray(sigma_px, dtype=np.float64).reshape(-1)
+    return sig[:, None, None] ** 2 * np.eye(2)
 
 
 def mask_threshold(voting: Mapping | None) -> float:

@@ -121,6 +121,7 @@ from hvnet.geometry.zoom import (
     check_box,
     check_recentre_passes,
     check_roll_passes,
+    covariance_to_frame,
     derotation_deg,
     projected_box,
     settle_roll,
@@ -133,6 +134,7 @@ from hvnet.pose.postprocess import (
     STATUSES,
     PnPSpec,
     RansacParams,
+    calibrated_covariances,
     count_mask_pixels,
     floor_covariance,
     keypoints_to_pose,
@@ -229,6 +231,9 @@ class PoseResult:
     for whole-frame models).  With no box found the keypoint arrays are empty ((0, 2), …).
     pose_covariance: (6, 6) the pose's first-order covariance ``[rx, ry, rz, tx, ty, tz]`` (rad, mm; the
     camera-frame perturbation ``R = exp([δr]×) · R̂``, ``t = t̂ + δt``, docs/ARCHITECTURE.md §1), from
+    calibrated_covariances: (K, 2, 2) px² in the frame's pixels, the model's per-keypoint calibration
+    (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped as ``covariances`` are), the weights
+    of a ``calibrated`` PnP spec (``"ransac_weighted"``); None when the model has no calibration.
     the keypoint covariances through the PnP (:attr:`hvnet.pose.PoseEstimate.covariance`); None unless
     ok or without keypoint covariances.
     """
@@ -249,6 +254,7 @@ class PoseResult:
     box: np.ndarray | None = None
     box_source: str | None = None
     pose_covariance: np.ndarray | None = None
+    calibrated_covariances: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -441,6 +447,13 @@ class PoseEstimator:
         spec = pnp_spec(self.info.pnp if pnp is None else pnp)
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
+        sigma = self.info.keypoint_sigma_px
+        if self.pnp_spec.calibrated and sigma is None:
+            raise ValueError(
+                f"pnp: {pnp if pnp is not None else self.info.pnp!r} weighs keypoints by the model's per-keypoint "
+                f"calibration (metadata keypoint_sigma_px), which {self.path.name} lacks; choose another pnp"
+            )
+        self._calibrated = None if sigma is None else calibrated_covariances(sigma)
         self.min_confidence = float(min_confidence)
         self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
         if not isinstance(downscale, (bool, np.bool_)):
@@ -673,6 +686,7 @@ class PoseEstimator:
                     "valid": v["valid"],
                 }
             res["mask"] = mask
+            res["calibrated_covariance"] = self._calibrated
             per.append(res)
         t3 = time.perf_counter()
         net_ms = max(0.0, 1e3 * (t2 - t1) - voted_ms)
@@ -708,6 +722,8 @@ class PoseEstimator:
         if not scale.identity:
             out["keypoints"] = scale.points_to_frame(res["keypoints"])
             out["covariance"] = scale.covariances_to_frame(res["covariance"])
+            if res.get("calibrated_covariance") is not None:
+                out["calibrated_covariance"] = scale.covariances_to_frame(res["calibrated_covariance"])
         return out
 
     def _mask_pixels(self, mask) -> int | None:
@@ -923,7 +939,16 @@ class PoseEstimator:
             box = np.asarray(boxes[b], dtype=np.float64).copy()
             out.append(
                 self._result(
-                    r["est"], r["kp"], r["cov"], r["p"], r["mask_px"], timings, more, box=box, box_source=sources[b]
+                    r["est"],
+                    r["kp"],
+                    r["cov"],
+                    r["p"],
+                    r["mask_px"],
+                    timings,
+                    more,
+                    box=box,
+                    box_source=sources[b],
+                    calibrated_covariances=r["cal"],
                 )
             )
         return out
@@ -968,10 +993,14 @@ class PoseEstimator:
                     active.append(b)
         return info
 
-    def _solve(self, keypoints, K, p: dict, covariance, mask_px):
+    def _solve(self, keypoints, K, p: dict, covariance, mask_px, calibrated=None):
         """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);
-        ``p``: the prediction's ``valid`` and ``confidence``.  A :class:`~hvnet.geometry.camera_model.Camera`
-        with distortion: the keypoints and covariances are undistorted first, PnP runs with its ``K``."""
+        ``p``: the prediction's ``valid`` and ``confidence``; ``calibrated``: the calibrated covariances in the
+        same pixels, which a ``calibrated`` spec uses instead of ``covariance``.  A
+        :class:`~hvnet.geometry.camera_model.Camera` with distortion: the keypoints and covariances are
+        undistorted first, PnP runs with its ``K``."""
+        if self.pnp_spec.calibrated:
+            covariance = calibrated
         if isinstance(K, Camera):
             covariance = K.undistort_covariances(keypoints, covariance)
             keypoints, K = K.undistort_points(keypoints), K.K
@@ -1006,7 +1035,10 @@ class PoseEstimator:
         if int(used.sum()) < 4:
             return None
         kp = np.asarray(result.keypoints, dtype=np.float64)
-        cov = np.asarray(result.covariances, dtype=np.float64)
+        given = result.calibrated_covariances if self.pnp_spec.calibrated else result.covariances
+        if given is None:
+            return None
+        cov = np.asarray(given, dtype=np.float64)
         if isinstance(K, Camera):
             cov = K.undistort_covariances(kp, cov)
             kp, K = K.undistort_points(kp), K.K
@@ -1030,7 +1062,8 @@ class PoseEstimator:
 
     @staticmethod
     def _result(est, keypoints, covariance, p: dict, mask_px, timings, extra, reprojection_error=None, **box):
-        """The :class:`PoseResult` of a solved estimate (``box``: ``box`` / ``box_source`` of a zoom-in pass)."""
+        """The :class:`PoseResult` of a solved estimate (``box``: ``box`` / ``box_source`` of a zoom-in pass, and
+        ``calibrated_covariances``)."""
         return PoseResult(
             R=est.R,
             t=est.t,
@@ -1064,9 +1097,13 @@ class PoseEstimator:
         for (_, A), p, K in zip(crops, preds, Ks, strict=True):
             mask_px = self._mask_pixels(p["mask"])
             kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
-            est = self._solve(kp, K, p, cov, mask_px)
+            cal = p.get("calibrated_covariance")
+            cal = None if cal is None else covariance_to_frame(cal, A)
+            est = self._solve(kp, K, p, cov, mask_px, cal)
             timings = {"crop": crop_ms, **p["timings"], "pnp": 1e3 * est.time_pnp_s}
-            out.append({"A": A, "p": p, "kp": kp, "cov": cov, "mask_px": mask_px, "est": est, "timings": timings})
+            out.append(
+                {"A": A, "p": p, "kp": kp, "cov": cov, "cal": cal, "mask_px": mask_px, "est": est, "timings": timings}
+            )
         return out
 
     # ------------------------------------------------------------------ whole frames
@@ -1096,13 +1133,16 @@ class PoseEstimator:
         mask_px = self._mask_pixels(p["mask"])
         # PnP on the network's pixels with its camera (the same pose as on the frame's pixels with K;
         # the covariance floor stays in the pixels the network resolves)
-        kp_net, cov_net = p["keypoints"], p["covariance"]
+        kp_net, cov_net, cal_net = p["keypoints"], p["covariance"], p.get("calibrated_covariance")
         if isinstance(K, Camera):  # undistorted in the frame's pixels, then back to the network's
             f = self._to_frame(p, scale)
             s = np.array([scale.sx, scale.sy])
             kp_net = (K.undistort_points(f["keypoints"]) + 0.5) / s - 0.5
-            cov_net = K.undistort_covariances(f["keypoints"], f["covariance"]) / (s[:, None] * s[None, :])
-        est = self._solve(kp_net, scale.camera_to_network(np.asarray(K)), p, cov_net, mask_px)
+            ss = s[:, None] * s[None, :]
+            cov_net = K.undistort_covariances(f["keypoints"], f["covariance"]) / ss
+            if cal_net is not None:
+                cal_net = K.undistort_covariances(f["keypoints"], f["calibrated_covariance"]) / ss
+        est = self._solve(kp_net, scale.camera_to_network(np.asarray(K)), p, cov_net, mask_px, cal_net)
         f = self._to_frame(p, scale)
         err = est.reprojection_error
         if est.success and (not scale.identity or isinstance(K, Camera)):  # in the frame's pixels
@@ -1116,4 +1156,14 @@ class PoseEstimator:
             time.perf_counter() - t0
         )
         extra = {} if scale.identity else {"network_size": list(scale.network)}
-        return self._result(est, f["keypoints"], f["covariance"], f, mask_px, timings, extra, err)
+        return self._result(
+            est,
+            f["keypoints"],
+            f["covariance"],
+            f,
+            mask_px,
+            timings,
+            extra,
+            err,
+            calibrated_covariances=f.get("calibrated_covariance"),
+        )

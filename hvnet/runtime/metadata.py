@@ -33,6 +33,9 @@ key                    value
 ``voting``             JSON keyword arguments of the voting (a vector field: :class:`~hvnet.pose.RansacParams` fields)
 ``pnp``                the PnP variant the file recommends (a name of :data:`hvnet.pose.PNP_VARIANTS`): the
                        runtime's default for the file; absent (older files): ``"weighted"``
+``keypoint_sigma_px``  JSON K numbers > 0: each keypoint's error spread σ_k in the network input's pixels,
+                       measured on the checkpoint's validation samples (the weights of a ``calibrated`` PnP,
+                       ``"ransac_weighted"``); absent: no calibration (those variants are refused)
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)
@@ -68,7 +71,7 @@ from hvnet.common.plain import to_plain
 from hvnet.geometry.zoom import Zoom
 from hvnet.pose.contract import LEGACY_NAMES, OUTPUT_CONTRACTS, output_contract
 from hvnet.pose.object import ObjectInfo
-from hvnet.pose.postprocess import DEFAULT_PNP_VARIANT, recommended_pnp
+from hvnet.pose.postprocess import DEFAULT_PNP_VARIANT, check_keypoint_sigma, pnp_spec, recommended_pnp
 from hvnet.runtime.session import open_session
 
 __all__ = [
@@ -113,6 +116,7 @@ _JSON_KEYS = (
     "camera_K",
     "camera_size",
     "voting",
+    "keypoint_sigma_px",
     "outputs",
     "config",
     "metrics",
@@ -172,6 +176,7 @@ class ModelInfo:
     bbox_3d_source: str = ""
     voting: dict = field(default_factory=dict)
     pnp: str = DEFAULT_PNP_VARIANT  # the PnP variant the file recommends (the runtime's default for it)
+    keypoint_sigma_px: tuple[float, ...] | None = None  # per-keypoint error spread, network px (calibrated PnP)
     hvnet_version: str = ""
     zoom: Zoom | None = None  # a zoom-in model (pass 2 on S×S crops, its localiser size, tracking points)
     localizer: LocalizerInfo | None = None  # a zoom-in model's pass 1 in the file (threshold, input, output)
@@ -260,6 +265,10 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         raise ValueError(f"{where}: camera_size must be [H, W] px, got {cam_size}")
     bbox = raw.get("bbox_3d")
     pnp = recommended_pnp(raw.get("pnp"), f"{where}: metadata pnp")  # absent (files written before it): weighted
+    sigma = raw.get("keypoint_sigma_px")
+    sigma = None if sigma is None else check_keypoint_sigma(sigma, k, f"{where}: metadata keypoint_sigma_px")
+    if sigma is None and pnp_spec(pnp).calibrated:
+        raise ValueError(f"{where}: metadata pnp {pnp!r} weighs keypoints by keypoint_sigma_px, which the file lacks")
     zoom, loc = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],
@@ -283,6 +292,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
         bbox_3d_source=raw.get("bbox_3d_source", ""),
         voting=dict(raw.get("voting") or {}),
         pnp=pnp,
+        keypoint_sigma_px=sigma,
         hvnet_version=raw.get("hvnet_version", ""),
         zoom=zoom,
         localizer=loc,

@@ -364,9 +364,11 @@ def test_undefined_validation_numbers_are_null_with_their_reason():
     assert m["kp_err_px"] is None and m["trans_err_mm_median"] is None and m["rot_err_deg_median"] == 180.0
     assert "no valid voted keypoint" in m["nulls"]["kp_err_px"]
     assert "3 of 3 PnP solves failed" in m["nulls"]["trans_err_mm_median"]
+    assert m["kp_sigma_px"] is None and "not valid and in the image" in m["nulls"]["kp_sigma_px"]
     empty = PoseErrors().summary(100.0)
     assert empty["num_samples"] == 0 and set(empty["nulls"]) == {
         "kp_err_px",
+        "kp_sigma_px",
         "rot_err_deg_median",
         "trans_err_mm_median",
     }

@@ -506,14 +506,25 @@ def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, 
 
 @pytest.mark.slow
 def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tmp_path):
-    """pnp=null (eval.yaml's default): the training config's pnp (experiment=lmo_cpu: ransac) is the first
-    column and the top level of metrics.json, then the usual ones; a checkpoint that names none gives
-    weighted first; one that names an unknown variant is refused naming the checkpoint."""
+    """pnp=null (eval.yaml's default): the training config's pnp (experiment=lmo_cpu: ransac_weighted) is the
+    first column and the top level of metrics.json, then the usual ones; a checkpoint that names none gives
+    weighted first; one that names an unknown variant, or a calibrated one without its calibration
+    (``metrics.val.kp_sigma_px``), is refused naming the checkpoint."""
     reader = BopReader(sequence_root, split="test")
     kp3d, obj = reader.keypoints_3d(1), _ring(reader)
     runs = {}
-    for name, config in (("ransac", {"pnp": "ransac"}), ("none", {}), ("bad", {"pnp": "nope"})):
-        ckpt = save_checkpoint(tmp_path / f"{name}.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64), config=config)
+    calibrated = {"val": {"kp_sigma_px": [1.0 + 0.5 * k for k in range(len(kp3d))]}}
+    cases = (
+        ("ransac", {"pnp": "ransac"}, {}),
+        ("none", {}, {}),
+        ("bad", {"pnp": "nope"}, {}),
+        ("cal", {"pnp": "ransac_weighted"}, calibrated),
+        ("uncal", {"pnp": "ransac_weighted"}, {}),
+    )
+    for name, config, metrics in cases:
+        ckpt = save_checkpoint(
+            tmp_path / f"{name}.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64), config=config, metrics=metrics
+        )
         cfg = _eval_cfg(
             [f"ckpt={ckpt}", f"data.root={sequence_root}", "data.max_images=1", f"out_dir={tmp_path / name}"]
             + ["progress=false", "num_overlays=0"]
@@ -521,11 +532,19 @@ def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tm
         if name == "bad":
             with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt \(config pnp\): unknown PnP variant 'nope'"):
                 run_eval(cfg)
+        elif name == "uncal":  # a calibrated PnP recommended by a checkpoint without the calibration
+            with pytest.raises(ValueError, match=r"ckpt: .*uncal\.pt \(config pnp\) recommends 'ransac_weighted'"):
+                run_eval(cfg)
         else:
             runs[name] = run_eval(cfg)["metrics"]["hvnet"]
     assert runs["ransac"]["pnp"] == "ransac"
     assert list(runs["ransac"]["variants"]) == ["ransac", "epnp", "epnp_refine", "weighted"]
     assert runs["none"]["pnp"] == "weighted" and list(runs["none"]["variants"]) == ["weighted", "epnp", "epnp_refine"]
+    assert runs["cal"]["pnp"] == "ransac_weighted"
+    assert list(runs["cal"]["variants"]) == ["ransac_weighted", "epnp", "epnp_refine", "weighted"]
+    rows = [r for r in csv.DictReader(open(tmp_path / "cal" / "per_image.csv")) if r["pnp"] == "ransac_weighted"]
+    assert {r["method"] for r in rows} == {"hvnet", "pvnet"}  # the baseline's keypoints vote on the same stage 1
+    assert not any("calibration" in r["message"] for r in rows)
 
 
 def test_run_eval_without_a_checkpoint_says_what_is_missing(tmp_path):

@@ -66,6 +66,17 @@ def test_metadata_encode_parse_round_trip():
     np.testing.assert_array_equal(parse_metadata(_props(bbox_3d=box)).object.bbox_3d, box)
 
 
+def test_metadata_reads_the_keypoint_calibration_and_refuses_a_bad_or_missing_one():
+    """``keypoint_sigma_px``: K numbers > 0 (network px), absent = none; a calibrated pnp needs it."""
+    assert parse_metadata(_props()).keypoint_sigma_px is None
+    info = parse_metadata(_props(keypoint_sigma_px=[1.5, 3.0], pnp="ransac_weighted"), "m.onnx")
+    assert info.keypoint_sigma_px == (1.5, 3.0) and info.pnp == "ransac_weighted"
+    with pytest.raises(ValueError, match=r"^m\.onnx: metadata keypoint_sigma_px: expected 2 finite numbers"):
+        parse_metadata(_props(keypoint_sigma_px=[1.5, -3.0]), "m.onnx")
+    with pytest.raises(ValueError, match=r"^m\.onnx: metadata pnp 'ransac_weighted' weighs keypoints by"):
+        parse_metadata(_props(pnp="ransac_weighted"), "m.onnx")
+
+
 def test_metadata_variant_is_the_output_contract_and_older_names_still_load():
     """``variant`` names the output contract; files written with the older network names keep loading."""
     assert parse_metadata(_props()).variant == "keypoints"  # an older file's "hvnet"

@@ -76,3 +76,46 @@ def test_the_consumer_runs_the_files_ransac_as_the_runtime(files, load_example):
         np.testing.assert_allclose(np.reshape(mine["keypoints"], (-1, 2)), ref.keypoints, atol=1e-6)
         np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-6)
         np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, atol=1e-4)
+
+
+SIGMA = [1.0] * len(CODES)
+SIGMA[MOVED] = 40.0  # the calibration says: keypoint MOVED is far less precise than the others
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    d = tmp_path_factory.mktemp("calibrated")
+    return write_zoom_dot_model(d / "cal.onnx", pnp="ransac_weighted", keypoint_sigma_px=SIGMA)
+
+
+def test_ransac_weighted_weighs_a_keypoint_by_its_calibration_where_ransac_keeps_it_at_full_weight(calibrated, files):
+    """A dot 5 px off (inside both RANSAC thresholds, so neither drops it): the plain ransac LM is pulled by it;
+    the calibrated PnP, which trusts that keypoint 1 600× less, gives the pose of the other keypoints alone
+    (OpenCV's iterative PnP on them); the calibrated covariances are σ² I of the crop mapped to the frame."""
+    frame = _frame_with_a_misplaced_dot((4, -3))
+    cal = PoseEstimator(calibrated, threads=1)
+    assert cal.pnp_spec == PNP_VARIANTS["ransac_weighted"]
+    c, r = cal.estimate(frame, K_FRAME), PoseEstimator(files["ransac"], threads=1).estimate(frame, K_FRAME)
+    assert c.status == r.status == "ok"
+    np.testing.assert_allclose(c.keypoints, r.keypoints)
+    assert np.asarray(c.used, bool).all()
+    s = c.extra["crop_scale"]
+    np.testing.assert_allclose(c.calibrated_covariances, (np.array(SIGMA) / s)[:, None, None] ** 2 * np.eye(2))
+    others = np.arange(len(CODES)) != MOVED
+    ok, rvec, tvec = cv2.solvePnP(KEYPOINTS_3D[others], c.keypoints[others], K_FRAME, None, flags=cv2.SOLVEPNP_EPNP)
+    rvec, tvec = cv2.solvePnPRefineLM(KEYPOINTS_3D[others], c.keypoints[others], K_FRAME, None, rvec, tvec)
+    R_others, t_others = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
+    assert rotation_error_deg(c.R, R_others) < 0.05 and np.linalg.norm(c.t - t_others) < 0.3
+    assert rotation_error_deg(r.R, R_others) > 10 * rotation_error_deg(c.R, R_others)
+
+
+def test_the_consumer_runs_the_files_ransac_weighted_as_the_runtime(calibrated, load_example):
+    consumer = load_example("onnx_consumer")
+    model = consumer.Model(calibrated)
+    assert model.pnp == "ransac_weighted"
+    est = PoseEstimator(calibrated, threads=1)
+    for frame in (_frame_with_a_misplaced_dot((4, -3)), zoom_frame(R_TRUE, T_TRUE), _frame_with_a_misplaced_dot()):
+        mine, ref = consumer.estimate(model, frame, K_FRAME), est.estimate(frame, K_FRAME)
+        assert mine["status"] == ref.status == "ok", (mine["message"], ref.message)
+        np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, atol=1e-4)
