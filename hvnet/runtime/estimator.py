@@ -445,6 +445,11 @@ class PoseEstimator:
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
         spec = pnp_spec(self.info.pnp if pnp is None else pnp)
+        if spec.calibrated and weighted is False:
+            raise ValueError(
+                f"weighted: false (--no-weights), but pnp {pnp if pnp is not None else self.info.pnp!r} weighs the "
+                "keypoints by their calibration; choose an unweighted pnp instead (e.g. ransac)"
+            )
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
         sigma = self.info.keypoint_sigma_px

@@ -54,3 +54,5 @@ def test_the_export_writes_the_calibration_and_the_runtime_runs_the_recommended_
     assert read_metadata(plain.path).keypoint_sigma_px is None
     with pytest.raises(ValueError, match=r"^pnp: 'ransac_weighted' .*plain\.onnx lacks; choose another pnp"):
         PoseEstimator(plain.path, threads=1, pnp="ransac_weighted")
+    with pytest.raises(ValueError, match=r"^weighted: false \(--no-weights\), but pnp 'ransac_weighted' weighs"):
+        PoseEstimator(res.path, threads=1, weighted=False)
