@@ -199,6 +199,10 @@ def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
     assert e.pnp_spec == PNP_VARIANTS["weighted"] and e.min_mask_pixels == MIN_MASK_PIXELS
     assert e.mask_threshold == 0.5
     for name, spec in PNP_VARIANTS.items():
+        if spec.calibrated:  # the dots' file has no keypoint_sigma_px to weigh by
+            with pytest.raises(ValueError, match=rf"^pnp: '{name}' weighs keypoints .* dots\.onnx lacks"):
+                e.configure(pnp=name)
+            continue
         e.configure(pnp=name)
         assert e.pnp_spec == spec
     e.configure(pnp=PnPSpec(method="sqpnp", refine=True))

@@ -8,6 +8,7 @@ import pytest
 from zoom_dot_model import R1, T1, write_zoom_dot_model, zoom_frame
 
 from hvnet.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from hvnet.pose import PNP_VARIANTS
 from hvnet.runtime import PoseEstimator
 from hvnet.runtime.tracking import FILTER_GATE, PoseFilter
 
@@ -154,9 +155,10 @@ def _ring_points() -> np.ndarray:
 
 class _RingEstimator:
     """What the Tracker needs of an estimator for the prior: ``info`` and the real
-    :meth:`PoseEstimator.pose_near` (which reads only ``info.keypoints_3d``)."""
+    :meth:`PoseEstimator.pose_near` (which reads only ``info.keypoints_3d`` and whether the PnP is calibrated)."""
 
     pose_near = PoseEstimator.pose_near
+    pnp_spec = PNP_VARIANTS["weighted"]  # the voting covariances, not a calibration
 
     def __init__(self):
         from types import SimpleNamespace
@@ -336,3 +338,33 @@ def test_a_rejected_measurement_coasts_on_the_velocity_and_the_tracker_takes_the
         Tracker(_RingEstimator(), motion="spline")
     with pytest.raises(ValueError, match="velocity_sd_deg"):
         VelocityPoseFilter(0.1, 1.0, velocity_sd_deg=0.0, velocity_sd_mm=1.0)
+
+
+def test_the_prior_of_a_calibrated_pnp_weighs_by_the_calibration_not_the_voting_covariances():
+    """With ``ransac_weighted`` the prior's PnP from the prediction uses the result's calibrated covariances: the
+    same minimum as the voting covariances give when the two are equal, no prior without a calibration, and a
+    calibration that all but ignores one keypoint moves the minimum to the other keypoints' fit."""
+    from dataclasses import replace
+
+    from hvnet.geometry import refine_pnp_weighted
+
+    X, x, R_true, t_true, (R_m, t_m) = _ring_ambiguity()
+    plain, cal = _RingEstimator(), _RingEstimator()
+    cal.pnp_spec = PNP_VARIANTS["ransac_weighted"]
+    res = _result(R_m, t_m, x, 0.4)
+    assert cal.pose_near(res, K_RING, R_true, t_true) is None  # no calibrated covariances on the result
+    same = cal.pose_near(replace(res, calibrated_covariances=res.covariances.copy()), K_RING, R_true, t_true)
+    ref = plain.pose_near(res, K_RING, R_true, t_true)
+    np.testing.assert_allclose(same["R"], ref["R"], atol=1e-12)
+    np.testing.assert_allclose(same["t"], ref["t"], atol=1e-9)
+    x_off = x.copy()
+    x_off[3] += [6.0, -4.0]  # one keypoint off, which the calibration all but ignores
+    sig = np.full(9, 0.4)
+    sig[3] = 400.0
+    lopsided = replace(_result(R_m, t_m, x_off, 0.4), calibrated_covariances=sig[:, None, None] ** 2 * np.eye(2))
+    got = cal.pose_near(lopsided, K_RING, R_true, t_true)
+    keep = np.arange(9) != 3
+    R8, t8, _, _ = refine_pnp_weighted(
+        X[keep], x_off[keep], K_RING, R_true, t_true, np.tile(np.eye(2) * 0.16, (8, 1, 1))
+    )
+    assert _angle_deg(got["R"], R8) < 0.05 and np.linalg.norm(got["t"] - t8) < 0.5
