@@ -105,7 +105,7 @@ def plot_error_cdfs(result, path) -> Path:
         ax.set_xlabel(label)
         ax.set_ylabel("fraction of instances")
         ax.grid(alpha=0.3)
-        if ax.lines and p in (0, 4):
+        if p in (0, 4) and any(not line.get_label().startswith("_") for line in ax.lines):  # not the threshold's
             ax.legend(fontsize=7, loc="lower right")
     flat[5].axis("off")
     ds = result.info.get("dataset", {})

@@ -231,11 +231,11 @@ class PoseResult:
     for whole-frame models).  With no box found the keypoint arrays are empty ((0, 2), …).
     pose_covariance: (6, 6) the pose's first-order covariance ``[rx, ry, rz, tx, ty, tz]`` (rad, mm; the
     camera-frame perturbation ``R = exp([δr]×) · R̂``, ``t = t̂ + δt``, docs/ARCHITECTURE.md §1), from
+    the keypoint covariances through the PnP (:attr:`hvnet.pose.PoseEstimate.covariance`); None unless
+    ok or without keypoint covariances.
     calibrated_covariances: (K, 2, 2) px² in the frame's pixels, the model's per-keypoint calibration
     (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped as ``covariances`` are), the weights
     of a ``calibrated`` PnP spec (``"ransac_weighted"``); None when the model has no calibration.
-    the keypoint covariances through the PnP (:attr:`hvnet.pose.PoseEstimate.covariance`); None unless
-    ok or without keypoint covariances.
     """
 
     R: np.ndarray | None
@@ -659,6 +659,7 @@ class PoseEstimator:
     def predict_batch(self, images) -> list[dict]:
         """The keypoint network on images of one size exactly as given (no resize, no check): per image
         ``keypoints (K, 2)`` px of the image, ``confidence (K,)``, ``covariance (K, 2, 2)`` px², ``valid (K,)``,
+        ``calibrated_covariance`` (K, 2, 2) px² (σ_k² I of the model's calibration, or None),
         ``mask`` (h', w') probability or None, ``timings`` (ms, the batch's shared evenly: ``preprocess``,
         ``network``, ``voting``).  A vector-field backend's output is voted on here (numpy RANSAC with the
         metadata's parameters, :attr:`ransac_params`)."""

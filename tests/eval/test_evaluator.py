@@ -521,20 +521,33 @@ def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tm
         ("cal", {"pnp": "ransac_weighted"}, calibrated),
         ("uncal", {"pnp": "ransac_weighted"}, {}),
     )
+
+    def cfg_args(ckpt, out):
+        return [f"ckpt={ckpt}", f"data.root={sequence_root}", "data.max_images=1", f"out_dir={tmp_path / out}"] + [
+            "progress=false",
+            "num_overlays=0",
+        ]
+
     for name, config, metrics in cases:
         ckpt = save_checkpoint(
             tmp_path / f"{name}.pt", _tiny_hvnet(kp3d), obj=obj, input_size=(64, 64), config=config, metrics=metrics
         )
-        cfg = _eval_cfg(
-            [f"ckpt={ckpt}", f"data.root={sequence_root}", "data.max_images=1", f"out_dir={tmp_path / name}"]
-            + ["progress=false", "num_overlays=0"]
-        )
+        cfg = _eval_cfg(cfg_args(ckpt, name))
         if name == "bad":
             with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt \(config pnp\): unknown PnP variant 'nope'"):
                 run_eval(cfg)
         elif name == "uncal":  # a calibrated PnP recommended by a checkpoint without the calibration
             with pytest.raises(ValueError, match=r"ckpt: .*uncal\.pt \(config pnp\) recommends 'ransac_weighted'"):
                 run_eval(cfg)
+            # asked for by name: that column says why it has no pose, the others are scored
+            asked = run_eval(_eval_cfg([*cfg_args(ckpt, name + "_asked"), "pnp=[ransac_weighted,ransac]"]))
+            assert list(asked["metrics"]["hvnet"]["variants"]) == ["ransac_weighted", "ransac"]
+            rows = list(csv.DictReader(open(tmp_path / f"{name}_asked" / "per_image.csv")))
+            cal_rows = [r for r in rows if r["pnp"] == "ransac_weighted"]
+            assert cal_rows and all(
+                r["status"] == "pnp_failed" and "no per-keypoint calibration" in r["message"] for r in cal_rows
+            )
+            assert any(r["pnp"] == "ransac" and "calibration" not in r["message"] for r in rows)
         else:
             runs[name] = run_eval(cfg)["metrics"]["hvnet"]
     assert runs["ransac"]["pnp"] == "ransac"
