@@ -17,7 +17,7 @@ from hvnet.checkpoint import build_model, keypoint_calibration, load_checkpoint,
 from hvnet.eval.onnx_model import OnnxPoseModel, onnx_method_name
 from hvnet.eval.records import ORACLE
 from hvnet.geometry.zoom import ROLL_PASSES
-from hvnet.pose import DEFAULT_PNP_VARIANT, VECTOR_FIELD, ObjectInfo, pnp_spec, recommended_pnp
+from hvnet.pose import DEFAULT_PNP_VARIANT, VECTOR_FIELD, ObjectInfo, recommended_pnp, require_calibration
 
 __all__ = ["EvalMethods", "load_eval_models"]
 
@@ -106,12 +106,13 @@ def load_eval_models(
     localizer = next((getattr(m, "localizer", None) for m in models.values()), None)
     if pnp is None and primary is not None:  # the checkpoint's recipe
         pnp = recommended_pnp((primary.get("config") or {}).get("pnp"), f"ckpt: {ckpt or pvnet_ckpt} (config pnp)")
-        if pnp_spec(pnp).calibrated and keypoint_calibration(primary) is None:
-            raise ValueError(
-                f"ckpt: {ckpt or pvnet_ckpt} (config pnp) recommends {pnp!r}, which weighs keypoints by the "
-                "checkpoint's metrics.val.kp_sigma_px; it has none (an older checkpoint): name the variants, "
-                "e.g. pnp=[ransac,weighted]"
-            )
+        require_calibration(
+            pnp,
+            keypoint_calibration(primary),
+            f"ckpt: {ckpt or pvnet_ckpt} (config pnp)",
+            "the checkpoint (metrics.val.kp_sigma_px: an older one)",
+            "name the variants, e.g. pnp=[ransac,weighted]",
+        )
     for path in [onnx] if isinstance(onnx, (str, Path)) else list(onnx or ()):
         m = OnnxPoseModel(path, threads=onnx_threads, roll_passes=roll_passes, pnp=pnp)  # None: the file's own
         pnp = m.info.pnp if pnp is None else pnp  # no checkpoint: the first file's, for every file

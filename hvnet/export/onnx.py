@@ -88,8 +88,8 @@ from hvnet.pose import (
     ObjectInfo,
     RansacParams,
     output_contract,
-    pnp_spec,
     recommended_pnp,
+    require_calibration,
 )
 from hvnet.pose.localize import LOCALIZER_MIN_PIXELS, LOCALIZER_THRESHOLD
 from hvnet.pose.object import track_points_3d
@@ -1020,12 +1020,13 @@ def export_onnx(
     src = _resolve_source(source, graph, describe)
     config = None if src.converted else src.config  # the recipe chose its PnP for the model's own keypoints
     src = replace(src, model=src.model.float().cpu().eval(), pnp=_recommended_pnp(pnp, config))
-    if pnp_spec(src.pnp).calibrated and src.keypoint_sigma_px is None:
-        raise ValueError(
-            f"pnp: {src.pnp!r} weighs keypoints by the checkpoint's per-keypoint calibration "
-            "(metrics.val.kp_sigma_px, written by training's validation), which this source lacks; "
-            "export with another pnp, e.g. pnp=ransac"
-        )
+    require_calibration(
+        src.pnp,
+        src.keypoint_sigma_px,
+        "pnp",
+        "this source (the checkpoint's metrics.val.kp_sigma_px, written by training's validation)",
+        "export with another pnp, e.g. pnp=ransac",
+    )
     _check_space(output, src.model, graph)
     variant = src.model.output_contract
     if src.zoom is not None and not graph.dynamic:

@@ -46,6 +46,7 @@ from hvnet.pose.postprocess import (
     pnp_covariances,
     pnp_spec,
     recommended_pnp,
+    require_calibration,
 )
 from hvnet.pose.symmetry import Symmetries
 
@@ -79,4 +80,5 @@ __all__ = [
     "pnp_spec",
     "calibrated_covariances",
     "check_keypoint_sigma",
+    "require_calibration",
 ]

@@ -57,6 +57,7 @@ __all__ = [
     "pnp_spec",
     "calibrated_covariances",
     "check_keypoint_sigma",
+    "require_calibration",
     "mask_threshold",
     "count_mask_pixels",
     "PoseEstimate",
@@ -290,6 +291,13 @@ def check_keypoint_sigma(sigma, num_keypoints: int, where: str) -> tuple[float, 
     if len(values) != int(num_keypoints) or not all(math.isfinite(v) and v > 0 for v in values):
         raise ValueError(f"{where}: expected {num_keypoints} finite numbers > 0 (px), got {list(values)}")
     return values
+
+
+def require_calibration(pnp: str | PnPSpec, sigma, where: str, lacking: str, instead: str) -> None:
+    """``ValueError`` when ``pnp`` is a ``calibrated`` variant and ``sigma`` (the per-keypoint calibration) is None:
+    ``"{where}: {pnp!r} weighs keypoints by their calibration, which {lacking} lacks; {instead}"``."""
+    if sigma is None and pnp_spec(pnp).calibrated:
+        raise ValueError(f"{where}: {pnp!r} weighs keypoints by their calibration, which {lacking} lacks; {instead}")
 
 
 def calibrated_covariances(sigma_px) -> np.ndarray:

@@ -141,6 +141,7 @@ from hvnet.pose.postprocess import (
     mask_threshold,
     pnp_covariances,
     pnp_spec,
+    require_calibration,
 )
 from hvnet.runtime.backend import DUMMY_SIDE, OnnxBackend
 from hvnet.runtime.metadata import ModelInfo, camera_image_size
@@ -453,11 +454,8 @@ class PoseEstimator:
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
         sigma = self.info.keypoint_sigma_px
-        if self.pnp_spec.calibrated and sigma is None:
-            raise ValueError(
-                f"pnp: {pnp if pnp is not None else self.info.pnp!r} weighs keypoints by the model's per-keypoint "
-                f"calibration (metadata keypoint_sigma_px), which {self.path.name} lacks; choose another pnp"
-            )
+        name = pnp if pnp is not None else self.info.pnp
+        require_calibration(name, sigma, "pnp", f"{self.path.name} (metadata keypoint_sigma_px)", "choose another pnp")
         self._calibrated = None if sigma is None else calibrated_covariances(sigma)
         self.min_confidence = float(min_confidence)
         self.min_mask_pixels = check_int(min_mask_pixels, "min_mask_pixels", 0)
@@ -692,7 +690,7 @@ class PoseEstimator:
                     "valid": v["valid"],
                 }
             res["mask"] = mask
-            res["calibrated_covariance"] = self._calibrated
+            res["calibrated_covariance"] = None if self._calibrated is None else self._calibrated.copy()
             per.append(res)
         t3 = time.perf_counter()
         net_ms = max(0.0, 1e3 * (t2 - t1) - voted_ms)

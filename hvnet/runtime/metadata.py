@@ -71,7 +71,7 @@ from hvnet.common.plain import to_plain
 from hvnet.geometry.zoom import Zoom
 from hvnet.pose.contract import LEGACY_NAMES, OUTPUT_CONTRACTS, output_contract
 from hvnet.pose.object import ObjectInfo
-from hvnet.pose.postprocess import DEFAULT_PNP_VARIANT, check_keypoint_sigma, pnp_spec, recommended_pnp
+from hvnet.pose.postprocess import DEFAULT_PNP_VARIANT, check_keypoint_sigma, recommended_pnp, require_calibration
 from hvnet.runtime.session import open_session
 
 __all__ = [
@@ -267,8 +267,7 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> ModelInfo:
     pnp = recommended_pnp(raw.get("pnp"), f"{where}: metadata pnp")  # absent (files written before it): weighted
     sigma = raw.get("keypoint_sigma_px")
     sigma = None if sigma is None else check_keypoint_sigma(sigma, k, f"{where}: metadata keypoint_sigma_px")
-    if sigma is None and pnp_spec(pnp).calibrated:
-        raise ValueError(f"{where}: metadata pnp {pnp!r} weighs keypoints by keypoint_sigma_px, which the file lacks")
+    require_calibration(pnp, sigma, f"{where}: metadata pnp", "the file (metadata keypoint_sigma_px)", "re-export it")
     zoom, loc = _zoom_entries(raw, where)
     return ModelInfo(
         model_name=raw["model_name"],

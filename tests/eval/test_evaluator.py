@@ -537,7 +537,11 @@ def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tm
             with pytest.raises(ValueError, match=r"ckpt: .*bad\.pt \(config pnp\): unknown PnP variant 'nope'"):
                 run_eval(cfg)
         elif name == "uncal":  # a calibrated PnP recommended by a checkpoint without the calibration
-            with pytest.raises(ValueError, match=r"ckpt: .*uncal\.pt \(config pnp\) recommends 'ransac_weighted'"):
+            with pytest.raises(
+                ValueError,
+                match=r"ckpt: .*uncal\.pt \(config pnp\): 'ransac_weighted' weighs keypoints by their calibration, "
+                r"which the checkpoint \(metrics\.val\.kp_sigma_px",
+            ):
                 run_eval(cfg)
             # asked for by name: that column says why it has no pose, the others are scored
             asked = run_eval(_eval_cfg([*cfg_args(ckpt, name + "_asked"), "pnp=[ransac_weighted,ransac]"]))

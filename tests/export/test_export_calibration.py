@@ -48,11 +48,19 @@ def test_the_export_writes_the_calibration_and_the_runtime_runs_the_recommended_
     est = PoseEstimator(res.path, threads=1)
     assert est.pnp_spec.calibrated
     old = _tiny_checkpoint(tmp_path, None, "old.pt")  # a checkpoint from before the calibration
-    with pytest.raises(ValueError, match="^pnp: 'ransac_weighted' weighs keypoints by the checkpoint's per-keypoint"):
+    with pytest.raises(
+        ValueError,
+        match=r"^pnp: 'ransac_weighted' weighs keypoints by their calibration, "
+        r"which this source \(the checkpoint's",
+    ):
         export_onnx(old, tmp_path / "old.onnx", **common)
     plain = export_onnx(old, tmp_path / "plain.onnx", pnp="ransac", **common)
     assert read_metadata(plain.path).keypoint_sigma_px is None
-    with pytest.raises(ValueError, match=r"^pnp: 'ransac_weighted' .*plain\.onnx lacks; choose another pnp"):
+    with pytest.raises(
+        ValueError,
+        match=r"^pnp: 'ransac_weighted' .*plain\.onnx "
+        r"\(metadata keypoint_sigma_px\) lacks; choose another pnp",
+    ):
         PoseEstimator(plain.path, threads=1, pnp="ransac_weighted")
     with pytest.raises(ValueError, match=r"^weighted: false \(--no-weights\), but pnp 'ransac_weighted' weighs"):
         PoseEstimator(res.path, threads=1, weighted=False)

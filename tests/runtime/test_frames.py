@@ -200,7 +200,11 @@ def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
     assert e.mask_threshold == 0.5
     for name, spec in PNP_VARIANTS.items():
         if spec.calibrated:  # the dots' file has no keypoint_sigma_px to weigh by
-            with pytest.raises(ValueError, match=rf"^pnp: '{name}' weighs keypoints .* dots\.onnx lacks"):
+            with pytest.raises(
+                ValueError,
+                match=rf"^pnp: '{name}' weighs keypoints .* dots\.onnx \(metadata keypoint_sigma_px\) "
+                r"lacks",
+            ):
                 e.configure(pnp=name)
             continue
         e.configure(pnp=name)

@@ -73,7 +73,11 @@ def test_metadata_reads_the_keypoint_calibration_and_refuses_a_bad_or_missing_on
     assert info.keypoint_sigma_px == (1.5, 3.0) and info.pnp == "ransac_weighted"
     with pytest.raises(ValueError, match=r"^m\.onnx: metadata keypoint_sigma_px: expected 2 finite numbers"):
         parse_metadata(_props(keypoint_sigma_px=[1.5, -3.0]), "m.onnx")
-    with pytest.raises(ValueError, match=r"^m\.onnx: metadata pnp 'ransac_weighted' weighs keypoints by"):
+    with pytest.raises(
+        ValueError,
+        match=r"^m\.onnx: metadata pnp: 'ransac_weighted' weighs keypoints by their calibration, "
+        r"which the file",
+    ):
         parse_metadata(_props(pnp="ransac_weighted"), "m.onnx")
 
 
