@@ -22,6 +22,7 @@ __all__ = [
     "segmentation_loss",
     "heatmap_loss",
     "keypoint_loss",
+    "proxy_voting_loss",
     "localizer_loss",
     "total_loss",
 ]
@@ -87,6 +88,51 @@ def vector_field_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tens
     diff = (pred - target) * w
     total = F.smooth_l1_loss(diff, torch.zeros_like(diff), reduction="sum", beta=float(beta))
     return total / (w.sum().clamp_min(1.0) * C)
+
+
+def proxy_voting_loss(
+    pred: torch.Tensor, keypoints: torch.Tensor, mask: torch.Tensor, beta: float = 1.0, eps: float = 1e-6
+) -> torch.Tensor:
+    """The differentiable proxy voting loss (DPVL; Yu, Zhuang, Koniusz, Li, "6DoF Object Pose
+    Estimation via Differentiable Proxy Voting Loss", 2020): for every object pixel p and keypoint k,
+    the distance in px from the keypoint ``x_k`` to the line through p along the predicted vector
+    ``v = v_k(p)``, ``d = |v × (x_k − p)| / ‖v‖``, through a smooth L1.
+
+    The vector-field loss weighs a direction error the same at every pixel, but a hypothesis made
+    from a pixel r px away misses the keypoint by about r · sin(error): this term weighs each pixel's
+    direction by how far its vote lands, which is what the voting (Hough or RANSAC) sees.
+
+    pred: (B, 2K, H, W) vectors, channels ``[x_0, y_0, …]`` (raw: only their direction counts; a
+    zero vector gives distance 0 and no gradient).  keypoints: (B, K, 2) px in pred's pixel grid
+    (pixel (x, y) at integer x, y, as :func:`hvnet.data.samples.dataset.batch_vector_field`).  mask:
+    (B, H, W) or (B, 1, H, W) object pixels (bool or float weights).  ``beta``: the smooth-L1
+    transition in px (0 gives L1).
+
+    ``Σ w · smooth_l1(d) / (Σ w · K)``: px per object pixel and keypoint; an empty mask gives 0
+    (attached to the graph).
+    """
+    pred = _tensor(pred, "pred")
+    keypoints = _tensor(keypoints, "keypoints")
+    if pred.ndim != 4 or pred.shape[1] == 0 or pred.shape[1] % 2:
+        raise ValueError(f"pred: expected shape (B, 2K, H, W) with K ≥ 1, got {_shape(pred)}")
+    B, C, H, W = pred.shape
+    K = C // 2
+    if tuple(keypoints.shape) != (B, K, 2):
+        raise ValueError(f"keypoints: expected shape (B, K, 2) = {(B, K, 2)}, got {_shape(keypoints)}")
+    if not float(beta) >= 0.0:
+        raise ValueError(f"beta: must be ≥ 0, got {beta}")
+    w = _mask_weights(mask, B, H, W).to(pred.dtype)
+    v = pred.view(B, K, 2, H, W)
+    vx, vy = v[:, :, 0], v[:, :, 1]
+    kp = keypoints.to(pred.dtype)
+    xs = torch.arange(W, dtype=pred.dtype, device=pred.device).view(1, 1, 1, W)
+    ys = torch.arange(H, dtype=pred.dtype, device=pred.device).view(1, 1, H, 1)
+    dx = kp[..., 0].view(B, K, 1, 1) - xs
+    dy = kp[..., 1].view(B, K, 1, 1) - ys
+    norm = torch.sqrt(vx * vx + vy * vy + eps * eps)
+    dist = (vx * dy - vy * dx).abs() / norm
+    per_pixel = F.smooth_l1_loss(dist, torch.zeros_like(dist), reduction="none", beta=float(beta))
+    return (per_pixel * w).sum() / (w.sum().clamp_min(1.0) * K)
 
 
 def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,14 @@ import math
 import pytest
 import torch
 
-from hvnet.losses import heatmap_loss, keypoint_loss, segmentation_loss, total_loss, vector_field_loss
+from hvnet.losses import (
+    heatmap_loss,
+    keypoint_loss,
+    proxy_voting_loss,
+    segmentation_loss,
+    total_loss,
+    vector_field_loss,
+)
 
 
 def _smooth_l1(x: float, beta: float = 1.0) -> float:
@@ -199,6 +206,110 @@ def test_keypoint_loss_hand_computed():
         keypoint_loss(torch.zeros(1, 3, 3), torch.zeros(1, 3, 3))
     with pytest.raises(ValueError, match="target_kp"):
         keypoint_loss(torch.zeros(1, 3, 2), torch.zeros(1, 2, 2))
+
+
+# ----------------------------------------------------------------------------- proxy voting (DPVL)
+
+
+def _rotated_field(kp: torch.Tensor, H: int, W: int, angle: float, scale: float = 1.0) -> torch.Tensor:
+    """(1, 2K, H, W): at every pixel the unit vector to each keypoint, turned by ``angle``, times ``scale``."""
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    c, s = math.cos(angle), math.sin(angle)
+    chans = []
+    for x, y in kp.tolist():
+        dx, dy = x - xs, y - ys
+        n = torch.sqrt(dx * dx + dy * dy).clamp_min(1e-12)
+        ux, uy = dx / n, dy / n
+        chans += [scale * (c * ux - s * uy), scale * (s * ux + c * uy)]
+    return torch.stack(chans)[None]
+
+
+def test_proxy_voting_loss_is_r_sin_alpha_for_a_turned_field():
+    # every pixel's vector turned by α from the true direction: its line misses the keypoint by r·|sin α|
+    # (r the pixel's distance to the keypoint), checked against the point-to-line distance by projection
+    H, W = 9, 11
+    kp = torch.tensor([[4.3, 3.7], [20.0, -6.0]], dtype=torch.float64)  # the second lies outside the image
+    mask = torch.zeros(1, H, W, dtype=torch.bool)
+    mask[0, 2:8, 1:9] = True
+    alpha = math.radians(7.0)
+    pred = _rotated_field(kp, H, W, alpha, scale=2.5)  # the length does not count, only the direction
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    want = []
+    for k, (x, y) in enumerate(kp.tolist()):
+        v = pred[0, 2 * k : 2 * k + 2]
+        u = v / v.norm(dim=0, keepdim=True)
+        rel = torch.stack([x - xs, y - ys])
+        perp = rel - (rel * u).sum(0, keepdim=True) * u  # the part of (x_k − p) off the line
+        d = perp.norm(dim=0)[mask[0]]
+        r = rel.norm(dim=0)[mask[0]]
+        assert torch.allclose(d, r * math.sin(alpha), atol=1e-9)
+        want += [_smooth_l1(float(t)) for t in d]
+    expected = sum(want) / (int(mask.sum()) * 2)
+    assert float(proxy_voting_loss(pred, kp[None], mask)) == pytest.approx(expected, rel=1e-9)
+    # the exact field gives 0, so does the opposite direction (a line has no sign: the vector-field loss keeps it)
+    assert float(proxy_voting_loss(_rotated_field(kp, H, W, 0.0), kp[None], mask)) == pytest.approx(0.0, abs=1e-9)
+    assert float(proxy_voting_loss(_rotated_field(kp, H, W, math.pi), kp[None], mask)) == pytest.approx(0.0, abs=1e-9)
+    # beta = 0 is the mean distance itself
+    ds = []
+    for x, y in kp.tolist():
+        r = torch.sqrt((x - xs) ** 2 + (y - ys) ** 2)[mask[0]]
+        ds.append(r * math.sin(alpha))
+    mean_d = float(torch.cat(ds).mean())
+    assert float(proxy_voting_loss(pred, kp[None], mask, beta=0.0)) == pytest.approx(mean_d, rel=1e-9)
+
+
+def test_proxy_voting_loss_weighs_far_pixels_more_than_the_vector_field_loss():
+    # the same 10° error at a pixel 2 px and one 40 px from the keypoint: equal vector-field losses,
+    # proxy-voting losses in the ratio of the distances (both beyond beta: the L1 branch)
+    H, W = 1, 64
+    kp = torch.tensor([[[0.0, 0.0]]])
+    alpha = math.radians(10.0)
+    pred = _rotated_field(kp[0], H, W, alpha).float()
+    target = _rotated_field(kp[0], H, W, 0.0).float()
+    near = torch.zeros(1, H, W, dtype=torch.bool)
+    far = torch.zeros(1, H, W, dtype=torch.bool)
+    near[0, 0, 8], far[0, 0, 40] = True, True
+    assert float(vector_field_loss(pred, target, near)) == pytest.approx(float(vector_field_loss(pred, target, far)))
+    d_near, d_far = 8 * math.sin(alpha), 40 * math.sin(alpha)
+    assert float(proxy_voting_loss(pred, kp, near)) == pytest.approx(_smooth_l1(d_near), rel=1e-5)
+    assert float(proxy_voting_loss(pred, kp, far)) == pytest.approx(_smooth_l1(d_far), rel=1e-5)
+
+
+def test_proxy_voting_loss_gradients_turn_the_vectors_to_the_keypoint():
+    g = torch.Generator().manual_seed(0)
+    H, W = 12, 12
+    kp = torch.tensor([[[5.5, 6.2], [1.0, 10.0]]])
+    mask = torch.rand(1, H, W, generator=g) > 0.4
+    pred = _rotated_field(kp[0].double(), H, W, 0.0).float() + 0.4 * torch.randn(1, 4, H, W, generator=g)
+    pred.requires_grad_(True)
+    loss = proxy_voting_loss(pred, kp, mask)
+    loss.backward()
+    assert torch.isfinite(pred.grad).all()
+    assert pred.grad[:, :, ~mask[0]].abs().max() == 0  # no gradient off the object
+    with torch.no_grad():  # a small step down the gradient lowers the loss
+        stepped = pred - 0.05 * pred.grad / pred.grad.abs().max()
+    assert float(proxy_voting_loss(stepped, kp, mask)) < float(loss)
+    # an empty mask: 0, attached; a zero vector: distance 0, finite gradient
+    empty = proxy_voting_loss(pred, kp, torch.zeros(1, H, W, dtype=torch.bool))
+    assert float(empty) == 0.0 and empty.requires_grad
+    z = torch.zeros(1, 4, H, W, requires_grad=True)
+    proxy_voting_loss(z, kp, mask).backward()
+    assert torch.isfinite(z.grad).all()
+
+
+@pytest.mark.parametrize(
+    "pred, kp, mask, name",
+    [
+        (torch.zeros(1, 3, 4, 4), torch.zeros(1, 1, 2), torch.ones(1, 4, 4), "pred"),
+        (torch.zeros(1, 4, 4, 4), torch.zeros(1, 1, 2), torch.ones(1, 4, 4), "keypoints"),
+        (torch.zeros(1, 4, 4, 4), torch.zeros(1, 2, 2), torch.ones(1, 3, 4), "mask"),
+    ],
+)
+def test_proxy_voting_loss_bad_shapes(pred, kp, mask, name):
+    with pytest.raises(ValueError, match=name):
+        proxy_voting_loss(pred, kp, mask)
+    with pytest.raises(ValueError, match="beta"):
+        proxy_voting_loss(torch.zeros(1, 2, 4, 4), torch.zeros(1, 1, 2), torch.ones(1, 4, 4), beta=-1.0)
 
 
 # ----------------------------------------------------------------------------- total

@@ -14,5 +14,5 @@ sched:
 trainer:
   epochs: 300
 loss:
-  weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}
+  weights: {vector_field: 1.0, proxy_voting: 0.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}
   heatmap_reduction: per_keypoint   # the paper's Σ_p per map

@@ -36,7 +36,7 @@ pnp: ransac_weighted   # the exported file's PnP (metadata pnp, the runtime's de
                        # weigh by (chosen on the validation frames, docs/RESULTS.md §0a-4)
 
 loss:
-  weights: {vector_field: 1.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}
+  weights: {vector_field: 1.0, proxy_voting: 0.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}
   heatmap_reduction: mean
 
 optim:

@@ -3,6 +3,7 @@
 # Terms a model does not produce (heatmap for PVNet) or a stage does not train are left out.
 weights:
   vector_field: 1.0
+  proxy_voting: 0.0     # > 0: DPVL (Yu et al. 2020), px from each keypoint to each object pixel's predicted line
   segmentation: 1.0
   heatmap: 1.0
   keypoint: 0.0         # > 0 with model.voting.mode=soft: L1 on the voted keypoints (differentiable Hough)

@@ -22,7 +22,7 @@ from hvnet.common.plain import to_plain
 __all__ = ["HEATMAP_REDUCTIONS", "LOSS_TERMS", "VAL_METRICS", "LogSettings", "LossSettings", "TrainerSettings"]
 
 #: The loss terms of the loop (``loss.weights`` names).
-LOSS_TERMS = ("vector_field", "segmentation", "heatmap", "keypoint", "localizer")
+LOSS_TERMS = ("vector_field", "proxy_voting", "segmentation", "heatmap", "keypoint", "localizer")
 HEATMAP_REDUCTIONS = ("mean", "per_keypoint", "sum")
 #: The numbers a validation reports (:func:`hvnet.engine.train.evaluate`; also ``loss/<term>`` and
 #: ``loss/total``): what ``trainer.monitor`` / ``trainer.monitor_tiebreak`` may name, as ``val/<name>``.

@@ -86,6 +86,7 @@ from hvnet.losses import (
     heatmap_loss,
     keypoint_loss,
     localizer_loss,
+    proxy_voting_loss,
     segmentation_loss,
     total_loss,
     vector_field_loss,
@@ -185,6 +186,10 @@ def _vector_field_term(out, batch, loss, **_):
     return vector_field_loss(out["vectors"], vec_t.to(out["vectors"].dtype), mask, beta=loss.vector_field_beta)
 
 
+def _proxy_voting_term(out, batch, **_):
+    return proxy_voting_loss(out["vectors"], batch["keypoints_2d"], batch["mask"])
+
+
 def _segmentation_term(out, batch, **_):
     return segmentation_loss(out["seg_logits"], batch["mask"])
 
@@ -204,9 +209,13 @@ def _localizer_term(out, batch, **_):
     return localizer_loss(out["loc_logits"], batch["loc_mask"])
 
 
+#: Terms computed only with a weight > 0 (the others are logged even at weight 0).
+_OPTIONAL_TERMS = ("keypoint", "proxy_voting")
+
 #: How each loss term a model names (:meth:`~hvnet.models.KeypointModel.loss_terms`) is computed.
 _TERMS = {
     "vector_field": _vector_field_term,
+    "proxy_voting": _proxy_voting_term,
     "segmentation": _segmentation_term,
     "heatmap": _heatmap_term,
     "keypoint": _keypoint_term,
@@ -230,7 +239,8 @@ def compute_losses(
 
     Dense targets (vector field, heatmaps) are built here on the batch's device from
     ``mask`` and ``keypoints_2d`` (:func:`hvnet.data.samples.dataset.batch_vector_field`).  The
-    ``keypoint`` term (L1 on the model's differentiable votes) is computed only with a weight > 0,
+    ``keypoint`` term (L1 on the model's differentiable votes) and the ``proxy_voting`` term
+    (:func:`hvnet.losses.proxy_voting_loss`) are computed only with a weight > 0,
     the ``localizer`` term only when ``out`` has ``loc_logits`` and the batch ``loc_mask``."""
     names = _net(model).loss_terms(stage, frozen_stage1)
     unknown = [n for n in names if n not in _TERMS]
@@ -238,7 +248,7 @@ def compute_losses(
         raise ValueError(f"model: names the loss terms {unknown}; the loop computes {list(_TERMS)}")
     terms = {}
     for name in names:
-        if name == "keypoint" and not loss.weights["keypoint"] > 0:  # weight 0: the term is off
+        if name in _OPTIONAL_TERMS and not loss.weights[name] > 0:  # weight 0: the term is off
             continue
         if name == "localizer" and not ("loc_logits" in out and "loc_mask" in batch):
             continue

@@ -141,7 +141,7 @@ def _check_image(image) -> None:
 
 
 #: The loss terms of stage 1 (vector field + segmentation) and of the confidence net.
-_STAGE1_TERMS = ("vector_field", "segmentation")
+_STAGE1_TERMS = ("vector_field", "proxy_voting", "segmentation")
 _HEATMAP_TERMS = ("heatmap", "keypoint")
 
 

@@ -54,6 +54,7 @@ def test_every_train_config_composes_and_instantiates():
             assert (cfg.trainer.epochs, cfg.sched.step_size, cfg.sched.gamma) == (300, 20, 0.5)
             assert dict(cfg.loss.weights) == {
                 "vector_field": 1.0,
+                "proxy_voting": 0.0,
                 "segmentation": 1.0,
                 "heatmap": 1.0,
                 "keypoint": 0.0,
@@ -105,13 +106,22 @@ def test_resume_continues_exactly(tiny_bop, tmp_path):
 @pytest.mark.slow
 def test_overfit_one_batch_loss_drops_tenfold(tiny_bop, tmp_path):
     cfg = compose_train(
-        ["debug=overfit", "model=pvnet", f"data.root={tiny_bop}", f"out_dir={tmp_path}", "trainer.progress=false"]
+        [
+            "debug=overfit",
+            "model=pvnet",
+            f"data.root={tiny_bop}",
+            f"out_dir={tmp_path}",
+            "trainer.progress=false",
+            "loss.weights.proxy_voting=0.002",
+        ]
     )
     s = train_from_config(cfg)
     first, last = s["history"][0]["train"], s["history"][-1]["train"]
     assert len(s["history"]) == cfg.trainer.epochs
     stage1 = [first["vector_field"] + first["segmentation"], last["vector_field"] + last["segmentation"]]
     assert stage1[1] < stage1[0] / 10, stage1
+    # the proxy voting term (px from each keypoint to the object pixels' lines) is computed, logged and learnt
+    assert last["proxy_voting"] < first["proxy_voting"] / 3, (first["proxy_voting"], last["proxy_voting"])
     # the localiser's BCE + Dice on 48×64 frames: it learns too (measured 1.13 → 0.29 in 100 steps)
     assert last["localizer"] < first["localizer"] / 3, (first["localizer"], last["localizer"])
 

@@ -33,10 +33,10 @@ def test_the_packaged_networks_declare_their_contract():
     assert (hv.output_contract, pv.output_contract) == (KEYPOINTS, VECTOR_FIELD)
     assert hv.stages == ("joint", "stage1", "confidence") and pv.stages == ("joint", "stage1")
     assert (hv.method_name, pv.method_name, TinyKeypointNet.method_name) == ("hvnet", "pvnet", "tiny")
-    assert hv.loss_terms("joint") == ("vector_field", "segmentation", "heatmap", "keypoint")
-    assert hv.loss_terms("stage1") == ("vector_field", "segmentation")
+    assert hv.loss_terms("joint") == ("vector_field", "proxy_voting", "segmentation", "heatmap", "keypoint")
+    assert hv.loss_terms("stage1") == ("vector_field", "proxy_voting", "segmentation")
     assert hv.loss_terms("confidence", freeze_stage1=True) == ("heatmap", "keypoint")
-    assert pv.loss_terms("joint") == pv.loss_terms("stage1") == ("vector_field", "segmentation")
+    assert pv.loss_terms("joint") == pv.loss_terms("stage1") == ("vector_field", "proxy_voting", "segmentation")
     assert pv.as_vector_field_model() is pv and hv.output_stride == pv.output_stride == 8
     with pytest.raises(ValueError, match="confidence net"):
         pv.loss_terms("confidence")
