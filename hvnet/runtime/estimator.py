@@ -445,16 +445,16 @@ class PoseEstimator:
         None for HVNet, whose graph votes)."""
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence: expected a value in [0, 1], got {min_confidence}")
-        spec = pnp_spec(self.info.pnp if pnp is None else pnp)
+        name = self.info.pnp if pnp is None else pnp
+        spec = pnp_spec(name)
         if spec.calibrated and weighted is False:
             raise ValueError(
-                f"weighted: false (--no-weights), but pnp {pnp if pnp is not None else self.info.pnp!r} weighs the "
-                "keypoints by their calibration; choose an unweighted pnp instead (e.g. ransac)"
+                f"weighted: false (--no-weights), but pnp {name!r} weighs the keypoints by their calibration; "
+                "choose an unweighted pnp instead (e.g. ransac)"
             )
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
         sigma = self.info.keypoint_sigma_px
-        name = pnp if pnp is not None else self.info.pnp
         require_calibration(name, sigma, "pnp", f"{self.path.name} (metadata keypoint_sigma_px)", "choose another pnp")
         self._calibrated = None if sigma is None else calibrated_covariances(sigma)
         self.min_confidence = float(min_confidence)
