@@ -114,6 +114,8 @@ def test_demo_smallest_setting_end_to_end(tmp_path):
     assert all(r["status"] in ("ok", "no_object", "too_few_keypoints", "pnp_failed") for r in onboard["rows"])
     report = (out / "report.md").read_text()
     assert "## Evaluation" in report and "## Onboard runtime" in report and "| hvnet |" in report
+    # The ring's keypoints are coplanar: the report counts the misses on the mirror pose wherever a pose was found.
+    assert ("planar mirror pose" in report) == any(metrics[m].get("mirror_num") for m in ("hvnet", "pvnet"))
     assert list((out / "plots").glob("*.png")) and list((out / "overlays").glob("*.png"))
 
 
@@ -135,3 +137,16 @@ def test_demo_on_an_obj_mesh_in_metres_gives_a_model_onnx_of_its_size_in_mm(tmp_
     est = PoseEstimator(out / "model.onnx")
     assert est.info.diameter_mm == pytest.approx(float(np.sqrt(120.0**2 + 80.0**2 + 50.0**2)), rel=1e-6)
     assert f"The mesh `{mesh}` (units=m" in (out / "report.md").read_text()
+
+
+def test_demo_report_counts_the_misses_on_the_planar_mirror_pose():
+    from hvnet.apps.demo import _mirror_line
+
+    metrics = {
+        "hvnet": {"mirror_num": 40, "mirror_failures": 10, "num_instances": 40, "add_s_recall": 0.575},
+        "pvnet": {"mirror_num": 38, "mirror_failures": 3, "num_instances": 40, "add_s_recall": 0.1},
+        "pnp": "weighted",
+    }
+    (line, blank) = _mirror_line(metrics)
+    assert line.endswith("hvnet 10 of its 17, pvnet 3 of its 36.") and blank == ""
+    assert _mirror_line({"hvnet": {"num_instances": 40, "add_s_recall": 0.5}}) == []  # keypoints not coplanar

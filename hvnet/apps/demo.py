@@ -356,6 +356,23 @@ def _box_line(metrics: Mapping) -> list[str]:
     return []
 
 
+def _mirror_line(metrics: Mapping) -> list[str]:
+    """How many ADD(-S) misses of each method are the planar mirror pose (coplanar keypoints only)."""
+    parts = []
+    for name, v in metrics.items():
+        if isinstance(v, dict) and v.get("mirror_num") and v.get("add_s_recall") is not None:
+            misses = round(v["num_instances"] * (1.0 - v["add_s_recall"]))
+            parts.append(f"{name} {v['mirror_failures']} of its {misses}")
+    if not parts:
+        return []
+    return [
+        "ADD(-S) misses on the keypoints' planar mirror pose (coplanar keypoints, such as the ring's circle "
+        "points, image nearly alike under two poses: a single circle's two-fold ambiguity, the HVNet paper §2.1; "
+        "`mirror_*` in metrics.json): " + ", ".join(parts) + ".",
+        "",
+    ]
+
+
 def _report_eval(metrics: Mapping, metrics_gt: Mapping | None = None) -> list[str]:
     header = [
         "method",
@@ -384,6 +401,7 @@ def _report_eval(metrics: Mapping, metrics_gt: Mapping | None = None) -> list[st
         markdown_table(header, rows),
         "",
         *gt,
+        *_mirror_line(metrics),
         *_box_line(metrics),
         "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.",
         "",

@@ -96,6 +96,8 @@ from hvnet.eval.inputs import INPUT_FRAME, input_kind
 from hvnet.eval.metrics import (
     ModelPointIndex,
     add,
+    is_coplanar,
+    planar_mirror_pose,
     pose_mahalanobis_sq,
     proj2d,
     rotation_error_deg,
@@ -131,10 +133,22 @@ DEFAULT_PNP = ("epnp", "epnp_refine", "weighted")
 
 @dataclass(frozen=True)
 class _Object:
-    """One evaluated object and its ADD-S index (symmetric objects only)."""
+    """One evaluated object, its ADD-S index (symmetric objects only) and whether its pose has a planar
+    mirror (:func:`~hvnet.eval.metrics.planar_mirror_pose`: coplanar keypoints, not symmetric)."""
 
     info: ObjectInfo
     index: ModelPointIndex | None
+    mirrored: bool = False
+
+
+def _has_mirror(info: ObjectInfo) -> bool:
+    """Coplanar keypoints (4 or more, not collinear) of an object without symmetries."""
+    if info.symmetric or len(info.keypoints_3d) < 4:
+        return False
+    try:
+        return is_coplanar(info.keypoints_3d, "keypoints_3d")
+    except ValueError:  # collinear keypoints: no plane, no mirror
+        return False
 
 
 def _check_objects(objects) -> dict[int, _Object]:
@@ -153,7 +167,7 @@ def _check_objects(objects) -> dict[int, _Object]:
             )
         if o.obj_id != int(oid):
             raise ValueError(f"objects[{oid}].obj_id: is {o.obj_id}, expected the key {oid}")
-        out[int(oid)] = _Object(o, ModelPointIndex(o.model_points) if o.symmetric else None)
+        out[int(oid)] = _Object(o, ModelPointIndex(o.model_points) if o.symmetric else None, _has_mirror(o))
     return out
 
 
@@ -276,11 +290,13 @@ def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K) -> dict:
         return dict(_FAILED_ERRORS)
     pts = obj.info.model_points
     e = obj.index.adds(R, t, R_gt, t_gt) if obj.index is not None else add(R, t, R_gt, t_gt, pts)
+    mirror = planar_mirror_pose(R_gt, t_gt, obj.info.keypoints_3d, K) if obj.mirrored else None
     return {
         "add_s_err_mm": float(e),
         "proj2d_err_px": proj2d(R, t, R_gt, t_gt, pts, K),
         "rot_err_deg": rotation_error_deg(R, R_gt),
         "trans_err_mm": translation_error(t, t_gt),
+        "mirror_err_deg": math.nan if mirror is None else rotation_error_deg(R, mirror[0]),
     }
 
 

@@ -43,6 +43,11 @@ class PoseRecord:
     6×6 pose covariance (:func:`hvnet.eval.metrics.pose_mahalanobis_sq`); NaN without one (no pose,
     no keypoint covariances, the oracle, a symmetric object whose error to one ground truth is not its
     error).
+
+    mirror_err_deg: the estimate's rotation error to the ground truth's planar mirror pose
+    (:func:`hvnet.eval.metrics.planar_mirror_pose`: an object with coplanar keypoints, such as the docking
+    ring's circle points); an estimate nearer the mirror than the truth fell for the plane's two-fold
+    ambiguity.  NaN without a pose, for a symmetric object or non-coplanar keypoints.
     """
 
     index: int
@@ -73,6 +78,12 @@ class PoseRecord:
     time_localize_s: float = 0.0
     time_crop_s: float = 0.0
     pose_mahalanobis_sq: float = math.nan
+    mirror_err_deg: float = math.nan
+
+    @property
+    def mirrored(self) -> bool:
+        """The estimate is nearer the planar mirror pose than the truth (False when there is none)."""
+        return bool(math.isfinite(self.mirror_err_deg) and self.mirror_err_deg < self.rot_err_deg)
 
     @property
     def success(self) -> bool:

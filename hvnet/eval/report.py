@@ -111,6 +111,7 @@ PER_IMAGE_COLUMNS = (
     "R",
     "t",
     "message",
+    "mirror_err_deg",
 )
 #: Columns per_image.csv adds in a zoom-in run (:class:`~hvnet.eval.records.PoseRecord`'s box fields).
 ZOOM_COLUMNS = ("crop", "box", "box_iou", "time_localize_s", "time_crop_s")
@@ -127,6 +128,11 @@ _TABLE_ROWS = (
     ("add_s_err_mm_mean", "ADD(-S) mean (mm)", ".1f"),
     ("proj2d_err_px_mean", "2D projection error mean (px)", ".2f"),
     ("num_failed", "PnP failures", "d"),
+)
+#: metrics.md rows of an object with a planar mirror pose (coplanar keypoints), shown when a method has them.
+_MIRROR_ROWS = (
+    ("mirror_fraction", "estimates nearer the planar mirror pose", ".3f"),
+    ("mirror_failures", "ADD(-S) misses on the planar mirror pose", "d"),
 )
 
 
@@ -274,7 +280,8 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 def _variant_tables(result, get) -> list[str]:
     """One block: rows = (metric, method), columns = PnP variants; ``get(method, variant)`` → metrics or None."""
     rows = []
-    for key, label, f in _TABLE_ROWS:
+    mirror = any("mirror_fraction" in (get(m, v) or {}) for m in result.methods for v in result.pnp)
+    for key, label, f in _TABLE_ROWS + (_MIRROR_ROWS if mirror else ()):
         for m in result.methods:
             rows.append(
                 [label if m == result.methods[0] else "", m]

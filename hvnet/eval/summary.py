@@ -12,13 +12,17 @@ the estimates with one (:attr:`~hvnet.eval.records.PoseRecord.pose_mahalanobis_s
 against its propagated covariance): ``cov_num`` of them, ``cov_within_1sigma`` / ``_2sigma`` / ``_3sigma``
 the fractions inside the χ²₆ ellipsoids of :data:`~hvnet.eval.metrics.CHI2_6DOF_SIGMA` (a calibrated
 covariance: :data:`~hvnet.eval.metrics.SIGMA_PROBABILITIES`, 0.683 / 0.954 / 0.997) and
-``cov_mahalanobis_sq_median`` (χ²₆'s median is 5.35).  A number that is None has
+``cov_mahalanobis_sq_median`` (χ²₆'s median is 5.35).  An object with coplanar keypoints (the docking ring's
+circle points) adds the planar mirror numbers, over the estimates with a mirror pose
+(:attr:`~hvnet.eval.records.PoseRecord.mirror_err_deg`): ``mirror_num`` of them, ``mirror_fraction`` nearer
+the mirror than the truth, ``mirror_failures`` of those that miss ADD(-S) < 0.1 d.  A number that is None has
 its reason in the group's ``"nulls"`` map (``{key: why}``, present only when something is
 None), so metrics.json says why a field is ``null``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -66,7 +70,7 @@ def _metrics(recs: list[PoseRecord], diameters: np.ndarray, boxes: bool = False)
 
     boxes: add the zoom-in numbers (:func:`_box_numbers`).  Adds ``"nulls"`` (:func:`_null_reasons`)
     when a number is None."""
-    m = _numbers(recs, diameters) | _calibration(recs)
+    m = _numbers(recs, diameters) | _calibration(recs) | _mirror(recs, diameters)
     if boxes:
         m |= _box_numbers(recs)
     nulls = _null_reasons(m)
@@ -104,6 +108,21 @@ def _numbers(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
         "time_pnp_ms": float(np.mean(t_pnp)),
         "time_total_ms": total,
         "fps": 1e3 / total if total > 0 else None,
+    }
+
+
+def _mirror(recs: list[PoseRecord], diameters: np.ndarray) -> dict:
+    """The planar mirror numbers (module docstring) over the records that have a mirror pose; none without one."""
+    has = np.array([math.isfinite(r.mirror_err_deg) for r in recs], dtype=bool)
+    if not has.any():
+        return {}
+    nearer = np.array([r.mirrored for r in recs], dtype=bool)[has]
+    add_e = np.array([r.add_s_err_mm for r in recs], dtype=np.float64)[has]
+    failed = ~(add_e < ADD_RECALL_FRACTION * diameters[has])
+    return {
+        "mirror_num": int(has.sum()),
+        "mirror_fraction": float(nearer.mean()),
+        "mirror_failures": int((nearer & failed).sum()),
     }
 
 

@@ -18,7 +18,13 @@ from hvnet.data.samples.augment import augment_sample
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.eval.inputs import INPUT_NORMALIZED, INPUT_RGB_UINT8, method_input
 from hvnet.eval.loop import evaluate_models
-from hvnet.eval.metrics import CHI2_6DOF_SIGMA, SIGMA_PROBABILITIES, is_symmetric, pose_mahalanobis_sq
+from hvnet.eval.metrics import (
+    CHI2_6DOF_SIGMA,
+    SIGMA_PROBABILITIES,
+    is_symmetric,
+    planar_mirror_pose,
+    pose_mahalanobis_sq,
+)
 from hvnet.eval.records import ORACLE, PoseRecord
 from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
@@ -123,6 +129,34 @@ def test_oracle_keypoints_give_add_zero_and_recall_one(sequence_root):
     # The sequence: no error beyond PnP round-off.
     t1 = res.sequence["methods"]["oracle"]["epnp"]["table1"]
     assert max(t1[a]["delta_max"] for a in "xyz") < 1e-2
+
+
+def test_estimates_on_the_rings_mirror_pose_are_counted(sequence_root):
+    """Keypoints imaged by the ring's planar mirror pose (IPPE's other solution of the truth's image) → PnP lands
+    on the mirror: every estimate counted on it, and each an ADD miss; the truth's keypoints → none; keypoints
+    off the ring's plane → no mirror numbers at all."""
+    reader = BopReader(sequence_root, split="test")
+    kp3d = reader.keypoints_3d(1)
+    mirrored = []
+    for i in range(len(reader)):
+        s = reader.get_sample(i)
+        R_m, t_m = planar_mirror_pose(s.R_m2c, s.t_m2c, kp3d, s.K)
+        mirrored.append(project(kp3d, s.K, R_m, t_m))
+    models = {"mirror": ScriptedNet(mirrored), "oracle": ORACLE}
+    res = evaluate_models(models, reader, objects=_objects(reader), pnp=("weighted",), progress=False)
+    for r in res.records:
+        assert np.isfinite(r.mirror_err_deg) and r.mirrored == (r.method == "mirror")
+        if r.method == "mirror":
+            assert r.mirror_err_deg < 0.5 and r.rot_err_deg > 20.0
+    m, o = res.metrics("mirror"), res.metrics("oracle")
+    assert (m["mirror_num"], m["mirror_fraction"], m["mirror_failures"]) == (N_POS, 1.0, N_POS)
+    assert m["add_s_recall"] == 0.0
+    assert (o["mirror_num"], o["mirror_fraction"], o["mirror_failures"]) == (N_POS, 0.0, 0)
+    lifted = kp3d + np.array([0.0, 0.0, 40.0]) * (np.arange(len(kp3d)) == 0)[:, None]  # one point off the plane
+    objects = {1: _ring(reader).with_keypoints(lifted)}
+    res = evaluate_models({"oracle": ORACLE}, reader, objects=objects, pnp=("weighted",), progress=False)
+    assert all(np.isnan(r.mirror_err_deg) and not r.mirrored for r in res.records)
+    assert "mirror_fraction" not in res.metrics("oracle")
 
 
 def test_crops_keep_the_pose(sequence_root):
@@ -434,16 +468,19 @@ def test_reports_of_tiny_random_models(sequence_root, tmp_path):
         assert set(m["per_object"]["1"]["variants"]) == set(m["variants"])
         assert set(m["sequence"]["epnp"]) >= {"positions", "missing"}
     assert metrics["oracle"]["add_s_recall"] == 1.0
+    assert (metrics["oracle"]["mirror_num"], metrics["oracle"]["mirror_fraction"]) == (N_POS, 0.0)  # coplanar ring
     assert metrics == json.loads(json.dumps(metrics_json(res)))
 
     md = (tmp_path / "metrics.md").read_text()
     assert "| metric | method | epnp | epnp_refine | weighted |" in md
+    assert "| estimates nearer the planar mirror pose | hvnet |" in md
     # The paper's Table 1 / 2 numbers sit beside ours.
     assert f"| {PAPER_TABLE1['pvnet']['z'][3]:.1f} |" in md and f"| {PAPER_TABLE2['hvnet']['pitch'][0]:.1f} |" in md
 
     with open(tmp_path / "per_image.csv") as f:
         rows = list(csv.DictReader(f))
     assert tuple(rows[0]) == PER_IMAGE_COLUMNS and len(rows) == N_POS * 3 * 3
+    assert all(float(r["mirror_err_deg"]) > 0.0 for r in rows if r["method"] == "oracle")
     for name in ("hvnet", "pvnet", "oracle"):
         bop = paths[f"bop_csv_{name}"]
         assert bop.parent.name == "bop19" and bop.name.startswith(f"{name}_")
