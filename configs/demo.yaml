@@ -23,9 +23,11 @@ progress: true
 data:
   train_images: 600
   test_images: 40
-  width: 160
-  height: 128
-  focal_px: 143.0           # ≈ LINEMOD's 572 px focal length at quarter resolution
+  width: 320
+  height: 256
+  focal_px: 286.0           # ≈ LINEMOD's 572 px focal length at half resolution: a far ring fills its 80² crop
+                            # with pixels of its own, not upsampled ones (chosen over 160×128 on renders apart
+                            # from the test ones: docs/RESULTS.md §0b)
   lighting: halogen         # the HVNet paper's harsh light
   workers: 2
   poses:                    # configs/synth.yaml poses.*: the HVNet paper's approach corridor (roll within ±15° of 30°);
@@ -38,9 +40,9 @@ train:
   limit_train_batches: null
   zoom: true                # object-centric zoom-in: pass 1 localises on the whole frame, pass 2 sees the
                             # box's zoom_size² crop (false: the network sees input_size, the whole frame)
-  zoom_size: 80             # crop side px (the ring spans ≈ 40–110 px of the 160×128 frames: about its own scale)
-  localizer_size: [64, 80]  # the localiser's input: the frame at half size
-  input_size: [128, 160]    # zoom=false: the whole 160×128 image
+  zoom_size: 80             # crop side px (the ring spans ≈ 80–220 px of the 320×256 frames: the crop shrinks it)
+  localizer_size: [64, 80]  # the localiser's input: the frame at quarter size
+  input_size: [256, 320]    # zoom=false: the whole 320×256 image
   batch_size: 8
   sigma_px: 2.0             # heatmap σ (data.sigma_px)
   augment_rotation_deg: 5.0 # in-plane augmentation (data.augment.rotation_deg): keeps roll in the corridor

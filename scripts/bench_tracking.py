@@ -3,8 +3,8 @@
 with its 95 % interval, box IoU, frames that ran the localiser, latency; prints a Markdown table with the
 machine (docs/BENCHMARKS.md, "Tracking on a sequence").
 
-    hvnet synth object=docking_ring sequence=true out_dir=SEQ width=160 height=128 camera.fx=143 camera.fy=143 \\
-        camera.cx=79.5 camera.cy=63.5 lighting=halogen split=test
+    hvnet synth object=docking_ring sequence=true out_dir=SEQ width=320 height=256 camera.fx=286 camera.fy=286 \\
+        camera.cx=159.5 camera.cy=127.5 lighting=halogen split=test     # the demo's camera (configs/demo.yaml)
     python scripts/bench_tracking.py --model DEMO/model.onnx --data SEQ
 """
 

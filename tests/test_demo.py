@@ -57,14 +57,14 @@ def test_demo_knobs_reach_each_stage_config(tmp_path):
         )
     )
     hv = stage_config(c, "train", ["out_dir=x"], blocks=("train", "train_hvnet"), choices=["model=hvnet"])
-    assert hv.trainer.time_budget_min == 30 and hv.optim.weight_decay == 0.0001 and hv.data.input_size == [128, 160]
+    assert hv.trainer.time_budget_min == 30 and hv.optim.weight_decay == 0.0001 and hv.data.input_size == [256, 320]
     assert hv.data.zoom.enabled and hv.data.zoom.size == 80 and list(hv.model.localizer.input_size) == [64, 80]
     assert list(hv.model.confidence.channels) == [16, 32, 64, 128] and hv.model.backbone.output_stride == 16
     pv = stage_config(c, "train", ["out_dir=x"], choices=["model=pvnet"])
     assert pv.model._target_.endswith("PVNet") and "confidence" not in pv.model
     s = synth_config(c, tmp_path / "data", "train", c["data"]["train_images"], 0)
-    assert s.num_images == 800 and (s.width, s.height) == (160, 128) and s.lighting == "halogen"
-    assert (s.camera.fx, s.camera.cx, s.camera.cy) == (143.0, 79.5, 63.5) and s.poses.euler_deg.roll == (15.0, 45.0)
+    assert s.num_images == 800 and (s.width, s.height) == (320, 256) and s.lighting == "halogen"
+    assert (s.camera.fx, s.camera.cx, s.camera.cy) == (286.0, 159.5, 127.5) and s.poses.euler_deg.roll == (15.0, 45.0)
     awkward = tmp_path / "a,b=c [d] it's"
     assert synth_config(c, awkward, "test", 2, 1).out_dir == str(awkward)
     ex = stage_config(c, "export", ["ckpt=a.pt", "output=m.onnx"])
@@ -140,13 +140,13 @@ def test_demo_on_an_obj_mesh_in_metres_gives_a_model_onnx_of_its_size_in_mm(tmp_
 
 
 def test_demo_report_counts_the_misses_on_the_planar_mirror_pose():
-    from hvnet.apps.demo import _mirror_line
+    from hvnet.apps.demo import mirror_line
 
     metrics = {
         "hvnet": {"mirror_num": 40, "mirror_failures": 10, "num_instances": 40, "add_s_recall": 0.575},
         "pvnet": {"mirror_num": 38, "mirror_failures": 3, "num_instances": 40, "add_s_recall": 0.1},
         "pnp": "weighted",
     }
-    (line, blank) = _mirror_line(metrics)
+    (line, blank) = mirror_line(metrics)
     assert line.endswith("hvnet 10 of its 17, pvnet 3 of its 36.") and blank == ""
-    assert _mirror_line({"hvnet": {"num_instances": 40, "add_s_recall": 0.5}}) == []  # keypoints not coplanar
+    assert mirror_line({"hvnet": {"num_instances": 40, "add_s_recall": 0.5}}) == []  # keypoints not coplanar

@@ -58,7 +58,16 @@ from hvnet.eval.metrics import (
 from hvnet.runtime import PoseEstimator
 from hvnet.runtime.overlay import draw_pose_overlay
 
-__all__ = ["run_demo", "demo", "demo_config", "mapping_overrides", "stage_config", "synth_config", "STAGE_CONFIGS"]
+__all__ = [
+    "run_demo",
+    "demo",
+    "demo_config",
+    "mapping_overrides",
+    "stage_config",
+    "synth_config",
+    "mirror_line",
+    "STAGE_CONFIGS",
+]
 
 #: What ``configs/demo.yaml`` must hold beside ``stages``.
 _REQUIRED = ("object", "units", "seed", "out_dir", "progress", "data", "pvnet", "onboard", "stages")
@@ -356,8 +365,10 @@ def _box_line(metrics: Mapping) -> list[str]:
     return []
 
 
-def _mirror_line(metrics: Mapping) -> list[str]:
-    """How many ADD(-S) misses of each method are the planar mirror pose (coplanar keypoints only)."""
+def mirror_line(metrics: Mapping) -> list[str]:
+    """The report's line on how many ADD(-S) misses of each method are the planar mirror pose: ``[sentence, ""]``
+    from ``metrics`` (metrics.json's ``{method: {...}}``), or ``[]`` when no method has mirror numbers (keypoints
+    that are not coplanar)."""
     parts = []
     for name, v in metrics.items():
         if isinstance(v, dict) and v.get("mirror_num") and v.get("add_s_recall") is not None:
@@ -401,7 +412,7 @@ def _report_eval(metrics: Mapping, metrics_gt: Mapping | None = None) -> list[st
         markdown_table(header, rows),
         "",
         *gt,
-        *_mirror_line(metrics),
+        *mirror_line(metrics),
         *_box_line(metrics),
         "Full tables (PnP variants as columns, runtime): `metrics.md`; plots: `plots/`; overlays: `overlays/`.",
         "",

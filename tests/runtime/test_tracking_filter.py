@@ -145,7 +145,7 @@ def test_track_returns_the_filtered_pose_and_the_setting_turns_it_off(model):
 # ---------------------------------------------------------------- the temporal prior for the PnP
 
 RING_R = 234.5  # mm: the docking ring's radius (469 mm diameter, HVNet paper)
-K_RING = np.array([[143.0, 0.0, 79.5], [0.0, 143.0, 63.5], [0.0, 0.0, 1.0]])  # the demo's camera (160×128)
+K_RING = np.array([[143.0, 0.0, 79.5], [0.0, 143.0, 63.5], [0.0, 0.0, 1.0]])  # a 160×128 ring camera
 
 
 def _ring_points() -> np.ndarray:
