@@ -96,7 +96,6 @@ from hvnet.eval.inputs import INPUT_FRAME, input_kind
 from hvnet.eval.metrics import (
     ModelPointIndex,
     add,
-    is_coplanar,
     planar_mirror_pose,
     pose_mahalanobis_sq,
     proj2d,
@@ -109,6 +108,7 @@ from hvnet.eval.summary import summarize
 from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
 from hvnet.geometry.camera_model import Camera
+from hvnet.geometry.pnp import is_coplanar
 from hvnet.geometry.zoom import RECENTRE_PASSES, Zoom, check_recentre_passes
 from hvnet.pose import (
     MIN_MASK_PIXELS,
@@ -133,20 +133,18 @@ DEFAULT_PNP = ("epnp", "epnp_refine", "weighted")
 
 @dataclass(frozen=True)
 class _Object:
-    """One evaluated object, its ADD-S index (symmetric objects only) and whether its pose has a planar
-    mirror (:func:`~hvnet.eval.metrics.planar_mirror_pose`: coplanar keypoints, not symmetric)."""
+    """One evaluated object and its ADD-S index (symmetric objects only)."""
 
     info: ObjectInfo
     index: ModelPointIndex | None
-    mirrored: bool = False
 
 
-def _has_mirror(info: ObjectInfo) -> bool:
-    """Coplanar keypoints (4 or more, not collinear) of an object without symmetries."""
-    if info.symmetric or len(info.keypoints_3d) < 4:
+def _has_mirror(kp3d: np.ndarray) -> bool:
+    """Whether keypoints have a planar mirror pose (:func:`~hvnet.eval.metrics.planar_mirror_pose`): 4+, coplanar."""
+    if len(kp3d) < 4:
         return False
     try:
-        return is_coplanar(info.keypoints_3d, "keypoints_3d")
+        return is_coplanar(kp3d)
     except ValueError:  # collinear keypoints: no plane, no mirror
         return False
 
@@ -167,7 +165,7 @@ def _check_objects(objects) -> dict[int, _Object]:
             )
         if o.obj_id != int(oid):
             raise ValueError(f"objects[{oid}].obj_id: is {o.obj_id}, expected the key {oid}")
-        out[int(oid)] = _Object(o, ModelPointIndex(o.model_points) if o.symmetric else None, _has_mirror(o))
+        out[int(oid)] = _Object(o, ModelPointIndex(o.model_points) if o.symmetric else None)
     return out
 
 
@@ -285,12 +283,12 @@ _FAILED_ERRORS = {
 }
 
 
-def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K) -> dict:
+def _pose_errors(obj: _Object, R, t, R_gt, t_gt, K, mirror=None) -> dict:
+    """The record's error fields; ``mirror``: the ground truth's planar mirror pose ``(R, t)``, or None."""
     if R is None:
         return dict(_FAILED_ERRORS)
     pts = obj.info.model_points
     e = obj.index.adds(R, t, R_gt, t_gt) if obj.index is not None else add(R, t, R_gt, t_gt, pts)
-    mirror = planar_mirror_pose(R_gt, t_gt, obj.info.keypoints_3d, K) if obj.mirrored else None
     return {
         "add_s_err_mm": float(e),
         "proj2d_err_px": proj2d(R, t, R_gt, t_gt, pts, K),
@@ -364,6 +362,7 @@ class _Run:
         self.skipped: list[dict] = []
         self.examples: list[dict] = []
         self._kp3d: dict[tuple[str, int], np.ndarray] = {}
+        self._planar: dict[int, bool] = {}  # id of a keypoint set in _kp3d → whether its pose has a planar mirror
         self.bar = tqdm(total=total, desc="hvnet eval", unit="img", disable=not progress)
 
     def skip(self, i, where, reason, method=None) -> None:
@@ -379,6 +378,18 @@ class _Run:
                 buf.detach().cpu().double().numpy() if buf is not None else self.objs[obj_id].info.keypoints_3d
             )
         return self._kp3d[key]
+
+    def mirror(self, s, kp3d: np.ndarray, obj: _Object, cache: dict) -> tuple | None:
+        """Sample ``s``'s planar mirror pose for keypoints ``kp3d`` (:func:`~hvnet.eval.metrics.planar_mirror_pose`),
+        once per keypoint set and sample (``cache``); None for a symmetric object or keypoints that are not coplanar."""
+        key = id(kp3d)
+        if key not in self._planar:
+            self._planar[key] = not obj.info.symmetric and _has_mirror(kp3d)
+        if not self._planar[key]:
+            return None
+        if key not in cache:
+            cache[key] = planar_mirror_pose(s.R_m2c, s.t_m2c, kp3d, s.K)
+        return cache[key]
 
     # -- the one pipeline of every method
     def pipeline(self, name: str, obj_id: int):
@@ -515,6 +526,7 @@ class _Run:
                 "methods": {},
             }
         firsts = {}
+        mirrors: dict[int, tuple | None] = {}  # per keypoint set of this sample
         for name, k in ks.items():
             kp3d = self.keypoints_3d(name, s.obj_id)
             kp_gt = project(kp3d, s.K, s.R_m2c, s.t_m2c)
@@ -537,15 +549,18 @@ class _Run:
                 "obj_id": s.obj_id,
                 "method": name,
             }
-            recs = self.variant_records(ids, obj, s, kp3d, kp_gt, k, example)
+            recs = self.variant_records(ids, obj, s, kp3d, kp_gt, k, example, self.mirror(s, kp3d, obj, mirrors))
             out.extend(recs)
             firsts[name] = recs[0]
         if example is not None:
             self.examples.append(example)
         return firsts
 
-    def variant_records(self, ids: dict, obj: _Object, s, kp3d, kp_gt, k: _Keypoints, example) -> list[PoseRecord]:
-        """One :class:`PoseRecord` per PnP variant, through :func:`hvnet.pose.keypoints_to_pose`."""
+    def variant_records(
+        self, ids: dict, obj: _Object, s, kp3d, kp_gt, k: _Keypoints, example, mirror=None
+    ) -> list[PoseRecord]:
+        """One :class:`PoseRecord` per PnP variant, through :func:`hvnet.pose.keypoints_to_pose`; ``mirror``: the
+        ground truth's planar mirror pose for ``kp3d`` (None: it has none)."""
         v = k.view
         box = (
             {}
@@ -603,7 +618,7 @@ class _Run:
                     time_voting_s=k.t_vote,
                     time_pnp_s=t_pnp,
                     **box,
-                    **_pose_errors(obj, R, t, s.R_m2c, s.t_m2c, s.K),
+                    **_pose_errors(obj, R, t, s.R_m2c, s.t_m2c, s.K, mirror),
                     pose_mahalanobis_sq=pose_mahalanobis_sq(R, t, pose_cov, s.R_m2c, s.t_m2c),
                 )
             )

@@ -17,7 +17,7 @@ Contents
   :func:`relative_error_percent`, :func:`mape` (the L–V paper, Sensors 2021, §4.2, Tables 2–5);
 * the pose covariance's calibration: :func:`pose_mahalanobis_sq` (an error against its propagated 6×6
   covariance), :data:`SIGMA_PROBABILITIES` and :data:`CHI2_6DOF_SIGMA` (the 1σ / 2σ / 3σ ellipsoids);
-* the planar ambiguity: :func:`is_coplanar`, :func:`planar_mirror_pose` (a coplanar keypoint set's
+* the planar ambiguity: :func:`planar_mirror_pose` (a coplanar keypoint set's
   other pose, a single circle's false solution);
 * :func:`nearest_distances`: the exact, memory-bounded nearest-neighbour kernel of
   ``adds(method="brute")``.
@@ -49,7 +49,7 @@ from hvnet.common.checks import (
     check_translation,
 )
 from hvnet.geometry.camera import project
-from hvnet.geometry.pnp import pose_perturbation
+from hvnet.geometry.pnp import is_coplanar, pose_perturbation
 from hvnet.geometry.rotations import matrix_to_euler
 
 __all__ = [
@@ -74,7 +74,6 @@ __all__ = [
     "SIGMA_PROBABILITIES",
     "CHI2_6DOF_SIGMA",
     "pose_mahalanobis_sq",
-    "is_coplanar",
     "planar_mirror_pose",
 ]
 
@@ -339,19 +338,6 @@ def rotation_error_deg(R_est, R_gt):
     return ang if batched else float(ang)
 
 
-#: Out-of-plane spread (smallest / largest singular value of the centred points) below which a point set is coplanar.
-COPLANAR_TOL = 1e-6
-
-
-def is_coplanar(points, name: str = "points") -> bool:
-    """Whether (N, 3) points (N ≥ 3, not all collinear) lie in one plane (:data:`COPLANAR_TOL`)."""
-    X = check_points(points, 3, name, min_count=3)
-    s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
-    if s[0] <= 0.0 or s[1] / s[0] < COPLANAR_TOL:
-        raise ValueError(f"{name}: the points are coincident or collinear")
-    return bool(s[2] / s[0] < COPLANAR_TOL)
-
-
 def planar_mirror_pose(R_gt, t_gt, points_3d, K) -> tuple[np.ndarray, np.ndarray] | None:
     """The other pose that a coplanar point set's image allows: the mirror ambiguity.
 
@@ -363,14 +349,14 @@ def planar_mirror_pose(R_gt, t_gt, points_3d, K) -> tuple[np.ndarray, np.ndarray
     projections of ``points_3d`` under the ground truth: of its two poses the one farther in rotation
     from ``R_gt`` (the other is the truth itself).
 
-    R_gt: (3, 3) ``R_m2c``; t_gt: (3,) mm; points_3d: (N, 3) mm, N ≥ 4, coplanar (:func:`is_coplanar`);
-    K: (3, 3).  Returns ``(R, t)`` ((3, 3), (3,) mm), or None when a point lies behind the camera or IPPE
-    gives one pose.
+    R_gt: (3, 3) ``R_m2c``; t_gt: (3,) mm; points_3d: (N, 3) mm, N ≥ 4, coplanar
+    (:func:`hvnet.geometry.pnp.is_coplanar`); K: (3, 3).  Returns ``(R, t)`` ((3, 3), (3,) mm), or None
+    when a point lies behind the camera or IPPE gives one pose.
     """
     R_gt, t_gt = _pose(R_gt, t_gt, "R_gt", "t_gt")
     X = check_points(points_3d, 3, "points_3d", min_count=4)
     K = check_camera_matrix(K, "K")
-    if not is_coplanar(X, "points_3d"):
+    if not is_coplanar(X):
         raise ValueError("points_3d: the mirror pose is defined for coplanar points only")
     if np.any((X @ R_gt.T + t_gt)[:, 2] <= 0.0):
         return None

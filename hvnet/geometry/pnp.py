@@ -63,6 +63,7 @@ __all__ = [
     "pose_covariance",
     "pose_perturbation",
     "PNP_METHODS",
+    "is_coplanar",
 ]
 
 PNP_METHODS = {
@@ -174,6 +175,13 @@ def _check_geometry(X: np.ndarray, method: str) -> bool:
             "of the in-plane one)"
         )
     return bool(s[2] / scale < 1e-6)
+
+
+def is_coplanar(points_3d) -> bool:
+    """Whether (N, 3) points, N ≥ 3, lie in one plane: the test :func:`solve_pnp` uses for its planar solvers.
+
+    ValueError naming ``points_3d`` when they are coincident or collinear (no plane)."""
+    return _check_geometry(check_points(points_3d, 3, "points_3d", min_count=3), "epnp")
 
 
 def _pose_jacobian(Xc, RX, K) -> np.ndarray:

@@ -28,6 +28,7 @@ from hvnet.eval.metrics import (
     translation_sequence_errors,
 )
 from hvnet.geometry.camera import LINEMOD_K
+from hvnet.geometry.pnp import is_coplanar
 from hvnet.geometry.rotations import matrix_to_euler
 
 I3 = np.eye(3)
@@ -528,11 +529,11 @@ def test_planar_mirror_refuses_what_has_none():
     X = docking_ring_keypoints()
     R, t = _ring_pose(1400.0)
     lifted = np.vstack([X, [[0.0, 0.0, 40.0]]])  # the ring's wall top: 40 mm off the plane
-    assert M.is_coplanar(X) and not M.is_coplanar(lifted)
+    assert is_coplanar(X) and not is_coplanar(lifted)
     with pytest.raises(ValueError, match="points_3d: the mirror pose is defined for coplanar points only"):
         M.planar_mirror_pose(R, t, lifted, LINEMOD_K)
     with pytest.raises(ValueError, match="points_3d"):
         M.planar_mirror_pose(R, t, X[:3], LINEMOD_K)
     with pytest.raises(ValueError, match="collinear"):
-        M.is_coplanar([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])
+        is_coplanar([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])
     assert M.planar_mirror_pose(R, np.array([0.0, 0.0, 30.0]), X, LINEMOD_K) is None  # part of it behind the camera
