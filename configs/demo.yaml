@@ -60,7 +60,10 @@ pvnet:
   train: false              # true: a separately trained PVNet (same budget) as a third method
 
 eval:
-  pnp: [weighted, epnp, epnp_refine]   # the first is the report's (and metrics.json's top level): the onboard runtime's default
+  pnp: [weighted_mask, weighted, epnp, epnp_refine]   # the first is the report's (metrics.json's top level) and the
+                            # exported file's (the onboard runtime's default): weighted_mask fits the weighted PnP's
+                            # pose to the network's mask too, which tells the ring's planar mirror pose apart
+                            # (chosen on renders apart from the test ones: docs/RESULTS.md §0b)
   num_overlays: 6
 
 export:
@@ -88,6 +91,7 @@ stages:
     poses: ${data.poses}
   train:                    # configs/train.yaml (the HVNet run and the PVNet one)
     seed: ${seed}
+    pnp: ${eval.pnp.0}      # the exported file's PnP variant (its metadata pnp)
     sched: budget_cosine    # anneals over the epochs or train.time_budget_min, whichever ends first
     data:
       split: train

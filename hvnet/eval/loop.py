@@ -40,8 +40,10 @@ Per instance and method (one :class:`~hvnet.eval.records.PoseRecord` per PnP var
   the keypoints whose ``valid`` flag is set (fewer than 4: status
   ``too_few_keypoints``); ``"weighted"`` uses the voting covariances (Mahalanobis
   reprojection error, PVNet §3.2) with eigenvalues floored at
-  :data:`hvnet.pose.COVARIANCE_FLOOR_PX2`; a solver error or failure is ``pnp_failed``
-  with the reason in the record's ``message``;
+  :data:`hvnet.pose.COVARIANCE_FLOOR_PX2`; ``"weighted_mask"`` then fits that pose to the keypoints and the
+  network's mask of the crop together (:mod:`hvnet.geometry.maskfit`: the pipeline's
+  :attr:`~hvnet.runtime.PoseResult.mask_evidence`; the oracle, with no network mask, keeps the weighted pose);
+  a solver error or failure is ``pnp_failed`` with the reason in the record's ``message``;
 * errors against the ground truth: ADD(-S) in mm (ADD-S for symmetric objects),
   2D projection error in px, rotation error in degrees, translation error in mm,
   the mean keypoint pixel error (all K keypoints, against the projected
@@ -67,7 +69,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +98,6 @@ from hvnet.eval.inputs import INPUT_FRAME, input_kind
 from hvnet.eval.metrics import (
     ModelPointIndex,
     add,
-    planar_mirror_pose,
     pose_mahalanobis_sq,
     proj2d,
     rotation_error_deg,
@@ -108,7 +109,8 @@ from hvnet.eval.summary import summarize
 from hvnet.eval.torch_backend import torch_pipeline
 from hvnet.geometry import project
 from hvnet.geometry.camera_model import Camera
-from hvnet.geometry.pnp import is_coplanar
+from hvnet.geometry.maskfit import MaskEvidence
+from hvnet.geometry.pnp import is_coplanar, planar_mirror_pose
 from hvnet.geometry.zoom import RECENTRE_PASSES, Zoom, check_recentre_passes
 from hvnet.pose import (
     MIN_MASK_PIXELS,
@@ -140,7 +142,7 @@ class _Object:
 
 
 def _has_mirror(kp3d: np.ndarray) -> bool:
-    """Whether keypoints have a planar mirror pose (:func:`~hvnet.eval.metrics.planar_mirror_pose`): 4+, coplanar."""
+    """Whether keypoints have a planar mirror pose (:func:`~hvnet.geometry.pnp.planar_mirror_pose`): 4+, coplanar."""
     if len(kp3d) < 4:
         return False
     try:
@@ -331,12 +333,17 @@ class _Keypoints:
     view: FrameView | None = None  # the box it saw (None: whole frames, the oracle)
     no_object: str | None = None  # why there was no box (the records say "no_object")
     cal_cov: np.ndarray | None = None  # (K, 2, 2) px²: the model's calibrated covariances (None: no calibration)
+    mask: MaskEvidence | None = None  # the network's mask as a mask-fitting PnP reads it (None: none)
 
 
-def _steering_pnp(variants, calibrated: bool) -> str:
+def _steering_pnp(variants, calibrated: bool, surface: bool) -> str:
     """The PnP variant a torch method's pipeline is configured with: the first of ``variants`` it can run (a
-    ``calibrated`` one needs the model's calibration), else ``"ransac"``."""
-    return next((v for v in variants if calibrated or not pnp_spec(v).calibrated), "ransac")
+    ``calibrated`` one needs the model's calibration, a mask-fitting one the object's ``surface`` points: a
+    zoom-in run with model points), else ``"ransac"``."""
+    runs = (
+        v for v in variants if (calibrated or not pnp_spec(v).calibrated) and (surface or not pnp_spec(v).uses_mask)
+    )
+    return next(runs, "ransac")
 
 
 class _Run:
@@ -380,7 +387,7 @@ class _Run:
         return self._kp3d[key]
 
     def mirror(self, s, kp3d: np.ndarray, obj: _Object, cache: dict) -> tuple | None:
-        """Sample ``s``'s planar mirror pose for keypoints ``kp3d`` (:func:`~hvnet.eval.metrics.planar_mirror_pose`),
+        """Sample ``s``'s planar mirror pose for keypoints ``kp3d`` (:func:`~hvnet.geometry.pnp.planar_mirror_pose`),
         once per keypoint set and sample (``cache``); None for a symmetric object or keypoints that are not coplanar."""
         key = id(kp3d)
         if key not in self._planar:
@@ -420,7 +427,11 @@ class _Run:
                     localizer=self.plan.localizer,
                     normalize=self.normalize,
                     device=self.device,
-                    pnp=_steering_pnp(self.variants, getattr(m, "keypoint_sigma_px", None) is not None),
+                    pnp=_steering_pnp(
+                        self.variants,
+                        getattr(m, "keypoint_sigma_px", None) is not None,
+                        z is not None and self.objs[obj_id].info.model_points is not None,
+                    ),
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,
                     recentre_passes=self.plan.recentre_passes,
@@ -471,6 +482,7 @@ class _Run:
             None if r.mask_pixels is None else int(r.mask_pixels),
             view,
             cal_cov=None if cal is None else np.asarray(cal, np.float64),
+            mask=getattr(r, "mask_evidence", None),
         )
 
     def run_method(self, name, batch, gts) -> list[_Keypoints | None]:
@@ -579,8 +591,11 @@ class _Run:
             kp_err = float(np.linalg.norm(k.kp2d - kp_gt, axis=1).mean())
             score = float(k.conf[k.valid].mean()) if k.valid.any() else 0.0
         recs = []
+        oracle = isinstance(self.models.get(ids["method"]), str)
         for variant in self.variants:
             spec = pnp_spec(variant)
+            if oracle and spec.uses_mask:  # exact keypoints and no network mask: the keypoints' own pose
+                spec = replace(spec, mask_weight=0.0)
             if k.no_object is not None:
                 status, message, R, t, reproj, t_pnp = "no_object", k.no_object, None, None, math.inf, 0.0
                 pose_cov = None
@@ -597,11 +612,11 @@ class _Run:
                     spec=spec,
                     mask_pixels=k.mask_pixels,
                     min_mask_pixels=MIN_MASK_PIXELS,
+                    mask=k.mask,
                 )
                 status, message, R, t = est.status, est.message, est.R, est.t
                 reproj, t_pnp = est.reprojection_error, est.time_pnp_s
-                exact = isinstance(self.models.get(ids["method"]), str)  # the oracle: no noise to calibrate
-                pose_cov = None if exact or obj.info.symmetric else est.covariance
+                pose_cov = None if oracle or obj.info.symmetric else est.covariance  # the oracle: no noise
             recs.append(
                 PoseRecord(
                     **ids,

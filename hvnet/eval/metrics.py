@@ -17,8 +17,6 @@ Contents
   :func:`relative_error_percent`, :func:`mape` (the L–V paper, Sensors 2021, §4.2, Tables 2–5);
 * the pose covariance's calibration: :func:`pose_mahalanobis_sq` (an error against its propagated 6×6
   covariance), :data:`SIGMA_PROBABILITIES` and :data:`CHI2_6DOF_SIGMA` (the 1σ / 2σ / 3σ ellipsoids);
-* the planar ambiguity: :func:`planar_mirror_pose` (a coplanar keypoint set's
-  other pose, a single circle's false solution);
 * :func:`nearest_distances`: the exact, memory-bounded nearest-neighbour kernel of
   ``adds(method="brute")``.
 
@@ -32,7 +30,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
@@ -49,7 +46,7 @@ from hvnet.common.checks import (
     check_translation,
 )
 from hvnet.geometry.camera import project
-from hvnet.geometry.pnp import is_coplanar, pose_perturbation
+from hvnet.geometry.pnp import pose_perturbation
 from hvnet.geometry.rotations import matrix_to_euler
 
 __all__ = [
@@ -74,7 +71,6 @@ __all__ = [
     "SIGMA_PROBABILITIES",
     "CHI2_6DOF_SIGMA",
     "pose_mahalanobis_sq",
-    "planar_mirror_pose",
 ]
 
 #: The ADD(-S) recall threshold as a fraction of the object diameter (ADD < 0.1·d).
@@ -336,39 +332,6 @@ def rotation_error_deg(R_est, R_gt):
     sin = np.linalg.norm(vee, axis=-1) / 2.0
     ang = np.degrees(np.arctan2(sin, np.clip(cos, -1.0, 1.0)))
     return ang if batched else float(ang)
-
-
-def planar_mirror_pose(R_gt, t_gt, points_3d, K) -> tuple[np.ndarray, np.ndarray] | None:
-    """The other pose that a coplanar point set's image allows: the mirror ambiguity.
-
-    A plane seen through a camera has two poses whose projections of its points nearly agree; they part
-    only by perspective, so the less perspective (a far or small target) the closer they come.  For a
-    single spatial circle this is its false solution (Zhang, Xiao, Li, Information 2022, §2.1: the
-    cutting planes of the elliptic cone), which the HVNet paper's asymmetric points are meant to remove.
-    Here it is IPPE's other solution (Collins & Bartoli 2014; OpenCV ``SOLVEPNP_IPPE``) from the exact
-    projections of ``points_3d`` under the ground truth: of its two poses the one farther in rotation
-    from ``R_gt`` (the other is the truth itself).
-
-    R_gt: (3, 3) ``R_m2c``; t_gt: (3,) mm; points_3d: (N, 3) mm, N ≥ 4, coplanar
-    (:func:`hvnet.geometry.pnp.is_coplanar`); K: (3, 3).  Returns ``(R, t)`` ((3, 3), (3,) mm), or None
-    when a point lies behind the camera or IPPE gives one pose.
-    """
-    R_gt, t_gt = _pose(R_gt, t_gt, "R_gt", "t_gt")
-    X = check_points(points_3d, 3, "points_3d", min_count=4)
-    K = check_camera_matrix(K, "K")
-    if not is_coplanar(X):
-        raise ValueError("points_3d: the mirror pose is defined for coplanar points only")
-    if np.any((X @ R_gt.T + t_gt)[:, 2] <= 0.0):
-        return None
-    x = project(X, K, R_gt, t_gt)
-    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-        X.reshape(-1, 1, 3), x.reshape(-1, 1, 2).astype(np.float64), K, None, flags=cv2.SOLVEPNP_IPPE
-    )
-    if n < 2:
-        return None
-    rvecs, tvecs = rvecs[:n], tvecs[:n]
-    poses = [(cv2.Rodrigues(r)[0], np.asarray(t, np.float64).reshape(3)) for r, t in zip(rvecs, tvecs, strict=True)]
-    return max(poses, key=lambda p: rotation_error_deg(p[0], R_gt))
 
 
 def translation_error(t_est, t_gt):

@@ -45,7 +45,7 @@ class PoseRecord:
     error).
 
     mirror_err_deg: the estimate's rotation error to the ground truth's planar mirror pose
-    (:func:`hvnet.eval.metrics.planar_mirror_pose`: an object with coplanar keypoints, such as the docking
+    (:func:`hvnet.geometry.pnp.planar_mirror_pose`: an object with coplanar keypoints, such as the docking
     ring's circle points); an estimate nearer the mirror than the truth fell for the plane's two-fold
     ambiguity.  NaN without a pose, for a symmetric object or non-coplanar keypoints.
     """

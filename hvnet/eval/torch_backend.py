@@ -164,6 +164,7 @@ def torch_model_info(
         keypoint_sigma_px=getattr(model, "keypoint_sigma_px", None),
         zoom=zoom,
         localizer=loc,
+        raw={} if zoom is None or zoom.track_points is None else {"track_points_source": "mesh"},
     )
 
 

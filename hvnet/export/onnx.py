@@ -88,6 +88,7 @@ from hvnet.pose import (
     ObjectInfo,
     RansacParams,
     output_contract,
+    pnp_spec,
     recommended_pnp,
     require_calibration,
 )
@@ -1035,6 +1036,14 @@ def export_onnx(
             "input it does not use an empty-batch dummy; a static graph would run both networks every pass)"
         )
     plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)
+    if pnp_spec(src.pnp).uses_mask and (
+        src.zoom is None or _track_points(src.obj, plan.models_root, mesh)[1] != "mesh"
+    ):
+        raise ValueError(
+            f"pnp: {src.pnp!r} fits the pose to the network's mask, which needs a zoom-in model and the object's "
+            "mesh (mesh=PATH, the dataset's models/ or a built-in object) for its surface points; export with "
+            "another pnp, e.g. pnp=weighted"
+        )
     steps = ["images", "export", "parity"] + (["int8"] if graph.precision == "int8" else [])
     bar = tqdm(total=len(steps), desc="hvnet export", unit="step", disable=not progress)
     try:

@@ -64,6 +64,7 @@ __all__ = [
     "pose_perturbation",
     "PNP_METHODS",
     "is_coplanar",
+    "planar_mirror_pose",
 ]
 
 PNP_METHODS = {
@@ -184,6 +185,42 @@ def is_coplanar(points_3d) -> bool:
     return _check_geometry(check_points(points_3d, 3, "points_3d", min_count=3), "epnp")
 
 
+def planar_mirror_pose(R, t, points_3d, K) -> tuple[np.ndarray, np.ndarray] | None:
+    """The other pose that a coplanar point set's image allows: the mirror ambiguity.
+
+    A plane seen through a camera has two poses whose projections of its points nearly agree; they part
+    only by perspective, so the less perspective (a far or small target) the closer they come.  For a
+    single spatial circle this is its false solution (Zhang, Xiao, Li, Information 2022, §2.1: the
+    cutting planes of the elliptic cone), which the HVNet paper's asymmetric points are meant to remove.
+    Here it is IPPE's other solution (Collins & Bartoli 2014; OpenCV ``SOLVEPNP_IPPE``) from the exact
+    projections of ``points_3d`` under ``(R, t)``: of its two poses the one farther in rotation from
+    ``R`` (the other is ``(R, t)`` itself).  ``hvnet eval`` takes it of the ground truth (which misses
+    land on it); the mask fit of :mod:`hvnet.geometry.maskfit` starts from it of an estimate.
+
+    R: (3, 3) ``R_m2c``; t: (3,) mm; points_3d: (N, 3) mm, N ≥ 4, coplanar (:func:`is_coplanar`);
+    K: (3, 3).  Returns ``(R, t)`` ((3, 3), (3,) mm), or None when a point lies behind the camera or
+    IPPE gives one pose.
+    """
+    R, t = check_rotation(R, "R"), check_translation(t, "t")
+    X = check_points(points_3d, 3, "points_3d", min_count=4)
+    K = check_camera_matrix(K, "K")
+    if not is_coplanar(X):
+        raise ValueError("points_3d: the mirror pose is defined for coplanar points only")
+    if np.any((X @ R.T + t)[:, 2] <= 0.0):
+        return None
+    x = project(X, K, R, t)
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+        X.reshape(-1, 1, 3), x.reshape(-1, 1, 2).astype(np.float64), K, None, flags=cv2.SOLVEPNP_IPPE
+    )
+    if n < 2:
+        return None
+    poses = [
+        (cv2.Rodrigues(r)[0], np.asarray(v, np.float64).reshape(3)) for r, v in zip(rvecs[:n], tvecs[:n], strict=True)
+    ]
+    # the rotation farther from R: the smaller trace of R^T R' (angle = arccos((tr - 1) / 2))
+    return min(poses, key=lambda p: float(np.trace(R.T @ p[0])))
+
+
 def _pose_jacobian(Xc, RX, K) -> np.ndarray:
     """(N, 2, 6) Jacobian of the pixel projections of the camera points ``Xc = R X + t`` (``RX = R X``)
     w.r.t. the pose perturbation ``[δr, δt]`` of :func:`pose_covariance` (``R ← exp([δr]×) R``, ``t ← t + δt``)."""
@@ -205,18 +242,24 @@ def _pose_jacobian(Xc, RX, K) -> np.ndarray:
     return np.concatenate([Jp @ S, Jp], axis=2)
 
 
-def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
-    """LM on 6 DoF (left-perturbation of R, additive t) of Σ r_kᵀ W_k r_k. Returns R, t, cost, iters."""
-    # Whitening: W = L Lᵀ (Cholesky; zero-weight points → zero rows), e_k = Lᵀ r_k.
-    n = X.shape[0]
+def _whitening(W) -> np.ndarray:
+    """(N, 2, 2) ``Lᵀ`` with ``W = L Lᵀ`` per point (Cholesky; zero or semi-definite weights: the symmetric
+    square root, zero-weight points zero rows), so that ``rᵀ W r = ‖Lᵀ r‖²``."""
+    n = W.shape[0]
     Lt = np.zeros((n, 2, 2))
     pos = np.linalg.eigvalsh(W)[:, 0] > 0
     Lt[pos] = np.swapaxes(np.linalg.cholesky(W[pos]), 1, 2)
-    # Zero or semi-definite weights: fall back on the symmetric square root.
     semi = ~pos & (np.abs(W).sum(axis=(1, 2)) > 0)
     if np.any(semi):
         ev, V = np.linalg.eigh(W[semi])
         Lt[semi] = (V * np.sqrt(np.maximum(ev, 0))[:, None, :]) @ np.swapaxes(V, 1, 2)
+    return Lt
+
+
+def _lm_weighted(X, x, K, W, R0, t0, max_iters=50, tol=1e-12):
+    """LM on 6 DoF (left-perturbation of R, additive t) of Σ r_kᵀ W_k r_k. Returns R, t, cost, iters."""
+    # Whitening: e_k = Lᵀ r_k.
+    Lt = _whitening(W)
 
     fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
 

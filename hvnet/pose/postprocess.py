@@ -7,9 +7,12 @@ the PnP vocabulary and the keypoints → pose policy.
   :func:`hvnet.voting.ransac_voting` (torch) and :func:`hvnet.runtime.ransac.ransac_voting_np`
   take exactly these fields.
 * :class:`PnPSpec` and :data:`PNP_VARIANTS`: one name per way of turning keypoints into a
-  pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"sqpnp"``, ``"ransac"``, ``"ransac_weighted"``);
-  a ``calibrated`` spec weighs the keypoints by the model's per-keypoint calibration instead of the
-  voting covariances (:func:`calibrated_covariances`).
+  pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"weighted_mask"``, ``"sqpnp"``, ``"ransac"``,
+  ``"ransac_weighted"``); a ``calibrated`` spec weighs the keypoints by the model's per-keypoint calibration
+  instead of the voting covariances (:func:`calibrated_covariances`); a spec with ``mask_weight`` > 0 then
+  fits the pose to the keypoints and the network's object mask together
+  (:func:`hvnet.geometry.maskfit.fit_pose_to_mask`, from the PnP pose and, for coplanar keypoints, its
+  planar mirror: the docking ring's two-fold ambiguity).
 * :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
   ``min_mask_pixels`` (default of both callers: :data:`MIN_MASK_PIXELS`) object pixels
   (:func:`count_mask_pixels` with the voting's :func:`mask_threshold`), ``"too_few_keypoints"``
@@ -37,7 +40,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hvnet.geometry.pnp import pose_covariance, solve_pnp
+from hvnet.geometry.maskfit import MaskEvidence, fit_pose_to_mask
+from hvnet.geometry.pnp import is_coplanar, planar_mirror_pose, pose_covariance, reprojection_errors, solve_pnp
 
 __all__ = [
     "STATUSES",
@@ -52,6 +56,7 @@ __all__ = [
     "RansacParams",
     "PnPSpec",
     "PNP_VARIANTS",
+    "MASK_FIT_WEIGHT",
     "DEFAULT_PNP_VARIANT",
     "recommended_pnp",
     "pnp_spec",
@@ -220,6 +225,7 @@ class PnPSpec:
     ransac: bool = False
     ransac_threshold_px: float = 8.0
     calibrated: bool = False
+    mask_weight: float = 0.0
 
     def __post_init__(self):
         if self.method not in ("epnp", "sqpnp", "iterative"):
@@ -234,6 +240,19 @@ class PnPSpec:
         object.__setattr__(self, "ransac_threshold_px", thr)
         if self.calibrated and not self.weighted:
             raise ValueError("calibrated: a calibrated PnP spec weighs keypoints, so it needs weighted=true")
+        mw = self.mask_weight
+        if isinstance(mw, bool) or not (isinstance(mw, (int, float)) and math.isfinite(mw) and mw >= 0):
+            raise ValueError(f"mask_weight: expected a number ≥ 0, got {mw!r}")
+        object.__setattr__(self, "mask_weight", float(mw))
+        if self.mask_weight > 0 and not self.weighted:
+            raise ValueError(
+                "mask_weight: the mask fit weighs the keypoints by their covariances, so it needs weighted=true"
+            )
+
+    @property
+    def uses_mask(self) -> bool:
+        """The pose is fitted to the network's mask too (``mask_weight`` > 0; :func:`keypoints_to_pose`'s ``mask``)."""
+        return self.mask_weight > 0
 
     def solver_args(self) -> dict:
         """Keyword arguments of :func:`hvnet.geometry.solve_pnp` (weights added by the caller)."""
@@ -245,11 +264,17 @@ class PnPSpec:
         }
 
 
+#: λ of the ``"weighted_mask"`` variant: the mask term's weight against the keypoints' Mahalanobis cost
+#: (:mod:`hvnet.geometry.maskfit`; chosen on renders apart from the reported ones: docs/RESULTS.md §0b).
+MASK_FIT_WEIGHT = 45.0
+
 #: The named PnP variants (``hvnet eval pnp=[...]`` columns; the first given is the default).
 PNP_VARIANTS: dict[str, PnPSpec] = {
     "epnp": PnPSpec(),
     "epnp_refine": PnPSpec(refine=True),
     "weighted": PnPSpec(weighted=True),
+    # the weighted PnP's pose, then fitted to the keypoints and the network's mask together
+    "weighted_mask": PnPSpec(weighted=True, mask_weight=MASK_FIT_WEIGHT),
     "sqpnp": PnPSpec(method="sqpnp"),
     "ransac": PnPSpec(ransac=True, refine=True),
     # RANSAC at a tighter threshold, then LM weighted by the validation-calibrated per-keypoint spread
@@ -365,6 +390,8 @@ class PoseEstimate:
     (:func:`hvnet.geometry.pose_covariance`, docs/ARCHITECTURE.md §1), propagated from the keypoint
     covariances PnP was given (:func:`pnp_covariances`; after RANSAC its inliers'); None without
     keypoint covariances, unless ok, or when the pose is not observable from them.
+    mask_fit: a mask-fitted spec's ok estimate: ``{"start": 0 (the PnP pose) | 1 (its planar mirror),
+    "keypoint_cost", "mask_cost", "iterations"}`` (:class:`hvnet.geometry.maskfit.MaskFit`); else None.
     """
 
     status: str
@@ -375,6 +402,7 @@ class PoseEstimate:
     message: str = ""
     time_pnp_s: float = 0.0
     covariance: np.ndarray | None = None
+    mask_fit: dict | None = None
 
     @property
     def success(self) -> bool:
@@ -393,6 +421,7 @@ def keypoints_to_pose(
     min_confidence: float = 0.0,
     mask_pixels: int | None = None,
     min_mask_pixels: int = 0,
+    mask: MaskEvidence | None = None,
 ) -> PoseEstimate:
     """One object's pose from its K voted keypoints (module docstring for the policy).
 
@@ -400,7 +429,11 @@ def keypoints_to_pose(
     valid: (K,) the voting's flag (None: all).  confidence: (K,) in [0, 1] (None: all 1).
     covariance: (K, 2, 2) px², needed when ``spec`` is weighted.  spec: a :class:`PnPSpec`
     or a name of :data:`PNP_VARIANTS`.  mask_pixels: the object pixels the network found
-    (None: not checked).
+    (None: not checked).  mask: the network's mask (:class:`~hvnet.geometry.maskfit.MaskEvidence`, mapped
+    from the pixels of ``keypoints_2d``), read by a spec with ``mask_weight`` > 0 only: the PnP pose and,
+    for coplanar keypoints, its planar mirror start :func:`~hvnet.geometry.maskfit.fit_pose_to_mask` (on
+    the keypoints PnP kept), whose pose is the estimate; None for such a spec is ``"pnp_failed"``.  The
+    pose covariance is the keypoints' at that pose (the mask's information is not in it).
     """
     spec = pnp_spec(spec)
     kp = np.asarray(keypoints_2d, dtype=np.float64)
@@ -443,6 +476,29 @@ def keypoints_to_pose(
         return failed("pnp_failed", res.status, dt)
     pose_cov = None
     inl = np.asarray(res.inliers, dtype=bool)
+    R, t, reproj, fitted = res.R, res.t, float(res.reprojection_error), None
+    if spec.uses_mask:
+        if mask is None:
+            return failed(
+                "pnp_failed", "mask: the PnP spec fits the pose to the network's mask, and none was given", dt
+            )
+        X, x = kp3[used][inl], kp[used][inl]
+        starts = [(R, t)]
+        if is_coplanar(X):
+            mirror = planar_mirror_pose(R, t, X, K)
+            starts += [] if mirror is None else [mirror]
+        fit = fit_pose_to_mask(X, x, K, starts, given[inl], mask, spec.mask_weight)
+        dt = time.perf_counter() - t0
+        if fit is None:
+            return failed("pnp_failed", "mask fit: every start puts a point behind the camera", dt)
+        R, t = fit.R, fit.t
+        reproj = float(reprojection_errors(X, x, K, R, t).mean())
+        fitted = {
+            "start": fit.start,
+            "keypoint_cost": fit.keypoint_cost,
+            "mask_cost": fit.mask_cost,
+            "iterations": fit.iterations,
+        }
     if given is not None and np.any(given[inl][:, 0, 0] < INVALID_VARIANCE_PX2):  # some spread was measured
-        pose_cov = pose_covariance(kp3[used][inl], K, res.R, res.t, given[inl], weighted=spec.weighted)
-    return PoseEstimate("ok", res.R, res.t, float(res.reprojection_error), used, "", dt, pose_cov)
+        pose_cov = pose_covariance(kp3[used][inl], K, R, t, given[inl], weighted=spec.weighted)
+    return PoseEstimate("ok", R, t, reproj, used, "", dt, pose_cov, fitted)

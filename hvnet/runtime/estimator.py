@@ -115,6 +115,7 @@ from hvnet.geometry import (
     weighted_reprojection_cost,
 )
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
+from hvnet.geometry.maskfit import MaskEvidence, mask_evidence
 from hvnet.geometry.zoom import (
     RECENTRE_PASSES,
     ROLL_PASSES,
@@ -237,6 +238,10 @@ class PoseResult:
     calibrated_covariances: (K, 2, 2) px² in the frame's pixels, the model's per-keypoint calibration
     (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped as ``covariances`` are), the weights
     of a ``calibrated`` PnP spec (``"ransac_weighted"``); None when the model has no calibration.
+    mask_evidence: zoom-in models with the object's surface points (:attr:`ModelInfo.surface_points_3d`): the
+    network's mask of the crop the result is from, as a mask-fitting PnP spec reads it (frame pixels →
+    mask pixels, :class:`~hvnet.geometry.maskfit.MaskEvidence`); None otherwise or when the mask is empty.
+    A mask-fitting spec's result has ``extra["mask_fit"]`` (:attr:`hvnet.pose.PoseEstimate.mask_fit`).
     """
 
     R: np.ndarray | None
@@ -256,6 +261,7 @@ class PoseResult:
     box_source: str | None = None
     pose_covariance: np.ndarray | None = None
     calibrated_covariances: np.ndarray | None = None
+    mask_evidence: MaskEvidence | None = None
 
     @property
     def success(self) -> bool:
@@ -454,6 +460,12 @@ class PoseEstimator:
             )
         fields = {"weighted": weighted, "refine": refine, "ransac": ransac, "ransac_threshold_px": ransac_threshold_px}
         self.pnp_spec = replace(spec, **{k: v for k, v in fields.items() if v is not None})
+        if self.pnp_spec.uses_mask and self.info.surface_points_3d is None:
+            raise ValueError(
+                f"pnp: {name!r} fits the pose to the network's mask, which needs the object's surface points (a "
+                f"zoom-in file exported with the object's mesh: metadata track_points_source 'mesh'); "
+                f"{self.path.name} has none; choose another pnp"
+            )
         sigma = self.info.keypoint_sigma_px
         require_calibration(name, sigma, "pnp", f"{self.path.name} (metadata keypoint_sigma_px)", "choose another pnp")
         self._calibrated = None if sigma is None else calibrated_covariances(sigma)
@@ -953,6 +965,7 @@ class PoseEstimator:
                     box=box,
                     box_source=sources[b],
                     calibrated_covariances=r["cal"],
+                    mask_evidence=r["mask"],
                 )
             )
         return out
@@ -997,14 +1010,20 @@ class PoseEstimator:
                     active.append(b)
         return info
 
-    def _solve(self, keypoints, K, p: dict, covariance, mask_px, calibrated=None):
+    def _solve(self, keypoints, K, p: dict, covariance, mask_px, calibrated=None, mask=None):
         """PnP of frame ``keypoints`` with camera ``K`` under the estimator's policy (module docstring);
         ``p``: the prediction's ``valid`` and ``confidence``; ``calibrated``: the calibrated covariances in the
         same pixels, which a ``calibrated`` spec uses instead of ``covariance``.  A
         :class:`~hvnet.geometry.camera_model.Camera` with distortion: the keypoints and covariances are
-        undistorted first, PnP runs with its ``K``."""
+        undistorted first, PnP runs with its ``K``.  ``mask``: the crop's :class:`MaskEvidence` (a mask-fitting
+        spec; the distorted frame's pixels, so such a spec refuses a lens with distortion: undistort the frame)."""
         if self.pnp_spec.calibrated:
             covariance = calibrated
+        if isinstance(K, Camera) and K.has_distortion and self.pnp_spec.uses_mask:
+            raise ValueError(
+                "pnp: a mask-fitting variant compares the pinhole projection with the mask of the distorted "
+                "frame; configure undistort='frame' (the frame is undistorted before the network) for this camera"
+            )
         if isinstance(K, Camera):
             covariance = K.undistort_covariances(keypoints, covariance)
             keypoints, K = K.undistort_points(keypoints), K.K
@@ -1019,6 +1038,7 @@ class PoseEstimator:
             min_confidence=self.min_confidence,
             mask_pixels=mask_px,
             min_mask_pixels=self.min_mask_pixels,
+            mask=mask,
         )
 
     def pose_near(self, result: PoseResult, K, R_init, t_init) -> dict | None:
@@ -1066,8 +1086,10 @@ class PoseEstimator:
 
     @staticmethod
     def _result(est, keypoints, covariance, p: dict, mask_px, timings, extra, reprojection_error=None, **box):
-        """The :class:`PoseResult` of a solved estimate (``box``: ``box`` / ``box_source`` of a zoom-in pass, and
-        ``calibrated_covariances``)."""
+        """The :class:`PoseResult` of a solved estimate (``box``: ``box`` / ``box_source`` of a zoom-in pass,
+        ``calibrated_covariances`` and ``mask_evidence``)."""
+        if est.mask_fit is not None:
+            extra = {**extra, "mask_fit": dict(est.mask_fit)}
         return PoseResult(
             R=est.R,
             t=est.t,
@@ -1103,12 +1125,35 @@ class PoseEstimator:
             kp, cov = crop_to_frame(p["keypoints"], p["covariance"], A)
             cal = p.get("calibrated_covariance")
             cal = None if cal is None else covariance_to_frame(cal, A)
-            est = self._solve(kp, K, p, cov, mask_px, cal)
+            ev = self._mask_evidence(p["mask"], A)
+            est = self._solve(kp, K, p, cov, mask_px, cal, ev)
             timings = {"crop": crop_ms, **p["timings"], "pnp": 1e3 * est.time_pnp_s}
             out.append(
-                {"A": A, "p": p, "kp": kp, "cov": cov, "cal": cal, "mask_px": mask_px, "est": est, "timings": timings}
+                {
+                    "A": A,
+                    "p": p,
+                    "kp": kp,
+                    "cov": cov,
+                    "cal": cal,
+                    "mask_px": mask_px,
+                    "est": est,
+                    "timings": timings,
+                    "mask": ev,
+                }
             )
         return out
+
+    def _mask_evidence(self, mask, A) -> MaskEvidence | None:
+        """A crop's mask as the mask fit reads it: frame pixels → crop pixels (``A``) → mask pixels (the mask
+        may be coarser than the crop; pixel centres kept); None without surface points or object pixels."""
+        points = self.info.surface_points_3d
+        if mask is None or points is None:
+            return None
+        s = self.info.zoom.size
+        h, w = np.asarray(mask).shape
+        S = np.diag([w / s, h / s])
+        to_mask = np.hstack([S @ A[:, :2], (S @ A[:, 2] + 0.5 * np.array([w / s, h / s]) - 0.5)[:, None]])
+        return mask_evidence(mask, to_mask, points, self.mask_threshold)
 
     # ------------------------------------------------------------------ whole frames
 

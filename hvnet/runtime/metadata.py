@@ -188,6 +188,15 @@ class ModelInfo:
         return None if self.zoom is None else self.zoom.track_points
 
     @property
+    def surface_points_3d(self) -> np.ndarray | None:
+        """(N, 3) mm model points spread over the object's surface — the tracking points when a mesh gave them
+        (metadata ``track_points_source`` ``"mesh"``) — the model points of the mask fit
+        (:mod:`hvnet.geometry.maskfit`); None: none stored, or the 3D box's corners."""
+        if self.track_points_3d is None or self.raw.get("track_points_source") != "mesh":
+            return None
+        return self.track_points_3d
+
+    @property
     def is_zoom(self) -> bool:
         """A zoom-in model: the frame goes through the localiser, the keypoint graph sees crops."""
         return self.zoom is not None

@@ -22,7 +22,6 @@ from hvnet.eval.metrics import (
     CHI2_6DOF_SIGMA,
     SIGMA_PROBABILITIES,
     is_symmetric,
-    planar_mirror_pose,
     pose_mahalanobis_sq,
 )
 from hvnet.eval.records import ORACLE, PoseRecord
@@ -30,6 +29,7 @@ from hvnet.eval.report import PER_IMAGE_COLUMNS, metrics_json, write_reports
 from hvnet.eval.sequence import PAPER_TABLE1, PAPER_TABLE2
 from hvnet.eval.summary import summarize
 from hvnet.geometry import project
+from hvnet.geometry.pnp import planar_mirror_pose
 from hvnet.models import HVNet, PVNet
 from hvnet.pose import MIN_MASK_PIXELS, STATUSES, ObjectInfo, keypoints_to_pose
 

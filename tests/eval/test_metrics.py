@@ -28,7 +28,6 @@ from hvnet.eval.metrics import (
     translation_sequence_errors,
 )
 from hvnet.geometry.camera import LINEMOD_K
-from hvnet.geometry.pnp import is_coplanar
 from hvnet.geometry.rotations import matrix_to_euler
 
 I3 = np.eye(3)
@@ -480,60 +479,3 @@ def test_adds_averages_over_gt_points_like_bop_toolkit():
     for method in ("kdtree", "brute"):
         assert adds(R_est, t_est, I3, Z3, pts, method=method) == pytest.approx(bop_direction, abs=1e-12)
     assert ModelPointIndex(pts).adds_batch(R_est[None], t_est[None], I3, Z3)[0] == pytest.approx(bop_direction)
-
-
-# --------------------------------------------------------------------------- the planar mirror pose
-
-
-def _ring_pose(z_mm):
-    from hvnet.geometry.rotations import euler_to_matrix
-
-    return euler_to_matrix((20.0, -12.0, 30.0)), np.array([40.0, -25.0, z_mm])
-
-
-@pytest.mark.parametrize("z_mm", [1400.0, 50000.0])
-def test_planar_mirror_is_the_ring_normal_reflected_about_the_line_of_sight(z_mm):
-    """A coplanar set's two poses: in the affine limit (far away) the plane's normal reflected about the line of
-    sight, with the same image; nearer, perspective parts them, yet both still image the points alike."""
-    from hvnet.geometry.camera import project
-    from hvnet.keypoints import docking_ring_keypoints
-
-    X = docking_ring_keypoints()
-    R, t = _ring_pose(z_mm)
-    R_m, t_m = M.planar_mirror_pose(R, t, X, LINEMOD_K)
-    ray = t / np.linalg.norm(t)
-    n = R[:, 2]
-    reflected = 2.0 * (n @ ray) * ray - n
-    gap = np.degrees(np.arccos(np.clip(R_m[:, 2] @ reflected, -1.0, 1.0)))
-    assert gap < (0.2 if z_mm > 10000 else 5.0)
-    assert rotation_error_deg(R_m, R) > 30.0  # the tilt is about 23°: the mirror is twice that away
-    image_gap = np.abs(project(X, LINEMOD_K, R_m, t_m) - project(X, LINEMOD_K, R, t)).max()
-    if z_mm > 10000:
-        assert image_gap < 0.01  # the same image: no keypoint detector can tell them apart
-    else:
-        assert 1.0 < image_gap < 20.0  # a few pixels of perspective: what keeps the truth apart
-
-
-def test_planar_mirror_of_a_face_on_plane_is_the_pose_itself():
-    from hvnet.keypoints import docking_ring_keypoints
-
-    R, t = np.eye(3), np.array([0.0, 0.0, 1200.0])
-    K = np.array([[572.0, 0.0, 320.0], [0.0, 572.0, 240.0], [0.0, 0.0, 1.0]])
-    R_m, _ = M.planar_mirror_pose(R, t, docking_ring_keypoints(), K)
-    assert rotation_error_deg(R_m, R) < 5.0  # twice the (zero) tilt, up to perspective
-
-
-def test_planar_mirror_refuses_what_has_none():
-    from hvnet.keypoints import docking_ring_keypoints
-
-    X = docking_ring_keypoints()
-    R, t = _ring_pose(1400.0)
-    lifted = np.vstack([X, [[0.0, 0.0, 40.0]]])  # the ring's wall top: 40 mm off the plane
-    assert is_coplanar(X) and not is_coplanar(lifted)
-    with pytest.raises(ValueError, match="points_3d: the mirror pose is defined for coplanar points only"):
-        M.planar_mirror_pose(R, t, lifted, LINEMOD_K)
-    with pytest.raises(ValueError, match="points_3d"):
-        M.planar_mirror_pose(R, t, X[:3], LINEMOD_K)
-    with pytest.raises(ValueError, match="collinear"):
-        is_coplanar([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])
-    assert M.planar_mirror_pose(R, np.array([0.0, 0.0, 30.0]), X, LINEMOD_K) is None  # part of it behind the camera

@@ -821,3 +821,43 @@ def test_hvnet_eval_recentre_passes_on_a_tiny_zoom_checkpoint(sequence_root, rea
         assert info["recentre_passes"] == want and pipes and {p.recentre_passes for p in pipes} == {want}
         for name in ("hvnet", "pvnet"):
             assert metrics[name]["recentre_passes"] == want and metrics[name]["num_instances"] == 2
+
+
+class ScriptedMaskNet(ScriptedNet):
+    """:class:`ScriptedNet` that also returns a mask: the object's rendered silhouette in each crop (given, one
+    (S, S) array per image in call order), as probabilities."""
+
+    def __init__(self, keypoints, masks):
+        super().__init__(keypoints)
+        self.masks = [np.asarray(m, np.float32) for m in masks]
+
+    def forward(self, image, vote=True):
+        out = super().forward(image, vote)
+        out["mask"] = torch.from_numpy(np.stack([self.masks.pop(0) for _ in range(image.shape[0])]))[:, None]
+        return out
+
+
+def test_weighted_mask_fits_each_crops_mask_and_the_oracle_keeps_its_weighted_pose(reader):
+    """crop=gt, keypoints exact in the crop and the ring's visible mask warped into it: the mask-fitted pose stays
+    at the truth (keypoints and mask agree on it) within the crop's pixels, and the oracle — no network, no
+    mask — keeps its weighted pose under weighted_mask."""
+    boxes = [box_from_mask(reader.get_sample(i).mask) for i in range(len(reader))]
+    masks = []
+    for i, box in enumerate(boxes):
+        A = zoom_affine(box, S, PAD)
+        masks.append(cv2.warpAffine(reader.get_sample(i).mask.astype(np.float32), A, (S, S), flags=cv2.INTER_LINEAR))
+    net = ScriptedMaskNet(_crop_keypoints(reader, lambda s: box_from_mask(s.mask)), masks)
+    res = evaluate_models(
+        {"net": net, ORACLE: ORACLE}, reader, objects=_objects(reader), pnp=("weighted_mask", "weighted"),
+        progress=False, zoom=ZOOM, crop="gt",
+    )  # fmt: skip
+    recs = {(r.method, r.im_id, r.pnp): r for r in res.records}
+    for (method, im_id, pnp), r in recs.items():
+        assert r.success, r.message
+        if method == "net" and pnp == "weighted_mask":
+            # a ring about 21 px wide in the 32 px crop: its 1-px flange rasterised leaves a few mm
+            assert r.add_s_err_mm < 0.05 * reader.models_info[1]["diameter"] and r.rot_err_deg < 5.0
+        if method == ORACLE and pnp == "weighted_mask":
+            w = recs[(ORACLE, im_id, "weighted")]
+            np.testing.assert_array_equal(r.R, w.R)
+            np.testing.assert_array_equal(r.t, w.t)

@@ -87,3 +87,16 @@ def test_the_export_writes_the_recipes_pnp_for_the_models_own_graph_only(tmp_pat
     pv = GraphOptions(variant="vector_field", dynamic=False)
     assert export_onnx(ckpt, tmp_path / "pv.onnx", graph=pv, **common).metadata["pnp"] == "weighted"
     assert export_onnx(ckpt, tmp_path / "pv2.onnx", graph=pv, pnp="sqpnp", **common).metadata["pnp"] == "sqpnp"
+    # a whole-frame file carries no surface points for the mask fit: refused before any work, naming the way out
+    with pytest.raises(ValueError, match=r"^pnp: 'weighted_mask' fits the pose to the network's mask.*pnp=weighted"):
+        export_onnx(ckpt, tmp_path / "mask.onnx", graph=GraphOptions(dynamic=False), pnp="weighted_mask", **common)
+    assert not (tmp_path / "mask.onnx").exists()
+
+
+def test_a_zoom_file_with_its_meshs_surface_points_runs_the_mask_fit(zoom_export):
+    """The zoom-in file's tracking points come from the ring's mesh: the runtime takes weighted_mask for it
+    (what the fit then does: tests/runtime/test_zoom_runtime.py, tests/geometry/test_maskfit.py)."""
+    fp32 = zoom_export.fp32_path
+    assert read_metadata(fp32).raw["track_points_source"] == "mesh"
+    est = PoseEstimator(fp32, threads=1, pnp="weighted_mask")
+    assert est.pnp_spec == PNP_VARIANTS["weighted_mask"]

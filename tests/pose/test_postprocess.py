@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from hvnet.geometry import project, solve_pnp
+from hvnet.geometry.maskfit import mask_evidence
 from hvnet.pose import (
     COVARIANCE_FLOOR_PX2,
     INVALID_VARIANCE_PX2,
@@ -41,11 +42,20 @@ def _scene(seed=0, n=9):
     return X, R, t, project(X, K, R, t)
 
 
+def _exact_mask(X, R, t):
+    """The mask evidence of points X seen at (R, t): a disc around each projection, in the frame's pixels."""
+    mask = np.zeros((480, 640), np.uint8)
+    for u, v in project(X, K, R, t):
+        cv2.circle(mask, (int(round(u)), int(round(v))), 3, 1, -1)
+    return mask_evidence(mask, np.hstack([np.eye(2), np.zeros((2, 1))]), X)
+
+
 @pytest.mark.parametrize("name", sorted(PNP_VARIANTS))
 def test_every_variant_recovers_an_exact_pose(name):
     X, R, t, x = _scene()
     cov = np.tile(np.eye(2) * 0.5, (len(X), 1, 1))
-    est = keypoints_to_pose(x, X, K, covariance=cov, spec=name)
+    mask = _exact_mask(X, R, t) if pnp_spec(name).uses_mask else None
+    est = keypoints_to_pose(x, X, K, covariance=cov, spec=name, mask=mask)
     assert est.status == "ok" and est.success and est.message == ""
     np.testing.assert_allclose(est.R, R, atol=1e-6)
     np.testing.assert_allclose(est.t, t, atol=1e-3)

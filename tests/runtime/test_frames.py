@@ -207,6 +207,10 @@ def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
             ):
                 e.configure(pnp=name)
             continue
+        if spec.uses_mask:  # a whole-frame file carries no surface points to fit to its mask
+            with pytest.raises(ValueError, match=rf"^pnp: '{name}' fits the pose to the network's mask.* dots\.onnx"):
+                e.configure(pnp=name)
+            continue
         e.configure(pnp=name)
         assert e.pnp_spec == spec
     e.configure(pnp=PnPSpec(method="sqpnp", refine=True))

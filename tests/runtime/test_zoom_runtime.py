@@ -614,3 +614,52 @@ def test_tracking_with_recentring_keeps_the_filter(models):
 def test_bad_recentre_passes_are_refused_by_name(models, bad):
     with pytest.raises(ValueError, match="recentre_passes"):
         PoseEstimator(models["hvnet"], threads=1, recentre_passes=bad)
+
+
+# ----------------------------------------------------------------------------- the mask fit
+
+
+class GroundTruthMask(GroundTruth):
+    """:class:`GroundTruth` whose mask, at half the crop's resolution, is a disc around each surface point's true
+    projection: what the mask fit reads, in the mask's own pixels (pixel centres kept)."""
+
+    def _one(self, image_rgb, A, theta):
+        out = super()._one(image_rgb, A, theta)
+        R, t, K_frame = self.truth
+        uv = affine_points(A, project(self.info.surface_points_3d, K_frame, R, t))
+        half = (uv + 0.5) / 2.0 - 0.5
+        mask = np.zeros((CROP // 2, CROP // 2), np.float32)
+        ii, jj = np.mgrid[0 : CROP // 2, 0 : CROP // 2]
+        for u, v in half:
+            mask[(jj - u) ** 2 + (ii - v) ** 2 <= 1.5**2] = 1.0
+        out["mask"] = mask
+        return out
+
+
+def test_the_mask_fit_reads_the_crops_mask_in_frame_pixels(tmp_path):
+    """A file with mesh surface points and pnp weighted_mask: the result carries the crop's mask as the fit reads
+    it (the truth's surface points land on its object pixels through ``to_mask``), the fit keeps the exact pose
+    that keypoints and mask agree on, and ``keypoints_to_pose`` with that evidence — what ``hvnet eval`` calls —
+    gives the runtime's pose."""
+    from hvnet.geometry.maskfit import sample_distance
+    from hvnet.pose import keypoints_to_pose
+
+    rng = np.random.default_rng(0)
+    surface = rng.uniform(KEYPOINTS_3D.min(0), KEYPOINTS_3D.max(0), (64, 3))
+    path = write_zoom_dot_model(tmp_path / "mesh.onnx", track_points_3d=surface, track_points_source="mesh")
+    R, t = euler_to_matrix([25.0, -15.0, 40.0]), np.array([-40.0, 25.0, 1100.0])
+    est = GroundTruthMask(path, R, t, K_FRAME, pnp="weighted_mask")
+    r = est.estimate(zoom_frame(R, t), K_FRAME)
+    assert r.status == "ok" and r.mask_evidence is not None and r.extra["mask_fit"]["start"] == 0
+    uv = project(surface, K_FRAME, R, t) @ r.mask_evidence.to_mask[:, :2].T + r.mask_evidence.to_mask[:, 2]
+    assert sample_distance(r.mask_evidence.distance, uv)[0].max() < 0.5
+    np.testing.assert_allclose(r.R, R, atol=1e-6)
+    np.testing.assert_allclose(r.t, t, atol=1e-3)
+    again = keypoints_to_pose(
+        r.keypoints, KEYPOINTS_3D, K_FRAME, covariance=r.covariances, spec="weighted_mask", mask=r.mask_evidence
+    )
+    np.testing.assert_allclose(again.R, r.R, atol=1e-12)
+    np.testing.assert_allclose(again.t, r.t, atol=1e-9)
+    # a file whose tracking points are not a mesh's cannot fit a mask
+    with pytest.raises(ValueError, match=r"^pnp: 'weighted_mask' fits the pose to the network's mask.* zoom\.onnx"):
+        PoseEstimator(write_zoom_dot_model(tmp_path / "zoom.onnx"), threads=1, pnp="weighted_mask")
