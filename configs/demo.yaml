@@ -63,7 +63,8 @@ eval:
   pnp: [weighted_mask, weighted, epnp, epnp_refine]   # the first is the report's (metrics.json's top level) and the
                             # exported file's (the onboard runtime's default): weighted_mask fits the weighted PnP's
                             # pose to the network's mask too, which tells the ring's planar mirror pose apart
-                            # (chosen on renders apart from the test ones: docs/RESULTS.md §0b)
+                            # (chosen on renders apart from the test ones: docs/RESULTS.md §0b); it is for
+                            # coplanar keypoints: an object=FILE's keypoints off one plane get weighted instead
   num_overlays: 6
 
 export:

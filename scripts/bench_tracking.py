@@ -6,6 +6,8 @@ machine (docs/BENCHMARKS.md, "Tracking on a sequence").
     hvnet synth object=docking_ring sequence=true out_dir=SEQ width=320 height=256 camera.fx=286 camera.fy=286 \\
         camera.cx=159.5 camera.cy=127.5 lighting=halogen split=test     # the demo's camera (configs/demo.yaml)
     python scripts/bench_tracking.py --model DEMO/model.onnx --data SEQ
+    python scripts/bench_tracking.py --model DEMO/model.onnx --data DEMO/data --modes "per frame" "per frame, weighted"
+                                     # the file's PnP against the weighted one, paired, on the demo's test renders
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hvnet.benchmarks.tracking import bench_tracking, format_tracking_report
+from hvnet.benchmarks.tracking import MODES, bench_tracking, format_tracking_report
 from hvnet.common.machine import machine_info
 
 
@@ -25,8 +27,11 @@ def main() -> None:
     ap.add_argument("--obj-id", type=int, default=None)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", default=None, help="also write the result here")
+    ap.add_argument("--modes", nargs="+", choices=list(MODES), default=None, help="a subset of the modes, in order")
     args = ap.parse_args()
-    res = bench_tracking(args.model, args.data, split=args.split, obj_id=args.obj_id, threads=args.threads)
+    res = bench_tracking(
+        args.model, args.data, split=args.split, obj_id=args.obj_id, threads=args.threads, modes=args.modes
+    )
     res["machine"] = machine_info()
     print(format_tracking_report(res))
     print(f"\nmachine: {res['machine']}")

@@ -150,3 +150,19 @@ def test_demo_report_counts_the_misses_on_the_planar_mirror_pose():
     (line, blank) = mirror_line(metrics)
     assert line.endswith("hvnet 10 of its 17, pvnet 3 of its 36.") and blank == ""
     assert mirror_line({"hvnet": {"num_instances": 40, "add_s_recall": 0.5}}) == []  # keypoints not coplanar
+
+
+def test_the_demo_fits_the_mask_only_for_coplanar_keypoints(tmp_path):
+    """The ring's nine coplanar keypoints keep weighted_mask (the demo's default); a mesh file's farthest-point
+    keypoints, off one plane, get the same PnP without the mask fit in every place a stage reads one."""
+    from hvnet.apps.demo import demo_config, keypoint_pnp
+    from hvnet.common.config import load_config
+    from hvnet.keypoints import docking_ring_keypoints
+
+    c = demo_config(load_config("demo", [f"out_dir={tmp_path}"]))
+    assert c["eval"]["pnp"][0] == "weighted_mask" and c["stages"]["train"]["pnp"] == "weighted_mask"
+    assert keypoint_pnp(c, docking_ring_keypoints()) == c
+    solid = keypoint_pnp(c, np.random.default_rng(0).uniform(-50, 50, (9, 3)))
+    assert solid["eval"]["pnp"] == solid["stages"]["eval"]["pnp"] == ["weighted", "epnp", "epnp_refine"]
+    assert solid["stages"]["train"]["pnp"] == "weighted"
+    assert c["eval"]["pnp"][0] == "weighted_mask"  # the given config is not changed

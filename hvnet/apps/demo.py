@@ -12,8 +12,9 @@ overrides of ``configs/demo.yaml`` ``stages:``):
 3. **eval** — ``hvnet eval``: both methods on the held-out test split's whole frames (pass 1
    localises, pass 2 runs on the crop; again with ground-truth boxes, ``crop=gt``, as the
    oracle-localisation ablation in ``eval_crop_gt/``) (ADD(-S), 2D projection,
-   errors, EPnP / EPnP + refine / uncertainty-weighted columns) → ``metrics.json``, ``metrics.md``,
-   CSVs, error CDFs, overlays in OUT;
+   errors; the PnP variants of ``eval.pnp`` as columns, the first — the uncertainty-weighted pose fitted to the
+   network's mask too, ``weighted_mask`` — the report's and the exported file's) → ``metrics.json``,
+   ``metrics.md``, CSVs, error CDFs, overlays in OUT;
 4. **export** — ``hvnet export``: one self-contained ``OUT/model.onnx``, parity-checked
    against PyTorch on test images (a failure stops the demo);
 5. **onboard** — :class:`hvnet.runtime.PoseEstimator` (onnxruntime + numpy only) on the held-out
@@ -41,7 +42,7 @@ from hvnet.apps.train import train_from_config
 from hvnet.common.config import load_config, override_value
 from hvnet.common.plain import to_plain
 from hvnet.common.tables import fmt_number, markdown_table
-from hvnet.data.io.bop import BopReader
+from hvnet.data.io.bop import BopReader, read_keypoints_json
 from hvnet.data.synth.config import SynthConfig
 from hvnet.data.synth.objects import BUILTIN_OBJECTS
 from hvnet.data.synth.scenes import synthesize
@@ -55,6 +56,8 @@ from hvnet.eval.metrics import (
     rotation_error_deg,
     translation_error,
 )
+from hvnet.geometry.pnp import is_coplanar
+from hvnet.pose import PNP_VARIANTS, pnp_spec
 from hvnet.runtime import PoseEstimator
 from hvnet.runtime.overlay import draw_pose_overlay
 
@@ -66,6 +69,7 @@ __all__ = [
     "stage_config",
     "synth_config",
     "mirror_line",
+    "keypoint_pnp",
     "STAGE_CONFIGS",
 ]
 
@@ -403,11 +407,14 @@ def _report_eval(metrics: Mapping, metrics_gt: Mapping | None = None) -> list[st
             "what a perfect localiser would give, not the deployed pipeline.",
             "",
         ]
+    pnps = sorted({v["pnp"] for v in metrics.values() if isinstance(v, dict) and v.get("pnp")})
+    pnp = f" PnP: `{'`, `'.join(pnps)}` (docs/ONNX.md §10)." if pnps else ""
     return [
         "## Evaluation on the held-out test split (`metrics.json`, `metrics.md`)",
         "",
         "Whole frames in, no ground truth before the metrics"
-        + (" (zoom-in: localise → crop → keypoints → PnP in the frame)." if metrics_gt is not None else "."),
+        + (" (zoom-in: localise → crop → keypoints → PnP in the frame)." if metrics_gt is not None else ".")
+        + pnp,
         "",
         markdown_table(header, rows),
         "",
@@ -488,6 +495,29 @@ def _data(c: Mapping, data_root: Path):
     )
 
 
+def keypoint_pnp(c: Mapping, keypoints_3d) -> dict:
+    """``c`` with its PnP variants (``eval.pnp`` and every stage's ``pnp``) fit for the object's keypoints: a
+    mask-fitting variant (``weighted_mask``) is for coplanar keypoints only
+    (:data:`hvnet.pose.MASK_FIT_COPLANAR`), so for others — a mesh file's farthest-point keypoints — it becomes
+    the same variant without the mask fit (``weighted``), a repeated name kept once.  Coplanar keypoints: ``c``
+    as it is."""
+    if is_coplanar(keypoints_3d):
+        return dict(c)
+    plain = {v: k for k, v in PNP_VARIANTS.items()}
+
+    def fit(value):
+        if isinstance(value, str):
+            spec = pnp_spec(value)
+            return plain[replace(spec, mask_weight=0.0)] if spec.uses_mask else value
+        return list(dict.fromkeys(fit(v) for v in value))
+
+    out = {**c, "eval": {**c["eval"], "pnp": fit(c["eval"]["pnp"])}, "stages": dict(c["stages"])}
+    for name, block in c["stages"].items():
+        if isinstance(block, Mapping) and "pnp" in block:
+            out["stages"][name] = {**block, "pnp": fit(block["pnp"])}
+    return out
+
+
 def demo(cfg) -> dict:
     """Run every stage (module docstring) of a ``configs/demo.yaml`` config; returns the paths and summaries."""
     c = demo_config(cfg)
@@ -496,6 +526,9 @@ def demo(cfg) -> dict:
     data_root = out / "data"
     clock = _Clock()
     synth_train, synth_test = clock.stage("data (synth)", _data, c, data_root)
+    c = keypoint_pnp(
+        c, read_keypoints_json(data_root / "keypoints_3d.json")[int(c["stages"]["eval"]["data"]["obj_id"])]
+    )
     hv, hv_cfg = clock.stage("train HVNet", train_stage, c, data_root, out / "train_hvnet", "hvnet")
     pv, pv_cfg, pv_ckpt = None, None, None
     if c["pvnet"]["train"]:

@@ -4,7 +4,9 @@ An exported zoom-in file runs through :class:`hvnet.runtime.PoseEstimator` on th
 frame order, each scene a stream of its own (e.g. ``hvnet synth sequence=true``: the HVNet paper's 40-position
 approach, one scene per sequence), whole frames in, no ground truth before the metric, in several modes:
 
-* ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame;
+* ``per frame``: :meth:`~hvnet.runtime.PoseEstimator.estimate` — the localiser on every frame, the file's PnP;
+* ``per frame, weighted``: the same with the ``weighted`` PnP (what a file recommending ``weighted_mask``, the
+  demo's, gains from its mask fit: the pairing below);
 * ``tracked``: :meth:`~hvnet.runtime.PoseEstimator.track` with the runtime's defaults (re-localise when a
   tracked pose disagrees with its box, and every ``RELOCALIZE_EVERY`` tracked frames);
 * ``tracked, no prior``: ``track_prior=False`` — the pose filter without the temporal prior for the PnP;
@@ -44,6 +46,7 @@ __all__ = ["MODES", "bench_tracking", "format_tracking_report", "mcnemar_exact_p
 #: The modes (module docstring): name → PoseEstimator settings, and whether it tracks.
 MODES = {
     "per frame": ({}, False),
+    "per frame, weighted": ({"pnp": "weighted"}, False),
     "tracked": ({}, True),
     "tracked, no prior": ({"track_prior": False}, True),
     "tracked, constant velocity": ({"track_motion": "velocity"}, True),

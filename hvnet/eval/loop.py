@@ -338,8 +338,8 @@ class _Keypoints:
 
 def _steering_pnp(variants, calibrated: bool, surface: bool) -> str:
     """The PnP variant a torch method's pipeline is configured with: the first of ``variants`` it can run (a
-    ``calibrated`` one needs the model's calibration, a mask-fitting one the object's ``surface`` points: a
-    zoom-in run with model points), else ``"ransac"``."""
+    ``calibrated`` one needs the model's calibration, a mask-fitting one the object's ``surface`` points — a
+    zoom-in run with model points — and coplanar keypoints), else ``"ransac"``."""
     runs = (
         v for v in variants if (calibrated or not pnp_spec(v).calibrated) and (surface or not pnp_spec(v).uses_mask)
     )
@@ -430,7 +430,9 @@ class _Run:
                     pnp=_steering_pnp(
                         self.variants,
                         getattr(m, "keypoint_sigma_px", None) is not None,
-                        z is not None and self.objs[obj_id].info.model_points is not None,
+                        z is not None
+                        and self.objs[obj_id].info.model_points is not None
+                        and _has_mirror(self.keypoints_3d(name, obj_id)),
                     ),
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,

@@ -77,12 +77,14 @@ from hvnet.export.graph import FRAME_INPUT, LOCALIZER_OUTPUT, InferenceGraph, Zo
 from hvnet.export.images import ImagePlan, load_images, load_planned, load_planned_frames, plan_images
 from hvnet.export.parity import FIELDS, LOC_FIELD, as_batch, parity_check, run_onnx, torch_reference
 from hvnet.export.quantize import DEFAULT_EXCLUDE, quantize_int8
+from hvnet.geometry.pnp import is_coplanar
 from hvnet.geometry.zoom import check_box, check_zoom_entry
 from hvnet.models import KeypointModel
 from hvnet.pose import (
     DEFAULT_PNP_VARIANT,
     KEYPOINTS,
     LEGACY_NAMES,
+    MASK_FIT_COPLANAR,
     OUTPUT_CONTRACTS,
     VECTOR_FIELD,
     ObjectInfo,
@@ -1036,6 +1038,8 @@ def export_onnx(
             "input it does not use an empty-batch dummy; a static graph would run both networks every pass)"
         )
     plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)
+    if pnp_spec(src.pnp).uses_mask and not is_coplanar(src.obj.keypoints_3d):
+        raise ValueError(f"pnp: {src.pnp!r}: {MASK_FIT_COPLANAR}; export with another pnp, e.g. pnp=weighted")
     if pnp_spec(src.pnp).uses_mask and (
         src.zoom is None or _track_points(src.obj, plan.models_root, mesh)[1] != "mesh"
     ):

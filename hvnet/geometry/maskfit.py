@@ -1,14 +1,12 @@
 """A pose fitted to the keypoints and to the network's object mask: what the keypoints alone cannot tell.
 
-The keypoints fix a pose only as well as the network places them.  Two cases where that is not enough:
-
-* **coplanar keypoints** (the docking ring's eight circle points and its centre) image almost alike under
-  two poses — the pose and its planar mirror (:func:`hvnet.geometry.pnp.planar_mirror_pose`; a single
-  circle's two-fold ambiguity, Zhang, Xiao, Li, Information 2022, §2.1).  They part by a few pixels of
-  perspective, less than a network's keypoint error, so PnP lands on either.  An object that is not flat
-  tells them apart by its silhouette: the ring's 40 mm wall projects to one side of the circle under the
-  pose and to the other under its mirror;
-* the tilt of any object: the keypoints' few pixels of foreshortening against the whole silhouette's.
+The keypoints fix a pose only as well as the network places them.  **Coplanar keypoints** (the docking ring's
+eight circle points and its centre) image almost alike under two poses — the pose and its planar mirror
+(:func:`hvnet.geometry.pnp.planar_mirror_pose`; a single circle's two-fold ambiguity, Zhang, Xiao, Li,
+Information 2022, §2.1).  They part by a few pixels of perspective, less than a network's keypoint error, so
+PnP lands on either, and the tilt itself rests on those few pixels of foreshortening.  An object that is not
+flat tells the two apart by its silhouette: the ring's 40 mm wall projects to one side of the circle under the
+pose and to the other under its mirror.
 
 :func:`fit_pose_to_mask` minimises, over the pose (the left perturbation ``R ← exp([δr]×) R``, ``t ← t + δt``
 of :func:`hvnet.geometry.pose_covariance`), the robust sum
@@ -25,8 +23,10 @@ for it; the √N makes λ weigh the mean over the points, whatever N.  The keypo
 far outside the mask — hidden by an occluder, so the visible mask lacks it — costs a constant and stops
 pulling, while the few pixels by which a wrong tilt or the planar mirror moves the silhouette still count
 (scale ``c`` = ``robust`` for both).  Only leaving the mask is paid for (the visible mask may be smaller than
-the silhouette), so the keypoints keep the scale; the mask constrains the pose where the keypoints leave it
-free.
+the silhouette).  That suits a thin object seen through its hole, such as the ring, whose points leave the mask
+whichever way the pose errs; a solid object's points stay inside its mask when the pose moves away and shrinks,
+so the term is biased there (measured on LM-O's driller: docs/RESULTS.md §0b), and
+:func:`hvnet.pose.keypoints_to_pose` runs the fit for coplanar keypoints only.
 
 Minimised by Levenberg–Marquardt on iteratively reweighted least squares (the weights ``ρ'(e²)``),
 with the analytic Jacobian (the projection's, times the bilinear interpolant's gradient).
@@ -128,7 +128,7 @@ def sample_distance(distance, uv) -> tuple[np.ndarray, np.ndarray]:
     """The distance field at points ``uv`` (N, 2) of its pixels, bilinear; a point beyond the border takes the
     nearest border point's value (the mask says nothing about what lies outside it: an object the crop or the
     frame cuts is not pushed back in).  Returns ``(values (N,), gradients (N, 2))`` (∂/∂x, ∂/∂y of that
-    interpolant, 0 across the border; a point on a cell edge takes the cell on its lower side's)."""
+    interpolant, 0 across the border; a point on a cell edge takes the gradient of the cell that starts there)."""
     D = np.asarray(distance, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     h, w = D.shape
@@ -276,7 +276,7 @@ def fit_pose_to_mask(
     points_3d: (N, 3) mm keypoints, N ≥ 4; points_2d: (N, 2) their pixels (the frame's: ``evidence.to_mask``
     maps them to the mask's).  K: (3, 3).  starts: ``[(R, t), …]`` initial poses (e.g. the PnP pose and its
     :func:`~hvnet.geometry.pnp.planar_mirror_pose`).  weights: (N,) confidences or (N, 2, 2) covariances px².
-    mask_weight: λ > 0.  robust: the soft-L1 scale c.  Returns the :class:`MaskFit` of the lowest cost, or
+    mask_weight: λ > 0.  robust: the robust losses' scale c.  Returns the :class:`MaskFit` of the lowest cost, or
     None when no start keeps every point in front of the camera.
     """
     prob = _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust)

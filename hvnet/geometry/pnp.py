@@ -226,20 +226,18 @@ def _pose_jacobian(Xc, RX, K) -> np.ndarray:
     w.r.t. the pose perturbation ``[δr, δt]`` of :func:`pose_covariance` (``R ← exp([δr]×) R``, ``t ← t + δt``)."""
     n = Xc.shape[0]
     fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
-    z = Xc[:, 2]
-    # Jacobian of the projection wrt the camera point, (N, 2, 3).
-    Jp = np.zeros((n, 2, 3))
-    Jp[:, 0, 0] = fx / z
-    Jp[:, 0, 1] = s / z
-    Jp[:, 0, 2] = -(fx * Xc[:, 0] + s * Xc[:, 1]) / z**2
-    Jp[:, 1, 1] = fy / z
-    Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
-    # d(exp(δω) R X)/dδω = −[R X]×.
-    S = np.zeros((n, 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = RX[:, 2], -RX[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = -RX[:, 2], RX[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = RX[:, 1], -RX[:, 0]
-    return np.concatenate([Jp @ S, Jp], axis=2)
+    iz = 1.0 / Xc[:, 2]
+    # The projection's Jacobian wrt the camera point, one (N, 3) row per pixel axis; d(exp(δω) R X)/dδω = −[R X]×,
+    # so each row r gives the rotation block r (−[RX]×) = RX × r.
+    Jp = np.zeros((n, 2, 6))
+    Jp[:, 0, 3] = fx * iz
+    Jp[:, 0, 4] = s * iz
+    Jp[:, 0, 5] = -(fx * Xc[:, 0] + s * Xc[:, 1]) * iz * iz
+    Jp[:, 1, 4] = fy * iz
+    Jp[:, 1, 5] = -fy * Xc[:, 1] * iz * iz
+    Jp[:, 0, :3] = np.cross(RX, Jp[:, 0, 3:])
+    Jp[:, 1, :3] = np.cross(RX, Jp[:, 1, 3:])
+    return Jp
 
 
 def _whitening(W) -> np.ndarray:

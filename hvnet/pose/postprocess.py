@@ -57,6 +57,7 @@ __all__ = [
     "PnPSpec",
     "PNP_VARIANTS",
     "MASK_FIT_WEIGHT",
+    "MASK_FIT_COPLANAR",
     "DEFAULT_PNP_VARIANT",
     "recommended_pnp",
     "pnp_spec",
@@ -264,6 +265,12 @@ class PnPSpec:
         }
 
 
+#: Why a mask-fitting spec needs coplanar keypoints (the message of every refusal).
+MASK_FIT_COPLANAR = (
+    "the mask fit is for coplanar keypoints (a planar set's mirror pose, e.g. the docking ring's); its mask term "
+    "only pulls projected points into the mask, which shrinks a solid object's pose (measured: docs/RESULTS.md §0b)"
+)
+
 #: λ of the ``"weighted_mask"`` variant: the mask term's weight against the keypoints' Mahalanobis cost
 #: (:mod:`hvnet.geometry.maskfit`; chosen on renders apart from the reported ones: docs/RESULTS.md §0b).
 MASK_FIT_WEIGHT = 45.0
@@ -430,10 +437,11 @@ def keypoints_to_pose(
     covariance: (K, 2, 2) px², needed when ``spec`` is weighted.  spec: a :class:`PnPSpec`
     or a name of :data:`PNP_VARIANTS`.  mask_pixels: the object pixels the network found
     (None: not checked).  mask: the network's mask (:class:`~hvnet.geometry.maskfit.MaskEvidence`, mapped
-    from the pixels of ``keypoints_2d``), read by a spec with ``mask_weight`` > 0 only: the PnP pose and,
-    for coplanar keypoints, its planar mirror start :func:`~hvnet.geometry.maskfit.fit_pose_to_mask` (on
-    the keypoints PnP kept), whose pose is the estimate; None for such a spec is ``"pnp_failed"``.  The
-    pose covariance is the keypoints' at that pose (the mask's information is not in it).
+    from the pixels of ``keypoints_2d``), read by a spec with ``mask_weight`` > 0 only: the PnP pose and its
+    planar mirror start :func:`~hvnet.geometry.maskfit.fit_pose_to_mask` (on the keypoints PnP kept), whose
+    pose is the estimate; such a spec is ``"pnp_failed"`` without ``mask`` or for keypoints that are not
+    coplanar (:data:`MASK_FIT_COPLANAR`).  The pose covariance is the keypoints' at that pose (the mask's
+    information is not in it).
     """
     spec = pnp_spec(spec)
     kp = np.asarray(keypoints_2d, dtype=np.float64)
@@ -483,10 +491,10 @@ def keypoints_to_pose(
                 "pnp_failed", "mask: the PnP spec fits the pose to the network's mask, and none was given", dt
             )
         X, x = kp3[used][inl], kp[used][inl]
-        starts = [(R, t)]
-        if is_coplanar(X):
-            mirror = planar_mirror_pose(R, t, X, K)
-            starts += [] if mirror is None else [mirror]
+        if not is_coplanar(X):
+            return failed("pnp_failed", f"mask fit: {MASK_FIT_COPLANAR}", dt)
+        mirror = planar_mirror_pose(R, t, X, K)
+        starts = [(R, t)] + ([] if mirror is None else [mirror])
         fit = fit_pose_to_mask(X, x, K, starts, given[inl], mask, spec.mask_weight)
         dt = time.perf_counter() - t0
         if fit is None:

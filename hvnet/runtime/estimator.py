@@ -65,7 +65,9 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
 2. the S×S crop of the box (:func:`hvnet.geometry.zoom.zoom_affine`, ``cv2.warpAffine``
    bilinear, black outside the frame: what training does) → pass 2, the keypoint graph (+ numpy
    RANSAC for a PVNet file) → keypoints and covariances mapped back to frame pixels (``A⁻¹``,
-   ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K``;
+   ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K`` (a mask-fitting variant,
+   ``"weighted_mask"``, with the crop's mask too: :attr:`PoseResult.mask_evidence`, for files whose tracking
+   points are the mesh's, :attr:`ModelInfo.surface_points_3d`);
 3. roll normalisation (the metadata's ``zoom.roll_axis`` set): when step 2 gave a pose, pass 2
    again on the crop of the same box with the camera rolled so that the model's roll axis points
    up (:func:`hvnet.geometry.zoom.derotation_deg` of that pose; the crop map stays affine, the way
@@ -116,6 +118,7 @@ from hvnet.geometry import (
 )
 from hvnet.geometry.camera_model import UNDISTORT_MODES, Camera
 from hvnet.geometry.maskfit import MaskEvidence, mask_evidence
+from hvnet.geometry.pnp import is_coplanar
 from hvnet.geometry.zoom import (
     RECENTRE_PASSES,
     ROLL_PASSES,
@@ -131,6 +134,7 @@ from hvnet.pose.contract import VECTOR_FIELD
 from hvnet.pose.localize import Localization, localize_frame
 from hvnet.pose.postprocess import (
     COVARIANCE_FLOOR_PX2,
+    MASK_FIT_COPLANAR,
     MIN_MASK_PIXELS,
     STATUSES,
     PnPSpec,
@@ -466,6 +470,8 @@ class PoseEstimator:
                 f"zoom-in file exported with the object's mesh: metadata track_points_source 'mesh'); "
                 f"{self.path.name} has none; choose another pnp"
             )
+        if self.pnp_spec.uses_mask and not is_coplanar(self.info.keypoints_3d):
+            raise ValueError(f"pnp: {name!r}: {MASK_FIT_COPLANAR}; {self.path.name}'s keypoints are not coplanar")
         sigma = self.info.keypoint_sigma_px
         require_calibration(name, sigma, "pnp", f"{self.path.name} (metadata keypoint_sigma_px)", "choose another pnp")
         self._calibrated = None if sigma is None else calibrated_covariances(sigma)

@@ -16,6 +16,7 @@ from hvnet.geometry.maskfit import mask_evidence
 from hvnet.pose import (
     COVARIANCE_FLOOR_PX2,
     INVALID_VARIANCE_PX2,
+    MASK_FIT_COPLANAR,
     MASK_THRESHOLD,
     MIN_MASK_PIXELS,
     PNP_VARIANTS,
@@ -53,14 +54,27 @@ def _exact_mask(X, R, t):
 @pytest.mark.parametrize("name", sorted(PNP_VARIANTS))
 def test_every_variant_recovers_an_exact_pose(name):
     X, R, t, x = _scene()
+    mask = None
+    if pnp_spec(name).uses_mask:  # the mask fit is for coplanar keypoints: the scene flattened
+        X[:, 2] = 0.0
+        x = project(X, K, R, t)
+        mask = _exact_mask(X, R, t)
     cov = np.tile(np.eye(2) * 0.5, (len(X), 1, 1))
-    mask = _exact_mask(X, R, t) if pnp_spec(name).uses_mask else None
     est = keypoints_to_pose(x, X, K, covariance=cov, spec=name, mask=mask)
     assert est.status == "ok" and est.success and est.message == ""
     np.testing.assert_allclose(est.R, R, atol=1e-6)
     np.testing.assert_allclose(est.t, t, atol=1e-3)
     assert est.reprojection_error < 1e-3
     assert est.used.all() and est.time_pnp_s >= 0
+
+
+def test_the_mask_fit_refuses_keypoints_that_are_not_coplanar():
+    """Its mask term only pulls points into the mask, which a solid object's shrunken pose satisfies: for keypoints
+    off one plane the variant says so instead of fitting."""
+    X, R, t, x = _scene()
+    cov = np.tile(np.eye(2) * 0.5, (len(X), 1, 1))
+    est = keypoints_to_pose(x, X, K, covariance=cov, spec="weighted_mask", mask=_exact_mask(X, R, t))
+    assert est.status == "pnp_failed" and est.message == f"mask fit: {MASK_FIT_COPLANAR}" and est.R is None
 
 
 def test_epnp_equals_solve_pnp_on_the_used_points():

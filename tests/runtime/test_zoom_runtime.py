@@ -646,7 +646,10 @@ def test_the_mask_fit_reads_the_crops_mask_in_frame_pixels(tmp_path):
 
     rng = np.random.default_rng(0)
     surface = rng.uniform(KEYPOINTS_3D.min(0), KEYPOINTS_3D.max(0), (64, 3))
-    path = write_zoom_dot_model(tmp_path / "mesh.onnx", track_points_3d=surface, track_points_source="mesh")
+    flat = KEYPOINTS_3D * [1.0, 1.0, 0.0]  # the mask fit is for coplanar keypoints (the crop stays the dots')
+    path = write_zoom_dot_model(
+        tmp_path / "mesh.onnx", keypoints_3d=flat, track_points_3d=surface, track_points_source="mesh"
+    )
     R, t = euler_to_matrix([25.0, -15.0, 40.0]), np.array([-40.0, 25.0, 1100.0])
     est = GroundTruthMask(path, R, t, K_FRAME, pnp="weighted_mask")
     r = est.estimate(zoom_frame(R, t), K_FRAME)
@@ -656,10 +659,15 @@ def test_the_mask_fit_reads_the_crops_mask_in_frame_pixels(tmp_path):
     np.testing.assert_allclose(r.R, R, atol=1e-6)
     np.testing.assert_allclose(r.t, t, atol=1e-3)
     again = keypoints_to_pose(
-        r.keypoints, KEYPOINTS_3D, K_FRAME, covariance=r.covariances, spec="weighted_mask", mask=r.mask_evidence
+        r.keypoints, flat, K_FRAME, covariance=r.covariances, spec="weighted_mask", mask=r.mask_evidence
     )
     np.testing.assert_allclose(again.R, r.R, atol=1e-12)
     np.testing.assert_allclose(again.t, r.t, atol=1e-9)
-    # a file whose tracking points are not a mesh's cannot fit a mask
+    # a file whose tracking points are not a mesh's cannot fit a mask, nor one whose keypoints are off one plane
     with pytest.raises(ValueError, match=r"^pnp: 'weighted_mask' fits the pose to the network's mask.* zoom\.onnx"):
         PoseEstimator(write_zoom_dot_model(tmp_path / "zoom.onnx"), threads=1, pnp="weighted_mask")
+    solid = write_zoom_dot_model(tmp_path / "solid.onnx", track_points_3d=surface, track_points_source="mesh")
+    with pytest.raises(
+        ValueError, match=r"^pnp: 'weighted_mask': the mask fit is for coplanar keypoints.* solid\.onnx"
+    ):
+        PoseEstimator(solid, threads=1, pnp="weighted_mask")
