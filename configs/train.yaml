@@ -25,7 +25,8 @@ stage: joint            # joint: all terms | stage1: vector field + mask only | 
 init_ckpt: null         # weights to start from (e.g. a stage-1 run's best.pt for stage=confidence); not a resume
 pnp: weighted           # the PnP variant the run's exported file recommends (metadata pnp: the runtime's default for it,
                         # hvnet eval's first column); a name of hvnet.pose.PNP_VARIANTS (weighted, epnp, epnp_refine, sqpnp, ransac,
-                        # ransac_weighted: weighs by each keypoint's error spread at the validation that saved best.pt)
+                        # ransac_weighted: weighs by each keypoint's error spread at the validation that saved best.pt;
+                        # weighted_mask: the weighted pose fitted to the network's mask too, for coplanar keypoints)
 smoke: null             # set by debug=smoke: {object, num_images, width, height, confidence_channels}
 
 hydra:
