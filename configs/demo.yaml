@@ -48,7 +48,8 @@ train:
   augment_rotation_deg: 5.0 # in-plane augmentation (data.augment.rotation_deg): keeps roll in the corridor
   roll_axis: null           # roll normalisation (data.zoom.roll_axis): [1.0, 0.0, 0.0] (the ring's latch tab) for every
                             # roll: a second pass turns the crop so that the tab points up (docs/RESULTS.md §0b)
-  num_workers: 1
+  num_workers: 0            # load the batches in the training process: on 2 cores a loader process competes with the
+                            # two compute threads and the steps are slower (docs/RESULTS.md §0b)
   lr: 1.0e-3
   output_stride: 16         # the lighter stage 1 (≈ 0.45× the FLOPs of stride 8)
   confidence_channels: [16, 32, 64, 128]   # the narrow confidence net
