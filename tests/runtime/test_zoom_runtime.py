@@ -671,3 +671,6 @@ def test_the_mask_fit_reads_the_crops_mask_in_frame_pixels(tmp_path):
         ValueError, match=r"^pnp: 'weighted_mask': the mask fit is for coplanar keypoints.* solid\.onnx"
     ):
         PoseEstimator(solid, threads=1, pnp="weighted_mask")
+    # such a file's frames carry no mask evidence: nothing reads it, so nothing computes it
+    plain = GroundTruthMask(solid, R, t, K_FRAME, pnp="weighted").estimate(zoom_frame(R, t), K_FRAME)
+    assert plain.status == "ok" and plain.mask_evidence is None
