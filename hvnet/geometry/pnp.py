@@ -235,8 +235,11 @@ def _pose_jacobian(Xc, RX, K) -> np.ndarray:
     Jp[:, 0, 5] = -(fx * Xc[:, 0] + s * Xc[:, 1]) * iz * iz
     Jp[:, 1, 4] = fy * iz
     Jp[:, 1, 5] = -fy * Xc[:, 1] * iz * iz
-    Jp[:, 0, :3] = np.cross(RX, Jp[:, 0, 3:])
-    Jp[:, 1, :3] = np.cross(RX, Jp[:, 1, 3:])
+    for row in (0, 1):  # RX × r, written out (np.cross costs more than the product on these small arrays)
+        r = Jp[:, row, 3:]
+        Jp[:, row, 0] = RX[:, 1] * r[:, 2] - RX[:, 2] * r[:, 1]
+        Jp[:, row, 1] = RX[:, 2] * r[:, 0] - RX[:, 0] * r[:, 2]
+        Jp[:, row, 2] = RX[:, 0] * r[:, 1] - RX[:, 1] * r[:, 0]
     return Jp
 
 
