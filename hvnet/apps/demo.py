@@ -497,10 +497,10 @@ def _data(c: Mapping, data_root: Path):
 
 def keypoint_pnp(c: Mapping, keypoints_3d) -> dict:
     """``c`` with its PnP variants (``eval.pnp`` and every stage's ``pnp``) fit for the object's keypoints: a
-    mask-fitting variant (``weighted_mask``) is for coplanar keypoints only
+    one-sided mask-fitting variant (``weighted_mask``) is for coplanar keypoints only
     (:data:`hvnet.pose.MASK_FIT_COPLANAR`), so for others — a mesh file's farthest-point keypoints — it becomes
-    the same variant without the mask fit (``weighted``), a repeated name kept once.  Coplanar keypoints: ``c``
-    as it is."""
+    the same variant without the mask fit (``weighted``), a repeated name kept once (a two-sided one,
+    ``ransac_weighted_mask``, stays).  Coplanar keypoints: ``c`` as it is."""
     if is_coplanar(keypoints_3d):
         return dict(c)
     plain = {v: k for k, v in PNP_VARIANTS.items()}
@@ -508,7 +508,7 @@ def keypoint_pnp(c: Mapping, keypoints_3d) -> dict:
     def fit(value):
         if isinstance(value, str):
             spec = pnp_spec(value)
-            return plain[replace(spec, mask_weight=0.0)] if spec.uses_mask else value
+            return plain[replace(spec, mask_weight=0.0)] if spec.needs_coplanar else value
         return list(dict.fromkeys(fit(v) for v in value))
 
     out = {**c, "eval": {**c["eval"], "pnp": fit(c["eval"]["pnp"])}, "stages": dict(c["stages"])}

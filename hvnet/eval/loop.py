@@ -336,14 +336,16 @@ class _Keypoints:
     mask: MaskEvidence | None = None  # the network's mask as a mask-fitting PnP reads it (None: none)
 
 
-def _steering_pnp(variants, calibrated: bool, surface: bool) -> str:
+def _steering_pnp(variants, calibrated: bool, surface: bool, coplanar: bool) -> str:
     """The PnP variant a torch method's pipeline is configured with: the first of ``variants`` it can run (a
     ``calibrated`` one needs the model's calibration, a mask-fitting one the object's ``surface`` points — a
-    zoom-in run with model points — and coplanar keypoints), else ``"ransac"``."""
-    runs = (
-        v for v in variants if (calibrated or not pnp_spec(v).calibrated) and (surface or not pnp_spec(v).uses_mask)
-    )
-    return next(runs, "ransac")
+    zoom-in run with model points — and, if one-sided, ``coplanar`` keypoints), else ``"ransac"``."""
+
+    def runs(spec) -> bool:
+        fits = surface and (coplanar or not spec.needs_coplanar)
+        return (calibrated or not spec.calibrated) and (fits or not spec.uses_mask)
+
+    return next((v for v in variants if runs(pnp_spec(v))), "ransac")
 
 
 class _Run:
@@ -430,9 +432,8 @@ class _Run:
                     pnp=_steering_pnp(
                         self.variants,
                         getattr(m, "keypoint_sigma_px", None) is not None,
-                        z is not None
-                        and self.objs[obj_id].info.model_points is not None
-                        and _has_mirror(self.keypoints_3d(name, obj_id)),
+                        z is not None and self.objs[obj_id].info.model_points is not None,
+                        _has_mirror(self.keypoints_3d(name, obj_id)),
                     ),
                     min_mask_pixels=MIN_MASK_PIXELS,
                     roll_passes=self.plan.roll_passes,
@@ -597,7 +598,7 @@ class _Run:
         for variant in self.variants:
             spec = pnp_spec(variant)
             if oracle and spec.uses_mask:  # exact keypoints and no network mask: the keypoints' own pose
-                spec = replace(spec, mask_weight=0.0)
+                spec = replace(spec, mask_weight=0.0, coverage_weight=0.0)
             if k.no_object is not None:
                 status, message, R, t, reproj, t_pnp = "no_object", k.no_object, None, None, math.inf, 0.0
                 pose_cov = None

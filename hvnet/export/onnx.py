@@ -1038,7 +1038,7 @@ def export_onnx(
             "input it does not use an empty-batch dummy; a static graph would run both networks every pass)"
         )
     plan = plan_images(src.obj, src.config, dataset=parity.dataset, split=parity.split, mesh=mesh)
-    if pnp_spec(src.pnp).uses_mask and not is_coplanar(src.obj.keypoints_3d):
+    if pnp_spec(src.pnp).needs_coplanar and not is_coplanar(src.obj.keypoints_3d):
         raise ValueError(f"pnp: {src.pnp!r}: {MASK_FIT_COPLANAR}; export with another pnp, e.g. pnp=weighted")
     if pnp_spec(src.pnp).uses_mask and (
         src.zoom is None or _track_points(src.obj, plan.models_root, mesh)[1] != "mesh"

@@ -11,8 +11,9 @@ pose and to the other under its mirror.
 :func:`fit_pose_to_mask` minimises, over the pose (the left perturbation ``R ← exp([δr]×) R``, ``t ← t + δt``
 of :func:`hvnet.geometry.pose_covariance`), the robust sum
 
-``Σ_k ρ(e_k²) + Σ_j ρ(m_j²)``,  ``e = Lᵀ (π(X_k) − x_k)`` (the keypoints' whitened reprojection residuals,
-``W = Σ⁻¹ = L Lᵀ``: the uncertainty-weighted PnP's cost, PVNet §3.2), ``m_j = (λ/√N) · D(A π(P_j))``
+``Σ_k ρ(e_k²) + Σ_j ρ(m_j²) [+ Σ_i ρ(‖b_i‖²)]``,  ``e = Lᵀ (π(X_k) − x_k)`` (the keypoints' whitened
+reprojection residuals, ``W = Σ⁻¹ = L Lᵀ``: the uncertainty-weighted PnP's cost, PVNet §3.2),
+``m_j = (λ/√N) · D(A π(P_j))`` (the bracket: the coverage term below)
 
 where ``P_j`` are N model points (mesh points spread over the object: a zoom-in file's tracking points),
 ``A`` maps frame pixels to the mask's, and ``D`` is the distance (mask pixels) to the nearest pixel the
@@ -22,11 +23,23 @@ for it; the √N makes λ weigh the mean over the points, whatever N.  The keypo
 ``ρ(s) = 2c² (√(1 + s/c²) − 1)``; the mask's is Geman–McClure, ``ρ(s) = c² s / (c² + s)``, bounded: a point
 far outside the mask — hidden by an occluder, so the visible mask lacks it — costs a constant and stops
 pulling, while the few pixels by which a wrong tilt or the planar mirror moves the silhouette still count
-(scale ``c`` = ``robust`` for both).  Only leaving the mask is paid for (the visible mask may be smaller than
-the silhouette).  That suits a thin object seen through its hole, such as the ring, whose points leave the mask
-whichever way the pose errs; a solid object's points stay inside its mask when the pose moves away and shrinks,
-so the term is biased there (measured on LM-O's driller: docs/RESULTS.md §0b), and
-:func:`hvnet.pose.keypoints_to_pose` runs the fit for coplanar keypoints only.
+(scale ``c`` = ``robust`` for both).  That term pays only for leaving the mask (the visible mask may be smaller
+than the silhouette).  It suits a thin object seen through its hole, such as the ring, whose points leave the
+mask whichever way the pose errs; a solid object's points stay inside its mask when the pose moves away and
+shrinks, so on its own it is biased there (measured on LM-O's driller: docs/RESULTS.md §0b).
+
+The **coverage** term (``coverage_weight`` μ > 0) closes that gap: every pixel of the mask's outline
+(:attr:`MaskEvidence.outline`, at most :data:`OUTLINE_POINTS` of them, spread along it) must lie near the
+projection of some model point, ``b_i = (μ/√M) · (A π(P_j(i)) − q_i)`` with ``j(i)`` the projected point nearest
+``q_i`` (recomputed at every pose, as ICP does; Geman–McClure on ``‖b_i‖²``, scale ``c``).  A pose too far
+away leaves the outline uncovered, one too near leaves the mask; with both the silhouette fits the mask from
+either side.  An occluder makes the visible mask smaller than the silhouette: its outline pixels then lie
+inside the silhouette and stay covered, so occlusion costs the coverage term nothing, and the first term's
+far, hidden points are bounded.  The coverage term has no planar ambiguity to resolve and no coplanarity to
+ask for: :func:`hvnet.pose.keypoints_to_pose` runs the one-sided fit (``coverage_weight`` 0) for coplanar
+keypoints only, the two-sided one for any.  Its bias is the model points' spacing: an outline pixel's nearest
+projected point lies up to half a spacing inside, so the points should be dense against the object's size in
+the mask.
 
 Minimised by Levenberg–Marquardt on iteratively reweighted least squares (the weights ``ρ'(e²)``),
 with the analytic Jacobian (the projection's, times the bilinear interpolant's gradient).
@@ -38,7 +51,7 @@ integer ``(x, y)``; ``D[i, j]`` is at ``x = j``, ``y = i``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -49,6 +62,7 @@ from hvnet.geometry.rotations import axis_angle_to_matrix
 
 __all__ = [
     "MASK_FIT_ROBUST",
+    "OUTLINE_POINTS",
     "MaskEvidence",
     "MaskFit",
     "mask_distance",
@@ -61,6 +75,8 @@ __all__ = [
 #: Scale ``c`` of the robust losses (whitened keypoint units and weighted mask-distance units alike): residuals
 #: beyond it count less than squared.
 MASK_FIT_ROBUST = 3.0
+#: At most this many outline pixels of a mask (evenly spaced along its contours) enter the coverage term.
+OUTLINE_POINTS = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,12 +86,15 @@ class MaskEvidence:
     distance: (h, w) float64, each mask pixel's distance (mask pixels) to the nearest object pixel (0 on
     them: :func:`mask_distance`).  to_mask: (2, 3) the affine map from the frame's pixels (those the
     keypoints and ``K`` are in) to the mask's.  points_3d: (N, 3) mm model points spread over the
-    object's surface, each of which projects inside its silhouette.
+    object's surface, each of which projects inside its silhouette.  Derived: ``outline`` (M, 2) float64, the
+    mask pixels ``(x, y)`` on the contours of its object pixels (those at distance 0), at most
+    :data:`OUTLINE_POINTS` evenly spaced along them (the coverage term's ``q_i``).
     """
 
     distance: np.ndarray
     to_mask: np.ndarray
     points_3d: np.ndarray
+    outline: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         d = np.asarray(self.distance, dtype=np.float64)
@@ -88,13 +107,14 @@ class MaskEvidence:
         object.__setattr__(self, "distance", d)
         object.__setattr__(self, "to_mask", A)
         object.__setattr__(self, "points_3d", P)
+        object.__setattr__(self, "outline", _outline(d == 0))
 
 
 @dataclass(frozen=True)
 class MaskFit:
     """What :func:`fit_pose_to_mask` returns: ``R`` (3, 3), ``t`` (3,) mm; ``cost`` the robust total there,
-    ``keypoint_cost`` / ``mask_cost`` its two parts; ``start`` the index of the start it came from;
-    ``iterations`` its LM iterations."""
+    ``keypoint_cost`` / ``mask_cost`` its two parts (the mask's with the coverage term's); ``start`` the index of
+    the start it came from; ``iterations`` its LM iterations."""
 
     R: np.ndarray
     t: np.ndarray
@@ -103,6 +123,18 @@ class MaskFit:
     mask_cost: float
     start: int
     iterations: int
+
+
+def _outline(inside: np.ndarray) -> np.ndarray:
+    """(M, 2) float64 pixels ``(x, y)`` on the contours of ``inside`` (its outer outlines and its holes'), at
+    most :data:`OUTLINE_POINTS` evenly spaced along them; (0, 2) when ``inside`` is empty."""
+    contours, _ = cv2.findContours(inside.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2))
+    q = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    if len(q) > OUTLINE_POINTS:
+        q = q[np.linspace(0, len(q) - 1, OUTLINE_POINTS).round().astype(np.intp)]
+    return q
 
 
 def mask_distance(mask, threshold: float = 0.5) -> np.ndarray | None:
@@ -157,9 +189,11 @@ def _geman_mcclure(s: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Problem:
-    """The residuals of the module docstring's cost and their Jacobian at a pose."""
+    """The residuals of the module docstring's cost and their Jacobian at a pose: ``e`` the keypoints' (2K,),
+    ``m`` the mask's — the N points' distances, then the M outline pixels' coverage vectors (2M,) when
+    ``coverage_weight`` > 0."""
 
-    def __init__(self, X, x, K, W, evidence: MaskEvidence, mask_weight: float, robust: float):
+    def __init__(self, X, x, K, W, evidence: MaskEvidence, mask_weight: float, robust: float, coverage_weight=0.0):
         self.X, self.x, self.K = X, x, K
         self.Lt = _whitening(W)
         self.ev = evidence
@@ -168,9 +202,11 @@ class _Problem:
         self.c = float(robust)
         self.A2, self.a = evidence.to_mask[:, :2], evidence.to_mask[:, 2]
         self.Q, self.k = np.vstack([X, self.P]), X.shape[0]
+        self.q = evidence.outline if coverage_weight > 0 else np.zeros((0, 2))
+        self.wb = float(coverage_weight) / math.sqrt(max(len(self.q), 1))
 
     def residuals(self, R, t, jacobian: bool = False):
-        """(e (2K,), m (N,)) and, with ``jacobian``, their (·, 6) Jacobians; None when a point is behind the camera."""
+        """(e, m) and, with ``jacobian``, their (·, 6) Jacobians; None when a point is behind the camera."""
         Qc = self.Q @ R.T + t  # the keypoints, then the surface points: one projection for both
         z = Qc[:, 2]
         if z.min() <= 0:
@@ -180,24 +216,40 @@ class _Problem:
         uv[:, 0] = (K[0, 0] * Qc[:, 0] + K[0, 1] * Qc[:, 1]) / z + K[0, 2]
         uv[:, 1] = K[1, 1] * Qc[:, 1] / z + K[1, 2]
         e = np.einsum("nij,nj->ni", self.Lt, uv[:k] - self.x).reshape(-1)
-        d, g = sample_distance(self.ev.distance, uv[k:] @ self.A2.T + self.a)
+        um = uv[k:] @ self.A2.T + self.a  # the surface points in mask pixels
+        d, g = sample_distance(self.ev.distance, um)
         m = self.w * d
+        if len(self.q):  # each outline pixel to its nearest projected point (‖u‖² − 2 q·u: ‖q‖² is the row's own)
+            j = ((um * um).sum(1)[None, :] - 2.0 * (self.q @ um.T)).argmin(1)
+            m = np.concatenate([m, (self.wb * (um[j] - self.q)).reshape(-1)])
         if not jacobian:
             return e, m
         J = _pose_jacobian(Qc, Qc - t, K)
         Je = (self.Lt @ J[:k]).reshape(-1, 6)
         Jm = self.w * np.einsum("ni,nij->nj", g @ self.A2, J[k:])
+        if len(self.q):
+            Jb = self.wb * np.einsum("ij,njk->nik", self.A2, J[k:][j])
+            Jm = np.vstack([Jm, Jb.reshape(-1, 6)])
         return e, m, Je, Jm
 
+    def _mask_terms(self, m) -> tuple[np.ndarray, np.ndarray]:
+        """The squared residuals of the mask's two terms: (N,) distances, (M,) coverage vectors."""
+        n = self.P.shape[0]
+        return m[:n] ** 2, (m[n:].reshape(-1, 2) ** 2).sum(1)
+
     def cost(self, e, m) -> tuple[float, float]:
-        return float(_soft_l1(e * e, self.c)[0].sum()), float(_geman_mcclure(m * m, self.c)[0].sum())
+        sa, sb = self._mask_terms(m)
+        mask = _geman_mcclure(sa, self.c)[0].sum() + _geman_mcclure(sb, self.c)[0].sum()
+        return float(_soft_l1(e * e, self.c)[0].sum()), float(mask)
 
     def weights(self, e, m) -> np.ndarray:
-        """The IRLS weights ρ'(r²) of the stacked residuals [e, m]."""
-        return np.concatenate([_soft_l1(e * e, self.c)[1], _geman_mcclure(m * m, self.c)[1]])
+        """The IRLS weights ρ'(r²) of the stacked residuals [e, m] (a coverage vector's two rows share one)."""
+        sa, sb = self._mask_terms(m)
+        wb = np.repeat(_geman_mcclure(sb, self.c)[1], 2)
+        return np.concatenate([_soft_l1(e * e, self.c)[1], _geman_mcclure(sa, self.c)[1], wb])
 
 
-def _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust):
+def _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust, coverage_weight):
     X = check_points(points_3d, 3, "points_3d", min_count=4)
     x = check_points(points_2d, 2, "points_2d")
     if x.shape[0] != X.shape[0]:
@@ -207,14 +259,30 @@ def _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robu
     for name, v in (("mask_weight", mask_weight), ("robust", robust)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{name}: expected a positive number, got {v!r}")
+    v = coverage_weight
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"coverage_weight: expected a number ≥ 0, got {v!r}")
     W = _information_matrices(weights, X.shape[0])
-    return _Problem(X, x, check_camera_matrix(K), W, evidence, mask_weight, robust)
+    return _Problem(X, x, check_camera_matrix(K), W, evidence, mask_weight, robust, float(coverage_weight))
 
 
-def mask_fit_cost(points_3d, points_2d, K, R, t, weights, evidence, mask_weight, robust: float = MASK_FIT_ROBUST):
-    """``(total, keypoint part, mask part)`` of the module docstring's cost at pose ``(R, t)``; inf when a point
-    is behind the camera.  weights: (N,) confidences or (N, 2, 2) keypoint covariances (px²)."""
-    prob = _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust)
+def mask_fit_cost(
+    points_3d,
+    points_2d,
+    K,
+    R,
+    t,
+    weights,
+    evidence,
+    mask_weight,
+    robust: float = MASK_FIT_ROBUST,
+    *,
+    coverage_weight: float = 0.0,
+):
+    """``(total, keypoint part, mask part)`` of the module docstring's cost at pose ``(R, t)`` (the mask part with
+    the coverage term when ``coverage_weight`` > 0); inf when a point is behind the camera.  weights: (N,)
+    confidences or (N, 2, 2) keypoint covariances (px²)."""
+    prob = _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust, coverage_weight)
     res = prob.residuals(check_rotation(R, "R"), check_translation(t, "t"))
     if res is None:
         return math.inf, math.inf, math.inf
@@ -242,13 +310,13 @@ def _lm(prob: _Problem, R, t, max_iters: int, tol: float = 1e-5):
             step = -np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-12)), g)
             R_new = axis_angle_to_matrix(step[:3]) @ R
             t_new = t + step[3:]
-            new = prob.residuals(R_new, t_new)
+            new = prob.residuals(R_new, t_new, jacobian=True)  # the Jacobian with it: most trial steps are taken
             if new is not None:
-                ck_new, cm_new = prob.cost(*new)
+                ck_new, cm_new = prob.cost(*new[:2])
                 if ck_new + cm_new < ck + cm:
                     rel = (ck + cm - ck_new - cm_new) / max(ck + cm, 1e-300)
                     R, t, ck, cm = R_new, t_new, ck_new, cm_new
-                    e, m, Je, Jm = prob.residuals(R, t, jacobian=True)
+                    e, m, Je, Jm = new
                     lam = max(lam / 10.0, 1e-12)
                     improved = True
                     break
@@ -269,6 +337,7 @@ def fit_pose_to_mask(
     mask_weight: float,
     *,
     robust: float = MASK_FIT_ROBUST,
+    coverage_weight: float = 0.0,
     max_iters: int = 50,
 ) -> MaskFit | None:
     """The pose that fits keypoints and mask best (module docstring), from each start.
@@ -276,10 +345,11 @@ def fit_pose_to_mask(
     points_3d: (N, 3) mm keypoints, N ≥ 4; points_2d: (N, 2) their pixels (the frame's: ``evidence.to_mask``
     maps them to the mask's).  K: (3, 3).  starts: ``[(R, t), …]`` initial poses (e.g. the PnP pose and its
     :func:`~hvnet.geometry.pnp.planar_mirror_pose`).  weights: (N,) confidences or (N, 2, 2) covariances px².
-    mask_weight: λ > 0.  robust: the robust losses' scale c.  Returns the :class:`MaskFit` of the lowest cost, or
-    None when no start keeps every point in front of the camera.
+    mask_weight: λ > 0.  robust: the robust losses' scale c.  coverage_weight: μ ≥ 0, the coverage term's weight
+    (0: none, the one-sided fit).  Returns the :class:`MaskFit` of the lowest cost, or None when no start keeps
+    every point in front of the camera.
     """
-    prob = _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust)
+    prob = _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust, coverage_weight)
     if int(max_iters) < 1:
         raise ValueError(f"max_iters: expected ≥ 1, got {max_iters}")
     best = None

@@ -8,11 +8,13 @@ the PnP vocabulary and the keypoints → pose policy.
   take exactly these fields.
 * :class:`PnPSpec` and :data:`PNP_VARIANTS`: one name per way of turning keypoints into a
   pose (``"epnp"``, ``"epnp_refine"``, ``"weighted"``, ``"weighted_mask"``, ``"sqpnp"``, ``"ransac"``,
-  ``"ransac_weighted"``); a ``calibrated`` spec weighs the keypoints by the model's per-keypoint calibration
-  instead of the voting covariances (:func:`calibrated_covariances`); a spec with ``mask_weight`` > 0 then
-  fits the pose to the keypoints and the network's object mask together
+  ``"ransac_weighted"``, ``"ransac_weighted_mask"``); a ``calibrated`` spec weighs the keypoints by the model's
+  per-keypoint calibration instead of the voting covariances (:func:`calibrated_covariances`); a spec with
+  ``mask_weight`` > 0 then fits the pose to the keypoints and the network's object mask together
   (:func:`hvnet.geometry.maskfit.fit_pose_to_mask`, from the PnP pose and, for coplanar keypoints, its
-  planar mirror: the docking ring's two-fold ambiguity).
+  planar mirror: the docking ring's two-fold ambiguity) — one-sided (``weighted_mask``: coplanar keypoints
+  only, :data:`MASK_FIT_COPLANAR`) or, with ``coverage_weight`` > 0, two-sided (``ransac_weighted_mask``: any
+  object).
 * :func:`keypoints_to_pose`: the policy — ``"no_object"`` when the mask has fewer than
   ``min_mask_pixels`` (default of both callers: :data:`MIN_MASK_PIXELS`) object pixels
   (:func:`count_mask_pixels` with the voting's :func:`mask_threshold`), ``"too_few_keypoints"``
@@ -57,6 +59,7 @@ __all__ = [
     "PnPSpec",
     "PNP_VARIANTS",
     "MASK_FIT_WEIGHT",
+    "MASK_COVERAGE_WEIGHT",
     "MASK_FIT_COPLANAR",
     "DEFAULT_PNP_VARIANT",
     "recommended_pnp",
@@ -217,7 +220,10 @@ class PnPSpec:
     ``ransac_threshold_px``.  calibrated (with ``weighted``): the covariances are the model's
     per-keypoint calibration, σ_k² I in the network's pixels mapped to the frame's
     (:func:`calibrated_covariances`: each keypoint's error spread on the validation samples),
-    not the voting's own; the caller passes those as ``covariance``.
+    not the voting's own; the caller passes those as ``covariance``.  mask_weight (> 0, with ``weighted``):
+    the PnP pose is then fitted to the network's mask too, with this weight λ
+    (:func:`hvnet.geometry.maskfit.fit_pose_to_mask`); coverage_weight (> 0, with ``mask_weight``): that fit's
+    coverage term μ, which makes it two-sided (:attr:`needs_coplanar` false).
     """
 
     method: str = "epnp"
@@ -227,6 +233,7 @@ class PnPSpec:
     ransac_threshold_px: float = 8.0
     calibrated: bool = False
     mask_weight: float = 0.0
+    coverage_weight: float = 0.0
 
     def __post_init__(self):
         if self.method not in ("epnp", "sqpnp", "iterative"):
@@ -249,11 +256,23 @@ class PnPSpec:
             raise ValueError(
                 "mask_weight: the mask fit weighs the keypoints by their covariances, so it needs weighted=true"
             )
+        cw = self.coverage_weight
+        if isinstance(cw, bool) or not (isinstance(cw, (int, float)) and math.isfinite(cw) and cw >= 0):
+            raise ValueError(f"coverage_weight: expected a number ≥ 0, got {cw!r}")
+        object.__setattr__(self, "coverage_weight", float(cw))
+        if self.coverage_weight > 0 and not self.mask_weight > 0:
+            raise ValueError("coverage_weight: the coverage term belongs to the mask fit, so it needs mask_weight > 0")
 
     @property
     def uses_mask(self) -> bool:
         """The pose is fitted to the network's mask too (``mask_weight`` > 0; :func:`keypoints_to_pose`'s ``mask``)."""
         return self.mask_weight > 0
+
+    @property
+    def needs_coplanar(self) -> bool:
+        """The mask fit is one-sided (no coverage term), so it applies to coplanar keypoints only
+        (:data:`MASK_FIT_COPLANAR`)."""
+        return self.uses_mask and not self.coverage_weight > 0
 
     def solver_args(self) -> dict:
         """Keyword arguments of :func:`hvnet.geometry.solve_pnp` (weights added by the caller)."""
@@ -267,13 +286,19 @@ class PnPSpec:
 
 #: Why a mask-fitting spec needs coplanar keypoints (the message of every refusal).
 MASK_FIT_COPLANAR = (
-    "the mask fit is for coplanar keypoints (a planar set's mirror pose, e.g. the docking ring's); its mask term "
-    "only pulls projected points into the mask, which shrinks a solid object's pose (measured: docs/RESULTS.md §0b)"
+    "the one-sided mask fit is for coplanar keypoints (a planar set's mirror pose, e.g. the docking ring's); its "
+    "mask term only pulls projected points into the mask, which shrinks a solid object's pose (measured: "
+    "docs/RESULTS.md §0b); a variant with the coverage term (coverage_weight > 0) fits any object"
 )
 
 #: λ of the ``"weighted_mask"`` variant: the mask term's weight against the keypoints' Mahalanobis cost
 #: (:mod:`hvnet.geometry.maskfit`; chosen on renders apart from the reported ones: docs/RESULTS.md §0b).
 MASK_FIT_WEIGHT = 45.0
+
+#: μ of the ``"ransac_weighted_mask"`` variant: the coverage term's weight (:mod:`hvnet.geometry.maskfit`: the
+#: silhouette must also cover the mask's outline, which lets the fit run on a solid object; chosen on validation
+#: frames apart from the reported ones: docs/RESULTS.md §0a-4).
+MASK_COVERAGE_WEIGHT = 10.0
 
 #: The named PnP variants (``hvnet eval pnp=[...]`` columns; the first given is the default).
 PNP_VARIANTS: dict[str, PnPSpec] = {
@@ -287,6 +312,16 @@ PNP_VARIANTS: dict[str, PnPSpec] = {
     # RANSAC at a tighter threshold, then LM weighted by the validation-calibrated per-keypoint spread
     # (docs/RESULTS.md §0a-4 for the choice)
     "ransac_weighted": PnPSpec(ransac=True, weighted=True, calibrated=True, ransac_threshold_px=6.0),
+    # that pose, then fitted to its inliers and the network's mask from both sides (leaving it, not covering
+    # its outline): for any object, solid ones included
+    "ransac_weighted_mask": PnPSpec(
+        ransac=True,
+        weighted=True,
+        calibrated=True,
+        ransac_threshold_px=6.0,
+        mask_weight=MASK_FIT_WEIGHT,
+        coverage_weight=MASK_COVERAGE_WEIGHT,
+    ),
 }
 
 
@@ -491,11 +526,14 @@ def keypoints_to_pose(
                 "pnp_failed", "mask: the PnP spec fits the pose to the network's mask, and none was given", dt
             )
         X, x = kp3[used][inl], kp[used][inl]
-        if not is_coplanar(X):
+        coplanar = is_coplanar(X)
+        if spec.needs_coplanar and not coplanar:
             return failed("pnp_failed", f"mask fit: {MASK_FIT_COPLANAR}", dt)
-        mirror = planar_mirror_pose(R, t, X, K)
+        mirror = planar_mirror_pose(R, t, X, K) if coplanar else None
         starts = [(R, t)] + ([] if mirror is None else [mirror])
-        fit = fit_pose_to_mask(X, x, K, starts, given[inl], mask, spec.mask_weight)
+        fit = fit_pose_to_mask(
+            X, x, K, starts, given[inl], mask, spec.mask_weight, coverage_weight=spec.coverage_weight
+        )
         dt = time.perf_counter() - t0
         if fit is None:
             return failed("pnp_failed", "mask fit: every start puts a point behind the camera", dt)

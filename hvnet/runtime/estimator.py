@@ -242,8 +242,7 @@ class PoseResult:
     calibrated_covariances: (K, 2, 2) px² in the frame's pixels, the model's per-keypoint calibration
     (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped as ``covariances`` are), the weights
     of a ``calibrated`` PnP spec (``"ransac_weighted"``); None when the model has no calibration.
-    mask_evidence: zoom-in models with the object's surface points (:attr:`ModelInfo.surface_points_3d`) and
-    coplanar keypoints (those the mask fit applies to: :data:`hvnet.pose.MASK_FIT_COPLANAR`): the
+    mask_evidence: zoom-in models with the object's surface points (:attr:`ModelInfo.surface_points_3d`): the
     network's mask of the crop the result is from, as a mask-fitting PnP spec reads it (frame pixels →
     mask pixels, :class:`~hvnet.geometry.maskfit.MaskEvidence`); None otherwise or when the mask is empty.
     A mask-fitting spec's result has ``extra["mask_fit"]`` (:attr:`hvnet.pose.PoseEstimate.mask_fit`).
@@ -471,10 +470,10 @@ class PoseEstimator:
                 f"zoom-in file exported with the object's mesh: metadata track_points_source 'mesh'); "
                 f"{self.path.name} has none; choose another pnp"
             )
-        # the mask fit applies to coplanar keypoints with mesh surface points only: no other file pays for its evidence
-        self._mask_fit_points = self.info.surface_points_3d if is_coplanar(self.info.keypoints_3d) else None
-        if self.pnp_spec.uses_mask and self._mask_fit_points is None:
+        if self.pnp_spec.needs_coplanar and not is_coplanar(self.info.keypoints_3d):
             raise ValueError(f"pnp: {name!r}: {MASK_FIT_COPLANAR}; {self.path.name}'s keypoints are not coplanar")
+        # the mask fit (one of its variants) applies to any file with mesh surface points: only those pay for evidence
+        self._mask_fit_points = self.info.surface_points_3d
         sigma = self.info.keypoint_sigma_px
         require_calibration(name, sigma, "pnp", f"{self.path.name} (metadata keypoint_sigma_px)", "choose another pnp")
         self._calibrated = None if sigma is None else calibrated_covariances(sigma)
@@ -1155,7 +1154,7 @@ class PoseEstimator:
     def _mask_evidence(self, mask, A) -> MaskEvidence | None:
         """A crop's mask as the mask fit reads it: frame pixels → crop pixels (``A``) → mask pixels (the mask
         may be coarser than the crop; pixel centres kept); None without object pixels, or for a file the mask fit does
-        not apply to (no mesh surface points, keypoints off one plane)."""
+        not apply to (no mesh surface points)."""
         points = self._mask_fit_points
         if mask is None or points is None:
             return None

@@ -46,8 +46,8 @@ def _scene(seed=0, n=9):
 def _exact_mask(X, R, t):
     """The mask evidence of points X seen at (R, t): a disc around each projection, in the frame's pixels."""
     mask = np.zeros((480, 640), np.uint8)
-    for u, v in project(X, K, R, t):
-        cv2.circle(mask, (int(round(u)), int(round(v))), 3, 1, -1)
+    for u, v in project(X, K, R, t):  # centred to 1/16 px
+        cv2.circle(mask, (int(round(16 * u)), int(round(16 * v))), 48, 1, -1, shift=4)
     return mask_evidence(mask, np.hstack([np.eye(2), np.zeros((2, 1))]), X)
 
 
@@ -55,16 +55,19 @@ def _exact_mask(X, R, t):
 def test_every_variant_recovers_an_exact_pose(name):
     X, R, t, x = _scene()
     mask = None
-    if pnp_spec(name).uses_mask:  # the mask fit is for coplanar keypoints: the scene flattened
+    if pnp_spec(name).uses_mask:  # the one-sided mask fit is for coplanar keypoints: the scene flattened
         X[:, 2] = 0.0
         x = project(X, K, R, t)
         mask = _exact_mask(X, R, t)
     cov = np.tile(np.eye(2) * 0.5, (len(X), 1, 1))
     est = keypoints_to_pose(x, X, K, covariance=cov, spec=name, mask=mask)
     assert est.status == "ok" and est.success and est.message == ""
-    np.testing.assert_allclose(est.R, R, atol=1e-6)
-    np.testing.assert_allclose(est.t, t, atol=1e-3)
-    assert est.reprojection_error < 1e-3
+    # the coverage term pulls each point towards its disc's outline pixels, which the pixel grid centres on the
+    # projection only to a fraction of a pixel: on this 120 mm patch at 700 mm, to about 0.5° and 0.2 % of depth
+    exact = not pnp_spec(name).coverage_weight > 0
+    np.testing.assert_allclose(est.R, R, atol=1e-6 if exact else 1e-2)
+    np.testing.assert_allclose(est.t, t, atol=1e-3 if exact else 1.5)
+    assert est.reprojection_error < (1e-3 if exact else 0.1)
     assert est.used.all() and est.time_pnp_s >= 0
 
 
@@ -149,6 +152,13 @@ def test_pnp_vocabulary():
         PnPSpec(refine="yes")
     with pytest.raises(ValueError, match="ransac_threshold_px"):
         PnPSpec(ransac_threshold_px=0)
+    with pytest.raises(ValueError, match="coverage_weight: expected a number ≥ 0"):
+        PnPSpec(weighted=True, mask_weight=1.0, coverage_weight=-1.0)
+    with pytest.raises(ValueError, match="coverage_weight: the coverage term belongs to the mask fit"):
+        PnPSpec(weighted=True, coverage_weight=1.0)
+    # only the one-sided fit asks for coplanar keypoints
+    assert pnp_spec("weighted_mask").needs_coplanar and not pnp_spec("ransac_weighted_mask").needs_coplanar
+    assert not pnp_spec("weighted").needs_coplanar
 
 
 def test_ransac_params():

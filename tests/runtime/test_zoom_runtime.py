@@ -633,6 +633,8 @@ class GroundTruthMask(GroundTruth):
         for u, v in half:
             mask[(jj - u) ** 2 + (ii - v) ** 2 <= 1.5**2] = 1.0
         out["mask"] = mask
+        if self._calibrated is not None:  # what the runtime's predict_batch adds for a calibrated file
+            out["calibrated_covariance"] = self._calibrated.copy()
         return out
 
 
@@ -666,11 +668,30 @@ def test_the_mask_fit_reads_the_crops_mask_in_frame_pixels(tmp_path):
     # a file whose tracking points are not a mesh's cannot fit a mask, nor one whose keypoints are off one plane
     with pytest.raises(ValueError, match=r"^pnp: 'weighted_mask' fits the pose to the network's mask.* zoom\.onnx"):
         PoseEstimator(write_zoom_dot_model(tmp_path / "zoom.onnx"), threads=1, pnp="weighted_mask")
-    solid = write_zoom_dot_model(tmp_path / "solid.onnx", track_points_3d=surface, track_points_source="mesh")
+    solid = write_zoom_dot_model(
+        tmp_path / "solid.onnx",
+        track_points_3d=surface,
+        track_points_source="mesh",
+        keypoint_sigma_px=[2.0] * len(KEYPOINTS_3D),
+    )
     with pytest.raises(
-        ValueError, match=r"^pnp: 'weighted_mask': the mask fit is for coplanar keypoints.* solid\.onnx"
+        ValueError, match=r"^pnp: 'weighted_mask': the one-sided mask fit is for coplanar keypoints.* solid\.onnx"
     ):
         PoseEstimator(solid, threads=1, pnp="weighted_mask")
-    # such a file's frames carry no mask evidence: nothing reads it, so nothing computes it
-    plain = GroundTruthMask(solid, R, t, K_FRAME, pnp="weighted").estimate(zoom_frame(R, t), K_FRAME)
+    # the two-sided fit runs on keypoints off one plane (from the PnP pose alone: no planar mirror) and is what
+    # hvnet eval computes (its accuracy against a true silhouette: tests/geometry/test_maskfit.py)
+    two = GroundTruthMask(solid, R, t, K_FRAME, pnp="ransac_weighted_mask").estimate(zoom_frame(R, t), K_FRAME)
+    assert two.status == "ok" and two.mask_evidence is not None and two.extra["mask_fit"]["start"] == 0
+    again = keypoints_to_pose(
+        two.keypoints,
+        KEYPOINTS_3D,
+        K_FRAME,
+        covariance=two.calibrated_covariances,
+        spec="ransac_weighted_mask",
+        mask=two.mask_evidence,
+    )
+    np.testing.assert_allclose(again.R, two.R, atol=1e-12)
+    np.testing.assert_allclose(again.t, two.t, atol=1e-9)
+    # a file without mesh surface points: its frames carry no mask evidence (nothing could read it)
+    plain = GroundTruth(write_zoom_dot_model(tmp_path / "z2.onnx"), R, t, K_FRAME).estimate(zoom_frame(R, t), K_FRAME)
     assert plain.status == "ok" and plain.mask_evidence is None
