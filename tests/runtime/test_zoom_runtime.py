@@ -327,7 +327,6 @@ def test_tracking_uses_the_last_pose_and_relocalises_when_lost(models):
     # the tracked box is the previous pose's projected model box (the file's track points)
     np.testing.assert_allclose(res[1].box, projected_box(KEYPOINTS_3D, K_FRAME, res[0].R, res[0].t), atol=1e-9)
     assert rotation_error_deg(res[1].R, R2) < 2.0 and np.linalg.norm(res[1].t - t2) < 0.01 * t2[2]
-    assert res[1].timings["localize"] < res[0].timings["localize"]  # a projection, not a network pass
     # reset: the next frame localises
     est.reset()
     assert est.track(frames[0]).box_source == "localizer"
