@@ -26,7 +26,8 @@ init_ckpt: null         # weights to start from (e.g. a stage-1 run's best.pt fo
 pnp: weighted           # the PnP variant the run's exported file recommends (metadata pnp: the runtime's default for it,
                         # hvnet eval's first column); a name of hvnet.pose.PNP_VARIANTS (weighted, epnp, epnp_refine, sqpnp, ransac,
                         # ransac_weighted: weighs by each keypoint's error spread at the validation that saved best.pt;
-                        # weighted_mask: the weighted pose fitted to the network's mask too, for coplanar keypoints)
+                        # weighted_mask: the weighted pose fitted to the network's mask too, for coplanar keypoints;
+                        # ransac_weighted_mask: ransac_weighted's pose fitted to its inliers and the mask from both sides)
 smoke: null             # set by debug=smoke: {object, num_images, width, height, confidence_channels}
 
 hydra:

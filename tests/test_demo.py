@@ -162,7 +162,11 @@ def test_the_demo_fits_the_mask_only_for_coplanar_keypoints(tmp_path):
     c = demo_config(load_config("demo", [f"out_dir={tmp_path}"]))
     assert c["eval"]["pnp"][0] == "weighted_mask" and c["stages"]["train"]["pnp"] == "weighted_mask"
     assert keypoint_pnp(c, docking_ring_keypoints()) == c
-    solid = keypoint_pnp(c, np.random.default_rng(0).uniform(-50, 50, (9, 3)))
+    solid_kp = np.random.default_rng(0).uniform(-50, 50, (9, 3))
+    solid = keypoint_pnp(c, solid_kp)
     assert solid["eval"]["pnp"] == solid["stages"]["eval"]["pnp"] == ["weighted", "epnp", "epnp_refine"]
     assert solid["stages"]["train"]["pnp"] == "weighted"
     assert c["eval"]["pnp"][0] == "weighted_mask"  # the given config is not changed
+    # a two-sided mask fit runs on any keypoints: kept
+    two = keypoint_pnp({**c, "eval": {**c["eval"], "pnp": ["ransac_weighted_mask", "weighted_mask"]}}, solid_kp)
+    assert two["eval"]["pnp"] == ["ransac_weighted_mask", "weighted"]

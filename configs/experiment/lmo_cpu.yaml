@@ -30,10 +30,12 @@ model:
   voting: {num_seeds: 50, candidates: 1024}   # Hough voting over more seeds and heatmap candidates than the paper's 10
                                               # and 128: chosen on the validation frames (docs/RESULTS.md §0a-4)
 
-pnp: ransac_weighted   # the exported file's PnP (metadata pnp, the runtime's default): RANSAC over the keypoints,
-                       # then LM on the inliers weighted by each keypoint's error spread on the validation samples
-                       # (metadata keypoint_sigma_px); the voting covariances of a real scene are far too tight to
-                       # weigh by (chosen on the validation frames, docs/RESULTS.md §0a-4)
+pnp: ransac_weighted_mask   # the exported file's PnP (metadata pnp, the runtime's default): RANSAC over the
+                            # keypoints, then LM on the inliers weighted by each keypoint's error spread on the
+                            # validation samples (metadata keypoint_sigma_px; the voting covariances of a real scene
+                            # are far too tight to weigh by), then that pose fitted to the inliers and the network's
+                            # mask from both sides (hvnet.geometry.maskfit; pnp=ransac_weighted skips the fit and
+                            # its cost per frame); each step chosen on the validation frames, docs/RESULTS.md §0a-4
 
 loss:
   weights: {vector_field: 1.0, proxy_voting: 0.0, segmentation: 1.0, heatmap: 1.0, keypoint: 0.0, localizer: 1.0}

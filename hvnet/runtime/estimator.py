@@ -66,8 +66,8 @@ inputs, and the pass that does not need one feeds it a dummy, an empty batch, :d
    bilinear, black outside the frame: what training does) → pass 2, the keypoint graph (+ numpy
    RANSAC for a PVNet file) → keypoints and covariances mapped back to frame pixels (``A⁻¹``,
    ``L Σ Lᵀ``) → :func:`hvnet.pose.keypoints_to_pose` with the frame's ``K`` (a mask-fitting variant,
-   ``"weighted_mask"``, with the crop's mask too: :attr:`PoseResult.mask_evidence`, for files whose tracking
-   points are the mesh's, :attr:`ModelInfo.surface_points_3d`);
+   ``"weighted_mask"`` / ``"ransac_weighted_mask"``, with the crop's mask too: :attr:`PoseResult.mask_evidence`,
+   for files whose tracking points are the mesh's, :attr:`ModelInfo.surface_points_3d`);
 3. roll normalisation (the metadata's ``zoom.roll_axis`` set): when step 2 gave a pose, pass 2
    again on the crop of the same box with the camera rolled so that the model's roll axis points
    up (:func:`hvnet.geometry.zoom.derotation_deg` of that pose; the crop map stays affine, the way
@@ -241,7 +241,8 @@ class PoseResult:
     ok or without keypoint covariances.
     calibrated_covariances: (K, 2, 2) px² in the frame's pixels, the model's per-keypoint calibration
     (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped as ``covariances`` are), the weights
-    of a ``calibrated`` PnP spec (``"ransac_weighted"``); None when the model has no calibration.
+    of a ``calibrated`` PnP spec (``"ransac_weighted"``, ``"ransac_weighted_mask"``); None when the model has no
+    calibration.
     mask_evidence: zoom-in models with the object's surface points (:attr:`ModelInfo.surface_points_3d`): the
     network's mask of the crop the result is from, as a mask-fitting PnP spec reads it (frame pixels →
     mask pixels, :class:`~hvnet.geometry.maskfit.MaskEvidence`); None otherwise or when the mask is empty.

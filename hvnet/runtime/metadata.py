@@ -35,7 +35,8 @@ key                    value
                        runtime's default for the file; absent (older files): ``"weighted"``
 ``keypoint_sigma_px``  JSON K numbers > 0: each keypoint's error spread σ_k in the network input's pixels,
                        measured on the checkpoint's validation samples (the weights of a ``calibrated`` PnP,
-                       ``"ransac_weighted"``); absent: no calibration (those variants are refused)
+                       ``"ransac_weighted"``, ``"ransac_weighted_mask"``); absent: no calibration (those variants are
+                       refused)
 ``outputs``            JSON list of the graph's output names
 ``config``             JSON training config; ``metrics``: JSON validation metrics at save time
 ``export``             JSON export settings (opset, source checkpoint + sha256, date, …)

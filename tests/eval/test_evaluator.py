@@ -543,7 +543,7 @@ def test_run_eval_with_an_hvnet_and_a_pvnet_checkpoint(sequence_root, tmp_path, 
 
 @pytest.mark.slow
 def test_run_eval_puts_the_pnp_the_checkpoint_recommends_first(sequence_root, tmp_path):
-    """pnp=null (eval.yaml's default): the training config's pnp (experiment=lmo_cpu: ransac_weighted) is the
+    """pnp=null (eval.yaml's default): the training config's pnp (e.g. experiment=lmo_cpu's) is the
     first column and the top level of metrics.json, then the usual ones; a checkpoint that names none gives
     weighted first; one that names an unknown variant, or a calibrated one without its calibration
     (``metrics.val.kp_sigma_px``), is refused naming the checkpoint."""
