@@ -40,7 +40,7 @@ def test_lmo_cpu_composes_with_its_settings(lmo_root, tmp_path):
     assert cfg.model.localizer.enabled and list(cfg.model.localizer.input_size) == [120, 160]
     assert cfg.loss.weights.localizer == 1.0
     assert cfg.model.voting.num_seeds == 50 and cfg.model.voting.candidates == 1024  # docs/RESULTS.md §0a-4
-    assert cfg.pnp == "ransac_weighted"  # the exported file's PnP, docs/RESULTS.md §0a-4
+    assert cfg.pnp == "ransac_weighted_mask"  # the exported file's PnP, docs/RESULTS.md §0a-4
     assert cfg.sched._target_.endswith("BudgetCosine")
     targets = [e._target_ for e in cfg.data.extra]
     assert targets == ["hvnet.data.synth.sources.render_source", "hvnet.data.synth.sources.fusion_source"]

@@ -199,16 +199,16 @@ def test_configure_takes_a_pnp_variant_or_spec_and_the_shared_mask_rule(model):
     assert e.pnp_spec == PNP_VARIANTS["weighted"] and e.min_mask_pixels == MIN_MASK_PIXELS
     assert e.mask_threshold == 0.5
     for name, spec in PNP_VARIANTS.items():
+        if spec.uses_mask:  # a whole-frame file carries no surface points to fit to its mask (checked first)
+            with pytest.raises(ValueError, match=rf"^pnp: '{name}' fits the pose to the network's mask.* dots\.onnx"):
+                e.configure(pnp=name)
+            continue
         if spec.calibrated:  # the dots' file has no keypoint_sigma_px to weigh by
             with pytest.raises(
                 ValueError,
                 match=rf"^pnp: '{name}' weighs keypoints .* dots\.onnx \(metadata keypoint_sigma_px\) "
                 r"lacks",
             ):
-                e.configure(pnp=name)
-            continue
-        if spec.uses_mask:  # a whole-frame file carries no surface points to fit to its mask
-            with pytest.raises(ValueError, match=rf"^pnp: '{name}' fits the pose to the network's mask.* dots\.onnx"):
                 e.configure(pnp=name)
             continue
         e.configure(pnp=name)
