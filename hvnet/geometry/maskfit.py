@@ -51,7 +51,8 @@ integer ``(x, y)``; ``D[i, j]`` is at ``x = j``, ``y = i``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -86,15 +87,12 @@ class MaskEvidence:
     distance: (h, w) float64, each mask pixel's distance (mask pixels) to the nearest object pixel (0 on
     them: :func:`mask_distance`).  to_mask: (2, 3) the affine map from the frame's pixels (those the
     keypoints and ``K`` are in) to the mask's.  points_3d: (N, 3) mm model points spread over the
-    object's surface, each of which projects inside its silhouette.  Derived: ``outline`` (M, 2) float64, the
-    mask pixels ``(x, y)`` on the contours of its object pixels (those at distance 0), at most
-    :data:`OUTLINE_POINTS` evenly spaced along them (the coverage term's ``q_i``).
+    object's surface, each of which projects inside its silhouette.
     """
 
     distance: np.ndarray
     to_mask: np.ndarray
     points_3d: np.ndarray
-    outline: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         d = np.asarray(self.distance, dtype=np.float64)
@@ -107,7 +105,13 @@ class MaskEvidence:
         object.__setattr__(self, "distance", d)
         object.__setattr__(self, "to_mask", A)
         object.__setattr__(self, "points_3d", P)
-        object.__setattr__(self, "outline", _outline(d == 0))
+
+    @cached_property
+    def outline(self) -> np.ndarray:
+        """(M, 2) float64: the mask pixels ``(x, y)`` on the contours of its object pixels (those at distance 0),
+        at most :data:`OUTLINE_POINTS` evenly spaced along them (the coverage term's ``q_i``; computed on first
+        use, so a one-sided fit does not pay for it)."""
+        return _outline(self.distance == 0)
 
 
 @dataclass(frozen=True)

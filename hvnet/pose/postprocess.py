@@ -474,8 +474,9 @@ def keypoints_to_pose(
     (None: not checked).  mask: the network's mask (:class:`~hvnet.geometry.maskfit.MaskEvidence`, mapped
     from the pixels of ``keypoints_2d``), read by a spec with ``mask_weight`` > 0 only: the PnP pose and its
     planar mirror start :func:`~hvnet.geometry.maskfit.fit_pose_to_mask` (on the keypoints PnP kept), whose
-    pose is the estimate; such a spec is ``"pnp_failed"`` without ``mask`` or for keypoints that are not
-    coplanar (:data:`MASK_FIT_COPLANAR`).  The pose covariance is the keypoints' at that pose (the mask's
+    pose is the estimate (the mirror for coplanar keypoints only); such a spec is ``"pnp_failed"`` without
+    ``mask``, and a one-sided one (:attr:`PnPSpec.needs_coplanar`) for keypoints that are not coplanar
+    (:data:`MASK_FIT_COPLANAR`).  The pose covariance is the keypoints' at that pose (the mask's
     information is not in it).
     """
     spec = pnp_spec(spec)
