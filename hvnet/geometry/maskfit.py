@@ -59,7 +59,6 @@ import numpy as np
 
 from hvnet.common.checks import check_camera_matrix, check_points, check_rotation, check_translation
 from hvnet.geometry.pnp import _information_matrices, _pose_jacobian, _whitening
-from hvnet.geometry.rotations import axis_angle_to_matrix
 
 __all__ = [
     "MASK_FIT_ROBUST",
@@ -208,6 +207,10 @@ class _Problem:
         self.Q, self.k = np.vstack([X, self.P]), X.shape[0]
         self.q = evidence.outline if coverage_weight > 0 else np.zeros((0, 2))
         self.wb = float(coverage_weight) / math.sqrt(max(len(self.q), 1))
+        # The nearest-point search's (M, N) table, written in place at every pose: a fresh table of that size
+        # for each of the fit's few hundred evaluations cost more in allocation than in arithmetic.
+        self._q2 = -2.0 * self.q
+        self._nn = np.empty((len(self.q), self.P.shape[0]))
 
     def residuals(self, R, t, jacobian: bool = False):
         """(e, m) and, with ``jacobian``, their (·, 6) Jacobians; None when a point is behind the camera."""
@@ -224,16 +227,18 @@ class _Problem:
         d, g = sample_distance(self.ev.distance, um)
         m = self.w * d
         if len(self.q):  # each outline pixel to its nearest projected point (‖u‖² − 2 q·u: ‖q‖² is the row's own)
-            j = ((um * um).sum(1)[None, :] - 2.0 * (self.q @ um.T)).argmin(1)
+            d2 = np.matmul(self._q2, um.T, out=self._nn)
+            d2 += (um * um).sum(1)
+            j = d2.argmin(1)
             m = np.concatenate([m, (self.wb * (um[j] - self.q)).reshape(-1)])
         if not jacobian:
             return e, m
         J = _pose_jacobian(Qc, Qc - t, K)
         Je = (self.Lt @ J[:k]).reshape(-1, 6)
-        Jm = self.w * np.einsum("ni,nij->nj", g @ self.A2, J[k:])
+        Ju = self.A2 @ J[k:]  # the surface points' Jacobian in mask pixels, (N, 2, 6)
+        Jm = self.w * (g[:, :1] * Ju[:, 0] + g[:, 1:] * Ju[:, 1])
         if len(self.q):
-            Jb = self.wb * np.einsum("ij,njk->nik", self.A2, J[k:][j])
-            Jm = np.vstack([Jm, Jb.reshape(-1, 6)])
+            Jm = np.vstack([Jm, self.wb * Ju[j].reshape(-1, 6)])
         return e, m, Je, Jm
 
     def _mask_terms(self, m) -> tuple[np.ndarray, np.ndarray]:
@@ -241,16 +246,14 @@ class _Problem:
         n = self.P.shape[0]
         return m[:n] ** 2, (m[n:].reshape(-1, 2) ** 2).sum(1)
 
-    def cost(self, e, m) -> tuple[float, float]:
+    def cost(self, e, m) -> tuple[float, float, np.ndarray]:
+        """(keypoint cost, mask cost, the IRLS weights ρ'(r²) of the stacked residuals [e, m]) at residuals
+        (e, m) (a coverage vector's two rows share one weight): both from the same robust-loss evaluations."""
         sa, sb = self._mask_terms(m)
-        mask = _geman_mcclure(sa, self.c)[0].sum() + _geman_mcclure(sb, self.c)[0].sum()
-        return float(_soft_l1(e * e, self.c)[0].sum()), float(mask)
-
-    def weights(self, e, m) -> np.ndarray:
-        """The IRLS weights ρ'(r²) of the stacked residuals [e, m] (a coverage vector's two rows share one)."""
-        sa, sb = self._mask_terms(m)
-        wb = np.repeat(_geman_mcclure(sb, self.c)[1], 2)
-        return np.concatenate([_soft_l1(e * e, self.c)[1], _geman_mcclure(sa, self.c)[1], wb])
+        rk, wk = _soft_l1(e * e, self.c)
+        ra, wa = _geman_mcclure(sa, self.c)
+        rb, wb = _geman_mcclure(sb, self.c)
+        return float(rk.sum()), float(ra.sum() + rb.sum()), np.concatenate([wk, wa, np.repeat(wb, 2)])
 
 
 def _check_problem(points_3d, points_2d, K, weights, evidence, mask_weight, robust, coverage_weight):
@@ -290,7 +293,7 @@ def mask_fit_cost(
     res = prob.residuals(check_rotation(R, "R"), check_translation(t, "t"))
     if res is None:
         return math.inf, math.inf, math.inf
-    ck, cm = prob.cost(*res)
+    ck, cm, _ = prob.cost(*res)
     return ck + cm, ck, cm
 
 
@@ -300,26 +303,25 @@ def _lm(prob: _Problem, R, t, max_iters: int, tol: float = 1e-5):
     if res is None:
         return None
     e, m, Je, Jm = res
-    ck, cm = prob.cost(e, m)
+    ck, cm, wts = prob.cost(e, m)
     lam, iters = 1e-3, 0
     while iters < max_iters:
         iters += 1
         r = np.concatenate([e, m])
         J = np.vstack([Je, Jm])
-        wts = prob.weights(e, m)
         H = J.T @ (wts[:, None] * J)
         g = J.T @ (wts * r)
         improved = False
         while lam < 1e10:
             step = -np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-12)), g)
-            R_new = axis_angle_to_matrix(step[:3]) @ R
+            R_new = cv2.Rodrigues(step[:3])[0] @ R
             t_new = t + step[3:]
             new = prob.residuals(R_new, t_new, jacobian=True)  # the Jacobian with it: most trial steps are taken
             if new is not None:
-                ck_new, cm_new = prob.cost(*new[:2])
+                ck_new, cm_new, w_new = prob.cost(*new[:2])
                 if ck_new + cm_new < ck + cm:
                     rel = (ck + cm - ck_new - cm_new) / max(ck + cm, 1e-300)
-                    R, t, ck, cm = R_new, t_new, ck_new, cm_new
+                    R, t, ck, cm, wts = R_new, t_new, ck_new, cm_new, w_new
                     e, m, Je, Jm = new
                     lam = max(lam / 10.0, 1e-12)
                     improved = True

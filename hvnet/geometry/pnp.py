@@ -224,23 +224,18 @@ def planar_mirror_pose(R, t, points_3d, K) -> tuple[np.ndarray, np.ndarray] | No
 def _pose_jacobian(Xc, RX, K) -> np.ndarray:
     """(N, 2, 6) Jacobian of the pixel projections of the camera points ``Xc = R X + t`` (``RX = R X``)
     w.r.t. the pose perturbation ``[δr, δt]`` of :func:`pose_covariance` (``R ← exp([δr]×) R``, ``t ← t + δt``)."""
-    n = Xc.shape[0]
     fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
     iz = 1.0 / Xc[:, 2]
-    # The projection's Jacobian wrt the camera point, one (N, 3) row per pixel axis; d(exp(δω) R X)/dδω = −[R X]×,
-    # so each row r gives the rotation block r (−[RX]×) = RX × r.
-    Jp = np.zeros((n, 2, 6))
-    Jp[:, 0, 3] = fx * iz
-    Jp[:, 0, 4] = s * iz
-    Jp[:, 0, 5] = -(fx * Xc[:, 0] + s * Xc[:, 1]) * iz * iz
-    Jp[:, 1, 4] = fy * iz
-    Jp[:, 1, 5] = -fy * Xc[:, 1] * iz * iz
-    for row in (0, 1):  # RX × r, written out (np.cross costs more than the product on these small arrays)
-        r = Jp[:, row, 3:]
-        Jp[:, row, 0] = RX[:, 1] * r[:, 2] - RX[:, 2] * r[:, 1]
-        Jp[:, row, 1] = RX[:, 2] * r[:, 0] - RX[:, 0] * r[:, 2]
-        Jp[:, row, 2] = RX[:, 0] * r[:, 1] - RX[:, 1] * r[:, 0]
-    return Jp
+    # The projection's Jacobian wrt the camera point, one row per pixel axis: (a, b, c) for x, (0, d, e) for y;
+    # d(exp(δω) R X)/dδω = −[R X]×, so each row r gives the rotation block r (−[RX]×) = RX × r, written out
+    # (np.cross and strided writes cost more than the products on these small arrays).
+    a, b, d = fx * iz, s * iz, fy * iz
+    c = -(fx * Xc[:, 0] + s * Xc[:, 1]) * iz * iz
+    e = -fy * Xc[:, 1] * iz * iz
+    X, Y, Z = RX[:, 0], RX[:, 1], RX[:, 2]
+    row_x = (Y * c - Z * b, Z * a - X * c, X * b - Y * a, a, b, c)
+    row_y = (Y * e - Z * d, -(X * e), X * d, np.zeros_like(iz), d, e)
+    return np.stack(row_x + row_y, axis=1).reshape(-1, 2, 6)
 
 
 def _whitening(W) -> np.ndarray:
