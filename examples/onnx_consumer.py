@@ -20,7 +20,10 @@ default: ``weighted`` (also for files that name none): EPnP (the best of EPnP an
 keypoints), then Levenberg–Marquardt on the Mahalanobis reprojection error under the keypoints'
 covariances; ``ransac``: OpenCV's RANSAC PnP over the keypoints, then LM on its inliers;
 ``ransac_weighted``: the same RANSAC at 6 px, then LM on the inliers weighted by the file's per-keypoint
-calibration (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped to the frame's).  Vector-field
+calibration (metadata ``keypoint_sigma_px``: σ_k² I in the network's pixels, mapped to the frame's);
+``weighted_mask`` / ``ransac_weighted_mask`` (zoom-in files with the mesh's ``track_points_3d``): the ``weighted`` /
+``ransac_weighted`` pose, then fitted by Levenberg–Marquardt to its keypoints and the crop's ``mask`` (projected
+mesh points must stay inside it; for the second also its outline must be covered by them).  Vector-field
 files (``variant: vector_field``: mask + vectors) get §9's RANSAC voting here, with its seeded draws, so
 their keypoints are the runtime's too.  Exit code 0 with a result line (whatever its status), 2 with one
 line on stderr for bad input.
@@ -51,7 +54,14 @@ MERGE_FRACTION = 0.04
 DUMMY_SIDE = 2
 PNP_RANSAC = {"reprojectionError": 8.0, "iterationsCount": 100, "confidence": 0.99}  # §10, the ransac variant
 PNP_RANSAC_WEIGHTED = {**PNP_RANSAC, "reprojectionError": 6.0}  # §10, the ransac_weighted variant
-PNP_VARIANTS = ("weighted", "ransac", "ransac_weighted")  # the ones this consumer implements
+PNP_VARIANTS = ("weighted", "ransac", "ransac_weighted", "weighted_mask", "ransac_weighted_mask")  # implemented here
+MASK_VARIANTS = ("weighted_mask", "ransac_weighted_mask")  # the pose then fitted to the crop's mask (§10)
+MASK_LAMBDA = 45.0  # λ: projected mesh points leaving the mask
+MASK_MU = 10.0  # μ: the mask's outline left uncovered (ransac_weighted_mask only)
+MASK_ROBUST = 3.0  # c of both robust losses
+MASK_OUTLINE = 256  # at most this many outline pixels
+MASK_FIT_ITERS = 50
+MASK_FIT_TOL = 1e-5
 
 
 class InputError(ValueError):
@@ -95,8 +105,18 @@ class Model:
         self.keypoints_3d = np.asarray(json.loads(props["keypoints_3d"]), np.float64).reshape(-1, 3)
         sigma = json.loads(props.get("keypoint_sigma_px", "null"))
         self.calibrated = None if sigma is None else np.asarray(sigma, np.float64)[:, None, None] ** 2 * np.eye(2)
-        if self.pnp == "ransac_weighted" and (self.calibrated is None or len(sigma) != len(self.keypoints_3d)):
-            raise InputError(f"--model: {path} names pnp 'ransac_weighted' but lacks a keypoint_sigma_px per keypoint")
+        if self.pnp.startswith("ransac_weighted") and (self.calibrated is None or len(sigma) != len(self.keypoints_3d)):
+            raise InputError(f"--model: {path} names pnp {self.pnp!r} but lacks a keypoint_sigma_px per keypoint")
+        track = json.loads(props.get("track_points_3d", "null"))
+        self.surface_points = None  # the mask fit's model points: a zoom-in file's tracking points from its mesh
+        if track is not None and props.get("track_points_source") == "mesh" and props.get("zoom"):
+            self.surface_points = np.asarray(track, np.float64).reshape(-1, 3)
+        if self.pnp in MASK_VARIANTS and self.surface_points is None:
+            raise InputError(
+                f"--model: {path} names pnp {self.pnp!r}, which needs a zoom-in file with its mesh's track_points_3d"
+            )
+        if self.pnp == "weighted_mask" and not _coplanar(self.keypoints_3d):
+            raise InputError(f"--model: {path} names pnp 'weighted_mask', whose one-sided fit needs coplanar keypoints")
         self.min_size = int(props.get("min_size", 16))
         cam = json.loads(props.get("camera_K", "null"))
         self.camera_K = None if cam is None else np.asarray(cam, np.float64).reshape(3, 3)
@@ -151,6 +171,7 @@ class Model:
             "covariance": out["covariance"][0].astype(np.float64),
             "valid": out["valid"][0].astype(bool),
             "mask_pixels": int(np.count_nonzero(out["mask"][0, 0] > self.mask_threshold)),
+            "mask": out["mask"][0, 0],
         }
 
     def localizer_probability(self, frame: np.ndarray) -> np.ndarray:
@@ -509,9 +530,12 @@ def _ransac_pose(X, x, K, W=None):
     return (cv2.Rodrigues(rvec)[0], np.asarray(tvec, np.float64).reshape(3)), inl, ""
 
 
-def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K, pnp: str = "weighted") -> dict:
-    """The statuses and the PnP of §10 (``pnp``: ``"weighted"`` | ``"ransac"`` | ``"ransac_weighted"``, whose
-    ``covariance`` is the calibrated one): ``{"status", "message", "R", "t"}``."""
+def keypoints_to_pose(
+    p: dict, keypoints, covariance, keypoints_3d, K, pnp: str = "weighted", mask: dict | None = None
+) -> dict:
+    """The statuses and the PnP of §10 (``pnp``: one of :data:`PNP_VARIANTS`; the ``ransac_weighted`` ones'
+    ``covariance`` is the calibrated one; the ``*_mask`` ones fit the pose to ``mask``, :func:`mask_evidence`):
+    ``{"status", "message", "R", "t"}``."""
     used = p["valid"] & (p["confidence"] >= 0.0) & np.all(np.isfinite(keypoints), axis=1)
 
     def failed(status, message):
@@ -522,24 +546,185 @@ def keypoints_to_pose(p: dict, keypoints, covariance, keypoints_3d, K, pnp: str 
     if used.sum() < 4:
         return failed("too_few_keypoints", f"{int(used.sum())} of {len(used)} keypoints valid (PnP needs 4)")
     X, x = keypoints_3d[used], keypoints[used]
-    if pnp in ("ransac", "ransac_weighted"):
-        W = None if pnp == "ransac" else np.linalg.inv(pnp_covariances(covariance[used]))
+    W = None if pnp == "ransac" else np.linalg.inv(pnp_covariances(covariance[used]))
+    if pnp.startswith("ransac"):
         pose, inl, why = _ransac_pose(X, x, K, W)
         if pose is None:
             return failed("pnp_failed", why)
-        (R, t), X, x = pose, X[inl], x[inl]
+        (R, t), X, x, W = pose, X[inl], x[inl], None if W is None else W[inl]
     else:
         initial, why = _initial_pose(X, x, K)
         if initial is None:
             return failed("pnp_failed", why)
         R, t = cv2.Rodrigues(initial[0])[0], initial[1]
-        R, t = _refine_weighted(X, x, K, np.linalg.inv(pnp_covariances(covariance[used])), R, t)
+        R, t = _refine_weighted(X, x, K, W, R, t)
     uv, z = _project(X, K, R, t)
     if z.min() <= 0:
         return failed("pnp_failed", "behind_camera")
     if _spread(uv) < 0.05 * _spread(x):
         return failed("pnp_failed", "degenerate_far")
+    if pnp in MASK_VARIANTS:
+        if mask is None:
+            return failed("pnp_failed", "mask fit: the crop's mask has no object pixels")
+        if pnp == "weighted_mask" and not _coplanar(X):
+            return failed("pnp_failed", "mask fit: the one-sided fit needs coplanar keypoints")
+        fitted = fit_to_mask(X, x, K, W, R, t, mask, coverage=pnp == "ransac_weighted_mask")
+        if fitted is None:
+            return failed("pnp_failed", "mask fit: every start puts a point behind the camera")
+        R, t = fitted
     return {"status": "ok", "message": "", "R": R, "t": t}
+
+
+# ---------------------------------------------------------------------------- the mask fit (§10's *_mask variants)
+
+
+def _coplanar(X) -> bool:
+    sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
+    return bool(sv[0] > 0 and sv[2] / sv[0] < 1e-6)
+
+
+def mask_evidence(mask, A, size: int, threshold: float, points) -> dict | None:
+    """The crop's mask as the fit reads it: ``D`` (each mask pixel's distance to the nearest object pixel),
+    ``to_mask`` (frame pixels → mask pixels: the crop map ``A``, then the mask's scale with pixel centres kept),
+    the model points and the outline (computed when the coverage term asks); None without object pixels."""
+    inside = np.asarray(mask, np.float64) > threshold
+    if not inside.any():
+        return None
+    D = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    h, w = D.shape
+    sx, sy = w / size, h / size
+    to_mask = np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]]) @ np.vstack([A, [0.0, 0.0, 1.0]])
+    to_mask[:, 2] += [0.5 * sx - 0.5, 0.5 * sy - 0.5]
+    return {"D": D, "to_mask": to_mask, "points": np.asarray(points, np.float64)}
+
+
+def _outline(D) -> np.ndarray:
+    contours, _ = cv2.findContours((D == 0).astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2))
+    q = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    if len(q) > MASK_OUTLINE:
+        q = q[np.round(np.linspace(0, len(q) - 1, MASK_OUTLINE)).astype(int)]
+    return q
+
+
+def _bilinear(D, uv):
+    """D at (N, 2) points (x, y), each clamped to the field (beyond it: the border's value, gradient 0)."""
+    h, w = D.shape
+    x, y = np.clip(uv[:, 0], 0.0, w - 1.0), np.clip(uv[:, 1], 0.0, h - 1.0)
+    i, j = np.minimum(np.floor(y).astype(int), h - 2), np.minimum(np.floor(x).astype(int), w - 2)
+    a, b = x - j, y - i
+    top = D[i, j] + a * (D[i, j + 1] - D[i, j])
+    bottom = D[i + 1, j] + a * (D[i + 1, j + 1] - D[i + 1, j])
+    dx = (1 - b) * (D[i, j + 1] - D[i, j]) + b * (D[i + 1, j + 1] - D[i + 1, j])
+    dy = bottom - top
+    inside_x, inside_y = x == uv[:, 0], y == uv[:, 1]
+    return top + b * (bottom - top), np.stack([np.where(inside_x, dx, 0.0), np.where(inside_y, dy, 0.0)], axis=1)
+
+
+def _projection_jacobian(Xc, RX, K) -> np.ndarray:
+    """(N, 2, 6): d pixel / d(δω, δt) for R ← exp([δω]×) R, t ← t + δt, at camera points Xc = R X + t."""
+    z = Xc[:, 2]
+    Jp = np.zeros((len(Xc), 2, 3))
+    Jp[:, 0, 0], Jp[:, 0, 1] = K[0, 0] / z, K[0, 1] / z
+    Jp[:, 0, 2] = -(K[0, 0] * Xc[:, 0] + K[0, 1] * Xc[:, 1]) / z**2
+    Jp[:, 1, 1], Jp[:, 1, 2] = K[1, 1] / z, -K[1, 1] * Xc[:, 1] / z**2
+    return np.concatenate([Jp @ -np.stack([_skew(p) for p in RX]), Jp], axis=2)
+
+
+class _MaskFit:
+    """§10's cost Σ ρ₁(e²) + Σ ρ₂(m²) [+ Σ ρ₂(‖b‖²)] of keypoints X ↔ x (information matrices W) and the mask."""
+
+    def __init__(self, X, x, K, W, ev: dict, coverage: bool):
+        self.X, self.x, self.K = X, x, K
+        self.Lt = np.swapaxes(np.linalg.cholesky(W), 1, 2)
+        self.D, self.A, self.P = ev["D"], ev["to_mask"], ev["points"]
+        self.q = _outline(self.D) if coverage else np.zeros((0, 2))
+        self.wm = MASK_LAMBDA / math.sqrt(len(self.P))
+        self.wb = MASK_MU / math.sqrt(max(len(self.q), 1))
+
+    def evaluate(self, R, t):
+        """(cost, residuals r, IRLS weights, Jacobian rows) at (R, t), or None when a point is behind the camera."""
+        pts = np.vstack([self.X, self.P])
+        RX = pts @ R.T
+        Xc = RX + t
+        if Xc[:, 2].min() <= 0:
+            return None
+        uv = (Xc @ self.K.T)[:, :2] / Xc[:, 2:3]
+        J = _projection_jacobian(Xc, RX, self.K)
+        n = len(self.X)
+        c2 = MASK_ROBUST**2
+        e = np.einsum("nij,nj->ni", self.Lt, uv[:n] - self.x).reshape(-1)
+        Je = (self.Lt @ J[:n]).reshape(-1, 6)
+        um = uv[n:] @ self.A[:, :2].T + self.A[:, 2]  # the model points in mask pixels
+        Jum = self.A[:, :2] @ J[n:]
+        d, grad = _bilinear(self.D, um)
+        m = self.wm * d
+        Jm = self.wm * np.einsum("ni,nij->nj", grad, Jum)
+        soft = np.sqrt(1.0 + e * e / c2)
+        cost = float(np.sum(2.0 * c2 * (soft - 1.0))) + float(np.sum(c2 * m * m / (c2 + m * m)))
+        res, wts, rows = [e, m], [1.0 / soft, (c2 / (c2 + m * m)) ** 2], [Je, Jm]
+        if len(self.q):
+            nearest = np.argmin(((self.q[:, None, :] - um[None, :, :]) ** 2).sum(axis=2), axis=1)
+            b = self.wb * (um[nearest] - self.q)
+            sb = (b * b).sum(axis=1)
+            cost += float(np.sum(c2 * sb / (c2 + sb)))
+            res.append(b.reshape(-1))
+            wts.append(np.repeat((c2 / (c2 + sb)) ** 2, 2))
+            rows.append(self.wb * Jum[nearest].reshape(-1, 6))
+        return cost, np.concatenate(res), np.concatenate(wts), np.vstack(rows)
+
+    def solve(self, R, t):
+        """Levenberg–Marquardt on the reweighted problem from (R, t): (cost, R, t) or None."""
+        cur = self.evaluate(R, t)
+        if cur is None:
+            return None
+        lam = 1e-3
+        for _ in range(MASK_FIT_ITERS):
+            cost, r, w, J = cur
+            H, g = J.T @ (w[:, None] * J), J.T @ (w * r)
+            rel = None
+            while lam < 1e10:
+                delta = -np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-12)), g)
+                R_new, t_new = cv2.Rodrigues(delta[:3])[0] @ R, t + delta[3:]
+                new = self.evaluate(R_new, t_new)
+                if new is not None and new[0] < cost:
+                    rel = (cost - new[0]) / max(cost, 1e-300)
+                    R, t, cur, lam = R_new, t_new, new, max(lam / 10.0, 1e-12)
+                    break
+                lam *= 10.0
+            if rel is None or rel < MASK_FIT_TOL:
+                break
+        U, _, Vt = np.linalg.svd(R)
+        return cur[0], U @ Vt, t
+
+
+def _planar_mirror(R, t, X, K):
+    """IPPE's other pose from the exact projections of coplanar X under (R, t): the one farther in rotation."""
+    if np.any((X @ R.T + t)[:, 2] <= 0):
+        return None
+    uv, _ = _project(X, K, R, t)
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(X, uv, K, None, flags=cv2.SOLVEPNP_IPPE)
+    if n < 2:
+        return None
+    pairs = zip(rvecs[:n], tvecs[:n], strict=True)
+    poses = [(cv2.Rodrigues(rv)[0], np.asarray(tv, np.float64).reshape(3)) for rv, tv in pairs]
+    return min(poses, key=lambda p: float(np.trace(R.T @ p[0])))
+
+
+def fit_to_mask(X, x, K, W, R, t, ev: dict, coverage: bool):
+    """The pose fitted to keypoints and mask from the PnP pose (and, for coplanar X, its planar mirror): the
+    lowest final cost, or None when every start puts a point behind the camera."""
+    problem = _MaskFit(X, x, K, W, ev, coverage)
+    starts = [(R, t)]
+    if _coplanar(X):
+        mirror = _planar_mirror(R, t, X, K)
+        starts += [] if mirror is None else [mirror]
+    fits = [f for f in (problem.solve(R0, t0) for R0, t0 in starts) if f is not None]
+    if not fits:
+        return None
+    _, R, t = min(fits, key=lambda f: f[0])
+    return R, t
 
 
 # ---------------------------------------------------------------------------- the pipeline (§5, §6, §8, §11)
@@ -565,7 +750,7 @@ def frame_camera(model: Model, K, image_size) -> np.ndarray:
 
 def _pnp_covariance(model: Model, p: dict) -> np.ndarray:
     """The covariances (network px²) the file's PnP weighs by: ransac_weighted's calibrated ones, else the voting's."""
-    return model.calibrated if model.pnp == "ransac_weighted" else p["covariance"]
+    return model.calibrated if model.pnp.startswith("ransac_weighted") else p["covariance"]
 
 
 def _pass2(model: Model, frame, K, box, theta_deg: float) -> dict:
@@ -574,7 +759,10 @@ def _pass2(model: Model, frame, K, box, theta_deg: float) -> dict:
     crop = cv2.warpAffine(frame, A, (S, S), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     p = model.keypoints(crop)
     kp, cov = crop_to_frame(p["keypoints"], _pnp_covariance(model, p), A)
-    return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K, model.pnp)}
+    ev = None
+    if model.pnp in MASK_VARIANTS:
+        ev = mask_evidence(p["mask"], A, S, model.mask_threshold, model.surface_points)
+    return {"kp": kp, **keypoints_to_pose(p, kp, cov, model.keypoints_3d, K, model.pnp, ev)}
 
 
 def estimate(model: Model, frame: np.ndarray, K=None) -> dict:

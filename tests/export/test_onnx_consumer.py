@@ -111,6 +111,78 @@ def test_the_consumer_runs_roll_normalisations_turned_passes_as_the_runtime(
     assert "roll_deg" in mine and posed >= 1
 
 
+def _mask_fit_file(src, path, pnp: str) -> Path:
+    """The fp32 zoom-in file (the same graph) with a mask-fitting PnP in its metadata: the ring mesh's vertices as
+    its mesh tracking points (every 7th: ~100 points), a calibration for the RANSAC variant."""
+    from hvnet.data.synth.objects import builtin_object
+
+    verts = np.asarray(builtin_object("docking_ring").mesh.vertices, np.float64)[::7]
+    m = onnx.load(str(src))
+    entries = {
+        "pnp": pnp,
+        "track_points_3d": json.dumps(verts.tolist()),
+        "track_points_source": "mesh",
+        "keypoint_sigma_px": json.dumps([1.5 + 0.25 * k for k in range(9)]),
+    }
+    for p in list(m.metadata_props):
+        if p.key in entries:
+            m.metadata_props.remove(p)
+    for k, v in entries.items():
+        m.metadata_props.add(key=k, value=v)
+    onnx.save(m, str(path))
+    return path
+
+
+def test_the_consumer_fits_the_pose_to_the_crops_mask_as_the_runtime(consumer, zoom_export, lmo_frames, tmp_path):
+    """§10's one-sided mask fit (the demo's ``weighted_mask``: the ring's coplanar keypoints, from the weighted
+    pose and its planar mirror), ported from the document alone, gives the runtime's statuses and poses on real
+    LM-O frames, and the fit moved the pose.  The two-sided fit: tests/runtime/test_runtime_pnp_choice.py (this
+    random-weight network's keypoints find no RANSAC consensus)."""
+    path = _mask_fit_file(zoom_export.fp32_path, tmp_path / "mask.onnx", "weighted_mask")
+    assert consumer.Model(path).pnp == "weighted_mask" and PoseEstimator(path, threads=1).pnp_spec.uses_mask
+    assert _compare(consumer, path, lmo_frames, zoom=True) >= 1
+    plain, fitted = consumer.Model(path), consumer.Model(path)
+    plain.pnp = "weighted"
+    moved = 0
+    for img, K in lmo_frames:
+        a, b = consumer.estimate(plain, img, K), consumer.estimate(fitted, img, K)
+        if a["status"] == b["status"] == "ok":
+            moved += rotation_error_deg(np.asarray(a["R_m2c"]), np.asarray(b["R_m2c"])) > 0.05
+    assert moved >= 1
+
+
+def test_the_consumer_refuses_a_mask_fit_it_cannot_run(consumer, zoom_export, tmp_path):
+    """A mask fit needs the mesh's tracking points; the one-sided one coplanar keypoints; the RANSAC one a
+    calibration: each refusal names the file and what it lacks."""
+    path = _mask_fit_file(zoom_export.fp32_path, tmp_path / "m.onnx", "ransac_weighted_mask")
+    m = onnx.load(str(path))
+    for p in m.metadata_props:
+        if p.key == "track_points_source":
+            p.value = "bbox_3d"
+    onnx.save(m, str(tmp_path / "box.onnx"))
+    with pytest.raises(consumer.InputError, match=r"box\.onnx names pnp 'ransac_weighted_mask'.*track_points_3d"):
+        consumer.Model(tmp_path / "box.onnx")
+    for p in m.metadata_props:
+        if p.key == "track_points_source":
+            p.value = "mesh"
+        if p.key == "keypoint_sigma_px":
+            m.metadata_props.remove(p)
+            break
+    onnx.save(m, str(tmp_path / "nocal.onnx"))
+    with pytest.raises(consumer.InputError, match=r"nocal\.onnx names pnp 'ransac_weighted_mask'.*keypoint_sigma_px"):
+        consumer.Model(tmp_path / "nocal.onnx")
+    for p in m.metadata_props:
+        if p.key == "keypoints_3d":
+            kp = np.asarray(json.loads(p.value), np.float64)
+            kp[0, 2] += 50.0  # off the ring's plane
+            p.value = json.dumps(kp.tolist())
+        if p.key == "pnp":
+            p.value = "weighted_mask"
+    onnx.save(m, str(tmp_path / "solid.onnx"))
+    with pytest.raises(consumer.InputError, match=r"solid\.onnx names pnp 'weighted_mask'.*coplanar"):
+        consumer.Model(tmp_path / "solid.onnx")
+
+
 def test_the_consumer_votes_on_a_vector_field_file_as_the_runtime(consumer, pvnet_export, lmo_frames, ring_images):
     """The whole-frame vector-field file on real LM-O frames (shrunk to the fixed 96×128 graph) and ring images:
     §9's seeded RANSAC gives the runtime's statuses and keypoints (the same draws, not only their distribution)."""

@@ -119,3 +119,67 @@ def test_the_consumer_runs_the_files_ransac_weighted_as_the_runtime(calibrated, 
         assert mine["status"] == ref.status == "ok", (mine["message"], ref.message)
         np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-6)
         np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, atol=1e-4)
+
+
+def _hull_surface_points(step_mm: float = 6.0) -> np.ndarray:
+    """Points spread over the faces of the dots' 3D convex hull: the dot model's mask (every non-black pixel: the
+    body, the projected hull) is their silhouette."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(KEYPOINTS_3D)
+    pts = []
+    for a, b, c in KEYPOINTS_3D[hull.simplices]:
+        n = max(2, int(np.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - a)) / step_mm)))
+        for i in range(n + 1):
+            for j in range(n + 1 - i):
+                pts.append(a + (b - a) * i / n + (c - a) * j / n)
+    return np.unique(np.round(np.asarray(pts), 6), axis=0)
+
+
+def test_the_consumer_fits_the_calibrated_ransac_pose_to_the_mask_as_the_runtime(tmp_path, load_example):
+    """lmo_cpu's PnP (``ransac_weighted_mask``) on the dot model with the hull's surface points as the file's mesh
+    tracking points.  Its mask is their silhouette grown by the dots' discs, which stick out of the hull by up to
+    their 4 px radius: the two-sided fit follows the mask's size, so it brings the calibrated RANSAC pose nearer
+    than the truth (at the same rotation, within the truth's level) and lowers the fit's cost.  The reference
+    consumer, written from docs/ONNX.md §10 alone, gives the runtime's pose."""
+    from hvnet.geometry.maskfit import mask_fit_cost
+    from hvnet.pose import MASK_COVERAGE_WEIGHT, MASK_FIT_WEIGHT
+
+    consumer = load_example("onnx_consumer")
+    path = write_zoom_dot_model(
+        tmp_path / "mask.onnx",
+        pnp="ransac_weighted_mask",
+        keypoint_sigma_px=SIGMA,
+        track_points_3d=_hull_surface_points(),
+        track_points_source="mesh",
+    )
+    model, est = consumer.Model(path), PoseEstimator(path, threads=1)
+    assert model.pnp == "ransac_weighted_mask" and est.pnp_spec == PNP_VARIANTS["ransac_weighted_mask"]
+    plain = PoseEstimator(path, threads=1, pnp="ransac_weighted")
+    for frame in (zoom_frame(R_TRUE, T_TRUE), _frame_with_a_misplaced_dot((4, -3)), _frame_with_a_misplaced_dot()):
+        mine, ref, before = (
+            consumer.estimate(model, frame, K_FRAME),
+            est.estimate(frame, K_FRAME),
+            plain.estimate(frame, K_FRAME),
+        )
+        assert mine["status"] == ref.status == before.status == "ok", (mine["message"], ref.message)
+        assert ref.extra["mask_fit"]["iterations"] >= 1
+        assert rotation_error_deg(ref.R, R_TRUE) < 3.0 and ref.t[2] < T_TRUE[2] - 5.0 < before.t[2]
+        inl = np.asarray(ref.used, bool)
+        costs = [
+            mask_fit_cost(
+                KEYPOINTS_3D[inl],
+                ref.keypoints[inl],
+                K_FRAME,
+                R,
+                t,
+                ref.calibrated_covariances[inl],
+                ref.mask_evidence,
+                MASK_FIT_WEIGHT,
+                coverage_weight=MASK_COVERAGE_WEIGHT,
+            )[0]
+            for R, t in ((before.R, before.t), (ref.R, ref.t))
+        ]
+        assert costs[1] < costs[0]
+        np.testing.assert_allclose(np.asarray(mine["R_m2c"]), ref.R, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(mine["t_m2c"]), ref.t, atol=1e-4)
