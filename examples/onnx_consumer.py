@@ -109,7 +109,7 @@ class Model:
             raise InputError(f"--model: {path} names pnp {self.pnp!r} but lacks a keypoint_sigma_px per keypoint")
         track = json.loads(props.get("track_points_3d", "null"))
         self.surface_points = None  # the mask fit's model points: a zoom-in file's tracking points from its mesh
-        if track is not None and props.get("track_points_source") == "mesh" and props.get("zoom"):
+        if track is not None and props.get("track_points_source") == "mesh" and json.loads(props.get("zoom", "null")):
             self.surface_points = np.asarray(track, np.float64).reshape(-1, 3)
         if self.pnp in MASK_VARIANTS and self.surface_points is None:
             raise InputError(

@@ -151,9 +151,12 @@ def test_the_consumer_fits_the_pose_to_the_crops_mask_as_the_runtime(consumer, z
     assert moved >= 1
 
 
-def test_the_consumer_refuses_a_mask_fit_it_cannot_run(consumer, zoom_export, tmp_path):
-    """A mask fit needs the mesh's tracking points; the one-sided one coplanar keypoints; the RANSAC one a
-    calibration: each refusal names the file and what it lacks."""
+def test_the_consumer_refuses_a_mask_fit_it_cannot_run(consumer, zoom_export, hvnet_export, tmp_path):
+    """A mask fit needs a zoom-in file with the mesh's tracking points; the one-sided one coplanar keypoints; the
+    RANSAC one a calibration: each refusal names the file and what it lacks."""
+    whole = _mask_fit_file(hvnet_export.path, tmp_path / "whole.onnx", "weighted_mask")  # no crop, no zoom entry
+    with pytest.raises(consumer.InputError, match=r"whole\.onnx names pnp 'weighted_mask'.*zoom-in file"):
+        consumer.Model(whole)
     path = _mask_fit_file(zoom_export.fp32_path, tmp_path / "m.onnx", "ransac_weighted_mask")
     m = onnx.load(str(path))
     for p in m.metadata_props:
