@@ -119,6 +119,7 @@ from hvnet.pose import (
     keypoints_to_pose,
     pnp_spec,
 )
+from hvnet.pose.object import track_points_3d
 from hvnet.runtime import Tracker
 from hvnet.runtime.tracking import RELOCALIZE_EVERY, TRACK_MIN_IOU
 
@@ -149,6 +150,20 @@ def _has_mirror(kp3d: np.ndarray) -> bool:
         return is_coplanar(kp3d)
     except ValueError:  # collinear keypoints: no plane, no mirror
         return False
+
+
+def _mesh_track_points(source, obj_id: int) -> np.ndarray | None:
+    """The tracking and mask-fit points an export of the object writes (:func:`hvnet.pose.object.track_points_3d`
+    of its mesh's vertices, ``models/`` of a BOP source or a LINEMOD folder's mesh), for the torch methods to run
+    what the file runs; None when the source has no mesh (they fall back on the metrics' model points)."""
+    mesh = getattr(source, "mesh", None)
+    if mesh is None:
+        return None
+    try:
+        verts = mesh(obj_id).vertices if hasattr(source, "models_info") else mesh().vertices
+    except (FileNotFoundError, ValueError, TypeError):
+        return None
+    return track_points_3d(verts)
 
 
 def _check_objects(objects) -> dict[int, _Object]:
@@ -372,6 +387,7 @@ class _Run:
         self.examples: list[dict] = []
         self._kp3d: dict[tuple[str, int], np.ndarray] = {}
         self._planar: dict[int, bool] = {}  # id of a keypoint set in _kp3d → whether its pose has a planar mirror
+        self.mesh_points: dict[int, np.ndarray | None] = {}  # obj_id → the torch pipelines' tracking points
         self.bar = tqdm(total=total, desc="hvnet eval", unit="img", disable=not progress)
 
     def skip(self, i, where, reason, method=None) -> None:
@@ -436,6 +452,7 @@ class _Run:
                         _has_mirror(self.keypoints_3d(name, obj_id)),
                     ),
                     min_mask_pixels=MIN_MASK_PIXELS,
+                    track_points=self.mesh_points.get(obj_id),
                     roll_passes=self.plan.roll_passes,
                     recentre_passes=self.plan.recentre_passes,
                     check_principal_point=not self.plan.crops,
@@ -834,6 +851,7 @@ def evaluate_models(
     }
     examples_at = _example_indices(idx, num_examples)
     run = _Run(models, objs, variants, device, normalize, examples_at, progress, len(idx), plan, tracker_settings)
+    run.mesh_points = {oid: _mesh_track_points(source, oid) for oid in objs} if plan.zoom is not None else {}
     modules = dict(run.nets) | ({} if plan.localizer is None else {"<localizer>": plan.localizer})
     modes = {n: m.training for n, m in modules.items()}
     for m in modules.values():

@@ -114,11 +114,15 @@ def torch_model_info(
     zoom=None,
     localizer=None,
     normalize: Mapping | None = None,
+    track_points=None,
 ) -> ModelInfo:
     """The :class:`~hvnet.runtime.ModelInfo` of a torch model, as its export would say it.
 
     obj: the object (its ``model_points`` give the tracking points, :func:`hvnet.pose.object.track_points_3d`;
-    else its ``bbox_3d`` corners, else the keypoints).  keypoints_3d: (K, 3) mm the model predicts (None: its
+    else its ``bbox_3d`` corners, else the keypoints).  track_points: (N, 3) mm, the tracking (and mask-fit)
+    points to use instead — what the export writes, :func:`~hvnet.pose.object.track_points_3d` of the mesh's
+    vertices, where the metrics' ``model_points`` are another sampling (BOP's ``models_eval``).
+    keypoints_3d: (K, 3) mm the model predicts (None: its
     ``keypoints_3d`` buffer, else the object's).  zoom: a :class:`hvnet.geometry.zoom.Zoom` or a checkpoint's
     ``zoom`` entry (None: a whole-frame model); its localiser size and tracking points are set here.
     localizer: the zoom-in model's pass 1 (its ``input_size`` (h, w)).
@@ -133,7 +137,10 @@ def torch_model_info(
     zoom = Zoom.from_entry(zoom)
     loc = None
     if zoom is not None:
-        track = None if obj.model_points is None else track_points_3d(obj.model_points)
+        if track_points is not None:
+            track = np.asarray(track_points, dtype=np.float64)
+        else:
+            track = None if obj.model_points is None else track_points_3d(obj.model_points)
         loc_size = None if localizer is None else tuple(int(v) for v in localizer.input_size)
         zoom = Zoom(zoom.size, zoom.padding, zoom.roll_axis, loc_size, track)
         if loc_size is not None:
@@ -179,10 +186,19 @@ def torch_pipeline(
     device="cpu",
     channels_last: bool = False,
     bf16: bool = False,
+    track_points=None,
     **settings,
 ) -> PoseEstimator:
-    """The onboard pipeline on a torch model: :func:`torch_model_info` + :class:`TorchBackend`; settings:
-    :meth:`hvnet.runtime.PoseEstimator.configure`'s (``pnp``, ``roll_passes``, …)."""
-    info = torch_model_info(model, obj, keypoints_3d=keypoints_3d, zoom=zoom, localizer=localizer, normalize=normalize)
+    """The onboard pipeline on a torch model: :func:`torch_model_info` (``track_points`` its) + :class:`TorchBackend`;
+    settings: :meth:`hvnet.runtime.PoseEstimator.configure`'s (``pnp``, ``roll_passes``, …)."""
+    info = torch_model_info(
+        model,
+        obj,
+        keypoints_3d=keypoints_3d,
+        zoom=zoom,
+        localizer=localizer,
+        normalize=normalize,
+        track_points=track_points,
+    )
     backend = TorchBackend(model, info, localizer=localizer, device=device, channels_last=channels_last, bf16=bf16)
     return PoseEstimator.from_backend(backend, **settings)

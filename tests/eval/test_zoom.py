@@ -5,6 +5,7 @@ Truth is independent of the evaluator: keypoints projected with the crop's own c
 rectangle, coordinate images from which a fake network reads back where its crop came from."""
 
 import csv
+import dataclasses
 import json
 import math
 from types import SimpleNamespace
@@ -410,6 +411,31 @@ def _model_box(reader, K, R, t, frame_size):
     return np.array(
         [max(uv[:, 0].min(), 0), max(uv[:, 1].min(), 0), min(uv[:, 0].max(), W - 1), min(uv[:, 1].max(), H - 1)]
     )
+
+
+def test_the_torch_methods_track_with_the_mesh_points_an_export_writes(reader):
+    """The metrics' model points may be another sampling of the object (BOP's ``models_eval``); an export's
+    tracking and mask-fit points are farthest-point samples of the dataset's mesh, and the torch methods run
+    with those: here the metric points are every third vertex, and the tracked boxes are still the mesh's."""
+    src = _CoordinateFrames(reader)
+    kp3d = reader.keypoints_3d(1)
+    gt_kp = {}
+    for i in range(N_POS):
+        s = reader.get_sample(i)
+        gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
+    size = reader.get_sample(0).mask.shape
+    objs = _objects(reader)
+    objs[1] = dataclasses.replace(objs[1], model_points=reader.mesh(1).vertices[::3])
+    res = evaluate_models(
+        {"coord": CoordinateNet(gt_kp, size)}, src, objects=objs, pnp="epnp", progress=False, zoom=ZOOM,
+        localizer=RectLocalizer((2, 17, 4, 21)), track=True, batch_size=2, num_examples=0,
+    )  # fmt: skip
+    recs = sorted((r for r in res.tracking.records if r.method == "coord"), key=lambda r: r.im_id)
+    tracked = [(prev, r) for prev, r in zip(recs[:-1], recs[1:], strict=True) if r.crop == "track"]
+    assert len(tracked) == N_POS - 1
+    for prev, r in tracked:
+        K = reader.get_sample(r.index).K
+        np.testing.assert_allclose(r.box, _model_box(reader, K, prev.R, prev.t, size), atol=1e-6)
 
 
 def test_tracking_follows_each_methods_previous_estimate(reader):
