@@ -413,17 +413,21 @@ def _model_box(reader, K, R, t, frame_size):
     )
 
 
-def test_the_torch_methods_track_with_the_mesh_points_an_export_writes(reader):
-    """The metrics' model points may be another sampling of the object (BOP's ``models_eval``); an export's
-    tracking and mask-fit points are farthest-point samples of the dataset's mesh, and the torch methods run
-    with those: here the metric points are every third vertex, and the tracked boxes are still the mesh's."""
-    src = _CoordinateFrames(reader)
+def _coordinate_run(reader):
+    """The coordinate frames of ``reader``, the ground-truth keypoints by position, the frame size."""
     kp3d = reader.keypoints_3d(1)
     gt_kp = {}
     for i in range(N_POS):
         s = reader.get_sample(i)
         gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
-    size = reader.get_sample(0).mask.shape
+    return _CoordinateFrames(reader), gt_kp, reader.get_sample(0).mask.shape
+
+
+def test_the_torch_methods_track_with_the_mesh_points_an_export_writes(reader):
+    """The metrics' model points may be another sampling of the object (BOP's ``models_eval``); an export's
+    tracking and mask-fit points are farthest-point samples of the dataset's mesh, and the torch methods run
+    with those: here the metric points are every third vertex, and the tracked boxes are still the mesh's."""
+    src, gt_kp, size = _coordinate_run(reader)
     objs = _objects(reader)
     objs[1] = dataclasses.replace(objs[1], model_points=reader.mesh(1).vertices[::3])
     res = evaluate_models(
@@ -439,13 +443,7 @@ def test_the_torch_methods_track_with_the_mesh_points_an_export_writes(reader):
 
 
 def test_tracking_follows_each_methods_previous_estimate(reader):
-    src = _CoordinateFrames(reader)
-    kp3d = reader.keypoints_3d(1)
-    gt_kp = {}
-    for i in range(N_POS):
-        s = reader.get_sample(i)
-        gt_kp[s.meta["im_id"]] = project(kp3d, s.K, s.R_m2c, s.t_m2c)
-    size = reader.get_sample(0).mask.shape
+    src, gt_kp, size = _coordinate_run(reader)
     rect = (2, 17, 4, 21)
     models = {"coord": CoordinateNet(gt_kp, size), "flaky": CoordinateNet(gt_kp, size, fail_at={2}), ORACLE: ORACLE}
     res = evaluate_models(
