@@ -80,6 +80,7 @@ class Model:
             raise InputError(f"--model: {path} is not a file")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")  # the PnP runs between two calls
         try:
             self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime's own exception types

@@ -50,6 +50,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=3, help="passes over the frames (the first is warm-up)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--spinning", nargs="+", choices=["off", "on"], default=["off"], help="onnxruntime's threads busy-wait"
+    )
     args = ap.parse_args()
     frames = _frames(Path(args.root), args.frames)
     res = bench_levers(
@@ -60,6 +63,7 @@ def main() -> None:
         args.threads,
         progress=lambda it: tqdm(it, desc="rounds"),
         pnp=args.pnp or [None],
+        spinning=[v == "on" for v in args.spinning],
     )
     print(json.dumps(machine_info()))
     print(f"\n{res['frames']} LM-O frames 640×480, {res['rounds'] - 1} timed rounds, {args.threads} threads\n")

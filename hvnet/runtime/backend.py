@@ -65,13 +65,13 @@ class OnnxBackend:
 
     Args:
         onnx_path: the ``.onnx`` file; its metadata is the :class:`ModelInfo`.
-        providers, threads, memory_pattern: :func:`hvnet.runtime.session.open_session`'s.
+        providers, threads, memory_pattern, spinning: :func:`hvnet.runtime.session.open_session`'s.
     """
 
-    def __init__(self, onnx_path, providers=None, threads: int | None = None, memory_pattern: bool = False):
+    def __init__(self, onnx_path, providers=None, threads=None, memory_pattern=False, spinning=True):
         self.path = Path(onnx_path)
         self.name = str(self.path)
-        self.session, self.providers = open_session(self.path, providers, threads, memory_pattern)
+        self.session, self.providers = open_session(self.path, providers, threads, memory_pattern, spinning)
         self.info: ModelInfo = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
         names = [o.name for o in self.session.get_outputs()]
         need = REQUIRED_OUTPUTS[self.info.variant]  # by the output contract (hvnet.pose.contract)

@@ -201,6 +201,10 @@ MAX_FRAME_SIDE = 32767
 SHRINK_ABOVE = 1.25
 
 
+#: Default ``spinning`` of :class:`PoseEstimator`: onnxruntime's threads sleep between two network calls, so
+#: the pipeline's own work between them (PnP, the mask fit) has the cores (docs/BENCHMARKS.md, "Precision
+#: levers: onboard cost").
+SPINNING = False
 #: The translation units of :meth:`PoseResult.to_dict`: name → factor from mm.
 UNITS = {"mm": 1.0, "m": 1e-3}
 
@@ -328,6 +332,8 @@ class PoseEstimator:
             (None: TensorRT, CUDA, OpenVINO where installed, then CPU; :func:`open_session`'s).
         threads: intra-op threads (None: onnxruntime's default).
         memory_pattern: onnxruntime's memory-pattern planner (off: lower peak memory, see :func:`open_session`).
+        spinning: onnxruntime's threads busy-wait between two network calls (see :func:`open_session`); off
+            by default (:data:`SPINNING`): the pipeline's PnP and mask fit run between them, on the same cores.
         settings: the post-processing settings, keyword arguments of :meth:`configure`
             (``pnp``, ``min_confidence``, ``min_mask_pixels``, ``voting``, …).
 
@@ -336,9 +342,16 @@ class PoseEstimator:
     """
 
     def __init__(
-        self, onnx_path, providers=None, threads: int | None = None, *, memory_pattern: bool = False, **settings
+        self,
+        onnx_path,
+        providers=None,
+        threads: int | None = None,
+        *,
+        memory_pattern: bool = False,
+        spinning: bool = SPINNING,
+        **settings,
     ):
-        self._attach(OnnxBackend(onnx_path, providers, threads, memory_pattern), settings)
+        self._attach(OnnxBackend(onnx_path, providers, threads, memory_pattern, spinning), settings)
 
     @classmethod
     def from_backend(cls, backend, **settings) -> PoseEstimator:

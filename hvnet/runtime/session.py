@@ -123,13 +123,16 @@ def parse_providers(text: str | list[str] | None):
     return value
 
 
-def open_session(path, providers=None, threads: int | None = None, memory_pattern: bool = False):
+def open_session(path, providers=None, threads: int | None = None, memory_pattern: bool = False, spinning: bool = True):
     """``(onnxruntime.InferenceSession, names of the providers it runs on)`` for ``path``.
 
     providers: :func:`execution_providers`'s (None: the automatic order).  threads: intra-op
     threads (None: onnxruntime's default, all cores).  memory_pattern: onnxruntime's memory-pattern
     planner (one pre-planned block per input shape); off by default: it raises the peak memory of
-    the default HVNet graph and gains no speed (docs/BENCHMARKS.md, "Inference").  Raises
+    the default HVNet graph and gains no speed (docs/BENCHMARKS.md, "Inference").  spinning:
+    onnxruntime's intra-op threads busy-wait for the next run after each one (its own default); False
+    lets them sleep, which hands the cores back to whatever runs between two network calls — the
+    pipeline's PnP and mask fit, other processes (``session.intra_op.allow_spinning``).  Raises
     ``FileNotFoundError`` for a missing file, ``IsADirectoryError`` for a directory, ``ValueError``
     for a file onnxruntime cannot load (corrupt, truncated, not ONNX) — the message names the file —
     and for providers this onnxruntime does not have.  A listed provider that fails to start (TensorRT
@@ -149,6 +152,11 @@ def open_session(path, providers=None, threads: int | None = None, memory_patter
             raise ValueError(f"threads: expected a positive integer or None, got {threads!r}")
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
+    if not isinstance(spinning, bool):
+        raise ValueError(f"spinning: expected true or false, got {spinning!r}")
+    if not spinning:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     provs = execution_providers(providers)
     try:
         # onnxruntime prints a provider it could not start (TensorRT without its libraries) and the

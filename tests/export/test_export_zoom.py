@@ -431,6 +431,9 @@ def test_the_levers_benchmark_times_every_file_and_recentre_setting(zoom_export)
     table = format_levers_report(res).splitlines()
     assert table[0].startswith("| file | recentre passes | PnP |") and len(table) == 2 + 2
     res = bench_levers([zoom_export.fp32_path], frames, recentre=(0,), rounds=2, threads=1, pnp=(None, "ransac"))
-    assert [r["pnp"] for r in res["rows"]] == ["weighted", "ransac"]
+    assert [r["pnp"] for r in res["rows"]] == ["weighted", "ransac"] and not any(r["spinning"] for r in res["rows"])
+    res = bench_levers([zoom_export.fp32_path], frames, recentre=(0,), rounds=2, threads=1, spinning=(False, True))
+    assert [r["spinning"] for r in res["rows"]] == [False, True]
+    assert "| off |" in format_levers_report(res) and "| on |" in format_levers_report(res)
     with pytest.raises(ValueError, match="rounds"):
         bench_levers([zoom_export.fp32_path], frames, rounds=1)

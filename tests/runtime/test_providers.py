@@ -202,3 +202,22 @@ def test_cpu_int8_advice_reads_the_flags(text, verdict, feature):
 def test_cpu_int8_advice_on_this_machine():
     assert cpu_int8_advice().verdict in ("int8", "fp32", "unknown")
     assert session_mod.cpu_int8_advice is cpu_int8_advice
+
+
+def test_onnxruntime_threads_sleep_between_calls_unless_asked_to_spin(model):
+    """The pipeline's PnP and mask fit run between two network calls on the same cores: a PoseEstimator's session
+    lets onnxruntime's threads sleep there by default (``spinning=False``); ``spinning=True`` keeps onnxruntime's
+    own busy-wait.  Both give the same poses."""
+
+    def entry(est):
+        try:
+            return est.backend.session.get_session_options().get_session_config_entry("session.intra_op.allow_spinning")
+        except RuntimeError:  # not set: onnxruntime's default, which spins
+            return None
+
+    default, spin = PoseEstimator(model["model"], threads=2), PoseEstimator(model["model"], threads=2, spinning=True)
+    assert entry(default) == "0" and entry(spin) is None
+    a, b = default.estimate(dot_image()), spin.estimate(dot_image())
+    assert a.status == b.status == "ok" and (a.R == b.R).all() and (a.t == b.t).all()
+    with pytest.raises(ValueError, match="spinning: expected true or false"):
+        open_session(model["model"], spinning="no")
