@@ -35,7 +35,7 @@ from hvnet.data.io.sources import bop_source, object_info, source_camera
 from hvnet.data.spec import source_from_spec
 from hvnet.data.synth.smoke import make_smoke_dataset
 from hvnet.engine.device import resolve_device
-from hvnet.eval.loop import DEFAULT_PNP, evaluate_models
+from hvnet.eval.loop import DEFAULT_PNP, evaluate_models, mesh_track_points
 from hvnet.eval.methods import EvalMethods, load_eval_models
 from hvnet.eval.metric_objects import MetricModel, metric_object
 from hvnet.eval.report import metrics_json, metrics_markdown, write_reports
@@ -303,6 +303,9 @@ def run_eval(cfg) -> dict:
         track_min_iou=float(c["track_min_iou"]),
         track_relocalize_every=int(c["track_relocalize_every"]),
         recentre_passes=recentre_passes,
+        # the torch methods track and fit the mask with the points their export writes (the dataset's mesh), not
+        # with the metrics' model points (models_eval/ on a BOP dataset: another sampling)
+        track_points=None if zoom is None else {obj_id: mesh_track_points(source, obj_id)},
     )
     result.info.update(
         ckpt=None if ckpt is None else str(ckpt),

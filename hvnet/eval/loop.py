@@ -123,7 +123,7 @@ from hvnet.pose.object import track_points_3d
 from hvnet.runtime import Tracker
 from hvnet.runtime.tracking import RELOCALIZE_EVERY, TRACK_MIN_IOU
 
-__all__ = ["DEFAULT_PNP", "evaluate_models"]
+__all__ = ["DEFAULT_PNP", "evaluate_models", "mesh_track_points"]
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +152,7 @@ def _has_mirror(kp3d: np.ndarray) -> bool:
         return False
 
 
-def _mesh_track_points(source, obj_id: int) -> np.ndarray | None:
+def mesh_track_points(source, obj_id: int) -> np.ndarray | None:
     """The tracking and mask-fit points an export of the object writes (:func:`hvnet.pose.object.track_points_3d`
     of its mesh's vertices, ``models/`` of a BOP source or a LINEMOD folder's mesh), for the torch methods to run
     what the file runs; None when the source has no mesh (they fall back on the metrics' model points)."""
@@ -807,6 +807,7 @@ def evaluate_models(
     track_min_iou: float = TRACK_MIN_IOU,
     track_relocalize_every: int = RELOCALIZE_EVERY,
     recentre_passes: int = RECENTRE_PASSES,
+    track_points: Mapping[int, np.ndarray] | None = None,
 ) -> EvalResult:
     """Evaluate every model of ``models`` on ``source`` with every PnP variant (module docstring).
 
@@ -835,6 +836,9 @@ def evaluate_models(
         the runtime's ``PoseEstimator(track_min_iou=, track_relocalize_every=)``), for every method.
     recentre_passes: zoom-in runs: the pipeline's recentre passes (module docstring; 0: none), for every
         method; eval_info.json and each method's metrics.json entry say it.
+    track_points: ``{obj_id: (N, 3) mm}`` the torch methods' tracking and mask-fit points — what the object's
+        export writes, :func:`mesh_track_points` of the dataset's mesh — where the objects' ``model_points`` are
+        another sampling (BOP's ``models_eval``); None, or an object left out: from its ``model_points``.
     """
     objs = _check_objects(objects)
     variants = _check_pnp(pnp)
@@ -851,7 +855,7 @@ def evaluate_models(
     }
     examples_at = _example_indices(idx, num_examples)
     run = _Run(models, objs, variants, device, normalize, examples_at, progress, len(idx), plan, tracker_settings)
-    run.mesh_points = {oid: _mesh_track_points(source, oid) for oid in objs} if plan.zoom is not None else {}
+    run.mesh_points = {int(k): np.asarray(v, np.float64) for k, v in (track_points or {}).items() if v is not None}
     modules = dict(run.nets) | ({} if plan.localizer is None else {"<localizer>": plan.localizer})
     modes = {n: m.training for n, m in modules.items()}
     for m in modules.values():

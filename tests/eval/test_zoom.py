@@ -425,15 +425,21 @@ def _coordinate_run(reader):
 
 def test_the_torch_methods_track_with_the_mesh_points_an_export_writes(reader):
     """The metrics' model points may be another sampling of the object (BOP's ``models_eval``); an export's
-    tracking and mask-fit points are farthest-point samples of the dataset's mesh, and the torch methods run
-    with those: here the metric points are every third vertex, and the tracked boxes are still the mesh's."""
+    tracking and mask-fit points are farthest-point samples of the dataset's mesh (``mesh_track_points``, what
+    ``hvnet eval`` passes), and the torch methods run with those: here the metric points are every third vertex,
+    and the tracked boxes are still the mesh's."""
+    from hvnet.eval.loop import mesh_track_points
+    from hvnet.pose.object import track_points_3d
+
     src, gt_kp, size = _coordinate_run(reader)
     objs = _objects(reader)
     objs[1] = dataclasses.replace(objs[1], model_points=reader.mesh(1).vertices[::3])
     res = evaluate_models(
         {"coord": CoordinateNet(gt_kp, size)}, src, objects=objs, pnp="epnp", progress=False, zoom=ZOOM,
         localizer=RectLocalizer((2, 17, 4, 21)), track=True, batch_size=2, num_examples=0,
+        track_points={1: mesh_track_points(reader, 1)},
     )  # fmt: skip
+    np.testing.assert_array_equal(mesh_track_points(reader, 1), track_points_3d(reader.mesh(1).vertices))
     recs = sorted((r for r in res.tracking.records if r.method == "coord"), key=lambda r: r.im_id)
     tracked = [(prev, r) for prev, r in zip(recs[:-1], recs[1:], strict=True) if r.crop == "track"]
     assert len(tracked) == N_POS - 1
