@@ -630,7 +630,7 @@ def _projection_jacobian(Xc, RX, K) -> np.ndarray:
     Jp[:, 0, 0], Jp[:, 0, 1] = K[0, 0] / z, K[0, 1] / z
     Jp[:, 0, 2] = -(K[0, 0] * Xc[:, 0] + K[0, 1] * Xc[:, 1]) / z**2
     Jp[:, 1, 1], Jp[:, 1, 2] = K[1, 1] / z, -K[1, 1] * Xc[:, 1] / z**2
-    return np.concatenate([Jp @ -np.stack([_skew(p) for p in RX]), Jp], axis=2)
+    return np.concatenate([np.cross(RX[:, None, :], Jp), Jp], axis=2)  # row r · (−[RX]×) = RX × r
 
 
 class _MaskFit:
